@@ -1,0 +1,88 @@
+"""The one plant interface every cart-pendulum backend implements.
+
+Every cart-pendulum plant -- the analytic reduced pendulum (Eq. 42), the MuJoCo rig and the
+hardware adapter -- is a :class:`dm_env.Environment` with exactly this interface. This module is
+the single place where it is written down; the conformance tests in
+``tests/test_interface_conformance.py`` check every backend against it.
+
+Observation (``observation_spec()``), an ``OrderedDict`` of scalar ``float64`` arrays, shape ``()``:
+
+============  ======  ==========================================================================
+name          unit    meaning
+============  ======  ==========================================================================
+``theta``     rad     pole angle from upright, counter-clockwise positive in the front view
+                      (x to the right, z up): positive when the tip leans toward -x.
+                      Hanging down is ``theta = pi``. Not wrapped by the plant.
+``theta_dot`` rad/s   pole angular velocity.
+``x``         m       cart position along the rail, 0 at the rail centre, +x to the right.
+``x_dot``     m/s     cart velocity.
+============  ======  ==========================================================================
+
+Action (``action_spec()``): ``BoundedArray`` shape ``(1,)``, ``float64``, name ``force_n``: the
+horizontal force on the cart along +x in newtons, bounds ``[-force_limit_n, +force_limit_n]``.
+With this sign convention the paper's Eq. (42) holds with ``u = force_n`` (see NOTES 13): a
+positive force accelerates the cart toward +x and swings the pole toward positive theta.
+
+Timing: ``control_timestep()`` returns the control period in seconds (default 1 ms). The
+observation returned by ``reset()`` and by each ``step(action)`` is the (measured) state at the
+time ``env.time`` that the step ends on, as on hardware; the action is held (zero-order hold)
+over the following control period.
+
+Time steps: ``reward`` is ``0.0`` (these are control plants, not RL tasks) and ``discount`` is
+``1.0``. A run ends (``StepType.LAST``) when the plant reports ``stop_reason`` (a safety stop or
+the configured duration); ``env.stop_reason`` then holds a one-line reason, else ``None``.
+
+Diagnostics: ``env.diagnostics()`` returns a dict of floats that a real rig cannot measure but a
+simulated one knows (``theta_ddot`` [rad/s^2] of the true plant, ``x_ddot`` [m/s^2], ...). A
+hardware backend returns an empty dict. Controllers never read it; loggers and metrics may.
+
+The Van der Pol plant (Eq. 39) is not a cart-pendulum: its observation is ``x1`` and ``x2`` and
+its action is ``u`` (shape ``(1,)``, unbounded by default), otherwise the same conventions.
+"""
+
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+from dm_env import specs
+
+__all__ = [
+    "CART_POLE_OBSERVATIONS",
+    "OBSERVATION_UNITS",
+    "VDP_OBSERVATIONS",
+    "cart_pole_observation_spec",
+    "force_action_spec",
+    "scalar_observation_spec",
+]
+
+#: Observation names of every cart-pendulum backend, in order.
+CART_POLE_OBSERVATIONS: tuple[str, ...] = ("theta", "theta_dot", "x", "x_dot")
+#: Observation names of the Van der Pol plant, in order.
+VDP_OBSERVATIONS: tuple[str, ...] = ("x1", "x2")
+#: Unit of every observation name used by any backend.
+OBSERVATION_UNITS: dict[str, str] = {
+    "theta": "rad",
+    "theta_dot": "rad/s",
+    "x": "m",
+    "x_dot": "m/s",
+    "x1": "1",
+    "x2": "1/s",
+}
+
+
+def scalar_observation_spec(names: tuple[str, ...]) -> OrderedDict[str, specs.Array]:
+    """Observation spec: one scalar float64 array per name, in order."""
+    return OrderedDict((n, specs.Array(shape=(), dtype=np.float64, name=n)) for n in names)
+
+
+def cart_pole_observation_spec() -> OrderedDict[str, specs.Array]:
+    """The observation spec every cart-pendulum backend returns."""
+    return scalar_observation_spec(CART_POLE_OBSERVATIONS)
+
+
+def force_action_spec(force_limit_n: float, name: str = "force_n") -> specs.BoundedArray:
+    """Action spec: the cart force [N] (or the VDP input ``u``), shape ``(1,)``."""
+    return specs.BoundedArray(
+        shape=(1,), dtype=np.float64, minimum=-force_limit_n, maximum=force_limit_n, name=name
+    )

@@ -1,0 +1,97 @@
+"""The safety guard that sits in front of every actuator (analytic, MuJoCo and hardware).
+
+MuJoCo silently clamps ``inf`` to ``ctrlrange`` and a motor driver may do anything with a NaN, so
+no backend may see a command that has not passed :meth:`SafetyGuard.filter`:
+
+1. non-finite commands are never sent: ``nonfinite="raise"`` raises :class:`UnsafeCommandError`,
+   ``nonfinite="stop"`` sends zero force and stops the run (a safe stop); counted either way;
+2. the force is clamped to ``[-force_limit_n, force_limit_n]`` (counted);
+3. an optional rate limit [N/s] bounds the change per control period (counted);
+4. soft rail limits: once ``|x| > soft_rail_limit_m`` the guard sends zero force and reports a stop
+   reason, so the run ends before the cart reaches the end stop (counted).
+"""
+
+from __future__ import annotations
+
+import math
+
+from ftsmc.errors import ConfigError
+
+__all__ = ["SafetyGuard", "UnsafeCommandError"]
+
+
+class UnsafeCommandError(ValueError):
+    """A command that must never reach an actuator (NaN or inf)."""
+
+
+class SafetyGuard:
+    """Command filter shared by every backend.
+
+    Parameters
+    ----------
+    force_limit_n : magnitude limit [N] (``inf`` = none), > 0.
+    rate_limit_n_per_s : max ``|dF/dt|`` [N/s] (``inf`` = none), > 0.
+    control_timestep_s : period [s] used by the rate limit.
+    soft_rail_limit_m : ``|x|`` [m] beyond which the run is stopped (``inf`` = never), > 0.
+    nonfinite : ``"raise"`` or ``"stop"`` -- what a NaN/inf command does.
+    """
+
+    def __init__(self, force_limit_n: float = math.inf, rate_limit_n_per_s: float = math.inf,
+                 control_timestep_s: float = 1e-3, soft_rail_limit_m: float = math.inf,
+                 nonfinite: str = "raise"):
+        for name, v in (("force_limit_n", force_limit_n),
+                        ("rate_limit_n_per_s", rate_limit_n_per_s),
+                        ("control_timestep_s", control_timestep_s),
+                        ("soft_rail_limit_m", soft_rail_limit_m)):
+            if not (isinstance(v, (int, float)) and not isinstance(v, bool) and v > 0
+                    and not math.isnan(v)):
+                raise ConfigError(f"guard.{name}", f"{name} > 0 (inf allowed)", v)
+        if nonfinite not in ("raise", "stop"):
+            raise ConfigError("guard.nonfinite", "one of ('raise', 'stop')", nonfinite)
+        self.force_limit_n = float(force_limit_n)
+        self.rate_limit_n_per_s = float(rate_limit_n_per_s)
+        self.control_timestep_s = float(control_timestep_s)
+        self.soft_rail_limit_m = float(soft_rail_limit_m)
+        self.nonfinite = nonfinite
+        self._max_step = self.rate_limit_n_per_s * self.control_timestep_s
+        self.reset()
+
+    def reset(self) -> None:
+        """Zero the counters and the rate limiter's memory (the last command is 0 N)."""
+        self.counters = {"nonfinite": 0, "clamped": 0, "rate_limited": 0, "soft_limit_stops": 0}
+        self.last_force_n = 0.0
+
+    def filter(self, force_n: float, position_m: float = 0.0) -> tuple[float, str | None]:
+        """The force that may be sent for the requested ``force_n`` at cart position
+        ``position_m``, and a stop reason (``None`` while the run may go on)."""
+        if not math.isfinite(force_n):
+            self.counters["nonfinite"] += 1
+            self.last_force_n = 0.0
+            if self.nonfinite == "raise":
+                raise UnsafeCommandError(
+                    f"non-finite force command {force_n!r} N rejected by the safety guard "
+                    "(never sent to the actuator)"
+                )
+            return 0.0, f"safe stop: non-finite force command {force_n!r} N"
+        if not abs(position_m) <= self.soft_rail_limit_m:
+            self.counters["soft_limit_stops"] += 1
+            self.last_force_n = 0.0
+            return 0.0, (f"safe stop: cart at x = {position_m:.4f} m beyond the soft rail limit "
+                         f"{self.soft_rail_limit_m:g} m")
+        lim = self.force_limit_n
+        if force_n > lim:
+            force_n = lim
+            self.counters["clamped"] += 1
+        elif force_n < -lim:
+            force_n = -lim
+            self.counters["clamped"] += 1
+        step = self._max_step
+        last = self.last_force_n
+        if force_n - last > step:
+            force_n = last + step
+            self.counters["rate_limited"] += 1
+        elif last - force_n > step:
+            force_n = last - step
+            self.counters["rate_limited"] += 1
+        self.last_force_n = force_n
+        return force_n, None

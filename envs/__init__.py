@@ -1,4 +1,6 @@
-"""Every plant the controller can drive, behind one ``dm_env`` interface (see :mod:`envs.interface`).
+"""Every plant the controller can drive, behind one ``dm_env`` interface.
+
+The interface is documented in :mod:`envs.interface`.
 
 Build any of them with :func:`make`::
 
@@ -19,6 +21,7 @@ __all__ = ["PLANTS", "make"]
 #: MuJoCo and the hardware adapter never imports the simulator.
 PLANTS: dict[str, str] = {
     "vdp": "envs.analytic:VanDerPolPlant",
+    "duffing": "envs.analytic:DuffingPlant",
     "pendulum": "envs.analytic:ReducedPendulumPlant",
     "mujoco": "envs.mujoco_rig:MujocoCartPendulum",
     "hardware": "envs.hardware:HardwareCartPendulum",

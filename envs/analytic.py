@@ -1,0 +1,295 @@
+"""Analytic plants of the paper, integrated by fixed-step RK4 with a zero-order-held command.
+
+* :class:`VanDerPolPlant`: the forced Van der Pol circuit, Eq. (39), Example 1.
+* :class:`ReducedPendulumPlant`: the cart-pendulum whose pole obeys Eq. (42) exactly (plus the
+  disturbance ``d`` in the theta channel) and whose cart obeys the full frictionless cart-pole
+  equation, so it exposes the same observation (theta, theta_dot, x, x_dot) as the MuJoCo rig
+  and the hardware adapter (see :mod:`envs.interface`).
+
+Each control period of ``control_timestep_s`` is integrated in ``physics_substeps`` RK4 steps
+with the command held constant (zero-order hold). The disturbance is evaluated at every RK4 stage
+with the held command.
+"""
+
+from __future__ import annotations
+
+import math
+
+import dm_env
+import numpy as np
+
+from ftsmc.disturbances import Disturbance, make_disturbance
+from ftsmc.errors import ConfigError
+from ftsmc.models import CartPoleParameters, DuffingModel, ReducedPendulumModel, VanDerPolModel
+
+from .interface import (
+    CART_POLE_OBSERVATIONS,
+    VDP_OBSERVATIONS,
+    force_action_spec,
+    scalar_observation_spec,
+)
+from .safety import SafetyGuard
+
+__all__ = [
+    "DuffingPlant",
+    "ReducedPendulumPlant",
+    "SecondOrderPlant",
+    "VanDerPolPlant",
+    "command_from_action",
+]
+
+
+def command_from_action(action) -> float:
+    """The scalar command in ``action`` (a float or an array of one element)."""
+    if isinstance(action, np.ndarray):
+        if action.size != 1:
+            raise ConfigError("action", "exactly one element (shape (1,))", action.shape)
+        return float(action.reshape(-1)[0])
+    if isinstance(action, (list, tuple)):
+        if len(action) != 1:
+            raise ConfigError("action", "exactly one element (shape (1,))", action)
+        return float(action[0])
+    return float(action)
+
+
+def _positive_finite(name: str, value) -> float:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ConfigError(name, "0 < value < inf", value)
+    return float(value)
+
+
+class _AnalyticPlant(dm_env.Environment):
+    """Common timing, reset and time-step logic; subclasses give the RK4 right-hand side."""
+
+    _observation_names: tuple[str, ...] = ()
+
+    def __init__(self, control_timestep_s: float, physics_substeps: int, duration_s,
+                 disturbance, force_limit_n: float, guard: SafetyGuard | None):
+        self._dt = _positive_finite("control_timestep_s", control_timestep_s)
+        if isinstance(physics_substeps, bool) or not isinstance(physics_substeps, int) \
+                or physics_substeps < 1:
+            raise ConfigError("physics_substeps", "an integer >= 1", physics_substeps)
+        self._substeps = physics_substeps
+        self._h = self._dt / physics_substeps
+        if duration_s is not None:
+            duration_s = _positive_finite("duration_s", duration_s)
+        self._duration = duration_s
+        if not (isinstance(force_limit_n, (int, float)) and force_limit_n > 0
+                and not math.isnan(force_limit_n)):
+            raise ConfigError("force_limit_n", "force_limit_n > 0 (inf allowed)", force_limit_n)
+        self._force_limit = float(force_limit_n)
+        self.disturbance: Disturbance = make_disturbance(disturbance)
+        self.guard = guard if guard is not None else SafetyGuard(force_limit_n=self._force_limit)
+        self._obs_spec = scalar_observation_spec(self._observation_names)
+        self.time = 0.0
+        self.stop_reason: str | None = None
+        self._steps = 0
+        self._state: list[float] = []
+        self._diag: dict[str, float] = {}
+
+    # -- dm_env.Environment -------------------------------------------------------------
+    def observation_spec(self):
+        return self._obs_spec
+
+    def control_timestep(self) -> float:
+        """Control period [s]."""
+        return self._dt
+
+    def reset(self) -> dm_env.TimeStep:
+        self.time = 0.0
+        self._steps = 0
+        self.stop_reason = None
+        self.guard.reset()
+        self._state = list(self._initial_state())
+        self._diag = {}
+        return dm_env.restart(self._observation())
+
+    def step(self, action) -> dm_env.TimeStep:
+        if self.stop_reason is not None:
+            return self.reset()
+        u, stop = self.guard.filter(command_from_action(action), self._guard_position())
+        self._advance(u)
+        self._steps += 1
+        self.time = self._steps * self._dt
+        obs = self._observation()
+        if stop is not None:
+            self.stop_reason = stop
+        elif not all(math.isfinite(v) for v in self._state):
+            self.stop_reason = "non-finite plant state"
+        elif self._duration is not None and self.time >= self._duration - 1e-12:
+            self.stop_reason = "duration reached"
+        if self.stop_reason is not None:
+            return dm_env.termination(0.0, obs) if stop or "non-finite" in self.stop_reason \
+                else dm_env.truncation(0.0, obs)
+        return dm_env.transition(0.0, obs)
+
+    def diagnostics(self) -> dict[str, float]:
+        """True accelerations at the start of the last period, the applied command and the
+        guard's counters (see :mod:`envs.interface`)."""
+        return dict(self._diag)
+
+    # -- integration ----------------------------------------------------------------------
+    def _advance(self, u: float) -> None:
+        h = self._h
+        y = self._state
+        t = self.time
+        rhs = self._rhs
+        n = len(y)
+        for i in range(self._substeps):
+            k1 = rhs(t, y, u)
+            if i == 0:
+                self._record(y, k1, u)
+            k2 = rhs(t + 0.5 * h, [y[j] + 0.5 * h * k1[j] for j in range(n)], u)
+            k3 = rhs(t + 0.5 * h, [y[j] + 0.5 * h * k2[j] for j in range(n)], u)
+            k4 = rhs(t + h, [y[j] + h * k3[j] for j in range(n)], u)
+            y = [y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) for j in range(n)]
+            t += h
+        self._state = y
+
+    def _observation(self) -> dict[str, np.float64]:
+        return {name: np.float64(v) for name, v in zip(self._observation_names, self._state,
+                                                       strict=False)}
+
+    def _guard_position(self) -> float:
+        return 0.0
+
+    def _initial_state(self):
+        raise NotImplementedError
+
+    def _rhs(self, t, y, u):
+        raise NotImplementedError
+
+    def _record(self, y, dy, u) -> None:
+        raise NotImplementedError
+
+
+class SecondOrderPlant(_AnalyticPlant):
+    """Any plant of form (1) given its TRUE model ``(f, b)``: ``x1' = x2``,
+    ``x2' = f(x, t) + b(x, t) u + d(t, x, u)``. Observation ``x1``, ``x2``; action ``u``.
+
+    Parameters
+    ----------
+    model : a :class:`ftsmc.models.NominalModel` used as the plant's truth.
+    x0 : initial state ``(x1, x2)``.
+    disturbance : a :func:`ftsmc.disturbances.make_disturbance` spec.
+    control_timestep_s : control period [s]; physics_substeps : RK4 steps per period.
+    duration_s : run length [s] after which the time step is LAST (``None`` = unlimited).
+    u_limit : magnitude limit of ``u`` applied by the safety guard (``inf`` = none).
+    """
+
+    _observation_names = VDP_OBSERVATIONS
+
+    def __init__(self, model, x0=(0.0, 0.0), disturbance="none",
+                 control_timestep_s: float = 1e-3, physics_substeps: int = 1, duration_s=None,
+                 u_limit: float = math.inf):
+        self.model = model
+        x0 = tuple(float(v) for v in x0)
+        if len(x0) != 2 or not all(math.isfinite(v) for v in x0):
+            raise ConfigError("x0", "two finite numbers (x1, x2)", x0)
+        self._x0 = x0
+        super().__init__(control_timestep_s, physics_substeps, duration_s, disturbance,
+                         u_limit, None)
+        self._action_spec = force_action_spec(self._force_limit, name="u")
+
+    def action_spec(self):
+        return self._action_spec
+
+    def _initial_state(self):
+        return self._x0
+
+    def _rhs(self, t, y, u):
+        x1, x2 = y
+        f, b = self.model.f_b(x1, x2, t)
+        return (x2, f + b * u + self.disturbance(t, x1, x2, u))
+
+    def _record(self, y, dy, u):
+        self._diag = {"x2_dot": dy[1], "u": u}
+
+
+class VanDerPolPlant(SecondOrderPlant):
+    """Forced Van der Pol circuit, Eq. (39):
+    ``x1' = x2``, ``x2' = -2 x1 + 3 (1 - x1^2) x2 + u + d``.
+
+    ``x0`` defaults to the paper's ``(1.5, 4)`` and ``disturbance`` to its sinusoid
+    ``"paper-vdp"``; ``mu`` and ``stiffness`` are the ``3`` and ``2`` of Eq. (38). Other options
+    as :class:`SecondOrderPlant`.
+    """
+
+    def __init__(self, x0=(1.5, 4.0), disturbance="paper-vdp", mu: float = 3.0,
+                 stiffness: float = 2.0, control_timestep_s: float = 1e-3,
+                 physics_substeps: int = 1, duration_s=None, u_limit: float = math.inf):
+        super().__init__(VanDerPolModel(mu=mu, stiffness=stiffness), x0, disturbance,
+                         control_timestep_s, physics_substeps, duration_s, u_limit)
+
+
+class DuffingPlant(SecondOrderPlant):
+    """Forced Duffing oscillator (:class:`ftsmc.models.DuffingModel`), a plant the paper never
+    uses: it shows the laws drive a new plant of form (1) with no controller change."""
+
+    def __init__(self, x0=(1.0, 0.0), disturbance="none", delta: float = 0.3,
+                 linear_stiffness: float = -1.0, cubic_stiffness: float = 1.0,
+                 input_gain: float = 2.0, control_timestep_s: float = 1e-3,
+                 physics_substeps: int = 1, duration_s=None, u_limit: float = math.inf):
+        super().__init__(DuffingModel(delta, linear_stiffness, cubic_stiffness, input_gain), x0,
+                         disturbance, control_timestep_s, physics_substeps, duration_s, u_limit)
+
+
+class ReducedPendulumPlant(_AnalyticPlant):
+    """Cart-pendulum with the pole on Eq. (42) plus ``d``, and the frictionless cart equation.
+
+    ``theta'' = f(theta, theta') + b(theta) F + d(t, theta, theta', F)`` and
+    ``x'' = (F + m L (cos(theta) theta'' - theta'^2 sin(theta))) / M`` (see
+    :meth:`ftsmc.models.CartPoleParameters.cart_acceleration`). The rail is unlimited.
+
+    Parameters
+    ----------
+    theta0, theta_dot0, x0, x_dot0 : initial state [rad, rad/s, m, m/s]; the paper's
+        ``x(0) = [0.5, -1]`` for the pole and a centred cart at rest by default.
+    disturbance : disturbance spec, default the paper's ``"paper-pendulum"``.
+    cart_mass_kg, pole_mass_kg, pole_length_m, gravity_m_s2 : the plant's TRUE parameters
+        (full rod length, NOTES 13); the controller's nominal model may differ.
+    force_limit_n : force magnitude limit [N] of the safety guard (``inf`` = none).
+    soft_rail_limit_m : the guard stops the run when ``|x|`` exceeds it (``inf`` = never).
+    control_timestep_s, physics_substeps, duration_s : as for :class:`VanDerPolPlant`.
+    """
+
+    _observation_names = CART_POLE_OBSERVATIONS
+
+    def __init__(self, theta0: float = 0.5, theta_dot0: float = -1.0, x0: float = 0.0,
+                 x_dot0: float = 0.0, disturbance="paper-pendulum", cart_mass_kg: float = 1.0,
+                 pole_mass_kg: float = 0.1, pole_length_m: float = 0.5,
+                 gravity_m_s2: float = 9.8, force_limit_n: float = math.inf,
+                 soft_rail_limit_m: float = math.inf, control_timestep_s: float = 1e-3,
+                 physics_substeps: int = 1, duration_s=None):
+        self.params = CartPoleParameters(cart_mass_kg, pole_mass_kg, pole_length_m, gravity_m_s2)
+        self.model = ReducedPendulumModel(self.params)
+        init = (theta0, theta_dot0, x0, x_dot0)
+        for name, v in zip(("theta0", "theta_dot0", "x0", "x_dot0"), init, strict=True):
+            if not (isinstance(v, (int, float)) and math.isfinite(v)):
+                raise ConfigError(name, "finite", v)
+        self._init = tuple(float(v) for v in init)
+        guard = SafetyGuard(force_limit_n=force_limit_n, soft_rail_limit_m=soft_rail_limit_m)
+        super().__init__(control_timestep_s, physics_substeps, duration_s, disturbance,
+                         force_limit_n, guard)
+        self._action_spec = force_action_spec(self._force_limit)
+        self._mL = self.params.pole_mass_kg * self.params.half_length_m
+        self._inv_M = 1.0 / self.params.total_mass_kg
+
+    def action_spec(self):
+        return self._action_spec
+
+    def _initial_state(self):
+        return self._init
+
+    def _guard_position(self) -> float:
+        return self._state[2]
+
+    def _rhs(self, t, y, u):
+        th, w, _, v = y
+        f, b = self.model.f_b(th, w, t)
+        th_dd = f + b * u + self.disturbance(t, th, w, u)
+        x_dd = (u + self._mL * (math.cos(th) * th_dd - w * w * math.sin(th))) * self._inv_M
+        return (w, th_dd, v, x_dd)
+
+    def _record(self, y, dy, u):
+        self._diag = {"theta_ddot": dy[1], "x_ddot": dy[3], "force_n": u}

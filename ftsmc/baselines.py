@@ -1,0 +1,201 @@
+"""Named, reproducible baselines behind the same :class:`~ftsmc.controller.Controller` interface.
+
+The paper compares against an unidentified "method in [14]" (NOTES 18); we compare against:
+
+* :class:`BoundaryLayerSMC` -- conventional SMC on the linear surface ``s = e2 + lambda e1``
+  with a boundary layer ``sat(s / Phi)``.
+* :class:`NonsingularTSM` -- the non-singular terminal sliding mode of Feng, Yu and Man (2002),
+  ``s = e1 + (1/beta) sig(e2)^(p/q)`` with odd ``p > q`` and ``1 < p/q < 2``, reaching term
+  ``K sgn(s)`` (``switching="sgn"``) or ``K sat(s / Phi)`` (``switching="sat"``).
+* :class:`LinearStateFeedback` -- an LQR (``LinearStateFeedback.lqr``) or PD
+  (``LinearStateFeedback.pd``) stabiliser on the nominal model linearised at the origin, with
+  reference feed-forward. For the pendulum it balances the pole near upright.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.linalg
+
+from .controller import Controller, saturate, sgn
+from .errors import ConfigError
+from .models import NominalModel
+
+__all__ = ["BoundaryLayerSMC", "LinearStateFeedback", "NonsingularTSM"]
+
+
+def _positive(name: str, value: float) -> float:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise ConfigError(name, f"0 < {name.rsplit('.', 1)[-1]} < inf", value)
+    return float(value)
+
+
+def _safe_b(b: float, b_min: float) -> float:
+    if abs(b) < b_min:
+        return b_min if b >= 0.0 else -b_min
+    return b
+
+
+class BoundaryLayerSMC(Controller):
+    """Conventional SMC: ``s = e2 + lam e1``,
+    ``u = -b^-1 (f - x2d' + lam e2 + k_s s + K sat(s / Phi))``.
+
+    Parameters: ``lam`` [1/s] > 0, ``k_s`` >= 0, switching gain ``K`` >= the disturbance bound,
+    boundary layer ``Phi`` > 0 (units of ``s``), ``b_min`` as in :class:`~ftsmc.gains.FTSMCGains`.
+    """
+
+    name = "smc"
+    internal_fields = ("e1", "e2", "s")
+
+    def __init__(self, model: NominalModel, dt: float = 1e-3, u_limit: float = math.inf,
+                 lam: float = 2.0, k_s: float = 0.5, K: float = 1.0, Phi: float = 0.05,
+                 b_min: float = 1e-3):
+        super().__init__(dt, u_limit)
+        self.model = model
+        self.lam = _positive("smc.lam", lam)
+        self.k_s = float(k_s)
+        if not (math.isfinite(self.k_s) and self.k_s >= 0):
+            raise ConfigError("smc.k_s", "0 <= k_s < inf", k_s)
+        self.K = _positive("smc.K", K)
+        self.Phi = _positive("smc.Phi", Phi)
+        self.b_min = _positive("smc.b_min", b_min)
+        self.reset()
+
+    def reset(self):
+        self.saturated = False
+        self._last = (0.0, 0.0, 0.0)
+
+    def compute(self, t, x1, x2, r, r_dot, r_ddot):
+        e1, e2 = x1 - r, x2 - r_dot
+        s = e2 + self.lam * e1
+        f, b = self.model.f_b(x1, x2, t)
+        b = _safe_b(b, self.b_min)
+        u = -(f - r_ddot + self.lam * e2 + self.k_s * s + self.K * saturate(s / self.Phi)) / b
+        self._last = (e1, e2, s)
+        return self._limit(u)
+
+    def internals(self):
+        return self._last
+
+
+class NonsingularTSM(Controller):
+    """Non-singular terminal sliding mode (Feng, Yu, Man, Automatica 38, 2002).
+
+    ``s = e1 + (1/beta) sig(e2)^(p/q)``,
+    ``u = -b^-1 (f - x2d' + beta (q/p) sig(e2)^(2 - p/q) + K sw(s))`` with ``sig(v)^a =
+    sgn(v)|v|^a`` and ``sw = sgn`` or ``sat(. / Phi)``. ``p``, ``q`` odd, ``1 < p/q < 2``.
+    """
+
+    name = "ntsm"
+    internal_fields = ("e1", "e2", "s")
+
+    def __init__(self, model: NominalModel, dt: float = 1e-3, u_limit: float = math.inf,
+                 beta: float = 1.0, p: int = 5, q: int = 3, K: float = 1.0,
+                 switching: str = "sgn", Phi: float = 0.05, b_min: float = 1e-3):
+        super().__init__(dt, u_limit)
+        self.model = model
+        self.beta = _positive("ntsm.beta", beta)
+        for name, v in (("ntsm.p", p), ("ntsm.q", q)):
+            if isinstance(v, bool) or not isinstance(v, int) or v < 1 or v % 2 == 0:
+                raise ConfigError(name, "an odd positive integer", v)
+        if not 1.0 < p / q < 2.0:
+            raise ConfigError("ntsm.p", f"1 < p/q < 2 (q = {q})", p)
+        if switching not in ("sgn", "sat"):
+            raise ConfigError("ntsm.switching", "one of ('sgn', 'sat')", switching)
+        self.p, self.q = p, q
+        self.K = _positive("ntsm.K", K)
+        self.Phi = _positive("ntsm.Phi", Phi)
+        self.switching = switching
+        self.b_min = _positive("ntsm.b_min", b_min)
+        if switching == "sat":
+            self.name = "ntsm-sat"
+        self.reset()
+
+    def reset(self):
+        self.saturated = False
+        self._last = (0.0, 0.0, 0.0)
+
+    def compute(self, t, x1, x2, r, r_dot, r_ddot):
+        e1, e2 = x1 - r, x2 - r_dot
+        ratio = self.p / self.q
+        a = abs(e2)
+        s = e1 + (a**ratio if e2 >= 0 else -(a**ratio)) / self.beta
+        f, b = self.model.f_b(x1, x2, t)
+        b = _safe_b(b, self.b_min)
+        shaped = a ** (2.0 - ratio) if e2 >= 0 else -(a ** (2.0 - ratio))
+        sw = sgn(s) if self.switching == "sgn" else saturate(s / self.Phi)
+        u = -(f - r_ddot + self.beta / ratio * shaped + self.K * sw) / b
+        self._last = (e1, e2, s)
+        return self._limit(u)
+
+    def internals(self):
+        return self._last
+
+
+class LinearStateFeedback(Controller):
+    """``u = u_ff - K [e1, e2]`` on the model linearised at the origin,
+    ``x2' ~= a1 x1 + a2 x2 + b0 u``, with feed-forward ``u_ff = (x2d' - a1 x1d - a2 x2d) / b0``.
+
+    Build with :meth:`lqr` (Riccati gains) or :meth:`pd` (``K = [kp, kd]``).
+    """
+
+    name = "linear"
+    internal_fields = ("e1", "e2")
+
+    def __init__(self, model: NominalModel, gain: tuple[float, float], dt: float = 1e-3,
+                 u_limit: float = math.inf, name: str = "linear"):
+        super().__init__(dt, u_limit)
+        self.model = model
+        self.a1, self.a2, self.b0 = linearise(model)
+        k1, k2 = (float(v) for v in gain)
+        if not (math.isfinite(k1) and math.isfinite(k2)):
+            raise ConfigError("linear.gain", "two finite numbers", gain)
+        self.k1, self.k2 = k1, k2
+        self.name = name
+        self.reset()
+
+    @classmethod
+    def lqr(cls, model: NominalModel, q: tuple[float, float] = (100.0, 1.0),
+            r_weight: float = 0.01, dt: float = 1e-3, u_limit: float = math.inf):
+        """LQR gains from the continuous Riccati equation with ``Q = diag(q)``, ``R = r``."""
+        a1, a2, b0 = linearise(model)
+        A = np.array([[0.0, 1.0], [a1, a2]])
+        B = np.array([[0.0], [b0]])
+        if not (len(q) == 2 and all(math.isfinite(v) and v > 0 for v in q)):
+            raise ConfigError("lqr.q", "two positive finite weights", q)
+        R = np.array([[_positive("lqr.r_weight", r_weight)]])
+        P = scipy.linalg.solve_continuous_are(A, B, np.diag(q), R)
+        K = np.linalg.solve(R, B.T @ P).ravel()
+        return cls(model, (K[0], K[1]), dt, u_limit, name="lqr")
+
+    @classmethod
+    def pd(cls, model: NominalModel, kp: float, kd: float, dt: float = 1e-3,
+           u_limit: float = math.inf):
+        """PD gains ``K = [kp, kd]`` in units of ``u`` per unit of ``e1`` and ``e2``."""
+        return cls(model, (kp, kd), dt, u_limit, name="pd")
+
+    def reset(self):
+        self.saturated = False
+        self._last = (0.0, 0.0)
+
+    def compute(self, t, x1, x2, r, r_dot, r_ddot):
+        e1, e2 = x1 - r, x2 - r_dot
+        u_ff = (r_ddot - self.a1 * r - self.a2 * r_dot) / self.b0
+        self._last = (e1, e2)
+        return self._limit(u_ff - self.k1 * e1 - self.k2 * e2)
+
+    def internals(self):
+        return self._last
+
+
+def linearise(model: NominalModel, step: float = 1e-6) -> tuple[float, float, float]:
+    """``(df/dx1, df/dx2, b)`` at the origin by central differences."""
+    f = model.f_b
+    a1 = (f(step, 0.0, 0.0)[0] - f(-step, 0.0, 0.0)[0]) / (2 * step)
+    a2 = (f(0.0, step, 0.0)[0] - f(0.0, -step, 0.0)[0]) / (2 * step)
+    b0 = f(0.0, 0.0, 0.0)[1]
+    if not abs(b0) > 0:
+        raise ConfigError("model", "b(0, 0) != 0 for a linear stabiliser", b0)
+    return a1, a2, b0

@@ -1,0 +1,77 @@
+"""The controller interface shared by the FTSMC laws, the baselines and the supervisor.
+
+A controller maps the plant state of form (1), ``(x1, x2)``, and a reference sample
+``(r, r_dot, r_ddot)`` = ``(x1d, x2d, dx2d/dt)`` at time ``t`` [s] to the command ``u``. It is
+called once per control period ``dt`` [s] (fixed at construction) and advances its own internal
+states (integrals, adaptive gains) by that period. Everything is plain floats: this is the hot
+path of every closed loop.
+"""
+
+from __future__ import annotations
+
+import math
+from abc import ABC, abstractmethod
+
+__all__ = ["Controller", "saturate", "sgn"]
+
+
+def sgn(v: float) -> float:
+    """Sign with ``sgn(0) = 0``."""
+    return 1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)
+
+
+def saturate(v: float) -> float:
+    """``sat(v) = min(1, max(-1, v))`` (boundary-layer replacement of sgn)."""
+    return 1.0 if v > 1.0 else (-1.0 if v < -1.0 else v)
+
+
+class Controller(ABC):
+    """Base class: ``compute`` returns ``u``; ``internals`` exposes what the loggers plot.
+
+    Parameters common to all controllers
+    ------------------------------------
+    dt : control period [s], > 0.
+    u_limit : magnitude limit of the command (same unit as ``u``; ``inf`` = none). A controller
+        saturates its own output and stops integrating its internal states while saturated
+        (no wind-up). The safety guard in front of the actuator is a separate, second line.
+    """
+
+    #: Short name used in tables and logs.
+    name: str = "controller"
+    #: Names of the values returned by :meth:`internals`, in order.
+    internal_fields: tuple[str, ...] = ()
+
+    def __init__(self, dt: float, u_limit: float = math.inf):
+        from .errors import ConfigError
+
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ConfigError("controller.dt", "0 < dt < inf [s]", dt)
+        if not (isinstance(u_limit, (int, float)) and u_limit > 0 and not math.isnan(u_limit)):
+            raise ConfigError("controller.u_limit", "u_limit > 0 (inf allowed)", u_limit)
+        self.dt = float(dt)
+        self.u_limit = float(u_limit)
+        self.saturated = False
+
+    @abstractmethod
+    def reset(self) -> None:
+        """Return every internal state to its initial value."""
+
+    @abstractmethod
+    def compute(self, t: float, x1: float, x2: float, r: float, r_dot: float,
+                r_ddot: float) -> float:
+        """Command ``u`` at time ``t`` for state ``(x1, x2)`` and reference ``(r, r', r'')``."""
+
+    def internals(self) -> tuple[float, ...]:
+        """Values of :attr:`internal_fields` after the last :meth:`compute`."""
+        return ()
+
+    def _limit(self, u: float) -> float:
+        lim = self.u_limit
+        if u > lim:
+            self.saturated = True
+            return lim
+        if u < -lim:
+            self.saturated = True
+            return -lim
+        self.saturated = False
+        return u

@@ -1,0 +1,54 @@
+"""Build any controller of the package by name (used by scenario files and the CLI)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from .baselines import BoundaryLayerSMC, LinearStateFeedback, NonsingularTSM
+from .controller import Controller
+from .errors import ConfigError
+from .gains import FTSMCGains
+from .laws import LAWS
+from .models import NominalModel
+
+__all__ = ["CONTROLLERS", "make_controller"]
+
+#: Every controller name with a one-line description.
+CONTROLLERS: dict[str, str] = {
+    "thm2": "FTSMC, Eq. (13): known disturbance bound chi",
+    "thm3": "FTSMC, Eqs. (17)-(18): adaptive chi_hat",
+    "thm4": "FTSMC, Eqs. (25)-(28): chi_hat tanh(phi_hat s), adaptive",
+    "remark3": "FTSMC, Eqs. (34)-(36): chattering-free, adaptive chi_hat and phi_hat",
+    "smc": "conventional SMC, linear surface, boundary layer",
+    "ntsm": "non-singular TSM (Feng, Yu, Man 2002), sgn switching",
+    "ntsm-sat": "non-singular TSM (Feng, Yu, Man 2002), saturated switching",
+    "lqr": "LQR on the model linearised at the origin, with feed-forward",
+    "pd": "PD on the model linearised at the origin, with feed-forward",
+}
+
+
+def make_controller(name: str, model: NominalModel, dt: float, gains: FTSMCGains | None = None,
+                    u_limit: float = math.inf, **options: Any) -> Controller:
+    """Controller ``name`` (see :data:`CONTROLLERS`) for ``model`` at period ``dt`` [s].
+
+    ``gains`` configures the FTSMC laws; ``options`` are the constructor keywords of the chosen
+    class (e.g. ``sdot_source`` for the FTSMC laws, ``K`` for ``smc``). Unknown names or options
+    raise :class:`~ftsmc.errors.ConfigError` listing the valid ones.
+    """
+    if name not in CONTROLLERS:
+        raise ConfigError("controller.law", f"one of {', '.join(CONTROLLERS)}", name)
+    try:
+        if name in LAWS:
+            return LAWS[name](model, gains, dt=dt, u_limit=u_limit, **options)
+        if name == "smc":
+            return BoundaryLayerSMC(model, dt=dt, u_limit=u_limit, **options)
+        if name in ("ntsm", "ntsm-sat"):
+            switching = "sat" if name == "ntsm-sat" else "sgn"
+            return NonsingularTSM(model, dt=dt, u_limit=u_limit, switching=switching, **options)
+        if name == "lqr":
+            return LinearStateFeedback.lqr(model, dt=dt, u_limit=u_limit, **options)
+        return LinearStateFeedback.pd(model, dt=dt, u_limit=u_limit, **options)
+    except TypeError as exc:
+        raise ConfigError(f"controller options of {name!r}", "known keyword options",
+                          f"{sorted(options)} ({exc})") from None

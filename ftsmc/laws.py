@@ -1,0 +1,272 @@
+"""The FTSMC control laws of the paper over the integral surface of Eqs. (4)-(5).
+
+All four laws share ``u = -b^-1 { f - x2d' + c1 S1 + c2 S2 + k_s s + P(s) + R(s) }`` and differ in
+the power reaching term ``P`` and the robust term ``R``:
+
+===================  ================================  ========================================
+law                  P(s)                              R(s) and adaptation
+===================  ================================  ========================================
+:class:`Theorem2`    kappa sgn(s)|s|^eta  (Eq. 13)     chi sgn(s), chi >= D known
+:class:`Theorem3`    kappa sgn(s)|s|^eta  (Eq. 17)     chi_hat sgn(s), chi_hat' = psi |s| (18)
+:class:`Theorem4`    kappa sgn(s)|s|^eta  (Eq. 25)     chi_hat tanh(phi_hat s), (27)-(28)
+:class:`Remark3`     kappa tanh(J s)|s|^eta (Eq. 34)   chi_hat tanh(phi_hat s), (35)-(36)
+===================  ================================  ========================================
+
+Corrections and regularisations (each pinned by a test and stated in the reproduction report):
+
+* NOTES 1 -- Eqs. (25) and (34) lost an opening brace: as printed,
+  ``u = -b^-1 f - x2d' + c1 S1 + ...`` (see :func:`literal_eq34`) diverges. We implement the form
+  consistent with (13), (17) and the proof (31): the whole bracket is multiplied by ``-b^-1``.
+* NOTES 2 -- :class:`Remark3` takes ``power_term="tanh"`` (the paper's Eq. 34, used for its
+  figures) or ``"sgn"`` (the stronger finite-time term of Eq. 25).
+* NOTES 6 -- ``0.25 (e^x + e^-x)^2 = cosh^2(x)`` is evaluated with ``|x|`` capped at
+  ``gains.cosh_argument_limit`` so it cannot overflow.
+* NOTES 7 -- ``sdot / s`` becomes ``sdot s / (s^2 + delta_s^2)``; ``coth(x)`` becomes
+  ``tanh(x) / (tanh(x)^2 + delta_c^2)`` (odd, bounded by ``1 / (2 delta_c)``, equal to coth for
+  ``|tanh x| >> delta_c``); ``chi_hat^-1`` uses ``max(chi_hat, chi_min)``.
+* NOTES 8 -- ``sdot^eta`` becomes ``sgn(sdot)|sdot|^eta`` (what the proof step (33) needs).
+* NOTES 9 -- chi_hat and phi_hat are projected onto ``[chi_min, chi_max]`` and
+  ``[phi_min, phi_max]`` after every Euler step; a non-finite rate (only possible when finite
+  inputs overflow) leaves the estimate unchanged.
+* NOTES 10 -- ``sdot`` comes from ``sdot_source``: ``"model"`` uses
+  ``f + b u - x2d' + c1 S1 + c2 S2`` with the command being issued (omits d), ``"difference"``
+  uses a first-order-filtered backward difference of ``s`` (time constant ``sdot_filter_s``),
+  which contains d.
+* NOTES 11 -- (27)-(28)/(35)-(36) descend on ``sdot^2``: while ``s`` converges they shrink the
+  robust gains, so chi_hat and phi_hat tend to sit at their lower bounds. We report it, not hide it.
+* NOTES 14 -- ``b`` is never inverted with ``|b| < gains.b_min`` (its magnitude is floored there and
+  ``b_guard_count`` counts it). The cart-pendulum supervisor never hands such states to FTSMC.
+
+Saturation: with a finite ``u_limit`` the command is clamped and, while clamped, neither the
+surface integral nor the adaptive gains are integrated (conditional integration).
+"""
+
+from __future__ import annotations
+
+import math
+
+from .controller import Controller, sgn
+from .errors import ConfigError
+from .gains import FTSMCGains
+from .models import NominalModel
+from .surface import IntegralSlidingSurface
+
+__all__ = ["LAWS", "FTSMCLaw", "Remark3", "Theorem2", "Theorem3", "Theorem4", "literal_eq34"]
+
+_SDOT_SOURCES = ("model", "difference")
+
+
+class FTSMCLaw(Controller):
+    """Common machinery of the four laws; use one of the subclasses.
+
+    Parameters
+    ----------
+    model : nominal ``(f, b)`` of the plant, form (1).
+    gains : validated :class:`FTSMCGains`.
+    dt : control period [s].
+    u_limit : command magnitude limit (``inf`` = none).
+    sdot_source : ``"model"`` or ``"difference"`` (NOTES 10); used by the adaptive laws.
+    sdot_filter_s : time constant [s] of the low-pass on the differenced ``s``.
+    """
+
+    internal_fields = ("e1", "e2", "s", "sdot", "chi_hat", "phi_hat", "u_eq", "u_reach",
+                       "u_robust")
+    #: ``"sgn"`` or ``"tanh"``: the power reaching term.
+    power_term = "sgn"
+
+    def __init__(self, model: NominalModel, gains: FTSMCGains | None = None, dt: float = 1e-3,
+                 u_limit: float = math.inf, sdot_source: str = "model",
+                 sdot_filter_s: float = 0.005):
+        super().__init__(dt, u_limit)
+        if not isinstance(model, NominalModel):
+            raise ConfigError("controller.model", "an object with f_b(x1, x2, t), f and b", model)
+        if sdot_source not in _SDOT_SOURCES:
+            raise ConfigError("controller.sdot_source", f"one of {_SDOT_SOURCES}", sdot_source)
+        if not (math.isfinite(sdot_filter_s) and sdot_filter_s >= 0):
+            raise ConfigError("controller.sdot_filter_s", "0 <= sdot_filter_s < inf [s]",
+                              sdot_filter_s)
+        self.model = model
+        self.gains = gains if gains is not None else FTSMCGains()
+        self.surface = IntegralSlidingSurface(self.gains)
+        self.sdot_source = sdot_source
+        self.sdot_filter_s = float(sdot_filter_s)
+        self._sdot_blend = self.dt / (self.sdot_filter_s + self.dt)
+        self._tanh_power = self.power_term == "tanh"
+        self.b_guard_count = 0
+        self.reset()
+
+    def reset(self) -> None:
+        g = self.gains
+        self.surface.reset()
+        self.chi_hat = g.chi0
+        self.phi_hat = g.phi0
+        self.saturated = False
+        self.b_guard_count = 0
+        self._s_prev = math.nan
+        self._sdot_f = 0.0
+        self._last = (0.0,) * len(self.internal_fields)
+
+    # -- law-specific hooks ---------------------------------------------------------------
+    def _robust(self, s: float) -> float:
+        """The robust term R(s)."""
+        raise NotImplementedError
+
+    def _adapt(self, s: float, sdot: float, b: float) -> None:
+        """Advance the adaptive gains by one period (nothing for Theorem 2)."""
+
+    def _phi_report(self) -> float:
+        return math.nan
+
+    # -- the law --------------------------------------------------------------------------
+    def compute(self, t, x1, x2, r, r_dot, r_ddot):
+        g = self.gains
+        surf = self.surface
+        e1 = x1 - r
+        e2 = x2 - r_dot
+        s1, s2 = surf.terms(e1, e2)
+        s = e2 + surf.z
+        f, b = self.model.f_b(x1, x2, t)
+        if abs(b) < g.b_min:  # NOTES 14: never invert a vanishing input gain
+            self.b_guard_count += 1
+            b = g.b_min if b >= 0.0 else -g.b_min
+        equivalent = f - r_ddot + surf.c1 * s1 + surf.c2 * s2
+        direction = math.tanh(g.tanh_steepness * s) if self._tanh_power else sgn(s)
+        reach = g.k_s * s + g.kappa * direction * abs(s) ** g.eta
+        robust = self._robust(s)
+        inv_b = -1.0 / b
+        u = self._limit((equivalent + reach + robust) * inv_b)
+
+        if self.sdot_source == "model":
+            sdot = equivalent + b * u
+        else:
+            s_prev = self._s_prev
+            raw = (equivalent + b * u) if s_prev != s_prev else (s - s_prev) / self.dt
+            self._sdot_f += self._sdot_blend * (raw - self._sdot_f)
+            sdot = self._sdot_f
+        self._s_prev = s
+        if not self.saturated:
+            surf.integrate(s1, s2, self.dt)
+            self._adapt(s, sdot, b)
+        self._last = (e1, e2, s, sdot, self.chi_hat, self._phi_report(), equivalent * inv_b,
+                      reach * inv_b, robust * inv_b)
+        return u
+
+    def internals(self) -> tuple[float, ...]:
+        return self._last
+
+
+class Theorem2(FTSMCLaw):
+    """Eq. (13): known disturbance bound, ``R(s) = chi sgn(s)`` with ``chi = gains.chi >= D``."""
+
+    name = "ftsmc-thm2"
+
+    def reset(self) -> None:
+        super().reset()
+        self.chi_hat = self.gains.chi
+
+    def _robust(self, s):
+        return self.gains.chi * sgn(s)
+
+
+class Theorem3(FTSMCLaw):
+    """Eqs. (17)-(18): ``R(s) = chi_hat sgn(s)``, ``chi_hat' = psi |s|``, capped at chi_max."""
+
+    name = "ftsmc-thm3"
+
+    def _robust(self, s):
+        return self.chi_hat * sgn(s)
+
+    def _adapt(self, s, sdot, b):
+        g = self.gains
+        chi = self.chi_hat + self.dt * g.psi * abs(s)
+        self.chi_hat = g.chi_max if chi > g.chi_max else chi
+
+
+class Theorem4(FTSMCLaw):
+    """Eqs. (25)-(28): ``R(s) = chi_hat tanh(phi_hat s)`` with the adaptation laws (27)-(28).
+
+    ``sgn(ds/du) = sgn(b)`` (from Eq. 3), so ``b sgn(ds/du) = |b|``. Regularised as listed in the
+    module docstring (NOTES 6-9).
+    """
+
+    name = "ftsmc-thm4"
+
+    def _input_gain_factor(self, b: float) -> float:
+        """``b sgn(ds/du)`` of Eqs. (27)-(28)."""
+        return abs(b)
+
+    def _robust(self, s):
+        return self.chi_hat * math.tanh(self.phi_hat * s)
+
+    def _phi_report(self):
+        return self.phi_hat
+
+    def _adapt(self, s, sdot, b):
+        g = self.gains
+        gain = self._input_gain_factor(b)
+        chi, phi = self.chi_hat, self.phi_hat
+        x = phi * s
+        xc = min(abs(x), g.cosh_argument_limit)
+        cosh2 = math.cosh(xc) ** 2  # 0.25 (e^x + e^-x)^2, NOTES 6
+        ratio = sdot * s / (s * s + g.s_regularisation**2)  # sdot / s, NOTES 7
+        phi_rate = g.alpha * gain * cosh2 * ratio / max(chi, g.chi_min)
+        th = math.tanh(x)
+        coth = th / (th * th + g.coth_regularisation**2)  # coth(x), NOTES 7
+        chi_rate = g.beta * gain * coth * sgn(sdot) * abs(sdot) ** g.eta  # NOTES 8
+        dt = self.dt
+        phi_new = phi + dt * phi_rate
+        chi_new = chi + dt * chi_rate
+        if phi_new == phi_new and abs(phi_new) != math.inf:  # NOTES 9: projection
+            self.phi_hat = min(max(phi_new, g.phi_min), g.phi_max)
+        if chi_new == chi_new and abs(chi_new) != math.inf:
+            self.chi_hat = min(max(chi_new, g.chi_min), g.chi_max)
+
+
+class Remark3(Theorem4):
+    """Eqs. (34)-(36), chattering-free: ``tanh(J s)`` in the power term (``power_term="tanh"``,
+    the paper's choice) and ``tanh(J ds/du)`` instead of ``sgn(ds/du)`` in (35)-(36).
+
+    ``power_term="sgn"`` keeps Eq. (25)'s ``sgn(s)|s|^eta`` (NOTES 2).
+    """
+
+    name = "ftsmc-remark3"
+    power_term = "tanh"
+
+    def __init__(self, model, gains=None, dt=1e-3, u_limit=math.inf, sdot_source="model",
+                 sdot_filter_s=0.005, power_term: str = "tanh"):
+        if power_term not in ("tanh", "sgn"):
+            raise ConfigError("controller.power_term", "one of ('tanh', 'sgn')", power_term)
+        self.power_term = power_term
+        super().__init__(model, gains, dt, u_limit, sdot_source, sdot_filter_s)
+
+    def _input_gain_factor(self, b):
+        return b * math.tanh(self.gains.tanh_steepness * b)
+
+
+def literal_eq34(law: Remark3, t, x1, x2, r, r_dot, r_ddot) -> float:
+    """Eq. (34) exactly as printed (missing brace, NOTES 1), for the test that pins the fix.
+
+    ``u = -b^-1 f - x2d' + c1 S1 + c2 S2 + gamma s + kappa tanh(J s)|s|^eta
+    + chi_hat tanh(phi_hat s)``, using ``law``'s surface and gains. Advances the surface
+    integral like the real law so a closed loop can be run with it.
+    """
+    g = law.gains
+    surf = law.surface
+    e1, e2 = x1 - r, x2 - r_dot
+    s1, s2 = surf.terms(e1, e2)
+    s = e2 + surf.z
+    f, b = law.model.f_b(x1, x2, t)
+    u = (-f / b - r_ddot + surf.c1 * s1 + surf.c2 * s2 + g.k_s * s
+         + g.kappa * math.tanh(g.tanh_steepness * s) * abs(s) ** g.eta
+         + law.chi_hat * math.tanh(law.phi_hat * s))
+    surf.integrate(s1, s2, law.dt)
+    return u
+
+
+#: name -> class of every FTSMC law.
+LAWS: dict[str, type[FTSMCLaw]] = {
+    "thm2": Theorem2,
+    "thm3": Theorem3,
+    "thm4": Theorem4,
+    "remark3": Remark3,
+}

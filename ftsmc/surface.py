@@ -12,6 +12,8 @@ and ``eps < 1``, raising ``eps`` LOWERS the outer gain ``eps^(gamma - rho)``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .gains import FTSMCGains
@@ -26,7 +28,10 @@ def piecewise_power(e: float, gamma: float, rho: float, eps: float) -> float:
     ``e`` and continuous everywhere.
     """
     a = abs(e)
-    m = a**gamma if a <= eps else eps ** (gamma - rho) * a**rho
+    try:
+        m = a**gamma if a <= eps else eps ** (gamma - rho) * a**rho
+    except OverflowError:  # float ** raises where * would give inf
+        m = math.inf
     return m if e >= 0.0 else -m
 
 
@@ -68,9 +73,15 @@ class IntegralSlidingSurface:
     def terms(self, e1: float, e2: float) -> tuple[float, float]:
         """``(S1(e1), S2(e2))`` of Eq. (5)."""
         a1 = abs(e1)
-        m1 = a1**self.g1 if a1 <= self.eps1 else self.k1 * a1**self.r1
         a2 = abs(e2)
-        m2 = a2**self.g2 if a2 <= self.eps2 else self.k2 * a2**self.r2
+        try:
+            m1 = a1**self.g1 if a1 <= self.eps1 else self.k1 * a1**self.r1
+        except OverflowError:  # float ** raises where * would give inf
+            m1 = math.inf
+        try:
+            m2 = a2**self.g2 if a2 <= self.eps2 else self.k2 * a2**self.r2
+        except OverflowError:
+            m2 = math.inf
         return (m1 if e1 >= 0.0 else -m1), (m2 if e2 >= 0.0 else -m2)
 
     def value(self, e2: float) -> float:

@@ -1,0 +1,143 @@
+"""The ``ftsmc`` command line: one tool for runs, the paper's reproduction and benchmarks.
+
+Bad scenario files or overrides print one line (``ftsmc: error: ...``) and exit with code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from ftsmc.errors import ConfigError
+
+__all__ = ["main"]
+
+EXIT_USAGE = 2
+
+
+def _run(args) -> int:
+    from . import runner, scenarios
+
+    config = scenarios.load_scenario(args.scenario)
+    config = scenarios.apply_overrides(config, args.set or [])
+    built = scenarios.build(config, duration_s=args.duration, seed=args.seed)
+    out = Path(args.out or f"runs/{built.name}")
+    out.mkdir(parents=True, exist_ok=True)
+    result = runner.run_closed_loop(
+        built.env, built.controller, built.reference, state_keys=built.state_keys,
+        duration_s=built.duration_s, nominal_model=built.nominal_model,
+        progress=not args.no_progress,
+    )
+    summary = {"scenario": built.name, "plant": config["plant"],
+               "controller": built.controller.name, "seed": built.seed, **result.summary}
+    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    (out / "scenario.json").write_text(json.dumps(_jsonable(config), indent=2) + "\n")
+    print(format_summary(summary))
+    print(f"summary: {out / 'summary.json'}")
+    return 0
+
+
+def format_summary(summary: dict) -> str:
+    """A two-column metrics table."""
+    lines = [f"{'metric':<28} value", f"{'-' * 28} {'-' * 14}"]
+    for key, value in summary.items():
+        if isinstance(value, dict):
+            value = ", ".join(f"{k}={v}" for k, v in value.items())
+        elif isinstance(value, float):
+            value = f"{value:.6g}"
+        lines.append(f"{key:<28} {value}")
+    return "\n".join(lines)
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    if hasattr(obj, "item"):
+        return _jsonable(obj.item())
+    return obj
+
+
+def _reproduce(args) -> int:
+    from .reproduce import reproduce
+
+    report = reproduce(Path(args.out), duration_s=args.duration, progress=not args.no_progress)
+    print(f"report: {report}")
+    return 0
+
+
+def _bench(args) -> int:
+    from .bench import format_bench, run_bench
+
+    results = run_bench(quick=args.quick)
+    print(json.dumps(_jsonable(results), indent=2) if args.json else format_bench(results))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="ftsmc", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run a built-in scenario or a TOML scenario file")
+    run.add_argument("scenario", help="built-in name (see `ftsmc list`) or path to a .toml file")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE",
+                     help="override a scenario key, e.g. gains.kappa=10 (repeatable)")
+    run.add_argument("--duration", type=float, help="horizon [s]")
+    run.add_argument("--seed", type=int, help="seed")
+    run.add_argument("--out", help="output folder (default runs/<scenario>)")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.set_defaults(func=_run)
+
+    rep = sub.add_parser("reproduce", help="regenerate Tables 1-2 and Figs. 2-7, 9-14")
+    rep.add_argument("--out", required=True, help="output folder")
+    rep.add_argument("--duration", type=float, default=20.0, help="horizon [s] (default 20)")
+    rep.add_argument("--no-progress", action="store_true")
+    rep.set_defaults(func=_reproduce)
+
+    bench = sub.add_parser("bench", help="controller step time and closed-loop throughput")
+    bench.add_argument("--json", action="store_true", help="print JSON")
+    bench.add_argument("--quick", action="store_true", help="fewer repetitions")
+    bench.set_defaults(func=_bench)
+
+    lst = sub.add_parser("list", help="list built-in scenarios, controllers and plants")
+    lst.set_defaults(func=_list)
+    return parser
+
+
+def _list(args) -> int:
+    import envs
+    from ftsmc.factory import CONTROLLERS
+
+    from .scenarios import BUILTIN_SCENARIOS
+
+    print("scenarios:")
+    for name, cfg in BUILTIN_SCENARIOS.items():
+        print(f"  {name:<20} {cfg.get('description', '')}")
+    print("controllers:")
+    for name, text in CONTROLLERS.items():
+        print(f"  {name:<20} {text}")
+    print("plants:", ", ".join(envs.PLANTS))
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except (ConfigError, ValueError, FileNotFoundError) as exc:
+        print(f"ftsmc: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("ftsmc: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,174 @@
+"""The closed loop: one plant (any ``dm_env`` backend), one controller, one reference.
+
+:func:`run_closed_loop` steps the plant at its control period, records one row per step (time,
+measured state, applied and requested command, reference, controller internals, the reduced
+model's acceleration prediction beside the plant's and their difference, the lumped disturbance),
+streams the rows to the sinks (MCAP, Rerun) and returns a :class:`RunResult` with the metrics.
+
+The row at time ``t_k`` holds the observation at ``t_k`` and the command held over
+``[t_k, t_k + dt)``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from ftsmc import metrics
+from ftsmc.controller import Controller
+from ftsmc.models import NominalModel
+from ftsmc.references import Reference
+
+__all__ = ["RunResult", "run_closed_loop"]
+
+_ACCELERATION_KEYS = {"theta_dot": "theta_ddot", "x2": "x2_dot"}
+
+
+@dataclass
+class RunResult:
+    """Recorded run: ``data[:, fields.index(name)]`` is the column ``name``."""
+
+    fields: tuple[str, ...]
+    data: np.ndarray
+    summary: dict[str, Any]
+    stop_reason: str | None
+    events: list[tuple[float, str, str]] = field(default_factory=list)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.data[:, self.fields.index(name)]
+
+    def __contains__(self, name: str) -> bool:
+        return name in self.fields
+
+
+def run_closed_loop(env, controller: Controller, reference: Reference, *,
+                    state_keys: tuple[str, str], duration_s: float,
+                    nominal_model: NominalModel | None = None, sinks: Sequence[Any] = (),
+                    run_info: Any = None, progress: bool = False,
+                    summary_extras: Callable[[RunResult, Any], dict] | None = None) -> RunResult:
+    """Run ``controller`` on ``env`` for ``duration_s`` [s] (or until the plant stops).
+
+    Parameters
+    ----------
+    env : a ``dm_env.Environment`` of :mod:`envs` (``control_timestep()``, ``time``,
+        ``diagnostics()``, ``stop_reason``).
+    controller : any :class:`~ftsmc.controller.Controller`.
+    reference : gives ``(x1d, x2d, x2d')`` at each step.
+    state_keys : the observation names of ``(x1, x2)``, e.g. ``("theta", "theta_dot")``.
+    duration_s : run length [s].
+    nominal_model : the model whose ``f + b u`` is logged beside the plant's acceleration
+        (default: the controller's model).
+    sinks : objects with ``start(fields, run_info)``, ``log_row(row)``, ``log_event(t, kind,
+        detail)`` and ``finish(metrics)`` (see :mod:`ftsmc.io`).
+    progress : show a progress bar (it appears only if the run lasts more than a second).
+    summary_extras : ``f(result, env) -> dict`` merged into the summary (backend specifics).
+    """
+    dt = env.control_timestep()
+    n_steps = int(round(duration_s / dt))
+    obs_names = tuple(env.observation_spec())
+    k1, k2 = state_keys
+    for key in state_keys:
+        if key not in obs_names:
+            raise ValueError(f"state key {key!r} is not an observation; valid: {obs_names}")
+    command = "force_n" if "theta" in obs_names else "u"
+    accel_key = _ACCELERATION_KEYS.get(k2)
+    model = nominal_model if nominal_model is not None else getattr(controller, "model", None)
+    prefix = "theta_ddot" if accel_key == "theta_ddot" else "x2_dot"
+    accel_fields = (f"{prefix}_model", f"{prefix}_engine", "lumped_disturbance") \
+        if model is not None and accel_key is not None else ()
+    fields = ("t", *obs_names, command, "u_raw", "ref", "ref_dot", "ref_ddot",
+              *controller.internal_fields, *accel_fields)
+    for sink in sinks:
+        sink.start(fields, run_info)
+
+    rows: list[tuple] = []
+    append = rows.append
+    bar = _progress_bar(n_steps, progress)
+    wall0 = time.perf_counter()
+    controller.reset()
+    ts = env.reset()
+    stop_reason = None
+    try:
+        for k in range(n_steps):
+            t = k * dt
+            obs = ts.observation
+            x1 = float(obs[k1])
+            x2 = float(obs[k2])
+            r, r_dot, r_ddot = reference.sample(t)
+            u = controller.compute(t, x1, x2, r, r_dot, r_ddot)
+            ts = env.step(u)
+            diag = env.diagnostics()
+            applied = diag.get(command, u)
+            row = (t, *[float(obs[n]) for n in obs_names], applied, u, r, r_dot, r_ddot,
+                   *controller.internals())
+            if accel_fields:
+                f, b = model.f_b(x1, x2, t)
+                predicted = f + b * applied
+                engine = diag.get(accel_key, math.nan)
+                row = (*row, predicted, engine, engine - predicted)
+            append(row)
+            for sink in sinks:
+                sink.log_row(row)
+            if bar is not None and k % 500 == 499:
+                bar.update(500)
+            if ts.last():
+                stop_reason = env.stop_reason
+                break
+    finally:
+        if bar is not None:
+            bar.close()
+    wall = time.perf_counter() - wall0
+    data = np.array(rows, dtype=float).reshape(len(rows), len(fields))
+    result = RunResult(fields, data, {}, stop_reason)
+    result.summary = _summarise(result, command, wall, n_steps)
+    guard = getattr(env, "guard", None)
+    if guard is not None:
+        result.summary["guard"] = dict(guard.counters)
+    if summary_extras is not None:
+        result.summary.update(summary_extras(result, env))
+    if stop_reason and stop_reason != "duration reached":
+        for sink in sinks:
+            sink.log_event(float(data[-1, 0]) if len(rows) else 0.0, "stop", stop_reason)
+        result.events.append((float(data[-1, 0]) if len(rows) else 0.0, "stop", stop_reason))
+    for sink in sinks:
+        sink.finish({k: v for k, v in result.summary.items() if isinstance(v, (int, float))})
+    return result
+
+
+def _summarise(result: RunResult, command: str, wall_s: float, n_steps: int) -> dict[str, Any]:
+    t = result["t"]
+    e1 = result["e1"] if "e1" in result else result.data[:, 1] - result["ref"]
+    e2 = result["e2"] if "e2" in result else result.data[:, 2] - result["ref_dot"]
+    summary: dict[str, Any] = {}
+    if len(t) >= 2:
+        # Controllers without a sliding variable (LQR, PD) have no reaching time.
+        s = result["s"] if "s" in result else e2
+        summary.update(metrics.summarize(t, e1, e2, result[command], s))
+        if "s" not in result:
+            summary["reaching_time"] = math.nan
+    summary.update({
+        "steps": int(len(t)),
+        "steps_requested": int(n_steps),
+        "duration_s": float(t[-1] - t[0] + (t[1] - t[0])) if len(t) >= 2 else 0.0,
+        "wall_s": wall_s,
+        "stop_reason": result.stop_reason,
+    })
+    if "lumped_disturbance" in result:
+        d = result["lumped_disturbance"]
+        summary["lumped_disturbance_max_abs"] = float(np.max(np.abs(d))) if len(d) else 0.0
+        summary["lumped_disturbance_rms"] = float(np.sqrt(np.mean(d**2))) if len(d) else 0.0
+    return summary
+
+
+def _progress_bar(total: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    # delay=1: the bar appears only for runs that take more than a second.
+    return tqdm(total=total, unit="step", delay=1.0, mininterval=0.25, leave=False)

@@ -145,12 +145,19 @@ def _summarise(result: RunResult, command: str, wall_s: float, n_steps: int) -> 
     e1 = result["e1"] if "e1" in result else result.data[:, 1] - result["ref"]
     e2 = result["e2"] if "e2" in result else result.data[:, 2] - result["ref_dot"]
     summary: dict[str, Any] = {}
-    if len(t) >= 2:
-        # Controllers without a sliding variable (LQR, PD) have no reaching time.
-        s = result["s"] if "s" in result else e2
-        summary.update(metrics.summarize(t, e1, e2, result[command], s))
+    s = result["s"] if "s" in result else e2
+    u = result[command]
+    # A diverging run is scored up to its last finite sample (the record keeps everything).
+    finite = np.isfinite(t) & np.isfinite(e1) & np.isfinite(e2) & np.isfinite(u) & np.isfinite(s)
+    n_ok = int(np.argmin(finite)) if not finite.all() else len(t)
+    if n_ok >= 2:
+        # The command is held over each period, so the zero-order-hold ISV is exact.
+        summary.update(metrics.summarize(t[:n_ok], e1[:n_ok], e2[:n_ok], u[:n_ok], s[:n_ok],
+                                         isv_method="zoh"))
         if "s" not in result:
+            # Controllers without a sliding variable (LQR, PD) have no reaching time.
             summary["reaching_time"] = math.nan
+    summary["finite_samples"] = n_ok
     summary.update({
         "steps": int(len(t)),
         "steps_requested": int(n_steps),

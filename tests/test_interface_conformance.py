@@ -1,0 +1,101 @@
+"""One conformance suite for every cart-pendulum backend (see :mod:`envs.interface`).
+
+Each backend is built by a factory below with a force limit of 10 N, the pole upright at rest and
+the cart centred; the same assertions then run on all of them.
+"""
+
+import math
+
+import dm_env
+import numpy as np
+import pytest
+
+import envs
+from envs.interface import CART_POLE_OBSERVATIONS, OBSERVATION_UNITS
+from envs.safety import UnsafeCommandError
+
+FORCE_LIMIT_N = 10.0
+
+
+def _analytic():
+    return envs.make("pendulum", theta0=0.0, theta_dot0=0.0, disturbance="none",
+                     force_limit_n=FORCE_LIMIT_N)
+
+
+def _mujoco():
+    pytest.importorskip("envs.mujoco_rig")
+    return envs.make("mujoco", force_limit_n=FORCE_LIMIT_N)
+
+
+BACKENDS = {"analytic": _analytic, "mujoco": _mujoco}
+
+
+@pytest.fixture(params=sorted(BACKENDS))
+def env(request):
+    return BACKENDS[request.param]()
+
+
+def test_observation_spec_is_the_documented_one(env):
+    spec = env.observation_spec()
+    assert tuple(spec) == CART_POLE_OBSERVATIONS
+    for name, s in spec.items():
+        assert s.shape == () and s.dtype == np.float64 and s.name == name
+        assert name in OBSERVATION_UNITS
+
+
+def test_action_spec_is_force_in_newtons(env):
+    a = env.action_spec()
+    assert a.shape == (1,) and a.dtype == np.float64 and a.name == "force_n"
+    assert float(a.minimum) == -FORCE_LIMIT_N and float(a.maximum) == FORCE_LIMIT_N
+
+
+def test_reset_and_step_follow_dm_env(env):
+    ts = env.reset()
+    assert ts.step_type == dm_env.StepType.FIRST and env.time == 0.0
+    for name, s in env.observation_spec().items():
+        s.validate(np.asarray(ts.observation[name]))
+    dt = env.control_timestep()
+    assert dt > 0
+    for k in range(1, 6):
+        ts = env.step(np.zeros(1))
+        assert ts.step_type == dm_env.StepType.MID
+        assert ts.reward == 0.0 and ts.discount == 1.0
+        assert env.time == pytest.approx(k * dt, abs=1e-12)
+
+
+def test_first_observation_is_the_initial_state(env):
+    ts = env.reset()
+    obs = {k: float(v) for k, v in ts.observation.items()}
+    assert obs == pytest.approx({"theta": 0.0, "theta_dot": 0.0, "x": 0.0, "x_dot": 0.0},
+                                abs=1e-9)
+
+
+def test_sign_convention_positive_force(env):
+    env.reset()
+    for _ in range(50):
+        ts = env.step(np.array([5.0]))
+    assert float(ts.observation["x"]) > 0 and float(ts.observation["x_dot"]) > 0
+    assert float(ts.observation["theta"]) > 0  # the pole leans toward -x: CCW positive
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_nonfinite_force_is_rejected_and_counted(env, bad):
+    env.reset()
+    with pytest.raises(UnsafeCommandError):
+        env.step(np.array([bad]))
+    assert env.guard.counters["nonfinite"] == 1
+
+
+def test_force_is_clamped_and_counted(env):
+    env.reset()
+    env.step(np.array([1e3]))
+    assert env.diagnostics()["force_n"] == FORCE_LIMIT_N
+    assert env.guard.counters["clamped"] == 1
+
+
+def test_diagnostics_report_true_accelerations(env):
+    env.reset()
+    env.step(np.array([2.0]))
+    d = env.diagnostics()
+    assert {"theta_ddot", "x_ddot", "force_n"} <= set(d)
+    assert all(math.isfinite(v) for v in d.values())

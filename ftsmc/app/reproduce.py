@@ -1,0 +1,374 @@
+"""Reproduction of the paper's Section IV: Tables 1-2 and Figs. 2-7, 9-14.
+
+``ftsmc reproduce --out DIR`` writes ``DIR/report.md``, ``DIR/tables.json`` and ``DIR/*.png``.
+Every run is a built-in scenario (:mod:`ftsmc.app.scenarios`) with one override, so any row can
+be rerun alone with ``ftsmc run <scenario> --set controller.law=<law>``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import platform
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ftsmc.models import ReducedPendulumModel, VanDerPolModel
+from ftsmc.references import Sinusoid
+
+from . import runner, scenarios
+
+__all__ = ["PRINTED", "reproduce"]
+
+METRIC_KEYS = ("iae_e1", "iae_e2", "itae_e1", "itae_e2", "isv")
+
+#: Tables 1 and 2 as printed ("method in [14]" is unidentified, NOTES 18).
+PRINTED = {
+    "vdp": {
+        "proposed": dict(zip(METRIC_KEYS, (5.2961, 24.843, 10.032, 52.452, 34.123), strict=True)),
+        "method [14]": dict(zip(METRIC_KEYS, (5.3605, 25.085, 10.122, 52.657, 34.329),
+                                strict=True)),
+    },
+    "pendulum": {
+        "proposed": dict(zip(METRIC_KEYS, (0.2862, 0.5026, 0.1145, 0.3035, 2.153), strict=True)),
+        "method [14]": dict(zip(METRIC_KEYS, (0.3242, 0.5014, 0.2034, 0.3278, 2.281),
+                                strict=True)),
+    },
+}
+
+#: Controllers compared in each example (the proposed law first).
+CONTROLLERS = {
+    "vdp": ("remark3", "thm4", "thm3", "thm2", "smc", "ntsm", "ntsm-sat"),
+    "pendulum": ("remark3", "thm4", "thm3", "thm2", "smc", "ntsm", "ntsm-sat", "lqr"),
+}
+DISTURBANCES = ("paper", "triangle", "square")
+#: Baseline options that differ from the class defaults, chosen once by hand per example (not
+#: fitted to the tables): the VDP's large initial error (e2(0) = -6) needs a steeper NTSM.
+BASELINE_OPTIONS = {
+    "vdp": {"ntsm": {"beta": 10.0, "K": 2.0}, "ntsm-sat": {"beta": 10.0, "K": 2.0}},
+    "pendulum": {},
+}
+LABELS = {
+    "remark3": "proposed, Eqs. (34)-(36)",
+    "thm4": "FTSMC Eqs. (25)-(28)",
+    "thm3": "FTSMC Eqs. (17)-(18)",
+    "thm2": "FTSMC Eq. (13)",
+    "smc": "SMC, boundary layer",
+    "ntsm": "NTSM (Feng 2002), sgn",
+    "ntsm-sat": "NTSM (Feng 2002), sat",
+    "lqr": "LQR stabiliser",
+}
+
+
+@dataclass
+class _Run:
+    example: str
+    disturbance: str
+    law: str
+    scenario: str
+    result: runner.RunResult
+    overrides: list[str]
+
+
+def _scenario_name(example: str, disturbance: str) -> str:
+    return example if disturbance == "paper" else f"{example}-{disturbance}"
+
+
+def _run(example: str, disturbance: str, law: str, duration_s: float) -> _Run:
+    name = _scenario_name(example, disturbance)
+    overrides = [f'controller.law="{law}"'] + [
+        f"controller.{k}={v}" for k, v in BASELINE_OPTIONS[example].get(law, {}).items()]
+    config = scenarios.apply_overrides(scenarios.load_scenario(name), overrides)
+    built = scenarios.build(config, duration_s=duration_s)
+    result = runner.run_closed_loop(built.env, built.controller, built.reference,
+                                    state_keys=built.state_keys, duration_s=built.duration_s,
+                                    nominal_model=built.nominal_model)
+    return _Run(example, disturbance, law, name, result, overrides)
+
+
+def feedforward_isv(example: str, horizon_s: float, dt: float = 1e-3) -> float:
+    """ISV of the input that makes the nominal plant follow the reference exactly, ignoring d:
+    ``u* = (x2d' - f(x1d, x2d)) / b(x1d)``. Any controller that tracks well spends about this."""
+    t = np.arange(0.0, horizon_s, dt)
+    if example == "vdp":
+        r, rd, rdd = Sinusoid(2.0, 5.0).arrays(t)
+        model = VanDerPolModel()
+    else:
+        r, rd, rdd = Sinusoid(0.5, 1.0).arrays(t)
+        model = ReducedPendulumModel()
+    u = (rdd - model.f(r, rd, t)) / model.b(r, rd, t)
+    return float(np.sum(u**2) * dt)
+
+
+def _horizon_for_isv(example: str, isv: float, dt: float = 1e-3) -> float:
+    """The horizon [s] at which the exact-tracking input's ISV reaches ``isv``."""
+    t = np.arange(0.0, 60.0, dt)
+    if example == "vdp":
+        r, rd, rdd = Sinusoid(2.0, 5.0).arrays(t)
+        model = VanDerPolModel()
+    else:
+        r, rd, rdd = Sinusoid(0.5, 1.0).arrays(t)
+        model = ReducedPendulumModel()
+    cum = np.cumsum(((rdd - model.f(r, rd, t)) / model.b(r, rd, t)) ** 2) * dt
+    idx = int(np.searchsorted(cum, isv))
+    return float(t[min(idx, len(t) - 1)])
+
+
+def reproduce(out: Path, duration_s: float = 20.0, progress: bool = True) -> Path:
+    """Run every comparison, write the figures, ``tables.json`` and ``report.md``; return the
+    report's path."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    plan = [(ex, dist, law) for ex in ("vdp", "pendulum") for dist in DISTURBANCES
+            for law in CONTROLLERS[ex]]
+    runs: dict[str, _Run] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(plan), unit="run", delay=1.0, leave=False)
+    for ex, dist, law in plan:
+        runs[f"{ex}/{dist}/{law}"] = _run(ex, dist, law, duration_s)
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+
+    tables = {}
+    for key, run in runs.items():
+        s = run.result.summary
+        tables[key] = {k: s.get(k) for k in METRIC_KEYS}
+        tables[key].update({
+            "max_abs_u": s.get("max_abs_u"), "reaching_time": _finite(s.get("reaching_time")),
+            "settling_time": _finite(s.get("settling_time")),
+            "chattering_tv_per_s": s.get("chattering_tv_per_s"),
+            "chattering_hf_share": s.get("chattering_hf_share"),
+            "horizon_s": duration_s,
+            "rerun": f"ftsmc run {run.scenario} "
+                     + " ".join(f"--set '{o}'" for o in run.overrides)
+                     + f" --duration {duration_s:g}",
+        })
+    for ex, table in (("vdp", "table1"), ("pendulum", "table2")):
+        for method, values in PRINTED[ex].items():
+            tables[f"{table}/printed/{method}"] = dict(values)
+    (out / "tables.json").write_text(json.dumps(tables, indent=2) + "\n")
+
+    figures = _figures(out, runs)
+    report = out / "report.md"
+    report.write_text(_report(runs, tables, figures, duration_s))
+    return report
+
+
+def _finite(v):
+    return None if v is None or not math.isfinite(v) else v
+
+
+# -- figures ------------------------------------------------------------------------------------
+def _figures(out: Path, runs: dict[str, _Run]) -> list[tuple[str, str]]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    written: list[tuple[str, str]] = []
+    compare = ("remark3", "smc", "ntsm-sat")
+
+    def save(fig, name, caption):
+        fig.tight_layout()
+        fig.savefig(out / name, dpi=110)
+        plt.close(fig)
+        written.append((name, caption))
+
+    for ex, first in (("vdp", 2), ("pendulum", 9)):
+        x1n, x2n = ("x1", "x2") if ex == "vdp" else ("theta", "theta_dot")
+        unit1, unit2, unit_u = ("", "", "") if ex == "vdp" else (" [rad]", " [rad/s]", " [N]")
+        base = {law: runs[f"{ex}/paper/{law}"].result for law in compare}
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        r0 = base["remark3"]
+        ax.plot(r0["t"], r0["ref"], "k--", lw=1, label="reference")
+        for law, res in base.items():
+            ax.plot(res["t"], res[x1n], lw=1.2, label=LABELS[law])
+        ax.set(xlabel="t [s]", ylabel=f"{x1n}{unit1}")
+        ax.legend(fontsize=7)
+        save(fig, f"fig{first:02d}_{ex}_{x1n}.png", f"Fig. {first}: {x1n}(t) and its reference")
+
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        ax.plot(r0["t"], r0["ref_dot"], "k--", lw=1, label="reference")
+        for law, res in base.items():
+            ax.plot(res["t"], res[x2n], lw=1.2, label=LABELS[law])
+        ax.set(xlabel="t [s]", ylabel=f"{x2n}{unit2}")
+        ax.legend(fontsize=7)
+        save(fig, f"fig{first + 1:02d}_{ex}_{x2n}.png", f"Fig. {first + 1}: {x2n}(t)")
+
+        cmd = "u" if ex == "vdp" else "force_n"
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        for law, res in base.items():
+            ax.plot(res["t"], res[cmd], lw=1, label=LABELS[law])
+        ax.set(xlabel="t [s]", ylabel=f"u{unit_u}")
+        ax.legend(fontsize=7)
+        save(fig, f"fig{first + 2:02d}_{ex}_u.png", f"Fig. {first + 2}: control u(t)")
+
+        fig, ax = plt.subplots(figsize=(7, 3.2))
+        for law, res in base.items():
+            ax.plot(res["t"], res["s"], lw=1, label=LABELS[law] + " (its own s)")
+        ax.set(xlabel="t [s]", ylabel="s")
+        ax.set_xlim(0, min(5.0, float(r0["t"][-1])))
+        ax.legend(fontsize=7)
+        save(fig, f"fig{first + 3:02d}_{ex}_s.png", f"Fig. {first + 3}: sliding variable s(t)")
+
+        fig, axes = plt.subplots(1, 2, figsize=(8, 3.4))
+        for law, res in base.items():
+            axes[0].plot(res["e1"], res["e2"], lw=1, label=LABELS[law])
+        axes[0].set(xlabel="e1", ylabel="e2", title="error phase plane")
+        axes[0].legend(fontsize=6)
+        axes[1].plot(r0["s"], r0["sdot"], lw=1, color="C0")
+        axes[1].set(xlabel="s", ylabel="sdot", title="proposed: s - sdot")
+        save(fig, f"fig{first + 4:02d}_{ex}_phase.png",
+             f"Fig. {first + 4}: phase portraits e1-e2 and s-sdot")
+
+        fig, axes = plt.subplots(2, 1, figsize=(7, 4.6), sharex=True)
+        for ax, dist in zip(axes, ("triangle", "square"), strict=True):
+            res = runs[f"{ex}/{dist}/remark3"].result
+            ax.plot(res["t"], res[cmd], lw=1)
+            ax.set(ylabel=f"u{unit_u}", title=f"{dist} disturbance (proposed)")
+        axes[-1].set(xlabel="t [s]")
+        save(fig, f"fig{first + 5:02d}_{ex}_u_triangle_square.png",
+             f"Fig. {first + 5}: control under (a) triangle, (b) square disturbance")
+
+        res = runs[f"{ex}/paper/remark3"].result
+        fig, axes = plt.subplots(2, 1, figsize=(7, 4.2), sharex=True)
+        axes[0].plot(res["t"], res["chi_hat"])
+        axes[0].set(ylabel="chi_hat")
+        axes[1].plot(res["t"], res["phi_hat"])
+        axes[1].set(ylabel="phi_hat", xlabel="t [s]")
+        save(fig, f"adaptive_gains_{ex}.png",
+             f"Adaptive gains of the proposed law, {ex} (NOTES 11)")
+    return written
+
+
+# -- report -------------------------------------------------------------------------------------
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float) and not math.isfinite(v):
+        return "never"
+    return f"{v:.4g}"
+
+
+def _report(runs, tables, figures, duration_s: float) -> str:
+    from ftsmc.gains import paper_gains
+
+    lines = ["# Reproduction of Section IV (Tables 1-2, Figs. 2-7 and 9-14)", ""]
+    lines += [
+        "Generated by `ftsmc reproduce`. Every number below was computed by this run; the printed",
+        "values are the paper's. Each row can be rerun alone with the command in `tables.json`.",
+        "",
+        "## Assumptions (the paper gives none of these, NOTES 12)",
+        "",
+        f"- Horizon: {duration_s:g} s for every run, metrics from t = 0 (ITAE weight t).",
+        "- Control period 1 ms; plant integrated by fixed-step RK4 at 1 kHz with the command held",
+        "  (zero-order hold) over each period; the disturbance is evaluated at every RK4 stage.",
+        "- ISV is integrated as the held command (exact for a zero-order hold); IAE and ITAE by",
+        "  the trapezoidal rule, split exactly at zero crossings (`ftsmc.metrics`).",
+        "- Proposed law = Remark 3, Eqs. (34)-(36), with the brace of Eq. (34) restored (NOTES 1)",
+        "  and `kappa tanh(J s)|s|^eta` (the paper's Eq. 34; NOTES 2).",
+    ]
+    for ex in ("vdp", "pendulum"):
+        g = paper_gains(ex)
+        lines.append(
+            f"- {ex}: printed gains c1={g.c1:g}, c2={g.c2:g}, gamma1={g.gamma1:.4g}, "
+            f"gamma2={g.gamma2:g}, rho1={g.rho1:g}, rho2={g.rho2:g}, eps1={g.eps1:g}, "
+            f"eps2={g.eps2:g}, gamma (k_s)={g.k_s:g}, kappa={g.kappa:g}, eta={g.eta:g}, "
+            f"psi={g.psi:g} (used by Eq. 18 only). Not printed, chosen here: alpha={g.alpha:g}, "
+            f"beta={g.beta:g}, J={g.tanh_steepness:g}, chi_hat(0)={g.chi0:g}, "
+            f"phi_hat(0)={g.phi0:g}, projection chi_hat in [{g.chi_min:g}, {g.chi_max:g}], "
+            f"phi_hat in [{g.phi_min:g}, {g.phi_max:g}], chi (Eq. 13)={g.chi:g}."
+        )
+    lines += [
+        "- sdot for the adaptation laws comes from the nominal model, "
+        "`f + b u - x2d' + c1 S1 + c2 S2` with the",
+        "  command being issued (NOTES 10; it omits d). `sdot_source=\"difference\"` uses a",
+        "  filtered difference of s instead.",
+        "- Regularisations of (35)-(36): cosh^2 argument capped, sdot/s -> sdot s/(s^2+delta^2),",
+        "  coth -> tanh/(tanh^2+delta^2), sgn(sdot)|sdot|^eta, projection onto the bounds",
+        "  (NOTES 6-9; `ftsmc.laws`).",
+        "- Triangle and square disturbances extended periodically (periods 4 s and 2 s).",
+        "- 'Method in [14]' is unidentified; the baselines are named and reproducible (NOTES 18):",
+        "  boundary-layer SMC (lambda=2, k_s=0.5, K=1, Phi=0.05), NTSM of Feng-Yu-Man 2002",
+        "  (beta=1, p/q=5/3, K=1, Phi=0.05; beta=10, K=2 for the VDP, whose e2(0) = -6 needs a",
+        "  steeper terminal surface), and for the pendulum an LQR on the linearised",
+        "  Eq. (42) (Q=diag(100,1), R=0.01).",
+        f"- Machine: Python {platform.python_version()}, numpy {np.__version__}.",
+        "",
+    ]
+    for ex, table in (("vdp", "Table 1 (Van der Pol)"), ("pendulum", "Table 2 (pendulum)")):
+        lines += [f"## {table}, paper disturbance", "",
+                  "| method | IAE e1 | IAE e2 | ITAE e1 | ITAE e2 | ISV | max abs u "
+                  "| reaching s [s] |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for method, values in PRINTED[ex].items():
+            lines.append(f"| printed: {method} | " + " | ".join(_fmt(values[k]) for k in
+                                                               METRIC_KEYS) + " | - | - |")
+        for law in CONTROLLERS[ex]:
+            row = tables[f"{ex}/paper/{law}"]
+            lines.append(f"| ours: {LABELS[law]} | " + " | ".join(
+                _fmt(row[k]) for k in METRIC_KEYS) + f" | {_fmt(row['max_abs_u'])} | "
+                f"{_fmt(row['reaching_time'])} |")
+        lines.append("")
+        lines += [f"### {table}: robustness runs (triangle and square disturbances)", "",
+                  "| disturbance | method | IAE e1 | IAE e2 | ITAE e1 | ITAE e2 | ISV | "
+                  "chattering TV [u/s] |", "|---|---|---|---|---|---|---|---|"]
+        for dist in ("triangle", "square"):
+            for law in CONTROLLERS[ex]:
+                row = tables[f"{ex}/{dist}/{law}"]
+                lines.append(f"| {dist} | {LABELS[law]} | " + " | ".join(
+                    _fmt(row[k]) for k in METRIC_KEYS) + f" | {_fmt(row['chattering_tv_per_s'])} |")
+        lines.append("")
+
+    lines += _gap_analysis(runs, tables, duration_s)
+    lines += ["## Figures", ""]
+    for name, caption in figures:
+        lines += [f"![{caption}]({name})", "", f"*{caption}* (`{name}`)", ""]
+    return "\n".join(lines) + "\n"
+
+
+def _gap_analysis(runs, tables, duration_s: float) -> list[str]:
+    lines = ["## The gap to the printed numbers, and why", ""]
+    for ex, table in (("vdp", "Table 1"), ("pendulum", "Table 2")):
+        ours = tables[f"{ex}/paper/remark3"]
+        printed = PRINTED[ex]["proposed"]
+        ff = feedforward_isv(ex, duration_s)
+        t_star = _horizon_for_isv(ex, printed["isv"])
+        res = runs[f"{ex}/paper/remark3"].result
+        t = res["t"]
+        from ftsmc import metrics
+
+        iae_10 = metrics.iae(t, res["e1"], t_end=min(10.0, float(t[-1])))
+        lines += [
+            f"**{table}.** Ours (proposed): IAE e1 = {_fmt(ours['iae_e1'])} vs printed "
+            f"{printed['iae_e1']}, IAE e2 = {_fmt(ours['iae_e2'])} vs {printed['iae_e2']}, "
+            f"ISV = {_fmt(ours['isv'])} vs {printed['isv']}.",
+            "",
+            f"- ISV cannot match. The input that makes the nominal plant follow the reference "
+            f"exactly, u* = (x2d' - f(x_d))/b(x_d), has ISV = {ff:.4g} over {duration_s:g} s; "
+            f"it already reaches the printed {printed['isv']} after only {t_star:.3g} s. Any "
+            f"controller that tracks the reference for longer must spend more, so the printed ISV "
+            f"implies a very short horizon, another definition, or a scaled u.",
+            f"- IAE and ITAE are dominated by the reaching and sliding phase (errors converge "
+            f"within about 5-7 s); IAE e1 over the first 10 s is {iae_10:.4g}, so the horizon "
+            f"hardly matters once the run has converged: the gap in IAE is in the transient and "
+            f"depends on gains the paper does not give (J, alpha, beta, chi_hat(0), phi_hat(0)) "
+            f"and on how its plant was integrated.",
+            "",
+        ]
+    lines += [
+        "- The adaptation laws descend on sdot^2 (NOTES 11): with the model-based sdot, "
+        "chi_hat and phi_hat fall to their lower bounds during sliding (see "
+        "`adaptive_gains_*.png`). We report it rather than hide it.",
+        "- The baselines are tuned once by hand, not against the table; the proposed law is not",
+        "  tuned toward the printed numbers either (NOTES 17).",
+        "",
+    ]
+    return lines

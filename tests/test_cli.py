@@ -1,0 +1,120 @@
+"""The ``ftsmc`` command line and the runnable examples in ``scripts/``."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from ftsmc.app.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+SUMMARY_KEYS = {"iae_e1", "iae_e2", "itae_e1", "itae_e2", "isv", "max_abs_u", "reaching_time",
+                "chattering_tv_per_s", "chattering_hf_share"}
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "ftsmc.app.cli", *args], capture_output=True,
+                          text=True, cwd=ROOT, timeout=300)
+
+
+def test_run_writes_the_summary_and_prints_the_metrics_table(tmp_path, capsys):
+    assert main(["run", "pendulum", "--duration", "2", "--out", str(tmp_path),
+                 "--no-progress"]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert SUMMARY_KEYS <= set(summary)
+    assert summary["steps"] == 2000 and summary["scenario"] == "pendulum"
+    out = capsys.readouterr().out
+    assert "iae_e1" in out and f"{summary['iae_e1']:.6g}" in out
+
+
+def test_overrides_change_the_run(tmp_path):
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert main(["run", "vdp", "--duration", "1", "--out", str(a), "--no-progress"]) == 0
+    assert main(["run", "vdp", "--duration", "1", "--out", str(b), "--no-progress",
+                 "--set", "gains.kappa=20", "--set", "controller.law=thm2"]) == 0
+    sa = json.loads((a / "summary.json").read_text())
+    sb = json.loads((b / "summary.json").read_text())
+    assert sb["controller"] == "ftsmc-thm2" and sa["isv"] != sb["isv"]
+
+
+def test_toml_scenario_file_extends_a_builtin(tmp_path):
+    scenario = tmp_path / "mine.toml"
+    scenario.write_text('base = "pendulum"\nduration_s = 1.0\n[gains]\nkappa = 10.0\n'
+                        '[plant_options]\ndisturbance = "square"\n')
+    assert main(["run", str(scenario), "--out", str(tmp_path / "o"), "--no-progress"]) == 0
+    summary = json.loads((tmp_path / "o" / "summary.json").read_text())
+    config = json.loads((tmp_path / "o" / "scenario.json").read_text())
+    assert summary["steps"] == 1000 and config["gains"]["kappa"] == 10.0
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["run", "pendulum", "--set", "gains.kappa=-1"], "gains.kappa must satisfy kappa > 0, got -1.0"),
+    (["run", "pendulum", "--set", "controller.law=foo"], "controller.law must satisfy one of"),
+    (["run", "pendulum", "--set", "nonsense=1"], "--set must satisfy a key under one of"),
+    (["run", "pendulum", "--set", "plant_options.theta_0=1"], "unknown option(s) theta_0"),
+    (["run", "nope"], "scenario must satisfy a built-in name"),
+    (["run", "missing.toml"], "scenario must satisfy an existing TOML file"),
+])
+def test_bad_input_gives_one_line_and_exit_code_2(args, message):
+    proc = run_cli(*args, "--duration", "0.1", "--no-progress")
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ftsmc: error: ") and message in lines[0]
+    assert "Traceback" not in proc.stderr
+
+
+def test_invalid_toml_is_one_line(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text("duration_s = = 3\n")
+    proc = run_cli("run", str(bad))
+    assert proc.returncode == 2 and "valid TOML" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_progress_bar_appears_only_for_long_runs(tmp_path):
+    short = run_cli("run", "vdp", "--duration", "0.2", "--out", str(tmp_path / "s"))
+    assert short.returncode == 0 and "step/s" not in short.stderr
+    long = run_cli("run", "vdp", "--duration", "120", "--out", str(tmp_path / "l"))
+    assert long.returncode == 0 and ("step/s" in long.stderr or "steps/s" in long.stderr
+                                     or "it/s" in long.stderr or "s/step" in long.stderr)
+
+
+SCRIPTS = [("vdp.py", ["--disturbance", "triangle"]), ("pendulum.py", ["--disturbance", "square"]),
+           ("duffing.py", [])]
+
+
+@pytest.mark.parametrize(("script", "extra"), SCRIPTS)
+def test_each_example_script_runs_and_reports_a_finite_iae(script, extra):
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / script), "--duration", "2",
+                           *extra], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    iae = [line for line in proc.stdout.splitlines() if line.startswith("iae_e1")]
+    assert iae and float(iae[0].split()[1].rstrip(",")) > 0
+
+
+def test_reproduce_writes_report_tables_and_figures(tmp_path):
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "reproduce.py"), "--out",
+                           str(tmp_path), "--duration", "2"], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    tables = json.loads((tmp_path / "tables.json").read_text())
+    for key in ("vdp/paper/remark3", "pendulum/square/remark3", "pendulum/paper/lqr",
+                "table1/printed/proposed"):
+        assert {"iae_e1", "iae_e2", "itae_e1", "itae_e2", "isv"} <= set(tables[key])
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    for n in (2, 3, 4, 5, 6, 7, 9, 10, 11, 12, 13, 14):
+        assert any(p.startswith(f"fig{n:02d}_") for p in pngs), n
+    report = (tmp_path / "report.md").read_text()
+    assert "Horizon: 2 s" in report and "ISV cannot match" in report
+    assert "printed: proposed" in report
+
+
+def test_bench_json_reports_the_targets():
+    proc = run_cli("bench", "--json", "--quick")
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert data["controller_step"]["remark3"]["median_us"] > 0
+    assert data["analytic"]["closed_loop_steps_per_s"] > 0
+    assert set(data["targets"]) >= {"remark3_step_median_us", "paper_run_20s_wall_s"}

@@ -1,0 +1,82 @@
+"""Packaging: the MJCF files are found from an editable install and from a built wheel, and the
+controller core never imports the simulator, the hardware or the loggers."""
+
+import ast
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+MJCF = ("cart_pendulum.xml", "scene.xml")
+
+
+def test_editable_install_finds_the_models():
+    import models
+
+    for name in MJCF:
+        path = models.model_path(name)
+        assert path.is_file() and "<mujoco" in path.read_text()
+    with pytest.raises(FileNotFoundError, match="available: "):
+        models.model_path("nope.xml")
+
+
+def test_built_wheel_ships_the_models_and_finds_them(tmp_path):
+    wheel_dir = tmp_path / "wheel"
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
+                    "-q", "-w", str(wheel_dir), str(ROOT)], check=True, timeout=300,
+                   capture_output=True)
+    (wheel,) = wheel_dir.glob("ftsmc-*.whl")
+    names = zipfile.ZipFile(wheel).namelist()
+    for name in MJCF:
+        assert f"models/{name}" in names
+    assert "ftsmc/laws.py" in names and "envs/analytic.py" in names
+    target = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
+                    str(target), str(wheel)], check=True, timeout=300, capture_output=True)
+    code = ("import models, sys; p = models.model_path('scene.xml'); "
+            "print(p); assert str(p).startswith(sys.argv[1]); "
+            "import mujoco; m = mujoco.MjModel.from_xml_path(str(p)); print(m.nq)")
+    proc = subprocess.run([sys.executable, "-c", code, str(target)], capture_output=True,
+                          text=True, cwd=tmp_path, env={"PYTHONPATH": str(target),
+                                                        "PATH": "/usr/bin:/bin"}, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.splitlines()[1] == "2"  # slider + hinge
+
+
+CORE_ALLOWED = {"numpy", "scipy", "math", "abc", "dataclasses", "typing", "collections",
+                "__future__", "functools", "itertools", "enum", "numbers"}
+
+
+def _core_modules():
+    return sorted(p for p in (ROOT / "ftsmc").glob("*.py"))
+
+
+@pytest.mark.parametrize("path", _core_modules(), ids=lambda p: p.name)
+def test_controller_core_imports_only_numpy_scipy_and_the_standard_library(path):
+    tree = ast.parse(path.read_text())
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            roots = {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            if node.level > 0:
+                assert node.level == 1 and (node.module or "").split(".")[0] not in (
+                    "app", "io"), f"{path.name} imports ftsmc.{node.module}"
+                continue
+            roots = {(node.module or "").split(".")[0]}
+        else:
+            continue
+        assert roots <= CORE_ALLOWED, f"{path.name} imports {roots - CORE_ALLOWED}"
+
+
+def test_importing_the_core_loads_no_simulator_hardware_or_logger():
+    code = ("import sys, ftsmc.laws, ftsmc.baselines, ftsmc.metrics, ftsmc.factory, "
+            "ftsmc.disturbances, ftsmc.references, ftsmc.models\n"
+            "bad = [m for m in ('mujoco', 'dm_control', 'dm_env', 'mcap', 'rerun', 'serial', "
+            "'envs', 'ftsmc.io', 'ftsmc.app') if m in sys.modules]\n"
+            "print(bad)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          cwd=ROOT, timeout=60)
+    assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr

@@ -76,6 +76,7 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
         if key not in obs_names:
             raise ValueError(f"state key {key!r} is not an observation; valid: {obs_names}")
     command = "force_n" if "theta" in obs_names else "u"
+    cart_state = getattr(controller, "uses_cart_state", False)
     accel_key = _ACCELERATION_KEYS.get(k2)
     model = nominal_model if nominal_model is not None else getattr(controller, "model", None)
     prefix = "theta_ddot" if accel_key == "theta_ddot" else "x2_dot"
@@ -100,7 +101,11 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
             x1 = float(obs[k1])
             x2 = float(obs[k2])
             r, r_dot, r_ddot = reference.sample(t)
-            u = controller.compute(t, x1, x2, r, r_dot, r_ddot)
+            if cart_state:
+                u = controller.compute_cart_pole(t, x1, x2, float(obs["x"]), float(obs["x_dot"]),
+                                                 r, r_dot, r_ddot)
+            else:
+                u = controller.compute(t, x1, x2, r, r_dot, r_ddot)
             ts = env.step(u)
             diag = env.diagnostics()
             applied = diag.get(command, u)
@@ -142,10 +147,17 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
 
 def _summarise(result: RunResult, command: str, wall_s: float, n_steps: int) -> dict[str, Any]:
     t = result["t"]
-    e1 = result["e1"] if "e1" in result else result.data[:, 1] - result["ref"]
-    e2 = result["e2"] if "e2" in result else result.data[:, 2] - result["ref_dot"]
+    x1 = result.data[:, 1]
+    # Errors against the scenario's reference (a supervisor may track a shifted one inside);
+    # the pole angle is compared on the circle.
+    e1 = x1 - result["ref"]
+    if result.fields[1] == "theta":
+        e1 = np.mod(e1 + np.pi, 2 * np.pi) - np.pi
+    e2 = result.data[:, 2] - result["ref_dot"]
     summary: dict[str, Any] = {}
     s = result["s"] if "s" in result else e2
+    # Off the surface (e.g. while swinging up, s is nan): count as far from it.
+    s = np.where(np.isnan(s), 1e9, s)
     u = result[command]
     # A diverging run is scored up to its last finite sample (the record keeps everything).
     finite = np.isfinite(t) & np.isfinite(e1) & np.isfinite(e2) & np.isfinite(u) & np.isfinite(s)

@@ -1,0 +1,206 @@
+"""Swing-up and balance supervisor for the cart-pendulum (the paper's experiment, Figs. 15-18).
+
+The FTSMC laws act on the reduced theta dynamics (Eq. 42), whose input gain
+``b = 2 cos(theta) / (...)`` vanishes at ``|theta| = pi/2`` (NOTES 14): they cannot bring the
+pole up from hanging. :class:`SwingUpSupervisor` composes
+
+1. an energy-based swing-up (Astrom and Furuta, Automatica 36, 2000) on the pole energy relative
+   to upright rest, ``E = 1/2 J theta'^2 + m g L (cos(theta) - 1)`` with ``J = m l^2 / 3`` about
+   the pivot: the cart acceleration ``a = sat(k_E (E0 - E) sgn(theta' cos(theta)), a_max)``
+   pumps energy in, since ``dE/dt = m L theta' cos(theta) a`` (theta counter-clockwise positive),
+   plus a centering term ``- k_x x - k_v x'`` and a rail-approach brake that respect the rail;
+2. a switch to an FTSMC law near upright, with hysteresis (catch when ``|theta| < catch_angle``
+   and ``|theta'| < catch_rate``, release when ``|theta| > release_angle``). ``release_angle``
+   is validated to keep ``|cos(theta)| >= cos(release_angle)``, so ``b`` is never inverted where
+   it is small;
+3. a cart-centering outer loop in balance: the pole reference is the scenario's plus
+   ``theta_c = sat(k_cx x + k_cv x', theta_c_max)`` (leaning toward -x makes the cart accelerate
+   toward -x in balance, ``x'' = -g tan(theta)``), smoothed by a critically damped second-order
+   filter so the law gets ``(r, r', r'')`` that are continuous.
+
+Swing-up commands are cart accelerations turned into forces with the nominal cart-pole model.
+Every force is clamped to ``force_limit_n``; the FTSMC law gets the same limit, so saturation
+freezes its surface integral and adaptive gains (no wind-up), and it is reset at every catch.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from .controller import Controller, saturate, sgn
+from .errors import ConfigError
+from .laws import FTSMCLaw
+from .models import CartPoleParameters
+
+__all__ = ["MODES", "SupervisorGains", "SwingUpSupervisor", "wrap_angle"]
+
+#: Supervisor modes, as logged (``mode`` column).
+MODES = {0: "swing-up", 1: "balance"}
+SWING_UP, BALANCE = 0, 1
+
+
+def wrap_angle(theta: float) -> float:
+    """``theta`` wrapped to ``(-pi, pi]`` [rad]."""
+    return math.pi - (math.pi - theta) % (2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class SupervisorGains:
+    """Constants of the supervisor (SI units).
+
+    energy_gain : k_E [1/(J s^2) * m], cart acceleration per joule of missing energy.
+    max_swing_accel_m_s2 : a_max of the swing-up [m/s^2].
+    swing_center_kx, swing_center_kv : cart centering in swing-up [1/s^2], [1/s].
+    catch_angle_rad, catch_rate_rad_s, release_angle_rad : the hysteresis of the switch.
+    center_kx_rad_m, center_kv_rad_s_m : outer-loop gains of the balance reference [rad/m],
+        [rad s/m].
+    center_max_rad : bound of the outer-loop lean [rad].
+    reference_filter_rad_s : natural frequency of the reference smoothing filter [rad/s].
+    rail_brake_m : in swing-up, within this distance of ``rail_limit_m`` the cart is braked.
+    rail_limit_m : the soft rail limit the supervisor keeps away from [m].
+    """
+
+    energy_gain: float = 40.0
+    max_swing_accel_m_s2: float = 8.0
+    swing_center_kx: float = 12.0
+    swing_center_kv: float = 4.0
+    catch_angle_rad: float = 0.35
+    catch_rate_rad_s: float = 4.0
+    release_angle_rad: float = 0.8
+    center_kx_rad_m: float = 0.1
+    center_kv_rad_s_m: float = 0.2
+    center_max_rad: float = 0.2
+    reference_filter_rad_s: float = 8.0
+    rail_brake_m: float = 0.1
+    rail_limit_m: float = 0.4
+
+    def __post_init__(self):
+        for name in ("energy_gain", "max_swing_accel_m_s2", "catch_angle_rad", "catch_rate_rad_s",
+                     "release_angle_rad", "center_max_rad", "reference_filter_rad_s",
+                     "rail_limit_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"supervisor.{name}", f"0 < {name} < inf", v)
+        for name in ("swing_center_kx", "swing_center_kv", "center_kx_rad_m",
+                     "center_kv_rad_s_m", "rail_brake_m"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"supervisor.{name}", f"0 <= {name} < inf", v)
+        if not self.catch_angle_rad < self.release_angle_rad < math.radians(75):
+            raise ConfigError(
+                "supervisor.release_angle_rad",
+                f"catch_angle_rad ({self.catch_angle_rad}) < release_angle_rad < 75 deg "
+                "(keeps |cos theta| >= 0.26 where FTSMC inverts b)", self.release_angle_rad)
+
+
+class SwingUpSupervisor(Controller):
+    """Swing-up, catch and balance with an FTSMC law on the reduced theta dynamics.
+
+    Parameters
+    ----------
+    law : the FTSMC law used near upright (its model is the reduced pendulum).
+    params : nominal cart-pole parameters (for the energy and the acceleration-to-force map).
+    gains : :class:`SupervisorGains`.
+    dt : control period [s]; force_limit_n : actuator limit [N].
+
+    Call :meth:`compute_cart_pole` with the full observation; ``compute`` (theta only) is not
+    enough for this controller and raises.
+    """
+
+    name = "supervisor"
+    uses_cart_state = True
+
+    def __init__(self, law: FTSMCLaw, params: CartPoleParameters | None = None,
+                 gains: SupervisorGains | None = None, dt: float = 1e-3,
+                 force_limit_n: float = 20.0):
+        super().__init__(dt, force_limit_n)
+        self.law = law
+        self.model = law.model
+        if law.u_limit > force_limit_n:
+            law.u_limit = float(force_limit_n)
+        self.params = params if params is not None else CartPoleParameters()
+        self.gains = gains if gains is not None else SupervisorGains()
+        p = self.params
+        self._m, self._M, self._L, self._g = (p.pole_mass_kg, p.total_mass_kg, p.half_length_m,
+                                              p.gravity_m_s2)
+        self._J = p.pole_mass_kg * p.pole_length_m**2 / 3.0
+        self.name = f"supervisor+{law.name}"
+        self.internal_fields = ("mode", "energy_j", "theta_ref", "theta_ref_dot",
+                                *law.internal_fields)
+        self.reset()
+
+    def reset(self) -> None:
+        self.law.reset()
+        self.mode = SWING_UP
+        self.switches = 0
+        self.saturated = False
+        self._filt = [0.0, 0.0]  # smoothed outer-loop lean and its rate
+        self._last = (0.0,) * len(self.internal_fields)
+        self._nan_law = (math.nan,) * len(self.law.internal_fields)
+
+    def energy(self, theta: float, theta_dot: float) -> float:
+        """Pole energy relative to upright rest [J]."""
+        return 0.5 * self._J * theta_dot * theta_dot + self._m * self._g * self._L * (
+            math.cos(theta) - 1.0)
+
+    def force_for_acceleration(self, theta: float, theta_dot: float, accel: float) -> float:
+        """Cart force [N] that gives cart acceleration ``accel`` [m/s^2] on the nominal model.
+
+        From the cart equation with ``theta'' = 3/(4L) (g sin(theta) + cos(theta) x'')``.
+        """
+        s, c = math.sin(theta), math.cos(theta)
+        theta_ddot = 0.75 / self._L * (self._g * s + c * accel)
+        return self._M * accel - self._m * self._L * (c * theta_ddot - theta_dot**2 * s)
+
+    def compute(self, t, x1, x2, r, r_dot, r_ddot):
+        raise TypeError("SwingUpSupervisor needs the cart state: call compute_cart_pole()")
+
+    def compute_cart_pole(self, t: float, theta: float, theta_dot: float, x: float,
+                          x_dot: float, r: float, r_dot: float, r_ddot: float) -> float:
+        """Force [N] for the full state and the pole reference ``(r, r', r'')`` [rad...]."""
+        g = self.gains
+        th = wrap_angle(theta)
+        energy = self.energy(th, theta_dot)
+        if self.mode == SWING_UP and abs(th) < g.catch_angle_rad \
+                and abs(theta_dot) < g.catch_rate_rad_s:
+            self.mode = BALANCE
+            self.switches += 1
+            self.law.reset()
+            self._filt = [0.0, 0.0]
+        elif self.mode == BALANCE and abs(th) > g.release_angle_rad:
+            self.mode = SWING_UP
+            self.switches += 1
+
+        if self.mode == BALANCE:
+            # Outer loop: lean toward the side the cart must go, through a 2nd-order filter.
+            lean = g.center_max_rad * saturate((g.center_kx_rad_m * x
+                                                + g.center_kv_rad_s_m * x_dot) / g.center_max_rad)
+            wn = g.reference_filter_rad_s
+            pos, vel = self._filt
+            acc = wn * wn * (lean - pos) - 2.0 * wn * vel
+            self._filt = [pos + self.dt * vel, vel + self.dt * acc]
+            ref, ref_dot, ref_ddot = r + pos, r_dot + vel, r_ddot + acc
+            u = self.law.compute(t, th, theta_dot, ref, ref_dot, ref_ddot)
+            law_internals = self.law.internals()
+        else:
+            direction = sgn(theta_dot * math.cos(th))
+            if direction == 0.0:
+                direction = 1.0  # at rest hanging: any push starts the pumping
+            accel = g.max_swing_accel_m_s2 * saturate(
+                g.energy_gain * (0.0 - energy) * direction / g.max_swing_accel_m_s2)
+            accel -= g.swing_center_kx * x + g.swing_center_kv * x_dot
+            # Brake hard when heading for the rail limit.
+            margin = g.rail_limit_m - abs(x)
+            if margin < g.rail_brake_m and x * x_dot > 0:
+                accel = -sgn(x) * g.max_swing_accel_m_s2 * 1.5
+            accel = max(-2.0 * g.max_swing_accel_m_s2, min(2.0 * g.max_swing_accel_m_s2, accel))
+            u = self.force_for_acceleration(th, theta_dot, accel)
+            ref = ref_dot = math.nan
+            law_internals = self._nan_law
+        u = self._limit(u)
+        self._last = (float(self.mode), energy, ref, ref_dot, *law_internals)
+        return u
+
+    def internals(self):
+        return self._last

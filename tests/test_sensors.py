@@ -1,0 +1,112 @@
+"""The shared measurement chain (envs/sensors.py): quantiser, velocity estimator, noise, delay."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from envs.sensors import CountsVelocityEstimator, DelayLine, EncoderQuantizer, MeasurementNoise
+from ftsmc.errors import ConfigError
+
+
+def test_rotary_encoder_step_is_one_count_and_error_is_at_most_half_a_count():
+    enc = EncoderQuantizer.rotary(4096)
+    assert enc.step == pytest.approx(2.0 * math.pi / 4096, rel=1e-15)
+    values = np.random.default_rng(0).uniform(-7.0, 7.0, 5000)
+    quantized = np.array([enc.quantize(v) for v in values])
+    counts = quantized / enc.step
+    np.testing.assert_allclose(counts, np.round(counts), rtol=0, atol=1e-9)
+    assert np.max(np.abs(quantized - values)) <= 0.5 * enc.step * (1 + 1e-12)
+    # The error is spread over the whole count (uniform, zero mean), not biased to one side.
+    err = (quantized - values) / enc.step
+    assert abs(np.mean(err)) < 0.02
+    assert np.std(err) == pytest.approx(1.0 / math.sqrt(12.0), rel=0.05)
+
+
+def test_linear_encoder_counts_round_trip():
+    enc = EncoderQuantizer.linear(20000)
+    assert enc.step == pytest.approx(5e-5, rel=1e-15)
+    for counts in (-12345, -1, 0, 1, 9999):
+        assert enc.counts(enc.to_units(counts)) == counts
+    assert enc.counts(0.123456) == 2469
+
+
+@pytest.mark.parametrize("bad", [0, -10, math.inf, math.nan, "4096", True])
+def test_encoder_rejects_bad_resolution_naming_it(bad):
+    with pytest.raises(ConfigError, match="counts_per_rev") as info:
+        EncoderQuantizer.rotary(bad)
+    assert repr(bad) in str(info.value)
+
+
+def test_backward_difference_is_exact_on_a_ramp():
+    est = CountsVelocityEstimator(1e-3)
+    est.reset(0.0)
+    v = [est.update(2.5 * 1e-3 * k) for k in range(1, 50)]
+    np.testing.assert_allclose(v, 2.5, rtol=1e-12)
+
+
+def test_filtered_estimate_converges_geometrically_with_the_documented_pole():
+    dt, fc = 1e-3, 20.0
+    est = CountsVelocityEstimator(dt, cutoff_hz=fc)
+    alpha = 1.0 - math.exp(-2.0 * math.pi * fc * dt)
+    assert est.alpha == pytest.approx(alpha, rel=1e-15)
+    est.reset(0.0, 0.0)
+    errors = [3.0 - est.update(3.0 * dt * k) for k in range(1, 200)]
+    expected = [3.0 * (1.0 - alpha) ** k for k in range(1, 200)]
+    np.testing.assert_allclose(errors, expected, rtol=1e-9, atol=1e-12)
+    # After one time constant 1 / (2 pi fc) the error has dropped by e.
+    n_tau = round(1.0 / (2.0 * math.pi * fc * dt))
+    assert errors[n_tau - 1] / 3.0 == pytest.approx(math.exp(-n_tau * 2 * math.pi * fc * dt))
+
+
+def test_raw_difference_of_counts_is_a_multiple_of_step_over_dt():
+    enc = EncoderQuantizer.rotary(2048)
+    est = CountsVelocityEstimator(1e-3)
+    est.reset(enc.quantize(0.0))
+    t = np.arange(1, 300) * 1e-3
+    v = np.array([est.update(enc.quantize(math.sin(3.0 * tk))) for tk in t])
+    unit = enc.step / 1e-3
+    np.testing.assert_allclose(v / unit, np.round(v / unit), atol=1e-9)
+
+
+@pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf])
+def test_velocity_estimator_rejects_bad_cutoff(bad):
+    with pytest.raises(ConfigError, match="velocity_cutoff_hz"):
+        CountsVelocityEstimator(1e-3, cutoff_hz=bad)
+
+
+def test_noise_is_reproducible_for_a_seed_and_has_the_configured_spread():
+    std = (0.01, 0.0, 0.002, 0.5)
+    a = MeasurementNoise(std, rng=42)
+    b = MeasurementNoise(std, rng=np.random.default_rng(42))
+    sa = np.array([a.sample() for _ in range(20000)])
+    sb = np.array([b.sample() for _ in range(20000)])
+    assert np.array_equal(sa, sb)
+    np.testing.assert_allclose(sa.std(axis=0), std, rtol=0.03)
+    assert np.all(sa[:, 1] == 0.0)
+    np.testing.assert_allclose(sa.mean(axis=0), 0.0, atol=0.02)
+    assert a.active
+    assert not MeasurementNoise((0.0, 0.0)).active
+    assert not np.array_equal(sa[:10], np.array([MeasurementNoise(std, rng=43).sample()
+                                                 for _ in range(10)]))
+
+
+def test_noise_rejects_negative_std_naming_the_channel():
+    with pytest.raises(ConfigError, match="x_noise_std_m.*-0.1"):
+        MeasurementNoise((0.0, -0.1), names=("theta_noise_std_rad", "x_noise_std_m"))
+
+
+@pytest.mark.parametrize("k", [0, 1, 3, 10])
+def test_delay_line_delays_by_exactly_k_samples(k):
+    line = DelayLine(k)
+    line.reset(-1)
+    out = [line.push(i) for i in range(30)]
+    assert out == [-1] * k + list(range(30 - k))
+
+
+@pytest.mark.parametrize("bad", [-1, 1.5, "2", True])
+def test_delay_line_rejects_bad_length(bad):
+    with pytest.raises(ConfigError, match="measurement_delay_steps"):
+        DelayLine(bad)

@@ -457,6 +457,8 @@ class MujocoCartPendulum(dm_env.Environment):
         The guard every command passes; ``guard.counters`` counts its interventions.
     params : ftsmc.models.CartPoleParameters
         The TRUE (possibly perturbed) physical parameters of the simulated plant.
+    nominal_params : ftsmc.models.CartPoleParameters
+        The paper's parameters the perturbation scales refer to (what a controller believes).
     mj_model, mj_data : mujoco.MjModel, mujoco.MjData
         The engine's model and data.
     """
@@ -547,7 +549,7 @@ class MujocoCartPendulum(dm_env.Environment):
         )
 
         # -- plant parameters (TRUE plant = nominal x perturbation)
-        nominal = CartPoleParameters()
+        nominal = self.nominal_params = CartPoleParameters()
         self.params = CartPoleParameters(
             cart_mass_kg=nominal.cart_mass_kg * _positive("cart_mass_scale", cart_mass_scale),
             pole_mass_kg=nominal.pole_mass_kg * _positive("pole_mass_scale", pole_mass_scale),

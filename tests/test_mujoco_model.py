@@ -235,3 +235,22 @@ def test_builder_keeps_the_pole_a_uniform_rod():
     np.testing.assert_allclose(pole.ipos, [0, 0, 0.45], rtol=1e-15)
     np.testing.assert_allclose(pole.inertia[:2], 0.2 * 0.81 / 12, rtol=1e-14)
     assert m.geom("pole").size[1] == pytest.approx(0.45)
+
+
+def test_with_the_other_hinge_sign_the_force_enters_eq42_negated():
+    """NOTES 13: with theta positive toward +x (hinge axis +y), Eq. (42) needs u = -F_x."""
+    spec = rig_spec(**FRICTIONLESS)
+    spec.joint("hinge").axis = [0.0, 1.0, 0.0]
+    m = spec.compile()
+    d = mujoco.MjData(m)
+    model = ReducedPendulumModel()
+    theta, theta_dot, _, _, force = _random_states(16, seed=9)
+    for th, w, f in zip(theta, theta_dot, force, strict=True):
+        d.qpos[:] = [0.0, th]
+        d.qvel[:] = [0.0, w]
+        d.ctrl[0] = f
+        mujoco.mj_forward(m, d)
+        f0, b0 = model.f_b(th, w, 0.0)
+        assert d.qacc[1] == pytest.approx(f0 - b0 * f, rel=1e-8, abs=1e-12)
+        if abs(b0 * f) > 1e-3:
+            assert d.qacc[1] != pytest.approx(f0 + b0 * f, rel=1e-6)

@@ -273,8 +273,10 @@ def test_parameter_perturbation_changes_the_simulated_plant_consistently():
     assert named.dof_frictionloss["slider"] == pytest.approx(0.2)
     assert named.dof_damping["slider"] == pytest.approx(0.3)
     assert named.dof_damping["hinge"] == pytest.approx(3e-4)
-    assert env.params == CartPoleParameters(0.8, 0.15000000000000002, 0.6, 9.8) or (
-        env.params.pole_mass_kg == pytest.approx(0.15) and env.params.pole_length_m == 0.6)
+    assert env.params.pole_mass_kg == pytest.approx(0.15, rel=1e-15)
+    assert env.params.cart_mass_kg == pytest.approx(0.8, rel=1e-15)
+    assert env.params.pole_length_m == pytest.approx(0.6, rel=1e-15)
+    assert env.nominal_params == CartPoleParameters()  # what a controller believes
     # The perturbed rig still obeys Eq. (42) for its own (true) parameters.
     free = MujocoCartPendulum(pole_mass_scale=1.5, cart_mass_scale=0.8, pole_length_scale=1.2,
                               theta0=0.7, theta_dot0=1.0, **FRICTIONLESS)

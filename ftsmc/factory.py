@@ -10,7 +10,8 @@ from .controller import Controller
 from .errors import ConfigError
 from .gains import FTSMCGains
 from .laws import LAWS
-from .models import NominalModel
+from .models import CartPoleParameters, NominalModel
+from .swingup import SupervisorGains, SwingUpSupervisor
 
 __all__ = ["CONTROLLERS", "make_controller"]
 
@@ -25,6 +26,7 @@ CONTROLLERS: dict[str, str] = {
     "ntsm-sat": "non-singular TSM (Feng, Yu, Man 2002), saturated switching",
     "lqr": "LQR on the model linearised at the origin, with feed-forward",
     "pd": "PD on the model linearised at the origin, with feed-forward",
+    "supervisor": "cart-pendulum: energy swing-up, catch, FTSMC balance, cart centering",
 }
 
 
@@ -41,6 +43,8 @@ def make_controller(name: str, model: NominalModel, dt: float, gains: FTSMCGains
     try:
         if name in LAWS:
             return LAWS[name](model, gains, dt=dt, u_limit=u_limit, **options)
+        if name == "supervisor":
+            return _supervisor(model, dt, gains, u_limit, **options)
         if name == "smc":
             return BoundaryLayerSMC(model, dt=dt, u_limit=u_limit, **options)
         if name in ("ntsm", "ntsm-sat"):
@@ -52,3 +56,28 @@ def make_controller(name: str, model: NominalModel, dt: float, gains: FTSMCGains
     except TypeError as exc:
         raise ConfigError(f"controller options of {name!r}", "known keyword options",
                           f"{sorted(options)} ({exc})") from None
+
+
+def _supervisor(model: NominalModel, dt: float, gains: FTSMCGains | None, u_limit: float,
+                inner: str = "remark3", supervisor: dict | None = None,
+                **inner_options: Any) -> SwingUpSupervisor:
+    """Swing-up supervisor around the FTSMC law ``inner`` (options of the law pass through;
+    ``supervisor`` holds :class:`~ftsmc.swingup.SupervisorGains` fields)."""
+    if inner not in LAWS:
+        raise ConfigError("controller.inner", f"one of {', '.join(LAWS)}", inner)
+    params = getattr(model, "params", None)
+    if not isinstance(params, CartPoleParameters):
+        raise ConfigError("controller.law", "a cart-pendulum nominal model for 'supervisor'",
+                          type(model).__name__)
+    if not math.isfinite(u_limit):
+        raise ConfigError("controller.u_limit", "a finite force limit [N] for 'supervisor'",
+                          u_limit)
+    valid = set(SupervisorGains.__dataclass_fields__)
+    supervisor = dict(supervisor or {})
+    unknown = sorted(set(supervisor) - valid)
+    if unknown:
+        raise ConfigError(f"controller.supervisor.{unknown[0]}",
+                          f"one of {', '.join(sorted(valid))}", supervisor[unknown[0]])
+    law = LAWS[inner](model, gains, dt=dt, u_limit=u_limit, **inner_options)
+    return SwingUpSupervisor(law, params, SupervisorGains(**supervisor), dt=dt,
+                             force_limit_n=u_limit)

@@ -57,6 +57,11 @@ class SupervisorGains:
         [rad s/m].
     center_max_rad : bound of the outer-loop lean [rad].
     reference_filter_rad_s : natural frequency of the reference smoothing filter [rad/s].
+    cart_feedforward_rad_s : tracking a theta reference moves the cart: in balance the pole
+        follows it only if the cart accelerates by ``a_d = (4/3 L r'' - g sin r) / cos r``.
+        The outer loop centres the cart on the trajectory ``a_d / (s + w)^2`` (a doubly
+        integrated ``a_d`` washed out at ``w`` = this value [rad/s], so it cannot drift) instead
+        of on x = 0; ``0`` turns the feed-forward off.
     rail_brake_m : in swing-up, within this distance of ``rail_limit_m`` the cart is braked.
     rail_limit_m : the soft rail limit the supervisor keeps away from [m].
     """
@@ -72,6 +77,7 @@ class SupervisorGains:
     center_kv_rad_s_m: float = 0.2
     center_max_rad: float = 0.2
     reference_filter_rad_s: float = 8.0
+    cart_feedforward_rad_s: float = 0.2
     rail_brake_m: float = 0.1
     rail_limit_m: float = 0.4
 
@@ -83,7 +89,7 @@ class SupervisorGains:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"supervisor.{name}", f"0 < {name} < inf", v)
         for name in ("swing_center_kx", "swing_center_kv", "center_kx_rad_m",
-                     "center_kv_rad_s_m", "rail_brake_m"):
+                     "center_kv_rad_s_m", "rail_brake_m", "cart_feedforward_rad_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"supervisor.{name}", f"0 <= {name} < inf", v)
@@ -136,6 +142,7 @@ class SwingUpSupervisor(Controller):
         self.switches = 0
         self.saturated = False
         self._filt = [0.0, 0.0]  # smoothed outer-loop lean and its rate
+        self._cart_ref = [0.0, 0.0]  # cart trajectory the reference demands (x, x_dot)
         self._last = (0.0,) * len(self.internal_fields)
         self._nan_law = (math.nan,) * len(self.law.internal_fields)
 
@@ -168,14 +175,24 @@ class SwingUpSupervisor(Controller):
             self.switches += 1
             self.law.reset()
             self._filt = [0.0, 0.0]
+            self._cart_ref = [0.0, 0.0]
         elif self.mode == BALANCE and abs(th) > g.release_angle_rad:
             self.mode = SWING_UP
             self.switches += 1
 
         if self.mode == BALANCE:
+            w = g.cart_feedforward_rad_s
+            if w > 0.0:
+                a_d = (4.0 / 3.0 * self._L * r_ddot - self._g * math.sin(r)) / math.cos(r)
+                xr, vr = self._cart_ref
+                self._cart_ref = [xr + self.dt * vr,
+                                  vr + self.dt * (a_d - 2.0 * w * vr - w * w * xr)]
+                cx, cv = x - xr, x_dot - vr
+            else:
+                cx, cv = x, x_dot
             # Outer loop: lean toward the side the cart must go, through a 2nd-order filter.
-            lean = g.center_max_rad * saturate((g.center_kx_rad_m * x
-                                                + g.center_kv_rad_s_m * x_dot) / g.center_max_rad)
+            lean = g.center_max_rad * saturate((g.center_kx_rad_m * cx
+                                                + g.center_kv_rad_s_m * cv) / g.center_max_rad)
             wn = g.reference_filter_rad_s
             pos, vel = self._filt
             acc = wn * wn * (lean - pos) - 2.0 * wn * vel

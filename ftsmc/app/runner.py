@@ -134,6 +134,8 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
     guard = getattr(env, "guard", None)
     if guard is not None:
         result.summary["guard"] = dict(guard.counters)
+    if "theta" in obs_names:
+        result.summary.update(cart_pole_summary(result, env))
     if summary_extras is not None:
         result.summary.update(summary_extras(result, env))
     if stop_reason and stop_reason != "duration reached":
@@ -182,6 +184,42 @@ def _summarise(result: RunResult, command: str, wall_s: float, n_steps: int) -> 
         summary["lumped_disturbance_max_abs"] = float(np.max(np.abs(d))) if len(d) else 0.0
         summary["lumped_disturbance_rms"] = float(np.sqrt(np.mean(d**2))) if len(d) else 0.0
     return summary
+
+
+#: |theta| [rad] that counts as upright for the swing-up time.
+UPRIGHT_RAD = 0.05
+
+
+def cart_pole_summary(result: RunResult, env) -> dict[str, Any]:
+    """Cart-pendulum extras: swing-up time, cart excursion, rail margin, supervisor switches.
+
+    ``swingup_time_s`` is the first instant after which ``|theta| < UPRIGHT_RAD`` (wrapped)
+    holds until the end of the run (``inf`` if it never settles there); ``rail_margin_m`` is the
+    soft rail limit minus the largest ``|x|`` (``inf`` on an unlimited rail).
+    """
+    t = result["t"]
+    if len(t) == 0:
+        return {}
+    theta = np.mod(result["theta"] + np.pi, 2 * np.pi) - np.pi
+    outside = np.nonzero(np.abs(theta) >= UPRIGHT_RAD)[0]
+    if len(outside) == 0:
+        swingup = float(t[0])
+    elif outside[-1] == len(t) - 1:
+        swingup = math.inf
+    else:
+        swingup = float(t[outside[-1] + 1])
+    max_x = float(np.max(np.abs(result["x"])))
+    guard = getattr(env, "guard", None)
+    soft = getattr(guard, "soft_rail_limit_m", math.inf)
+    out = {"swingup_time_s": swingup, "upright_held_s": float(t[-1] - swingup)
+           if math.isfinite(swingup) else 0.0, "max_abs_x_m": max_x,
+           "rail_margin_m": soft - max_x}
+    if "mode" in result:
+        mode = result["mode"]
+        caught = np.nonzero(mode == 1.0)[0]
+        out["first_catch_time_s"] = float(t[caught[0]]) if len(caught) else math.inf
+        out["mode_switches"] = int(np.count_nonzero(np.diff(mode) != 0))
+    return out
 
 
 def _progress_bar(total: int, enabled: bool):

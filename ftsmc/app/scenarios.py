@@ -103,6 +103,58 @@ BUILTIN_SCENARIOS: dict[str, dict] = {
                                   plant_options__disturbance="triangle"),
     "pendulum-square": _variant(_PENDULUM, "Example 2 with the square-wave disturbance",
                                 plant_options__disturbance="square"),
+    "swingup": {
+        "description": "MuJoCo rig: swing up from hanging at rest, catch, balance with FTSMC "
+                       "(the main job)",
+        "plant": "mujoco",
+        "plant_options": {"theta0": math.pi, "rail": "finite", "force_limit_n": 20.0},
+        "state_keys": ["theta", "theta_dot"],
+        "duration_s": 20.0,
+        "seed": 0,
+        "controller": {"law": "supervisor", "inner": "remark3", "u_limit": 20.0},
+        "gains": {"preset": "rig"},
+        "reference": {"kind": "constant", "value": 0.0},
+    },
+    "balance": {
+        "description": "MuJoCo rig: balance from a 0.1 rad lean with FTSMC and cart centering",
+        "plant": "mujoco",
+        "plant_options": {"theta0": 0.1, "rail": "finite", "force_limit_n": 20.0},
+        "state_keys": ["theta", "theta_dot"],
+        "duration_s": 20.0,
+        "seed": 0,
+        "controller": {"law": "supervisor", "inner": "remark3", "u_limit": 20.0},
+        "gains": {"preset": "rig"},
+        "reference": {"kind": "constant", "value": 0.0},
+    },
+    "track": {
+        "description": "MuJoCo rig: track a feasible theta_d = 0.1 cos(pi t) on the finite rail "
+                       "with cart centering",
+        "plant": "mujoco",
+        # A cosine from theta0 = 0.1 at rest: the cart velocity it demands has zero mean, so the
+        # cart does not drift (a sine from rest would demand a mean velocity of 0.42 m/s).
+        "plant_options": {"theta0": 0.1, "rail": "finite", "force_limit_n": 20.0},
+        "state_keys": ["theta", "theta_dot"],
+        "duration_s": 20.0,
+        "seed": 0,
+        "controller": {"law": "supervisor", "inner": "remark3", "u_limit": 20.0},
+        "gains": {"preset": "rig"},
+        "reference": {"kind": "sinusoid", "amplitude": 0.1, "omega_rad_s": math.pi,
+                      "phase_rad": math.pi / 2},
+    },
+    "paper-track": {
+        "description": "MuJoCo rig, unlimited rail: the paper's x(0) = [0.5, -1], "
+                       "theta_d = 0.5 sin t, cart free (NOTES 15)",
+        "plant": "mujoco",
+        "plant_options": {"theta0": 0.5, "theta_dot0": -1.0, "rail": "unlimited",
+                          "force_limit_n": math.inf, "cart_friction_n": 0.0,
+                          "cart_damping_ns_m": 0.0, "pivot_damping_nms_rad": 0.0},
+        "state_keys": ["theta", "theta_dot"],
+        "duration_s": 20.0,
+        "seed": 0,
+        "controller": {"law": "remark3"},
+        "gains": {"preset": "pendulum"},
+        "reference": {"kind": "sinusoid", "amplitude": 0.5, "omega_rad_s": 1.0},
+    },
     "duffing": {
         "description": "A plant the paper never uses: forced Duffing oscillator, same law",
         "plant": "duffing",
@@ -226,19 +278,21 @@ def _gains(cfg: dict) -> FTSMCGains:
     preset = cfg.pop("preset", "default")
     if preset == "default":
         base = FTSMCGains()
-    elif preset in ("vdp", "pendulum"):
+    elif preset in ("vdp", "pendulum", "rig"):
         base = paper_gains(preset)
     else:
-        raise ConfigError("gains.preset", "one of 'default', 'vdp', 'pendulum'", preset)
+        raise ConfigError("gains.preset", "one of 'default', 'vdp', 'pendulum', 'rig'", preset)
     return base.replace(**cfg) if cfg else base
 
 
 def _nominal_model(cfg, env) -> NominalModel:
     if cfg is None:
-        model = getattr(env, "model", None)
-        if model is None:
-            model = ReducedPendulumModel(getattr(env, "params", CartPoleParameters()))
-        return model
+        if "theta" in env.observation_spec():
+            # The controller believes the paper's parameters unless told otherwise: a perturbed
+            # plant (MuJoCo's mass or length scales) stays unknown to it.
+            params = getattr(env, "nominal_params", None) or CartPoleParameters()
+            return ReducedPendulumModel(params)
+        return env.model
     if not isinstance(cfg, dict):
         raise ConfigError("nominal", "a table of CartPoleParameters fields", cfg)
     valid = list(inspect.signature(CartPoleParameters).parameters)

@@ -1,0 +1,169 @@
+"""Swing-up and balance supervisor on the MuJoCo rig, and the rig's runs (issue: MuJoCo rig)."""
+
+import math
+
+import numpy as np
+import pytest
+
+import envs
+from ftsmc.app import runner, scenarios
+from ftsmc.errors import ConfigError
+from ftsmc.gains import paper_gains
+from ftsmc.laws import Remark3
+from ftsmc.models import CartPoleParameters, ReducedPendulumModel
+from ftsmc.swingup import SupervisorGains, SwingUpSupervisor, wrap_angle
+
+FORCE_LIMIT_N = 20.0
+SWINGUP_WITHIN_S = 6.0  # measured 3.1 s without noise
+HOLD_S = 10.0
+
+NOISY_RIG = dict(theta_noise_std_rad=2e-3, theta_dot_noise_std_rad_s=0.02, x_noise_std_m=1e-3,
+                 x_dot_noise_std_m_s=0.01, cart_friction_n=0.2, cart_damping_ns_m=0.2)
+
+
+def run_scenario(name, *overrides, duration_s=None, seed=None, **plant):
+    config = scenarios.apply_overrides(scenarios.load_scenario(name), list(overrides))
+    built = scenarios.build(config, duration_s=duration_s, seed=seed, plant_overrides=plant)
+    result = runner.run_closed_loop(built.env, built.controller, built.reference,
+                                    state_keys=built.state_keys, duration_s=built.duration_s,
+                                    nominal_model=built.nominal_model)
+    return result, built
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
+def test_swingup_succeeds_with_noise_and_friction(seed):
+    """From theta = pi at rest: upright (|theta| < 0.05 rad) within 6 s and held for 10 s, the
+    cart never beyond the soft rail limit, the force never beyond its limit."""
+    result, built = run_scenario("swingup", duration_s=SWINGUP_WITHIN_S + HOLD_S, seed=seed,
+                                 **NOISY_RIG)
+    s = result.summary
+    assert result.stop_reason == "duration reached"
+    assert s["swingup_time_s"] <= SWINGUP_WITHIN_S
+    assert s["upright_held_s"] >= HOLD_S - 1e-3
+    assert s["max_abs_x_m"] < built.env.guard.soft_rail_limit_m
+    assert np.max(np.abs(result["force_n"])) <= FORCE_LIMIT_N
+    assert s["guard"]["soft_limit_stops"] == 0 and s["guard"]["nonfinite"] == 0
+
+
+def test_ftsmc_is_only_used_where_cos_theta_is_large():
+    """The supervisor never hands FTSMC a state with |cos theta| < cos(release angle)."""
+    result, built = run_scenario("swingup", duration_s=8.0)
+    balance = result["mode"] == 1.0
+    assert balance.any() and (~balance).any()
+    theta = np.array([wrap_angle(v) for v in result["theta"][balance]])
+    release = built.controller.gains.release_angle_rad
+    assert np.min(np.abs(np.cos(theta))) >= math.cos(release) - 1e-12
+    assert built.controller.law.b_guard_count == 0
+    # swing-up rows carry no surface (nan); balance rows do
+    assert np.all(np.isnan(result["s"][~balance])) and np.all(np.isfinite(result["s"][balance]))
+
+
+def test_switch_has_hysteresis():
+    law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
+    sup = SwingUpSupervisor(law, CartPoleParameters(), SupervisorGains(), force_limit_n=20.0)
+    g = sup.gains
+    sup.compute_cart_pole(0.0, 0.5 * g.catch_angle_rad, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert sup.mode == 1
+    between = 0.5 * (g.catch_angle_rad + g.release_angle_rad)
+    sup.compute_cart_pole(0.0, between, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert sup.mode == 1  # stays in balance between the two thresholds
+    sup.compute_cart_pole(0.0, 1.1 * g.release_angle_rad, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert sup.mode == 0
+    sup.compute_cart_pole(0.0, between, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert sup.mode == 0  # and does not re-catch there
+    assert sup.switches == 2
+
+
+def test_release_angle_must_keep_b_away_from_zero():
+    with pytest.raises(ConfigError, match="supervisor.release_angle_rad must satisfy"):
+        SupervisorGains(release_angle_rad=1.4)
+
+
+def test_energy_is_zero_upright_and_negative_hanging():
+    law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
+    sup = SwingUpSupervisor(law)
+    p = CartPoleParameters()
+    assert sup.energy(0.0, 0.0) == 0.0
+    assert sup.energy(math.pi, 0.0) == pytest.approx(-2 * p.pole_mass_kg * p.gravity_m_s2
+                                                     * p.half_length_m)
+
+
+def test_force_for_acceleration_inverts_the_cart_pole_model():
+    """The swing-up's acceleration-to-force map agrees with the frictionless MuJoCo rig."""
+    env = envs.make("mujoco", cart_friction_n=0.0, cart_damping_ns_m=0.0,
+                    pivot_damping_nms_rad=0.0, theta0=2.0, theta_dot0=1.0, force_limit_n=1e3,
+                    rail="unlimited")
+    law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
+    sup = SwingUpSupervisor(law, force_limit_n=1e3)
+    env.reset()
+    force = sup.force_for_acceleration(2.0, 1.0, 3.0)
+    env.step(force)
+    assert env.diagnostics()["x_ddot"] == pytest.approx(3.0, rel=1e-6)
+
+
+def test_saturation_freezes_the_inner_law():
+    """Balancing with a 2 N limit from a 0.3 rad lean saturates: while saturated, neither the
+    surface integral nor the adaptive gains move (no wind-up)."""
+    env = envs.make("mujoco", theta0=0.3, force_limit_n=2.0)
+    law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
+    sup = SwingUpSupervisor(law, force_limit_n=2.0)
+    ts = env.reset()
+    saturated = 0
+    for k in range(300):
+        o = {n: float(v) for n, v in ts.observation.items()}
+        before = (law.surface.z, law.chi_hat, law.phi_hat, sup.mode)
+        u = sup.compute_cart_pole(k * 1e-3, o["theta"], o["theta_dot"], o["x"], o["x_dot"],
+                                  0.0, 0.0, 0.0)
+        assert abs(u) <= 2.0
+        if law.saturated and sup.mode == 1 and before[3] == 1:
+            saturated += 1
+            assert (law.surface.z, law.chi_hat, law.phi_hat) == before[:3]
+        ts = env.step(u)
+        if ts.last():
+            break
+    assert saturated > 10
+
+
+def test_balance_holds_and_centres_the_cart():
+    result, _ = run_scenario("balance", duration_s=15.0)
+    late = result["t"] > 10.0
+    assert np.max(np.abs(result["theta"][late])) < 1e-2
+    assert np.max(np.abs(result["x"][late])) < 2e-2
+
+
+def test_track_follows_a_feasible_reference_on_the_finite_rail():
+    result, built = run_scenario("track", duration_s=15.0)
+    late = result["t"] > 5.0
+    err = np.abs(result["theta"] - result["ref"])[late]
+    assert np.max(err) < 0.03  # measured 0.016 rad on a 0.1 rad reference
+    assert result.summary["max_abs_x_m"] < built.env.guard.soft_rail_limit_m
+
+
+def test_paper_track_on_mujoco_is_within_a_factor_of_the_analytic_run():
+    """The paper's tracking run on the unlimited MuJoCo rail versus the analytic Eq. (42) plant
+    with the same disturbance-free setting: IAE and ITAE within a factor 1.5 (measured within
+    2 %), late errors small on both."""
+    mj, _ = run_scenario("paper-track", duration_s=10.0)
+    an, _ = run_scenario("pendulum", duration_s=10.0, disturbance="none")
+    for key in ("iae_e1", "iae_e2", "itae_e1", "itae_e2"):
+        ratio = mj.summary[key] / an.summary[key]
+        assert 1 / 1.5 < ratio < 1.5, (key, ratio)
+    late = mj["t"] > 8.0
+    assert np.max(np.abs(mj["theta"] - mj["ref"])[late]) < 1e-3
+    assert mj.summary["max_abs_x_m"] > 1.0  # the paper's reference needs metres of rail
+
+
+def test_rig_runs_are_deterministic_for_a_seed():
+    a, _ = run_scenario("swingup", duration_s=3.0, seed=7, **NOISY_RIG)
+    b, _ = run_scenario("swingup", duration_s=3.0, seed=7, **NOISY_RIG)
+    c, _ = run_scenario("swingup", duration_s=3.0, seed=8, **NOISY_RIG)
+    assert np.array_equal(a.data, b.data, equal_nan=True)
+    assert not np.array_equal(a.data, c.data, equal_nan=True)
+
+
+def test_summary_reports_the_lumped_disturbance():
+    result, _ = run_scenario("balance", duration_s=2.0)
+    d = result["theta_ddot_engine"] - result["theta_ddot_model"]
+    np.testing.assert_allclose(result["lumped_disturbance"], d)
+    assert result.summary["lumped_disturbance_rms"] == pytest.approx(
+        float(np.sqrt(np.mean(d**2))))

@@ -114,6 +114,12 @@ def _optional_benches(quick: bool) -> dict:
     return out
 
 
+def _num(v) -> str:
+    if isinstance(v, float):
+        return f"{v:,.0f}" if abs(v) >= 1000 else f"{v:.4g}"
+    return str(v)
+
+
 def format_bench(results: dict) -> str:
     """Human-readable table of :func:`run_bench`'s results."""
     lines = ["controller step (scalar path, one call)", f"  {'law':<10} {'median':>9} {'p99':>9}"]
@@ -128,15 +134,19 @@ def format_bench(results: dict) -> str:
         f"(closed loop runs at {a['closed_loop_over_plant_only']:.2f}x of it)",
     ]
     for key, block in results.items():
-        if key in ("controller_step", "analytic", "targets"):
+        if key in ("controller_step", "analytic", "targets") or key.endswith("_targets"):
             continue
         lines.append(f"{key}")
         for k, v in block.items():
-            lines.append(f"  {k:<40} {v:,.4g}" if isinstance(v, float) else f"  {k:<40} {v}")
+            lines.append(f"  {k:<40} {_num(v)}")
     lines.append("targets")
-    for name, t in results["targets"].items():
+    targets = dict(results["targets"])
+    for key, block in results.items():
+        if key.endswith("_targets"):
+            targets.update({f"{key[:-8]}.{k}": v for k, v in block.items()})
+    for name, t in targets.items():
         verdict = "met" if t["met"] else "MISSED"
         m = t["measured"]
-        lines.append(f"  {name:<32} target {t['target']:g}, measured "
-                     f"{m:.4g} -> {verdict}" if math.isfinite(m) else f"  {name}: n/a")
+        lines.append(f"  {name:<44} target {_num(float(t['target']))}, measured "
+                     f"{_num(m)} -> {verdict}" if math.isfinite(m) else f"  {name}: n/a")
     return "\n".join(lines)

@@ -25,6 +25,7 @@ from ftsmc.models import CartPoleParameters, DuffingModel, ReducedPendulumModel,
 from .interface import (
     CART_POLE_OBSERVATIONS,
     VDP_OBSERVATIONS,
+    command_from_action,
     force_action_spec,
     scalar_observation_spec,
 )
@@ -35,21 +36,7 @@ __all__ = [
     "ReducedPendulumPlant",
     "SecondOrderPlant",
     "VanDerPolPlant",
-    "command_from_action",
 ]
-
-
-def command_from_action(action) -> float:
-    """The scalar command in ``action`` (a float or an array of one element)."""
-    if isinstance(action, np.ndarray):
-        if action.size != 1:
-            raise ConfigError("action", "exactly one element (shape (1,))", action.shape)
-        return float(action.reshape(-1)[0])
-    if isinstance(action, (list, tuple)):
-        if len(action) != 1:
-            raise ConfigError("action", "exactly one element (shape (1,))", action)
-        return float(action[0])
-    return float(action)
 
 
 def _positive_finite(name: str, value) -> float:
@@ -105,7 +92,8 @@ class _AnalyticPlant(dm_env.Environment):
         return dm_env.restart(self._observation())
 
     def step(self, action) -> dm_env.TimeStep:
-        if self.stop_reason is not None:
+        # dm_env: the first step of a fresh environment, or one after LAST, is a reset.
+        if self.stop_reason is not None or not self._state:
             return self.reset()
         u, stop = self.guard.filter(command_from_action(action), self._guard_position())
         self._advance(u)

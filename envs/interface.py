@@ -47,11 +47,14 @@ from collections import OrderedDict
 import numpy as np
 from dm_env import specs
 
+from ftsmc.errors import ConfigError
+
 __all__ = [
     "CART_POLE_OBSERVATIONS",
     "OBSERVATION_UNITS",
     "VDP_OBSERVATIONS",
     "cart_pole_observation_spec",
+    "command_from_action",
     "force_action_spec",
     "scalar_observation_spec",
 ]
@@ -86,3 +89,16 @@ def force_action_spec(force_limit_n: float, name: str = "force_n") -> specs.Boun
     return specs.BoundedArray(
         shape=(1,), dtype=np.float64, minimum=-force_limit_n, maximum=force_limit_n, name=name
     )
+
+
+def command_from_action(action) -> float:
+    """The scalar command in ``action`` (a float or an array of one element)."""
+    if isinstance(action, np.ndarray):
+        if action.size != 1:
+            raise ConfigError("action", "exactly one element (shape (1,))", action.shape)
+        return float(action.reshape(-1)[0])
+    if isinstance(action, (list, tuple)):
+        if len(action) != 1:
+            raise ConfigError("action", "exactly one element (shape (1,))", action)
+        return float(action[0])
+    return float(action)

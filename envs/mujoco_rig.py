@@ -47,8 +47,7 @@ from ftsmc.disturbances import NoDisturbance, make_disturbance
 from ftsmc.errors import ConfigError
 from ftsmc.models import CartPoleParameters
 
-from .analytic import command_from_action
-from .interface import cart_pole_observation_spec, force_action_spec
+from .interface import cart_pole_observation_spec, command_from_action, force_action_spec
 from .safety import SafetyGuard, UnsafeCommandError
 from .sensors import CountsVelocityEstimator, DelayLine, EncoderQuantizer, MeasurementNoise
 

@@ -9,6 +9,10 @@ no backend may see a command that has not passed :meth:`SafetyGuard.filter`:
 3. an optional rate limit [N/s] bounds the change per control period (counted);
 4. soft rail limits: once ``|x| > soft_rail_limit_m`` the guard sends zero force and reports a stop
    reason, so the run ends before the cart reaches the end stop (counted).
+
+Stops latch: after a safe stop (soft limit or non-finite command with ``nonfinite="stop"``) every
+later command is answered with zero force and the same reason until :meth:`SafetyGuard.reset`,
+so no backend can drive again by accident (a hardware adapter re-arms only through a reset).
 """
 
 from __future__ import annotations
@@ -60,10 +64,15 @@ class SafetyGuard:
         """Zero the counters and the rate limiter's memory (the last command is 0 N)."""
         self.counters = {"nonfinite": 0, "clamped": 0, "rate_limited": 0, "soft_limit_stops": 0}
         self.last_force_n = 0.0
+        #: The latched stop reason, ``None`` while commands may pass.
+        self.stopped: str | None = None
 
     def filter(self, force_n: float, position_m: float = 0.0) -> tuple[float, str | None]:
         """The force that may be sent for the requested ``force_n`` at cart position
         ``position_m``, and a stop reason (``None`` while the run may go on)."""
+        if self.stopped is not None:
+            self.last_force_n = 0.0
+            return 0.0, self.stopped
         if not math.isfinite(force_n):
             self.counters["nonfinite"] += 1
             self.last_force_n = 0.0
@@ -72,12 +81,14 @@ class SafetyGuard:
                     f"non-finite force command {force_n!r} N rejected by the safety guard "
                     "(never sent to the actuator)"
                 )
-            return 0.0, f"safe stop: non-finite force command {force_n!r} N"
+            self.stopped = f"safe stop: non-finite force command {force_n!r} N"
+            return 0.0, self.stopped
         if not abs(position_m) <= self.soft_rail_limit_m:
             self.counters["soft_limit_stops"] += 1
             self.last_force_n = 0.0
-            return 0.0, (f"safe stop: cart at x = {position_m:.4f} m beyond the soft rail limit "
-                         f"{self.soft_rail_limit_m:g} m")
+            self.stopped = (f"safe stop: cart at x = {position_m:.4f} m beyond the soft rail limit "
+                            f"{self.soft_rail_limit_m:g} m")
+            return 0.0, self.stopped
         lim = self.force_limit_n
         if force_n > lim:
             force_n = lim

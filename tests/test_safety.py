@@ -153,3 +153,17 @@ def test_rig_soft_limit_stops_before_the_end_stop():
     # The run ended before the cart reached the end stop (joint limit at 0.5 m).
     assert max(xs) < 0.5
     assert env.mj_data.nefc == 1  # only the cart's friction row, no limit row
+
+
+def test_safe_stops_latch_until_reset():
+    from envs.safety import SafetyGuard as Guard
+
+    guard = Guard(force_limit_n=10.0, soft_rail_limit_m=0.4, nonfinite="stop")
+    assert guard.filter(5.0, 0.41)[0] == 0.0
+    force, reason = guard.filter(5.0, 0.0)  # back inside the limit: still stopped
+    assert force == 0.0 and reason is not None and "soft rail limit" in reason
+    assert guard.counters["soft_limit_stops"] == 1
+    guard.reset()
+    assert guard.filter(5.0, 0.0) == (5.0, None)
+    assert guard.filter(float("nan"), 0.0)[0] == 0.0
+    assert guard.filter(1.0, 0.0)[1].startswith("safe stop: non-finite")

@@ -140,11 +140,11 @@ def test_track_follows_a_feasible_reference_on_the_finite_rail():
 
 
 def test_paper_track_on_mujoco_is_within_a_factor_of_the_analytic_run():
-    """The paper's tracking run on the unlimited MuJoCo rail versus the analytic Eq. (42) plant
-    with the same disturbance-free setting: IAE and ITAE within a factor 1.5 (measured within
-    2 %), late errors small on both."""
+    """The paper's tracking run on the unlimited, frictionless MuJoCo rail versus the analytic
+    Eq. (42) plant, both with the paper's d(x, t): IAE and ITAE within a factor 1.5 (measured
+    within 2 %), late errors small on both."""
     mj, _ = run_scenario("paper-track", duration_s=10.0)
-    an, _ = run_scenario("pendulum", duration_s=10.0, disturbance="none")
+    an, _ = run_scenario("pendulum", duration_s=10.0)
     for key in ("iae_e1", "iae_e2", "itae_e1", "itae_e2"):
         ratio = mj.summary[key] / an.summary[key]
         assert 1 / 1.5 < ratio < 1.5, (key, ratio)

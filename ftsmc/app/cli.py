@@ -6,6 +6,7 @@ Bad scenario files or overrides print one line (``ftsmc: error: ...``) and exit 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import math
 import sys
@@ -16,6 +17,9 @@ from ftsmc.errors import ConfigError
 __all__ = ["main"]
 
 EXIT_USAGE = 2
+
+#: Modules of ``ftsmc.app`` that add subcommands through ``register(subparsers)``.
+EXTENSIONS: tuple[str, ...] = ()
 
 
 def _run(args) -> int:
@@ -107,6 +111,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     lst = sub.add_parser("list", help="list built-in scenarios, controllers and plants")
     lst.set_defaults(func=_list)
+    for module in EXTENSIONS:
+        importlib.import_module(f"ftsmc.app.{module}").register(sub)
     return parser
 
 

@@ -24,7 +24,7 @@ system-deps:
 	@bash scripts/install_system_deps.sh
 
 demo: $(STAMP)
-	$(BIN)/ftsmc run swingup --out runs/demo
+	$(BIN)/ftsmc run swingup --out runs/demo --no-progress
 
 test: $(DEV_STAMP) system-deps
 	$(BIN)/ruff check .

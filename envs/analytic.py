@@ -28,6 +28,7 @@ from .interface import (
     command_from_action,
     force_action_spec,
     scalar_observation_spec,
+    validate_timing,
 )
 from .safety import SafetyGuard
 
@@ -52,12 +53,7 @@ class _AnalyticPlant(dm_env.Environment):
 
     def __init__(self, control_timestep_s: float, physics_substeps: int, duration_s,
                  disturbance, force_limit_n: float, guard: SafetyGuard | None):
-        self._dt = _positive_finite("control_timestep_s", control_timestep_s)
-        if isinstance(physics_substeps, bool) or not isinstance(physics_substeps, int) \
-                or physics_substeps < 1:
-            raise ConfigError("physics_substeps", "an integer >= 1", physics_substeps)
-        self._substeps = physics_substeps
-        self._h = self._dt / physics_substeps
+        self._dt, self._substeps, self._h = validate_timing(control_timestep_s, physics_substeps)
         if duration_s is not None:
             duration_s = _positive_finite("duration_s", duration_s)
         self._duration = duration_s

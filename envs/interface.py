@@ -55,6 +55,7 @@ __all__ = [
     "VDP_OBSERVATIONS",
     "cart_pole_observation_spec",
     "command_from_action",
+    "validate_timing",
     "force_action_spec",
     "scalar_observation_spec",
 ]
@@ -102,3 +103,18 @@ def command_from_action(action) -> float:
             raise ConfigError("action", "exactly one element (shape (1,))", action)
         return float(action[0])
     return float(action)
+
+
+def validate_timing(control_timestep_s, physics_substeps) -> tuple[float, int, float]:
+    """``(control period [s], substeps, physics step [s])``, validated for every backend."""
+    import math
+
+    dt = control_timestep_s
+    if not (isinstance(dt, (int, float)) and not isinstance(dt, bool) and math.isfinite(dt)
+            and dt > 0):
+        raise ConfigError("control_timestep_s", "0 < control_timestep_s < inf [s]", dt)
+    if isinstance(physics_substeps, bool) or not isinstance(physics_substeps, int) \
+            or physics_substeps < 1:
+        raise ConfigError("physics_substeps", "an integer >= 1", physics_substeps)
+    dt = float(control_timestep_s)
+    return dt, physics_substeps, dt / physics_substeps

@@ -47,7 +47,12 @@ from ftsmc.disturbances import NoDisturbance, make_disturbance
 from ftsmc.errors import ConfigError
 from ftsmc.models import CartPoleParameters
 
-from .interface import cart_pole_observation_spec, command_from_action, force_action_spec
+from .interface import (
+    cart_pole_observation_spec,
+    command_from_action,
+    force_action_spec,
+    validate_timing,
+)
 from .safety import SafetyGuard, UnsafeCommandError
 from .sensors import CountsVelocityEstimator, DelayLine, EncoderQuantizer, MeasurementNoise
 
@@ -507,12 +512,7 @@ class MujocoCartPendulum(dm_env.Environment):
         scene: bool = False,
     ):
         # -- timing
-        self._dt = _positive("control_timestep_s", control_timestep_s)
-        if isinstance(physics_substeps, bool) or not isinstance(physics_substeps, int) \
-                or physics_substeps < 1:
-            raise ConfigError("physics_substeps", "an integer >= 1", physics_substeps)
-        self._substeps = physics_substeps
-        self._h = self._dt / physics_substeps
+        self._dt, self._substeps, self._h = validate_timing(control_timestep_s, physics_substeps)
         if integrator not in INTEGRATORS:
             raise ConfigError("integrator", f"one of {tuple(INTEGRATORS)}", integrator)
         self._duration = None if duration_s is None else _positive("duration_s", duration_s)

@@ -88,9 +88,9 @@ def _run(example: str, disturbance: str, law: str, duration_s: float) -> _Run:
     return _Run(example, disturbance, law, name, result, overrides)
 
 
-def feedforward_isv(example: str, horizon_s: float, dt: float = 1e-3) -> float:
-    """ISV of the input that makes the nominal plant follow the reference exactly, ignoring d:
-    ``u* = (x2d' - f(x1d, x2d)) / b(x1d)``. Any controller that tracks well spends about this."""
+def _exact_tracking_input(example: str, horizon_s: float, dt: float = 1e-3):
+    """``(t, u*)``: the input ``u* = (x2d' - f(x1d, x2d)) / b(x1d)`` that makes the nominal plant
+    follow the example's reference exactly, ignoring d."""
     t = np.arange(0.0, horizon_s, dt)
     if example == "vdp":
         r, rd, rdd = Sinusoid(2.0, 5.0).arrays(t)
@@ -98,21 +98,20 @@ def feedforward_isv(example: str, horizon_s: float, dt: float = 1e-3) -> float:
     else:
         r, rd, rdd = Sinusoid(0.5, 1.0).arrays(t)
         model = ReducedPendulumModel()
-    u = (rdd - model.f(r, rd, t)) / model.b(r, rd, t)
+    return t, (rdd - model.f(r, rd, t)) / model.b(r, rd, t)
+
+
+def feedforward_isv(example: str, horizon_s: float, dt: float = 1e-3) -> float:
+    """ISV of the exact-tracking input over ``horizon_s``: any controller that tracks well spends
+    about this."""
+    _, u = _exact_tracking_input(example, horizon_s, dt)
     return float(np.sum(u**2) * dt)
 
 
 def _horizon_for_isv(example: str, isv: float, dt: float = 1e-3) -> float:
     """The horizon [s] at which the exact-tracking input's ISV reaches ``isv``."""
-    t = np.arange(0.0, 60.0, dt)
-    if example == "vdp":
-        r, rd, rdd = Sinusoid(2.0, 5.0).arrays(t)
-        model = VanDerPolModel()
-    else:
-        r, rd, rdd = Sinusoid(0.5, 1.0).arrays(t)
-        model = ReducedPendulumModel()
-    cum = np.cumsum(((rdd - model.f(r, rd, t)) / model.b(r, rd, t)) ** 2) * dt
-    idx = int(np.searchsorted(cum, isv))
+    t, u = _exact_tracking_input(example, 60.0, dt)
+    idx = int(np.searchsorted(np.cumsum(u**2) * dt, isv))
     return float(t[min(idx, len(t) - 1)])
 
 
@@ -185,38 +184,30 @@ def _figures(out: Path, runs: dict[str, _Run]) -> list[tuple[str, str]]:
         x1n, x2n = ("x1", "x2") if ex == "vdp" else ("theta", "theta_dot")
         unit1, unit2, unit_u = ("", "", "") if ex == "vdp" else (" [rad]", " [rad/s]", " [N]")
         base = {law: runs[f"{ex}/paper/{law}"].result for law in compare}
-        fig, ax = plt.subplots(figsize=(7, 3.2))
         r0 = base["remark3"]
-        ax.plot(r0["t"], r0["ref"], "k--", lw=1, label="reference")
-        for law, res in base.items():
-            ax.plot(res["t"], res[x1n], lw=1.2, label=LABELS[law])
-        ax.set(xlabel="t [s]", ylabel=f"{x1n}{unit1}")
-        ax.legend(fontsize=7)
-        save(fig, f"fig{first:02d}_{ex}_{x1n}.png", f"Fig. {first}: {x1n}(t) and its reference")
-
-        fig, ax = plt.subplots(figsize=(7, 3.2))
-        ax.plot(r0["t"], r0["ref_dot"], "k--", lw=1, label="reference")
-        for law, res in base.items():
-            ax.plot(res["t"], res[x2n], lw=1.2, label=LABELS[law])
-        ax.set(xlabel="t [s]", ylabel=f"{x2n}{unit2}")
-        ax.legend(fontsize=7)
-        save(fig, f"fig{first + 1:02d}_{ex}_{x2n}.png", f"Fig. {first + 1}: {x2n}(t)")
-
         cmd = "u" if ex == "vdp" else "force_n"
-        fig, ax = plt.subplots(figsize=(7, 3.2))
-        for law, res in base.items():
-            ax.plot(res["t"], res[cmd], lw=1, label=LABELS[law])
-        ax.set(xlabel="t [s]", ylabel=f"u{unit_u}")
-        ax.legend(fontsize=7)
-        save(fig, f"fig{first + 2:02d}_{ex}_u.png", f"Fig. {first + 2}: control u(t)")
 
-        fig, ax = plt.subplots(figsize=(7, 3.2))
-        for law, res in base.items():
-            ax.plot(res["t"], res["s"], lw=1, label=LABELS[law] + " (its own s)")
-        ax.set(xlabel="t [s]", ylabel="s")
-        ax.set_xlim(0, min(5.0, float(r0["t"][-1])))
-        ax.legend(fontsize=7)
-        save(fig, f"fig{first + 3:02d}_{ex}_s.png", f"Fig. {first + 3}: sliding variable s(t)")
+        def lines(column, ylabel, name, caption, reference=None, xlim=None, suffix="",
+                  base=base, r0=r0):
+            fig, ax = plt.subplots(figsize=(7, 3.2))
+            if reference is not None:
+                ax.plot(r0["t"], r0[reference], "k--", lw=1, label="reference")
+            for law, res in base.items():
+                ax.plot(res["t"], res[column], lw=1.1, label=LABELS[law] + suffix)
+            ax.set(xlabel="t [s]", ylabel=ylabel)
+            if xlim is not None:
+                ax.set_xlim(0, min(xlim, float(r0["t"][-1])))
+            ax.legend(fontsize=7)
+            save(fig, name, caption)
+
+        lines(x1n, f"{x1n}{unit1}", f"fig{first:02d}_{ex}_{x1n}.png",
+              f"Fig. {first}: {x1n}(t) and its reference", reference="ref")
+        lines(x2n, f"{x2n}{unit2}", f"fig{first + 1:02d}_{ex}_{x2n}.png",
+              f"Fig. {first + 1}: {x2n}(t)", reference="ref_dot")
+        lines(cmd, f"u{unit_u}", f"fig{first + 2:02d}_{ex}_u.png",
+              f"Fig. {first + 2}: control u(t)")
+        lines("s", "s", f"fig{first + 3:02d}_{ex}_s.png", f"Fig. {first + 3}: sliding variable "
+              "s(t)", xlim=5.0, suffix=" (its own s)")
 
         fig, axes = plt.subplots(1, 2, figsize=(8, 3.4))
         for law, res in base.items():

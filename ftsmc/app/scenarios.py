@@ -103,44 +103,6 @@ BUILTIN_SCENARIOS: dict[str, dict] = {
                                   plant_options__disturbance="triangle"),
     "pendulum-square": _variant(_PENDULUM, "Example 2 with the square-wave disturbance",
                                 plant_options__disturbance="square"),
-    "swingup": {
-        "description": "MuJoCo rig: swing up from hanging at rest, catch, balance with FTSMC "
-                       "(the main job)",
-        "plant": "mujoco",
-        "plant_options": {"theta0": math.pi, "rail": "finite", "force_limit_n": 20.0},
-        "state_keys": ["theta", "theta_dot"],
-        "duration_s": 20.0,
-        "seed": 0,
-        "controller": {"law": "supervisor", "inner": "remark3", "u_limit": 20.0},
-        "gains": {"preset": "rig"},
-        "reference": {"kind": "constant", "value": 0.0},
-    },
-    "balance": {
-        "description": "MuJoCo rig: balance from a 0.1 rad lean with FTSMC and cart centering",
-        "plant": "mujoco",
-        "plant_options": {"theta0": 0.1, "rail": "finite", "force_limit_n": 20.0},
-        "state_keys": ["theta", "theta_dot"],
-        "duration_s": 20.0,
-        "seed": 0,
-        "controller": {"law": "supervisor", "inner": "remark3", "u_limit": 20.0},
-        "gains": {"preset": "rig"},
-        "reference": {"kind": "constant", "value": 0.0},
-    },
-    "track": {
-        "description": "MuJoCo rig: track a feasible theta_d = 0.1 cos(pi t) on the finite rail "
-                       "with cart centering",
-        "plant": "mujoco",
-        # A cosine from theta0 = 0.1 at rest: the cart velocity it demands has zero mean, so the
-        # cart does not drift (a sine from rest would demand a mean velocity of 0.42 m/s).
-        "plant_options": {"theta0": 0.1, "rail": "finite", "force_limit_n": 20.0},
-        "state_keys": ["theta", "theta_dot"],
-        "duration_s": 20.0,
-        "seed": 0,
-        "controller": {"law": "supervisor", "inner": "remark3", "u_limit": 20.0},
-        "gains": {"preset": "rig"},
-        "reference": {"kind": "sinusoid", "amplitude": 0.1, "omega_rad_s": math.pi,
-                      "phase_rad": math.pi / 2},
-    },
     "paper-track": {
         "description": "MuJoCo rig, unlimited rail: the paper's x(0) = [0.5, -1], "
                        "theta_d = 0.5 sin t, cart free (NOTES 15)",
@@ -168,6 +130,31 @@ BUILTIN_SCENARIOS: dict[str, dict] = {
         "reference": {"kind": "sinusoid", "amplitude": 1.0, "omega_rad_s": 2.0},
     },
 }
+
+
+_SWINGUP = {
+    "description": "MuJoCo rig: swing up from hanging at rest, catch, balance with FTSMC "
+                   "(the main job)",
+    "plant": "mujoco",
+    "plant_options": {"theta0": math.pi, "rail": "finite", "force_limit_n": 20.0},
+    "state_keys": ["theta", "theta_dot"],
+    "duration_s": 20.0,
+    "seed": 0,
+    "controller": {"law": "supervisor", "inner": "remark3", "u_limit": 20.0},
+    "gains": {"preset": "rig"},
+    "reference": {"kind": "constant", "value": 0.0},
+}
+BUILTIN_SCENARIOS["swingup"] = _SWINGUP
+BUILTIN_SCENARIOS["balance"] = _variant(
+    _SWINGUP, "MuJoCo rig: balance from a 0.1 rad lean with FTSMC and cart centering",
+    plant_options__theta0=0.1)
+# A cosine from theta0 = 0.1 at rest: the cart velocity it demands has zero mean, so the cart
+# does not drift (a sine from rest would demand a mean velocity of 0.42 m/s).
+BUILTIN_SCENARIOS["track"] = _variant(
+    _SWINGUP, "MuJoCo rig: track a feasible theta_d = 0.1 cos(pi t) on the finite rail with "
+    "cart centering", plant_options__theta0=0.1,
+    reference={"kind": "sinusoid", "amplitude": 0.1, "omega_rad_s": math.pi,
+               "phase_rad": math.pi / 2})
 
 
 @dataclass

@@ -1,7 +1,7 @@
 """Hardware backend: wire protocol and serial transport to the cart-pendulum microcontroller.
 
 The protocol is documented in ``docs/protocol.md``. This package never imports MuJoCo or the
-simulated rig.
+simulated rig; importing it costs only pyserial and cobs.
 """
 
 from __future__ import annotations
@@ -46,6 +46,14 @@ from .protocol import (
     motor_command_from_fraction,
     seq_delta,
 )
+from .transport import (
+    PtyPair,
+    SerialTransport,
+    TransportCounters,
+    TransportError,
+    link_pty,
+    open_pty_pair,
+)
 
 __all__ = [
     "DEVICE_TO_HOST",
@@ -75,15 +83,21 @@ __all__ = [
     "Nack",
     "NackCode",
     "ProtocolError",
+    "PtyPair",
     "RejectReason",
     "SequenceCounter",
     "SequenceTracker",
+    "SerialTransport",
     "StateReport",
     "Switch",
+    "TransportCounters",
+    "TransportError",
     "crc32c",
     "decode_frame",
     "encode_frame",
     "fraction_from_motor_command",
+    "link_pty",
     "motor_command_from_fraction",
+    "open_pty_pair",
     "seq_delta",
 ]

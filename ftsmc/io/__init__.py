@@ -1,0 +1,350 @@
+"""Logging and viewing: MCAP logs of every run, Rerun live views, and the types they share.
+
+The runner talks to every logger through one small interface, :class:`RunSink`: ``start`` once
+with the field names and a :class:`RunInfo`, ``log_row`` once per control step, ``log_event``
+for safety events and mode switches, ``finish`` once (idempotent). Implementations:
+
+- :class:`ftsmc.io.mcap_log.McapSink`: a crash-safe MCAP file in ROS 2 CDR encoding that plain
+  ``rerun RUN.mcap`` and Foxglove open (see ``docs/logging.md``);
+- :class:`ftsmc.io.rerun_live.RerunSink`: a live Rerun viewer (spawn, connect, serve, save);
+- :class:`TeeSink`: several sinks behind one.
+
+:func:`run_guard` makes sure ``finish`` runs on normal exit, on an exception, on SIGINT and on
+SIGTERM. The controller core (``ftsmc/*.py``) never imports this package.
+
+Heavy submodules are imported lazily: ``from ftsmc.io import McapSink`` works, but
+``import ftsmc.io`` alone pulls in neither ``mcap`` nor ``rerun``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib
+import importlib.metadata
+import json
+import math
+import signal
+import subprocess
+import sys
+import threading
+from collections.abc import Iterator, Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Protocol, runtime_checkable
+
+__all__ = [
+    "CartPoleGeometry",
+    "RunInfo",
+    "RunSink",
+    "TeeSink",
+    "collect_versions",
+    "run_guard",
+    # lazily imported
+    "McapSink",
+    "RerunSink",
+    "benchmark_log_cost",
+    "info",
+    "format_info",
+    "recover",
+    "view",
+]
+
+_LAZY = {
+    "McapSink": "ftsmc.io.mcap_log",
+    "benchmark_log_cost": "ftsmc.io.mcap_log",
+    "info": "ftsmc.io.mcap_log",
+    "format_info": "ftsmc.io.mcap_log",
+    "recover": "ftsmc.io.mcap_log",
+    "RerunSink": "ftsmc.io.rerun_live",
+    "view": "ftsmc.io.rerun_view",
+}
+
+#: Distributions whose versions every run records (those that change what a run computes or
+#: how its log is written).
+TRACKED_DEPENDENCIES: tuple[str, ...] = (
+    "numpy",
+    "scipy",
+    "mujoco",
+    "dm-control",
+    "dm-env",
+    "mcap",
+    "mcap-ros2-support",
+    "rerun-sdk",
+)
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        return getattr(importlib.import_module(_LAZY[name]), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+@dataclass(frozen=True)
+class CartPoleGeometry:
+    """What the 3D scene (URDF, Rerun) needs to draw the cart-pole, SI units.
+
+    The same numbers as the MJCF model ``models/cart_pendulum.xml``: ``pole_length_m`` is the
+    full rod length l_p, the cart centre travels ``[-rail_half_travel_m, +rail_half_travel_m]``
+    between the end stops, ``cart_size_m`` is the cart box (x, y, z) and the hinge sits at
+    ``pivot_offset_m`` from the cart centre.
+    """
+
+    pole_length_m: float = 0.5
+    rail_half_travel_m: float = 0.5
+    cart_size_m: tuple[float, float, float] = (0.2, 0.12, 0.08)
+    pole_radius_m: float = 0.01
+    pivot_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    cart_mass_kg: float = 1.0
+    pole_mass_kg: float = 0.1
+
+    @classmethod
+    def from_parameters(cls, params, **overrides) -> CartPoleGeometry:
+        """Geometry of a :class:`ftsmc.models.CartPoleParameters` (lengths and masses)."""
+        values = dict(
+            pole_length_m=params.pole_length_m,
+            cart_mass_kg=params.cart_mass_kg,
+            pole_mass_kg=params.pole_mass_kg,
+        )
+        values.update(overrides)
+        return cls(**values)
+
+
+@dataclass
+class RunInfo:
+    """Everything a log needs to say what ran and how to run it again.
+
+    Parameters
+    ----------
+    scenario : str
+        Scenario name (``"swingup"``, ``"vdp"``, ...).
+    config : dict
+        The full scenario configuration, JSON-serialisable.
+    gains : dict
+        Controller gains, JSON-serialisable.
+    seed : int or None
+        Seed of every random source of the run.
+    package_version, git_commit : str
+        ``ftsmc`` version and the commit of the tree it ran from (``"+dirty"`` if modified).
+    dependencies : dict
+        ``distribution -> version`` of the dependencies that matter (see
+        :func:`collect_versions`).
+    model_xml : str or None
+        Text of the MJCF model the run simulated (attached to the MCAP log, hashed in its
+        metadata); None for analytic plants and hardware.
+    geometry : CartPoleGeometry or None
+        Cart-pole geometry for the URDF and the 3D scene; None for plants that are not a
+        cart-pole (Van der Pol): no ``/tf`` and no URDF then.
+    mode_names : dict
+        ``code -> name`` of the supervisor modes that the float field ``mode`` encodes.
+    command : str or None
+        The command line that reproduces the run (e.g. ``"ftsmc run swingup --seed 3"``);
+        if None, the sinks record ``ftsmc run <scenario> --seed <seed>``.
+    control_period_s : float or None
+        Control period [s], for the record.
+    """
+
+    scenario: str
+    config: dict = field(default_factory=dict)
+    gains: dict = field(default_factory=dict)
+    seed: int | None = None
+    package_version: str = ""
+    git_commit: str = ""
+    dependencies: dict = field(default_factory=dict)
+    model_xml: str | None = None
+    geometry: CartPoleGeometry | None = field(default_factory=CartPoleGeometry)
+    mode_names: dict = field(default_factory=dict)
+    command: str | None = None
+    control_period_s: float | None = None
+
+    @classmethod
+    def from_environment(cls, scenario: str, **kwargs) -> RunInfo:
+        """A :class:`RunInfo` with version, commit and dependencies filled in from this process
+        (see :func:`collect_versions`); keywords as for the constructor."""
+        versions = collect_versions()
+        kwargs.setdefault("package_version", versions["package_version"])
+        kwargs.setdefault("git_commit", versions["git_commit"])
+        kwargs.setdefault("dependencies", versions["dependencies"])
+        return cls(scenario, **kwargs)
+
+    @property
+    def rerun_command(self) -> str:
+        """The command line that reproduces the run."""
+        if self.command:
+            return self.command
+        cmd = f"ftsmc run {self.scenario}"
+        return cmd + (f" --seed {self.seed}" if self.seed is not None else "")
+
+    def to_json_dict(self) -> dict[str, Any]:
+        """All fields as JSON-serialisable values (the model XML replaced by its length)."""
+        d = asdict(self)
+        d["model_xml"] = None if self.model_xml is None else f"<{len(self.model_xml)} chars>"
+        d["mode_names"] = {str(k): v for k, v in self.mode_names.items()}
+        d["rerun_command"] = self.rerun_command
+        return d
+
+
+def _git_commit(repo: Path) -> str:
+    try:
+        sha = subprocess.run(
+            ["git", "-C", str(repo), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=True,
+        ).stdout.strip()
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    return sha + ("+dirty" if dirty else "")
+
+
+def collect_versions() -> dict[str, Any]:
+    """Package version, git commit (best effort) and dependency versions of this process.
+
+    Returns
+    -------
+    dict
+        ``{"package_version": str, "git_commit": str, "dependencies": {name: version},
+        "python": str}``; unknown values are ``"unknown"``, a distribution that is not
+        installed is left out.
+    """
+    try:
+        version = importlib.metadata.version("ftsmc")
+    except importlib.metadata.PackageNotFoundError:
+        version = "unknown"
+    deps = {}
+    for name in TRACKED_DEPENDENCIES:
+        try:
+            deps[name] = importlib.metadata.version(name)
+        except importlib.metadata.PackageNotFoundError:
+            continue
+    return {
+        "package_version": version,
+        "git_commit": _git_commit(Path(__file__).resolve().parents[2]),
+        "dependencies": deps,
+        "python": sys.version.split()[0],
+    }
+
+
+@runtime_checkable
+class RunSink(Protocol):
+    """What the closed-loop runner logs to (one instance per run)."""
+
+    def start(self, fields: Sequence[str], run_info: RunInfo) -> None:
+        """Begin a run. ``fields[0]`` is ``"t"`` [s]; every row of :meth:`log_row` aligns
+        with ``fields``."""
+        ...
+
+    def log_row(self, row: Sequence[float]) -> None:
+        """One control step, floats aligned with the ``fields`` given to :meth:`start`."""
+        ...
+
+    def log_event(self, t_s: float, kind: str, detail: str) -> None:
+        """A discrete event at time ``t_s`` [s]: safety events, mode switches."""
+        ...
+
+    def finish(self, metrics: Mapping[str, float]) -> None:
+        """End the run with its final metrics. Idempotent."""
+        ...
+
+
+class TeeSink:
+    """Several sinks behind one :class:`RunSink`; ``finish`` reaches every sink even if one
+    fails (the first error is re-raised afterwards)."""
+
+    def __init__(self, *sinks: RunSink):
+        self.sinks = tuple(sinks)
+
+    def start(self, fields: Sequence[str], run_info: RunInfo) -> None:
+        for s in self.sinks:
+            s.start(fields, run_info)
+
+    def log_row(self, row: Sequence[float]) -> None:
+        for s in self.sinks:
+            s.log_row(row)
+
+    def log_event(self, t_s: float, kind: str, detail: str) -> None:
+        for s in self.sinks:
+            s.log_event(t_s, kind, detail)
+
+    def finish(self, metrics: Mapping[str, float]) -> None:
+        error = None
+        for s in self.sinks:
+            try:
+                s.finish(metrics)
+            except Exception as e:  # noqa: BLE001 - finish every sink, then report
+                error = error or e
+        if error is not None:
+            raise error
+
+    @property
+    def last_t_s(self) -> float:
+        """Latest row time any sink has seen [s]."""
+        return max((getattr(s, "last_t_s", 0.0) for s in self.sinks), default=0.0)
+
+
+class _Terminated(SystemExit):
+    """Raised in the main thread by the SIGTERM handler of :func:`run_guard`."""
+
+
+@contextlib.contextmanager
+def run_guard(sink: RunSink, *, handle_sigterm: bool = True) -> Iterator[RunSink]:
+    """Finish ``sink`` however the ``with`` block ends.
+
+    On normal exit nothing is done (the runner calls ``finish(metrics)`` itself; if it did not,
+    ``finish({})`` is called). On an exception, including ``KeyboardInterrupt`` (SIGINT) and
+    SIGTERM (turned into ``SystemExit(143)`` while the block runs, in the main thread only),
+    an ``"aborted"`` event naming the cause is logged and ``finish({})`` is called before the
+    exception propagates. Previous SIGTERM handlers are restored on exit.
+
+    Examples
+    --------
+    >>> with run_guard(McapSink("run.mcap")) as sink:          # doctest: +SKIP
+    ...     sink.start(fields, info)
+    ...     for row in rows: sink.log_row(row)
+    ...     sink.finish(metrics)
+    """
+    previous = None
+    install = handle_sigterm and threading.current_thread() is threading.main_thread()
+    if install:
+
+        def _on_sigterm(signum, frame):
+            raise _Terminated(128 + signal.SIGTERM)
+
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
+    try:
+        yield sink
+    except BaseException as exc:
+        cause = "SIGTERM" if isinstance(exc, _Terminated) else type(exc).__name__
+        with contextlib.suppress(Exception):
+            t = float(getattr(sink, "last_t_s", 0.0))
+            sink.log_event(t if math.isfinite(t) else 0.0, "aborted", f"{cause}: {exc}")
+        # A failing finish must not hide why the run stopped.
+        with contextlib.suppress(Exception):
+            sink.finish({})
+        raise
+    else:
+        sink.finish({})
+    finally:
+        if install:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def json_dumps(value: Any) -> str:
+    """Deterministic JSON (sorted keys) of a run's config or gains; non-JSON values (numpy
+    scalars, tuples, dataclasses) are converted to their closest JSON form."""
+
+    def default(o):
+        if hasattr(o, "tolist"):
+            return o.tolist()
+        if hasattr(o, "__dataclass_fields__"):
+            return asdict(o)
+        return repr(o)
+
+    return json.dumps(value, sort_keys=True, default=default)

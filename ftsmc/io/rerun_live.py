@@ -1,0 +1,372 @@
+"""Live view of a run in Rerun: :class:`RerunSink`.
+
+The sink logs what Rerun's own MCAP importer makes of an :class:`~ftsmc.io.mcap_log.McapSink`
+log, under the same entity paths and on the same timeline (``message_log_time``, simulation
+time), so the project blueprint (:mod:`ftsmc.io.blueprint`) lays out a live run, its ``.rrd``
+file and a recorded MCAP log alike:
+
+- ``/controller/position``: every field but ``t`` as one multi-series scalar entity, named;
+- ``/joint_states/{position,velocity,effort}``: slider and hinge (cart-pole runs);
+- ``/cart_pendulum/...``: the URDF (:mod:`ftsmc.io.urdf`), posed by ``/tf`` transforms
+  world -> cart -> pole; ``/robot_description``: its text;
+- ``/force``: the applied force as an arrow on the cart;
+- ``/phase/e1_e2``, ``/phase/s_sdot``: phase portraits (points, accumulated by the blueprint);
+- ``/events`` (text log) and ``/metrics`` (text document).
+
+Scalars are sent in columns (``send_columns``) once per ``batch_period_s`` of simulation time,
+at the full control rate; the 3D scene and the phase portraits are decimated to
+``display_rate_hz``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import time
+import uuid
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from . import RunInfo
+from .blueprint import TIMELINE, build_blueprint
+from .topics import (
+    CART_POLE_FRAMES,
+    CONTROLLER_TOPIC,
+    EVENTS_TOPIC,
+    FORCE_ENTITY,
+    JOINT_STATES_TOPIC,
+    METRICS_TOPIC,
+    PHASE_E_ENTITY,
+    PHASE_S_ENTITY,
+    ROBOT_DESCRIPTION_TOPIC,
+    ROBOT_NAME,
+    TF_TOPIC,
+    is_cart_pole,
+    plan_topics,
+)
+from .urdf import COLORS, cart_pole_urdf
+
+__all__ = ["MODES", "RerunSink", "rerun_binary", "wait_for_port"]
+
+#: ``mode`` values of :class:`RerunSink` and the CLI flag each stands for.
+MODES = {
+    "spawn": "spawn a native viewer (default of --rerun)",
+    "connect": "--rerun-connect URL: stream to a running viewer or server",
+    "serve": "--rerun-serve: host a gRPC server and the web viewer on 127.0.0.1",
+    "save": "--rerun-save FILE.rrd: write a recording",
+}
+#: Length of the force arrow per newton [m/N].
+FORCE_ARROW_M_PER_N = 0.02
+#: Metadata keys (MCAP ``run`` record) that RerunSink also records as recording properties.
+APPLICATION_ID = "ftsmc"
+
+
+def rerun_binary() -> str:
+    """Path of the ``rerun`` CLI binary shipped with the installed ``rerun-sdk``."""
+    import rerun_cli  # noqa: PLC0415 - only needed to locate the binary
+
+    path = Path(rerun_cli.__file__).with_name("rerun")
+    if path.exists():
+        return str(path)
+    found = shutil.which("rerun")
+    if found is None:
+        raise FileNotFoundError("the rerun CLI binary was not found (is rerun-sdk installed?)")
+    return found
+
+
+def wait_for_port(host: str, port: int, timeout_s: float = 15.0) -> None:
+    """Wait until something accepts TCP connections on ``host:port``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            with socket.create_connection((host, port), timeout=0.5):
+                return
+        except OSError:
+            if time.monotonic() > deadline:
+                raise TimeoutError(
+                    f"nothing listens on {host}:{port} after {timeout_s} s"
+                ) from None
+            time.sleep(0.05)
+
+
+def _timestamps(t: np.ndarray) -> np.ndarray:
+    return np.rint(np.asarray(t) * 1e9).astype("datetime64[ns]")
+
+
+class RerunSink:
+    """:class:`~ftsmc.io.RunSink` that streams a run to Rerun.
+
+    Parameters
+    ----------
+    mode : {"spawn", "connect", "serve", "save"}
+        ``spawn`` a native viewer; ``connect`` to ``url``; ``serve`` a gRPC server and the web
+        viewer bound to ``bind`` (default 127.0.0.1), left running after the run so the data
+        can still be browsed (stop it with :meth:`stop_server`); ``save`` to ``path`` (.rrd).
+    url : str, optional
+        ``rerun+http://HOST:PORT/proxy`` for ``connect`` (default: the local viewer).
+    path : str or Path, optional
+        Output file for ``save``.
+    grpc_port, web_port : int
+        Ports for ``serve`` (the viewer then is ``http://127.0.0.1:WEB?url=rerun+http://
+        127.0.0.1:GRPC/proxy``).
+    bind : str
+        Address the ``serve`` server binds to.
+    display_rate_hz : float
+        Rate of the 3D scene and the phase portraits [Hz].
+    batch_period_s, max_latency_s : float
+        The buffered rows are sent once ``batch_period_s`` of simulation time or
+        ``max_latency_s`` of wall time has passed since the last send [s]. Each send costs a
+        few milliseconds whatever its size, so long batches keep the cost per row low
+        (about 4 us at 1 kHz and 0.5 s) while the wall-time bound keeps a real-time run live.
+    recording_id : str, optional
+        Rerun recording id (default: scenario name plus a random suffix).
+    """
+
+    def __init__(
+        self,
+        mode: str = "spawn",
+        *,
+        url: str | None = None,
+        path: str | os.PathLike | None = None,
+        grpc_port: int = 9876,
+        web_port: int = 9090,
+        bind: str = "127.0.0.1",
+        display_rate_hz: float = 50.0,
+        batch_period_s: float = 0.5,
+        max_latency_s: float = 0.1,
+        recording_id: str | None = None,
+    ):
+        if mode not in MODES:
+            raise ValueError(f"mode must be one of {sorted(MODES)}, got {mode!r}")
+        if mode == "save" and path is None:
+            raise ValueError("mode 'save' needs path=FILE.rrd, got path=None")
+        for name, v in (("display_rate_hz", display_rate_hz), ("batch_period_s", batch_period_s),
+                        ("max_latency_s", max_latency_s)):
+            if not (isinstance(v, (int, float)) and 0 < v < math.inf):
+                raise ValueError(f"{name} must satisfy 0 < {name} < inf, got {v!r}")
+        self.mode = mode
+        self.url = url
+        self.path = None if path is None else Path(path)
+        self.grpc_port = grpc_port
+        self.web_port = web_port
+        self.bind = bind
+        self.display_rate_hz = float(display_rate_hz)
+        self.batch_period_s = float(batch_period_s)
+        self.max_latency_s = float(max_latency_s)
+        self.recording_id = recording_id
+        self.server: subprocess.Popen | None = None
+        self.last_t_s = 0.0
+        self._started = False
+        self._finished = False
+
+    # ------------------------------------------------------------------ RunSink
+    def start(self, fields: Sequence[str], run_info: RunInfo) -> None:
+        """Connect, send the blueprint and the static scene."""
+        if self._started:
+            raise RuntimeError("RerunSink was already started")
+        self.fields = tuple(fields)
+        self.run_info = run_info
+        self._col = {f: i for i, f in enumerate(self.fields)}
+        self._cart = is_cart_pole(self.fields) and run_info.geometry is not None
+        rid = self.recording_id or f"{run_info.scenario}-{uuid.uuid4().hex[:8]}"
+        rec = rr.RecordingStream(APPLICATION_ID, recording_id=rid)
+        rec.set_log_tick_enabled(False)
+        rec.set_log_time_enabled(False)
+        self.rec = rec
+        blueprint = build_blueprint(self.fields, cart_pole=self._cart)
+        if self.mode == "save":
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            rec.save(self.path, default_blueprint=blueprint)
+        elif self.mode == "spawn":
+            rec.spawn(connect=True, default_blueprint=blueprint)
+        elif self.mode == "connect":
+            rec.connect_grpc(self.url, default_blueprint=blueprint)
+        else:
+            self.server = subprocess.Popen(
+                [rerun_binary(), "--serve-web", "--bind", self.bind, "--port",
+                 str(self.grpc_port), "--web-viewer-port", str(self.web_port)],
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                start_new_session=True,  # outlives the run, and a Ctrl-C of the run
+            )
+            wait_for_port(self.bind, self.grpc_port)
+            self.url = f"rerun+http://{self.bind}:{self.grpc_port}/proxy"
+            rec.connect_grpc(self.url, default_blueprint=blueprint)
+            print(
+                f"Rerun web viewer: http://{self.bind}:{self.web_port}/?url={self.url}"
+                f" (server pid {self.server.pid})",
+                file=sys.stderr,
+            )
+        rec.send_recording_name(f"{run_info.scenario} (seed {run_info.seed})")
+        rec.send_property("run", rr.AnyValues(
+            scenario=run_info.scenario,
+            seed=-1 if run_info.seed is None else int(run_info.seed),
+            rerun_command=run_info.rerun_command,
+            git_commit=run_info.git_commit,
+            package_version=run_info.package_version,
+        ))
+        self._log_static()
+        self._rows: list[tuple] = []
+        self._next_send_t = -math.inf
+        self._next_send_wall = -math.inf
+        self._last_frame = -math.inf
+        self._started = True
+
+    def log_row(self, row: Sequence[float]) -> None:
+        """Buffer one control step; send the buffer every ``batch_period_s``."""
+        self._rows.append(tuple(row))
+        t = row[0]
+        if t >= self._next_send_t or time.monotonic() >= self._next_send_wall:
+            self._next_send_t = t + self.batch_period_s
+            self._next_send_wall = time.monotonic() + self.max_latency_s
+            self._send()
+
+    def log_event(self, t_s: float, kind: str, detail: str) -> None:
+        """An event on ``/events`` at ``t_s`` [s]."""
+        self._send()
+        level = "ERROR" if kind == "aborted" else "WARN" if kind.startswith(
+            ("safety", "limit", "clamp", "stop", "fault")) else "INFO"
+        self.rec.send_columns(
+            EVENTS_TOPIC,
+            [rr.TimeColumn(TIMELINE, timestamp=_timestamps([max(0.0, t_s)]))],
+            # "[kind] detail", as Rerun's importer renders an rcl_interfaces/msg/Log.
+            rr.TextLog.columns(text=[f"[{kind}] {detail}"], level=[level]),
+        )
+
+    def finish(self, metrics: Mapping[str, float]) -> None:
+        """Send what is buffered and the metrics, then flush and disconnect. Idempotent."""
+        if not self._started or self._finished:
+            return
+        self._finished = True
+        self._send()
+        clean = {str(k): float(v) for k, v in metrics.items()}
+        table = "\n".join(f"| {k} | {v:.6g} |" for k, v in sorted(clean.items()))
+        self.rec.send_columns(
+            METRICS_TOPIC,
+            [rr.TimeColumn(TIMELINE, timestamp=_timestamps([self.last_t_s]))],
+            rr.TextDocument.columns(
+                text=[f"| metric | value |\n|---|---|\n{table}\n\n```json\n"
+                      f"{json.dumps(clean, sort_keys=True)}\n```"],
+                media_type=["text/markdown"],
+            ),
+        )
+        self.rec.flush()
+        self.rec.disconnect()
+
+    def stop_server(self) -> None:
+        """Stop the ``serve`` mode server (it outlives :meth:`finish` on purpose)."""
+        if self.server is not None and self.server.poll() is None:
+            os.killpg(self.server.pid, signal.SIGTERM)
+            self.server.wait(timeout=10)
+        self.server = None
+
+    def __enter__(self) -> RerunSink:
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.finish({})
+
+    # ------------------------------------------------------------------ logging
+    def _log_static(self) -> None:
+        rec = self.rec
+        rec.log(
+            CONTROLLER_TOPIC + "/position", rr.SeriesLines(names=list(self.fields[1:])),
+            static=True,
+        )
+        self._joint_topic = None
+        if self._cart:
+            self._joint_topic = plan_topics(self.fields)[0]
+            for name in self._joint_topic.arrays():
+                rec.log(f"{JOINT_STATES_TOPIC}/{name}",
+                        rr.SeriesLines(names=list(self._joint_topic.names)), static=True)
+            urdf = cart_pole_urdf(self.run_info.geometry, name=ROBOT_NAME)
+            rec.log_file_from_contents(f"{ROBOT_NAME}.urdf", urdf.encode(), static=True)
+            rec.log(ROBOT_DESCRIPTION_TOPIC, rr.TextDocument(urdf), static=True)
+            rec.log(FORCE_ENTITY, rr.CoordinateFrame("cart"), static=True)
+        for entity, color in ((PHASE_E_ENTITY, COLORS["cart"]), (PHASE_S_ENTITY, COLORS["pole"])):
+            rec.log(entity, rr.Points2D.from_fields(
+                colors=[tuple(int(255 * c) for c in color)], radii=[-1.5]), static=True)
+
+    def _column(self, data: np.ndarray, source) -> np.ndarray:
+        if isinstance(source, str):
+            i = self._col.get(source)
+            return data[:, i] if i is not None else np.full(data.shape[0], np.nan)
+        return np.full(data.shape[0], float(source))
+
+    def _send(self) -> None:
+        if not self._rows:
+            return
+        data = np.array(self._rows, dtype=np.float64)
+        self._rows = []
+        t = data[:, 0]
+        self.last_t_s = float(t[-1])
+        rec = self.rec
+        times = [rr.TimeColumn(TIMELINE, timestamp=_timestamps(t))]
+        rec.send_columns(
+            CONTROLLER_TOPIC + "/position", times, rr.Scalars.columns(scalars=data[:, 1:])
+        )
+        if self._joint_topic is not None:
+            for name, sources in self._joint_topic.arrays().items():
+                values = np.column_stack([self._column(data, s) for s in sources])
+                rec.send_columns(f"{JOINT_STATES_TOPIC}/{name}", times,
+                                 rr.Scalars.columns(scalars=values))
+        # Display-rate decimation: the first row of every new display frame.
+        frame = np.floor(t * self.display_rate_hz)
+        keep = np.flatnonzero(np.diff(frame, prepend=self._last_frame) > 0)
+        if keep.size == 0:
+            return
+        self._last_frame = frame[keep[-1]]
+        d = data[keep]
+        td = [rr.TimeColumn(TIMELINE, timestamp=_timestamps(d[:, 0]))]
+        for entity, a, b in ((PHASE_E_ENTITY, "e1", "e2"), (PHASE_S_ENTITY, "s", "sdot")):
+            if a in self._col and b in self._col:
+                rec.send_columns(entity, td, rr.Points2D.columns(
+                    positions=np.column_stack([d[:, self._col[a]], d[:, self._col[b]]])))
+        if self._cart:
+            self._send_scene(d)
+
+    def _send_scene(self, d: np.ndarray) -> None:
+        n = d.shape[0]
+        x, theta = d[:, self._col["x"]], d[:, self._col["theta"]]
+        pivot = self.run_info.geometry.pivot_offset_m
+        translation = np.zeros((2 * n, 3))
+        translation[0::2, 0] = x
+        translation[1::2] = pivot
+        quaternion = np.zeros((2 * n, 4))
+        quaternion[0::2, 3] = 1.0
+        quaternion[1::2, 1] = -np.sin(0.5 * theta)
+        quaternion[1::2, 3] = np.cos(0.5 * theta)
+        parents, children = zip(*CART_POLE_FRAMES, strict=True)
+        # Two transforms per instant, as Rerun's importer turns one TFMessage into two rows.
+        self.rec.send_columns(
+            TF_TOPIC,
+            [rr.TimeColumn(TIMELINE, timestamp=_timestamps(np.repeat(d[:, 0], 2)))],
+            rr.Transform3D.columns(
+                translation=translation,
+                quaternion=quaternion,
+                parent_frame=list(parents) * n,
+                child_frame=list(children) * n,
+            ),
+        )
+        force = self._column(d, "force_n")
+        vectors = np.zeros((n, 3))
+        vectors[:, 0] = np.nan_to_num(force) * FORCE_ARROW_M_PER_N
+        self.rec.send_columns(
+            FORCE_ENTITY,
+            [rr.TimeColumn(TIMELINE, timestamp=_timestamps(d[:, 0]))],
+            rr.Arrows3D.columns(
+                origins=np.zeros((n, 3)),
+                vectors=vectors,
+                colors=np.tile(np.array([230, 70, 60, 255], np.uint8), (n, 1)),
+                radii=np.full(n, 0.008),
+            ),
+        )

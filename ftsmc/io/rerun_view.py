@@ -1,0 +1,155 @@
+"""Open a recorded MCAP log in Rerun with the project's blueprint: :func:`view`.
+
+Plain ``rerun RUN.mcap`` already shows the joint plots, all controller signals and the moving
+3D cart-pole (URDF + ``/tf`` + ``/joint_states``), laid out by Rerun's own heuristics.
+:func:`view` adds what only the project knows: the blueprint of :mod:`ftsmc.io.blueprint`
+(the paper's figures as separate views), and the derived entities a live run has too (phase
+portraits, force arrow), computed from the log's ``/controller`` messages.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+from mcap.reader import make_reader
+
+from .blueprint import TIMELINE, build_blueprint
+from .cdr import joint_state_layout
+from .rerun_live import APPLICATION_ID, FORCE_ARROW_M_PER_N, _timestamps
+from .topics import (
+    CONTROLLER_TOPIC,
+    FORCE_ENTITY,
+    PHASE_E_ENTITY,
+    PHASE_S_ENTITY,
+    is_cart_pole,
+)
+from .urdf import COLORS
+
+__all__ = ["read_controller", "view"]
+
+
+def _run_metadata(path: str | os.PathLike) -> dict[str, str]:
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        for m in reader.iter_metadata():
+            if m.name == "run":
+                return dict(m.metadata)
+    return {}
+
+
+def read_controller(path: str | os.PathLike) -> tuple[list[str], np.ndarray]:
+    """The ``/controller`` signals of an MCAP log: ``(fields, rows)``.
+
+    ``fields`` starts with ``"t"``; ``rows`` has shape ``(n, len(fields))``, ``t`` from the
+    message log times [s]. Decoded in one numpy pass with the message's fixed layout.
+    """
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        payloads, times = [], []
+        for _schema, _channel, message in reader.iter_messages(topics=[CONTROLLER_TOPIC]):
+            payloads.append(message.data)
+            times.append(message.log_time)
+    if not payloads:
+        return ["t"], np.empty((0, 1))
+    meta = _run_metadata(path)
+    names = json.loads(meta["fields"])[1:] if "fields" in meta else None
+    rows = np.empty((len(payloads), 1 + (len(names) if names else 0)))
+    layout = joint_state_layout(names) if names else None
+    if layout is not None and all(len(p) == layout.size for p in payloads):
+        decoded = np.frombuffer(b"".join(payloads), dtype=layout.dtype())
+        rows[:, 1:] = decoded["position"].reshape(len(payloads), len(names))
+    else:
+        # Not our fixed layout (another writer): decode message by message.
+        from mcap_ros2.decoder import DecoderFactory  # noqa: PLC0415
+
+        with open(path, "rb") as f:
+            decoded = [
+                msg
+                for _s, _c, _m, msg in make_reader(
+                    f, decoder_factories=[DecoderFactory()]
+                ).iter_decoded_messages(topics=[CONTROLLER_TOPIC])
+            ]
+        names = list(decoded[0].name)
+        rows = np.empty((len(decoded), len(names) + 1))
+        rows[:, 1:] = [list(m.position) for m in decoded]
+    rows[:, 0] = np.asarray(times, dtype=np.float64) * 1e-9
+    return ["t", *names], rows
+
+
+def _log_derived(rec: rr.RecordingStream, fields, rows, display_rate_hz: float, cart: bool):
+    col = {f: i for i, f in enumerate(fields)}
+    t = rows[:, 0]
+    frame = np.floor(t * display_rate_hz)
+    keep = np.flatnonzero(np.diff(frame, prepend=-np.inf) > 0)
+    d = rows[keep]
+    times = [rr.TimeColumn(TIMELINE, timestamp=_timestamps(d[:, 0]))]
+    for entity, a, b, color in (
+        (PHASE_E_ENTITY, "e1", "e2", COLORS["cart"]),
+        (PHASE_S_ENTITY, "s", "sdot", COLORS["pole"]),
+    ):
+        if a in col and b in col:
+            rec.log(entity, rr.Points2D.from_fields(
+                colors=[tuple(int(255 * c) for c in color)], radii=[-1.5]), static=True)
+            rec.send_columns(entity, times, rr.Points2D.columns(
+                positions=np.column_stack([d[:, col[a]], d[:, col[b]]])))
+    if cart and "force_n" in col:
+        n = d.shape[0]
+        vectors = np.zeros((n, 3))
+        vectors[:, 0] = np.nan_to_num(d[:, col["force_n"]]) * FORCE_ARROW_M_PER_N
+        rec.log(FORCE_ENTITY, rr.CoordinateFrame("cart"), static=True)
+        rec.send_columns(FORCE_ENTITY, times, rr.Arrows3D.columns(
+            origins=np.zeros((n, 3)), vectors=vectors,
+            colors=np.tile(np.array([230, 70, 60, 255], np.uint8), (n, 1)),
+            radii=np.full(n, 0.008)))
+
+
+def view(
+    mcap_path: str | os.PathLike,
+    save: str | os.PathLike | None = None,
+    *,
+    display_rate_hz: float = 50.0,
+) -> Path | None:
+    """Open a recorded MCAP log in the Rerun viewer with the project's blueprint.
+
+    Parameters
+    ----------
+    mcap_path : str or Path
+        An MCAP log written by :class:`~ftsmc.io.mcap_log.McapSink` (any MCAP file opens; the
+        blueprint then only has the views whose signals the log has).
+    save : str or Path, optional
+        Write a ``.rrd`` recording (blueprint included) instead of spawning a viewer; for
+        headless machines and for sharing.
+    display_rate_hz : float
+        Rate of the derived phase-portrait points and force arrows [Hz].
+
+    Returns
+    -------
+    Path or None
+        The ``.rrd`` written, or None when a viewer was spawned.
+    """
+    mcap_path = Path(mcap_path)
+    fields, rows = read_controller(mcap_path)
+    meta = _run_metadata(mcap_path)
+    geometry_json = meta.get("geometry", "null")
+    cart = is_cart_pole(fields) and json.loads(geometry_json or "null") is not None
+    blueprint = build_blueprint(fields, cart_pole=cart)
+    rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"{mcap_path.stem}")
+    rec.set_log_tick_enabled(False)
+    rec.set_log_time_enabled(False)
+    if save is not None:
+        save = Path(save)
+        save.parent.mkdir(parents=True, exist_ok=True)
+        rec.save(save, default_blueprint=blueprint)
+    else:
+        rec.spawn(connect=True, default_blueprint=blueprint)
+    rec.log_file_from_path(mcap_path)
+    if rows.shape[0]:
+        _log_derived(rec, fields, rows, display_rate_hz, cart)
+    rec.flush()
+    rec.disconnect()
+    return save
+

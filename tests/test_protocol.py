@@ -42,7 +42,7 @@ from envs.hardware.protocol import (
     Switch,
     crc32c,
     decode_frame,
-    decode_payload,
+    decode_unstuffed,
     encode_frame,
     encode_payload,
 )
@@ -297,8 +297,9 @@ def test_crc_detects_every_error_of_up_to_four_bits(frame_len):
     assert len(np.unique(pairs)) == len(pairs)  # 4 bits
 
 
-def test_crc_detects_every_five_bit_error_in_a_state_report():
-    s = error_syndromes(p.frame_length(StateReport))
+@pytest.mark.parametrize("frame_len", [p.frame_length(StateReport), p.MAX_FRAME_LEN])
+def test_crc_detects_every_five_bit_error(frame_len):
+    s = error_syndromes(frame_len)
     i, j = np.triu_indices(len(s), 1)
     pairs = np.sort(s[i] ^ s[j])
     hits = 0
@@ -324,7 +325,7 @@ def test_every_single_bit_flip_is_rejected(message):
         bad = bytearray(raw)
         bad[bit // 8] ^= 1 << (bit % 8)
         with pytest.raises(ProtocolError) as info:
-            decode_payload(bytes(bad))
+            decode_unstuffed(bytes(bad))
         if bit >= 8:  # type byte intact: the length is right, so only the CRC can catch it
             assert info.value.reason is RejectReason.CRC
         else:
@@ -356,7 +357,7 @@ def test_truncated_frames_are_rejected(message):
     decoder = FrameDecoder()
     for n in range(1, len(raw)):
         with pytest.raises(ProtocolError) as info:
-            decode_payload(raw[:n])
+            decode_unstuffed(raw[:n])
         assert info.value.reason is RejectReason.TRUNCATED
         decoder.feed(wire(raw[:n]))
     assert decoder.rejected[RejectReason.TRUNCATED] == len(raw) - 1
@@ -376,7 +377,7 @@ def test_extended_frames_are_rejected(message):
     for extra in (b"\x01", b"\x00", b"\xff" * 7, raw[:4]):
         for bad in (raw + extra, raw_frame(encode_payload(message) + extra)):
             with pytest.raises(ProtocolError) as info:
-                decode_payload(bad)
+                decode_unstuffed(bad)
             assert info.value.reason is RejectReason.EXTENDED
             decoder.feed(wire(bad))
     assert decoder.rejected[RejectReason.EXTENDED] == 8
@@ -403,7 +404,7 @@ def test_oversize_run_is_counted_once_and_the_next_frame_decodes():
 def test_unknown_type_with_valid_crc():
     bad = raw_frame(bytes([0x42, 1, 0]))
     with pytest.raises(ProtocolError) as info:
-        decode_payload(bad)
+        decode_unstuffed(bad)
     assert info.value.reason is RejectReason.UNKNOWN_TYPE
     with pytest.raises(ProtocolError) as info:
         encode_frame(object())
@@ -415,7 +416,7 @@ def test_unknown_device_state_is_an_invalid_field():
     payload = bytearray(encode_payload(report))
     payload[26] = 3  # device_state offset (doc, section 7)
     with pytest.raises(ProtocolError) as info:
-        decode_payload(raw_frame(bytes(payload)))
+        decode_unstuffed(raw_frame(bytes(payload)))
     assert info.value.reason is RejectReason.INVALID_FIELD
     assert "device_state" in str(info.value)
 
@@ -465,10 +466,10 @@ def test_decode_frame_fuzz_raises_only_protocol_error(data):
 
 @FUZZ
 @given(st.binary(max_size=80))
-def test_decode_payload_fuzz_raises_only_protocol_error(data):
+def test_decode_unstuffed_fuzz_raises_only_protocol_error(data):
     for raw in (data, raw_frame(data)):  # arbitrary bytes, and arbitrary bytes with a valid CRC
         try:
-            message = decode_payload(raw)
+            message = decode_unstuffed(raw)
         except ProtocolError as exc:
             assert exc.reason in p.DECODE_REASONS
         else:
@@ -591,7 +592,7 @@ def test_fields_a_sender_must_not_send_are_refused(message):
 
 def test_protocol_error_is_a_value_error_with_reason():
     with pytest.raises(ValueError, match="^crc: "):
-        decode_payload(bytes(12))
+        decode_unstuffed(bytes(12))
 
 
 # --------------------------------------------------------------------------------------------

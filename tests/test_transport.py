@@ -9,6 +9,7 @@ import threading
 import time
 
 import pytest
+import serial
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -377,10 +378,25 @@ def test_pty_is_raw_binary_clean():
 def test_loopback_url_without_file_descriptor():
     messages = [report(k) for k in range(5)]
     with SerialTransport("loop://", expect=None, exclusive=False) as transport:
+        assert transport.receive(timeout_s=0.01) == []  # waits inside pyserial, then resets
         for m in messages:
             transport.send(m)
         received = receive_all(transport, len(messages), timeout_s=2.0)
     assert received == messages
+
+
+def test_an_open_pyserial_port_can_be_handed_over():
+    port = serial.serial_for_url("loop://", baudrate=921_600, timeout=1.0)
+    transport = SerialTransport(port, expect=None)
+    assert port.timeout == 0  # reads no longer block
+    transport.send(Heartbeat(seq=3))
+    assert receive_all(transport, 1, timeout_s=1.0) == [Heartbeat(seq=3)]
+    transport.close()
+    assert not port.is_open
+    closed = serial.serial_for_url("loop://", do_not_open=True)
+    with pytest.raises(TransportError, match="not open") as info:
+        SerialTransport(closed)
+    assert info.value.operation == "open"
 
 
 def test_random_garbage_is_survived():

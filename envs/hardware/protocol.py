@@ -77,7 +77,7 @@ __all__ = [
     "benchmark_codec",
     "crc32c",
     "decode_frame",
-    "decode_payload",
+    "decode_unstuffed",
     "encode_frame",
     "encode_payload",
     "fraction_from_motor_command",
@@ -635,9 +635,9 @@ def _refuse_number(field: str, value: object, low: int, high: int) -> None:
             raise ProtocolError(
                 RejectReason.NON_FINITE, f"{field} must be finite, got {value!r}"
             ) from None
+        hint = " (convert with motor_command_from_fraction)" if "command" in field else ""
         raise ProtocolError(
-            RejectReason.INVALID_FIELD,
-            f"{field} must be an integer (convert with motor_command_from_fraction), got {value!r}",
+            RejectReason.INVALID_FIELD, f"{field} must be an integer{hint}, got {value!r}"
         ) from None
     if not low <= as_int <= high:
         raise ProtocolError(
@@ -684,7 +684,11 @@ def _check_reserved(field: str, value: object, reserved: int) -> None:
 
 
 def _check_device_state(field: str, value: object) -> None:
-    if value not in _DEVICE_STATES:
+    try:
+        state = operator.index(value)  # ints, DeviceState members, numpy integers
+    except TypeError:
+        state = None
+    if state not in _DEVICE_STATES:
         raise ProtocolError(
             RejectReason.INVALID_FIELD,
             f"{field} must be one of {sorted(_DEVICE_STATES)} (DeviceState), got {value!r}",
@@ -811,8 +815,9 @@ def encode_frame(message: Message) -> bytes:
     return _cobs.encode(payload + _U32.pack(crc32c(payload))) + _DELIMITER
 
 
-def decode_payload(raw: bytes, expect: Direction | None = None) -> Message:
-    """Decode an un-stuffed frame ``raw`` = payload || CRC-32C (little-endian).
+def decode_unstuffed(raw: bytes, expect: Direction | None = None) -> Message:
+    """Decode an un-stuffed frame ``raw`` = payload || CRC-32C (little-endian), i.e. after COBS
+    decoding and without the delimiter.
 
     Checks, in order: length >= header + CRC, length of the type's layout (``TRUNCATED`` /
     ``EXTENDED``), CRC, type known, direction (when ``expect`` is given), device state.
@@ -862,7 +867,7 @@ def decode_frame(frame: bytes, expect: Direction | None = None) -> Message:
     Raises
     ------
     ProtocolError
-        ``OVERSIZE``, ``COBS``, or any reason of :func:`decode_payload`.
+        ``OVERSIZE``, ``COBS``, or any reason of :func:`decode_unstuffed`.
     """
     if type(frame) is not bytes:
         frame = bytes(frame)
@@ -876,7 +881,7 @@ def decode_frame(frame: bytes, expect: Direction | None = None) -> Message:
         raw = _cobs.decode(frame)
     except _cobs.DecodeError as exc:
         raise ProtocolError(RejectReason.COBS, f"invalid COBS encoding: {exc}") from None
-    return decode_payload(raw, expect)
+    return decode_unstuffed(raw, expect)
 
 
 class FrameDecoder:

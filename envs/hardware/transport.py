@@ -233,6 +233,9 @@ class SerialTransport:
 
         After a failed write the peer may hold part of a frame, so the next frame is preceded by
         an extra 0x00: the peer then drops the fragment instead of merging it with that frame.
+        A write that timed out may still have sent the whole frame (pyserial reports the timeout
+        when the line stays busy after the last byte was queued): after a
+        :class:`TransportError` the caller must assume the frame may or may not have arrived.
         """
         self._require_open("write")
         if self._resync_next_write:
@@ -281,8 +284,10 @@ class SerialTransport:
             return self._read_ready() if ready else b""
         try:  # no descriptor to select on: let pyserial block for the first byte
             self._serial.timeout = timeout_s
-            first = self._serial.read(1)
-            self._serial.timeout = 0
+            try:
+                first = self._serial.read(1)
+            finally:
+                self._serial.timeout = 0  # every other read must stay non-blocking
         except (serial.SerialException, OSError) as exc:
             self.read_failures += 1
             raise TransportError(self.port, "read", f"device error: {exc}") from exc

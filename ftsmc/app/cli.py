@@ -27,6 +27,11 @@ def _run(args) -> int:
 
     config = scenarios.load_scenario(args.scenario)
     config = scenarios.apply_overrides(config, args.set or [])
+    if args.backend == "hardware":
+        config = _on_hardware(config, args)
+    elif args.port or args.arm or args.calibration:
+        raise ConfigError("--port/--arm/--calibration", "only with --backend hardware",
+                          args.backend)
     built = scenarios.build(config, duration_s=args.duration, seed=args.seed)
     out = Path(args.out or f"runs/{built.name}")
     out.mkdir(parents=True, exist_ok=True)
@@ -42,6 +47,20 @@ def _run(args) -> int:
     print(format_summary(summary))
     print(f"summary: {out / 'summary.json'}")
     return 0
+
+
+def _on_hardware(config: dict, args) -> dict:
+    """The same scenario with its cart-pendulum plant replaced by the hardware adapter."""
+    from .hardware_backend import hardware_plant_options
+
+    if not args.port:
+        raise ConfigError("--port", "a serial port path with --backend hardware", args.port)
+    out = dict(config)
+    out["plant_options"] = hardware_plant_options(dict(config.get("plant_options", {})),
+                                                  port=args.port, arm=bool(args.arm),
+                                                  calibration=args.calibration)
+    out["plant"] = "hardware"
+    return out
 
 
 def format_summary(summary: dict) -> str:
@@ -96,6 +115,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="seed")
     run.add_argument("--out", help="output folder (default runs/<scenario>)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--backend", choices=("scenario", "hardware"), default="scenario",
+                     help="run on the scenario's plant (default) or on a real rig")
+    run.add_argument("--port", help="serial port of the rig (with --backend hardware)")
+    run.add_argument("--arm", action="store_true",
+                     help="allow the hardware motor to be driven (without it: connect, check, "
+                          "report, never drive)")
+    run.add_argument("--calibration", help="rig calibration TOML (with --backend hardware)")
     run.set_defaults(func=_run)
 
     rep = sub.add_parser("reproduce", help="regenerate Tables 1-2 and Figs. 2-7, 9-14")

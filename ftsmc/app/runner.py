@@ -136,6 +136,9 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
         result.summary["guard"] = dict(guard.counters)
     if "theta" in obs_names:
         result.summary.update(cart_pole_summary(result, env))
+    run_statistics = getattr(env, "run_statistics", None)
+    if run_statistics is not None:  # real-time backends: jitter, late cycles, link quality
+        result.summary["realtime"] = run_statistics()
     if summary_extras is not None:
         result.summary.update(summary_extras(result, env))
     if stop_reason and stop_reason != "duration reached":

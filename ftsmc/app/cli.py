@@ -51,10 +51,9 @@ def _run(args) -> int:
 
 def _on_hardware(config: dict, args) -> dict:
     """The same scenario with its cart-pendulum plant replaced by the hardware adapter."""
-    from .hardware_backend import hardware_plant_options
-
     if not args.port:
         raise ConfigError("--port", "a serial port path with --backend hardware", args.port)
+    from .hardware_backend import hardware_plant_options
     out = dict(config)
     out["plant_options"] = hardware_plant_options(dict(config.get("plant_options", {})),
                                                   port=args.port, arm=bool(args.arm),

@@ -7,7 +7,9 @@ integrator, so the controller never differentiates them (the paper's non-singula
 
 Notes on Eq. (5) (NOTES 5): ``S_i`` is continuous at ``|e| = eps_i`` by construction
 (``eps^(gamma - rho) eps^rho = eps^gamma``); Remark 1 is backwards -- with ``gamma < 1 <= rho``
-and ``eps < 1``, raising ``eps`` LOWERS the outer gain ``eps^(gamma - rho)``.
+and ``eps < 1``, raising ``eps`` LOWERS the outer gain ``eps^(gamma - rho)``. In the proof of
+Theorem 1, Eq. (12) should read ``dV1/dt = -c2 |e2|^(gamma2 + 1)`` inside the boundary layer
+(Eq. 11 uses the inner exponent gamma2 there, not rho2).
 """
 
 from __future__ import annotations

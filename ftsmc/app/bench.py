@@ -111,6 +111,11 @@ def _optional_benches(quick: bool) -> dict:
     except ImportError:
         return out
     out.update(mujoco_bench(quick))
+    try:
+        from .bench_batch import batch_bench
+    except ImportError:
+        return out
+    out.update(batch_bench(quick))
     return out
 
 

@@ -1,0 +1,132 @@
+"""Batch part of ``ftsmc bench``: N closed loops on MuJoCo stepped together, with references.
+
+Measured in one process, on the same ``N = 256`` rigs (``paper-track``: plain Remark 3 law,
+unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
+
+* ``batch_closed_loop_steps_per_s``: :func:`ftsmc.app.batch_loop.run_batch`'s stepping loop
+  (batched Remark 3 with the exact elementary functions, guard, disturbance, recording),
+  env-steps (control periods summed over the rigs) per second; ``..._end_to_end`` adds the
+  batch's construction, reset and scoring;
+* ``batch_closed_loop_fast_steps_per_s``: the same with numpy's SIMD ``tanh``/``cosh``/``pow``
+  (``exact=False``; equal to an ulp, not bit for bit);
+* ``single_env_closed_loop_steps_per_s``: one run of the same scenario through
+  :func:`ftsmc.app.runner.run_closed_loop` (the scalar path);
+* ``bare_batch_physics_steps_per_s``: ``mujoco.batch.Batch.step`` on the same 256 models with
+  nothing else (the limit the closed loop approaches), and ``bare_mj_step_per_s`` one
+  ``mujoco.mj_step`` loop;
+* ``swingup_batch_steps_per_s``: the swing-up supervisor batched on the finite rail with Coulomb
+  friction (whose constraint solver makes the physics itself about 3x dearer).
+
+Each rate is the best of a few repetitions: on a shared machine the best is the least disturbed.
+"""
+
+from __future__ import annotations
+
+import time
+
+import mujoco
+
+from . import runner, scenarios
+from .batch_loop import run_batch
+
+__all__ = ["TARGETS", "batch_bench"]
+
+#: Target of the batch issue: env-steps per second for N = 256 at 1 kHz with FTSMC.
+TARGETS = {"batch_closed_loop_steps_per_s": 300_000.0}
+N_RIGS = 256
+
+
+def _builts(name: str, n: int, duration_s: float) -> list:
+    base = scenarios.load_scenario(name)
+    out = []
+    for i in range(n):
+        scale = 0.9 + 0.2 * i / max(n - 1, 1)
+        config = scenarios.apply_overrides(base, [f"plant_options.cart_mass_scale={scale!r}"])
+        out.append(scenarios.build(config, duration_s=duration_s, seed=i))
+    return out
+
+
+def _batch_rate(name: str, n: int, duration_s: float, repeats: int, exact: bool = True
+                ) -> tuple[float, float]:
+    """Best (loop, end-to-end) env-steps per second of ``repeats`` batches."""
+    best_loop = best_total = 0.0
+    for _ in range(repeats):
+        builts = _builts(name, n, duration_s)
+        timing: dict = {}
+        run_batch(builts, timing=timing, exact=exact)
+        total = timing["setup_s"] + timing["loop_s"] + timing["score_s"]
+        best_loop = max(best_loop, timing["env_steps"] / timing["loop_s"])
+        best_total = max(best_total, timing["env_steps"] / total)
+    return best_loop, best_total
+
+
+def _single_rate(name: str, duration_s: float, repeats: int) -> float:
+    best = 0.0
+    for _ in range(repeats):
+        built = _builts(name, 1, duration_s)[0]
+        t0 = time.perf_counter()
+        result = runner.run_closed_loop(built.env, built.controller, built.reference,
+                                        state_keys=built.state_keys, duration_s=duration_s,
+                                        nominal_model=built.nominal_model)
+        best = max(best, len(result["t"]) / (time.perf_counter() - t0))
+    return best
+
+
+def _bare_rates(name: str, n: int, steps: int, repeats: int) -> tuple[float, float]:
+    from mujoco import batch as mj_batch
+
+    builts = _builts(name, n, 1.0)
+    models = [b.env.mj_model for b in builts]
+    batch = mj_batch.Batch(models[0], n)
+    batch.set_models(models)
+    # The same outputs as the closed loop binds (they are copied after every step).
+    batch.bind("qacc")
+    batch.bind("actuator_force")
+    batch.joint("hinge").qpos = 0.5
+    best_batch = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _k in range(steps):
+            batch.step()
+        best_batch = max(best_batch, n * steps / (time.perf_counter() - t0))
+    model = models[0]
+    data = mujoco.MjData(model)
+    data.qpos[model.joint("hinge").qposadr[0]] = 0.5
+    best_single = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _k in range(steps * 10):
+            mujoco.mj_step(model, data)
+        best_single = max(best_single, steps * 10 / (time.perf_counter() - t0))
+    return best_batch, best_single
+
+
+def batch_bench(quick: bool = False) -> dict:
+    """Rates [env-steps/s] and ratios; ``batch_targets`` holds the issue's target and verdict."""
+    duration = 1.0 if quick else 3.0
+    repeats = 2 if quick else 3
+    loop, total = _batch_rate("paper-track", N_RIGS, duration, repeats)
+    fast, _ = _batch_rate("paper-track", N_RIGS, duration, 1 if quick else 2, exact=False)
+    single = _single_rate("paper-track", 2.0 if quick else 5.0, repeats)
+    bare_batch, bare_single = _bare_rates("paper-track", N_RIGS, 300 if quick else 1000, repeats)
+    swing, _ = _batch_rate("swingup", N_RIGS, 0.5 if quick else 2.0, 1)
+    block = {
+        "rigs": N_RIGS,
+        "batch_closed_loop_steps_per_s": loop,
+        "batch_closed_loop_end_to_end_steps_per_s": total,
+        "batch_closed_loop_fast_steps_per_s": fast,
+        "single_env_closed_loop_steps_per_s": single,
+        "bare_batch_physics_steps_per_s": bare_batch,
+        "bare_mj_step_per_s": bare_single,
+        "batch_over_single_env": loop / single,
+        "batch_over_bare_physics": loop / bare_batch,
+        "swingup_batch_steps_per_s": swing,
+    }
+    return {"batch": block, "batch_targets": {
+        k: {"target": v, "measured": block[k], "met": bool(block[k] >= v)}
+        for k, v in TARGETS.items()}}
+
+
+if __name__ == "__main__":  # pragma: no cover - manual benchmark
+    for key, value in batch_bench(quick=True)["batch"].items():
+        print(f"{key:44s} {value:16,.1f}")

@@ -1,0 +1,583 @@
+"""N controllers stepped together: numpy-vectorised FTSMC laws and swing-up supervisor.
+
+:class:`BatchFTSMC` is ``N`` independent copies of one of the laws of :mod:`ftsmc.laws`
+(Theorems 2-4, Remark 3: Eqs. 13, 17-18, 25-28, 34-36) evaluated on arrays of shape ``(N,)``;
+:class:`BatchSwingUp` does the same for :class:`ftsmc.swingup.SwingUpSupervisor`. Both are
+built by stacking scalar controllers (:meth:`BatchFTSMC.from_laws`,
+:meth:`BatchSwingUp.from_supervisors`), so every gain is validated exactly as for a single
+run, and each instance may have its own gains, command limit and nominal model parameters.
+
+They compute what the scalar classes compute, operation for operation, with the same
+regularisations (NOTES 6-9: capped ``cosh^2``, ``sdot s / (s^2 + delta^2)``, the regularised
+coth, ``max(chi_hat, chi_min)``, ``sgn(sdot)|sdot|^eta``), the same projection of ``chi_hat`` and
+``phi_hat``, the same ``b`` guard (NOTES 14) and the same conditional integration (surface
+integral and adaptive gains frozen while an instance's command is clamped). Only the elementary
+functions differ (numpy's ``tanh``, ``cosh`` and ``pow`` instead of :mod:`math`'s, equal to an
+ulp or so), so a batch reproduces ``N`` scalar trajectories to ~1e-12 (pinned at 1e-9 by
+``tests/test_batch.py``).
+
+Controller core: numpy and math only, no simulator.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import ConfigError
+from .laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
+from .models import NominalModel, ReducedPendulumModel
+from .swingup import BALANCE, SWING_UP, SwingUpSupervisor
+
+__all__ = ["BatchFTSMC", "BatchSwingUp", "pendulum_f_b"]
+
+_ERRSTATE = {"over": "ignore", "invalid": "ignore", "divide": "ignore"}
+
+
+class _Exact:
+    """The elementary functions of the scalar laws, applied element by element with Python's
+    own ``math.tanh``, ``math.cosh`` and ``float.__pow__``.
+
+    numpy's SIMD ``tanh``, ``cosh`` and ``power`` differ from the C library's by an ulp in a few
+    per cent of the arguments (and differently in SIMD lanes and in the tail of an array, so a
+    result would depend on which other instances share the batch). An ulp is enough for a
+    closed loop with Coulomb friction to drift apart within seconds; with these, a batch is
+    bit-for-bit the scalar loop whatever its size. (``sin``, ``cos``, ``floor`` and ``mod`` of
+    numpy already agree with the C library's bit for bit.)
+    """
+
+    @staticmethod
+    def tanh(x: np.ndarray) -> np.ndarray:
+        return np.fromiter(map(math.tanh, x.tolist()), float, count=x.size)
+
+    @staticmethod
+    def cosh(x: np.ndarray) -> np.ndarray:
+        return np.fromiter(map(math.cosh, x.tolist()), float, count=x.size)
+
+    @staticmethod
+    def power(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        exps = b.tolist()
+        try:
+            return np.fromiter(map(pow, a.tolist(), exps), float, count=a.size)
+        except OverflowError:  # float ** raises where numpy gives inf
+            return np.array([_safe_pow(x, y) for x, y in zip(a.tolist(), exps, strict=True)])
+
+
+def _safe_pow(x: float, y: float) -> float:
+    try:
+        return x**y
+    except OverflowError:
+        return math.inf
+
+
+class _Fast:
+    """numpy's ufuncs (SIMD): faster, equal to :class:`_Exact` within an ulp or so."""
+
+    tanh = staticmethod(np.tanh)
+    cosh = staticmethod(np.cosh)
+
+    power = staticmethod(np.power)
+
+
+def _stack(values) -> np.ndarray:
+    return np.array([float(v) for v in values], dtype=float)
+
+
+def _where_sign(e: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``m if e >= 0 else -m``, as :meth:`ftsmc.surface.IntegralSlidingSurface.terms`."""
+    return np.where(e >= 0.0, m, -m)
+
+
+def _sgn(v: np.ndarray) -> np.ndarray:
+    """:func:`ftsmc.controller.sgn` on arrays (``sgn(0) = sgn(nan) = 0``)."""
+    return np.where(v > 0.0, 1.0, np.where(v < 0.0, -1.0, 0.0))
+
+
+def _saturate(v: np.ndarray) -> np.ndarray:
+    """:func:`ftsmc.controller.saturate` on arrays (nan passes, as in the scalar one)."""
+    return np.where(v > 1.0, 1.0, np.where(v < -1.0, -1.0, v))
+
+
+class _PendulumModels:
+    """``(f, b)`` of Eq. (42) for ``N`` :class:`ReducedPendulumModel` s, each with its own
+    parameters, evaluated in the order of :meth:`ReducedPendulumModel.f_b`."""
+
+    def __init__(self, models: Sequence[ReducedPendulumModel]):
+        self._two_g_M = _stack(m._two_g_M for m in models)
+        self._m_l = _stack(m._m_l for m in models)
+        self._l = _stack(m._l for m in models)
+        self._four_thirds_M = _stack(m._four_thirds_M for m in models)
+        self._m = _stack(m._m for m in models)
+
+    def f_b(self, x1, x2, t):
+        s = np.sin(x1)
+        c = np.cos(x1)
+        den = self._l * (self._four_thirds_M - self._m * c * c)
+        return (self._two_g_M * s - self._m_l * x2 * x2 * s * c) / den, 2.0 * c / den
+
+
+def pendulum_f_b(model: ReducedPendulumModel, x1, x2) -> tuple[np.ndarray, np.ndarray]:
+    """``(f, b)`` of Eq. (42) on arrays, bit for bit :meth:`ReducedPendulumModel.f_b`."""
+    return _PendulumModels([model]).f_b(np.asarray(x1, dtype=float), np.asarray(x2, dtype=float),
+                                        0.0)
+
+
+class _SharedModel:
+    """One nominal model for every instance, through its vectorised ``f`` and ``b``."""
+
+    def __init__(self, model: NominalModel):
+        self.model = model
+
+    def f_b(self, x1, x2, t):
+        return self.model.f(x1, x2, t), self.model.b(x1, x2, t)
+
+
+def _batch_model(models: Sequence[NominalModel]):
+    if all(type(m) is ReducedPendulumModel for m in models):
+        return _PendulumModels(models)
+    first = models[0]
+    if all(m is first or m == first for m in models):
+        return _SharedModel(first)
+    raise ConfigError("batch.models", "reduced-pendulum models, or one model shared by all",
+                      sorted({type(m).__name__ for m in models}))
+
+
+class BatchFTSMC:
+    """``N`` FTSMC laws of one kind, evaluated together on arrays of shape ``(N,)``.
+
+    Build it with :meth:`from_laws` (or :meth:`build`). :meth:`compute` takes the arguments of
+    :meth:`ftsmc.laws.FTSMCLaw.compute` as arrays (or scalars, broadcast) and returns the
+    commands ``u`` (N,); ``active`` (a boolean mask) restricts the step to some instances: the
+    others keep every internal state exactly as if they had not been called, which is how
+    :class:`BatchSwingUp` calls its law only for the instances that balance.
+
+    Attributes
+    ----------
+    n : int
+        Number of instances.
+    z, chi_hat, phi_hat : ndarray (N,)
+        Surface integral (Eq. 4) and the adaptive gains.
+    saturated : ndarray of bool (N,)
+        Whether each instance's last command was clamped.
+    b_guard_count : ndarray of int (N,)
+        How often each instance floored ``|b|`` (NOTES 14).
+    """
+
+    internal_fields = FTSMCLaw.internal_fields
+
+    def __init__(self, laws: Sequence[FTSMCLaw], exact: bool = True):
+        laws = list(laws)
+        if not laws:
+            raise ConfigError("batch.laws", "at least one law", laws)
+        cls = type(laws[0])
+        if cls not in (Theorem2, Theorem3, Theorem4, Remark3):
+            raise ConfigError("batch.laws", "ftsmc.laws.Theorem2/3/4 or Remark3", cls.__name__)
+        for law in laws:
+            for what, a, b in (("class", type(law), cls), ("dt", law.dt, laws[0].dt),
+                               ("sdot_source", law.sdot_source, laws[0].sdot_source),
+                               ("power_term", law.power_term, laws[0].power_term)):
+                if a != b:
+                    raise ConfigError(f"batch.laws {what}", f"the same for every law ({b!r})", a)
+        self.laws = laws
+        self.n = len(laws)
+        self.name = laws[0].name
+        self.kind = cls
+        self.dt = laws[0].dt
+        self.sdot_source = laws[0].sdot_source
+        self._tanh_power = laws[0].power_term == "tanh"
+        self._adaptive_tanh = cls in (Theorem4, Remark3)
+        self._remark3 = cls is Remark3
+        self.model = _batch_model([law.model for law in laws])
+        g = [law.gains for law in laws]
+        sf = [law.surface for law in laws]
+        self.u_limit = _stack(law.u_limit for law in laws)
+        self._limited = bool(np.isfinite(self.u_limit).any())
+        self._sdot_blend = _stack(law._sdot_blend for law in laws)
+        # Surface constants, taken from each scalar surface (its outer gains eps^(gamma - rho)
+        # were computed there once, with Python's pow).
+        self.c1, self.c2 = _stack(s.c1 for s in sf), _stack(s.c2 for s in sf)
+        self.g1, self.g2 = _stack(s.g1 for s in sf), _stack(s.g2 for s in sf)
+        self.r1, self.r2 = _stack(s.r1 for s in sf), _stack(s.r2 for s in sf)
+        self.eps1, self.eps2 = _stack(s.eps1 for s in sf), _stack(s.eps2 for s in sf)
+        self.k1, self.k2 = _stack(s.k1 for s in sf), _stack(s.k2 for s in sf)
+        self.integral_limit = _stack(s.limit for s in sf)
+        for name in ("k_s", "kappa", "eta", "tanh_steepness", "chi", "psi", "alpha", "beta",
+                     "chi0", "phi0", "chi_min", "chi_max", "phi_min", "phi_max",
+                     "cosh_argument_limit", "b_min"):
+            setattr(self, name, _stack(getattr(x, name) for x in g))
+        self._fn = _Exact if exact else _Fast
+        self.exact = bool(exact)
+        self._two_array = np.full(self.n, 2.0)
+        self._s_reg2 = _stack(x.s_regularisation**2 for x in g)
+        self._c_reg2 = _stack(x.coth_regularisation**2 for x in g)
+        self._chi_start = self.chi if cls is Theorem2 else self.chi0
+        self.reset()
+
+    @classmethod
+    def from_laws(cls, laws: Sequence[FTSMCLaw], exact: bool = True) -> BatchFTSMC:
+        """Stack scalar laws (same class, ``dt``, ``sdot_source`` and ``power_term``).
+
+        ``exact`` evaluates tanh, cosh and powers with Python's scalar functions, element by
+        element (bit-for-bit the scalar law); ``False`` uses numpy's (faster, within an ulp).
+        """
+        return cls(laws, exact=exact)
+
+    @classmethod
+    def build(cls, law: str | type[FTSMCLaw], models: NominalModel | Sequence[NominalModel],
+              gains, n: int, **options) -> BatchFTSMC:
+        """``n`` laws named ``law`` (a key of :data:`ftsmc.laws.LAWS` or a class), with one
+        model and gains for all or a sequence of ``n`` each; ``options`` go to every law."""
+        from .laws import LAWS
+
+        law_cls = LAWS[law] if isinstance(law, str) else law
+        models = list(models) if isinstance(models, (list, tuple)) else [models] * n
+        gains = list(gains) if isinstance(gains, (list, tuple)) else [gains] * n
+        if len(models) != n or len(gains) != n:
+            raise ConfigError("batch.n", f"len(models) == len(gains) == n = {n}",
+                              (len(models), len(gains)))
+        return cls([law_cls(m, g, **options) for m, g in zip(models, gains, strict=True)])
+
+    def reset(self, mask: np.ndarray | None = None) -> None:
+        """Reset every instance (or those where ``mask`` is True) as ``FTSMCLaw.reset``."""
+        n = self.n
+        if mask is None:
+            self.z = np.zeros(n)
+            self.chi_hat = self._chi_start.copy()
+            self.phi_hat = self.phi0.copy()
+            self.saturated = np.zeros(n, dtype=bool)
+            self.b_guard_count = np.zeros(n, dtype=np.int64)
+            self._s_prev = np.full(n, math.nan)
+            self._sdot_f = np.zeros(n)
+            self._last = np.zeros((len(self.internal_fields), n))
+            return
+        self.z[mask] = 0.0
+        self.chi_hat[mask] = self._chi_start[mask]
+        self.phi_hat[mask] = self.phi0[mask]
+        self.saturated[mask] = False
+        self.b_guard_count[mask] = 0
+        self._s_prev[mask] = math.nan
+        self._sdot_f[mask] = 0.0
+        self._last[:, mask] = 0.0
+
+    def internals(self) -> np.ndarray:
+        """``(len(internal_fields), N)``: the values of :attr:`internal_fields` of the last
+        :meth:`compute`, instance by instance."""
+        return self._last
+
+    def compute(self, t, x1, x2, r, r_dot, r_ddot, active: np.ndarray | None = None) -> np.ndarray:
+        """Commands ``u`` (N,) for states ``(x1, x2)`` and references ``(r, r', r'')``.
+
+        Operation for operation :meth:`ftsmc.laws.FTSMCLaw.compute` (Eqs. 4-5 and 13/17/25/34)
+        followed by the adaptation of Eqs. (18), (27)-(28) or (35)-(36).
+        """
+        with np.errstate(**_ERRSTATE):
+            return self._compute(t, np.asarray(x1, dtype=float), np.asarray(x2, dtype=float),
+                                 r, r_dot, r_ddot, active)
+
+    def _compute(self, t, x1, x2, r, r_dot, r_ddot, active):
+        e1 = x1 - r
+        e2 = x2 - r_dot
+        a1 = np.abs(e1)
+        a2 = np.abs(e2)
+        n = self.n
+        fn = self._fn
+        z = self.z
+        s = e2 + z
+        # The powers of this step in one call: S_i of Eq. (5) (one power per instance, of the
+        # branch that applies; the factor 1.0 of the inner branch is exact) and |s|^eta.
+        inner1 = a1 <= self.eps1
+        inner2 = a2 <= self.eps2
+        powers = fn.power(np.concatenate((a1, a2, np.abs(s))),
+                          np.concatenate((np.where(inner1, self.g1, self.r1),
+                                          np.where(inner2, self.g2, self.r2), self.eta)))
+        s1 = _where_sign(e1, np.where(inner1, 1.0, self.k1) * powers[:n])
+        s2 = _where_sign(e2, np.where(inner2, 1.0, self.k2) * powers[n:2 * n])
+        f, b = self.model.f_b(x1, x2, t)
+        small = np.abs(b) < self.b_min  # NOTES 14: never invert a vanishing input gain
+        if small.any():
+            self.b_guard_count += small if active is None else (small & active)
+            b = np.where(small, np.where(b >= 0.0, self.b_min, -self.b_min), b)
+        equivalent = f - r_ddot + self.c1 * s1 + self.c2 * s2
+        # The hyperbolic tangents of this step in one call: tanh(J s), tanh(phi_hat s) and
+        # Remark 3's tanh(J b), as far as the law uses them.
+        args = []
+        if self._tanh_power:
+            args.append(self.tanh_steepness * s)
+        if self._adaptive_tanh:
+            args.append(self.phi_hat * s)
+            if self._remark3:
+                args.append(self.tanh_steepness * b)
+        tanhs = fn.tanh(np.concatenate(args)) if args else None
+        j = 0
+        if self._tanh_power:
+            direction = tanhs[:n]
+            j = n
+        else:
+            direction = _sgn(s)
+        reach = self.k_s * s + self.kappa * direction * powers[2 * n:]
+        if self.kind is Theorem2:
+            robust = self.chi * _sgn(s)
+        elif self.kind is Theorem3:
+            robust = self.chi_hat * _sgn(s)
+        else:
+            tanh_phi_s = tanhs[j:j + n]
+            tanh_j_b = tanhs[j + n:] if self._remark3 else None
+            robust = self.chi_hat * tanh_phi_s
+        inv_b = -1.0 / b
+        u = (equivalent + reach + robust) * inv_b
+        if self._limited:
+            lim = self.u_limit
+            high = u > lim
+            low = u < -lim
+            saturated = high | low
+            u = np.where(high, lim, np.where(low, -lim, u))
+        else:
+            saturated = np.zeros(self.n, dtype=bool)
+
+        if self.sdot_source == "model":
+            sdot = equivalent + b * u
+        else:
+            s_prev = self._s_prev
+            raw = np.where(np.isnan(s_prev), equivalent + b * u, (s - s_prev) / self.dt)
+            sdot = self._sdot_f + self._sdot_blend * (raw - self._sdot_f)
+        integrate = ~saturated if active is None else (~saturated & active)
+
+        # Surface integral, forward Euler, held where it would become nan, clipped.
+        z_new = z + self.dt * (self.c1 * s1 + self.c2 * s2)
+        lim = self.integral_limit
+        z_new = np.where(z_new < -lim, -lim, np.where(z_new > lim, lim, z_new))
+        keep = ~integrate | np.isnan(z_new)
+        chi_old, phi_old = self.chi_hat, self.phi_hat
+        chi, phi = chi_old, phi_old
+        if self.kind is Theorem3:
+            chi_new = chi_old + self.dt * self.psi * np.abs(s)
+            chi = np.where(integrate, np.where(chi_new > self.chi_max, self.chi_max, chi_new),
+                           chi_old)
+        elif self._adaptive_tanh:
+            chi, phi = self._adapt(s, sdot, b, chi_old, phi_old, integrate, tanh_phi_s,
+                                   tanh_j_b)
+
+        if active is None:
+            self.z = np.where(keep, z, z_new)
+            self.chi_hat, self.phi_hat = chi, phi
+            self.saturated = saturated
+            if self.sdot_source != "model":
+                self._sdot_f = sdot
+            self._s_prev = s
+        else:
+            self.z = np.where(keep, z, z_new)
+            self.chi_hat = np.where(active, chi, chi_old)
+            self.phi_hat = np.where(active, phi, phi_old)
+            self.saturated = np.where(active, saturated, self.saturated)
+            if self.sdot_source != "model":
+                self._sdot_f = np.where(active, sdot, self._sdot_f)
+            self._s_prev = np.where(active, s, self._s_prev)
+        phi_report = self.phi_hat if self._adaptive_tanh else np.full(self.n, math.nan)
+        last = np.stack((e1, e2, s, sdot, self.chi_hat, phi_report,
+                         equivalent * inv_b, reach * inv_b, robust * inv_b))
+        if active is None:
+            self._last = last
+        else:
+            self._last = np.where(active, last, self._last)
+        return u
+
+    def _adapt(self, s, sdot, b, chi, phi, integrate, tanh_phi_s, tanh_j_b):
+        """Eqs. (27)-(28) / (35)-(36), regularised (NOTES 6-8) and projected (NOTES 9)."""
+        fn = self._fn
+        if self._remark3:
+            gain = b * tanh_j_b
+        else:
+            gain = np.abs(b)
+        x = phi * s
+        xc = np.minimum(np.abs(x), self.cosh_argument_limit)
+        n = self.n
+        # cosh(xc)^2 and |sdot|^eta in one call.
+        powers = fn.power(np.concatenate((fn.cosh(xc), np.abs(sdot))),
+                          np.concatenate((self._two_array, self.eta)))
+        cosh2 = powers[:n]  # 0.25 (e^x + e^-x)^2, NOTES 6
+        ratio = sdot * s / (s * s + self._s_reg2)  # sdot / s, NOTES 7
+        phi_rate = self.alpha * gain * cosh2 * ratio / np.maximum(chi, self.chi_min)
+        th = tanh_phi_s  # tanh(x), already computed for R(s)
+        coth = th / (th * th + self._c_reg2)  # coth(x), NOTES 7
+        chi_rate = self.beta * gain * coth * _sgn(sdot) * powers[n:]  # NOTES 8
+        phi_new = phi + self.dt * phi_rate
+        chi_new = chi + self.dt * chi_rate
+        # NOTES 9: projection; a non-finite rate leaves the estimate unchanged.
+        phi_ok = integrate & np.isfinite(phi_new)
+        chi_ok = integrate & np.isfinite(chi_new)
+        phi_proj = np.minimum(np.maximum(phi_new, self.phi_min), self.phi_max)
+        chi_proj = np.minimum(np.maximum(chi_new, self.chi_min), self.chi_max)
+        return np.where(chi_ok, chi_proj, chi), np.where(phi_ok, phi_proj, phi)
+
+
+class BatchSwingUp:
+    """``N`` :class:`~ftsmc.swingup.SwingUpSupervisor` s evaluated together.
+
+    Each instance switches on its own (hysteresis, catch resets its law); the FTSMC law
+    (:class:`BatchFTSMC`) is stepped only for the instances in balance, so its integral and
+    adaptive gains evolve exactly as in the scalar supervisor.
+
+    Attributes
+    ----------
+    mode : ndarray of int (N,)
+        0 swing-up, 1 balance (:data:`ftsmc.swingup.MODES`).
+    switches : ndarray of int (N,)
+        Mode switches of each instance.
+    """
+
+    uses_cart_state = True
+
+    def __init__(self, supervisors: Sequence[SwingUpSupervisor], exact: bool = True):
+        sups = list(supervisors)
+        if not sups or not all(isinstance(s, SwingUpSupervisor) for s in sups):
+            raise ConfigError("batch.supervisors", "SwingUpSupervisor instances",
+                              sorted({type(s).__name__ for s in sups}))
+        dts = {s.dt for s in sups}
+        if len(dts) != 1:
+            raise ConfigError("batch.supervisors dt", "the same for every supervisor",
+                              sorted(dts))
+        self.supervisors = sups
+        self.n = len(sups)
+        self.dt = sups[0].dt
+        self.name = sups[0].name
+        self.law = BatchFTSMC([s.law for s in sups], exact=exact)
+        self._fn = self.law._fn
+        self._two = np.full(self.n, 2.0)
+        self.internal_fields = ("mode", "energy_j", "theta_ref", "theta_ref_dot",
+                                *self.law.internal_fields)
+        self.u_limit = _stack(s.u_limit for s in sups)
+        self._m = _stack(s._m for s in sups)
+        self._M = _stack(s._M for s in sups)
+        self._L = _stack(s._L for s in sups)
+        self._g = _stack(s._g for s in sups)
+        self._J = _stack(s._J for s in sups)
+        for name in ("energy_gain", "max_swing_accel_m_s2", "swing_center_kx",
+                     "swing_center_kv", "catch_angle_rad", "catch_rate_rad_s",
+                     "release_angle_rad", "center_kx_rad_m", "center_kv_rad_s_m",
+                     "center_max_rad", "reference_filter_rad_s", "cart_feedforward_rad_s",
+                     "rail_brake_m", "rail_limit_m"):
+            setattr(self, name, _stack(getattr(s.gains, name) for s in sups))
+        self._feedforward = self.cart_feedforward_rad_s > 0.0
+        self.reset()
+
+    @classmethod
+    def from_supervisors(cls, supervisors: Sequence[SwingUpSupervisor], exact: bool = True
+                         ) -> BatchSwingUp:
+        """Stack scalar supervisors (same ``dt``; their laws and ``exact`` as for
+        :meth:`BatchFTSMC.from_laws`)."""
+        return cls(supervisors, exact=exact)
+
+    def reset(self) -> None:
+        """Every instance back to swing-up, as :meth:`SwingUpSupervisor.reset`."""
+        n = self.n
+        self.law.reset()
+        self.mode = np.full(n, SWING_UP, dtype=np.int64)
+        self.switches = np.zeros(n, dtype=np.int64)
+        self.saturated = np.zeros(n, dtype=bool)
+        self._pos = np.zeros(n)
+        self._vel = np.zeros(n)
+        self._xr = np.zeros(n)
+        self._vr = np.zeros(n)
+        self._last = np.zeros((len(self.internal_fields), n))
+
+    def internals(self) -> np.ndarray:
+        """``(len(internal_fields), N)`` after the last :meth:`compute_cart_pole`."""
+        return self._last
+
+    def compute_cart_pole(self, t, theta, theta_dot, x, x_dot, r, r_dot, r_ddot) -> np.ndarray:
+        """Forces [N] (N,) for the full states and the pole references, as
+        :meth:`SwingUpSupervisor.compute_cart_pole` instance by instance."""
+        with np.errstate(**_ERRSTATE):
+            return self._compute(t, np.asarray(theta, dtype=float),
+                                 np.asarray(theta_dot, dtype=float), np.asarray(x, dtype=float),
+                                 np.asarray(x_dot, dtype=float), r, r_dot, r_ddot)
+
+    def _compute(self, t, theta, theta_dot, x, x_dot, r, r_dot, r_ddot):
+        dt = self.dt
+        th = math.pi - np.mod(math.pi - theta, 2.0 * math.pi)  # wrap_angle
+        energy = 0.5 * self._J * theta_dot * theta_dot + self._m * self._g * self._L * (
+            np.cos(th) - 1.0)
+        mode = self.mode
+        abs_th = np.abs(th)
+        catch = (mode == SWING_UP) & (abs_th < self.catch_angle_rad) \
+            & (np.abs(theta_dot) < self.catch_rate_rad_s)
+        release = (mode == BALANCE) & (abs_th > self.release_angle_rad)
+        if catch.any():
+            self.law.reset(catch)
+            self._pos[catch] = 0.0
+            self._vel[catch] = 0.0
+            self._xr[catch] = 0.0
+            self._vr[catch] = 0.0
+        switched = catch | release
+        self.switches += switched
+        mode = np.where(catch, BALANCE, np.where(release, SWING_UP, mode))
+        self.mode = mode
+        balance = mode == BALANCE
+        n = self.n
+        nan = np.full(n, math.nan)
+        r = np.broadcast_to(np.asarray(r, dtype=float), (n,))
+        r_dot = np.broadcast_to(np.asarray(r_dot, dtype=float), (n,))
+        r_ddot = np.broadcast_to(np.asarray(r_ddot, dtype=float), (n,))
+
+        if balance.any():
+            w = self.cart_feedforward_rad_s
+            ff = self._feedforward & balance
+            xr, vr = self._xr, self._vr
+            if ff.any():
+                a_d = (4.0 / 3.0 * self._L * r_ddot - self._g * np.sin(r)) / np.cos(r)
+                self._xr = np.where(ff, xr + dt * vr, xr)
+                self._vr = np.where(ff, vr + dt * (a_d - 2.0 * w * vr - w * w * xr), vr)
+                cx = np.where(ff, x - xr, x)
+                cv = np.where(ff, x_dot - vr, x_dot)
+            else:
+                cx, cv = x, x_dot
+            cmax = self.center_max_rad
+            lean = cmax * _saturate((self.center_kx_rad_m * cx + self.center_kv_rad_s_m * cv)
+                                    / cmax)
+            wn = self.reference_filter_rad_s
+            pos, vel = self._pos, self._vel
+            acc = wn * wn * (lean - pos) - 2.0 * wn * vel
+            self._pos = np.where(balance, pos + dt * vel, pos)
+            self._vel = np.where(balance, vel + dt * acc, vel)
+            ref, ref_dot, ref_ddot = r + pos, r_dot + vel, r_ddot + acc
+            u_balance = self.law.compute(t, th, theta_dot, ref, ref_dot, ref_ddot,
+                                         active=balance)
+            law_internals = np.where(balance, self.law.internals(), math.nan)
+        else:
+            u_balance = ref = ref_dot = nan
+            law_internals = np.full((len(self.law.internal_fields), n), math.nan)
+
+        if not balance.all():
+            amax = self.max_swing_accel_m_s2
+            cos_th = np.cos(th)
+            direction = np.where(theta_dot * cos_th < 0.0, -1.0, 1.0)  # sgn, with 0 -> 1
+            accel = amax * _saturate(self.energy_gain * (0.0 - energy) * direction / amax)
+            accel = accel - (self.swing_center_kx * x + self.swing_center_kv * x_dot)
+            margin = self.rail_limit_m - np.abs(x)
+            brake = (margin < self.rail_brake_m) & (x * x_dot > 0)
+            accel = np.where(brake, -_sgn(x) * amax * 1.5, accel)
+            hi = 2.0 * amax
+            lo = -2.0 * amax
+            accel = np.where(accel < hi, accel, hi)  # min(2 a_max, accel)
+            accel = np.where(accel > lo, accel, lo)  # max(-2 a_max, ...)
+            # force_for_acceleration
+            s = np.sin(th)
+            theta_ddot = 0.75 / self._L * (self._g * s + cos_th * accel)
+            theta_dot_sq = self._fn.power(theta_dot, self._two)
+            u_swing = self._M * accel - self._m * self._L * (cos_th * theta_ddot
+                                                             - theta_dot_sq * s)
+            u = np.where(balance, u_balance, u_swing)
+            ref = np.where(balance, ref, math.nan)
+            ref_dot = np.where(balance, ref_dot, math.nan)
+        else:
+            u = u_balance
+        lim = self.u_limit
+        high = u > lim
+        low = u < -lim
+        self.saturated = high | low
+        u = np.where(high, lim, np.where(low, -lim, u))
+        self._last = np.concatenate((np.stack((mode.astype(float), energy, ref, ref_dot)),
+                                     law_internals))
+        return u

@@ -1,0 +1,190 @@
+"""The batch engine: vectorised FTSMC (ftsmc.batch), N MuJoCo rigs (envs.batch_mujoco) and the
+batched closed loop (ftsmc.app.batch_loop) against the scalar laws, env and runner."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ftsmc.app import runner, scenarios
+from ftsmc.app.batch_loop import batch_key, run_batch, run_many, run_single
+from ftsmc.batch import BatchFTSMC, BatchSwingUp
+from ftsmc.errors import ConfigError
+from ftsmc.gains import paper_gains
+from ftsmc.laws import LAWS
+from ftsmc.models import CartPoleParameters, ReducedPendulumModel
+from ftsmc.swingup import SupervisorGains, SwingUpSupervisor
+
+N = 6
+DT = 1e-3
+
+
+def _random_walks(seed, steps, n):
+    rng = np.random.default_rng(seed)
+    x1 = 0.4 + np.cumsum(rng.normal(0.0, 0.01, (steps, n)), axis=0)
+    x2 = np.cumsum(rng.normal(0.0, 0.2, (steps, n)), axis=0)
+    return x1, x2
+
+
+def _laws(name, sdot_source):
+    """N scalar laws with different nominal models, gains and limits (two of them clamp)."""
+    out = []
+    for i in range(N):
+        model = ReducedPendulumModel(CartPoleParameters(cart_mass_kg=1.0 + 0.1 * i))
+        gains = paper_gains("pendulum").replace(kappa=5.0 + 2 * i, gamma2=0.4 + 0.05 * i)
+        u_limit = 6.0 if i % 3 == 0 else math.inf
+        out.append(LAWS[name](model, gains, dt=DT, u_limit=u_limit, sdot_source=sdot_source))
+    return out
+
+
+@pytest.mark.parametrize("sdot_source", ["model", "difference"])
+@pytest.mark.parametrize("name", list(LAWS))
+def test_batch_law_equals_the_scalar_law_bit_for_bit_on_the_same_inputs(name, sdot_source):
+    scalar = _laws(name, sdot_source)
+    batch = BatchFTSMC.from_laws(_laws(name, sdot_source))
+    x1, x2 = _random_walks(1, 1500, N)
+    saturated = 0
+    for k in range(len(x1)):
+        t = k * DT
+        r, rd, rdd = 0.5 * math.sin(t), 0.5 * math.cos(t), -0.5 * math.sin(t)
+        u = batch.compute(t, x1[k], x2[k], r, rd, rdd)
+        expected = [law.compute(t, x1[k, i], x2[k, i], r, rd, rdd)
+                    for i, law in enumerate(scalar)]
+        np.testing.assert_array_equal(u, expected)
+        np.testing.assert_array_equal(batch.internals(),
+                                      np.array([law.internals() for law in scalar]).T)
+        np.testing.assert_array_equal(batch.saturated, [law.saturated for law in scalar])
+        saturated += int(batch.saturated.sum())
+    # The projection and the frozen integration were exercised, and ended where the scalars did.
+    assert saturated > 0
+    np.testing.assert_array_equal(batch.z, [law.surface.z for law in scalar])
+    np.testing.assert_array_equal(batch.b_guard_count, [law.b_guard_count for law in scalar])
+
+
+def test_fast_batch_law_is_within_1e9_of_the_scalar_law():
+    scalar = _laws("remark3", "model")
+    batch = BatchFTSMC.from_laws(_laws("remark3", "model"), exact=False)
+    x1, x2 = _random_walks(2, 1500, N)
+    worst = 0.0
+    for k in range(len(x1)):
+        t = k * DT
+        u = batch.compute(t, x1[k], x2[k], 0.0, 0.0, 0.0)
+        expected = np.array([law.compute(t, x1[k, i], x2[k, i], 0.0, 0.0, 0.0)
+                             for i, law in enumerate(scalar)])
+        worst = max(worst, float(np.max(np.abs(u - expected) / (1.0 + np.abs(expected)))))
+    assert worst <= 1e-9
+
+
+def _recorded_swingup(duration_s=4.0):
+    built = scenarios.build(scenarios.load_scenario("swingup"), duration_s=duration_s)
+    return runner.run_closed_loop(built.env, built.controller, built.reference,
+                                  state_keys=built.state_keys, duration_s=duration_s)
+
+
+def _supervisors():
+    out = []
+    for i in range(N):
+        law = LAWS["remark3"](ReducedPendulumModel(), paper_gains("rig").replace(kappa=10.0 + i),
+                              dt=DT, u_limit=20.0)
+        gains = SupervisorGains(catch_angle_rad=0.25 + 0.05 * i, release_angle_rad=0.6 + 0.05 * i,
+                                cart_feedforward_rad_s=0.0 if i == 2 else 0.2)
+        out.append(SwingUpSupervisor(law, CartPoleParameters(), gains, dt=DT,
+                                     force_limit_n=20.0 - i))
+    return out
+
+
+def test_batch_supervisor_equals_the_scalar_supervisor_bit_for_bit_on_the_same_inputs():
+    rec = _recorded_swingup()
+    scalar = _supervisors()
+    batch = BatchSwingUp.from_supervisors(_supervisors())
+    for k, t in enumerate(rec["t"]):
+        state = [rec[c][k] for c in ("theta", "theta_dot", "x", "x_dot")]
+        r = (0.0, 0.0, 0.0)
+        u = batch.compute_cart_pole(t, *(np.full(N, v) for v in state), *r)
+        expected = [s.compute_cart_pole(t, *state, *r) for s in scalar]
+        np.testing.assert_array_equal(u, expected)
+        np.testing.assert_array_equal(batch.internals(),
+                                      np.array([s.internals() for s in scalar]).T)
+    np.testing.assert_array_equal(batch.switches, [s.switches for s in scalar])
+    # Different catch angles: the instances switched at different steps, some did switch.
+    assert batch.switches.min() >= 1 and len({s.law.surface.z for s in scalar}) == N
+
+
+#: Heterogeneous batches: plant perturbations, every imperfection of the measurement chain,
+#: disturbances on every channel, guard limits.
+CASES = {
+    "paper-track": [
+        [],
+        ["plant_options.cart_mass_scale=1.3", "plant_options.pole_length_scale=0.8"],
+        ["plant_options.theta_noise_std_rad=0.001", "plant_options.theta_dot_noise_std_rad_s=0.01"],
+        ["plant_options.measurement_delay_steps=3"],
+        ['plant_options.disturbance={kind = "square", amplitude = 0.3}',
+         "plant_options.disturbance_pole_torque_nm=0.01"],
+        ["gains.kappa=12.0", "gains.c1=0.8", "controller.u_limit=8.0"],
+    ],
+    "swingup": [
+        [],
+        ["plant_options.friction_scale=2.0", "plant_options.cart_mass_scale=1.2"],
+        ["plant_options.pole_counts_per_rev=4096", "plant_options.cart_counts_per_m=20000.0",
+         "plant_options.velocity_from_counts=true"],
+        ["plant_options.force_limit_n=15.0", "controller.u_limit=15.0",
+         "plant_options.measurement_delay_steps=2", "plant_options.rate_limit_n_per_s=3000.0"],
+        ["plant_options.disturbance_cart_force_n=0.5", "plant_options.x_noise_std_m=0.001",
+         "plant_options.disturbance_pole_force_n=0.05"],
+        ["plant_options.soft_rail_limit_m=0.1"],  # a safety stop during the swing-up
+    ],
+}
+
+
+def _builds(name, duration_s):
+    base = scenarios.load_scenario(name)
+    return [scenarios.build(scenarios.apply_overrides(base, sets), duration_s=duration_s,
+                            seed=i) for i, sets in enumerate(CASES[name])]
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_batch_closed_loop_equals_n_scalar_closed_loops_on_mujoco(name):
+    duration = 3.0
+    batched = run_batch(_builds(name, duration), keep_results=True)
+    single = [run_single(b, keep_result=True) for b in _builds(name, duration)]
+    for i, (a, b) in enumerate(zip(batched, single, strict=True)):
+        assert a.error is None and b.error is None, (i, a.error, b.error)
+        ra, rb = a.result, b.result
+        assert len(ra["t"]) == len(rb["t"]) > 0
+        for column in ("theta", "theta_dot", "x", "x_dot", "force_n", "u_raw", "ref", "s",
+                       "lumped_disturbance"):
+            np.testing.assert_array_equal(ra[column], rb[column], err_msg=f"{i} {column}")
+        expected = {k: v for k, v in b.summary.items() if k != "wall_s"}
+        got = {k: a.summary[k] for k in expected}
+        assert got == expected, i
+    if name == "swingup":
+        stopped = batched[-1].summary
+        assert stopped["stop_reason"].startswith("safe stop: cart at x =")
+        assert stopped["steps"] < 3000 and stopped["guard"]["soft_limit_stops"] == 1
+
+
+def test_run_many_groups_batchable_runs_and_runs_the_others_alone():
+    builts = [scenarios.build(scenarios.load_scenario(n), duration_s=0.5)
+              for n in ("paper-track", "pendulum", "balance", "paper-track")]
+    assert batch_key(builts[1]) is None and batch_key(builts[0]) == batch_key(builts[3])
+    assert batch_key(builts[0]) != batch_key(builts[2])
+    outcomes = run_many(builts)
+    for built, outcome in zip(
+            [scenarios.build(scenarios.load_scenario(n), duration_s=0.5)
+             for n in ("paper-track", "pendulum", "balance", "paper-track")], outcomes,
+            strict=True):
+        expected = run_single(built).summary
+        assert {k: outcome.summary[k] for k in expected if k != "wall_s"} == \
+            {k: v for k, v in expected.items() if k != "wall_s"}
+
+
+def test_batch_rejects_rigs_with_different_control_periods():
+    from envs.batch_mujoco import BatchMujocoCartPendulum
+    from envs.mujoco_rig import MujocoCartPendulum
+
+    with pytest.raises(ConfigError, match="control_timestep_s.*0.001.*0.002"):
+        BatchMujocoCartPendulum([MujocoCartPendulum(), MujocoCartPendulum(
+            control_timestep_s=2e-3)])
+    with pytest.raises(ConfigError, match="dt"):
+        BatchFTSMC.from_laws([LAWS["remark3"](ReducedPendulumModel(), dt=1e-3),
+                              LAWS["remark3"](ReducedPendulumModel(), dt=2e-3)])

@@ -169,7 +169,7 @@ def test_tf_string_log_bytes_equal_generic_encoder():
 
 
 def test_row_records_equal_generic_encoder(tmp_path):
-    """The vectorised writer's per-step messages equal mcap_ros2's encoding of the same row."""
+    """The vectorised encoder's per-step messages equal mcap_ros2's encoding of each row."""
     rows = synthetic_rows(0.05)
     path = tmp_path / "run.mcap"
     write_run(path, rows)
@@ -272,10 +272,10 @@ def test_metadata_and_attachment_make_the_log_self_describing(tmp_path):
     assert meta["run_end"]["rows"] == "200"
     assert attachments["model.xml"].data == MODEL_XML.encode()
     assert attachments["model.xml"].media_type == "application/xml"
-    # Summary: statistics agree with the messages, chunks span at most 0.5 s of sim time.
+    # Summary: statistics agree with the messages, chunks span at most 0.1 s of sim time.
     assert summary.statistics.message_count == 3 * 200 + 2
     spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in summary.chunk_indexes]
-    assert max(spans) <= 0.5
+    assert max(spans) <= 0.1
 
 
 def test_van_der_pol_run_has_no_cart_pole_topics(tmp_path):
@@ -305,7 +305,7 @@ def test_bad_rows_and_finish_idempotent(tmp_path):
     assert info(tmp_path / "a.mcap")["metadata"]["metrics"] == {"a": "1.0"}
     with pytest.raises(ValueError, match=r"fields must start with 't'"):
         McapSink(tmp_path / "b.mcap").start(("theta", "t"), run_info())
-    with pytest.raises(ValueError, match=r"chunk_period_s must satisfy 0 < chunk_period_s"):
+    with pytest.raises(ValueError, match=r"chunk_period_s must satisfy 0 < chunk_period_s <= 1 s"):
         McapSink(tmp_path / "c.mcap", chunk_period_s=0.0)
 
 
@@ -334,7 +334,7 @@ CHILD = textwrap.dedent(
     from ftsmc.io import run_guard
     from ftsmc.io.mcap_log import McapSink
     paced = {paced!r}
-    rows = synthetic_rows(60.0 if paced else 600.0)
+    rows = synthetic_rows(30.0)
     with run_guard(McapSink({path!r})) as sink:
         sink.start(FIELDS, run_info())
         t0 = time.monotonic()
@@ -366,11 +366,11 @@ def _run_until(proc: subprocess.Popen, t_min: float) -> float:
 
 
 @pytest.mark.parametrize("paced", [True, False], ids=["real-time", "as-fast-as-possible"])
-def test_sigkill_loses_at_most_one_second_and_recovers(tmp_path, paced):
+def test_sigkill_loses_at_most_one_chunk_and_recovers(tmp_path, paced):
     path = tmp_path / "killed.mcap"
     proc = _start_child(path, paced)
     try:
-        t_reported = _run_until(proc, 2.5 if paced else 20.0)
+        t_reported = _run_until(proc, 2.5 if paced else 10.0)
         proc.send_signal(signal.SIGKILL)
         proc.wait(timeout=10)
         # Everything the child printed before the kill was logged before the kill.
@@ -394,10 +394,11 @@ def test_sigkill_loses_at_most_one_second_and_recovers(tmp_path, paced):
     t_last = msgs["/controller"][-1].log_time_ns * 1e-9
     n = len(msgs["/controller"])
     assert len(msgs["/joint_states"]) == len(msgs["/tf"]) == n
-    # Rows are contiguous from t = 0 and lose at most ~1 s before the last one reported.
+    # Rows are contiguous from t = 0, and what is lost is at most the chunk in progress:
+    # 0.1 s of simulation (the issue allows about 1 s).
     assert n == round(t_last / 1e-3) + 1
     print(f"last row reported {t_reported:.3f} s, last row recovered {t_last:.3f} s")
-    assert t_reported - t_last <= 1.0, (t_reported, t_last)
+    assert t_reported - t_last <= 0.1 + 1e-3, (t_reported, t_last)
 
 
 def test_sigterm_and_sigint_finish_the_file(tmp_path):
@@ -459,15 +460,19 @@ def test_benchmark_reports_costs(tmp_path):
 
 
 def test_time_based_chunks_bound_what_a_kill_loses(tmp_path):
-    """Without a writer thread, chunks are written as soon as 0.5 s of sim time is logged."""
-    path = tmp_path / "sync.mcap"
-    sink = McapSink(path, threaded=False)
-    sink.start(FIELDS, run_info())
-    rows = synthetic_rows(2.0)
-    for r in rows[:1501]:
-        sink.log_row(r)
-    # Not finished: what is on disk now is what a SIGKILL would leave.
-    d = info(path)
-    assert not d["complete"]
-    assert 1.0 <= d["end_s"] <= 1.5
-    sink.finish({})
+    """A chunk is on disk as soon as its period of sim time has been logged."""
+    for period in (0.1, 0.5):
+        path = tmp_path / f"sync{period}.mcap"
+        sink = McapSink(path, chunk_period_s=period)
+        sink.start(FIELDS, run_info())
+        for r in synthetic_rows(2.0)[:1501]:
+            sink.log_row(r)
+        # Not finished: what is on disk now is what a SIGKILL would leave.
+        d = info(path)
+        assert not d["complete"]
+        assert 1.5 - period - 1e-9 <= d["end_s"] <= 1.5
+        sink.finish({})
+        with open(path, "rb") as f:
+            chunks = make_reader(f).get_summary().chunk_indexes
+        spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in chunks]
+        assert max(spans) <= period

@@ -322,3 +322,49 @@ def test_real_viewer_shows_the_project_blueprint(mcap_log, tmp_path):
     assert scene["pole"] > 150 and scene["cart"] > 300 and scene["stop"] > 30, scene
     phase = _colour_counts(img, (0.0, 0.39), (0.52, 0.80))  # e1-e2 (blue), s-sdot (orange)
     assert phase["cart"] > 100 and phase["pole"] > 100, phase
+
+
+def _pids_with_cmdline(*parts: str) -> list[int]:
+    pids = []
+    for proc in Path("/proc").iterdir():
+        if proc.name.isdigit():
+            try:
+                argv = (proc / "cmdline").read_bytes().split(b"\0")
+            except OSError:
+                continue
+            if all(p.encode() in argv for p in parts):
+                pids.append(int(proc.name))
+    return pids
+
+
+SPAWN_CHILD = """
+import sys
+sys.path.insert(0, {tests!r})
+from test_mcap_log import FIELDS, run_info, synthetic_rows
+from ftsmc.io.rerun_live import RerunSink, wait_for_port
+sink = RerunSink("spawn", grpc_port={port})
+sink.start(FIELDS, run_info())
+for r in synthetic_rows(0.5):
+    sink.log_row(r)
+sink.finish({{}})
+wait_for_port("127.0.0.1", {port})
+print("viewer listening", flush=True)
+"""
+
+
+@pytest.mark.slow
+@needs_display
+def test_rerun_sink_spawn_mode_starts_a_native_viewer():
+    port = _free_port()
+    code = SPAWN_CHILD.format(tests=str(Path(__file__).resolve().parent), port=port)
+    try:
+        proc = subprocess.run(["xvfb-run", "-a", sys.executable, "-c", code],
+                              capture_output=True, text=True, timeout=120)
+        assert "viewer listening" in proc.stdout, proc.stderr[-3000:]
+    finally:
+        # The viewer dies with its X server; make sure of it.
+        deadline = time.monotonic() + 10
+        while (pids := _pids_with_cmdline("--port", str(port))) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        for pid in pids:
+            os.kill(pid, 15)

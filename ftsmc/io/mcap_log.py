@@ -23,12 +23,12 @@ in nanoseconds since ``t = 0``. Metadata records ``run``, ``config``, ``gains``,
 ``dependencies`` (written at start) and ``metrics``, ``run_end`` (at finish) say what ran and
 how to run it again (``run.rerun_command``); the model XML is attached as ``model.xml``.
 
-Cost and crash safety. ``log_row`` only appends the row to a queue (well under a microsecond).
-A writer thread drains the queue, encodes the rows of a chunk in a few vectorised numpy
-operations (:mod:`ftsmc.io.cdr`), compresses and writes the chunk and its message indexes,
-and flushes the file. It does so whenever ``chunk_period_s`` of simulation time has been
-logged and at least every ``chunk_period_s / 2`` of wall time, so a run killed with SIGKILL
-loses at most the last ~0.5 s of data; :func:`recover` turns such a file (no summary, maybe a
+Cost and crash safety. ``log_row`` appends the row to a list (a fraction of a microsecond).
+Once ``chunk_period_s`` (0.1 s) of simulation time or of wall time has passed, the queued
+rows are encoded in a few vectorised numpy operations (:mod:`ftsmc.io.cdr`), compressed and
+written as one chunk with its message indexes, and the file is flushed: about 2-3 us per row
+in all, paid as one short pause per chunk. A run killed with SIGKILL loses at most the rows
+of the chunk in progress (0.1 s); :func:`recover` turns such a file (no summary, maybe a
 torn last record) into a valid one. ``finish`` writes the summary (statistics, chunk,
 attachment and metadata indexes) that makes the file seekable.
 """
@@ -44,7 +44,6 @@ import json
 import math
 import os
 import struct
-import threading
 import time
 import zlib
 from collections.abc import Mapping, Sequence
@@ -273,37 +272,40 @@ class McapSink:
     path : str or Path
         Output file; its folder is created. An existing file is replaced.
     chunk_period_s : float
-        Longest span of simulation time in one chunk, and twice the longest wall time between
-        two flushes [s]. Bounds what a SIGKILL loses.
+        The rows are encoded, compressed and written as one chunk once this much simulation
+        time or wall time has passed since the last chunk [s]: what a SIGKILL can lose.
+        Each chunk costs a pause of the calling loop of about 2-3 us per row it holds
+        (0.2-0.3 ms for 0.1 s at 1 kHz); longer chunks compress a little better.
     compression : {"zstd", "lz4", "none"}
-        Chunk compression.
-    threaded : bool
-        Encode and write on a writer thread (default). If False, chunks are encoded and
-        written inside ``log_row`` at the chunk boundaries (deterministic, for debugging).
+        Chunk compression (zstd in its fast mode, level -1, with its frame checksum in place
+        of the chunk CRC).
     """
 
     def __init__(
         self,
         path: str | os.PathLike,
         *,
-        chunk_period_s: float = 0.5,
+        chunk_period_s: float = 0.1,
         compression: str = "zstd",
-        threaded: bool = True,
     ):
-        if not (isinstance(chunk_period_s, (int, float)) and 0 < chunk_period_s < math.inf):
-            raise ValueError(f"chunk_period_s must satisfy 0 < chunk_period_s < inf, got "
+        if not (isinstance(chunk_period_s, (int, float)) and 0 < chunk_period_s <= 1.0):
+            raise ValueError(f"chunk_period_s must satisfy 0 < chunk_period_s <= 1 s, got "
                              f"{chunk_period_s!r}")
         if compression not in ("zstd", "lz4", "none"):
             raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', got {compression!r}")
         self.path = Path(path)
         self.chunk_period_s = float(chunk_period_s)
         self.compression = compression
-        self.threaded = threaded
         self._started = False
         self._finished = False
-        self._error: BaseException | None = None
-        self.last_t_s = 0.0
+        self._last_row_t = 0.0
         self.rows_logged = 0
+
+    @property
+    def last_t_s(self) -> float:
+        """Time of the newest row logged so far [s] (0 before the first)."""
+        rows = getattr(self, "_rows", None)
+        return float(rows[-1][0]) if rows else self._last_row_t
 
     # ------------------------------------------------------------------ RunSink
     def start(self, fields: Sequence[str], run_info: RunInfo) -> None:
@@ -367,53 +369,37 @@ class McapSink:
             self._write_messages([(ROBOT_DESCRIPTION_TOPIC, 0, encode_string(urdf))])
         self._file.flush()
 
-        self._rows: collections.deque = collections.deque()
-        self._events: collections.deque = collections.deque()
+        self._rows: list[tuple] = []
+        self._events: list[tuple[float, str, str]] = []
         self._n_fields = len(self.fields)
-        self._next_flush_t = -math.inf
-        self._wake = threading.Event()
-        self._progress = threading.Event()
-        self._written_t = -math.inf
-        self._stopping = False
+        self._next_chunk_t = -math.inf
+        self._next_chunk_wall = -math.inf
         self._started = True
-        if self.threaded:
-            self._thread = threading.Thread(
-                target=self._writer_loop, name=f"McapSink({self.path.name})", daemon=True
-            )
-            self._thread.start()
 
     def log_row(self, row: Sequence[float]) -> None:
-        """Queue one control step (cost: a tuple copy and a deque append)."""
+        """Log one control step.
+
+        Costs a tuple copy and a list append, plus, once per ``chunk_period_s`` of
+        simulation or wall time, encoding, compressing and writing the chunk of rows queued
+        since (see the class docstring).
+        """
         if len(row) != self._n_fields:
             raise ValueError(
                 f"row has {len(row)} values but {self._n_fields} fields were started"
             )
         self._rows.append(tuple(row))
         t = row[0]
-        if t >= self._next_flush_t:
-            # Once per chunk period of simulation time: wake the writer, surface its errors.
-            self._next_flush_t = t + self.chunk_period_s
-            self.last_t_s = float(t)
-            if self._error is not None:
-                raise RuntimeError(f"MCAP writer for {self.path} failed") from self._error
-            if not self.threaded:
-                self._drain()
-                return
-            self._wake.set()
-            if t - self._written_t > self.chunk_period_s:
-                self._catch_up(t)
-
-    def _catch_up(self, t: float) -> None:
-        # A loop much faster than real time outruns the writer; wait until the writer has
-        # written this row, so that a SIGKILL never loses more than ~2 chunk periods.
-        deadline = time.monotonic() + 10.0
-        while self._written_t < t and self._error is None and time.monotonic() < deadline:
-            self._progress.wait(0.05)
-            self._progress.clear()
-            self._wake.set()
+        if t >= self._next_chunk_t or time.monotonic() >= self._next_chunk_wall:
+            # Written on this thread, in one pass: a writer thread would gain nothing in
+            # CPython, as its GIL-holding stretches stall the loop and the loop's keeps the
+            # writer waiting up to the interpreter's switch interval (5 ms) each time it
+            # gives the GIL back (tried; it ends up slower and less predictable).
+            self._next_chunk_t = t + self.chunk_period_s
+            self._next_chunk_wall = time.monotonic() + self.chunk_period_s
+            self._flush()
 
     def log_event(self, t_s: float, kind: str, detail: str) -> None:
-        """Queue an event; written with the next chunk on ``/events``."""
+        """Log an event; written with the next chunk on ``/events``."""
         if kind == "aborted":
             self._aborted = detail
         self._events.append((float(t_s), str(kind), str(detail)))
@@ -427,14 +413,7 @@ class McapSink:
             return
         self._finished = True
         try:
-            if self.threaded:
-                self._stopping = True
-                self._wake.set()
-                self._thread.join()
-            if self._error is None:
-                self._drain()
-            if self.rows_logged:
-                self.last_t_s = max(self.last_t_s, self._last_row_t)
+            self._flush()
             t_end = int(round(self.last_t_s * 1e9))
             clean = {str(k): float(v) for k, v in metrics.items()}
             self._write_messages(
@@ -442,8 +421,6 @@ class McapSink:
             )
             self._metadata("metrics", {k: repr(v) for k, v in clean.items()})
             status = "completed" if self._aborted is None else f"aborted: {self._aborted}"
-            if self._error is not None:
-                status = f"writer error: {self._error!r}"
             self._metadata(
                 "run_end",
                 {
@@ -456,8 +433,6 @@ class McapSink:
             self._write_summary()
         finally:
             self._file.close()
-        if self._error is not None:
-            raise RuntimeError(f"MCAP writer for {self.path} failed") from self._error
 
     def __enter__(self) -> McapSink:
         return self
@@ -467,50 +442,21 @@ class McapSink:
             self.log_event(self.last_t_s, "aborted", f"{exc_type.__name__}: {exc}")
         self.finish({})
 
-    # ------------------------------------------------------------------ writer
-    def _writer_loop(self) -> None:
-        try:
-            while True:
-                self._wake.wait(0.5 * self.chunk_period_s)
-                self._wake.clear()
-                stopping = self._stopping
-                self._drain()
-                if stopping:
-                    return
-        except BaseException as e:  # noqa: BLE001 - reported to the caller thread
-            self._error = e
-
-    def _drain(self) -> None:
-        """Write everything queued so far, one chunk per ``chunk_period_s`` of sim time."""
-        n = len(self._rows)
-        items = [self._rows.popleft() for _ in range(n)]
-        m = len(self._events)
-        events = [self._events.popleft() for _ in range(m)]
+    # ------------------------------------------------------------------ chunks
+    def _flush(self) -> None:
+        """Encode the queued rows and events into one chunk, write it and flush the file
+        (into the OS page cache, which a SIGKILL of this process does not lose)."""
+        items, self._rows = self._rows, []
+        events, self._events = self._events, []
         if not items and not events:
             return
+        n = len(items)
         rows = np.fromiter(
             itertools.chain.from_iterable(items), np.float64, count=n * self._n_fields
         ).reshape(n, self._n_fields)
         if n:
             self._last_row_t = float(rows[-1, 0])
-        t = rows[:, 0]
-        ev_t = np.array([e[0] for e in events])
-        start = 0
-        while start < n or events:
-            stop = int(np.searchsorted(t, t[start] + self.chunk_period_s, "left")) if n else 0
-            stop = max(stop, start + 1) if start < n else n
-            last = stop >= n
-            # Events go in the chunk whose rows reach their time (the last chunk takes the rest).
-            take = len(events) if last else int(np.searchsorted(ev_t, t[stop - 1], "right"))
-            self._write_block(rows[start:stop], events[:take])
-            events, ev_t = events[take:], ev_t[take:]
-            start = stop
-            if last:
-                break
-
-    def _write_block(self, rows: np.ndarray, events: list[tuple[float, str, str]]) -> None:
         enc = self._encoder
-        n = rows.shape[0]
         recs, t_ns = enc.encode(rows, self._seq)
         self._seq += n
         self.rows_logged += n
@@ -518,7 +464,7 @@ class McapSink:
         R = enc.row_size
         # Event records are spliced in between the rows by time, shifting later offsets.
         chan = self._channels[EVENTS_TOPIC].id
-        spliced = []  # (row position, log time, record), in row order
+        spliced = []  # (row position, log time, record)
         for t_s, kind, detail in events:
             t_e = max(0, int(round(t_s * 1e9)))
             level = 40 if kind == "aborted" else 30 if kind.startswith(WARN_EVENTS) else 20
@@ -526,28 +472,28 @@ class McapSink:
             self._events_seq += 1
             spliced.append((int(np.searchsorted(t_ns, t_e, "right")), t_e, rec))
         spliced.sort(key=lambda e: e[0])
-        shift = np.zeros(n, dtype=np.int64)
-        pieces, cursor, extra = [], 0, 0
-        ev_offsets, ev_times = [], []
-        for pos, t_e, rec in spliced:
-            ev_times.append(t_e)
-            pieces.append(data[cursor * R : pos * R])
-            ev_offsets.append(pos * R + extra)
-            pieces.append(rec)
-            extra += len(rec)
-            shift[pos:] += len(rec)
-            cursor = pos
-        pieces.append(data[cursor * R :])
-        base = np.arange(n, dtype=np.int64) * R + shift
-        index = {ch: (t_ns, base + off) for ch, off in enc.offsets.items()}
+        index = {ch: (t_ns, np.arange(n, dtype=np.int64) * R + off)
+                 for ch, off in enc.offsets.items()}
         if spliced:
-            index[chan] = (np.array(ev_times, dtype=np.int64), np.array(ev_offsets, np.int64))
-        # Without events the encoded rows are written as they are, without a copy.
-        self._write_chunk(data if len(pieces) == 1 else b"".join(pieces), index)
+            pieces, cursor, extra, ev_offsets = [], 0, 0, []
+            shift = np.zeros(n, dtype=np.int64)
+            for pos, _t, rec in spliced:
+                pieces.append(data[cursor * R : pos * R])
+                ev_offsets.append(pos * R + extra)
+                pieces.append(rec)
+                extra += len(rec)
+                shift[pos:] += len(rec)
+                cursor = pos
+            pieces.append(data[cursor * R :])
+            data = b"".join(pieces)
+            for _t, off in index.values():
+                off += shift
+            index[chan] = (
+                np.array([e[1] for e in spliced], dtype=np.int64),
+                np.array(ev_offsets, dtype=np.int64),
+            )
+        self._write_chunk(data, index)
         self._file.flush()
-        if n:
-            self._written_t = float(rows[-1, 0])
-            self._progress.set()
 
     def _write_messages(self, messages: list[tuple[str, int, bytes]]) -> None:
         """A chunk of a few odd messages (URDF, metrics)."""
@@ -563,22 +509,25 @@ class McapSink:
     def _write_chunk(
         self, data: bytes | memoryview, index: dict[int, tuple[np.ndarray, np.ndarray]]
     ) -> None:
+        """One Chunk record and its MessageIndex records, in a single write."""
         times = [t for t, _ in index.values() if len(t)]
         t0 = int(min(t.min() for t in times))
         t1 = int(max(t.max() for t in times))
         compressed = self._compressor(data)
         comp_name = "" if self.compression == "none" else self.compression
         body_len = 8 + 8 + 8 + 4 + 4 + len(comp_name) + 8 + len(compressed)
-        chunk_start = self._pos
-        self._write(
-            _CHUNK_HDR.pack(Opcode.CHUNK, body_len, t0, t1, len(data), zlib.crc32(data))
+        pieces = [
+            # zstd frames carry their own checksum; 0 = "no CRC" for the chunk then.
+            _CHUNK_HDR.pack(Opcode.CHUNK, body_len, t0, t1, len(data),
+                            0 if self.compression == "zstd" else zlib.crc32(data))
             + struct.pack("<I", len(comp_name))
             + comp_name.encode()
-            + struct.pack("<Q", len(compressed))
-        )
-        self._write(compressed)
-        chunk_len = self._pos - chunk_start
-        index_start = self._pos
+            + struct.pack("<Q", len(compressed)),
+            compressed,
+        ]
+        chunk_start = self._pos
+        chunk_len = 9 + body_len
+        pos = chunk_start + chunk_len
         offsets = {}
         for ch, (t, off) in index.items():
             if not len(t):
@@ -586,12 +535,14 @@ class McapSink:
             pairs = np.empty((len(t), 2), dtype="<u8")
             pairs[:, 0] = t
             pairs[:, 1] = off
-            offsets[ch] = self._pos
-            self._write(
+            offsets[ch] = pos
+            pieces.append(
                 _MSG_INDEX_HDR.pack(Opcode.MESSAGE_INDEX, 6 + pairs.nbytes, ch, pairs.nbytes)
             )
-            self._write(pairs.tobytes())
+            pieces.append(pairs.tobytes())
+            pos += _MSG_INDEX_HDR.size + pairs.nbytes
             self._counts[ch] += len(t)
+        self._write(b"".join(pieces))
         self._chunk_indexes.append(
             ChunkIndex(
                 message_start_time=t0,
@@ -599,7 +550,7 @@ class McapSink:
                 chunk_start_offset=chunk_start,
                 chunk_length=chunk_len,
                 message_index_offsets=offsets,
-                message_index_length=self._pos - index_start,
+                message_index_length=pos - chunk_start - chunk_len,
                 compression=comp_name,
                 compressed_size=len(compressed),
                 uncompressed_size=len(data),
@@ -697,7 +648,7 @@ def _compressor(name: str):
     if name == "zstd":
         import zstandard  # noqa: PLC0415 - optional dependency of mcap
 
-        return zstandard.ZstdCompressor(level=1).compress
+        return zstandard.ZstdCompressor(level=-1, write_checksum=True).compress
     if name == "lz4":
         import lz4.frame  # noqa: PLC0415
 
@@ -880,6 +831,9 @@ def info(path: str | os.PathLike) -> dict[str, Any]:
         "messages"}``), ``metadata`` (``name -> dict``), ``attachments`` (``name ->
         {"media_type", "bytes"}``).
     """
+    fast = _info_from_summary(path)
+    if fast is not None:
+        return fast
     header = None
     schemas: dict[int, Schema] = {}
     channels: dict[int, Channel] = {}
@@ -926,6 +880,51 @@ def info(path: str | os.PathLike) -> dict[str, Any]:
                 "messages": counts[c.id],
             }
             for c in channels.values()
+        },
+        "metadata": metadata,
+        "attachments": attachments,
+    }
+
+
+def _info_from_summary(path: str | os.PathLike) -> dict[str, Any] | None:
+    """:func:`info` from the summary section of a finished file; None if there is none."""
+    from mcap.exceptions import McapError  # noqa: PLC0415
+    from mcap.reader import make_reader  # noqa: PLC0415
+
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            header = reader.get_header()
+            summary = reader.get_summary()
+            if summary is None or summary.statistics is None:
+                return None
+            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+            attachments = {
+                a.name: {"media_type": a.media_type, "bytes": len(a.data)}
+                for a in reader.iter_attachments()
+            }
+    except (McapError, ValueError, struct.error, EOFError):
+        return None
+    st = summary.statistics
+    empty = st.message_count == 0
+    return {
+        "path": str(path),
+        "complete": True,
+        "stopped_at": "footer",
+        "profile": header.profile,
+        "library": header.library,
+        "message_count": st.message_count,
+        "chunk_count": st.chunk_count,
+        "start_s": None if empty else st.message_start_time * 1e-9,
+        "end_s": None if empty else st.message_end_time * 1e-9,
+        "duration_s": None if empty else (st.message_end_time - st.message_start_time) * 1e-9,
+        "channels": {
+            c.topic: {
+                "schema": summary.schemas[c.schema_id].name if c.schema_id in summary.schemas
+                else "",
+                "messages": st.channel_message_counts.get(c.id, 0),
+            }
+            for c in summary.channels.values()
         },
         "metadata": metadata,
         "attachments": attachments,
@@ -1016,14 +1015,14 @@ def benchmark_log_cost(
     Returns
     -------
     dict
-        ``us_per_log_row``: time on the calling thread per ``log_row`` call [us] (a loop over
-        precomputed rows with logging minus the same loop without);
+        ``us_per_log_row``: mean time per ``log_row`` call [us], chunk writing included (a
+        loop over precomputed rows with logging minus the same loop without);
+        ``us_log_row_max``: the longest single call (one that writes a chunk) [us];
         ``loop_us_per_step`` and ``loop_us_per_step_logged``: wall time per step of a
         stand-in closed loop (a pendulum integrated in Python with ``substeps`` plant
         substeps per step, about as costly as the real loop) without and with an
-        :class:`McapSink`, the latter including ``finish`` and the writer thread's share of
-        the GIL [us], best of ``repeats``; ``slowdown``: their ratio minus one (the issue's
-        budget: 0.30);
+        :class:`McapSink`, ``finish`` included [us], best of ``repeats``; ``slowdown``:
+        their ratio minus one (the issue's budget: 0.30);
         ``us_per_row_generic_ros2``: the generic ``mcap_ros2`` writer for the same messages
         [us]; ``bytes_per_row``: file size per row; ``rows``.
     """
@@ -1046,6 +1045,14 @@ def benchmark_log_cost(
     t_log = time.perf_counter() - t0
     sink.finish({})
     size = out.stat().st_size
+    sink = McapSink(out)
+    sink.start(TYPICAL_FIELDS, info_)
+    worst, clock = 0.0, time.perf_counter
+    for r in rows:
+        t0 = clock()
+        sink.log_row(r)
+        worst = max(worst, clock() - t0)
+    sink.finish({})
 
     # Alternate plain and logged loops and keep the best of each: on a shared machine the
     # minimum is the least disturbed measurement.
@@ -1101,6 +1108,7 @@ def benchmark_log_cost(
     return {
         "rows": float(n),
         "us_per_log_row": (t_log - t_empty) / n * 1e6,
+        "us_log_row_max": worst * 1e6,
         "loop_us_per_step": t_loop / n * 1e6,
         "loop_us_per_step_logged": t_loop_logged / n * 1e6,
         "slowdown": t_loop_logged / t_loop - 1.0,

@@ -55,7 +55,7 @@ from .topics import (
 )
 from .urdf import COLORS, cart_pole_urdf
 
-__all__ = ["MODES", "RerunSink", "rerun_binary", "wait_for_port"]
+__all__ = ["MODES", "RerunSink", "rerun_binary", "spawn_viewer", "wait_for_port"]
 
 #: ``mode`` values of :class:`RerunSink` and the CLI flag each stands for.
 MODES = {
@@ -81,6 +81,21 @@ def rerun_binary() -> str:
     if found is None:
         raise FileNotFoundError("the rerun CLI binary was not found (is rerun-sdk installed?)")
     return found
+
+
+def spawn_viewer(rec: rr.RecordingStream, *, port: int = 9876, blueprint=None) -> None:
+    """Spawn a native viewer listening on ``port`` and stream ``rec`` to it.
+
+    Uses the viewer binary of the installed ``rerun-sdk`` explicitly: the SDK's own lookup
+    searches ``PATH``, which lacks it when the virtual env is not activated.
+    """
+    rr.spawn(
+        port=port,
+        connect=True,
+        executable_path=rerun_binary(),
+        default_blueprint=blueprint,
+        recording=rec,
+    )
 
 
 def wait_for_port(host: str, port: int, timeout_s: float = 15.0) -> None:
@@ -117,7 +132,7 @@ class RerunSink:
         Output file for ``save``.
     grpc_port, web_port : int
         Ports for ``serve`` (the viewer then is ``http://127.0.0.1:WEB?url=rerun+http://
-        127.0.0.1:GRPC/proxy``).
+        127.0.0.1:GRPC/proxy``); ``grpc_port`` is also the port of a spawned viewer.
     bind : str
         Address the ``serve`` server binds to.
     display_rate_hz : float
@@ -187,7 +202,7 @@ class RerunSink:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             rec.save(self.path, default_blueprint=blueprint)
         elif self.mode == "spawn":
-            rec.spawn(connect=True, default_blueprint=blueprint)
+            spawn_viewer(rec, port=self.grpc_port, blueprint=blueprint)
         elif self.mode == "connect":
             rec.connect_grpc(self.url, default_blueprint=blueprint)
         else:

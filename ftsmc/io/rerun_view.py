@@ -19,7 +19,7 @@ from mcap.reader import make_reader
 
 from .blueprint import TIMELINE, build_blueprint
 from .cdr import joint_state_layout
-from .rerun_live import APPLICATION_ID, FORCE_ARROW_M_PER_N, _timestamps
+from .rerun_live import APPLICATION_ID, FORCE_ARROW_M_PER_N, _timestamps, spawn_viewer
 from .topics import (
     CONTROLLER_TOPIC,
     FORCE_ENTITY,
@@ -112,6 +112,7 @@ def view(
     save: str | os.PathLike | None = None,
     *,
     display_rate_hz: float = 50.0,
+    port: int = 9876,
 ) -> Path | None:
     """Open a recorded MCAP log in the Rerun viewer with the project's blueprint.
 
@@ -125,6 +126,8 @@ def view(
         headless machines and for sharing.
     display_rate_hz : float
         Rate of the derived phase-portrait points and force arrows [Hz].
+    port : int
+        Port of the spawned viewer (an already running viewer on that port is reused).
 
     Returns
     -------
@@ -145,7 +148,7 @@ def view(
         save.parent.mkdir(parents=True, exist_ok=True)
         rec.save(save, default_blueprint=blueprint)
     else:
-        rec.spawn(connect=True, default_blueprint=blueprint)
+        spawn_viewer(rec, port=port, blueprint=blueprint)
     rec.log_file_from_path(mcap_path)
     if rows.shape[0]:
         _log_derived(rec, fields, rows, display_rate_hz, cart)

@@ -368,3 +368,17 @@ def test_rerun_sink_spawn_mode_starts_a_native_viewer():
             time.sleep(0.2)
         for pid in pids:
             os.kill(pid, 15)
+
+
+def test_make_sink_feeds_mcap_and_rerun_from_one_loop(tmp_path):
+    from ftsmc.io import make_sink, run_guard
+    from ftsmc.io.mcap_log import info
+
+    mcap, rrd = tmp_path / "run.mcap", tmp_path / "run.rrd"
+    with run_guard(make_sink(mcap, rerun_save=rrd)) as sink:
+        sink.start(FIELDS, run_info())
+        for r in synthetic_rows(0.5):
+            sink.log_row(r)
+        sink.finish({"ise": 1.0})
+    assert info(mcap)["channels"]["/controller"]["messages"] == 500
+    assert entity_rows(rrd)["/controller/position"]["Scalars:scalars"] == 500

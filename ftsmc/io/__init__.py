@@ -38,6 +38,7 @@ __all__ = [
     "RunSink",
     "TeeSink",
     "collect_versions",
+    "make_sink",
     "run_guard",
     # lazily imported
     "McapSink",
@@ -287,6 +288,47 @@ class TeeSink:
     def last_t_s(self) -> float:
         """Latest row time any sink has seen [s]."""
         return max((getattr(s, "last_t_s", 0.0) for s in self.sinks), default=0.0)
+
+
+def make_sink(
+    mcap: str | Path | None = None,
+    *,
+    rerun_spawn: bool = False,
+    rerun_connect: str | None = None,
+    rerun_serve: bool = False,
+    rerun_save: str | Path | None = None,
+) -> TeeSink:
+    """The sinks a CLI run asks for, behind one :class:`TeeSink`.
+
+    Parameters
+    ----------
+    mcap : path, optional
+        MCAP log (``--out``); see :class:`~ftsmc.io.mcap_log.McapSink`.
+    rerun_spawn : bool
+        ``--rerun``: spawn a native Rerun viewer.
+    rerun_connect : str, optional
+        ``--rerun-connect URL``: stream to a running viewer or server.
+    rerun_serve : bool
+        ``--rerun-serve``: serve gRPC and the web viewer on 127.0.0.1.
+    rerun_save : path, optional
+        ``--rerun-save FILE.rrd``: write a Rerun recording.
+    """
+    sinks: list[RunSink] = []
+    if mcap is not None:
+        from .mcap_log import McapSink
+
+        sinks.append(McapSink(mcap))
+    rerun_modes = [
+        ("spawn", {}) if rerun_spawn else None,
+        ("connect", {"url": rerun_connect}) if rerun_connect else None,
+        ("serve", {}) if rerun_serve else None,
+        ("save", {"path": rerun_save}) if rerun_save else None,
+    ]
+    for mode in filter(None, rerun_modes):
+        from .rerun_live import RerunSink
+
+        sinks.append(RerunSink(mode[0], **mode[1]))
+    return TeeSink(*sinks)
 
 
 class _Terminated(SystemExit):

@@ -66,8 +66,9 @@ FIGURES: tuple[Figure, ...] = (
     Figure("adaptation", "adaptive estimates χ̂ and φ̂", ("chi_hat", "phi_hat")),
     Figure(
         "model",
-        "d²θ/dt²: reduced model vs engine, lumped disturbance [rad/s²]",
-        ("theta_ddot_model", "theta_ddot_engine", "lumped_disturbance"),
+        "model prediction of the acceleration vs the plant's, lumped disturbance",
+        ("theta_ddot_model", "theta_ddot_engine", "x2_dot_model", "x2_dot_engine",
+         "lumped_disturbance"),
     ),
     Figure("cart", "cart position [m] and velocity [m/s]", ("x", "x_dot")),
     Figure("mode", "supervisor mode", ("mode",)),

@@ -276,9 +276,11 @@ class McapSink:
         time or wall time has passed since the last chunk [s]: what a SIGKILL can lose.
         Each chunk costs a pause of the calling loop of about 2-3 us per row it holds
         (0.2-0.3 ms for 0.1 s at 1 kHz); longer chunks compress a little better.
-    compression : {"zstd", "lz4", "none"}
-        Chunk compression (zstd in its fast mode, level -1, with its frame checksum in place
-        of the chunk CRC).
+    compression : {"lz4", "zstd", "none"}
+        Chunk compression: lz4 (default, the fastest: about 0.5 us per row, files of about
+        230 bytes per control step of the typical field list), zstd in its fast mode (level
+        -1, with its frame checksum; about 1 us per row, 30 % smaller files) or none (with
+        the chunk CRC; 5 times larger files).
     """
 
     def __init__(
@@ -286,7 +288,7 @@ class McapSink:
         path: str | os.PathLike,
         *,
         chunk_period_s: float = 0.1,
-        compression: str = "zstd",
+        compression: str = "lz4",
     ):
         if not (isinstance(chunk_period_s, (int, float)) and 0 < chunk_period_s <= 1.0):
             raise ValueError(f"chunk_period_s must satisfy 0 < chunk_period_s <= 1 s, got "
@@ -313,6 +315,8 @@ class McapSink:
         URDF, so that even a log killed right away says what ran."""
         if self._started:
             raise RuntimeError(f"McapSink({str(self.path)!r}) was already started")
+        if run_info is None:
+            run_info = RunInfo.from_environment("unnamed")
         self.fields = tuple(fields)
         self.run_info = run_info
         cart = is_cart_pole(self.fields) and run_info.geometry is not None
@@ -517,9 +521,10 @@ class McapSink:
         comp_name = "" if self.compression == "none" else self.compression
         body_len = 8 + 8 + 8 + 4 + 4 + len(comp_name) + 8 + len(compressed)
         pieces = [
-            # zstd frames carry their own checksum; 0 = "no CRC" for the chunk then.
+            # 0 = "no CRC": zstd frames carry their own checksum, and for lz4 the CRC would
+            # cost more than the compression saves (a torn chunk is caught by its length).
             _CHUNK_HDR.pack(Opcode.CHUNK, body_len, t0, t1, len(data),
-                            0 if self.compression == "zstd" else zlib.crc32(data))
+                            zlib.crc32(data) if self.compression == "none" else 0)
             + struct.pack("<I", len(comp_name))
             + comp_name.encode()
             + struct.pack("<Q", len(compressed)),

@@ -188,6 +188,8 @@ class RerunSink:
         """Connect, send the blueprint and the static scene."""
         if self._started:
             raise RuntimeError("RerunSink was already started")
+        if run_info is None:
+            run_info = RunInfo("unnamed")
         self.fields = tuple(fields)
         self.run_info = run_info
         self._col = {f: i for i, f in enumerate(self.fields)}

@@ -278,7 +278,7 @@ class McapSink:
         (0.2-0.3 ms for 0.1 s at 1 kHz); longer chunks compress a little better.
     compression : {"lz4", "zstd", "none"}
         Chunk compression: lz4 (default, the fastest: about 0.5 us per row, files of about
-        230 bytes per control step of the typical field list), zstd in its fast mode (level
+        250 bytes per control step of the typical field list), zstd in its fast mode (level
         -1, with its frame checksum; about 1 us per row, 30 % smaller files) or none (with
         the chunk CRC; 5 times larger files).
     """

@@ -57,6 +57,10 @@ def test_toml_scenario_file_extends_a_builtin(tmp_path):
     (["run", "pendulum", "--set", "plant_options.theta_0=1"], "unknown option(s) theta_0"),
     (["run", "nope"], "scenario must satisfy a built-in name"),
     (["run", "missing.toml"], "scenario must satisfy an existing TOML file"),
+    (["run", "swingup", "--port", "/dev/ttyUSB0"],
+     "--port/--arm/--calibration must satisfy only with --backend hardware"),
+    (["run", "swingup", "--backend", "hardware"],
+     "--port must satisfy a serial port path with --backend hardware"),
 ])
 def test_bad_input_gives_one_line_and_exit_code_2(args, message):
     proc = run_cli(*args, "--duration", "0.1", "--no-progress")

@@ -19,7 +19,7 @@ $(DEV_STAMP): pyproject.toml | $(BIN)/python
 	$(BIN)/python -m pip install -q -e '.[dev]'
 	touch $@ $(STAMP)
 
-# Debian packages the tests need (none yet beyond the base image; kept as the one place to add them).
+# Debian packages the tests need (Xvfb, Mesa's software Vulkan for the Rerun viewer screenshot).
 system-deps:
 	@bash scripts/install_system_deps.sh
 

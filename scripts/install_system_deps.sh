@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
-# Debian packages the test suite needs. Installs only what is missing; silent when all are present.
+# Debian packages the test suite needs: Xvfb and a software Vulkan driver (Mesa lavapipe) so a
+# real Rerun viewer can render a screenshot of a recorded log headless. Installs only what is
+# missing; silent when all are present.
 set -euo pipefail
-packages=()
+packages=(xvfb xauth mesa-vulkan-drivers libvulkan1 libxkbcommon-x11-0 libxcursor1 libxrandr2 libxi6 libx11-xcb1)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

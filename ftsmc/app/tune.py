@@ -1,0 +1,447 @@
+"""``ftsmc tune SPEC.toml``: search FTSMC gains for a weighted objective over a robustness set.
+
+The spec (TOML, see ``docs/sweeps.md`` and ``examples/sweeps/tune_paper_track.toml``) names a
+scenario, the uncertainty to be robust against (``[parameters]``, drawn exactly as a Monte Carlo
+sweep's), what counts as success, the objective's weights and the box of gains to search:
+
+* ``[search]``: ``gain = [low, high]`` for fields of :class:`ftsmc.gains.FTSMCGains` (e.g. c1,
+  c2, k_s, kappa, eta, eps1, eps2, rho1, rho2, gamma2; ``gamma1`` is always derived from
+  ``gamma2``, Eq. 5). Both ends of every interval must pass the gains' validation on top of the
+  scenario's preset, so the whole box lies in the validated region; a candidate the validation
+  still rejects (coupled bounds such as ``chi0 <= chi_max``) scores the failure penalty.
+* ``[objective]``: ``metric = weight`` over the runner's summary (ITAE ``itae_e1``, ISV
+  ``isv``, chattering ``chattering_tv_per_s``, ...) and ``failure = weight``: a run scores
+  ``sum(weight * metric)`` if it succeeds (``[success]``, as in sweeps) with finite metrics, else
+  the failure weight; the objective is the mean over the robustness set.
+* ``[optimizer]``: :func:`scipy.optimize.differential_evolution` options (``maxiter``,
+  ``popsize``, ``tol``, ``mutation``, ``recombination``, ``init``); its ``workers=`` is the
+  executor's ``map`` (``updating="deferred"``), so the process pool, Ray and the serial executor
+  find the same gains.
+
+The tuned and the preset gains are then compared on a held-out set (the same distribution,
+drawn from ``held_out_seed``), and the tuned gains are written as a scenario file
+(``base = "<scenario>"`` and a ``[gains]`` table) that ``ftsmc run`` accepts; the report quotes
+that file's nominal run, which ``ftsmc run tuned.toml`` reproduces bit for bit.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ftsmc.errors import ConfigError
+from ftsmc.gains import FTSMCGains, paper_gains
+
+from . import scenarios
+from .sweep import (
+    Condition,
+    _parameter,
+    load_spec,
+    parse_condition,
+    plan_runs,
+    run_task,
+    toml_value,
+)
+
+__all__ = ["TuneSpec", "evaluate", "load_tune_spec", "register", "tune", "write_scenario"]
+
+_KNOWN = {"scenario", "name", "description", "seed", "held_out_seed", "duration_s",
+          "train_samples", "held_out_samples", "parameters", "success", "objective", "search",
+          "optimizer"}
+_OPTIMIZER = {"maxiter", "popsize", "tol", "atol", "mutation", "recombination", "init"}
+
+
+@dataclass(frozen=True)
+class TuneSpec:
+    """A validated tuning spec."""
+
+    scenario: str
+    name: str
+    seed: int
+    held_out_seed: int
+    duration_s: float | None
+    train_samples: int
+    held_out_samples: int
+    parameters: dict
+    success: tuple[Condition, ...]
+    weights: dict[str, float]
+    failure: float
+    search: dict[str, tuple[float, float]]
+    optimizer: dict
+    base_gains: FTSMCGains
+    gains_config: dict = field(default_factory=dict)
+    source: dict = field(default_factory=dict, compare=False)
+
+
+def _base_gains(cfg: dict) -> FTSMCGains:
+    """The scenario's gains: its preset with its overrides (as :func:`scenarios.build`)."""
+    cfg = dict(cfg or {})
+    preset = cfg.pop("preset", "default")
+    base = FTSMCGains() if preset == "default" else paper_gains(preset)
+    return base.replace(**cfg) if cfg else base
+
+
+def load_tune_spec(path_or_dict: str | Path | dict) -> TuneSpec:
+    """Read and validate a tuning spec."""
+    if isinstance(path_or_dict, dict):
+        data = dict(path_or_dict)
+    else:
+        path = Path(path_or_dict)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError("tune spec", "an existing TOML file", str(path)) from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"tune spec {path}", "valid TOML", str(exc)) from None
+        data.setdefault("name", path.stem)
+    unknown = sorted(set(data) - _KNOWN)
+    if unknown:
+        raise ConfigError(f"tune spec: {unknown[0]}", f"a tune key ({', '.join(sorted(_KNOWN))})",
+                          data[unknown[0]])
+    if "scenario" not in data:
+        raise ConfigError("tune spec: scenario", "a built-in scenario or a scenario file", None)
+    config = scenarios.load_scenario(data["scenario"])
+    seed = data.get("seed", 0)
+    held = data.get("held_out_seed", seed + 1 if isinstance(seed, int) else 1)
+    for name, v in (("seed", seed), ("held_out_seed", held)):
+        if isinstance(v, bool) or not isinstance(v, int) or v < 0:
+            raise ConfigError(name, "an integer >= 0", v)
+    if held == seed:
+        raise ConfigError("held_out_seed", f"a seed other than seed = {seed}", held)
+    samples = {}
+    for name, default in (("train_samples", 8), ("held_out_samples", 16)):
+        v = data.get(name, default)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise ConfigError(name, "an integer >= 1", v)
+        samples[name] = v
+    for key, value in dict(data.get("parameters", {})).items():
+        _parameter(key, value)  # validates
+    success_cfg = data.get("success", {})
+    if isinstance(success_cfg, list):
+        success_cfg = {"all": success_cfg}
+    success = tuple(parse_condition(c) for c in success_cfg.get(
+        "all", ("stop_reason == 'duration reached'",)))
+    objective = dict(data.get("objective", {"itae_e1": 1.0, "failure": 100.0}))
+    failure = objective.pop("failure", 100.0)
+    for k, w in (*objective.items(), ("failure", failure)):
+        if isinstance(w, bool) or not isinstance(w, (int, float)) or not (
+                math.isfinite(w) and w >= 0):
+            raise ConfigError(f"objective.{k}", "a weight, 0 <= weight < inf", w)
+    if not objective:
+        raise ConfigError("objective", "at least one metric = weight", objective)
+    gains_cfg = dict(config.get("gains", {}))
+    base = _base_gains(gains_cfg)
+    search = _search_box(data.get("search"), base)
+    optimizer = dict(data.get("optimizer", {}))
+    bad = sorted(set(optimizer) - _OPTIMIZER)
+    if bad:
+        raise ConfigError(f"optimizer.{bad[0]}", f"one of {', '.join(sorted(_OPTIMIZER))}",
+                          optimizer[bad[0]])
+    duration = data.get("duration_s")
+    if duration is not None and not (isinstance(duration, (int, float))
+                                     and math.isfinite(duration) and duration > 0):
+        raise ConfigError("duration_s", "0 < duration_s < inf [s]", duration)
+    return TuneSpec(data["scenario"], str(data.get("name", "tune")), seed, held,
+                    None if duration is None else float(duration), samples["train_samples"],
+                    samples["held_out_samples"], dict(data.get("parameters", {})), success,
+                    {k: float(v) for k, v in objective.items()}, float(failure), search,
+                    optimizer, base, gains_cfg, data)
+
+
+def _search_box(cfg, base: FTSMCGains) -> dict[str, tuple[float, float]]:
+    if not isinstance(cfg, dict) or not cfg:
+        raise ConfigError("search", "a table gain = [low, high]", cfg)
+    valid = set(FTSMCGains.__dataclass_fields__)
+    box = {}
+    for name, bounds in cfg.items():
+        if name == "gamma1":
+            raise ConfigError("search.gamma1", "not searched: gamma1 = gamma2 / (2 - gamma2) is "
+                              "derived (search gamma2)", bounds)
+        if name not in valid:
+            raise ConfigError(f"search.{name}", f"a gain ({', '.join(sorted(valid))})", bounds)
+        if not (isinstance(bounds, list) and len(bounds) == 2 and all(
+                isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b)
+                for b in bounds) and bounds[0] < bounds[1]):
+            raise ConfigError(f"search.{name}", "[low, high], finite, low < high", bounds)
+        for end in bounds:
+            try:
+                base.replace(**{name: float(end)})
+            except ConfigError as exc:
+                raise ConfigError(f"search.{name}", "bounds inside the validated region "
+                                  f"({exc})", bounds) from None
+        box[name] = (float(bounds[0]), float(bounds[1]))
+    return box
+
+
+# -- evaluation -----------------------------------------------------------------------------
+
+
+def _sweep_spec(spec: TuneSpec, seed: int, samples: int):
+    data = {"scenario": spec.scenario, "name": spec.name, "seed": seed, "mode": "monte-carlo",
+            "samples": samples, "parameters": spec.parameters,
+            "success": {"all": [c.text for c in spec.success]}, "batch_size": samples}
+    if spec.duration_s is not None:
+        data["duration_s"] = spec.duration_s
+    return load_spec(data)
+
+
+def gain_overrides(gains: dict[str, float]) -> tuple[str, ...]:
+    """``gains.<name>=<value>`` overrides (TOML values that read back exactly)."""
+    return tuple(f"gains.{k}={toml_value(float(v))}" for k, v in gains.items())
+
+
+def evaluate(spec: TuneSpec, gains: dict[str, float], *, held_out: bool = False,
+             nthread: int = 1) -> dict[str, Any]:
+    """The objective of ``gains`` (``{}`` = the scenario's own) on the robustness set (or the
+    held-out set): ``objective``, ``success_rate``, ``invalid`` (True when the gains fail
+    validation) and the median of every weighted metric."""
+    sweep = _sweep_spec(spec, spec.held_out_seed if held_out else spec.seed,
+                        spec.held_out_samples if held_out else spec.train_samples)
+    try:
+        if gains:
+            spec.base_gains.replace(**gains)
+    except ConfigError as exc:
+        return {"objective": 10.0 * spec.failure, "success_rate": 0.0, "invalid": str(exc)}
+    extra = gain_overrides(gains)
+    runs = plan_runs(sweep)
+    task = {"scenario": spec.scenario, "duration_s": spec.duration_s, "engine": "auto",
+            "nthread": nthread,
+            "runs": [{"run_id": r.run_id, "sample": r.sample, "controller": r.controller,
+                      "seed": r.seed, "params": list(r.params),
+                      "overrides": list(r.overrides) + list(extra), "command": ""}
+                     for r in runs]}
+    rows = run_task(task)
+    from .sweep import evaluate_success
+
+    scores, ok = [], 0
+    for row in rows:
+        success = evaluate_success(sweep, row)
+        values = [row.get(m) for m in spec.weights]
+        finite = all(isinstance(v, (int, float)) and not isinstance(v, bool)
+                     and math.isfinite(v) for v in values)
+        if success and finite:
+            ok += 1
+            scores.append(sum(w * float(v) for w, v in zip(spec.weights.values(), values,
+                                                           strict=True)))
+        else:
+            scores.append(spec.failure)
+    out: dict[str, Any] = {"objective": float(np.mean(scores)), "success_rate": ok / len(rows),
+                           "invalid": None}
+    for m in spec.weights:
+        v = np.array([float(r[m]) if isinstance(r.get(m), (int, float)) else math.nan
+                      for r in rows])
+        out[f"median_{m}"] = float(np.nanmedian(v)) if np.isfinite(v).any() else math.nan
+    return out
+
+
+class Objective:
+    """``x -> objective`` for :func:`scipy.optimize.differential_evolution` (picklable)."""
+
+    def __init__(self, spec: TuneSpec, nthread: int = 1):
+        self.spec = spec
+        self.names = list(spec.search)
+        self.nthread = nthread
+
+    def gains(self, x) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(self.names, x, strict=True)}
+
+    def __call__(self, x) -> float:
+        return evaluate(self.spec, self.gains(x), nthread=self.nthread)["objective"]
+
+
+# -- output ---------------------------------------------------------------------------------
+
+
+def write_scenario(path: Path, spec: TuneSpec, gains: dict[str, float], header: str = ""
+                   ) -> Path:
+    """A scenario file with ``gains`` over the scenario's own (``base = ...`` for a built-in
+    scenario; a scenario file is copied with its ``[gains]`` updated)."""
+    if spec.scenario in scenarios.BUILTIN_SCENARIOS:
+        data: dict[str, Any] = {"base": spec.scenario}
+        gains_table = dict(spec.gains_config)
+    else:
+        data = tomllib.loads(Path(spec.scenario).read_text())
+        gains_table = dict(data.pop("gains", {}))
+    if spec.duration_s is not None:
+        data["duration_s"] = spec.duration_s
+    gains_table.update({k: float(v) for k, v in gains.items()})
+    if "gamma2" in gains:
+        gains_table.pop("gamma1", None)  # derived from gamma2
+    data["gains"] = gains_table
+    lines = [f"# {line}" for line in header.splitlines()]
+    tables = []
+    for k, v in data.items():
+        if isinstance(v, dict):
+            tables.append((k, v))
+        else:
+            lines.append(f"{k} = {toml_value(v)}")
+    for k, table in tables:
+        lines.append("")
+        lines.append(f"[{k}]")
+        lines += [f"{kk} = {toml_value(vv)}" for kk, vv in table.items()]
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def _nominal(path: Path) -> dict[str, Any]:
+    """The summary of ``ftsmc run <path>`` (same loading, building and runner)."""
+    from . import runner
+
+    built = scenarios.build(scenarios.load_scenario(str(path)))
+    return runner.run_closed_loop(built.env, built.controller, built.reference,
+                                  state_keys=built.state_keys, duration_s=built.duration_s,
+                                  nominal_model=built.nominal_model).summary
+
+
+@dataclass
+class TuneResult:
+    """What :func:`tune` found and wrote."""
+
+    gains: dict[str, float]
+    base: dict[str, float]
+    train: dict[str, Any]
+    held_out: dict[str, dict[str, Any]]
+    nominal: dict[str, Any]
+    scenario_file: Path
+    report: Path
+    evaluations: int
+    optimizer: dict[str, Any]
+
+
+def tune(spec: TuneSpec, out: str | Path, *, executor: str = "process",
+         workers: int | None = None, address: str | None = None, progress: bool = True
+         ) -> TuneResult:
+    """Run the search and write ``out/tuned.toml``, ``out/tune.json`` and ``out/report.md``."""
+    from scipy.optimize import differential_evolution
+
+    from .executors import default_workers, make_executor
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    n_workers = 1 if executor == "serial" else (workers or default_workers())
+    objective = Objective(spec, nthread=max(1, default_workers() // n_workers))
+    bounds = [spec.search[n] for n in objective.names]
+    opts = {"maxiter": 10, "popsize": 8, "tol": 0.01, "init": "latinhypercube"}
+    opts.update(spec.optimizer)
+    for k in ("mutation",):
+        if isinstance(opts.get(k), list):
+            opts[k] = tuple(opts[k])
+    t0 = time.perf_counter()
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=int(opts["maxiter"]), unit="gen", desc=f"tune {spec.name}")
+
+    def callback(*_args, **_kwargs):
+        if bar is not None:
+            bar.update(1)
+
+    with make_executor(executor, workers, address) as ex:
+        result = differential_evolution(objective, bounds, workers=ex.map, updating="deferred",
+                                        seed=spec.seed, polish=False, callback=callback, **opts)
+        tuned = objective.gains(result.x)
+        # Held-out comparison, the two gain sets side by side (on the executor too).
+        held = ex.map(_held_out, [(spec, tuned), (spec, {})])
+    if bar is not None:
+        bar.close()
+    base_values = {n: getattr(spec.base_gains, n) for n in objective.names}
+    train = {"objective": float(result.fun), "evaluations": int(result.nfev),
+             "generations": int(result.nit), "message": str(result.message),
+             "wall_s": time.perf_counter() - t0}
+    header = (f"FTSMC gains tuned by `ftsmc tune` ({spec.name}) for {spec.scenario}:\n"
+              f"objective {train['objective']:.6g} on {spec.train_samples} robustness runs "
+              f"(seed {spec.seed}); held-out ({spec.held_out_samples} runs, seed "
+              f"{spec.held_out_seed}): tuned {held[0]['objective']:.6g}, scenario gains "
+              f"{held[1]['objective']:.6g}.\nRun it: ftsmc run tuned.toml")
+    scenario_file = write_scenario(out / "tuned.toml", spec, tuned, header)
+    nominal = _nominal(scenario_file)
+    report = _report(out, spec, tuned, base_values, train, held, nominal)
+    (out / "tune.json").write_text(json.dumps(_jsonable({
+        "spec": spec.name, "scenario": spec.scenario, "search": spec.search,
+        "weights": spec.weights, "failure": spec.failure, "tuned": tuned, "scenario_gains":
+        base_values, "train": train, "held_out": {"tuned": held[0], "scenario": held[1]},
+        "nominal": {k: v for k, v in nominal.items() if not isinstance(v, dict)},
+        "scenario_file": str(scenario_file)}), indent=2) + "\n")
+    return TuneResult(tuned, base_values, train, {"tuned": held[0], "scenario": held[1]},
+                      nominal, scenario_file, report, int(result.nfev),
+                      {k: (list(v) if isinstance(v, tuple) else v) for k, v in opts.items()})
+
+
+def _held_out(args) -> dict[str, Any]:
+    spec, gains = args
+    return evaluate(spec, gains, held_out=True)
+
+
+def _report(out: Path, spec: TuneSpec, tuned, base, train, held, nominal) -> Path:
+    lines = [f"# ftsmc tune: {spec.name}", "",
+             f"Scenario `{spec.scenario}`, objective = mean over runs of "
+             + " + ".join(f"{w:g} {m}" for m, w in spec.weights.items())
+             + f" (a failed run scores {spec.failure:g}); success: "
+             + ", ".join(f"`{c.text}`" for c in spec.success) + ".", "",
+             f"Differential evolution: {train['evaluations']} evaluations of "
+             f"{spec.train_samples} runs, {train['generations']} generations, "
+             f"{train['wall_s']:.1f} s; {train['message']}", "",
+             "| gain | scenario | tuned | search box |", "| --- | --- | --- | --- |"]
+    for n, v in tuned.items():
+        lo, hi = spec.search[n]
+        lines.append(f"| {n} | {base[n]:.6g} | {v:.6g} | [{lo:g}, {hi:g}] |")
+    lines += ["", f"Held-out set: {spec.held_out_samples} runs, seed {spec.held_out_seed} "
+              "(not seen by the search).", "",
+              "| gains | objective | success rate | " + " | ".join(
+                  f"median {m}" for m in spec.weights) + " |",
+              "| --- | --- | --- |" + " --- |" * len(spec.weights)]
+    for label, h in (("scenario", held[1]), ("tuned", held[0])):
+        lines.append(f"| {label} | {h['objective']:.6g} | {h['success_rate']:.3f} | " + " | ".join(
+            f"{h.get(f'median_{m}', math.nan):.6g}" for m in spec.weights) + " |")
+    lines += ["", "Nominal run of `tuned.toml` (`ftsmc run tuned.toml` reproduces it): "
+              + ", ".join(f"{m} = {nominal.get(m)!r}" for m in spec.weights), ""]
+    path = out / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def _jsonable(obj):
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
+    if isinstance(obj, np.generic):
+        return obj.item()
+    return obj
+
+
+# -- CLI ------------------------------------------------------------------------------------
+
+
+def _tune_command(args) -> int:
+    spec = load_tune_spec(args.spec)
+    out = Path(args.out or f"tunes/{spec.name}")
+    result = tune(spec, out, executor=args.executor, workers=args.workers, address=args.address,
+                  progress=not args.no_progress)
+    print(result.report.read_text())
+    print(f"tuned scenario: {result.scenario_file}")
+    return 0
+
+
+def register(subparsers) -> None:
+    """Add ``ftsmc tune`` to the CLI (see ``EXTENSIONS`` in :mod:`ftsmc.app.cli`)."""
+    from .sweep import add_executor_arguments
+
+    p = subparsers.add_parser("tune", help="search FTSMC gains over a robustness set",
+                              description=__doc__.splitlines()[0])
+    p.add_argument("spec", help="tuning spec (TOML), see docs/sweeps.md")
+    p.add_argument("--out", help="output folder (default tunes/<spec name>)")
+    add_executor_arguments(p)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_tune_command)
+

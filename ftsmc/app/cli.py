@@ -19,7 +19,7 @@ __all__ = ["main"]
 EXIT_USAGE = 2
 
 #: Modules of ``ftsmc.app`` that add subcommands through ``register(subparsers)``.
-EXTENSIONS: tuple[str, ...] = ("sweep", "tune")
+EXTENSIONS: tuple[str, ...] = ("logs", "sweep", "tune", "rig_emulator")
 
 
 def _run(args) -> int:
@@ -35,17 +35,33 @@ def _run(args) -> int:
     built = scenarios.build(config, duration_s=args.duration, seed=args.seed)
     out = Path(args.out or f"runs/{built.name}")
     out.mkdir(parents=True, exist_ok=True)
-    result = runner.run_closed_loop(
-        built.env, built.controller, built.reference, state_keys=built.state_keys,
-        duration_s=built.duration_s, nominal_model=built.nominal_model,
-        progress=not args.no_progress,
-    )
+    from ftsmc.io import make_sink, run_guard
+
+    from .logs import run_info
+
+    log_path = None if args.no_log else out / "run.mcap"
+    sink = make_sink(log_path, rerun_spawn=args.rerun, rerun_connect=args.rerun_connect,
+                     rerun_serve=args.rerun_serve, rerun_save=args.rerun_save)
+    with run_guard(sink):
+        result = runner.run_closed_loop(
+            built.env, built.controller, built.reference, state_keys=built.state_keys,
+            duration_s=built.duration_s, nominal_model=built.nominal_model,
+            progress=not args.no_progress, sinks=[sink],
+            run_info=run_info(built, config),
+        )
     summary = {"scenario": built.name, "plant": config["plant"],
                "controller": built.controller.name, "seed": built.seed, **result.summary}
     (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
     (out / "scenario.json").write_text(json.dumps(_jsonable(config), indent=2) + "\n")
     print(format_summary(summary))
     print(f"summary: {out / 'summary.json'}")
+    if log_path is not None:
+        print(f"log: {log_path}  (ftsmc log info {log_path}; ftsmc view {log_path})")
+    if args.rerun_save:
+        print(f"rerun recording: {args.rerun_save}")
+    if args.rerun_serve:
+        print("rerun: the web viewer keeps serving on 127.0.0.1 after the run; stop it with "
+              "the process id printed above (kill PID)")
     return 0
 
 
@@ -114,6 +130,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="seed")
     run.add_argument("--out", help="output folder (default runs/<scenario>)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--no-log", action="store_true", help="do not write DIR/run.mcap")
+    run.add_argument("--rerun", action="store_true", help="spawn a Rerun viewer, stream live")
+    run.add_argument("--rerun-connect", metavar="URL", help="stream to a running Rerun viewer")
+    run.add_argument("--rerun-serve", action="store_true",
+                     help="serve gRPC and the web viewer on 127.0.0.1 (headless machines)")
+    run.add_argument("--rerun-save", metavar="FILE.rrd", help="record to a Rerun file")
     run.add_argument("--backend", choices=("scenario", "hardware"), default="scenario",
                      help="run on the scenario's plant (default) or on a real rig")
     run.add_argument("--port", help="serial port of the rig (with --backend hardware)")
@@ -137,7 +159,14 @@ def build_parser() -> argparse.ArgumentParser:
     lst = sub.add_parser("list", help="list built-in scenarios, controllers and plants")
     lst.set_defaults(func=_list)
     for module in EXTENSIONS:
-        importlib.import_module(f"ftsmc.app.{module}").register(sub)
+        name = f"ftsmc.app.{module}"
+        try:
+            extension = importlib.import_module(name)
+        except ModuleNotFoundError as exc:
+            if exc.name != name:  # a missing dependency inside it is a real error
+                raise
+            continue  # an extension that is not installed in this tree
+        extension.register(sub)
     return parser
 
 

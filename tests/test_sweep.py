@@ -200,3 +200,14 @@ def test_process_pool_and_ray_give_identical_result_tables(tmp_path):
                        plots=False)
     assert serial.executed == 4 and _table(tmp_path / "serial") == _table(tmp_path / "ray")
     assert not math.isnan(float(read_table(tmp_path / "ray" / "results.csv")[0]["isv"]))
+
+
+def test_batch_engine_and_scalar_runner_give_the_same_table(tmp_path):
+    tables = {}
+    for engine in ("auto", "scalar"):
+        run_sweep(load_spec({**RIG, "engine": engine}), tmp_path / engine, executor="serial",
+                  progress=False, plots=False)
+        rows = read_table(tmp_path / engine / "results.csv")
+        assert {r["engine"] for r in rows} == {"batch" if engine == "auto" else "scalar"}
+        tables[engine] = [{k: v for k, v in r.items() if k != "engine"} for r in rows]
+    assert tables["auto"] == tables["scalar"]

@@ -63,21 +63,20 @@ class VectorDisturbance:
 
     def __init__(self, disturbances: Sequence[dist.Disturbance]):
         self.n = len(disturbances)
-        groups: dict = {}
+        distinct: list[dist.Disturbance] = []
+        members: list[list[int]] = []
         for i, d in enumerate(disturbances):
-            try:
-                groups.setdefault(d, []).append(i)
-            except TypeError:  # unhashable: its own group
-                groups[id(d)] = [i]
-                groups.setdefault(("obj", id(d)), d)
-        self._groups = []
-        for key, idx in groups.items():
-            if isinstance(key, tuple) and key and key[0] == "obj":
-                continue
-            d = key if isinstance(key, dist.Disturbance) else groups[("obj", key)]
-            self._groups.append((d, np.asarray(idx), len(idx) == self.n))
+            for j, known in enumerate(distinct):
+                if known is d or known == d:
+                    members[j].append(i)
+                    break
+            else:
+                distinct.append(d)
+                members.append([i])
+        self._groups = [(d, np.asarray(idx), len(idx) == self.n)
+                        for d, idx in zip(distinct, members, strict=True)]
         #: True when every instance has the zero disturbance.
-        self.zero = all(isinstance(d, dist.NoDisturbance) for d, _, _ in self._groups)
+        self.zero = all(isinstance(d, dist.NoDisturbance) for d in distinct)
 
     def __call__(self, t: float, x1: np.ndarray, x2: np.ndarray, u: np.ndarray) -> np.ndarray:
         out = np.zeros(self.n)

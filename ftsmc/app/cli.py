@@ -37,7 +37,7 @@ def _run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     from ftsmc.io import make_sink, run_guard
 
-    from .logs import run_info
+    from .logs import rerun_command, run_info
 
     log_path = None if args.no_log else out / "run.mcap"
     sink = make_sink(log_path, rerun_spawn=args.rerun, rerun_connect=args.rerun_connect,
@@ -47,7 +47,10 @@ def _run(args) -> int:
             built.env, built.controller, built.reference, state_keys=built.state_keys,
             duration_s=built.duration_s, nominal_model=built.nominal_model,
             progress=not args.no_progress, sinks=[sink],
-            run_info=run_info(built, config),
+            run_info=run_info(built, config, command=rerun_command(
+                args.scenario, args.set or [], built.duration_s, built.seed,
+                ["--backend", "hardware", "--port", args.port] if args.backend == "hardware"
+                else [])),
         )
     summary = {"scenario": built.name, "plant": config["plant"],
                "controller": built.controller.name, "seed": built.seed, **result.summary}

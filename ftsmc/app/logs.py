@@ -11,11 +11,10 @@ from __future__ import annotations
 import dataclasses
 import math
 import shlex
-import sys
 
 from ftsmc.io import CartPoleGeometry, RunInfo
 
-__all__ = ["register", "run_info"]
+__all__ = ["register", "rerun_command", "run_info"]
 
 
 def _gains_record(controller) -> dict:
@@ -33,7 +32,17 @@ def _gains_record(controller) -> dict:
     return record
 
 
-def run_info(built, config: dict, argv: list[str] | None = None) -> RunInfo:
+def rerun_command(scenario: str, overrides: list[str], duration_s: float, seed: int,
+                  backend_args: list[str] = ()) -> str:
+    """The ``ftsmc run`` command line that reproduces a run (resolved duration and seed)."""
+    parts = ["ftsmc", "run", scenario]
+    for item in overrides:
+        parts += ["--set", item]
+    parts += ["--duration", f"{duration_s:g}", "--seed", str(seed), *backend_args]
+    return shlex.join(parts)
+
+
+def run_info(built, config: dict, command: str | None = None) -> RunInfo:
     """The :class:`~ftsmc.io.RunInfo` of a built scenario: config, gains, seed, model, geometry,
     and the command line that reruns it."""
     from ftsmc.swingup import MODES
@@ -53,8 +62,6 @@ def run_info(built, config: dict, argv: list[str] | None = None) -> RunInfo:
             pole_radius_m=0.006, pivot_offset_m=(0.0, -0.062, 0.0))
     spec = getattr(env, "spec", None)
     model_xml = spec.to_xml() if spec is not None and hasattr(spec, "to_xml") else None
-    argv = sys.argv if argv is None else argv
-    command = "ftsmc " + shlex.join(argv[1:]) if argv and len(argv) > 1 else None
     return RunInfo.from_environment(
         built.name, config=config, gains=_gains_record(built.controller), seed=built.seed,
         model_xml=model_xml, geometry=geometry,

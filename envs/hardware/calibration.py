@@ -1,0 +1,348 @@
+"""Host-side calibration of a cart-pendulum rig: encoder counts <-> SI units, newtons <-> motor
+command, zero references and limits.
+
+The device reports raw counts and takes a signed motor command (``docs/protocol.md`` section 5);
+everything that turns those into radians, metres and newtons lives here, in one file per rig that
+is versioned with the host code. A calibration is a TOML file or a dict with these tables (every
+key is validated; a violation raises :class:`ftsmc.errors.ConfigError` naming the key, the
+constraint and the value):
+
+==========================  =========  =====================================================
+key                         unit       meaning
+==========================  =========  =====================================================
+``device.id``               -          expected ``device_id`` (DEVICE_INFO); omit = any rig
+``pole_encoder.counts_per_rev``  counts/rev  after quadrature decoding (x4), >= 4
+``pole_encoder.reference_counts``  counts  a count at which the pole angle is known ...
+``pole_encoder.reference_rad``     rad     ... that angle, or ``"hanging"`` (pi) / ``"upright"`` (0)
+``cart_encoder.counts_per_rev``    counts/rev  rotary belt encoder after quadrature (0 = linear)
+``cart_encoder.pulley_radius_m``   m       belt pulley radius (with ``counts_per_rev``)
+``cart_encoder.counts_per_m``      counts/m  instead of the two above (a linear scale)
+``cart_encoder.reference_counts``  counts  a count at which the cart position is known ...
+``cart_encoder.reference_m``       m       ... that position
+``motor.newtons_per_full_scale``   N       cart force at motor command +32767 (beyond the dead band)
+``motor.deadband_fraction``        1       fraction of full scale that produces no force, [0, 0.5)
+``motor.max_force_n``              N       rating of motor and driver: no force limit above it
+``limits.end_stop_m``              m       ``|x|`` at which the end-stop switches close
+``limits.soft_rail_limit_m``       m       default soft rail limit of the guard, < ``end_stop_m``
+``model.*``                        SI      optional :class:`ftsmc.models.CartPoleParameters`
+                                           fields: what a controller believes about this rig
+==========================  =========  =====================================================
+
+The encoders count from zero at power-up, so the references say where the pole and the cart
+were then. The reference rig (:data:`REFERENCE_CALIBRATION`, which the device emulator implements
+and ``examples/calibration.toml`` spells out) is powered up with the pendulum hanging at rest and
+the cart at the rail centre: ``reference_counts = 0`` at ``theta = pi`` and at ``x = 0``.
+
+Force map (dead-band compensation): ``fraction = sign(F) (d + (1 - d) |F| / F_fs)`` for
+``F != 0`` and ``0`` for ``F = 0``, then :func:`~envs.hardware.protocol.
+motor_command_from_fraction` rounds to the nearest of the 32767 steps; the inverse maps an echoed
+command back to newtons (``|fraction| <= d`` gives 0 N).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
+from os import PathLike
+from pathlib import Path
+from typing import Any
+
+from ftsmc.errors import ConfigError
+from ftsmc.models import CartPoleParameters
+
+from ..sensors import EncoderQuantizer
+from .protocol import MOTOR_COMMAND_MAX, motor_command_from_fraction
+
+__all__ = ["REFERENCE_CALIBRATION", "Calibration", "load_calibration"]
+
+_ANGLE_NAMES = {"hanging": math.pi, "upright": 0.0}
+_SECTIONS: dict[str, tuple[str, ...]] = {
+    "device": ("id",),
+    "pole_encoder": ("counts_per_rev", "reference_counts", "reference_rad"),
+    "cart_encoder": ("counts_per_rev", "pulley_radius_m", "counts_per_m", "reference_counts",
+                     "reference_m"),
+    "motor": ("newtons_per_full_scale", "deadband_fraction", "max_force_n"),
+    "limits": ("end_stop_m", "soft_rail_limit_m"),
+    "model": tuple(f.name for f in fields(CartPoleParameters)),
+}
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _integer(name: str, value: object, low: int, high: int = 2**31 - 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+        raise ConfigError(name, f"an integer with {low} <= {name.rsplit('.', 1)[-1]} <= {high}",
+                          value)
+    return value
+
+
+def _positive(name: str, value: object) -> float:
+    if not (_is_number(value) and math.isfinite(value) and value > 0):
+        raise ConfigError(name, f"0 < {name.rsplit('.', 1)[-1]} < inf", value)
+    return float(value)
+
+
+def _finite(name: str, value: object) -> float:
+    if not (_is_number(value) and math.isfinite(value)):
+        raise ConfigError(name, "a finite number", value)
+    return float(value)
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """One rig's calibration (see the module docstring for the file format).
+
+    Attributes
+    ----------
+    pole_counts_per_rev : int
+        Pole encoder counts per revolution after quadrature decoding [counts/rev].
+    cart_counts_per_m : float
+        Cart encoder counts per metre of cart travel [counts/m].
+    cart_counts_per_rev : int
+        Cart encoder counts per revolution [counts/rev] sent in CONFIGURE for the device to
+        check; 0 for a linear scale (not checked).
+    pole_reference_counts, pole_reference_rad : int, float
+        The pole encoder reads ``pole_reference_counts`` at ``theta = pole_reference_rad``.
+    cart_reference_counts, cart_reference_m : int, float
+        The cart encoder reads ``cart_reference_counts`` at ``x = cart_reference_m``.
+    newtons_per_full_scale : float
+        Force on the cart at motor command +32767 [N].
+    deadband_fraction : float
+        Fraction of full scale below which the driver produces no force [1].
+    max_force_n : float
+        Largest force the motor and driver are rated for [N].
+    end_stop_m : float
+        ``|x|`` at which the end-stop switches close [m].
+    soft_rail_limit_m : float
+        Default soft rail limit of the guard [m].
+    device_id : int or None
+        Expected ``device_id``; ``None`` accepts any device.
+    model : ftsmc.models.CartPoleParameters or None
+        The rig's nominal parameters for a controller, if known.
+    """
+
+    pole_counts_per_rev: int
+    cart_counts_per_m: float
+    cart_counts_per_rev: int = 0
+    pole_reference_counts: int = 0
+    pole_reference_rad: float = math.pi
+    cart_reference_counts: int = 0
+    cart_reference_m: float = 0.0
+    newtons_per_full_scale: float = 25.0
+    deadband_fraction: float = 0.0
+    max_force_n: float = 20.0
+    end_stop_m: float = 0.47
+    soft_rail_limit_m: float = 0.45
+    device_id: int | None = None
+    model: CartPoleParameters | None = None
+
+    def __post_init__(self):
+        p = "calibration."
+        _integer(p + "pole_encoder.counts_per_rev", self.pole_counts_per_rev, 4)
+        _positive(p + "cart_encoder.counts_per_m", self.cart_counts_per_m)
+        _integer(p + "cart_encoder.counts_per_rev", self.cart_counts_per_rev, 0)
+        _integer(p + "pole_encoder.reference_counts", self.pole_reference_counts, -2**31)
+        _finite(p + "pole_encoder.reference_rad", self.pole_reference_rad)
+        _integer(p + "cart_encoder.reference_counts", self.cart_reference_counts, -2**31)
+        _finite(p + "cart_encoder.reference_m", self.cart_reference_m)
+        fs = _positive(p + "motor.newtons_per_full_scale", self.newtons_per_full_scale)
+        d = self.deadband_fraction
+        if not (_is_number(d) and 0.0 <= d < 0.5):
+            raise ConfigError(p + "motor.deadband_fraction", "0 <= deadband_fraction < 0.5", d)
+        fmax = _positive(p + "motor.max_force_n", self.max_force_n)
+        if fmax > fs:
+            raise ConfigError(p + "motor.max_force_n",
+                              f"max_force_n <= newtons_per_full_scale = {fs:g} N", fmax)
+        stop = _positive(p + "limits.end_stop_m", self.end_stop_m)
+        soft = _positive(p + "limits.soft_rail_limit_m", self.soft_rail_limit_m)
+        if not soft < stop:
+            raise ConfigError(p + "limits.soft_rail_limit_m",
+                              f"soft_rail_limit_m < end_stop_m = {stop:g} m", soft)
+        if not abs(self.cart_reference_m) < stop:
+            raise ConfigError(p + "cart_encoder.reference_m",
+                              f"|reference_m| < end_stop_m = {stop:g} m", self.cart_reference_m)
+        if self.device_id is not None:
+            _integer(p + "device.id", self.device_id, 0, 2**32 - 1)
+        if self.model is not None and not isinstance(self.model, CartPoleParameters):
+            raise ConfigError(p + "model", "a table of CartPoleParameters fields", self.model)
+        # Derived, kept out of the dataclass fields so that equality compares the file's values.
+        object.__setattr__(self, "_pole", EncoderQuantizer.rotary(
+            self.pole_counts_per_rev, name=p + "pole_encoder.counts_per_rev"))
+        object.__setattr__(self, "_cart", EncoderQuantizer.linear(
+            self.cart_counts_per_m, name=p + "cart_encoder.counts_per_m"))
+
+    # -- construction ---------------------------------------------------------------------------
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any], where: str = "calibration") -> Calibration:
+        """Build from the nested tables of the file format (unknown tables or keys refused)."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(where, "a table of calibration sections", data)
+        for section, table in data.items():
+            if section not in _SECTIONS:
+                raise ConfigError(f"{where}.{section}", f"a section in {sorted(_SECTIONS)}",
+                                  table)
+            if not isinstance(table, Mapping):
+                raise ConfigError(f"{where}.{section}", "a table", table)
+            for key in table:
+                if key not in _SECTIONS[section]:
+                    raise ConfigError(f"{where}.{section}.{key}",
+                                      f"a key in {list(_SECTIONS[section])}", table[key])
+
+        def get(section: str, key: str, default: Any = None) -> Any:
+            return data.get(section, {}).get(key, default)
+
+        if "counts_per_rev" not in data.get("pole_encoder", {}):
+            raise ConfigError(f"{where}.pole_encoder.counts_per_rev", "present (required)", None)
+        ref = get("pole_encoder", "reference_rad", math.pi)
+        if isinstance(ref, str):
+            if ref not in _ANGLE_NAMES:
+                raise ConfigError(f"{where}.pole_encoder.reference_rad",
+                                  "a number [rad] or one of 'hanging', 'upright'", ref)
+            ref = _ANGLE_NAMES[ref]
+        cart = data.get("cart_encoder", {})
+        cpr = cart.get("counts_per_rev", 0)
+        if "counts_per_m" in cart:
+            if "pulley_radius_m" in cart:
+                raise ConfigError(f"{where}.cart_encoder.pulley_radius_m",
+                                  "absent when counts_per_m is given (one scale, not two)",
+                                  cart["pulley_radius_m"])
+            counts_per_m = cart["counts_per_m"]
+        elif "pulley_radius_m" in cart:
+            _integer(f"{where}.cart_encoder.counts_per_rev", cpr, 4)
+            radius = _positive(f"{where}.cart_encoder.pulley_radius_m", cart["pulley_radius_m"])
+            counts_per_m = cpr / (2.0 * math.pi * radius)
+        else:
+            raise ConfigError(f"{where}.cart_encoder",
+                              "counts_per_m, or counts_per_rev with pulley_radius_m", dict(cart))
+        model = data.get("model")
+        if model is not None:
+            try:
+                model = CartPoleParameters(**model)
+            except (TypeError, ValueError) as exc:
+                raise ConfigError(f"{where}.model", "valid CartPoleParameters fields",
+                                  f"{dict(model)} ({exc})") from None
+        defaults = cls.__dataclass_fields__
+        return cls(
+            pole_counts_per_rev=get("pole_encoder", "counts_per_rev"),
+            cart_counts_per_m=counts_per_m,
+            cart_counts_per_rev=cpr,
+            pole_reference_counts=get("pole_encoder", "reference_counts", 0),
+            pole_reference_rad=ref,
+            cart_reference_counts=get("cart_encoder", "reference_counts", 0),
+            cart_reference_m=get("cart_encoder", "reference_m", 0.0),
+            newtons_per_full_scale=get("motor", "newtons_per_full_scale",
+                                       defaults["newtons_per_full_scale"].default),
+            deadband_fraction=get("motor", "deadband_fraction", 0.0),
+            max_force_n=get("motor", "max_force_n", defaults["max_force_n"].default),
+            end_stop_m=get("limits", "end_stop_m", defaults["end_stop_m"].default),
+            soft_rail_limit_m=get("limits", "soft_rail_limit_m",
+                                  defaults["soft_rail_limit_m"].default),
+            device_id=get("device", "id"),
+            model=model,
+        )
+
+    @classmethod
+    def from_toml(cls, path: str | PathLike[str]) -> Calibration:
+        """Read a calibration file (see the module docstring)."""
+        path = Path(path)
+        try:
+            data = tomllib.loads(path.read_text())
+        except FileNotFoundError:
+            raise ConfigError("calibration", "an existing TOML file", str(path)) from None
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"calibration file {path}", "valid TOML", str(exc)) from None
+        return cls.from_dict(data, where=f"calibration ({path.name})")
+
+    def replace(self, **changes: Any) -> Calibration:
+        """A copy with ``changes`` (validated again)."""
+        return replace(self, **changes)
+
+    # -- encoders -------------------------------------------------------------------------------
+
+    @property
+    def pole_encoder(self) -> EncoderQuantizer:
+        """The pole encoder's counts <-> radians (shared with the MuJoCo rig's sensors)."""
+        return self._pole  # type: ignore[attr-defined]
+
+    @property
+    def cart_encoder(self) -> EncoderQuantizer:
+        """The cart encoder's counts <-> metres."""
+        return self._cart  # type: ignore[attr-defined]
+
+    def theta_from_counts(self, counts: int) -> float:
+        """Pole angle [rad] (not wrapped) at pole encoder reading ``counts``."""
+        return self.pole_reference_rad + (counts - self.pole_reference_counts) * self._pole.step
+
+    def x_from_counts(self, counts: int) -> float:
+        """Cart position [m] at cart encoder reading ``counts``."""
+        return self.cart_reference_m + (counts - self.cart_reference_counts) * self._cart.step
+
+    # -- motor ----------------------------------------------------------------------------------
+
+    def fraction_from_force(self, force_n: float) -> float:
+        """Fraction of the driver's full scale for ``force_n`` [N], dead band compensated."""
+        if force_n == 0.0:
+            return 0.0
+        d = self.deadband_fraction
+        magnitude = d + (1.0 - d) * abs(force_n) / self.newtons_per_full_scale
+        return math.copysign(magnitude, force_n)
+
+    def motor_command(self, force_n: float) -> int:
+        """Motor command [1/32767 of full scale] for ``force_n`` [N].
+
+        Raises
+        ------
+        envs.hardware.protocol.ProtocolError
+            ``NON_FINITE`` for NaN or inf, ``OUT_OF_RANGE`` beyond full scale: such a force has
+            no motor command, so nothing can be sent for it.
+        """
+        return motor_command_from_fraction(self.fraction_from_force(force_n))
+
+    def force_from_command(self, motor_command: int) -> float:
+        """Force [N] the driver produces at ``motor_command`` (the inverse map, dead band 0 N)."""
+        f = motor_command / MOTOR_COMMAND_MAX
+        d = self.deadband_fraction
+        if abs(f) <= d:
+            return 0.0
+        return math.copysign((abs(f) - d) / (1.0 - d) * self.newtons_per_full_scale, f)
+
+    def command_limit(self, force_limit_n: float) -> int:
+        """CONFIGURE ``command_limit``: the motor command of ``force_limit_n`` [N], the largest
+        any force the guard lets through can map to (rounding is monotonic)."""
+        if not (_is_number(force_limit_n) and 0 < force_limit_n <= self.max_force_n):
+            raise ConfigError("force_limit_n", f"0 < force_limit_n <= calibration.motor."
+                              f"max_force_n = {self.max_force_n:g} N", force_limit_n)
+        return max(1, self.motor_command(force_limit_n))
+
+
+#: The reference rig: what ``ftsmc rig-emulator`` implements by default and
+#: ``examples/calibration.toml`` writes out. A 1024-line (4096 counts/rev) pole encoder, a
+#: 512-line (2048 counts/rev) encoder on a 10 mm belt pulley (30.7 um per count), a driver whose
+#: full scale is 25 N with a 20 N rating, end-stop switches at +-0.47 m (hard stops at 0.5 m).
+REFERENCE_CALIBRATION = Calibration.from_dict({
+    "pole_encoder": {"counts_per_rev": 4096, "reference_counts": 0, "reference_rad": "hanging"},
+    "cart_encoder": {"counts_per_rev": 2048, "pulley_radius_m": 0.01, "reference_counts": 0,
+                     "reference_m": 0.0},
+    "motor": {"newtons_per_full_scale": 25.0, "deadband_fraction": 0.0, "max_force_n": 20.0},
+    "limits": {"end_stop_m": 0.47, "soft_rail_limit_m": 0.45},
+})
+
+
+def load_calibration(source: Calibration | Mapping[str, Any] | str | PathLike[str] | None
+                     ) -> Calibration:
+    """A :class:`Calibration` from itself, a dict of tables, or a TOML path; ``None`` gives
+    :data:`REFERENCE_CALIBRATION`."""
+    if source is None:
+        return REFERENCE_CALIBRATION
+    if isinstance(source, Calibration):
+        return source
+    if isinstance(source, Mapping):
+        return Calibration.from_dict(source)
+    if isinstance(source, (str, PathLike)):
+        return Calibration.from_toml(source)
+    raise ConfigError("calibration", "a Calibration, a dict of tables or a TOML path", source)

@@ -1,0 +1,31 @@
+"""Device emulator: the cart-pendulum microcontroller of ``docs/protocol.md``, on the MuJoCo rig.
+
+``ftsmc rig-emulator --link PATH`` exposes the device side of the protocol on a pseudo-terminal
+(``PATH`` becomes a symlink to its port, as socat's ``link=`` does), backed by
+``models/cart_pendulum.xml`` in real time: encoder quantisation, end-stop switches, a force
+limit, the device watchdog and injectable faults. The hardware adapter (``envs.hardware``) never
+imports this package; it talks to the emulator through the serial port, as to a real rig.
+
+* :mod:`.options` -- :class:`EmulatorOptions` (the rig and its fault injections; one CLI flag
+  per field). Importing it does not import MuJoCo.
+* :mod:`.device` -- :class:`RigEmulator`, the device state machine and its real-time loop.
+* :mod:`.physics` -- :class:`RigPhysics`, the MuJoCo model integrated to each event's instant.
+* :mod:`.process` -- :func:`serve` (the CLI), :class:`EmulatorProcess` (a child process for
+  tests), :class:`EmulatorThread`.
+"""
+
+from __future__ import annotations
+
+from .options import STUCK_SENSORS, EmulatorOptions, add_arguments, options_from_namespace
+from .process import READY_PREFIX, EmulatorProcess, EmulatorThread, serve
+
+__all__ = [
+    "READY_PREFIX",
+    "STUCK_SENSORS",
+    "EmulatorOptions",
+    "EmulatorProcess",
+    "EmulatorThread",
+    "add_arguments",
+    "options_from_namespace",
+    "serve",
+]

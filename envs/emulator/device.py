@@ -1,0 +1,568 @@
+"""The device side of the serial protocol (``docs/protocol.md`` section 8), on the MuJoCo rig.
+
+:class:`RigEmulator` is what the firmware would be: it reads host frames from a file descriptor
+(the master end of a pseudo-terminal), checks them exactly as section 3.4 says (COBS, length,
+CRC, type, direction, each failure counted in ``rx_errors`` and never acted on), runs the state
+machine of section 8.1, and on every tick of its control period latches the two encoders
+(quantised counts of the MuJoCo state), checks the end-stop switches and the watchdog, and sends
+one STATE_REPORT. A valid FORCE_COMMAND acts at once (from the next physics step).
+
+Real time: the tick schedule is absolute (``tick_k = t_configure + k T`` on
+:func:`time.monotonic`), ``select`` waits for the earlier of the next tick, the next queued
+output frame and host input; the physics is integrated to each event's instant. A late wake-up
+never shifts the schedule: the ticks that are due are all processed (their samples are taken at
+their own instants) and counted as ``tick_overruns``.
+
+Fault injection (:class:`~envs.emulator.options.EmulatorOptions`) acts on STATE_REPORTs (drop,
+delay, corrupt, truncate, extend, late host), on incoming host frames (``drop_rx_rate``) and on
+the encoder samples (glitch, stuck sensor); every injection is recorded.
+"""
+
+from __future__ import annotations
+
+import collections
+import errno
+import json
+import math
+import os
+import random
+import select
+import struct
+import time
+from collections.abc import Callable
+from typing import IO, Any
+
+from cobs import cobs as _cobs
+
+from ..hardware.protocol import (
+    CONTROL_PERIOD_US_MAX,
+    CONTROL_PERIOD_US_MIN,
+    CRC_LEN,
+    HEADER_LEN,
+    HOST_TO_DEVICE,
+    MAX_ENCODED_LEN,
+    MESSAGE_CLASSES,
+    PROTOCOL_MAJOR,
+    PROTOCOL_MINOR,
+    WATCHDOG_TIMEOUT_US_MAX,
+    Ack,
+    Arm,
+    ClearFault,
+    Configure,
+    DeviceHeartbeat,
+    DeviceInfo,
+    DeviceState,
+    Disarm,
+    FaultFlag,
+    ForceCommand,
+    Heartbeat,
+    Hello,
+    Nack,
+    NackCode,
+    SequenceCounter,
+    StateReport,
+    Switch,
+    crc32c,
+    decode_unstuffed,
+    encode_frame,
+    frame_length,
+)
+from ..sensors import EncoderQuantizer
+from .options import EmulatorOptions
+from .physics import RigPhysics
+
+__all__ = ["FIRMWARE_VERSION", "RigEmulator"]
+
+#: Firmware version the emulator reports in DEVICE_INFO.
+FIRMWARE_VERSION = (0, 1, 0)
+_FIRMWARE_BUILD = 0xE0E0_0001
+_CLASS_BY_TYPE = {int(c.TYPE): c for c in MESSAGE_CLASSES}
+_U16 = struct.Struct("<H")
+_U32 = struct.Struct("<I")
+#: An end-stop fault may be cleared once its switch has been open this long [us] (section 8.2).
+_SWITCH_QUIET_US = 10_000
+_END_STOP_FAULTS = ((Switch.END_STOP_NEG, FaultFlag.END_STOP_NEG),
+                    (Switch.END_STOP_POS, FaultFlag.END_STOP_POS))
+#: Longest select() wait while idle [s]: how fast a stop request is noticed.
+_IDLE_WAIT_S = 0.05
+
+
+class RigEmulator:
+    """The emulated device on file descriptor ``fd`` (non-blocking; the pty's master end).
+
+    Parameters
+    ----------
+    options : EmulatorOptions
+    fd : int
+        Read host frames from and write device frames to this descriptor.
+    clock : callable
+        Seconds on a monotonic clock (default :func:`time.monotonic`); power-up is its value at
+        construction, and ``device_time_us`` counts from there.
+
+    Attributes
+    ----------
+    counters : dict[str, int]
+        Ticks, reports sent, host frames, ``rx_errors``, NACKs, faults, injections (``inj_*``),
+        tick overruns and the largest lateness of a tick [us].
+    """
+
+    def __init__(self, options: EmulatorOptions, fd: int,
+                 clock: Callable[[], float] = time.monotonic):
+        self.options = options
+        self.fd = fd
+        os.set_blocking(fd, False)
+        self._clock = clock
+        self._boot_s = clock()
+        self.physics = RigPhysics(options)
+        self._pole = EncoderQuantizer.rotary(options.pole_counts_per_rev)
+        self._cart = EncoderQuantizer.linear(options.cart_counts_per_m)
+        self._pole0 = self._pole.counts(options.theta0_rad)
+        self._cart0 = self._cart.counts(options.x0_m)
+        self._rng = random.Random(options.seed)
+        self._seq = SequenceCounter()
+
+        self.state = DeviceState.UNCONFIGURED
+        self.session_open = False
+        self.faults = 0
+        self.switches = 0
+        self.applied_command = 0
+        self.last_command_seq = 0
+        self._last_command_us = 0
+        self.rx_errors = 0
+        self.period_us: int | None = None
+        self.watchdog_us = 0
+        self.command_limit = 0
+        self.next_tick_us: int | None = None
+        self._armed_reports = 0
+        self._first_arm_us: int | None = None
+        self._stuck: tuple[int, int] | None = None
+        self._switch_open_since = {Switch.END_STOP_NEG: 0, Switch.END_STOP_POS: 0}
+
+        self._rx = b""
+        self._discarding = False
+        # Output FIFO of [due_us, data, droppable]; a held-back frame holds the ones behind it,
+        # as on a real line.
+        self._out: collections.deque[list[Any]] = collections.deque()
+        self.counters: dict[str, int] = collections.Counter()
+        self._record: IO[str] | None = open(options.record, "w") if options.record else None  # noqa: SIM115
+        self._record_flush_s = 0.0
+        self._stopped = False
+
+    # -- time ---------------------------------------------------------------------------------
+
+    def now_us(self) -> int:
+        """Device clock [us since power-up]."""
+        return int((self._clock() - self._boot_s) * 1e6)
+
+    # -- main loop ----------------------------------------------------------------------------
+
+    def serve(self, should_stop: Callable[[], bool]) -> None:
+        """Run the device until ``should_stop()`` is true (checked at least every 50 ms)."""
+        fd = self.fd
+        while not should_stop():
+            now = self.now_us()
+            wake = now + int(_IDLE_WAIT_S * 1e6)
+            if self.next_tick_us is not None:
+                wake = min(wake, self.next_tick_us)
+            if self._out:
+                wake = min(wake, self._out[0][0])
+            readable, _, _ = select.select([fd], [], [], max(0, wake - now) * 1e-6)
+            if readable:
+                self._read()
+            self._run_due_ticks()
+            self._flush()
+            if self._record is not None and self._clock() > self._record_flush_s:
+                self._record.flush()
+                self._record_flush_s = self._clock() + 0.1
+        self.shutdown()
+
+    def shutdown(self) -> None:
+        """Motor off, final counters to ``options.stats``, record closed. Idempotent."""
+        if self._stopped:
+            return
+        self._stopped = True
+        self._motor_off()
+        self._event("shutdown")
+        if self._record is not None:
+            self._record.close()
+            self._record = None
+        if self.options.stats:
+            with open(self.options.stats, "w") as f:
+                json.dump(self.stats(), f, indent=1, sort_keys=True)
+
+    def stats(self) -> dict[str, Any]:
+        """Counters plus the device's state, as written to ``options.stats``."""
+        out: dict[str, Any] = dict(self.counters)
+        out.update(state=int(self.state), faults=self.faults, rx_errors=self.rx_errors,
+                   device_time_us=self.now_us(), physics_warning=self.physics.warning)
+        return out
+
+    def _read(self) -> None:
+        try:
+            data = os.read(self.fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            if exc.errno == errno.EIO:  # no host end open: nothing to read
+                time.sleep(0.01)
+                return
+            raise
+        if data:
+            self._feed(data)
+
+    def _run_due_ticks(self) -> None:
+        if self.next_tick_us is None:
+            return
+        now = self.now_us()
+        due = 0
+        while self.next_tick_us is not None and self.next_tick_us <= now:
+            lateness = now - self.next_tick_us
+            self._tick(self.next_tick_us)
+            if self.next_tick_us is None:
+                break
+            self.next_tick_us += self.period_us
+            due += 1
+            if lateness > self.counters["max_tick_lateness_us"]:
+                self.counters["max_tick_lateness_us"] = lateness
+        if due > 1:
+            self.counters["tick_overruns"] += due - 1
+            if self.options.overrun_fault:
+                self._latch(FaultFlag.INTERNAL, now, detail=f"{due - 1} ticks overrun")
+
+    # -- receiving (section 3.4) ----------------------------------------------------------------
+
+    def _feed(self, data: bytes) -> None:
+        parts = (self._rx + data).split(b"\x00")
+        self._rx = parts.pop()
+        if self._discarding and parts:
+            parts.pop(0)  # the end of an over-long run, already counted
+            self._discarding = False
+        for part in parts:
+            if part:
+                self._receive_frame(part)
+        if len(self._rx) > MAX_ENCODED_LEN and not self._discarding:
+            self._rx_error("oversize", None)
+            self._discarding = True
+        if self._discarding:
+            self._rx = b""
+
+    def _rx_error(self, reason: str, nack: tuple[int, int, int, int] | None) -> None:
+        self.rx_errors = (self.rx_errors + 1) & 0xFFFF
+        self.counters["rx_errors"] += 1
+        self.counters[f"rx_error_{reason}"] += 1
+        self._event("rx_error", reason=reason)
+        if nack is not None:
+            self._nack(*nack)
+
+    def _receive_frame(self, encoded: bytes) -> None:
+        now = self.now_us()
+        if self.options.drop_rx_rate and self._rng.random() < self.options.drop_rx_rate:
+            self.counters["inj_drop_rx"] += 1
+            self._event("inject", kind="drop_rx")
+            return
+        if len(encoded) > MAX_ENCODED_LEN:
+            return self._rx_error("oversize", None)
+        try:
+            raw = _cobs.decode(encoded)
+        except _cobs.DecodeError:
+            return self._rx_error("cobs", None)
+        if len(raw) < HEADER_LEN + CRC_LEN:
+            return self._rx_error("short", None)
+        if _U32.unpack_from(raw, len(raw) - CRC_LEN)[0] != crc32c(raw[:-CRC_LEN]):
+            return self._rx_error("crc", None)
+        kind, seq = raw[0], _U16.unpack_from(raw, 1)[0]
+        if kind & 0x80:  # a device frame (echo, loop-back): never answered
+            return self._rx_error("device_type", None)
+        cls = _CLASS_BY_TYPE.get(kind)
+        if cls is None:
+            return self._rx_error("unknown_type", (kind, seq, NackCode.UNKNOWN_TYPE, 0))
+        if len(raw) != frame_length(cls):
+            return self._rx_error("length", (kind, seq, NackCode.BAD_LENGTH, len(raw)))
+        message = decode_unstuffed(raw, HOST_TO_DEVICE)
+        self.counters["rx_frames"] += 1
+        self._handle(message, now)
+
+    # -- state machine (section 8.1) --------------------------------------------------------------
+
+    def _handle(self, m, now: int) -> None:
+        t = type(m)
+        if t is ForceCommand:
+            self._on_force_command(m, now)
+        elif t is Heartbeat:
+            self._send(DeviceHeartbeat(self._seq.next(), m.seq, now, int(self.state), self.faults))
+        elif t is Hello:
+            self._on_hello(m, now)
+        elif t is Configure:
+            self._on_configure(m, now)
+        elif t is Arm:
+            self._on_arm(m, now)
+        elif t is Disarm:
+            self._motor_off()
+            self._event("rx", type="DISARM", seq=m.seq)
+            if self.state is DeviceState.ARMED:
+                self._set_state(DeviceState.DISARMED, now)
+            self._ack(m)
+        elif t is ClearFault:
+            self._on_clear_fault(m, now)
+
+    def _on_force_command(self, m: ForceCommand, now: int) -> None:
+        self._event("rx", type="FORCE_COMMAND", seq=m.seq, command=m.motor_command)
+        if self.state is not DeviceState.ARMED:
+            return self._nack(m.TYPE, m.seq, NackCode.NOT_ARMED, int(self.state))
+        if abs(m.motor_command) > self.command_limit:
+            self._latch(FaultFlag.COMMAND_RANGE, now, detail=f"command {m.motor_command}")
+            return self._nack(m.TYPE, m.seq, NackCode.OUT_OF_RANGE, self.command_limit)
+        # Integrate with the old force up to now (never past the next tick: its sample must be
+        # taken at its own instant), then apply the new one.
+        until = now if self.next_tick_us is None else min(now, self.next_tick_us)
+        self.physics.advance_to(until * 1e-6)
+        self.applied_command = m.motor_command
+        self.physics.set_force(self._force(m.motor_command))
+        self.last_command_seq = m.seq
+        self._last_command_us = now
+        self.counters["commands_applied"] += 1
+
+    def _on_hello(self, m: Hello, now: int) -> None:
+        self._event("rx", type="HELLO", seq=m.seq)
+        self._motor_off()
+        self._set_state(DeviceState.UNCONFIGURED, now)
+        self.next_tick_us = None
+        if m.protocol_major != PROTOCOL_MAJOR:
+            self.session_open = False
+            return self._nack(m.TYPE, m.seq, NackCode.INCOMPATIBLE_VERSION,
+                              PROTOCOL_MAJOR + 256 * PROTOCOL_MINOR)
+        self.session_open = True
+        o = self.options
+        self._send(DeviceInfo(self._seq.next(), m.seq, PROTOCOL_MAJOR, PROTOCOL_MINOR,
+                              *FIRMWARE_VERSION, _FIRMWARE_BUILD, o.device_id,
+                              o.pole_counts_per_rev, o.cart_counts_per_rev))
+
+    def _on_configure(self, m: Configure, now: int) -> None:
+        self._event("rx", type="CONFIGURE", seq=m.seq, period_us=m.control_period_us,
+                    watchdog_us=m.watchdog_timeout_us, command_limit=m.command_limit)
+        if not self.session_open or self.state is DeviceState.ARMED:
+            return self._nack(m.TYPE, m.seq, NackCode.BAD_STATE, int(self.state))
+        period, watchdog, limit = m.control_period_us, m.watchdog_timeout_us, m.command_limit
+        if not CONTROL_PERIOD_US_MIN <= period <= CONTROL_PERIOD_US_MAX:
+            return self._nack(m.TYPE, m.seq, NackCode.BAD_CONFIG, 1)
+        if not 2 * period <= watchdog <= WATCHDOG_TIMEOUT_US_MAX:
+            return self._nack(m.TYPE, m.seq, NackCode.BAD_CONFIG, 2)
+        if not 1 <= limit <= self.options.max_command:
+            return self._nack(m.TYPE, m.seq, NackCode.BAD_CONFIG, 3)
+        for asked, own in ((m.pole_counts_per_rev, self.options.pole_counts_per_rev),
+                           (m.cart_counts_per_rev, self.options.cart_counts_per_rev)):
+            if asked and own and asked != own:
+                return self._nack(m.TYPE, m.seq, NackCode.CONFIG_MISMATCH, own)
+        restart = self.next_tick_us is None or period != self.period_us
+        self.period_us, self.watchdog_us, self.command_limit = period, watchdog, limit
+        if restart:
+            self.next_tick_us = now + period
+        self._set_state(DeviceState.DISARMED, now)
+        self._ack(m)
+
+    def _on_arm(self, m: Arm, now: int) -> None:
+        self._event("rx", type="ARM", seq=m.seq)
+        if self.state is not DeviceState.DISARMED:
+            return self._nack(m.TYPE, m.seq, NackCode.BAD_STATE, int(self.state))
+        if self.faults:
+            return self._nack(m.TYPE, m.seq, NackCode.FAULT_LATCHED, self.faults)
+        if self.switches:
+            return self._nack(m.TYPE, m.seq, NackCode.END_STOP_ACTIVE, self.switches)
+        self._motor_off()
+        self._last_command_us = now  # the ARM counts as a command 0 for the watchdog
+        self._armed_reports = 0
+        if self._first_arm_us is None:
+            self._first_arm_us = now
+        self._set_state(DeviceState.ARMED, now)
+        self._ack(m)
+
+    def _on_clear_fault(self, m: ClearFault, now: int) -> None:
+        self._event("rx", type="CLEAR_FAULT", seq=m.seq, mask=m.fault_mask)
+        clearable = self.faults & m.fault_mask
+        for switch, fault in _END_STOP_FAULTS:
+            if clearable & fault and (self.switches & switch or
+                                      now - self._switch_open_since[switch] < _SWITCH_QUIET_US):
+                clearable &= ~fault  # the cause is still there (or was, within 10 ms)
+        self.faults &= ~clearable
+        if clearable:
+            self._event("clear", cleared=clearable, remaining=self.faults)
+        remaining = self.faults & m.fault_mask
+        if remaining:
+            return self._nack(m.TYPE, m.seq, NackCode.FAULT_PERSISTS, remaining)
+        self._ack(m)
+
+    def _set_state(self, new: DeviceState, now: int) -> None:
+        if new is not self.state:
+            self._event("state", old=self.state.name, new=new.name)
+            self.state = new
+
+    def _motor_off(self) -> None:
+        self.applied_command = 0
+        self.physics.set_force(0.0)
+
+    def _latch(self, fault: FaultFlag, now: int, **info: Any) -> None:
+        """Latch ``fault``: motor off, out of ARMED (section 8.2)."""
+        self._motor_off()
+        self.faults |= int(fault)
+        self.counters[f"fault_{fault.name.lower()}"] += 1
+        self._event("fault", fault=fault.name, flags=self.faults, **info)
+        if self.state is DeviceState.ARMED:
+            self._set_state(DeviceState.DISARMED, now)
+
+    def _force(self, command: int) -> float:
+        o = self.options
+        f = command / 32767
+        if abs(f) <= o.deadband_fraction:
+            return 0.0
+        return math.copysign((abs(f) - o.deadband_fraction) / (1.0 - o.deadband_fraction)
+                             * o.newtons_per_full_scale, f)
+
+    # -- the tick --------------------------------------------------------------------------------
+
+    def _tick(self, tick_us: int) -> None:
+        physics = self.physics
+        physics.advance_to(tick_us * 1e-6)
+        self.counters["ticks"] += 1
+        if physics.warning is not None and not self.faults & FaultFlag.INTERNAL:
+            self._latch(FaultFlag.INTERNAL, tick_us, detail=physics.warning)
+        x = physics.x
+        stop = self.options.end_stop_m
+        switches = (Switch.END_STOP_NEG if x <= -stop else 0) | \
+            (Switch.END_STOP_POS if x >= stop else 0)
+        for switch in (Switch.END_STOP_NEG, Switch.END_STOP_POS):
+            if switch & self.switches and not switch & switches:
+                self._switch_open_since[switch] = tick_us
+        self.switches = int(switches)
+        if self.state is DeviceState.ARMED:
+            for switch, fault in _END_STOP_FAULTS:
+                if switches & switch:
+                    self._latch(fault, tick_us, x_m=x)
+            if self.state is DeviceState.ARMED and \
+                    tick_us - self._last_command_us > self.watchdog_us:
+                self._latch(FaultFlag.WATCHDOG, tick_us, last_command_us=self._last_command_us,
+                            latency_us=tick_us - self._last_command_us,
+                            timeout_us=self.watchdog_us)
+        pole, cart = self._encoders(tick_us, physics.theta, x)
+        report = StateReport(self._seq.next(), tick_us, pole, cart, self.applied_command,
+                             self.last_command_seq, self.faults, self.switches, int(self.state),
+                             self.rx_errors)
+        self._send_report(encode_frame(report), tick_us)
+
+    def _encoders(self, tick_us: int, theta: float, x: float) -> tuple[int, int]:
+        o = self.options
+        pole = self._pole.counts(theta) - self._pole0
+        cart = self._cart.counts(x) - self._cart0
+        if o.stuck_sensor != "none" and self._first_arm_us is not None and \
+                tick_us - self._first_arm_us >= o.stuck_after_s * 1e6:
+            if self._stuck is None:
+                self._stuck = (pole, cart)
+                self.counters["inj_stuck"] += 1
+                self._event("inject", kind="stuck", sensor=o.stuck_sensor, tick_us=tick_us)
+            if o.stuck_sensor == "pole":
+                pole = self._stuck[0]
+            else:
+                cart = self._stuck[1]
+        if o.encoder_glitch_rate and self._rng.random() < o.encoder_glitch_rate:
+            jump = o.encoder_glitch_counts * self._rng.choice((-1, 1))
+            pole += jump
+            self.counters["inj_glitch"] += 1
+            self._event("inject", kind="glitch", counts=jump, tick_us=tick_us)
+        return pole, cart
+
+    # -- sending ---------------------------------------------------------------------------------
+
+    def _send(self, message) -> None:
+        """Queue an answer (ACK, NACK, DEVICE_INFO, DEVICE_HEARTBEAT): never dropped."""
+        self._queue(self.now_us(), encode_frame(message), droppable=False)
+
+    def _ack(self, m) -> None:
+        self._send(Ack(self._seq.next(), int(m.TYPE), m.seq))
+
+    def _nack(self, kind: int, seq: int, code: NackCode, detail: int) -> None:
+        self.counters["nacks"] += 1
+        self._event("nack", rejected_type=int(kind), rejected_seq=seq, code=code.name,
+                    detail=detail)
+        self._send(Nack(self._seq.next(), int(kind), seq, int(code), detail))
+
+    def _send_report(self, frame: bytes, tick_us: int) -> None:
+        o, rng = self.options, self._rng
+        due = tick_us
+        armed = self.state is DeviceState.ARMED
+        if armed:
+            self._armed_reports += 1
+            if o.late_host_every and self._armed_reports % o.late_host_every == 0:
+                due += int(o.late_host_s * 1e6)
+                self.counters["inj_late_host"] += 1
+                self._event("inject", kind="late_host", tick_us=tick_us)
+        if o.drop_rate and rng.random() < o.drop_rate:
+            self.counters["inj_drop"] += 1
+            self._event("inject", kind="drop", tick_us=tick_us)
+            return
+        if o.delay_rate and rng.random() < o.delay_rate:
+            due += int(o.delay_s * 1e6)
+            self.counters["inj_delay"] += 1
+            self._event("inject", kind="delay", tick_us=tick_us)
+        for kind, rate in (("corrupt", o.corrupt_rate), ("truncate", o.truncate_rate),
+                           ("extend", o.extend_rate)):
+            if rate and rng.random() < rate:
+                frame = self._damage(frame, kind)
+                self.counters[f"inj_{kind}"] += 1
+                self._event("inject", kind=kind, tick_us=tick_us)
+                break
+        self.counters["reports"] += 1
+        self._queue(due, frame, droppable=True)
+
+    def _damage(self, frame: bytes, kind: str) -> bytes:
+        """``frame`` re-stuffed after damaging its content, so that the receiver sees exactly
+        one bad frame of the intended kind (a CRC error, a short or a long frame)."""
+        raw = bytearray(_cobs.decode(frame[:-1]))
+        if kind == "corrupt":  # one bit of the body or CRC (not the type: that changes length)
+            i = self._rng.randrange(HEADER_LEN, len(raw))
+            raw[i] ^= 1 << self._rng.randrange(8)
+        elif kind == "truncate":
+            del raw[-1]
+        else:
+            raw.append(self._rng.randrange(1, 256))
+        return _cobs.encode(bytes(raw)) + b"\x00"
+
+    def _queue(self, due_us: int, data: bytes, droppable: bool) -> None:
+        if self._out:
+            due_us = max(due_us, self._out[-1][0])  # FIFO: never overtake a held-back frame
+        self._out.append([due_us, data, droppable])
+        if due_us <= self.now_us():
+            self._flush()
+
+    def _flush(self) -> None:
+        out = self._out
+        now = self.now_us()
+        while out and out[0][0] <= now:
+            item = out[0]
+            try:
+                n = os.write(self.fd, item[1])
+            except BlockingIOError:
+                if item[2]:  # section 8.5: drop the oldest unsent report, never an answer
+                    out.popleft()
+                    self.counters["tx_dropped_full"] += 1
+                    continue
+                return
+            except OSError as exc:
+                if exc.errno == errno.EIO:
+                    out.popleft()
+                    continue
+                raise
+            if n < len(item[1]):
+                item[1] = item[1][n:]
+                item[2] = False  # a frame half sent must be finished, not dropped
+                return
+            out.popleft()
+
+    # -- record ----------------------------------------------------------------------------------
+
+    def _event(self, event: str, **fields: Any) -> None:
+        if self._record is None:
+            return
+        fields["ev"] = event
+        fields["t_us"] = self.now_us()
+        self._record.write(json.dumps(fields) + "\n")
+        if event in ("fault", "state", "shutdown", "nack"):
+            self._record.flush()

@@ -1,0 +1,227 @@
+"""Options of the rig emulator: the emulated rig, its device limits and the faults it injects.
+
+One frozen dataclass, :class:`EmulatorOptions`; every field is also a command-line flag of
+``ftsmc rig-emulator`` (``pole_counts_per_rev`` -> ``--pole-counts-per-rev``), so the CLI, the test
+fixtures and :class:`~envs.emulator.process.EmulatorProcess` cannot disagree. Pure Python: the
+CLI can build its parser without importing MuJoCo.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from dataclasses import MISSING, dataclass, fields
+from typing import Any
+
+from ftsmc.errors import ConfigError
+
+__all__ = ["STUCK_SENSORS", "EmulatorOptions", "add_arguments", "options_from_namespace"]
+
+#: Values of ``stuck_sensor``.
+STUCK_SENSORS = ("none", "pole", "cart")
+
+
+@dataclass(frozen=True)
+class EmulatorOptions:
+    """The emulated rig (defaults: the reference rig of ``envs.hardware.calibration``).
+
+    Rates are probabilities per state report (or per host frame for ``drop_rx_rate``) drawn from
+    a generator seeded with ``seed``; the frame injections act on STATE_REPORTs only, so that
+    the handshake stays deterministic, and every injection is written to the ``record`` file.
+    """
+
+    # -- the rig
+    pole_counts_per_rev: int = 4096
+    cart_counts_per_rev: int = 2048
+    pulley_radius_m: float = 0.01
+    newtons_per_full_scale: float = 25.0
+    deadband_fraction: float = 0.0
+    max_command: int = 26214  # 20 N of the 25 N full scale: the motor's rating
+    theta0_rad: float = math.pi
+    x0_m: float = 0.0
+    rail_half_travel_m: float = 0.5
+    end_stop_m: float = 0.47
+    cart_friction_n: float = 0.1
+    cart_damping_ns_m: float = 0.1
+    pivot_damping_nms_rad: float = 1e-4
+    physics_dt_s: float = 2.5e-4
+    device_id: int = 0x5EED0001
+    # -- fault injection
+    seed: int = 0
+    drop_rate: float = 0.0
+    drop_rx_rate: float = 0.0
+    delay_rate: float = 0.0
+    delay_s: float = 0.0
+    corrupt_rate: float = 0.0
+    truncate_rate: float = 0.0
+    extend_rate: float = 0.0
+    encoder_glitch_rate: float = 0.0
+    encoder_glitch_counts: int = 256
+    stuck_sensor: str = "none"
+    stuck_after_s: float = 0.0
+    late_host_every: int = 0
+    late_host_s: float = 0.0
+    overrun_fault: bool = False
+    # -- output
+    record: str | None = None
+    stats: str | None = None
+
+    def __post_init__(self):
+        for name in ("pole_counts_per_rev", "cart_counts_per_rev"):
+            _int(name, getattr(self, name), 4)
+        _int("max_command", self.max_command, 1, 32767)
+        _int("device_id", self.device_id, 0, 2**32 - 1)
+        _int("seed", self.seed, 0)
+        _int("encoder_glitch_counts", self.encoder_glitch_counts, 1, 2**30)
+        _int("late_host_every", self.late_host_every, 0)
+        for name in ("pulley_radius_m", "newtons_per_full_scale", "rail_half_travel_m",
+                     "end_stop_m", "physics_dt_s"):
+            v = getattr(self, name)
+            if not (_number(v) and math.isfinite(v) and v > 0):
+                raise ConfigError(f"emulator.{name}", f"0 < {name} < inf", v)
+        for name in ("cart_friction_n", "cart_damping_ns_m", "pivot_damping_nms_rad", "delay_s",
+                     "stuck_after_s", "late_host_s"):
+            v = getattr(self, name)
+            if not (_number(v) and math.isfinite(v) and v >= 0):
+                raise ConfigError(f"emulator.{name}", f"0 <= {name} < inf", v)
+        for name in ("drop_rate", "drop_rx_rate", "delay_rate", "corrupt_rate", "truncate_rate",
+                     "extend_rate", "encoder_glitch_rate"):
+            v = getattr(self, name)
+            if not (_number(v) and 0.0 <= v <= 1.0):
+                raise ConfigError(f"emulator.{name}", f"0 <= {name} <= 1", v)
+        if not 0.0 <= self.deadband_fraction < 0.5:
+            raise ConfigError("emulator.deadband_fraction", "0 <= deadband_fraction < 0.5",
+                              self.deadband_fraction)
+        if not self.end_stop_m < self.rail_half_travel_m:
+            raise ConfigError("emulator.end_stop_m",
+                              f"end_stop_m < rail_half_travel_m = {self.rail_half_travel_m:g}",
+                              self.end_stop_m)
+        if not (_number(self.x0_m) and abs(self.x0_m) < self.end_stop_m):
+            raise ConfigError("emulator.x0_m", f"|x0_m| < end_stop_m = {self.end_stop_m:g}",
+                              self.x0_m)
+        if not (_number(self.theta0_rad) and math.isfinite(self.theta0_rad)):
+            raise ConfigError("emulator.theta0_rad", "a finite angle [rad]", self.theta0_rad)
+        if self.stuck_sensor not in STUCK_SENSORS:
+            raise ConfigError("emulator.stuck_sensor", f"one of {STUCK_SENSORS}",
+                              self.stuck_sensor)
+        if self.physics_dt_s > 5e-4:
+            raise ConfigError("emulator.physics_dt_s",
+                              "physics_dt_s <= 0.0005 (the shortest control period)",
+                              self.physics_dt_s)
+
+    @property
+    def cart_counts_per_m(self) -> float:
+        """Cart encoder counts per metre of travel [counts/m]."""
+        return self.cart_counts_per_rev / (2.0 * math.pi * self.pulley_radius_m)
+
+    def calibration_dict(self, **overrides: Any) -> dict[str, dict[str, Any]]:
+        """The host calibration (``envs.hardware.calibration`` tables) that matches this rig:
+        encoders, references at the boot state, force map and limits."""
+        max_force = self.max_command / 32767 * self.newtons_per_full_scale
+        cal = {
+            "device": {"id": self.device_id},
+            "pole_encoder": {"counts_per_rev": self.pole_counts_per_rev, "reference_counts": 0,
+                             "reference_rad": self.theta0_rad},
+            "cart_encoder": {"counts_per_rev": self.cart_counts_per_rev,
+                             "pulley_radius_m": self.pulley_radius_m, "reference_counts": 0,
+                             "reference_m": self.x0_m},
+            "motor": {"newtons_per_full_scale": self.newtons_per_full_scale,
+                      "deadband_fraction": self.deadband_fraction,
+                      "max_force_n": math.floor(max_force * 1e6) / 1e6},
+            "limits": {"end_stop_m": self.end_stop_m,
+                       "soft_rail_limit_m": round(self.end_stop_m - 0.02, 6)},
+        }
+        for dotted, value in overrides.items():
+            section, key = dotted.split("__", 1) if "__" in dotted else dotted.split(".", 1)
+            cal.setdefault(section, {})[key] = value
+        return cal
+
+    def to_args(self) -> list[str]:
+        """The command-line flags that reproduce these options (defaults left out)."""
+        out: list[str] = []
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if value == f.default:
+                continue
+            flag = "--" + f.name.replace("_", "-")
+            if isinstance(value, bool):
+                out.append(flag if value else f"--no-{f.name.replace('_', '-')}")
+            else:
+                out += [flag, repr(value) if isinstance(value, float) else str(value)]
+        return out
+
+
+def _number(v: object) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool)
+
+
+def _int(name: str, v: object, low: int, high: int | None = None) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or v < low or (high is not None
+                                                                      and v > high):
+        bound = f"{low} <= {name}" + (f" <= {high}" if high is not None else "")
+        raise ConfigError(f"emulator.{name}", f"an integer with {bound}", v)
+
+
+_HELP = {
+    "pole_counts_per_rev": "pole encoder counts per revolution after x4 decoding",
+    "cart_counts_per_rev": "cart (belt pulley) encoder counts per revolution",
+    "pulley_radius_m": "belt pulley radius [m]",
+    "newtons_per_full_scale": "cart force at motor command +32767 [N]",
+    "deadband_fraction": "fraction of full scale that gives no force",
+    "max_command": "largest command_limit the device accepts (the motor's rating)",
+    "theta0_rad": "pole angle at power-up [rad] (pi = hanging)",
+    "x0_m": "cart position at power-up [m]",
+    "rail_half_travel_m": "hard end stops at +-this [m]",
+    "end_stop_m": "end-stop switches close at |x| >= this [m]",
+    "cart_friction_n": "cart Coulomb friction [N]",
+    "cart_damping_ns_m": "cart viscous damping [N s/m]",
+    "pivot_damping_nms_rad": "pivot viscous damping [N m s/rad]",
+    "physics_dt_s": "MuJoCo time step [s]; commands act from the next step",
+    "device_id": "device_id reported in DEVICE_INFO",
+    "seed": "seed of every random injection",
+    "drop_rate": "probability that a state report is not sent",
+    "drop_rx_rate": "probability that a host frame is lost before the device reads it",
+    "delay_rate": "probability that a state report is held back by --delay-s (FIFO)",
+    "delay_s": "hold-back of a delayed report [s]",
+    "corrupt_rate": "probability that a state report has one bit flipped (CRC error)",
+    "truncate_rate": "probability that a state report loses its last byte",
+    "extend_rate": "probability that a state report gets one extra byte",
+    "encoder_glitch_rate": "probability per tick of a one-sample pole encoder glitch",
+    "encoder_glitch_counts": "size of a glitch [counts]",
+    "stuck_sensor": "encoder that freezes --stuck-after-s after the first ARM",
+    "stuck_after_s": "time from the first ARM to the stuck sensor [s]",
+    "late_host_every": "late-host injection: hold back every N-th report while armed",
+    "late_host_s": "late-host injection: hold-back [s], so the host answers that late",
+    "overrun_fault": "latch INTERNAL when the emulator misses a tick (off: count only)",
+    "record": "write every host frame, fault and injection as JSON lines to this file",
+    "stats": "write the final counters as JSON to this file on exit",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Add one flag per :class:`EmulatorOptions` field to ``parser``."""
+    for f in fields(EmulatorOptions):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not MISSING else None
+        help_text = _HELP.get(f.name, "")
+        if isinstance(default, bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
+                                help=help_text)
+            continue
+        kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], str)
+        if f.name == "device_id":
+            kind = _int_any_base
+        extra: dict[str, Any] = {}
+        if f.name == "stuck_sensor":
+            extra["choices"] = STUCK_SENSORS
+        parser.add_argument(flag, type=kind, default=default,
+                            help=f"{help_text} (default {default!r})", **extra)
+
+
+def _int_any_base(text: str) -> int:
+    return int(text, 0)
+
+
+def options_from_namespace(args: argparse.Namespace) -> EmulatorOptions:
+    """The :class:`EmulatorOptions` of parsed flags (validated)."""
+    return EmulatorOptions(**{f.name: getattr(args, f.name) for f in fields(EmulatorOptions)})

@@ -218,7 +218,7 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
                    *tables[slot, :, :m], data["s"], *((data["mode"],) if supervised else ()),
                    predicted, engine, engine - predicted]
         result = runner.RunResult(fields, np.column_stack(columns), {}, benv.stop_reason[i])
-        summary = runner._summarise(result, "force_n", wall / n, int(n_steps[i]))
+        summary = runner.summarise(result, "force_n", wall / n, int(n_steps[i]))
         summary["guard"] = benv.guard_counters(i)
         summary.update(runner.cart_pole_summary(result, b.env))
         result.summary = summary

@@ -24,7 +24,7 @@ from ftsmc.controller import Controller
 from ftsmc.models import NominalModel
 from ftsmc.references import Reference
 
-__all__ = ["RunResult", "run_closed_loop"]
+__all__ = ["RunResult", "cart_pole_summary", "run_closed_loop", "summarise"]
 
 _ACCELERATION_KEYS = {"theta_dot": "theta_ddot", "x2": "x2_dot"}
 
@@ -130,7 +130,7 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
     wall = time.perf_counter() - wall0
     data = np.array(rows, dtype=float).reshape(len(rows), len(fields))
     result = RunResult(fields, data, {}, stop_reason)
-    result.summary = _summarise(result, command, wall, n_steps)
+    result.summary = summarise(result, command, wall, n_steps)
     guard = getattr(env, "guard", None)
     if guard is not None:
         result.summary["guard"] = dict(guard.counters)
@@ -150,7 +150,7 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
     return result
 
 
-def _summarise(result: RunResult, command: str, wall_s: float, n_steps: int) -> dict[str, Any]:
+def summarise(result: RunResult, command: str, wall_s: float, n_steps: int) -> dict[str, Any]:
     t = result["t"]
     x1 = result.data[:, 1]
     # Errors against the scenario's reference (a supervisor may track a shifted one inside);

@@ -104,18 +104,19 @@ def run_bench(quick: bool = False) -> dict:
 
 
 def _optional_benches(quick: bool) -> dict:
-    """Benchmarks of backends added by later issues (MuJoCo, logging, batches), when present."""
+    """Benchmarks of the other backends and layers: MuJoCo rig, MCAP logging, batch engine,
+    hardware wire codec."""
+    from envs.hardware.protocol import benchmark_codec
+
+    from .bench_batch import batch_bench
+    from .bench_mujoco import logging_bench, mujoco_bench
+
     out: dict = {}
-    try:
-        from .bench_mujoco import mujoco_bench
-    except ImportError:
-        return out
     out.update(mujoco_bench(quick))
-    try:
-        from .bench_batch import batch_bench
-    except ImportError:
-        return out
+    out.update(logging_bench(quick))
     out.update(batch_bench(quick))
+    codec = benchmark_codec(n_pairs=5000 if quick else 50000)
+    out["hardware_codec"] = {k: v for k, v in codec.items() if isinstance(v, float)}
     return out
 
 

@@ -8,11 +8,12 @@ from __future__ import annotations
 import argparse
 import importlib
 import json
-import math
 import sys
 from pathlib import Path
 
 from ftsmc.errors import ConfigError
+
+from .fileio import jsonable
 
 __all__ = ["main"]
 
@@ -54,8 +55,8 @@ def _run(args) -> int:
         )
     summary = {"scenario": built.name, "plant": config["plant"],
                "controller": built.controller.name, "seed": built.seed, **result.summary}
-    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
-    (out / "scenario.json").write_text(json.dumps(_jsonable(config), indent=2) + "\n")
+    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
+    (out / "scenario.json").write_text(json.dumps(jsonable(config), indent=2) + "\n")
     print(format_summary(summary))
     print(f"summary: {out / 'summary.json'}")
     if log_path is not None:
@@ -93,18 +94,6 @@ def format_summary(summary: dict) -> str:
     return "\n".join(lines)
 
 
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
-    if hasattr(obj, "item"):
-        return _jsonable(obj.item())
-    return obj
-
-
 def _reproduce(args) -> int:
     from .reproduce import reproduce
 
@@ -117,7 +106,7 @@ def _bench(args) -> int:
     from .bench import format_bench, run_bench
 
     results = run_bench(quick=args.quick)
-    print(json.dumps(_jsonable(results), indent=2) if args.json else format_bench(results))
+    print(json.dumps(jsonable(results), indent=2) if args.json else format_bench(results))
     return 0
 
 

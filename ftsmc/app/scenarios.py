@@ -40,6 +40,8 @@ from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.models import CartPoleParameters, NominalModel, ReducedPendulumModel
 from ftsmc.references import Reference, make_reference
 
+from .fileio import read_toml
+
 __all__ = ["BUILTIN_SCENARIOS", "BuiltScenario", "apply_overrides", "build", "load_scenario"]
 
 _KEYS = ("name", "base", "description", "plant", "plant_options", "state_keys", "duration_s",
@@ -182,12 +184,7 @@ def load_scenario(name_or_path: str) -> dict:
     if not path.suffix == ".toml" and not path.exists():
         raise ConfigError("scenario", f"a built-in name ({', '.join(BUILTIN_SCENARIOS)}) or a "
                           "TOML file", name_or_path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ConfigError("scenario", "an existing TOML file", str(path)) from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"scenario file {path}", "valid TOML", str(exc)) from None
+    data = read_toml(path, "scenario")
     base = data.pop("base", None)
     if base is not None:
         if base not in BUILTIN_SCENARIOS:

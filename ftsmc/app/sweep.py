@@ -39,6 +39,8 @@ import numpy as np
 
 from ftsmc.errors import ConfigError
 
+from .fileio import jsonable, read_toml
+
 __all__ = ["SweepSpec", "load_spec", "parameter_columns", "plan_runs", "register", "run_sweep",
            "run_task", "summarise_rows", "toml_value"]
 
@@ -234,12 +236,7 @@ def load_spec(path_or_dict: str | Path | dict) -> SweepSpec:
         where = "spec"
     else:
         path = Path(path_or_dict)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError("sweep spec", "an existing TOML file", str(path)) from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"sweep spec {path}", "valid TOML", str(exc)) from None
+        data = read_toml(path, "sweep spec")
         where = str(path)
         data.setdefault("name", path.stem)
     known = {"scenario", "name", "seed", "mode", "samples", "repeats", "duration_s",
@@ -732,7 +729,7 @@ _MAIN_METRICS = ("iae_e1", "itae_e1", "isv", "max_abs_u", "chattering_tv_per_s",
 def write_summary(out: Path, summary: dict) -> None:
     import csv
 
-    (out / "summary.json").write_text(json.dumps(_jsonable(summary), indent=2) + "\n")
+    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
     with (out / "summary.csv").open("w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(["controller", "runs", "success_rate", "metric", "median", "p95", "n"])
@@ -740,16 +737,6 @@ def write_summary(out: Path, summary: dict) -> None:
             for m, st in block["metrics"].items():
                 w.writerow([label, block["runs"], toml_value(block["success_rate"]), m,
                             toml_value(st["median"]), toml_value(st["p95"]), st["n"]])
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
-    return obj
 
 
 # -- plots ----------------------------------------------------------------------------------
@@ -899,7 +886,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
         if stored != fingerprint:
             raise ConfigError(f"{out}", f"a folder of this sweep (fingerprint {fingerprint}); "
                               "use --fresh or another --out", stored)
-    meta.write_text(json.dumps({"fingerprint": fingerprint, "spec": _jsonable(spec.source)},
+    meta.write_text(json.dumps({"fingerprint": fingerprint, "spec": jsonable(spec.source)},
                                indent=2, default=str) + "\n")
     runs = plan_runs(spec)
     done_rows = read_log(log)

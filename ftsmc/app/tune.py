@@ -40,6 +40,7 @@ from ftsmc.errors import ConfigError
 from ftsmc.gains import FTSMCGains, paper_gains
 
 from . import scenarios
+from .fileio import jsonable, read_toml
 from .sweep import (
     Condition,
     _parameter,
@@ -94,12 +95,7 @@ def load_tune_spec(path_or_dict: str | Path | dict) -> TuneSpec:
         data = dict(path_or_dict)
     else:
         path = Path(path_or_dict)
-        try:
-            data = tomllib.loads(path.read_text())
-        except FileNotFoundError:
-            raise ConfigError("tune spec", "an existing TOML file", str(path)) from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"tune spec {path}", "valid TOML", str(exc)) from None
+        data = read_toml(path, "tune spec")
         data.setdefault("name", path.stem)
     unknown = sorted(set(data) - _KNOWN)
     if unknown:
@@ -364,7 +360,7 @@ def tune(spec: TuneSpec, out: str | Path, *, executor: str = "process",
     scenario_file = write_scenario(out / "tuned.toml", spec, tuned, header)
     nominal = _nominal(scenario_file)
     report = _report(out, spec, tuned, base_values, train, held, nominal)
-    (out / "tune.json").write_text(json.dumps(_jsonable({
+    (out / "tune.json").write_text(json.dumps(jsonable({
         "spec": spec.name, "scenario": spec.scenario, "search": spec.search,
         "weights": spec.weights, "failure": spec.failure, "tuned": tuned, "scenario_gains":
         base_values, "train": train, "held_out": {"tuned": held[0], "scenario": held[1]},
@@ -406,18 +402,6 @@ def _report(out: Path, spec: TuneSpec, tuned, base, train, held, nominal) -> Pat
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
-
-
-def _jsonable(obj):
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, float) and not math.isfinite(obj):
-        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
-    if isinstance(obj, np.generic):
-        return obj.item()
-    return obj
 
 
 # -- CLI ------------------------------------------------------------------------------------

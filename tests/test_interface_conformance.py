@@ -4,7 +4,10 @@ Each backend is built by a factory below with a force limit of 10 N, the pole up
 the cart centred; the same assertions then run on all of them.
 """
 
+import contextlib
 import math
+import tempfile
+from pathlib import Path
 
 import dm_env
 import numpy as np
@@ -27,12 +30,30 @@ def _mujoco():
     return envs.make("mujoco", force_limit_n=FORCE_LIMIT_N)
 
 
-BACKENDS = {"analytic": _analytic, "mujoco": _mujoco}
+@contextlib.contextmanager
+def _hardware():
+    """The hardware adapter on the device emulator (a child process on a real pty), pole upright
+    at rest, cart centred. A 5 ms period: no tick is skipped even on a loaded 2-core machine, so
+    ``env.time`` advances by exactly one period per step."""
+    from envs.emulator import EmulatorOptions, EmulatorProcess
+
+    with tempfile.TemporaryDirectory() as tmp, \
+            EmulatorProcess(Path(tmp) / "rig", EmulatorOptions(theta0_rad=0.0)) as emu, \
+            envs.make("hardware", port=emu.link, arm=True,
+                      calibration=emu.options.calibration_dict(), force_limit_n=FORCE_LIMIT_N,
+                      initial="upright", control_timestep_s=0.005, rest_hold_s=0.02) as env:
+        yield env
+
+
+BACKENDS = {"analytic": _analytic, "mujoco": _mujoco, "hardware": _hardware}
 
 
 @pytest.fixture(params=sorted(BACKENDS))
 def env(request):
-    return BACKENDS[request.param]()
+    # Every plant is a context manager (dm_env.Environment): closing the hardware adapter sends
+    # zero force and DISARM, then its factory stops the emulator.
+    with BACKENDS[request.param]() as env:
+        yield env
 
 
 def test_observation_spec_is_the_documented_one(env):
@@ -97,5 +118,9 @@ def test_diagnostics_report_true_accelerations(env):
     env.reset()
     env.step(np.array([2.0]))
     d = env.diagnostics()
-    assert {"theta_ddot", "x_ddot", "force_n"} <= set(d)
+    if type(env).__module__.startswith("envs.hardware"):
+        # A rig measures the force it applied (the device's echo), never accelerations.
+        assert d["force_n"] == 2.0 and not {"theta_ddot", "x_ddot"} & set(d)
+    else:
+        assert {"theta_ddot", "x_ddot", "force_n"} <= set(d)
     assert all(math.isfinite(v) for v in d.values())

@@ -1,11 +1,23 @@
-"""Hardware backend: wire protocol and serial transport to the cart-pendulum microcontroller.
+"""Hardware backend: the real rig behind the plant interface, over the serial protocol.
 
-The protocol is documented in ``docs/protocol.md``. This package never imports MuJoCo or the
-simulated rig; importing it costs only pyserial and cobs.
+:class:`HardwareCartPendulum` (``envs.make("hardware", port=...)``) is the adapter; the wire
+protocol is documented in ``docs/protocol.md`` (:mod:`.protocol`, :mod:`.transport`), the
+calibration file in :mod:`.calibration`, the states in :mod:`.lifecycle`, the user guide in
+``docs/hardware.md``. This package never imports MuJoCo, the simulated rig or the emulator.
 """
 
 from __future__ import annotations
 
+from .adapter import INITIAL_STATES, HardwareCartPendulum, SignalExit
+from .calibration import REFERENCE_CALIBRATION, Calibration, load_calibration
+from .lifecycle import (
+    AdapterState,
+    DeviceRefusedError,
+    FaultLatchedError,
+    HandshakeError,
+    HardwareError,
+    LinkLostError,
+)
 from .protocol import (
     DEVICE_TO_HOST,
     HOST_TO_DEVICE,
@@ -56,6 +68,18 @@ from .transport import (
 )
 
 __all__ = [
+    "INITIAL_STATES",
+    "REFERENCE_CALIBRATION",
+    "AdapterState",
+    "Calibration",
+    "DeviceRefusedError",
+    "FaultLatchedError",
+    "HandshakeError",
+    "HardwareCartPendulum",
+    "HardwareError",
+    "LinkLostError",
+    "SignalExit",
+    "load_calibration",
     "DEVICE_TO_HOST",
     "HOST_TO_DEVICE",
     "MAX_ENCODED_LEN",

@@ -1,0 +1,125 @@
+"""The hardware adapter's explicit states, its legal transitions and its errors.
+
+::
+
+                 connect (open, HELLO, CONFIGURE)
+    DISCONNECTED ─────────────────────────────────► CONFIGURED ◄────────────────────┐
+         ▲                                           │      ▲                      │
+         │ close() from any state                    │ ARM  │ zero + DISARM        │ clear_faults()
+         │ (zero + DISARM first if armed)            ▼      │ (end of run, reset,  │ (CLEAR_FAULT
+         │                                          ARMED ──┤  exception, signal)  │  acknowledged)
+         │                                           │      │                      │
+         │                               reset() done│      │                      │
+         │                                           ▼      │                      │
+         └────────────────────────────────────── RUNNING ───┘                      │
+                                                     │ device fault, end stop,     │
+                                       ARMED/RUNNING │ watchdog, lost link,        │
+                                                     ▼ read/write failure          │
+                                                   FAULT ─────────────────────────┘
+
+* ``CONFIGURED``: handshake done, the device streams state reports, the motor is off.
+* ``ARMED``: the device drives the motor; :meth:`reset` homes the cart and waits for rest.
+* ``RUNNING``: :meth:`step` answers every state report with a force command.
+* ``FAULT``: latched. Entered with a zero command and DISARM (as far as the link allows);
+  left only by :meth:`clear_faults` (which never arms) or :meth:`close`.
+
+Every way out of ``ARMED``/``RUNNING`` sends a zero force command, then DISARM.
+"""
+
+from __future__ import annotations
+
+import enum
+import time
+
+__all__ = [
+    "TRANSITIONS",
+    "AdapterState",
+    "DeviceRefusedError",
+    "FaultLatchedError",
+    "HandshakeError",
+    "HardwareError",
+    "Lifecycle",
+    "LinkLostError",
+]
+
+
+class AdapterState(enum.Enum):
+    """State of :class:`~envs.hardware.adapter.HardwareCartPendulum` (see the module diagram)."""
+
+    DISCONNECTED = "disconnected"
+    CONFIGURED = "configured"
+    ARMED = "armed"
+    RUNNING = "running"
+    FAULT = "fault"
+
+
+_S = AdapterState
+#: state -> the states it may go to.
+TRANSITIONS: dict[AdapterState, frozenset[AdapterState]] = {
+    _S.DISCONNECTED: frozenset({_S.CONFIGURED}),
+    _S.CONFIGURED: frozenset({_S.ARMED, _S.FAULT, _S.DISCONNECTED}),
+    _S.ARMED: frozenset({_S.RUNNING, _S.CONFIGURED, _S.FAULT, _S.DISCONNECTED}),
+    _S.RUNNING: frozenset({_S.CONFIGURED, _S.FAULT, _S.DISCONNECTED}),
+    _S.FAULT: frozenset({_S.CONFIGURED, _S.DISCONNECTED}),
+}
+
+
+class HardwareError(RuntimeError):
+    """The rig cannot do what was asked; the adapter has stopped the motor (zero, DISARM)."""
+
+
+class HandshakeError(HardwareError):
+    """No compatible device answered, or it is not the rig the calibration describes."""
+
+
+class DeviceRefusedError(HardwareError):
+    """The device answered a request with NACK; ``code`` and ``detail`` are its fields."""
+
+    def __init__(self, message: str, code: int, detail: int):
+        super().__init__(message)
+        self.code = code
+        self.detail = detail
+
+
+class FaultLatchedError(HardwareError):
+    """A fault is latched (host or device): nothing drives until :meth:`clear_faults`."""
+
+
+class LinkLostError(HardwareError):
+    """The serial link failed (read/write error, or no state report within the link timeout)."""
+
+
+class Lifecycle:
+    """The current :class:`AdapterState` and the record of how it got there.
+
+    Attributes
+    ----------
+    state : AdapterState
+    history : list of (t_s, from, to, reason)
+        Every transition, ``t_s`` on :func:`time.monotonic`.
+    """
+
+    def __init__(self) -> None:
+        self.state = AdapterState.DISCONNECTED
+        self.history: list[tuple[float, AdapterState, AdapterState, str]] = []
+
+    def to(self, new: AdapterState, reason: str) -> None:
+        """Go to ``new``; a transition the diagram does not have is a bug and raises."""
+        old = self.state
+        if new is old:
+            return
+        if new not in TRANSITIONS[old]:
+            raise RuntimeError(f"illegal adapter transition {old.value} -> {new.value} ({reason})")
+        self.state = new
+        self.history.append((time.monotonic(), old, new, reason))
+
+    @property
+    def armed(self) -> bool:
+        """True in ``ARMED`` and ``RUNNING`` (the device may drive the motor)."""
+        return self.state in (AdapterState.ARMED, AdapterState.RUNNING)
+
+    def path(self) -> list[str]:
+        """The states visited, in order, starting at ``disconnected``."""
+        out = [AdapterState.DISCONNECTED.value]
+        out += [new.value for _, _, new, _ in self.history]
+        return out

@@ -1,0 +1,412 @@
+"""The hardware adapter (envs/hardware/adapter.py) against the device emulator.
+
+Every test talks to a real ``ftsmc rig-emulator`` child process over a real pseudo-terminal with
+pyserial; what reached the device is read back from the emulator's record of the frames it
+accepted. Properties: options validated before the port is opened, handshake checks, the
+lifecycle, shadow runs (``arm=False``) that never arm, non-finite commands that never reach the
+wire, zero force + DISARM as the last frames on every way out (normal end, exception in the
+controller or a sink, SIGTERM, Ctrl-C), latched faults, lost link, encoder plausibility, exact
+counts of injected late cycles, missed cycles and rejected frames, statistics in the MCAP log.
+"""
+
+from __future__ import annotations
+
+import math
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+import envs
+from envs.emulator import EmulatorOptions, EmulatorProcess
+from envs.hardware import (
+    REFERENCE_CALIBRATION,
+    AdapterState,
+    FaultLatchedError,
+    HandshakeError,
+    HardwareCartPendulum,
+    LinkLostError,
+)
+from envs.hardware.transport import open_pty_pair
+from envs.safety import UnsafeCommandError
+from ftsmc.app import runner
+from ftsmc.controller import Controller
+from ftsmc.errors import ConfigError
+from ftsmc.references import make_reference
+
+
+@pytest.fixture
+def rig(tmp_path, request):
+    """``(emulator, make)``: an emulator child process (options by indirect parametrisation)
+    and ``make(**options)``, which builds adapters on it with the matching calibration."""
+    emu = EmulatorProcess(tmp_path / "rig", EmulatorOptions(**getattr(request, "param", {})))
+    emu.start()
+    made: list[HardwareCartPendulum] = []
+
+    def make(**options) -> HardwareCartPendulum:
+        options.setdefault("calibration", emu.options.calibration_dict())
+        options.setdefault("arm", True)
+        options.setdefault("rest_hold_s", 0.05)
+        env = envs.make("hardware", port=emu.link, **options)
+        made.append(env)
+        return env
+
+    try:
+        yield emu, make
+    finally:
+        for env in made:
+            env.close()
+        emu.stop()
+
+
+def host_frames(emu: EmulatorProcess) -> list[tuple]:
+    """``(type, command or None)`` of every host frame the device accepted, in order."""
+    return [(r["type"], r.get("command")) for r in emu.records() if r["ev"] == "rx"]
+
+
+def ends_with_zero_then_disarm(frames: list[tuple]) -> bool:
+    commands = [i for i, f in enumerate(frames) if f[0] == "FORCE_COMMAND"]
+    last = commands[-1]
+    return frames[last] == ("FORCE_COMMAND", 0) and ("DISARM", None) in frames[last + 1:]
+
+
+class Push(Controller):
+    """A constant force that raises after ``fail_after`` steps (a controller bug)."""
+
+    name = "push"
+
+    def __init__(self, dt: float, force_n: float, fail_after: int | None = None):
+        super().__init__(dt)
+        self.force_n, self.fail_after, self.k = force_n, fail_after, 0
+
+    def reset(self):
+        self.k = 0
+
+    def compute(self, t, x1, x2, r, r_dot, r_ddot):
+        self.k += 1
+        if self.fail_after is not None and self.k > self.fail_after:
+            raise ZeroDivisionError("controller bug")
+        return self.force_n
+
+    def internals(self):
+        return ()
+
+
+def run(env, controller, duration_s, **kwargs):
+    return runner.run_closed_loop(env, controller, make_reference("constant"),
+                                  state_keys=("theta", "theta_dot"), duration_s=duration_s,
+                                  **kwargs)
+
+
+# -- options and handshake -----------------------------------------------------------------
+
+
+@pytest.mark.parametrize(("options", "message"), [
+    ({"control_timestep_s": 2e-4}, r"control_timestep_s must satisfy a whole number of "
+                                   r"microseconds in \[500, 10000\] us"),
+    ({"control_timestep_s": 1.0005e-3}, r"control_timestep_s must satisfy a whole number"),
+    ({"force_limit_n": 25.0}, r"force_limit_n must satisfy 0 < force_limit_n <= 20, got 25.0"),
+    ({"soft_rail_limit_m": 0.5}, r"soft_rail_limit_m must satisfy soft_rail_limit_m < "
+                                 r"calibration limits.end_stop_m = 0.47 m, got 0.5"),
+    ({"initial": "sideways"}, r"initial must satisfy one of \('hanging', 'upright', "
+                              r"'current'\), got 'sideways'"),
+    ({"arm": True}, r"calibration must satisfy given when arm=True"),
+    ({"arm": "yes"}, r"arm must satisfy True or False, got 'yes'"),
+    ({"watchdog_timeout_s": 1e-3}, r"watchdog_timeout_s must satisfy 0.002 <= "
+                                   r"watchdog_timeout_s <= 1, got 0.001"),
+])
+def test_options_are_validated_before_the_port_is_opened(options, message):
+    with pytest.raises(ConfigError, match=message):
+        envs.make("hardware", port="/nonexistent/port", **options)
+
+
+def test_a_port_without_a_device_is_a_handshake_error(tmp_path):
+    with pytest.raises(HandshakeError, match=r"cannot open '/nonexistent/port'"):
+        envs.make("hardware", port="/nonexistent/port")
+    with open_pty_pair(tmp_path / "silent") as pty:  # a line nobody answers on
+        t0 = time.monotonic()
+        with pytest.raises(HandshakeError, match=r"no DEVICE_INFO from .* after 3 HELLOs of 50 "
+                                                 r"ms"):
+            envs.make("hardware", port=pty.link, handshake_retries=3, handshake_timeout_s=0.05)
+        assert time.monotonic() - t0 >= 3 * 0.05
+
+
+@pytest.mark.parametrize("rig", [{"pole_counts_per_rev": 2048}], indirect=True)
+def test_calibration_of_another_rig_is_refused(rig):
+    emu, make = rig
+    cal = emu.options.calibration_dict(pole_encoder__counts_per_rev=4096)
+    with pytest.raises(HandshakeError, match=r"pole encoder: device has 2048 counts/rev, the "
+                                             r"calibration 4096"):
+        make(calibration=cal)
+    cal = emu.options.calibration_dict(device__id=0x1234)
+    with pytest.raises(HandshakeError, match=r"device_id 0x5eed0001 is not the calibrated rig "
+                                             r"0x00001234"):
+        make(calibration=cal)
+    assert not any(f[0] in ("ARM", "CONFIGURE") for f in host_frames(emu))
+
+
+# -- lifecycle ------------------------------------------------------------------------------
+
+
+def test_shadow_run_never_arms_and_never_sends_a_command(rig):
+    emu, make = rig
+    env = make(arm=False, calibration=None, duration_s=0.2)
+    assert env.state is AdapterState.CONFIGURED
+    with pytest.warns(UserWarning, match="shadow run"):
+        ts = env.reset()
+    steps = [env.step(np.array([3.0])) for _ in range(10)]
+    assert [s.step_type for s in steps] == [1] * 10
+    assert env.state is AdapterState.CONFIGURED and env.diagnostics()["armed"] == 0.0
+    assert env.run_statistics()["hw_commands_sent"] == 0
+    assert float(ts.observation["theta"]) == math.pi  # the reference rig hangs at power-up
+    env.close()
+    assert {f[0] for f in host_frames(emu)} == {"HELLO", "CONFIGURE"}
+
+
+def test_lifecycle_of_a_run_and_zero_then_disarm_at_its_end(rig):
+    emu, make = rig
+    env = make(duration_s=0.1)
+    result = run(env, Push(env.control_timestep(), 1.0), 0.2)
+    assert result.stop_reason == "duration reached" and len(result.data) == 100
+    assert env.lifecycle.path() == ["disconnected", "configured", "armed", "running",
+                                    "configured"]
+    env.close()
+    assert env.state is AdapterState.DISCONNECTED
+    frames = host_frames(emu)
+    assert ends_with_zero_then_disarm(frames)
+    assert frames.count(("FORCE_COMMAND", env.calibration.motor_command(1.0))) == 100
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_command_never_reaches_the_wire(rig, bad):
+    emu, make = rig
+    env = make(initial="current")
+    env.reset()
+    for _ in range(5):
+        env.step(np.array([2.0]))
+    with pytest.raises(UnsafeCommandError):
+        env.step(np.array([bad]))
+    assert env.state is AdapterState.CONFIGURED  # stopped: zero, DISARM
+    env.close()
+    emu.stop()
+    commands = [c for t, c in host_frames(emu) if t == "FORCE_COMMAND"]
+    assert commands == [env.calibration.motor_command(2.0)] * 5 + [0]
+    assert emu.stats()["rx_errors"] == 0  # nothing malformed was sent either
+
+
+def test_nonfinite_stop_mode_ends_the_run_with_zero(rig):
+    emu, make = rig
+    env = make(initial="current", nonfinite="stop")
+    env.reset()
+    env.step(np.array([2.0]))
+    ts = env.step(np.array([math.nan]))
+    assert ts.last() and env.stop_reason.startswith("safe stop: non-finite force command")
+    assert env.state is AdapterState.CONFIGURED
+    assert ends_with_zero_then_disarm(host_frames(emu))
+
+
+class FailingSink:
+    def __init__(self, fail_at: int):
+        self.fail_at, self.rows = fail_at, 0
+
+    def start(self, fields, run_info):
+        pass
+
+    def log_row(self, row):
+        self.rows += 1
+        if self.rows == self.fail_at:
+            raise OSError("disk full")
+
+    def log_event(self, t, kind, detail):
+        pass
+
+    def finish(self, metrics):
+        pass
+
+
+@pytest.mark.parametrize("failure", ["controller", "sink"])
+def test_exception_leaves_zero_and_disarm_as_the_last_frames(rig, failure):
+    emu, make = rig
+    env = make(initial="current")
+    controller = Push(env.control_timestep(), 1.5, fail_after=40 if failure == "controller"
+                      else None)
+    sinks = [FailingSink(40)] if failure == "sink" else []
+    with pytest.raises((ZeroDivisionError, OSError)), env:
+        run(env, controller, 1.0, sinks=sinks)
+    assert env.state is AdapterState.DISCONNECTED
+    emu.stop()
+    frames = host_frames(emu)
+    assert ends_with_zero_then_disarm(frames)
+    assert frames.count(("FORCE_COMMAND", env.calibration.motor_command(1.5))) >= 39
+    assert not any(e["ev"] == "fault" for e in emu.records())  # before any watchdog trip
+
+
+CHILD = textwrap.dedent("""
+    import sys, numpy as np, envs
+    from envs.emulator import EmulatorOptions
+    env = envs.make("hardware", port=sys.argv[1], arm=True, initial="current",
+                    calibration=EmulatorOptions().calibration_dict())
+    def loop():
+        env.reset()
+        print("running", flush=True)
+        while True:
+            env.step(np.array([0.8]))
+    if sys.argv[2] == "with":
+        with env:
+            loop()
+    else:
+        loop()  # no with block: the atexit hook stops the motor
+""")
+
+
+@pytest.mark.parametrize(("sig", "style"), [(signal.SIGTERM, "with"), (signal.SIGINT, "with"),
+                                            (signal.SIGTERM, "bare")])
+def test_signal_stops_the_motor_before_the_process_ends(rig, sig, style):
+    emu, _ = rig
+    child = subprocess.Popen([sys.executable, "-c", CHILD, emu.link, style],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "running"
+        time.sleep(0.2)
+        child.send_signal(sig)
+        _, err = child.communicate(timeout=10)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.communicate()
+    if sig == signal.SIGTERM:
+        assert child.returncode == 143 and err == ""  # SignalExit(128 + 15): a clean exit
+    else:
+        assert child.returncode != 0 and err.rstrip().endswith("KeyboardInterrupt")
+    emu.stop()
+    frames = host_frames(emu)
+    assert ends_with_zero_then_disarm(frames)
+    command = REFERENCE_CALIBRATION.motor_command(0.8)
+    assert frames.count(("FORCE_COMMAND", command)) >= 100  # 0.8 N ran for 0.2 s
+
+
+# -- faults ---------------------------------------------------------------------------------
+
+
+def test_device_watchdog_fault_latches_until_cleared_and_rearming_starts_from_zero(rig):
+    emu, make = rig
+    env = make(initial="current", rate_limit_n_per_s=100.0)  # 0.1 N per 1 ms period
+    env.reset()
+    for _ in range(20):
+        env.step(np.array([1.0]))  # ramps to 1 N
+    time.sleep(0.03)  # the host stalls for 3 watchdog periods
+    ts = env.step(np.array([1.0]))
+    while not ts.last():
+        ts = env.step(np.array([1.0]))
+    assert env.stop_reason == "device fault: WATCHDOG"
+    assert env.state is AdapterState.FAULT and env.run_statistics()["hw_faults"] == 1
+    with pytest.raises(FaultLatchedError, match=r"fault latched \(device fault: WATCHDOG\)"):
+        env.reset()
+    env.clear_faults()
+    assert env.state is AdapterState.CONFIGURED and env.faults == []
+    env.reset()
+    assert env.state is AdapterState.RUNNING
+    env.step(np.array([1.0]))
+    assert env.diagnostics()["force_n"] == pytest.approx(0.1)  # the ramp starts again from 0
+    emu.stop()
+    events = emu.records()
+    assert [e["fault"] for e in events if e["ev"] == "fault"] == ["WATCHDOG"]
+    arm = max(i for i, e in enumerate(events) if e.get("type") == "ARM")
+    first = next(e for e in events[arm:] if e.get("type") == "FORCE_COMMAND")
+    assert first["command"] == env.calibration.motor_command(0.1)
+
+
+def test_lost_link_raises_and_latches(rig):
+    emu, make = rig
+    env = make(initial="current", link_timeout_s=0.02)
+    env.reset()
+    for _ in range(20):
+        env.step(np.array([0.5]))
+    emu.kill()  # the cable is pulled
+    with pytest.raises(LinkLostError, match=r"link lost"):
+        for _ in range(1000):
+            env.step(np.array([0.5]))
+    assert env.state is AdapterState.FAULT
+    with pytest.raises(FaultLatchedError, match=r"link lost"):
+        env.reset()
+    env.close()
+    assert env.state is AdapterState.DISCONNECTED
+
+
+@pytest.mark.parametrize("rig", [{"encoder_glitch_rate": 0.02, "encoder_glitch_counts": 2000,
+                                  "seed": 1}], indirect=True)
+def test_encoder_glitch_is_caught_by_the_plausibility_check(rig):
+    emu, make = rig
+    env = make(initial="current")
+    env.reset()
+    ts = env.step(np.array([0.0]))
+    for _ in range(2000):
+        if ts.last():
+            break
+        ts = env.step(np.array([0.0]))
+    assert ts.last() and env.stop_reason.startswith("pole encoder jumped")
+    assert "rad/s): glitch" in env.stop_reason and env.state is AdapterState.FAULT
+
+
+# -- real-time figures ----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("rig", [{"late_host_every": 20, "late_host_s": 0.0035, "drop_rate": 0.02,
+                                  "corrupt_rate": 0.01, "truncate_rate": 0.01,
+                                  "extend_rate": 0.01, "seed": 11}], indirect=True)
+def test_injected_late_missed_and_rejected_cycles_are_counted_exactly(rig):
+    """5 ms period, late threshold 2.5 ms: every 20th armed report held back 3.5 ms, 2 % dropped,
+    3 % damaged; the run's statistics equal the injections within its window. A loaded machine
+    adds late cycles of its own (an on-time report answered late) and skipped reports: those
+    are told apart by the adapter's own figures, not hidden."""
+    emu, make = rig
+    env = make(initial="current", control_timestep_s=0.005, duration_s=1.5)
+    run(env, Push(0.005, 0.0), 2.0)
+    stats = env.run_statistics()
+    # the run's window on the device clock: from its first report to its last
+    end_us = round(env.diagnostics()["device_time_s"] * 1e6)
+    start_us = end_us - round(env.time * 1e6)
+    emu.stop()
+    injected = [e for e in emu.records() if e["ev"] == "inject"]
+
+    def within(*kinds):
+        return sorted(e["tick_us"] for e in injected if e["kind"] in kinds
+                      and start_us < e["tick_us"] <= end_us)
+
+    late = env.late_cycles
+    assert stats["hw_late_cycles"] == len(late)
+    held_back = sorted(round(t * 1e6) + start_us for t, latency_us, _ in late
+                       if latency_us >= 3000)
+    own = [c for c in late if c[1] < 3000]
+    assert held_back == within("late_host") and len(held_back) >= 10
+    assert all(response_us > 2500 for _, _, response_us in own)  # the host's own lateness
+    assert stats["hw_reports_lost"] == len(within("drop", "corrupt", "truncate", "extend")) > 0
+    assert stats["hw_missed_cycles"] == stats["hw_reports_lost"] + stats["hw_skipped_reports"]
+    assert stats["hw_frames_rejected"] == len(within("corrupt", "truncate", "extend"))
+    assert stats["hw_command_success_rate"] == 1.0
+    print(f"late: {len(held_back)} injected, {len(own)} of the host's own; skipped "
+          f"{stats['hw_skipped_reports']:.0f}")
+
+
+def test_run_statistics_are_logged_to_mcap(rig, tmp_path):
+    from ftsmc.io import RunInfo
+    from ftsmc.io.mcap_log import McapSink, info
+
+    emu, make = rig
+    env = make(initial="current", duration_s=0.3)
+    path = tmp_path / "run.mcap"
+    result = run(env, Push(env.control_timestep(), 0.5), 0.3, sinks=[McapSink(path)],
+                 run_info=RunInfo("hardware-push"),
+                 summary_extras=lambda r, e: e.run_statistics())
+    metrics = info(path)["metadata"]["metrics"]
+    for key in ("hw_jitter_p50_us", "hw_jitter_p99_us", "hw_jitter_max_us", "hw_late_cycles",
+                "hw_missed_cycles", "hw_command_success_rate", "hw_faults"):
+        assert float(metrics[key]) == pytest.approx(result.summary[key], nan_ok=True)
+    assert float(metrics["hw_cycles"]) == len(result.data)
+    # every tick of the 0.3 s run was either answered or missed
+    assert result.summary["hw_cycles"] + result.summary["hw_missed_cycles"] == \
+        round(env.time / env.control_timestep()) >= 300

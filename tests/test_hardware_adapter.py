@@ -171,14 +171,40 @@ def test_lifecycle_of_a_run_and_zero_then_disarm_at_its_end(rig):
     emu, make = rig
     env = make(duration_s=0.1)
     result = run(env, Push(env.control_timestep(), 1.0), 0.2)
-    assert result.stop_reason == "duration reached" and len(result.data) == 100
+    stats = env.run_statistics()
+    assert result.stop_reason == "duration reached" and len(result.data) == stats["hw_cycles"]
+    # every 1 ms tick of the 0.1 s run was answered or counted as missed
+    assert stats["hw_cycles"] + stats["hw_missed_cycles"] == round(env.time * 1e3) >= 100
     assert env.lifecycle.path() == ["disconnected", "configured", "armed", "running",
                                     "configured"]
     env.close()
     assert env.state is AdapterState.DISCONNECTED
     frames = host_frames(emu)
     assert ends_with_zero_then_disarm(frames)
-    assert frames.count(("FORCE_COMMAND", env.calibration.motor_command(1.0))) == 100
+    assert frames.count(("FORCE_COMMAND", env.calibration.motor_command(1.0))) == len(result.data)
+
+
+@pytest.mark.parametrize("rig", [{"x0_m": 0.2}], indirect=True)
+def test_reset_centres_the_cart_and_waits_for_the_pendulum_to_hang_at_rest(rig):
+    """Powered up 0.2 m off centre (the calibration says so): reset() drives the cart to the
+    centre with the homing loop, damps the swing it causes, and returns once both are at rest."""
+    emu, make = rig
+    env = make(rest_hold_s=1.5)
+    ts = env.reset()
+    obs = {k: float(v) for k, v in ts.observation.items()}
+    assert abs(obs["x"]) <= 0.005 and abs(obs["theta"] - math.pi) <= 0.01
+    assert env.time == 0.0 and env.state is AdapterState.RUNNING
+    # at rest indeed: with zero force for the next 0.5 s nothing moves beyond the tolerances
+    theta, x = [], []
+    for _ in range(500):
+        o = env.step(np.zeros(1)).observation
+        theta.append(float(o["theta"]))
+        x.append(float(o["x"]))
+    assert np.max(np.abs(np.array(theta) - math.pi)) <= 0.015
+    assert np.max(np.abs(x)) <= 0.006
+    commands = [c for t, c in host_frames(emu) if t == "FORCE_COMMAND"]
+    assert max(commands) > 0 and min(commands) < 0  # it did drive (and brake) the cart
+    assert max(abs(c) for c in commands) <= env.calibration.motor_command(5.0)  # homing limit
 
 
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])

@@ -200,7 +200,9 @@ class HardwareCartPendulum(dm_env.Environment):
         Pole band that counts as at rest [rad] (default 0.01), also for the cart (scaled by
         ``home_tolerance_m``).
     rest_hold_s : float
-        How long the rest (or upright) condition must hold [s] (default 0.3).
+        How long the rest (or upright) condition must hold [s] (default 1.5: longer than one
+        swing period, 1.16 s for the reference pendulum, so that a swing's turning point is not
+        taken for rest).
     upright_tolerance_rad : float
         ``|theta|`` accepted as upright by ``initial="upright"`` [rad] (default 0.15).
     hanging_tolerance_rad : float
@@ -257,7 +259,7 @@ class HardwareCartPendulum(dm_env.Environment):
         homing_force_limit_n: float = 5.0,
         home_tolerance_m: float = 0.005,
         rest_angle_rad: float = 0.01,
-        rest_hold_s: float = 0.3,
+        rest_hold_s: float = 1.5,
         upright_tolerance_rad: float = 0.15,
         hanging_tolerance_rad: float = 0.1,
         max_pole_rate_rad_s: float = 60.0,
@@ -336,7 +338,7 @@ class HardwareCartPendulum(dm_env.Environment):
             raise ConfigError("handle_signals", "True or False", handle_signals)
         self._handle_signals = handle_signals
         self.nominal_params = cal.model or CartPoleParameters()
-        self._homing = HomingController()
+        self._homing = HomingController(self._dt)
 
         # -- state
         self._observation_spec = cart_pole_observation_spec()
@@ -832,6 +834,7 @@ class HardwareCartPendulum(dm_env.Environment):
                                 "cannot be homed with the pole up")
         deadline = time.monotonic() + self._reset_timeout
         upright_ticks = 0
+        self._homing.reset()
         while True:
             if hanging:
                 f = self._homing.force(self._x, self._x_dot, self._theta_dot, damp_swing=True)

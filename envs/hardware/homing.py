@@ -6,37 +6,63 @@ centred with a position loop on the cart encoder, whose zero the calibration fix
 reference rig is powered up with the cart at the rail centre, ``docs/hardware.md``). While the
 pendulum hangs, the same loop damps its swing: with the cart acceleration ``a`` the pole energy
 about the hanging rest changes as ``dE/dt = -m L theta' a`` (``theta`` counter-clockwise
-positive, ``L`` the centre-of-mass distance), so a force term ``+c theta'`` removes energy.
+positive, ``L`` the centre-of-mass distance), so a force that follows ``+theta'`` removes
+energy.
+
+The damping force is ``F_d tanh(theta' / w_0)``: nearly bang-bang for large swings (bounded, so
+the cart stays near the centre), steep for small ones, so that it still beats the cart's
+Coulomb friction when the swing is a few milliradians (a linear ``c theta'`` stalls where
+``c theta'`` falls below the friction: at 0.04 rad for ``c = 0.5 N s/rad`` and 0.1 N). The
+centring loop is soft (``k_p = 8 N/m``: 2.7 rad/s, below the pendulum's 5.4 rad/s) so that it
+does not fight the damping, and a bounded integral breaks the cart's static friction. The gains
+were chosen on the MuJoCo rig with the reference rig's encoders and the velocity-from-counts
+estimator (0.1 N friction, 5 N limit, 5 mm and 0.01 rad tolerances): centred and calm after 3.6 s
+from ``x = 0.2 m`` at rest, 8.5 s after a swing of 1 rad, 15.4 s after a fall from upright, the
+cart staying within 0.1 m of the centre.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
-__all__ = ["HomingController", "RestDetector"]
+__all__ = ["HomingController", "RestDetector", "wrap_to"]
 
 
-@dataclass(frozen=True)
 class HomingController:
-    """``F = -k_p (x - x_target) - k_d x' + c theta'`` [N] (``c`` only while hanging).
+    """``F = F_d tanh(theta' / w_0) - k_p e - k_i int(e) - k_d x'`` [N] with ``e = x -
+    x_target`` (the damping term only while hanging); clamped afterwards by the homing guard.
 
-    kp_n_m : position gain [N/m]; with 1.1 kg moving, 40 N/m gives 6 rad/s and leaves a
-        friction offset of ``F_c / k_p`` (2.5 mm for 0.1 N).
-    kd_ns_m : velocity gain [N s/m] (critical damping: ``2 sqrt(k_p M)``).
-    swing_damping_ns_rad : ``c`` [N s/rad].
+    Parameters
+    ----------
+    damping_force_n : ``F_d`` [N]; swing_rate_rad_s : ``w_0`` [rad/s];
+    kp_n_m : ``k_p`` [N/m]; kd_ns_m : ``k_d`` [N s/m];
+    ki_n_ms : ``k_i`` [N/(m s)]: the integral finds the force that breaks the cart's static
+        friction, which the soft ``k_p`` alone cannot within the tolerance (0.1 N needs 25 mm);
+    integral_limit_n : bound of ``|k_i int(e)|`` [N] (no wind-up); dt_s : control period [s].
     """
 
-    kp_n_m: float = 40.0
-    kd_ns_m: float = 14.0
-    swing_damping_ns_rad: float = 1.5
+    def __init__(self, dt_s: float, damping_force_n: float = 0.5,
+                 swing_rate_rad_s: float = 0.3, kp_n_m: float = 8.0, kd_ns_m: float = 4.0,
+                 ki_n_ms: float = 20.0, integral_limit_n: float = 0.3):
+        self.dt_s = dt_s
+        self.damping_force_n = damping_force_n
+        self.swing_rate_rad_s = swing_rate_rad_s
+        self.kp_n_m, self.kd_ns_m, self.ki_n_ms = kp_n_m, kd_ns_m, ki_n_ms
+        self.integral_limit_n = integral_limit_n
+        self.reset()
+
+    def reset(self) -> None:
+        self._integral_n = 0.0
 
     def force(self, x_m: float, x_dot_m_s: float, theta_dot_rad_s: float,
               damp_swing: bool, x_target_m: float = 0.0) -> float:
-        """The homing force [N] (clamped afterwards by the homing guard)."""
-        f = -self.kp_n_m * (x_m - x_target_m) - self.kd_ns_m * x_dot_m_s
+        """The homing force [N] for one control period."""
+        e = x_m - x_target_m
+        lim = self.integral_limit_n
+        self._integral_n = max(-lim, min(lim, self._integral_n + self.ki_n_ms * e * self.dt_s))
+        f = -self.kp_n_m * e - self._integral_n - self.kd_ns_m * x_dot_m_s
         if damp_swing:
-            f += self.swing_damping_ns_rad * theta_dot_rad_s
+            f += self.damping_force_n * math.tanh(theta_dot_rad_s / self.swing_rate_rad_s)
         return f
 
 
@@ -74,5 +100,5 @@ class RestDetector:
 
 
 def wrap_to(theta: float, centre: float) -> float:
-    """``theta`` shifted by whole turns into ``(centre - pi, centre + pi]`` [rad]."""
+    """``theta`` shifted by whole turns into ``[centre - pi, centre + pi)`` [rad]."""
     return theta - 2.0 * math.pi * math.floor((theta - centre + math.pi) / (2.0 * math.pi))

@@ -24,6 +24,10 @@ def test_swingup_through_the_adapter_at_1_ms(tmp_path):
         config = hardware_scenario(scenarios.load_scenario("swingup"), emu.link, True, None)
         config["plant_options"]["calibration"] = emu.options.calibration_dict()
         config["plant_options"]["control_timestep_s"] = PERIOD_S
+        # Shared 2-core machines stall a process for milliseconds now and then (measured up to
+        # 7 ms under load, docs/hardware.md); this test is about the swing-up, so the device
+        # watchdog (tested in test_emulator.py) gets 50 ms instead of the protocol's 10 ms.
+        config["plant_options"]["watchdog_timeout_s"] = 0.05
         built = scenarios.build(config, duration_s=DURATION_S)
         with built.env as env:
             assert env.initial == "hanging" and env.control_timestep() == PERIOD_S

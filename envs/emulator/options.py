@@ -62,6 +62,8 @@ class EmulatorOptions:
     late_host_every: int = 0
     late_host_s: float = 0.0
     overrun_fault: bool = False
+    # -- process
+    realtime_priority: int = 0
     # -- output
     record: str | None = None
     stats: str | None = None
@@ -74,6 +76,7 @@ class EmulatorOptions:
         _int("seed", self.seed, 0)
         _int("encoder_glitch_counts", self.encoder_glitch_counts, 1, 2**30)
         _int("late_host_every", self.late_host_every, 0)
+        _int("realtime_priority", self.realtime_priority, 0, 99)
         for name in ("pulley_radius_m", "newtons_per_full_scale", "rail_half_travel_m",
                      "end_stop_m", "physics_dt_s"):
             v = getattr(self, name)
@@ -193,6 +196,8 @@ _HELP = {
     "late_host_every": "late-host injection: hold back every N-th report while armed",
     "late_host_s": "late-host injection: hold-back [s], so the host answers that late",
     "overrun_fault": "latch INTERNAL when the emulator misses a tick (off: count only)",
+    "realtime_priority": "run the device loop under SCHED_FIFO at this priority (0 = normal; "
+                         "needs CAP_SYS_NICE, else a warning)",
     "record": "write every host frame, fault and injection as JSON lines to this file",
     "stats": "write the final counters as JSON to this file on exit",
 }

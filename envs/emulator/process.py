@@ -44,6 +44,8 @@ def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    if options.realtime_priority:
+        set_realtime_priority(options.realtime_priority, "rig-emulator")
     try:
         with PtyPair(link) as pty:
             device = RigEmulator(options, pty.device_fd)
@@ -57,6 +59,17 @@ def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
         for s, handler in previous.items():
             signal.signal(s, handler)
     return 0
+
+
+def set_realtime_priority(priority: int, who: str) -> bool:
+    """SCHED_FIFO at ``priority`` for the calling thread; a warning on stderr if refused."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (PermissionError, OSError, AttributeError) as exc:
+        print(f"{who}: cannot run under SCHED_FIFO {priority} ({exc}); normal scheduling",
+              file=sys.stderr, flush=True)
+        return False
+    return True
 
 
 class EmulatorProcess:

@@ -216,6 +216,11 @@ class HardwareCartPendulum(dm_env.Environment):
     handle_signals : bool
         Turn SIGTERM into :class:`SignalExit` while connected (main thread only), so that a
         ``with`` block or ``finally`` stops the motor (default True).
+    realtime_priority : int or None
+        Run the calling thread under ``SCHED_FIFO`` at this priority (1-99) while connected,
+        restoring its policy at :meth:`close` (default ``None``: normal scheduling). Needs
+        ``CAP_SYS_NICE``; refused, it warns and runs on. On a loaded machine it removes the
+        millisecond wake-up delays of normal scheduling (``docs/hardware.md``).
 
     Attributes
     ----------
@@ -266,6 +271,7 @@ class HardwareCartPendulum(dm_env.Environment):
         max_cart_speed_m_s: float = 5.0,
         baudrate: int = DEFAULT_BAUDRATE,
         handle_signals: bool = True,
+        realtime_priority: int | None = None,
     ):
         # -- options
         if not isinstance(port, (str, os.PathLike)) or not os.fspath(port):
@@ -337,6 +343,12 @@ class HardwareCartPendulum(dm_env.Environment):
         if not isinstance(handle_signals, bool):
             raise ConfigError("handle_signals", "True or False", handle_signals)
         self._handle_signals = handle_signals
+        if realtime_priority is not None and (isinstance(realtime_priority, bool) or not isinstance(
+                realtime_priority, int) or not 1 <= realtime_priority <= 99):
+            raise ConfigError("realtime_priority", "None or an integer in [1, 99]",
+                              realtime_priority)
+        self._realtime_priority = realtime_priority
+        self._previous_scheduler: tuple[int, Any] | None = None
         self.nominal_params = cal.model or CartPoleParameters()
         self._homing = HomingController(self._dt)
 
@@ -622,6 +634,7 @@ class HardwareCartPendulum(dm_env.Environment):
                 self._transport.close()
                 self._transport = None
             self._restore_signals()
+            self._restore_priority()
             _OPEN.discard(self)
             self._lifecycle.to(AdapterState.DISCONNECTED, "close")
 
@@ -646,6 +659,7 @@ class HardwareCartPendulum(dm_env.Environment):
                 self._transport = None
             raise
         self._install_signals()
+        self._raise_priority()
         _OPEN.add(self)
         self._lifecycle.to(AdapterState.CONFIGURED, "handshake and configuration done")
 
@@ -723,6 +737,25 @@ class HardwareCartPendulum(dm_env.Environment):
                 threading.current_thread() is threading.main_thread():
             signal.signal(signal.SIGTERM, self._previous_sigterm)
         self._previous_sigterm = None
+
+    def _raise_priority(self) -> None:
+        if self._realtime_priority is None or self._previous_scheduler is not None:
+            return
+        try:
+            previous = (os.sched_getscheduler(0), os.sched_getparam(0))
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(self._realtime_priority))
+        except (PermissionError, OSError, AttributeError) as exc:
+            warnings.warn(f"HardwareCartPendulum: SCHED_FIFO {self._realtime_priority} refused "
+                          f"({exc}); the control loop runs under normal scheduling",
+                          stacklevel=3)
+            return
+        self._previous_scheduler = previous
+
+    def _restore_priority(self) -> None:
+        if self._previous_scheduler is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, *self._previous_scheduler)
+            self._previous_scheduler = None
 
     # -- arming and stopping ------------------------------------------------------------------
 
@@ -923,11 +956,12 @@ class HardwareCartPendulum(dm_env.Environment):
             deadline = self._offset + (self._tick_us + self._period_us) * 1e-6 + \
                 self._link_timeout
             while not inbox:
-                remaining = deadline - time.perf_counter()
-                if remaining <= 0:
+                # Read before judging: a host that was itself descheduled past the deadline
+                # finds the reports waiting, and the link is fine.
+                self._receive(max(0.0, deadline - time.perf_counter()))
+                if not inbox and time.perf_counter() >= deadline:
                     self._lose_link(f"no state report within {self._link_timeout * 1e3:.0f} ms "
                                     "of its expected arrival (host-side watchdog)")
-                self._receive(remaining)
         self._receive(0.0)  # whatever else has already arrived: answer only the newest
         arrival, report = inbox.pop()
         stale = len(inbox)
@@ -1005,12 +1039,11 @@ class HardwareCartPendulum(dm_env.Environment):
         self._inbox.clear()
         deadline = time.perf_counter() + self._link_timeout + 2 * self._dt
         while not self._inbox:
-            remaining = deadline - time.perf_counter()
-            if remaining <= 0:
+            self._receive(max(0.0, deadline - time.perf_counter()))
+            if not self._inbox and time.perf_counter() >= deadline:
                 if self._report is None:
                     raise HandshakeError("the device sends no state reports after CONFIGURE")
                 self._lose_link("no state report (host-side watchdog)")
-            self._receive(remaining)
         if self._report is None:
             arrival, report = self._inbox.pop()
             self._inbox.clear()
@@ -1062,6 +1095,7 @@ class HardwareCartPendulum(dm_env.Environment):
     def _await_answer(self, request_type: int, seq: int, raise_on_timeout: bool = True):
         """The ACK or NACK of the request (``request_type``, ``seq``)."""
         deadline = time.monotonic() + _ANSWER_TIMEOUT_S
+        expired = False
         while True:
             for m in list(self._answers):
                 if (type(m) is Ack and m.acked_type == request_type and m.acked_seq == seq) or \
@@ -1069,13 +1103,14 @@ class HardwareCartPendulum(dm_env.Environment):
                          and m.rejected_seq == seq):
                     self._answers.clear()
                     return m
-            remaining = deadline - time.monotonic()
-            if remaining <= 0:
+            if expired:
                 if raise_on_timeout:
                     self._lose_link(f"no answer to request type {request_type:#04x} within "
                                     f"{_ANSWER_TIMEOUT_S * 1e3:.0f} ms")
                 return None
-            self._receive(remaining)
+            remaining = deadline - time.monotonic()
+            expired = remaining <= 0  # one more read after the deadline, then judge
+            self._receive(max(0.0, remaining))
 
     def _reset_statistics(self) -> None:
         t = getattr(self, "_transport", None)

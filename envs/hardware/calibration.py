@@ -7,26 +7,20 @@ is versioned with the host code. A calibration is a TOML file or a dict with the
 key is validated; a violation raises :class:`ftsmc.errors.ConfigError` naming the key, the
 constraint and the value):
 
-==========================  =========  =====================================================
-key                         unit       meaning
-==========================  =========  =====================================================
-``device.id``               -          expected ``device_id`` (DEVICE_INFO); omit = any rig
-``pole_encoder.counts_per_rev``  counts/rev  after quadrature decoding (x4), >= 4
-``pole_encoder.reference_counts``  counts  a count at which the pole angle is known ...
-``pole_encoder.reference_rad``     rad     ... that angle, or ``"hanging"`` (pi) / ``"upright"`` (0)
-``cart_encoder.counts_per_rev``    counts/rev  rotary belt encoder after quadrature (0 = linear)
-``cart_encoder.pulley_radius_m``   m       belt pulley radius (with ``counts_per_rev``)
-``cart_encoder.counts_per_m``      counts/m  instead of the two above (a linear scale)
-``cart_encoder.reference_counts``  counts  a count at which the cart position is known ...
-``cart_encoder.reference_m``       m       ... that position
-``motor.newtons_per_full_scale``   N       cart force at motor command +32767 (beyond the dead band)
-``motor.deadband_fraction``        1       fraction of full scale that produces no force, [0, 0.5)
-``motor.max_force_n``              N       rating of motor and driver: no force limit above it
-``limits.end_stop_m``              m       ``|x|`` at which the end-stop switches close
-``limits.soft_rail_limit_m``       m       default soft rail limit of the guard, < ``end_stop_m``
-``model.*``                        SI      optional :class:`ftsmc.models.CartPoleParameters`
-                                           fields: what a controller believes about this rig
-==========================  =========  =====================================================
+* ``[device]`` ``id``: expected ``device_id`` of DEVICE_INFO (omit: any rig).
+* ``[pole_encoder]`` ``counts_per_rev`` [counts/rev] after quadrature decoding (required, >= 4);
+  ``reference_counts`` [counts] and ``reference_rad`` [rad, or ``"hanging"`` = pi, ``"upright"``
+  = 0]: the encoder reads ``reference_counts`` when the pole is at ``reference_rad``.
+* ``[cart_encoder]`` ``counts_per_rev`` [counts/rev] with ``pulley_radius_m`` [m] (a rotary
+  encoder on the belt pulley), or ``counts_per_m`` [counts/m] (a linear scale);
+  ``reference_counts`` [counts] and ``reference_m`` [m] as for the pole.
+* ``[motor]`` ``newtons_per_full_scale`` [N]: cart force at motor command +32767 (beyond the dead
+  band); ``deadband_fraction`` [1] in [0, 0.5): fraction of full scale that produces no force;
+  ``max_force_n`` [N]: rating of motor and driver, no ``force_limit_n`` above it.
+* ``[limits]`` ``end_stop_m`` [m]: ``|x|`` at which the end-stop switches close;
+  ``soft_rail_limit_m`` [m]: default soft rail limit of the guard, below ``end_stop_m``.
+* ``[model]`` (optional): :class:`ftsmc.models.CartPoleParameters` fields, what a controller
+  believes about this rig (``nominal_params`` of the adapter).
 
 The encoders count from zero at power-up, so the references say where the pole and the cart
 were then. The reference rig (:data:`REFERENCE_CALIBRATION`, which the device emulator implements

@@ -2,26 +2,21 @@
 
 ::
 
-                 connect (open, HELLO, CONFIGURE)
-    DISCONNECTED ─────────────────────────────────► CONFIGURED ◄────────────────────┐
-         ▲                                           │      ▲                      │
-         │ close() from any state                    │ ARM  │ zero + DISARM        │ clear_faults()
-         │ (zero + DISARM first if armed)            ▼      │ (end of run, reset,  │ (CLEAR_FAULT
-         │                                          ARMED ──┤  exception, signal)  │  acknowledged)
-         │                                           │      │                      │
-         │                               reset() done│      │                      │
-         │                                           ▼      │                      │
-         └────────────────────────────────────── RUNNING ───┘                      │
-                                                     │ device fault, end stop,     │
-                                       ARMED/RUNNING │ watchdog, lost link,        │
-                                                     ▼ read/write failure          │
-                                                   FAULT ─────────────────────────┘
+    DISCONNECTED --connect: open port, HELLO/DEVICE_INFO, CONFIGURE/ACK--> CONFIGURED
+    CONFIGURED   --reset(), arm=True: ARM/ACK----------------------------> ARMED
+    ARMED        --initial state reached (homed, at rest)----------------> RUNNING
+    ARMED/RUNNING --end of run, guard stop, reset(), exception, signal,
+                    close(): zero force, DISARM/ACK----------------------> CONFIGURED
+    CONFIGURED/ARMED/RUNNING --device fault in a report, encoder glitch,
+                    lost link, read/write failure: zero, DISARM-------> FAULT (latched)
+    FAULT        --clear_faults(): CLEAR_FAULT/ACK (never arms)----------> CONFIGURED
+    any state    --close()-------------------------------------------> DISCONNECTED
 
-* ``CONFIGURED``: handshake done, the device streams state reports, the motor is off.
-* ``ARMED``: the device drives the motor; :meth:`reset` homes the cart and waits for rest.
+* ``CONFIGURED``: handshake done, the device streams state reports, the motor is off. A run
+  with ``arm=False`` (a shadow run) stays here throughout.
+* ``ARMED``: the device may drive the motor; :meth:`reset` homes the cart and waits for rest.
 * ``RUNNING``: :meth:`step` answers every state report with a force command.
-* ``FAULT``: latched. Entered with a zero command and DISARM (as far as the link allows);
-  left only by :meth:`clear_faults` (which never arms) or :meth:`close`.
+* ``FAULT``: latched; nothing drives until :meth:`clear_faults`.
 
 Every way out of ``ARMED``/``RUNNING`` sends a zero force command, then DISARM.
 """

@@ -1,0 +1,159 @@
+"""Measurements behind ``docs/hardware.md``: the real-time loop through the adapter against the
+emulator, and the device watchdog's trip latency. Benchmarks print figures; they assert nothing.
+
+``python -m envs.emulator.benchmark [--seconds 8] [--trials 200]`` prints, on this machine:
+
+* the swing-up supervisor (the ``swingup`` scenario's controller) through
+  :class:`~envs.hardware.HardwareCartPendulum` at 1, 2 and 5 ms, with the emulator as a child
+  process and, at 1 ms, on a thread of the host's process: jitter, response, late and missed
+  cycles, command success (:meth:`~envs.hardware.HardwareCartPendulum.run_statistics`);
+* the watchdog's trip latency after the last command, on the device clock and on the host's.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from ..hardware import HardwareCartPendulum
+from ..hardware.protocol import (
+    Ack,
+    Arm,
+    ClearFault,
+    Configure,
+    DeviceInfo,
+    ForceCommand,
+    Hello,
+    SequenceCounter,
+    StateReport,
+)
+from ..hardware.transport import SerialTransport
+from .options import EmulatorOptions
+from .process import EmulatorProcess, EmulatorThread
+
+__all__ = ["benchmark_realtime", "benchmark_watchdog"]
+
+
+def benchmark_realtime(period_s: float = 1e-3, seconds: float = 8.0,
+                       mode: str = "process", realtime_priority: int | None = None
+                       ) -> dict:
+    """Swing up and balance for ``seconds`` through the adapter at ``period_s``; the emulator
+    runs as a child process (``mode="process"``) or on a thread (``"thread"``), both loops
+    under SCHED_FIFO at ``realtime_priority`` if given. Returns
+    :meth:`run_statistics` plus ``swingup_time_s`` (first time ``|theta| < 0.05`` rad held to the
+    end, ``inf`` if never) and ``stop_reason``."""
+    from ftsmc.factory import make_controller
+    from ftsmc.gains import paper_gains
+    from ftsmc.models import ReducedPendulumModel
+    from ftsmc.swingup import wrap_angle
+
+    options = EmulatorOptions(realtime_priority=realtime_priority or 0)
+    with tempfile.TemporaryDirectory() as tmp:
+        link = Path(tmp) / "rig"
+        emulator = (EmulatorProcess(link, options, record="", stats="") if mode == "process"
+                    else EmulatorThread(link, options))
+        with emulator, HardwareCartPendulum(
+                port=str(link), arm=True, calibration=options.calibration_dict(),
+                control_timestep_s=period_s, duration_s=seconds, rest_hold_s=0.1,
+                realtime_priority=realtime_priority) as env:
+            controller = make_controller("supervisor", ReducedPendulumModel(), period_s,
+                                         gains=paper_gains("rig"), u_limit=20.0)
+            controller.reset()
+            ts = env.reset()
+            upright_since = math.inf
+            while not ts.last():
+                o = ts.observation
+                theta = float(o["theta"])
+                u = controller.compute_cart_pole(env.time, theta, float(o["theta_dot"]),
+                                                 float(o["x"]), float(o["x_dot"]), 0.0, 0.0, 0.0)
+                ts = env.step(u)
+                if abs(wrap_angle(float(ts.observation["theta"]))) < 0.05:
+                    upright_since = min(upright_since, env.time)
+                else:
+                    upright_since = math.inf
+            out: dict = env.run_statistics()
+            out["stop_reason"] = env.stop_reason
+    out["swingup_time_s"] = upright_since
+    return out
+
+
+def benchmark_watchdog(trials: int = 200, period_us: int = 1000,
+                       watchdog_us: int = 10_000) -> dict[str, float]:
+    """Arm, command for 15 periods, stop: how long until WATCHDOG latches, ``trials`` times.
+
+    Returns p50/p99/max [us] of the latency after the last command on the device clock (from
+    the emulator's record: command arrival to the tick that trips) and on the host clock (the
+    command's write to the arrival of the report that shows the fault).
+    """
+    host_us: list[float] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        with EmulatorProcess(Path(tmp) / "rig") as emu, SerialTransport(emu.link) as t:
+            seq = SequenceCounter()
+
+            def answer(kind):
+                deadline = time.monotonic() + 1.0
+                while time.monotonic() < deadline:
+                    for m in t.receive(0.01):
+                        if isinstance(m, kind):
+                            return m
+                raise RuntimeError(f"no {kind.__name__}")
+
+            def report():
+                return answer(StateReport)
+
+            t.send(Hello(seq.next()))
+            answer(DeviceInfo)
+            t.send(Configure(seq.next(), period_us, watchdog_us, 1000, 0, 0))
+            answer(Ack)
+            for _ in range(trials):
+                t.send(Arm(seq.next()))
+                answer(Ack)
+                for _ in range(15):
+                    report()
+                    t.send(ForceCommand(seq.next(), 0))
+                last = time.perf_counter()
+                while not report().fault_flags:
+                    pass
+                host_us.append((time.perf_counter() - last) * 1e6)
+                t.send(ClearFault(seq.next(), 0xFFFF))
+                answer(Ack)
+        device_us = [e["latency_us"] for e in emu.records()
+                     if e["ev"] == "fault" and e["fault"] == "WATCHDOG"]
+    out: dict[str, float] = {"trials": float(trials), "timeout_us": float(watchdog_us),
+                             "period_us": float(period_us)}
+    for name, values in (("device", device_us), ("host", host_us)):
+        a = np.asarray(values)
+        out.update({f"{name}_p50_us": float(np.percentile(a, 50)),
+                    f"{name}_p99_us": float(np.percentile(a, 99)),
+                    f"{name}_max_us": float(a.max()), f"{name}_min_us": float(a.min())})
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:  # pragma: no cover - manual benchmark
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seconds", type=float, default=8.0)
+    parser.add_argument("--trials", type=int, default=200)
+    args = parser.parse_args(argv)
+    keys = ("hw_jitter_p50_us", "hw_jitter_p99_us", "hw_jitter_max_us", "hw_response_p50_us",
+            "hw_response_p99_us", "hw_response_max_us", "hw_late_cycles", "hw_missed_cycles",
+            "hw_cycles", "hw_command_success_rate", "swingup_time_s")
+    print("period  emulator  " + "  ".join(k.removeprefix("hw_") for k in keys))
+    for period, mode, rt in ((1e-3, "process", None), (1e-3, "thread", None),
+                             (2e-3, "process", None), (5e-3, "process", None),
+                             (1e-3, "process", 50), (5e-3, "process", 50)):
+        r = benchmark_realtime(period, args.seconds, mode, rt)
+        label = f"{mode}{' FIFO' if rt else ''}"
+        print(f"{period * 1e3:g} ms  {label:12s}  " + "  ".join(f"{r[k]:.6g}" for k in keys)
+              + f"  ({r['stop_reason']})", flush=True)
+    w = benchmark_watchdog(args.trials)
+    print("watchdog:", {k: round(v, 1) for k, v in w.items()})
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    raise SystemExit(main())

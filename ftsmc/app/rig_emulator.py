@@ -22,7 +22,7 @@ def register(subparsers) -> None:
 
     parser = subparsers.add_parser(
         "rig-emulator", help="emulate the rig's microcontroller on a pty (MuJoCo, real time)",
-        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+        description=__doc__.splitlines()[0])
     parser.add_argument("--link", required=True,
                         help="path of the symlink to the emulated port (the host opens it)")
     add_arguments(parser)

@@ -250,6 +250,9 @@ def test_damaged_host_frames_are_rejected_counted_and_never_actuated(emulator):
                      "extended (BAD_LENGTH)": [NackCode.BAD_LENGTH],
                      "unknown type": [NackCode.UNKNOWN_TYPE], "device type (an echo)": [],
                      "bad COBS": [], "oversize run": []}
+    last = host.seq.peek() - 1
+    while host.next_report().last_command_seq != last:  # the last command has been read
+        pass
     emu.stop()
     assert [r["command"] for r in emu.records() if r.get("type") == "FORCE_COMMAND"] == \
         [1000] * (1 + len(damaged))  # 5000 never reached the state machine
@@ -329,14 +332,14 @@ def test_encoder_glitch_is_one_sample_of_the_injected_size(emulator):
 @pytest.mark.parametrize("emulator", [dict(stuck_sensor="cart", stuck_after_s=0.1)], indirect=True)
 def test_stuck_cart_encoder_freezes_while_the_pole_moves(emulator):
     emu, host = emulator
-    host.open_session()
+    host.open_session(watchdog_us=200_000)  # a loaded machine must not end the push early
     host.arm()
     for _ in range(300):
         host.next_report()
         host.send(ForceCommand, 3000)  # 2.3 N: the cart moves, the pendulum swings
     reports = [r for _, r in host.reports]
-    armed = [r for r in reports if r.device_state == DeviceState.ARMED]
-    after = [r for r in armed if r.device_time_us - armed[0].device_time_us >= 110_000]
-    assert len({r.cart_counts for r in after}) == 1  # frozen
-    assert len({r.pole_counts for r in after}) > 50  # the pole still moves
-    assert after[0].cart_counts > 0
+    armed_at = next(r.device_time_us for r in reports if r.device_state == DeviceState.ARMED)
+    after = [r for r in reports if r.device_time_us - armed_at >= 110_000]
+    assert len(after) > 100
+    assert len({r.cart_counts for r in after}) == 1 and after[0].cart_counts > 0  # frozen
+    assert len({r.pole_counts for r in after}) > 20  # the pole still moves

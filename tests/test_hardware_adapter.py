@@ -411,14 +411,17 @@ def test_injected_late_missed_and_rejected_cycles_are_counted_exactly(rig):
     late = env.late_cycles
     late_ticks = {round(t * 1e6) + start_us for t, _, _ in late}
     held_back = within("late_host")
-    assert len(held_back) >= 10 and set(held_back) <= late_ticks  # none of them uncounted
+    # None uncounted: each is a late cycle, or (a host stalled past the next report's arrival)
+    # a skipped report, which counts as a missed cycle.
+    not_late = set(held_back) - late_ticks
+    assert len(held_back) >= 10 and len(not_late) <= stats["hw_skipped_reports"]
     assert stats["hw_late_cycles"] == len(late) == len(late_ticks)
     assert all(response_us > 2500 for _, _, response_us in late)
     assert stats["hw_reports_lost"] == len(within("drop", "corrupt", "truncate", "extend")) > 0
     assert stats["hw_missed_cycles"] == stats["hw_reports_lost"] + stats["hw_skipped_reports"]
     assert stats["hw_frames_rejected"] == len(within("corrupt", "truncate", "extend"))
-    own = len(late) - len(held_back)
-    if own == 0:  # a quiet machine: the count is exactly the injected one
+    own = len(late_ticks - set(held_back))
+    if own == 0 and not not_late:  # a quiet machine: the count is exactly the injected one
         assert stats["hw_late_cycles"] == len(held_back)
     print(f"late: {len(held_back)} injected, {own} of the machine's own; skipped "
           f"{stats['hw_skipped_reports']:.0f}")

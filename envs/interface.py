@@ -32,9 +32,13 @@ Time steps: ``reward`` is ``0.0`` (these are control plants, not RL tasks) and `
 ``1.0``. A run ends (``StepType.LAST``) when the plant reports ``stop_reason`` (a safety stop or
 the configured duration); ``env.stop_reason`` then holds a one-line reason, else ``None``.
 
-Diagnostics: ``env.diagnostics()`` returns a dict of floats that a real rig cannot measure but a
-simulated one knows (``theta_ddot`` [rad/s^2] of the true plant, ``x_ddot`` [m/s^2], ...). A
-hardware backend returns an empty dict. Controllers never read it; loggers and metrics may.
+Diagnostics: ``env.diagnostics()`` returns a dict of floats about the last step: always
+``force_n`` (the force actually applied after the safety guard; on hardware the device's echo);
+simulated backends add what a real rig cannot measure (``theta_ddot`` [rad/s^2] and ``x_ddot``
+[m/s^2] of the true plant at the start of the period, ...), the hardware adapter adds link
+figures instead. Controllers never read it; loggers and metrics may. Real-time backends also
+offer ``env.run_statistics()`` (jitter, late and missed cycles, command success rate), which the
+runner merges into the run summary.
 
 The Van der Pol plant (Eq. 39) is not a cart-pendulum: its observation is ``x1`` and ``x2`` and
 its action is ``u`` (shape ``(1,)``, unbounded by default), otherwise the same conventions.

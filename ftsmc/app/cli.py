@@ -43,15 +43,15 @@ def _run(args) -> int:
     log_path = None if args.no_log else out / "run.mcap"
     sink = make_sink(log_path, rerun_spawn=args.rerun, rerun_connect=args.rerun_connect,
                      rerun_serve=args.rerun_serve, rerun_save=args.rerun_save)
-    with run_guard(sink):
+    # The environment's context closes it on every way out (a hardware rig: zero force, disarm).
+    with built.env, run_guard(sink):
         result = runner.run_closed_loop(
             built.env, built.controller, built.reference, state_keys=built.state_keys,
             duration_s=built.duration_s, nominal_model=built.nominal_model,
             progress=not args.no_progress, sinks=[sink],
             run_info=run_info(built, config, command=rerun_command(
                 args.scenario, args.set or [], built.duration_s, built.seed,
-                ["--backend", "hardware", "--port", args.port] if args.backend == "hardware"
-                else [])),
+                _hardware_args(args))),
         )
     summary = {"scenario": built.name, "plant": config["plant"],
                "controller": built.controller.name, "seed": built.seed, **result.summary}
@@ -67,6 +67,16 @@ def _run(args) -> int:
         print("rerun: the web viewer keeps serving on 127.0.0.1 after the run; stop it with "
               "the process id printed above (kill PID)")
     return 0
+
+
+def _hardware_args(args) -> list[str]:
+    """The backend flags of a hardware run, for the recorded rerun command."""
+    if args.backend != "hardware":
+        return []
+    out = ["--backend", "hardware", "--port", args.port]
+    if args.calibration:
+        out += ["--calibration", args.calibration]
+    return out + (["--arm"] if args.arm else [])
 
 
 def _on_hardware(config: dict, args) -> dict:

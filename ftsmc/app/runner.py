@@ -6,7 +6,7 @@ model's acceleration prediction beside the plant's and their difference, the lum
 streams the rows to the sinks (MCAP, Rerun) and returns a :class:`RunResult` with the metrics.
 
 The row at time ``t_k`` holds the observation at ``t_k`` and the command held over
-``[t_k, t_k + dt)``.
+``[t_k, t_k + dt)``; ``t_k`` is the plant's own clock ``env.time``.
 """
 
 from __future__ import annotations
@@ -96,7 +96,9 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
     stop_reason = None
     try:
         for k in range(n_steps):
-            t = k * dt
+            # The plant's clock: k * dt in simulation, the device's tick on hardware (where a
+            # missed cycle advances it by more than one period).
+            t = env.time
             obs = ts.observation
             x1 = float(obs[k1])
             x2 = float(obs[k2])
@@ -138,7 +140,7 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
         result.summary.update(cart_pole_summary(result, env))
     run_statistics = getattr(env, "run_statistics", None)
     if run_statistics is not None:  # real-time backends: jitter, late cycles, link quality
-        result.summary["realtime"] = run_statistics()
+        result.summary.update(run_statistics())
     if summary_extras is not None:
         result.summary.update(summary_extras(result, env))
     if stop_reason and stop_reason != "duration reached":

@@ -66,3 +66,19 @@ def test_view_save_converts_headless(tmp_path):
     assert main(["view", str(tmp_path / "run.mcap"), "--save", str(out)]) == 0
     assert out.stat().st_size > 1000
     assert out.read_bytes()[:4] in (b"RRF2", b"RRF0", b"RRF1")
+
+
+def test_safety_events_and_mode_switches_reach_the_log(tmp_path):
+    """A 12 N force limit makes the swing-up clamp: clamping episodes (not every clamped step)
+    and the catch appear on /events, decoded by the ROS 2 reader."""
+    from mcap_ros2.decoder import DecoderFactory
+
+    assert main(["run", "swingup", "--duration", "4", "--out", str(tmp_path), "--no-progress",
+                 "--set", "plant_options.force_limit_n=12.0"]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    with (tmp_path / "run.mcap").open("rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        texts = [m.msg for _, _, _, m in reader.iter_decoded_messages(topics=["/events"])]
+    clamp_events = [t for t in texts if t.startswith("clamped")]
+    assert summary["guard"]["clamped"] > len(clamp_events) >= 2
+    assert any("swing-up -> balance" in t for t in texts)

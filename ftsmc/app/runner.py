@@ -89,10 +89,12 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
 
     rows: list[tuple] = []
     append = rows.append
+    events: list[tuple[float, str, str]] = []
     bar = _progress_bar(n_steps, progress)
     wall0 = time.perf_counter()
     controller.reset()
     ts = env.reset()
+    watcher = _EventWatcher(env, fields)  # after reset: it zeroes the guard's counters
     stop_reason = None
     try:
         for k in range(n_steps):
@@ -121,6 +123,11 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
             append(row)
             for sink in sinks:
                 sink.log_row(row)
+            if watcher.active:
+                for event in watcher.check(t, row):
+                    events.append(event)
+                    for sink in sinks:
+                        sink.log_event(*event)
             if bar is not None and k % 500 == 499:
                 bar.update(500)
             if ts.last():
@@ -131,7 +138,7 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
             bar.close()
     wall = time.perf_counter() - wall0
     data = np.array(rows, dtype=float).reshape(len(rows), len(fields))
-    result = RunResult(fields, data, {}, stop_reason)
+    result = RunResult(fields, data, {}, stop_reason, events)
     result.summary = summarise(result, command, wall, n_steps)
     guard = getattr(env, "guard", None)
     if guard is not None:
@@ -189,6 +196,47 @@ def summarise(result: RunResult, command: str, wall_s: float, n_steps: int) -> d
         summary["lumped_disturbance_max_abs"] = float(np.max(np.abs(d))) if len(d) else 0.0
         summary["lumped_disturbance_rms"] = float(np.sqrt(np.mean(d**2))) if len(d) else 0.0
     return summary
+
+
+class _EventWatcher:
+    """Turns the safety guard's counters and the supervisor's mode into events.
+
+    A counter that keeps rising (a saturated command clamped at every step) gives one event when
+    it starts and one when it stops, not one per step; mode switches give one each.
+    """
+
+    def __init__(self, env, fields: tuple[str, ...]):
+        from ftsmc.swingup import MODES
+
+        self.guard = getattr(env, "guard", None)
+        counters = getattr(self.guard, "counters", None)
+        self.last = dict(counters) if counters is not None else {}
+        self.rising: dict[str, bool] = dict.fromkeys(self.last, False)
+        self.mode_index = fields.index("mode") if "mode" in fields else None
+        self.mode = None
+        self.mode_names = MODES
+        self.active = counters is not None or self.mode_index is not None
+
+    def check(self, t: float, row: tuple) -> list[tuple[float, str, str]]:
+        out = []
+        counters = getattr(self.guard, "counters", None)  # a reset() replaces the dict
+        if counters is not None and (counters != self.last or any(self.rising.values())):
+            for name, value in counters.items():
+                rose = value != self.last.get(name, 0)
+                if rose and not self.rising[name]:
+                    out.append((t, "safety", f"{name} began (count {value})"))
+                elif not rose and self.rising[name]:
+                    out.append((t, "safety", f"{name} ended (count {value})"))
+                self.rising[name] = rose
+            self.last = dict(counters)
+        if self.mode_index is not None:
+            mode = row[self.mode_index]
+            if mode != self.mode:
+                if self.mode is not None:
+                    out.append((t, "mode", f"{self.mode_names.get(int(self.mode), self.mode)} -> "
+                                           f"{self.mode_names.get(int(mode), mode)}"))
+                self.mode = mode
+        return out
 
 
 #: |theta| [rad] that counts as upright for the swing-up time.

@@ -94,7 +94,8 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
     wall0 = time.perf_counter()
     controller.reset()
     ts = env.reset()
-    watcher = _EventWatcher(env, fields)  # after reset: it zeroes the guard's counters
+    # After reset: it zeroes the guard's counters. Counters are checked every 10 ms.
+    watcher = _EventWatcher(env, fields, every=max(1, int(round(0.01 / dt))))
     stop_reason = None
     try:
         for k in range(n_steps):
@@ -202,10 +203,14 @@ class _EventWatcher:
     """Turns the safety guard's counters and the supervisor's mode into events.
 
     A counter that keeps rising (a saturated command clamped at every step) gives one event when
-    it starts and one when it stops, not one per step; mode switches give one each.
+    it starts and one when it stops, not one per step; mode switches give one each. Counters are
+    looked at every ``every`` steps (10 ms at 1 kHz), which keeps the watcher off the hot path's
+    budget; mode switches are seen at the step they happen.
     """
 
-    def __init__(self, env, fields: tuple[str, ...]):
+    def __init__(self, env, fields: tuple[str, ...], every: int = 10):
+        self.every = every
+        self._tick = 0
         from ftsmc.swingup import MODES
 
         self.guard = getattr(env, "guard", None)
@@ -219,7 +224,11 @@ class _EventWatcher:
 
     def check(self, t: float, row: tuple) -> list[tuple[float, str, str]]:
         out = []
-        counters = getattr(self.guard, "counters", None)  # a reset() replaces the dict
+        self._tick += 1
+        counters = None
+        if self._tick >= self.every:
+            self._tick = 0
+            counters = getattr(self.guard, "counters", None)  # a reset() replaces the dict
         if counters is not None and (counters != self.last or any(self.rising.values())):
             for name, value in counters.items():
                 rose = value != self.last.get(name, 0)

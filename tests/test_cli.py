@@ -123,3 +123,12 @@ def test_bench_json_reports_the_targets():
     assert data["controller_step"]["remark3"]["median_us"] > 0
     assert data["analytic"]["closed_loop_steps_per_s"] > 0
     assert set(data["targets"]) >= {"remark3_step_median_us", "paper_run_20s_wall_s"}
+
+
+def test_a_run_that_cannot_reach_its_rig_stops_with_one_line_and_exit_code_1(tmp_path):
+    proc = run_cli("run", "swingup", "--backend", "hardware", "--port", str(tmp_path / "none"),
+                   "--arm", "--calibration", str(ROOT / "examples" / "calibration.toml"),
+                   "--out", str(tmp_path / "o"), "--no-progress")
+    assert proc.returncode == 1
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ftsmc: run stopped: HandshakeError")

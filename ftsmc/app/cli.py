@@ -1,6 +1,8 @@
 """The ``ftsmc`` command line: one tool for runs, the paper's reproduction and benchmarks.
 
-Bad scenario files or overrides print one line (``ftsmc: error: ...``) and exit with code 2.
+Bad scenario files or overrides print one line (``ftsmc: error: ...``) and exit with code 2; a
+run that stops on the way (a lost hardware link, a device fault, a diverging simulation) prints
+``ftsmc: run stopped: ...`` and exits with code 1, its log finished.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from .fileio import jsonable
 __all__ = ["main"]
 
 EXIT_USAGE = 2
+EXIT_RUN_FAILED = 1
 
 #: Modules of ``ftsmc.app`` that add subcommands through ``register(subparsers)``.
 EXTENSIONS: tuple[str, ...] = ("logs", "sweep", "tune", "rig_emulator")
@@ -196,6 +199,11 @@ def main(argv: list[str] | None = None) -> int:
     except (ConfigError, ValueError, FileNotFoundError) as exc:
         print(f"ftsmc: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    except (RuntimeError, OSError) as exc:
+        # A run that stops on the way (a lost hardware link, a latched device fault, a MuJoCo
+        # divergence): the plant was closed and the log finished on the way out.
+        print(f"ftsmc: run stopped: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EXIT_RUN_FAILED
     except KeyboardInterrupt:
         print("ftsmc: interrupted", file=sys.stderr)
         return 130

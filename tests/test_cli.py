@@ -87,7 +87,8 @@ def test_progress_bar_appears_only_for_long_runs(tmp_path):
 
 
 SCRIPTS = [("vdp.py", ["--disturbance", "triangle"]), ("pendulum.py", ["--disturbance", "square"]),
-           ("duffing.py", [])]
+           ("duffing.py", []), ("swingup.py", ["--noise"]),
+           ("swingup.py", ["--theta0", "0.1", "--track"]), ("paper_track.py", [])]
 
 
 @pytest.mark.parametrize(("script", "extra"), SCRIPTS)

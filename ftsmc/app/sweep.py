@@ -769,14 +769,9 @@ def plot_results(out: Path, spec: SweepSpec, rows: Sequence[dict], columns: Sequ
                     ax.hist(v, bins=min(30, max(5, v.size // 3)), alpha=0.5, label=label)
             ax.set_title(m, fontsize=9)
             ax.set_ylabel("runs")
-        for ax in list(axes.flat)[len(metrics):]:
-            ax.axis("off")
-        axes.flat[0].legend(fontsize=8)
-        fig.suptitle(f"{spec.name}: metric distributions (finite values)", fontsize=10)
-        fig.tight_layout()
-        paths.append(out / "distributions.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+        paths.append(_finish_grid(fig, axes, len(metrics),
+                                  f"{spec.name}: metric distributions (finite values)",
+                                  out / "distributions.png"))
 
     keys = [p.key for p in spec.parameters if p.kind != "same_as"]
     keys += [f"{p.key}.amplitude" for p in spec.parameters if p.kind == "family"]
@@ -796,14 +791,9 @@ def plot_results(out: Path, spec: SweepSpec, rows: Sequence[dict], columns: Sequ
             ax.set_ylim(-0.05, 1.05)
             ax.set_xlabel(key, fontsize=8)
             ax.set_ylabel("success rate")
-        for ax in list(axes.flat)[len(numeric):]:
-            ax.axis("off")
-        axes.flat[0].legend(fontsize=8)
-        fig.suptitle(f"{spec.name}: success over the parameter space", fontsize=10)
-        fig.tight_layout()
-        paths.append(out / "success.png")
-        fig.savefig(paths[-1], dpi=110)
-        plt.close(fig)
+        paths.append(_finish_grid(fig, axes, len(numeric),
+                                  f"{spec.name}: success over the parameter space",
+                                  out / "success.png"))
     if len(numeric) >= 2:
         kx, ky = numeric[:2]
         fig, axes = plt.subplots(1, len(labels), figsize=(4.2 * len(labels), 3.6),
@@ -824,6 +814,20 @@ def plot_results(out: Path, spec: SweepSpec, rows: Sequence[dict], columns: Sequ
         fig.savefig(paths[-1], dpi=110)
         plt.close(fig)
     return paths
+
+
+def _finish_grid(fig, axes, used: int, title: str, path: Path) -> Path:
+    """Hide the unused panels of a figure grid, add the legend and title, save and close it."""
+    import matplotlib.pyplot as plt
+
+    for ax in list(axes.flat)[used:]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _binned_rate(x: np.ndarray, ok: np.ndarray, bins: int = 8):

@@ -1,43 +1,53 @@
 # Two commands for a fresh machine: `make demo` and `make test`.
+# Both install exactly the set pinned in uv.lock (uv sync --locked fails if pyproject.toml and
+# the lock disagree); `make lock` refreshes the lock on purpose.
 PYTHON ?= python3
+UV_VERSION := 0.13.15
+TOOLS := .tools
+UV := $(shell command -v uv 2>/dev/null || echo $(TOOLS)/bin/uv)
 VENV := .venv
 BIN := $(VENV)/bin
-STAMP := $(VENV)/.installed
-DEV_STAMP := $(VENV)/.installed-dev
+export UV_PROJECT_ENVIRONMENT := $(VENV)
 
-.PHONY: demo test lint bench reproduce system-deps clean
+.PHONY: demo test lint lock upgrade bench reproduce system-deps sync sync-dev clean
 
-$(BIN)/python:
-	$(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
+# Bootstrap uv from the package index when the machine has none.
+$(TOOLS)/bin/uv:
+	$(PYTHON) -m venv $(TOOLS)
+	$(TOOLS)/bin/python -m pip install -q --disable-pip-version-check "uv==$(UV_VERSION)"
 
-$(STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install -q -e .
-	touch $@
+sync: | $(UV)
+	$(UV) sync --locked --quiet
 
-$(DEV_STAMP): pyproject.toml | $(BIN)/python
-	$(BIN)/python -m pip install -q -e '.[dev]'
-	touch $@ $(STAMP)
+sync-dev: | $(UV)
+	$(UV) sync --locked --quiet --extra dev
 
 # Debian packages the tests need (Xvfb, Mesa's software Vulkan for the Rerun viewer screenshot).
 system-deps:
 	@bash scripts/install_system_deps.sh
 
-demo: $(STAMP)
+demo: sync
 	$(BIN)/ftsmc run swingup --out runs/demo --no-progress
 
-test: $(DEV_STAMP) system-deps
+test: sync-dev system-deps
+	$(UV) lock --check --quiet
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
-lint: $(DEV_STAMP)
+lint: sync-dev
 	$(BIN)/ruff check .
 
-bench: $(STAMP)
+lock: | $(UV)
+	$(UV) lock
+
+upgrade: | $(UV)
+	$(UV) lock --upgrade
+
+bench: sync
 	$(BIN)/ftsmc bench
 
-reproduce: $(STAMP)
+reproduce: sync
 	$(BIN)/ftsmc reproduce --out runs/reproduce
 
 clean:
-	rm -rf $(VENV) build dist *.egg-info runs
+	rm -rf $(VENV) $(TOOLS) build dist *.egg-info runs

@@ -231,7 +231,7 @@ class ReducedPendulumPlant(_AnalyticPlant):
         ``x(0) = [0.5, -1]`` for the pole and a centred cart at rest by default.
     disturbance : disturbance spec, default the paper's ``"paper-pendulum"``.
     cart_mass_kg, pole_mass_kg, pole_length_m, gravity_m_s2 : the plant's TRUE parameters
-        (full rod length, NOTES 13); the controller's nominal model may differ.
+        (full rod length, paper note 13); the controller's nominal model may differ.
     force_limit_n : force magnitude limit [N] of the safety guard (``inf`` = none).
     soft_rail_limit_m : the guard stops the run when ``|x|`` exceeds it (``inf`` = never).
     control_timestep_s, physics_substeps, duration_s : as for :class:`VanDerPolPlant`.

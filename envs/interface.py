@@ -20,7 +20,7 @@ name          unit    meaning
 
 Action (``action_spec()``): ``BoundedArray`` shape ``(1,)``, ``float64``, name ``force_n``: the
 horizontal force on the cart along +x in newtons, bounds ``[-force_limit_n, +force_limit_n]``.
-With this sign convention the paper's Eq. (42) holds with ``u = force_n`` (see NOTES 13): a
+With this sign convention the paper's Eq. (42) holds with ``u = force_n`` (see paper note 13): a
 positive force accelerates the cart toward +x and swings the pole toward positive theta.
 
 Timing: ``control_timestep()`` returns the control period in seconds (default 1 ms). The

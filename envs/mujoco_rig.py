@@ -68,7 +68,7 @@ __all__ = [
 ]
 
 #: Rail variants: ``finite`` has end stops (joint limits) at +-rail_half_travel_m; ``unlimited``
-#: has none (paper-faithful tracking, NOTES 15).
+#: has none (paper-faithful tracking, paper note 15).
 RAILS: tuple[str, ...] = ("finite", "unlimited")
 #: MuJoCo integrators offered, by their MJCF names.
 INTEGRATORS: dict[str, mujoco.mjtIntegrator] = {
@@ -385,7 +385,7 @@ class MujocoCartPendulum(dm_env.Environment):
         implicit damping: ~3 us/step here, RK4 costs ~4x).
     rail : {"finite", "unlimited"}
         ``finite``: end stops (slider joint limits) at +-``rail_half_travel_m``; ``unlimited``:
-        no end stops and no soft limit (paper-faithful tracking, NOTES 15).
+        no end stops and no soft limit (paper-faithful tracking, paper note 15).
     rail_half_travel_m : float
         Cart-centre travel either side of the rail centre [m] (default 0.5).
     soft_rail_limit_m : float or None

@@ -1,6 +1,6 @@
 """Named, reproducible baselines behind the same :class:`~ftsmc.controller.Controller` interface.
 
-The paper compares against an unidentified "method in [14]" (NOTES 18); we compare against:
+The paper compares against an unidentified "method in [14]" (paper note 18); we compare against:
 
 * :class:`BoundaryLayerSMC` -- conventional SMC on the linear surface ``s = e2 + lambda e1``
   with a boundary layer ``sat(s / Phi)``.

@@ -8,9 +8,9 @@ built by stacking scalar controllers (:meth:`BatchFTSMC.from_laws`,
 run, and each instance may have its own gains, command limit and nominal model parameters.
 
 They compute what the scalar classes compute, operation for operation, with the same
-regularisations (NOTES 6-9: capped ``cosh^2``, ``sdot s / (s^2 + delta^2)``, the regularised
+regularisations (paper note 6-9: capped ``cosh^2``, ``sdot s / (s^2 + delta^2)``, the regularised
 coth, ``max(chi_hat, chi_min)``, ``sgn(sdot)|sdot|^eta``), the same projection of ``chi_hat`` and
-``phi_hat``, the same ``b`` guard (NOTES 14) and the same conditional integration (surface
+``phi_hat``, the same ``b`` guard (paper note 14) and the same conditional integration (surface
 integral and adaptive gains frozen while an instance's command is clamped). Only the elementary
 functions differ (numpy's ``tanh``, ``cosh`` and ``pow`` instead of :mod:`math`'s, equal to an
 ulp or so), so a batch reproduces ``N`` scalar trajectories to ~1e-12 (pinned at 1e-9 by
@@ -162,7 +162,7 @@ class BatchFTSMC:
     saturated : ndarray of bool (N,)
         Whether each instance's last command was clamped.
     b_guard_count : ndarray of int (N,)
-        How often each instance floored ``|b|`` (NOTES 14).
+        How often each instance floored ``|b|`` (paper note 14).
     """
 
     internal_fields = FTSMCLaw.internal_fields
@@ -295,7 +295,7 @@ class BatchFTSMC:
         s1 = _where_sign(e1, np.where(inner1, 1.0, self.k1) * powers[:n])
         s2 = _where_sign(e2, np.where(inner2, 1.0, self.k2) * powers[n:2 * n])
         f, b = self.model.f_b(x1, x2, t)
-        small = np.abs(b) < self.b_min  # NOTES 14: never invert a vanishing input gain
+        small = np.abs(b) < self.b_min  # paper note 14: never invert a vanishing input gain
         if small.any():
             self.b_guard_count += small if active is None else (small & active)
             b = np.where(small, np.where(b >= 0.0, self.b_min, -self.b_min), b)
@@ -384,7 +384,7 @@ class BatchFTSMC:
         return u
 
     def _adapt(self, s, sdot, b, chi, phi, integrate, tanh_phi_s, tanh_j_b):
-        """Eqs. (27)-(28) / (35)-(36), regularised (NOTES 6-8) and projected (NOTES 9)."""
+        """Eqs. (27)-(28) / (35)-(36), regularised (paper note 6-8) and projected (paper note 9)."""
         fn = self._fn
         if self._remark3:
             gain = b * tanh_j_b
@@ -396,15 +396,15 @@ class BatchFTSMC:
         # cosh(xc)^2 and |sdot|^eta in one call.
         powers = fn.power(np.concatenate((fn.cosh(xc), np.abs(sdot))),
                           np.concatenate((self._two_array, self.eta)))
-        cosh2 = powers[:n]  # 0.25 (e^x + e^-x)^2, NOTES 6
-        ratio = sdot * s / (s * s + self._s_reg2)  # sdot / s, NOTES 7
+        cosh2 = powers[:n]  # 0.25 (e^x + e^-x)^2, paper note 6
+        ratio = sdot * s / (s * s + self._s_reg2)  # sdot / s, paper note 7
         phi_rate = self.alpha * gain * cosh2 * ratio / np.maximum(chi, self.chi_min)
         th = tanh_phi_s  # tanh(x), already computed for R(s)
-        coth = th / (th * th + self._c_reg2)  # coth(x), NOTES 7
-        chi_rate = self.beta * gain * coth * _sgn(sdot) * powers[n:]  # NOTES 8
+        coth = th / (th * th + self._c_reg2)  # coth(x), paper note 7
+        chi_rate = self.beta * gain * coth * _sgn(sdot) * powers[n:]  # paper note 8
         phi_new = phi + self.dt * phi_rate
         chi_new = chi + self.dt * chi_rate
-        # NOTES 9: projection; a non-finite rate leaves the estimate unchanged.
+        # paper note 9: projection; a non-finite rate leaves the estimate unchanged.
         phi_ok = integrate & np.isfinite(phi_new)
         chi_ok = integrate & np.isfinite(chi_new)
         phi_proj = np.minimum(np.maximum(phi_new, self.phi_min), self.phi_max)

@@ -10,9 +10,9 @@ The paper's disturbances:
 * :class:`PaperVdpDisturbance`: ``0.3 sin(0.2 pi sqrt(t + 1)) + 0.2 sin(0.1 pi t)`` (Example 1).
 * :class:`PaperPendulumDisturbance`: ``0.3 cos(x1) + 0.2 cos(pi t) + 0.1 sin(1.5 t) u``
   (Example 2). Its ``u`` term perturbs the input gain; no algebraic loop since ``u`` depends on
-  the state only (NOTES 16).
+  the state only (paper note 16).
 * :class:`Triangle` and :class:`Square`: the robustness runs, defined by the paper on
-  ``[0, 4)`` and ``[0, 2)`` only and extended periodically here (NOTES 12).
+  ``[0, 4)`` and ``[0, 2)`` only and extended periodically here (paper note 12).
 """
 
 from __future__ import annotations

@@ -1,13 +1,13 @@
 """Validated, frozen gains of the integral terminal sliding mode controllers.
 
 One :class:`FTSMCGains` object carries every constant of Eqs. (4)-(5), (13), (17)-(18), (25)-(28)
-and (34)-(36) plus the regularisations of NOTES 6-11. Construction validates the paper's
+and (34)-(36) plus the regularisations of paper note 6-11. Construction validates the paper's
 constraints and raises :class:`ftsmc.errors.ConfigError` naming the parameter, the constraint and
 the value.
 
-Naming (NOTES 3): the paper uses ``gamma`` both for the linear reaching gain (``gamma s`` in Eq. 13)
-and for the exponents ``gamma_1, gamma_2`` of Eq. (5). Here the exponents are ``gamma1``,
-``gamma2`` and the linear reaching gain is ``k_s``.
+Naming (paper note 3): the paper uses ``gamma`` both for the linear reaching gain
+(``gamma s`` in Eq. 13) and for the exponents ``gamma_1, gamma_2`` of Eq. (5). Here the
+exponents are ``gamma1``, ``gamma2`` and the linear reaching gain is ``k_s``.
 """
 
 from __future__ import annotations
@@ -46,15 +46,15 @@ class FTSMCGains:
         psi : > 0, adaptation rate of Eq. (18).
         alpha, beta : > 0, adaptation rates of Eqs. (27)/(35) and (28)/(36).
         chi0, phi0 : initial chi_hat and phi_hat, inside their bounds.
-        chi_min, chi_max, phi_min, phi_max : projection bounds (NOTES 9), 0 < min < max < inf.
-    Regularisations (NOTES 6-8)
+        chi_min, chi_max, phi_min, phi_max : projection bounds (paper note 9), 0 < min < max < inf.
+    Regularisations (paper note 6-8)
         s_regularisation : > 0, delta in ``sdot s / (s^2 + delta^2)`` replacing sdot / s (Eq. 27).
         coth_regularisation : > 0, delta in ``tanh(x) / (tanh(x)^2 + delta^2)`` replacing coth(x)
             (Eq. 28).
         cosh_argument_limit : > 0, |phi_hat s| is capped here inside cosh^2 (Eq. 27).
     Integrator
         integral_limit : > 0, bound of the surface integral state (keeps it finite).
-        b_min : > 0, the input gain is never inverted with |b| below this (NOTES 14).
+        b_min : > 0, the input gain is never inverted with |b| below this (paper note 14).
     """
 
     c1: float = 0.5
@@ -157,7 +157,7 @@ def paper_gains(example: str) -> FTSMCGains:
     """The gains printed in Section IV for ``example`` ('vdp' or 'pendulum'), or the validated
     rig gains ('rig') for balancing the MuJoCo and hardware cart-pendulum.
 
-    Gains the paper does not give (alpha, beta, J, chi_hat(0), phi_hat(0), bounds; NOTES 12)
+    Gains the paper does not give (alpha, beta, J, chi_hat(0), phi_hat(0), bounds; paper note 12)
     keep this module's documented defaults.
     """
     if example == "vdp":

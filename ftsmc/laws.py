@@ -14,28 +14,29 @@ law                  P(s)                              R(s) and adaptation
 
 Corrections and regularisations (each pinned by a test and stated in the reproduction report):
 
-* NOTES 1 -- Eqs. (25) and (34) lost an opening brace: as printed,
+* paper note 1 -- Eqs. (25) and (34) lost an opening brace: as printed,
   ``u = -b^-1 f - x2d' + c1 S1 + ...`` (see :func:`literal_eq34`) diverges. We implement the form
   consistent with (13), (17) and the proof (31): the whole bracket is multiplied by ``-b^-1``.
-* NOTES 2 -- :class:`Remark3` takes ``power_term="tanh"`` (the paper's Eq. 34, used for its
+* paper note 2 -- :class:`Remark3` takes ``power_term="tanh"`` (the paper's Eq. 34, used for its
   figures) or ``"sgn"`` (the stronger finite-time term of Eq. 25).
-* NOTES 6 -- ``0.25 (e^x + e^-x)^2 = cosh^2(x)`` is evaluated with ``|x|`` capped at
+* paper note 6 -- ``0.25 (e^x + e^-x)^2 = cosh^2(x)`` is evaluated with ``|x|`` capped at
   ``gains.cosh_argument_limit`` so it cannot overflow.
-* NOTES 7 -- ``sdot / s`` becomes ``sdot s / (s^2 + delta_s^2)``; ``coth(x)`` becomes
+* paper note 7 -- ``sdot / s`` becomes ``sdot s / (s^2 + delta_s^2)``; ``coth(x)`` becomes
   ``tanh(x) / (tanh(x)^2 + delta_c^2)`` (odd, bounded by ``1 / (2 delta_c)``, equal to coth for
   ``|tanh x| >> delta_c``); ``chi_hat^-1`` uses ``max(chi_hat, chi_min)``.
-* NOTES 8 -- ``sdot^eta`` becomes ``sgn(sdot)|sdot|^eta`` (what the proof step (33) needs).
-* NOTES 9 -- chi_hat and phi_hat are projected onto ``[chi_min, chi_max]`` and
+* paper note 8 -- ``sdot^eta`` becomes ``sgn(sdot)|sdot|^eta`` (what the proof step (33) needs).
+* paper note 9 -- chi_hat and phi_hat are projected onto ``[chi_min, chi_max]`` and
   ``[phi_min, phi_max]`` after every Euler step; a non-finite rate (only possible when finite
   inputs overflow) leaves the estimate unchanged.
-* NOTES 10 -- ``sdot`` comes from ``sdot_source``: ``"model"`` uses
+* paper note 10 -- ``sdot`` comes from ``sdot_source``: ``"model"`` uses
   ``f + b u - x2d' + c1 S1 + c2 S2`` with the command being issued (omits d), ``"difference"``
   uses a first-order-filtered backward difference of ``s`` (time constant ``sdot_filter_s``),
   which contains d.
-* NOTES 11 -- (27)-(28)/(35)-(36) descend on ``sdot^2``: while ``s`` converges they shrink the
+* paper note 11 -- (27)-(28)/(35)-(36) descend on ``sdot^2``: while ``s`` converges they shrink the
   robust gains, so chi_hat and phi_hat tend to sit at their lower bounds. We report it, not hide it.
-* NOTES 14 -- ``b`` is never inverted with ``|b| < gains.b_min`` (its magnitude is floored there and
-  ``b_guard_count`` counts it). The cart-pendulum supervisor never hands such states to FTSMC.
+* paper note 14 -- ``b`` is never inverted with ``|b| < gains.b_min`` (its magnitude is floored
+  there and ``b_guard_count`` counts it). The cart-pendulum supervisor never hands such states
+  to FTSMC.
 
 Saturation: with a finite ``u_limit`` the command is clamped and, while clamped, neither the
 surface integral nor the adaptive gains are integrated (conditional integration).
@@ -65,7 +66,7 @@ class FTSMCLaw(Controller):
     gains : validated :class:`FTSMCGains`.
     dt : control period [s].
     u_limit : command magnitude limit (``inf`` = none).
-    sdot_source : ``"model"`` or ``"difference"`` (NOTES 10); used by the adaptive laws.
+    sdot_source : ``"model"`` or ``"difference"`` (paper note 10); used by the adaptive laws.
     sdot_filter_s : time constant [s] of the low-pass on the differenced ``s``.
     """
 
@@ -126,7 +127,7 @@ class FTSMCLaw(Controller):
         s1, s2 = surf.terms(e1, e2)
         s = e2 + surf.z
         f, b = self.model.f_b(x1, x2, t)
-        if abs(b) < g.b_min:  # NOTES 14: never invert a vanishing input gain
+        if abs(b) < g.b_min:  # paper note 14: never invert a vanishing input gain
             self.b_guard_count += 1
             b = g.b_min if b >= 0.0 else -g.b_min
         equivalent = f - r_ddot + surf.c1 * s1 + surf.c2 * s2
@@ -186,7 +187,7 @@ class Theorem4(FTSMCLaw):
     """Eqs. (25)-(28): ``R(s) = chi_hat tanh(phi_hat s)`` with the adaptation laws (27)-(28).
 
     ``sgn(ds/du) = sgn(b)`` (from Eq. 3), so ``b sgn(ds/du) = |b|``. Regularised as listed in the
-    module docstring (NOTES 6-9).
+    module docstring (paper note 6-9).
     """
 
     name = "ftsmc-thm4"
@@ -207,16 +208,16 @@ class Theorem4(FTSMCLaw):
         chi, phi = self.chi_hat, self.phi_hat
         x = phi * s
         xc = min(abs(x), g.cosh_argument_limit)
-        cosh2 = math.cosh(xc) ** 2  # 0.25 (e^x + e^-x)^2, NOTES 6
-        ratio = sdot * s / (s * s + g.s_regularisation**2)  # sdot / s, NOTES 7
+        cosh2 = math.cosh(xc) ** 2  # 0.25 (e^x + e^-x)^2, paper note 6
+        ratio = sdot * s / (s * s + g.s_regularisation**2)  # sdot / s, paper note 7
         phi_rate = g.alpha * gain * cosh2 * ratio / max(chi, g.chi_min)
         th = math.tanh(x)
-        coth = th / (th * th + g.coth_regularisation**2)  # coth(x), NOTES 7
-        chi_rate = g.beta * gain * coth * sgn(sdot) * abs(sdot) ** g.eta  # NOTES 8
+        coth = th / (th * th + g.coth_regularisation**2)  # coth(x), paper note 7
+        chi_rate = g.beta * gain * coth * sgn(sdot) * abs(sdot) ** g.eta  # paper note 8
         dt = self.dt
         phi_new = phi + dt * phi_rate
         chi_new = chi + dt * chi_rate
-        if phi_new == phi_new and abs(phi_new) != math.inf:  # NOTES 9: projection
+        if phi_new == phi_new and abs(phi_new) != math.inf:  # paper note 9: projection
             self.phi_hat = min(max(phi_new, g.phi_min), g.phi_max)
         if chi_new == chi_new and abs(chi_new) != math.inf:
             self.chi_hat = min(max(chi_new, g.chi_min), g.chi_max)
@@ -226,7 +227,7 @@ class Remark3(Theorem4):
     """Eqs. (34)-(36), chattering-free: ``tanh(J s)`` in the power term (``power_term="tanh"``,
     the paper's choice) and ``tanh(J ds/du)`` instead of ``sgn(ds/du)`` in (35)-(36).
 
-    ``power_term="sgn"`` keeps Eq. (25)'s ``sgn(s)|s|^eta`` (NOTES 2).
+    ``power_term="sgn"`` keeps Eq. (25)'s ``sgn(s)|s|^eta`` (paper note 2).
     """
 
     name = "ftsmc-remark3"
@@ -244,7 +245,7 @@ class Remark3(Theorem4):
 
 
 def literal_eq34(law: Remark3, t, x1, x2, r, r_dot, r_ddot) -> float:
-    """Eq. (34) exactly as printed (missing brace, NOTES 1), for the test that pins the fix.
+    """Eq. (34) exactly as printed (missing brace, paper note 1), for the test that pins the fix.
 
     ``u = -b^-1 f - x2d' + c1 S1 + c2 S2 + gamma s + kappa tanh(J s)|s|^eta
     + chi_hat tanh(phi_hat s)``, using ``law``'s surface and gains. Advances the surface

@@ -82,7 +82,7 @@ class CartPoleParameters:
 
     ``pole_length_m`` is the FULL rod length l_p (centre of mass at l_p / 2, inertia
     m_p l_p^2 / 12 about it); with these conventions Eq. (42) is the exact frictionless theta
-    dynamics (NOTES 13). Paper values: l_p = 0.5 m, m_p = 0.1 kg, m_c = 1 kg, g = 9.8 m/s^2.
+    dynamics (paper note 13). Paper values: l_p = 0.5 m, m_p = 0.1 kg, m_c = 1 kg, g = 9.8 m/s^2.
     """
 
     cart_mass_kg: float = 1.0
@@ -122,8 +122,8 @@ class ReducedPendulumModel:
 
     ``f = (2 g M sin x1 - m l x2^2 sin x1 cos x1) / (l (4/3 M - m cos^2 x1))`` and
     ``b = 2 cos x1 / (l (4/3 M - m cos^2 x1))`` with M = m_c + m_p, l the full rod length and
-    ``u`` the cart force [N] along +x (theta counter-clockwise positive, NOTES 13).
-    ``b`` vanishes at ``|x1| = pi/2`` (NOTES 14): callers must never invert it there.
+    ``u`` the cart force [N] along +x (theta counter-clockwise positive, paper note 13).
+    ``b`` vanishes at ``|x1| = pi/2`` (paper note 14): callers must never invert it there.
     """
 
     def __init__(self, params: CartPoleParameters | None = None):

@@ -5,7 +5,7 @@ piecewise power function ``S_i`` of Eq. (5). Along trajectories,
 ``ds/dt = de2/dt + c1 S1(e1) + c2 S2(e2)`` (Eq. 7): the fractional powers sit behind the
 integrator, so the controller never differentiates them (the paper's non-singularity argument).
 
-Notes on Eq. (5) (NOTES 5): ``S_i`` is continuous at ``|e| = eps_i`` by construction
+Notes on Eq. (5) (paper note 5): ``S_i`` is continuous at ``|e| = eps_i`` by construction
 (``eps^(gamma - rho) eps^rho = eps^gamma``); Remark 1 is backwards -- with ``gamma < 1 <= rho``
 and ``eps < 1``, raising ``eps`` LOWERS the outer gain ``eps^(gamma - rho)``. In the proof of
 Theorem 1, Eq. (12) should read ``dV1/dt = -c2 |e2|^(gamma2 + 1)`` inside the boundary layer
@@ -69,7 +69,7 @@ class IntegralSlidingSurface:
         self.z = 0.0
 
     def reset(self, z0: float = 0.0) -> None:
-        """Reset the integral (``z(0) = 0`` in Eq. 4, so ``s(0) = e2(0)``; NOTES 4)."""
+        """Reset the integral (``z(0) = 0`` in Eq. 4, so ``s(0) = e2(0)``; paper note 4)."""
         self.z = float(z0)
 
     def terms(self, e1: float, e2: float) -> tuple[float, float]:

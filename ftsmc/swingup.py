@@ -1,7 +1,7 @@
 """Swing-up and balance supervisor for the cart-pendulum (the paper's experiment, Figs. 15-18).
 
 The FTSMC laws act on the reduced theta dynamics (Eq. 42), whose input gain
-``b = 2 cos(theta) / (...)`` vanishes at ``|theta| = pi/2`` (NOTES 14): they cannot bring the
+``b = 2 cos(theta) / (...)`` vanishes at ``|theta| = pi/2`` (paper note 14): they cannot bring the
 pole up from hanging. :class:`SwingUpSupervisor` composes
 
 1. an energy-based swing-up (Astrom and Furuta, Automatica 36, 2000) on the pole energy relative

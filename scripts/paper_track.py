@@ -1,6 +1,6 @@
 """Scenario ``paper-track`` with the library API: the paper's tracking run on the MuJoCo rig.
 
-The rail is unlimited (theta_d = 0.5 sin t needs about 100 m of it, NOTES 15), friction is off
+The rail is unlimited (theta_d = 0.5 sin t needs about 100 m of it, paper note 15), friction is off
 and the paper's d(x, t) acts on the pole; MuJoCo supplies the true multibody response::
 
     python scripts/paper_track.py --duration 20

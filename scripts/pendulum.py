@@ -34,4 +34,4 @@ result = run_closed_loop(plant, controller, Sinusoid(0.5, 1.0),
                          state_keys=("theta", "theta_dot"), duration_s=args.duration)
 for key in ("iae_e1", "iae_e2", "itae_e1", "itae_e2", "isv", "max_abs_u", "reaching_time"):
     print(f"{key:<14} {result.summary[key]:.6g}")
-print(f"chi_hat {controller.chi_hat:.4g}, phi_hat {controller.phi_hat:.4g} (NOTES 11)")
+print(f"chi_hat {controller.chi_hat:.4g}, phi_hat {controller.phi_hat:.4g} (paper note 11)")

@@ -94,7 +94,7 @@ def test_adaptation_states_survive_extreme_finite_inputs(x1, x2):
 
 
 def test_adaptive_gains_sit_at_their_lower_bounds_after_convergence():
-    """NOTES 11: (35)-(36) descend on sdot^2, so chi_hat and phi_hat shrink to their bounds."""
+    """paper note 11: (35)-(36) descend on sdot^2, so chi_hat and phi_hat shrink to their bounds."""
     result, law = closed_loop("pendulum", "remark3", duration_s=10.0)
     assert law.chi_hat < law.gains.chi0
     assert law.phi_hat == law.gains.phi_min
@@ -110,7 +110,7 @@ def test_a_plant_the_laws_have_never_seen_is_tracked_without_controller_change()
 
 
 def test_literal_equation_34_diverges_and_the_corrected_law_does_not():
-    """NOTES 1: Eq. (34) as printed (missing brace) loses the pendulum; the corrected law holds
+    """paper note 1: Eq. (34) as printed (missing brace) loses the pendulum; the corrected law holds
     it. Pins the correction."""
     ref = Sinusoid(0.5, 1.0)
     env = envs.make("pendulum", duration_s=5.0)

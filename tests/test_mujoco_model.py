@@ -238,7 +238,7 @@ def test_builder_keeps_the_pole_a_uniform_rod():
 
 
 def test_with_the_other_hinge_sign_the_force_enters_eq42_negated():
-    """NOTES 13: with theta positive toward +x (hinge axis +y), Eq. (42) needs u = -F_x."""
+    """paper note 13: with theta positive toward +x (hinge axis +y), Eq. (42) needs u = -F_x."""
     spec = rig_spec(**FRICTIONLESS)
     spec.joint("hinge").axis = [0.0, 1.0, 0.0]
     m = spec.compile()

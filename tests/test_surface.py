@@ -39,7 +39,7 @@ def test_vectorised_S_equals_scalar():
 
 
 def test_remark1_is_backwards_raising_eps_lowers_the_outer_gain():
-    # NOTES 5: eps^(gamma - rho) decreases as eps grows when gamma < rho.
+    # paper note 5: eps^(gamma - rho) decreases as eps grows when gamma < rho.
     gains = [0.05 ** (1 / 3 - 1.1), 0.2 ** (1 / 3 - 1.1), 0.5 ** (1 / 3 - 1.1)]
     assert gains[0] > gains[1] > gains[2]
 
@@ -78,7 +78,7 @@ def test_reset_and_initial_value_is_e2():
     surface.integrate(*surface.terms(1.0, 1.0), 0.1)
     assert surface.z != 0
     surface.reset()
-    assert surface.z == 0.0 and surface.value(-1.5) == -1.5  # NOTES 4: s(0) = e2(0)
+    assert surface.z == 0.0 and surface.value(-1.5) == -1.5  # paper note 4: s(0) = e2(0)
 
 
 @given(e1=st.floats(-1e300, 1e300), e2=st.floats(-1e300, 1e300))

@@ -107,7 +107,7 @@ BUILTIN_SCENARIOS: dict[str, dict] = {
                                 plant_options__disturbance="square"),
     "paper-track": {
         "description": "MuJoCo rig, unlimited rail: the paper's x(0) = [0.5, -1], "
-                       "theta_d = 0.5 sin t, cart free (NOTES 15)",
+                       "theta_d = 0.5 sin t, cart free (paper note 15)",
         "plant": "mujoco",
         "plant_options": {"theta0": 0.5, "theta_dot0": -1.0, "rail": "unlimited",
                           "force_limit_n": math.inf, "cart_friction_n": 0.0,

@@ -173,5 +173,5 @@ def build_blueprint(
         ),
         rrb.BlueprintPanel(state="collapsed"),
         rrb.SelectionPanel(state="collapsed"),
-        rrb.TimePanel(state="collapsed", timeline=timeline, play_state="following"),
+        rrb.TimePanel(state="collapsed", timeline=timeline),
     )

@@ -9,7 +9,7 @@ shows how to give the controller a nominal model that differs from the plant::
 import argparse
 
 import envs
-from ftsmc.app.runner import run_closed_loop
+from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel

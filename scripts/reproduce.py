@@ -6,7 +6,7 @@
 import argparse
 from pathlib import Path
 
-from ftsmc.app.reproduce import reproduce
+from ftsmc.reports.reproduce import reproduce
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--out", default="runs/reproduce")

@@ -11,7 +11,7 @@ import argparse
 import math
 
 import envs
-from ftsmc.app.runner import run_closed_loop
+from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel

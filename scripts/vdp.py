@@ -8,7 +8,7 @@ Covers the built-in scenarios ``vdp``, ``vdp-triangle`` and ``vdp-square``::
 import argparse
 
 import envs
-from ftsmc.app.runner import run_closed_loop
+from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3
 from ftsmc.references import Sinusoid

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 import envs
-from ftsmc.app.runner import run_closed_loop
 from ftsmc.baselines import BoundaryLayerSMC, LinearStateFeedback, NonsingularTSM, linearise
 from ftsmc.errors import ConfigError
+from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.factory import CONTROLLERS, make_controller
 from ftsmc.gains import paper_gains
 from ftsmc.models import ReducedPendulumModel

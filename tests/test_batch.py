@@ -1,15 +1,15 @@
 """The batch engine: vectorised FTSMC (ftsmc.batch), N MuJoCo rigs (envs.batch_mujoco) and the
-batched closed loop (ftsmc.app.batch_loop) against the scalar laws, env and runner."""
+batched closed loop (ftsmc.experiment.batch_runner) against the scalar laws, env and runner."""
 
 import math
 
 import numpy as np
 import pytest
 
-from ftsmc.app import runner, scenarios
-from ftsmc.app.batch_loop import batch_key, run_batch, run_many, run_single
 from ftsmc.batch import BatchFTSMC, BatchSwingUp
 from ftsmc.errors import ConfigError
+from ftsmc.experiment import runner, scenarios
+from ftsmc.experiment.batch_runner import batch_key, run_batch, run_many, run_single
 from ftsmc.gains import paper_gains
 from ftsmc.laws import LAWS
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel

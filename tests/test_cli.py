@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from ftsmc.app.cli import main
+from ftsmc.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 SUMMARY_KEYS = {"iae_e1", "iae_e2", "itae_e1", "itae_e2", "isv", "max_abs_u", "reaching_time",
@@ -15,7 +15,7 @@ SUMMARY_KEYS = {"iae_e1", "iae_e2", "itae_e1", "itae_e2", "isv", "max_abs_u", "r
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "ftsmc.app.cli", *args], capture_output=True,
+    return subprocess.run([sys.executable, "-m", "ftsmc.cli.main", *args], capture_output=True,
                           text=True, cwd=ROOT, timeout=300)
 
 

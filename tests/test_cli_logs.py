@@ -7,7 +7,7 @@ from pathlib import Path
 
 from mcap.reader import make_reader
 
-from ftsmc.app.cli import main
+from ftsmc.cli.main import main
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,14 +43,14 @@ def test_log_info_and_recover_of_a_truncated_log(tmp_path):
     assert main(["run", "pendulum", "--duration", "2", "--out", str(tmp_path),
                  "--no-progress"]) == 0
     log = tmp_path / "run.mcap"
-    info = subprocess.run([sys.executable, "-m", "ftsmc.app.cli", "log", "info", str(log)],
+    info = subprocess.run([sys.executable, "-m", "ftsmc.cli.main", "log", "info", str(log)],
                           capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert info.returncode == 0 and "/controller" in info.stdout and "2000" in info.stdout
     data = log.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) * 2 // 3])  # a run killed mid-way
     fixed = tmp_path / "fixed.mcap"
-    rec = subprocess.run([sys.executable, "-m", "ftsmc.app.cli", "log", "recover", str(cut),
+    rec = subprocess.run([sys.executable, "-m", "ftsmc.cli.main", "log", "recover", str(cut),
                           str(fixed)], capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert rec.returncode == 0, rec.stderr
     kept = int(rec.stdout.split()[1])

@@ -33,9 +33,9 @@ from envs.hardware import (
 )
 from envs.hardware.transport import open_pty_pair
 from envs.safety import UnsafeCommandError
-from ftsmc.app import runner
 from ftsmc.controller import Controller
 from ftsmc.errors import ConfigError
+from ftsmc.experiment import runner
 from ftsmc.references import make_reference
 
 

@@ -1,4 +1,4 @@
-"""Scenario plant options -> hardware options (ftsmc/app/hardware_backend.py), and
+"""Scenario plant options -> hardware options (ftsmc/experiment/hardware_backend.py), and
 ``ftsmc run --backend hardware`` end to end against the device emulator."""
 
 from __future__ import annotations
@@ -10,9 +10,10 @@ from pathlib import Path
 import pytest
 
 from envs.emulator import EmulatorProcess
-from ftsmc.app import cli, scenarios
-from ftsmc.app.hardware_backend import hardware_plant_options, hardware_scenario
+from ftsmc.cli import main as cli
 from ftsmc.errors import ConfigError
+from ftsmc.experiment import scenarios
+from ftsmc.experiment.hardware_backend import hardware_plant_options, hardware_scenario
 
 EXAMPLE_CALIBRATION = str(Path(__file__).resolve().parents[1] / "examples" / "calibration.toml")
 

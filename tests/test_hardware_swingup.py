@@ -1,7 +1,7 @@
 """Swing-up through the hardware adapter against the device emulator, at the 1 ms target period.
 
 The ``swingup`` scenario's supervisor (energy swing-up, catch, FTSMC balance) runs unchanged; only
-the plant is the rig behind its serial link (``ftsmc.app.hardware_backend``), here the emulated one
+the plant is the rig behind its serial link (`hardware_backend`), here the emulated one
 on a real pty, in real time. ``docs/hardware.md`` records the figures this test prints.
 """
 
@@ -11,8 +11,8 @@ import numpy as np
 
 from envs.emulator import EmulatorProcess
 from envs.hardware import AdapterState
-from ftsmc.app import runner, scenarios
-from ftsmc.app.hardware_backend import hardware_scenario
+from ftsmc.experiment import runner, scenarios
+from ftsmc.experiment.hardware_backend import hardware_scenario
 
 PERIOD_S = 1e-3  # the target: holds on this 2-core machine (docs/hardware.md)
 DURATION_S = 8.0

@@ -8,8 +8,8 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 import envs
-from ftsmc.app.runner import run_closed_loop
 from ftsmc.errors import ConfigError
+from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.laws import LAWS, Remark3, Theorem2, literal_eq34
 from ftsmc.models import DuffingModel, ReducedPendulumModel, VanDerPolModel

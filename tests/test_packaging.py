@@ -13,6 +13,13 @@ ROOT = Path(__file__).resolve().parents[1]
 MJCF = ("cart_pendulum.xml", "scene.xml")
 
 
+def pip(*args: str) -> None:
+    """Run pip in this interpreter; a failure shows pip's own message, not a bare exit status."""
+    proc = subprocess.run([sys.executable, "-m", "pip", *args], capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, f"pip {' '.join(args)} failed:\n{proc.stderr[-3000:]}"
+
+
 def test_editable_install_finds_the_models():
     import models
 
@@ -25,17 +32,14 @@ def test_editable_install_finds_the_models():
 
 def test_built_wheel_ships_the_models_and_finds_them(tmp_path):
     wheel_dir = tmp_path / "wheel"
-    subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation",
-                    "-q", "-w", str(wheel_dir), str(ROOT)], check=True, timeout=300,
-                   capture_output=True)
+    pip("wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(wheel_dir), str(ROOT))
     (wheel,) = wheel_dir.glob("ftsmc-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     for name in MJCF:
         assert f"models/{name}" in names
     assert "ftsmc/laws.py" in names and "envs/analytic.py" in names
     target = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target",
-                    str(target), str(wheel)], check=True, timeout=300, capture_output=True)
+    pip("install", "--no-deps", "-q", "--target", str(target), str(wheel))
     code = ("import models, sys; p = models.model_path('scene.xml'); "
             "print(p); assert str(p).startswith(sys.argv[1]); "
             "import mujoco; m = mujoco.MjModel.from_xml_path(str(p)); print(m.nq)")
@@ -62,8 +66,9 @@ def test_controller_core_imports_only_numpy_scipy_and_the_standard_library(path)
             roots = {a.name.split(".")[0] for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             if node.level > 0:
-                assert node.level == 1 and (node.module or "").split(".")[0] not in (
-                    "app", "io"), f"{path.name} imports ftsmc.{node.module}"
+                upper = ("experiment", "cli", "bench", "reports", "io")
+                assert node.level == 1 and (node.module or "").split(".")[0] not in upper, (
+                    f"{path.name} imports ftsmc.{node.module}")
                 continue
             roots = {(node.module or "").split(".")[0]}
         else:
@@ -75,7 +80,8 @@ def test_importing_the_core_loads_no_simulator_hardware_or_logger():
     code = ("import sys, ftsmc.laws, ftsmc.baselines, ftsmc.metrics, ftsmc.factory, "
             "ftsmc.disturbances, ftsmc.references, ftsmc.models\n"
             "bad = [m for m in ('mujoco', 'dm_control', 'dm_env', 'mcap', 'rerun', 'serial', "
-            "'envs', 'ftsmc.io', 'ftsmc.app') if m in sys.modules]\n"
+            "'envs', 'ftsmc.io', 'ftsmc.experiment', 'ftsmc.cli', 'ftsmc.bench', 'ftsmc.reports') "
+            "if m in sys.modules]\n"
             "print(bad)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=ROOT, timeout=60)

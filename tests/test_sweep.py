@@ -8,8 +8,9 @@ import shlex
 import numpy as np
 import pytest
 
-from ftsmc.app.cli import main
-from ftsmc.app.sweep import (
+from ftsmc.cli.main import main
+from ftsmc.errors import ConfigError
+from ftsmc.experiment.sweep import (
     column,
     load_spec,
     plan_runs,
@@ -18,7 +19,6 @@ from ftsmc.app.sweep import (
     run_seed,
     run_sweep,
 )
-from ftsmc.errors import ConfigError
 
 #: Batchable runs (MuJoCo rig, plain Remark 3) with noise, delay and a disturbance family.
 RIG = {

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 import envs
-from ftsmc.app import runner, scenarios
 from ftsmc.errors import ConfigError
+from ftsmc.experiment import runner, scenarios
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel

@@ -5,9 +5,9 @@ import json
 
 import pytest
 
-from ftsmc.app.cli import main
-from ftsmc.app.tune import evaluate, load_tune_spec, tune
+from ftsmc.cli.main import main
 from ftsmc.errors import ConfigError
+from ftsmc.experiment.tune import evaluate, load_tune_spec, tune
 from ftsmc.gains import FTSMCGains, paper_gains
 
 SPEC = {

@@ -102,7 +102,7 @@ class EmulatorProcess:
 
     def start(self, timeout_s: float = 20.0) -> EmulatorProcess:
         """Start the child and wait until its port exists."""
-        cmd = [sys.executable, "-m", "ftsmc.app.cli", "rig-emulator", "--link", self.link,
+        cmd = [sys.executable, "-m", "ftsmc.cli.main", "rig-emulator", "--link", self.link,
                *self.options.to_args()]
         self.process = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                         text=True)

@@ -17,7 +17,7 @@ __all__ = ["register"]
 
 
 def register(subparsers) -> None:
-    """Add the ``rig-emulator`` subcommand (the :data:`ftsmc.app.cli.EXTENSIONS` hook)."""
+    """Add the ``rig-emulator`` subcommand (the :data:`ftsmc.cli.main.EXTENSIONS` hook)."""
     from envs.emulator.options import add_arguments
 
     parser = subparsers.add_parser(

@@ -8,26 +8,24 @@ run that stops on the way (a lost hardware link, a device fault, a diverging sim
 from __future__ import annotations
 
 import argparse
-import importlib
 import json
 import sys
 from pathlib import Path
 
+from ftsmc.cli import logs, rig_emulator
 from ftsmc.errors import ConfigError
-
-from .fileio import jsonable
+from ftsmc.experiment import sweep, tune
+from ftsmc.experiment.fileio import jsonable
 
 __all__ = ["main"]
 
 EXIT_USAGE = 2
 EXIT_RUN_FAILED = 1
 
-#: Modules of ``ftsmc.app`` that add subcommands through ``register(subparsers)``.
-EXTENSIONS: tuple[str, ...] = ("logs", "sweep", "tune", "rig_emulator")
 
 
 def _run(args) -> int:
-    from . import runner, scenarios
+    from ftsmc.experiment import runner, scenarios
 
     config = scenarios.load_scenario(args.scenario)
     config = scenarios.apply_overrides(config, args.set or [])
@@ -39,9 +37,8 @@ def _run(args) -> int:
     built = scenarios.build(config, duration_s=args.duration, seed=args.seed)
     out = Path(args.out or f"runs/{built.name}")
     out.mkdir(parents=True, exist_ok=True)
+    from ftsmc.cli.logs import rerun_command, run_info
     from ftsmc.io import make_sink, run_guard
-
-    from .logs import rerun_command, run_info
 
     log_path = None if args.no_log else out / "run.mcap"
     sink = make_sink(log_path, rerun_spawn=args.rerun, rerun_connect=args.rerun_connect,
@@ -86,7 +83,7 @@ def _on_hardware(config: dict, args) -> dict:
     """The same scenario with its cart-pendulum plant replaced by the hardware adapter."""
     if not args.port:
         raise ConfigError("--port", "a serial port path with --backend hardware", args.port)
-    from .hardware_backend import hardware_plant_options
+    from ftsmc.experiment.hardware_backend import hardware_plant_options
     out = dict(config)
     out["plant_options"] = hardware_plant_options(dict(config.get("plant_options", {})),
                                                   port=args.port, arm=bool(args.arm),
@@ -108,7 +105,7 @@ def format_summary(summary: dict) -> str:
 
 
 def _reproduce(args) -> int:
-    from .reproduce import reproduce
+    from ftsmc.reports.reproduce import reproduce
 
     report = reproduce(Path(args.out), duration_s=args.duration, progress=not args.no_progress)
     print(f"report: {report}")
@@ -116,7 +113,7 @@ def _reproduce(args) -> int:
 
 
 def _bench(args) -> int:
-    from .bench import format_bench, run_bench
+    from ftsmc.bench.suite import format_bench, run_bench
 
     results = run_bench(quick=args.quick)
     print(json.dumps(jsonable(results), indent=2) if args.json else format_bench(results))
@@ -163,23 +160,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     lst = sub.add_parser("list", help="list built-in scenarios, controllers and plants")
     lst.set_defaults(func=_list)
-    for module in EXTENSIONS:
-        name = f"ftsmc.app.{module}"
-        try:
-            extension = importlib.import_module(name)
-        except ModuleNotFoundError as exc:
-            if exc.name != name:  # a missing dependency inside it is a real error
-                raise
-            continue  # an extension that is not installed in this tree
-        extension.register(sub)
+    for module in (logs, rig_emulator, sweep, tune):
+        module.register(sub)
     return parser
 
 
 def _list(args) -> int:
     import envs
+    from ftsmc.experiment.scenarios import BUILTIN_SCENARIOS
     from ftsmc.factory import CONTROLLERS
-
-    from .scenarios import BUILTIN_SCENARIOS
 
     print("scenarios:")
     for name, cfg in BUILTIN_SCENARIOS.items():

@@ -35,12 +35,11 @@ from typing import Any
 import envs
 from ftsmc.controller import Controller
 from ftsmc.errors import ConfigError
+from ftsmc.experiment.fileio import read_toml
 from ftsmc.factory import make_controller
 from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.models import CartPoleParameters, NominalModel, ReducedPendulumModel
 from ftsmc.references import Reference, make_reference
-
-from .fileio import read_toml
 
 __all__ = ["BUILTIN_SCENARIOS", "BuiltScenario", "apply_overrides", "build", "load_scenario"]
 

@@ -10,8 +10,7 @@ from __future__ import annotations
 import time
 
 from envs.mujoco_rig import benchmark_step_rates
-
-from . import runner, scenarios
+from ftsmc.experiment import runner, scenarios
 
 __all__ = ["LOGGING_MAX_SLOWDOWN", "TARGETS", "logging_bench", "mujoco_bench"]
 
@@ -30,9 +29,8 @@ def _closed_loop_rate(duration_s: float, repeats: int, log_dir: str | None = Non
     for i in range(repeats):
         sinks = []
         if log_dir is not None:
+            from ftsmc.cli.logs import run_info
             from ftsmc.io.mcap_log import McapSink
-
-            from .logs import run_info
 
             sinks = [McapSink(f"{log_dir}/bench-{i}.mcap")]
         t0 = time.perf_counter()

@@ -3,14 +3,14 @@
 Measured in one process, on the same ``N = 256`` rigs (``paper-track``: plain Remark 3 law,
 unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
 
-* ``batch_closed_loop_steps_per_s``: :func:`ftsmc.app.batch_loop.run_batch`'s stepping loop
+* ``batch_closed_loop_steps_per_s``: :func:`ftsmc.experiment.batch_runner.run_batch`'s stepping loop
   (batched Remark 3 with the exact elementary functions, guard, disturbance, recording),
   env-steps (control periods summed over the rigs) per second; ``..._end_to_end`` adds the
   batch's construction, reset and scoring;
 * ``batch_closed_loop_fast_steps_per_s``: the same with numpy's SIMD ``tanh``/``cosh``/``pow``
   (``exact=False``; equal to an ulp, not bit for bit);
 * ``single_env_closed_loop_steps_per_s``: one run of the same scenario through
-  :func:`ftsmc.app.runner.run_closed_loop` (the scalar path);
+  :func:`ftsmc.experiment.runner.run_closed_loop` (the scalar path);
 * ``bare_batch_physics_steps_per_s``: ``mujoco.batch.Batch.step`` on the same 256 models with
   nothing else (the limit the closed loop approaches), and ``bare_mj_step_per_s`` one
   ``mujoco.mj_step`` loop;
@@ -26,8 +26,8 @@ import time
 
 import mujoco
 
-from . import runner, scenarios
-from .batch_loop import run_batch
+from ftsmc.experiment import runner, scenarios
+from ftsmc.experiment.batch_runner import run_batch
 
 __all__ = ["TARGETS", "batch_bench"]
 

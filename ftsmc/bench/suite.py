@@ -13,11 +13,10 @@ import time
 import numpy as np
 
 import envs
+from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.factory import make_controller
 from ftsmc.gains import paper_gains
 from ftsmc.references import Sinusoid
-
-from .runner import run_closed_loop
 
 __all__ = ["format_bench", "run_bench"]
 
@@ -107,9 +106,8 @@ def _optional_benches(quick: bool) -> dict:
     """Benchmarks of the other backends and layers: MuJoCo rig, MCAP logging, batch engine,
     hardware wire codec."""
     from envs.hardware.protocol import benchmark_codec
-
-    from .bench_batch import batch_bench
-    from .bench_mujoco import logging_bench, mujoco_bench
+    from ftsmc.bench.batch import batch_bench
+    from ftsmc.bench.mujoco_loop import logging_bench, mujoco_bench
 
     out: dict = {}
     out.update(mujoco_bench(quick))

@@ -8,7 +8,7 @@ An executor maps a picklable function over tasks. Two ways to use one:
   signature that :func:`scipy.optimize.differential_evolution` accepts as ``workers=``.
 
 Results never depend on the executor: a task is a pure function of its arguments (every seed
-is derived from the spec, see :mod:`ftsmc.app.sweep`), so the serial, process-pool and Ray
+is derived from the spec, see :mod:`ftsmc.experiment.sweep`), so the serial, process-pool and Ray
 executors give identical results.
 
 =============  ==============================================================================

@@ -1,11 +1,11 @@
-"""The closed loop of :mod:`ftsmc.app.runner`, for ``N`` MuJoCo runs at once.
+"""The closed loop of :mod:`ftsmc.experiment.runner`, for ``N`` MuJoCo runs at once.
 
-:func:`run_batch` takes built scenarios (:func:`ftsmc.app.scenarios.build`) whose plant is the
+:func:`run_batch` takes built scenarios (`scenarios.build`) whose plant is the
 MuJoCo rig and whose controller is a plain FTSMC law (Theorems 2-4, Remark 3) or the swing-up
 supervisor around one, steps them together (:class:`envs.batch_mujoco.BatchMujocoCartPendulum`
 for the rigs, :class:`ftsmc.batch.BatchFTSMC` / :class:`ftsmc.batch.BatchSwingUp` for the
 controllers) and scores each run with the runner's own summary, so a batch run's summary equals
-the one :func:`ftsmc.app.runner.run_closed_loop` gives for the same scenario (to ~1e-12; the
+the one :func:`ftsmc.experiment.runner.run_closed_loop` gives for the same scenario (to ~1e-12; the
 tests pin 1e-9), except ``wall_s``, which is the batch's wall time shared out per run.
 
 :func:`batch_key` says which scenarios can share a batch; :func:`run_many` groups any list of
@@ -22,12 +22,11 @@ from typing import Any
 import numpy as np
 
 from ftsmc.batch import BatchFTSMC, BatchSwingUp
+from ftsmc.experiment import runner
+from ftsmc.experiment.scenarios import BuiltScenario
 from ftsmc.laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
 from ftsmc.models import ReducedPendulumModel
 from ftsmc.swingup import SwingUpSupervisor
-
-from . import runner
-from .scenarios import BuiltScenario
 
 __all__ = ["BatchOutcome", "batch_key", "run_batch", "run_many"]
 
@@ -68,7 +67,7 @@ def batch_key(built: BuiltScenario) -> tuple | None:
 def run_many(builts: Sequence[BuiltScenario], *, nthread: int = 0, keep_results: bool = False
              ) -> list[BatchOutcome]:
     """Run every scenario; those with equal :func:`batch_key` share a batch, the rest run
-    through :func:`ftsmc.app.runner.run_closed_loop`. Outcomes are in the order given."""
+    through :func:`ftsmc.experiment.runner.run_closed_loop`. Outcomes are in the order given."""
     out: list[BatchOutcome | None] = [None] * len(builts)
     groups: dict[tuple, list[int]] = {}
     for i, b in enumerate(builts):
@@ -104,7 +103,7 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
     ----------
     builts : built scenarios, all with the same :func:`batch_key` (not ``None``).
     nthread : threads of the MuJoCo batch (0 = one per CPU).
-    keep_results : also return each run's recorded :class:`~ftsmc.app.runner.RunResult`
+    keep_results : also return each run's recorded :class:`~ftsmc.experiment.runner.RunResult`
         (the columns the summary needs: t, the observation, force_n, u_raw, the references,
         s, mode for the supervisor, and the acceleration columns).
     timing : a dict to fill with ``setup_s`` (batch construction and reset), ``loop_s`` (the

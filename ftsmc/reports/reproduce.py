@@ -1,7 +1,7 @@
 """Reproduction of the paper's Section IV: Tables 1-2 and Figs. 2-7, 9-14.
 
 ``ftsmc reproduce --out DIR`` writes ``DIR/report.md``, ``DIR/tables.json`` and ``DIR/*.png``.
-Every run is a built-in scenario (:mod:`ftsmc.app.scenarios`) with one override, so any row can
+Every run is a built-in scenario (`scenarios`) with one override, so any row can
 be rerun alone with ``ftsmc run <scenario> --set controller.law=<law>``.
 """
 
@@ -15,10 +15,9 @@ from pathlib import Path
 
 import numpy as np
 
+from ftsmc.experiment import runner, scenarios
 from ftsmc.models import ReducedPendulumModel, VanDerPolModel
 from ftsmc.references import Sinusoid
-
-from . import runner, scenarios
 
 __all__ = ["PRINTED", "reproduce"]
 

@@ -11,9 +11,9 @@ Every run is a scenario plus ``--set`` overrides and a seed, all derived from th
 * each row records the overrides and the exact command, ``ftsmc run SCENARIO --seed N
   [--duration D] --set key=value ...``, that reproduces it bit for bit.
 
-Runs go in tasks of ``batch_size`` to an executor (:mod:`ftsmc.app.executors`); in a task the
+Runs go in tasks of ``batch_size`` to an executor (:mod:`ftsmc.experiment.executors`); in a task the
 runs the batch engine can take (MuJoCo rig, FTSMC law or supervisor) run as one batch
-(:mod:`ftsmc.app.batch_loop`), bit for bit the scalar runner, the others one by one. Finished
+(`batch_runner`), bit for bit the scalar runner, the others one by one. Finished
 rows are appended to ``results.jsonl`` as tasks complete; a restarted sweep skips the run ids
 already there. At the end ``results.csv`` (one row per run: every parameter and metric),
 ``summary.csv``/``summary.json`` (per controller: success rate, median and p95 of each metric)
@@ -38,8 +38,7 @@ from typing import Any
 import numpy as np
 
 from ftsmc.errors import ConfigError
-
-from .fileio import jsonable, read_toml
+from ftsmc.experiment.fileio import jsonable, read_toml
 
 __all__ = ["SweepSpec", "load_spec", "parameter_columns", "plan_runs", "register", "run_sweep",
            "run_task", "summarise_rows", "toml_value"]
@@ -249,7 +248,7 @@ def load_spec(path_or_dict: str | Path | dict) -> SweepSpec:
     if "scenario" not in data:
         raise ConfigError(f"{where}: scenario", "a built-in scenario name or a scenario file",
                           None)
-    from . import scenarios
+    from ftsmc.experiment import scenarios
 
     scenarios.load_scenario(data["scenario"])  # fails early on a bad name
     mode = data.get("mode", "monte-carlo")
@@ -311,7 +310,7 @@ def _pair(key: str, kind: str, a, positive=False) -> tuple[float, float]:
 
 
 def _parameter(key: str, value) -> Parameter:
-    from .scenarios import _KEYS
+    from ftsmc.experiment.scenarios import _KEYS
 
     if key.split(".")[0] not in _KEYS:
         raise ConfigError(f"parameters.{key}", f"a key under one of {', '.join(_KEYS)}", key)
@@ -498,8 +497,8 @@ def command_line(spec: SweepSpec, run: RunSpec) -> str:
 def run_task(task: dict) -> list[dict[str, Any]]:
     """Run one task (picklable: module-level, plain data in and out): build every run of it,
     run them (batched where the batch engine applies) and return one row each."""
-    from . import scenarios
-    from .batch_loop import BatchOutcome, run_many, run_single
+    from ftsmc.experiment import scenarios
+    from ftsmc.experiment.batch_runner import BatchOutcome, run_many, run_single
 
     base = scenarios.load_scenario(task["scenario"])
     builts, outcomes, slots = [], {}, []
@@ -515,7 +514,7 @@ def run_task(task: dict) -> list[dict[str, Any]]:
     if engine == "scalar":
         results = [(run_single(b), "scalar") for b in builts]
     else:
-        from .batch_loop import batch_key
+        from ftsmc.experiment.batch_runner import batch_key
 
         ran = run_many(builts, nthread=task.get("nthread", 0))
         results = [(o, "batch" if batch_key(b) is not None else "scalar")
@@ -870,13 +869,13 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
 
     Parameters
     ----------
-    executor, workers, address : see :func:`ftsmc.app.executors.make_executor`.
+    executor, workers, address : see :func:`ftsmc.experiment.executors.make_executor`.
     progress : a tqdm bar over the runs.
     fresh : discard rows a previous sweep left in ``out`` (else they are kept and skipped).
     plots : write the PNG plots.
     max_runs : stop after this many new runs (tasks are still whole; for tests and trials).
     """
-    from .executors import default_workers, make_executor
+    from ftsmc.experiment.executors import default_workers, make_executor
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -987,7 +986,7 @@ def _sweep_command(args) -> int:
 
 def add_executor_arguments(parser) -> None:
     """``--executor``, ``--workers``, ``--address`` (shared by sweep and tune)."""
-    from .executors import EXECUTORS
+    from ftsmc.experiment.executors import EXECUTORS
 
     parser.add_argument("--executor", choices=EXECUTORS, default="process",
                         help="where runs go (default: a local process pool)")
@@ -998,7 +997,7 @@ def add_executor_arguments(parser) -> None:
 
 
 def register(subparsers) -> None:
-    """Add ``ftsmc sweep`` to the CLI (see ``EXTENSIONS`` in :mod:`ftsmc.app.cli`)."""
+    """Add ``ftsmc sweep`` to the CLI (see ``EXTENSIONS`` in :mod:`ftsmc.cli.main`)."""
     p = subparsers.add_parser("sweep", help="Monte Carlo / grid study of a scenario from a spec",
                               description=__doc__.splitlines()[0])
     p.add_argument("spec", help="sweep spec (TOML), see docs/sweeps.md")

@@ -37,11 +37,9 @@ from typing import Any
 import numpy as np
 
 from ftsmc.errors import ConfigError
-from ftsmc.gains import FTSMCGains, paper_gains
-
-from . import scenarios
-from .fileio import jsonable, read_toml
-from .sweep import (
+from ftsmc.experiment import scenarios
+from ftsmc.experiment.fileio import jsonable, read_toml
+from ftsmc.experiment.sweep import (
     Condition,
     _parameter,
     load_spec,
@@ -50,6 +48,7 @@ from .sweep import (
     run_task,
     toml_value,
 )
+from ftsmc.gains import FTSMCGains, paper_gains
 
 __all__ = ["TuneSpec", "evaluate", "load_tune_spec", "register", "tune", "write_scenario"]
 
@@ -214,7 +213,7 @@ def evaluate(spec: TuneSpec, gains: dict[str, float], *, held_out: bool = False,
                       "overrides": list(r.overrides) + list(extra), "command": ""}
                      for r in runs]}
     rows = run_task(task)
-    from .sweep import evaluate_success
+    from ftsmc.experiment.sweep import evaluate_success
 
     scores, ok = [], 0
     for row in rows:
@@ -288,7 +287,7 @@ def write_scenario(path: Path, spec: TuneSpec, gains: dict[str, float], header: 
 
 def _nominal(path: Path) -> dict[str, Any]:
     """The summary of ``ftsmc run <path>`` (same loading, building and runner)."""
-    from . import runner
+    from ftsmc.experiment import runner
 
     built = scenarios.build(scenarios.load_scenario(str(path)))
     return runner.run_closed_loop(built.env, built.controller, built.reference,
@@ -317,7 +316,7 @@ def tune(spec: TuneSpec, out: str | Path, *, executor: str = "process",
     """Run the search and write ``out/tuned.toml``, ``out/tune.json`` and ``out/report.md``."""
     from scipy.optimize import differential_evolution
 
-    from .executors import default_workers, make_executor
+    from ftsmc.experiment.executors import default_workers, make_executor
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -418,8 +417,8 @@ def _tune_command(args) -> int:
 
 
 def register(subparsers) -> None:
-    """Add ``ftsmc tune`` to the CLI (see ``EXTENSIONS`` in :mod:`ftsmc.app.cli`)."""
-    from .sweep import add_executor_arguments
+    """Add ``ftsmc tune`` to the CLI (see ``EXTENSIONS`` in :mod:`ftsmc.cli.main`)."""
+    from ftsmc.experiment.sweep import add_executor_arguments
 
     p = subparsers.add_parser("tune", help="search FTSMC gains over a robustness set",
                               description=__doc__.splitlines()[0])

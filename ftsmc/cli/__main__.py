@@ -1,0 +1,5 @@
+import sys
+
+from ftsmc.cli.main import main
+
+sys.exit(main())

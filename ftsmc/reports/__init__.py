@@ -1,0 +1,1 @@
+"""Reports generated from runs: the paper's reproduction (``ftsmc reproduce``)."""

@@ -707,6 +707,11 @@ class MujocoCartPendulum(dm_env.Environment):
             mujoco.mj_step(m, d, self._substeps - 1)
         if self._warnings.tobytes() != self._no_warnings:
             self._raise_warnings()
+        # MuJoCo 4.1 lets a non-finite applied force through one step unwarned (it reports
+        # mjWARN_BADQPOS a step later): a sum of the state is non-finite iff one entry is.
+        if not math.isfinite(qpos[self._qx] + qpos[self._qth] + self._qvel[self._vx]
+                             + self._qvel[self._vth]):
+            self._raise_nonfinite_state()
         self._steps += 1
         self._stepped = True
         self.time = self._steps * self._dt
@@ -802,6 +807,14 @@ class MujocoCartPendulum(dm_env.Environment):
     def _check_warnings(self) -> None:
         if self._warnings.tobytes() != self._no_warnings:
             self._raise_warnings()
+
+    def _raise_nonfinite_state(self):
+        message = (f"non-finite physics state at t = {self.mj_data.time:.6f} s "
+                   f"(qpos {self._qpos.tolist()}, qvel {self._qvel.tolist()}); "
+                   "a disturbance or command was not finite")
+        self.stop_reason = message
+        self._reset_next_step = True
+        raise MujocoWarningError(message)
 
     def _raise_warnings(self):
         before = np.frombuffer(self._no_warnings, dtype=self._warnings.dtype)

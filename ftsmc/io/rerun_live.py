@@ -38,6 +38,7 @@ import rerun as rr
 
 from . import RunInfo
 from .blueprint import TIMELINE, build_blueprint
+from .rerun_api import check_rerun_api
 from .topics import (
     CART_POLE_FRAMES,
     CONTROLLER_TOPIC,
@@ -160,6 +161,7 @@ class RerunSink:
         max_latency_s: float = 0.1,
         recording_id: str | None = None,
     ):
+        check_rerun_api()
         if mode not in MODES:
             raise ValueError(f"mode must be one of {sorted(MODES)}, got {mode!r}")
         if mode == "save" and path is None:

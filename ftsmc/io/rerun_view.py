@@ -19,6 +19,7 @@ from mcap.reader import make_reader
 
 from .blueprint import TIMELINE, build_blueprint
 from .cdr import joint_state_layout
+from .rerun_api import check_rerun_api
 from .rerun_live import APPLICATION_ID, FORCE_ARROW_M_PER_N, _timestamps, spawn_viewer
 from .topics import (
     CONTROLLER_TOPIC,
@@ -134,6 +135,7 @@ def view(
     Path or None
         The ``.rrd`` written, or None when a viewer was spawned.
     """
+    check_rerun_api()
     mcap_path = Path(mcap_path)
     fields, rows = read_controller(mcap_path)
     meta = _run_metadata(mcap_path)

@@ -7,10 +7,11 @@ built by stacking scalar controllers (:meth:`BatchFTSMC.from_laws`,
 :meth:`BatchSwingUp.from_supervisors`), so every gain is validated exactly as for a single
 run, and each instance may have its own gains, command limit and nominal model parameters.
 
-They compute what the scalar classes compute, operation for operation, with the same
-regularisations (paper note 6-9: capped ``cosh^2``, ``sdot s / (s^2 + delta^2)``, the regularised
-coth, ``max(chi_hat, chi_min)``, ``sgn(sdot)|sdot|^eta``), the same projection of ``chi_hat`` and
-``phi_hat``, the same ``b`` guard (paper note 14) and the same conditional integration (surface
+They compute what the scalar classes compute, operation for operation, with the same sdot
+sources (paper note 10) and regularisations (paper note 6-9: capped ``cosh^2``,
+``sdot s / (s^2 + delta^2)``, the regularised coth, ``max(chi_hat, chi_min)``,
+``sgn(sdot)|sdot|^eta``), the same projection of ``chi_hat`` and ``phi_hat``, the same ``b``
+guard (paper note 14) and the same conditional integration (surface
 integral and adaptive gains frozen while an instance's command is clamped). Only the elementary
 functions differ (numpy's ``tanh``, ``cosh`` and ``pow`` instead of :mod:`math`'s, equal to an
 ulp or so), so a batch reproduces ``N`` scalar trajectories to ~1e-12 (pinned at 1e-9 by
@@ -249,6 +250,8 @@ class BatchFTSMC:
             self.saturated = np.zeros(n, dtype=bool)
             self.b_guard_count = np.zeros(n, dtype=np.int64)
             self._s_prev = np.full(n, math.nan)
+            self._x2_prev = np.full(n, math.nan)
+            self._accel_prev = np.zeros(n)
             self._sdot_f = np.zeros(n)
             self._last = np.zeros((len(self.internal_fields), n))
             return
@@ -258,6 +261,8 @@ class BatchFTSMC:
         self.saturated[mask] = False
         self.b_guard_count[mask] = 0
         self._s_prev[mask] = math.nan
+        self._x2_prev[mask] = math.nan
+        self._accel_prev[mask] = 0.0
         self._sdot_f[mask] = 0.0
         self._last[:, mask] = 0.0
 
@@ -336,12 +341,21 @@ class BatchFTSMC:
         else:
             saturated = np.zeros(self.n, dtype=bool)
 
+        model_sdot = equivalent + b * u
         if self.sdot_source == "model":
-            sdot = equivalent + b * u
+            sdot = model_sdot
+        elif self.sdot_source == "observer":
+            x2_prev = self._x2_prev
+            residual = (x2 - x2_prev) / self.dt - self._accel_prev
+            d_hat = np.where(np.isnan(x2_prev), self._sdot_f,
+                             self._sdot_f + self._sdot_blend * (residual - self._sdot_f))
+            sdot = model_sdot + d_hat
+            accel = f + b * u
         else:
             s_prev = self._s_prev
-            raw = np.where(np.isnan(s_prev), equivalent + b * u, (s - s_prev) / self.dt)
+            raw = np.where(np.isnan(s_prev), model_sdot, (s - s_prev) / self.dt)
             sdot = self._sdot_f + self._sdot_blend * (raw - self._sdot_f)
+            d_hat = sdot
         integrate = ~saturated if active is None else (~saturated & active)
 
         # Surface integral, forward Euler, held where it would become nan, clipped.
@@ -364,16 +378,22 @@ class BatchFTSMC:
             self.chi_hat, self.phi_hat = chi, phi
             self.saturated = saturated
             if self.sdot_source != "model":
-                self._sdot_f = sdot
+                self._sdot_f = d_hat
+            if self.sdot_source == "observer":
+                self._accel_prev = accel
             self._s_prev = s
+            self._x2_prev = x2
         else:
             self.z = np.where(keep, z, z_new)
             self.chi_hat = np.where(active, chi, chi_old)
             self.phi_hat = np.where(active, phi, phi_old)
             self.saturated = np.where(active, saturated, self.saturated)
             if self.sdot_source != "model":
-                self._sdot_f = np.where(active, sdot, self._sdot_f)
+                self._sdot_f = np.where(active, d_hat, self._sdot_f)
+            if self.sdot_source == "observer":
+                self._accel_prev = np.where(active, accel, self._accel_prev)
             self._s_prev = np.where(active, s, self._s_prev)
+            self._x2_prev = np.where(active, x2, self._x2_prev)
         phi_report = self.phi_hat if self._adaptive_tanh else np.full(self.n, math.nan)
         last = np.stack((e1, e2, s, sdot, self.chi_hat, phi_report,
                          equivalent * inv_b, reach * inv_b, robust * inv_b))

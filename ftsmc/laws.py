@@ -29,11 +29,21 @@ Corrections and regularisations (each pinned by a test and stated in the reprodu
   ``[phi_min, phi_max]`` after every Euler step; a non-finite rate (only possible when finite
   inputs overflow) leaves the estimate unchanged.
 * paper note 10 -- ``sdot`` comes from ``sdot_source``: ``"model"`` uses
-  ``f + b u - x2d' + c1 S1 + c2 S2`` with the command being issued (omits d), ``"difference"``
-  uses a first-order-filtered backward difference of ``s`` (time constant ``sdot_filter_s``),
-  which contains d.
+  ``f + b u - x2d' + c1 S1 + c2 S2`` with the command being issued; it omits d, so along the
+  loop it equals ``-(k_s s + P(s) + R(s))`` and the adaptation never sees the disturbance.
+  ``"observer"`` (the default) adds a disturbance estimate to the model's sdot:
+  ``d_hat`` is the first-order low-pass (time constant ``sdot_filter_s``, default 20 ms) of the
+  residual ``(x2[k] - x2[k-1]) / dt - (f + b u)[k-1]``, so the model part has no lag and only d
+  is filtered. ``"difference"`` low-passes the backward difference of ``s`` (contains d, lags
+  everything). Measured (``ftsmc reproduce``, "sdot source" table): on the noise-free plants
+  the observer's RMS sdot error is 2.7-5x below the model's and below the difference's at the
+  same filter; with encoder-derived velocity and 1 mrad angle noise every d-seeing estimate is
+  noise-dominated and ``"model"`` is the better choice.
 * paper note 11 -- (27)-(28)/(35)-(36) descend on ``sdot^2``: while ``s`` converges they shrink the
-  robust gains, so chi_hat and phi_hat tend to sit at their lower bounds. We report it, not hide it.
+  robust gains, so chi_hat and phi_hat tend to sit at their lower bounds. phi_hat falls on the
+  first step: ``phi_hat' ~ cosh^2(phi_hat s) sdot / s`` and ``s sdot < 0`` whenever the reaching
+  law works, with ``cosh^2`` of the capped argument (``cosh(10)^2 = 1.2e8``) at
+  ``phi_hat(0) s(0) = -30``: one Euler step overshoots the floor. We report it, not hide it.
 * paper note 14 -- ``b`` is never inverted with ``|b| < gains.b_min`` (its magnitude is floored
   there and ``b_guard_count`` counts it). The cart-pendulum supervisor never hands such states
   to FTSMC.
@@ -54,7 +64,7 @@ from .surface import IntegralSlidingSurface
 
 __all__ = ["LAWS", "FTSMCLaw", "Remark3", "Theorem2", "Theorem3", "Theorem4", "literal_eq34"]
 
-_SDOT_SOURCES = ("model", "difference")
+_SDOT_SOURCES = ("model", "difference", "observer")
 
 
 class FTSMCLaw(Controller):
@@ -66,8 +76,10 @@ class FTSMCLaw(Controller):
     gains : validated :class:`FTSMCGains`.
     dt : control period [s].
     u_limit : command magnitude limit (``inf`` = none).
-    sdot_source : ``"model"`` or ``"difference"`` (paper note 10); used by the adaptive laws.
-    sdot_filter_s : time constant [s] of the low-pass on the differenced ``s``.
+    sdot_source : ``"observer"`` (default), ``"model"`` or ``"difference"`` (paper note 10); used
+        by the adaptive laws.
+    sdot_filter_s : time constant [s] of the low-pass on the disturbance residual (observer) or
+        on the differenced ``s`` (difference).
     """
 
     internal_fields = ("e1", "e2", "s", "sdot", "chi_hat", "phi_hat", "u_eq", "u_reach",
@@ -76,8 +88,8 @@ class FTSMCLaw(Controller):
     power_term = "sgn"
 
     def __init__(self, model: NominalModel, gains: FTSMCGains | None = None, dt: float = 1e-3,
-                 u_limit: float = math.inf, sdot_source: str = "model",
-                 sdot_filter_s: float = 0.005):
+                 u_limit: float = math.inf, sdot_source: str = "observer",
+                 sdot_filter_s: float = 0.02):
         super().__init__(dt, u_limit)
         if not isinstance(model, NominalModel):
             raise ConfigError("controller.model", "an object with f_b(x1, x2, t), f and b", model)
@@ -104,6 +116,8 @@ class FTSMCLaw(Controller):
         self.saturated = False
         self.b_guard_count = 0
         self._s_prev = math.nan
+        self._x2_prev = math.nan
+        self._accel_prev = 0.0
         self._sdot_f = 0.0
         self._last = (0.0,) * len(self.internal_fields)
 
@@ -137,14 +151,25 @@ class FTSMCLaw(Controller):
         inv_b = -1.0 / b
         u = self._limit((equivalent + reach + robust) * inv_b)
 
+        model_sdot = equivalent + b * u
         if self.sdot_source == "model":
-            sdot = equivalent + b * u
+            sdot = model_sdot
+        elif self.sdot_source == "observer":
+            # d_hat: low-passed residual of the measured x2 increment against the model's
+            # prediction f + b u of the previous period; the model part of sdot has no lag.
+            x2_prev = self._x2_prev
+            if x2_prev == x2_prev:
+                residual = (x2 - x2_prev) / self.dt - self._accel_prev
+                self._sdot_f += self._sdot_blend * (residual - self._sdot_f)
+            sdot = model_sdot + self._sdot_f
+            self._accel_prev = f + b * u
         else:
             s_prev = self._s_prev
-            raw = (equivalent + b * u) if s_prev != s_prev else (s - s_prev) / self.dt
+            raw = model_sdot if s_prev != s_prev else (s - s_prev) / self.dt
             self._sdot_f += self._sdot_blend * (raw - self._sdot_f)
             sdot = self._sdot_f
         self._s_prev = s
+        self._x2_prev = x2
         if not self.saturated:
             surf.integrate(s1, s2, self.dt)
             self._adapt(s, sdot, b)
@@ -233,8 +258,8 @@ class Remark3(Theorem4):
     name = "ftsmc-remark3"
     power_term = "tanh"
 
-    def __init__(self, model, gains=None, dt=1e-3, u_limit=math.inf, sdot_source="model",
-                 sdot_filter_s=0.005, power_term: str = "tanh"):
+    def __init__(self, model, gains=None, dt=1e-3, u_limit=math.inf, sdot_source="observer",
+                 sdot_filter_s=0.02, power_term: str = "tanh"):
         if power_term not in ("tanh", "sgn"):
             raise ConfigError("controller.power_term", "one of ('tanh', 'sgn')", power_term)
         self.power_term = power_term

@@ -37,7 +37,7 @@ def _laws(name, sdot_source):
     return out
 
 
-@pytest.mark.parametrize("sdot_source", ["model", "difference"])
+@pytest.mark.parametrize("sdot_source", ["model", "difference", "observer"])
 @pytest.mark.parametrize("name", list(LAWS))
 def test_batch_law_equals_the_scalar_law_bit_for_bit_on_the_same_inputs(name, sdot_source):
     scalar = _laws(name, sdot_source)

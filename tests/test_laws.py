@@ -43,7 +43,7 @@ def test_finite_time_convergence(example, law_name):
     assert result["e1"][0] != 0 and result["s"][0] == pytest.approx(result["e2"][0])
 
 
-@pytest.mark.parametrize("sdot_source", ["model", "difference"])
+@pytest.mark.parametrize("sdot_source", ["model", "difference", "observer"])
 def test_remark3_converges_with_either_sdot_source(sdot_source):
     result, law = closed_loop("pendulum", "remark3", duration_s=10.0, sdot_source=sdot_source)
     late = result["t"] >= 7.0
@@ -72,7 +72,7 @@ finite = st.floats(-1e6, 1e6)
 
 @given(law_name=adaptive, states=st.lists(st.tuples(finite, finite, finite, finite, finite),
                                           min_size=1, max_size=30),
-       source=st.sampled_from(["model", "difference"]))
+       source=st.sampled_from(["model", "difference", "observer"]))
 def test_adaptation_states_stay_finite_and_inside_their_bounds(law_name, states, source):
     g = paper_gains("pendulum")
     law = LAWS[law_name](ReducedPendulumModel(), g, dt=1e-3, sdot_source=source)
@@ -93,11 +93,76 @@ def test_adaptation_states_survive_extreme_finite_inputs(x1, x2):
     assert math.isfinite(law.surface.z)
 
 
-def test_adaptive_gains_sit_at_their_lower_bounds_after_convergence():
-    """paper note 11: (35)-(36) descend on sdot^2, so chi_hat and phi_hat shrink to their bounds."""
-    result, law = closed_loop("pendulum", "remark3", duration_s=10.0)
-    assert law.chi_hat < law.gains.chi0
-    assert law.phi_hat == law.gains.phi_min
+def test_adaptive_gains_sit_at_their_lower_bounds_with_the_model_sdot():
+    """paper note 11: with the model's sdot (which omits d, paper note 10) (35)-(36) only see the
+    loop's own reaching terms: phi_hat drops to its floor and chi_hat drifts down."""
+    result, law = closed_loop("pendulum", "remark3", duration_s=10.0, sdot_source="model")
+    assert law.chi_hat < 0.8 * law.gains.chi0
+    assert np.all(result["phi_hat"] == law.gains.phi_min)
+
+
+def test_the_first_step_fall_of_phi_hat_is_eq_27_at_the_capped_cosh():
+    """The first-step fall of phi_hat: at t = 0, s = e2(0) = -1.5 and phi_hat s = -30, so the
+    capped cosh^2 is cosh(10)^2 = 1.2e8 and s sdot < 0 (the reaching law works), so one Euler
+    step of Eq. (35) moves phi_hat by more than phi0 - phi_min: projection puts it on the floor.
+    Recomputes that step from the law's own internals."""
+    g = paper_gains("pendulum")
+    law = Remark3(ReducedPendulumModel(), g, dt=1e-3, sdot_source="model")
+    law.compute(0.0, 0.5, -1.0, 0.0, 0.5, 0.0)  # x(0) = [0.5, -1], 0.5 sin t
+    _, _, s, sdot, chi, phi = law.internals()[:6]
+    b = ReducedPendulumModel().b(0.5, -1.0, 0.0)
+    cosh2 = math.cosh(min(abs(g.phi0 * s), g.cosh_argument_limit)) ** 2
+    rate = g.alpha * b * math.tanh(g.tanh_steepness * b) * cosh2 * sdot * s / (
+        s * s + g.s_regularisation**2) / g.chi0
+    assert s == pytest.approx(-1.5) and s * sdot < 0
+    assert cosh2 > 1e8 and rate * law.dt < -(g.phi0 - g.phi_min)
+    assert phi == g.phi_min
+
+
+def _pendulum_truth_sdot(result, law):
+    """sdot from the plant's own acceleration: x2'' - x2d'' + c1 S1 + c2 S2."""
+    terms = np.array([law.surface.terms(a, c) for a, c in zip(result["e1"], result["e2"],
+                                                              strict=True)])
+    return (result["theta_ddot_engine"] - result["ref_ddot"] + law.surface.c1 * terms[:, 0]
+            + law.surface.c2 * terms[:, 1])
+
+
+def test_the_observer_sdot_contains_the_disturbance_and_the_model_sdot_does_not():
+    """paper note 10: under the square disturbance (|d| = 0.5 rad/s^2 on top of the paper's), the
+    model's sdot misses d entirely (its error is d); the observer's error is a fraction of it.
+    Measured: RMS error 0.5 (model) against 0.09 (observer, 20 ms filter) over 5 s."""
+    errors = {}
+    for source in ("model", "observer"):
+        env = envs.make("pendulum", duration_s=5.0, disturbance="square")
+        law = Remark3(env.model, paper_gains("pendulum"), dt=1e-3, sdot_source=source)
+        result = run_closed_loop(env, law, Sinusoid(0.5, 1.0),
+                                 state_keys=("theta", "theta_dot"), duration_s=5.0)
+        late = result["t"] > 0.05
+        err = (result["sdot"] - _pendulum_truth_sdot(result, law))[late]
+        errors[source] = float(np.sqrt(np.mean(err**2)))
+    assert errors["model"] == pytest.approx(0.5, rel=0.02)
+    assert errors["observer"] < 0.25 * errors["model"]
+
+
+@pytest.mark.parametrize("beta", [0.01, 1.0])
+def test_chi_hat_responds_to_a_step_disturbance_only_when_sdot_sees_it(beta):
+    """A step of 5 rad/s^2 at t = 8 s (after convergence): with the observer chi_hat rises above
+    its value before the step (Eq. 36 sees the jump in sdot); with the model's sdot it never
+    rises (it only falls). beta = 1 makes the response large (measured 0.26 -> 5.9)."""
+    peaks = {}
+    for source in ("model", "observer"):
+        env = envs.make("pendulum", duration_s=12.0,
+                        disturbance=["paper-pendulum", {"kind": "step", "amplitude": 5.0,
+                                                        "time_s": 8.0}])
+        law = Remark3(env.model, paper_gains("pendulum").replace(beta=beta), dt=1e-3,
+                      sdot_source=source)
+        result = run_closed_loop(env, law, Sinusoid(0.5, 1.0),
+                                 state_keys=("theta", "theta_dot"), duration_s=12.0)
+        t, chi = result["t"], result["chi_hat"]
+        before = chi[np.searchsorted(t, 8.0) - 1]
+        peaks[source] = float(np.max(chi[t >= 8.0]) - before)
+    assert peaks["model"] <= 0.0
+    assert peaks["observer"] > (0.02 if beta < 0.1 else 2.0)
 
 
 def test_a_plant_the_laws_have_never_seen_is_tracked_without_controller_change():

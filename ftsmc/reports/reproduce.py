@@ -10,14 +10,14 @@ from __future__ import annotations
 import json
 import math
 import platform
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from ftsmc.experiment import runner, scenarios
 from ftsmc.models import ReducedPendulumModel, VanDerPolModel
 from ftsmc.references import Sinusoid
+from ftsmc.reports import checks_report, paper_checks
+from ftsmc.reports.cases import Case, CaseRun, run_case, scores
 
 __all__ = ["PRINTED", "reproduce"]
 
@@ -61,30 +61,15 @@ LABELS = {
 }
 
 
-@dataclass
-class _Run:
-    example: str
-    disturbance: str
-    law: str
-    scenario: str
-    result: runner.RunResult
-    overrides: list[str]
-
-
 def _scenario_name(example: str, disturbance: str) -> str:
     return example if disturbance == "paper" else f"{example}-{disturbance}"
 
 
-def _run(example: str, disturbance: str, law: str, duration_s: float) -> _Run:
+def _run(example: str, disturbance: str, law: str, duration_s: float) -> CaseRun:
     name = _scenario_name(example, disturbance)
-    overrides = [f'controller.law="{law}"'] + [
-        f"controller.{k}={v}" for k, v in BASELINE_OPTIONS[example].get(law, {}).items()]
-    config = scenarios.apply_overrides(scenarios.load_scenario(name), overrides)
-    built = scenarios.build(config, duration_s=duration_s)
-    result = runner.run_closed_loop(built.env, built.controller, built.reference,
-                                    state_keys=built.state_keys, duration_s=built.duration_s,
-                                    nominal_model=built.nominal_model)
-    return _Run(example, disturbance, law, name, result, overrides)
+    overrides = tuple(f"controller.{k}={v}"
+                      for k, v in BASELINE_OPTIONS[example].get(law, {}).items())
+    return run_case(Case(name, name), law, overrides, duration_s)
 
 
 def _exact_tracking_input(example: str, horizon_s: float, dt: float = 1e-3):
@@ -121,7 +106,7 @@ def reproduce(out: Path, duration_s: float = 20.0, progress: bool = True) -> Pat
     out.mkdir(parents=True, exist_ok=True)
     plan = [(ex, dist, law) for ex in ("vdp", "pendulum") for dist in DISTURBANCES
             for law in CONTROLLERS[ex]]
-    runs: dict[str, _Run] = {}
+    runs: dict[str, CaseRun] = {}
     bar = None
     if progress:
         from tqdm import tqdm
@@ -137,26 +122,76 @@ def reproduce(out: Path, duration_s: float = 20.0, progress: bool = True) -> Pat
     tables = {}
     for key, run in runs.items():
         s = run.result.summary
+        sc = scores(run)
         tables[key] = {k: s.get(k) for k in METRIC_KEYS}
         tables[key].update({
-            "max_abs_u": s.get("max_abs_u"), "reaching_time": _finite(s.get("reaching_time")),
-            "settling_time": _finite(s.get("settling_time")),
+            "max_abs_u": s.get("max_abs_u"), "reaching_time": sc["reaching_time"],
+            "reaching_band": sc["reaching_band"], "settling_time": sc["settling_time"],
+            "ss_error": sc["ss_error"],
             "chattering_tv_per_s": s.get("chattering_tv_per_s"),
             "chattering_hf_share": s.get("chattering_hf_share"),
-            "horizon_s": duration_s,
-            "rerun": f"ftsmc run {run.scenario} "
-                     + " ".join(f"--set '{o}'" for o in run.overrides)
-                     + f" --duration {duration_s:g}",
+            "horizon_s": duration_s, "rerun": run.command,
         })
     for ex, table in (("vdp", "table1"), ("pendulum", "table2")):
         for method, values in PRINTED[ex].items():
             tables[f"{table}/printed/{method}"] = dict(values)
-    (out / "tables.json").write_text(json.dumps(tables, indent=2) + "\n")
+    checks = run_checks(progress)
+    tables["table1/state-integrals-4s"] = checks["state_reading"]["vdp"]
+    tables["table2/state-integrals-4s"] = checks["state_reading"]["pendulum"]
+    tables["checks"] = {k: v for k, v in checks.items() if k != "state_reading"}
+    (out / "tables.json").write_text(json.dumps(tables, indent=2, default=_json) + "\n")
 
     figures = _figures(out, runs)
     report = out / "report.md"
-    report.write_text(_report(runs, tables, figures, duration_s))
+    report.write_text(_report(runs, tables, figures, duration_s, checks))
     return report
+
+
+def run_checks(progress: bool = False) -> dict:
+    """The runs of :mod:`ftsmc.reports.paper_checks` at their own horizons (independent of the
+    tables' horizon): 4 s for the state reading, 20 s for the rest."""
+    steps = [
+        ("reference", lambda: {ex: run_case(Case(ex, ex), "remark3", (), 20.0)
+                               for ex in ("vdp", "pendulum")}),
+        ("gain_sensitivity", paper_checks.gain_sensitivity),
+        ("sdot_sources", paper_checks.sdot_sources),
+        ("adaptation", paper_checks.adaptation),
+        ("first_step_phi", lambda: [paper_checks.first_step_phi(ex)
+                                    for ex in ("pendulum", "vdp")]),
+        ("tanh_vs_sgn", paper_checks.tanh_vs_sgn),
+        ("noise_chattering", paper_checks.noise_chattering),
+    ]
+    out: dict = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(steps), unit="check", delay=1.0, leave=False)
+    for name, fn in steps:
+        out[name] = fn()
+        if bar is not None:
+            bar.update(1)
+    if bar is not None:
+        bar.close()
+    ref = out.pop("reference")
+    out["state_reading"] = {ex: paper_checks.state_reading(ref[ex], PRINTED[ex]["proposed"])
+                            for ex in ref}
+    out["horizons"] = {ex: paper_checks.horizon_table(ref[ex]) for ex in ref}
+    out["iae_e2_bound"] = {ex: _iae_e2_bound(ref[ex]) for ex in ref}
+    return out
+
+
+def _iae_e2_bound(run: CaseRun) -> dict:
+    """``int |e2| >= |e1(0) - e1(T)|`` (e2 = e1'): what any loop that converges spends."""
+    e1 = run.result.data[:, 1] - run.result["ref"]
+    return {"e1_0": float(e1[0]), "bound": float(abs(e1[0] - e1[-1])),
+            "iae_e2": run.result.summary["iae_e2"]}
+
+
+def _json(v):
+    if isinstance(v, (np.floating, np.integer)):
+        return v.item()
+    raise TypeError(type(v).__name__)
 
 
 def _finite(v):
@@ -164,7 +199,7 @@ def _finite(v):
 
 
 # -- figures ------------------------------------------------------------------------------------
-def _figures(out: Path, runs: dict[str, _Run]) -> list[tuple[str, str]]:
+def _figures(out: Path, runs: dict[str, CaseRun]) -> list[tuple[str, str]]:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -239,25 +274,53 @@ def _figures(out: Path, runs: dict[str, _Run]) -> list[tuple[str, str]]:
 
 
 # -- report -------------------------------------------------------------------------------------
-def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if isinstance(v, float) and not math.isfinite(v):
-        return "never"
-    return f"{v:.4g}"
+_fmt = checks_report.fmt
 
 
-def _report(runs, tables, figures, duration_s: float) -> str:
-    from ftsmc.gains import paper_gains
-
+def _report(runs, tables, figures, duration_s: float, checks: dict) -> str:
     lines = ["# Reproduction of Section IV (Tables 1-2, Figs. 2-7 and 9-14)", ""]
     lines += [
-        "Generated by `ftsmc reproduce`. Every number below was computed by this run; the printed",
-        "values are the paper's. Each row can be rerun alone with the command in `tables.json`.",
+        "Generated by `ftsmc reproduce`. Every number and every comparison below was computed by",
+        "this run; the printed values are the paper's. Each row can be rerun alone with the",
+        "command in `tables.json`.",
         "",
+    ]
+    lines += _assumptions(runs, duration_s)
+    for ex, table in (("vdp", "Table 1 (Van der Pol)"), ("pendulum", "Table 2 (pendulum)")):
+        lines += _main_table(ex, table, tables)
+    lines += checks_report.state_reading_section(checks)
+    lines += checks_report.horizon_section(checks)
+    lines += _isv_section(tables, duration_s)
+    lines += checks_report.iae_e2_section(checks)
+    lines += checks_report.headline_section(tables, LABELS)
+    lines += checks_report.sdot_section(checks, _default_sdot())
+    lines += checks_report.adaptation_section(checks)
+    lines += checks_report.tanh_section(checks)
+    lines += checks_report.noise_section(checks, LABELS)
+    lines += ["## Figures", ""]
+    for name, caption in figures:
+        lines += [f"![{caption}]({name})", "", f"*{caption}* (`{name}`)", ""]
+    return "\n".join(lines) + "\n"
+
+
+def _default_sdot() -> tuple[str, float]:
+    import inspect
+
+    from ftsmc.laws import Remark3
+
+    params = inspect.signature(Remark3.__init__).parameters
+    return params["sdot_source"].default, params["sdot_filter_s"].default
+
+
+def _assumptions(runs, duration_s: float) -> list[str]:
+    from ftsmc.gains import paper_gains
+
+    source, tau = _default_sdot()
+    lines = [
         "## Assumptions (the paper gives none of these, paper note 12)",
         "",
-        f"- Horizon: {duration_s:g} s for every run, metrics from t = 0 (ITAE weight t).",
+        f"- Horizon: {duration_s:g} s for every run of Tables 1-2 below, metrics from t = 0 "
+        "(ITAE weight t). Other horizons: the horizon-sensitivity table.",
         "- Control period 1 ms; plant integrated by fixed-step RK4 at 1 kHz with the command held",
         "  (zero-order hold) over each period; the disturbance is evaluated at every RK4 stage.",
         "- ISV is integrated as the held command (exact for a zero-order hold); IAE and ITAE by",
@@ -277,88 +340,79 @@ def _report(runs, tables, figures, duration_s: float) -> str:
             f"phi_hat(0)={g.phi0:g}, projection chi_hat in [{g.chi_min:g}, {g.chi_max:g}], "
             f"phi_hat in [{g.phi_min:g}, {g.phi_max:g}], chi (Eq. 13)={g.chi:g}."
         )
+    smc = runs["pendulum/paper/smc"].built.controller
+    ntsm = runs["pendulum/paper/ntsm"].built.controller
+    ntsm_vdp = runs["vdp/paper/ntsm"].built.controller
+    lqr = runs["pendulum/paper/lqr"].built.controller
     lines += [
-        "- sdot for the adaptation laws comes from the nominal model, "
-        "`f + b u - x2d' + c1 S1 + c2 S2` with the",
-        "  command being issued (paper note 10; it omits d). `sdot_source=\"difference\"` uses a",
-        "  filtered difference of s instead.",
+        f"- sdot for the adaptation laws: `sdot_source=\"{source}\"`, filter {tau * 1e3:g} ms "
+        "(paper note 10; the sdot-source table below is the measurement behind the choice).",
         "- Regularisations of (35)-(36): cosh^2 argument capped, sdot/s -> sdot s/(s^2+delta^2),",
         "  coth -> tanh/(tanh^2+delta^2), sgn(sdot)|sdot|^eta, projection onto the bounds",
         "  (paper note 6-9; `ftsmc.laws`).",
         "- Triangle and square disturbances extended periodically (periods 4 s and 2 s).",
         "- 'Method in [14]' is unidentified; the baselines are named and reproducible "
         "(paper note 18):",
-        "  boundary-layer SMC (lambda=2, k_s=0.5, K=1, Phi=0.05), NTSM of Feng-Yu-Man 2002",
-        "  (beta=1, p/q=5/3, K=1, Phi=0.05; beta=10, K=2 for the VDP, whose e2(0) = -6 needs a",
-        "  steeper terminal surface), and for the pendulum an LQR on the linearised",
-        "  Eq. (42) (Q=diag(100,1), R=0.01).",
+        f"  boundary-layer SMC (lambda={smc.lam:g}, k_s={smc.k_s:g}, K={smc.K:g}, "
+        f"Phi={smc.Phi:g}), NTSM of Feng-Yu-Man 2002 (beta={ntsm.beta:g}, "
+        f"p/q={ntsm.p}/{ntsm.q}, K={ntsm.K:g}, Phi={ntsm.Phi:g}; beta={ntsm_vdp.beta:g}, "
+        f"K={ntsm_vdp.K:g} for the VDP, whose e2(0) = -6 needs a steeper terminal surface), and",
+        f"  for the pendulum an LQR on the linearised Eq. (42) (gains {lqr.k1:.4g}, "
+        f"{lqr.k2:.4g}). These are NOT gain-matched to the FTSMC's kappa: `ftsmc compare` runs",
+        "  every law at a matched switching gain and at tuned gains.",
+        f"- Reaching time of s is measured into each law's own band: {checks_report.BAND_TEXT}",
+        "  A dash: the law has no s (LQR) or never enters its band.",
+        "- Steady-state error: max |e1| over the last 2 s. Settling: |e1| <= 0.01 from then on.",
         f"- Machine: Python {platform.python_version()}, numpy {np.__version__}.",
         "",
     ]
-    for ex, table in (("vdp", "Table 1 (Van der Pol)"), ("pendulum", "Table 2 (pendulum)")):
-        lines += [f"## {table}, paper disturbance", "",
-                  "| method | IAE e1 | IAE e2 | ITAE e1 | ITAE e2 | ISV | max abs u "
-                  "| reaching s [s] |",
-                  "|---|---|---|---|---|---|---|---|"]
-        for method, values in PRINTED[ex].items():
-            lines.append(f"| printed: {method} | " + " | ".join(_fmt(values[k]) for k in
-                                                               METRIC_KEYS) + " | - | - |")
+    return lines
+
+
+def _main_table(ex: str, table: str, tables: dict) -> list[str]:
+    lines = [f"## {table}, paper disturbance", "",
+             "| method | IAE e1 | IAE e2 | ITAE e1 | ITAE e2 | ISV | max abs u | reaching s [s] "
+             "(band) | settling [s] | ss error |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for method, values in PRINTED[ex].items():
+        lines.append(f"| printed: {method} | " + " | ".join(_fmt(values[k]) for k in
+                                                           METRIC_KEYS) + " | - | - | - | - |")
+    for law in CONTROLLERS[ex]:
+        row = tables[f"{ex}/paper/{law}"]
+        band = "-" if row["reaching_band"] is None else f"{_fmt(row['reaching_time'])} " \
+            f"({row['reaching_band']:g})"
+        lines.append(f"| ours: {LABELS[law]} | " + " | ".join(
+            _fmt(row[k]) for k in METRIC_KEYS) + f" | {_fmt(row['max_abs_u'])} | {band} | "
+            f"{_fmt(row['settling_time'])} | {_fmt(row['ss_error'])} |")
+    lines.append("")
+    lines += [f"### {table}: robustness runs (triangle and square disturbances)", "",
+              "| disturbance | method | IAE e1 | IAE e2 | ITAE e1 | ITAE e2 | ISV | "
+              "chattering TV [u/s] |", "|---|---|---|---|---|---|---|---|"]
+    for dist in ("triangle", "square"):
         for law in CONTROLLERS[ex]:
-            row = tables[f"{ex}/paper/{law}"]
-            lines.append(f"| ours: {LABELS[law]} | " + " | ".join(
-                _fmt(row[k]) for k in METRIC_KEYS) + f" | {_fmt(row['max_abs_u'])} | "
-                f"{_fmt(row['reaching_time'])} |")
-        lines.append("")
-        lines += [f"### {table}: robustness runs (triangle and square disturbances)", "",
-                  "| disturbance | method | IAE e1 | IAE e2 | ITAE e1 | ITAE e2 | ISV | "
-                  "chattering TV [u/s] |", "|---|---|---|---|---|---|---|---|"]
-        for dist in ("triangle", "square"):
-            for law in CONTROLLERS[ex]:
-                row = tables[f"{ex}/{dist}/{law}"]
-                lines.append(f"| {dist} | {LABELS[law]} | " + " | ".join(
-                    _fmt(row[k]) for k in METRIC_KEYS) + f" | {_fmt(row['chattering_tv_per_s'])} |")
-        lines.append("")
-
-    lines += _gap_analysis(runs, tables, duration_s)
-    lines += ["## Figures", ""]
-    for name, caption in figures:
-        lines += [f"![{caption}]({name})", "", f"*{caption}* (`{name}`)", ""]
-    return "\n".join(lines) + "\n"
+            row = tables[f"{ex}/{dist}/{law}"]
+            lines.append(f"| {dist} | {LABELS[law]} | " + " | ".join(
+                _fmt(row[k]) for k in METRIC_KEYS) + f" | {_fmt(row['chattering_tv_per_s'])} |")
+    lines.append("")
+    return lines
 
 
-def _gap_analysis(runs, tables, duration_s: float) -> list[str]:
-    lines = ["## The gap to the printed numbers, and why", ""]
+def _isv_section(tables, duration_s: float) -> list[str]:
+    lines = ["## ISV cannot match, and why", ""]
     for ex, table in (("vdp", "Table 1"), ("pendulum", "Table 2")):
         ours = tables[f"{ex}/paper/remark3"]
         printed = PRINTED[ex]["proposed"]
         ff = feedforward_isv(ex, duration_s)
         t_star = _horizon_for_isv(ex, printed["isv"])
-        res = runs[f"{ex}/paper/remark3"].result
-        t = res["t"]
-        from ftsmc import metrics
-
-        iae_10 = metrics.iae(t, res["e1"], t_end=min(10.0, float(t[-1])))
         lines += [
-            f"**{table}.** Ours (proposed): IAE e1 = {_fmt(ours['iae_e1'])} vs printed "
-            f"{printed['iae_e1']}, IAE e2 = {_fmt(ours['iae_e2'])} vs {printed['iae_e2']}, "
-            f"ISV = {_fmt(ours['isv'])} vs {printed['isv']}.",
-            "",
-            f"- ISV cannot match. The input that makes the nominal plant follow the reference "
-            f"exactly, u* = (x2d' - f(x_d))/b(x_d), has ISV = {ff:.4g} over {duration_s:g} s; "
-            f"it already reaches the printed {printed['isv']} after only {t_star:.3g} s. Any "
-            f"controller that tracks the reference for longer must spend more, so the printed ISV "
-            f"implies a very short horizon, another definition, or a scaled u.",
-            f"- IAE and ITAE are dominated by the reaching and sliding phase (errors converge "
-            f"within about 5-7 s); IAE e1 over the first 10 s is {iae_10:.4g}, so the horizon "
-            f"hardly matters once the run has converged: the gap in IAE is in the transient and "
-            f"depends on gains the paper does not give (J, alpha, beta, chi_hat(0), phi_hat(0)) "
-            f"and on how its plant was integrated.",
-            "",
+            f"- {table}: ours {_fmt(ours['isv'])} against the printed {printed['isv']}. The "
+            f"input that makes the nominal plant follow the reference exactly, "
+            f"u* = (x2d' - f(x_d))/b(x_d), has ISV = {ff:.4g} over {duration_s:g} s and reaches "
+            f"the printed {printed['isv']} after only {t_star:.3g} s. Any controller that "
+            f"tracks the reference for longer must spend more, so the printed ISV implies a "
+            f"very short horizon, another definition, or a scaled u.",
         ]
     lines += [
-        "- The adaptation laws descend on sdot^2 (paper note 11): with the model-based sdot, "
-        "chi_hat and phi_hat fall to their lower bounds during sliding (see "
-        "`adaptive_gains_*.png`). We report it rather than hide it.",
         "- The baselines are tuned once by hand, not against the table; the proposed law is not",
         "  tuned toward the printed numbers either (paper note 17).",
         "",

@@ -41,12 +41,12 @@ def register(subparsers) -> None:
                    "pendulum-paper, pendulum-mismatch, pendulum-noise, pendulum-step, rig)")
     p.add_argument("--duration", type=float, default=10.0, help="horizon [s] (default 10)")
     p.add_argument("--no-tune", action="store_true", help="matched gains only")
-    p.add_argument("--train-samples", type=_positive_int, default=3,
-                   help="tuning runs per evaluation (default 3)")
-    p.add_argument("--held-out-samples", type=_positive_int, default=8,
-                   help="held-out runs (default 8)")
-    p.add_argument("--tune-duration", type=float, default=6.0,
-                   help="horizon of the tuning runs [s] (default 6)")
+    p.add_argument("--train-samples", type=_positive_int, default=2,
+                   help="tuning runs per evaluation (default 2)")
+    p.add_argument("--held-out-samples", type=_positive_int, default=6,
+                   help="held-out runs (default 6)")
+    p.add_argument("--tune-duration", type=float, default=5.0,
+                   help="horizon of the tuning runs [s] (default 5)")
     p.add_argument("--maxiter", type=_positive_int, default=2,
                    help="differential-evolution generations (default 2)")
     p.add_argument("--popsize", type=_positive_int, default=3,

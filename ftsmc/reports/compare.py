@@ -163,8 +163,8 @@ def _laws_for(case: Case) -> tuple[str, ...]:
 
 
 def compare(out: str | Path, *, cases: tuple[str, ...] = tuple(CASES), duration_s: float = 10.0,
-            tune: bool = True, train_samples: int = 3, held_out_samples: int = 8,
-            tune_duration_s: float = 6.0, maxiter: int = 2, popsize: int = 3,
+            tune: bool = True, train_samples: int = 2, held_out_samples: int = 6,
+            tune_duration_s: float = 5.0, maxiter: int = 2, popsize: int = 3,
             progress: bool = True) -> Path:
     """Run the comparison and write ``compare.json``, ``report.md`` and the figures."""
     unknown = [c for c in cases if c not in CASES]

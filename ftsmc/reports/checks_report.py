@@ -122,8 +122,15 @@ def headline_section(tables: dict, labels: dict) -> list[str]:
 
     best_settle = min(laws, key=lambda law: settle(tables[f"pendulum/paper/{law}"]))
     ss = {law: tables[f"pendulum/paper/{law}"]["ss_error"] for law in laws}
-    ftsmc_ss = max(ss[law] for law in ("remark3", "thm4", "thm3", "thm2"))
-    base_ss = min(ss[law] for law in ("smc", "ntsm", "ntsm-sat", "lqr"))
+    if any(v is None for v in ss.values()):
+        ss_line = "- Steady-state error: not measured (the horizon is shorter than its 2 s window)."
+    else:
+        ftsmc_ss = max(ss[law] for law in ("remark3", "thm4", "thm3", "thm2"))
+        base_ss = min(ss[law] for law in ("smc", "ntsm", "ntsm-sat", "lqr"))
+        ss_line = (f"- Steady-state error (max |e1|, last 2 s): the FTSMC laws stay at or below "
+                   f"{fmt(ftsmc_ss, 2)} rad, the baselines at or above {fmt(base_ss, 2)} rad: "
+                   + ("the FTSMC laws are better here." if ftsmc_ss < base_ss
+                      else "no clear advantage."))
     return [
         "## The paper's headline claims at the printed gains (pendulum, paper disturbance)", "",
         f"- IAE e1: proposed {fmt(r3['iae_e1'])}, NTSM {fmt(ntsm['iae_e1'])}, LQR "
@@ -133,9 +140,7 @@ def headline_section(tables: dict, labels: dict) -> list[str]:
         f"- Settling (|e1| <= 0.01): proposed {fmt(r3['settling_time'])} s, NTSM "
         f"{fmt(ntsm['settling_time'])} s, LQR {fmt(lqr['settling_time'])} s; the fastest is "
         f"{labels[best_settle]}.",
-        f"- Steady-state error (max |e1|, last 2 s): the FTSMC laws stay at or below "
-        f"{fmt(ftsmc_ss, 2)} rad, the baselines at or above {fmt(base_ss, 2)} rad: "
-        f"{'the FTSMC laws are better here' if ftsmc_ss < base_ss else 'no clear advantage'}.",
+        ss_line,
         "- The baselines here run at their own switching gains (SMC and NTSM K = 1 against the "
         "FTSMC's kappa = 15): the gain-matched and tuned comparison is `ftsmc compare`.",
         "",

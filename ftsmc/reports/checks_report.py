@@ -90,9 +90,11 @@ def horizon_section(checks: dict) -> list[str]:
         by = {r["horizon_s"]: r for r in rows}
         if 5.0 in by and 20.0 in by:
             grow = by[20.0]["iae_e1"] / by[5.0]["iae_e1"] - 1.0
-            lines.append(f"- {ex}: IAE e1 grows by {100 * grow:.2g} % from T = 5 s to 20 s (the "
-                         "error has converged), while ISV and the state integrals keep growing "
-                         "with T.")
+            isv_grow = by[20.0]["isv"] / by[5.0]["isv"] - 1.0
+            state = ("the error has converged by 5 s" if grow < 0.05
+                     else "the error is still large after 5 s")
+            lines.append(f"- {ex}: IAE e1 grows by {100 * grow:.2g} % from T = 5 s to 20 s "
+                         f"({state}), ISV by {100 * isv_grow:.3g} %.")
     lines.append("")
     return lines
 

@@ -18,10 +18,14 @@ so no backend can drive again by accident (a hardware adapter re-arms only throu
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+
+import numpy as np
 
 from ftsmc.errors import ConfigError
 
-__all__ = ["SafetyGuard", "UnsafeCommandError"]
+__all__ = ["GuardArray", "SafetyGuard", "UnsafeCommandError", "nonfinite_refusal",
+           "nonfinite_stop", "soft_limit_stop"]
 
 
 class UnsafeCommandError(ValueError):
@@ -106,3 +110,118 @@ class SafetyGuard:
             self.counters["rate_limited"] += 1
         self.last_force_n = force_n
         return force_n, None
+
+
+# -- the guard on arrays --------------------------------------------------------------------
+
+
+def nonfinite_refusal(force_n: float) -> str:
+    """The message of :class:`UnsafeCommandError` for a NaN/inf command."""
+    return (f"non-finite force command {force_n!r} N rejected by the safety guard "
+            "(never sent to the actuator)")
+
+
+def nonfinite_stop(force_n: float) -> str:
+    """The stop reason of a NaN/inf command with ``nonfinite="stop"``."""
+    return f"safe stop: non-finite force command {force_n!r} N"
+
+
+def soft_limit_stop(position_m: float, limit_m: float) -> str:
+    """The stop reason of the soft rail limit."""
+    return (f"safe stop: cart at x = {position_m:.4f} m beyond the soft rail limit "
+            f"{limit_m:g} m")
+
+
+class GuardArray:
+    """``N`` :class:`SafetyGuard` s applied to arrays: :meth:`filter` takes the commands
+    ``(N,)`` [N] and the cart positions ``(N,)`` [m] of ``N`` rigs and does, rig by rig and with
+    the same arithmetic, what :meth:`SafetyGuard.filter` does (same order of checks, counters
+    and messages). A rig's run ends at its first stop or refusal, so stops need no latch here.
+
+    Parameters
+    ----------
+    guards : sequence of SafetyGuard
+        The configurations (their public limits); the guards themselves are not used.
+    """
+
+    def __init__(self, guards: Sequence[SafetyGuard]):
+        guards = list(guards)
+        self.n = n = len(guards)
+        self.force_limit_n = np.array([g.force_limit_n for g in guards])
+        self.soft_rail_limit_m = np.array([g.soft_rail_limit_m for g in guards])
+        self.max_step_n = np.array([g.rate_limit_n_per_s * g.control_timestep_s
+                                    for g in guards])
+        self.stop_on_nonfinite = np.array([g.nonfinite == "stop" for g in guards])
+        self._rate_limited = bool(np.isfinite(self.max_step_n).any())
+        self.reset(n)
+
+    def reset(self, n: int | None = None) -> None:
+        """Zero the counters and the last forces."""
+        n = self.n if n is None else n
+        self.counters = {k: np.zeros(n, dtype=np.int64)
+                         for k in ("nonfinite", "clamped", "rate_limited", "soft_limit_stops")}
+        self.last_force_n = np.zeros(n)
+
+    def filter(self, u: np.ndarray, x: np.ndarray, active: np.ndarray):
+        """Forces to send ``(N,)``, the rigs stopped now (bool ``(N,)`` or ``None``), and
+        ``{rig: reason}`` of every stop and refusal; ``refused`` rigs (``nonfinite="raise"``)
+        are the keys whose rig is not in the stopped mask. Only ``active`` rigs count."""
+        stopped = None
+        reasons: dict[int, str] = {}
+        force = u
+        finite = np.isfinite(u)
+        if not finite.all() and not finite[active].all():
+            stopped = np.zeros(self.n, dtype=bool)
+            bad = active & ~finite
+            self.counters["nonfinite"] += bad
+            for i in np.flatnonzero(bad):
+                stop = bool(self.stop_on_nonfinite[i])
+                reasons[int(i)] = (nonfinite_stop if stop else nonfinite_refusal)(float(u[i]))
+                stopped[i] = stop
+            force = np.where(bad, 0.0, u)
+            active = active & (~bad | stopped)
+        # Checked even on an unlimited rail: a NaN position stops the run, as in the scalar guard.
+        stopped = self._soft_limit(x, active, stopped, reasons)
+        force = self._clamp(force, active, stopped)
+        if stopped is not None:
+            force = np.where(stopped, 0.0, force)
+        if self._rate_limited:
+            self.last_force_n = np.where(active, force, self.last_force_n)
+        return force, stopped, reasons
+
+    def _soft_limit(self, x, active, stopped, reasons):
+        soft = self.soft_rail_limit_m
+        inside = np.abs(x) <= soft
+        if inside.all():
+            return stopped
+        beyond = active & ~inside
+        if stopped is not None:
+            beyond &= ~stopped
+        if not beyond.any():
+            return stopped
+        self.counters["soft_limit_stops"] += beyond
+        for i in np.flatnonzero(beyond):
+            reasons[int(i)] = soft_limit_stop(float(x[i]), float(soft[i]))
+        return beyond if stopped is None else (stopped | beyond)
+
+    def _clamp(self, force, active, stopped):
+        lim = self.force_limit_n
+        high = force > lim
+        low = force < -lim
+        clamped = high | low
+        if clamped.any():
+            counted = clamped & active
+            if stopped is not None:
+                counted &= ~stopped
+            self.counters["clamped"] += counted
+            force = np.where(high, lim, np.where(low, -lim, force))
+        if self._rate_limited:
+            step, last = self.max_step_n, self.last_force_n
+            up = force - last > step
+            down = last - force > step
+            counted = (up | down) & active
+            if stopped is not None:
+                counted &= ~stopped
+            self.counters["rate_limited"] += counted
+            force = np.where(up, last + step, np.where(down, last - step, force))
+        return force

@@ -20,7 +20,8 @@ import numpy as np
 
 from ftsmc.errors import ConfigError
 
-__all__ = ["CountsVelocityEstimator", "DelayLine", "EncoderQuantizer", "MeasurementNoise"]
+__all__ = ["NOISE_BLOCK", "CountsVelocityEstimator", "DelayLine", "EncoderQuantizer",
+           "MeasurementChain", "MeasurementNoise"]
 
 
 def _positive_finite(name: str, value: object) -> float:
@@ -198,3 +199,138 @@ class DelayLine:
         self._buffer[self._index] = value
         self._index = (self._index + 1) % (self.steps + 1)
         return self._buffer[self._index]
+
+
+#: Noise samples drawn per refill of a rig's block (the same stream as one draw per step).
+NOISE_BLOCK = 1024
+
+
+class MeasurementChain:
+    """True state -> what ``N`` rigs' sensors report, as arrays of shape ``(4, N)`` (rows
+    theta, theta_dot, x, x_dot), in this order: position noise, encoder quantisation, velocity
+    (the engine's or from the measured positions), velocity noise, delay.
+
+    The arithmetic is :class:`EncoderQuantizer`'s, :class:`CountsVelocityEstimator`'s and
+    :class:`MeasurementNoise`'s, element by element, so one rig (``N = 1``, the single env) and
+    rig ``i`` of a batch report the same numbers bit for bit. Each rig has its own noise
+    generator (``default_rng(seed)``), drawn in blocks of :data:`NOISE_BLOCK` steps.
+
+    Parameters
+    ----------
+    dt_s : float
+        Sample (control) period [s].
+    options : sequence of envs.rig_options.SensorOptions
+        One per rig (validated there).
+    """
+
+    def __init__(self, dt_s: float, options: Sequence):
+        options = list(options)
+        self.n = n = len(options)
+        pole = [EncoderQuantizer.rotary(o.pole_counts_per_rev, "pole_counts_per_rev")
+                if o.pole_counts_per_rev is not None else None for o in options]
+        cart = [EncoderQuantizer.linear(o.cart_counts_per_m, "cart_counts_per_m")
+                if o.cart_counts_per_m is not None else None for o in options]
+        vel = [CountsVelocityEstimator(dt_s, o.velocity_cutoff_hz)
+               if o.velocity_from_counts else None for o in options]
+        self._pole = _Quantisation(pole)
+        self._cart = _Quantisation(cart)
+        self._vel_mask = np.array([e is not None for e in vel])
+        self._vel_any = bool(self._vel_mask.any())
+        self._vel_all = bool(self._vel_mask.all())
+        self._alpha = np.array([e.alpha if e else 1.0 for e in vel])
+        self._inv_dt = 1.0 / _positive_finite("dt_s", dt_s)
+        self._noise_std = np.array([o.noise_std for o in options], dtype=np.float64)
+        self._noisy = (self._noise_std > 0).any(axis=1)
+        self._noise_any = bool(self._noisy.any())
+        self._noise_all = bool(self._noisy.all())
+        self._rngs = [np.random.default_rng(o.seed) for o in options]
+        self._block = np.zeros((n, NOISE_BLOCK, 4))
+        self._index = NOISE_BLOCK
+        self._delay = np.array([o.measurement_delay_steps for o in options], dtype=np.int64)
+        self._delay_any = bool(self._delay.any())
+        self._columns = np.arange(n)
+        #: True when every rig's observation is the true state.
+        self.plain = all(o.plain for o in options)
+
+    def reset(self, true: np.ndarray) -> np.ndarray:
+        """Measurement of the initial state (4, N); the estimators and the delay line start
+        there (the noise stream goes on)."""
+        theta, theta_dot, x, x_dot = true
+        nz = self._draw()
+        theta, x = self._positions(theta, x, nz)
+        if self._vel_any:
+            self._est_pos = np.stack((theta, x))
+            self._est_vel = np.stack((theta_dot, x_dot)).astype(np.float64)
+        sample = self._velocity_noise(theta, theta_dot, x, x_dot, nz)
+        if self._delay_any:
+            self._history = np.repeat(sample[None], int(self._delay.max()) + 1, axis=0)
+            self._pushes = 0
+        return sample
+
+    def measure(self, true: np.ndarray) -> np.ndarray:
+        """Measurement of the state after one more control period (4, N)."""
+        theta, theta_dot, x, x_dot = true
+        nz = self._draw()
+        theta, x = self._positions(theta, x, nz)
+        if self._vel_any:
+            pos = np.stack((theta, x))
+            raw = (pos - self._est_pos) * self._inv_dt
+            vel = self._est_vel + self._alpha * (raw - self._est_vel)
+            self._est_pos, self._est_vel = pos, vel
+            if self._vel_all:
+                theta_dot, x_dot = vel
+            else:
+                theta_dot = np.where(self._vel_mask, vel[0], theta_dot)
+                x_dot = np.where(self._vel_mask, vel[1], x_dot)
+        sample = self._velocity_noise(theta, theta_dot, x, x_dot, nz)
+        if not self._delay_any:
+            return sample
+        depth = self._history.shape[0]
+        self._pushes += 1
+        self._history[self._pushes % depth] = sample
+        return self._history[(self._pushes - self._delay) % depth, :, self._columns].T
+
+    def _draw(self) -> np.ndarray | None:
+        """This step's noise (N, 4), ``None`` when no rig is noisy."""
+        if not self._noise_any:
+            return None
+        if self._index == NOISE_BLOCK:
+            for i in np.flatnonzero(self._noisy):
+                self._block[i] = self._noise_std[i] * self._rngs[i].standard_normal(
+                    (NOISE_BLOCK, 4))
+            self._index = 0
+        nz = self._block[:, self._index]
+        self._index += 1
+        return nz
+
+    def _positions(self, theta, x, nz):
+        if nz is not None:
+            theta = self._add(theta, nz[:, 0])
+            x = self._add(x, nz[:, 2])
+        return self._pole.apply(theta), self._cart.apply(x)
+
+    def _velocity_noise(self, theta, theta_dot, x, x_dot, nz) -> np.ndarray:
+        if nz is not None:
+            theta_dot = self._add(theta_dot, nz[:, 1])
+            x_dot = self._add(x_dot, nz[:, 3])
+        return np.stack((theta, theta_dot, x, x_dot)).astype(np.float64, copy=False)
+
+    def _add(self, value, noise):
+        return value + noise if self._noise_all else np.where(self._noisy, value + noise, value)
+
+
+class _Quantisation:
+    """:meth:`EncoderQuantizer.quantize` on an array, rig by rig (``None``: not quantised)."""
+
+    def __init__(self, encoders: Sequence[EncoderQuantizer | None]):
+        self.mask = np.array([e is not None for e in encoders])
+        self.any = bool(self.mask.any())
+        self.all = bool(self.mask.all())
+        self.counts_per_unit = np.array([e.counts_per_unit if e else 1.0 for e in encoders])
+        self.step = np.array([e.step if e else 1.0 for e in encoders])
+
+    def apply(self, value: np.ndarray) -> np.ndarray:
+        if not self.any:
+            return value
+        q = np.floor(value * self.counts_per_unit + 0.5) * self.step
+        return q if self.all else np.where(self.mask, q, value)

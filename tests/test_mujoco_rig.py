@@ -14,12 +14,7 @@ from dm_env import test_utils
 
 import envs
 from envs.interface import CART_POLE_OBSERVATIONS
-from envs.mujoco_rig import (
-    MujocoCartPendulum,
-    MujocoWarningError,
-    benchmark_step_rates,
-    rig_model,
-)
+from envs.mujoco_rig import MujocoCartPendulum, MujocoWarningError, rig_model
 from envs.sensors import EncoderQuantizer
 from ftsmc.disturbances import make_disturbance
 from ftsmc.errors import ConfigError
@@ -147,28 +142,38 @@ def test_duration_ends_the_run_and_the_next_step_resets():
 @pytest.mark.parametrize(
     ("option", "value", "constraint"),
     [
-        ("control_timestep_s", 0.0, "0 < control_timestep_s < inf"),
-        ("physics_substeps", 0, "an integer >= 1"),
-        ("physics_substeps", 2.0, "an integer >= 1"),
-        ("rail", "infinite", "one of ('finite', 'unlimited')"),
+        ("control_timestep_s", 0.0, "0 < control_timestep_s <= 1"),
+        ("physics_substeps", 0, "1 <= physics_substeps <= 10000, an integer"),
+        ("physics_substeps", 2.0, "an integer"),
+        ("rail", "infinite", "one of 'finite', 'unlimited'"),
         ("integrator", "rk4", "one of"),
-        ("rail_half_travel_m", -0.5, "0 < rail_half_travel_m < inf"),
+        ("rail_half_travel_m", -0.5, "0 < rail_half_travel_m <= 50"),
         ("soft_rail_limit_m", 0.6, "soft_rail_limit_m < rail_half_travel_m = 0.5"),
-        ("force_limit_n", 0.0, "0 < force_limit_n <= inf"),
-        ("cart_friction_n", -0.1, "0 <= cart_friction_n < inf"),
-        ("pivot_damping_nms_rad", math.nan, "0 <= pivot_damping_nms_rad < inf"),
-        ("theta0", math.inf, "-inf < theta0 < inf"),
+        ("force_limit_n", 0.0, "0 < force_limit_n <= 100000 or inf"),
+        ("force_limit_n", 1e300, "0 < force_limit_n <= 100000 or inf"),
+        ("rate_limit_n_per_s", 1e13, "0 < rate_limit_n_per_s <= 1e+09 or inf"),
+        ("cart_friction_n", -0.1, "0 <= cart_friction_n <= 1000"),
+        ("pivot_damping_nms_rad", math.nan, "0 <= pivot_damping_nms_rad <= 100, finite"),
+        ("theta0", math.inf, "-1000 <= theta0 <= 1000, finite"),
         ("x0", 0.47, "|x0| < soft_rail_limit_m = 0.45"),
-        ("duration_s", -1.0, "0 < duration_s < inf"),
-        ("pole_counts_per_rev", 0, "0 < pole_counts_per_rev < inf"),
-        ("measurement_delay_steps", -2, "an integer >= 0"),
-        ("x_noise_std_m", -1e-3, "0 <= x_noise_std_m < inf"),
-        ("actuator_time_constant_s", -0.01, "0 <= actuator_time_constant_s < inf"),
-        ("pole_mass_scale", 0.0, "0 < pole_mass_scale < inf"),
-        ("velocity_cutoff_hz", -5.0, "0 < velocity_cutoff_hz < inf"),
+        ("duration_s", -1.0, "0 < duration_s <= 1e+07"),
+        ("pole_counts_per_rev", 0, "1 <= pole_counts_per_rev <= 2147483648, an integer"),
+        ("pole_counts_per_rev", 1.5, "an integer"),
+        ("measurement_delay_steps", -2, "0 <= measurement_delay_steps <= 10000, an integer"),
+        ("measurement_delay_steps", 10**13, "measurement_delay_steps <= 10000"),
+        ("x_noise_std_m", -1e-3, "0 <= x_noise_std_m <= 10"),
+        ("theta_noise_std_rad", 1e300, "0 <= theta_noise_std_rad <= 10"),
+        ("actuator_time_constant_s", -0.01, "0 <= actuator_time_constant_s <= 10"),
+        ("pole_mass_scale", 0.0, "0.001 <= pole_mass_scale <= 1000"),
+        ("cart_mass_scale", 1e300, "0.001 <= cart_mass_scale <= 1000"),
+        ("pole_length_scale", 1e-13, "0.001 <= pole_length_scale <= 1000"),
+        ("velocity_cutoff_hz", -5.0, "0 < velocity_cutoff_hz <= 1e+06"),
         ("disturbance_cart_force_n", "big", "a real number"),
-        ("seed", 1.5, "an integer or None"),
-        ("nonfinite", "ignore", "one of ('raise', 'stop')"),
+        ("seed", 1.5, "an integer"),
+        ("nonfinite", "ignore", "one of 'raise', 'stop'"),
+        ("scene", "no", "true or false"),
+        ("velocity_from_counts", "yes", "true or false"),
+        ("model_xml", "/nonexistent/rig.xml", "the path of an existing MJCF file"),
     ],
 )
 def test_bad_options_raise_config_error_naming_option_constraint_and_value(
@@ -333,12 +338,14 @@ def test_mujoco_warnings_raise_an_error_naming_them(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo may log the warnings to ./MUJOCO_LOG.TXT
     env = MujocoCartPendulum(disturbance_cart_force_n=lambda t: math.nan if t > 0.0015 else 0.0)
     env.reset()
-    env.step(np.array([0.0]))
-    env.step(np.array([0.0]))
-    with pytest.raises(MujocoWarningError, match="mjWARN_BADQACC") as info:
+    # MuJoCo 4 integrates the NaN force applied from t = 2 ms into qpos and flags it when the
+    # next step checks the position (it then resets the data, so its time restarts).
+    for _ in range(3):
+        env.step(np.array([0.0]))
+    with pytest.raises(MujocoWarningError, match=r"mjWARN_BADQPOS \(count 1, info 0\)") as info:
         env.step(np.array([0.0]))
     assert isinstance(info.value, PhysicsError)
-    assert "mjWARN_BADQACC" in env.stop_reason
+    assert "mjWARN_BADQPOS" in env.stop_reason
     assert env.step(np.array([0.0])).step_type is dm_env.StepType.FIRST
 
     fast = MujocoCartPendulum(theta_dot0=1e12)
@@ -358,6 +365,8 @@ def test_unlimited_rail_lets_the_cart_travel_metres():
 
 
 def test_benchmark_reports_rates_for_all_three_loops():
+    from ftsmc.bench.mujoco_loop import benchmark_step_rates
+
     rates = benchmark_step_rates(seconds=0.05)
     for key in ("mj_step_per_s", "env_step_per_s", "env_step_diagnostics_per_s",
                 "dm_control_cartpole_step_per_s"):

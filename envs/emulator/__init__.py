@@ -9,7 +9,7 @@ imports this package; it talks to the emulator through the serial port, as to a 
 * :mod:`.options` -- :class:`EmulatorOptions` (the rig and its fault injections; one CLI flag
   per field). Importing it does not import MuJoCo.
 * :mod:`.device` -- :class:`RigEmulator`, the device state machine and its real-time loop.
-* :mod:`.physics` -- :class:`RigPhysics`, the MuJoCo model integrated to each event's instant.
+* :mod:`.physics` -- :class:`EmulatorPhysics`, the MuJoCo model integrated to each event's instant.
 * :mod:`.process` -- :func:`serve` (the CLI), :class:`EmulatorProcess` (a child process for
   tests), :class:`EmulatorThread`.
 * :mod:`.benchmark` -- the measurements of ``docs/hardware.md`` (``python -m

@@ -69,7 +69,7 @@ from ..hardware.protocol import (
 )
 from ..sensors import EncoderQuantizer
 from .options import EmulatorOptions
-from .physics import RigPhysics
+from .physics import EmulatorPhysics
 
 __all__ = ["FIRMWARE_VERSION", "RigEmulator"]
 
@@ -113,7 +113,7 @@ class RigEmulator:
         os.set_blocking(fd, False)
         self._clock = clock
         self._boot_s = clock()
-        self.physics = RigPhysics(options)
+        self.physics = EmulatorPhysics(options)
         self._pole = EncoderQuantizer.rotary(options.pole_counts_per_rev)
         self._cart = EncoderQuantizer.linear(options.cart_counts_per_m)
         self._pole0 = self._pole.counts(options.theta0_rad)

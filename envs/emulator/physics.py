@@ -1,8 +1,8 @@
-"""The emulated rig's mechanics: ``models/cart_pendulum.xml`` (through
-:func:`envs.mujoco_rig.rig_spec`) integrated up to any wall-clock instant.
+"""The emulated rig's mechanics: :class:`envs.rig_physics.RigPhysics` (the MuJoCo model every
+simulated rig uses) integrated up to any wall-clock instant.
 
 The device applies a force command the moment it arrives, not at the next tick, so the
-physics is integrated lazily: :meth:`RigPhysics.advance_to` steps MuJoCo (``physics_dt_s``
+physics is integrated lazily: :meth:`EmulatorPhysics.advance_to` steps MuJoCo (``physics_dt_s``
 per step) up to the instant of each event -- a command's arrival, a tick -- and the force
 changes there. A command therefore acts from the first physics step after it arrived.
 """
@@ -13,13 +13,28 @@ import math
 
 import mujoco
 
-from ..mujoco_rig import rig_spec
+from ..rig_options import RigOptions
+from ..rig_physics import RigPhysics
 from .options import EmulatorOptions
 
-__all__ = ["RigPhysics"]
+__all__ = ["EmulatorPhysics", "rig_options"]
 
 
-class RigPhysics:
+def rig_options(options: EmulatorOptions) -> RigOptions:
+    """The MuJoCo rig the emulator simulates: finite rail, the driver's full scale as the
+    motor's ``ctrlrange``/``forcerange``, the emulator's friction, damping and physics step."""
+    return RigOptions(
+        control_timestep_s=options.physics_dt_s,
+        rail="finite",
+        rail_half_travel_m=options.rail_half_travel_m,
+        force_limit_n=options.newtons_per_full_scale,
+        cart_friction_n=options.cart_friction_n,
+        cart_damping_ns_m=options.cart_damping_ns_m,
+        pivot_damping_nms_rad=options.pivot_damping_nms_rad,
+    )
+
+
+class EmulatorPhysics:
     """MuJoCo cart-pendulum with the rig's motor and rail (see :class:`EmulatorOptions`).
 
     The motor's ``ctrlrange``/``forcerange`` is the driver's full scale; the rail's hard stops
@@ -27,28 +42,13 @@ class RigPhysics:
     """
 
     def __init__(self, options: EmulatorOptions):
-        spec = rig_spec(
-            rail="finite",
-            rail_half_travel_m=options.rail_half_travel_m,
-            force_limit_n=options.newtons_per_full_scale,
-            cart_friction_n=options.cart_friction_n,
-            cart_damping_ns_m=options.cart_damping_ns_m,
-            pivot_damping_nms_rad=options.pivot_damping_nms_rad,
-            timestep_s=options.physics_dt_s,
-        )
-        self.model = spec.compile()
-        self.data = mujoco.MjData(self.model)
-        m = self.model
-        self._qx = int(m.joint("slider").qposadr[0])
-        self._qth = int(m.joint("hinge").qposadr[0])
-        self._vx = int(m.joint("slider").dofadr[0])
-        self._vth = int(m.joint("hinge").dofadr[0])
-        self._h = float(m.opt.timestep)
-        self.data.qpos[self._qth] = options.theta0_rad
-        self.data.qpos[self._qx] = options.x0_m
-        mujoco.mj_forward(m, self.data)
-        self._warnings = self.data.warning.number
-        self._no_warnings = self._warnings.tobytes()
+        self.rig = rig = RigPhysics(rig_options(options))
+        self.model, self.data = rig.model, rig.data
+        a = rig.addresses
+        self._qx, self._qth, self._vx, self._vth = a.q_x, a.q_theta, a.v_x, a.v_theta
+        self._h = float(self.model.opt.timestep)
+        rig.set_state(options.theta0_rad, 0.0, options.x0_m, 0.0)
+        rig.warnings.rebase()
         self.t_s = 0.0
         self._steps = 0
         #: Set once MuJoCo has warned (the device then latches INTERNAL).
@@ -62,8 +62,8 @@ class RigPhysics:
         mujoco.mj_step(self.model, self.data, n)
         self._steps += n
         self.t_s = self._steps * self._h
-        if self._warnings.tobytes() != self._no_warnings and self.warning is None:
-            self.warning = f"MuJoCo warning at t = {self.t_s:.4f} s: {self._warnings.tolist()}"
+        if self.warning is None and self.rig.warnings.rose():
+            self.warning = self.rig.warning_message()
 
     def set_force(self, force_n: float) -> None:
         """Motor force on the cart along +x [N], held until the next call."""

@@ -2,17 +2,120 @@
 
 Measured in one process: the closed loop (supervisor + Remark 3 law on the MuJoCo rig, 1 kHz,
 logging off, the runner's full recording), a bare ``mujoco.mj_step`` loop on our model and
-dm_control's own ``suite.load('cartpole', 'swingup')`` ``env.step``.
+dm_control's own ``suite.load('cartpole', 'swingup')`` ``env.step``
+(:func:`benchmark_step_rates`).
 """
 
 from __future__ import annotations
 
+import math
+import statistics
 import time
+import warnings
+from collections.abc import Callable
 
-from envs.mujoco_rig import benchmark_step_rates
+import dm_env
+import mujoco
+import numpy as np
+
+from envs.mujoco_rig import MujocoCartPendulum
+from ftsmc import validation
 from ftsmc.experiment import runner, scenarios
 
-__all__ = ["LOGGING_MAX_SLOWDOWN", "TARGETS", "logging_bench", "mujoco_bench"]
+__all__ = ["LOGGING_MAX_SLOWDOWN", "TARGETS", "benchmark_step_rates", "logging_bench",
+           "mujoco_bench"]
+
+def _rate(step: Callable[[], object], seconds: float, batch: int = 1000,
+          windows: int = 5) -> float:
+    """Calls of ``step`` per second: the best of ``windows`` windows that together last about
+    ``seconds`` of wall time (the best window is the least disturbed by other processes)."""
+    best = 0.0
+    for _ in range(windows):
+        n = 0
+        start = time.perf_counter()
+        deadline = start + seconds / windows
+        while True:
+            for _ in range(batch):
+                step()
+            n += batch
+            now = time.perf_counter()
+            if now >= deadline:
+                break
+        best = max(best, n / (now - start))
+    return best
+
+
+def benchmark_step_rates(seconds: float = 1.0) -> dict[str, float]:
+    """Steps per second, measured in this process, of three loops on the same machine.
+
+    * ``mj_step_per_s``: bare :func:`mujoco.mj_step` on our model (default options);
+    * ``env_step_per_s``: :meth:`MujocoCartPendulum.step` with zero action (defaults, every
+      imperfection off), and ``env_step_diagnostics_per_s`` with ``diagnostics()`` after each
+      step, as the closed-loop runner calls it;
+    * ``dm_control_cartpole_step_per_s``: dm_control's ``suite.load('cartpole', 'swingup')``
+      ``env.step`` (RK4, 10 ms, Python ``Task`` layers) for comparison.
+
+    Also ``env_step_median_us``: the median cost of one ``env.step`` [us], and the ratios
+    ``env_over_mj_step`` and ``env_over_dm_control``. Each rate is the best of five windows that
+    last ``seconds`` in all.
+    """
+    seconds = validation.positive("seconds", seconds)
+    results: dict[str, float] = {}
+
+    # Both loops swing the pendulum from the same state, so they do the same physics work.
+    theta0 = math.pi - 0.3
+    env = MujocoCartPendulum(theta0=theta0)
+    model = env.mj_model
+    data = mujoco.MjData(model)
+    data.qpos[env.rig_physics.addresses.q_theta] = theta0
+    results["mj_step_per_s"] = _rate(lambda: mujoco.mj_step(model, data), seconds)
+
+    zero = np.zeros(1)
+    env.reset()
+    step = env.step
+
+    def env_step():
+        if step(zero).step_type is dm_env.StepType.LAST:
+            env.reset()
+
+    results["env_step_per_s"] = _rate(env_step, seconds)
+    env.reset()
+    diagnostics = env.diagnostics
+
+    def env_step_diagnostics():
+        env_step()
+        diagnostics()
+
+    results["env_step_diagnostics_per_s"] = _rate(env_step_diagnostics, seconds)
+    env.reset()
+    clock = time.perf_counter_ns
+    samples = []
+    for _ in range(max(1000, int(20000 * seconds))):
+        t0 = clock()
+        step(zero)
+        samples.append(clock() - t0)
+    results["env_step_median_us"] = statistics.median(samples) / 1000.0
+
+    with warnings.catch_warnings():
+        # Headless machines: dm_control probes GLFW on import, which warns without X11.
+        warnings.filterwarnings("ignore", message=".*DISPLAY environment variable")
+        from dm_control import suite
+
+        dmc = suite.load("cartpole", "swingup")
+    dmc.reset()
+    action = np.zeros(dmc.action_spec().shape)
+
+    def dmc_step():
+        if dmc.step(action).last():
+            dmc.reset()
+
+    results["dm_control_cartpole_step_per_s"] = _rate(dmc_step, seconds, batch=100)
+    results["env_over_mj_step"] = results["env_step_per_s"] / results["mj_step_per_s"]
+    results["env_over_dm_control"] = (
+        results["env_step_per_s"] / results["dm_control_cartpole_step_per_s"]
+    )
+    return results
+
 
 #: Targets of the MuJoCo rig issue.
 TARGETS = {"closed_loop_steps_per_s": 50_000.0, "closed_loop_over_dm_control": 4.0}

@@ -61,7 +61,7 @@ def batch_key(built: BuiltScenario) -> tuple | None:
         return None
     m = env.mj_model
     return (type(ctrl).__name__, type(law).__name__, law.sdot_source, law.power_term, law.dt,
-            env._dt, env._substeps, m.nq, m.nv, m.na, m.nu)
+            env.control_timestep(), env.physics_substeps, m.nq, m.nv, m.na, m.nu)
 
 
 def run_many(builts: Sequence[BuiltScenario], *, nthread: int = 0, keep_results: bool = False

@@ -221,7 +221,7 @@ class BatchMujocoCartPendulum:
         self.theta_ddot = np.zeros(n)
         self.x_ddot = np.zeros(n)
         self._plain = self.sensors.plain
-        self._obs = self.sensors.reset(self._initial)
+        self._obs = np.stack(self.sensors.reset(*self._initial))
         self._needs_reset = False
         return self.observation()
 
@@ -267,7 +267,7 @@ class BatchMujocoCartPendulum:
         qpos, qvel = self._qpos, self._qvel
         true = np.stack((qpos[:, self._qth], qvel[:, self._vth], qpos[:, self._qx],
                          qvel[:, self._vx]))
-        measured = true if self._plain else self.sensors.measure(true)
+        measured = true if self._plain else np.stack(self.sensors.measure(*true))
         if self._everyone:
             self.steps += 1
             self._obs = measured

@@ -303,7 +303,7 @@ class MujocoCartPendulum(dm_env.Environment):
         self._reset_next_step = False
         measured = self._initial
         if self._chain is not None:
-            measured = self._chain.reset(np.array(self._initial, dtype=np.float64)[:, None])[:, 0]
+            measured = self._chain.reset(*self._initial)
         return dm_env.TimeStep(dm_env.StepType.FIRST, None, None, _observation(*measured))
 
     def step(self, action) -> dm_env.TimeStep:
@@ -359,9 +359,9 @@ class MujocoCartPendulum(dm_env.Environment):
         if self._chain is None:
             return {"theta": qpos[self._qth], "theta_dot": qvel[self._vth],
                     "x": qpos[self._qx], "x_dot": qvel[self._vx]}
-        true = np.array([[qpos[self._qth]], [qvel[self._vth]], [qpos[self._qx]],
-                         [qvel[self._vx]]])
-        return _observation(*self._chain.measure(true)[:, 0])
+        return _observation(*self._chain.measure(
+            float(qpos[self._qth]), float(qvel[self._vth]), float(qpos[self._qx]),
+            float(qvel[self._vx])))
 
     def diagnostics(self) -> dict[str, float]:
         """What the engine knows after the last step (empty before the first step).

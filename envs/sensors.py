@@ -206,14 +206,17 @@ NOISE_BLOCK = 1024
 
 
 class MeasurementChain:
-    """True state -> what ``N`` rigs' sensors report, as arrays of shape ``(4, N)`` (rows
-    theta, theta_dot, x, x_dot), in this order: position noise, encoder quantisation, velocity
-    (the engine's or from the measured positions), velocity noise, delay.
+    """True state -> what ``N`` rigs' sensors report, in this order: position noise, encoder
+    quantisation, velocity (the engine's or from the measured positions), velocity noise,
+    delay.
 
-    The arithmetic is :class:`EncoderQuantizer`'s, :class:`CountsVelocityEstimator`'s and
-    :class:`MeasurementNoise`'s, element by element, so one rig (``N = 1``, the single env) and
-    rig ``i`` of a batch report the same numbers bit for bit. Each rig has its own noise
-    generator (``default_rng(seed)``), drawn in blocks of :data:`NOISE_BLOCK` steps.
+    One implementation for one rig and for ``N``: the values are four floats for ``N = 1`` (the
+    single env's hot path, where numpy's per-call cost would dominate) and four arrays of shape
+    ``(N,)`` otherwise, through the same arithmetic -- :class:`EncoderQuantizer`'s,
+    :class:`CountsVelocityEstimator`'s, :class:`MeasurementNoise`'s, :class:`DelayLine` -- so a
+    single env and rig ``i`` of a batch report the same numbers bit for bit. Each rig has its own
+    noise generator (``default_rng(seed)``), drawn in blocks of :data:`NOISE_BLOCK` steps (the
+    same stream as one draw per step).
 
     Parameters
     ----------
@@ -226,111 +229,141 @@ class MeasurementChain:
     def __init__(self, dt_s: float, options: Sequence):
         options = list(options)
         self.n = n = len(options)
-        pole = [EncoderQuantizer.rotary(o.pole_counts_per_rev, "pole_counts_per_rev")
-                if o.pole_counts_per_rev is not None else None for o in options]
-        cart = [EncoderQuantizer.linear(o.cart_counts_per_m, "cart_counts_per_m")
-                if o.cart_counts_per_m is not None else None for o in options]
+        self._scalar = n == 1
+        self._pole = _Quantisation([
+            EncoderQuantizer.rotary(o.pole_counts_per_rev, "pole_counts_per_rev")
+            if o.pole_counts_per_rev is not None else None for o in options], self._scalar)
+        self._cart = _Quantisation([
+            EncoderQuantizer.linear(o.cart_counts_per_m, "cart_counts_per_m")
+            if o.cart_counts_per_m is not None else None for o in options], self._scalar)
         vel = [CountsVelocityEstimator(dt_s, o.velocity_cutoff_hz)
                if o.velocity_from_counts else None for o in options]
-        self._pole = _Quantisation(pole)
-        self._cart = _Quantisation(cart)
-        self._vel_mask = np.array([e is not None for e in vel])
-        self._vel_any = bool(self._vel_mask.any())
-        self._vel_all = bool(self._vel_mask.all())
-        self._alpha = np.array([e.alpha if e else 1.0 for e in vel])
+        self._vel = _Mask([e is not None for e in vel])
+        self._alpha = _values([e.alpha if e else 1.0 for e in vel], self._scalar)
         self._inv_dt = 1.0 / _positive_finite("dt_s", dt_s)
         self._noise_std = np.array([o.noise_std for o in options], dtype=np.float64)
-        self._noisy = (self._noise_std > 0).any(axis=1)
-        self._noise_any = bool(self._noisy.any())
-        self._noise_all = bool(self._noisy.all())
+        self._noisy = _Mask((self._noise_std > 0).any(axis=1).tolist())
         self._rngs = [np.random.default_rng(o.seed) for o in options]
         self._block = np.zeros((n, NOISE_BLOCK, 4))
         self._index = NOISE_BLOCK
-        self._delay = np.array([o.measurement_delay_steps for o in options], dtype=np.int64)
-        self._delay_any = bool(self._delay.any())
+        delays = [o.measurement_delay_steps for o in options]
+        self._delay = np.array(delays, dtype=np.int64)
+        # Equal delays (always so for one rig): one DelayLine of whole samples.
+        self._line = DelayLine(delays[0]) if len(set(delays)) == 1 else None
         self._columns = np.arange(n)
         #: True when every rig's observation is the true state.
         self.plain = all(o.plain for o in options)
 
-    def reset(self, true: np.ndarray) -> np.ndarray:
-        """Measurement of the initial state (4, N); the estimators and the delay line start
-        there (the noise stream goes on)."""
-        theta, theta_dot, x, x_dot = true
+    def reset(self, theta, theta_dot, x, x_dot) -> tuple:
+        """Measurement of the initial state (four floats or ``(N,)`` arrays); the estimators
+        and the delay line start there (the noise stream goes on)."""
         nz = self._draw()
         theta, x = self._positions(theta, x, nz)
-        if self._vel_any:
-            self._est_pos = np.stack((theta, x))
-            self._est_vel = np.stack((theta_dot, x_dot)).astype(np.float64)
+        if self._vel.any:
+            self._est = [theta, x, theta_dot, x_dot]
         sample = self._velocity_noise(theta, theta_dot, x, x_dot, nz)
-        if self._delay_any:
-            self._history = np.repeat(sample[None], int(self._delay.max()) + 1, axis=0)
+        if self._line is not None:
+            self._line.reset(sample)
+        else:
+            self._history = np.repeat(np.stack(sample)[None], int(self._delay.max()) + 1, axis=0)
             self._pushes = 0
         return sample
 
-    def measure(self, true: np.ndarray) -> np.ndarray:
-        """Measurement of the state after one more control period (4, N)."""
-        theta, theta_dot, x, x_dot = true
+    def measure(self, theta, theta_dot, x, x_dot) -> tuple:
+        """Measurement of the state after one more control period."""
         nz = self._draw()
         theta, x = self._positions(theta, x, nz)
-        if self._vel_any:
-            pos = np.stack((theta, x))
-            raw = (pos - self._est_pos) * self._inv_dt
-            vel = self._est_vel + self._alpha * (raw - self._est_vel)
-            self._est_pos, self._est_vel = pos, vel
-            if self._vel_all:
-                theta_dot, x_dot = vel
+        if self._vel.any:
+            pos_theta, pos_x, vel_theta, vel_x = self._est
+            a, inv_dt = self._alpha, self._inv_dt
+            # CountsVelocityEstimator.update: backward difference, then the low-pass.
+            vel_theta = vel_theta + a * ((theta - pos_theta) * inv_dt - vel_theta)
+            vel_x = vel_x + a * ((x - pos_x) * inv_dt - vel_x)
+            self._est = [theta, x, vel_theta, vel_x]
+            if self._vel.all:
+                theta_dot, x_dot = vel_theta, vel_x
             else:
-                theta_dot = np.where(self._vel_mask, vel[0], theta_dot)
-                x_dot = np.where(self._vel_mask, vel[1], x_dot)
+                theta_dot = self._vel.pick(vel_theta, theta_dot)
+                x_dot = self._vel.pick(vel_x, x_dot)
         sample = self._velocity_noise(theta, theta_dot, x, x_dot, nz)
-        if not self._delay_any:
-            return sample
+        if self._line is not None:
+            return self._line.push(sample)
         depth = self._history.shape[0]
         self._pushes += 1
         self._history[self._pushes % depth] = sample
-        return self._history[(self._pushes - self._delay) % depth, :, self._columns].T
+        return tuple(self._history[(self._pushes - self._delay) % depth, :, self._columns].T)
 
-    def _draw(self) -> np.ndarray | None:
-        """This step's noise (N, 4), ``None`` when no rig is noisy."""
-        if not self._noise_any:
+    def _draw(self):
+        """This step's noise: four floats or four ``(N,)`` arrays; ``None`` when no rig is
+        noisy."""
+        if not self._noisy.any:
             return None
         if self._index == NOISE_BLOCK:
-            for i in np.flatnonzero(self._noisy):
+            for i in np.flatnonzero(self._noisy.mask):
                 self._block[i] = self._noise_std[i] * self._rngs[i].standard_normal(
                     (NOISE_BLOCK, 4))
+            if self._scalar:
+                # Python floats for the one-rig path: indexing a list costs less than numpy.
+                self._rows = self._block[0].tolist()
             self._index = 0
-        nz = self._block[:, self._index]
+        k = self._index
         self._index += 1
-        return nz
+        return self._rows[k] if self._scalar else self._block[:, k].T
 
     def _positions(self, theta, x, nz):
         if nz is not None:
-            theta = self._add(theta, nz[:, 0])
-            x = self._add(x, nz[:, 2])
+            if self._noisy.all:
+                theta, x = theta + nz[0], x + nz[2]
+            else:
+                theta = self._noisy.pick(theta + nz[0], theta)
+                x = self._noisy.pick(x + nz[2], x)
         return self._pole.apply(theta), self._cart.apply(x)
 
-    def _velocity_noise(self, theta, theta_dot, x, x_dot, nz) -> np.ndarray:
+    def _velocity_noise(self, theta, theta_dot, x, x_dot, nz) -> tuple:
         if nz is not None:
-            theta_dot = self._add(theta_dot, nz[:, 1])
-            x_dot = self._add(x_dot, nz[:, 3])
-        return np.stack((theta, theta_dot, x, x_dot)).astype(np.float64, copy=False)
+            if self._noisy.all:
+                theta_dot, x_dot = theta_dot + nz[1], x_dot + nz[3]
+            else:
+                theta_dot = self._noisy.pick(theta_dot + nz[1], theta_dot)
+                x_dot = self._noisy.pick(x_dot + nz[3], x_dot)
+        return theta, theta_dot, x, x_dot
 
-    def _add(self, value, noise):
-        return value + noise if self._noise_all else np.where(self._noisy, value + noise, value)
+
+def _values(values: list[float], scalar: bool):
+    return values[0] if scalar else np.array(values, dtype=np.float64)
+
+
+class _Mask:
+    """Which rigs have a piece of the chain; :meth:`pick` takes the piece's value there."""
+
+    def __init__(self, mask: list[bool]):
+        self.mask = np.array(mask, dtype=bool)
+        self.any = bool(self.mask.any())
+        self.all = bool(self.mask.all())
+
+    def pick(self, with_piece, without):
+        if self.all:
+            return with_piece
+        if not self.any:
+            return without
+        return np.where(self.mask, with_piece, without)
 
 
 class _Quantisation:
-    """:meth:`EncoderQuantizer.quantize` on an array, rig by rig (``None``: not quantised)."""
+    """:meth:`EncoderQuantizer.quantize` rig by rig (``None``: not quantised), on a float
+    (one rig) or an array."""
 
-    def __init__(self, encoders: Sequence[EncoderQuantizer | None]):
-        self.mask = np.array([e is not None for e in encoders])
-        self.any = bool(self.mask.any())
-        self.all = bool(self.mask.all())
-        self.counts_per_unit = np.array([e.counts_per_unit if e else 1.0 for e in encoders])
-        self.step = np.array([e.step if e else 1.0 for e in encoders])
+    def __init__(self, encoders: Sequence[EncoderQuantizer | None], scalar: bool):
+        self.present = _Mask([e is not None for e in encoders])
+        self.counts_per_unit = _values([e.counts_per_unit if e else 1.0 for e in encoders],
+                                       scalar)
+        self.step = _values([e.step if e else 1.0 for e in encoders], scalar)
+        self.floor = math.floor if scalar else np.floor
 
-    def apply(self, value: np.ndarray) -> np.ndarray:
-        if not self.any:
+    def apply(self, value):
+        if not self.present.any:
             return value
-        q = np.floor(value * self.counts_per_unit + 0.5) * self.step
-        return q if self.all else np.where(self.mask, q, value)
+        if self.present.all:
+            return self.floor(value * self.counts_per_unit + 0.5) * self.step
+        return self.present.pick(self.floor(value * self.counts_per_unit + 0.5) * self.step,
+                                 value)

@@ -254,3 +254,50 @@ def test_with_the_other_hinge_sign_the_force_enters_eq42_negated():
         assert d.qacc[1] == pytest.approx(f0 - b0 * f, rel=1e-8, abs=1e-12)
         if abs(b0 * f) > 1e-3:
             assert d.qacc[1] != pytest.approx(f0 + b0 * f, rel=1e-6)
+
+
+def test_option_defaults_are_the_xml_numbers():
+    from envs.rig_options import RigOptions
+
+    rig = RigOptions()
+    for name, value in xml_defaults().items():
+        assert getattr(rig, name) == value, name
+
+
+def test_geometry_is_read_from_the_compiled_model_and_agrees_with_the_drawing_defaults():
+    from envs.rig_physics import RigGeometry
+    from ftsmc.io import CartPoleGeometry
+
+    env = MujocoCartPendulum()
+    g = env.geometry
+    assert g == RigGeometry.of(mujoco.MjModel.from_xml_path(str(models.model_path())))
+    drawing = CartPoleGeometry()
+    for name in ("pole_length_m", "rail_half_travel_m", "cart_size_m", "pole_radius_m",
+                 "pivot_offset_m", "cart_mass_kg", "pole_mass_kg"):
+        assert getattr(g, name) == pytest.approx(getattr(drawing, name), abs=1e-12), name
+    assert env.rail_half_travel_m == 0.5 and g.rail_limited
+    assert g.parameters() == CartPoleParameters() == env.nominal_params
+    # Variants: the numbers follow the model, not a copy.
+    varied = MujocoCartPendulum(rail_half_travel_m=0.8, pole_length_scale=1.5,
+                                pole_mass_scale=2.0, cart_mass_scale=0.5).geometry
+    assert varied.rail_half_travel_m == 0.8
+    assert varied.pole_length_m == pytest.approx(0.75, rel=1e-15)
+    assert (varied.pole_mass_kg, varied.cart_mass_kg) == (pytest.approx(0.2), pytest.approx(0.5))
+    unlimited = MujocoCartPendulum(rail="unlimited")
+    assert unlimited.rail_half_travel_m == 50.0 and not unlimited.geometry.rail_limited
+    with pytest.raises(AttributeError):
+        env.rail_half_travel_m = 1.0  # read-only
+
+
+def test_model_xml_replaces_the_rig_and_the_scales_refer_to_its_numbers(tmp_path):
+    text = models.model_path().read_text()
+    heavier = text.replace('<inertial pos="0 0 0.25" mass="0.1"', '<inertial pos="0 0 0.25" '
+                           'mass="0.2"')
+    assert heavier != text
+    path = tmp_path / "heavy_pole.xml"
+    path.write_text(heavier)
+    env = MujocoCartPendulum(model_xml=str(path), pole_mass_scale=1.5)
+    assert env.nominal_params.pole_mass_kg == 0.2
+    assert env.params.pole_mass_kg == pytest.approx(0.3, rel=1e-15)
+    assert env.mj_model.body("pole").mass[0] == pytest.approx(0.3, rel=1e-15)
+    assert env.options.rig.model_xml == str(path)

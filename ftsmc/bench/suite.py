@@ -8,7 +8,9 @@ so ratios stay meaningful across machines.
 from __future__ import annotations
 
 import math
+import sys
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -18,7 +20,7 @@ from ftsmc.factory import make_controller
 from ftsmc.gains import paper_gains
 from ftsmc.references import Sinusoid
 
-__all__ = ["format_bench", "run_bench"]
+__all__ = ["format_bench", "run_bench", "stderr_progress"]
 
 #: Targets of the issues, for the printed verdicts.
 TARGETS = {
@@ -80,15 +82,46 @@ def _analytic_throughput(repeats: int) -> dict[str, float]:
     }
 
 
-def run_bench(quick: bool = False) -> dict:
-    """Run every benchmark and return the figures (also printed by :func:`format_bench`)."""
+def stderr_progress(message: str) -> None:
+    """Print one progress line to stderr (stdout stays the results, e.g. ``--json``)."""
+    print(f"ftsmc bench: {message}", file=sys.stderr, flush=True)
+
+
+class _Progress:
+    """Announces each part as it starts, with the seconds spent so far."""
+
+    def __init__(self, report: Callable[[str], None] | None, parts: int):
+        self.report, self.parts, self.done = report, parts, 0
+        self.start = time.perf_counter()
+
+    def __call__(self, what: str) -> None:
+        self.done += 1
+        if self.report is not None:
+            self.report(f"[{self.done}/{self.parts}] {what} "
+                        f"({time.perf_counter() - self.start:.1f} s elapsed)")
+
+
+_LAWS = ("remark3", "thm4", "thm3", "thm2", "smc", "ntsm", "lqr")
+
+
+def run_bench(quick: bool = False,
+              progress: Callable[[str], None] | None = stderr_progress) -> dict:
+    """Run every benchmark and return the figures (also printed by :func:`format_bench`).
+
+    ``progress`` receives one line as each part starts (default: to stderr; ``None``: quiet).
+    """
     n = 5000 if quick else 20000
     repeats = 1 if quick else 3
+    step = _Progress(progress, 2 + len(_OPTIONAL))
     results: dict = {"controller_step": {}}
-    for name in ("remark3", "thm4", "thm3", "thm2", "smc", "ntsm", "lqr"):
+    step(f"controller step time of {len(_LAWS)} laws")
+    for name in _LAWS:
         results["controller_step"][name] = _controller_step_times(name, n)
+    step("analytic pendulum closed loop")
     results["analytic"] = _analytic_throughput(repeats)
-    results.update(_optional_benches(quick))
+    results.update(_optional_benches(quick, step))
+    if progress is not None:
+        progress(f"done in {time.perf_counter() - step.start:.1f} s")
     results["targets"] = {
         "remark3_step_median_us": {
             "target": TARGETS["remark3_step_median_us"],
@@ -102,7 +135,11 @@ def run_bench(quick: bool = False) -> dict:
     return results
 
 
-def _optional_benches(quick: bool) -> dict:
+_OPTIONAL = ("MuJoCo rig closed loop and step rates", "MCAP logging at the control rate",
+             "batch engine (N = 256)", "hardware wire codec")
+
+
+def _optional_benches(quick: bool, step: Callable[[str], None]) -> dict:
     """Benchmarks of the other backends and layers: MuJoCo rig, MCAP logging, batch engine,
     hardware wire codec."""
     from envs.hardware.protocol import benchmark_codec
@@ -110,9 +147,11 @@ def _optional_benches(quick: bool) -> dict:
     from ftsmc.bench.mujoco_loop import logging_bench, mujoco_bench
 
     out: dict = {}
-    out.update(mujoco_bench(quick))
-    out.update(logging_bench(quick))
-    out.update(batch_bench(quick))
+    for what, bench in zip(_OPTIONAL[:3], (mujoco_bench, logging_bench, batch_bench),
+                           strict=True):
+        step(what)
+        out.update(bench(quick))
+    step(_OPTIONAL[3])
     codec = benchmark_codec(n_pairs=5000 if quick else 50000)
     out["hardware_codec"] = {k: v for k, v in codec.items() if isinstance(v, float)}
     return out

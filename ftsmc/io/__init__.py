@@ -84,7 +84,8 @@ def __getattr__(name: str):
 class CartPoleGeometry:
     """What the 3D scene (URDF, Rerun) needs to draw the cart-pole, SI units.
 
-    The same numbers as the MJCF model ``models/cart_pendulum.xml``: ``pole_length_m`` is the
+    The defaults are the MJCF model ``models/cart_pendulum.xml``'s numbers (a test compares them
+    with ``envs.rig_physics.RigGeometry`` read from the compiled model): ``pole_length_m`` is the
     full rod length l_p, the cart centre travels ``[-rail_half_travel_m, +rail_half_travel_m]``
     between the end stops, ``cart_size_m`` is the cart box (x, y, z) and the hinge sits at
     ``pivot_offset_m`` from the cart centre.
@@ -92,9 +93,9 @@ class CartPoleGeometry:
 
     pole_length_m: float = 0.5
     rail_half_travel_m: float = 0.5
-    cart_size_m: tuple[float, float, float] = (0.2, 0.12, 0.08)
-    pole_radius_m: float = 0.01
-    pivot_offset_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    cart_size_m: tuple[float, float, float] = (0.2, 0.1, 0.08)
+    pole_radius_m: float = 0.006
+    pivot_offset_m: tuple[float, float, float] = (0.0, -0.062, 0.0)
     cart_mass_kg: float = 1.0
     pole_mass_kg: float = 0.1
 

@@ -170,16 +170,19 @@ class GuardArray:
         reasons: dict[int, str] = {}
         force = u
         finite = np.isfinite(u)
-        if not finite.all() and not finite[active].all():
-            stopped = np.zeros(self.n, dtype=bool)
-            bad = active & ~finite
-            self.counters["nonfinite"] += bad
-            for i in np.flatnonzero(bad):
-                stop = bool(self.stop_on_nonfinite[i])
-                reasons[int(i)] = (nonfinite_stop if stop else nonfinite_refusal)(float(u[i]))
-                stopped[i] = stop
-            force = np.where(bad, 0.0, u)
-            active = active & (~bad | stopped)
+        if not finite.all():
+            # Never passed on, not even for a rig that is no longer running.
+            force = np.where(finite, u, 0.0)
+            if not finite[active].all():
+                stopped = np.zeros(self.n, dtype=bool)
+                bad = active & ~finite
+                self.counters["nonfinite"] += bad
+                for i in np.flatnonzero(bad):
+                    stop = bool(self.stop_on_nonfinite[i])
+                    reasons[int(i)] = (nonfinite_stop if stop else nonfinite_refusal)(
+                        float(u[i]))
+                    stopped[i] = stop
+                active = active & (~bad | stopped)
         # Checked even on an unlimited rail: a NaN position stops the run, as in the scalar guard.
         stopped = self._soft_limit(x, active, stopped, reasons)
         force = self._clamp(force, active, stopped)

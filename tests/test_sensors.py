@@ -110,3 +110,88 @@ def test_delay_line_delays_by_exactly_k_samples(k):
 def test_delay_line_rejects_bad_length(bad):
     with pytest.raises(ConfigError, match="measurement_delay_steps"):
         DelayLine(bad)
+
+
+# -- the chain over N rigs ------------------------------------------------------------------
+
+CHAIN_OPTIONS = [
+    dict(),
+    dict(seed=4, theta_noise_std_rad=1e-3, theta_dot_noise_std_rad_s=0.02, x_noise_std_m=1e-4,
+         x_dot_noise_std_m_s=1e-3),
+    dict(pole_counts_per_rev=4096, cart_counts_per_m=20000.0, velocity_from_counts=True),
+    dict(pole_counts_per_rev=1000, velocity_from_counts=True, velocity_cutoff_hz=None,
+         measurement_delay_steps=3, seed=9, x_noise_std_m=2e-4),
+    dict(measurement_delay_steps=1),
+]
+
+
+def _trajectory(steps=400):
+    t = np.arange(steps) * 1e-3
+    return np.stack((np.sin(7 * t) + 0.3, 7 * np.cos(7 * t), 0.2 * np.sin(3 * t),
+                     0.6 * np.cos(3 * t)))
+
+
+def _by_the_pieces(options, true):
+    """The chain written with the scalar classes, as the hardware adapter composes them."""
+    from envs.rig_options import SensorOptions
+
+    o = SensorOptions(**options)
+    pole = EncoderQuantizer.rotary(o.pole_counts_per_rev) if o.pole_counts_per_rev else None
+    cart = EncoderQuantizer.linear(o.cart_counts_per_m) if o.cart_counts_per_m else None
+    est = [CountsVelocityEstimator(1e-3, o.velocity_cutoff_hz) for _ in range(2)] \
+        if o.velocity_from_counts else None
+    noise = MeasurementNoise(o.noise_std, rng=o.seed)
+    delay = DelayLine(o.measurement_delay_steps)
+    out = []
+    for k, (theta, theta_dot, x, x_dot) in enumerate(true.T.tolist()):
+        n = noise.sample()
+        theta, x = theta + n[0], x + n[2]
+        theta = pole.quantize(theta) if pole else theta
+        x = cart.quantize(x) if cart else x
+        if est is not None:
+            if k == 0:
+                est[0].reset(theta, theta_dot)
+                est[1].reset(x, x_dot)
+            else:
+                theta_dot, x_dot = est[0].update(theta), est[1].update(x)
+        sample = (theta, theta_dot + n[1], x, x_dot + n[3])
+        if k == 0:
+            delay.reset(sample)
+            out.append(sample)
+        else:
+            out.append(delay.push(sample))
+    return np.array(out).T
+
+
+def _chain_run(chain, true):
+    rows = [chain.reset(*true[:, 0])]
+    rows += [chain.measure(*true[:, k]) for k in range(1, true.shape[1])]
+    return np.array([np.stack([np.asarray(v, dtype=float) for v in r]) for r in rows])
+
+
+@pytest.mark.parametrize("index", range(len(CHAIN_OPTIONS)))
+def test_one_rig_chain_equals_the_scalar_pieces_bit_for_bit(index):
+    from envs.rig_options import SensorOptions
+    from envs.sensors import MeasurementChain
+
+    true = _trajectory()
+    chain = MeasurementChain(1e-3, [SensorOptions(**CHAIN_OPTIONS[index])])
+    got = _chain_run(chain, true)  # (steps, 4) of floats
+    np.testing.assert_array_equal(got, _by_the_pieces(CHAIN_OPTIONS[index], true).T)
+    assert chain.plain == (index == 0)
+
+
+def test_n_rig_chain_equals_n_one_rig_chains_bit_for_bit():
+    from envs.rig_options import SensorOptions
+    from envs.sensors import NOISE_BLOCK, MeasurementChain
+
+    steps = NOISE_BLOCK + 50  # crosses a refill of the noise blocks
+    true = [_trajectory(steps) * (1 + 0.1 * i) for i in range(len(CHAIN_OPTIONS))]
+    batch = MeasurementChain(1e-3, [SensorOptions(**o) for o in CHAIN_OPTIONS])
+    stacked = np.stack(true, axis=-1)  # (4, steps, N)
+    rows = [batch.reset(*stacked[:, 0])]
+    rows += [batch.measure(*stacked[:, k]) for k in range(1, steps)]
+    got = np.array([np.stack(r) for r in rows])  # (steps, 4, N)
+    for i, options in enumerate(CHAIN_OPTIONS):
+        single = _chain_run(MeasurementChain(1e-3, [SensorOptions(**options)]), true[i])
+        np.testing.assert_array_equal(got[:, :, i], single, err_msg=str(options))

@@ -1,0 +1,54 @@
+"""The guard on arrays (envs.safety.GuardArray) against N scalar guards (SafetyGuard.filter)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from envs.safety import GuardArray, SafetyGuard, UnsafeCommandError
+
+GUARDS = [
+    dict(force_limit_n=20.0),
+    dict(force_limit_n=5.0, rate_limit_n_per_s=2000.0, soft_rail_limit_m=0.3),
+    dict(force_limit_n=math.inf, nonfinite="stop", soft_rail_limit_m=0.2),
+    dict(force_limit_n=10.0, rate_limit_n_per_s=500.0, nonfinite="stop"),
+]
+
+commands = st.one_of(st.floats(-60.0, 60.0), st.sampled_from([math.nan, math.inf, -math.inf]))
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.lists(commands, min_size=4, max_size=4),
+                          st.lists(st.floats(-0.4, 0.4), min_size=4, max_size=4)),
+                min_size=1, max_size=30))
+def test_guard_array_does_what_each_scalar_guard_does(steps):
+    scalars = [SafetyGuard(control_timestep_s=1e-3, **g) for g in GUARDS]
+    array = GuardArray(scalars)
+    n = len(GUARDS)
+    active = np.ones(n, dtype=bool)
+    for u, x in steps:
+        force, stopped, reasons = array.filter(np.array(u), np.array(x), active)
+        for i, guard in enumerate(scalars):
+            if not active[i]:
+                continue
+            try:
+                expected, stop = guard.filter(u[i], x[i])
+            except UnsafeCommandError as exc:
+                assert i in reasons and reasons[i] == str(exc)
+                assert stopped is None or not stopped[i]
+                active[i] = False  # the run ends with the error
+                continue
+            assert force[i] == expected, (i, u[i], x[i])
+            if stop is not None:
+                assert stopped[i] and reasons[i] == stop
+                active[i] = False  # the run ends with the stop
+            else:
+                assert stopped is None or not stopped[i]
+                assert i not in reasons
+        for key in ("nonfinite", "clamped", "rate_limited", "soft_limit_stops"):
+            np.testing.assert_array_equal(array.counters[key],
+                                          [g.counters[key] for g in scalars], err_msg=key)
+        assert np.isfinite(force).all()

@@ -265,8 +265,10 @@ class BatchMujocoCartPendulum:
             self._ctrl[:, 0] = np.where(active, force, self._ctrl[:, 0])
         self._physics_step(force, ids)
         qpos, qvel = self._qpos, self._qvel
-        true = np.stack((qpos[:, self._qth], qvel[:, self._vth], qpos[:, self._qx],
-                         qvel[:, self._vx]))
+        # A fresh array each step: callers may keep the observation they were given.
+        true = np.empty((4, self.n))
+        true[0], true[1] = qpos[:, self._qth], qvel[:, self._vth]
+        true[2], true[3] = qpos[:, self._qx], qvel[:, self._vx]
         measured = true if self._plain else np.stack(self.sensors.measure(*true))
         if self._everyone:
             self.steps += 1

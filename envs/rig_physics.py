@@ -121,17 +121,8 @@ def rig_spec(
     if params is not None:
         _set_parameters(spec, params)
     _set_rail(spec, rail, rail_half_travel_m)
-    slider, hinge = spec.joint("slider"), spec.joint("hinge")
-    if cart_friction_n is not None:
-        slider.frictionloss = cart_friction_n
-    if cart_damping_ns_m is not None:
-        slider.damping = [cart_damping_ns_m, 0.0, 0.0]
-    if pivot_damping_nms_rad is not None:
-        hinge.damping = [pivot_damping_nms_rad, 0.0, 0.0]
-    if cart_armature_kg is not None:
-        slider.armature = cart_armature_kg
-    if pivot_armature_kgm2 is not None:
-        hinge.armature = pivot_armature_kgm2
+    _set_joints(spec, cart_friction_n, cart_damping_ns_m, pivot_damping_nms_rad,
+                cart_armature_kg, pivot_armature_kgm2)
     _set_motor(spec.actuator("force"), force_limit_n, actuator_time_constant_s)
     return spec
 
@@ -139,6 +130,22 @@ def rig_spec(
 def rig_model(**options) -> mujoco.MjModel:
     """The compiled :func:`rig_spec` (same keyword options)."""
     return rig_spec(**options).compile()
+
+
+def _set_joints(spec, friction_n, cart_damping, pivot_damping, cart_armature, pivot_armature):
+    """Slider friction [N], damping [N s/m], armature [kg]; hinge damping [N m s/rad], armature
+    [kg m^2]; ``None`` keeps the XML's value."""
+    slider, hinge = spec.joint("slider"), spec.joint("hinge")
+    if friction_n is not None:
+        slider.frictionloss = friction_n
+    if cart_damping is not None:
+        slider.damping = [cart_damping, 0.0, 0.0]
+    if pivot_damping is not None:
+        hinge.damping = [pivot_damping, 0.0, 0.0]
+    if cart_armature is not None:
+        slider.armature = cart_armature
+    if pivot_armature is not None:
+        hinge.armature = pivot_armature
 
 
 def _set_motor(motor, force_limit_n: float | None, time_constant_s: float) -> None:

@@ -84,7 +84,8 @@ def test_each_bound_is_accepted_and_just_beyond_it_is_refused(name):
     assert info.value.parameter == name and shown in str(info.value)
 
 
-def test_rig_physics_addresses_geometry_and_warning_watch():
+def test_rig_physics_addresses_geometry_and_warning_watch(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the warning to ./MUJOCO_LOG.TXT
     physics = RigPhysics(RigOptions(rail="unlimited"))
     m, a = physics.model, physics.addresses
     assert a == RigAddresses.of(m)

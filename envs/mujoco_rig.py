@@ -41,6 +41,7 @@ import mujoco
 import numpy as np
 
 from ftsmc.disturbances import NoDisturbance, make_disturbance
+from ftsmc.errors import ConfigError
 
 from .interface import cart_pole_observation_spec, command_from_action, force_action_spec
 from .rig_options import RAILS, MujocoOptions, option_defaults
@@ -182,15 +183,17 @@ class MujocoCartPendulum(dm_env.Environment):
         The engine's model and data (``rig_physics.model``, ``rig_physics.data``).
     """
 
-    def __init__(self, **plant_options):
-        self._setup(MujocoOptions.from_kwargs(**plant_options))
+    def __init__(self, *, options: MujocoOptions | None = None, **plant_options):
+        if options is None:
+            options = MujocoOptions.from_kwargs(**plant_options)
+        elif plant_options or not isinstance(options, MujocoOptions):
+            raise ConfigError("options", "a MujocoOptions alone (no other keyword)", options)
+        self._setup(options)
 
     @classmethod
     def from_options(cls, options: MujocoOptions) -> MujocoCartPendulum:
         """The rig for validated :class:`~envs.rig_options.MujocoOptions`."""
-        env = cls.__new__(cls)
-        env._setup(options)
-        return env
+        return cls(options=options)
 
     def _setup(self, options: MujocoOptions) -> None:
         self.options = options

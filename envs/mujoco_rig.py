@@ -174,7 +174,8 @@ class MujocoCartPendulum(dm_env.Environment):
     params : ftsmc.models.CartPoleParameters
         The TRUE (possibly perturbed) physical parameters of the simulated plant.
     nominal_params : ftsmc.models.CartPoleParameters
-        The paper's parameters the perturbation scales refer to (what a controller believes).
+        The parameters the perturbation scales refer to, read from the MJCF (the paper's for
+        ``cart_pendulum.xml``, a test pins it): what a controller believes.
     options : envs.rig_options.MujocoOptions
         The validated options, in their four groups.
     rig_physics : envs.rig_physics.RigPhysics

@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 
+import envs
 from ftsmc.batch import BatchFTSMC, BatchSwingUp
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import runner, scenarios
@@ -188,3 +189,43 @@ def test_batch_rejects_rigs_with_different_control_periods():
     with pytest.raises(ConfigError, match="dt"):
         BatchFTSMC.from_laws([LAWS["remark3"](ReducedPendulumModel(), dt=1e-3),
                               LAWS["remark3"](ReducedPendulumModel(), dt=2e-3)])
+
+
+def test_the_rig_modules_read_no_other_objects_private_attributes():
+    """The batch engine is built from public configs: no ``other._name`` anywhere in the rig's
+    modules (``self._name`` and ``cls._name`` are the object's own)."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    files = ["envs/batch_mujoco.py", "envs/mujoco_rig.py", "envs/rig_physics.py",
+             "envs/rig_options.py", "envs/sensors.py", "envs/safety.py",
+             "envs/emulator/physics.py", "ftsmc/bench/batch.py", "ftsmc/bench/mujoco_loop.py",
+             "ftsmc/bench/suite.py"]
+    found = []
+    for name in files:
+        for node in ast.walk(ast.parse((root / name).read_text())):
+            if (isinstance(node, ast.Attribute) and node.attr.startswith("_")
+                    and not node.attr.startswith("__")
+                    and not (isinstance(node.value, ast.Name) and node.value.id in ("self",
+                                                                                   "cls"))):
+                found.append(f"{name}:{node.lineno} .{node.attr}")
+    assert found == []
+
+
+def test_batch_from_options_equals_the_batch_of_envs():
+    from envs.batch_mujoco import BatchMujocoCartPendulum
+    from envs.rig_options import MujocoOptions
+
+    kwargs = [dict(theta0=0.2, seed=1, x_noise_std_m=1e-3, rail="unlimited"),
+              dict(theta0=-0.1, pole_counts_per_rev=2048, velocity_from_counts=True,
+                   rail="unlimited", disturbance_cart_force_n=0.3)]
+    a = BatchMujocoCartPendulum.from_options([MujocoOptions.from_kwargs(**k) for k in kwargs])
+    b = BatchMujocoCartPendulum([envs.make("mujoco", **k) for k in kwargs])
+    runs = []
+    for batch in (a, b):
+        obs = [batch.reset()["x"]]
+        obs += [batch.step(np.array([1.0, -2.0]))["x"] for _ in range(100)]
+        runs.append(np.array(obs))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    assert runs[0][-1, 0] > runs[0][0, 0] and runs[0][-1, 1] < runs[0][0, 1]

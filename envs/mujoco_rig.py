@@ -253,6 +253,7 @@ class MujocoCartPendulum(dm_env.Environment):
         self._actuator_force = d.actuator_force
         self._qfrc_applied, self._xfrc_applied = d.qfrc_applied, d.xfrc_applied
         self._warnings = rig.warnings
+        self._warnings_rose = rig.warnings.rose  # bound once: called on every step
         self._mxx, self._jp, self._ml = rig.theta_channel_inertia()
 
     # -- public configuration ---------------------------------------------------------------
@@ -340,12 +341,17 @@ class MujocoCartPendulum(dm_env.Environment):
             mujoco.mj_step(m, d)
             self._record_first_substep()
             mujoco.mj_step(m, d, self._substeps - 1)
-        if self._warnings.rose():
+        if self._warnings_rose():
             self._raise_warnings()
         self._steps += 1
         self._stepped = True
         self.time = self._steps * self._dt
-        obs = self._measure()
+        if self._chain is None:
+            qvel = self._qvel
+            obs = {"theta": qpos[self._qth], "theta_dot": qvel[self._vth],
+                   "x": qpos[self._qx], "x_dot": qvel[self._vx]}
+        else:
+            obs = self._measure()
         if stop is not None:
             # A safety stop still held zero force over this period, so the observation is at
             # env.time like every other; the run ends here (termination, as the analytic plant).
@@ -359,10 +365,8 @@ class MujocoCartPendulum(dm_env.Environment):
         return dm_env.TimeStep(dm_env.StepType.MID, 0.0, 1.0, obs)
 
     def _measure(self) -> dict:
+        """The measurement chain on the true state after this period."""
         qpos, qvel = self._qpos, self._qvel
-        if self._chain is None:
-            return {"theta": qpos[self._qth], "theta_dot": qvel[self._vth],
-                    "x": qpos[self._qx], "x_dot": qvel[self._vx]}
         return _observation(*self._chain.measure(
             float(qpos[self._qth]), float(qvel[self._vth]), float(qpos[self._qx]),
             float(qvel[self._vx])))
@@ -433,7 +437,7 @@ class MujocoCartPendulum(dm_env.Environment):
             mujoco.mj_step(m, d)
             if i == 0 and self._substeps > 1:
                 self._record_first_substep()
-            if self._warnings.rose():
+            if self._warnings_rose():
                 self._raise_warnings()
 
     def _raise_warnings(self):

@@ -13,6 +13,13 @@ no backend may see a command that has not passed :meth:`SafetyGuard.filter`:
 Stops latch: after a safe stop (soft limit or non-finite command with ``nonfinite="stop"``) every
 later command is answered with zero force and the same reason until :meth:`SafetyGuard.reset`,
 so no backend can drive again by accident (a hardware adapter re-arms only through a reset).
+
+:class:`GuardArray` is the same filter on arrays of ``N`` rigs (the batch engine), built from the
+:class:`SafetyGuard` configurations, with the same order of checks, counters and messages
+(:func:`nonfinite_refusal`, :func:`nonfinite_stop`, :func:`soft_limit_stop`); a test compares it
+with ``N`` scalar guards. The scalar guard keeps its own branchy path: numpy's per-call cost makes
+a one-rig array filter about 40 times slower than :meth:`SafetyGuard.filter` (measured), and the
+filter runs on every control period of every backend.
 """
 
 from __future__ import annotations

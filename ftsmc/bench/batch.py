@@ -18,6 +18,7 @@ unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
   friction (whose constraint solver makes the physics itself about 3x dearer).
 
 Each rate is the best of a few repetitions: on a shared machine the best is the least disturbed.
+The closed loop and the bare physics are measured alternately, repetition by repetition.
 """
 
 from __future__ import annotations
@@ -105,10 +106,16 @@ def batch_bench(quick: bool = False) -> dict:
     """Rates [env-steps/s] and ratios; ``batch_targets`` holds the issue's target and verdict."""
     duration = 1.0 if quick else 3.0
     repeats = 2 if quick else 3
-    loop, total = _batch_rate("paper-track", N_RIGS, duration, repeats)
+    # The closed loop and the bare physics alternate, so that the ratio of their best rates
+    # compares runs made under the same load of a shared machine.
+    loop = total = bare_batch = bare_single = 0.0
+    for _ in range(repeats):
+        rates = _batch_rate("paper-track", N_RIGS, duration, 1)
+        loop, total = max(loop, rates[0]), max(total, rates[1])
+        bare = _bare_rates("paper-track", N_RIGS, 300 if quick else 1000, 1)
+        bare_batch, bare_single = max(bare_batch, bare[0]), max(bare_single, bare[1])
     fast, _ = _batch_rate("paper-track", N_RIGS, duration, 1 if quick else 2, exact=False)
     single = _single_rate("paper-track", 2.0 if quick else 5.0, repeats)
-    bare_batch, bare_single = _bare_rates("paper-track", N_RIGS, 300 if quick else 1000, repeats)
     swing, _ = _batch_rate("swingup", N_RIGS, 0.5 if quick else 2.0, 1)
     block = {
         "rigs": N_RIGS,

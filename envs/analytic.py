@@ -14,6 +14,7 @@ with the held command.
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 
 import dm_env
 import numpy as np
@@ -130,9 +131,10 @@ class _AnalyticPlant(dm_env.Environment):
             t += h
         self._state = y
 
-    def _observation(self) -> dict[str, np.float64]:
-        return {name: np.float64(v) for name, v in zip(self._observation_names, self._state,
-                                                       strict=False)}
+    def _observation(self) -> OrderedDict[str, np.float64]:
+        # The spec's own type (an OrderedDict), as dm_env's conformance tests expect.
+        return OrderedDict((name, np.float64(v)) for name, v in zip(
+            self._observation_names, self._state, strict=True))
 
     def _guard_position(self) -> float:
         return 0.0

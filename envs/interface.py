@@ -18,8 +18,10 @@ name          unit    meaning
 ``x_dot``     m/s     cart velocity.
 ============  ======  ==========================================================================
 
-Action (``action_spec()``): ``BoundedArray`` shape ``(1,)``, ``float64``, name ``force_n``: the
-horizontal force on the cart along +x in newtons, bounds ``[-force_limit_n, +force_limit_n]``.
+Action (``action_spec()``): shape ``(1,)``, ``float64``, name ``force_n``: the horizontal force on
+the cart along +x in newtons. A ``BoundedArray`` with bounds ``[-force_limit_n, +force_limit_n]``
+when the force limit is finite, a plain ``Array`` when it is ``inf`` (dm_env has no unbounded
+``BoundedArray``: its bounds would be ``-inf``/``inf``, which is not a valid command).
 With this sign convention the paper's Eq. (42) holds with ``u = force_n`` (see paper note 13): a
 positive force accelerates the cart toward +x and swings the pole toward positive theta.
 
@@ -28,9 +30,14 @@ observation returned by ``reset()`` and by each ``step(action)`` is the (measure
 time ``env.time`` that the step ends on, as on hardware; the action is held (zero-order hold)
 over the following control period.
 
-Time steps: ``reward`` is ``0.0`` (these are control plants, not RL tasks) and ``discount`` is
-``1.0``. A run ends (``StepType.LAST``) when the plant reports ``stop_reason`` (a safety stop or
-the configured duration); ``env.stop_reason`` then holds a one-line reason, else ``None``.
+Time steps: ``reward`` is ``0.0`` (these are control plants, not RL tasks; the Gymnasium task
+``envs.gym_env`` defines one). A ``FIRST`` step (``reset()``) has reward and discount ``None``.
+``discount`` is ``1.0`` on every ``MID`` step and on a ``LAST`` step that ends the run at the
+configured duration (a truncation: the plant could go on). It is ``0.0`` on a ``LAST`` step that
+ends the run for any other reason -- a safety stop of the guard, a non-finite plant state -- a
+termination: the plant may not go on. A run ends (``StepType.LAST``) when the plant reports
+``stop_reason``; ``env.stop_reason`` then holds a one-line reason, else ``None``. The hardware
+adapter follows the same rule (``tests/test_dm_env_conformance.py`` checks every plant).
 
 Diagnostics: ``env.diagnostics()`` returns a dict of floats about the last step: always
 ``force_n`` (the force actually applied after the safety guard; on hardware the device's echo);
@@ -89,8 +96,11 @@ def cart_pole_observation_spec() -> OrderedDict[str, specs.Array]:
     return scalar_observation_spec(CART_POLE_OBSERVATIONS)
 
 
-def force_action_spec(force_limit_n: float, name: str = "force_n") -> specs.BoundedArray:
-    """Action spec: the cart force [N] (or the VDP input ``u``), shape ``(1,)``."""
+def force_action_spec(force_limit_n: float, name: str = "force_n") -> specs.Array:
+    """Action spec: the cart force [N] (or the VDP input ``u``), shape ``(1,)``: bounded by
+    ``+-force_limit_n``, or a plain :class:`dm_env.specs.Array` when the limit is ``inf``."""
+    if force_limit_n == float("inf"):
+        return specs.Array(shape=(1,), dtype=np.float64, name=name)
     return specs.BoundedArray(
         shape=(1,), dtype=np.float64, minimum=-force_limit_n, maximum=force_limit_n, name=name
     )

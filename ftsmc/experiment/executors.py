@@ -32,8 +32,8 @@ from typing import Any
 
 from ftsmc.errors import ConfigError
 
-__all__ = ["EXECUTORS", "Executor", "ProcessExecutor", "RayExecutor", "SerialExecutor",
-           "make_executor"]
+__all__ = ["EXECUTORS", "Executor", "ProcessExecutor", "RayExecutor", "RayNotInstalledError",
+           "SerialExecutor", "make_executor"]
 
 EXECUTORS = ("serial", "process", "ray")
 
@@ -136,8 +136,7 @@ class RayExecutor(Executor):
         try:
             import ray
         except ImportError:
-            raise ConfigError("--executor", "ray installed (pip install ray) for 'ray'",
-                              "ray") from None
+            raise RayNotInstalledError() from None
         self._ray = ray
         self.address = address
         self._started = False
@@ -149,7 +148,13 @@ class RayExecutor(Executor):
                 kwargs["num_cpus"] = _workers(workers)
             else:
                 kwargs["address"] = address
-            ray.init(**kwargs)
+            try:
+                ray.init(**kwargs)
+            except ConnectionError as exc:
+                raise ConnectionError(
+                    f"--executor ray could not join the Ray cluster at --address {address!r}: "
+                    f"{str(exc).rstrip('.')}. Start one with `ray start --head` (then "
+                    "--address auto), or leave --address out for a local Ray instance") from None
             self._started = True
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         self._remote: dict[Callable, Any] = {}
@@ -174,6 +179,21 @@ class RayExecutor(Executor):
         if self._started and self._ray.is_initialized():
             self._ray.shutdown()
             self._started = False
+
+
+class RayNotInstalledError(ConfigError):
+    """``--executor ray`` without Ray: names the extra that installs it (exit code 2)."""
+
+    #: The one-line fix printed with the error.
+    FIX = "pip install 'ftsmc[distributed]' (from a checkout: uv sync --extra distributed)"
+
+    def __init__(self):
+        super().__init__("--executor", "Ray installed", "ray")
+        # One sentence instead of ConfigError's "must satisfy ..., got ..." form.
+        self.args = (f"--executor ray needs Ray, which is not installed: {self.FIX}",)
+
+    def __str__(self) -> str:
+        return self.args[0]
 
 
 def _workers(workers: int | None) -> int:

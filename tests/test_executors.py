@@ -1,0 +1,41 @@
+"""Ray errors a user meets: they name the extra to install, or how to get a cluster."""
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_ray_missing_names_the_distributed_extra_and_exits_2(tmp_path):
+    # ``sys.modules["ray"] = None`` makes ``import ray`` raise ImportError, as on an install
+    # without the extra; the real CLI then runs the sweep.
+    code = ("import sys; sys.modules['ray'] = None\n"
+            "from ftsmc.cli.main import main\n"
+            "sys.exit(main(sys.argv[1:]))")
+    proc = subprocess.run([sys.executable, "-c", code, "sweep",
+                           str(ROOT / "examples" / "sweeps" / "quick.toml"), "--executor", "ray",
+                           "--no-progress", "--out", str(tmp_path / "sweep")],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 2
+    error = [line for line in proc.stderr.splitlines() if line.startswith("ftsmc: error:")]
+    assert error == ["ftsmc: error: --executor ray needs Ray, which is not installed: "
+                     "pip install 'ftsmc[distributed]' (from a checkout: uv sync --extra "
+                     "distributed)"]
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(bool(os.environ.get("RAY_ADDRESS")) or Path("/tmp/ray/ray_current_cluster")
+                    .exists(), reason="a Ray cluster is running here")
+def test_no_cluster_at_auto_says_how_to_start_one():
+    pytest.importorskip("ray")
+    from ftsmc.experiment.executors import make_executor
+
+    with pytest.raises(ConnectionError) as info:
+        make_executor("ray", address="auto")
+    message = str(info.value)
+    assert message.startswith("--executor ray could not join the Ray cluster at --address 'auto'")
+    assert "ray start --head" in message and ".." not in message

@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Debian packages the test suite needs: Xvfb and a software Vulkan driver (Mesa lavapipe) so a
-# real Rerun viewer can render a screenshot of a recorded log headless. Installs only what is
+# real Rerun viewer can render a screenshot of a recorded log headless, and Chromium, which
+# opens the --rerun-serve web viewer headless (tests/test_rerun_web.py). Installs only what is
 # missing; silent when all are present.
 set -euo pipefail
-packages=(xvfb xauth mesa-vulkan-drivers libvulkan1 libxkbcommon-x11-0 libxcursor1 libxrandr2 libxi6 libx11-xcb1)
+packages=(xvfb xauth mesa-vulkan-drivers libvulkan1 libxkbcommon-x11-0 libxcursor1 libxrandr2 libxi6 libx11-xcb1 chromium)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -310,6 +310,63 @@ class TuneResult:
     optimizer: dict[str, Any]
 
 
+class TuneProgress:
+    """The progress bar of :func:`tune`: one tick per finished evaluation of the objective (a
+    candidate's ``train_samples`` runs), so it moves every few seconds, not once per generation;
+    the postfix shows the generation and the best objective so far.
+
+    The total is the most evaluations differential evolution may make, ``popsize * dims`` for
+    the initial population and as many per generation, plus the two held-out evaluations; a
+    search that converges early (``tol``) ends the bar before it is full.
+    """
+
+    def __init__(self, spec: TuneSpec, dims: int, opts: dict, enabled: bool = True):
+        self.population = int(opts["popsize"]) * dims
+        self.maxiter = int(opts["maxiter"])
+        self.total = self.population * (self.maxiter + 1) + 2
+        self.bar = None
+        if enabled:
+            from tqdm import tqdm
+
+            self.bar = tqdm(total=self.total, unit="eval", desc=f"tune {spec.name}",
+                            mininterval=0.5)
+            self.bar.set_postfix_str(f"initial population of {self.population}")
+        self._generation = 0
+
+    def mapper(self, ex):
+        """``map(fn, tasks)`` on the executor ``ex`` that ticks as each result arrives (the
+        ``workers=`` of :func:`scipy.optimize.differential_evolution`)."""
+        def map_with_progress(fn, tasks):
+            tasks = list(tasks)
+            out = [None] * len(tasks)
+            for i, value in ex.imap_unordered(fn, tasks):
+                out[i] = value
+                if self.bar is not None:
+                    self.bar.update(1)
+            return out
+        return map_with_progress
+
+    def generation(self, intermediate_result=None) -> None:
+        """Differential evolution's ``callback``: a generation is done."""
+        self._generation += 1
+        if self.bar is not None and intermediate_result is not None:
+            self.bar.set_postfix_str(f"generation {self._generation}/{self.maxiter}, best "
+                                     f"objective {float(intermediate_result.fun):.4g}")
+
+    def held_out(self) -> None:
+        """The search is over; the held-out comparison (two evaluations) follows."""
+        if self.bar is not None:
+            self.bar.total = self.bar.n + 2  # an early stop leaves generations unused
+            self.bar.set_postfix_str("held-out comparison")
+
+    def __enter__(self) -> TuneProgress:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.close()
+
+
 def tune(spec: TuneSpec, out: str | Path, *, executor: str = "process",
          workers: int | None = None, address: str | None = None, progress: bool = True
          ) -> TuneResult:
@@ -329,24 +386,15 @@ def tune(spec: TuneSpec, out: str | Path, *, executor: str = "process",
         if isinstance(opts.get(k), list):
             opts[k] = tuple(opts[k])
     t0 = time.perf_counter()
-    bar = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=int(opts["maxiter"]), unit="gen", desc=f"tune {spec.name}")
-
-    def callback(*_args, **_kwargs):
-        if bar is not None:
-            bar.update(1)
-
-    with make_executor(executor, workers, address) as ex:
-        result = differential_evolution(objective, bounds, workers=ex.map, updating="deferred",
-                                        seed=spec.seed, polish=False, callback=callback, **opts)
+    with make_executor(executor, workers, address) as ex, \
+            TuneProgress(spec, len(bounds), opts, enabled=progress) as bar:
+        result = differential_evolution(objective, bounds, workers=bar.mapper(ex),
+                                        updating="deferred", seed=spec.seed, polish=False,
+                                        callback=bar.generation, **opts)
         tuned = objective.gains(result.x)
         # Held-out comparison, the two gain sets side by side (on the executor too).
-        held = ex.map(_held_out, [(spec, tuned), (spec, {})])
-    if bar is not None:
-        bar.close()
+        bar.held_out()
+        held = bar.mapper(ex)(_held_out, [(spec, tuned), (spec, {})])
     base_values = {n: getattr(spec.base_gains, n) for n in objective.names}
     train = {"objective": float(result.fun), "evaluations": int(result.nfev),
              "generations": int(result.nit), "message": str(result.message),

@@ -155,6 +155,11 @@ class RayExecutor(Executor):
                     f"--executor ray could not join the Ray cluster at --address {address!r}: "
                     f"{str(exc).rstrip('.')}. Start one with `ray start --head` (then "
                     "--address auto), or leave --address out for a local Ray instance") from None
+            except Exception as exc:  # Ray raises a bare Exception when its node cannot start
+                raise RuntimeError(
+                    f"--executor ray could not start a local Ray instance: {exc} Ray needs a "
+                    "few idle seconds of CPU to start; --executor process (the default) needs "
+                    "none") from None
             self._started = True
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         self._remote: dict[Callable, Any] = {}

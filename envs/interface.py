@@ -48,7 +48,8 @@ offer ``env.run_statistics()`` (jitter, late and missed cycles, command success 
 runner merges into the run summary.
 
 The Van der Pol plant (Eq. 39) is not a cart-pendulum: its observation is ``x1`` and ``x2`` and
-its action is ``u`` (shape ``(1,)``, unbounded by default), otherwise the same conventions.
+its action is ``u`` (shape ``(1,)``, unbounded by default: a plain ``Array``), otherwise the same
+conventions; so is the Duffing plant's.
 """
 
 from __future__ import annotations

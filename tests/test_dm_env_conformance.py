@@ -96,7 +96,9 @@ class MujocoImperfectTest(_PlantTest, unittest.TestCase):
 @pytest.mark.slow
 class HardwareOnEmulatorTest(_PlantTest, unittest.TestCase):
     """The hardware adapter on the device emulator (a child process on a real pty). A 5 ms
-    period so that no tick is skipped on a loaded machine."""
+    period so that no tick is skipped on a loaded machine, and a 50 ms device watchdog: a
+    saturated 2-core machine stalls a process for more than the protocol's 10 ms now and then
+    (as in tests/test_hardware_adapter.py)."""
 
     plant = "hardware"
 
@@ -112,7 +114,7 @@ class HardwareOnEmulatorTest(_PlantTest, unittest.TestCase):
         return envs.make("hardware", port=emu.link, arm=True,
                          calibration=emu.options.calibration_dict(), force_limit_n=10.0,
                          initial="upright", control_timestep_s=0.005, rest_hold_s=0.02,
-                         duration_s=0.05)
+                         watchdog_timeout_s=0.05, duration_s=0.05)
 
     def test_observation_is_the_spec_type(self):
         # The adapter returns a plain dict with the spec's keys in order; the mixin (dm-tree)

@@ -142,7 +142,8 @@ def test_hardware_backend_on_the_emulator_truncates_at_the_duration():
             EmulatorProcess(Path(tmp) / "rig", EmulatorOptions(theta0_rad=0.0)) as emu:
         env = gym_env.CartPoleEnv(backend="hardware", duration_s=0.05, plant_options=dict(
             port=emu.link, arm=True, calibration=emu.options.calibration_dict(),
-            force_limit_n=10.0, initial="upright", control_timestep_s=0.005, rest_hold_s=0.02))
+            force_limit_n=10.0, initial="upright", control_timestep_s=0.005, rest_hold_s=0.02,
+            watchdog_timeout_s=0.05))  # a loaded machine stalls a process for > 10 ms
         try:
             assert env.action_space.high[0] == 10.0
             obs, info = env.reset()

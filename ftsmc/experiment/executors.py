@@ -157,10 +157,9 @@ class RayExecutor(Executor):
                     "--address auto), or leave --address out for a local Ray instance") from None
             except Exception as exc:  # Ray raises a bare Exception when its node cannot start
                 raise RuntimeError(
-                    f"--executor ray could not start a local Ray instance: {exc} Ray needs a "
-                    "few idle seconds of CPU to start (on a loaded machine raise the environment "
-                    "variable RAY_raylet_start_wait_time_s); --executor process (the default) "
-                    "needs none") from None
+                    f"--executor ray could not start a local Ray instance: {exc} On a loaded "
+                    "machine use --executor process (the default), which has nothing to start"
+                    ) from None
             self._started = True
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         self._remote: dict[Callable, Any] = {}

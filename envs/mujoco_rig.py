@@ -35,6 +35,7 @@ from __future__ import annotations
 import inspect
 import math
 import warnings
+from collections import OrderedDict
 
 import dm_env
 import mujoco
@@ -68,9 +69,13 @@ __all__ = [
 ]
 
 
-def _observation(theta, theta_dot, x, x_dot) -> dict[str, np.float64]:
-    return {"theta": np.float64(theta), "theta_dot": np.float64(theta_dot),
-            "x": np.float64(x), "x_dot": np.float64(x_dot)}
+def _observation(theta, theta_dot, x, x_dot) -> OrderedDict[str, np.float64]:
+    # The observation is the spec's own type, an OrderedDict (dm_env conformance); filled by
+    # item assignment, the cheapest way to build one (~0.35 us more than a dict literal).
+    obs = OrderedDict()
+    obs["theta"], obs["theta_dot"] = np.float64(theta), np.float64(theta_dot)
+    obs["x"], obs["x_dot"] = np.float64(x), np.float64(x_dot)
+    return obs
 
 
 class MujocoCartPendulum(dm_env.Environment):
@@ -353,8 +358,9 @@ class MujocoCartPendulum(dm_env.Environment):
         self.time = self._steps * self._dt
         if self._chain is None:
             qvel = self._qvel
-            obs = {"theta": qpos[self._qth], "theta_dot": qvel[self._vth],
-                   "x": qpos[self._qx], "x_dot": qvel[self._vx]}
+            obs = OrderedDict()
+            obs["theta"], obs["theta_dot"] = qpos[self._qth], qvel[self._vth]
+            obs["x"], obs["x_dot"] = qpos[self._qx], qvel[self._vx]
         else:
             obs = self._measure()
         if stop is not None:

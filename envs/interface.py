@@ -47,14 +47,22 @@ its action is ``u`` (shape ``(1,)``, unbounded by default), otherwise the same c
 from __future__ import annotations
 
 from collections import OrderedDict
+from collections.abc import Mapping
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 from dm_env import specs
 
 from ftsmc.errors import ConfigError
 
+from .safety import SafetyGuard, UnsafeCommandError, real_command
+
 __all__ = [
     "CART_POLE_OBSERVATIONS",
+    "CartPolePlant",
+    "GuardedPlant",
+    "Plant",
+    "RealTimePlant",
     "OBSERVATION_UNITS",
     "VDP_OBSERVATIONS",
     "cart_pole_observation_spec",
@@ -63,6 +71,54 @@ __all__ = [
     "force_action_spec",
     "scalar_observation_spec",
 ]
+
+@runtime_checkable
+class Plant(Protocol):
+    """What the experiment layer needs of every plant (a ``dm_env.Environment`` with a clock).
+
+    ``time`` [s] is the plant's clock at the current observation (``k dt`` in simulation, the
+    device's tick on hardware); ``stop_reason`` is ``None`` while the run may go on.
+    """
+
+    time: float
+    stop_reason: str | None
+
+    def reset(self) -> Any: ...
+
+    def step(self, action) -> Any: ...
+
+    def observation_spec(self) -> Mapping[str, specs.Array]: ...
+
+    def action_spec(self) -> specs.Array: ...
+
+    def control_timestep(self) -> float: ...
+
+    def diagnostics(self) -> dict[str, float]: ...
+
+
+@runtime_checkable
+class GuardedPlant(Plant, Protocol):
+    """A plant whose commands pass a :class:`~envs.safety.SafetyGuard` (every backend here)."""
+
+    guard: SafetyGuard
+
+
+@runtime_checkable
+class RealTimePlant(Plant, Protocol):
+    """A plant on a real-time clock (the hardware adapter): it reports cycle statistics
+    (jitter, late and missed cycles, link quality), which the runner adds to the summary."""
+
+    def run_statistics(self) -> dict[str, float]: ...
+
+
+@runtime_checkable
+class CartPolePlant(Plant, Protocol):
+    """A cart-pendulum plant: observations :data:`CART_POLE_OBSERVATIONS`, action ``force_n``,
+    and the nominal parameters a controller should believe unless told otherwise (the paper's,
+    or a rig's calibration), an ``ftsmc.models.CartPoleParameters``."""
+
+    nominal_params: Any
+
 
 #: Observation names of every cart-pendulum backend, in order.
 CART_POLE_OBSERVATIONS: tuple[str, ...] = ("theta", "theta_dot", "x", "x_dot")
@@ -97,16 +153,26 @@ def force_action_spec(force_limit_n: float, name: str = "force_n") -> specs.Boun
 
 
 def command_from_action(action) -> float:
-    """The scalar command in ``action`` (a float or an array of one element)."""
+    """The scalar command in ``action``: a real number, or an array or sequence of exactly one
+    real number (shape ``(1,)`` or ``()``).
+
+    Anything else -- a complex number such as ``19j``, a string, a bool, ``None``, a wrong shape
+    -- raises :class:`envs.safety.UnsafeCommandError` here, before any backend converts it, so
+    it never reaches a wire or MuJoCo. Finite-ness is the guard's job (it counts and limits).
+    """
+    if action.__class__ is float:
+        return action
     if isinstance(action, np.ndarray):
-        if action.size != 1:
-            raise ConfigError("action", "exactly one element (shape (1,))", action.shape)
-        return float(action.reshape(-1)[0])
+        if action.shape not in ((1,), ()):
+            raise UnsafeCommandError(f"action of shape {action.shape} refused: the action spec "
+                                     "is shape (1,) (never sent to the actuator)")
+        return real_command(action.reshape(-1)[0])
     if isinstance(action, (list, tuple)):
         if len(action) != 1:
-            raise ConfigError("action", "exactly one element (shape (1,))", action)
-        return float(action[0])
-    return float(action)
+            raise UnsafeCommandError(f"action {action!r} refused: the action spec is one number "
+                                     "(never sent to the actuator)")
+        return real_command(action[0])
+    return real_command(action)
 
 
 def validate_timing(control_timestep_s, physics_substeps) -> tuple[float, int, float]:

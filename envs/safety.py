@@ -3,6 +3,10 @@
 MuJoCo silently clamps ``inf`` to ``ctrlrange`` and a motor driver may do anything with a NaN, so
 no backend may see a command that has not passed :meth:`SafetyGuard.filter`:
 
+0. a command that is not a real number (a complex such as ``19j``, a string, a bool, ``None``,
+   an array) raises :class:`UnsafeCommandError` whatever ``nonfinite`` says: it is a bug in the
+   caller, never coerced (``float(19j)`` would fail, ``float(np.complex128(19j))`` gives 0 and
+   a device codec may send ``|19j| = 19 N``);
 1. non-finite commands are never sent: ``nonfinite="raise"`` raises :class:`UnsafeCommandError`,
    ``nonfinite="stop"`` sends zero force and stops the run (a safe stop); counted either way;
 2. the force is clamped to ``[-force_limit_n, force_limit_n]`` (counted);
@@ -18,14 +22,37 @@ so no backend can drive again by accident (a hardware adapter re-arms only throu
 from __future__ import annotations
 
 import math
+from numbers import Real
 
-from ftsmc.errors import ConfigError
+from ftsmc.errors import ConfigError, SafetyStopError
 
-__all__ = ["SafetyGuard", "UnsafeCommandError"]
+__all__ = ["SafetyGuard", "UnsafeCommandError", "real_command"]
 
 
-class UnsafeCommandError(ValueError):
-    """A command that must never reach an actuator (NaN or inf)."""
+class UnsafeCommandError(SafetyStopError, ValueError):
+    """A command that must never reach an actuator (NaN, inf, or not a real number).
+
+    A :class:`~ftsmc.errors.SafetyStopError` (the command line exits 1, "run stopped"); still a
+    ``ValueError`` for callers that catch that.
+    """
+
+
+def real_command(value: object) -> float:
+    """``value`` as a Python float if it is a real number (``float``, ``int``, numpy real
+    scalars), else :class:`UnsafeCommandError`. Bools, complex numbers (even ``1+0j``), strings,
+    ``None`` and arrays are refused: nothing is coerced on the way to an actuator."""
+    if value.__class__ is float:
+        return value
+    if isinstance(value, bool) or not isinstance(value, Real):
+        raise UnsafeCommandError(
+            f"force command {value!r} ({type(value).__name__}) is not a real number: refused by "
+            "the safety guard (never sent to the actuator)")
+    try:
+        return float(value)
+    except (OverflowError, TypeError, ValueError) as exc:  # a huge int, an exotic Real
+        raise UnsafeCommandError(
+            f"force command {repr(value)[:40]} is not a finite real number: refused by the "
+            "safety guard (never sent to the actuator)") from exc
 
 
 class SafetyGuard:
@@ -70,6 +97,8 @@ class SafetyGuard:
     def filter(self, force_n: float, position_m: float = 0.0) -> tuple[float, str | None]:
         """The force that may be sent for the requested ``force_n`` at cart position
         ``position_m``, and a stop reason (``None`` while the run may go on)."""
+        if force_n.__class__ is not float:  # the hot path passes floats: one identity check
+            force_n = real_command(force_n)
         if self.stopped is not None:
             self.last_force_n = 0.0
             return 0.0, self.stopped

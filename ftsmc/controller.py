@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["Controller", "saturate", "sgn"]
+__all__ = ["CartStateController", "Controller", "ModelBasedController", "saturate", "sgn"]
 
 
 def sgn(v: float) -> float:
@@ -75,3 +76,23 @@ class Controller(ABC):
             return -lim
         self.saturated = False
         return u
+
+
+@runtime_checkable
+class CartStateController(Protocol):
+    """A cart-pendulum controller that needs the cart state too (the swing-up supervisor):
+    the runner calls :meth:`compute_cart_pole` instead of :meth:`Controller.compute`."""
+
+    def compute_cart_pole(self, t: float, theta: float, theta_dot: float, x: float,
+                          x_dot: float, r: float, r_dot: float, r_ddot: float) -> float:
+        """Command [N] from the pole angle [rad], its rate [rad/s], the cart position [m] and
+        velocity [m/s] and the reference sample."""
+        ...
+
+
+@runtime_checkable
+class ModelBasedController(Protocol):
+    """A controller built on a nominal model (``f_b(x1, x2, t) -> (f, b)`` of form (1)): the
+    runner logs that model's acceleration prediction beside the plant's."""
+
+    model: Any

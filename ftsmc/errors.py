@@ -1,12 +1,28 @@
-"""Errors raised by the controller core.
+"""Every error the project raises on purpose, and the command line's exit codes.
 
-They subclass builtins (python-control style) so callers can catch ``ValueError``.
+They subclass builtins (python-control style) so callers can catch ``ValueError`` (a bad
+parameter) or ``RuntimeError`` (a run that stopped). The ``ftsmc`` command line maps them to exit
+codes by class (:func:`exit_code`):
+
+====  ======================================================================================
+code  meaning (raised as)
+====  ======================================================================================
+0     the run (or command) finished: the requested duration was reached
+1     the run stopped before its duration (:class:`RunStoppedError` and its subclasses): one
+      line names the cause (``link lost``, ``device fault: WATCHDOG``, ``non-finite plant
+      state``, ``safe stop: ...``); the log is finished and its ``run_end`` says the same
+2     usage or configuration error (:class:`ConfigError`): one line names the parameter, the
+      constraint and the value; nothing was run
+130   interrupted by SIGINT (Ctrl-C, ``KeyboardInterrupt``); plant closed, log finished
+143   terminated by SIGTERM (:class:`Terminated`); plant closed, log finished
+====  ======================================================================================
 """
 
 from __future__ import annotations
 
-__all__ = ["ConfigError", "HardwareError", "PlantDivergedError", "RunStoppedError",
-           "SafetyStopError", "constraint_error"]
+__all__ = ["EXIT_OK", "EXIT_RUN_STOPPED", "EXIT_SIGINT", "EXIT_SIGTERM", "EXIT_USAGE",
+           "ConfigError", "HardwareError", "PlantDivergedError", "RunStoppedError",
+           "SafetyStopError", "Terminated", "constraint_error", "exit_code", "stop_error"]
 
 
 class ConfigError(ValueError):
@@ -20,7 +36,12 @@ class ConfigError(ValueError):
         self.parameter = parameter
         self.constraint = constraint
         self.value = value
-        super().__init__(f"{parameter} must satisfy {constraint}, got {value!r}")
+        super().__init__(f"{parameter} must satisfy {constraint}, got {_short_repr(value)}")
+
+
+def _short_repr(value: object, limit: int = 120) -> str:
+    text = repr(value)
+    return text if len(text) <= limit else text[:limit - 3] + "..."
 
 
 def constraint_error(parameter: str, constraint: str, value: object) -> ConfigError:
@@ -52,9 +73,47 @@ class HardwareError(RunStoppedError):
     """The rig or its link failed (the hardware adapter's errors subclass this)."""
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread by the command line's signal handler (exit 143).
+
+    A ``BaseException`` like ``KeyboardInterrupt``: ``except Exception`` blocks let it pass, and
+    every ``with`` block on the way out (plant, log) still closes.
+    """
+
+
 #: Exit codes of the ``ftsmc`` command line, by exception class (README, "Exit codes").
 EXIT_OK = 0
 EXIT_RUN_STOPPED = 1
 EXIT_USAGE = 2
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
+
+
+def stop_error(reason: str) -> RunStoppedError:
+    """The :class:`RunStoppedError` subclass for a plant's ``stop_reason``.
+
+    The plants' reasons begin with a fixed phrase (``envs.interface``): ``"safe stop"`` (the
+    guard), ``"non-finite plant state"`` or ``"simulation unstable"`` (divergence), ``"device"``
+    or ``"link"`` (the rig).
+    """
+    lowered = reason.lower()
+    if lowered.startswith("safe stop"):
+        return SafetyStopError(reason)
+    if lowered.startswith(("non-finite plant", "simulation", "mujoco")):
+        return PlantDivergedError(reason)
+    if lowered.startswith(("device", "link", "hardware", "encoder", "sensor")):
+        return HardwareError(reason)
+    return RunStoppedError(reason)
+
+
+def exit_code(exc: BaseException) -> int:
+    """The exit code for ``exc`` (see the table above); ``None`` of ours: re-raise it."""
+    if isinstance(exc, ConfigError):
+        return EXIT_USAGE
+    if isinstance(exc, RunStoppedError):
+        return EXIT_RUN_STOPPED
+    if isinstance(exc, KeyboardInterrupt):
+        return EXIT_SIGINT
+    if isinstance(exc, Terminated):
+        return EXIT_SIGTERM
+    raise TypeError(f"no exit code for {type(exc).__name__}")

@@ -150,6 +150,8 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
     s_row = ctrl.internal_fields.index("s")
     cols = ("theta", "theta_dot", "x", "x_dot", "force_n", "u_raw", "s", "theta_ddot_engine") \
         + (("mode",) if supervised else ())
+    col = {name: j for j, name in enumerate(cols)}
+    mode_row = ctrl.internal_fields.index("mode") if supervised else -1
     rec = np.empty((len(cols), horizon, n))
     # Rows each run recorded; runs still going at the end of the loop recorded every step.
     lengths = np.full(n, -1, dtype=np.int64)
@@ -169,19 +171,17 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
         else:
             u = ctrl.compute(t, obs["theta"], obs["theta_dot"], r, r_dot, r_ddot)
         row = rec[:, k]
-        row[0] = obs["theta"]
-        row[1] = obs["theta_dot"]
-        row[2] = obs["x"]
-        row[3] = obs["x_dot"]
-        row[5] = u
+        for name in _OBS:
+            row[col[name]] = obs[name]
+        row[col["u_raw"]] = u
         internals = ctrl.internals()
-        row[6] = internals[s_row]
+        row[col["s"]] = internals[s_row]
         if supervised:
-            row[8] = internals[0]
+            row[col["mode"]] = internals[mode_row]
         before = benv.active
         obs = benv.step(u)
-        row[4] = benv.applied_force_n
-        row[7] = benv.theta_ddot
+        row[col["force_n"]] = benv.applied_force_n
+        row[col["theta_ddot_engine"]] = benv.theta_ddot
         if benv.changed:
             # A run that failed raised in the single env: its last row was never recorded.
             failed = before & ~benv.active & ~benv.last
@@ -217,7 +217,8 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
                    *tables[slot, :, :m], data["s"], *((data["mode"],) if supervised else ()),
                    predicted, engine, engine - predicted]
         result = runner.RunResult(fields, np.column_stack(columns), {}, benv.stop_reason[i])
-        summary = runner.summarise(result, "force_n", wall / n, int(n_steps[i]))
+        summary = runner.summarise(result, "force_n", wall / n, int(n_steps[i]),
+                                   state_keys=tuple(b.state_keys))
         summary["guard"] = benv.guard_counters(i)
         summary.update(runner.cart_pole_summary(result, b.env))
         result.summary = summary

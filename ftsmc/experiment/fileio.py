@@ -9,12 +9,18 @@ from typing import Any
 
 from ftsmc.errors import ConfigError
 
-__all__ = ["jsonable", "read_toml"]
+__all__ = ["from_json_number", "jsonable", "read_toml"]
 
 
 def jsonable(obj: Any) -> Any:
-    """``obj`` with numpy scalars made Python numbers and non-finite floats spelled out
-    (``nan`` -> ``None``, ``inf`` -> ``"inf"``), so ``json.dumps`` writes strict JSON."""
+    """``obj`` with numpy scalars made Python numbers and every non-finite float made ``None``,
+    so ``json.dumps(..., allow_nan=False)`` writes strict JSON (RFC 8259 has no inf or nan).
+
+    The encoding, documented with every JSON file the project writes: ``null`` for a number
+    means "not finite" -- an instant that never happened (a reaching or swing-up time that was
+    not reached, ``inf`` in Python), a limit that is not set (an unlimited rail's margin), or an
+    index that is undefined (``nan``, e.g. the reaching time of a law without a sliding
+    variable). Read it back with :func:`from_json_number`."""
     if isinstance(obj, dict):
         return {str(k): jsonable(v) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
@@ -22,8 +28,14 @@ def jsonable(obj: Any) -> Any:
     if hasattr(obj, "item") and not isinstance(obj, (str, bytes)):
         obj = obj.item()
     if isinstance(obj, float) and not math.isfinite(obj):
-        return None if math.isnan(obj) else ("inf" if obj > 0 else "-inf")
+        return None
     return obj
+
+
+def from_json_number(value: Any, missing: float = math.inf) -> float:
+    """A number of a JSON file written with :func:`jsonable`: ``null`` becomes ``missing``
+    (``inf`` for the instants and margins of a summary)."""
+    return missing if value is None else float(value)
 
 
 def read_toml(path: str | Path, what: str) -> dict:

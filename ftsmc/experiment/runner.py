@@ -19,12 +19,15 @@ from typing import Any
 
 import numpy as np
 
-from ftsmc import metrics
-from ftsmc.controller import Controller
+from envs.interface import GuardedPlant, Plant, RealTimePlant
+from ftsmc.controller import CartStateController, Controller, ModelBasedController
+from ftsmc.errors import ConfigError
+from ftsmc.experiment.scoring import UPRIGHT_RAD, RunScorer
 from ftsmc.models import NominalModel
 from ftsmc.references import Reference
 
-__all__ = ["RunResult", "cart_pole_summary", "run_closed_loop", "summarise"]
+__all__ = ["CHUNK_ROWS", "UPRIGHT_RAD", "RunResult", "cart_pole_summary", "run_closed_loop",
+           "summarise"]
 
 _ACCELERATION_KEYS = {"theta_dot": "theta_ddot", "x2": "x2_dot"}
 
@@ -46,57 +49,83 @@ class RunResult:
         return name in self.fields
 
 
-def run_closed_loop(env, controller: Controller, reference: Reference, *,
+#: Rows scored (and sent to the sinks' consumers) per chunk: bounded memory, numpy speed.
+CHUNK_ROWS = 4096
+
+
+def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
                     state_keys: tuple[str, str], duration_s: float,
                     nominal_model: NominalModel | None = None, sinks: Sequence[Any] = (),
                     run_info: Any = None, progress: bool = False,
-                    summary_extras: Callable[[RunResult, Any], dict] | None = None) -> RunResult:
+                    summary_extras: Callable[[RunResult, Any], dict] | None = None,
+                    keep_rows: bool = True) -> RunResult:
     """Run ``controller`` on ``env`` for ``duration_s`` [s] (or until the plant stops).
 
     Parameters
     ----------
-    env : a ``dm_env.Environment`` of :mod:`envs` (``control_timestep()``, ``time``,
-        ``diagnostics()``, ``stop_reason``).
-    controller : any :class:`~ftsmc.controller.Controller`.
+    env : a plant of :mod:`envs` (:class:`envs.interface.Plant`).
+    controller : any :class:`~ftsmc.controller.Controller`; a
+        :class:`~ftsmc.controller.CartStateController` gets the cart state too.
     reference : gives ``(x1d, x2d, x2d')`` at each step.
     state_keys : the observation names of ``(x1, x2)``, e.g. ``("theta", "theta_dot")``.
-    duration_s : run length [s].
+    duration_s : run length [s], at least one control period.
     nominal_model : the model whose ``f + b u`` is logged beside the plant's acceleration
-        (default: the controller's model).
+        (default: the controller's model, if it is a
+        :class:`~ftsmc.controller.ModelBasedController`).
     sinks : objects with ``start(fields, run_info)``, ``log_row(row)``, ``log_event(t, kind,
         detail)`` and ``finish(metrics)`` (see :mod:`ftsmc.io`).
     progress : show a progress bar (it appears only if the run lasts more than a second).
     summary_extras : ``f(result, env) -> dict`` merged into the summary (backend specifics).
+    keep_rows : return every row in ``RunResult.data``. With ``False`` the run's memory does
+        not grow with its duration: the summary is computed as the rows go by (chunks of
+        :data:`CHUNK_ROWS`), the rows go only to the sinks, and ``data`` has no rows.
     """
     dt = env.control_timestep()
     n_steps = int(round(duration_s / dt))
+    if n_steps < 1:
+        raise ConfigError("duration_s", f"at least one control period ({dt:g} s)", duration_s)
     obs_names = tuple(env.observation_spec())
     k1, k2 = state_keys
     for key in state_keys:
         if key not in obs_names:
-            raise ValueError(f"state key {key!r} is not an observation; valid: {obs_names}")
+            raise ConfigError("state_keys", f"observation names of the plant {obs_names}", key)
     command = "force_n" if "theta" in obs_names else "u"
-    cart_state = getattr(controller, "uses_cart_state", False)
+    cart_state = isinstance(controller, CartStateController)
     accel_key = _ACCELERATION_KEYS.get(k2)
-    model = nominal_model if nominal_model is not None else getattr(controller, "model", None)
+    model = nominal_model if nominal_model is not None else \
+        (controller.model if isinstance(controller, ModelBasedController) else None)
     prefix = "theta_ddot" if accel_key == "theta_ddot" else "x2_dot"
     accel_fields = (f"{prefix}_model", f"{prefix}_engine", "lumped_disturbance") \
         if model is not None and accel_key is not None else ()
     fields = ("t", *obs_names, command, "u_raw", "ref", "ref_dot", "ref_ddot",
               *controller.internal_fields, *accel_fields)
+    guard = env.guard if isinstance(env, GuardedPlant) else None
+    scorer = RunScorer(fields, (k1, k2), command, soft_rail_limit_m=guard.soft_rail_limit_m
+                       if guard is not None else math.inf)
     for sink in sinks:
         sink.start(fields, run_info)
 
     rows: list[tuple] = []
     append = rows.append
+    kept: list[np.ndarray] = []
     events: list[tuple[float, str, str]] = []
     bar = _progress_bar(n_steps, progress)
     wall0 = time.perf_counter()
     controller.reset()
     ts = env.reset()
     # After reset: it zeroes the guard's counters. Counters are checked every 10 ms.
-    watcher = _EventWatcher(env, fields, every=max(1, int(round(0.01 / dt))))
+    watcher = _EventWatcher(guard, fields, every=max(1, int(round(0.01 / dt))))
     stop_reason = None
+    next_flush = CHUNK_ROWS
+
+    def flush() -> None:
+        if rows:
+            chunk = np.array(rows, dtype=float).reshape(len(rows), len(fields))
+            scorer.add(chunk)
+            if keep_rows:
+                kept.append(chunk)
+            rows.clear()
+
     try:
         for k in range(n_steps):
             # The plant's clock: k * dt in simulation, the device's tick on hardware (where a
@@ -129,6 +158,9 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
                     events.append(event)
                     for sink in sinks:
                         sink.log_event(*event)
+            if k == next_flush - 1:
+                next_flush += CHUNK_ROWS
+                flush()
             if bar is not None and k % 500 == 499:
                 bar.update(500)
             if ts.last():
@@ -137,66 +169,42 @@ def run_closed_loop(env, controller: Controller, reference: Reference, *,
     finally:
         if bar is not None:
             bar.close()
+    flush()
     wall = time.perf_counter() - wall0
-    data = np.array(rows, dtype=float).reshape(len(rows), len(fields))
+    data = np.concatenate(kept) if kept else np.empty((0, len(fields)))
     result = RunResult(fields, data, {}, stop_reason, events)
-    result.summary = summarise(result, command, wall, n_steps)
-    guard = getattr(env, "guard", None)
+    result.summary = scorer.summary(wall_s=wall, steps_requested=n_steps,
+                                    stop_reason=stop_reason)
     if guard is not None:
         result.summary["guard"] = dict(guard.counters)
-    if "theta" in obs_names:
-        result.summary.update(cart_pole_summary(result, env))
-    run_statistics = getattr(env, "run_statistics", None)
-    if run_statistics is not None:  # real-time backends: jitter, late cycles, link quality
-        result.summary.update(run_statistics())
+    result.summary.update(scorer.cart_pole_summary())
+    if isinstance(env, RealTimePlant):  # real-time backends: jitter, late cycles, link quality
+        result.summary.update(env.run_statistics())
     if summary_extras is not None:
         result.summary.update(summary_extras(result, env))
     if stop_reason and stop_reason != "duration reached":
+        t_end = scorer.last_t_s
+        # "aborted" is what the logs' run_end reports: the run did not reach its duration.
         for sink in sinks:
-            sink.log_event(float(data[-1, 0]) if len(rows) else 0.0, "stop", stop_reason)
-        result.events.append((float(data[-1, 0]) if len(rows) else 0.0, "stop", stop_reason))
+            sink.log_event(t_end, "aborted", f"run stopped: {stop_reason}")
+        result.events.append((t_end, "stop", stop_reason))
     for sink in sinks:
         sink.finish({k: v for k, v in result.summary.items() if isinstance(v, (int, float))})
     return result
 
 
-def summarise(result: RunResult, command: str, wall_s: float, n_steps: int) -> dict[str, Any]:
-    t = result["t"]
-    x1 = result.data[:, 1]
-    # Errors against the scenario's reference (a supervisor may track a shifted one inside);
-    # the pole angle is compared on the circle.
-    e1 = x1 - result["ref"]
-    if result.fields[1] == "theta":
-        e1 = np.mod(e1 + np.pi, 2 * np.pi) - np.pi
-    e2 = result.data[:, 2] - result["ref_dot"]
-    summary: dict[str, Any] = {}
-    s = result["s"] if "s" in result else e2
-    # Off the surface (e.g. while swinging up, s is nan): count as far from it.
-    s = np.where(np.isnan(s), 1e9, s)
-    u = result[command]
-    # A diverging run is scored up to its last finite sample (the record keeps everything).
-    finite = np.isfinite(t) & np.isfinite(e1) & np.isfinite(e2) & np.isfinite(u) & np.isfinite(s)
-    n_ok = int(np.argmin(finite)) if not finite.all() else len(t)
-    if n_ok >= 2:
-        # The command is held over each period, so the zero-order-hold ISV is exact.
-        summary.update(metrics.summarize(t[:n_ok], e1[:n_ok], e2[:n_ok], u[:n_ok], s[:n_ok],
-                                         isv_method="zoh"))
-        if "s" not in result:
-            # Controllers without a sliding variable (LQR, PD) have no reaching time.
-            summary["reaching_time"] = math.nan
-    summary["finite_samples"] = n_ok
-    summary.update({
-        "steps": int(len(t)),
-        "steps_requested": int(n_steps),
-        "duration_s": float(t[-1] - t[0] + (t[1] - t[0])) if len(t) >= 2 else 0.0,
-        "wall_s": wall_s,
-        "stop_reason": result.stop_reason,
-    })
-    if "lumped_disturbance" in result:
-        d = result["lumped_disturbance"]
-        summary["lumped_disturbance_max_abs"] = float(np.max(np.abs(d))) if len(d) else 0.0
-        summary["lumped_disturbance_rms"] = float(np.sqrt(np.mean(d**2))) if len(d) else 0.0
-    return summary
+def summarise(result: RunResult, command: str, wall_s: float, n_steps: int,
+              state_keys: tuple[str, str] | None = None) -> dict[str, Any]:
+    """The summary of a recorded run (what :func:`run_closed_loop` computes as it goes).
+
+    ``state_keys`` name the tracked columns (default: the first two observations after
+    ``t``).
+    """
+    keys = tuple(state_keys) if state_keys is not None else result.fields[1:3]
+    scorer = RunScorer(result.fields, keys, command)
+    scorer.add(result.data)
+    return scorer.summary(wall_s=wall_s, steps_requested=n_steps,
+                          stop_reason=result.stop_reason)
 
 
 class _EventWatcher:
@@ -208,13 +216,13 @@ class _EventWatcher:
     budget; mode switches are seen at the step they happen.
     """
 
-    def __init__(self, env, fields: tuple[str, ...], every: int = 10):
+    def __init__(self, guard, fields: tuple[str, ...], every: int = 10):
         self.every = every
         self._tick = 0
         from ftsmc.swingup import MODES
 
-        self.guard = getattr(env, "guard", None)
-        counters = getattr(self.guard, "counters", None)
+        self.guard = guard
+        counters = guard.counters if guard is not None else None
         self.last = dict(counters) if counters is not None else {}
         self.rising: dict[str, bool] = dict.fromkeys(self.last, False)
         self.mode_index = fields.index("mode") if "mode" in fields else None
@@ -228,7 +236,8 @@ class _EventWatcher:
         counters = None
         if self._tick >= self.every:
             self._tick = 0
-            counters = getattr(self.guard, "counters", None)  # a reset() replaces the dict
+            # A reset() replaces the dict: read it through the guard each time.
+            counters = self.guard.counters if self.guard is not None else None
         if counters is not None and (counters != self.last or any(self.rising.values())):
             for name, value in counters.items():
                 rose = value != self.last.get(name, 0)
@@ -248,40 +257,19 @@ class _EventWatcher:
         return out
 
 
-#: |theta| [rad] that counts as upright for the swing-up time.
-UPRIGHT_RAD = 0.05
-
-
 def cart_pole_summary(result: RunResult, env) -> dict[str, Any]:
-    """Cart-pendulum extras: swing-up time, cart excursion, rail margin, supervisor switches.
+    """Cart-pendulum extras of a recorded run: swing-up time, cart excursion, rail margin,
+    supervisor switches.
 
     ``swingup_time_s`` is the first instant after which ``|theta| < UPRIGHT_RAD`` (wrapped)
     holds until the end of the run (``inf`` if it never settles there); ``rail_margin_m`` is the
     soft rail limit minus the largest ``|x|`` (``inf`` on an unlimited rail).
     """
-    t = result["t"]
-    if len(t) == 0:
-        return {}
-    theta = np.mod(result["theta"] + np.pi, 2 * np.pi) - np.pi
-    outside = np.nonzero(np.abs(theta) >= UPRIGHT_RAD)[0]
-    if len(outside) == 0:
-        swingup = float(t[0])
-    elif outside[-1] == len(t) - 1:
-        swingup = math.inf
-    else:
-        swingup = float(t[outside[-1] + 1])
-    max_x = float(np.max(np.abs(result["x"])))
-    guard = getattr(env, "guard", None)
-    soft = getattr(guard, "soft_rail_limit_m", math.inf)
-    out = {"swingup_time_s": swingup, "upright_held_s": float(t[-1] - swingup)
-           if math.isfinite(swingup) else 0.0, "max_abs_x_m": max_x,
-           "rail_margin_m": soft - max_x}
-    if "mode" in result:
-        mode = result["mode"]
-        caught = np.nonzero(mode == 1.0)[0]
-        out["first_catch_time_s"] = float(t[caught[0]]) if len(caught) else math.inf
-        out["mode_switches"] = int(np.count_nonzero(np.diff(mode) != 0))
-    return out
+    guard = env.guard if isinstance(env, GuardedPlant) else None
+    scorer = RunScorer(result.fields, ("theta", "theta_dot"), "force_n",
+                       soft_rail_limit_m=guard.soft_rail_limit_m if guard else math.inf)
+    scorer.add(result.data)
+    return scorer.cart_pole_summary()
 
 
 def _progress_bar(total: int, enabled: bool):

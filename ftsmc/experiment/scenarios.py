@@ -237,6 +237,9 @@ def build(config: dict, *, duration_s: float | None = None, seed: int | None = N
     if "disturbance" in options:
         options["disturbance"] = _seed_noise(options["disturbance"], run_seed)
     env = envs.make(plant, **options)
+    dt = env.control_timestep()
+    if int(round(duration / dt)) < 1:
+        raise ConfigError("duration_s", f"at least one control period ({dt:g} s)", duration)
 
     gains = _gains(config.get("gains", {}))
     nominal = _nominal_model(config.get("nominal"), env)

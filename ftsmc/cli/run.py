@@ -1,0 +1,106 @@
+"""``ftsmc run``: run a built-in scenario or a TOML scenario file (a face over
+:func:`ftsmc.experiment.session.run_session`)."""
+
+from __future__ import annotations
+
+import sys
+
+from ftsmc.cli.logs import rerun_command, run_info
+from ftsmc.errors import RunStoppedError
+from ftsmc.experiment.session import RunRequest, SessionOutcome, run_session
+
+__all__ = ["format_summary", "register"]
+
+
+def format_summary(summary: dict) -> str:
+    """A two-column metrics table."""
+    lines = [f"{'metric':<28} value", f"{'-' * 28} {'-' * 14}"]
+    for key, value in summary.items():
+        if isinstance(value, dict):
+            value = ", ".join(f"{k}={v}" for k, v in value.items())
+        elif isinstance(value, float):
+            value = f"{value:.6g}"
+        lines.append(f"{key:<28} {value}")
+    return "\n".join(lines)
+
+
+def _backend_args(request: RunRequest) -> list[str]:
+    """The backend flags of a hardware run, for the recorded rerun command."""
+    if request.backend != "hardware":
+        return []
+    out = ["--backend", "hardware", "--port", request.port]
+    if request.calibration:
+        out += ["--calibration", request.calibration]
+    return out + (["--arm"] if request.arm else [])
+
+
+def _request(args) -> RunRequest:
+    return RunRequest(
+        scenario=args.scenario, overrides=tuple(args.set or ()), duration_s=args.duration,
+        seed=args.seed, out=args.out, overwrite=args.overwrite, log=not args.no_log,
+        progress=not args.no_progress, backend=args.backend, port=args.port, arm=args.arm,
+        calibration=args.calibration, rerun_spawn=args.rerun, rerun_connect=args.rerun_connect,
+        rerun_serve=args.rerun_serve, rerun_save=args.rerun_save)
+
+
+def _report(outcome: SessionOutcome, request: RunRequest) -> None:
+    print(format_summary(outcome.summary))
+    print(f"summary: {outcome.out / 'summary.json'}")
+    if outcome.log_path is not None:
+        print(f"log: {outcome.log_path}  (ftsmc log info {outcome.log_path}; "
+              f"ftsmc view {outcome.log_path})")
+    if request.rerun_save:
+        print(f"rerun recording: {request.rerun_save}")
+    if request.rerun_serve:
+        print("rerun: the web viewer keeps serving on 127.0.0.1 after the run; stop it with "
+              "the process id printed above (kill PID)")
+
+
+def _run(args) -> int:
+    request = _request(args)
+
+    def info(built, config):
+        return run_info(built, config, command=rerun_command(
+            request.scenario, list(request.overrides), built.duration_s, built.seed,
+            _backend_args(request)))
+
+    try:
+        # The command line's own signal handler turns SIGTERM into ftsmc.errors.Terminated.
+        outcome = run_session(request, run_info=info, handle_sigterm=False)
+    except RunStoppedError as exc:
+        stopped = getattr(exc, "outcome", None)
+        if stopped is not None:
+            _report(stopped, request)
+            sys.stdout.flush()
+        raise
+    _report(outcome, request)
+    return 0
+
+
+def register(sub) -> None:
+    """Add ``ftsmc run`` to the parser."""
+    run = sub.add_parser("run", help="run a built-in scenario or a TOML scenario file")
+    run.add_argument("scenario", help="built-in name (see `ftsmc list`) or path to a .toml file")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE",
+                     help="override a scenario key, e.g. gains.kappa=10 (repeatable)")
+    run.add_argument("--duration", type=float, help="horizon [s]")
+    run.add_argument("--seed", type=int, help="seed")
+    run.add_argument("--out", help="output folder (default runs/<scenario>); it must be empty "
+                     "unless --overwrite")
+    run.add_argument("--overwrite", action="store_true",
+                     help="reuse a non-empty output folder (its run files are replaced)")
+    run.add_argument("--no-progress", action="store_true", help="no progress bar")
+    run.add_argument("--no-log", action="store_true", help="do not write DIR/run.mcap")
+    run.add_argument("--rerun", action="store_true", help="spawn a Rerun viewer, stream live")
+    run.add_argument("--rerun-connect", metavar="URL", help="stream to a running Rerun viewer")
+    run.add_argument("--rerun-serve", action="store_true",
+                     help="serve gRPC and the web viewer on 127.0.0.1 (headless machines)")
+    run.add_argument("--rerun-save", metavar="FILE.rrd", help="record to a Rerun file")
+    run.add_argument("--backend", choices=("scenario", "hardware"), default="scenario",
+                     help="run on the scenario's plant (default) or on a real rig")
+    run.add_argument("--port", help="serial port of the rig (with --backend hardware)")
+    run.add_argument("--arm", action="store_true",
+                     help="allow the hardware motor to be driven (without it: connect, check, "
+                          "report, never drive)")
+    run.add_argument("--calibration", help="rig calibration TOML (with --backend hardware)")
+    run.set_defaults(func=_run)

@@ -1,0 +1,217 @@
+"""One run of a scenario from start to files: what ``ftsmc run`` does, as a library call.
+
+:func:`run_session` loads the scenario, applies the overrides, moves it onto the hardware
+backend if asked (:func:`ftsmc.experiment.hardware_backend.hardware_scenario`), builds it, takes
+the output folder (:class:`OutputFolder`), runs the closed loop with the sinks (MCAP, Rerun)
+and writes ``summary.json`` and ``scenario.json``. A run that stops before its duration still
+writes both, then raises :class:`ftsmc.errors.RunStoppedError` naming the cause.
+
+The run's memory does not grow with its duration: rows go to the sinks, the summary is
+computed as they pass (``keep_rows=False``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import json
+import os
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ftsmc.errors import ConfigError, stop_error
+from ftsmc.experiment import runner, scenarios
+from ftsmc.experiment.fileio import jsonable
+
+__all__ = ["OUTPUT_FILES", "OutputFolder", "RunRequest", "SessionOutcome", "run_session"]
+
+#: Files a run writes into its output folder (``--overwrite`` replaces them).
+OUTPUT_FILES = ("run.mcap", "summary.json", "scenario.json")
+#: Lock file a running run holds in its output folder (left in place: see OutputFolder).
+LOCK_FILE = ".ftsmc-run.lock"
+#: Where runs go unless ``out`` is given (``runs/<scenario name>``).
+DEFAULT_ROOT = Path("runs")
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    """What ``ftsmc run`` was asked: the scenario, overrides, backend, output and viewers."""
+
+    scenario: str
+    overrides: tuple[str, ...] = ()
+    duration_s: float | None = None
+    seed: int | None = None
+    out: str | None = None
+    overwrite: bool = False
+    log: bool = True
+    progress: bool = False
+    backend: str = "scenario"
+    port: str | None = None
+    arm: bool = False
+    calibration: str | None = None
+    rerun_spawn: bool = False
+    rerun_connect: str | None = None
+    rerun_serve: bool = False
+    rerun_save: str | None = None
+
+
+@dataclass
+class SessionOutcome:
+    """A finished session: where its files are and what it measured."""
+
+    name: str
+    out: Path
+    summary: dict[str, Any]
+    config: dict
+    log_path: Path | None
+    events: list = field(default_factory=list)
+
+
+def resolve_config(request: RunRequest) -> dict:
+    """The scenario dict of ``request``: loaded, overridden, on the requested backend."""
+    config = scenarios.apply_overrides(scenarios.load_scenario(request.scenario),
+                                       list(request.overrides))
+    if request.backend == "hardware":
+        if not request.port:
+            raise ConfigError("--port", "a serial port path with --backend hardware",
+                              request.port)
+        from ftsmc.experiment.hardware_backend import hardware_scenario
+
+        return hardware_scenario(config, port=request.port, arm=bool(request.arm),
+                                 calibration=request.calibration)
+    if request.backend != "scenario":
+        raise ConfigError("--backend", "one of 'scenario', 'hardware'", request.backend)
+    if request.port or request.arm or request.calibration:
+        raise ConfigError("--port/--arm/--calibration", "only with --backend hardware",
+                          request.backend)
+    return config
+
+
+class OutputFolder:
+    """Exclusive use of a run's output folder.
+
+    The folder is created if needed; a path that exists and is not a folder is refused. An
+    exclusive ``flock`` on :data:`LOCK_FILE` keeps a second run out while this one writes (the
+    second fails at once with a :class:`~ftsmc.errors.ConfigError`). A folder that already holds
+    files is refused unless ``overwrite``; then the files of :data:`OUTPUT_FILES` are removed
+    first, so no stale result sits beside the new one. The lock file stays (removing it would
+    let a third run lock a new file while a second waits on the old one).
+    """
+
+    def __init__(self, path: Path, overwrite: bool = False):
+        self.path = Path(path)
+        self.overwrite = overwrite
+        self._fd: int | None = None
+
+    def __enter__(self) -> OutputFolder:
+        path = self.path
+        if path.exists() and not path.is_dir():
+            raise ConfigError("--out", "a folder (this path is a file)", str(path))
+        try:
+            path.mkdir(parents=True, exist_ok=True)
+            fd = os.open(path / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise ConfigError("--out", f"a folder this user can write ({exc.strerror})",
+                              str(path)) from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            raise ConfigError("--out", "a folder no other run is writing to (another ftsmc run "
+                              "holds it)", str(path)) from None
+        self._fd = fd
+        try:
+            self._claim()
+        except BaseException:
+            self.__exit__(None, None, None)
+            raise
+        return self
+
+    def _claim(self) -> None:
+        present = sorted(p.name for p in self.path.iterdir() if p.name != LOCK_FILE)
+        if present and not self.overwrite:
+            raise ConfigError("--out", f"an empty folder, or --overwrite (it holds "
+                              f"{', '.join(present[:3])}{', ...' if len(present) > 3 else ''})",
+                              str(self.path))
+        for name in OUTPUT_FILES:
+            with contextlib.suppress(FileNotFoundError):
+                (self.path / name).unlink()
+
+    def __exit__(self, *exc) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # releases the lock
+            self._fd = None
+
+    def write_json(self, name: str, value: Any) -> Path:
+        """Write ``value`` as strict JSON (non-finite numbers as ``null``) to ``name``, through
+        a temporary file and a rename, so a reader never sees half a file."""
+        target = self.path / name
+        tmp = target.with_name(f".{name}.tmp")
+        tmp.write_text(json.dumps(jsonable(value), indent=2, allow_nan=False) + "\n")
+        os.replace(tmp, target)
+        return target
+
+
+def _default_out(name: str) -> Path:
+    # The name was checked by the scenario schema (one safe path component), so this stays
+    # inside the output root whatever the scenario says.
+    out = (DEFAULT_ROOT / name).resolve()
+    if DEFAULT_ROOT.resolve() not in out.parents:
+        raise ConfigError("name", "a file name that stays inside runs/", name)
+    return DEFAULT_ROOT / name
+
+
+def run_session(request: RunRequest, *,
+                run_info: Callable[[scenarios.BuiltScenario, dict], Any] | None = None,
+                on_built: Callable[[scenarios.BuiltScenario, Path], None] | None = None,
+                handle_sigterm: bool = True) -> SessionOutcome:
+    """Run ``request`` end to end (see the module docstring).
+
+    Parameters
+    ----------
+    request : what to run and where.
+    run_info : ``f(built, config) -> ftsmc.io.RunInfo`` recorded in the log (the command line
+        adds the command that reproduces the run).
+    on_built : called with the built scenario and the output folder before the run starts.
+    handle_sigterm : let :func:`ftsmc.io.run_guard` turn SIGTERM into ``SystemExit(143)``
+        (``False`` when the caller has its own handler, as the command line does).
+
+    Raises
+    ------
+    ftsmc.errors.ConfigError
+        Bad scenario, override, backend option or output folder (nothing was run).
+    ftsmc.errors.RunStoppedError
+        The run stopped before its duration (files written, log finished).
+    """
+    from ftsmc.io import make_sink, run_guard
+
+    config = resolve_config(request)
+    built = scenarios.build(config, duration_s=request.duration_s, seed=request.seed)
+    out = Path(request.out) if request.out else _default_out(built.name)
+    # Every way out closes the plant (a rig: zero force, disarm) and finishes the log.
+    with built.env, OutputFolder(out, overwrite=request.overwrite) as folder:
+        if on_built is not None:
+            on_built(built, out)
+        log_path = out / "run.mcap" if request.log else None
+        sink = make_sink(log_path, rerun_spawn=request.rerun_spawn,
+                         rerun_connect=request.rerun_connect, rerun_serve=request.rerun_serve,
+                         rerun_save=request.rerun_save)
+        with run_guard(sink, handle_sigterm=handle_sigterm):
+            result = runner.run_closed_loop(
+                built.env, built.controller, built.reference, state_keys=built.state_keys,
+                duration_s=built.duration_s, nominal_model=built.nominal_model,
+                progress=request.progress, sinks=[sink], keep_rows=False,
+                run_info=run_info(built, config) if run_info is not None else None)
+        summary = {"scenario": built.name, "plant": config["plant"],
+                   "controller": built.controller.name, "seed": built.seed, **result.summary}
+        folder.write_json("summary.json", summary)
+        folder.write_json("scenario.json", config)
+    outcome = SessionOutcome(built.name, out, summary, config, log_path, result.events)
+    reason = result.stop_reason
+    if reason is not None and reason != "duration reached":
+        error = stop_error(reason)
+        error.outcome = outcome  # the files were written: the caller may still report them
+        raise error
+    return outcome

@@ -34,14 +34,17 @@ def _mujoco():
 def _hardware():
     """The hardware adapter on the device emulator (a child process on a real pty), pole upright
     at rest, cart centred. A 5 ms period: no tick is skipped even on a loaded 2-core machine, so
-    ``env.time`` advances by exactly one period per step."""
+    ``env.time`` advances by exactly one period per step. A 50 ms device watchdog: a saturated
+    machine stalls a process for more than 10 ms now and then, and the watchdog is not the
+    subject here (test_emulator.py tests it)."""
     from envs.emulator import EmulatorOptions, EmulatorProcess
 
     with tempfile.TemporaryDirectory() as tmp, \
             EmulatorProcess(Path(tmp) / "rig", EmulatorOptions(theta0_rad=0.0)) as emu, \
             envs.make("hardware", port=emu.link, arm=True,
                       calibration=emu.options.calibration_dict(), force_limit_n=FORCE_LIMIT_N,
-                      initial="upright", control_timestep_s=0.005, rest_hold_s=0.02) as env:
+                      initial="upright", control_timestep_s=0.005, rest_hold_s=0.02,
+                      watchdog_timeout_s=0.05) as env:
         yield env
 
 
@@ -124,3 +127,28 @@ def test_diagnostics_report_true_accelerations(env):
     else:
         assert {"theta_ddot", "x_ddot", "force_n"} <= set(d)
     assert all(math.isfinite(v) for v in d.values())
+
+
+NOT_REAL_ACTIONS = [np.array([19j]), 15 + 15j, np.array([15 + 15j]), "1.5", np.array(["1.5"]),
+                    True, np.array([True]), None, np.array([1.0, 2.0]), np.array([[1.0]]),
+                    [1.0, 2.0], [], (19j,)]
+
+
+@pytest.mark.parametrize("bad", NOT_REAL_ACTIONS, ids=repr)
+def test_non_real_or_wrong_shape_actions_are_refused_before_the_actuator(env, bad):
+    env.reset()
+    env.step(np.array([1.0]))
+    applied = env.diagnostics()["force_n"]
+    with pytest.raises(UnsafeCommandError, match="never sent to the actuator"):
+        env.step(bad)
+    # Nothing was coerced and applied: the last applied force is the previous one (or zero, on
+    # a rig that was stopped and disarmed).
+    assert applied == 1.0 and env.diagnostics()["force_n"] in (applied, 0.0)
+
+
+def test_every_backend_is_a_typed_plant(env):
+    from envs.interface import CartPolePlant, GuardedPlant, Plant, RealTimePlant
+
+    assert isinstance(env, Plant) and isinstance(env, GuardedPlant)
+    assert isinstance(env, CartPolePlant) == (type(env).__name__ != "ReducedPendulumPlant")
+    assert isinstance(env, RealTimePlant) == (type(env).__name__ == "HardwareCartPendulum")

@@ -167,3 +167,58 @@ def test_safe_stops_latch_until_reset():
     assert guard.filter(5.0, 0.0) == (5.0, None)
     assert guard.filter(float("nan"), 0.0)[0] == 0.0
     assert guard.filter(1.0, 0.0)[1].startswith("safe stop: non-finite")
+
+
+# -- commands that are not real numbers ---------------------------------------------------------
+
+
+@pytest.mark.parametrize("bad", [19j, 15 + 15j, np.complex128(19j), "1.5", True, np.bool_(True),
+                                 None, np.array([1.0])], ids=repr)
+def test_guard_refuses_what_is_not_a_real_number_in_either_mode(bad):
+    for mode in ("raise", "stop"):
+        guard = SafetyGuard(force_limit_n=20.0, nonfinite=mode)
+        with pytest.raises(UnsafeCommandError, match="not a real number"):
+            guard.filter(bad)
+        assert guard.last_force_n == 0.0 and guard.stopped is None
+
+
+@pytest.mark.parametrize("good", [1.5, np.float64(1.5), np.float32(1.5), 2, np.int64(2)],
+                         ids=repr)
+def test_guard_takes_every_real_scalar_as_a_float(good):
+    force, stop = SafetyGuard(force_limit_n=20.0).filter(good)
+    assert type(force) is float and force == float(good) and stop is None
+
+
+@pytest.mark.parametrize("bad", [np.array([19j]), np.array([15 + 15j]), np.array(["2.0"])],
+                         ids=repr)
+def test_a_complex_command_never_reaches_the_emulated_device(tmp_path, bad):
+    """On the device emulator over a real pty: the frames the device accepted are the five
+    2 N commands, then the adapter's zero on the way out -- never 19 N or |15+15j| = 21.2 N."""
+    import envs
+    from envs.emulator import EmulatorOptions, EmulatorProcess
+    from envs.hardware import AdapterState
+
+    emu = EmulatorProcess(tmp_path / "rig", EmulatorOptions())
+    emu.start()
+    try:
+        env = envs.make("hardware", port=emu.link, arm=True, initial="current",
+                        calibration=emu.options.calibration_dict(), rest_hold_s=0.05,
+                        watchdog_timeout_s=0.05)
+        try:
+            env.reset()
+            for _ in range(5):
+                env.step(np.array([2.0]))
+            counters = dict(env.guard.counters)
+            with pytest.raises(UnsafeCommandError, match="never sent to the actuator"):
+                env.step(bad)
+            assert env.state is AdapterState.CONFIGURED  # stopped: zero, DISARM
+            assert env.guard.counters == counters
+        finally:
+            env.close()
+        emu.stop()
+        commands = [r.get("command") for r in emu.records()
+                    if r["ev"] == "rx" and r["type"] == "FORCE_COMMAND"]
+        assert commands == [env.calibration.motor_command(2.0)] * 5 + [0]
+        assert emu.stats()["rx_errors"] == 0
+    finally:
+        emu.stop()

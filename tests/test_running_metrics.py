@@ -1,0 +1,135 @@
+"""Summaries computed as the rows go by: equal to ftsmc.metrics on the recorded data, named
+columns (the ``state_keys`` bug), and a run's memory that does not grow with its duration."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import envs
+from ftsmc import metrics
+from ftsmc.experiment import runner, scenarios
+from ftsmc.factory import make_controller
+from ftsmc.gains import paper_gains
+from ftsmc.references import Sinusoid
+from ftsmc.running_metrics import RunningSummary
+
+
+def _close(a: dict, b: dict, keys, rtol=1e-12):
+    for k in keys:
+        x, y = a[k], b[k]
+        if isinstance(x, float) and (math.isnan(x) or math.isinf(x)):
+            assert (math.isnan(y) if math.isnan(x) else x == y), k
+        else:
+            assert x == pytest.approx(y, rel=rtol, abs=1e-300), k
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3, 100, 4096, 10_001])
+def test_running_summary_equals_metrics_summarize_for_any_chunking(chunk):
+    rng = np.random.default_rng(3)
+    n = 10_001
+    t = np.cumsum(rng.uniform(0.5e-3, 1.5e-3, n))  # non-uniform instants too
+    e1 = np.sin(3 * t) * np.exp(-t) + 1e-3 * rng.standard_normal(n)
+    e2 = np.cos(5 * t) * np.exp(-0.3 * t)
+    u = rng.standard_normal(n) + 5 * np.sin(2 * t)
+    s = np.exp(-t) * np.sin(20 * t)
+    ref = metrics.summarize(t, e1, e2, u, s, isv_method="zoh")
+    acc = RunningSummary(isv_method="zoh")
+    for i in range(0, n, chunk):
+        acc.add(t[i:i + chunk], e1[i:i + chunk], e2[i:i + chunk], u[i:i + chunk],
+                s[i:i + chunk])
+    _close(acc.result(), ref, ref)
+    assert acc.n == n
+
+
+def test_a_band_never_left_gives_the_first_instant_and_one_never_entered_gives_inf():
+    t = np.linspace(0.0, 1.0, 50)
+    acc = RunningSummary(reaching_band=1.0, cutoff_hz=10.0)
+    for i in range(0, 50, 7):
+        sl = slice(i, i + 7)
+        acc.add(t[sl], 5 + 0 * t[sl], 0 * t[sl], 0 * t[sl], 0.5 + 0 * t[sl])
+    out = acc.result()
+    assert out["reaching_time"] == 0.0 and out["settling_time"] == math.inf
+
+
+def _pendulum_run(keep_rows: bool, state_keys=("theta", "theta_dot"), duration_s=3.0):
+    env = envs.make("pendulum", duration_s=duration_s)
+    law = make_controller("remark3", env.model, 1e-3, gains=paper_gains("pendulum"))
+    return runner.run_closed_loop(env, law, Sinusoid(0.5, 1.0), state_keys=state_keys,
+                                  duration_s=duration_s, keep_rows=keep_rows)
+
+
+def test_the_runner_summary_without_rows_equals_the_summary_of_the_recorded_rows():
+    kept = _pendulum_run(True, duration_s=10.0)  # 10001 rows: three chunks of 4096 and a tail
+    flat = _pendulum_run(False, duration_s=10.0)
+    assert len(flat.data) == 0 and len(kept.data) == 10_000
+    keys = [k for k in kept.summary if k not in ("wall_s", "guard", "stop_reason")]
+    _close(flat.summary, kept.summary, keys)
+    t = kept["t"]
+    e1 = np.mod(kept["theta"] - kept["ref"] + np.pi, 2 * np.pi) - np.pi
+    ref = metrics.summarize(t, e1, kept["theta_dot"] - kept["ref_dot"], kept["force_n"],
+                            kept["s"], isv_method="zoh")
+    _close(flat.summary, ref, ref)
+
+
+def test_the_scored_columns_are_the_state_keys_not_the_first_observations():
+    """Was: ``data[:, 1]`` (theta) scored whatever ``state_keys`` said."""
+    result = _pendulum_run(True, state_keys=("x", "x_dot"), duration_s=1.0)
+    assert result.fields[1] == "theta"
+    t = result["t"]
+    e1_x = result["x"] - result["ref"]
+    assert result.summary["iae_e1"] == pytest.approx(metrics.iae(t, e1_x), rel=1e-12)
+    wrong = np.mod(result["theta"] - result["ref"] + np.pi, 2 * np.pi) - np.pi
+    assert abs(result.summary["iae_e1"] - metrics.iae(t, wrong)) > 1e-3
+    assert result.summary["iae_e2"] == pytest.approx(
+        metrics.iae(t, result["x_dot"] - result["ref_dot"]), rel=1e-12)
+
+
+def test_batch_and_recorded_summaries_use_the_same_scorer():
+    built = scenarios.build(scenarios.load_scenario("balance"), duration_s=1.0)
+    result = runner.run_closed_loop(built.env, built.controller, built.reference,
+                                    state_keys=built.state_keys, duration_s=1.0,
+                                    nominal_model=built.nominal_model)
+    again = runner.summarise(result, "force_n", 0.0, 1000, state_keys=built.state_keys)
+    again.update(runner.cart_pole_summary(result, built.env))
+    keys = [k for k in again if k not in ("wall_s", "stop_reason")]
+    _close(again, result.summary, keys, rtol=0)
+
+
+_RSS_PROBE = """
+import json, resource
+import envs
+from ftsmc.experiment import runner
+from ftsmc.factory import make_controller
+from ftsmc.gains import paper_gains
+from ftsmc.references import Sinusoid
+
+def run(duration_s):
+    env = envs.make("vdp", duration_s=duration_s)
+    law = make_controller("remark3", env.model, env.control_timestep(), gains=paper_gains("vdp"))
+    r = runner.run_closed_loop(env, law, Sinusoid(2.0, 5.0), state_keys=("x1", "x2"),
+                               duration_s=duration_s, keep_rows=False)
+    return r.summary["steps"]
+
+run(5.0)  # imports, caches and the first chunks
+before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+steps = run(600.0)
+after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({"growth_kib": after - before, "steps": steps}))
+"""
+
+
+@pytest.mark.slow
+def test_a_ten_minute_run_grows_resident_memory_by_less_than_20_mb():
+    proc = subprocess.run([sys.executable, "-c", _RSS_PROBE], capture_output=True, text=True,
+                          timeout=1200, check=True)
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert out["steps"] == 600_000
+    # Peak resident set (ru_maxrss, KiB on Linux) of the 10-minute run over the 5 s one. The
+    # rows used to stay in RAM: about 0.9 kB per step, 540 MB here.
+    assert out["growth_kib"] < 20 * 1024, out

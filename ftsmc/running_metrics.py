@@ -5,8 +5,11 @@ the end costs memory that grows with the run. :class:`RunningSummary` takes the 
 chunk (each chunk is scored with the functions of :mod:`ftsmc.metrics` on the chunk plus the
 last sample of the previous one, so the integrals add up exactly like windowed ones) and keeps
 only a few floats per index, so a run's memory does not grow with its duration -- except for
-``chattering_hf_share``, a spectral share of the whole record, for which the command and its
-instants are kept as two packed float64 arrays (16 bytes per sample, not a row of the run).
+``chattering_hf_share``, a spectral share of the whole record, for which the command is kept as
+one packed float64 array (8 bytes per sample, not a row of the run; the instants too, only if
+they are not uniform). The share is then computed with a DCT-II of the record, which is the
+plain FFT of its even extension that :func:`ftsmc.metrics.chattering` takes (same bins, same
+powers), at half its memory.
 
 The result equals ``metrics.summarize`` on the concatenated record up to rounding (the sums are
 added chunk by chunk: relative differences of order 1e-15, pinned at 1e-12 by the tests).
@@ -18,6 +21,7 @@ import math
 from array import array
 
 import numpy as np
+import scipy.fft
 
 from . import metrics
 from .errors import ConfigError
@@ -49,13 +53,17 @@ class RunningSummary:
         self.isv_method = choice("isv_method", isv_method, ("trapezoid", "linear", "zoh"))
         self.n = 0
         self._t0 = math.nan
+        self._t_last = math.nan
         self._last: np.ndarray | None = None  # (5,) last sample: t, e1, e2, u, s
         self._sums = dict.fromkeys(("iae_e1", "iae_e2", "itae_e1", "itae_e2", "isv", "tv"), 0.0)
         self._max_abs_u = 0.0
         self._reaching = math.nan
         self._settling = math.nan
-        self._t_all = array("d")
         self._u_all = array("d")
+        # Instants are stored only once they stop being uniform (metrics' criterion below).
+        self._t_all: array | None = None
+        self._h0 = math.nan
+        self._h_min, self._h_max = math.inf, -math.inf
 
     def add(self, t, e1, e2, u, s) -> None:
         """Append a chunk of samples (1-D arrays of one length, finite, ``t`` increasing and
@@ -70,9 +78,10 @@ class RunningSummary:
         else:
             chunk = np.hstack((self._last[:, None], fresh))
         self._last = chunk[:, -1].copy()
+        self._t_last = float(chunk[0, -1])
         self.n += fresh.shape[1]
-        self._t_all.frombytes(np.ascontiguousarray(fresh[0]).tobytes())
         self._u_all.frombytes(np.ascontiguousarray(fresh[3]).tobytes())
+        self._track_instants(chunk[0], fresh[0])
         self._max_abs_u = max(self._max_abs_u, float(np.max(np.abs(fresh[3]))))
         if chunk.shape[1] < 2:
             return
@@ -93,12 +102,54 @@ class RunningSummary:
         if settling != tc[0]:
             self._settling = settling
 
+    def _track_instants(self, t: np.ndarray, fresh_t: np.ndarray) -> None:
+        if len(t) >= 2:
+            h = np.diff(t)
+            if math.isnan(self._h0):
+                self._h0 = float(h[0])
+            self._h_min = min(self._h_min, float(h.min()))
+            self._h_max = max(self._h_max, float(h.max()))
+        if self._t_all is not None:
+            self._t_all.frombytes(np.ascontiguousarray(fresh_t).tobytes())
+        elif self._h_max - self._h_min > 0.5e-9 * self._h0:
+            # Not uniform: from now on the instants are needed. The ones before were uniform
+            # (to 1e-9), so they are rebuilt from the first instant and step.
+            before = self.n - len(fresh_t)
+            rebuilt = self._t0 + self._h0 * np.arange(before)
+            self._t_all = array("d", rebuilt.tobytes())
+            self._t_all.frombytes(np.ascontiguousarray(fresh_t).tobytes())
+
+    def _hf_share(self) -> float:
+        u = np.frombuffer(self._u_all, dtype=float)
+        n = len(u)
+        duration = self._t_last - self._t0
+        mean_h = duration / (n - 1)
+        fs = (n - 1) / duration
+        if not self.cutoff_hz < 0.5 * fs:
+            raise ConfigError("cutoff_hz", f"0 < cutoff_hz < Nyquist frequency {0.5 * fs:g} Hz "
+                              "of u's sampling", self.cutoff_hz)
+        if self._h_max - self._h_min > 1e-9 * mean_h:
+            # Non-uniform: metrics' resampling of the linear interpolant on n uniform instants.
+            t = np.frombuffer(self._t_all, dtype=float)
+            u = np.interp(np.linspace(t[0], t[-1], n), t, u)
+        # DCT-II bin k is the even extension's FFT bin k, at k fs / (2 n) Hz, same power.
+        c = scipy.fft.dct(u - u.mean(), type=2, overwrite_x=True)
+        total = float(np.dot(c, c))
+        if total == 0.0:
+            return 0.0  # u is constant: no fluctuating power, no chattering.
+        step = fs / (2 * n)
+        k0 = int(self.cutoff_hz / step)  # first bin above the cutoff (as metrics' freqs > cutoff)
+        while k0 * step <= self.cutoff_hz:
+            k0 += 1
+        while k0 > 0 and (k0 - 1) * step > self.cutoff_hz:
+            k0 -= 1
+        high = c[k0:]
+        return float(np.dot(high, high) / total)
+
     def result(self) -> dict[str, float]:
         """The indices of :func:`ftsmc.metrics.summarize` (``n >= 2`` samples needed)."""
         if self.n < 2:
             raise ConfigError("t", "len(t) >= 2", self.n)
-        t = np.frombuffer(self._t_all, dtype=float)
-        u = np.frombuffer(self._u_all, dtype=float)
         sums = self._sums
         return {
             "iae_e1": sums["iae_e1"],
@@ -109,6 +160,6 @@ class RunningSummary:
             "max_abs_u": self._max_abs_u,
             "reaching_time": self._reaching,
             "settling_time": self._settling,
-            "chattering_tv_per_s": sums["tv"] / (float(t[-1]) - self._t0),
-            "chattering_hf_share": metrics.chattering(t, u, self.cutoff_hz).hf_share,
+            "chattering_tv_per_s": sums["tv"] / (self._t_last - self._t0),
+            "chattering_hf_share": self._hf_share(),
         }

@@ -133,3 +133,97 @@ def test_a_run_that_cannot_reach_its_rig_stops_with_one_line_and_exit_code_1(tmp
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ftsmc: run stopped: HandshakeError")
+
+
+# -- exit codes, output folders, strict JSON ---------------------------------------------------
+
+
+def _strict_json(path):
+    def refuse(name):
+        raise AssertionError(f"{path} holds {name}, which is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def test_a_run_that_stops_early_exits_1_with_one_line_and_run_end_says_why(tmp_path):
+    from ftsmc.io import info
+
+    proc = run_cli("run", "balance", "--duration", "2", "--no-progress", "--out",
+                   str(tmp_path), "--set", "plant_options.soft_rail_limit_m=0.001")
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ftsmc: run stopped: safe stop: cart at x")
+    summary = _strict_json(tmp_path / "summary.json")
+    assert summary["stop_reason"] in lines[0] and summary["steps"] < 2000
+    status = info(tmp_path / "run.mcap")["metadata"]["run_end"]["status"]
+    assert status == "aborted: run stopped: " + summary["stop_reason"]
+
+
+def test_summary_json_is_strict_json_with_null_for_what_never_happened(tmp_path):
+    assert main(["run", "swingup", "--duration", "0.5", "--no-progress", "--no-log",
+                 "--out", str(tmp_path)]) == 0
+    summary = _strict_json(tmp_path / "summary.json")
+    assert summary["swingup_time_s"] is None and summary["first_catch_time_s"] is None
+    assert not any(v in ("inf", "-inf", "nan") for v in summary.values())
+
+
+def test_a_non_empty_out_is_refused_unless_overwrite(tmp_path, capsys):
+    args = ["run", "vdp", "--duration", "0.2", "--no-progress", "--out", str(tmp_path)]
+    assert main(args) == 0
+    first = (tmp_path / "summary.json").read_text()
+    assert main(args) == 2
+    assert "--out must satisfy an empty folder, or --overwrite" in capsys.readouterr().err
+    assert (tmp_path / "summary.json").read_text() == first  # untouched
+    assert main([*args, "--overwrite", "--seed", "3"]) == 0
+    assert _strict_json(tmp_path / "summary.json")["seed"] == 3
+
+
+def test_a_second_run_into_a_folder_in_use_fails_at_once_with_one_line(tmp_path, capsys):
+    from ftsmc.experiment.session import OutputFolder
+
+    with OutputFolder(tmp_path / "busy"):  # a run holding the folder
+        code = main(["run", "vdp", "--duration", "0.2", "--no-progress",
+                     "--out", str(tmp_path / "busy"), "--overwrite"])
+        err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "no other run is writing to" in err[0]
+    assert sorted(p.name for p in (tmp_path / "busy").iterdir()) == [".ftsmc-run.lock"]
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["run", "vdp", "--backend", "hardware", "--port", "/dev/null"],
+     "scenario.plant must satisfy a cart-pendulum rig scenario"),
+    (["run", "pendulum", "--duration", "1e-9"], "duration_s must satisfy at least one control"),
+    (["run", "pendulum", "--set", "plant_options.control_timestep_s=100"],
+     "duration_s must satisfy at least one control period (100 s)"),
+    (["run", "pendulum", "--out", "tests/test_cli.py"], "--out must satisfy a folder"),
+    (["run", "tests"], "scenario must satisfy"),
+])
+def test_more_bad_input_is_one_line_and_exit_2(args, message):
+    proc = run_cli(*args, "--no-progress")
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr
+
+
+def test_version():
+    proc = run_cli("--version")
+    assert proc.returncode == 0 and proc.stdout.startswith("ftsmc ")
+
+
+def test_sigterm_exits_143_with_one_line_and_a_finished_log(tmp_path):
+    import signal
+    import time
+
+    from ftsmc.io import info
+
+    proc = subprocess.Popen([sys.executable, "-m", "ftsmc.cli.main", "run", "swingup",
+                             "--duration", "600", "--no-progress", "--out", str(tmp_path)],
+                            cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    log = tmp_path / "run.mcap"
+    deadline = time.monotonic() + 120
+    while not (log.exists() and log.stat().st_size > 50_000) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines() == ["ftsmc: terminated (SIGTERM)"]
+    assert info(log)["metadata"]["run_end"]["status"].startswith("aborted: Terminated")

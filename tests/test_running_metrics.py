@@ -103,6 +103,10 @@ def test_batch_and_recorded_summaries_use_the_same_scorer():
 
 _RSS_PROBE = """
 import json, resource
+
+def rss_kib():
+    return int(open("/proc/self/statm").read().split()[1]) * resource.getpagesize() // 1024
+
 import envs
 from ftsmc.experiment import runner
 from ftsmc.factory import make_controller
@@ -117,10 +121,11 @@ def run(duration_s):
     return r.summary["steps"]
 
 run(5.0)  # imports, caches and the first chunks
-before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+before, peak_before = rss_kib(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 steps = run(600.0)
-after = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-print(json.dumps({"growth_kib": after - before, "steps": steps}))
+after, peak_after = rss_kib(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+print(json.dumps({"growth_kib": after - before, "peak_growth_kib": peak_after - peak_before,
+                  "steps": steps}))
 """
 
 
@@ -130,6 +135,25 @@ def test_a_ten_minute_run_grows_resident_memory_by_less_than_20_mb():
                           timeout=1200, check=True)
     out = json.loads(proc.stdout.strip().splitlines()[-1])
     assert out["steps"] == 600_000
-    # Peak resident set (ru_maxrss, KiB on Linux) of the 10-minute run over the 5 s one. The
-    # rows used to stay in RAM: about 0.9 kB per step, 540 MB here.
+    # Resident set after the 10-minute run over the one after a 5 s run. The rows used to stay
+    # in RAM: about 0.9 kB per step, 540 MB here. What is left is the command kept for the
+    # chattering share (8 B per step, 4.8 MB) and allocator slack.
     assert out["growth_kib"] < 20 * 1024, out
+    # The peak adds the DCT of that command at the end of the run (about 4 copies of it).
+    assert out["peak_growth_kib"] < 40 * 1024, out
+
+
+@pytest.mark.parametrize("chunk", [64, 4096])
+def test_instants_that_stop_being_uniform_midway_still_match(chunk):
+    rng = np.random.default_rng(5)
+    n = 9000
+    h = np.full(n, 1e-3)
+    h[6000:] += rng.uniform(-2e-4, 2e-4, n - 6000)  # a late, jittery stretch (missed cycles)
+    t = np.cumsum(h)
+    u = np.sin(40 * t) + 0.1 * rng.standard_normal(n)
+    e = np.cos(t)
+    ref = metrics.summarize(t, e, e, u, e, isv_method="zoh")
+    acc = RunningSummary(isv_method="zoh")
+    for i in range(0, n, chunk):
+        acc.add(t[i:i + chunk], e[i:i + chunk], e[i:i + chunk], u[i:i + chunk], e[i:i + chunk])
+    _close(acc.result(), ref, ref)

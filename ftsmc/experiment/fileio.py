@@ -46,5 +46,11 @@ def read_toml(path: str | Path, what: str) -> dict:
         return tomllib.loads(path.read_text())
     except FileNotFoundError:
         raise ConfigError(what, "an existing TOML file", str(path)) from None
+    except IsADirectoryError:
+        raise ConfigError(what, "a TOML file (this path is a folder)", str(path)) from None
+    except UnicodeDecodeError:
+        raise ConfigError(what, "a UTF-8 TOML file", str(path)) from None
+    except OSError as exc:
+        raise ConfigError(what, f"a readable TOML file ({exc.strerror})", str(path)) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{what} {path}", "valid TOML", str(exc)) from None

@@ -113,7 +113,8 @@ class RunningSummary:
             self._t_all.frombytes(np.ascontiguousarray(fresh_t).tobytes())
         elif self._h_max - self._h_min > 0.5e-9 * self._h0:
             # Not uniform: from now on the instants are needed. The ones before were uniform
-            # (to 1e-9), so they are rebuilt from the first instant and step.
+            # (to 1e-9), so they are rebuilt from the first instant and step: exactly the
+            # plants' clocks ``k dt`` when the record starts at 0, else equal to ~1e-9 h.
             before = self.n - len(fresh_t)
             rebuilt = self._t0 + self._h0 * np.arange(before)
             self._t_all = array("d", rebuilt.tobytes())

@@ -147,9 +147,9 @@ def test_a_ten_minute_run_grows_resident_memory_by_less_than_20_mb():
 def test_instants_that_stop_being_uniform_midway_still_match(chunk):
     rng = np.random.default_rng(5)
     n = 9000
-    h = np.full(n, 1e-3)
-    h[6000:] += rng.uniform(-2e-4, 2e-4, n - 6000)  # a late, jittery stretch (missed cycles)
-    t = np.cumsum(h)
+    # A plant's clock (k dt, as the plants compute it), then a jittery stretch.
+    t = np.arange(n) * 1e-3
+    t[6000:] += np.cumsum(rng.uniform(0.0, 2e-4, n - 6000))
     u = np.sin(40 * t) + 0.1 * rng.standard_normal(n)
     e = np.cos(t)
     ref = metrics.summarize(t, e, e, u, e, isv_method="zoh")

@@ -40,7 +40,8 @@ def _bounds_text(name: str, low: float, high: float, low_open: bool, high_open: 
 def real(name: str, value: object, *, low: float = -math.inf, high: float = math.inf,
          low_open: bool = False, high_open: bool = False, allow_inf: bool = False) -> float:
     """A real number in ``[low, high]`` (``(low, ...`` with ``low_open``), finite unless
-    ``allow_inf``; returned as ``float``."""
+    ``allow_inf``; returned as ``float``. With ``allow_inf``, ``+inf`` ("no limit") passes
+    whatever ``high`` is: the bound applies to finite values."""
     constraint = _bounds_text(name, low, high, low_open, high_open)
     if allow_inf:
         constraint += " (inf allowed)"
@@ -52,6 +53,8 @@ def real(name: str, value: object, *, low: float = -math.inf, high: float = math
         raise ConfigError(name, f"{constraint}, a real number", value) from exc
     if math.isnan(v) or (math.isinf(v) and not allow_inf):
         raise ConfigError(name, f"{constraint}, finite", value)
+    if allow_inf and v == math.inf:
+        return v
     if v < low or v > high or (low_open and v == low) or (high_open and v == high):
         raise ConfigError(name, constraint, value)
     return v

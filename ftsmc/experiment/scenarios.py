@@ -25,7 +25,6 @@ values are parsed as TOML (``3``, ``0.5``, ``"text"``, ``[1, 2]``, ``inf``), els
 from __future__ import annotations
 
 import copy
-import inspect
 import math
 import tomllib
 from dataclasses import dataclass
@@ -33,18 +32,22 @@ from pathlib import Path
 from typing import Any
 
 import envs
+from envs.interface import CartPolePlant
 from ftsmc.controller import Controller
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.fileio import read_toml
+from ftsmc.experiment.schema import SCENARIO, check_scenario
 from ftsmc.factory import make_controller
 from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.models import CartPoleParameters, NominalModel, ReducedPendulumModel
 from ftsmc.references import Reference, make_reference
+from ftsmc.validation import choice
 
-__all__ = ["BUILTIN_SCENARIOS", "BuiltScenario", "apply_overrides", "build", "load_scenario"]
+__all__ = ["BUILTIN_SCENARIOS", "BuiltScenario", "apply_overrides", "build", "gains_from_config",
+           "load_scenario"]
 
-_KEYS = ("name", "base", "description", "plant", "plant_options", "state_keys", "duration_s",
-         "seed", "controller", "gains", "nominal", "reference")
+#: Top-level keys of a scenario (declared in :mod:`ftsmc.experiment.schema`).
+_KEYS = tuple(SCENARIO)
 
 _VDP = {
     "description": "Example 1: Van der Pol circuit (39) tracking 2 sin 5t, paper disturbance",
@@ -186,13 +189,14 @@ def load_scenario(name_or_path: str) -> dict:
     data = read_toml(path, "scenario")
     base = data.pop("base", None)
     if base is not None:
-        if base not in BUILTIN_SCENARIOS:
-            raise ConfigError(f"{path}: base", f"one of {', '.join(BUILTIN_SCENARIOS)}", base)
+        choice("base", base, BUILTIN_SCENARIOS)
         config = copy.deepcopy(BUILTIN_SCENARIOS[base])
         _merge(config, data)
     else:
         config = data
-    config.setdefault("name", path.stem)
+    # The file's stem names the run (its output folder) unless the file says otherwise.
+    config.setdefault("name", "".join(c if c.isalnum() or c in "._-" else "_"
+                                      for c in path.stem).lstrip(".") or "scenario")
     _check_keys(config, str(path))
     return config
 
@@ -213,21 +217,16 @@ def apply_overrides(config: dict, overrides: list[str]) -> dict:
 
 def build(config: dict, *, duration_s: float | None = None, seed: int | None = None,
           plant_overrides: dict | None = None) -> BuiltScenario:
-    """Validate ``config`` and build its plant, controller and reference."""
-    _check_keys(config, config.get("name", "scenario"))
-    if "plant" not in config:
-        raise ConfigError("scenario.plant", f"one of {', '.join(envs.PLANTS)}", None)
-    duration = float(duration_s if duration_s is not None else config.get("duration_s", 20.0))
-    if not (math.isfinite(duration) and duration > 0):
-        raise ConfigError("duration_s", "0 < duration_s < inf [s]", duration)
-    run_seed = seed if seed is not None else config.get("seed", 0)
-    if isinstance(run_seed, bool) or not isinstance(run_seed, int) or run_seed < 0:
-        raise ConfigError("seed", "an integer >= 0", run_seed)
-
-    plant = config["plant"]
-    options = copy.deepcopy(config.get("plant_options", {}))
-    if not isinstance(options, dict):
-        raise ConfigError("plant_options", "a table of plant options", options)
+    """Validate ``config`` (:func:`ftsmc.experiment.schema.check_scenario`) and build its plant,
+    controller and reference."""
+    if duration_s is not None or seed is not None:
+        config = {**config, **({} if duration_s is None else {"duration_s": duration_s}),
+                  **({} if seed is None else {"seed": seed})}
+    checked = check_scenario(config)
+    duration = checked.get("duration_s", 20.0)
+    run_seed = checked.get("seed", 0)
+    plant = checked["plant"]
+    options = copy.deepcopy(checked.get("plant_options", {}))
     options.update(plant_overrides or {})
     accepted = envs.plant_options(plant)
     if "seed" in accepted:
@@ -241,52 +240,42 @@ def build(config: dict, *, duration_s: float | None = None, seed: int | None = N
     if int(round(duration / dt)) < 1:
         raise ConfigError("duration_s", f"at least one control period ({dt:g} s)", duration)
 
-    gains = _gains(config.get("gains", {}))
-    nominal = _nominal_model(config.get("nominal"), env)
-    ctrl_cfg = dict(config.get("controller", {}))
+    gains = gains_from_config(checked.get("gains", {}))
+    nominal = _nominal_model(checked.get("nominal"), env)
+    ctrl_cfg = dict(checked.get("controller", {}))
     law = ctrl_cfg.pop("law", "remark3")
-    u_limit = float(ctrl_cfg.pop("u_limit", math.inf))
-    controller = make_controller(law, nominal, env.control_timestep(), gains=gains,
-                                 u_limit=u_limit, **ctrl_cfg)
-    ref_cfg = dict(config.get("reference", {"kind": "constant"}))
+    u_limit = ctrl_cfg.pop("u_limit", math.inf)
+    controller = make_controller(law, nominal, dt, gains=gains, u_limit=u_limit, **ctrl_cfg)
+    ref_cfg = dict(checked.get("reference", {"kind": "constant"}))
     reference = make_reference(ref_cfg.pop("kind", "constant"), **ref_cfg)
-    keys = tuple(config.get("state_keys", ("theta", "theta_dot")))
-    if len(keys) != 2:
-        raise ConfigError("state_keys", "two observation names", list(keys))
-    return BuiltScenario(config.get("name", "scenario"), config, env, controller, reference,
+    keys = tuple(checked.get("state_keys", ("theta", "theta_dot")))
+    return BuiltScenario(checked.get("name", "scenario"), config, env, controller, reference,
                          nominal, keys, duration, run_seed)
 
 
 # -- helpers --------------------------------------------------------------------------------
-def _gains(cfg: dict) -> FTSMCGains:
+def gains_from_config(cfg: dict) -> FTSMCGains:
+    """The :class:`~ftsmc.gains.FTSMCGains` of a scenario's ``gains`` table: its ``preset``
+    (``default``, ``vdp``, ``pendulum``, ``rig``) with the other keys replaced."""
     if not isinstance(cfg, dict):
         raise ConfigError("gains", "a table of gains", cfg)
     cfg = dict(cfg)
-    preset = cfg.pop("preset", "default")
-    if preset == "default":
-        base = FTSMCGains()
-    elif preset in ("vdp", "pendulum", "rig"):
-        base = paper_gains(preset)
-    else:
-        raise ConfigError("gains.preset", "one of 'default', 'vdp', 'pendulum', 'rig'", preset)
+    preset = choice("gains.preset", cfg.pop("preset", "default"),
+                    ("default", "vdp", "pendulum", "rig"))
+    base = FTSMCGains() if preset == "default" else paper_gains(preset)
     return base.replace(**cfg) if cfg else base
 
 
 def _nominal_model(cfg, env) -> NominalModel:
     if cfg is None:
+        if isinstance(env, CartPolePlant):
+            # The controller believes the paper's parameters (or a rig's calibration) unless
+            # told otherwise: a perturbed plant (MuJoCo's mass or length scales) stays unknown.
+            return ReducedPendulumModel(env.nominal_params or CartPoleParameters())
         if "theta" in env.observation_spec():
-            # The controller believes the paper's parameters unless told otherwise: a perturbed
-            # plant (MuJoCo's mass or length scales) stays unknown to it.
-            params = getattr(env, "nominal_params", None) or CartPoleParameters()
-            return ReducedPendulumModel(params)
+            return ReducedPendulumModel(CartPoleParameters())
         return env.model
-    if not isinstance(cfg, dict):
-        raise ConfigError("nominal", "a table of CartPoleParameters fields", cfg)
-    valid = list(inspect.signature(CartPoleParameters).parameters)
-    unknown = sorted(set(cfg) - set(valid))
-    if unknown:
-        raise ConfigError(f"nominal.{unknown[0]}", f"one of {', '.join(valid)}", cfg[unknown[0]])
-    return ReducedPendulumModel(CartPoleParameters(**cfg))
+    return ReducedPendulumModel(CartPoleParameters(**cfg))  # keys checked by the schema
 
 
 def _seed_noise(spec, seed: int):

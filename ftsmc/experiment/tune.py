@@ -48,7 +48,7 @@ from ftsmc.experiment.sweep import (
     run_task,
     toml_value,
 )
-from ftsmc.gains import FTSMCGains, paper_gains
+from ftsmc.gains import FTSMCGains
 
 __all__ = ["TuneSpec", "evaluate", "load_tune_spec", "register", "tune", "write_scenario"]
 
@@ -78,14 +78,6 @@ class TuneSpec:
     base_gains: FTSMCGains
     gains_config: dict = field(default_factory=dict)
     source: dict = field(default_factory=dict, compare=False)
-
-
-def _base_gains(cfg: dict) -> FTSMCGains:
-    """The scenario's gains: its preset with its overrides (as :func:`scenarios.build`)."""
-    cfg = dict(cfg or {})
-    preset = cfg.pop("preset", "default")
-    base = FTSMCGains() if preset == "default" else paper_gains(preset)
-    return base.replace(**cfg) if cfg else base
 
 
 def load_tune_spec(path_or_dict: str | Path | dict) -> TuneSpec:
@@ -132,7 +124,7 @@ def load_tune_spec(path_or_dict: str | Path | dict) -> TuneSpec:
     if not objective:
         raise ConfigError("objective", "at least one metric = weight", objective)
     gains_cfg = dict(config.get("gains", {}))
-    base = _base_gains(gains_cfg)
+    base = scenarios.gains_from_config(dict(gains_cfg or {}))
     search = _search_box(data.get("search"), base)
     optimizer = dict(data.get("optimizer", {}))
     bad = sorted(set(optimizer) - _OPTIMIZER)

@@ -1,0 +1,406 @@
+"""The scenario schema, declared once: every key, its type, unit, physical bounds and meaning.
+
+:func:`check_scenario` validates a scenario dict against it before anything is built (every
+error is a :class:`ftsmc.errors.ConfigError` naming the dotted key, e.g.
+``plant_options.pole_length_scale must satisfy 0.1 <= pole_length_scale <= 10, got 1e+300``),
+and :func:`markdown` writes the key tables of ``docs/scenarios.md`` from the same declaration
+(a test keeps that file in step).
+
+The bounds are physical, not numerical: a cart-pendulum bench is metres, kilograms and tens of
+newtons; a run is at most a day; a control period is 50 us to 1 s. Semantic relations between
+gains (``0 < gamma2 < 1``, ``chi_min < chi_max``) stay with :class:`ftsmc.gains.FTSMCGains`.
+
+Plant options of the hardware backend are checked by the adapter itself
+(:class:`envs.hardware.HardwareCartPendulum`), which knows its calibration.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+from ftsmc import validation as v
+from ftsmc.disturbances import DISTURBANCES
+from ftsmc.errors import ConfigError
+from ftsmc.factory import CONTROLLERS
+from ftsmc.gains import FTSMCGains
+from ftsmc.laws import LAWS
+
+__all__ = ["Field", "SCENARIO", "check_scenario", "markdown"]
+
+_NAME_CHARS = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-"
+
+
+@dataclass(frozen=True)
+class Field:
+    """One key of the schema.
+
+    ``kind`` is ``real``, ``integer``, ``boolean``, ``text`` (any string), ``name`` (one safe
+    path component), ``choice``, ``vector`` (``length`` reals), ``names`` (``length`` choices),
+    ``table`` (``fields``), ``disturbance`` (a disturbance spec) or ``passed`` (checked by the
+    plant). Bounds apply to reals, integers and vector elements.
+    """
+
+    kind: str
+    doc: str
+    unit: str = ""
+    low: float = -math.inf
+    high: float = math.inf
+    low_open: bool = False
+    allow_inf: bool = False
+    options: tuple = ()
+    length: int = 0
+    fields: Mapping[str, Field] = field(default_factory=dict)
+    #: The constraint in the docs, where the kind alone does not say it.
+    note: str = ""
+
+    def check(self, name: str, value: Any) -> Any:
+        """``value`` checked (and normalised) for the dotted key ``name``."""
+        kind = self.kind
+        if kind == "real":
+            return v.real(name, value, low=self.low, high=self.high, low_open=self.low_open,
+                          allow_inf=self.allow_inf)
+        if kind == "integer":
+            return v.integer(name, value, low=int(self.low) if self.low > -math.inf else None,
+                             high=int(self.high) if self.high < math.inf else None)
+        if kind == "boolean":
+            return v.boolean(name, value)
+        if kind == "text":
+            if not isinstance(value, str):
+                raise ConfigError(name, "a string", value)
+            return value
+        if kind == "name":
+            v.text(name, value, allowed=_NAME_CHARS, pattern_doc="a file name of letters, "
+                   "digits, '.', '_' and '-' not starting with '.'")
+            if value.startswith("."):
+                raise ConfigError(name, "a file name not starting with '.'", value)
+            return value
+        if kind == "choice":
+            return v.choice(name, value, self.options)
+        if kind == "vector":
+            return list(v.vector(name, value, self.length, low=self.low, high=self.high,
+                                 low_open=self.low_open))
+        if kind == "names":
+            if isinstance(value, (str, bytes)) or not isinstance(value, (list, tuple)) or \
+                    len(value) != self.length:
+                raise ConfigError(name, f"a list of {self.length} names", value)
+            return [v.choice(f"{name}[{i}]", x, self.options) for i, x in enumerate(value)]
+        if kind == "table":
+            return check_table(name, value, self.fields)
+        if kind == "disturbance":
+            return check_disturbance(name, value)
+        return value  # "passed": the plant checks it
+
+    def constraint(self) -> str:
+        """The constraint in words, for the docs."""
+        kind = self.kind
+        if self.note:
+            return self.note
+        if kind in ("real", "integer", "vector"):
+            fmt = (lambda x: str(int(x))) if kind == "integer" else (lambda x: f"{x:g}")
+            op = "<" if self.low_open else "<="
+            lo = "" if self.low == -math.inf else f"{fmt(self.low)} {op} "
+            hi = "" if self.high == math.inf else f" <= {fmt(self.high)}"
+            bounds = f"{lo}x{hi}" if lo or hi else "finite"
+            what = {"real": "real", "integer": "integer",
+                    "vector": f"{self.length} reals"}[kind]
+            return f"{what}, {bounds}" + (", inf allowed" if self.allow_inf else "")
+        if kind in ("choice", "names"):
+            return ("one of " if kind == "choice" else f"{self.length} of ") + \
+                ", ".join(f"`{o}`" for o in self.options)
+        return {"boolean": "true or false", "text": "string", "name": "file name",
+                "table": "table", "disturbance": "disturbance spec",
+                "passed": "see the plant"}[kind]
+
+
+def _real(doc: str, unit: str, low: float = -math.inf, high: float = math.inf, *,
+          low_open: bool = False, allow_inf: bool = False) -> Field:
+    return Field("real", doc, unit, low, high, low_open, allow_inf)
+
+
+def _pos(doc: str, unit: str, high: float, *, allow_inf: bool = False) -> Field:
+    return _real(doc, unit, 0.0, high, low_open=True, allow_inf=allow_inf)
+
+
+def _choice(doc: str, options) -> Field:
+    return Field("choice", doc, options=tuple(options))
+
+
+def check_table(name: str, value: Any, fields: Mapping[str, Field]) -> dict:
+    """A table whose keys are all in ``fields``, each checked."""
+    if not isinstance(value, Mapping):
+        raise ConfigError(name, "a table", value)
+    out = {}
+    for key, item in value.items():
+        dotted = f"{name}.{key}" if name else str(key)
+        spec = fields.get(key) if isinstance(key, str) else None
+        if spec is None:
+            raise ConfigError(dotted, f"a key of {name or 'the scenario'} "
+                              f"({', '.join(fields)})", item)
+        out[key] = spec.check(dotted, item)
+    return out
+
+
+# -- disturbances ---------------------------------------------------------------------------
+_AMPLITUDE = _real("amplitude (units of x2' for the analytic plants)", "", -1e4, 1e4)
+_TIME = _real("instant", "s", 0.0, 86_400.0)
+DISTURBANCE_OPTIONS: dict[str, dict[str, Field]] = {
+    "none": {}, "paper-vdp": {}, "paper-pendulum": {},
+    "triangle": {"amplitude": _AMPLITUDE, "period_s": _pos("period", "s", 86_400.0)},
+    "square": {"amplitude": _AMPLITUDE, "period_s": _pos("period", "s", 86_400.0)},
+    "step": {"amplitude": _AMPLITUDE, "time_s": _TIME},
+    "impulse": {"amplitude": _AMPLITUDE, "time_s": _TIME,
+                "width_s": _pos("pulse width", "s", 3600.0)},
+    "noise": {"std": _real("standard deviation", "", 0.0, 1e4),
+              "hold_s": _pos("sample-and-hold period", "s", 3600.0),
+              "seed": Field("integer", "seed (default: the scenario's)", low=0, high=2**63 - 1)},
+}
+
+
+def check_disturbance(name: str, value: Any) -> Any:
+    """A disturbance name, a ``{kind = ..., <options>}`` table, or a list of those (summed)."""
+    if isinstance(value, str):
+        return v.choice(name, value, DISTURBANCES)
+    if isinstance(value, list):
+        return [check_disturbance(f"{name}[{i}]", x) for i, x in enumerate(value)]
+    if not isinstance(value, Mapping) or "kind" not in value:
+        raise ConfigError(name, "a disturbance name, a {kind = ...} table or a list of them",
+                          value)
+    kind = v.choice(f"{name}.kind", value["kind"], DISTURBANCES)
+    fields = {"kind": _choice("disturbance", DISTURBANCES), **DISTURBANCE_OPTIONS[kind]}
+    return check_table(name, value, fields)
+
+
+# -- plants ----------------------------------------------------------------------------------
+_TIMING = {
+    "control_timestep_s": _real("control period", "s", 5e-5, 1.0),
+    "physics_substeps": Field("integer", "integration steps per control period", low=1,
+                              high=1000),
+    "duration_s": _pos("horizon (set from the scenario's duration_s)", "s", 86_400.0),
+}
+_DIST = {"disturbance": Field("disturbance", "matched disturbance (see below)")}
+_STATE2 = {"x0": Field("vector", "initial state (x1, x2)", "", -1e3, 1e3, length=2)}
+_U_LIMIT = {"u_limit": _pos("input magnitude limit of the plant", "", 1e6, allow_inf=True)}
+_ANGLE = _real("pole angle from upright", "rad", -100.0, 100.0)
+_RATE = _real("pole rate", "rad/s", -100.0, 100.0)
+_CART = {"x0": _real("cart position", "m", -100.0, 100.0),
+         "x_dot0": _real("cart velocity", "m/s", -100.0, 100.0)}
+_GUARD = {
+    "force_limit_n": _pos("force limit of the safety guard", "N", 1e4, allow_inf=True),
+    "soft_rail_limit_m": _pos("|x| beyond which the guard stops the run", "m", 1e3,
+                              allow_inf=True),
+}
+_SCALE = (0.1, 10.0)
+
+PLANT_OPTIONS: dict[str, dict[str, Field]] = {
+    "vdp": {**_STATE2, **_DIST, "mu": _real("damping mu", "", -1e3, 1e3),
+            "stiffness": _real("stiffness", "", -1e3, 1e3), **_TIMING, **_U_LIMIT},
+    "duffing": {**_STATE2, **_DIST, "delta": _real("damping", "1/s", -1e3, 1e3),
+                "linear_stiffness": _real("linear stiffness", "1/s^2", -1e3, 1e3),
+                "cubic_stiffness": _real("cubic stiffness", "", -1e3, 1e3),
+                "input_gain": _real("input gain", "", -1e3, 1e3), **_TIMING, **_U_LIMIT},
+    "pendulum": {"theta0": _ANGLE, "theta_dot0": _RATE, **_CART, **_DIST,
+                 "cart_mass_kg": _real("cart mass", "kg", 1e-3, 1e3),
+                 "pole_mass_kg": _real("pole mass", "kg", 1e-4, 1e3),
+                 "pole_length_m": _real("pole length", "m", 1e-3, 100.0),
+                 "gravity_m_s2": _real("gravity", "m/s^2", 0.0, 100.0), **_GUARD, **_TIMING},
+    "mujoco": {
+        **_TIMING,
+        "integrator": _choice("MuJoCo integrator", ("Euler", "RK4", "implicit",
+                                                    "implicitfast")),
+        "rail": _choice("rail model", ("finite", "unlimited")),
+        "rail_half_travel_m": _real("half travel to the end stops", "m", 0.05, 10.0),
+        **_GUARD,
+        "rate_limit_n_per_s": _pos("force rate limit of the guard", "N/s", 1e7, allow_inf=True),
+        "nonfinite": _choice("what a NaN/inf command does", ("raise", "stop")),
+        "cart_friction_n": _real("cart Coulomb friction", "N", 0.0, 100.0),
+        "cart_damping_ns_m": _real("cart viscous damping", "N s/m", 0.0, 1e3),
+        "pivot_damping_nms_rad": _real("pivot viscous damping", "N m s/rad", 0.0, 10.0),
+        "cart_armature_kg": _real("cart armature (motor inertia)", "kg", 0.0, 100.0),
+        "pivot_armature_kgm2": _real("pivot armature", "kg m^2", 0.0, 10.0),
+        "theta0": _ANGLE, "theta_dot0": _RATE, **_CART,
+        "seed": Field("integer", "seed of the sensor noise (default: the scenario's)", low=0,
+                      high=2**63 - 1),
+        "pole_counts_per_rev": Field("integer", "pole encoder resolution", "counts/rev",
+                                     low=4, high=2**24),
+        "cart_counts_per_m": Field("integer", "cart encoder resolution", "counts/m", low=10,
+                                   high=10**9),
+        "velocity_from_counts": Field("boolean", "velocities differentiated from the counts"),
+        "velocity_cutoff_hz": _real("velocity filter cutoff", "Hz", 0.1, 1e4),
+        "theta_noise_std_rad": _real("pole angle noise std", "rad", 0.0, 1.0),
+        "theta_dot_noise_std_rad_s": _real("pole rate noise std", "rad/s", 0.0, 10.0),
+        "x_noise_std_m": _real("cart position noise std", "m", 0.0, 1.0),
+        "x_dot_noise_std_m_s": _real("cart velocity noise std", "m/s", 0.0, 10.0),
+        "measurement_delay_steps": Field("integer", "measurement delay", "control periods",
+                                         low=0, high=1000),
+        "actuator_time_constant_s": _real("first-order actuator lag", "s", 0.0, 1.0),
+        "cart_mass_scale": _real("cart mass factor", "", *_SCALE),
+        "pole_mass_scale": _real("pole mass factor", "", *_SCALE),
+        "pole_length_scale": _real("pole length factor", "", *_SCALE),
+        "friction_scale": _real("friction factor", "", 0.0, 100.0),
+        "damping_scale": _real("damping factor", "", 0.0, 100.0),
+        **_DIST,
+        "disturbance_cart_force_n": _real("disturbance gain on the cart", "N", -1e3, 1e3),
+        "disturbance_pole_force_n": _real("disturbance gain at the pole tip", "N", -1e3, 1e3),
+        "disturbance_pole_torque_nm": _real("disturbance gain at the pivot", "N m", -1e3, 1e3),
+        "scene": Field("boolean", "add the floor, lights and sky of the viewer"),
+    },
+}
+_OBSERVATIONS = {"vdp": ("x1", "x2"), "duffing": ("x1", "x2")}
+_CART_POLE_OBS = ("theta", "theta_dot", "x", "x_dot")
+
+# -- controller, gains, nominal, reference ----------------------------------------------------
+_GAIN_BOUND = 1e6
+GAINS: dict[str, Field] = {
+    "preset": _choice("starting gains", ("default", "vdp", "pendulum", "rig")),
+    # Signs and relations (kappa > 0, 0 < gamma2 < 1, chi_min < chi_max) are FTSMCGains' own.
+    **{name: _real(f"FTSMCGains.{name} (its constraints: ftsmc.gains)", "", -_GAIN_BOUND,
+                   _GAIN_BOUND) for name in FTSMCGains().to_dict()},
+}
+_SUPERVISOR_FIELDS = ("energy_gain", "max_swing_accel_m_s2", "swing_center_kx", "swing_center_kv",
+                      "catch_angle_rad", "catch_rate_rad_s", "release_angle_rad",
+                      "center_kx_rad_m", "center_kv_rad_s_m", "center_max_rad",
+                      "reference_filter_rad_s", "cart_feedforward_rad_s", "rail_brake_m",
+                      "rail_limit_m")
+CONTROLLER: dict[str, Field] = {
+    "law": _choice("controller (ftsmc list)", CONTROLLERS),
+    "u_limit": _pos("command magnitude limit (N for the cart-pole)", "", 1e6, allow_inf=True),
+    "inner": _choice("FTSMC law inside the supervisor", LAWS),
+    "sdot_source": _choice("where s' comes from (paper note 10)", ("model", "difference")),
+    "sdot_filter_s": _pos("time constant of the s' filter", "s", 1.0),
+    "power_term": _choice("Remark 3 power term", ("tanh", "sgn")),
+    "supervisor": Field("table", "SwingUpSupervisor gains", fields={
+        name: _real(f"SupervisorGains.{name}", "", 0.0, 1e4) for name in _SUPERVISOR_FIELDS}),
+    "lam": _pos("SMC surface slope", "1/s", 1e4),
+    "k_s": _real("reaching gain", "", 0.0, 1e6),
+    "K": _real("switching gain", "", 0.0, 1e6),
+    "Phi": _pos("boundary layer", "", 1e3),
+    "b_min": _pos("smallest |b| used", "", 1e3),
+    "beta": _pos("NTSM surface gain", "", 1e4),
+    "p": Field("integer", "NTSM exponent numerator (odd)", low=1, high=99),
+    "q": Field("integer", "NTSM exponent denominator (odd)", low=1, high=99),
+    "r_weight": _pos("LQR input weight", "", 1e6),
+    "kp": _real("PD proportional gain", "", -1e6, 1e6),
+    "kd": _real("PD derivative gain", "", -1e6, 1e6),
+}
+CONTROLLER["q"] = Field("passed", "NTSM: odd integer exponent denominator; LQR: two state "
+                        "weights", note="NTSM: odd integer in [1, 99]; LQR: 2 positive reals")
+NOMINAL: dict[str, Field] = {
+    "cart_mass_kg": _real("cart mass", "kg", 1e-3, 1e3),
+    "pole_mass_kg": _real("pole mass", "kg", 1e-4, 1e3),
+    "pole_length_m": _real("pole length", "m", 1e-3, 100.0),
+    "gravity_m_s2": _real("gravity", "m/s^2", 0.0, 100.0),
+}
+REFERENCE: dict[str, Field] = {
+    "kind": _choice("reference", ("sinusoid", "constant")),
+    "amplitude": _real("sinusoid amplitude (units of x1)", "", -1e3, 1e3),
+    "omega_rad_s": _real("sinusoid frequency", "rad/s", 0.0, 1e4),
+    "phase_rad": _real("sinusoid phase", "rad", -1e3, 1e3),
+    "offset": _real("sinusoid offset (units of x1)", "", -1e3, 1e3),
+    "value": _real("constant value (units of x1)", "", -1e3, 1e3),
+}
+
+SCENARIO: dict[str, Field] = {
+    "name": Field("name", "run name: the default output folder is runs/<name>"),
+    "base": Field("passed", "built-in scenario a file starts from (files only)",
+                  note="a built-in scenario name (`ftsmc list`)"),
+    "description": Field("text", "one line"),
+    "plant": _choice("plant for envs.make", ("vdp", "duffing", "pendulum", "mujoco",
+                                             "hardware")),
+    "plant_options": Field("passed", "options of that plant (tables below)",
+                           note="table, by plant (below)"),
+    "state_keys": Field("names", "observation names of (x1, x2)", length=2,
+                        options=_CART_POLE_OBS + ("x1", "x2")),
+    "duration_s": _pos("horizon", "s", 86_400.0),
+    "seed": Field("integer", "seed of the plant's noise and of noise disturbances", low=0,
+                  high=2**63 - 1),
+    "controller": Field("table", "law and its options", fields=CONTROLLER),
+    "gains": Field("table", "FTSMC gains", fields=GAINS),
+    "nominal": Field("table", "the controller's nominal cart-pole parameters",
+                     fields=NOMINAL),
+    "reference": Field("table", "x1 reference", fields=REFERENCE),
+}
+
+
+def check_scenario(config: Any) -> dict:
+    """``config`` checked key by key against :data:`SCENARIO` (and its plant's options).
+
+    Returns the checked dict (numbers normalised to ``float``, vectors to lists). Raises
+    :class:`~ftsmc.errors.ConfigError` naming the first bad dotted key.
+    """
+    if not isinstance(config, Mapping):
+        raise ConfigError("scenario", "a table", config)
+    out = check_table("", config, SCENARIO)
+    if "plant" not in out:
+        raise ConfigError("plant", f"one of {', '.join(SCENARIO['plant'].options)}", None)
+    plant = out["plant"]
+    options = out.get("plant_options", {})
+    if plant in PLANT_OPTIONS:
+        out["plant_options"] = check_table("plant_options", options, PLANT_OPTIONS[plant])
+    elif not isinstance(options, Mapping):
+        raise ConfigError("plant_options", "a table", options)
+    if "state_keys" in out:
+        valid = _OBSERVATIONS.get(plant, _CART_POLE_OBS)
+        for i, key in enumerate(out["state_keys"]):
+            v.choice(f"state_keys[{i}]", key, valid)
+    law = out.get("controller", {}).get("law", "remark3")
+    if law == "supervisor" and plant in _OBSERVATIONS:
+        raise ConfigError("controller.law", "a controller for a plant without a cart "
+                          f"(plant {plant!r} has no cart state)", law)
+    return out
+
+
+def _table_markdown(title: str, fields: Mapping[str, Field]) -> list[str]:
+    lines = [f"### {title}", "", "| key | type and bounds | unit | meaning |", "|---|---|---|---|"]
+    for key, spec in fields.items():
+        lines.append(f"| `{key}` | {spec.constraint()} | {spec.unit} | {spec.doc} |")
+    return [*lines, ""]
+
+
+DOC_HEADER = """# Scenario keys
+
+Every key a scenario file (or `ftsmc run --set KEY=VALUE`) may set, with its type, physical
+bounds and unit. A value outside them is refused before anything runs, with one line naming the
+dotted key (`ftsmc: error: plant_options.pole_length_scale must satisfy 0.1 <= pole_length_scale
+<= 10, got 1e+300`, exit code 2). Relations between FTSMC gains (`0 < gamma2 < 1`,
+`chi_min < chi_max`, ...) are checked by `ftsmc.gains.FTSMCGains`; the hardware backend's
+options by the adapter (docs/hardware.md).
+
+Values of `--set` are parsed as TOML (`3`, `0.5`, `"text"`, `[1, 2]`, `inf`, `{kind = "step"}`).
+JSON files a run writes (`summary.json`, `scenario.json`) are strict JSON: a number that is
+not finite is `null` (an instant that never happened, such as a swing-up time that was not
+reached; an unlimited margin; an undefined index).
+
+Property-based fuzzing (`tests/test_schema.py`, run by `make test`): hypothesis generates 200
+scenario trees (random values, lists and tables put at declared keys of the vdp, pendulum,
+duffing and balance scenarios) and 200 sets of `--set` strings per run. Every case either runs
+or is refused with one `ConfigError` naming a key; nothing else is allowed. In one run we
+counted 18 trees and 27 override sets that were valid and ran; the other 182 and 173 were
+refused.
+
+This file is generated from `ftsmc/experiment/schema.py`
+(`python -c "from ftsmc.experiment.schema import markdown; print(markdown(), end='')"`);
+a test keeps it in step.
+
+"""
+
+
+def markdown() -> str:
+    """``docs/scenarios.md``, generated from this schema."""
+    out = [DOC_HEADER.rstrip("\n"), "",
+           "<!-- generated by ftsmc.experiment.schema.markdown(); do not edit by hand -->", ""]
+    out += _table_markdown("Scenario keys", SCENARIO)
+    out += _table_markdown("controller", {k: f for k, f in CONTROLLER.items()
+                                          if k != "supervisor"})
+    out += _table_markdown("controller.supervisor", CONTROLLER["supervisor"].fields)
+    out += _table_markdown("gains", GAINS)
+    out += _table_markdown("nominal", NOMINAL)
+    out += _table_markdown("reference", REFERENCE)
+    for plant, fields in PLANT_OPTIONS.items():
+        out += _table_markdown(f"plant_options for plant `{plant}`", fields)
+    for kind, fields in DISTURBANCE_OPTIONS.items():
+        if fields:
+            out += _table_markdown(f"disturbance `{{kind = \"{kind}\"}}`", fields)
+    return "\n".join(out).rstrip() + "\n"

@@ -55,7 +55,7 @@ from dm_env import specs
 
 from ftsmc.errors import ConfigError
 
-from .safety import SafetyGuard, UnsafeCommandError, real_command
+from .safety import ActionShapeError, SafetyGuard, real_command
 
 __all__ = [
     "CART_POLE_OBSERVATIONS",
@@ -157,20 +157,19 @@ def command_from_action(action) -> float:
     real number (shape ``(1,)`` or ``()``).
 
     Anything else -- a complex number such as ``19j``, a string, a bool, ``None``, a wrong shape
-    -- raises :class:`envs.safety.UnsafeCommandError` here, before any backend converts it, so
-    it never reaches a wire or MuJoCo. Finite-ness is the guard's job (it counts and limits).
+    -- raises :class:`envs.safety.UnsafeCommandError` (for a wrong shape its subclass
+    :class:`envs.safety.ActionShapeError`, also a ``ConfigError``) here, before any backend
+    converts it, so it never reaches a wire or MuJoCo. Finite-ness is the guard's job.
     """
     if action.__class__ is float:
         return action
     if isinstance(action, np.ndarray):
         if action.shape not in ((1,), ()):
-            raise UnsafeCommandError(f"action of shape {action.shape} refused: the action spec "
-                                     "is shape (1,) (never sent to the actuator)")
+            raise ActionShapeError(action.shape)
         return real_command(action.reshape(-1)[0])
     if isinstance(action, (list, tuple)):
         if len(action) != 1:
-            raise UnsafeCommandError(f"action {action!r} refused: the action spec is one number "
-                                     "(never sent to the actuator)")
+            raise ActionShapeError(action)
         return real_command(action[0])
     return real_command(action)
 

@@ -26,7 +26,7 @@ from numbers import Real
 
 from ftsmc.errors import ConfigError, SafetyStopError
 
-__all__ = ["SafetyGuard", "UnsafeCommandError", "real_command"]
+__all__ = ["ActionShapeError", "SafetyGuard", "UnsafeCommandError", "real_command"]
 
 
 class UnsafeCommandError(SafetyStopError, ValueError):
@@ -35,6 +35,19 @@ class UnsafeCommandError(SafetyStopError, ValueError):
     A :class:`~ftsmc.errors.SafetyStopError` (the command line exits 1, "run stopped"); still a
     ``ValueError`` for callers that catch that.
     """
+
+
+class ActionShapeError(UnsafeCommandError, ConfigError):
+    """An action that is not one number (shape ``(1,)``): refused before any backend sees it.
+
+    Both an :class:`UnsafeCommandError` and a :class:`~ftsmc.errors.ConfigError` naming
+    ``action`` (the controller or caller passes the wrong thing: exit code 2).
+    """
+
+    def __init__(self, value: object):
+        ConfigError.__init__(self, "action", "one real number, shape (1,) (never sent to the "
+                             "actuator)", value)
+        self.cause = str(self)
 
 
 def real_command(value: object) -> float:

@@ -22,14 +22,12 @@ import scipy.linalg
 from .controller import Controller, saturate, sgn
 from .errors import ConfigError
 from .models import NominalModel
+from .validation import choice, positive, vector
 
 __all__ = ["BoundaryLayerSMC", "LinearStateFeedback", "NonsingularTSM"]
 
 
-def _positive(name: str, value: float) -> float:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ConfigError(name, f"0 < {name.rsplit('.', 1)[-1]} < inf", value)
-    return float(value)
+_positive = positive
 
 
 def _safe_b(b: float, b_min: float) -> float:
@@ -99,11 +97,10 @@ class NonsingularTSM(Controller):
         self.beta = _positive("ntsm.beta", beta)
         for name, v in (("ntsm.p", p), ("ntsm.q", q)):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1 or v % 2 == 0:
-                raise ConfigError(name, "an odd positive integer", v)
+                raise ConfigError(name, "an odd positive integer", v)  # odd: p/q keeps signs
         if not 1.0 < p / q < 2.0:
             raise ConfigError("ntsm.p", f"1 < p/q < 2 (q = {q})", p)
-        if switching not in ("sgn", "sat"):
-            raise ConfigError("ntsm.switching", "one of ('sgn', 'sat')", switching)
+        choice("ntsm.switching", switching, ("sgn", "sat"))
         self.p, self.q = p, q
         self.K = _positive("ntsm.K", K)
         self.Phi = _positive("ntsm.Phi", Phi)
@@ -149,9 +146,8 @@ class LinearStateFeedback(Controller):
         super().__init__(dt, u_limit)
         self.model = model
         self.a1, self.a2, self.b0 = linearise(model)
-        k1, k2 = (float(v) for v in gain)
-        if not (math.isfinite(k1) and math.isfinite(k2)):
-            raise ConfigError("linear.gain", "two finite numbers", gain)
+        k1, k2 = vector("linear.gain", tuple(float(v) for v in gain) if isinstance(
+            gain, np.ndarray) else gain, 2)
         self.k1, self.k2 = k1, k2
         self.name = name
         self.reset()
@@ -163,8 +159,7 @@ class LinearStateFeedback(Controller):
         a1, a2, b0 = linearise(model)
         A = np.array([[0.0, 1.0], [a1, a2]])
         B = np.array([[0.0], [b0]])
-        if not (len(q) == 2 and all(math.isfinite(v) and v > 0 for v in q)):
-            raise ConfigError("lqr.q", "two positive finite weights", q)
+        q = vector("lqr.q", q, 2, low=0.0, low_open=True)
         R = np.array([[_positive("lqr.r_weight", r_weight)]])
         P = scipy.linalg.solve_continuous_are(A, B, np.diag(q), R)
         K = np.linalg.solve(R, B.T @ P).ravel()

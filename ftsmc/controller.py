@@ -43,14 +43,10 @@ class Controller(ABC):
     internal_fields: tuple[str, ...] = ()
 
     def __init__(self, dt: float, u_limit: float = math.inf):
-        from .errors import ConfigError
+        from .validation import positive
 
-        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
-            raise ConfigError("controller.dt", "0 < dt < inf [s]", dt)
-        if not (isinstance(u_limit, (int, float)) and u_limit > 0 and not math.isnan(u_limit)):
-            raise ConfigError("controller.u_limit", "u_limit > 0 (inf allowed)", u_limit)
-        self.dt = float(dt)
-        self.u_limit = float(u_limit)
+        self.dt = positive("controller.dt", dt)  # [s]
+        self.u_limit = positive("controller.u_limit", u_limit, allow_inf=True)
         self.saturated = False
 
     @abstractmethod

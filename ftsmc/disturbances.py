@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ConfigError
+from .validation import integer, nonnegative, positive
 
 __all__ = [
     "DISTURBANCES",
@@ -162,8 +163,8 @@ class WhiteNoise(Disturbance):
 
     def __post_init__(self):
         _check_positive("disturbance.hold_s", self.hold_s)
-        if not (math.isfinite(self.std) and self.std >= 0):
-            raise ConfigError("disturbance.std", "0 <= std < inf", self.std)
+        nonnegative("disturbance.std", self.std)
+        integer("disturbance.seed", self.seed, low=0)
 
     def _block(self, b: int) -> np.ndarray:
         block = self._cache.get(b)
@@ -194,8 +195,7 @@ class Sum(Disturbance):
 
 
 def _check_positive(name: str, value: float) -> None:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ConfigError(name, "0 < value < inf", value)
+    positive(name, value)
 
 
 #: name -> class of every disturbance.
@@ -224,7 +224,7 @@ def make_disturbance(spec) -> Disturbance:
         raise ConfigError("disturbance", "a name, a {kind = ...} table or a list of them", spec)
     options = dict(spec)
     kind = options.pop("kind")
-    if kind not in DISTURBANCES:
+    if not isinstance(kind, str) or kind not in DISTURBANCES:  # a list kind is no name either
         raise ConfigError("disturbance.kind", f"one of {', '.join(DISTURBANCES)}", kind)
     try:
         return DISTURBANCES[kind](**options)

@@ -12,6 +12,7 @@ from .gains import FTSMCGains
 from .laws import LAWS
 from .models import CartPoleParameters, NominalModel
 from .swingup import SupervisorGains, SwingUpSupervisor
+from .validation import choice
 
 __all__ = ["CONTROLLERS", "make_controller"]
 
@@ -38,8 +39,7 @@ def make_controller(name: str, model: NominalModel, dt: float, gains: FTSMCGains
     class (e.g. ``sdot_source`` for the FTSMC laws, ``K`` for ``smc``). Unknown names or options
     raise :class:`~ftsmc.errors.ConfigError` listing the valid ones.
     """
-    if name not in CONTROLLERS:
-        raise ConfigError("controller.law", f"one of {', '.join(CONTROLLERS)}", name)
+    choice("controller.law", name, CONTROLLERS)
     try:
         if name in LAWS:
             return LAWS[name](model, gains, dt=dt, u_limit=u_limit, **options)
@@ -63,8 +63,7 @@ def _supervisor(model: NominalModel, dt: float, gains: FTSMCGains | None, u_limi
                 **inner_options: Any) -> SwingUpSupervisor:
     """Swing-up supervisor around the FTSMC law ``inner`` (options of the law pass through;
     ``supervisor`` holds :class:`~ftsmc.swingup.SupervisorGains` fields)."""
-    if inner not in LAWS:
-        raise ConfigError("controller.inner", f"one of {', '.join(LAWS)}", inner)
+    choice("controller.inner", inner, LAWS)
     params = getattr(model, "params", None)
     if not isinstance(params, CartPoleParameters):
         raise ConfigError("controller.law", "a cart-pendulum nominal model for 'supervisor'",

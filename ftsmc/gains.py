@@ -12,11 +12,11 @@ exponents are ``gamma1``, ``gamma2`` and the linear reaching gain is ``k_s``.
 
 from __future__ import annotations
 
-import math
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from .errors import ConfigError
+from .validation import positive, real
 
 __all__ = ["GAMMA1_TOLERANCE", "FTSMCGains", "paper_gains"]
 
@@ -90,14 +90,8 @@ class FTSMCGains:
             v = getattr(self, f.name)
             if f.name == "gamma1" and v is None:
                 continue
-            if isinstance(v, bool) or not isinstance(v, (int, float)):
-                raise ConfigError(f"gains.{f.name}", "a real number", v)
-            if not math.isfinite(v):
-                raise ConfigError(f"gains.{f.name}", "finite", v)
-            object.__setattr__(self, f.name, float(v))
-        g2 = self.gamma2
-        if not 0.0 < g2 < 1.0:
-            raise ConfigError("gains.gamma2", "0 < gamma2 < 1", g2)
+            object.__setattr__(self, f.name, real(f"gains.{f.name}", v))
+        g2 = real("gains.gamma2", self.gamma2, low=0.0, high=1.0, low_open=True, high_open=True)
         expected = g2 / (2.0 - g2)
         if self.gamma1 is None:
             object.__setattr__(self, "gamma1", expected)
@@ -108,18 +102,16 @@ class FTSMCGains:
                 self.gamma1,
             )
         for name in ("rho1", "rho2"):
-            if not getattr(self, name) >= 1.0:
-                raise ConfigError(f"gains.{name}", f"{name} >= 1", getattr(self, name))
+            real(f"gains.{name}", getattr(self, name), low=1.0)
         for name in ("eps1", "eps2", "eta"):
-            if not 0.0 < getattr(self, name) < 1.0:
-                raise ConfigError(f"gains.{name}", f"0 < {name} < 1", getattr(self, name))
+            real(f"gains.{name}", getattr(self, name), low=0.0, high=1.0, low_open=True,
+                 high_open=True)
         for name in (
             "c1", "c2", "k_s", "kappa", "tanh_steepness", "chi", "psi", "alpha", "beta",
             "chi_min", "phi_min", "s_regularisation", "coth_regularisation",
             "cosh_argument_limit", "integral_limit", "b_min",
         ):  # fmt: skip
-            if not getattr(self, name) > 0.0:
-                raise ConfigError(f"gains.{name}", f"{name} > 0", getattr(self, name))
+            positive(f"gains.{name}", getattr(self, name))
         for lo, hi, init in (("chi_min", "chi_max", "chi0"), ("phi_min", "phi_max", "phi0")):
             if not getattr(self, hi) > getattr(self, lo):
                 raise ConfigError(f"gains.{hi}", f"{hi} > {lo} = {getattr(self, lo)}",

@@ -16,7 +16,7 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from .errors import ConfigError
+from .validation import positive, real
 
 __all__ = [
     "CartPoleParameters",
@@ -44,12 +44,6 @@ class NominalModel(Protocol):
         ...
 
 
-def _require_positive_finite(name: str, value: float) -> float:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ConfigError(name, f"0 < {name.rsplit('.', 1)[-1]} < inf", value)
-    return float(value)
-
-
 @dataclass(frozen=True)
 class VanDerPolModel:
     """Forced Van der Pol circuit, Eq. (39): ``f = -a x1 + mu (1 - x1^2) x2``, ``b = 1``.
@@ -62,9 +56,7 @@ class VanDerPolModel:
 
     def __post_init__(self):
         for name in ("mu", "stiffness"):
-            v = getattr(self, name)
-            if not math.isfinite(v):
-                raise ConfigError(f"vdp.{name}", "a finite number", v)
+            object.__setattr__(self, name, real(f"vdp.{name}", getattr(self, name)))
 
     def f_b(self, x1: float, x2: float, t: float) -> tuple[float, float]:
         return -self.stiffness * x1 + self.mu * (1.0 - x1 * x1) * x2, 1.0
@@ -92,7 +84,7 @@ class CartPoleParameters:
 
     def __post_init__(self):
         for name in ("cart_mass_kg", "pole_mass_kg", "pole_length_m", "gravity_m_s2"):
-            _require_positive_finite(f"plant.{name}", getattr(self, name))
+            object.__setattr__(self, name, positive(f"plant.{name}", getattr(self, name)))
 
     @property
     def total_mass_kg(self) -> float:

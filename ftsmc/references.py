@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError
+from .validation import choice, real
 
 __all__ = ["Constant", "Reference", "Sinusoid", "make_reference"]
 
@@ -39,8 +40,7 @@ class Sinusoid(Reference):
 
     def __post_init__(self):
         for name in ("amplitude", "omega_rad_s", "phase_rad", "offset"):
-            if not math.isfinite(getattr(self, name)):
-                raise ConfigError(f"reference.{name}", "finite", getattr(self, name))
+            object.__setattr__(self, name, real(f"reference.{name}", getattr(self, name)))
 
     def sample(self, t):
         a, w = self.amplitude, self.omega_rad_s
@@ -61,6 +61,9 @@ class Constant(Reference):
 
     value: float = 0.0
 
+    def __post_init__(self):
+        object.__setattr__(self, "value", real("reference.value", self.value))
+
     def sample(self, t):
         return self.value, 0.0, 0.0
 
@@ -72,8 +75,7 @@ class Constant(Reference):
 def make_reference(kind: str, **options) -> Reference:
     """Build a reference by name: ``"sinusoid"`` or ``"constant"``."""
     kinds = {"sinusoid": Sinusoid, "constant": Constant}
-    if kind not in kinds:
-        raise ConfigError("reference.kind", f"one of {', '.join(kinds)}", kind)
+    choice("reference.kind", kind, kinds)
     try:
         return kinds[kind](**options)
     except TypeError as exc:

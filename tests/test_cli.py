@@ -51,7 +51,7 @@ def test_toml_scenario_file_extends_a_builtin(tmp_path):
 
 @pytest.mark.parametrize(("args", "message"), [
     (["run", "pendulum", "--set", "gains.kappa=-1"],
-     "gains.kappa must satisfy kappa > 0, got -1.0"),
+     "gains.kappa must satisfy 0 < kappa, got -1"),
     (["run", "pendulum", "--set", "controller.law=foo"], "controller.law must satisfy one of"),
     (["run", "pendulum", "--set", "nonsense=1"], "--set must satisfy a key under one of"),
     (["run", "pendulum", "--set", "plant_options.theta_0=1"],

@@ -225,8 +225,8 @@ PLANT_OPTIONS: dict[str, dict[str, Field]] = {
                       high=2**63 - 1),
         "pole_counts_per_rev": Field("integer", "pole encoder resolution", "counts/rev",
                                      low=4, high=2**24),
-        "cart_counts_per_m": Field("integer", "cart encoder resolution", "counts/m", low=10,
-                                   high=10**9),
+        # Counts per metre need not be whole (a belt pulley: counts/rev over pi d).
+        "cart_counts_per_m": _real("cart encoder resolution", "counts/m", 10.0, 1e9),
         "velocity_from_counts": Field("boolean", "velocities differentiated from the counts"),
         "velocity_cutoff_hz": _real("velocity filter cutoff", "Hz", 0.1, 1e4),
         "theta_noise_std_rad": _real("pole angle noise std", "rad", 0.0, 1.0),

@@ -60,8 +60,9 @@ def batch_key(built: BuiltScenario) -> tuple | None:
     if law is None or not (isinstance(ctrl, SwingUpSupervisor) or ctrl is law):
         return None
     m = env.mj_model
+    # The physics step is the model's own timestep (control period / substeps).
     return (type(ctrl).__name__, type(law).__name__, law.sdot_source, law.power_term, law.dt,
-            env._dt, env._substeps, m.nq, m.nv, m.na, m.nu)
+            env.control_timestep(), float(m.opt.timestep), m.nq, m.nv, m.na, m.nu)
 
 
 def run_many(builts: Sequence[BuiltScenario], *, nthread: int = 0, keep_results: bool = False

@@ -6,8 +6,8 @@ chunk (each chunk is scored with the functions of :mod:`ftsmc.metrics` on the ch
 last sample of the previous one, so the integrals add up exactly like windowed ones) and keeps
 only a few floats per index, so a run's memory does not grow with its duration -- except for
 ``chattering_hf_share``, a spectral share of the whole record, for which the command is kept as
-one packed float64 array (8 bytes per sample, not a row of the run; the instants too, only if
-they are not uniform). The share is then computed with a DCT-II of the record, which is the
+float64 arrays, chunk by chunk (8 bytes per sample, not a row of the run; the instants too,
+only if they are not uniform). The share is then computed with a DCT-II of the record, which is the
 plain FFT of its even extension that :func:`ftsmc.metrics.chattering` takes (same bins, same
 powers), at half its memory.
 
@@ -18,7 +18,6 @@ added chunk by chunk: relative differences of order 1e-15, pinned at 1e-12 by th
 from __future__ import annotations
 
 import math
-from array import array
 
 import numpy as np
 import scipy.fft
@@ -59,9 +58,9 @@ class RunningSummary:
         self._max_abs_u = 0.0
         self._reaching = math.nan
         self._settling = math.nan
-        self._u_all = array("d")
+        self._u_all: list[np.ndarray] = []  # the command, chunk by chunk (copies)
         # Instants are stored only once they stop being uniform (metrics' criterion below).
-        self._t_all: array | None = None
+        self._t_all: list[np.ndarray] | None = None
         self._h0 = math.nan
         self._h_min, self._h_max = math.inf, -math.inf
 
@@ -80,7 +79,7 @@ class RunningSummary:
         self._last = chunk[:, -1].copy()
         self._t_last = float(chunk[0, -1])
         self.n += fresh.shape[1]
-        self._u_all.frombytes(np.ascontiguousarray(fresh[3]).tobytes())
+        self._u_all.append(fresh[3].copy())
         self._track_instants(chunk[0], fresh[0])
         self._max_abs_u = max(self._max_abs_u, float(np.max(np.abs(fresh[3]))))
         if chunk.shape[1] < 2:
@@ -110,18 +109,16 @@ class RunningSummary:
             self._h_min = min(self._h_min, float(h.min()))
             self._h_max = max(self._h_max, float(h.max()))
         if self._t_all is not None:
-            self._t_all.frombytes(np.ascontiguousarray(fresh_t).tobytes())
+            self._t_all.append(fresh_t.copy())
         elif self._h_max - self._h_min > 0.5e-9 * self._h0:
             # Not uniform: from now on the instants are needed. The ones before were uniform
             # (to 1e-9), so they are rebuilt from the first instant and step: exactly the
             # plants' clocks ``k dt`` when the record starts at 0, else equal to ~1e-9 h.
             before = self.n - len(fresh_t)
-            rebuilt = self._t0 + self._h0 * np.arange(before)
-            self._t_all = array("d", rebuilt.tobytes())
-            self._t_all.frombytes(np.ascontiguousarray(fresh_t).tobytes())
+            self._t_all = [self._t0 + self._h0 * np.arange(before), fresh_t.copy()]
 
     def _hf_share(self) -> float:
-        u = np.frombuffer(self._u_all, dtype=float)
+        u = np.concatenate(self._u_all)
         n = len(u)
         duration = self._t_last - self._t0
         mean_h = duration / (n - 1)
@@ -131,10 +128,11 @@ class RunningSummary:
                               "of u's sampling", self.cutoff_hz)
         if self._h_max - self._h_min > 1e-9 * mean_h:
             # Non-uniform: metrics' resampling of the linear interpolant on n uniform instants.
-            t = np.frombuffer(self._t_all, dtype=float)
+            t = np.concatenate(self._t_all)
             u = np.interp(np.linspace(t[0], t[-1], n), t, u)
+        u -= u.mean()  # u is this method's own copy
         # DCT-II bin k is the even extension's FFT bin k, at k fs / (2 n) Hz, same power.
-        c = scipy.fft.dct(u - u.mean(), type=2, overwrite_x=True)
+        c = scipy.fft.dct(u, type=2, overwrite_x=True)
         total = float(np.dot(c, c))
         if total == 0.0:
             return 0.0  # u is constant: no fluctuating power, no chattering.

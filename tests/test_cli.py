@@ -244,3 +244,14 @@ def test_sigterm_exits_143_with_one_line_and_a_finished_log(tmp_path):
     assert proc.returncode == 143, err
     assert err.strip().splitlines() == ["ftsmc: terminated (SIGTERM)"]
     assert info(log)["metadata"]["run_end"]["status"].startswith("aborted: Terminated")
+
+
+def test_a_diverging_analytic_plant_exits_1_naming_the_cause(tmp_path, capsys):
+    code = main(["run", "vdp", "--duration", "1", "--no-progress", "--no-log", "--out",
+                 str(tmp_path), "--set", "plant_options.x0=[1000, 1000]",
+                 "--set", "plant_options.mu=1000", "--set", "controller.law=pd",
+                 "--set", "controller.kp=0", "--set", "controller.kd=0"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and err == ["ftsmc: run stopped: non-finite plant state"]
+    summary = _strict_json(tmp_path / "summary.json")
+    assert summary["stop_reason"] == "non-finite plant state" and summary["steps"] < 1000

@@ -1,4 +1,4 @@
-"""The ``ftsmc`` command line: one tool for runs, the paper's reproduction and benchmarks.
+"""The ftsmc command line: one tool for runs, the paper's reproduction and benchmarks.
 
 This module only builds the parser (one module per subcommand, each with ``register(sub)``,
 listed in :data:`SUBCOMMANDS`) and maps exceptions to exit codes by class

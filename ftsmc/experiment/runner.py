@@ -89,7 +89,8 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
     for key in state_keys:
         if key not in obs_names:
             raise ConfigError("state_keys", f"observation names of the plant {obs_names}", key)
-    command = "force_n" if "theta" in obs_names else "u"
+    # The applied command's column is named after the action (force_n, or u for Eq. 39).
+    command = env.action_spec().name or "u"
     cart_state = isinstance(controller, CartStateController)
     accel_key = _ACCELERATION_KEYS.get(k2)
     model = nominal_model if nominal_model is not None else \

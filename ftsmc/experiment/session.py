@@ -24,6 +24,7 @@ from typing import Any
 from ftsmc.errors import ConfigError, stop_error
 from ftsmc.experiment import runner, scenarios
 from ftsmc.experiment.fileio import jsonable
+from ftsmc.experiment.schema import check_scenario
 
 __all__ = ["OUTPUT_FILES", "OutputFolder", "RunRequest", "SessionOutcome", "run_session"]
 
@@ -163,6 +164,23 @@ def _default_out(name: str) -> Path:
     return DEFAULT_ROOT / name
 
 
+def _run_with_sinks(request: RunRequest, built, config: dict, out: Path, run_info,
+                    handle_sigterm: bool):
+    from ftsmc.io import make_sink, run_guard
+
+    log_path = out / "run.mcap" if request.log else None
+    sink = make_sink(log_path, rerun_spawn=request.rerun_spawn,
+                     rerun_connect=request.rerun_connect, rerun_serve=request.rerun_serve,
+                     rerun_save=request.rerun_save)
+    with run_guard(sink, handle_sigterm=handle_sigterm):
+        result = runner.run_closed_loop(
+            built.env, built.controller, built.reference, state_keys=built.state_keys,
+            duration_s=built.duration_s, nominal_model=built.nominal_model,
+            progress=request.progress, sinks=[sink], keep_rows=False,
+            run_info=run_info(built, config) if run_info is not None else None)
+    return result, log_path
+
+
 def run_session(request: RunRequest, *,
                 run_info: Callable[[scenarios.BuiltScenario, dict], Any] | None = None,
                 on_built: Callable[[scenarios.BuiltScenario, Path], None] | None = None,
@@ -185,25 +203,18 @@ def run_session(request: RunRequest, *,
     ftsmc.errors.RunStoppedError
         The run stopped before its duration (files written, log finished).
     """
-    from ftsmc.io import make_sink, run_guard
-
     config = resolve_config(request)
-    built = scenarios.build(config, duration_s=request.duration_s, seed=request.seed)
-    out = Path(request.out) if request.out else _default_out(built.name)
-    # Every way out closes the plant (a rig: zero force, disarm) and finishes the log.
-    with built.env, OutputFolder(out, overwrite=request.overwrite) as folder:
-        if on_built is not None:
-            on_built(built, out)
-        log_path = out / "run.mcap" if request.log else None
-        sink = make_sink(log_path, rerun_spawn=request.rerun_spawn,
-                         rerun_connect=request.rerun_connect, rerun_serve=request.rerun_serve,
-                         rerun_save=request.rerun_save)
-        with run_guard(sink, handle_sigterm=handle_sigterm):
-            result = runner.run_closed_loop(
-                built.env, built.controller, built.reference, state_keys=built.state_keys,
-                duration_s=built.duration_s, nominal_model=built.nominal_model,
-                progress=request.progress, sinks=[sink], keep_rows=False,
-                run_info=run_info(built, config) if run_info is not None else None)
+    name = check_scenario(config).get("name", "scenario")
+    out = Path(request.out) if request.out else _default_out(name)
+    # The folder first: a busy or non-empty one is refused before a rig is even connected.
+    with OutputFolder(out, overwrite=request.overwrite) as folder:
+        built = scenarios.build(config, duration_s=request.duration_s, seed=request.seed)
+        # Every way out closes the plant (a rig: zero force, disarm) and finishes the log.
+        with built.env:
+            if on_built is not None:
+                on_built(built, out)
+            result, log_path = _run_with_sinks(request, built, config, out, run_info,
+                                               handle_sigterm)
         summary = {"scenario": built.name, "plant": config["plant"],
                    "controller": built.controller.name, "seed": built.seed, **result.summary}
         folder.write_json("summary.json", summary)

@@ -6,7 +6,7 @@ chunk (each chunk is scored with the functions of :mod:`ftsmc.metrics` on the ch
 last sample of the previous one, so the integrals add up exactly like windowed ones) and keeps
 only a few floats per index, so a run's memory does not grow with its duration -- except for
 ``chattering_hf_share``, a spectral share of the whole record, for which the command is kept as
-float64 arrays, chunk by chunk (8 bytes per sample, not a row of the run; the instants too,
+float64 blocks of 1 MiB (8 bytes per sample, not a row of the run; the instants too,
 only if they are not uniform). The share is then computed with a DCT-II of the record, which is the
 plain FFT of its even extension that :func:`ftsmc.metrics.chattering` takes (same bins, same
 powers), at half its memory.
@@ -27,6 +27,37 @@ from .errors import ConfigError
 from .validation import choice, nonnegative, positive
 
 __all__ = ["RunningSummary"]
+
+
+class _Samples:
+    """A growing float64 record in fixed 1 MiB blocks: appending never copies what is stored,
+    and the blocks are large enough that the allocator maps them from (and returns them to)
+    the system instead of keeping them in its heap."""
+
+    BLOCK = 1 << 17  # samples per block (1 MiB)
+
+    def __init__(self, first: np.ndarray | None = None):
+        self._blocks: list[np.ndarray] = []
+        self._fill = self.BLOCK
+        if first is not None:
+            self.append(first)
+
+    def append(self, values: np.ndarray) -> None:
+        i = 0
+        while i < len(values):
+            if self._fill == self.BLOCK:
+                self._blocks.append(np.empty(self.BLOCK))
+                self._fill = 0
+            k = min(self.BLOCK - self._fill, len(values) - i)
+            self._blocks[-1][self._fill:self._fill + k] = values[i:i + k]
+            self._fill += k
+            i += k
+
+    def array(self) -> np.ndarray:
+        """Everything appended, as one new array."""
+        if not self._blocks:
+            return np.empty(0)
+        return np.concatenate([*self._blocks[:-1], self._blocks[-1][:self._fill]])
 
 
 class RunningSummary:
@@ -58,9 +89,9 @@ class RunningSummary:
         self._max_abs_u = 0.0
         self._reaching = math.nan
         self._settling = math.nan
-        self._u_all: list[np.ndarray] = []  # the command, chunk by chunk (copies)
+        self._u_all = _Samples()  # the command
         # Instants are stored only once they stop being uniform (metrics' criterion below).
-        self._t_all: list[np.ndarray] | None = None
+        self._t_all: _Samples | None = None
         self._h0 = math.nan
         self._h_min, self._h_max = math.inf, -math.inf
 
@@ -79,7 +110,7 @@ class RunningSummary:
         self._last = chunk[:, -1].copy()
         self._t_last = float(chunk[0, -1])
         self.n += fresh.shape[1]
-        self._u_all.append(fresh[3].copy())
+        self._u_all.append(fresh[3])
         self._track_instants(chunk[0], fresh[0])
         self._max_abs_u = max(self._max_abs_u, float(np.max(np.abs(fresh[3]))))
         if chunk.shape[1] < 2:
@@ -109,16 +140,17 @@ class RunningSummary:
             self._h_min = min(self._h_min, float(h.min()))
             self._h_max = max(self._h_max, float(h.max()))
         if self._t_all is not None:
-            self._t_all.append(fresh_t.copy())
+            self._t_all.append(fresh_t)
         elif self._h_max - self._h_min > 0.5e-9 * self._h0:
             # Not uniform: from now on the instants are needed. The ones before were uniform
             # (to 1e-9), so they are rebuilt from the first instant and step: exactly the
             # plants' clocks ``k dt`` when the record starts at 0, else equal to ~1e-9 h.
             before = self.n - len(fresh_t)
-            self._t_all = [self._t0 + self._h0 * np.arange(before), fresh_t.copy()]
+            self._t_all = _Samples(self._t0 + self._h0 * np.arange(before))
+            self._t_all.append(fresh_t)
 
     def _hf_share(self) -> float:
-        u = np.concatenate(self._u_all)
+        u = self._u_all.array()
         n = len(u)
         duration = self._t_last - self._t0
         mean_h = duration / (n - 1)
@@ -128,7 +160,7 @@ class RunningSummary:
                               "of u's sampling", self.cutoff_hz)
         if self._h_max - self._h_min > 1e-9 * mean_h:
             # Non-uniform: metrics' resampling of the linear interpolant on n uniform instants.
-            t = np.concatenate(self._t_all)
+            t = self._t_all.array()
             u = np.interp(np.linspace(t[0], t[-1], n), t, u)
         u -= u.mean()  # u is this method's own copy
         # DCT-II bin k is the even extension's FFT bin k, at k fs / (2 n) Hz, same power.

@@ -64,7 +64,7 @@ from .surface import IntegralSlidingSurface
 
 __all__ = ["LAWS", "FTSMCLaw", "Remark3", "Theorem2", "Theorem3", "Theorem4", "literal_eq34"]
 
-_SDOT_SOURCES = ("model", "difference", "observer")
+SDOT_SOURCES = ("model", "difference", "observer")
 
 
 class FTSMCLaw(Controller):
@@ -93,8 +93,8 @@ class FTSMCLaw(Controller):
         super().__init__(dt, u_limit)
         if not isinstance(model, NominalModel):
             raise ConfigError("controller.model", "an object with f_b(x1, x2, t), f and b", model)
-        if sdot_source not in _SDOT_SOURCES:
-            raise ConfigError("controller.sdot_source", f"one of {_SDOT_SOURCES}", sdot_source)
+        if sdot_source not in SDOT_SOURCES:
+            raise ConfigError("controller.sdot_source", f"one of {SDOT_SOURCES}", sdot_source)
         if not (math.isfinite(sdot_filter_s) and sdot_filter_s >= 0):
             raise ConfigError("controller.sdot_filter_s", "0 <= sdot_filter_s < inf [s]",
                               sdot_filter_s)

@@ -51,10 +51,11 @@ def test_toml_scenario_file_extends_a_builtin(tmp_path):
 
 @pytest.mark.parametrize(("args", "message"), [
     (["run", "pendulum", "--set", "gains.kappa=-1"],
-     "gains.kappa must satisfy kappa > 0, got -1.0"),
+     "gains.kappa must satisfy 0 < kappa, got -1"),
     (["run", "pendulum", "--set", "controller.law=foo"], "controller.law must satisfy one of"),
     (["run", "pendulum", "--set", "nonsense=1"], "--set must satisfy a key under one of"),
-    (["run", "pendulum", "--set", "plant_options.theta_0=1"], "unknown option(s) theta_0"),
+    (["run", "pendulum", "--set", "plant_options.theta_0=1"],
+     "plant_options.theta_0 must satisfy a key of plant_options"),
     (["run", "nope"], "scenario must satisfy a built-in name"),
     (["run", "missing.toml"], "scenario must satisfy an existing TOML file"),
     (["run", "swingup", "--port", "/dev/ttyUSB0"],
@@ -133,3 +134,124 @@ def test_a_run_that_cannot_reach_its_rig_stops_with_one_line_and_exit_code_1(tmp
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ftsmc: run stopped: HandshakeError")
+
+
+# -- exit codes, output folders, strict JSON ---------------------------------------------------
+
+
+def _strict_json(path):
+    def refuse(name):
+        raise AssertionError(f"{path} holds {name}, which is not JSON")
+
+    return json.loads(path.read_text(), parse_constant=refuse)
+
+
+def test_a_run_that_stops_early_exits_1_with_one_line_and_run_end_says_why(tmp_path):
+    from ftsmc.io import info
+
+    proc = run_cli("run", "balance", "--duration", "2", "--no-progress", "--out",
+                   str(tmp_path), "--set", "plant_options.soft_rail_limit_m=0.001")
+    assert proc.returncode == 1, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("ftsmc: run stopped: safe stop: cart at x")
+    summary = _strict_json(tmp_path / "summary.json")
+    assert summary["stop_reason"] in lines[0] and summary["steps"] < 2000
+    status = info(tmp_path / "run.mcap")["metadata"]["run_end"]["status"]
+    assert status == "aborted: run stopped: " + summary["stop_reason"]
+
+
+def test_summary_json_is_strict_json_with_null_for_what_never_happened(tmp_path):
+    assert main(["run", "swingup", "--duration", "0.5", "--no-progress", "--no-log",
+                 "--out", str(tmp_path)]) == 0
+    summary = _strict_json(tmp_path / "summary.json")
+    assert summary["swingup_time_s"] is None and summary["first_catch_time_s"] is None
+    assert not any(v in ("inf", "-inf", "nan") for v in summary.values())
+
+
+def test_a_non_empty_out_is_refused_unless_overwrite(tmp_path, capsys):
+    args = ["run", "vdp", "--duration", "0.2", "--no-progress", "--out", str(tmp_path)]
+    assert main(args) == 0
+    first = (tmp_path / "summary.json").read_text()
+    assert main(args) == 2
+    assert "--out must satisfy an empty folder, or --overwrite" in capsys.readouterr().err
+    assert (tmp_path / "summary.json").read_text() == first  # untouched
+    assert main([*args, "--overwrite", "--seed", "3"]) == 0
+    assert _strict_json(tmp_path / "summary.json")["seed"] == 3
+
+
+def test_a_second_run_into_a_folder_in_use_fails_at_once_with_one_line(tmp_path, capsys):
+    from ftsmc.experiment.session import OutputFolder
+
+    with OutputFolder(tmp_path / "busy"):  # a run holding the folder
+        code = main(["run", "vdp", "--duration", "0.2", "--no-progress",
+                     "--out", str(tmp_path / "busy"), "--overwrite"])
+        err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "no other run is writing to" in err[0]
+    assert sorted(p.name for p in (tmp_path / "busy").iterdir()) == [".ftsmc-run.lock"]
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["run", "vdp", "--backend", "hardware", "--port", "/dev/null"],
+     "scenario.plant must satisfy a cart-pendulum rig scenario"),
+    (["run", "pendulum", "--duration", "1e-9"], "duration_s must satisfy at least one control"),
+    (["run", "pendulum", "--set", "plant_options.control_timestep_s=100"],
+     "plant_options.control_timestep_s must satisfy 5e-05 <= control_timestep_s <= 1"),
+    (["run", "pendulum", "--set", "plant_options.control_timestep_s=0.5", "--duration", "0.1"],
+     "duration_s must satisfy at least one control period (0.5 s)"),
+    (["run", "vdp", "--set", "controller.u_limit=[1]"], "controller.u_limit must satisfy"),
+    (["run", "vdp", "--set", "controller=5"], "controller must satisfy a table, got 5"),
+    (["run", "vdp", "--set", "plant_options.x0=5"], "plant_options.x0 must satisfy a list of 2"),
+    (["run", "vdp", "--set", 'plant_options.disturbance={kind="square",amplitude="abc"}'],
+     "plant_options.disturbance.amplitude must satisfy"),
+    (["run", "pendulum", "--set", "reference.value=nan"], "reference.value must satisfy"),
+    (["run", "vdp", "--set", "name=../../x"], "name must satisfy a file name"),
+    (["run", "balance", "--set", "plant_options.pole_length_scale=1e300"],
+     "plant_options.pole_length_scale must satisfy 0.1 <= pole_length_scale <= 10"),
+    (["run", "balance", "--set", "plant_options.measurement_delay_steps=1e13"],
+     "plant_options.measurement_delay_steps must satisfy"),
+    (["run", "balance", "--set", 'plant_options.scene="no"'], "plant_options.scene must satisfy"),
+    (["run", "balance", "--set", "plant_options.pole_counts_per_rev=1.5"],
+     "plant_options.pole_counts_per_rev must satisfy"),
+    (["run", "pendulum", "--out", "tests/test_cli.py"], "--out must satisfy a folder"),
+    (["run", "tests"], "scenario must satisfy"),
+])
+def test_more_bad_input_is_one_line_and_exit_2(args, message):
+    proc = run_cli(*args, "--no-progress")
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1 and message in lines[0], proc.stderr
+
+
+def test_version():
+    proc = run_cli("--version")
+    assert proc.returncode == 0 and proc.stdout.startswith("ftsmc ")
+
+
+def test_sigterm_exits_143_with_one_line_and_a_finished_log(tmp_path):
+    import signal
+    import time
+
+    from ftsmc.io import info
+
+    proc = subprocess.Popen([sys.executable, "-m", "ftsmc.cli.main", "run", "swingup",
+                             "--duration", "600", "--no-progress", "--out", str(tmp_path)],
+                            cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    log = tmp_path / "run.mcap"
+    deadline = time.monotonic() + 120
+    while not (log.exists() and log.stat().st_size > 50_000) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert err.strip().splitlines() == ["ftsmc: terminated (SIGTERM)"]
+    assert info(log)["metadata"]["run_end"]["status"].startswith("aborted: Terminated")
+
+
+def test_a_diverging_analytic_plant_exits_1_naming_the_cause(tmp_path, capsys):
+    code = main(["run", "vdp", "--duration", "1", "--no-progress", "--no-log", "--out",
+                 str(tmp_path), "--set", "plant_options.x0=[1000, 1000]",
+                 "--set", "plant_options.mu=1000", "--set", "controller.law=pd",
+                 "--set", "controller.kp=0", "--set", "controller.kd=0"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 1 and err == ["ftsmc: run stopped: non-finite plant state"]
+    summary = _strict_json(tmp_path / "summary.json")
+    assert summary["stop_reason"] == "non-finite plant state" and summary["steps"] < 1000

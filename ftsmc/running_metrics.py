@@ -1,0 +1,196 @@
+"""The indices of :func:`ftsmc.metrics.summarize`, accumulated over a record fed in chunks.
+
+A closed loop at 1 kHz for an hour has 3.6 million samples; keeping them to score the run at
+the end costs memory that grows with the run. :class:`RunningSummary` takes the samples chunk by
+chunk (each chunk is scored with the functions of :mod:`ftsmc.metrics` on the chunk plus the
+last sample of the previous one, so the integrals add up exactly like windowed ones) and keeps
+only a few floats per index, so a run's memory does not grow with its duration -- except for
+``chattering_hf_share``, a spectral share of the whole record, for which the command is kept as
+float64 blocks of 1 MiB (8 bytes per sample, not a row of the run; the instants too,
+only if they are not uniform). The share is then computed with a DCT-II of the record, which is the
+plain FFT of its even extension that :func:`ftsmc.metrics.chattering` takes (same bins, same
+powers), at half its memory.
+
+The result equals ``metrics.summarize`` on the concatenated record up to rounding (the sums are
+added chunk by chunk: relative differences of order 1e-15, pinned at 1e-12 by the tests).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.fft
+
+from . import metrics
+from .errors import ConfigError
+from .validation import choice, nonnegative, positive
+
+__all__ = ["RunningSummary"]
+
+
+class _Samples:
+    """A growing float64 record in fixed 1 MiB blocks: appending never copies what is stored,
+    and the blocks are large enough that the allocator maps them from (and returns them to)
+    the system instead of keeping them in its heap."""
+
+    BLOCK = 1 << 17  # samples per block (1 MiB)
+
+    def __init__(self, first: np.ndarray | None = None):
+        self._blocks: list[np.ndarray] = []
+        self._fill = self.BLOCK
+        if first is not None:
+            self.append(first)
+
+    def append(self, values: np.ndarray) -> None:
+        i = 0
+        while i < len(values):
+            if self._fill == self.BLOCK:
+                self._blocks.append(np.empty(self.BLOCK))
+                self._fill = 0
+            k = min(self.BLOCK - self._fill, len(values) - i)
+            self._blocks[-1][self._fill:self._fill + k] = values[i:i + k]
+            self._fill += k
+            i += k
+
+    def array(self) -> np.ndarray:
+        """Everything appended, as one new array."""
+        if not self._blocks:
+            return np.empty(0)
+        return np.concatenate([*self._blocks[:-1], self._blocks[-1][:self._fill]])
+
+
+class RunningSummary:
+    """Online :func:`ftsmc.metrics.summarize` (without windows).
+
+    Parameters
+    ----------
+    reaching_band : float
+        Band of the reaching time of ``s`` [unit of s], ``>= 0``.
+    settling_tolerance : float
+        Absolute band of the settling time of ``e1`` [unit of e1], ``> 0``.
+    cutoff_hz : float
+        Chattering cutoff [Hz], ``> 0``.
+    isv_method : str
+        See :func:`ftsmc.metrics.isv` (``"zoh"`` for a held command).
+    """
+
+    def __init__(self, *, reaching_band: float = 1e-2, settling_tolerance: float = 1e-2,
+                 cutoff_hz: float = metrics.DEFAULT_CUTOFF_HZ, isv_method: str = "trapezoid"):
+        self.reaching_band = nonnegative("reaching_band", reaching_band)
+        self.settling_tolerance = positive("settling_tolerance", settling_tolerance)
+        self.cutoff_hz = positive("cutoff_hz", cutoff_hz)
+        self.isv_method = choice("isv_method", isv_method, ("trapezoid", "linear", "zoh"))
+        self.n = 0
+        self._t0 = math.nan
+        self._t_last = math.nan
+        self._last: np.ndarray | None = None  # (5,) last sample: t, e1, e2, u, s
+        self._sums = dict.fromkeys(("iae_e1", "iae_e2", "itae_e1", "itae_e2", "isv", "tv"), 0.0)
+        self._max_abs_u = 0.0
+        self._reaching = math.nan
+        self._settling = math.nan
+        self._u_all = _Samples()  # the command
+        # Instants are stored only once they stop being uniform (metrics' criterion below).
+        self._t_all: _Samples | None = None
+        self._h0 = math.nan
+        self._h_min, self._h_max = math.inf, -math.inf
+
+    def add(self, t, e1, e2, u, s) -> None:
+        """Append a chunk of samples (1-D arrays of one length, finite, ``t`` increasing and
+        after the previous chunk's last instant)."""
+        fresh = np.vstack([np.asarray(v, dtype=float) for v in (t, e1, e2, u, s)])
+        if fresh.shape[1] == 0:
+            return
+        if self._last is None:
+            self._t0 = float(fresh[0, 0])
+            self._reaching = self._settling = self._t0
+            chunk = fresh
+        else:
+            chunk = np.hstack((self._last[:, None], fresh))
+        self._last = chunk[:, -1].copy()
+        self._t_last = float(chunk[0, -1])
+        self.n += fresh.shape[1]
+        self._u_all.append(fresh[3])
+        self._track_instants(chunk[0], fresh[0])
+        self._max_abs_u = max(self._max_abs_u, float(np.max(np.abs(fresh[3]))))
+        if chunk.shape[1] < 2:
+            return
+        tc, e1c, e2c, uc, sc = chunk
+        sums = self._sums
+        sums["iae_e1"] += metrics.iae(tc, e1c)
+        sums["iae_e2"] += metrics.iae(tc, e2c)
+        sums["itae_e1"] += metrics.itae(tc, e1c, t_origin=self._t0)
+        sums["itae_e2"] += metrics.itae(tc, e2c, t_origin=self._t0)
+        sums["isv"] += metrics.isv(tc, uc, method=self.isv_method)
+        sums["tv"] += float(np.sum(np.abs(np.diff(uc))))
+        # A chunk whose samples all lie in the band leaves the last entry where it was; any
+        # sample outside it moves the entry into this chunk (or to inf at its end).
+        reaching = metrics.reaching_time(tc, sc, self.reaching_band)
+        if reaching != tc[0]:
+            self._reaching = reaching
+        settling = metrics.settling_time(tc, e1c, self.settling_tolerance)
+        if settling != tc[0]:
+            self._settling = settling
+
+    def _track_instants(self, t: np.ndarray, fresh_t: np.ndarray) -> None:
+        if len(t) >= 2:
+            h = np.diff(t)
+            if math.isnan(self._h0):
+                self._h0 = float(h[0])
+            self._h_min = min(self._h_min, float(h.min()))
+            self._h_max = max(self._h_max, float(h.max()))
+        if self._t_all is not None:
+            self._t_all.append(fresh_t)
+        elif self._h_max - self._h_min > 0.5e-9 * self._h0:
+            # Not uniform: from now on the instants are needed. The ones before were uniform
+            # (to 1e-9), so they are rebuilt from the first instant and step: exactly the
+            # plants' clocks ``k dt`` when the record starts at 0, else equal to ~1e-9 h.
+            before = self.n - len(fresh_t)
+            self._t_all = _Samples(self._t0 + self._h0 * np.arange(before))
+            self._t_all.append(fresh_t)
+
+    def _hf_share(self) -> float:
+        u = self._u_all.array()
+        n = len(u)
+        duration = self._t_last - self._t0
+        mean_h = duration / (n - 1)
+        fs = (n - 1) / duration
+        if not self.cutoff_hz < 0.5 * fs:
+            raise ConfigError("cutoff_hz", f"0 < cutoff_hz < Nyquist frequency {0.5 * fs:g} Hz "
+                              "of u's sampling", self.cutoff_hz)
+        if self._h_max - self._h_min > 1e-9 * mean_h:
+            # Non-uniform: metrics' resampling of the linear interpolant on n uniform instants.
+            t = self._t_all.array()
+            u = np.interp(np.linspace(t[0], t[-1], n), t, u)
+        u -= u.mean()  # u is this method's own copy
+        # DCT-II bin k is the even extension's FFT bin k, at k fs / (2 n) Hz, same power.
+        c = scipy.fft.dct(u, type=2, overwrite_x=True)
+        total = float(np.dot(c, c))
+        if total == 0.0:
+            return 0.0  # u is constant: no fluctuating power, no chattering.
+        step = fs / (2 * n)
+        k0 = int(self.cutoff_hz / step)  # first bin above the cutoff (as metrics' freqs > cutoff)
+        while k0 * step <= self.cutoff_hz:
+            k0 += 1
+        while k0 > 0 and (k0 - 1) * step > self.cutoff_hz:
+            k0 -= 1
+        high = c[k0:]
+        return float(np.dot(high, high) / total)
+
+    def result(self) -> dict[str, float]:
+        """The indices of :func:`ftsmc.metrics.summarize` (``n >= 2`` samples needed)."""
+        if self.n < 2:
+            raise ConfigError("t", "len(t) >= 2", self.n)
+        sums = self._sums
+        return {
+            "iae_e1": sums["iae_e1"],
+            "iae_e2": sums["iae_e2"],
+            "itae_e1": sums["itae_e1"],
+            "itae_e2": sums["itae_e2"],
+            "isv": sums["isv"],
+            "max_abs_u": self._max_abs_u,
+            "reaching_time": self._reaching,
+            "settling_time": self._settling,
+            "chattering_tv_per_s": sums["tv"] / (self._t_last - self._t0),
+            "chattering_hf_share": self._hf_share(),
+        }

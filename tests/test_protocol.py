@@ -269,6 +269,36 @@ def test_doc_constants_match_code():
 # --------------------------------------------------------------------------------------------
 
 
+# RFC 3720 (iSCSI) appendix B.4 test vectors of CRC-32C, as the wire's little-endian u32.
+CRC32C_VECTORS = [
+    (bytes(32), 0x8A9136AA),
+    (b"\xff" * 32, 0x62A8AB43),
+    (bytes(range(32)), 0x46DD794E),
+    (bytes(range(31, -1, -1)), 0x113FDB5C),
+    (b"123456789", 0xE3069283),
+]
+
+
+def bitwise_crc32c(data: bytes) -> int:
+    """The CRC-32C definition, one bit at a time (reflected polynomial 0x82F63B78)."""
+    crc = 0xFFFFFFFF
+    for byte in data:
+        crc ^= byte
+        for _ in range(8):
+            crc = (crc >> 1) ^ (0x82F63B78 if crc & 1 else 0)
+    return crc ^ 0xFFFFFFFF
+
+
+@pytest.mark.parametrize(("data", "value"), CRC32C_VECTORS, ids=range(len(CRC32C_VECTORS)))
+def test_crc32c_conforms_to_the_rfc3720_vectors(data, value):
+    assert crc32c(data) == value == bitwise_crc32c(data)
+
+
+@given(st.binary(max_size=p.MAX_FRAME_LEN))
+def test_crc32c_equals_the_bitwise_definition(data):
+    assert crc32c(data) == bitwise_crc32c(data)
+
+
 def error_syndromes(frame_len: int) -> np.ndarray:
     """CRC syndrome of each single-bit error of a ``frame_len``-byte frame (data bits, CRC bits).
 
@@ -634,7 +664,9 @@ def test_sequence_tracker_counts_losses_across_wraparound():
 
 
 def test_benchmark_runs_and_reports_per_message_times(capsys):
-    result = p.benchmark_codec(n_pairs=300)
+    from ftsmc.bench.hardware import benchmark_codec
+
+    result = benchmark_codec(n_pairs=300)
     with capsys.disabled():
         print(
             f"\nprotocol codec: encode ForceCommand {result['encode_command_us']:.2f} us, "

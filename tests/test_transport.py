@@ -317,6 +317,18 @@ def test_port_is_exclusive():
         assert info.value.operation == "open"
 
 
+def test_a_frame_the_kernel_took_whole_is_never_reported_as_timed_out():
+    # pyserial judged its write time-out after os.write had sent the frame: with a 1 us limit
+    # every write "timed out" although the device received every byte.
+    messages = [report(i) for i in range(200)]
+    with open_pty_pair() as pty, SerialTransport(pty.host_port, write_timeout_s=1e-6) as t:
+        for m in messages:
+            t.send(m)
+        received = drain_device(pty, FrameDecoder(), len(messages))
+        assert t.counters().write_failures == 0 and t.counters().frames_out == len(messages)
+    assert received == messages
+
+
 def test_write_timeout_is_a_transport_error_and_the_next_frame_resynchronises():
     frame_message = report(1)
     with open_pty_pair() as pty, SerialTransport(pty.host_port, write_timeout_s=0.02) as t:

@@ -12,8 +12,6 @@ imports this package; it talks to the emulator through the serial port, as to a 
 * :mod:`.physics` -- :class:`RigPhysics`, the MuJoCo model integrated to each event's instant.
 * :mod:`.process` -- :func:`serve` (the CLI), :class:`EmulatorProcess` (a child process for
   tests), :class:`EmulatorThread`.
-* :mod:`.benchmark` -- the measurements of ``docs/hardware.md`` (``python -m
-  envs.emulator.benchmark``).
 """
 
 from __future__ import annotations

@@ -26,9 +26,12 @@ from __future__ import annotations
 import enum
 import time
 
+from ftsmc.errors import HardwareError
+
 __all__ = [
     "TRANSITIONS",
     "AdapterState",
+    "DeviceFaultError",
     "DeviceRefusedError",
     "FaultLatchedError",
     "HandshakeError",
@@ -59,10 +62,6 @@ TRANSITIONS: dict[AdapterState, frozenset[AdapterState]] = {
 }
 
 
-class HardwareError(RuntimeError):
-    """The rig cannot do what was asked; the adapter has stopped the motor (zero, DISARM)."""
-
-
 class HandshakeError(HardwareError):
     """No compatible device answered, or it is not the rig the calibration describes."""
 
@@ -78,6 +77,12 @@ class DeviceRefusedError(HardwareError):
 
 class FaultLatchedError(HardwareError):
     """A fault is latched (host or device): nothing drives until :meth:`clear_faults`."""
+
+
+class DeviceFaultError(FaultLatchedError):
+    """A run stopped by a fault: one the device reported (``"device fault: WATCHDOG"``) or one
+    the host's sensor checks found (an encoder glitch, a stuck encoder). The motor was stopped
+    (zero, DISARM) and the fault is latched."""
 
 
 class LinkLostError(HardwareError):

@@ -16,7 +16,7 @@ length, unknown type, unknown device state) and leaves semantic checks to the re
 machine (the device answers those with a :class:`Nack`).
 
 Speed: the host encodes one :class:`ForceCommand` and decodes one :class:`StateReport` per control
-period (1 ms by default); :func:`benchmark_codec` measures that pair.
+period (1 ms by default); :func:`ftsmc.bench.hardware.benchmark_codec` measures that pair.
 """
 
 from __future__ import annotations
@@ -26,11 +26,11 @@ import enum
 import math
 import operator
 import struct
-import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar, NamedTuple
 
+import google_crc32c as _google_crc32c
 from cobs import cobs as _cobs
 
 __all__ = [
@@ -74,7 +74,6 @@ __all__ = [
     "SequenceTracker",
     "StateReport",
     "Switch",
-    "benchmark_codec",
     "crc32c",
     "decode_frame",
     "decode_unstuffed",
@@ -261,29 +260,14 @@ class ProtocolError(ValueError):
 # --------------------------------------------------------------------------------------------
 
 
-def _crc32c_table() -> tuple[int, ...]:
-    table = []
-    for byte in range(256):
-        crc = byte
-        for _ in range(8):
-            crc = (crc >> 1) ^ (0x82F63B78 if crc & 1 else 0)
-        table.append(crc)
-    return tuple(table)
-
-
-_CRC_TABLE = _crc32c_table()
-
-
-def crc32c(data: bytes, _table: tuple[int, ...] = _CRC_TABLE) -> int:
+def crc32c(data: bytes) -> int:
     """CRC-32C of ``data`` (``docs/protocol.md``, section *CRC*), an int in ``[0, 2**32)``.
 
-    Table-driven, one byte per step: about 0.1 us per byte in CPython, i.e. a few microseconds
-    for the largest version-1 frame. Chosen over CRC-16 for its Hamming distance (see the doc).
+    Computed by the ``google-crc32c`` package (hardware CRC32 instructions where the CPU has
+    them): about 0.15 us per frame against 9 us for a table-driven loop in CPython. Chosen over
+    CRC-16 for its Hamming distance (see the doc).
     """
-    crc = 0xFFFFFFFF
-    for b in data:
-        crc = _table[(crc ^ b) & 0xFF] ^ (crc >> 8)
-    return crc ^ 0xFFFFFFFF
+    return _google_crc32c.value(data)
 
 
 # --------------------------------------------------------------------------------------------
@@ -622,6 +606,11 @@ def frame_length(cls: type[Message]) -> int:
 
 def _refuse_number(field: str, value: object, low: int, high: int) -> None:
     """Raise the right ProtocolError for ``value`` that is not an int in ``[low, high]``."""
+    if isinstance(value, (bool, complex)) or (
+            getattr(value, "dtype", None) is not None and value.dtype.kind in "bc"):
+        # True is not 1 unit of motor command, and a complex number has no place on a wire.
+        raise ProtocolError(
+            RejectReason.INVALID_FIELD, f"{field} must be a real integer, got {value!r}")
     try:
         as_int = operator.index(value)
     except TypeError:
@@ -1063,76 +1052,3 @@ def motor_command_from_fraction(fraction: float) -> int:
 def fraction_from_motor_command(motor_command: int) -> float:
     """Fraction of the driver's full-scale output of ``motor_command`` [1]."""
     return motor_command / MOTOR_COMMAND_MAX
-
-
-# --------------------------------------------------------------------------------------------
-# Benchmark (not a test: prints ratios, asserts nothing about speed)
-# --------------------------------------------------------------------------------------------
-
-
-def benchmark_codec(n_pairs: int = 20_000, period_s: float = 1e-3) -> dict[str, float]:
-    """Time the per-cycle host work: build + encode one ForceCommand, decode one StateReport.
-
-    Parameters
-    ----------
-    n_pairs : int
-        Cycles to time (the best of three runs is reported, to suppress scheduler noise).
-    period_s : float
-        Control period the pair is compared with [s].
-
-    Returns
-    -------
-    dict
-        ``encode_command_us``, ``decode_state_us`` and ``pair_us`` [us per message or pair],
-        ``pair_fraction_of_period`` [1] and ``n_pairs``.
-    """
-    report = StateReport(
-        seq=4321,
-        device_time_us=123_456_789_012,
-        pole_counts=-2048,
-        cart_counts=150_000,
-        applied_command=-12_345,
-        last_command_seq=4320,
-        fault_flags=0,
-        switches=0,
-        device_state=DeviceState.ARMED,
-        rx_errors=3,
-    )
-    report_frame = encode_frame(report)
-    decoder = FrameDecoder(expect=DEVICE_TO_HOST)
-    if decoder.feed(report_frame) != [report] or decode_frame(
-        encode_frame(ForceCommand(seq=7, motor_command=-7))
-    ) != ForceCommand(seq=7, motor_command=-7):
-        raise AssertionError("benchmark round trip failed")
-
-    def run_encode() -> float:
-        t0 = time.perf_counter()
-        for i in range(n_pairs):
-            encode_frame(ForceCommand(i & 0xFFFF, (i & 0x3FFF) - 8192))
-        return time.perf_counter() - t0
-
-    def run_decode() -> float:
-        feed = decoder.feed
-        t0 = time.perf_counter()
-        for _ in range(n_pairs):
-            feed(report_frame)
-        return time.perf_counter() - t0
-
-    def run_pair() -> float:
-        feed = decoder.feed
-        t0 = time.perf_counter()
-        for i in range(n_pairs):
-            encode_frame(ForceCommand(i & 0xFFFF, (i & 0x3FFF) - 8192))
-            feed(report_frame)
-        return time.perf_counter() - t0
-
-    enc = min(run_encode() for _ in range(3)) / n_pairs
-    dec = min(run_decode() for _ in range(3)) / n_pairs
-    pair = min(run_pair() for _ in range(3)) / n_pairs
-    return {
-        "encode_command_us": enc * 1e6,
-        "decode_state_us": dec * 1e6,
-        "pair_us": pair * 1e6,
-        "pair_fraction_of_period": pair / period_s,
-        "n_pairs": float(n_pairs),
-    }

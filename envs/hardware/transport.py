@@ -169,6 +169,9 @@ class SerialTransport:
             self._fd: int | None = self._serial.fileno()
         except (AttributeError, NotImplementedError, OSError, serial.SerialException):
             self._fd = None  # URL handlers without a file descriptor: wait inside read()
+        if self._fd is not None:
+            os.set_blocking(self._fd, False)  # writes wait in select, never inside write()
+        self._write_timeout_s = write_timeout_s
         self.decoder = FrameDecoder(expect=expect)
         self._closed = False
         self._resync_next_write = False
@@ -229,36 +232,78 @@ class SerialTransport:
         return self.send_frame(encode_frame(message))
 
     def send_frame(self, frame: bytes) -> int:
-        """Write one complete wire frame (ending in its 0x00 delimiter) in one call.
+        """Write one complete wire frame (ending in its 0x00 delimiter); return the bytes
+        written.
+
+        A frame the kernel accepted whole is sent, however long the call took: the write
+        time-out is judged only while bytes remain unsent, and only after one more attempt to
+        write them (a host descheduled for longer than the time-out finds the line free when it
+        runs again). pyserial's own ``Serial.write`` judges it after the bytes have gone, which
+        turned any 10 ms preemption into a lost link.
 
         After a failed write the peer may hold part of a frame, so the next frame is preceded by
         an extra 0x00: the peer then drops the fragment instead of merging it with that frame.
-        A write that timed out may still have sent the whole frame (pyserial reports the timeout
-        when the line stays busy after the last byte was queued): after a
-        :class:`TransportError` the caller must assume the frame may or may not have arrived.
         """
         self._require_open("write")
         if self._resync_next_write:
             frame = b"\x00" + frame
+        if self._fd is not None:
+            written = self._write_fd(frame)
+        else:
+            written = self._write_pyserial(frame)
+        self._resync_next_write = False
+        self.bytes_out += written
+        self.frames_out += 1
+        return written
+
+    def _write_fd(self, frame: bytes) -> int:
+        """All of ``frame`` to the port's (non-blocking) descriptor, waiting for room while the
+        time-out allows."""
+        fd = self._fd
+        view = memoryview(frame)
+        sent = 0
+        deadline = None
+        while True:
+            try:
+                sent += os.write(fd, view[sent:])
+            except BlockingIOError:
+                pass
+            except OSError as exc:
+                self._write_failed()
+                raise TransportError(self.port, "write", f"device error: {exc}") from exc
+            if sent == len(frame):
+                return sent
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + self._write_timeout_s
+            elif now >= deadline:
+                self._write_failed()
+                raise TransportError(
+                    self.port, "write",
+                    f"timed out after {self._write_timeout_s * 1e3:.1f} ms with {len(frame) - sent}"
+                    f" of {len(frame)} bytes unsent (is the device reading?)")
+            try:
+                select.select([], [fd], [], deadline - now)
+            except (OSError, ValueError) as exc:
+                self._write_failed()
+                raise TransportError(self.port, "write", f"select failed: {exc}") from exc
+
+    def _write_pyserial(self, frame: bytes) -> int:
+        """URL handlers without a descriptor: pyserial's write (its time-out semantics)."""
         try:
             written = self._serial.write(frame)
         except serial.SerialTimeoutException as exc:
             self._write_failed()
             raise TransportError(
-                self.port,
-                "write",
-                f"timed out after {self._serial.write_timeout * 1e3:.1f} ms with "
-                f"{len(frame)} bytes to send (is the device reading?)",
-            ) from exc
+                self.port, "write",
+                f"timed out after {self._write_timeout_s * 1e3:.1f} ms with {len(frame)} bytes "
+                "to send (is the device reading?)") from exc
         except (serial.SerialException, OSError) as exc:
             self._write_failed()
             raise TransportError(self.port, "write", f"device error: {exc}") from exc
         if written != len(frame):
             self._write_failed()
             raise TransportError(self.port, "write", f"wrote {written} of {len(frame)} bytes")
-        self._resync_next_write = False
-        self.bytes_out += written
-        self.frames_out += 1
         return written
 
     def _write_failed(self) -> None:

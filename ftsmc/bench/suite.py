@@ -105,8 +105,8 @@ def run_bench(quick: bool = False) -> dict:
 def _optional_benches(quick: bool) -> dict:
     """Benchmarks of the other backends and layers: MuJoCo rig, MCAP logging, batch engine,
     hardware wire codec."""
-    from envs.hardware.protocol import benchmark_codec
     from ftsmc.bench.batch import batch_bench
+    from ftsmc.bench.hardware import benchmark_codec
     from ftsmc.bench.mujoco_loop import logging_bench, mujoco_bench
 
     out: dict = {}

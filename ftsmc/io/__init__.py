@@ -23,10 +23,8 @@ import importlib
 import importlib.metadata
 import json
 import math
-import signal
 import subprocess
 import sys
-import threading
 from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -331,19 +329,16 @@ def make_sink(
     return TeeSink(*sinks)
 
 
-class _Terminated(SystemExit):
-    """Raised in the main thread by the SIGTERM handler of :func:`run_guard`."""
-
-
 @contextlib.contextmanager
 def run_guard(sink: RunSink, *, handle_sigterm: bool = True) -> Iterator[RunSink]:
     """Finish ``sink`` however the ``with`` block ends.
 
     On normal exit nothing is done (the runner calls ``finish(metrics)`` itself; if it did not,
     ``finish({})`` is called). On an exception, including ``KeyboardInterrupt`` (SIGINT) and
-    SIGTERM (turned into ``SystemExit(143)`` while the block runs, in the main thread only),
-    an ``"aborted"`` event naming the cause is logged and ``finish({})`` is called before the
-    exception propagates. Previous SIGTERM handlers are restored on exit.
+    SIGTERM (turned into :class:`envs.signals.Terminated`, ``SystemExit(143)``, by the process's
+    one SIGTERM guard while the block runs, in the main thread only), an ``"aborted"`` event
+    naming the cause is logged and ``finish({})`` is called before the exception propagates.
+    The previous SIGTERM handler is restored when the last guard holder exits.
 
     Examples
     --------
@@ -352,30 +347,22 @@ def run_guard(sink: RunSink, *, handle_sigterm: bool = True) -> Iterator[RunSink
     ...     for row in rows: sink.log_row(row)
     ...     sink.finish(metrics)
     """
-    previous = None
-    install = handle_sigterm and threading.current_thread() is threading.main_thread()
-    if install:
+    from envs.signals import Terminated, sigterm_guard
 
-        def _on_sigterm(signum, frame):
-            raise _Terminated(128 + signal.SIGTERM)
-
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    try:
-        yield sink
-    except BaseException as exc:
-        cause = "SIGTERM" if isinstance(exc, _Terminated) else type(exc).__name__
-        with contextlib.suppress(Exception):
-            t = float(getattr(sink, "last_t_s", 0.0))
-            sink.log_event(t if math.isfinite(t) else 0.0, "aborted", f"{cause}: {exc}")
-        # A failing finish must not hide why the run stopped.
-        with contextlib.suppress(Exception):
+    with sigterm_guard(handle_sigterm):
+        try:
+            yield sink
+        except BaseException as exc:
+            cause = "SIGTERM" if isinstance(exc, Terminated) else type(exc).__name__
+            with contextlib.suppress(Exception):
+                t = float(getattr(sink, "last_t_s", 0.0))
+                sink.log_event(t if math.isfinite(t) else 0.0, "aborted", f"{cause}: {exc}")
+            # A failing finish must not hide why the run stopped.
+            with contextlib.suppress(Exception):
+                sink.finish({})
+            raise
+        else:
             sink.finish({})
-        raise
-    else:
-        sink.finish({})
-    finally:
-        if install:
-            signal.signal(signal.SIGTERM, previous)
 
 
 def json_dumps(value: Any) -> str:

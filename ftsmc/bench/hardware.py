@@ -1,13 +1,16 @@
-"""Measurements behind ``docs/hardware.md``: the real-time loop through the adapter against the
-emulator, and the device watchdog's trip latency. Benchmarks print figures; they assert nothing.
+"""Benchmarks of the hardware path: the wire codec, the real-time loop through the adapter
+against the emulator, and the device watchdog's trip latency. Benchmarks print figures; they
+assert nothing about speed.
 
-``python -m envs.emulator.benchmark [--seconds 8] [--trials 200]`` prints, on this machine:
+``python -m ftsmc.bench.hardware [--seconds 8] [--trials 200]`` prints, on this machine:
 
 * the swing-up supervisor (the ``swingup`` scenario's controller) through
   :class:`~envs.hardware.HardwareCartPendulum` at 1, 2 and 5 ms, with the emulator as a child
   process and, at 1 ms, on a thread of the host's process: jitter, response, late and missed
   cycles, command success (:meth:`~envs.hardware.HardwareCartPendulum.run_statistics`);
 * the watchdog's trip latency after the last command, on the device clock and on the host's.
+
+``ftsmc bench`` runs :func:`benchmark_codec` (the per-cycle encode and decode).
 """
 
 from __future__ import annotations
@@ -20,23 +23,96 @@ from pathlib import Path
 
 import numpy as np
 
-from ..hardware import HardwareCartPendulum
-from ..hardware.protocol import (
+from envs.emulator.options import EmulatorOptions
+from envs.emulator.process import EmulatorProcess, EmulatorThread
+from envs.hardware import HardwareCartPendulum
+from envs.hardware.protocol import (
+    DEVICE_TO_HOST,
     Ack,
     Arm,
     ClearFault,
     Configure,
     DeviceInfo,
+    DeviceState,
     ForceCommand,
+    FrameDecoder,
     Hello,
     SequenceCounter,
     StateReport,
+    decode_frame,
+    encode_frame,
 )
-from ..hardware.transport import SerialTransport
-from .options import EmulatorOptions
-from .process import EmulatorProcess, EmulatorThread
+from envs.hardware.transport import SerialTransport
 
-__all__ = ["benchmark_realtime", "benchmark_watchdog"]
+__all__ = ["benchmark_codec", "benchmark_realtime", "benchmark_watchdog"]
+
+
+def benchmark_codec(n_pairs: int = 20_000, period_s: float = 1e-3) -> dict[str, float]:
+    """Time the per-cycle host work: build + encode one ForceCommand, decode one StateReport.
+
+    Parameters
+    ----------
+    n_pairs : int
+        Cycles to time (the best of three runs is reported, to suppress scheduler noise).
+    period_s : float
+        Control period the pair is compared with [s].
+
+    Returns
+    -------
+    dict
+        ``encode_command_us``, ``decode_state_us`` and ``pair_us`` [us per message or pair],
+        ``pair_fraction_of_period`` [1] and ``n_pairs``.
+    """
+    report = StateReport(
+        seq=4321,
+        device_time_us=123_456_789_012,
+        pole_counts=-2048,
+        cart_counts=150_000,
+        applied_command=-12_345,
+        last_command_seq=4320,
+        fault_flags=0,
+        switches=0,
+        device_state=DeviceState.ARMED,
+        rx_errors=3,
+    )
+    report_frame = encode_frame(report)
+    decoder = FrameDecoder(expect=DEVICE_TO_HOST)
+    if decoder.feed(report_frame) != [report] or decode_frame(
+        encode_frame(ForceCommand(seq=7, motor_command=-7))
+    ) != ForceCommand(seq=7, motor_command=-7):
+        raise AssertionError("benchmark round trip failed")
+
+    def run_encode() -> float:
+        t0 = time.perf_counter()
+        for i in range(n_pairs):
+            encode_frame(ForceCommand(i & 0xFFFF, (i & 0x3FFF) - 8192))
+        return time.perf_counter() - t0
+
+    def run_decode() -> float:
+        feed = decoder.feed
+        t0 = time.perf_counter()
+        for _ in range(n_pairs):
+            feed(report_frame)
+        return time.perf_counter() - t0
+
+    def run_pair() -> float:
+        feed = decoder.feed
+        t0 = time.perf_counter()
+        for i in range(n_pairs):
+            encode_frame(ForceCommand(i & 0xFFFF, (i & 0x3FFF) - 8192))
+            feed(report_frame)
+        return time.perf_counter() - t0
+
+    enc = min(run_encode() for _ in range(3)) / n_pairs
+    dec = min(run_decode() for _ in range(3)) / n_pairs
+    pair = min(run_pair() for _ in range(3)) / n_pairs
+    return {
+        "encode_command_us": enc * 1e6,
+        "decode_state_us": dec * 1e6,
+        "pair_us": pair * 1e6,
+        "pair_fraction_of_period": pair / period_s,
+        "n_pairs": float(n_pairs),
+    }
 
 
 def benchmark_realtime(period_s: float = 1e-3, seconds: float = 8.0,

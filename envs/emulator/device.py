@@ -8,10 +8,23 @@ machine of section 8.1, and on every tick of its control period latches the two 
 one STATE_REPORT. A valid FORCE_COMMAND acts at once (from the next physics step).
 
 Real time: the tick schedule is absolute (``tick_k = t_configure + k T`` on
-:func:`time.monotonic`), ``select`` waits for the earlier of the next tick, the next queued
-output frame and host input; the physics is integrated to each event's instant. A late wake-up
-never shifts the schedule: the ticks that are due are all processed (their samples are taken at
-their own instants) and counted as ``tick_overruns``.
+:func:`time.monotonic`), ``select`` sleeps until the earlier of the next tick's deadline, the
+next queued output frame and host input; the physics is integrated to each event's instant. A
+late wake-up never shifts the schedule: the ticks that are due are all processed (their samples
+are taken at their own instants) and counted as ``tick_overruns``.
+
+Lockstep (``options.lockstep``): while ARMED the device clock does not follow the wall clock; it
+stands at the latest tick until a FORCE_COMMAND arrives, then jumps to the next tick (a report
+that is dropped, damaged or held back does not reach the host, so the clock runs on to the next
+tick until one intact report has been written). The device then waits for the host, never the
+host for the device's scheduler, so the protocol and adapter logic can be tested without
+depending on wall-clock scheduling. Outside ARMED the clock follows the wall clock from where it
+stood.
+
+The host closing the port (a pty whose slave nobody holds reads ``EIO``; a USB CDC device sees
+DTR drop) ends the session: motor off (a WATCHDOG fault if it was ARMED), UNCONFIGURED, no more
+ticks. While no host is attached the device polls every 50 ms and only keeps the physics
+integrated, so an idle emulator costs almost nothing.
 
 Fault injection (:class:`~envs.emulator.options.EmulatorOptions`) acts on STATE_REPORTs (drop,
 delay, corrupt, truncate, extend, late host), on incoming host frames (``drop_rx_rate``) and on
@@ -83,6 +96,8 @@ _U32 = struct.Struct("<I")
 _SWITCH_QUIET_US = 10_000
 _END_STOP_FAULTS = ((Switch.END_STOP_NEG, FaultFlag.END_STOP_NEG),
                     (Switch.END_STOP_POS, FaultFlag.END_STOP_POS))
+#: Most frames queued for output; beyond it the oldest report is dropped (section 8.5).
+_OUT_MAX = 256
 #: Longest select() wait while idle [s]: how fast a stop request is noticed.
 _IDLE_WAIT_S = 0.05
 
@@ -113,6 +128,12 @@ class RigEmulator:
         os.set_blocking(fd, False)
         self._clock = clock
         self._boot_s = clock()
+        self._lockstep = options.lockstep
+        self._frozen_us: int | None = None  # lockstep: the device clock while it stands still
+        self._skew_us = 0  # lockstep: device clock minus wall clock, after standing still
+        self._awaiting_command = False
+        self._intact_report_written = False
+        self.host_attached = True
         self.physics = RigPhysics(options)
         self._pole = EncoderQuantizer.rotary(options.pole_counts_per_rev)
         self._cart = EncoderQuantizer.linear(options.cart_counts_per_m)
@@ -152,29 +173,91 @@ class RigEmulator:
 
     def now_us(self) -> int:
         """Device clock [us since power-up]."""
-        return int((self._clock() - self._boot_s) * 1e6)
+        if self._frozen_us is not None:
+            return self._frozen_us
+        return int((self._clock() - self._boot_s) * 1e6) + self._skew_us
+
+    def _freeze_clock(self) -> None:
+        if self._lockstep and self._frozen_us is None:
+            self._frozen_us = self.now_us()
+            self._awaiting_command = False  # send the first armed report without waiting
+
+    def _thaw_clock(self) -> None:
+        if self._frozen_us is not None:
+            frozen, self._frozen_us = self._frozen_us, None
+            self._skew_us += frozen - self.now_us()
 
     # -- main loop ----------------------------------------------------------------------------
 
     def serve(self, should_stop: Callable[[], bool]) -> None:
         """Run the device until ``should_stop()`` is true (checked at least every 50 ms)."""
-        fd = self.fd
         while not should_stop():
-            now = self.now_us()
-            wake = now + int(_IDLE_WAIT_S * 1e6)
-            if self.next_tick_us is not None:
-                wake = min(wake, self.next_tick_us)
-            if self._out:
-                wake = min(wake, self._out[0][0])
-            readable, _, _ = select.select([fd], [], [], max(0, wake - now) * 1e-6)
-            if readable:
-                self._read()
-            self._run_due_ticks()
-            self._flush()
+            if not self.host_attached:
+                self._wait_for_host()
+            elif self._frozen_us is not None:
+                self._lockstep_step()
+            else:
+                self._realtime_step()
             if self._record is not None and self._clock() > self._record_flush_s:
                 self._record.flush()
                 self._record_flush_s = self._clock() + 0.1
         self.shutdown()
+
+    def _realtime_step(self) -> None:
+        """Sleep until the next deadline (tick, queued frame) or host input, then serve it."""
+        now = self.now_us()
+        wake = now + int(_IDLE_WAIT_S * 1e6)
+        if self.next_tick_us is not None:
+            wake = min(wake, self.next_tick_us)
+        if self._out:
+            wake = min(wake, self._out[0][0])
+        # Sleep to the absolute deadline on the wall clock (no integer-us truncation, so the
+        # loop does not spin on a deadline a fraction of a microsecond away).
+        timeout = (wake - self._skew_us) * 1e-6 + self._boot_s - self._clock()
+        readable, _, _ = select.select([self.fd], [], [], max(0.0, timeout))
+        if readable:
+            self._read()
+        self._run_due_ticks()
+        self._flush()
+
+    def _lockstep_step(self) -> None:
+        """ARMED in lockstep: run ticks until one intact report is out, then wait for the
+        host's command (or any other frame) without a deadline."""
+        if not self._awaiting_command:
+            self._frozen_us = self.next_tick_us
+            self._intact_report_written = False
+            self._run_due_ticks()
+            self._flush()
+            self._awaiting_command = self._intact_report_written
+            wait = 0.0
+        else:
+            wait = _IDLE_WAIT_S
+        readable, _, _ = select.select([self.fd], [], [], wait)
+        if readable:
+            self._read()
+
+    def _wait_for_host(self) -> None:
+        """No host holds the port: keep the (motor-off) physics in real time, poll for one."""
+        time.sleep(_IDLE_WAIT_S)
+        self.physics.advance_to(self.now_us() * 1e-6)
+        self._read()
+
+    def _host_hung_up(self) -> None:
+        """The host closed the port: the session ends (motor off, UNCONFIGURED, no ticks)."""
+        now = self.now_us()
+        self.host_attached = False
+        self.counters["host_hangups"] += 1
+        self._event("host_hangup")
+        if self.state is DeviceState.ARMED:
+            self._latch(FaultFlag.WATCHDOG, now, detail="host closed the port while armed")
+        self._motor_off()
+        self._thaw_clock()
+        self._set_state(DeviceState.UNCONFIGURED, now)
+        self.session_open = False
+        self.next_tick_us = None
+        self._out.clear()
+        self._rx = b""
+        self._discarding = False
 
     def shutdown(self) -> None:
         """Motor off, final counters to ``options.stats``, record closed. Idempotent."""
@@ -201,12 +284,17 @@ class RigEmulator:
         try:
             data = os.read(self.fd, 4096)
         except BlockingIOError:
-            return
+            data = None
         except OSError as exc:
-            if exc.errno == errno.EIO:  # no host end open: nothing to read
-                time.sleep(0.01)
-                return
-            raise
+            if exc.errno != errno.EIO:  # Linux: EIO when no process holds the host end
+                raise
+            if self.host_attached:
+                self._host_hung_up()
+            return
+        if not self.host_attached:
+            self.host_attached = True
+            self.counters["host_attaches"] += 1
+            self._event("host_attach")
         if data:
             self._feed(data)
 
@@ -321,6 +409,7 @@ class RigEmulator:
         self.last_command_seq = m.seq
         self._last_command_us = now
         self.counters["commands_applied"] += 1
+        self._awaiting_command = False  # lockstep: the clock may run to the next tick
 
     def _on_hello(self, m: Hello, now: int) -> None:
         self._event("rx", type="HELLO", seq=m.seq)
@@ -395,6 +484,10 @@ class RigEmulator:
         if new is not self.state:
             self._event("state", old=self.state.name, new=new.name)
             self.state = new
+            if new is DeviceState.ARMED:
+                self._freeze_clock()
+            else:
+                self._thaw_clock()
 
     def _motor_off(self) -> None:
         self.applied_command = 0
@@ -502,15 +595,17 @@ class RigEmulator:
             due += int(o.delay_s * 1e6)
             self.counters["inj_delay"] += 1
             self._event("inject", kind="delay", tick_us=tick_us)
+        intact = True
         for kind, rate in (("corrupt", o.corrupt_rate), ("truncate", o.truncate_rate),
                            ("extend", o.extend_rate)):
             if rate and rng.random() < rate:
                 frame = self._damage(frame, kind)
+                intact = False
                 self.counters[f"inj_{kind}"] += 1
                 self._event("inject", kind=kind, tick_us=tick_us)
                 break
         self.counters["reports"] += 1
-        self._queue(due, frame, droppable=True)
+        self._queue(due, frame, droppable=True, intact_report=intact)
 
     def _damage(self, frame: bytes, kind: str) -> bytes:
         """``frame`` re-stuffed after damaging its content, so that the receiver sees exactly
@@ -525,10 +620,19 @@ class RigEmulator:
             raw.append(self._rng.randrange(1, 256))
         return _cobs.encode(bytes(raw)) + b"\x00"
 
-    def _queue(self, due_us: int, data: bytes, droppable: bool) -> None:
+    def _queue(self, due_us: int, data: bytes, droppable: bool,
+               intact_report: bool = False) -> None:
         if self._out:
             due_us = max(due_us, self._out[-1][0])  # FIFO: never overtake a held-back frame
-        self._out.append([due_us, data, droppable])
+        self._out.append([due_us, data, droppable, intact_report])
+        if len(self._out) > _OUT_MAX:
+            # A host that holds the port without reading: keep the queue bounded by dropping
+            # the oldest report (section 8.5), never an answer, never a frame half sent.
+            for i, item in enumerate(self._out):
+                if item[2]:
+                    del self._out[i]
+                    self.counters["tx_dropped_full"] += 1
+                    break
         if due_us <= self.now_us():
             self._flush()
 
@@ -555,6 +659,8 @@ class RigEmulator:
                 item[2] = False  # a frame half sent must be finished, not dropped
                 return
             out.popleft()
+            if item[3]:
+                self._intact_report_written = True
 
     # -- record ----------------------------------------------------------------------------------
 

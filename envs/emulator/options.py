@@ -64,6 +64,7 @@ class EmulatorOptions:
     overrun_fault: bool = False
     # -- process
     realtime_priority: int = 0
+    lockstep: bool = False
     # -- output
     record: str | None = None
     stats: str | None = None
@@ -104,6 +105,9 @@ class EmulatorOptions:
                               self.x0_m)
         if not (_number(self.theta0_rad) and math.isfinite(self.theta0_rad)):
             raise ConfigError("emulator.theta0_rad", "a finite angle [rad]", self.theta0_rad)
+        if not isinstance(self.lockstep, bool) or not isinstance(self.overrun_fault, bool):
+            name = "lockstep" if not isinstance(self.lockstep, bool) else "overrun_fault"
+            raise ConfigError(f"emulator.{name}", "true or false", getattr(self, name))
         if self.stuck_sensor not in STUCK_SENSORS:
             raise ConfigError("emulator.stuck_sensor", f"one of {STUCK_SENSORS}",
                               self.stuck_sensor)
@@ -198,6 +202,8 @@ _HELP = {
     "overrun_fault": "latch INTERNAL when the emulator misses a tick (off: count only)",
     "realtime_priority": "run the device loop under SCHED_FIFO at this priority (0 = normal; "
                          "needs CAP_SYS_NICE, else a warning)",
+    "lockstep": "while armed, advance the device clock one tick per host command instead of "
+                "with the wall clock (scheduling-independent tests)",
     "record": "write every host frame, fault and injection as JSON lines to this file",
     "stats": "write the final counters as JSON to this file on exit",
 }

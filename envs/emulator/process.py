@@ -49,6 +49,7 @@ def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
     try:
         with PtyPair(link) as pty:
             device = RigEmulator(options, pty.device_fd)
+            pty.release_host_end()
             print(f"{READY_PREFIX} link={pty.link} port={pty.host_port} pid={os.getpid()}",
                   flush=True)
             try:
@@ -195,6 +196,7 @@ class EmulatorThread:
 
         self._pty = PtyPair(self.link)
         self.device = RigEmulator(self.options, self._pty.device_fd)
+        self._pty.release_host_end()
         self._thread = threading.Thread(target=self.device.serve, args=(self._stop.is_set,),
                                         name="rig-emulator", daemon=True)
         self._thread.start()

@@ -454,7 +454,7 @@ class PtyPair:
             os.close(slave)
             raise
         self.device_fd = master
-        self._slave_fd = slave
+        self._slave_fd: int | None = slave
         self._closed = False
 
     def __enter__(self) -> PtyPair:
@@ -465,6 +465,14 @@ class PtyPair:
 
     def __repr__(self) -> str:
         return f"PtyPair(host_port={self.host_port!r}, link={self.link!r})"
+
+    def release_host_end(self) -> None:
+        """Stop holding the slave open: from now on the device end reads ``EIO`` whenever no
+        host has the port open (the emulator takes that as the host closing the port)."""
+        if self._slave_fd is not None:
+            with contextlib.suppress(OSError):
+                os.close(self._slave_fd)
+            self._slave_fd = None
 
     def write_device(self, data: bytes) -> int:
         """Write all of ``data`` to the device end; return its length [bytes]."""
@@ -495,8 +503,10 @@ class PtyPair:
                 if os.readlink(self.link) == self.host_port:
                     os.unlink(self.link)
         for fd in (self.device_fd, self._slave_fd):
-            with contextlib.suppress(OSError):
-                os.close(fd)
+            if fd is not None:
+                with contextlib.suppress(OSError):
+                    os.close(fd)
+        self._slave_fd = None
 
 
 def open_pty_pair(link: str | os.PathLike[str] | None = None) -> PtyPair:

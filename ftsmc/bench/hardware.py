@@ -17,8 +17,10 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -207,6 +209,72 @@ def benchmark_watchdog(trials: int = 200, period_us: int = 1000,
         out.update({f"{name}_p50_us": float(np.percentile(a, 50)),
                     f"{name}_p99_us": float(np.percentile(a, 99)),
                     f"{name}_max_us": float(a.max()), f"{name}_min_us": float(a.min())})
+    return out
+
+
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (Linux ``/proc``)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def soak_emulator(duration_s: float = 3600.0, every_s: float = 10.0, session_s: float = 1.0,
+                  progress=None) -> dict[str, float]:
+    """Run ``ftsmc rig-emulator`` for ``duration_s``; every ``every_s`` a host connects
+    (HELLO, CONFIGURE), reads ``session_s`` of reports in a shadow run and closes the port.
+
+    Returns the sessions tried and failed, the slowest connection (HELLO to CONFIGURE's ACK
+    and the first report) [ms], the emulator's CPU share while no host was attached and over
+    the whole soak [% of one core], and its tick overruns and largest tick lateness [us].
+    """
+    from envs.hardware import HardwareError
+
+    out = {"sessions": 0.0, "failed_sessions": 0.0, "connect_max_ms": 0.0,
+           "reports_read": 0.0}
+    idle_cpu = idle_wall = 0.0
+    with tempfile.TemporaryDirectory() as tmp:
+        with EmulatorProcess(Path(tmp) / "rig", record="") as emu:
+            t_start = time.monotonic()
+            cpu_start = process_cpu_s(emu.pid)
+            next_session = t_start + every_s
+            while time.monotonic() - t_start < duration_s:
+                c0, w0 = process_cpu_s(emu.pid), time.monotonic()
+                time.sleep(max(0.0, min(next_session, t_start + duration_s) - w0))
+                idle_cpu += process_cpu_s(emu.pid) - c0
+                idle_wall += time.monotonic() - w0
+                if time.monotonic() - t_start >= duration_s:
+                    break
+                next_session += every_s
+                out["sessions"] += 1
+                t0 = time.perf_counter()
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        with HardwareCartPendulum(port=emu.link, handshake_retries=3,
+                                                  duration_s=session_s, initial="current",
+                                                  link_timeout_s=0.5) as env:
+                            out["connect_max_ms"] = max(out["connect_max_ms"],
+                                                        (time.perf_counter() - t0) * 1e3)
+                            ts = env.reset()
+                            while not ts.last():
+                                ts = env.step(np.zeros(1))
+                            out["reports_read"] += env.run_statistics()["hw_cycles"]
+                except HardwareError as exc:
+                    out["failed_sessions"] += 1
+                    if progress is not None:
+                        progress(f"session {int(out['sessions'])} failed: {exc}")
+                if progress is not None:
+                    progress(f"{time.monotonic() - t_start:7.0f} s: {int(out['sessions'])} "
+                             f"sessions, {int(out['failed_sessions'])} failed")
+            wall = time.monotonic() - t_start
+            total_cpu = process_cpu_s(emu.pid) - cpu_start
+        stats = emu.stats()
+    out.update(duration_s=wall, idle_cpu_percent=100 * idle_cpu / max(idle_wall, 1e-9),
+               total_cpu_percent=100 * total_cpu / wall,
+               tick_overruns=float(stats.get("tick_overruns", 0)),
+               max_tick_lateness_us=float(stats.get("max_tick_lateness_us", 0)),
+               host_hangups=float(stats.get("host_hangups", 0)))
     return out
 
 

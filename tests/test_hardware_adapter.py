@@ -43,7 +43,8 @@ from ftsmc.references import make_reference
 def rig(tmp_path, request):
     """``(emulator, make)``: an emulator child process (options by indirect parametrisation)
     and ``make(**options)``, which builds adapters on it with the matching calibration."""
-    emu = EmulatorProcess(tmp_path / "rig", EmulatorOptions(**getattr(request, "param", {})))
+    param = {"lockstep": True, **getattr(request, "param", {})}
+    emu = EmulatorProcess(tmp_path / "rig", EmulatorOptions(**param))
     emu.start()
     made: list[HardwareCartPendulum] = []
 
@@ -51,10 +52,9 @@ def rig(tmp_path, request):
         options.setdefault("calibration", emu.options.calibration_dict())
         options.setdefault("arm", True)
         options.setdefault("rest_hold_s", 0.05)
-        # A saturated 2-core machine stalls a process for more than the protocol's 10 ms now and
-        # then; tests about other things must not end on a (correct) watchdog trip. The
-        # watchdog itself is tested with 10 ms below and in test_emulator.py.
-        options.setdefault("watchdog_timeout_s", 0.05)
+        # The emulator runs in lockstep (its clock advances per command while armed), so no
+        # host stall trips its watchdog; the link time-out only has to outlast one.
+        options.setdefault("link_timeout_s", 5.0 if param["lockstep"] else 0.25)
         env = envs.make("hardware", port=emu.link, **options)
         made.append(env)
         return env
@@ -116,10 +116,10 @@ def run(env, controller, duration_s, **kwargs):
     ({"force_limit_n": 25.0}, r"force_limit_n must satisfy 0 < force_limit_n <= 20, got 25.0"),
     ({"soft_rail_limit_m": 0.5}, r"soft_rail_limit_m must satisfy soft_rail_limit_m < "
                                  r"calibration limits.end_stop_m = 0.47 m, got 0.5"),
-    ({"initial": "sideways"}, r"initial must satisfy one of \('hanging', 'upright', "
-                              r"'current'\), got 'sideways'"),
+    ({"initial": "sideways"}, r"initial must satisfy one of .hanging., .upright., "
+                              r".current., got .sideways."),
     ({"arm": True}, r"calibration must satisfy given when arm=True"),
-    ({"arm": "yes"}, r"arm must satisfy True or False, got 'yes'"),
+    ({"arm": "yes"}, r"arm must satisfy true or false, got .yes."),
     ({"watchdog_timeout_s": 1e-3}, r"watchdog_timeout_s must satisfy 0.002 <= "
                                    r"watchdog_timeout_s <= 1, got 0.001"),
 ])
@@ -322,14 +322,19 @@ def test_signal_stops_the_motor_before_the_process_ends(rig, sig, style):
 # -- faults ---------------------------------------------------------------------------------
 
 
+@pytest.mark.realtime
+@pytest.mark.parametrize("rig", [{"lockstep": False}], indirect=True)
 def test_device_watchdog_fault_latches_until_cleared_and_rearming_starts_from_zero(rig):
+    # Real time: the host stalls for 5 watchdog periods. The 100 ms watchdog is longer than the
+    # longest stall measured on the loaded 2-core machine in the 20 steps before (87 ms in 10 s
+    # of 1 ms sleeps at load average 9, docs/hardware.md), so only the stall trips it.
     emu, make = rig
     env = make(initial="current", rate_limit_n_per_s=100.0,  # 0.1 N per 1 ms period
-               watchdog_timeout_s=0.01)
+               watchdog_timeout_s=0.1)
     env.reset()
     for _ in range(20):
         env.step(np.array([1.0]))  # ramps to 1 N
-    time.sleep(0.03)  # the host stalls for 3 watchdog periods
+    time.sleep(0.5)
     ts = env.step(np.array([1.0]))
     while not ts.last():
         ts = env.step(np.array([1.0]))
@@ -386,9 +391,35 @@ def test_encoder_glitch_is_caught_by_the_plausibility_check(rig):
 # -- real-time figures ----------------------------------------------------------------------
 
 
+@pytest.mark.parametrize("rig", [{"drop_rate": 0.02, "corrupt_rate": 0.01, "truncate_rate": 0.01,
+                                  "extend_rate": 0.01, "seed": 11}], indirect=True)
+def test_lost_and_rejected_reports_equal_the_injections_in_lockstep(rig):
+    """Lockstep: every dropped or damaged report is a lost report (and a missed cycle), every
+    damaged one a rejected frame, exactly, on any machine load."""
+    emu, make = rig
+    env = make(initial="current", duration_s=1.0)
+    run(env, Push(env.control_timestep(), 0.0), 1.5)
+    stats = env.run_statistics()
+    end_us = round(env.diagnostics()["device_time_s"] * 1e6)
+    start_us = end_us - round(env.time * 1e6)
+    emu.stop()
+    injected = [e for e in emu.records() if e["ev"] == "inject"
+                and start_us < e["tick_us"] <= end_us]
+    damaged = [e for e in injected if e["kind"] in ("corrupt", "truncate", "extend")]
+    dropped = [e for e in injected if e["kind"] == "drop"]
+    assert len(damaged) > 10 and len(dropped) > 10
+    assert stats["hw_reports_lost"] == len(damaged) + len(dropped)
+    assert stats["hw_frames_rejected"] == len(damaged)
+    assert stats["hw_skipped_reports"] == 0  # the device waits for every answer
+    assert stats["hw_missed_cycles"] == stats["hw_reports_lost"]
+    assert stats["hw_cycles"] + stats["hw_missed_cycles"] == round(env.time / 1e-3)
+
+
+@pytest.mark.realtime
 @pytest.mark.parametrize("rig", [{"late_host_every": 20, "late_host_s": 0.0035, "drop_rate": 0.02,
                                   "corrupt_rate": 0.01, "truncate_rate": 0.01,
-                                  "extend_rate": 0.01, "seed": 11}], indirect=True)
+                                  "extend_rate": 0.01, "seed": 11, "lockstep": False}],
+                         indirect=True)
 def test_injected_late_missed_and_rejected_cycles_are_counted_exactly(rig):
     """5 ms period, late threshold 2.5 ms: every 20th armed report held back 3.5 ms, 2 % dropped,
     3 % damaged. Every injected late cycle is counted, lost reports and rejected frames equal the

@@ -12,12 +12,14 @@ from .adapter import INITIAL_STATES, HardwareCartPendulum, SignalExit
 from .calibration import REFERENCE_CALIBRATION, Calibration, load_calibration
 from .lifecycle import (
     AdapterState,
+    DeviceFaultError,
     DeviceRefusedError,
     FaultLatchedError,
     HandshakeError,
     HardwareError,
     LinkLostError,
 )
+from .options import DEFAULT_LINK_TIMEOUT_S, DEFAULT_WATCHDOG_TIMEOUT_S, HardwareOptions
 from .protocol import (
     DEVICE_TO_HOST,
     HOST_TO_DEVICE,
@@ -70,13 +72,17 @@ from .transport import (
 __all__ = [
     "INITIAL_STATES",
     "REFERENCE_CALIBRATION",
+    "DEFAULT_LINK_TIMEOUT_S",
+    "DEFAULT_WATCHDOG_TIMEOUT_S",
     "AdapterState",
     "Calibration",
+    "DeviceFaultError",
     "DeviceRefusedError",
     "FaultLatchedError",
     "HandshakeError",
     "HardwareCartPendulum",
     "HardwareError",
+    "HardwareOptions",
     "LinkLostError",
     "SignalExit",
     "load_calibration",

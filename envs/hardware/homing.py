@@ -1,4 +1,5 @@
-"""What :meth:`HardwareCartPendulum.reset` runs before a run: centre the cart, calm the pole.
+"""What :meth:`HardwareCartPendulum.reset` runs before a run: centre the cart, calm the pole
+(:func:`reach_initial_state`).
 
 Protocol 1.0 latches an end-stop fault the instant a switch closes and refuses to arm while one
 is pressed, so homing *onto* a switch would leave the cart stranded on it. The cart is therefore
@@ -24,8 +25,16 @@ cart staying within 0.1 m of the centre.
 from __future__ import annotations
 
 import math
+import time
+from collections.abc import Callable
+from typing import Any
 
-__all__ = ["HomingController", "RestDetector", "wrap_to"]
+from .lifecycle import DeviceFaultError, HardwareError
+from .protocol import DeviceState
+from .session import fault_names
+
+__all__ = ["HomingController", "InitialStateNotReached", "RestDetector", "reach_initial_state",
+           "wrap_to"]
 
 
 class HomingController:
@@ -102,3 +111,65 @@ class RestDetector:
 def wrap_to(theta: float, centre: float) -> float:
     """``theta`` shifted by whole turns into ``[centre - pi, centre + pi)`` [rad]."""
     return theta - 2.0 * math.pi * math.floor((theta - centre + math.pi) / (2.0 * math.pi))
+
+
+class InitialStateNotReached(HardwareError):
+    """:meth:`~envs.hardware.HardwareCartPendulum.reset` could not bring the rig to its
+    initial state (time-out, a cart that is not centred for ``initial="upright"``, a pendulum
+    that rests away from hanging); the motor was stopped."""
+
+
+def reach_initial_state(initial: str, options, observer, controller: HomingController,
+                        guard, cycle: Callable[[float], tuple[Any, int, str | None]]) -> None:
+    """Answer every report with a homing (or zero) force until ``initial`` holds.
+
+    ``cycle(force_n)`` sends the force, waits for the next report and returns ``(report,
+    ticks since the previous one, plausibility fault or None)``; ``observer`` holds the state
+    (:class:`~envs.hardware.observer.StateObserver`), ``guard`` clamps the homing force.
+
+    Raises :class:`~envs.hardware.lifecycle.DeviceFaultError` for a device or sensor fault
+    (the caller latches it) and :class:`InitialStateNotReached` otherwise.
+    """
+    if initial == "current":
+        return
+    o, cal = options, options.calibration
+    hold = max(1, round(o.rest_hold_s / o.dt))
+    rest = RestDetector(max(1, math.floor(o.rest_angle_rad / cal.pole_encoder.step)),
+                        max(1, math.floor(o.home_tolerance_m / cal.cart_encoder.step)), hold)
+    hanging = initial == "hanging"
+    if not hanging and abs(observer.x) > o.home_tolerance_m:
+        raise InitialStateNotReached(
+            f"initial='upright' needs the cart centred (|x| <= {o.home_tolerance_m:g} m), it "
+            f"is at x = {observer.x:.4f} m: it cannot be homed with the pole up")
+    deadline = time.monotonic() + o.reset_timeout_s
+    upright_ticks = 0
+    controller.reset()
+    while True:
+        force = 0.0
+        if hanging:
+            f = controller.force(observer.x, observer.x_dot, observer.theta_dot, damp_swing=True)
+            force, _ = guard.filter(f, 0.0)
+        r, ticks, fault = cycle(force)
+        if r.fault_flags or r.device_state != DeviceState.ARMED:
+            raise DeviceFaultError(f"device fault during reset: {fault_names(r.fault_flags)}")
+        if fault is not None:
+            raise DeviceFaultError(fault)
+        if hanging:
+            centred = abs(observer.x) <= o.home_tolerance_m
+            if rest.update(r.pole_counts, r.cart_counts, ticks) and centred:
+                error = abs(wrap_to(observer.theta, math.pi) - math.pi)
+                if error > o.hanging_tolerance_rad:
+                    raise InitialStateNotReached(
+                        f"the pendulum rests at theta = {observer.theta:.3f} rad, {error:.3f} "
+                        "rad from hanging: check the calibration's pole_encoder."
+                        "reference_counts/reference_rad")
+                return
+        else:
+            upright = abs(wrap_to(observer.theta, 0.0)) <= o.upright_tolerance_rad
+            upright_ticks = upright_ticks + ticks if upright else 0
+            if upright_ticks >= hold:
+                return
+        if time.monotonic() > deadline:
+            raise InitialStateNotReached(
+                f"reset: initial state {initial!r} not reached within {o.reset_timeout_s:g} s "
+                f"(x = {observer.x:.4f} m, theta = {observer.theta:.3f} rad); motor stopped")

@@ -1,0 +1,528 @@
+"""Protocol 1.0 messages: one frozen dataclass per type, their wire layouts and the checks
+of what a sender must never send (``docs/protocol.md`` section 5); see
+:mod:`envs.hardware.protocol`."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import operator
+import struct
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import ClassVar, NamedTuple
+
+from .wire import (
+    CONTROL_PERIOD_US_MAX,
+    CONTROL_PERIOD_US_MIN,
+    CRC_LEN,
+    DEVICE_TO_HOST,
+    FAULT_RESERVED,
+    HOST_TO_DEVICE,
+    MAX_FRAME_LEN,
+    MOTOR_COMMAND_MAX,
+    PROTOCOL_MAJOR,
+    PROTOCOL_MINOR,
+    SWITCH_RESERVED,
+    WATCHDOG_TIMEOUT_US_MAX,
+    DeviceState,
+    Direction,
+    MessageType,
+    ProtocolError,
+    RejectReason,
+)
+
+# --------------------------------------------------------------------------------------------
+# Messages: one frozen dataclass per type; ``seq`` is the sender's u16 sequence number.
+# Plain ints on the wire side (enums compare equal to them) so that decoding stays fast.
+# --------------------------------------------------------------------------------------------
+
+
+class Message:
+    """Base class of every protocol message (each subclass is a frozen dataclass)."""
+
+    __slots__ = ()
+    TYPE: ClassVar[MessageType]
+
+
+@dataclass(frozen=True, slots=True)
+class Hello(Message):
+    """Host -> device, first frame of a session: the host's protocol version.
+
+    The device answers :class:`DeviceInfo`, or :class:`Nack` ``INCOMPATIBLE_VERSION`` when the
+    majors differ. HELLO disarms the device and returns it to ``UNCONFIGURED``.
+    """
+
+    TYPE: ClassVar[MessageType] = MessageType.HELLO
+    seq: int
+    protocol_major: int = PROTOCOL_MAJOR
+    protocol_minor: int = PROTOCOL_MINOR
+
+
+@dataclass(frozen=True, slots=True)
+class Configure(Message):
+    """Host -> device: timing, limits and encoder resolution; answered by ACK or NACK.
+
+    Attributes
+    ----------
+    control_period_us : int
+        Period of the device's control tick and of its state reports [us], 500 ... 10000.
+    watchdog_timeout_us : int
+        While armed, longest gap between valid FORCE_COMMANDs before the device stops the motor
+        and latches ``WATCHDOG`` [us], ``2 * control_period_us`` ... 1000000.
+    command_limit : int
+        Largest accepted ``|motor_command|`` [motor command units, 32767 = full scale],
+        1 ... 32767. The host's force limit mapped through its calibration.
+    pole_counts_per_rev, cart_counts_per_rev : int
+        Encoder counts per revolution after quadrature decoding [counts/rev] that the host's
+        calibration assumes; 0 = do not check. The device refuses a mismatch with its own.
+    """
+
+    TYPE: ClassVar[MessageType] = MessageType.CONFIGURE
+    seq: int
+    control_period_us: int
+    watchdog_timeout_us: int
+    command_limit: int
+    pole_counts_per_rev: int
+    cart_counts_per_rev: int
+
+
+@dataclass(frozen=True, slots=True)
+class Arm(Message):
+    """Host -> device: enable the motor (applied command starts at 0); ACK or NACK."""
+
+    TYPE: ClassVar[MessageType] = MessageType.ARM
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class Disarm(Message):
+    """Host -> device: motor off, state ``DISARMED``; always acknowledged."""
+
+    TYPE: ClassVar[MessageType] = MessageType.DISARM
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class ForceCommand(Message):
+    """Host -> device, once per control period while armed: the motor command to hold.
+
+    Attributes
+    ----------
+    motor_command : int
+        Signed motor command [motor command units]: 32767 = +100 % of the driver's full-scale
+        output pushing the cart toward +x, -32767 = -100 %. The map from newtons to this unit
+        is host-side calibration (:func:`motor_command_from_fraction` does the last step).
+        Encoding refuses anything but an integer in ``[-32767, 32767]``, so NaN and infinity
+        never reach the wire.
+    """
+
+    TYPE: ClassVar[MessageType] = MessageType.FORCE_COMMAND
+    seq: int
+    motor_command: int
+
+
+@dataclass(frozen=True, slots=True)
+class Heartbeat(Message):
+    """Host -> device liveness ping in any state; answered by :class:`DeviceHeartbeat`.
+
+    It does not feed the armed watchdog: only a FORCE_COMMAND does, so that a host whose
+    control loop has stalled cannot keep a stale force applied.
+    """
+
+    TYPE: ClassVar[MessageType] = MessageType.HEARTBEAT
+    seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class ClearFault(Message):
+    """Host -> device: clear the latched faults in ``fault_mask`` whose cause is gone.
+
+    ACK when none of the requested bits remains latched, else NACK ``FAULT_PERSISTS``. The
+    device stays disarmed; it never re-arms by itself.
+    """
+
+    TYPE: ClassVar[MessageType] = MessageType.CLEAR_FAULT
+    seq: int
+    fault_mask: int = 0xFFFF
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceInfo(Message):
+    """Device -> host, the answer to :class:`Hello`.
+
+    Attributes
+    ----------
+    hello_seq : int
+        ``seq`` of the HELLO answered.
+    protocol_major, protocol_minor : int
+        Protocol version of the firmware.
+    firmware_major, firmware_minor, firmware_patch : int
+        Firmware version.
+    firmware_build : int
+        Build identifier, e.g. the first 8 hex digits of the firmware's git commit.
+    device_id : int
+        Identifier of this rig (board serial number or a hash of the MCU unique id).
+    pole_counts_per_rev, cart_counts_per_rev : int
+        The encoders' counts per revolution after quadrature decoding; 0 = not known.
+    """
+
+    TYPE: ClassVar[MessageType] = MessageType.DEVICE_INFO
+    seq: int
+    hello_seq: int
+    protocol_major: int
+    protocol_minor: int
+    firmware_major: int
+    firmware_minor: int
+    firmware_patch: int
+    firmware_build: int
+    device_id: int
+    pole_counts_per_rev: int
+    cart_counts_per_rev: int
+
+
+@dataclass(frozen=True, slots=True)
+class Ack(Message):
+    """Device -> host: the host frame (``acked_type``, ``acked_seq``) was accepted."""
+
+    TYPE: ClassVar[MessageType] = MessageType.ACK
+    seq: int
+    acked_type: int
+    acked_seq: int
+
+
+@dataclass(frozen=True, slots=True)
+class Nack(Message):
+    """Device -> host: the host frame (``rejected_type``, ``rejected_seq``) was refused.
+
+    ``error`` is a :class:`NackCode` (unknown codes from a newer minor version are kept as
+    ints); ``detail`` is the code-specific value documented there.
+    """
+
+    TYPE: ClassVar[MessageType] = MessageType.NACK
+    seq: int
+    rejected_type: int
+    rejected_seq: int
+    error: int
+    detail: int
+
+
+@dataclass(frozen=True, slots=True)
+class StateReport(Message):
+    """Device -> host, once per control period once configured: the sampled state.
+
+    Attributes
+    ----------
+    device_time_us : int
+        Device clock when the encoders were latched [us since boot], u64 (never wraps).
+    pole_counts : int
+        Pole encoder [counts since boot], counter-clockwise positive in the front view.
+    cart_counts : int
+        Cart encoder [counts since boot], positive toward +x.
+    applied_command : int
+        Motor command the driver outputs now [motor command units]; 0 unless armed.
+    last_command_seq : int
+        ``seq`` of the last FORCE_COMMAND accepted (0 before the first one).
+    fault_flags : int
+        Latched :class:`FaultFlag` bits.
+    switches : int
+        Live :class:`Switch` bits.
+    device_state : int
+        :class:`DeviceState`.
+    rx_errors : int
+        Host frames the device dropped since boot (COBS, CRC, length, unknown type), u16, wraps.
+    """
+
+    TYPE: ClassVar[MessageType] = MessageType.STATE_REPORT
+    seq: int
+    device_time_us: int
+    pole_counts: int
+    cart_counts: int
+    applied_command: int
+    last_command_seq: int
+    fault_flags: int
+    switches: int
+    device_state: int
+    rx_errors: int
+
+
+@dataclass(frozen=True, slots=True)
+class DeviceHeartbeat(Message):
+    """Device -> host, the answer to :class:`Heartbeat` (works before CONFIGURE too).
+
+    ``echo_seq`` is the ``seq`` of the HEARTBEAT answered, ``device_time_us`` the device clock
+    when it was sent [us since boot].
+    """
+
+    TYPE: ClassVar[MessageType] = MessageType.DEVICE_HEARTBEAT
+    seq: int
+    echo_seq: int
+    device_time_us: int
+    device_state: int
+    fault_flags: int
+
+
+# --------------------------------------------------------------------------------------------
+# Layouts: (field, struct code) in wire order after the type byte. The doc's tables are tested
+# against these (tests/test_protocol.py), so the document and the code cannot drift apart.
+# --------------------------------------------------------------------------------------------
+
+_LAYOUTS: dict[type[Message], tuple[tuple[str, str], ...]] = {
+    Hello: (("seq", "H"), ("protocol_major", "B"), ("protocol_minor", "B")),
+    Configure: (
+        ("seq", "H"),
+        ("control_period_us", "I"),
+        ("watchdog_timeout_us", "I"),
+        ("command_limit", "H"),
+        ("pole_counts_per_rev", "I"),
+        ("cart_counts_per_rev", "I"),
+    ),
+    Arm: (("seq", "H"),),
+    Disarm: (("seq", "H"),),
+    ForceCommand: (("seq", "H"), ("motor_command", "h")),
+    Heartbeat: (("seq", "H"),),
+    ClearFault: (("seq", "H"), ("fault_mask", "H")),
+    DeviceInfo: (
+        ("seq", "H"),
+        ("hello_seq", "H"),
+        ("protocol_major", "B"),
+        ("protocol_minor", "B"),
+        ("firmware_major", "B"),
+        ("firmware_minor", "B"),
+        ("firmware_patch", "B"),
+        ("firmware_build", "I"),
+        ("device_id", "I"),
+        ("pole_counts_per_rev", "I"),
+        ("cart_counts_per_rev", "I"),
+    ),
+    Ack: (("seq", "H"), ("acked_type", "B"), ("acked_seq", "H")),
+    Nack: (
+        ("seq", "H"),
+        ("rejected_type", "B"),
+        ("rejected_seq", "H"),
+        ("error", "B"),
+        ("detail", "I"),
+    ),
+    StateReport: (
+        ("seq", "H"),
+        ("device_time_us", "Q"),
+        ("pole_counts", "i"),
+        ("cart_counts", "i"),
+        ("applied_command", "h"),
+        ("last_command_seq", "H"),
+        ("fault_flags", "H"),
+        ("switches", "B"),
+        ("device_state", "B"),
+        ("rx_errors", "H"),
+    ),
+    DeviceHeartbeat: (
+        ("seq", "H"),
+        ("echo_seq", "H"),
+        ("device_time_us", "Q"),
+        ("device_state", "B"),
+        ("fault_flags", "H"),
+    ),
+}
+
+#: Every message class, in type-byte order.
+MESSAGE_CLASSES: tuple[type[Message], ...] = tuple(sorted(_LAYOUTS, key=lambda c: c.TYPE))
+
+_WIRE_TYPES = {"B": "u8", "H": "u16", "h": "i16", "I": "u32", "i": "i32", "Q": "u64"}
+RANGES = {
+    "B": (0, 0xFF),
+    "H": (0, 0xFFFF),
+    "h": (-0x8000, 0x7FFF),
+    "I": (0, 0xFFFFFFFF),
+    "i": (-0x80000000, 0x7FFFFFFF),
+    "Q": (0, 0xFFFFFFFFFFFFFFFF),
+}
+
+
+class Field(NamedTuple):
+    """One field of a payload layout: name, byte offset in the payload, wire type (``u16``...)."""
+
+    name: str
+    offset: int
+    wire_type: str
+
+
+def layout(cls: type[Message]) -> tuple[Field, ...]:
+    """The payload layout of message class ``cls``: ``type`` at offset 0, then its fields."""
+    fields = [Field("type", 0, "u8")]
+    offset = 1
+    for name, code in _LAYOUTS[cls]:
+        fields.append(Field(name, offset, _WIRE_TYPES[code]))
+        offset += struct.calcsize("<" + code)
+    return tuple(fields)
+
+
+def frame_length(cls: type[Message]) -> int:
+    """Un-stuffed frame length of ``cls``: header + body + CRC [bytes]."""
+    return CODECS_BY_CLASS[cls].frame_len
+
+
+# --------------------------------------------------------------------------------------------
+# Encoding checks (what a sender must never send) and decoding checks (uninterpretable fields)
+# --------------------------------------------------------------------------------------------
+
+
+def _refuse_number(field: str, value: object, low: int, high: int) -> None:
+    """Raise the right ProtocolError for ``value`` that is not an int in ``[low, high]``."""
+    if isinstance(value, (bool, complex)) or (
+            getattr(value, "dtype", None) is not None and value.dtype.kind in "bc"):
+        # True is not 1 unit of motor command, and a complex number has no place on a wire.
+        raise ProtocolError(
+            RejectReason.INVALID_FIELD, f"{field} must be a real integer, got {value!r}")
+    try:
+        as_int = operator.index(value)
+    except TypeError:
+        try:
+            as_float = float(value)  # type: ignore[arg-type]
+        except (TypeError, ValueError):
+            raise ProtocolError(
+                RejectReason.INVALID_FIELD, f"{field} must be an integer, got {value!r}"
+            ) from None
+        if not math.isfinite(as_float):
+            raise ProtocolError(
+                RejectReason.NON_FINITE, f"{field} must be finite, got {value!r}"
+            ) from None
+        hint = " (convert with motor_command_from_fraction)" if "command" in field else ""
+        raise ProtocolError(
+            RejectReason.INVALID_FIELD, f"{field} must be an integer{hint}, got {value!r}"
+        ) from None
+    if not low <= as_int <= high:
+        raise ProtocolError(
+            RejectReason.OUT_OF_RANGE,
+            f"{field} must satisfy {low} <= {field} <= {high}, got {as_int}",
+        )
+
+
+def check_int(field: str, value: object, low: int, high: int) -> None:
+    if type(value) is int and low <= value <= high:
+        return
+    _refuse_number(field, value, low, high)
+
+
+def _check_force_command(m: ForceCommand) -> None:
+    c = m.motor_command
+    if type(c) is int and -MOTOR_COMMAND_MAX <= c <= MOTOR_COMMAND_MAX:
+        return
+    _refuse_number("ForceCommand.motor_command", c, -MOTOR_COMMAND_MAX, MOTOR_COMMAND_MAX)
+
+
+def _check_configure(m: Configure) -> None:
+    check_int(
+        "Configure.control_period_us",
+        m.control_period_us,
+        CONTROL_PERIOD_US_MIN,
+        CONTROL_PERIOD_US_MAX,
+    )
+    check_int(
+        "Configure.watchdog_timeout_us",
+        m.watchdog_timeout_us,
+        2 * m.control_period_us,
+        WATCHDOG_TIMEOUT_US_MAX,
+    )
+    check_int("Configure.command_limit", m.command_limit, 1, MOTOR_COMMAND_MAX)
+
+
+def _check_reserved(field: str, value: object, reserved: int) -> None:
+    if type(value) is int and value & reserved:
+        raise ProtocolError(
+            RejectReason.INVALID_FIELD,
+            f"{field} has reserved bits set: {value:#x} & {reserved:#x}",
+        )
+
+
+def _check_device_state(field: str, value: object) -> None:
+    try:
+        state = operator.index(value)  # ints, DeviceState members, numpy integers
+    except TypeError:
+        state = None
+    if state not in DEVICE_STATES:
+        raise ProtocolError(
+            RejectReason.INVALID_FIELD,
+            f"{field} must be one of {sorted(DEVICE_STATES)} (DeviceState), got {value!r}",
+        )
+
+
+DEVICE_STATES = frozenset(int(s) for s in DeviceState)
+
+
+def _check_state_report(m: StateReport) -> None:
+    _check_device_state("StateReport.device_state", m.device_state)
+    check_int(
+        "StateReport.applied_command", m.applied_command, -MOTOR_COMMAND_MAX, MOTOR_COMMAND_MAX
+    )
+    _check_reserved("StateReport.fault_flags", m.fault_flags, FAULT_RESERVED)
+    _check_reserved("StateReport.switches", m.switches, SWITCH_RESERVED)
+
+
+def _check_device_heartbeat(m: DeviceHeartbeat) -> None:
+    _check_device_state("DeviceHeartbeat.device_state", m.device_state)
+    _check_reserved("DeviceHeartbeat.fault_flags", m.fault_flags, FAULT_RESERVED)
+
+
+_ENCODE_CHECKS: dict[type[Message], Callable[[Message], None]] = {
+    ForceCommand: _check_force_command,
+    Configure: _check_configure,
+    StateReport: _check_state_report,
+    DeviceHeartbeat: _check_device_heartbeat,
+}
+
+# Index (in the unpacked tuple, type byte at 0) of device_state for the types that carry one:
+# an unknown state makes the report uninterpretable, unlike unknown fault bits or NACK codes
+# that a newer minor version may add.
+_DECODE_STATE_INDEX: dict[type[Message], int] = {
+    StateReport: 1 + [n for n, _ in _LAYOUTS[StateReport]].index("device_state"),
+    DeviceHeartbeat: 1 + [n for n, _ in _LAYOUTS[DeviceHeartbeat]].index("device_state"),
+}
+
+
+class _Codec(NamedTuple):
+    cls: type[Message]
+    type: int
+    direction: Direction
+    struct: struct.Struct
+    getter: Callable[[Message], tuple]
+    frame_len: int
+    fields: tuple[tuple[str, str], ...]
+    encode_check: Callable[[Message], None] | None
+    state_index: int | None
+
+
+def _make_codec(cls: type[Message]) -> _Codec:
+    fields = _LAYOUTS[cls]
+    names = [name for name, _ in fields]
+    if names != [f.name for f in dataclasses.fields(cls)]:
+        raise AssertionError(f"layout of {cls.__name__} does not match its dataclass fields")
+    st = struct.Struct("<B" + "".join(code for _, code in fields))
+    if st.size + CRC_LEN > MAX_FRAME_LEN:
+        raise AssertionError(f"{cls.__name__} exceeds MAX_FRAME_LEN")
+    if len(names) > 1:
+        getter = operator.attrgetter(*names)
+    else:  # attrgetter of one name returns the value, not a 1-tuple
+        single = operator.attrgetter(names[0])
+
+        def getter(m: Message) -> tuple:
+            return (single(m),)
+
+    direction = DEVICE_TO_HOST if cls.TYPE & 0x80 else HOST_TO_DEVICE
+    return _Codec(
+        cls,
+        int(cls.TYPE),
+        direction,
+        st,
+        getter,
+        st.size + CRC_LEN,
+        fields,
+        _ENCODE_CHECKS.get(cls),
+        _DECODE_STATE_INDEX.get(cls),
+    )
+
+
+CODECS_BY_CLASS: dict[type[Message], _Codec] = {c: _make_codec(c) for c in MESSAGE_CLASSES}
+CODECS_BY_TYPE: dict[int, _Codec] = {c.type: c for c in CODECS_BY_CLASS.values()}
+U32 = struct.Struct("<I")
+
+

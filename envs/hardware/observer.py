@@ -1,0 +1,173 @@
+"""From state reports to the observation: :class:`StateObserver`, with the encoder checks.
+
+The observation for tick ``t_k`` comes from that report alone: positions from its counts
+through the calibration, velocities from the counts through
+:class:`envs.sensors.CountsVelocityEstimator` (missing ticks interpolated). Two plausibility
+checks latch a fault (the adapter stops the motor):
+
+* a *glitch*: a sample implying a pole rate above ``max_pole_rate_rad_s`` or a cart speed above
+  ``max_cart_speed_m_s`` (:meth:`StateObserver.update`);
+* a *stuck or disconnected encoder* (:class:`StuckEncoderMonitor`): commanded force against
+  measured motion. The cart cannot stay within one count while ``stuck_force_n`` of one sign
+  is applied for ``stuck_window_s`` (4 N for 0.25 s moves the reference cart by about 0.1 m,
+  3000 counts), and the pole cannot stay within one count while the cart's velocity changes by
+  ``stuck_cart_speed_change_m_s`` within the window (the cart's acceleration drives the pole:
+  ``l theta'' = g sin(theta) - x'' cos(theta)``; 0.3 m/s in 0.25 s swings the hanging
+  reference pole by about 0.1 rad, 60 counts, and holding it still needs ``x'' = g tan(theta)``
+  exactly, a velocity change below 0.01 m/s in 0.25 s for a pole within one count of upright).
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+
+import numpy as np
+
+from ..sensors import CountsVelocityEstimator
+from .calibration import Calibration
+from .protocol import StateReport
+
+__all__ = ["StateObserver", "StuckEncoderMonitor"]
+
+#: Longer gaps between two reports re-start the velocity estimators instead of interpolating.
+MAX_INTERPOLATED_TICKS = 64
+
+
+class StuckEncoderMonitor:
+    """Commanded force against measured motion over a sliding window of ``window_ticks``.
+
+    :meth:`update` takes one tick's counts, the force in effect [N] and the cart velocity
+    estimate [m/s]; it returns the fault's description once an encoder is implausibly still.
+    """
+
+    def __init__(self, window_ticks: int, force_n: float, cart_speed_change_m_s: float):
+        self.window = max(2, int(window_ticks))
+        self.force_n = force_n
+        self.speed_change = cart_speed_change_m_s
+        self._x_dot: deque[float] = deque(maxlen=self.window)
+        self.reset()
+
+    def reset(self) -> None:
+        self._pole = self._cart = None
+        self._pole_still = self._cart_pushed = 0
+        self._push_sign = 0.0
+        self._x_dot.clear()
+
+    def update(self, pole_counts: int, cart_counts: int, force_n: float,
+               x_dot_m_s: float, dt_s: float) -> str | None:
+        self._x_dot.append(x_dot_m_s)
+        self._pole_still = self._pole_still + 1 if pole_counts == self._pole else 0
+        self._pole = pole_counts
+        sign = math.copysign(1.0, force_n) if abs(force_n) >= self.force_n else 0.0
+        if sign and sign == self._push_sign and cart_counts == self._cart:
+            self._cart_pushed += 1
+        else:
+            self._cart_pushed = 0
+            self._cart = cart_counts
+        self._push_sign = sign
+        window_ms = self.window * dt_s * 1e3
+        if self._cart_pushed >= self.window:
+            return (f"cart encoder stuck or disconnected: {force_n:+.1f} N applied for "
+                    f"{window_ms:g} ms and the cart encoder did not change")
+        if self._pole_still >= self.window and len(self._x_dot) == self.window:
+            spread = max(self._x_dot) - min(self._x_dot)
+            if spread >= self.speed_change:
+                return (f"pole encoder stuck or disconnected: the cart's velocity changed by "
+                        f"{spread:.2f} m/s in {window_ms:g} ms and the pole encoder did not "
+                        "change")
+        return None
+
+
+class StateObserver:
+    """The rig's state at the latest report (``theta`` [rad], ``x`` [m] and their rates).
+
+    Parameters
+    ----------
+    calibration : Calibration
+    dt_s : control period [s]
+    cutoff_hz : velocity estimator low-pass [Hz] or None
+    max_pole_rate_rad_s, max_cart_speed_m_s : glitch thresholds
+    stuck : StuckEncoderMonitor
+    """
+
+    def __init__(self, calibration: Calibration, dt_s: float, cutoff_hz: float | None,
+                 max_pole_rate_rad_s: float, max_cart_speed_m_s: float,
+                 stuck: StuckEncoderMonitor):
+        self.calibration = calibration
+        self.dt = dt_s
+        self.max_pole_rate = max_pole_rate_rad_s
+        self.max_cart_speed = max_cart_speed_m_s
+        self.stuck = stuck
+        self._pole = CountsVelocityEstimator(dt_s, cutoff_hz)
+        self._cart = CountsVelocityEstimator(dt_s, cutoff_hz)
+        self.pole_ref_counts = calibration.pole_reference_counts
+        self.theta = self.x = self.theta_dot = self.x_dot = 0.0
+        self.tick_us = 0
+        self.report: StateReport | None = None
+
+    def _positions(self, report: StateReport) -> tuple[float, float]:
+        cal = self.calibration
+        theta = cal.pole_reference_rad + (report.pole_counts - self.pole_ref_counts) * \
+            cal.pole_encoder.step
+        return theta, cal.x_from_counts(report.cart_counts)
+
+    def start(self, report: StateReport) -> None:
+        """Restart the estimators at ``report`` (at rest)."""
+        self.tick_us = report.device_time_us
+        self.report = report
+        self.theta, self.x = self._positions(report)
+        self._pole.reset(self.theta, 0.0)
+        self._cart.reset(self.x, 0.0)
+        self.theta_dot = self.x_dot = 0.0
+        self.stuck.reset()
+
+    def update(self, report: StateReport, ticks: int, force_n: float) -> str | None:
+        """Take ``report``, ``ticks`` periods after the previous one, with ``force_n`` [N] in
+        effect; return a plausibility fault's description, else None."""
+        theta, x = self._positions(report)
+        span = ticks * self.dt
+        fault = None
+        if abs(theta - self.theta) > self.max_pole_rate * span:
+            fault = (f"pole encoder jumped {theta - self.theta:+.4f} rad in {span * 1e3:g} ms "
+                     f"(> {self.max_pole_rate:g} rad/s): glitch")
+        elif abs(x - self.x) > self.max_cart_speed * span:
+            fault = (f"cart encoder jumped {x - self.x:+.5f} m in {span * 1e3:g} ms "
+                     f"(> {self.max_cart_speed:g} m/s): glitch")
+        self._estimate(theta, x, ticks, span)
+        self.theta, self.x = theta, x
+        self.tick_us = report.device_time_us
+        self.report = report
+        stuck = self.stuck.update(report.pole_counts, report.cart_counts, force_n, self.x_dot,
+                                  self.dt)
+        return fault or stuck
+
+    def _estimate(self, theta: float, x: float, ticks: int, span: float) -> None:
+        if ticks == 1:
+            self.theta_dot = self._pole.update(theta)
+            self.x_dot = self._cart.update(x)
+        elif ticks > MAX_INTERPOLATED_TICKS:  # a pause between runs, not a lost report
+            self._pole.reset(theta, (theta - self.theta) / span)
+            self._cart.reset(x, (x - self.x) / span)
+            self.theta_dot, self.x_dot = self._pole.velocity, self._cart.velocity
+        else:
+            th0, x0 = self.theta, self.x
+            for i in range(1, ticks + 1):
+                a = i / ticks
+                self.theta_dot = self._pole.update(th0 + a * (theta - th0))
+                self.x_dot = self._cart.update(x0 + a * (x - x0))
+
+    def rereference(self, centre_rad: float) -> None:
+        """Shift the pole reference by whole turns so that theta lies within pi of
+        ``centre_rad`` (the encoder counts turns; the interface does not wrap theta)."""
+        from .homing import wrap_to
+
+        turns = round((self.theta - wrap_to(self.theta, centre_rad)) / (2.0 * math.pi))
+        if turns:
+            self.pole_ref_counts += turns * self.calibration.pole_counts_per_rev
+            self.theta -= 2.0 * math.pi * turns
+            self._pole.reset(self.theta, self.theta_dot)
+
+    def observation(self) -> dict[str, np.float64]:
+        return {"theta": np.float64(self.theta), "theta_dot": np.float64(self.theta_dot),
+                "x": np.float64(self.x), "x_dot": np.float64(self.x_dot)}

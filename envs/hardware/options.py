@@ -1,0 +1,185 @@
+"""The hardware adapter's options: one frozen, validated dataclass, :class:`HardwareOptions`.
+
+Every field is a keyword of :class:`~envs.hardware.HardwareCartPendulum` (and so a
+``plant_options`` key of a ``plant = "hardware"`` scenario); :meth:`HardwareOptions.__post_init__`
+checks each one with :mod:`ftsmc.validation` (a :class:`ftsmc.errors.ConfigError` names the
+option, the constraint and the value) before any port is opened.
+
+Default time-outs (``docs/hardware.md``, "Time-outs"): the device watchdog stops the motor when
+commands stop for ``watchdog_timeout_s`` (100 ms). A Franka arm stops after 20 missed 1 ms
+packets, but it is driven from a PREEMPT_RT kernel; a desktop kernel deschedules a host on a
+loaded 2-core machine for 20-90 ms now and then (measured, ``docs/hardware.md``), which a 10 ms
+watchdog turned into a fault in most runs. 100 ms of a held command is bounded by the force
+limit (at 20 N at most 0.1 m of extra travel for the reference cart) and the device's own
+end-stop switches. The host declares the link lost when no state report arrives
+``link_timeout_s`` after it was due (250 ms, more than twice the watchdog, so that the
+device's own WATCHDOG report is seen before the host gives up).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field, fields
+
+from ftsmc import validation as v
+from ftsmc.errors import ConfigError
+
+from ..interface import validate_timing
+from .calibration import Calibration
+from .protocol import CONTROL_PERIOD_US_MAX, CONTROL_PERIOD_US_MIN, WATCHDOG_TIMEOUT_US_MAX
+from .transport import DEFAULT_BAUDRATE
+
+__all__ = ["DEFAULT_LINK_TIMEOUT_S", "DEFAULT_WATCHDOG_TIMEOUT_S", "INITIAL_STATES",
+           "HardwareOptions"]
+
+#: Values of the ``initial`` option.
+INITIAL_STATES = ("hanging", "upright", "current")
+#: Device watchdog [s] (see the module docstring).
+DEFAULT_WATCHDOG_TIMEOUT_S = 0.100
+#: Host-side link time-out [s].
+DEFAULT_LINK_TIMEOUT_S = 0.250
+
+
+@dataclass(frozen=True)
+class HardwareOptions:
+    """The options of :class:`~envs.hardware.HardwareCartPendulum` (documented there), checked.
+
+    ``calibration`` is the loaded :class:`~envs.hardware.calibration.Calibration` (or ``None``
+    when none was given: only allowed without ``arm``). Derived values: :attr:`period_us`,
+    :attr:`watchdog_us`, :attr:`soft_rail_m`, :attr:`late_s`, :attr:`max_ticks`.
+    """
+
+    port: str
+    calibration: Calibration
+    calibration_given: bool = True
+    arm: bool = False
+    force_limit_n: float = 20.0
+    soft_rail_limit_m: float | None = None
+    rate_limit_n_per_s: float = math.inf
+    nonfinite: str = "raise"
+    control_timestep_s: float = 1e-3
+    duration_s: float | None = None
+    initial: str = "hanging"
+    velocity_cutoff_hz: float | None = 50.0
+    watchdog_timeout_s: float = DEFAULT_WATCHDOG_TIMEOUT_S
+    link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S
+    late_threshold_s: float | None = None
+    handshake_timeout_s: float = 0.1
+    handshake_retries: int = 5
+    reset_timeout_s: float = 30.0
+    homing_force_limit_n: float = 5.0
+    home_tolerance_m: float = 0.005
+    rest_angle_rad: float = 0.01
+    rest_hold_s: float = 1.5
+    upright_tolerance_rad: float = 0.15
+    hanging_tolerance_rad: float = 0.1
+    max_pole_rate_rad_s: float = 60.0
+    max_cart_speed_m_s: float = 5.0
+    stuck_window_s: float = 0.25
+    stuck_force_n: float = 4.0
+    stuck_cart_speed_change_m_s: float = 0.3
+    baudrate: int = DEFAULT_BAUDRATE
+    handle_signals: bool = True
+    realtime_priority: int | None = None
+    dt: float = field(init=False)
+
+    def __post_init__(self):
+        if not isinstance(self.port, (str, os.PathLike)) or not os.fspath(self.port):
+            raise ConfigError("port", "a serial device path (str)", self.port)
+        object.__setattr__(self, "port", os.fspath(self.port))
+        v.boolean("arm", self.arm)
+        if self.arm and not self.calibration_given:
+            raise ConfigError("calibration", "given when arm=True (a motor's force scale cannot "
+                              "be guessed: pass the rig's calibration file)", None)
+        self._check_timing()
+        self._check_limits()
+        v.choice("initial", self.initial, INITIAL_STATES)
+        if self.velocity_cutoff_hz is not None:
+            v.positive("velocity_cutoff_hz", self.velocity_cutoff_hz)
+        self._check_timeouts()
+        self._check_homing()
+        for name in ("max_pole_rate_rad_s", "max_cart_speed_m_s", "stuck_window_s",
+                     "stuck_force_n", "stuck_cart_speed_change_m_s"):
+            v.positive(name, getattr(self, name))
+        v.integer("baudrate", self.baudrate, low=1)
+        v.boolean("handle_signals", self.handle_signals)
+        if self.realtime_priority is not None:
+            v.integer("realtime_priority", self.realtime_priority, low=1, high=99)
+
+    def _check_timing(self) -> None:
+        dt, _, _ = validate_timing(self.control_timestep_s, 1)
+        period_us = round(dt * 1e6)
+        if not (CONTROL_PERIOD_US_MIN <= period_us <= CONTROL_PERIOD_US_MAX
+                and abs(period_us - dt * 1e6) < 1e-6):
+            raise ConfigError("control_timestep_s", "a whole number of microseconds in "
+                              f"[{CONTROL_PERIOD_US_MIN}, {CONTROL_PERIOD_US_MAX}] us (the "
+                              "device's tick)", self.control_timestep_s)
+        object.__setattr__(self, "dt", dt)
+        if self.duration_s is not None:
+            v.positive("duration_s", self.duration_s)
+
+    def _check_limits(self) -> None:
+        cal = self.calibration
+        v.positive("force_limit_n", self.force_limit_n, high=cal.max_force_n)
+        if self.soft_rail_limit_m is not None:
+            v.positive("soft_rail_limit_m", self.soft_rail_limit_m)
+        if not self.soft_rail_m < cal.end_stop_m:
+            raise ConfigError("soft_rail_limit_m", f"soft_rail_limit_m < calibration limits."
+                              f"end_stop_m = {cal.end_stop_m:g} m", self.soft_rail_m)
+        v.positive("rate_limit_n_per_s", self.rate_limit_n_per_s, allow_inf=True)
+        v.choice("nonfinite", self.nonfinite, ("raise", "stop"))
+
+    def _check_timeouts(self) -> None:
+        v.real("watchdog_timeout_s", self.watchdog_timeout_s, low=2 * self.dt,
+               high=WATCHDOG_TIMEOUT_US_MAX * 1e-6)
+        v.positive("link_timeout_s", self.link_timeout_s, high=10.0)
+        if self.late_threshold_s is not None:
+            v.positive("late_threshold_s", self.late_threshold_s, high=self.dt)
+        v.positive("handshake_timeout_s", self.handshake_timeout_s, high=10.0)
+        v.integer("handshake_retries", self.handshake_retries, low=1)
+        v.positive("reset_timeout_s", self.reset_timeout_s)
+
+    def _check_homing(self) -> None:
+        v.positive("homing_force_limit_n", self.homing_force_limit_n, high=self.force_limit_n)
+        v.positive("home_tolerance_m", self.home_tolerance_m)
+        v.positive("rest_angle_rad", self.rest_angle_rad)
+        v.nonnegative("rest_hold_s", self.rest_hold_s)
+        v.positive("upright_tolerance_rad", self.upright_tolerance_rad, high=math.pi / 2)
+        v.positive("hanging_tolerance_rad", self.hanging_tolerance_rad, high=math.pi / 2)
+
+    # -- derived ---------------------------------------------------------------------------------
+
+    @property
+    def period_us(self) -> int:
+        """Control period [us] (the device's tick)."""
+        return round(self.dt * 1e6)
+
+    @property
+    def watchdog_us(self) -> int:
+        """Device watchdog [us]."""
+        return round(self.watchdog_timeout_s * 1e6)
+
+    @property
+    def soft_rail_m(self) -> float:
+        """The guard's soft rail limit [m] (the calibration's unless given)."""
+        if self.soft_rail_limit_m is None:
+            return self.calibration.soft_rail_limit_m
+        return float(self.soft_rail_limit_m)
+
+    @property
+    def late_s(self) -> float:
+        """A command leaving this long after its report's sampling instant is late [s]."""
+        return 0.5 * self.dt if self.late_threshold_s is None else float(self.late_threshold_s)
+
+    @property
+    def max_ticks(self) -> int:
+        """Ticks of a run (``duration_s``), practically unbounded without one."""
+        if self.duration_s is None:
+            return 2**62
+        return max(1, math.ceil(self.duration_s / self.dt - 1e-9))
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The keyword options (every init field but ``calibration_given``)."""
+        return tuple(f.name for f in fields(cls) if f.init and f.name != "calibration_given")

@@ -26,6 +26,7 @@ from envs.emulator import EmulatorOptions, EmulatorProcess
 from envs.hardware import (
     REFERENCE_CALIBRATION,
     AdapterState,
+    DeviceFaultError,
     FaultLatchedError,
     HandshakeError,
     HardwareCartPendulum,
@@ -386,6 +387,44 @@ def test_encoder_glitch_is_caught_by_the_plausibility_check(rig):
         ts = env.step(np.array([0.0]))
     assert ts.last() and env.stop_reason.startswith("pole encoder jumped")
     assert "rad/s): glitch" in env.stop_reason and env.state is AdapterState.FAULT
+
+
+@pytest.mark.parametrize("rig", [{"stuck_sensor": "cart"}, {"stuck_sensor": "pole"},
+                                 {"stuck_sensor": "none"}], indirect=True,
+                         ids=["cart", "pole", "none"])
+def test_a_stuck_encoder_is_caught_by_force_against_motion(rig):
+    """5 N pushes the cart from rest: a frozen cart encoder (no count in 0.25 s of 5 N) or a
+    frozen pole encoder (no count while the cart's velocity changes by more than 0.3 m/s)
+    latches a fault within the window; with both encoders working the run completes."""
+    emu, make = rig
+    env = make(initial="current", duration_s=0.3)
+    result = run(env, Push(env.control_timestep(), 5.0), 0.4)
+    stuck = emu.options.stuck_sensor
+    if stuck == "none":
+        assert result.stop_reason == "duration reached" and env.faults == []
+        return
+    assert result.stop_reason.startswith(f"{stuck} encoder stuck or disconnected")
+    assert env.state is AdapterState.FAULT and env.run_statistics()["hw_faults"] == 1
+    assert isinstance(env.stop_error, DeviceFaultError)
+    assert 0.25 <= env.time <= 0.27  # one window after the encoder froze at the first ARM
+    emu.stop()
+    assert ends_with_zero_then_disarm(host_frames(emu))
+
+
+@pytest.mark.parametrize("action", [np.array([19j]), np.array([15 + 15j]), 19j],
+                         ids=["array-19j", "array-15+15j", "complex"])
+def test_a_complex_action_never_reaches_the_device(rig, action):
+    emu, make = rig
+    env = make(initial="current")
+    env.reset()
+    env.step(np.array([0.0]))
+    try:
+        env.step(action)
+    except (ConfigError, UnsafeCommandError, TypeError, ValueError):
+        pass  # refused: what matters is what the device received
+    emu.stop()
+    commands = [c for t, c in host_frames(emu) if t == "FORCE_COMMAND"]
+    assert commands and all(c == 0 for c in commands)
 
 
 # -- real-time figures ----------------------------------------------------------------------

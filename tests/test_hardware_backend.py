@@ -13,7 +13,11 @@ from envs.emulator import EmulatorProcess
 from ftsmc.cli import main as cli
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import scenarios
-from ftsmc.experiment.hardware_backend import hardware_plant_options, hardware_scenario
+from ftsmc.experiment.hardware_backend import (
+    hardware_plant_options,
+    hardware_scenario,
+    session_options,
+)
 
 EXAMPLE_CALIBRATION = str(Path(__file__).resolve().parents[1] / "examples" / "calibration.toml")
 
@@ -80,6 +84,29 @@ def test_session_arguments_are_checked():
         hardware_plant_options({}, "p", "yes", None)
 
 
+def test_link_options_are_checked_and_passed_to_the_rig():
+    session = session_options(0.2, 1.5, 10)
+    assert session == {"watchdog_timeout_s": 0.2, "link_timeout_s": 1.5, "realtime_priority": 10}
+    out = hardware_plant_options(options("swingup"), "p", True, None, session=session)
+    assert {k: out[k] for k in session} == session
+    scenario = {**options("swingup"), "watchdog_timeout_s": 0.3}
+    assert hardware_plant_options(scenario, "p", True, None)["watchdog_timeout_s"] == 0.3
+    with pytest.raises(ConfigError, match=r"--watchdog-timeout must satisfy 0 < --"
+                                          r"watchdog-timeout <= 1, got 0"):
+        session_options(watchdog_timeout_s=0)
+    with pytest.raises(ConfigError, match=r"--realtime-priority must satisfy 1 <= --"
+                                          r"realtime-priority <= 99, an integer, got 100"):
+        session_options(realtime_priority=100)
+
+
+def test_cli_rejects_a_bad_link_option_with_exit_2(capsys):
+    code = cli.main(["run", "swingup", "--backend", "hardware", "--port", "/nonexistent",
+                     "--link-timeout", "-1", "--no-progress"])
+    assert code == cli.EXIT_USAGE
+    assert "--link-timeout must satisfy 0 < --link-timeout <= 10, got -1.0" in \
+        capsys.readouterr().err
+
+
 def test_cli_refuses_hardware_flags_without_the_backend(capsys):
     assert cli.main(["run", "swingup", "--arm", "--no-progress"]) == cli.EXIT_USAGE
     assert "only with --backend hardware" in capsys.readouterr().err
@@ -88,11 +115,14 @@ def test_cli_refuses_hardware_flags_without_the_backend(capsys):
 
 
 def test_ftsmc_run_on_the_emulated_rig(tmp_path, capsys):
-    with EmulatorProcess(tmp_path / "rig") as emu:
+    with EmulatorProcess(tmp_path / "rig", lockstep=True) as emu:
         code = cli.main(["run", "swingup", "--backend", "hardware", "--port", emu.link,
                          "--arm", "--calibration", EXAMPLE_CALIBRATION, "--duration", "0.5",
+                         "--watchdog-timeout", "0.2", "--link-timeout", "5",
                          "--out", str(tmp_path / "out"), "--no-progress"])
         assert code == 0
+    configure = [r for r in emu.records() if r.get("type") == "CONFIGURE"]
+    assert configure and all(r["watchdog_us"] == 200_000 for r in configure)
     summary = json.loads((tmp_path / "out" / "summary.json").read_text())
     assert summary["plant"] == "hardware" and summary["stop_reason"] == "duration reached"
     realtime = summary.get("realtime", summary)

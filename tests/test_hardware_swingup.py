@@ -2,7 +2,9 @@
 
 The ``swingup`` scenario's supervisor (energy swing-up, catch, FTSMC balance) runs unchanged; only
 the plant is the rig behind its serial link (`hardware_backend`), here the emulated one
-on a real pty, in real time. ``docs/hardware.md`` records the figures this test prints.
+on a real pty. The emulator runs in lockstep (its clock advances one tick per command while
+armed), so the result does not depend on how the machine schedules the two processes; the
+real-time figures come from ``scripts/hardware_soak.py`` (``docs/hardware.md``).
 """
 
 from __future__ import annotations
@@ -20,14 +22,11 @@ SWINGUP_WITHIN_S = 6.0  # measured 3.1 s, as on the simulated rig
 
 
 def test_swingup_through_the_adapter_at_1_ms(tmp_path):
-    with EmulatorProcess(tmp_path / "rig") as emu:
+    with EmulatorProcess(tmp_path / "rig", lockstep=True) as emu:
         config = hardware_scenario(scenarios.load_scenario("swingup"), emu.link, True, None)
         config["plant_options"]["calibration"] = emu.options.calibration_dict()
         config["plant_options"]["control_timestep_s"] = PERIOD_S
-        # Shared 2-core machines stall a process for milliseconds now and then (measured up to
-        # 7 ms under load, docs/hardware.md); this test is about the swing-up, so the device
-        # watchdog (tested in test_emulator.py) gets 50 ms instead of the protocol's 10 ms.
-        config["plant_options"]["watchdog_timeout_s"] = 0.05
+        config["plant_options"]["link_timeout_s"] = 5.0  # outlasts any stall of the host
         built = scenarios.build(config, duration_s=DURATION_S)
         with built.env as env:
             assert env.initial == "hanging" and env.control_timestep() == PERIOD_S
@@ -44,13 +43,6 @@ def test_swingup_through_the_adapter_at_1_ms(tmp_path):
     assert s["max_abs_x_m"] < built.env.guard.soft_rail_limit_m
     assert np.max(np.abs(result["force_n"])) <= 20.0
     assert s["hw_faults"] == 0 and s["guard"]["soft_limit_stops"] == 0
-    # every tick of the run was answered or counted as missed
-    assert s["hw_cycles"] == len(result.data)
-    assert s["hw_cycles"] + s["hw_missed_cycles"] >= round(DURATION_S / PERIOD_S)
-    print(f"swing-up at {PERIOD_S * 1e3:g} ms: upright after {s['swingup_time_s']:.3f} s; "
-          f"jitter p50/p99/max {s['hw_jitter_p50_us']:.0f}/{s['hw_jitter_p99_us']:.0f}/"
-          f"{s['hw_jitter_max_us']:.0f} us; response p50/p99/max {s['hw_response_p50_us']:.0f}/"
-          f"{s['hw_response_p99_us']:.0f}/{s['hw_response_max_us']:.0f} us; late "
-          f"{s['hw_late_cycles']:.0f}, missed {s['hw_missed_cycles']:.0f} of "
-          f"{s['hw_cycles'] + s['hw_missed_cycles']:.0f}; command success "
-          f"{s['hw_command_success_rate']:.4f}")
+    # lockstep: every tick of the run was answered, every command echoed
+    assert s["hw_cycles"] == len(result.data) == round(DURATION_S / PERIOD_S)
+    assert s["hw_missed_cycles"] == 0 and s["hw_command_success_rate"] == 1.0

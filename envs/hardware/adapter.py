@@ -340,6 +340,10 @@ class HardwareCartPendulum(dm_env.Environment):
         elif type(action) is float:
             u = action
         else:
+            if not _is_real(action):
+                reason = f"action {action!r} refused: not a real number [N]"
+                self._refused(reason)
+                raise UnsafeCommandError(reason)
             u = command_from_action(action)
         s = self.session
         try:
@@ -539,6 +543,18 @@ class HardwareCartPendulum(dm_env.Environment):
         if self.session.transport is None:
             raise FaultLatchedError(f"link lost ({'; '.join(self.faults)}): clear_faults() "
                                     "reconnects")
+
+
+def _is_real(action: Any) -> bool:
+    """A real number or an array/sequence of real numbers (no bools, strings, complex)."""
+    if isinstance(action, (bool, np.bool_, str, bytes)):
+        return False
+    if isinstance(action, (list, tuple, np.ndarray)):
+        try:
+            return np.asarray(action).dtype.kind in "fiu"
+        except ValueError:  # a ragged sequence
+            return False
+    return isinstance(action, (int, float, np.integer, np.floating))
 
 
 def _init_signature() -> inspect.Signature:

@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from ftsmc.cli import logs, rig_emulator
+from ftsmc.cli import logs, rig, rig_emulator
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import sweep, tune
 from ftsmc.experiment.fileio import jsonable
@@ -31,9 +31,9 @@ def _run(args) -> int:
     config = scenarios.apply_overrides(config, args.set or [])
     if args.backend == "hardware":
         config = _on_hardware(config, args)
-    elif args.port or args.arm or args.calibration:
-        raise ConfigError("--port/--arm/--calibration", "only with --backend hardware",
-                          args.backend)
+    elif args.port or args.arm or args.calibration or _link_flags(args):
+        raise ConfigError("--port/--arm/--calibration/--watchdog-timeout/--link-timeout/"
+                          "--realtime-priority", "only with --backend hardware", args.backend)
     built = scenarios.build(config, duration_s=args.duration, seed=args.seed)
     out = Path(args.out or f"runs/{built.name}")
     out.mkdir(parents=True, exist_ok=True)
@@ -76,18 +76,28 @@ def _hardware_args(args) -> list[str]:
     out = ["--backend", "hardware", "--port", args.port]
     if args.calibration:
         out += ["--calibration", args.calibration]
+    for flag, value in _link_flags(args).items():
+        out += [flag, str(value)]
     return out + (["--arm"] if args.arm else [])
+
+
+def _link_flags(args) -> dict:
+    """The link flags given (``--watchdog-timeout`` ...), by flag."""
+    flags = {"--watchdog-timeout": args.watchdog_timeout, "--link-timeout": args.link_timeout,
+             "--realtime-priority": args.realtime_priority}
+    return {k: v for k, v in flags.items() if v is not None}
 
 
 def _on_hardware(config: dict, args) -> dict:
     """The same scenario with its cart-pendulum plant replaced by the hardware adapter."""
     if not args.port:
         raise ConfigError("--port", "a serial port path with --backend hardware", args.port)
-    from ftsmc.experiment.hardware_backend import hardware_plant_options
+    from ftsmc.experiment.hardware_backend import hardware_plant_options, session_options
     out = dict(config)
+    session = session_options(args.watchdog_timeout, args.link_timeout, args.realtime_priority)
     out["plant_options"] = hardware_plant_options(dict(config.get("plant_options", {})),
                                                   port=args.port, arm=bool(args.arm),
-                                                  calibration=args.calibration)
+                                                  calibration=args.calibration, session=session)
     out["plant"] = "hardware"
     return out
 
@@ -145,6 +155,13 @@ def build_parser() -> argparse.ArgumentParser:
                      help="allow the hardware motor to be driven (without it: connect, check, "
                           "report, never drive)")
     run.add_argument("--calibration", help="rig calibration TOML (with --backend hardware)")
+    run.add_argument("--watchdog-timeout", type=float, metavar="S",
+                     help="device watchdog [s] (hardware; default 0.1)")
+    run.add_argument("--link-timeout", type=float, metavar="S",
+                     help="host-side link time-out [s] (hardware; default 0.25)")
+    run.add_argument("--realtime-priority", type=int, metavar="N",
+                     help="run the control loop under SCHED_FIFO at N (hardware; needs "
+                          "CAP_SYS_NICE)")
     run.set_defaults(func=_run)
 
     rep = sub.add_parser("reproduce", help="regenerate Tables 1-2 and Figs. 2-7, 9-14")
@@ -160,7 +177,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     lst = sub.add_parser("list", help="list built-in scenarios, controllers and plants")
     lst.set_defaults(func=_list)
-    for module in (logs, rig_emulator, sweep, tune):
+    for module in (logs, rig, rig_emulator, sweep, tune):
         module.register(sub)
     return parser
 

@@ -16,13 +16,17 @@ import copy
 import math
 from typing import Any
 
+from ftsmc import validation
 from ftsmc.errors import ConfigError
 
-__all__ = ["hardware_plant_options", "hardware_scenario"]
+__all__ = ["SESSION_OPTIONS", "hardware_plant_options", "hardware_scenario", "session_options"]
 
+#: Options of the link to the rig (``--watchdog-timeout``, ``--link-timeout``,
+#: ``--realtime-priority``; also accepted as scenario ``plant_options``).
+SESSION_OPTIONS = ("watchdog_timeout_s", "link_timeout_s", "realtime_priority")
 #: Options passed through unchanged (same name, same meaning on the rig).
 PASSED = ("force_limit_n", "soft_rail_limit_m", "rate_limit_n_per_s", "nonfinite",
-          "control_timestep_s", "velocity_cutoff_hz", "duration_s")
+          "control_timestep_s", "velocity_cutoff_hz", "duration_s", *SESSION_OPTIONS)
 #: Simulation options accepted only at the value that describes the physical rig.
 NEUTRAL: dict[str, Any] = {
     "rail": "finite", "theta_dot0": 0.0, "x_dot0": 0.0, "velocity_from_counts": True,
@@ -59,8 +63,27 @@ def _wrapped(theta: float) -> float:
     return math.remainder(theta, 2.0 * math.pi)
 
 
+def session_options(watchdog_timeout_s: float | None = None,
+                    link_timeout_s: float | None = None,
+                    realtime_priority: int | None = None) -> dict[str, Any]:
+    """The link options given (``None``: the adapter's default), checked: a watchdog and a
+    link time-out in seconds, a SCHED_FIFO priority in [1, 99]. The adapter checks them again
+    against the control period when it is built."""
+    out: dict[str, Any] = {}
+    if watchdog_timeout_s is not None:
+        out["watchdog_timeout_s"] = validation.positive("--watchdog-timeout",
+                                                        watchdog_timeout_s, high=1.0)
+    if link_timeout_s is not None:
+        out["link_timeout_s"] = validation.positive("--link-timeout", link_timeout_s,
+                                                    high=10.0)
+    if realtime_priority is not None:
+        out["realtime_priority"] = validation.integer("--realtime-priority",
+                                                      realtime_priority, low=1, high=99)
+    return out
+
+
 def hardware_plant_options(scenario_plant_options: dict, port: str, arm: bool,
-                           calibration: str | None) -> dict:
+                           calibration: str | None, session: dict | None = None) -> dict:
     """:class:`~envs.hardware.HardwareCartPendulum` options for a cart-pendulum scenario.
 
     Parameters
@@ -73,6 +96,8 @@ def hardware_plant_options(scenario_plant_options: dict, port: str, arm: bool,
         Drive the motor (``--arm``); without it the run is a shadow run (nothing sent).
     calibration : str or None
         Calibration TOML path (``--calibration``).
+    session : dict, optional
+        Link options (:func:`session_options`); they override the scenario's.
 
     Returns
     -------
@@ -131,6 +156,7 @@ def hardware_plant_options(scenario_plant_options: dict, port: str, arm: bool,
         else:
             raise ConfigError(f"plant_options.{name}", "an option the hardware backend knows",
                               value)
+    out.update(session or {})
     return out
 
 

@@ -1,0 +1,60 @@
+"""``ftsmc rig status`` and ``ftsmc rig clear-faults`` against the device emulator."""
+
+from __future__ import annotations
+
+import time
+
+from envs.emulator import EmulatorProcess
+from envs.hardware import (
+    Ack,
+    Arm,
+    Configure,
+    DeviceInfo,
+    Hello,
+    SequenceCounter,
+    SerialTransport,
+    StateReport,
+)
+from ftsmc.cli import main as cli
+
+
+def latch_watchdog(port: str) -> None:
+    """A host that arms and then never commands (as one killed with SIGKILL): WATCHDOG."""
+    seq = SequenceCounter()
+    with SerialTransport(port) as t:
+        def wait_for(kind):
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:
+                for m in t.receive(0.05):
+                    if isinstance(m, kind) and (kind is not StateReport or m.fault_flags):
+                        return m
+            raise AssertionError(f"no {kind.__name__}")
+
+        t.send(Hello(seq.next()))
+        wait_for(DeviceInfo)
+        t.send(Configure(seq.next(), 1000, 2000, 1000, 0, 0))
+        wait_for(Ack)
+        t.send(Arm(seq.next()))
+        wait_for(Ack)
+        wait_for(StateReport)  # one that shows the fault: no command for 2 ms
+
+
+def test_status_shows_a_latched_fault_and_clear_faults_clears_it(tmp_path, capsys):
+    with EmulatorProcess(tmp_path / "rig") as emu:
+        latch_watchdog(emu.link)
+        assert cli.main(["rig", "status", "--port", emu.link]) == 0
+        out = capsys.readouterr().out
+        assert "id 0x5eed0001" in out and "faults    WATCHDOG" in out
+        assert cli.main(["rig", "clear-faults", "--port", emu.link]) == 0
+        assert "cleared   faults now none" in capsys.readouterr().out
+        assert cli.main(["rig", "status", "--port", emu.link]) == 0
+        assert "faults    none" in capsys.readouterr().out
+    events = [e for e in emu.records() if e["ev"] in ("fault", "clear")]
+    assert [e["ev"] for e in events] == ["fault", "clear"]
+    assert not [e for e in emu.records() if e.get("type") == "ARM"][1:]  # never armed again
+
+
+def test_a_port_without_a_device_exits_1_with_one_line(tmp_path, capsys):
+    assert cli.main(["rig", "status", "--port", str(tmp_path / "none")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("ftsmc rig: cannot open")

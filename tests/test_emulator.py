@@ -24,6 +24,7 @@ from envs.hardware.protocol import (
     Configure,
     DeviceInfo,
     DeviceState,
+    Disarm,
     FaultFlag,
     ForceCommand,
     Hello,
@@ -114,6 +115,17 @@ class Host:
         answer = self.answer(Arm.TYPE, seq)
         assert isinstance(answer, Ack), answer
 
+    def armed_report(self, timeout_s: float = 1.0) -> StateReport:
+        """The newest ARMED report (in lockstep the device sends one after ARM and then waits
+        for a command; it may have come with the ACK)."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            armed = [r for _, r in self.reports if r.device_state == DeviceState.ARMED]
+            if armed:
+                return armed[-1]
+            self.pump(0.01)
+        raise AssertionError("no armed state report")
+
 
 @pytest.fixture
 def emulator(tmp_path, request):
@@ -179,6 +191,7 @@ def test_configure_refusals_name_the_field(emulator):
     assert isinstance(raw_configure(1000, 10_000, 1000), Ack)
 
 
+@pytest.mark.realtime
 def test_watchdog_trips_within_one_period_after_its_timeout(emulator):
     """Many trials: command for a while, stop, and measure when the device latches WATCHDOG
     (device clock, from its record) and when the host sees it (host clock)."""
@@ -214,12 +227,16 @@ def test_watchdog_trips_within_one_period_after_its_timeout(emulator):
               f"max {lat.max():.0f} us")
 
 
+@pytest.mark.parametrize("emulator", [dict(lockstep=True)], indirect=True)
 def test_damaged_host_frames_are_rejected_counted_and_never_actuated(emulator):
+    # Lockstep: the device reads each damaged frame and the command behind it, in order, then
+    # runs one tick; its report shows the error, and no host stall can trip the watchdog.
     emu, host = emulator
     host.open_session()
     host.arm()
-    host.next_report()
+    host.armed_report()
     host.send(ForceCommand, 1000)
+    errors = host.next_report().rx_errors
     good = encode_payload(ForceCommand(host.seq.next(), 5000))
     crc = struct.pack("<I", crc32c(good))
     flipped = bytearray(good + crc)
@@ -235,40 +252,63 @@ def test_damaged_host_frames_are_rejected_counted_and_never_actuated(emulator):
         "oversize run": b"\x41" * 80 + b"\x00",
     }
     nacks = {}
-    errors = host.next_report().rx_errors
     for name, frame in damaged.items():
         host.t.send_frame(frame)
+        host.send(ForceCommand, 1000)
         report = host.next_report()
-        report = host.next_report()  # the frame has certainly been read by now
         assert report.rx_errors == errors + 1, name
         assert report.applied_command == 1000 and report.device_state == DeviceState.ARMED, name
         errors = report.rx_errors
-        host.send(ForceCommand, 1000)  # feed the watchdog
         nacks[name] = [m.error for m in host.answers if isinstance(m, Nack)]
         host.answers.clear()
     assert nacks == {"crc": [], "short frame": [], "truncated (BAD_LENGTH)": [NackCode.BAD_LENGTH],
                      "extended (BAD_LENGTH)": [NackCode.BAD_LENGTH],
                      "unknown type": [NackCode.UNKNOWN_TYPE], "device type (an echo)": [],
                      "bad COBS": [], "oversize run": []}
-    last = host.seq.peek() - 1
-    while host.next_report().last_command_seq != last:  # the last command has been read
-        pass
+    assert host.reports[-1][1].last_command_seq == host.seq.peek() - 1  # all were read
     emu.stop()
     assert [r["command"] for r in emu.records() if r.get("type") == "FORCE_COMMAND"] == \
         [1000] * (1 + len(damaged))  # 5000 never reached the state machine
 
 
-@pytest.mark.parametrize("emulator", [dict(end_stop_m=0.05)], indirect=True)
+@pytest.mark.parametrize("emulator", [dict(lockstep=True)], indirect=True)
+def test_lockstep_clock_advances_one_tick_per_command_and_stands_still_between(emulator):
+    emu, host = emulator
+    host.open_session()
+    host.arm()
+    times = [host.armed_report().device_time_us]
+    for k in range(300):
+        if k == 150:
+            time.sleep(0.2)  # a host stall of 20 watchdog periods: the device waits
+            host.pump(0.05)
+            assert host.reports[-1][1].device_time_us == times[-1]  # no report meanwhile
+        host.send(ForceCommand, 500)
+        report = host.next_report()
+        times.append(report.device_time_us)
+        assert report.fault_flags == 0 and report.device_state == DeviceState.ARMED
+    assert np.all(np.diff(times) == PERIOD_US)
+    host.send(Disarm)
+    deadline = time.monotonic() + 1.0
+    while time.monotonic() < deadline and len(host.reports) < 320:  # disarmed: wall clock again
+        host.pump(0.05)
+    later = [r.device_time_us for _, r in host.reports[301:]]
+    assert len(later) >= 10 and np.all(np.diff(later) == PERIOD_US)
+    emu.stop()
+    assert emu.stats().get("fault_watchdog", 0) == 0
+
+
+@pytest.mark.parametrize("emulator", [dict(end_stop_m=0.05, lockstep=True)], indirect=True)
 def test_end_stop_latch_holds_through_later_good_commands(emulator):
     emu, host = emulator
     host.open_session()
     host.arm()
     push = 6000  # 4.6 N toward +x
+    report = host.armed_report()
     for _ in range(2000):
-        report = host.next_report()
         if report.fault_flags:
             break
         host.send(ForceCommand, push)
+        report = host.next_report()
     assert report.fault_flags == FaultFlag.END_STOP_POS and report.switches & Switch.END_STOP_POS
     assert report.applied_command == 0 and report.device_state == DeviceState.DISARMED
     later = []
@@ -329,17 +369,34 @@ def test_encoder_glitch_is_one_sample_of_the_injected_size(emulator):
     assert glitches == emu.stats()["inj_glitch"] > 0
 
 
-@pytest.mark.parametrize("emulator", [dict(stuck_sensor="cart", stuck_after_s=0.1)], indirect=True)
+@pytest.mark.parametrize("emulator", [dict(stuck_sensor="cart", stuck_after_s=0.1, lockstep=True)],
+                         indirect=True)
 def test_stuck_cart_encoder_freezes_while_the_pole_moves(emulator):
     emu, host = emulator
-    host.open_session(watchdog_us=200_000)  # a loaded machine must not end the push early
+    host.open_session()
     host.arm()
+    host.armed_report()
     for _ in range(300):
-        host.next_report()
         host.send(ForceCommand, 3000)  # 2.3 N: the cart moves, the pendulum swings
+        host.next_report()
     reports = [r for _, r in host.reports]
     armed_at = next(r.device_time_us for r in reports if r.device_state == DeviceState.ARMED)
     after = [r for r in reports if r.device_time_us - armed_at >= 110_000]
     assert len(after) > 100
     assert len({r.cart_counts for r in after}) == 1 and after[0].cart_counts > 0  # frozen
     assert len({r.pole_counts for r in after}) > 20  # the pole still moves
+
+
+@pytest.mark.slow
+def test_two_minute_soak_keeps_answering_and_idles_cheaply():
+    """Two minutes of an idle emulator with a host session every 10 s (the hour-long version
+    is scripts/emulator_soak.py): every session connects and reads its reports, and with no
+    host attached the emulator uses under 5 % of a core (measured 1.5 %, docs/hardware.md)."""
+    from ftsmc.bench.hardware import soak_emulator
+
+    r = soak_emulator(duration_s=120.0, every_s=10.0, session_s=0.5)
+    print(f"soak: {r}")
+    assert r["sessions"] >= 10 and r["failed_sessions"] == 0
+    assert r["reports_read"] >= 0.5 * r["sessions"] * 500  # half of each session's ticks
+    assert r["idle_cpu_percent"] < 5.0
+    assert r["host_hangups"] >= r["sessions"]  # each session ended when its host closed

@@ -251,9 +251,9 @@ def soak_emulator(duration_s: float = 3600.0, every_s: float = 10.0, session_s: 
                 try:
                     with warnings.catch_warnings():
                         warnings.simplefilter("ignore")
-                        with HardwareCartPendulum(port=emu.link, handshake_retries=3,
+                        with HardwareCartPendulum(port=emu.link, handshake_retries=5,
                                                   duration_s=session_s, initial="current",
-                                                  link_timeout_s=0.5) as env:
+                                                  link_timeout_s=2.0) as env:
                             out["connect_max_ms"] = max(out["connect_max_ms"],
                                                         (time.perf_counter() - t0) * 1e3)
                             ts = env.reset()

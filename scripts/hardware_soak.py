@@ -8,7 +8,8 @@ stop). A run succeeds when it exits 0 with ``stop_reason == "duration reached"``
 upright for at least 5 s. For every other run the script checks what the issue asks of a
 failure: exit code 1, one line on stderr, and a zero command then DISARM as the last frames the
 device accepted; it then clears the latched fault with ``ftsmc rig clear-faults`` so that the
-next run starts clean. ``--hogs N`` runs N busy-loop processes beside the batch.
+next run starts clean. ``--hogs N`` runs N busy-loop processes beside the batch;
+``--realtime-priority P`` runs the host and the emulator under SCHED_FIFO at P.
 
 Prints the load average before and after, the counts, the jitter p50/p99/max over all runs
 (the median of the runs' p50, the largest p99 and max) and the watchdog latency
@@ -56,10 +57,12 @@ def _ends_with_zero_then_disarm(frames: list) -> bool:
     return frames[last] == ("FORCE_COMMAND", 0) and ("DISARM", None) in frames[last + 1:]
 
 
-def one_run(emu: EmulatorProcess, out: Path, duration_s: float) -> dict:
+def one_run(emu: EmulatorProcess, out: Path, duration_s: float, priority: int) -> dict:
     cmd = [sys.executable, "-m", "ftsmc.cli.main", "run", "swingup", "--backend", "hardware",
            "--port", emu.link, "--arm", "--calibration", str(CALIBRATION), "--duration",
            str(duration_s), "--out", str(out), "--no-progress", "--no-log"]
+    if priority:
+        cmd += ["--realtime-priority", str(priority)]
     t0 = time.monotonic()
     p = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
     result = {"code": p.returncode, "wall_s": time.monotonic() - t0,
@@ -77,7 +80,7 @@ def one_run(emu: EmulatorProcess, out: Path, duration_s: float) -> dict:
     return result
 
 
-def batch(runs: int, duration_s: float, hogs: int) -> dict:
+def batch(runs: int, duration_s: float, hogs: int, priority: int = 0) -> dict:
     procs = [multiprocessing.Process(target=_hog, daemon=True) for _ in range(hogs)]
     for p in procs:
         p.start()
@@ -85,10 +88,11 @@ def batch(runs: int, duration_s: float, hogs: int) -> dict:
     results = []
     try:
         with tempfile.TemporaryDirectory() as tmp, \
-                EmulatorProcess(Path(tmp) / "rig", workdir=tmp) as emu:
+                EmulatorProcess(Path(tmp) / "rig", workdir=tmp,
+                                realtime_priority=priority) as emu:
             seen = 0
             for k in range(runs):
-                r = one_run(emu, Path(tmp) / f"run{k}", duration_s)
+                r = one_run(emu, Path(tmp) / f"run{k}", duration_s, priority)
                 frames, seen = _frames_since(emu, seen)
                 r["zero_then_disarm"] = _ends_with_zero_then_disarm(frames)
                 if not r["ok"]:
@@ -113,7 +117,8 @@ def batch(runs: int, duration_s: float, hogs: int) -> dict:
     p50, p99, jmax = values("hw_jitter_p50_us"), values("hw_jitter_p99_us"), \
         values("hw_jitter_max_us")
     return {
-        "hogs": hogs, "runs": runs, "ok": runs - len(failures),
+        "hogs": hogs, "realtime_priority": priority, "runs": runs,
+        "ok": runs - len(failures),
         "load_before": [round(x, 2) for x in load_before],
         "load_after": [round(x, 2) for x in os.getloadavg()],
         "failures_exit_1_one_line": sum(r["code"] == 1 and len(r["stderr"]) == 1
@@ -133,10 +138,12 @@ def main() -> int:
     parser.add_argument("--duration", type=float, default=12.0)
     parser.add_argument("--hogs", type=int, default=0, help="busy-loop processes beside")
     parser.add_argument("--watchdog-trials", type=int, default=50)
+    parser.add_argument("--realtime-priority", type=int, default=0,
+                        help="SCHED_FIFO priority of the host and the emulator (0: normal)")
     args = parser.parse_args()
     print(f"start {time.strftime('%H:%M:%S')}, uptime: "
           f"{subprocess.run(['uptime'], capture_output=True, text=True).stdout.strip()}")
-    result = batch(args.runs, args.duration, args.hogs)
+    result = batch(args.runs, args.duration, args.hogs, args.realtime_priority)
     print(json.dumps(result, indent=1))
     if args.watchdog_trials:
         w = benchmark_watchdog(args.watchdog_trials, watchdog_us=100_000)

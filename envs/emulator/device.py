@@ -21,6 +21,11 @@ host for the device's scheduler, so the protocol and adapter logic can be tested
 depending on wall-clock scheduling. Outside ARMED the clock follows the wall clock from where it
 stood.
 
+The emulator is a process on a shared machine, not an MCU: when it wakes more than a period late
+it processes the due ticks at their own instants, and its watchdog does not count that stall
+against the host (no report went out meanwhile, so the host had nothing to answer); the
+WATCHDOG record gives the stall as ``own_stall_us``.
+
 The host closing the port (a pty whose slave nobody holds reads ``EIO``; a USB CDC device sees
 DTR drop) ends the session: motor off (a WATCHDOG fault if it was ARMED), UNCONFIGURED, no more
 ticks. While no host is attached the device polls every 50 ms and only keeps the physics
@@ -43,7 +48,7 @@ import select
 import struct
 import time
 from collections.abc import Callable
-from typing import IO, Any
+from typing import Any
 
 from cobs import cobs as _cobs
 
@@ -83,6 +88,7 @@ from ..hardware.protocol import (
 from ..sensors import EncoderQuantizer
 from .options import EmulatorOptions
 from .physics import RigPhysics
+from .record import RecordWriter
 
 __all__ = ["FIRMWARE_VERSION", "RigEmulator"]
 
@@ -149,6 +155,7 @@ class RigEmulator:
         self.applied_command = 0
         self.last_command_seq = 0
         self._last_command_us = 0
+        self._stall_credit_us = 0  # own stalls since the last command, credited to the host
         self.rx_errors = 0
         self.period_us: int | None = None
         self.watchdog_us = 0
@@ -165,8 +172,7 @@ class RigEmulator:
         # as on a real line.
         self._out: collections.deque[list[Any]] = collections.deque()
         self.counters: dict[str, int] = collections.Counter()
-        self._record: IO[str] | None = open(options.record, "w") if options.record else None  # noqa: SIM115
-        self._record_flush_s = 0.0
+        self._record = RecordWriter(options.record) if options.record else None
         self._stopped = False
 
     # -- time ---------------------------------------------------------------------------------
@@ -198,9 +204,6 @@ class RigEmulator:
                 self._lockstep_step()
             else:
                 self._realtime_step()
-            if self._record is not None and self._clock() > self._record_flush_s:
-                self._record.flush()
-                self._record_flush_s = self._clock() + 0.1
         self.shutdown()
 
     def _realtime_step(self) -> None:
@@ -302,6 +305,12 @@ class RigEmulator:
         if self.next_tick_us is None:
             return
         now = self.now_us()
+        stall = now - self.next_tick_us - self.period_us
+        if stall > 0 and self.state is DeviceState.ARMED:
+            # The emulator itself did not run (an MCU never stalls): no reports went out, so the
+            # host could not answer. Its watchdog does not count that time against the host.
+            self._last_command_us += stall
+            self._stall_credit_us += stall
         due = 0
         while self.next_tick_us is not None and self.next_tick_us <= now:
             lateness = now - self.next_tick_us
@@ -408,6 +417,7 @@ class RigEmulator:
         self.physics.set_force(self._force(m.motor_command))
         self.last_command_seq = m.seq
         self._last_command_us = now
+        self._stall_credit_us = 0
         self.counters["commands_applied"] += 1
         self._awaiting_command = False  # lockstep: the clock may run to the next tick
 
@@ -459,6 +469,7 @@ class RigEmulator:
             return self._nack(m.TYPE, m.seq, NackCode.END_STOP_ACTIVE, self.switches)
         self._motor_off()
         self._last_command_us = now  # the ARM counts as a command 0 for the watchdog
+        self._stall_credit_us = 0
         self._armed_reports = 0
         if self._first_arm_us is None:
             self._first_arm_us = now
@@ -534,7 +545,7 @@ class RigEmulator:
                     tick_us - self._last_command_us > self.watchdog_us:
                 self._latch(FaultFlag.WATCHDOG, tick_us, last_command_us=self._last_command_us,
                             latency_us=tick_us - self._last_command_us,
-                            timeout_us=self.watchdog_us)
+                            own_stall_us=self._stall_credit_us, timeout_us=self.watchdog_us)
         pole, cart = self._encoders(tick_us, physics.theta, x)
         report = StateReport(self._seq.next(), tick_us, pole, cart, self.applied_command,
                              self.last_command_seq, self.faults, self.switches, int(self.state),
@@ -670,5 +681,4 @@ class RigEmulator:
         fields["ev"] = event
         fields["t_us"] = self.now_us()
         self._record.write(json.dumps(fields) + "\n")
-        if event in ("fault", "state", "shutdown", "nack"):
-            self._record.flush()
+

@@ -1,7 +1,8 @@
 """Real-time and link figures of one hardware run: :class:`CycleStatistics`.
 
 Memory does not grow with the run: jitter and response times go into 1 us histograms (up to
-:data:`HISTOGRAM_US`, beyond which only a count and the exact maximum are kept), and at most
+:data:`HISTOGRAM_US`, 100 ms: a quantile beyond it reads 100 000 us; the maximum is exact), and
+at most
 :data:`MAX_LATE_RECORDS` late cycles are kept individually (all are counted).
 """
 
@@ -16,7 +17,7 @@ import numpy as np
 __all__ = ["HISTOGRAM_US", "MAX_LATE_RECORDS", "CycleStatistics", "Histogram"]
 
 #: Range of the 1 us histograms [us]; longer values are counted as over it.
-HISTOGRAM_US = 200_000
+HISTOGRAM_US = 100_000
 #: Late cycles recorded one by one (``late_cycles``); the count has no limit.
 MAX_LATE_RECORDS = 10_000
 
@@ -25,7 +26,7 @@ class Histogram:
     """Non-negative durations [s] binned at 1 us: quantiles to 1 us, the maximum exact."""
 
     def __init__(self, range_us: int = HISTOGRAM_US):
-        self._bins = array("q", bytes(8 * (range_us + 1)))
+        self._bins = array("q", [0]) * (range_us + 1)
         self._range = range_us
         self.count = 0
         self.max_s = -math.inf

@@ -129,6 +129,20 @@ def test_options_are_validated_before_the_port_is_opened(options, message):
         envs.make("hardware", port="/nonexistent/port", **options)
 
 
+def test_every_hardware_stop_is_a_run_stop_with_its_cause():
+    from envs.hardware import DeviceRefusedError, HandshakeError
+    from envs.hardware.homing import InitialStateNotReached
+    from ftsmc import errors
+
+    for cls in (LinkLostError, FaultLatchedError, HandshakeError, DeviceFaultError,
+                InitialStateNotReached):
+        assert issubclass(cls, errors.HardwareError) and issubclass(cls, errors.RunStoppedError)
+        assert cls("link lost: x").cause == "link lost: x"
+    refused = DeviceRefusedError("ARM refused: END_STOP_ACTIVE", 5, 1)
+    assert isinstance(refused, errors.HardwareError) and refused.cause.startswith("ARM refused")
+    assert (refused.code, refused.detail) == (5, 1)
+
+
 def test_a_port_without_a_device_is_a_handshake_error(tmp_path):
     with pytest.raises(HandshakeError, match=r"cannot open '/nonexistent/port'"):
         envs.make("hardware", port="/nonexistent/port")
@@ -340,6 +354,8 @@ def test_device_watchdog_fault_latches_until_cleared_and_rearming_starts_from_ze
     while not ts.last():
         ts = env.step(np.array([1.0]))
     assert env.stop_reason == "device fault: WATCHDOG"
+    assert isinstance(env.stop_error, DeviceFaultError)
+    assert env.stop_error.cause == "device fault: WATCHDOG"
     assert env.state is AdapterState.FAULT and env.run_statistics()["hw_faults"] == 1
     with pytest.raises(FaultLatchedError, match=r"fault latched \(device fault: WATCHDOG\)"):
         env.reset()

@@ -26,6 +26,7 @@ import numpy as np
 
 from ..sensors import CountsVelocityEstimator
 from .calibration import Calibration
+from .homing import wrap_to
 from .protocol import StateReport
 
 __all__ = ["StateObserver", "StuckEncoderMonitor"]
@@ -160,8 +161,6 @@ class StateObserver:
     def rereference(self, centre_rad: float) -> None:
         """Shift the pole reference by whole turns so that theta lies within pi of
         ``centre_rad`` (the encoder counts turns; the interface does not wrap theta)."""
-        from .homing import wrap_to
-
         turns = round((self.theta - wrap_to(self.theta, centre_rad)) / (2.0 * math.pi))
         if turns:
             self.pole_ref_counts += turns * self.calibration.pole_counts_per_rev

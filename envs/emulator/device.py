@@ -220,7 +220,8 @@ class RigEmulator:
         readable, _, _ = select.select([self.fd], [], [], max(0.0, timeout))
         if readable:
             self._read()
-        self._run_due_ticks()
+        if self._frozen_us is None:  # an ARM just read starts lockstep: its step ticks
+            self._run_due_ticks()
         self._flush()
 
     def _lockstep_step(self) -> None:

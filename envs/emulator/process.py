@@ -101,7 +101,7 @@ class EmulatorProcess:
         self.returncode: int | None = None
         self.ready_line = ""
 
-    def start(self, timeout_s: float = 20.0) -> EmulatorProcess:
+    def start(self, timeout_s: float = 60.0) -> EmulatorProcess:
         """Start the child and wait until its port exists."""
         cmd = [sys.executable, "-m", "ftsmc.cli.main", "rig-emulator", "--link", self.link,
                *self.options.to_args()]

@@ -126,8 +126,8 @@ class HardwareCartPendulum(dm_env.Environment):
     handshake_timeout_s, handshake_retries : float, int
         Wait per HELLO for DEVICE_INFO [s] (default 0.1) and tries (default 5).
     reset_timeout_s : float
-        Longest :meth:`reset` may wait for the initial state [s] (default 60: damping a pole
-        that fell from upright takes 15 s on the MuJoCo rig, longer on a loaded host).
+        Longest :meth:`reset` may wait for the initial state [s] (default 120: damping a pole
+        that fell from upright after a run takes about 52 s, ``docs/hardware.md``).
     homing_force_limit_n : float
         Force limit of the homing loop [N] (default 5).
     home_tolerance_m : float

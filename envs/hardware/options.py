@@ -67,7 +67,7 @@ class HardwareOptions:
     late_threshold_s: float | None = None
     handshake_timeout_s: float = 0.1
     handshake_retries: int = 5
-    reset_timeout_s: float = 60.0
+    reset_timeout_s: float = 120.0
     homing_force_limit_n: float = 5.0
     home_tolerance_m: float = 0.005
     rest_angle_rad: float = 0.01

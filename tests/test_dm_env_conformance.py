@@ -107,14 +107,15 @@ class HardwareOnEmulatorTest(_PlantTest, unittest.TestCase):
 
         tmp = tempfile.TemporaryDirectory()
         self.addCleanup(tmp.cleanup)
-        emu = EmulatorProcess(Path(tmp.name) / "rig", EmulatorOptions(theta0_rad=0.0))
+        emu = EmulatorProcess(Path(tmp.name) / "rig", EmulatorOptions(theta0_rad=0.0,
+                                                                      lockstep=True))
         emu.__enter__()
         # Cleanups run after the mixin's tearDown has closed the adapter (zero, DISARM).
         self.addCleanup(emu.__exit__, None, None, None)
         return envs.make("hardware", port=emu.link, arm=True,
                          calibration=emu.options.calibration_dict(), force_limit_n=10.0,
                          initial="upright", control_timestep_s=0.005, rest_hold_s=0.02,
-                         watchdog_timeout_s=0.05, duration_s=0.05)
+                         link_timeout_s=5.0, duration_s=0.05)
 
     def test_observation_is_the_spec_type(self):
         # The adapter returns a plain dict with the spec's keys in order; the mixin (dm-tree)

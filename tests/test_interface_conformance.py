@@ -34,17 +34,18 @@ def _mujoco():
 def _hardware():
     """The hardware adapter on the device emulator (a child process on a real pty), pole upright
     at rest, cart centred. A 5 ms period: no tick is skipped even on a loaded 2-core machine, so
-    ``env.time`` advances by exactly one period per step. A 50 ms device watchdog: a saturated
-    machine stalls a process for more than 10 ms now and then, and the watchdog is not the
-    subject here (test_emulator.py tests it)."""
+    ``env.time`` advances by exactly one period per step. The emulator runs in lockstep (its
+    clock advances per host command), so a stalled host trips no watchdog: the watchdog is not
+    the subject here (test_emulator.py tests it in real time)."""
     from envs.emulator import EmulatorOptions, EmulatorProcess
 
     with tempfile.TemporaryDirectory() as tmp, \
-            EmulatorProcess(Path(tmp) / "rig", EmulatorOptions(theta0_rad=0.0)) as emu, \
+            EmulatorProcess(Path(tmp) / "rig", EmulatorOptions(theta0_rad=0.0,
+                                                               lockstep=True)) as emu, \
             envs.make("hardware", port=emu.link, arm=True,
                       calibration=emu.options.calibration_dict(), force_limit_n=FORCE_LIMIT_N,
                       initial="upright", control_timestep_s=0.005, rest_hold_s=0.02,
-                      watchdog_timeout_s=0.05) as env:
+                      link_timeout_s=5.0) as env:
         yield env
 
 

@@ -142,8 +142,8 @@ _OPTIONAL = ("MuJoCo rig closed loop and step rates", "MCAP logging at the contr
 def _optional_benches(quick: bool, step: Callable[[str], None]) -> dict:
     """Benchmarks of the other backends and layers: MuJoCo rig, MCAP logging, batch engine,
     hardware wire codec."""
-    from envs.hardware.protocol import benchmark_codec
     from ftsmc.bench.batch import batch_bench
+    from ftsmc.bench.hardware import benchmark_codec
     from ftsmc.bench.mujoco_loop import logging_bench, mujoco_bench
 
     out: dict = {}

@@ -21,7 +21,7 @@ import signal
 import sys
 import threading
 
-from ftsmc.cli import bench, compare, examples, logs, reproduce, rig_emulator, run
+from ftsmc.cli import bench, compare, examples, logs, reproduce, rig, rig_emulator, run
 from ftsmc.cli import list as list_command
 from ftsmc.errors import (
     EXIT_OK,
@@ -42,8 +42,8 @@ EXIT_RUN_FAILED = EXIT_RUN_STOPPED
 
 #: Every subcommand module (``register(subparsers)``), in the order ``ftsmc -h`` lists them.
 #: A new subcommand is one module and one entry here.
-SUBCOMMANDS = (run, list_command, reproduce, compare, bench, logs, rig_emulator, sweep, tune,
-               examples)
+SUBCOMMANDS = (run, list_command, reproduce, compare, bench, logs, rig, rig_emulator, sweep,
+               tune, examples)
 
 
 def _version() -> str:

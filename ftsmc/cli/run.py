@@ -7,7 +7,7 @@ import sys
 
 from ftsmc.cli.logs import rerun_command, run_info
 from ftsmc.errors import RunStoppedError
-from ftsmc.experiment.session import RunRequest, SessionOutcome, run_session
+from ftsmc.experiment.session import RunRequest, SessionOutcome, link_flags, run_session
 
 __all__ = ["format_summary", "register"]
 
@@ -31,6 +31,8 @@ def _backend_args(request: RunRequest) -> list[str]:
     out = ["--backend", "hardware", "--port", request.port]
     if request.calibration:
         out += ["--calibration", request.calibration]
+    for flag, value in link_flags(request).items():
+        out += [flag, str(value)]
     return out + (["--arm"] if request.arm else [])
 
 
@@ -39,7 +41,9 @@ def _request(args) -> RunRequest:
         scenario=args.scenario, overrides=tuple(args.set or ()), duration_s=args.duration,
         seed=args.seed, out=args.out, overwrite=args.overwrite, log=not args.no_log,
         progress=not args.no_progress, backend=args.backend, port=args.port, arm=args.arm,
-        calibration=args.calibration, rerun_spawn=args.rerun, rerun_connect=args.rerun_connect,
+        calibration=args.calibration, watchdog_timeout_s=args.watchdog_timeout,
+        link_timeout_s=args.link_timeout, realtime_priority=args.realtime_priority,
+        rerun_spawn=args.rerun, rerun_connect=args.rerun_connect,
         rerun_serve=args.rerun_serve, rerun_save=args.rerun_save)
 
 
@@ -103,4 +107,11 @@ def register(sub) -> None:
                      help="allow the hardware motor to be driven (without it: connect, check, "
                           "report, never drive)")
     run.add_argument("--calibration", help="rig calibration TOML (with --backend hardware)")
+    run.add_argument("--watchdog-timeout", type=float, metavar="S",
+                     help="device watchdog [s] (hardware; default 0.1)")
+    run.add_argument("--link-timeout", type=float, metavar="S",
+                     help="host-side link time-out [s] (hardware; default 0.25)")
+    run.add_argument("--realtime-priority", type=int, metavar="N",
+                     help="run the control loop under SCHED_FIFO at N (hardware; needs "
+                          "CAP_SYS_NICE)")
     run.set_defaults(func=_run)

@@ -52,6 +52,9 @@ class RunRequest:
     port: str | None = None
     arm: bool = False
     calibration: str | None = None
+    watchdog_timeout_s: float | None = None
+    link_timeout_s: float | None = None
+    realtime_priority: int | None = None
     rerun_spawn: bool = False
     rerun_connect: str | None = None
     rerun_serve: bool = False
@@ -78,16 +81,27 @@ def resolve_config(request: RunRequest) -> dict:
         if not request.port:
             raise ConfigError("--port", "a serial port path with --backend hardware",
                               request.port)
-        from ftsmc.experiment.hardware_backend import hardware_scenario
+        from ftsmc.experiment.hardware_backend import hardware_scenario, session_options
 
+        session = session_options(request.watchdog_timeout_s, request.link_timeout_s,
+                                  request.realtime_priority)
         return hardware_scenario(config, port=request.port, arm=bool(request.arm),
-                                 calibration=request.calibration)
+                                 calibration=request.calibration, session=session)
     if request.backend != "scenario":
         raise ConfigError("--backend", "one of 'scenario', 'hardware'", request.backend)
-    if request.port or request.arm or request.calibration:
-        raise ConfigError("--port/--arm/--calibration", "only with --backend hardware",
+    if request.port or request.arm or request.calibration or link_flags(request):
+        raise ConfigError("--port/--arm/--calibration/--watchdog-timeout/--link-timeout/"
+                          "--realtime-priority", "only with --backend hardware",
                           request.backend)
     return config
+
+
+def link_flags(request: RunRequest) -> dict[str, Any]:
+    """The hardware link flags given (``--watchdog-timeout`` ...), by flag."""
+    flags = {"--watchdog-timeout": request.watchdog_timeout_s,
+             "--link-timeout": request.link_timeout_s,
+             "--realtime-priority": request.realtime_priority}
+    return {k: v for k, v in flags.items() if v is not None}
 
 
 class OutputFolder:

@@ -1,42 +1,120 @@
-"""Measurements behind ``docs/hardware.md``: the real-time loop through the adapter against the
-emulator, and the device watchdog's trip latency. Benchmarks print figures; they assert nothing.
+"""Benchmarks of the hardware path: the wire codec, the real-time loop through the adapter
+against the emulator, and the device watchdog's trip latency. Benchmarks print figures; they
+assert nothing about speed.
 
-``python -m envs.emulator.benchmark [--seconds 8] [--trials 200]`` prints, on this machine:
+``python -m ftsmc.bench.hardware [--seconds 8] [--trials 200]`` prints, on this machine:
 
 * the swing-up supervisor (the ``swingup`` scenario's controller) through
   :class:`~envs.hardware.HardwareCartPendulum` at 1, 2 and 5 ms, with the emulator as a child
   process and, at 1 ms, on a thread of the host's process: jitter, response, late and missed
   cycles, command success (:meth:`~envs.hardware.HardwareCartPendulum.run_statistics`);
 * the watchdog's trip latency after the last command, on the device clock and on the host's.
+
+``ftsmc bench`` runs :func:`benchmark_codec` (the per-cycle encode and decode).
 """
 
 from __future__ import annotations
 
 import argparse
 import math
+import os
 import tempfile
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from ..hardware import HardwareCartPendulum
-from ..hardware.protocol import (
+from envs.emulator.options import EmulatorOptions
+from envs.emulator.process import EmulatorProcess, EmulatorThread
+from envs.hardware import HardwareCartPendulum
+from envs.hardware.protocol import (
+    DEVICE_TO_HOST,
     Ack,
     Arm,
     ClearFault,
     Configure,
     DeviceInfo,
+    DeviceState,
     ForceCommand,
+    FrameDecoder,
     Hello,
     SequenceCounter,
     StateReport,
+    decode_frame,
+    encode_frame,
 )
-from ..hardware.transport import SerialTransport
-from .options import EmulatorOptions
-from .process import EmulatorProcess, EmulatorThread
+from envs.hardware.transport import SerialTransport
 
-__all__ = ["benchmark_realtime", "benchmark_watchdog"]
+__all__ = ["benchmark_codec", "benchmark_realtime", "benchmark_watchdog"]
+
+
+def benchmark_codec(n_pairs: int = 20_000, period_s: float = 1e-3) -> dict[str, float]:
+    """Time the per-cycle host work: build + encode one ForceCommand, decode one StateReport.
+
+    Parameters
+    ----------
+    n_pairs : int
+        Cycles to time (the best of three runs is reported, to suppress scheduler noise).
+    period_s : float
+        Control period the pair is compared with [s].
+
+    Returns
+    -------
+    dict
+        ``encode_command_us``, ``decode_state_us`` and ``pair_us`` [us per message or pair],
+        ``pair_fraction_of_period`` [1] and ``n_pairs``.
+    """
+    report = StateReport(
+        seq=4321,
+        device_time_us=123_456_789_012,
+        pole_counts=-2048,
+        cart_counts=150_000,
+        applied_command=-12_345,
+        last_command_seq=4320,
+        fault_flags=0,
+        switches=0,
+        device_state=DeviceState.ARMED,
+        rx_errors=3,
+    )
+    report_frame = encode_frame(report)
+    decoder = FrameDecoder(expect=DEVICE_TO_HOST)
+    if decoder.feed(report_frame) != [report] or decode_frame(
+        encode_frame(ForceCommand(seq=7, motor_command=-7))
+    ) != ForceCommand(seq=7, motor_command=-7):
+        raise AssertionError("benchmark round trip failed")
+
+    def run_encode() -> float:
+        t0 = time.perf_counter()
+        for i in range(n_pairs):
+            encode_frame(ForceCommand(i & 0xFFFF, (i & 0x3FFF) - 8192))
+        return time.perf_counter() - t0
+
+    def run_decode() -> float:
+        feed = decoder.feed
+        t0 = time.perf_counter()
+        for _ in range(n_pairs):
+            feed(report_frame)
+        return time.perf_counter() - t0
+
+    def run_pair() -> float:
+        feed = decoder.feed
+        t0 = time.perf_counter()
+        for i in range(n_pairs):
+            encode_frame(ForceCommand(i & 0xFFFF, (i & 0x3FFF) - 8192))
+            feed(report_frame)
+        return time.perf_counter() - t0
+
+    enc = min(run_encode() for _ in range(3)) / n_pairs
+    dec = min(run_decode() for _ in range(3)) / n_pairs
+    pair = min(run_pair() for _ in range(3)) / n_pairs
+    return {
+        "encode_command_us": enc * 1e6,
+        "decode_state_us": dec * 1e6,
+        "pair_us": pair * 1e6,
+        "pair_fraction_of_period": pair / period_s,
+        "n_pairs": float(n_pairs),
+    }
 
 
 def benchmark_realtime(period_s: float = 1e-3, seconds: float = 8.0,
@@ -131,6 +209,72 @@ def benchmark_watchdog(trials: int = 200, period_us: int = 1000,
         out.update({f"{name}_p50_us": float(np.percentile(a, 50)),
                     f"{name}_p99_us": float(np.percentile(a, 99)),
                     f"{name}_max_us": float(a.max()), f"{name}_min_us": float(a.min())})
+    return out
+
+
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU time of process ``pid`` so far [s] (Linux ``/proc``)."""
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def soak_emulator(duration_s: float = 3600.0, every_s: float = 10.0, session_s: float = 1.0,
+                  progress=None) -> dict[str, float]:
+    """Run ``ftsmc rig-emulator`` for ``duration_s``; every ``every_s`` a host connects
+    (HELLO, CONFIGURE), reads ``session_s`` of reports in a shadow run and closes the port.
+
+    Returns the sessions tried and failed, the slowest connection (HELLO to CONFIGURE's ACK
+    and the first report) [ms], the emulator's CPU share while no host was attached and over
+    the whole soak [% of one core], and its tick overruns and largest tick lateness [us].
+    """
+    from envs.hardware import HardwareError
+
+    out = {"sessions": 0.0, "failed_sessions": 0.0, "connect_max_ms": 0.0,
+           "reports_read": 0.0}
+    idle_cpu = idle_wall = 0.0
+    with tempfile.TemporaryDirectory() as tmp:
+        with EmulatorProcess(Path(tmp) / "rig", record="") as emu:
+            t_start = time.monotonic()
+            cpu_start = process_cpu_s(emu.pid)
+            next_session = t_start + every_s
+            while time.monotonic() - t_start < duration_s:
+                c0, w0 = process_cpu_s(emu.pid), time.monotonic()
+                time.sleep(max(0.0, min(next_session, t_start + duration_s) - w0))
+                idle_cpu += process_cpu_s(emu.pid) - c0
+                idle_wall += time.monotonic() - w0
+                if time.monotonic() - t_start >= duration_s:
+                    break
+                next_session += every_s
+                out["sessions"] += 1
+                t0 = time.perf_counter()
+                try:
+                    with warnings.catch_warnings():
+                        warnings.simplefilter("ignore")
+                        with HardwareCartPendulum(port=emu.link, handshake_retries=5,
+                                                  duration_s=session_s, initial="current",
+                                                  link_timeout_s=2.0) as env:
+                            out["connect_max_ms"] = max(out["connect_max_ms"],
+                                                        (time.perf_counter() - t0) * 1e3)
+                            ts = env.reset()
+                            while not ts.last():
+                                ts = env.step(np.zeros(1))
+                            out["reports_read"] += env.run_statistics()["hw_cycles"]
+                except HardwareError as exc:
+                    out["failed_sessions"] += 1
+                    if progress is not None:
+                        progress(f"session {int(out['sessions'])} failed: {exc}")
+                if progress is not None:
+                    progress(f"{time.monotonic() - t_start:7.0f} s: {int(out['sessions'])} "
+                             f"sessions, {int(out['failed_sessions'])} failed")
+            wall = time.monotonic() - t_start
+            total_cpu = process_cpu_s(emu.pid) - cpu_start
+        stats = emu.stats()
+    out.update(duration_s=wall, idle_cpu_percent=100 * idle_cpu / max(idle_wall, 1e-9),
+               total_cpu_percent=100 * total_cpu / wall,
+               tick_overruns=float(stats.get("tick_overruns", 0)),
+               max_tick_lateness_us=float(stats.get("max_tick_lateness_us", 0)),
+               host_hangups=float(stats.get("host_hangups", 0)))
     return out
 
 

@@ -8,6 +8,7 @@ from typing import Any
 from .baselines import BoundaryLayerSMC, LinearStateFeedback, NonsingularTSM
 from .controller import Controller
 from .errors import ConfigError
+from .excitation import ExcitationController, ExcitationSignal
 from .gains import FTSMCGains
 from .laws import LAWS
 from .models import CartPoleParameters, NominalModel
@@ -27,6 +28,7 @@ CONTROLLERS: dict[str, str] = {
     "lqr": "LQR on the model linearised at the origin, with feed-forward",
     "pd": "PD on the model linearised at the origin, with feed-forward",
     "supervisor": "cart-pendulum: energy swing-up, catch, FTSMC balance, cart centering",
+    "excite": "cart-pendulum identification: chirp, PRBS and free swing on a centring loop",
 }
 
 
@@ -45,6 +47,8 @@ def make_controller(name: str, model: NominalModel, dt: float, gains: FTSMCGains
             return LAWS[name](model, gains, dt=dt, u_limit=u_limit, **options)
         if name == "supervisor":
             return _supervisor(model, dt, gains, u_limit, **options)
+        if name == "excite":
+            return _excite(dt, u_limit, **options)
         if name == "smc":
             return BoundaryLayerSMC(model, dt=dt, u_limit=u_limit, **options)
         if name in ("ntsm", "ntsm-sat"):
@@ -81,3 +85,12 @@ def _supervisor(model: NominalModel, dt: float, gains: FTSMCGains | None, u_limi
     law = LAWS[inner](model, gains, dt=dt, u_limit=u_limit, **inner_options)
     return SwingUpSupervisor(law, params, SupervisorGains(**supervisor), dt=dt,
                              force_limit_n=u_limit)
+
+
+def _excite(dt: float, u_limit: float, **options: Any) -> ExcitationController:
+    """Excitation controller; :class:`~ftsmc.excitation.ExcitationSignal` fields and the
+    controller's own keywords share the ``controller`` table."""
+    signal_keys = set(ExcitationSignal.__dataclass_fields__)
+    signal = ExcitationSignal(**{k: v for k, v in options.items() if k in signal_keys})
+    rest = {k: v for k, v in options.items() if k not in signal_keys}
+    return ExcitationController(signal, dt=dt, u_limit=u_limit, **rest)

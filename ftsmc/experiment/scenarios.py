@@ -157,6 +157,12 @@ BUILTIN_SCENARIOS["track"] = _variant(
     reference={"kind": "sinusoid", "amplitude": 0.1, "omega_rad_s": math.pi,
                "phase_rad": math.pi / 2})
 
+# Identification experiment (ftsmc identify): chirp, PRBS and free swing with the pole hanging,
+# on a cart-centring loop that keeps the cart off the end stops (ftsmc/excitation.py).
+BUILTIN_SCENARIOS["excite"] = _variant(
+    _SWINGUP, "MuJoCo rig: excitation for identification (chirp, PRBS, free swing, pole "
+    "hanging, cart centred)", controller={"law": "excite", "u_limit": 15.0})
+
 
 @dataclass
 class BuiltScenario:

@@ -1,0 +1,403 @@
+"""The fit: rollout tracking error of the MuJoCo rig against logged runs, with ``mujoco.sysid``.
+
+Each log is cut into chunks of ``chunk_s``; each chunk is replayed open loop on the candidate
+model from the measured state at its start (positions as logged, velocities from a
+Savitzky-Golay derivative of the positions, which is non-causal and so free of the lag of an
+on-line velocity estimate) with the logged force passed through the motor map and delayed by
+``delay_s`` (:mod:`.parameters`). The residual is the measured minus the replayed cart
+position and pole angle, each divided by its spread over the logs. ``mujoco.sysid.optimize``
+minimises it (MuJoCo's box-bounded Gauss-Newton / Levenberg-Marquardt with finite-difference
+Jacobians, ``x_scale="jac"``) and ``mujoco.sysid.calculate_intervals`` gives 95 % intervals from
+the Jacobian at the optimum. Short chunks keep the problem smooth (a long open-loop replay of a
+swinging pendulum drifts away on any model error) and start every chunk from measured data.
+
+The delay starts from the best of a grid of whole control steps (the other parameters at their
+start values), then is fitted with the rest as a continuous parameter: a fractional delay
+linearly interpolates the zero-order-hold force, which is the force averaged over each step.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+
+import mujoco
+import numpy as np
+from mujoco import sysid
+from scipy.signal import savgol_filter
+
+from ftsmc.errors import ConfigError
+
+from .logdata import RunLog
+from .parameters import BY_NAME, PARAMETERS, actuator_force, apply_physical
+
+__all__ = ["DEFAULT_FIT", "FitOptions", "FitResult", "Problem", "fit"]
+
+#: Parameters fitted by default (the gain needs a known mass: see :mod:`.parameters`).
+DEFAULT_FIT = ("cart_mass_kg", "pole_mass_kg", "pole_length_m", "cart_damping_ns_m",
+               "cart_friction_n", "pivot_damping_nms_rad", "force_offset_n",
+               "force_deadband_n", "delay_s")
+_PHYSICAL = ("cart_mass_kg", "pole_mass_kg", "pole_length_m", "cart_damping_ns_m",
+             "cart_friction_n", "pivot_damping_nms_rad")
+
+
+@dataclass(frozen=True)
+class FitOptions:
+    """How to fit.
+
+    fit : names of the parameters to fit (the others stay at ``start``);
+    start : start values overriding :data:`~.parameters.PARAMETERS` (also the fixed values);
+    known_cart_mass_kg : a weighed cart: fixes the cart mass and frees the motor gain;
+    chunk_s : replay length [s]; skip_s : time skipped at the start of each log [s];
+    max_iters : iteration cap; time_limit_s : wall-clock cap of the optimisation [s];
+    max_delay_s : largest delay tried [s]; progress : show a progress bar.
+    """
+
+    fit: tuple[str, ...] = DEFAULT_FIT
+    start: dict = field(default_factory=dict)
+    known_cart_mass_kg: float | None = None
+    chunk_s: float = 1.0
+    skip_s: float = 0.05
+    max_iters: int = 40
+    time_limit_s: float = 90.0
+    max_delay_s: float = 0.02
+    progress: bool = True
+
+    def __post_init__(self):
+        unknown = sorted(set(self.fit) - set(BY_NAME))
+        if unknown:
+            raise ConfigError("--fit", f"names among {', '.join(BY_NAME)}", unknown[0])
+        unknown = sorted(set(self.start) - set(BY_NAME))
+        if unknown:
+            raise ConfigError("--start", f"names among {', '.join(BY_NAME)}", unknown[0])
+        for name, value in self.start.items():
+            p = BY_NAME[name]
+            if not (isinstance(value, (int, float)) and p.low <= value <= p.high):
+                raise ConfigError(f"start.{name}", f"{p.low} <= {name} <= {p.high} [{p.unit}]",
+                                  value)
+        for name in ("chunk_s", "time_limit_s", "max_delay_s"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ConfigError(name, f"0 < {name} < inf [s]", v)
+        if not (isinstance(self.max_iters, int) and self.max_iters >= 1):
+            raise ConfigError("max_iters", "an integer >= 1", self.max_iters)
+        m = self.known_cart_mass_kg
+        if m is not None and not (isinstance(m, (int, float)) and 0.2 <= m <= 10.0):
+            raise ConfigError("--cart-mass-kg", "0.2 <= cart mass <= 10 [kg]", m)
+
+    def free(self) -> tuple[str, ...]:
+        """The parameters actually fitted, in vector order."""
+        names = set(self.fit)
+        if self.known_cart_mass_kg is not None:
+            names.discard("cart_mass_kg")
+            names.add("force_gain")
+        return tuple(p.name for p in PARAMETERS if p.name in names)
+
+    def start_values(self) -> dict[str, float]:
+        """Start value of every parameter (fixed ones keep it)."""
+        values = {p.name: p.start for p in PARAMETERS}
+        values.update({k: float(v) for k, v in self.start.items()})
+        if self.known_cart_mass_kg is not None:
+            values["cart_mass_kg"] = float(self.known_cart_mass_kg)
+        return values
+
+
+@dataclass
+class _Chunk:
+    log: RunLog
+    start: int  # index of the chunk's first sample in the log
+    stop: int  # one past its last sample
+
+
+class Problem:
+    """The chunks of some logs as ``mujoco.sysid`` sequences, with the residual over them.
+
+    ``spec`` is the rig model the parameters are written into; ``scales`` are the spreads
+    [m, rad] that normalise the cart and pole residuals.
+    """
+
+    def __init__(self, name: str, spec: mujoco.MjSpec, logs: Sequence[RunLog], chunk_s: float,
+                 skip_s: float, scales: tuple[float, float], fixed: dict[str, float]):
+        self.spec = spec
+        self.fixed = dict(fixed)
+        self.scales = scales
+        self._models: dict[tuple, mujoco.MjModel] = {}
+        model = self._compile(fixed)
+        self._qx = int(model.joint("slider").qposadr[0])
+        self._qth = int(model.joint("hinge").qposadr[0])
+        self._sensor_cols = {model.sensor(i).name: int(model.sensor_adr[i])
+                             for i in range(model.nsensor)}
+        self.chunks: dict[int, _Chunk] = {}
+        names, states, controls, sensors = [], [], [], []
+        for log_index, log in enumerate(logs):
+            n = max(2, int(round(chunk_s / log.dt_s)))
+            first = int(math.ceil(skip_s / log.dt_s))
+            velocities = _smooth_velocities(log)
+            for start in range(first, len(log.t_s) - n, n):
+                stop = start + n + 1
+                t = log.t_s[start:stop]
+                qpos = np.zeros(model.nq)
+                qvel = np.zeros(model.nv)
+                qpos[self._qx], qpos[self._qth] = log.x_m[start], log.theta_rad[start]
+                qvel[model.joint("slider").dofadr[0]] = velocities[0][start]
+                qvel[model.joint("hinge").dofadr[0]] = velocities[1][start]
+                state = sysid.create_initial_state(model, qpos, qvel)
+                state[0] = t[0]  # mjSTATE_FULLPHYSICS starts with the time
+                control = sysid.TimeSeries(t, log.force_n[start:stop, None])
+                data = np.zeros((len(t), model.nsensordata))
+                for key, values in (("theta", log.theta_rad), ("theta_dot", log.theta_dot_rad_s),
+                                    ("x", log.x_m), ("x_dot", log.x_dot_m_s),
+                                    ("force", log.force_n)):
+                    if key in self._sensor_cols:
+                        data[:, self._sensor_cols[key]] = values[start:stop]
+                names.append(f"log{log_index} t={t[0]:.2f}s")
+                states.append(state)
+                controls.append(control)
+                sensors.append(sysid.TimeSeries.from_names(t, data, model))
+                self.chunks[id(control)] = _Chunk(log, start, stop)
+        if not names:
+            raise ConfigError("LOG", f"at least one chunk of {chunk_s} s after {skip_s} s",
+                              [log.path for log in logs])
+        self.sequences = sysid.ModelSequences(name, spec, names, states, controls, sensors)
+        self.residual_fn = sysid.build_residual_fn(
+            models_sequences=[self.sequences], build_model=self.build_model,
+            custom_rollout=self._rollout, modify_residual=self._residual, n_threads=1,
+            resample_true=False)
+
+    # -- model ------------------------------------------------------------------------------
+    def values(self, params: sysid.ParameterDict) -> dict[str, float]:
+        """Every parameter's current value (free ones from ``params``, the rest fixed)."""
+        out = dict(self.fixed)
+        out.update({name: float(params[name].value[0]) for name in params.keys()})
+        return out
+
+    def build_model(self, params: sysid.ParameterDict, spec: mujoco.MjSpec) -> mujoco.MjModel:
+        """The compiled rig for ``params`` (cached: a Jacobian revisits the same points)."""
+        return self._compile(self.values(params))
+
+    def _compile(self, values: dict[str, float]) -> mujoco.MjModel:
+        key = tuple(values.get(n, 0.0) for n in _PHYSICAL)
+        model = self._models.get(key)
+        if model is None:
+            if len(self._models) > 64:
+                self._models.clear()
+            model = apply_physical(self.spec, values).compile()
+            self._models[key] = model
+        return model
+
+    # -- rollout and residual ------------------------------------------------------------------
+    def _rollout(self, *, models, datas, control_signal, initial_states, param_dicts,
+                 rollout_signal_mapping, rollout_state_mapping, ctrl_mapping):
+        shifted = []
+        for control, params in zip(control_signal, param_dicts, strict=True):
+            chunk = self.chunks[id(control)]
+            v = self.values(params)
+            log = chunk.log
+            # The observed trajectory is the state delay_s earlier: the force acts on it later.
+            command = np.interp(control.times - v["delay_s"], log.t_s, log.force_n)
+            force = actuator_force(command, v["force_gain"], v["force_offset_n"],
+                                   v["force_deadband_n"])
+            shifted.append(sysid.TimeSeries(control.times, force[:, None]))
+        return sysid.sysid_rollout(models, datas, shifted, initial_states,
+                                   rollout_signal_mapping, rollout_state_mapping, ctrl_mapping)
+
+    def _residual(self, params, pred_sensordata, measured_sensordata, model, return_pred_all,
+                  state=None, **_):
+        measured = measured_sensordata.data[1:]
+        predicted = measured.copy()
+        # Rollout states carry the time in column 0, then qpos, qvel.
+        nq = model.nq
+        predicted[:, self._sensor_cols["x"]] = state[:, 1 + self._qx]
+        predicted[:, self._sensor_cols["theta"]] = state[:, 1 + self._qth]
+        predicted[:, self._sensor_cols["x_dot"]] = state[:, 1 + nq + self._qx]
+        predicted[:, self._sensor_cols["theta_dot"]] = state[:, 1 + nq + self._qth]
+        sx, sth = self.scales
+        res = np.concatenate([
+            (measured[:, self._sensor_cols["x"]] - predicted[:, self._sensor_cols["x"]]) / sx,
+            (measured[:, self._sensor_cols["theta"]]
+             - predicted[:, self._sensor_cols["theta"]]) / sth,
+        ])
+        times = measured_sensordata.times[1:]
+        mapping = measured_sensordata.signal_mapping
+        return (res, sysid.TimeSeries(times, predicted, mapping),
+                sysid.TimeSeries(times, measured, mapping))
+
+    def cost(self, params: sysid.ParameterDict) -> float:
+        """Half the sum of squared residuals at ``params``."""
+        residuals, _, _ = self.residual_fn(params.as_vector(), params)
+        r = np.concatenate(residuals)
+        return 0.5 * float(r @ r)
+
+    def rms(self, params: sysid.ParameterDict) -> dict[str, float]:
+        """RMS replay errors of the cart [m] and the pole [rad] over every chunk."""
+        residuals, _, _ = self.residual_fn(params.as_vector(), params)
+        x_err, th_err = [], []
+        for r in residuals:
+            half = len(r) // 2
+            x_err.append(r[:half] * self.scales[0])
+            th_err.append(r[half:] * self.scales[1])
+        return {"x_rms_m": float(np.sqrt(np.mean(np.concatenate(x_err) ** 2))),
+                "theta_rms_rad": float(np.sqrt(np.mean(np.concatenate(th_err) ** 2)))}
+
+
+@dataclass
+class FitResult:
+    """What :func:`fit` found.
+
+    values : every parameter [its unit]; intervals : 95 % half-widths of the fitted ones;
+    start : the start values; free : fitted names; cost_start, cost : objective before/after;
+    rms_start, rms : replay errors before/after; iterations, elapsed_s, stopped : why it ended
+    (``converged``, ``max_iters``, ``time limit``); problem, initial_params, opt_params,
+    opt_result : the ``mujoco.sysid`` objects (for the report).
+    """
+
+    values: dict[str, float]
+    intervals: dict[str, float]
+    start: dict[str, float]
+    free: tuple[str, ...]
+    cost_start: float
+    cost: float
+    rms_start: dict[str, float]
+    rms: dict[str, float]
+    iterations: int
+    elapsed_s: float
+    stopped: str
+    delay_grid: list[tuple[float, float]]
+    problem: Problem
+    initial_params: sysid.ParameterDict
+    opt_params: sysid.ParameterDict
+    opt_result: object
+
+
+class _TimeLimit(Exception):
+    pass
+
+
+def signal_scales(logs: Sequence[RunLog]) -> tuple[float, float]:
+    """Spreads of the cart position [m] and the pole angle [rad] over ``logs`` (floored)."""
+    x = np.concatenate([log.x_m for log in logs])
+    th = np.concatenate([log.theta_rad for log in logs])
+    return max(float(np.std(x)), 1e-3), max(float(np.std(th)), 1e-3)
+
+
+def parameter_dict(names: Sequence[str], values: dict[str, float]) -> sysid.ParameterDict:
+    """A ``mujoco.sysid.ParameterDict`` of ``names`` at ``values``, nudged off the bounds."""
+    params = sysid.ParameterDict()
+    for name in names:
+        p = BY_NAME[name]
+        params.add(sysid.Parameter(name, nominal=values[name], min_value=p.low,
+                                   max_value=p.high))
+    return params.move_off_bounds(fraction=0.01)
+
+
+def fit(logs: Sequence[RunLog], spec: mujoco.MjSpec, options: FitOptions | None = None,
+        on_iteration: Callable[[int, float], None] | None = None) -> FitResult:
+    """Fit ``options.free()`` to ``logs`` on the rig ``spec`` (see the module docstring)."""
+    options = options or FitOptions()
+    t0 = time.perf_counter()
+    free = options.free()
+    start = options.start_values()
+    fixed = {k: v for k, v in start.items() if k not in free}
+    problem = Problem("rig", spec, logs, options.chunk_s, options.skip_s, signal_scales(logs),
+                      fixed)
+    grid: list[tuple[float, float]] = []
+    if "delay_s" in free:
+        start["delay_s"], grid = _delay_start(problem, free, start, logs[0].dt_s,
+                                              options.max_delay_s)
+    initial = parameter_dict(free, start)
+    cost_start = problem.cost(initial)
+    rms_start = problem.rms(initial)
+
+    bar = _progress(options.max_iters, options.progress)
+    best = {"x": initial.as_vector().copy(), "iters": 0}
+
+    def callback(trace):
+        best["x"] = np.asarray(trace[-1].candidate).ravel().copy()
+        best["iters"] = len(trace)
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(cost=f"{trace[-1].objective:.4g}")
+        if on_iteration is not None:
+            on_iteration(len(trace), float(trace[-1].objective))
+        if time.perf_counter() - t0 > options.time_limit_s:
+            raise _TimeLimit
+
+    stopped = "converged"
+    opt_params = initial.copy()
+    opt_result = None
+    try:
+        opt_params, opt_result = sysid.optimize(
+            initial_params=initial, residual_fn=problem.residual_fn, optimizer="mujoco",
+            verbose=False, max_iters=options.max_iters, x_scale="jac", iter_callback=callback,
+            output=io.StringIO())
+        if best["iters"] >= options.max_iters:
+            stopped = "max_iters"
+    except _TimeLimit:
+        stopped = "time limit"
+        opt_params.update_from_vector(best["x"])
+    finally:
+        if bar is not None:
+            bar.close()
+    jac, residuals = _jacobian(problem, opt_params)
+    _, half_widths = sysid.calculate_intervals(residuals, jac)
+    if opt_result is None:
+        from scipy.optimize import OptimizeResult
+        opt_result = OptimizeResult(x=opt_params.as_vector(), jac=jac, extras={})
+    else:
+        opt_result.jac = jac
+    values = problem.values(opt_params)
+    return FitResult(
+        values=values, intervals=dict(zip(free, map(float, half_widths), strict=True)),
+        start=start, free=free, cost_start=cost_start, cost=problem.cost(opt_params),
+        rms_start=rms_start, rms=problem.rms(opt_params), iterations=best["iters"],
+        elapsed_s=time.perf_counter() - t0, stopped=stopped, delay_grid=grid, problem=problem,
+        initial_params=initial, opt_params=opt_params, opt_result=opt_result)
+
+
+def _delay_start(problem: Problem, free, start, dt_s: float,
+                 max_delay_s: float) -> tuple[float, list[tuple[float, float]]]:
+    """The whole number of control steps that replays best with the start parameters."""
+    grid = []
+    for k in range(int(round(max_delay_s / dt_s)) + 1):
+        values = dict(start, delay_s=k * dt_s)
+        grid.append((k * dt_s, problem.cost(parameter_dict(free, values))))
+    return min(grid, key=lambda item: item[1])[0], grid
+
+
+def _jacobian(problem: Problem, params: sysid.ParameterDict):
+    """Finite-difference Jacobian of the residual at ``params`` (as the optimiser takes it)."""
+    from mujoco import minimize
+
+    x = params.as_vector()
+    work = params.copy()
+    lo, hi = params.get_bounds()
+    residuals, _, _ = problem.residual_fn(x, work)
+    r0 = np.concatenate(residuals)
+    jac, _ = minimize.jacobian_fd(residual=lambda xx: _stack(problem, xx, work), x=x[:, None],
+                                  r=r0[:, None], eps=np.finfo(np.float64).eps ** 0.5, n_res=0,
+                                  bounds=[lo[:, None], hi[:, None]])
+    return np.asarray(jac), residuals
+
+
+def _stack(problem: Problem, xx: np.ndarray, work: sysid.ParameterDict) -> np.ndarray:
+    """Residual columns for a matrix of parameter vectors (one column each)."""
+    residuals, _, _ = problem.residual_fn(xx, work)
+    return np.concatenate(residuals, axis=0)
+
+
+def _smooth_velocities(log: RunLog) -> tuple[np.ndarray, np.ndarray]:
+    """Cart and pole velocities from the positions: Savitzky-Golay derivative over ~31 ms."""
+    window = min(max(5, int(round(0.031 / log.dt_s)) | 1), (len(log.t_s) - 1) | 1)
+    return (savgol_filter(log.x_m, window, 3, deriv=1, delta=log.dt_s),
+            savgol_filter(log.theta_rad, window, 3, deriv=1, delta=log.dt_s))
+
+
+def _progress(total: int, enabled: bool):
+    if not enabled:
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc="identify", unit="iter", leave=False)

@@ -1,0 +1,133 @@
+"""A recorded run, read back from its MCAP log for identification.
+
+Depends only on the log's public layout (``docs/logging.md``): ``/joint_states``
+(``sensor_msgs/JointState`` with joints ``slider`` and ``hinge``: position ``x``, ``theta``,
+velocity, effort ``force_n`` on the slider), the ``run`` metadata (``control_period_s``,
+``scenario``) and the ``config`` metadata (the scenario as JSON). Messages are decoded with
+``mcap_ros2``, the same way any ROS 2 tool reads them.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+
+from ftsmc.errors import ConfigError
+
+__all__ = ["RunLog", "read_log"]
+
+#: Fewest samples a log must have to be fitted.
+MIN_SAMPLES = 200
+
+
+@dataclass(frozen=True)
+class RunLog:
+    """One run on a uniform time grid.
+
+    t_s : times [s] (``k * dt_s``, from 0); x_m, theta_rad : measured positions;
+    x_dot_m_s, theta_dot_rad_s : measured velocities (as logged: on hardware, estimates);
+    force_n : the force command applied over ``[t_k, t_k + dt_s)`` [N];
+    dt_s : control period [s]; path : the log; scenario : its scenario name;
+    config : the scenario configuration recorded in the log (empty if absent);
+    resampled : True when the log's own times were not uniform (missed cycles on hardware)
+    and were interpolated onto the grid.
+    """
+
+    t_s: np.ndarray
+    x_m: np.ndarray
+    theta_rad: np.ndarray
+    x_dot_m_s: np.ndarray
+    theta_dot_rad_s: np.ndarray
+    force_n: np.ndarray
+    dt_s: float
+    path: str
+    scenario: str
+    config: dict
+    resampled: bool
+
+    @property
+    def duration_s(self) -> float:
+        """Time covered [s]."""
+        return float(self.t_s[-1] - self.t_s[0])
+
+    def window(self, start_s: float, stop_s: float) -> RunLog:
+        """The samples with ``start_s <= t < stop_s`` (times kept)."""
+        keep = (self.t_s >= start_s) & (self.t_s < stop_s)
+        return RunLog(self.t_s[keep], self.x_m[keep], self.theta_rad[keep],
+                      self.x_dot_m_s[keep], self.theta_dot_rad_s[keep], self.force_n[keep],
+                      self.dt_s, self.path, self.scenario, self.config, self.resampled)
+
+
+def read_log(path: str | PathLike) -> RunLog:
+    """Read ``/joint_states`` and the run metadata of the MCAP log at ``path``.
+
+    Raises :class:`~ftsmc.errors.ConfigError` naming the log when it is missing, has no
+    cart-pendulum joint states, or is too short to fit.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError("LOG", "an existing MCAP file", str(path))
+    run_meta: dict[str, str] = {}
+    config: dict = {}
+    times, pos, vel, eff = [], [], [], []
+    with open(path, "rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        for record in reader.iter_metadata():
+            if record.name == "run":
+                run_meta = dict(record.metadata)
+            elif record.name == "config":
+                config = json.loads(record.metadata.get("json", "{}"))
+        for _, _, message, decoded in reader.iter_decoded_messages(topics=["/joint_states"]):
+            names = list(decoded.name)
+            if "slider" not in names or "hinge" not in names:
+                raise ConfigError(f"{path}: /joint_states", "joints 'slider' and 'hinge'", names)
+            i, j = names.index("slider"), names.index("hinge")
+            times.append(message.log_time * 1e-9)
+            pos.append((decoded.position[i], decoded.position[j]))
+            vel.append((decoded.velocity[i], decoded.velocity[j]))
+            eff.append(decoded.effort[i])
+    if len(times) < MIN_SAMPLES:
+        raise ConfigError(f"{path}: /joint_states", f"at least {MIN_SAMPLES} samples",
+                          len(times))
+    t = np.asarray(times)
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    pos, vel, eff = np.asarray(pos)[order], np.asarray(vel)[order], np.asarray(eff)[order]
+    dt = _control_period(run_meta, t)
+    grid = np.arange(round((t[-1] - t[0]) / dt) + 1) * dt + t[0]
+    resampled = not (len(grid) == len(t) and np.allclose(grid, t, atol=1e-3 * dt))
+    if resampled:
+        pos = np.column_stack([np.interp(grid, t, pos[:, k]) for k in range(2)])
+        vel = np.column_stack([np.interp(grid, t, vel[:, k]) for k in range(2)])
+        # The command is held between samples: zero-order hold, not interpolation.
+        idx = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(t) - 1)
+        eff = eff[idx]
+    data = np.column_stack([pos, vel, eff])
+    if not np.all(np.isfinite(data)):
+        raise ConfigError(f"{path}: /joint_states", "finite positions, velocities and effort",
+                          "non-finite samples")
+    return RunLog(t_s=grid - grid[0], x_m=data[:, 0], theta_rad=data[:, 1],
+                  x_dot_m_s=data[:, 2], theta_dot_rad_s=data[:, 3], force_n=data[:, 4],
+                  dt_s=dt, path=str(path), scenario=run_meta.get("scenario", ""),
+                  config=config, resampled=bool(resampled))
+
+
+def _control_period(run_meta: dict[str, str], t: np.ndarray) -> float:
+    """The recorded control period, else the median sample spacing [s]."""
+    raw = run_meta.get("control_period_s")
+    try:
+        dt = float(raw) if raw is not None else math.nan
+    except ValueError:
+        dt = math.nan
+    if not (math.isfinite(dt) and dt > 0):
+        dt = float(np.median(np.diff(t)))
+    if not (math.isfinite(dt) and dt > 0):
+        raise ConfigError("control_period_s", "a positive control period in the log", raw)
+    return dt

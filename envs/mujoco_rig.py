@@ -106,6 +106,7 @@ def rig_spec(
     actuator_time_constant_s: float = 0.0,
     timestep_s: float | None = None,
     integrator: str | None = None,
+    model_xml: str | None = None,
 ) -> mujoco.MjSpec:
     """The rig as an :class:`mujoco.MjSpec`, varied from ``models/cart_pendulum.xml``.
 
@@ -138,11 +139,17 @@ def rig_spec(
         Physics time step [s].
     integrator : str, optional
         One of :data:`INTEGRATORS`.
+    model_xml : str, optional
+        Path of an MJCF that replaces ``cart_pendulum.xml`` (same element names), e.g. the
+        calibrated rig ``ftsmc identify`` writes; not with ``scene``.
     """
     if rail not in RAILS:
         raise ConfigError("rail", f"one of {RAILS}", rail)
-    spec = mujoco.MjSpec.from_file(str(models.model_path(models.SCENE_XML if scene else
-                                                         models.CART_PENDULUM_XML)))
+    if model_xml is not None:
+        spec = _model_file_spec(model_xml, scene)
+    else:
+        spec = mujoco.MjSpec.from_file(str(models.model_path(models.SCENE_XML if scene else
+                                                             models.CART_PENDULUM_XML)))
     # The rig's geoms never collide (contype 0); skipping collision detection altogether saves
     # time on every step without changing the dynamics.
     spec.option.disableflags |= mujoco.mjtDisableBit.mjDSBL_CONTACT
@@ -178,6 +185,39 @@ def rig_spec(
         motor.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
         motor.dynprm[0] = actuator_time_constant_s
     return spec
+
+
+def _model_file_spec(model_xml, scene: bool) -> mujoco.MjSpec:
+    """The spec of a replacement rig MJCF, checked for the elements the environment uses."""
+    from pathlib import Path
+
+    if scene:
+        raise ConfigError("model_xml", "no scene=True (the scene includes the stock rig)",
+                          model_xml)
+    if not isinstance(model_xml, (str, Path)) or not Path(model_xml).is_file():
+        raise ConfigError("model_xml", "the path of an existing MJCF file", model_xml)
+    try:
+        spec = mujoco.MjSpec.from_file(str(model_xml))
+    except ValueError as exc:
+        raise ConfigError("model_xml", "a valid MJCF file", f"{model_xml} ({exc})") from None
+    for kind, name in (("body", "cart"), ("body", "pole"), ("geom", "pole"),
+                       ("geom", "rail"), ("joint", "slider"), ("joint", "hinge"),
+                       ("actuator", "force")):
+        if getattr(spec, kind)(name) is None:
+            raise ConfigError("model_xml", f"an MJCF with {kind} {name!r} like "
+                              "models/cart_pendulum.xml", model_xml)
+    return spec
+
+
+def _file_values(spec: mujoco.MjSpec) -> dict[str, float]:
+    """Masses, full pole length (twice the centre of mass), friction and damping of a spec."""
+    slider, hinge = spec.joint("slider"), spec.joint("hinge")
+    return {"cart_mass_kg": float(spec.body("cart").mass),
+            "pole_mass_kg": float(spec.body("pole").mass),
+            "pole_length_m": 2.0 * float(spec.body("pole").ipos[2]),
+            "cart_friction_n": float(slider.frictionloss),
+            "cart_damping_ns_m": float(slider.damping[0]),
+            "pivot_damping_nms_rad": float(hinge.damping[0])}
 
 
 def rig_model(**options) -> mujoco.MjModel:
@@ -400,12 +440,13 @@ class MujocoCartPendulum(dm_env.Environment):
     nonfinite : {"raise", "stop"}
         What the guard does with a NaN/inf command (never sent either way): raise
         :class:`envs.safety.UnsafeCommandError`, or stop the run with zero force.
-    cart_friction_n : float
-        Coulomb friction of the cart (slider ``frictionloss``) [N] (default 0.1).
-    cart_damping_ns_m : float
-        Viscous damping of the cart [N s/m] (default 0.1).
-    pivot_damping_nms_rad : float
-        Viscous damping of the pivot [N m s/rad] (default 1e-4).
+    cart_friction_n : float or None
+        Coulomb friction of the cart (slider ``frictionloss``) [N] (default ``None``: the model
+        file's, 0.1 in ``cart_pendulum.xml``).
+    cart_damping_ns_m : float or None
+        Viscous damping of the cart [N s/m] (default ``None``: the file's, 0.1).
+    pivot_damping_nms_rad : float or None
+        Viscous damping of the pivot [N m s/rad] (default ``None``: the file's, 1e-4).
     cart_armature_kg, pivot_armature_kgm2 : float
         Reflected rotor inertia on the slider [kg] and the hinge [kg m^2] (default 0 = off).
     theta0, theta_dot0, x0, x_dot0 : float
@@ -450,6 +491,10 @@ class MujocoCartPendulum(dm_env.Environment):
         Torque about the hinge, positive toward +theta [N m] (``qfrc_applied`` on the hinge).
     scene : bool
         Build from ``scene.xml`` (floor, light, cameras: for rendering); same dynamics.
+    model_xml : str or None
+        Path of an MJCF replacing ``models/cart_pendulum.xml`` (a calibrated rig written by
+        ``ftsmc identify``): its masses, pole length, friction and damping are the TRUE plant's,
+        which the scale factors and the friction/damping options still change.
 
     Attributes
     ----------
@@ -479,9 +524,9 @@ class MujocoCartPendulum(dm_env.Environment):
         force_limit_n: float = 20.0,
         rate_limit_n_per_s: float = math.inf,
         nonfinite: str = "raise",
-        cart_friction_n: float = 0.1,
-        cart_damping_ns_m: float = 0.1,
-        pivot_damping_nms_rad: float = 1e-4,
+        cart_friction_n: float | None = None,
+        cart_damping_ns_m: float | None = None,
+        pivot_damping_nms_rad: float | None = None,
         cart_armature_kg: float = 0.0,
         pivot_armature_kgm2: float = 0.0,
         theta0: float = 0.0,
@@ -510,6 +555,7 @@ class MujocoCartPendulum(dm_env.Environment):
         disturbance_pole_force_n: float | Callable[[float], float] = 0.0,
         disturbance_pole_torque_nm: float | Callable[[float], float] = 0.0,
         scene: bool = False,
+        model_xml: str | None = None,
     ):
         # -- timing
         self._dt, self._substeps, self._h = validate_timing(control_timestep_s, physics_substeps)
@@ -549,19 +595,26 @@ class MujocoCartPendulum(dm_env.Environment):
 
         # -- plant parameters (TRUE plant = nominal x perturbation)
         nominal = self.nominal_params = CartPoleParameters()
+        # The model file's own values (the stock file's are the paper's and README's).
+        base = _file_values(_model_file_spec(model_xml, bool(scene))) if model_xml is not None \
+            else {"cart_mass_kg": nominal.cart_mass_kg, "pole_mass_kg": nominal.pole_mass_kg,
+                  "pole_length_m": nominal.pole_length_m, **xml_defaults()}
         self.params = CartPoleParameters(
-            cart_mass_kg=nominal.cart_mass_kg * _positive("cart_mass_scale", cart_mass_scale),
-            pole_mass_kg=nominal.pole_mass_kg * _positive("pole_mass_scale", pole_mass_scale),
-            pole_length_m=nominal.pole_length_m * _positive("pole_length_scale",
+            cart_mass_kg=base["cart_mass_kg"] * _positive("cart_mass_scale", cart_mass_scale),
+            pole_mass_kg=base["pole_mass_kg"] * _positive("pole_mass_scale", pole_mass_scale),
+            pole_length_m=base["pole_length_m"] * _positive("pole_length_scale",
                                                             pole_length_scale),
             gravity_m_s2=nominal.gravity_m_s2,
         )
-        friction = _non_negative("cart_friction_n", cart_friction_n) * _non_negative(
+
+        def own(name, value):
+            return base[name] if value is None else _non_negative(name, value)
+
+        friction = own("cart_friction_n", cart_friction_n) * _non_negative(
             "friction_scale", friction_scale)
         damping_scale = _non_negative("damping_scale", damping_scale)
-        cart_damping = _non_negative("cart_damping_ns_m", cart_damping_ns_m) * damping_scale
-        pivot_damping = _non_negative("pivot_damping_nms_rad", pivot_damping_nms_rad) \
-            * damping_scale
+        cart_damping = own("cart_damping_ns_m", cart_damping_ns_m) * damping_scale
+        pivot_damping = own("pivot_damping_nms_rad", pivot_damping_nms_rad) * damping_scale
         cart_armature = _non_negative("cart_armature_kg", cart_armature_kg)
         pivot_armature = _non_negative("pivot_armature_kgm2", pivot_armature_kgm2)
         tau = _non_negative("actuator_time_constant_s", actuator_time_constant_s)
@@ -608,6 +661,7 @@ class MujocoCartPendulum(dm_env.Environment):
             cart_damping_ns_m=cart_damping, pivot_damping_nms_rad=pivot_damping,
             cart_armature_kg=cart_armature, pivot_armature_kgm2=pivot_armature,
             actuator_time_constant_s=tau, timestep_s=self._h, integrator=integrator,
+            model_xml=model_xml,
         )
         self.mj_model = self.spec.compile()
         self.mj_data = mujoco.MjData(self.mj_model)

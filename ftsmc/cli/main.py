@@ -12,7 +12,7 @@ import json
 import sys
 from pathlib import Path
 
-from ftsmc.cli import logs, rig_emulator
+from ftsmc.cli import identify, logs, rig_emulator
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import sweep, tune
 from ftsmc.experiment.fileio import jsonable
@@ -160,7 +160,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     lst = sub.add_parser("list", help="list built-in scenarios, controllers and plants")
     lst.set_defaults(func=_list)
-    for module in (logs, rig_emulator, sweep, tune):
+    for module in (logs, rig_emulator, sweep, tune, identify):
         module.register(sub)
     return parser
 

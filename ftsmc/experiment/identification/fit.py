@@ -11,9 +11,10 @@ Jacobians, ``x_scale="jac"``) and ``mujoco.sysid.calculate_intervals`` gives 95 
 the Jacobian at the optimum. Short chunks keep the problem smooth (a long open-loop replay of a
 swinging pendulum drifts away on any model error) and start every chunk from measured data.
 
-The delay starts from the best of a grid of whole control steps (the other parameters at their
-start values), then is fitted with the rest as a continuous parameter: a fractional delay
-linearly interpolates the zero-order-hold force, which is the force averaged over each step.
+The fit starts from an equation-error least-squares estimate (:mod:`.start`), which also
+picks the delay among whole control steps; the delay is then fitted with the rest as a
+continuous parameter: a fractional delay linearly interpolates the zero-order-hold force, which
+is the force averaged over each step.
 """
 
 from __future__ import annotations
@@ -33,6 +34,7 @@ from ftsmc.errors import ConfigError
 
 from .logdata import RunLog
 from .parameters import BY_NAME, PARAMETERS, actuator_force, apply_physical
+from .start import equation_error_start
 
 __all__ = ["DEFAULT_FIT", "FitOptions", "FitResult", "Problem", "fit"]
 
@@ -53,7 +55,8 @@ class FitOptions:
     known_cart_mass_kg : a weighed cart: fixes the cart mass and frees the motor gain;
     chunk_s : replay length [s]; skip_s : time skipped at the start of each log [s];
     max_iters : iteration cap; time_limit_s : wall-clock cap of the optimisation [s];
-    max_delay_s : largest delay tried [s]; progress : show a progress bar.
+    max_delay_s : largest delay tried [s]; ftol : the fit has converged when the objective fell
+    by less than this fraction over the last two iterations; progress : show a progress bar.
     """
 
     fit: tuple[str, ...] = DEFAULT_FIT
@@ -64,6 +67,7 @@ class FitOptions:
     max_iters: int = 40
     time_limit_s: float = 90.0
     max_delay_s: float = 0.02
+    ftol: float = 0.02
     progress: bool = True
 
     def __post_init__(self):
@@ -78,6 +82,8 @@ class FitOptions:
             if not (isinstance(value, (int, float)) and p.low <= value <= p.high):
                 raise ConfigError(f"start.{name}", f"{p.low} <= {name} <= {p.high} [{p.unit}]",
                                   value)
+        if not (isinstance(self.ftol, (int, float)) and 0 <= self.ftol < 1):
+            raise ConfigError("ftol", "0 <= ftol < 1", self.ftol)
         for name in ("chunk_s", "time_limit_s", "max_delay_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
@@ -272,8 +278,10 @@ class FitResult:
     opt_result: object
 
 
-class _TimeLimit(Exception):
-    pass
+class _Stop(Exception):
+    def __init__(self, why: str):
+        super().__init__(why)
+        self.why = why
 
 
 def signal_scales(logs: Sequence[RunLog]) -> tuple[float, float]:
@@ -303,10 +311,11 @@ def fit(logs: Sequence[RunLog], spec: mujoco.MjSpec, options: FitOptions | None 
     fixed = {k: v for k, v in start.items() if k not in free}
     problem = Problem("rig", spec, logs, options.chunk_s, options.skip_s, signal_scales(logs),
                       fixed)
-    grid: list[tuple[float, float]] = []
-    if "delay_s" in free:
-        start["delay_s"], grid = _delay_start(problem, free, start, logs[0].dt_s,
-                                              options.max_delay_s)
+    estimate, grid = equation_error_start(logs, options.max_delay_s, start)
+    # Free parameters without an explicit start begin at the equation-error estimate.
+    for name in free:
+        if name not in options.start and name in estimate:
+            start[name] = estimate[name]
     initial = parameter_dict(free, start)
     cost_start = problem.cost(initial)
     rms_start = problem.rms(initial)
@@ -317,13 +326,18 @@ def fit(logs: Sequence[RunLog], spec: mujoco.MjSpec, options: FitOptions | None 
     def callback(trace):
         best["x"] = np.asarray(trace[-1].candidate).ravel().copy()
         best["iters"] = len(trace)
+        objective = [float(entry.objective) for entry in trace]
+        best["extras"] = {"objective": objective,
+                          "candidate": [np.asarray(e.candidate).ravel() for e in trace]}
         if bar is not None:
             bar.update(1)
-            bar.set_postfix(cost=f"{trace[-1].objective:.4g}")
+            bar.set_postfix(cost=f"{objective[-1]:.4g}")
         if on_iteration is not None:
-            on_iteration(len(trace), float(trace[-1].objective))
+            on_iteration(len(trace), objective[-1])
+        if len(objective) >= 3 and objective[-3] - objective[-1] < options.ftol * objective[-1]:
+            raise _Stop("converged")
         if time.perf_counter() - t0 > options.time_limit_s:
-            raise _TimeLimit
+            raise _Stop("time limit")
 
     stopped = "converged"
     opt_params = initial.copy()
@@ -335,8 +349,9 @@ def fit(logs: Sequence[RunLog], spec: mujoco.MjSpec, options: FitOptions | None 
             output=io.StringIO())
         if best["iters"] >= options.max_iters:
             stopped = "max_iters"
-    except _TimeLimit:
-        stopped = "time limit"
+    except _Stop as stop:
+        stopped = stop.why
+        opt_params = initial.copy()
         opt_params.update_from_vector(best["x"])
     finally:
         if bar is not None:
@@ -345,9 +360,11 @@ def fit(logs: Sequence[RunLog], spec: mujoco.MjSpec, options: FitOptions | None 
     _, half_widths = sysid.calculate_intervals(residuals, jac)
     if opt_result is None:
         from scipy.optimize import OptimizeResult
-        opt_result = OptimizeResult(x=opt_params.as_vector(), jac=jac, extras={})
+        opt_result = OptimizeResult(x=opt_params.as_vector(), jac=jac,
+                                    extras=best.get("extras", {}))
     else:
         opt_result.jac = jac
+        opt_result.extras = best.get("extras", {})
     values = problem.values(opt_params)
     return FitResult(
         values=values, intervals=dict(zip(free, map(float, half_widths), strict=True)),
@@ -355,16 +372,6 @@ def fit(logs: Sequence[RunLog], spec: mujoco.MjSpec, options: FitOptions | None 
         rms_start=rms_start, rms=problem.rms(opt_params), iterations=best["iters"],
         elapsed_s=time.perf_counter() - t0, stopped=stopped, delay_grid=grid, problem=problem,
         initial_params=initial, opt_params=opt_params, opt_result=opt_result)
-
-
-def _delay_start(problem: Problem, free, start, dt_s: float,
-                 max_delay_s: float) -> tuple[float, list[tuple[float, float]]]:
-    """The whole number of control steps that replays best with the start parameters."""
-    grid = []
-    for k in range(int(round(max_delay_s / dt_s)) + 1):
-        values = dict(start, delay_s=k * dt_s)
-        grid.append((k * dt_s, problem.cost(parameter_dict(free, values))))
-    return min(grid, key=lambda item: item[1])[0], grid
 
 
 def _jacobian(problem: Problem, params: sysid.ParameterDict):

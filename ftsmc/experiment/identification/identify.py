@@ -1,0 +1,82 @@
+"""``identify``: logs in, calibrated rig out (the library entry point of ``ftsmc identify``)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from os import PathLike
+from pathlib import Path
+
+from ftsmc.errors import ConfigError
+
+from .fit import FitOptions, FitResult, Problem, fit
+from .logdata import RunLog, read_log
+from .outputs import replay_metrics, write_outputs
+
+__all__ = ["Identification", "identify"]
+
+
+@dataclass
+class Identification:
+    """The fit, the held-out replay errors (or ``None``) and the files written."""
+
+    result: FitResult
+    validation: dict | None
+    paths: dict[str, Path]
+
+
+def identify(logs: list[str | PathLike], out: str | PathLike, *,
+             validate: list[str | PathLike] | None = None, options: FitOptions | None = None,
+             calibration: str | PathLike | None = None, command: str = "ftsmc identify",
+             ) -> Identification:
+    """Fit the rig to ``logs``, replay ``validate`` logs, write the outputs into ``out``.
+
+    ``calibration`` is the calibration the logs were recorded with (default: the one a
+    hardware log names, else the reference rig's); the written ``calibration.toml`` corrects it.
+    """
+    if not logs:
+        raise ConfigError("LOG", "at least one MCAP log", logs)
+    options = options or FitOptions()
+    runs = [read_log(p) for p in logs]
+    dts = {round(r.dt_s, 12) for r in runs}
+    if len(dts) != 1:
+        raise ConfigError("LOG", "logs with one control period", sorted(dts))
+    spec = _fit_spec(runs[0].dt_s)
+    result = fit(runs, spec, options)
+    validation, vproblem = None, None
+    if validate:
+        held_out = [read_log(p) for p in validate]
+        vproblem = Problem("held-out", _fit_spec(runs[0].dt_s), held_out, options.chunk_s,
+                           options.skip_s, result.problem.scales, result.problem.fixed)
+        validation = {"logs": [r.path for r in held_out], **replay_metrics(vproblem, result)}
+    paths = write_outputs(Path(out), result, logs=runs, calibration=_calibration(calibration,
+                                                                                   runs[0]),
+                          rail_half_travel_m=_rail(runs[0]), validation=validation,
+                          validation_problem=vproblem, command=command)
+    return Identification(result, validation, paths)
+
+
+def _fit_spec(dt_s: float):
+    from envs.mujoco_rig import rig_spec
+
+    # No rail limits and no force limit in the fit: the logged force is what was applied, and
+    # the excitation keeps the cart off the stops.
+    return rig_spec(rail="unlimited", timestep_s=dt_s, force_limit_n=math.inf,
+                    integrator="Euler")
+
+
+def _calibration(path, run: RunLog):
+    from envs.hardware.calibration import load_calibration
+
+    if path is None:
+        path = run.config.get("plant_options", {}).get("calibration")
+        if path is not None and not Path(path).is_file():
+            raise ConfigError("--calibration", f"the calibration the log {run.path} names "
+                              "(not found: pass it)", path)
+    return load_calibration(path)
+
+
+def _rail(run: RunLog) -> float | None:
+    options = run.config.get("plant_options", {})
+    value = options.get("rail_half_travel_m")
+    return float(value) if isinstance(value, (int, float)) else None

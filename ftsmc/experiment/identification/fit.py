@@ -173,6 +173,14 @@ class Problem:
             custom_rollout=self._rollout, modify_residual=self._residual, n_threads=1,
             resample_true=False)
 
+    def subset(self, count: int):
+        """``(sequences, residual_fn)`` of the first ``count`` chunks (for reports)."""
+        sequences = self.sequences[:count]
+        return sequences, sysid.build_residual_fn(
+            models_sequences=[sequences], build_model=self.build_model,
+            custom_rollout=self._rollout, modify_residual=self._residual, n_threads=1,
+            resample_true=False)
+
     # -- model ------------------------------------------------------------------------------
     def values(self, params: sysid.ParameterDict) -> dict[str, float]:
         """Every parameter's current value (free ones from ``params``, the rest fixed)."""

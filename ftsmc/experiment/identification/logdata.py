@@ -3,14 +3,19 @@
 Depends only on the log's public layout (``docs/logging.md``): ``/joint_states``
 (``sensor_msgs/JointState`` with joints ``slider`` and ``hinge``: position ``x``, ``theta``,
 velocity, effort ``force_n`` on the slider), the ``run`` metadata (``control_period_s``,
-``scenario``) and the ``config`` metadata (the scenario as JSON). Messages are decoded with
-``mcap_ros2``, the same way any ROS 2 tool reads them.
+``scenario``) and the ``config`` metadata (the scenario as JSON).
+
+``mcap_ros2``'s decoder is pure Python and takes seconds for the 20 000 messages of a 20 s log,
+so the JointState CDR (``sensor_msgs/msg/JointState``, plain little-endian CDR) is read by
+:func:`_joint_state`, and every log's first message is checked against ``mcap_ros2``'s decoding
+of it: a log whose layout differs fails loudly instead of being misread.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import struct
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -84,15 +89,20 @@ def read_log(path: str | PathLike) -> RunLog:
                 run_meta = dict(record.metadata)
             elif record.name == "config":
                 config = json.loads(record.metadata.get("json", "{}"))
-        for _, _, message, decoded in reader.iter_decoded_messages(topics=["/joint_states"]):
-            names = list(decoded.name)
-            if "slider" not in names or "hinge" not in names:
-                raise ConfigError(f"{path}: /joint_states", "joints 'slider' and 'hinge'", names)
-            i, j = names.index("slider"), names.index("hinge")
+        checked = False
+        for schema, channel, message in reader.iter_messages(topics=["/joint_states"]):
+            names, p, v, e = _joint_state(message.data)
+            if not checked:
+                _check_decoding(path, schema, channel, message, (names, p, v, e))
+                checked = True
+                if "slider" not in names or "hinge" not in names:
+                    raise ConfigError(f"{path}: /joint_states", "joints 'slider' and 'hinge'",
+                                      names)
+                i, j = names.index("slider"), names.index("hinge")
             times.append(message.log_time * 1e-9)
-            pos.append((decoded.position[i], decoded.position[j]))
-            vel.append((decoded.velocity[i], decoded.velocity[j]))
-            eff.append(decoded.effort[i])
+            pos.append((p[i], p[j]))
+            vel.append((v[i], v[j]))
+            eff.append(e[i])
     if len(times) < MIN_SAMPLES:
         raise ConfigError(f"{path}: /joint_states", f"at least {MIN_SAMPLES} samples",
                           len(times))
@@ -117,6 +127,50 @@ def read_log(path: str | PathLike) -> RunLog:
                   x_dot_m_s=data[:, 2], theta_dot_rad_s=data[:, 3], force_n=data[:, 4],
                   dt_s=dt, path=str(path), scenario=run_meta.get("scenario", ""),
                   config=config, resampled=bool(resampled))
+
+
+def _joint_state(data: bytes) -> tuple[list[str], tuple, tuple, tuple]:
+    """Names, positions, velocities and efforts of a CDR ``sensor_msgs/msg/JointState``."""
+    if data[:2] != b"\x00\x01":
+        raise ConfigError("/joint_states", "little-endian plain CDR", data[:4].hex())
+    body = memoryview(data)[4:]
+    at = 8  # builtin_interfaces/Time: int32 sec, uint32 nanosec
+
+    def count() -> int:
+        nonlocal at
+        at += -at % 4
+        (n,) = struct.unpack_from("<I", body, at)
+        at += 4
+        return n
+
+    def string() -> str:
+        nonlocal at
+        n = count()
+        text = bytes(body[at:at + n - 1]).decode()
+        at += n
+        return text
+
+    def doubles() -> tuple:
+        nonlocal at
+        n = count()
+        if n:
+            at += -at % 8
+        values = struct.unpack_from(f"<{n}d", body, at)
+        at += 8 * n
+        return values
+
+    string()  # header.frame_id
+    names = [string() for _ in range(count())]
+    return names, doubles(), doubles(), doubles()
+
+
+def _check_decoding(path, schema, channel, message, ours) -> None:
+    decoded = DecoderFactory().decoder_for(channel.message_encoding, schema)(message.data)
+    theirs = (list(decoded.name), tuple(decoded.position), tuple(decoded.velocity),
+              tuple(decoded.effort))
+    if theirs != tuple(ours):
+        raise ConfigError(f"{path}: /joint_states", "the sensor_msgs/msg/JointState layout",
+                          "a message the CDR reader decodes differently from mcap_ros2")
 
 
 def _control_period(run_meta: dict[str, str], t: np.ndarray) -> float:

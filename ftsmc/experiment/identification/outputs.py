@@ -41,7 +41,28 @@ def rig_xml(values: dict[str, float], rail_half_travel_m: float | None) -> str:
     from envs.mujoco_rig import rig_spec
 
     spec = apply_physical(rig_spec(rail="finite", rail_half_travel_m=rail_half_travel_m), values)
-    return spec.to_xml()
+    fromto = {g.name: [float(x) for x in g.fromto] for g in spec.geoms
+              if g.name and np.all(np.isfinite(g.fromto))}
+    return _restore_fromto(spec.to_xml(), fromto)
+
+
+def _restore_fromto(xml: str, fromto: dict[str, list[float]]) -> str:
+    """``MjSpec.to_xml`` writes capsules and cylinders as ``pos``/``quat``/``size``; put their
+    ``fromto`` back, so the file edits like ``cart_pendulum.xml`` (the rig rescales the pole by
+    its ``fromto``)."""
+    import xml.etree.ElementTree as ET
+
+    root = ET.fromstring(xml)
+    for geom in root.iter("geom"):
+        name = geom.get("name")
+        if name in fromto:
+            for key in ("pos", "quat"):
+                geom.attrib.pop(key, None)
+            if "size" in geom.attrib:
+                geom.set("size", geom.get("size").split()[0])
+            geom.set("fromto", " ".join(f"{x:.12g}" for x in fromto[name]))
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode") + "\n"
 
 
 def motor_map_to_calibration(gain: float, deadband_n: float, newtons_per_full_scale: float,
@@ -164,11 +185,16 @@ def write_outputs(out: Path, result: FitResult, *, logs: list, calibration,
     return paths
 
 
+#: Training chunks shown one by one in the report (each is a plot).
+REPORT_CHUNKS = 6
+
+
 def _report(path: Path, result: FitResult, validation_problem: Problem | None) -> None:
     problem = result.problem
+    sequences, residual_fn = problem.subset(REPORT_CHUNKS)
     rb = sysid.default_report(
-        models_sequences=[problem.sequences], initial_params=result.initial_params,
-        opt_params=result.opt_params, residual_fn=problem.residual_fn,
+        models_sequences=[sequences], initial_params=result.initial_params,
+        opt_params=result.opt_params, residual_fn=residual_fn,
         opt_result=result.opt_result, title="ftsmc identify", save_path=None,
         build_model=problem.build_model, generate_videos=False)
     model = problem.build_model(result.opt_params, problem.spec)

@@ -457,8 +457,10 @@ class BatchSwingUp:
                      "swing_center_kv", "catch_angle_rad", "catch_rate_rad_s",
                      "release_angle_rad", "center_kx_rad_m", "center_kv_rad_s_m",
                      "center_max_rad", "reference_filter_rad_s", "cart_feedforward_rad_s",
-                     "rail_brake_m", "rail_limit_m"):
+                     "rail_brake_m", "rail_limit_m", "cart_friction_n",
+                     "friction_velocity_m_s"):
             setattr(self, name, _stack(getattr(s.gains, name) for s in sups))
+        self._friction = bool(np.any(self.cart_friction_n > 0.0))
         self._feedforward = self.cart_feedforward_rad_s > 0.0
         self.reset()
 
@@ -568,6 +570,10 @@ class BatchSwingUp:
             theta_dot_sq = self._fn.power(theta_dot, self._two)
             u_swing = self._M * accel - self._m * self._L * (cos_th * theta_ddot
                                                              - theta_dot_sq * s)
+            if self._friction:
+                compensation = self.cart_friction_n * self._fn.tanh(
+                    x_dot / self.friction_velocity_m_s)
+                u_swing = np.where(self.cart_friction_n > 0.0, u_swing + compensation, u_swing)
             u = np.where(balance, u_balance, u_swing)
             ref = np.where(balance, ref, math.nan)
             ref_dot = np.where(balance, ref_dot, math.nan)

@@ -64,6 +64,11 @@ class SupervisorGains:
         of on x = 0; ``0`` turns the feed-forward off.
     rail_brake_m : in swing-up, within this distance of ``rail_limit_m`` the cart is braked.
     rail_limit_m : the soft rail limit the supervisor keeps away from [m].
+    cart_friction_n : the cart's Coulomb friction [N] the swing-up compensates: it adds
+        ``cart_friction_n tanh(x' / friction_velocity_m_s)`` to its force (the nominal model
+        that turns accelerations into forces is frictionless); 0 = none. ``ftsmc identify``
+        measures it. In balance the FTSMC law treats friction as part of the disturbance.
+    friction_velocity_m_s : cart speed [m/s] over which that compensation changes sign.
     """
 
     energy_gain: float = 40.0
@@ -80,16 +85,19 @@ class SupervisorGains:
     cart_feedforward_rad_s: float = 0.2
     rail_brake_m: float = 0.1
     rail_limit_m: float = 0.4
+    cart_friction_n: float = 0.0
+    friction_velocity_m_s: float = 0.05
 
     def __post_init__(self):
         for name in ("energy_gain", "max_swing_accel_m_s2", "catch_angle_rad", "catch_rate_rad_s",
                      "release_angle_rad", "center_max_rad", "reference_filter_rad_s",
-                     "rail_limit_m"):
+                     "rail_limit_m", "friction_velocity_m_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"supervisor.{name}", f"0 < {name} < inf", v)
         for name in ("swing_center_kx", "swing_center_kv", "center_kx_rad_m",
-                     "center_kv_rad_s_m", "rail_brake_m", "cart_feedforward_rad_s"):
+                     "center_kv_rad_s_m", "rail_brake_m", "cart_feedforward_rad_s",
+                     "cart_friction_n"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"supervisor.{name}", f"0 <= {name} < inf", v)
@@ -213,6 +221,8 @@ class SwingUpSupervisor(Controller):
                 accel = -sgn(x) * g.max_swing_accel_m_s2 * 1.5
             accel = max(-2.0 * g.max_swing_accel_m_s2, min(2.0 * g.max_swing_accel_m_s2, accel))
             u = self.force_for_acceleration(th, theta_dot, accel)
+            if g.cart_friction_n > 0.0:
+                u += g.cart_friction_n * math.tanh(x_dot / g.friction_velocity_m_s)
             ref = ref_dot = math.nan
             law_internals = self._nan_law
         u = self._limit(u)

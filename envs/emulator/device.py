@@ -67,7 +67,7 @@ from ..hardware.protocol import (
     encode_frame,
     frame_length,
 )
-from ..sensors import EncoderQuantizer
+from ..sensors import DelayLine, EncoderQuantizer
 from .options import EmulatorOptions
 from .physics import RigPhysics
 
@@ -118,6 +118,8 @@ class RigEmulator:
         self._cart = EncoderQuantizer.linear(options.cart_counts_per_m)
         self._pole0 = self._pole.counts(options.theta0_rad)
         self._cart0 = self._cart.counts(options.x0_m)
+        self._sensor_delay = DelayLine(options.sensor_delay_ticks)
+        self._sensor_delay.reset((options.theta0_rad, options.x0_m))
         self._rng = random.Random(options.seed)
         self._seq = SequenceCounter()
 
@@ -442,7 +444,7 @@ class RigEmulator:
                 self._latch(FaultFlag.WATCHDOG, tick_us, last_command_us=self._last_command_us,
                             latency_us=tick_us - self._last_command_us,
                             timeout_us=self.watchdog_us)
-        pole, cart = self._encoders(tick_us, physics.theta, x)
+        pole, cart = self._encoders(tick_us, *self._sensor_delay.push((physics.theta, x)))
         report = StateReport(self._seq.next(), tick_us, pole, cart, self.applied_command,
                              self.last_command_seq, self.faults, self.switches, int(self.state),
                              self.rx_errors)

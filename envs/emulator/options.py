@@ -44,6 +44,10 @@ class EmulatorOptions:
     cart_friction_n: float = 0.1
     cart_damping_ns_m: float = 0.1
     pivot_damping_nms_rad: float = 1e-4
+    cart_mass_kg: float = 1.0
+    pole_mass_kg: float = 0.1
+    pole_length_m: float = 0.5
+    sensor_delay_ticks: int = 0
     physics_dt_s: float = 2.5e-4
     device_id: int = 0x5EED0001
     # -- fault injection
@@ -76,9 +80,11 @@ class EmulatorOptions:
         _int("seed", self.seed, 0)
         _int("encoder_glitch_counts", self.encoder_glitch_counts, 1, 2**30)
         _int("late_host_every", self.late_host_every, 0)
+        _int("sensor_delay_ticks", self.sensor_delay_ticks, 0, 1000)
         _int("realtime_priority", self.realtime_priority, 0, 99)
         for name in ("pulley_radius_m", "newtons_per_full_scale", "rail_half_travel_m",
-                     "end_stop_m", "physics_dt_s"):
+                     "end_stop_m", "physics_dt_s", "cart_mass_kg", "pole_mass_kg",
+                     "pole_length_m"):
             v = getattr(self, name)
             if not (_number(v) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"emulator.{name}", f"0 < {name} < inf", v)
@@ -179,6 +185,11 @@ _HELP = {
     "cart_friction_n": "cart Coulomb friction [N]",
     "cart_damping_ns_m": "cart viscous damping [N s/m]",
     "pivot_damping_nms_rad": "pivot viscous damping [N m s/rad]",
+    "cart_mass_kg": "cart mass [kg] (a rig that differs from the nominal one)",
+    "pole_mass_kg": "pole mass [kg] (uniform rod)",
+    "pole_length_m": "FULL pole length [m] (uniform rod)",
+    "sensor_delay_ticks": "the encoders report the state this many ticks late (a slow "
+                          "measurement chain; the end-stop switches are not delayed)",
     "physics_dt_s": "MuJoCo time step [s]; commands act from the next step",
     "device_id": "device_id reported in DEVICE_INFO",
     "seed": "seed of every random injection",

@@ -13,6 +13,8 @@ import math
 
 import mujoco
 
+from ftsmc.models import CartPoleParameters
+
 from ..mujoco_rig import rig_spec
 from .options import EmulatorOptions
 
@@ -34,6 +36,8 @@ class RigPhysics:
             cart_friction_n=options.cart_friction_n,
             cart_damping_ns_m=options.cart_damping_ns_m,
             pivot_damping_nms_rad=options.pivot_damping_nms_rad,
+            params=CartPoleParameters(options.cart_mass_kg, options.pole_mass_kg,
+                                      options.pole_length_m),
             timestep_s=options.physics_dt_s,
         )
         self.model = spec.compile()

@@ -7,7 +7,9 @@ fragments, the JSON record and the HTML report.
   calibration (or the reference rig's) with the motor's full scale and dead band corrected by the
   fitted motor map, and the identified ``[model]`` (the adapter's nominal parameters).
 * ``nominal.toml``: a scenario file (``base = "swingup"``) whose ``[nominal]`` table sets the
-  controller's nominal model (Eq. 42 and the swing-up's energy) from the fit.
+  controller's nominal model (Eq. 42 and the swing-up's energy) from the fit, and whose
+  ``[controller.supervisor]`` table sets the swing-up's friction compensation to the identified
+  Coulomb friction (any base with the ``supervisor`` controller: swingup, balance, track).
 * ``twin.toml``: the same plus the calibrated MuJoCo rig and the identified delay: the
   simulated twin of the identified rig.
 * ``identified.json``: every value with its unit and 95 % interval, the fit statistics, the
@@ -150,10 +152,12 @@ def write_outputs(out: Path, result: FitResult, *, logs: list, calibration,
     paths["calibration"].write_text(_toml(tables, header + [
         f"Motor: force offset {v['force_offset_n']:.4g} N (no calibration key: keep the driver "
         "zeroed)."]))
-    nominal = {"nominal": {k: v[k] for k in _NOMINAL_KEYS} | {"gravity_m_s2": 9.8}}
+    nominal = {"nominal": {k: v[k] for k in _NOMINAL_KEYS} | {"gravity_m_s2": 9.8},
+               "controller.supervisor": {"cart_friction_n": v["cart_friction_n"]}}
     paths["nominal"].write_text(_toml(nominal, header + [
-        "The controller's nominal model (Eq. 42, swing-up energy) from the fit; change `base` "
-        "to any cart-pendulum scenario."], top={"base": "swingup"}))
+        "The controller's nominal model (Eq. 42, swing-up energy) and the swing-up's friction",
+        "compensation from the fit; `base` may be any scenario with the supervisor controller."],
+        top={"base": "swingup"}))
     dt = logs[0].dt_s
     twin = nominal | {"plant_options": {
         "model_xml": str(paths["rig"].resolve()),

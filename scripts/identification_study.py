@@ -13,6 +13,14 @@ friction 0.8 N (nominal 0.1 N) and a 3 ms measurement delay (3 control steps at 
    time and the tracking IAE of e1.
 
     python scripts/identification_study.py --out runs/identification [--runs 8]
+    python scripts/identification_study.py --hardware --out runs/identification-hw
+
+``--hardware`` closes the sim-to-real loop instead: ``ftsmc rig-emulator`` started with the
+perturbed rig (pole 0.13 kg, 0.46 m, 0.8 N friction, encoders 3 ticks late), the excitation
+recorded through the hardware adapter at 1 ms over the serial protocol, identified. On a shared,
+loaded machine the host can stall past the device's 10 ms watchdog; the recording therefore uses
+a 100 ms watchdog and link timeout and SCHED_FIFO where permitted (a rig's own host would not
+need them).
 
 Writes ``OUT/study.json`` and ``OUT/study.md`` (the tables docs/identification.md quotes) and the
 identification outputs in ``OUT/identified/``.
@@ -88,6 +96,45 @@ def closed_loop(scenario: str, seed: int, fragment: dict | None) -> dict:
             "max_abs_x_m": s.get("max_abs_x_m")}
 
 
+def hardware_path(out: Path, delay_ticks: int = 3) -> dict:
+    """Record the excitation through the hardware adapter on the perturbed emulated rig and
+    identify it; returns the recovered values against the truth."""
+    from envs.emulator.options import EmulatorOptions
+    from envs.emulator.process import EmulatorProcess
+    from ftsmc.experiment.hardware_backend import hardware_scenario
+
+    calibration = str(Path(__file__).resolve().parents[1] / "examples" / "calibration.toml")
+    options = EmulatorOptions(pole_mass_kg=0.13, pole_length_m=0.46, cart_friction_n=0.8,
+                              sensor_delay_ticks=delay_ticks, realtime_priority=10)
+    log = out / "excite_hw.mcap"
+    with EmulatorProcess(out / "rig", options) as emu:
+        config = hardware_scenario(load_scenario("excite"), emu.link, True, calibration)
+        config["plant_options"].update(watchdog_timeout_s=0.1, link_timeout_s=0.1,
+                                       realtime_priority=10)
+        built = build(config)
+        sink = make_sink(log)
+        with built.env, run_guard(sink):
+            result = run_closed_loop(
+                built.env, built.controller, built.reference, state_keys=built.state_keys,
+                duration_s=built.duration_s, sinks=[sink], progress=False,
+                run_info=RunInfo("excite", config={"plant_options": {
+                    "calibration": calibration}},
+                    control_period_s=built.env.control_timestep()))
+    done = identify([log], out / "identified_hw", options=FitOptions(progress=False),
+                    command=f"ftsmc identify {log} --out {out / 'identified_hw'}")
+    v = done.result.values
+    truth = dict(TRUTH, delay_s=delay_ticks * 1e-3)
+    return {"steps": result.summary["steps"], "stop_reason": result.summary.get("stop_reason"),
+            "missed_cycles": result.summary.get("hw_missed_cycles"),
+            "late_cycles": result.summary.get("hw_late_cycles"),
+            "identified": {k: {"value": v[k], "interval_95": done.result.intervals.get(k),
+                               "truth": truth.get(k),
+                               "error_pct": 100 * (v[k] / truth[k] - 1) if k in truth else None}
+                           for k in done.result.free},
+            "fit": {"iterations": done.result.iterations, "stopped": done.result.stopped,
+                    "replay_rms_start": done.result.rms_start, "replay_rms": done.result.rms}}
+
+
 def monte_carlo(runs: int, fragment: dict | None) -> dict:
     out = {}
     for scenario in ("swingup", "track"):
@@ -109,9 +156,16 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default="runs/identification", help="output folder")
     parser.add_argument("--runs", type=int, default=8, help="Monte Carlo runs per case")
+    parser.add_argument("--hardware", action="store_true",
+                        help="the hardware path against the emulated perturbed rig instead")
     args = parser.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.hardware:
+        report = hardware_path(out)
+        (out / "hardware.json").write_text(json.dumps(jsonable(report), indent=2) + "\n")
+        print(json.dumps(jsonable(report), indent=2))
+        return 0
 
     record(out / "excite.mcap", seed=0, controller_seed=0)
     record(out / "held_out.mcap", seed=1, controller_seed=7)

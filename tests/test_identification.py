@@ -183,3 +183,22 @@ def test_cli_bad_input_exits_2_naming_the_parameter(tmp_path, capsys):
     assert main(["identify", str(log), "--out", str(tmp_path), "--start",
                  "pole_mass_kg=50"]) == 2
     assert "start.pole_mass_kg" in capsys.readouterr().err
+
+
+def test_emulator_takes_the_rig_parameters_and_a_sensor_delay():
+    from envs.emulator.options import EmulatorOptions
+    from envs.emulator.physics import RigPhysics
+
+    options = EmulatorOptions(pole_mass_kg=0.13, pole_length_m=0.46, cart_mass_kg=1.2,
+                              sensor_delay_ticks=3)
+    m = RigPhysics(options).model
+    pole = m.body("pole").id
+    assert m.body_mass[pole] == pytest.approx(0.13)
+    assert m.body_ipos[pole][2] == pytest.approx(0.23)  # uniform rod: centre of mass at l/2
+    assert m.body_inertia[pole][0] == pytest.approx(0.13 * 0.46**2 / 12)
+    assert m.body_mass[m.body("cart").id] == pytest.approx(1.2)
+    assert "--sensor-delay-ticks" in options.to_args()
+    with pytest.raises(ConfigError, match="emulator.pole_length_m"):
+        EmulatorOptions(pole_length_m=0.0)
+    with pytest.raises(ConfigError, match="sensor_delay_ticks"):
+        EmulatorOptions(sensor_delay_ticks=-1)

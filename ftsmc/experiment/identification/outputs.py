@@ -201,15 +201,25 @@ def _report(path: Path, result: FitResult, validation_problem: Problem | None) -
         opt_params=result.opt_params, residual_fn=residual_fn,
         opt_result=result.opt_result, title="ftsmc identify", save_path=None,
         build_model=problem.build_model, generate_videos=False)
-    model = problem.build_model(result.opt_params, problem.spec)
-    if validation_problem is not None:
-        from mujoco.sysid.report.sections.signals import SignalReport
+    from mujoco.sysid.report.sections.signals import SignalReport
 
+    model = problem.build_model(result.opt_params, problem.spec)
+    residuals = {"training": _residual(_replays(problem, result))}
+    if validation_problem is not None:
         series = _replays(validation_problem, result)
         rb.add_section(SignalReport("Held-out data: replay of the start and the identified "
                                     "models", model, ts_dict=series, anchor="held_out",
                                     max_datapoints=2000, collapsible=False))
+        residuals["held-out"] = _residual(series)
+    rb.add_section(SignalReport("Residuals: measured minus identified replay (every chunk)",
+                                model, ts_dict=residuals, anchor="residuals",
+                                max_datapoints=2000, collapsible=False))
     rb.save(str(path))
+
+
+def _residual(series: dict[str, sysid.TimeSeries]) -> sysid.TimeSeries:
+    measured, fitted = series["measured"], series["identified"]
+    return sysid.TimeSeries(measured.times, measured.data - fitted.data, measured.signal_mapping)
 
 
 def _replays(problem: Problem, result: FitResult) -> dict[str, sysid.TimeSeries]:

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -33,6 +34,7 @@ PERTURBED = ["plant_options.pole_mass_scale=1.3", "plant_options.pole_length_sca
 #: A short excitation: 4 s chirp, 3 s PRBS, 1 s free swing.
 SHORT = ["controller.chirp_s=4.0", "controller.prbs_s=3.0", "controller.free_s=1.0"]
 TRUE_POLE_MASS_KG, TRUE_POLE_LENGTH_M, TRUE_FRICTION_N, TRUE_DELAY_S = 0.13, 0.46, 0.8, 3e-3
+EXAMPLE_CALIBRATION = Path(__file__).resolve().parents[1] / "examples" / "calibration.toml"
 
 
 def record(path, overrides, duration_s, seed=0):
@@ -202,3 +204,39 @@ def test_emulator_takes_the_rig_parameters_and_a_sensor_delay():
         EmulatorOptions(pole_length_m=0.0)
     with pytest.raises(ConfigError, match="sensor_delay_ticks"):
         EmulatorOptions(sensor_delay_ticks=-1)
+
+
+@pytest.mark.slow
+def test_hardware_path_recovers_the_emulated_perturbed_rig(tmp_path):
+    """Sim to real: the excitation through the hardware adapter, over the serial protocol, on
+    ``ftsmc rig-emulator`` started with the perturbed rig; the fit sees quantised encoders, the
+    adapter's clock and its missed cycles. Watchdog and link timeout are lengthened and both
+    loops ask for SCHED_FIFO (a warning where not permitted), so that a host stalled by a loaded
+    test machine does not end the run."""
+    from envs.emulator.options import EmulatorOptions
+    from envs.emulator.process import EmulatorProcess
+    from ftsmc.experiment.hardware_backend import hardware_scenario
+
+    options = EmulatorOptions(pole_mass_kg=TRUE_POLE_MASS_KG, pole_length_m=TRUE_POLE_LENGTH_M,
+                              cart_friction_n=TRUE_FRICTION_N, sensor_delay_ticks=3,
+                              realtime_priority=10)
+    log = tmp_path / "hw.mcap"
+    with EmulatorProcess(tmp_path / "rig", options) as emu:
+        config = hardware_scenario(apply_overrides(load_scenario("excite"), SHORT), emu.link,
+                                   True, str(EXAMPLE_CALIBRATION))
+        config["plant_options"].update(watchdog_timeout_s=0.2, link_timeout_s=0.2,
+                                       realtime_priority=10)
+        built = build(config, duration_s=8.0)
+        sink = make_sink(log)
+        with built.env, run_guard(sink):
+            run_closed_loop(built.env, built.controller, built.reference,
+                            state_keys=built.state_keys, duration_s=8.0, sinks=[sink],
+                            progress=False, run_info=RunInfo("excite", control_period_s=1e-3))
+    done = identify([log], tmp_path / "out", options=FitOptions(progress=False),
+                    calibration=str(EXAMPLE_CALIBRATION))
+    v = done.result.values
+    assert abs(v["pole_mass_kg"] / TRUE_POLE_MASS_KG - 1) < 0.05
+    assert abs(v["pole_length_m"] / TRUE_POLE_LENGTH_M - 1) < 0.05
+    assert abs(v["cart_friction_n"] / TRUE_FRICTION_N - 1) < 0.15
+    # Encoders 3 ticks late, plus the command's way to the device: within one control step.
+    assert abs(v["delay_s"] - TRUE_DELAY_S) < 1e-3

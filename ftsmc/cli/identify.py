@@ -20,7 +20,8 @@ __all__ = ["register"]
 def register(subparsers) -> None:
     """Add the ``identify`` subcommand."""
     p = subparsers.add_parser("identify", help="identify the rig from logged runs (MCAP)",
-                              description=__doc__.splitlines()[0])
+                              description="Fit the rig (masses, pole length, friction, damping, "
+                              "motor map, delay) to logged runs with mujoco.sysid.")
     p.add_argument("logs", nargs="+", metavar="LOG.mcap", help="runs to fit (e.g. ftsmc run "
                    "excite)")
     p.add_argument("--out", required=True, help="output folder")

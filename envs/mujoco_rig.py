@@ -36,6 +36,7 @@ import statistics
 import time
 import warnings
 from collections.abc import Callable
+from pathlib import Path
 
 import dm_env
 import mujoco
@@ -189,8 +190,6 @@ def rig_spec(
 
 def _model_file_spec(model_xml, scene: bool) -> mujoco.MjSpec:
     """The spec of a replacement rig MJCF, checked for the elements the environment uses."""
-    from pathlib import Path
-
     if scene:
         raise ConfigError("model_xml", "no scene=True (the scene includes the stock rig)",
                           model_xml)

@@ -20,6 +20,7 @@ not an experiment): :data:`LIMITS` lists them.
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 from collections.abc import Callable
@@ -103,6 +104,17 @@ class _Validated:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
 
+#: RigOptions fields whose default is the value written in the MJCF.
+_FILE_VALUED = ("cart_friction_n", "cart_damping_ns_m", "pivot_damping_nms_rad")
+
+
+@functools.lru_cache(maxsize=32)
+def _file_values(model_xml: str | None) -> dict[str, float]:
+    from .rig_physics import xml_defaults  # the physics module imports this one
+
+    return xml_defaults(model_xml)
+
+
 @dataclass(frozen=True)
 class RigOptions(_Validated):
     """The model and the guard (see :class:`envs.mujoco_rig.MujocoCartPendulum` for each
@@ -118,9 +130,9 @@ class RigOptions(_Validated):
     force_limit_n: float = 20.0
     rate_limit_n_per_s: float = math.inf
     nonfinite: str = "raise"
-    cart_friction_n: float = 0.1
-    cart_damping_ns_m: float = 0.1
-    pivot_damping_nms_rad: float = 1e-4
+    cart_friction_n: float | None = None
+    cart_damping_ns_m: float | None = None
+    pivot_damping_nms_rad: float | None = None
     cart_armature_kg: float = 0.0
     pivot_armature_kgm2: float = 0.0
     actuator_time_constant_s: float = 0.0
@@ -157,7 +169,8 @@ class RigOptions(_Validated):
             s(name, _limit_or_inf(name, getattr(self, name)))
         for name in ("cart_friction_n", "cart_damping_ns_m", "pivot_damping_nms_rad",
                      "cart_armature_kg", "pivot_armature_kgm2", "actuator_time_constant_s"):
-            s(name, v.nonnegative(name, getattr(self, name), high=LIMITS[name]))
+            if getattr(self, name) is not None:
+                s(name, v.nonnegative(name, getattr(self, name), high=LIMITS[name]))
         for name in ("cart_mass_scale", "pole_mass_scale", "pole_length_scale"):
             s(name, _scale(name, getattr(self, name)))
         for name in ("friction_scale", "damping_scale"):
@@ -167,7 +180,17 @@ class RigOptions(_Validated):
                           if isinstance(self.model_xml, os.PathLike) else self.model_xml)
             if not os.path.isfile(path):
                 raise ConfigError("model_xml", "the path of an existing MJCF file", path)
+            from .rig_physics import check_model_file  # the physics module imports this one
+
+            check_model_file(path)
             s("model_xml", path)
+        # Friction and damping left unset are the model file's own (a calibrated rig.xml keeps
+        # its identified values; the stock file gives 0.1 N, 0.1 N s/m, 1e-4 N m s/rad).
+        unset = [n for n in _FILE_VALUED if getattr(self, n) is None]
+        if unset:
+            written = _file_values(self.model_xml)
+            for name in unset:
+                s(name, written[name])
 
     @property
     def physics_timestep_s(self) -> float:

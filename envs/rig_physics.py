@@ -212,6 +212,27 @@ def _set_rail(spec: mujoco.MjSpec, rail: str, half_travel_m: float | None) -> No
     rail_geom.fromto = fromto
 
 
+#: The named elements every rig MJCF has (models/cart_pendulum.xml, a calibrated rig.xml).
+RIG_ELEMENTS = (("body", "cart"), ("body", "pole"), ("joint", "slider"), ("joint", "hinge"),
+                ("actuator", "force"))
+
+
+def check_model_file(model_xml: str) -> None:
+    """Refuse, with a :class:`~ftsmc.errors.ConfigError` naming ``model_xml``, a file MuJoCo
+    cannot compile or that lacks one of :data:`RIG_ELEMENTS`."""
+    try:
+        model = mujoco.MjModel.from_xml_path(model_xml)
+    except ValueError as exc:  # MuJoCo's parse and compile errors
+        raise ConfigError("model_xml", "a valid MJCF file",
+                          f"{model_xml} ({' '.join(str(exc).split())[:200]})") from None
+    for kind, name in RIG_ELEMENTS:
+        try:
+            getattr(model, kind)(name)
+        except KeyError:
+            raise ConfigError("model_xml", f"an MJCF with {kind} {name!r} like "
+                              "models/cart_pendulum.xml", model_xml) from None
+
+
 def xml_defaults(model_xml: str | None = None) -> dict[str, float]:
     """Friction, damping, force limit and rail travel written in the MJCF (default
     ``cart_pendulum.xml``); :class:`~envs.rig_options.RigOptions`' defaults agree with them."""

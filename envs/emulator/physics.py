@@ -22,9 +22,14 @@ __all__ = ["EmulatorPhysics", "rig_options"]
 
 def rig_options(options: EmulatorOptions) -> RigOptions:
     """The MuJoCo rig the emulator simulates: finite rail, the driver's full scale as the
-    motor's ``ctrlrange``/``forcerange``, the emulator's friction, damping and physics step."""
+    motor's ``ctrlrange``/``forcerange``, the emulator's masses, pole length, friction, damping
+    and physics step (masses and length as scales of the MJCF's own)."""
+    nominal = RigPhysics().nominal_params
     return RigOptions(
         control_timestep_s=options.physics_dt_s,
+        cart_mass_scale=options.cart_mass_kg / nominal.cart_mass_kg,
+        pole_mass_scale=options.pole_mass_kg / nominal.pole_mass_kg,
+        pole_length_scale=options.pole_length_m / nominal.pole_length_m,
         rail="finite",
         rail_half_travel_m=options.rail_half_travel_m,
         force_limit_n=options.newtons_per_full_scale,

@@ -16,6 +16,7 @@ Plant options of the hardware backend are checked by the adapter itself
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from ftsmc.errors import ConfigError
 from ftsmc.factory import CONTROLLERS
 from ftsmc.gains import FTSMCGains
 from ftsmc.laws import LAWS, SDOT_SOURCES
+from ftsmc.swingup import SupervisorGains
 
 __all__ = ["Field", "SCENARIO", "check_scenario", "markdown"]
 
@@ -260,11 +262,22 @@ GAINS: dict[str, Field] = {
     **{name: _real(f"FTSMCGains.{name} (its constraints: ftsmc.gains)", "", -_GAIN_BOUND,
                    _GAIN_BOUND) for name in FTSMCGains().to_dict()},
 }
-_SUPERVISOR_FIELDS = ("energy_gain", "max_swing_accel_m_s2", "swing_center_kx", "swing_center_kv",
-                      "catch_angle_rad", "catch_rate_rad_s", "release_angle_rad",
-                      "center_kx_rad_m", "center_kv_rad_s_m", "center_max_rad",
-                      "reference_filter_rad_s", "cart_feedforward_rad_s", "rail_brake_m",
-                      "rail_limit_m")
+
+
+def _supervisor_fields() -> dict[str, Field]:
+    """One field per :class:`~ftsmc.swingup.SupervisorGains` field, typed by its default."""
+    out: dict[str, Field] = {}
+    for f in dataclasses.fields(SupervisorGains):
+        doc = f"SupervisorGains.{f.name}"
+        if isinstance(f.default, bool):
+            out[f.name] = Field("boolean", doc)
+        elif isinstance(f.default, int):
+            out[f.name] = Field("integer", doc, low=0, high=10**6)
+        else:
+            out[f.name] = _real(doc, "", 0.0, 1e4)
+    return out
+
+
 CONTROLLER: dict[str, Field] = {
     "law": _choice("controller (ftsmc list)", CONTROLLERS),
     "u_limit": _pos("command magnitude limit (N for the cart-pole)", "", 1e6, allow_inf=True),
@@ -272,8 +285,7 @@ CONTROLLER: dict[str, Field] = {
     "sdot_source": _choice("where s' comes from (paper note 10)", SDOT_SOURCES),
     "sdot_filter_s": _real("time constant of the s' filter (0: none)", "s", 0.0, 1.0),
     "power_term": _choice("Remark 3 power term", ("tanh", "sgn")),
-    "supervisor": Field("table", "SwingUpSupervisor gains", fields={
-        name: _real(f"SupervisorGains.{name}", "", 0.0, 1e4) for name in _SUPERVISOR_FIELDS}),
+    "supervisor": Field("table", "SwingUpSupervisor gains", fields=_supervisor_fields()),
     "lam": _pos("SMC surface slope", "1/s", 1e4),
     "k_s": _real("reaching gain", "", 0.0, 1e6),
     "K": _real("switching gain", "", 0.0, 1e6),
@@ -285,6 +297,21 @@ CONTROLLER: dict[str, Field] = {
     "r_weight": _pos("LQR input weight", "", 1e6),
     "kp": _real("PD proportional gain", "", -1e6, 1e6),
     "kd": _real("PD derivative gain", "", -1e6, 1e6),
+    # law = "excite" (ftsmc.excitation): the signal's segments and the centring loop.
+    "chirp_s": _real("excite: chirp segment", "s", 0.0, 3600.0),
+    "prbs_s": _real("excite: PRBS segment", "s", 0.0, 3600.0),
+    "free_s": _real("excite: free-swing segment", "s", 0.0, 3600.0),
+    "amplitude_n": _real("excite: chirp amplitude", "N", 0.0, 1e3),
+    "chirp_f0_hz": _pos("excite: chirp start frequency", "Hz", 1e3),
+    "chirp_f1_hz": _pos("excite: chirp end frequency", "Hz", 1e3),
+    "prbs_amplitude_n": _real("excite: PRBS level", "N", 0.0, 1e3),
+    "prbs_hold_s": _pos("excite: shortest PRBS hold", "s", 60.0),
+    "prbs_max_hold": Field("integer", "excite: longest PRBS hold / shortest", low=1, high=1000),
+    "seed": Field("integer", "excite: PRBS seed", low=0, high=2**32 - 1),
+    "center_kx_n_m": _pos("excite: centring stiffness", "N/m", 1e4),
+    "center_kv_ns_m": _pos("excite: centring damping", "N s/m", 1e4),
+    "rail_limit_m": _pos("excite: rail brake position", "m", 100.0),
+    "rail_guard_m": _pos("excite: rail brake band", "m", 100.0),
 }
 CONTROLLER["q"] = Field("passed", "NTSM: odd integer exponent denominator; LQR: two state "
                         "weights", note="NTSM: odd integer in [1, 99]; LQR: 2 positive reals")

@@ -412,6 +412,17 @@ class BatchFTSMC:
         return np.where(chi_ok, chi_proj, chi), np.where(phi_ok, phi_proj, phi)
 
 
+#: The :class:`~ftsmc.swingup.SupervisorGains` fields the batch supervisor uses, as arrays.
+_SUPERVISOR_GAINS = ("energy_gain", "energy_margin", "max_swing_accel_m_s2", "swing_center_kx",
+                     "swing_center_kv", "catch_angle_rad", "catch_rate_rad_s",
+                     "catch_capture_rad", "catch_cart_m",
+                     "release_angle_rad", "center_kx_rad_m",
+                     "center_kv_rad_s_m", "center_ki_rad_s_m", "center_max_rad",
+                     "reference_filter_rad_s", "cart_feedforward_rad_s", "rail_brake_m",
+                     "rail_limit_m", "cart_friction_n", "cart_damping_ns_m",
+                     "friction_velocity_m_s")
+
+
 class BatchSwingUp:
     """``N`` :class:`~ftsmc.swingup.SwingUpSupervisor` s evaluated together.
 
@@ -448,17 +459,24 @@ class BatchSwingUp:
         self.internal_fields = ("mode", "energy_j", "theta_ref", "theta_ref_dot",
                                 *self.law.internal_fields)
         self.u_limit = _stack(s.u_limit for s in sups)
-        self._m = _stack(s._m for s in sups)
-        self._M = _stack(s._M for s in sups)
-        self._L = _stack(s._L for s in sups)
-        self._g = _stack(s._g for s in sups)
-        self._J = _stack(s._J for s in sups)
-        for name in ("energy_gain", "max_swing_accel_m_s2", "swing_center_kx",
-                     "swing_center_kv", "catch_angle_rad", "catch_rate_rad_s",
-                     "release_angle_rad", "center_kx_rad_m", "center_kv_rad_s_m",
-                     "center_max_rad", "reference_filter_rad_s", "cart_feedforward_rad_s",
-                     "rail_brake_m", "rail_limit_m"):
+        # The nominal constants, computed from each supervisor's public parameters with the
+        # scalar supervisor's own expressions (so the floats are the same).
+        params = [s.params for s in sups]
+        self._m = _stack(p.pole_mass_kg for p in params)
+        self._M = _stack(p.total_mass_kg for p in params)
+        self._L = _stack(p.half_length_m for p in params)
+        self._g = _stack(p.gravity_m_s2 for p in params)
+        self._J = _stack(p.pole_mass_kg * p.pole_length_m**2 / 3.0 for p in params)
+        self._mgl = _stack(p.pole_mass_kg * p.gravity_m_s2 * p.half_length_m for p in params)
+        self._lam = _stack(s.upright_rate_s for s in sups)
+        self._stop_gain = _stack(0.5 / (p.gravity_m_s2 * math.tan(s.gains.center_max_rad))
+                                 for p, s in zip(params, sups, strict=True))
+        for name in _SUPERVISOR_GAINS:
             setattr(self, name, _stack(getattr(s.gains, name) for s in sups))
+        self._integral = self.center_ki_rad_s_m > 0.0
+        self._int_bound = np.where(self._integral, self.center_max_rad
+                                   / np.where(self._integral, self.center_ki_rad_s_m, 1.0),
+                                   math.inf)
         self._feedforward = self.cart_feedforward_rad_s > 0.0
         self.reset()
 
@@ -480,6 +498,7 @@ class BatchSwingUp:
         self._vel = np.zeros(n)
         self._xr = np.zeros(n)
         self._vr = np.zeros(n)
+        self._x_int = np.zeros(n)
         self._last = np.zeros((len(self.internal_fields), n))
 
     def internals(self) -> np.ndarray:
@@ -495,80 +514,43 @@ class BatchSwingUp:
                                  np.asarray(x_dot, dtype=float), r, r_dot, r_ddot)
 
     def _compute(self, t, theta, theta_dot, x, x_dot, r, r_dot, r_ddot):
-        dt = self.dt
         th = math.pi - np.mod(math.pi - theta, 2.0 * math.pi)  # wrap_angle
         energy = 0.5 * self._J * theta_dot * theta_dot + self._m * self._g * self._L * (
             np.cos(th) - 1.0)
         mode = self.mode
         abs_th = np.abs(th)
+        # in_catch_region
         catch = (mode == SWING_UP) & (abs_th < self.catch_angle_rad) \
-            & (np.abs(theta_dot) < self.catch_rate_rad_s)
+            & (np.abs(theta_dot) < self.catch_rate_rad_s) \
+            & (np.abs(th + theta_dot / self._lam) < self.catch_capture_rad) \
+            & (np.abs(x + x_dot * np.abs(x_dot) * self._stop_gain) < self.catch_cart_m)
         release = (mode == BALANCE) & (abs_th > self.release_angle_rad)
-        if catch.any():
-            self.law.reset(catch)
-            self._pos[catch] = 0.0
-            self._vel[catch] = 0.0
-            self._xr[catch] = 0.0
-            self._vr[catch] = 0.0
-        switched = catch | release
-        self.switches += switched
-        mode = np.where(catch, BALANCE, np.where(release, SWING_UP, mode))
-        self.mode = mode
-        balance = mode == BALANCE
         n = self.n
-        nan = np.full(n, math.nan)
         r = np.broadcast_to(np.asarray(r, dtype=float), (n,))
         r_dot = np.broadcast_to(np.asarray(r_dot, dtype=float), (n,))
         r_ddot = np.broadcast_to(np.asarray(r_ddot, dtype=float), (n,))
+        if catch.any():
+            self.law.reset(catch)
+            for state in (self._xr, self._vr, self._x_int):
+                state[catch] = 0.0
+            self._pos = np.where(catch, th - r, self._pos)  # bumpless transfer
+            self._vel = np.where(catch, theta_dot - r_dot, self._vel)
+        self.switches += catch | release
+        mode = np.where(catch, BALANCE, np.where(release, SWING_UP, mode))
+        self.mode = mode
+        balance = mode == BALANCE
+        nan = np.full(n, math.nan)
 
         if balance.any():
-            w = self.cart_feedforward_rad_s
-            ff = self._feedforward & balance
-            xr, vr = self._xr, self._vr
-            if ff.any():
-                a_d = (4.0 / 3.0 * self._L * r_ddot - self._g * np.sin(r)) / np.cos(r)
-                self._xr = np.where(ff, xr + dt * vr, xr)
-                self._vr = np.where(ff, vr + dt * (a_d - 2.0 * w * vr - w * w * xr), vr)
-                cx = np.where(ff, x - xr, x)
-                cv = np.where(ff, x_dot - vr, x_dot)
-            else:
-                cx, cv = x, x_dot
-            cmax = self.center_max_rad
-            lean = cmax * _saturate((self.center_kx_rad_m * cx + self.center_kv_rad_s_m * cv)
-                                    / cmax)
-            wn = self.reference_filter_rad_s
-            pos, vel = self._pos, self._vel
-            acc = wn * wn * (lean - pos) - 2.0 * wn * vel
-            self._pos = np.where(balance, pos + dt * vel, pos)
-            self._vel = np.where(balance, vel + dt * acc, vel)
-            ref, ref_dot, ref_ddot = r + pos, r_dot + vel, r_ddot + acc
-            u_balance = self.law.compute(t, th, theta_dot, ref, ref_dot, ref_ddot,
-                                         active=balance)
+            u_balance, ref, ref_dot = self._balance(t, th, theta_dot, x, x_dot, r, r_dot, r_ddot,
+                                                    balance)
             law_internals = np.where(balance, self.law.internals(), math.nan)
         else:
             u_balance = ref = ref_dot = nan
             law_internals = np.full((len(self.law.internal_fields), n), math.nan)
 
         if not balance.all():
-            amax = self.max_swing_accel_m_s2
-            cos_th = np.cos(th)
-            direction = np.where(theta_dot * cos_th < 0.0, -1.0, 1.0)  # sgn, with 0 -> 1
-            accel = amax * _saturate(self.energy_gain * (0.0 - energy) * direction / amax)
-            accel = accel - (self.swing_center_kx * x + self.swing_center_kv * x_dot)
-            margin = self.rail_limit_m - np.abs(x)
-            brake = (margin < self.rail_brake_m) & (x * x_dot > 0)
-            accel = np.where(brake, -_sgn(x) * amax * 1.5, accel)
-            hi = 2.0 * amax
-            lo = -2.0 * amax
-            accel = np.where(accel < hi, accel, hi)  # min(2 a_max, accel)
-            accel = np.where(accel > lo, accel, lo)  # max(-2 a_max, ...)
-            # force_for_acceleration
-            s = np.sin(th)
-            theta_ddot = 0.75 / self._L * (self._g * s + cos_th * accel)
-            theta_dot_sq = self._fn.power(theta_dot, self._two)
-            u_swing = self._M * accel - self._m * self._L * (cos_th * theta_ddot
-                                                             - theta_dot_sq * s)
-            u = np.where(balance, u_balance, u_swing)
+            u = np.where(balance, u_balance, self._swing(th, theta_dot, x, x_dot, energy))
             ref = np.where(balance, ref, math.nan)
             ref_dot = np.where(balance, ref_dot, math.nan)
         else:
@@ -581,3 +563,61 @@ class BatchSwingUp:
         self._last = np.concatenate((np.stack((mode.astype(float), energy, ref, ref_dot)),
                                      law_internals))
         return u
+
+    def _balance(self, t, th, theta_dot, x, x_dot, r, r_dot, r_ddot, balance):
+        """``SwingUpSupervisor._balance`` for the instances in ``balance``."""
+        dt = self.dt
+        w = self.cart_feedforward_rad_s
+        ff = self._feedforward & balance
+        xr, vr = self._xr, self._vr
+        if ff.any():
+            a_d = (4.0 / 3.0 * self._L * r_ddot - self._g * np.sin(r)) / np.cos(r)
+            self._xr = np.where(ff, xr + dt * vr, xr)
+            self._vr = np.where(ff, vr + dt * (a_d - 2.0 * w * vr - w * w * xr), vr)
+            cx = np.where(ff, x - xr, x)
+            cv = np.where(ff, x_dot - vr, x_dot)
+        else:
+            cx, cv = x, x_dot
+        cmax = self.center_max_rad
+        raw = self.center_kx_rad_m * cx + self.center_kv_rad_s_m * cv \
+            + self.center_ki_rad_s_m * self._x_int
+        lean = cmax * _saturate(raw / cmax)
+        grow = balance & self._integral & (np.abs(raw) < cmax)
+        if grow.any():
+            v = self._x_int + dt * cx
+            bound = self._int_bound
+            v = np.where(v < bound, v, bound)  # min(bound, v)
+            v = np.where(v > -bound, v, -bound)  # max(-bound, v)
+            self._x_int = np.where(grow, v, self._x_int)
+        wn = self.reference_filter_rad_s
+        pos, vel = self._pos, self._vel
+        acc = wn * wn * (lean - pos) - 2.0 * wn * vel
+        self._pos = np.where(balance, pos + dt * vel, pos)
+        self._vel = np.where(balance, vel + dt * acc, vel)
+        ref, ref_dot, ref_ddot = r + pos, r_dot + vel, r_ddot + acc
+        u = self.law.compute(t, th, theta_dot, ref, ref_dot, ref_ddot, active=balance)
+        return u, ref, ref_dot
+
+    def _swing(self, th, theta_dot, x, x_dot, energy):
+        """``SwingUpSupervisor._swing`` for every instance."""
+        amax = self.max_swing_accel_m_s2
+        cos_th = np.cos(th)
+        direction = np.where(theta_dot * cos_th < 0.0, -1.0, 1.0)  # sgn, with 0 -> 1
+        deficit = (self.energy_margin * self._mgl - energy) / self._mgl
+        accel = amax * _saturate(self.energy_gain * deficit * direction / amax)
+        accel = accel - (self.swing_center_kx * x + self.swing_center_kv * x_dot)
+        margin = self.rail_limit_m - np.abs(x)
+        brake = (margin < self.rail_brake_m) & (x * x_dot > 0)
+        accel = np.where(brake, -_sgn(x) * amax * 1.5, accel)
+        hi = 2.0 * amax
+        lo = -2.0 * amax
+        accel = np.where(accel < hi, accel, hi)  # min(2 a_max, accel)
+        accel = np.where(accel > lo, accel, lo)  # max(-2 a_max, ...)
+        friction = self.cart_friction_n * self._fn.tanh(x_dot / self.friction_velocity_m_s) \
+            + self.cart_damping_ns_m * x_dot
+        # force_for_acceleration
+        s = np.sin(th)
+        theta_ddot = 0.75 / self._L * (self._g * s + cos_th * accel)
+        theta_dot_sq = self._fn.power(theta_dot, self._two)
+        return self._M * accel - self._m * self._L * (cos_th * theta_ddot
+                                                      - theta_dot_sq * s) + friction

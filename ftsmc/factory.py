@@ -62,9 +62,10 @@ def _supervisor(model: NominalModel, dt: float, gains: FTSMCGains | None, u_limi
                 inner: str = "remark3", supervisor: dict | None = None,
                 **inner_options: Any) -> SwingUpSupervisor:
     """Swing-up supervisor around the FTSMC law ``inner`` (options of the law pass through;
-    ``supervisor`` holds :class:`~ftsmc.swingup.SupervisorGains` fields)."""
-    if inner not in LAWS:
-        raise ConfigError("controller.inner", f"one of {', '.join(LAWS)}", inner)
+    ``supervisor`` holds :class:`~ftsmc.swingup.SupervisorGains` fields). ``inner = "lqr"``
+    puts the LQR baseline inside the same supervisor, for comparison."""
+    if inner not in LAWS and inner != "lqr":
+        raise ConfigError("controller.inner", f"one of {', '.join(LAWS)}, lqr", inner)
     params = getattr(model, "params", None)
     if not isinstance(params, CartPoleParameters):
         raise ConfigError("controller.law", "a cart-pendulum nominal model for 'supervisor'",
@@ -78,6 +79,9 @@ def _supervisor(model: NominalModel, dt: float, gains: FTSMCGains | None, u_limi
     if unknown:
         raise ConfigError(f"controller.supervisor.{unknown[0]}",
                           f"one of {', '.join(sorted(valid))}", supervisor[unknown[0]])
-    law = LAWS[inner](model, gains, dt=dt, u_limit=u_limit, **inner_options)
+    if inner == "lqr":
+        law = LinearStateFeedback.lqr(model, dt=dt, u_limit=u_limit, **inner_options)
+    else:
+        law = LAWS[inner](model, gains, dt=dt, u_limit=u_limit, **inner_options)
     return SwingUpSupervisor(law, params, SupervisorGains(**supervisor), dt=dt,
                              force_limit_n=u_limit)

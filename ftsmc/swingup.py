@@ -6,21 +6,37 @@ pole up from hanging. :class:`SwingUpSupervisor` composes
 
 1. an energy-based swing-up (Astrom and Furuta, Automatica 36, 2000) on the pole energy relative
    to upright rest, ``E = 1/2 J theta'^2 + m g L (cos(theta) - 1)`` with ``J = m l^2 / 3`` about
-   the pivot: the cart acceleration ``a = sat(k_E (E0 - E) sgn(theta' cos(theta)), a_max)``
-   pumps energy in, since ``dE/dt = m L theta' cos(theta) a`` (theta counter-clockwise positive),
-   plus a centering term ``- k_x x - k_v x'`` and a rail-approach brake that respect the rail;
-2. a switch to an FTSMC law near upright, with hysteresis (catch when ``|theta| < catch_angle``
-   and ``|theta'| < catch_rate``, release when ``|theta| > release_angle``). ``release_angle``
-   is validated to keep ``|cos(theta)| >= cos(release_angle)``, so ``b`` is never inverted where
-   it is small;
+   the pivot: the cart acceleration ``a = sat(k_E (E0 - E) / (m g L) sgn(theta' cos(theta)),
+   a_max)`` pumps energy in, since ``dE/dt = m L theta' cos(theta) a`` (theta counter-clockwise
+   positive). The target ``E0 = energy_margin * m g L`` lies above upright rest, so losses the
+   model does not know (cart Coulomb friction, damping) leave the pole at the top rather than
+   short of it, and the gain is high enough that a deficit of a few per cent of ``m g L`` already
+   commands more acceleration than friction takes away. A centering term ``- k_x x - k_v x'``
+   and a rail-approach brake respect the rail; the nominal cart friction is compensated in the
+   acceleration-to-force map;
+2. a switch to the balance controller when the state is inside its basin of attraction, with
+   hysteresis. The catch region is ``|theta| < catch_angle_rad``, ``|theta'| < catch_rate_rad_s``
+   and ``|theta + theta' / lambda| < catch_capture_rad``: ``theta + theta'/lambda`` is the
+   unstable mode of the upright equilibrium linearised on the nominal model
+   (``theta'' = a1 theta + b0 u``, ``lambda = sqrt(a1)``), the part of the state the balance
+   controller must fight with a bounded force; a pole falling toward upright on the separatrix
+   has almost none of it. The bounds were taken from the FTSMC balance's measured basin on the
+   rig (``docs/robustness.md``). A missed catch releases at ``|theta| > release_angle_rad`` and
+   the energy controller pumps again. ``release_angle_rad`` is validated to keep
+   ``|cos(theta)| >= cos(release_angle)``, so ``b`` is never inverted where it is small;
 3. a cart-centering outer loop in balance: the pole reference is the scenario's plus
-   ``theta_c = sat(k_cx x + k_cv x', theta_c_max)`` (leaning toward -x makes the cart accelerate
-   toward -x in balance, ``x'' = -g tan(theta)``), smoothed by a critically damped second-order
-   filter so the law gets ``(r, r', r'')`` that are continuous.
+   ``theta_c = sat(k_cx x + k_cv x' + k_ci int x dt, theta_c_max)`` (leaning toward -x makes the
+   cart accelerate toward -x in balance, ``x'' = -g tan(theta)``), smoothed by a critically
+   damped second-order filter so the law gets ``(r, r', r'')`` that are continuous. The
+   integral term holds the cart at the centre against a constant disturbance, which needs a
+   constant lean ``theta*``: without it the cart would settle at ``x = theta* / k_cx``. It is
+   frozen while the lean saturates (no wind-up) and bounded by ``theta_c_max / k_ci``.
 
 Swing-up commands are cart accelerations turned into forces with the nominal cart-pole model.
-Every force is clamped to ``force_limit_n``; the FTSMC law gets the same limit, so saturation
+Every force is clamped to ``force_limit_n``; the inner law gets the same limit, so saturation
 freezes its surface integral and adaptive gains (no wind-up), and it is reset at every catch.
+The physical constants (masses, length, gravity, the cart friction to compensate) come from the
+nominal parameters and :class:`SupervisorGains`, so identified values replace them there.
 """
 
 from __future__ import annotations
@@ -30,10 +46,10 @@ from dataclasses import dataclass
 
 from .controller import Controller, saturate, sgn
 from .errors import ConfigError
-from .laws import FTSMCLaw
 from .models import CartPoleParameters
 
-__all__ = ["MODES", "SupervisorGains", "SwingUpSupervisor", "wrap_angle"]
+__all__ = ["MODES", "SupervisorGains", "SwingUpSupervisor", "upright_linearisation",
+           "wrap_angle"]
 
 #: Supervisor modes, as logged (``mode`` column).
 MODES = {0: "swing-up", 1: "balance"}
@@ -45,16 +61,31 @@ def wrap_angle(theta: float) -> float:
     return math.pi - (math.pi - theta) % (2.0 * math.pi)
 
 
+def upright_linearisation(params: CartPoleParameters) -> tuple[float, float]:
+    """``(a1, b0)`` of Eq. (42) linearised at upright rest: ``theta'' ~= a1 theta + b0 u``
+    [1/s^2], [rad/(s^2 N)]."""
+    M, m, l = params.total_mass_kg, params.pole_mass_kg, params.pole_length_m
+    den = l * (4.0 / 3.0 * M - m)
+    return 2.0 * params.gravity_m_s2 * M / den, 2.0 / den
+
+
 @dataclass(frozen=True)
 class SupervisorGains:
     """Constants of the supervisor (SI units).
 
-    energy_gain : k_E [1/(J s^2) * m], cart acceleration per joule of missing energy.
+    energy_gain : k_E, cart acceleration [m/s^2] per unit of missing energy in units of
+        ``m g L``.
+    energy_margin : E0 / (m g L), the energy target above upright rest (dimensionless, >= 0).
     max_swing_accel_m_s2 : a_max of the swing-up [m/s^2].
     swing_center_kx, swing_center_kv : cart centering in swing-up [1/s^2], [1/s].
-    catch_angle_rad, catch_rate_rad_s, release_angle_rad : the hysteresis of the switch.
-    center_kx_rad_m, center_kv_rad_s_m : outer-loop gains of the balance reference [rad/m],
-        [rad s/m].
+    catch_angle_rad, catch_rate_rad_s, catch_capture_rad : the catch region (|theta|,
+        |theta'|, |theta + theta'/lambda|) [rad], [rad/s], [rad].
+    catch_cart_m : and the cart where the catch transient has room: the point where the
+        balance's outer loop can stop it, ``x + x'|x'| / (2 g tan(center_max_rad))``, within
+        this distance of the centre [m].
+    release_angle_rad : back to swing-up beyond this |theta| [rad].
+    center_kx_rad_m, center_kv_rad_s_m, center_ki_rad_s_m : outer-loop gains of the balance
+        reference [rad/m], [rad s/m], [rad/(m s)].
     center_max_rad : bound of the outer-loop lean [rad].
     reference_filter_rad_s : natural frequency of the reference smoothing filter [rad/s].
     cart_feedforward_rad_s : tracking a theta reference moves the cart: in balance the pole
@@ -64,32 +95,44 @@ class SupervisorGains:
         of on x = 0; ``0`` turns the feed-forward off.
     rail_brake_m : in swing-up, within this distance of ``rail_limit_m`` the cart is braked.
     rail_limit_m : the soft rail limit the supervisor keeps away from [m].
+    cart_friction_n, cart_damping_ns_m : the cart's nominal Coulomb friction [N] and viscous
+        damping [N s/m], compensated in swing-up (identified values go here).
+    friction_velocity_m_s : the Coulomb compensation is ``F_c tanh(x' / this)`` [m/s].
     """
 
-    energy_gain: float = 40.0
+    energy_gain: float = 30.0
+    energy_margin: float = 0.05
     max_swing_accel_m_s2: float = 8.0
     swing_center_kx: float = 12.0
     swing_center_kv: float = 4.0
-    catch_angle_rad: float = 0.35
+    catch_angle_rad: float = 0.6
     catch_rate_rad_s: float = 4.0
-    release_angle_rad: float = 0.8
+    catch_capture_rad: float = 0.15
+    catch_cart_m: float = 0.2
+    release_angle_rad: float = 0.9
     center_kx_rad_m: float = 0.1
     center_kv_rad_s_m: float = 0.2
+    center_ki_rad_s_m: float = 0.05
     center_max_rad: float = 0.2
     reference_filter_rad_s: float = 8.0
     cart_feedforward_rad_s: float = 0.2
     rail_brake_m: float = 0.1
     rail_limit_m: float = 0.4
+    cart_friction_n: float = 0.1
+    cart_damping_ns_m: float = 0.1
+    friction_velocity_m_s: float = 0.01
 
     def __post_init__(self):
         for name in ("energy_gain", "max_swing_accel_m_s2", "catch_angle_rad", "catch_rate_rad_s",
-                     "release_angle_rad", "center_max_rad", "reference_filter_rad_s",
-                     "rail_limit_m"):
+                     "catch_capture_rad", "catch_cart_m", "release_angle_rad", "center_max_rad",
+                     "reference_filter_rad_s", "rail_limit_m", "friction_velocity_m_s"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"supervisor.{name}", f"0 < {name} < inf", v)
-        for name in ("swing_center_kx", "swing_center_kv", "center_kx_rad_m",
-                     "center_kv_rad_s_m", "rail_brake_m", "cart_feedforward_rad_s"):
+        for name in ("energy_margin", "swing_center_kx",
+                     "swing_center_kv", "center_kx_rad_m", "center_kv_rad_s_m",
+                     "center_ki_rad_s_m", "rail_brake_m", "cart_feedforward_rad_s",
+                     "cart_friction_n", "cart_damping_ns_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"supervisor.{name}", f"0 <= {name} < inf", v)
@@ -101,12 +144,14 @@ class SupervisorGains:
 
 
 class SwingUpSupervisor(Controller):
-    """Swing-up, catch and balance with an FTSMC law on the reduced theta dynamics.
+    """Swing-up, catch and balance with an inner law on the reduced theta dynamics.
 
     Parameters
     ----------
-    law : the FTSMC law used near upright (its model is the reduced pendulum).
-    params : nominal cart-pole parameters (for the energy and the acceleration-to-force map).
+    law : the law used near upright (an FTSMC law of :mod:`ftsmc.laws`, or any controller with
+        ``compute(t, x1, x2, r, r', r'')``, ``reset``, ``internals`` and ``internal_fields``,
+        e.g. an LQR baseline for comparison); its model is the reduced pendulum.
+    params : nominal cart-pole parameters (energy, catch region, acceleration-to-force map).
     gains : :class:`SupervisorGains`.
     dt : control period [s]; force_limit_n : actuator limit [N].
 
@@ -117,7 +162,7 @@ class SwingUpSupervisor(Controller):
     name = "supervisor"
     uses_cart_state = True
 
-    def __init__(self, law: FTSMCLaw, params: CartPoleParameters | None = None,
+    def __init__(self, law, params: CartPoleParameters | None = None,
                  gains: SupervisorGains | None = None, dt: float = 1e-3,
                  force_limit_n: float = 20.0):
         super().__init__(dt, force_limit_n)
@@ -131,6 +176,13 @@ class SwingUpSupervisor(Controller):
         self._m, self._M, self._L, self._g = (p.pole_mass_kg, p.total_mass_kg, p.half_length_m,
                                               p.gravity_m_s2)
         self._J = p.pole_mass_kg * p.pole_length_m**2 / 3.0
+        self._mgl = self._m * self._g * self._L
+        a1, _ = upright_linearisation(p)
+        #: Rate [1/s] of the unstable mode of upright rest on the nominal model.
+        self.upright_rate_s = math.sqrt(a1)
+        # 1 / (2 a) of the cart's stopping distance, with a the acceleration the largest lean
+        # of the outer loop gives in balance (x'' = -g tan(theta)).
+        self._stop_gain = 0.5 / (self._g * math.tan(self.gains.center_max_rad))
         self.name = f"supervisor+{law.name}"
         self.internal_fields = ("mode", "energy_j", "theta_ref", "theta_ref_dot",
                                 *law.internal_fields)
@@ -143,6 +195,7 @@ class SwingUpSupervisor(Controller):
         self.saturated = False
         self._filt = [0.0, 0.0]  # smoothed outer-loop lean and its rate
         self._cart_ref = [0.0, 0.0]  # cart trajectory the reference demands (x, x_dot)
+        self._x_int = 0.0  # integral of the centering error [m s]
         self._last = (0.0,) * len(self.internal_fields)
         self._nan_law = (math.nan,) * len(self.law.internal_fields)
 
@@ -150,6 +203,13 @@ class SwingUpSupervisor(Controller):
         """Pole energy relative to upright rest [J]."""
         return 0.5 * self._J * theta_dot * theta_dot + self._m * self._g * self._L * (
             math.cos(theta) - 1.0)
+
+    def in_catch_region(self, theta: float, theta_dot: float, x: float, x_dot: float) -> bool:
+        """Whether the balance controller takes over at this state (theta wrapped)."""
+        g = self.gains
+        return (abs(theta) < g.catch_angle_rad and abs(theta_dot) < g.catch_rate_rad_s
+                and abs(theta + theta_dot / self.upright_rate_s) < g.catch_capture_rad
+                and abs(x + x_dot * abs(x_dot) * self._stop_gain) < g.catch_cart_m)
 
     def force_for_acceleration(self, theta: float, theta_dot: float, accel: float) -> float:
         """Cart force [N] that gives cart acceleration ``accel`` [m/s^2] on the nominal model.
@@ -166,58 +226,78 @@ class SwingUpSupervisor(Controller):
     def compute_cart_pole(self, t: float, theta: float, theta_dot: float, x: float,
                           x_dot: float, r: float, r_dot: float, r_ddot: float) -> float:
         """Force [N] for the full state and the pole reference ``(r, r', r'')`` [rad...]."""
-        g = self.gains
         th = wrap_angle(theta)
         energy = self.energy(th, theta_dot)
-        if self.mode == SWING_UP and abs(th) < g.catch_angle_rad \
-                and abs(theta_dot) < g.catch_rate_rad_s:
+        if self.mode == SWING_UP and self.in_catch_region(th, theta_dot, x, x_dot):
             self.mode = BALANCE
             self.switches += 1
             self.law.reset()
-            self._filt = [0.0, 0.0]
+            # Bumpless transfer: the smoothed reference starts at the caught state and glides
+            # to upright, so the law starts with no error and no reaching kick on the cart.
+            self._filt = [th - r, theta_dot - r_dot]
             self._cart_ref = [0.0, 0.0]
-        elif self.mode == BALANCE and abs(th) > g.release_angle_rad:
+            self._x_int = 0.0
+        elif self.mode == BALANCE and abs(th) > self.gains.release_angle_rad:
             self.mode = SWING_UP
             self.switches += 1
 
         if self.mode == BALANCE:
-            w = g.cart_feedforward_rad_s
-            if w > 0.0:
-                a_d = (4.0 / 3.0 * self._L * r_ddot - self._g * math.sin(r)) / math.cos(r)
-                xr, vr = self._cart_ref
-                self._cart_ref = [xr + self.dt * vr,
-                                  vr + self.dt * (a_d - 2.0 * w * vr - w * w * xr)]
-                cx, cv = x - xr, x_dot - vr
-            else:
-                cx, cv = x, x_dot
-            # Outer loop: lean toward the side the cart must go, through a 2nd-order filter.
-            lean = g.center_max_rad * saturate((g.center_kx_rad_m * cx
-                                                + g.center_kv_rad_s_m * cv) / g.center_max_rad)
-            wn = g.reference_filter_rad_s
-            pos, vel = self._filt
-            acc = wn * wn * (lean - pos) - 2.0 * wn * vel
-            self._filt = [pos + self.dt * vel, vel + self.dt * acc]
-            ref, ref_dot, ref_ddot = r + pos, r_dot + vel, r_ddot + acc
-            u = self.law.compute(t, th, theta_dot, ref, ref_dot, ref_ddot)
-            law_internals = self.law.internals()
+            u, ref, ref_dot, law_internals = self._balance(t, th, theta_dot, x, x_dot, r, r_dot,
+                                                           r_ddot)
         else:
-            direction = sgn(theta_dot * math.cos(th))
-            if direction == 0.0:
-                direction = 1.0  # at rest hanging: any push starts the pumping
-            accel = g.max_swing_accel_m_s2 * saturate(
-                g.energy_gain * (0.0 - energy) * direction / g.max_swing_accel_m_s2)
-            accel -= g.swing_center_kx * x + g.swing_center_kv * x_dot
-            # Brake hard when heading for the rail limit.
-            margin = g.rail_limit_m - abs(x)
-            if margin < g.rail_brake_m and x * x_dot > 0:
-                accel = -sgn(x) * g.max_swing_accel_m_s2 * 1.5
-            accel = max(-2.0 * g.max_swing_accel_m_s2, min(2.0 * g.max_swing_accel_m_s2, accel))
-            u = self.force_for_acceleration(th, theta_dot, accel)
+            u = self._swing(th, theta_dot, x, x_dot, energy)
             ref = ref_dot = math.nan
             law_internals = self._nan_law
         u = self._limit(u)
         self._last = (float(self.mode), energy, ref, ref_dot, *law_internals)
         return u
+
+    def _balance(self, t, th, theta_dot, x, x_dot, r, r_dot, r_ddot):
+        """The inner law on the pole reference plus the cart-centering lean."""
+        g = self.gains
+        w = g.cart_feedforward_rad_s
+        if w > 0.0:
+            a_d = (4.0 / 3.0 * self._L * r_ddot - self._g * math.sin(r)) / math.cos(r)
+            xr, vr = self._cart_ref
+            self._cart_ref = [xr + self.dt * vr,
+                              vr + self.dt * (a_d - 2.0 * w * vr - w * w * xr)]
+            cx, cv = x - xr, x_dot - vr
+        else:
+            cx, cv = x, x_dot
+        # Outer loop: lean toward the side the cart must go, through a 2nd-order filter; the
+        # integral is frozen while the lean saturates and bounded so it alone cannot saturate.
+        cmax = g.center_max_rad
+        raw = g.center_kx_rad_m * cx + g.center_kv_rad_s_m * cv + g.center_ki_rad_s_m * self._x_int
+        lean = cmax * saturate(raw / cmax)
+        if g.center_ki_rad_s_m > 0.0 and abs(raw) < cmax:
+            bound = cmax / g.center_ki_rad_s_m
+            self._x_int = max(-bound, min(bound, self._x_int + self.dt * cx))
+        wn = g.reference_filter_rad_s
+        pos, vel = self._filt
+        acc = wn * wn * (lean - pos) - 2.0 * wn * vel
+        self._filt = [pos + self.dt * vel, vel + self.dt * acc]
+        ref, ref_dot, ref_ddot = r + pos, r_dot + vel, r_ddot + acc
+        u = self.law.compute(t, th, theta_dot, ref, ref_dot, ref_ddot)
+        return u, ref, ref_dot, self.law.internals()
+
+    def _swing(self, th, theta_dot, x, x_dot, energy):
+        """Energy pumping toward ``E0``, cart centering and the rail brake, as a force [N]."""
+        g = self.gains
+        amax = g.max_swing_accel_m_s2
+        direction = sgn(theta_dot * math.cos(th))
+        if direction == 0.0:
+            direction = 1.0  # at rest hanging: any push starts the pumping
+        deficit = (g.energy_margin * self._mgl - energy) / self._mgl
+        accel = amax * saturate(g.energy_gain * deficit * direction / amax)
+        accel -= g.swing_center_kx * x + g.swing_center_kv * x_dot
+        # Brake hard when heading for the rail limit.
+        margin = g.rail_limit_m - abs(x)
+        if margin < g.rail_brake_m and x * x_dot > 0:
+            accel = -sgn(x) * amax * 1.5
+        accel = max(-2.0 * amax, min(2.0 * amax, accel))
+        friction = g.cart_friction_n * math.tanh(x_dot / g.friction_velocity_m_s) \
+            + g.cart_damping_ns_m * x_dot
+        return self.force_for_acceleration(th, theta_dot, accel) + friction
 
     def internals(self):
         return self._last

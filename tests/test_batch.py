@@ -86,10 +86,16 @@ def _supervisors():
     for i in range(N):
         law = LAWS["remark3"](ReducedPendulumModel(), paper_gains("rig").replace(kappa=10.0 + i),
                               dt=DT, u_limit=20.0)
+        # Every supervisor constant varies: catch region, energy target, outer-loop integral
+        # (off for one), friction compensation, nominal parameters.
         gains = SupervisorGains(catch_angle_rad=0.25 + 0.05 * i, release_angle_rad=0.6 + 0.05 * i,
+                                catch_capture_rad=0.12 + 0.02 * i, catch_cart_m=0.15 + 0.02 * i,
+                                energy_margin=0.02 * i, energy_gain=20.0 + 4.0 * i,
+                                center_ki_rad_s_m=0.0 if i == 3 else 0.05 + 0.02 * i,
+                                cart_friction_n=0.1 * i, cart_damping_ns_m=0.05 * i,
                                 cart_feedforward_rad_s=0.0 if i == 2 else 0.2)
-        out.append(SwingUpSupervisor(law, CartPoleParameters(), gains, dt=DT,
-                                     force_limit_n=20.0 - i))
+        params = CartPoleParameters(cart_mass_kg=1.0 + 0.02 * i, pole_length_m=0.5 - 0.01 * i)
+        out.append(SwingUpSupervisor(law, params, gains, dt=DT, force_limit_n=20.0 - i))
     return out
 
 

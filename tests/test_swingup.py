@@ -62,7 +62,7 @@ def test_switch_has_hysteresis():
     law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
     sup = SwingUpSupervisor(law, CartPoleParameters(), SupervisorGains(), force_limit_n=20.0)
     g = sup.gains
-    sup.compute_cart_pole(0.0, 0.5 * g.catch_angle_rad, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+    sup.compute_cart_pole(0.0, 0.5 * g.catch_capture_rad, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     assert sup.mode == 1
     between = 0.5 * (g.catch_angle_rad + g.release_angle_rad)
     sup.compute_cart_pole(0.0, between, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
@@ -72,6 +72,40 @@ def test_switch_has_hysteresis():
     sup.compute_cart_pole(0.0, between, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
     assert sup.mode == 0  # and does not re-catch there
     assert sup.switches == 2
+
+
+def test_catch_region_is_the_unstable_mode_and_the_cart_room():
+    """The catch needs the unstable mode theta + theta'/lambda of upright (lambda from the
+    nominal model) and the cart's stopping point inside their bounds, not only a small angle."""
+    law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
+    p = CartPoleParameters()
+    sup = SwingUpSupervisor(law, p, SupervisorGains(), force_limit_n=20.0)
+    g = sup.gains
+    M, m, l = p.total_mass_kg, p.pole_mass_kg, p.pole_length_m
+    lam = math.sqrt(2 * p.gravity_m_s2 * M / (l * (4 / 3 * M - m)))
+    assert sup.upright_rate_s == pytest.approx(lam, rel=1e-12)
+    theta = 0.9 * g.catch_angle_rad
+    # Falling toward upright on the separatrix (theta' = -lambda theta): caught.
+    assert sup.in_catch_region(theta, -lam * theta, 0.0, 0.0)
+    # Same angle at rest: the unstable mode is theta itself, beyond the capture bound.
+    assert not sup.in_catch_region(theta, 0.0, 0.0, 0.0)
+    # On the separatrix but with the cart running at the rail: not caught.
+    assert not sup.in_catch_region(theta, -lam * theta, 0.1, 1.5)
+    assert sup.in_catch_region(theta, -lam * theta, 0.1, -0.2)
+
+
+def test_outer_loop_integral_keeps_the_cart_centred_against_a_constant_disturbance():
+    """A constant 1.0 rad/s^2 on the pole needs a constant lean; the integral of the cart
+    error lets the cart come back to the centre instead of settling at theta*/k_x."""
+    dist = 'plant_options.disturbance={kind = "step", amplitude = 1.0, time_s = 0.0}'
+    result, built = run_scenario("balance", dist, duration_s=20.0)
+    late = result["t"] > 15.0
+    assert result.stop_reason == "duration reached"
+    assert np.max(np.abs(result["x"][late])) < 0.03
+    # Without the integral, the cart sits near theta*/k_x: far off centre.
+    off, _ = run_scenario("balance", dist, "controller.supervisor.center_ki_rad_s_m=0.0",
+                          duration_s=20.0)
+    assert np.mean(np.abs(off["x"][off["t"] > 15.0])) > 5 * np.max(np.abs(result["x"][late]))
 
 
 def test_release_angle_must_keep_b_away_from_zero():
@@ -102,9 +136,10 @@ def test_force_for_acceleration_inverts_the_cart_pole_model():
 
 
 def test_saturation_freezes_the_inner_law():
-    """Balancing with a 2 N limit from a 0.3 rad lean saturates: while saturated, neither the
-    surface integral nor the adaptive gains move (no wind-up)."""
-    env = envs.make("mujoco", theta0=0.3, force_limit_n=2.0)
+    """Balancing with a 2 N limit from a 0.3 rad lean (falling back toward upright, inside the
+    catch region) saturates: while saturated, neither the surface integral nor the adaptive
+    gains move (no wind-up)."""
+    env = envs.make("mujoco", theta0=0.3, theta_dot0=-1.2, force_limit_n=2.0)
     law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
     sup = SwingUpSupervisor(law, force_limit_n=2.0)
     ts = env.reset()

@@ -1,0 +1,219 @@
+"""Running a sweep: tasks of runs for an executor, the append-only ``results.jsonl`` log a
+restarted sweep resumes from, and :func:`run_sweep`, which writes the tables and plots."""
+
+from __future__ import annotations
+
+import json
+import sys
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ftsmc.errors import ConfigError
+from ftsmc.experiment.fileio import jsonable
+from ftsmc.experiment.sweep.plan import RunSpec, command_line, plan_runs
+from ftsmc.experiment.sweep.plots import plot_results
+from ftsmc.experiment.sweep.spec import SweepSpec
+from ftsmc.experiment.sweep.tables import (
+    _columns,
+    _has_pyarrow,
+    _write_parquet,
+    evaluate_success,
+    summarise_rows,
+    write_summary,
+    write_table,
+)
+
+#: Metric columns that are not results of the study (they differ from run to run).
+_NOT_RESULTS = ("wall_s",)
+
+
+def run_task(task: dict) -> list[dict[str, Any]]:
+    """Run one task (picklable: module-level, plain data in and out): build every run of it,
+    run them (batched where the batch engine applies) and return one row each."""
+    from ftsmc.experiment import scenarios
+    from ftsmc.experiment.batch_runner import BatchOutcome, run_many, run_single
+
+    base = scenarios.load_scenario(task["scenario"])
+    builts, outcomes, slots = [], {}, []
+    for i, run in enumerate(task["runs"]):
+        try:
+            config = scenarios.apply_overrides(base, list(run["overrides"]))
+            builts.append(scenarios.build(config, duration_s=task["duration_s"],
+                                          seed=run["seed"]))
+            slots.append(i)
+        except Exception as exc:  # noqa: BLE001 - a run that cannot be built is a failed run
+            outcomes[i] = (BatchOutcome(error=f"{type(exc).__name__}: {exc}"), "scalar")
+    engine = task["engine"]
+    if engine == "scalar":
+        results = [(run_single(b), "scalar") for b in builts]
+    else:
+        from ftsmc.experiment.batch_runner import batch_key
+
+        ran = run_many(builts, nthread=task.get("nthread", 0))
+        results = [(o, "batch" if batch_key(b) is not None else "scalar")
+                   for o, b in zip(ran, builts, strict=True)]
+    for i, r in zip(slots, results, strict=True):
+        outcomes[i] = r
+    rows = []
+    for i, run in enumerate(task["runs"]):
+        outcome, used = outcomes[i]
+        row = {"run_id": run["run_id"], "sample": run["sample"], "controller": run["controller"],
+               "seed": run["seed"], "engine": used, "error": outcome.error or ""}
+        for k, v in run["params"]:
+            row[k] = v
+        for k, v in outcome.summary.items():
+            if k in _NOT_RESULTS:
+                continue
+            if isinstance(v, dict):
+                for kk, vv in v.items():
+                    row[f"{k}.{kk}"] = vv
+            else:
+                row[k] = v
+        row["overrides"] = list(run["overrides"])
+        row["command"] = run["command"]
+        rows.append(row)
+    return rows
+
+
+def _tasks(spec: SweepSpec, runs: Sequence[RunSpec], nthread: int) -> list[dict]:
+    """Tasks of up to ``batch_size`` runs of one controller (runs of one controller share a
+    batch); the partition depends on the spec and the runs to do only."""
+    tasks = []
+    chunks = []
+    for label, _ in spec.controllers:
+        mine = [r for r in runs if r.controller == label]
+        chunks += [mine[i:i + spec.batch_size] for i in range(0, len(mine), spec.batch_size)]
+    for chunk in chunks:
+        tasks.append({
+            "scenario": spec.scenario, "duration_s": spec.duration_s, "engine": spec.engine,
+            "nthread": nthread,
+            "runs": [{"run_id": r.run_id, "sample": r.sample, "controller": r.controller,
+                      "seed": r.seed, "params": list(r.params), "overrides": list(r.overrides),
+                      "command": command_line(spec, r)} for r in chunk]})
+    return tasks
+
+
+# -- results --------------------------------------------------------------------------------
+
+
+def _json_default(v):
+    if isinstance(v, np.generic):
+        return v.item()
+    raise TypeError(type(v).__name__)
+
+
+def read_log(path: Path) -> list[dict]:
+    """Rows of ``results.jsonl``; a last line cut off by an interruption is dropped (and the file
+    truncated to its last complete row)."""
+    if not path.exists():
+        return []
+    rows, good = [], 0
+    with path.open("rb") as fh:
+        for line in fh:
+            if not line.endswith(b"\n"):
+                break
+            try:
+                rows.append(json.loads(line))
+            except json.JSONDecodeError:
+                break
+            good += len(line)
+    if good != path.stat().st_size:
+        with path.open("r+b") as fh:
+            fh.truncate(good)
+    return rows
+
+
+# -- the sweep ------------------------------------------------------------------------------
+
+
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` did and wrote."""
+
+    out: Path
+    executed: int
+    skipped: int
+    rows: list[dict]
+    columns: list[str]
+    summary: dict
+    plots: list[Path]
+
+
+def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
+              workers: int | None = None, address: str | None = None, progress: bool = True,
+              fresh: bool = False, plots: bool = True, max_runs: int | None = None
+              ) -> SweepResult:
+    """Run (or resume) the sweep ``spec`` into the folder ``out``.
+
+    Parameters
+    ----------
+    executor, workers, address : see :func:`ftsmc.experiment.executors.make_executor`.
+    progress : a tqdm bar over the runs.
+    fresh : discard rows a previous sweep left in ``out`` (else they are kept and skipped).
+    plots : write the PNG plots.
+    max_runs : stop after this many new runs (tasks are still whole; for tests and trials).
+    """
+    from ftsmc.experiment.executors import default_workers, make_executor
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    log = out / "results.jsonl"
+    meta = out / "sweep.json"
+    fingerprint = spec.fingerprint()
+    if fresh and log.exists():
+        log.unlink()
+    if log.exists() and meta.exists():
+        stored = json.loads(meta.read_text()).get("fingerprint")
+        if stored != fingerprint:
+            raise ConfigError(f"{out}", f"a folder of this sweep (fingerprint {fingerprint}); "
+                              "use --fresh or another --out", stored)
+    meta.write_text(json.dumps({"fingerprint": fingerprint, "spec": jsonable(spec.source)},
+                               indent=2, default=str) + "\n")
+    runs = plan_runs(spec)
+    done_rows = read_log(log)
+    done = {r["run_id"] for r in done_rows}
+    todo = [r for r in runs if r.run_id not in done]
+    if max_runs is not None:
+        todo = todo[:max_runs]
+    n_workers = 1 if executor == "serial" else (workers or default_workers())
+    # Threads of each batch: the CPUs a worker has to itself (results do not depend on it).
+    nthread = max(1, default_workers() // n_workers)
+    tasks = _tasks(spec, todo, nthread)
+    executed = 0
+    bar = None
+    if progress and tasks:
+        from tqdm import tqdm
+
+        planned = {r.run_id for r in runs}
+        bar = tqdm(total=len(runs), initial=len(done & planned), unit="run", desc=spec.name,
+                   file=sys.stderr)
+    if tasks:
+        with make_executor(executor, workers, address) as ex, log.open("a") as fh:
+            for _, rows in ex.imap_unordered(run_task, tasks):
+                for row in rows:
+                    fh.write(json.dumps(row, default=_json_default) + "\n")
+                fh.flush()
+                executed += len(rows)
+                if bar is not None:
+                    bar.update(len(rows))
+    if bar is not None:
+        bar.close()
+    order = {r.run_id: r.index for r in runs}
+    by_id = {r["run_id"]: r for r in read_log(log)}
+    rows = sorted((r for r in by_id.values() if r["run_id"] in order),
+                  key=lambda r: order[r["run_id"]])
+    for row in rows:
+        row["success"] = evaluate_success(spec, row)
+    columns = _columns(spec, rows)
+    write_table(out / "results.csv", columns, rows)
+    if _has_pyarrow():
+        _write_parquet(out / "results.parquet", columns, rows)
+    summary = summarise_rows(spec, rows, columns)
+    summary["complete"] = len(rows) == len(runs)
+    write_summary(out, summary)
+    paths = plot_results(out, spec, rows, columns) if plots and rows else []
+    return SweepResult(out, executed, len(runs) - len(todo), rows, columns, summary, paths)

@@ -20,9 +20,11 @@ from pathlib import Path
 
 import numpy as np
 
-from ftsmc.experiment.sweep import load_spec, run_sweep, wilson_interval
+from ftsmc.experiment.sweep import load_spec, plan_runs, run_sweep, wilson_interval
 
 ROOT = Path(__file__).resolve().parents[1]
+#: Studies the page shows only in part (``--max-runs``), for its header.
+PARTIAL: list[str] = []
 SPECS = ROOT / "examples" / "sweeps"
 DOC = ROOT / "docs" / "robustness.md"
 FIGURES = ROOT / "docs" / "robustness"
@@ -39,18 +41,29 @@ STRESS = (
 )
 
 
-def run_study(spec_path: Path, out: Path, workers: int):
+def run_study(spec_path: Path, out: Path, workers: int, max_runs: int | None = None):
+    """Run (or resume) one study into ``out/<spec name>``; ``max_runs = 0`` only reads what is
+    there (the page then says how many of the planned runs it shows)."""
     spec = load_spec(spec_path)
-    return spec, run_sweep(spec, out / spec.name, workers=workers, progress=False)
+    result = run_sweep(spec, out / spec.name, workers=workers, progress=False,
+                       max_runs=max_runs)
+    if not result.summary["complete"]:
+        PARTIAL.append(f"{spec.name}: {len(result.rows)} of {len(plan_runs(spec))}"
+                       " planned runs finished")
+    return spec, result
 
 
 def rate_cell(ok: int, n: int) -> str:
+    if n == 0:
+        return "not run"
     lo, hi = wilson_interval(ok, n)
     return f"{ok}/{n} ({100 * ok / n:.1f} %, 95 % CI {100 * lo:.1f}-{100 * hi:.1f} %)"
 
 
 def quantiles(values) -> dict[str, float]:
     v = np.sort(np.asarray(values, dtype=float))
+    if v.size == 0:
+        v = np.array([math.nan])
     return {f"p{q}": float(np.percentile(v, q, method="higher")) for q in (50, 90, 95, 99)} \
         | {"max": float(v[-1])}
 
@@ -168,7 +181,7 @@ def lqr_section(box_rows: list[dict], lqr_rows: list[dict]) -> tuple[str, dict]:
         t = [r["swingup_time_s"] for r in ok] or [math.nan]
         tv = [r.get("chattering_tv_per_s", math.nan) for r in ok] or [math.nan]
         isv = [r.get("isv", math.nan) for r in ok] or [math.nan]
-        x = [r["max_abs_x_m"] for r in rows]
+        x = [r["max_abs_x_m"] for r in rows] or [math.nan]
         lines.append(f"| {label} | {rate_cell(len(ok), len(rows))} | "
                      f"{np.percentile(t, 50):.2f} / {np.percentile(t, 95, method='higher'):.2f}"
                      f" s | {np.percentile(x, 95, method='higher'):.3f} m | "
@@ -181,18 +194,22 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default=str(ROOT / "runs" / "robustness"))
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--max-runs", type=int, help="run at most this many new runs per study "
+                    "(0: only report the runs already in --out)")
     args = ap.parse_args()
     out = Path(args.out)
     load = [os.getloadavg()[0]]
-    _, box = run_study(SPECS / "robustness.toml", out, args.workers)
-    _, corners = run_study(SPECS / "robustness_corners.toml", out, args.workers)
-    studies = {name: run_study(SPECS / "stress" / f"{name}.toml", out, args.workers)[1].rows
+    opts = (out, args.workers, args.max_runs)
+    _, box = run_study(SPECS / "robustness.toml", *opts)
+    _, corners = run_study(SPECS / "robustness_corners.toml", *opts)
+    studies = {name: run_study(SPECS / "stress" / f"{name}.toml", *opts)[1].rows
                for name, *_ in STRESS}
-    _, lqr = run_study(SPECS / "robustness_lqr.toml", out, args.workers)
+    _, lqr = run_study(SPECS / "robustness_lqr.toml", *opts)
     load.append(os.getloadavg()[0])
     FIGURES.mkdir(parents=True, exist_ok=True)
     for png in ("success_map.png", "success.png", "distributions.png"):
-        shutil.copy(box.out / png, FIGURES / f"box_{png}")
+        if (box.out / png).exists():
+            shutil.copy(box.out / png, FIGURES / f"box_{png}")
     stress_plot(studies, FIGURES / "stress.png")
     box_text, box_numbers = box_section(box.rows)
     stress_text, limits = stress_section(studies)
@@ -200,12 +217,19 @@ def main() -> int:
     corner_ok = sum(r["success"] for r in corners.rows)
     numbers = {"box": box_numbers, "corners": [corner_ok, len(corners.rows)],
                "stress_limits_90": limits, "lqr": lqr_numbers, "load_1min": load,
-               "commit": _commit()}
+               "commit": _commit(), "partial": PARTIAL}
     (FIGURES / "numbers.json").write_text(json.dumps(numbers, indent=2) + "\n")
     DOC.write_text(render(box_text, corner_ok, len(corners.rows), stress_text, limits,
                           lqr_text, numbers))
     print(f"wrote {DOC}")
     return 0
+
+
+def _partial(partial: list[str]) -> str:
+    if not partial:
+        return ""
+    return ("\n\n**Partial results**: " + "; ".join(partial) + ". Rerun the script to finish "
+            "them (it resumes).")
 
 
 TARGETS = {"pole_length": (0.8, 1.2), "pole_mass": (0.5, 2.0), "coulomb": (0.0, 2.5),
@@ -243,7 +267,7 @@ python scripts/robustness_report.py        # writes this page and docs/robustnes
 
 (commit {numbers["commit"]}; 1-minute load average {numbers["load_1min"][0]:.1f} at the start
 and {numbers["load_1min"][1]:.1f} at the end, on a shared 2-core machine: the results do not
-depend on it, the wall time does).
+depend on it, the wall time does).{_partial(numbers["partial"])}
 
 ## The uncertainty box
 

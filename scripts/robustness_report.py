@@ -298,8 +298,9 @@ plots the best two; with no failure it keeps the spec's first two):
 ## The corners
 
 `examples/sweeps/robustness_corners.toml`: 32 draws, every factor at one of its two extremes,
-disturbances at full amplitude. {corner_ok} of {corner_n} succeed. `make test` runs the same 32
-draws (`tests/test_swingup.py::test_swingup_survives_the_corners_of_the_uncertainty_box`).
+disturbances at full amplitude. {corner_ok} of {corner_n} succeed (the issue asks for at least
+31). `make test` runs the same 32 draws
+(`tests/test_swingup.py::test_swingup_survives_the_corners_of_the_uncertainty_box`).
 
 ## One-factor stress limits
 
@@ -312,6 +313,13 @@ before 10 s and never released, no safety stop, cart off the end stops.
 {stress_text}
 {_limit_lines(limits)}
 ![stress tests](robustness/stress.png)
+
+Where a stress run fails without ever being caught (`first_catch_time_s = inf` in the study's
+`results.csv`), the pump settled into a swing that does not enter the catch region: the
+supervisor computes the pole's energy and the unstable mode with the nominal length and masses,
+so on a pole much shorter or longer than nominal the energy it drives to `E0` is not the energy
+that reaches upright. Identified parameters (`CartPoleParameters` of the nominal model) remove
+that error; the supervisor itself has no adaptation of its energy target yet.
 
 ## FTSMC against an LQR inner loop
 

@@ -211,3 +211,32 @@ def test_batch_engine_and_scalar_runner_give_the_same_table(tmp_path):
         assert {r["engine"] for r in rows} == {"batch" if engine == "auto" else "scalar"}
         tables[engine] = [{k: v for k, v in r.items() if k != "engine"} for r in rows]
     assert tables["auto"] == tables["scalar"]
+
+
+def test_wilson_interval_equals_scipys_and_stays_inside_0_1():
+    from scipy.stats import binomtest
+
+    from ftsmc.experiment.sweep import wilson_interval
+
+    for ok, n in ((400, 400), (396, 400), (31, 32), (0, 10), (5, 9)):
+        ref = binomtest(ok, n).proportion_ci(confidence_level=0.95, method="wilson")
+        lo, hi = wilson_interval(ok, n)
+        assert lo == pytest.approx(ref.low, abs=1e-12) and hi == pytest.approx(ref.high, abs=1e-12)
+        assert 0.0 <= lo <= ok / n <= hi <= 1.0
+    assert wilson_interval(400, 400)[0] > 0.99  # 400 of 400 supports "at least 99 %"
+
+
+def test_success_map_axes_are_the_parameters_that_separate_failures():
+    """A parameter whose threshold splits failures from successes scores 1 and comes first; one
+    unrelated to success scores near 0; with no failure the spec's order is kept."""
+    from ftsmc.experiment.sweep import separating_parameters
+
+    rng = np.random.default_rng(0)
+    rows = [{"a": float(a), "b": float(b), "c": float(c), "success": bool(b < 0.7)}
+            for a, b, c in rng.uniform(size=(200, 3))]
+    ranked = separating_parameters(rows, ["a", "b", "c"])
+    assert ranked[0] == ("b", 1.0)
+    assert all(score < 0.2 for _, score in ranked[1:])
+    for r in rows:
+        r["success"] = True
+    assert [k for k, _ in separating_parameters(rows, ["a", "b", "c"])] == ["a", "b", "c"]

@@ -143,7 +143,10 @@ def wilson_interval(successes: int, runs: int, z: float = 1.959963984540054
     z2 = z * z
     centre = (p + z2 / (2 * runs)) / (1 + z2 / runs)
     half = z / (1 + z2 / runs) * math.sqrt(p * (1 - p) / runs + z2 / (4 * runs * runs))
-    return (max(0.0, centre - half), min(1.0, centre + half))
+    # At 0 or all successes the bound is exactly 0 or 1 (the formula gives it to an ulp).
+    lo = 0.0 if successes == 0 else max(0.0, centre - half)
+    hi = 1.0 if successes == runs else min(1.0, centre + half)
+    return (lo, hi)
 
 
 def _num(v) -> float:

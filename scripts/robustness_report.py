@@ -109,7 +109,8 @@ def _value(v):
 
 
 def stress_section(studies: dict) -> tuple[str, dict]:
-    lines = ["| factor | value | success | swing-up time p50 |", "|---|---|---|---|"]
+    lines = ["| factor | value | success | swing-up time p50 (catch time for the constant "
+             "disturbance) |", "|---|---|---|---|"]
     limits = {}
     for name, key, label, unit, nominal in STRESS:
         if name not in studies:
@@ -122,7 +123,9 @@ def stress_section(studies: dict) -> tuple[str, dict]:
         for v in sorted(by):
             mine = by[v]
             ok = sum(r["success"] for r in mine)
-            t = [r["swingup_time_s"] for r in mine if r["success"]]
+            # The constant disturbance's success is the catch (see the page), so its time.
+            metric = "first_catch_time_s" if name == "constant_disturbance" else "swingup_time_s"
+            t = [r[metric] for r in mine if r["success"]]
             med = f"{np.median(t):.2f} s" if t else "-"
             lines.append(f"| {label} [{unit}] | {v:g} | {ok}/{len(mine)} | {med} |")
             if ok >= 0.9 * len(mine):
@@ -318,8 +321,11 @@ Where a stress run fails without ever being caught (`first_catch_time_s = inf` i
 `results.csv`), the pump settled into a swing that does not enter the catch region: the
 supervisor computes the pole's energy and the unstable mode with the nominal length and masses,
 so on a pole much shorter or longer than nominal the energy it drives to `E0` is not the energy
-that reaches upright. Identified parameters (`CartPoleParameters` of the nominal model) remove
-that error; the supervisor itself has no adaptation of its energy target yet.
+that reaches upright. Identified parameters in the nominal model (`CartPoleParameters`) would
+shrink that mismatch (not measured here); the supervisor has no adaptation of its energy target
+yet. The failures in balance are safety stops at the soft rail limit after a catch: the catch
+transient and the slow cart-centring loop use up the rail (the largest excursions above come
+within millimetres of the 0.45 m limit).
 
 ## FTSMC against an LQR inner loop
 

@@ -24,8 +24,9 @@ from mcap.reader import make_reader
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
+from ftsmc.bench.logging import benchmark_log_cost
 from ftsmc.io import CartPoleGeometry, RunInfo, TeeSink, cdr, collect_versions, run_guard
-from ftsmc.io.mcap_log import McapSink, benchmark_log_cost, format_info, info, recover
+from ftsmc.io.mcap_log import McapSink, format_info, info, recover
 from ftsmc.io.topics import plan_topics
 from ftsmc.io.urdf import cart_pole_urdf, pole_quaternion
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
@@ -198,7 +199,7 @@ def test_round_trip_every_message_decodes(tmp_path):
     msgs = decoded(path)
     counts = {k: len(v) for k, v in msgs.items()}
     assert counts == {"/robot_description": 1, "/joint_states": n, "/tf": n, "/controller": n,
-                      "/events": 2, "/metrics": 1}
+                      "/controller/state": n, "/events": 2, "/metrics": 1}
 
     col = {f: i for i, f in enumerate(FIELDS)}
     ctrl = msgs["/controller"]
@@ -209,6 +210,12 @@ def test_round_trip_every_message_decodes(tmp_path):
                        for m in ctrl])
     np.testing.assert_array_equal(stamps, np.rint(np.array(rows)[:, 0] * 1e9).astype(np.int64))
     assert [m.log_time_ns for m in ctrl] == list(stamps)
+    # The same values, one named field each (what Foxglove plots as /controller/state.e1).
+    state = msgs["/controller/state"]
+    for k in (0, 1234, n - 1):
+        assert {f: getattr(state[k].ros_msg, f) for f in FIELDS[1:]} == dict(
+            zip(FIELDS[1:], rows[k][1:], strict=True))
+    assert [m.log_time_ns for m in state] == list(stamps)
 
     js = msgs["/joint_states"][1234].ros_msg
     r = rows[1234]
@@ -273,7 +280,7 @@ def test_metadata_and_attachment_make_the_log_self_describing(tmp_path):
     assert attachments["model.xml"].data == MODEL_XML.encode()
     assert attachments["model.xml"].media_type == "application/xml"
     # Summary: statistics agree with the messages, chunks span at most 0.1 s of sim time.
-    assert summary.statistics.message_count == 3 * 200 + 2
+    assert summary.statistics.message_count == 4 * 200 + 2
     spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in summary.chunk_indexes]
     assert max(spans) <= 0.1
 
@@ -288,8 +295,9 @@ def test_van_der_pol_run_has_no_cart_pole_topics(tmp_path):
         sink.log_row([t, math.sin(t), math.cos(t), 0.1, 0.0, 0.0, 0.2, 1.0])
     sink.finish({})
     msgs = decoded(path)
-    assert set(msgs) == {"/controller", "/metrics"}
+    assert set(msgs) == {"/controller", "/controller/state", "/metrics"}
     assert list(msgs["/controller"][5].ros_msg.name) == list(fields[1:])
+    assert msgs["/controller/state"][5].ros_msg.chi_hat == 1.0
     assert len(msgs["/controller"]) == 300
 
 
@@ -383,7 +391,7 @@ def test_sigkill_loses_at_most_one_chunk_and_recovers(tmp_path, paced):
     torn = info(path)
     assert not torn["complete"]
     out = tmp_path / "recovered.mcap"
-    kept = recover(path, out)
+    kept = recover(path, out).kept
     d = info(out)
     assert d["complete"]
     assert d["message_count"] == kept
@@ -430,11 +438,11 @@ def test_recover_a_file_cut_in_the_middle_of_a_chunk(tmp_path):
     torn = tmp_path / "torn.mcap"
     torn.write_bytes(data[:cut])
     assert "torn record" in info(torn)["stopped_at"]
-    kept = recover(torn, tmp_path / "fixed.mcap")
+    kept = recover(torn, tmp_path / "fixed.mcap").kept
     msgs = decoded(tmp_path / "fixed.mcap")
     # Chunk 0 holds the URDF; chunks 1 holds the first rows (3 messages per row).
     rows_kept = len(msgs["/controller"])
-    assert kept == 1 + 3 * rows_kept
+    assert kept == 1 + 4 * rows_kept  # joint states, controller, controller state, tf
     assert rows_kept > 0 and rows_kept == len(msgs["/tf"])
 
 

@@ -113,7 +113,7 @@ def test_recovered_log_imports_too(mcap_log, tmp_path):
     torn = tmp_path / "torn.mcap"
     torn.write_bytes(mcap_log.read_bytes()[: mcap_log.stat().st_size * 2 // 3])
     fixed = tmp_path / "fixed.mcap"
-    kept = recover(torn, fixed)
+    kept = recover(torn, fixed).kept
     rrd = tmp_path / "fixed.rrd"
     rerun("mcap", "convert", str(fixed), "-o", str(rrd))
     rows = entity_rows(rrd)

@@ -107,11 +107,13 @@ def _optional_benches(quick: bool) -> dict:
     hardware wire codec."""
     from envs.hardware.protocol import benchmark_codec
     from ftsmc.bench.batch import batch_bench
+    from ftsmc.bench.logging import log_cost_bench
     from ftsmc.bench.mujoco_loop import logging_bench, mujoco_bench
 
     out: dict = {}
     out.update(mujoco_bench(quick))
     out.update(logging_bench(quick))
+    out.update(log_cost_bench(quick))
     out.update(batch_bench(quick))
     codec = benchmark_codec(n_pairs=5000 if quick else 50000)
     out["hardware_codec"] = {k: v for k, v in codec.items() if isinstance(v, float)}

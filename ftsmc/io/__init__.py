@@ -43,7 +43,6 @@ __all__ = [
     # lazily imported
     "McapSink",
     "RerunSink",
-    "benchmark_log_cost",
     "info",
     "format_info",
     "recover",
@@ -52,10 +51,9 @@ __all__ = [
 
 _LAZY = {
     "McapSink": "ftsmc.io.mcap_log",
-    "benchmark_log_cost": "ftsmc.io.mcap_log",
-    "info": "ftsmc.io.mcap_log",
-    "format_info": "ftsmc.io.mcap_log",
-    "recover": "ftsmc.io.mcap_log",
+    "info": "ftsmc.io.mcap_info",
+    "format_info": "ftsmc.io.mcap_info",
+    "recover": "ftsmc.io.mcap_recover",
     "RerunSink": "ftsmc.io.rerun_live",
     "view": "ftsmc.io.rerun_view",
 }

@@ -36,6 +36,8 @@ __all__ = [
     "encode_log",
     "encode_string",
     "joint_state_layout",
+    "named_values_layout",
+    "named_values_schema",
     "split_ns",
     "tf_message_layout",
 ]
@@ -282,6 +284,30 @@ def joint_state_layout(
     return FixedLayout(bytes(b.buf), b.fields)
 
 
+def named_values_schema(names: Sequence[str]) -> str:
+    """``ros2msg`` definition of a message with a header and one ``float64`` per name.
+
+    ``names`` must be valid ROS 2 field names (see :func:`ftsmc.io.topics.ros_field_names`).
+    """
+    body = "".join(f"float64 {n}\n" for n in names)
+    return "std_msgs/Header header\n" + body + _SEP + _HEADER + _SEP + _TIME
+
+
+def named_values_layout(count: int, frame_id: str = "") -> FixedLayout:
+    """The message of :func:`named_values_schema` with ``count`` fields.
+
+    Variable fields: ``sec``, ``nanosec`` (header stamp) and ``values`` (the ``count``
+    consecutive ``float64`` fields, aligned once: each one after the first stays aligned).
+    """
+    b = _Builder()
+    b.header("", frame_id)
+    if count:
+        b._align(8)
+        b.fields["values"] = (len(b.buf), "<d", count)
+        b.buf += b"\0" * (8 * count)
+    return FixedLayout(bytes(b.buf), b.fields)
+
+
 def tf_message_layout(frames: Sequence[tuple[str, str]]) -> FixedLayout:
     """``tf2_msgs/msg/TFMessage`` with one transform per ``(parent, child)`` frame pair.
 
@@ -309,7 +335,6 @@ def tf_message_layout(frames: Sequence[tuple[str, str]]) -> FixedLayout:
         fields[f"{i}.translation"] = (off_t, "<d", 3)
         fields[f"{i}.rotation"] = (off_r, "<d", 4)
     return FixedLayout(bytes(b.buf), fields)
-
 
 
 def encode_string(text: str) -> bytes:

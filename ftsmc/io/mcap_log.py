@@ -1,7 +1,7 @@
 """Crash-safe MCAP log of a run, in ROS 2 CDR encoding, cheap enough for every control step.
 
 :class:`McapSink` writes one MCAP file per run (profile ``ros2``, schemas ``ros2msg``, messages
-``cdr``), readable by ``mcap_ros2``, Foxglove and plain ``rerun RUN.mcap``. Channels:
+``cdr``), readable by ``mcap_ros2``, rosbags, Foxglove and plain ``rerun RUN.mcap``. Channels:
 
 ======================== ================================= ===================================
 topic                    schema                            content
@@ -10,27 +10,30 @@ topic                    schema                            content
 ``/joint_states``        ``sensor_msgs/msg/JointState``    slider, hinge: position, velocity,
                                                            effort (force on the cart, 0)
 ``/tf``                  ``tf2_msgs/msg/TFMessage``        world -> cart -> pole
-``/controller/*``,       ``sensor_msgs/msg/JointState``    controller internals and the
-``/model``                                                 model-vs-engine theta_ddot, grouped
-                                                           per figure (:mod:`ftsmc.io.topics`)
+``/controller``          ``sensor_msgs/msg/JointState``    every field but ``t``, named
+``/controller/state``    ``ftsmc_msgs/msg/ControllerState`` the same, one named field each
 ``/events``              ``rcl_interfaces/msg/Log``        safety events, mode switches
 ``/metrics``             ``std_msgs/msg/String``           final metrics as JSON, once
 ======================== ================================= ===================================
 
 Cart-pole topics (``/joint_states``, ``/tf``, ``/robot_description``) exist only for
-cart-pendulum runs. Message ``log_time`` (and the header stamps) are the simulation time ``t``
-in nanoseconds since ``t = 0``. Metadata records ``run``, ``config``, ``gains``,
-``dependencies`` (written at start) and ``metrics``, ``run_end`` (at finish) say what ran and
-how to run it again (``run.rerun_command``); the model XML is attached as ``model.xml``.
+cart-pendulum runs. Every channel's metadata holds the ``offered_qos_profiles`` rosbag2 writes.
+Message ``log_time`` (and the header stamps) are the simulation time ``t`` in nanoseconds,
+since ``t = 0`` (``time_base="sim"``) or since the Unix epoch with ``t = 0`` at the wall-clock
+start of the run (``time_base="wall"``, the start in metadata ``run.start_time_ns``).
+Metadata records ``run``, ``config``, ``gains``, ``dependencies`` (written at start) and
+``metrics``, ``run_end`` (at finish) say what ran and how to run it again
+(``run.rerun_command``); the model XML is attached as ``model.xml``.
 
 Cost and crash safety. ``log_row`` appends the row to a list (a fraction of a microsecond).
 Once ``chunk_period_s`` (0.1 s) of simulation time or of wall time has passed, the queued
-rows are encoded in a few vectorised numpy operations (:mod:`ftsmc.io.cdr`), compressed and
-written as one chunk with its message indexes, and the file is flushed: about 2-3 us per row
-in all, paid as one short pause per chunk. A run killed with SIGKILL loses at most the rows
-of the chunk in progress (0.1 s); :func:`recover` turns such a file (no summary, maybe a
-torn last record) into a valid one. ``finish`` writes the summary (statistics, chunk,
-attachment and metadata indexes) that makes the file seekable.
+rows are encoded in a few vectorised numpy operations (:mod:`ftsmc.io.mcap_rows`), compressed
+and written as one chunk, with its CRC-32 and its message indexes, and the file is flushed.
+A run killed with SIGKILL loses at most the rows of the chunk in progress (0.1 s);
+:func:`~ftsmc.io.mcap_recover.recover` turns such a file into a valid one. ``finish`` writes
+the summary (statistics, chunk, attachment and metadata indexes) that makes the file seekable.
+Reading, checking and repairing logs live in :mod:`ftsmc.io.mcap_scan`,
+:mod:`ftsmc.io.mcap_info` and :mod:`ftsmc.io.mcap_recover`.
 """
 
 from __future__ import annotations
@@ -38,7 +41,6 @@ from __future__ import annotations
 import collections
 import datetime
 import hashlib
-import io
 import itertools
 import json
 import math
@@ -48,42 +50,34 @@ import time
 import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
     AttachmentIndex,
     Channel,
-    Chunk,
     ChunkIndex,
     DataEnd,
     Footer,
     Header,
-    Message,
     Metadata,
     MetadataIndex,
     Schema,
     Statistics,
     SummaryOffset,
 )
-from mcap.stream_reader import breakup_chunk
 
 from . import RunInfo, json_dumps
-from .cdr import (
-    SCHEMAS,
-    FixedLayout,
-    concat,
-    encode_log,
-    encode_string,
-    joint_state_layout,
-    split_ns,
-    tf_message_layout,
-)
+from .cdr import SCHEMAS, encode_log, encode_string, named_values_schema
+from .mcap_info import format_info, info
+from .mcap_recover import recover
+from .mcap_rows import RowEncoder, message_record, record_bytes
+from .mcap_scan import MAGIC, PROFILE
 from .topics import (
-    CART_POLE_FRAMES,
+    CONTROLLER_STATE_SCHEMA,
+    CONTROLLER_STATE_TOPIC,
     EVENTS_TOPIC,
     METRICS_TOPIC,
     ROBOT_DESCRIPTION_TOPIC,
@@ -91,177 +85,19 @@ from .topics import (
     JointStateTopic,
     is_cart_pole,
     plan_topics,
+    qos_profile_yaml,
+    ros_field_names,
 )
 from .urdf import cart_pole_urdf
 
-__all__ = [
-    "McapSink",
-    "benchmark_log_cost",
-    "format_info",
-    "info",
-    "recover",
-]
+__all__ = ["McapSink", "format_info", "info", "recover"]
 
-MAGIC = b"\x89MCAP0\r\n"
-PROFILE = "ros2"
 #: Event kinds logged at WARN level (the others are INFO); "aborted" is ERROR.
 WARN_EVENTS = ("safety", "limit", "clamp", "stop", "fault")
+TIME_BASES = ("sim", "wall")
 
-# Message record: opcode, record length, channel id, sequence, log_time, publish_time.
-_MSG_HDR = struct.Struct("<BQHIQQ")
 _CHUNK_HDR = struct.Struct("<BQQQQI")
 _MSG_INDEX_HDR = struct.Struct("<BQHI")
-_HDR_DTYPE = np.dtype({"names": ["seq", "log", "pub"], "formats": ["<u4", "<u8", "<u8"],
-                       "offsets": [0, 4, 12], "itemsize": 20})
-_STAMP_DTYPE = np.dtype({"names": ["sec", "nanosec"], "formats": ["<i4", "<u4"],
-                         "offsets": [0, 4], "itemsize": 8})
-
-
-def _message_layout(channel_id: int, payload: FixedLayout) -> FixedLayout:
-    """MCAP Message record around a fixed-layout payload (variable: seq, log/publish time)."""
-    header = _MSG_HDR.pack(Opcode.MESSAGE, 22 + payload.size, channel_id, 0, 0, 0)
-    fields = {"seq": (11, "<I", 0), "log_time": (15, "<Q", 0), "publish_time": (23, "<Q", 0)}
-    fields.update(payload.shifted("", _MSG_HDR.size))
-    return FixedLayout(header + payload.template, fields)
-
-
-def _message_record(channel_id: int, seq: int, log_time: int, data: bytes) -> bytes:
-    return _MSG_HDR.pack(Opcode.MESSAGE, 22 + len(data), channel_id, seq, log_time, log_time) + data
-
-
-def _record(builder_fn) -> bytes:
-    b = RecordBuilder()
-    builder_fn(b)
-    return b.end()
-
-
-class _RowEncoder:
-    """Encodes blocks of rows into the MCAP Message records of every per-step topic.
-
-    One control step produces one message on each JointState topic and on ``/tf``; their
-    records are laid end to end as one fixed-layout "row" (:func:`ftsmc.io.cdr.concat`), so a
-    block of ``n`` steps is one structured numpy array of ``n`` rows.
-    """
-
-    def __init__(
-        self,
-        fields: Sequence[str],
-        topics: Sequence[JointStateTopic],
-        channel_of: Mapping[str, int],
-        pivot_offset_m: Sequence[float] | None,
-    ):
-        col = {f: i for i, f in enumerate(fields)}
-        self.n_fields = len(fields)
-        consts: list[float] = []
-
-        def source_index(src) -> int:
-            if isinstance(src, str):
-                if src in col:
-                    return col[src]
-                src = math.nan
-            for i, c in enumerate(consts):  # NaN == NaN here on purpose
-                if c == src or (math.isnan(c) and math.isnan(src)):
-                    return self.n_fields + i
-            consts.append(float(src))
-            return self.n_fields + len(consts) - 1
-
-        parts: list[tuple[str, FixedLayout]] = []
-        self.messages: list[tuple[str, int]] = []  # (field prefix, channel id)
-        self.stamps: list[str] = []  # prefixes of every (sec, nanosec) pair
-        self.arrays: list[tuple[str, np.ndarray]] = []  # (field name, source columns)
-        for k, topic in enumerate(topics):
-            arrays = topic.arrays()
-            layout = joint_state_layout(
-                topic.names, velocity="velocity" in arrays, effort="effort" in arrays
-            )
-            p = f"m{k}."
-            parts.append((p, _message_layout(channel_of[topic.topic], layout)))
-            self.messages.append((p, channel_of[topic.topic]))
-            self.stamps.append(p)
-            for name, sources in arrays.items():
-                self.arrays.append((p + name, np.array([source_index(s) for s in sources])))
-        self.tf_prefix = None
-        if pivot_offset_m is not None:
-            p = "tf."
-            tf = tf_message_layout(CART_POLE_FRAMES)
-            parts.append((p, _message_layout(channel_of[TF_TOPIC], tf)))
-            self.messages.append((p, channel_of[TF_TOPIC]))
-            self.stamps += [p + "0.", p + "1."]
-            self.tf_prefix = p
-            self.x_col = col["x"]
-            self.theta_col = col["theta"]
-        layout = concat(parts)
-        if self.tf_prefix is not None:
-            # Constant parts of the transforms go into the template once.
-            layout = FixedLayout(
-                layout.encode(
-                    **{
-                        "tf.0.rotation": (0.0, 0.0, 0.0, 1.0),
-                        "tf.1.translation": tuple(float(v) for v in pivot_offset_m),
-                    }
-                ),
-                layout.fields,
-            )
-        self.layout = layout
-        self.consts = np.array(consts, dtype=np.float64)
-        self.row_size = layout.size
-        # Byte offset of each message inside a row, for the message indexes.
-        self.offsets = {ch: layout.fields[p + "seq"][0] - 11 for p, ch in self.messages}
-        # The encoder writes only these fields: adjacent ones merged into raw bytes (record
-        # sequence + log time + publish time: 20 bytes; stamp sec + nanosec: 8 bytes), so a
-        # block costs a few dozen numpy assignments whatever its length.
-        f = layout.fields
-        spec = [(p + "hdr", "V20", f[p + "seq"][0]) for p, _ in self.messages]
-        spec += [(p + "stamp", "V8", f[p + "sec"][0]) for p in self.stamps]
-        spec += [(name, ("<f8", (len(cols),)), f[name][0]) for name, cols in self.arrays]
-        if self.tf_prefix is not None:
-            rot = f["tf.1.rotation"][0]
-            spec += [("tf.x", "<f8", f["tf.0.translation"][0]), ("tf.qy", "<f8", rot + 8),
-                     ("tf.qw", "<f8", rot + 24)]
-        names, formats, offs = zip(*spec, strict=True)
-        self._dtype = np.dtype(
-            {"names": names, "formats": formats, "offsets": offs, "itemsize": self.row_size}
-        )
-        self._template = np.frombuffer(layout.template, np.uint8)
-        self._block = np.empty(0, self._dtype)
-
-    def encode(self, rows: np.ndarray, seq0: int) -> tuple[np.ndarray, np.ndarray]:
-        """Encode ``rows`` (shape ``(n, n_fields)``); returns (records, log times [ns]).
-
-        The records are a view of a buffer that the next call overwrites.
-        """
-        n = rows.shape[0]
-        if self._block.shape[0] < n:
-            # Constant bytes are written once, here; encode only ever overwrites the
-            # variable fields, so the block is reused from one chunk to the next.
-            cap = max(n, 2 * self._block.shape[0])
-            self._block = np.tile(self._template, cap).view(self._dtype)
-        out = self._block[:n]
-        t_ns = np.rint(rows[:, 0] * 1e9).astype(np.int64)
-        if n and t_ns.min() < 0:
-            raise ValueError(f"row time t must be >= 0 s, got {rows[:, 0].min()!r}")
-        hdr = np.empty(n, _HDR_DTYPE)
-        hdr["seq"] = (seq0 + np.arange(n)) & 0xFFFFFFFF
-        hdr["log"] = t_ns
-        hdr["pub"] = t_ns
-        stamp = np.empty(n, _STAMP_DTYPE)
-        stamp["sec"], stamp["nanosec"] = split_ns(t_ns)
-        hdr_v, stamp_v = hdr.view("V20"), stamp.view("V8")
-        for p, _ in self.messages:
-            out[p + "hdr"] = hdr_v
-        for p in self.stamps:
-            out[p + "stamp"] = stamp_v
-        data = np.empty((n, self.n_fields + len(self.consts)))
-        data[:, : self.n_fields] = rows
-        data[:, self.n_fields :] = self.consts
-        for name, cols in self.arrays:
-            out[name] = data[:, cols]
-        if self.tf_prefix is not None:
-            out["tf.x"] = rows[:, self.x_col]
-            half = 0.5 * rows[:, self.theta_col]
-            out["tf.qy"] = -np.sin(half)
-            out["tf.qw"] = np.cos(half)
-        return out, t_ns
 
 
 class McapSink:
@@ -277,10 +113,18 @@ class McapSink:
         Each chunk costs a pause of the calling loop of about 2-3 us per row it holds
         (0.2-0.3 ms for 0.1 s at 1 kHz); longer chunks compress a little better.
     compression : {"lz4", "zstd", "none"}
-        Chunk compression: lz4 (default, the fastest: about 0.5 us per row, files of about
-        250 bytes per control step of the typical field list), zstd in its fast mode (level
-        -1, with its frame checksum; about 1 us per row, 30 % smaller files) or none (with
-        the chunk CRC; 5 times larger files).
+        Chunk compression: lz4 (default, the fastest: about 0.5 us per row), zstd in its fast
+        mode (level -1; about 1 us per row, 30 % smaller files) or none (5 times larger).
+    log_rate_hz : float, optional
+        Log at most one row per ``1 / log_rate_hz`` of simulation time (the first row of each
+        period; ``t = 0`` is always logged); None logs every row. Events are never dropped.
+    time_base : {"sim", "wall"}
+        Message times since ``t = 0`` (``"sim"``) or since the Unix epoch, ``t = 0`` at the
+        wall-clock time :meth:`start` ran (``"wall"``; ROS 2 tools then show the real date).
+    chunk_crc : bool
+        Write the CRC-32 of every chunk (the MCAP spec's ``uncompressed_crc``; what lets
+        ``ftsmc log info`` and ``recover`` tell an intact chunk from a damaged one). False
+        only to measure what it costs (``ftsmc bench``).
     """
 
     def __init__(
@@ -289,15 +133,29 @@ class McapSink:
         *,
         chunk_period_s: float = 0.1,
         compression: str = "lz4",
+        log_rate_hz: float | None = None,
+        time_base: str = "sim",
+        chunk_crc: bool = True,
     ):
+        from ftsmc.errors import ConfigError  # noqa: PLC0415
+
         if not (isinstance(chunk_period_s, (int, float)) and 0 < chunk_period_s <= 1.0):
-            raise ValueError(f"chunk_period_s must satisfy 0 < chunk_period_s <= 1 s, got "
-                             f"{chunk_period_s!r}")
+            raise ConfigError("chunk_period_s", "0 < chunk_period_s <= 1 s", chunk_period_s)
         if compression not in ("zstd", "lz4", "none"):
-            raise ValueError(f"compression must be 'zstd', 'lz4' or 'none', got {compression!r}")
+            raise ConfigError("compression", "'zstd', 'lz4' or 'none'", compression)
+        if log_rate_hz is not None and not (
+            isinstance(log_rate_hz, (int, float)) and not isinstance(log_rate_hz, bool)
+            and math.isfinite(log_rate_hz) and 0 < log_rate_hz <= 1e6
+        ):
+            raise ConfigError("log_rate_hz", "0 < log_rate_hz <= 1e6 Hz", log_rate_hz)
+        if time_base not in TIME_BASES:
+            raise ConfigError("time_base", "'sim' or 'wall'", time_base)
         self.path = Path(path)
         self.chunk_period_s = float(chunk_period_s)
         self.compression = compression
+        self.log_rate_hz = None if log_rate_hz is None else float(log_rate_hz)
+        self.time_base = time_base
+        self.chunk_crc = bool(chunk_crc)
         self._started = False
         self._finished = False
         self._last_row_t = 0.0
@@ -321,6 +179,33 @@ class McapSink:
         self.run_info = run_info
         cart = is_cart_pole(self.fields) and run_info.geometry is not None
         self.topics = plan_topics(self.fields)
+        self._open()
+        self._write_channels(cart)
+        self._encoder = RowEncoder(
+            self.fields, self.topics, {t: c.id for t, c in self._channels.items()},
+            run_info.geometry.pivot_offset_m if cart else None,
+            state_topic=CONTROLLER_STATE_TOPIC if len(self.fields) > 1 else None,
+        )
+        if run_info.model_xml is not None:
+            self._attachment("model.xml", "application/xml", run_info.model_xml.encode())
+        metadata = _start_metadata(self.fields, self.topics, run_info)
+        metadata["run"].update(self._time_metadata())
+        for name, data in metadata.items():
+            self._metadata(name, data)
+        if cart:
+            urdf = cart_pole_urdf(run_info.geometry)
+            self._attachment("cart_pendulum.urdf", "application/xml", urdf.encode())
+            self._write_messages([(ROBOT_DESCRIPTION_TOPIC, 0, encode_string(urdf))])
+        self._file.flush()
+        self._rows: list[tuple] = []
+        self._events: list[tuple[float, str, str]] = []
+        self._n_fields = len(self.fields)
+        self._next_chunk_t = -math.inf
+        self._next_chunk_wall = -math.inf
+        self._next_log_t = -math.inf
+        self._started = True
+
+    def _open(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
         self._pos = 0
@@ -334,65 +219,58 @@ class McapSink:
         self._events_seq = 0
         self._aborted: str | None = None
         self._wall_start = time.monotonic()
+        # Whole microseconds: the origin prints exactly in metadata and in ROS 2 tools.
+        self._offset_ns = (time.time_ns() // 1000 * 1000) if self.time_base == "wall" else 0
         self._compressor = _compressor(self.compression)
-
         self._write(MAGIC)
-        self._write(_record(Header(PROFILE, _library()).write))
+        self._write(record_bytes(Header(PROFILE, _library())))
+
+    def _write_channels(self, cart: bool) -> None:
         # Schemas and channels go outside chunks (as the C++ and Go writers do), so a reader of
         # a truncated file knows every channel before the first message.
         self._schemas: dict[str, Schema] = {}
         self._channels: dict[str, Channel] = {}
         planned = [(t.topic, "sensor_msgs/msg/JointState") for t in self.topics]
         if cart:
-            planned = [
-                (ROBOT_DESCRIPTION_TOPIC, "std_msgs/msg/String"),
-                *planned[:1],
-                (TF_TOPIC, "tf2_msgs/msg/TFMessage"),
-                *planned[1:],
-            ]
-        planned += [
-            (EVENTS_TOPIC, "rcl_interfaces/msg/Log"),
-            (METRICS_TOPIC, "std_msgs/msg/String"),
-        ]
+            planned = [(ROBOT_DESCRIPTION_TOPIC, "std_msgs/msg/String"), *planned[:1],
+                       (TF_TOPIC, "tf2_msgs/msg/TFMessage"), *planned[1:]]
+        if len(self.fields) > 1:
+            planned.append((CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_SCHEMA))
+        planned += [(EVENTS_TOPIC, "rcl_interfaces/msg/Log"),
+                    (METRICS_TOPIC, "std_msgs/msg/String")]
         for topic, schema_name in planned:
             self._channel(topic, schema_name)
 
-        self._encoder = _RowEncoder(
-            self.fields,
-            self.topics,
-            {t: c.id for t, c in self._channels.items()},
-            run_info.geometry.pivot_offset_m if cart else None,
-        )
-        if run_info.model_xml is not None:
-            self._attachment("model.xml", "application/xml", run_info.model_xml.encode())
-        for name, data in _start_metadata(self.fields, self.topics, run_info).items():
-            self._metadata(name, data)
-        if cart:
-            urdf = cart_pole_urdf(run_info.geometry)
-            self._attachment("cart_pendulum.urdf", "application/xml", urdf.encode())
-            self._write_messages([(ROBOT_DESCRIPTION_TOPIC, 0, encode_string(urdf))])
-        self._file.flush()
-
-        self._rows: list[tuple] = []
-        self._events: list[tuple[float, str, str]] = []
-        self._n_fields = len(self.fields)
-        self._next_chunk_t = -math.inf
-        self._next_chunk_wall = -math.inf
-        self._started = True
+    def _time_metadata(self) -> dict[str, str]:
+        if self.time_base == "wall":
+            start = datetime.datetime.fromtimestamp(self._offset_ns / 1e9, datetime.UTC)
+            base = ("log_time and header stamps = Unix time in ns; simulation time t = 0 at "
+                    "start_time_ns")
+            return {"time_base": base, "time_base_kind": "wall",
+                    "start_time_ns": str(self._offset_ns),
+                    "start_utc": start.isoformat(timespec="microseconds")}
+        return {"time_base": "log_time and header stamps = simulation time t in ns since t = 0",
+                "time_base_kind": "sim", "start_time_ns": "0"}
 
     def log_row(self, row: Sequence[float]) -> None:
         """Log one control step.
 
         Costs a tuple copy and a list append, plus, once per ``chunk_period_s`` of
         simulation or wall time, encoding, compressing and writing the chunk of rows queued
-        since (see the class docstring).
+        since (see the class docstring). With ``log_rate_hz``, a row inside the current
+        logging period is only checked and dropped.
         """
         if len(row) != self._n_fields:
             raise ValueError(
                 f"row has {len(row)} values but {self._n_fields} fields were started"
             )
-        self._rows.append(tuple(row))
         t = row[0]
+        if self.log_rate_hz is not None:
+            if t < self._next_log_t:
+                return
+            # The next period starts on the grid k / rate, so drift never accumulates.
+            self._next_log_t = (math.floor(t * self.log_rate_hz + 1e-9) + 1) / self.log_rate_hz
+        self._rows.append(tuple(row))
         if t >= self._next_chunk_t or time.monotonic() >= self._next_chunk_wall:
             # Written on this thread, in one pass: a writer thread would gain nothing in
             # CPython, as its GIL-holding stretches stall the loop and the loop's keeps the
@@ -418,7 +296,7 @@ class McapSink:
         self._finished = True
         try:
             self._flush()
-            t_end = int(round(self.last_t_s * 1e9))
+            t_end = int(round(self.last_t_s * 1e9)) + self._offset_ns
             clean = {str(k): float(v) for k, v in metrics.items()}
             self._write_messages(
                 [(METRICS_TOPIC, t_end, encode_string(json.dumps(clean, sort_keys=True)))]
@@ -461,50 +339,54 @@ class McapSink:
         if n:
             self._last_row_t = float(rows[-1, 0])
         enc = self._encoder
-        recs, t_ns = enc.encode(rows, self._seq)
+        recs, t_ns = enc.encode(rows, self._seq, self._offset_ns)
         self._seq += n
         self.rows_logged += n
-        data = memoryview(recs.view(np.uint8))
-        R = enc.row_size
-        # Event records are spliced in between the rows by time, shifting later offsets.
+        index = {ch: (t_ns, np.arange(n, dtype=np.int64) * enc.row_size + off)
+                 for ch, off in enc.offsets.items()}
+        data = self._splice_events(memoryview(recs.view(np.uint8)), t_ns, events, index)
+        self._write_chunk(data, index)
+        self._file.flush()
+
+    def _splice_events(self, data, t_ns: np.ndarray, events, index: dict) -> bytes | memoryview:
+        """Event records spliced in between the rows by time; later offsets in ``index``
+        shift by the bytes inserted before them."""
+        if not events:
+            return data
+        R = self._encoder.row_size
+        n = len(t_ns)
         chan = self._channels[EVENTS_TOPIC].id
         spliced = []  # (row position, log time, record)
         for t_s, kind, detail in events:
-            t_e = max(0, int(round(t_s * 1e9)))
+            t_e = max(0, int(round(t_s * 1e9))) + self._offset_ns
             level = 40 if kind == "aborted" else 30 if kind.startswith(WARN_EVENTS) else 20
-            rec = _message_record(chan, self._events_seq, t_e, encode_log(t_e, level, kind, detail))
+            rec = message_record(chan, self._events_seq, t_e, encode_log(t_e, level, kind, detail))
             self._events_seq += 1
             spliced.append((int(np.searchsorted(t_ns, t_e, "right")), t_e, rec))
         spliced.sort(key=lambda e: e[0])
-        index = {ch: (t_ns, np.arange(n, dtype=np.int64) * R + off)
-                 for ch, off in enc.offsets.items()}
-        if spliced:
-            pieces, cursor, extra, ev_offsets = [], 0, 0, []
-            shift = np.zeros(n, dtype=np.int64)
-            for pos, _t, rec in spliced:
-                pieces.append(data[cursor * R : pos * R])
-                ev_offsets.append(pos * R + extra)
-                pieces.append(rec)
-                extra += len(rec)
-                shift[pos:] += len(rec)
-                cursor = pos
-            pieces.append(data[cursor * R :])
-            data = b"".join(pieces)
-            for _t, off in index.values():
-                off += shift
-            index[chan] = (
-                np.array([e[1] for e in spliced], dtype=np.int64),
-                np.array(ev_offsets, dtype=np.int64),
-            )
-        self._write_chunk(data, index)
-        self._file.flush()
+        pieces, cursor, extra, ev_offsets = [], 0, 0, []
+        shift = np.zeros(n, dtype=np.int64)
+        for pos, _t, rec in spliced:
+            pieces.append(data[cursor * R : pos * R])
+            ev_offsets.append(pos * R + extra)
+            pieces.append(rec)
+            extra += len(rec)
+            shift[pos:] += len(rec)
+            cursor = pos
+        pieces.append(data[cursor * R :])
+        for _t, off in index.values():
+            off += shift
+        index[chan] = (np.array([e[1] for e in spliced], dtype=np.int64),
+                       np.array(ev_offsets, dtype=np.int64))
+        return b"".join(pieces)
 
     def _write_messages(self, messages: list[tuple[str, int, bytes]]) -> None:
         """A chunk of a few odd messages (URDF, metrics)."""
         pieces, index, offset = [], {}, 0
         for topic, t_ns, payload in messages:
             ch = self._channels[topic].id
-            rec = _message_record(ch, 0, t_ns, payload)
+            t_ns = t_ns + (self._offset_ns if t_ns == 0 else 0)
+            rec = message_record(ch, 0, t_ns, payload)
             index[ch] = (np.array([t_ns]), np.array([offset]))
             pieces.append(rec)
             offset += len(rec)
@@ -520,13 +402,10 @@ class McapSink:
         compressed = self._compressor(data)
         comp_name = "" if self.compression == "none" else self.compression
         body_len = 8 + 8 + 8 + 4 + 4 + len(comp_name) + 8 + len(compressed)
+        crc = zlib.crc32(data) if self.chunk_crc else 0
         pieces = [
-            # 0 = "no CRC": zstd frames carry their own checksum, and for lz4 the CRC would
-            # cost more than the compression saves (a torn chunk is caught by its length).
-            _CHUNK_HDR.pack(Opcode.CHUNK, body_len, t0, t1, len(data),
-                            zlib.crc32(data) if self.compression == "none" else 0)
-            + struct.pack("<I", len(comp_name))
-            + comp_name.encode()
+            _CHUNK_HDR.pack(Opcode.CHUNK, body_len, t0, t1, len(data), crc)
+            + struct.pack("<I", len(comp_name)) + comp_name.encode()
             + struct.pack("<Q", len(compressed)),
             compressed,
         ]
@@ -548,19 +427,11 @@ class McapSink:
             pos += _MSG_INDEX_HDR.size + pairs.nbytes
             self._counts[ch] += len(t)
         self._write(b"".join(pieces))
-        self._chunk_indexes.append(
-            ChunkIndex(
-                message_start_time=t0,
-                message_end_time=t1,
-                chunk_start_offset=chunk_start,
-                chunk_length=chunk_len,
-                message_index_offsets=offsets,
-                message_index_length=pos - chunk_start - chunk_len,
-                compression=comp_name,
-                compressed_size=len(compressed),
-                uncompressed_size=len(data),
-            )
-        )
+        self._chunk_indexes.append(ChunkIndex(
+            message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_start,
+            chunk_length=chunk_len, message_index_offsets=offsets,
+            message_index_length=pos - chunk_start - chunk_len, compression=comp_name,
+            compressed_size=len(compressed), uncompressed_size=len(data)))
         self._t_min = t0 if self._t_min is None else min(self._t_min, t0)
         self._t_max = max(self._t_max, t1)
 
@@ -572,48 +443,50 @@ class McapSink:
     def _channel(self, topic: str, schema_name: str) -> None:
         schema = self._schemas.get(schema_name)
         if schema is None:
-            schema = Schema(len(self._schemas) + 1, SCHEMAS[schema_name].encode(), "ros2msg",
-                            schema_name)
+            if schema_name == CONTROLLER_STATE_SCHEMA:
+                text = named_values_schema(ros_field_names(self.fields[1:]))
+            else:
+                text = SCHEMAS[schema_name]
+            schema = Schema(id=len(self._schemas) + 1, data=text.encode(), encoding="ros2msg",
+                            name=schema_name)
             self._schemas[schema_name] = schema
-            self._write(_record(schema.write))
-        channel = Channel(len(self._channels) + 1, topic, "cdr", {}, schema.id)
+            self._write(record_bytes(schema))
+        qos = qos_profile_yaml(latched=topic == ROBOT_DESCRIPTION_TOPIC)
+        channel = Channel(len(self._channels) + 1, topic, "cdr", {"offered_qos_profiles": qos},
+                          schema.id)
         self._channels[topic] = channel
-        self._write(_record(channel.write))
+        self._write(record_bytes(channel))
 
     def _attachment(self, name: str, media_type: str, data: bytes) -> None:
-        rec = _record(Attachment(0, 0, name, media_type, data).write)
+        rec = record_bytes(Attachment(0, 0, name, media_type, data))
         self._attachment_indexes.append(
             AttachmentIndex(self._pos, len(rec), 0, 0, len(data), name, media_type)
         )
         self._write(rec)
 
     def _metadata(self, name: str, data: Mapping[str, str]) -> None:
-        rec = _record(Metadata(name, dict(data)).write)
+        rec = record_bytes(Metadata(name, dict(data)))
         self._metadata_indexes.append(MetadataIndex(self._pos, len(rec), name))
         self._write(rec)
 
     def _write_summary(self) -> None:
-        self._write(_record(DataEnd(0).write))
+        self._write(record_bytes(DataEnd(0)))
         summary_start = self._pos
+        statistics = Statistics(
+            attachment_count=len(self._attachment_indexes),
+            channel_count=len(self._channels),
+            channel_message_counts=dict(self._counts),
+            chunk_count=len(self._chunk_indexes),
+            message_count=sum(self._counts.values()),
+            message_end_time=self._t_max,
+            message_start_time=self._t_min or 0,
+            metadata_count=len(self._metadata_indexes),
+            schema_count=len(self._schemas),
+        )
         groups: list[tuple[Opcode, list]] = [
             (Opcode.SCHEMA, list(self._schemas.values())),
             (Opcode.CHANNEL, list(self._channels.values())),
-            (
-                Opcode.STATISTICS,
-                [
-                    Statistics(
-                        attachment_count=len(self._attachment_indexes),
-                        channel_count=len(self._channels),
-                        channel_message_counts=dict(self._counts),
-                        chunk_count=len(self._chunk_indexes),
-                        message_count=sum(self._counts.values()),
-                        message_end_time=self._t_max,
-                        message_start_time=self._t_min or 0,
-                        metadata_count=len(self._metadata_indexes),
-                        schema_count=len(self._schemas),
-                    )
-                ],
-            ),
+            (Opcode.STATISTICS, [statistics]),
             (Opcode.CHUNK_INDEX, self._chunk_indexes),
             (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
             (Opcode.METADATA_INDEX, self._metadata_indexes),
@@ -635,7 +508,7 @@ class McapSink:
             struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc
         )
         self._write(summary)
-        self._write(_record(Footer(summary_start, summary_offset_start, crc).write))
+        self._write(record_bytes(Footer(summary_start, summary_offset_start, crc)))
         self._write(MAGIC)
 
 
@@ -692,431 +565,3 @@ def _start_metadata(
     }
 
 
-# ---------------------------------------------------------------------- reading
-def _scan_records(stream) -> tuple[list, str]:
-    """Every complete top-level record of an MCAP stream, and why scanning stopped.
-
-    Tolerates a torn tail: a record whose declared length runs past the end of the data, or
-    a chunk whose content fails to decompress or to match its CRC, ends the scan.
-    """
-    head = stream.read(len(MAGIC))
-    if head != MAGIC:
-        raise ValueError(f"not an MCAP file (magic {head!r})")
-    out = []
-    while True:
-        prefix = stream.read(9)
-        if len(prefix) == 0:
-            return out, "end of data without footer"
-        if len(prefix) < 9:
-            return out, "torn record header"
-        opcode, length = struct.unpack("<BQ", prefix)
-        body = stream.read(length)
-        if len(body) < length:
-            return out, f"torn record (opcode 0x{opcode:02x}, {len(body)} of {length} bytes)"
-        if opcode == Opcode.FOOTER:
-            return out, "footer"
-        out.append((opcode, body))
-
-
-def _parse(opcode: int, body: bytes):
-    rs = ReadDataStream(io.BytesIO(body))
-    cls = {
-        Opcode.HEADER: Header,
-        Opcode.SCHEMA: Schema,
-        Opcode.CHANNEL: Channel,
-        Opcode.CHUNK: Chunk,
-        Opcode.ATTACHMENT: Attachment,
-        Opcode.METADATA: Metadata,
-        Opcode.STATISTICS: Statistics,
-    }.get(opcode)
-    if opcode == Opcode.MESSAGE:
-        return Message.read(rs, len(body))
-    return cls.read(rs) if cls is not None else None
-
-
-def _iter_content(path: str | os.PathLike):
-    """Header, schemas, channels, messages, attachments, metadata of a (maybe torn) file,
-    in file order; yields ``(record, None)`` and finally ``(None, stop_reason)``."""
-    with open(path, "rb") as f:
-        records, reason = _scan_records(f)
-    for opcode, body in records:
-        if opcode == Opcode.CHUNK:
-            try:
-                inner = breakup_chunk(_parse(opcode, body), validate_crc=True)
-            except Exception as e:  # noqa: BLE001 - a damaged chunk ends the good data
-                yield None, f"damaged chunk ({type(e).__name__}: {e})"
-                return
-            for rec in inner:
-                yield rec, None
-        elif opcode in (
-            Opcode.HEADER,
-            Opcode.SCHEMA,
-            Opcode.CHANNEL,
-            Opcode.MESSAGE,
-            Opcode.ATTACHMENT,
-            Opcode.METADATA,
-        ):
-            yield _parse(opcode, body), None
-        elif opcode == Opcode.DATA_END:
-            break
-    yield None, reason
-
-
-def recover(in_path: str | os.PathLike, out_path: str | os.PathLike) -> int:
-    """Rewrite a truncated or unfinished MCAP file as a valid, indexed one.
-
-    Keeps every schema, channel, attachment, metadata record and every message of every
-    complete chunk; drops a torn last record. Adds a ``recovery`` metadata record saying what
-    was dropped. ``ftsmc log recover IN OUT``.
-
-    Returns
-    -------
-    int
-        Number of messages kept.
-    """
-    from mcap.writer import CompressionType, Writer  # noqa: PLC0415
-
-    kept = 0
-    schema_ids: dict[int, int] = {}
-    channel_ids: dict[int, int] = {}
-    schemas: dict[int, Schema] = {}
-    reason = ""
-    Path(out_path).parent.mkdir(parents=True, exist_ok=True)
-    with open(out_path, "wb") as f:
-        w = Writer(f, compression=CompressionType.ZSTD, chunk_size=1 << 20)
-        started = False
-        for rec, why in _iter_content(in_path):
-            if rec is None:
-                reason = why
-                continue
-            if isinstance(rec, Header):
-                w.start(rec.profile, rec.library)
-                started = True
-                continue
-            if not started:
-                w.start(PROFILE, _library())
-                started = True
-            if isinstance(rec, Schema):
-                schemas[rec.id] = rec
-                schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-            elif isinstance(rec, Channel):
-                channel_ids[rec.id] = w.register_channel(
-                    rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0),
-                    rec.metadata,
-                )
-            elif isinstance(rec, Message):
-                if rec.channel_id in channel_ids:
-                    w.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data,
-                                  rec.publish_time, rec.sequence)
-                    kept += 1
-            elif isinstance(rec, Attachment):
-                w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type,
-                                 rec.data)
-            elif isinstance(rec, Metadata):
-                w.add_metadata(rec.name, rec.metadata)
-        if not started:
-            w.start(PROFILE, _library())
-        w.add_metadata(
-            "recovery",
-            {"source": str(in_path), "stopped_at": reason, "messages_kept": str(kept)},
-        )
-        w.finish()
-    return kept
-
-
-def info(path: str | os.PathLike) -> dict[str, Any]:
-    """Summary of an MCAP file, finished or not.
-
-    Returns
-    -------
-    dict
-        ``complete`` (footer and summary present), ``stopped_at`` (why reading stopped),
-        ``profile``, ``library``, ``message_count``, ``chunk_count``, ``start_s``, ``end_s``,
-        ``duration_s`` (from message log times), ``channels`` (``topic -> {"schema",
-        "messages"}``), ``metadata`` (``name -> dict``), ``attachments`` (``name ->
-        {"media_type", "bytes"}``).
-    """
-    fast = _info_from_summary(path)
-    if fast is not None:
-        return fast
-    header = None
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
-    counts: collections.Counter = collections.Counter()
-    t_min, t_max = None, None
-    metadata: dict[str, dict[str, str]] = {}
-    attachments: dict[str, dict[str, Any]] = {}
-    chunks = 0
-    reason = ""
-    with open(path, "rb") as f:
-        records, _ = _scan_records(f)
-    chunks = sum(1 for op, _ in records if op == Opcode.CHUNK)
-    for rec, why in _iter_content(path):
-        if rec is None:
-            reason = why
-        elif isinstance(rec, Header):
-            header = rec
-        elif isinstance(rec, Schema):
-            schemas[rec.id] = rec
-        elif isinstance(rec, Channel):
-            channels[rec.id] = rec
-        elif isinstance(rec, Message):
-            counts[rec.channel_id] += 1
-            t_min = rec.log_time if t_min is None else min(t_min, rec.log_time)
-            t_max = rec.log_time if t_max is None else max(t_max, rec.log_time)
-        elif isinstance(rec, Metadata):
-            metadata[rec.name] = dict(rec.metadata)
-        elif isinstance(rec, Attachment):
-            attachments[rec.name] = {"media_type": rec.media_type, "bytes": len(rec.data)}
-    return {
-        "path": str(path),
-        "complete": reason == "footer",
-        "stopped_at": reason,
-        "profile": header.profile if header else "",
-        "library": header.library if header else "",
-        "message_count": sum(counts.values()),
-        "chunk_count": chunks,
-        "start_s": None if t_min is None else t_min * 1e-9,
-        "end_s": None if t_max is None else t_max * 1e-9,
-        "duration_s": None if t_min is None else (t_max - t_min) * 1e-9,
-        "channels": {
-            c.topic: {
-                "schema": schemas[c.schema_id].name if c.schema_id in schemas else "",
-                "messages": counts[c.id],
-            }
-            for c in channels.values()
-        },
-        "metadata": metadata,
-        "attachments": attachments,
-    }
-
-
-def _info_from_summary(path: str | os.PathLike) -> dict[str, Any] | None:
-    """:func:`info` from the summary section of a finished file; None if there is none."""
-    from mcap.exceptions import McapError  # noqa: PLC0415
-    from mcap.reader import make_reader  # noqa: PLC0415
-
-    try:
-        with open(path, "rb") as f:
-            reader = make_reader(f)
-            header = reader.get_header()
-            summary = reader.get_summary()
-            if summary is None or summary.statistics is None:
-                return None
-            metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
-            attachments = {
-                a.name: {"media_type": a.media_type, "bytes": len(a.data)}
-                for a in reader.iter_attachments()
-            }
-    except (McapError, ValueError, struct.error, EOFError):
-        return None
-    st = summary.statistics
-    empty = st.message_count == 0
-    return {
-        "path": str(path),
-        "complete": True,
-        "stopped_at": "footer",
-        "profile": header.profile,
-        "library": header.library,
-        "message_count": st.message_count,
-        "chunk_count": st.chunk_count,
-        "start_s": None if empty else st.message_start_time * 1e-9,
-        "end_s": None if empty else st.message_end_time * 1e-9,
-        "duration_s": None if empty else (st.message_end_time - st.message_start_time) * 1e-9,
-        "channels": {
-            c.topic: {
-                "schema": summary.schemas[c.schema_id].name if c.schema_id in summary.schemas
-                else "",
-                "messages": st.channel_message_counts.get(c.id, 0),
-            }
-            for c in summary.channels.values()
-        },
-        "metadata": metadata,
-        "attachments": attachments,
-    }
-
-
-def format_info(path_or_info: str | os.PathLike | Mapping[str, Any]) -> str:
-    """Printable summary of :func:`info` (``ftsmc log info FILE``)."""
-    d = path_or_info if isinstance(path_or_info, Mapping) else info(path_or_info)
-    dur = d["duration_s"]
-    lines = [
-        f"file:      {d['path']}",
-        f"status:    {'complete' if d['complete'] else 'INCOMPLETE (' + d['stopped_at'] + ')'}",
-        f"messages:  {d['message_count']} in {d['chunk_count']} chunks",
-        "duration:  " + ("-" if dur is None else f"{dur:.3f} s ({d['start_s']:.3f} .. "
-                                                 f"{d['end_s']:.3f} s)"),
-        "channels:",
-    ]
-    width = max((len(t) for t in d["channels"]), default=0)
-    for topic, c in d["channels"].items():
-        lines.append(f"  {topic:<{width}}  {c['messages']:>8}  {c['schema']}")
-    if d["attachments"]:
-        lines.append("attachments:")
-        for name, a in d["attachments"].items():
-            lines.append(f"  {name}  ({a['media_type']}, {a['bytes']} bytes)")
-    lines.append("metadata:")
-    for name, md in d["metadata"].items():
-        lines.append(f"  [{name}]")
-        for k, v in md.items():
-            v = v if len(v) <= 100 else v[:97] + "..."
-            lines.append(f"    {k}: {v}")
-    return "\n".join(lines)
-
-
-# ---------------------------------------------------------------------- benchmark
-#: A typical cart-pole field list (what the runner logs for the adaptive FTSMC).
-TYPICAL_FIELDS: tuple[str, ...] = (
-    "t", "theta", "theta_dot", "x", "x_dot", "force_n", "u_raw", "ref", "ref_dot", "ref_ddot",
-    "e1", "e2", "s", "sdot", "chi_hat", "phi_hat", "u_eq", "u_reach", "u_robust", "mode",
-    "theta_ddot_model", "theta_ddot_engine", "lumped_disturbance",
-)  # fmt: skip
-
-
-def _pendulum_loop(
-    n: int, log=None, dt: float = 1e-3, substeps: int = 1
-) -> list[list[float]] | None:
-    """A stand-in closed loop: a PD-stabilised reduced pendulum (Eq. 42) with its cart.
-
-    Calls ``log(row)`` with a row of :data:`TYPICAL_FIELDS` every step; with ``log=None`` it
-    returns the rows instead. ``substeps`` Euler substeps of the plant per control step make
-    the loop as expensive as a real one.
-    """
-    from ..models import CartPoleParameters, ReducedPendulumModel  # noqa: PLC0415
-
-    params = CartPoleParameters()
-    f_b = ReducedPendulumModel(params).f_b
-    m_l = params.pole_mass_kg * params.half_length_m
-    M = params.total_mass_kg
-    th, om, x, v = 0.3, 0.0, 0.0, 0.0
-    rows: list[list[float]] = []
-    out = rows.append if log is None else log
-    sin, cos = math.sin, math.cos
-    h = dt / substeps
-    for k in range(n):
-        t = k * dt
-        f, b = f_b(th, om, t)
-        u = max(-20.0, min(20.0, 6.0 * th + 0.8 * om))
-        acc = f + b * u - 0.5 * om
-        s = om + 5.0 * th
-        out([t, th, om, x, v, u, u, 0.0, 0.0, 0.0, th, om, s, acc + 5.0 * om, 1.0, 0.5,
-             u, 0.0, 0.0, 1.0, f + b * u, acc, acc - f - b * u])
-        for _ in range(substeps):
-            f, b = f_b(th, om, t)
-            acc = f + b * u - 0.5 * om
-            a_x = (u + m_l * (cos(th) * acc - om * om * sin(th))) / M
-            th, om, x, v = th + h * om, om + h * acc, x + h * v, v + h * a_x
-    return rows if log is None else None
-
-
-def benchmark_log_cost(
-    n: int = 20000,
-    path: str | os.PathLike | None = None,
-    substeps: int = 20,
-    repeats: int = 3,
-) -> dict[str, float]:
-    """Cost of :meth:`McapSink.log_row` for ``n`` rows of :data:`TYPICAL_FIELDS`.
-
-    Returns
-    -------
-    dict
-        ``us_per_log_row``: mean time per ``log_row`` call [us], chunk writing included (a
-        loop over precomputed rows with logging minus the same loop without);
-        ``us_log_row_max``: the longest single call (one that writes a chunk) [us];
-        ``loop_us_per_step`` and ``loop_us_per_step_logged``: wall time per step of a
-        stand-in closed loop (a pendulum integrated in Python with ``substeps`` plant
-        substeps per step, about as costly as the real loop) without and with an
-        :class:`McapSink`, ``finish`` included [us], best of ``repeats``; ``slowdown``:
-        their ratio minus one (the issue's budget: 0.30);
-        ``us_per_row_generic_ros2``: the generic ``mcap_ros2`` writer for the same messages
-        [us]; ``bytes_per_row``: file size per row; ``rows``.
-    """
-    import tempfile  # noqa: PLC0415
-
-    rows = _pendulum_loop(n)
-    tmp = tempfile.TemporaryDirectory()
-    out = Path(path) if path is not None else Path(tmp.name) / "bench.mcap"
-    info_ = RunInfo("benchmark", seed=0)
-    sink = McapSink(out)
-    sink.start(TYPICAL_FIELDS, info_)
-    t0 = time.perf_counter()
-    for _r in rows:
-        pass
-    t_empty = time.perf_counter() - t0
-    log = sink.log_row
-    t0 = time.perf_counter()
-    for r in rows:
-        log(r)
-    t_log = time.perf_counter() - t0
-    sink.finish({})
-    size = out.stat().st_size
-    sink = McapSink(out)
-    sink.start(TYPICAL_FIELDS, info_)
-    worst, clock = 0.0, time.perf_counter
-    for r in rows:
-        t0 = clock()
-        sink.log_row(r)
-        worst = max(worst, clock() - t0)
-    sink.finish({})
-
-    # Alternate plain and logged loops and keep the best of each: on a shared machine the
-    # minimum is the least disturbed measurement.
-    t_loop, t_loop_logged = math.inf, math.inf
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        _pendulum_loop(n, lambda row: None, substeps=substeps)
-        t_loop = min(t_loop, time.perf_counter() - t0)
-        sink = McapSink(out)
-        sink.start(TYPICAL_FIELDS, info_)
-        t0 = time.perf_counter()
-        _pendulum_loop(n, sink.log_row, substeps=substeps)
-        sink.finish({})
-        t_loop_logged = min(t_loop_logged, time.perf_counter() - t0)
-
-    # The generic encoder for the same per-step messages, on a sample of rows.
-    from mcap_ros2.writer import Writer as Ros2Writer  # noqa: PLC0415
-    m = min(n, 2000)
-    buf = io.BytesIO()
-    w = Ros2Writer(buf)
-    schema = {name: w.register_msgdef(name, text) for name, text in SCHEMAS.items()}
-    topics = plan_topics(TYPICAL_FIELDS)
-    col = {f: i for i, f in enumerate(TYPICAL_FIELDS)}
-
-    def val(r, s):
-        return r[col[s]] if isinstance(s, str) else s
-
-    t0 = time.perf_counter()
-    for r in rows[:m]:
-        ns = int(round(r[0] * 1e9))
-        stamp = {"sec": ns // 10**9, "nanosec": ns % 10**9}
-        for tp in topics:
-            msg = {"header": {"stamp": stamp, "frame_id": ""}, "name": list(tp.names)}
-            for k, srcs in tp.arrays().items():
-                msg[k] = [val(r, s) for s in srcs]
-            w.write_message(tp.topic, schema["sensor_msgs/msg/JointState"], msg, log_time=ns)
-        th = r[col["theta"]]
-        tf = {
-            "transforms": [
-                {"header": {"stamp": stamp, "frame_id": "world"}, "child_frame_id": "cart",
-                 "transform": {"translation": {"x": r[col["x"]], "y": 0.0, "z": 0.0},
-                               "rotation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}}},
-                {"header": {"stamp": stamp, "frame_id": "cart"}, "child_frame_id": "pole",
-                 "transform": {"translation": {"x": 0.0, "y": 0.0, "z": 0.0},
-                               "rotation": {"x": 0.0, "y": -math.sin(th / 2), "z": 0.0,
-                                            "w": math.cos(th / 2)}}},
-            ]
-        }
-        w.write_message(TF_TOPIC, schema["tf2_msgs/msg/TFMessage"], tf, log_time=ns)
-    t_generic = time.perf_counter() - t0
-    w.finish()
-    tmp.cleanup()
-    return {
-        "rows": float(n),
-        "us_per_log_row": (t_log - t_empty) / n * 1e6,
-        "us_log_row_max": worst * 1e6,
-        "loop_us_per_step": t_loop / n * 1e6,
-        "loop_us_per_step_logged": t_loop_logged / n * 1e6,
-        "slowdown": t_loop_logged / t_loop - 1.0,
-        "us_per_row_generic_ros2": t_generic / m * 1e6,
-        "bytes_per_row": size / n,
-    }

@@ -15,6 +15,13 @@ topic                name                                    arrays
 ``/controller``      every field but ``t``, in row order     position = the values
 ===================  ======================================  ================================
 
+``/controller/state`` (``ftsmc_msgs/msg/ControllerState``, its ``ros2msg`` definition written
+into the log: a header and one ``float64`` field per logged field, named after it) carries the
+same values as ``/controller`` with their names in the schema, for tools that plot message
+fields by path (Foxglove: ``/controller/state.e1``) or decode by type (rosbags, ``ros2 bag``).
+Rerun's importer plots only standard message types, which is why ``/controller`` stays a
+JointState.
+
 ``/controller`` is the whole row in one message: the state, the reference, the controller
 internals, the command, the model-vs-engine ``theta_ddot`` and the lumped disturbance, and
 any field the runner adds. One topic, not one per figure, because Rerun's viewer spawns at
@@ -30,11 +37,14 @@ one blueprint serves all three.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 __all__ = [
     "CART_POLE_FRAMES",
+    "CONTROLLER_STATE_SCHEMA",
+    "CONTROLLER_STATE_TOPIC",
     "CONTROLLER_TOPIC",
     "EVENTS_TOPIC",
     "FORCE_ENTITY",
@@ -49,6 +59,8 @@ __all__ = [
     "TF_TOPIC",
     "is_cart_pole",
     "plan_topics",
+    "qos_profile_yaml",
+    "ros_field_names",
 ]
 
 #: URDF joint names of the cart slider and the pole hinge (the MJCF joint names).
@@ -59,6 +71,9 @@ CART_POLE_FRAMES: tuple[tuple[str, str], ...] = (("world", "cart"), ("cart", "po
 ROBOT_NAME = "cart_pendulum"
 JOINT_STATES_TOPIC = "/joint_states"
 CONTROLLER_TOPIC = "/controller"
+CONTROLLER_STATE_TOPIC = "/controller/state"
+#: Schema name of ``/controller/state`` (its definition depends on the fields of the run).
+CONTROLLER_STATE_SCHEMA = "ftsmc_msgs/msg/ControllerState"
 TF_TOPIC = "/tf"
 ROBOT_DESCRIPTION_TOPIC = "/robot_description"
 EVENTS_TOPIC = "/events"
@@ -126,3 +141,45 @@ def plan_topics(fields: Sequence[str]) -> list[JointStateTopic]:
     if names:
         topics.append(JointStateTopic(CONTROLLER_TOPIC, names, names))
     return topics
+
+
+def ros_field_names(fields: Sequence[str]) -> tuple[str, ...]:
+    """ROS 2 field names for ``fields``, one each, in order.
+
+    ROS 2 requires ``[a-z][a-z0-9_]*`` with no ``__`` and no trailing ``_``: other characters
+    become ``_``, upper case is lowered, a leading digit gets an ``f`` in front, and a name
+    that collides with an earlier one gets ``_2``, ``_3``... appended.
+    """
+    out: list[str] = []
+    for f in fields:
+        name = re.sub(r"[^a-z0-9_]", "_", f.lower())
+        name = re.sub(r"_+", "_", name).strip("_") or "field"
+        if not name[0].isalpha():
+            name = "f" + name
+        base, k = name, 2
+        while name in out:
+            name, k = f"{base}_{k}", k + 1
+        out.append(name)
+    return tuple(out)
+
+
+#: "Infinite" duration of a QoS policy as rosbag2 writes it (RMW_DURATION_INFINITE).
+_INFINITE = "{sec: 9223372036, nsec: 854775807}"
+
+
+def qos_profile_yaml(*, latched: bool = False, depth: int = 10) -> str:
+    """The ``offered_qos_profiles`` channel metadata rosbag2 writes, for one publisher.
+
+    Reliable, keep-last ``depth``, automatic liveliness, no deadline or lifespan; durability
+    volatile, or transient-local for a ``latched`` topic (``/robot_description``: a late
+    subscriber of ``ros2 bag play`` still gets the URDF). Policies are the integer RMW enums
+    (history 1 keep-last, reliability 1 reliable, durability 1 transient-local / 2 volatile,
+    liveliness 1 automatic), which the Humble and Jazzy readers both accept.
+    """
+    return (
+        f"- history: 1\n  depth: {int(depth)}\n  reliability: 1\n"
+        f"  durability: {1 if latched else 2}\n"
+        f"  deadline: {_INFINITE}\n  lifespan: {_INFINITE}\n  liveliness: 1\n"
+        f"  liveliness_lease_duration: {_INFINITE}\n"
+        "  avoid_ros_namespace_conventions: false\n"
+    )

@@ -1,7 +1,8 @@
 """Logs of runs: what a run records about itself, and the ``log`` and ``view`` subcommands.
 
 ``ftsmc log info FILE`` prints channels, counts, duration and metadata of an MCAP log;
-``ftsmc log recover IN OUT`` turns a truncated log (a killed run) into a valid one;
+``ftsmc log recover IN OUT`` turns a cut or damaged log into a valid one (never touching IN,
+and OUT only once the new file is complete);
 ``ftsmc view RUN.mcap [--save OUT.rrd]`` opens the Rerun viewer on a recorded log with the
 project's blueprint, or converts it headless.
 """
@@ -9,8 +10,9 @@ project's blueprint, or converts it headless.
 from __future__ import annotations
 
 import dataclasses
-import math
+import os
 import shlex
+import sys
 
 from ftsmc.io import CartPoleGeometry, RunInfo
 
@@ -42,26 +44,38 @@ def rerun_command(scenario: str, overrides: list[str], duration_s: float, seed: 
     return shlex.join(parts)
 
 
+def _geometry(env, params, model_xml: str | None) -> CartPoleGeometry:
+    """Geometry of the 3D scene, from the model the run simulated.
+
+    A MuJoCo run: everything from the compiled MJCF (:func:`ftsmc.io.urdf.geometry_from_mjcf`).
+    Any other cart-pendulum (the analytic plant, a rig): the stock MJCF's drawing sizes with the
+    plant's own pole length and masses.
+    """
+    from ftsmc.io.urdf import geometry_from_mjcf
+
+    if model_xml is not None:
+        return geometry_from_mjcf(model_xml)
+    import models
+
+    stock = geometry_from_mjcf(models.model_path().read_text())
+    if params is None:
+        return stock
+    return dataclasses.replace(stock, pole_length_m=params.pole_length_m,
+                               cart_mass_kg=params.cart_mass_kg, pole_mass_kg=params.pole_mass_kg)
+
+
 def run_info(built, config: dict, command: str | None = None) -> RunInfo:
     """The :class:`~ftsmc.io.RunInfo` of a built scenario: config, gains, seed, model, geometry,
     and the command line that reruns it."""
     from ftsmc.swingup import MODES
 
     env = built.env
+    spec = getattr(env, "spec", None)
+    model_xml = spec.to_xml() if spec is not None and hasattr(spec, "to_xml") else None
     geometry = None
     if "theta" in env.observation_spec():
         params = getattr(env, "params", None) or getattr(built.nominal_model, "params", None)
-        half = getattr(env, "rail_half_travel_m", None)
-        soft = getattr(getattr(env, "guard", None), "soft_rail_limit_m", math.inf)
-        if half is None:
-            # The env's default soft limit sits 5 cm inside the end stops; an unlimited rail is
-            # drawn 50 m long.
-            half = soft + 0.05 if math.isfinite(soft) else 50.0
-        geometry = CartPoleGeometry.from_parameters(
-            params, rail_half_travel_m=float(half), cart_size_m=(0.2, 0.1, 0.08),
-            pole_radius_m=0.006, pivot_offset_m=(0.0, -0.062, 0.0))
-    spec = getattr(env, "spec", None)
-    model_xml = spec.to_xml() if spec is not None and hasattr(spec, "to_xml") else None
+        geometry = _geometry(env, params, model_xml)
     return RunInfo.from_environment(
         built.name, config=config, gains=_gains_record(built.controller), seed=built.seed,
         model_xml=model_xml, geometry=geometry,
@@ -69,18 +83,29 @@ def run_info(built, config: dict, command: str | None = None) -> RunInfo:
         command=command, control_period_s=env.control_timestep())
 
 
-def _info(args) -> int:
-    from ftsmc.io.mcap_log import format_info
+def _print(text: str) -> None:
+    """Print to stdout; a reader that closed the pipe early (``| head``) is not an error."""
+    try:
+        sys.stdout.write(text + "\n")
+        sys.stdout.flush()
+    except BrokenPipeError:
+        # Point stdout at /dev/null so the interpreter's final flush does not fail again.
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+        os.close(devnull)
 
-    print(format_info(args.file))
+
+def _info(args) -> int:
+    from ftsmc.io.mcap_info import format_info, info
+
+    _print(format_info(info(args.file)))
     return 0
 
 
 def _recover(args) -> int:
-    from ftsmc.io.mcap_log import recover
+    from ftsmc.io.mcap_recover import recover
 
-    kept = recover(args.input, args.output)
-    print(f"recovered {kept} messages into {args.output}")
+    _print("\n".join(recover(args.input, args.output).lines()))
     return 0
 
 
@@ -89,9 +114,9 @@ def _view(args) -> int:
 
     out = view(args.file, save=args.save)
     if args.save:
-        print(f"wrote {args.save}")
+        _print(f"wrote {args.save}")
     elif out is not None:
-        print(out)
+        _print(str(out))
     return 0
 
 

@@ -42,7 +42,8 @@ def _run(args) -> int:
 
     log_path = None if args.no_log else out / "run.mcap"
     sink = make_sink(log_path, rerun_spawn=args.rerun, rerun_connect=args.rerun_connect,
-                     rerun_serve=args.rerun_serve, rerun_save=args.rerun_save)
+                     rerun_serve=args.rerun_serve, rerun_save=args.rerun_save,
+                     log_rate_hz=args.log_rate, time_base=args.log_time)
     # The environment's context closes it on every way out (a hardware rig: zero force, disarm).
     with built.env, run_guard(sink):
         result = runner.run_closed_loop(
@@ -133,6 +134,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="output folder (default runs/<scenario>)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.add_argument("--no-log", action="store_true", help="do not write DIR/run.mcap")
+    run.add_argument("--log-rate", type=float, metavar="HZ",
+                     help="log at most HZ rows per second of run (default: every step)")
+    run.add_argument("--log-time", choices=("sim", "wall"), default="sim",
+                     help="MCAP times from t = 0 (sim, default) or on the wall clock (wall)")
     run.add_argument("--rerun", action="store_true", help="spawn a Rerun viewer, stream live")
     run.add_argument("--rerun-connect", metavar="URL", help="stream to a running Rerun viewer")
     run.add_argument("--rerun-serve", action="store_true",

@@ -295,6 +295,8 @@ def make_sink(
     rerun_connect: str | None = None,
     rerun_serve: bool = False,
     rerun_save: str | Path | None = None,
+    log_rate_hz: float | None = None,
+    time_base: str = "sim",
 ) -> TeeSink:
     """The sinks a CLI run asks for, behind one :class:`TeeSink`.
 
@@ -310,12 +312,16 @@ def make_sink(
         ``--rerun-serve``: serve gRPC and the web viewer on 127.0.0.1.
     rerun_save : path, optional
         ``--rerun-save FILE.rrd``: write a Rerun recording.
+    log_rate_hz : float, optional
+        ``--log-rate HZ``: the MCAP log keeps at most this many rows per second of run.
+    time_base : {"sim", "wall"}
+        ``--log-time``: MCAP message times from ``t = 0`` or on the wall clock.
     """
     sinks: list[RunSink] = []
     if mcap is not None:
         from .mcap_log import McapSink
 
-        sinks.append(McapSink(mcap))
+        sinks.append(McapSink(mcap, log_rate_hz=log_rate_hz, time_base=time_base))
     rerun_modes = [
         ("spawn", {}) if rerun_spawn else None,
         ("connect", {"url": rerun_connect}) if rerun_connect else None,

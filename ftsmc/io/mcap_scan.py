@@ -130,7 +130,7 @@ def scan(path: str | os.PathLike, name: str = "FILE") -> Scan:
     ------
     ConfigError
         ``name`` (the argument's name in the command line) when the file is missing,
-        unreadable or not an MCAP file.
+        unreadable, not an MCAP file, or has no readable header record.
     """
     p = Path(path)
     try:
@@ -146,7 +146,11 @@ def scan(path: str | os.PathLike, name: str = "FILE") -> Scan:
             raise ConfigError(name, "an MCAP file (one that starts with the MCAP magic "
                               "bytes)", f"{p} ({size} bytes, starting {head!r})")
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-            return _Scanner(buf, Scan(str(p), size)).run()
+            result = _Scanner(buf, Scan(str(p), size)).run()
+    if result.header is None:
+        raise ConfigError(name, "an MCAP log (a readable header record after the magic "
+                          "bytes)", f"{p} ({size} bytes)")
+    return result
 
 
 class _Scanner:
@@ -188,7 +192,9 @@ class _Scanner:
         if bad.chunk is not None:
             d.cover(bad.chunk.message_start_time, bad.chunk.message_end_time)
         self.out.damage.append(d)
-        self.last_damage = d
+        # The message indexes right after a damaged chunk say what it held; after a stretch
+        # read as garbage, the next indexes may belong to an intact chunk before it.
+        self.last_damage = d if bad.chunk is not None else None
         return end
 
     def _keep(self, opcode: int, pos: int, end: int, rec, inner) -> None:

@@ -41,11 +41,45 @@ def _run_metadata(path: str | os.PathLike) -> dict[str, str]:
     return {}
 
 
+def _json(text: str | None, default):
+    """A metadata value written as JSON; ``default`` when absent or not JSON (another
+    writer's ``run`` record)."""
+    try:
+        return json.loads(text) if text else default
+    except ValueError:
+        return default
+
+
+def _decoded_controller(path: str | os.PathLike) -> tuple[list[str], np.ndarray] | None:
+    """``/controller`` of another writer, decoded message by message; None unless every
+    message is a JointState-like message with one name per position."""
+    from mcap_ros2.decoder import DecoderFactory  # noqa: PLC0415
+
+    names, values = None, []
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f, decoder_factories=[DecoderFactory()])
+            for _s, _c, _m, msg in reader.iter_decoded_messages(topics=[CONTROLLER_TOPIC]):
+                n, pos = list(getattr(msg, "name", ())), list(getattr(msg, "position", ()))
+                if not n or len(n) != len(pos) or (names is not None and n != names):
+                    return None
+                names = n
+                values.append(pos)
+    except Exception:  # noqa: BLE001 - a message the ROS 2 decoder cannot read
+        return None
+    if names is None:
+        return None
+    return names, np.asarray(values, dtype=np.float64)
+
+
 def read_controller(path: str | os.PathLike) -> tuple[list[str], np.ndarray]:
     """The ``/controller`` signals of an MCAP log: ``(fields, rows)``.
 
-    ``fields`` starts with ``"t"``; ``rows`` has shape ``(n, len(fields))``, ``t`` from the
-    message log times [s]. Decoded in one numpy pass with the message's fixed layout.
+    ``fields`` starts with ``"t"``; ``rows`` has shape ``(n, len(fields))``, ``t`` [s] from
+    the message log times, counted from the run's start (metadata ``run.start_time_ns``, for
+    logs on the wall-clock time base). Decoded in one numpy pass with the message's fixed
+    layout; another writer's JointState is decoded message by message, and a log with no
+    usable ``/controller`` gives ``(["t"], empty)``.
     """
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -56,27 +90,21 @@ def read_controller(path: str | os.PathLike) -> tuple[list[str], np.ndarray]:
     if not payloads:
         return ["t"], np.empty((0, 1))
     meta = _run_metadata(path)
-    names = json.loads(meta["fields"])[1:] if "fields" in meta else None
-    rows = np.empty((len(payloads), 1 + (len(names) if names else 0)))
+    names = _json(meta.get("fields"), [])[1:]
     layout = joint_state_layout(names) if names else None
     if layout is not None and all(len(p) == layout.size for p in payloads):
         decoded = np.frombuffer(b"".join(payloads), dtype=layout.dtype())
-        rows[:, 1:] = decoded["position"].reshape(len(payloads), len(names))
+        values = decoded["position"].reshape(len(payloads), len(names))
     else:
-        # Not our fixed layout (another writer): decode message by message.
-        from mcap_ros2.decoder import DecoderFactory  # noqa: PLC0415
-
-        with open(path, "rb") as f:
-            decoded = [
-                msg
-                for _s, _c, _m, msg in make_reader(
-                    f, decoder_factories=[DecoderFactory()]
-                ).iter_decoded_messages(topics=[CONTROLLER_TOPIC])
-            ]
-        names = list(decoded[0].name)
-        rows = np.empty((len(decoded), len(names) + 1))
-        rows[:, 1:] = [list(m.position) for m in decoded]
-    rows[:, 0] = np.asarray(times, dtype=np.float64) * 1e-9
+        other = _decoded_controller(path)
+        if other is None or len(other[1]) != len(times):
+            return ["t"], np.empty((0, 1))
+        names, values = other
+    rows = np.empty((len(payloads), 1 + len(names)))
+    rows[:, 1:] = values
+    origin = meta.get("start_time_ns", "")
+    t0 = int(origin) if origin.isdigit() else 0
+    rows[:, 0] = (np.asarray(times, dtype=np.int64) - t0) * 1e-9
     return ["t", *names], rows
 
 
@@ -133,12 +161,25 @@ def view(
     -------
     Path or None
         The ``.rrd`` written, or None when a viewer was spawned.
+
+    Raises
+    ------
+    ConfigError
+        ``FILE`` when the file is not an MCAP log, or is cut short or damaged.
     """
+    from ftsmc.errors import ConfigError  # noqa: PLC0415
+
+    from .mcap_info import info  # noqa: PLC0415
+
     mcap_path = Path(mcap_path)
+    checked = info(mcap_path)  # ConfigError unless it is an MCAP log
+    if not checked["complete"]:
+        raise ConfigError("FILE", "a complete MCAP log (ftsmc log recover FILE FIXED.mcap "
+                          "makes one of a cut or damaged log)",
+                          f"{mcap_path} ({checked['status']}: {checked['stopped_at']})")
     fields, rows = read_controller(mcap_path)
     meta = _run_metadata(mcap_path)
-    geometry_json = meta.get("geometry", "null")
-    cart = is_cart_pole(fields) and json.loads(geometry_json or "null") is not None
+    cart = is_cart_pole(fields) and _json(meta.get("geometry"), None) is not None
     blueprint = build_blueprint(fields, cart_pole=cart)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"{mcap_path.stem}")
     rec.set_log_tick_enabled(False)

@@ -15,7 +15,7 @@ from xml.sax.saxutils import quoteattr
 
 from . import CartPoleGeometry
 
-__all__ = ["COLORS", "cart_pole_urdf", "pole_quaternion"]
+__all__ = ["COLORS", "cart_pole_urdf", "geometry_from_mjcf", "pole_quaternion"]
 
 #: RGBA of the visuals (also used by the live Rerun scene).
 COLORS: dict[str, tuple[float, float, float, float]] = {
@@ -121,4 +121,34 @@ def cart_pole_urdf(geometry: CartPoleGeometry | None = None, name: str = "cart_p
         f'    <origin xyz="{_fmt(px, py, pz)}" rpy="0 0 0"/><axis xyz="0 -1 0"/>\n'
         "  </joint>\n"
         "</robot>\n"
+    )
+
+
+def geometry_from_mjcf(xml: str) -> CartPoleGeometry:
+    """The :class:`~ftsmc.io.CartPoleGeometry` of an MJCF cart-pendulum, read from the model
+    MuJoCo compiles from it (so the URDF and the 3D scene draw what was simulated).
+
+    Uses the names of ``models/cart_pendulum.xml``: joint ``slider`` (its range is the travel
+    between the end stops; without limits, the rail geom's half-length less half the cart),
+    geoms ``cart`` (box) and ``pole`` (cylinder), body ``pole`` (its position in the cart
+    frame is the hinge) and the body masses.
+    """
+    import mujoco  # noqa: PLC0415 - only runs that simulate MuJoCo pay for the import
+
+    m = mujoco.MjModel.from_xml_string(xml)
+    slider = m.joint("slider").id
+    cart_half = [float(v) for v in m.geom("cart").size]
+    if m.jnt_limited[slider]:
+        half_travel = float(m.jnt_range[slider, 1])
+    else:
+        half_travel = float(m.geom("rail").size[1]) - cart_half[0]
+    pole = m.geom("pole")
+    return CartPoleGeometry(
+        pole_length_m=2.0 * float(pole.size[1]),
+        rail_half_travel_m=half_travel,
+        cart_size_m=tuple(2.0 * v for v in cart_half),
+        pole_radius_m=float(pole.size[0]),
+        pivot_offset_m=tuple(float(v) for v in m.body("pole").pos),
+        cart_mass_kg=float(m.body("cart").mass[0]),
+        pole_mass_kg=float(m.body("pole").mass[0]),
     )

@@ -46,9 +46,19 @@ def test_log_info_and_recover_of_a_truncated_log(tmp_path):
     info = subprocess.run([sys.executable, "-m", "ftsmc.cli.main", "log", "info", str(log)],
                           capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert info.returncode == 0 and "/controller" in info.stdout and "2000" in info.stdout
-    data = log.read_bytes()
+    # A run killed mid-way leaves 0.1 s chunks (a finished log is compacted into few).
+    from ftsmc.io import RunInfo
+    from ftsmc.io.mcap_log import McapSink
+
+    whole = tmp_path / "whole.mcap"
+    sink = McapSink(whole, compact=False)
+    sink.start(("t", "x1", "x2"), RunInfo("killed", geometry=None))
+    for k in range(2000):
+        sink.log_row((k * 1e-3, 0.5 * k, -0.5 * k))
+    sink.finish({})
+    data = whole.read_bytes()
     cut = tmp_path / "cut.mcap"
-    cut.write_bytes(data[: len(data) * 2 // 3])  # a run killed mid-way
+    cut.write_bytes(data[: len(data) * 2 // 3])
     fixed = tmp_path / "fixed.mcap"
     rec = subprocess.run([sys.executable, "-m", "ftsmc.cli.main", "log", "recover", str(cut),
                           str(fixed)], capture_output=True, text=True, cwd=ROOT, timeout=60)

@@ -279,10 +279,9 @@ def test_metadata_and_attachment_make_the_log_self_describing(tmp_path):
     assert meta["run_end"]["rows"] == "200"
     assert attachments["model.xml"].data == MODEL_XML.encode()
     assert attachments["model.xml"].media_type == "application/xml"
-    # Summary: statistics agree with the messages, chunks span at most 0.1 s of sim time.
+    # Summary: statistics agree with the messages; the finished log was compacted.
     assert summary.statistics.message_count == 4 * 200 + 2
-    spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in summary.chunk_indexes]
-    assert max(spans) <= 0.1
+    assert len(summary.chunk_indexes) == 1
 
 
 def test_van_der_pol_run_has_no_cart_pole_topics(tmp_path):
@@ -430,7 +429,7 @@ def test_sigterm_and_sigint_finish_the_file(tmp_path):
 
 def test_recover_a_file_cut_in_the_middle_of_a_chunk(tmp_path):
     path = tmp_path / "run.mcap"
-    write_run(path, synthetic_rows(2.0))
+    write_run(path, synthetic_rows(2.0), compact=False)  # the 0.1 s chunks a kill leaves
     data = path.read_bytes()
     with open(path, "rb") as f:
         chunks = make_reader(f).get_summary().chunk_indexes
@@ -471,7 +470,7 @@ def test_time_based_chunks_bound_what_a_kill_loses(tmp_path):
     """A chunk is on disk as soon as its period of sim time has been logged."""
     for period in (0.1, 0.5):
         path = tmp_path / f"sync{period}.mcap"
-        sink = McapSink(path, chunk_period_s=period)
+        sink = McapSink(path, chunk_period_s=period, compact=False)
         sink.start(FIELDS, run_info())
         for r in synthetic_rows(2.0)[:1501]:
             sink.log_row(r)
@@ -484,3 +483,68 @@ def test_time_based_chunks_bound_what_a_kill_loses(tmp_path):
             chunks = make_reader(f).get_summary().chunk_indexes
         spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in chunks]
         assert max(spans) <= period
+
+
+# --------------------------------------------------------------------------- ROS 2 tools
+@pytest.mark.parametrize("store_name", ["ROS2_HUMBLE", "ROS2_JAZZY"])
+def test_rosbags_decodes_every_message_and_reads_the_qos(tmp_path, store_name):
+    """rosbags (an independent reader) decodes every message with its own typestore (types it
+    lacks registered from the log's schemas) and parses each channel's offered QoS."""
+    from rosbags.interfaces import QosDurability, QosReliability
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    rows = synthetic_rows(1.0)
+    path = tmp_path / "run.mcap"
+    write_run(path, rows, [(0.5, "mode", "swing_up -> balance")])
+    store = get_typestore(getattr(Stores, store_name))
+    counts: dict[str, int] = {}
+    with Reader(path) as reader:
+        for c in reader.connections:
+            qos = c.ext.offered_qos_profiles
+            assert len(qos) == 1 and qos[0].reliability == QosReliability.RELIABLE, c.topic
+            latched = c.topic == "/robot_description"
+            assert qos[0].durability == (QosDurability.TRANSIENT_LOCAL if latched
+                                         else QosDurability.VOLATILE), c.topic
+            if c.msgtype not in store.types:
+                store.register(get_types_from_msg(c.msgdef.data, c.msgtype))
+        last = {}
+        for c, _t, raw in reader.messages():
+            last[c.topic] = store.deserialize_cdr(raw, c.msgtype)
+            counts[c.topic] = counts.get(c.topic, 0) + 1
+    n = len(rows)
+    assert counts == {"/robot_description": 1, "/joint_states": n, "/tf": n, "/controller": n,
+                      "/controller/state": n, "/events": 1, "/metrics": 1}
+    state = last["/controller/state"]
+    assert state.__msgtype__ == "ftsmc_msgs/msg/ControllerState"
+    assert [getattr(state, f) for f in FIELDS[1:]] == rows[-1][1:]
+
+
+def test_wall_clock_time_base_and_log_rate(tmp_path):
+    import time
+
+    path = tmp_path / "wall.mcap"
+    before = time.time_ns()
+    sink = McapSink(path, time_base="wall", log_rate_hz=50.0)
+    sink.start(FIELDS, run_info())
+    rows = synthetic_rows(1.0)
+    for r in rows:
+        sink.log_row(r)
+    sink.log_event(0.5, "mode", "x")
+    sink.finish({})
+    run = info(path)["metadata"]["run"]
+    start = int(run["start_time_ns"])
+    assert before - 1000 <= start <= time.time_ns() and run["time_base_kind"] == "wall"
+    msgs = decoded(path, ["/controller", "/events"])
+    ctrl = msgs["/controller"]
+    # Rows at the 50 Hz grid: t = 0, 0.02, ... 0.98 s (the first row of each period).
+    assert [round((m.log_time_ns - start) * 1e-9, 9) for m in ctrl] == [
+        round(k * 0.02, 9) for k in range(50)]
+    stamp = ctrl[7].ros_msg.header.stamp
+    assert stamp.sec * 10**9 + stamp.nanosec == ctrl[7].log_time_ns
+    assert [m.log_time_ns - start for m in msgs["/events"]] == [500_000_000]
+    from ftsmc.io.rerun_view import read_controller
+
+    fields, data = read_controller(path)  # back on the run's own time axis
+    np.testing.assert_allclose(data[:, 0], np.arange(50) * 0.02, atol=1e-9)
+    np.testing.assert_array_equal(data[:, 1:], np.array(rows)[::20, 1:])

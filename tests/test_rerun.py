@@ -110,8 +110,10 @@ def test_rerun_imports_the_mcap_log(mcap_log, tmp_path):
 def test_recovered_log_imports_too(mcap_log, tmp_path):
     from ftsmc.io.mcap_log import info, recover
 
+    whole = tmp_path / "whole.mcap"  # the 0.1 s chunks a killed run leaves
+    write_run(whole, synthetic_rows(DURATION_S), EVENTS, compact=False)
     torn = tmp_path / "torn.mcap"
-    torn.write_bytes(mcap_log.read_bytes()[: mcap_log.stat().st_size * 2 // 3])
+    torn.write_bytes(whole.read_bytes()[: whole.stat().st_size * 2 // 3])
     fixed = tmp_path / "fixed.mcap"
     kept = recover(torn, fixed).kept
     rrd = tmp_path / "fixed.rrd"

@@ -69,15 +69,16 @@ def info(path: str | os.PathLike, name: str = "FILE") -> dict[str, Any]:
     t_min, t_max = None, None
     metadata: dict[str, dict[str, str]] = {}
     attachments: dict[str, dict[str, Any]] = {}
+    for rec in s.definitions():
+        if isinstance(rec, Schema):
+            schemas[rec.id] = rec
+        else:
+            channels[rec.id] = rec
     for rec in s.records:
         if isinstance(rec, Message):
             counts[rec.channel_id] += 1
             t_min = rec.log_time if t_min is None else min(t_min, rec.log_time)
             t_max = rec.log_time if t_max is None else max(t_max, rec.log_time)
-        elif isinstance(rec, Schema):
-            schemas[rec.id] = rec
-        elif isinstance(rec, Channel):
-            channels[rec.id] = rec
         elif isinstance(rec, Metadata):
             metadata[rec.name] = dict(rec.metadata)
         elif isinstance(rec, Attachment):

@@ -121,6 +121,16 @@ class McapSink:
     time_base : {"sim", "wall"}
         Message times since ``t = 0`` (``"sim"``) or since the Unix epoch, ``t = 0`` at the
         wall-clock time :meth:`start` ran (``"wall"``; ROS 2 tools then show the real date).
+    compact : bool
+        Once the summary is written, rewrite the finished file with chunks of about 4 MiB
+        (merged from the 0.1 s chunks, without decoding a message; written to a temporary
+        file and renamed over the log). Rerun's importer takes far longer over many small
+        chunks, and draws the 3D scene only once it has read the whole file; the 0.1 s chunks
+        are what bounds the loss of a killed run, and a run killed while compacting keeps its
+        uncompacted, finished log.
+    controller_state : bool
+        Also log ``/controller/state`` (every field as a named field of its own message type,
+        for Foxglove, rosbags and ``ros2 bag``).
     chunk_crc : bool
         Write the CRC-32 of every chunk (the MCAP spec's ``uncompressed_crc``; what lets
         ``ftsmc log info`` and ``recover`` tell an intact chunk from a damaged one). False
@@ -135,6 +145,8 @@ class McapSink:
         compression: str = "lz4",
         log_rate_hz: float | None = None,
         time_base: str = "sim",
+        controller_state: bool = True,
+        compact: bool = True,
         chunk_crc: bool = True,
     ):
         from ftsmc.errors import ConfigError  # noqa: PLC0415
@@ -156,6 +168,8 @@ class McapSink:
         self.log_rate_hz = None if log_rate_hz is None else float(log_rate_hz)
         self.time_base = time_base
         self.chunk_crc = bool(chunk_crc)
+        self.controller_state = bool(controller_state)
+        self.compact = bool(compact)
         self._started = False
         self._finished = False
         self._last_row_t = 0.0
@@ -184,8 +198,14 @@ class McapSink:
         self._encoder = RowEncoder(
             self.fields, self.topics, {t: c.id for t, c in self._channels.items()},
             run_info.geometry.pivot_offset_m if cart else None,
-            state_topic=CONTROLLER_STATE_TOPIC if len(self.fields) > 1 else None,
+            state_topic=CONTROLLER_STATE_TOPIC if self._named_state() else None,
         )
+        # Schemas and channels go into the first chunk, under its CRC (records outside chunks
+        # have none), with the URDF; written and flushed now, so a reader of a file cut short
+        # knows every channel before the first row.
+        urdf = cart_pole_urdf(run_info.geometry) if cart else None
+        first = [(ROBOT_DESCRIPTION_TOPIC, 0, encode_string(urdf))] if cart else []
+        self._write_messages(first, prefix=b"".join(self._definitions))
         if run_info.model_xml is not None:
             self._attachment("model.xml", "application/xml", run_info.model_xml.encode())
         metadata = _start_metadata(self.fields, self.topics, run_info)
@@ -193,9 +213,7 @@ class McapSink:
         for name, data in metadata.items():
             self._metadata(name, data)
         if cart:
-            urdf = cart_pole_urdf(run_info.geometry)
             self._attachment("cart_pendulum.urdf", "application/xml", urdf.encode())
-            self._write_messages([(ROBOT_DESCRIPTION_TOPIC, 0, encode_string(urdf))])
         self._file.flush()
         self._rows: list[tuple] = []
         self._events: list[tuple[float, str, str]] = []
@@ -209,6 +227,8 @@ class McapSink:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
         self._pos = 0
+        self._data_crc = 0
+        self._written: list[tuple[str, tuple]] = []  # attachments and metadata, in order
         self._chunk_indexes: list[ChunkIndex] = []
         self._attachment_indexes: list[AttachmentIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
@@ -226,20 +246,23 @@ class McapSink:
         self._write(record_bytes(Header(PROFILE, _library())))
 
     def _write_channels(self, cart: bool) -> None:
-        # Schemas and channels go outside chunks (as the C++ and Go writers do), so a reader of
-        # a truncated file knows every channel before the first message.
+        """Plan every schema and channel; their records wait in ``_definitions``."""
+        self._definitions: list[bytes] = []
         self._schemas: dict[str, Schema] = {}
         self._channels: dict[str, Channel] = {}
         planned = [(t.topic, "sensor_msgs/msg/JointState") for t in self.topics]
         if cart:
             planned = [(ROBOT_DESCRIPTION_TOPIC, "std_msgs/msg/String"), *planned[:1],
                        (TF_TOPIC, "tf2_msgs/msg/TFMessage"), *planned[1:]]
-        if len(self.fields) > 1:
+        if self._named_state():
             planned.append((CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_SCHEMA))
         planned += [(EVENTS_TOPIC, "rcl_interfaces/msg/Log"),
                     (METRICS_TOPIC, "std_msgs/msg/String")]
         for topic, schema_name in planned:
             self._channel(topic, schema_name)
+
+    def _named_state(self) -> bool:
+        return self.controller_state and len(self.fields) > 1
 
     def _time_metadata(self) -> dict[str, str]:
         if self.time_base == "wall":
@@ -266,7 +289,7 @@ class McapSink:
             )
         t = row[0]
         if self.log_rate_hz is not None:
-            if t < self._next_log_t:
+            if t + 1e-9 < self._next_log_t:  # 1 ns: the log's own time resolution
                 return
             # The next period starts on the grid k / rate, so drift never accumulates.
             self._next_log_t = (math.floor(t * self.log_rate_hz + 1e-9) + 1) / self.log_rate_hz
@@ -315,6 +338,8 @@ class McapSink:
             self._write_summary()
         finally:
             self._file.close()
+        if self.compact:
+            self._compact()
 
     def __enter__(self) -> McapSink:
         return self
@@ -380,9 +405,9 @@ class McapSink:
                        np.array(ev_offsets, dtype=np.int64))
         return b"".join(pieces)
 
-    def _write_messages(self, messages: list[tuple[str, int, bytes]]) -> None:
-        """A chunk of a few odd messages (URDF, metrics)."""
-        pieces, index, offset = [], {}, 0
+    def _write_messages(self, messages: list[tuple[str, int, bytes]], prefix: bytes = b"") -> None:
+        """A chunk of a few odd messages (URDF, metrics) after ``prefix`` (records)."""
+        pieces, index, offset = [prefix], {}, len(prefix)
         for topic, t_ns, payload in messages:
             ch = self._channels[topic].id
             t_ns = t_ns + (self._offset_ns if t_ns == 0 else 0)
@@ -397,8 +422,8 @@ class McapSink:
     ) -> None:
         """One Chunk record and its MessageIndex records, in a single write."""
         times = [t for t, _ in index.values() if len(t)]
-        t0 = int(min(t.min() for t in times))
-        t1 = int(max(t.max() for t in times))
+        t0 = int(min(t.min() for t in times)) if times else self._offset_ns
+        t1 = int(max(t.max() for t in times)) if times else self._offset_ns
         compressed = self._compressor(data)
         comp_name = "" if self.compression == "none" else self.compression
         body_len = 8 + 8 + 8 + 4 + 4 + len(comp_name) + 8 + len(compressed)
@@ -432,13 +457,17 @@ class McapSink:
             chunk_length=chunk_len, message_index_offsets=offsets,
             message_index_length=pos - chunk_start - chunk_len, compression=comp_name,
             compressed_size=len(compressed), uncompressed_size=len(data)))
-        self._t_min = t0 if self._t_min is None else min(self._t_min, t0)
-        self._t_max = max(self._t_max, t1)
+        if times:
+            self._t_min = t0 if self._t_min is None else min(self._t_min, t0)
+            self._t_max = max(self._t_max, t1)
 
     # ------------------------------------------------------------------ records
     def _write(self, data: bytes) -> None:
         self._file.write(data)
         self._pos += len(data)
+        # CRC-32 of the data section (magic to DataEnd), the only check MCAP offers for the
+        # records outside chunks (header, schemas, channels, metadata); a few bytes per row.
+        self._data_crc = zlib.crc32(data, self._data_crc)
 
     def _channel(self, topic: str, schema_name: str) -> None:
         schema = self._schemas.get(schema_name)
@@ -450,14 +479,56 @@ class McapSink:
             schema = Schema(id=len(self._schemas) + 1, data=text.encode(), encoding="ros2msg",
                             name=schema_name)
             self._schemas[schema_name] = schema
-            self._write(record_bytes(schema))
+            self._definitions.append(record_bytes(schema))
         qos = qos_profile_yaml(latched=topic == ROBOT_DESCRIPTION_TOPIC)
         channel = Channel(len(self._channels) + 1, topic, "cdr", {"offered_qos_profiles": qos},
                           schema.id)
         self._channels[topic] = channel
-        self._write(record_bytes(channel))
+        self._definitions.append(record_bytes(channel))
+
+    # ------------------------------------------------------------------ compaction
+    def _compact(self, target_bytes: int = 4 << 20) -> None:
+        """Rewrite the finished log with its chunks merged into chunks of about
+        ``target_bytes`` uncompressed (class docstring, ``compact``)."""
+        from .mcap_recover import atomic_output  # noqa: PLC0415
+
+        chunks, others = self._chunk_indexes, self._written
+        self._written = []
+        with open(self.path, "rb") as src, atomic_output(self.path, "path") as out:
+            self._file, self._pos, self._data_crc = out, 0, 0
+            self._chunk_indexes, self._attachment_indexes, self._metadata_indexes = [], [], []
+            self._counts = collections.Counter()
+            self._t_min, self._t_max = None, 0
+            self._write(MAGIC)
+            self._write(record_bytes(Header(PROFILE, _library())))
+            group: list = []
+            for ci in chunks:
+                group.append(_read_chunk(src, ci))
+                if sum(len(d) for d, _ in group) >= target_bytes:
+                    self._write_merged(group)
+                    group = []
+            if group:
+                self._write_merged(group)
+            for kind, args in others:
+                (self._attachment if kind == "attachment" else self._metadata)(*args)
+            self._write_summary()
+
+    def _write_merged(self, group: list) -> None:
+        """One chunk of several chunks' records; message offsets move with their chunk."""
+        merged: dict[int, tuple[list, list]] = {}
+        base = 0
+        for data, index in group:
+            for ch, (t, off) in index.items():
+                ts, offs = merged.setdefault(ch, ([], []))
+                ts.append(t)
+                offs.append(off + base)
+            base += len(data)
+        self._write_chunk(b"".join(d for d, _ in group),
+                          {ch: (np.concatenate(t), np.concatenate(o))
+                           for ch, (t, o) in merged.items()})
 
     def _attachment(self, name: str, media_type: str, data: bytes) -> None:
+        self._written.append(("attachment", (name, media_type, data)))
         rec = record_bytes(Attachment(0, 0, name, media_type, data))
         self._attachment_indexes.append(
             AttachmentIndex(self._pos, len(rec), 0, 0, len(data), name, media_type)
@@ -465,12 +536,13 @@ class McapSink:
         self._write(rec)
 
     def _metadata(self, name: str, data: Mapping[str, str]) -> None:
+        self._written.append(("metadata", (name, data)))
         rec = record_bytes(Metadata(name, dict(data)))
         self._metadata_indexes.append(MetadataIndex(self._pos, len(rec), name))
         self._write(rec)
 
     def _write_summary(self) -> None:
-        self._write(record_bytes(DataEnd(0)))
+        self._write(record_bytes(DataEnd(self._data_crc)))
         summary_start = self._pos
         statistics = Statistics(
             attachment_count=len(self._attachment_indexes),
@@ -520,6 +592,24 @@ def _library() -> str:
     except md.PackageNotFoundError:
         version = "unknown"
     return f"ftsmc {version} (ftsmc.io.mcap_log)"
+
+
+def _read_chunk(src, ci: ChunkIndex) -> tuple[bytes, dict[int, tuple[np.ndarray, np.ndarray]]]:
+    """A chunk this sink wrote: its uncompressed records and ``channel -> (log times,
+    offsets)`` from its message indexes."""
+    from .mcap_scan import decompress_chunk  # noqa: PLC0415
+
+    src.seek(ci.chunk_start_offset + 9)
+    body = src.read(ci.chunk_length - 9)
+    records = body[40 + len(ci.compression) :]
+    data = decompress_chunk(ci.compression, records, ci.uncompressed_size)
+    index = {}
+    for ch, off in ci.message_index_offsets.items():
+        src.seek(off + 9 + 2)
+        (n,) = struct.unpack("<I", src.read(4))
+        pairs = np.frombuffer(src.read(n), dtype="<u8").reshape(-1, 2)
+        index[ch] = (pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64))
+    return data, index
 
 
 def _compressor(name: str):

@@ -128,13 +128,15 @@ def _write(s: Scan, f) -> int:
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
     kept = 0
-    for rec in s.records:
+    for rec in s.definitions():  # schemas before the channels that use them
         if isinstance(rec, Schema) and rec.id not in schema_ids:
             schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-        elif isinstance(rec, Channel) and rec.id not in channel_ids:
+    for rec in s.definitions():
+        if isinstance(rec, Channel) and rec.id not in channel_ids:
             channel_ids[rec.id] = w.register_channel(
                 rec.topic, rec.message_encoding, schema_ids.get(rec.schema_id, 0), rec.metadata)
-        elif isinstance(rec, Message) and rec.channel_id in channel_ids:
+    for rec in s.records:
+        if isinstance(rec, Message) and rec.channel_id in channel_ids:
             w.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data,
                           rec.publish_time, rec.sequence)
             kept += 1

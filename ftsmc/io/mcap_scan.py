@@ -117,10 +117,19 @@ class Scan:
     chunk_indexes: list[ChunkIndex] = field(default_factory=list)
     #: Checks of the summary against the data that failed, one sentence each.
     problems: list[str] = field(default_factory=list)
+    #: Schema and Channel records of the summary (copies of the data section's).
+    summary_definitions: list = field(default_factory=list)
 
     @property
     def messages(self) -> list[Message]:
         return [r for r in self.records if isinstance(r, Message)]
+
+    def definitions(self) -> list:
+        """Every Schema and Channel: the data section's, then the summary's copies of those
+        it lost (a damaged first chunk costs no channel of a finished file)."""
+        own = [r for r in self.records if isinstance(r, (Schema, Channel))]
+        have = {(type(r), r.id) for r in own}
+        return own + [r for r in self.summary_definitions if (type(r), r.id) not in have]
 
 
 def scan(path: str | os.PathLike, name: str = "FILE") -> Scan:
@@ -130,7 +139,7 @@ def scan(path: str | os.PathLike, name: str = "FILE") -> Scan:
     ------
     ConfigError
         ``name`` (the argument's name in the command line) when the file is missing,
-        unreadable, not an MCAP file, or has no readable header record.
+        unreadable, not an MCAP file, or has no readable record after the magic bytes.
     """
     p = Path(path)
     try:
@@ -147,9 +156,9 @@ def scan(path: str | os.PathLike, name: str = "FILE") -> Scan:
                               "bytes)", f"{p} ({size} bytes, starting {head!r})")
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
             result = _Scanner(buf, Scan(str(p), size)).run()
-    if result.header is None:
-        raise ConfigError(name, "an MCAP log (a readable header record after the magic "
-                          "bytes)", f"{p} ({size} bytes)")
+    if result.header is None and not result.records:
+        raise ConfigError(name, "an MCAP log (readable records after the magic bytes)",
+                          f"{p} ({size} bytes)")
     return result
 
 
@@ -222,6 +231,8 @@ class _Scanner:
             out.statistics = rec
         elif opcode == Opcode.CHUNK_INDEX:
             out.chunk_indexes.append(rec)
+        elif self.in_summary and isinstance(rec, (Schema, Channel)):
+            out.summary_definitions.append(rec)
         elif not self.in_summary and isinstance(rec, (Schema, Channel, Message, Attachment,
                                                       Metadata)):
             out.records.append(rec)
@@ -234,10 +245,14 @@ class _Scanner:
 
     def _plausible(self, pos: int) -> bool:
         """Whether a record header at ``pos`` is believable (or ``pos`` ends the file)."""
-        if pos == self.size:
+        if pos == self.size or (pos == self.size - len(MAGIC) and self.buf[pos:] == MAGIC):
             return True
         end = self._declared_end(pos)
-        return end is not None and self.buf[pos] in _KNOWN and end <= self.size
+        if end is None or self.buf[pos] not in _KNOWN:
+            return False
+        # A record cut by the end of the file (a killed run) still vouches for the one
+        # before it, if its length is believable.
+        return end <= self.size or end - pos - 9 < 1 << 32
 
     def _read_at(self, pos: int, strict: bool):
         """Parse the record at ``pos``: ``(opcode, end, record, chunk content)``."""
@@ -251,7 +266,15 @@ class _Scanner:
             raise _Bad(f"torn record (opcode 0x{opcode:02x}, {self.size - pos - 9} of "
                        f"{end - pos - 9} bytes)")
         body = self.buf[pos + 9 : end]
-        rec = _parse(opcode, body, strict)
+        rec, exact = _parse(opcode, body)
+        if not exact and strict:
+            raise _Bad(f"record of opcode 0x{opcode:02x} does not fill its length")
+        verified = getattr(rec, "uncompressed_crc", 0) != 0 or (
+            opcode == Opcode.ATTACHMENT and struct.unpack_from("<I", body, len(body) - 4)[0])
+        if not verified and not self._plausible(end):
+            # A record no CRC vouches for must at least end where another one starts (extra
+            # bytes, fields a later MCAP version adds, included): else its length is suspect.
+            raise _Bad(f"record of opcode 0x{opcode:02x} not followed by a record")
         inner = _chunk_records(rec) if opcode == Opcode.CHUNK else None
         return opcode, end, rec, inner
 
@@ -265,6 +288,8 @@ class _Scanner:
                 opcode, end, rec, _ = self._read_at(q, strict=True)
             except _Bad:
                 continue
+            if opcode == Opcode.MESSAGE:
+                continue  # no CRC, few checkable fields: not to be told from noise
             if opcode == Opcode.FOOTER:
                 if end == self.size - len(MAGIC):
                     return q
@@ -331,12 +356,12 @@ class _Scanner:
                                 "are intact")
 
 
-def _parse(opcode: int, body: bytes, strict: bool):
-    """One record from its body; ``strict``: it must fill its declared length exactly."""
+def _parse(opcode: int, body: bytes):
+    """One record from its body, and whether it filled its declared length exactly."""
     stream = ReadDataStream(io.BytesIO(body))
     try:
         if opcode == Opcode.MESSAGE:
-            return Message.read(stream, len(body))
+            return Message.read(stream, len(body)), True
         if opcode == Opcode.FOOTER and len(body) != 20:
             raise _Bad(f"footer of {len(body)} bytes (20 expected)")
         rec = _CLASSES[opcode].read(stream)
@@ -344,15 +369,15 @@ def _parse(opcode: int, body: bytes, strict: bool):
         raise
     except Exception as e:  # noqa: BLE001 - any failure to parse is damage
         raise _Bad(f"unreadable record (opcode 0x{opcode:02x}: {type(e).__name__})") from None
-    if stream.count > len(body) or (strict and stream.count != len(body)):
-        raise _Bad(f"record of opcode 0x{opcode:02x} does not fill its length")
+    if stream.count > len(body):
+        raise _Bad(f"record of opcode 0x{opcode:02x} runs past its length")
     if opcode == Opcode.ATTACHMENT:
         crc = struct.unpack_from("<I", body, len(body) - 4)[0]
         if crc and zlib.crc32(body[:-4]) != crc:
             raise _Bad(f"attachment {rec.name!r} does not match its CRC")
     if opcode == Opcode.CHUNK:
         _check_chunk_header(rec, body)
-    return rec
+    return rec, stream.count == len(body)
 
 
 def _check_chunk_header(chunk: Chunk, body: bytes) -> None:
@@ -366,17 +391,21 @@ def _check_chunk_header(chunk: Chunk, body: bytes) -> None:
         raise _Bad(f"chunk claims {chunk.uncompressed_size} bytes uncompressed", chunk)
 
 
-def _decompress(chunk: Chunk) -> bytes:
-    n = chunk.uncompressed_size
-    if chunk.compression == "zstd":
+def decompress_chunk(compression: str, data: bytes, n: int) -> bytes:
+    """A chunk's records from its compressed bytes, at most ``n`` bytes of output."""
+    if compression == "zstd":
         import zstandard  # noqa: PLC0415 - optional dependency of mcap
 
-        return zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=n)
-    if chunk.compression == "lz4":
+        return zstandard.ZstdDecompressor().decompress(data, max_output_size=n)
+    if compression == "lz4":
         import lz4.frame  # noqa: PLC0415
 
-        return lz4.frame.LZ4FrameDecompressor().decompress(chunk.data, max_length=n)
-    return chunk.data
+        return lz4.frame.LZ4FrameDecompressor().decompress(data, max_length=n)
+    return bytes(data)
+
+
+def _decompress(chunk: Chunk) -> bytes:
+    return decompress_chunk(chunk.compression, chunk.data, chunk.uncompressed_size)
 
 
 def _chunk_records(chunk: Chunk) -> list:
@@ -400,7 +429,7 @@ def _chunk_records(chunk: Chunk) -> list:
             raise _Bad("damaged chunk (a record inside runs past its end)", chunk)
         if opcode in (Opcode.MESSAGE, Opcode.SCHEMA, Opcode.CHANNEL):
             try:
-                records.append(_parse(opcode, data[pos + 9 : end], strict=False))
+                records.append(_parse(opcode, data[pos + 9 : end])[0])
             except _Bad as bad:
                 raise _Bad(f"damaged chunk ({bad})", chunk) from None
         pos = end

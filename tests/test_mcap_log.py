@@ -279,9 +279,29 @@ def test_metadata_and_attachment_make_the_log_self_describing(tmp_path):
     assert meta["run_end"]["rows"] == "200"
     assert attachments["model.xml"].data == MODEL_XML.encode()
     assert attachments["model.xml"].media_type == "application/xml"
-    # Summary: statistics agree with the messages; the finished log was compacted.
+    # Summary: statistics agree with the messages, chunks span at most 0.1 s of sim time.
     assert summary.statistics.message_count == 4 * 200 + 2
-    assert len(summary.chunk_indexes) == 1
+    spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in summary.chunk_indexes]
+    assert max(spans) <= 0.1
+
+
+def test_compaction_keeps_every_record_in_few_chunks(tmp_path):
+    rows = synthetic_rows(3.0)
+    events = [(0.5, "safety_clamp", "x"), (2.0, "mode", "y")]
+    plain, packed = tmp_path / "plain.mcap", tmp_path / "packed.mcap"
+    write_run(plain, rows, events)
+    write_run(packed, rows, events, compact=True)
+    a, b = info(plain), info(packed)
+    assert b["complete"] and b["chunk_count"] < a["chunk_count"] // 10
+    assert b["chunks_verified"] == b["chunk_count"]
+    assert b["channels"] == a["channels"] and b["attachments"] == a["attachments"]
+    assert {k: v for k, v in b["metadata"].items() if k != "run_end"} == {
+        k: v for k, v in a["metadata"].items() if k != "run_end"}
+    da, db = decoded(plain), decoded(packed)
+    for topic, msgs in da.items():
+        assert [(m.log_time_ns, m.sequence) for m in db[topic]] == [
+            (m.log_time_ns, m.sequence) for m in msgs], topic
+    assert not list(tmp_path.glob(".*partial"))
 
 
 def test_van_der_pol_run_has_no_cart_pole_topics(tmp_path):

@@ -321,7 +321,8 @@ def make_sink(
     if mcap is not None:
         from .mcap_log import McapSink
 
-        sinks.append(McapSink(mcap, log_rate_hz=log_rate_hz, time_base=time_base))
+        # Compacted at finish: plain Rerun imports a log of few large chunks much sooner.
+        sinks.append(McapSink(mcap, log_rate_hz=log_rate_hz, time_base=time_base, compact=True))
     rerun_modes = [
         ("spawn", {}) if rerun_spawn else None,
         ("connect", {"url": rerun_connect}) if rerun_connect else None,

@@ -127,7 +127,8 @@ class McapSink:
         file and renamed over the log). Rerun's importer takes far longer over many small
         chunks, and draws the 3D scene only once it has read the whole file; the 0.1 s chunks
         are what bounds the loss of a killed run, and a run killed while compacting keeps its
-        uncompacted, finished log.
+        uncompacted, finished log. Costs about 10 us per logged row at finish (a one-off
+        pause after the loop); ``ftsmc run`` turns it on (:func:`ftsmc.io.make_sink`).
     controller_state : bool
         Also log ``/controller/state`` (every field as a named field of its own message type,
         for Foxglove, rosbags and ``ros2 bag``).
@@ -146,7 +147,7 @@ class McapSink:
         log_rate_hz: float | None = None,
         time_base: str = "sim",
         controller_state: bool = True,
-        compact: bool = True,
+        compact: bool = False,
         chunk_crc: bool = True,
     ):
         from ftsmc.errors import ConfigError  # noqa: PLC0415

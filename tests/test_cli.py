@@ -59,7 +59,8 @@ def test_toml_scenario_file_extends_a_builtin(tmp_path):
     (["run", "nope"], "scenario must satisfy a built-in name"),
     (["run", "missing.toml"], "scenario must satisfy an existing TOML file"),
     (["run", "swingup", "--port", "/dev/ttyUSB0"],
-     "--port/--arm/--calibration must satisfy only with --backend hardware"),
+     "--port/--arm/--calibration/--watchdog-timeout/--link-timeout/--realtime-priority must "
+     "satisfy only with --backend hardware"),
     (["run", "swingup", "--backend", "hardware"],
      "--port must satisfy a serial port path with --backend hardware"),
 ])
@@ -133,7 +134,8 @@ def test_a_run_that_cannot_reach_its_rig_stops_with_one_line_and_exit_code_1(tmp
                    "--out", str(tmp_path / "o"), "--no-progress")
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and lines[0].startswith("ftsmc: run stopped: HandshakeError")
+    assert len(lines) == 1 and lines[0].startswith("ftsmc: run stopped: cannot open ")
+    assert str(tmp_path / "none") in lines[0]
 
 
 # -- exit codes, output folders, strict JSON ---------------------------------------------------

@@ -24,8 +24,9 @@ from mcap.reader import make_reader
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
 
+from ftsmc.bench.logging import benchmark_log_cost
 from ftsmc.io import CartPoleGeometry, RunInfo, TeeSink, cdr, collect_versions, run_guard
-from ftsmc.io.mcap_log import McapSink, benchmark_log_cost, format_info, info, recover
+from ftsmc.io.mcap_log import McapSink, format_info, info, recover
 from ftsmc.io.topics import plan_topics
 from ftsmc.io.urdf import cart_pole_urdf, pole_quaternion
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
@@ -198,7 +199,7 @@ def test_round_trip_every_message_decodes(tmp_path):
     msgs = decoded(path)
     counts = {k: len(v) for k, v in msgs.items()}
     assert counts == {"/robot_description": 1, "/joint_states": n, "/tf": n, "/controller": n,
-                      "/events": 2, "/metrics": 1}
+                      "/controller/state": n, "/events": 2, "/metrics": 1}
 
     col = {f: i for i, f in enumerate(FIELDS)}
     ctrl = msgs["/controller"]
@@ -209,6 +210,12 @@ def test_round_trip_every_message_decodes(tmp_path):
                        for m in ctrl])
     np.testing.assert_array_equal(stamps, np.rint(np.array(rows)[:, 0] * 1e9).astype(np.int64))
     assert [m.log_time_ns for m in ctrl] == list(stamps)
+    # The same values, one named field each (what Foxglove plots as /controller/state.e1).
+    state = msgs["/controller/state"]
+    for k in (0, 1234, n - 1):
+        assert {f: getattr(state[k].ros_msg, f) for f in FIELDS[1:]} == dict(
+            zip(FIELDS[1:], rows[k][1:], strict=True))
+    assert [m.log_time_ns for m in state] == list(stamps)
 
     js = msgs["/joint_states"][1234].ros_msg
     r = rows[1234]
@@ -273,9 +280,28 @@ def test_metadata_and_attachment_make_the_log_self_describing(tmp_path):
     assert attachments["model.xml"].data == MODEL_XML.encode()
     assert attachments["model.xml"].media_type == "application/xml"
     # Summary: statistics agree with the messages, chunks span at most 0.1 s of sim time.
-    assert summary.statistics.message_count == 3 * 200 + 2
+    assert summary.statistics.message_count == 4 * 200 + 2
     spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in summary.chunk_indexes]
     assert max(spans) <= 0.1
+
+
+def test_compaction_keeps_every_record_in_few_chunks(tmp_path):
+    rows = synthetic_rows(3.0)
+    events = [(0.5, "safety_clamp", "x"), (2.0, "mode", "y")]
+    plain, packed = tmp_path / "plain.mcap", tmp_path / "packed.mcap"
+    write_run(plain, rows, events)
+    write_run(packed, rows, events, compact=True)
+    a, b = info(plain), info(packed)
+    assert b["complete"] and b["chunk_count"] < a["chunk_count"] // 10
+    assert b["chunks_verified"] == b["chunk_count"]
+    assert b["channels"] == a["channels"] and b["attachments"] == a["attachments"]
+    assert {k: v for k, v in b["metadata"].items() if k != "run_end"} == {
+        k: v for k, v in a["metadata"].items() if k != "run_end"}
+    da, db = decoded(plain), decoded(packed)
+    for topic, msgs in da.items():
+        assert [(m.log_time_ns, m.sequence) for m in db[topic]] == [
+            (m.log_time_ns, m.sequence) for m in msgs], topic
+    assert not list(tmp_path.glob(".*partial"))
 
 
 def test_van_der_pol_run_has_no_cart_pole_topics(tmp_path):
@@ -288,8 +314,9 @@ def test_van_der_pol_run_has_no_cart_pole_topics(tmp_path):
         sink.log_row([t, math.sin(t), math.cos(t), 0.1, 0.0, 0.0, 0.2, 1.0])
     sink.finish({})
     msgs = decoded(path)
-    assert set(msgs) == {"/controller", "/metrics"}
+    assert set(msgs) == {"/controller", "/controller/state", "/metrics"}
     assert list(msgs["/controller"][5].ros_msg.name) == list(fields[1:])
+    assert msgs["/controller/state"][5].ros_msg.chi_hat == 1.0
     assert len(msgs["/controller"]) == 300
 
 
@@ -383,7 +410,7 @@ def test_sigkill_loses_at_most_one_chunk_and_recovers(tmp_path, paced):
     torn = info(path)
     assert not torn["complete"]
     out = tmp_path / "recovered.mcap"
-    kept = recover(path, out)
+    kept = recover(path, out).kept
     d = info(out)
     assert d["complete"]
     assert d["message_count"] == kept
@@ -422,7 +449,7 @@ def test_sigterm_and_sigint_finish_the_file(tmp_path):
 
 def test_recover_a_file_cut_in_the_middle_of_a_chunk(tmp_path):
     path = tmp_path / "run.mcap"
-    write_run(path, synthetic_rows(2.0))
+    write_run(path, synthetic_rows(2.0), compact=False)  # the 0.1 s chunks a kill leaves
     data = path.read_bytes()
     with open(path, "rb") as f:
         chunks = make_reader(f).get_summary().chunk_indexes
@@ -430,11 +457,11 @@ def test_recover_a_file_cut_in_the_middle_of_a_chunk(tmp_path):
     torn = tmp_path / "torn.mcap"
     torn.write_bytes(data[:cut])
     assert "torn record" in info(torn)["stopped_at"]
-    kept = recover(torn, tmp_path / "fixed.mcap")
+    kept = recover(torn, tmp_path / "fixed.mcap").kept
     msgs = decoded(tmp_path / "fixed.mcap")
     # Chunk 0 holds the URDF; chunks 1 holds the first rows (3 messages per row).
     rows_kept = len(msgs["/controller"])
-    assert kept == 1 + 3 * rows_kept
+    assert kept == 1 + 4 * rows_kept  # joint states, controller, controller state, tf
     assert rows_kept > 0 and rows_kept == len(msgs["/tf"])
 
 
@@ -463,7 +490,7 @@ def test_time_based_chunks_bound_what_a_kill_loses(tmp_path):
     """A chunk is on disk as soon as its period of sim time has been logged."""
     for period in (0.1, 0.5):
         path = tmp_path / f"sync{period}.mcap"
-        sink = McapSink(path, chunk_period_s=period)
+        sink = McapSink(path, chunk_period_s=period, compact=False)
         sink.start(FIELDS, run_info())
         for r in synthetic_rows(2.0)[:1501]:
             sink.log_row(r)
@@ -476,3 +503,68 @@ def test_time_based_chunks_bound_what_a_kill_loses(tmp_path):
             chunks = make_reader(f).get_summary().chunk_indexes
         spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in chunks]
         assert max(spans) <= period
+
+
+# --------------------------------------------------------------------------- ROS 2 tools
+@pytest.mark.parametrize("store_name", ["ROS2_HUMBLE", "ROS2_JAZZY"])
+def test_rosbags_decodes_every_message_and_reads_the_qos(tmp_path, store_name):
+    """rosbags (an independent reader) decodes every message with its own typestore (types it
+    lacks registered from the log's schemas) and parses each channel's offered QoS."""
+    from rosbags.interfaces import QosDurability, QosReliability
+    from rosbags.rosbag2 import Reader
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    rows = synthetic_rows(1.0)
+    path = tmp_path / "run.mcap"
+    write_run(path, rows, [(0.5, "mode", "swing_up -> balance")])
+    store = get_typestore(getattr(Stores, store_name))
+    counts: dict[str, int] = {}
+    with Reader(path) as reader:
+        for c in reader.connections:
+            qos = c.ext.offered_qos_profiles
+            assert len(qos) == 1 and qos[0].reliability == QosReliability.RELIABLE, c.topic
+            latched = c.topic == "/robot_description"
+            assert qos[0].durability == (QosDurability.TRANSIENT_LOCAL if latched
+                                         else QosDurability.VOLATILE), c.topic
+            if c.msgtype not in store.types:
+                store.register(get_types_from_msg(c.msgdef.data, c.msgtype))
+        last = {}
+        for c, _t, raw in reader.messages():
+            last[c.topic] = store.deserialize_cdr(raw, c.msgtype)
+            counts[c.topic] = counts.get(c.topic, 0) + 1
+    n = len(rows)
+    assert counts == {"/robot_description": 1, "/joint_states": n, "/tf": n, "/controller": n,
+                      "/controller/state": n, "/events": 1, "/metrics": 1}
+    state = last["/controller/state"]
+    assert state.__msgtype__ == "ftsmc_msgs/msg/ControllerState"
+    assert [getattr(state, f) for f in FIELDS[1:]] == rows[-1][1:]
+
+
+def test_wall_clock_time_base_and_log_rate(tmp_path):
+    import time
+
+    path = tmp_path / "wall.mcap"
+    before = time.time_ns()
+    sink = McapSink(path, time_base="wall", log_rate_hz=50.0)
+    sink.start(FIELDS, run_info())
+    rows = synthetic_rows(1.0)
+    for r in rows:
+        sink.log_row(r)
+    sink.log_event(0.5, "mode", "x")
+    sink.finish({})
+    run = info(path)["metadata"]["run"]
+    start = int(run["start_time_ns"])
+    assert before - 1000 <= start <= time.time_ns() and run["time_base_kind"] == "wall"
+    msgs = decoded(path, ["/controller", "/events"])
+    ctrl = msgs["/controller"]
+    # Rows at the 50 Hz grid: t = 0, 0.02, ... 0.98 s (the first row of each period).
+    assert [round((m.log_time_ns - start) * 1e-9, 9) for m in ctrl] == [
+        round(k * 0.02, 9) for k in range(50)]
+    stamp = ctrl[7].ros_msg.header.stamp
+    assert stamp.sec * 10**9 + stamp.nanosec == ctrl[7].log_time_ns
+    assert [m.log_time_ns - start for m in msgs["/events"]] == [500_000_000]
+    from ftsmc.io.rerun_view import read_controller
+
+    fields, data = read_controller(path)  # back on the run's own time axis
+    np.testing.assert_allclose(data[:, 0], np.arange(50) * 0.02, atol=1e-9)
+    np.testing.assert_array_equal(data[:, 1:], np.array(rows)[::20, 1:])

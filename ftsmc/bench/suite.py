@@ -136,7 +136,7 @@ def run_bench(quick: bool = False,
 
 
 _OPTIONAL = ("MuJoCo rig closed loop and step rates", "MCAP logging at the control rate",
-             "batch engine (N = 256)", "hardware wire codec")
+             "MCAP row and chunk-CRC cost", "batch engine (N = 256)", "hardware wire codec")
 
 
 def _optional_benches(quick: bool, step: Callable[[str], None]) -> dict:
@@ -144,14 +144,15 @@ def _optional_benches(quick: bool, step: Callable[[str], None]) -> dict:
     hardware wire codec."""
     from ftsmc.bench.batch import batch_bench
     from ftsmc.bench.hardware import benchmark_codec
+    from ftsmc.bench.logging import log_cost_bench
     from ftsmc.bench.mujoco_loop import logging_bench, mujoco_bench
 
     out: dict = {}
-    for what, bench in zip(_OPTIONAL[:3], (mujoco_bench, logging_bench, batch_bench),
-                           strict=True):
+    for what, bench in zip(_OPTIONAL[:4], (mujoco_bench, logging_bench, log_cost_bench,
+                                           batch_bench), strict=True):
         step(what)
         out.update(bench(quick))
-    step(_OPTIONAL[3])
+    step(_OPTIONAL[4])
     codec = benchmark_codec(n_pairs=5000 if quick else 50000)
     out["hardware_codec"] = {k: v for k, v in codec.items() if isinstance(v, float)}
     return out

@@ -25,10 +25,13 @@ def format_summary(summary: dict) -> str:
 
 
 def _backend_args(request: RunRequest) -> list[str]:
-    """The backend flags of a hardware run, for the recorded rerun command."""
+    """The logging and backend flags of a run, for the recorded rerun command."""
+    out = [] if request.log_rate_hz is None else ["--log-rate", str(request.log_rate_hz)]
+    if request.log_time != "sim":
+        out += ["--log-time", request.log_time]
     if request.backend != "hardware":
-        return []
-    out = ["--backend", "hardware", "--port", request.port]
+        return out
+    out += ["--backend", "hardware", "--port", request.port]
     if request.calibration:
         out += ["--calibration", request.calibration]
     for flag, value in link_flags(request).items():
@@ -40,6 +43,7 @@ def _request(args) -> RunRequest:
     return RunRequest(
         scenario=args.scenario, overrides=tuple(args.set or ()), duration_s=args.duration,
         seed=args.seed, out=args.out, overwrite=args.overwrite, log=not args.no_log,
+        log_rate_hz=args.log_rate, log_time=args.log_time,
         progress=not args.no_progress, backend=args.backend, port=args.port, arm=args.arm,
         calibration=args.calibration, watchdog_timeout_s=args.watchdog_timeout,
         link_timeout_s=args.link_timeout, realtime_priority=args.realtime_priority,
@@ -95,6 +99,10 @@ def register(sub) -> None:
                      help="reuse a non-empty output folder (its run files are replaced)")
     run.add_argument("--no-progress", action="store_true", help="no progress bar")
     run.add_argument("--no-log", action="store_true", help="do not write DIR/run.mcap")
+    run.add_argument("--log-rate", type=float, metavar="HZ",
+                     help="log at most HZ rows per second of run (default: every step)")
+    run.add_argument("--log-time", choices=("sim", "wall"), default="sim",
+                     help="MCAP times from t = 0 (sim, default) or on the wall clock (wall)")
     run.add_argument("--rerun", action="store_true", help="spawn a Rerun viewer, stream live")
     run.add_argument("--rerun-connect", metavar="URL", help="stream to a running Rerun viewer")
     run.add_argument("--rerun-serve", action="store_true",

@@ -47,6 +47,8 @@ class RunRequest:
     out: str | None = None
     overwrite: bool = False
     log: bool = True
+    log_rate_hz: float | None = None
+    log_time: str = "sim"
     progress: bool = False
     backend: str = "scenario"
     port: str | None = None
@@ -185,7 +187,8 @@ def _run_with_sinks(request: RunRequest, built, config: dict, out: Path, run_inf
     log_path = out / "run.mcap" if request.log else None
     sink = make_sink(log_path, rerun_spawn=request.rerun_spawn,
                      rerun_connect=request.rerun_connect, rerun_serve=request.rerun_serve,
-                     rerun_save=request.rerun_save)
+                     rerun_save=request.rerun_save, log_rate_hz=request.log_rate_hz,
+                     time_base=request.log_time)
     with run_guard(sink, handle_sigterm=handle_sigterm):
         result = runner.run_closed_loop(
             built.env, built.controller, built.reference, state_keys=built.state_keys,

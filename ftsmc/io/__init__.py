@@ -41,7 +41,6 @@ __all__ = [
     # lazily imported
     "McapSink",
     "RerunSink",
-    "benchmark_log_cost",
     "info",
     "format_info",
     "recover",
@@ -50,10 +49,9 @@ __all__ = [
 
 _LAZY = {
     "McapSink": "ftsmc.io.mcap_log",
-    "benchmark_log_cost": "ftsmc.io.mcap_log",
-    "info": "ftsmc.io.mcap_log",
-    "format_info": "ftsmc.io.mcap_log",
-    "recover": "ftsmc.io.mcap_log",
+    "info": "ftsmc.io.mcap_info",
+    "format_info": "ftsmc.io.mcap_info",
+    "recover": "ftsmc.io.mcap_recover",
     "RerunSink": "ftsmc.io.rerun_live",
     "view": "ftsmc.io.rerun_view",
 }
@@ -296,6 +294,8 @@ def make_sink(
     rerun_connect: str | None = None,
     rerun_serve: bool = False,
     rerun_save: str | Path | None = None,
+    log_rate_hz: float | None = None,
+    time_base: str = "sim",
 ) -> TeeSink:
     """The sinks a CLI run asks for, behind one :class:`TeeSink`.
 
@@ -311,12 +311,17 @@ def make_sink(
         ``--rerun-serve``: serve gRPC and the web viewer on 127.0.0.1.
     rerun_save : path, optional
         ``--rerun-save FILE.rrd``: write a Rerun recording.
+    log_rate_hz : float, optional
+        ``--log-rate HZ``: the MCAP log keeps at most this many rows per second of run.
+    time_base : {"sim", "wall"}
+        ``--log-time``: MCAP message times from ``t = 0`` or on the wall clock.
     """
     sinks: list[RunSink] = []
     if mcap is not None:
         from .mcap_log import McapSink
 
-        sinks.append(McapSink(mcap))
+        # Compacted at finish: plain Rerun imports a log of few large chunks much sooner.
+        sinks.append(McapSink(mcap, log_rate_hz=log_rate_hz, time_base=time_base, compact=True))
     rerun_modes = [
         ("spawn", {}) if rerun_spawn else None,
         ("connect", {"url": rerun_connect}) if rerun_connect else None,

@@ -45,8 +45,8 @@ def _free_port() -> int:
 
 def _served_swingup():
     """A 4 s swing-up streamed to a serve-mode sink; returns the sink (server still up)."""
-    from ftsmc.cli.logs import run_info
     from ftsmc.experiment import runner, scenarios
+    from ftsmc.experiment.run_record import run_info
     from ftsmc.io.rerun_live import RerunSink
 
     config = scenarios.load_scenario("swingup")

@@ -132,7 +132,7 @@ def _closed_loop_rate(duration_s: float, repeats: int, log_dir: str | None = Non
     for i in range(repeats):
         sinks = []
         if log_dir is not None:
-            from ftsmc.cli.logs import run_info
+            from ftsmc.experiment.run_record import run_info
             from ftsmc.io.mcap_log import McapSink
 
             sinks = [McapSink(f"{log_dir}/bench-{i}.mcap")]

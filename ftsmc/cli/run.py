@@ -5,8 +5,8 @@ from __future__ import annotations
 
 import sys
 
-from ftsmc.cli.logs import rerun_command, run_info
 from ftsmc.errors import RunStoppedError
+from ftsmc.experiment.run_record import rerun_command, run_info
 from ftsmc.experiment.session import RunRequest, SessionOutcome, link_flags, run_session
 
 __all__ = ["format_summary", "register"]

@@ -296,10 +296,10 @@ CHILD = textwrap.dedent("""
     env = envs.make("hardware", port=sys.argv[1], arm=True, initial="current",
                     calibration=EmulatorOptions().calibration_dict())
     def loop():
-        env.reset()
+        ts = env.reset()
         print("running", flush=True)
-        while True:
-            env.step(np.array([0.8]))
+        while True:  # +-0.8 N keeps the cart near the centre, far from the end stops
+            ts = env.step(np.array([0.8 if ts.observation["x"] < 0.02 else -0.8]))
     if sys.argv[2] == "with":
         with env:
             loop()
@@ -330,8 +330,8 @@ def test_signal_stops_the_motor_before_the_process_ends(rig, sig, style):
     emu.stop()
     frames = host_frames(emu)
     assert ends_with_zero_then_disarm(frames)
-    command = REFERENCE_CALIBRATION.motor_command(0.8)
-    assert frames.count(("FORCE_COMMAND", command)) >= 100  # 0.8 N ran for 0.2 s
+    pushes = {("FORCE_COMMAND", REFERENCE_CALIBRATION.motor_command(f)) for f in (0.8, -0.8)}
+    assert sum(frame in pushes for frame in frames) >= 100  # +-0.8 N ran for 0.2 s
 
 
 # -- faults ---------------------------------------------------------------------------------

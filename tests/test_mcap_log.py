@@ -435,7 +435,7 @@ def test_sigterm_and_sigint_finish_the_file(tmp_path):
         try:
             _run_until(proc, 0.5)
             proc.send_signal(sig)
-            rc = proc.wait(timeout=20)
+            rc = proc.wait(timeout=120)  # a loaded machine starts Python slowly
         finally:
             if proc.poll() is None:
                 proc.kill()

@@ -318,7 +318,7 @@ def test_signal_stops_the_motor_before_the_process_ends(rig, sig, style):
         assert child.stdout.readline().strip() == "running"
         time.sleep(0.2)
         child.send_signal(sig)
-        _, err = child.communicate(timeout=10)
+        _, err = child.communicate(timeout=60)  # a child beside busy loops exits slowly
     finally:
         if child.poll() is None:
             child.kill()

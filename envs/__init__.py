@@ -1,12 +1,12 @@
 """Every plant the controller can drive, behind one ``dm_env`` interface.
 
-The interface is documented in :mod:`envs.interface`.
+The interface is documented in :mod:`ftsmc.envs.interface`.
 
 Build any of them with :func:`make`::
 
-    env = envs.make("pendulum", duration_s=20.0)
-    env = envs.make("vdp", disturbance="triangle")
-    env = envs.make("mujoco", rail="unlimited")
+    env = ftsmc.envs.make("pendulum", duration_s=20.0)
+    env = ftsmc.envs.make("vdp", disturbance="triangle")
+    env = ftsmc.envs.make("mujoco", rail="unlimited")
 """
 
 from __future__ import annotations
@@ -17,14 +17,14 @@ from typing import Any
 
 __all__ = ["PLANTS", "make"]
 
-#: name -> "module:class" of each plant. Imported lazily so that ``envs.make("vdp")`` never imports
-#: MuJoCo and the hardware adapter never imports the simulator.
+#: name -> "module:class" of each plant. Imported lazily so that ``ftsmc.envs.make("vdp")`` never
+#: imports MuJoCo and the hardware adapter never imports the simulator.
 PLANTS: dict[str, str] = {
-    "vdp": "envs.analytic:VanDerPolPlant",
-    "duffing": "envs.analytic:DuffingPlant",
-    "pendulum": "envs.analytic:ReducedPendulumPlant",
-    "mujoco": "envs.mujoco_rig:MujocoCartPendulum",
-    "hardware": "envs.hardware:HardwareCartPendulum",
+    "vdp": "ftsmc.envs.analytic:VanDerPolPlant",
+    "duffing": "ftsmc.envs.analytic:DuffingPlant",
+    "pendulum": "ftsmc.envs.analytic:ReducedPendulumPlant",
+    "mujoco": "ftsmc.envs.mujoco_rig:MujocoCartPendulum",
+    "hardware": "ftsmc.envs.hardware:HardwareCartPendulum",
 }
 
 

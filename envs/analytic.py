@@ -4,7 +4,7 @@
 * :class:`ReducedPendulumPlant`: the cart-pendulum whose pole obeys Eq. (42) exactly (plus the
   disturbance ``d`` in the theta channel) and whose cart obeys the full frictionless cart-pole
   equation, so it exposes the same observation (theta, theta_dot, x, x_dot) as the MuJoCo rig
-  and the hardware adapter (see :mod:`envs.interface`).
+  and the hardware adapter (see :mod:`ftsmc.envs.interface`).
 
 Each control period of ``control_timestep_s`` is integrated in ``physics_substeps`` RK4 steps
 with the command held constant (zero-order hold). The disturbance is evaluated at every RK4 stage
@@ -110,7 +110,7 @@ class _AnalyticPlant(dm_env.Environment):
 
     def diagnostics(self) -> dict[str, float]:
         """True accelerations at the start of the last period, the applied command and the
-        guard's counters (see :mod:`envs.interface`)."""
+        guard's counters (see :mod:`ftsmc.envs.interface`)."""
         return dict(self._diag)
 
     # -- integration ----------------------------------------------------------------------

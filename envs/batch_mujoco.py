@@ -1,26 +1,26 @@
 """N MuJoCo cart-pendulum rigs stepped together: :class:`BatchMujocoCartPendulum`.
 
-The batch takes ``N`` fully built :class:`envs.mujoco_rig.MujocoCartPendulum` instances (each
+The batch takes ``N`` fully built :class:`ftsmc.envs.mujoco_rig.MujocoCartPendulum` instances (each
 with its own perturbed model, guard, sensors, disturbances and seed, all validated by the
 single-env constructor) and steps their compiled models (``env.rig_physics``, an
-:class:`envs.rig_physics.RigPhysics`) on one :class:`mujoco.batch.Batch`: MuJoCo 4's thread pool
-runs the ``N`` simulations of a step in C (bit-identical to one ``mj_step`` loop per
-simulation, at any thread count), each on its own compiled model (``Batch.set_models``).
-Everything the single env does in Python around ``mj_step`` is done here on arrays of shape
-``(N,)``, in the same order and with the same arithmetic, by the same classes where the speed
-of the scalar path allows:
+:class:`ftsmc.envs.rig_physics.RigPhysics`) on one :class:`mujoco.batch.Batch`: MuJoCo 4's thread
+pool runs the ``N`` simulations of a step in C (bit-identical to one ``mj_step`` loop per
+simulation, at any thread count), each on its own compiled model (``Batch.set_models``). Everything
+the single env does in Python around ``mj_step`` is done here on arrays of shape ``(N,)``, in the
+same order and with the same arithmetic, by the same classes where the speed of the scalar path
+allows:
 
-1. the safety guard: :class:`envs.safety.GuardArray`, built from each env's
-   :class:`~envs.safety.SafetyGuard` configuration (non-finite commands: raise -> the instance
+1. the safety guard: :class:`ftsmc.envs.safety.GuardArray`, built from each env's
+   :class:`~ftsmc.envs.safety.SafetyGuard` configuration (non-finite commands: raise -> the instance
    ends with an error, ``"stop"`` -> safe stop; soft rail stop on the true cart position, clamp,
    rate limit, with the guard's counters);
 2. the theta-channel disturbance as the hinge torque that adds ``d`` to theta'' (and the cart,
    pole-force and pole-torque disturbances), re-evaluated at every physics step;
-3. the measurement chain: :class:`envs.sensors.MeasurementChain` over the ``N`` rigs' sensor
+3. the measurement chain: :class:`ftsmc.envs.sensors.MeasurementChain` over the ``N`` rigs' sensor
    options, the very class the single env runs with ``N = 1`` (each rig's noise comes from its
    own generator seeded with its ``seed``);
 4. termination: safety stop, duration reached, MuJoCo warning (the instance ends with an error,
-   where the single env raises :class:`envs.mujoco_rig.MujocoWarningError`).
+   where the single env raises :class:`ftsmc.envs.mujoco_rig.MujocoWarningError`).
 
 An instance that has ended is no longer stepped (``Batch.step(ids)``), so the others go on.
 
@@ -110,7 +110,7 @@ def _evaluate(d: dist.Disturbance, t: float, x1: np.ndarray, x2: np.ndarray, u: 
 
 
 class BatchMujocoCartPendulum:
-    """``N`` :class:`~envs.mujoco_rig.MujocoCartPendulum` rigs stepped together.
+    """``N`` :class:`~ftsmc.envs.mujoco_rig.MujocoCartPendulum` rigs stepped together.
 
     Parameters
     ----------
@@ -133,7 +133,7 @@ class BatchMujocoCartPendulum:
         The exception a rig's single env would have raised (unsafe command, MuJoCo warning).
     steps : ndarray of int (N,)
         Control periods each rig has run.
-    guard : envs.safety.GuardArray
+    guard : ftsmc.envs.safety.GuardArray
         The rigs' guards; ``guard.counters`` counts their interventions.
     """
 
@@ -169,7 +169,7 @@ class BatchMujocoCartPendulum:
 
     @classmethod
     def from_options(cls, options: Sequence, nthread: int = 0) -> BatchMujocoCartPendulum:
-        """The batch of rigs built from :class:`envs.rig_options.MujocoOptions`."""
+        """The batch of rigs built from :class:`ftsmc.envs.rig_options.MujocoOptions`."""
         return cls([MujocoCartPendulum.from_options(o) for o in options], nthread=nthread)
 
     def _setup_disturbances(self, envs: list[MujocoCartPendulum]) -> None:

@@ -1,23 +1,23 @@
 """``ftsmc/CartPole-v0``: the cart-pendulum as a Gymnasium swing-up and balance task.
 
 A thin wrapper over one :mod:`envs` ``dm_env`` plant -- the MuJoCo rig or the hardware adapter --
-and so over the same safety guard (:mod:`envs.safety`) that sits in front of every actuator. One
-Gymnasium step is one control period of the plant (1 ms by default); nothing is simulated here.
+and so over the same safety guard (:mod:`ftsmc.envs.safety`) that sits in front of every actuator.
+One Gymnasium step is one control period of the plant (1 ms by default); nothing is simulated here.
 
 Importing this module registers the id with Gymnasium::
 
     import gymnasium
-    env = gymnasium.make("envs.gym_env:ftsmc/CartPole-v0")       # imports this module first
-    env = gymnasium.make("envs.gym_env:ftsmc/CartPole-v0", imperfections="sensors")
+    env = gymnasium.make("ftsmc.envs.gym_env:ftsmc/CartPole-v0")       # imports this module first
+    env = gymnasium.make("ftsmc.envs.gym_env:ftsmc/CartPole-v0", imperfections="sensors")
 
 Spaces
     ``observation``: ``Box(4,)`` float64, ``[theta, theta_dot, x, x_dot]`` in rad, rad/s, m, m/s
-    (the plant's measured observation, :mod:`envs.interface`; theta is not wrapped, hanging is
+    (the plant's measured observation, :mod:`ftsmc.envs.interface`; theta is not wrapped, hanging is
     ``pi``). ``action``: ``Box(1,)`` float64, the cart force [N] in ``[-force_limit_n,
     force_limit_n]``; with ``normalized_action=True`` a unit action in ``[-1, 1]`` times
     ``force_limit_n``. Commands outside the box are clamped by the guard (counted in
-    ``info["guard"]``); a NaN or inf command raises :class:`envs.safety.UnsafeCommandError` and
-    never reaches the actuator.
+    ``info["guard"]``); a NaN or inf command raises :class:`ftsmc.envs.safety.UnsafeCommandError`
+    and never reaches the actuator.
 
 Reward (every step, from the observation after the step and the force the guard applied)
     ``r = (1 + cos theta) / 2 - 0.1 (x / x_lim)^2 - 0.01 (F / force_limit_n)^2``, with ``x_lim``
@@ -35,7 +35,7 @@ Truncation (``truncated=True``)
 
 Options
     ``backend``: ``"mujoco"`` (default) or ``"hardware"`` (``plant_options`` must then give
-    ``port``, ``arm``, ``calibration``, ...; see :class:`envs.hardware.HardwareCartPendulum`).
+    ``port``, ``arm``, ``calibration``, ...; see :class:`ftsmc.envs.hardware.HardwareCartPendulum`).
     ``task``: ``"swingup"`` (start hanging at rest, ``theta0 = pi``) or ``"balance"`` (start at a
     0.1 rad lean); the hardware backend's own ``initial`` option decides there.
     ``imperfections``: a preset name of :data:`IMPERFECTIONS` or a dict of MuJoCo rig options
@@ -53,11 +53,11 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
+import ftsmc.envs
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 
-import envs
 from ftsmc.errors import ConfigError
 
 from .interface import CART_POLE_OBSERVATIONS
@@ -72,7 +72,7 @@ TASKS = {"swingup": math.pi, "balance": 0.1}
 #: Reward weights on the cart excursion and the effort (see the module docstring).
 X_WEIGHT, FORCE_WEIGHT = 0.1, 0.01
 
-#: MuJoCo rig options that ``imperfections`` may set (see :class:`envs.mujoco_rig.
+#: MuJoCo rig options that ``imperfections`` may set (see :class:`ftsmc.envs.mujoco_rig.
 #: MujocoCartPendulum` for units and meaning).
 IMPERFECTION_OPTIONS = (
     "pole_counts_per_rev", "cart_counts_per_m", "velocity_from_counts", "velocity_cutoff_hz",
@@ -86,9 +86,9 @@ IMPERFECTION_OPTIONS = (
 
 
 def _sensor_preset() -> dict[str, Any]:
-    # The encoders of the emulated rig (envs.emulator), velocities estimated from counts as the
-    # hardware adapter does, and one control period of measurement delay.
-    from envs.emulator import EmulatorOptions
+    # The encoders of the emulated rig (ftsmc.envs.emulator), velocities estimated from counts as
+    # the hardware adapter does, and one control period of measurement delay.
+    from ftsmc.envs.emulator import EmulatorOptions
 
     rig = EmulatorOptions()
     return {"pole_counts_per_rev": rig.pole_counts_per_rev,
@@ -178,7 +178,7 @@ class CartPoleEnv(gymnasium.Env):
                               "its own)", imperfections)
         options.update(plant_options or {})
         self._options = options
-        self.plant = envs.make(backend, **options)
+        self.plant = ftsmc.envs.make(backend, **options)
         self._normalized = bool(normalized_action)
         self._force_limit = float(getattr(self.plant, "force_limit_n", math.inf))
         if self._normalized and not math.isfinite(self._force_limit):
@@ -202,7 +202,7 @@ class CartPoleEnv(gymnasium.Env):
             raise ConfigError("options", "empty (set the task at construction)", options)
         if seed is not None and self.backend == "mujoco":
             self.plant.close()
-            self.plant = envs.make("mujoco", **{**self._options, "seed": int(seed)})
+            self.plant = ftsmc.envs.make("mujoco", **{**self._options, "seed": int(seed)})
         ts = self.plant.reset()
         self._episode_over = False
         return self._observation(ts.observation), self._info()
@@ -251,7 +251,7 @@ class CartPoleEnv(gymnasium.Env):
 def register() -> None:
     """Register :data:`ENV_ID` with Gymnasium (done on import of this module)."""
     if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="envs.gym_env:CartPoleEnv")
+        gymnasium.register(id=ENV_ID, entry_point="ftsmc.envs.gym_env:CartPoleEnv")
 
 
 register()

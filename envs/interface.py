@@ -31,9 +31,9 @@ time ``env.time`` that the step ends on, as on hardware; the action is held (zer
 over the following control period.
 
 Time steps: ``reward`` is ``0.0`` (these are control plants, not RL tasks; the Gymnasium task
-``envs.gym_env`` defines one). A ``FIRST`` step (``reset()``) has reward and discount ``None``.
-``discount`` is ``1.0`` on every ``MID`` step and on a ``LAST`` step that ends the run at the
-configured duration (a truncation: the plant could go on). It is ``0.0`` on a ``LAST`` step that
+``ftsmc.envs.gym_env`` defines one). A ``FIRST`` step (``reset()``) has reward and discount
+``None``. ``discount`` is ``1.0`` on every ``MID`` step and on a ``LAST`` step that ends the run at
+the configured duration (a truncation: the plant could go on). It is ``0.0`` on a ``LAST`` step that
 ends the run for any other reason -- a safety stop of the guard, a non-finite plant state -- a
 termination: the plant may not go on. A run ends (``StepType.LAST``) when the plant reports
 ``stop_reason``; ``env.stop_reason`` then holds a one-line reason, else ``None``. The hardware
@@ -106,7 +106,8 @@ class Plant(Protocol):
 
 @runtime_checkable
 class GuardedPlant(Plant, Protocol):
-    """A plant whose commands pass a :class:`~envs.safety.SafetyGuard` (every backend here)."""
+    """A plant whose commands pass a :class:`~ftsmc.envs.safety.SafetyGuard` (every backend
+    here)."""
 
     guard: SafetyGuard
 
@@ -168,8 +169,8 @@ def command_from_action(action) -> float:
     real number (shape ``(1,)`` or ``()``).
 
     Anything else -- a complex number such as ``19j``, a string, a bool, ``None``, a wrong shape
-    -- raises :class:`envs.safety.UnsafeCommandError` (for a wrong shape its subclass
-    :class:`envs.safety.ActionShapeError`, also a ``ConfigError``) here, before any backend
+    -- raises :class:`ftsmc.envs.safety.UnsafeCommandError` (for a wrong shape its subclass
+    :class:`ftsmc.envs.safety.ActionShapeError`, also a ``ConfigError``) here, before any backend
     converts it, so it never reaches a wire or MuJoCo. Finite-ness is the guard's job.
     """
     if action.__class__ is float:

@@ -1,8 +1,9 @@
 """The MuJoCo cart-pendulum rig: ``models/cart_pendulum.xml`` behind the plant interface.
 
 :class:`MujocoCartPendulum` is a :class:`dm_env.Environment` with exactly the interface of
-:mod:`envs.interface`; the hardware adapter is the other implementation of it, and the two share
-:mod:`envs.sensors` (measurement chain) and :mod:`envs.safety` (the guard in front of the motor).
+:mod:`ftsmc.envs.interface`; the hardware adapter is the other implementation of it, and the two
+share :mod:`ftsmc.envs.sensors` (measurement chain) and :mod:`ftsmc.envs.safety` (the guard in front
+of the motor).
 
 Observation (the state at ``env.time``; with imperfections on, as the rig would measure it):
 
@@ -16,15 +17,15 @@ name          unit    range          MJCF element
 ============  ======  =============  ========================================================
 
 Action: ``force_n`` [N], shape ``(1,)``, in ``[-force_limit_n, force_limit_n]``, through
-:class:`envs.safety.SafetyGuard` to ``actuator force`` (a ``motor`` on ``slider``, gear 1).
+:class:`ftsmc.envs.safety.SafetyGuard` to ``actuator force`` (a ``motor`` on ``slider``, gear 1).
 
 The state is read from ``qpos``/``qvel`` after :func:`mujoco.mj_step`, not from
 ``sensordata``: ``mj_step`` evaluates sensors *before* it integrates, so ``sensordata`` holds the
 state one physics step earlier than ``data.time``.
 
-The options are :mod:`envs.rig_options`' frozen dataclasses; the model (variants built with
+The options are :mod:`ftsmc.envs.rig_options`' frozen dataclasses; the model (variants built with
 :class:`mujoco.MjSpec` from the same XML, addresses by name, geometry read back, warning
-bookkeeping) is :class:`envs.rig_physics.RigPhysics`, shared with the batch engine and the
+bookkeeping) is :class:`ftsmc.envs.rig_physics.RigPhysics`, shared with the batch engine and the
 device emulator. The hot path uses the raw ``mujoco.MjModel``/``MjData``; :attr:`MujocoCartPendulum.
 physics` gives dm_control's named view (``env.physics.named.data.qpos['slider']``) of the same
 data. MuJoCo warnings raise :class:`MujocoWarningError`, a dm_control ``PhysicsError``.
@@ -79,12 +80,13 @@ def _observation(theta, theta_dot, x, x_dot) -> OrderedDict[str, np.float64]:
 
 
 class MujocoCartPendulum(dm_env.Environment):
-    """Cart-inverted pendulum simulated by MuJoCo (see :mod:`envs.interface`).
+    """Cart-inverted pendulum simulated by MuJoCo (see :mod:`ftsmc.envs.interface`).
 
     All options are keywords (the ``plant_options`` of a scenario); they are routed by name to
-    the frozen option groups of :mod:`envs.rig_options` (:class:`~envs.rig_options.RigOptions`,
-    :class:`~envs.rig_options.SensorOptions`, :class:`~envs.rig_options.DisturbanceOptions`,
-    :class:`~envs.rig_options.EpisodeOptions`), which validate every one: a violation raises
+    the frozen option groups of :mod:`ftsmc.envs.rig_options`
+    (:class:`~ftsmc.envs.rig_options.RigOptions`, :class:`~ftsmc.envs.rig_options.SensorOptions`,
+    :class:`~ftsmc.envs.rig_options.DisturbanceOptions`,
+    :class:`~ftsmc.envs.rig_options.EpisodeOptions`), which validate every one: a violation raises
     :class:`ftsmc.errors.ConfigError` naming the option, the constraint and the value. Every
     imperfection is off by default. :meth:`from_options` takes the groups themselves.
 
@@ -113,7 +115,7 @@ class MujocoCartPendulum(dm_env.Environment):
         Guard limit on the rate of change of the force [N/s] (default ``inf`` = none).
     nonfinite : {"raise", "stop"}
         What the guard does with a NaN/inf command (never sent either way): raise
-        :class:`envs.safety.UnsafeCommandError`, or stop the run with zero force.
+        :class:`ftsmc.envs.safety.UnsafeCommandError`, or stop the run with zero force.
     cart_friction_n : float
         Coulomb friction of the cart (slider ``frictionloss``) [N] (default 0.1).
     cart_damping_ns_m : float
@@ -135,8 +137,8 @@ class MujocoCartPendulum(dm_env.Environment):
         Cart encoder counts per metre; ``None`` = no quantisation.
     velocity_from_counts : bool
         Estimate ``theta_dot`` and ``x_dot`` from the measured positions with
-        :class:`envs.sensors.CountsVelocityEstimator` (as the hardware adapter does) instead of
-        reporting the engine's velocities.
+        :class:`ftsmc.envs.sensors.CountsVelocityEstimator` (as the hardware adapter does) instead
+        of reporting the engine's velocities.
     velocity_cutoff_hz : float or None
         Low-pass cut-off of that estimator [Hz] (default 50); ``None`` = raw backward difference.
     theta_noise_std_rad, theta_dot_noise_std_rad_s, x_noise_std_m, x_dot_noise_std_m_s : float
@@ -155,7 +157,7 @@ class MujocoCartPendulum(dm_env.Environment):
         The paper's additive disturbance ``d(t, theta, theta_dot, u)`` of the theta channel
         [rad/s^2] (``ftsmc.disturbances.make_disturbance`` spec, default ``"none"``). Applied as
         the hinge torque that adds exactly ``d`` to theta'' (cart free), so it matches
-        :class:`envs.analytic.ReducedPendulumPlant`; evaluated at every physics step.
+        :class:`ftsmc.envs.analytic.ReducedPendulumPlant`; evaluated at every physics step.
     disturbance_cart_force_n : float or callable
         Force on the cart along +x [N] (``qfrc_applied`` on the slider), constant or ``f(t)``.
     disturbance_pole_force_n : float or callable
@@ -174,16 +176,16 @@ class MujocoCartPendulum(dm_env.Environment):
         Time of the latest observation [s].
     stop_reason : str or None
         Why the run ended (safety stop, duration, MuJoCo warning), else ``None``.
-    guard : envs.safety.SafetyGuard
+    guard : ftsmc.envs.safety.SafetyGuard
         The guard every command passes; ``guard.counters`` counts its interventions.
     params : ftsmc.models.CartPoleParameters
         The TRUE (possibly perturbed) physical parameters of the simulated plant.
     nominal_params : ftsmc.models.CartPoleParameters
         The parameters the perturbation scales refer to, read from the MJCF (the paper's for
         ``cart_pendulum.xml``, a test pins it): what a controller believes.
-    options : envs.rig_options.MujocoOptions
+    options : ftsmc.envs.rig_options.MujocoOptions
         The validated options, in their four groups.
-    rig_physics : envs.rig_physics.RigPhysics
+    rig_physics : ftsmc.envs.rig_physics.RigPhysics
         The compiled model, its data, addresses, geometry and warning watch.
     mj_model, mj_data : mujoco.MjModel, mujoco.MjData
         The engine's model and data (``rig_physics.model``, ``rig_physics.data``).
@@ -198,7 +200,7 @@ class MujocoCartPendulum(dm_env.Environment):
 
     @classmethod
     def from_options(cls, options: MujocoOptions) -> MujocoCartPendulum:
-        """The rig for validated :class:`~envs.rig_options.MujocoOptions`."""
+        """The rig for validated :class:`~ftsmc.envs.rig_options.MujocoOptions`."""
         return cls(options=options)
 
     def _setup(self, options: MujocoOptions) -> None:
@@ -469,7 +471,7 @@ class MujocoCartPendulum(dm_env.Environment):
 
 
 def _signature() -> inspect.Signature:
-    """``MujocoCartPendulum(**plant_options)``'s keywords, for :func:`envs.plant_options`."""
+    """``MujocoCartPendulum(**plant_options)``'s keywords, for :func:`ftsmc.envs.plant_options`."""
     params = [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD)]
     params += [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default)
                for name, default in option_defaults().items()]

@@ -1,12 +1,13 @@
 """The MuJoCo rig's options: frozen, validated dataclasses whose fields are ``plant_options``.
 
-``envs.make("mujoco", **plant_options)`` hands every keyword to :meth:`MujocoOptions.from_kwargs`,
-which routes it by name to one of four groups:
+``ftsmc.envs.make("mujoco", **plant_options)`` hands every keyword to
+:meth:`MujocoOptions.from_kwargs`, which routes it by name to one of four groups:
 
 * :class:`RigOptions` -- what is built into the MuJoCo model and the guard: timing, integrator,
   rail, force and rate limits, friction, damping, armature, actuator lag, the TRUE plant's
   perturbation scales, the MJCF file;
-* :class:`SensorOptions` -- the measurement chain (:mod:`envs.sensors`): encoders, velocity from
+* :class:`SensorOptions` -- the measurement chain (:mod:`ftsmc.envs.sensors`): encoders, velocity
+from
   counts, Gaussian noise, delay, and the noise seed;
 * :class:`DisturbanceOptions` -- the paper's theta-channel disturbance and the forces on the cart
   and the pole;
@@ -36,7 +37,7 @@ __all__ = ["INTEGRATOR_NAMES", "LIMITS", "RAILS", "DisturbanceOptions", "Episode
 #: Rail variants: ``finite`` has end stops (joint limits) at +-rail_half_travel_m; ``unlimited``
 #: has none (paper-faithful tracking, paper note 15).
 RAILS: tuple[str, ...] = ("finite", "unlimited")
-#: MuJoCo integrators offered, by their MJCF names (:data:`envs.rig_physics.INTEGRATORS`).
+#: MuJoCo integrators offered, by their MJCF names (:data:`ftsmc.envs.rig_physics.INTEGRATORS`).
 INTEGRATOR_NAMES: tuple[str, ...] = ("Euler", "implicit", "implicitfast", "RK4")
 #: Default distance [m] of the soft rail limit inside the end stop.
 SOFT_LIMIT_MARGIN_M = 0.05
@@ -117,7 +118,7 @@ def _file_values(model_xml: str | None) -> dict[str, float]:
 
 @dataclass(frozen=True)
 class RigOptions(_Validated):
-    """The model and the guard (see :class:`envs.mujoco_rig.MujocoCartPendulum` for each
+    """The model and the guard (see :class:`ftsmc.envs.mujoco_rig.MujocoCartPendulum` for each
     option's meaning). ``None`` for ``soft_rail_limit_m`` resolves to
     :attr:`soft_limit_m`; ``model_xml`` replaces ``models/cart_pendulum.xml``."""
 
@@ -227,7 +228,7 @@ class RigOptions(_Validated):
 @dataclass(frozen=True)
 class SensorOptions(_Validated):
     """The measurement chain: position noise, encoders, velocity from counts, velocity noise,
-    delay (in that order, :class:`envs.sensors.MeasurementChain`). Every piece off by
+    delay (in that order, :class:`ftsmc.envs.sensors.MeasurementChain`). Every piece off by
     default."""
 
     pole_counts_per_rev: int | None = None

@@ -1,7 +1,7 @@
 """The rig's MuJoCo model, built once for every user: :class:`RigPhysics`.
 
-The single env (:mod:`envs.mujoco_rig`), the batch engine (:mod:`envs.batch_mujoco`) and the
-device emulator (:mod:`envs.emulator.physics`) all build their model here:
+The single env (:mod:`ftsmc.envs.mujoco_rig`), the batch engine (:mod:`ftsmc.envs.batch_mujoco`) and
+the device emulator (:mod:`ftsmc.envs.emulator.physics`) all build their model here:
 
 * :func:`rig_spec` varies ``models/cart_pendulum.xml`` (or the file named by
   ``RigOptions.model_xml``) with :class:`mujoco.MjSpec` -- rail, parameters, friction, lag --
@@ -23,7 +23,7 @@ import mujoco
 import numpy as np
 from dm_control.rl.control import PhysicsError
 
-import models
+from ftsmc import mjcf_models as models
 from ftsmc.errors import ConfigError
 from ftsmc.models import CartPoleParameters
 
@@ -72,7 +72,7 @@ def rig_spec(
     """The rig as an :class:`mujoco.MjSpec`, varied from ``models/cart_pendulum.xml``.
 
     Every argument left ``None`` keeps the XML's value. Values are not validated here
-    (:class:`~envs.rig_options.RigOptions` does that); MuJoCo rejects impossible ones when
+    (:class:`~ftsmc.envs.rig_options.RigOptions` does that); MuJoCo rejects impossible ones when
     compiling.
 
     Parameters
@@ -235,7 +235,8 @@ def check_model_file(model_xml: str) -> None:
 
 def xml_defaults(model_xml: str | None = None) -> dict[str, float]:
     """Friction, damping, force limit and rail travel written in the MJCF (default
-    ``cart_pendulum.xml``); :class:`~envs.rig_options.RigOptions`' defaults agree with them."""
+    ``cart_pendulum.xml``); :class:`~ftsmc.envs.rig_options.RigOptions`' defaults agree with
+    them."""
     m = mujoco.MjModel.from_xml_path(model_xml or str(models.model_path()))
     a = RigAddresses.of(m)
     return {
@@ -362,7 +363,7 @@ def describe_warnings(time_s: float, counts, base, info, rebase=None) -> str:
 
 
 class RigPhysics:
-    """The compiled rig for :class:`~envs.rig_options.RigOptions` with the TRUE plant's
+    """The compiled rig for :class:`~ftsmc.envs.rig_options.RigOptions` with the TRUE plant's
     parameters: model, data, addresses, geometry, warning watch.
 
     Attributes

@@ -222,7 +222,7 @@ class MeasurementChain:
     ----------
     dt_s : float
         Sample (control) period [s].
-    options : sequence of envs.rig_options.SensorOptions
+    options : sequence of ftsmc.envs.rig_options.SensorOptions
         One per rig (validated there).
     """
 

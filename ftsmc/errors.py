@@ -92,7 +92,7 @@ EXIT_SIGTERM = 143
 def stop_error(reason: str) -> RunStoppedError:
     """The :class:`RunStoppedError` subclass for a plant's ``stop_reason``.
 
-    The plants' reasons begin with a fixed phrase (``envs.interface``): ``"safe stop"`` (the
+    The plants' reasons begin with a fixed phrase (``ftsmc.envs.interface``): ``"safe stop"`` (the
     guard), ``"non-finite plant state"`` or ``"simulation unstable"`` (divergence), ``"device"``
     or ``"link"`` (the rig).
     """

@@ -99,7 +99,7 @@ class CartPoleParameters:
     def cart_acceleration(self, theta, theta_dot, theta_ddot, force_n):
         """Cart acceleration [m/s^2] of the full frictionless cart-pole equations.
 
-        With theta counter-clockwise positive (tip toward -x, see :mod:`envs.interface`), the
+        With theta counter-clockwise positive (tip toward -x, see :mod:`ftsmc.envs.interface`), the
         rod's centre of mass is at ``x - L sin(theta)``, so the cart equation reads
         ``M x'' - m L cos(theta) theta'' + m L theta'^2 sin(theta) = F``.
         """

@@ -1,6 +1,6 @@
 """MJCF models of the cart-pendulum rig (see ``models/README.md`` for every number's source).
 
-Only path helpers live here; models are built and varied in :mod:`envs.rig_physics`.
+Only path helpers live here; models are built and varied in :mod:`ftsmc.envs.rig_physics`.
 """
 
 from __future__ import annotations

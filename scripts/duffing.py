@@ -7,7 +7,8 @@ Any plant of form (1) only needs a nominal model with ``f_b(x1, x2, t) -> (f, b)
 
 import argparse
 
-import envs
+import ftsmc.envs
+
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import FTSMCGains
 from ftsmc.laws import Remark3
@@ -18,7 +19,7 @@ parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--duration", type=float, default=20.0, help="horizon [s]")
 args = parser.parse_args()
 
-plant = envs.make("duffing", x0=(1.0, 0.0), disturbance="square", duration_s=args.duration)
+plant = ftsmc.envs.make("duffing", x0=(1.0, 0.0), disturbance="square", duration_s=args.duration)
 controller = Remark3(DuffingModel(), FTSMCGains(), dt=plant.control_timestep())
 result = run_closed_loop(plant, controller, Sinusoid(1.0, 2.0), state_keys=("x1", "x2"),
                          duration_s=args.duration)

@@ -12,17 +12,17 @@ equals the one ``ftsmc run swingup`` logs (``tests/test_gym.py`` compares them):
 
 import argparse
 
+import ftsmc.envs.gym_env  # noqa: F401  (registers ftsmc/CartPole-v0)
 import gymnasium
 import numpy as np
 
-import envs.gym_env  # noqa: F401  (registers ftsmc/CartPole-v0)
 from ftsmc.factory import make_controller
 from ftsmc.gains import paper_gains
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
 
 parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--duration", type=float, default=20.0, help="episode length [s]")
-parser.add_argument("--imperfections", default="none", help="preset of envs.gym_env")
+parser.add_argument("--imperfections", default="none", help="preset of ftsmc.envs.gym_env")
 parser.add_argument("--out", help="save the trajectory to this .npz file")
 args = parser.parse_args()
 

@@ -29,8 +29,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+from ftsmc.envs.emulator import EmulatorProcess
 
-from envs.emulator import EmulatorProcess
 from ftsmc.bench.hardware import benchmark_watchdog
 
 ROOT = Path(__file__).resolve().parents[1]

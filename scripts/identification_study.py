@@ -99,8 +99,9 @@ def closed_loop(scenario: str, seed: int, fragment: dict | None) -> dict:
 def hardware_path(out: Path, delay_ticks: int = 3) -> dict:
     """Record the excitation through the hardware adapter on the perturbed emulated rig and
     identify it; returns the recovered values against the truth."""
-    from envs.emulator.options import EmulatorOptions
-    from envs.emulator.process import EmulatorProcess
+    from ftsmc.envs.emulator.options import EmulatorOptions
+    from ftsmc.envs.emulator.process import EmulatorProcess
+
     from ftsmc.experiment.hardware_backend import hardware_scenario
 
     calibration = str(Path(__file__).resolve().parents[1] / "examples" / "calibration.toml")

@@ -9,7 +9,8 @@ and the paper's d(x, t) acts on the pole; MuJoCo supplies the true multibody res
 import argparse
 import math
 
-import envs
+import ftsmc.envs
+
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3
@@ -20,7 +21,7 @@ parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
 parser.add_argument("--duration", type=float, default=20.0, help="horizon [s]")
 args = parser.parse_args()
 
-rig = envs.make("mujoco", rail="unlimited", theta0=0.5, theta_dot0=-1.0,
+rig = ftsmc.envs.make("mujoco", rail="unlimited", theta0=0.5, theta_dot0=-1.0,
                 force_limit_n=math.inf, cart_friction_n=0.0, cart_damping_ns_m=0.0,
                 pivot_damping_nms_rad=0.0, disturbance="paper-pendulum",
                 duration_s=args.duration)

@@ -8,7 +8,8 @@ shows how to give the controller a nominal model that differs from the plant::
 
 import argparse
 
-import envs
+import ftsmc.envs
+
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3
@@ -23,7 +24,7 @@ parser.add_argument("--pole-mass-error", type=float, default=0.0,
                     help="relative error of the controller's pole mass (0.2 = 20 %% heavier)")
 args = parser.parse_args()
 
-plant = envs.make("pendulum", theta0=0.5, theta_dot0=-1.0, disturbance=args.disturbance,
+plant = ftsmc.envs.make("pendulum", theta0=0.5, theta_dot0=-1.0, disturbance=args.disturbance,
                   duration_s=args.duration)
 nominal = ReducedPendulumModel(CartPoleParameters(pole_mass_kg=0.1 * (1 + args.pole_mass_error)))
 # Gains are frozen and validated; replace() returns a validated copy.

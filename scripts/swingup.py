@@ -10,7 +10,8 @@ Covers the built-in scenarios ``swingup`` (from hanging), ``balance`` (``--theta
 import argparse
 import math
 
-import envs
+import ftsmc.envs
+
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3
@@ -28,7 +29,7 @@ args = parser.parse_args()
 noise = dict(theta_noise_std_rad=2e-3, theta_dot_noise_std_rad_s=0.02, x_noise_std_m=1e-3,
              x_dot_noise_std_m_s=0.01, seed=1) if args.noise else {}
 # The rig: 0.5 m half travel, 20 N motor, friction and damping on, the guard in front of it.
-rig = envs.make("mujoco", theta0=args.theta0, force_limit_n=20.0, duration_s=args.duration,
+rig = ftsmc.envs.make("mujoco", theta0=args.theta0, force_limit_n=20.0, duration_s=args.duration,
                 **noise)
 # The controller believes the paper's parameters; the inner law uses the validated rig gains.
 params = CartPoleParameters()

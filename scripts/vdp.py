@@ -7,7 +7,8 @@ Covers the built-in scenarios ``vdp``, ``vdp-triangle`` and ``vdp-square``::
 
 import argparse
 
-import envs
+import ftsmc.envs
+
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3
@@ -20,7 +21,8 @@ parser.add_argument("--duration", type=float, default=20.0, help="horizon [s]")
 args = parser.parse_args()
 
 # The plant: Eq. (39) integrated by RK4 at 1 kHz, command held over each 1 ms period.
-plant = envs.make("vdp", x0=(1.5, 4.0), disturbance=args.disturbance, duration_s=args.duration)
+plant = ftsmc.envs.make("vdp", x0=(1.5, 4.0), disturbance=args.disturbance,
+                        duration_s=args.duration)
 # The controller only sees the nominal model (f, b) and the printed gains of Section IV-A.
 controller = Remark3(plant.model, paper_gains("vdp"), dt=plant.control_timestep())
 reference = Sinusoid(amplitude=2.0, omega_rad_s=5.0)  # x1d = 2 sin 5t, x2d = 10 cos 5t

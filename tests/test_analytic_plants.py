@@ -2,11 +2,11 @@
 
 import math
 
+import ftsmc.envs
 import numpy as np
 import pytest
+from ftsmc.envs.safety import UnsafeCommandError
 
-import envs
-from envs.safety import UnsafeCommandError
 from ftsmc.errors import ConfigError
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
 
@@ -23,7 +23,7 @@ def simulate(env, u_of_t, n):
 def test_rk4_is_fourth_order():
     """Halving the RK4 step divides the error (against a fine reference) by ~16."""
     def final_x1(substeps):
-        env = envs.make("vdp", physics_substeps=substeps, control_timestep_s=0.01,
+        env = ftsmc.envs.make("vdp", physics_substeps=substeps, control_timestep_s=0.01,
                         disturbance="paper-vdp")
         return float(simulate(env, lambda t: math.sin(t), 200)[-1]["x1"])
 
@@ -35,15 +35,15 @@ def test_rk4_is_fourth_order():
 def test_command_is_held_over_the_control_period():
     """With a ZOH command the result does not depend on how the period is subdivided beyond
     RK4's own error: a 10 ms step with 10 substeps equals ten 1 ms steps of the same command."""
-    a = envs.make("vdp", control_timestep_s=0.01, physics_substeps=10, disturbance="none")
-    b = envs.make("vdp", control_timestep_s=0.001, physics_substeps=1, disturbance="none")
+    a = ftsmc.envs.make("vdp", control_timestep_s=0.01, physics_substeps=10, disturbance="none")
+    b = ftsmc.envs.make("vdp", control_timestep_s=0.001, physics_substeps=1, disturbance="none")
     sa = simulate(a, lambda t: 5.0 if t < 0.05 else -3.0, 10)
     sb = simulate(b, lambda t: 5.0 if t < 0.05 - 1e-12 else -3.0, 100)
     assert sa[-1]["x1"] == pytest.approx(sb[-1]["x1"], abs=1e-12)
 
 
 def test_pendulum_theta_obeys_eq42_and_cart_the_full_equations():
-    env = envs.make("pendulum", disturbance="none", theta0=0.3, theta_dot0=0.7)
+    env = ftsmc.envs.make("pendulum", disturbance="none", theta0=0.3, theta_dot0=0.7)
     env.reset()
     env.step(2.5)
     d = env.diagnostics()
@@ -58,7 +58,7 @@ def test_frictionless_free_cart_pole_conserves_energy_and_momentum():
     """No force, no disturbance: horizontal momentum and total energy are invariants of the
     cart-pole, so they pin Eq. (42) and the cart equation together (incl. the sign of theta)."""
     p = CartPoleParameters()
-    env = envs.make("pendulum", disturbance="none", theta0=0.4, theta_dot0=1.0, x_dot0=0.2,
+    env = ftsmc.envs.make("pendulum", disturbance="none", theta0=0.4, theta_dot0=1.0, x_dot0=0.2,
                     control_timestep_s=1e-3)
     states = simulate(env, lambda t: 0.0, 2000)
     m, M, L = p.pole_mass_kg, p.total_mass_kg, p.half_length_m
@@ -82,13 +82,13 @@ def test_frictionless_free_cart_pole_conserves_energy_and_momentum():
 
 
 def test_positive_force_tips_the_pole_toward_positive_theta():
-    env = envs.make("pendulum", disturbance="none", theta0=0.0, theta_dot0=0.0)
+    env = ftsmc.envs.make("pendulum", disturbance="none", theta0=0.0, theta_dot0=0.0)
     states = simulate(env, lambda t: 1.0, 50)
     assert states[-1]["x"] > 0 and states[-1]["theta"] > 0
 
 
 def test_nonfinite_action_never_reaches_the_plant():
-    env = envs.make("pendulum", disturbance="none")
+    env = ftsmc.envs.make("pendulum", disturbance="none")
     env.reset()
     before = env._state[:]
     for bad in (math.nan, math.inf, -math.inf):
@@ -98,14 +98,14 @@ def test_nonfinite_action_never_reaches_the_plant():
 
 
 def test_force_limit_clamps_and_counts():
-    env = envs.make("pendulum", disturbance="none", force_limit_n=2.0)
+    env = ftsmc.envs.make("pendulum", disturbance="none", force_limit_n=2.0)
     env.reset()
     env.step(np.array([50.0]))
     assert env.diagnostics()["force_n"] == 2.0 and env.guard.counters["clamped"] == 1
 
 
 def test_duration_ends_the_episode():
-    env = envs.make("vdp", duration_s=0.01)
+    env = ftsmc.envs.make("vdp", duration_s=0.01)
     ts = env.reset()
     n = 0
     while not ts.last():
@@ -116,15 +116,15 @@ def test_duration_ends_the_episode():
 
 def test_factory_rejects_unknown_names_and_options_listing_the_valid_ones():
     with pytest.raises(ValueError, match="unknown plant 'cartpole'; valid plants: duffing"):
-        envs.make("cartpole")
+        ftsmc.envs.make("cartpole")
     with pytest.raises(ValueError, match="unknown option.*theta_0.*valid options: theta0"):
-        envs.make("pendulum", theta_0=1.0)
+        ftsmc.envs.make("pendulum", theta_0=1.0)
 
 
 def test_bad_plant_options_are_named():
     with pytest.raises(ConfigError, match="physics_substeps must satisfy an integer >= 1"):
-        envs.make("vdp", physics_substeps=0)
+        ftsmc.envs.make("vdp", physics_substeps=0)
     with pytest.raises(ConfigError, match="control_timestep_s must satisfy"):
-        envs.make("pendulum", control_timestep_s=-1)
+        ftsmc.envs.make("pendulum", control_timestep_s=-1)
     with pytest.raises(ConfigError, match="plant.pole_mass_kg must satisfy"):
-        envs.make("pendulum", pole_mass_kg=0.0)
+        ftsmc.envs.make("pendulum", pole_mass_kg=0.0)

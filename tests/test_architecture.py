@@ -13,15 +13,21 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-RANK = {"core": 0, "models": 0, "envs": 1, "io": 2, "experiment": 3, "bench": 4, "reports": 4,
+RANK = {"core": 0, "mjcf_models": 0, "envs": 1, "io": 2, "experiment": 3, "bench": 4, "reports": 4,
         "cli": 5}
 UPPER = ("io", "experiment", "bench", "reports", "cli")
 MAX_MODULE_LINES = 700
 
 
+#: Source folders that install under another name (pyproject's package-dir).
+INSTALLED_AS = {"envs": ("ftsmc", "envs"), "models": ("ftsmc", "mjcf_models")}
+
+
 def _layer(parts: tuple[str, ...]) -> str | None:
-    if parts[0] in ("envs", "models"):
-        return parts[0]
+    if parts[0] in INSTALLED_AS:
+        parts = INSTALLED_AS[parts[0]] + parts[1:]
+    if parts[0] == "ftsmc" and len(parts) > 2 and parts[1] in ("envs", "mjcf_models"):
+        return parts[1]
     if parts[0] == "ftsmc":
         return parts[1] if len(parts) > 2 and parts[1] in UPPER else "core"
     return None
@@ -33,6 +39,8 @@ def _modules() -> list[Path]:
 
 def _imports(path: Path):
     package = path.relative_to(ROOT).with_suffix("").parts[:-1]
+    if package and package[0] in INSTALLED_AS:
+        package = INSTALLED_AS[package[0]] + package[1:]
     for node in ast.walk(ast.parse(path.read_text())):
         if isinstance(node, ast.Import):
             for alias in node.names:
@@ -65,3 +73,14 @@ def test_the_layer_check_sees_an_upward_import(tmp_path):
 @pytest.mark.parametrize("path", _modules(), ids=lambda p: str(p.relative_to(ROOT)))
 def test_no_module_is_over_700_lines(path):
     assert len(path.read_text().splitlines()) <= MAX_MODULE_LINES
+
+
+@pytest.mark.parametrize("path", _modules() + sorted((ROOT / "tests").glob("*.py"))
+                         + sorted((ROOT / "scripts").glob("*.py")),
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_nothing_imports_the_shadowable_top_level_names(path):
+    # envs/ and models/ install as ftsmc.envs and ftsmc.mjcf_models: a bare `import envs` would
+    # pick up whatever envs/ folder sits in the user's working directory.
+    bare = [f"line {line}: {name}" for line, name in _imports(path)
+            if name.split(".")[0] in INSTALLED_AS]
+    assert not bare, bare

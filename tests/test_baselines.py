@@ -2,10 +2,10 @@
 
 import math
 
+import ftsmc.envs
 import numpy as np
 import pytest
 
-import envs
 from ftsmc.baselines import BoundaryLayerSMC, LinearStateFeedback, NonsingularTSM, linearise
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.runner import run_closed_loop
@@ -16,7 +16,7 @@ from ftsmc.references import Constant, Sinusoid
 
 
 def pendulum_run(controller, duration_s=10.0, ref=None):
-    env = envs.make("pendulum", duration_s=duration_s)
+    env = ftsmc.envs.make("pendulum", duration_s=duration_s)
     return run_closed_loop(env, controller, ref or Sinusoid(0.5, 1.0),
                            state_keys=("theta", "theta_dot"), duration_s=duration_s)
 

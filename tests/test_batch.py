@@ -1,12 +1,12 @@
-"""The batch engine: vectorised FTSMC (ftsmc.batch), N MuJoCo rigs (envs.batch_mujoco) and the
+"""The batch engine: vectorised FTSMC (ftsmc.batch), N MuJoCo rigs (ftsmc.envs.batch_mujoco) and the
 batched closed loop (ftsmc.experiment.batch_runner) against the scalar laws, env and runner."""
 
 import math
 
+import ftsmc.envs
 import numpy as np
 import pytest
 
-import envs
 from ftsmc.batch import BatchFTSMC, BatchSwingUp
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import runner, scenarios
@@ -186,8 +186,8 @@ def test_run_many_groups_batchable_runs_and_runs_the_others_alone():
 
 
 def test_batch_rejects_rigs_with_different_control_periods():
-    from envs.batch_mujoco import BatchMujocoCartPendulum
-    from envs.mujoco_rig import MujocoCartPendulum
+    from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
+    from ftsmc.envs.mujoco_rig import MujocoCartPendulum
 
     with pytest.raises(ConfigError, match="control_timestep_s.*0.001.*0.002"):
         BatchMujocoCartPendulum([MujocoCartPendulum(), MujocoCartPendulum(
@@ -220,14 +220,14 @@ def test_the_rig_modules_read_no_other_objects_private_attributes():
 
 
 def test_batch_from_options_equals_the_batch_of_envs():
-    from envs.batch_mujoco import BatchMujocoCartPendulum
-    from envs.rig_options import MujocoOptions
+    from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
+    from ftsmc.envs.rig_options import MujocoOptions
 
     kwargs = [dict(theta0=0.2, seed=1, x_noise_std_m=1e-3, rail="unlimited"),
               dict(theta0=-0.1, pole_counts_per_rev=2048, velocity_from_counts=True,
                    rail="unlimited", disturbance_cart_force_n=0.3)]
     a = BatchMujocoCartPendulum.from_options([MujocoOptions.from_kwargs(**k) for k in kwargs])
-    b = BatchMujocoCartPendulum([envs.make("mujoco", **k) for k in kwargs])
+    b = BatchMujocoCartPendulum([ftsmc.envs.make("mujoco", **k) for k in kwargs])
     runs = []
     for batch in (a, b):
         obs = [batch.reset()["x"]]

@@ -15,11 +15,10 @@ from collections import OrderedDict
 from pathlib import Path
 
 import dm_env
+import ftsmc.envs
 import numpy as np
 import pytest
 from dm_env import specs, test_utils
-
-import envs
 
 #: Steps of the longer action sequence; each plant below ends its run after fewer.
 SEQUENCE_STEPS = 25
@@ -32,7 +31,7 @@ class _PlantTest(test_utils.EnvironmentTestMixin):
     options: dict = {}
 
     def make_object_under_test(self):
-        return envs.make(self.plant, **self.options)
+        return ftsmc.envs.make(self.plant, **self.options)
 
     def make_action_sequence(self):
         # The spec's own test value (-force limit on bounded plants, 0 on unbounded ones) would
@@ -103,7 +102,7 @@ class HardwareOnEmulatorTest(_PlantTest, unittest.TestCase):
     plant = "hardware"
 
     def make_object_under_test(self):
-        from envs.emulator import EmulatorOptions, EmulatorProcess
+        from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 
         tmp = tempfile.TemporaryDirectory()
         self.addCleanup(tmp.cleanup)
@@ -112,7 +111,7 @@ class HardwareOnEmulatorTest(_PlantTest, unittest.TestCase):
         emu.__enter__()
         # Cleanups run after the mixin's tearDown has closed the adapter (zero, DISARM).
         self.addCleanup(emu.__exit__, None, None, None)
-        return envs.make("hardware", port=emu.link, arm=True,
+        return ftsmc.envs.make("hardware", port=emu.link, arm=True,
                          calibration=emu.options.calibration_dict(), force_limit_n=10.0,
                          initial="upright", control_timestep_s=0.005, rest_hold_s=0.02,
                          link_timeout_s=5.0, duration_s=0.05)
@@ -132,7 +131,7 @@ class HardwareOnEmulatorTest(_PlantTest, unittest.TestCase):
     ("vdp", {}), ("duffing", {}), ("pendulum", {}), ("mujoco", {"force_limit_n": math.inf}),
 ])
 def test_unbounded_actions_get_a_plain_array(name, options):
-    spec = envs.make(name, **options).action_spec()
+    spec = ftsmc.envs.make(name, **options).action_spec()
     assert type(spec) is specs.Array and spec.shape == (1,) and spec.dtype == np.float64
     # The spec's test value is therefore 0, a finite command the guard lets through.
     assert np.all(np.isfinite(spec.generate_value()))
@@ -142,7 +141,7 @@ def test_unbounded_actions_get_a_plain_array(name, options):
     ("vdp", {"u_limit": 3.0}), ("pendulum", {"force_limit_n": 3.0}), ("mujoco", {}),
 ])
 def test_finite_limits_get_a_bounded_array(name, options):
-    spec = envs.make(name, **options).action_spec()
+    spec = ftsmc.envs.make(name, **options).action_spec()
     limit = options.get("u_limit", options.get("force_limit_n", 20.0))
     assert type(spec) is specs.BoundedArray
     assert float(spec.minimum) == -limit and float(spec.maximum) == limit
@@ -160,7 +159,7 @@ def _run_to_last(env, force_n):
 
 @pytest.mark.parametrize("name", ["pendulum", "mujoco"])
 def test_discount_is_one_until_a_truncation_at_the_duration(name):
-    env = envs.make(name, duration_s=0.05, **({"disturbance": "none"} if name == "pendulum"
+    env = ftsmc.envs.make(name, duration_s=0.05, **({"disturbance": "none"} if name == "pendulum"
                                               else {}))
     discounts, reason = _run_to_last(env, 0.0)
     assert reason == "duration reached"
@@ -173,7 +172,7 @@ def test_discount_is_zero_on_a_termination_by_the_guard(name):
     options = {"force_limit_n": 20.0, "soft_rail_limit_m": 0.05, "duration_s": 5.0}
     if name == "pendulum":
         options["disturbance"] = "none"
-    env = envs.make(name, **options)
+    env = ftsmc.envs.make(name, **options)
     discounts, reason = _run_to_last(env, 20.0)
     assert reason.startswith("safe stop: cart at x =")
     assert discounts[-1] == 0.0 and set(discounts[:-1]) == {1.0}

@@ -15,9 +15,8 @@ import time
 import numpy as np
 import pytest
 from cobs import cobs
-
-from envs.emulator import EmulatorOptions, EmulatorProcess
-from envs.hardware.protocol import (
+from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
+from ftsmc.envs.hardware.protocol import (
     Ack,
     Arm,
     ClearFault,
@@ -38,7 +37,7 @@ from envs.hardware.protocol import (
     crc32c,
     encode_payload,
 )
-from envs.hardware.transport import SerialTransport
+from ftsmc.envs.hardware.transport import SerialTransport
 
 PERIOD_US = 1000
 WATCHDOG_US = 10_000

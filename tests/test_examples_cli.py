@@ -56,21 +56,21 @@ def test_built_wheel_ships_the_examples_and_the_cli_copies_them(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     for rel in EXAMPLES:
         assert f"ftsmc/examples/{rel.as_posix()}" in names
-    assert "envs/gym_env.py" in names
+    assert "ftsmc/envs/gym_env.py" in names
     target = tmp_path / "site"
     proc = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q",
                            "--target", str(target), str(wheel)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]
     # The installed copy (first on the path, away from the checkout) copies its own files and
-    # loads the copied sweep spec; the Gymnasium id registers from the wheel's envs.gym_env.
+    # loads the copied sweep spec; the Gymnasium id registers from the wheel's ftsmc.envs.gym_env.
     code = ("import sys, ftsmc, gymnasium\n"
             "assert ftsmc.__file__.startswith(sys.argv[1]), ftsmc.__file__\n"
             "from ftsmc.cli.main import main\n"
             "assert main(['examples', 'out']) == 0\n"
             "from ftsmc.experiment.sweep import load_spec\n"
             "print('spec', load_spec('out/sweeps/quick.toml').samples)\n"
-            "env = gymnasium.make('envs.gym_env:ftsmc/CartPole-v0')\n"
+            "env = gymnasium.make('ftsmc.envs.gym_env:ftsmc/CartPole-v0')\n"
             "print('gym', env.spec.id, env.reset(seed=0)[0][0])\n")
     proc = subprocess.run([sys.executable, "-c", code, str(target)], capture_output=True,
                           text=True, cwd=tmp_path, env={"PYTHONPATH": str(target),

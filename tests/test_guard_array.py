@@ -1,14 +1,14 @@
-"""The guard on arrays (envs.safety.GuardArray) against N scalar guards (SafetyGuard.filter)."""
+"""The guard on arrays (ftsmc.envs.safety.GuardArray) against N scalar guards
+(SafetyGuard.filter)."""
 
 from __future__ import annotations
 
 import math
 
 import numpy as np
+from ftsmc.envs.safety import GuardArray, SafetyGuard, UnsafeCommandError
 from hypothesis import given, settings
 from hypothesis import strategies as st
-
-from envs.safety import GuardArray, SafetyGuard, UnsafeCommandError
 
 GUARDS = [
     dict(force_limit_n=20.0),

@@ -8,6 +8,8 @@ import tempfile
 import warnings
 from pathlib import Path
 
+import ftsmc.envs
+import ftsmc.envs.gym_env as gym_env
 import gymnasium
 import numpy as np
 import pytest
@@ -15,8 +17,6 @@ from gymnasium.utils.env_checker import check_env
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-import envs
-import envs.gym_env as gym_env
 from ftsmc.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +45,7 @@ def test_check_env_passes_with_only_the_documented_warnings(options, expected):
 
 
 def test_registered_id_and_gymnasiums_module_syntax_make_the_same_env():
-    a = gymnasium.make("envs.gym_env:ftsmc/CartPole-v0")
+    a = gymnasium.make("ftsmc.envs.gym_env:ftsmc/CartPole-v0")
     b = gymnasium.make(gym_env.ENV_ID)
     assert a.spec.id == b.spec.id == "ftsmc/CartPole-v0"
     assert isinstance(a.unwrapped, gym_env.CartPoleEnv)
@@ -57,7 +57,7 @@ def test_a_step_is_one_control_period_of_the_same_plant_and_guard():
     """Every Gymnasium step equals a step of the dm_env rig built with the same options, bit for
     bit, including the guard clamping a 50 N request to 20 N."""
     env = gym_env.CartPoleEnv(duration_s=1.0)
-    plant = envs.make("mujoco", theta0=math.pi, duration_s=1.0)
+    plant = ftsmc.envs.make("mujoco", theta0=math.pi, duration_s=1.0)
     obs, info = env.reset(seed=0)
     ts = plant.reset()
     rng = np.random.default_rng(3)
@@ -136,7 +136,7 @@ def test_bad_options_name_the_option(options, name):
 
 @pytest.mark.slow
 def test_hardware_backend_on_the_emulator_truncates_at_the_duration():
-    from envs.emulator import EmulatorOptions, EmulatorProcess
+    from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 
     with tempfile.TemporaryDirectory() as tmp, \
             EmulatorProcess(Path(tmp) / "rig", EmulatorOptions(theta0_rad=0.0)) as emu:

@@ -18,12 +18,11 @@ import sys
 import textwrap
 import time
 
+import ftsmc.envs
 import numpy as np
 import pytest
-
-import envs
-from envs.emulator import EmulatorOptions, EmulatorProcess
-from envs.hardware import (
+from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
+from ftsmc.envs.hardware import (
     REFERENCE_CALIBRATION,
     AdapterState,
     DeviceFaultError,
@@ -32,8 +31,9 @@ from envs.hardware import (
     HardwareCartPendulum,
     LinkLostError,
 )
-from envs.hardware.transport import open_pty_pair
-from envs.safety import UnsafeCommandError
+from ftsmc.envs.hardware.transport import open_pty_pair
+from ftsmc.envs.safety import UnsafeCommandError
+
 from ftsmc.controller import Controller
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import runner
@@ -56,7 +56,7 @@ def rig(tmp_path, request):
         # The emulator runs in lockstep (its clock advances per command while armed), so no
         # host stall trips its watchdog; the link time-out only has to outlast one.
         options.setdefault("link_timeout_s", 5.0 if param["lockstep"] else 0.25)
-        env = envs.make("hardware", port=emu.link, **options)
+        env = ftsmc.envs.make("hardware", port=emu.link, **options)
         made.append(env)
         return env
 
@@ -126,12 +126,13 @@ def run(env, controller, duration_s, **kwargs):
 ])
 def test_options_are_validated_before_the_port_is_opened(options, message):
     with pytest.raises(ConfigError, match=message):
-        envs.make("hardware", port="/nonexistent/port", **options)
+        ftsmc.envs.make("hardware", port="/nonexistent/port", **options)
 
 
 def test_every_hardware_stop_is_a_run_stop_with_its_cause():
-    from envs.hardware import DeviceRefusedError, HandshakeError
-    from envs.hardware.homing import InitialStateNotReached
+    from ftsmc.envs.hardware import DeviceRefusedError, HandshakeError
+    from ftsmc.envs.hardware.homing import InitialStateNotReached
+
     from ftsmc import errors
 
     for cls in (LinkLostError, FaultLatchedError, HandshakeError, DeviceFaultError,
@@ -145,12 +146,13 @@ def test_every_hardware_stop_is_a_run_stop_with_its_cause():
 
 def test_a_port_without_a_device_is_a_handshake_error(tmp_path):
     with pytest.raises(HandshakeError, match=r"cannot open '/nonexistent/port'"):
-        envs.make("hardware", port="/nonexistent/port")
+        ftsmc.envs.make("hardware", port="/nonexistent/port")
     with open_pty_pair(tmp_path / "silent") as pty:  # a line nobody answers on
         t0 = time.monotonic()
         with pytest.raises(HandshakeError, match=r"no DEVICE_INFO from .* after 3 HELLOs of 50 "
                                                  r"ms"):
-            envs.make("hardware", port=pty.link, handshake_retries=3, handshake_timeout_s=0.05)
+            ftsmc.envs.make("hardware", port=pty.link, handshake_retries=3,
+                            handshake_timeout_s=0.05)
         assert time.monotonic() - t0 >= 3 * 0.05
 
 
@@ -292,8 +294,8 @@ def test_exception_leaves_zero_and_disarm_as_the_last_frames(rig, failure):
 
 CHILD = textwrap.dedent("""
     import sys, numpy as np, envs
-    from envs.emulator import EmulatorOptions
-    env = envs.make("hardware", port=sys.argv[1], arm=True, initial="current",
+    from ftsmc.envs.emulator import EmulatorOptions
+    env = ftsmc.envs.make("hardware", port=sys.argv[1], arm=True, initial="current",
                     calibration=EmulatorOptions().calibration_dict())
     def loop():
         ts = env.reset()

@@ -8,8 +8,8 @@ import math
 from pathlib import Path
 
 import pytest
+from ftsmc.envs.emulator import EmulatorProcess
 
-from envs.emulator import EmulatorProcess
 from ftsmc.cli import main as cli
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import scenarios

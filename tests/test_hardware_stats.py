@@ -6,8 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-
-from envs.hardware.stats import HISTOGRAM_US, MAX_LATE_RECORDS, CycleStatistics, Histogram
+from ftsmc.envs.hardware.stats import HISTOGRAM_US, MAX_LATE_RECORDS, CycleStatistics, Histogram
 
 
 def test_histogram_quantiles_match_numpy_to_one_microsecond():

@@ -10,11 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from ftsmc.envs.hardware.calibration import Calibration
+from ftsmc.envs.mujoco_rig import MujocoCartPendulum
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
-from envs.hardware.calibration import Calibration
-from envs.mujoco_rig import MujocoCartPendulum
 from ftsmc.cli.main import main
 from ftsmc.errors import ConfigError
 from ftsmc.excitation import ExcitationController, ExcitationSignal
@@ -188,8 +188,8 @@ def test_cli_bad_input_exits_2_naming_the_parameter(tmp_path, capsys):
 
 
 def test_emulator_takes_the_rig_parameters_and_a_sensor_delay():
-    from envs.emulator.options import EmulatorOptions
-    from envs.emulator.physics import EmulatorPhysics
+    from ftsmc.envs.emulator.options import EmulatorOptions
+    from ftsmc.envs.emulator.physics import EmulatorPhysics
 
     options = EmulatorOptions(pole_mass_kg=0.13, pole_length_m=0.46, cart_mass_kg=1.2,
                               sensor_delay_ticks=3)
@@ -213,8 +213,9 @@ def test_hardware_path_recovers_the_emulated_perturbed_rig(tmp_path):
     adapter's clock and its missed cycles. Watchdog and link timeout are lengthened and both
     loops ask for SCHED_FIFO (a warning where not permitted), so that a host stalled by a loaded
     test machine does not end the run."""
-    from envs.emulator.options import EmulatorOptions
-    from envs.emulator.process import EmulatorProcess
+    from ftsmc.envs.emulator.options import EmulatorOptions
+    from ftsmc.envs.emulator.process import EmulatorProcess
+
     from ftsmc.experiment.hardware_backend import hardware_scenario
 
     options = EmulatorOptions(pole_mass_kg=TRUE_POLE_MASS_KG, pole_length_m=TRUE_POLE_LENGTH_M,

@@ -1,4 +1,4 @@
-"""One conformance suite for every cart-pendulum backend (see :mod:`envs.interface`).
+"""One conformance suite for every cart-pendulum backend (see :mod:`ftsmc.envs.interface`).
 
 Each backend is built by a factory below with a force limit of 10 N, the pole upright at rest and
 the cart centred; the same assertions then run on all of them.
@@ -10,24 +10,23 @@ import tempfile
 from pathlib import Path
 
 import dm_env
+import ftsmc.envs
 import numpy as np
 import pytest
-
-import envs
-from envs.interface import CART_POLE_OBSERVATIONS, OBSERVATION_UNITS
-from envs.safety import UnsafeCommandError
+from ftsmc.envs.interface import CART_POLE_OBSERVATIONS, OBSERVATION_UNITS
+from ftsmc.envs.safety import UnsafeCommandError
 
 FORCE_LIMIT_N = 10.0
 
 
 def _analytic():
-    return envs.make("pendulum", theta0=0.0, theta_dot0=0.0, disturbance="none",
+    return ftsmc.envs.make("pendulum", theta0=0.0, theta_dot0=0.0, disturbance="none",
                      force_limit_n=FORCE_LIMIT_N)
 
 
 def _mujoco():
-    pytest.importorskip("envs.mujoco_rig")
-    return envs.make("mujoco", force_limit_n=FORCE_LIMIT_N)
+    pytest.importorskip("ftsmc.envs.mujoco_rig")
+    return ftsmc.envs.make("mujoco", force_limit_n=FORCE_LIMIT_N)
 
 
 @contextlib.contextmanager
@@ -37,12 +36,12 @@ def _hardware():
     ``env.time`` advances by exactly one period per step. The emulator runs in lockstep (its
     clock advances per host command), so a stalled host trips no watchdog: the watchdog is not
     the subject here (test_emulator.py tests it in real time)."""
-    from envs.emulator import EmulatorOptions, EmulatorProcess
+    from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 
     with tempfile.TemporaryDirectory() as tmp, \
             EmulatorProcess(Path(tmp) / "rig", EmulatorOptions(theta0_rad=0.0,
                                                                lockstep=True)) as emu, \
-            envs.make("hardware", port=emu.link, arm=True,
+            ftsmc.envs.make("hardware", port=emu.link, arm=True,
                       calibration=emu.options.calibration_dict(), force_limit_n=FORCE_LIMIT_N,
                       initial="upright", control_timestep_s=0.005, rest_hold_s=0.02,
                       link_timeout_s=5.0) as env:
@@ -122,7 +121,7 @@ def test_diagnostics_report_true_accelerations(env):
     env.reset()
     env.step(np.array([2.0]))
     d = env.diagnostics()
-    if type(env).__module__.startswith("envs.hardware"):
+    if type(env).__module__.startswith("ftsmc.envs.hardware"):
         # A rig measures the force it applied (the device's echo), never accelerations.
         assert d["force_n"] == 2.0 and not {"theta_ddot", "x_ddot"} & set(d)
     else:
@@ -148,7 +147,7 @@ def test_non_real_or_wrong_shape_actions_are_refused_before_the_actuator(env, ba
 
 
 def test_every_backend_is_a_typed_plant(env):
-    from envs.interface import CartPolePlant, GuardedPlant, Plant, RealTimePlant
+    from ftsmc.envs.interface import CartPolePlant, GuardedPlant, Plant, RealTimePlant
 
     assert isinstance(env, Plant) and isinstance(env, GuardedPlant)
     assert isinstance(env, CartPolePlant) == (type(env).__name__ != "ReducedPendulumPlant")

@@ -2,12 +2,12 @@
 
 import math
 
+import ftsmc.envs
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-import envs
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import FTSMCGains, paper_gains
@@ -23,7 +23,7 @@ EXAMPLES = {
 
 def closed_loop(example, law_name, duration_s=8.0, **law_options):
     ref, keys = EXAMPLES[example]
-    env = envs.make(example, duration_s=duration_s)
+    env = ftsmc.envs.make(example, duration_s=duration_s)
     law = LAWS[law_name](env.model, paper_gains(example), dt=env.control_timestep(),
                          **law_options)
     return run_closed_loop(env, law, ref, state_keys=keys, duration_s=duration_s), law
@@ -55,7 +55,7 @@ def test_sliding_lyapunov_function_decreases_outside_a_boundary_layer():
     """V2 = s^2 / 2 (Eq. 14) strictly decreases at every step where |s| > 0.01 under
     Theorem 2 with chi >= D (here D <= 0.3 + 0.2 + 0.1 |u| is bounded by 1.5 for |u| <= 9)."""
     gains = paper_gains("pendulum").replace(chi=1.5)
-    env = envs.make("pendulum", duration_s=5.0)
+    env = ftsmc.envs.make("pendulum", duration_s=5.0)
     law = Theorem2(env.model, gains, dt=env.control_timestep())
     result = run_closed_loop(env, law, Sinusoid(0.5, 1.0), state_keys=("theta", "theta_dot"),
                              duration_s=5.0)
@@ -133,7 +133,7 @@ def test_the_observer_sdot_contains_the_disturbance_and_the_model_sdot_does_not(
     Measured: RMS error 0.5 (model) against 0.09 (observer, 20 ms filter) over 5 s."""
     errors = {}
     for source in ("model", "observer"):
-        env = envs.make("pendulum", duration_s=5.0, disturbance="square")
+        env = ftsmc.envs.make("pendulum", duration_s=5.0, disturbance="square")
         law = Remark3(env.model, paper_gains("pendulum"), dt=1e-3, sdot_source=source)
         result = run_closed_loop(env, law, Sinusoid(0.5, 1.0),
                                  state_keys=("theta", "theta_dot"), duration_s=5.0)
@@ -151,7 +151,7 @@ def test_chi_hat_responds_to_a_step_disturbance_only_when_sdot_sees_it(beta):
     rises (it only falls). beta = 1 makes the response large (measured 0.26 -> 5.9)."""
     peaks = {}
     for source in ("model", "observer"):
-        env = envs.make("pendulum", duration_s=12.0,
+        env = ftsmc.envs.make("pendulum", duration_s=12.0,
                         disturbance=["paper-pendulum", {"kind": "step", "amplitude": 5.0,
                                                         "time_s": 8.0}])
         law = Remark3(env.model, paper_gains("pendulum").replace(beta=beta), dt=1e-3,
@@ -166,7 +166,7 @@ def test_chi_hat_responds_to_a_step_disturbance_only_when_sdot_sees_it(beta):
 
 
 def test_a_plant_the_laws_have_never_seen_is_tracked_without_controller_change():
-    env = envs.make("duffing", duration_s=15.0, disturbance="square")
+    env = ftsmc.envs.make("duffing", duration_s=15.0, disturbance="square")
     law = Remark3(DuffingModel(), FTSMCGains(), dt=env.control_timestep())
     result = run_closed_loop(env, law, Sinusoid(1.0, 2.0), state_keys=("x1", "x2"),
                              duration_s=15.0)
@@ -178,7 +178,7 @@ def test_literal_equation_34_diverges_and_the_corrected_law_does_not():
     """paper note 1: Eq. (34) as printed (missing brace) loses the pendulum; the corrected law holds
     it. Pins the correction."""
     ref = Sinusoid(0.5, 1.0)
-    env = envs.make("pendulum", duration_s=5.0)
+    env = ftsmc.envs.make("pendulum", duration_s=5.0)
     law = Remark3(env.model, paper_gains("pendulum"), dt=1e-3)
     law.reset()
     ts = env.reset()
@@ -205,7 +205,7 @@ def test_b_is_never_inverted_near_horizontal():
 
 def test_runs_are_bit_for_bit_deterministic_for_a_seed():
     def once(seed):
-        env = envs.make("pendulum", duration_s=2.0,
+        env = ftsmc.envs.make("pendulum", duration_s=2.0,
                         disturbance=[{"kind": "noise", "std": 0.5, "seed": seed},
                                      "paper-pendulum"])
         law = Remark3(env.model, paper_gains("pendulum"), dt=1e-3, sdot_source="difference")

@@ -225,7 +225,7 @@ def test_round_trip_every_message_decodes(tmp_path):
     assert list(js.effort) == [r[col["force_n"]], 0.0]
 
     # Sign convention: the pole axis +z, rotated by the cart->pole transform, leans to -x for
-    # theta > 0 (envs.interface), and the cart frame sits at x.
+    # theta > 0 (ftsmc.envs.interface), and the cart frame sits at x.
     for k in (0, 700, 2900):
         tf = msgs["/tf"][k].ros_msg.transforms
         assert (tf[0].header.frame_id, tf[0].child_frame_id) == ("world", "cart")

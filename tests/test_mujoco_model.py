@@ -1,4 +1,4 @@
-"""The MJCF model (models/*.xml) and its programmatic variants (envs.mujoco_rig.rig_spec).
+"""The MJCF model (models/*.xml) and its programmatic variants (ftsmc.envs.mujoco_rig.rig_spec).
 
 Like dm_control's ``lqr_test``, the analytic answer is checked against the simulator: with
 friction, damping, armature and limits off, MuJoCo's accelerations must equal Eq. (42) and the
@@ -13,9 +13,9 @@ import xml.etree.ElementTree as ET
 import mujoco
 import numpy as np
 import pytest
+from ftsmc.envs.mujoco_rig import MujocoCartPendulum, rig_model, rig_spec, xml_defaults
 
-import models
-from envs.mujoco_rig import MujocoCartPendulum, rig_model, rig_spec, xml_defaults
+from ftsmc import mjcf_models as models
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
 
 FRICTIONLESS = dict(cart_friction_n=0.0, cart_damping_ns_m=0.0, pivot_damping_nms_rad=0.0,
@@ -257,7 +257,7 @@ def test_with_the_other_hinge_sign_the_force_enters_eq42_negated():
 
 
 def test_option_defaults_are_the_xml_numbers():
-    from envs.rig_options import RigOptions
+    from ftsmc.envs.rig_options import RigOptions
 
     rig = RigOptions()
     for name, value in xml_defaults().items():
@@ -265,7 +265,8 @@ def test_option_defaults_are_the_xml_numbers():
 
 
 def test_geometry_is_read_from_the_compiled_model_and_agrees_with_the_drawing_defaults():
-    from envs.rig_physics import RigGeometry
+    from ftsmc.envs.rig_physics import RigGeometry
+
     from ftsmc.io import CartPoleGeometry
 
     env = MujocoCartPendulum()

@@ -6,16 +6,16 @@ import math
 import unittest
 
 import dm_env
+import ftsmc.envs
 import mujoco
 import numpy as np
 import pytest
 from dm_control.rl.control import PhysicsError
 from dm_env import test_utils
+from ftsmc.envs.interface import CART_POLE_OBSERVATIONS
+from ftsmc.envs.mujoco_rig import MujocoCartPendulum, MujocoWarningError, rig_model
+from ftsmc.envs.sensors import EncoderQuantizer
 
-import envs
-from envs.interface import CART_POLE_OBSERVATIONS
-from envs.mujoco_rig import MujocoCartPendulum, MujocoWarningError, rig_model
-from envs.sensors import EncoderQuantizer
 from ftsmc.disturbances import make_disturbance
 from ftsmc.errors import ConfigError
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
@@ -50,12 +50,12 @@ class DmEnvConformanceTest(test_utils.EnvironmentTestMixin, unittest.TestCase):
 
 
 def test_registered_under_mujoco_and_options_are_listed():
-    env = envs.make("mujoco", rail="unlimited", theta0=0.1)
+    env = ftsmc.envs.make("mujoco", rail="unlimited", theta0=0.1)
     assert isinstance(env, MujocoCartPendulum)
     assert env.rail == "unlimited"
-    assert "physics_substeps" in envs.plant_options("mujoco")
+    assert "physics_substeps" in ftsmc.envs.plant_options("mujoco")
     with pytest.raises(ValueError, match="unknown option.*rail_length"):
-        envs.make("mujoco", rail_length=2.0)
+        ftsmc.envs.make("mujoco", rail_length=2.0)
 
 
 def test_specs_and_time_follow_the_interface():

@@ -21,7 +21,7 @@ def pip(*args: str) -> None:
 
 
 def test_editable_install_finds_the_models():
-    import models
+    from ftsmc import mjcf_models as models
 
     for name in MJCF:
         path = models.model_path(name)
@@ -36,11 +36,13 @@ def test_built_wheel_ships_the_models_and_finds_them(tmp_path):
     (wheel,) = wheel_dir.glob("ftsmc-*.whl")
     names = zipfile.ZipFile(wheel).namelist()
     for name in MJCF:
-        assert f"models/{name}" in names
-    assert "ftsmc/laws.py" in names and "envs/analytic.py" in names
+        assert f"ftsmc/mjcf_models/{name}" in names
+    assert "ftsmc/laws.py" in names and "ftsmc/envs/analytic.py" in names
+    assert not [n for n in names if n.startswith(("envs/", "models/"))]  # nothing top-level
     target = tmp_path / "site"
     pip("install", "--no-deps", "-q", "--target", str(target), str(wheel))
-    code = ("import models, sys; p = models.model_path('scene.xml'); "
+    code = ("from ftsmc import mjcf_models as models; import sys; "
+            "p = models.model_path('scene.xml'); "
             "print(p); assert str(p).startswith(sys.argv[1]); "
             "import mujoco; m = mujoco.MjModel.from_xml_path(str(p)); print(m.nq)")
     proc = subprocess.run([sys.executable, "-c", code, str(target)], capture_output=True,
@@ -86,3 +88,19 @@ def test_importing_the_core_loads_no_simulator_hardware_or_logger():
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           cwd=ROOT, timeout=60)
     assert proc.stdout.strip() == "[]", proc.stdout + proc.stderr
+
+
+def test_the_package_list_names_every_package_folder():
+    # pyproject lists its packages by hand (two folders install under another name), so a new
+    # package folder that is not added there would be missing from the wheel.
+    import tomllib
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    folders = {name: ROOT / path for name, path in config["package-dir"].items()}
+    listed = set(config["packages"])
+    found = {"ftsmc.examples"}
+    for top, folder in {"ftsmc": ROOT / "ftsmc", **folders}.items():
+        for init in folder.rglob("__init__.py"):
+            rel = init.parent.relative_to(folder).parts
+            found.add(".".join((top, *rel)))
+    assert listed == found, f"missing: {sorted(found - listed)}, extra: {sorted(listed - found)}"

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import time
 
-from envs.emulator import EmulatorProcess
-from envs.hardware import (
+from ftsmc.envs.emulator import EmulatorProcess
+from ftsmc.envs.hardware import (
     Ack,
     Arm,
     Configure,
@@ -15,6 +15,7 @@ from envs.hardware import (
     SerialTransport,
     StateReport,
 )
+
 from ftsmc.cli import main as cli
 
 

@@ -1,19 +1,19 @@
-"""The rig's option groups (envs.rig_options) and the shared physics (envs.rig_physics)."""
+"""The rig's option groups (ftsmc.envs.rig_options) and the shared physics
+(ftsmc.envs.rig_physics)."""
 
 from __future__ import annotations
 
 import dataclasses
 import math
 
+import ftsmc.envs
 import mujoco
 import numpy as np
 import pytest
-
-import envs
-from envs.emulator.options import EmulatorOptions
-from envs.emulator.physics import EmulatorPhysics, rig_options
-from envs.mujoco_rig import MujocoCartPendulum
-from envs.rig_options import (
+from ftsmc.envs.emulator.options import EmulatorOptions
+from ftsmc.envs.emulator.physics import EmulatorPhysics, rig_options
+from ftsmc.envs.mujoco_rig import MujocoCartPendulum
+from ftsmc.envs.rig_options import (
     LIMITS,
     DisturbanceOptions,
     EpisodeOptions,
@@ -23,14 +23,15 @@ from envs.rig_options import (
     option_defaults,
     option_names,
 )
-from envs.rig_physics import RigAddresses, RigPhysics, WarningWatch
+from ftsmc.envs.rig_physics import RigAddresses, RigPhysics, WarningWatch
+
 from ftsmc.errors import ConfigError
 
 
 def test_every_plant_option_belongs_to_exactly_one_group_and_make_lists_them():
     names = option_names()
     assert len(names) == len(set(names)) == 41
-    assert envs.plant_options("mujoco") == names
+    assert ftsmc.envs.plant_options("mujoco") == names
     groups = (RigOptions, SensorOptions, DisturbanceOptions, EpisodeOptions)
     assert sum(len(dataclasses.fields(g)) for g in groups) == len(names)
     assert option_defaults()["model_xml"] is None

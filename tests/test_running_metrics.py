@@ -8,10 +8,10 @@ import math
 import subprocess
 import sys
 
+import ftsmc.envs
 import numpy as np
 import pytest
 
-import envs
 from ftsmc import metrics
 from ftsmc.experiment import runner, scenarios
 from ftsmc.factory import make_controller
@@ -58,7 +58,7 @@ def test_a_band_never_left_gives_the_first_instant_and_one_never_entered_gives_i
 
 
 def _pendulum_run(keep_rows: bool, state_keys=("theta", "theta_dot"), duration_s=3.0):
-    env = envs.make("pendulum", duration_s=duration_s)
+    env = ftsmc.envs.make("pendulum", duration_s=duration_s)
     law = make_controller("remark3", env.model, 1e-3, gains=paper_gains("pendulum"))
     return runner.run_closed_loop(env, law, Sinusoid(0.5, 1.0), state_keys=state_keys,
                                   duration_s=duration_s, keep_rows=keep_rows)
@@ -107,14 +107,14 @@ import json, resource
 def rss_kib():
     return int(open("/proc/self/statm").read().split()[1]) * resource.getpagesize() // 1024
 
-import envs
+import ftsmc.envs
 from ftsmc.experiment import runner
 from ftsmc.factory import make_controller
 from ftsmc.gains import paper_gains
 from ftsmc.references import Sinusoid
 
 def run(duration_s):
-    env = envs.make("vdp", duration_s=duration_s)
+    env = ftsmc.envs.make("vdp", duration_s=duration_s)
     law = make_controller("remark3", env.model, env.control_timestep(), gains=paper_gains("vdp"))
     r = runner.run_closed_loop(env, law, Sinusoid(2.0, 5.0), state_keys=("x1", "x2"),
                                duration_s=duration_s, keep_rows=False)

@@ -7,9 +7,9 @@ import math
 import mujoco
 import numpy as np
 import pytest
+from ftsmc.envs.mujoco_rig import MujocoCartPendulum, rig_model
+from ftsmc.envs.safety import SafetyGuard, UnsafeCommandError
 
-from envs.mujoco_rig import MujocoCartPendulum, rig_model
-from envs.safety import SafetyGuard, UnsafeCommandError
 from ftsmc.errors import ConfigError
 
 
@@ -156,7 +156,7 @@ def test_rig_soft_limit_stops_before_the_end_stop():
 
 
 def test_safe_stops_latch_until_reset():
-    from envs.safety import SafetyGuard as Guard
+    from ftsmc.envs.safety import SafetyGuard as Guard
 
     guard = Guard(force_limit_n=10.0, soft_rail_limit_m=0.4, nonfinite="stop")
     assert guard.filter(5.0, 0.41)[0] == 0.0
@@ -194,14 +194,14 @@ def test_guard_takes_every_real_scalar_as_a_float(good):
 def test_a_complex_command_never_reaches_the_emulated_device(tmp_path, bad):
     """On the device emulator over a real pty: the frames the device accepted are the five
     2 N commands, then the adapter's zero on the way out -- never 19 N or |15+15j| = 21.2 N."""
-    import envs
-    from envs.emulator import EmulatorOptions, EmulatorProcess
-    from envs.hardware import AdapterState
+    import ftsmc.envs
+    from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
+    from ftsmc.envs.hardware import AdapterState
 
     emu = EmulatorProcess(tmp_path / "rig", EmulatorOptions())
     emu.start()
     try:
-        env = envs.make("hardware", port=emu.link, arm=True, initial="current",
+        env = ftsmc.envs.make("hardware", port=emu.link, arm=True, initial="current",
                         calibration=emu.options.calibration_dict(), rest_hold_s=0.05,
                         watchdog_timeout_s=0.05)
         try:

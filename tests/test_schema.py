@@ -6,11 +6,11 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+import ftsmc.envs
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import envs
 from ftsmc.disturbances import DISTURBANCES
 from ftsmc.errors import ConfigError, RunStoppedError
 from ftsmc.experiment import runner, scenarios, schema
@@ -24,7 +24,7 @@ def test_docs_scenarios_md_is_generated_from_the_schema():
 
 def test_every_option_of_every_simulated_plant_is_declared():
     for plant, fields in schema.PLANT_OPTIONS.items():
-        assert set(fields) == set(envs.plant_options(plant)), plant
+        assert set(fields) == set(ftsmc.envs.plant_options(plant)), plant
     assert set(schema.DISTURBANCE_OPTIONS) == set(DISTURBANCES)
 
 

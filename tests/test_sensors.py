@@ -6,8 +6,13 @@ import math
 
 import numpy as np
 import pytest
+from ftsmc.envs.sensors import (
+    CountsVelocityEstimator,
+    DelayLine,
+    EncoderQuantizer,
+    MeasurementNoise,
+)
 
-from envs.sensors import CountsVelocityEstimator, DelayLine, EncoderQuantizer, MeasurementNoise
 from ftsmc.errors import ConfigError
 
 
@@ -133,7 +138,7 @@ def _trajectory(steps=400):
 
 def _by_the_pieces(options, true):
     """The chain written with the scalar classes, as the hardware adapter composes them."""
-    from envs.rig_options import SensorOptions
+    from ftsmc.envs.rig_options import SensorOptions
 
     o = SensorOptions(**options)
     pole = EncoderQuantizer.rotary(o.pole_counts_per_rev) if o.pole_counts_per_rev else None
@@ -171,8 +176,8 @@ def _chain_run(chain, true):
 
 @pytest.mark.parametrize("index", range(len(CHAIN_OPTIONS)))
 def test_one_rig_chain_equals_the_scalar_pieces_bit_for_bit(index):
-    from envs.rig_options import SensorOptions
-    from envs.sensors import MeasurementChain
+    from ftsmc.envs.rig_options import SensorOptions
+    from ftsmc.envs.sensors import MeasurementChain
 
     true = _trajectory()
     chain = MeasurementChain(1e-3, [SensorOptions(**CHAIN_OPTIONS[index])])
@@ -182,8 +187,8 @@ def test_one_rig_chain_equals_the_scalar_pieces_bit_for_bit(index):
 
 
 def test_n_rig_chain_equals_n_one_rig_chains_bit_for_bit():
-    from envs.rig_options import SensorOptions
-    from envs.sensors import NOISE_BLOCK, MeasurementChain
+    from ftsmc.envs.rig_options import SensorOptions
+    from ftsmc.envs.sensors import NOISE_BLOCK, MeasurementChain
 
     steps = NOISE_BLOCK + 50  # crosses a refill of the noise blocks
     true = [_trajectory(steps) * (1 + 0.1 * i) for i in range(len(CHAIN_OPTIONS))]

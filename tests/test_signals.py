@@ -10,8 +10,7 @@ import sys
 import textwrap
 
 import pytest
-
-from envs.signals import SigtermGuard, Terminated, handlers_installed, sigterm_guard
+from ftsmc.envs.signals import SigtermGuard, Terminated, handlers_installed, sigterm_guard
 
 
 def test_nested_holders_share_one_handler_and_restore_the_previous_one():
@@ -40,7 +39,7 @@ def test_run_guard_inside_an_adapter_hold_finishes_the_log_and_exits_143(tmp_pat
     # One SIGTERM, one exception: run_guard logs "aborted: SIGTERM" and the process exits 143.
     child = textwrap.dedent(f"""
         import os, signal
-        from envs.signals import SigtermGuard
+        from ftsmc.envs.signals import SigtermGuard
         from ftsmc.io import run_guard
 
         class Sink:

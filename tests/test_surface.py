@@ -2,12 +2,12 @@
 
 import math
 
+import ftsmc.envs
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-import envs
 from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.laws import Remark3
 from ftsmc.references import Sinusoid
@@ -49,7 +49,7 @@ def test_surface_derivative_matches_finite_difference():
     recorded on the VDP plant under a smooth control."""
     gains = paper_gains("vdp")
     dt = 1e-4
-    env = envs.make("vdp", control_timestep_s=dt, physics_substeps=1, disturbance="none")
+    env = ftsmc.envs.make("vdp", control_timestep_s=dt, physics_substeps=1, disturbance="none")
     ref = Sinusoid(2.0, 5.0)
     surface = IntegralSlidingSurface(gains)
     ts = env.reset()
@@ -91,7 +91,7 @@ def test_integral_stays_finite_and_bounded(e1, e2):
 
 
 def test_no_integral_windup_while_saturated():
-    env = envs.make("pendulum", duration_s=2.0)
+    env = ftsmc.envs.make("pendulum", duration_s=2.0)
     law = Remark3(env.model, paper_gains("pendulum"), dt=env.control_timestep(), u_limit=0.5)
     ts = env.reset()
     saturated_steps = 0

@@ -2,10 +2,10 @@
 
 import math
 
+import ftsmc.envs
 import numpy as np
 import pytest
 
-import envs
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import runner, scenarios
 from ftsmc.gains import paper_gains
@@ -124,7 +124,7 @@ def test_energy_is_zero_upright_and_negative_hanging():
 
 def test_force_for_acceleration_inverts_the_cart_pole_model():
     """The swing-up's acceleration-to-force map agrees with the frictionless MuJoCo rig."""
-    env = envs.make("mujoco", cart_friction_n=0.0, cart_damping_ns_m=0.0,
+    env = ftsmc.envs.make("mujoco", cart_friction_n=0.0, cart_damping_ns_m=0.0,
                     pivot_damping_nms_rad=0.0, theta0=2.0, theta_dot0=1.0, force_limit_n=1e3,
                     rail="unlimited")
     law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
@@ -139,7 +139,7 @@ def test_saturation_freezes_the_inner_law():
     """Balancing with a 2 N limit from a 0.3 rad lean (falling back toward upright, inside the
     catch region) saturates: while saturated, neither the surface integral nor the adaptive
     gains move (no wind-up)."""
-    env = envs.make("mujoco", theta0=0.3, theta_dot0=-1.2, force_limit_n=2.0)
+    env = ftsmc.envs.make("mujoco", theta0=0.3, theta_dot0=-1.2, force_limit_n=2.0)
     law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
     sup = SwingUpSupervisor(law, force_limit_n=2.0)
     ts = env.reset()

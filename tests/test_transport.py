@@ -10,10 +10,7 @@ import time
 
 import pytest
 import serial
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
-
-from envs.hardware.protocol import (
+from ftsmc.envs.hardware.protocol import (
     HOST_TO_DEVICE,
     Ack,
     DeviceState,
@@ -28,12 +25,14 @@ from envs.hardware.protocol import (
     encode_frame,
     encode_payload,
 )
-from envs.hardware.transport import (
+from ftsmc.envs.hardware.transport import (
     SerialTransport,
     TransportError,
     link_pty,
     open_pty_pair,
 )
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 PTY = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

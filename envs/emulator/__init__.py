@@ -3,8 +3,8 @@
 ``ftsmc rig-emulator --link PATH`` exposes the device side of the protocol on a pseudo-terminal
 (``PATH`` becomes a symlink to its port, as socat's ``link=`` does), backed by
 ``models/cart_pendulum.xml`` in real time: encoder quantisation, end-stop switches, a force
-limit, the device watchdog and injectable faults. The hardware adapter (``envs.hardware``) never
-imports this package; it talks to the emulator through the serial port, as to a real rig.
+limit, the device watchdog and injectable faults. The hardware adapter (``ftsmc.envs.hardware``)
+never imports this package; it talks to the emulator through the serial port, as to a real rig.
 
 * :mod:`.options` -- :class:`EmulatorOptions` (the rig and its fault injections; one CLI flag
   per field). Importing it does not import MuJoCo.

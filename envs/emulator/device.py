@@ -31,7 +31,7 @@ DTR drop) ends the session: motor off (a WATCHDOG fault if it was ARMED), UNCONF
 ticks. While no host is attached the device polls every 50 ms and only keeps the physics
 integrated, so an idle emulator costs almost nothing.
 
-Fault injection (:class:`~envs.emulator.options.EmulatorOptions`) acts on STATE_REPORTs (drop,
+Fault injection (:class:`~ftsmc.envs.emulator.options.EmulatorOptions`) acts on STATE_REPORTs (drop,
 delay, corrupt, truncate, extend, late host), on incoming host frames (``drop_rx_rate``) and on
 the encoder samples (glitch, stuck sensor); every injection is recorded.
 """

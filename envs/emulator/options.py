@@ -2,7 +2,7 @@
 
 One frozen dataclass, :class:`EmulatorOptions`; every field is also a command-line flag of
 ``ftsmc rig-emulator`` (``pole_counts_per_rev`` -> ``--pole-counts-per-rev``), so the CLI, the test
-fixtures and :class:`~envs.emulator.process.EmulatorProcess` cannot disagree. Pure Python: the
+fixtures and :class:`~ftsmc.envs.emulator.process.EmulatorProcess` cannot disagree. Pure Python: the
 CLI can build its parser without importing MuJoCo.
 """
 
@@ -23,7 +23,7 @@ STUCK_SENSORS = ("none", "pole", "cart")
 
 @dataclass(frozen=True)
 class EmulatorOptions:
-    """The emulated rig (defaults: the reference rig of ``envs.hardware.calibration``).
+    """The emulated rig (defaults: the reference rig of ``ftsmc.envs.hardware.calibration``).
 
     Rates are probabilities per state report (or per host frame for ``drop_rx_rate``) drawn from
     a generator seeded with ``seed``; the frame injections act on STATE_REPORTs only, so that
@@ -128,7 +128,7 @@ class EmulatorOptions:
         return self.cart_counts_per_rev / (2.0 * math.pi * self.pulley_radius_m)
 
     def calibration_dict(self, **overrides: Any) -> dict[str, dict[str, Any]]:
-        """The host calibration (``envs.hardware.calibration`` tables) that matches this rig:
+        """The host calibration (``ftsmc.envs.hardware.calibration`` tables) that matches this rig:
         encoders, references at the boot state, force map and limits."""
         max_force = self.max_command / 32767 * self.newtons_per_full_scale
         cal = {

@@ -1,4 +1,4 @@
-"""The emulated rig's mechanics: :class:`envs.rig_physics.RigPhysics` (the MuJoCo model every
+"""The emulated rig's mechanics: :class:`ftsmc.envs.rig_physics.RigPhysics` (the MuJoCo model every
 simulated rig uses) integrated up to any wall-clock instant.
 
 The device applies a force command the moment it arrives, not at the next tick, so the

@@ -179,7 +179,7 @@ class EmulatorThread:
     """The emulator on a thread of this process (same pty, same device code).
 
     ``with EmulatorThread(link, options) as emu: ...``; ``emu.device`` is the live
-    :class:`~envs.emulator.device.RigEmulator` (its counters can be read directly).
+    :class:`~ftsmc.envs.emulator.device.RigEmulator` (its counters can be read directly).
     """
 
     def __init__(self, link: str | os.PathLike[str], options: EmulatorOptions | None = None,

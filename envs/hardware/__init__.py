@@ -1,6 +1,6 @@
 """Hardware backend: the real rig behind the plant interface, over the serial protocol.
 
-:class:`HardwareCartPendulum` (``envs.make("hardware", port=...)``) is the adapter; the wire
+:class:`HardwareCartPendulum` (``ftsmc.envs.make("hardware", port=...)``) is the adapter; the wire
 protocol is documented in ``docs/protocol.md`` (:mod:`.protocol`, :mod:`.transport`), the
 calibration file in :mod:`.calibration`, the states in :mod:`.lifecycle`, the user guide in
 ``docs/hardware.md``. This package never imports MuJoCo, the simulated rig or the emulator.

@@ -1,19 +1,19 @@
 """The real rig behind the plant interface: :class:`HardwareCartPendulum`.
 
-The same :class:`dm_env.Environment` as :class:`envs.mujoco_rig.MujocoCartPendulum` (specs,
-units, sign convention, control period, :class:`envs.safety.SafetyGuard` in front of the motor;
-see :mod:`envs.interface`), implemented over the serial protocol of ``docs/protocol.md``. The
-two never import each other; they share :mod:`envs.sensors` (the velocity-from-counts estimator
-and the encoder scale) and :mod:`envs.safety`.
+The same :class:`dm_env.Environment` as :class:`ftsmc.envs.mujoco_rig.MujocoCartPendulum` (specs,
+units, sign convention, control period, :class:`ftsmc.envs.safety.SafetyGuard` in front of the
+motor; see :mod:`ftsmc.envs.interface`), implemented over the serial protocol of
+``docs/protocol.md``. The two never import each other; they share :mod:`ftsmc.envs.sensors` (the
+velocity-from-counts estimator and the encoder scale) and :mod:`ftsmc.envs.safety`.
 
 The adapter composes small parts, each with one job:
 
-* :mod:`.options` -- :class:`~envs.hardware.options.HardwareOptions`, every option validated;
+* :mod:`.options` -- :class:`~ftsmc.envs.hardware.options.HardwareOptions`, every option validated;
 * :mod:`.session` -- the port, handshake, configuration, requests, the report stream with the
   host's map of the device clock, the lifecycle, latched faults, the SIGTERM guard;
 * :mod:`.observer` -- reports to observations, the glitch and stuck-encoder checks;
 * :mod:`.homing` -- what :meth:`~HardwareCartPendulum.reset` does before a run;
-* :mod:`.stats` -- :class:`~envs.hardware.stats.CycleStatistics`, the real-time figures.
+* :mod:`.stats` -- :class:`~ftsmc.envs.hardware.stats.CycleStatistics`, the real-time figures.
 
 Observation semantics: the device latches both encoders at every tick ``t_k`` of its clock and
 sends a STATE_REPORT; the observation for time ``t_k`` is derived from that report alone.
@@ -25,7 +25,7 @@ than ``late_threshold_s`` after its report's sampling instant, and a host that f
 answers only the newest report (no catch-up burst): the ticks it skipped are *missed* cycles.
 
 See ``docs/hardware.md`` for wiring, the calibration file, the safety behaviour and the
-lifecycle diagram (also in :mod:`envs.hardware.lifecycle`).
+lifecycle diagram (also in :mod:`ftsmc.envs.hardware.lifecycle`).
 """
 
 from __future__ import annotations
@@ -65,12 +65,12 @@ from .stats import CycleStatistics
 __all__ = ["INITIAL_STATES", "HardwareCartPendulum", "SignalExit"]
 
 #: What SIGTERM raises while an adapter is connected (exit status 143): the process's one
-#: SIGTERM guard (:mod:`envs.signals`), so ``with``/``finally`` blocks stop the motor.
+#: SIGTERM guard (:mod:`ftsmc.envs.signals`), so ``with``/``finally`` blocks stop the motor.
 SignalExit = Terminated
 
 
 class HardwareCartPendulum(dm_env.Environment):
-    """The cart-inverted pendulum rig over its serial link (see :mod:`envs.interface`).
+    """The cart-inverted pendulum rig over its serial link (see :mod:`ftsmc.envs.interface`).
 
     The constructor validates every option (:class:`ftsmc.errors.ConfigError` names the option,
     the constraint and the value), opens the port, handshakes (HELLO, DEVICE_INFO checked
@@ -89,7 +89,7 @@ class HardwareCartPendulum(dm_env.Environment):
         the guard, does **not** send it, and returns the next state report (a *shadow* run:
         ``diagnostics()["armed"] == 0``, ``run_statistics()["hw_commands_sent"] == 0``).
     calibration : dict, str, path or Calibration
-        The rig's calibration (:mod:`envs.hardware.calibration`); required with ``arm=True``,
+        The rig's calibration (:mod:`ftsmc.envs.hardware.calibration`); required with ``arm=True``,
         else defaults to the reference rig (the emulator's).
     force_limit_n : float
         Guard clamp and action bounds [N] (default 20), at most the calibration's
@@ -114,7 +114,7 @@ class HardwareCartPendulum(dm_env.Environment):
     velocity_cutoff_hz : float or None
         Low-pass cut-off of the velocity estimator [Hz] (default 50, as the MuJoCo rig).
     watchdog_timeout_s : float
-        Device watchdog [s] (default 100 ms, :mod:`envs.hardware.options`): motor off when
+        Device watchdog [s] (default 100 ms, :mod:`ftsmc.envs.hardware.options`): motor off when
         commands stop for this long.
     link_timeout_s : float
         Host-side watchdog [s] (default 250 ms): no state report this long after it was due (or
@@ -148,10 +148,10 @@ class HardwareCartPendulum(dm_env.Environment):
         Encoder plausibility: a sample implying a faster motion is an encoder fault (glitch)
         and stops the run (defaults 60 rad/s, 5 m/s).
     stuck_window_s, stuck_force_n, stuck_cart_speed_change_m_s : float
-        Stuck or disconnected encoder (:mod:`envs.hardware.observer`): ``stuck_force_n`` of one
-        sign for ``stuck_window_s`` without a cart count, or a cart velocity change of
-        ``stuck_cart_speed_change_m_s`` within the window without a pole count, latches a
-        fault (defaults 0.25 s, 4 N, 0.3 m/s).
+        Stuck or disconnected encoder (:mod:`ftsmc.envs.hardware.observer`): ``stuck_force_n`` of
+        one sign for ``stuck_window_s`` without a cart count, or a cart velocity change of
+        ``stuck_cart_speed_change_m_s`` within the window without a pole count, latches a fault
+        (defaults 0.25 s, 4 N, 0.3 m/s).
     baudrate : int
         UART rate [bit/s] (ignored by USB CDC and ptys).
     handle_signals : bool
@@ -167,7 +167,7 @@ class HardwareCartPendulum(dm_env.Environment):
     ----------
     state : AdapterState
         ``disconnected``, ``configured``, ``armed``, ``running`` or ``fault``.
-    guard : envs.safety.SafetyGuard
+    guard : ftsmc.envs.safety.SafetyGuard
         The guard every command passes.
     time : float
         Time of the latest observation since :meth:`reset` [s] (device clock).
@@ -178,7 +178,7 @@ class HardwareCartPendulum(dm_env.Environment):
         guard stop: :class:`ftsmc.errors.SafetyStopError`), None for "duration reached".
     faults : list of str
         Latched faults (host and device), until :meth:`clear_faults`.
-    device_info : envs.hardware.protocol.DeviceInfo
+    device_info : ftsmc.envs.hardware.protocol.DeviceInfo
         The handshake's answer.
     calibration : Calibration
     nominal_params : ftsmc.models.CartPoleParameters
@@ -239,7 +239,7 @@ class HardwareCartPendulum(dm_env.Environment):
 
     @property
     def state(self) -> AdapterState:
-        """The adapter's :class:`~envs.hardware.lifecycle.AdapterState`."""
+        """The adapter's :class:`~ftsmc.envs.hardware.lifecycle.AdapterState`."""
         return self.session.lifecycle.state
 
     @property
@@ -547,7 +547,7 @@ class HardwareCartPendulum(dm_env.Environment):
 
 
 def _init_signature() -> inspect.Signature:
-    """``__init__``'s keywords are :class:`HardwareOptions`' fields (what ``envs.make`` and
+    """``__init__``'s keywords are :class:`HardwareOptions`' fields (what ``ftsmc.envs.make`` and
     ``plant_options`` list)."""
     params = [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD)]
     for f in dataclasses.fields(HardwareOptions):

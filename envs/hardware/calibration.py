@@ -28,7 +28,7 @@ and ``examples/calibration.toml`` spells out) is powered up with the pendulum ha
 the cart at the rail centre: ``reference_counts = 0`` at ``theta = pi`` and at ``x = 0``.
 
 Force map (dead-band compensation): ``fraction = sign(F) (d + (1 - d) |F| / F_fs)`` for
-``F != 0`` and ``0`` for ``F = 0``, then :func:`~envs.hardware.protocol.
+``F != 0`` and ``0`` for ``F = 0``, then :func:`~ftsmc.envs.hardware.protocol.
 motor_command_from_fraction` rounds to the nearest of the 32767 steps; the inverse maps an echoed
 command back to newtons (``|fraction| <= d`` gives 0 N).
 """
@@ -291,7 +291,7 @@ class Calibration:
 
         Raises
         ------
-        envs.hardware.protocol.ProtocolError
+        ftsmc.envs.hardware.protocol.ProtocolError
             ``NON_FINITE`` for NaN or inf, ``OUT_OF_RANGE`` beyond full scale: such a force has
             no motor command, so nothing can be sent for it.
         """

@@ -1,5 +1,6 @@
 """Protocol 1.0 framing: pure encode/decode of frames and the streaming
-:class:`FrameDecoder` (``docs/protocol.md`` sections 3-4); see :mod:`envs.hardware.protocol`."""
+:class:`FrameDecoder` (``docs/protocol.md`` sections 3-4); see
+:mod:`ftsmc.envs.hardware.protocol`."""
 
 from __future__ import annotations
 

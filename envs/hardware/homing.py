@@ -114,7 +114,7 @@ def wrap_to(theta: float, centre: float) -> float:
 
 
 class InitialStateNotReached(HardwareError):
-    """:meth:`~envs.hardware.HardwareCartPendulum.reset` could not bring the rig to its
+    """:meth:`~ftsmc.envs.hardware.HardwareCartPendulum.reset` could not bring the rig to its
     initial state (time-out, a cart that is not centred for ``initial="upright"``, a pendulum
     that rests away from hanging); the motor was stopped."""
 
@@ -125,9 +125,9 @@ def reach_initial_state(initial: str, options, observer, controller: HomingContr
 
     ``cycle(force_n)`` sends the force, waits for the next report and returns ``(report,
     ticks since the previous one, plausibility fault or None)``; ``observer`` holds the state
-    (:class:`~envs.hardware.observer.StateObserver`), ``guard`` clamps the homing force.
+    (:class:`~ftsmc.envs.hardware.observer.StateObserver`), ``guard`` clamps the homing force.
 
-    Raises :class:`~envs.hardware.lifecycle.DeviceFaultError` for a device or sensor fault
+    Raises :class:`~ftsmc.envs.hardware.lifecycle.DeviceFaultError` for a device or sensor fault
     (the caller latches it) and :class:`InitialStateNotReached` otherwise.
     """
     if initial == "current":

@@ -42,7 +42,8 @@ __all__ = [
 
 
 class AdapterState(enum.Enum):
-    """State of :class:`~envs.hardware.adapter.HardwareCartPendulum` (see the module diagram)."""
+    """State of :class:`~ftsmc.envs.hardware.adapter.HardwareCartPendulum` (see the module
+    diagram)."""
 
     DISCONNECTED = "disconnected"
     CONFIGURED = "configured"

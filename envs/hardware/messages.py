@@ -1,6 +1,6 @@
 """Protocol 1.0 messages: one frozen dataclass per type, their wire layouts and the checks
 of what a sender must never send (``docs/protocol.md`` section 5); see
-:mod:`envs.hardware.protocol`."""
+:mod:`ftsmc.envs.hardware.protocol`."""
 
 from __future__ import annotations
 

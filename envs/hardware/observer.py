@@ -2,7 +2,7 @@
 
 The observation for tick ``t_k`` comes from that report alone: positions from its counts
 through the calibration, velocities from the counts through
-:class:`envs.sensors.CountsVelocityEstimator` (missing ticks interpolated). Two plausibility
+:class:`ftsmc.envs.sensors.CountsVelocityEstimator` (missing ticks interpolated). Two plausibility
 checks latch a fault (the adapter stops the motor):
 
 * a *glitch*: a sample implying a pole rate above ``max_pole_rate_rad_s`` or a cart speed above

@@ -1,6 +1,6 @@
 """The hardware adapter's options: one frozen, validated dataclass, :class:`HardwareOptions`.
 
-Every field is a keyword of :class:`~envs.hardware.HardwareCartPendulum` (and so a
+Every field is a keyword of :class:`~ftsmc.envs.hardware.HardwareCartPendulum` (and so a
 ``plant_options`` key of a ``plant = "hardware"`` scenario); :meth:`HardwareOptions.__post_init__`
 checks each one with :mod:`ftsmc.validation` (a :class:`ftsmc.errors.ConfigError` names the
 option, the constraint and the value) before any port is opened.
@@ -43,9 +43,10 @@ DEFAULT_LINK_TIMEOUT_S = 0.250
 
 @dataclass(frozen=True)
 class HardwareOptions:
-    """The options of :class:`~envs.hardware.HardwareCartPendulum` (documented there), checked.
+    """The options of :class:`~ftsmc.envs.hardware.HardwareCartPendulum` (documented there),
+    checked.
 
-    ``calibration`` is the loaded :class:`~envs.hardware.calibration.Calibration` (or ``None``
+    ``calibration`` is the loaded :class:`~ftsmc.envs.hardware.calibration.Calibration` (or ``None``
     when none was given: only allowed without ``arm``). Derived values: :attr:`period_us`,
     :attr:`watchdog_us`, :attr:`soft_rail_m`, :attr:`late_s`, :attr:`max_ticks`.
     """

@@ -2,7 +2,8 @@
 
 ``docs/protocol.md`` is the normative description (a firmware author implements the device side
 from it); this module is the host's implementation of the same document. Everything here is pure:
-bytes in, frozen message dataclass out, and back. No I/O (that is :mod:`envs.hardware.transport`).
+bytes in, frozen message dataclass out, and back. No I/O (that is
+:mod:`ftsmc.envs.hardware.transport`).
 
 A frame on the wire is ``COBS(payload || CRC-32C(payload)) || 0x00`` where ``payload`` is a
 3-byte header (``type: u8``, ``seq: u16``) followed by the message body. Every integer is

@@ -1,5 +1,5 @@
 """Sequence numbers and motor-command units (``docs/protocol.md`` sections 3 and 5); see
-:mod:`envs.hardware.protocol`."""
+:mod:`ftsmc.envs.hardware.protocol`."""
 
 from __future__ import annotations
 

@@ -1,11 +1,11 @@
 """One session with the device: :class:`DeviceSession`.
 
-It owns the port (:class:`~envs.hardware.transport.SerialTransport`), the handshake (HELLO,
+It owns the port (:class:`~ftsmc.envs.hardware.transport.SerialTransport`), the handshake (HELLO,
 DEVICE_INFO checked against the calibration), the configuration, requests and their ACK/NACK,
 the stream of state reports with the host's map of the device clock, the adapter's
-:class:`~envs.hardware.lifecycle.Lifecycle` and its latched faults, the process's SIGTERM guard
-(:mod:`envs.signals`) and the optional SCHED_FIFO priority. Every stop sends zero force, then
-DISARM (:meth:`DeviceSession.stop_motor`); the device watchdog is the backstop when even that
+:class:`~ftsmc.envs.hardware.lifecycle.Lifecycle` and its latched faults, the process's SIGTERM
+guard (:mod:`ftsmc.envs.signals`) and the optional SCHED_FIFO priority. Every stop sends zero force,
+then DISARM (:meth:`DeviceSession.stop_motor`); the device watchdog is the backstop when even that
 cannot be sent.
 
 Clock map: the device clock is mapped to :func:`time.perf_counter` by the lowest-latency report

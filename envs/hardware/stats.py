@@ -53,7 +53,7 @@ class Histogram:
 
 @dataclass
 class CycleStatistics:
-    """Counters of one run since :meth:`~envs.hardware.HardwareCartPendulum.reset`.
+    """Counters of one run since :meth:`~ftsmc.envs.hardware.HardwareCartPendulum.reset`.
 
     Attributes
     ----------
@@ -109,7 +109,7 @@ class CycleStatistics:
     def summary(self, period_s: float, link_now: tuple[int, int],
                 rx_errors_now: int | None) -> dict[str, float]:
         """The flat ``hw_*`` figures (see
-        :meth:`~envs.hardware.HardwareCartPendulum.run_statistics`)."""
+        :meth:`~ftsmc.envs.hardware.HardwareCartPendulum.run_statistics`)."""
         end = self.end or link_now
         rx_errors = 0
         if rx_errors_now is not None and self.rx_errors0 is not None:

@@ -2,7 +2,7 @@
 
 :class:`SerialTransport` owns one pyserial port (a real ``/dev/ttyACM0``, a pseudo-terminal or
 any ``serial_for_url`` URL), writes each frame with one ``write`` call, reads without blocking
-longer than the caller's timeout, and feeds a :class:`~envs.hardware.protocol.FrameDecoder`.
+longer than the caller's timeout, and feeds a :class:`~ftsmc.envs.hardware.protocol.FrameDecoder`.
 Any read or write failure raises :class:`TransportError`; the hardware adapter then leaves the
 running state with command zero (and the device's watchdog stops the motor if even that frame
 cannot be sent).

@@ -1,5 +1,5 @@
 """Protocol 1.0 constants, enumerations, :class:`ProtocolError` and the CRC-32C
-(``docs/protocol.md`` sections 3-6); see :mod:`envs.hardware.protocol`."""
+(``docs/protocol.md`` sections 3-6); see :mod:`ftsmc.envs.hardware.protocol`."""
 
 from __future__ import annotations
 

@@ -5,9 +5,9 @@ assert nothing about speed.
 ``python -m ftsmc.bench.hardware [--seconds 8] [--trials 200]`` prints, on this machine:
 
 * the swing-up supervisor (the ``swingup`` scenario's controller) through
-  :class:`~envs.hardware.HardwareCartPendulum` at 1, 2 and 5 ms, with the emulator as a child
+  :class:`~ftsmc.envs.hardware.HardwareCartPendulum` at 1, 2 and 5 ms, with the emulator as a child
   process and, at 1 ms, on a thread of the host's process: jitter, response, late and missed
-  cycles, command success (:meth:`~envs.hardware.HardwareCartPendulum.run_statistics`);
+  cycles, command success (:meth:`~ftsmc.envs.hardware.HardwareCartPendulum.run_statistics`);
 * the watchdog's trip latency after the last command, on the device clock and on the host's.
 
 ``ftsmc bench`` runs :func:`benchmark_codec` (the per-cycle encode and decode).
@@ -25,10 +25,10 @@ from pathlib import Path
 
 import numpy as np
 
-from envs.emulator.options import EmulatorOptions
-from envs.emulator.process import EmulatorProcess, EmulatorThread
-from envs.hardware import HardwareCartPendulum
-from envs.hardware.protocol import (
+from ftsmc.envs.emulator.options import EmulatorOptions
+from ftsmc.envs.emulator.process import EmulatorProcess, EmulatorThread
+from ftsmc.envs.hardware import HardwareCartPendulum
+from ftsmc.envs.hardware.protocol import (
     DEVICE_TO_HOST,
     Ack,
     Arm,
@@ -44,7 +44,7 @@ from envs.hardware.protocol import (
     decode_frame,
     encode_frame,
 )
-from envs.hardware.transport import SerialTransport
+from ftsmc.envs.hardware.transport import SerialTransport
 
 __all__ = ["benchmark_codec", "benchmark_realtime", "benchmark_watchdog"]
 
@@ -228,7 +228,7 @@ def soak_emulator(duration_s: float = 3600.0, every_s: float = 10.0, session_s: 
     and the first report) [ms], the emulator's CPU share while no host was attached and over
     the whole soak [% of one core], and its tick overruns and largest tick lateness [us].
     """
-    from envs.hardware import HardwareError
+    from ftsmc.envs.hardware import HardwareError
 
     out = {"sessions": 0.0, "failed_sessions": 0.0, "connect_max_ms": 0.0,
            "reports_read": 0.0}

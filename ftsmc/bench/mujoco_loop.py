@@ -18,8 +18,8 @@ import dm_env
 import mujoco
 import numpy as np
 
-from envs.mujoco_rig import MujocoCartPendulum
 from ftsmc import validation
+from ftsmc.envs.mujoco_rig import MujocoCartPendulum
 from ftsmc.experiment import runner, scenarios
 
 __all__ = ["LOGGING_MAX_SLOWDOWN", "TARGETS", "benchmark_step_rates", "logging_bench",

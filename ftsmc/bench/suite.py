@@ -14,7 +14,7 @@ from collections.abc import Callable
 
 import numpy as np
 
-import envs
+import ftsmc.envs
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.factory import make_controller
 from ftsmc.gains import paper_gains
@@ -31,7 +31,7 @@ TARGETS = {
 
 def _controller_step_times(name: str, n: int) -> dict[str, float]:
     """Median and p99 [us] of single ``compute`` calls on states from a real pendulum run."""
-    env = envs.make("pendulum", duration_s=n * 1e-3)
+    env = ftsmc.envs.make("pendulum", duration_s=n * 1e-3)
     law = make_controller(name, env.model, 1e-3, gains=paper_gains("pendulum"))
     ref = Sinusoid(0.5, 1.0)
     states = run_closed_loop(env, law, ref, state_keys=("theta", "theta_dot"),
@@ -57,7 +57,7 @@ def _controller_step_times(name: str, n: int) -> dict[str, float]:
 
 def _analytic_throughput(repeats: int) -> dict[str, float]:
     """The paper's 20 s pendulum run at 1 kHz: closed loop vs the bare plant loop."""
-    env = envs.make("pendulum", duration_s=20.0)
+    env = ftsmc.envs.make("pendulum", duration_s=20.0)
     law = make_controller("remark3", env.model, 1e-3, gains=paper_gains("pendulum"))
     ref = Sinusoid(0.5, 1.0)
     walls = []

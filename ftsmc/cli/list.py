@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-import envs
+from ftsmc import envs
 from ftsmc.experiment.scenarios import BUILTIN_SCENARIOS
 from ftsmc.factory import CONTROLLERS
 

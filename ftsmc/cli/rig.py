@@ -34,7 +34,7 @@ def register(subparsers) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    from envs.hardware import HardwareError, TransportError
+    from ftsmc.envs.hardware import HardwareError, TransportError
 
     try:
         with _Link(args.port) as link:
@@ -63,7 +63,12 @@ class _Link:
     """HELLO / HEARTBEAT / CLEAR_FAULT over one port, each waiting for its answer."""
 
     def __init__(self, port: str):
-        from envs.hardware import HandshakeError, SequenceCounter, SerialTransport, TransportError
+        from ftsmc.envs.hardware import (
+            HandshakeError,
+            SequenceCounter,
+            SerialTransport,
+            TransportError,
+        )
 
         try:
             self.transport = SerialTransport(port)
@@ -78,7 +83,7 @@ class _Link:
         self.transport.close()
 
     def _answer(self, match, what: str):
-        from envs.hardware import HandshakeError
+        from ftsmc.envs.hardware import HandshakeError
 
         deadline = time.monotonic() + _ANSWER_TIMEOUT_S
         while time.monotonic() < deadline:
@@ -89,7 +94,7 @@ class _Link:
                              f"{_ANSWER_TIMEOUT_S * 1e3:.0f} ms")
 
     def hello(self):
-        from envs.hardware import DeviceInfo, Hello
+        from ftsmc.envs.hardware import DeviceInfo, Hello
 
         seq = self.seq.next()
         self.transport.send(Hello(seq))
@@ -97,8 +102,8 @@ class _Link:
                             "DEVICE_INFO")
 
     def heartbeat(self) -> tuple[str, str]:
-        from envs.hardware import DeviceHeartbeat, DeviceState, Heartbeat
-        from envs.hardware.session import fault_names
+        from ftsmc.envs.hardware import DeviceHeartbeat, DeviceState, Heartbeat
+        from ftsmc.envs.hardware.session import fault_names
 
         seq = self.seq.next()
         self.transport.send(Heartbeat(seq))
@@ -108,8 +113,8 @@ class _Link:
 
     def clear_faults(self) -> str | None:
         """CLEAR_FAULT for every bit; the faults the device keeps (None if all cleared)."""
-        from envs.hardware import Ack, ClearFault, Nack
-        from envs.hardware.session import fault_names
+        from ftsmc.envs.hardware import Ack, ClearFault, Nack
+        from ftsmc.envs.hardware.session import fault_names
 
         seq = self.seq.next()
         self.transport.send(ClearFault(seq, 0xFFFF))

@@ -2,11 +2,11 @@
 
 ::
 
-    ftsmc rig-emulator --link /tmp/rig            # then: envs.make("hardware", port="/tmp/rig")
+    ftsmc rig-emulator --link /tmp/rig      # then: ftsmc.envs.make("hardware", port="/tmp/rig")
     ftsmc rig-emulator --link /tmp/rig --drop-rate 0.01 --late-host-every 100 --late-host-s 6e-4
 
 It runs until SIGINT or SIGTERM (motor off, stats written, link removed). Every flag is a field
-of :class:`envs.emulator.EmulatorOptions`; ``docs/hardware.md`` describes them.
+of :class:`ftsmc.envs.emulator.EmulatorOptions`; ``docs/hardware.md`` describes them.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ __all__ = ["register"]
 
 def register(subparsers) -> None:
     """Add the ``rig-emulator`` subcommand (the :data:`ftsmc.cli.main.EXTENSIONS` hook)."""
-    from envs.emulator.options import add_arguments
+    from ftsmc.envs.emulator.options import add_arguments
 
     parser = subparsers.add_parser(
         "rig-emulator", help="emulate the rig's microcontroller on a pty (MuJoCo, real time)",
@@ -30,6 +30,6 @@ def register(subparsers) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    from envs.emulator import options_from_namespace, serve
+    from ftsmc.envs.emulator import options_from_namespace, serve
 
     return serve(args.link, options_from_namespace(args))

@@ -2,7 +2,7 @@
 
 :func:`run_batch` takes built scenarios (`scenarios.build`) whose plant is the
 MuJoCo rig and whose controller is a plain FTSMC law (Theorems 2-4, Remark 3) or the swing-up
-supervisor around one, steps them together (:class:`envs.batch_mujoco.BatchMujocoCartPendulum`
+supervisor around one, steps them together (:class:`ftsmc.envs.batch_mujoco.BatchMujocoCartPendulum`
 for the rigs, :class:`ftsmc.batch.BatchFTSMC` / :class:`ftsmc.batch.BatchSwingUp` for the
 controllers) and scores each run with the runner's own summary, so a batch run's summary equals
 the one :func:`ftsmc.experiment.runner.run_closed_loop` gives for the same scenario (to ~1e-12; the
@@ -51,7 +51,7 @@ def _law_of(controller) -> FTSMCLaw | None:
 def batch_key(built: BuiltScenario) -> tuple | None:
     """A key shared by the scenarios that can run in one batch, ``None`` if this one cannot
     (not the MuJoCo rig, not an FTSMC law or supervisor, other state keys)."""
-    from envs.mujoco_rig import MujocoCartPendulum
+    from ftsmc.envs.mujoco_rig import MujocoCartPendulum
 
     env, ctrl = built.env, built.controller
     if type(env) is not MujocoCartPendulum or tuple(built.state_keys) != ("theta", "theta_dot"):
@@ -113,7 +113,7 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
     exact : bit-for-bit the scalar controllers (see :class:`ftsmc.batch.BatchFTSMC`);
         ``False`` uses numpy's faster elementary functions (equal within an ulp).
     """
-    from envs.batch_mujoco import BatchMujocoCartPendulum
+    from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
 
     builts = list(builts)
     if not builts:

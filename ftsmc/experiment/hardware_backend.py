@@ -1,7 +1,7 @@
 """Run a cart-pendulum scenario on the real rig: scenario plant options -> hardware options.
 
 ``ftsmc run swingup --backend hardware --port /dev/ttyACM0 --arm --calibration rig.toml``
-turns the scenario's simulated-plant options into :class:`envs.hardware.HardwareCartPendulum`
+turns the scenario's simulated-plant options into :class:`ftsmc.envs.hardware.HardwareCartPendulum`
 options with :func:`hardware_plant_options`. What a rig cannot do is refused with a
 :class:`ftsmc.errors.ConfigError` naming the option: an unlimited rail, an initial state that
 is neither hanging nor (near) upright at rest and centred, injected disturbances, noise, delay,
@@ -84,7 +84,7 @@ def session_options(watchdog_timeout_s: float | None = None,
 
 def hardware_plant_options(scenario_plant_options: dict, port: str, arm: bool,
                            calibration: str | None, session: dict | None = None) -> dict:
-    """:class:`~envs.hardware.HardwareCartPendulum` options for a cart-pendulum scenario.
+    """:class:`~ftsmc.envs.hardware.HardwareCartPendulum` options for a cart-pendulum scenario.
 
     Parameters
     ----------

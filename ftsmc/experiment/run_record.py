@@ -47,7 +47,7 @@ def _geometry(env, params, model_xml: str | None) -> CartPoleGeometry:
 
     if model_xml is not None:
         return geometry_from_mjcf(model_xml)
-    import models
+    from ftsmc import mjcf_models as models
 
     stock = geometry_from_mjcf(models.model_path().read_text())
     if params is None:

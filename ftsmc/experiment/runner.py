@@ -19,8 +19,8 @@ from typing import Any
 
 import numpy as np
 
-from envs.interface import GuardedPlant, Plant, RealTimePlant
 from ftsmc.controller import CartStateController, Controller, ModelBasedController
+from ftsmc.envs.interface import GuardedPlant, Plant, RealTimePlant
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.scoring import UPRIGHT_RAD, RunScorer
 from ftsmc.models import NominalModel
@@ -63,7 +63,7 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
 
     Parameters
     ----------
-    env : a plant of :mod:`envs` (:class:`envs.interface.Plant`).
+    env : a plant of :mod:`envs` (:class:`ftsmc.envs.interface.Plant`).
     controller : any :class:`~ftsmc.controller.Controller`; a
         :class:`~ftsmc.controller.CartStateController` gets the cart state too.
     reference : gives ``(x1d, x2d, x2d')`` at each step.

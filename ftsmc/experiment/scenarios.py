@@ -7,8 +7,8 @@ key                meaning
 =================  ===========================================================================
 ``base``           name of a built-in scenario to start from (files only)
 ``description``    one line
-``plant``          plant name for :func:`envs.make` (``vdp``, ``pendulum``, ``duffing``, ...)
-``plant_options``  keyword options of that plant (validated by :func:`envs.make`)
+``plant``          plant name for :func:`ftsmc.envs.make` (``vdp``, ``pendulum``, ``duffing``, ...)
+``plant_options``  keyword options of that plant (validated by :func:`ftsmc.envs.make`)
 ``state_keys``     observation names of ``(x1, x2)``
 ``duration_s``     horizon [s]
 ``seed``           integer seed (passed to the plant if it takes one, and to noise disturbances)
@@ -31,9 +31,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import envs
-from envs.interface import CartPolePlant
+import ftsmc.envs
 from ftsmc.controller import Controller
+from ftsmc.envs.interface import CartPolePlant
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.fileio import read_toml
 from ftsmc.experiment.schema import SCENARIO, check_scenario
@@ -234,14 +234,14 @@ def build(config: dict, *, duration_s: float | None = None, seed: int | None = N
     plant = checked["plant"]
     options = copy.deepcopy(checked.get("plant_options", {}))
     options.update(plant_overrides or {})
-    accepted = envs.plant_options(plant)
+    accepted = ftsmc.envs.plant_options(plant)
     if "seed" in accepted:
         options.setdefault("seed", run_seed)
     if "duration_s" in accepted:
         options["duration_s"] = duration
     if "disturbance" in options:
         options["disturbance"] = _seed_noise(options["disturbance"], run_seed)
-    env = envs.make(plant, **options)
+    env = ftsmc.envs.make(plant, **options)
     dt = env.control_timestep()
     if int(round(duration / dt)) < 1:
         raise ConfigError("duration_s", f"at least one control period ({dt:g} s)", duration)

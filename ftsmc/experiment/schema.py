@@ -11,7 +11,7 @@ newtons; a run is at most a day; a control period is 50 us to 1 s. Semantic rela
 gains (``0 < gamma2 < 1``, ``chi_min < chi_max``) stay with :class:`ftsmc.gains.FTSMCGains`.
 
 Plant options of the hardware backend are checked by the adapter itself
-(:class:`envs.hardware.HardwareCartPendulum`), which knows its calibration.
+(:class:`ftsmc.envs.hardware.HardwareCartPendulum`), which knows its calibration.
 """
 
 from __future__ import annotations
@@ -335,7 +335,7 @@ SCENARIO: dict[str, Field] = {
     "base": Field("passed", "built-in scenario a file starts from (files only)",
                   note="a built-in scenario name (`ftsmc list`)"),
     "description": Field("text", "one line"),
-    "plant": _choice("plant for envs.make", ("vdp", "duffing", "pendulum", "mujoco",
+    "plant": _choice("plant for ftsmc.envs.make", ("vdp", "duffing", "pendulum", "mujoco",
                                              "hardware")),
     "plant_options": Field("passed", "options of that plant (tables below)",
                            note="table, by plant (below)"),

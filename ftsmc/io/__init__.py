@@ -81,8 +81,8 @@ class CartPoleGeometry:
     """What the 3D scene (URDF, Rerun) needs to draw the cart-pole, SI units.
 
     The defaults are the MJCF model ``models/cart_pendulum.xml``'s numbers (a test compares them
-    with ``envs.rig_physics.RigGeometry`` read from the compiled model): ``pole_length_m`` is the
-    full rod length l_p, the cart centre travels ``[-rail_half_travel_m, +rail_half_travel_m]``
+    with ``ftsmc.envs.rig_physics.RigGeometry`` read from the compiled model): ``pole_length_m`` is
+    the full rod length l_p, the cart centre travels ``[-rail_half_travel_m, +rail_half_travel_m]``
     between the end stops, ``cart_size_m`` is the cart box (x, y, z) and the hinge sits at
     ``pivot_offset_m`` from the cart centre.
     """
@@ -341,9 +341,9 @@ def run_guard(sink: RunSink, *, handle_sigterm: bool = True) -> Iterator[RunSink
 
     On normal exit nothing is done (the runner calls ``finish(metrics)`` itself; if it did not,
     ``finish({})`` is called). On an exception, including ``KeyboardInterrupt`` (SIGINT) and
-    SIGTERM (turned into :class:`envs.signals.Terminated`, ``SystemExit(143)``, by the process's
-    one SIGTERM guard while the block runs, in the main thread only), an ``"aborted"`` event
-    naming the cause is logged and ``finish({})`` is called before the exception propagates.
+    SIGTERM (turned into :class:`ftsmc.envs.signals.Terminated`, ``SystemExit(143)``, by the
+    process's one SIGTERM guard while the block runs, in the main thread only), an ``"aborted"``
+    event naming the cause is logged and ``finish({})`` is called before the exception propagates.
     The previous SIGTERM handler is restored when the last guard holder exits.
 
     Examples
@@ -353,7 +353,7 @@ def run_guard(sink: RunSink, *, handle_sigterm: bool = True) -> Iterator[RunSink
     ...     for row in rows: sink.log_row(row)
     ...     sink.finish(metrics)
     """
-    from envs.signals import Terminated, sigterm_guard
+    from ftsmc.envs.signals import Terminated, sigterm_guard
 
     with sigterm_guard(handle_sigterm):
         try:

@@ -4,7 +4,7 @@ Published once on ``/robot_description`` so that Rerun (and Foxglove) draw the r
 MCAP log alone, posed by the ``/tf`` transforms ``world -> cart -> pole``. Link and joint names
 follow ``models/cart_pendulum.xml``: the prismatic joint ``slider`` along +x, the continuous
 joint ``hinge`` about -y, so that a positive angle turns the pole counter-clockwise in the front
-view (tip toward -x), the sign convention of :mod:`envs.interface`. The rail and its end stops
+view (tip toward -x), the sign convention of :mod:`ftsmc.envs.interface`. The rail and its end stops
 are visuals of the ``world`` link, which needs no transform of its own.
 """
 

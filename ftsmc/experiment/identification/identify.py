@@ -57,7 +57,7 @@ def identify(logs: list[str | PathLike], out: str | PathLike, *,
 
 
 def _fit_spec(dt_s: float):
-    from envs.mujoco_rig import rig_spec
+    from ftsmc.envs.mujoco_rig import rig_spec
 
     # No rail limits and no force limit in the fit: the logged force is what was applied, and
     # the excitation keeps the cart off the stops.
@@ -66,7 +66,7 @@ def _fit_spec(dt_s: float):
 
 
 def _calibration(path, run: RunLog):
-    from envs.hardware.calibration import load_calibration
+    from ftsmc.envs.hardware.calibration import load_calibration
 
     if path is None:
         path = run.config.get("plant_options", {}).get("calibration")

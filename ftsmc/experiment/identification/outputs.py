@@ -40,7 +40,7 @@ _NOMINAL_KEYS = ("cart_mass_kg", "pole_mass_kg", "pole_length_m")
 
 def rig_xml(values: dict[str, float], rail_half_travel_m: float | None) -> str:
     """The calibrated MJCF (finite rail, the stock file's everything else)."""
-    from envs.mujoco_rig import rig_spec
+    from ftsmc.envs.mujoco_rig import rig_spec
 
     spec = apply_physical(rig_spec(rail="finite", rail_half_travel_m=rail_half_travel_m), values)
     fromto = {g.name: [float(x) for x in g.fromto] for g in spec.geoms

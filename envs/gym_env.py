@@ -53,11 +53,11 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-import ftsmc.envs
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+import ftsmc.envs
 from ftsmc.errors import ConfigError
 
 from .interface import CART_POLE_OBSERVATIONS

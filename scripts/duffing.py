@@ -8,7 +8,6 @@ Any plant of form (1) only needs a nominal model with ``f_b(x1, x2, t) -> (f, b)
 import argparse
 
 import ftsmc.envs
-
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import FTSMCGains
 from ftsmc.laws import Remark3

@@ -12,10 +12,10 @@ equals the one ``ftsmc run swingup`` logs (``tests/test_gym.py`` compares them):
 
 import argparse
 
-import ftsmc.envs.gym_env  # noqa: F401  (registers ftsmc/CartPole-v0)
 import gymnasium
 import numpy as np
 
+import ftsmc.envs.gym_env  # noqa: F401  (registers ftsmc/CartPole-v0)
 from ftsmc.factory import make_controller
 from ftsmc.gains import paper_gains
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel

@@ -29,9 +29,9 @@ import time
 from pathlib import Path
 
 import numpy as np
-from ftsmc.envs.emulator import EmulatorProcess
 
 from ftsmc.bench.hardware import benchmark_watchdog
+from ftsmc.envs.emulator import EmulatorProcess
 
 ROOT = Path(__file__).resolve().parents[1]
 CALIBRATION = ROOT / "examples" / "calibration.toml"

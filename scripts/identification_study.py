@@ -101,7 +101,6 @@ def hardware_path(out: Path, delay_ticks: int = 3) -> dict:
     identify it; returns the recovered values against the truth."""
     from ftsmc.envs.emulator.options import EmulatorOptions
     from ftsmc.envs.emulator.process import EmulatorProcess
-
     from ftsmc.experiment.hardware_backend import hardware_scenario
 
     calibration = str(Path(__file__).resolve().parents[1] / "examples" / "calibration.toml")

@@ -9,7 +9,6 @@ shows how to give the controller a nominal model that differs from the plant::
 import argparse
 
 import ftsmc.envs
-
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3

@@ -11,7 +11,6 @@ import argparse
 import math
 
 import ftsmc.envs
-
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3

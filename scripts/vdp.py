@@ -8,7 +8,6 @@ Covers the built-in scenarios ``vdp``, ``vdp-triangle`` and ``vdp-square``::
 import argparse
 
 import ftsmc.envs
-
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3

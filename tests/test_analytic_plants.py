@@ -2,11 +2,11 @@
 
 import math
 
-import ftsmc.envs
 import numpy as np
 import pytest
-from ftsmc.envs.safety import UnsafeCommandError
 
+import ftsmc.envs
+from ftsmc.envs.safety import UnsafeCommandError
 from ftsmc.errors import ConfigError
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
 

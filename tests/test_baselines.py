@@ -2,10 +2,10 @@
 
 import math
 
-import ftsmc.envs
 import numpy as np
 import pytest
 
+import ftsmc.envs
 from ftsmc.baselines import BoundaryLayerSMC, LinearStateFeedback, NonsingularTSM, linearise
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.runner import run_closed_loop

@@ -3,10 +3,10 @@ batched closed loop (ftsmc.experiment.batch_runner) against the scalar laws, env
 
 import math
 
-import ftsmc.envs
 import numpy as np
 import pytest
 
+import ftsmc.envs
 from ftsmc.batch import BatchFTSMC, BatchSwingUp
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import runner, scenarios

@@ -15,10 +15,11 @@ from collections import OrderedDict
 from pathlib import Path
 
 import dm_env
-import ftsmc.envs
 import numpy as np
 import pytest
 from dm_env import specs, test_utils
+
+import ftsmc.envs
 
 #: Steps of the longer action sequence; each plant below ends its run after fewer.
 SEQUENCE_STEPS = 25

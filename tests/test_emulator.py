@@ -15,6 +15,7 @@ import time
 import numpy as np
 import pytest
 from cobs import cobs
+
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 from ftsmc.envs.hardware.protocol import (
     Ack,

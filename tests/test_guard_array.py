@@ -6,9 +6,10 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from ftsmc.envs.safety import GuardArray, SafetyGuard, UnsafeCommandError
 from hypothesis import given, settings
 from hypothesis import strategies as st
+
+from ftsmc.envs.safety import GuardArray, SafetyGuard, UnsafeCommandError
 
 GUARDS = [
     dict(force_limit_n=20.0),

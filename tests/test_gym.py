@@ -8,8 +8,6 @@ import tempfile
 import warnings
 from pathlib import Path
 
-import ftsmc.envs
-import ftsmc.envs.gym_env as gym_env
 import gymnasium
 import numpy as np
 import pytest
@@ -17,6 +15,8 @@ from gymnasium.utils.env_checker import check_env
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+import ftsmc.envs
+import ftsmc.envs.gym_env as gym_env
 from ftsmc.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -18,9 +18,11 @@ import sys
 import textwrap
 import time
 
-import ftsmc.envs
 import numpy as np
 import pytest
+
+import ftsmc.envs
+from ftsmc.controller import Controller
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 from ftsmc.envs.hardware import (
     REFERENCE_CALIBRATION,
@@ -33,8 +35,6 @@ from ftsmc.envs.hardware import (
 )
 from ftsmc.envs.hardware.transport import open_pty_pair
 from ftsmc.envs.safety import UnsafeCommandError
-
-from ftsmc.controller import Controller
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import runner
 from ftsmc.references import make_reference
@@ -130,10 +130,9 @@ def test_options_are_validated_before_the_port_is_opened(options, message):
 
 
 def test_every_hardware_stop_is_a_run_stop_with_its_cause():
+    from ftsmc import errors
     from ftsmc.envs.hardware import DeviceRefusedError, HandshakeError
     from ftsmc.envs.hardware.homing import InitialStateNotReached
-
-    from ftsmc import errors
 
     for cls in (LinkLostError, FaultLatchedError, HandshakeError, DeviceFaultError,
                 InitialStateNotReached):

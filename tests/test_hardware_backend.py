@@ -8,9 +8,9 @@ import math
 from pathlib import Path
 
 import pytest
-from ftsmc.envs.emulator import EmulatorProcess
 
 from ftsmc.cli import main as cli
+from ftsmc.envs.emulator import EmulatorProcess
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import scenarios
 from ftsmc.experiment.hardware_backend import (

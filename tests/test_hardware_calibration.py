@@ -6,11 +6,11 @@ import math
 from pathlib import Path
 
 import pytest
-from ftsmc.envs.hardware.calibration import REFERENCE_CALIBRATION, Calibration, load_calibration
-from ftsmc.envs.hardware.protocol import MOTOR_COMMAND_MAX, ProtocolError, RejectReason
 from hypothesis import given
 from hypothesis import strategies as st
 
+from ftsmc.envs.hardware.calibration import REFERENCE_CALIBRATION, Calibration, load_calibration
+from ftsmc.envs.hardware.protocol import MOTOR_COMMAND_MAX, ProtocolError, RejectReason
 from ftsmc.errors import ConfigError
 from ftsmc.models import CartPoleParameters
 

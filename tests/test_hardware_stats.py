@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
 from ftsmc.envs.hardware.stats import HISTOGRAM_US, MAX_LATE_RECORDS, CycleStatistics, Histogram
 
 

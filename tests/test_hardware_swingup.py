@@ -10,9 +10,9 @@ real-time figures come from ``scripts/hardware_soak.py`` (``docs/hardware.md``).
 from __future__ import annotations
 
 import numpy as np
+
 from ftsmc.envs.emulator import EmulatorProcess
 from ftsmc.envs.hardware import AdapterState
-
 from ftsmc.experiment import runner, scenarios
 from ftsmc.experiment.hardware_backend import hardware_scenario
 

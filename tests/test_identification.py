@@ -10,12 +10,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from ftsmc.envs.hardware.calibration import Calibration
-from ftsmc.envs.mujoco_rig import MujocoCartPendulum
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
 from ftsmc.cli.main import main
+from ftsmc.envs.hardware.calibration import Calibration
+from ftsmc.envs.mujoco_rig import MujocoCartPendulum
 from ftsmc.errors import ConfigError
 from ftsmc.excitation import ExcitationController, ExcitationSignal
 from ftsmc.experiment.identification.fit import FitOptions
@@ -215,7 +215,6 @@ def test_hardware_path_recovers_the_emulated_perturbed_rig(tmp_path):
     test machine does not end the run."""
     from ftsmc.envs.emulator.options import EmulatorOptions
     from ftsmc.envs.emulator.process import EmulatorProcess
-
     from ftsmc.experiment.hardware_backend import hardware_scenario
 
     options = EmulatorOptions(pole_mass_kg=TRUE_POLE_MASS_KG, pole_length_m=TRUE_POLE_LENGTH_M,

@@ -10,9 +10,10 @@ import tempfile
 from pathlib import Path
 
 import dm_env
-import ftsmc.envs
 import numpy as np
 import pytest
+
+import ftsmc.envs
 from ftsmc.envs.interface import CART_POLE_OBSERVATIONS, OBSERVATION_UNITS
 from ftsmc.envs.safety import UnsafeCommandError
 

@@ -2,12 +2,12 @@
 
 import math
 
-import ftsmc.envs
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+import ftsmc.envs
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.runner import run_closed_loop
 from ftsmc.gains import FTSMCGains, paper_gains

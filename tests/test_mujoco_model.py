@@ -13,9 +13,9 @@ import xml.etree.ElementTree as ET
 import mujoco
 import numpy as np
 import pytest
-from ftsmc.envs.mujoco_rig import MujocoCartPendulum, rig_model, rig_spec, xml_defaults
 
 from ftsmc import mjcf_models as models
+from ftsmc.envs.mujoco_rig import MujocoCartPendulum, rig_model, rig_spec, xml_defaults
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
 
 FRICTIONLESS = dict(cart_friction_n=0.0, cart_damping_ns_m=0.0, pivot_damping_nms_rad=0.0,
@@ -266,7 +266,6 @@ def test_option_defaults_are_the_xml_numbers():
 
 def test_geometry_is_read_from_the_compiled_model_and_agrees_with_the_drawing_defaults():
     from ftsmc.envs.rig_physics import RigGeometry
-
     from ftsmc.io import CartPoleGeometry
 
     env = MujocoCartPendulum()

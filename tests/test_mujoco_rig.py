@@ -6,17 +6,17 @@ import math
 import unittest
 
 import dm_env
-import ftsmc.envs
 import mujoco
 import numpy as np
 import pytest
 from dm_control.rl.control import PhysicsError
 from dm_env import test_utils
+
+import ftsmc.envs
+from ftsmc.disturbances import make_disturbance
 from ftsmc.envs.interface import CART_POLE_OBSERVATIONS
 from ftsmc.envs.mujoco_rig import MujocoCartPendulum, MujocoWarningError, rig_model
 from ftsmc.envs.sensors import EncoderQuantizer
-
-from ftsmc.disturbances import make_disturbance
 from ftsmc.errors import ConfigError
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
 

@@ -10,6 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from cobs import cobs
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
 from ftsmc.envs.hardware import protocol as p
 from ftsmc.envs.hardware.protocol import (
     DEVICE_TO_HOST,
@@ -43,8 +46,6 @@ from ftsmc.envs.hardware.protocol import (
     encode_frame,
     encode_payload,
 )
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import time
 
+from ftsmc.cli import main as cli
 from ftsmc.envs.emulator import EmulatorProcess
 from ftsmc.envs.hardware import (
     Ack,
@@ -15,8 +16,6 @@ from ftsmc.envs.hardware import (
     SerialTransport,
     StateReport,
 )
-
-from ftsmc.cli import main as cli
 
 
 def latch_watchdog(port: str) -> None:

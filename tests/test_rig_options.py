@@ -6,10 +6,11 @@ from __future__ import annotations
 import dataclasses
 import math
 
-import ftsmc.envs
 import mujoco
 import numpy as np
 import pytest
+
+import ftsmc.envs
 from ftsmc.envs.emulator.options import EmulatorOptions
 from ftsmc.envs.emulator.physics import EmulatorPhysics, rig_options
 from ftsmc.envs.mujoco_rig import MujocoCartPendulum
@@ -24,7 +25,6 @@ from ftsmc.envs.rig_options import (
     option_names,
 )
 from ftsmc.envs.rig_physics import RigAddresses, RigPhysics, WarningWatch
-
 from ftsmc.errors import ConfigError
 
 

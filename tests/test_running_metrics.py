@@ -8,10 +8,10 @@ import math
 import subprocess
 import sys
 
-import ftsmc.envs
 import numpy as np
 import pytest
 
+import ftsmc.envs
 from ftsmc import metrics
 from ftsmc.experiment import runner, scenarios
 from ftsmc.factory import make_controller

@@ -7,9 +7,9 @@ import math
 import mujoco
 import numpy as np
 import pytest
+
 from ftsmc.envs.mujoco_rig import MujocoCartPendulum, rig_model
 from ftsmc.envs.safety import SafetyGuard, UnsafeCommandError
-
 from ftsmc.errors import ConfigError
 
 

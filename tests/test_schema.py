@@ -6,11 +6,11 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import ftsmc.envs
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+import ftsmc.envs
 from ftsmc.disturbances import DISTURBANCES
 from ftsmc.errors import ConfigError, RunStoppedError
 from ftsmc.experiment import runner, scenarios, schema

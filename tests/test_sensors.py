@@ -6,13 +6,13 @@ import math
 
 import numpy as np
 import pytest
+
 from ftsmc.envs.sensors import (
     CountsVelocityEstimator,
     DelayLine,
     EncoderQuantizer,
     MeasurementNoise,
 )
-
 from ftsmc.errors import ConfigError
 
 

@@ -10,6 +10,7 @@ import sys
 import textwrap
 
 import pytest
+
 from ftsmc.envs.signals import SigtermGuard, Terminated, handlers_installed, sigterm_guard
 
 

@@ -2,12 +2,12 @@
 
 import math
 
-import ftsmc.envs
 import numpy as np
 import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+import ftsmc.envs
 from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.laws import Remark3
 from ftsmc.references import Sinusoid

@@ -2,10 +2,10 @@
 
 import math
 
-import ftsmc.envs
 import numpy as np
 import pytest
 
+import ftsmc.envs
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import runner, scenarios
 from ftsmc.gains import paper_gains

@@ -10,6 +10,9 @@ import time
 
 import pytest
 import serial
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
 from ftsmc.envs.hardware.protocol import (
     HOST_TO_DEVICE,
     Ack,
@@ -31,8 +34,6 @@ from ftsmc.envs.hardware.transport import (
     link_pty,
     open_pty_pair,
 )
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 PTY = settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 

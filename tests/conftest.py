@@ -1,7 +1,13 @@
 """Shared test settings."""
 
 import os
+import shutil
+import signal
+import subprocess
+import sys
+from pathlib import Path
 
+import pytest
 from hypothesis import HealthCheck, settings
 
 settings.register_profile(
@@ -14,3 +20,32 @@ def pytest_configure(config):
     config.addinivalue_line(
         "markers", "realtime: depends on wall-clock scheduling (tolerances from the measured "
         "latency, docs/hardware.md); deselect with -m 'not realtime'")
+
+
+@pytest.fixture(scope="session")
+def built_wheel(tmp_path_factory) -> Path:
+    """The project's wheel, built once per session from a copy of the source tree.
+
+    A copy, because setuptools builds through ``build/`` inside the source folder and keeps
+    whatever an older layout left there (a moved package would still ship from it)."""
+    root = Path(__file__).resolve().parents[1]
+    base = tmp_path_factory.mktemp("wheel")
+    src = base / "src"
+    shutil.copytree(root, src, symlinks=True, ignore=shutil.ignore_patterns(
+        ".git", ".venv", ".tools", "build", "dist", "runs", "out", "*.egg-info", "__pycache__",
+        ".pytest_cache", ".ruff_cache", ".hypothesis", "*.mcap", "*.rrd"))
+    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
+                           "--no-build-isolation", "-q", "-w", str(base), str(src)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, f"pip wheel failed:\n{proc.stderr[-3000:]}"
+    (wheel,) = base.glob("ftsmc-*.whl")
+    return wheel
+
+
+def default_sigint() -> None:
+    """``preexec_fn`` for a child that must see Ctrl-C as a user's foreground process does.
+
+    A shell starts a background job (``make test &``, CI runners) with SIGINT ignored, every
+    child inherits that, and Python then installs no KeyboardInterrupt handler: a SIGINT test's
+    child would run on untouched. Restoring the default before exec gives it Python's handler."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

@@ -46,13 +46,8 @@ def test_a_file_as_destination_is_refused(tmp_path):
 
 
 @pytest.mark.slow
-def test_built_wheel_ships_the_examples_and_the_cli_copies_them(tmp_path):
-    wheel_dir = tmp_path / "wheel"
-    proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps",
-                           "--no-build-isolation", "-q", "-w", str(wheel_dir), str(ROOT)],
-                          capture_output=True, text=True, timeout=300)
-    assert proc.returncode == 0, proc.stderr[-3000:]
-    (wheel,) = wheel_dir.glob("ftsmc-*.whl")
+def test_built_wheel_ships_the_examples_and_the_cli_copies_them(tmp_path, built_wheel):
+    wheel = built_wheel
     names = zipfile.ZipFile(wheel).namelist()
     for rel in EXAMPLES:
         assert f"ftsmc/examples/{rel.as_posix()}" in names

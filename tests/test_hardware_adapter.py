@@ -20,6 +20,7 @@ import time
 
 import numpy as np
 import pytest
+from conftest import default_sigint
 
 import ftsmc.envs
 from ftsmc.controller import Controller
@@ -292,7 +293,7 @@ def test_exception_leaves_zero_and_disarm_as_the_last_frames(rig, failure):
 
 
 CHILD = textwrap.dedent("""
-    import sys, numpy as np, envs
+    import sys, numpy as np, ftsmc.envs
     from ftsmc.envs.emulator import EmulatorOptions
     env = ftsmc.envs.make("hardware", port=sys.argv[1], arm=True, initial="current",
                     calibration=EmulatorOptions().calibration_dict())
@@ -314,7 +315,8 @@ CHILD = textwrap.dedent("""
 def test_signal_stops_the_motor_before_the_process_ends(rig, sig, style):
     emu, _ = rig
     child = subprocess.Popen([sys.executable, "-c", CHILD, emu.link, style],
-                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=default_sigint)
     try:
         assert child.stdout.readline().strip() == "running"
         time.sleep(0.2)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import default_sigint
 from mcap.reader import make_reader
 from mcap_ros2._dynamic import serialize_dynamic
 from mcap_ros2.decoder import DecoderFactory
@@ -379,7 +380,8 @@ CHILD = textwrap.dedent(
 def _start_child(path: Path, paced: bool) -> subprocess.Popen:
     code = CHILD.format(tests=str(REPO / "tests"), path=str(path), paced=paced)
     return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True,
-                            cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            cwd=REPO, env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            preexec_fn=default_sigint)
 
 
 def _run_until(proc: subprocess.Popen, t_min: float) -> float:

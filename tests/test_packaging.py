@@ -30,10 +30,8 @@ def test_editable_install_finds_the_models():
         models.model_path("nope.xml")
 
 
-def test_built_wheel_ships_the_models_and_finds_them(tmp_path):
-    wheel_dir = tmp_path / "wheel"
-    pip("wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(wheel_dir), str(ROOT))
-    (wheel,) = wheel_dir.glob("ftsmc-*.whl")
+def test_built_wheel_ships_the_models_and_finds_them(tmp_path, built_wheel):
+    wheel = built_wheel
     names = zipfile.ZipFile(wheel).namelist()
     for name in MJCF:
         assert f"ftsmc/mjcf_models/{name}" in names

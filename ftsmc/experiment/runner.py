@@ -80,6 +80,49 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
         not grow with its duration: the summary is computed as the rows go by (chunks of
         :data:`CHUNK_ROWS`), the rows go only to the sinks, and ``data`` has no rows.
     """
+    layout = _layout(env, controller, state_keys, duration_s, nominal_model)
+    guard = env.guard if isinstance(env, GuardedPlant) else None
+    scorer = RunScorer(layout.fields, layout.state_keys, layout.command,
+                       soft_rail_limit_m=guard.soft_rail_limit_m
+                       if guard is not None else math.inf)
+    for sink in sinks:
+        sink.start(layout.fields, run_info)
+    buffer = _RowBuffer(len(layout.fields), scorer, keep_rows)
+    bar = _progress_bar(layout.n_steps, progress)
+    wall0 = time.perf_counter()
+    try:
+        stop_reason, events = _step_loop(env, controller, reference, layout, guard, sinks,
+                                         buffer, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    buffer.flush()
+    wall = time.perf_counter() - wall0
+    result = RunResult(layout.fields, buffer.data(), {}, stop_reason, events)
+    _summarise_run(result, scorer, env, guard, layout.n_steps, wall, summary_extras)
+    _close_sinks(result, scorer.last_t_s, sinks)
+    return result
+
+
+@dataclass(frozen=True)
+class _RunLayout:
+    """What a run records and for how long: checked once, before the plant moves."""
+
+    n_steps: int
+    control_timestep_s: float
+    fields: tuple[str, ...]
+    obs_names: tuple[str, ...]
+    state_keys: tuple[str, str]
+    command: str
+    #: The plant's acceleration diagnostic beside the model's prediction; both None when the
+    #: run logs no prediction (no nominal model, or no acceleration for ``x2``).
+    accel_key: str | None
+    model: NominalModel | None
+
+
+def _layout(env: Plant, controller: Controller, state_keys: tuple[str, str],
+            duration_s: float, nominal_model: NominalModel | None) -> _RunLayout:
+    """Check the run's arguments against the plant and name the row's columns."""
     dt = env.control_timestep()
     n_steps = int(round(duration_s / dt))
     if n_steps < 1:
@@ -91,91 +134,108 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
             raise ConfigError("state_keys", f"observation names of the plant {obs_names}", key)
     # The applied command's column is named after the action (force_n, or u for Eq. 39).
     command = env.action_spec().name or "u"
-    cart_state = isinstance(controller, CartStateController)
     accel_key = _ACCELERATION_KEYS.get(k2)
     model = nominal_model if nominal_model is not None else \
         (controller.model if isinstance(controller, ModelBasedController) else None)
     prefix = "theta_ddot" if accel_key == "theta_ddot" else "x2_dot"
+    predicts = model is not None and accel_key is not None
     accel_fields = (f"{prefix}_model", f"{prefix}_engine", "lumped_disturbance") \
-        if model is not None and accel_key is not None else ()
+        if predicts else ()
     fields = ("t", *obs_names, command, "u_raw", "ref", "ref_dot", "ref_ddot",
               *controller.internal_fields, *accel_fields)
-    guard = env.guard if isinstance(env, GuardedPlant) else None
-    scorer = RunScorer(fields, (k1, k2), command, soft_rail_limit_m=guard.soft_rail_limit_m
-                       if guard is not None else math.inf)
-    for sink in sinks:
-        sink.start(fields, run_info)
+    return _RunLayout(n_steps, dt, fields, obs_names, (k1, k2), command,
+                      accel_key if predicts else None, model if predicts else None)
 
-    rows: list[tuple] = []
-    append = rows.append
-    kept: list[np.ndarray] = []
+
+class _RowBuffer:
+    """The rows since the last chunk: each full chunk is scored (and kept, with ``keep_rows``)
+    as one array, so memory stays bounded and the metrics run at numpy speed."""
+
+    def __init__(self, n_fields: int, scorer: RunScorer, keep_rows: bool):
+        self.rows: list[tuple] = []
+        self._n_fields = n_fields
+        self._scorer = scorer
+        self._keep_rows = keep_rows
+        self._kept: list[np.ndarray] = []
+
+    def flush(self) -> None:
+        if self.rows:
+            chunk = np.array(self.rows, dtype=float).reshape(len(self.rows), self._n_fields)
+            self._scorer.add(chunk)
+            if self._keep_rows:
+                self._kept.append(chunk)
+            self.rows.clear()
+
+    def data(self) -> np.ndarray:
+        """Every kept row (none without ``keep_rows``), call after the last :meth:`flush`."""
+        return np.concatenate(self._kept) if self._kept else np.empty((0, self._n_fields))
+
+
+def _step_loop(env: Plant, controller: Controller, reference: Reference, layout: _RunLayout,
+               guard, sinks: Sequence[Any], buffer: _RowBuffer, bar
+               ) -> tuple[str | None, list[tuple[float, str, str]]]:
+    """Reset, then step the plant until the duration or its own stop: one row per step to the
+    buffer and the sinks. Returns the stop reason (None at the duration) and the events."""
+    obs_names, command, model, accel_key = (layout.obs_names, layout.command, layout.model,
+                                            layout.accel_key)
+    k1, k2 = layout.state_keys
+    cart_state = isinstance(controller, CartStateController)
+    # Bound once: this loop runs at the control rate.
+    append = buffer.rows.append
     events: list[tuple[float, str, str]] = []
-    bar = _progress_bar(n_steps, progress)
-    wall0 = time.perf_counter()
+    next_flush = CHUNK_ROWS
     controller.reset()
     ts = env.reset()
     # After reset: it zeroes the guard's counters. Counters are checked every 10 ms.
-    watcher = _EventWatcher(guard, fields, every=max(1, int(round(0.01 / dt))))
-    stop_reason = None
-    next_flush = CHUNK_ROWS
+    watcher = _EventWatcher(guard, layout.fields,
+                            every=max(1, int(round(0.01 / layout.control_timestep_s))))
+    for k in range(layout.n_steps):
+        # The plant's clock: k * dt in simulation, the device's tick on hardware (where a
+        # missed cycle advances it by more than one period).
+        t = env.time
+        obs = ts.observation
+        x1 = float(obs[k1])
+        x2 = float(obs[k2])
+        r, r_dot, r_ddot = reference.sample(t)
+        if cart_state:
+            u = controller.compute_cart_pole(t, x1, x2, float(obs["x"]), float(obs["x_dot"]),
+                                             r, r_dot, r_ddot)
+        else:
+            u = controller.compute(t, x1, x2, r, r_dot, r_ddot)
+        ts = env.step(u)
+        diag = env.diagnostics()
+        applied = diag.get(command, u)
+        row = (t, *[float(obs[n]) for n in obs_names], applied, u, r, r_dot, r_ddot,
+               *controller.internals())
+        if model is not None:
+            f, b = model.f_b(x1, x2, t)
+            predicted = f + b * applied
+            engine = diag.get(accel_key, math.nan)
+            row = (*row, predicted, engine, engine - predicted)
+        append(row)
+        for sink in sinks:
+            sink.log_row(row)
+        if watcher.active:
+            for event in watcher.check(t, row):
+                events.append(event)
+                for sink in sinks:
+                    sink.log_event(*event)
+        if k == next_flush - 1:
+            next_flush += CHUNK_ROWS
+            buffer.flush()
+        if bar is not None and k % 500 == 499:
+            bar.update(500)
+        if ts.last():
+            return env.stop_reason, events
+    return None, events
 
-    def flush() -> None:
-        if rows:
-            chunk = np.array(rows, dtype=float).reshape(len(rows), len(fields))
-            scorer.add(chunk)
-            if keep_rows:
-                kept.append(chunk)
-            rows.clear()
 
-    try:
-        for k in range(n_steps):
-            # The plant's clock: k * dt in simulation, the device's tick on hardware (where a
-            # missed cycle advances it by more than one period).
-            t = env.time
-            obs = ts.observation
-            x1 = float(obs[k1])
-            x2 = float(obs[k2])
-            r, r_dot, r_ddot = reference.sample(t)
-            if cart_state:
-                u = controller.compute_cart_pole(t, x1, x2, float(obs["x"]), float(obs["x_dot"]),
-                                                 r, r_dot, r_ddot)
-            else:
-                u = controller.compute(t, x1, x2, r, r_dot, r_ddot)
-            ts = env.step(u)
-            diag = env.diagnostics()
-            applied = diag.get(command, u)
-            row = (t, *[float(obs[n]) for n in obs_names], applied, u, r, r_dot, r_ddot,
-                   *controller.internals())
-            if accel_fields:
-                f, b = model.f_b(x1, x2, t)
-                predicted = f + b * applied
-                engine = diag.get(accel_key, math.nan)
-                row = (*row, predicted, engine, engine - predicted)
-            append(row)
-            for sink in sinks:
-                sink.log_row(row)
-            if watcher.active:
-                for event in watcher.check(t, row):
-                    events.append(event)
-                    for sink in sinks:
-                        sink.log_event(*event)
-            if k == next_flush - 1:
-                next_flush += CHUNK_ROWS
-                flush()
-            if bar is not None and k % 500 == 499:
-                bar.update(500)
-            if ts.last():
-                stop_reason = env.stop_reason
-                break
-    finally:
-        if bar is not None:
-            bar.close()
-    flush()
-    wall = time.perf_counter() - wall0
-    data = np.concatenate(kept) if kept else np.empty((0, len(fields)))
-    result = RunResult(fields, data, {}, stop_reason, events)
-    result.summary = scorer.summary(wall_s=wall, steps_requested=n_steps,
-                                    stop_reason=stop_reason)
+def _summarise_run(result: RunResult, scorer: RunScorer, env: Plant, guard, n_steps: int,
+                   wall_s: float, summary_extras) -> None:
+    """Fill ``result.summary``: the scorer's metrics, then the backend's own figures, then the
+    caller's extras (which see everything before them in ``result.summary``)."""
+    result.summary = scorer.summary(wall_s=wall_s, steps_requested=n_steps,
+                                    stop_reason=result.stop_reason)
     if guard is not None:
         result.summary["guard"] = dict(guard.counters)
     result.summary.update(scorer.cart_pole_summary())
@@ -183,15 +243,18 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
         result.summary.update(env.run_statistics())
     if summary_extras is not None:
         result.summary.update(summary_extras(result, env))
+
+
+def _close_sinks(result: RunResult, t_end: float, sinks: Sequence[Any]) -> None:
+    """Record an early stop (at ``t_end`` [s], the last row's time) and finish every sink."""
+    stop_reason = result.stop_reason
     if stop_reason and stop_reason != "duration reached":
-        t_end = scorer.last_t_s
         # "aborted" is what the logs' run_end reports: the run did not reach its duration.
         for sink in sinks:
             sink.log_event(t_end, "aborted", f"run stopped: {stop_reason}")
         result.events.append((t_end, "stop", stop_reason))
     for sink in sinks:
         sink.finish({k: v for k, v in result.summary.items() if isinstance(v, (int, float))})
-    return result
 
 
 def summarise(result: RunResult, command: str, wall_s: float, n_steps: int,

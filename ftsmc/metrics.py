@@ -569,10 +569,18 @@ def summarize(
     if isv_method not in _ISV_METHODS:
         raise ConfigError("isv_method", f"isv_method in {_ISV_METHODS}", isv_method)
     t = _time(t)
-    e1 = _signal("e1", e1, t)
-    e2 = _signal("e2", e2, t)
-    u = _signal("u", u, t)
-    s = _signal("s", s, t)
+    e1, e2, u, s = (_signal(name, x, t) for name, x in (("e1", e1), ("e2", e2), ("u", u),
+                                                         ("s", s)))
+    band, tol, cutoff = _summary_bands(reaching_band, settling_tolerance, settling_reference,
+                                       cutoff_hz)
+    return _indices(t, e1, e2, u, s, band=band, tol=tol, cutoff=cutoff, isv_method=isv_method,
+                    t_origin=t_origin, t_start=t_start, t_end=t_end)
+
+
+def _summary_bands(reaching_band, settling_tolerance, settling_reference, cutoff_hz
+                   ) -> tuple[float, float, float]:
+    """The checked thresholds of :func:`summarize`: reaching band [unit of s], absolute settling
+    band [unit of e1] and chattering cutoff [Hz]."""
     band = _scalar("reaching_band", reaching_band, "0 <= reaching_band < inf", lambda v: v >= 0)
     tol = _scalar(
         "settling_tolerance", settling_tolerance, "0 < settling_tolerance < inf", lambda v: v > 0
@@ -583,10 +591,18 @@ def summarize(
                     lambda v: v != 0.0)
         )
     cutoff = _scalar("cutoff_hz", cutoff_hz, "0 < cutoff_hz < inf", lambda v: v > 0.0)
-    t_full0 = float(t[0])
+    return band, tol, cutoff
 
+
+def _indices(t: np.ndarray, e1: np.ndarray, e2: np.ndarray, u: np.ndarray, s: np.ndarray, *,
+             band: float, tol: float, cutoff: float, isv_method: str, t_origin, t_start, t_end
+             ) -> dict[str, float]:
+    """The indices of :func:`summarize` from checked signals and thresholds."""
+    t_full0 = float(t[0])
+    # The ISV windows itself: its trapezoid rule interpolates u^2, not u, at the window edges.
     isv_value = _isv(t, u, isv_method, t_start, t_end)
     t, (e1, e2, u, s) = _window(t, (e1, e2, u, s), t_start, t_end)
+    # The ITAE weight starts at the full record's t[0], not the window's (see itae).
     origin = _origin(t_origin, t_full0, t[0])
 
     tv, hf = _chattering(t, u, cutoff)

@@ -141,6 +141,12 @@ class _Builder:
     def float64_seq(self, count: int, name: str | None) -> None:
         """A ``float64[]`` of ``count`` variable values (alignment only if non-empty)."""
         self.uint32(count)
+        self.float64_block(count, name)
+
+    def float64_block(self, count: int, name: str | None) -> None:
+        """``count`` consecutive ``float64`` values, the variable field ``name``: one 8-byte
+        alignment before the first keeps every later one aligned; nothing at all if
+        ``count == 0`` (CDR pads only in front of a value)."""
         if count:
             self._align(8)
             if name is not None:
@@ -301,10 +307,7 @@ def named_values_layout(count: int, frame_id: str = "") -> FixedLayout:
     """
     b = _Builder()
     b.header("", frame_id)
-    if count:
-        b._align(8)
-        b.fields["values"] = (len(b.buf), "<d", count)
-        b.buf += b"\0" * (8 * count)
+    b.float64_block(count, "values")
     return FixedLayout(bytes(b.buf), b.fields)
 
 

@@ -21,7 +21,19 @@ import signal
 import sys
 import threading
 
-from ftsmc.cli import bench, compare, examples, identify, logs, reproduce, rig, rig_emulator, run
+from ftsmc.cli import (
+    bench,
+    compare,
+    examples,
+    identify,
+    logs,
+    reproduce,
+    rig,
+    rig_emulator,
+    run,
+    sweep,
+    tune,
+)
 from ftsmc.cli import list as list_command
 from ftsmc.errors import (
     EXIT_OK,
@@ -33,7 +45,6 @@ from ftsmc.errors import (
     RunStoppedError,
     Terminated,
 )
-from ftsmc.experiment import sweep, tune
 
 __all__ = ["EXIT_RUN_FAILED", "EXIT_USAGE", "SUBCOMMANDS", "build_parser", "main"]
 

@@ -50,7 +50,7 @@ from ftsmc.experiment.sweep import (
 )
 from ftsmc.gains import FTSMCGains
 
-__all__ = ["TuneSpec", "evaluate", "load_tune_spec", "register", "tune", "write_scenario"]
+__all__ = ["TuneSpec", "evaluate", "load_tune_spec", "tune", "write_scenario"]
 
 _KNOWN = {"scenario", "name", "description", "seed", "held_out_seed", "duration_s",
           "train_samples", "held_out_samples", "parameters", "success", "objective", "search",
@@ -441,30 +441,3 @@ def _report(out: Path, spec: TuneSpec, tuned, base, train, held, nominal) -> Pat
     path = out / "report.md"
     path.write_text("\n".join(lines))
     return path
-
-
-# -- CLI ------------------------------------------------------------------------------------
-
-
-def _tune_command(args) -> int:
-    spec = load_tune_spec(args.spec)
-    out = Path(args.out or f"tunes/{spec.name}")
-    result = tune(spec, out, executor=args.executor, workers=args.workers, address=args.address,
-                  progress=not args.no_progress)
-    print(result.report.read_text())
-    print(f"tuned scenario: {result.scenario_file}")
-    return 0
-
-
-def register(subparsers) -> None:
-    """Add ``ftsmc tune`` to the CLI (see ``EXTENSIONS`` in :mod:`ftsmc.cli.main`)."""
-    from ftsmc.experiment.sweep import add_executor_arguments
-
-    p = subparsers.add_parser("tune", help="search FTSMC gains over a robustness set",
-                              description=__doc__.splitlines()[0])
-    p.add_argument("spec", help="tuning spec (TOML), see docs/sweeps.md")
-    p.add_argument("--out", help="output folder (default tunes/<spec name>)")
-    add_executor_arguments(p)
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_tune_command)
-

@@ -21,10 +21,10 @@ and the plots are written.
 
 The package has one module per job: :mod:`.spec` (the TOML spec), :mod:`.plan` (seeds, draws,
 the runs and their commands), :mod:`.execute` (tasks, the resumable log, :func:`run_sweep`),
-:mod:`.tables` (success, CSV/Parquet, summary), :mod:`.plots` and :mod:`.command` (the CLI).
+:mod:`.tables` (success, CSV/Parquet, summary) and :mod:`.plots`; the command line is
+:mod:`ftsmc.cli.sweep`.
 """
 
-from ftsmc.experiment.sweep.command import add_executor_arguments, register
 from ftsmc.experiment.sweep.execute import SweepResult, read_log, run_sweep, run_task
 from ftsmc.experiment.sweep.plan import (
     RunSpec,
@@ -57,8 +57,8 @@ from ftsmc.experiment.sweep.tables import (
 )
 
 __all__ = ["DEFAULT_SUCCESS", "FAMILY_AMPLITUDE", "Condition", "Parameter", "RunSpec",
-           "SweepResult", "SweepSpec", "add_executor_arguments", "column", "command_line",
+           "SweepResult", "SweepSpec", "column", "command_line",
            "evaluate_success", "format_summary", "load_spec", "n_samples", "parameter_columns",
-           "parse_condition", "plan_runs", "plot_results", "read_log", "read_table", "register",
+           "parse_condition", "plan_runs", "plot_results", "read_log", "read_table",
            "run_seed", "run_sweep", "run_task", "separating_parameters", "summarise_rows",
            "toml_value", "wilson_interval", "write_table"]

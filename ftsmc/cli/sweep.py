@@ -1,14 +1,43 @@
 """``ftsmc sweep SPEC.toml``: the subcommand's arguments and its one-screen report (the
-library behind it is :func:`ftsmc.experiment.sweep.run_sweep`)."""
+library behind it is :func:`ftsmc.experiment.sweep.run_sweep`).
+
+Exit codes: 0 done, 2 a bad spec or flag (one line naming the key), 1 a run stopped on the
+way; see :mod:`ftsmc.cli.main`.
+"""
 
 from __future__ import annotations
 
 import time
 from pathlib import Path
 
-from ftsmc.experiment.sweep.execute import run_sweep
-from ftsmc.experiment.sweep.spec import load_spec
-from ftsmc.experiment.sweep.tables import format_summary
+from ftsmc.experiment.executors import EXECUTORS
+from ftsmc.experiment.sweep import format_summary, load_spec, run_sweep
+
+__all__ = ["add_executor_arguments", "register"]
+
+
+def add_executor_arguments(parser) -> None:
+    """``--executor``, ``--workers``, ``--address`` (shared by sweep and tune)."""
+    parser.add_argument("--executor", choices=EXECUTORS, default="process",
+                        help="where runs go (default: a local process pool)")
+    parser.add_argument("--workers", type=int, help="worker processes / local Ray CPUs "
+                        "(default: one per CPU)")
+    parser.add_argument("--address", help="Ray cluster address (with --executor ray), e.g. "
+                        "auto or ray://host:10001")
+
+
+def register(subparsers) -> None:
+    """Add ``ftsmc sweep`` to the CLI (listed in ``SUBCOMMANDS`` of :mod:`ftsmc.cli.main`)."""
+    p = subparsers.add_parser("sweep", help="Monte Carlo / grid study of a scenario from a spec",
+                              description="Monte Carlo and grid studies of any scenario.")
+    p.add_argument("spec", help="sweep spec (TOML), see docs/sweeps.md")
+    p.add_argument("--out", help="output folder (default sweeps/<spec name>); a sweep resumes "
+                   "there")
+    add_executor_arguments(p)
+    p.add_argument("--fresh", action="store_true", help="discard finished runs in --out")
+    p.add_argument("--no-plots", action="store_true", help="no PNG plots")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=_sweep_command)
 
 
 def _sweep_command(args) -> int:
@@ -26,29 +55,3 @@ def _sweep_command(args) -> int:
     for p in result.plots:
         print(f"plot:    {p}")
     return 0
-
-
-def add_executor_arguments(parser) -> None:
-    """``--executor``, ``--workers``, ``--address`` (shared by sweep and tune)."""
-    from ftsmc.experiment.executors import EXECUTORS
-
-    parser.add_argument("--executor", choices=EXECUTORS, default="process",
-                        help="where runs go (default: a local process pool)")
-    parser.add_argument("--workers", type=int, help="worker processes / local Ray CPUs "
-                        "(default: one per CPU)")
-    parser.add_argument("--address", help="Ray cluster address (with --executor ray), e.g. "
-                        "auto or ray://host:10001")
-
-
-def register(subparsers) -> None:
-    """Add ``ftsmc sweep`` to the CLI (see ``EXTENSIONS`` in :mod:`ftsmc.cli.main`)."""
-    p = subparsers.add_parser("sweep", help="Monte Carlo / grid study of a scenario from a spec",
-                              description="Monte Carlo and grid studies of any scenario.")
-    p.add_argument("spec", help="sweep spec (TOML), see docs/sweeps.md")
-    p.add_argument("--out", help="output folder (default sweeps/<spec name>); a sweep resumes "
-                   "there")
-    add_executor_arguments(p)
-    p.add_argument("--fresh", action="store_true", help="discard finished runs in --out")
-    p.add_argument("--no-plots", action="store_true", help="no PNG plots")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.set_defaults(func=_sweep_command)

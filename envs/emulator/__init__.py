@@ -16,16 +16,15 @@ never imports this package; it talks to the emulator through the serial port, as
 
 from __future__ import annotations
 
-from .options import STUCK_SENSORS, EmulatorOptions, add_arguments, options_from_namespace
+from .options import FLAG_HELP, STUCK_SENSORS, EmulatorOptions
 from .process import READY_PREFIX, EmulatorProcess, EmulatorThread, serve
 
 __all__ = [
+    "FLAG_HELP",
     "READY_PREFIX",
     "STUCK_SENSORS",
     "EmulatorOptions",
     "EmulatorProcess",
     "EmulatorThread",
-    "add_arguments",
-    "options_from_namespace",
     "serve",
 ]

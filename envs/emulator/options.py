@@ -1,21 +1,21 @@
 """Options of the rig emulator: the emulated rig, its device limits and the faults it injects.
 
 One frozen dataclass, :class:`EmulatorOptions`; every field is also a command-line flag of
-``ftsmc rig-emulator`` (``pole_counts_per_rev`` -> ``--pole-counts-per-rev``), so the CLI, the test
-fixtures and :class:`~ftsmc.envs.emulator.process.EmulatorProcess` cannot disagree. Pure Python: the
-CLI can build its parser without importing MuJoCo.
+``ftsmc rig-emulator`` (``pole_counts_per_rev`` -> ``--pole-counts-per-rev``, help text in
+:data:`FLAG_HELP`; the parser is built in :mod:`ftsmc.cli.rig_emulator`), so the CLI, the test
+fixtures and :class:`~ftsmc.envs.emulator.process.EmulatorProcess` (:meth:`EmulatorOptions.to_args`)
+cannot disagree. Pure Python: the CLI can build its parser without importing MuJoCo.
 """
 
 from __future__ import annotations
 
-import argparse
 import math
-from dataclasses import MISSING, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Any
 
 from ftsmc.errors import ConfigError
 
-__all__ = ["STUCK_SENSORS", "EmulatorOptions", "add_arguments", "options_from_namespace"]
+__all__ = ["FLAG_HELP", "STUCK_SENSORS", "EmulatorOptions"]
 
 #: Values of ``stuck_sensor``.
 STUCK_SENSORS = ("none", "pole", "cart")
@@ -175,7 +175,8 @@ def _int(name: str, v: object, low: int, high: int | None = None) -> None:
         raise ConfigError(f"emulator.{name}", f"an integer with {bound}", v)
 
 
-_HELP = {
+#: The help text of each field's flag (``ftsmc rig-emulator -h``).
+FLAG_HELP = {
     "pole_counts_per_rev": "pole encoder counts per revolution after x4 decoding",
     "cart_counts_per_rev": "cart (belt pulley) encoder counts per revolution",
     "pulley_radius_m": "belt pulley radius [m]",
@@ -218,32 +219,3 @@ _HELP = {
     "record": "write every host frame, fault and injection as JSON lines to this file",
     "stats": "write the final counters as JSON to this file on exit",
 }
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Add one flag per :class:`EmulatorOptions` field to ``parser``."""
-    for f in fields(EmulatorOptions):
-        flag = "--" + f.name.replace("_", "-")
-        default = f.default if f.default is not MISSING else None
-        help_text = _HELP.get(f.name, "")
-        if isinstance(default, bool):
-            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
-                                help=help_text)
-            continue
-        kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], str)
-        if f.name == "device_id":
-            kind = _int_any_base
-        extra: dict[str, Any] = {}
-        if f.name == "stuck_sensor":
-            extra["choices"] = STUCK_SENSORS
-        parser.add_argument(flag, type=kind, default=default,
-                            help=f"{help_text} (default {default!r})", **extra)
-
-
-def _int_any_base(text: str) -> int:
-    return int(text, 0)
-
-
-def options_from_namespace(args: argparse.Namespace) -> EmulatorOptions:
-    """The :class:`EmulatorOptions` of parsed flags (validated)."""
-    return EmulatorOptions(**{f.name: getattr(args, f.name) for f in fields(EmulatorOptions)})

@@ -2,7 +2,7 @@
 against the emulator, and the device watchdog's trip latency. Benchmarks print figures; they
 assert nothing about speed.
 
-``python -m ftsmc.bench.hardware [--seconds 8] [--trials 200]`` prints, on this machine:
+``python scripts/hardware_bench.py [--seconds 8] [--trials 200]`` prints, on this machine:
 
 * the swing-up supervisor (the ``swingup`` scenario's controller) through
   :class:`~ftsmc.envs.hardware.HardwareCartPendulum` at 1, 2 and 5 ms, with the emulator as a child
@@ -15,7 +15,6 @@ assert nothing about speed.
 
 from __future__ import annotations
 
-import argparse
 import math
 import os
 import tempfile
@@ -276,28 +275,3 @@ def soak_emulator(duration_s: float = 3600.0, every_s: float = 10.0, session_s: 
                max_tick_lateness_us=float(stats.get("max_tick_lateness_us", 0)),
                host_hangups=float(stats.get("host_hangups", 0)))
     return out
-
-
-def main(argv: list[str] | None = None) -> int:  # pragma: no cover - manual benchmark
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seconds", type=float, default=8.0)
-    parser.add_argument("--trials", type=int, default=200)
-    args = parser.parse_args(argv)
-    keys = ("hw_jitter_p50_us", "hw_jitter_p99_us", "hw_jitter_max_us", "hw_response_p50_us",
-            "hw_response_p99_us", "hw_response_max_us", "hw_late_cycles", "hw_missed_cycles",
-            "hw_cycles", "hw_command_success_rate", "swingup_time_s")
-    print("period  emulator  " + "  ".join(k.removeprefix("hw_") for k in keys))
-    for period, mode, rt in ((1e-3, "process", None), (1e-3, "thread", None),
-                             (2e-3, "process", None), (5e-3, "process", None),
-                             (1e-3, "process", 50), (5e-3, "process", 50)):
-        r = benchmark_realtime(period, args.seconds, mode, rt)
-        label = f"{mode}{' FIFO' if rt else ''}"
-        print(f"{period * 1e3:g} ms  {label:12s}  " + "  ".join(f"{r[k]:.6g}" for k in keys)
-              + f"  ({r['stop_reason']})", flush=True)
-    w = benchmark_watchdog(args.trials)
-    print("watchdog:", {k: round(v, 1) for k, v in w.items()})
-    return 0
-
-
-if __name__ == "__main__":  # pragma: no cover
-    raise SystemExit(main())

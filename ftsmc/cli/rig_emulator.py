@@ -12,24 +12,50 @@ of :class:`ftsmc.envs.emulator.EmulatorOptions`; ``docs/hardware.md`` describes 
 from __future__ import annotations
 
 import argparse
+from dataclasses import MISSING, fields
+from typing import Any
+
+from ftsmc.envs.emulator import FLAG_HELP, STUCK_SENSORS, EmulatorOptions, serve
 
 __all__ = ["register"]
 
 
 def register(subparsers) -> None:
-    """Add the ``rig-emulator`` subcommand (the :data:`ftsmc.cli.main.EXTENSIONS` hook)."""
-    from ftsmc.envs.emulator.options import add_arguments
-
+    """Add the ``rig-emulator`` subcommand (listed in ``SUBCOMMANDS`` of :mod:`ftsmc.cli.main`)."""
     parser = subparsers.add_parser(
         "rig-emulator", help="emulate the rig's microcontroller on a pty (MuJoCo, real time)",
         description=__doc__.splitlines()[0])
     parser.add_argument("--link", required=True,
                         help="path of the symlink to the emulated port (the host opens it)")
-    add_arguments(parser)
+    _add_option_flags(parser)
     parser.set_defaults(func=_main)
 
 
-def _main(args: argparse.Namespace) -> int:
-    from ftsmc.envs.emulator import options_from_namespace, serve
+def _add_option_flags(parser: argparse.ArgumentParser) -> None:
+    """One flag per :class:`EmulatorOptions` field, so the flags can never miss an option
+    (``EmulatorOptions.to_args`` writes the same flags back for a child process)."""
+    for f in fields(EmulatorOptions):
+        flag = "--" + f.name.replace("_", "-")
+        default = f.default if f.default is not MISSING else None
+        help_text = FLAG_HELP.get(f.name, "")
+        if isinstance(default, bool):
+            parser.add_argument(flag, action=argparse.BooleanOptionalAction, default=default,
+                                help=help_text)
+            continue
+        kind = {"int": int, "float": float}.get(str(f.type).split(" ")[0], str)
+        if f.name == "device_id":
+            kind = _int_any_base
+        extra: dict[str, Any] = {}
+        if f.name == "stuck_sensor":
+            extra["choices"] = STUCK_SENSORS
+        parser.add_argument(flag, type=kind, default=default,
+                            help=f"{help_text} (default {default!r})", **extra)
 
-    return serve(args.link, options_from_namespace(args))
+
+def _int_any_base(text: str) -> int:
+    return int(text, 0)
+
+
+def _main(args: argparse.Namespace) -> int:
+    options = EmulatorOptions(**{f.name: getattr(args, f.name) for f in fields(EmulatorOptions)})
+    return serve(args.link, options)

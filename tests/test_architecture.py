@@ -1,4 +1,6 @@
-"""The layering of docs/architecture.md: imports point one way, and no module is a god module.
+"""The rules of docs/architecture.md: imports point one way, no module or function is a god
+module or function, no module reads another object's private attributes, and only ``ftsmc/cli``
+parses a command line.
 
 Layers, bottom up: the controller core (``ftsmc/*.py``) and ``models/``; ``envs/``; ``ftsmc/io``;
 ``ftsmc/experiment``; ``ftsmc/bench`` and ``ftsmc/reports``; ``ftsmc/cli``. A module may import
@@ -84,3 +86,130 @@ def test_nothing_imports_the_shadowable_top_level_names(path):
     bare = [f"line {line}: {name}" for line, name in _imports(path)
             if name.split(".")[0] in INSTALLED_AS]
     assert not bare, bare
+
+
+# -- function size, private attributes, the CLI as the only face -----------------------------
+
+MAX_FUNCTION_LINES = 80
+
+
+def _where(path: Path, node: ast.AST) -> str:
+    return f"{path.relative_to(ROOT)}:{node.lineno}"
+
+
+def _long_functions(source: str) -> list[tuple[ast.AST, str]]:
+    """Every function or method (nested ones too) over :data:`MAX_FUNCTION_LINES`, counted from
+    its ``def`` line to its last line, docstring and comments included (decorators not)."""
+    return [(node, f"{node.name} ({node.end_lineno - node.lineno + 1} lines)")
+            for node in ast.walk(ast.parse(source))
+            if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef))
+            and node.end_lineno - node.lineno + 1 > MAX_FUNCTION_LINES]
+
+
+#: Underscored names that are public API: the namedtuple methods (the underscore only keeps
+#: them apart from field names).
+PUBLIC_DESPITE_UNDERSCORE = frozenset({"_replace", "_asdict", "_fields", "_field_defaults",
+                                       "_make"})
+
+
+def _private_reads(source: str) -> list[tuple[ast.AST, str]]:
+    """Every ``value._name`` (read, write or call) where ``value`` is not the object itself.
+
+    The object itself is the name ``self`` or ``cls``, or ``super()`` (a class's own parents'
+    internals are its own). Anything else is another object: ``other._x``, ``self.law._fn``
+    (an attribute of ``self``'s attribute) and ``module._x`` alike. A module's underscored
+    names are its internals just as an object's are, so reaching them through the module is
+    the same breach; the owner gives the caller a public name instead. Dunders (``__x__``) are
+    the language's protocol, not private, and :data:`PUBLIC_DESPITE_UNDERSCORE` are public.
+    """
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if not (isinstance(node, ast.Attribute) and node.attr.startswith("_")):
+            continue
+        dunder = node.attr.startswith("__") and node.attr.endswith("__")
+        if dunder or node.attr in PUBLIC_DESPITE_UNDERSCORE:
+            continue
+        value = node.value
+        if isinstance(value, ast.Name) and value.id in ("self", "cls"):
+            continue
+        if isinstance(value, ast.Call) and isinstance(value.func, ast.Name) \
+                and value.func.id == "super":
+            continue
+        out.append((node, ast.unparse(node)))
+    return out
+
+
+#: The calls that build or run a command line: only ``ftsmc/cli`` makes them (a module can build
+#: a parser without importing argparse, by being handed one).
+PARSER_CALLS = frozenset({"add_parser", "add_subparsers", "add_argument", "add_argument_group",
+                          "add_mutually_exclusive_group", "parse_args", "parse_known_args"})
+
+
+def _command_line_code(source: str) -> list[tuple[ast.AST, str]]:
+    """``import argparse`` / ``from argparse import ...`` and every call of a parser method."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.Import) and any(a.name.split(".")[0] == "argparse"
+                                                for a in node.names):
+            out.append((node, "import argparse"))
+        elif isinstance(node, ast.ImportFrom) and (node.module or "").split(".")[0] == "argparse":
+            out.append((node, f"from argparse import {', '.join(a.name for a in node.names)}"))
+        elif isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute) \
+                and node.func.attr in PARSER_CALLS:
+            out.append((node, f".{node.func.attr}(...)"))
+    return out
+
+
+def _offenders(check, paths) -> list[str]:
+    return [f"{_where(path, node)} {what}" for path in paths
+            for node, what in sorted(check(path.read_text()), key=lambda hit: hit[0].lineno)]
+
+
+def test_no_function_is_over_80_lines():
+    # One job per function: past a screen, a function is doing several (docs/architecture.md).
+    long = _offenders(_long_functions, _modules())
+    assert not long, f"{len(long)} functions over {MAX_FUNCTION_LINES} lines; split them:\n" \
+        + "\n".join(long)
+
+
+def test_no_module_reads_another_objects_private_attributes():
+    private = _offenders(_private_reads, _modules())
+    assert not private, f"{len(private)} reads of another object's private attributes; give " \
+        "the owner a public name:\n" + "\n".join(private)
+
+
+def test_only_the_cli_parses_command_lines():
+    # ftsmc/cli is the only face: every other layer is a library its subcommands call.
+    # scripts/ is exempt: each script is a user-facing program with its own command line.
+    outside = [p for p in _modules() if not p.relative_to(ROOT).parts[:2] == ("ftsmc", "cli")]
+    found = _offenders(_command_line_code, outside)
+    assert not found, "command-line code outside ftsmc/cli (move it to ftsmc/cli/<name>.py):\n" \
+        + "\n".join(found)
+
+
+def test_every_subcommand_module_is_registered_in_main():
+    # A subcommand module is one static import and one SUBCOMMANDS entry in ftsmc/cli/main.py.
+    from ftsmc.cli.main import SUBCOMMANDS
+
+    registered = {m.__name__.rsplit(".", 1)[-1] for m in SUBCOMMANDS}
+    defined = {p.stem for p in (ROOT / "ftsmc" / "cli").glob("*.py")
+               if any(isinstance(n, ast.FunctionDef) and n.name == "register"
+                      for n in ast.parse(p.read_text()).body)}
+    assert defined == registered, (sorted(defined - registered), sorted(registered - defined))
+
+
+def test_the_checks_see_what_they_forbid():
+    # The checks themselves, on source they must flag and source they must let through.
+    body = "\n".join(f"    x{i} = {i}" for i in range(MAX_FUNCTION_LINES - 1))
+    assert [what for _, what in _long_functions(f"def f():\n{body}\n")] == []
+    assert [what for _, what in _long_functions(f"def f():\n{body}\n    y = 0\n")] == \
+        [f"f ({MAX_FUNCTION_LINES + 1} lines)"]
+    flagged = [what for _, what in _private_reads(
+        "self._a\ncls._b\nsuper()._c()\nx.__len__\nt._replace(a=1)\n"
+        "other._d\nself.law._e\nmodule._f\nobj._g = 1\nf()._h\nobj.__i\n")]
+    assert flagged == ["other._d", "self.law._e", "module._f", "obj._g", "f()._h", "obj.__i"]
+    found = [what for _, what in _command_line_code(
+        "import argparse\nfrom argparse import Namespace\np.add_argument('--x')\n"
+        "sub.add_parser('y')\nparser.parse_args()\nd.add(1)\n")]
+    assert found == ["import argparse", "from argparse import Namespace", ".add_argument(...)",
+                     ".add_parser(...)", ".parse_args(...)"]

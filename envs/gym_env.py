@@ -4,11 +4,17 @@ A thin wrapper over one :mod:`envs` ``dm_env`` plant -- the MuJoCo rig or the ha
 and so over the same safety guard (:mod:`ftsmc.envs.safety`) that sits in front of every actuator.
 One Gymnasium step is one control period of the plant (1 ms by default); nothing is simulated here.
 
-Importing this module registers the id with Gymnasium::
+Importing this module registers the id with Gymnasium. Installing ftsmc does not: Gymnasium 1.x
+loads no plugins through package entry points (1.0 removed ``load_plugin_envs``; 1.4's
+``gymnasium.envs`` registers only its own environments), so in a fresh interpreter the bare id
+is unknown (``NamespaceNotFound``). The two supported forms::
 
     import gymnasium
     env = gymnasium.make("ftsmc.envs.gym_env:ftsmc/CartPole-v0")       # imports this module first
     env = gymnasium.make("ftsmc.envs.gym_env:ftsmc/CartPole-v0", imperfections="sensors")
+
+    import ftsmc.envs.gym_env                                           # registers the id
+    env = gymnasium.make("ftsmc/CartPole-v0")
 
 Spaces
     ``observation``: ``Box(4,)`` float64, ``[theta, theta_dot, x, x_dot]`` in rad, rad/s, m, m/s

@@ -53,6 +53,36 @@ def test_registered_id_and_gymnasiums_module_syntax_make_the_same_env():
     assert a.action_space == gymnasium.spaces.Box(-20.0, 20.0, (1,), np.float64)
 
 
+FRESH_MAKE = """
+import sys, gymnasium
+import gymnasium.error
+assert "ftsmc.envs.gym_env" not in sys.modules
+try:
+    gymnasium.make("ftsmc/CartPole-v0")
+except gymnasium.error.NamespaceNotFound as e:
+    print("plain id:", type(e).__name__)
+env = gymnasium.make("ftsmc.envs.gym_env:ftsmc/CartPole-v0")
+obs, info = env.reset(seed=1)
+print("module:id:", env.spec.id, type(env.unwrapped).__module__, obs.shape)
+"""
+
+
+def test_module_id_form_registers_and_makes_the_env_in_a_fresh_interpreter():
+    """Gymnasium 1.x loads no entry-point plugins (1.0 removed ``load_plugin_envs``), so in a
+    fresh interpreter the bare id is unknown until something imports ``ftsmc.envs.gym_env``;
+    ``"ftsmc.envs.gym_env:ftsmc/CartPole-v0"`` makes Gymnasium import it first."""
+    gym_src = Path(gymnasium.__file__).parent
+    texts = [p.read_text() for p in gym_src.rglob("*.py")]
+    assert not any("entry_points(" in t or "importlib.metadata" in t for t in texts)
+    out = subprocess.run([sys.executable, "-c", FRESH_MAKE], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.splitlines() == [
+        "plain id: NamespaceNotFound",
+        "module:id: ftsmc/CartPole-v0 ftsmc.envs.gym_env (4,)",
+    ]
+
+
 def test_a_step_is_one_control_period_of_the_same_plant_and_guard():
     """Every Gymnasium step equals a step of the dm_env rig built with the same options, bit for
     bit, including the guard clamping a 50 N request to 20 N."""

@@ -49,10 +49,15 @@ class _PlantTest(test_utils.EnvironmentTestMixin):
         self.assertIs(types[first_last + 1], dm_env.StepType.FIRST)
 
     def test_observation_is_the_spec_type(self):
+        # Every plant, the hardware adapter included: reset, a mid-run step and the LAST step.
         env = self.environment
         spec = env.observation_spec()
         self.assertIsInstance(spec, OrderedDict)
-        for ts in (env.reset(), env.step(np.zeros(1))):
+        steps = [env.reset()]
+        while not steps[-1].last():
+            steps.append(env.step(np.full((1,), 0.1)))
+        self.assertGreater(len(steps), 2)
+        for ts in (steps[0], steps[1], steps[-1]):
             self.assertIs(type(ts.observation), type(spec))
             self.assertEqual(tuple(ts.observation), tuple(spec))
 
@@ -116,13 +121,6 @@ class HardwareOnEmulatorTest(_PlantTest, unittest.TestCase):
                          calibration=emu.options.calibration_dict(), force_limit_n=10.0,
                          initial="upright", control_timestep_s=0.005, rest_hold_s=0.02,
                          link_timeout_s=5.0, duration_s=0.05)
-
-    def test_observation_is_the_spec_type(self):
-        # The adapter returns a plain dict with the spec's keys in order; the mixin (dm-tree)
-        # accepts it. Only the key order is pinned here.
-        env = self.environment
-        for ts in (env.reset(), env.step(np.zeros(1))):
-            self.assertEqual(tuple(ts.observation), tuple(env.observation_spec()))
 
 
 # -- what the mixin does not check ------------------------------------------------------------

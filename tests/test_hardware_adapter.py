@@ -292,7 +292,7 @@ def test_exception_leaves_zero_and_disarm_as_the_last_frames(rig, failure):
 
 
 CHILD = textwrap.dedent("""
-    import sys, numpy as np, envs
+    import sys, numpy as np, ftsmc.envs
     from ftsmc.envs.emulator import EmulatorOptions
     env = ftsmc.envs.make("hardware", port=sys.argv[1], arm=True, initial="current",
                     calibration=EmulatorOptions().calibration_dict())

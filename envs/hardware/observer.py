@@ -20,7 +20,7 @@ checks latch a fault (the adapter stops the motor):
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections import OrderedDict, deque
 
 import numpy as np
 
@@ -167,6 +167,9 @@ class StateObserver:
             self.theta -= 2.0 * math.pi * turns
             self._pole.reset(self.theta, self.theta_dot)
 
-    def observation(self) -> dict[str, np.float64]:
-        return {"theta": np.float64(self.theta), "theta_dot": np.float64(self.theta_dot),
-                "x": np.float64(self.x), "x_dot": np.float64(self.x_dot)}
+    def observation(self) -> OrderedDict[str, np.float64]:
+        """The state as the spec's own type and key order (an ``OrderedDict``, as
+        ``cart_pole_observation_spec()``): rad, rad/s, m, m/s."""
+        return OrderedDict((("theta", np.float64(self.theta)),
+                            ("theta_dot", np.float64(self.theta_dot)),
+                            ("x", np.float64(self.x)), ("x_dot", np.float64(self.x_dot))))

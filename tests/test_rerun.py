@@ -9,6 +9,8 @@ rendering a screenshot under Xvfb with Mesa's software Vulkan driver (Debian pac
 from __future__ import annotations
 
 import collections
+import contextlib
+import io
 import os
 import re
 import shutil
@@ -26,7 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_mcap_log import FIELDS, run_info, synthetic_rows, write_run  # noqa: E402
 
 from ftsmc.io.blueprint import figure_series  # noqa: E402
-from ftsmc.io.mcap_log import McapSink  # noqa: E402
+from ftsmc.io.mcap_info import info  # noqa: E402
 from ftsmc.io.rerun_live import RerunSink, rerun_binary, wait_for_port  # noqa: E402
 from ftsmc.io.rerun_view import read_controller, view  # noqa: E402
 
@@ -290,28 +292,117 @@ def _colour_counts(img: np.ndarray, x: tuple[float, float], y: tuple[float, floa
     }
 
 
+@contextlib.contextmanager
+def _stock_viewer(target: Path, log: Path):
+    """``rerun --port P TARGET``, Rerun's own viewer with nothing of ours loaded, in an Xvfb
+    display of its own; yields a ``rerun.Viewer`` client of Rerun's viewer-control API (which
+    asks for state and screenshots and changes nothing in how the viewer loads)."""
+    import rerun as rr
+
+    read_end, write_end = os.pipe()
+    xvfb = subprocess.Popen(
+        ["Xvfb", "-displayfd", str(write_end), "-screen", "0", "1400x900x24", "-nolisten", "tcp"],
+        pass_fds=(write_end,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    os.close(write_end)
+    display = os.read(read_end, 16).decode().strip()  # written once the server is up
+    os.close(read_end)
+    port = _free_port()
+    with open(log, "w") as err:
+        viewer = subprocess.Popen(
+            [RERUN, "--port", str(port), "--window-size", "1280x800", str(target)],
+            stdout=subprocess.DEVNULL, stderr=err,
+            env={**os.environ, "DISPLAY": f":{display}", "WGPU_BACKEND": "vulkan"})
+    try:
+        assert display, "Xvfb did not start"
+        wait_for_port("127.0.0.1", port, timeout_s=60)
+        yield rr.Viewer.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+    finally:
+        for proc in (viewer, xvfb):
+            proc.terminate()
+            proc.wait(timeout=30)
+
+
+def _pole_below_cart_px(png: bytes) -> float | None:
+    """How far the orange rod's centroid lies below the blue cart's in a screenshot [px]
+    (negative: above); None if either is missing (fewer than 40 pixels)."""
+    import matplotlib.image as mpimg
+
+    img = (mpimg.imread(io.BytesIO(png), format="png")[..., :3] * 255).astype(np.int32)
+    r, g, b = img[..., 0], img[..., 1], img[..., 2]
+    pole = (r > 170) & (g > 90) & (g < 190) & (b < 90) & (r - b > 120)
+    cart = (b > 150) & (r < 120) & (b - r > 60)
+    if pole.sum() < 40 or cart.sum() < 40:
+        return None
+    return float(np.nonzero(pole)[0].mean() - np.nonzero(cart)[0].mean())
+
+
+def _wait_for_the_model(viewer, deadline_s: float) -> float:
+    """Seconds until the viewer has loaded everything and its 3D view draws the cart-pole."""
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < deadline_s:
+        time.sleep(1.0)
+        try:
+            state = viewer.get_state()
+            views = [v for v in state.views if v.view_class == "3D"]
+            if views and not state.loading and \
+                    _pole_below_cart_px(viewer.take_screenshot(views[0].view_id)) is not None:
+                return time.monotonic() - t0
+        except ConnectionError:  # still starting, or a view the layout just replaced
+            continue
+    raise AssertionError(f"no cart-pole in the 3D view within {deadline_s} s")
+
+
+def _pose_at(viewer, t_s: float) -> float | None:
+    viewer.set_time("message_log_time", timestamp=t_s, play_state="paused")
+    view = next(v for v in viewer.get_state().views if v.view_class == "3D")
+    return _pole_below_cart_px(viewer.take_screenshot(view.view_id))
+
+
+@pytest.fixture(scope="module")
+def swingup_log(tmp_path_factory) -> Path:
+    """``ftsmc run swingup`` as a user runs it: the default 20 s at 1 kHz."""
+    out = tmp_path_factory.mktemp("swingup")
+    run = subprocess.run([sys.executable, "-m", "ftsmc.cli", "run", "swingup", "--no-progress",
+                          "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert run.returncode == 0, run.stderr[-2000:]
+    return out / "run.mcap"
+
+
 @pytest.mark.slow
 @needs_display
-def test_real_viewer_shows_the_cart_pole_of_a_plain_mcap(mcap_log, tmp_path):
-    """``rerun RUN.mcap`` alone: no project code, Rerun's heuristic layout.
+def test_real_viewer_shows_the_cart_pole_of_a_plain_mcap(swingup_log, tmp_path):
+    """Plain ``rerun RUN.mcap`` on the default 20 s swing-up log: once loaded, Rerun's
+    heuristic 3D view draws the model, posed by ``/tf``: hanging below the cart at t = 0,
+    balanced above it at t = 19 s. The deadline only bounds the test (measured: well under a
+    minute on a loaded 2-core machine, ``docs/logging.md``)."""
+    assert info(swingup_log)["chunk_count"] == 1  # compacted as `ftsmc run` writes it
+    with _stock_viewer(swingup_log, tmp_path / "viewer.log") as viewer:
+        waited = _wait_for_the_model(viewer, deadline_s=240.0)
+        print(f"cart-pole drawn {waited:.1f} s after the viewer started")
+        hanging, upright = _pose_at(viewer, 0.0), _pose_at(viewer, 19.0)
+    assert hanging is not None and hanging > 10.0, hanging
+    assert upright is not None and upright < -10.0, upright
 
-    The heuristic layout puts the views in no fixed order, so the check is by colour over the
-    whole viewport (side panels and notifications excluded), against a control log of the
-    same rows without URDF and ``/tf``: the orange rod is there only with the model.
-    """
-    viewport = ((0.16, 0.73), (0.05, 0.69))
-    img = _screenshot(mcap_log, tmp_path / "plain.png")
-    assert img.std() > 10.0  # not blank
-    with_model = _colour_counts(img, *viewport)
-    control = tmp_path / "no_model.mcap"
-    sink = McapSink(control)
-    sink.start(FIELDS, run_info(geometry=None))
-    for r in synthetic_rows(DURATION_S):
-        sink.log_row(r)
-    sink.finish({})
-    without = _colour_counts(_screenshot(control, tmp_path / "no_model.png"), *viewport)
-    # Plot lines are the same in both; only the model adds the rod's pixels.
-    assert with_model["pole"] > without["pole"] + 40, (with_model, without)
+
+def test_rerun_imports_the_model_last_after_one_data_chunk_per_entity(tmp_path):
+    """Why compaction makes large chunks: Rerun's MCAP importer sends the URDF geometry after
+    every other chunk it makes (its decoders each go through the whole file, then the URDF is
+    extracted), one Rerun chunk per entity and MCAP chunk; the viewer ingests at least one
+    such chunk a frame. A default-length log (20 s at 1 kHz) is one MCAP chunk, so the model
+    comes after one data chunk per entity whatever the length, up to the chunk size."""
+    log = tmp_path / "long.mcap"
+    write_run(log, synthetic_rows(20.0), EVENTS, compact=True)
+    assert info(log)["chunk_count"] == 1
+    rrd = tmp_path / "long.rrd"
+    rerun("mcap", "convert", str(log), "-o", str(rrd))
+    order = [(m.group(2), int(re.sub(r"\D", "", m.group(1))))
+             for m in map(CHUNK_LINE.match, rerun("rrd", "print", str(rrd)).splitlines()) if m]
+    model = [i for i, (entity, _) in enumerate(order) if entity.startswith("/cart_pendulum")]
+    data = [i for i, (_, rows) in enumerate(order) if rows > 1]
+    assert len(model) >= len(URDF_VISUALS) and min(model) > max(data)
+    data_entities = [order[i][0] for i in data]
+    assert len(data_entities) == len(set(data_entities)) <= 12, data_entities
+    assert min(model) <= 30, order[: min(model)]
 
 
 @pytest.mark.slow

@@ -96,6 +96,10 @@ __all__ = ["McapSink", "format_info", "info", "recover"]
 WARN_EVENTS = ("safety", "limit", "clamp", "stop", "fault")
 TIME_BASES = ("sim", "wall")
 
+#: Uncompressed size a compacted chunk grows to [bytes] (``McapSink(compact=True)``): one
+#: chunk for a 20 s run at 1 kHz (about 23 MiB), and a bounded chunk for a reader of a long one.
+COMPACT_CHUNK_BYTES = 32 << 20
+
 _CHUNK_HDR = struct.Struct("<BQQQQI")
 _MSG_INDEX_HDR = struct.Struct("<BQHI")
 
@@ -122,13 +126,17 @@ class McapSink:
         Message times since ``t = 0`` (``"sim"``) or since the Unix epoch, ``t = 0`` at the
         wall-clock time :meth:`start` ran (``"wall"``; ROS 2 tools then show the real date).
     compact : bool
-        Once the summary is written, rewrite the finished file with chunks of about 4 MiB
-        (merged from the 0.1 s chunks, without decoding a message; written to a temporary
-        file and renamed over the log). Rerun's importer takes far longer over many small
-        chunks, and draws the 3D scene only once it has read the whole file; the 0.1 s chunks
-        are what bounds the loss of a killed run, and a run killed while compacting keeps its
-        uncompacted, finished log. Costs about 10 us per logged row at finish (a one-off
-        pause after the loop); ``ftsmc run`` turns it on (:func:`ftsmc.io.make_sink`).
+        Once the summary is written, rewrite the finished file with chunks of about
+        :data:`COMPACT_CHUNK_BYTES` (32 MiB uncompressed: the whole of a 20 s run at 1 kHz;
+        merged from the 0.1 s chunks, without decoding a message; written to a temporary
+        file and renamed over the log). Why: Rerun's importer turns every MCAP chunk into one
+        Rerun chunk per entity and sends the URDF model last, after every other decoder has
+        been through the whole file; its viewer ingests at least one of those a frame and at
+        most about 10 ms of them, so the fewer the chunks ahead of the model, the fewer frames
+        until plain ``rerun RUN.mcap`` draws it (``docs/logging.md``, "Compaction"). The 0.1 s
+        chunks are what bounds the loss of a killed run, and a run killed while compacting
+        keeps its uncompacted, finished log. Costs about 10 us per logged row at finish (a
+        one-off pause after the loop); ``ftsmc run`` turns it on (:func:`ftsmc.io.make_sink`).
     controller_state : bool
         Also log ``/controller/state`` (every field as a named field of its own message type,
         for Foxglove, rosbags and ``ros2 bag``).
@@ -488,7 +496,7 @@ class McapSink:
         self._definitions.append(record_bytes(channel))
 
     # ------------------------------------------------------------------ compaction
-    def _compact(self, target_bytes: int = 4 << 20) -> None:
+    def _compact(self, target_bytes: int = COMPACT_CHUNK_BYTES) -> None:
         """Rewrite the finished log with its chunks merged into chunks of about
         ``target_bytes`` uncompressed (class docstring, ``compact``)."""
         from .mcap_recover import atomic_output  # noqa: PLC0415

@@ -2,8 +2,10 @@
 
 Every check goes through Rerun's own code: ``rerun mcap convert`` / ``rerun mcap check`` on
 MCAP logs, ``rerun rrd stats`` / ``rerun rrd print`` on recordings, and the native viewer
-rendering a screenshot under Xvfb with Mesa's software Vulkan driver (Debian packages
-``xvfb xauth mesa-vulkan-drivers``, see ``docs/logging.md``).
+under Xvfb with Mesa's software Vulkan driver (Debian packages ``xvfb xauth
+mesa-vulkan-drivers``, see ``docs/logging.md``): plain ``rerun RUN.mcap`` probed through
+Rerun's viewer-control API (``rerun.Viewer``: state, screenshots of the 3D view), and the
+project blueprint through the viewer's own ``--screenshot-to``.
 """
 
 from __future__ import annotations

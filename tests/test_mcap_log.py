@@ -506,17 +506,20 @@ def test_time_based_chunks_bound_what_a_kill_loses(tmp_path):
 
 
 # --------------------------------------------------------------------------- ROS 2 tools
+@pytest.mark.parametrize("compact", [False, True])
 @pytest.mark.parametrize("store_name", ["ROS2_HUMBLE", "ROS2_JAZZY"])
-def test_rosbags_decodes_every_message_and_reads_the_qos(tmp_path, store_name):
+def test_rosbags_decodes_every_message_and_reads_the_qos(tmp_path, store_name, compact):
     """rosbags (an independent reader) decodes every message with its own typestore (types it
-    lacks registered from the log's schemas) and parses each channel's offered QoS."""
+    lacks registered from the log's schemas) and parses each channel's offered QoS, in the
+    0.1 s chunks of a run and in the one compacted chunk ``ftsmc run`` leaves."""
     from rosbags.interfaces import QosDurability, QosReliability
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     rows = synthetic_rows(1.0)
     path = tmp_path / "run.mcap"
-    write_run(path, rows, [(0.5, "mode", "swing_up -> balance")])
+    write_run(path, rows, [(0.5, "mode", "swing_up -> balance")], compact=compact)
+    assert (info(path)["chunk_count"] == 1) == compact
     store = get_typestore(getattr(Stores, store_name))
     counts: dict[str, int] = {}
     with Reader(path) as reader:

@@ -367,7 +367,9 @@ def test_device_watchdog_fault_latches_until_cleared_and_rearming_starts_from_ze
     env.reset()
     assert env.state is AdapterState.RUNNING
     env.step(np.array([1.0]))
-    assert env.diagnostics()["force_n"] == pytest.approx(0.1)  # the ramp starts again from 0
+    # The ramp starts again from 0: checked on what the device received (below), not on the
+    # echo in the next report, which under load may have left the device before the command
+    # arrived (the emulator runs in real time here).
     emu.stop()
     events = emu.records()
     assert [e["fault"] for e in events if e["ev"] == "fault"] == ["WATCHDOG"]

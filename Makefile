@@ -27,7 +27,7 @@ system-deps:
 	@bash scripts/install_system_deps.sh
 
 demo: sync
-	$(BIN)/ftsmc run swingup --out runs/demo --no-progress
+	$(BIN)/ftsmc run swingup --out runs/demo --overwrite --no-progress
 
 test: sync-dev system-deps
 	$(UV) lock --check --quiet

@@ -37,9 +37,42 @@ __all__ = ["BatchFTSMC", "BatchSwingUp", "pendulum_f_b"]
 _ERRSTATE = {"over": "ignore", "invalid": "ignore", "divide": "ignore"}
 
 
+def _numpy_calls_libm(name: str, numpy_fn, python_fn) -> bool:
+    """Whether numpy's float64 loop of the ufunc ``name`` is, on this CPU, its baseline loop
+    (no SIMD variant dispatched), which for ``cosh`` and ``power`` calls the C library's
+    function element by element as :mod:`math` and ``float.__pow__`` do; also checked on a
+    sample of arguments (``numpy_fn`` and ``python_fn`` of the same array)."""
+    try:
+        from numpy.lib.introspect import opt_func_info
+    except ImportError:  # pragma: no cover - numpy < 2.2 cannot say
+        return False
+    loops = opt_func_info(func_name=f"^{name}$", signature="^d+$").get(name, {})
+    if not loops or not all(v["current"].startswith("baseline") for v in loops.values()):
+        return False
+    return bool(np.array_equal(numpy_fn(_PROBE), python_fn(_PROBE)))
+
+
+_PROBE = np.linspace(0.0, 40.0, 1001)
+_PROBE_EXPONENTS = np.linspace(0.1, 3.0, _PROBE.size)
+#: numpy's own loops are the C library's here: used by :class:`_Exact` (same bits, no Python
+#: call per element).
+_LIBM_COSH = _numpy_calls_libm("cosh", np.cosh,
+                               lambda x: np.array([math.cosh(v) for v in x.tolist()]))
+_LIBM_POWER = _numpy_calls_libm(
+    "power", lambda x: np.power(x, _PROBE_EXPONENTS),
+    lambda x: np.array([a**b for a, b in zip(x.tolist(), _PROBE_EXPONENTS.tolist(),
+                                             strict=True)]))
+
+
+def _exact_map(fn, x: np.ndarray) -> np.ndarray:
+    """``fn`` (a scalar :mod:`math` function) on every element of ``x``, any shape."""
+    return np.fromiter(map(fn, x.ravel().tolist()), float, count=x.size).reshape(x.shape)
+
+
 class _Exact:
-    """The elementary functions of the scalar laws, applied element by element with Python's
-    own ``math.tanh``, ``math.cosh`` and ``float.__pow__``.
+    """The elementary functions of the scalar laws, with the scalar laws' bits: Python's own
+    ``math.tanh``, ``math.cosh`` and ``float.__pow__`` element by element, or numpy's ufunc
+    where it runs the same C library function element by element (:func:`_numpy_calls_libm`).
 
     numpy's SIMD ``tanh``, ``cosh`` and ``power`` differ from the C library's by an ulp in a few
     per cent of the arguments (and differently in SIMD lanes and in the tail of an array, so a
@@ -51,19 +84,23 @@ class _Exact:
 
     @staticmethod
     def tanh(x: np.ndarray) -> np.ndarray:
-        return np.fromiter(map(math.tanh, x.tolist()), float, count=x.size)
+        return _exact_map(math.tanh, x)
 
     @staticmethod
     def cosh(x: np.ndarray) -> np.ndarray:
-        return np.fromiter(map(math.cosh, x.tolist()), float, count=x.size)
+        return np.cosh(x) if _LIBM_COSH else _exact_map(math.cosh, x)
 
     @staticmethod
     def power(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        exps = b.tolist()
+        """``a ** b`` for ``a >= 0`` (or nan); overflow gives ``inf`` as in numpy."""
+        if _LIBM_POWER:
+            return np.power(a, b)
+        base, exps = a.ravel().tolist(), np.broadcast_to(b, a.shape).ravel().tolist()
         try:
-            return np.fromiter(map(pow, a.tolist(), exps), float, count=a.size)
+            out = np.fromiter(map(pow, base, exps), float, count=a.size)
         except OverflowError:  # float ** raises where numpy gives inf
-            return np.array([_safe_pow(x, y) for x, y in zip(a.tolist(), exps, strict=True)])
+            out = np.array([_safe_pow(x, y) for x, y in zip(base, exps, strict=True)])
+        return out.reshape(a.shape)
 
 
 def _safe_pow(x: float, y: float) -> float:
@@ -86,11 +123,6 @@ def _stack(values) -> np.ndarray:
     return np.array([float(v) for v in values], dtype=float)
 
 
-def _where_sign(e: np.ndarray, m: np.ndarray) -> np.ndarray:
-    """``m if e >= 0 else -m``, as :meth:`ftsmc.surface.IntegralSlidingSurface.terms`."""
-    return np.where(e >= 0.0, m, -m)
-
-
 def _sgn(v: np.ndarray) -> np.ndarray:
     """:func:`ftsmc.controller.sgn` on arrays (``sgn(0) = sgn(nan) = 0``)."""
     return np.where(v > 0.0, 1.0, np.where(v < 0.0, -1.0, 0.0))
@@ -106,11 +138,12 @@ class _PendulumModels:
     parameters, evaluated in the order of :meth:`ReducedPendulumModel.f_b`."""
 
     def __init__(self, models: Sequence[ReducedPendulumModel]):
-        self._two_g_M = _stack(m._two_g_M for m in models)
-        self._m_l = _stack(m._m_l for m in models)
-        self._l = _stack(m._l for m in models)
-        self._four_thirds_M = _stack(m._four_thirds_M for m in models)
-        self._m = _stack(m._m for m in models)
+        constants = [m.f_b_constants for m in models]
+        self._two_g_M = _stack(c.two_g_M for c in constants)
+        self._m_l = _stack(c.m_l for c in constants)
+        self._l = _stack(c.l for c in constants)
+        self._four_thirds_M = _stack(c.four_thirds_M for c in constants)
+        self._m = _stack(c.m for c in constants)
 
     def f_b(self, x1, x2, t):
         s = np.sin(x1)
@@ -195,7 +228,7 @@ class BatchFTSMC:
         sf = [law.surface for law in laws]
         self.u_limit = _stack(law.u_limit for law in laws)
         self._limited = bool(np.isfinite(self.u_limit).any())
-        self._sdot_blend = _stack(law._sdot_blend for law in laws)
+        self._sdot_blend = _stack(law.sdot_blend for law in laws)
         # Surface constants, taken from each scalar surface (its outer gains eps^(gamma - rho)
         # were computed there once, with Python's pow).
         self.c1, self.c2 = _stack(s.c1 for s in sf), _stack(s.c2 for s in sf)
@@ -210,11 +243,26 @@ class BatchFTSMC:
             setattr(self, name, _stack(getattr(x, name) for x in g))
         self._fn = _Exact if exact else _Fast
         self.exact = bool(exact)
-        self._two_array = np.full(self.n, 2.0)
         self._s_reg2 = _stack(x.s_regularisation**2 for x in g)
         self._c_reg2 = _stack(x.coth_regularisation**2 for x in g)
         self._chi_start = self.chi if cls is Theorem2 else self.chi0
+        self._stack_constants()
         self.reset()
+
+    def _stack_constants(self) -> None:
+        """The per-step constants, stacked so that a step takes fewer, larger numpy calls."""
+        n = self.n
+        # Rows |e1|, |e2|, |s|: Eq. (5)'s breakpoints and exponents, and |s|^eta.
+        self._eps3 = np.stack((self.eps1, self.eps2, np.full(n, math.inf)))
+        self._g3 = np.stack((self.g1, self.g2, self.eta))
+        self._r3 = np.stack((self.r1, self.r2, self.eta))
+        self._k = np.stack((self.k1, self.k2))
+        self._c = np.stack((self.c1, self.c2))
+        self._two_eta = np.stack((np.full(n, 2.0), self.eta))  # cosh^2 and |sdot|^eta
+        self._minus_u_limit = -self.u_limit
+        self._minus_integral_limit = -self.integral_limit
+        self._never_saturated = np.zeros(n, dtype=bool)
+        self._n_tanh = int(self._tanh_power) + (int(self._remark3) + 1) * self._adaptive_tanh
 
     @classmethod
     def from_laws(cls, laws: Sequence[FTSMCLaw], exact: bool = True) -> BatchFTSMC:
@@ -282,151 +330,188 @@ class BatchFTSMC:
                                  r, r_dot, r_ddot, active)
 
     def _compute(self, t, x1, x2, r, r_dot, r_ddot, active):
-        e1 = x1 - r
-        e2 = x2 - r_dot
-        a1 = np.abs(e1)
-        a2 = np.abs(e2)
-        n = self.n
-        fn = self._fn
-        z = self.z
-        s = e2 + z
-        # The powers of this step in one call: S_i of Eq. (5) (one power per instance, of the
-        # branch that applies; the factor 1.0 of the inner branch is exact) and |s|^eta.
-        inner1 = a1 <= self.eps1
-        inner2 = a2 <= self.eps2
-        powers = fn.power(np.concatenate((a1, a2, np.abs(s))),
-                          np.concatenate((np.where(inner1, self.g1, self.r1),
-                                          np.where(inner2, self.g2, self.r2), self.eta)))
-        s1 = _where_sign(e1, np.where(inner1, 1.0, self.k1) * powers[:n])
-        s2 = _where_sign(e2, np.where(inner2, 1.0, self.k2) * powers[n:2 * n])
-        f, b = self.model.f_b(x1, x2, t)
-        small = np.abs(b) < self.b_min  # paper note 14: never invert a vanishing input gain
-        if small.any():
-            self.b_guard_count += small if active is None else (small & active)
-            b = np.where(small, np.where(b >= 0.0, self.b_min, -self.b_min), b)
-        equivalent = f - r_ddot + self.c1 * s1 + self.c2 * s2
-        # The hyperbolic tangents of this step in one call: tanh(J s), tanh(phi_hat s) and
-        # Remark 3's tanh(J b), as far as the law uses them.
-        args = []
-        if self._tanh_power:
-            args.append(self.tanh_steepness * s)
-        if self._adaptive_tanh:
-            args.append(self.phi_hat * s)
-            if self._remark3:
-                args.append(self.tanh_steepness * b)
-        tanhs = fn.tanh(np.concatenate(args)) if args else None
-        j = 0
-        if self._tanh_power:
-            direction = tanhs[:n]
-            j = n
-        else:
-            direction = _sgn(s)
-        reach = self.k_s * s + self.kappa * direction * powers[2 * n:]
+        # The internals of this step are written in place into a fresh (9, N) array, which
+        # doubles as the step's workspace: e1, e2, s, sdot, chi_hat, phi_hat, u_eq/reach/robust.
+        last = np.empty((len(self.internal_fields), self.n))
+        s, s12, s_pow = self._surface(x1, x2, r, r_dot, last)
+        f, b = self._nominal(x1, x2, t, active)
+        cs = self._c * s12  # c1 S1, c2 S2 (Eq. 4), shared by u_eq and the integral
+        equivalent = f - r_ddot + cs[0] + cs[1]
+        tanh_j_s, tanh_phi_s, tanh_j_b = self._tanhs(s, b)
+        direction = tanh_j_s if self._tanh_power else _sgn(s)
+        reach = self.k_s * s + self.kappa * direction * s_pow
         if self.kind is Theorem2:
             robust = self.chi * _sgn(s)
         elif self.kind is Theorem3:
             robust = self.chi_hat * _sgn(s)
         else:
-            tanh_phi_s = tanhs[j:j + n]
-            tanh_j_b = tanhs[j + n:] if self._remark3 else None
             robust = self.chi_hat * tanh_phi_s
         inv_b = -1.0 / b
-        u = (equivalent + reach + robust) * inv_b
-        if self._limited:
-            lim = self.u_limit
-            high = u > lim
-            low = u < -lim
-            saturated = high | low
-            u = np.where(high, lim, np.where(low, -lim, u))
+        u, saturated = self._limit((equivalent + reach + robust) * inv_b)
+        sdot, d_hat, accel = self._sdot(x2, s, f, b, u, equivalent + b * u, last[3])
+        if active is None:
+            integrate = ~saturated if self._limited and saturated.any() else None
         else:
-            saturated = np.zeros(self.n, dtype=bool)
+            integrate = ~saturated & active
+        chi, phi = self._advance_gains(s, sdot, b, integrate, tanh_phi_s, tanh_j_b)
+        self._integrate_surface(cs, integrate)
+        self._commit(active, x2, s, saturated, chi, phi, d_hat, accel)
+        last[4] = self.chi_hat
+        last[5] = self.phi_hat if self._adaptive_tanh else math.nan
+        np.multiply(equivalent, inv_b, out=last[6])
+        np.multiply(reach, inv_b, out=last[7])
+        np.multiply(robust, inv_b, out=last[8])
+        self._last = last if active is None else np.where(active, last, self._last)
+        return u
 
-        model_sdot = equivalent + b * u
+    def _surface(self, x1, x2, r, r_dot, last):
+        """``e1, e2, s`` (into ``last[:3]``), ``S1, S2`` of Eq. (5) (2, N) and ``|s|^eta``.
+
+        One power call for the step: ``|e_i|`` to the exponent of the branch of Eq. (5) that
+        applies (the factor 1.0 of the inner branch is exact) and ``|s|^eta``."""
+        e = last[:2]
+        np.subtract(x1, r, out=e[0])
+        np.subtract(x2, r_dot, out=e[1])
+        s = np.add(e[1], self.z, out=last[2])
+        magnitudes = np.abs(last[:3])
+        inner = magnitudes <= self._eps3  # row 2 (|s|) picks eta either way
+        powers = self._fn.power(magnitudes, np.where(inner, self._g3, self._r3))
+        factor = np.where(inner[:2], 1.0, self._k)
+        # m if e >= 0 else -m, as IntegralSlidingSurface.terms ((-k) p is -(k p) exactly)
+        s12 = np.where(e >= 0.0, factor, -factor) * powers[:2]
+        return s, s12, powers[2]
+
+    def _nominal(self, x1, x2, t, active):
+        """``f, b`` of the nominal models, ``|b|`` floored at ``b_min`` (paper note 14)."""
+        f, b = self.model.f_b(x1, x2, t)
+        small = np.abs(b) < self.b_min  # never invert a vanishing input gain
+        if small.any():
+            self.b_guard_count += small if active is None else (small & active)
+            b = np.where(small, np.where(b >= 0.0, self.b_min, -self.b_min), b)
+        return f, b
+
+    def _tanhs(self, s, b):
+        """``tanh(J s)``, ``tanh(phi_hat s)`` and Remark 3's ``tanh(J b)``, as far as the law
+        uses them (``None`` otherwise), in one call."""
+        if not self._n_tanh:
+            return None, None, None
+        args = np.empty((self._n_tanh, self.n))
+        row = 0
+        if self._tanh_power:
+            np.multiply(self.tanh_steepness, s, out=args[0])
+            row = 1
+        if self._adaptive_tanh:
+            np.multiply(self.phi_hat, s, out=args[row])
+            if self._remark3:
+                np.multiply(self.tanh_steepness, b, out=args[row + 1])
+        values = self._fn.tanh(args)
+        return (values[0] if self._tanh_power else None,
+                values[row] if self._adaptive_tanh else None,
+                values[row + 1] if self._remark3 else None)
+
+    def _limit(self, u):
+        """``u`` clamped to ``u_limit`` and where it was."""
+        if not self._limited:
+            return u, self._never_saturated
+        lim = self.u_limit
+        high = u > lim
+        low = u < self._minus_u_limit
+        return np.where(high, lim, np.where(low, self._minus_u_limit, u)), high | low
+
+    def _sdot(self, x2, s, f, b, u, model_sdot, out):
+        """``sdot`` (into ``out``) from its source (paper note 10), the filtered residual and
+        the model's acceleration ``f + b u`` (``None`` where the source does not use them)."""
+        dt = self.dt
         if self.sdot_source == "model":
-            sdot = model_sdot
-        elif self.sdot_source == "observer":
+            np.copyto(out, model_sdot)
+            return out, None, None
+        sdot_f = self._sdot_f
+        if self.sdot_source == "observer":
             x2_prev = self._x2_prev
-            residual = (x2 - x2_prev) / self.dt - self._accel_prev
-            d_hat = np.where(np.isnan(x2_prev), self._sdot_f,
-                             self._sdot_f + self._sdot_blend * (residual - self._sdot_f))
-            sdot = model_sdot + d_hat
-            accel = f + b * u
-        else:
-            s_prev = self._s_prev
-            raw = np.where(np.isnan(s_prev), model_sdot, (s - s_prev) / self.dt)
-            sdot = self._sdot_f + self._sdot_blend * (raw - self._sdot_f)
-            d_hat = sdot
-        integrate = ~saturated if active is None else (~saturated & active)
+            residual = (x2 - x2_prev) / dt - self._accel_prev
+            d_hat = np.where(np.isnan(x2_prev), sdot_f,
+                             sdot_f + self._sdot_blend * (residual - sdot_f))
+            np.add(model_sdot, d_hat, out=out)
+            return out, d_hat, f + b * u
+        s_prev = self._s_prev
+        raw = np.where(np.isnan(s_prev), model_sdot, (s - s_prev) / dt)
+        np.add(sdot_f, self._sdot_blend * (raw - sdot_f), out=out)
+        return out, out, None
 
-        # Surface integral, forward Euler, held where it would become nan, clipped.
-        z_new = z + self.dt * (self.c1 * s1 + self.c2 * s2)
+    def _integrate_surface(self, cs, integrate):
+        """The surface integral (Eq. 4), forward Euler, held where it would become nan or while
+        the command is clamped, clipped to the integral limit."""
+        z = self.z
+        z_new = z + self.dt * (cs[0] + cs[1])
         lim = self.integral_limit
-        z_new = np.where(z_new < -lim, -lim, np.where(z_new > lim, lim, z_new))
-        keep = ~integrate | np.isnan(z_new)
+        z_new = np.where(z_new < self._minus_integral_limit, self._minus_integral_limit,
+                         np.where(z_new > lim, lim, z_new))
+        keep = np.isnan(z_new)
+        if integrate is not None:
+            keep |= ~integrate
+        self.z = np.where(keep, z, z_new)
+
+    def _advance_gains(self, s, sdot, b, integrate, tanh_phi_s, tanh_j_b):
+        """The adaptive gains after this period (Eq. 18, 27-28 or 35-36); unchanged where
+        ``integrate`` (``None``: everywhere) is False."""
         chi_old, phi_old = self.chi_hat, self.phi_hat
-        chi, phi = chi_old, phi_old
         if self.kind is Theorem3:
             chi_new = chi_old + self.dt * self.psi * np.abs(s)
-            chi = np.where(integrate, np.where(chi_new > self.chi_max, self.chi_max, chi_new),
-                           chi_old)
-        elif self._adaptive_tanh:
-            chi, phi = self._adapt(s, sdot, b, chi_old, phi_old, integrate, tanh_phi_s,
-                                   tanh_j_b)
+            chi_new = np.where(chi_new > self.chi_max, self.chi_max, chi_new)
+            return (chi_new if integrate is None else np.where(integrate, chi_new, chi_old),
+                    phi_old)
+        if self._adaptive_tanh:
+            return self._adapt(s, sdot, b, chi_old, phi_old, integrate, tanh_phi_s, tanh_j_b)
+        return chi_old, phi_old
 
+    def _commit(self, active, x2, s, saturated, chi, phi, d_hat, accel):
+        """Store this period's state, for the instances in ``active`` (``None``: all)."""
+        source = self.sdot_source
         if active is None:
-            self.z = np.where(keep, z, z_new)
             self.chi_hat, self.phi_hat = chi, phi
             self.saturated = saturated
-            if self.sdot_source != "model":
+            if source != "model":
                 self._sdot_f = d_hat
-            if self.sdot_source == "observer":
+            if source == "observer":
                 self._accel_prev = accel
             self._s_prev = s
             self._x2_prev = x2
-        else:
-            self.z = np.where(keep, z, z_new)
-            self.chi_hat = np.where(active, chi, chi_old)
-            self.phi_hat = np.where(active, phi, phi_old)
-            self.saturated = np.where(active, saturated, self.saturated)
-            if self.sdot_source != "model":
-                self._sdot_f = np.where(active, d_hat, self._sdot_f)
-            if self.sdot_source == "observer":
-                self._accel_prev = np.where(active, accel, self._accel_prev)
-            self._s_prev = np.where(active, s, self._s_prev)
-            self._x2_prev = np.where(active, x2, self._x2_prev)
-        phi_report = self.phi_hat if self._adaptive_tanh else np.full(self.n, math.nan)
-        last = np.stack((e1, e2, s, sdot, self.chi_hat, phi_report,
-                         equivalent * inv_b, reach * inv_b, robust * inv_b))
-        if active is None:
-            self._last = last
-        else:
-            self._last = np.where(active, last, self._last)
-        return u
+            return
+        self.chi_hat = np.where(active, chi, self.chi_hat)
+        self.phi_hat = np.where(active, phi, self.phi_hat)
+        self.saturated = np.where(active, saturated, self.saturated)
+        if source != "model":
+            self._sdot_f = np.where(active, d_hat, self._sdot_f)
+        if source == "observer":
+            self._accel_prev = np.where(active, accel, self._accel_prev)
+        self._s_prev = np.where(active, s, self._s_prev)
+        self._x2_prev = np.where(active, x2, self._x2_prev)
 
     def _adapt(self, s, sdot, b, chi, phi, integrate, tanh_phi_s, tanh_j_b):
         """Eqs. (27)-(28) / (35)-(36), regularised (paper note 6-8) and projected (paper note 9)."""
         fn = self._fn
-        if self._remark3:
-            gain = b * tanh_j_b
-        else:
-            gain = np.abs(b)
-        x = phi * s
-        xc = np.minimum(np.abs(x), self.cosh_argument_limit)
-        n = self.n
+        gain = b * tanh_j_b if self._remark3 else np.abs(b)
+        xc = np.minimum(np.abs(phi * s), self.cosh_argument_limit)
         # cosh(xc)^2 and |sdot|^eta in one call.
-        powers = fn.power(np.concatenate((fn.cosh(xc), np.abs(sdot))),
-                          np.concatenate((self._two_array, self.eta)))
-        cosh2 = powers[:n]  # 0.25 (e^x + e^-x)^2, paper note 6
+        bases = np.empty((2, self.n))
+        bases[0] = fn.cosh(xc)
+        np.abs(sdot, out=bases[1])
+        powers = fn.power(bases, self._two_eta)
+        cosh2 = powers[0]  # 0.25 (e^x + e^-x)^2, paper note 6
         ratio = sdot * s / (s * s + self._s_reg2)  # sdot / s, paper note 7
         phi_rate = self.alpha * gain * cosh2 * ratio / np.maximum(chi, self.chi_min)
         th = tanh_phi_s  # tanh(x), already computed for R(s)
         coth = th / (th * th + self._c_reg2)  # coth(x), paper note 7
-        chi_rate = self.beta * gain * coth * _sgn(sdot) * powers[n:]  # paper note 8
+        # sgn(sdot) |sdot|^eta, paper note 8 (np.sign(nan) = nan meets |nan|^eta = nan)
+        chi_rate = self.beta * gain * coth * np.sign(sdot) * powers[1]
         phi_new = phi + self.dt * phi_rate
         chi_new = chi + self.dt * chi_rate
         # paper note 9: projection; a non-finite rate leaves the estimate unchanged.
-        phi_ok = integrate & np.isfinite(phi_new)
-        chi_ok = integrate & np.isfinite(chi_new)
+        phi_ok = np.isfinite(phi_new)
+        chi_ok = np.isfinite(chi_new)
+        if integrate is not None:
+            phi_ok &= integrate
+            chi_ok &= integrate
         phi_proj = np.minimum(np.maximum(phi_new, self.phi_min), self.phi_max)
         chi_proj = np.minimum(np.maximum(chi_new, self.chi_min), self.chi_max)
         return np.where(chi_ok, chi_proj, chi), np.where(phi_ok, phi_proj, phi)
@@ -474,7 +559,7 @@ class BatchSwingUp:
         self.dt = sups[0].dt
         self.name = sups[0].name
         self.law = BatchFTSMC([s.law for s in sups], exact=exact)
-        self._fn = self.law._fn
+        self._fn = _Exact if exact else _Fast
         self._two = np.full(self.n, 2.0)
         self.internal_fields = ("mode", "energy_j", "theta_ref", "theta_ref_dot",
                                 *self.law.internal_fields)

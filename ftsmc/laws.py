@@ -121,6 +121,12 @@ class FTSMCLaw(Controller):
         self._sdot_f = 0.0
         self._last = (0.0,) * len(self.internal_fields)
 
+    @property
+    def sdot_blend(self) -> float:
+        """Weight ``dt / (sdot_filter_s + dt)`` of the first-order low-pass on the sdot residual
+        (observer) or on the differenced ``s`` (difference), per period (read-only)."""
+        return self._sdot_blend
+
     # -- law-specific hooks ---------------------------------------------------------------
     def _robust(self, s: float) -> float:
         """The robust term R(s)."""

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -22,6 +22,7 @@ __all__ = [
     "CartPoleParameters",
     "DuffingModel",
     "NominalModel",
+    "ReducedPendulumConstants",
     "ReducedPendulumModel",
     "VanDerPolModel",
 ]
@@ -109,6 +110,23 @@ class CartPoleParameters:
         ) / self.total_mass_kg
 
 
+class ReducedPendulumConstants(NamedTuple):
+    """The constants of :meth:`ReducedPendulumModel.f_b` (Eq. 42), each computed once:
+    ``f = (two_g_M sin x1 - m_l x2^2 sin x1 cos x1) / den`` and ``b = 2 cos x1 / den`` with
+    ``den = l (four_thirds_M - m cos^2 x1)``."""
+
+    two_g_M: float
+    """2 g M [kg m/s^2]."""
+    m_l: float
+    """m_p l [kg m]."""
+    l: float  # noqa: E741 - the paper's symbol
+    """Full rod length l [m]."""
+    four_thirds_M: float
+    """4/3 M [kg]."""
+    m: float
+    """Pole mass m_p [kg]."""
+
+
 class ReducedPendulumModel:
     """Reduced inverted pendulum, Eq. (42), with ``x1 = theta`` [rad], ``x2 = theta_dot`` [rad/s].
 
@@ -131,6 +149,13 @@ class ReducedPendulumModel:
 
     def __repr__(self) -> str:
         return f"ReducedPendulumModel({self.params!r})"
+
+    @property
+    def f_b_constants(self) -> ReducedPendulumConstants:
+        """The constants :meth:`f_b` computes with (read-only), so that a vectorised copy of
+        Eq. (42) uses the very same floats."""
+        return ReducedPendulumConstants(self._two_g_M, self._m_l, self._l, self._four_thirds_M,
+                                        self._m)
 
     def f_b(self, x1: float, x2: float, t: float) -> tuple[float, float]:
         s = math.sin(x1)

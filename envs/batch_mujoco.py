@@ -125,6 +125,8 @@ class BatchMujocoCartPendulum:
         Number of rigs.
     active : ndarray of bool (N,)
         Rigs that are still running (not ended, not failed).
+    any_active : bool
+        Whether any rig is still running.
     last : ndarray of bool (N,)
         Rigs whose run ended at the latest :meth:`step` (safety stop or duration reached).
     stop_reason : list of str or None
@@ -207,6 +209,7 @@ class BatchMujocoCartPendulum:
         self._warning_base = b.warning[..., 1].copy()
         self.active = np.ones(n, dtype=bool)
         self._everyone = True
+        self.any_active = True
         self.changed = False
         self.last = np.zeros(n, dtype=bool)
         self.last_any = False
@@ -229,6 +232,13 @@ class BatchMujocoCartPendulum:
         """The latest observation of every rig, by name (each (N,))."""
         obs = self._obs
         return {"theta": obs[0], "theta_dot": obs[1], "x": obs[2], "x_dot": obs[3]}
+
+    def observation_array(self) -> np.ndarray:
+        """The latest observation of every rig as one read-only (4, N) array, rows theta [rad],
+        theta_dot [rad/s], x [m], x_dot [m/s]; a new array after every :meth:`step`."""
+        view = self._obs.view()
+        view.flags.writeable = False
+        return view
 
     def deactivate(self, mask: np.ndarray) -> None:
         """Stop stepping the rigs where ``mask`` is True (their runs are over)."""
@@ -328,6 +338,7 @@ class BatchMujocoCartPendulum:
         self.changed = self.changed or bool((active != self.active).any())
         self.active = active
         self._everyone = bool(active.all())
+        self.any_active = self._everyone or bool(active.any())
 
     def _record_diagnostics(self) -> None:
         """Accelerations and motor force of the first physics step of this period."""

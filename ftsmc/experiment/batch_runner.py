@@ -32,6 +32,9 @@ __all__ = ["BatchOutcome", "batch_key", "run_batch", "run_many"]
 
 _LAW_CLASSES = (Theorem2, Theorem3, Theorem4, Remark3)
 _OBS = ("theta", "theta_dot", "x", "x_dot")
+#: The columns :func:`run_batch` records per period (``mode`` follows for the supervisor).
+_RECORDED = (*_OBS, "force_n", "u_raw", "s", "theta_ddot_engine")
+_FORCE, _U_RAW, _S, _THETA_DDOT, _MODE = range(4, 9)
 
 
 @dataclass
@@ -113,8 +116,6 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
     exact : bit-for-bit the scalar controllers (see :class:`ftsmc.batch.BatchFTSMC`);
         ``False`` uses numpy's faster elementary functions (equal within an ulp).
     """
-    from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
-
     builts = list(builts)
     if not builts:
         return []
@@ -122,113 +123,138 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
     if None in keys or len(keys) != 1:
         raise ValueError("run_batch needs scenarios with one batch key, got "
                          f"{sorted(map(str, keys))}")
-    n = len(builts)
     wall0 = time.perf_counter()
-    supervised = isinstance(builts[0].controller, SwingUpSupervisor)
-    ctrl = BatchSwingUp([b.controller for b in builts], exact=exact) if supervised \
-        else BatchFTSMC([b.controller for b in builts], exact=exact)
-    benv = BatchMujocoCartPendulum([b.env for b in builts], nthread=nthread)
-    dt = benv.dt
-    n_steps = np.array([int(round(b.duration_s / dt)) for b in builts], dtype=np.int64)
-    horizon = int(n_steps.max())
-
-    # References: one table per distinct reference, sampled with its own scalar code.
-    distinct: list = []
-    ref_index = np.empty(n, dtype=np.int64)
-    for i, b in enumerate(builts):
-        for j, known in enumerate(distinct):
-            if known is b.reference or known == b.reference:
-                ref_index[i] = j
-                break
-        else:
-            ref_index[i] = len(distinct)
-            distinct.append(b.reference)
-    tables = np.empty((len(distinct), 3, horizon))
-    for j, reference in enumerate(distinct):
-        tables[j] = np.array([reference.sample(k * dt) for k in range(horizon)]).T
-    single_ref = len(distinct) == 1
-
-    s_row = ctrl.internal_fields.index("s")
-    cols = ("theta", "theta_dot", "x", "x_dot", "force_n", "u_raw", "s", "theta_ddot_engine") \
-        + (("mode",) if supervised else ())
-    col = {name: j for j, name in enumerate(cols)}
-    mode_row = ctrl.internal_fields.index("mode") if supervised else -1
-    rec = np.empty((len(cols), horizon, n))
-    # Rows each run recorded; runs still going at the end of the loop recorded every step.
-    lengths = np.full(n, -1, dtype=np.int64)
-    limits = set(n_steps.tolist())
-    obs = benv.reset()
+    loop = _BatchLoop(builts, nthread, exact)
     loop0 = time.perf_counter()
-    k = -1
-    for k in range(horizon):
-        t = k * dt
-        if single_ref:
-            r, r_dot, r_ddot = tables[0, :, k]
-        else:
-            r, r_dot, r_ddot = tables[ref_index, :, k].T
-        if supervised:
-            u = ctrl.compute_cart_pole(t, obs["theta"], obs["theta_dot"], obs["x"], obs["x_dot"],
-                                       r, r_dot, r_ddot)
-        else:
-            u = ctrl.compute(t, obs["theta"], obs["theta_dot"], r, r_dot, r_ddot)
-        row = rec[:, k]
-        for name in _OBS:
-            row[col[name]] = obs[name]
-        row[col["u_raw"]] = u
-        internals = ctrl.internals()
-        row[col["s"]] = internals[s_row]
-        if supervised:
-            row[col["mode"]] = internals[mode_row]
-        before = benv.active
-        obs = benv.step(u)
-        row[col["force_n"]] = benv.applied_force_n
-        row[col["theta_ddot_engine"]] = benv.theta_ddot
-        if benv.changed:
-            # A run that failed raised in the single env: its last row was never recorded.
-            failed = before & ~benv.active & ~benv.last
-            lengths[benv.last] = k + 1
-            lengths[failed] = k
-        if k + 1 in limits:
-            done = benv.active & (n_steps == k + 1)
-            lengths[done] = k + 1
-            benv.deactivate(done)
-        if not benv.active.any():
-            break
-    lengths[lengths < 0] = k + 1
+    lengths = loop.run()
     loop_end = time.perf_counter()
     wall = loop_end - wall0
-
-    outcomes = []
-    t_all = np.arange(horizon) * dt
-    for i, b in enumerate(builts):
-        if benv.error[i] is not None:
-            outcomes.append(BatchOutcome(error=benv.error[i]))
-            continue
-        m = int(lengths[i])
-        data = {c: rec[j, :m, i] for j, c in enumerate(cols)}
-        t = t_all[:m]
-        slot = 0 if single_ref else ref_index[i]
-        f, b_gain = _nominal_f_b(b.nominal_model, data["theta"], data["theta_dot"], t)
-        predicted = f + b_gain * data["force_n"]
-        engine = data["theta_ddot_engine"]
-        fields = ("t", *_OBS, "force_n", "u_raw", "ref", "ref_dot", "ref_ddot", "s",
-                  *(("mode",) if supervised else ()), "theta_ddot_model", "theta_ddot_engine",
-                  "lumped_disturbance")
-        columns = [t, *(data[c] for c in _OBS), data["force_n"], data["u_raw"],
-                   *tables[slot, :, :m], data["s"], *((data["mode"],) if supervised else ()),
-                   predicted, engine, engine - predicted]
-        result = runner.RunResult(fields, np.column_stack(columns), {}, benv.stop_reason[i])
-        summary = runner.summarise(result, "force_n", wall / n, int(n_steps[i]),
-                                   state_keys=tuple(b.state_keys))
-        summary["guard"] = benv.guard_counters(i)
-        summary.update(runner.cart_pole_summary(result, b.env))
-        result.summary = summary
-        outcomes.append(BatchOutcome(summary, None, result if keep_results else None))
+    outcomes = [loop.outcome(i, int(lengths[i]), wall / len(builts), keep_results)
+                for i in range(len(builts))]
     if timing is not None:
         timing.update(setup_s=loop0 - wall0, loop_s=loop_end - loop0,
                       score_s=time.perf_counter() - loop_end, env_steps=int(lengths.sum()))
     return outcomes
 
+
+def _reference_tables(references: Sequence, dt: float, horizon: int
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """``(r, r', r'')`` of each distinct reference at every period, sampled with its own scalar
+    code ((distinct, 3, horizon)), and each run's row in that table."""
+    distinct: list = []
+    index = np.empty(len(references), dtype=np.int64)
+    for i, reference in enumerate(references):
+        for j, known in enumerate(distinct):
+            if known is reference or known == reference:
+                index[i] = j
+                break
+        else:
+            index[i] = len(distinct)
+            distinct.append(reference)
+    tables = np.empty((len(distinct), 3, horizon))
+    for j, reference in enumerate(distinct):
+        tables[j] = np.array([reference.sample(k * dt) for k in range(horizon)]).T
+    return tables, index
+
+
+class _BatchLoop:
+    """The batched closed loop of one :func:`run_batch` call: the batch controller and rigs,
+    the reference tables and the record, preallocated as ``(column, period, run)``."""
+
+    def __init__(self, builts: list[BuiltScenario], nthread: int, exact: bool):
+        from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
+
+        self.builts = builts
+        self.n = len(builts)
+        self.supervised = isinstance(builts[0].controller, SwingUpSupervisor)
+        controllers = [b.controller for b in builts]
+        self.ctrl = BatchSwingUp(controllers, exact=exact) if self.supervised \
+            else BatchFTSMC(controllers, exact=exact)
+        self.env = BatchMujocoCartPendulum([b.env for b in builts], nthread=nthread)
+        self.dt = self.env.dt
+        self.n_steps = np.array([int(round(b.duration_s / self.dt)) for b in builts],
+                                dtype=np.int64)
+        self.horizon = int(self.n_steps.max())
+        self.tables, self.ref_index = _reference_tables([b.reference for b in builts],
+                                                        self.dt, self.horizon)
+        self.cols = _RECORDED + (("mode",) if self.supervised else ())
+        self.rec = np.empty((len(self.cols), self.horizon, self.n))
+        self.env.reset()
+
+    def _references(self):
+        """A function of the period ``k`` giving ``(r, r', r'')``: Python floats when every run
+        tracks one reference, else arrays (N,)."""
+        if len(self.tables) == 1:
+            rows = self.tables[0].T.tolist()
+            return rows.__getitem__
+        tables, index = self.tables, self.ref_index
+        return lambda k: tables[index, :, k].T
+
+    def run(self) -> np.ndarray:
+        """Step every run to its end; the number of periods each recorded."""
+        ctrl, env, rec, dt = self.ctrl, self.env, self.rec, self.dt
+        internal = ctrl.internal_fields
+        s_row = internal.index("s")
+        mode_row = internal.index("mode") if self.supervised else -1
+        compute = ctrl.compute_cart_pole if self.supervised else ctrl.compute
+        n_state = 4 if self.supervised else 2
+        references = self._references()
+        # Rows each run recorded; runs still going at the end of the loop recorded every step.
+        lengths = np.full(self.n, -1, dtype=np.int64)
+        limits = set(self.n_steps.tolist())
+        obs = env.observation_array()
+        k = -1
+        for k in range(self.horizon):
+            r, r_dot, r_ddot = references(k)
+            u = compute(k * dt, *obs[:n_state], r, r_dot, r_ddot)
+            row = rec[:, k]
+            row[:4] = obs  # theta, theta_dot, x, x_dot
+            row[_U_RAW] = u
+            internals = ctrl.internals()
+            row[_S] = internals[s_row]
+            if mode_row >= 0:
+                row[_MODE] = internals[mode_row]
+            before = env.active
+            env.step(u)
+            obs = env.observation_array()
+            row[_FORCE] = env.applied_force_n
+            row[_THETA_DDOT] = env.theta_ddot
+            if env.changed:
+                # A run that failed raised in the single env: its last row was never recorded.
+                lengths[env.last] = k + 1
+                lengths[before & ~env.active & ~env.last] = k
+            if k + 1 in limits:
+                done = env.active & (self.n_steps == k + 1)
+                lengths[done] = k + 1
+                env.deactivate(done)
+            if not env.any_active:
+                break
+        lengths[lengths < 0] = k + 1
+        return lengths
+
+    def outcome(self, i: int, length: int, wall_s: float, keep_result: bool) -> BatchOutcome:
+        """Run ``i``'s outcome: its summary as the scalar runner's, from its ``length`` rows."""
+        env, built = self.env, self.builts[i]
+        if env.error[i] is not None:
+            return BatchOutcome(error=env.error[i])
+        data = dict(zip(self.cols, self.rec[:, :length, i], strict=True))
+        t = np.arange(length) * self.dt
+        f, b_gain = _nominal_f_b(built.nominal_model, data["theta"], data["theta_dot"], t)
+        predicted = f + b_gain * data["force_n"]
+        engine = data["theta_ddot_engine"]
+        mode = ("mode",) if self.supervised else ()
+        fields = ("t", *_OBS, "force_n", "u_raw", "ref", "ref_dot", "ref_ddot", "s", *mode,
+                  "theta_ddot_model", "theta_ddot_engine", "lumped_disturbance")
+        columns = [t, *(data[c] for c in _OBS), data["force_n"], data["u_raw"],
+                   *self.tables[self.ref_index[i], :, :length], data["s"],
+                   *(data[c] for c in mode), predicted, engine, engine - predicted]
+        result = runner.RunResult(fields, np.column_stack(columns), {}, env.stop_reason[i])
+        summary = runner.summarise(result, "force_n", wall_s, int(self.n_steps[i]),
+                                   state_keys=tuple(built.state_keys))
+        summary["guard"] = env.guard_counters(i)
+        summary.update(runner.cart_pole_summary(result, built.env))
+        result.summary = summary
+        return BatchOutcome(summary, None, result if keep_result else None)
 
 
 def _nominal_f_b(model, theta, theta_dot, t):

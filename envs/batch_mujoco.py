@@ -84,6 +84,10 @@ class VectorDisturbance:
         self.none_mask = np.array([isinstance(d, dist.NoDisturbance) for d in disturbances])
 
     def __call__(self, t: float, x1: np.ndarray, x2: np.ndarray, u: np.ndarray) -> np.ndarray:
+        if len(self._groups) == 1 and self._groups[0][2] and not self.zero:
+            # One disturbance for every instance: its values are the result.
+            value = _evaluate(self._groups[0][0], t, x1, x2, u)
+            return value if np.shape(value) == (self.n,) else np.full(self.n, value)
         out = np.zeros(self.n)
         for d, idx, everyone in self._groups:
             if isinstance(d, dist.NoDisturbance):

@@ -202,6 +202,7 @@ class GuardArray:
                                     for g in guards])
         self.stop_on_nonfinite = np.array([g.nonfinite == "stop" for g in guards])
         self._rate_limited = bool(np.isfinite(self.max_step_n).any())
+        self._finite_force_limit_n = np.minimum(self.force_limit_n, np.finfo(float).max)
         self.reset(n)
 
     def reset(self, n: int | None = None) -> None:
@@ -218,28 +219,41 @@ class GuardArray:
         stopped = None
         reasons: dict[int, str] = {}
         force = u
-        finite = np.isfinite(u)
-        if not finite.all():
-            # Never passed on, not even for a rig that is no longer running.
-            force = np.where(finite, u, 0.0)
-            if not finite[active].all():
-                stopped = np.zeros(self.n, dtype=bool)
-                bad = active & ~finite
-                self.counters["nonfinite"] += bad
-                for i in np.flatnonzero(bad):
-                    stop = bool(self.stop_on_nonfinite[i])
-                    reasons[int(i)] = (nonfinite_stop if stop else nonfinite_refusal)(
-                        float(u[i]))
-                    stopped[i] = stop
-                active = active & (~bad | stopped)
+        # One check for the usual step: every command finite and within its limit (nan and inf
+        # fail it), so that nothing is refused or clamped.
+        within = bool((np.abs(u) <= self._finite_force_limit_n).all())
+        if not within:
+            force, stopped, active = self._nonfinite(u, active, reasons)
         # Checked even on an unlimited rail: a NaN position stops the run, as in the scalar guard.
         stopped = self._soft_limit(x, active, stopped, reasons)
-        force = self._clamp(force, active, stopped)
+        if not within:
+            force = self._clamp(force, active, stopped)
+        if self._rate_limited:
+            force = self._rate_limit(force, active, stopped)
         if stopped is not None:
             force = np.where(stopped, 0.0, force)
         if self._rate_limited:
             self.last_force_n = np.where(active, force, self.last_force_n)
         return force, stopped, reasons
+
+    def _nonfinite(self, u, active, reasons):
+        """Non-finite commands: never passed on (not even for a rig that is no longer running);
+        an active rig's refusal or stop. Returns the forces, the stopped mask (or ``None``) and
+        the rigs still to be guarded."""
+        finite = np.isfinite(u)
+        if finite.all():
+            return u, None, active
+        force = np.where(finite, u, 0.0)
+        if finite[active].all():
+            return force, None, active
+        stopped = np.zeros(self.n, dtype=bool)
+        bad = active & ~finite
+        self.counters["nonfinite"] += bad
+        for i in np.flatnonzero(bad):
+            stop = bool(self.stop_on_nonfinite[i])
+            reasons[int(i)] = (nonfinite_stop if stop else nonfinite_refusal)(float(u[i]))
+            stopped[i] = stop
+        return force, stopped, active & (~bad | stopped)
 
     def _soft_limit(self, x, active, stopped, reasons):
         soft = self.soft_rail_limit_m
@@ -267,13 +281,14 @@ class GuardArray:
                 counted &= ~stopped
             self.counters["clamped"] += counted
             force = np.where(high, lim, np.where(low, -lim, force))
-        if self._rate_limited:
-            step, last = self.max_step_n, self.last_force_n
-            up = force - last > step
-            down = last - force > step
-            counted = (up | down) & active
-            if stopped is not None:
-                counted &= ~stopped
-            self.counters["rate_limited"] += counted
-            force = np.where(up, last + step, np.where(down, last - step, force))
         return force
+
+    def _rate_limit(self, force, active, stopped):
+        step, last = self.max_step_n, self.last_force_n
+        up = force - last > step
+        down = last - force > step
+        counted = (up | down) & active
+        if stopped is not None:
+            counted &= ~stopped
+        self.counters["rate_limited"] += counted
+        return np.where(up, last + step, np.where(down, last - step, force))

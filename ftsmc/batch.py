@@ -444,8 +444,9 @@ class BatchFTSMC:
         z = self.z
         z_new = z + self.dt * (cs[0] + cs[1])
         lim = self.integral_limit
-        z_new = np.where(z_new < self._minus_integral_limit, self._minus_integral_limit,
-                         np.where(z_new > lim, lim, z_new))
+        if (np.abs(z_new) > lim).any():  # nan is never beyond: it is held below
+            z_new = np.where(z_new < self._minus_integral_limit, self._minus_integral_limit,
+                             np.where(z_new > lim, lim, z_new))
         keep = np.isnan(z_new)
         if integrate is not None:
             keep |= ~integrate

@@ -62,6 +62,42 @@ def test_batch_law_equals_the_scalar_law_bit_for_bit_on_the_same_inputs(name, sd
     np.testing.assert_array_equal(batch.b_guard_count, [law.b_guard_count for law in scalar])
 
 
+def test_batch_law_is_bit_for_bit_with_pythons_elementary_functions_element_by_element(
+        monkeypatch):
+    """Where numpy's cosh and power are SIMD loops the exact batch calls Python's own, element by
+    element: that path equals the scalar law too."""
+    import ftsmc.batch
+
+    monkeypatch.setattr(ftsmc.batch, "_LIBM_COSH", False)
+    monkeypatch.setattr(ftsmc.batch, "_LIBM_POWER", False)
+    scalar = _laws("remark3", "observer")
+    batch = BatchFTSMC.from_laws(_laws("remark3", "observer"))
+    x1, x2 = _random_walks(3, 400, N)
+    for k in range(len(x1)):
+        t = k * DT
+        u = batch.compute(t, x1[k], x2[k], 0.1, 0.0, 0.0)
+        np.testing.assert_array_equal(u, [law.compute(t, x1[k, i], x2[k, i], 0.1, 0.0, 0.0)
+                                          for i, law in enumerate(scalar)])
+        np.testing.assert_array_equal(batch.internals(),
+                                      np.array([law.internals() for law in scalar]).T)
+
+
+def test_the_constants_the_batch_reads_are_public_and_read_only():
+    model = ReducedPendulumModel(CartPoleParameters(cart_mass_kg=1.3, pole_length_m=0.4))
+    c = model.f_b_constants
+    x1, x2 = 0.3, -1.2
+    s, co = math.sin(x1), math.cos(x1)
+    den = c.l * (c.four_thirds_M - c.m * co * co)
+    assert model.f_b(x1, x2, 0.0) == ((c.two_g_M * s - c.m_l * x2 * x2 * s * co) / den,
+                                      2.0 * co / den)
+    law = LAWS["remark3"](model, dt=DT, sdot_filter_s=0.02)
+    assert law.sdot_blend == DT / (0.02 + DT)
+    with pytest.raises(AttributeError):
+        law.sdot_blend = 0.5
+    with pytest.raises(AttributeError):
+        model.f_b_constants = c
+
+
 def test_fast_batch_law_is_within_1e9_of_the_scalar_law():
     scalar = _laws("remark3", "model")
     batch = BatchFTSMC.from_laws(_laws("remark3", "model"), exact=False)
@@ -207,7 +243,7 @@ def test_the_rig_modules_read_no_other_objects_private_attributes():
     files = ["envs/batch_mujoco.py", "envs/mujoco_rig.py", "envs/rig_physics.py",
              "envs/rig_options.py", "envs/sensors.py", "envs/safety.py",
              "envs/emulator/physics.py", "ftsmc/bench/batch.py", "ftsmc/bench/mujoco_loop.py",
-             "ftsmc/bench/suite.py"]
+             "ftsmc/bench/suite.py", "ftsmc/batch.py", "ftsmc/experiment/batch_runner.py"]
     found = []
     for name in files:
         for node in ast.walk(ast.parse((root / name).read_text())):

@@ -12,10 +12,13 @@ sources (paper note 10) and regularisations (paper note 6-9: capped ``cosh^2``,
 ``sdot s / (s^2 + delta^2)``, the regularised coth, ``max(chi_hat, chi_min)``,
 ``sgn(sdot)|sdot|^eta``), the same projection of ``chi_hat`` and ``phi_hat``, the same ``b``
 guard (paper note 14) and the same conditional integration (surface
-integral and adaptive gains frozen while an instance's command is clamped). Only the elementary
-functions differ (numpy's ``tanh``, ``cosh`` and ``pow`` instead of :mod:`math`'s, equal to an
-ulp or so), so a batch reproduces ``N`` scalar trajectories to ~1e-12 (pinned at 1e-9 by
-``tests/test_batch.py``).
+integral and adaptive gains frozen while an instance's command is clamped). By default
+(``exact=True``) the elementary functions are the scalar laws' own, so a batch reproduces ``N``
+scalar trajectories bit for bit; ``exact=False`` uses numpy's SIMD ``tanh``, ``cosh`` and ``pow``
+(equal to an ulp or so: ~1e-12 along a trajectory, pinned at 1e-9 by ``tests/test_batch.py``).
+A step works on stacked ``(2, N)`` / ``(3, N)`` arrays where the law treats two or three
+quantities alike (``|e1|, |e2|, |s|`` to their powers, the tanh arguments), because at the batch
+sizes of a study a numpy call costs more than the arithmetic it does.
 
 Controller core: numpy and math only, no simulator.
 """

@@ -30,6 +30,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .elementary import Exact, Fast
 from .errors import ConfigError
 from .laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
 from .models import NominalModel, ReducedPendulumModel
@@ -38,88 +39,6 @@ from .swingup import BALANCE, SWING_UP, SwingUpSupervisor
 __all__ = ["BatchFTSMC", "BatchSwingUp", "pendulum_f_b"]
 
 _ERRSTATE = {"over": "ignore", "invalid": "ignore", "divide": "ignore"}
-
-
-def _numpy_calls_libm(name: str, numpy_fn, python_fn) -> bool:
-    """Whether numpy's float64 loop of the ufunc ``name`` is, on this CPU, its baseline loop
-    (no SIMD variant dispatched), which for ``cosh`` and ``power`` calls the C library's
-    function element by element as :mod:`math` and ``float.__pow__`` do; also checked on a
-    sample of arguments (``numpy_fn`` and ``python_fn`` of the same array)."""
-    try:
-        from numpy.lib.introspect import opt_func_info
-    except ImportError:  # pragma: no cover - numpy < 2.2 cannot say
-        return False
-    loops = opt_func_info(func_name=f"^{name}$", signature="^d+$").get(name, {})
-    if not loops or not all(v["current"].startswith("baseline") for v in loops.values()):
-        return False
-    return bool(np.array_equal(numpy_fn(_PROBE), python_fn(_PROBE)))
-
-
-_PROBE = np.linspace(0.0, 40.0, 1001)
-_PROBE_EXPONENTS = np.linspace(0.1, 3.0, _PROBE.size)
-#: numpy's own loops are the C library's here: used by :class:`_Exact` (same bits, no Python
-#: call per element).
-_LIBM_COSH = _numpy_calls_libm("cosh", np.cosh,
-                               lambda x: np.array([math.cosh(v) for v in x.tolist()]))
-_LIBM_POWER = _numpy_calls_libm(
-    "power", lambda x: np.power(x, _PROBE_EXPONENTS),
-    lambda x: np.array([a**b for a, b in zip(x.tolist(), _PROBE_EXPONENTS.tolist(),
-                                             strict=True)]))
-
-
-def _exact_map(fn, x: np.ndarray) -> np.ndarray:
-    """``fn`` (a scalar :mod:`math` function) on every element of ``x``, any shape."""
-    return np.fromiter(map(fn, x.ravel().tolist()), float, count=x.size).reshape(x.shape)
-
-
-class _Exact:
-    """The elementary functions of the scalar laws, with the scalar laws' bits: Python's own
-    ``math.tanh``, ``math.cosh`` and ``float.__pow__`` element by element, or numpy's ufunc
-    where it runs the same C library function element by element (:func:`_numpy_calls_libm`).
-
-    numpy's SIMD ``tanh``, ``cosh`` and ``power`` differ from the C library's by an ulp in a few
-    per cent of the arguments (and differently in SIMD lanes and in the tail of an array, so a
-    result would depend on which other instances share the batch). An ulp is enough for a
-    closed loop with Coulomb friction to drift apart within seconds; with these, a batch is
-    bit-for-bit the scalar loop whatever its size. (``sin``, ``cos``, ``floor`` and ``mod`` of
-    numpy already agree with the C library's bit for bit.)
-    """
-
-    @staticmethod
-    def tanh(x: np.ndarray) -> np.ndarray:
-        return _exact_map(math.tanh, x)
-
-    @staticmethod
-    def cosh(x: np.ndarray) -> np.ndarray:
-        return np.cosh(x) if _LIBM_COSH else _exact_map(math.cosh, x)
-
-    @staticmethod
-    def power(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-        """``a ** b`` for ``a >= 0`` (or nan); overflow gives ``inf`` as in numpy."""
-        if _LIBM_POWER:
-            return np.power(a, b)
-        base, exps = a.ravel().tolist(), np.broadcast_to(b, a.shape).ravel().tolist()
-        try:
-            out = np.fromiter(map(pow, base, exps), float, count=a.size)
-        except OverflowError:  # float ** raises where numpy gives inf
-            out = np.array([_safe_pow(x, y) for x, y in zip(base, exps, strict=True)])
-        return out.reshape(a.shape)
-
-
-def _safe_pow(x: float, y: float) -> float:
-    try:
-        return x**y
-    except OverflowError:
-        return math.inf
-
-
-class _Fast:
-    """numpy's ufuncs (SIMD): faster, equal to :class:`_Exact` within an ulp or so."""
-
-    tanh = staticmethod(np.tanh)
-    cosh = staticmethod(np.cosh)
-
-    power = staticmethod(np.power)
 
 
 def _stack(values) -> np.ndarray:
@@ -244,7 +163,7 @@ class BatchFTSMC:
                      "chi0", "phi0", "chi_min", "chi_max", "phi_min", "phi_max",
                      "cosh_argument_limit", "b_min"):
             setattr(self, name, _stack(getattr(x, name) for x in g))
-        self._fn = _Exact if exact else _Fast
+        self._fn = Exact if exact else Fast
         self.exact = bool(exact)
         self._s_reg2 = _stack(x.s_regularisation**2 for x in g)
         self._c_reg2 = _stack(x.coth_regularisation**2 for x in g)
@@ -563,7 +482,7 @@ class BatchSwingUp:
         self.dt = sups[0].dt
         self.name = sups[0].name
         self.law = BatchFTSMC([s.law for s in sups], exact=exact)
-        self._fn = _Exact if exact else _Fast
+        self._fn = Exact if exact else Fast
         self._two = np.full(self.n, 2.0)
         self.internal_fields = ("mode", "energy_j", "theta_ref", "theta_ref_dot",
                                 *self.law.internal_fields)

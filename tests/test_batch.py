@@ -66,10 +66,10 @@ def test_batch_law_is_bit_for_bit_with_pythons_elementary_functions_element_by_e
         monkeypatch):
     """Where numpy's cosh and power are SIMD loops the exact batch calls Python's own, element by
     element: that path equals the scalar law too."""
-    import ftsmc.batch
+    import ftsmc.elementary
 
-    monkeypatch.setattr(ftsmc.batch, "_LIBM_COSH", False)
-    monkeypatch.setattr(ftsmc.batch, "_LIBM_POWER", False)
+    monkeypatch.setattr(ftsmc.elementary, "LIBM_COSH", False)
+    monkeypatch.setattr(ftsmc.elementary, "LIBM_POWER", False)
     scalar = _laws("remark3", "observer")
     batch = BatchFTSMC.from_laws(_laws("remark3", "observer"))
     x1, x2 = _random_walks(3, 400, N)

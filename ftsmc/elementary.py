@@ -1,0 +1,96 @@
+"""The elementary functions of the batch laws (:mod:`ftsmc.batch`): :class:`Exact`, bit for bit
+the scalar laws' ``math.tanh``, ``math.cosh`` and ``float.__pow__``, and :class:`Fast`, numpy's
+SIMD ufuncs (equal within an ulp or so).
+
+Controller core: numpy and math only.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["LIBM_COSH", "LIBM_POWER", "Exact", "Fast"]
+
+
+def _numpy_calls_libm(name: str, numpy_fn, python_fn) -> bool:
+    """Whether numpy's float64 loop of the ufunc ``name`` is, on this CPU, its baseline loop
+    (no SIMD variant dispatched), which for ``cosh`` and ``power`` calls the C library's
+    function element by element as :mod:`math` and ``float.__pow__`` do; also checked on a
+    sample of arguments (``numpy_fn`` and ``python_fn`` of the same array)."""
+    try:
+        from numpy.lib.introspect import opt_func_info
+    except ImportError:  # pragma: no cover - numpy < 2.2 cannot say
+        return False
+    loops = opt_func_info(func_name=f"^{name}$", signature="^d+$").get(name, {})
+    if not loops or not all(v["current"].startswith("baseline") for v in loops.values()):
+        return False
+    return bool(np.array_equal(numpy_fn(_PROBE), python_fn(_PROBE)))
+
+
+_PROBE = np.linspace(0.0, 40.0, 1001)
+_PROBE_EXPONENTS = np.linspace(0.1, 3.0, _PROBE.size)
+#: numpy's own loops are the C library's here: used by :class:`Exact` (same bits, no Python
+#: call per element).
+LIBM_COSH = _numpy_calls_libm("cosh", np.cosh,
+                              lambda x: np.array([math.cosh(v) for v in x.tolist()]))
+LIBM_POWER = _numpy_calls_libm(
+    "power", lambda x: np.power(x, _PROBE_EXPONENTS),
+    lambda x: np.array([a**b for a, b in zip(x.tolist(), _PROBE_EXPONENTS.tolist(),
+                                             strict=True)]))
+
+
+def _exact_map(fn, x: np.ndarray) -> np.ndarray:
+    """``fn`` (a scalar :mod:`math` function) on every element of ``x``, any shape."""
+    return np.fromiter(map(fn, x.ravel().tolist()), float, count=x.size).reshape(x.shape)
+
+
+class Exact:
+    """The elementary functions of the scalar laws, with the scalar laws' bits: Python's own
+    ``math.tanh``, ``math.cosh`` and ``float.__pow__`` element by element, or numpy's ufunc
+    where it runs the same C library function element by element (:func:`_numpy_calls_libm`).
+
+    numpy's SIMD ``tanh``, ``cosh`` and ``power`` differ from the C library's by an ulp in a few
+    per cent of the arguments (and differently in SIMD lanes and in the tail of an array, so a
+    result would depend on which other instances share the batch). An ulp is enough for a
+    closed loop with Coulomb friction to drift apart within seconds; with these, a batch is
+    bit-for-bit the scalar loop whatever its size. (``sin``, ``cos``, ``floor`` and ``mod`` of
+    numpy already agree with the C library's bit for bit.)
+    """
+
+    @staticmethod
+    def tanh(x: np.ndarray) -> np.ndarray:
+        return _exact_map(math.tanh, x)
+
+    @staticmethod
+    def cosh(x: np.ndarray) -> np.ndarray:
+        return np.cosh(x) if LIBM_COSH else _exact_map(math.cosh, x)
+
+    @staticmethod
+    def power(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """``a ** b`` for ``a >= 0`` (or nan); overflow gives ``inf`` as in numpy."""
+        if LIBM_POWER:
+            return np.power(a, b)
+        base, exps = a.ravel().tolist(), np.broadcast_to(b, a.shape).ravel().tolist()
+        try:
+            out = np.fromiter(map(pow, base, exps), float, count=a.size)
+        except OverflowError:  # float ** raises where numpy gives inf
+            out = np.array([_safe_pow(x, y) for x, y in zip(base, exps, strict=True)])
+        return out.reshape(a.shape)
+
+
+def _safe_pow(x: float, y: float) -> float:
+    try:
+        return x**y
+    except OverflowError:
+        return math.inf
+
+
+class Fast:
+    """numpy's ufuncs (SIMD): faster, equal to :class:`Exact` within an ulp or so."""
+
+    tanh = staticmethod(np.tanh)
+    cosh = staticmethod(np.cosh)
+
+    power = staticmethod(np.power)

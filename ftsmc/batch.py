@@ -225,16 +225,19 @@ class BatchFTSMC:
             self._sdot_f = np.zeros(n)
             self._last = np.zeros((len(self.internal_fields), n))
             return
-        self.z[mask] = 0.0
-        self.chi_hat[mask] = self._chi_start[mask]
-        self.phi_hat[mask] = self.phi0[mask]
-        self.saturated[mask] = False
-        self.b_guard_count[mask] = 0
-        self._s_prev[mask] = math.nan
-        self._x2_prev[mask] = math.nan
-        self._accel_prev[mask] = 0.0
-        self._sdot_f[mask] = 0.0
-        self._last[:, mask] = 0.0
+        # New arrays, not writes in place: a step's state may be a view of its internals or
+        # of the caller's observation.
+        mask = np.asarray(mask, dtype=bool)
+        self.z = np.where(mask, 0.0, self.z)
+        self.chi_hat = np.where(mask, self._chi_start, self.chi_hat)
+        self.phi_hat = np.where(mask, self.phi0, self.phi_hat)
+        self.saturated = np.where(mask, False, self.saturated)
+        self.b_guard_count = np.where(mask, 0, self.b_guard_count)
+        self._s_prev = np.where(mask, math.nan, self._s_prev)
+        self._x2_prev = np.where(mask, math.nan, self._x2_prev)
+        self._accel_prev = np.where(mask, 0.0, self._accel_prev)
+        self._sdot_f = np.where(mask, 0.0, self._sdot_f)
+        self._last = np.where(mask, 0.0, self._last)
 
     def internals(self) -> np.ndarray:
         """``(len(internal_fields), N)``: the values of :attr:`internal_fields` of the last

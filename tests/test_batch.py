@@ -98,6 +98,27 @@ def test_the_constants_the_batch_reads_are_public_and_read_only():
         model.f_b_constants = c
 
 
+@pytest.mark.parametrize("sdot_source", ["difference", "observer"])
+def test_resetting_some_batch_laws_equals_resetting_those_scalar_laws(sdot_source):
+    """reset(mask) mid-run, on read-only inputs (as the batch env's observation array)."""
+    scalar = _laws("remark3", sdot_source)
+    batch = BatchFTSMC.from_laws(_laws("remark3", sdot_source))
+    x1, x2 = _random_walks(4, 300, N)
+    x1.flags.writeable = x2.flags.writeable = False
+    mask = np.arange(N) % 2 == 0
+    for k in range(len(x1)):
+        t = k * DT
+        if k == 150:
+            batch.reset(mask)
+            for i in np.flatnonzero(mask):
+                scalar[i].reset()
+        u = batch.compute(t, x1[k], x2[k], 0.1, 0.0, 0.0)
+        np.testing.assert_array_equal(u, [law.compute(t, x1[k, i], x2[k, i], 0.1, 0.0, 0.0)
+                                          for i, law in enumerate(scalar)])
+        np.testing.assert_array_equal(batch.internals(),
+                                      np.array([law.internals() for law in scalar]).T)
+
+
 def test_fast_batch_law_is_within_1e9_of_the_scalar_law():
     scalar = _laws("remark3", "model")
     batch = BatchFTSMC.from_laws(_laws("remark3", "model"), exact=False)

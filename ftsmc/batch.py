@@ -433,7 +433,8 @@ class BatchFTSMC:
 
 
 #: The :class:`~ftsmc.swingup.SupervisorGains` fields the batch supervisor uses, as arrays.
-_SUPERVISOR_GAINS = ("energy_gain", "energy_margin", "max_swing_accel_m_s2", "swing_center_kx",
+_SUPERVISOR_GAINS = ("energy_gain", "energy_margin", "energy_margin_step", "energy_margin_max",
+                     "center_rail_m", "lean_lag_s", "max_swing_accel_m_s2", "swing_center_kx",
                      "swing_center_kv", "catch_angle_rad", "catch_rate_rad_s",
                      "catch_capture_rad", "catch_cart_m",
                      "release_angle_rad", "center_kx_rad_m",
@@ -519,6 +520,10 @@ class BatchSwingUp:
         self._xr = np.zeros(n)
         self._vr = np.zeros(n)
         self._x_int = np.zeros(n)
+        self._margin = np.array(self.energy_margin, dtype=float)  # adapted E0 / (m g L)
+        self._armed = np.zeros(n, dtype=bool)
+        self._prev_th = np.full(n, math.pi)
+        self._prev_rate = np.zeros(n)
         self._last = np.zeros((len(self.internal_fields), n))
 
     def internals(self) -> np.ndarray:
@@ -543,7 +548,8 @@ class BatchSwingUp:
         catch = (mode == SWING_UP) & (abs_th < self.catch_angle_rad) \
             & (np.abs(theta_dot) < self.catch_rate_rad_s) \
             & (np.abs(th + theta_dot / self._lam) < self.catch_capture_rad) \
-            & (np.abs(x + x_dot * np.abs(x_dot) * self._stop_gain) < self.catch_cart_m)
+            & (np.abs(self._stopping_point(x, x_dot + self._catch_velocity_change(th, theta_dot)))
+               < self.catch_cart_m)
         release = (mode == BALANCE) & (abs_th > self.release_angle_rad)
         n = self.n
         r = np.broadcast_to(np.asarray(r, dtype=float), (n,))
@@ -570,6 +576,7 @@ class BatchSwingUp:
             law_internals = np.full((len(self.law.internal_fields), n), math.nan)
 
         if not balance.all():
+            self._adapt_energy_target(th, theta_dot, ~balance)
             u = np.where(balance, u_balance, self._swing(th, theta_dot, x, x_dot, energy))
             ref = np.where(balance, ref, math.nan)
             ref_dot = np.where(balance, ref_dot, math.nan)
@@ -583,6 +590,32 @@ class BatchSwingUp:
         self._last = np.concatenate((np.stack((mode.astype(float), energy, ref, ref_dot)),
                                      law_internals))
         return u
+
+    def _catch_velocity_change(self, theta, theta_dot):
+        """``SwingUpSupervisor.catch_velocity_change`` for every instance."""
+        w = self.reference_filter_rad_s
+        return (-4.0 / 3.0 * self._L * theta_dot
+                - self._g * (2.0 * theta / w + theta_dot / (w * w)))
+
+    def _stopping_point(self, x, x_dot):
+        """``SwingUpSupervisor.stopping_point`` for every instance."""
+        return x + x_dot * self.lean_lag_s + x_dot * np.abs(x_dot) * self._stop_gain
+
+    def _adapt_energy_target(self, th, theta_dot, swing):
+        """``SwingUpSupervisor._adapt_energy_target`` for the instances in ``swing``."""
+        prev_th, prev_rate = self._prev_th, self._prev_rate
+        self._prev_th = np.where(swing, th, prev_th)
+        self._prev_rate = np.where(swing, theta_dot, prev_rate)
+        low = np.abs(th) > 0.5 * math.pi
+        step = self.energy_margin_step
+        candidate = swing & ~low & self._armed & (step != 0.0)
+        over = candidate & (prev_th * th < 0.0)
+        short = candidate & ~over & (prev_rate * theta_dot < 0.0)
+        changed = over | short
+        moved = np.minimum(self.energy_margin_max,
+                           np.maximum(0.0, self._margin + np.where(over, -step, step)))
+        self._margin = np.where(changed, moved, self._margin)
+        self._armed = np.where(swing & low, True, np.where(changed, False, self._armed))
 
     def _balance(self, t, th, theta_dot, x, x_dot, r, r_dot, r_ddot, balance):
         """``SwingUpSupervisor._balance`` for the instances in ``balance``."""
@@ -602,6 +635,9 @@ class BatchSwingUp:
         raw = self.center_kx_rad_m * cx + self.center_kv_rad_s_m * cv \
             + self.center_ki_rad_s_m * self._x_int
         lean = cmax * _saturate(raw / cmax)
+        brake = (self.center_rail_m > 0.0) & (x * x_dot > 0.0) & (
+            np.abs(self._stopping_point(x, x_dot)) > self.rail_limit_m - self.center_rail_m)
+        lean = np.where(brake, cmax * _sgn(x), lean)  # the rail is near
         grow = balance & self._integral & (np.abs(raw) < cmax)
         if grow.any():
             v = self._x_int + dt * cx
@@ -623,7 +659,7 @@ class BatchSwingUp:
         amax = self.max_swing_accel_m_s2
         cos_th = np.cos(th)
         direction = np.where(theta_dot * cos_th < 0.0, -1.0, 1.0)  # sgn, with 0 -> 1
-        deficit = (self.energy_margin * self._mgl - energy) / self._mgl
+        deficit = (self._margin * self._mgl - energy) / self._mgl
         accel = amax * _saturate(self.energy_gain * deficit * direction / amax)
         accel = accel - (self.swing_center_kx * x + self.swing_center_kv * x_dot)
         margin = self.rail_limit_m - np.abs(x)

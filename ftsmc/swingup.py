@@ -75,18 +75,30 @@ class SupervisorGains:
 
     energy_gain : k_E, cart acceleration [m/s^2] per unit of missing energy in units of
         ``m g L``.
-    energy_margin : E0 / (m g L), the energy target above upright rest (dimensionless, >= 0).
+    energy_margin : E0 / (m g L), the energy target above upright rest at the start
+        (dimensionless, >= 0).
+    energy_margin_step : the target adapts once per swing by this much (in units of ``m g L``):
+        down when the pole went over the top without a catch (too much energy: friction or a
+        disturbance the model does not know keeps it spinning), up when it turned back in the
+        upper half outside the catch region (too little); ``0`` keeps it fixed.
+    energy_margin_max : bound of the adapted target (units of ``m g L``, >= energy_margin).
     max_swing_accel_m_s2 : a_max of the swing-up [m/s^2].
     swing_center_kx, swing_center_kv : cart centering in swing-up [1/s^2], [1/s].
     catch_angle_rad, catch_rate_rad_s, catch_capture_rad : the catch region (|theta|,
         |theta'|, |theta + theta'/lambda|) [rad], [rad/s], [rad].
     catch_cart_m : and the cart where the catch transient has room: the point where the
-        balance's outer loop can stop it, ``x + x'|x'| / (2 g tan(center_max_rad))``, within
-        this distance of the centre [m].
+        balance's outer loop can stop it (:meth:`SwingUpSupervisor.stopping_point`, with the
+        cart velocity the catch itself adds), within this distance of the centre [m].
+    lean_lag_s : the outer loop's lean needs this long to act on the cart (the pole must first
+        lean: non-minimum phase); the stopping point adds ``x' lean_lag_s`` [s].
     release_angle_rad : back to swing-up beyond this |theta| [rad].
     center_kx_rad_m, center_kv_rad_s_m, center_ki_rad_s_m : outer-loop gains of the balance
         reference [rad/m], [rad s/m], [rad/(m s)].
     center_max_rad : bound of the outer-loop lean [rad].
+    center_rail_m : rail-aware term of the outer loop: when the cart's stopping point under
+        the largest lean, ``x + x'|x'| / (2 g tan(center_max_rad))``, comes within this distance
+        of ``rail_limit_m`` while the cart heads there, the lean brakes with its bound [m]
+        (``0`` turns it off).
     reference_filter_rad_s : natural frequency of the reference smoothing filter [rad/s].
     cart_feedforward_rad_s : tracking a theta reference moves the cart: in balance the pole
         follows it only if the cart accelerates by ``a_d = (4/3 L r'' - g sin r) / cos r``.
@@ -102,18 +114,22 @@ class SupervisorGains:
 
     energy_gain: float = 30.0
     energy_margin: float = 0.05
+    energy_margin_step: float = 0.05
+    energy_margin_max: float = 0.25
     max_swing_accel_m_s2: float = 8.0
     swing_center_kx: float = 12.0
     swing_center_kv: float = 4.0
     catch_angle_rad: float = 0.6
     catch_rate_rad_s: float = 4.0
     catch_capture_rad: float = 0.15
-    catch_cart_m: float = 0.2
+    catch_cart_m: float = 0.3
     release_angle_rad: float = 0.9
-    center_kx_rad_m: float = 0.1
-    center_kv_rad_s_m: float = 0.2
+    center_kx_rad_m: float = 0.2
+    center_kv_rad_s_m: float = 0.3
     center_ki_rad_s_m: float = 0.05
-    center_max_rad: float = 0.2
+    center_max_rad: float = 0.3
+    center_rail_m: float = 0.05
+    lean_lag_s: float = 0.25
     reference_filter_rad_s: float = 8.0
     cart_feedforward_rad_s: float = 0.2
     rail_brake_m: float = 0.1
@@ -129,13 +145,18 @@ class SupervisorGains:
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"supervisor.{name}", f"0 < {name} < inf", v)
-        for name in ("energy_margin", "swing_center_kx",
+        for name in ("energy_margin", "energy_margin_step", "energy_margin_max",
+                     "center_rail_m", "lean_lag_s", "swing_center_kx",
                      "swing_center_kv", "center_kx_rad_m", "center_kv_rad_s_m",
                      "center_ki_rad_s_m", "rail_brake_m", "cart_feedforward_rad_s",
                      "cart_friction_n", "cart_damping_ns_m"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
                 raise ConfigError(f"supervisor.{name}", f"0 <= {name} < inf", v)
+        if not self.energy_margin_max >= self.energy_margin:
+            raise ConfigError("supervisor.energy_margin_max",
+                              f"energy_margin ({self.energy_margin}) <= energy_margin_max < inf",
+                              self.energy_margin_max)
         if not self.catch_angle_rad < self.release_angle_rad < math.radians(75):
             raise ConfigError(
                 "supervisor.release_angle_rad",
@@ -196,6 +217,10 @@ class SwingUpSupervisor(Controller):
         self._filt = [0.0, 0.0]  # smoothed outer-loop lean and its rate
         self._cart_ref = [0.0, 0.0]  # cart trajectory the reference demands (x, x_dot)
         self._x_int = 0.0  # integral of the centering error [m s]
+        #: The adapted energy target E0 / (m g L).
+        self.energy_margin = self.gains.energy_margin
+        self._armed = False  # the pole went through the lower half since the last adaptation
+        self._prev = (math.pi, 0.0)  # last wrapped theta and theta' in swing-up
         self._last = (0.0,) * len(self.internal_fields)
         self._nan_law = (math.nan,) * len(self.law.internal_fields)
 
@@ -207,9 +232,29 @@ class SwingUpSupervisor(Controller):
     def in_catch_region(self, theta: float, theta_dot: float, x: float, x_dot: float) -> bool:
         """Whether the balance controller takes over at this state (theta wrapped)."""
         g = self.gains
+        v = x_dot + self.catch_velocity_change(theta, theta_dot)
         return (abs(theta) < g.catch_angle_rad and abs(theta_dot) < g.catch_rate_rad_s
                 and abs(theta + theta_dot / self.upright_rate_s) < g.catch_capture_rad
-                and abs(x + x_dot * abs(x_dot) * self._stop_gain) < g.catch_cart_m)
+                and abs(self.stopping_point(x, v)) < g.catch_cart_m)
+
+    def stopping_point(self, x: float, x_dot: float) -> float:
+        """Where the balance's outer loop can stop the cart [m]: it runs on for
+        ``lean_lag_s`` while the lean builds up, then brakes at ``g tan(center_max_rad)``."""
+        return x + x_dot * self.gains.lean_lag_s + x_dot * abs(x_dot) * self._stop_gain
+
+    def catch_velocity_change(self, theta: float, theta_dot: float) -> float:
+        """Cart velocity change [m/s] that bringing the pole from ``(theta, theta')`` to
+        upright rest costs, when the reference glides there critically damped at
+        ``w = reference_filter_rad_s``.
+
+        Integrating the linearised pole equation ``theta'' = 3/(4L) (g theta + x'')`` over the
+        catch: ``dx' = -4L/3 theta' - g int theta dt`` with ``int theta dt = 2 theta / w +
+        theta' / w^2`` along the glide. The catch needs the cart's stopping point after it
+        inside the rail room, not only before it.
+        """
+        w = self.gains.reference_filter_rad_s
+        return (-4.0 / 3.0 * self._L * theta_dot
+                - self._g * (2.0 * theta / w + theta_dot / (w * w)))
 
     def force_for_acceleration(self, theta: float, theta_dot: float, accel: float) -> float:
         """Cart force [N] that gives cart acceleration ``accel`` [m/s^2] on the nominal model.
@@ -269,6 +314,9 @@ class SwingUpSupervisor(Controller):
         cmax = g.center_max_rad
         raw = g.center_kx_rad_m * cx + g.center_kv_rad_s_m * cv + g.center_ki_rad_s_m * self._x_int
         lean = cmax * saturate(raw / cmax)
+        if g.center_rail_m > 0.0 and x * x_dot > 0.0 and (
+                abs(self.stopping_point(x, x_dot)) > g.rail_limit_m - g.center_rail_m):
+            lean = cmax * sgn(x)  # brake with the largest lean: the rail is near
         if g.center_ki_rad_s_m > 0.0 and abs(raw) < cmax:
             bound = cmax / g.center_ki_rad_s_m
             self._x_int = max(-bound, min(bound, self._x_int + self.dt * cx))
@@ -287,7 +335,8 @@ class SwingUpSupervisor(Controller):
         direction = sgn(theta_dot * math.cos(th))
         if direction == 0.0:
             direction = 1.0  # at rest hanging: any push starts the pumping
-        deficit = (g.energy_margin * self._mgl - energy) / self._mgl
+        self._adapt_energy_target(th, theta_dot)
+        deficit = (self.energy_margin * self._mgl - energy) / self._mgl
         accel = amax * saturate(g.energy_gain * deficit * direction / amax)
         accel -= g.swing_center_kx * x + g.swing_center_kv * x_dot
         # Brake hard when heading for the rail limit.
@@ -298,6 +347,31 @@ class SwingUpSupervisor(Controller):
         friction = g.cart_friction_n * math.tanh(x_dot / g.friction_velocity_m_s) \
             + g.cart_damping_ns_m * x_dot
         return self.force_for_acceleration(th, theta_dot, accel) + friction
+
+    def _adapt_energy_target(self, th: float, theta_dot: float) -> None:
+        """Once per swing, move the energy target toward the one that reaches the catch region.
+
+        Over the top without a catch (theta changes sign near upright) means too much energy;
+        a turning point (theta' changes sign) in the upper half outside the catch region means
+        too little. The pole must pass the lower half between two adaptations, so noise around
+        a turning point adapts once.
+        """
+        g = self.gains
+        prev_th, prev_rate = self._prev
+        self._prev = (th, theta_dot)
+        if abs(th) > 0.5 * math.pi:
+            self._armed = True
+            return
+        if not self._armed or g.energy_margin_step == 0.0:
+            return
+        if prev_th * th < 0.0:  # crossed upright, not caught
+            step = -g.energy_margin_step
+        elif prev_rate * theta_dot < 0.0:  # turned back short of the top
+            step = g.energy_margin_step
+        else:
+            return
+        self._armed = False
+        self.energy_margin = min(g.energy_margin_max, max(0.0, self.energy_margin + step))
 
     def internals(self):
         return self._last

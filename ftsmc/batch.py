@@ -613,7 +613,8 @@ class BatchSwingUp:
         short = candidate & ~over & (prev_rate * theta_dot < 0.0)
         changed = over | short
         moved = np.minimum(self.energy_margin_max,
-                           np.maximum(0.0, self._margin + np.where(over, -step, step)))
+                           np.maximum(-self.energy_margin_max,
+                                      self._margin + np.where(over, -step, step)))
         self._margin = np.where(changed, moved, self._margin)
         self._armed = np.where(swing & low, True, np.where(changed, False, self._armed))
 

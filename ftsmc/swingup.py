@@ -371,7 +371,8 @@ class SwingUpSupervisor(Controller):
         else:
             return
         self._armed = False
-        self.energy_margin = min(g.energy_margin_max, max(0.0, self.energy_margin + step))
+        self.energy_margin = min(g.energy_margin_max,
+                                 max(-g.energy_margin_max, self.energy_margin + step))
 
     def internals(self):
         return self._last

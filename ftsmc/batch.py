@@ -499,6 +499,13 @@ class BatchSwingUp:
                                    / np.where(self._integral, self.center_ki_rad_s_m, 1.0),
                                    math.inf)
         self._feedforward = self.cart_feedforward_rad_s > 0.0
+        self._a1 = _stack(s._a1 for s in sups)
+        self._b0 = _stack(s._b0 for s in sups)
+        steps = [s.prediction_steps for s in sups]
+        #: Prediction periods of each instance; the force history is ``max`` long and an
+        #: instance predicts over its last ``steps`` (the others are masked out).
+        self._steps = np.array(steps, dtype=np.int64)
+        self._horizon = max(steps)
         self.reset()
 
     @classmethod
@@ -521,6 +528,7 @@ class BatchSwingUp:
         self._vr = np.zeros(n)
         self._x_int = np.zeros(n)
         self._margin = np.array(self.energy_margin, dtype=float)  # adapted E0 / (m g L)
+        self._forces = np.zeros((self._horizon, n))  # last forces, oldest first [N]
         self._armed = np.zeros(n, dtype=bool)
         self._prev_th = np.full(n, math.pi)
         self._prev_rate = np.zeros(n)
@@ -587,6 +595,8 @@ class BatchSwingUp:
         low = u < -lim
         self.saturated = high | low
         u = np.where(high, lim, np.where(low, -lim, u))
+        if self._horizon:
+            self._forces = np.concatenate((self._forces[1:], u[None, :]))
         self._last = np.concatenate((np.stack((mode.astype(float), energy, ref, ref_dot)),
                                      law_internals))
         return u
@@ -652,8 +662,21 @@ class BatchSwingUp:
         self._pos = np.where(balance, pos + dt * vel, pos)
         self._vel = np.where(balance, vel + dt * acc, vel)
         ref, ref_dot, ref_ddot = r + pos, r_dot + vel, r_ddot + acc
-        u = self.law.compute(t, th, theta_dot, ref, ref_dot, ref_ddot, active=balance)
+        th_p, rate_p = self._predict_pole(th, theta_dot)
+        u = self.law.compute(t, th_p, rate_p, ref, ref_dot, ref_ddot, active=balance)
         return u, ref, ref_dot
+
+    def _predict_pole(self, th, theta_dot):
+        """``SwingUpSupervisor.predict_pole`` for every instance (each over its own last
+        ``prediction_steps`` forces)."""
+        a1, b0, dt = self._a1, self._b0, self.dt
+        h = self._horizon
+        for i in range(h):
+            on = self._steps >= h - i
+            th, theta_dot = (np.where(on, th + dt * theta_dot, th),
+                             np.where(on, theta_dot + dt * (a1 * th + b0 * self._forces[i]),
+                                      theta_dot))
+        return th, theta_dot
 
     def _swing(self, th, theta_dot, x, x_dot, energy):
         """``SwingUpSupervisor._swing`` for every instance."""

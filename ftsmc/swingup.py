@@ -91,6 +91,10 @@ class SupervisorGains:
         cart velocity the catch itself adds), within this distance of the centre [m].
     lean_lag_s : the outer loop's lean needs this long to act on the cart (the pole must first
         lean: non-minimum phase); the stopping point adds ``x' lean_lag_s`` [s].
+    delay_compensation_s : in balance the inner law gets the pole state predicted this far
+        ahead of the measurement, on the upright linearisation ``theta'' = a1 theta + b0 u``
+        driven by the forces of that last stretch (a measurement delay the plan does not know
+        otherwise eats the phase margin of the fast inner loop); ``0`` turns it off [s].
     release_angle_rad : back to swing-up beyond this |theta| [rad].
     center_kx_rad_m, center_kv_rad_s_m, center_ki_rad_s_m : outer-loop gains of the balance
         reference [rad/m], [rad s/m], [rad/(m s)].
@@ -114,22 +118,23 @@ class SupervisorGains:
 
     energy_gain: float = 30.0
     energy_margin: float = 0.05
-    energy_margin_step: float = 0.05
-    energy_margin_max: float = 0.25
+    energy_margin_step: float = 0.08
+    energy_margin_max: float = 0.5
     max_swing_accel_m_s2: float = 8.0
     swing_center_kx: float = 12.0
     swing_center_kv: float = 4.0
     catch_angle_rad: float = 0.6
     catch_rate_rad_s: float = 4.0
     catch_capture_rad: float = 0.15
-    catch_cart_m: float = 0.3
+    catch_cart_m: float = 0.25
     release_angle_rad: float = 0.9
-    center_kx_rad_m: float = 0.2
-    center_kv_rad_s_m: float = 0.3
+    center_kx_rad_m: float = 0.15
+    center_kv_rad_s_m: float = 0.25
     center_ki_rad_s_m: float = 0.05
     center_max_rad: float = 0.3
     center_rail_m: float = 0.05
     lean_lag_s: float = 0.25
+    delay_compensation_s: float = 0.01
     reference_filter_rad_s: float = 8.0
     cart_feedforward_rad_s: float = 0.2
     rail_brake_m: float = 0.1
@@ -146,7 +151,7 @@ class SupervisorGains:
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ConfigError(f"supervisor.{name}", f"0 < {name} < inf", v)
         for name in ("energy_margin", "energy_margin_step", "energy_margin_max",
-                     "center_rail_m", "lean_lag_s", "swing_center_kx",
+                     "center_rail_m", "lean_lag_s", "delay_compensation_s", "swing_center_kx",
                      "swing_center_kv", "center_kx_rad_m", "center_kv_rad_s_m",
                      "center_ki_rad_s_m", "rail_brake_m", "cart_feedforward_rad_s",
                      "cart_friction_n", "cart_damping_ns_m"):
@@ -198,7 +203,10 @@ class SwingUpSupervisor(Controller):
                                               p.gravity_m_s2)
         self._J = p.pole_mass_kg * p.pole_length_m**2 / 3.0
         self._mgl = self._m * self._g * self._L
-        a1, _ = upright_linearisation(p)
+        a1, b0 = upright_linearisation(p)
+        self._a1, self._b0 = a1, b0
+        #: Control periods the balance's pole state is predicted ahead.
+        self.prediction_steps = int(round(self.gains.delay_compensation_s / dt))
         #: Rate [1/s] of the unstable mode of upright rest on the nominal model.
         self.upright_rate_s = math.sqrt(a1)
         # 1 / (2 a) of the cart's stopping distance, with a the acceleration the largest lean
@@ -217,6 +225,7 @@ class SwingUpSupervisor(Controller):
         self._filt = [0.0, 0.0]  # smoothed outer-loop lean and its rate
         self._cart_ref = [0.0, 0.0]  # cart trajectory the reference demands (x, x_dot)
         self._x_int = 0.0  # integral of the centering error [m s]
+        self._forces = [0.0] * self.prediction_steps  # last forces, oldest first [N]
         #: The adapted energy target E0 / (m g L).
         self.energy_margin = self.gains.energy_margin
         self._armed = False  # the pole went through the lower half since the last adaptation
@@ -294,6 +303,8 @@ class SwingUpSupervisor(Controller):
             ref = ref_dot = math.nan
             law_internals = self._nan_law
         u = self._limit(u)
+        if self.prediction_steps:
+            self._forces = self._forces[1:] + [u]
         self._last = (float(self.mode), energy, ref, ref_dot, *law_internals)
         return u
 
@@ -325,8 +336,18 @@ class SwingUpSupervisor(Controller):
         acc = wn * wn * (lean - pos) - 2.0 * wn * vel
         self._filt = [pos + self.dt * vel, vel + self.dt * acc]
         ref, ref_dot, ref_ddot = r + pos, r_dot + vel, r_ddot + acc
-        u = self.law.compute(t, th, theta_dot, ref, ref_dot, ref_ddot)
+        th_p, rate_p = self.predict_pole(th, theta_dot)
+        u = self.law.compute(t, th_p, rate_p, ref, ref_dot, ref_ddot)
         return u, ref, ref_dot, self.law.internals()
+
+    def predict_pole(self, th: float, theta_dot: float) -> tuple[float, float]:
+        """``(theta, theta')`` [rad, rad/s] ``prediction_steps`` periods after the measured
+        ones, on the upright linearisation driven by the forces of those periods (explicit
+        Euler at ``dt``)."""
+        a1, b0, dt = self._a1, self._b0, self.dt
+        for u in self._forces:
+            th, theta_dot = th + dt * theta_dot, theta_dot + dt * (a1 * th + b0 * u)
+        return th, theta_dot
 
     def _swing(self, th, theta_dot, x, x_dot, energy):
         """Energy pumping toward ``E0``, cart centering and the rail brake, as a force [N]."""

@@ -87,11 +87,17 @@ def _supervisors():
     for i in range(N):
         law = LAWS["remark3"](ReducedPendulumModel(), paper_gains("rig").replace(kappa=10.0 + i),
                               dt=DT, u_limit=20.0)
-        # Every supervisor constant varies: catch region, energy target, outer-loop integral
-        # (off for one), friction compensation, nominal parameters.
+        # Every supervisor constant varies: catch region, energy target and its adaptation (off
+        # for one), outer-loop integral (off for one), rail-aware lean (off for one), delay
+        # compensation (off for one, different horizons), friction compensation, nominal
+        # parameters.
         gains = SupervisorGains(catch_angle_rad=0.25 + 0.05 * i, release_angle_rad=0.6 + 0.05 * i,
                                 catch_capture_rad=0.12 + 0.02 * i, catch_cart_m=0.15 + 0.02 * i,
                                 energy_margin=0.02 * i, energy_gain=20.0 + 4.0 * i,
+                                energy_margin_step=0.0 if i == 1 else 0.02 + 0.02 * i,
+                                energy_margin_max=0.1 + 0.05 * i, lean_lag_s=0.1 + 0.05 * i,
+                                center_rail_m=0.0 if i == 4 else 0.02 * i,
+                                delay_compensation_s=0.0 if i == 5 else 0.002 * i,
                                 center_ki_rad_s_m=0.0 if i == 3 else 0.05 + 0.02 * i,
                                 cart_friction_n=0.1 * i, cart_damping_ns_m=0.05 * i,
                                 cart_feedforward_rad_s=0.0 if i == 2 else 0.2)

@@ -108,6 +108,133 @@ def test_outer_loop_integral_keeps_the_cart_centred_against_a_constant_disturban
     assert np.mean(np.abs(off["x"][off["t"] > 15.0])) > 5 * np.max(np.abs(result["x"][late]))
 
 
+def _supervisor(**gains):
+    law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
+    return SwingUpSupervisor(law, CartPoleParameters(), SupervisorGains(**gains),
+                             force_limit_n=20.0)
+
+
+def test_energy_target_adapts_once_per_swing_and_stays_bounded():
+    """Over the top without a catch lowers the target by one step, a turning point in the upper
+    half outside the catch region raises it by one; noise around the turning point adapts once
+    (the pole must pass the lower half in between), and the target stays within
+    +-energy_margin_max."""
+    sup = _supervisor()
+    g = sup.gains
+    start = sup.energy_margin
+
+    def feed(states):
+        for th, rate in states:
+            sup.compute_cart_pole(0.0, th, rate, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    fast = 1.5 * g.catch_rate_rad_s  # too fast to be caught
+    feed([(2.0, fast), (0.01, fast), (-0.01, fast)])  # through the bottom, over the top
+    assert sup.mode == 0 and sup.energy_margin == pytest.approx(start - g.energy_margin_step)
+    feed([(0.01, -fast), (-0.01, -fast)])  # over again without the lower half: no change
+    assert sup.energy_margin == pytest.approx(start - g.energy_margin_step)
+    # Through the bottom, then stalling at 1 rad (outside the catch region), with noise.
+    feed([(2.5, 1.0), (1.0, 0.01), (1.0, -0.01), (1.0, 0.01), (1.0, -0.01)])
+    assert sup.energy_margin == pytest.approx(start)
+    for _ in range(40):
+        feed([(2.5, 1.0), (1.0, 0.01), (1.0, -0.01)])
+    assert sup.energy_margin == pytest.approx(g.energy_margin_max)
+    for _ in range(40):
+        feed([(2.5, fast), (0.01, fast), (-0.01, fast)])
+    assert sup.energy_margin == pytest.approx(-g.energy_margin_max)
+    sup.reset()
+    assert sup.energy_margin == start
+
+
+#: A corner of the box where a fixed energy target spins the pole over the top for the whole
+#: run: 1.5 N of Coulomb friction holds the cart, a 1 rad/s^2 step disturbance feeds the pole.
+SPINNING = dict(cart_mass_scale=1.2, pole_mass_scale=0.8, pole_length_scale=1.1,
+                cart_friction_n=1.5, damping_scale=0.5, force_limit_n=16.0, x_noise_std_m=0.001,
+                theta0=3.4916)
+
+
+def test_adapted_energy_target_catches_a_pole_a_fixed_target_leaves_spinning():
+    dist = 'plant_options.disturbance={kind = "step", amplitude = 1.0}'
+    fixed, _ = run_scenario("swingup", dist, "controller.supervisor.energy_margin_step=0.0",
+                            duration_s=15.0, seed=4078727247, **SPINNING)
+    assert not math.isfinite(fixed.summary["first_catch_time_s"])
+    adapted, built = run_scenario("swingup", dist, duration_s=15.0, seed=4078727247, **SPINNING)
+    assert adapted.summary["first_catch_time_s"] < 10.0
+    assert adapted.summary["swingup_time_s"] < 10.0
+    assert adapted.stop_reason == "duration reached"
+    assert adapted.summary["max_abs_x_m"] < built.env.guard.soft_rail_limit_m
+
+
+def test_catch_needs_room_for_the_cart_velocity_the_catch_adds():
+    """A pole falling back fast toward upright from the -x side pushes the cart toward +x while
+    it is caught: with the cart at rest 0.16 m right of the centre (room enough for a cart at
+    rest) the catch is refused, at the mirrored position accepted; the predicted velocity change
+    is -4L/3 theta' - g int theta along the reference's glide."""
+    sup = _supervisor()
+    g, p = sup.gains, sup.params
+    theta, rate = 0.3, -2.3  # unstable mode theta + theta'/lambda = -0.11 rad: catchable
+    assert abs(theta + rate / sup.upright_rate_s) < g.catch_capture_rad
+    w = g.reference_filter_rad_s
+    dv = sup.catch_velocity_change(theta, rate)
+    assert dv == pytest.approx(-4 / 3 * p.half_length_m * rate
+                               - p.gravity_m_s2 * (2 * theta / w + rate / w**2), rel=1e-12)
+    assert dv > 0.3
+    assert abs(sup.stopping_point(0.16, 0.0)) < g.catch_cart_m < sup.stopping_point(0.16, dv)
+    assert not sup.in_catch_region(theta, rate, 0.16, 0.0)
+    assert sup.in_catch_region(theta, rate, -0.16, 0.0)
+
+
+def test_rail_aware_lean_brakes_with_the_largest_lean_near_the_rail():
+    """In balance with the cart heading for the rail (its stopping point beyond rail_limit -
+    center_rail_m) the lean target is center_max_rad toward the cart's side: the smoothed
+    reference reaches it; without the term it stays at the linear loop's value."""
+    refs = {}
+    for rail in (0.05, 0.0):
+        sup = _supervisor(center_rail_m=rail)
+        sup.compute_cart_pole(0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        assert sup.mode == 1
+        for k in range(1000):  # 1 s at a state the plant would not hold: the loop alone
+            sup.compute_cart_pole(k * 1e-3, 0.0, 0.0, 0.3, 0.4, 0.0, 0.0, 0.0)
+        refs[rail] = sup.internals()[sup.internal_fields.index("theta_ref")]
+    g = SupervisorGains()
+    assert abs(_supervisor().stopping_point(0.3, 0.4)) > g.rail_limit_m - g.center_rail_m
+    assert refs[0.05] == pytest.approx(g.center_max_rad, abs=1e-3)
+    assert refs[0.0] < 0.8 * g.center_max_rad
+
+
+def test_predicted_pole_state_follows_the_upright_linearisation():
+    """With no force the prediction over n periods is explicit Euler of theta'' = a1 theta:
+    within 1e-3 of the exact exp(lambda t) solution on the unstable mode."""
+    sup = _supervisor(delay_compensation_s=0.02)
+    assert sup.prediction_steps == 20
+    lam = sup.upright_rate_s
+    th, rate = sup.predict_pole(0.01, lam * 0.01)
+    exact = 0.01 * math.exp(lam * 0.02)
+    assert th == pytest.approx(exact, rel=1e-2) and rate == pytest.approx(lam * exact, rel=1e-2)
+    assert _supervisor(delay_compensation_s=0.0).predict_pole(0.01, 0.5) == (0.01, 0.5)
+
+
+def test_delay_compensation_removes_the_limit_cycle_of_a_30_ms_delay():
+    """Balancing through a 30 ms measurement delay: without the prediction the inner loop
+    rings at the force limit (measured 0.032 rad, 20 N); with the 10 ms prediction it settles
+    (measured 0.011 rad, 6.9 N)."""
+    out = {}
+    for dc in (0.01, 0.0):
+        r, _ = run_scenario("balance", f"controller.supervisor.delay_compensation_s={dc}",
+                            duration_s=8.0, measurement_delay_steps=30)
+        late = r["t"] > 4.0
+        assert r.stop_reason == "duration reached"
+        out[dc] = (np.max(np.abs(r["theta"][late])), np.max(np.abs(r["force_n"][late])))
+    assert out[0.01][0] < 0.02 and out[0.01][1] < 15.0
+    assert out[0.0][0] > 2 * out[0.01][0] and out[0.0][1] >= FORCE_LIMIT_N - 1e-9
+
+
+def test_energy_margin_max_must_cover_the_start_target():
+    with pytest.raises(ConfigError, match="supervisor.energy_margin_max must satisfy"):
+        SupervisorGains(energy_margin=0.2, energy_margin_max=0.1)
+    with pytest.raises(ConfigError, match="supervisor.delay_compensation_s"):
+        SupervisorGains(delay_compensation_s=-0.01)
+
+
 def test_release_angle_must_keep_b_away_from_zero():
     with pytest.raises(ConfigError, match="supervisor.release_angle_rad must satisfy"):
         SupervisorGains(release_angle_rad=1.4)
@@ -204,10 +331,9 @@ def test_summary_reports_the_lumped_disturbance():
         float(np.sqrt(np.mean(d**2))))
 
 
-#: Successes of the 32 corner draws the suite requires. The issue's target is 31 of 32;
-#: the supervisor reaches 30 (docs/robustness.md lists the two failing draws, both with a step
-#: disturbance of 1 rad/s^2 at a corner).
-CORNER_SUCCESSES = 30
+#: Successes of the 32 corner draws the suite requires (docs/robustness.md lists the failing
+#: draw with its rerun command).
+CORNER_SUCCESSES = 31
 
 
 @pytest.mark.slow

@@ -22,6 +22,7 @@ Controller core: numpy and math only, no simulator.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -30,7 +31,7 @@ import numpy as np
 from .errors import ConfigError
 from .laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
 from .models import NominalModel, ReducedPendulumModel
-from .swingup import BALANCE, SWING_UP, SwingUpSupervisor
+from .swingup import BALANCE, SWING_UP, SupervisorGains, SwingUpSupervisor
 
 __all__ = ["BatchFTSMC", "BatchSwingUp", "pendulum_f_b"]
 
@@ -432,16 +433,8 @@ class BatchFTSMC:
         return np.where(chi_ok, chi_proj, chi), np.where(phi_ok, phi_proj, phi)
 
 
-#: The :class:`~ftsmc.swingup.SupervisorGains` fields the batch supervisor uses, as arrays.
-_SUPERVISOR_GAINS = ("energy_gain", "energy_margin", "energy_margin_step", "energy_margin_max",
-                     "center_rail_m", "lean_lag_s", "max_swing_accel_m_s2", "swing_center_kx",
-                     "swing_center_kv", "catch_angle_rad", "catch_rate_rad_s",
-                     "catch_capture_rad", "catch_cart_m",
-                     "release_angle_rad", "center_kx_rad_m",
-                     "center_kv_rad_s_m", "center_ki_rad_s_m", "center_max_rad",
-                     "reference_filter_rad_s", "cart_feedforward_rad_s", "rail_brake_m",
-                     "rail_limit_m", "cart_friction_n", "cart_damping_ns_m",
-                     "friction_velocity_m_s")
+#: The :class:`~ftsmc.swingup.SupervisorGains` fields, each stacked into an array.
+_SUPERVISOR_GAINS = tuple(f.name for f in dataclasses.fields(SupervisorGains))
 
 
 class BatchSwingUp:

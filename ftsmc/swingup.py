@@ -8,10 +8,12 @@ pole up from hanging. :class:`SwingUpSupervisor` composes
    to upright rest, ``E = 1/2 J theta'^2 + m g L (cos(theta) - 1)`` with ``J = m l^2 / 3`` about
    the pivot: the cart acceleration ``a = sat(k_E (E0 - E) / (m g L) sgn(theta' cos(theta)),
    a_max)`` pumps energy in, since ``dE/dt = m L theta' cos(theta) a`` (theta counter-clockwise
-   positive). The target ``E0 = energy_margin * m g L`` lies above upright rest, so losses the
-   model does not know (cart Coulomb friction, damping) leave the pole at the top rather than
-   short of it, and the gain is high enough that a deficit of a few per cent of ``m g L`` already
-   commands more acceleration than friction takes away. A centering term ``- k_x x - k_v x'``
+   positive). The target ``E0 = energy_margin * m g L`` starts above upright rest and adapts
+   once per swing: down by ``energy_margin_step`` after the pole went over the top without a
+   catch (a cart held by friction cannot slow a spinning pole that a disturbance feeds), up
+   after it turned back in the upper half outside the catch region (losses the model does not
+   know, a pole longer or shorter than nominal), within ``+-energy_margin_max``. A centering
+   term ``- k_x x - k_v x'``
    and a rail-approach brake respect the rail; the nominal cart friction is compensated in the
    acceleration-to-force map;
 2. a switch to the balance controller when the state is inside its basin of attraction, with
@@ -20,8 +22,11 @@ pole up from hanging. :class:`SwingUpSupervisor` composes
    unstable mode of the upright equilibrium linearised on the nominal model
    (``theta'' = a1 theta + b0 u``, ``lambda = sqrt(a1)``), the part of the state the balance
    controller must fight with a bounded force; a pole falling toward upright on the separatrix
-   has almost none of it. The bounds were taken from the FTSMC balance's measured basin on the
-   rig (``docs/robustness.md``). A missed catch releases at ``|theta| > release_angle_rad`` and
+   has almost none of it. The cart needs room too: its stopping point under the outer loop
+   (:meth:`SwingUpSupervisor.stopping_point`), with the velocity the catch itself adds
+   (:meth:`SwingUpSupervisor.catch_velocity_change`), within ``catch_cart_m`` of the centre.
+   The bounds were taken from the FTSMC balance's measured basin on the rig
+   (``docs/robustness.md``). A missed catch releases at ``|theta| > release_angle_rad`` and
    the energy controller pumps again. ``release_angle_rad`` is validated to keep
    ``|cos(theta)| >= cos(release_angle)``, so ``b`` is never inverted where it is small;
 3. a cart-centering outer loop in balance: the pole reference is the scenario's plus
@@ -30,7 +35,11 @@ pole up from hanging. :class:`SwingUpSupervisor` composes
    damped second-order filter so the law gets ``(r, r', r'')`` that are continuous. The
    integral term holds the cart at the centre against a constant disturbance, which needs a
    constant lean ``theta*``: without it the cart would settle at ``x = theta* / k_cx``. It is
-   frozen while the lean saturates (no wind-up) and bounded by ``theta_c_max / k_ci``.
+   frozen while the lean saturates (no wind-up) and bounded by ``theta_c_max / k_ci``. When
+   the cart's stopping point comes within ``center_rail_m`` of the rail limit while it heads
+   there, the lean brakes with its bound. The inner law gets the pole state predicted
+   ``delay_compensation_s`` ahead (:meth:`SwingUpSupervisor.predict_pole`), so a measurement
+   delay does not eat its phase margin.
 
 Swing-up commands are cart accelerations turned into forces with the nominal cart-pole model.
 Every force is clamped to ``force_limit_n``; the inner law gets the same limit, so saturation

@@ -318,14 +318,12 @@ before 10 s and never released, no safety stop, cart off the end stops.
 ![stress tests](robustness/stress.png)
 
 Where a stress run fails without ever being caught (`first_catch_time_s = inf` in the study's
-`results.csv`), the pump settled into a swing that does not enter the catch region: the
-supervisor computes the pole's energy and the unstable mode with the nominal length and masses,
-so on a pole much shorter or longer than nominal the energy it drives to `E0` is not the energy
-that reaches upright. Identified parameters in the nominal model (`CartPoleParameters`) would
-shrink that mismatch (not measured here); the supervisor has no adaptation of its energy target
-yet. The failures in balance are safety stops at the soft rail limit after a catch: the catch
-transient and the slow cart-centring loop use up the rail (the largest excursions above come
-within millimetres of the 0.45 m limit).
+`results.csv`), the pump never brought the pole into the catch region: the supervisor computes
+the pole's energy and the unstable mode with the nominal length and masses, and its adapted
+energy target (raised after a swing that turned back short of the top, lowered after one that
+went over it) is bounded by `energy_margin_max`; on a pole 0.7 x nominal the nominal energy
+that reaches upright is beyond that bound. Identified parameters in the nominal model
+(`CartPoleParameters`) would remove that mismatch (not measured here).
 
 ## FTSMC against an LQR inner loop
 
@@ -337,22 +335,35 @@ the box study on those draws.
 {lqr_text}
 ## The supervisor
 
-What makes the swing-up independent of the nominal parameters (`ftsmc/swingup.py`):
+What makes the swing-up independent of the nominal parameters (`ftsmc/swingup.py`; the gains
+are `SupervisorGains`, listed in `docs/scenarios.md`):
 
-- **Energy target above upright.** The pump aims at `E0 = energy_margin m g L` (5 %), with the
-  gain normalised by `m g L`: losses the model does not know (Coulomb friction, damping) leave
-  the pole at the top instead of in a limit cycle short of it.
-- **Catch region from the balance's basin.** Instead of a fixed angle, the catch needs the
-  unstable mode of upright, `theta + theta'/lambda` with `lambda = sqrt(a1)` from the nominal
-  model, within 0.15 rad (with |theta| < 0.6 rad and |theta'| < 4 rad/s): a pole falling
-  toward upright on the separatrix is caught far from it, a pole stalling short of it is not.
-  The cart must have room: its stopping point under the outer loop's largest lean,
-  `x + x'|x'| / (2 g tan(center_max_rad))`, within 0.2 m of the centre. A missed catch leaves
-  the pump running, which re-pumps.
+- **Energy target adapted per swing.** The pump aims at `E0 = energy_margin m g L` (5 % at
+  the start), with the gain normalised by `m g L`. Once per swing the target moves by
+  `energy_margin_step` (0.08 m g L): down after the pole went over the top without a catch
+  (friction that holds the cart, or a disturbance feeding a spinning pole), up after it turned
+  back in the upper half outside the catch region (losses, a pole longer or shorter than
+  nominal), within +-`energy_margin_max` (0.5 m g L). The pole must pass the lower half
+  between two adaptations, so sensor noise around a turning point adapts once. A missed catch
+  leaves the pump running, which re-pumps toward the adapted target.
+- **Catch region from the balance's basin.** The catch needs the unstable mode of upright,
+  `theta + theta'/lambda` with `lambda = sqrt(a1)` from the nominal model, within 0.15 rad
+  (with |theta| < 0.6 rad and |theta'| < 4 rad/s), and room for the cart: its stopping point
+  `x + v lean_lag_s + v|v| / (2 g tan(center_max_rad))` within 0.25 m of the centre, where `v`
+  is the cart velocity after the catch, the measured one plus what the catch itself adds,
+  `-4L/3 theta' - g int theta dt` along the reference's glide to upright, and `lean_lag_s`
+  (0.25 s) the time the outer loop's lean needs before it acts on the cart (the pole must lean
+  first: non-minimum phase).
 - **Bumpless transfer.** At the catch the smoothed reference starts at the caught state, so the
   inner law starts with no error and no reaching kick on the cart.
-- **Integral action in the cart-centring loop**, frozen while the lean saturates: a constant
-  disturbance no longer parks the cart at `x = theta*/k_x`.
+- **Cart centring in balance**: the lean `0.15 x + 0.25 x' + 0.05 int x dt` [rad] up to 0.3 rad,
+  the integral frozen while the lean saturates (a constant disturbance no longer parks the
+  cart at `x = theta*/k_x`), and a rail-aware term: when the stopping point comes within
+  `center_rail_m` (5 cm) of the rail limit while the cart heads there, the lean brakes with its
+  bound.
+- **Delay compensation.** The inner law gets the pole state predicted `delay_compensation_s`
+  (10 ms) ahead on the upright linearisation driven by the forces of that stretch, so a
+  measurement delay does not eat the fast inner loop's phase margin.
 - **Friction compensation** of the nominal cart friction in the swing-up force.
 - **Parameters from the model.** Masses, length and gravity come from the nominal
   `CartPoleParameters` and the friction to compensate from `SupervisorGains`, so identified

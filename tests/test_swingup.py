@@ -354,3 +354,14 @@ def test_swingup_survives_the_corners_of_the_uncertainty_box(tmp_path):
                                            if not r["success"]]
     assert all(r["max_abs_u"] <= 20.0 for r in result.rows)
     assert result.summary["controllers"]["scenario"]["success_ci95"][1] <= 1.0
+
+
+def test_lqr_can_be_the_inner_law_of_the_swingup_scenario():
+    """``controller.inner = "lqr"`` passes the scenario schema and swings up (measured 3.0 s
+    from hanging at rest) under the same supervisor."""
+    from ftsmc.baselines import LinearStateFeedback
+
+    result, built = run_scenario("swingup", 'controller.inner="lqr"', duration_s=8.0)
+    assert isinstance(built.controller.law, LinearStateFeedback)
+    assert result.stop_reason == "duration reached"
+    assert result.summary["swingup_time_s"] < SWINGUP_WITHIN_S

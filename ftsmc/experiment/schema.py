@@ -281,7 +281,8 @@ def _supervisor_fields() -> dict[str, Field]:
 CONTROLLER: dict[str, Field] = {
     "law": _choice("controller (ftsmc list)", CONTROLLERS),
     "u_limit": _pos("command magnitude limit (N for the cart-pole)", "", 1e6, allow_inf=True),
-    "inner": _choice("FTSMC law inside the supervisor", LAWS),
+    "inner": _choice("law inside the supervisor: an FTSMC law, or lqr (the LQR baseline)",
+                     (*LAWS, "lqr")),
     "sdot_source": _choice("where s' comes from (paper note 10)", SDOT_SOURCES),
     "sdot_filter_s": _real("time constant of the s' filter (0: none)", "s", 0.0, 1.0),
     "power_term": _choice("Remark 3 power term", ("tanh", "sgn")),

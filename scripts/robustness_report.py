@@ -321,9 +321,11 @@ Where a stress run fails without ever being caught (`first_catch_time_s = inf` i
 `results.csv`), the pump never brought the pole into the catch region: the supervisor computes
 the pole's energy and the unstable mode with the nominal length and masses, and its adapted
 energy target (raised after a swing that turned back short of the top, lowered after one that
-went over it) is bounded by `energy_margin_max`; on a pole 0.7 x nominal the nominal energy
-that reaches upright is beyond that bound. Identified parameters in the nominal model
-(`CartPoleParameters`) would remove that mismatch (not measured here).
+went over it) moves in steps of `energy_margin_step`. On a pole 0.7 x nominal (measured on one
+run from hanging at rest) the target then alternates between 0.37 and 0.45 m g L: one swing
+stalls short of the top, the next passes it at about 3 rad/s, too fast for the catch region.
+Identified parameters in the nominal model (`CartPoleParameters`) would remove that mismatch
+(not measured here).
 
 ## FTSMC against an LQR inner loop
 

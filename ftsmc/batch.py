@@ -25,6 +25,7 @@ Controller core: numpy and math only, no simulator.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Sequence
 
@@ -34,7 +35,7 @@ from .elementary import Exact, Fast
 from .errors import ConfigError
 from .laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
 from .models import NominalModel, ReducedPendulumModel
-from .swingup import BALANCE, SWING_UP, SwingUpSupervisor
+from .swingup import BALANCE, SWING_UP, SupervisorGains, SwingUpSupervisor
 
 __all__ = ["BatchFTSMC", "BatchSwingUp", "pendulum_f_b"]
 
@@ -443,15 +444,8 @@ class BatchFTSMC:
         return np.where(chi_ok, chi_proj, chi), np.where(phi_ok, phi_proj, phi)
 
 
-#: The :class:`~ftsmc.swingup.SupervisorGains` fields the batch supervisor uses, as arrays.
-_SUPERVISOR_GAINS = ("energy_gain", "energy_margin", "max_swing_accel_m_s2", "swing_center_kx",
-                     "swing_center_kv", "catch_angle_rad", "catch_rate_rad_s",
-                     "catch_capture_rad", "catch_cart_m",
-                     "release_angle_rad", "center_kx_rad_m",
-                     "center_kv_rad_s_m", "center_ki_rad_s_m", "center_max_rad",
-                     "reference_filter_rad_s", "cart_feedforward_rad_s", "rail_brake_m",
-                     "rail_limit_m", "cart_friction_n", "cart_damping_ns_m",
-                     "friction_velocity_m_s")
+#: The :class:`~ftsmc.swingup.SupervisorGains` fields, each stacked into an array.
+_SUPERVISOR_GAINS = tuple(f.name for f in dataclasses.fields(SupervisorGains))
 
 
 class BatchSwingUp:
@@ -509,6 +503,13 @@ class BatchSwingUp:
                                    / np.where(self._integral, self.center_ki_rad_s_m, 1.0),
                                    math.inf)
         self._feedforward = self.cart_feedforward_rad_s > 0.0
+        self._a1 = _stack(s._a1 for s in sups)
+        self._b0 = _stack(s._b0 for s in sups)
+        steps = [s.prediction_steps for s in sups]
+        #: Prediction periods of each instance; the force history is ``max`` long and an
+        #: instance predicts over its last ``steps`` (the others are masked out).
+        self._steps = np.array(steps, dtype=np.int64)
+        self._horizon = max(steps)
         self.reset()
 
     @classmethod
@@ -530,6 +531,11 @@ class BatchSwingUp:
         self._xr = np.zeros(n)
         self._vr = np.zeros(n)
         self._x_int = np.zeros(n)
+        self._margin = np.array(self.energy_margin, dtype=float)  # adapted E0 / (m g L)
+        self._forces = np.zeros((self._horizon, n))  # last forces, oldest first [N]
+        self._armed = np.zeros(n, dtype=bool)
+        self._prev_th = np.full(n, math.pi)
+        self._prev_rate = np.zeros(n)
         self._last = np.zeros((len(self.internal_fields), n))
 
     def internals(self) -> np.ndarray:
@@ -554,7 +560,8 @@ class BatchSwingUp:
         catch = (mode == SWING_UP) & (abs_th < self.catch_angle_rad) \
             & (np.abs(theta_dot) < self.catch_rate_rad_s) \
             & (np.abs(th + theta_dot / self._lam) < self.catch_capture_rad) \
-            & (np.abs(x + x_dot * np.abs(x_dot) * self._stop_gain) < self.catch_cart_m)
+            & (np.abs(self._stopping_point(x, x_dot + self._catch_velocity_change(th, theta_dot)))
+               < self.catch_cart_m)
         release = (mode == BALANCE) & (abs_th > self.release_angle_rad)
         n = self.n
         r = np.broadcast_to(np.asarray(r, dtype=float), (n,))
@@ -581,6 +588,7 @@ class BatchSwingUp:
             law_internals = np.full((len(self.law.internal_fields), n), math.nan)
 
         if not balance.all():
+            self._adapt_energy_target(th, theta_dot, ~balance)
             u = np.where(balance, u_balance, self._swing(th, theta_dot, x, x_dot, energy))
             ref = np.where(balance, ref, math.nan)
             ref_dot = np.where(balance, ref_dot, math.nan)
@@ -591,9 +599,38 @@ class BatchSwingUp:
         low = u < -lim
         self.saturated = high | low
         u = np.where(high, lim, np.where(low, -lim, u))
+        if self._horizon:
+            self._forces = np.concatenate((self._forces[1:], u[None, :]))
         self._last = np.concatenate((np.stack((mode.astype(float), energy, ref, ref_dot)),
                                      law_internals))
         return u
+
+    def _catch_velocity_change(self, theta, theta_dot):
+        """``SwingUpSupervisor.catch_velocity_change`` for every instance."""
+        w = self.reference_filter_rad_s
+        return (-4.0 / 3.0 * self._L * theta_dot
+                - self._g * (2.0 * theta / w + theta_dot / (w * w)))
+
+    def _stopping_point(self, x, x_dot):
+        """``SwingUpSupervisor.stopping_point`` for every instance."""
+        return x + x_dot * self.lean_lag_s + x_dot * np.abs(x_dot) * self._stop_gain
+
+    def _adapt_energy_target(self, th, theta_dot, swing):
+        """``SwingUpSupervisor._adapt_energy_target`` for the instances in ``swing``."""
+        prev_th, prev_rate = self._prev_th, self._prev_rate
+        self._prev_th = np.where(swing, th, prev_th)
+        self._prev_rate = np.where(swing, theta_dot, prev_rate)
+        low = np.abs(th) > 0.5 * math.pi
+        step = self.energy_margin_step
+        candidate = swing & ~low & self._armed & (step != 0.0)
+        over = candidate & (prev_th * th < 0.0)
+        short = candidate & ~over & (prev_rate * theta_dot < 0.0)
+        changed = over | short
+        moved = np.minimum(self.energy_margin_max,
+                           np.maximum(-self.energy_margin_max,
+                                      self._margin + np.where(over, -step, step)))
+        self._margin = np.where(changed, moved, self._margin)
+        self._armed = np.where(swing & low, True, np.where(changed, False, self._armed))
 
     def _balance(self, t, th, theta_dot, x, x_dot, r, r_dot, r_ddot, balance):
         """``SwingUpSupervisor._balance`` for the instances in ``balance``."""
@@ -613,6 +650,9 @@ class BatchSwingUp:
         raw = self.center_kx_rad_m * cx + self.center_kv_rad_s_m * cv \
             + self.center_ki_rad_s_m * self._x_int
         lean = cmax * _saturate(raw / cmax)
+        brake = (self.center_rail_m > 0.0) & (x * x_dot > 0.0) & (
+            np.abs(self._stopping_point(x, x_dot)) > self.rail_limit_m - self.center_rail_m)
+        lean = np.where(brake, cmax * _sgn(x), lean)  # the rail is near
         grow = balance & self._integral & (np.abs(raw) < cmax)
         if grow.any():
             v = self._x_int + dt * cx
@@ -626,15 +666,28 @@ class BatchSwingUp:
         self._pos = np.where(balance, pos + dt * vel, pos)
         self._vel = np.where(balance, vel + dt * acc, vel)
         ref, ref_dot, ref_ddot = r + pos, r_dot + vel, r_ddot + acc
-        u = self.law.compute(t, th, theta_dot, ref, ref_dot, ref_ddot, active=balance)
+        th_p, rate_p = self._predict_pole(th, theta_dot)
+        u = self.law.compute(t, th_p, rate_p, ref, ref_dot, ref_ddot, active=balance)
         return u, ref, ref_dot
+
+    def _predict_pole(self, th, theta_dot):
+        """``SwingUpSupervisor.predict_pole`` for every instance (each over its own last
+        ``prediction_steps`` forces)."""
+        a1, b0, dt = self._a1, self._b0, self.dt
+        h = self._horizon
+        for i in range(h):
+            on = self._steps >= h - i
+            th, theta_dot = (np.where(on, th + dt * theta_dot, th),
+                             np.where(on, theta_dot + dt * (a1 * th + b0 * self._forces[i]),
+                                      theta_dot))
+        return th, theta_dot
 
     def _swing(self, th, theta_dot, x, x_dot, energy):
         """``SwingUpSupervisor._swing`` for every instance."""
         amax = self.max_swing_accel_m_s2
         cos_th = np.cos(th)
         direction = np.where(theta_dot * cos_th < 0.0, -1.0, 1.0)  # sgn, with 0 -> 1
-        deficit = (self.energy_margin * self._mgl - energy) / self._mgl
+        deficit = (self._margin * self._mgl - energy) / self._mgl
         accel = amax * _saturate(self.energy_gain * deficit * direction / amax)
         accel = accel - (self.swing_center_kx * x + self.swing_center_kv * x_dot)
         margin = self.rail_limit_m - np.abs(x)

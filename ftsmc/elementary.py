@@ -11,7 +11,8 @@ import math
 
 import numpy as np
 
-__all__ = ["LIBM_COSH", "LIBM_POWER", "Exact", "Fast"]
+__all__ = ["LIBM_COSH", "LIBM_POWER", "Exact", "Fast", "saturate_array", "sgn_array",
+           "stack_floats"]
 
 
 def _numpy_calls_libm(name: str, numpy_fn, python_fn) -> bool:
@@ -94,3 +95,18 @@ class Fast:
     cosh = staticmethod(np.cosh)
 
     power = staticmethod(np.power)
+
+
+def stack_floats(values) -> np.ndarray:
+    """One float per controller, stacked into an ``(N,)`` array."""
+    return np.array([float(v) for v in values], dtype=float)
+
+
+def sgn_array(v: np.ndarray) -> np.ndarray:
+    """:func:`ftsmc.controller.sgn` on arrays (``sgn(0) = sgn(nan) = 0``)."""
+    return np.where(v > 0.0, 1.0, np.where(v < 0.0, -1.0, 0.0))
+
+
+def saturate_array(v: np.ndarray) -> np.ndarray:
+    """:func:`ftsmc.controller.saturate` on arrays (nan passes, as in the scalar one)."""
+    return np.where(v > 1.0, 1.0, np.where(v < -1.0, -1.0, v))

@@ -226,6 +226,12 @@ class SwingUpSupervisor(Controller):
                                 *law.internal_fields)
         self.reset()
 
+    @property
+    def upright_linearisation(self) -> tuple[float, float]:
+        """``(a1, b0)`` of :func:`upright_linearisation` on the nominal parameters, which the
+        delay prediction integrates (read-only)."""
+        return self._a1, self._b0
+
     def reset(self) -> None:
         self.law.reset()
         self.mode = SWING_UP

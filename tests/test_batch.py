@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 import ftsmc.envs
-from ftsmc.batch import BatchFTSMC, BatchSwingUp
+from ftsmc.batch import BatchFTSMC
+from ftsmc.batch_swingup import BatchSwingUp
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import runner, scenarios
 from ftsmc.experiment.batch_runner import batch_key, run_batch, run_many, run_single

@@ -3,7 +3,7 @@
 :func:`run_batch` takes built scenarios (`scenarios.build`) whose plant is the
 MuJoCo rig and whose controller is a plain FTSMC law (Theorems 2-4, Remark 3) or the swing-up
 supervisor around one, steps them together (:class:`ftsmc.envs.batch_mujoco.BatchMujocoCartPendulum`
-for the rigs, :class:`ftsmc.batch.BatchFTSMC` / :class:`ftsmc.batch.BatchSwingUp` for the
+for the rigs, :class:`ftsmc.batch.BatchFTSMC` / :class:`ftsmc.batch_swingup.BatchSwingUp` for the
 controllers) and scores each run with the runner's own summary, so a batch run's summary equals
 the one :func:`ftsmc.experiment.runner.run_closed_loop` gives for the same scenario (to ~1e-12; the
 tests pin 1e-9), except ``wall_s``, which is the batch's wall time shared out per run.
@@ -21,7 +21,8 @@ from typing import Any
 
 import numpy as np
 
-from ftsmc.batch import BatchFTSMC, BatchSwingUp
+from ftsmc.batch import BatchFTSMC
+from ftsmc.batch_swingup import BatchSwingUp
 from ftsmc.experiment import runner
 from ftsmc.experiment.scenarios import BuiltScenario
 from ftsmc.laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4

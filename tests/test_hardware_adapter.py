@@ -70,7 +70,11 @@ def rig(tmp_path, request):
 
 
 def host_frames(emu: EmulatorProcess) -> list[tuple]:
-    """``(type, command or None)`` of every host frame the device accepted, in order."""
+    """``(type, command or None)`` of every host frame the device accepted, in order.
+
+    Stops the emulator first: its record is written by a thread and flushed every 0.1 s, so on
+    a loaded machine the last frames of a running emulator may not be in the file yet."""
+    emu.stop()
     return [(r["type"], r.get("command")) for r in emu.records() if r["ev"] == "rx"]
 
 

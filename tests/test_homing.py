@@ -57,10 +57,9 @@ def test_reset_after_a_fall_from_upright_is_calm_within_30_s_of_device_time(tmp_
                               calibration=emu.options.calibration_dict())
         with env:
             ts = env.reset()
-        commands = sum(1 for r in emu.records()
-                       if r["ev"] == "rx" and r.get("type") == "FORCE_COMMAND")
     finally:
-        emu.stop()
+        emu.stop()  # the record is complete once the emulator stopped
+    commands = sum(1 for r in emu.records() if r["ev"] == "rx" and r.get("type") == "FORCE_COMMAND")
     assert abs(float(ts.observation["theta"]) - math.pi) <= 0.1
     assert abs(float(ts.observation["x"])) <= 0.005
     assert commands * 1e-3 <= 30.0, commands

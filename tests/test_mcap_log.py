@@ -296,6 +296,9 @@ def test_compaction_keeps_every_record_in_few_chunks(tmp_path):
     assert b["complete"] and b["chunk_count"] < a["chunk_count"] // 10
     assert b["chunks_verified"] == b["chunk_count"]
     assert b["channels"] == a["channels"] and b["attachments"] == a["attachments"]
+    # The two files were written one after the other: only their creation second may differ.
+    for meta in (a["metadata"], b["metadata"]):
+        meta["run"].pop("created_utc")
     assert {k: v for k, v in b["metadata"].items() if k != "run_end"} == {
         k: v for k, v in a["metadata"].items() if k != "run_end"}
     da, db = decoded(plain), decoded(packed)

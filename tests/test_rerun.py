@@ -317,7 +317,18 @@ def _stock_viewer(target: Path, log: Path):
     try:
         assert display, "Xvfb did not start"
         wait_for_port("127.0.0.1", port, timeout_s=60)
-        yield rr.Viewer.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+        # The port accepts before the viewer serves its control API (a "transport error" on a
+        # loaded machine): retry the connection for up to a minute.
+        deadline = time.monotonic() + 60.0
+        while True:
+            try:
+                client = rr.Viewer.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+                break
+            except ConnectionError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.5)
+        yield client
     finally:
         for proc in (viewer, xvfb):
             proc.terminate()

@@ -294,11 +294,9 @@ def _colour_counts(img: np.ndarray, x: tuple[float, float], y: tuple[float, floa
     }
 
 
-@contextlib.contextmanager
-def _stock_viewer(target: Path, log: Path):
-    """``rerun --port P TARGET``, Rerun's own viewer with nothing of ours loaded, in an Xvfb
-    display of its own; yields a ``rerun.Viewer`` client of Rerun's viewer-control API (which
-    asks for state and screenshots and changes nothing in how the viewer loads)."""
+def _start_stock_viewer(target: Path, log: Path):
+    """One try: Xvfb on a display of its own, then ``rerun --port P TARGET`` on it; returns
+    ``(xvfb, viewer, client)``, or ``(xvfb, viewer, None)`` if the viewer exited first."""
     import rerun as rr
 
     read_end, write_end = os.pipe()
@@ -308,31 +306,53 @@ def _stock_viewer(target: Path, log: Path):
     os.close(write_end)
     display = os.read(read_end, 16).decode().strip()  # written once the server is up
     os.close(read_end)
+    assert display, "Xvfb did not start"
     port = _free_port()
-    with open(log, "w") as err:
+    with open(log, "a") as err:
         viewer = subprocess.Popen(
             [RERUN, "--port", str(port), "--window-size", "1280x800", str(target)],
             stdout=subprocess.DEVNULL, stderr=err,
             env={**os.environ, "DISPLAY": f":{display}", "WGPU_BACKEND": "vulkan"})
+    # The port accepts before the viewer serves its control API (a "transport error" on a
+    # loaded machine): retry the connection for up to a minute while the viewer lives.
+    deadline = time.monotonic() + 60.0
+    while viewer.poll() is None:
+        try:
+            wait_for_port("127.0.0.1", port, timeout_s=5)
+            return xvfb, viewer, rr.Viewer.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+        except (ConnectionError, TimeoutError):
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.5)
+    return xvfb, viewer, None
+
+
+@contextlib.contextmanager
+def _stock_viewer(target: Path, log: Path):
+    """``rerun --port P TARGET``, Rerun's own viewer with nothing of ours loaded, in an Xvfb
+    display of its own; yields a ``rerun.Viewer`` client of Rerun's viewer-control API (which
+    asks for state and screenshots and changes nothing in how the viewer loads).
+
+    Up to three tries: on the loaded test machine the viewer now and then exits at start with
+    "Failed to open connection to X server" on a display Xvfb had just reported ready (seen
+    twice in runs beside two busy loops; the log keeps each try's output)."""
+    procs: list[subprocess.Popen] = []
     try:
-        assert display, "Xvfb did not start"
-        wait_for_port("127.0.0.1", port, timeout_s=60)
-        # The port accepts before the viewer serves its control API (a "transport error" on a
-        # loaded machine): retry the connection for up to a minute.
-        deadline = time.monotonic() + 60.0
-        while True:
-            try:
-                client = rr.Viewer.connect(f"rerun+http://127.0.0.1:{port}/proxy")
+        for _ in range(3):
+            xvfb, viewer, client = _start_stock_viewer(target, log)
+            procs += [viewer, xvfb]
+            if client is not None:
                 break
-            except ConnectionError:
-                if time.monotonic() > deadline:
-                    raise
-                time.sleep(0.5)
+            for proc in (viewer, xvfb):
+                proc.terminate()
+                proc.wait(timeout=30)
+        assert client is not None, f"the viewer exited three times; see {log}"
         yield client
     finally:
-        for proc in (viewer, xvfb):
-            proc.terminate()
-            proc.wait(timeout=30)
+        for proc in procs:
+            if proc.poll() is None:
+                proc.terminate()
+                proc.wait(timeout=30)
 
 
 def _pole_below_cart_px(png: bytes) -> float | None:

@@ -31,14 +31,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .elementary import Exact, Fast, sgn_array, stack_floats
+from .elementary import IGNORE_FP_ERRORS, Exact, Fast, sgn_array, stack_floats
 from .errors import ConfigError
 from .laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
 from .models import NominalModel, ReducedPendulumModel
 
 __all__ = ["BatchFTSMC", "pendulum_f_b"]
-
-_ERRSTATE = {"over": "ignore", "invalid": "ignore", "divide": "ignore"}
 
 
 class _PendulumModels:
@@ -236,7 +234,7 @@ class BatchFTSMC:
         Operation for operation :meth:`ftsmc.laws.FTSMCLaw.compute` (Eqs. 4-5 and 13/17/25/34)
         followed by the adaptation of Eqs. (18), (27)-(28) or (35)-(36).
         """
-        with np.errstate(**_ERRSTATE):
+        with np.errstate(**IGNORE_FP_ERRORS):
             return self._compute(t, np.asarray(x1, dtype=float), np.asarray(x2, dtype=float),
                                  r, r_dot, r_ddot, active)
 

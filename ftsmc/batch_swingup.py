@@ -16,14 +16,11 @@ from collections.abc import Sequence
 import numpy as np
 
 from .batch import BatchFTSMC
-from .elementary import Exact, Fast, saturate_array, sgn_array, stack_floats
+from .elementary import IGNORE_FP_ERRORS, Exact, Fast, saturate_array, sgn_array, stack_floats
 from .errors import ConfigError
 from .swingup import BALANCE, SWING_UP, SupervisorGains, SwingUpSupervisor
 
 __all__ = ["BatchSwingUp"]
-
-# Overflow and nan are the scalar code's own results here, not errors (as in ftsmc.batch).
-_ERRSTATE = {"over": "ignore", "invalid": "ignore", "divide": "ignore"}
 
 
 #: The :class:`~ftsmc.swingup.SupervisorGains` fields, each stacked into an array.
@@ -127,7 +124,7 @@ class BatchSwingUp:
     def compute_cart_pole(self, t, theta, theta_dot, x, x_dot, r, r_dot, r_ddot) -> np.ndarray:
         """Forces [N] (N,) for the full states and the pole references, as
         :meth:`SwingUpSupervisor.compute_cart_pole` instance by instance."""
-        with np.errstate(**_ERRSTATE):
+        with np.errstate(**IGNORE_FP_ERRORS):
             return self._compute(t, np.asarray(theta, dtype=float),
                                  np.asarray(theta_dot, dtype=float), np.asarray(x, dtype=float),
                                  np.asarray(x_dot, dtype=float), r, r_dot, r_ddot)

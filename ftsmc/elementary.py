@@ -11,8 +11,12 @@ import math
 
 import numpy as np
 
-__all__ = ["LIBM_COSH", "LIBM_POWER", "Exact", "Fast", "saturate_array", "sgn_array",
-           "stack_floats"]
+__all__ = ["IGNORE_FP_ERRORS", "LIBM_COSH", "LIBM_POWER", "Exact", "Fast", "saturate_array",
+           "sgn_array", "stack_floats"]
+
+#: ``np.errstate`` of a batch step: overflow and nan are the scalar code's own results there
+#: (it computes them without warnings), not errors.
+IGNORE_FP_ERRORS = {"over": "ignore", "invalid": "ignore", "divide": "ignore"}
 
 
 def _numpy_calls_libm(name: str, numpy_fn, python_fn) -> bool:

@@ -211,6 +211,9 @@ class BatchMujocoCartPendulum:
             physics.set_state(*self._initial[:, i])
             mujoco.mj_getState(physics.model, physics.data, b.state[i], spec)
         self._warning_base = b.warning[..., 1].copy()
+        # Warning counters only rise: their sum changes exactly when one of them does, and one
+        # reduction per step is cheaper than comparing every counter.
+        self._warning_sum = int(self._warning_base.sum())
         self.active = np.ones(n, dtype=bool)
         self._everyone = True
         self.any_active = True
@@ -319,7 +322,7 @@ class BatchMujocoCartPendulum:
             for i in exc.ids:
                 self._fail(int(i), f"MuJoCo error: {self._batch.error(int(i))}")
         numbers = self._batch.warning[..., 1]
-        if (numbers != self._warning_base).any():
+        if numbers.sum() != self._warning_sum:
             self._check_warnings(numbers)
 
     def _end(self, stopped: np.ndarray | None) -> None:
@@ -397,6 +400,7 @@ class BatchMujocoCartPendulum:
                                                      self._warning_base[i],
                                                      self._batch.warning[i, :, 0]))
             self._warning_base = numbers.copy()
+            self._warning_sum = int(numbers.sum())
 
     def _fail(self, i: int, message: str) -> None:
         self.error[i] = message

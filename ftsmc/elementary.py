@@ -11,12 +11,20 @@ import math
 
 import numpy as np
 
-__all__ = ["IGNORE_FP_ERRORS", "LIBM_COSH", "LIBM_POWER", "Exact", "Fast", "saturate_array",
-           "sgn_array", "stack_floats"]
+__all__ = ["IGNORE_FP_ERRORS", "LIBM_COSH", "LIBM_POWER", "LIBM_TANH_BY_EXPM1", "Exact", "Fast",
+           "saturate_array", "sgn_array", "stack_floats"]
 
 #: ``np.errstate`` of a batch step: overflow and nan are the scalar code's own results there
 #: (it computes them without warnings), not errors.
 IGNORE_FP_ERRORS = {"over": "ignore", "invalid": "ignore", "divide": "ignore"}
+
+
+def _loops(name: str) -> dict:
+    try:
+        from numpy.lib.introspect import opt_func_info
+    except ImportError:  # pragma: no cover - numpy < 2.2 cannot say
+        return {}
+    return opt_func_info(func_name=f"^{name}$", signature="^d+$").get(name, {})
 
 
 def _numpy_calls_libm(name: str, numpy_fn, python_fn) -> bool:
@@ -24,11 +32,7 @@ def _numpy_calls_libm(name: str, numpy_fn, python_fn) -> bool:
     (no SIMD variant dispatched), which for ``cosh`` and ``power`` calls the C library's
     function element by element as :mod:`math` and ``float.__pow__`` do; also checked on a
     sample of arguments (``numpy_fn`` and ``python_fn`` of the same array)."""
-    try:
-        from numpy.lib.introspect import opt_func_info
-    except ImportError:  # pragma: no cover - numpy < 2.2 cannot say
-        return False
-    loops = opt_func_info(func_name=f"^{name}$", signature="^d+$").get(name, {})
+    loops = _loops(name)
     if not loops or not all(v["current"].startswith("baseline") for v in loops.values()):
         return False
     return bool(np.array_equal(numpy_fn(_PROBE), python_fn(_PROBE)))
@@ -44,6 +48,53 @@ LIBM_POWER = _numpy_calls_libm(
     "power", lambda x: np.power(x, _PROBE_EXPONENTS),
     lambda x: np.array([a**b for a, b in zip(x.tolist(), _PROBE_EXPONENTS.tolist(),
                                              strict=True)]))
+
+
+def _tanh_by_expm1(x: np.ndarray) -> np.ndarray:
+    """``tanh`` by the C library's own algorithm (fdlibm's ``s_tanh.c``, which glibc keeps),
+    written with numpy's ``expm1``: for ``|x| >= 22`` it is ``+-1``; for ``1 <= |x| < 22``
+    ``1 - 2 / (expm1(2|x|) + 2)``; below ``-t / (t + 2)`` with ``t = expm1(-2|x|)``; for
+    ``|x| < 2**-55`` it is ``x``. Bit for bit ``math.tanh`` where numpy's
+    ``expm1`` is the C library's and the C library computes ``tanh`` this way: both are
+    checked once, at import (:data:`LIBM_TANH_BY_EXPM1`)."""
+    # |x| capped at 25: past 22 the branches below give 1.0 exactly (2 / (t + 2) < 2**-54), as
+    # the library's own branch does, inf and overflow included; nan stays nan. Tiny |x| gives
+    # |x| exactly (2|x| / 2), as the library's x (1 + x) does.
+    a = np.minimum(np.abs(x), 25.0)
+    # 2|x| for |x| >= 1, else -2|x|: the sign of |x| - 1 (+0.0 at 1 picks the first branch)
+    t = np.expm1(np.copysign(a + a, a - 1.0))
+    t2 = t + 2.0
+    z = np.divide(t, t2)
+    np.negative(z, out=z)
+    np.copyto(z, 1.0 - 2.0 / t2, where=a >= 1.0)
+    return np.copysign(z, x)
+
+
+def _tanh_probe() -> np.ndarray:
+    """Arguments in every branch of the algorithm and at its edges, both signs."""
+    edges = np.array([0.0, 5e-324, 2.0**-1030, 2.0**-56, 2.0**-55, 2.0**-54, 0.5, 1.0 - 2.0**-53,
+                      1.0, 1.0 + 2.0**-52, 19.0, 21.999999999999996, 22.0, 25.0, 30.0, 1e300,
+                      math.inf])
+    rng = np.random.default_rng(20261217)
+    body = np.concatenate([np.linspace(0.0, 25.0, 5_001), 10.0 ** rng.uniform(-320.0, 1.5, 5_000),
+                           rng.uniform(0.0, 2.0, 5_000)])
+    magnitudes = np.concatenate([edges, body])
+    return np.concatenate([magnitudes, -magnitudes])
+
+
+def _tanh_by_expm1_is_exact() -> bool:
+    loops = _loops("expm1")
+    if not loops or not all(v["current"].startswith("baseline") for v in loops.values()):
+        return False
+    probe = _tanh_probe()
+    return bool(np.array_equal(_tanh_by_expm1(probe),
+                               np.array([math.tanh(v) for v in probe.tolist()])))
+
+
+#: ``tanh`` by :func:`_tanh_by_expm1` equals ``math.tanh`` here (numpy's ``expm1`` is the C
+#: library's and the probe of every branch agrees): :class:`Exact` then takes ~10 array calls
+#: instead of one Python call per element, about a quarter of a batch law's step at N = 256.
+LIBM_TANH_BY_EXPM1 = _tanh_by_expm1_is_exact()
 
 
 def _exact_map(fn, x: np.ndarray) -> np.ndarray:
@@ -66,7 +117,7 @@ class Exact:
 
     @staticmethod
     def tanh(x: np.ndarray) -> np.ndarray:
-        return _exact_map(math.tanh, x)
+        return _tanh_by_expm1(x) if LIBM_TANH_BY_EXPM1 else _exact_map(math.tanh, x)
 
     @staticmethod
     def cosh(x: np.ndarray) -> np.ndarray:

@@ -65,12 +65,14 @@ def test_batch_law_equals_the_scalar_law_bit_for_bit_on_the_same_inputs(name, sd
 
 def test_batch_law_is_bit_for_bit_with_pythons_elementary_functions_element_by_element(
         monkeypatch):
-    """Where numpy's cosh and power are SIMD loops the exact batch calls Python's own, element by
-    element: that path equals the scalar law too."""
+    """Where numpy's cosh and power are SIMD loops (and its expm1 cannot stand in for the C
+    library's tanh) the exact batch calls Python's own, element by element: that path equals the
+    scalar law too."""
     import ftsmc.elementary
 
     monkeypatch.setattr(ftsmc.elementary, "LIBM_COSH", False)
     monkeypatch.setattr(ftsmc.elementary, "LIBM_POWER", False)
+    monkeypatch.setattr(ftsmc.elementary, "LIBM_TANH_BY_EXPM1", False)
     scalar = _laws("remark3", "observer")
     batch = BatchFTSMC.from_laws(_laws("remark3", "observer"))
     x1, x2 = _random_walks(3, 400, N)
@@ -299,3 +301,53 @@ def test_batch_from_options_equals_the_batch_of_envs():
         runs.append(np.array(obs))
     np.testing.assert_array_equal(runs[0], runs[1])
     assert runs[0][-1, 0] > runs[0][0, 0] and runs[0][-1, 1] < runs[0][0, 1]
+
+
+def test_exact_tanh_is_pythons_bit_for_bit_over_every_branch_and_edge():
+    """:class:`ftsmc.elementary.Exact`'s tanh (the library's algorithm on numpy's expm1 where
+    the import-time probe allows it, else element by element) equals ``math.tanh`` on a million
+    arguments drawn over every branch, subnormals, the edges of the branches and infinities."""
+    from ftsmc.elementary import Exact
+
+    rng = np.random.default_rng(11)
+    magnitudes = np.concatenate([
+        rng.uniform(0.0, 30.0, 400_000), np.abs(rng.normal(0.0, 2.0, 300_000)),
+        10.0 ** rng.uniform(-324.0, 308.0, 300_000),
+        [0.0, 5e-324, 2.0**-55, 1.0, np.nextafter(1.0, 0.0), np.nextafter(1.0, 2.0), 22.0,
+         np.nextafter(22.0, 0.0), 1.7976931348623157e308, math.inf]])
+    x = np.concatenate([magnitudes, -magnitudes]).reshape(2, -1)
+    got = Exact.tanh(x)
+    expected = np.array([math.tanh(v) for v in x.ravel().tolist()]).reshape(x.shape)
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(np.signbit(got), np.signbit(expected))  # -0.0 stays -0.0
+    assert np.isnan(Exact.tanh(np.array([math.nan]))).all()
+
+
+def test_a_mujoco_warning_ends_only_its_rig_with_the_single_envs_message():
+    """A command MuJoCo cannot integrate (1e300 N on an unlimited rig) raises
+    ``MujocoWarningError`` in the single env; in the batch it ends that rig with the same
+    message, at the same step, and the other rigs run on unchanged."""
+    from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
+    from ftsmc.envs.mujoco_rig import MujocoWarningError
+
+    envs = [b.env for b in _builds("paper-track", 0.02)[:3]]
+    batch = BatchMujocoCartPendulum(envs)
+    batch.reset()
+    kick = np.array([0.0, 1e300, 0.0])
+    for k in range(10):
+        batch.step(kick if k == 2 else np.zeros(3))
+    single = _builds("paper-track", 0.02)[1].env
+    single.reset()
+    with pytest.raises(MujocoWarningError) as raised:
+        for k in range(10):
+            single.step(1e300 if k == 2 else 0.0)
+    assert batch.error[1] == str(raised.value)
+    assert "mjWARN_BADQACC" in batch.error[1]
+    assert batch.error[0] is None and batch.error[2] is None
+    np.testing.assert_array_equal(batch.active, [True, False, True])
+    np.testing.assert_array_equal(batch.steps, [10, 2, 10])
+    calm = _builds("paper-track", 0.02)[0].env
+    calm.reset()
+    for _ in range(10):
+        timestep = calm.step(0.0)
+    assert batch.observation()["theta"][0] == timestep.observation["theta"]

@@ -1,0 +1,42 @@
+"""``scripts/bench_compare.py``: two builds' ``ftsmc bench --json`` runs, figure by figure."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _bench(rate, step_us, ratio, reference):
+    return {"batch": {"rigs": 256, "batch_closed_loop_steps_per_s": rate,
+                      "batch_over_bare_physics": ratio,
+                      "bare_batch_physics_steps_per_s": reference},
+            "controller_step": {"remark3": {"median_us": step_us}},
+            "batch_targets": {"batch_closed_loop_steps_per_s": {"target": 3e5, "met": False}}}
+
+
+def test_each_side_takes_its_best_run_and_a_worse_figure_is_named(tmp_path):
+    files = {}
+    for name, tree in {"old1": _bench(200e3, 8.0, 0.40, 500e3),
+                       "old2": _bench(210e3, 7.0, 0.42, 520e3),
+                       "new1": _bench(250e3, 7.5, 0.48, 450e3),
+                       "new2": _bench(240e3, 9.0, 0.50, 480e3)}.items():
+        files[name] = tmp_path / f"{name}.json"
+        files[name].write_text(json.dumps(tree))
+    proc = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_compare.py"),
+                           "--before", str(files["old1"]), str(files["old2"]),
+                           "--after", str(files["new1"]), str(files["new2"])],
+                          capture_output=True, text=True, check=True)
+    rows = {line.split("|")[1].strip(" `"): [c.strip() for c in line.split("|")[2:-1]]
+            for line in proc.stdout.splitlines() if line.startswith("| `")}
+    # Rates: the highest run of each side; times: the lowest.
+    assert rows["batch.batch_closed_loop_steps_per_s"] == ["higher", "2.1e+05", "2.5e+05",
+                                                           "1.190", "kept or better"]
+    assert rows["controller_step.remark3.median_us"] == ["lower", "7",
+                                                         "7.5", "1.071", "worse"]
+    assert rows["batch.bare_batch_physics_steps_per_s"][-1] == "reference"
+    # Configuration and verdict leaves are not figures.
+    assert "batch.rigs" not in rows and not any("target" in r for r in rows)
+    assert proc.stdout.rstrip().endswith(
+        "worse than before: 1 (controller_step.remark3.median_us)")

@@ -33,6 +33,7 @@ public configuration of the envs it is given (``env.options``, ``env.guard``'s l
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 
 import mujoco
@@ -141,6 +142,8 @@ class BatchMujocoCartPendulum:
         Control periods each rig has run.
     guard : ftsmc.envs.safety.GuardArray
         The rigs' guards; ``guard.counters`` counts their interventions.
+    physics_time_s : float
+        Wall time spent in MuJoCo's batched step since :meth:`reset` [s].
     """
 
     def __init__(self, envs: Sequence[MujocoCartPendulum], nthread: int = 0):
@@ -232,6 +235,7 @@ class BatchMujocoCartPendulum:
         self.x_ddot = np.zeros(n)
         self._plain = self.sensors.plain
         self._obs = np.stack(self.sensors.reset(*self._initial))
+        self.physics_time_s = 0.0
         self._needs_reset = False
         return self.observation()
 
@@ -314,16 +318,25 @@ class BatchMujocoCartPendulum:
             if self._any_disturbed:
                 self._step_disturbed(force, ids)
             else:
-                self._batch.step(ids)
+                self._advance(ids)
                 self._record_diagnostics()
                 if self._substeps > 1:
-                    self._batch.step(ids, nstep=self._substeps - 1)
+                    self._advance(ids, self._substeps - 1)
         except mj_batch.SimulationError as exc:
             for i in exc.ids:
                 self._fail(int(i), f"MuJoCo error: {self._batch.error(int(i))}")
         numbers = self._batch.warning[..., 1]
         if numbers.sum() != self._warning_sum:
             self._check_warnings(numbers)
+
+    def _advance(self, ids, nstep: int = 1) -> None:
+        """MuJoCo's batched step, timed: :attr:`physics_time_s` is how much of a loop's wall
+        time the physics itself took, measured in the same run as the loop."""
+        t0 = time.perf_counter()
+        try:
+            self._batch.step(ids, nstep=nstep)
+        finally:
+            self.physics_time_s += time.perf_counter() - t0
 
     def _end(self, stopped: np.ndarray | None) -> None:
         """Mark the rigs whose run ends with this period (safety stop, duration reached)."""
@@ -387,7 +400,7 @@ class BatchMujocoCartPendulum:
                 qfrc[j, self._vx] = fn(t0 + i * h)
             for j, fn in self._pole_force:
                 xfrc[j, self._pole_body, 0] = fn(t0 + i * h)
-            self._batch.step(ids)
+            self._advance(ids)
             if i == 0:
                 self._record_diagnostics()
 

@@ -351,3 +351,19 @@ def test_a_mujoco_warning_ends_only_its_rig_with_the_single_envs_message():
     for _ in range(10):
         timestep = calm.step(0.0)
     assert batch.observation()["theta"][0] == timestep.observation["theta"]
+
+
+def test_the_batch_times_its_physics_inside_the_loop_it_runs():
+    """``timing["physics_s"]``: the wall time of MuJoCo's batched step within the loop (the
+    bench's physics share), positive, below the loop's own time, and zero again after reset."""
+    timing: dict = {}
+    run_batch(_builds("paper-track", 0.2), timing=timing)
+    assert 0.0 < timing["physics_s"] < timing["loop_s"]
+    from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
+
+    batch = BatchMujocoCartPendulum([b.env for b in _builds("paper-track", 0.2)[:2]])
+    batch.reset()
+    batch.step(np.zeros(2))
+    assert batch.physics_time_s > 0.0
+    batch.reset()
+    assert batch.physics_time_s == 0.0

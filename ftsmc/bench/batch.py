@@ -14,6 +14,9 @@ unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
 * ``bare_batch_physics_steps_per_s``: ``mujoco.batch.Batch.step`` on the same 256 models with
   nothing else (the limit the closed loop approaches), and ``bare_mj_step_per_s`` one
   ``mujoco.mj_step`` loop;
+* ``batch_loop_physics_share``: the share of the closed loop's wall time spent in MuJoCo's
+  batched step, timed inside the same run: the same comparison as ``batch_over_bare_physics``
+  without the minutes between two runs, over which a shared machine's speed drifts;
 * ``swingup_batch_steps_per_s``: the swing-up supervisor batched on the finite rail with Coulomb
   friction (whose constraint solver makes the physics itself about 3x dearer).
 
@@ -49,17 +52,20 @@ def _builts(name: str, n: int, duration_s: float) -> list:
 
 
 def _batch_rate(name: str, n: int, duration_s: float, repeats: int, exact: bool = True
-                ) -> tuple[float, float]:
-    """Best (loop, end-to-end) env-steps per second of ``repeats`` batches."""
-    best_loop = best_total = 0.0
+                ) -> tuple[float, float, float]:
+    """Best (loop, end-to-end) env-steps per second of ``repeats`` batches, and the physics'
+    share of the best loop's wall time."""
+    best_loop = best_total = share = 0.0
     for _ in range(repeats):
         builts = _builts(name, n, duration_s)
         timing: dict = {}
         run_batch(builts, timing=timing, exact=exact)
         total = timing["setup_s"] + timing["loop_s"] + timing["score_s"]
-        best_loop = max(best_loop, timing["env_steps"] / timing["loop_s"])
+        rate = timing["env_steps"] / timing["loop_s"]
+        if rate > best_loop:
+            best_loop, share = rate, timing["physics_s"] / timing["loop_s"]
         best_total = max(best_total, timing["env_steps"] / total)
-    return best_loop, best_total
+    return best_loop, best_total, share
 
 
 def _single_rate(name: str, duration_s: float, repeats: int) -> float:
@@ -109,15 +115,17 @@ def batch_bench(quick: bool = False) -> dict:
     repeats = 2 if quick else 3
     # The closed loop and the bare physics alternate, so that the ratio of their best rates
     # compares runs made under the same load of a shared machine.
-    loop = total = bare_batch = bare_single = 0.0
+    loop = total = share = bare_batch = bare_single = 0.0
     for _ in range(repeats):
         rates = _batch_rate("paper-track", N_RIGS, duration, 1)
-        loop, total = max(loop, rates[0]), max(total, rates[1])
+        if rates[0] > loop:
+            loop, share = rates[0], rates[2]
+        total = max(total, rates[1])
         bare = _bare_rates("paper-track", N_RIGS, 300 if quick else 1000, 1)
         bare_batch, bare_single = max(bare_batch, bare[0]), max(bare_single, bare[1])
-    fast, _ = _batch_rate("paper-track", N_RIGS, duration, 1 if quick else 2, exact=False)
+    fast = _batch_rate("paper-track", N_RIGS, duration, 1 if quick else 2, exact=False)[0]
     single = _single_rate("paper-track", 2.0 if quick else 5.0, repeats)
-    swing, _ = _batch_rate("swingup", N_RIGS, 0.5 if quick else 2.0, 1)
+    swing = _batch_rate("swingup", N_RIGS, 0.5 if quick else 2.0, 1)[0]
     block = {
         "rigs": N_RIGS,
         "batch_closed_loop_steps_per_s": loop,
@@ -128,6 +136,7 @@ def batch_bench(quick: bool = False) -> dict:
         "bare_mj_step_per_s": bare_single,
         "batch_over_single_env": loop / single,
         "batch_over_bare_physics": loop / bare_batch,
+        "batch_loop_physics_share": share,
         "swingup_batch_steps_per_s": swing,
     }
     return {"batch": block, "batch_targets": {

@@ -112,8 +112,8 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
         (the columns the summary needs: t, the observation, force_n, u_raw, the references,
         s, mode for the supervisor, and the acceleration columns).
     timing : a dict to fill with ``setup_s`` (batch construction and reset), ``loop_s`` (the
-        stepping loop), ``score_s`` (summaries) [s] and ``env_steps`` (control periods run,
-        summed over the runs).
+        stepping loop), ``physics_s`` (of which MuJoCo's batched step), ``score_s``
+        (summaries) [s] and ``env_steps`` (control periods run, summed over the runs).
     exact : bit-for-bit the scalar controllers (see :class:`ftsmc.batch.BatchFTSMC`);
         ``False`` uses numpy's faster elementary functions (equal within an ulp).
     """
@@ -134,7 +134,8 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
                 for i in range(len(builts))]
     if timing is not None:
         timing.update(setup_s=loop0 - wall0, loop_s=loop_end - loop0,
-                      score_s=time.perf_counter() - loop_end, env_steps=int(lengths.sum()))
+                      score_s=time.perf_counter() - loop_end, env_steps=int(lengths.sum()),
+                      physics_s=loop.env.physics_time_s)
     return outcomes
 
 

@@ -323,13 +323,14 @@ def test_exact_tanh_is_pythons_bit_for_bit_over_every_branch_and_edge():
     assert np.isnan(Exact.tanh(np.array([math.nan]))).all()
 
 
-def test_a_mujoco_warning_ends_only_its_rig_with_the_single_envs_message():
+def test_a_mujoco_warning_ends_only_its_rig_with_the_single_envs_message(tmp_path, monkeypatch):
     """A command MuJoCo cannot integrate (1e300 N on an unlimited rig) raises
     ``MujocoWarningError`` in the single env; in the batch it ends that rig with the same
     message, at the same step, and the other rigs run on unchanged."""
     from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
     from ftsmc.envs.mujoco_rig import MujocoWarningError
 
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs the warning to ./MUJOCO_LOG.TXT
     envs = [b.env for b in _builds("paper-track", 0.02)[:3]]
     batch = BatchMujocoCartPendulum(envs)
     batch.reset()

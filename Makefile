@@ -32,7 +32,10 @@ demo: sync
 test: sync-dev system-deps
 	$(UV) lock --check --quiet
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	# Logic tests on two workers (a test file each), then the real-time emulator and viewer
+	# tests one at a time (tests/conftest.py, SERIAL_FILES).
+	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not serial"
+	$(BIN)/python -m pytest -q -m serial
 
 lint: sync-dev
 	$(BIN)/ruff check .

@@ -44,3 +44,19 @@ def test_each_side_takes_its_best_run_and_only_changes_beyond_the_spread_count(t
     assert proc.stdout.rstrip().endswith(
         "4 figures: 1 better, 1 worse, 1 within noise, 0 noise, 1 reference; "
         "worse: controller_step.remark3.median_us")
+
+
+def test_bench_targets_prints_every_target_block_of_a_run(tmp_path):
+    """``scripts/bench_targets.py``: the README's table comes from a run's target blocks."""
+    run = {"targets": {"remark3_step_median_us": {"target": 10.0, "measured": 6.79,
+                                                  "met": True}},
+           "batch_targets": {"batch_closed_loop_steps_per_s": {"target": 3e5,
+                                                               "measured": 175_312.4,
+                                                               "met": False}},
+           "batch": {"rigs": 256}}
+    path = tmp_path / "bench.json"
+    path.write_text(json.dumps(run))
+    out = subprocess.run([sys.executable, str(ROOT / "scripts" / "bench_targets.py"), str(path)],
+                         capture_output=True, text=True, check=True).stdout.splitlines()
+    assert out[2:] == ["| `controller.remark3_step_median_us` | 10 | 6.79 | yes |",
+                       "| `batch.batch_closed_loop_steps_per_s` | 300,000 | 175,312 | no |"]

@@ -232,11 +232,15 @@ def test_hardware_path_recovers_the_emulated_perturbed_rig(tmp_path):
             run_closed_loop(built.env, built.controller, built.reference,
                             state_keys=built.state_keys, duration_s=8.0, sinks=[sink],
                             progress=False, run_info=RunInfo("excite", control_period_s=1e-3))
+            response_p99_s = built.env.run_statistics()["hw_response_p99_us"] * 1e-6
     done = identify([log], tmp_path / "out", options=FitOptions(progress=False),
                     calibration=str(EXAMPLE_CALIBRATION))
     v = done.result.values
     assert abs(v["pole_mass_kg"] / TRUE_POLE_MASS_KG - 1) < 0.05
     assert abs(v["pole_length_m"] / TRUE_POLE_LENGTH_M - 1) < 0.05
     assert abs(v["cart_friction_n"] / TRUE_FRICTION_N - 1) < 0.15
-    # Encoders 3 ticks late, plus the command's way to the device: within one control step.
-    assert abs(v["delay_s"] - TRUE_DELAY_S) < 1e-3
+    # Encoders 3 ticks late, plus the command's way to the device: the host's response to a
+    # report (measured in this run; it grows with the machine's load) and the device's wait for
+    # its next tick to apply it, at most one control step.
+    assert TRUE_DELAY_S - 1e-3 < v["delay_s"] < TRUE_DELAY_S + 1e-3 + response_p99_s, (
+        v["delay_s"], response_p99_s)

@@ -12,6 +12,7 @@ exponents are ``gamma1``, ``gamma2`` and the linear reaching gain is ``k_s``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
@@ -106,6 +107,7 @@ class FTSMCGains:
         for name in ("eps1", "eps2", "eta"):
             real(f"gains.{name}", getattr(self, name), low=0.0, high=1.0, low_open=True,
                  high_open=True)
+        self._check_outer_gains()
         for name in (
             "c1", "c2", "k_s", "kappa", "tanh_steepness", "chi", "psi", "alpha", "beta",
             "chi_min", "phi_min", "s_regularisation", "coth_regularisation",
@@ -122,6 +124,20 @@ class FTSMCGains:
                     f"{lo} <= {init} <= {hi} ([{getattr(self, lo)}, {getattr(self, hi)}])",
                     getattr(self, init),
                 )
+
+    def _check_outer_gains(self) -> None:
+        """Eq. (5)'s outer gains ``eps_i**(gamma_i - rho_i)`` must be finite: with eps < 1 a
+        large rho overflows them (rho1 = 238 at eps1 = 0.05 does)."""
+        for i in (1, 2):
+            eps, gamma, rho = (getattr(self, f"{n}{i}") for n in ("eps", "gamma", "rho"))
+            try:
+                outer = eps ** (gamma - rho)
+            except OverflowError:
+                outer = math.inf
+            if not math.isfinite(outer):
+                raise ConfigError(f"gains.rho{i}",
+                                  f"eps{i}**(gamma{i} - rho{i}) finite (Eq. 5's outer gain; "
+                                  f"eps{i} = {eps:g}, gamma{i} = {gamma:g})", rho)
 
     def to_dict(self) -> dict[str, float]:
         """All gains as a plain dict (for logs and scenario files)."""

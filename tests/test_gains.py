@@ -107,3 +107,12 @@ def test_paper_gains_are_the_printed_values():
     assert (p.kappa, p.k_s, p.eps1, p.eps2, p.psi) == (15, 0.5, 0.04, 0.07, 7)
     with pytest.raises(ConfigError, match="example must satisfy"):
         paper_gains("cartpole")
+
+
+@pytest.mark.parametrize(("name", "value"), [("rho1", 238.0), ("rho2", 282.0)])
+def test_a_rho_that_overflows_the_outer_gain_is_refused_by_name(name, value):
+    """Found by the scenario fuzzer: eps**(gamma - rho) of Eq. (5) overflows for a large rho
+    (eps < 1), which raised a bare OverflowError while the surface was built."""
+    with pytest.raises(ConfigError, match=f"gains.{name}.*finite") as refused:
+        FTSMCGains(**{name: value})
+    assert str(value) in str(refused.value)

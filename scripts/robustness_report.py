@@ -254,9 +254,19 @@ def _limit_lines(limits: dict) -> str:
 
 
 def render(box_text, corner_ok, corner_n, stress_text, limits, lqr_text, numbers) -> str:
-    """The page: fixed prose around the generated tables."""
-    b = numbers["box"]
-    lo, hi = b["ci95"]
+    """The page: fixed prose around the generated tables, one function per section."""
+    return "".join((
+        _intro_section(numbers),
+        _box_section(box_text, numbers),
+        _corners_section(corner_ok, corner_n),
+        _stress_section(stress_text, limits),
+        _lqr_section(lqr_text),
+        _supervisor_section(),
+    ))
+
+
+def _intro_section(numbers) -> str:
+    """Title, how to regenerate, and the run conditions."""
     return f"""# Swing-up robustness
 
 The rig's main job is the swing-up (`ftsmc run swingup`): energy pumping from hanging, a catch,
@@ -272,7 +282,14 @@ python scripts/robustness_report.py        # writes this page and docs/robustnes
 and {numbers["load_1min"][1]:.1f} at the end, on a shared 2-core machine: the results do not
 depend on it, the wall time does).{_partial(numbers["partial"])}
 
-## The uncertainty box
+"""
+
+
+def _box_section(box_text, numbers) -> str:
+    """The uncertainty box study: its spec, success rate and plots."""
+    b = numbers["box"]
+    lo, hi = b["ci95"]
+    return f"""## The uncertainty box
 
 `examples/sweeps/robustness.toml`: cart and pole mass x0.8-1.2, pole length x0.9-1.1, cart
 Coulomb friction 0-1.5 N, viscous damping (cart and pivot) x0.5-5 (log-uniform), the plant's
@@ -298,14 +315,24 @@ plots the best two; with no failure it keeps the spec's first two):
 
 ![metric distributions](robustness/box_distributions.png)
 
-## The corners
+"""
+
+
+def _corners_section(corner_ok, corner_n) -> str:
+    """The 32 corner draws of the box."""
+    return f"""## The corners
 
 `examples/sweeps/robustness_corners.toml`: 32 draws, every factor at one of its two extremes,
 disturbances at full amplitude. {corner_ok} of {corner_n} succeed (the issue asks for at least
 31). `make test` runs the same 32 draws
 (`tests/test_swingup.py::test_swingup_survives_the_corners_of_the_uncertainty_box`).
 
-## One-factor stress limits
+"""
+
+
+def _stress_section(stress_text, limits) -> str:
+    """The one-factor stress tests and their limits."""
+    return f"""## One-factor stress limits
 
 `examples/sweeps/stress/*.toml`: one factor on a grid, everything else nominal, five start
 angles across pi +- 0.35 rad at each value, 1 mrad angle and 0.5 mm position noise. The constant
@@ -327,7 +354,12 @@ stalls short of the top, the next passes it at about 3 rad/s, too fast for the c
 Identified parameters in the nominal model (`CartPoleParameters`) would remove that mismatch
 (not measured here).
 
-## FTSMC against an LQR inner loop
+"""
+
+
+def _lqr_section(lqr_text) -> str:
+    """FTSMC against an LQR inner law on the same draws."""
+    return f"""## FTSMC against an LQR inner loop
 
 `examples/sweeps/robustness_lqr.toml`: the first 40 draws of the box (same seed, so the same
 plants and disturbances) with the LQR baseline (`ftsmc.baselines.LinearStateFeedback.lqr`) as
@@ -335,7 +367,12 @@ the inner law of the same supervisor (`controller.inner = "lqr"`), against the F
 the box study on those draws.
 
 {lqr_text}
-## The supervisor
+"""
+
+
+def _supervisor_section() -> str:
+    """What the supervisor does (fixed prose: it describes code, not a run)."""
+    return """## The supervisor
 
 What makes the swing-up independent of the nominal parameters (`ftsmc/swingup.py`; the gains
 are `SupervisorGains`, listed in `docs/scenarios.md`):

@@ -155,6 +155,29 @@ def test_info_reports_a_damaged_summary(intact, tmp_path):
     assert r.kept == sum(_content(intact.read_bytes())["messages"].values())
 
 
+def test_a_metadata_record_with_a_damaged_name_is_dropped_not_kept_altered(intact, tmp_path):
+    """Metadata has no CRC in MCAP; the CRC-checked summary's metadata index names every
+    record at its offset. The fuzzer zeroed the first letter of ``dependencies``: recover kept
+    a record named ``\\x00ependencies``. Now it is dropped and reported as damage."""
+    data = intact.read_bytes()
+    ranges = _metadata_ranges(data)
+    start, _end = ranges["dependencies"]
+    name_at = start + 9 + 4  # opcode, length, then the name's u32 length
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(data[:name_at] + b"\x00" + data[name_at + 1 :])
+    d = info(damaged)
+    assert not d["complete"]
+    fixed = tmp_path / "fixed.mcap"
+    r = recover(damaged, fixed)
+    got = _content(fixed.read_bytes())
+    original = _content(data)
+    assert set(got["metadata"]) == set(original["metadata"]) - {"dependencies"} | {"recovery"}
+    assert got["messages"] == original["messages"]
+    (lost,) = [g for g in r.damage if g.offset == start]
+    assert "'\\x00ependencies'" in lost.reason and "metadata index" in lost.reason
+    assert lost.length == _end - start
+
+
 def test_every_chunk_carries_a_crc_that_info_checks(intact):
     d = info(intact)
     assert d["complete"] and d["chunks_verified"] == d["chunk_count"] > 10
@@ -334,8 +357,9 @@ def small(tmp_path_factory):
 @given(data=st.data())
 def test_fuzz_reader_and_recover_on_mutated_logs(small, tmp_path, data):
     """No traceback; a recovered log is valid, holds only messages of the intact log, every
-    chunk the mutation did not touch, and no metadata that differs from the intact log's
-    (metadata records carry no CRC in MCAP: one the mutation hit may be kept altered if it
+    chunk the mutation did not touch, no metadata name the intact log lacks (a damaged name is
+    caught by the summary's metadata index) and no metadata that differs from the intact log's
+    (metadata records carry no CRC in MCAP: a value the mutation hit may be kept altered if it
     still parses, and ``info`` reports the data section's CRC mismatch)."""
     original, content, chunks, meta_ranges = small
     kind, *_ = m = data.draw(mutations(len(original)))

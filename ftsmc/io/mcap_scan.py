@@ -7,7 +7,11 @@ its declared size and match its CRC-32 (the MCAP spec's ``uncompressed_crc``; ch
 without one are counted as unverified). A record that fails is skipped when the next record
 header right after it is plausible (its length field was intact); otherwise the scan
 resynchronises at the next byte offset where a record that passes every check starts, so
-the intact chunks after a damaged stretch are kept. Every stretch skipped is reported as a
+the intact chunks after a damaged stretch are kept. Metadata records carry no CRC in MCAP: when
+the summary passed its CRC, a metadata record is kept only if the summary's metadata index
+lists it at its offset under its name (a damaged name is dropped as damage, not kept altered);
+without a verified summary (a cut file) they are kept as read. Every stretch skipped is
+reported as a
 :class:`Damage` (bytes, the message time span it covered when known, messages lost when the
 message indexes or the summary say). A file that is not MCAP at all raises one
 :class:`~ftsmc.errors.ConfigError` naming the file.
@@ -119,6 +123,10 @@ class Scan:
     problems: list[str] = field(default_factory=list)
     #: Schema and Channel records of the summary (copies of the data section's).
     summary_definitions: list = field(default_factory=list)
+    #: Metadata index records of the summary (offset, length and name of each metadata record).
+    metadata_indexes: list[MetadataIndex] = field(default_factory=list)
+    #: Whether the summary section matched the footer's CRC (False: absent, unchecked or bad).
+    summary_verified: bool = False
 
     @property
     def messages(self) -> list[Message]:
@@ -169,6 +177,7 @@ class _Scanner:
         self.out = result
         self.in_summary = False
         self.last_damage: Damage | None = None  # a damaged chunk whose indexes follow it
+        self.metadata_at: list[tuple[int, int, Metadata]] = []  # (offset, end, record)
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> Scan:
@@ -231,11 +240,15 @@ class _Scanner:
             out.statistics = rec
         elif opcode == Opcode.CHUNK_INDEX:
             out.chunk_indexes.append(rec)
+        elif opcode == Opcode.METADATA_INDEX:
+            out.metadata_indexes.append(rec)
         elif self.in_summary and isinstance(rec, (Schema, Channel)):
             out.summary_definitions.append(rec)
         elif not self.in_summary and isinstance(rec, (Schema, Channel, Message, Attachment,
                                                       Metadata)):
             out.records.append(rec)
+            if opcode == Opcode.METADATA:
+                self.metadata_at.append((pos, end, rec))
 
     # ------------------------------------------------------------------ one record
     def _declared_end(self, pos: int) -> int | None:
@@ -331,11 +344,14 @@ class _Scanner:
         crc = zlib.crc32(self.buf[start : pos + 9 + 16])
         if crc != footer.summary_crc:
             self.out.problems.append("the summary does not match its CRC")
+        else:
+            self.out.summary_verified = True
 
     # ------------------------------------------------------------------ after the loop
     def _after(self) -> None:
         """Time spans of damage from the summary, and the summary checked against the data."""
         out = self.out
+        _metadata_checked(self)
         for d in out.damage:
             for ci in out.chunk_indexes:
                 if d.offset <= ci.chunk_start_offset < d.offset + d.length:
@@ -354,6 +370,22 @@ class _Scanner:
         if st.chunk_count != out.chunks:
             out.problems.append(f"the summary counts {st.chunk_count} chunks, {out.chunks} "
                                 "are intact")
+
+
+def _metadata_checked(scanner: _Scanner) -> None:
+    """Drop, as damage, every metadata record the verified summary's index does not list at
+    its offset under its name (MCAP gives metadata no CRC; its index is under the summary's)."""
+    out = scanner.out
+    if not out.summary_verified:
+        return
+    listed = {(ix.offset, ix.name) for ix in out.metadata_indexes}
+    for pos, end, rec in scanner.metadata_at:
+        if (pos, rec.name) in listed:
+            continue
+        out.records = [r for r in out.records if r is not rec]
+        out.damage.append(Damage(pos, end - pos, f"metadata record {rec.name!r} at byte {pos} "
+                                 "is not in the summary's metadata index"))
+    out.damage.sort(key=lambda d: d.offset)
 
 
 def _parse(opcode: int, body: bytes):

@@ -19,12 +19,15 @@ __all__ = ["IGNORE_FP_ERRORS", "LIBM_COSH", "LIBM_POWER", "LIBM_TANH_BY_EXPM1", 
 IGNORE_FP_ERRORS = {"over": "ignore", "invalid": "ignore", "divide": "ignore"}
 
 
-def _loops(name: str) -> dict:
+def _baseline_loop_only(name: str) -> bool:
+    """Whether numpy's float64 loops of the ufunc ``name`` are all its baseline loop on this CPU
+    (no SIMD variant dispatched); False where numpy (< 2.2) cannot say."""
     try:
         from numpy.lib.introspect import opt_func_info
     except ImportError:  # pragma: no cover - numpy < 2.2 cannot say
-        return {}
-    return opt_func_info(func_name=f"^{name}$", signature="^d+$").get(name, {})
+        return False
+    loops = opt_func_info(func_name=f"^{name}$", signature="^d+$").get(name, {})
+    return bool(loops) and all(v["current"].startswith("baseline") for v in loops.values())
 
 
 def _numpy_calls_libm(name: str, numpy_fn, python_fn) -> bool:
@@ -32,10 +35,8 @@ def _numpy_calls_libm(name: str, numpy_fn, python_fn) -> bool:
     (no SIMD variant dispatched), which for ``cosh`` and ``power`` calls the C library's
     function element by element as :mod:`math` and ``float.__pow__`` do; also checked on a
     sample of arguments (``numpy_fn`` and ``python_fn`` of the same array)."""
-    loops = _loops(name)
-    if not loops or not all(v["current"].startswith("baseline") for v in loops.values()):
-        return False
-    return bool(np.array_equal(numpy_fn(_PROBE), python_fn(_PROBE)))
+    return _baseline_loop_only(name) and bool(np.array_equal(numpy_fn(_PROBE),
+                                                             python_fn(_PROBE)))
 
 
 _PROBE = np.linspace(0.0, 40.0, 1001)
@@ -83,8 +84,7 @@ def _tanh_probe() -> np.ndarray:
 
 
 def _tanh_by_expm1_is_exact() -> bool:
-    loops = _loops("expm1")
-    if not loops or not all(v["current"].startswith("baseline") for v in loops.values()):
+    if not _baseline_loop_only("expm1"):
         return False
     probe = _tanh_probe()
     return bool(np.array_equal(_tanh_by_expm1(probe),

@@ -43,10 +43,8 @@ def flatten(tree: dict, prefix: str = "") -> dict[str, float]:
 def better_when_higher(name: str) -> bool:
     """Rates and ratios are better high; times, costs, slowdowns and sizes are better low."""
     leaf = name.rsplit(".", 1)[-1]
-    if leaf.endswith(("_per_s", "_over_plant_only", "_over_mj_step", "_over_dm_control",
-                      "_over_single_env", "_over_bare_physics", "_physics_share")):
-        return True
-    return False
+    return leaf.endswith(("_per_s", "_over_plant_only", "_over_mj_step", "_over_dm_control",
+                          "_over_single_env", "_over_bare_physics", "_physics_share"))
 
 
 def best(runs: list[dict[str, float]], name: str) -> float:

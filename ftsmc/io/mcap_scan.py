@@ -351,7 +351,7 @@ class _Scanner:
     def _after(self) -> None:
         """Time spans of damage from the summary, and the summary checked against the data."""
         out = self.out
-        _metadata_checked(self)
+        self._check_metadata()
         for d in out.damage:
             for ci in out.chunk_indexes:
                 if d.offset <= ci.chunk_start_offset < d.offset + d.length:
@@ -371,21 +371,24 @@ class _Scanner:
             out.problems.append(f"the summary counts {st.chunk_count} chunks, {out.chunks} "
                                 "are intact")
 
-
-def _metadata_checked(scanner: _Scanner) -> None:
-    """Drop, as damage, every metadata record the verified summary's index does not list at
-    its offset under its name (MCAP gives metadata no CRC; its index is under the summary's)."""
-    out = scanner.out
-    if not out.summary_verified:
-        return
-    listed = {(ix.offset, ix.name) for ix in out.metadata_indexes}
-    for pos, end, rec in scanner.metadata_at:
-        if (pos, rec.name) in listed:
-            continue
-        out.records = [r for r in out.records if r is not rec]
-        out.damage.append(Damage(pos, end - pos, f"metadata record {rec.name!r} at byte {pos} "
-                                 "is not in the summary's metadata index"))
-    out.damage.sort(key=lambda d: d.offset)
+    def _check_metadata(self) -> None:
+        """Drop, as damage, every metadata record the verified summary's index does not list
+        at its offset under its name (MCAP gives metadata no CRC; its index is under the
+        summary's)."""
+        out = self.out
+        if not out.summary_verified:
+            return
+        listed = {(ix.offset, ix.name) for ix in out.metadata_indexes}
+        unlisted = [(pos, end, rec) for pos, end, rec in self.metadata_at
+                    if (pos, rec.name) not in listed]
+        if not unlisted:
+            return
+        dropped = {id(rec) for _, _, rec in unlisted}
+        out.records = [r for r in out.records if id(r) not in dropped]
+        out.damage.extend(Damage(pos, end - pos, f"metadata record {rec.name!r} at byte {pos} "
+                                 "is not in the summary's metadata index")
+                          for pos, end, rec in unlisted)
+        out.damage.sort(key=lambda d: d.offset)
 
 
 def _parse(opcode: int, body: bytes):

@@ -17,7 +17,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.linalg
 
 from .controller import Controller, saturate, sgn
 from .errors import ConfigError
@@ -161,6 +160,8 @@ class LinearStateFeedback(Controller):
         B = np.array([[0.0], [b0]])
         q = vector("lqr.q", q, 2, low=0.0, low_open=True)
         R = np.array([[_positive("lqr.r_weight", r_weight)]])
+        import scipy.linalg  # here, not at the top: scipy costs ~1 s of every CLI start
+
         P = scipy.linalg.solve_continuous_are(A, B, np.diag(q), R)
         K = np.linalg.solve(R, B.T @ P).ravel()
         return cls(model, (K[0], K[1]), dt, u_limit, name="lqr")

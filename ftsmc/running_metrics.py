@@ -20,7 +20,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.fft
 
 from . import metrics
 from .errors import ConfigError
@@ -164,6 +163,8 @@ class RunningSummary:
             u = np.interp(np.linspace(t[0], t[-1], n), t, u)
         u -= u.mean()  # u is this method's own copy
         # DCT-II bin k is the even extension's FFT bin k, at k fs / (2 n) Hz, same power.
+        import scipy.fft  # here, not at the top: scipy costs ~1 s of every CLI start
+
         c = scipy.fft.dct(u, type=2, overwrite_x=True)
         total = float(np.dot(c, c))
         if total == 0.0:

@@ -213,3 +213,18 @@ def test_the_checks_see_what_they_forbid():
         "sub.add_parser('y')\nparser.parse_args()\nd.add(1)\n")]
     assert found == ["import argparse", "from argparse import Namespace", ".add_argument(...)",
                      ".add_parser(...)", ".parse_args(...)"]
+
+
+def test_starting_the_cli_imports_no_heavy_package():
+    # Every `ftsmc` command and every emulator child starts through ftsmc.cli.main, which imports
+    # each subcommand module: a top-level scipy import there cost ~1 s of each start (and ~2 min
+    # of the test suite's emulator starts). Such packages are imported where they are used.
+    import subprocess
+    import sys
+
+    heavy = ("scipy", "mujoco", "rerun", "matplotlib", "dm_control", "ray", "gymnasium", "mcap")
+    code = ("import sys, ftsmc.cli.main; "
+            f"print(' '.join(m for m in {heavy!r} if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120, check=True)
+    assert proc.stdout.split() == [], f"imported at CLI start: {proc.stdout.split()}"

@@ -294,18 +294,25 @@ def _colour_counts(img: np.ndarray, x: tuple[float, float], y: tuple[float, floa
     }
 
 
-def _start_stock_viewer(target: Path, log: Path):
+def _start_stock_viewer(target: Path, log: Path, displayfd: list[int]):
     """One try: Xvfb on a display of its own, then ``rerun --port P TARGET`` on it; returns
-    ``(xvfb, viewer, client)``, or ``(xvfb, viewer, None)`` if the viewer exited first."""
+    ``(xvfb, viewer, client)``, or ``(xvfb, viewer, None)`` if the viewer exited first.
+
+    The read end of Xvfb's ``-displayfd`` pipe is appended to ``displayfd`` and must stay open
+    until Xvfb has ended: Xvfb writes its display number again at every server reset (when its
+    last client disconnects, as the viewer's first probe connection does), and a write to a
+    closed pipe is fatal to it ("Cannot write display number to fd", seen in 3 of 8 starts when
+    the pipe was closed after the first read; the viewer then fails with "Failed to open
+    connection to X server")."""
     import rerun as rr
 
     read_end, write_end = os.pipe()
+    displayfd.append(read_end)
     xvfb = subprocess.Popen(
         ["Xvfb", "-displayfd", str(write_end), "-screen", "0", "1400x900x24", "-nolisten", "tcp"],
         pass_fds=(write_end,), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     os.close(write_end)
     display = os.read(read_end, 16).decode().strip()  # written once the server is up
-    os.close(read_end)
     assert display, "Xvfb did not start"
     port = _free_port()
     with open(log, "a") as err:
@@ -333,13 +340,12 @@ def _stock_viewer(target: Path, log: Path):
     display of its own; yields a ``rerun.Viewer`` client of Rerun's viewer-control API (which
     asks for state and screenshots and changes nothing in how the viewer loads).
 
-    Up to three tries: on the loaded test machine the viewer now and then exits at start with
-    "Failed to open connection to X server" on a display Xvfb had just reported ready (seen
-    twice in runs beside two busy loops; the log keeps each try's output)."""
+    Up to three tries, each logged: a viewer that exits at start is started again."""
     procs: list[subprocess.Popen] = []
+    displayfd: list[int] = []
     try:
         for _ in range(3):
-            xvfb, viewer, client = _start_stock_viewer(target, log)
+            xvfb, viewer, client = _start_stock_viewer(target, log, displayfd)
             procs += [viewer, xvfb]
             if client is not None:
                 break
@@ -353,6 +359,8 @@ def _stock_viewer(target: Path, log: Path):
             if proc.poll() is None:
                 proc.terminate()
                 proc.wait(timeout=30)
+        for fd in displayfd:  # only now: Xvfb has ended (see _start_stock_viewer)
+            os.close(fd)
 
 
 def _pole_below_cart_px(png: bytes) -> float | None:

@@ -32,9 +32,10 @@ demo: sync
 test: sync-dev system-deps
 	$(UV) lock --check --quiet
 	$(BIN)/ruff check .
-	# Logic tests on two workers (a test file each), then the real-time emulator and viewer
-	# tests one at a time (tests/conftest.py, SERIAL_FILES).
-	$(BIN)/python -m pytest -q -n 2 --dist loadfile -m "not serial"
+	# Logic tests on three workers, test by test (work stealing evens out the long tests; the
+	# emulator soak, two minutes mostly asleep, starts first), then the real-time emulator and
+	# viewer tests one at a time (tests/conftest.py: SERIAL_FILES, markers serial and realtime).
+	$(BIN)/python -m pytest -q -n 3 --dist worksteal -m "not serial"
 	$(BIN)/python -m pytest -q -m serial
 
 lint: sync-dev

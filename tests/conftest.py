@@ -16,15 +16,16 @@ settings.register_profile(
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "project"))
 
 
-#: Test files that drive the device emulator in real time (some under SCHED_FIFO) or start a
-#: real viewer on Xvfb: `make test` runs them one at a time, after the rest has run on two
-#: workers. Two of them side by side compete for the same cores and real-time priority (seen:
-#: an identified delay 1.6 ms off, the viewer failing to reach its X server three times).
-SERIAL_FILES = frozenset({
-    "test_dm_env_conformance.py", "test_emulator.py", "test_gym.py", "test_hardware_adapter.py",
-    "test_hardware_backend.py", "test_hardware_swingup.py", "test_homing.py",
-    "test_identification.py", "test_interface_conformance.py", "test_rerun.py",
-    "test_rerun_web.py", "test_rig_cli.py", "test_safety.py", "test_transport.py"})
+#: Test files that drive the device emulator in real time or start a real viewer on Xvfb:
+#: `make test` runs them (and every test marked ``realtime`` or ``serial``) one at a time, after
+#: the rest has run on three workers. Two of them side by side compete for the same cores and
+#: real-time priority (seen: an identified delay 1.6 ms off, the viewer failing to reach its X
+#: server three times). Tests whose emulator runs in lockstep (its clock advances per command)
+#: do not depend on scheduling and run on the workers, wherever their file is.
+SERIAL_FILES = frozenset({"test_emulator.py", "test_identification.py", "test_rerun.py",
+                          "test_rerun_web.py", "test_rig_cli.py", "test_transport.py"})
+#: Started first, so that their minutes of mostly sleeping overlap the workers' logic tests.
+FIRST_FILES = ("test_emulator_soak.py",)
 
 
 def pytest_configure(config):
@@ -32,14 +33,17 @@ def pytest_configure(config):
         "markers", "realtime: depends on wall-clock scheduling (tolerances from the measured "
         "latency, docs/hardware.md); deselect with -m 'not realtime'")
     config.addinivalue_line(
-        "markers", "serial: real-time emulator or viewer test, run alone (SERIAL_FILES); "
-        "`make test` runs -m 'not serial' on two workers, then -m serial")
+        "markers", "serial: real-time emulator or viewer test, run alone (SERIAL_FILES, or "
+        "marked); `make test` runs -m 'not serial' on the workers, then -m serial")
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
         if item.path.name in SERIAL_FILES or item.get_closest_marker("realtime"):
             item.add_marker(pytest.mark.serial)
+    # A stable sort: FIRST_FILES' tests lead, everything else keeps its order (xdist's work
+    # stealing gives each worker a contiguous share of the collection, in order, to start with).
+    items.sort(key=lambda item: item.path.name not in FIRST_FILES)
 
 
 @pytest.fixture(scope="session")

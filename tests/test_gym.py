@@ -164,6 +164,7 @@ def test_bad_options_name_the_option(options, name):
     assert info.value.parameter == name
 
 
+@pytest.mark.serial  # the emulator runs in real time here
 @pytest.mark.slow
 def test_hardware_backend_on_the_emulator_truncates_at_the_duration():
     from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess

@@ -189,6 +189,7 @@ def test_guard_takes_every_real_scalar_as_a_float(good):
     assert type(force) is float and force == float(good) and stop is None
 
 
+@pytest.mark.serial  # the emulator runs in real time here
 @pytest.mark.parametrize("bad", [np.array([19j]), np.array([15 + 15j]), np.array(["2.0"])],
                          ids=repr)
 def test_a_complex_command_never_reaches_the_emulated_device(tmp_path, bad):

@@ -303,9 +303,12 @@ CHILD = textwrap.dedent("""
                     calibration=EmulatorOptions().calibration_dict())
     def loop():
         ts = env.reset()
-        print("running", flush=True)
+        steps = 0
         while True:  # +-0.8 N keeps the cart near the centre, far from the end stops
             ts = env.step(np.array([0.8 if ts.observation["x"] < 0.02 else -0.8]))
+            steps += 1
+            if steps == 200:  # counted, not timed: a descheduled child is only slower
+                print("running", flush=True)
     if sys.argv[2] == "with":
         with env:
             loop()
@@ -322,8 +325,7 @@ def test_signal_stops_the_motor_before_the_process_ends(rig, sig, style):
                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                              preexec_fn=default_sigint)
     try:
-        assert child.stdout.readline().strip() == "running"
-        time.sleep(0.2)
+        assert child.stdout.readline().strip() == "running"  # 200 commands sent
         child.send_signal(sig)
         _, err = child.communicate(timeout=60)  # a child beside busy loops exits slowly
     finally:
@@ -338,7 +340,7 @@ def test_signal_stops_the_motor_before_the_process_ends(rig, sig, style):
     frames = host_frames(emu)
     assert ends_with_zero_then_disarm(frames)
     pushes = {("FORCE_COMMAND", REFERENCE_CALIBRATION.motor_command(f)) for f in (0.8, -0.8)}
-    assert sum(frame in pushes for frame in frames) >= 100  # +-0.8 N ran for 0.2 s
+    assert sum(frame in pushes for frame in frames) >= 200  # each of the child's commands
 
 
 # -- faults ---------------------------------------------------------------------------------

@@ -5,10 +5,10 @@ with its own perturbed model, guard, sensors, disturbances and seed, all validat
 single-env constructor) and steps their compiled models (``env.rig_physics``, an
 :class:`ftsmc.envs.rig_physics.RigPhysics`) on one :class:`mujoco.batch.Batch`: MuJoCo 4's thread
 pool runs the ``N`` simulations of a step in C (bit-identical to one ``mj_step`` loop per
-simulation, at any thread count), each on its own compiled model (``Batch.set_models``). Everything
-the single env does in Python around ``mj_step`` is done here on arrays of shape ``(N,)``, in the
-same order and with the same arithmetic, by the same classes where the speed of the scalar path
-allows:
+simulation, at any thread count), each on its own compiled model's numbers
+(:func:`run_each_on_its_model`). Everything the single env does in Python around ``mj_step`` is
+done here on arrays of shape ``(N,)``, in the same order and with the same arithmetic, by the same
+classes where the speed of the scalar path allows:
 
 1. the safety guard: :class:`ftsmc.envs.safety.GuardArray`, built from each env's
    :class:`~ftsmc.envs.safety.SafetyGuard` configuration (non-finite commands: raise -> the instance
@@ -48,7 +48,7 @@ from .rig_physics import describe_warnings
 from .safety import GuardArray
 from .sensors import MeasurementChain
 
-__all__ = ["BatchMujocoCartPendulum", "VectorDisturbance"]
+__all__ = ["BatchMujocoCartPendulum", "VectorDisturbance", "run_each_on_its_model"]
 
 _OBS = ("theta", "theta_dot", "x", "x_dot")
 #: Disturbances that depend on time only: evaluated once per distinct object and step.
@@ -162,7 +162,9 @@ class BatchMujocoCartPendulum:
         self._qx, self._qth, self._vx, self._vth = a.q_x, a.q_theta, a.v_x, a.v_theta
         self._act, self._pole_body = a.actuator, a.pole_body
         self._batch = b = mj_batch.Batch(first.mj_model, n, nthread=nthread)
-        b.set_models([e.mj_model for e in envs])
+        #: The model fields that differ between the rigs, given per simulation (empty: each
+        #: simulation runs on its rig's own MjModel, ``Batch.set_models``).
+        self.per_rig_fields = run_each_on_its_model(b, [e.mj_model for e in envs])
         self._qpos, self._qvel, self._ctrl = b.bind("qpos"), b.bind("qvel"), b.bind("ctrl")
         self._qacc = b.bind("qacc")
         self._actuator_force = b.bind("actuator_force")
@@ -421,6 +423,52 @@ class BatchMujocoCartPendulum:
         active = self.active.copy()
         active[i] = False
         self._set_active(active)
+
+
+def _model_field(model: mujoco.MjModel, name: str):
+    return np.asarray(getattr(model.opt, name[4:])) if name.startswith("opt.") else \
+        getattr(model, name)
+
+
+def _differing_fields(models: Sequence[mujoco.MjModel]) -> list[str]:
+    """The MjModel arrays and MjOption fields in which any model's bytes differ from the
+    first's (bytes, so that a different nan or a signed zero counts as different too)."""
+    first = models[0]
+    names = [a for a in dir(first) if not a.startswith("_")
+             and isinstance(getattr(first, a), np.ndarray)]
+    names += [f"opt.{a}" for a in dir(first.opt) if not a.startswith("_")
+              and not callable(getattr(first.opt, a))]
+    differing = []
+    for name in names:
+        ref = _model_field(first, name).tobytes()
+        if any(_model_field(m, name).tobytes() != ref for m in models[1:]):
+            differing.append(name)
+    return differing
+
+
+def run_each_on_its_model(batch: mj_batch.Batch, models: Sequence[mujoco.MjModel]
+                          ) -> tuple[str, ...]:
+    """Make simulation ``i`` of ``batch`` (built on ``models[0]``) run on ``models[i]``.
+
+    The fields in which the models differ (a cart-mass sweep: the masses, inertias and the
+    constants MuJoCo derives from them, 7 fields) become per-simulation values of the batch's one
+    model (``Batch.expand``), copied from each compiled model, so every simulation reads exactly
+    its own model's numbers and the states are bit for bit those of ``Batch.set_models``. Why
+    not ``set_models``: 256 whole models are 256 copies of everything else that each step reads
+    in turn, and the smaller working set made the closed loop at N = 256 faster by 6-22 % (4
+    alternating pairs, ``paper-track``). If a differing field cannot be given per simulation
+    (meshes, textures), the simulations run on the models themselves. Returns the expanded
+    field names (empty when the models are used as they are)."""
+    models = list(models)
+    differing = _differing_fields(models) if len(models) > 1 else []
+    if not set(differing) <= mj_batch.MODEL_FIELDS:
+        batch.set_models(models)
+        return ()
+    for name in differing:
+        values = batch.expand(name)
+        for i, model in enumerate(models):
+            values[i] = _model_field(model, name)
+    return tuple(differing)
 
 
 def _layout(env: MujocoCartPendulum) -> tuple[int, ...]:

@@ -368,3 +368,22 @@ def test_the_batch_times_its_physics_inside_the_loop_it_runs():
     assert batch.physics_time_s > 0.0
     batch.reset()
     assert batch.physics_time_s == 0.0
+
+
+def test_the_batch_gives_only_the_differing_model_fields_per_rig():
+    # A mass sweep differs in the masses, inertias and MuJoCo's constants derived from them;
+    # those become per-simulation values and everything else is the one shared model. The
+    # closed-loop test above pins that the states stay bit for bit each rig's own.
+    from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
+
+    same = BatchMujocoCartPendulum([ftsmc.envs.make("mujoco", rail="unlimited", seed=i)
+                                    for i in range(3)])
+    assert same.per_rig_fields == ()
+    swept = BatchMujocoCartPendulum([ftsmc.envs.make("mujoco", rail="unlimited",
+                                                     cart_mass_scale=s)
+                                     for s in (0.9, 1.0, 1.1)])
+    assert {"body_mass", "body_inertia", "body_subtreemass"} <= set(swept.per_rig_fields)
+    assert not any(f.startswith(("geom_", "opt.", "jnt_")) for f in swept.per_rig_fields)
+    longer = BatchMujocoCartPendulum([ftsmc.envs.make("mujoco", rail="unlimited",
+                                                      pole_length_scale=s) for s in (1.0, 0.8)])
+    assert {"body_ipos", "geom_size"} <= set(longer.per_rig_fields)

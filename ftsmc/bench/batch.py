@@ -11,8 +11,9 @@ unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
   (``exact=False``; equal to an ulp, not bit for bit);
 * ``single_env_closed_loop_steps_per_s``: one run of the same scenario through
   :func:`ftsmc.experiment.runner.run_closed_loop` (the scalar path);
-* ``bare_batch_physics_steps_per_s``: ``mujoco.batch.Batch.step`` on the same 256 models with
-  nothing else (the limit the closed loop approaches), and ``bare_mj_step_per_s`` one
+* ``bare_batch_physics_steps_per_s``: ``mujoco.batch.Batch.step`` on the same 256 models, given to
+  the batch as the closed loop gives them (:func:`ftsmc.envs.batch_mujoco.run_each_on_its_model`),
+  with nothing else (the limit the closed loop approaches), and ``bare_mj_step_per_s`` one
   ``mujoco.mj_step`` loop;
 * ``batch_loop_physics_share``: the share of the closed loop's wall time spent in MuJoCo's
   batched step, timed inside the same run: the same comparison as ``batch_over_bare_physics``
@@ -30,6 +31,7 @@ import time
 
 import mujoco
 
+from ftsmc.envs.batch_mujoco import run_each_on_its_model
 from ftsmc.experiment import runner, scenarios
 from ftsmc.experiment.batch_runner import run_batch
 
@@ -86,7 +88,7 @@ def _bare_rates(name: str, n: int, steps: int, repeats: int) -> tuple[float, flo
     builts = _builts(name, n, 1.0)
     models = [b.env.mj_model for b in builts]
     batch = mj_batch.Batch(models[0], n)
-    batch.set_models(models)
+    run_each_on_its_model(batch, models)  # as the closed loop's batch does
     # The same outputs as the closed loop binds (they are copied after every step).
     batch.bind("qacc")
     batch.bind("actuator_force")

@@ -7,6 +7,11 @@ last one out restores the handler that was there before. So there is exactly one
 exception per signal, and ``with``/``finally`` blocks run in order as it unwinds.
 
 Outside the main thread nothing is installed (Python delivers signals to the main thread only).
+
+:func:`signals_deferred` holds SIGTERM's :class:`Terminated` and Ctrl-C's ``KeyboardInterrupt``
+until a block ends, for writes that must not stop half done: an exception raised by a signal
+handler lands wherever the main thread is, and one inside a log's chunk write left a file that
+its own ``finish`` could no longer complete (seen once in a `make test` run).
 """
 
 from __future__ import annotations
@@ -17,7 +22,7 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
-__all__ = ["SigtermGuard", "Terminated", "sigterm_guard"]
+__all__ = ["SigtermGuard", "Terminated", "sigterm_guard", "signals_deferred"]
 
 
 class Terminated(SystemExit):
@@ -27,10 +32,53 @@ class Terminated(SystemExit):
 _lock = threading.Lock()
 _depth = 0
 _previous: Any = None
+#: Open :func:`signals_deferred` blocks, and the signals that arrived inside them.
+_deferring = 0
+_pending_sigterm = False
+_pending_sigint = False
 
 
 def _on_sigterm(signum, frame):
+    global _pending_sigterm
+    if _deferring:
+        _pending_sigterm = True
+        return
     raise Terminated(128 + signum)
+
+
+def _on_sigint_deferred(signum, frame):
+    global _pending_sigint
+    _pending_sigint = True
+
+
+@contextlib.contextmanager
+def signals_deferred() -> Iterator[None]:
+    """Inside the block, SIGTERM (with a guard held) and SIGINT (with Python's own handler in
+    place) are only noted; at its end the first of them is raised once (:class:`Terminated`,
+    ``KeyboardInterrupt``). Nested blocks raise at the outermost end; outside the main thread
+    nothing changes. Costs two ``signal.signal`` calls per outermost block."""
+    global _deferring, _pending_sigterm, _pending_sigint
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    outermost = _deferring == 0
+    previous_int = None
+    if outermost and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        previous_int = signal.signal(signal.SIGINT, _on_sigint_deferred)
+    _deferring += 1
+    try:
+        yield
+    finally:
+        _deferring -= 1
+        if outermost:
+            if previous_int is not None:
+                signal.signal(signal.SIGINT, previous_int)
+            term, interrupted = _pending_sigterm, _pending_sigint
+            _pending_sigterm = _pending_sigint = False
+            if term:
+                raise Terminated(128 + signal.SIGTERM)
+            if interrupted:
+                raise KeyboardInterrupt
 
 
 class SigtermGuard:

@@ -452,6 +452,40 @@ def test_sigterm_and_sigint_finish_the_file(tmp_path):
                                                 else "KeyboardInterrupt")), status
 
 
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_a_signal_during_a_chunk_write_waits_for_the_chunk(tmp_path, monkeypatch, sig):
+    # A signal's exception lands wherever the main thread is. Delivered in the middle of a chunk
+    # write (here: as the chunk's bytes are about to go out), it used to stop the write half
+    # done, and those rows were lost or the file could not be finished (seen once in make test).
+    # Now the chunk is written whole, then the exception is raised and the log is finished.
+    write_chunk, sent = McapSink._write_chunk, []
+
+    def signalled_write(self, *args, **kwargs):
+        if not sent and self.rows_logged >= 200:  # a chunk in the middle of the run
+            sent.append(sig)
+            os.kill(os.getpid(), sig)  # handled at the next bytecode: inside this write
+        return write_chunk(self, *args, **kwargs)
+
+    monkeypatch.setattr(McapSink, "_write_chunk", signalled_write)
+    path = tmp_path / "signalled.mcap"
+    rows = synthetic_rows(1.0)
+    expected = SystemExit if sig == signal.SIGTERM else KeyboardInterrupt
+    logged = 0
+    with pytest.raises(expected):
+        with run_guard(McapSink(path)) as sink:
+            sink.start(FIELDS, run_info())
+            for row in rows:
+                logged += 1  # counted first: the row whose log_row is signalled is logged
+                sink.log_row(row)
+    assert sent == [sig] and 200 <= logged < len(rows)
+    d = info(path)
+    assert d["complete"]
+    assert d["metadata"]["run_end"]["status"].startswith(
+        "aborted: " + ("SIGTERM" if sig == signal.SIGTERM else "KeyboardInterrupt"))
+    assert int(d["metadata"]["run_end"]["rows"]) == logged  # every row logged is in the file
+    assert len(decoded(path)["/controller"]) == logged
+
+
 def test_recover_a_file_cut_in_the_middle_of_a_chunk(tmp_path):
     path = tmp_path / "run.mcap"
     write_run(path, synthetic_rows(2.0), compact=False)  # the 0.1 s chunks a kill leaves

@@ -69,6 +69,8 @@ from mcap.records import (
     SummaryOffset,
 )
 
+from ftsmc.envs.signals import signals_deferred
+
 from . import RunInfo, json_dumps
 from .cdr import SCHEMAS, encode_log, encode_string, named_values_schema
 from .mcap_info import format_info, info
@@ -310,7 +312,8 @@ class McapSink:
             # gives the GIL back (tried; it ends up slower and less predictable).
             self._next_chunk_t = t + self.chunk_period_s
             self._next_chunk_wall = time.monotonic() + self.chunk_period_s
-            self._flush()
+            with signals_deferred():  # a chunk is written whole, or not begun
+                self._flush()
 
     def log_event(self, t_s: float, kind: str, detail: str) -> None:
         """Log an event; written with the next chunk on ``/events``."""
@@ -326,6 +329,10 @@ class McapSink:
         if not self._started or self._finished:
             return
         self._finished = True
+        with signals_deferred():  # the summary too: a signal now waits for the closed file
+            self._finish_file(metrics)
+
+    def _finish_file(self, metrics: Mapping[str, float]) -> None:
         try:
             self._flush()
             t_end = int(round(self.last_t_s * 1e9)) + self._offset_ns

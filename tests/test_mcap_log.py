@@ -467,16 +467,22 @@ def test_a_signal_during_a_chunk_write_waits_for_the_chunk(tmp_path, monkeypatch
         return write_chunk(self, *args, **kwargs)
 
     monkeypatch.setattr(McapSink, "_write_chunk", signalled_write)
+    # Ctrl-C as a foreground process sees it: an xdist worker, like a shell's background job,
+    # runs with SIGINT ignored.
+    previous_sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
     path = tmp_path / "signalled.mcap"
     rows = synthetic_rows(1.0)
     expected = SystemExit if sig == signal.SIGTERM else KeyboardInterrupt
     logged = 0
-    with pytest.raises(expected):
-        with run_guard(McapSink(path)) as sink:
-            sink.start(FIELDS, run_info())
-            for row in rows:
-                logged += 1  # counted first: the row whose log_row is signalled is logged
-                sink.log_row(row)
+    try:
+        with pytest.raises(expected):
+            with run_guard(McapSink(path)) as sink:
+                sink.start(FIELDS, run_info())
+                for row in rows:
+                    logged += 1  # counted first: the row whose log_row is signalled is logged
+                    sink.log_row(row)
+    finally:
+        signal.signal(signal.SIGINT, previous_sigint)
     assert sent == [sig] and 200 <= logged < len(rows)
     d = info(path)
     assert d["complete"]

@@ -455,12 +455,13 @@ def run_each_on_its_model(batch: mj_batch.Batch, models: Sequence[mujoco.MjModel
     model (``Batch.expand``), copied from each compiled model, so every simulation reads exactly
     its own model's numbers and the states are bit for bit those of ``Batch.set_models``. Why
     not ``set_models``: 256 whole models are 256 copies of everything else that each step reads
-    in turn, and the smaller working set made the closed loop at N = 256 faster by 6-22 % (4
-    alternating pairs, ``paper-track``). If a differing field cannot be given per simulation
+    in turn, and with the smaller working set the closed loop at N = 256 was faster in 8 of 9
+    alternating pairs (two probes, ``paper-track``; median 216,629 -> 251,874 env-steps/s in
+    the second). If a differing field cannot be given per simulation
     (meshes, textures), the simulations run on the models themselves. Returns the expanded
     field names (empty when the models are used as they are)."""
     models = list(models)
-    differing = _differing_fields(models) if len(models) > 1 else []
+    differing = _differing_fields(models)
     if not set(differing) <= mj_batch.MODEL_FIELDS:
         batch.set_models(models)
         return ()

@@ -84,31 +84,38 @@ class VectorDisturbance:
         #: Instances whose disturbance is the zero one.
         self.none_mask = np.array([isinstance(d, dist.NoDisturbance) for d in disturbances])
 
-    def __call__(self, t: float, x1: np.ndarray, x2: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def __call__(self, t: float, x1: np.ndarray, x2: np.ndarray, u: np.ndarray,
+                 cos_x1: np.ndarray | None = None) -> np.ndarray:
+        """The disturbances at ``t``; ``cos_x1`` is ``cos(x1)`` where the caller has it (the
+        paper's pendulum disturbance uses it)."""
         if len(self._groups) == 1 and self._groups[0][2] and not self.zero:
             # One disturbance for every instance: its values are the result.
-            value = _evaluate(self._groups[0][0], t, x1, x2, u)
-            return value if np.shape(value) == (self.n,) else np.full(self.n, value)
+            value = _evaluate(self._groups[0][0], t, x1, x2, u, cos_x1)
+            return value if isinstance(value, np.ndarray) and value.shape == (self.n,) \
+                else np.full(self.n, value)
         out = np.zeros(self.n)
         for d, idx, everyone in self._groups:
             if isinstance(d, dist.NoDisturbance):
                 continue
             if everyone:
-                out[:] = _evaluate(d, t, x1, x2, u)
+                out[:] = _evaluate(d, t, x1, x2, u, cos_x1)
             else:
-                out[idx] = _evaluate(d, t, x1[idx], x2[idx], u[idx])
+                out[idx] = _evaluate(d, t, x1[idx], x2[idx], u[idx],
+                                     None if cos_x1 is None else cos_x1[idx])
         return out
 
 
-def _evaluate(d: dist.Disturbance, t: float, x1: np.ndarray, x2: np.ndarray, u: np.ndarray):
+def _evaluate(d: dist.Disturbance, t: float, x1: np.ndarray, x2: np.ndarray, u: np.ndarray,
+              cos_x1: np.ndarray | None = None):
+    if isinstance(d, dist.PaperPendulumDisturbance):
+        cos = np.cos(x1) if cos_x1 is None else cos_x1
+        return 0.3 * cos + 0.2 * math.cos(math.pi * t) + 0.1 * math.sin(1.5 * t) * u
     if isinstance(d, _TIME_ONLY):
         return d(t, 0.0, 0.0, 0.0)
-    if isinstance(d, dist.PaperPendulumDisturbance):
-        return 0.3 * np.cos(x1) + 0.2 * math.cos(math.pi * t) + 0.1 * math.sin(1.5 * t) * u
     if isinstance(d, dist.Sum):
         total = 0.0
         for term in d.terms:
-            total = total + _evaluate(term, t, x1, x2, u)
+            total = total + _evaluate(term, t, x1, x2, u, cos_x1)
         return total
     return np.array([d(t, float(a), float(b), float(c)) for a, b, c in zip(x1, x2, u,
                                                                           strict=True)])
@@ -216,9 +223,10 @@ class BatchMujocoCartPendulum:
             physics.set_state(*self._initial[:, i])
             mujoco.mj_getState(physics.model, physics.data, b.state[i], spec)
         self._warning_base = b.warning[..., 1].copy()
-        # Warning counters only rise: their sum changes exactly when one of them does, and one
-        # reduction per step is cheaper than comparing every counter.
-        self._warning_sum = int(self._warning_base.sum())
+        # MuJoCo changes a simulation's warning record only when it raises a warning: a copy
+        # of the whole record compared as bytes (a memcmp) tells whether any counter may have
+        # risen, at a tenth of the cost of a reduction over the strided counters.
+        self._warning_bytes = b.warning.tobytes()
         self.active = np.ones(n, dtype=bool)
         self._everyone = True
         self.any_active = True
@@ -270,6 +278,12 @@ class BatchMujocoCartPendulum:
         with this step, :attr:`error` those that failed (both leave :attr:`active`), and
         :attr:`changed` is True when any rig left :attr:`active` during it.
         """
+        self.step_array(force_n)
+        return self.observation()
+
+    def step_array(self, force_n: np.ndarray) -> np.ndarray:
+        """:meth:`step`, returning the observations as :meth:`observation_array` does (the
+        closed loop's form: no dict to build at every period)."""
         if self._needs_reset:
             raise RuntimeError("BatchMujocoCartPendulum: call reset() before the first step()")
         self.changed = False
@@ -284,7 +298,7 @@ class BatchMujocoCartPendulum:
             active = self.active
             ids = np.flatnonzero(active)
             if ids.size == 0:
-                return self.observation()
+                return self.observation_array()
             self._ctrl[:, 0] = np.where(active, force, self._ctrl[:, 0])
         self._physics_step(force, ids)
         qpos, qvel = self._qpos, self._qvel
@@ -303,7 +317,7 @@ class BatchMujocoCartPendulum:
         if stopped is not None or self._period >= self._next_end:
             self._end(stopped)
         self._period += 1
-        return self.observation()
+        return self.observation_array()
 
     def _guard(self, u: np.ndarray):
         """The guard on the true cart positions; refusals fail their rig, stops end theirs."""
@@ -327,9 +341,10 @@ class BatchMujocoCartPendulum:
         except mj_batch.SimulationError as exc:
             for i in exc.ids:
                 self._fail(int(i), f"MuJoCo error: {self._batch.error(int(i))}")
-        numbers = self._batch.warning[..., 1]
-        if numbers.sum() != self._warning_sum:
-            self._check_warnings(numbers)
+        warning = self._batch.warning
+        if warning.tobytes() != self._warning_bytes:
+            self._check_warnings(warning[..., 1])
+            self._warning_bytes = warning.tobytes()
 
     def _advance(self, ids, nstep: int = 1) -> None:
         """MuJoCo's batched step, timed: :attr:`physics_time_s` is how much of a loop's wall
@@ -384,24 +399,32 @@ class BatchMujocoCartPendulum:
         t0, h = self._period * self.dt, self._h
         active = self.active
         for i in range(self._substeps):
-            torque = np.zeros(self.n)
-            for j, fn in self._pole_torque:
-                torque[j] = fn(t0 + i * h)
+            t = t0 + i * h
+            torque = None
+            if self._pole_torque:
+                torque = np.zeros(self.n)
+                for j, fn in self._pole_torque:
+                    torque[j] = fn(t)
             if not self._theta_dist.zero:
                 theta = qpos[:, self._qth]
-                dd = self._theta_dist(t0 + i * h, theta, qvel[:, self._vth], force)
-                c = self._ml * np.cos(theta)
-                # The hinge torque that adds exactly dd to theta'' with the cart free.
-                torque = torque + dd * (self._mxx_jp - c * c) / self._mxx
+                cos_theta = np.cos(theta)  # the disturbance's cos(theta) and the torque's
+                dd = self._theta_dist(t, theta, qvel[:, self._vth], force, cos_theta)
+                c = self._ml * cos_theta
+                # The hinge torque that adds exactly dd to theta'' with the cart free, added
+                # to 0.0 as in the scalar env (which turns -0.0 into 0.0).
+                extra = dd * (self._mxx_jp - c * c) / self._mxx
+                torque = np.add(extra, 0.0, out=extra) if torque is None else torque + extra
+            if torque is None:
+                torque = np.zeros(self.n)
             if self._all_disturbed and self._everyone:
                 qfrc[:, self._vth] = torque
             else:
                 qfrc[:, self._vth] = np.where(self._disturbed & active, torque,
                                               qfrc[:, self._vth])
             for j, fn in self._cart_force:
-                qfrc[j, self._vx] = fn(t0 + i * h)
+                qfrc[j, self._vx] = fn(t)
             for j, fn in self._pole_force:
-                xfrc[j, self._pole_body, 0] = fn(t0 + i * h)
+                xfrc[j, self._pole_body, 0] = fn(t)
             self._advance(ids)
             if i == 0:
                 self._record_diagnostics()
@@ -415,7 +438,6 @@ class BatchMujocoCartPendulum:
                                                      self._warning_base[i],
                                                      self._batch.warning[i, :, 0]))
             self._warning_base = numbers.copy()
-            self._warning_sum = int(numbers.sum())
 
     def _fail(self, i: int, message: str) -> None:
         self.error[i] = message

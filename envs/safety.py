@@ -181,6 +181,19 @@ def soft_limit_stop(position_m: float, limit_m: float) -> str:
             f"{limit_m:g} m")
 
 
+def _all_within(values: np.ndarray, bound: float) -> bool:
+    """A quick sufficient test of ``|v| <= bound`` for every ``v`` of ``values`` (False
+    sends the caller to its exact, element-wise test): with no finite bound (``inf`` or the
+    largest float) it is "every value finite", a count of the finite ones. Two cheap array calls
+    instead of three dearer ones, the all-reduction among them, at every step of a batch."""
+    if bound >= _LARGEST_FLOAT:
+        return np.count_nonzero(np.isfinite(values)) == values.size
+    return bool(np.maximum.reduce(np.abs(values)) <= bound)  # nan compares False
+
+
+_LARGEST_FLOAT = float(np.finfo(float).max)
+
+
 class GuardArray:
     """``N`` :class:`SafetyGuard` s applied to arrays: :meth:`filter` takes the commands
     ``(N,)`` [N] and the cart positions ``(N,)`` [m] of ``N`` rigs and does, rig by rig and with
@@ -203,6 +216,8 @@ class GuardArray:
         self.stop_on_nonfinite = np.array([g.nonfinite == "stop" for g in guards])
         self._rate_limited = bool(np.isfinite(self.max_step_n).any())
         self._finite_force_limit_n = np.minimum(self.force_limit_n, np.finfo(float).max)
+        self._smallest_force_limit_n = float(self._finite_force_limit_n.min())
+        self._smallest_soft_limit_m = float(self.soft_rail_limit_m.min())
         self.reset(n)
 
     def reset(self, n: int | None = None) -> None:
@@ -221,7 +236,8 @@ class GuardArray:
         force = u
         # One check for the usual step: every command finite and within its limit (nan and inf
         # fail it), so that nothing is refused or clamped.
-        within = bool((np.abs(u) <= self._finite_force_limit_n).all())
+        within = _all_within(u, self._smallest_force_limit_n) or \
+            bool((np.abs(u) <= self._finite_force_limit_n).all())
         if not within:
             force, stopped, active = self._nonfinite(u, active, reasons)
         # Checked even on an unlimited rail: a NaN position stops the run, as in the scalar guard.
@@ -257,6 +273,8 @@ class GuardArray:
 
     def _soft_limit(self, x, active, stopped, reasons):
         soft = self.soft_rail_limit_m
+        if _all_within(x, self._smallest_soft_limit_m):
+            return stopped
         inside = np.abs(x) <= soft
         if inside.all():
             return stopped

@@ -52,10 +52,24 @@ class _PendulumModels:
         self._m = stack_floats(c.m for c in constants)
 
     def f_b(self, x1, x2, t):
+        # l (4/3 M - m c c), (2 g M s - m l x2 x2 s c) / den and 2 c / den, operation for
+        # operation, written in place (a numpy call at N = 256 costs mostly its overhead)
         s = np.sin(x1)
         c = np.cos(x1)
-        den = self._l * (self._four_thirds_M - self._m * c * c)
-        return (self._two_g_M * s - self._m_l * x2 * x2 * s * c) / den, 2.0 * c / den
+        den = self._m * c
+        den *= c
+        np.subtract(self._four_thirds_M, den, out=den)
+        den *= self._l
+        centripetal = self._m_l * x2
+        centripetal *= x2
+        centripetal *= s
+        centripetal *= c
+        f = self._two_g_M * s
+        f -= centripetal
+        f /= den
+        b = 2.0 * c
+        b /= den
+        return f, b
 
 
 def pendulum_f_b(model: ReducedPendulumModel, x1, x2) -> tuple[np.ndarray, np.ndarray]:
@@ -245,10 +259,15 @@ class BatchFTSMC:
         s, s12, s_pow = self._surface(x1, x2, r, r_dot, last)
         f, b = self._nominal(x1, x2, t, active)
         cs = self._c * s12  # c1 S1, c2 S2 (Eq. 4), shared by u_eq and the integral
-        equivalent = f - r_ddot + cs[0] + cs[1]
+        equivalent = f - r_ddot
+        equivalent += cs[0]
+        equivalent += cs[1]
         tanh_j_s, tanh_phi_s, tanh_j_b = self._tanhs(s, b)
         direction = tanh_j_s if self._tanh_power else sgn_array(s)
-        reach = self.k_s * s + self.kappa * direction * s_pow
+        reach = self.k_s * s
+        power_term = self.kappa * direction
+        power_term *= s_pow
+        reach += power_term
         if self.kind is Theorem2:
             robust = self.chi * sgn_array(s)
         elif self.kind is Theorem3:
@@ -256,10 +275,14 @@ class BatchFTSMC:
         else:
             robust = self.chi_hat * tanh_phi_s
         inv_b = -1.0 / b
-        u, saturated = self._limit((equivalent + reach + robust) * inv_b)
-        sdot, d_hat, accel = self._sdot(x2, s, f, b, u, equivalent + b * u, last[3])
+        total = equivalent + reach
+        total += robust
+        total *= inv_b
+        u, saturated = self._limit(total)
+        bu = b * u
+        sdot, d_hat, accel = self._sdot(x2, s, f, bu, equivalent + bu, last[3])
         if active is None:
-            integrate = ~saturated if self._limited and saturated.any() else None
+            integrate = ~saturated if self._limited and np.count_nonzero(saturated) else None
         else:
             integrate = ~saturated & active
         chi, phi = self._advance_gains(s, sdot, b, integrate, tanh_phi_s, tanh_j_b)
@@ -287,14 +310,15 @@ class BatchFTSMC:
         powers = self._fn.power(magnitudes, np.where(inner, self._g3, self._r3))
         factor = np.where(inner[:2], 1.0, self._k)
         # m if e >= 0 else -m, as IntegralSlidingSurface.terms ((-k) p is -(k p) exactly)
-        s12 = np.where(e >= 0.0, factor, -factor) * powers[:2]
+        s12 = np.where(e >= 0.0, factor, -factor)
+        s12 *= powers[:2]
         return s, s12, powers[2]
 
     def _nominal(self, x1, x2, t, active):
         """``f, b`` of the nominal models, ``|b|`` floored at ``b_min`` (paper note 14)."""
         f, b = self.model.f_b(x1, x2, t)
         small = np.abs(b) < self.b_min  # never invert a vanishing input gain
-        if small.any():
+        if np.count_nonzero(small):  # (a count is several times cheaper than .any())
             self.b_guard_count += small if active is None else (small & active)
             b = np.where(small, np.where(b >= 0.0, self.b_min, -self.b_min), b)
         return f, b
@@ -327,9 +351,10 @@ class BatchFTSMC:
         low = u < self._minus_u_limit
         return np.where(high, lim, np.where(low, self._minus_u_limit, u)), high | low
 
-    def _sdot(self, x2, s, f, b, u, model_sdot, out):
+    def _sdot(self, x2, s, f, bu, model_sdot, out):
         """``sdot`` (into ``out``) from its source (paper note 10), the filtered residual and
-        the model's acceleration ``f + b u`` (``None`` where the source does not use them)."""
+        the model's acceleration ``f + b u`` (``None`` where the source does not use them);
+        ``bu`` is ``b u``."""
         dt = self.dt
         if self.sdot_source == "model":
             np.copyto(out, model_sdot)
@@ -337,13 +362,22 @@ class BatchFTSMC:
         sdot_f = self._sdot_f
         if self.sdot_source == "observer":
             x2_prev = self._x2_prev
-            residual = (x2 - x2_prev) / dt - self._accel_prev
-            d_hat = np.where(np.isnan(x2_prev), sdot_f,
-                             sdot_f + self._sdot_blend * (residual - sdot_f))
+            step = x2 - x2_prev  # ((x2 - x2_prev) / dt - accel_prev - sdot_f) blend + sdot_f
+            step /= dt
+            step -= self._accel_prev
+            step -= sdot_f
+            step *= self._sdot_blend
+            d_hat = sdot_f + step
+            first = np.isnan(x2_prev)  # no previous x2 (the first step after a reset)
+            if np.count_nonzero(first):
+                d_hat = np.where(first, sdot_f, d_hat)
             np.add(model_sdot, d_hat, out=out)
-            return out, d_hat, f + b * u
+            return out, d_hat, f + bu
         s_prev = self._s_prev
-        raw = np.where(np.isnan(s_prev), model_sdot, (s - s_prev) / dt)
+        raw = (s - s_prev) / dt
+        first = np.isnan(s_prev)  # no previous s (the first step after a reset)
+        if np.count_nonzero(first):
+            raw = np.where(first, model_sdot, raw)
         np.add(sdot_f, self._sdot_blend * (raw - sdot_f), out=out)
         return out, out, None
 
@@ -351,14 +385,19 @@ class BatchFTSMC:
         """The surface integral (Eq. 4), forward Euler, held where it would become nan or while
         the command is clamped, clipped to the integral limit."""
         z = self.z
-        z_new = z + self.dt * (cs[0] + cs[1])
+        z_new = cs[0] + cs[1]  # z + dt (c1 S1 + c2 S2)
+        z_new *= self.dt
+        z_new += z
         lim = self.integral_limit
-        if (np.abs(z_new) > lim).any():  # nan is never beyond: it is held below
+        if np.count_nonzero(np.abs(z_new) > lim):  # nan is never beyond: it is held below
             z_new = np.where(z_new < self._minus_integral_limit, self._minus_integral_limit,
                              np.where(z_new > lim, lim, z_new))
         keep = np.isnan(z_new)
         if integrate is not None:
             keep |= ~integrate
+        elif not np.count_nonzero(keep):
+            self.z = z_new  # nothing held: the usual step
+            return
         self.z = np.where(keep, z, z_new)
 
     def _advance_gains(self, s, sdot, b, integrate, tanh_phi_s, tanh_j_b):
@@ -401,27 +440,47 @@ class BatchFTSMC:
         """Eqs. (27)-(28) / (35)-(36), regularised (paper note 6-8) and projected (paper note 9)."""
         fn = self._fn
         gain = b * tanh_j_b if self._remark3 else np.abs(b)
-        xc = np.minimum(np.abs(phi * s), self.cosh_argument_limit)
+        xc = phi * s
+        np.abs(xc, out=xc)
+        np.minimum(xc, self.cosh_argument_limit, out=xc)
         # cosh(xc)^2 and |sdot|^eta in one call.
         bases = np.empty((2, self.n))
         bases[0] = fn.cosh(xc)
         np.abs(sdot, out=bases[1])
         powers = fn.power(bases, self._two_eta)
         cosh2 = powers[0]  # 0.25 (e^x + e^-x)^2, paper note 6
-        ratio = sdot * s / (s * s + self._s_reg2)  # sdot / s, paper note 7
-        phi_rate = self.alpha * gain * cosh2 * ratio / np.maximum(chi, self.chi_min)
+        # The rates, operation for operation the scalar law's, written in place.
+        ratio = sdot * s  # sdot / s, paper note 7: sdot s / (s s + delta_s^2)
+        s_reg = s * s
+        s_reg += self._s_reg2
+        ratio /= s_reg
+        phi_rate = self.alpha * gain  # alpha gain cosh2 ratio / max(chi, chi_min)
+        phi_rate *= cosh2
+        phi_rate *= ratio
+        phi_rate /= np.maximum(chi, self.chi_min)
         th = tanh_phi_s  # tanh(x), already computed for R(s)
-        coth = th / (th * th + self._c_reg2)  # coth(x), paper note 7
+        coth = th * th  # coth(x), paper note 7: th / (th th + delta_c^2)
+        coth += self._c_reg2
+        np.divide(th, coth, out=coth)
         # sgn(sdot) |sdot|^eta, paper note 8 (np.sign(nan) = nan meets |nan|^eta = nan)
-        chi_rate = self.beta * gain * coth * np.sign(sdot) * powers[1]
-        phi_new = phi + self.dt * phi_rate
-        chi_new = chi + self.dt * chi_rate
+        chi_rate = self.beta * gain
+        chi_rate *= coth
+        chi_rate *= np.sign(sdot)
+        chi_rate *= powers[1]
+        phi_rate *= self.dt  # the estimates plus dt times their rates
+        phi_new = phi + phi_rate
+        chi_rate *= self.dt
+        chi_new = chi + chi_rate
         # paper note 9: projection; a non-finite rate leaves the estimate unchanged.
         phi_ok = np.isfinite(phi_new)
         chi_ok = np.isfinite(chi_new)
         if integrate is not None:
             phi_ok &= integrate
             chi_ok &= integrate
-        phi_proj = np.minimum(np.maximum(phi_new, self.phi_min), self.phi_max)
-        chi_proj = np.minimum(np.maximum(chi_new, self.chi_min), self.chi_max)
-        return np.where(chi_ok, chi_proj, chi), np.where(phi_ok, phi_proj, phi)
+        phi_proj = np.maximum(phi_new, self.phi_min, out=phi_new)
+        np.minimum(phi_proj, self.phi_max, out=phi_proj)
+        chi_proj = np.maximum(chi_new, self.chi_min, out=chi_new)
+        np.minimum(chi_proj, self.chi_max, out=chi_proj)
+        n = self.n  # every estimate updated (the usual step): no selection needed
+        return (chi_proj if np.count_nonzero(chi_ok) == n else np.where(chi_ok, chi_proj, chi),
+                phi_proj if np.count_nonzero(phi_ok) == n else np.where(phi_ok, phi_proj, phi))

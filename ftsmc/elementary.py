@@ -61,14 +61,21 @@ def _tanh_by_expm1(x: np.ndarray) -> np.ndarray:
     # |x| capped at 25: past 22 the branches below give 1.0 exactly (2 / (t + 2) < 2**-54), as
     # the library's own branch does, inf and overflow included; nan stays nan. Tiny |x| gives
     # |x| exactly (2|x| / 2), as the library's x (1 + x) does.
-    a = np.minimum(np.abs(x), 25.0)
+    # (Written in place: at the batch sizes of a study a numpy call costs mostly its overhead,
+    # and a fresh array for each intermediate adds to it.)
+    a = np.abs(x)
+    np.minimum(a, 25.0, out=a)
     # 2|x| for |x| >= 1, else -2|x|: the sign of |x| - 1 (+0.0 at 1 picks the first branch)
-    t = np.expm1(np.copysign(a + a, a - 1.0))
+    t = a + a
+    np.copysign(t, a - 1.0, out=t)
+    np.expm1(t, out=t)
     t2 = t + 2.0
     z = np.divide(t, t2)
     np.negative(z, out=z)
-    np.copyto(z, 1.0 - 2.0 / t2, where=a >= 1.0)
-    return np.copysign(z, x)
+    np.divide(2.0, t2, out=t2)  # 1 - 2 / (t + 2) where |x| >= 1
+    np.subtract(1.0, t2, out=t2)
+    np.copyto(z, t2, where=a >= 1.0)
+    return np.copysign(z, x, out=z)
 
 
 def _tanh_probe() -> np.ndarray:

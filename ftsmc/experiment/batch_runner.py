@@ -217,8 +217,7 @@ class _BatchLoop:
             if mode_row >= 0:
                 row[_MODE] = internals[mode_row]
             before = env.active
-            env.step(u)
-            obs = env.observation_array()
+            obs = env.step_array(u)
             row[_FORCE] = env.applied_force_n
             row[_THETA_DDOT] = env.theta_ddot
             if env.changed:

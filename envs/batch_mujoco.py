@@ -244,7 +244,7 @@ class BatchMujocoCartPendulum:
         self.theta_ddot = np.zeros(n)
         self.x_ddot = np.zeros(n)
         self._plain = self.sensors.plain
-        self._obs = np.stack(self.sensors.reset(*self._initial))
+        self._obs = _read_only(np.stack(self.sensors.reset(*self._initial)))
         self.physics_time_s = 0.0
         self._needs_reset = False
         return self.observation()
@@ -257,9 +257,7 @@ class BatchMujocoCartPendulum:
     def observation_array(self) -> np.ndarray:
         """The latest observation of every rig as one read-only (4, N) array, rows theta [rad],
         theta_dot [rad/s], x [m], x_dot [m/s]; a new array after every :meth:`step`."""
-        view = self._obs.view()
-        view.flags.writeable = False
-        return view
+        return self._obs
 
     def deactivate(self, mask: np.ndarray) -> None:
         """Stop stepping the rigs where ``mask`` is True (their runs are over)."""
@@ -309,11 +307,11 @@ class BatchMujocoCartPendulum:
         measured = true if self._plain else np.stack(self.sensors.measure(*true))
         if self._everyone:
             self.steps += 1
-            self._obs = measured
+            self._obs = _read_only(measured)
         else:
             active = self.active
             self.steps += active
-            self._obs = np.where(active, measured, self._obs)
+            self._obs = _read_only(np.where(active, measured, self._obs))
         if stopped is not None or self._period >= self._next_end:
             self._end(stopped)
         self._period += 1
@@ -445,6 +443,12 @@ class BatchMujocoCartPendulum:
         active = self.active.copy()
         active[i] = False
         self._set_active(active)
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    """``array`` (a fresh one, which only the batch writes), made read-only for its callers."""
+    array.flags.writeable = False
+    return array
 
 
 def _model_field(model: mujoco.MjModel, name: str):

@@ -183,6 +183,10 @@ class BatchFTSMC:
         self._minus_integral_limit = -self.integral_limit
         self._never_saturated = np.zeros(n, dtype=bool)
         self._n_tanh = int(self._tanh_power) + (int(self._remark3) + 1) * self._adaptive_tanh
+        # Rows chi_hat, phi_hat: the two estimates are advanced and projected together.
+        self._estimates_start = np.stack((self._chi_start, self.phi0))
+        self._estimates_min = np.stack((self.chi_min, self.phi_min))
+        self._estimates_max = np.stack((self.chi_max, self.phi_max))
 
     @classmethod
     def from_laws(cls, laws: Sequence[FTSMCLaw], exact: bool = True) -> BatchFTSMC:
@@ -213,8 +217,7 @@ class BatchFTSMC:
         n = self.n
         if mask is None:
             self.z = np.zeros(n)
-            self.chi_hat = self._chi_start.copy()
-            self.phi_hat = self.phi0.copy()
+            self._estimates = np.stack((self._chi_start, self.phi0))
             self.saturated = np.zeros(n, dtype=bool)
             self.b_guard_count = np.zeros(n, dtype=np.int64)
             self._s_prev = np.full(n, math.nan)
@@ -227,8 +230,7 @@ class BatchFTSMC:
         # of the caller's observation.
         mask = np.asarray(mask, dtype=bool)
         self.z = np.where(mask, 0.0, self.z)
-        self.chi_hat = np.where(mask, self._chi_start, self.chi_hat)
-        self.phi_hat = np.where(mask, self.phi0, self.phi_hat)
+        self._estimates = np.where(mask, self._estimates_start, self._estimates)
         self.saturated = np.where(mask, False, self.saturated)
         self.b_guard_count = np.where(mask, 0, self.b_guard_count)
         self._s_prev = np.where(mask, math.nan, self._s_prev)
@@ -285,11 +287,14 @@ class BatchFTSMC:
             integrate = ~saturated if self._limited and np.count_nonzero(saturated) else None
         else:
             integrate = ~saturated & active
-        chi, phi = self._advance_gains(s, sdot, b, integrate, tanh_phi_s, tanh_j_b)
+        estimates = self._advance_gains(s, sdot, b, integrate, tanh_phi_s, tanh_j_b)
         self._integrate_surface(cs, integrate)
-        self._commit(active, x2, s, saturated, chi, phi, d_hat, accel)
-        last[4] = self.chi_hat
-        last[5] = self.phi_hat if self._adaptive_tanh else math.nan
+        self._commit(active, x2, s, saturated, estimates, d_hat, accel)
+        if self._adaptive_tanh:
+            last[4:6] = self._estimates
+        else:
+            last[4] = self._estimates[0]
+            last[5] = math.nan
         np.multiply(equivalent, inv_b, out=last[6])
         np.multiply(reach, inv_b, out=last[7])
         np.multiply(robust, inv_b, out=last[8])
@@ -400,24 +405,36 @@ class BatchFTSMC:
             return
         self.z = np.where(keep, z, z_new)
 
+    @property
+    def chi_hat(self) -> np.ndarray:
+        """The robust gain estimates (N,) (``chi`` itself for Theorem 2)."""
+        return self._estimates[0]
+
+    @property
+    def phi_hat(self) -> np.ndarray:
+        """The tanh steepness estimates (N,) (``phi0`` where the law does not adapt it)."""
+        return self._estimates[1]
+
     def _advance_gains(self, s, sdot, b, integrate, tanh_phi_s, tanh_j_b):
-        """The adaptive gains after this period (Eq. 18, 27-28 or 35-36); unchanged where
-        ``integrate`` (``None``: everywhere) is False."""
-        chi_old, phi_old = self.chi_hat, self.phi_hat
+        """The adaptive gains after this period (Eq. 18, 27-28 or 35-36) as rows chi_hat,
+        phi_hat (2, N); unchanged where ``integrate`` (``None``: everywhere) is False."""
+        old = self._estimates
         if self.kind is Theorem3:
+            chi_old = old[0]
             chi_new = chi_old + self.dt * self.psi * np.abs(s)
             chi_new = np.where(chi_new > self.chi_max, self.chi_max, chi_new)
-            return (chi_new if integrate is None else np.where(integrate, chi_new, chi_old),
-                    phi_old)
+            new = old.copy()
+            new[0] = chi_new if integrate is None else np.where(integrate, chi_new, chi_old)
+            return new
         if self._adaptive_tanh:
-            return self._adapt(s, sdot, b, chi_old, phi_old, integrate, tanh_phi_s, tanh_j_b)
-        return chi_old, phi_old
+            return self._adapt(s, sdot, b, old, integrate, tanh_phi_s, tanh_j_b)
+        return old
 
-    def _commit(self, active, x2, s, saturated, chi, phi, d_hat, accel):
+    def _commit(self, active, x2, s, saturated, estimates, d_hat, accel):
         """Store this period's state, for the instances in ``active`` (``None``: all)."""
         source = self.sdot_source
         if active is None:
-            self.chi_hat, self.phi_hat = chi, phi
+            self._estimates = estimates
             self.saturated = saturated
             if source != "model":
                 self._sdot_f = d_hat
@@ -426,8 +443,7 @@ class BatchFTSMC:
             self._s_prev = s
             self._x2_prev = x2
             return
-        self.chi_hat = np.where(active, chi, self.chi_hat)
-        self.phi_hat = np.where(active, phi, self.phi_hat)
+        self._estimates = np.where(active, estimates, self._estimates)
         self.saturated = np.where(active, saturated, self.saturated)
         if source != "model":
             self._sdot_f = np.where(active, d_hat, self._sdot_f)
@@ -436,9 +452,13 @@ class BatchFTSMC:
         self._s_prev = np.where(active, s, self._s_prev)
         self._x2_prev = np.where(active, x2, self._x2_prev)
 
-    def _adapt(self, s, sdot, b, chi, phi, integrate, tanh_phi_s, tanh_j_b):
-        """Eqs. (27)-(28) / (35)-(36), regularised (paper note 6-8) and projected (paper note 9)."""
+    def _adapt(self, s, sdot, b, estimates, integrate, tanh_phi_s, tanh_j_b):
+        """Eqs. (27)-(28) / (35)-(36), regularised (paper note 6-8) and projected (paper note 9):
+        ``estimates`` (rows chi_hat, phi_hat) after this period."""
         fn = self._fn
+        chi, phi = estimates
+        rates = np.empty((2, self.n))  # chi_hat', phi_hat'
+        chi_rate, phi_rate = rates
         gain = b * tanh_j_b if self._remark3 else np.abs(b)
         xc = phi * s
         np.abs(xc, out=xc)
@@ -454,7 +474,7 @@ class BatchFTSMC:
         s_reg = s * s
         s_reg += self._s_reg2
         ratio /= s_reg
-        phi_rate = self.alpha * gain  # alpha gain cosh2 ratio / max(chi, chi_min)
+        np.multiply(self.alpha, gain, out=phi_rate)  # alpha gain cosh2 ratio / max(chi, chi_min)
         phi_rate *= cosh2
         phi_rate *= ratio
         phi_rate /= np.maximum(chi, self.chi_min)
@@ -463,24 +483,17 @@ class BatchFTSMC:
         coth += self._c_reg2
         np.divide(th, coth, out=coth)
         # sgn(sdot) |sdot|^eta, paper note 8 (np.sign(nan) = nan meets |nan|^eta = nan)
-        chi_rate = self.beta * gain
+        np.multiply(self.beta, gain, out=chi_rate)
         chi_rate *= coth
         chi_rate *= np.sign(sdot)
         chi_rate *= powers[1]
-        phi_rate *= self.dt  # the estimates plus dt times their rates
-        phi_new = phi + phi_rate
-        chi_rate *= self.dt
-        chi_new = chi + chi_rate
+        rates *= self.dt  # the estimates plus dt times their rates
+        new = estimates + rates
         # paper note 9: projection; a non-finite rate leaves the estimate unchanged.
-        phi_ok = np.isfinite(phi_new)
-        chi_ok = np.isfinite(chi_new)
+        ok = np.isfinite(new)
         if integrate is not None:
-            phi_ok &= integrate
-            chi_ok &= integrate
-        phi_proj = np.maximum(phi_new, self.phi_min, out=phi_new)
-        np.minimum(phi_proj, self.phi_max, out=phi_proj)
-        chi_proj = np.maximum(chi_new, self.chi_min, out=chi_new)
-        np.minimum(chi_proj, self.chi_max, out=chi_proj)
-        n = self.n  # every estimate updated (the usual step): no selection needed
-        return (chi_proj if np.count_nonzero(chi_ok) == n else np.where(chi_ok, chi_proj, chi),
-                phi_proj if np.count_nonzero(phi_ok) == n else np.where(phi_ok, phi_proj, phi))
+            ok &= integrate
+        np.maximum(new, self._estimates_min, out=new)
+        np.minimum(new, self._estimates_max, out=new)
+        # every estimate updated (the usual step): no selection needed
+        return new if np.count_nonzero(ok) == ok.size else np.where(ok, new, estimates)

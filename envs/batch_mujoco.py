@@ -223,9 +223,10 @@ class BatchMujocoCartPendulum:
             physics.set_state(*self._initial[:, i])
             mujoco.mj_getState(physics.model, physics.data, b.state[i], spec)
         self._warning_base = b.warning[..., 1].copy()
-        # MuJoCo changes a simulation's warning record only when it raises a warning: a copy
-        # of the whole record compared as bytes (a memcmp) tells whether any counter may have
-        # risen, at a tenth of the cost of a reduction over the strided counters.
+        # A warning counter that rises changes the bytes of the batch's warning record, so a
+        # copy of the whole record compared as bytes (a memcmp) finds every rise, at about a
+        # fifth of the cost of summing the strided counters (3.7 against 20 us per step in
+        # one line profile at N = 256).
         self._warning_bytes = b.warning.tobytes()
         self.active = np.ones(n, dtype=bool)
         self._everyone = True

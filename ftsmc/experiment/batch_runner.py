@@ -161,7 +161,7 @@ def _reference_tables(references: Sequence, dt: float, horizon: int
 
 class _BatchLoop:
     """The batched closed loop of one :func:`run_batch` call: the batch controller and rigs,
-    the reference tables and the record, preallocated as ``(column, period, run)``."""
+    the reference tables and the record, preallocated as ``(period, column, run)``."""
 
     def __init__(self, builts: list[BuiltScenario], nthread: int, exact: bool):
         from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
@@ -180,7 +180,10 @@ class _BatchLoop:
         self.tables, self.ref_index = _reference_tables([b.reference for b in builts],
                                                         self.dt, self.horizon)
         self.cols = _RECORDED + (("mode",) if self.supervised else ())
-        self.rec = np.empty((len(self.cols), self.horizon, self.n))
+        # (period, column, run): a period's row is one contiguous block. Filled here (nan: a
+        # period a run never reached), so that the loop does not pay the first touch of every
+        # page of the record: 6-14 us of a 256-run period in a line profile, 1.8 us after.
+        self.rec = np.full((self.horizon, len(self.cols), self.n), np.nan)
         self.env.reset()
 
     def _references(self):
@@ -209,7 +212,7 @@ class _BatchLoop:
         for k in range(self.horizon):
             r, r_dot, r_ddot = references(k)
             u = compute(k * dt, *obs[:n_state], r, r_dot, r_ddot)
-            row = rec[:, k]
+            row = rec[k]
             row[:4] = obs  # theta, theta_dot, x, x_dot
             row[_U_RAW] = u
             internals = ctrl.internals()
@@ -238,7 +241,7 @@ class _BatchLoop:
         env, built = self.env, self.builts[i]
         if env.error[i] is not None:
             return BatchOutcome(error=env.error[i])
-        data = dict(zip(self.cols, self.rec[:, :length, i], strict=True))
+        data = dict(zip(self.cols, self.rec[:length, :, i].T, strict=True))
         t = np.arange(length) * self.dt
         f, b_gain = _nominal_f_b(built.nominal_model, data["theta"], data["theta_dot"], t)
         predicted = f + b_gain * data["force_n"]

@@ -111,7 +111,7 @@ _FILE_VALUED = ("cart_friction_n", "cart_damping_ns_m", "pivot_damping_nms_rad")
 
 @functools.lru_cache(maxsize=32)
 def _file_values(model_xml: str | None) -> dict[str, float]:
-    from .rig_physics import xml_defaults  # the physics module imports this one
+    from .rig_file import xml_defaults  # loads MuJoCo: on first use, not at import
 
     return xml_defaults(model_xml)
 
@@ -181,7 +181,7 @@ class RigOptions(_Validated):
                           if isinstance(self.model_xml, os.PathLike) else self.model_xml)
             if not os.path.isfile(path):
                 raise ConfigError("model_xml", "the path of an existing MJCF file", path)
-            from .rig_physics import check_model_file  # the physics module imports this one
+            from .rig_file import check_model_file  # loads MuJoCo: on first use
 
             check_model_file(path)
             s("model_xml", path)

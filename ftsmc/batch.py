@@ -217,7 +217,7 @@ class BatchFTSMC:
         n = self.n
         if mask is None:
             self.z = np.zeros(n)
-            self._estimates = np.stack((self._chi_start, self.phi0))
+            self._estimates = self._estimates_start.copy()
             self.saturated = np.zeros(n, dtype=bool)
             self.b_guard_count = np.zeros(n, dtype=np.int64)
             self._s_prev = np.full(n, math.nan)

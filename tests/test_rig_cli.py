@@ -17,6 +17,8 @@ from ftsmc.envs.hardware import (
     StateReport,
 )
 
+SESSION = 0x7E57_0001  # this test's protocol session nonce
+
 
 def latch_watchdog(port: str) -> None:
     """A host that arms and then never commands (as one killed with SIGKILL): WATCHDOG."""
@@ -30,11 +32,12 @@ def latch_watchdog(port: str) -> None:
                         return m
             raise AssertionError(f"no {kind.__name__}")
 
-        t.send(Hello(seq.next()))
+        t.send(Hello(seq.next(), session=SESSION))
         wait_for(DeviceInfo)
-        t.send(Configure(seq.next(), 1000, 2000, 1000, 0, 0))
+        t.send(Configure(seq.next(), 1000, 2000, 1000, 0, 0, -30000, 30000, 1000, 100_000, 250_000,
+                         1000, session=SESSION))
         wait_for(Ack)
-        t.send(Arm(seq.next()))
+        t.send(Arm(seq.next(), session=SESSION))
         wait_for(Ack)
         wait_for(StateReport)  # one that shows the fault: no command for 2 ms
 

@@ -50,6 +50,7 @@ def report(seq: int, last_command_seq: int = 0, applied: int = 0) -> StateReport
         switches=0,
         device_state=DeviceState.ARMED,
         rx_errors=0,
+        foreign_frames=0,
     )
 
 
@@ -165,7 +166,7 @@ def test_command_report_cycle_echoes_every_command():
         echoes, latencies = [], []
         try:
             for k in range(cycles):
-                command = ForceCommand(seq=(65500 + k) & 0xFFFF, motor_command=k - 150)
+                command = ForceCommand(seq=(65500 + k) & 0xFFFF, motor_command=k - 150, session=1)
                 t0 = time.perf_counter()
                 transport.send(command)
                 answer = transport.receive(timeout_s=1.0)
@@ -201,7 +202,8 @@ def test_corrupted_frames_are_counted_by_reason_and_good_frames_survive():
             cobs.encode(bytes(raw) + b"\x07" + crc32c(bytes(raw) + b"\x07").to_bytes(4, "little"))
             + b"\x00",  # extended
             bytes(range(1, 200)) + b"\x00",  # oversize
-            encode_frame(ForceCommand(seq=9, motor_command=1)),  # our own frame echoed back
+            # our own frame echoed back:
+            encode_frame(ForceCommand(seq=9, motor_command=1, session=1)),
             encode_frame(good2),
         ]
     )
@@ -254,8 +256,8 @@ def test_non_finite_commands_write_nothing():
     with open_pty_pair() as pty, SerialTransport(pty.host_port) as transport:
         for value in (math.nan, math.inf, -math.inf, 1.5, 40_000):
             with pytest.raises(ProtocolError):
-                transport.send(ForceCommand(seq=1, motor_command=value))
-        good = ForceCommand(seq=2, motor_command=-5)
+                transport.send(ForceCommand(seq=1, motor_command=value, session=1))
+        good = ForceCommand(seq=2, motor_command=-5, session=1)
         transport.send(good)
         wire = read_everything(pty)
         decoder = FrameDecoder()
@@ -275,7 +277,8 @@ def test_closed_transport_raises_transport_error_naming_port():
         transport.close()
         transport.close()  # idempotent
         assert transport.closed
-        for call in (lambda: transport.send(Heartbeat(seq=1)), lambda: transport.receive(0.01)):
+        for call in (lambda: transport.send(Heartbeat(seq=1, session=1)),
+                     lambda: transport.receive(0.01)):
             with pytest.raises(TransportError, match="closed") as info:
                 call()
             assert info.value.port == pty.host_port
@@ -294,7 +297,7 @@ def test_unplugged_device_gives_read_and_write_errors():
         assert info.value.operation == "read"
         assert "disconnected" in str(info.value)
         with pytest.raises(TransportError) as info:
-            transport.send(Heartbeat(seq=1))
+            transport.send(Heartbeat(seq=1, session=1))
         assert info.value.operation == "write"
         counters = transport.counters()
         assert counters.read_failures == 1 and counters.write_failures == 1
@@ -340,11 +343,12 @@ def test_write_timeout_is_a_transport_error_and_the_next_frame_resynchronises():
         assert info.value.operation == "write"
         assert t.counters().write_failures == 1 and t.counters().frames_out == sent
         stale = read_everything(pty)  # the device catches up
-        t.send(Heartbeat(seq=77))
+        t.send(Heartbeat(seq=77, session=1))
         fresh = read_everything(pty)
-    assert fresh == b"\x00" + encode_frame(Heartbeat(seq=77))  # led by a resync delimiter
+    # led by a resync delimiter:
+    assert fresh == b"\x00" + encode_frame(Heartbeat(seq=77, session=1))
     decoded = FrameDecoder().feed(stale + fresh)
-    assert decoded[-1] == Heartbeat(seq=77)
+    assert decoded[-1] == Heartbeat(seq=77, session=1)
     assert sent <= len(decoded) - 1 <= sent + 1  # the timed-out frame went out whole or not
 
 
@@ -401,8 +405,8 @@ def test_an_open_pyserial_port_can_be_handed_over():
     port = serial.serial_for_url("loop://", baudrate=921_600, timeout=1.0)
     transport = SerialTransport(port, expect=None)
     assert port.timeout == 0  # reads no longer block
-    transport.send(Heartbeat(seq=3))
-    assert receive_all(transport, 1, timeout_s=1.0) == [Heartbeat(seq=3)]
+    transport.send(Heartbeat(seq=3, session=1))
+    assert receive_all(transport, 1, timeout_s=1.0) == [Heartbeat(seq=3, session=1)]
     transport.close()
     assert not port.is_open
     closed = serial.serial_for_url("loop://", do_not_open=True)

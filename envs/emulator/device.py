@@ -152,6 +152,8 @@ class RigEmulator:
 
         self.state = DeviceState.UNCONFIGURED
         self.session_open = False
+        self.session = 0  # the open session's nonce (0: none; never a valid nonce)
+        self.foreign_frames = 0
         self.faults = 0
         self.switches = 0
         self.applied_command = 0
@@ -260,6 +262,7 @@ class RigEmulator:
         self._thaw_clock()
         self._set_state(DeviceState.UNCONFIGURED, now)
         self.session_open = False
+        self.session = 0
         self.next_tick_us = None
         self._out.clear()
         self._rx = b""
@@ -379,6 +382,13 @@ class RigEmulator:
         if len(raw) != frame_length(cls):
             return self._rx_error("length", (kind, seq, NackCode.BAD_LENGTH, len(raw)))
         message = decode_unstuffed(raw, HOST_TO_DEVICE)
+        if type(message) is not Hello and message.session != self.session:
+            # Protocol 2.0: a frame of another session (another process on the link, or an
+            # earlier host) is never acted on; the host sees the count in every report.
+            self.foreign_frames = (self.foreign_frames + 1) & 0xFFFF
+            self.counters["foreign_frames"] += 1
+            self._event("foreign_frame", type=kind, seq=seq, session=message.session)
+            return self._nack(kind, seq, NackCode.WRONG_SESSION, 0)
         self.counters["rx_frames"] += 1
         self._handle(message, now)
 
@@ -431,13 +441,19 @@ class RigEmulator:
         self.next_tick_us = None
         if m.protocol_major != PROTOCOL_MAJOR:
             self.session_open = False
+            self.session = 0
             return self._nack(m.TYPE, m.seq, NackCode.INCOMPATIBLE_VERSION,
                               PROTOCOL_MAJOR + 256 * PROTOCOL_MINOR)
+        if m.session == 0:
+            self.session_open = False
+            return self._nack(m.TYPE, m.seq, NackCode.WRONG_SESSION, 0)
         self.session_open = True
+        self.session = m.session
+        self.foreign_frames = 0
         o = self.options
         self._send(DeviceInfo(self._seq.next(), m.seq, PROTOCOL_MAJOR, PROTOCOL_MINOR,
                               *FIRMWARE_VERSION, _FIRMWARE_BUILD, o.device_id,
-                              o.pole_counts_per_rev, o.cart_counts_per_rev))
+                              o.pole_counts_per_rev, o.cart_counts_per_rev, m.session))
 
     def _on_configure(self, m: Configure, now: int) -> None:
         self._event("rx", type="CONFIGURE", seq=m.seq, period_us=m.control_period_us,
@@ -451,16 +467,32 @@ class RigEmulator:
             return self._nack(m.TYPE, m.seq, NackCode.BAD_CONFIG, 2)
         if not 1 <= limit <= self.options.max_command:
             return self._nack(m.TYPE, m.seq, NackCode.BAD_CONFIG, 3)
+        bad = self._bad_safety_field(m)
+        if bad:
+            return self._nack(m.TYPE, m.seq, NackCode.BAD_CONFIG, bad)
         for asked, own in ((m.pole_counts_per_rev, self.options.pole_counts_per_rev),
                            (m.cart_counts_per_rev, self.options.cart_counts_per_rev)):
             if asked and own and asked != own:
                 return self._nack(m.TYPE, m.seq, NackCode.CONFIG_MISMATCH, own)
         restart = self.next_tick_us is None or period != self.period_us
         self.period_us, self.watchdog_us, self.command_limit = period, watchdog, limit
+        self.configuration = m
         if restart:
             self.next_tick_us = now + period
         self._set_state(DeviceState.DISARMED, now)
         self._ack(m)
+
+    @staticmethod
+    def _bad_safety_field(m: Configure) -> int:
+        """Index (section 7, CONFIGURE) of the first safety field out of range, else 0."""
+        checks = (
+            (7, m.position_min_counts < m.position_max_counts),
+            (8, 1 <= m.brake_command <= m.command_limit),
+            (9, m.brake_decel_counts_s2 >= 1),
+            (10, 2 * m.control_period_us <= m.stuck_window_us <= WATCHDOG_TIMEOUT_US_MAX),
+            (11, m.stuck_command >= 1),
+        )
+        return next((index for index, ok in checks if not ok), 0)
 
     def _on_arm(self, m: Arm, now: int) -> None:
         self._event("rx", type="ARM", seq=m.seq)
@@ -552,7 +584,7 @@ class RigEmulator:
         pole, cart = self._encoders(tick_us, *self._sensor_delay.push((physics.theta, x)))
         report = StateReport(self._seq.next(), tick_us, pole, cart, self.applied_command,
                              self.last_command_seq, self.faults, self.switches, int(self.state),
-                             self.rx_errors)
+                             self.rx_errors, self.foreign_frames)
         self._send_report(encode_frame(report), tick_us)
 
     def _encoders(self, tick_us: int, theta: float, x: float) -> tuple[int, int]:

@@ -1,4 +1,4 @@
-"""Protocol 1.0 framing: pure encode/decode of frames and the streaming
+"""Protocol 2.0 framing: pure encode/decode of frames and the streaming
 :class:`FrameDecoder` (``docs/protocol.md`` sections 3-4); see
 :mod:`ftsmc.envs.hardware.protocol`."""
 
@@ -111,7 +111,7 @@ def decode_unstuffed(raw: bytes, expect: Direction | None = None) -> Message:
             RejectReason.INVALID_FIELD,
             f"{codec.cls.__name__}.device_state {values[codec.state_index]} is not a DeviceState",
         )
-    return codec.cls(*values[1:])
+    return codec.build(values)
 
 
 def decode_frame(frame: bytes, expect: Direction | None = None) -> Message:

@@ -1,4 +1,4 @@
-"""Protocol 1.0 messages: one frozen dataclass per type, their wire layouts and the checks
+"""Protocol 2.0 messages: one frozen dataclass per type, their wire layouts and the checks
 of what a sender must never send (``docs/protocol.md`` section 5); see
 :mod:`ftsmc.envs.hardware.protocol`."""
 
@@ -35,7 +35,14 @@ from .wire import (
 # --------------------------------------------------------------------------------------------
 # Messages: one frozen dataclass per type; ``seq`` is the sender's u16 sequence number.
 # Plain ints on the wire side (enums compare equal to them) so that decoding stays fast.
+# Every host -> device message ends with ``session``, the u32 nonce the host chose for this
+# session in its HELLO (never 0): a required keyword, so no client can forget it, and the last
+# body field on the wire, so a device finds it at the same place (frame end - 8) in every frame.
 # --------------------------------------------------------------------------------------------
+
+
+def _session_field():
+    return dataclasses.field(kw_only=True)
 
 
 class Message:
@@ -50,13 +57,17 @@ class Hello(Message):
     """Host -> device, first frame of a session: the host's protocol version.
 
     The device answers :class:`DeviceInfo`, or :class:`Nack` ``INCOMPATIBLE_VERSION`` when the
-    majors differ. HELLO disarms the device and returns it to ``UNCONFIGURED``.
+    majors differ. HELLO stops the device (a braking stop if it was armed), returns it to
+    ``UNCONFIGURED`` and opens a new session: ``session`` is the host's nonce (a random u32,
+    never 0) that every later host frame of the session carries; the device drops any host
+    frame with another nonce and counts it (``StateReport.foreign_frames``).
     """
 
     TYPE: ClassVar[MessageType] = MessageType.HELLO
     seq: int
     protocol_major: int = PROTOCOL_MAJOR
     protocol_minor: int = PROTOCOL_MINOR
+    session: int = _session_field()
 
 
 @dataclass(frozen=True, slots=True)
@@ -76,6 +87,23 @@ class Configure(Message):
     pole_counts_per_rev, cart_counts_per_rev : int
         Encoder counts per revolution after quadrature decoding [counts/rev] that the host's
         calibration assumes; 0 = do not check. The device refuses a mismatch with its own.
+    position_min_counts, position_max_counts : int
+        The device's own position limit [cart counts since power-up], min < max: while armed,
+        the cart's predicted stopping point (position plus the braking distance at
+        ``brake_decel_counts_s2``) must stay inside, else the device latches POSITION_LIMIT
+        and brakes. Independent of the host's soft rail limit.
+    brake_command : int
+        Motor command magnitude of the device's braking stop, 1 ... ``command_limit``.
+    brake_decel_counts_s2 : int
+        Deceleration the device assumes for its stopping distance [cart counts/s^2], >= 1 (the
+        host's conservative figure for ``brake_command`` on this rig).
+    stuck_window_us : int
+        Window of the device's stuck-encoder detection [us], ``2 * control_period_us`` ...
+        1000000 (section 8.6).
+    stuck_command : int
+        Motor command magnitude that must move the cart [motor command units], 1 ... 32767:
+        held with one sign for ``stuck_window_us`` without one cart count, the cart encoder is
+        stuck.
     """
 
     TYPE: ClassVar[MessageType] = MessageType.CONFIGURE
@@ -85,6 +113,13 @@ class Configure(Message):
     command_limit: int
     pole_counts_per_rev: int
     cart_counts_per_rev: int
+    position_min_counts: int
+    position_max_counts: int
+    brake_command: int
+    brake_decel_counts_s2: int
+    stuck_window_us: int
+    stuck_command: int
+    session: int = _session_field()
 
 
 @dataclass(frozen=True, slots=True)
@@ -93,14 +128,18 @@ class Arm(Message):
 
     TYPE: ClassVar[MessageType] = MessageType.ARM
     seq: int
+    session: int = _session_field()
 
 
 @dataclass(frozen=True, slots=True)
 class Disarm(Message):
-    """Host -> device: motor off, state ``DISARMED``; always acknowledged."""
+    """Host -> device: end ARMED; always acknowledged. While armed the device brakes the cart
+    to rest (``STOPPING``) and then reports ``DISARMED``: a host confirms the stop from that
+    report, not from the ACK alone."""
 
     TYPE: ClassVar[MessageType] = MessageType.DISARM
     seq: int
+    session: int = _session_field()
 
 
 @dataclass(frozen=True, slots=True)
@@ -120,6 +159,7 @@ class ForceCommand(Message):
     TYPE: ClassVar[MessageType] = MessageType.FORCE_COMMAND
     seq: int
     motor_command: int
+    session: int = _session_field()
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,6 +172,7 @@ class Heartbeat(Message):
 
     TYPE: ClassVar[MessageType] = MessageType.HEARTBEAT
     seq: int
+    session: int = _session_field()
 
 
 @dataclass(frozen=True, slots=True)
@@ -145,6 +186,7 @@ class ClearFault(Message):
     TYPE: ClassVar[MessageType] = MessageType.CLEAR_FAULT
     seq: int
     fault_mask: int = 0xFFFF
+    session: int = _session_field()
 
 
 @dataclass(frozen=True, slots=True)
@@ -165,6 +207,8 @@ class DeviceInfo(Message):
         Identifier of this rig (board serial number or a hash of the MCU unique id).
     pole_counts_per_rev, cart_counts_per_rev : int
         The encoders' counts per revolution after quadrature decoding; 0 = not known.
+    session : int
+        The nonce of the HELLO answered: the session the device now accepts frames of.
     """
 
     TYPE: ClassVar[MessageType] = MessageType.DEVICE_INFO
@@ -179,6 +223,7 @@ class DeviceInfo(Message):
     device_id: int
     pole_counts_per_rev: int
     cart_counts_per_rev: int
+    session: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -231,6 +276,9 @@ class StateReport(Message):
         :class:`DeviceState`.
     rx_errors : int
         Host frames the device dropped since boot (COBS, CRC, length, unknown type), u16, wraps.
+    foreign_frames : int
+        Valid host frames with another session's nonce dropped since the last HELLO, u16,
+        wraps: another process or an earlier session writes to this link.
     """
 
     TYPE: ClassVar[MessageType] = MessageType.STATE_REPORT
@@ -244,6 +292,7 @@ class StateReport(Message):
     switches: int
     device_state: int
     rx_errors: int
+    foreign_frames: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,7 +317,7 @@ class DeviceHeartbeat(Message):
 # --------------------------------------------------------------------------------------------
 
 _LAYOUTS: dict[type[Message], tuple[tuple[str, str], ...]] = {
-    Hello: (("seq", "H"), ("protocol_major", "B"), ("protocol_minor", "B")),
+    Hello: (("seq", "H"), ("protocol_major", "B"), ("protocol_minor", "B"), ("session", "I")),
     Configure: (
         ("seq", "H"),
         ("control_period_us", "I"),
@@ -276,12 +325,19 @@ _LAYOUTS: dict[type[Message], tuple[tuple[str, str], ...]] = {
         ("command_limit", "H"),
         ("pole_counts_per_rev", "I"),
         ("cart_counts_per_rev", "I"),
+        ("position_min_counts", "i"),
+        ("position_max_counts", "i"),
+        ("brake_command", "H"),
+        ("brake_decel_counts_s2", "I"),
+        ("stuck_window_us", "I"),
+        ("stuck_command", "H"),
+        ("session", "I"),
     ),
-    Arm: (("seq", "H"),),
-    Disarm: (("seq", "H"),),
-    ForceCommand: (("seq", "H"), ("motor_command", "h")),
-    Heartbeat: (("seq", "H"),),
-    ClearFault: (("seq", "H"), ("fault_mask", "H")),
+    Arm: (("seq", "H"), ("session", "I")),
+    Disarm: (("seq", "H"), ("session", "I")),
+    ForceCommand: (("seq", "H"), ("motor_command", "h"), ("session", "I")),
+    Heartbeat: (("seq", "H"), ("session", "I")),
+    ClearFault: (("seq", "H"), ("fault_mask", "H"), ("session", "I")),
     DeviceInfo: (
         ("seq", "H"),
         ("hello_seq", "H"),
@@ -294,6 +350,7 @@ _LAYOUTS: dict[type[Message], tuple[tuple[str, str], ...]] = {
         ("device_id", "I"),
         ("pole_counts_per_rev", "I"),
         ("cart_counts_per_rev", "I"),
+        ("session", "I"),
     ),
     Ack: (("seq", "H"), ("acked_type", "B"), ("acked_seq", "H")),
     Nack: (
@@ -314,6 +371,7 @@ _LAYOUTS: dict[type[Message], tuple[tuple[str, str], ...]] = {
         ("switches", "B"),
         ("device_state", "B"),
         ("rx_errors", "H"),
+        ("foreign_frames", "H"),
     ),
     DeviceHeartbeat: (
         ("seq", "H"),
@@ -403,11 +461,21 @@ def check_int(field: str, value: object, low: int, high: int) -> None:
     _refuse_number(field, value, low, high)
 
 
+SESSION_MAX = 0xFFFFFFFF
+
+
+def _check_session(m: Message) -> None:
+    """Every host frame carries the session's nonce, and 0 is never one (a zeroed buffer)."""
+    check_int(f"{type(m).__name__}.session", m.session, 1, SESSION_MAX)
+
+
 def _check_force_command(m: ForceCommand) -> None:
     c = m.motor_command
-    if type(c) is int and -MOTOR_COMMAND_MAX <= c <= MOTOR_COMMAND_MAX:
-        return
-    _refuse_number("ForceCommand.motor_command", c, -MOTOR_COMMAND_MAX, MOTOR_COMMAND_MAX)
+    if not (type(c) is int and -MOTOR_COMMAND_MAX <= c <= MOTOR_COMMAND_MAX):
+        _refuse_number("ForceCommand.motor_command", c, -MOTOR_COMMAND_MAX, MOTOR_COMMAND_MAX)
+    s = m.session
+    if not (type(s) is int and 1 <= s <= SESSION_MAX):
+        _check_session(m)
 
 
 def _check_configure(m: Configure) -> None:
@@ -424,6 +492,15 @@ def _check_configure(m: Configure) -> None:
         WATCHDOG_TIMEOUT_US_MAX,
     )
     check_int("Configure.command_limit", m.command_limit, 1, MOTOR_COMMAND_MAX)
+    check_int("Configure.position_min_counts", m.position_min_counts, -0x80000000, 0x7FFFFFFE)
+    check_int("Configure.position_max_counts", m.position_max_counts,
+              m.position_min_counts + 1, 0x7FFFFFFF)
+    check_int("Configure.brake_command", m.brake_command, 1, m.command_limit)
+    check_int("Configure.brake_decel_counts_s2", m.brake_decel_counts_s2, 1, 0xFFFFFFFF)
+    check_int("Configure.stuck_window_us", m.stuck_window_us, 2 * m.control_period_us,
+              WATCHDOG_TIMEOUT_US_MAX)
+    check_int("Configure.stuck_command", m.stuck_command, 1, MOTOR_COMMAND_MAX)
+    _check_session(m)
 
 
 def _check_reserved(field: str, value: object, reserved: int) -> None:
@@ -466,6 +543,11 @@ def _check_device_heartbeat(m: DeviceHeartbeat) -> None:
 _ENCODE_CHECKS: dict[type[Message], Callable[[Message], None]] = {
     ForceCommand: _check_force_command,
     Configure: _check_configure,
+    Hello: _check_session,
+    Arm: _check_session,
+    Disarm: _check_session,
+    Heartbeat: _check_session,
+    ClearFault: _check_session,
     StateReport: _check_state_report,
     DeviceHeartbeat: _check_device_heartbeat,
 }
@@ -489,6 +571,7 @@ class _Codec(NamedTuple):
     fields: tuple[tuple[str, str], ...]
     encode_check: Callable[[Message], None] | None
     state_index: int | None
+    build: Callable[[tuple], Message]  # the message from its unpacked tuple (type at 0)
 
 
 def _make_codec(cls: type[Message]) -> _Codec:
@@ -508,6 +591,15 @@ def _make_codec(cls: type[Message]) -> _Codec:
             return (single(m),)
 
     direction = DEVICE_TO_HOST if cls.TYPE & 0x80 else HOST_TO_DEVICE
+    if names[-1] == "session" and direction is HOST_TO_DEVICE:  # ``session`` is keyword-only
+
+        def build(values: tuple) -> Message:
+            return cls(*values[1:-1], session=values[-1])
+    else:
+
+        def build(values: tuple) -> Message:
+            return cls(*values[1:])
+
     return _Codec(
         cls,
         int(cls.TYPE),
@@ -518,6 +610,7 @@ def _make_codec(cls: type[Message]) -> _Codec:
         fields,
         _ENCODE_CHECKS.get(cls),
         _DECODE_STATE_INDEX.get(cls),
+        build,
     )
 
 

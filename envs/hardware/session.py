@@ -21,6 +21,7 @@ from __future__ import annotations
 import atexit
 import contextlib
 import os
+import secrets
 import time
 import warnings
 import weakref
@@ -87,6 +88,30 @@ def fault_names(flags: int) -> str:
     return "|".join(names) or "none"
 
 
+def device_limits(o: HardwareOptions) -> tuple[int, int, int, int, int, int]:
+    """CONFIGURE's device-side safety fields for options ``o``: ``(position_min_counts,
+    position_max_counts, brake_command, brake_decel_counts_s2, stuck_window_us,
+    stuck_command)``.
+
+    The device's own position limit is the end-stop position of the calibration; it brakes
+    with the full force limit and assumes half the deceleration that force gives the moving
+    mass (the calibration's model, else 1.5 kg: a conservative figure for the reference rig).
+    """
+    cal = o.calibration
+    counts_per_m = cal.cart_counts_per_m
+
+    def counts(x_m: float) -> int:
+        return cal.cart_reference_counts + round((x_m - cal.cart_reference_m) * counts_per_m)
+
+    low, high = sorted((counts(-cal.end_stop_m), counts(cal.end_stop_m)))
+    command_limit = cal.command_limit(o.force_limit_n)
+    model = cal.model
+    mass_kg = 1.5 if model is None else model.cart_mass_kg + model.pole_mass_kg
+    decel = max(1, round(0.5 * o.force_limit_n / mass_kg * counts_per_m))
+    stuck_command = min(command_limit, max(1, cal.motor_command(o.stuck_force_n)))
+    return (low, high, command_limit, decel, round(o.stuck_window_s * 1e6), stuck_command)
+
+
 def _nack_name(code: int) -> str:
     try:
         return NackCode(code).name
@@ -121,6 +146,8 @@ class DeviceSession:
         self.lifecycle = Lifecycle()
         self.transport: SerialTransport | None = None
         self.seq = SequenceCounter()
+        #: This session's nonce (protocol 2.0): in every host frame; never 0.
+        self.nonce = 1 + secrets.randbelow(0xFFFFFFFF)
         self.device_seq = SequenceTracker()
         self._inbox: deque = deque()  # (arrival_s, StateReport) not yet taken
         self._answers: deque = deque(maxlen=64)  # other device messages
@@ -183,7 +210,7 @@ class DeviceSession:
         info = None
         for _ in range(o.handshake_retries):
             seq = self.seq.next()
-            self.send(Hello(seq))
+            self.send(Hello(seq, session=self.nonce))
             deadline = time.monotonic() + o.handshake_timeout_s
             while info is None and time.monotonic() < deadline:
                 for m in self.receive(max(0.0, deadline - time.monotonic())):
@@ -207,6 +234,9 @@ class DeviceSession:
         if info.protocol_major != PROTOCOL_MAJOR:
             raise HandshakeError(f"device protocol {info.protocol_major}.{info.protocol_minor}, "
                                  f"host {PROTOCOL_MAJOR}.x: incompatible")
+        if info.session != self.nonce:
+            raise HandshakeError(f"DEVICE_INFO names session {info.session:#010x}, not this "
+                                 f"host's {self.nonce:#010x}: another host shares the link")
         if cal.device_id is not None and info.device_id != cal.device_id:
             raise HandshakeError(f"device_id {info.device_id:#010x} is not the calibrated rig "
                                  f"{cal.device_id:#010x}")
@@ -220,7 +250,8 @@ class DeviceSession:
         o, cal = self.options, self.options.calibration
         seq = self.seq.next()
         self.send(Configure(seq, o.period_us, o.watchdog_us, cal.command_limit(o.force_limit_n),
-                            cal.pole_counts_per_rev, cal.cart_counts_per_rev))
+                            cal.pole_counts_per_rev, cal.cart_counts_per_rev,
+                            *device_limits(o), session=self.nonce))
         answer = self.await_answer(Configure.TYPE, seq)
         if isinstance(answer, Nack):
             raise DeviceRefusedError(f"CONFIGURE refused: {_nack_name(answer.error)} "
@@ -265,7 +296,7 @@ class DeviceSession:
     def send_force(self, motor_command: int) -> tuple[int, float]:
         """Send a FORCE_COMMAND; returns its ``(seq, departure [s, perf_counter])``."""
         seq = self.seq.next()
-        self.send(ForceCommand(seq, motor_command))
+        self.send(ForceCommand(seq, motor_command, session=self.nonce))
         return seq, time.perf_counter()
 
     def receive(self, timeout_s: float) -> list:
@@ -368,7 +399,7 @@ class DeviceSession:
     def arm(self) -> StateReport:
         """ARM and wait for its ACK and the first armed report (returned)."""
         seq = self.seq.next()
-        self.send(Arm(seq))
+        self.send(Arm(seq, session=self.nonce))
         answer = self.await_answer(Arm.TYPE, seq)
         if isinstance(answer, Nack):
             raise DeviceRefusedError(f"ARM refused: {_nack_name(answer.error)} (detail "
@@ -392,9 +423,10 @@ class DeviceSession:
     def _send_zero_and_disarm(self, t: SerialTransport) -> int:
         # The zero command is preceded by a 0x00 so that the device drops any fragment an
         # interrupted write (Ctrl-C, SIGTERM) may have left, instead of merging it with it.
-        t.send_frame(b"\x00" + encode_frame(ForceCommand(self.seq.next(), 0)))
+        t.send_frame(b"\x00" + encode_frame(ForceCommand(self.seq.next(), 0,
+                                                           session=self.nonce)))
         seq = self.seq.next()
-        t.send(Disarm(seq))
+        t.send(Disarm(seq, session=self.nonce))
         return seq
 
     def stop_motor(self, reason: str) -> None:
@@ -449,7 +481,7 @@ class DeviceSession:
             self.report = None
             self.connect()
         seq = self.seq.next()
-        self.send(ClearFault(seq, 0xFFFF))
+        self.send(ClearFault(seq, 0xFFFF, session=self.nonce))
         answer = self.await_answer(ClearFault.TYPE, seq)
         if isinstance(answer, Nack):
             raise FaultLatchedError(f"device keeps faults {fault_names(answer.detail)} "

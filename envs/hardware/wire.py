@@ -1,4 +1,4 @@
-"""Protocol 1.0 constants, enumerations, :class:`ProtocolError` and the CRC-32C
+"""Protocol 2.0 constants, enumerations, :class:`ProtocolError` and the CRC-32C
 (``docs/protocol.md`` sections 3-6); see :mod:`ftsmc.envs.hardware.protocol`."""
 
 from __future__ import annotations
@@ -8,14 +8,14 @@ import enum
 import google_crc32c as _google_crc32c
 
 #: Protocol version implemented here. A device whose major differs is refused at the handshake.
-PROTOCOL_MAJOR = 1
+PROTOCOL_MAJOR = 2
 PROTOCOL_MINOR = 0
 
 #: Header bytes (``type: u8``, ``seq: u16``) at the start of every payload.
 HEADER_LEN = 3
 #: CRC-32C bytes after the payload.
 CRC_LEN = 4
-#: Largest un-stuffed frame (header + body + CRC) any version 1.x may use [bytes].
+#: Largest un-stuffed frame (header + body + CRC) any version 2.x may use [bytes].
 MAX_FRAME_LEN = 64
 #: Largest COBS-encoded frame, delimiter excluded [bytes] (COBS adds one byte per 254).
 MAX_ENCODED_LEN = MAX_FRAME_LEN + 1
@@ -73,12 +73,14 @@ class DeviceState(enum.IntEnum):
     UNCONFIGURED = 0  # after power-up or HELLO: motor off, no state reports
     DISARMED = 1  # configured, streaming state reports, motor off
     ARMED = 2  # motor follows FORCE_COMMAND; never with a latched fault
+    STOPPING = 3  # the device brakes the cart to rest by itself, then DISARMED (section 8.6)
 
 
 class FaultFlag(enum.IntFlag):
-    """Latched fault bits of ``fault_flags``; each one forces the motor off and disarms.
+    """Latched fault bits of ``fault_flags``; each one ends ARMED (a braking stop where the
+    cart encoder still works, else motor off: ``docs/protocol.md`` section 8.6).
 
-    Bits 8-15 are reserved (sent as 0). A receiver treats any set bit, known or not, as a fault.
+    Bits 12-15 are reserved (sent as 0). A receiver treats any set bit, known or not, as a fault.
     """
 
     WATCHDOG = 1 << 0  # no valid FORCE_COMMAND within watchdog_timeout_us while armed
@@ -89,18 +91,13 @@ class FaultFlag(enum.IntFlag):
     ESTOP = 1 << 5  # emergency-stop input active
     ENCODER = 1 << 6  # encoder error (illegal quadrature transition, signal loss)
     INTERNAL = 1 << 7  # firmware fault (control tick overrun, failed self-check)
+    POSITION_LIMIT = 1 << 8  # the cart, with its stopping distance, would pass the device limit
+    CART_ENCODER_STUCK = 1 << 9  # the cart encoder stopped counting while the cart must move
+    POLE_ENCODER_STUCK = 1 << 10  # the pole encoder stopped counting while the pole must move
+    HOST_CLOSED = 1 << 11  # the host closed the port (USB DTR drop) while armed
 
 
-FAULT_RESERVED = 0xFFFF & ~int(
-    FaultFlag.WATCHDOG
-    | FaultFlag.END_STOP_NEG
-    | FaultFlag.END_STOP_POS
-    | FaultFlag.COMMAND_RANGE
-    | FaultFlag.DRIVER
-    | FaultFlag.ESTOP
-    | FaultFlag.ENCODER
-    | FaultFlag.INTERNAL
-)
+FAULT_RESERVED = 0xFFFF & ~sum(int(f) for f in FaultFlag)
 
 
 class Switch(enum.IntFlag):
@@ -128,6 +125,7 @@ class NackCode(enum.IntEnum):
     FAULT_LATCHED = 0x09  # ARM with a latched fault; detail = fault_flags
     END_STOP_ACTIVE = 0x0A  # ARM while a switch is pressed; detail = switches
     FAULT_PERSISTS = 0x0B  # CLEAR_FAULT: cause still present; detail = remaining fault_flags
+    WRONG_SESSION = 0x0C  # host frame whose session nonce is not the open session's; detail 0
 
 
 class RejectReason(enum.StrEnum):

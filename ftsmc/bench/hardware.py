@@ -47,6 +47,9 @@ from ftsmc.envs.hardware.transport import SerialTransport
 
 __all__ = ["benchmark_codec", "benchmark_realtime", "benchmark_watchdog"]
 
+#: The session nonce of the benchmarks' own protocol clients (any non-zero u32).
+_BENCH_SESSION = 0xBE7C_0001
+
 
 def benchmark_codec(n_pairs: int = 20_000, period_s: float = 1e-3) -> dict[str, float]:
     """Time the per-cycle host work: build + encode one ForceCommand, decode one StateReport.
@@ -75,18 +78,19 @@ def benchmark_codec(n_pairs: int = 20_000, period_s: float = 1e-3) -> dict[str, 
         switches=0,
         device_state=DeviceState.ARMED,
         rx_errors=3,
+        foreign_frames=0,
     )
     report_frame = encode_frame(report)
     decoder = FrameDecoder(expect=DEVICE_TO_HOST)
     if decoder.feed(report_frame) != [report] or decode_frame(
-        encode_frame(ForceCommand(seq=7, motor_command=-7))
-    ) != ForceCommand(seq=7, motor_command=-7):
+        encode_frame(ForceCommand(seq=7, motor_command=-7, session=1))
+    ) != ForceCommand(seq=7, motor_command=-7, session=1):
         raise AssertionError("benchmark round trip failed")
 
     def run_encode() -> float:
         t0 = time.perf_counter()
         for i in range(n_pairs):
-            encode_frame(ForceCommand(i & 0xFFFF, (i & 0x3FFF) - 8192))
+            encode_frame(ForceCommand(i & 0xFFFF, (i & 0x3FFF) - 8192, session=1))
         return time.perf_counter() - t0
 
     def run_decode() -> float:
@@ -100,7 +104,7 @@ def benchmark_codec(n_pairs: int = 20_000, period_s: float = 1e-3) -> dict[str, 
         feed = decoder.feed
         t0 = time.perf_counter()
         for i in range(n_pairs):
-            encode_frame(ForceCommand(i & 0xFFFF, (i & 0x3FFF) - 8192))
+            encode_frame(ForceCommand(i & 0xFFFF, (i & 0x3FFF) - 8192, session=1))
             feed(report_frame)
         return time.perf_counter() - t0
 
@@ -183,21 +187,22 @@ def benchmark_watchdog(trials: int = 200, period_us: int = 1000,
             def report():
                 return answer(StateReport)
 
-            t.send(Hello(seq.next()))
+            t.send(Hello(seq.next(), session=_BENCH_SESSION))
             answer(DeviceInfo)
-            t.send(Configure(seq.next(), period_us, watchdog_us, 1000, 0, 0))
+            t.send(Configure(seq.next(), period_us, watchdog_us, 1000, 0, 0, -30000, 30000, 1000,
+                             100_000, 250_000, 1000, session=_BENCH_SESSION))
             answer(Ack)
             for _ in range(trials):
-                t.send(Arm(seq.next()))
+                t.send(Arm(seq.next(), session=_BENCH_SESSION))
                 answer(Ack)
                 for _ in range(15):
                     report()
-                    t.send(ForceCommand(seq.next(), 0))
+                    t.send(ForceCommand(seq.next(), 0, session=_BENCH_SESSION))
                 last = time.perf_counter()
                 while not report().fault_flags:
                     pass
                 host_us.append((time.perf_counter() - last) * 1e6)
-                t.send(ClearFault(seq.next(), 0xFFFF))
+                t.send(ClearFault(seq.next(), 0xFFFF, session=_BENCH_SESSION))
                 answer(Ack)
         device_us = [e["latency_us"] for e in emu.records()
                      if e["ev"] == "fault" and e["fault"] == "WATCHDOG"]

@@ -15,6 +15,7 @@ ever armed.
 from __future__ import annotations
 
 import argparse
+import secrets
 import sys
 import time
 
@@ -75,6 +76,7 @@ class _Link:
         except TransportError as exc:
             raise HandshakeError(f"cannot open {port!r}: {exc}") from exc
         self.seq = SequenceCounter()
+        self.nonce = 1 + secrets.randbelow(0xFFFFFFFF)  # this session's (protocol 2.0)
 
     def __enter__(self) -> _Link:
         return self
@@ -97,7 +99,7 @@ class _Link:
         from ftsmc.envs.hardware import DeviceInfo, Hello
 
         seq = self.seq.next()
-        self.transport.send(Hello(seq))
+        self.transport.send(Hello(seq, session=self.nonce))
         return self._answer(lambda m: isinstance(m, DeviceInfo) and m.hello_seq == seq,
                             "DEVICE_INFO")
 
@@ -106,7 +108,7 @@ class _Link:
         from ftsmc.envs.hardware.session import fault_names
 
         seq = self.seq.next()
-        self.transport.send(Heartbeat(seq))
+        self.transport.send(Heartbeat(seq, session=self.nonce))
         m = self._answer(lambda m: isinstance(m, DeviceHeartbeat) and m.echo_seq == seq,
                          "DEVICE_HEARTBEAT")
         return DeviceState(m.device_state).name, fault_names(m.fault_flags)
@@ -117,7 +119,7 @@ class _Link:
         from ftsmc.envs.hardware.session import fault_names
 
         seq = self.seq.next()
-        self.transport.send(ClearFault(seq, 0xFFFF))
+        self.transport.send(ClearFault(seq, 0xFFFF, session=self.nonce))
         m = self._answer(lambda m: (isinstance(m, Ack) and m.acked_seq == seq) or
                          (isinstance(m, Nack) and m.rejected_seq == seq), "answer to CLEAR_FAULT")
         return fault_names(m.detail) if isinstance(m, Nack) else None

@@ -22,11 +22,9 @@ import threading
 from collections.abc import Iterator
 from typing import Any
 
+from ftsmc.errors import Terminated  # the one class: SystemExit(143), raised here
+
 __all__ = ["SigtermGuard", "Terminated", "sigterm_guard", "signals_deferred"]
-
-
-class Terminated(SystemExit):
-    """Raised in the main thread on SIGTERM while a guard is held (exit status 128 + 15 = 143)."""
 
 
 _lock = threading.Lock()

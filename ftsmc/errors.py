@@ -11,18 +11,25 @@ code  meaning (raised as)
 1     the run stopped before its duration (:class:`RunStoppedError` and its subclasses): one
       line names the cause (``link lost``, ``device fault: WATCHDOG``, ``non-finite plant
       state``, ``safe stop: ...``); the log is finished and its ``run_end`` says the same
+      or its task failed (:class:`TaskFailedError`: ``task failed: the pole is not upright at
+      the end ...``); ``summary.json`` is written and the log finished either way
 2     usage or configuration error (:class:`ConfigError`): one line names the parameter, the
       constraint and the value; nothing was run
-130   interrupted by SIGINT (Ctrl-C, ``KeyboardInterrupt``); plant closed, log finished
-143   terminated by SIGTERM (:class:`Terminated`); plant closed, log finished
+3     a shadow run on hardware (no ``--arm``): the loop ran, the motor was never driven, so
+      nothing about the task was tested
+130   interrupted by SIGINT (Ctrl-C, ``KeyboardInterrupt``); plant closed, log finished,
+      ``summary.json`` written
+143   terminated by SIGTERM (:class:`Terminated`); plant closed, log finished, ``summary.json``
+      written
 ====  ======================================================================================
 """
 
 from __future__ import annotations
 
-__all__ = ["EXIT_OK", "EXIT_RUN_STOPPED", "EXIT_SIGINT", "EXIT_SIGTERM", "EXIT_USAGE",
-           "ConfigError", "HardwareError", "PlantDivergedError", "RunStoppedError",
-           "SafetyStopError", "Terminated", "constraint_error", "exit_code", "stop_error"]
+__all__ = ["EXIT_OK", "EXIT_RUN_STOPPED", "EXIT_SHADOW", "EXIT_SIGINT", "EXIT_SIGTERM",
+           "EXIT_USAGE", "ConfigError", "HardwareError", "PlantDivergedError", "RunStoppedError",
+           "SafetyStopError", "TaskFailedError", "Terminated", "constraint_error", "exit_code",
+           "stop_error"]
 
 
 class ConfigError(ValueError):
@@ -73,18 +80,29 @@ class HardwareError(RunStoppedError):
     """The rig or its link failed (the hardware adapter's errors subclass this)."""
 
 
-class Terminated(BaseException):
-    """SIGTERM, raised in the main thread by the command line's signal handler (exit 143).
+class TaskFailedError(RunStoppedError):
+    """The run reached its duration but its scenario's task did not hold (exit code 1), e.g.
+    ``task failed: the pole is not upright at the end (upright from 2.9 s, lost at 7.1 s)``."""
 
-    A ``BaseException`` like ``KeyboardInterrupt``: ``except Exception`` blocks let it pass, and
-    every ``with`` block on the way out (plant, log) still closes.
+
+class Terminated(SystemExit):
+    """SIGTERM, raised in the main thread by the process's one SIGTERM guard
+    (:mod:`ftsmc.envs.signals`); exit status 128 + 15 = 143.
+
+    A ``SystemExit`` (so a ``BaseException`` like ``KeyboardInterrupt``): ``except Exception``
+    blocks let it pass, every ``with`` block on the way out (plant, log) still closes, and a
+    script that does not catch it exits with 143 as it would have on the signal itself.
     """
+
+    def __init__(self, code: int = 143):
+        super().__init__(code)
 
 
 #: Exit codes of the ``ftsmc`` command line, by exception class (README, "Exit codes").
 EXIT_OK = 0
 EXIT_RUN_STOPPED = 1
 EXIT_USAGE = 2
+EXIT_SHADOW = 3
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
 
@@ -103,6 +121,8 @@ def stop_error(reason: str) -> RunStoppedError:
         return PlantDivergedError(reason)
     if lowered.startswith(("device", "link", "hardware", "encoder", "sensor")):
         return HardwareError(reason)
+    if lowered.startswith("task failed"):
+        return TaskFailedError(reason)
     return RunStoppedError(reason)
 
 

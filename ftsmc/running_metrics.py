@@ -23,7 +23,7 @@ import numpy as np
 
 from . import metrics
 from .errors import ConfigError
-from .validation import choice, nonnegative, positive
+from .validation import choice, integer, nonnegative, positive
 
 __all__ = ["RunningSummary"]
 
@@ -72,10 +72,20 @@ class RunningSummary:
         Chattering cutoff [Hz], ``> 0``.
     isv_method : str
         See :func:`ftsmc.metrics.isv` (``"zoh"`` for a held command).
+    segment_samples : int or None
+        ``None`` (default): ``chattering_hf_share`` from the whole record, exactly as
+        :func:`ftsmc.metrics.chattering` (the command is kept: memory grows with the run). An
+        integer ``L >= 1024``: memory stays bounded for runs of any length (a real rig's hour):
+        at most ``L`` samples are kept; each full segment of ``L`` samples is folded into the
+        share's two sums (the energy above the cutoff and the total energy of the segment with
+        its own mean removed, from the same DCT-II) and dropped. A run of at most ``L``
+        samples gets exactly the unsegmented value; a longer one the segment-averaged share,
+        which leaves out the power below one bin of a segment (``1 / (2 L h)`` Hz).
     """
 
     def __init__(self, *, reaching_band: float = 1e-2, settling_tolerance: float = 1e-2,
-                 cutoff_hz: float = metrics.DEFAULT_CUTOFF_HZ, isv_method: str = "trapezoid"):
+                 cutoff_hz: float = metrics.DEFAULT_CUTOFF_HZ, isv_method: str = "trapezoid",
+                 segment_samples: int | None = None):
         self.reaching_band = nonnegative("reaching_band", reaching_band)
         self.settling_tolerance = positive("settling_tolerance", settling_tolerance)
         self.cutoff_hz = positive("cutoff_hz", cutoff_hz)
@@ -93,6 +103,13 @@ class RunningSummary:
         self._t_all: _Samples | None = None
         self._h0 = math.nan
         self._h_min, self._h_max = math.inf, -math.inf
+        if segment_samples is not None:
+            segment_samples = integer("segment_samples", segment_samples, low=1024)
+            self._t_all = _Samples()  # a segment's own instants give its own sampling rate
+        self.segment_samples = segment_samples
+        self._stored = 0  # samples in _u_all
+        self._folded = [0.0, 0.0]  # energy above the cutoff, total energy of folded segments
+        self._segments_folded = 0
 
     def add(self, t, e1, e2, u, s) -> None:
         """Append a chunk of samples (1-D arrays of one length, finite, ``t`` increasing and
@@ -110,7 +127,10 @@ class RunningSummary:
         self._t_last = float(chunk[0, -1])
         self.n += fresh.shape[1]
         self._u_all.append(fresh[3])
+        self._stored += fresh.shape[1]
         self._track_instants(chunk[0], fresh[0])
+        if self.segment_samples is not None and self._stored >= self.segment_samples:
+            self._fold_segments()
         self._max_abs_u = max(self._max_abs_u, float(np.max(np.abs(fresh[3]))))
         if chunk.shape[1] < 2:
             return
@@ -148,27 +168,63 @@ class RunningSummary:
             self._t_all = _Samples(self._t0 + self._h0 * np.arange(before))
             self._t_all.append(fresh_t)
 
+    @property
+    def samples_held(self) -> int:
+        """Command samples kept for the chattering share now (bounded with
+        ``segment_samples``)."""
+        return self._stored
+
+    def _fold_segments(self) -> None:
+        """Fold every full segment into the share's sums and drop its samples."""
+        u, t = self._u_all.array(), self._t_all.array()
+        size = self.segment_samples
+        start = 0
+        while len(u) - start >= size:
+            high, total = self._hf_energies(u[start:start + size].copy(),
+                                            t[start:start + size], uniform=False)
+            self._folded[0] += high
+            self._folded[1] += total
+            self._segments_folded += 1
+            start += size
+        self._u_all, self._t_all = _Samples(u[start:]), _Samples(t[start:])
+        self._stored = len(u) - start
+
     def _hf_share(self) -> float:
         u = self._u_all.array()
+        if self._segments_folded:
+            high, total = self._folded
+            if len(u) >= 2:
+                extra = self._hf_energies(u, self._t_all.array(), uniform=False)
+                high, total = high + extra[0], total + extra[1]
+            return high / total if total > 0.0 else 0.0
+        uniform = not self._h_max - self._h_min > 1e-9 * (self._t_last - self._t0) / (len(u) - 1)
+        high, total = self._hf_energies(u, None if uniform else self._t_all.array(),
+                                        uniform=uniform)
+        return high / total if total > 0.0 else 0.0  # constant u: no chattering
+
+    def _hf_energies(self, u: np.ndarray, t: np.ndarray | None, uniform: bool
+                     ) -> tuple[float, float]:
+        """(energy above the cutoff, total energy) of ``u - mean(u)`` (``u`` is this method's
+        own copy) sampled at ``t`` (``None``: uniform from the record's first to last
+        instant)."""
         n = len(u)
-        duration = self._t_last - self._t0
+        duration = self._t_last - self._t0 if t is None else float(t[-1] - t[0])
         mean_h = duration / (n - 1)
         fs = (n - 1) / duration
         if not self.cutoff_hz < 0.5 * fs:
             raise ConfigError("cutoff_hz", f"0 < cutoff_hz < Nyquist frequency {0.5 * fs:g} Hz "
                               "of u's sampling", self.cutoff_hz)
-        if self._h_max - self._h_min > 1e-9 * mean_h:
+        if t is not None and not uniform and float(np.ptp(np.diff(t))) > 1e-9 * mean_h:
             # Non-uniform: metrics' resampling of the linear interpolant on n uniform instants.
-            t = self._t_all.array()
             u = np.interp(np.linspace(t[0], t[-1], n), t, u)
-        u -= u.mean()  # u is this method's own copy
+        u -= u.mean()
         # DCT-II bin k is the even extension's FFT bin k, at k fs / (2 n) Hz, same power.
         import scipy.fft  # here, not at the top: scipy costs ~1 s of every CLI start
 
         c = scipy.fft.dct(u, type=2, overwrite_x=True)
         total = float(np.dot(c, c))
         if total == 0.0:
-            return 0.0  # u is constant: no fluctuating power, no chattering.
+            return 0.0, 0.0
         step = fs / (2 * n)
         k0 = int(self.cutoff_hz / step)  # first bin above the cutoff (as metrics' freqs > cutoff)
         while k0 * step <= self.cutoff_hz:
@@ -176,7 +232,7 @@ class RunningSummary:
         while k0 > 0 and (k0 - 1) * step > self.cutoff_hz:
             k0 -= 1
         high = c[k0:]
-        return float(np.dot(high, high) / total)
+        return float(np.dot(high, high)), total
 
     def result(self) -> dict[str, float]:
         """The indices of :func:`ftsmc.metrics.summarize` (``n >= 2`` samples needed)."""

@@ -163,10 +163,13 @@ def test_a_run_that_stops_early_exits_1_with_one_line_and_run_end_says_why(tmp_p
 
 
 def test_summary_json_is_strict_json_with_null_for_what_never_happened(tmp_path):
+    # Half a second cannot swing the pole up: the task fails (exit 1), the summary says so.
     assert main(["run", "swingup", "--duration", "0.5", "--no-progress", "--no-log",
-                 "--out", str(tmp_path)]) == 0
+                 "--out", str(tmp_path)]) == 1
     summary = _strict_json(tmp_path / "summary.json")
     assert summary["swingup_time_s"] is None and summary["first_catch_time_s"] is None
+    assert summary["task"] == "upright" and summary["task_held"] is False
+    assert summary["task_failure"].startswith("task failed: the pole never came upright")
     assert not any(v in ("inf", "-inf", "nan") for v in summary.values())
 
 
@@ -245,7 +248,11 @@ def test_sigterm_exits_143_with_one_line_and_a_finished_log(tmp_path):
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 143, err
     assert err.strip().splitlines() == ["ftsmc: terminated (SIGTERM)"]
-    assert info(log)["metadata"]["run_end"]["status"].startswith("aborted: Terminated")
+    assert info(log)["metadata"]["run_end"]["status"] == \
+        "aborted: run stopped: terminated (SIGTERM)"
+    # The stop has its record like any other: the summary of what ran before the signal.
+    summary = _strict_json(tmp_path / "summary.json")
+    assert summary["stop_reason"] == "terminated (SIGTERM)" and 0 < summary["steps"] < 600_000
 
 
 def test_a_diverging_analytic_plant_exits_1_naming_the_cause(tmp_path, capsys):

@@ -13,7 +13,8 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_run_writes_a_self_describing_mcap_log(tmp_path, capsys):
-    assert main(["run", "swingup", "--duration", "1", "--seed", "3", "--out", str(tmp_path),
+    assert main(["run", "swingup", "--duration", "1", "--seed", "3", "--set", "task=none",
+                 "--out", str(tmp_path),
                  "--no-progress"]) == 0
     log = tmp_path / "run.mcap"
     assert f"log: {log}" in capsys.readouterr().out

@@ -118,6 +118,7 @@ def test_ftsmc_run_on_the_emulated_rig(tmp_path, capsys):
     with EmulatorProcess(tmp_path / "rig", lockstep=True) as emu:
         code = cli.main(["run", "swingup", "--backend", "hardware", "--port", emu.link,
                          "--arm", "--calibration", EXAMPLE_CALIBRATION, "--duration", "0.5",
+                         "--set", "task=none",  # half a second: no swing-up to judge
                          "--watchdog-timeout", "0.2", "--link-timeout", "5",
                          "--out", str(tmp_path / "out"), "--no-progress"])
         assert code == 0

@@ -157,3 +157,47 @@ def test_instants_that_stop_being_uniform_midway_still_match(chunk):
     for i in range(0, n, chunk):
         acc.add(t[i:i + chunk], e[i:i + chunk], e[i:i + chunk], u[i:i + chunk], e[i:i + chunk])
     _close(acc.result(), ref, ref)
+
+
+def _feed(summary: RunningSummary, t, u, chunk: int) -> int:
+    """Feed ``u`` at ``t`` in chunks; returns the most samples the summary held at once."""
+    held = 0
+    for i in range(0, len(t), chunk):
+        sl = slice(i, i + chunk)
+        zero = np.zeros(len(t[sl]))
+        summary.add(t[sl], zero, zero, u[sl], zero)
+        held = max(held, summary.samples_held)
+    return held
+
+
+def test_segmented_share_equals_the_exact_one_for_a_run_within_one_segment():
+    rng = np.random.default_rng(5)
+    t = np.arange(20_000) * 1e-3
+    u = np.sin(2 * np.pi * 3 * t) + 0.2 * rng.standard_normal(len(t))
+    exact, segmented = RunningSummary(), RunningSummary(segment_samples=1 << 16)
+    _feed(exact, t, u, 4096)
+    _feed(segmented, t, u, 4096)
+    assert segmented.result() == exact.result()  # bit for bit: nothing was folded
+
+
+def test_segmented_summary_holds_bounded_memory_and_measures_the_tone_share():
+    # 10 minutes at 1 kHz on a rig's clock (jittered instants): a 2 Hz tone of amplitude 1 and
+    # a 200 Hz tone of amplitude 0.1 hold 1 % of the fluctuating energy above the 50 Hz cutoff.
+    rng = np.random.default_rng(7)
+    n = 600_000
+    t = np.arange(n) * 1e-3 + rng.uniform(-2e-5, 2e-5, n)
+    u = np.sin(2 * np.pi * 2 * t) + 0.1 * np.sin(2 * np.pi * 200 * t)
+    segment = 1 << 16
+    summary = RunningSummary(segment_samples=segment)
+    held = _feed(summary, t, u, 4096)
+    assert held < segment + 4096  # never more than one segment and one chunk
+    share = summary.result()["chattering_hf_share"]
+    assert share == pytest.approx(0.01 / 1.01, rel=0.02)
+    exact = RunningSummary()
+    _feed(exact, t, u, 4096)
+    assert share == pytest.approx(exact.result()["chattering_hf_share"], rel=0.02)
+
+
+def test_segment_samples_is_checked():
+    with pytest.raises(ValueError, match="segment_samples must satisfy 1024 <= segment_samples"):
+        RunningSummary(segment_samples=10)

@@ -331,9 +331,13 @@ class DeviceSession:
             self.offset_s = min(sample, offset + _DRIFT * self.options.dt)
 
     def await_answer(self, request_type: int, seq: int, raise_on_timeout: bool = True):
-        """The ACK or NACK of the request (``request_type``, ``seq``), or None after
-        :data:`ANSWER_TIMEOUT_S` (a lost link if ``raise_on_timeout``)."""
-        deadline = time.monotonic() + ANSWER_TIMEOUT_S
+        """The ACK or NACK of the request (``request_type``, ``seq``), or None after the link
+        time-out (at least :data:`ANSWER_TIMEOUT_S`; a lost link if ``raise_on_timeout``).
+
+        A device answers within 2 ms, but a loaded host may not run for tens of milliseconds:
+        a shorter wait than the link's own time-out declared a healthy link lost (an ARM
+        "unanswered within 50 ms" beside a busy machine)."""
+        deadline = time.monotonic() + max(ANSWER_TIMEOUT_S, self.options.link_timeout_s)
         expired = False
         while True:
             for m in list(self._answers):

@@ -17,9 +17,7 @@ import argparse
 import contextlib
 import importlib.metadata
 import os
-import signal
 import sys
-import threading
 
 from ftsmc.cli import (
     bench,
@@ -43,6 +41,7 @@ from ftsmc.errors import (
     EXIT_USAGE,
     ConfigError,
     RunStoppedError,
+    TaskFailedError,
     Terminated,
 )
 
@@ -73,22 +72,14 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _on_sigterm(signum, frame):
-    raise Terminated("SIGTERM")
-
-
-@contextlib.contextmanager
 def _sigterm_raises():
-    """SIGTERM raises :class:`~ftsmc.errors.Terminated` in the main thread while a command runs
-    (the one SIGTERM handler of a CLI run), so every ``with`` block on the way out closes."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGTERM, _on_sigterm)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
+    """SIGTERM raises :class:`~ftsmc.errors.Terminated` in the main thread while a command runs,
+    through the process's one SIGTERM guard (:mod:`ftsmc.envs.signals`, which a hardware
+    adapter and a log's ``run_guard`` hold too), so every ``with`` block on the way out
+    closes."""
+    from ftsmc.envs.signals import sigterm_guard
+
+    return sigterm_guard()
 
 
 def _fail(prefix: str, message: str, code: int) -> int:
@@ -105,6 +96,8 @@ def main(argv: list[str] | None = None) -> int:
             return args.func(args)
     except ConfigError as exc:
         return _fail("error: ", str(exc), EXIT_USAGE)
+    except TaskFailedError as exc:  # the run reached its duration; its cause says what failed
+        return _fail("", exc.cause, EXIT_RUN_STOPPED)
     except RunStoppedError as exc:
         return _fail("run stopped: ", exc.cause, EXIT_RUN_STOPPED)
     except KeyboardInterrupt:

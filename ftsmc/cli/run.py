@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import sys
 
-from ftsmc.errors import RunStoppedError
+from ftsmc.errors import EXIT_OK, EXIT_SHADOW, RunStoppedError, Terminated
 from ftsmc.experiment.run_record import rerun_command, run_info
 from ftsmc.experiment.session import RunRequest, SessionOutcome, link_flags, run_session
 
@@ -75,14 +75,20 @@ def _run(args) -> int:
     try:
         # The command line's own signal handler turns SIGTERM into ftsmc.errors.Terminated.
         outcome = run_session(request, run_info=info, handle_sigterm=False)
-    except RunStoppedError as exc:
+    except (RunStoppedError, KeyboardInterrupt, Terminated) as exc:
+        # Every stop was recorded (summary.json, a finished log): show it, then main prints
+        # the one line of the cause and returns its exit code.
         stopped = getattr(exc, "outcome", None)
         if stopped is not None:
             _report(stopped, request)
             sys.stdout.flush()
         raise
     _report(outcome, request)
-    return 0
+    if outcome.summary.get("shadow_run"):
+        print("ftsmc: shadow run: the motor was never driven (no --arm), so the task was not "
+              "tested", file=sys.stderr)
+        return EXIT_SHADOW
+    return EXIT_OK
 
 
 def register(sub) -> None:

@@ -27,7 +27,7 @@ from ftsmc.models import NominalModel
 from ftsmc.references import Reference
 
 __all__ = ["CHUNK_ROWS", "UPRIGHT_RAD", "RunResult", "cart_pole_summary", "run_closed_loop",
-           "summarise"]
+           "stop_cause", "summarise"]
 
 _ACCELERATION_KEYS = {"theta_dot": "theta_ddot", "x2": "x2_dot"}
 
@@ -51,6 +51,10 @@ class RunResult:
 
 #: Rows scored (and sent to the sinks' consumers) per chunk: bounded memory, numpy speed.
 CHUNK_ROWS = 4096
+#: Samples a real-time plant's scorer keeps at most (65.5 s at 1 kHz, 1 MiB for the command
+#: and its instants): the chattering share of a longer run is folded segment by segment, so
+#: an hour on a rig costs the memory of a minute.
+BOUNDED_SEGMENT = 1 << 16
 
 
 def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
@@ -82,17 +86,28 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
     """
     layout = _layout(env, controller, state_keys, duration_s, nominal_model)
     guard = env.guard if isinstance(env, GuardedPlant) else None
+    # A real rig may run for hours: its scorer keeps at most BOUNDED_SEGMENT samples.
     scorer = RunScorer(layout.fields, layout.state_keys, layout.command,
                        soft_rail_limit_m=guard.soft_rail_limit_m
-                       if guard is not None else math.inf)
+                       if guard is not None else math.inf,
+                       segment_samples=BOUNDED_SEGMENT if isinstance(env, RealTimePlant)
+                       else None)
     for sink in sinks:
         sink.start(layout.fields, run_info)
     buffer = _RowBuffer(len(layout.fields), scorer, keep_rows)
     bar = _progress_bar(layout.n_steps, progress)
+    events: list[tuple[float, str, str]] = []
     wall0 = time.perf_counter()
     try:
-        stop_reason, events = _step_loop(env, controller, reference, layout, guard, sinks,
-                                         buffer, bar)
+        stop_reason = _step_loop(env, controller, reference, layout, guard, sinks, buffer,
+                                 bar, events)
+    except BaseException as exc:
+        # Every stop leaves a record: a lost link, a device fault raised by the plant, Ctrl-C
+        # or SIGTERM still get their summary and a finished log, then the exception goes on
+        # with the result attached (``exc.result``) for the caller's summary.json.
+        _record_interrupted_run(exc, layout, scorer, env, guard, buffer, events, sinks,
+                                time.perf_counter() - wall0, summary_extras)
+        raise
     finally:
         if bar is not None:
             bar.close()
@@ -102,6 +117,43 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
     _summarise_run(result, scorer, env, guard, layout.n_steps, wall, summary_extras)
     _close_sinks(result, scorer.last_t_s, sinks)
     return result
+
+
+def stop_cause(exc: BaseException) -> str:
+    """The one-line cause of a run that ``exc`` ended (what the CLI prints after
+    ``run stopped:``)."""
+    from ftsmc.errors import RunStoppedError, Terminated
+
+    if isinstance(exc, RunStoppedError):
+        return exc.cause
+    if isinstance(exc, KeyboardInterrupt):
+        return "interrupted (SIGINT)"
+    if isinstance(exc, Terminated):
+        return "terminated (SIGTERM)"
+    return f"{type(exc).__name__}: {' '.join(str(exc).split())}"
+
+
+def _record_interrupted_run(exc: BaseException, layout: _RunLayout, scorer: RunScorer,
+                            env: Plant, guard, buffer: _RowBuffer, events: list, sinks,
+                            wall_s: float, summary_extras) -> None:
+    """Score and close a run that an exception ended; attach the result to ``exc``. Nothing
+    here may hide ``exc``: a failure while recording is itself recorded in the summary."""
+    result = RunResult(layout.fields, np.empty((0, len(layout.fields))), {},
+                       stop_cause(exc), events)
+    try:
+        buffer.flush()
+        _summarise_run(result, scorer, env, guard, layout.n_steps, wall_s, summary_extras)
+    except Exception as inner:  # e.g. a plant whose statistics need the lost link
+        result.summary.setdefault("stop_reason", result.stop_reason)
+        result.summary["summary_error"] = f"{type(inner).__name__}: {inner}"
+    try:
+        _close_sinks(result, scorer.last_t_s, sinks)
+    except Exception as inner:
+        result.summary["log_error"] = f"{type(inner).__name__}: {inner}"
+    try:
+        exc.result = result  # type: ignore[attr-defined]
+    except AttributeError:  # an exception type with __slots__: the caller gets no record
+        pass
 
 
 @dataclass(frozen=True)
@@ -172,17 +224,17 @@ class _RowBuffer:
 
 
 def _step_loop(env: Plant, controller: Controller, reference: Reference, layout: _RunLayout,
-               guard, sinks: Sequence[Any], buffer: _RowBuffer, bar
-               ) -> tuple[str | None, list[tuple[float, str, str]]]:
+               guard, sinks: Sequence[Any], buffer: _RowBuffer, bar,
+               events: list[tuple[float, str, str]]) -> str | None:
     """Reset, then step the plant until the duration or its own stop: one row per step to the
-    buffer and the sinks. Returns the stop reason (None at the duration) and the events."""
+    buffer and the sinks, events appended to ``events``. Returns the stop reason (None at the
+    duration)."""
     obs_names, command, model, accel_key = (layout.obs_names, layout.command, layout.model,
                                             layout.accel_key)
     k1, k2 = layout.state_keys
     cart_state = isinstance(controller, CartStateController)
     # Bound once: this loop runs at the control rate.
     append = buffer.rows.append
-    events: list[tuple[float, str, str]] = []
     next_flush = CHUNK_ROWS
     controller.reset()
     ts = env.reset()
@@ -226,8 +278,8 @@ def _step_loop(env: Plant, controller: Controller, reference: Reference, layout:
         if bar is not None and k % 500 == 499:
             bar.update(500)
         if ts.last():
-            return env.stop_reason, events
-    return None, events
+            return env.stop_reason
+    return None
 
 
 def _summarise_run(result: RunResult, scorer: RunScorer, env: Plant, guard, n_steps: int,

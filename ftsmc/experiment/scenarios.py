@@ -147,6 +147,8 @@ _SWINGUP = {
     "controller": {"law": "supervisor", "inner": "remark3", "u_limit": 20.0},
     "gains": {"preset": "rig"},
     "reference": {"kind": "constant", "value": 0.0},
+    # Success is the pole upright at the end: a run that drops it exits 1 (task failed).
+    "task": "upright",
 }
 BUILTIN_SCENARIOS["swingup"] = _SWINGUP
 BUILTIN_SCENARIOS["balance"] = _variant(
@@ -158,13 +160,13 @@ BUILTIN_SCENARIOS["track"] = _variant(
     _SWINGUP, "MuJoCo rig: track a feasible theta_d = 0.1 cos(pi t) on the finite rail with "
     "cart centering", plant_options__theta0=0.1,
     reference={"kind": "sinusoid", "amplitude": 0.1, "omega_rad_s": math.pi,
-               "phase_rad": math.pi / 2})
+               "phase_rad": math.pi / 2}, task="none")
 
 # Identification experiment (ftsmc identify): chirp, PRBS and free swing with the pole hanging,
 # on a cart-centring loop that keeps the cart off the end stops (ftsmc/excitation.py).
 BUILTIN_SCENARIOS["excite"] = _variant(
     _SWINGUP, "MuJoCo rig: excitation for identification (chirp, PRBS, free swing, pole "
-    "hanging, cart centred)", controller={"law": "excite", "u_limit": 15.0})
+    "hanging, cart centred)", controller={"law": "excite", "u_limit": 15.0}, task="none")
 
 
 @dataclass

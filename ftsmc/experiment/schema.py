@@ -331,6 +331,9 @@ REFERENCE: dict[str, Field] = {
     "value": _real("constant value (units of x1)", "", -1e3, 1e3),
 }
 
+#: Values of the scenario key ``task`` (judged by :func:`ftsmc.experiment.session.run_session`).
+TASKS = ("none", "upright")
+
 SCENARIO: dict[str, Field] = {
     "name": Field("name", "run name: the default output folder is runs/<name>"),
     "base": Field("passed", "built-in scenario a file starts from (files only)",
@@ -350,6 +353,9 @@ SCENARIO: dict[str, Field] = {
     "nominal": Field("table", "the controller's nominal cart-pole parameters",
                      fields=NOMINAL),
     "reference": Field("table", "x1 reference", fields=REFERENCE),
+    "task": _choice("what counts as success: 'upright' = the pole is upright (|theta| < 0.05 "
+                    "rad, wrapped) at the end of the run, else the run exits 1 (task failed); "
+                    "'none' = reaching the duration is success", TASKS),
 }
 
 

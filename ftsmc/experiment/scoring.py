@@ -41,10 +41,13 @@ class RunScorer:
     command : name of the applied-command column (``force_n`` or ``u``).
     soft_rail_limit_m : the guard's soft rail limit [m] (``inf`` = none), for ``rail_margin_m``.
     reaching_band : band of the reaching time of ``s``.
+    segment_samples : ``None`` (the exact whole-record chattering share) or the segment length
+        that bounds the scorer's memory (:class:`ftsmc.running_metrics.RunningSummary`).
     """
 
     def __init__(self, fields: tuple[str, ...], state_keys: tuple[str, str], command: str, *,
-                 soft_rail_limit_m: float = math.inf, reaching_band: float = REACHING_BAND):
+                 soft_rail_limit_m: float = math.inf, reaching_band: float = REACHING_BAND,
+                 segment_samples: int | None = None):
         index = {name: i for i, name in enumerate(fields)}
         self._x1, self._x2 = index[state_keys[0]], index[state_keys[1]]
         self._angle = state_keys[0] == "theta"
@@ -55,7 +58,8 @@ class RunScorer:
         self._theta, self._x = index.get("theta"), index.get("x")
         self._mode = index.get("mode")
         self.soft_rail_limit_m = soft_rail_limit_m
-        self.metrics = RunningSummary(reaching_band=reaching_band, isv_method="zoh")
+        self.metrics = RunningSummary(reaching_band=reaching_band, isv_method="zoh",
+                                      segment_samples=segment_samples)
         self.rows = 0
         self._times: list[float] = []  # t of the first two rows and of the last
         self._t_last = math.nan
@@ -65,6 +69,9 @@ class RunScorer:
         self._swingup = math.nan
         self._swing_pending = False
         self._max_abs_x = 0.0
+        self._upright_first = math.inf  # first instant with |theta| < UPRIGHT_RAD
+        self._upright_lost = math.nan  # last instant it left that band after being in it
+        self._upright_now = False
         self._first_catch = math.inf
         self._mode_last: float | None = None
         self._mode_switches = 0
@@ -122,6 +129,7 @@ class RunScorer:
                 self._swingup, self._swing_pending = math.inf, True
             else:
                 self._swingup = float(t[k + 1])
+        self._track_upright(np.abs(_wrap(chunk[:, self._theta])) < UPRIGHT_RAD, t)
         self._max_abs_x = float(np.maximum(self._max_abs_x, np.max(np.abs(chunk[:, self._x]))))
         if self._mode is not None:
             mode = chunk[:, self._mode]
@@ -132,6 +140,16 @@ class RunScorer:
                                                                           mode))
             self._mode_switches += int(np.count_nonzero(np.diff(joined) != 0))
             self._mode_last = float(mode[-1])
+
+    def _track_upright(self, inside: np.ndarray, t: np.ndarray) -> None:
+        """When the pole first came upright, and when it last fell out of the band."""
+        if not math.isfinite(self._upright_first) and inside.any():
+            self._upright_first = float(t[int(np.argmax(inside))])
+        joined = np.concatenate(([self._upright_now], inside))
+        fell = np.flatnonzero(joined[:-1] & ~joined[1:])
+        if len(fell):
+            self._upright_lost = float(t[int(fell[-1])])
+        self._upright_now = bool(inside[-1])
 
     def summary(self, *, wall_s: float, steps_requested: int, stop_reason: str | None
                 ) -> dict[str, Any]:
@@ -168,6 +186,9 @@ class RunScorer:
         swingup = self._swingup
         out = {"swingup_time_s": swingup,
                "upright_held_s": self._t_last - swingup if math.isfinite(swingup) else 0.0,
+               "upright_at_end": self._upright_now,
+               "upright_first_s": self._upright_first,
+               "upright_lost_s": math.nan if self._upright_now else self._upright_lost,
                "max_abs_x_m": self._max_abs_x,
                "rail_margin_m": self.soft_rail_limit_m - self._max_abs_x}
         if self._mode is not None:

@@ -221,25 +221,78 @@ def run_session(request: RunRequest, *,
         The run stopped before its duration (files written, log finished).
     """
     config = resolve_config(request)
-    name = check_scenario(config).get("name", "scenario")
+    checked = check_scenario(config)
+    name = checked.get("name", "scenario")
     out = Path(request.out) if request.out else _default_out(name)
     # The folder first: a busy or non-empty one is refused before a rig is even connected.
     with OutputFolder(out, overwrite=request.overwrite) as folder:
         built = scenarios.build(config, duration_s=request.duration_s, seed=request.seed)
-        # Every way out closes the plant (a rig: zero force, disarm) and finishes the log.
-        with built.env:
-            if on_built is not None:
-                on_built(built, out)
-            result, log_path = _run_with_sinks(request, built, config, out, run_info,
-                                               handle_sigterm)
-        summary = {"scenario": built.name, "plant": config["plant"],
-                   "controller": built.controller.name, "seed": built.seed, **result.summary}
-        folder.write_json("summary.json", summary)
-        folder.write_json("scenario.json", config)
+        log_path = out / "run.mcap" if request.log else None
+        try:
+            # Every way out closes the plant (a rig: zero force, disarm) and finishes the log.
+            with built.env:
+                if on_built is not None:
+                    on_built(built, out)
+                result, log_path = _run_with_sinks(request, built, config, out, run_info,
+                                                   handle_sigterm)
+        except BaseException as exc:
+            # A lost link, a device fault, Ctrl-C, SIGTERM: the runner attached what it
+            # scored; the stop gets its summary.json like any other.
+            stopped = getattr(exc, "result", None)
+            if stopped is None:
+                raise
+            summary = _judged_summary(built, config, checked, stopped)
+            _write_outputs(folder, summary, config)
+            exc.outcome = SessionOutcome(built.name, out, summary, config,  # type: ignore
+                                         log_path, stopped.events)
+            raise
+        summary = _judged_summary(built, config, checked, result)
+        _write_outputs(folder, summary, config)
     outcome = SessionOutcome(built.name, out, summary, config, log_path, result.events)
     reason = result.stop_reason
+    if reason is None or reason == "duration reached":
+        reason = summary.get("task_failure")
     if reason is not None and reason != "duration reached":
         error = stop_error(reason)
         error.outcome = outcome  # the files were written: the caller may still report them
         raise error
     return outcome
+
+
+def _write_outputs(folder: OutputFolder, summary: dict, config: dict) -> None:
+    folder.write_json("summary.json", summary)
+    folder.write_json("scenario.json", config)
+
+
+def _judged_summary(built, config: dict, checked: dict, result) -> dict:
+    """The run's summary with the verdicts a script needs without reading metrics: whether a
+    hardware run drove the motor (a shadow run never does) and whether the scenario's task
+    held (``task_failure`` names why not)."""
+    summary = {"scenario": built.name, "plant": config["plant"],
+               "controller": built.controller.name, "seed": built.seed, **result.summary}
+    shadow = config["plant"] == "hardware" and not checked.get("plant_options", {}).get("arm")
+    if config["plant"] == "hardware":
+        summary["shadow_run"] = shadow
+        summary["motor_driven"] = not shadow and bool(summary.get("hw_commands_sent", 0))
+    task = checked.get("task", "none")
+    summary["task"] = task
+    if task == "none":
+        return summary
+    if shadow:
+        summary["task_held"] = None  # not attempted: the motor was never driven
+        return summary
+    held = bool(summary.get("upright_at_end", False)) and result.stop_reason in (
+        None, "duration reached")
+    summary["task_held"] = held
+    if not held and result.stop_reason in (None, "duration reached"):
+        summary["task_failure"] = _task_failure(summary)
+    return summary
+
+
+def _task_failure(summary: dict) -> str:
+    """``task failed: ...`` for an upright task that did not hold at the end."""
+    first, lost = summary.get("upright_first_s"), summary.get("upright_lost_s")
+    if first is None or first == float("inf"):
+        return "task failed: the pole never came upright (|theta| < 0.05 rad)"
+    return (f"task failed: the pole is not upright at the end (upright at {first:.3g} s, "
+            f"lost at {lost:.3g} s)")

@@ -337,7 +337,8 @@ class DeviceSession:
         A device answers within 2 ms, but a loaded host may not run for tens of milliseconds:
         a shorter wait than the link's own time-out declared a healthy link lost (an ARM
         "unanswered within 50 ms" beside a busy machine)."""
-        deadline = time.monotonic() + max(ANSWER_TIMEOUT_S, self.options.link_timeout_s)
+        wait_s = max(ANSWER_TIMEOUT_S, self.options.link_timeout_s)
+        deadline = time.monotonic() + wait_s
         expired = False
         while True:
             for m in list(self._answers):
@@ -349,7 +350,7 @@ class DeviceSession:
             if expired:
                 if raise_on_timeout:
                     self.lose_link(f"no answer to request type {request_type:#04x} within "
-                                   f"{ANSWER_TIMEOUT_S * 1e3:.0f} ms")
+                                   f"{wait_s * 1e3:.0f} ms")
                 return None
             remaining = deadline - time.monotonic()
             expired = remaining <= 0  # one more read after the deadline, then judge

@@ -31,7 +31,7 @@ from .interface import (
     scalar_observation_spec,
     validate_timing,
 )
-from .safety import SafetyGuard
+from .safety import SafetyGuard, stop_cause, stopped_error
 
 __all__ = [
     "DuffingPlant",
@@ -89,11 +89,24 @@ class _AnalyticPlant(dm_env.Environment):
         return dm_env.restart(self._observation())
 
     def step(self, action) -> dm_env.TimeStep:
-        # dm_env: the first step of a fresh environment, or one after LAST, is a reset.
+        """Hold ``action`` (one real number, checked raw by
+        :func:`~ftsmc.envs.safety.command_from_action`) for one control period.
+
+        Raises :class:`~ftsmc.envs.safety.PlantStoppedError` before the first :meth:`reset`,
+        after ``LAST`` and after a step that raised (a refused command included): unlike dm_env's
+        convention, a stopped plant waits for an explicit reset (:mod:`ftsmc.envs.interface`).
+        """
         if self.stop_reason is not None or not self._state:
-            return self.reset()
-        u, stop = self.guard.filter(command_from_action(action), self._guard_position())
-        self._advance(u)
+            raise stopped_error(self.stop_reason)
+        try:
+            if action.__class__ is not float:
+                action = command_from_action(action)
+            u, stop = self.guard.filter(action, self._guard_position())
+            self._advance(u)
+        except BaseException as exc:
+            # A refused command or a failure ends the run: step() waits for reset().
+            self.stop_reason = stop_cause(exc)
+            raise
         self._steps += 1
         self.time = self._steps * self._dt
         obs = self._observation()

@@ -45,7 +45,7 @@ from ftsmc.errors import ConfigError
 
 from .mujoco_rig import MujocoCartPendulum
 from .rig_physics import describe_warnings
-from .safety import GuardArray
+from .safety import GuardArray, UnsafeCommandError, command_array, stopped_error
 from .sensors import MeasurementChain
 
 __all__ = ["BatchMujocoCartPendulum", "VectorDisturbance", "run_each_on_its_model"]
@@ -184,6 +184,7 @@ class BatchMujocoCartPendulum:
         self._setup_disturbances(envs)
         # Not reset here: the caller's reset() is the one a single-env run makes.
         self._needs_reset = True
+        self._refusal: str | None = None  # why the batch stopped, if a step was refused
 
     @classmethod
     def from_options(cls, options: Sequence, nthread: int = 0) -> BatchMujocoCartPendulum:
@@ -248,6 +249,7 @@ class BatchMujocoCartPendulum:
         self._obs = _read_only(np.stack(self.sensors.reset(*self._initial)))
         self.physics_time_s = 0.0
         self._needs_reset = False
+        self._refusal = None
         return self.observation()
 
     def observation(self) -> dict[str, np.ndarray]:
@@ -275,7 +277,11 @@ class BatchMujocoCartPendulum:
 
         Returns the observations (N,) by name; :attr:`last` marks the rigs whose run ended
         with this step, :attr:`error` those that failed (both leave :attr:`active`), and
-        :attr:`changed` is True when any rig left :attr:`active` during it.
+        :attr:`changed` is True when any rig left :attr:`active` during it. ``force_n`` is
+        checked raw (:func:`ftsmc.envs.safety.command_array`: a float or integer array of shape
+        ``(N,)``, a list of ``N`` real numbers or one real number); anything else raises
+        :class:`ftsmc.envs.safety.UnsafeCommandError`, nothing is sent, and ``step()`` then
+        raises :class:`ftsmc.envs.safety.PlantStoppedError` until :meth:`reset`.
         """
         self.step_array(force_n)
         return self.observation()
@@ -284,7 +290,17 @@ class BatchMujocoCartPendulum:
         """:meth:`step`, returning the observations as :meth:`observation_array` does (the
         closed loop's form: no dict to build at every period)."""
         if self._needs_reset:
-            raise RuntimeError("BatchMujocoCartPendulum: call reset() before the first step()")
+            raise stopped_error(self._refusal)
+        if force_n.__class__ is not np.ndarray or force_n.dtype.kind != "f" \
+                or force_n.itemsize > 8 or force_n.shape != (self.n,):
+            # The raw commands are checked before any conversion, as in the single env: a
+            # complex, string, bool, masked or object array is refused for the whole batch.
+            try:
+                force_n = command_array(force_n, self.n)
+            except UnsafeCommandError as exc:
+                self._needs_reset = True
+                self._refusal = exc.cause
+                raise
         self.changed = False
         if self.last_any:
             self.last = np.zeros(self.n, dtype=bool)

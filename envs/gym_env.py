@@ -21,9 +21,15 @@ Spaces
     (the plant's measured observation, :mod:`ftsmc.envs.interface`; theta is not wrapped, hanging is
     ``pi``). ``action``: ``Box(1,)`` float64, the cart force [N] in ``[-force_limit_n,
     force_limit_n]``; with ``normalized_action=True`` a unit action in ``[-1, 1]`` times
-    ``force_limit_n``. Commands outside the box are clamped by the guard (counted in
-    ``info["guard"]``); a NaN or inf command raises :class:`ftsmc.envs.safety.UnsafeCommandError`
-    and never reaches the actuator.
+    ``force_limit_n``. The raw action is checked before any conversion by the plant's own check
+    (:func:`ftsmc.envs.safety.command_from_action`; with ``normalized_action`` before the
+    scaling): a real number, a plain float or integer array of shape ``(1,)``, or a list or
+    tuple of one real number. A complex, string, bytes, bool, masked or object action, ``None``
+    or a wrong shape raises :class:`ftsmc.envs.safety.UnsafeCommandError` (never converted:
+    ``np.array([15+15j])`` is not 15 N, ``'5'`` not 5 N, ``True`` not 1 N) and stops the plant
+    (``docs/guard.md``). Commands outside the box are clamped by the guard (counted in
+    ``info["guard"]``); a NaN or inf command raises the same error (or, with the plant option
+    ``nonfinite="stop"``, terminates the episode with zero force) and never reaches the actuator.
 
 Reward (every step, from the observation after the step and the force the guard applied)
     ``r = (1 + cos theta) / 2 - 0.1 (x / x_lim)^2 - 0.01 (F / force_limit_n)^2``, with ``x_lim``
@@ -50,7 +56,9 @@ Options
     last. ``seed`` in ``reset(seed=...)`` seeds the rig's measurement noise (the plant is rebuilt
     with that seed); the initial state itself is fixed by the options.
 
-After ``terminated`` or ``truncated``, call ``reset()``: a further ``step()`` raises.
+After ``terminated`` or ``truncated``, or a ``step()`` that raised (a refused action), call
+``reset()``: a further ``step()`` raises :class:`ftsmc.envs.safety.PlantStoppedError` ("stopped:
+call reset() before step()", a ``RuntimeError``), as Gymnasium requires, and nothing is sent.
 """
 
 from __future__ import annotations
@@ -67,6 +75,7 @@ import ftsmc.envs
 from ftsmc.errors import ConfigError
 
 from .interface import CART_POLE_OBSERVATIONS
+from .safety import UnsafeCommandError, command_from_action, stopped_error
 
 __all__ = ["ENV_ID", "IMPERFECTIONS", "IMPERFECTION_OPTIONS", "CartPoleEnv", "reward"]
 
@@ -215,17 +224,33 @@ class CartPoleEnv(gymnasium.Env):
 
     def step(self, action):
         """One control period with ``action`` held; ``(obs, reward, terminated, truncated,
-        info)``."""
+        info)``.
+
+        The raw action goes to the plant's own check (:func:`ftsmc.envs.safety.
+        command_from_action`) before any conversion, also with ``normalized_action`` (checked
+        first, then scaled): a refused action raises :class:`ftsmc.envs.safety.UnsafeCommandError`
+        and stops the plant (on hardware: zero force, DISARM). After ``terminated``,
+        ``truncated`` or any raise, ``step()`` raises :class:`ftsmc.envs.safety.PlantStoppedError`
+        until :meth:`reset`.
+        """
         if self._episode_over:
-            raise RuntimeError("the episode is over (terminated or truncated): call reset()")
-        force = np.asarray(action, dtype=np.float64).reshape(-1)
-        if force.shape != (1,):
-            raise ConfigError("action", "exactly one element (shape (1,))", np.shape(action))
+            raise stopped_error(self.plant.stop_reason or "the episode is over: terminated, "
+                                "truncated or a step raised")
+        # Over unless this step returns: a raise (a refusal, a fault) ends the episode too.
+        self._episode_over = True
+        force = action
         if self._normalized:
-            force = force * self._force_limit
+            try:
+                force = command_from_action(action) * self._force_limit
+            except UnsafeCommandError:
+                # The plant refuses the very same raw action with the same error and stops.
+                self.plant.step(action)
+                raise
         ts = self.plant.step(force)
         obs = self._observation(ts.observation)
-        applied = float(self.plant.diagnostics().get("force_n", force[0]))
+        diagnostics = self.plant.diagnostics()
+        applied = float(diagnostics["force_n"]) if "force_n" in diagnostics \
+            else command_from_action(force)
         r = reward(float(obs[0]), float(obs[2]), applied, self._x_limit(), self._force_limit)
         terminated = bool(ts.last() and ts.discount == 0.0)
         truncated = bool(ts.last() and not terminated)

@@ -22,6 +22,11 @@ Action (``action_spec()``): shape ``(1,)``, ``float64``, name ``force_n``: the h
 the cart along +x in newtons. A ``BoundedArray`` with bounds ``[-force_limit_n, +force_limit_n]``
 when the force limit is finite, a plain ``Array`` when it is ``inf`` (dm_env has no unbounded
 ``BoundedArray``: its bounds would be ``-inf``/``inf``, which is not a valid command).
+Every plant checks the raw action before any conversion with
+:func:`ftsmc.envs.safety.command_from_action`: a real number, a plain float or integer numpy array
+of shape ``(1,)`` or a list or tuple of one real number; anything else (complex, string, bytes,
+bool, masked, object, ``None``, a wrong shape) raises :class:`ftsmc.envs.safety.UnsafeCommandError`
+and nothing is sent (``docs/guard.md``).
 With this sign convention the paper's Eq. (42) holds with ``u = force_n`` (see paper note 13): a
 positive force accelerates the cart toward +x and swings the pole toward positive theta.
 
@@ -38,6 +43,15 @@ ends the run for any other reason -- a safety stop of the guard, a non-finite pl
 termination: the plant may not go on. A run ends (``StepType.LAST``) when the plant reports
 ``stop_reason``; ``env.stop_reason`` then holds a one-line reason, else ``None``. The hardware
 adapter follows the same rule (``tests/test_dm_env_conformance.py`` checks every plant).
+
+Stopped until reset (one rule for every plant, a deliberate deviation from dm_env, whose
+convention makes a ``step()`` on a fresh plant or after ``LAST`` a reset): ``step()`` before the
+first ``reset()``, after a ``LAST`` step, after a refused command or after any ``step()`` that
+raised raises :class:`ftsmc.envs.safety.PlantStoppedError` ("stopped: call reset() before
+step() (...)", a :class:`ftsmc.errors.RunStoppedError`) and sends nothing. On hardware an
+automatic reset would re-arm the motor and drive the cart home with nobody asking for it, so
+only an explicit ``reset()`` arms and homes; the simulated plants follow the same rule so that
+code tested in simulation behaves the same on the rig (``tests/test_interface_conformance.py``).
 
 Diagnostics: ``env.diagnostics()`` returns a dict of floats about the last step: always
 ``force_n`` (the force actually applied after the safety guard; on hardware the device's echo);
@@ -63,7 +77,8 @@ from dm_env import specs
 
 from ftsmc.errors import ConfigError
 
-from .safety import ActionShapeError, SafetyGuard, real_command
+# The one check of a raw action (re-exported here, where the action is specified).
+from .safety import SafetyGuard, command_from_action
 
 __all__ = [
     "CART_POLE_OBSERVATIONS",
@@ -162,28 +177,6 @@ def force_action_spec(force_limit_n: float, name: str = "force_n") -> specs.Arra
     return specs.BoundedArray(
         shape=(1,), dtype=np.float64, minimum=-force_limit_n, maximum=force_limit_n, name=name
     )
-
-
-def command_from_action(action) -> float:
-    """The scalar command in ``action``: a real number, or an array or sequence of exactly one
-    real number (shape ``(1,)`` or ``()``).
-
-    Anything else -- a complex number such as ``19j``, a string, a bool, ``None``, a wrong shape
-    -- raises :class:`ftsmc.envs.safety.UnsafeCommandError` (for a wrong shape its subclass
-    :class:`ftsmc.envs.safety.ActionShapeError`, also a ``ConfigError``) here, before any backend
-    converts it, so it never reaches a wire or MuJoCo. Finite-ness is the guard's job.
-    """
-    if action.__class__ is float:
-        return action
-    if isinstance(action, np.ndarray):
-        if action.shape not in ((1,), ()):
-            raise ActionShapeError(action.shape)
-        return real_command(action.reshape(-1)[0])
-    if isinstance(action, (list, tuple)):
-        if len(action) != 1:
-            raise ActionShapeError(action)
-        return real_command(action[0])
-    return real_command(action)
 
 
 def validate_timing(control_timestep_s, physics_substeps) -> tuple[float, int, float]:

@@ -45,7 +45,7 @@ import numpy as np
 from ftsmc.disturbances import NoDisturbance, make_disturbance
 from ftsmc.errors import ConfigError
 
-from .interface import cart_pole_observation_spec, command_from_action, force_action_spec
+from .interface import cart_pole_observation_spec, force_action_spec
 from .rig_options import RAILS, MujocoOptions, option_defaults
 from .rig_physics import (
     INTEGRATORS,
@@ -56,7 +56,13 @@ from .rig_physics import (
     rig_spec,
     xml_defaults,
 )
-from .safety import SafetyGuard, UnsafeCommandError
+from .safety import (
+    SafetyGuard,
+    UnsafeCommandError,
+    command_from_action,
+    stop_cause,
+    stopped_error,
+)
 from .sensors import MeasurementChain
 
 __all__ = [
@@ -319,42 +325,46 @@ class MujocoCartPendulum(dm_env.Environment):
         return dm_env.TimeStep(dm_env.StepType.FIRST, None, None, _observation(*measured))
 
     def step(self, action) -> dm_env.TimeStep:
-        """Send ``action`` (force [N] along +x, shape ``(1,)``) for one control period."""
+        """Send ``action`` (force [N] along +x, shape ``(1,)``, checked raw by
+        :func:`~ftsmc.envs.safety.command_from_action`) for one control period.
+
+        Raises :class:`~ftsmc.envs.safety.PlantStoppedError` before the first :meth:`reset`,
+        after ``LAST`` and after a step that raised (a refused command included): unlike dm_env's
+        convention, a stopped plant waits for an explicit reset (:mod:`ftsmc.envs.interface`).
+        """
         if self._reset_next_step:
-            return self.reset()
-        cls = type(action)
-        if cls is np.ndarray and action.shape == (1,):
-            u = action[0]
-        elif cls is float:
-            u = action
-        else:
-            u = command_from_action(action)
+            raise stopped_error(self.stop_reason)
+        # Until this step has ended well the plant counts as stopped: any raise leaves it so.
+        self._reset_next_step = True
         qpos = self._qpos
         try:
+            if action.__class__ is not float:
+                action = command_from_action(action)
             # The guard sees the cart position at the time the command is issued.
-            force, stop = self._guard_filter(u, qpos[self._qx])
-        except UnsafeCommandError as exc:
-            self._ctrl[0] = 0.0
-            self.stop_reason = str(exc)
-            self._reset_next_step = True
+            force, stop = self._guard_filter(action, qpos[self._qx])
+            self._ctrl[0] = force
+            m, d = self.mj_model, self.mj_data
+            if self._disturbed:
+                self._step_disturbed(force)
+            elif self._substeps == 1:
+                mujoco.mj_step(m, d)
+            else:
+                mujoco.mj_step(m, d)
+                self._record_first_substep()
+                mujoco.mj_step(m, d, self._substeps - 1)
+            if self._warnings_rose():
+                self._raise_warnings()
+            # MuJoCo 4.1 lets a non-finite applied force through one step unwarned (it reports
+            # mjWARN_BADQPOS a step later): a sum of the state is non-finite iff one entry is.
+            if not math.isfinite(qpos[self._qx] + qpos[self._qth] + self._qvel[self._vx]
+                                 + self._qvel[self._vth]):
+                self._raise_nonfinite_state()
+        except BaseException as exc:
+            if isinstance(exc, UnsafeCommandError):
+                self._ctrl[0] = 0.0  # refused: nothing of it reaches the motor
+            if self.stop_reason is None:
+                self.stop_reason = stop_cause(exc)
             raise
-        self._ctrl[0] = force
-        m, d = self.mj_model, self.mj_data
-        if self._disturbed:
-            self._step_disturbed(force)
-        elif self._substeps == 1:
-            mujoco.mj_step(m, d)
-        else:
-            mujoco.mj_step(m, d)
-            self._record_first_substep()
-            mujoco.mj_step(m, d, self._substeps - 1)
-        if self._warnings_rose():
-            self._raise_warnings()
-        # MuJoCo 4.1 lets a non-finite applied force through one step unwarned (it reports
-        # mjWARN_BADQPOS a step later): a sum of the state is non-finite iff one entry is.
-        if not math.isfinite(qpos[self._qx] + qpos[self._qth] + self._qvel[self._vx]
-                             + self._qvel[self._vth]):
-            self._raise_nonfinite_state()
         self._steps += 1
         self._stepped = True
         self.time = self._steps * self._dt
@@ -369,12 +379,11 @@ class MujocoCartPendulum(dm_env.Environment):
             # A safety stop still held zero force over this period, so the observation is at
             # env.time like every other; the run ends here (termination, as the analytic plant).
             self.stop_reason = stop
-            self._reset_next_step = True
             return dm_env.TimeStep(dm_env.StepType.LAST, 0.0, 0.0, obs)
         if self._steps >= self._max_steps:
             self.stop_reason = "duration reached"
-            self._reset_next_step = True
             return dm_env.TimeStep(dm_env.StepType.LAST, 0.0, 1.0, obs)
+        self._reset_next_step = False
         return dm_env.TimeStep(dm_env.StepType.MID, 0.0, 1.0, obs)
 
     def _measure(self) -> dict:

@@ -1,12 +1,18 @@
 """The safety guard that sits in front of every actuator (analytic, MuJoCo and hardware).
 
 MuJoCo silently clamps ``inf`` to ``ctrlrange`` and a motor driver may do anything with a NaN, so
-no backend may see a command that has not passed :meth:`SafetyGuard.filter`:
+no backend may see a command that has not passed :func:`command_from_action` and
+:meth:`SafetyGuard.filter` (``docs/guard.md`` has the full table):
 
-0. a command that is not a real number (a complex such as ``19j``, a string, a bool, ``None``,
-   an array) raises :class:`UnsafeCommandError` whatever ``nonfinite`` says: it is a bug in the
-   caller, never coerced (``float(19j)`` would fail, ``float(np.complex128(19j))`` gives 0 and
-   a device codec may send ``|19j| = 19 N``);
+0. the raw action is checked before any conversion, by one function on every path (the analytic
+   plants, the MuJoCo rig, the hardware adapter, the Gymnasium env, the batch engine through
+   :func:`command_array`): only a real number, a plain float or integer numpy array of shape
+   ``(1,)`` or a list or tuple of one real number passes. A complex (``19j``,
+   ``np.array([15+15j])``), a string or bytes (``'5'``, ``b'5'``), a bool (``True``,
+   ``np.True_``, a bool array), a masked array, an object array, ``None``, a wrong shape or
+   length and anything else raises :class:`UnsafeCommandError` whatever ``nonfinite`` says: it
+   is a bug in the caller, never coerced (``np.asarray(np.array([15+15j]), float)`` would give
+   15 N, ``float('5')`` 5 N, ``float(True)`` 1 N);
 1. non-finite commands are never sent: ``nonfinite="raise"`` raises :class:`UnsafeCommandError`,
    ``nonfinite="stop"`` sends zero force and stops the run (a safe stop); counted either way;
 2. the force is clamped to ``[-force_limit_n, force_limit_n]`` (counted);
@@ -16,7 +22,9 @@ no backend may see a command that has not passed :meth:`SafetyGuard.filter`:
 
 Stops latch: after a safe stop (soft limit or non-finite command with ``nonfinite="stop"``) every
 later command is answered with zero force and the same reason until :meth:`SafetyGuard.reset`,
-so no backend can drive again by accident (a hardware adapter re-arms only through a reset).
+so no backend can drive again by accident. The plants go further: after a refusal, a stop or any
+``LAST`` their ``step()`` raises :class:`PlantStoppedError` ("stopped: call reset() before
+step()") until an explicit ``reset()``, the only place a hardware adapter re-arms and homes.
 
 :class:`GuardArray` is the same filter on arrays of ``N`` rigs (the batch engine), built from the
 :class:`SafetyGuard` configurations, with the same order of checks, counters and messages
@@ -34,49 +42,193 @@ from numbers import Real
 
 import numpy as np
 
-from ftsmc.errors import ConfigError, SafetyStopError
+from ftsmc.errors import ConfigError, RunStoppedError, SafetyStopError
 
-__all__ = ["ActionShapeError", "GuardArray", "SafetyGuard", "UnsafeCommandError",
-           "nonfinite_refusal", "nonfinite_stop", "real_command", "soft_limit_stop"]
+__all__ = ["ActionShapeError", "GuardArray", "PlantStoppedError", "SafetyGuard",
+           "UnsafeCommandError", "command_array", "command_from_action", "nonfinite_refusal",
+           "nonfinite_stop", "real_command", "refusal", "refusal_message", "soft_limit_stop",
+           "stop_cause", "stopped_error"]
 
 
 class UnsafeCommandError(SafetyStopError, ValueError):
-    """A command that must never reach an actuator (NaN, inf, or not a real number).
+    """A command that must never reach an actuator: every refusal of the guard raises it.
 
     A :class:`~ftsmc.errors.SafetyStopError` (the command line exits 1, "run stopped"); still a
-    ``ValueError`` for callers that catch that.
+    ``ValueError`` for callers that catch that. The message always has the shape of
+    :func:`refusal_message`: ``action <value> (<type>) refused by the safety guard: <constraint>
+    (never sent to the actuator)``.
     """
 
 
 class ActionShapeError(UnsafeCommandError, ConfigError):
-    """An action that is not one number (shape ``(1,)``): refused before any backend sees it.
+    """An action of the wrong shape or length (not one number, shape ``(1,)``): refused before
+    any backend sees it.
 
-    Both an :class:`UnsafeCommandError` and a :class:`~ftsmc.errors.ConfigError` naming
-    ``action`` (the controller or caller passes the wrong thing: exit code 2).
+    Both an :class:`UnsafeCommandError` (same message shape as every refusal) and a
+    :class:`~ftsmc.errors.ConfigError` naming ``action`` (the controller or caller passes the
+    wrong thing: exit code 2).
     """
 
-    def __init__(self, value: object):
-        ConfigError.__init__(self, "action", "one real number, shape (1,) (never sent to the "
-                             "actuator)", value)
-        self.cause = str(self)
+    def __init__(self, value: object, constraint: str = "not one real number (shape (1,))"):
+        ConfigError.__init__(self, "action", constraint, value)
+        message = refusal_message(value, constraint)
+        self.args = (message,)
+        self.cause = message
 
 
-def real_command(value: object) -> float:
-    """``value`` as a Python float if it is a real number (``float``, ``int``, numpy real
-    scalars), else :class:`UnsafeCommandError`. Bools, complex numbers (even ``1+0j``), strings,
-    ``None`` and arrays are refused: nothing is coerced on the way to an actuator."""
+class PlantStoppedError(RunStoppedError):
+    """``step()`` on a plant that is stopped: it was never reset, its run ended (``LAST``), or
+    its last ``step()`` raised (a refused command, a fault, a lost link). Every plant then waits
+    for an explicit ``reset()``: nothing is sent, the hardware is never re-armed and never homed
+    by ``step()``. Message: ``stopped: call reset() before step() (<why>)``, one line."""
+
+
+def stopped_error(reason: str | None) -> PlantStoppedError:
+    """The :class:`PlantStoppedError` of a plant stopped for ``reason`` (``None``: never reset)."""
+    why = "never reset" if reason is None else "the run ended: " + " ".join(str(reason).split())
+    return PlantStoppedError(f"stopped: call reset() before step() ({why})")
+
+
+def stop_cause(exc: BaseException) -> str:
+    """The one-line stop reason a plant keeps when its ``step()`` raised ``exc``: the cause of a
+    :class:`~ftsmc.errors.RunStoppedError` (a refusal, a fault), else the exception itself."""
+    cause = getattr(exc, "cause", None)
+    if isinstance(cause, str) and cause:
+        return cause
+    return " ".join(f"step() raised {type(exc).__name__}: {exc}".split())
+
+
+# -- what an action may be ------------------------------------------------------------------
+
+#: The constraint each refusal names (the table of docs/guard.md).
+NOT_REAL = "not a real number"
+NOT_FINITE = "not finite"
+OVERFLOW = "not a finite real number (overflows a float)"
+NOT_REAL_ARRAY = "not a real (float or integer) array"
+MASKED = "a masked array, whatever its mask (pass a plain numpy array)"
+SUBCLASS = "an array subclass (pass a plain numpy array)"
+NESTED = "a list or tuple must hold one real number"
+
+
+def _describe(value: object) -> str:
+    """``value`` as one short line for an error message: its repr (whitespace collapsed, at most
+    80 characters) and its type (an array's dtype and shape too)."""
+    try:
+        text = " ".join(repr(value).split())
+    except Exception:  # noqa: BLE001 -- a broken __repr__ must not hide the refusal
+        text = "<unprintable>"
+    if len(text) > 80:
+        text = text[:77] + "..."
+    cls = type(value)
+    kind = f"numpy.{cls.__name__}" if cls.__module__ == "numpy" else cls.__name__
+    if isinstance(value, np.ndarray):
+        kind += f", dtype {value.dtype}, shape {value.shape}"
+    return f"{text} ({kind})"
+
+
+def refusal_message(value: object, constraint: str) -> str:
+    """The one message shape of every refusal: the value, its type, the violated constraint."""
+    return (f"action {_describe(value)} refused by the safety guard: {constraint} "
+            "(never sent to the actuator)")
+
+
+def refusal(value: object, constraint: str) -> UnsafeCommandError:
+    """The :class:`UnsafeCommandError` refusing ``value`` for ``constraint``."""
+    return UnsafeCommandError(refusal_message(value, constraint))
+
+
+def real_command(value: object, shown: object = None) -> float:
+    """``value`` as a Python float if it is a real number, else :class:`UnsafeCommandError`.
+
+    Real numbers: ``float`` (and subclasses), ``int``, :class:`fractions.Fraction` and any other
+    :class:`numbers.Real`, numpy's real scalars (``np.float16`` to ``np.longdouble``,
+    ``np.int*``, ``np.uint*``). Refused: bools (Python and numpy), complex numbers (even
+    ``1+0j``), strings, bytes, ``None``, :class:`decimal.Decimal` (not a ``numbers.Real``),
+    ``np.timedelta64``, arrays, and a value whose float overflows (``10**400``,
+    ``np.longdouble("1e400")``). Nothing is coerced on the way to an actuator. NaN and inf pass:
+    the guard's ``nonfinite`` option decides (:meth:`SafetyGuard.filter`). ``shown``: the action
+    to name in the error (the array or list that held ``value``), ``value`` itself if None."""
     if value.__class__ is float:
         return value
-    if isinstance(value, bool) or not isinstance(value, Real):
-        raise UnsafeCommandError(
-            f"force command {value!r} ({type(value).__name__}) is not a real number: refused by "
-            "the safety guard (never sent to the actuator)")
+    if shown is None:
+        shown = value
+    if isinstance(value, (bool, np.bool_, np.timedelta64)) or not isinstance(value, Real):
+        raise refusal(shown, NOT_REAL)
     try:
-        return float(value)
+        force = float(value)
     except (OverflowError, TypeError, ValueError) as exc:  # a huge int, an exotic Real
-        raise UnsafeCommandError(
-            f"force command {repr(value)[:40]} is not a finite real number: refused by the "
-            "safety guard (never sent to the actuator)") from exc
+        raise refusal(shown, OVERFLOW) from exc
+    if not math.isfinite(force) and _finite(value):
+        raise refusal(shown, OVERFLOW)  # np.longdouble("1e400") gives inf silently
+    return force
+
+
+def _finite(value: object) -> bool:
+    try:
+        return bool(np.isfinite(value))
+    except TypeError:
+        return False
+
+
+def command_from_action(action: object) -> float:
+    """The one check of a raw action, on every path, before any conversion: the command [N] as
+    a Python float (NaN and inf included: the guard's ``nonfinite`` option decides).
+
+    Accepted: a real number (:func:`real_command`); a plain ``numpy.ndarray`` of shape ``(1,)``
+    with a float or integer dtype; a list or tuple of one real number. Everything else raises
+    :class:`UnsafeCommandError` (a wrong shape or length its subclass
+    :class:`ActionShapeError`): complex, string, bytes, bool and object arrays, masked arrays
+    (even with no element masked), other array subclasses, 0-d and multi-element arrays, nested
+    or empty lists, ``None``, objects that only offer ``__float__`` or ``__array__``.
+    """
+    cls = action.__class__
+    if cls is float:
+        return action
+    if cls is np.ndarray:
+        if action.shape == (1,) and action.dtype.kind == "f" and action.itemsize <= 8:
+            return float(action[0])  # the usual array: float64 (float16, float32 exactly)
+        return _array_command(action)
+    if isinstance(action, np.ndarray):
+        raise refusal(action, MASKED if isinstance(action, np.ma.MaskedArray) else SUBCLASS)
+    if cls is list or cls is tuple:
+        if len(action) != 1:
+            raise ActionShapeError(action, f"not one real number (length 1, got {len(action)})")
+        if isinstance(action[0], (list, tuple, np.ndarray)):
+            raise refusal(action, NESTED)
+        return real_command(action[0], action)
+    return real_command(action)
+
+
+def _array_command(action: np.ndarray) -> float:
+    """A plain array that is not the usual float array of shape ``(1,)``."""
+    if action.dtype.kind not in "fiu":
+        raise refusal(action, NOT_REAL_ARRAY)
+    if action.shape != (1,):
+        raise ActionShapeError(action, f"not one real number (shape (1,), got {action.shape})")
+    return real_command(action[0], action)
+
+
+def command_array(action: object, n: int) -> np.ndarray:
+    """The same check for ``n`` rigs (the batch engine): a plain float or integer array of shape
+    ``(n,)`` (returned as float64, a float64 array itself), a list or tuple of ``n`` real numbers,
+    or one real number for every rig; else :class:`UnsafeCommandError` as
+    :func:`command_from_action`."""
+    if action.__class__ is np.ndarray:
+        if action.shape == (n,) and action.dtype.kind == "f" and action.itemsize <= 8:
+            return np.asarray(action, dtype=float)
+        if action.dtype.kind not in "fiu":
+            raise refusal(action, NOT_REAL_ARRAY)
+        if action.shape != (n,):
+            raise ActionShapeError(action, f"{n} real numbers (shape ({n},), got "
+                                   f"{action.shape})")
+        return np.array([real_command(v, action) for v in action])
+    if isinstance(action, np.ndarray):
+        raise refusal(action, MASKED if isinstance(action, np.ma.MaskedArray) else SUBCLASS)
+    if action.__class__ is list or action.__class__ is tuple:
+        if len(action) != n:
+            raise ActionShapeError(action, f"{n} real numbers (length {n}, got {len(action)})")
+        return np.array([real_command(v, action) for v in action])
+    return np.full(n, real_command(action))
 
 
 class SafetyGuard:
@@ -130,10 +282,7 @@ class SafetyGuard:
             self.counters["nonfinite"] += 1
             self.last_force_n = 0.0
             if self.nonfinite == "raise":
-                raise UnsafeCommandError(
-                    f"non-finite force command {force_n!r} N rejected by the safety guard "
-                    "(never sent to the actuator)"
-                )
+                raise UnsafeCommandError(nonfinite_refusal(force_n))
             self.stopped = f"safe stop: non-finite force command {force_n!r} N"
             return 0.0, self.stopped
         if not abs(position_m) <= self.soft_rail_limit_m:
@@ -166,8 +315,7 @@ class SafetyGuard:
 
 def nonfinite_refusal(force_n: float) -> str:
     """The message of :class:`UnsafeCommandError` for a NaN/inf command."""
-    return (f"non-finite force command {force_n!r} N rejected by the safety guard "
-            "(never sent to the actuator)")
+    return refusal_message(force_n, NOT_FINITE)
 
 
 def nonfinite_stop(force_n: float) -> str:

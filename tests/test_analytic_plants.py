@@ -89,12 +89,12 @@ def test_positive_force_tips_the_pole_toward_positive_theta():
 
 def test_nonfinite_action_never_reaches_the_plant():
     env = ftsmc.envs.make("pendulum", disturbance="none")
-    env.reset()
-    before = env._state[:]
     for bad in (math.nan, math.inf, -math.inf):
+        env.reset()  # a refusal stops the plant until an explicit reset (docs/guard.md)
+        before = env._state[:]
         with pytest.raises(UnsafeCommandError, match="never sent"):
             env.step(bad)
-    assert env._state == before and env.guard.counters["nonfinite"] == 3
+        assert env._state == before and env.guard.counters["nonfinite"] == 1
 
 
 def test_force_limit_clamps_and_counts():

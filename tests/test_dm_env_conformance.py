@@ -1,11 +1,15 @@
 """Every plant against dm_env's own conformance suite, ``dm_env.test_utils.EnvironmentTestMixin``.
 
-The mixin builds a fresh plant per test, checks every time step against the specs (structure,
-shape, dtype, bounds), that a fresh plant's first ``step()`` is a reset, and, with the action
-sequences below, that a ``LAST`` step is followed by a ``FIRST``. The extra tests pin what the
-mixin does not: unbounded actions get a plain ``specs.Array``, observations are the spec's own
-type (an ``OrderedDict``), and the discount follows ``envs/interface.py`` (1 on a truncation at
-the configured duration, 0 on a termination by the safety guard).
+The mixin builds a fresh plant per test and checks every time step against the specs (structure,
+shape, dtype, bounds). Two of its checks encode dm_env's auto-reset convention (a fresh plant's
+first ``step()`` is a reset, and so is a ``step()`` after ``LAST``), which these plants replace
+on purpose with one rule for every plant (``envs/interface.py``, ``docs/guard.md``): such a
+``step()`` raises :class:`ftsmc.envs.safety.PlantStoppedError` and sends nothing, because on
+hardware an automatic reset re-arms the motor and drives the cart home. Those two mixin tests are
+overridden below to pin the deviation; every other mixin check runs unchanged. The extra tests
+pin what the mixin does not: unbounded actions get a plain ``specs.Array``, observations are the
+spec's own type (an ``OrderedDict``), and the discount follows ``envs/interface.py`` (1 on a
+truncation at the configured duration, 0 on a termination by the safety guard).
 """
 
 import math
@@ -17,16 +21,19 @@ from pathlib import Path
 import dm_env
 import numpy as np
 import pytest
-from dm_env import specs, test_utils
+from dm_env import specs
+from plant_contract import StopUntilResetMixin
 
 import ftsmc.envs
+from ftsmc.envs.safety import PlantStoppedError
 
 #: Steps of the longer action sequence; each plant below ends its run after fewer.
 SEQUENCE_STEPS = 25
 
 
-class _PlantTest(test_utils.EnvironmentTestMixin):
-    """The mixin plus a sequence that reaches the configured duration (LAST, then FIRST)."""
+class _PlantTest(StopUntilResetMixin):
+    """The mixin (with the stop-until-reset rule) plus a sequence that reaches the configured
+    duration (LAST, then a refused step, then reset)."""
 
     plant = ""
     options: dict = {}
@@ -41,12 +48,25 @@ class _PlantTest(test_utils.EnvironmentTestMixin):
         for _ in range(SEQUENCE_STEPS):
             yield np.full((1,), 0.1)
 
-    def test_sequence_reaches_last_then_first(self):
+    def test_sequence_reaches_last_then_step_raises_until_reset(self):
         env = self.environment
         env.reset()
-        types = [env.step(a).step_type for a in self.make_action_sequence()]
-        first_last = types.index(dm_env.StepType.LAST)
-        self.assertIs(types[first_last + 1], dm_env.StepType.FIRST)
+        types = []
+        for a in self.make_action_sequence():
+            types.append(env.step(a).step_type)
+            if types[-1] is dm_env.StepType.LAST:
+                break
+        self.assertIs(types[-1], dm_env.StepType.LAST)
+        reason = env.stop_reason
+        for _ in range(3):  # every further step refused, the reason kept, nothing moved
+            with self.assertRaisesRegex(PlantStoppedError,
+                                        r"^stopped: call reset\(\) before step\(\) \(the run "
+                                        r"ended: duration reached\)$"):
+                env.step(np.full((1,), 0.1))
+        self.assertEqual(env.stop_reason, reason)
+        self.assertIs(env.reset().step_type, dm_env.StepType.FIRST)
+        self.assertIsNone(env.stop_reason)
+        self.assertIs(env.step(np.full((1,), 0.1)).step_type, dm_env.StepType.MID)
 
     def test_observation_is_the_spec_type(self):
         # Every plant, the hardware adapter included: reset, a mid-run step and the LAST step.

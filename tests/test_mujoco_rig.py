@@ -5,17 +5,17 @@ from __future__ import annotations
 import math
 import unittest
 
-import dm_env
 import mujoco
 import numpy as np
 import pytest
 from dm_control.rl.control import PhysicsError
-from dm_env import test_utils
+from plant_contract import StopUntilResetMixin
 
 import ftsmc.envs
 from ftsmc.disturbances import make_disturbance
 from ftsmc.envs.interface import CART_POLE_OBSERVATIONS
 from ftsmc.envs.mujoco_rig import MujocoCartPendulum, MujocoWarningError, rig_model
+from ftsmc.envs.safety import PlantStoppedError
 from ftsmc.envs.sensors import EncoderQuantizer
 from ftsmc.errors import ConfigError
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
@@ -38,14 +38,15 @@ def _run(env, forces):
     return np.array(obs), diags
 
 
-class DmEnvConformanceTest(test_utils.EnvironmentTestMixin, unittest.TestCase):
-    """dm_env's own contract checks (FIRST/MID/LAST sequencing, specs)."""
+class DmEnvConformanceTest(StopUntilResetMixin, unittest.TestCase):
+    """dm_env's own contract checks (FIRST/MID/LAST sequencing, specs), with the plants'
+    stop-until-reset rule in place of dm_env's auto-reset (tests/plant_contract.py)."""
 
     def make_object_under_test(self):
         return MujocoCartPendulum(duration_s=0.01)
 
     def make_action_sequence(self):
-        for k in range(25):  # crosses the 10-step duration twice: LAST then FIRST
+        for k in range(25):  # crosses the 10-step duration twice: LAST, refused step, reset
             yield np.array([(-1.0) ** k * 3.0])
 
 
@@ -127,7 +128,7 @@ def test_diagnostics_are_the_engine_accelerations_at_the_start_of_the_period():
                              "x_true", "x_dot_true"}
 
 
-def test_duration_ends_the_run_and_the_next_step_resets():
+def test_duration_ends_the_run_and_the_next_step_waits_for_reset():
     env = MujocoCartPendulum(duration_s=0.0105)
     ts = env.reset()
     n = 0
@@ -135,7 +136,9 @@ def test_duration_ends_the_run_and_the_next_step_resets():
         ts = env.step(np.array([0.0]))
         n += 1
     assert n == 11 and env.stop_reason == "duration reached" and ts.discount == 1.0
-    ts = env.step(np.array([0.0]))
+    with pytest.raises(PlantStoppedError, match="call reset"):
+        env.step(np.array([0.0]))
+    ts = env.reset()
     assert ts.first() and env.time == 0.0 and env.stop_reason is None
 
 
@@ -346,7 +349,8 @@ def test_mujoco_warnings_raise_an_error_naming_them(tmp_path, monkeypatch):
         env.step(np.array([0.0]))
     assert isinstance(info.value, PhysicsError)
     assert env.stop_reason == str(info.value)
-    assert env.step(np.array([0.0])).step_type is dm_env.StepType.FIRST
+    with pytest.raises(PlantStoppedError, match="call reset"):
+        env.step(np.array([0.0]))
 
     fast = MujocoCartPendulum(theta_dot0=1e12)
     fast.reset()

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from ftsmc.envs.mujoco_rig import MujocoCartPendulum, rig_model
-from ftsmc.envs.safety import SafetyGuard, UnsafeCommandError
+from ftsmc.envs.safety import PlantStoppedError, SafetyGuard, UnsafeCommandError
 from ftsmc.errors import ConfigError
 
 
@@ -31,7 +31,8 @@ def test_mujoco_alone_turns_inf_into_full_force_and_nan_into_a_warning(tmp_path,
 @pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
 def test_guard_raises_on_non_finite_and_counts(bad):
     guard = SafetyGuard(force_limit_n=20.0, nonfinite="raise")
-    with pytest.raises(UnsafeCommandError, match="non-finite force command"):
+    with pytest.raises(UnsafeCommandError, match=r"^action .* refused by the safety guard: not "
+                       r"finite \(never sent to the actuator\)$"):
         guard.filter(bad, 0.0)
     assert guard.counters["nonfinite"] == 1
     assert guard.last_force_n == 0.0
@@ -98,8 +99,12 @@ def test_rig_never_writes_a_non_finite_command_to_ctrl(bad):
     assert env.mj_data.ctrl[0] == 0.0
     assert not env.mj_data.warning.number.any()
     assert env.guard.counters["nonfinite"] == 1
-    assert "non-finite" in env.stop_reason
-    assert env.step(np.array([0.0])).first()
+    assert "not finite" in env.stop_reason
+    # Stopped until an explicit reset: the next step is refused, nothing is written to ctrl.
+    with pytest.raises(PlantStoppedError, match=r"^stopped: call reset\(\) before step\(\)"):
+        env.step(np.array([5.0]))
+    assert env.mj_data.ctrl[0] == 0.0
+    assert env.reset().first() and env.step(np.array([5.0])).mid()
 
 
 def test_rig_safe_stop_on_nan_ends_the_run_with_zero_force():

@@ -39,13 +39,18 @@ import warnings
 from typing import Any
 
 import dm_env
-import numpy as np
 
 from ftsmc.errors import ConfigError, RunStoppedError, SafetyStopError
 from ftsmc.models import CartPoleParameters
 
-from ..interface import cart_pole_observation_spec, command_from_action, force_action_spec
-from ..safety import SafetyGuard, UnsafeCommandError
+from ..interface import cart_pole_observation_spec, force_action_spec
+from ..safety import (
+    SafetyGuard,
+    UnsafeCommandError,
+    command_from_action,
+    stop_cause,
+    stopped_error,
+)
 from ..signals import Terminated
 from .calibration import Calibration, load_calibration
 from .homing import HomingController, reach_initial_state
@@ -217,6 +222,7 @@ class HardwareCartPendulum(dm_env.Environment):
         self.stop_error: RunStoppedError | None = None
         self.time = 0.0
         self._reset_next_step = True
+        self._stop_cause: str | None = None  # why a step() raised, if it did
         self._stepped = False
         self._t0_us = 0
         self._sent: tuple[int, int, float] | None = None  # (seq, command, force) unconfirmed
@@ -282,7 +288,7 @@ class HardwareCartPendulum(dm_env.Environment):
         if s.lifecycle.armed:
             s.stop_motor("reset")
         self.guard.reset()
-        self.stop_reason = self.stop_error = None
+        self.stop_reason = self.stop_error = self._stop_cause = None
         self._reset_next_step = True
         report = s.fresh_report()
         if report.fault_flags:
@@ -333,19 +339,31 @@ class HardwareCartPendulum(dm_env.Environment):
 
     def step(self, action) -> dm_env.TimeStep:
         """Send ``action`` (force [N] along +x, shape ``(1,)``) in answer to the last report and
-        return the observation of the next one."""
+        return the observation of the next one.
+
+        The raw action is checked first (:func:`~ftsmc.envs.safety.command_from_action`, the
+        check of every backend): a refused one stops the motor (zero, DISARM) and raises
+        :class:`~ftsmc.envs.safety.UnsafeCommandError`. Before the first :meth:`reset`, after
+        ``LAST`` and after a step that raised, ``step()`` raises
+        :class:`~ftsmc.envs.safety.PlantStoppedError` and sends nothing: it never re-arms and
+        never homes, only an explicit :meth:`reset` does."""
         if self._reset_next_step:
-            return self.reset()
-        if type(action) is np.ndarray and action.shape == (1,) and action.dtype.kind == "f":
-            u = action[0]
-        elif type(action) is float:
-            u = action
-        else:
-            try:  # one check for every backend: a complex, string, bool or wrong shape is refused
-                u = command_from_action(action)
-            except UnsafeCommandError as exc:
-                self._refused(str(exc))
-                raise
+            if self.session.lifecycle.armed:  # a step that raised half-way: stop the motor
+                self.session.stop_motor("step() after a stop")
+            raise stopped_error(self.stop_reason or self._stop_cause)
+        try:
+            return self._step(action)
+        except BaseException as exc:
+            self._reset_next_step = True  # any raise ends the run: step() waits for reset()
+            self._stop_cause = stop_cause(exc)
+            raise
+
+    def _step(self, action) -> dm_env.TimeStep:
+        try:  # one check for every backend, on the raw action: nothing is converted first
+            u = action if action.__class__ is float else command_from_action(action)
+        except UnsafeCommandError as exc:
+            self._refused(str(exc))
+            raise
         s = self.session
         try:
             # The guard sees the cart position at the time the command is issued.

@@ -15,23 +15,24 @@ import pytest
 
 import ftsmc.envs
 from ftsmc.envs.interface import CART_POLE_OBSERVATIONS, OBSERVATION_UNITS
-from ftsmc.envs.safety import UnsafeCommandError
+from ftsmc.envs.safety import PlantStoppedError, UnsafeCommandError
+from ftsmc.errors import RunStoppedError
 
 FORCE_LIMIT_N = 10.0
 
 
-def _analytic():
+def _analytic(**options):
     return ftsmc.envs.make("pendulum", theta0=0.0, theta_dot0=0.0, disturbance="none",
-                     force_limit_n=FORCE_LIMIT_N)
+                     force_limit_n=FORCE_LIMIT_N, **options)
 
 
-def _mujoco():
+def _mujoco(**options):
     pytest.importorskip("ftsmc.envs.mujoco_rig")
-    return ftsmc.envs.make("mujoco", force_limit_n=FORCE_LIMIT_N)
+    return ftsmc.envs.make("mujoco", force_limit_n=FORCE_LIMIT_N, **options)
 
 
 @contextlib.contextmanager
-def _hardware():
+def _hardware(**options):
     """The hardware adapter on the device emulator (a child process on a real pty), pole upright
     at rest, cart centred. A 5 ms period: no tick is skipped even on a loaded 2-core machine, so
     ``env.time`` advances by exactly one period per step. The emulator runs in lockstep (its
@@ -45,7 +46,7 @@ def _hardware():
             ftsmc.envs.make("hardware", port=emu.link, arm=True,
                       calibration=emu.options.calibration_dict(), force_limit_n=FORCE_LIMIT_N,
                       initial="upright", control_timestep_s=0.005, rest_hold_s=0.02,
-                      link_timeout_s=5.0) as env:
+                      link_timeout_s=5.0, **options) as env:
         yield env
 
 
@@ -153,3 +154,86 @@ def test_every_backend_is_a_typed_plant(env):
     assert isinstance(env, Plant) and isinstance(env, GuardedPlant)
     assert isinstance(env, CartPolePlant) == (type(env).__name__ != "ReducedPendulumPlant")
     assert isinstance(env, RealTimePlant) == (type(env).__name__ == "HardwareCartPendulum")
+
+
+# -- stopped until reset: one rule for every plant (docs/guard.md) ----------------------------
+
+
+def _commands_sent(env) -> float:
+    """Commands the plant sent to a device so far (a simulated plant has none: 0)."""
+    stats = getattr(env, "run_statistics", None)
+    return stats()["hw_commands_sent"] if stats is not None else 0.0
+
+
+def _assert_stopped_until_reset(env, reason: str):
+    """``step()`` is refused with the one-line message, sends nothing, leaves the plant as it
+    is (time, stop reason, on hardware: disarmed), until ``reset()`` makes it run again."""
+    time, sent = env.time, _commands_sent(env)
+    for _ in range(3):
+        with pytest.raises(PlantStoppedError) as raised:
+            env.step(np.array([5.0]))
+        assert str(raised.value) == f"stopped: call reset() before step() (the run ended: " \
+                                    f"{reason})"
+        assert isinstance(raised.value, RunStoppedError)
+        assert env.time == time and env.stop_reason == reason and _commands_sent(env) == sent
+        if hasattr(env, "state"):
+            assert env.state.value == "configured"  # never re-armed, never homed by step()
+    ts = env.reset()
+    assert ts.first() and env.time == 0.0 and env.stop_reason is None
+    ts = env.step(np.zeros(1))  # accepted again (a rig still past its soft limit may end at once)
+    assert ts.mid() or env.stop_reason.startswith("safe stop: cart at x =")
+
+
+def test_step_before_the_first_reset_is_refused(env):
+    with pytest.raises(PlantStoppedError, match=r"^stopped: call reset\(\) before step\(\) "
+                       r"\(never reset\)$"):
+        env.step(np.zeros(1))
+    assert _commands_sent(env) == 0.0
+    if hasattr(env, "state"):
+        assert env.state.value == "configured"  # a fresh step() did not arm
+    assert env.reset().first()
+
+
+@pytest.mark.parametrize("bad", [np.array([15 + 15j]), "5", True, math.nan], ids=repr)
+def test_a_refusal_stops_the_plant_until_reset(env, bad):
+    env.reset()
+    env.step(np.array([1.0]))
+    with pytest.raises(UnsafeCommandError) as raised:
+        env.step(bad)
+    _assert_stopped_until_reset(env, str(raised.value))
+
+
+@contextlib.contextmanager
+def _closing(env):
+    with env:
+        yield env
+
+
+@pytest.mark.parametrize("backend", sorted(BACKENDS))
+def test_a_guard_stop_stops_the_plant_until_reset(backend):
+    """10 N pushes the upright plant's cart past a 0.02 m soft rail limit: the guard stops the
+    run (LAST, discount 0), and every later step() is refused until reset()."""
+    # On the rig the cart ends ~0.03 m off centre; homing with the pole up accepts that here.
+    extra = {"home_tolerance_m": 0.05} if backend == "hardware" else {}
+    made = BACKENDS[backend](soft_rail_limit_m=0.02, **extra)
+    with made if backend == "hardware" else _closing(made) as env:
+        env.reset()
+        for _ in range(400):
+            ts = env.step(np.array([FORCE_LIMIT_N]))
+            if ts.last():
+                break
+        assert ts.last() and ts.discount == 0.0
+        assert env.stop_reason.startswith("safe stop: cart at x =")
+        _assert_stopped_until_reset(env, env.stop_reason)
+
+
+@pytest.mark.parametrize("backend", sorted(BACKENDS))
+def test_the_end_of_a_run_stops_the_plant_until_reset(backend):
+    made = BACKENDS[backend](duration_s=0.05)
+    with made if backend == "hardware" else _closing(made) as env:
+        env.reset()
+        ts = env.step(np.zeros(1))
+        while not ts.last():
+            ts = env.step(np.zeros(1))
+        assert env.stop_reason == "duration reached" and ts.discount == 1.0
+        _assert_stopped_until_reset(env, "duration reached")

@@ -16,8 +16,9 @@ $(TOOLS)/bin/uv:
 	$(PYTHON) -m venv $(TOOLS)
 	$(TOOLS)/bin/python -m pip install -q --disable-pip-version-check "uv==$(UV_VERSION)"
 
+# The base and the extras the README's commands use (ftsmc view, ftsmc identify).
 sync: | $(UV)
-	$(UV) sync --locked --quiet
+	$(UV) sync --locked --quiet --extra identify --extra viewer
 
 sync-dev: | $(UV)
 	$(UV) sync --locked --quiet --extra dev

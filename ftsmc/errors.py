@@ -2,27 +2,16 @@
 
 They subclass builtins (python-control style) so callers can catch ``ValueError`` (a bad
 parameter) or ``RuntimeError`` (a run that stopped). The ``ftsmc`` command line maps them to exit
-codes by class (:func:`exit_code`):
-
-====  ======================================================================================
-code  meaning (raised as)
-====  ======================================================================================
-0     the run (or command) finished: the requested duration was reached
-1     the run stopped before its duration (:class:`RunStoppedError` and its subclasses): one
-      line names the cause (``link lost``, ``device fault: WATCHDOG``, ``non-finite plant
-      state``, ``safe stop: ...``); the log is finished and its ``run_end`` says the same
-2     usage or configuration error (:class:`ConfigError`): one line names the parameter, the
-      constraint and the value; nothing was run
-130   interrupted by SIGINT (Ctrl-C, ``KeyboardInterrupt``); plant closed, log finished
-143   terminated by SIGTERM (:class:`Terminated`); plant closed, log finished
-====  ======================================================================================
+codes by class (:func:`exit_code`); :data:`EXIT_CODES` says what each code means, the one copy of
+that table (``ftsmc --help`` prints it and a test checks README's against it).
 """
 
 from __future__ import annotations
 
-__all__ = ["EXIT_OK", "EXIT_RUN_STOPPED", "EXIT_SIGINT", "EXIT_SIGTERM", "EXIT_USAGE",
-           "ConfigError", "HardwareError", "PlantDivergedError", "RunStoppedError",
-           "SafetyStopError", "Terminated", "constraint_error", "exit_code", "stop_error"]
+__all__ = ["EXIT_CODES", "EXIT_OK", "EXIT_RUN_STOPPED", "EXIT_SIGINT", "EXIT_SIGTERM",
+           "EXIT_USAGE", "ConfigError", "HardwareError", "MissingExtraError", "PlantDivergedError",
+           "RunStoppedError", "SafetyStopError", "Terminated", "constraint_error", "exit_code",
+           "stop_error"]
 
 
 class ConfigError(ValueError):
@@ -42,6 +31,24 @@ class ConfigError(ValueError):
 def _short_repr(value: object, limit: int = 120) -> str:
     text = repr(value)
     return text if len(text) <= limit else text[:limit - 3] + "..."
+
+
+class MissingExtraError(ConfigError):
+    """A subcommand whose optional extra is not installed (exit code 2).
+
+    The message is the one line to act on: ``identify needs the 'identify' extra: pip install
+    'ftsmc[identify]'``.
+    """
+
+    def __init__(self, what: str, extra: str):
+        super().__init__(what, f"the {extra!r} extra installed", extra)
+        self.what = what
+        self.extra = extra
+        # One sentence instead of ConfigError's "must satisfy ..., got ..." form.
+        self.args = (f"{what} needs the {extra!r} extra: pip install 'ftsmc[{extra}]'",)
+
+    def __str__(self) -> str:
+        return self.args[0]
 
 
 def constraint_error(parameter: str, constraint: str, value: object) -> ConfigError:
@@ -81,12 +88,26 @@ class Terminated(BaseException):
     """
 
 
-#: Exit codes of the ``ftsmc`` command line, by exception class (README, "Exit codes").
+#: Exit codes of the ``ftsmc`` command line, by exception class (:func:`exit_code`).
 EXIT_OK = 0
 EXIT_RUN_STOPPED = 1
 EXIT_USAGE = 2
 EXIT_SIGINT = 130
 EXIT_SIGTERM = 143
+
+#: What each exit code means: the one table (``ftsmc --help``, README's "Exit codes").
+EXIT_CODES: dict[int, str] = {
+    EXIT_OK: "done: the command finished (a run reached its requested duration)",
+    EXIT_RUN_STOPPED: "a run stopped before its duration or a task failed (lost link, device "
+                      "fault, non-finite plant state, safety stop): one line `ftsmc: run "
+                      "stopped: CAUSE`; `summary.json` and the log are written",
+    EXIT_USAGE: "bad input, nothing run: one line naming the parameter, the constraint and the "
+                "value (`ftsmc: error: gains.kappa must satisfy 0 < kappa, got -1.0`), or the "
+                "extra a subcommand needs",
+    EXIT_SIGINT: "interrupted by SIGINT (Ctrl-C): plant closed (a rig: zero force, disarm), "
+                 "log finished",
+    EXIT_SIGTERM: "terminated by SIGTERM: the same",
+}
 
 
 def stop_error(reason: str) -> RunStoppedError:
@@ -107,7 +128,7 @@ def stop_error(reason: str) -> RunStoppedError:
 
 
 def exit_code(exc: BaseException) -> int:
-    """The exit code for ``exc`` (see the table above); ``None`` of ours: re-raise it."""
+    """The exit code for ``exc`` (see :data:`EXIT_CODES`); not one of ours: ``TypeError``."""
     if isinstance(exc, ConfigError):
         return EXIT_USAGE
     if isinstance(exc, RunStoppedError):

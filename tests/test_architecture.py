@@ -215,16 +215,21 @@ def test_the_checks_see_what_they_forbid():
                      ".add_parser(...)", ".parse_args(...)"]
 
 
-def test_starting_the_cli_imports_no_heavy_package():
+@pytest.mark.parametrize("argv", [[], ["--version"], ["--help"]])
+def test_starting_the_cli_imports_no_heavy_package(argv):
     # Every `ftsmc` command and every emulator child starts through ftsmc.cli.main, which imports
     # each subcommand module: a top-level scipy import there cost ~1 s of each start (and ~2 min
-    # of the test suite's emulator starts). Such packages are imported where they are used.
+    # of the test suite's emulator starts). Such packages, numpy included, are imported where
+    # they are used, so `ftsmc --version` and `ftsmc --help` load none of them.
     import subprocess
     import sys
 
-    heavy = ("scipy", "mujoco", "rerun", "matplotlib", "dm_control", "ray", "gymnasium", "mcap")
-    code = ("import sys, ftsmc.cli.main; "
+    heavy = ("numpy", "scipy", "mujoco", "rerun", "matplotlib", "dm_control", "ray", "gymnasium",
+             "mcap", "tqdm")
+    code = ("import contextlib, io, sys, ftsmc.cli.main\n"
+            f"with contextlib.redirect_stdout(io.StringIO()), contextlib.suppress(SystemExit):\n"
+            f"    if {argv!r}: ftsmc.cli.main.main({argv!r})\n"
             f"print(' '.join(m for m in {heavy!r} if m in sys.modules))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120, check=True)
-    assert proc.stdout.split() == [], f"imported at CLI start: {proc.stdout.split()}"
+    assert proc.stdout.split() == [], f"imported by ftsmc {argv}: {proc.stdout.split()}"

@@ -21,10 +21,8 @@ def test_ray_missing_names_the_distributed_extra_and_exits_2(tmp_path):
                            "--no-progress", "--out", str(tmp_path / "sweep")],
                           capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert proc.returncode == 2
-    error = [line for line in proc.stderr.splitlines() if line.startswith("ftsmc: error:")]
-    assert error == ["ftsmc: error: --executor ray needs Ray, which is not installed: "
-                     "pip install 'ftsmc[distributed]' (from a checkout: uv sync --extra "
-                     "distributed)"]
+    assert proc.stderr.splitlines() == ["ftsmc: --executor ray needs the 'distributed' extra: "
+                                        "pip install 'ftsmc[distributed]'"]
 
 
 @pytest.mark.slow

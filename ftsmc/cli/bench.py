@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import json
 
-from ftsmc.experiment.fileio import jsonable
-
 __all__ = ["register"]
 
 
 def _bench(args) -> int:
     from ftsmc.bench.suite import format_bench, run_bench
+    from ftsmc.experiment.fileio import jsonable
 
     results = run_bench(quick=args.quick)
     print(json.dumps(jsonable(results), indent=2) if args.json else format_bench(results))

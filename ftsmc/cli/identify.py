@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import shlex
 
+from ftsmc.cli.extras import require_extra
 from ftsmc.errors import ConfigError
 
 __all__ = ["register"]
@@ -44,6 +45,7 @@ def register(subparsers) -> None:
 
 
 def _identify(args: argparse.Namespace) -> int:
+    require_extra("identify", "identify")
     from ftsmc.experiment.identification.fit import DEFAULT_FIT, FitOptions
     from ftsmc.experiment.identification.identify import identify
     from ftsmc.experiment.identification.parameters import BY_NAME

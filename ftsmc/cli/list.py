@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from ftsmc import envs
-from ftsmc.experiment.scenarios import BUILTIN_SCENARIOS
-from ftsmc.factory import CONTROLLERS
-
 __all__ = ["register"]
 
 
 def _list(args) -> int:
+    from ftsmc import envs
+    from ftsmc.experiment.scenarios import BUILTIN_SCENARIOS
+    from ftsmc.factory import CONTROLLERS
+
     print("scenarios:")
     for name, cfg in BUILTIN_SCENARIOS.items():
         print(f"  {name:<20} {cfg.get('description', '')}")

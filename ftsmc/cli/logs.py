@@ -13,9 +13,9 @@ from __future__ import annotations
 import os
 import sys
 
-from ftsmc.experiment.run_record import rerun_command, run_info
+from ftsmc.cli.extras import require_extra
 
-__all__ = ["register", "rerun_command", "run_info"]
+__all__ = ["register"]
 
 
 def _print(text: str) -> None:
@@ -45,6 +45,7 @@ def _recover(args) -> int:
 
 
 def _view(args) -> int:
+    require_extra("view", "viewer")
     from ftsmc.io.rerun_view import view
 
     out = view(args.file, save=args.save)

@@ -1,21 +1,15 @@
 """The ftsmc command line: one tool for runs, the paper's reproduction and benchmarks.
 
 This module only builds the parser (one module per subcommand, each with ``register(sub)``,
-listed in :data:`SUBCOMMANDS`) and maps exceptions to exit codes by class
-(:mod:`ftsmc.errors`):
-
-- 0: done (the run reached its duration);
-- 1: the run stopped on the way (a lost link, a device fault, a diverging plant, a safety stop):
-  one line ``ftsmc: run stopped: CAUSE``, the plant closed and the log finished;
-- 2: a usage or configuration error: one line ``ftsmc: error: NAME must satisfy ..., got ...``;
-- 130: SIGINT (Ctrl-C); 143: SIGTERM -- the plant closed and the log finished either way.
+listed in :data:`SUBCOMMANDS`) and maps exceptions to exit codes by class: the codes and what
+each means are :data:`ftsmc.errors.EXIT_CODES`, the one table (``ftsmc --help`` prints it, and
+a test checks README's copy against it).
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
-import importlib.metadata
 import os
 import signal
 import sys
@@ -36,12 +30,14 @@ from ftsmc.cli import (
 )
 from ftsmc.cli import list as list_command
 from ftsmc.errors import (
+    EXIT_CODES,
     EXIT_OK,
     EXIT_RUN_STOPPED,
     EXIT_SIGINT,
     EXIT_SIGTERM,
     EXIT_USAGE,
     ConfigError,
+    MissingExtraError,
     RunStoppedError,
     Terminated,
 )
@@ -58,16 +54,69 @@ SUBCOMMANDS = (run, list_command, reproduce, compare, bench, logs, rig, rig_emul
 
 
 def _version() -> str:
+    import importlib.metadata  # only for --version: 50 ms of every start otherwise
+
     try:
         return importlib.metadata.version("ftsmc")
     except importlib.metadata.PackageNotFoundError:  # run from a source tree, not installed
         return "unknown (not installed)"
 
 
+class _VersionAction(argparse.Action):
+    """``--version``: looks the version up when asked, not when the parser is built."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS,
+                 help="show the version and exit"):
+        super().__init__(option_strings, dest, nargs=0, default=default, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(f"{parser.prog} {_version()}")  # on stdout, as argparse's own version action
+        parser.exit()
+
+
+class SubcommandParser(argparse.ArgumentParser):
+    """The parser of each subcommand. :meth:`defer_arguments` lets a subcommand whose flags are
+    made from a heavy module (the emulator's options) add them only when it is the command
+    parsed or its help is printed, so ``ftsmc --help`` and every other command skip that import."""
+
+    def defer_arguments(self, add_arguments) -> None:
+        """Call ``add_arguments(self)`` before this parser is first used."""
+        self._pending = add_arguments
+
+    def _add_pending(self) -> None:
+        pending = getattr(self, "_pending", None)
+        if pending is not None:
+            self._pending = None
+            pending(self)
+
+    def parse_known_args(self, args=None, namespace=None):
+        self._add_pending()
+        return super().parse_known_args(args, namespace)
+
+    def format_help(self) -> str:
+        self._add_pending()
+        return super().format_help()
+
+    def format_usage(self) -> str:
+        self._add_pending()
+        return super().format_usage()
+
+
+def exit_code_help() -> str:
+    """The exit-code table as ``ftsmc --help`` prints it (from :data:`ftsmc.errors.EXIT_CODES`)."""
+    import textwrap
+
+    rows = (textwrap.fill(text.replace("`", ""), 94, initial_indent=f"  {code:<4} ",
+                          subsequent_indent=" " * 7) for code, text in EXIT_CODES.items())
+    return "exit codes:\n" + "\n".join(rows)
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="ftsmc", description=__doc__.splitlines()[0])
-    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser = argparse.ArgumentParser(prog="ftsmc", description=__doc__.splitlines()[0],
+                                     epilog=exit_code_help(),
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--version", action=_VersionAction)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=SubcommandParser)
     for module in SUBCOMMANDS:
         module.register(sub)
     return parser
@@ -103,6 +152,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with _sigterm_raises():
             return args.func(args)
+    except MissingExtraError as exc:
+        return _fail("", str(exc), EXIT_USAGE)
     except ConfigError as exc:
         return _fail("error: ", str(exc), EXIT_USAGE)
     except RunStoppedError as exc:

@@ -15,8 +15,6 @@ import argparse
 from dataclasses import MISSING, fields
 from typing import Any
 
-from ftsmc.envs.emulator import FLAG_HELP, STUCK_SENSORS, EmulatorOptions, serve
-
 __all__ = ["register"]
 
 
@@ -25,15 +23,19 @@ def register(subparsers) -> None:
     parser = subparsers.add_parser(
         "rig-emulator", help="emulate the rig's microcontroller on a pty (MuJoCo, real time)",
         description=__doc__.splitlines()[0])
-    parser.add_argument("--link", required=True,
-                        help="path of the symlink to the emulated port (the host opens it)")
-    _add_option_flags(parser)
+    # The flags are made from EmulatorOptions, whose package imports the emulator and numpy:
+    # added when this subcommand is parsed, so that `ftsmc --help` imports neither.
+    parser.defer_arguments(_add_arguments)
     parser.set_defaults(func=_main)
 
 
-def _add_option_flags(parser: argparse.ArgumentParser) -> None:
-    """One flag per :class:`EmulatorOptions` field, so the flags can never miss an option
-    (``EmulatorOptions.to_args`` writes the same flags back for a child process)."""
+def _add_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--link`` and one flag per :class:`EmulatorOptions` field, so the flags can never miss
+    an option (``EmulatorOptions.to_args`` writes the same flags back for a child process)."""
+    from ftsmc.envs.emulator import FLAG_HELP, STUCK_SENSORS, EmulatorOptions
+
+    parser.add_argument("--link", required=True,
+                        help="path of the symlink to the emulated port (the host opens it)")
     for f in fields(EmulatorOptions):
         flag = "--" + f.name.replace("_", "-")
         default = f.default if f.default is not MISSING else None
@@ -57,5 +59,7 @@ def _int_any_base(text: str) -> int:
 
 
 def _main(args: argparse.Namespace) -> int:
+    from ftsmc.envs.emulator import EmulatorOptions, serve
+
     options = EmulatorOptions(**{f.name: getattr(args, f.name) for f in fields(EmulatorOptions)})
     return serve(args.link, options)

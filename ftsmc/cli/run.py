@@ -4,10 +4,13 @@
 from __future__ import annotations
 
 import sys
+from typing import TYPE_CHECKING
 
+from ftsmc.cli.extras import require_extra
 from ftsmc.errors import RunStoppedError
-from ftsmc.experiment.run_record import rerun_command, run_info
-from ftsmc.experiment.session import RunRequest, SessionOutcome, link_flags, run_session
+
+if TYPE_CHECKING:  # the library is imported when a run starts, not when the CLI does
+    from ftsmc.experiment.session import RunRequest, SessionOutcome
 
 __all__ = ["format_summary", "register"]
 
@@ -26,6 +29,8 @@ def format_summary(summary: dict) -> str:
 
 def _backend_args(request: RunRequest) -> list[str]:
     """The logging and backend flags of a run, for the recorded rerun command."""
+    from ftsmc.experiment.session import link_flags
+
     out = [] if request.log_rate_hz is None else ["--log-rate", str(request.log_rate_hz)]
     if request.log_time != "sim":
         out += ["--log-time", request.log_time]
@@ -40,6 +45,8 @@ def _backend_args(request: RunRequest) -> list[str]:
 
 
 def _request(args) -> RunRequest:
+    from ftsmc.experiment.session import RunRequest
+
     return RunRequest(
         scenario=args.scenario, overrides=tuple(args.set or ()), duration_s=args.duration,
         seed=args.seed, out=args.out, overwrite=args.overwrite, log=not args.no_log,
@@ -64,7 +71,18 @@ def _report(outcome: SessionOutcome, request: RunRequest) -> None:
               "the process id printed above (kill PID)")
 
 
+def _check_viewer_extra(args) -> None:
+    """The Rerun flags need the viewer extra: say so before anything runs."""
+    for flag in ("rerun", "rerun_connect", "rerun_serve", "rerun_save"):
+        if getattr(args, flag):
+            require_extra(f"run --{flag.replace('_', '-')}", "viewer")
+
+
 def _run(args) -> int:
+    _check_viewer_extra(args)
+    from ftsmc.experiment.run_record import rerun_command, run_info
+    from ftsmc.experiment.session import run_session
+
     request = _request(args)
 
     def info(built, config):

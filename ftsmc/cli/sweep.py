@@ -10,10 +10,10 @@ from __future__ import annotations
 import time
 from pathlib import Path
 
+from ftsmc.cli.extras import require_extra
 from ftsmc.experiment.executors import EXECUTORS
-from ftsmc.experiment.sweep import format_summary, load_spec, run_sweep
 
-__all__ = ["add_executor_arguments", "register"]
+__all__ = ["add_executor_arguments", "check_executor_extra", "register"]
 
 
 def add_executor_arguments(parser) -> None:
@@ -24,6 +24,12 @@ def add_executor_arguments(parser) -> None:
                         "(default: one per CPU)")
     parser.add_argument("--address", help="Ray cluster address (with --executor ray), e.g. "
                         "auto or ray://host:10001")
+
+
+def check_executor_extra(args) -> None:
+    """``--executor ray`` needs the distributed extra: say so before anything runs."""
+    if args.executor == "ray":
+        require_extra("--executor ray", "distributed")
 
 
 def register(subparsers) -> None:
@@ -41,6 +47,9 @@ def register(subparsers) -> None:
 
 
 def _sweep_command(args) -> int:
+    from ftsmc.experiment.sweep import format_summary, load_spec, run_sweep
+
+    check_executor_extra(args)
     spec = load_spec(args.spec)
     out = Path(args.out or f"sweeps/{spec.name}")
     t0 = time.perf_counter()

@@ -10,8 +10,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ftsmc.cli.sweep import add_executor_arguments
-from ftsmc.experiment.tune import load_tune_spec, tune
+from ftsmc.cli.sweep import add_executor_arguments, check_executor_extra
 
 __all__ = ["register"]
 
@@ -28,6 +27,9 @@ def register(subparsers) -> None:
 
 
 def _tune_command(args) -> int:
+    from ftsmc.experiment.tune import load_tune_spec, tune
+
+    check_executor_extra(args)
     spec = load_tune_spec(args.spec)
     out = Path(args.out or f"tunes/{spec.name}")
     result = tune(spec, out, executor=args.executor, workers=args.workers, address=args.address,

@@ -10,6 +10,10 @@ tests pin 1e-9), except ``wall_s``, which is the batch's wall time shared out pe
 
 :func:`batch_key` says which scenarios can share a batch; :func:`run_many` groups any list of
 built scenarios, runs the batchable groups together and the others one by one.
+
+Both report their progress (:func:`ftsmc.experiment.progress.report`): a scalar run when it
+ends, a batch :data:`PROGRESS_REPORTS` times on its way, with the share of its runs' periods
+stepped, so a sweep's bar moves while a batch runs.
 """
 
 from __future__ import annotations
@@ -24,6 +28,7 @@ import numpy as np
 from ftsmc.batch import BatchFTSMC
 from ftsmc.batch_swingup import BatchSwingUp
 from ftsmc.experiment import runner
+from ftsmc.experiment.progress import report as report_progress
 from ftsmc.experiment.scenarios import BuiltScenario
 from ftsmc.laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
 from ftsmc.models import ReducedPendulumModel
@@ -36,6 +41,8 @@ _OBS = ("theta", "theta_dot", "x", "x_dot")
 #: The columns :func:`run_batch` records per period (``mode`` follows for the supervisor).
 _RECORDED = (*_OBS, "force_n", "u_raw", "s", "theta_ddot_engine")
 _FORCE, _U_RAW, _S, _THETA_DDOT, _MODE = range(4, 9)
+#: How many times a batch reports its progress on the way (evenly over its periods).
+PROGRESS_REPORTS = 50
 
 
 @dataclass
@@ -79,6 +86,7 @@ def run_many(builts: Sequence[BuiltScenario], *, nthread: int = 0, keep_results:
         key = batch_key(b)
         if key is None:
             out[i] = run_single(b, keep_result=keep_results)
+            report_progress(1)
         else:
             groups.setdefault(key, []).append(i)
     for idx in groups.values():
@@ -207,6 +215,7 @@ class _BatchLoop:
         # Rows each run recorded; runs still going at the end of the loop recorded every step.
         lengths = np.full(self.n, -1, dtype=np.int64)
         limits = set(self.n_steps.tolist())
+        stride = max(1, self.horizon // PROGRESS_REPORTS)
         obs = env.observation_array()
         k = -1
         for k in range(self.horizon):
@@ -233,6 +242,9 @@ class _BatchLoop:
                 env.deactivate(done)
             if not env.any_active:
                 break
+            if (k + 1) % stride == 0:
+                # The periods the running rigs stepped since the last report, in runs.
+                report_progress(np.count_nonzero(env.active) * stride / self.horizon)
         lengths[lengths < 0] = k + 1
         return lengths
 

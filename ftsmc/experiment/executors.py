@@ -3,7 +3,10 @@
 An executor maps a picklable function over tasks. Two ways to use one:
 
 * :meth:`Executor.imap_unordered` yields ``(index, result)`` as tasks finish (sweeps append
-  rows as they come, so an interrupted sweep keeps what it finished);
+  rows as they come, so an interrupted sweep keeps what it finished); with ``on_progress``, what
+  a task reports on its way (:func:`ftsmc.experiment.progress.report`) reaches
+  ``on_progress(index, amount)`` before its result does, from a worker process too (Ray: results
+  only);
 * :meth:`Executor.map` returns the results in order; it has the ``workers(func, iterable)``
   signature that :func:`scipy.optimize.differential_evolution` accepts as ``workers=``.
 
@@ -24,13 +27,13 @@ name           what
 
 from __future__ import annotations
 
-import multiprocessing
 import os
+import queue
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
 
-from ftsmc.errors import ConfigError
+from ftsmc.errors import ConfigError, MissingExtraError
+from ftsmc.experiment import progress
 
 __all__ = ["EXECUTORS", "Executor", "ProcessExecutor", "RayExecutor", "RayNotInstalledError",
            "SerialExecutor", "make_executor"]
@@ -52,9 +55,11 @@ class Executor:
     name = "executor"
     workers = 1
 
-    def imap_unordered(self, fn: Callable[[Any], Any], tasks: Iterable[Any]
+    def imap_unordered(self, fn: Callable[[Any], Any], tasks: Iterable[Any],
+                       on_progress: ProgressCallback | None = None
                        ) -> Iterator[tuple[int, Any]]:
-        """``(index, fn(task))`` for every task, in the order they finish."""
+        """``(index, fn(task))`` for every task, in the order they finish; ``on_progress(index,
+        amount)`` for each report of a task on its way (where the executor carries them)."""
         raise NotImplementedError
 
     def map(self, fn: Callable[[Any], Any], tasks: Iterable[Any]) -> list[Any]:
@@ -82,9 +87,12 @@ class SerialExecutor(Executor):
 
     name = "serial"
 
-    def imap_unordered(self, fn, tasks):
+    def imap_unordered(self, fn, tasks, on_progress=None):
         for i, task in enumerate(tasks):
-            yield i, fn(task)
+            sink = None if on_progress is None else _tagged(on_progress, i)
+            with progress.reporting_to(sink):
+                result = fn(task)
+            yield i, result
 
 
 class ProcessExecutor(Executor):
@@ -92,33 +100,87 @@ class ProcessExecutor(Executor):
 
     name = "process"
 
+    #: How often [s] the parent looks for progress reports while no task finishes.
+    POLL_S = 0.25
+
     def __init__(self, workers: int | None = None):
         self.workers = _workers(workers)
-        self._pool: ProcessPoolExecutor | None = None
+        self._pool = None
+        self._reports = None
 
-    def _get_pool(self) -> ProcessPoolExecutor:
+    def _get_pool(self):
+        # multiprocessing and concurrent.futures are imported here: 90 ms of the CLI's start.
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
         if self._pool is None:
-            self._pool = ProcessPoolExecutor(max_workers=self.workers,
-                                             mp_context=multiprocessing.get_context("spawn"))
+            context = multiprocessing.get_context("spawn")
+            # Each worker gets the queue at its start (a queue cannot travel with a task).
+            self._reports = context.Queue()
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=context,
+                                             initializer=_worker_start,
+                                             initargs=(self._reports,))
         return self._pool
 
-    def imap_unordered(self, fn, tasks):
+    def imap_unordered(self, fn, tasks, on_progress=None):
+        from concurrent.futures import FIRST_COMPLETED, wait
+
         pool = self._get_pool()
-        futures = {pool.submit(fn, task): i for i, task in enumerate(tasks)}
+        futures = {pool.submit(_run_reporting, fn, i, task): i for i, task in enumerate(tasks)}
+        timeout = None if on_progress is None else self.POLL_S
         try:
             pending = set(futures)
             while pending:
-                done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                done, pending = wait(pending, timeout=timeout, return_when=FIRST_COMPLETED)
+                self._forward_reports(on_progress)
                 for future in done:
                     yield futures[future], future.result()
         finally:
             for future in futures:
                 future.cancel()
 
+    def _forward_reports(self, on_progress: ProgressCallback | None) -> None:
+        """Hand every report waiting in the queue to ``on_progress`` (drop them without one)."""
+        while True:
+            try:
+                index, amount = self._reports.get_nowait()
+            except queue.Empty:
+                return
+            if on_progress is not None:
+                on_progress(index, amount)
+
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+
+
+#: ``on_progress(task_index, amount)``: a task's report of work done on its way.
+ProgressCallback = Callable[[int, float], None]
+
+#: In a worker process: the queue its tasks' reports go to (set by :func:`_worker_start`).
+_worker_reports = None
+
+
+def _worker_start(reports) -> None:
+    global _worker_reports
+    # A worker that ends does not wait for its last reports to be read: they are progress only.
+    reports.cancel_join_thread()
+    _worker_reports = reports
+
+
+def _tagged(on_progress: ProgressCallback, index: int) -> Callable[[float], None]:
+    return lambda amount: on_progress(index, amount)
+
+
+def _put_report(index: int, amount: float) -> None:
+    _worker_reports.put((index, amount))
+
+
+def _run_reporting(fn: Callable[[Any], Any], index: int, task: Any) -> Any:
+    """``fn(task)`` in a worker, its progress reports sent to the parent tagged with ``index``."""
+    with progress.reporting_to(_tagged(_put_report, index)):
+        return fn(task)
 
 
 class RayExecutor(Executor):
@@ -164,7 +226,8 @@ class RayExecutor(Executor):
         self.workers = int(ray.cluster_resources().get("CPU", 1))
         self._remote: dict[Callable, Any] = {}
 
-    def imap_unordered(self, fn, tasks):
+    def imap_unordered(self, fn, tasks, on_progress=None):
+        # Reports stay on the Ray workers: the bar moves as tasks finish.
         ray = self._ray
         remote = self._remote.get(fn)
         if remote is None:
@@ -186,19 +249,11 @@ class RayExecutor(Executor):
             self._started = False
 
 
-class RayNotInstalledError(ConfigError):
+class RayNotInstalledError(MissingExtraError):
     """``--executor ray`` without Ray: names the extra that installs it (exit code 2)."""
 
-    #: The one-line fix printed with the error.
-    FIX = "pip install 'ftsmc[distributed]' (from a checkout: uv sync --extra distributed)"
-
     def __init__(self):
-        super().__init__("--executor", "Ray installed", "ray")
-        # One sentence instead of ConfigError's "must satisfy ..., got ..." form.
-        self.args = (f"--executor ray needs Ray, which is not installed: {self.FIX}",)
-
-    def __str__(self) -> str:
-        return self.args[0]
+        super().__init__("--executor ray", "distributed")
 
 
 def _workers(workers: int | None) -> int:

@@ -4,8 +4,7 @@ restarted sweep resumes from, and :func:`run_sweep`, which writes the tables and
 from __future__ import annotations
 
 import json
-import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -14,6 +13,8 @@ import numpy as np
 
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.fileio import jsonable
+from ftsmc.experiment.progress import RunBar
+from ftsmc.experiment.progress import report as report_progress
 from ftsmc.experiment.sweep.plan import RunSpec, command_line, plan_runs
 from ftsmc.experiment.sweep.plots import plot_results
 from ftsmc.experiment.sweep.spec import SweepSpec
@@ -47,9 +48,13 @@ def run_task(task: dict) -> list[dict[str, Any]]:
             slots.append(i)
         except Exception as exc:  # noqa: BLE001 - a run that cannot be built is a failed run
             outcomes[i] = (BatchOutcome(error=f"{type(exc).__name__}: {exc}"), "scalar")
+    report_progress(len(task["runs"]) - len(builts))  # the runs that could not be built
     engine = task["engine"]
     if engine == "scalar":
-        results = [(run_single(b), "scalar") for b in builts]
+        results = []
+        for b in builts:
+            results.append((run_single(b), "scalar"))
+            report_progress(1)
     else:
         from ftsmc.experiment.batch_runner import batch_key
 
@@ -145,17 +150,19 @@ class SweepResult:
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
               workers: int | None = None, address: str | None = None, progress: bool = True,
-              fresh: bool = False, plots: bool = True, max_runs: int | None = None
-              ) -> SweepResult:
+              fresh: bool = False, plots: bool = True, max_runs: int | None = None,
+              on_progress: Callable[[float], None] | None = None) -> SweepResult:
     """Run (or resume) the sweep ``spec`` into the folder ``out``.
 
     Parameters
     ----------
     executor, workers, address : see :func:`ftsmc.experiment.executors.make_executor`.
-    progress : a tqdm bar over the runs.
+    progress : a bar over the runs on stderr (a terminal only): it moves per finished run,
+        and for the batch engine part of the way through a batch, with runs/s and time left.
     fresh : discard rows a previous sweep left in ``out`` (else they are kept and skipped).
     plots : write the PNG plots.
     max_runs : stop after this many new runs (tasks are still whole; for tests and trials).
+    on_progress : called with each step of the count of runs done (:class:`RunBar`).
     """
     from ftsmc.experiment.executors import default_workers, make_executor
 
@@ -184,24 +191,17 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
     nthread = max(1, default_workers() // n_workers)
     tasks = _tasks(spec, todo, nthread)
     executed = 0
-    bar = None
-    if progress and tasks:
-        from tqdm import tqdm
-
-        planned = {r.run_id for r in runs}
-        bar = tqdm(total=len(runs), initial=len(done & planned), unit="run", desc=spec.name,
-                   file=sys.stderr)
     if tasks:
-        with make_executor(executor, workers, address) as ex, log.open("a") as fh:
-            for _, rows in ex.imap_unordered(run_task, tasks):
+        planned = {r.run_id for r in runs}
+        with RunBar(len(runs), len(done & planned), spec.name, show=progress,
+                    on_update=on_progress) as bar, \
+                make_executor(executor, workers, address) as ex, log.open("a") as fh:
+            for i, rows in ex.imap_unordered(run_task, tasks, on_progress=bar.partial):
                 for row in rows:
                     fh.write(json.dumps(row, default=_json_default) + "\n")
                 fh.flush()
                 executed += len(rows)
-                if bar is not None:
-                    bar.update(len(rows))
-    if bar is not None:
-        bar.close()
+                bar.finished(i, len(rows))
     order = {r.run_id: r.index for r in runs}
     by_id = {r["run_id"]: r for r in read_log(log)}
     rows = sorted((r for r in by_id.values() if r["run_id"] in order),

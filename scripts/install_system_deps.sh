@@ -1,10 +1,12 @@
 #!/usr/bin/env bash
 # Debian packages the test suite needs: Xvfb and a software Vulkan driver (Mesa lavapipe) so a
-# real Rerun viewer can render a screenshot of a recorded log headless, and Chromium, which
-# opens the --rerun-serve web viewer headless (tests/test_rerun_web.py). Installs only what is
-# missing; silent when all are present.
+# real Rerun viewer can render a screenshot of a recorded log headless, Chromium, which opens the
+# --rerun-serve web viewer headless (tests/test_rerun_web.py), and EGL with Mesa's drivers for
+# MuJoCo's offscreen renderer (MUJOCO_GL=egl: scripts/render_readme_picture.py). Installs only
+# what is missing; silent when all are present.
 set -euo pipefail
-packages=(xvfb xauth mesa-vulkan-drivers libvulkan1 libxkbcommon-x11-0 libxcursor1 libxrandr2 libxi6 libx11-xcb1 chromium)
+packages=(xvfb xauth mesa-vulkan-drivers libvulkan1 libxkbcommon-x11-0 libxcursor1 libxrandr2 libxi6 libx11-xcb1 chromium
+          libegl1 libegl-mesa0 libgl1-mesa-dri)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -7,8 +7,10 @@ By default the emulator runs in lockstep (its clock advances one tick per host c
 hour of device time takes what the host and the emulator need to compute it, not an hour of
 the wall clock; ``--realtime`` runs it on the wall clock instead. The log is written as a user
 would have it (full rate). Prints the RSS [MiB] at the first sample after the run's first
-minute of device time and at the end, their difference, the slope over the run's second half
-[MiB per hour of device time] and the run's exit code and stop reason.
+minute of device time and at the end of the control loop (the last sample that saw the log
+grow; finishing the log comes after, its peak is printed apart), their difference, the slope
+over the run's second half [MiB per hour of device time] and the run's exit code and stop
+reason.
 """
 
 from __future__ import annotations
@@ -69,19 +71,28 @@ def measure(duration_s: float, every_s: float, lockstep: bool) -> dict:
                 time.sleep(every_s)
             _, err = proc.communicate()
         summary = json.loads((out / "summary.json").read_text())
-    # Device time of each sample from the log's growth (the log grows linearly with it).
-    final_bytes = samples[-1][1]
-    device = [duration_s * b / final_bytes for _, b, _ in samples]
+    # The control loop ends at the last sample of the log's steady growth (0.1 s chunks, the
+    # same bytes per second of device time): finishing the log (its summary, the compaction
+    # into a temporary file renamed over it) shows as one jump, and the memory it takes is not
+    # the loop's (printed apart). Device time of each sample from the log's growth.
+    steps = [samples[i][1] - samples[i - 1][1] for i in range(1, len(samples))]
+    typical = sorted(steps)[len(steps) // 2]
+    loop_end = max(i for i in range(1, len(samples)) if 0 < steps[i - 1] <= 3 * typical)
+    final_bytes = samples[loop_end][1]
+    device = [duration_s * b / final_bytes for _, b, _ in samples[:loop_end + 1]]
     first = next(i for i, d in enumerate(device) if d >= 60.0)
     half = next(i for i, d in enumerate(device) if d >= duration_s / 2)
-    slope = (samples[-1][2] - samples[half][2]) / max(device[-1] - device[half], 1e-9) * 3600
+    slope = (samples[loop_end][2] - samples[half][2]) / max(device[-1] - device[half],
+                                                            1e-9) * 3600
     return {"duration_s": duration_s, "lockstep": lockstep, "exit_code": proc.returncode,
             "stderr_last": err.strip().splitlines()[-1] if err.strip() else "",
-            "stop_reason": summary.get("stop_reason"), "wall_s": samples[-1][0],
-            "rss_after_1_min_mib": samples[first][2], "rss_end_mib": samples[-1][2],
-            "rss_growth_mib": samples[-1][2] - samples[first][2],
+            "stop_reason": summary.get("stop_reason"), "task_held": summary.get("task_held"),
+            "wall_s": samples[-1][0], "rss_after_1_min_mib": samples[first][2],
+            "rss_loop_end_mib": samples[loop_end][2],
+            "rss_growth_mib": samples[loop_end][2] - samples[first][2],
             "rss_slope_second_half_mib_per_h": slope, "samples": len(samples),
-            "rss_max_mib": max(s[2] for s in samples)}
+            "rss_max_in_loop_mib": max(s[2] for s in samples[:loop_end + 1]),
+            "rss_max_finishing_mib": max(s[2] for s in samples[loop_end:])}
 
 
 def main() -> int:

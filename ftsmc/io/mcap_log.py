@@ -73,6 +73,7 @@ from ftsmc.envs.signals import signals_deferred
 
 from . import RunInfo, json_dumps
 from .cdr import SCHEMAS, encode_log, encode_string, named_values_schema
+from .chunk_indexes import ChunkIndexes
 from .mcap_info import format_info, info
 from .mcap_recover import recover
 from .mcap_rows import RowEncoder, message_record, record_bytes
@@ -240,7 +241,7 @@ class McapSink:
         self._pos = 0
         self._data_crc = 0
         self._written: list[tuple[str, tuple]] = []  # attachments and metadata, in order
-        self._chunk_indexes: list[ChunkIndex] = []
+        self._chunk_indexes = ChunkIndexes()  # ~145 bytes a chunk, not ~1 KiB (its module)
         self._attachment_indexes: list[AttachmentIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
         self._counts: dict[int, int] = collections.Counter()
@@ -512,7 +513,8 @@ class McapSink:
         self._written = []
         with open(self.path, "rb") as src, atomic_output(self.path, "path") as out:
             self._file, self._pos, self._data_crc = out, 0, 0
-            self._chunk_indexes, self._attachment_indexes, self._metadata_indexes = [], [], []
+            self._chunk_indexes = ChunkIndexes()
+            self._attachment_indexes, self._metadata_indexes = [], []
             self._counts = collections.Counter()
             self._t_min, self._t_max = None, 0
             self._write(MAGIC)

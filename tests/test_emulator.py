@@ -42,6 +42,19 @@ from ftsmc.envs.hardware.transport import SerialTransport
 
 PERIOD_US = 1000
 WATCHDOG_US = 10_000
+SESSION = 0x5E551011
+COUNTS_PER_M = 2048 / (2 * np.pi * 0.01)  # the emulator's default cart encoder
+#: The device-side safety fields of CONFIGURE (what the host's ``device_limits`` sends for the
+#: default rig): position limit +-0.47 m, brake at the command limit assuming 6.7 m/s^2, stuck
+#: window 0.25 s, stuck command 4 N of the 25 N full scale.
+LIMITS = dict(position_min_counts=-round(0.47 * COUNTS_PER_M),
+              position_max_counts=round(0.47 * COUNTS_PER_M),
+              brake_decel_counts_s2=round(0.5 * 20 / 1.5 * COUNTS_PER_M),
+              stuck_window_us=250_000, stuck_command=round(4 / 25 * 32767))
+
+
+CONFIGURE_SAFETY_FIELDS = ("position_min_counts", "position_max_counts", "brake_command",
+                           "brake_decel_counts_s2", "stuck_window_us", "stuck_command")
 
 
 def wire(payload: bytes) -> bytes:
@@ -52,8 +65,9 @@ def wire(payload: bytes) -> bytes:
 class Host:
     """A minimal host: the protocol session done by hand over the real transport."""
 
-    def __init__(self, port: str):
+    def __init__(self, port: str, session: int = SESSION):
         self.t = SerialTransport(port)
+        self.session = session
         self.seq = SequenceCounter()
         self.tracker = SequenceTracker()
         self.answers: list = []
@@ -62,9 +76,9 @@ class Host:
     def close(self):
         self.t.close()
 
-    def send(self, cls, *fields) -> int:
+    def send(self, cls, *fields, **named) -> int:
         seq = self.seq.next()
-        self.t.send(cls(seq, *fields))
+        self.t.send(cls(seq, *fields, **named, session=self.session))
         return seq
 
     def pump(self, timeout_s: float) -> None:
@@ -95,8 +109,15 @@ class Host:
         assert len(self.reports) > n, "no state report"
         return self.reports[-1][1]
 
+    def configure(self, period_us: int = PERIOD_US, watchdog_us: int = WATCHDOG_US,
+                  command_limit: int = 26214, **changes) -> int:
+        """CONFIGURE with the host's device limits (``changes`` replace some); returns seq."""
+        fields = {**LIMITS, "brake_command": command_limit, **changes}
+        return self.send(Configure, period_us, watchdog_us, command_limit, 4096, 2048,
+                         *(fields[k] for k in CONFIGURE_SAFETY_FIELDS))
+
     def open_session(self, command_limit: int = 26214, period_us: int = PERIOD_US,
-                     watchdog_us: int = WATCHDOG_US) -> DeviceInfo:
+                     watchdog_us: int = WATCHDOG_US, **changes) -> DeviceInfo:
         seq = self.send(Hello)
         deadline = time.monotonic() + 1.0
         while time.monotonic() < deadline:
@@ -105,7 +126,7 @@ class Host:
             if infos:
                 break
         assert infos, "no DEVICE_INFO"
-        seq = self.send(Configure, period_us, watchdog_us, command_limit, 4096, 2048)
+        seq = self.configure(period_us, watchdog_us, command_limit, **changes)
         assert isinstance(self.answer(Configure.TYPE, seq), Ack)
         self.next_report()
         return infos[0]
@@ -156,7 +177,7 @@ def test_handshake_then_one_report_per_tick(emulator):
     emu, host = emulator
     info = host.open_session()
     o = emu.options
-    assert (info.protocol_major, info.device_id) == (1, o.device_id)
+    assert (info.protocol_major, info.device_id, info.session) == (2, o.device_id, SESSION)
     assert (info.pole_counts_per_rev, info.cart_counts_per_rev) == (4096, 2048)
     while len(host.reports) < 200:
         host.pump(0.05)
@@ -170,25 +191,36 @@ def test_handshake_then_one_report_per_tick(emulator):
 
 def test_configure_refusals_name_the_field(emulator):
     emu, host = emulator
-    seq = host.send(Configure, 1000, 10_000, 1000, 0, 0)
-    answer = host.answer(Configure.TYPE, seq)
-    assert (answer.error, answer.detail) == (NackCode.BAD_STATE, DeviceState.UNCONFIGURED)
+    seq = host.configure(1000, 10_000, 1000)
+    answer = host.answer(Configure.TYPE, seq)  # no session is open before a HELLO
+    assert (answer.error, answer.detail) == (NackCode.WRONG_SESSION, 0)
     host.open_session()
 
-    def raw_configure(period, watchdog, limit, pole=4096, cart=2048):
+    def raw_configure(period, watchdog, limit, pole=4096, cart=2048, **changes):
+        # Packed by hand: the encoder refuses these values before they reach the wire.
+        f = {**LIMITS, "brake_command": min(limit, 1000), **changes}
         seq = host.seq.next()
-        host.t.send_frame(wire(struct.pack("<BHIIHII", 0x02, seq, period, watchdog, limit,
-                                           pole, cart)))
+        host.t.send_frame(wire(struct.pack(
+            "<BHIIHIIiiHIIHI", 0x02, seq, period, watchdog, limit, pole, cart,
+            *(f[k] for k in CONFIGURE_SAFETY_FIELDS), SESSION)))
         return host.answer(Configure.TYPE, seq)
 
-    cases = [((400, 10_000, 1000), (NackCode.BAD_CONFIG, 1)),  # period below 500 us
-             ((1000, 1500, 1000), (NackCode.BAD_CONFIG, 2)),  # watchdog below 2 periods
-             ((1000, 10_000, 30_000), (NackCode.BAD_CONFIG, 3)),  # above the motor rating
-             ((1000, 10_000, 1000, 1024), (NackCode.CONFIG_MISMATCH, 4096))]
-    for args, expected in cases:
-        answer = raw_configure(*args)
-        assert isinstance(answer, Nack) and (answer.error, answer.detail) == expected
-    assert isinstance(raw_configure(1000, 10_000, 1000), Ack)
+    good = (1000, 10_000, 1000)
+    cases = [((400, 10_000, 1000), {}, (NackCode.BAD_CONFIG, 1)),  # period below 500 us
+             ((1000, 1500, 1000), {}, (NackCode.BAD_CONFIG, 2)),  # watchdog below 2 periods
+             ((1000, 10_000, 30_000), {}, (NackCode.BAD_CONFIG, 3)),  # above the motor rating
+             ((1000, 10_000, 1000, 1024), {}, (NackCode.CONFIG_MISMATCH, 4096)),
+             (good, dict(position_min_counts=5, position_max_counts=5), (NackCode.BAD_CONFIG, 7)),
+             (good, dict(brake_command=0), (NackCode.BAD_CONFIG, 8)),
+             (good, dict(brake_command=1001), (NackCode.BAD_CONFIG, 8)),  # above command_limit
+             (good, dict(brake_decel_counts_s2=0), (NackCode.BAD_CONFIG, 9)),
+             (good, dict(stuck_window_us=1999), (NackCode.BAD_CONFIG, 10)),  # below 2 periods
+             (good, dict(stuck_window_us=1_000_001), (NackCode.BAD_CONFIG, 10)),
+             (good, dict(stuck_command=0), (NackCode.BAD_CONFIG, 11))]
+    for args, changes, expected in cases:
+        answer = raw_configure(*args, **changes)
+        assert isinstance(answer, Nack) and (answer.error, answer.detail) == expected, changes
+    assert isinstance(raw_configure(*good), Ack)
 
 
 @pytest.mark.realtime
@@ -211,6 +243,11 @@ def test_watchdog_trips_within_one_period_after_its_timeout(emulator):
                 break
         host_latency_us.append((host.reports[-1][0] - last_command) * 1e6)
         assert report.fault_flags == FaultFlag.WATCHDOG
+        # section 8.6: a braking stop; the cart has been at rest for longer than the rest
+        # hold, so it ends at the first tick (STOPPING in at most one report)
+        assert report.device_state in (DeviceState.STOPPING, DeviceState.DISARMED)
+        if report.device_state == DeviceState.STOPPING:
+            report = host.next_report()
         assert report.device_state == DeviceState.DISARMED and report.applied_command == 0
         seq = host.send(ClearFault, 0xFFFF)
         assert isinstance(host.answer(ClearFault.TYPE, seq), Ack)
@@ -237,7 +274,7 @@ def test_damaged_host_frames_are_rejected_counted_and_never_actuated(emulator):
     host.armed_report()
     host.send(ForceCommand, 1000)
     errors = host.next_report().rx_errors
-    good = encode_payload(ForceCommand(host.seq.next(), 5000))
+    good = encode_payload(ForceCommand(host.seq.next(), 5000, session=SESSION))
     crc = struct.pack("<I", crc32c(good))
     flipped = bytearray(good + crc)
     flipped[4] ^= 0x10

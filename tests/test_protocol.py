@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import struct
@@ -51,8 +52,9 @@ DOC = Path(__file__).resolve().parents[1] / "docs" / "protocol.md"
 FUZZ = settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 
 # One example of every message type, with non-trivial values in every field.
+S = 0x9E3779B9  # a session nonce with every byte non-zero
 EXAMPLES = [
-    Hello(seq=0),
+    Hello(seq=0, session=S),
     Configure(
         seq=1,
         control_period_us=1000,
@@ -60,16 +62,23 @@ EXAMPLES = [
         command_limit=20_000,
         pole_counts_per_rev=4096,
         cart_counts_per_rev=2000,
+        position_min_counts=-15320,
+        position_max_counts=15320,
+        brake_command=20_000,
+        brake_decel_counts_s2=217_300,
+        stuck_window_us=250_000,
+        stuck_command=5243,
+        session=S,
     ),
-    Arm(seq=2),
-    Disarm(seq=65535),
-    ForceCommand(seq=3, motor_command=-32767),
-    Heartbeat(seq=4),
-    ClearFault(seq=5, fault_mask=int(FaultFlag.WATCHDOG | FaultFlag.END_STOP_POS)),
+    Arm(seq=2, session=S),
+    Disarm(seq=65535, session=0xFFFFFFFF),
+    ForceCommand(seq=3, motor_command=-32767, session=S),
+    Heartbeat(seq=4, session=1),
+    ClearFault(seq=5, fault_mask=int(FaultFlag.WATCHDOG | FaultFlag.END_STOP_POS), session=S),
     DeviceInfo(
         seq=0,
         hello_seq=0,
-        protocol_major=1,
+        protocol_major=2,
         protocol_minor=0,
         firmware_major=2,
         firmware_minor=3,
@@ -78,6 +87,7 @@ EXAMPLES = [
         device_id=0x00C0FFEE,
         pole_counts_per_rev=4096,
         cart_counts_per_rev=0,
+        session=S,
     ),
     Ack(seq=1, acked_type=p.MessageType.ARM, acked_seq=2),
     Nack(seq=2, rejected_type=5, rejected_seq=3, error=NackCode.NOT_ARMED, detail=1),
@@ -88,10 +98,11 @@ EXAMPLES = [
         cart_counts=2**31 - 1,
         applied_command=32767,
         last_command_seq=65535,
-        fault_flags=int(FaultFlag.INTERNAL),
+        fault_flags=int(FaultFlag.INTERNAL | FaultFlag.HOST_CLOSED),
         switches=int(Switch.ESTOP),
-        device_state=DeviceState.DISARMED,
+        device_state=DeviceState.STOPPING,
         rx_errors=65535,
+        foreign_frames=65535,
     ),
     DeviceHeartbeat(
         seq=7, echo_seq=4, device_time_us=99, device_state=0, fault_flags=int(FaultFlag.ESTOP)
@@ -133,35 +144,46 @@ u64 = st.integers(0, 2**64 - 1)
 i32 = st.integers(-(2**31), 2**31 - 1)
 command = st.integers(-32767, 32767)
 state = st.sampled_from(list(DeviceState))
-faults = st.integers(0, 0xFF)  # defined bits only: reserved bits must not be sent
+faults = st.integers(0, 0xFFF)  # defined bits only: reserved bits must not be sent
+session = st.integers(1, 0xFFFFFFFF)  # 0 is never a session
 switches = st.integers(0, 0x07)
 
 
 @st.composite
 def configure(draw):
     period = draw(st.integers(p.CONTROL_PERIOD_US_MIN, p.CONTROL_PERIOD_US_MAX))
+    limit = draw(st.integers(1, 32767))
+    low = draw(st.integers(-(2**31), 2**31 - 2))
     return Configure(
         seq=draw(u16),
         control_period_us=period,
         watchdog_timeout_us=draw(st.integers(2 * period, p.WATCHDOG_TIMEOUT_US_MAX)),
-        command_limit=draw(st.integers(1, 32767)),
+        command_limit=limit,
         pole_counts_per_rev=draw(u32),
         cart_counts_per_rev=draw(u32),
+        position_min_counts=low,
+        position_max_counts=draw(st.integers(low + 1, 2**31 - 1)),
+        brake_command=draw(st.integers(1, limit)),
+        brake_decel_counts_s2=draw(st.integers(1, 0xFFFFFFFF)),
+        stuck_window_us=draw(st.integers(2 * period, p.WATCHDOG_TIMEOUT_US_MAX)),
+        stuck_command=draw(st.integers(1, 32767)),
+        session=draw(session),
     )
 
 
 MESSAGES = st.one_of(
-    st.builds(Hello, u16, u8, u8),
+    st.builds(Hello, u16, u8, u8, session=session),
     configure(),
-    st.builds(Arm, u16),
-    st.builds(Disarm, u16),
-    st.builds(ForceCommand, u16, command),
-    st.builds(Heartbeat, u16),
-    st.builds(ClearFault, u16, u16),
-    st.builds(DeviceInfo, u16, u16, u8, u8, u8, u8, u8, u32, u32, u32, u32),
+    st.builds(Arm, u16, session=session),
+    st.builds(Disarm, u16, session=session),
+    st.builds(ForceCommand, u16, command, session=session),
+    st.builds(Heartbeat, u16, session=session),
+    st.builds(ClearFault, u16, u16, session=session),
+    st.builds(DeviceInfo, u16, u16, u8, u8, u8, u8, u8, u32, u32, u32, u32, u32),
     st.builds(Ack, u16, u8, u16),
     st.builds(Nack, u16, u8, u16, u8, u32),
-    st.builds(StateReport, u16, u64, i32, i32, command, u16, faults, switches, state, u16),
+    st.builds(StateReport, u16, u64, i32, i32, command, u16, faults, switches, state, u16,
+              u16),
     st.builds(DeviceHeartbeat, u16, u16, u64, state, faults),
 )
 
@@ -415,7 +437,7 @@ def test_extended_frames_are_rejected(message):
 
 
 def test_oversize_run_is_counted_once_and_the_next_frame_decodes():
-    good = encode_frame(ForceCommand(seq=9, motor_command=5))
+    good = encode_frame(ForceCommand(seq=9, motor_command=5, session=S))
     decoder = FrameDecoder()
     junk = bytes(range(1, 256)) * 3  # 765 bytes, no delimiter
     out = []
@@ -423,7 +445,7 @@ def test_oversize_run_is_counted_once_and_the_next_frame_decodes():
         out += decoder.feed(junk[i : i + 50])
         assert decoder.buffered <= MAX_ENCODED_LEN
     out += decoder.feed(b"\x00" + good)
-    assert out == [ForceCommand(seq=9, motor_command=5)]
+    assert out == [ForceCommand(seq=9, motor_command=5, session=S)]
     assert decoder.rejected[RejectReason.OVERSIZE] == 1
     assert decoder.rejected_total == 1
     with pytest.raises(ProtocolError) as info:
@@ -444,7 +466,7 @@ def test_unknown_type_with_valid_crc():
 def test_unknown_device_state_is_an_invalid_field():
     report = EXAMPLES[10]
     payload = bytearray(encode_payload(report))
-    payload[26] = 3  # device_state offset (doc, section 7)
+    payload[26] = 4  # device_state offset (doc, section 7); 0-3 are states
     with pytest.raises(ProtocolError) as info:
         decode_unstuffed(raw_frame(bytes(payload)))
     assert info.value.reason is RejectReason.INVALID_FIELD
@@ -452,17 +474,17 @@ def test_unknown_device_state_is_an_invalid_field():
 
 
 def test_wrong_direction_is_rejected_when_expected():
-    command = encode_frame(ForceCommand(seq=1, motor_command=1))
+    command = encode_frame(ForceCommand(seq=1, motor_command=1, session=S))
     host = FrameDecoder(expect=DEVICE_TO_HOST)
     assert host.feed(command) == []
     assert host.rejected[RejectReason.WRONG_DIRECTION] == 1
-    assert FrameDecoder(expect=HOST_TO_DEVICE).feed(command) == [ForceCommand(1, 1)]
+    assert FrameDecoder(expect=HOST_TO_DEVICE).feed(command) == [ForceCommand(1, 1, session=S)]
 
 
 def test_empty_frames_are_ignored_not_rejected():
     decoder = FrameDecoder()
-    out = decoder.feed(b"\x00\x00" + encode_frame(Arm(seq=3)) + b"\x00")
-    assert out == [Arm(seq=3)]
+    out = decoder.feed(b"\x00\x00" + encode_frame(Arm(seq=3, session=S)) + b"\x00")
+    assert out == [Arm(seq=3, session=S)]
     assert decoder.empty_frames == 3 and decoder.rejected_total == 0
 
 
@@ -527,7 +549,7 @@ def test_stream_decoder_fuzz_never_raises(chunks):
 @pytest.mark.parametrize("value", [math.nan, math.inf, -math.inf, np.float64("nan")])
 def test_non_finite_force_cannot_be_encoded(value):
     with pytest.raises(ProtocolError) as info:
-        encode_frame(ForceCommand(seq=1, motor_command=value))
+        encode_frame(ForceCommand(seq=1, motor_command=value, session=S))
     assert info.value.reason is RejectReason.NON_FINITE
     assert "motor_command" in str(info.value)
     with pytest.raises(ProtocolError) as info:
@@ -539,7 +561,7 @@ def test_non_finite_force_cannot_be_encoded(value):
 @given(st.floats(allow_nan=True, allow_infinity=True))
 def test_float_commands_are_never_encoded(value):
     with pytest.raises(ProtocolError) as info:
-        encode_frame(ForceCommand(seq=1, motor_command=value))
+        encode_frame(ForceCommand(seq=1, motor_command=value, session=S))
     expected = RejectReason.INVALID_FIELD if math.isfinite(value) else RejectReason.NON_FINITE
     assert info.value.reason is expected
 
@@ -547,14 +569,14 @@ def test_float_commands_are_never_encoded(value):
 @pytest.mark.parametrize("value", [-32768, 32768, 10**9])
 def test_out_of_range_command_cannot_be_encoded(value):
     with pytest.raises(ProtocolError) as info:
-        encode_frame(ForceCommand(seq=1, motor_command=value))
+        encode_frame(ForceCommand(seq=1, motor_command=value, session=S))
     assert info.value.reason is RejectReason.OUT_OF_RANGE
     assert "-32767 <= ForceCommand.motor_command <= 32767" in str(info.value)
 
 
 def test_numpy_integer_command_is_accepted():
-    frame = encode_frame(ForceCommand(seq=1, motor_command=np.int64(-123)))
-    assert decode_frame(frame) == ForceCommand(seq=1, motor_command=-123)
+    frame = encode_frame(ForceCommand(seq=1, motor_command=np.int64(-123), session=S))
+    assert decode_frame(frame) == ForceCommand(seq=1, motor_command=-123, session=S)
 
 
 @FUZZ
@@ -585,6 +607,16 @@ def test_motor_command_fraction_limits():
         ("command_limit", 32768, RejectReason.OUT_OF_RANGE),
         ("pole_counts_per_rev", -1, RejectReason.OUT_OF_RANGE),
         ("cart_counts_per_rev", math.inf, RejectReason.NON_FINITE),
+        ("position_min_counts", -(2**31) - 1, RejectReason.OUT_OF_RANGE),
+        ("position_max_counts", -15320, RejectReason.OUT_OF_RANGE),  # not above the minimum
+        ("brake_command", 0, RejectReason.OUT_OF_RANGE),
+        ("brake_command", 1001, RejectReason.OUT_OF_RANGE),  # above command_limit
+        ("brake_decel_counts_s2", 0, RejectReason.OUT_OF_RANGE),
+        ("stuck_window_us", 1999, RejectReason.OUT_OF_RANGE),  # below 2 periods
+        ("stuck_window_us", 1_000_001, RejectReason.OUT_OF_RANGE),
+        ("stuck_command", 0, RejectReason.OUT_OF_RANGE),
+        ("session", 0, RejectReason.OUT_OF_RANGE),
+        ("session", 2**32, RejectReason.OUT_OF_RANGE),
     ],
 )
 def test_configure_outside_documented_ranges_is_refused(field, value, reason):
@@ -595,6 +627,13 @@ def test_configure_outside_documented_ranges_is_refused(field, value, reason):
         command_limit=1000,
         pole_counts_per_rev=4096,
         cart_counts_per_rev=0,
+        position_min_counts=-15320,
+        position_max_counts=15320,
+        brake_command=1000,
+        brake_decel_counts_s2=217_300,
+        stuck_window_us=250_000,
+        stuck_command=200,
+        session=S,
     )
     with pytest.raises(ProtocolError) as info:
         encode_frame(Configure(**{**good, field: value}))
@@ -605,12 +644,16 @@ def test_configure_outside_documented_ranges_is_refused(field, value, reason):
 @pytest.mark.parametrize(
     "message",
     [
-        StateReport(1, 0, 0, 0, 0, 0, 0x100, 0, 1, 0),  # reserved fault bit
-        StateReport(1, 0, 0, 0, 0, 0, 0, 0x08, 1, 0),  # reserved switch bit
-        StateReport(1, 0, 0, 0, 0, 0, 0, 0, 3, 0),  # unknown device state
-        StateReport(1, 0, 0, 0, -32768, 0, 0, 0, 1, 0),  # asymmetric command
+        StateReport(1, 0, 0, 0, 0, 0, 0x1000, 0, 1, 0, 0),  # reserved fault bit
+        StateReport(1, 0, 0, 0, 0, 0, 0, 0x08, 1, 0, 0),  # reserved switch bit
+        StateReport(1, 0, 0, 0, 0, 0, 0, 0, 4, 0, 0),  # unknown device state
+        StateReport(1, 0, 0, 0, -32768, 0, 0, 0, 1, 0, 0),  # asymmetric command
+        StateReport(1, 0, 0, 0, 0, 0, 0, 0, 1, 0, 65536),  # foreign_frames beyond u16
         DeviceHeartbeat(1, 0, 0, 7, 0),
-        Hello(seq=1, protocol_major=256),
+        Hello(seq=1, protocol_major=256, session=S),
+        Hello(seq=1, session=0),  # 0 is never a session
+        ForceCommand(seq=1, motor_command=0, session=0),
+        Arm(seq=1, session=-1),
         Ack(seq=-1, acked_type=0, acked_seq=0),
     ],
 )
@@ -633,10 +676,10 @@ def test_protocol_error_is_a_value_error_with_reason():
 def test_sequence_counter_wraps():
     counter = SequenceCounter(start=65534)
     assert [counter.next() for _ in range(4)] == [65534, 65535, 0, 1]
-    frames = [encode_frame(Heartbeat(seq=s)) for s in (65535, 0)]
+    frames = [encode_frame(Heartbeat(seq=s, session=S)) for s in (65535, 0)]
     assert [decode_frame(f).seq for f in frames] == [65535, 0]
     with pytest.raises(ProtocolError) as info:
-        encode_frame(Heartbeat(seq=65536))
+        encode_frame(Heartbeat(seq=65536, session=S))
     assert info.value.reason is RejectReason.OUT_OF_RANGE
 
 
@@ -681,3 +724,22 @@ def test_benchmark_runs_and_reports_per_message_times(capsys):
         "n_pairs",
     }
     assert all(math.isfinite(v) and v > 0 for v in result.values())
+
+
+# --------------------------------------------------------------------------------------------
+# Sessions (protocol 2.0)
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("message", [m for m in EXAMPLES if not m.TYPE & 0x80],
+                         ids=lambda m: type(m).__name__)
+def test_every_host_frame_ends_with_its_session(message):
+    """docs/protocol.md section 6: ``session`` is the last body field of every host type, 8
+    bytes before the end of the un-stuffed frame, so a device finds it at one place."""
+    raw = raw_frame(encode_payload(message))
+    assert p.layout(type(message))[-1].name == "session"
+    assert struct.unpack_from("<I", raw, len(raw) - 8)[0] == message.session
+    others = {f.name: getattr(message, f.name) for f in dataclasses.fields(message)
+              if f.name != "session"}
+    with pytest.raises(TypeError, match="session"):
+        type(message)(**others)  # a required keyword: no client can forget it

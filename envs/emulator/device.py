@@ -21,14 +21,22 @@ host for the device's scheduler, so the protocol and adapter logic can be tested
 depending on wall-clock scheduling. Outside ARMED the clock follows the wall clock from where it
 stood.
 
-The emulator is a process on a shared machine, not an MCU: when it wakes more than a period late
-it processes the due ticks at their own instants, and its watchdog does not count that stall
-against the host (no report went out meanwhile, so the host had nothing to answer); the
-WATCHDOG record gives the stall as ``own_stall_us``.
+The watchdog is as strict as a microcontroller's: a command gap longer than the timeout on the
+device clock always trips it, also when the gap is the emulator's own late wake-up (the ticks
+due are run before the input that waited meanwhile is read, and that input counts from when it
+is read). The WATCHDOG record gives the emulator's own stall since the last command as
+``own_stall_us``, for diagnosis; ``ftsmc rig-emulator`` runs under SCHED_FIFO where it may, so
+that its stalls stay far below a watchdog time-out.
+
+Every stop while ARMED is a braking stop done by the device itself (state STOPPING, section 8.6
+of ``docs/protocol.md``; :mod:`.stopping`, :mod:`.stops`): DISARM, the watchdog, a command out of
+range, the device's position limit, a stuck pole encoder, the host closing the port, an internal
+fault, a HELLO, and the emulator's own shutdown. Only where braking is impossible (the cart
+encoder lost, an end-stop switch, driver or e-stop) the motor goes off and the cart coasts.
 
 The host closing the port (a pty whose slave nobody holds reads ``EIO``; a USB CDC device sees
-DTR drop) ends the session: motor off (a WATCHDOG fault if it was ARMED), UNCONFIGURED, no more
-ticks. While no host is attached the device polls every 50 ms and only keeps the physics
+DTR drop) ends the session: HOST_CLOSED and a braking stop if it was ARMED, then UNCONFIGURED,
+no more ticks. While no host is attached the device polls every 50 ms and only keeps the physics
 integrated, so an idle emulator costs almost nothing.
 
 Fault injection (:class:`~ftsmc.envs.emulator.options.EmulatorOptions`) acts on STATE_REPORTs (drop,
@@ -45,25 +53,16 @@ import math
 import os
 import random
 import select
-import struct
 import time
 from collections.abc import Callable
 from typing import Any
 
-from cobs import cobs as _cobs
-
 from ..hardware.protocol import (
     CONTROL_PERIOD_US_MAX,
     CONTROL_PERIOD_US_MIN,
-    CRC_LEN,
-    HEADER_LEN,
-    HOST_TO_DEVICE,
-    MAX_ENCODED_LEN,
-    MESSAGE_CLASSES,
     PROTOCOL_MAJOR,
     PROTOCOL_MINOR,
     WATCHDOG_TIMEOUT_US_MAX,
-    Ack,
     Arm,
     ClearFault,
     Configure,
@@ -75,40 +74,34 @@ from ..hardware.protocol import (
     ForceCommand,
     Heartbeat,
     Hello,
-    Nack,
     NackCode,
     SequenceCounter,
     StateReport,
     Switch,
-    crc32c,
-    decode_unstuffed,
     encode_frame,
-    frame_length,
 )
 from ..sensors import DelayLine, EncoderQuantizer
+from .link import DeviceLink
 from .options import EmulatorOptions
 from .physics import EmulatorPhysics
 from .record import RecordWriter
+from .stopping import DeviceStops
+from .stops import CartVelocity
 
 __all__ = ["FIRMWARE_VERSION", "RigEmulator"]
 
 #: Firmware version the emulator reports in DEVICE_INFO.
 FIRMWARE_VERSION = (0, 1, 0)
 _FIRMWARE_BUILD = 0xE0E0_0001
-_CLASS_BY_TYPE = {int(c.TYPE): c for c in MESSAGE_CLASSES}
-_U16 = struct.Struct("<H")
-_U32 = struct.Struct("<I")
 #: An end-stop fault may be cleared once its switch has been open this long [us] (section 8.2).
 _SWITCH_QUIET_US = 10_000
 _END_STOP_FAULTS = ((Switch.END_STOP_NEG, FaultFlag.END_STOP_NEG),
                     (Switch.END_STOP_POS, FaultFlag.END_STOP_POS))
-#: Most frames queued for output; beyond it the oldest report is dropped (section 8.5).
-_OUT_MAX = 256
 #: Longest select() wait while idle [s]: how fast a stop request is noticed.
 _IDLE_WAIT_S = 0.05
 
 
-class RigEmulator:
+class RigEmulator(DeviceStops, DeviceLink):
     """The emulated device on file descriptor ``fd`` (non-blocking; the pty's master end).
 
     Parameters
@@ -159,12 +152,19 @@ class RigEmulator:
         self.applied_command = 0
         self.last_command_seq = 0
         self._last_command_us = 0
-        self._stall_credit_us = 0  # own stalls since the last command, credited to the host
+        self._own_stall_us = 0  # the emulator's own late wake-ups since the last command
         self.rx_errors = 0
         self.period_us: int | None = None
         self.watchdog_us = 0
         self.command_limit = 0
         self.next_tick_us: int | None = None
+        self.configuration: Configure | None = None
+        self._velocity = CartVelocity()
+        self._watch = None  # EncoderWatch of the configuration
+        self._brake = None  # the braking stop under way (STOPPING)
+        self._after_stop = DeviceState.DISARMED
+        self._stop_max_abs_x = 0.0
+        self._rest_since_us: int | None = None
         self._armed_reports = 0
         self._first_arm_us: int | None = None
         self._stuck: tuple[int, int] | None = None
@@ -202,7 +202,7 @@ class RigEmulator:
     def serve(self, should_stop: Callable[[], bool]) -> None:
         """Run the device until ``should_stop()`` is true (checked at least every 50 ms)."""
         while not should_stop():
-            if not self.host_attached:
+            if not self.host_attached and self.state is not DeviceState.STOPPING:
                 self._wait_for_host()
             elif self._frozen_us is not None:
                 self._lockstep_step()
@@ -221,11 +221,19 @@ class RigEmulator:
         # Sleep to the absolute deadline on the wall clock (no integer-us truncation, so the
         # loop does not spin on a deadline a fraction of a microsecond away).
         timeout = (wake - self._skew_us) * 1e-6 + self._boot_s - self._clock()
-        readable, _, _ = select.select([self.fd], [], [], max(0.0, timeout))
-        if readable:
+        # No host (a stop under way after it closed the port): the master end is always
+        # readable (EIO), so sleep, and look for a new host with one read per wake-up.
+        fds = [self.fd] if self.host_attached else []
+        readable, _, _ = select.select(fds, [], [], max(0.0, timeout))
+        # Strict watchdog: the ticks due are judged before the input that waited meanwhile,
+        # which counts from now (a late wake-up of the emulator is a gap on the device clock).
+        self._run_due_ticks()
+        if readable or not self.host_attached:
             self._read()
-        if self._frozen_us is None:  # an ARM just read starts lockstep: its step ticks
-            self._run_due_ticks()
+            if self._frozen_us is None:  # an ARM just read starts lockstep: its step ticks
+                self._run_due_ticks()
+        if not self.host_attached:
+            self._out.clear()
         self._flush()
 
     def _lockstep_step(self) -> None:
@@ -251,28 +259,40 @@ class RigEmulator:
         self._read()
 
     def _host_hung_up(self) -> None:
-        """The host closed the port: the session ends (motor off, UNCONFIGURED, no ticks)."""
+        """The host closed the port: the session ends (a braking stop and HOST_CLOSED if it was
+        ARMED, then UNCONFIGURED, no ticks)."""
         now = self.now_us()
         self.host_attached = False
         self.counters["host_hangups"] += 1
         self._event("host_hangup")
         if self.state is DeviceState.ARMED:
-            self._latch(FaultFlag.WATCHDOG, now, detail="host closed the port while armed")
-        self._motor_off()
-        self._thaw_clock()
-        self._set_state(DeviceState.UNCONFIGURED, now)
+            self._latch(FaultFlag.HOST_CLOSED, now, detail="host closed the port while armed")
+        self._end_session(now)
         self.session_open = False
         self.session = 0
-        self.next_tick_us = None
         self._out.clear()
         self._rx = b""
         self._discarding = False
 
+    def _end_session(self, now: int) -> None:
+        """To UNCONFIGURED (no ticks) now, or when the stop under way ends."""
+        if self.state is DeviceState.STOPPING:
+            self._after_stop = DeviceState.UNCONFIGURED
+            return
+        self._motor_off()
+        self._set_state(DeviceState.UNCONFIGURED, now)
+        self.next_tick_us = None
+
     def shutdown(self) -> None:
-        """Motor off, final counters to ``options.stats``, record closed. Idempotent."""
+        """Brake to rest if armed (in real time), motor off, final counters to
+        ``options.stats``, record closed. Idempotent."""
         if self._stopped:
             return
         self._stopped = True
+        try:
+            self.brake_before_exit()
+        except Exception as exc:  # the loop itself failed: nothing left but motor off
+            self._event("shutdown_brake_failed", error=repr(exc))
         self._motor_off()
         self._event("shutdown")
         if self._record is not None:
@@ -313,10 +333,9 @@ class RigEmulator:
         now = self.now_us()
         stall = now - self.next_tick_us - self.period_us
         if stall > 0 and self.state is DeviceState.ARMED:
-            # The emulator itself did not run (an MCU never stalls): no reports went out, so the
-            # host could not answer. Its watchdog does not count that time against the host.
-            self._last_command_us += stall
-            self._stall_credit_us += stall
+            # The emulator itself did not run (an MCU never stalls). Recorded for diagnosis
+            # only: the watchdog judges the gap on the device clock all the same.
+            self._own_stall_us += stall
         due = 0
         while self.next_tick_us is not None and self.next_tick_us <= now:
             lateness = now - self.next_tick_us
@@ -331,66 +350,6 @@ class RigEmulator:
             self.counters["tick_overruns"] += due - 1
             if self.options.overrun_fault:
                 self._latch(FaultFlag.INTERNAL, now, detail=f"{due - 1} ticks overrun")
-
-    # -- receiving (section 3.4) ----------------------------------------------------------------
-
-    def _feed(self, data: bytes) -> None:
-        parts = (self._rx + data).split(b"\x00")
-        self._rx = parts.pop()
-        if self._discarding and parts:
-            parts.pop(0)  # the end of an over-long run, already counted
-            self._discarding = False
-        for part in parts:
-            if part:
-                self._receive_frame(part)
-        if len(self._rx) > MAX_ENCODED_LEN and not self._discarding:
-            self._rx_error("oversize", None)
-            self._discarding = True
-        if self._discarding:
-            self._rx = b""
-
-    def _rx_error(self, reason: str, nack: tuple[int, int, int, int] | None) -> None:
-        self.rx_errors = (self.rx_errors + 1) & 0xFFFF
-        self.counters["rx_errors"] += 1
-        self.counters[f"rx_error_{reason}"] += 1
-        self._event("rx_error", reason=reason)
-        if nack is not None:
-            self._nack(*nack)
-
-    def _receive_frame(self, encoded: bytes) -> None:
-        now = self.now_us()
-        if self.options.drop_rx_rate and self._rng.random() < self.options.drop_rx_rate:
-            self.counters["inj_drop_rx"] += 1
-            self._event("inject", kind="drop_rx")
-            return
-        if len(encoded) > MAX_ENCODED_LEN:
-            return self._rx_error("oversize", None)
-        try:
-            raw = _cobs.decode(encoded)
-        except _cobs.DecodeError:
-            return self._rx_error("cobs", None)
-        if len(raw) < HEADER_LEN + CRC_LEN:
-            return self._rx_error("short", None)
-        if _U32.unpack_from(raw, len(raw) - CRC_LEN)[0] != crc32c(raw[:-CRC_LEN]):
-            return self._rx_error("crc", None)
-        kind, seq = raw[0], _U16.unpack_from(raw, 1)[0]
-        if kind & 0x80:  # a device frame (echo, loop-back): never answered
-            return self._rx_error("device_type", None)
-        cls = _CLASS_BY_TYPE.get(kind)
-        if cls is None:
-            return self._rx_error("unknown_type", (kind, seq, NackCode.UNKNOWN_TYPE, 0))
-        if len(raw) != frame_length(cls):
-            return self._rx_error("length", (kind, seq, NackCode.BAD_LENGTH, len(raw)))
-        message = decode_unstuffed(raw, HOST_TO_DEVICE)
-        if type(message) is not Hello and message.session != self.session:
-            # Protocol 2.0: a frame of another session (another process on the link, or an
-            # earlier host) is never acted on; the host sees the count in every report.
-            self.foreign_frames = (self.foreign_frames + 1) & 0xFFFF
-            self.counters["foreign_frames"] += 1
-            self._event("foreign_frame", type=kind, seq=seq, session=message.session)
-            return self._nack(kind, seq, NackCode.WRONG_SESSION, 0)
-        self.counters["rx_frames"] += 1
-        self._handle(message, now)
 
     # -- state machine (section 8.1) --------------------------------------------------------------
 
@@ -407,10 +366,9 @@ class RigEmulator:
         elif t is Arm:
             self._on_arm(m, now)
         elif t is Disarm:
-            self._motor_off()
             self._event("rx", type="DISARM", seq=m.seq)
             if self.state is DeviceState.ARMED:
-                self._set_state(DeviceState.DISARMED, now)
+                self._begin_stop(now, "DISARM")
             self._ack(m)
         elif t is ClearFault:
             self._on_clear_fault(m, now)
@@ -422,23 +380,18 @@ class RigEmulator:
         if abs(m.motor_command) > self.command_limit:
             self._latch(FaultFlag.COMMAND_RANGE, now, detail=f"command {m.motor_command}")
             return self._nack(m.TYPE, m.seq, NackCode.OUT_OF_RANGE, self.command_limit)
-        # Integrate with the old force up to now (never past the next tick: its sample must be
-        # taken at its own instant), then apply the new one.
-        until = now if self.next_tick_us is None else min(now, self.next_tick_us)
-        self.physics.advance_to(until * 1e-6)
-        self.applied_command = m.motor_command
-        self.physics.set_force(self._force(m.motor_command))
+        self._apply_command(m.motor_command, now)
         self.last_command_seq = m.seq
         self._last_command_us = now
-        self._stall_credit_us = 0
+        self._own_stall_us = 0
         self.counters["commands_applied"] += 1
         self._awaiting_command = False  # lockstep: the clock may run to the next tick
 
     def _on_hello(self, m: Hello, now: int) -> None:
         self._event("rx", type="HELLO", seq=m.seq)
-        self._motor_off()
-        self._set_state(DeviceState.UNCONFIGURED, now)
-        self.next_tick_us = None
+        if self.state is DeviceState.ARMED:
+            self._begin_stop(now, "HELLO")  # a host that restarted: brake, then UNCONFIGURED
+        self._end_session(now)
         if m.protocol_major != PROTOCOL_MAJOR:
             self.session_open = False
             self.session = 0
@@ -477,9 +430,15 @@ class RigEmulator:
         restart = self.next_tick_us is None or period != self.period_us
         self.period_us, self.watchdog_us, self.command_limit = period, watchdog, limit
         self.configuration = m
+        self._watch = self._new_watch()
         if restart:
             self.next_tick_us = now + period
-        self._set_state(DeviceState.DISARMED, now)
+        if self.state is DeviceState.STOPPING:
+            self._after_stop = DeviceState.DISARMED  # the stop goes on with its own settings
+        else:
+            self._velocity.reset()
+            self._rest_since_us = None
+            self._set_state(DeviceState.DISARMED, now)
         self._ack(m)
 
     @staticmethod
@@ -504,7 +463,8 @@ class RigEmulator:
             return self._nack(m.TYPE, m.seq, NackCode.END_STOP_ACTIVE, self.switches)
         self._motor_off()
         self._last_command_us = now  # the ARM counts as a command 0 for the watchdog
-        self._stall_credit_us = 0
+        self._own_stall_us = 0
+        self._watch.reset(None, 0, 0)
         self._armed_reports = 0
         if self._first_arm_us is None:
             self._first_arm_us = now
@@ -539,14 +499,13 @@ class RigEmulator:
         self.applied_command = 0
         self.physics.set_force(0.0)
 
-    def _latch(self, fault: FaultFlag, now: int, **info: Any) -> None:
-        """Latch ``fault``: motor off, out of ARMED (section 8.2)."""
-        self._motor_off()
-        self.faults |= int(fault)
-        self.counters[f"fault_{fault.name.lower()}"] += 1
-        self._event("fault", fault=fault.name, flags=self.faults, **info)
-        if self.state is DeviceState.ARMED:
-            self._set_state(DeviceState.DISARMED, now)
+    def _apply_command(self, command: int, now: int) -> None:
+        """Integrate with the old force up to ``now`` (never past the next tick: its sample must
+        be taken at its own instant), then hold ``command``."""
+        until = now if self.next_tick_us is None else min(now, self.next_tick_us)
+        self.physics.advance_to(until * 1e-6)
+        self.applied_command = command
+        self.physics.set_force(self._force(command))
 
     def _force(self, command: int) -> float:
         o = self.options
@@ -572,16 +531,22 @@ class RigEmulator:
             if switch & self.switches and not switch & switches:
                 self._switch_open_since[switch] = tick_us
         self.switches = int(switches)
-        if self.state is DeviceState.ARMED:
+        pole, cart = self._encoders(tick_us, *self._sensor_delay.push((physics.theta, x)))
+        velocity = self._velocity.update(tick_us, cart)
+        self._track_rest(tick_us, velocity)
+        if self.state in (DeviceState.ARMED, DeviceState.STOPPING):
             for switch, fault in _END_STOP_FAULTS:
                 if switches & switch:
-                    self._latch(fault, tick_us, x_m=x)
+                    self._latch(fault, tick_us, x_m=x, v_m_s=physics.x_dot)
             if self.state is DeviceState.ARMED and \
                     tick_us - self._last_command_us > self.watchdog_us:
                 self._latch(FaultFlag.WATCHDOG, tick_us, last_command_us=self._last_command_us,
                             latency_us=tick_us - self._last_command_us,
-                            own_stall_us=self._stall_credit_us, timeout_us=self.watchdog_us)
-        pole, cart = self._encoders(tick_us, *self._sensor_delay.push((physics.theta, x)))
+                            own_stall_us=self._own_stall_us, timeout_us=self.watchdog_us)
+            if self.state in (DeviceState.ARMED, DeviceState.STOPPING):
+                self._device_checks(tick_us, pole, cart, velocity)
+            if self.state is DeviceState.STOPPING:
+                self._brake_tick(tick_us, velocity)
         report = StateReport(self._seq.next(), tick_us, pole, cart, self.applied_command,
                              self.last_command_seq, self.faults, self.switches, int(self.state),
                              self.rx_errors, self.foreign_frames)
@@ -607,113 +572,4 @@ class RigEmulator:
             self.counters["inj_glitch"] += 1
             self._event("inject", kind="glitch", counts=jump, tick_us=tick_us)
         return pole, cart
-
-    # -- sending ---------------------------------------------------------------------------------
-
-    def _send(self, message) -> None:
-        """Queue an answer (ACK, NACK, DEVICE_INFO, DEVICE_HEARTBEAT): never dropped."""
-        self._queue(self.now_us(), encode_frame(message), droppable=False)
-
-    def _ack(self, m) -> None:
-        self._send(Ack(self._seq.next(), int(m.TYPE), m.seq))
-
-    def _nack(self, kind: int, seq: int, code: NackCode, detail: int) -> None:
-        self.counters["nacks"] += 1
-        self._event("nack", rejected_type=int(kind), rejected_seq=seq, code=code.name,
-                    detail=detail)
-        self._send(Nack(self._seq.next(), int(kind), seq, int(code), detail))
-
-    def _send_report(self, frame: bytes, tick_us: int) -> None:
-        o, rng = self.options, self._rng
-        due = tick_us
-        armed = self.state is DeviceState.ARMED
-        if armed:
-            self._armed_reports += 1
-            if o.late_host_every and self._armed_reports % o.late_host_every == 0:
-                due += int(o.late_host_s * 1e6)
-                self.counters["inj_late_host"] += 1
-                self._event("inject", kind="late_host", tick_us=tick_us)
-        if o.drop_rate and rng.random() < o.drop_rate:
-            self.counters["inj_drop"] += 1
-            self._event("inject", kind="drop", tick_us=tick_us)
-            return
-        if o.delay_rate and rng.random() < o.delay_rate:
-            due += int(o.delay_s * 1e6)
-            self.counters["inj_delay"] += 1
-            self._event("inject", kind="delay", tick_us=tick_us)
-        intact = True
-        for kind, rate in (("corrupt", o.corrupt_rate), ("truncate", o.truncate_rate),
-                           ("extend", o.extend_rate)):
-            if rate and rng.random() < rate:
-                frame = self._damage(frame, kind)
-                intact = False
-                self.counters[f"inj_{kind}"] += 1
-                self._event("inject", kind=kind, tick_us=tick_us)
-                break
-        self.counters["reports"] += 1
-        self._queue(due, frame, droppable=True, intact_report=intact)
-
-    def _damage(self, frame: bytes, kind: str) -> bytes:
-        """``frame`` re-stuffed after damaging its content, so that the receiver sees exactly
-        one bad frame of the intended kind (a CRC error, a short or a long frame)."""
-        raw = bytearray(_cobs.decode(frame[:-1]))
-        if kind == "corrupt":  # one bit of the body or CRC (not the type: that changes length)
-            i = self._rng.randrange(HEADER_LEN, len(raw))
-            raw[i] ^= 1 << self._rng.randrange(8)
-        elif kind == "truncate":
-            del raw[-1]
-        else:
-            raw.append(self._rng.randrange(1, 256))
-        return _cobs.encode(bytes(raw)) + b"\x00"
-
-    def _queue(self, due_us: int, data: bytes, droppable: bool,
-               intact_report: bool = False) -> None:
-        if self._out:
-            due_us = max(due_us, self._out[-1][0])  # FIFO: never overtake a held-back frame
-        self._out.append([due_us, data, droppable, intact_report])
-        if len(self._out) > _OUT_MAX:
-            # A host that holds the port without reading: keep the queue bounded by dropping
-            # the oldest report (section 8.5), never an answer, never a frame half sent.
-            for i, item in enumerate(self._out):
-                if item[2]:
-                    del self._out[i]
-                    self.counters["tx_dropped_full"] += 1
-                    break
-        if due_us <= self.now_us():
-            self._flush()
-
-    def _flush(self) -> None:
-        out = self._out
-        now = self.now_us()
-        while out and out[0][0] <= now:
-            item = out[0]
-            try:
-                n = os.write(self.fd, item[1])
-            except BlockingIOError:
-                if item[2]:  # section 8.5: drop the oldest unsent report, never an answer
-                    out.popleft()
-                    self.counters["tx_dropped_full"] += 1
-                    continue
-                return
-            except OSError as exc:
-                if exc.errno == errno.EIO:
-                    out.popleft()
-                    continue
-                raise
-            if n < len(item[1]):
-                item[1] = item[1][n:]
-                item[2] = False  # a frame half sent must be finished, not dropped
-                return
-            out.popleft()
-            if item[3]:
-                self._intact_report_written = True
-
-    # -- record ----------------------------------------------------------------------------------
-
-    def _event(self, event: str, **fields: Any) -> None:
-        if self._record is None:
-            return
-        fields["ev"] = event
-        fields["t_us"] = self.now_us()
-        self._record.write(json.dumps(fields) + "\n")
 

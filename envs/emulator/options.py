@@ -67,7 +67,7 @@ class EmulatorOptions:
     late_host_s: float = 0.0
     overrun_fault: bool = False
     # -- process
-    realtime_priority: int = 0
+    realtime_priority: int = 10
     lockstep: bool = False
     # -- output
     record: str | None = None
@@ -212,8 +212,9 @@ FLAG_HELP = {
     "late_host_every": "late-host injection: hold back every N-th report while armed",
     "late_host_s": "late-host injection: hold-back [s], so the host answers that late",
     "overrun_fault": "latch INTERNAL when the emulator misses a tick (off: count only)",
-    "realtime_priority": "run the device loop under SCHED_FIFO at this priority (0 = normal; "
-                         "needs CAP_SYS_NICE, else a warning)",
+    "realtime_priority": "run the device loop under SCHED_FIFO at this priority (0 = normal "
+                         "scheduling); where the process may not (no root or CAP_SYS_NICE) it "
+                         "prints one line and runs under normal scheduling",
     "lockstep": "while armed, advance the device clock one tick per host command instead of "
                 "with the wall clock (scheduling-independent tests)",
     "record": "write every host frame, fault and injection as JSON lines to this file",

@@ -34,8 +34,9 @@ READY_PREFIX = "rig-emulator: ready"
 
 def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
     """Expose the emulated device on a new pty whose slave ``link`` points to (like socat's
-    ``link=``); run until SIGINT or SIGTERM, then switch the motor off, write the stats and
-    remove the link. Returns the exit status (0)."""
+    ``link=``); run until SIGINT or SIGTERM, then brake the cart to rest if it was armed (in
+    real time), switch the motor off, write the stats and remove the link -- the link is
+    removed on every exit, an exception included. Returns the exit status (0)."""
     from .device import RigEmulator  # imports MuJoCo: not needed to build the CLI parser
 
     stop = threading.Event()
@@ -44,14 +45,16 @@ def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
         stop.set()
 
     previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    if options.realtime_priority:
-        set_realtime_priority(options.realtime_priority, "rig-emulator")
+    scheduling = "normal"
+    if options.realtime_priority and set_realtime_priority(options.realtime_priority,
+                                                           "rig-emulator"):
+        scheduling = f"SCHED_FIFO:{options.realtime_priority}"
     try:
         with PtyPair(link) as pty:
             device = RigEmulator(options, pty.device_fd)
             pty.release_host_end()
-            print(f"{READY_PREFIX} link={pty.link} port={pty.host_port} pid={os.getpid()}",
-                  flush=True)
+            print(f"{READY_PREFIX} link={pty.link} port={pty.host_port} pid={os.getpid()} "
+                  f"scheduling={scheduling}", flush=True)
             try:
                 device.serve(stop.is_set)
             finally:
@@ -63,12 +66,25 @@ def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
 
 
 def set_realtime_priority(priority: int, who: str) -> bool:
-    """SCHED_FIFO at ``priority`` for the calling thread; a warning on stderr if refused."""
+    """SCHED_FIFO at ``priority`` for the calling process; one line on stderr if refused (no
+    root or CAP_SYS_NICE): it then runs under normal scheduling."""
     try:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
     except (PermissionError, OSError, AttributeError) as exc:
-        print(f"{who}: cannot run under SCHED_FIFO {priority} ({exc}); normal scheduling",
-              file=sys.stderr, flush=True)
+        print(f"{who}: SCHED_FIFO {priority} refused ({exc}); normal scheduling, so the "
+              "device's own stalls may trip its watchdog", file=sys.stderr, flush=True)
+        return False
+    return True
+
+
+def remove_stale_link(link: str, port: str) -> bool:
+    """Remove ``link`` if it still points to ``port`` (a pty whose emulator is gone, which the
+    kernel may give to another process); True if removed."""
+    try:
+        if os.readlink(link) != port:
+            return False
+        os.unlink(link)
+    except OSError:
         return False
     return True
 
@@ -100,6 +116,7 @@ class EmulatorProcess:
         self.process: subprocess.Popen | None = None
         self.returncode: int | None = None
         self.ready_line = ""
+        self.port = ""  # the pty the child announced (``port=`` of its ready line)
 
     def start(self, timeout_s: float = 60.0) -> EmulatorProcess:
         """Start the child and wait until its port exists."""
@@ -115,6 +132,8 @@ class EmulatorProcess:
                 line = out.readline()
                 if line.startswith(READY_PREFIX):
                     self.ready_line = line.strip()
+                    fields = dict(f.split("=", 1) for f in self.ready_line.split() if "=" in f)
+                    self.port = fields.get("port", "")
                     return self
                 if not line and self.process.poll() is not None:
                     break
@@ -143,13 +162,20 @@ class EmulatorProcess:
             if stream is not None:
                 stream.close()
         self.returncode = p.returncode
+        self._remove_stale_link()
         return p.returncode
 
     def kill(self) -> None:
-        """SIGKILL: the device vanishes without a word (an unplugged cable)."""
+        """SIGKILL: the device vanishes without a word (an unplugged cable); its link, which
+        it could not remove, is removed here."""
         if self.process is not None and self.process.poll() is None:
             self.process.kill()
             self.process.wait()
+        self._remove_stale_link()
+
+    def _remove_stale_link(self) -> None:
+        if self.port and (self.process is None or self.process.poll() is not None):
+            remove_stale_link(self.link, self.port)
 
     def __enter__(self) -> EmulatorProcess:
         return self.start() if self.process is None else self

@@ -1,0 +1,127 @@
+"""The emulated device's stops (``docs/protocol.md`` section 8.6): latching a fault, the braking
+stop in state STOPPING, the device's own position limit and the stuck-encoder checks, all on
+device ticks. :class:`DeviceStops` is a base class of
+:class:`~ftsmc.envs.emulator.device.RigEmulator`, which provides the state it uses; the
+arithmetic is in :mod:`.stops` (what firmware would run).
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+from ..hardware.protocol import DeviceState, FaultFlag
+from .stops import (
+    BRAKE_TIMEOUT_MAX_US,
+    Brake,
+    BrakeSettings,
+    EncoderWatch,
+    predicted_stop,
+    rest_speed,
+)
+
+__all__ = ["COAST_FAULTS", "DeviceStops"]
+
+#: Faults after which the device cannot brake, so it switches the motor off and the cart coasts:
+#: the cart encoder is lost (no velocity to brake on), the end-stop switch is wired to the
+#: driver's hardware interlock, the driver or the e-stop cut the motor power.
+COAST_FAULTS = int(FaultFlag.END_STOP_NEG | FaultFlag.END_STOP_POS | FaultFlag.DRIVER
+                   | FaultFlag.ESTOP | FaultFlag.ENCODER | FaultFlag.CART_ENCODER_STUCK)
+_STUCK_FAULT = {"cart_load": FaultFlag.CART_ENCODER_STUCK,
+                "cart_balance": FaultFlag.CART_ENCODER_STUCK,
+                "pole": FaultFlag.POLE_ENCODER_STUCK}
+
+
+class DeviceStops:
+    """Faults, braking stops and the device's own limits for
+    :class:`~ftsmc.envs.emulator.device.RigEmulator`."""
+
+    def _latch(self, fault: FaultFlag, now: int, **info: Any) -> None:
+        """Latch ``fault`` and end ARMED: a braking stop, or motor off for a
+        :data:`COAST_FAULTS` fault (also during a stop)."""
+        self.faults |= int(fault)
+        self.counters[f"fault_{fault.name.lower()}"] += 1
+        self._event("fault", fault=fault.name, flags=self.faults, **info)
+        if int(fault) & COAST_FAULTS:
+            if self.state is DeviceState.STOPPING:
+                self._end_stop(now, "coast")
+            self._motor_off()
+            if self.state is DeviceState.ARMED:
+                self._set_state(DeviceState.DISARMED, now)
+        elif self.state is DeviceState.ARMED:
+            self._begin_stop(now, fault.name)
+
+    def _begin_stop(self, now: int, cause: str) -> None:
+        """ARMED -> STOPPING: brake the cart to rest (then DISARMED, or UNCONFIGURED if the
+        session ended meanwhile)."""
+        cfg = self.configuration
+        v = self._velocity.value
+        self._brake = Brake(BrakeSettings(cfg.brake_command, cfg.brake_decel_counts_s2), now, v,
+                            cause, self._rest_since_us)
+        self._after_stop = DeviceState.DISARMED
+        self._stop_max_abs_x = abs(self.physics.x)
+        self.counters["stops"] += 1
+        self._event("stop", cause=cause, v_counts_s=round(v), x_m=self.physics.x,
+                    v_m_s=self.physics.x_dot, timeout_us=self._brake.timeout_us)
+        self._set_state(DeviceState.STOPPING, now)
+        self._apply_command(self._brake.command(v), now)
+
+    def _brake_tick(self, tick_us: int, velocity: float) -> None:
+        self._stop_max_abs_x = max(self._stop_max_abs_x, abs(self.physics.x))
+        done = self._brake.finished(tick_us, velocity)
+        if done is None:
+            self._apply_command(self._brake.command(velocity), tick_us)
+        else:
+            self._end_stop(tick_us, done)
+
+    def _end_stop(self, now: int, how: str) -> None:
+        """The stop ends (``rest``, ``timeout`` or ``coast``): motor off, to the state after it."""
+        b, self._brake = self._brake, None
+        self._motor_off()
+        self.counters[f"stop_{how}"] += 1
+        self._event("stop_end", how=how, cause=b.cause, duration_us=now - b.started_us,
+                    x_m=self.physics.x, v_m_s=self.physics.x_dot,
+                    max_abs_x_m=self._stop_max_abs_x)
+        after = self._after_stop
+        self._set_state(after, now)
+        if after is DeviceState.UNCONFIGURED:
+            self.next_tick_us = None
+
+    def _track_rest(self, tick_us: int, velocity: float) -> None:
+        """Since when the cart is at rest (a stop of a cart at rest ends at the next tick)."""
+        if abs(velocity) > rest_speed(self.configuration.brake_decel_counts_s2):
+            self._rest_since_us = None
+        elif self._rest_since_us is None:
+            self._rest_since_us = tick_us
+
+    def _device_checks(self, tick_us: int, pole: int, cart: int, velocity: float) -> None:
+        """The device's own position limit (ARMED) and the stuck-encoder checks (ARMED and
+        STOPPING), at every tick."""
+        cfg = self.configuration
+        if self.state is DeviceState.ARMED:
+            stop = predicted_stop(cart, velocity, cfg.brake_decel_counts_s2)
+            if not cfg.position_min_counts <= stop <= cfg.position_max_counts:
+                self._latch(FaultFlag.POSITION_LIMIT, tick_us, cart_counts=cart,
+                            v_counts_s=round(velocity), predicted_stop_counts=round(stop))
+                return
+        found = self._watch.update(tick_us, pole, cart, self.applied_command, velocity)
+        if found is not None:
+            fault = _STUCK_FAULT[found]
+            if not self.faults & fault:
+                self._latch(fault, tick_us, check=found, cart_counts=cart, pole_counts=pole,
+                            v_counts_s=round(velocity), x_m=self.physics.x,
+                            v_m_s=self.physics.x_dot)
+
+    def _new_watch(self) -> EncoderWatch:
+        cfg = self.configuration
+        return EncoderWatch(cfg.stuck_window_us, cfg.stuck_command, cfg.brake_command,
+                            cfg.brake_decel_counts_s2)
+
+    def brake_before_exit(self) -> None:
+        """The emulator is shutting down: a stop while ARMED, then ticks in real time until the
+        cart is at rest (at most the longest brake time-out)."""
+        if self.state is DeviceState.ARMED:
+            self._begin_stop(self.now_us(), "emulator shutdown")
+        deadline = time.monotonic() + BRAKE_TIMEOUT_MAX_US * 1e-6 + 0.5
+        while self.state is DeviceState.STOPPING and time.monotonic() < deadline:
+            self._realtime_step()

@@ -34,6 +34,7 @@ from ftsmc.envs.hardware import (
     HardwareCartPendulum,
     LinkLostError,
 )
+from ftsmc.envs.hardware.session import device_limits
 from ftsmc.envs.hardware.transport import open_pty_pair
 from ftsmc.envs.safety import UnsafeCommandError
 from ftsmc.errors import ConfigError
@@ -422,7 +423,11 @@ def test_encoder_glitch_is_caught_by_the_plausibility_check(rig):
 def test_a_stuck_encoder_is_caught_by_force_against_motion(rig):
     """5 N pushes the cart from rest: a frozen cart encoder (no count in 0.25 s of 5 N) or a
     frozen pole encoder (no count while the cart's velocity changes by more than 0.3 m/s)
-    latches a fault within the window; with both encoders working the run completes."""
+    latches a fault within the window; with both encoders working the run completes.
+
+    The device's own pole check (protocol 2.0) needs no full window: it latches as soon as the
+    cart's velocity has changed by its ``dv`` with the pole count standing, which 5 N on the
+    cart cannot do faster than ``dv / (5 N / cart mass)``."""
     emu, make = rig
     env = make(initial="current", duration_s=0.3)
     result = run(env, Push(env.control_timestep(), 5.0), 0.4)
@@ -430,10 +435,20 @@ def test_a_stuck_encoder_is_caught_by_force_against_motion(rig):
     if stuck == "none":
         assert result.stop_reason == "duration reached" and env.faults == []
         return
-    assert result.stop_reason.startswith(f"{stuck} encoder stuck or disconnected")
+    # Caught by the host's check or, in the same window, by the device's own (protocol 2.0)
+    device_code = f"device fault: {stuck.upper()}_ENCODER_STUCK"
+    assert result.stop_reason.startswith(f"{stuck} encoder stuck or disconnected") or \
+        result.stop_reason == device_code, result.stop_reason
     assert env.state is AdapterState.FAULT and env.run_statistics()["hw_faults"] == 1
     assert isinstance(env.stop_error, DeviceFaultError)
-    assert 0.25 <= env.time <= 0.27  # one window after the encoder froze at the first ARM
+    if stuck == "pole" and result.stop_reason == device_code:
+        _, _, brake, decel, window_us, stuck_command = device_limits(env.options)
+        dv_m_s = window_us * 1e-6 * decel * stuck_command / brake \
+            / env.options.calibration.cart_counts_per_m
+        fastest_s = dv_m_s / (5.0 / emu.options.cart_mass_kg)
+        assert fastest_s <= env.time <= 0.27, (env.time, fastest_s)
+    else:
+        assert 0.25 <= env.time <= 0.27  # one window after the encoder froze at the first ARM
     emu.stop()
     assert ends_with_zero_then_disarm(host_frames(emu))
 

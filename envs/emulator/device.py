@@ -164,7 +164,9 @@ class RigEmulator(DeviceStops, DeviceLink):
         self._brake = None  # the braking stop under way (STOPPING)
         self._after_stop = DeviceState.DISARMED
         self._stop_max_abs_x = 0.0
+        self._stop_x_range = (0.0, 0.0)  # the record's extremes of the true x in a stop
         self._rest_since_us: int | None = None
+        self._motion: dict[str, Any] | None = None  # the record's follow-up after a stop
         self._armed_reports = 0
         self._first_arm_us: int | None = None
         self._stuck: tuple[int, int] | None = None
@@ -255,7 +257,9 @@ class RigEmulator(DeviceStops, DeviceLink):
     def _wait_for_host(self) -> None:
         """No host holds the port: keep the (motor-off) physics in real time, poll for one."""
         time.sleep(_IDLE_WAIT_S)
-        self.physics.advance_to(self.now_us() * 1e-6)
+        now = self.now_us()
+        self.physics.advance_to(now * 1e-6)
+        self._follow_motion(now)
         self._read()
 
     def _host_hung_up(self) -> None:
@@ -294,6 +298,7 @@ class RigEmulator(DeviceStops, DeviceLink):
         except Exception as exc:  # the loop itself failed: nothing left but motor off
             self._event("shutdown_brake_failed", error=repr(exc))
         self._motor_off()
+        self._end_follow(self.now_us(), still=False)
         self._event("shutdown")
         if self._record is not None:
             self._record.close()
@@ -534,6 +539,7 @@ class RigEmulator(DeviceStops, DeviceLink):
         pole, cart = self._encoders(tick_us, *self._sensor_delay.push((physics.theta, x)))
         velocity = self._velocity.update(tick_us, cart)
         self._track_rest(tick_us, velocity)
+        self._follow_motion(tick_us)
         if self.state in (DeviceState.ARMED, DeviceState.STOPPING):
             for switch, fault in _END_STOP_FAULTS:
                 if switches & switch:
@@ -561,7 +567,8 @@ class RigEmulator(DeviceStops, DeviceLink):
             if self._stuck is None:
                 self._stuck = (pole, cart)
                 self.counters["inj_stuck"] += 1
-                self._event("inject", kind="stuck", sensor=o.stuck_sensor, tick_us=tick_us)
+                self._event("inject", kind="stuck", sensor=o.stuck_sensor, tick_us=tick_us,
+                            x_m=self.physics.x, v_m_s=self.physics.x_dot)
             if o.stuck_sensor == "pole":
                 pole = self._stuck[0]
             else:

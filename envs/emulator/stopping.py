@@ -27,6 +27,11 @@ __all__ = ["COAST_FAULTS", "DeviceStops"]
 #: driver's hardware interlock, the driver or the e-stop cut the motor power.
 COAST_FAULTS = int(FaultFlag.END_STOP_NEG | FaultFlag.END_STOP_POS | FaultFlag.DRIVER
                    | FaultFlag.ESTOP | FaultFlag.ENCODER | FaultFlag.CART_ENCODER_STUCK)
+#: The record's ``settled`` event: the true cart speed below this [m/s] ...
+_SETTLED_SPEED_M_S = 0.005
+#: ... for this long [us] (or this long after the stop or fault at most) ends the follow-up.
+_SETTLED_HOLD_US = 100_000
+_FOLLOW_MAX_US = 10_000_000
 _STUCK_FAULT = {"cart_load": FaultFlag.CART_ENCODER_STUCK,
                 "cart_balance": FaultFlag.CART_ENCODER_STUCK,
                 "pole": FaultFlag.POLE_ENCODER_STUCK}
@@ -42,6 +47,7 @@ class DeviceStops:
         self.faults |= int(fault)
         self.counters[f"fault_{fault.name.lower()}"] += 1
         self._event("fault", fault=fault.name, flags=self.faults, **info)
+        self._follow(now, fault.name)
         if int(fault) & COAST_FAULTS:
             if self.state is DeviceState.STOPPING:
                 self._end_stop(now, "coast")
@@ -60,6 +66,8 @@ class DeviceStops:
                             cause, self._rest_since_us)
         self._after_stop = DeviceState.DISARMED
         self._stop_max_abs_x = abs(self.physics.x)
+        self._stop_x_range = (self.physics.x, self.physics.x)
+        self._follow(now, cause)
         self.counters["stops"] += 1
         self._event("stop", cause=cause, v_counts_s=round(v), x_m=self.physics.x,
                     v_m_s=self.physics.x_dot, timeout_us=self._brake.timeout_us)
@@ -67,7 +75,10 @@ class DeviceStops:
         self._apply_command(self._brake.command(v), now)
 
     def _brake_tick(self, tick_us: int, velocity: float) -> None:
-        self._stop_max_abs_x = max(self._stop_max_abs_x, abs(self.physics.x))
+        x = self.physics.x
+        self._stop_max_abs_x = max(self._stop_max_abs_x, abs(x))
+        lo, hi = self._stop_x_range
+        self._stop_x_range = (min(lo, x), max(hi, x))
         done = self._brake.finished(tick_us, velocity)
         if done is None:
             self._apply_command(self._brake.command(velocity), tick_us)
@@ -81,11 +92,47 @@ class DeviceStops:
         self.counters[f"stop_{how}"] += 1
         self._event("stop_end", how=how, cause=b.cause, duration_us=now - b.started_us,
                     x_m=self.physics.x, v_m_s=self.physics.x_dot,
-                    max_abs_x_m=self._stop_max_abs_x)
+                    max_abs_x_m=self._stop_max_abs_x, min_x_m=self._stop_x_range[0],
+                    max_x_m=self._stop_x_range[1])
         after = self._after_stop
         self._set_state(after, now)
         if after is DeviceState.UNCONFIGURED:
             self.next_tick_us = None
+
+    def _follow(self, now: int, what: str) -> None:
+        """Record (diagnosis only: the device never sees it) where the true cart goes after a
+        fault or stop until it is still: the ``settled`` event's ``max_abs_x_m`` is the closest
+        approach to the hard stops, also where the cart coasts."""
+        if self._motion is None:
+            x = self.physics.x
+            self._motion = {"what": what, "t0": now, "max": abs(x), "lo": x, "hi": x,
+                            "still": None}
+
+    def _follow_motion(self, now: int) -> None:
+        f = self._motion
+        if f is None:
+            return
+        x, v = self.physics.x, self.physics.x_dot
+        f["max"] = max(f["max"], abs(x))
+        f["lo"], f["hi"] = min(f["lo"], x), max(f["hi"], x)
+        if abs(v) >= _SETTLED_SPEED_M_S:
+            f["still"] = None
+        elif f["still"] is None:
+            f["still"] = now
+        still = f["still"] is not None and now - f["still"] >= _SETTLED_HOLD_US
+        if still or now - f["t0"] >= _FOLLOW_MAX_US:
+            self._end_follow(now, still)
+
+    def _end_follow(self, now: int, still: bool) -> None:
+        """The ``settled`` event (``still``: at rest; else the follow-up timed out or the
+        emulator shut down first)."""
+        f, self._motion = self._motion, None
+        if f is None:
+            return
+        self._event("settled", after=f["what"], x_m=self.physics.x, max_abs_x_m=f["max"],
+                    min_x_m=f["lo"], max_x_m=f["hi"], v_m_s=self.physics.x_dot, still=still,
+                    hard_stop=f["max"] >= self.options.rail_half_travel_m - 1e-3,
+                    duration_us=now - f["t0"])
 
     def _track_rest(self, tick_us: int, velocity: float) -> None:
         """Since when the cart is at rest (a stop of a cart at rest ends at the next tick)."""

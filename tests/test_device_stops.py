@@ -135,6 +135,16 @@ def test_stuck_pole_when_the_cart_velocity_changes_by_dv():
     dv = 0.25 * DECEL * 5243 / 26214
     ramp = [w.update(1000 * k, 5, 10 * k, 20_000, 40.0 * k) for k in range(400)]
     assert ramp.index("pole") == int(dv // 40.0) + 1
+    # A cart count that freezes at speed (the estimate falls to 0 in 4 ms) while the pole count
+    # happens to stand is the cart's fault: never reported as a stuck pole.
+    w = EncoderWatch(250_000, 5243, 26214, DECEL)
+    est = CartVelocity()
+    found = []
+    for k in range(60):
+        cart = 24 * min(k, 30)  # 24 counts per 1 ms tick (24000 counts/s > dv), frozen at 30
+        v = est.update(1000 * k, cart)
+        found.append(w.update(1000 * k, min(k, 30), cart, 20_000, v))  # the pole stands at 30
+    assert 24_000 > dv and est.value == 0.0 and found == [None] * 60
 
 
 # --------------------------------------------------------------------------------------------

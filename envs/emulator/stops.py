@@ -149,7 +149,9 @@ class EncoderWatch:
       period (0.58 s for the reference pole, more than 0.25 s for any pole longer than 9 cm),
       whereas a pole balanced upright reverses several times a second and needs the cart to
       move;
-    * **pole**: the cart's velocity changed by more than ``dv`` while the pole count stood still,
+    * **pole**: the cart's velocity changed by more than ``dv`` while the pole count stood still
+      (judged at the ticks where the cart count moved, so a frozen cart count is never taken for
+      a stuck pole),
       with ``dv = stuck_window_us * brake_decel * stuck_command / brake_command`` (the velocity
       change that ``stuck_command`` gives over the window at the deceleration the host assumes
       for the brake): a cart that accelerates turns the pendulum on it.
@@ -192,8 +194,12 @@ class EncoderWatch:
         if pole != self._pole:
             self._pole, self._pole_since = pole, t_us
             self._v_range = None
-        lo, hi = self._v_range or (velocity, velocity)
-        self._v_range = (min(lo, velocity), max(hi, velocity))
+        if moved or self._v_range is None:
+            # A velocity change is evidence against the pole only at ticks where the cart
+            # count moved: a cart encoder that froze at speed drops the estimate to 0 within
+            # VELOCITY_WINDOW_US, which is the cart's fault, not the pole's.
+            lo, hi = self._v_range or (velocity, velocity)
+            self._v_range = (min(lo, velocity), max(hi, velocity))
         w = self.window_us
         if sign and t_us - self._load_since >= w:
             return "cart_load"

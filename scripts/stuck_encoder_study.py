@@ -78,6 +78,8 @@ def case(sensor: str, after_s: float, workdir: Path, duration_s: float) -> dict:
     t0 = freeze["tick_us"]
     first = next((f for f in faults if f["t_us"] >= t0), None)
     stop = next((s for s in stops if s["t_us"] >= t0), None)
+    if first is None and run.returncode == 0:
+        stop = None  # the run's own end (its DISARM at the duration): nothing caught the freeze
     caught = first if first is not None else stop  # a device fault, else the host's DISARM
     if caught is not None:
         who = "device" if first is not None and (stop is None or first["t_us"] <= stop["t_us"]) \

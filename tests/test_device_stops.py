@@ -22,6 +22,8 @@ from test_emulator import LIMITS, SESSION, Host
 
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 from ftsmc.envs.emulator.stops import (
+    IMPULSE_US,
+    MOTION_STAND_US,
     REST_HOLD_US,
     Brake,
     BrakeSettings,
@@ -136,7 +138,9 @@ def test_stuck_pole_when_the_cart_velocity_changes_by_dv():
     ramp = [w.update(1000 * k, 5, 10 * k, 20_000, 40.0 * k) for k in range(400)]
     assert ramp.index("pole") == int(dv // 40.0) + 1
     # A cart count that freezes at speed (the estimate falls to 0 in 4 ms) while the pole count
-    # happens to stand is the cart's fault: never reported as a stuck pole.
+    # happens to stand is the cart's fault: never reported as a stuck pole, but as a cart that
+    # froze in motion, MOTION_STAND_US after its last count (24,000 counts/s is above the motion
+    # check's speed).
     w = EncoderWatch(250_000, 5243, 26214, DECEL)
     est = CartVelocity()
     found = []
@@ -144,7 +148,10 @@ def test_stuck_pole_when_the_cart_velocity_changes_by_dv():
         cart = 24 * min(k, 30)  # 24 counts per 1 ms tick (24000 counts/s > dv), frozen at 30
         v = est.update(1000 * k, cart)
         found.append(w.update(1000 * k, min(k, 30), cart, 20_000, v))  # the pole stands at 30
-    assert 24_000 > dv and est.value == 0.0 and found == [None] * 60
+    assert 24_000 > dv and est.value == 0.0 and "pole" not in found
+    assert w.motion_speed < 24_000
+    assert found.index("cart_motion") == 30 + MOTION_STAND_US // 1000
+    assert found[:40] == [None] * 40
 
 
 # --------------------------------------------------------------------------------------------
@@ -406,3 +413,31 @@ def test_configure_during_a_stop_is_kept_for_after_it(tmp_path):
     host.close()
     emu.stop()
     assert stop_records(emu)[1]["how"] == "rest"
+
+
+def test_a_cart_that_froze_in_motion_or_under_a_large_push_is_caught_at_once():
+    """The motion check: a count that last changed at the motion speed and then stands for
+    MOTION_STAND_US. The impulse check: the command's excess over stuck_command adds up to
+    stuck_command * IMPULSE_US while the count stands (20 N against 4 N: 12.5 ms)."""
+    w = EncoderWatch(250_000, 5243, 26214, DECEL, 26214)
+    speed = int(w.motion_speed // 1000) + 1  # counts per 1 ms tick, just above it
+    est = CartVelocity()
+    found = [w.update(1000 * k, 0, speed * min(k, 20), 0, est.update(1000 * k, speed * min(k, 20)))
+             for k in range(40)]
+    assert found.index("cart_motion") == 20 + MOTION_STAND_US // 1000
+    # ... below the motion speed a standing count is a cart that stopped: nothing
+    w = EncoderWatch(250_000, 5243, 26214, DECEL, 26214)
+    slow = int(w.motion_speed // 2000)
+    est = CartVelocity()
+    assert all(w.update(1000 * k, 0, slow * min(k, 20), 0,
+                        est.update(1000 * k, slow * min(k, 20))) is None for k in range(200))
+    # the impulse check: the full command (5 x stuck_command) from rest, the count standing
+    w = EncoderWatch(250_000, 5243, 26214, DECEL, 26214)
+    pushed = [w.update(1000 * k, 0, 7, 26214, 0.0) for k in range(40)]
+    excess_per_tick = (26214 - 5243) * 1000
+    assert pushed.index("cart_load") == -(-5243 * IMPULSE_US // excess_per_tick)
+    # a command that alternates its sign each 10 ms never adds up (a cart in a tight dither)
+    w = EncoderWatch(250_000, 5243, 26214, DECEL, 26214)
+    dither = [w.update(1000 * k, 0, 7, 26214 if (k // 10) % 2 else -26214, 0.0)
+              for k in range(200)]
+    assert dither == [None] * 200

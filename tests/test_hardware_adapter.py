@@ -25,6 +25,7 @@ from conftest import default_sigint
 import ftsmc.envs
 from ftsmc.controller import Controller
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
+from ftsmc.envs.emulator.stops import IMPULSE_US
 from ftsmc.envs.hardware import (
     REFERENCE_CALIBRATION,
     AdapterState,
@@ -447,6 +448,12 @@ def test_a_stuck_encoder_is_caught_by_force_against_motion(rig):
             / env.options.calibration.cart_counts_per_m
         fastest_s = dv_m_s / (5.0 / emu.options.cart_mass_kg)
         assert fastest_s <= env.time <= 0.27, (env.time, fastest_s)
+    elif stuck == "cart" and result.stop_reason == device_code:
+        # The device's impulse check: 5 N is 1 N above stuck_command's 4 N, and that excess must
+        # add up to 4 N held for IMPULSE_US: 0.2 s after the push began, in device time.
+        stuck_n = env.options.stuck_force_n
+        expected_s = stuck_n * IMPULSE_US * 1e-6 / (5.0 - stuck_n)
+        assert expected_s <= env.time <= expected_s + 0.003, (env.time, expected_s)
     else:
         assert 0.25 <= env.time <= 0.27  # one window after the encoder froze at the first ARM
     emu.stop()

@@ -33,6 +33,7 @@ _SETTLED_SPEED_M_S = 0.005
 _SETTLED_HOLD_US = 100_000
 _FOLLOW_MAX_US = 10_000_000
 _STUCK_FAULT = {"cart_load": FaultFlag.CART_ENCODER_STUCK,
+                "cart_motion": FaultFlag.CART_ENCODER_STUCK,
                 "cart_balance": FaultFlag.CART_ENCODER_STUCK,
                 "pole": FaultFlag.POLE_ENCODER_STUCK}
 
@@ -162,7 +163,7 @@ class DeviceStops:
     def _new_watch(self) -> EncoderWatch:
         cfg = self.configuration
         return EncoderWatch(cfg.stuck_window_us, cfg.stuck_command, cfg.brake_command,
-                            cfg.brake_decel_counts_s2)
+                            cfg.brake_decel_counts_s2, cfg.command_limit)
 
     def brake_before_exit(self) -> None:
         """The emulator is shutting down: a stop while ARMED, then ticks in real time until the

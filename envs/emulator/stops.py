@@ -15,6 +15,7 @@ reads the emulator's physics, so the same code is what firmware would run.
 from __future__ import annotations
 
 import collections
+import math
 from dataclasses import dataclass
 
 __all__ = [
@@ -47,6 +48,16 @@ REST_HOLD_US = 20_000
 #: speed at the start, at most :data:`BRAKE_TIMEOUT_MAX_US`; then motor off.
 BRAKE_TIMEOUT_BASE_US = 250_000
 BRAKE_TIMEOUT_MAX_US = 3_000_000
+#: The motion check's bound on the cart's acceleration: this many times ``brake_decel`` (which
+#: CONFIGURE sets to half of what ``brake_command`` gives the moving mass) per full command,
+#: a factor two for friction, the pendulum's reaction and a brake figure set too low.
+ACCEL_BOUND_FACTOR = 4
+#: The motion check: a cart count that last changed at a speed of at least ``motion_speed``
+#: (:class:`EncoderWatch`) and then stands this long [us] is stuck.
+MOTION_STAND_US = 10_000
+#: The impulse check: a standing cart count under one sign of command whose excess over
+#: ``stuck_command`` adds up to ``stuck_command`` held this long [us] is stuck.
+IMPULSE_US = 50_000
 #: A pole direction reversal counts once the pole has moved back this many counts from its
 #: extreme (a count flickering at an edge is no reversal).
 POLE_REVERSAL_COUNTS = 3
@@ -142,7 +153,16 @@ class EncoderWatch:
     """Stuck or disconnected encoders, judged on device ticks (section 8.6).
 
     * **cart, under load**: ``abs(applied command) >= stuck_command`` with one sign for
-      ``stuck_window_us`` without one cart count;
+      ``stuck_window_us`` without one cart count; or, sooner under a larger command, the
+      excess ``abs(command) - stuck_command`` of one sign adding up to ``stuck_command *``
+      :data:`IMPULSE_US` while the count stands (``stuck_command`` is the allowance for
+      static friction; the excess alone would move the cart by many counts);
+    * **cart, in motion**: the count stands for :data:`MOTION_STAND_US` after it last changed
+      at a speed of at least ``motion_speed = 2 (a W + sqrt(2 a))`` [counts/s], with ``a`` the
+      acceleration bound (:data:`ACCEL_BOUND_FACTOR` times ``brake_decel`` per full command)
+      and ``W`` the velocity window: a cart that fast cannot come to rest within one count
+      (it needs ``v^2 / 2a`` of travel; ``a W`` bounds the estimate's lag), so a count that
+      stands after it is an encoder that froze at speed;
     * **cart, balancing**: the cart count unchanged for ``stuck_window_us`` while the pole turned
       back (reversed its direction by ``POLE_REVERSAL_COUNTS``) at least twice: a pendulum on a
       cart that stands still swings freely, and a free pendulum reverses at most once per half
@@ -156,14 +176,19 @@ class EncoderWatch:
       change that ``stuck_command`` gives over the window at the deceleration the host assumes
       for the brake): a cart that accelerates turns the pendulum on it.
 
-    :meth:`update` returns ``"cart_load"``, ``"cart_balance"``, ``"pole"`` or None.
+    :meth:`update` returns ``"cart_load"``, ``"cart_motion"``, ``"cart_balance"``, ``"pole"``
+    or None.
     """
 
     def __init__(self, stuck_window_us: int, stuck_command: int, brake_command: int,
-                 brake_decel_counts_s2: int):
+                 brake_decel_counts_s2: int, command_limit: int | None = None):
         self.window_us = stuck_window_us
         self.stuck_command = stuck_command
         self.dv = stuck_window_us * 1e-6 * brake_decel_counts_s2 * stuck_command / brake_command
+        full = brake_command if command_limit is None else max(command_limit, brake_command)
+        accel = ACCEL_BOUND_FACTOR * brake_decel_counts_s2 * full / brake_command
+        self.motion_speed = 2.0 * (accel * VELOCITY_WINDOW_US * 1e-6 + math.sqrt(2.0 * accel))
+        self.impulse = stuck_command * IMPULSE_US  # [command * us]
         self.reset(None, 0, 0)
 
     def reset(self, t_us: int | None, pole: int, cart: int) -> None:
@@ -173,6 +198,9 @@ class EncoderWatch:
         self._cart_since = t_us
         self._load_sign = 0
         self._load_since = t_us
+        self._excess = 0.0  # of the one-sign command while the count stands [command * us]
+        self._last_t = t_us
+        self._change_speed = 0.0  # |velocity| at the last count change [counts/s]
         self._pole = pole
         self._pole_since = t_us
         self._v_range: tuple[float, float] | None = None
@@ -186,10 +214,15 @@ class EncoderWatch:
         moved = cart != self._cart
         if moved:
             self._cart, self._cart_since = cart, t_us
+            self._change_speed = abs(velocity)
             self._reversals.clear()
         sign = (command > 0) - (command < 0) if abs(command) >= self.stuck_command else 0
         if sign != self._load_sign or moved:
             self._load_sign, self._load_since = sign, t_us
+            self._excess = 0.0
+        elif sign:
+            self._excess += (abs(command) - self.stuck_command) * (t_us - self._last_t)
+        self._last_t = t_us
         self._track_pole(t_us, pole)
         if pole != self._pole:
             self._pole, self._pole_since = pole, t_us
@@ -201,8 +234,11 @@ class EncoderWatch:
             lo, hi = self._v_range or (velocity, velocity)
             self._v_range = (min(lo, velocity), max(hi, velocity))
         w = self.window_us
-        if sign and t_us - self._load_since >= w:
+        if sign and (t_us - self._load_since >= w or self._excess >= self.impulse):
             return "cart_load"
+        if self._change_speed >= self.motion_speed and t_us - self._cart_since >= \
+                MOTION_STAND_US:
+            return "cart_motion"
         if t_us - self._cart_since >= w:
             while self._reversals and t_us - self._reversals[0] > w:
                 self._reversals.popleft()

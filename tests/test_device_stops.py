@@ -299,25 +299,44 @@ def first_after(reports: list[StateReport], run: list[StateReport]) -> int:
     return next(i for i, m in enumerate(reports) if m is run[-1]) + 1
 
 
-def test_a_stuck_cart_encoder_coasts_and_an_end_stop_cuts_the_motor(tmp_path):
-    """CART_ENCODER_STUCK and the end-stop switch are the documented coasting cases: motor off
-    at once, DISARMED, no STOPPING."""
+def test_a_stuck_cart_encoder_brakes_blind_then_coasts(tmp_path):
+    """CART_ENCODER_STUCK found while ARMED: no velocity to brake on, so the device brakes open
+    loop against its guess of the velocity (the estimate at the last count plus what the
+    commands since would have added at the nominal acceleration, 2 * brake_decel), for the time
+    that deceleration needs, then the motor goes off. The true cart keeps far less speed than
+    it had at the fault."""
     emu = EmulatorProcess(tmp_path / "rig", EmulatorOptions(lockstep=True, stuck_sensor="cart",
                                                             stuck_after_s=0.0)).start()
     host = Host(emu.link)
     host.open_session()
     host.arm()
     host.armed_report()
+    pushes = 0
     for _ in range(400):
         host.send(ForceCommand, 6000)
+        pushes += 1
         r = host.next_report()
         if r.fault_flags:
             break
     assert r.fault_flags == FaultFlag.CART_ENCODER_STUCK
+    blind = []
+    while r.device_state == DeviceState.STOPPING:
+        blind.append(r.applied_command)
+        host.send(ForceCommand, 6000)  # refused while STOPPING: the brake goes on
+        r = host.next_report()
     assert r.device_state == DeviceState.DISARMED and r.applied_command == 0
+    assert blind and set(blind) == {-26214}  # brake_command (the command limit) against +x
     host.close()
     emu.stop()
-    assert not [e for e in emu.records() if e["ev"] == "stop"]
+    (fault,) = [e for e in emu.records() if e["ev"] == "fault"]
+    (stop,) = [e for e in emu.records() if e["ev"] == "stop"]
+    (end,) = [e for e in emu.records() if e["ev"] == "stop_end"]
+    # The guess: the cart stood still at the freeze, then 6000 for every push until the fault
+    guess = 2.0 * DECEL / 26214 * 6000 * (pushes - 1) * 1e-3
+    assert stop["v_counts_s"] == pytest.approx(guess, rel=0.02)
+    assert end["how"] == "blind" and end["duration_us"] == pytest.approx(
+        1e6 * guess / (2 * DECEL), abs=1000)
+    assert fault["v_m_s"] > 0.5 and abs(end["v_m_s"]) < 0.3 * fault["v_m_s"]
 
 
 # --------------------------------------------------------------------------------------------

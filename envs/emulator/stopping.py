@@ -13,6 +13,7 @@ from typing import Any
 from ..hardware.protocol import DeviceState, FaultFlag
 from .stops import (
     BRAKE_TIMEOUT_MAX_US,
+    BlindBrake,
     Brake,
     BrakeSettings,
     EncoderWatch,
@@ -23,7 +24,8 @@ from .stops import (
 __all__ = ["COAST_FAULTS", "DeviceStops"]
 
 #: Faults after which the device cannot brake, so it switches the motor off and the cart coasts:
-#: the cart encoder is lost (no velocity to brake on), the end-stop switch is wired to the
+#: the cart encoder is lost (no velocity to brake on; a CART_ENCODER_STUCK found while ARMED
+#: first brakes blind, :class:`~.stops.BlindBrake`), the end-stop switch is wired to the
 #: driver's hardware interlock, the driver or the e-stop cut the motor power.
 COAST_FAULTS = int(FaultFlag.END_STOP_NEG | FaultFlag.END_STOP_POS | FaultFlag.DRIVER
                    | FaultFlag.ESTOP | FaultFlag.ENCODER | FaultFlag.CART_ENCODER_STUCK)
@@ -49,7 +51,9 @@ class DeviceStops:
         self.counters[f"fault_{fault.name.lower()}"] += 1
         self._event("fault", fault=fault.name, flags=self.faults, **info)
         self._follow(now, fault.name)
-        if int(fault) & COAST_FAULTS:
+        if fault is FaultFlag.CART_ENCODER_STUCK and self.state is DeviceState.ARMED:
+            self._begin_stop(now, fault.name, blind=self._watch.velocity_guess())
+        elif int(fault) & COAST_FAULTS:
             if self.state is DeviceState.STOPPING:
                 self._end_stop(now, "coast")
             self._motor_off()
@@ -58,13 +62,18 @@ class DeviceStops:
         elif self.state is DeviceState.ARMED:
             self._begin_stop(now, fault.name)
 
-    def _begin_stop(self, now: int, cause: str) -> None:
+    def _begin_stop(self, now: int, cause: str, blind: float | None = None) -> None:
         """ARMED -> STOPPING: brake the cart to rest (then DISARMED, or UNCONFIGURED if the
-        session ended meanwhile)."""
+        session ended meanwhile); ``blind``: the cart encoder is lost, brake open loop against
+        this velocity guess [counts/s] (:class:`~.stops.BlindBrake`)."""
         cfg = self.configuration
-        v = self._velocity.value
-        self._brake = Brake(BrakeSettings(cfg.brake_command, cfg.brake_decel_counts_s2), now, v,
-                            cause, self._rest_since_us)
+        settings = BrakeSettings(cfg.brake_command, cfg.brake_decel_counts_s2)
+        if blind is None:
+            v = self._velocity.value
+            self._brake = Brake(settings, now, v, cause, self._rest_since_us)
+        else:
+            v = blind
+            self._brake = BlindBrake(settings, now, v, cause)
         self._after_stop = DeviceState.DISARMED
         self._stop_max_abs_x = abs(self.physics.x)
         self._stop_x_range = (self.physics.x, self.physics.x)

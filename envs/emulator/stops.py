@@ -26,6 +26,7 @@ __all__ = [
     "REST_HOLD_US",
     "REST_SPEED_S",
     "VELOCITY_WINDOW_US",
+    "BlindBrake",
     "Brake",
     "BrakeSettings",
     "CartVelocity",
@@ -149,6 +150,30 @@ class Brake:
         return None
 
 
+class BlindBrake:
+    """The stop of a cart whose encoder is lost (CART_ENCODER_STUCK): no velocity to brake on,
+    so ``-sign(v) brake_command`` for the time the nominal deceleration (twice
+    ``brake_decel``, which CONFIGURE sets to half of what ``brake_command`` gives the moving
+    mass) takes to remove ``v``, the cart's last known velocity [counts/s]
+    (:meth:`EncoderWatch.velocity_guess`), then ``"blind"``: motor off. Without feedback it
+    cannot end at rest: a heavier cart keeps some of its speed and a lighter one turns back at
+    a fraction of it, both far less than coasting on at ``v``."""
+
+    def __init__(self, settings: BrakeSettings, t_us: int, velocity: float, cause: str):
+        self.settings = settings
+        self.cause = cause
+        self.started_us = t_us
+        self.start_velocity = velocity
+        self._command = -settings.brake_command if velocity > 0 else settings.brake_command
+        self.timeout_us = int(1e6 * abs(velocity) / (2.0 * settings.brake_decel_counts_s2))
+
+    def command(self, _velocity: float) -> int:
+        return self._command
+
+    def finished(self, t_us: int, _velocity: float) -> str | None:
+        return "blind" if t_us - self.started_us >= self.timeout_us else None
+
+
 class EncoderWatch:
     """Stuck or disconnected encoders, judged on device ticks (section 8.6).
 
@@ -186,6 +211,8 @@ class EncoderWatch:
         self.stuck_command = stuck_command
         self.dv = stuck_window_us * 1e-6 * brake_decel_counts_s2 * stuck_command / brake_command
         full = brake_command if command_limit is None else max(command_limit, brake_command)
+        # The nominal acceleration per command unit [counts/s^2]: twice brake_decel's.
+        self._gain = 2.0 * brake_decel_counts_s2 / brake_command
         accel = ACCEL_BOUND_FACTOR * brake_decel_counts_s2 * full / brake_command
         self.motion_speed = 2.0 * (accel * VELOCITY_WINDOW_US * 1e-6 + math.sqrt(2.0 * accel))
         self.impulse = stuck_command * IMPULSE_US  # [command * us]
@@ -201,6 +228,8 @@ class EncoderWatch:
         self._excess = 0.0  # of the one-sign command while the count stands [command * us]
         self._last_t = t_us
         self._change_speed = 0.0  # |velocity| at the last count change [counts/s]
+        self._change_velocity = 0.0  # ... with its sign
+        self._impulse = 0.0  # signed command since the last count change [command * us]
         self._pole = pole
         self._pole_since = t_us
         self._v_range: tuple[float, float] | None = None
@@ -214,8 +243,11 @@ class EncoderWatch:
         moved = cart != self._cart
         if moved:
             self._cart, self._cart_since = cart, t_us
-            self._change_speed = abs(velocity)
+            self._change_speed, self._change_velocity = abs(velocity), velocity
+            self._impulse = 0.0
             self._reversals.clear()
+        else:
+            self._impulse += command * (t_us - self._last_t)
         sign = (command > 0) - (command < 0) if abs(command) >= self.stuck_command else 0
         if sign != self._load_sign or moved:
             self._load_sign, self._load_since = sign, t_us
@@ -247,6 +279,12 @@ class EncoderWatch:
         if self._v_range[1] - self._v_range[0] > self.dv:
             return "pole"
         return None
+
+    def velocity_guess(self) -> float:
+        """The cart's velocity [counts/s] if its count froze at the last change: the estimate
+        then, plus what the commands since would have added at the nominal acceleration
+        (friction and the pendulum left out): what :class:`BlindBrake` brakes against."""
+        return self._change_velocity + self._gain * self._impulse * 1e-6
 
     def _track_pole(self, t_us: int, pole: int) -> None:
         """Count direction reversals of the pole (with a hysteresis of POLE_REVERSAL_COUNTS)."""

@@ -78,8 +78,11 @@ def read_everything(pty, quiet_s: float = 0.05) -> bytes:
     return data
 
 
-commands = st.builds(ForceCommand, st.integers(0, 0xFFFF), st.integers(-32767, 32767))
-heartbeats = st.builds(Heartbeat, st.integers(0, 0xFFFF))
+# Protocol 2.0: every host frame carries its session's nonce (a u32, never 0).
+sessions = st.integers(1, 0xFFFFFFFF)
+commands = st.builds(ForceCommand, st.integers(0, 0xFFFF), st.integers(-32767, 32767),
+                     session=sessions)
+heartbeats = st.builds(Heartbeat, st.integers(0, 0xFFFF), session=sessions)
 host_messages = st.one_of(commands, heartbeats)
 reports = st.builds(
     StateReport,
@@ -93,6 +96,7 @@ reports = st.builds(
     st.integers(0, 7),
     st.sampled_from(list(DeviceState)),
     st.integers(0, 0xFFFF),
+    st.integers(0, 0xFFFF),  # foreign_frames (protocol 2.0)
 )
 device_messages = st.one_of(
     reports, st.builds(Ack, st.integers(0, 0xFFFF), st.just(3), st.integers(0, 0xFFFF))

@@ -21,7 +21,8 @@ code  meaning (raised as)
 from __future__ import annotations
 
 __all__ = ["EXIT_OK", "EXIT_RUN_STOPPED", "EXIT_SIGINT", "EXIT_SIGTERM", "EXIT_USAGE",
-           "ConfigError", "HardwareError", "PlantDivergedError", "RunStoppedError",
+           "ConfigError", "DeadlineMissedError", "HardwareError", "PlantDivergedError",
+           "RunStoppedError",
            "SafetyStopError", "Terminated", "constraint_error", "exit_code", "stop_error"]
 
 
@@ -73,6 +74,11 @@ class HardwareError(RunStoppedError):
     """The rig or its link failed (the hardware adapter's errors subclass this)."""
 
 
+class DeadlineMissedError(RunStoppedError):
+    """The control loop broke its deadline budget: too many control cycles in a row, or too
+    large a share of a window, went without a command in time (``deadline: ...``)."""
+
+
 class Terminated(BaseException):
     """SIGTERM, raised in the main thread by the command line's signal handler (exit 143).
 
@@ -94,13 +100,15 @@ def stop_error(reason: str) -> RunStoppedError:
 
     The plants' reasons begin with a fixed phrase (``ftsmc.envs.interface``): ``"safe stop"`` (the
     guard), ``"non-finite plant state"`` or ``"simulation unstable"`` (divergence), ``"device"``
-    or ``"link"`` (the rig).
+    or ``"link"`` (the rig), ``"deadline"`` (the loop's deadline budget).
     """
     lowered = reason.lower()
     if lowered.startswith("safe stop"):
         return SafetyStopError(reason)
     if lowered.startswith(("non-finite plant", "simulation", "mujoco")):
         return PlantDivergedError(reason)
+    if lowered.startswith("deadline"):
+        return DeadlineMissedError(reason)
     if lowered.startswith(("device", "link", "hardware", "encoder", "sensor")):
         return HardwareError(reason)
     return RunStoppedError(reason)

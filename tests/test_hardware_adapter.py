@@ -433,9 +433,15 @@ def test_a_stuck_encoder_is_caught_by_force_against_motion(rig):
     assert result.stop_reason.startswith(f"{stuck} encoder stuck or disconnected")
     assert env.state is AdapterState.FAULT and env.run_statistics()["hw_faults"] == 1
     assert isinstance(env.stop_error, DeviceFaultError)
-    assert 0.25 <= env.time <= 0.27  # one window after the encoder froze at the first ARM
-    emu.stop()
-    assert ends_with_zero_then_disarm(host_frames(emu))
+    end_us = round(env.diagnostics()["device_time_s"] * 1e6)
+    frames = host_frames(emu)  # stops the emulator
+    (frozen,) = [e["tick_us"] for e in emu.records() if e["ev"] == "inject"]
+    # One window of device time after the encoder froze (at the first ARM; the emulator's
+    # tick schedule may lag its ARM on a loaded machine, so the record says when): the window
+    # counts device ticks, whatever the host's scheduling. It starts at the last change of the
+    # count, the report at or one tick before the freeze.
+    assert 249_000 <= end_us - frozen <= 252_000
+    assert ends_with_zero_then_disarm(frames)
 
 
 @pytest.mark.parametrize("action", [np.array([19j]), np.array([15 + 15j]), 19j],

@@ -94,7 +94,7 @@ def test_link_options_are_checked_and_passed_to_the_rig():
     with pytest.raises(ConfigError, match=r"--watchdog-timeout must satisfy 0 < --"
                                           r"watchdog-timeout <= 1, got 0"):
         session_options(watchdog_timeout_s=0)
-    with pytest.raises(ConfigError, match=r"--realtime-priority must satisfy 1 <= --"
+    with pytest.raises(ConfigError, match=r"--realtime-priority must satisfy 0 <= --"
                                           r"realtime-priority <= 99, an integer, got 100"):
         session_options(realtime_priority=100)
 

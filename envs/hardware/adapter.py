@@ -41,18 +41,20 @@ from typing import Any
 import dm_env
 import numpy as np
 
-from ftsmc.errors import ConfigError, RunStoppedError, SafetyStopError
+from ftsmc.errors import ConfigError, DeadlineMissedError, RunStoppedError, SafetyStopError
 from ftsmc.models import CartPoleParameters
 
 from ..interface import cart_pole_observation_spec, command_from_action, force_action_spec
 from ..safety import SafetyGuard, UnsafeCommandError
 from ..signals import Terminated
 from .calibration import Calibration, load_calibration
+from .deadline import DeadlineBudget
 from .homing import HomingController, reach_initial_state
 from .lifecycle import (
     AdapterState,
     DeviceFaultError,
     FaultLatchedError,
+    ForeignFramesError,
     HardwareError,
     Lifecycle,
 )
@@ -149,19 +151,30 @@ class HardwareCartPendulum(dm_env.Environment):
         and stops the run (defaults 60 rad/s, 5 m/s).
     stuck_window_s, stuck_force_n, stuck_cart_speed_change_m_s : float
         Stuck or disconnected encoder (:mod:`ftsmc.envs.hardware.observer`): ``stuck_force_n`` of
-        one sign for ``stuck_window_s`` without a cart count, or a cart velocity change of
-        ``stuck_cart_speed_change_m_s`` within the window without a pole count, latches a fault
-        (defaults 0.25 s, 4 N, 0.3 m/s).
+        one sign for ``stuck_window_s`` of device time without a cart count, or a cart velocity
+        change of ``stuck_cart_speed_change_m_s`` within the window without a pole count,
+        latches a fault (defaults 0.25 s, 4 N, 0.3 m/s). The device runs its own check with the
+        same window and force (CONFIGURE); this one is the host's second line.
     baudrate : int
         UART rate [bit/s] (ignored by USB CDC and ptys).
     handle_signals : bool
         Turn SIGTERM into :class:`SignalExit` while connected (main thread only), so that a
         ``with`` block or ``finally`` stops the motor (default True).
-    realtime_priority : int or None
-        Run the calling thread under ``SCHED_FIFO`` at this priority (1-99) while connected,
-        restoring its policy at :meth:`close` (default ``None``: normal scheduling). Needs
-        ``CAP_SYS_NICE``; refused, it warns and runs on. On a loaded machine it removes the
-        millisecond wake-up delays of normal scheduling (``docs/hardware.md``).
+    realtime_priority : "auto", int or None
+        Real time (:mod:`ftsmc.envs.hardware.realtime`): the calling thread under ``SCHED_FIFO``
+        at this priority (1-99; ``"auto"``, the default: 50) and ``mlockall`` while connected,
+        no garbage collection while armed; all restored at :meth:`close`. Each needs a
+        permission (root or ``CAP_SYS_NICE``; ``CAP_IPC_LOCK``): what is refused is said in one
+        line on stderr and the loop runs on. ``0`` or ``None``: none of it.
+    deadline_missed_max : int or None
+        Deadline budget (:mod:`ftsmc.envs.hardware.deadline`): the run ends
+        (:class:`ftsmc.errors.DeadlineMissedError`, ``"deadline: ..."``) when more control
+        cycles than this in a row go without a command in time, in device time (default
+        ``None``: the cycles of 20 ms, 20 at 1 kHz; the reason is in
+        :mod:`ftsmc.envs.hardware.options`).
+    deadline_late_max_fraction, deadline_window_s : float
+        ... or when more than this share (default 0.1) of the ticks of the last
+        ``deadline_window_s`` of device time (default 1 s) were late or missed.
 
     Attributes
     ----------
@@ -209,10 +222,13 @@ class HardwareCartPendulum(dm_env.Environment):
         self._action_spec = force_action_spec(o.force_limit_n)
         self.observer = StateObserver(
             cal, o.dt, o.velocity_cutoff_hz, o.max_pole_rate_rad_s, o.max_cart_speed_m_s,
-            StuckEncoderMonitor(round(o.stuck_window_s / o.dt), o.stuck_force_n,
-                                o.stuck_cart_speed_change_m_s))
+            StuckEncoderMonitor(round(o.stuck_window_s * 1e6), o.stuck_force_n,
+                                o.stuck_cart_speed_change_m_s, o.period_us))
         self.session = DeviceSession(o, self._on_fault)
         self.stats = CycleStatistics()
+        self.deadline = self._new_budget()
+        self._cycle = (1, True)  # the last report: (ticks since the one before, echoed)
+        self._foreign0 = 0
         self.stop_reason: str | None = None
         self.stop_error: RunStoppedError | None = None
         self.time = 0.0
@@ -276,6 +292,7 @@ class HardwareCartPendulum(dm_env.Environment):
         """
         s = self.session
         self._require_connected()
+        self._foreign0 = s.foreign_frames
         if s.lifecycle.state is AdapterState.FAULT:
             raise FaultLatchedError(f"fault latched ({'; '.join(s.faults)}): deal with the "
                                     "cause, then call clear_faults() before reset()")
@@ -327,7 +344,7 @@ class HardwareCartPendulum(dm_env.Environment):
     def _homing_cycle(self, force: float) -> tuple[StateReport, int, str | None]:
         self._send_force(force)
         previous = self.observer.tick_us
-        fault = self._next_report()
+        fault = self._next_report() or self._foreign_cause()
         report = self.session.report
         return report, (report.device_time_us - previous) // self.options.period_us, fault
 
@@ -360,7 +377,7 @@ class HardwareCartPendulum(dm_env.Environment):
             self._force_sent = force
         sensor = self._next_report()
         report = s.report
-        self._stepped = True
+        first, self._stepped = not self._stepped, True
         obs = self.observer.observation()
         ticks = (report.device_time_us - self._t0_us) // self.options.period_us
         self.time = ticks * self._dt
@@ -372,6 +389,9 @@ class HardwareCartPendulum(dm_env.Environment):
         if sensor is not None and (running or "glitch" in sensor):
             s.latch_fault(sensor, 0)
             return self._last(sensor, 0.0, obs, DeviceFaultError(sensor))
+        loop = self._loop_stop(running, obs, first)
+        if loop is not None:
+            return loop
         if stop is not None:
             # Zero force was held over this period; the run ends here, as on the simulated rig.
             return self._last(stop, 0.0, obs, SafetyStopError(stop))
@@ -428,14 +448,32 @@ class HardwareCartPendulum(dm_env.Environment):
         ``hw_frames_rejected`` (corrupted, cut or lengthened frames dropped by the host's
         decoder), ``hw_device_rx_errors`` (host frames the device dropped during the run);
         ``hw_faults`` (latched faults), ``hw_fault_flags`` (device bits, OR-ed).
+
+        Deadline budget (:mod:`ftsmc.envs.hardware.deadline`): ``hw_deadline_missed_max``,
+        ``hw_deadline_late_max_fraction``, ``hw_deadline_window_s`` (the budget),
+        ``hw_deadline_late_cycles`` (commands the next report did not echo),
+        ``hw_deadline_in_row_max`` (most late or missed cycles in a row),
+        ``hw_deadline_window_max`` (most in one window), ``hw_deadline_held`` (1 or 0).
+        Identity and stop: ``hw_foreign_frames`` (frames of another session the device dropped
+        since :meth:`reset`), ``hw_disarm_confirmed`` (1, 0, NaN before the first stop),
+        ``hw_disarm_retries`` (DISARMs sent again), ``hw_disarm_s`` (first DISARM to the
+        confirming report).
         """
-        r = self.session.report
-        return self.stats.summary(self._dt, self.session.link_counts(),
-                                  r.rx_errors if r is not None else None)
+        s = self.session
+        r = s.report
+        out = self.stats.summary(self._dt, s.link_counts(),
+                                 r.rx_errors if r is not None else None)
+        out.update(self.deadline.summary())
+        out["hw_foreign_frames"] = float(s.foreign_frames - self._foreign0)
+        d = s.disarm
+        out["hw_disarm_confirmed"] = math.nan if d is None else float(d.confirmed)
+        out["hw_disarm_retries"] = math.nan if d is None else float(d.retries)
+        out["hw_disarm_s"] = math.nan if d is None else d.elapsed_s
+        return out
 
     @property
     def late_cycles(self) -> tuple[tuple[float, float, float], ...]:
-        """Late cycles of this run (the first 10,000): ``(t_s, report_latency_us,
+        """Late cycles of this run (the last 1,000): ``(t_s, report_latency_us,
         response_us)`` -- the report's time [s since reset], how long after its sampling
         instant it arrived and when the command left [us]. A late report (the link or the
         device) shows a large latency; a late host answers an on-time report late."""
@@ -499,18 +537,49 @@ class HardwareCartPendulum(dm_env.Environment):
         ticks = (report.device_time_us - previous) // self.options.period_us
         self.stats.on_report(ticks, stale)
         self._latency_s = arrival - self.session.offset_s - report.device_time_us * 1e-6
-        self._confirm(report)
+        self._cycle = (ticks, self._confirm(report))
         return self.observer.update(report, max(1, ticks), self._force_applied)
 
-    def _confirm(self, report: StateReport) -> None:
+    def _confirm(self, report: StateReport) -> bool:
+        """Take the command echo of ``report``; whether it echoes the command sent last (True
+        when none is awaiting its echo)."""
         sent = self._sent
-        if sent is not None and report.last_command_seq == sent[0] and \
-                report.applied_command == sent[1]:
+        if sent is None:
+            self._force_applied = self.calibration.force_from_command(report.applied_command)
+            return True
+        if report.last_command_seq == sent[0] and report.applied_command == sent[1]:
             self.stats.confirmed += 1
             self._force_applied = sent[2]
             self._sent = None
-        else:
-            self._force_applied = self.calibration.force_from_command(report.applied_command)
+            return True
+        self._force_applied = self.calibration.force_from_command(report.applied_command)
+        return False
+
+    def _loop_stop(self, running: bool, obs, first: bool) -> dm_env.TimeStep | None:
+        """The run's end when another session writes to the link (armed runs) or the deadline
+        budget is broken (every run), else None. The budget starts at the first step: the
+        reports before it (``reset()``'s homing, or an idle device's clock) are not cycles."""
+        foreign = self._foreign_cause() if running else None
+        if foreign is not None:
+            self.session.latch_fault(foreign, 0)
+            return self._last(foreign, 0.0, obs, ForeignFramesError(foreign))
+        ticks, confirmed = (1, True) if first else self._cycle
+        cause = self.deadline.update(self.observer.tick_us, ticks, confirmed or not running)
+        if cause is not None:
+            return self._last(cause, 0.0, obs, DeadlineMissedError(cause))
+        return None
+
+    def _foreign_cause(self) -> str | None:
+        n = self.session.foreign_frames - self._foreign0
+        if n <= 0:
+            return None
+        return (f"link shared: the device dropped {n} frames of another session during the "
+                f"run: another process writes to {self.port!r} (and may read its reports)")
+
+    def _new_budget(self) -> DeadlineBudget:
+        o = self.options
+        return DeadlineBudget(o.missed_max, o.deadline_late_max_fraction,
+                              round(o.deadline_window_s * 1e6), o.period_us)
 
     def _last(self, reason: str, discount: float, obs,
               error: RunStoppedError | None) -> dm_env.TimeStep:
@@ -533,6 +602,9 @@ class HardwareCartPendulum(dm_env.Environment):
         rejected, lost = s.link_counts()
         self.stats = CycleStatistics(rejected0=rejected, lost0=lost,
                                      rx_errors0=s.report.rx_errors if s.report else None)
+        self.deadline = self._new_budget()
+        self._cycle = (1, True)
+        s.forget_disarm()
         self._last_send = None
 
     def _require_open_adapter(self) -> None:

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import enum
 import time
+from collections import deque
 
 from ftsmc.errors import HardwareError
 
@@ -34,6 +35,7 @@ __all__ = [
     "DeviceFaultError",
     "DeviceRefusedError",
     "FaultLatchedError",
+    "ForeignFramesError",
     "HandshakeError",
     "HardwareError",
     "Lifecycle",
@@ -90,19 +92,32 @@ class LinkLostError(HardwareError):
     """The serial link failed (read/write error, or no state report within the link timeout)."""
 
 
+class ForeignFramesError(FaultLatchedError):
+    """Frames of another session reached the device during an armed run (it dropped them, and
+    counts them in ``StateReport.foreign_frames``): another process writes to this link, and
+    may read its reports. The run stopped (zero, DISARM) and the fault is latched."""
+
+
+#: Transitions and notes a :class:`Lifecycle` keeps (the oldest go first): its record must not
+#: grow with the number of runs of a long-lived adapter.
+HISTORY_MAX = 256
+
+
 class Lifecycle:
     """The current :class:`AdapterState` and the record of how it got there.
 
     Attributes
     ----------
     state : AdapterState
-    history : list of (t_s, from, to, reason)
-        Every transition, ``t_s`` on :func:`time.monotonic`.
+    history : deque of (t_s, from, to, reason)
+        The last :data:`HISTORY_MAX` transitions, ``t_s`` on :func:`time.monotonic`, and the
+        notes of :meth:`note` (``from is to``: e.g. how a DISARM was confirmed).
     """
 
     def __init__(self) -> None:
         self.state = AdapterState.DISCONNECTED
-        self.history: list[tuple[float, AdapterState, AdapterState, str]] = []
+        self.history: deque[tuple[float, AdapterState, AdapterState, str]] = deque(
+            maxlen=HISTORY_MAX)
 
     def to(self, new: AdapterState, reason: str) -> None:
         """Go to ``new``; a transition the diagram does not have is a bug and raises."""
@@ -114,13 +129,24 @@ class Lifecycle:
         self.state = new
         self.history.append((time.monotonic(), old, new, reason))
 
+    def note(self, text: str) -> None:
+        """Record an event that changes no state (``history`` entry with ``from is to``)."""
+        self.history.append((time.monotonic(), self.state, self.state, text))
+
+    def notes(self) -> list[str]:
+        """The texts of :meth:`note` still in the history, oldest first."""
+        return [reason for _, old, new, reason in self.history if old is new]
+
     @property
     def armed(self) -> bool:
         """True in ``ARMED`` and ``RUNNING`` (the device may drive the motor)."""
         return self.state in (AdapterState.ARMED, AdapterState.RUNNING)
 
     def path(self) -> list[str]:
-        """The states visited, in order, starting at ``disconnected``."""
-        out = [AdapterState.DISCONNECTED.value]
-        out += [new.value for _, _, new, _ in self.history]
+        """The states visited, in order, starting at ``disconnected`` (or, once the history is
+        full, at the state its oldest entry left)."""
+        first = self.history[0][1] if len(self.history) == HISTORY_MAX else \
+            AdapterState.DISCONNECTED
+        out = [first.value]
+        out += [new.value for _, old, new, _ in self.history if old is not new]
         return out

@@ -8,13 +8,16 @@ checks latch a fault (the adapter stops the motor):
 * a *glitch*: a sample implying a pole rate above ``max_pole_rate_rad_s`` or a cart speed above
   ``max_cart_speed_m_s`` (:meth:`StateObserver.update`);
 * a *stuck or disconnected encoder* (:class:`StuckEncoderMonitor`): commanded force against
-  measured motion. The cart cannot stay within one count while ``stuck_force_n`` of one sign
-  is applied for ``stuck_window_s`` (4 N for 0.25 s moves the reference cart by about 0.1 m,
-  3000 counts), and the pole cannot stay within one count while the cart's velocity changes by
-  ``stuck_cart_speed_change_m_s`` within the window (the cart's acceleration drives the pole:
-  ``l theta'' = g sin(theta) - x'' cos(theta)``; 0.3 m/s in 0.25 s swings the hanging
-  reference pole by about 0.1 rad, 60 counts, and holding it still needs ``x'' = g tan(theta)``
-  exactly, a velocity change below 0.01 m/s in 0.25 s for a pole within one count of upright).
+  measured motion over a window of device time (the reports' ``device_time_us``, so a loaded
+  host that skips reports does not stretch it; the device runs the same check on its own
+  clock since protocol 2.0, this is the host's second line). The cart cannot stay within one
+  count while ``stuck_force_n`` of one sign is applied for ``stuck_window_s`` (4 N for 0.25 s
+  moves the reference cart by about 0.1 m, 3000 counts), and the pole cannot stay within one
+  count while the cart's velocity changes by ``stuck_cart_speed_change_m_s`` within the window
+  (the cart's acceleration drives the pole: ``l theta'' = g sin(theta) - x'' cos(theta)``;
+  0.3 m/s in 0.25 s swings the hanging reference pole by about 0.1 rad, 60 counts, and holding
+  it still needs ``x'' = g tan(theta)`` exactly, a velocity change below 0.01 m/s in 0.25 s for
+  a pole within one count of upright).
 """
 
 from __future__ import annotations
@@ -36,43 +39,49 @@ MAX_INTERPOLATED_TICKS = 64
 
 
 class StuckEncoderMonitor:
-    """Commanded force against measured motion over a sliding window of ``window_ticks``.
+    """Commanded force against measured motion over a sliding window of ``window_us`` of
+    device time.
 
-    :meth:`update` takes one tick's counts, the force in effect [N] and the cart velocity
-    estimate [m/s]; it returns the fault's description once an encoder is implausibly still.
+    :meth:`update` takes one report's counts, the force in effect [N], the cart velocity
+    estimate [m/s] and the report's ``device_time_us``; it returns the fault's description
+    once an encoder is implausibly still. The window is the device's clock, not a count of
+    host steps: a host that falls behind and skips reports does not stretch it.
     """
 
-    def __init__(self, window_ticks: int, force_n: float, cart_speed_change_m_s: float):
-        self.window = max(2, int(window_ticks))
+    def __init__(self, window_us: int, force_n: float, cart_speed_change_m_s: float,
+                 period_us: int = 1000):
+        self.window_us = max(2 * period_us, int(window_us))
         self.force_n = force_n
         self.speed_change = cart_speed_change_m_s
-        self._x_dot: deque[float] = deque(maxlen=self.window)
+        # (device_time_us, x_dot) of the window: at most one entry per tick of it.
+        self._x_dot: deque[tuple[int, float]] = deque(maxlen=self.window_us // period_us + 2)
         self.reset()
 
     def reset(self) -> None:
         self._pole = self._cart = None
-        self._pole_still = self._cart_pushed = 0
+        self._pole_since = self._cart_since = 0  # device time the counts last changed [us]
         self._push_sign = 0.0
         self._x_dot.clear()
 
     def update(self, pole_counts: int, cart_counts: int, force_n: float,
-               x_dot_m_s: float, dt_s: float) -> str | None:
-        self._x_dot.append(x_dot_m_s)
-        self._pole_still = self._pole_still + 1 if pole_counts == self._pole else 0
-        self._pole = pole_counts
+               x_dot_m_s: float, tick_us: int) -> str | None:
+        history = self._x_dot
+        history.append((tick_us, x_dot_m_s))
+        while tick_us - history[0][0] > self.window_us:
+            history.popleft()
+        if pole_counts != self._pole:
+            self._pole, self._pole_since = pole_counts, tick_us
         sign = math.copysign(1.0, force_n) if abs(force_n) >= self.force_n else 0.0
-        if sign and sign == self._push_sign and cart_counts == self._cart:
-            self._cart_pushed += 1
-        else:
-            self._cart_pushed = 0
-            self._cart = cart_counts
+        if not (sign and sign == self._push_sign and cart_counts == self._cart):
+            self._cart, self._cart_since = cart_counts, tick_us  # a push starts (or none)
         self._push_sign = sign
-        window_ms = self.window * dt_s * 1e3
-        if self._cart_pushed >= self.window:
+        window_ms = self.window_us / 1e3
+        if sign and tick_us - self._cart_since >= self.window_us:
             return (f"cart encoder stuck or disconnected: {force_n:+.1f} N applied for "
                     f"{window_ms:g} ms and the cart encoder did not change")
-        if self._pole_still >= self.window and len(self._x_dot) == self.window:
-            spread = max(self._x_dot) - min(self._x_dot)
+        if tick_us - self._pole_since >= self.window_us and \
+                tick_us - history[0][0] >= self.window_us:
+            spread = max(v for _, v in history) - min(v for _, v in history)
             if spread >= self.speed_change:
                 return (f"pole encoder stuck or disconnected: the cart's velocity changed by "
                         f"{spread:.2f} m/s in {window_ms:g} ms and the pole encoder did not "
@@ -140,7 +149,7 @@ class StateObserver:
         self.tick_us = report.device_time_us
         self.report = report
         stuck = self.stuck.update(report.pole_counts, report.cart_counts, force_n, self.x_dot,
-                                  self.dt)
+                                  report.device_time_us)
         return fault or stuck
 
     def _estimate(self, theta: float, x: float, ticks: int, span: float) -> None:

@@ -14,6 +14,22 @@ limit (at 20 N at most 0.1 m of extra travel for the reference cart) and the dev
 end-stop switches. The host declares the link lost when no state report arrives
 ``link_timeout_s`` after it was due (250 ms, more than twice the watchdog, so that the
 device's own WATCHDOG report is seen before the host gives up).
+
+Deadline budget (``docs/hardware.md``, "Deadline budget"): the host ends the run itself long
+before the watchdog when its loop stops keeping the period. ``deadline_missed_max`` defaults to
+the cycles of :data:`DEADLINE_HOLD_S` (20 ms: 20 cycles at 1 kHz). Why 20 ms: a missed cycle
+holds the previous command. The upright reference pole (a 0.5 m rod of 0.1 kg on a 1 kg cart)
+diverges as ``exp(lambda t)`` with ``lambda = 5.6 1/s`` (time constant 178 ms), so a 20 ms hold
+lets a deviation grow by 12 %; a full 20 N held the wrong way for 20 ms moves the pole by
+``0.5 * 58.5 rad/s^2 * (20 ms)^2 = 0.012 rad`` and the cart by 3.6 mm, about a tenth of what the
+20 N force limit can still recover. Stalls of 75-123 ms knocked the pole out in armed swing-ups
+(issue record); 20 ms keeps a factor of four below that, and matches libfranka's 20 missed 1 ms
+packets. ``deadline_late_max_fraction`` (10 %) over ``deadline_window_s`` (1 s of device time)
+catches a loop that misses one tick in every few without ever missing 20 in a row.
+
+Real time (``realtime_priority="auto"``): SCHED_FIFO at :data:`DEFAULT_REALTIME_PRIORITY`,
+``mlockall`` and no garbage collection while armed where the process may use them
+(:mod:`ftsmc.envs.hardware.realtime`).
 """
 
 from __future__ import annotations
@@ -30,8 +46,8 @@ from .calibration import Calibration
 from .protocol import CONTROL_PERIOD_US_MAX, CONTROL_PERIOD_US_MIN, WATCHDOG_TIMEOUT_US_MAX
 from .transport import DEFAULT_BAUDRATE
 
-__all__ = ["DEFAULT_LINK_TIMEOUT_S", "DEFAULT_WATCHDOG_TIMEOUT_S", "INITIAL_STATES",
-           "HardwareOptions"]
+__all__ = ["DEADLINE_HOLD_S", "DEFAULT_LINK_TIMEOUT_S", "DEFAULT_REALTIME_PRIORITY",
+           "DEFAULT_WATCHDOG_TIMEOUT_S", "INITIAL_STATES", "HardwareOptions"]
 
 #: Values of the ``initial`` option.
 INITIAL_STATES = ("hanging", "upright", "current")
@@ -39,6 +55,12 @@ INITIAL_STATES = ("hanging", "upright", "current")
 DEFAULT_WATCHDOG_TIMEOUT_S = 0.100
 #: Host-side link time-out [s].
 DEFAULT_LINK_TIMEOUT_S = 0.250
+#: Longest a command may be held by missed cycles before the run ends [s] (module docstring).
+DEADLINE_HOLD_S = 0.020
+#: SCHED_FIFO priority of ``realtime_priority="auto"``: the middle of 1-99, the level a
+#: PREEMPT_RT kernel gives its threaded interrupt handlers by default, below the kernel's own
+#: migration and watchdog threads (99). The loop sleeps in ``select`` between reports.
+DEFAULT_REALTIME_PRIORITY = 50
 
 
 @dataclass(frozen=True)
@@ -82,7 +104,10 @@ class HardwareOptions:
     stuck_cart_speed_change_m_s: float = 0.3
     baudrate: int = DEFAULT_BAUDRATE
     handle_signals: bool = True
-    realtime_priority: int | None = None
+    realtime_priority: int | str | None = "auto"
+    deadline_missed_max: int | None = None
+    deadline_late_max_fraction: float = 0.10
+    deadline_window_s: float = 1.0
     dt: float = field(init=False)
 
     def __post_init__(self):
@@ -93,6 +118,9 @@ class HardwareOptions:
         if self.arm and not self.calibration_given:
             raise ConfigError("calibration", "given when arm=True (a motor's force scale cannot "
                               "be guessed: pass the rig's calibration file)", None)
+        if self.arm and self.calibration.device_id is None:
+            raise ConfigError("calibration.device.id", "given when arm=True (an armed run drives "
+                              "only the rig whose DEVICE_INFO device_id it names)", None)
         self._check_timing()
         self._check_limits()
         v.choice("initial", self.initial, INITIAL_STATES)
@@ -105,8 +133,11 @@ class HardwareOptions:
             v.positive(name, getattr(self, name))
         v.integer("baudrate", self.baudrate, low=1)
         v.boolean("handle_signals", self.handle_signals)
-        if self.realtime_priority is not None:
-            v.integer("realtime_priority", self.realtime_priority, low=1, high=99)
+        if not (self.realtime_priority is None or self.realtime_priority == "auto" or
+                (type(self.realtime_priority) is int and 0 <= self.realtime_priority <= 99)):
+            raise ConfigError("realtime_priority", "'auto', None or 0 (off), or an integer "
+                              "SCHED_FIFO priority 1-99", self.realtime_priority)
+        self._check_deadline()
 
     def _check_timing(self) -> None:
         dt, _, _ = validate_timing(self.control_timestep_s, 1)
@@ -141,6 +172,13 @@ class HardwareOptions:
         v.integer("handshake_retries", self.handshake_retries, low=1)
         v.positive("reset_timeout_s", self.reset_timeout_s)
 
+    def _check_deadline(self) -> None:
+        if self.deadline_missed_max is not None:
+            v.integer("deadline_missed_max", self.deadline_missed_max, low=1)
+        v.real("deadline_late_max_fraction", self.deadline_late_max_fraction, low=0.0,
+               high=1.0, low_open=True)
+        v.real("deadline_window_s", self.deadline_window_s, low=10 * self.dt, high=3600.0)
+
     def _check_homing(self) -> None:
         v.positive("homing_force_limit_n", self.homing_force_limit_n, high=self.force_limit_n)
         v.positive("home_tolerance_m", self.home_tolerance_m)
@@ -172,6 +210,21 @@ class HardwareOptions:
     def late_s(self) -> float:
         """A command leaving this long after its report's sampling instant is late [s]."""
         return 0.5 * self.dt if self.late_threshold_s is None else float(self.late_threshold_s)
+
+    @property
+    def missed_max(self) -> int:
+        """Consecutive missed cycles the deadline budget allows (``deadline_missed_max``, else
+        the cycles of :data:`DEADLINE_HOLD_S`)."""
+        if self.deadline_missed_max is not None:
+            return int(self.deadline_missed_max)
+        return max(1, round(DEADLINE_HOLD_S / self.dt))
+
+    @property
+    def realtime(self) -> int:
+        """The SCHED_FIFO priority to ask for (0: real-time scheduling off)."""
+        if self.realtime_priority == "auto":
+            return DEFAULT_REALTIME_PRIORITY
+        return int(self.realtime_priority or 0)
 
     @property
     def max_ticks(self) -> int:

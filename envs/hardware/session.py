@@ -14,20 +14,32 @@ expected at ``offset + t_k``. The link is lost when no report arrives ``link_tim
 the later of its expected time and the moment the host started waiting for it: a host that was
 itself descheduled past a deadline first reads what has arrived, and a device whose clock
 stands still between commands (the emulator's lockstep mode) is waited for from the command.
+
+Identity (protocol 2.0): the handshake refuses a symlink that no longer leads to the device
+that made it (:func:`~ftsmc.envs.hardware.transport.check_link`), a DEVICE_INFO of another
+session or, when the calibration names one, of another ``device_id``. Every report's
+``foreign_frames`` is watched: frames of another session that reached the device since the
+HELLO (it dropped them) are counted (:attr:`DeviceSession.foreign_frames`) and said in one
+line on stderr; the adapter stops an armed run on them.
+
+Stopping: :meth:`DeviceSession.stop_motor` sends zero and DISARM and confirms the stop: the
+DISARM's ACK, then a report whose state is no longer ARMED or STOPPING (the device may brake
+for up to :data:`DISARM_BRAKE_S`). An unanswered DISARM is sent again, each time with the zero
+command and the resync 0x00, until ``link_timeout_s`` passes without an answer; then the link
+is declared lost. The result is a lifecycle note and :attr:`DeviceSession.disarm`.
 """
 
 from __future__ import annotations
 
 import atexit
 import contextlib
-import os
 import secrets
+import sys
 import time
-import warnings
 import weakref
 from collections import deque
 from collections.abc import Callable
-from typing import Any
+from dataclasses import dataclass
 
 from ..signals import SigtermGuard
 from .lifecycle import (
@@ -59,14 +71,23 @@ from .protocol import (
     StateReport,
     encode_frame,
 )
-from .transport import SerialTransport, TransportError
+from .realtime import RealtimeSettings
+from .transport import SerialTransport, TransportError, check_link
 
-__all__ = ["DeviceSession", "fault_names"]
+__all__ = ["DISARM_BRAKE_S", "DeviceSession", "DisarmRecord", "fault_names"]
 
 #: Clock drift the offset tracker follows without bias [1] (crystals: < 100 ppm).
 _DRIFT = 2e-4
-#: How long stop and answer-waiting may take [s] (answers are due within 2 ms, section 9).
+#: How long one DISARM waits for its answer before it is sent again [s] (answers are due
+#: within 2 ms, section 9; a host or device descheduled on a loaded machine takes longer).
 ANSWER_TIMEOUT_S = 0.05
+#: Longest the device may report STOPPING after a DISARM [s]: its braking stop from the
+#: highest speed the plausibility check admits (5 m/s) at the deceleration CONFIGURE assumes
+#: for the reference rig (half of 20 N / 1.1 kg, 9.1 m/s^2) takes 0.55 s; 3 s leaves room for a
+#: heavier cart or a lower brake force.
+DISARM_BRAKE_S = 3.0
+#: Reports kept between two reads (only the newest is answered; the rest are counted).
+_INBOX_MAX = 64
 _OPEN: weakref.WeakSet = weakref.WeakSet()
 
 
@@ -112,6 +133,28 @@ def device_limits(o: HardwareOptions) -> tuple[int, int, int, int, int, int]:
     return (low, high, command_limit, decel, round(o.stuck_window_s * 1e6), stuck_command)
 
 
+@dataclass(frozen=True)
+class DisarmRecord:
+    """How the last DISARM ended.
+
+    Attributes
+    ----------
+    confirmed : bool
+        ACK received and a report said the device is no longer ARMED or STOPPING.
+    retries : int
+        DISARMs sent again because the one before was not answered.
+    elapsed_s : float
+        From the first DISARM to the confirming report (or to giving up) [s].
+    detail : str
+        The lifecycle note.
+    """
+
+    confirmed: bool
+    retries: int
+    elapsed_s: float
+    detail: str
+
+
 def _nack_name(code: int) -> str:
     try:
         return NackCode(code).name
@@ -138,6 +181,12 @@ class DeviceSession:
         The newest report taken (:meth:`next_report`, :meth:`fresh_report`).
     offset_s : float or None
         Host time of device time 0 [s, perf_counter].
+    foreign_frames : int
+        Frames of another session the device dropped since this session's HELLO.
+    disarm : DisarmRecord or None
+        How the last DISARM ended (None: none since :meth:`forget_disarm`).
+    realtime : RealtimeSettings
+        SCHED_FIFO and locked memory while connected, no garbage collection while armed.
     """
 
     def __init__(self, options: HardwareOptions, on_fault: Callable[[str, int], None]):
@@ -149,10 +198,15 @@ class DeviceSession:
         #: This session's nonce (protocol 2.0): in every host frame; never 0.
         self.nonce = 1 + secrets.randbelow(0xFFFFFFFF)
         self.device_seq = SequenceTracker()
-        self._inbox: deque = deque()  # (arrival_s, StateReport) not yet taken
+        # (arrival_s, StateReport) not yet taken, the newest last; _queued counts them all.
+        self._inbox: deque = deque(maxlen=_INBOX_MAX)
+        self._queued = 0
         self._answers: deque = deque(maxlen=64)  # other device messages
         self._signals = SigtermGuard()
-        self._previous_scheduler: tuple[int, Any] | None = None
+        self.realtime = RealtimeSettings(options.realtime)
+        self.foreign_frames = 0
+        self._foreign_seen: int | None = None  # the last report's count (None: not yet ours)
+        self.disarm: DisarmRecord | None = None
         self.device_info: DeviceInfo | None = None
         self.faults: list[str] = []
         self.fault_flags = 0
@@ -165,6 +219,12 @@ class DeviceSession:
     def connect(self) -> StateReport:
         """Open the port, handshake, configure; returns the first report after CONFIGURE."""
         o = self.options
+        self.nonce = 1 + secrets.randbelow(0xFFFFFFFF)  # a new session: frames of any other
+        self.foreign_frames = 0  # ... connection, an earlier one included, are foreign
+        self._foreign_seen = None
+        stale = check_link(o.port)
+        if stale is not None:
+            raise HandshakeError(f"refusing {stale}")
         try:
             self.transport = SerialTransport(o.port, baudrate=o.baudrate)
         except TransportError as exc:
@@ -177,7 +237,7 @@ class DeviceSession:
             raise
         if o.handle_signals:
             self._signals.acquire()
-        self._raise_priority()
+        self.realtime.acquire()
         _OPEN.add(self)
         self.lifecycle.to(AdapterState.CONFIGURED, "handshake and configuration done")
         return report
@@ -192,7 +252,7 @@ class DeviceSession:
         finally:
             self._drop_transport()
             self._signals.release()
-            self._restore_priority()
+            self.realtime.release()
             _OPEN.discard(self)
             self.lifecycle.to(AdapterState.DISCONNECTED, "close")
 
@@ -228,6 +288,7 @@ class DeviceSession:
                                  f"HELLOs of {o.handshake_timeout_s * 1e3:.0f} ms")
         self._check_device(info)
         self.device_info = info
+        self._foreign_seen = 0  # the device counts from 0 after this HELLO
 
     def _check_device(self, info: DeviceInfo) -> None:
         cal = self.options.calibration
@@ -257,25 +318,6 @@ class DeviceSession:
             raise DeviceRefusedError(f"CONFIGURE refused: {_nack_name(answer.error)} "
                                      f"(detail {answer.detail})", answer.error, answer.detail)
         return self.fresh_report()
-
-    def _raise_priority(self) -> None:
-        prio = self.options.realtime_priority
-        if prio is None or self._previous_scheduler is not None:
-            return
-        try:
-            previous = (os.sched_getscheduler(0), os.sched_getparam(0))
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
-        except (PermissionError, OSError, AttributeError) as exc:
-            warnings.warn(f"HardwareCartPendulum: SCHED_FIFO {prio} refused ({exc}); the "
-                          "control loop runs under normal scheduling", stacklevel=4)
-            return
-        self._previous_scheduler = previous
-
-    def _restore_priority(self) -> None:
-        if self._previous_scheduler is not None:
-            with contextlib.suppress(OSError):
-                os.sched_setscheduler(0, *self._previous_scheduler)
-            self._previous_scheduler = None
 
     # -- messages -------------------------------------------------------------------------------
 
@@ -315,12 +357,29 @@ class DeviceSession:
             self.device_seq.observe(m.seq)
             if type(m) is StateReport:
                 self._track_clock(arrival, m.device_time_us)
+                if m.foreign_frames != self._foreign_seen:
+                    self._count_foreign(m.foreign_frames)
                 if m.device_time_us > self.tick_us or self.report is None:
                     self._inbox.append((arrival, m))
+                    self._queued += 1
             else:
                 others.append(m)
                 self._answers.append(m)
         return others
+
+    def _count_foreign(self, count: int) -> None:
+        seen = self._foreign_seen
+        if seen is None:  # a report of the session before this one's HELLO
+            return
+        new = (count - seen) & 0xFFFF
+        self._foreign_seen = count
+        first = self.foreign_frames == 0
+        self.foreign_frames += new
+        if first:
+            text = (f"the device on {self.options.port!r} dropped {new} frames of another "
+                    "session: another process writes to this link")
+            self.lifecycle.note(text)
+            print(f"ftsmc: {text}", file=sys.stderr, flush=True)
 
     def _track_clock(self, arrival_s: float, device_time_us: int) -> None:
         sample = arrival_s - device_time_us * 1e-6
@@ -330,10 +389,13 @@ class DeviceSession:
         else:  # follow a device clock slower than the host's by up to _DRIFT
             self.offset_s = min(sample, offset + _DRIFT * self.options.dt)
 
-    def await_answer(self, request_type: int, seq: int, raise_on_timeout: bool = True):
+    def await_answer(self, request_type: int, seq: int, raise_on_timeout: bool = True,
+                     timeout_s: float | None = None):
         """The ACK or NACK of the request (``request_type``, ``seq``), or None after
-        :data:`ANSWER_TIMEOUT_S` (a lost link if ``raise_on_timeout``)."""
-        deadline = time.monotonic() + ANSWER_TIMEOUT_S
+        ``timeout_s`` (default: the link time-out; a lost link if ``raise_on_timeout``)."""
+        if timeout_s is None:
+            timeout_s = max(ANSWER_TIMEOUT_S, self.options.link_timeout_s)
+        deadline = time.monotonic() + timeout_s
         expired = False
         while True:
             for m in list(self._answers):
@@ -345,7 +407,7 @@ class DeviceSession:
             if expired:
                 if raise_on_timeout:
                     self.lose_link(f"no answer to request type {request_type:#04x} within "
-                                   f"{ANSWER_TIMEOUT_S * 1e3:.0f} ms")
+                                   f"{timeout_s * 1e3:.0f} ms")
                 return None
             remaining = deadline - time.monotonic()
             expired = remaining <= 0  # one more read after the deadline, then judge
@@ -370,8 +432,8 @@ class DeviceSession:
                                    "of its expected arrival (host-side watchdog)")
         self.receive(0.0)  # whatever else has already arrived: answer only the newest
         arrival, report = inbox.pop()
-        stale = len(inbox)
-        inbox.clear()
+        stale = self._queued - 1
+        self._drop_inbox()
         self.tick_us = report.device_time_us
         self.report = report
         return report, arrival, stale
@@ -379,7 +441,7 @@ class DeviceSession:
     def fresh_report(self) -> StateReport:
         """A report newer than any seen so far (waits up to the link time-out + 2 periods)."""
         o = self.options
-        self._inbox.clear()
+        self._drop_inbox()
         deadline = time.perf_counter() + o.link_timeout_s + 2 * o.dt
         while not self._inbox:
             self.receive(max(0.0, deadline - time.perf_counter()))
@@ -389,10 +451,14 @@ class DeviceSession:
                 self.lose_link("no state report (host-side watchdog)")
         if self.report is None:
             _, report = self._inbox.pop()
-            self._inbox.clear()
+            self._drop_inbox()
             self.tick_us, self.report = report.device_time_us, report
             return report
         return self.next_report()[0]
+
+    def _drop_inbox(self) -> None:
+        self._inbox.clear()
+        self._queued = 0
 
     # -- arming, stopping, faults ---------------------------------------------------------------
 
@@ -405,6 +471,7 @@ class DeviceSession:
             raise DeviceRefusedError(f"ARM refused: {_nack_name(answer.error)} (detail "
                                      f"{answer.detail:#x})", answer.error, answer.detail)
         self.lifecycle.to(AdapterState.ARMED, "ARM acknowledged")
+        self.realtime.pause_gc()  # no collection pass inside the armed loop
         # Reports sampled before the ARM say DISARMED: start from the first armed one (a device
         # in lockstep sends exactly one and then waits for a command, so none may be dropped).
         deadline = time.perf_counter() + self.options.link_timeout_s
@@ -430,21 +497,100 @@ class DeviceSession:
         return seq
 
     def stop_motor(self, reason: str) -> None:
-        """Zero force, then DISARM and wait for its ACK; to ``configured`` (or ``fault`` if the
-        link fails meanwhile). Never raises for the link: the device watchdog is the backstop."""
-        t = self.transport
-        if t is not None:
-            try:
-                seq = self._send_zero_and_disarm(t)
-            except TransportError as exc:
-                self.lose_link(f"{reason}: {exc}", raise_error=False)
-                return
-            try:
-                self.await_answer(Disarm.TYPE, seq, raise_on_timeout=False)
-            except LinkLostError:
-                return
+        """Zero force, DISARM, and confirm the stop (module docstring); to ``configured``, or
+        ``fault`` if the link fails meanwhile or the device does not confirm. Never raises for
+        the link: the device watchdog is the backstop."""
+        try:
+            if self.transport is not None:
+                self._disarm_confirmed(reason)
+        finally:
+            self.realtime.resume_gc()
         if self.lifecycle.state is not AdapterState.FAULT:
             self.lifecycle.to(AdapterState.CONFIGURED, f"motor stopped ({reason})")
+
+    def forget_disarm(self) -> None:
+        """Start a new run's record (:attr:`disarm` None)."""
+        self.disarm = None
+
+    def _disarm_confirmed(self, reason: str) -> None:
+        o = self.options
+        start = time.monotonic()
+        sent: set[int] = set()
+        acked = False
+        try:
+            while not acked:
+                if sent and time.monotonic() - start >= o.link_timeout_s:
+                    return self._disarm_failed(start, len(sent), f"{len(sent)} DISARMs sent, "
+                                               f"none answered within "
+                                               f"{o.link_timeout_s * 1e3:.0f} ms", link=True)
+                try:
+                    sent.add(self._send_zero_and_disarm(self._require_transport()))
+                except TransportError as exc:
+                    return self._disarm_failed(start, len(sent), f"{reason}: {exc}", link=True)
+                acked = self._await_disarm_ack(sent, min(ANSWER_TIMEOUT_S, o.link_timeout_s))
+            state = self._await_stopped(start)
+        except LinkLostError:
+            self.disarm = DisarmRecord(False, max(0, len(sent) - 1), time.monotonic() - start,
+                                       "DISARM not confirmed: link lost")
+            return None
+        if state is None:
+            return self._disarm_failed(start, len(sent), f"device still STOPPING or ARMED "
+                                       f"{DISARM_BRAKE_S:g} s after DISARM", link=False)
+        elapsed = time.monotonic() - start
+        detail = (f"DISARM confirmed ({reason}): device {state} {elapsed * 1e3:.0f} ms after "
+                  f"the first DISARM, {len(sent) - 1} sent again")
+        self.disarm = DisarmRecord(True, len(sent) - 1, elapsed, detail)
+        self.lifecycle.note(detail)
+        self._drop_inbox()
+        self._answers.clear()
+        return None
+
+    def _await_disarm_ack(self, seqs: set[int], timeout_s: float) -> bool:
+        """Whether an ACK of any of the DISARMs ``seqs`` arrives within ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            for m in self._answers:
+                if type(m) is Ack and m.acked_type == Disarm.TYPE and m.acked_seq in seqs:
+                    return True
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                return False
+            self.receive(remaining)
+
+    def _await_stopped(self, start: float) -> str | None:
+        """The state name of the first report that is no longer ARMED or STOPPING, or None
+        after :data:`DISARM_BRAKE_S` (plus the link time-out) of reports that still are.
+        Reports may stop only for the link time-out (then the link is lost)."""
+        o = self.options
+        deadline = start + DISARM_BRAKE_S + o.link_timeout_s
+        heard = time.monotonic()
+        moving = (DeviceState.ARMED, DeviceState.STOPPING)
+        while True:
+            if self._inbox:
+                report = self._inbox[-1][1]
+                if report.device_state not in moving:
+                    return DeviceState(report.device_state).name
+                heard = time.monotonic()
+            now = time.monotonic()
+            if now >= deadline:
+                return None
+            if now - heard >= o.link_timeout_s:
+                self.lose_link(f"no state report within {o.link_timeout_s * 1e3:.0f} ms of "
+                               "the DISARM's ACK")
+            self._drop_inbox()
+            self.receive(min(deadline - now, o.link_timeout_s))
+
+    def _disarm_failed(self, start: float, sent: int, detail: str, link: bool) -> None:
+        elapsed = time.monotonic() - start
+        text = f"DISARM not confirmed: {detail}"
+        self.disarm = DisarmRecord(False, max(0, sent - 1), elapsed, text)
+        self.lifecycle.note(text)
+        if link:
+            self.lose_link(text, raise_error=False)
+        else:
+            self.faults.append(text)
+            self._on_fault(text, 0)
+            self.lifecycle.to(AdapterState.FAULT, text)
 
     def latch_fault(self, reason: str, flags: int) -> None:
         """Record a fault, stop the motor, go to ``fault``."""
@@ -462,11 +608,14 @@ class DeviceSession:
         reason = f"link lost: {detail}"
         self.faults.append(reason)
         self._on_fault(reason, 0)
+        if self.lifecycle.armed and self.disarm is None:  # one zero + DISARM, unconfirmed
+            self.disarm = DisarmRecord(False, 0, 0.0, f"DISARM not confirmed: {reason}")
         t, self.transport = self.transport, None
         if t is not None:
             with contextlib.suppress(TransportError, OSError):
                 self._send_zero_and_disarm(t)
             t.close()
+        self.realtime.resume_gc()
         if self.lifecycle.state not in (AdapterState.FAULT, AdapterState.DISCONNECTED):
             self.lifecycle.to(AdapterState.FAULT, reason)
         if raise_error:

@@ -1,9 +1,9 @@
 """Real-time and link figures of one hardware run: :class:`CycleStatistics`.
 
-Memory does not grow with the run: jitter and response times go into 1 us histograms (up to
-:data:`HISTOGRAM_US`, 100 ms: a quantile beyond it reads 100 000 us; the maximum is exact), and
-at most
-:data:`MAX_LATE_RECORDS` late cycles are kept individually (all are counted).
+Memory does not grow with the run, and is all allocated when the run starts: jitter and
+response times go into 1 us histograms (up to :data:`HISTOGRAM_US`, 100 ms: a quantile beyond
+it reads 100 000 us; the maximum is exact), and the last :data:`MAX_LATE_RECORDS` late cycles
+are kept in a preallocated ring (:class:`LateRing`; all are counted).
 """
 
 from __future__ import annotations
@@ -14,12 +14,41 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["HISTOGRAM_US", "MAX_LATE_RECORDS", "CycleStatistics", "Histogram"]
+__all__ = ["HISTOGRAM_US", "MAX_LATE_RECORDS", "CycleStatistics", "Histogram", "LateRing"]
 
 #: Range of the 1 us histograms [us]; longer values are counted as over it.
 HISTOGRAM_US = 100_000
-#: Late cycles recorded one by one (``late_cycles``); the count has no limit.
-MAX_LATE_RECORDS = 10_000
+#: Late cycles kept one by one (``late_cycles``: the last ones); the count has no limit.
+MAX_LATE_RECORDS = 1_000
+
+
+class LateRing:
+    """The last ``size`` late cycles ``(tick_us, latency_s, response_s)`` in preallocated
+    arrays: its size does not depend on how many were added."""
+
+    def __init__(self, size: int = MAX_LATE_RECORDS):
+        self._ticks = array("q", [0]) * size
+        self._values = array("d", [0.0]) * (2 * size)
+        self._size = size
+        self.added = 0
+
+    def append(self, record: tuple[int, float, float]) -> None:
+        i = self.added % self._size
+        self._ticks[i] = record[0]
+        self._values[2 * i] = record[1]
+        self._values[2 * i + 1] = record[2]
+        self.added += 1
+
+    def __len__(self) -> int:
+        return min(self.added, self._size)
+
+    def __iter__(self):
+        """Oldest first."""
+        n = len(self)
+        start = self.added - n
+        for k in range(start, self.added):
+            i = k % self._size
+            yield self._ticks[i], self._values[2 * i], self._values[2 * i + 1]
 
 
 class Histogram:
@@ -62,9 +91,9 @@ class CycleStatistics:
     instant; missed : ticks without a command (skipped or lost reports); skipped : reports
     received while a newer one was waiting; faults, fault_flags : latched faults (OR-ed device
     bits); jitter, response : :class:`Histogram` of ``|s_k - s_{k-1} - n T|`` and of departure
-    after the sampling instant; late_records : ``(tick_us, latency_s, response_s)`` of late
-    cycles; rejected0, lost0, rx_errors0 : link counters at the start; end : ``(rejected,
-    lost)`` at the run's last report.
+    after the sampling instant; late_records : :class:`LateRing` of the last late cycles'
+    ``(tick_us, latency_s, response_s)``; rejected0, lost0, rx_errors0 : link counters at the
+    start; end : ``(rejected, lost)`` at the run's last report.
     """
 
     rejected0: int = 0
@@ -80,7 +109,7 @@ class CycleStatistics:
     fault_flags: int = 0
     jitter: Histogram = field(default_factory=Histogram)
     response: Histogram = field(default_factory=Histogram)
-    late_records: list[tuple[int, float, float]] = field(default_factory=list)
+    late_records: LateRing = field(default_factory=LateRing)
     end: tuple[int, int] | None = None
 
     def on_report(self, ticks: int, stale: int) -> None:
@@ -97,8 +126,7 @@ class CycleStatistics:
         self.response.add(response_s)
         if response_s > late_s:
             self.late += 1
-            if len(self.late_records) < MAX_LATE_RECORDS:
-                self.late_records.append((tick_us, latency_s, response_s))
+            self.late_records.append((tick_us, latency_s, response_s))
         if jitter_s is not None:
             self.jitter.add(jitter_s)
 

@@ -39,6 +39,7 @@ __all__ = [
     "SerialTransport",
     "TransportCounters",
     "TransportError",
+    "check_link",
     "link_pty",
     "open_pty_pair",
 ]
@@ -398,6 +399,37 @@ class SerialTransport:
 # -------------------------------------------------------------------------------------------
 # Pseudo-terminals for tests and the device emulator
 # -------------------------------------------------------------------------------------------
+
+
+def check_link(port: str) -> str | None:
+    """Why the symlink ``port`` no longer leads to the device that made it, else None.
+
+    A link (``socat``'s ``link=``, the emulator's ``--link``, a udev ``/dev/serial/by-id``
+    name) is made after the port it points to. A target that is gone means the device is gone;
+    a target whose inode changed after the link was made (``st_ctime`` of the target later
+    than the link's own) is another port that took the name: a pseudo-terminal number is reused
+    by the next process that opens one, so a link left behind by a killed emulator leads to
+    whatever opened a pty next. A path that is no symlink is not checked. Changing the
+    target's owner or mode after the link was made (``chmod``) also changes its ``st_ctime``:
+    make the link again after such a change.
+    """
+    try:
+        link = os.lstat(port)
+    except OSError:
+        return None  # opening it will say what is wrong
+    if not os.path.islink(port):
+        return None
+    target = os.path.realpath(port)
+    try:
+        device = os.stat(target)
+    except OSError:
+        return f"{port!r} links to {target!r}, which does not exist: the device that made the " \
+               "link is gone"
+    if device.st_ctime_ns > link.st_ctime_ns:
+        late_ms = (device.st_ctime_ns - link.st_ctime_ns) / 1e6
+        return (f"{port!r} links to {target!r}, which is {late_ms:.0f} ms newer than the link: "
+                "the device that made the link is gone and another port took its name")
+    return None
 
 
 def link_pty(target: str, link_path: str | os.PathLike[str]) -> str:

@@ -120,6 +120,7 @@ def register(sub) -> None:
     run.add_argument("--link-timeout", type=float, metavar="S",
                      help="host-side link time-out [s] (hardware; default 0.25)")
     run.add_argument("--realtime-priority", type=int, metavar="N",
-                     help="run the control loop under SCHED_FIFO at N (hardware; needs "
-                          "CAP_SYS_NICE)")
+                     help="SCHED_FIFO priority of the control loop (hardware; default 50 with "
+                          "locked memory and no garbage collection while armed, where the "
+                          "process may use them; 0: off)")
     run.set_defaults(func=_run)

@@ -67,8 +67,8 @@ def session_options(watchdog_timeout_s: float | None = None,
                     link_timeout_s: float | None = None,
                     realtime_priority: int | None = None) -> dict[str, Any]:
     """The link options given (``None``: the adapter's default), checked: a watchdog and a
-    link time-out in seconds, a SCHED_FIFO priority in [1, 99]. The adapter checks them again
-    against the control period when it is built."""
+    link time-out in seconds, a SCHED_FIFO priority in [0, 99] (0: real-time settings off).
+    The adapter checks them again against the control period when it is built."""
     out: dict[str, Any] = {}
     if watchdog_timeout_s is not None:
         out["watchdog_timeout_s"] = validation.positive("--watchdog-timeout",
@@ -78,7 +78,7 @@ def session_options(watchdog_timeout_s: float | None = None,
                                                     high=10.0)
     if realtime_priority is not None:
         out["realtime_priority"] = validation.integer("--realtime-priority",
-                                                      realtime_priority, low=1, high=99)
+                                                      realtime_priority, low=0, high=99)
     return out
 
 

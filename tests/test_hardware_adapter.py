@@ -438,9 +438,10 @@ def test_a_stuck_encoder_is_caught_by_force_against_motion(rig):
     (frozen,) = [e["tick_us"] for e in emu.records() if e["ev"] == "inject"]
     # One window of device time after the encoder froze (at the first ARM; the emulator's
     # tick schedule may lag its ARM on a loaded machine, so the record says when): the window
-    # counts device ticks, whatever the host's scheduling. It starts at the last change of the
-    # count, the report at or one tick before the freeze.
-    assert 249_000 <= end_us - frozen <= 252_000
+    # counts device ticks, whatever the host's scheduling. The cart's starts with the push (at
+    # or one tick before the freeze); the pole's judges a full window of reports, which may
+    # begin with the ARM's first reports, a few ticks before the freeze.
+    assert (249_000 if stuck == "cart" else 240_000) <= end_us - frozen <= 252_000
     assert ends_with_zero_then_disarm(frames)
 
 

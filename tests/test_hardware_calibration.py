@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -35,8 +36,12 @@ def tables(**changes):
 
 
 def test_example_file_is_the_reference_rig():
-    assert Calibration.from_toml(EXAMPLE) == REFERENCE_CALIBRATION
-    assert load_calibration(str(EXAMPLE)) == load_calibration(None) == REFERENCE_CALIBRATION
+    """The example is the reference rig, and names the emulator's device id: an armed run needs
+    one (the reference calibration of a shadow run names none)."""
+    named = dataclasses.replace(REFERENCE_CALIBRATION, device_id=0x5EED0001)
+    assert REFERENCE_CALIBRATION.device_id is None
+    assert Calibration.from_toml(EXAMPLE) == load_calibration(str(EXAMPLE)) == named
+    assert load_calibration(None) == REFERENCE_CALIBRATION
 
 
 def test_counts_to_units_follow_the_references():

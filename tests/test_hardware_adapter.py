@@ -499,8 +499,12 @@ def test_injected_late_missed_and_rejected_cycles_are_counted_exactly(rig):
     injections within the run's window. A loaded machine adds late cycles and skipped reports of
     its own: they are counted as well (and listed by ``env.late_cycles``), never hidden."""
     emu, make = rig
-    env = make(initial="current", control_timestep_s=0.005, duration_s=1.5)
-    run(env, Push(0.005, 0.0), 2.0)
+    # The injections break the deadline budget (more than 10 % of a second late or missed):
+    # this test counts them over the whole run, so the budget is opened wide.
+    env = make(initial="current", control_timestep_s=0.005, duration_s=1.5,
+               deadline_missed_max=1000, deadline_late_max_fraction=1.0)
+    result = run(env, Push(0.005, 0.0), 2.0)
+    assert result.stop_reason == "duration reached"
     stats = env.run_statistics()
     # the run's window on the device clock: from its first report to its last
     end_us = round(env.diagnostics()["device_time_s"] * 1e6)
@@ -514,7 +518,10 @@ def test_injected_late_missed_and_rejected_cycles_are_counted_exactly(rig):
 
     late = env.late_cycles
     late_ticks = {round(t * 1e6) + start_us for t, _, _ in late}
-    held_back = within("late_host")
+    # A held-back report that was also dropped or damaged never reached the host (it is a lost
+    # report), and the run's last report is answered by no command.
+    held_back = sorted(set(within("late_host")) - set(within("drop", "corrupt", "truncate",
+                                                             "extend")) - {end_us})
     # None uncounted: each is a late cycle, or (a host stalled past the next report's arrival)
     # a skipped report, which counts as a missed cycle.
     not_late = set(held_back) - late_ticks

@@ -49,6 +49,8 @@ __all__ = [
 DEFAULT_BAUDRATE = 921_600
 
 _READ_CHUNK = 4096  # bytes per read call: far more than one cycle's traffic (~50 bytes)
+#: Most chunks one read takes (256 KiB: 7 s of 1 kHz reports), so that a read always ends.
+_READ_MAX_CHUNKS = 64
 
 
 class TransportError(OSError):
@@ -313,8 +315,22 @@ class SerialTransport:
 
     # ---------------------------------------------------------------------------------------
     def _read_ready(self) -> bytes:
+        """All that has already arrived (up to :data:`_READ_MAX_CHUNKS` chunks), without waiting.
+
+        One ``read`` returns at most what the tty's line discipline holds (4 KiB; the kernel
+        buffers more behind it: 8 KiB for a pty, 64 KiB for a USB serial port), so reads are
+        repeated until one returns nothing. A host that fell 300 ms behind has ~10 KB of reports
+        waiting; taking only the first 4 KiB would make it answer a report 200 ms old as the
+        newest (``tests/test_deadline_budget.py::test_one_read_takes_every_report_that_has_
+        arrived``)."""
         try:
-            return self._serial.read(_READ_CHUNK)  # timeout 0: only what has already arrived
+            data = self._serial.read(_READ_CHUNK)  # timeout 0: only what has already arrived
+            if not data:
+                return data
+            parts = [data]
+            while parts[-1] and len(parts) < _READ_MAX_CHUNKS:
+                parts.append(self._serial.read(_READ_CHUNK))
+            return b"".join(parts)
         except (serial.SerialException, OSError) as exc:
             self.read_failures += 1
             raise TransportError(self.port, "read", f"device error (disconnected?): {exc}") from exc

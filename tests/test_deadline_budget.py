@@ -93,18 +93,35 @@ def test_more_than_a_tenth_of_a_one_second_window_late_or_missed_breaks_the_budg
     assert b.streak_max == 1 and 900_000 <= tick <= 1_000_000  # within the first window
 
 
-def test_the_window_is_device_time_and_forgets_what_left_it():
-    b = DeadlineBudget(1000, 0.10, 1_000_000, T)
-    cause, tick = feed(b, [(51, True)])  # 50 missed at once
+def test_the_window_is_device_time_and_each_cycle_leaves_it_at_its_own_tick():
+    # 50 missed cycles at ticks 1..50 ms, then 51 at 979..1029 ms: at 1030 ms the window
+    # (30 ms, 1030 ms] still holds 20 of the first 50: 71 > 7 % of 1000
+    b = DeadlineBudget(1000, 0.07, 1_000_000, T)
+    cause, tick = feed(b, [(51, True)])
     assert cause is None and b.window_max == 50
-    cause, tick = feed(b, [(1, True)] * 947 + [(52, True)], start_us=tick)
-    # the first 50 are 999 ms old when the next 51 come: 101 in the window
-    assert cause == ("deadline: 101 of the last 1000 control cycles late or missed (budget "
-                     "10% = 100 in 1 s)")
-    b = DeadlineBudget(1000, 0.10, 1_000_000, T)
-    cause, tick = feed(b, [(51, True)] + [(1, True)] * 948 + [(52, True)])
-    assert cause is None and b.window_max == 51  # one tick later: the first 50 have left
-    assert len(b._events) == 1  # memory: one entry per report with a bad cycle in the window
+    cause, tick = feed(b, [(1, True)] * 927 + [(52, True)], start_us=tick)
+    assert tick == 1_030_000
+    assert cause == ("deadline: 71 of the last 1000 control cycles late or missed (budget "
+                     "7% = 70 in 1 s)")
+    # one tick later, one more of the first 50 has left: 70 holds
+    b = DeadlineBudget(1000, 0.07, 1_000_000, T)
+    cause, tick = feed(b, [(51, True)] + [(1, True)] * 928 + [(52, True)])
+    assert tick == 1_031_000 and cause is None and b.window_max == 70
+    assert len(b._events) == 2  # memory: one entry per report with a bad cycle in the window
+    cause, tick = feed(b, [(1, True)] * 20, start_us=tick)
+    assert len(b._events) == 1 and b._in_window == 51  # the first report's have all left
+
+
+def test_a_gap_longer_than_the_window_fills_it_and_no_more():
+    b = DeadlineBudget(10**6, 1.0, 1_000_000, T)
+    cause, _ = feed(b, [(1, True), (1501, True), (1, True)])
+    # 1500 ticks without a command: the window (1000 ticks, the last the answered report's)
+    # holds 999 of them, never more than its ticks
+    assert cause is None and b.window_max == 999 and b.streak_max == 1500
+    b = DeadlineBudget(10**6, 0.5, 1_000_000, T)
+    cause, _ = feed(b, [(1, True), (1501, True)])
+    assert cause == ("deadline: 999 of the last 1000 control cycles late or missed (budget "
+                     "50% = 500 in 1 s)")
 
 
 def test_summary_figures():

@@ -16,8 +16,10 @@ The run ends (:class:`ftsmc.errors.DeadlineMissedError`) when more than ``missed
 cycles follow each other, or when more than ``late_max_fraction`` of the ticks of the last
 ``window_us`` of device time were late or missed. Both are judged on the device's clock, so a
 host stall lengthens neither, and a device in lockstep (its clock stands still while it waits
-for the host) never sees a late cycle. Memory: one entry per report with a late or missed
-cycle inside the window, at most the window's ticks.
+for the host) never sees a late cycle. Each late or missed cycle is counted in the window at
+its own tick (the ticks of a gap leave the window one by one), so a window never holds more
+cycles than it has ticks. Memory: one entry per report with a late or missed cycle inside the
+window, at most the window's ticks.
 """
 
 from __future__ import annotations
@@ -64,7 +66,9 @@ class DeadlineBudget:
         self.period_us = int(period_us)
         self.window_ticks = max(1, self.window_us // self.period_us)
         self.window_allowed = int(self.late_max_fraction * self.window_ticks + 1e-9)
-        self._events: deque[tuple[int, int]] = deque()  # (tick_us, late or missed cycles)
+        # [first tick_us, late or missed cycles]: the cycles of one report, consecutive ticks
+        # from the first (the ticks before the report that no command answered in time)
+        self._events: deque[list[int]] = deque()
         self._in_window = 0
         self.late = self.streak = self.streak_max = self.window_max = 0
         self.cause: str | None = None
@@ -77,15 +81,25 @@ class DeadlineBudget:
         bad = max(0, ticks - 1) + late
         self.late += late
         events = self._events
+        period = self.period_us
         if bad:
             self.streak += bad
-            events.append((tick_us, bad))
+            events.append([tick_us - bad * period, bad])
             self._in_window += bad
         else:
             self.streak = 0
+        # Ticks at or before the horizon have left the window: a long gap leaves it tick by
+        # tick, so the window never holds more cycles than it has ticks.
         horizon = tick_us - self.window_us
         while events and events[0][0] <= horizon:
-            self._in_window -= events.popleft()[1]
+            first = events[0]
+            gone = min(first[1], (horizon - first[0]) // period + 1)
+            self._in_window -= gone
+            if gone == first[1]:
+                events.popleft()
+            else:
+                first[0] += gone * period
+                first[1] -= gone
         self.streak_max = max(self.streak_max, self.streak)
         self.window_max = max(self.window_max, self._in_window)
         if self.cause is None:

@@ -53,7 +53,8 @@ class StuckEncoderMonitor:
         self.window_us = max(2 * period_us, int(window_us))
         self.force_n = force_n
         self.speed_change = cart_speed_change_m_s
-        # (device_time_us, x_dot) of the window: at most one entry per tick of it.
+        # (device_time_us, x_dot) of the window and the one entry before it: at most one entry
+        # per tick of it.
         self._x_dot: deque[tuple[int, float]] = deque(maxlen=self.window_us // period_us + 2)
         self.reset()
 
@@ -67,7 +68,9 @@ class StuckEncoderMonitor:
                x_dot_m_s: float, tick_us: int) -> str | None:
         history = self._x_dot
         history.append((tick_us, x_dot_m_s))
-        while tick_us - history[0][0] > self.window_us:
+        # Keep the newest entry at or before the window's start (it opens the window): a host
+        # that answers every 3rd report never has one exactly ``window_us`` old.
+        while len(history) > 1 and tick_us - history[1][0] >= self.window_us:
             history.popleft()
         if pole_counts != self._pole:
             self._pole, self._pole_since = pole_counts, tick_us

@@ -25,7 +25,7 @@ import pytest
 import ftsmc.envs
 from ftsmc.cli import main as cli
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
-from ftsmc.envs.hardware import AdapterState, ForeignFramesError, HandshakeError
+from ftsmc.envs.hardware import AdapterState, ForeignFramesError, HandshakeError, LinkLostError
 from ftsmc.envs.hardware.protocol import Disarm
 from ftsmc.envs.hardware.session import ANSWER_TIMEOUT_S
 from ftsmc.errors import ConfigError
@@ -300,3 +300,21 @@ def test_a_disarm_never_answered_loses_the_link_after_the_link_timeout(rig):
     stats = env.run_statistics()
     assert stats["hw_disarm_confirmed"] == 0.0 and stats["hw_disarm_retries"] == d.retries
     os.kill(emu.pid, signal.SIGCONT)
+
+
+def test_a_link_lost_while_armed_records_an_unconfirmed_disarm(rig):
+    emu, make = rig
+    env = make(link_timeout_s=0.1)
+    env.reset()
+    for _ in range(5):
+        env.step(np.array([1.0]))
+    emu.kill()  # the cable is pulled: one zero + DISARM is tried, nothing can confirm it
+    with pytest.raises(LinkLostError):
+        for _ in range(1000):
+            env.step(np.array([1.0]))
+    d = env.session.disarm
+    assert not d.confirmed and d.retries == 0 and d.elapsed_s == 0.0
+    assert d.detail == f"DISARM not confirmed: {env.faults[0]}"
+    assert env.faults[0].startswith("link lost: ")
+    stats = env.run_statistics()
+    assert (stats["hw_disarm_confirmed"], stats["hw_disarm_retries"]) == (0.0, 0.0)

@@ -23,7 +23,7 @@ import numpy as np
 import pytest
 
 import ftsmc.envs
-from ftsmc.envs.emulator import EmulatorProcess
+from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 from ftsmc.envs.hardware.options import DEFAULT_REALTIME_PRIORITY
 
 RESET_ON_FORK = getattr(os, "SCHED_RESET_ON_FORK", 0)
@@ -180,3 +180,26 @@ def test_where_refused_one_line_says_so_and_the_loop_runs_on(emu):
     assert re.fullmatch(r"ftsmc: real-time scheduling not permitted \(mlockall: [^;]+; "
                         r"SCHED_FIFO 50: Operation not permitted\): the control loop runs under "
                         r"normal scheduling", lines[0]), lines[0]
+
+
+@pytest.mark.parametrize(("flag", "policy"), [((), os.SCHED_FIFO | RESET_ON_FORK),
+                                              (("--realtime-priority", "0"), os.SCHED_OTHER)],
+                         ids=["default", "0-off"])
+def test_the_cli_run_is_real_time_by_default_and_not_with_priority_0(tmp_path, flag, policy):
+    from test_stop_records import _calibration, _start_cli, _wait_for_rows
+
+    options = EmulatorOptions(lockstep=True)
+    out = tmp_path / "out"
+    with EmulatorProcess(tmp_path / "rig", options) as emu:
+        proc = _start_cli("run", "swingup", "--backend", "hardware", "--port", emu.link,
+                          "--arm", "--calibration", _calibration(tmp_path, options),
+                          "--duration", "600", "--no-progress", "--out", str(out), *flag)
+        try:
+            _wait_for_rows(out / "run.mcap", proc)  # armed and logging
+            seen = os.sched_getscheduler(proc.pid)  # its main thread runs the loop
+            priority = os.sched_getparam(proc.pid).sched_priority
+        finally:
+            proc.terminate()
+            _, err = proc.communicate(timeout=120)
+    assert (seen, priority) == (policy, 50 if policy != os.SCHED_OTHER else 0)
+    assert proc.returncode == 143 and "real-time" not in err

@@ -14,8 +14,10 @@ collection inside the armed loop.
 * :meth:`~RealtimeSettings.pause_gc` (at ARM) / :meth:`~RealtimeSettings.resume_gc` (when the
   motor stops): ``gc.freeze()`` then ``gc.disable()``, so that no collection pass (tens of
   milliseconds in a process holding MuJoCo and a plotting stack) lands inside the armed loop;
-  the collector's previous state is restored afterwards. The adapter's cycle creates no
-  reference cycles (``tests/test_deadline_budget.py`` counts them), so nothing accumulates.
+  the collector's previous state is restored afterwards. The adapter's armed cycle creates no
+  reference cycles (``tests/test_deadline_budget.py::test_the_armed_cycle_creates_no_reference_
+  cycles``: ``gc.collect()`` finds nothing unreachable after 3000 armed steps), so nothing
+  accumulates.
 * :meth:`~RealtimeSettings.release` (at close): the thread's previous policy and priority back,
   ``munlockall``.
 

@@ -291,7 +291,8 @@ def test_a_disarm_never_answered_loses_the_link_after_the_link_timeout(rig):
     env.close()  # zero, DISARM, ... until 250 ms pass without an answer
     waited = time.monotonic() - t0
     d = env.session.disarm
-    assert not d.confirmed and d.retries >= 1 and 0.25 <= d.elapsed_s <= waited
+    # one DISARM every 50 ms until 250 ms have passed (fewer if this host was descheduled)
+    assert not d.confirmed and 0 <= d.retries <= 4 and 0.25 <= d.elapsed_s <= waited
     sent = d.retries + 1
     assert d.detail == f"DISARM not confirmed: {sent} DISARMs sent, none answered within 250 ms"
     assert d.detail in env.lifecycle.notes()

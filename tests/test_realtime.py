@@ -139,13 +139,14 @@ UNPRIVILEGED = textwrap.dedent("""
                           calibration=json.loads(sys.argv[2]), link_timeout_s=5.0,
                           duration_s=0.05)
     gc_armed = []
-    for run in range(2):  # two runs, one adapter: still one line
+    for run in range(2):  # two runs and a reconnect's request, one adapter: still one line
         env.reset()
         gc_armed.append(gc.isenabled())
         ts = env.step(np.array([1.0]))
         while not ts.last():
             ts = env.step(np.array([1.0]))
     rt = env.session.realtime
+    rt.acquire()  # what a reconnect (clear_faults() after a lost link) asks again: no new line
     out = {"uid": os.getuid(), "policy": os.sched_getscheduler(0), "stop": env.stop_reason,
            "scheduler_set": rt.scheduler_set, "memory_locked": rt.memory_locked,
            "gc_armed": gc_armed}

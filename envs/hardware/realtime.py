@@ -10,7 +10,8 @@ collection inside the armed loop.
   (root, ``CAP_SYS_NICE`` or ``ulimit -r`` for the scheduler, ``CAP_IPC_LOCK`` or a large
   enough ``ulimit -l`` for the lock); whatever is refused is said in exactly **one** plain line
   on stderr (``ftsmc: real-time scheduling not permitted (...): the control loop runs under
-  normal scheduling``), not a Python warning, and the loop runs on.
+  normal scheduling``), not a Python warning, and the loop runs on. A holder says it once: a
+  reconnect (``clear_faults()`` after a lost link) asks again, silently.
 * :meth:`~RealtimeSettings.pause_gc` (at ARM) / :meth:`~RealtimeSettings.resume_gc` (when the
   motor stops): ``gc.freeze()`` then ``gc.disable()``, so that no collection pass (tens of
   milliseconds in a process holding MuJoCo and a plotting stack) lands inside the armed loop;
@@ -75,6 +76,7 @@ class RealtimeSettings:
         self._previous: tuple[int, int, Any] | None = None  # (tid, policy, param)
         self.scheduler_set = self.memory_locked = False
         self.refused: list[str] = []
+        self._told = False  # the refusal line is said once per holder, not at each reconnect
         self._gc_paused = False
 
     @property
@@ -91,7 +93,8 @@ class RealtimeSettings:
         # run at real-time priority (it held off the emulator's loop on a 2-core machine).
         self._lock_memory()
         self._set_scheduler()
-        if self.refused:
+        if self.refused and not self._told:
+            self._told = True
             stream = self._stream if self._stream is not None else sys.stderr
             print(refusal_line(self.refused), file=stream, flush=True)
 

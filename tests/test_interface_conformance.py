@@ -45,8 +45,8 @@ def _hardware(**options):
                                                                lockstep=True)) as emu, \
             ftsmc.envs.make("hardware", port=emu.link, arm=True,
                       calibration=emu.options.calibration_dict(), force_limit_n=FORCE_LIMIT_N,
-                      initial="upright", control_timestep_s=0.005, rest_hold_s=0.02,
-                      link_timeout_s=5.0, **options) as env:
+                      **{"initial": "upright", **options}, control_timestep_s=0.005,
+                      rest_hold_s=0.02, link_timeout_s=5.0) as env:
         yield env
 
 
@@ -211,15 +211,21 @@ def _closing(env):
 
 @pytest.mark.parametrize("backend", sorted(BACKENDS))
 def test_a_guard_stop_stops_the_plant_until_reset(backend):
-    """10 N pushes the upright plant's cart past a 0.02 m soft rail limit: the guard stops the
-    run (LAST, discount 0), and every later step() is refused until reset()."""
-    # On the rig the cart ends ~0.03 m off centre; homing with the pole up accepts that here.
-    extra = {"home_tolerance_m": 0.05} if backend == "hardware" else {}
+    """10 N (1.5 N on the rig) pushes the upright plant's cart past a 0.02 m soft rail limit:
+    the guard stops the run (LAST, discount 0), and every later step() is refused until
+    reset()."""
+    # On the rig the motor is off after the stop and the emulator's clock runs in real time
+    # until reset() arms again: a cart leaving at 0.62 m/s (10 N) reaches the end stop 0.75 s
+    # later, and the pole falls, so a loaded machine failed the reset. 1.5 N leaves at 0.24 m/s
+    # and the coasting cart (the pole falling) stays within 0.35 m (measured over 10 s); reset
+    # takes the state as it is.
+    extra = {"initial": "current"} if backend == "hardware" else {}
+    push = 1.5 if backend == "hardware" else FORCE_LIMIT_N
     made = BACKENDS[backend](soft_rail_limit_m=0.02, **extra)
     with made if backend == "hardware" else _closing(made) as env:
         env.reset()
         for _ in range(400):
-            ts = env.step(np.array([FORCE_LIMIT_N]))
+            ts = env.step(np.array([push]))
             if ts.last():
                 break
         assert ts.last() and ts.discount == 0.0

@@ -9,9 +9,9 @@ that table (``ftsmc --help`` prints it and a test checks README's against it).
 from __future__ import annotations
 
 __all__ = ["EXIT_CODES", "EXIT_OK", "EXIT_RUN_STOPPED", "EXIT_SHADOW", "EXIT_SIGINT",
-           "EXIT_SIGTERM", "EXIT_USAGE", "ConfigError", "HardwareError", "MissingExtraError",
-           "PlantDivergedError", "RunStoppedError", "SafetyStopError", "TaskFailedError",
-           "Terminated", "constraint_error", "exit_code", "stop_error"]
+           "EXIT_SIGTERM", "EXIT_USAGE", "ConfigError", "DeadlineMissedError", "HardwareError",
+           "MissingExtraError", "PlantDivergedError", "RunStoppedError", "SafetyStopError",
+           "TaskFailedError", "Terminated", "constraint_error", "exit_code", "stop_error"]
 
 
 class ConfigError(ValueError):
@@ -80,6 +80,11 @@ class HardwareError(RunStoppedError):
     """The rig or its link failed (the hardware adapter's errors subclass this)."""
 
 
+class DeadlineMissedError(RunStoppedError):
+    """The control loop broke its deadline budget: too many control cycles in a row, or too
+    large a share of a window, went without a command in time (``deadline: ...``)."""
+
+
 class TaskFailedError(RunStoppedError):
     """The run reached its duration but its scenario's task did not hold (exit code 1), e.g.
     ``task failed: the pole is not upright at the end (upright from 2.9 s, lost at 7.1 s)``."""
@@ -109,8 +114,9 @@ EXIT_SIGTERM = 143
 #: What each exit code means: the one table (``ftsmc --help``, README's "Exit codes").
 EXIT_CODES: dict[int, str] = {
     EXIT_OK: "done: the command finished (a run reached its requested duration)",
-    EXIT_RUN_STOPPED: "a run stopped before its duration (lost link, device fault, non-finite "
-                      "plant state, safety stop): one line `ftsmc: run stopped: CAUSE`; or "
+    EXIT_RUN_STOPPED: "a run stopped before its duration (lost link, device fault, missed "
+                      "deadlines, non-finite plant state, safety stop): one line `ftsmc: run "
+                      "stopped: CAUSE`; or "
                       "its task failed: `ftsmc: task failed: ...`; `summary.json` and the log "
                       "are written either way",
     EXIT_USAGE: "bad input, nothing run: one line naming the parameter, the constraint and the "
@@ -129,13 +135,15 @@ def stop_error(reason: str) -> RunStoppedError:
 
     The plants' reasons begin with a fixed phrase (``ftsmc.envs.interface``): ``"safe stop"`` (the
     guard), ``"non-finite plant state"`` or ``"simulation unstable"`` (divergence), ``"device"``
-    or ``"link"`` (the rig).
+    or ``"link"`` (the rig), ``"deadline"`` (the loop's deadline budget).
     """
     lowered = reason.lower()
     if lowered.startswith("safe stop"):
         return SafetyStopError(reason)
     if lowered.startswith(("non-finite plant", "simulation", "mujoco")):
         return PlantDivergedError(reason)
+    if lowered.startswith("deadline"):
+        return DeadlineMissedError(reason)
     if lowered.startswith(("device", "link", "hardware", "encoder", "sensor")):
         return HardwareError(reason)
     if lowered.startswith("task failed"):

@@ -442,6 +442,9 @@ def test_a_stuck_encoder_is_caught_by_force_against_motion(rig):
         result.stop_reason == device_code, result.stop_reason
     assert env.state is AdapterState.FAULT and env.run_statistics()["hw_faults"] == 1
     assert isinstance(env.stop_error, DeviceFaultError)
+    end_us = round(env.diagnostics()["device_time_s"] * 1e6)
+    frames = host_frames(emu)  # stops the emulator
+    (frozen,) = [e["tick_us"] for e in emu.records() if e["ev"] == "inject"]
     if stuck == "pole" and result.stop_reason == device_code:
         _, _, brake, decel, window_us, stuck_command = device_limits(env.options)
         dv_m_s = window_us * 1e-6 * decel * stuck_command / brake \
@@ -455,9 +458,13 @@ def test_a_stuck_encoder_is_caught_by_force_against_motion(rig):
         expected_s = stuck_n * IMPULSE_US * 1e-6 / (5.0 - stuck_n)
         assert expected_s <= env.time <= expected_s + 0.003, (env.time, expected_s)
     else:
-        assert 0.25 <= env.time <= 0.27  # one window after the encoder froze at the first ARM
-    emu.stop()
-    assert ends_with_zero_then_disarm(host_frames(emu))
+        # The host's check: one window of device time after the encoder froze (at the first
+        # ARM; the emulator's tick schedule may lag its ARM on a loaded machine, so the record
+        # says when), whatever the host's scheduling. The cart's starts with the push (at or
+        # one tick before the freeze); the pole's judges a full window of reports, which may
+        # begin with the ARM's first reports, a few ticks before the freeze.
+        assert (249_000 if stuck == "cart" else 240_000) <= end_us - frozen <= 252_000
+    assert ends_with_zero_then_disarm(frames)
 
 
 @pytest.mark.parametrize("action", [np.array([19j]), np.array([15 + 15j]), 19j],
@@ -514,8 +521,12 @@ def test_injected_late_missed_and_rejected_cycles_are_counted_exactly(rig):
     injections within the run's window. A loaded machine adds late cycles and skipped reports of
     its own: they are counted as well (and listed by ``env.late_cycles``), never hidden."""
     emu, make = rig
-    env = make(initial="current", control_timestep_s=0.005, duration_s=1.5)
-    run(env, Push(0.005, 0.0), 2.0)
+    # The injections break the deadline budget (more than 10 % of a second late or missed):
+    # this test counts them over the whole run, so the budget is opened wide.
+    env = make(initial="current", control_timestep_s=0.005, duration_s=1.5,
+               deadline_missed_max=1000, deadline_late_max_fraction=1.0)
+    result = run(env, Push(0.005, 0.0), 2.0)
+    assert result.stop_reason == "duration reached"
     stats = env.run_statistics()
     # the run's window on the device clock: from its first report to its last
     end_us = round(env.diagnostics()["device_time_s"] * 1e6)
@@ -529,7 +540,10 @@ def test_injected_late_missed_and_rejected_cycles_are_counted_exactly(rig):
 
     late = env.late_cycles
     late_ticks = {round(t * 1e6) + start_us for t, _, _ in late}
-    held_back = within("late_host")
+    # A held-back report that was also dropped or damaged never reached the host (it is a lost
+    # report), and the run's last report is answered by no command.
+    held_back = sorted(set(within("late_host")) - set(within("drop", "corrupt", "truncate",
+                                                             "extend")) - {end_us})
     # None uncounted: each is a late cycle, or (a host stalled past the next report's arrival)
     # a skipped report, which counts as a missed cycle.
     not_late = set(held_back) - late_ticks

@@ -39,6 +39,7 @@ __all__ = [
     "SerialTransport",
     "TransportCounters",
     "TransportError",
+    "check_link",
     "link_pty",
     "open_pty_pair",
 ]
@@ -48,6 +49,8 @@ __all__ = [
 DEFAULT_BAUDRATE = 921_600
 
 _READ_CHUNK = 4096  # bytes per read call: far more than one cycle's traffic (~50 bytes)
+#: Most chunks one read takes (256 KiB: 7 s of 1 kHz reports), so that a read always ends.
+_READ_MAX_CHUNKS = 64
 
 
 class TransportError(OSError):
@@ -312,8 +315,22 @@ class SerialTransport:
 
     # ---------------------------------------------------------------------------------------
     def _read_ready(self) -> bytes:
+        """All that has already arrived (up to :data:`_READ_MAX_CHUNKS` chunks), without waiting.
+
+        One ``read`` returns at most what the tty's line discipline holds (4 KiB; the kernel
+        buffers more behind it: 8 KiB for a pty, 64 KiB for a USB serial port), so reads are
+        repeated until one returns nothing. A host that fell 300 ms behind has ~10 KB of reports
+        waiting; taking only the first 4 KiB would make it answer a report 200 ms old as the
+        newest (``tests/test_deadline_budget.py::test_one_read_takes_every_report_that_has_
+        arrived``)."""
         try:
-            return self._serial.read(_READ_CHUNK)  # timeout 0: only what has already arrived
+            data = self._serial.read(_READ_CHUNK)  # timeout 0: only what has already arrived
+            if not data:
+                return data
+            parts = [data]
+            while parts[-1] and len(parts) < _READ_MAX_CHUNKS:
+                parts.append(self._serial.read(_READ_CHUNK))
+            return b"".join(parts)
         except (serial.SerialException, OSError) as exc:
             self.read_failures += 1
             raise TransportError(self.port, "read", f"device error (disconnected?): {exc}") from exc
@@ -398,6 +415,37 @@ class SerialTransport:
 # -------------------------------------------------------------------------------------------
 # Pseudo-terminals for tests and the device emulator
 # -------------------------------------------------------------------------------------------
+
+
+def check_link(port: str) -> str | None:
+    """Why the symlink ``port`` no longer leads to the device that made it, else None.
+
+    A link (``socat``'s ``link=``, the emulator's ``--link``, a udev ``/dev/serial/by-id``
+    name) is made after the port it points to. A target that is gone means the device is gone;
+    a target whose inode changed after the link was made (``st_ctime`` of the target later
+    than the link's own) is another port that took the name: a pseudo-terminal number is reused
+    by the next process that opens one, so a link left behind by a killed emulator leads to
+    whatever opened a pty next. A path that is no symlink is not checked. Changing the
+    target's owner or mode after the link was made (``chmod``) also changes its ``st_ctime``:
+    make the link again after such a change.
+    """
+    try:
+        link = os.lstat(port)
+    except OSError:
+        return None  # opening it will say what is wrong
+    if not os.path.islink(port):
+        return None
+    target = os.path.realpath(port)
+    try:
+        device = os.stat(target)
+    except OSError:
+        return f"{port!r} links to {target!r}, which does not exist: the device that made the " \
+               "link is gone"
+    if device.st_ctime_ns > link.st_ctime_ns:
+        late_ms = (device.st_ctime_ns - link.st_ctime_ns) / 1e6
+        return (f"{port!r} links to {target!r}, which is {late_ms:.0f} ms newer than the link: "
+                "the device that made the link is gone and another port took its name")
+    return None
 
 
 def link_pty(target: str, link_path: str | os.PathLike[str]) -> str:

@@ -208,7 +208,10 @@ def test_a_link_whose_target_is_gone_or_newer_is_refused_before_anything_is_open
 def test_the_link_of_a_killed_emulator_is_refused(tmp_path):
     emu = EmulatorProcess(tmp_path / "rig").start()
     target = os.readlink(emu.link)
-    emu.kill()  # SIGKILL: its link stays behind, its pty is gone (or reused by another)
+    # SIGKILL of the process alone (EmulatorProcess.kill would tidy the link up, as its
+    # owner should): the link stays behind, its pty is gone (or reused by another)
+    emu.process.kill()
+    emu.process.wait()
     assert os.path.islink(emu.link)
     with pytest.raises(HandshakeError, match=rf"^refusing {emu.link!r} links to {target!r}, "
                                              r"which (does not exist|is \d+ ms newer than the "

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import array
 import math
+import re
 import tempfile
 import warnings
 from decimal import Decimal
@@ -401,3 +402,34 @@ def test_batch_engine_checks_the_raw_commands_too():
     batch.reset()
     np.testing.assert_array_equal(command_array([1, 2.5], 2), [1.0, 2.5])
     np.testing.assert_array_equal(command_array(np.float32(0.5), 2), [0.5, 0.5])
+
+
+# -- docs/guard.md: its table is what the check says -------------------------------------------
+
+GUARD_DOC = Path(__file__).resolve().parents[1] / "docs" / "guard.md"
+TABLE_START, TABLE_END = "<!-- refusals: start -->", "<!-- refusals: end -->"
+
+
+def refusal_table() -> str:
+    """The markdown table of every bad action and the one line it is refused with."""
+    rows = ["| action | refused with (`UnsafeCommandError`; every path, word for word) |",
+            "|---|---|"]
+    for name, value in BAD_ACTIONS:
+        kind, message = expected_refusal(value)
+        text = re.sub(r" at 0x[0-9a-f]+", " at 0x...", message).replace("|", "\\|")
+        prefix = "`ActionShapeError`: " if kind is ActionShapeError else ""
+        rows.append(f"| `{name}` | {prefix}`{text}` |")
+    return "\n".join(rows)
+
+
+def test_docs_guard_md_lists_every_refusal_as_the_check_words_it():
+    """docs/guard.md's table is generated from BAD_ACTIONS (``FTSMC_WRITE_DOCS=1`` rewrites it)."""
+    import os  # noqa: PLC0415
+
+    text = GUARD_DOC.read_text()
+    head, rest = text.split(TABLE_START + "\n")
+    _, tail = rest.split(TABLE_END)
+    fresh = f"{head}{TABLE_START}\n{refusal_table()}\n{TABLE_END}{tail}"
+    if os.environ.get("FTSMC_WRITE_DOCS") == "1":
+        GUARD_DOC.write_text(fresh)
+    assert text == fresh

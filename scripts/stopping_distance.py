@@ -26,7 +26,8 @@ moment before the device's own limit would act. Then, by kind:
 * ``guard-refused``: the real adapter is given a NaN action (a host fault);
 * ``end-of-run``: the real adapter's run ends (``duration_s``) at the trigger;
 * ``cart-encoder-lost``: the cart encoder freezes at the trigger and the host keeps driving:
-  the documented coasting case (the device has no velocity to brake on), listed apart.
+  the device has no velocity to brake on (it brakes blind against its last estimate, then the
+  cart coasts), listed apart.
 
 Per trial the emulator's record gives the stop (its cause, the cart's true speed when it began),
 its end, and the true cart's extremes until it is still; the table gives the speed at the stop,
@@ -354,7 +355,7 @@ def table(results: list[dict]) -> str:
         v = [abs(r["stop_v_m_s"]) for r in ok if r.get("stop_v_m_s") is not None]
         d = [r["distance_m"] for r in ok if r.get("distance_m") is not None]
         c = [r["clearance_mm"] for r in ok]
-        label = f"{kind} (coasts)" if kind in COAST_KINDS else kind
+        label = f"{kind} (no velocity to brake on)" if kind in COAST_KINDS else kind
         lines.append(f"| {label} | {len(rs)} | {causes} | {hows} | {_span(v, '.2f')} | "
                      f"{_span(d, '.3f')} | {min(c):.0f} | "
                      f"{sum(bool(r['before_hard_stop']) for r in rs)} of {len(rs)} |"
@@ -380,7 +381,8 @@ def summary(results: list[dict]) -> str:
     coast = [r for r in results if r["kind"] in COAST_KINDS]
     if coast:
         hit = sum(not r["before_hard_stop"] for r in coast)
-        lines.append(f"Coasting (cart encoder lost): {hit} of {len(coast)} trials reached the "
+        lines.append(f"Cart encoder lost (blind brake, then coasting): {hit} of {len(coast)} "
+                     "trials reached the "
                      "hard stop.")
     return "\n\n".join(lines)
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import subprocess
 import sys
 import tempfile
@@ -42,10 +43,12 @@ SWINGUP_END_S = 5.0
 
 
 def calibration(path: Path, options: EmulatorOptions) -> Path:
-    """examples/calibration.toml with ``[device] id`` set (an armed run needs it)."""
+    """examples/calibration.toml with ``[device] id`` set to the emulator's (an armed run
+    needs it)."""
     text = (Path(__file__).resolve().parents[1] / "examples" / "calibration.toml").read_text()
-    text = text.replace("# id = 0x5EED0001", f"id = {options.device_id:#010x}", 1)
-    if f"id = {options.device_id:#010x}" not in text:
+    text, n = re.subn(r"(?m)^#?\s*id = 0x[0-9A-Fa-f]+", f"id = {options.device_id:#010x}", text,
+                      count=1)
+    if n != 1:
         raise SystemExit("examples/calibration.toml has no [device] id line to set")
     path.write_text(text)
     return path

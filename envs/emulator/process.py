@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import gc
 import json
 import os
 import select
@@ -53,6 +54,11 @@ def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
         with PtyPair(link) as pty:
             device = RigEmulator(options, pty.device_fd)
             pty.release_host_end()
+            # Firmware has no garbage collector: move what setup built (MuJoCo, numpy, the
+            # model) out of the collector's reach, so a full pass scans only what the loop made
+            # since, not tens of milliseconds' worth in the middle of the tick schedule.
+            gc.collect()
+            gc.freeze()
             print(f"{READY_PREFIX} link={pty.link} port={pty.host_port} pid={os.getpid()} "
                   f"scheduling={scheduling}", flush=True)
             try:

@@ -63,7 +63,7 @@ from .lifecycle import (
     HardwareError,
     Lifecycle,
 )
-from .observer import StateObserver, StuckEncoderMonitor
+from .observer import BalanceWatch, StateObserver, StuckEncoderMonitor
 from .options import INITIAL_STATES, HardwareOptions
 from .protocol import DeviceState, StateReport
 from .session import DeviceSession, fault_names
@@ -160,6 +160,10 @@ class HardwareCartPendulum(dm_env.Environment):
         change of ``stuck_cart_speed_change_m_s`` within the window without a pole count,
         latches a fault (defaults 0.25 s, 4 N, 0.3 m/s). The device runs its own check with the
         same window and force (CONFIGURE); this one is the host's second line.
+    stuck_balance_s : float
+        While a run is under way, the pole within 0.1 rad of upright for this long [s of device
+        time] with the cart count unchanged latches a stuck cart encoder (default 1.5 s:
+        :class:`~ftsmc.envs.hardware.observer.BalanceWatch`).
     baudrate : int
         UART rate [bit/s] (ignored by USB CDC and ptys).
     handle_signals : bool
@@ -229,6 +233,7 @@ class HardwareCartPendulum(dm_env.Environment):
             cal, o.dt, o.velocity_cutoff_hz, o.max_pole_rate_rad_s, o.max_cart_speed_m_s,
             StuckEncoderMonitor(round(o.stuck_window_s * 1e6), o.stuck_force_n,
                                 o.stuck_cart_speed_change_m_s, o.period_us))
+        self._balance = BalanceWatch(round(o.stuck_balance_s * 1e6))
         self.session = DeviceSession(o, self._on_fault)
         self.stats = CycleStatistics()
         self.deadline = self._new_budget()
@@ -404,6 +409,9 @@ class HardwareCartPendulum(dm_env.Environment):
                       else f"device left ARMED (state {DeviceState(report.device_state).name})")
             s.latch_fault(reason, report.fault_flags)
             return self._last(reason, 0.0, obs, DeviceFaultError(reason))
+        if sensor is None and running:
+            sensor = self._balance.update(report.device_time_us, report.cart_counts,
+                                          self.observer.theta)
         if sensor is not None and (running or "glitch" in sensor):
             s.latch_fault(sensor, 0)
             return self._last(sensor, 0.0, obs, DeviceFaultError(sensor))
@@ -622,6 +630,7 @@ class HardwareCartPendulum(dm_env.Environment):
                                      rx_errors0=s.report.rx_errors if s.report else None)
         self.deadline = self._new_budget()
         self._cycle = (1, True)
+        self._balance.reset()
         s.forget_disarm()
         self._last_send = None
 

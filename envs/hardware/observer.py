@@ -32,7 +32,7 @@ from .calibration import Calibration
 from .homing import wrap_to
 from .protocol import StateReport
 
-__all__ = ["StateObserver", "StuckEncoderMonitor"]
+__all__ = ["BalanceWatch", "StateObserver", "StuckEncoderMonitor"]
 
 #: Longer gaps between two reports re-start the velocity estimators instead of interpolating.
 MAX_INTERPOLATED_TICKS = 64
@@ -185,3 +185,37 @@ class StateObserver:
         return OrderedDict((("theta", np.float64(self.theta)),
                             ("theta_dot", np.float64(self.theta_dot)),
                             ("x", np.float64(self.x)), ("x_dot", np.float64(self.x_dot))))
+
+
+class BalanceWatch:
+    """A stuck cart encoder while the pole is balanced: the pole stays within ``band_rad`` of
+    upright for ``hold_us`` of device time while the cart count does not change.
+
+    With the cart standing still the pole is a free inverted pendulum, which leaves any band
+    around upright within a few time constants (``sqrt(2 L / 3 g)``, 0.18 s for the reference
+    0.5 m pole: from one count, 1.5 mrad, to 0.1 rad takes 4.2 of them, 0.77 s); a pole that
+    stays up far longer than that is being balanced, which moves the cart by many counts. So a
+    cart count that stands through it is frozen. Judged only while a run is under way (an
+    operator may hold the pole up over a cart at rest while ``reset()`` waits), in device time.
+    """
+
+    def __init__(self, hold_us: int, band_rad: float = 0.1):
+        self.hold_us = int(hold_us)
+        self.band_rad = float(band_rad)
+        self.reset()
+
+    def reset(self) -> None:
+        self._cart: int | None = None
+        self._since = 0  # device time from which the count stood and the pole stayed up [us]
+
+    def update(self, tick_us: int, cart_counts: int, theta_rad: float) -> str | None:
+        upright = abs(math.remainder(theta_rad, 2.0 * math.pi)) <= self.band_rad
+        if cart_counts != self._cart or not upright:
+            self._cart, self._since = cart_counts, tick_us
+            return None
+        if tick_us - self._since >= self.hold_us:
+            return (f"cart encoder stuck or disconnected: the pole stayed within "
+                    f"{self.band_rad:g} rad of upright for {(tick_us - self._since) / 1e6:.2f} s "
+                    "and the cart encoder did not change (a pole is not balanced without "
+                    "moving the cart)")
+        return None

@@ -101,6 +101,7 @@ class HardwareOptions:
     max_cart_speed_m_s: float = 5.0
     stuck_window_s: float = 0.25
     stuck_force_n: float = 4.0
+    stuck_balance_s: float = 1.5
     stuck_cart_speed_change_m_s: float = 0.3
     baudrate: int = DEFAULT_BAUDRATE
     handle_signals: bool = True
@@ -129,7 +130,7 @@ class HardwareOptions:
         self._check_timeouts()
         self._check_homing()
         for name in ("max_pole_rate_rad_s", "max_cart_speed_m_s", "stuck_window_s",
-                     "stuck_force_n", "stuck_cart_speed_change_m_s"):
+                     "stuck_force_n", "stuck_cart_speed_change_m_s", "stuck_balance_s"):
             v.positive(name, getattr(self, name))
         v.integer("baudrate", self.baudrate, low=1)
         v.boolean("handle_signals", self.handle_signals)

@@ -10,6 +10,7 @@ import collections
 import hashlib
 import io
 import os
+import re
 import struct
 import subprocess
 import sys
@@ -228,10 +229,35 @@ def test_a_torn_chunk_after_the_header_is_reported_not_allocated(intact, tmp_pat
     path = tmp_path / "torn_first.mcap"
     path.write_bytes(data[: 8 + header_len] + b"\x06" + struct.pack("<Q", 10**9) + b"x" * 64)
     p = _cli("log", "info", str(path))
-    assert p.returncode == 0 and "INCOMPLETE (torn record (opcode 0x06" in p.stdout, p.stderr
+    assert p.returncode == 1 and "INCOMPLETE (torn record (opcode 0x06" in p.stdout, p.stderr
     p = _cli("log", "recover", str(path), str(tmp_path / "out.mcap"))
     assert p.returncode == 0 and "recovered 0 messages" in p.stdout, p.stderr
     assert info(tmp_path / "out.mcap")["complete"]
+
+
+def test_log_info_exits_0_complete_1_incomplete_or_damaged_2_unreadable(intact, tmp_path):
+    """A script can tell: 0 for a complete log, 1 for a cut or damaged one (the lost: line and
+    one damage: line per stretch say what is lost), 2 for a file that is not MCAP."""
+    p = _cli("log", "info", str(intact))
+    assert (p.returncode, p.stderr) == (0, "") and "status:    complete\n" in p.stdout
+    assert "lost:" not in p.stdout and "damage:" not in p.stdout
+    chunks = _chunks(intact)
+    start, end, in_chunk = chunks[len(chunks) // 2]
+    damaged = _damage(intact, tmp_path, (start + end) // 2)
+    p = _cli("log", "info", str(damaged))
+    assert p.returncode == 1 and "status:    DAMAGED (" in p.stdout, p.stderr
+    n = sum(in_chunk.values())
+    assert f"lost:      {n} messages in 1 damaged stretch of " in p.stdout
+    assert len(re.findall(rf"^damage: .* {n} messages lost: ", p.stdout, re.M)) == 1
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(intact.read_bytes()[:end - 10])  # inside the chunk's message indexes
+    p = _cli("log", "info", str(cut))
+    assert p.returncode == 1 and "status:    INCOMPLETE (" in p.stdout, p.stderr
+    assert "\nlost:      " in p.stdout
+    garbage = tmp_path / "garbage.mcap"
+    garbage.write_bytes(os.urandom(1000))
+    p = _cli("log", "info", str(garbage))
+    assert p.returncode == 2 and p.stdout == "" and p.stderr.startswith("ftsmc: error: ")
 
 
 def test_view_refuses_a_cut_log_in_one_line(intact, tmp_path):

@@ -44,6 +44,13 @@ def test_the_exit_code_table_is_the_one_in_the_code():
     assert [int(code) for code, _ in rows] == list(EXIT_CODES)
 
 
+def test_the_log_info_codes_are_stated_under_the_table():
+    """What tests/test_log_damage.py checks ``log info`` does, in README's words."""
+    text = " ".join(_section("Exit codes").split())
+    assert "`.venv/bin/ftsmc log info RUN.mcap` has codes of its own" in text
+    assert "0 complete, 1 INCOMPLETE or DAMAGED" in text and "2 not a readable MCAP file" in text
+
+
 def test_ftsmc_help_prints_the_same_codes():
     proc = subprocess.run([sys.executable, "-m", "ftsmc.cli", "--help"], capture_output=True,
                           text=True, timeout=60, check=True)

@@ -1,7 +1,8 @@
 """The ``log`` and ``view`` subcommands (what a run records about itself is
 :mod:`ftsmc.experiment.run_record`).
 
-``ftsmc log info FILE`` prints channels, counts, duration and metadata of an MCAP log;
+``ftsmc log info FILE`` prints channels, counts, duration and metadata of an MCAP log, and
+exits 0 when it is complete, 1 when it is INCOMPLETE or DAMAGED, 2 when it is unreadable;
 ``ftsmc log recover IN OUT`` turns a cut or damaged log into a valid one (never touching IN,
 and OUT only once the new file is complete);
 ``ftsmc view RUN.mcap [--save OUT.rrd]`` opens the Rerun viewer on a recorded log with the
@@ -31,10 +32,13 @@ def _print(text: str) -> None:
 
 
 def _info(args) -> int:
+    """Exit 0 for a complete log, 1 for an INCOMPLETE or DAMAGED one (its ``lost:`` and
+    ``damage:`` lines say what); an unreadable file raises ConfigError (exit 2)."""
     from ftsmc.io.mcap_info import format_info, info
 
-    _print(format_info(info(args.file)))
-    return 0
+    d = info(args.file)
+    _print(format_info(d))
+    return 0 if d["complete"] else 1
 
 
 def _recover(args) -> int:
@@ -60,7 +64,11 @@ def register(sub) -> None:
     """Add ``log info``, ``log recover`` and ``view`` to the ``ftsmc`` parser."""
     log = sub.add_parser("log", help="inspect or recover MCAP run logs")
     log_sub = log.add_subparsers(dest="log_command", required=True)
-    info = log_sub.add_parser("info", help="channels, counts, duration and metadata")
+    info = log_sub.add_parser(
+        "info", help="channels, counts, duration and metadata",
+        description="Channels, counts, duration and metadata of an MCAP log. Exit status: 0 "
+                    "complete, 1 INCOMPLETE or DAMAGED (the lost: and damage: lines say what "
+                    "is lost), 2 not a readable MCAP file.")
     info.add_argument("file")
     info.set_defaults(func=_info)
     rec = log_sub.add_parser("recover", help="turn a truncated log into a valid one")

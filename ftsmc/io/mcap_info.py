@@ -17,7 +17,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 
 from .mcap_scan import Damage, Scan, scan
 
-__all__ = ["format_info", "info", "status_of"]
+__all__ = ["format_info", "info", "lost_summary", "status_of"]
 
 
 def status_of(s: Scan) -> tuple[str, str]:
@@ -114,6 +114,19 @@ def _span(d: Mapping[str, Any]) -> str:
     return f"{d['start_s']:.3f} .. {d['end_s']:.3f} s"
 
 
+def lost_summary(d: Mapping[str, Any]) -> str:
+    """What an incomplete or damaged log lost, in one line (``ftsmc log info``'s ``lost:``)."""
+    stretches = d["damage"]
+    if not stretches:  # ended without a footer, or a summary that disagrees with the data
+        return f"no message the scan could count ({d['stopped_at']})"
+    known = [g["messages"] for g in stretches if g["messages"] is not None]
+    count = f"{sum(known)} messages" if len(known) == len(stretches) else \
+        f"at least {sum(known)} messages" if known else "an unknown number of messages"
+    n = len(stretches)
+    return (f"{count} in {n} damaged stretch{'es' if n > 1 else ''} of "
+            f"{sum(g['bytes'] for g in stretches)} bytes")
+
+
 def format_info(path_or_info: str | os.PathLike | Mapping[str, Any]) -> str:
     """Printable summary of :func:`info` (``ftsmc log info FILE``)."""
     d = path_or_info if isinstance(path_or_info, Mapping) else info(path_or_info)
@@ -128,6 +141,8 @@ def format_info(path_or_info: str | os.PathLike | Mapping[str, Any]) -> str:
         "duration:  " + ("-" if dur is None else f"{dur:.3f} s ({d['start_s']:.3f} .. "
                                                  f"{d['end_s']:.3f} s)"),
     ]
+    if not d["complete"]:
+        lines.append(f"lost:      {lost_summary(d)}")
     for g in d["damage"]:
         lost = "messages lost unknown" if g["messages"] is None else f"{g['messages']} " \
             "messages lost"

@@ -260,6 +260,38 @@ def test_log_info_exits_0_complete_1_incomplete_or_damaged_2_unreadable(intact, 
     assert p.returncode == 2 and p.stdout == "" and p.stderr.startswith("ftsmc: error: ")
 
 
+def test_one_flipped_bit_in_a_finished_log_costs_at_most_its_chunk(tmp_path):
+    """A finished, compacted log (as ``ftsmc run`` leaves it) is chunks of at most CHUNK_BYTES
+    behind a first chunk of their own: a bit flipped in any chunk loses exactly that chunk's
+    messages, and a 20 s log keeps at least 95 % of them (``scripts/log_bitflip_study.py``
+    measures it over random bits of real runs)."""
+    from ftsmc.io.mcap_log import CHUNK_BYTES
+
+    log = tmp_path / "run.mcap"
+    write_run(log, synthetic_rows(20.0), [(0.5, "mode", "swing_up -> balance")], compact=True)
+    chunks = _chunks(log)
+    with open(log, "rb") as f:
+        indexes = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) > 20 and max(c.uncompressed_size for c in indexes) <= CHUNK_BYTES
+    record_end = {c.chunk_start_offset: c.chunk_start_offset + c.chunk_length for c in indexes}
+    data = log.read_bytes()
+    original = _content(data)["messages"]
+    total = sum(original.values())
+    rng = np.random.default_rng(7)
+    for k in rng.choice(len(chunks), 6, replace=False):
+        start, end, lost = chunks[k]
+        offset = int(rng.integers(start + 9 + 40, end))  # past the chunk's lengths
+        damaged = tmp_path / "flipped.mcap"
+        damaged.write_bytes(data[:offset] + bytes([data[offset] ^ 0x10]) + data[offset + 1:])
+        fixed = tmp_path / "fixed.mcap"
+        recover(damaged, fixed)
+        got = _content(fixed.read_bytes())["messages"]
+        assert not got - original
+        in_chunk = offset < record_end[start]  # else in its message indexes: nothing lost
+        assert total - sum(got.values()) == (sum(lost.values()) if in_chunk else 0), k
+        assert sum(got.values()) >= 0.95 * total
+
+
 def test_view_refuses_a_cut_log_in_one_line(intact, tmp_path):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(intact.read_bytes()[: intact.stat().st_size // 2])

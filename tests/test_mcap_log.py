@@ -8,6 +8,7 @@ excitation, integrated with a 1 ms step.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import json
 import math
 import os
@@ -286,14 +287,24 @@ def test_metadata_and_attachment_make_the_log_self_describing(tmp_path):
     assert max(spans) <= 0.1
 
 
-def test_compaction_keeps_every_record_in_few_chunks(tmp_path):
+def test_compaction_keeps_every_record_in_few_bounded_chunks(tmp_path):
+    """The 0.1 s chunks merged in order into as few chunks of at most CHUNK_BYTES as fit, the
+    first (definitions and URDF) on its own; every record kept."""
+    from ftsmc.io.mcap_log import CHUNK_BYTES
+
     rows = synthetic_rows(3.0)
     events = [(0.5, "safety_clamp", "x"), (2.0, "mode", "y")]
     plain, packed = tmp_path / "plain.mcap", tmp_path / "packed.mcap"
     write_run(plain, rows, events)
     write_run(packed, rows, events, compact=True)
     a, b = info(plain), info(packed)
-    assert b["complete"] and b["chunk_count"] < a["chunk_count"] // 10
+    with open(plain, "rb") as f:
+        before = [c.uncompressed_size for c in make_reader(f).get_summary().chunk_indexes]
+    with open(packed, "rb") as f:
+        after = [c.uncompressed_size for c in make_reader(f).get_summary().chunk_indexes]
+    assert after[0] == before[0] and sum(after) == sum(before)
+    assert max(after) <= CHUNK_BYTES < min(x + y for x, y in itertools.pairwise(after[1:]))
+    assert b["complete"] and len(after) == b["chunk_count"] < a["chunk_count"] // 5
     assert b["chunks_verified"] == b["chunk_count"]
     assert b["channels"] == a["channels"] and b["attachments"] == a["attachments"]
     # The two files were written one after the other: only their creation second may differ.
@@ -556,7 +567,7 @@ def test_time_based_chunks_bound_what_a_kill_loses(tmp_path):
 def test_rosbags_decodes_every_message_and_reads_the_qos(tmp_path, store_name, compact):
     """rosbags (an independent reader) decodes every message with its own typestore (types it
     lacks registered from the log's schemas) and parses each channel's offered QoS, in the
-    0.1 s chunks of a run and in the one compacted chunk ``ftsmc run`` leaves."""
+    0.1 s chunks of a run and in the few compacted chunks ``ftsmc run`` leaves."""
     from rosbags.interfaces import QosDurability, QosReliability
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
@@ -564,7 +575,7 @@ def test_rosbags_decodes_every_message_and_reads_the_qos(tmp_path, store_name, c
     rows = synthetic_rows(1.0)
     path = tmp_path / "run.mcap"
     write_run(path, rows, [(0.5, "mode", "swing_up -> balance")], compact=compact)
-    assert (info(path)["chunk_count"] == 1) == compact
+    assert (info(path)["chunk_count"] <= 3) == compact  # 11 of 0.1 s, or 3 of <= 1 MiB
     store = get_typestore(getattr(Stores, store_name))
     counts: dict[str, int] = {}
     with Reader(path) as reader:

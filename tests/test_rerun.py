@@ -31,6 +31,7 @@ from test_mcap_log import FIELDS, run_info, synthetic_rows, write_run  # noqa: E
 
 from ftsmc.io.blueprint import figure_series  # noqa: E402
 from ftsmc.io.mcap_info import info  # noqa: E402
+from ftsmc.io.mcap_log import CHUNK_BYTES  # noqa: E402
 from ftsmc.io.rerun_live import RerunSink, rerun_binary, wait_for_port  # noqa: E402
 from ftsmc.io.rerun_view import read_controller, view  # noqa: E402
 
@@ -48,6 +49,16 @@ URDF_VISUALS = {
 CHUNK_LINE = re.compile(
     r"^Chunk\(\S+\) with ([\d\s,]+) rows \(.*?\) - (\S+) - data columns: \[(.*)\]"
 )
+
+
+def _chunk_sizes(path: Path) -> list[int]:
+    """Uncompressed size of every chunk of a finished log, in file order [bytes]."""
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+    return [c.uncompressed_size for c in
+            sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset)]
 
 
 def rerun(*args: str, timeout: float = 120) -> str:
@@ -416,7 +427,9 @@ def test_real_viewer_shows_the_cart_pole_of_a_plain_mcap(swingup_log, tmp_path):
     heuristic 3D view draws the model, posed by ``/tf``: hanging below the cart at t = 0,
     balanced above it at t = 19 s. The deadline only bounds the test (measured: well under a
     minute on a loaded 2-core machine, ``docs/logging.md``)."""
-    assert info(swingup_log)["chunk_count"] == 1  # compacted as `ftsmc run` writes it
+    # Compacted as `ftsmc run` writes it: bounded chunks, the URDF's first chunk on its own.
+    sizes = _chunk_sizes(swingup_log)
+    assert len(sizes) > 10 and max(sizes) <= CHUNK_BYTES and sizes[0] < 16 << 10, sizes
     with _stock_viewer(swingup_log, tmp_path / "viewer.log") as viewer:
         waited = _wait_for_the_model(viewer, deadline_s=240.0)
         print(f"cart-pole drawn {waited:.1f} s after the viewer started")
@@ -425,15 +438,18 @@ def test_real_viewer_shows_the_cart_pole_of_a_plain_mcap(swingup_log, tmp_path):
     assert upright is not None and upright < -10.0, upright
 
 
-def test_rerun_imports_the_model_last_after_one_data_chunk_per_entity(tmp_path):
-    """Why compaction makes large chunks: Rerun's MCAP importer sends the URDF geometry after
-    every other chunk it makes (its decoders each go through the whole file, then the URDF is
-    extracted), one Rerun chunk per entity and MCAP chunk; the viewer ingests at least one
-    such chunk a frame. A default-length log (20 s at 1 kHz) is one MCAP chunk, so the model
-    comes after one data chunk per entity whatever the length, up to the chunk size."""
+def test_rerun_imports_the_model_last_after_one_data_chunk_per_entity_and_mcap_chunk(tmp_path):
+    """What compaction trades: Rerun's MCAP importer sends the URDF geometry after every other
+    chunk it makes (its decoders each go through the whole file, then the URDF is extracted),
+    one Rerun chunk per entity and MCAP chunk, wherever the URDF sits in the file; the viewer
+    ingests at least one such chunk a frame. A default-length log (20 s at 1 kHz) is a first
+    chunk of its own (definitions and URDF) and chunks of at most CHUNK_BYTES, so what comes
+    ahead of the model is bounded by the number of those chunks times the entities."""
     log = tmp_path / "long.mcap"
     write_run(log, synthetic_rows(20.0), EVENTS, compact=True)
-    assert info(log)["chunk_count"] == 1
+    sizes = _chunk_sizes(log)
+    assert max(sizes) <= CHUNK_BYTES and sizes[0] < 16 << 10
+    assert len(sizes) == info(log)["chunk_count"] <= 2 + sum(sizes) // (CHUNK_BYTES * 9 // 10)
     rrd = tmp_path / "long.rrd"
     rerun("mcap", "convert", str(log), "-o", str(rrd))
     order = [(m.group(2), int(re.sub(r"\D", "", m.group(1))))
@@ -441,9 +457,9 @@ def test_rerun_imports_the_model_last_after_one_data_chunk_per_entity(tmp_path):
     model = [i for i, (entity, _) in enumerate(order) if entity.startswith("/cart_pendulum")]
     data = [i for i, (_, rows) in enumerate(order) if rows > 1]
     assert len(model) >= len(URDF_VISUALS) and min(model) > max(data)
-    data_entities = [order[i][0] for i in data]
-    assert len(data_entities) == len(set(data_entities)) <= 12, data_entities
-    assert min(model) <= 30, order[: min(model)]
+    per_entity = collections.Counter(order[i][0] for i in data)
+    assert len(per_entity) <= 12 and max(per_entity.values()) <= len(sizes), per_entity
+    assert min(model) <= 12 * len(sizes), order[: min(model)]
 
 
 @pytest.mark.slow

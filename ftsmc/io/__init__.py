@@ -320,7 +320,8 @@ def make_sink(
     if mcap is not None:
         from .mcap_log import McapSink
 
-        # Compacted at finish: plain Rerun imports a log of few large chunks much sooner.
+        # Compacted at finish into chunks of at most 1 MiB: fewer chunks for plain Rerun to
+        # import, and one damaged byte still costs one chunk.
         sinks.append(McapSink(mcap, log_rate_hz=log_rate_hz, time_base=time_base, compact=True))
     rerun_modes = [
         ("spawn", {}) if rerun_spawn else None,

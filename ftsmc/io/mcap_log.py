@@ -26,12 +26,14 @@ Metadata records ``run``, ``config``, ``gains``, ``dependencies`` (written at st
 (``run.rerun_command``); the model XML is attached as ``model.xml``.
 
 Cost and crash safety. ``log_row`` appends the row to a list (a fraction of a microsecond).
-Once ``chunk_period_s`` (0.1 s) of simulation time or of wall time has passed, the queued
-rows are encoded in a few vectorised numpy operations (:mod:`ftsmc.io.mcap_rows`), compressed
-and written as one chunk, with its CRC-32 and its message indexes, and the file is flushed.
-A run killed with SIGKILL loses at most the rows of the chunk in progress (0.1 s);
-:func:`~ftsmc.io.mcap_recover.recover` turns such a file into a valid one. ``finish`` writes
-the summary (statistics, chunk, attachment and metadata indexes) that makes the file seekable.
+Once ``chunk_period_s`` (0.1 s) of simulation time or of wall time has passed (or the rows fill
+:data:`CHUNK_BYTES`, 1 MiB), the queued rows are encoded in a few vectorised numpy operations
+(:mod:`ftsmc.io.mcap_rows`), compressed and written as one chunk, with its CRC-32 and its
+message indexes, and the file is flushed. A run killed with SIGKILL loses at most the rows of
+the chunk in progress (0.1 s); :func:`~ftsmc.io.mcap_recover.recover` turns such a file into a
+valid one. ``finish`` writes the summary (statistics, chunk, attachment and metadata indexes)
+that makes the file seekable; with ``compact=True`` it then merges the chunks into chunks of at
+most :data:`CHUNK_BYTES`, so one damaged byte of a finished log costs at most one chunk too.
 Reading, checking and repairing logs live in :mod:`ftsmc.io.mcap_scan`,
 :mod:`ftsmc.io.mcap_info` and :mod:`ftsmc.io.mcap_recover`.
 """
@@ -98,9 +100,13 @@ __all__ = ["McapSink", "format_info", "info", "recover"]
 WARN_EVENTS = ("safety", "limit", "clamp", "stop", "fault")
 TIME_BASES = ("sim", "wall")
 
-#: Uncompressed size a compacted chunk grows to [bytes] (``McapSink(compact=True)``): one
-#: chunk for a 20 s run at 1 kHz (about 23 MiB), and a bounded chunk for a reader of a long one.
-COMPACT_CHUNK_BYTES = 32 << 20
+#: Most uncompressed bytes of rows a chunk holds [bytes], while the log is written and after
+#: :meth:`McapSink.finish` compacts it: 1 MiB, the ``mcap`` package writer's default
+#: ``chunk_size`` (about 0.9 s of a cart-pole run at 1 kHz). One damaged byte costs at most one
+#: chunk: at most about 4 % of a 20 s log's messages, 0.7 % of a 120 s one's.
+CHUNK_BYTES = 1 << 20
+#: The earlier name of :data:`CHUNK_BYTES` (the size compaction merges chunks up to).
+COMPACT_CHUNK_BYTES = CHUNK_BYTES
 
 _CHUNK_HDR = struct.Struct("<BQQQQI")
 _MSG_INDEX_HDR = struct.Struct("<BQHI")
@@ -115,7 +121,8 @@ class McapSink:
         Output file; its folder is created. An existing file is replaced.
     chunk_period_s : float
         The rows are encoded, compressed and written as one chunk once this much simulation
-        time or wall time has passed since the last chunk [s]: what a SIGKILL can lose.
+        time or wall time has passed since the last chunk [s], or once they fill
+        :data:`CHUNK_BYTES` uncompressed: what a SIGKILL can lose.
         Each chunk costs a pause of the calling loop of about 2-3 us per row it holds
         (0.2-0.3 ms for 0.1 s at 1 kHz); longer chunks compress a little better.
     compression : {"lz4", "zstd", "none"}
@@ -128,17 +135,17 @@ class McapSink:
         Message times since ``t = 0`` (``"sim"``) or since the Unix epoch, ``t = 0`` at the
         wall-clock time :meth:`start` ran (``"wall"``; ROS 2 tools then show the real date).
     compact : bool
-        Once the summary is written, rewrite the finished file with chunks of about
-        :data:`COMPACT_CHUNK_BYTES` (32 MiB uncompressed: the whole of a 20 s run at 1 kHz;
-        merged from the 0.1 s chunks, without decoding a message; written to a temporary
-        file and renamed over the log). Why: Rerun's importer turns every MCAP chunk into one
-        Rerun chunk per entity and sends the URDF model last, after every other decoder has
-        been through the whole file; its viewer ingests at least one of those a frame and at
-        most about 10 ms of them, so the fewer the chunks ahead of the model, the fewer frames
-        until plain ``rerun RUN.mcap`` draws it (``docs/logging.md``, "Compaction"). The 0.1 s
-        chunks are what bounds the loss of a killed run, and a run killed while compacting
-        keeps its uncompacted, finished log. Costs about 10 us per logged row at finish (a
-        one-off pause after the loop); ``ftsmc run`` turns it on (:func:`ftsmc.io.make_sink`).
+        Once the summary is written, rewrite the finished file with its 0.1 s chunks merged
+        into chunks of at most :data:`CHUNK_BYTES` (1 MiB uncompressed, about 0.9 s at 1 kHz;
+        without decoding a message; written to a temporary file and renamed over the log),
+        the first chunk (schemas, channels and the URDF on ``/robot_description``) kept on
+        its own. Why: Rerun's importer turns every MCAP chunk into one Rerun chunk per entity
+        and its viewer ingests at least one of those a frame, so fewer chunks mean fewer
+        frames until plain ``rerun RUN.mcap`` has the whole log and draws the model
+        (``docs/logging.md``, "Compaction"), while chunks of bounded size keep the loss from
+        one damaged byte at one chunk. A run killed while compacting keeps its uncompacted,
+        finished log. Costs about 10 us per logged row at finish (a one-off pause after the
+        loop); ``ftsmc run`` turns it on (:func:`ftsmc.io.make_sink`).
     controller_state : bool
         Also log ``/controller/state`` (every field as a named field of its own message type,
         for Foxglove, rosbags and ``ros2 bag``).
@@ -211,6 +218,8 @@ class McapSink:
             run_info.geometry.pivot_offset_m if cart else None,
             state_topic=CONTROLLER_STATE_TOPIC if self._named_state() else None,
         )
+        # Rows that fill a chunk of CHUNK_BYTES (events, a few a run, come on top).
+        self._chunk_rows = max(1, CHUNK_BYTES // self._encoder.row_size)
         # Schemas and channels go into the first chunk, under its CRC (records outside chunks
         # have none), with the URDF; written and flushed now, so a reader of a file cut short
         # knows every channel before the first row.
@@ -305,7 +314,8 @@ class McapSink:
             # The next period starts on the grid k / rate, so drift never accumulates.
             self._next_log_t = (math.floor(t * self.log_rate_hz + 1e-9) + 1) / self.log_rate_hz
         self._rows.append(tuple(row))
-        if t >= self._next_chunk_t or time.monotonic() >= self._next_chunk_wall:
+        if (t >= self._next_chunk_t or time.monotonic() >= self._next_chunk_wall
+                or len(self._rows) >= self._chunk_rows):
             # Written on this thread, in one pass: a writer thread would gain nothing in
             # CPython, as its GIL-holding stretches stall the loop and the loop's keeps the
             # writer waiting up to the interpreter's switch interval (5 ms) each time it
@@ -517,12 +527,18 @@ class McapSink:
             self._t_min, self._t_max = None, 0
             self._write(MAGIC)
             self._write(record_bytes(Header(PROFILE, _library())))
+            # The first chunk (definitions and URDF) stays on its own; the others are merged
+            # in order while the merged chunk stays within target_bytes.
+            if chunks:
+                self._write_merged([_read_chunk(src, chunks[0])])
             group: list = []
-            for ci in chunks:
-                group.append(_read_chunk(src, ci))
-                if sum(len(d) for d, _ in group) >= target_bytes:
+            size = 0
+            for ci in chunks[1:]:
+                if group and size + ci.uncompressed_size > target_bytes:
                     self._write_merged(group)
-                    group = []
+                    group, size = [], 0
+                group.append(_read_chunk(src, ci))
+                size += ci.uncompressed_size
             if group:
                 self._write_merged(group)
             for kind, args in others:

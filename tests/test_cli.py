@@ -1,6 +1,8 @@
 """The ``ftsmc`` command line and the runnable examples in ``scripts/``."""
 
 import json
+import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -192,7 +194,40 @@ def test_a_second_run_into_a_folder_in_use_fails_at_once_with_one_line(tmp_path,
                      "--out", str(tmp_path / "busy"), "--overwrite"])
         err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "no other run is writing to" in err[0]
-    assert sorted(p.name for p in (tmp_path / "busy").iterdir()) == [".ftsmc-run.lock"]
+    # The refused run wrote nothing, and the holder's lock went with it.
+    assert sorted(p.name for p in (tmp_path / "busy").iterdir()) == []
+
+
+@pytest.mark.parametrize(("umask", "mode"), [(0o022, 0o644), (0o027, 0o640)])
+def test_outputs_follow_the_users_umask_and_leave_no_lock_behind(tmp_path, umask, mode):
+    """A lab machine's other users can read a run (0644 under the usual umask 022), its
+    recovered log too, and a finished output folder holds the run's files and nothing else."""
+    from ftsmc.experiment.session import OUTPUT_FILES
+
+    previous = os.umask(umask)
+    try:
+        out = tmp_path / "out"
+        assert main(["run", "pendulum", "--duration", "0.3", "--no-progress",
+                     "--out", str(out)]) == 0
+        assert main(["log", "recover", str(out / "run.mcap"), str(tmp_path / "fixed.mcap")]) == 0
+    finally:
+        os.umask(previous)
+    assert sorted(p.name for p in out.iterdir()) == sorted(OUTPUT_FILES)
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode)
+             for p in [*out.iterdir(), tmp_path / "fixed.mcap"]}
+    assert modes == dict.fromkeys([*OUTPUT_FILES, "fixed.mcap"], mode)
+
+
+def test_the_lock_of_a_killed_run_is_taken_over_and_removed(tmp_path):
+    from ftsmc.experiment.session import LOCK_FILE, OutputFolder
+
+    (tmp_path / LOCK_FILE).write_text("")  # what a SIGKILLed run leaves
+    assert main(["run", "vdp", "--duration", "0.2", "--no-progress", "--out", str(tmp_path)]) == 0
+    assert LOCK_FILE not in {p.name for p in tmp_path.iterdir()}
+    # The folder's lock is the file its path names, whoever removed an earlier one.
+    with OutputFolder(tmp_path / "again") as folder:
+        assert os.path.samestat(os.fstat(folder._fd), os.stat(tmp_path / "again" / LOCK_FILE))
+    assert not (tmp_path / "again" / LOCK_FILE).exists()
 
 
 @pytest.mark.parametrize(("args", "message"), [

@@ -30,7 +30,8 @@ __all__ = ["OUTPUT_FILES", "OutputFolder", "RunRequest", "SessionOutcome", "run_
 
 #: Files a run writes into its output folder (``--overwrite`` replaces them).
 OUTPUT_FILES = ("run.mcap", "summary.json", "scenario.json")
-#: Lock file a running run holds in its output folder (left in place: see OutputFolder).
+#: Lock file a running run holds in its output folder (removed when the run ends: see
+#: OutputFolder).
 LOCK_FILE = ".ftsmc-run.lock"
 #: Where runs go unless ``out`` is given (``runs/<scenario name>``).
 DEFAULT_ROOT = Path("runs")
@@ -113,8 +114,11 @@ class OutputFolder:
     exclusive ``flock`` on :data:`LOCK_FILE` keeps a second run out while this one writes (the
     second fails at once with a :class:`~ftsmc.errors.ConfigError`). A folder that already holds
     files is refused unless ``overwrite``; then the files of :data:`OUTPUT_FILES` are removed
-    first, so no stale result sits beside the new one. The lock file stays (removing it would
-    let a third run lock a new file while a second waits on the old one).
+    first, so no stale result sits beside the new one. The lock file is removed, still locked,
+    when the run ends, so a finished folder holds only the run's files; a run that locked a
+    file another run has since removed sees that the path no longer names it and locks afresh
+    (the usual lock-then-check of ``flock`` lock files), so two runs never both hold the
+    folder. Only a killed run leaves the lock file behind (empty; the next run takes it).
     """
 
     def __init__(self, path: Path, overwrite: bool = False):
@@ -126,25 +130,38 @@ class OutputFolder:
         path = self.path
         if path.exists() and not path.is_dir():
             raise ConfigError("--out", "a folder (this path is a file)", str(path))
-        try:
-            path.mkdir(parents=True, exist_ok=True)
-            fd = os.open(path / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as exc:
-            raise ConfigError("--out", f"a folder this user can write ({exc.strerror})",
-                              str(path)) from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            raise ConfigError("--out", "a folder no other run is writing to (another ftsmc run "
-                              "holds it)", str(path)) from None
-        self._fd = fd
+        self._fd = self._lock(path)
         try:
             self._claim()
         except BaseException:
             self.__exit__(None, None, None)
             raise
         return self
+
+    @staticmethod
+    def _lock(path: Path) -> int:
+        """An exclusive lock on ``path / LOCK_FILE``, the file that path names now."""
+        lock = path / LOCK_FILE
+        while True:
+            try:
+                path.mkdir(parents=True, exist_ok=True)
+                fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)  # the user's umask applies
+            except OSError as exc:
+                raise ConfigError("--out", f"a folder this user can write ({exc.strerror})",
+                                  str(path)) from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                raise ConfigError("--out", "a folder no other run is writing to (another ftsmc "
+                                  "run holds it)", str(path)) from None
+            try:
+                same = os.path.samestat(os.fstat(fd), os.stat(lock))
+            except FileNotFoundError:  # the run that held it removed it as it ended
+                same = False
+            if same:
+                return fd
+            os.close(fd)
 
     def _claim(self) -> None:
         present = sorted(p.name for p in self.path.iterdir() if p.name != LOCK_FILE)
@@ -158,6 +175,8 @@ class OutputFolder:
 
     def __exit__(self, *exc) -> None:
         if self._fd is not None:
+            with contextlib.suppress(FileNotFoundError):
+                (self.path / LOCK_FILE).unlink()  # while still holding it
             os.close(self._fd)  # releases the lock
             self._fd = None
 

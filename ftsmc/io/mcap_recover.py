@@ -68,16 +68,34 @@ def _same_file(a: Path, b: Path) -> bool:
         return False
 
 
+def _umask() -> int:
+    """The process's umask, read without changing it where Linux says it (``/proc``)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError):
+        pass
+    mask = os.umask(0o022)  # elsewhere: set and restore, as the standard library does
+    os.umask(mask)
+    return mask
+
+
 @contextlib.contextmanager
 def atomic_output(path: str | os.PathLike, name: str = "OUT"):
     """Open a temporary file next to ``path`` for binary writing; rename it over ``path``
-    when the block ends normally, delete it otherwise (``path`` is then untouched)."""
+    when the block ends normally, delete it otherwise (``path`` is then untouched). The file
+    gets the user's umask, as a plain ``open`` would give it (0644 under umask 022)."""
     out = Path(path)
     if out.is_dir():
         raise ConfigError(name, "a file path, not a folder", str(out))
     out.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".partial")
     try:
+        # mkstemp makes the file private (0600); the output gets the mode a plain open()
+        # would give it, from the user's umask (0644 under the usual 022).
+        os.fchmod(fd, 0o666 & ~_umask())
         with os.fdopen(fd, "wb") as f:
             yield f
             f.flush()

@@ -253,6 +253,10 @@ class ReducedPendulumPlant(_AnalyticPlant):
     """
 
     _observation_names = CART_POLE_OBSERVATIONS
+    #: Eq. (42) has no cart: ``x`` and ``x_dot`` are the frictionless cart equation's
+    #: bookkeeping, so a run's summary leaves out cart metrics (``max_abs_x_m``,
+    #: ``rail_margin_m``) unless a finite ``soft_rail_limit_m`` makes ``x`` matter.
+    has_cart = False
 
     def __init__(self, theta0: float = 0.5, theta_dot0: float = -1.0, x0: float = 0.0,
                  x_dot0: float = 0.0, disturbance="paper-pendulum", cart_mass_kg: float = 1.0,

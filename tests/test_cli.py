@@ -230,6 +230,49 @@ def test_the_lock_of_a_killed_run_is_taken_over_and_removed(tmp_path):
     assert not (tmp_path / "again" / LOCK_FILE).exists()
 
 
+def test_a_warning_during_a_run_is_one_plain_line(tmp_path, capsys, monkeypatch):
+    """A plant's notice (as the hardware adapter's shadow-run warning, raised in reset) reaches
+    the user as ``ftsmc: MESSAGE``, one line, without Python's file, line and category."""
+    import warnings
+
+    from ftsmc.envs.analytic import ReducedPendulumPlant
+
+    reset = ReducedPendulumPlant.reset
+
+    def noisy_reset(self):
+        warnings.warn("HardwareCartPendulum: arm=False, a shadow run: the motor is never\n"
+                      "armed and no command is sent", stacklevel=2)
+        warnings.warn("overflow in a library", RuntimeWarning, stacklevel=2)
+        return reset(self)
+
+    monkeypatch.setattr(ReducedPendulumPlant, "reset", noisy_reset)
+    assert main(["run", "pendulum", "--duration", "0.2", "--no-progress", "--no-log",
+                 "--out", str(tmp_path)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["ftsmc: HardwareCartPendulum: arm=False, a shadow run: the motor is never "
+                   "armed and no command is sent",
+                   "ftsmc: RuntimeWarning: overflow in a library"]
+    assert warnings.showwarning is not None and "cli" not in warnings.showwarning.__module__
+
+
+@pytest.mark.parametrize(("scenario", "sets", "cart_metrics"), [
+    ("pendulum", [], set()),  # Eq. (42): no cart, unlimited rail
+    ("pendulum", ["plant_options.soft_rail_limit_m=1000"], {"max_abs_x_m", "rail_margin_m"}),
+    ("paper-track", [], {"max_abs_x_m"}),  # a MuJoCo cart on an unlimited rail
+    ("balance", [], {"max_abs_x_m", "rail_margin_m"}),
+])
+def test_metrics_that_do_not_apply_to_the_plant_are_omitted(tmp_path, capsys, scenario, sets,
+                                                            cart_metrics):
+    args = ["run", scenario, "--duration", "0.3", "--no-progress", "--no-log",
+            "--set", "task=none", "--out", str(tmp_path)]
+    assert main([*args, *(a for s in sets for a in ("--set", s))]) == 0
+    printed = {line.split()[0] for line in capsys.readouterr().out.splitlines() if line}
+    summary = _strict_json(tmp_path / "summary.json")
+    for metrics in (printed, set(summary)):
+        assert metrics & {"max_abs_x_m", "rail_margin_m"} == cart_metrics
+    assert all(summary[m] is not None and summary[m] < 1e3 for m in cart_metrics), summary
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["run", "vdp", "--backend", "hardware", "--port", "/dev/null"],
      "scenario.plant must satisfy a cart-pendulum rig scenario"),

@@ -131,6 +131,29 @@ def _sigterm_raises():
     return sigterm_guard()
 
 
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """``warnings.showwarning`` of the command line: one line ``ftsmc: MESSAGE`` (a category
+    other than UserWarning named before it), without Python's file and line."""
+    text = " ".join(str(message).split())
+    if category is not None and category is not UserWarning:
+        text = f"{category.__name__}: {text}"
+    try:
+        print(f"ftsmc: {text}", file=sys.stderr if file is None else file)
+    except (OSError, ValueError):  # stderr closed: a notice is not worth failing the command
+        pass
+
+
+@contextlib.contextmanager
+def _plain_warnings():
+    """Python warnings (a shadow run's notice, a library's) as one plain line each while a
+    command runs; the previous hook comes back after it (tests call ``main`` in-process)."""
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.showwarning = _show_warning
+        yield
+
+
 def _fail(prefix: str, message: str, code: int) -> int:
     # One line, whatever the message holds.
     print(f"ftsmc: {prefix}{' '.join(str(message).split())}", file=sys.stderr)
@@ -141,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        with _sigterm_raises():
+        with _sigterm_raises(), _plain_warnings():
             return args.func(args)
     except MissingExtraError as exc:
         return _fail("", str(exc), EXIT_USAGE)

@@ -91,7 +91,7 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
                        soft_rail_limit_m=guard.soft_rail_limit_m
                        if guard is not None else math.inf,
                        segment_samples=BOUNDED_SEGMENT if isinstance(env, RealTimePlant)
-                       else None)
+                       else None, has_cart=getattr(env, "has_cart", True))
     for sink in sinks:
         sink.start(layout.fields, run_info)
     buffer = _RowBuffer(len(layout.fields), scorer, keep_rows)
@@ -375,15 +375,17 @@ class _EventWatcher:
 
 def cart_pole_summary(result: RunResult, env) -> dict[str, Any]:
     """Cart-pendulum extras of a recorded run: swing-up time, cart excursion, rail margin,
-    supervisor switches.
+    supervisor switches (the cart's only where they apply: see
+    :class:`~ftsmc.experiment.scoring.RunScorer`'s ``has_cart``).
 
     ``swingup_time_s`` is the first instant after which ``|theta| < UPRIGHT_RAD`` (wrapped)
     holds until the end of the run (``inf`` if it never settles there); ``rail_margin_m`` is the
-    soft rail limit minus the largest ``|x|`` (``inf`` on an unlimited rail).
+    soft rail limit minus the largest ``|x|`` (absent on an unlimited rail).
     """
     guard = env.guard if isinstance(env, GuardedPlant) else None
     scorer = RunScorer(result.fields, ("theta", "theta_dot"), "force_n",
-                       soft_rail_limit_m=guard.soft_rail_limit_m if guard else math.inf)
+                       soft_rail_limit_m=guard.soft_rail_limit_m if guard else math.inf,
+                       has_cart=getattr(env, "has_cart", True))
     scorer.add(result.data)
     return scorer.cart_pole_summary()
 

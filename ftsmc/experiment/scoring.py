@@ -40,6 +40,10 @@ class RunScorer:
         its reference on the circle.
     command : name of the applied-command column (``force_n`` or ``u``).
     soft_rail_limit_m : the guard's soft rail limit [m] (``inf`` = none), for ``rail_margin_m``.
+    has_cart : whether the plant has a cart whose excursion means something (the plant's
+        ``has_cart``, True unless it says otherwise: the analytic Eq. (42) pendulum's cart is
+        only bookkeeping). The cart metrics appear only where they apply: ``max_abs_x_m``
+        with a cart or a finite rail limit, ``rail_margin_m`` with a finite rail limit.
     reaching_band : band of the reaching time of ``s``.
     segment_samples : ``None`` (the exact whole-record chattering share) or the segment length
         that bounds the scorer's memory (:class:`ftsmc.running_metrics.RunningSummary`).
@@ -47,7 +51,7 @@ class RunScorer:
 
     def __init__(self, fields: tuple[str, ...], state_keys: tuple[str, str], command: str, *,
                  soft_rail_limit_m: float = math.inf, reaching_band: float = REACHING_BAND,
-                 segment_samples: int | None = None):
+                 segment_samples: int | None = None, has_cart: bool = True):
         index = {name: i for i, name in enumerate(fields)}
         self._x1, self._x2 = index[state_keys[0]], index[state_keys[1]]
         self._angle = state_keys[0] == "theta"
@@ -58,6 +62,7 @@ class RunScorer:
         self._theta, self._x = index.get("theta"), index.get("x")
         self._mode = index.get("mode")
         self.soft_rail_limit_m = soft_rail_limit_m
+        self.has_cart = bool(has_cart)
         self.metrics = RunningSummary(reaching_band=reaching_band, isv_method="zoh",
                                       segment_samples=segment_samples)
         self.rows = 0
@@ -180,7 +185,8 @@ class RunScorer:
         return out
 
     def cart_pole_summary(self) -> dict[str, Any]:
-        """Swing-up time, cart excursion, rail margin, supervisor switches (cart-pole runs)."""
+        """Swing-up time, supervisor switches and, where they apply, cart excursion and rail
+        margin (cart-pole runs; see ``has_cart``)."""
         if self._theta is None or self.rows == 0:
             return {}
         swingup = self._swingup
@@ -188,9 +194,12 @@ class RunScorer:
                "upright_held_s": self._t_last - swingup if math.isfinite(swingup) else 0.0,
                "upright_at_end": self._upright_now,
                "upright_first_s": self._upright_first,
-               "upright_lost_s": math.nan if self._upright_now else self._upright_lost,
-               "max_abs_x_m": self._max_abs_x,
-               "rail_margin_m": self.soft_rail_limit_m - self._max_abs_x}
+               "upright_lost_s": math.nan if self._upright_now else self._upright_lost}
+        rail = math.isfinite(self.soft_rail_limit_m)
+        if self.has_cart or rail:
+            out["max_abs_x_m"] = self._max_abs_x
+        if rail:
+            out["rail_margin_m"] = self.soft_rail_limit_m - self._max_abs_x
         if self._mode is not None:
             out["first_catch_time_s"] = self._first_catch
             out["mode_switches"] = self._mode_switches

@@ -1,6 +1,8 @@
 """The ``ftsmc`` command line and the runnable examples in ``scripts/``."""
 
 import json
+import os
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -192,7 +194,83 @@ def test_a_second_run_into_a_folder_in_use_fails_at_once_with_one_line(tmp_path,
                      "--out", str(tmp_path / "busy"), "--overwrite"])
         err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "no other run is writing to" in err[0]
-    assert sorted(p.name for p in (tmp_path / "busy").iterdir()) == [".ftsmc-run.lock"]
+    # The refused run wrote nothing, and the holder's lock went with it.
+    assert sorted(p.name for p in (tmp_path / "busy").iterdir()) == []
+
+
+@pytest.mark.parametrize(("umask", "mode"), [(0o022, 0o644), (0o027, 0o640)])
+def test_outputs_follow_the_users_umask_and_leave_no_lock_behind(tmp_path, umask, mode):
+    """A lab machine's other users can read a run (0644 under the usual umask 022), its
+    recovered log too, and a finished output folder holds the run's files and nothing else."""
+    from ftsmc.experiment.session import OUTPUT_FILES
+
+    previous = os.umask(umask)
+    try:
+        out = tmp_path / "out"
+        assert main(["run", "pendulum", "--duration", "0.3", "--no-progress",
+                     "--out", str(out)]) == 0
+        assert main(["log", "recover", str(out / "run.mcap"), str(tmp_path / "fixed.mcap")]) == 0
+    finally:
+        os.umask(previous)
+    assert sorted(p.name for p in out.iterdir()) == sorted(OUTPUT_FILES)
+    modes = {p.name: stat.S_IMODE(p.stat().st_mode)
+             for p in [*out.iterdir(), tmp_path / "fixed.mcap"]}
+    assert modes == dict.fromkeys([*OUTPUT_FILES, "fixed.mcap"], mode)
+
+
+def test_the_lock_of_a_killed_run_is_taken_over_and_removed(tmp_path):
+    from ftsmc.experiment.session import LOCK_FILE, OutputFolder
+
+    (tmp_path / LOCK_FILE).write_text("")  # what a SIGKILLed run leaves
+    assert main(["run", "vdp", "--duration", "0.2", "--no-progress", "--out", str(tmp_path)]) == 0
+    assert LOCK_FILE not in {p.name for p in tmp_path.iterdir()}
+    # The folder's lock is the file its path names, whoever removed an earlier one.
+    with OutputFolder(tmp_path / "again") as folder:
+        assert os.path.samestat(os.fstat(folder._fd), os.stat(tmp_path / "again" / LOCK_FILE))
+    assert not (tmp_path / "again" / LOCK_FILE).exists()
+
+
+def test_a_warning_during_a_run_is_one_plain_line(tmp_path, capsys, monkeypatch):
+    """A plant's notice (as the hardware adapter's shadow-run warning, raised in reset) reaches
+    the user as ``ftsmc: MESSAGE``, one line, without Python's file, line and category."""
+    import warnings
+
+    from ftsmc.envs.analytic import ReducedPendulumPlant
+
+    reset = ReducedPendulumPlant.reset
+
+    def noisy_reset(self):
+        warnings.warn("HardwareCartPendulum: arm=False, a shadow run: the motor is never\n"
+                      "armed and no command is sent", stacklevel=2)
+        warnings.warn("overflow in a library", RuntimeWarning, stacklevel=2)
+        return reset(self)
+
+    monkeypatch.setattr(ReducedPendulumPlant, "reset", noisy_reset)
+    assert main(["run", "pendulum", "--duration", "0.2", "--no-progress", "--no-log",
+                 "--out", str(tmp_path)]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err == ["ftsmc: HardwareCartPendulum: arm=False, a shadow run: the motor is never "
+                   "armed and no command is sent",
+                   "ftsmc: RuntimeWarning: overflow in a library"]
+    assert warnings.showwarning is not None and "cli" not in warnings.showwarning.__module__
+
+
+@pytest.mark.parametrize(("scenario", "sets", "cart_metrics"), [
+    ("pendulum", [], set()),  # Eq. (42): no cart, unlimited rail
+    ("pendulum", ["plant_options.soft_rail_limit_m=1000"], {"max_abs_x_m", "rail_margin_m"}),
+    ("paper-track", [], {"max_abs_x_m"}),  # a MuJoCo cart on an unlimited rail
+    ("balance", [], {"max_abs_x_m", "rail_margin_m"}),
+])
+def test_metrics_that_do_not_apply_to_the_plant_are_omitted(tmp_path, capsys, scenario, sets,
+                                                            cart_metrics):
+    args = ["run", scenario, "--duration", "0.3", "--no-progress", "--no-log",
+            "--set", "task=none", "--out", str(tmp_path)]
+    assert main([*args, *(a for s in sets for a in ("--set", s))]) == 0
+    printed = {line.split()[0] for line in capsys.readouterr().out.splitlines() if line}
+    summary = _strict_json(tmp_path / "summary.json")
+    for metrics in (printed, set(summary)):
+        assert metrics & {"max_abs_x_m", "rail_margin_m"} == cart_metrics
+    assert all(summary[m] is not None and summary[m] < 1e3 for m in cart_metrics), summary
 
 
 @pytest.mark.parametrize(("args", "message"), [

@@ -131,11 +131,16 @@ def test_the_recorded_command_reproduces_a_row_with_ftsmc_run(tmp_path, spec, en
         assert summary["seed"] == int(row["seed"])
         compared = 0
         for key, value in summary.items():
-            if key in ("wall_s", "scenario", "plant", "controller", "seed", "guard"):
+            if key in ("wall_s", "scenario", "plant", "controller", "seed", "guard", "task"):
                 continue
-            if value is None:
-                value = math.inf  # strict JSON writes a never-reached instant as null
-            if isinstance(value, (int, float)):
+            if value is None:  # strict JSON's null: an instant never reached (inf in the
+                # row) or one that does not apply (upright_lost_s of a pole never lost: NaN)
+                assert not math.isfinite(float(row[key])), key
+                compared += 1
+                continue
+            if isinstance(value, bool):  # a verdict (task_held, upright_at_end): CSV's word
+                assert row[key] == str(value).lower(), key
+            elif isinstance(value, (int, float)):
                 assert float(row[key]) == float(value), key
                 compared += 1
             else:

@@ -531,11 +531,13 @@ class McapSink:
             self._write(record_bytes(Header(PROFILE, _library())))
             # The first chunk (definitions and URDF) stays on its own; the others are merged
             # in order while the merged chunk stays within target_bytes.
-            if chunks:
-                self._write_merged([_read_chunk(src, chunks[0])])
+            indexes = iter(chunks)  # rebuilt one at a time from their records
+            first = next(indexes, None)
+            if first is not None:
+                self._write_merged([_read_chunk(src, first)])
             group: list = []
             size = 0
-            for ci in chunks[1:]:
+            for ci in indexes:
                 if group and size + ci.uncompressed_size > target_bytes:
                     self._write_merged(group)
                     group, size = [], 0

@@ -59,6 +59,8 @@ def measure(duration_s: float, every_s: float, lockstep: bool) -> dict:
                    "hardware", "--port", emu.link, "--arm", "--calibration",
                    str(calibration_file(folder, options)), "--duration", str(duration_s),
                    "--no-progress", "--out", str(out)]
+            if lockstep:  # the device waits for the host: the link time-out only has to
+                cmd += ["--link-timeout", "5"]  # outlast a stall of either process
             proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE,
                                     stderr=subprocess.PIPE, text=True)
             samples = []  # (wall s, log bytes, rss MiB)

@@ -10,6 +10,12 @@ from pathlib import Path
 import pytest
 from hypothesis import HealthCheck, settings
 
+# The hardware adapter's real-time default ("auto": SCHED_FIFO 50 and locked memory where the
+# process may use them, as root here) is off for the suite: three workers holding SCHED_FIFO
+# through their CPU-heavy parts starved the rest of a 2-core machine (an emulator did not start
+# within 60 s). tests/test_realtime.py lifts it to test the default itself.
+os.environ.setdefault("FTSMC_REALTIME_PRIORITY", "0")
+
 settings.register_profile(
     "project", deadline=None, max_examples=60, suppress_health_check=[HealthCheck.too_slow]
 )

@@ -182,8 +182,9 @@ def test_calibration_of_another_rig_is_refused(rig):
 def test_shadow_run_never_arms_and_never_sends_a_command(rig):
     emu, make = rig
     # Not armed, the emulator runs on the wall clock (lockstep holds only while armed): the
-    # deadline budget, which a loaded machine could break, is opened so the test is logic only.
-    env = make(arm=False, calibration=None, duration_s=0.2, deadline_missed_max=10**6,
+    # deadline budget, which a loaded machine could break, is opened so the test is logic only,
+    # and the duration is long: a slow host answers newer reports, 10 steps may span seconds.
+    env = make(arm=False, calibration=None, duration_s=60.0, deadline_missed_max=10**6,
                deadline_late_max_fraction=1.0)
     assert env.state is AdapterState.CONFIGURED
     with pytest.warns(UserWarning, match="shadow run"):

@@ -24,12 +24,42 @@ import pytest
 
 import ftsmc.envs
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
-from ftsmc.envs.hardware.options import DEFAULT_REALTIME_PRIORITY
+from ftsmc.envs.hardware.calibration import REFERENCE_CALIBRATION
+from ftsmc.envs.hardware.options import (
+    DEFAULT_REALTIME_PRIORITY,
+    REALTIME_ENV,
+    HardwareOptions,
+    auto_realtime_priority,
+)
+from ftsmc.errors import ConfigError
 
 RESET_ON_FORK = getattr(os, "SCHED_RESET_ON_FORK", 0)
 
 pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="needs root (CAP_SYS_NICE, "
                                                           "CAP_IPC_LOCK, setuid)")
+
+
+@pytest.fixture(autouse=True)
+def _real_time_default(monkeypatch):
+    """The suite turns "auto" off (tests/conftest.py); these tests are about the default."""
+    monkeypatch.delenv(REALTIME_ENV, raising=False)
+
+
+def test_the_environment_sets_what_auto_means(monkeypatch):
+    assert auto_realtime_priority() == DEFAULT_REALTIME_PRIORITY == 50
+    monkeypatch.setenv(REALTIME_ENV, "0")
+    options = HardwareOptions(port="p", calibration=REFERENCE_CALIBRATION)
+    assert auto_realtime_priority() == 0 and options.realtime == 0
+    monkeypatch.setenv(REALTIME_ENV, "20")
+    assert options.realtime == 20
+    given = HardwareOptions(port="p", calibration=REFERENCE_CALIBRATION, realtime_priority=7)
+    assert given.realtime == 7  # given: used as given
+    for bad in ("high", "100", "-1"):
+        monkeypatch.setenv(REALTIME_ENV, bad)
+        with pytest.raises(ConfigError, match=rf"^FTSMC_REALTIME_PRIORITY must satisfy an integer "
+                                              rf"SCHED_FIFO priority 0-99 \(0: off\), got "
+                                              rf"'{bad}'$"):
+            auto_realtime_priority()
 
 
 def scheduler() -> tuple[int, int]:

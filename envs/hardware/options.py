@@ -46,7 +46,7 @@ from .calibration import Calibration
 from .protocol import CONTROL_PERIOD_US_MAX, CONTROL_PERIOD_US_MIN, WATCHDOG_TIMEOUT_US_MAX
 from .transport import DEFAULT_BAUDRATE
 
-__all__ = ["DEADLINE_HOLD_S", "DEFAULT_LINK_TIMEOUT_S", "DEFAULT_REALTIME_PRIORITY",
+__all__ = ["DEADLINE_HOLD_S", "DEFAULT_LINK_TIMEOUT_S", "DEFAULT_REALTIME_PRIORITY", "REALTIME_ENV",
            "DEFAULT_WATCHDOG_TIMEOUT_S", "INITIAL_STATES", "HardwareOptions"]
 
 #: Values of the ``initial`` option.
@@ -61,6 +61,23 @@ DEADLINE_HOLD_S = 0.020
 #: PREEMPT_RT kernel gives its threaded interrupt handlers by default, below the kernel's own
 #: migration and watchdog threads (99). The loop sleeps in ``select`` between reports.
 DEFAULT_REALTIME_PRIORITY = 50
+#: Environment variable that sets what ``realtime_priority="auto"`` means (an integer 0-99).
+REALTIME_ENV = "FTSMC_REALTIME_PRIORITY"
+
+
+def auto_realtime_priority() -> int:
+    """What ``realtime_priority="auto"`` asks for: :data:`REALTIME_ENV` if set, else
+    :data:`DEFAULT_REALTIME_PRIORITY`; a bad value is a ConfigError naming the variable."""
+    text = os.environ.get(REALTIME_ENV)
+    if text is None:
+        return DEFAULT_REALTIME_PRIORITY
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 99:
+        raise ConfigError(REALTIME_ENV, "an integer SCHED_FIFO priority 0-99 (0: off)", text)
+    return value
 
 
 @dataclass(frozen=True)
@@ -222,9 +239,12 @@ class HardwareOptions:
 
     @property
     def realtime(self) -> int:
-        """The SCHED_FIFO priority to ask for (0: real-time scheduling off)."""
+        """The SCHED_FIFO priority to ask for (0: real-time scheduling off). ``"auto"`` is
+        :data:`DEFAULT_REALTIME_PRIORITY`, or the environment's :data:`REALTIME_ENV` where set
+        (0 turns it off: the test suite does, since workers holding SCHED_FIFO through their
+        CPU-heavy parts starve everything else on a small machine)."""
         if self.realtime_priority == "auto":
-            return DEFAULT_REALTIME_PRIORITY
+            return auto_realtime_priority()
         return int(self.realtime_priority or 0)
 
     @property

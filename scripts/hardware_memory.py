@@ -39,14 +39,6 @@ def rss_mib(pid: int) -> float | None:
     return None
 
 
-def calibration_file(folder: Path, options: EmulatorOptions) -> Path:
-    lines = []
-    for table, values in options.calibration_dict().items():
-        lines.append(f"[{table}]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
-    path = folder / "rig.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return path
 
 
 def measure(duration_s: float, every_s: float, lockstep: bool) -> dict:
@@ -57,7 +49,7 @@ def measure(duration_s: float, every_s: float, lockstep: bool) -> dict:
         with EmulatorProcess(folder / "rig", options) as emu:
             cmd = [sys.executable, "-m", "ftsmc.cli.main", "run", "swingup", "--backend",
                    "hardware", "--port", emu.link, "--arm", "--calibration",
-                   str(calibration_file(folder, options)), "--duration", str(duration_s),
+                   options.write_calibration(folder / "rig.toml"), "--duration", str(duration_s),
                    "--no-progress", "--out", str(out)]
             if lockstep:  # the device waits for the host: the link time-out only has to
                 cmd += ["--link-timeout", "5"]  # outlast a stall of either process

@@ -207,14 +207,6 @@ def test_a_host_that_stalls_40_ms_in_an_armed_step_ends_the_run(emu):
     assert frames[-2:] == [("FORCE_COMMAND", 0), ("DISARM", None)]
 
 
-def _calibration_file(tmp_path: Path, options: EmulatorOptions) -> str:
-    lines = []
-    for table, values in options.calibration_dict().items():
-        lines.append(f"[{table}]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
-    path = tmp_path / "rig.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return str(path)
 
 
 def test_a_cli_run_that_misses_its_cycles_exits_1_with_the_deadline_line(tmp_path):
@@ -225,7 +217,8 @@ def test_a_cli_run_that_misses_its_cycles_exits_1_with_the_deadline_line(tmp_pat
     with EmulatorProcess(tmp_path / "rig", options) as emu:
         proc = subprocess.run(
             [sys.executable, "-m", "ftsmc.cli.main", "run", "swingup", "--backend", "hardware",
-             "--port", emu.link, "--arm", "--calibration", _calibration_file(tmp_path, options),
+             "--port", emu.link, "--arm", "--calibration",
+             options.write_calibration(tmp_path / "rig.toml"),
              "--duration", "5", "--no-progress", "--out", str(out)],
             cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == EXIT_RUN_STOPPED, proc.stderr
@@ -269,9 +262,10 @@ def test_the_armed_cycle_creates_no_reference_cycles(tmp_path):
     adapter's cycle must leave nothing that only a collection would free. 3000 armed steps
     (lockstep emulator) leave no more unreachable objects than 300 do."""
     with EmulatorProcess(tmp_path / "rig", lockstep=True) as emu:
-        with make(emu, arm=True) as env:
+        # The suite turns the real-time default off (tests/conftest.py): asked for here.
+        with make(emu, arm=True, realtime_priority=50) as env:
             env.reset()
-            assert not gc.isenabled()  # the real-time default (root may use it)
+            assert not gc.isenabled()  # no collection while armed
             found = []
             ts = None
             for steps in (300, 3000):

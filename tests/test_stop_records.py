@@ -24,15 +24,6 @@ from ftsmc.io import info
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _calibration(tmp_path: Path, options: EmulatorOptions) -> str:
-    """The emulated rig's calibration as a TOML file (with its device id)."""
-    lines = []
-    for table, values in options.calibration_dict().items():
-        lines.append(f"[{table}]")
-        lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
-    path = tmp_path / "rig.toml"
-    path.write_text("\n".join(lines) + "\n")
-    return str(path)
 
 
 def _start_cli(*args: str) -> subprocess.Popen:
@@ -76,7 +67,8 @@ def test_a_signal_stop_of_an_armed_run_writes_its_summary_and_finishes_the_log(
     out = tmp_path / "out"
     with EmulatorProcess(tmp_path / "rig", options) as emu:
         proc = _start_cli("run", "swingup", "--backend", "hardware", "--port", emu.link,
-                          "--arm", "--calibration", _calibration(tmp_path, options),
+                          "--arm", "--calibration",
+                          options.write_calibration(tmp_path / "rig.toml"),
                           "--duration", "600", "--no-progress", "--out", str(out))
         _wait_for_rows(out / "run.mcap", proc)
         proc.send_signal(signum)
@@ -99,7 +91,8 @@ def test_a_lost_link_writes_its_summary_and_exits_1_with_one_line(tmp_path):
     emu = EmulatorProcess(tmp_path / "rig", options).start()
     try:
         proc = _start_cli("run", "swingup", "--backend", "hardware", "--port", emu.link,
-                          "--arm", "--calibration", _calibration(tmp_path, options),
+                          "--arm", "--calibration",
+                          options.write_calibration(tmp_path / "rig.toml"),
                           "--duration", "600", "--no-progress", "--out", str(out))
         _wait_for_rows(out / "run.mcap", proc)
         emu.kill()  # the device is gone: no reports, no answers

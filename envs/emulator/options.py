@@ -9,8 +9,11 @@ cannot disagree. Pure Python: the CLI can build its parser without importing MuJ
 
 from __future__ import annotations
 
+import json
 import math
+import os
 from dataclasses import dataclass, fields
+from pathlib import Path
 from typing import Any
 
 from ftsmc.errors import ConfigError
@@ -148,6 +151,16 @@ class EmulatorOptions:
             section, key = dotted.split("__", 1) if "__" in dotted else dotted.split(".", 1)
             cal.setdefault(section, {})[key] = value
         return cal
+
+    def write_calibration(self, path: str | os.PathLike[str], **overrides: Any) -> str:
+        """Write :meth:`calibration_dict` as a TOML file (what ``--calibration`` takes), with
+        this rig's device id; returns the path."""
+        lines = []
+        for table, values in self.calibration_dict(**overrides).items():
+            lines.append(f"[{table}]")
+            lines += [f"{k} = {json.dumps(v)}" for k, v in values.items()]
+        Path(path).write_text("\n".join(lines) + "\n")
+        return str(path)
 
     def to_args(self) -> list[str]:
         """The command-line flags that reproduce these options (defaults left out)."""

@@ -58,8 +58,23 @@ def perturbed_fit(tmp_path_factory):
     held_out = folder / "held_out.mcap"
     record(held_out, PERTURBED + SHORT + ["controller.seed=5"], 8.0, seed=1)
     done = identify([log], folder / "out", validate=[held_out],
-                    options=FitOptions(progress=False))
+                    options=FitOptions(progress=False), on_phase=PHASES.append)
     return log, done
+
+
+PHASES: list[str] = []
+
+
+def test_identify_says_each_phase_as_it_begins(perturbed_fit, tmp_path, capsys):
+    _, done = perturbed_fit
+    assert PHASES == ["reading 1 log", "fitting: the equation-error start, then the iterations",
+                      "replaying 1 held-out log",
+                      f"writing the outputs into {done.paths['calibration'].parent}"]
+    # without a terminal (here: pytest's captured stderr), nothing is printed
+    from ftsmc.experiment.identification.identify import _phase_printer
+
+    _phase_printer(True)("reading 1 log")
+    assert capsys.readouterr().err == ""
 
 
 def test_short_log_recovers_the_perturbed_rig_with_the_truth_hidden(perturbed_fit):

@@ -131,7 +131,8 @@ class HardwareCartPendulum(dm_env.Environment):
         A command is late when it leaves more than this after its report's sampling instant
         [s] (default half a period).
     handshake_timeout_s, handshake_retries : float, int
-        Wait per HELLO for DEVICE_INFO [s] (default 0.1) and tries (default 5).
+        Wait per HELLO for DEVICE_INFO [s] (default 0.25, the link time-out) and tries
+        (default 5).
     reset_timeout_s : float
         Longest :meth:`reset` may wait for the initial state [s] (default 120: damping a pole
         that fell from upright after a run takes about 52 s, ``docs/hardware.md``).

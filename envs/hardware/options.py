@@ -105,7 +105,7 @@ class HardwareOptions:
     watchdog_timeout_s: float = DEFAULT_WATCHDOG_TIMEOUT_S
     link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S
     late_threshold_s: float | None = None
-    handshake_timeout_s: float = 0.1
+    handshake_timeout_s: float = 0.25  # the link time-out: a slower answer is a lost link
     handshake_retries: int = 5
     reset_timeout_s: float = 120.0
     homing_force_limit_n: float = 5.0

@@ -196,11 +196,11 @@ class RunningSummary:
             if len(u) >= 2:
                 extra = self._hf_energies(u, self._t_all.array(), uniform=False)
                 high, total = high + extra[0], total + extra[1]
-            return high / total if total > 0.0 else 0.0
+            return _share(high, total)
         uniform = not self._h_max - self._h_min > 1e-9 * (self._t_last - self._t0) / (len(u) - 1)
         high, total = self._hf_energies(u, None if uniform else self._t_all.array(),
                                         uniform=uniform)
-        return high / total if total > 0.0 else 0.0  # constant u: no chattering
+        return _share(high, total)
 
     def _hf_energies(self, u: np.ndarray, t: np.ndarray | None, uniform: bool
                      ) -> tuple[float, float]:
@@ -212,8 +212,10 @@ class RunningSummary:
         mean_h = duration / (n - 1)
         fs = (n - 1) / duration
         if not self.cutoff_hz < 0.5 * fs:
-            raise ConfigError("cutoff_hz", f"0 < cutoff_hz < Nyquist frequency {0.5 * fs:g} Hz "
-                              "of u's sampling", self.cutoff_hz)
+            # The record cannot resolve the cutoff (a real rig's host that answered only every
+            # 17th report on a loaded machine): the share is not measured (NaN), and the run's
+            # other figures stand. metrics.chattering, given such a record, says so by name.
+            return math.nan, math.nan
         if t is not None and not uniform and float(np.ptp(np.diff(t))) > 1e-9 * mean_h:
             # Non-uniform: metrics' resampling of the linear interpolant on n uniform instants.
             u = np.interp(np.linspace(t[0], t[-1], n), t, u)
@@ -251,3 +253,11 @@ class RunningSummary:
             "chattering_tv_per_s": sums["tv"] / (self._t_last - self._t0),
             "chattering_hf_share": self._hf_share(),
         }
+
+
+def _share(high: float, total: float) -> float:
+    """The high-frequency share of ``total`` (0 for a constant command; NaN where a part of
+    the record could not resolve the cutoff)."""
+    if math.isnan(high) or math.isnan(total):
+        return math.nan
+    return high / total if total > 0.0 else 0.0

@@ -201,3 +201,20 @@ def test_segmented_summary_holds_bounded_memory_and_measures_the_tone_share():
 def test_segment_samples_is_checked():
     with pytest.raises(ValueError, match="segment_samples must satisfy 1024 <= segment_samples"):
         RunningSummary(segment_samples=10)
+
+
+def test_a_record_too_coarse_for_the_cutoff_leaves_the_share_unmeasured():
+    """A rig's host that answered only every 17th report (a shadow run on a loaded machine)
+    samples the command at 60 Hz: a 50 Hz cutoff cannot be resolved, so the high-frequency
+    share is NaN and every other figure stands (the run is scored, not refused)."""
+    t = np.arange(0.0, 2.0, 0.0166)
+    u = np.sin(2 * np.pi * 3.0 * t)
+    for segment in (None, 1024):
+        acc = RunningSummary(cutoff_hz=50.0, segment_samples=segment)
+        for k in range(0, len(t), 7):
+            chunk = slice(k, k + 7)
+            acc.add(t[chunk], u[chunk], u[chunk], u[chunk], u[chunk])
+        out = acc.result()
+        assert math.isnan(out["chattering_hf_share"])
+        assert out["max_abs_u"] == pytest.approx(float(np.max(np.abs(u))))
+        assert math.isfinite(out["iae_e1"]) and math.isfinite(out["chattering_tv_per_s"])

@@ -217,15 +217,12 @@ def test_where_refused_one_line_says_so_and_the_loop_runs_on(emu):
                                               (("--realtime-priority", "0"), os.SCHED_OTHER)],
                          ids=["default", "0-off"])
 def test_the_cli_run_is_real_time_by_default_and_not_with_priority_0(tmp_path, flag, policy):
-    from test_stop_records import _start_cli, _wait_for_rows
+    from test_stop_records import _start_armed_run, _wait_for_rows
 
     options = EmulatorOptions(lockstep=True)
     out = tmp_path / "out"
     with EmulatorProcess(tmp_path / "rig", options) as emu:
-        proc = _start_cli("run", "swingup", "--backend", "hardware", "--port", emu.link,
-                          "--arm", "--calibration",
-                          options.write_calibration(tmp_path / "rig.toml"),
-                          "--duration", "600", "--no-progress", "--out", str(out), *flag)
+        proc = _start_armed_run(tmp_path, emu, out, *flag)
         try:
             _wait_for_rows(out / "run.mcap", proc)  # armed and logging
             seen = os.sched_getscheduler(proc.pid)  # its main thread runs the loop

@@ -24,11 +24,18 @@ from ftsmc.io import info
 ROOT = Path(__file__).resolve().parents[1]
 
 
-
-
 def _start_cli(*args: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "ftsmc.cli.main", *args], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _start_armed_run(tmp_path: Path, emu: EmulatorProcess, out: Path,
+                     *extra: str) -> subprocess.Popen:
+    """``ftsmc run swingup --backend hardware --arm`` for 600 s on ``emu`` (its calibration
+    written into ``tmp_path``), logging into ``out``."""
+    return _start_cli("run", "swingup", "--backend", "hardware", "--port", emu.link, "--arm",
+                      "--calibration", emu.options.write_calibration(tmp_path / "rig.toml"),
+                      "--duration", "600", "--no-progress", "--out", str(out), *extra)
 
 
 def _wait_for_rows(log: Path, proc: subprocess.Popen, size: int = 20_000) -> None:
@@ -66,10 +73,7 @@ def test_a_signal_stop_of_an_armed_run_writes_its_summary_and_finishes_the_log(
     options = EmulatorOptions(lockstep=True)
     out = tmp_path / "out"
     with EmulatorProcess(tmp_path / "rig", options) as emu:
-        proc = _start_cli("run", "swingup", "--backend", "hardware", "--port", emu.link,
-                          "--arm", "--calibration",
-                          options.write_calibration(tmp_path / "rig.toml"),
-                          "--duration", "600", "--no-progress", "--out", str(out))
+        proc = _start_armed_run(tmp_path, emu, out)
         _wait_for_rows(out / "run.mcap", proc)
         proc.send_signal(signum)
         _, err = proc.communicate(timeout=120)
@@ -90,10 +94,7 @@ def test_a_lost_link_writes_its_summary_and_exits_1_with_one_line(tmp_path):
     out = tmp_path / "out"
     emu = EmulatorProcess(tmp_path / "rig", options).start()
     try:
-        proc = _start_cli("run", "swingup", "--backend", "hardware", "--port", emu.link,
-                          "--arm", "--calibration",
-                          options.write_calibration(tmp_path / "rig.toml"),
-                          "--duration", "600", "--no-progress", "--out", str(out))
+        proc = _start_armed_run(tmp_path, emu, out)
         _wait_for_rows(out / "run.mcap", proc)
         emu.kill()  # the device is gone: no reports, no answers
         _, err = proc.communicate(timeout=120)

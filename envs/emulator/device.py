@@ -163,7 +163,6 @@ class RigEmulator(DeviceStops, DeviceLink):
         self._watch = None  # EncoderWatch of the configuration
         self._brake = None  # the braking stop under way (STOPPING)
         self._after_stop = DeviceState.DISARMED
-        self._stop_max_abs_x = 0.0
         self._stop_x_range = (0.0, 0.0)  # the record's extremes of the true x in a stop
         self._rest_since_us: int | None = None
         self._motion: dict[str, Any] | None = None  # the record's follow-up after a stop

@@ -75,7 +75,6 @@ class DeviceStops:
             v = blind
             self._brake = BlindBrake(settings, now, v, cause)
         self._after_stop = DeviceState.DISARMED
-        self._stop_max_abs_x = abs(self.physics.x)
         self._stop_x_range = (self.physics.x, self.physics.x)
         self._follow(now, cause)
         self.counters["stops"] += 1
@@ -86,7 +85,6 @@ class DeviceStops:
 
     def _brake_tick(self, tick_us: int, velocity: float) -> None:
         x = self.physics.x
-        self._stop_max_abs_x = max(self._stop_max_abs_x, abs(x))
         lo, hi = self._stop_x_range
         self._stop_x_range = (min(lo, x), max(hi, x))
         done = self._brake.finished(tick_us, velocity)
@@ -102,8 +100,8 @@ class DeviceStops:
         self.counters[f"stop_{how}"] += 1
         self._event("stop_end", how=how, cause=b.cause, duration_us=now - b.started_us,
                     x_m=self.physics.x, v_m_s=self.physics.x_dot,
-                    max_abs_x_m=self._stop_max_abs_x, min_x_m=self._stop_x_range[0],
-                    max_x_m=self._stop_x_range[1])
+                    max_abs_x_m=max(map(abs, self._stop_x_range)),
+                    min_x_m=self._stop_x_range[0], max_x_m=self._stop_x_range[1])
         after = self._after_stop
         self._set_state(after, now)
         if after is DeviceState.UNCONFIGURED:
@@ -115,15 +113,13 @@ class DeviceStops:
         approach to the hard stops, also where the cart coasts."""
         if self._motion is None:
             x = self.physics.x
-            self._motion = {"what": what, "t0": now, "max": abs(x), "lo": x, "hi": x,
-                            "still": None}
+            self._motion = {"what": what, "t0": now, "lo": x, "hi": x, "still": None}
 
     def _follow_motion(self, now: int) -> None:
         f = self._motion
         if f is None:
             return
         x, v = self.physics.x, self.physics.x_dot
-        f["max"] = max(f["max"], abs(x))
         f["lo"], f["hi"] = min(f["lo"], x), max(f["hi"], x)
         if abs(v) >= _SETTLED_SPEED_M_S:
             f["still"] = None
@@ -139,9 +135,10 @@ class DeviceStops:
         f, self._motion = self._motion, None
         if f is None:
             return
-        self._event("settled", after=f["what"], x_m=self.physics.x, max_abs_x_m=f["max"],
+        farthest = max(abs(f["lo"]), abs(f["hi"]))
+        self._event("settled", after=f["what"], x_m=self.physics.x, max_abs_x_m=farthest,
                     min_x_m=f["lo"], max_x_m=f["hi"], v_m_s=self.physics.x_dot, still=still,
-                    hard_stop=f["max"] >= self.options.rail_half_travel_m - 1e-3,
+                    hard_stop=farthest >= self.options.rail_half_travel_m - 1e-3,
                     duration_us=now - f["t0"])
 
     def _track_rest(self, tick_us: int, velocity: float) -> None:

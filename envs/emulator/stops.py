@@ -122,7 +122,6 @@ class Brake:
         self.settings = settings
         self.cause = cause
         self.started_us = t_us
-        self.start_velocity = velocity
         decel = float(settings.brake_decel_counts_s2)
         self._v_lin = max(1.0, decel * BRAKE_LINEAR_S)
         self._v_rest = rest_speed(settings.brake_decel_counts_s2)
@@ -163,7 +162,6 @@ class BlindBrake:
         self.settings = settings
         self.cause = cause
         self.started_us = t_us
-        self.start_velocity = velocity
         self._command = -settings.brake_command if velocity > 0 else settings.brake_command
         self.timeout_us = int(1e6 * abs(velocity) / (2.0 * settings.brake_decel_counts_s2))
 

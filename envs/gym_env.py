@@ -1,25 +1,48 @@
-"""``ftsmc/CartPole-v0``: the cart-pendulum as a Gymnasium swing-up and balance task.
+"""The cart-pendulum as Gymnasium swing-up and balance tasks: ``ftsmc/CartPoleSwingup-v1``,
+``ftsmc/CartPoleBalance-v1`` (sized for learning) and ``ftsmc/CartPole-v0`` (the 1 kHz plant).
 
 A thin wrapper over one :mod:`envs` ``dm_env`` plant -- the MuJoCo rig or the hardware adapter --
 and so over the same safety guard (:mod:`ftsmc.envs.safety`) that sits in front of every actuator.
-One Gymnasium step is one control period of the plant (1 ms by default); nothing is simulated here.
+One Gymnasium step is one control period of the plant: ``control_hz`` sets it, and the MuJoCo
+rig then runs ``1 / control_hz / 1 ms`` physics steps of its own 1 ms timestep per period, with
+the action held (zero-order hold) and the guard applied once per period. Nothing is simulated
+here. ``docs/gym.md`` is the user's guide (training, vector envs, measured throughput).
 
-Importing this module registers the id with Gymnasium. Installing ftsmc does not: Gymnasium 1.x
+The registered ids (:data:`ENV_IDS`; ``max_episode_steps`` in each spec):
+
+=============================  =========  ========  ==========  =============  ================
+id                             task       control   episode     observation    action
+=============================  =========  ========  ==========  =============  ================
+``ftsmc/CartPoleSwingup-v1``   swingup    50 Hz     500 steps   ``sincos``     unit, ``[-1, 1]``
+``ftsmc/CartPoleBalance-v1``   balance    50 Hz     500 steps   ``sincos``     unit, ``[-1, 1]``
+``ftsmc/CartPole-v0``          swingup    1 kHz     20,000      ``raw``        newtons
+=============================  =========  ========  ==========  =============  ================
+
+The v1 ids take :data:`RL_DEFAULTS` (10 s episodes at 50 Hz: 20 ms a step, 20 physics steps of
+1 ms); ``CartPoleEnv()`` itself keeps v0's defaults, so every existing run is unchanged. The
+v1 ids also have a native vector env on the batch engine
+(``gymnasium.make_vec(ID, num_envs=N, vectorization_mode="vector_entry_point")``,
+:mod:`ftsmc.envs.gym_vector`).
+
+Importing this module registers the ids with Gymnasium. Installing ftsmc does not: Gymnasium 1.x
 loads no plugins through package entry points (1.0 removed ``load_plugin_envs``; 1.4's
 ``gymnasium.envs`` registers only its own environments), so in a fresh interpreter the bare id
 is unknown (``NamespaceNotFound``). The two supported forms::
 
     import gymnasium
-    env = gymnasium.make("ftsmc.envs.gym_env:ftsmc/CartPole-v0")       # imports this module first
+    env = gymnasium.make("ftsmc.envs.gym_env:ftsmc/CartPoleSwingup-v1")  # imports this module
     env = gymnasium.make("ftsmc.envs.gym_env:ftsmc/CartPole-v0", imperfections="sensors")
 
-    import ftsmc.envs.gym_env                                           # registers the id
-    env = gymnasium.make("ftsmc/CartPole-v0")
+    import ftsmc.envs.gym_env                                            # registers the ids
+    env = gymnasium.make("ftsmc/CartPoleSwingup-v1", render_mode="rgb_array")
 
 Spaces
-    ``observation``: ``Box(4,)`` float64, ``[theta, theta_dot, x, x_dot]`` in rad, rad/s, m, m/s
-    (the plant's measured observation, :mod:`ftsmc.envs.interface`; theta is not wrapped, hanging is
-    ``pi``). ``action``: ``Box(1,)`` float64, the cart force [N] in ``[-force_limit_n,
+    ``observation``: float64. ``observation="raw"``: ``Box(4,)`` ``[theta, theta_dot, x, x_dot]``
+    in rad, rad/s, m, m/s (the plant's measured observation, :mod:`ftsmc.envs.interface`; theta
+    not wrapped, hanging is ``pi``). ``"wrapped"``: the same with theta wrapped into
+    ``[-pi, pi)``. ``"sincos"``: ``Box(5,)`` ``[cos theta, sin theta,
+    theta_dot, x, x_dot]``. ``info["theta_rad"]`` is always the raw measured angle.
+    ``action``: ``Box(1,)`` float64, the cart force [N] in ``[-force_limit_n,
     force_limit_n]``; with ``normalized_action=True`` a unit action in ``[-1, 1]`` times
     ``force_limit_n``. The raw action is checked before any conversion by the plant's own check
     (:func:`ftsmc.envs.safety.command_from_action`; with ``normalized_action`` before the
@@ -35,6 +58,8 @@ Reward (every step, from the observation after the step and the force the guard 
     ``r = (1 + cos theta) / 2 - 0.1 (x / x_lim)^2 - 0.01 (F / force_limit_n)^2``, with ``x_lim``
     the guard's soft rail limit (1 m if the rail is unlimited): 1 when balanced upright at the
     rail centre with no force, 0 when hanging, at most 0.11 less for cart excursion and effort.
+    Per step, not per second: a v1 episode's return lies in about ``[-55, 500]``, doing nothing
+    from hanging earns about 0, and only an upright pole earns more than half a point a step.
 
 Termination (``terminated=True``)
     the plant ended the run and may not go on (``dm_env`` discount 0): a safety stop of the guard
@@ -42,19 +67,38 @@ Termination (``terminated=True``)
     ``info["stop_reason"]`` says which.
 
 Truncation (``truncated=True``)
-    the run reached ``duration_s`` (default 20 s, the ``swingup`` scenario's length; ``dm_env``
-    discount 1: the plant could go on).
+    the run reached ``duration_s`` (``dm_env`` discount 1: the plant could go on).
 
-Options
+Options (``CartPoleEnv``'s keywords; the Gym-level ones and their defaults are declared once,
+in :data:`OPTION_DEFAULTS`)
     ``backend``: ``"mujoco"`` (default) or ``"hardware"`` (``plant_options`` must then give
     ``port``, ``arm``, ``calibration``, ...; see :class:`ftsmc.envs.hardware.HardwareCartPendulum`).
     ``task``: ``"swingup"`` (start hanging at rest, ``theta0 = pi``) or ``"balance"`` (start at a
     0.1 rad lean); the hardware backend's own ``initial`` option decides there.
+    ``control_hz``: control rate [Hz], ``1 <= control_hz <= 1000`` with ``1000 / control_hz`` a
+    whole number of the rig's 1 ms physics steps (``None``: the plant's own period, 1 ms, or
+    its ``control_timestep_s``). ``observation``: ``"raw"``, ``"wrapped"`` or ``"sincos"``.
     ``imperfections``: a preset name of :data:`IMPERFECTIONS` or a dict of MuJoCo rig options
     among :data:`IMPERFECTION_OPTIONS` (sensor noise, encoders, delay, actuator lag, parameter
-    scales, friction, disturbances). ``plant_options``: any other option of the backend, applied
-    last. ``seed`` in ``reset(seed=...)`` seeds the rig's measurement noise (the plant is rebuilt
-    with that seed); the initial state itself is fixed by the options.
+    scales, friction, disturbances). ``randomize``: domain randomisation, a dict of sweep-spec
+    distributions of rig options or a sweep spec's path (:mod:`ftsmc.envs.gym_randomize`): drawn
+    from ``np_random`` at every ``reset()`` (so reproducibly after ``reset(seed=...)``), the plant
+    rebuilt with them and a drawn noise seed, the values in ``info["randomized"]``; a drawn
+    ``force_limit_n`` is the plant's (the guard clamps to it) while the action space and the
+    reward keep the undrawn one. ``plant_options``: any other option of the backend, applied
+    last. ``seed`` in ``reset(seed=...)`` seeds ``np_random`` and the rig's measurement noise
+    (the plant is rebuilt with that seed). ``render_mode``: ``"rgb_array"``, ``"depth_array"``
+    or ``"human"`` through Gymnasium's MuJoCo renderer on the rig's scene (``models/scene.xml``,
+    same dynamics), camera ``render_camera`` (``"front"``), ``render_width`` x ``render_height``
+    pixels; headless, ``MUJOCO_GL`` unset means ``egl`` (set ``osmesa`` for OSMesa);
+    ``"human"`` needs a display (and is declared in ``metadata["render_modes"]`` only then).
+
+Copies
+    ``pickle`` and ``copy.deepcopy`` work on a fresh and on a running MuJoCo env (what
+    ``AsyncVectorEnv`` and SB3's ``SubprocVecEnv`` need): the copy rebuilds the plant from its
+    options and replays what the env did since the plant was built (its resets and the forces it
+    sent), so it is at the same state bit for bit and goes on identically. The hardware backend
+    refuses (a live serial link cannot be copied).
 
 After ``terminated`` or ``truncated``, or a ``step()`` that raised (a refused action), call
 ``reset()``: a further ``step()`` raises :class:`ftsmc.envs.safety.PlantStoppedError` ("stopped:
@@ -63,7 +107,9 @@ call reset() before step()", a ``RuntimeError``), as Gymnasium requires, and not
 
 from __future__ import annotations
 
+import inspect
 import math
+import os
 from collections.abc import Mapping
 from typing import Any
 
@@ -74,19 +120,49 @@ from gymnasium import spaces
 import ftsmc.envs
 from ftsmc.errors import ConfigError
 
+from .gym_randomize import Randomization
 from .interface import CART_POLE_OBSERVATIONS
+from .rig_options import RigOptions
 from .safety import UnsafeCommandError, command_from_action, stopped_error
 
-__all__ = ["ENV_ID", "IMPERFECTIONS", "IMPERFECTION_OPTIONS", "CartPoleEnv", "reward"]
+__all__ = ["BALANCE_ID", "ENV_ID", "ENV_IDS", "IMPERFECTIONS", "IMPERFECTION_OPTIONS",
+           "OBSERVATIONS", "OPTION_DEFAULTS", "RL_DEFAULTS", "SWINGUP_ID", "CartPoleEnv",
+           "control_options", "reward"]
 
-#: The registered Gymnasium id.
+#: The registered Gymnasium ids: the 1 kHz plant as it always was, and the two learning tasks.
 ENV_ID = "ftsmc/CartPole-v0"
+SWINGUP_ID = "ftsmc/CartPoleSwingup-v1"
+BALANCE_ID = "ftsmc/CartPoleBalance-v1"
 BACKENDS = ("mujoco", "hardware")
 #: Initial pole angle [rad] of each task on the MuJoCo rig.
 TASKS = {"swingup": math.pi, "balance": 0.1}
+#: Observation layouts (see the module docstring).
+OBSERVATIONS = ("raw", "wrapped", "sincos")
 #: Reward weights on the cart excursion and the effort (see the module docstring).
 X_WEIGHT, FORCE_WEIGHT = 0.1, 0.01
+#: The MuJoCo rig's own physics step [s] (its default control period over its substeps).
+PHYSICS_TIMESTEP_S = RigOptions.control_timestep_s / RigOptions.physics_substeps
 
+#: Every Gym-level option of :class:`CartPoleEnv` with its default, declared once here (the
+#: plant's own options go through ``plant_options``/``imperfections``). These defaults are
+#: ``ftsmc/CartPole-v0``'s, so existing runs stay bit for bit as they were.
+OPTION_DEFAULTS: dict[str, Any] = {
+    "backend": "mujoco", "task": "swingup", "imperfections": "none", "plant_options": None,
+    "duration_s": 20.0, "normalized_action": False, "control_hz": None, "observation": "raw",
+    "randomize": None, "render_mode": None, "render_width": 480, "render_height": 480,
+    "render_camera": "front",
+}
+#: What the learning ids (``*-v1``) change: 50 Hz (20 ms a step), 10 s episodes (500 steps),
+#: sin/cos of the angle, unit actions.
+RL_DEFAULTS: dict[str, Any] = {"control_hz": 50.0, "duration_s": 10.0, "observation": "sincos",
+                               "normalized_action": True}
+#: id -> (task, the keyword defaults its spec gives CartPoleEnv).
+ENV_IDS: dict[str, tuple[str, dict[str, Any]]] = {
+    ENV_ID: ("swingup", {}),
+    SWINGUP_ID: ("swingup", RL_DEFAULTS),
+    BALANCE_ID: ("balance", RL_DEFAULTS),
+}
+RENDER_MODES = ("human", "rgb_array", "depth_array")
 #: MuJoCo rig options that ``imperfections`` may set (see :class:`ftsmc.envs.mujoco_rig.
 #: MujocoCartPendulum` for units and meaning).
 IMPERFECTION_OPTIONS = (
@@ -147,6 +223,63 @@ def _imperfection_options(imperfections) -> dict[str, Any]:
     return dict(imperfections)
 
 
+
+def control_options(control_hz, backend: str, plant_options: Mapping[str, Any]
+                    ) -> dict[str, Any]:
+    """The plant options that make one control period ``1 / control_hz`` [s]: on MuJoCo a
+    whole number of the rig's own 1 ms physics steps (``physics_substeps``), on hardware the
+    adapter's ``control_timestep_s``. ``None``: none (the plant's own period)."""
+    if control_hz is None:
+        return {}
+    if isinstance(control_hz, bool) or not isinstance(control_hz, (int, float)) \
+            or not math.isfinite(control_hz) or not 1.0 <= control_hz <= 1.0 / PHYSICS_TIMESTEP_S:
+        raise ConfigError("control_hz", "1 <= control_hz <= 1000 [Hz]", control_hz)
+    clash = sorted({"control_timestep_s", "physics_substeps"} & set(plant_options))
+    if clash:
+        raise ConfigError(f"plant_options.{clash[0]}", "unset when control_hz is given",
+                          plant_options[clash[0]])
+    period = 1.0 / float(control_hz)
+    if backend != "mujoco":
+        return {"control_timestep_s": period}
+    substeps = round(period / PHYSICS_TIMESTEP_S)
+    if abs(substeps * PHYSICS_TIMESTEP_S - period) > 1e-9 * period:
+        raise ConfigError("control_hz", f"1 / control_hz a whole multiple of the physics "
+                          f"timestep ({PHYSICS_TIMESTEP_S:g} s)", control_hz)
+    return {"control_timestep_s": period, "physics_substeps": substeps}
+
+
+def observation_space(observation: str) -> spaces.Box:
+    """The Box of an observation layout of :data:`OBSERVATIONS`."""
+    inf = np.inf
+    low = {"raw": [-inf] * 4, "wrapped": [-math.pi, -inf, -inf, -inf],
+           "sincos": [-1.0, -1.0, -inf, -inf, -inf]}[observation]
+    low = np.array(low)
+    high = -low if observation != "raw" else np.full(4, inf)
+    return spaces.Box(low, high, dtype=np.float64)
+
+
+def observe(observation: str, theta, theta_dot, x, x_dot) -> np.ndarray:
+    """The observation vector of a layout from the plant's measured state (scalars or arrays
+    of shape ``(N,)``: then ``(N, size)``)."""
+    if observation == "sincos":
+        columns = (np.cos(theta), np.sin(theta), theta_dot, x, x_dot)
+    elif observation == "wrapped":
+        columns = (np.remainder(np.asarray(theta) + math.pi, 2 * math.pi) - math.pi, theta_dot,
+                   x, x_dot)
+    else:
+        columns = (theta, theta_dot, x, x_dot)
+    return np.stack(columns, axis=-1).astype(np.float64, copy=False)
+
+
+def _has_display() -> bool:
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _check_choice(name: str, value, choices) -> None:
+    if not isinstance(value, (str, type(None))) or value not in choices:
+        raise ConfigError(name, f"one of {tuple(choices)}", value)
+
+
 class CartPoleEnv(gymnasium.Env):
     """The swing-up and balance task over an :mod:`envs` plant (see the module docstring).
 
@@ -158,51 +291,90 @@ class CartPoleEnv(gymnasium.Env):
     plant_options : further keyword options of the backend's plant, applied last.
     duration_s : episode length [s]; the step that reaches it is truncated.
     normalized_action : actions in ``[-1, 1]`` (times the force limit) instead of newtons.
-    render_mode : only ``None`` (the rig is viewed through Rerun, see :mod:`ftsmc.io`).
+    control_hz : control rate [Hz] (``None``: the plant's own period).
+    observation : ``"raw"``, ``"wrapped"`` or ``"sincos"``.
+    randomize : domain randomisation: sweep-spec distributions of rig options, or a spec's path.
+    render_mode : ``None``, ``"rgb_array"``, ``"depth_array"`` or ``"human"`` (MuJoCo only).
+    render_width, render_height : frame size [pixels]; render_camera : a camera of the scene.
+
+    Defaults: :data:`OPTION_DEFAULTS`.
 
     Attributes
     ----------
     plant : the wrapped ``dm_env`` plant (its ``guard``, ``time``, ``diagnostics()``).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": list(RENDER_MODES), "render_fps": 1000}
 
-    def __init__(self, backend: str = "mujoco", task: str = "swingup",
-                 imperfections: str | Mapping[str, Any] = "none",
-                 plant_options: Mapping[str, Any] | None = None, duration_s: float = 20.0,
-                 normalized_action: bool = False, render_mode: str | None = None):
-        if backend not in BACKENDS:
-            raise ConfigError("backend", f"one of {BACKENDS}", backend)
-        if task not in TASKS:
-            raise ConfigError("task", f"one of {tuple(TASKS)}", task)
-        if not (isinstance(duration_s, (int, float)) and math.isfinite(duration_s)
-                and duration_s > 0):
-            raise ConfigError("duration_s", "0 < duration_s < inf [s]", duration_s)
-        if render_mode is not None:
-            raise ConfigError("render_mode", "None (no render modes)", render_mode)
-        if plant_options is not None and not isinstance(plant_options, Mapping):
-            raise ConfigError("plant_options", "a dict of plant options", plant_options)
-        self.render_mode = None
-        self.backend = backend
-        options: dict[str, Any] = {"duration_s": float(duration_s)}
-        if backend == "mujoco":
-            options["theta0"] = TASKS[task]
-            options.update(_imperfection_options(imperfections))
-        elif imperfections != "none":
-            raise ConfigError("imperfections", "'none' with backend 'hardware' (a real rig has "
-                              "its own)", imperfections)
-        options.update(plant_options or {})
-        self._options = options
-        self.plant = ftsmc.envs.make(backend, **options)
-        self._normalized = bool(normalized_action)
+    def __init__(self, **options):
+        unknown = sorted(set(options) - set(OPTION_DEFAULTS))
+        if unknown:
+            raise ConfigError(unknown[0], "an option of CartPoleEnv "
+                              f"({', '.join(OPTION_DEFAULTS)})", options[unknown[0]])
+        self._init_options = dict(options)
+        o = {**OPTION_DEFAULTS, **options}
+        self._check(o)
+        self.backend, self.render_mode = o["backend"], o["render_mode"]
+        self.observation_mode = o["observation"]
+        self._render_size = (o["render_width"], o["render_height"], o["render_camera"])
+        self._randomization = None if o["randomize"] is None else Randomization(o["randomize"])
+        self._base_options = self._plant_options(o)
+        self.plant = ftsmc.envs.make(self.backend, **self._base_options)
+        self._start_history(self._base_options)
+        self._normalized = bool(o["normalized_action"])
         self._force_limit = float(getattr(self.plant, "force_limit_n", math.inf))
         if self._normalized and not math.isfinite(self._force_limit):
             raise ConfigError("normalized_action", "False when force_limit_n is inf",
-                              normalized_action)
+                              o["normalized_action"])
         bound = 1.0 if self._normalized else self._force_limit
         self.action_space = spaces.Box(-bound, bound, shape=(1,), dtype=np.float64)
-        self.observation_space = spaces.Box(-np.inf, np.inf, shape=(4,), dtype=np.float64)
+        self.observation_space = observation_space(self.observation_mode)
+        # The modes this machine can show (check_env makes an env in each declared one).
+        modes = [m for m in RENDER_MODES if m != "human" or _has_display()]
+        self.metadata = {"render_modes": modes,
+                         "render_fps": round(1.0 / self.plant.control_timestep())}
+        self._renderer = None
+        self._drawn: dict[str, Any] = {}
         self._episode_over = True
+
+    @staticmethod
+    def _check(o: dict[str, Any]) -> None:
+        _check_choice("backend", o["backend"], BACKENDS)
+        _check_choice("task", o["task"], TASKS)
+        _check_choice("observation", o["observation"], OBSERVATIONS)
+        _check_choice("render_mode", o["render_mode"], (None, *RENDER_MODES))
+        d = o["duration_s"]
+        if isinstance(d, bool) or not (isinstance(d, (int, float)) and math.isfinite(d)
+                                       and d > 0):
+            raise ConfigError("duration_s", "0 < duration_s < inf [s]", d)
+        if o["plant_options"] is not None and not isinstance(o["plant_options"], Mapping):
+            raise ConfigError("plant_options", "a dict of plant options", o["plant_options"])
+        if o["backend"] == "hardware":
+            for name in ("imperfections", "randomize", "render_mode"):
+                if o[name] != OPTION_DEFAULTS[name]:
+                    raise ConfigError(name, f"{OPTION_DEFAULTS[name]!r} with backend "
+                                      "'hardware' (a real rig has its own)", o[name])
+        if o["render_mode"] == "human" and not _has_display():
+            raise ConfigError("render_mode", "'human' with a display (DISPLAY is unset; "
+                              "headless, use 'rgb_array' with MUJOCO_GL=egl)", "human")
+        for name in ("render_width", "render_height"):
+            n = o[name]
+            if isinstance(n, bool) or not isinstance(n, int) or not 16 <= n <= 4096:
+                raise ConfigError(name, "an integer, 16 <= n <= 4096 [pixels]", n)
+
+    @staticmethod
+    def _plant_options(o: dict[str, Any]) -> dict[str, Any]:
+        """The backend's keyword options for the env's options ``o``."""
+        extra = dict(o["plant_options"] or {})
+        options: dict[str, Any] = {"duration_s": float(o["duration_s"])}
+        options.update(control_options(o["control_hz"], o["backend"], extra))
+        if o["backend"] == "mujoco":
+            options["theta0"] = TASKS[o["task"]]
+            options.update(_imperfection_options(o["imperfections"]))
+            if o["render_mode"] is not None:
+                options["scene"] = True  # floor, light, cameras; the same dynamics
+        options.update(extra)
+        return options
 
     # -- gymnasium.Env --------------------------------------------------------------------
 
@@ -210,17 +382,25 @@ class CartPoleEnv(gymnasium.Env):
         """Reset the plant (time 0, guard reset) and return ``(observation, info)``.
 
         ``seed`` reseeds ``np_random`` and, on MuJoCo, rebuilds the plant with that measurement
-        noise seed. ``options`` must be empty: the task is set at construction.
+        noise seed. With ``randomize``, every reset draws the options from ``np_random`` and
+        rebuilds the plant with them. ``options`` must be empty: the task is set at
+        construction.
         """
         super().reset(seed=seed)
         if options:
             raise ConfigError("options", "empty (set the task at construction)", options)
-        if seed is not None and self.backend == "mujoco":
-            self.plant.close()
-            self.plant = ftsmc.envs.make("mujoco", **{**self._options, "seed": int(seed)})
+        if self._randomization is not None:
+            self._drawn, noise_seed = self._randomization.draw(self.np_random)
+            self._rebuild({**self._base_options, **self._drawn, "seed": noise_seed})
+        elif seed is not None and self.backend == "mujoco":
+            self._rebuild({**self._base_options, "seed": int(seed)})
+        else:
+            self._history.append(None)
         ts = self.plant.reset()
         self._episode_over = False
-        return self._observation(ts.observation), self._info()
+        if self.render_mode == "human":
+            self.render()
+        return self._observation(ts.observation), self._info(ts.observation)
 
     def step(self, action):
         """One control period with ``action`` held; ``(obs, reward, terminated, truncated,
@@ -247,42 +427,136 @@ class CartPoleEnv(gymnasium.Env):
                 self.plant.step(action)
                 raise
         ts = self.plant.step(force)
+        self._history.append(command_from_action(force))
         obs = self._observation(ts.observation)
         diagnostics = self.plant.diagnostics()
         applied = float(diagnostics["force_n"]) if "force_n" in diagnostics \
             else command_from_action(force)
-        r = reward(float(obs[0]), float(obs[2]), applied, self._x_limit(), self._force_limit)
+        theta = float(ts.observation["theta"])
+        r = reward(theta, float(ts.observation["x"]), applied, self._x_limit(),
+                   self._force_limit)
         terminated = bool(ts.last() and ts.discount == 0.0)
         truncated = bool(ts.last() and not terminated)
         self._episode_over = terminated or truncated
-        return obs, r, terminated, truncated, self._info()
+        if self.render_mode == "human":
+            self.render()
+        return obs, r, terminated, truncated, self._info(ts.observation)
+
+    def render(self):
+        """The current frame: ``(height, width, 3)`` uint8 for ``"rgb_array"``, ``(height,
+        width)`` float32 depth for ``"depth_array"``, a window for ``"human"`` (``None``);
+        ``None`` without a render mode."""
+        if self.render_mode is None:
+            gymnasium.logger.warn("render() without a render_mode: pass render_mode= to make()")
+            return None
+        if self._renderer is None or self._renderer.model is not self.plant.mj_model:
+            self._close_renderer()
+            if not _has_display():
+                # Gymnasium's renderer tries GLFW first, which cannot draw without a display.
+                os.environ.setdefault("MUJOCO_GL", "egl")
+            from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
+
+            width, height, camera = self._render_size
+            visual = self.plant.mj_model.vis.global_  # the offscreen buffer must hold a frame
+            visual.offwidth = max(width, visual.offwidth)
+            visual.offheight = max(height, visual.offheight)
+            self._renderer = MujocoRenderer(self.plant.mj_model, self.plant.mj_data,
+                                            width=width, height=height, camera_name=camera)
+        return self._renderer.render(self.render_mode)
 
     def close(self):
-        """Close the plant (on hardware: zero force, disarm, port closed)."""
+        """Close the renderer and the plant (on hardware: zero force, disarm, port closed)."""
+        self._close_renderer()
         self.plant.close()
         super().close()
 
+    # -- copies ----------------------------------------------------------------------------
+
+    def __getstate__(self) -> dict[str, Any]:
+        """What a copy needs: the options, the current plant's options, ``np_random`` and what
+        the env did since that plant was built (see "Copies" in the module docstring)."""
+        if self.backend != "mujoco":
+            raise TypeError(f"a CartPoleEnv on backend {self.backend!r} cannot be pickled or "
+                            "copied: it holds a live serial link to a rig")
+        return {"options": self._init_options, "plant_options": self._built_options,
+                "history": list(self._history), "np_random": self._np_random,
+                "np_random_seed": self._np_random_seed, "drawn": dict(self._drawn),
+                "episode_over": self._episode_over}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__init__(**state["options"])
+        self._rebuild(state["plant_options"])
+        for event in state["history"]:
+            if event is None:
+                self.plant.reset()
+            else:
+                self.plant.step(event)
+        self._history = list(state["history"])
+        self._np_random, self._np_random_seed = state["np_random"], state["np_random_seed"]
+        self._drawn, self._episode_over = state["drawn"], state["episode_over"]
+
     # -- helpers ---------------------------------------------------------------------------
 
-    @staticmethod
-    def _observation(obs) -> np.ndarray:
-        return np.array([obs[name] for name in CART_POLE_OBSERVATIONS], dtype=np.float64)
+    def _start_history(self, plant_options: dict[str, Any]) -> None:
+        # A copy replays from here: a plant built with these options, then None for each reset
+        # and the force [N] of each step.
+        self._built_options = dict(plant_options)
+        self._history: list[float | None] = []
+
+    def _rebuild(self, plant_options: dict[str, Any]) -> None:
+        self._close_renderer()
+        self.plant.close()
+        self.plant = ftsmc.envs.make("mujoco", **plant_options)
+        self._start_history(plant_options)
+        self._history.append(None)
+
+    def _close_renderer(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+    def _observation(self, obs) -> np.ndarray:
+        return observe(self.observation_mode, *(obs[name] for name in CART_POLE_OBSERVATIONS))
 
     def _x_limit(self) -> float:
         soft = self.plant.guard.soft_rail_limit_m
         return soft if math.isfinite(soft) else 1.0
 
-    def _info(self) -> dict[str, Any]:
+    def _info(self, obs) -> dict[str, Any]:
         plant = self.plant
-        return {"time_s": float(plant.time), "stop_reason": plant.stop_reason,
+        info = {"time_s": float(plant.time), "stop_reason": plant.stop_reason,
                 "force_n": float(plant.diagnostics().get("force_n", 0.0)),
-                "guard": dict(plant.guard.counters)}
+                "guard": dict(plant.guard.counters), "theta_rad": float(obs["theta"])}
+        if self._randomization is not None:
+            info["randomized"] = dict(self._drawn)
+        return info
+
+
+def _signature() -> inspect.Signature:
+    """``CartPoleEnv(**options)``'s keywords and defaults, from :data:`OPTION_DEFAULTS`."""
+    params = [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD)]
+    params += [inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default)
+               for name, default in OPTION_DEFAULTS.items()]
+    return inspect.Signature(params)
+
+
+CartPoleEnv.__init__.__signature__ = _signature()
 
 
 def register() -> None:
-    """Register :data:`ENV_ID` with Gymnasium (done on import of this module)."""
-    if ENV_ID not in gymnasium.registry:
-        gymnasium.register(id=ENV_ID, entry_point="ftsmc.envs.gym_env:CartPoleEnv")
+    """Register the ids of :data:`ENV_IDS` with Gymnasium (done on import of this module)."""
+    for env_id, (task, defaults) in ENV_IDS.items():
+        if env_id in gymnasium.registry:
+            continue
+        kwargs = {"task": task, **defaults}
+        steps = None
+        vector = None
+        if defaults:
+            steps = round(defaults["duration_s"] * defaults["control_hz"])
+            vector = "ftsmc.envs.gym_vector:CartPoleVectorEnv"
+        gymnasium.register(id=env_id, entry_point="ftsmc.envs.gym_env:CartPoleEnv",
+                           kwargs=kwargs if defaults else {}, max_episode_steps=steps,
+                           vector_entry_point=vector)
 
 
 register()

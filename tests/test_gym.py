@@ -155,7 +155,7 @@ def test_imperfection_presets_reach_the_plant():
     ({"imperfections": "bad"}, "imperfections"),
     ({"imperfections": {"mass": 2.0}}, "imperfections.mass"),
     ({"duration_s": -1.0}, "duration_s"),
-    ({"render_mode": "human"}, "render_mode"),
+    ({"render_mode": "ascii"}, "render_mode"),
     ({"backend": "hardware", "imperfections": "noise"}, "imperfections"),
 ])
 def test_bad_options_name_the_option(options, name):

@@ -169,6 +169,7 @@ class BatchMujocoCartPendulum:
         self._qx, self._qth, self._vx, self._vth = a.q_x, a.q_theta, a.v_x, a.v_theta
         self._act, self._pole_body = a.actuator, a.pole_body
         self._batch = b = mj_batch.Batch(first.mj_model, n, nthread=nthread)
+        self._base_model = first.mj_model
         #: The model fields that differ between the rigs, given per simulation (empty: each
         #: simulation runs on its rig's own MjModel, ``Batch.set_models``).
         self.per_rig_fields = run_each_on_its_model(b, [e.mj_model for e in envs])
@@ -236,6 +237,8 @@ class BatchMujocoCartPendulum:
         self.last = np.zeros(n, dtype=bool)
         self.last_any = False
         self._period = 0
+        # The period at which each rig's run began (0 here; reset_rigs restarts single rigs).
+        self._start = np.zeros(n, dtype=np.int64)
         self._next_end = int(self._max_steps.min()) - 1
         self.stop_reason: list[str | None] = [None] * n
         self.error: list[str | None] = [None] * n
@@ -265,6 +268,92 @@ class BatchMujocoCartPendulum:
     def deactivate(self, mask: np.ndarray) -> None:
         """Stop stepping the rigs where ``mask`` is True (their runs are over)."""
         self._set_active(self.active & ~np.asarray(mask, dtype=bool))
+
+    def reset_rigs(self, ids: Sequence[int], envs: Sequence[MujocoCartPendulum]) -> None:
+        """Start rig ``ids[k]`` afresh as ``envs[k]`` (its model, guard, duration and initial
+        state), while the other rigs go on untouched: what a vector env's autoreset needs.
+
+        Each rig's model numbers become its own (per-simulation fields, as at construction),
+        its state the initial one, its guard counters zero; its run ends ``envs[k].max_steps``
+        periods from now. Rigs with sensor imperfections or disturbances cannot be restarted
+        alone (their measurement chain and disturbance clock are the batch's, shared), so
+        those, like a rig of another layout, raise :class:`ftsmc.errors.ConfigError`.
+        """
+        ids, envs = [int(i) for i in ids], list(envs)
+        if not ids:
+            return
+        _check_compatible([self.envs[0], *envs])
+        if not self.sensors.plain or self._any_disturbed:
+            raise ConfigError("batch.reset_rigs", "a batch of plain-sensor rigs without "
+                              "disturbances", "sensor imperfections or disturbances")
+        for e in envs:
+            if not e.options.sensors.plain or not isinstance(e.disturbance, dist.NoDisturbance) \
+                    or any(e.options.disturbances.source(name) is not None for name in (
+                        "disturbance_cart_force_n", "disturbance_pole_force_n",
+                        "disturbance_pole_torque_nm")):
+                raise ConfigError("batch.reset_rigs envs", "plain sensors and no disturbance",
+                                  e.options.sensors.as_dict())
+        for i, e in zip(ids, envs, strict=True):
+            self.envs[i] = e
+        self._own_models(ids)
+        self._restart_guards(ids)
+        b, spec = self._batch, mujoco.mjtState.mjSTATE_INTEGRATION
+        obs = np.array(self._obs)
+        for i, e in zip(ids, envs, strict=True):
+            self._max_steps[i] = e.max_steps
+            self._initial[:, i] = e.options.episode.initial_state
+            physics = e.rig_physics
+            physics.set_state(*self._initial[:, i])
+            mujoco.mj_getState(physics.model, physics.data, b.state[i], spec)
+            obs[:, i] = self._initial[:, i]
+            self.stop_reason[i] = self.error[i] = None
+            self._start[i] = self._period
+        mask = np.zeros(self.n, dtype=bool)
+        mask[ids] = True
+        self.steps[mask] = 0
+        self.last = self.last & ~mask
+        for a in (self.applied_force_n, self.theta_ddot, self.x_ddot):
+            a[mask] = 0.0
+        self._warning_base[mask] = b.warning[mask, :, 1]
+        self._warning_bytes = b.warning.tobytes()
+        self._obs = _read_only(obs)
+        self._set_active(self.active | mask)
+        self._update_next_end()
+
+    def _own_models(self, ids: list[int]) -> None:
+        """Give rigs ``ids`` their own models' numbers in every per-simulation field."""
+        fields = set(self.per_rig_fields)
+        for i in ids:
+            fields |= set(_differing_fields([self._base_model, self.envs[i].mj_model]))
+        if not fields <= mj_batch.MODEL_FIELDS:
+            raise ConfigError("batch.reset_rigs envs", "models whose differing fields can be "
+                              "given per simulation", sorted(fields - mj_batch.MODEL_FIELDS))
+        try:
+            for name in sorted(fields - set(self.per_rig_fields)):
+                values = self._batch.expand(name)  # every rig's value, from the base model
+                for i, e in enumerate(self.envs):
+                    values[i] = _model_field(e.mj_model, name)
+            for name in self.per_rig_fields:
+                values = self._batch.expand(name)
+                for i in ids:
+                    values[i] = _model_field(self.envs[i].mj_model, name)
+        except (RuntimeError, ValueError) as exc:  # the rigs run on whole models (set_models)
+            raise ConfigError("batch.reset_rigs envs", "models whose differing fields can be "
+                              "given per simulation", str(exc)) from None
+        self.per_rig_fields = tuple(sorted(fields))
+
+    def _restart_guards(self, ids: list[int]) -> None:
+        """The guards of the new rigs' configurations, the others' counters kept."""
+        old = self.guard
+        self.guard = GuardArray([e.guard for e in self.envs])
+        keep = np.ones(self.n, dtype=bool)
+        keep[ids] = False
+        for name, counts in self.guard.counters.items():
+            counts[keep] = old.counters[name][keep]
+        self.guard.last_force_n = np.where(keep, old.last_force_n, 0.0)
+        self.counters = self.guard.counters
+        self.force_limit_n = self.guard.force_limit_n
+        self.soft_rail_limit_m = self.guard.soft_rail_limit_m
 
     def guard_counters(self, i: int) -> dict[str, int]:
         """Rig ``i``'s guard counters, as ``SafetyGuard.counters``."""
@@ -383,7 +472,11 @@ class BatchMujocoCartPendulum:
             self.last = ended
             self.last_any = True
             self._set_active(active & ~ended)
-        remaining = self._max_steps[self.active]
+        self._update_next_end()
+
+    def _update_next_end(self) -> None:
+        # The period at which the next running rig reaches its duration.
+        remaining = (self._start + self._max_steps)[self.active]
         self._next_end = int(remaining.min()) - 1 if remaining.size else 2**62
 
     def _set_active(self, active: np.ndarray) -> None:

@@ -127,7 +127,8 @@ from .safety import UnsafeCommandError, command_from_action, stopped_error
 
 __all__ = ["BALANCE_ID", "ENV_ID", "ENV_IDS", "IMPERFECTIONS", "IMPERFECTION_OPTIONS",
            "OBSERVATIONS", "OPTION_DEFAULTS", "RL_DEFAULTS", "SWINGUP_ID", "CartPoleEnv",
-           "control_options", "reward"]
+           "check_options", "control_options", "observation_space", "observe", "plant_options",
+           "resolve_options", "reward"]
 
 #: The registered Gymnasium ids: the 1 kHz plant as it always was, and the two learning tasks.
 ENV_ID = "ftsmc/CartPole-v0"
@@ -280,6 +281,58 @@ def _check_choice(name: str, value, choices) -> None:
         raise ConfigError(name, f"one of {tuple(choices)}", value)
 
 
+def resolve_options(options: Mapping[str, Any]) -> dict[str, Any]:
+    """The env options: ``options`` over :data:`OPTION_DEFAULTS`, each checked; an unknown
+    name raises :class:`ftsmc.errors.ConfigError`."""
+    unknown = sorted(set(options) - set(OPTION_DEFAULTS))
+    if unknown:
+        raise ConfigError(unknown[0], "an option of CartPoleEnv "
+                          f"({', '.join(OPTION_DEFAULTS)})", options[unknown[0]])
+    o = {**OPTION_DEFAULTS, **options}
+    check_options(o)
+    return o
+
+
+def check_options(o: dict[str, Any]) -> None:
+    """Validate the env options ``o`` (every key of :data:`OPTION_DEFAULTS`)."""
+    _check_choice("backend", o["backend"], BACKENDS)
+    _check_choice("task", o["task"], TASKS)
+    _check_choice("observation", o["observation"], OBSERVATIONS)
+    _check_choice("render_mode", o["render_mode"], (None, *RENDER_MODES))
+    d = o["duration_s"]
+    if isinstance(d, bool) or not (isinstance(d, (int, float)) and math.isfinite(d)
+                                   and d > 0):
+        raise ConfigError("duration_s", "0 < duration_s < inf [s]", d)
+    if o["plant_options"] is not None and not isinstance(o["plant_options"], Mapping):
+        raise ConfigError("plant_options", "a dict of plant options", o["plant_options"])
+    if o["backend"] == "hardware":
+        for name in ("imperfections", "randomize", "render_mode"):
+            if o[name] != OPTION_DEFAULTS[name]:
+                raise ConfigError(name, f"{OPTION_DEFAULTS[name]!r} with backend "
+                                  "'hardware' (a real rig has its own)", o[name])
+    if o["render_mode"] == "human" and not _has_display():
+        raise ConfigError("render_mode", "'human' with a display (DISPLAY is unset; "
+                          "headless, use 'rgb_array' with MUJOCO_GL=egl)", "human")
+    for name in ("render_width", "render_height"):
+        n = o[name]
+        if isinstance(n, bool) or not isinstance(n, int) or not 16 <= n <= 4096:
+            raise ConfigError(name, "an integer, 16 <= n <= 4096 [pixels]", n)
+
+
+def plant_options(o: dict[str, Any]) -> dict[str, Any]:
+    """The backend's keyword options for the env's options ``o``."""
+    extra = dict(o["plant_options"] or {})
+    options: dict[str, Any] = {"duration_s": float(o["duration_s"])}
+    options.update(control_options(o["control_hz"], o["backend"], extra))
+    if o["backend"] == "mujoco":
+        options["theta0"] = TASKS[o["task"]]
+        options.update(_imperfection_options(o["imperfections"]))
+        if o["render_mode"] is not None:
+            options["scene"] = True  # floor, light, cameras; the same dynamics
+    options.update(extra)
+    return options
+
+
 class CartPoleEnv(gymnasium.Env):
     """The swing-up and balance task over an :mod:`envs` plant (see the module docstring).
 
@@ -307,18 +360,13 @@ class CartPoleEnv(gymnasium.Env):
     metadata = {"render_modes": list(RENDER_MODES), "render_fps": 1000}
 
     def __init__(self, **options):
-        unknown = sorted(set(options) - set(OPTION_DEFAULTS))
-        if unknown:
-            raise ConfigError(unknown[0], "an option of CartPoleEnv "
-                              f"({', '.join(OPTION_DEFAULTS)})", options[unknown[0]])
+        o = resolve_options(options)
         self._init_options = dict(options)
-        o = {**OPTION_DEFAULTS, **options}
-        self._check(o)
         self.backend, self.render_mode = o["backend"], o["render_mode"]
         self.observation_mode = o["observation"]
         self._render_size = (o["render_width"], o["render_height"], o["render_camera"])
         self._randomization = None if o["randomize"] is None else Randomization(o["randomize"])
-        self._base_options = self._plant_options(o)
+        self._base_options = plant_options(o)
         self.plant = ftsmc.envs.make(self.backend, **self._base_options)
         self._start_history(self._base_options)
         self._normalized = bool(o["normalized_action"])
@@ -336,45 +384,6 @@ class CartPoleEnv(gymnasium.Env):
         self._renderer = None
         self._drawn: dict[str, Any] = {}
         self._episode_over = True
-
-    @staticmethod
-    def _check(o: dict[str, Any]) -> None:
-        _check_choice("backend", o["backend"], BACKENDS)
-        _check_choice("task", o["task"], TASKS)
-        _check_choice("observation", o["observation"], OBSERVATIONS)
-        _check_choice("render_mode", o["render_mode"], (None, *RENDER_MODES))
-        d = o["duration_s"]
-        if isinstance(d, bool) or not (isinstance(d, (int, float)) and math.isfinite(d)
-                                       and d > 0):
-            raise ConfigError("duration_s", "0 < duration_s < inf [s]", d)
-        if o["plant_options"] is not None and not isinstance(o["plant_options"], Mapping):
-            raise ConfigError("plant_options", "a dict of plant options", o["plant_options"])
-        if o["backend"] == "hardware":
-            for name in ("imperfections", "randomize", "render_mode"):
-                if o[name] != OPTION_DEFAULTS[name]:
-                    raise ConfigError(name, f"{OPTION_DEFAULTS[name]!r} with backend "
-                                      "'hardware' (a real rig has its own)", o[name])
-        if o["render_mode"] == "human" and not _has_display():
-            raise ConfigError("render_mode", "'human' with a display (DISPLAY is unset; "
-                              "headless, use 'rgb_array' with MUJOCO_GL=egl)", "human")
-        for name in ("render_width", "render_height"):
-            n = o[name]
-            if isinstance(n, bool) or not isinstance(n, int) or not 16 <= n <= 4096:
-                raise ConfigError(name, "an integer, 16 <= n <= 4096 [pixels]", n)
-
-    @staticmethod
-    def _plant_options(o: dict[str, Any]) -> dict[str, Any]:
-        """The backend's keyword options for the env's options ``o``."""
-        extra = dict(o["plant_options"] or {})
-        options: dict[str, Any] = {"duration_s": float(o["duration_s"])}
-        options.update(control_options(o["control_hz"], o["backend"], extra))
-        if o["backend"] == "mujoco":
-            options["theta0"] = TASKS[o["task"]]
-            options.update(_imperfection_options(o["imperfections"]))
-            if o["render_mode"] is not None:
-                options["scene"] = True  # floor, light, cameras; the same dynamics
-        options.update(extra)
-        return options
 
     # -- gymnasium.Env --------------------------------------------------------------------
 

@@ -1,0 +1,267 @@
+"""A native Gymnasium vector env on the batch engine: N MuJoCo rigs stepped together.
+
+``gymnasium.make_vec("ftsmc/CartPoleSwingup-v1", num_envs=N, vectorization_mode=
+"vector_entry_point")`` returns a :class:`CartPoleVectorEnv`: the task of
+:class:`ftsmc.envs.gym_env.CartPoleEnv` (same options, observation, reward, termination and
+truncation) for ``N`` rigs whose physics :class:`ftsmc.envs.batch_mujoco.BatchMujocoCartPendulum`
+steps in one call of MuJoCo's thread pool, behind the same guard (:class:`ftsmc.envs.safety.
+GuardArray`: clamp, rate limit, soft rail stop, non-finite refusal).
+
+Autoreset: Gymnasium 1.x's ``AutoresetMode.NEXT_STEP`` (as ``SyncVectorEnv``): the step after a
+sub-env's episode ended resets that sub-env alone (its action ignored, reward 0, neither flag
+set) and returns its first observation; the others go on. ``autoreset_mode="SameStep"``
+restarts it within the step that ended it (the last observation in ``info["final_obs"]``), the
+form Stable-Baselines3's vector envs expect. Seeds: ``reset(seed=s)`` seeds
+sub-env ``i`` with ``s + i`` (a list gives each its own), an autoreset draws on from that
+sub-env's generator, so a run equals ``SyncVectorEnv`` of ``CartPoleEnv`` with the same seeds,
+randomisation included (``tests/test_gym_vector.py`` compares them bit for bit).
+
+The rigs restart one at a time, so their sensors must keep no state of their own and their
+disturbances no clock: ``imperfections`` and ``randomize`` may change the dynamics (masses,
+length, friction, damping, armature, actuator lag, force and rate limits, initial state) but
+not the sensors or the disturbances (a :class:`ftsmc.errors.ConfigError` says so; use
+``vectorization_mode="sync"`` for those). ``info`` holds ``theta_rad``, ``time_s`` and
+``force_n`` (each ``(N,)``, with Gymnasium's ``_name`` masks).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from ftsmc.disturbances import NoDisturbance
+from ftsmc.errors import ConfigError
+
+from .batch_mujoco import BatchMujocoCartPendulum
+from .gym_env import (
+    FORCE_WEIGHT,
+    X_WEIGHT,
+    observation_space,
+    observe,
+    plant_options,
+    resolve_options,
+)
+from .gym_randomize import Randomization
+from .mujoco_rig import MujocoCartPendulum, MujocoWarningError
+from .safety import UnsafeCommandError, command_array, stopped_error
+
+__all__ = ["CartPoleVectorEnv", "reward_array"]
+
+#: Rig options that give a rig sensor state or a disturbance clock (not restartable alone).
+_NOT_RESTARTABLE = ("pole_counts_per_rev", "cart_counts_per_m", "velocity_from_counts",
+                    "velocity_cutoff_hz", "theta_noise_std_rad", "theta_dot_noise_std_rad_s",
+                    "x_noise_std_m", "x_dot_noise_std_m_s", "measurement_delay_steps",
+                    "disturbance", "disturbance_cart_force_n", "disturbance_pole_force_n",
+                    "disturbance_pole_torque_nm")
+
+
+def reward_array(theta, x, force_n, x_limit_m, force_limit_n: float) -> np.ndarray:
+    """:func:`ftsmc.envs.gym_env.reward` of ``N`` rigs (arrays ``(N,)``)."""
+    effort = force_n / force_limit_n if math.isfinite(force_limit_n) else 0.0
+    return (0.5 * (1.0 + np.cos(theta)) - X_WEIGHT * (x / x_limit_m) ** 2
+            - FORCE_WEIGHT * effort ** 2)
+
+
+class CartPoleVectorEnv(VectorEnv):
+    """``num_envs`` copies of the cart-pole task on the batch engine (see the module docstring).
+
+    Parameters
+    ----------
+    num_envs : int
+        Number of rigs (1 to 4096).
+    max_episode_steps : int or None
+        Truncate an episode after this many steps (the spec's; at most the duration's).
+    nthread : int
+        Threads of MuJoCo's batch (0 = one per CPU).
+    **options
+        :class:`ftsmc.envs.gym_env.CartPoleEnv`'s options (MuJoCo backend, no render mode).
+    """
+
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
+
+    def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
+                 nthread: int = 0, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 **options):
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) \
+                or not 1 <= num_envs <= 4096:
+            raise ConfigError("num_envs", "an integer, 1 <= num_envs <= 4096", num_envs)
+        modes = (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP)
+        try:
+            mode = AutoresetMode(autoreset_mode)
+        except ValueError:
+            mode = None
+        if mode not in modes:
+            raise ConfigError("autoreset_mode", f"one of {[m.value for m in modes]}",
+                              autoreset_mode)
+        self.metadata = {**self.metadata, "autoreset_mode": mode}
+        o = resolve_options(options)
+        for name, allowed in (("backend", "mujoco"), ("render_mode", None)):
+            if o[name] != allowed:
+                raise ConfigError(name, f"{allowed!r} in the native vector env", o[name])
+        self.num_envs = num_envs
+        self.observation_mode = o["observation"]
+        self._randomization = None if o["randomize"] is None else Randomization(o["randomize"])
+        self._base = plant_options(o)
+        self._check_restartable(o)
+        template = MujocoCartPendulum(**self._base)
+        self._dt = template.control_timestep()
+        if max_episode_steps is not None:
+            if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int) \
+                    or max_episode_steps < 1:
+                raise ConfigError("max_episode_steps", "an integer >= 1", max_episode_steps)
+            steps = min(max_episode_steps, template.max_steps)
+            self._base["duration_s"] = steps * self._dt
+        self._normalized = bool(o["normalized_action"])
+        self._force_limit = float(template.force_limit_n)
+        if self._normalized and not math.isfinite(self._force_limit):
+            raise ConfigError("normalized_action", "False when force_limit_n is inf",
+                              o["normalized_action"])
+        bound = 1.0 if self._normalized else self._force_limit
+        self.single_action_space = spaces.Box(-bound, bound, shape=(1,), dtype=np.float64)
+        self.single_observation_space = observation_space(self.observation_mode)
+        self.action_space = batch_space(self.single_action_space, num_envs)
+        self.observation_space = batch_space(self.single_observation_space, num_envs)
+        self._nthread = nthread
+        self._plain_plants = None if self._randomization is not None else \
+            [MujocoCartPendulum(**self._base) for _ in range(num_envs)]
+        self._rngs: list[np.random.Generator | None] = [None] * num_envs
+        self.batch: BatchMujocoCartPendulum | None = None
+        self._autoreset = np.zeros(num_envs, dtype=bool)
+        self._needs_reset = True
+
+    def _check_restartable(self, o: dict[str, Any]) -> None:
+        plant = MujocoCartPendulum(**self._base)
+        forces = [plant.options.disturbances.source(n) for n in _NOT_RESTARTABLE[-3:]]
+        if not plant.options.sensors.plain or any(f is not None for f in forces) \
+                or not isinstance(plant.disturbance, NoDisturbance):
+            raise ConfigError("imperfections", "dynamics only in the native vector env (no "
+                              "sensor imperfections or disturbances: vectorization_mode="
+                              "'sync' takes them)", o["imperfections"])
+        if self._randomization is not None:
+            for name in self._randomization.names:
+                if name in _NOT_RESTARTABLE:
+                    raise ConfigError(f"randomize.{name}", "a dynamics option in the native "
+                                      "vector env (vectorization_mode='sync' takes sensors "
+                                      "and disturbances)", name)
+
+    # -- VectorEnv ------------------------------------------------------------------------
+
+    def reset(self, *, seed: int | list[int | None] | None = None,
+              options: dict | None = None):
+        """Reset every sub-env; ``(observations (N, size), info)``. ``seed``: an int (sub-env
+        ``i`` gets ``seed + i``), a list of one seed (or ``None``) per sub-env, or ``None``."""
+        if options:
+            raise ConfigError("options", "empty (set the task at construction)", options)
+        seeds = [None if seed is None else seed + i for i in range(self.num_envs)] \
+            if seed is None or isinstance(seed, int) else list(seed)
+        if len(seeds) != self.num_envs:
+            raise ConfigError("seed", f"an int or a list of {self.num_envs} seeds", seed)
+        for i, s in enumerate(seeds):
+            if s is not None or self._rngs[i] is None:
+                self._rngs[i] = seeding.np_random(s)[0]
+        plants = self._plants(range(self.num_envs))
+        self.batch = BatchMujocoCartPendulum(plants, nthread=self._nthread)
+        obs = self.batch.reset()
+        self._autoreset = np.zeros(self.num_envs, dtype=bool)
+        self._needs_reset = False
+        rows = np.stack([obs[n] for n in ("theta", "theta_dot", "x", "x_dot")])
+        return self._observe(rows), self._info(rows, np.zeros(self.num_envs))
+
+    def step(self, actions):
+        """One control period of every running sub-env (see the module docstring)."""
+        if self._needs_reset:
+            raise stopped_error("the vector env was not reset, or a step raised")
+        force = self._forces(actions)
+        batch = self.batch
+        restart = self._autoreset
+        stepping = batch.active.copy()
+        rows = batch.step_array(force)
+        self._raise_failures(stepping)
+        ended = batch.last & stepping
+        truncated = ended & np.array([r == "duration reached" for r in batch.stop_reason])
+        terminated = ended & ~truncated
+        limit = np.where(np.isfinite(batch.soft_rail_limit_m), batch.soft_rail_limit_m, 1.0)
+        reward = np.where(stepping, reward_array(rows[0], rows[2], batch.applied_force_n, limit,
+                                                 self._force_limit), 0.0)
+        force_n = np.where(stepping, batch.applied_force_n, 0.0)
+        if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP:
+            return self._same_step(rows, reward, terminated, truncated, force_n)
+        if restart.any():
+            ids = np.flatnonzero(restart)
+            batch.reset_rigs(ids, self._plants(ids))
+            rows = batch.observation_array()
+        self._autoreset = terminated | truncated
+        return (self._observe(rows), reward, terminated, truncated,
+                self._info(rows, force_n))
+
+    def _same_step(self, rows, reward, terminated, truncated, force_n):
+        """``AutoresetMode.SAME_STEP``: the sub-envs that ended restart now; their last
+        observation and info go to ``info["final_obs"]`` and ``info["final_info"]`` (with the
+        ``_final_obs`` mask), as Gymnasium's ``SyncVectorEnv`` puts them."""
+        obs, info = self._observe(rows), self._info(rows, force_n)
+        done = terminated | truncated
+        if not done.any():
+            return obs, reward, terminated, truncated, info
+        ids = np.flatnonzero(done)
+        self.batch.reset_rigs(ids, self._plants(ids))
+        fresh_rows = self.batch.observation_array()
+        fresh = self._info(fresh_rows, np.where(done, 0.0, force_n))
+        final_obs = np.empty(self.num_envs, dtype=object)
+        final_obs[:] = list(obs)
+        fresh["final_obs"], fresh["_final_obs"] = final_obs, done
+        fresh["final_info"], fresh["_final_info"] = info, done
+        return self._observe(fresh_rows), reward, terminated, truncated, fresh
+
+    # -- helpers ---------------------------------------------------------------------------
+
+    def _plants(self, ids) -> list[MujocoCartPendulum]:
+        """The plants of sub-envs ``ids`` for a new episode: the same plain ones, or each built
+        from a fresh draw of its own generator (as ``CartPoleEnv.reset`` draws)."""
+        if self._randomization is None:
+            return [self._plain_plants[i] for i in ids]
+        plants = []
+        for i in ids:
+            drawn, noise_seed = self._randomization.draw(self._rngs[i])
+            plants.append(MujocoCartPendulum(**{**self._base, **drawn, "seed": noise_seed}))
+        return plants
+
+    def _forces(self, actions) -> np.ndarray:
+        """The raw actions checked as the batch engine checks commands, then in newtons."""
+        n = self.num_envs
+        if actions.__class__ is np.ndarray and actions.shape == (n, 1) \
+                and actions.dtype.kind in "fi":
+            actions = actions[:, 0]
+        try:
+            force = command_array(actions, n)
+        except UnsafeCommandError:
+            self._needs_reset = True
+            raise
+        return force * self._force_limit if self._normalized else force
+
+    def _raise_failures(self, stepping: np.ndarray) -> None:
+        """A rig that failed (a refused command, a MuJoCo warning) raises as the single env."""
+        failed = [i for i in np.flatnonzero(stepping) if self.batch.error[i] is not None]
+        if failed:
+            self._needs_reset = True
+            message = f"sub-env {failed[0]}: {self.batch.error[failed[0]]}"
+            if "refused by the safety guard" in message:
+                raise UnsafeCommandError(message)
+            raise MujocoWarningError(message)
+
+    def _observe(self, rows: np.ndarray) -> np.ndarray:
+        return observe(self.observation_mode, rows[0], rows[1], rows[2], rows[3])
+
+    def _info(self, rows: np.ndarray, force_n: np.ndarray) -> dict[str, np.ndarray]:
+        every = np.ones(self.num_envs, dtype=bool)
+        values = {"theta_rad": np.array(rows[0]), "time_s": self.batch.steps * self._dt,
+                  "force_n": force_n}
+        info: dict[str, np.ndarray] = {}
+        for name, value in values.items():
+            info[name], info[f"_{name}"] = value, every
+        return info

@@ -293,9 +293,14 @@ class BatchMujocoCartPendulum:
                         "disturbance_pole_torque_nm")):
                 raise ConfigError("batch.reset_rigs envs", "plain sensors and no disturbance",
                                   e.options.sensors.as_dict())
+        # A rig restarted as the env it already is keeps its model numbers: comparing a model
+        # with the base costs 3.5 ms (a profile at N = 256), and a vector env without
+        # randomisation restarts the same rigs over and over.
+        replaced = [i for i, e in zip(ids, envs, strict=True) if self.envs[i] is not e]
         for i, e in zip(ids, envs, strict=True):
             self.envs[i] = e
-        self._own_models(ids)
+        if replaced:
+            self._own_models(replaced)
         self._restart_guards(ids)
         b, spec = self._batch, mujoco.mjtState.mjSTATE_INTEGRATION
         obs = np.array(self._obs)

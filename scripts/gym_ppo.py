@@ -7,10 +7,13 @@ throwaway virtual environment (docs/gym.md)::
     python3 -m venv /tmp/rlvenv
     /tmp/rlvenv/bin/pip install torch==2.13.0 stable-baselines3
     /tmp/rlvenv/bin/pip install -e .
-    /tmp/rlvenv/bin/python scripts/gym_ppo.py --steps 100000 --out runs/ppo
+    /tmp/rlvenv/bin/python scripts/gym_ppo.py --steps 300000 --out runs/ppo
 
-Writes ``OUT/curve.csv`` (env steps, wall time [s], mean return of the episodes finished in
-each rollout), ``OUT/curve.png`` and ``OUT/evaluation.json``, and prints every figure it writes.
+PPO trains on the native vector env (``vectorization_mode="vector_entry_point"``, ``SameStep``
+autoreset, adapted to SB3's ``VecEnv`` here) with SB3's default hyperparameters but rollouts of
+2048 steps. Writes ``OUT/curve.csv`` (env steps, wall time [s], mean return of the episodes
+finished in each rollout), ``OUT/curve.png`` and ``OUT/evaluation.json``, and prints every
+figure it writes.
 The evaluation draws ``--draws`` episodes of the robustness box (``examples/sweeps/
 robustness.toml``'s plant options without ``measurement_delay_steps``, whose unit is a control
 period and so differs between 50 Hz and 1 kHz) with seeds 0, 1, ...: the same seed draws the
@@ -42,18 +45,75 @@ BOX = ROOT / "examples" / "sweeps" / "robustness.toml"
 EPISODE_S = 10.0
 
 
-def box_table() -> dict:
-    """The robustness box's plant options, less the measurement delay (see the docstring)."""
+def box_table(dynamics_only: bool = False) -> dict:
+    """The robustness box's plant options, less the measurement delay (see the docstring);
+    ``dynamics_only``: less the sensor noise and the disturbances too (what the native vector
+    env draws per sub-env)."""
     with open(BOX, "rb") as f:
         params = tomllib.load(f)["parameters"]
-    return {k: v for k, v in params.items()
-            if k.startswith("plant_options.") and not k.endswith("measurement_delay_steps")}
+    table = {k: v for k, v in params.items()
+             if k.startswith("plant_options.") and not k.endswith("measurement_delay_steps")}
+    if dynamics_only:
+        table = {k: v for k, v in table.items() if "noise" not in k and "disturbance" not in k}
+    return table
 
 
-def train(steps: int, n_envs: int, seed: int, out: Path):
+def sb3_vec_env(num_envs: int, **options):
+    """The native vector env (``vector_entry_point``, ``SameStep`` autoreset) as an SB3
+    ``VecEnv``: SB3 wants the reset observation at once and the last one in
+    ``info["terminal_observation"]``, which is what ``SameStep`` gives."""
+    from stable_baselines3.common.vec_env.base_vec_env import VecEnv
+
+    class NativeVecEnv(VecEnv):
+        def __init__(self):
+            self.env = gymnasium.make_vec(gym_env.SWINGUP_ID, num_envs=num_envs,
+                                          vectorization_mode="vector_entry_point",
+                                          autoreset_mode="SameStep", **options)
+            super().__init__(num_envs, self.env.single_observation_space,
+                             self.env.single_action_space)
+            self._actions = None
+
+        def reset(self):
+            seed = self._seeds[0] if self._seeds and self._seeds[0] is not None else None
+            obs, _ = self.env.reset(seed=seed)
+            self._reset_seeds()
+            return obs
+
+        def step_async(self, actions):
+            self._actions = np.asarray(actions, dtype=np.float64).reshape(num_envs, 1)
+
+        def step_wait(self):
+            obs, reward, terminated, truncated, info = self.env.step(self._actions)
+            done = terminated | truncated
+            infos = [{} for _ in range(num_envs)]
+            for i in np.flatnonzero(done):
+                infos[i]["terminal_observation"] = info["final_obs"][i]
+                infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+            return obs, reward.astype(np.float32), done, infos
+
+        def close(self):
+            self.env.close()
+
+        def get_attr(self, attr_name, indices=None):
+            return [getattr(self, attr_name, None)] * len(self._get_indices(indices))
+
+        def set_attr(self, attr_name, value, indices=None):
+            raise NotImplementedError(attr_name)
+
+        def env_method(self, method_name, *args, indices=None, **kwargs):
+            raise NotImplementedError(method_name)
+
+        def env_is_wrapped(self, wrapper_class, indices=None):
+            return [False] * len(self._get_indices(indices))
+
+    return NativeVecEnv()
+
+
+def train(steps: int, n_envs: int, seed: int, out: Path, options: dict):
+    import torch
     from stable_baselines3 import PPO
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecMonitor
 
     rows: list[tuple[int, float, float, int]] = []
     start = time.perf_counter()
@@ -75,12 +135,11 @@ def train(steps: int, n_envs: int, seed: int, out: Path):
                              float(np.mean(self.returns)), len(self.returns)))
                 self.returns = []
 
-    import torch
-
     torch.set_num_threads(1)  # a small MLP: more threads only contend on a shared machine
-    vec = make_vec_env(gym_env.SWINGUP_ID, n_envs=n_envs, seed=seed)
-    # SB3's defaults but 256 steps per env and rollout, so the curve has a point every 2048.
-    model = PPO("MlpPolicy", vec, n_steps=256, seed=seed, verbose=0, device="cpu")
+    vec = VecMonitor(sb3_vec_env(n_envs, **options))
+    # SB3's defaults but 2048 // n_envs steps per env and rollout: a curve point every 2048.
+    model = PPO("MlpPolicy", vec, n_steps=max(1, 2048 // n_envs), seed=seed, verbose=0,
+                device="cpu")
     model.learn(total_timesteps=steps, callback=Curve())
     wall = time.perf_counter() - start
     steps = model.num_timesteps
@@ -113,8 +172,9 @@ def success(thetas: list[float], terminated: bool, dt: float, upright: float) ->
     return not terminated and len(thetas) >= round(EPISODE_S / dt) and max(wrapped) < upright
 
 
-def episode_policy(model, seed: int, upright: float) -> bool:
-    env = gymnasium.make(gym_env.SWINGUP_ID, randomize=box_table())
+def episode_policy(model, seed, upright: float, randomize="box") -> bool:
+    options = {"randomize": box_table()} if randomize == "box" else {}
+    env = gymnasium.make(gym_env.SWINGUP_ID, **options)
     obs, info = env.reset(seed=seed)
     thetas, terminated, truncated = [], False, False
     while not (terminated or truncated):
@@ -142,15 +202,19 @@ def episode_supervisor(seed: int, upright: float) -> bool:
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=100_000, help="PPO env steps")
-    parser.add_argument("--envs", type=int, default=8, help="envs in SB3's vector env")
+    parser.add_argument("--steps", type=int, default=300_000, help="PPO env steps")
+    parser.add_argument("--envs", type=int, default=16, help="envs of the native vector env")
+    parser.add_argument("--train-on-box", action="store_true",
+                        help="train with the box's dynamics drawn per episode (not its noise "
+                        "or disturbances)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--draws", type=int, default=50, help="robustness-box episodes")
     parser.add_argument("--upright", type=float, default=0.2, help="success band [rad]")
     parser.add_argument("--out", type=Path, default=Path("runs/ppo"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    model, rows, wall, steps = train(args.steps, args.envs, args.seed, args.out)
+    options = {"randomize": box_table(dynamics_only=True)} if args.train_on_box else {}
+    model, rows, wall, steps = train(args.steps, args.envs, args.seed, args.out, options)
     plot(rows, args.out)
     print(f"PPO: {steps} env steps in {wall:.1f} s ({steps / wall:.0f} env-steps/s, "
           "training included)")
@@ -158,11 +222,14 @@ def main() -> int:
         print(f"  {r[0]:>7d} steps  {r[1]:7.1f} s  mean return {r[2]:7.2f} ({r[3]} episodes)")
     policy = [episode_policy(model, s, args.upright) for s in range(args.draws)]
     supervisor = [episode_supervisor(s, args.upright) for s in range(args.draws)]
+    nominal = episode_policy(model, None, args.upright, randomize=None)
     result = {"env_steps": steps, "wall_s": wall, "n_envs": args.envs,
+              "trained_on_box": args.train_on_box, "ppo_nominal_success": nominal,
               "final_mean_return": rows[-1][2] if rows else None, "draws": args.draws,
               "upright_rad": args.upright, "ppo_success": sum(policy),
               "ftsmc_success": sum(supervisor)}
     (args.out / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
+    print(f"nominal rig: PPO {'up' if nominal else 'not up'} at the end")
     print(f"robustness box, {args.draws} draws: PPO {sum(policy)}/{args.draws}, "
           f"FTSMC supervisor {sum(supervisor)}/{args.draws}")
     return 0

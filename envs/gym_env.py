@@ -77,7 +77,9 @@ in :data:`OPTION_DEFAULTS`)
     0.1 rad lean); the hardware backend's own ``initial`` option decides there.
     ``control_hz``: control rate [Hz], ``1 <= control_hz <= 1000`` with ``1000 / control_hz`` a
     whole number of the rig's 1 ms physics steps (``None``: the plant's own period, 1 ms, or
-    its ``control_timestep_s``). ``observation``: ``"raw"``, ``"wrapped"`` or ``"sincos"``.
+    its ``control_timestep_s``); on hardware, slower than the device's 10 ms tick, a step holds
+    the action over several device periods, each through the guard. ``observation``:
+    ``"raw"``, ``"wrapped"`` or ``"sincos"``.
     ``imperfections``: a preset name of :data:`IMPERFECTIONS` or a dict of MuJoCo rig options
     among :data:`IMPERFECTION_OPTIONS` (sensor noise, encoders, delay, actuator lag, parameter
     scales, friction, disturbances). ``randomize``: domain randomisation, a dict of sweep-spec
@@ -127,8 +129,8 @@ from .safety import UnsafeCommandError, command_from_action, stopped_error
 
 __all__ = ["BALANCE_ID", "ENV_ID", "ENV_IDS", "IMPERFECTIONS", "IMPERFECTION_OPTIONS",
            "OBSERVATIONS", "OPTION_DEFAULTS", "RL_DEFAULTS", "SWINGUP_ID", "CartPoleEnv",
-           "check_options", "control_options", "observation_space", "observe", "plant_options",
-           "resolve_options", "reward"]
+           "check_options", "control_options", "hardware_frame_skip", "observation_space",
+           "observe", "plant_options", "resolve_options", "reward"]
 
 #: The registered Gymnasium ids: the 1 kHz plant as it always was, and the two learning tasks.
 ENV_ID = "ftsmc/CartPole-v0"
@@ -227,9 +229,11 @@ def _imperfection_options(imperfections) -> dict[str, Any]:
 
 def control_options(control_hz, backend: str, plant_options: Mapping[str, Any]
                     ) -> dict[str, Any]:
-    """The plant options that make one control period ``1 / control_hz`` [s]: on MuJoCo a
-    whole number of the rig's own 1 ms physics steps (``physics_substeps``), on hardware the
-    adapter's ``control_timestep_s``. ``None``: none (the plant's own period)."""
+    """The plant options that make one Gymnasium step ``1 / control_hz`` [s]: on MuJoCo one
+    control period of a whole number of the rig's own 1 ms physics steps
+    (``physics_substeps``); on hardware the adapter's ``control_timestep_s``, the step
+    divided into :func:`hardware_frame_skip` device periods. ``None``: none (the plant's own
+    period)."""
     if control_hz is None:
         return {}
     if isinstance(control_hz, bool) or not isinstance(control_hz, (int, float)) \
@@ -241,12 +245,27 @@ def control_options(control_hz, backend: str, plant_options: Mapping[str, Any]
                           plant_options[clash[0]])
     period = 1.0 / float(control_hz)
     if backend != "mujoco":
-        return {"control_timestep_s": period}
+        return {"control_timestep_s": period / hardware_frame_skip(control_hz)}
     substeps = round(period / PHYSICS_TIMESTEP_S)
     if abs(substeps * PHYSICS_TIMESTEP_S - period) > 1e-9 * period:
         raise ConfigError("control_hz", f"1 / control_hz a whole multiple of the physics "
                           f"timestep ({PHYSICS_TIMESTEP_S:g} s)", control_hz)
     return {"control_timestep_s": period, "physics_substeps": substeps}
+
+
+def hardware_frame_skip(control_hz) -> int:
+    """Device periods per Gymnasium step on hardware: the fewest that bring the period within
+    the device's longest tick (10 ms), each a whole number of microseconds; 1 without
+    ``control_hz``."""
+    if control_hz is None:
+        return 1
+    from .hardware.protocol import CONTROL_PERIOD_US_MAX
+
+    period_us = 1e6 / float(control_hz)
+    skip = max(1, math.ceil(period_us / CONTROL_PERIOD_US_MAX - 1e-9))
+    while abs(period_us / skip - round(period_us / skip)) > 1e-6:
+        skip += 1
+    return skip
 
 
 def observation_space(observation: str) -> spaces.Box:
@@ -369,6 +388,8 @@ class CartPoleEnv(gymnasium.Env):
         self._base_options = plant_options(o)
         self.plant = ftsmc.envs.make(self.backend, **self._base_options)
         self._start_history(self._base_options)
+        # Device periods per step (hardware at a control_hz slower than its 10 ms tick).
+        self._frame_skip = 1 if self.backend == "mujoco" else hardware_frame_skip(o["control_hz"])
         self._normalized = bool(o["normalized_action"])
         self._force_limit = float(getattr(self.plant, "force_limit_n", math.inf))
         if self._normalized and not math.isfinite(self._force_limit):
@@ -380,7 +401,8 @@ class CartPoleEnv(gymnasium.Env):
         # The modes this machine can show (check_env makes an env in each declared one).
         modes = [m for m in RENDER_MODES if m != "human" or _has_display()]
         self.metadata = {"render_modes": modes,
-                         "render_fps": round(1.0 / self.plant.control_timestep())}
+                         "render_fps": round(1.0 / self.plant.control_timestep()
+                                             / self._frame_skip)}
         self._renderer = None
         self._drawn: dict[str, Any] = {}
         self._episode_over = True
@@ -436,6 +458,10 @@ class CartPoleEnv(gymnasium.Env):
                 self.plant.step(action)
                 raise
         ts = self.plant.step(force)
+        for _ in range(self._frame_skip - 1):  # the action held, through the same guard
+            if ts.last():
+                break
+            ts = self.plant.step(force)
         self._history.append(command_from_action(force))
         obs = self._observation(ts.observation)
         diagnostics = self.plant.diagnostics()

@@ -276,3 +276,44 @@ def test_randomize_takes_bare_and_sweep_style_keys_with_fixed_values():
     assert env.plant.options.rig.cart_friction_n == 0.3
     assert env.plant.options.sensors.measurement_delay_steps == drawn[
         "measurement_delay_steps"]
+
+
+@pytest.mark.slow
+def test_a_learning_id_on_the_emulated_rig_goes_through_the_same_guard(tmp_path):
+    """``ftsmc/CartPoleSwingup-v1`` with ``backend="hardware"`` on the lockstep emulator: 20 ms
+    steps of two 10 ms device periods, unit actions times the rig's 10 N limit; a 3.0 action is
+    clamped to 10 N by the guard in each period, a NaN or a bool is refused before anything is
+    sent, and step() then waits for reset(), as on every other path (docs/guard.md)."""
+    from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
+    from ftsmc.envs.safety import PlantStoppedError, UnsafeCommandError
+
+    with EmulatorProcess(tmp_path / "rig", EmulatorOptions(lockstep=True)) as emu:
+        env = gymnasium.make(gym_env.SWINGUP_ID, backend="hardware", plant_options={
+            "port": emu.link, "arm": True, "calibration": emu.options.calibration_dict(),
+            "force_limit_n": 10.0, "initial": "current", "rest_hold_s": 0.05,
+            "link_timeout_s": 5.0})
+        plant = env.unwrapped.plant
+        try:
+            # 50 Hz on a device whose tick is at most 10 ms: two device periods a step.
+            assert plant.control_timestep() == 0.01 and env.action_space.high[0] == 1.0
+            assert env.unwrapped.metadata["render_fps"] == 50
+            env.reset(seed=0)
+            _, _, _, _, info = env.step(np.array([3.0]))
+            # Held over both device periods, clamped by the guard in each.
+            assert info["guard"]["clamped"] == plant.guard.counters["clamped"] == 2
+            assert info["time_s"] == pytest.approx(0.02, abs=1e-12)
+            for bad, text in ((np.array([np.nan]), "action nan"),
+                              (np.array([True]), "refused by the safety guard")):
+                env.reset()
+                env.step(np.zeros(1))
+                sent = plant.run_statistics()["hw_commands_sent"]
+                with pytest.raises(UnsafeCommandError, match=text):
+                    env.step(bad)
+                assert plant.run_statistics()["hw_commands_sent"] == sent
+                assert plant.state.value == "configured"
+                with pytest.raises(PlantStoppedError, match="call reset"):
+                    env.step(np.zeros(1))
+            with pytest.raises(TypeError, match="cannot be pickled"):
+                pickle.dumps(env.unwrapped)
+        finally:
+            env.close()

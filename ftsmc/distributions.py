@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ftsmc.errors import ConfigError
+from .errors import ConfigError
 
 __all__ = ["DISTRIBUTIONS", "FAMILY_AMPLITUDE", "Parameter", "parse_parameter"]
 

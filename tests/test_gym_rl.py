@@ -317,3 +317,20 @@ def test_a_learning_id_on_the_emulated_rig_goes_through_the_same_guard(tmp_path)
                 pickle.dumps(env.unwrapped)
         finally:
             env.close()
+
+
+def test_docs_option_table_is_option_defaults_and_rl_defaults():
+    """docs/gym.md's options table lists every option of OPTION_DEFAULTS with its default, and
+    the v1 column is RL_DEFAULTS."""
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "gym.md").read_text()
+    table = text[text.index("| option | default | v1 | meaning |"):].split("\n\n")[0]
+    rows = [line.split("|")[1:4] for line in table.splitlines()[2:]]
+    documented = {name.strip().strip("`"): (default.strip().strip("`"), v1.strip().strip("`"))
+                  for name, default, v1 in rows}
+    assert list(documented) == list(gym_env.OPTION_DEFAULTS)
+    for name, default in gym_env.OPTION_DEFAULTS.items():
+        assert documented[name][0] == repr(default).replace("'", '"'), name
+        v1 = gym_env.RL_DEFAULTS.get(name)
+        assert documented[name][1] == ("" if v1 is None else repr(v1).replace("'", '"')), name

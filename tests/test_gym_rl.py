@@ -164,18 +164,19 @@ def test_human_mode_without_a_display_is_refused_at_construction(monkeypatch):
     assert "human" not in gym_env.CartPoleEnv().metadata["render_modes"]
 
 
+@pytest.mark.slow
 def test_record_video_writes_every_frame_of_an_episode(tmp_path):
     import imageio_ffmpeg
     from gymnasium.wrappers import RecordVideo
 
     env = RecordVideo(gymnasium.make(gym_env.BALANCE_ID, render_mode="rgb_array",
                                      duration_s=1.0, render_width=160, render_height=128),
-                      str(tmp_path), episode_trigger=lambda episode: True,
+                      str(tmp_path / "videos"), episode_trigger=lambda episode: True,
                       disable_logger=True)
     rows, (terminated, truncated, _) = _run(env, [0.0] * 100, seed=0)
     env.close()
     assert truncated and len(rows) == 51
-    videos = sorted(tmp_path.glob("*.mp4"))
+    videos = sorted((tmp_path / "videos").glob("*.mp4"))
     assert [v.name for v in videos] == ["rl-video-episode-0.mp4"]
     reader = imageio_ffmpeg.read_frames(str(videos[0]))
     meta = next(reader)
@@ -334,3 +335,38 @@ def test_docs_option_table_is_option_defaults_and_rl_defaults():
         assert documented[name][0] == repr(default).replace("'", '"'), name
         v1 = gym_env.RL_DEFAULTS.get(name)
         assert documented[name][1] == ("" if v1 is None else repr(v1).replace("'", '"')), name
+
+
+HUMAN = """
+import gymnasium, numpy as np
+from OpenGL import GL
+import ftsmc.envs.gym_env as g
+env = gymnasium.make(g.BALANCE_ID, render_mode="human", render_width=320, render_height=240)
+assert "human" in env.unwrapped.metadata["render_modes"]
+env.reset(seed=0)
+for _ in range(3):
+    env.step(np.zeros(1))  # each step draws the window
+GL.glReadBuffer(GL.GL_BACK)  # the frame just drawn (Mesa keeps it after the swap)
+pixels = np.frombuffer(GL.glReadPixels(0, 0, 320, 240, GL.GL_RGB, GL.GL_UNSIGNED_BYTE),
+                       np.uint8).reshape(240, 320, 3)
+pole = np.all(np.abs(pixels.astype(int) - [217, 115, 26]) < 40, axis=-1).sum()
+print(f"std {pixels.std():.1f} pole {pole}")
+env.close()
+"""
+
+
+@pytest.mark.serial  # a real window on Xvfb
+@pytest.mark.slow
+def test_human_mode_draws_the_rig_in_a_window_on_xvfb():
+    import shutil
+    import subprocess
+    import sys
+
+    if shutil.which("xvfb-run") is None:
+        pytest.skip("xvfb-run is not installed (scripts/install_system_deps.sh installs it)")
+    out = subprocess.run(["xvfb-run", "-a", "-s", "-screen 0 1024x768x24", "env",
+                          "MUJOCO_GL=glfw", sys.executable, "-c", HUMAN], capture_output=True,
+                         text=True, timeout=180)
+    assert out.returncode == 0, out.stderr[-2000:]
+    std, pole = (float(v) for v in out.stdout.split()[1::2])
+    assert std > 10.0 and pole > 0, out.stdout

@@ -92,7 +92,8 @@ in :data:`OPTION_DEFAULTS`)
     (the plant is rebuilt with that seed). ``render_mode``: ``"rgb_array"``, ``"depth_array"``
     or ``"human"`` through Gymnasium's MuJoCo renderer on the rig's scene (``models/scene.xml``,
     same dynamics), camera ``render_camera`` (``"front"``), ``render_width`` x ``render_height``
-    pixels; headless, ``MUJOCO_GL`` unset means ``egl`` (set ``osmesa`` for OSMesa);
+    pixels; headless, ``MUJOCO_GL`` unset means ``egl`` (set ``osmesa`` for OSMesa; the env
+    sets ``PYOPENGL_PLATFORM`` to match unless it is set);
     ``"human"`` needs a display (and is declared in ``metadata["render_modes"]`` only then).
 
 Copies
@@ -489,6 +490,9 @@ class CartPoleEnv(gymnasium.Env):
             if not _has_display():
                 # Gymnasium's renderer tries GLFW first, which cannot draw without a display.
                 os.environ.setdefault("MUJOCO_GL", "egl")
+            if os.environ.get("MUJOCO_GL") in ("egl", "osmesa"):
+                # PyOpenGL must load the same platform (read once, when OpenGL is imported).
+                os.environ.setdefault("PYOPENGL_PLATFORM", os.environ["MUJOCO_GL"])
             from gymnasium.envs.mujoco.mujoco_rendering import MujocoRenderer
 
             width, height, camera = self._render_size

@@ -1,12 +1,13 @@
 #!/usr/bin/env bash
 # Debian packages the test suite needs: Xvfb and a software Vulkan driver (Mesa lavapipe) so a
 # real Rerun viewer can render a screenshot of a recorded log headless, Chromium, which opens the
-# --rerun-serve web viewer headless (tests/test_rerun_web.py), and EGL with Mesa's drivers for
-# MuJoCo's offscreen renderer (MUJOCO_GL=egl: scripts/render_readme_picture.py). Installs only
-# what is missing; silent when all are present.
+# --rerun-serve web viewer headless (tests/test_rerun_web.py), EGL with Mesa's drivers for
+# MuJoCo's offscreen renderer (MUJOCO_GL=egl: scripts/render_readme_picture.py, the Gymnasium
+# env's rgb_array) and OSMesa for MUJOCO_GL=osmesa (tests/test_gym_rl.py renders with both).
+# Installs only what is missing; silent when all are present.
 set -euo pipefail
 packages=(xvfb xauth mesa-vulkan-drivers libvulkan1 libxkbcommon-x11-0 libxcursor1 libxrandr2 libxi6 libx11-xcb1 chromium
-          libegl1 libegl-mesa0 libgl1-mesa-dri)
+          libegl1 libegl-mesa0 libgl1-mesa-dri libosmesa6)
 missing=()
 for p in "${packages[@]}"; do
   dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p")

@@ -370,3 +370,34 @@ def test_human_mode_draws_the_rig_in_a_window_on_xvfb():
     assert out.returncode == 0, out.stderr[-2000:]
     std, pole = (float(v) for v in out.stdout.split()[1::2])
     assert std > 10.0 and pole > 0, out.stdout
+
+
+FRAME = """
+import sys, numpy as np, gymnasium, ftsmc.envs.gym_env as g
+env = gymnasium.make(g.BALANCE_ID, render_mode="rgb_array", render_width=160, render_height=120)
+env.reset(seed=0)
+np.save(sys.argv[1], env.render())
+env.close()
+"""
+
+
+def test_egl_and_osmesa_render_the_same_frame_headless(tmp_path):
+    """Each backend in a fresh interpreter without a display (MUJOCO_GL is read at the first
+    frame, PyOpenGL's platform when OpenGL is imported)."""
+    import os
+    import subprocess
+    import sys
+
+    frames = {}
+    for backend in ("egl", "osmesa"):
+        env = {k: v for k, v in os.environ.items()
+               if k not in ("DISPLAY", "WAYLAND_DISPLAY", "PYOPENGL_PLATFORM")}
+        env["MUJOCO_GL"] = backend
+        path = tmp_path / f"{backend}.npy"
+        out = subprocess.run([sys.executable, "-c", FRAME, str(path)], env=env,
+                             capture_output=True, text=True, timeout=120)
+        assert out.returncode == 0, out.stderr[-2000:]
+        frames[backend] = np.load(path)
+    assert frames["egl"].shape == (120, 160, 3) and frames["egl"].std() > 10.0
+    # Here both are Mesa's software rasteriser (equal frames); a GPU's EGL may differ a little.
+    assert np.abs(frames["egl"].astype(int) - frames["osmesa"]).mean() < 2.0

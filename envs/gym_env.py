@@ -100,8 +100,10 @@ Copies
     ``pickle`` and ``copy.deepcopy`` work on a fresh and on a running MuJoCo env (what
     ``AsyncVectorEnv`` and SB3's ``SubprocVecEnv`` need): the copy rebuilds the plant from its
     options and replays what the env did since the plant was built (its resets and the forces it
-    sent), so it is at the same state bit for bit and goes on identically. The hardware backend
-    refuses (a live serial link cannot be copied).
+    sent), so it is at the same state bit for bit and goes on identically. With exact sensors
+    that is the current episode; with sensor noise and no seeded or randomised reset, every
+    episode since the plant was built (the noise stream goes on across resets), one float a
+    step. The hardware backend refuses (a live serial link cannot be copied).
 
 After ``terminated`` or ``truncated``, or a ``step()`` that raised (a refused action), call
 ``reset()``: a further ``step()`` raises :class:`ftsmc.envs.safety.PlantStoppedError` ("stopped:
@@ -426,8 +428,11 @@ class CartPoleEnv(gymnasium.Env):
             self._rebuild({**self._base_options, **self._drawn, "seed": noise_seed})
         elif seed is not None and self.backend == "mujoco":
             self._rebuild({**self._base_options, "seed": int(seed)})
+        elif self.backend == "mujoco" and self.plant.options.sensors.plain:
+            # Exact sensors keep nothing across a reset: the copy needs only this episode.
+            self._history = [None]
         else:
-            self._history.append(None)
+            self._history.append(None)  # the noise stream goes on: the copy replays it
         ts = self.plant.reset()
         self._episode_over = False
         if self.render_mode == "human":

@@ -188,10 +188,11 @@ def test_record_video_writes_every_frame_of_an_episode(tmp_path):
     assert np.abs(frames[-1].astype(int) - frames[0]).mean() > 0.5
 
 
+@pytest.mark.parametrize("imperfections", ["noise", "none"])
 @pytest.mark.parametrize("copier", [copy.deepcopy, lambda e: pickle.loads(pickle.dumps(e))],
                          ids=["deepcopy", "pickle"])
-def test_copies_of_a_fresh_and_a_running_env_go_on_bit_for_bit(copier):
-    env = gymnasium.make(gym_env.SWINGUP_ID, imperfections="noise").unwrapped
+def test_copies_of_a_fresh_and_a_running_env_go_on_bit_for_bit(copier, imperfections):
+    env = gymnasium.make(gym_env.SWINGUP_ID, imperfections=imperfections).unwrapped
     fresh = copier(env)
     actions = [0.2 * math.sin(0.2 * k) for k in range(70)]
     ours, theirs = _run(env, actions, seed=4)[0], _run(fresh, actions, seed=4)[0]

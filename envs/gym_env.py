@@ -8,7 +8,8 @@ rig then runs ``1 / control_hz / 1 ms`` physics steps of its own 1 ms timestep p
 the action held (zero-order hold) and the guard applied once per period. Nothing is simulated
 here. ``docs/gym.md`` is the user's guide (training, vector envs, measured throughput).
 
-The registered ids (:data:`ENV_IDS`; ``max_episode_steps`` in each spec):
+The registered ids (:data:`ENV_IDS`; the v1 specs carry ``max_episode_steps = 500``, v0 ends at
+its duration):
 
 =============================  =========  ========  ==========  =============  ================
 id                             task       control   episode     observation    action

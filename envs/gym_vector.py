@@ -218,7 +218,7 @@ class CartPoleVectorEnv(VectorEnv):
         fresh["final_info"], fresh["_final_info"] = info, done
         return self._observe(fresh_rows), reward, terminated, truncated, fresh
 
-    # -- internals------------------------------------------------------------------------
+    # -- internals -----------------------------------------------------------------------
 
     def _plants(self, ids) -> list[MujocoCartPendulum]:
         """The plants of sub-envs ``ids`` for a new episode: the same plain ones, or each built

@@ -10,16 +10,19 @@ never imports this package; it talks to the emulator through the serial port, as
   per field). Importing it does not import MuJoCo.
 * :mod:`.device` -- :class:`RigEmulator`, the device state machine and its real-time loop.
 * :mod:`.physics` -- :class:`EmulatorPhysics`, the MuJoCo model integrated to each event's instant.
+* :mod:`.bridge` -- :class:`PhysicsBridge`, the same rig behind the C firmware's HAL stream.
+* :mod:`.firmware` -- :func:`serve_firmware`, the host or QEMU firmware build on the link.
 * :mod:`.process` -- :func:`serve` (the CLI), :class:`EmulatorProcess` (a child process for
   tests), :class:`EmulatorThread`.
 """
 
 from __future__ import annotations
 
-from .options import FLAG_HELP, STUCK_SENSORS, EmulatorOptions
+from .options import DEVICES, FLAG_HELP, STUCK_SENSORS, EmulatorOptions
 from .process import READY_PREFIX, EmulatorProcess, EmulatorThread, serve
 
 __all__ = [
+    "DEVICES",
     "FLAG_HELP",
     "READY_PREFIX",
     "STUCK_SENSORS",

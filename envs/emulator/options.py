@@ -18,10 +18,17 @@ from typing import Any
 
 from ftsmc.errors import ConfigError
 
-__all__ = ["FLAG_HELP", "STUCK_SENSORS", "EmulatorOptions"]
+__all__ = ["DEVICES", "FIRMWARE_REFUSED", "FLAG_HELP", "STUCK_SENSORS", "EmulatorOptions"]
 
 #: Values of ``stuck_sensor``.
 STUCK_SENSORS = ("none", "pole", "cart")
+#: Values of ``device``: the Python emulator, or the C firmware (``firmware/``) built for this
+#: machine or for a Cortex-M4 in QEMU, both on the same MuJoCo rig (:mod:`.bridge`).
+DEVICES = ("python", "firmware-host", "firmware-qemu")
+#: Injections the firmware cannot do: it sends every report intact and reads every host byte
+#: (the encoder injections and the rig are the physics bridge's, so those work on every device).
+FIRMWARE_REFUSED = ("drop_rate", "drop_rx_rate", "delay_rate", "corrupt_rate", "truncate_rate",
+                    "extend_rate", "late_host_every", "overrun_fault")
 
 
 @dataclass(frozen=True)
@@ -70,6 +77,7 @@ class EmulatorOptions:
     late_host_s: float = 0.0
     overrun_fault: bool = False
     # -- process
+    device: str = "python"
     realtime_priority: int = 10
     lockstep: bool = False
     # -- output
@@ -120,10 +128,23 @@ class EmulatorOptions:
         if self.stuck_sensor not in STUCK_SENSORS:
             raise ConfigError("emulator.stuck_sensor", f"one of {STUCK_SENSORS}",
                               self.stuck_sensor)
+        self._check_device()
         if self.physics_dt_s > 5e-4:
             raise ConfigError("emulator.physics_dt_s",
                               "physics_dt_s <= 0.0005 (the shortest control period)",
                               self.physics_dt_s)
+
+    def _check_device(self) -> None:
+        if self.device not in DEVICES:
+            raise ConfigError("emulator.device", f"one of {DEVICES}", self.device)
+        if self.device == "python":
+            return
+        for name in FIRMWARE_REFUSED:
+            value = getattr(self, name)
+            if value:
+                raise ConfigError(f"emulator.{name}", f"0 or off with device {self.device} "
+                                  "(the firmware sends every report intact; report and host-"
+                                  "frame injections are the Python emulator's)", value)
 
     @property
     def cart_counts_per_m(self) -> float:
@@ -225,6 +246,9 @@ FLAG_HELP = {
     "late_host_every": "late-host injection: hold back every N-th report while armed",
     "late_host_s": "late-host injection: hold-back [s], so the host answers that late",
     "overrun_fault": "latch INTERNAL when the emulator misses a tick (off: count only)",
+    "device": "the device implementation: python (the emulator), firmware-host (the C "
+              "firmware built for this machine) or firmware-qemu (its Cortex-M4 image in "
+              "qemu-system-arm); both firmware builds need `make firmware`",
     "realtime_priority": "run the device loop under SCHED_FIFO at this priority (0 = normal "
                          "scheduling); where the process may not (no root or CAP_SYS_NICE) it "
                          "prints one line and runs under normal scheduling",

@@ -51,6 +51,16 @@ def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
                                                            "rig-emulator"):
         scheduling = f"SCHED_FIFO:{options.realtime_priority}"
     try:
+        if options.device != "python":
+            from .firmware import serve_firmware
+
+            def announce(pty):
+                gc.collect()
+                gc.freeze()
+                print(f"{READY_PREFIX} link={pty.link} port={pty.host_port} pid={os.getpid()} "
+                      f"scheduling={scheduling} device={options.device}", flush=True)
+
+            return serve_firmware(link, options, stop, announce)
         with PtyPair(link) as pty:
             device = RigEmulator(options, pty.device_fd)
             pty.release_host_end()

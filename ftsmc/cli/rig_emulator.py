@@ -4,6 +4,7 @@
 
     ftsmc rig-emulator --link /tmp/rig      # then: ftsmc.envs.make("hardware", port="/tmp/rig")
     ftsmc rig-emulator --link /tmp/rig --drop-rate 0.01 --late-host-every 100 --late-host-s 6e-4
+    ftsmc rig-emulator --link /tmp/rig --device firmware-qemu   # the C firmware (make firmware)
 
 It runs until SIGINT or SIGTERM (motor off, stats written, link removed). Every flag is a field
 of :class:`ftsmc.envs.emulator.EmulatorOptions`; ``docs/hardware.md`` describes them.
@@ -32,7 +33,7 @@ def register(subparsers) -> None:
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
     """``--link`` and one flag per :class:`EmulatorOptions` field, so the flags can never miss
     an option (``EmulatorOptions.to_args`` writes the same flags back for a child process)."""
-    from ftsmc.envs.emulator import FLAG_HELP, STUCK_SENSORS, EmulatorOptions
+    from ftsmc.envs.emulator import DEVICES, FLAG_HELP, STUCK_SENSORS, EmulatorOptions
 
     parser.add_argument("--link", required=True,
                         help="path of the symlink to the emulated port (the host opens it)")
@@ -50,6 +51,8 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
         extra: dict[str, Any] = {}
         if f.name == "stuck_sensor":
             extra["choices"] = STUCK_SENSORS
+        elif f.name == "device":
+            extra["choices"] = DEVICES
         parser.add_argument(flag, type=kind, default=default,
                             help=f"{help_text} (default {default!r})", **extra)
 

@@ -1,0 +1,284 @@
+"""The physics bridge of the C firmware (``firmware/``): the simulated board's timer, encoders,
+switches and motor, backed by the same MuJoCo rig as the Python emulator
+(:class:`~ftsmc.envs.emulator.physics.EmulatorPhysics`).
+
+The firmware's HAL (``firmware/sim/bridge.c``) is one byte stream of fixed-size little-endian
+records: the host build's is a socket, the QEMU build's is its UART1. This side is the
+hardware: it is the control-tick timer (a tick record carries the time and both encoders,
+latched in the same instant, section 5 of ``docs/protocol.md``), it applies each motor command
+the moment it arrives (the physics is integrated to that instant first, never past the next
+tick), and it holds the end-stop switches.
+
+Time: the tick grid is absolute on the wall clock (``first + k T``, first from the firmware's
+``hal_tick``). With ``options.lockstep`` the device clock stands at the latest tick while the
+firmware is ARMED until it has accepted a FORCE_COMMAND, then jumps to the next tick, exactly
+as the Python emulator's lockstep (an emulator feature, not a protocol one). While no tick
+runs, a clock record every 10 ms keeps the firmware's clock and inputs current.
+
+The encoder injections (stuck sensor, glitch) and the sensor delay are done here, on the
+samples, as the Python emulator does them; the report and host-frame injections are not: the
+firmware sends what it sends (:meth:`EmulatorOptions.firmware_refusal`).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import random
+import select
+import struct
+import time
+from collections import Counter
+from typing import Any
+
+from ..hardware.protocol import DeviceState, FaultFlag, Switch
+from ..sensors import DelayLine, EncoderQuantizer
+from .options import EmulatorOptions
+from .physics import EmulatorPhysics
+from .record import RecordWriter
+
+__all__ = ["CLOCK_RECORD_US", "PhysicsBridge"]
+
+#: While no tick runs, a clock record this often [us].
+CLOCK_RECORD_US = 10_000
+_IDENTITY = struct.Struct("<cIIIH")
+_SAMPLE = struct.Struct("<cQiiBBB")
+_RECORD_LEN = {b"M": 3, b"T": 13, b"D": 7}
+_STATUS_COMMAND = 2
+_IN_SELF_CHECK = 4
+
+
+class PhysicsBridge:
+    """The rig behind the firmware's HAL stream ``fd`` (a socket or a pty, non-blocking)."""
+
+    def __init__(self, options: EmulatorOptions, fd: int, clock=time.monotonic):
+        self.options = options
+        self.fd = fd
+        os.set_blocking(fd, False)
+        self._clock = clock
+        self._boot_s = clock()
+        self._skew_us = 0
+        self._frozen_us: int | None = None
+        self._awaiting_command = False
+        self.physics = EmulatorPhysics(options)
+        self._pole = EncoderQuantizer.rotary(options.pole_counts_per_rev)
+        self._cart = EncoderQuantizer.linear(options.cart_counts_per_m)
+        self._pole0 = self._pole.counts(options.theta0_rad)
+        self._cart0 = self._cart.counts(options.x0_m)
+        self._sensor_delay = DelayLine(options.sensor_delay_ticks)
+        self._sensor_delay.reset((options.theta0_rad, options.x0_m))
+        self._rng = random.Random(options.seed)
+        self._stuck: tuple[int, int] | None = None
+        self._first_arm_us: int | None = None
+        self.state = DeviceState.UNCONFIGURED
+        self.faults = 0
+        self.rx_errors = 0
+        self.applied_command = 0
+        self.next_tick_us: int | None = None
+        self.period_us = 0
+        self._next_clock_us = 0
+        self._rx = b""
+        self.counters: Counter[str] = Counter()
+        self._record = RecordWriter(options.record) if options.record else None
+        o = options
+        self._write(_IDENTITY.pack(b"I", o.device_id, o.pole_counts_per_rev,
+                                   o.cart_counts_per_rev, o.max_command))
+
+    # -- time --------------------------------------------------------------------------------
+
+    def now_us(self) -> int:
+        """Device clock [us since power-up]."""
+        if self._frozen_us is not None:
+            return self._frozen_us
+        return int((self._clock() - self._boot_s) * 1e6) + self._skew_us
+
+    def _wall_timeout_s(self, device_us: int) -> float:
+        return max(0.0, (device_us - self._skew_us) * 1e-6 + self._boot_s - self._clock())
+
+    # -- the loop ----------------------------------------------------------------------------
+
+    def step(self, extra_fds: tuple[int, ...] = (), max_wait_s: float = 0.05) -> list[int]:
+        """Wait for the next deadline or input, serve the HAL stream and the due ticks; returns
+        the ``extra_fds`` that are readable (the QEMU build's protocol proxy)."""
+        if self._frozen_us is not None:
+            if not self._awaiting_command and self.next_tick_us is not None:
+                self._frozen_us = self.next_tick_us
+                self._run_due_ticks()
+                self._awaiting_command = True
+            wait = max_wait_s
+        else:
+            wake = self.now_us() + int(max_wait_s * 1e6)
+            wake = min(wake, self.next_tick_us if self.next_tick_us is not None
+                       else self._next_clock_us)
+            wait = self._wall_timeout_s(wake)
+        readable, _, _ = select.select([self.fd, *extra_fds], [], [], wait)
+        if self._frozen_us is None:
+            self._run_due_ticks()
+        if self.fd in readable:
+            self._read()
+        return [fd for fd in readable if fd != self.fd]
+
+    def _run_due_ticks(self) -> None:
+        now = self.now_us()
+        if self.next_tick_us is None:
+            if now >= self._next_clock_us:
+                self.physics.advance_to(now * 1e-6)
+                self._send_sample(now, 0, 0, tick=False)
+                self._next_clock_us = now + CLOCK_RECORD_US
+            return
+        due = 0
+        while self.next_tick_us is not None and self.next_tick_us <= now:
+            t = self.next_tick_us
+            self.next_tick_us = t + self.period_us
+            self._tick(t)
+            due += 1
+            self._read()  # the firmware's answer to this tick before the next is sampled
+        if due > 1:
+            self.counters["tick_overruns"] += due - 1
+
+    def _tick(self, t_us: int) -> None:
+        self.physics.advance_to(t_us * 1e-6)
+        self.counters["ticks"] += 1
+        theta, x = self._sensor_delay.push((self.physics.theta, self.physics.x))
+        pole = self._pole.counts(theta) - self._pole0
+        cart = self._cart.counts(x) - self._cart0
+        pole, cart = self._inject(t_us, pole, cart)
+        self._send_sample(t_us, pole, cart, tick=True)
+
+    def _switches(self) -> int:
+        x, stop = self.physics.x, self.options.end_stop_m
+        return int((Switch.END_STOP_NEG if x <= -stop else 0) |
+                   (Switch.END_STOP_POS if x >= stop else 0))
+
+    def _send_sample(self, t_us: int, pole: int, cart: int, tick: bool) -> None:
+        inputs = _IN_SELF_CHECK if self.physics.warning is not None else 0
+        self._write(_SAMPLE.pack(b"S", t_us, pole, cart, self._switches(), inputs, int(tick)))
+
+    def _inject(self, t_us: int, pole: int, cart: int) -> tuple[int, int]:
+        """The Python emulator's encoder injections, on the same samples."""
+        o = self.options
+        if o.stuck_sensor != "none" and self._first_arm_us is not None and \
+                t_us - self._first_arm_us >= o.stuck_after_s * 1e6:
+            if self._stuck is None:
+                self._stuck = (pole, cart)
+                self.counters["inj_stuck"] += 1
+                self._event("inject", kind="stuck", sensor=o.stuck_sensor, tick_us=t_us)
+            if o.stuck_sensor == "pole":
+                pole = self._stuck[0]
+            else:
+                cart = self._stuck[1]
+        if o.encoder_glitch_rate and self._rng.random() < o.encoder_glitch_rate:
+            jump = o.encoder_glitch_counts * self._rng.choice((-1, 1))
+            pole += jump
+            self.counters["inj_glitch"] += 1
+            self._event("inject", kind="glitch", counts=jump, tick_us=t_us)
+        return pole, cart
+
+    # -- the firmware's records ---------------------------------------------------------------
+
+    def send(self, record: bytes) -> None:
+        """A record to the firmware (``b"C"``: port closed, ``b"X"``: shut down)."""
+        self._write(record)
+
+    def _write(self, data: bytes) -> None:
+        view = memoryview(data)
+        while view:
+            try:
+                view = view[os.write(self.fd, view):]
+            except BlockingIOError:
+                select.select([], [self.fd], [], 0.01)
+
+    def _read(self) -> None:
+        try:
+            data = os.read(self.fd, 65536)
+        except BlockingIOError:
+            return
+        if not data:
+            raise EOFError("the firmware closed its HAL stream")
+        buf = self._rx + data
+        i = 0
+        while i < len(buf):
+            n = _RECORD_LEN.get(buf[i:i + 1])
+            if n is None:
+                raise ValueError(f"firmware HAL stream out of step at byte {buf[i]:#04x}")
+            if i + n > len(buf):
+                break
+            self._record_from_firmware(buf[i:i + n])
+            i += n
+        self._rx = buf[i:]
+
+    def _record_from_firmware(self, r: bytes) -> None:
+        kind = r[:1]
+        if kind == b"M":
+            (command,) = struct.unpack_from("<h", r, 1)
+            now = self.now_us()
+            until = now if self.next_tick_us is None else min(now, self.next_tick_us)
+            self.physics.advance_to(until * 1e-6)
+            self.applied_command = command
+            self.physics.set_force(self._force(command))
+        elif kind == b"T":
+            first, period = struct.unpack_from("<QI", r, 1)
+            self.next_tick_us = first if period else None
+            self.period_us = period
+        else:
+            state, faults, rx_errors, why = struct.unpack_from("<BHHB", r, 1)
+            self._status(DeviceState(state), faults, rx_errors, why)
+
+    def _status(self, state: DeviceState, faults: int, rx_errors: int, why: int) -> None:
+        now = self.now_us()
+        new = faults & ~self.faults
+        for bit in FaultFlag:
+            if new & bit:
+                self.counters[f"fault_{bit.name.lower()}"] += 1
+                self._event("fault", fault=bit.name, flags=faults)
+        self.faults, self.rx_errors = faults, rx_errors
+        if why & _STATUS_COMMAND:
+            self.counters["commands_applied"] += 1
+            self._awaiting_command = False
+        if state is not self.state:
+            self._event("state", old=self.state.name, new=state.name)
+            self.state = state
+            if state is DeviceState.ARMED:
+                if self._first_arm_us is None:
+                    self._first_arm_us = now
+                if self.options.lockstep and self._frozen_us is None:
+                    self._frozen_us = now
+                    self._awaiting_command = False
+            elif self._frozen_us is not None:
+                frozen, self._frozen_us = self._frozen_us, None
+                self._skew_us += frozen - self.now_us()
+
+    def _force(self, command: int) -> float:
+        o = self.options
+        f = command / 32767
+        if abs(f) <= o.deadband_fraction:
+            return 0.0
+        return math.copysign((abs(f) - o.deadband_fraction) / (1.0 - o.deadband_fraction)
+                             * o.newtons_per_full_scale, f)
+
+    # -- record and stats ----------------------------------------------------------------------
+
+    def _event(self, event: str, **fields: Any) -> None:
+        if self._record is None:
+            return
+        fields["ev"] = event
+        fields["t_us"] = self.now_us()
+        self._record.write(json.dumps(fields) + "\n")
+
+    def close(self) -> None:
+        """The record closed, the stats written (``options.stats``). Idempotent."""
+        self._event("shutdown")
+        if self._record is not None:
+            self._record.close()
+            self._record = None
+        if self.options.stats:
+            with open(self.options.stats, "w") as f:
+                json.dump(self.stats(), f, indent=1, sort_keys=True)
+
+    def stats(self) -> dict[str, Any]:
+        out: dict[str, Any] = dict(self.counters)
+        out.update(state=int(self.state), faults=self.faults, rx_errors=self.rx_errors,
+                   device_time_us=self.now_us(), physics_warning=self.physics.warning,
+                   device=self.options.device)
+        return out

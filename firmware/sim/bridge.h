@@ -1,0 +1,38 @@
+/* The simulated board's HAL: hal.h over one byte stream to the physics bridge
+ * (envs/emulator/bridge.py), which steps the MuJoCo rig. The same code runs in the host build
+ * (a socket) and in the QEMU build (UART1). Stream records, little-endian:
+ *
+ *   bridge -> firmware
+ *     'I' u32 device_id, u32 pole_counts_per_rev, u32 cart_counts_per_rev, u16 max_command
+ *         (once, first: what a real board has in flash)
+ *     'S' u64 t_us, i32 pole, i32 cart, u8 switches, u8 inputs, u8 is_tick
+ *         (the timer: a control tick with both encoders latched, or a clock update)
+ *     'C' the host closed the port (DTR dropped)          'X' shut down (brake if ARMED)
+ *   firmware -> bridge
+ *     'M' i16 motor command (at once)
+ *     'T' u64 first_tick_us, u32 period_us (0 = stop the tick timer)
+ *     'D' u8 state, u16 faults, u16 rx_errors, u8 why (hal_status)
+ */
+#ifndef FW_SIM_BRIDGE_H
+#define FW_SIM_BRIDGE_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+/* Provided by the platform (host or QEMU). */
+void sim_bridge_send(const uint8_t *data, size_t n);
+void sim_uart_send(const uint8_t *data, size_t n, int droppable);
+
+/* Bytes from the bridge, any chunking. Returns false until the identity record came. */
+bool sim_bridge_feed(const uint8_t *data, size_t n);
+/* The state last reported through hal_status (the platform's main loop may exit once a
+ * shut-down stop has ended). */
+uint8_t sim_state(void);
+bool sim_shutdown_requested(void);
+/* Bytes from the protocol UART; the host closed the port (the host build sees the pty hang
+ * up itself; the QEMU build gets a 'C' record). */
+void sim_uart_rx(const uint8_t *data, size_t n);
+void sim_port_closed(void);
+
+#endif

@@ -8,7 +8,7 @@ B := build
 CFLAGS_COMMON := -std=c11 -O2 -Wall -Wextra -Werror -Wconversion -Wno-sign-conversion -Wshadow
 CORE := core/proto.c core/stops.c core/device.c
 ARM_FLAGS := -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16 -ffunction-sections \
-  -fdata-sections -nostartfiles --specs=nano.specs -Wl,--gc-sections
+  -fdata-sections -nostartfiles --specs=nano.specs --specs=nosys.specs -Wl,--gc-sections
 
 .PHONY: all host arm board clean
 all: host arm board

@@ -9,7 +9,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 export UV_PROJECT_ENVIRONMENT := $(VENV)
 
-.PHONY: demo test lint lock upgrade bench reproduce system-deps sync sync-dev clean
+.PHONY: demo test lint lock upgrade bench reproduce system-deps sync sync-dev clean firmware firmware-deps
 
 # Bootstrap uv from the package index when the machine has none.
 $(TOOLS)/bin/uv:
@@ -27,10 +27,18 @@ sync-dev: | $(UV)
 system-deps:
 	@bash scripts/install_system_deps.sh
 
+# The C firmware (firmware/): the host build and the Cortex-M4 images (QEMU mps2-an386, and the
+# STM32F446 Nucleo board port), with the Debian cross toolchain and QEMU it needs.
+firmware-deps:
+	@bash scripts/install_system_deps.sh firmware
+
+firmware: firmware-deps
+	$(MAKE) -C firmware all
+
 demo: sync
 	$(BIN)/ftsmc run swingup --out runs/demo --overwrite --no-progress
 
-test: sync-dev system-deps
+test: sync-dev system-deps firmware
 	$(UV) lock --check --quiet
 	$(BIN)/ruff check .
 	# Logic tests on three workers, test by test (work stealing evens out the long tests; the
@@ -55,4 +63,4 @@ reproduce: sync
 	$(BIN)/ftsmc reproduce --out runs/reproduce
 
 clean:
-	rm -rf $(VENV) $(TOOLS) build dist *.egg-info runs
+	rm -rf $(VENV) $(TOOLS) build dist *.egg-info runs firmware/build

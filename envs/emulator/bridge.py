@@ -42,11 +42,11 @@ __all__ = ["CLOCK_RECORD_US", "PhysicsBridge"]
 
 #: While no tick runs, a clock record this often [us].
 CLOCK_RECORD_US = 10_000
-_IDENTITY = struct.Struct("<cIIIH")
-_SAMPLE = struct.Struct("<cQiiBBB")
+_IDENTITY = struct.Struct("<cIIIHB")
+_SAMPLE = struct.Struct("<cIiiB")
 _RECORD_LEN = {b"M": 3, b"T": 13, b"D": 7}
 _STATUS_COMMAND = 2
-_IN_SELF_CHECK = 4
+_IN_SELF_CHECK = 4  # firmware/core/device.h IN_SELF_CHECK: MuJoCo warned
 
 
 class PhysicsBridge:
@@ -83,7 +83,7 @@ class PhysicsBridge:
         self._record = RecordWriter(options.record) if options.record else None
         o = options
         self._write(_IDENTITY.pack(b"I", o.device_id, o.pole_counts_per_rev,
-                                   o.cart_counts_per_rev, o.max_command))
+                                   o.cart_counts_per_rev, o.max_command, int(o.lockstep)))
 
     # -- time --------------------------------------------------------------------------------
 
@@ -153,7 +153,8 @@ class PhysicsBridge:
 
     def _send_sample(self, t_us: int, pole: int, cart: int, tick: bool) -> None:
         inputs = _IN_SELF_CHECK if self.physics.warning is not None else 0
-        self._write(_SAMPLE.pack(b"S", t_us, pole, cart, self._switches(), inputs, int(tick)))
+        bits = self._switches() | inputs << 3 | (0x80 if tick else 0)
+        self._write(_SAMPLE.pack(b"S", t_us & 0xFFFF_FFFF, pole, cart, bits))
 
     def _inject(self, t_us: int, pole: int, cart: int) -> tuple[int, int]:
         """The Python emulator's encoder injections, on the same samples."""

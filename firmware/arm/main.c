@@ -67,11 +67,15 @@ int main(void) {
     for (;;) {
         int busy = drain(UART1, 0); /* the timer first: a tick is latched before the input */
         busy |= drain(UART0, 1);
+#ifndef FW_BUSY_POLL
         if (!busy) {
             __asm volatile("cpsid i");
             if (!(UART0->STATE & STATE_RX_FULL) && !(UART1->STATE & STATE_RX_FULL))
                 __asm volatile("wfi");
             __asm volatile("cpsie i");
         }
+#else
+        (void)busy;
+#endif
     }
 }

@@ -5,7 +5,13 @@
 #include "../hal.h"
 
 static fw_device_t device;
-static bool identified, shutdown_requested;
+static bool identified, shutdown_requested, lockstep;
+static uint32_t now_high; /* the clock's upper 32 bits: the 'S' record carries the lower */
+static uint32_t now_low;
+static int16_t motor_sent;
+static bool status_sent;
+static uint8_t sent_state;
+static uint16_t sent_faults, sent_rx_errors;
 static uint64_t now_us;
 static uint8_t last_state;
 static uint8_t rec[32];
@@ -13,8 +19,8 @@ static uint8_t rec_len;
 
 static uint8_t record_len(uint8_t kind) {
     switch (kind) {
-    case 'I': return 15;
-    case 'S': return 20;
+    case 'I': return 16;
+    case 'S': return 14;
     case 'C': case 'X': return 1;
     default: return 0;
     }
@@ -26,16 +32,26 @@ static void dispatch(void) {
     case 'I': {
         fw_identity_t id = {get_u32(r + 1), 0xF1A70002u, get_u32(r + 5), get_u32(r + 9),
                             get_u16(r + 13)};
+        lockstep = r[15] != 0;
+        motor_sent = 1; /* fw_init's motor off goes out */
         fw_init(&device, &id);
         identified = true;
         break;
     }
-    case 'S':
+    case 'S': {
         if (!identified)
             break;
-        now_us = get_u64(r + 1);
-        fw_sample(&device, now_us, get_i32(r + 9), get_i32(r + 13), r[17], r[18], r[19] != 0);
+        /* extend the 32-bit time to 64 bits, as firmware extends a hardware counter */
+        uint32_t low = get_u32(r + 1);
+        if (low < now_low)
+            now_high++;
+        now_low = low;
+        now_us = ((uint64_t)now_high << 32) | low;
+        uint8_t bits = r[13]; /* switches 0-2, inputs 3-5, tick 7 */
+        fw_sample(&device, now_us, get_i32(r + 5), get_i32(r + 9), bits & 7u, (bits >> 3) & 7u,
+                  (bits & 0x80u) != 0);
         break;
+    }
     case 'C':
         if (identified)
             fw_port_closed(&device);
@@ -80,6 +96,9 @@ uint8_t sim_state(void) { return last_state; }
 bool sim_shutdown_requested(void) { return shutdown_requested; }
 
 void hal_motor(int16_t command) {
+    if (command == motor_sent)
+        return; /* the bridge holds the last command (zero-order hold) */
+    motor_sent = command;
     uint8_t r[3] = {'M'};
     put_u16(r + 1, (uint16_t)command);
     sim_bridge_send(r, sizeof r);
@@ -99,10 +118,19 @@ void hal_tick(uint64_t first_tick_us, uint32_t period_us) {
 uint64_t hal_now_us(void) { return now_us; }
 
 void hal_status(uint8_t state, uint16_t faults, uint16_t rx_errors, uint8_t why) {
+    last_state = state;
+    /* only what the bridge needs: a change, or (lockstep) each accepted command */
+    bool changed = !status_sent || state != sent_state || faults != sent_faults ||
+                   rx_errors != sent_rx_errors;
+    if (!changed && !(lockstep && (why & HAL_STATUS_COMMAND)))
+        return;
+    status_sent = true;
+    sent_state = state;
+    sent_faults = faults;
+    sent_rx_errors = rx_errors;
     uint8_t r[7] = {'D', state};
     put_u16(r + 2, faults);
     put_u16(r + 4, rx_errors);
     r[6] = why;
-    last_state = state;
     sim_bridge_send(r, sizeof r);
 }

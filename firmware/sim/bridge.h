@@ -3,15 +3,18 @@
  * (a socket) and in the QEMU build (UART1). Stream records, little-endian:
  *
  *   bridge -> firmware
- *     'I' u32 device_id, u32 pole_counts_per_rev, u32 cart_counts_per_rev, u16 max_command
- *         (once, first: what a real board has in flash)
- *     'S' u64 t_us, i32 pole, i32 cart, u8 switches, u8 inputs, u8 is_tick
- *         (the timer: a control tick with both encoders latched, or a clock update)
+ *     'I' u32 device_id, u32 pole_counts_per_rev, u32 cart_counts_per_rev, u16 max_command,
+ *         u8 lockstep (once, first: what a real board has in flash; lockstep: report every
+ *         accepted command)
+ *     'S' u32 t_us (low 32 bits of the clock), i32 pole, i32 cart, u8 bits (0-2 switches,
+ *         3-5 inputs, 7 a control tick with both encoders latched, else a clock update)
  *     'C' the host closed the port (DTR dropped)          'X' shut down (brake if ARMED)
  *   firmware -> bridge
- *     'M' i16 motor command (at once)
+ *     'M' i16 motor command (at once, when it changes)
  *     'T' u64 first_tick_us, u32 period_us (0 = stop the tick timer)
- *     'D' u8 state, u16 faults, u16 rx_errors, u8 why (hal_status)
+ *     'D' u8 state, u16 faults, u16 rx_errors, u8 why (hal_status: on a change, and with
+ *         lockstep after every accepted FORCE_COMMAND)
+ * Every record is short because the QEMU build's UARTs move one byte per emulator loop.
  */
 #ifndef FW_SIM_BRIDGE_H
 #define FW_SIM_BRIDGE_H

@@ -41,6 +41,9 @@ def pytest_configure(config):
     config.addinivalue_line(
         "markers", "serial: real-time emulator or viewer test, run alone (SERIAL_FILES, or "
         "marked); `make test` runs -m 'not serial' on the workers, then -m serial")
+    config.addinivalue_line(
+        "markers", "slow: tens of seconds of wall time (the firmware's QEMU image); included "
+        "in `make test`")
 
 
 def pytest_collection_modifyitems(config, items):

@@ -403,6 +403,7 @@ class RigEmulator(DeviceStops, DeviceLink):
                               PROTOCOL_MAJOR + 256 * PROTOCOL_MINOR)
         if m.session == 0:
             self.session_open = False
+            self.session = 0
             return self._nack(m.TYPE, m.seq, NackCode.WRONG_SESSION, 0)
         self.session_open = True
         self.session = m.session

@@ -93,7 +93,8 @@ class DeviceLink:
         if len(raw) != frame_length(cls):
             return self._rx_error("length", (kind, seq, NackCode.BAD_LENGTH, len(raw)))
         message = decode_unstuffed(raw, HOST_TO_DEVICE)
-        if type(message) is not Hello and message.session != self.session:
+        if type(message) is not Hello and (not self.session_open or
+                                           message.session != self.session):
             # Protocol 2.0: a frame of another session (another process on the link, or an
             # earlier host) is never acted on; the host sees the count in every report.
             self.foreign_frames = (self.foreign_frames + 1) & 0xFFFF

@@ -228,19 +228,23 @@ static void on_arm(fw_device_t *d, uint16_t seq, uint64_t now) {
     send_ack(d, MSG_ARM, seq);
 }
 
-static void on_force_command(fw_device_t *d, const uint8_t *f, uint16_t seq, uint64_t now) {
+/* Returns true if the command was applied (the watchdog fed). */
+static bool on_force_command(fw_device_t *d, const uint8_t *f, uint16_t seq, uint64_t now) {
     int16_t command = get_i16(f + 3);
-    if (d->state != ST_ARMED)
-        return send_nack(d, MSG_FORCE_COMMAND, seq, NACK_NOT_ARMED, d->state);
+    if (d->state != ST_ARMED) {
+        send_nack(d, MSG_FORCE_COMMAND, seq, NACK_NOT_ARMED, d->state);
+        return false;
+    }
     int32_t mag = command < 0 ? -(int32_t)command : command;
     if (mag > d->cfg.command_limit) { /* -32768 included: never applied */
         latch(d, F_COMMAND_RANGE, now);
-        return send_nack(d, MSG_FORCE_COMMAND, seq, NACK_OUT_OF_RANGE, d->cfg.command_limit);
+        send_nack(d, MSG_FORCE_COMMAND, seq, NACK_OUT_OF_RANGE, d->cfg.command_limit);
+        return false;
     }
     motor(d, command);
     d->last_command_seq = seq;
     d->last_command_us = now;
-    hal_status(d->state, d->faults, d->rx_errors, HAL_STATUS_COMMAND);
+    return true;
 }
 
 /* Which latched bits may clear: an input fault once its input has been quiet for
@@ -286,7 +290,10 @@ static void handle(fw_device_t *d, const uint8_t *f, uint8_t type, uint16_t seq)
             begin_stop(d, now, false, 0.0);
         send_ack(d, MSG_DISARM, seq);
         break;
-    case MSG_FORCE_COMMAND: on_force_command(d, f, seq, now); return;
+    case MSG_FORCE_COMMAND:
+        if (on_force_command(d, f, seq, now))
+            return hal_status(d->state, d->faults, d->rx_errors, HAL_STATUS_COMMAND);
+        break;
     case MSG_HEARTBEAT: on_heartbeat(d, seq, now); break;
     case MSG_CLEAR_FAULT: on_clear_fault(d, f, seq, now); break;
     default: break;

@@ -6,7 +6,7 @@
  *        clock T SW IN | close | crc HEX | cobs HEX
  *   out: tx HEX (one device frame, delimiter included) | motor CMD | timer FIRST PERIOD |
  *        crc HEX8 | cobs HEX or cobs -1 | state STATE FAULTS RX_ERRORS FOREIGN APPLIED
- *        (after every input line) */
+ *        (at start-up and after every input line) */
 #define _POSIX_C_SOURCE 200809L
 #include <inttypes.h>
 #include <stdio.h>
@@ -56,6 +56,9 @@ int main(void) {
     static uint8_t buf[2048];
     fw_identity_t id = {0x5EED0001u, 0xF1A70002u, 4096, 2048, 26214};
     fw_init(&dev, &id);
+    printf("state %u %u %u %u %d\n", dev.state, dev.faults, dev.rx_errors, dev.foreign_frames,
+           dev.applied);
+    fflush(stdout);
     while (fgets(line, sizeof line, stdin)) {
         line[strcspn(line, "\r\n")] = 0;
         char *arg = strchr(line, ' ');

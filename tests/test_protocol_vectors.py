@@ -1,0 +1,256 @@
+"""The protocol test vectors (docs/protocol-vectors.json, written by
+scripts/protocol_vectors.py) against the host codec, both device implementations on a real pty
+(the Python emulator and the firmware's host build) and the C core itself (fw-vectors, the core
+driven line by line with its own ticks): all 12 message types, damaged frames and the
+state-machine transitions of docs/protocol.md section 8.1."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import time
+
+import pytest
+from cobs import cobs
+from test_device_conformance import ROOT, build_firmware
+from test_emulator import Host
+
+from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
+from ftsmc.envs.hardware.protocol import (
+    MESSAGE_CLASSES,
+    DeviceHeartbeat,
+    DeviceState,
+    Heartbeat,
+    SequenceCounter,
+    StateReport,
+    crc32c,
+    decode_frame,
+    encode_frame,
+    encode_payload,
+)
+
+VECTORS = json.loads((ROOT / "docs" / "protocol-vectors.json").read_text())
+SESSION = VECTORS["session"]
+CLASSES = {c.__name__: c for c in MESSAGE_CLASSES}
+FW_VECTORS = ROOT / "firmware" / "build" / "fw-vectors"
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("protocol_vectors",
+                                                  ROOT / "scripts" / "protocol_vectors.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_vectors_file_is_what_the_script_writes_and_covers_every_type():
+    assert _script().main(["--check"]) == 0, "run scripts/protocol_vectors.py"
+    assert {v["message"] for v in VECTORS["frames"]} == set(CLASSES)
+    assert len(VECTORS["bad_frames"]) >= 8 and len(VECTORS["transitions"]) >= 4
+
+
+def test_the_protocol_document_carries_the_same_frames():
+    block = (ROOT / "docs" / "protocol.md").read_text().split("## 12. Test vectors", 1)[1]
+    assert _script().text_block() in block
+
+
+@pytest.mark.parametrize("vector", VECTORS["frames"], ids=lambda v: v["message"])
+def test_frames_against_the_host_codec(vector):
+    message = CLASSES[vector["message"]](**vector["fields"])
+    assert encode_payload(message).hex() == vector["payload"]
+    assert encode_frame(message).hex() == vector["wire"]
+    assert decode_frame(bytes.fromhex(vector["wire"])) == message
+    assert crc32c(bytes.fromhex(vector["payload"])).to_bytes(4, "little").hex() == vector["crc"]
+
+
+class Core:
+    """fw-vectors: the C core with a fake HAL, one command line in, its effects out."""
+
+    def __init__(self):
+        build_firmware("host")
+        self.proc = subprocess.Popen([str(FW_VECTORS)], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, text=True)
+        self.now = 0
+        self.timer: tuple[int, int] | None = None
+        self.seq = SequenceCounter()
+        self.read_effects()  # power-up: motor off
+
+    def close(self):
+        self.proc.stdin.close()
+        self.proc.wait(10)
+
+    def command(self, line: str) -> tuple[list[str], list[int]]:
+        """Output lines before the ``state`` line, and that line's numbers."""
+        self.proc.stdin.write(line + "\n")
+        self.proc.stdin.flush()
+        return self.read_effects(line)
+
+    def read_effects(self, line: str = "") -> tuple[list[str], list[int]]:
+        out = []
+        while True:
+            got = self.proc.stdout.readline().split()
+            assert got, f"fw-vectors exited after {line!r}"
+            if got[0] == "state":
+                return out, [int(x) for x in got[1:]]
+            if got[0] == "timer":
+                first, period = int(got[1]), int(got[2])
+                self.timer = (first, period) if period else None
+            out.append(" ".join(got))
+
+    def receive(self, wire: bytes) -> tuple[list, list[int]]:
+        lines, state = self.command("rx " + wire.hex())
+        return [decode_frame(bytes.fromhex(x.split()[1])) for x in lines if x.startswith("tx ")], \
+            state
+
+    def wait(self, ms: int) -> None:
+        end = self.now + ms * 1000
+        while self.timer is not None and self.timer[0] <= end:
+            first, period = self.timer
+            self.now = first
+            self.command(f"tick {first} 0 0 0 0")
+            if self.timer is not None and self.timer[0] == first:
+                self.timer = (first + period, period)
+        self.now = end
+
+
+def test_frames_against_the_c_core():
+    core = Core()
+    try:
+        for v in VECTORS["frames"]:
+            lines, _ = core.command("crc " + v["payload"])
+            assert lines == [f"crc {int.from_bytes(bytes.fromhex(v['crc']), 'little'):08x}"]
+            lines, _ = core.command("cobs " + v["wire"][:-2])
+            assert lines == ["cobs " + v["payload"] + v["crc"]], v["message"]
+        # the COBS decoder's refusals (section 3.4 step 3)
+        for bad in ("0905", "00", "0301"):
+            assert core.command("cobs " + bad)[0] == ["cobs -1"]
+    finally:
+        core.close()
+
+
+def step_frames(step: dict, seq: SequenceCounter) -> bytes:
+    """The step's host frame (a message or a raw payload given a valid CRC) and a HEARTBEAT."""
+    if "send" in step:
+        name, fields = step["send"]
+        out = encode_frame(CLASSES[name](seq.next(), **{"session": SESSION, **fields}))
+    elif "raw" in step:
+        raw = bytearray.fromhex(step["raw"])
+        raw[1:3] = seq.next().to_bytes(2, "little")
+        out = cobs.encode(bytes(raw) + crc32c(bytes(raw)).to_bytes(4, "little")) + b"\x00"
+    else:
+        out = b""
+    return out + encode_frame(Heartbeat(seq.next(), session=SESSION))
+
+
+def check_answers(answers: list, expect: list, what: str) -> None:
+    # the driver's HEARTBEAT is answered too (DEVICE_HEARTBEAT, or a NACK with no session)
+    got = [m for m in answers if not isinstance(m, (StateReport, DeviceHeartbeat))
+           and getattr(m, "rejected_type", None) != Heartbeat.TYPE]
+    assert len(got) == len(expect), (what, got)
+    for m, (name, fields) in zip(got, expect, strict=True):
+        assert type(m).__name__ == name, (what, m)
+        assert {k: getattr(m, k) for k in fields} == fields, (what, m)
+
+
+def beat_state(answers: list) -> tuple[str, int] | None:
+    beats = [m for m in answers if isinstance(m, DeviceHeartbeat)]
+    return (DeviceState(beats[-1].device_state).name, beats[-1].fault_flags) if beats else None
+
+
+def run_on_core(steps: list[dict], core: Core) -> None:
+    for i, step in enumerate(steps):
+        if "wait_ms" in step:
+            core.wait(step["wait_ms"])
+        answers, state = core.receive(step_frames(step, core.seq))
+        check_answers(answers, step["expect"], f"step {i}")
+        assert (DeviceState(state[0]).name, state[1]) == (step["state"], step["faults"]), \
+            f"step {i}"
+
+
+@pytest.mark.parametrize("transition", VECTORS["transitions"], ids=lambda t: t["name"][:40])
+def test_transitions_on_the_c_core(transition):
+    core = Core()
+    try:
+        run_on_core(transition["steps"], core)
+    finally:
+        core.close()
+
+
+def test_bad_frames_on_the_c_core():
+    core = Core()
+    try:
+        run_on_core(VECTORS["transitions"][1]["steps"][:1], core)  # HELLO: a session is open
+        for v in VECTORS["bad_frames"]:
+            before = core.command("clock 0 0 0")[1][2]
+            answers, state = core.receive(bytes.fromhex(v["wire"]))
+            check_answers(answers, v["expect"], v["name"])
+            assert state[2] - before == v["rx_errors"], v["name"]
+    finally:
+        core.close()
+
+
+class PtyDriver:
+    """A device on a pty: each step's frames in one write, then the answers up to the
+    HEARTBEAT's DEVICE_HEARTBEAT (or its NACK), which says the state."""
+
+    def __init__(self, link: str):
+        self.host = Host(link, session=SESSION)
+
+    def step(self, step: dict) -> list:
+        if "wait_ms" in step:
+            time.sleep(step["wait_ms"] * 1e-3)
+        frames = step_frames(step, self.host.seq)
+        beat_seq = self.host.seq.peek() - 1
+        self.host.answers.clear()
+        self.host.t.send_frame(frames)
+        deadline = time.monotonic() + 2.0
+        while time.monotonic() < deadline:
+            self.host.pump(0.02)
+            for m in self.host.answers:
+                if getattr(m, "echo_seq", None) == beat_seq or \
+                        getattr(m, "rejected_seq", None) == beat_seq:
+                    return list(self.host.answers)
+        raise AssertionError(f"no answer to the heartbeat after {step}")
+
+
+NONCE_ZERO_HELLO = "010000020000000000"  # HELLO seq 0, 2.0, nonce 0
+
+
+def reset(driver: PtyDriver) -> None:
+    """Back to power-up as far as the host can: faults cleared, any stop ended, no session."""
+    driver.step({"send": ["Hello", {}]})
+    driver.step({"wait_ms": 150, "send": ["ClearFault", {"fault_mask": 0xFFFF}]})
+    driver.step({"raw": NONCE_ZERO_HELLO})
+
+
+@pytest.mark.parametrize("device", ["python", "firmware-host"])
+def test_transitions_and_bad_frames_on_both_devices(tmp_path, device):
+    if device != "python":
+        build_firmware("host")
+    with EmulatorProcess(tmp_path / "rig", EmulatorOptions(device=device)) as emu:
+        for t in VECTORS["transitions"]:
+            driver = PtyDriver(emu.link)
+            try:
+                reset(driver)
+                for i, step in enumerate(t["steps"]):
+                    answers = driver.step(step)
+                    check_answers(answers, step["expect"], f"{t['name']}: step {i}")
+                    if beat_state(answers) is not None:  # else no session: beat NACKed
+                        assert beat_state(answers) == (step["state"], step["faults"]), \
+                            f"{t['name']}: step {i}"
+            finally:
+                driver.host.close()
+        driver = PtyDriver(emu.link)
+        try:
+            reset(driver)
+            for step in VECTORS["transitions"][1]["steps"][:1] + \
+                    VECTORS["transitions"][1]["steps"][5:6]:  # HELLO, CONFIGURE: reports flow
+                driver.step(step)
+            for v in VECTORS["bad_frames"]:
+                driver.host.t.send_frame(bytes.fromhex(v["wire"]))
+                check_answers(driver.step({}), v["expect"], v["name"])
+            expected = sum(v["rx_errors"] for v in VECTORS["bad_frames"])
+            assert driver.host.next_report().rx_errors == expected
+        finally:
+            driver.host.close()

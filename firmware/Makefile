@@ -33,6 +33,7 @@ board: $(B)/nucleo_f446re.elf
 $(B)/nucleo_f446re.elf: $(CORE) boards/nucleo_f446re/*.c boards/nucleo_f446re/*.h boards/nucleo_f446re/*.ld | $(B)
 	$(ARM_CC) $(CFLAGS_COMMON) -Os $(ARM_FLAGS) -T boards/nucleo_f446re/stm32f446re.ld -o $@ \
 	  $(CORE) boards/nucleo_f446re/*.c -lm
+	arm-none-eabi-objcopy -O binary $@ $(B)/nucleo_f446re.bin
 	$(ARM_SIZE) $@ | tee $(B)/nucleo_f446re.size
 
 $(B):

@@ -28,12 +28,14 @@ $(B)/firmware-qemu.elf: $(CORE) sim/bridge.c arm/*.c arm/*.ld core/*.h hal.h | $
 	  arm/startup.c arm/main.c -lm
 	$(ARM_SIZE) $@ | tee $(B)/firmware-qemu.size
 
-board: $(B)/nucleo_f446re.elf
+board: $(B)/nucleo_f446re.elf $(B)/nucleo_f446re.bin
+
+$(B)/nucleo_f446re.bin: $(B)/nucleo_f446re.elf
+	arm-none-eabi-objcopy -O binary $< $@
 
 $(B)/nucleo_f446re.elf: $(CORE) boards/nucleo_f446re/*.c boards/nucleo_f446re/*.h boards/nucleo_f446re/*.ld | $(B)
 	$(ARM_CC) $(CFLAGS_COMMON) -Os $(ARM_FLAGS) -T boards/nucleo_f446re/stm32f446re.ld -o $@ \
 	  $(CORE) boards/nucleo_f446re/*.c -lm
-	arm-none-eabi-objcopy -O binary $@ $(B)/nucleo_f446re.bin
 	$(ARM_SIZE) $@ | tee $(B)/nucleo_f446re.size
 
 $(B):

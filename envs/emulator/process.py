@@ -24,6 +24,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from ftsmc.errors import ConfigError
+
 from ..hardware.transport import PtyPair
 from .options import EmulatorOptions
 
@@ -235,6 +237,10 @@ class EmulatorThread:
 
     def start(self) -> EmulatorThread:
         from .device import RigEmulator
+
+        if self.options.device != "python":
+            raise ConfigError("emulator.device", "python on a thread (the firmware runs as its "
+                              "own process: EmulatorProcess)", self.options.device)
 
         self._pty = PtyPair(self.link)
         self.device = RigEmulator(self.options, self._pty.device_fd)

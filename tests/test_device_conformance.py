@@ -405,6 +405,7 @@ def test_an_armed_12_s_swingup_through_the_cli_holds_the_pole_upright(tmp_path, 
             [sys.executable, "-m", "ftsmc.cli.main", "run", "swingup", "--backend", "hardware",
              "--port", emu.link, "--arm", "--calibration",
              emu.options.write_calibration(tmp_path / "rig.toml"), "--duration", "12",
+             "--link-timeout", "5",  # lockstep: only a stall of this loaded machine to outlast
              "--no-progress", "--out", str(out)],
             cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -235,6 +235,12 @@ def test_transitions_and_bad_frames_on_both_devices(tmp_path, device):
                 reset(driver)
                 for i, step in enumerate(t["steps"]):
                     answers = driver.step(step)
+                    deadline = time.monotonic() + 3.0  # the longest brake time-out
+                    while "wait_ms" in step and time.monotonic() < deadline and \
+                            beat_state(answers) != (step["state"], step["faults"]):
+                        # a loaded machine may run the device's due ticks after the host's
+                        # next frame (the firmware's timer is another process): ask again
+                        answers = driver.step({})
                     check_answers(answers, step["expect"], f"{t['name']}: step {i}")
                     if beat_state(answers) is not None:  # else no session: beat NACKed
                         assert beat_state(answers) == (step["state"], step["faults"]), \

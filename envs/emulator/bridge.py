@@ -44,7 +44,7 @@ __all__ = ["CLOCK_RECORD_US", "PhysicsBridge"]
 CLOCK_RECORD_US = 10_000
 _IDENTITY = struct.Struct("<cIIIHB")
 _SAMPLE = struct.Struct("<cIiiB")
-_RECORD_LEN = {b"M": 3, b"T": 13, b"D": 7}
+_RECORD_LEN = {b"M": 3, b"T": 13, b"D": 11}
 _STATUS_COMMAND = 2
 _IN_SELF_CHECK = 4  # firmware/core/device.h IN_SELF_CHECK: MuJoCo warned
 
@@ -223,11 +223,17 @@ class PhysicsBridge:
             self.next_tick_us = first if period else None
             self.period_us = period
         else:
-            state, faults, rx_errors, why = struct.unpack_from("<BHHB", r, 1)
-            self._status(DeviceState(state), faults, rx_errors, why)
+            state, faults, rx_errors, why, t_low = struct.unpack_from("<BHHBI", r, 1)
+            self._status(DeviceState(state), faults, rx_errors, why, self._widen(t_low))
 
-    def _status(self, state: DeviceState, faults: int, rx_errors: int, why: int) -> None:
+    def _widen(self, t_low: int) -> int:
+        """The firmware's 64-bit time [us] from its low 32 bits (it is never ahead of ours)."""
         now = self.now_us()
+        t = (now & ~0xFFFF_FFFF) | t_low
+        return t - (1 << 32) if t > now else t
+
+    def _status(self, state: DeviceState, faults: int, rx_errors: int, why: int,
+                fw_us: int) -> None:
         new = faults & ~self.faults
         for bit in FaultFlag:
             if new & bit:
@@ -241,11 +247,16 @@ class PhysicsBridge:
             self._event("state", old=self.state.name, new=state.name)
             self.state = state
             if state is DeviceState.ARMED:
-                if self._first_arm_us is None:
-                    self._first_arm_us = now
+                # Armed after the sample at fw_us: its first armed tick is the next one, as the
+                # Python emulator's is the tick after its ARM (whatever this loop ran since).
+                first_tick = fw_us + self.period_us
+                if self._first_arm_us is None:  # between two ticks, as the emulator's ARM
+                    self._first_arm_us = first_tick - self.period_us // 2
                 if self.options.lockstep and self._frozen_us is None:
-                    self._frozen_us = now
-                    self._awaiting_command = False
+                    self._frozen_us = first_tick
+                    # that tick already sent: its report is out, wait for the command
+                    self._awaiting_command = self.next_tick_us is not None and \
+                        self.next_tick_us > first_tick
             elif self._frozen_us is not None:
                 frozen, self._frozen_us = self._frozen_us, None
                 self._skew_us += frozen - self.now_us()

@@ -128,9 +128,10 @@ void hal_status(uint8_t state, uint16_t faults, uint16_t rx_errors, uint8_t why)
     sent_state = state;
     sent_faults = faults;
     sent_rx_errors = rx_errors;
-    uint8_t r[7] = {'D', state};
+    uint8_t r[11] = {'D', state};
     put_u16(r + 2, faults);
     put_u16(r + 4, rx_errors);
     r[6] = why;
+    put_u32(r + 7, (uint32_t)now_us); /* the last sample seen: where in the tick grid it was */
     sim_bridge_send(r, sizeof r);
 }

@@ -12,8 +12,9 @@
  *   firmware -> bridge
  *     'M' i16 motor command (at once, when it changes)
  *     'T' u64 first_tick_us, u32 period_us (0 = stop the tick timer)
- *     'D' u8 state, u16 faults, u16 rx_errors, u8 why (hal_status: on a change, and with
- *         lockstep after every accepted FORCE_COMMAND)
+ *     'D' u8 state, u16 faults, u16 rx_errors, u8 why, u32 t_us (hal_status: on a change,
+ *         and with lockstep after every accepted FORCE_COMMAND; t_us, the low 32 bits of the
+ *         last sample's time, places the change in the tick grid)
  * Every record is short because the QEMU build's UARTs move one byte per emulator loop.
  */
 #ifndef FW_SIM_BRIDGE_H

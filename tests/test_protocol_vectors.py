@@ -8,8 +8,10 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 import subprocess
 import time
+from pathlib import Path
 
 import pytest
 from cobs import cobs
@@ -33,7 +35,8 @@ from ftsmc.envs.hardware.protocol import (
 VECTORS = json.loads((ROOT / "docs" / "protocol-vectors.json").read_text())
 SESSION = VECTORS["session"]
 CLASSES = {c.__name__: c for c in MESSAGE_CLASSES}
-FW_VECTORS = ROOT / "firmware" / "build" / "fw-vectors"
+#: The core's test driver; scripts/firmware_coverage.py points this at a --coverage build.
+FW_VECTORS = Path(os.environ.get("FTSMC_FW_VECTORS", ROOT / "firmware" / "build" / "fw-vectors"))
 
 
 def _script():
@@ -68,7 +71,8 @@ class Core:
     """fw-vectors: the C core with a fake HAL, one command line in, its effects out."""
 
     def __init__(self):
-        build_firmware("host")
+        if "FTSMC_FW_VECTORS" not in os.environ:
+            build_firmware("host")
         self.proc = subprocess.Popen([str(FW_VECTORS)], stdin=subprocess.PIPE,
                                      stdout=subprocess.PIPE, text=True)
         self.now = 0

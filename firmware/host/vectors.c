@@ -3,7 +3,7 @@
  * core does; nothing here is part of a firmware image.
  *
  *   in:  id DEVICE_ID POLE_CPR CART_CPR MAX_COMMAND | rx HEX | tick T POLE CART SW IN |
- *        clock T SW IN | close | crc HEX | cobs HEX
+ *        clock T SW IN | close | shutdown | crc HEX | cobs HEX
  *   out: tx HEX (one device frame, delimiter included) | motor CMD | timer FIRST PERIOD |
  *        crc HEX8 | cobs HEX or cobs -1 | state STATE FAULTS RX_ERRORS FOREIGN APPLIED
  *        (at start-up and after every input line) */
@@ -84,6 +84,8 @@ int main(void) {
             fw_sample(&dev, now, 0, 0, (uint8_t)sw, (uint8_t)in, false);
         } else if (strcmp(line, "close") == 0) {
             fw_port_closed(&dev);
+        } else if (strcmp(line, "shutdown") == 0) {
+            fw_shutdown(&dev);
         } else if (strncmp(line, "crc ", 4) == 0) {
             printf("crc %08x\n", crc32c(buf, unhex(arg, buf, sizeof buf)));
         } else if (strncmp(line, "cobs ", 5) == 0) {

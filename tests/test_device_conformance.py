@@ -292,24 +292,30 @@ def test_end_stop_latch_holds_through_later_good_commands(tmp_path, device, end_
 
 
 def drive(tmp_path, device: str, commands, **changes):
-    """Arm in lockstep, send ``commands`` one per report; the reports, as tuples."""
+    """Arm in lockstep, send ``commands`` one per report; every report from the first ARMED
+    one to the first that is not ARMED (after it the clock runs in real time again), as
+    tuples."""
     emu, host = start(tmp_path, device, lockstep=True, **changes)
     try:
         host.open_session()
         host.arm()
-        first = host.armed_report()
-        out = [first]
+        report = host.armed_report()
         for c in commands:
-            if out[-1].device_state != DeviceState.ARMED:
+            if report.device_state != DeviceState.ARMED:
                 break
             host.send(ForceCommand, int(c))
-            out.append(host.next_report())
+            report = host.next_report()
     finally:
         host.close()
         emu.stop()
-    t0 = first.device_time_us
+    reports = [r for _, r in host.reports]
+    first = next(i for i, r in enumerate(reports) if r.device_state == DeviceState.ARMED)
+    end = next((i for i in range(first, len(reports))
+                if reports[i].device_state != DeviceState.ARMED), len(reports) - 1)
+    t0 = reports[first].device_time_us
     return [(r.device_time_us - t0, r.pole_counts, r.cart_counts, r.applied_command,
-             r.last_command_seq, r.fault_flags, r.switches, r.device_state) for r in out]
+             r.last_command_seq, r.fault_flags, r.switches, r.device_state)
+            for r in reports[first:end + 1]]
 
 
 RANDOM = np.repeat(np.random.default_rng(11).integers(-9000, 9000, 60), 10)  # 10 ms holds

@@ -11,6 +11,7 @@ its DTR line) and its UART1 the same HAL stream. ``make firmware`` builds both.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import errno
 import os
@@ -24,7 +25,7 @@ from pathlib import Path
 
 from ftsmc.errors import ConfigError
 
-from ..hardware.protocol import DeviceState
+from ..hardware.protocol import DeviceState, MessageType
 from ..hardware.transport import PtyPair
 from .options import EmulatorOptions
 
@@ -32,6 +33,8 @@ __all__ = ["QEMU_MACHINE", "firmware_build_dir", "firmware_image", "serve_firmwa
 
 QEMU_MACHINE = "mps2-an386"
 _IMAGES = {"firmware-host": "firmware-host", "firmware-qemu": "firmware-qemu.elf"}
+#: Frames the QEMU relay holds for a host that does not read.
+_QUEUE_MAX = 256
 #: Longest wait for a shut-down stop (the longest brake time-out plus a margin) [s].
 _SHUTDOWN_S = 3.5
 
@@ -136,26 +139,63 @@ def _connect(path: Path, proc: subprocess.Popen, timeout_s: float = 20.0) -> soc
 
 class _UartRelay:
     """The QEMU build's protocol UART0, relayed to and from the pty; the host closing the port
-    (the master reads EIO) is sent to the board as a ``C`` record, its DTR line."""
+    (the master reads EIO) is sent to the board as a ``C`` record, its DTR line.
+
+    Toward the pty it is the board's USB buffer: whole frames in order; when the host does not
+    read and the pty is full, the oldest queued STATE_REPORT is dropped, never an answer and
+    never a frame half written (section 8.5 of docs/protocol.md)."""
 
     def __init__(self, pty_fd: int, uart: socket.socket, bridge):
         self.pty_fd, self.uart, self.bridge = pty_fd, uart, bridge
+        os.set_blocking(pty_fd, False)
         self.attached = True
         self._last_poll = 0.0
+        self._partial = b""  # UART0 bytes of a frame not yet delimited
+        self._queue: collections.deque[bytes] = collections.deque()
+        self._head = b""  # the rest of a frame partly written
+        self.dropped_reports = 0
 
     def fds(self) -> tuple[int, ...]:
         return (self.pty_fd, self.uart.fileno()) if self.attached else (self.uart.fileno(),)
 
     def serve(self, ready: list[int]) -> None:
         if self.uart.fileno() in ready:
-            data = self.uart.recv(65536)
-            if self.attached and data:
-                with contextlib.suppress(BlockingIOError, OSError):
-                    os.write(self.pty_fd, data)  # a full pty drops, as a UART would
+            frames = (self._partial + self.uart.recv(65536)).split(b"\x00")
+            self._partial = frames.pop()
+            if self.attached:
+                self._queue.extend(f + b"\x00" for f in frames)
+        self._flush()
         now = time.monotonic()
         if self.pty_fd in ready or (not self.attached and now - self._last_poll > 0.05):
             self._last_poll = now
             self._read_host()
+
+    def _flush(self) -> None:
+        while self._head or self._queue:
+            if not self._head:
+                self._head = self._queue.popleft()
+            try:
+                n = os.write(self.pty_fd, self._head)
+            except BlockingIOError:
+                self._drop_a_report()
+                while len(self._queue) > _QUEUE_MAX and self._drop_a_report():
+                    pass
+                return
+            except OSError as exc:
+                if exc.errno != errno.EIO:
+                    raise
+                self._head, self._queue = b"", collections.deque()
+                return
+            self._head = self._head[n:]
+
+    def _drop_a_report(self) -> bool:
+        """The pty is full: the oldest queued report goes; False if none is queued."""
+        for i, frame in enumerate(self._queue):
+            if len(frame) > 2 and frame[1] == MessageType.STATE_REPORT:  # COBS: type is byte 1
+                del self._queue[i]
+                self.dropped_reports += 1
+                return True
+        return False
 
     def _read_host(self) -> None:
         try:
@@ -168,6 +208,7 @@ class _UartRelay:
                 raise
             if self.attached:
                 self.attached = False
+                self._head, self._queue = b"", collections.deque()
                 self.bridge.send(b"C")
             return
         self.attached = True

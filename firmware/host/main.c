@@ -5,6 +5,7 @@
  * EIO on the master (no slave open): that is the board's DTR dropping. */
 #define _POSIX_C_SOURCE 200809L
 #include <errno.h>
+#include <fcntl.h>
 #include <poll.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -100,6 +101,9 @@ static int arg_fd(int argc, char **argv, const char *name) {
 int main(int argc, char **argv) {
     uart_fd = arg_fd(argc, argv, "--uart-fd");
     hal_fd = arg_fd(argc, argv, "--hal-fd");
+    /* never block: a full pty drops a report (section 8.5), a quiet one must not stop the tick */
+    if (fcntl(uart_fd, F_SETFL, fcntl(uart_fd, F_GETFL) | O_NONBLOCK) < 0)
+        return 2;
     for (;;) {
         struct pollfd p[2] = {{hal_fd, POLLIN, 0}, {uart_fd, POLLIN, 0}};
         if (txq_len)

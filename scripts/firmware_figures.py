@@ -1,6 +1,7 @@
 """The firmware figures of docs/hardware.md ("The firmware"), measured on this machine.
 
     python scripts/firmware_figures.py [--devices python firmware-host firmware-qemu]
+                                       [--repeat N] [--swingup-only]
 
 Prints, as Markdown table rows: the Cortex-M4 images' flash and RAM (arm-none-eabi-size;
 ``make firmware`` first), the lockstep cycle time of each device (a FORCE_COMMAND to the next
@@ -104,17 +105,22 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--devices", nargs="+",
                         default=["python", "firmware-host", "firmware-qemu"])
+    parser.add_argument("--repeat", type=int, default=1, help="real-time runs per device")
+    parser.add_argument("--swingup-only", action="store_true",
+                        help="only the real-time swing-ups")
     args = parser.parse_args(argv)
-    sizes()
-    print("\n| device | lockstep cycle p50 [us] | p99 [us] |")
-    print("|---|---:|---:|")
-    for d in args.devices:
-        c = lockstep_cycle_us(d)
-        print(f"| {d} | {np.percentile(c, 50):.0f} | {np.percentile(c, 99):.0f} |", flush=True)
+    if not args.swingup_only:
+        sizes()
+        print("\n| device | lockstep cycle p50 [us] | p99 [us] |")
+        print("|---|---:|---:|")
+        for d in args.devices:
+            c = lockstep_cycle_us(d)
+            print(f"| {d} | {np.percentile(c, 50):.0f} | {np.percentile(c, 99):.0f} |",
+                  flush=True)
     print("\n| device | load average | stop | swing-up [s] | upright held [s] | cycles | "
           "missed | late | response p99 [us] |")
     print("|---|---:|---|---:|---:|---:|---:|---:|---:|")
-    for d in args.devices:
+    for d in [d for _ in range(args.repeat) for d in args.devices]:
         s = realtime_swingup(d)
         up = s.get("swingup_time_s")
         print(f"| {d} | {s['load']:.1f} | {s['stop_reason']} | "

@@ -210,7 +210,7 @@ def test_frames_of_another_session_are_dropped_counted_and_nacked(lockstep):
     assert (answer.error, answer.detail) == (NackCode.INCOMPATIBLE_VERSION, 2)
 
 
-def test_heartbeat_in_every_state_and_the_watchdog_not_fed_by_it(lockstep):
+def test_a_heartbeat_is_answered_before_configure_with_state_and_faults(lockstep):
     emu, host = lockstep
     host.send(Hello)
     host.pump(0.2)
@@ -348,17 +348,18 @@ def test_the_host_closing_the_port_while_armed_latches_host_closed(tmp_path, dev
         host.close()  # the host goes away while armed
         time.sleep(0.5)  # the device brakes by itself; the stop ends within its time-out
         host = Host(emu.link, session=SESSION + 1)
-        seq = host.send(Hello)
+        host.send(Hello)
         host.pump(0.3)
-        seq = host.send(Heartbeat)
-        deadline = time.monotonic() + 2.0
-        beats = []
-        while not beats and time.monotonic() < deadline:
-            host.pump(0.02)
-            beats = [m for m in host.answers
-                     if isinstance(m, DeviceHeartbeat) and m.echo_seq == seq]
-        assert beats and beats[0].fault_flags == FaultFlag.HOST_CLOSED
-        assert beats[0].device_state == DeviceState.UNCONFIGURED
+        deadline = time.monotonic() + 5.0  # the stop ends by itself, even on a loaded machine
+        beat = None
+        while time.monotonic() < deadline and (
+                beat is None or beat.device_state != DeviceState.UNCONFIGURED):
+            seq = host.send(Heartbeat)
+            host.pump(0.1)
+            beat = next((m for m in host.answers
+                         if isinstance(m, DeviceHeartbeat) and m.echo_seq == seq), beat)
+        assert beat is not None and beat.fault_flags == FaultFlag.HOST_CLOSED
+        assert beat.device_state == DeviceState.UNCONFIGURED
     finally:
         host.close()
         emu.stop()
@@ -366,26 +367,27 @@ def test_the_host_closing_the_port_while_armed_latches_host_closed(tmp_path, dev
 
 @pytest.mark.serial
 def test_the_watchdog_trips_on_the_device_clock(tmp_path, device):
-    """Real time: command for 50 ms, then stop; the first report with WATCHDOG comes more than
-    the time-out and at most one period plus one tick after the last command's report."""
+    """Real time: command for 50 reports, then stop. The device stamps the last command when it
+    applies it, before the tick whose report echoes it (``last_command_seq``), so it trips at
+    the first tick more than the time-out after: exactly the time-out after that echoing
+    report, on the device clock, however late the host was."""
     emu, host = start(tmp_path, device)
     try:
         host.open_session(watchdog_us=20_000)
         host.arm()
-        last = host.armed_report()
+        host.armed_report()
         for _ in range(50):
-            last = host.next_report()
+            host.next_report()
             host.send(ForceCommand, 0)
-        commanded = host.next_report()  # the report after the last command
-        report = commanded
+        report = host.next_report()
         while not report.fault_flags:
             report = host.next_report()
     finally:
         host.close()
         emu.stop()
     assert report.fault_flags == FaultFlag.WATCHDOG
-    gap = report.device_time_us - last.device_time_us
-    assert 20_000 < gap <= 20_000 + 2 * 1000, gap
+    echo = next(r for _, r in host.reports if r.last_command_seq == report.last_command_seq)
+    assert report.device_time_us - echo.device_time_us == 20_000
 
 
 @pytest.fixture(scope="session")

@@ -422,3 +422,16 @@ def test_an_armed_12_s_swingup_through_the_cli_holds_the_pole_upright(tmp_path, 
     assert s["upright_held_s"] > 5.0 and s["task_held"] is True
     assert s["hw_faults"] == 0 and s["hw_cycles"] == 12_000 and s["hw_missed_cycles"] == 0
     assert s["max_abs_x_m"] < 0.47
+
+
+def test_a_missing_image_is_a_usage_error_that_names_it(tmp_path, monkeypatch):
+    monkeypatch.setenv("FTSMC_FIRMWARE_BUILD", str(tmp_path / "none"))
+    proc = subprocess.run([sys.executable, "-m", "ftsmc.cli.main", "rig-emulator", "--device",
+                           "firmware-host", "--link", str(tmp_path / "rig")],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == (
+        f"ftsmc: error: emulator.device must satisfy a built image, and "
+        f"{tmp_path / 'none' / 'firmware-host'} is missing (run `make firmware`), "
+        "got 'firmware-host'")
+    assert not (tmp_path / "rig").exists()

@@ -49,8 +49,8 @@ def firmware_image(device: str) -> Path:
     """The built image of ``device``; ConfigError (exit 2) naming ``make firmware`` if absent."""
     path = firmware_build_dir() / _IMAGES[device]
     if not path.is_file():
-        raise ConfigError("emulator.device", f"{device} needs {path} (run `make firmware`)",
-                          device)
+        raise ConfigError("emulator.device", f"a built image, and {path} is missing (run "
+                          "`make firmware`)", device)
     if device == "firmware-qemu" and shutil.which("qemu-system-arm") is None:
         raise ConfigError("emulator.device", "firmware-qemu needs qemu-system-arm on PATH "
                           "(`make firmware` installs it)", device)

@@ -1,7 +1,7 @@
 """The firmware figures of docs/hardware.md ("The firmware"), measured on this machine.
 
     python scripts/firmware_figures.py [--devices python firmware-host firmware-qemu]
-                                       [--repeat N] [--swingup-only]
+                                       [--repeat N] [--swingup-only] [--period-ms 1 2]
 
 Prints, as Markdown table rows: the Cortex-M4 images' flash and RAM (arm-none-eabi-size;
 ``make firmware`` first), the lockstep cycle time of each device (a FORCE_COMMAND to the next
@@ -86,7 +86,7 @@ def lockstep_cycle_us(device: str, cycles: int = 1000) -> np.ndarray:
     return np.array(out)
 
 
-def realtime_swingup(device: str) -> dict:
+def realtime_swingup(device: str, period_ms: float) -> dict:
     with tempfile.TemporaryDirectory() as tmp, \
             EmulatorProcess(Path(tmp) / "rig", EmulatorOptions(device=device)) as emu:
         out = Path(tmp) / "run"
@@ -94,7 +94,8 @@ def realtime_swingup(device: str) -> dict:
         subprocess.run([sys.executable, "-m", "ftsmc.cli.main", "run", "swingup", "--backend",
                         "hardware", "--port", emu.link, "--arm", "--calibration",
                         emu.options.write_calibration(Path(tmp) / "rig.toml"), "--duration",
-                        "12", "--no-progress", "--out", str(out)], cwd=ROOT,
+                        "12", "--set", f"plant_options.control_timestep_s={period_ms / 1000:g}",
+                        "--no-progress", "--out", str(out)], cwd=ROOT,
                        capture_output=True, text=True, timeout=120)
         s = json.loads((out / "summary.json").read_text())
     s["load"] = load
@@ -106,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--devices", nargs="+",
                         default=["python", "firmware-host", "firmware-qemu"])
     parser.add_argument("--repeat", type=int, default=1, help="real-time runs per device")
+    parser.add_argument("--period-ms", type=float, nargs="+", default=[1.0],
+                        help="control periods of the real-time swing-ups [ms]")
     parser.add_argument("--swingup-only", action="store_true",
                         help="only the real-time swing-ups")
     args = parser.parse_args(argv)
@@ -117,13 +120,14 @@ def main(argv: list[str] | None = None) -> int:
             c = lockstep_cycle_us(d)
             print(f"| {d} | {np.percentile(c, 50):.0f} | {np.percentile(c, 99):.0f} |",
                   flush=True)
-    print("\n| device | load average | stop | swing-up [s] | upright held [s] | cycles | "
-          "missed | late | response p99 [us] |")
-    print("|---|---:|---|---:|---:|---:|---:|---:|---:|")
-    for d in [d for _ in range(args.repeat) for d in args.devices]:
-        s = realtime_swingup(d)
+    print("\n| device | period [ms] | load average | stop | swing-up [s] | upright held [s] | "
+          "cycles | missed | late | response p99 [us] |")
+    print("|---|---:|---:|---|---:|---:|---:|---:|---:|---:|")
+    runs = [(d, p) for _ in range(args.repeat) for p in args.period_ms for d in args.devices]
+    for d, period_ms in runs:
+        s = realtime_swingup(d, period_ms)
         up = s.get("swingup_time_s")
-        print(f"| {d} | {s['load']:.1f} | {s['stop_reason']} | "
+        print(f"| {d} | {period_ms:g} | {s['load']:.1f} | {s['stop_reason']} | "
               f"{'-' if up is None else f'{up:.2f}'} | {s['upright_held_s']:.2f} | "
               f"{int(s['hw_cycles'])} | {int(s['hw_missed_cycles'])} | "
               f"{int(s['hw_deadline_late_cycles'])} | {s['hw_response_p99_us']:.0f} |",

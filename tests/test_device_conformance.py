@@ -385,9 +385,11 @@ def test_the_watchdog_trips_on_the_device_clock(tmp_path, device):
     finally:
         host.close()
         emu.stop()
-    assert report.fault_flags == FaultFlag.WATCHDOG
-    echo = next(r for _, r in host.reports if r.last_command_seq == report.last_command_seq)
-    assert report.device_time_us - echo.device_time_us == 20_000
+    reports = [r for _, r in host.reports]
+    tripped = next(r for r in reports if r.fault_flags)  # next_report() gives the newest
+    assert tripped.fault_flags == FaultFlag.WATCHDOG
+    echo = next(r for r in reports if r.last_command_seq == tripped.last_command_seq)
+    assert tripped.device_time_us - echo.device_time_us == 20_000
 
 
 @pytest.fixture(scope="session")

@@ -208,7 +208,7 @@ class PtyDriver:
         beat_seq = self.host.seq.peek() - 1
         self.host.answers.clear()
         self.host.t.send_frame(frames)
-        deadline = time.monotonic() + 2.0
+        deadline = time.monotonic() + 5.0  # a bound for a loaded machine, not a figure
         while time.monotonic() < deadline:
             self.host.pump(0.02)
             for m in self.host.answers:
@@ -261,6 +261,6 @@ def test_transitions_and_bad_frames_on_both_devices(tmp_path, device):
                 driver.host.t.send_frame(bytes.fromhex(v["wire"]))
                 check_answers(driver.step({}), v["expect"], v["name"])
             expected = sum(v["rx_errors"] for v in VECTORS["bad_frames"])
-            assert driver.host.next_report().rx_errors == expected
+            assert driver.host.next_report(timeout_s=5.0).rx_errors == expected
         finally:
             driver.host.close()

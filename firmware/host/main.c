@@ -48,7 +48,13 @@ void sim_uart_send(const uint8_t *data, size_t n, int droppable) {
             tx_dropped++;
             return;
         }
-        txq_len = 0; /* a host that never reads: answers restart the queue */
+        /* an answer and 8 KiB unread: a host that does not read. Keep the frame being written
+         * (its delimiter ends it) and give the queued ones up, so no frame goes out cut. */
+        uint8_t *end = memchr(txq, 0, txq_len);
+        txq_len = end ? (size_t)(end - txq) + 1 : 0;
+        tx_dropped++;
+        if (txq_len + n > TXQ_LEN)
+            return;
     }
     memcpy(txq + txq_len, data, n);
     txq_len += n;

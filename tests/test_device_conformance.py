@@ -232,16 +232,16 @@ def test_disarm_brakes_to_rest_then_disarmed_and_clear_fault_of_an_event(lockste
         host.send(ForceCommand, 6000)  # 4.6 N toward +x
         host.next_report()
     moving = host.reports[-1][1].cart_counts
+    before = len(host.reports)
     seq = host.send(Disarm)
     assert isinstance(host.answer(Disarm.TYPE, seq), Ack)
-    stopping = []
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline:
-        report = host.next_report()
-        if report.device_state == DeviceState.STOPPING:
-            stopping.append(report)
-        elif stopping:
-            break
+    deadline = time.monotonic() + 5.0  # the brake time-out is shorter: a loaded machine's bound
+    while time.monotonic() < deadline and \
+            host.reports[-1][1].device_state != DeviceState.DISARMED:
+        host.pump(0.02)
+    after = [r for _, r in host.reports[before:]]
+    stopping = [r for r in after if r.device_state == DeviceState.STOPPING]
+    report = after[-1]
     assert stopping and report.device_state == DeviceState.DISARMED
     assert report.applied_command == 0 and report.fault_flags == 0
     assert min(r.applied_command for r in stopping) < 0  # braking against +x motion

@@ -24,6 +24,8 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
+from ftsmc.errors import ConfigError
+
 from ..hardware.transport import PtyPair
 from .options import EmulatorOptions
 
@@ -51,6 +53,16 @@ def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
                                                            "rig-emulator"):
         scheduling = f"SCHED_FIFO:{options.realtime_priority}"
     try:
+        if options.device != "python":
+            from .firmware import serve_firmware
+
+            def announce(pty):
+                gc.collect()
+                gc.freeze()
+                print(f"{READY_PREFIX} link={pty.link} port={pty.host_port} pid={os.getpid()} "
+                      f"scheduling={scheduling} device={options.device}", flush=True)
+
+            return serve_firmware(link, options, stop, announce)
         with PtyPair(link) as pty:
             device = RigEmulator(options, pty.device_fd)
             pty.release_host_end()
@@ -225,6 +237,10 @@ class EmulatorThread:
 
     def start(self) -> EmulatorThread:
         from .device import RigEmulator
+
+        if self.options.device != "python":
+            raise ConfigError("emulator.device", "python on a thread (the firmware runs as its "
+                              "own process: EmulatorProcess)", self.options.device)
 
         self._pty = PtyPair(self.link)
         self.device = RigEmulator(self.options, self._pty.device_fd)

@@ -6,17 +6,21 @@
 * :class:`RigOptions` -- what is built into the MuJoCo model and the guard: timing, integrator,
   rail, force and rate limits, friction, damping, armature, actuator lag, the TRUE plant's
   perturbation scales, the MJCF file;
-* :class:`SensorOptions` -- the measurement chain (:mod:`ftsmc.envs.sensors`): encoders, velocity
-from
-  counts, Gaussian noise, delay, and the noise seed;
+* :class:`SensorOptions` -- the measurement chain (:mod:`ftsmc.envs.sensors`): encoders,
+  velocity from counts, Gaussian noise, delay, and the noise seed;
 * :class:`DisturbanceOptions` -- the paper's theta-channel disturbance and the forces on the cart
   and the pole;
 * :class:`EpisodeOptions` -- the initial state and the run's duration.
 
-Each field is checked at construction with :mod:`ftsmc.validation`; a violation raises
-:class:`ftsmc.errors.ConfigError` naming the option, the constraint and the value. Finite values
-have physical upper bounds (a mass scale of ``1e300`` or a delay of ``10**13`` steps is a typo,
-not an experiment): :data:`LIMITS` lists them.
+Each option is declared once, as a field carrying its :class:`ftsmc.params.Param` (unit,
+bounds, default, doc, hardware policy, whether Gymnasium's ``imperfections`` may set it); the
+timing and guard options are the shared ones of :mod:`ftsmc.envs.plant_params`. The fields are
+checked at construction (:func:`ftsmc.params.validate`); a violation raises
+:class:`ftsmc.errors.ConfigError` naming the option, the constraint and the value. The scenario
+schema (``plant_options`` of ``plant = "mujoco"``), ``docs/scenarios.md``, Gymnasium's
+:data:`~ftsmc.envs.gym_env.IMPERFECTION_OPTIONS` and the hardware backend's option lists are
+generated from these fields. Finite values have physical bounds (a mass scale of ``1e300`` or a
+delay of ``10**13`` steps is a typo, not an experiment): :data:`LIMITS` lists the upper ones.
 """
 
 from __future__ import annotations
@@ -28,83 +32,27 @@ from collections.abc import Callable
 from dataclasses import dataclass, fields
 from typing import Any
 
-from ftsmc import validation as v
 from ftsmc.errors import ConfigError
+from ftsmc.params import Options, param, params_of
 
-__all__ = ["INTEGRATOR_NAMES", "LIMITS", "RAILS", "DisturbanceOptions", "EpisodeOptions",
-           "MujocoOptions", "RigOptions", "SensorOptions"]
+from .plant_params import (
+    CONTROL_TIMESTEP_S,
+    DURATION_S,
+    FORCE_LIMIT_N,
+    NONFINITE,
+    PHYSICS_SUBSTEPS,
+    RATE_LIMIT_N_PER_S,
+    SOFT_RAIL_LIMIT_M,
+)
+
+__all__ = ["GROUPS", "INTEGRATOR_NAMES", "LIMITS", "RAILS", "DisturbanceOptions",
+           "EpisodeOptions", "MujocoOptions", "RigOptions", "SensorOptions"]
 
 #: Rail variants: ``finite`` has end stops (joint limits) at +-rail_half_travel_m; ``unlimited``
 #: has none (paper-faithful tracking, paper note 15).
 RAILS: tuple[str, ...] = ("finite", "unlimited")
 #: MuJoCo integrators offered, by their MJCF names (:data:`ftsmc.envs.rig_physics.INTEGRATORS`).
 INTEGRATOR_NAMES: tuple[str, ...] = ("Euler", "implicit", "implicitfast", "RK4")
-#: Default distance [m] of the soft rail limit inside the end stop.
-SOFT_LIMIT_MARGIN_M = 0.05
-
-#: Upper bound of every bounded option, in the option's unit. Mass and length scales also have
-#: the lower bound ``1 / bound``.
-LIMITS: dict[str, float] = {
-    "control_timestep_s": 1.0,
-    "physics_substeps": 10_000,
-    "rail_half_travel_m": 50.0,
-    "force_limit_n": 1e5,
-    "rate_limit_n_per_s": 1e9,
-    "cart_friction_n": 1e3,
-    "cart_damping_ns_m": 1e4,
-    "pivot_damping_nms_rad": 1e2,
-    "cart_armature_kg": 1e3,
-    "pivot_armature_kgm2": 1e2,
-    "actuator_time_constant_s": 10.0,
-    "cart_mass_scale": 1e3,
-    "pole_mass_scale": 1e3,
-    "pole_length_scale": 1e3,
-    "friction_scale": 1e3,
-    "damping_scale": 1e3,
-    "pole_counts_per_rev": 2**31,
-    "cart_counts_per_m": 1e9,
-    "velocity_cutoff_hz": 1e6,
-    "theta_noise_std_rad": 10.0,
-    "theta_dot_noise_std_rad_s": 1e3,
-    "x_noise_std_m": 10.0,
-    "x_dot_noise_std_m_s": 1e3,
-    "measurement_delay_steps": 10_000,
-    "seed": 2**63 - 1,
-    "theta0": 1e3,
-    "x0": 1e3,
-    # The initial rates reach MuJoCo's divergence check (1e10) on purpose in the tests.
-    "theta_dot0": 1e12,
-    "x_dot0": 1e12,
-    "duration_s": 1e7,
-    "disturbance_force_n": 1e5,
-}
-
-
-def _limit_or_inf(name: str, value: object) -> float:
-    """``0 < value <= LIMITS[name]`` or exactly ``inf`` (no limit)."""
-    try:
-        x = v.real(name, value, low=0.0, low_open=True, allow_inf=True)
-        return x if math.isinf(x) else v.positive(name, x, high=LIMITS[name])
-    except ConfigError:
-        raise ConfigError(name, f"0 < {name} <= {LIMITS[name]:g} or inf", value) from None
-
-
-def _scale(name: str, value: object) -> float:
-    bound = LIMITS[name]
-    return v.real(name, value, low=1.0 / bound, high=bound)
-
-
-class _Validated:
-    """Frozen dataclass helpers: set a normalised field, and the fields as a dict."""
-
-    def _set(self, name: str, value: object) -> None:
-        object.__setattr__(self, name, value)
-
-    def as_dict(self) -> dict[str, Any]:
-        """The fields by name (the ``plant_options`` they came from, normalised)."""
-        return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
 #: RigOptions fields whose default is the value written in the MJCF.
 _FILE_VALUED = ("cart_friction_n", "cart_damping_ns_m", "pivot_damping_nms_rad")
 
@@ -116,69 +64,87 @@ def _file_values(model_xml: str | None) -> dict[str, float]:
     return xml_defaults(model_xml)
 
 
+#: Default distance [m] of the soft rail limit inside the end stop.
+SOFT_LIMIT_MARGIN_M = 0.05
+
+
+def _nonneg(default: float, doc: str, unit: str, high: float, **policy) -> float:
+    return param(default, doc, unit, low=0.0, high=high, **policy)
+
+
+def _scale(doc: str, low: float = 0.1, high: float = 10.0) -> float:
+    # A factor on the TRUE plant (the controller keeps the nominal model): parameter error.
+    return param(1.0, doc, low=low, high=high, hardware="neutral", hardware_value=1.0,
+                 imperfection=True)
+
+
+_FILE_VALUED_DOC = " (default: the MJCF file's)"
+#: The rig's own physics: a simulation may change it, a rig cannot.
+_RIG_OWN = {"hardware": "refused", "imperfection": True}
+#: An imperfection that is off at zero, which is the physical rig.
+_NEUTRAL_ZERO = {"hardware": "neutral", "hardware_value": 0.0, "imperfection": True}
+
+
 @dataclass(frozen=True)
-class RigOptions(_Validated):
+class RigOptions(Options):
     """The model and the guard (see :class:`ftsmc.envs.mujoco_rig.MujocoCartPendulum` for each
     option's meaning). ``None`` for ``soft_rail_limit_m`` resolves to
     :attr:`soft_limit_m`; ``model_xml`` replaces ``models/cart_pendulum.xml``."""
 
-    control_timestep_s: float = 1e-3
-    physics_substeps: int = 1
-    integrator: str = "Euler"
-    rail: str = "finite"
-    rail_half_travel_m: float = 0.5
-    soft_rail_limit_m: float | None = None
-    force_limit_n: float = 20.0
-    rate_limit_n_per_s: float = math.inf
-    nonfinite: str = "raise"
-    cart_friction_n: float | None = None
-    cart_damping_ns_m: float | None = None
-    pivot_damping_nms_rad: float | None = None
-    cart_armature_kg: float = 0.0
-    pivot_armature_kgm2: float = 0.0
-    actuator_time_constant_s: float = 0.0
-    cart_mass_scale: float = 1.0
-    pole_mass_scale: float = 1.0
-    pole_length_scale: float = 1.0
-    friction_scale: float = 1.0
-    damping_scale: float = 1.0
-    scene: bool = False
-    model_xml: str | None = None
+    control_timestep_s: float = CONTROL_TIMESTEP_S.field()
+    physics_substeps: int = PHYSICS_SUBSTEPS.field()
+    integrator: str = param("Euler", "MuJoCo integrator", kind="choice",
+                            options=INTEGRATOR_NAMES, hardware="refused",
+                            hardware_reason="there is no integrator on a rig")
+    rail: str = param("finite", "rail model", kind="choice", options=RAILS, hardware="neutral",
+                      hardware_value="finite")
+    rail_half_travel_m: float = param(0.5, "half travel to the end stops", "m", low=0.05,
+                                      high=10.0, hardware="refused", hardware_reason="the rail "
+                                      "is the rig's (calibration limits.end_stop_m)")
+    soft_rail_limit_m: float | None = SOFT_RAIL_LIMIT_M.field()
+    force_limit_n: float = FORCE_LIMIT_N.field()
+    rate_limit_n_per_s: float = RATE_LIMIT_N_PER_S.field()
+    nonfinite: str = NONFINITE.field()
+    cart_friction_n: float | None = _nonneg(
+        None, "cart Coulomb friction" + _FILE_VALUED_DOC, "N", 100.0, optional=True,
+        hardware_reason="friction is the rig's own", **_RIG_OWN)
+    cart_damping_ns_m: float | None = _nonneg(
+        None, "cart viscous damping" + _FILE_VALUED_DOC, "N s/m", 1e3, optional=True,
+        hardware_reason="damping is the rig's own", **_RIG_OWN)
+    pivot_damping_nms_rad: float | None = _nonneg(
+        None, "pivot viscous damping" + _FILE_VALUED_DOC, "N m s/rad", 10.0, optional=True,
+        hardware_reason="damping is the rig's own", **_RIG_OWN)
+    cart_armature_kg: float = _nonneg(0.0, "cart armature (motor inertia)", "kg", 100.0,
+                                      hardware_reason="inertia is the rig's own", **_RIG_OWN)
+    pivot_armature_kgm2: float = _nonneg(0.0, "pivot armature", "kg m^2", 10.0,
+                                         hardware_reason="inertia is the rig's own", **_RIG_OWN)
+    actuator_time_constant_s: float = _nonneg(0.0, "first-order actuator lag", "s", 1.0,
+                                              hardware="neutral", hardware_value=0.0,
+                                              imperfection=True)
+    cart_mass_scale: float = _scale("cart mass factor")
+    pole_mass_scale: float = _scale("pole mass factor")
+    pole_length_scale: float = _scale("pole length factor")
+    friction_scale: float = _scale("friction factor", 0.0, 100.0)
+    damping_scale: float = _scale("damping factor", 0.0, 100.0)
+    scene: bool = param(False, "add the floor, lights and sky of the viewer", kind="boolean",
+                        hardware="neutral", hardware_value=False)
+    model_xml: str | None = param(None, "MJCF file replacing models/cart_pendulum.xml",
+                                  kind="text", optional=True)
 
     def __post_init__(self):
+        if isinstance(self.model_xml, os.PathLike):
+            self._set("model_xml", os.fspath(self.model_xml))
+        super().__post_init__()
+
+    def check(self):
         s = self._set
-        dt = v.positive("control_timestep_s", self.control_timestep_s,
-                        high=LIMITS["control_timestep_s"])
-        s("control_timestep_s", dt)
-        s("physics_substeps", v.integer("physics_substeps", self.physics_substeps, low=1,
-                                        high=LIMITS["physics_substeps"]))
-        v.choice("integrator", self.integrator, INTEGRATOR_NAMES)
-        v.choice("rail", self.rail, RAILS)
-        v.choice("nonfinite", self.nonfinite, ("raise", "stop"))
-        v.boolean("scene", self.scene)
-        half = v.positive("rail_half_travel_m", self.rail_half_travel_m,
-                          high=LIMITS["rail_half_travel_m"])
-        s("rail_half_travel_m", half)
-        if self.soft_rail_limit_m is not None:
-            soft = v.positive("soft_rail_limit_m", self.soft_rail_limit_m, allow_inf=True)
-            if self.rail == "finite" and not soft < half:
-                raise ConfigError("soft_rail_limit_m",
-                                  f"soft_rail_limit_m < rail_half_travel_m = {half:g}",
-                                  self.soft_rail_limit_m)
-            s("soft_rail_limit_m", soft)
-        for name in ("force_limit_n", "rate_limit_n_per_s"):
-            s(name, _limit_or_inf(name, getattr(self, name)))
-        for name in ("cart_friction_n", "cart_damping_ns_m", "pivot_damping_nms_rad",
-                     "cart_armature_kg", "pivot_armature_kgm2", "actuator_time_constant_s"):
-            if getattr(self, name) is not None:
-                s(name, v.nonnegative(name, getattr(self, name), high=LIMITS[name]))
-        for name in ("cart_mass_scale", "pole_mass_scale", "pole_length_scale"):
-            s(name, _scale(name, getattr(self, name)))
-        for name in ("friction_scale", "damping_scale"):
-            s(name, v.nonnegative(name, getattr(self, name), high=LIMITS[name]))
+        half = self.rail_half_travel_m
+        soft = self.soft_rail_limit_m
+        if soft is not None and self.rail == "finite" and not soft < half:
+            raise ConfigError("soft_rail_limit_m",
+                              f"soft_rail_limit_m < rail_half_travel_m = {half:g}", soft)
         if self.model_xml is not None:
-            path = v.text("model_xml", os.fspath(self.model_xml)
-                          if isinstance(self.model_xml, os.PathLike) else self.model_xml)
+            path = os.fspath(self.model_xml)
             if not os.path.isfile(path):
                 raise ConfigError("model_xml", "the path of an existing MJCF file", path)
             from .rig_file import check_model_file  # loads MuJoCo: on first use
@@ -226,45 +192,44 @@ class RigOptions(_Validated):
 
 
 @dataclass(frozen=True)
-class SensorOptions(_Validated):
+class SensorOptions(Options):
     """The measurement chain: position noise, encoders, velocity from counts, velocity noise,
     delay (in that order, :class:`ftsmc.envs.sensors.MeasurementChain`). Every piece off by
     default."""
 
-    pole_counts_per_rev: int | None = None
-    cart_counts_per_m: float | None = None
-    velocity_from_counts: bool = False
-    velocity_cutoff_hz: float | None = 50.0
-    theta_noise_std_rad: float = 0.0
-    theta_dot_noise_std_rad_s: float = 0.0
-    x_noise_std_m: float = 0.0
-    x_dot_noise_std_m_s: float = 0.0
-    measurement_delay_steps: int = 0
-    seed: int | None = None
+    pole_counts_per_rev: int | None = param(
+        None, "pole encoder resolution (none: exact)", "counts/rev", kind="integer", low=4,
+        high=2**24, optional=True, imperfection=True, hardware="refused",
+        hardware_reason="encoder resolutions come from the calibration")
+    # Counts per metre need not be whole (a belt pulley: counts/rev over pi d).
+    cart_counts_per_m: float | None = param(
+        None, "cart encoder resolution (none: exact)", "counts/m", low=10.0, high=1e9,
+        optional=True, imperfection=True, hardware="refused",
+        hardware_reason="encoder resolutions come from the calibration")
+    velocity_from_counts: bool = param(
+        False, "velocities differentiated from the counts", kind="boolean", imperfection=True,
+        hardware="neutral", hardware_value=True)
+    velocity_cutoff_hz: float | None = param(
+        50.0, "velocity filter cutoff", "Hz", low=0.1, high=1e4, optional=True,
+        imperfection=True, hardware="passed")
+    theta_noise_std_rad: float = _nonneg(0.0, "pole angle noise std", "rad", 1.0,
+                                         **_NEUTRAL_ZERO)
+    theta_dot_noise_std_rad_s: float = _nonneg(0.0, "pole rate noise std", "rad/s", 10.0,
+                                               **_NEUTRAL_ZERO)
+    x_noise_std_m: float = _nonneg(0.0, "cart position noise std", "m", 1.0, **_NEUTRAL_ZERO)
+    x_dot_noise_std_m_s: float = _nonneg(0.0, "cart velocity noise std", "m/s", 10.0,
+                                         **_NEUTRAL_ZERO)
+    measurement_delay_steps: int = param(
+        0, "measurement delay", "control periods", kind="integer", low=0, high=1000,
+        imperfection=True, hardware="neutral", hardware_value=0)
+    seed: int | None = param(
+        None, "seed of the sensor noise (default: the scenario's)", kind="integer", low=0,
+        high=2**63 - 1, optional=True, hardware="refused",
+        hardware_reason="a rig has no random generator to seed")
 
     #: Names of the four noise options, in the observation's channel order.
     NOISE_NAMES = ("theta_noise_std_rad", "theta_dot_noise_std_rad_s", "x_noise_std_m",
                    "x_dot_noise_std_m_s")
-
-    def __post_init__(self):
-        s = self._set
-        if self.pole_counts_per_rev is not None:
-            s("pole_counts_per_rev", v.integer("pole_counts_per_rev", self.pole_counts_per_rev,
-                                               low=1, high=LIMITS["pole_counts_per_rev"]))
-        if self.cart_counts_per_m is not None:
-            s("cart_counts_per_m", v.positive("cart_counts_per_m", self.cart_counts_per_m,
-                                              high=LIMITS["cart_counts_per_m"]))
-        v.boolean("velocity_from_counts", self.velocity_from_counts)
-        if self.velocity_cutoff_hz is not None:
-            s("velocity_cutoff_hz", v.positive("velocity_cutoff_hz", self.velocity_cutoff_hz,
-                                               high=LIMITS["velocity_cutoff_hz"]))
-        for name in self.NOISE_NAMES:
-            s(name, v.nonnegative(name, getattr(self, name), high=LIMITS[name]))
-        s("measurement_delay_steps", v.integer(
-            "measurement_delay_steps", self.measurement_delay_steps, low=0,
-            high=LIMITS["measurement_delay_steps"]))
-        if self.seed is not None:
-            s("seed", v.integer("seed", self.seed, low=0, high=LIMITS["seed"]))
 
     @property
     def noise_std(self) -> tuple[float, float, float, float]:
@@ -282,33 +247,26 @@ class SensorOptions(_Validated):
 ForceSource = Callable[[float], float]
 
 
-def _force(name: str, value: object) -> float | ForceSource:
-    if callable(value):
-        return value
-    bound = LIMITS["disturbance_force_n"]
-    return v.real(name, value, low=-bound, high=bound)
+def _force(doc: str, unit: str) -> float:
+    return param(0.0, doc, unit, low=-1e3, high=1e3, allow_callable=True, **_NEUTRAL_ZERO)
 
 
 @dataclass(frozen=True)
-class DisturbanceOptions(_Validated):
+class DisturbanceOptions(Options):
     """Disturbances: the paper's theta-channel ``d(t, theta, theta_dot, u)`` [rad/s^2] (a
     :func:`ftsmc.disturbances.make_disturbance` spec) and forces on the cart [N], at the pole's
-    centre of mass [N] and about the hinge [N m], each a constant or ``f(t)``."""
+    centre of mass [N] and about the hinge [N m], each a constant or ``f(t)`` (library only)."""
 
-    disturbance: Any = "none"
-    disturbance_cart_force_n: float | ForceSource = 0.0
-    disturbance_pole_force_n: float | ForceSource = 0.0
-    disturbance_pole_torque_nm: float | ForceSource = 0.0
+    disturbance: Any = param("none", "matched disturbance (see below)", kind="disturbance",
+                             imperfection=True, hardware="neutral", hardware_value="none")
+    disturbance_cart_force_n: float | ForceSource = _force("disturbance gain on the cart", "N")
+    disturbance_pole_force_n: float | ForceSource = _force("disturbance gain at the pole tip",
+                                                           "N")
+    disturbance_pole_torque_nm: float | ForceSource = _force("disturbance gain at the pivot",
+                                                             "N m")
 
     FORCE_NAMES = ("disturbance_cart_force_n", "disturbance_pole_force_n",
                    "disturbance_pole_torque_nm")
-
-    def __post_init__(self):
-        from ftsmc.disturbances import make_disturbance
-
-        make_disturbance(self.disturbance)  # validates the spec (raises naming it)
-        for name in self.FORCE_NAMES:
-            self._set(name, _force(name, getattr(self, name)))
 
     def source(self, name: str) -> ForceSource | None:
         """The force option ``name`` as ``f(t)``, ``None`` when it is identically zero."""
@@ -318,23 +276,20 @@ class DisturbanceOptions(_Validated):
         return None if value == 0.0 else (lambda t, c=value: c)
 
 
+_ANGLE = {"low": -100.0, "high": 100.0, "hardware": "initial"}
+# The initial rates reach MuJoCo's divergence check (1e10) on purpose in the tests.
+_RATE = {"low": -1e12, "high": 1e12, "hardware": "neutral", "hardware_value": 0.0}
+
+
 @dataclass(frozen=True)
-class EpisodeOptions(_Validated):
+class EpisodeOptions(Options):
     """Initial state [rad, rad/s, m, m/s] and duration [s] (``None`` = never ends)."""
 
-    theta0: float = 0.0
-    theta_dot0: float = 0.0
-    x0: float = 0.0
-    x_dot0: float = 0.0
-    duration_s: float | None = None
-
-    def __post_init__(self):
-        for name in ("theta0", "theta_dot0", "x0", "x_dot0"):
-            bound = LIMITS[name]
-            self._set(name, v.real(name, getattr(self, name), low=-bound, high=bound))
-        if self.duration_s is not None:
-            self._set("duration_s", v.positive("duration_s", self.duration_s,
-                                               high=LIMITS["duration_s"]))
+    theta0: float = param(0.0, "pole angle from upright", "rad", **_ANGLE)
+    theta_dot0: float = param(0.0, "pole rate", "rad/s", **_RATE)
+    x0: float = param(0.0, "cart position", "m", **_ANGLE)
+    x_dot0: float = param(0.0, "cart velocity", "m/s", **_RATE)
+    duration_s: float | None = DURATION_S.field()
 
     @property
     def initial_state(self) -> tuple[float, float, float, float]:
@@ -342,7 +297,12 @@ class EpisodeOptions(_Validated):
         return self.theta0, self.theta_dot0, self.x0, self.x_dot0
 
 
-_GROUPS = (RigOptions, SensorOptions, DisturbanceOptions, EpisodeOptions)
+#: The four option groups, in the order their fields are listed.
+GROUPS = (RigOptions, SensorOptions, DisturbanceOptions, EpisodeOptions)
+_GROUPS = GROUPS
+#: Upper bound of every bounded option, in the option's unit (from the declarations).
+LIMITS: dict[str, float] = {name: spec.high for group in GROUPS
+                            for name, spec in params_of(group).items() if spec.high < math.inf}
 
 
 @dataclass(frozen=True)

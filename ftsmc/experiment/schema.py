@@ -24,10 +24,13 @@ from typing import Any
 
 from ftsmc import validation as v
 from ftsmc.disturbances import DISTURBANCES
+from ftsmc.envs import plant_params as shared
+from ftsmc.envs.rig_options import GROUPS as MUJOCO_GROUPS
 from ftsmc.errors import ConfigError
 from ftsmc.factory import CONTROLLERS
 from ftsmc.gains import FTSMCGains
 from ftsmc.laws import LAWS, SDOT_SOURCES
+from ftsmc.params import Param, params_of
 from ftsmc.swingup import SupervisorGains
 
 __all__ = ["Field", "SCENARIO", "check_scenario", "markdown"]
@@ -41,8 +44,10 @@ class Field:
 
     ``kind`` is ``real``, ``integer``, ``boolean``, ``text`` (any string), ``name`` (one safe
     path component), ``choice``, ``vector`` (``length`` reals), ``names`` (``length`` choices),
-    ``table`` (``fields``), ``disturbance`` (a disturbance spec) or ``passed`` (checked by the
-    plant). Bounds apply to reals, integers and vector elements.
+    ``table`` (``fields``), ``disturbance`` (a disturbance spec), ``param`` (a declared
+    :class:`ftsmc.params.Param`, checked by its own :meth:`~ftsmc.params.Param.check`, the very
+    check its owner runs at construction) or ``passed`` (checked by the plant). Bounds apply to
+    reals, integers and vector elements.
     """
 
     kind: str
@@ -57,10 +62,22 @@ class Field:
     fields: Mapping[str, Field] = field(default_factory=dict)
     #: The constraint in the docs, where the kind alone does not say it.
     note: str = ""
+    #: The declaration of a ``param`` key.
+    param: Param | None = None
+
+    @classmethod
+    def of(cls, declared: Param) -> Field:
+        """The key of a declared parameter (a disturbance spec keeps the schema's own check,
+        which names the bad key inside the spec)."""
+        if declared.kind == "disturbance":
+            return cls("disturbance", declared.doc)
+        return cls("param", declared.doc, declared.unit, param=declared)
 
     def check(self, name: str, value: Any) -> Any:
         """``value`` checked (and normalised) for the dotted key ``name``."""
         kind = self.kind
+        if kind == "param":
+            return self.param.check(name, value)
         if kind == "real":
             return v.real(name, value, low=self.low, high=self.high, low_open=self.low_open,
                           allow_inf=self.allow_inf)
@@ -100,6 +117,8 @@ class Field:
         kind = self.kind
         if self.note:
             return self.note
+        if kind == "param":
+            return self.param.constraint()
         if kind in ("real", "integer", "vector"):
             fmt = (lambda x: str(int(x))) if kind == "integer" else (lambda x: f"{x:g}")
             op = "<" if self.low_open else "<="
@@ -176,12 +195,9 @@ def check_disturbance(name: str, value: Any) -> Any:
 
 
 # -- plants ----------------------------------------------------------------------------------
-_TIMING = {
-    "control_timestep_s": _real("control period", "s", 5e-5, 1.0),
-    "physics_substeps": Field("integer", "integration steps per control period", low=1,
-                              high=1000),
-    "duration_s": _pos("horizon (set from the scenario's duration_s)", "s", 86_400.0),
-}
+_TIMING = {"control_timestep_s": Field.of(shared.CONTROL_TIMESTEP_S),
+           "physics_substeps": Field.of(shared.PHYSICS_SUBSTEPS),
+           "duration_s": Field.of(shared.DURATION_S)}
 _DIST = {"disturbance": Field("disturbance", "matched disturbance (see below)")}
 _STATE2 = {"x0": Field("vector", "initial state (x1, x2)", "", -1e3, 1e3, length=2)}
 _U_LIMIT = {"u_limit": _pos("input magnitude limit of the plant", "", 1e6, allow_inf=True)}
@@ -189,12 +205,8 @@ _ANGLE = _real("pole angle from upright", "rad", -100.0, 100.0)
 _RATE = _real("pole rate", "rad/s", -100.0, 100.0)
 _CART = {"x0": _real("cart position", "m", -100.0, 100.0),
          "x_dot0": _real("cart velocity", "m/s", -100.0, 100.0)}
-_GUARD = {
-    "force_limit_n": _pos("force limit of the safety guard", "N", 1e4, allow_inf=True),
-    "soft_rail_limit_m": _pos("|x| beyond which the guard stops the run", "m", 1e3,
-                              allow_inf=True),
-}
-_SCALE = (0.1, 10.0)
+_GUARD = {"force_limit_n": Field.of(shared.FORCE_LIMIT_N),
+          "soft_rail_limit_m": Field.of(shared.SOFT_RAIL_LIMIT_M)}
 
 PLANT_OPTIONS: dict[str, dict[str, Field]] = {
     "vdp": {**_STATE2, **_DIST, "mu": _real("damping mu", "", -1e3, 1e3),
@@ -208,48 +220,9 @@ PLANT_OPTIONS: dict[str, dict[str, Field]] = {
                  "pole_mass_kg": _real("pole mass", "kg", 1e-4, 1e3),
                  "pole_length_m": _real("pole length", "m", 1e-3, 100.0),
                  "gravity_m_s2": _real("gravity", "m/s^2", 0.0, 100.0), **_GUARD, **_TIMING},
-    "mujoco": {
-        **_TIMING,
-        "integrator": _choice("MuJoCo integrator", ("Euler", "RK4", "implicit",
-                                                    "implicitfast")),
-        "rail": _choice("rail model", ("finite", "unlimited")),
-        "rail_half_travel_m": _real("half travel to the end stops", "m", 0.05, 10.0),
-        **_GUARD,
-        "rate_limit_n_per_s": _pos("force rate limit of the guard", "N/s", 1e7, allow_inf=True),
-        "nonfinite": _choice("what a NaN/inf command does", ("raise", "stop")),
-        "cart_friction_n": _real("cart Coulomb friction", "N", 0.0, 100.0),
-        "cart_damping_ns_m": _real("cart viscous damping", "N s/m", 0.0, 1e3),
-        "pivot_damping_nms_rad": _real("pivot viscous damping", "N m s/rad", 0.0, 10.0),
-        "cart_armature_kg": _real("cart armature (motor inertia)", "kg", 0.0, 100.0),
-        "pivot_armature_kgm2": _real("pivot armature", "kg m^2", 0.0, 10.0),
-        "theta0": _ANGLE, "theta_dot0": _RATE, **_CART,
-        "seed": Field("integer", "seed of the sensor noise (default: the scenario's)", low=0,
-                      high=2**63 - 1),
-        "pole_counts_per_rev": Field("integer", "pole encoder resolution", "counts/rev",
-                                     low=4, high=2**24),
-        # Counts per metre need not be whole (a belt pulley: counts/rev over pi d).
-        "cart_counts_per_m": _real("cart encoder resolution", "counts/m", 10.0, 1e9),
-        "velocity_from_counts": Field("boolean", "velocities differentiated from the counts"),
-        "velocity_cutoff_hz": _real("velocity filter cutoff", "Hz", 0.1, 1e4),
-        "theta_noise_std_rad": _real("pole angle noise std", "rad", 0.0, 1.0),
-        "theta_dot_noise_std_rad_s": _real("pole rate noise std", "rad/s", 0.0, 10.0),
-        "x_noise_std_m": _real("cart position noise std", "m", 0.0, 1.0),
-        "x_dot_noise_std_m_s": _real("cart velocity noise std", "m/s", 0.0, 10.0),
-        "measurement_delay_steps": Field("integer", "measurement delay", "control periods",
-                                         low=0, high=1000),
-        "actuator_time_constant_s": _real("first-order actuator lag", "s", 0.0, 1.0),
-        "cart_mass_scale": _real("cart mass factor", "", *_SCALE),
-        "pole_mass_scale": _real("pole mass factor", "", *_SCALE),
-        "pole_length_scale": _real("pole length factor", "", *_SCALE),
-        "friction_scale": _real("friction factor", "", 0.0, 100.0),
-        "damping_scale": _real("damping factor", "", 0.0, 100.0),
-        **_DIST,
-        "disturbance_cart_force_n": _real("disturbance gain on the cart", "N", -1e3, 1e3),
-        "disturbance_pole_force_n": _real("disturbance gain at the pole tip", "N", -1e3, 1e3),
-        "disturbance_pole_torque_nm": _real("disturbance gain at the pivot", "N m", -1e3, 1e3),
-        "scene": Field("boolean", "add the floor, lights and sky of the viewer"),
-        "model_xml": Field("text", "MJCF file replacing models/cart_pendulum.xml"),
-    },
+    # Generated from the rig's option dataclasses: each key is checked by its declaration.
+    "mujoco": {name: Field.of(spec) for group in MUJOCO_GROUPS
+               for name, spec in params_of(group).items()},
 }
 _OBSERVATIONS = {"vdp": ("x1", "x2"), "duffing": ("x1", "x2")}
 _CART_POLE_OBS = ("theta", "theta_dot", "x", "x_dot")

@@ -1,0 +1,42 @@
+"""The parameters every plant shares, declared once: the control period, the substeps, the
+horizon and the safety guard's limits (:class:`ftsmc.params.Param`).
+
+The MuJoCo rig's and the hardware adapter's options dataclasses declare these fields with
+:meth:`~ftsmc.params.Param.field`, the analytic plants and the guard take their defaults from
+here, and the scenario schema generates its tables from them, so each default, unit and bound is
+written in this file only. Controllers take the period and the force limit from the plant they
+drive (:func:`ftsmc.factory.make_controller`), never a default of their own.
+
+Bounds are physical: a control period is 50 us to 1 s, a run at most a day, a bench's force
+tens of newtons (10 kN is a typo, not an experiment).
+"""
+
+from __future__ import annotations
+
+import math
+
+from ftsmc.params import Param
+
+__all__ = ["CONTROL_TIMESTEP_S", "DURATION_S", "FORCE_LIMIT_N", "NONFINITE", "PHYSICS_SUBSTEPS",
+           "RATE_LIMIT_N_PER_S", "SOFT_RAIL_LIMIT_M"]
+
+#: The control period [s]: 1 kHz, the rig's and the paper's step.
+CONTROL_TIMESTEP_S = Param("control period", "s", low=5e-5, high=1.0, hardware="passed",
+                           default=1e-3)
+PHYSICS_SUBSTEPS = Param("integration steps per control period", kind="integer", low=1,
+                         high=1000, hardware="neutral", hardware_value=1, default=1)
+#: ``None``: the plant never ends an episode by itself (a scenario sets its duration).
+DURATION_S = Param("horizon (set from the scenario's duration_s)", "s", low=0.0, low_open=True,
+                   high=86_400.0, optional=True, hardware="passed", default=None)
+#: The guard's force limit [N] on the MuJoCo rig and the rig (the analytic cart-pole: ``inf``).
+FORCE_LIMIT_N = Param("force limit of the safety guard", "N", low=0.0, low_open=True,
+                      high=1e4, allow_inf=True, hardware="passed", default=20.0)
+#: ``None``: the plant's own default (5 cm inside the end stops on the finite rail).
+SOFT_RAIL_LIMIT_M = Param("|x| beyond which the guard stops the run", "m", low=0.0,
+                          low_open=True, high=1e3, allow_inf=True, optional=True,
+                          hardware="passed", default=None)
+RATE_LIMIT_N_PER_S = Param("force rate limit of the guard", "N/s", low=0.0, low_open=True,
+                           high=1e7, allow_inf=True, hardware="passed", imperfection=True,
+                           default=math.inf)
+NONFINITE = Param("what a NaN/inf command does", kind="choice", options=("raise", "stop"),
+                  hardware="passed", default="raise")

@@ -73,7 +73,9 @@ from gymnasium import spaces
 
 import ftsmc.envs
 from ftsmc.errors import ConfigError
+from ftsmc.params import names_where
 
+from . import rig_options
 from .interface import CART_POLE_OBSERVATIONS
 from .safety import UnsafeCommandError, command_from_action, stopped_error
 
@@ -88,16 +90,9 @@ TASKS = {"swingup": math.pi, "balance": 0.1}
 X_WEIGHT, FORCE_WEIGHT = 0.1, 0.01
 
 #: MuJoCo rig options that ``imperfections`` may set (see :class:`ftsmc.envs.mujoco_rig.
-#: MujocoCartPendulum` for units and meaning).
-IMPERFECTION_OPTIONS = (
-    "pole_counts_per_rev", "cart_counts_per_m", "velocity_from_counts", "velocity_cutoff_hz",
-    "theta_noise_std_rad", "theta_dot_noise_std_rad_s", "x_noise_std_m", "x_dot_noise_std_m_s",
-    "measurement_delay_steps", "actuator_time_constant_s", "rate_limit_n_per_s",
-    "cart_mass_scale", "pole_mass_scale", "pole_length_scale", "friction_scale", "damping_scale",
-    "cart_friction_n", "cart_damping_ns_m", "pivot_damping_nms_rad", "cart_armature_kg",
-    "pivot_armature_kgm2", "disturbance", "disturbance_cart_force_n", "disturbance_pole_force_n",
-    "disturbance_pole_torque_nm",
-)
+#: MujocoCartPendulum` for units and meaning): those declared ``imperfection=True`` in
+#: :mod:`ftsmc.envs.rig_options`.
+IMPERFECTION_OPTIONS = names_where(rig_options.GROUPS, lambda p: p.imperfection)
 
 
 def _sensor_preset() -> dict[str, Any]:

@@ -41,6 +41,7 @@ from dataclasses import dataclass, field, fields
 from ftsmc import validation as v
 from ftsmc.errors import ConfigError
 
+from .. import plant_params as shared
 from ..interface import validate_timing
 from .calibration import Calibration
 from .protocol import CONTROL_PERIOD_US_MAX, CONTROL_PERIOD_US_MIN, WATCHDOG_TIMEOUT_US_MAX
@@ -94,12 +95,13 @@ class HardwareOptions:
     calibration: Calibration
     calibration_given: bool = True
     arm: bool = False
-    force_limit_n: float = 20.0
-    soft_rail_limit_m: float | None = None
-    rate_limit_n_per_s: float = math.inf
-    nonfinite: str = "raise"
-    control_timestep_s: float = 1e-3
-    duration_s: float | None = None
+    # The options a rig shares with the MuJoCo rig: one declaration (ftsmc.envs.plant_params).
+    force_limit_n: float = shared.FORCE_LIMIT_N.default
+    soft_rail_limit_m: float | None = shared.SOFT_RAIL_LIMIT_M.default
+    rate_limit_n_per_s: float = shared.RATE_LIMIT_N_PER_S.default
+    nonfinite: str = shared.NONFINITE.default
+    control_timestep_s: float = shared.CONTROL_TIMESTEP_S.default
+    duration_s: float | None = shared.DURATION_S.default
     initial: str = "hanging"
     velocity_cutoff_hz: float | None = 50.0
     watchdog_timeout_s: float = DEFAULT_WATCHDOG_TIMEOUT_S
@@ -158,6 +160,11 @@ class HardwareOptions:
         self._check_deadline()
 
     def _check_timing(self) -> None:
+        # The shared declarations first (the MuJoCo rig's very messages), then the device's.
+        for name in ("control_timestep_s", "duration_s", "force_limit_n", "soft_rail_limit_m",
+                     "rate_limit_n_per_s", "nonfinite"):
+            declared = getattr(shared, name.upper())
+            object.__setattr__(self, name, declared.check(name, getattr(self, name)))
         dt, _, _ = validate_timing(self.control_timestep_s, 1)
         period_us = round(dt * 1e6)
         if not (CONTROL_PERIOD_US_MIN <= period_us <= CONTROL_PERIOD_US_MAX

@@ -17,39 +17,28 @@ import math
 from typing import Any
 
 from ftsmc import validation
+from ftsmc.envs.rig_options import GROUPS
 from ftsmc.errors import ConfigError
+from ftsmc.params import names_where, params_of
 
 __all__ = ["SESSION_OPTIONS", "hardware_plant_options", "hardware_scenario", "session_options"]
 
 #: Options of the link to the rig (``--watchdog-timeout``, ``--link-timeout``,
 #: ``--realtime-priority``; also accepted as scenario ``plant_options``).
 SESSION_OPTIONS = ("watchdog_timeout_s", "link_timeout_s", "realtime_priority")
-#: Options passed through unchanged (same name, same meaning on the rig).
-PASSED = ("force_limit_n", "soft_rail_limit_m", "rate_limit_n_per_s", "nonfinite",
-          "control_timestep_s", "velocity_cutoff_hz", "duration_s", *SESSION_OPTIONS)
-#: Simulation options accepted only at the value that describes the physical rig.
-NEUTRAL: dict[str, Any] = {
-    "rail": "finite", "theta_dot0": 0.0, "x_dot0": 0.0, "velocity_from_counts": True,
-    "disturbance": "none", "disturbance_cart_force_n": 0.0, "disturbance_pole_force_n": 0.0,
-    "disturbance_pole_torque_nm": 0.0, "theta_noise_std_rad": 0.0,
-    "theta_dot_noise_std_rad_s": 0.0, "x_noise_std_m": 0.0, "x_dot_noise_std_m_s": 0.0,
-    "measurement_delay_steps": 0, "actuator_time_constant_s": 0.0, "cart_mass_scale": 1.0,
-    "pole_mass_scale": 1.0, "pole_length_scale": 1.0, "friction_scale": 1.0,
-    "damping_scale": 1.0, "scene": False, "physics_substeps": 1,
-}
-#: Simulation options a rig has no counterpart for, with the reason given in the error.
-REFUSED: dict[str, str] = {
-    "rail_half_travel_m": "the rail is the rig's (calibration limits.end_stop_m)",
-    "pole_counts_per_rev": "encoder resolutions come from the calibration",
-    "cart_counts_per_m": "encoder resolutions come from the calibration",
-    "cart_friction_n": "friction is the rig's own",
-    "cart_damping_ns_m": "damping is the rig's own",
-    "pivot_damping_nms_rad": "damping is the rig's own",
-    "cart_armature_kg": "inertia is the rig's own",
-    "pivot_armature_kgm2": "inertia is the rig's own",
-    "integrator": "there is no integrator on a rig",
-    "seed": "a rig has no random generator to seed",
-}
+#: Options passed through unchanged (same name, same meaning on the rig): the rig options
+#: declared ``hardware="passed"`` (:mod:`ftsmc.envs.rig_options`) and the link's.
+PASSED = (*names_where(GROUPS, lambda p: p.hardware == "passed"), *SESSION_OPTIONS)
+#: Simulation options accepted only at the value that describes the physical rig (declared
+#: ``hardware="neutral"``, with that value).
+NEUTRAL: dict[str, Any] = {name: spec.hardware_value for group in GROUPS
+                           for name, spec in params_of(group).items()
+                           if spec.hardware == "neutral"}
+#: Simulation options a rig has no counterpart for, with the reason given in the error
+#: (declared ``hardware="refused"``).
+REFUSED: dict[str, str] = {name: spec.hardware_reason for group in GROUPS
+                           for name, spec in params_of(group).items()
+                           if spec.hardware == "refused"}
 #: ``|theta0 - pi|`` [rad] (mod 2 pi) that still means "hanging at rest".
 HANGING_TOLERANCE_RAD = 0.05
 #: ``|theta0|`` [rad] that means "upright" (an operator holds the pole; the adapter's default

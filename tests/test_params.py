@@ -1,0 +1,129 @@
+"""One declaration per parameter (ftsmc.params): every entry refuses the same bad value with the
+same one-line message and exception type."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import subprocess
+import sys
+
+import pytest
+
+import ftsmc.envs
+from ftsmc.envs import plant_params
+from ftsmc.envs.gym_env import IMPERFECTION_OPTIONS, CartPoleEnv
+from ftsmc.envs.rig_options import GROUPS, MujocoOptions
+from ftsmc.errors import ConfigError
+from ftsmc.experiment import hardware_backend
+from ftsmc.experiment.scenarios import apply_overrides, build, load_scenario
+from ftsmc.experiment.schema import PLANT_OPTIONS
+from ftsmc.params import Param, param, params_of, validate
+
+DECLARED = {name: spec for group in GROUPS for name, spec in params_of(group).items()}
+
+
+def _bad_value(spec: Param):
+    """A value the declaration refuses, written so that TOML reads it back unchanged."""
+    if spec.kind == "real":
+        if spec.high < math.inf:
+            return spec.high * 2 + 1.0
+        return spec.low - 1.0
+    if spec.kind == "integer":
+        return int(spec.high) + 1
+    if spec.kind == "boolean":
+        return "yes"
+    if spec.kind == "choice":
+        return "no-such-choice"
+    if spec.kind == "text":
+        return 5
+    return "no-such-disturbance"
+
+
+def _toml(value) -> str:
+    return f'"{value}"' if isinstance(value, str) else repr(value)
+
+
+def _error(call) -> ConfigError:
+    with pytest.raises(ConfigError) as info:
+        call()
+    assert type(info.value) is ConfigError
+    return info.value
+
+
+@pytest.mark.parametrize("name", sorted(DECLARED))
+def test_every_entry_refuses_a_bad_value_with_one_message(name):
+    spec = DECLARED[name]
+    bad = _bad_value(spec)
+    library = _error(lambda: ftsmc.envs.make("mujoco", **{name: bad}))
+    options = _error(lambda: MujocoOptions.from_kwargs(**{name: bad}))
+    gym = _error(lambda: CartPoleEnv(plant_options={name: bad}))
+    cli = _error(lambda: build(apply_overrides(load_scenario("swingup"),
+                                               [f"plant_options.{name}={_toml(bad)}"])))
+    message = str(library)
+    assert str(options) == str(gym) == message and repr(bad)[:20] in message
+    if spec.kind == "disturbance":  # both name the bad key inside the spec
+        assert library.parameter == "disturbance.kind"
+        assert cli.parameter == "plant_options.disturbance" and cli.value == bad
+    else:
+        assert library.parameter == name and str(cli) == f"plant_options.{message}"
+    if name in IMPERFECTION_OPTIONS:
+        assert str(_error(lambda: CartPoleEnv(imperfections={name: bad}))) == message
+
+
+def test_the_library_and_the_cli_refuse_force_limit_5e4_alike():
+    library = _error(lambda: ftsmc.envs.make("mujoco", force_limit_n=5e4))
+    proc = subprocess.run([sys.executable, "-m", "ftsmc.cli", "run", "swingup", "--no-log",
+                           "--set", "plant_options.force_limit_n=5e4"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [f"ftsmc: error: plant_options.{library}"]
+    assert "0 < force_limit_n <= 10000 (inf allowed), got 50000.0" in str(library)
+
+
+def test_the_schema_of_the_rig_is_its_declarations():
+    schema = PLANT_OPTIONS["mujoco"]
+    assert list(schema) == list(DECLARED)
+    for name, spec in DECLARED.items():
+        if spec.kind != "disturbance":
+            assert schema[name].param is spec
+    # The shared period, horizon and guard are the same objects in every plant's table.
+    for plant in ("vdp", "duffing", "pendulum"):
+        assert PLANT_OPTIONS[plant]["control_timestep_s"].param is plant_params.CONTROL_TIMESTEP_S
+    assert PLANT_OPTIONS["pendulum"]["force_limit_n"].param is plant_params.FORCE_LIMIT_N
+
+
+def test_defaults_come_from_the_declarations():
+    options = MujocoOptions.from_kwargs()
+    for group, built in zip(GROUPS, (options.rig, options.sensors, options.disturbances,
+                                     options.episode), strict=True):
+        for f in dataclasses.fields(group):
+            if f.default is not None:  # None: resolved at construction (the MJCF's friction)
+                assert getattr(built, f.name) == f.default == f.metadata["param"].default
+    assert options.rig.control_timestep_s == plant_params.CONTROL_TIMESTEP_S.default == 1e-3
+
+
+def test_hardware_policies_are_generated_from_the_declarations():
+    for name, spec in DECLARED.items():
+        assert (name in hardware_backend.PASSED) == (spec.hardware == "passed")
+        assert hardware_backend.NEUTRAL.get(name, None) == (
+            spec.hardware_value if spec.hardware == "neutral" else None)
+        assert (name in hardware_backend.REFUSED) == (spec.hardware == "refused")
+    assert set(IMPERFECTION_OPTIONS) == {n for n, s in DECLARED.items() if s.imperfection}
+
+
+def test_a_new_options_class_is_declared_and_validated_by_its_fields():
+    @dataclasses.dataclass(frozen=True)
+    class Probe:
+        gain: float = param(1.0, "a gain", "1/s", low=0.0, low_open=True, high=10.0)
+        mode: str = param("a", "a mode", kind="choice", options=("a", "b"))
+
+        def __post_init__(self):
+            validate(self, prefix="probe.")
+
+    assert Probe(gain=3).gain == 3.0 and isinstance(Probe(gain=3).gain, float)
+    with pytest.raises(ConfigError, match=r"^probe.gain must satisfy 0 < gain <= 10, got 11$"):
+        Probe(gain=11)
+    with pytest.raises(ConfigError, match="probe.mode must satisfy one of 'a', 'b', got 'c'"):
+        Probe(mode="c")
+    assert params_of(Probe)["gain"].unit == "1/s"

@@ -31,7 +31,11 @@ from .interface import (
     scalar_observation_spec,
     validate_timing,
 )
+from .plant_params import CONTROL_TIMESTEP_S, PHYSICS_SUBSTEPS
 from .safety import SafetyGuard, stop_cause, stopped_error
+
+# The shared declarations' defaults (ftsmc.envs.plant_params), written once there.
+_DT, _SUBSTEPS = CONTROL_TIMESTEP_S.default, PHYSICS_SUBSTEPS.default
 
 __all__ = [
     "DuffingPlant",
@@ -179,8 +183,8 @@ class SecondOrderPlant(_AnalyticPlant):
     _observation_names = VDP_OBSERVATIONS
 
     def __init__(self, model, x0=(0.0, 0.0), disturbance="none",
-                 control_timestep_s: float = 1e-3, physics_substeps: int = 1, duration_s=None,
-                 u_limit: float = math.inf):
+                 control_timestep_s: float = _DT, physics_substeps: int = _SUBSTEPS,
+                 duration_s=None, u_limit: float = math.inf):
         self.model = model
         x0 = tuple(float(v) for v in x0)
         if len(x0) != 2 or not all(math.isfinite(v) for v in x0):
@@ -215,8 +219,8 @@ class VanDerPolPlant(SecondOrderPlant):
     """
 
     def __init__(self, x0=(1.5, 4.0), disturbance="paper-vdp", mu: float = 3.0,
-                 stiffness: float = 2.0, control_timestep_s: float = 1e-3,
-                 physics_substeps: int = 1, duration_s=None, u_limit: float = math.inf):
+                 stiffness: float = 2.0, control_timestep_s: float = _DT,
+                 physics_substeps: int = _SUBSTEPS, duration_s=None, u_limit: float = math.inf):
         super().__init__(VanDerPolModel(mu=mu, stiffness=stiffness), x0, disturbance,
                          control_timestep_s, physics_substeps, duration_s, u_limit)
 
@@ -227,8 +231,8 @@ class DuffingPlant(SecondOrderPlant):
 
     def __init__(self, x0=(1.0, 0.0), disturbance="none", delta: float = 0.3,
                  linear_stiffness: float = -1.0, cubic_stiffness: float = 1.0,
-                 input_gain: float = 2.0, control_timestep_s: float = 1e-3,
-                 physics_substeps: int = 1, duration_s=None, u_limit: float = math.inf):
+                 input_gain: float = 2.0, control_timestep_s: float = _DT,
+                 physics_substeps: int = _SUBSTEPS, duration_s=None, u_limit: float = math.inf):
         super().__init__(DuffingModel(delta, linear_stiffness, cubic_stiffness, input_gain), x0,
                          disturbance, control_timestep_s, physics_substeps, duration_s, u_limit)
 
@@ -262,8 +266,8 @@ class ReducedPendulumPlant(_AnalyticPlant):
                  x_dot0: float = 0.0, disturbance="paper-pendulum", cart_mass_kg: float = 1.0,
                  pole_mass_kg: float = 0.1, pole_length_m: float = 0.5,
                  gravity_m_s2: float = 9.8, force_limit_n: float = math.inf,
-                 soft_rail_limit_m: float = math.inf, control_timestep_s: float = 1e-3,
-                 physics_substeps: int = 1, duration_s=None):
+                 soft_rail_limit_m: float = math.inf, control_timestep_s: float = _DT,
+                 physics_substeps: int = _SUBSTEPS, duration_s=None):
         self.params = CartPoleParameters(cart_mass_kg, pole_mass_kg, pole_length_m, gravity_m_s2)
         self.model = ReducedPendulumModel(self.params)
         init = (theta0, theta_dot0, x0, x_dot0)

@@ -44,6 +44,8 @@ import numpy as np
 
 from ftsmc.errors import ConfigError, RunStoppedError, SafetyStopError
 
+from .plant_params import CONTROL_TIMESTEP_S
+
 __all__ = ["ActionShapeError", "GuardArray", "PlantStoppedError", "SafetyGuard",
            "UnsafeCommandError", "command_array", "command_from_action", "nonfinite_refusal",
            "nonfinite_stop", "real_command", "refusal", "refusal_message", "soft_limit_stop",
@@ -244,7 +246,8 @@ class SafetyGuard:
     """
 
     def __init__(self, force_limit_n: float = math.inf, rate_limit_n_per_s: float = math.inf,
-                 control_timestep_s: float = 1e-3, soft_rail_limit_m: float = math.inf,
+                 control_timestep_s: float = CONTROL_TIMESTEP_S.default,
+                 soft_rail_limit_m: float = math.inf,
                  nonfinite: str = "raise"):
         for name, v in (("force_limit_n", force_limit_n),
                         ("rate_limit_n_per_s", rate_limit_n_per_s),

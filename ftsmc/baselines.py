@@ -46,7 +46,7 @@ class BoundaryLayerSMC(Controller):
     name = "smc"
     internal_fields = ("e1", "e2", "s")
 
-    def __init__(self, model: NominalModel, dt: float = 1e-3, u_limit: float = math.inf,
+    def __init__(self, model: NominalModel, dt: float, u_limit: float = math.inf,
                  lam: float = 2.0, k_s: float = 0.5, K: float = 1.0, Phi: float = 0.05,
                  b_min: float = 1e-3):
         super().__init__(dt, u_limit)
@@ -88,7 +88,7 @@ class NonsingularTSM(Controller):
     name = "ntsm"
     internal_fields = ("e1", "e2", "s")
 
-    def __init__(self, model: NominalModel, dt: float = 1e-3, u_limit: float = math.inf,
+    def __init__(self, model: NominalModel, dt: float, u_limit: float = math.inf,
                  beta: float = 1.0, p: int = 5, q: int = 3, K: float = 1.0,
                  switching: str = "sgn", Phi: float = 0.05, b_min: float = 1e-3):
         super().__init__(dt, u_limit)
@@ -140,7 +140,7 @@ class LinearStateFeedback(Controller):
     name = "linear"
     internal_fields = ("e1", "e2")
 
-    def __init__(self, model: NominalModel, gain: tuple[float, float], dt: float = 1e-3,
+    def __init__(self, model: NominalModel, gain: tuple[float, float], dt: float,
                  u_limit: float = math.inf, name: str = "linear"):
         super().__init__(dt, u_limit)
         self.model = model
@@ -153,7 +153,7 @@ class LinearStateFeedback(Controller):
 
     @classmethod
     def lqr(cls, model: NominalModel, q: tuple[float, float] = (100.0, 1.0),
-            r_weight: float = 0.01, dt: float = 1e-3, u_limit: float = math.inf):
+            r_weight: float = 0.01, *, dt: float, u_limit: float = math.inf):
         """LQR gains from the continuous Riccati equation with ``Q = diag(q)``, ``R = r``."""
         a1, a2, b0 = linearise(model)
         A = np.array([[0.0, 1.0], [a1, a2]])
@@ -167,7 +167,7 @@ class LinearStateFeedback(Controller):
         return cls(model, (K[0], K[1]), dt, u_limit, name="lqr")
 
     @classmethod
-    def pd(cls, model: NominalModel, kp: float, kd: float, dt: float = 1e-3,
+    def pd(cls, model: NominalModel, kp: float, kd: float, dt: float,
            u_limit: float = math.inf):
         """PD gains ``K = [kp, kd]`` in units of ``u`` per unit of ``e1`` and ``e2``."""
         return cls(model, (kp, kd), dt, u_limit, name="pd")

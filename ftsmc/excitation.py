@@ -127,7 +127,7 @@ class ExcitationController(Controller):
     uses_cart_state = True
     internal_fields = ("excitation_n", "segment")
 
-    def __init__(self, signal: ExcitationSignal | None = None, dt: float = 1e-3,
+    def __init__(self, signal: ExcitationSignal | None = None, *, dt: float,
                  u_limit: float = 15.0, center_kx_n_m: float = 20.0,
                  center_kv_ns_m: float = 6.0, rail_limit_m: float = 0.4,
                  rail_guard_m: float = 0.1):

@@ -1,4 +1,9 @@
-"""Build any controller of the package by name (used by scenario files and the CLI)."""
+"""Build any controller of the package by name (used by scenario files and the CLI).
+
+A controller asks the plant it drives (as dm_control's Task reads the Physics): its control
+period is the plant's ``control_timestep()`` and its force limit the plant's guard's
+``force_limit_n`` (:func:`plant_limits`). No controller has a period or a limit of its own.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +20,7 @@ from .models import CartPoleParameters, NominalModel
 from .swingup import SupervisorGains, SwingUpSupervisor
 from .validation import choice
 
-__all__ = ["CONTROLLERS", "make_controller"]
+__all__ = ["CONTROLLERS", "make_controller", "plant_limits"]
 
 #: Every controller name with a one-line description.
 CONTROLLERS: dict[str, str] = {
@@ -33,15 +38,30 @@ CONTROLLERS: dict[str, str] = {
 }
 
 
-def make_controller(name: str, model: NominalModel, dt: float, gains: FTSMCGains | None = None,
-                    u_limit: float = math.inf, **options: Any) -> Controller:
-    """Controller ``name`` (see :data:`CONTROLLERS`) for ``model`` at period ``dt`` [s].
+def plant_limits(plant: Any) -> tuple[float, float]:
+    """``(control period [s], force limit [N])`` of ``plant``: its ``control_timestep()`` and
+    its safety guard's ``force_limit_n`` (``inf`` for a plant without a guard)."""
+    guard = getattr(plant, "guard", None)
+    return plant.control_timestep(), (math.inf if guard is None else guard.force_limit_n)
 
-    ``gains`` configures the FTSMC laws; ``options`` are the constructor keywords of the chosen
-    class (e.g. ``sdot_source`` for the FTSMC laws, ``K`` for ``smc``). Unknown names or options
-    raise :class:`~ftsmc.errors.ConfigError` listing the valid ones.
+
+def make_controller(name: str, model: NominalModel, plant: Any,
+                    gains: FTSMCGains | None = None, u_limit: float | None = None,
+                    **options: Any) -> Controller:
+    """Controller ``name`` (see :data:`CONTROLLERS`) for ``model``, driving ``plant``.
+
+    The period is the plant's, and so is the force limit unless ``u_limit`` says otherwise: an
+    explicit ``u_limit`` is a controller that believes another actuator (a robustness study's
+    "the controller keeps 20 N" while the plant's limit is drawn), checked once, by the
+    controller (``controller.u_limit``). ``gains`` configures the FTSMC laws; ``options`` are
+    the constructor keywords of the chosen class (e.g. ``sdot_source`` for the FTSMC laws,
+    ``K`` for ``smc``). Unknown names or options raise :class:`~ftsmc.errors.ConfigError`
+    listing the valid ones.
     """
     choice("controller.law", name, CONTROLLERS)
+    dt, force_limit_n = plant_limits(plant)
+    if u_limit is None:
+        u_limit = force_limit_n
     try:
         if name in LAWS:
             return LAWS[name](model, gains, dt=dt, u_limit=u_limit, **options)
@@ -74,9 +94,6 @@ def _supervisor(model: NominalModel, dt: float, gains: FTSMCGains | None, u_limi
     if not isinstance(params, CartPoleParameters):
         raise ConfigError("controller.law", "a cart-pendulum nominal model for 'supervisor'",
                           type(model).__name__)
-    if not math.isfinite(u_limit):
-        raise ConfigError("controller.u_limit", "a finite force limit [N] for 'supervisor'",
-                          u_limit)
     valid = set(SupervisorGains.__dataclass_fields__)
     supervisor = dict(supervisor or {})
     unknown = sorted(set(supervisor) - valid)

@@ -87,7 +87,7 @@ class FTSMCLaw(Controller):
     #: ``"sgn"`` or ``"tanh"``: the power reaching term.
     power_term = "sgn"
 
-    def __init__(self, model: NominalModel, gains: FTSMCGains | None = None, dt: float = 1e-3,
+    def __init__(self, model: NominalModel, gains: FTSMCGains | None = None, *, dt: float,
                  u_limit: float = math.inf, sdot_source: str = "observer",
                  sdot_filter_s: float = 0.02):
         super().__init__(dt, u_limit)
@@ -264,12 +264,13 @@ class Remark3(Theorem4):
     name = "ftsmc-remark3"
     power_term = "tanh"
 
-    def __init__(self, model, gains=None, dt=1e-3, u_limit=math.inf, sdot_source="observer",
+    def __init__(self, model, gains=None, *, dt, u_limit=math.inf, sdot_source="observer",
                  sdot_filter_s=0.02, power_term: str = "tanh"):
         if power_term not in ("tanh", "sgn"):
             raise ConfigError("controller.power_term", "one of ('tanh', 'sgn')", power_term)
         self.power_term = power_term
-        super().__init__(model, gains, dt, u_limit, sdot_source, sdot_filter_s)
+        super().__init__(model, gains, dt=dt, u_limit=u_limit, sdot_source=sdot_source,
+                         sdot_filter_s=sdot_filter_s)
 
     def _input_gain_factor(self, b):
         return b * math.tanh(self.gains.tanh_steepness * b)

@@ -188,7 +188,9 @@ class SwingUpSupervisor(Controller):
         e.g. an LQR baseline for comparison); its model is the reduced pendulum.
     params : nominal cart-pole parameters (energy, catch region, acceleration-to-force map).
     gains : :class:`SupervisorGains`.
-    dt : control period [s]; force_limit_n : actuator limit [N].
+    dt : control period [s]; force_limit_n : actuator limit [N]. Neither has a default of its
+        own: ``None`` takes the inner law's (which :func:`ftsmc.factory.make_controller` took from
+        the plant), so the supervisor, its law and the plant run on one period and one limit.
 
     Call :meth:`compute_cart_pole` with the full observation; ``compute`` (theta only) is not
     enough for this controller and raises.
@@ -198,8 +200,13 @@ class SwingUpSupervisor(Controller):
     uses_cart_state = True
 
     def __init__(self, law, params: CartPoleParameters | None = None,
-                 gains: SupervisorGains | None = None, dt: float = 1e-3,
-                 force_limit_n: float = 20.0):
+                 gains: SupervisorGains | None = None, dt: float | None = None,
+                 force_limit_n: float | None = None):
+        dt = law.dt if dt is None else dt
+        force_limit_n = law.u_limit if force_limit_n is None else force_limit_n
+        if not math.isfinite(force_limit_n):
+            raise ConfigError("controller.u_limit", "a finite force limit [N] for 'supervisor' "
+                              "(default: the plant's force_limit_n)", force_limit_n)
         super().__init__(dt, force_limit_n)
         self.law = law
         self.model = law.model

@@ -28,11 +28,10 @@ args = parser.parse_args()
 
 env = gymnasium.make("ftsmc/CartPole-v0", duration_s=args.duration,
                      imperfections=args.imperfections)
-dt = env.unwrapped.plant.control_timestep()
 # As the swingup scenario builds it: the controller believes the paper's parameters, the inner
-# Remark-3 law uses the validated rig gains, both are limited to the rig's 20 N.
-supervisor = make_controller("supervisor", ReducedPendulumModel(CartPoleParameters()), dt,
-                             gains=paper_gains("rig"), u_limit=20.0, inner="remark3")
+# Remark-3 law uses the validated rig gains; period and force limit (20 N) are the rig's.
+supervisor = make_controller("supervisor", ReducedPendulumModel(CartPoleParameters()),
+                             env.unwrapped.plant, gains=paper_gains("rig"), inner="remark3")
 
 supervisor.reset()
 obs, info = env.reset()

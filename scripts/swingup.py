@@ -28,12 +28,13 @@ args = parser.parse_args()
 noise = dict(theta_noise_std_rad=2e-3, theta_dot_noise_std_rad_s=0.02, x_noise_std_m=1e-3,
              x_dot_noise_std_m_s=0.01, seed=1) if args.noise else {}
 # The rig: 0.5 m half travel, 20 N motor, friction and damping on, the guard in front of it.
-rig = ftsmc.envs.make("mujoco", theta0=args.theta0, force_limit_n=20.0, duration_s=args.duration,
-                **noise)
-# The controller believes the paper's parameters; the inner law uses the validated rig gains.
+rig = ftsmc.envs.make("mujoco", theta0=args.theta0, duration_s=args.duration, **noise)
+# The controller believes the paper's parameters; the inner law uses the validated rig gains;
+# period and force limit are the rig's.
 params = CartPoleParameters()
-law = Remark3(ReducedPendulumModel(params), paper_gains("rig"), dt=rig.control_timestep())
-supervisor = SwingUpSupervisor(law, params, force_limit_n=20.0)
+law = Remark3(ReducedPendulumModel(params), paper_gains("rig"), dt=rig.control_timestep(),
+              u_limit=rig.guard.force_limit_n)
+supervisor = SwingUpSupervisor(law, params)
 reference = Sinusoid(0.1, math.pi, phase_rad=math.pi / 2) if args.track else Constant(0.0)
 
 result = run_closed_loop(rig, supervisor, reference, state_keys=("theta", "theta_dot"),

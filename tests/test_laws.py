@@ -219,8 +219,8 @@ def test_runs_are_bit_for_bit_deterministic_for_a_seed():
 
 def test_bad_law_options_are_named():
     with pytest.raises(ConfigError, match="controller.sdot_source must satisfy"):
-        Remark3(ReducedPendulumModel(), sdot_source="guess")
+        Remark3(ReducedPendulumModel(), dt=1e-3, sdot_source="guess")
     with pytest.raises(ConfigError, match="controller.power_term must satisfy"):
-        Remark3(ReducedPendulumModel(), power_term="cubic")
+        Remark3(ReducedPendulumModel(), dt=1e-3, power_term="cubic")
     with pytest.raises(ConfigError, match="controller.dt must satisfy"):
         Remark3(ReducedPendulumModel(), dt=0.0)

@@ -59,7 +59,7 @@ def test_a_band_never_left_gives_the_first_instant_and_one_never_entered_gives_i
 
 def _pendulum_run(keep_rows: bool, state_keys=("theta", "theta_dot"), duration_s=3.0):
     env = ftsmc.envs.make("pendulum", duration_s=duration_s)
-    law = make_controller("remark3", env.model, 1e-3, gains=paper_gains("pendulum"))
+    law = make_controller("remark3", env.model, env, gains=paper_gains("pendulum"))
     return runner.run_closed_loop(env, law, Sinusoid(0.5, 1.0), state_keys=state_keys,
                                   duration_s=duration_s, keep_rows=keep_rows)
 
@@ -115,7 +115,7 @@ from ftsmc.references import Sinusoid
 
 def run(duration_s):
     env = ftsmc.envs.make("vdp", duration_s=duration_s)
-    law = make_controller("remark3", env.model, env.control_timestep(), gains=paper_gains("vdp"))
+    law = make_controller("remark3", env.model, env, gains=paper_gains("vdp"))
     r = runner.run_closed_loop(env, law, Sinusoid(2.0, 5.0), state_keys=("x1", "x2"),
                                duration_s=duration_s, keep_rows=False)
     return r.summary["steps"]

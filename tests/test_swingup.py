@@ -242,7 +242,7 @@ def test_release_angle_must_keep_b_away_from_zero():
 
 def test_energy_is_zero_upright_and_negative_hanging():
     law = Remark3(ReducedPendulumModel(), paper_gains("rig"), dt=1e-3)
-    sup = SwingUpSupervisor(law)
+    sup = SwingUpSupervisor(law, force_limit_n=20.0)
     p = CartPoleParameters()
     assert sup.energy(0.0, 0.0) == 0.0
     assert sup.energy(math.pi, 0.0) == pytest.approx(-2 * p.pole_mass_kg * p.gravity_m_s2

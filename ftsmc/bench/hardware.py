@@ -44,6 +44,7 @@ from ftsmc.envs.hardware.protocol import (
     encode_frame,
 )
 from ftsmc.envs.hardware.transport import SerialTransport
+from ftsmc.envs.plant_params import CONTROL_TIMESTEP_S
 
 __all__ = ["benchmark_codec", "benchmark_realtime", "benchmark_watchdog"]
 
@@ -51,7 +52,8 @@ __all__ = ["benchmark_codec", "benchmark_realtime", "benchmark_watchdog"]
 _BENCH_SESSION = 0xBE7C_0001
 
 
-def benchmark_codec(n_pairs: int = 20_000, period_s: float = 1e-3) -> dict[str, float]:
+def benchmark_codec(n_pairs: int = 20_000, period_s: float = CONTROL_TIMESTEP_S.default
+                    ) -> dict[str, float]:
     """Time the per-cycle host work: build + encode one ForceCommand, decode one StateReport.
 
     Parameters
@@ -120,7 +122,7 @@ def benchmark_codec(n_pairs: int = 20_000, period_s: float = 1e-3) -> dict[str, 
     }
 
 
-def benchmark_realtime(period_s: float = 1e-3, seconds: float = 8.0,
+def benchmark_realtime(period_s: float = CONTROL_TIMESTEP_S.default, seconds: float = 8.0,
                        mode: str = "process", realtime_priority: int | None = None
                        ) -> dict:
     """Swing up and balance for ``seconds`` through the adapter at ``period_s``; the emulator
@@ -142,8 +144,8 @@ def benchmark_realtime(period_s: float = 1e-3, seconds: float = 8.0,
                 port=str(link), arm=True, calibration=options.calibration_dict(),
                 control_timestep_s=period_s, duration_s=seconds, rest_hold_s=0.1,
                 realtime_priority=realtime_priority) as env:
-            controller = make_controller("supervisor", ReducedPendulumModel(), period_s,
-                                         gains=paper_gains("rig"), u_limit=20.0)
+            controller = make_controller("supervisor", ReducedPendulumModel(), env,
+                                         gains=paper_gains("rig"))
             controller.reset()
             ts = env.reset()
             upright_since = math.inf

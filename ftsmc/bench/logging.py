@@ -13,6 +13,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from ftsmc.envs.plant_params import CONTROL_TIMESTEP_S
 from ftsmc.io import RunInfo
 from ftsmc.io.cdr import SCHEMAS
 from ftsmc.io.mcap_log import McapSink
@@ -29,7 +30,7 @@ TYPICAL_FIELDS: tuple[str, ...] = (
 
 
 def _pendulum_loop(
-    n: int, log=None, dt: float = 1e-3, substeps: int = 1
+    n: int, log=None, dt: float = CONTROL_TIMESTEP_S.default, substeps: int = 1
 ) -> list[list[float]] | None:
     """A stand-in closed loop: a PD-stabilised reduced pendulum (Eq. 42) with its cart.
 

@@ -32,7 +32,7 @@ TARGETS = {
 def _controller_step_times(name: str, n: int) -> dict[str, float]:
     """Median and p99 [us] of single ``compute`` calls on states from a real pendulum run."""
     env = ftsmc.envs.make("pendulum", duration_s=n * 1e-3)
-    law = make_controller(name, env.model, 1e-3, gains=paper_gains("pendulum"))
+    law = make_controller(name, env.model, env, gains=paper_gains("pendulum"))
     ref = Sinusoid(0.5, 1.0)
     states = run_closed_loop(env, law, ref, state_keys=("theta", "theta_dot"),
                              duration_s=n * 1e-3).data[:, 1:3]
@@ -58,7 +58,7 @@ def _controller_step_times(name: str, n: int) -> dict[str, float]:
 def _analytic_throughput(repeats: int) -> dict[str, float]:
     """The paper's 20 s pendulum run at 1 kHz: closed loop vs the bare plant loop."""
     env = ftsmc.envs.make("pendulum", duration_s=20.0)
-    law = make_controller("remark3", env.model, 1e-3, gains=paper_gains("pendulum"))
+    law = make_controller("remark3", env.model, env, gains=paper_gains("pendulum"))
     ref = Sinusoid(0.5, 1.0)
     walls = []
     for _ in range(repeats):

@@ -140,11 +140,13 @@ _SWINGUP = {
     "description": "MuJoCo rig: swing up from hanging at rest, catch, balance with FTSMC "
                    "(the main job)",
     "plant": "mujoco",
-    "plant_options": {"theta0": math.pi, "rail": "finite", "force_limit_n": 20.0},
+    # The force limit is the rig's (20 N, its declared default); the controller takes it from
+    # the plant.
+    "plant_options": {"theta0": math.pi, "rail": "finite"},
     "state_keys": ["theta", "theta_dot"],
     "duration_s": 20.0,
     "seed": 0,
-    "controller": {"law": "supervisor", "inner": "remark3", "u_limit": 20.0},
+    "controller": {"law": "supervisor", "inner": "remark3"},
     "gains": {"preset": "rig"},
     "reference": {"kind": "constant", "value": 0.0},
     # Success is the pole upright at the end: a run that drops it exits 1 (task failed).
@@ -252,8 +254,9 @@ def build(config: dict, *, duration_s: float | None = None, seed: int | None = N
     nominal = _nominal_model(checked.get("nominal"), env)
     ctrl_cfg = dict(checked.get("controller", {}))
     law = ctrl_cfg.pop("law", "remark3")
-    u_limit = ctrl_cfg.pop("u_limit", math.inf)
-    controller = make_controller(law, nominal, dt, gains=gains, u_limit=u_limit, **ctrl_cfg)
+    # No u_limit: the plant's force limit (the controller asks the plant it drives).
+    u_limit = ctrl_cfg.pop("u_limit", None)
+    controller = make_controller(law, nominal, env, gains=gains, u_limit=u_limit, **ctrl_cfg)
     ref_cfg = dict(checked.get("reference", {"kind": "constant"}))
     reference = make_reference(ref_cfg.pop("kind", "constant"), **ref_cfg)
     keys = tuple(checked.get("state_keys", ("theta", "theta_dot")))

@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from ftsmc import metrics
+from ftsmc.envs.plant_params import CONTROL_TIMESTEP_S
 from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3
 from ftsmc.models import ReducedPendulumModel, VanDerPolModel
@@ -191,7 +192,7 @@ def first_step_phi(example: str = "pendulum") -> dict:
         model, x0, ref = ReducedPendulumModel(), (0.5, -1.0), (0.0, 0.5, 0.0)
     else:
         model, x0, ref = VanDerPolModel(), (1.5, 4.0), (0.0, 10.0, 0.0)
-    law = Remark3(model, g, dt=1e-3, sdot_source="model")
+    law = Remark3(model, g, dt=CONTROL_TIMESTEP_S.default, sdot_source="model")
     law.compute(0.0, *x0, *ref)
     _, _, s, sdot, _, phi = law.internals()[:6]
     b = model.b(*x0, 0.0)

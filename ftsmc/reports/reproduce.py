@@ -14,10 +14,14 @@ from pathlib import Path
 
 import numpy as np
 
+from ftsmc.envs.plant_params import CONTROL_TIMESTEP_S
 from ftsmc.models import ReducedPendulumModel, VanDerPolModel
 from ftsmc.references import Sinusoid
 from ftsmc.reports import checks_report, paper_checks
 from ftsmc.reports.cases import Case, CaseRun, run_case, scores
+
+#: The paper's step [s]: the plants' control period.
+PAPER_DT_S = CONTROL_TIMESTEP_S.default
 
 __all__ = ["PRINTED", "reproduce"]
 
@@ -72,7 +76,7 @@ def _run(example: str, disturbance: str, law: str, duration_s: float) -> CaseRun
     return run_case(Case(name, name), law, overrides, duration_s)
 
 
-def _exact_tracking_input(example: str, horizon_s: float, dt: float = 1e-3):
+def _exact_tracking_input(example: str, horizon_s: float, dt: float = PAPER_DT_S):
     """``(t, u*)``: the input ``u* = (x2d' - f(x1d, x2d)) / b(x1d)`` that makes the nominal plant
     follow the example's reference exactly, ignoring d."""
     t = np.arange(0.0, horizon_s, dt)
@@ -85,14 +89,14 @@ def _exact_tracking_input(example: str, horizon_s: float, dt: float = 1e-3):
     return t, (rdd - model.f(r, rd, t)) / model.b(r, rd, t)
 
 
-def feedforward_isv(example: str, horizon_s: float, dt: float = 1e-3) -> float:
+def feedforward_isv(example: str, horizon_s: float, dt: float = PAPER_DT_S) -> float:
     """ISV of the exact-tracking input over ``horizon_s``: any controller that tracks well spends
     about this."""
     _, u = _exact_tracking_input(example, horizon_s, dt)
     return float(np.sum(u**2) * dt)
 
 
-def _horizon_for_isv(example: str, isv: float, dt: float = 1e-3) -> float:
+def _horizon_for_isv(example: str, isv: float, dt: float = PAPER_DT_S) -> float:
     """The horizon [s] at which the exact-tracking input's ISV reaches ``isv``."""
     t, u = _exact_tracking_input(example, 60.0, dt)
     idx = int(np.searchsorted(np.cumsum(u**2) * dt, isv))

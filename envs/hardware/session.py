@@ -222,13 +222,7 @@ class DeviceSession:
         self.nonce = 1 + secrets.randbelow(0xFFFFFFFF)  # a new session: frames of any other
         self.foreign_frames = 0  # ... connection, an earlier one included, are foreign
         self._foreign_seen = None
-        stale = check_link(o.port)
-        if stale is not None:
-            raise HandshakeError(f"refusing {stale}")
-        try:
-            self.transport = SerialTransport(o.port, baudrate=o.baudrate)
-        except TransportError as exc:
-            raise HandshakeError(f"cannot open {o.port!r}: {exc}") from exc
+        self._open_port()
         try:
             self._handshake()
             report = self._configure()
@@ -241,6 +235,16 @@ class DeviceSession:
         _OPEN.add(self)
         self.lifecycle.to(AdapterState.CONFIGURED, "handshake and configuration done")
         return report
+
+    def _open_port(self) -> None:
+        o = self.options
+        stale = check_link(o.port)
+        if stale is not None:
+            raise HandshakeError(f"refusing {stale}")
+        try:
+            self.transport = SerialTransport(o.port, baudrate=o.baudrate)
+        except TransportError as exc:
+            raise HandshakeError(f"cannot open {o.port!r}: {exc}") from exc
 
     def close(self) -> None:
         """Zero force and DISARM if armed, then close the port. Idempotent."""

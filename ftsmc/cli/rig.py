@@ -15,13 +15,9 @@ ever armed.
 from __future__ import annotations
 
 import argparse
-import secrets
 import sys
-import time
 
 __all__ = ["register"]
-
-_ANSWER_TIMEOUT_S = 0.5
 
 
 def register(subparsers) -> None:
@@ -35,10 +31,12 @@ def register(subparsers) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    # The protocol client is the hardware session's (ftsmc.envs.hardware.service).
     from ftsmc.envs.hardware import HardwareError, TransportError
+    from ftsmc.envs.hardware.service import ServiceSession
 
     try:
-        with _Link(args.port) as link:
+        with ServiceSession(args.port) as link:
             info = link.hello()
             print(f"device    id {info.device_id:#010x}, firmware "
                   f"{info.firmware_major}.{info.firmware_minor}.{info.firmware_patch}, protocol "
@@ -47,7 +45,7 @@ def _main(args: argparse.Namespace) -> int:
             state, faults = link.heartbeat()
             print(f"state     {state}\nfaults    {faults}")
             if args.action == "clear-faults":
-                refused = link.clear_faults()
+                refused = link.request_clear_faults()
                 state, faults = link.heartbeat()
                 if refused:
                     print(f"ftsmc rig: the device keeps {refused}: its cause persists "
@@ -58,68 +56,3 @@ def _main(args: argparse.Namespace) -> int:
         print(f"ftsmc rig: {exc}", file=sys.stderr)
         return 1
     return 0
-
-
-class _Link:
-    """HELLO / HEARTBEAT / CLEAR_FAULT over one port, each waiting for its answer."""
-
-    def __init__(self, port: str):
-        from ftsmc.envs.hardware import (
-            HandshakeError,
-            SequenceCounter,
-            SerialTransport,
-            TransportError,
-        )
-
-        try:
-            self.transport = SerialTransport(port)
-        except TransportError as exc:
-            raise HandshakeError(f"cannot open {port!r}: {exc}") from exc
-        self.seq = SequenceCounter()
-        self.nonce = 1 + secrets.randbelow(0xFFFFFFFF)  # this session's (protocol 2.0)
-
-    def __enter__(self) -> _Link:
-        return self
-
-    def __exit__(self, *exc_info: object) -> None:
-        self.transport.close()
-
-    def _answer(self, match, what: str):
-        from ftsmc.envs.hardware import HandshakeError
-
-        deadline = time.monotonic() + _ANSWER_TIMEOUT_S
-        while time.monotonic() < deadline:
-            for m in self.transport.receive(max(0.0, deadline - time.monotonic())):
-                if match(m):
-                    return m
-        raise HandshakeError(f"no {what} from {self.transport.port!r} within "
-                             f"{_ANSWER_TIMEOUT_S * 1e3:.0f} ms")
-
-    def hello(self):
-        from ftsmc.envs.hardware import DeviceInfo, Hello
-
-        seq = self.seq.next()
-        self.transport.send(Hello(seq, session=self.nonce))
-        return self._answer(lambda m: isinstance(m, DeviceInfo) and m.hello_seq == seq,
-                            "DEVICE_INFO")
-
-    def heartbeat(self) -> tuple[str, str]:
-        from ftsmc.envs.hardware import DeviceHeartbeat, DeviceState, Heartbeat
-        from ftsmc.envs.hardware.session import fault_names
-
-        seq = self.seq.next()
-        self.transport.send(Heartbeat(seq, session=self.nonce))
-        m = self._answer(lambda m: isinstance(m, DeviceHeartbeat) and m.echo_seq == seq,
-                         "DEVICE_HEARTBEAT")
-        return DeviceState(m.device_state).name, fault_names(m.fault_flags)
-
-    def clear_faults(self) -> str | None:
-        """CLEAR_FAULT for every bit; the faults the device keeps (None if all cleared)."""
-        from ftsmc.envs.hardware import Ack, ClearFault, Nack
-        from ftsmc.envs.hardware.session import fault_names
-
-        seq = self.seq.next()
-        self.transport.send(ClearFault(seq, 0xFFFF, session=self.nonce))
-        m = self._answer(lambda m: (isinstance(m, Ack) and m.acked_seq == seq) or
-                         (isinstance(m, Nack) and m.rejected_seq == seq), "answer to CLEAR_FAULT")
-        return fault_names(m.detail) if isinstance(m, Nack) else None

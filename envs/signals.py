@@ -8,6 +8,10 @@ exception per signal, and ``with``/``finally`` blocks run in order as it unwinds
 
 Outside the main thread nothing is installed (Python delivers signals to the main thread only).
 
+A process that must finish its own loop before it stops (the rig emulator brakes the cart to
+rest) asks for :func:`stop_requested` instead: SIGINT and SIGTERM only set an event that its
+loop polls, so no exception can land in the middle of a tick.
+
 :func:`signals_deferred` holds SIGTERM's :class:`Terminated` and Ctrl-C's ``KeyboardInterrupt``
 until a block ends, for writes that must not stop half done: an exception raised by a signal
 handler lands wherever the main thread is, and one inside a log's chunk write left a file that
@@ -24,7 +28,7 @@ from typing import Any
 
 from ftsmc.errors import Terminated  # the one class: SystemExit(143), raised here
 
-__all__ = ["SigtermGuard", "Terminated", "sigterm_guard", "signals_deferred"]
+__all__ = ["SigtermGuard", "Terminated", "sigterm_guard", "signals_deferred", "stop_requested"]
 
 
 _lock = threading.Lock()
@@ -77,6 +81,27 @@ def signals_deferred() -> Iterator[None]:
                 raise Terminated(128 + signal.SIGTERM)
             if interrupted:
                 raise KeyboardInterrupt
+
+
+@contextlib.contextmanager
+def stop_requested() -> Iterator[threading.Event]:
+    """Inside the block SIGINT and SIGTERM set the event it yields (and raise nothing); the
+    handlers that were there before come back at its end. Outside the main thread nothing is
+    installed and the event is only set by the caller."""
+    stop = threading.Event()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def on_signal(signum, frame):
+        stop.set()
+
+    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield stop
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
 
 
 class SigtermGuard:

@@ -25,6 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from ..hardware.transport import PtyPair
+from ..signals import stop_requested
 from .options import EmulatorOptions
 
 __all__ = ["READY_PREFIX", "EmulatorProcess", "EmulatorThread", "serve"]
@@ -40,17 +41,13 @@ def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
     removed on every exit, an exception included. Returns the exit status (0)."""
     from .device import RigEmulator  # imports MuJoCo: not needed to build the CLI parser
 
-    stop = threading.Event()
-
-    def on_signal(signum, frame):
-        stop.set()
-
-    previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    scheduling = "normal"
-    if options.realtime_priority and set_realtime_priority(options.realtime_priority,
-                                                           "rig-emulator"):
-        scheduling = f"SCHED_FIFO:{options.realtime_priority}"
-    try:
+    # SIGINT and SIGTERM only set ``stop`` (the process's one signal module, ftsmc.envs.signals):
+    # the loop ends its tick and brakes.
+    with stop_requested() as stop:
+        scheduling = "normal"
+        if options.realtime_priority and set_realtime_priority(options.realtime_priority,
+                                                               "rig-emulator"):
+            scheduling = f"SCHED_FIFO:{options.realtime_priority}"
         with PtyPair(link) as pty:
             device = RigEmulator(options, pty.device_fd)
             pty.release_host_end()
@@ -65,9 +62,6 @@ def serve(link: str | os.PathLike[str], options: EmulatorOptions) -> int:
                 device.serve(stop.is_set)
             finally:
                 device.shutdown()
-    finally:
-        for s, handler in previous.items():
-            signal.signal(s, handler)
     return 0
 
 

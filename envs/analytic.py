@@ -21,8 +21,10 @@ import numpy as np
 
 from ftsmc.disturbances import Disturbance, make_disturbance
 from ftsmc.errors import ConfigError
-from ftsmc.models import CartPoleParameters, DuffingModel, ReducedPendulumModel, VanDerPolModel
+from ftsmc.models import DuffingModel, ReducedPendulumModel, VanDerPolModel
+from ftsmc.params import keyword_signature
 
+from .analytic_options import DuffingOptions, PendulumOptions, VdpOptions
 from .interface import (
     CART_POLE_OBSERVATIONS,
     VDP_OBSERVATIONS,
@@ -213,28 +215,27 @@ class VanDerPolPlant(SecondOrderPlant):
     """Forced Van der Pol circuit, Eq. (39):
     ``x1' = x2``, ``x2' = -2 x1 + 3 (1 - x1^2) x2 + u + d``.
 
-    ``x0`` defaults to the paper's ``(1.5, 4)`` and ``disturbance`` to its sinusoid
-    ``"paper-vdp"``; ``mu`` and ``stiffness`` are the ``3`` and ``2`` of Eq. (38). Other options
-    as :class:`SecondOrderPlant`.
+    Options: :class:`~ftsmc.envs.analytic_options.VdpOptions` (``x0`` defaults to the paper's
+    ``(1.5, 4)`` and ``disturbance`` to its sinusoid ``"paper-vdp"``; ``mu`` and ``stiffness``
+    are the ``3`` and ``2`` of Eq. (38)), as :class:`SecondOrderPlant`.
     """
 
-    def __init__(self, x0=(1.5, 4.0), disturbance="paper-vdp", mu: float = 3.0,
-                 stiffness: float = 2.0, control_timestep_s: float = _DT,
-                 physics_substeps: int = _SUBSTEPS, duration_s=None, u_limit: float = math.inf):
-        super().__init__(VanDerPolModel(mu=mu, stiffness=stiffness), x0, disturbance,
-                         control_timestep_s, physics_substeps, duration_s, u_limit)
+    def __init__(self, **plant_options):
+        o = VdpOptions(**plant_options)
+        super().__init__(VanDerPolModel(mu=o.mu, stiffness=o.stiffness), o.x0, o.disturbance,
+                         o.control_timestep_s, o.physics_substeps, o.duration_s, o.u_limit)
 
 
 class DuffingPlant(SecondOrderPlant):
     """Forced Duffing oscillator (:class:`ftsmc.models.DuffingModel`), a plant the paper never
-    uses: it shows the laws drive a new plant of form (1) with no controller change."""
+    uses: it shows the laws drive a new plant of form (1) with no controller change. Options:
+    :class:`~ftsmc.envs.analytic_options.DuffingOptions`."""
 
-    def __init__(self, x0=(1.0, 0.0), disturbance="none", delta: float = 0.3,
-                 linear_stiffness: float = -1.0, cubic_stiffness: float = 1.0,
-                 input_gain: float = 2.0, control_timestep_s: float = _DT,
-                 physics_substeps: int = _SUBSTEPS, duration_s=None, u_limit: float = math.inf):
-        super().__init__(DuffingModel(delta, linear_stiffness, cubic_stiffness, input_gain), x0,
-                         disturbance, control_timestep_s, physics_substeps, duration_s, u_limit)
+    def __init__(self, **plant_options):
+        o = DuffingOptions(**plant_options)
+        super().__init__(DuffingModel(o.delta, o.linear_stiffness, o.cubic_stiffness,
+                                      o.input_gain), o.x0, o.disturbance, o.control_timestep_s,
+                         o.physics_substeps, o.duration_s, o.u_limit)
 
 
 class ReducedPendulumPlant(_AnalyticPlant):
@@ -244,8 +245,8 @@ class ReducedPendulumPlant(_AnalyticPlant):
     ``x'' = (F + m L (cos(theta) theta'' - theta'^2 sin(theta))) / M`` (see
     :meth:`ftsmc.models.CartPoleParameters.cart_acceleration`). The rail is unlimited.
 
-    Parameters
-    ----------
+    Options (:class:`~ftsmc.envs.analytic_options.PendulumOptions`)
+    ---------------------------------------------------------------
     theta0, theta_dot0, x0, x_dot0 : initial state [rad, rad/s, m, m/s]; the paper's
         ``x(0) = [0.5, -1]`` for the pole and a centred cart at rest by default.
     disturbance : disturbance spec, default the paper's ``"paper-pendulum"``.
@@ -262,22 +263,14 @@ class ReducedPendulumPlant(_AnalyticPlant):
     #: ``rail_margin_m``) unless a finite ``soft_rail_limit_m`` makes ``x`` matter.
     has_cart = False
 
-    def __init__(self, theta0: float = 0.5, theta_dot0: float = -1.0, x0: float = 0.0,
-                 x_dot0: float = 0.0, disturbance="paper-pendulum", cart_mass_kg: float = 1.0,
-                 pole_mass_kg: float = 0.1, pole_length_m: float = 0.5,
-                 gravity_m_s2: float = 9.8, force_limit_n: float = math.inf,
-                 soft_rail_limit_m: float = math.inf, control_timestep_s: float = _DT,
-                 physics_substeps: int = _SUBSTEPS, duration_s=None):
-        self.params = CartPoleParameters(cart_mass_kg, pole_mass_kg, pole_length_m, gravity_m_s2)
+    def __init__(self, **plant_options):
+        o = PendulumOptions(**plant_options)
+        self.params = o.cart_pole
         self.model = ReducedPendulumModel(self.params)
-        init = (theta0, theta_dot0, x0, x_dot0)
-        for name, v in zip(("theta0", "theta_dot0", "x0", "x_dot0"), init, strict=True):
-            if not (isinstance(v, (int, float)) and math.isfinite(v)):
-                raise ConfigError(name, "finite", v)
-        self._init = tuple(float(v) for v in init)
-        guard = SafetyGuard(force_limit_n=force_limit_n, soft_rail_limit_m=soft_rail_limit_m)
-        super().__init__(control_timestep_s, physics_substeps, duration_s, disturbance,
-                         force_limit_n, guard)
+        self._init = (o.theta0, o.theta_dot0, o.x0, o.x_dot0)
+        guard = SafetyGuard(force_limit_n=o.force_limit_n, soft_rail_limit_m=o.soft_rail_limit_m)
+        super().__init__(o.control_timestep_s, o.physics_substeps, o.duration_s, o.disturbance,
+                         o.force_limit_n, guard)
         self._action_spec = force_action_spec(self._force_limit)
         self._mL = self.params.pole_mass_kg * self.params.half_length_m
         self._inv_M = 1.0 / self.params.total_mass_kg
@@ -300,3 +293,9 @@ class ReducedPendulumPlant(_AnalyticPlant):
 
     def _record(self, y, dy, u):
         self._diag = {"theta_ddot": dy[1], "x_ddot": dy[3], "force_n": u}
+
+
+# ``ftsmc.envs.plant_options`` lists each plant's keywords: its options' fields.
+for _plant, _options in ((VanDerPolPlant, VdpOptions), (DuffingPlant, DuffingOptions),
+                         (ReducedPendulumPlant, PendulumOptions)):
+    _plant.__init__.__signature__ = keyword_signature(_options)

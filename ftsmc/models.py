@@ -16,7 +16,7 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
-from .validation import positive, real
+from .params import param, validate
 
 __all__ = [
     "CartPoleParameters",
@@ -52,12 +52,11 @@ class VanDerPolModel:
     The paper uses ``mu = 3`` and ``a = 2`` (Eq. 38).
     """
 
-    mu: float = 3.0
-    stiffness: float = 2.0
+    mu: float = param(3.0, "damping mu", low=-1e3, high=1e3)
+    stiffness: float = param(2.0, "stiffness", low=-1e3, high=1e3)
 
     def __post_init__(self):
-        for name in ("mu", "stiffness"):
-            object.__setattr__(self, name, real(f"vdp.{name}", getattr(self, name)))
+        validate(self, prefix="vdp.")
 
     def f_b(self, x1: float, x2: float, t: float) -> tuple[float, float]:
         return -self.stiffness * x1 + self.mu * (1.0 - x1 * x1) * x2, 1.0
@@ -78,14 +77,13 @@ class CartPoleParameters:
     dynamics (paper note 13). Paper values: l_p = 0.5 m, m_p = 0.1 kg, m_c = 1 kg, g = 9.8 m/s^2.
     """
 
-    cart_mass_kg: float = 1.0
-    pole_mass_kg: float = 0.1
-    pole_length_m: float = 0.5
-    gravity_m_s2: float = 9.8
+    cart_mass_kg: float = param(1.0, "cart mass", "kg", low=1e-3, high=1e3)
+    pole_mass_kg: float = param(0.1, "pole mass", "kg", low=1e-4, high=1e3)
+    pole_length_m: float = param(0.5, "pole length (full rod)", "m", low=1e-3, high=100.0)
+    gravity_m_s2: float = param(9.8, "gravity", "m/s^2", low=0.0, low_open=True, high=100.0)
 
     def __post_init__(self):
-        for name in ("cart_mass_kg", "pole_mass_kg", "pole_length_m", "gravity_m_s2"):
-            object.__setattr__(self, name, positive(f"plant.{name}", getattr(self, name)))
+        validate(self, prefix="plant.")
 
     @property
     def total_mass_kg(self) -> float:
@@ -181,10 +179,13 @@ class DuffingModel:
     Not in the paper: it exists to show that the laws drive a plant they have never seen.
     """
 
-    delta: float = 0.3
-    linear_stiffness: float = -1.0
-    cubic_stiffness: float = 1.0
-    input_gain: float = 2.0
+    delta: float = param(0.3, "damping", "1/s", low=-1e3, high=1e3)
+    linear_stiffness: float = param(-1.0, "linear stiffness", "1/s^2", low=-1e3, high=1e3)
+    cubic_stiffness: float = param(1.0, "cubic stiffness", low=-1e3, high=1e3)
+    input_gain: float = param(2.0, "input gain", low=-1e3, high=1e3)
+
+    def __post_init__(self):
+        validate(self, prefix="duffing.")
 
     def f_b(self, x1: float, x2: float, t: float) -> tuple[float, float]:
         return (

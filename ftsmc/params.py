@@ -20,6 +20,7 @@ A field declared with ``dataclasses.field`` and no :class:`Param` is the owner's
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -27,8 +28,8 @@ from typing import Any
 
 from . import validation as v
 
-__all__ = ["HARDWARE_POLICIES", "Options", "Param", "defaults_of", "names_where", "param",
-           "params_of", "validate"]
+__all__ = ["HARDWARE_POLICIES", "Options", "Param", "defaults_of", "keyword_signature",
+           "names_where", "param", "params_of", "validate"]
 
 #: What the hardware backend does with a rig option a scenario sets: ``passed`` (same name and
 #: meaning on the rig), ``neutral`` (accepted only at :attr:`Param.hardware_value`, the value
@@ -36,7 +37,8 @@ __all__ = ["HARDWARE_POLICIES", "Options", "Param", "defaults_of", "names_where"
 #: hardware_reason` says why), ``initial`` (turned into the rig's ``initial`` option), ``""``
 #: (unknown to the rig).
 HARDWARE_POLICIES = ("passed", "neutral", "refused", "initial", "")
-_KINDS = ("real", "integer", "boolean", "choice", "text", "disturbance")
+_KINDS = ("real", "integer", "boolean", "choice", "text", "vector", "disturbance")
+_OWN = object()  # Param.field(): the declaration's own default
 
 
 @dataclass(frozen=True)
@@ -45,8 +47,9 @@ class Param:
     dataclass field's).
 
     ``kind`` is ``real``, ``integer``, ``boolean``, ``choice`` (one of ``options``), ``text`` (a
-    non-empty string) or ``disturbance`` (a :func:`ftsmc.disturbances.make_disturbance` spec).
-    Bounds apply to reals and integers; ``allow_inf`` lets ``+inf`` ("no limit") through;
+    non-empty string), ``vector`` (``length`` reals, returned as a tuple) or ``disturbance`` (a
+    :func:`ftsmc.disturbances.make_disturbance` spec). Bounds apply to reals, integers and
+    vector elements; ``allow_inf`` lets ``+inf`` ("no limit") through;
     ``optional`` lets ``None`` through (the owner resolves it); ``allow_callable`` lets a
     function of time through (a force ``f(t)``, library only).
     """
@@ -59,6 +62,7 @@ class Param:
     low_open: bool = False
     allow_inf: bool = False
     options: tuple = ()
+    length: int = 0
     optional: bool = False
     allow_callable: bool = False
     #: The hardware policy (:data:`HARDWARE_POLICIES`).
@@ -97,27 +101,33 @@ class Param:
             return v.choice(name, value, self.options)
         if kind == "text":
             return v.text(name, value)
+        if kind == "vector":
+            return v.vector(name, value, self.length, low=self.low, high=self.high,
+                            low_open=self.low_open)
         from .disturbances import make_disturbance
 
         make_disturbance(value)  # raises naming the spec
         return value
 
-    def field(self) -> Any:
+    def field(self, default: Any = _OWN) -> Any:
         """A dataclass field declared by this parameter (its default and its metadata), so
         that owners sharing a parameter (every plant's control period) share one
-        declaration."""
-        return dataclasses.field(default=self.default, metadata={"param": self})
+        declaration; ``default`` replaces the declaration's where an owner's differs (the
+        analytic cart-pole has no force limit by default, the rig 20 N)."""
+        return dataclasses.field(default=self.default if default is _OWN else default,
+                                 metadata={"param": self})
 
     def constraint(self) -> str:
         """The constraint in words (the docs' "type and bounds" column)."""
         kind = self.kind
-        if kind in ("real", "integer"):
+        if kind in ("real", "integer", "vector"):
             fmt = (lambda x: str(int(x))) if kind == "integer" else (lambda x: f"{x:g}")
             op = "<" if self.low_open else "<="
             lo = "" if self.low == -math.inf else f"{fmt(self.low)} {op} "
             hi = "" if self.high == math.inf else f" <= {fmt(self.high)}"
             bounds = f"{lo}x{hi}" if lo or hi else "finite"
-            return f"{kind}, {bounds}" + (", inf allowed" if self.allow_inf else "")
+            what = f"{self.length} reals" if kind == "vector" else kind
+            return f"{what}, {bounds}" + (", inf allowed" if self.allow_inf else "")
         if kind == "choice":
             return "one of " + ", ".join(f"`{o}`" for o in self.options)
         return {"boolean": "true or false", "text": "string",
@@ -156,6 +166,15 @@ def names_where(owners: tuple, predicate: Callable[[Param], bool]) -> tuple[str,
     ``predicate``, owner by owner in declaration order."""
     return tuple(name for owner in owners for name, spec in params_of(owner).items()
                  if predicate(spec))
+
+
+def keyword_signature(owner: Any) -> inspect.Signature:
+    """``__init__(self, *, <field>=<default>, ...)`` of a class built from the options
+    dataclass ``owner`` (so :func:`ftsmc.envs.plant_options` lists its fields)."""
+    params = [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD)]
+    params += [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default)
+               for f in dataclasses.fields(owner)]
+    return inspect.Signature(params)
 
 
 def validate(options: Any, prefix: str = "") -> None:

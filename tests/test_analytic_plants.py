@@ -122,9 +122,15 @@ def test_factory_rejects_unknown_names_and_options_listing_the_valid_ones():
 
 
 def test_bad_plant_options_are_named():
-    with pytest.raises(ConfigError, match="physics_substeps must satisfy an integer >= 1"):
+    # The declared bounds (ftsmc.envs.analytic_options), the schema's own sentences.
+    with pytest.raises(ConfigError, match=r"^physics_substeps must satisfy 1 <= physics_substeps "
+                       r"<= 1000, an integer, got 0$"):
         ftsmc.envs.make("vdp", physics_substeps=0)
-    with pytest.raises(ConfigError, match="control_timestep_s must satisfy"):
+    with pytest.raises(ConfigError, match=r"^control_timestep_s must satisfy 5e-05 <= "
+                       r"control_timestep_s <= 1, got -1$"):
         ftsmc.envs.make("pendulum", control_timestep_s=-1)
-    with pytest.raises(ConfigError, match="plant.pole_mass_kg must satisfy"):
+    with pytest.raises(ConfigError, match=r"^pole_mass_kg must satisfy 0.0001 <= pole_mass_kg "
+                       r"<= 1000, got 0.0$"):
         ftsmc.envs.make("pendulum", pole_mass_kg=0.0)
+    with pytest.raises(ConfigError, match=r"^plant.pole_mass_kg must satisfy"):
+        CartPoleParameters(pole_mass_kg=0.0)  # the model's own check, on the same declaration

@@ -11,6 +11,8 @@ import pytest
 
 from ftsmc.cli import main as cli
 from ftsmc.envs.emulator import EmulatorProcess
+from ftsmc.envs.hardware.options import HardwareOptions
+from ftsmc.envs.mujoco_rig import MujocoCartPendulum
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import scenarios
 from ftsmc.experiment.hardware_backend import (
@@ -28,15 +30,17 @@ def options(name: str) -> dict:
 
 def test_swingup_maps_to_a_hanging_start():
     out = hardware_plant_options(options("swingup"), "/dev/ttyACM0", True, "rig.toml")
+    # No force limit: the scenario leaves the rig's (20 N), which the adapter shares.
     assert out == {"port": "/dev/ttyACM0", "arm": True, "calibration": "rig.toml",
-                   "initial": "hanging", "force_limit_n": 20.0}
+                   "initial": "hanging"}
+    assert HardwareOptions.__dataclass_fields__["force_limit_n"].default == 20.0 \
+        == MujocoCartPendulum().force_limit_n
 
 
 @pytest.mark.parametrize("name", ["balance", "track"])
 def test_lean_starts_map_to_an_upright_start(name):
     out = hardware_plant_options(options(name), "/dev/ttyACM0", False, None)
-    assert out == {"port": "/dev/ttyACM0", "arm": False, "initial": "upright",
-                   "force_limit_n": 20.0}
+    assert out == {"port": "/dev/ttyACM0", "arm": False, "initial": "upright"}
 
 
 def test_rig_restating_options_are_accepted_and_dropped():

@@ -12,6 +12,7 @@ import pytest
 
 import ftsmc.envs
 from ftsmc.envs import plant_params
+from ftsmc.envs.analytic_options import ANALYTIC_OPTIONS
 from ftsmc.envs.gym_env import IMPERFECTION_OPTIONS, CartPoleEnv
 from ftsmc.envs.rig_options import GROUPS, MujocoOptions
 from ftsmc.errors import ConfigError
@@ -69,6 +70,38 @@ def test_every_entry_refuses_a_bad_value_with_one_message(name):
         assert library.parameter == name and str(cli) == f"plant_options.{message}"
     if name in IMPERFECTION_OPTIONS:
         assert str(_error(lambda: CartPoleEnv(imperfections={name: bad}))) == message
+
+
+ANALYTIC = [(plant, name) for plant, options in ANALYTIC_OPTIONS.items()
+            for name in params_of(options)]
+
+
+@pytest.mark.parametrize("plant, name", ANALYTIC, ids=[f"{p}.{n}" for p, n in ANALYTIC])
+def test_the_analytic_plants_refuse_alike_too(plant, name):
+    spec = params_of(ANALYTIC_OPTIONS[plant])[name]
+    bad = _bad_value(spec)
+    library = _error(lambda: ftsmc.envs.make(plant, **{name: bad}))
+    cli = _error(lambda: build(apply_overrides(load_scenario(plant),
+                                               [f"plant_options.{name}={_toml(bad)}"])))
+    if spec.kind == "disturbance":
+        assert cli.parameter == "plant_options.disturbance" and cli.value == bad
+    else:
+        assert library.parameter == name and str(cli) == f"plant_options.{library}"
+
+
+SHARED = ("control_timestep_s", "duration_s", "force_limit_n", "soft_rail_limit_m",
+          "rate_limit_n_per_s", "nonfinite")
+
+
+@pytest.mark.parametrize("name", SHARED)
+def test_the_hardware_adapter_refuses_the_shared_options_with_the_rigs_sentence(name):
+    from ftsmc.envs.hardware import HardwareCartPendulum
+
+    bad = _bad_value(getattr(plant_params, name.upper()))
+    rig = _error(lambda: ftsmc.envs.make("mujoco", **{name: bad}))
+    # Refused before any port is opened (the path does not exist).
+    hardware = _error(lambda: HardwareCartPendulum(port="/nonexistent/rig", **{name: bad}))
+    assert str(hardware) == str(rig)
 
 
 def test_the_library_and_the_cli_refuse_force_limit_5e4_alike():

@@ -24,12 +24,14 @@ from typing import Any
 
 from ftsmc import validation as v
 from ftsmc.disturbances import DISTURBANCES
-from ftsmc.envs import plant_params as shared
+from ftsmc.envs import PLANTS
+from ftsmc.envs.analytic_options import ANALYTIC_OPTIONS
 from ftsmc.envs.rig_options import GROUPS as MUJOCO_GROUPS
 from ftsmc.errors import ConfigError
 from ftsmc.factory import CONTROLLERS
 from ftsmc.gains import FTSMCGains
 from ftsmc.laws import LAWS, SDOT_SOURCES
+from ftsmc.models import CartPoleParameters
 from ftsmc.params import Param, params_of
 from ftsmc.swingup import SupervisorGains
 
@@ -195,34 +197,19 @@ def check_disturbance(name: str, value: Any) -> Any:
 
 
 # -- plants ----------------------------------------------------------------------------------
-_TIMING = {"control_timestep_s": Field.of(shared.CONTROL_TIMESTEP_S),
-           "physics_substeps": Field.of(shared.PHYSICS_SUBSTEPS),
-           "duration_s": Field.of(shared.DURATION_S)}
-_DIST = {"disturbance": Field("disturbance", "matched disturbance (see below)")}
-_STATE2 = {"x0": Field("vector", "initial state (x1, x2)", "", -1e3, 1e3, length=2)}
-_U_LIMIT = {"u_limit": _pos("input magnitude limit of the plant", "", 1e6, allow_inf=True)}
-_ANGLE = _real("pole angle from upright", "rad", -100.0, 100.0)
-_RATE = _real("pole rate", "rad/s", -100.0, 100.0)
-_CART = {"x0": _real("cart position", "m", -100.0, 100.0),
-         "x_dot0": _real("cart velocity", "m/s", -100.0, 100.0)}
-_GUARD = {"force_limit_n": Field.of(shared.FORCE_LIMIT_N),
-          "soft_rail_limit_m": Field.of(shared.SOFT_RAIL_LIMIT_M)}
 
+
+def _declared(*owners) -> dict[str, Field]:
+    """The keys of options dataclasses, each checked by its own declaration."""
+    return {name: Field.of(spec) for owner in owners for name, spec in params_of(owner).items()}
+
+
+# Every plant's table is generated from its options dataclass (a plant without one checks its
+# own options at construction, as the hardware adapter does).
 PLANT_OPTIONS: dict[str, dict[str, Field]] = {
-    "vdp": {**_STATE2, **_DIST, "mu": _real("damping mu", "", -1e3, 1e3),
-            "stiffness": _real("stiffness", "", -1e3, 1e3), **_TIMING, **_U_LIMIT},
-    "duffing": {**_STATE2, **_DIST, "delta": _real("damping", "1/s", -1e3, 1e3),
-                "linear_stiffness": _real("linear stiffness", "1/s^2", -1e3, 1e3),
-                "cubic_stiffness": _real("cubic stiffness", "", -1e3, 1e3),
-                "input_gain": _real("input gain", "", -1e3, 1e3), **_TIMING, **_U_LIMIT},
-    "pendulum": {"theta0": _ANGLE, "theta_dot0": _RATE, **_CART, **_DIST,
-                 "cart_mass_kg": _real("cart mass", "kg", 1e-3, 1e3),
-                 "pole_mass_kg": _real("pole mass", "kg", 1e-4, 1e3),
-                 "pole_length_m": _real("pole length", "m", 1e-3, 100.0),
-                 "gravity_m_s2": _real("gravity", "m/s^2", 0.0, 100.0), **_GUARD, **_TIMING},
+    **{plant: _declared(options) for plant, options in ANALYTIC_OPTIONS.items()},
     # Generated from the rig's option dataclasses: each key is checked by its declaration.
-    "mujoco": {name: Field.of(spec) for group in MUJOCO_GROUPS
-               for name, spec in params_of(group).items()},
+    "mujoco": _declared(*MUJOCO_GROUPS),
 }
 _OBSERVATIONS = {"vdp": ("x1", "x2"), "duffing": ("x1", "x2")}
 _CART_POLE_OBS = ("theta", "theta_dot", "x", "x_dot")
@@ -289,12 +276,8 @@ CONTROLLER: dict[str, Field] = {
 }
 CONTROLLER["q"] = Field("passed", "NTSM: odd integer exponent denominator; LQR: two state "
                         "weights", note="NTSM: odd integer in [1, 99]; LQR: 2 positive reals")
-NOMINAL: dict[str, Field] = {
-    "cart_mass_kg": _real("cart mass", "kg", 1e-3, 1e3),
-    "pole_mass_kg": _real("pole mass", "kg", 1e-4, 1e3),
-    "pole_length_m": _real("pole length", "m", 1e-3, 100.0),
-    "gravity_m_s2": _real("gravity", "m/s^2", 0.0, 100.0),
-}
+#: The controller's nominal cart-pole: :class:`~ftsmc.models.CartPoleParameters`' own fields.
+NOMINAL: dict[str, Field] = _declared(CartPoleParameters)
 REFERENCE: dict[str, Field] = {
     "kind": _choice("reference", ("sinusoid", "constant")),
     "amplitude": _real("sinusoid amplitude (units of x1)", "", -1e3, 1e3),
@@ -312,8 +295,8 @@ SCENARIO: dict[str, Field] = {
     "base": Field("passed", "built-in scenario a file starts from (files only)",
                   note="a built-in scenario name (`ftsmc list`)"),
     "description": Field("text", "one line"),
-    "plant": _choice("plant for ftsmc.envs.make", ("vdp", "duffing", "pendulum", "mujoco",
-                                             "hardware")),
+    # The registry itself: a plant registered in ftsmc.envs.PLANTS is a valid name.
+    "plant": Field("choice", "plant for ftsmc.envs.make", options=PLANTS),
     "plant_options": Field("passed", "options of that plant (tables below)",
                            note="table, by plant (below)"),
     "state_keys": Field("names", "observation names of (x1, x2)", length=2,
@@ -349,7 +332,7 @@ def check_scenario(config: Any) -> dict:
         out["plant_options"] = check_table("plant_options", options, PLANT_OPTIONS[plant])
     elif not isinstance(options, Mapping):
         raise ConfigError("plant_options", "a table", options)
-    if "state_keys" in out:
+    if "state_keys" in out and plant in PLANT_OPTIONS:  # a new plant's: checked by the runner
         valid = _OBSERVATIONS.get(plant, _CART_POLE_OBS)
         for i, key in enumerate(out["state_keys"]):
             v.choice(f"state_keys[{i}]", key, valid)

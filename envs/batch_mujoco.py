@@ -42,13 +42,20 @@ from mujoco import batch as mj_batch
 
 from ftsmc import disturbances as dist
 from ftsmc.errors import ConfigError
+from ftsmc.params import names_where
 
 from .mujoco_rig import MujocoCartPendulum
+from .rig_options import GROUPS
 from .rig_physics import describe_warnings
 from .safety import GuardArray, UnsafeCommandError, command_array, stopped_error
 from .sensors import MeasurementChain
 
-__all__ = ["BatchMujocoCartPendulum", "VectorDisturbance", "run_each_on_its_model"]
+__all__ = ["SHARED_OPTIONS", "BatchMujocoCartPendulum", "VectorDisturbance",
+           "run_each_on_its_model"]
+
+#: The rig options every rig of a batch shares (declared ``per_rig=False``); every other
+#: option may differ from rig to rig.
+SHARED_OPTIONS = names_where(GROUPS, lambda p: not p.per_rig)
 
 _OBS = ("theta", "theta_dot", "x", "x_dot")
 #: Disturbances that depend on time only: evaluated once per distinct object and step.
@@ -522,12 +529,14 @@ def _layout(env: MujocoCartPendulum) -> tuple[int, ...]:
 
 
 def _check_compatible(envs: list[MujocoCartPendulum]) -> None:
-    """Every rig shares the first one's control period, substeps, layout and addresses."""
+    """Every rig shares the first one's :data:`SHARED_OPTIONS` (control period, substeps),
+    layout and addresses."""
     first = envs[0]
+    mine = first.options.as_kwargs()
     for e in envs:
+        theirs = e.options.as_kwargs()
         for what, a, b in (
-                ("control_timestep_s", e.control_timestep(), first.control_timestep()),
-                ("physics_substeps", e.physics_substeps, first.physics_substeps),
+                *((name, theirs[name], mine[name]) for name in SHARED_OPTIONS),
                 ("model layout (state size, nq, nv, na, nu)", _layout(e), _layout(first)),
                 ("joint addresses", e.rig_physics.addresses, first.rig_physics.addresses)):
             if a != b:

@@ -21,10 +21,12 @@ __all__ = ["CONTROL_TIMESTEP_S", "DURATION_S", "FORCE_LIMIT_N", "NONFINITE", "PH
            "RATE_LIMIT_N_PER_S", "SOFT_RAIL_LIMIT_M"]
 
 #: The control period [s]: 1 kHz, the rig's and the paper's step.
+#: The rigs of one batch step together, so they share the period and the substeps.
 CONTROL_TIMESTEP_S = Param("control period", "s", low=5e-5, high=1.0, hardware="passed",
-                           default=1e-3)
+                           per_rig=False, default=1e-3)
 PHYSICS_SUBSTEPS = Param("integration steps per control period", kind="integer", low=1,
-                         high=1000, hardware="neutral", hardware_value=1, default=1)
+                         high=1000, hardware="neutral", hardware_value=1, per_rig=False,
+                         default=1)
 #: ``None``: the plant never ends an episode by itself (a scenario sets its duration).
 DURATION_S = Param("horizon (set from the scenario's duration_s)", "s", low=0.0, low_open=True,
                    high=86_400.0, optional=True, hardware="passed", default=None)

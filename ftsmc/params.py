@@ -11,7 +11,8 @@ derived from that one declaration:
   entry (the library, a scenario file, ``--set``, a sweep, Gymnasium, hardware);
 * the scenario schema and ``docs/scenarios.md`` (:mod:`ftsmc.experiment.schema` turns
   :func:`params_of` into its tables);
-* the option lists of Gymnasium and the hardware backend (:func:`names_where`).
+* the option lists of Gymnasium, the hardware backend and the batch engine's shared fields
+  (:func:`names_where`).
 
 A field declared with ``dataclasses.field`` and no :class:`Param` is the owner's own business
 (a derived value, an object): :func:`validate` leaves it alone.
@@ -71,6 +72,8 @@ class Param:
     hardware_reason: str = ""
     #: Whether a Gymnasium ``imperfections`` dict may set it (sensing, actuation, parameters).
     imperfection: bool = False
+    #: Whether the rigs of one batch (:mod:`ftsmc.envs.batch_mujoco`) may differ in it.
+    per_rig: bool = True
     #: The default (a field built by :meth:`field` starts there).
     default: Any = None
 

@@ -233,3 +233,106 @@ def test_starting_the_cli_imports_no_heavy_package(argv):
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           timeout=120, check=True)
     assert proc.stdout.split() == [], f"imported by ftsmc {argv}: {proc.stdout.split()}"
+
+
+# -- each parameter once, one client per protocol, one signal module --------------------------
+
+def test_every_option_field_is_declared_once():
+    # Each option is a field whose Param carries its unit, bounds, default and doc: the schema,
+    # the docs, Gymnasium and hardware read it from there.
+    import dataclasses
+
+    from ftsmc.envs.analytic_options import ANALYTIC_OPTIONS
+    from ftsmc.envs.rig_options import GROUPS
+    from ftsmc.models import CartPoleParameters, DuffingModel, VanDerPolModel
+    from ftsmc.params import params_of
+
+    owners = (*GROUPS, *ANALYTIC_OPTIONS.values(), CartPoleParameters, VanDerPolModel,
+              DuffingModel)
+    undeclared = [f"{owner.__name__}.{f.name}" for owner in owners
+                  for f in dataclasses.fields(owner) if f.name not in params_of(owner)]
+    assert not undeclared, undeclared
+    for owner in owners:  # the field's default is the declaration's (or the owner's override)
+        for f in dataclasses.fields(owner):
+            assert f.default is not dataclasses.MISSING, f"{owner.__name__}.{f.name}"
+
+
+_PERIOD_NAMES = ("dt", "timestep", "period")
+
+
+def _period_defaults(source: str) -> list[tuple[ast.AST, str]]:
+    """Defaults of 1e-3 given to a parameter or field whose name says it is a period."""
+    out = []
+    for node in ast.walk(ast.parse(source)):
+        pairs = []
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
+            a = node.args
+            positional = a.posonlyargs + a.args
+            pairs += list(zip(positional[len(positional) - len(a.defaults):], a.defaults,
+                              strict=True))
+            pairs += [(arg, d) for arg, d in zip(a.kwonlyargs, a.kw_defaults, strict=True)
+                      if d is not None]
+            pairs = [(arg.arg, d) for arg, d in pairs]
+        elif isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name) \
+                and node.value is not None:
+            pairs = [(node.target.id, node.value)]
+        for name, default in pairs:
+            if any(p in name for p in _PERIOD_NAMES) and isinstance(default, ast.Constant) \
+                    and default.value == 1e-3:
+                out.append((default, name))
+    return out
+
+
+def test_the_control_period_default_is_written_once():
+    # Controllers ask the plant; the plants share envs/plant_params.py's declaration.
+    found = _offenders(_period_defaults, _modules())
+    assert not found, "a 1e-3 period default outside envs/plant_params.py:\n" + "\n".join(found)
+    source = (ROOT / "envs" / "plant_params.py").read_text()
+    assert "default=1e-3)" in source
+    assert [w for _, w in _period_defaults("def f(dt=1e-3, *, period_s=0.001): pass\n")] == \
+        ["dt", "period_s"]
+
+
+def _signal_handlers(source: str) -> list[tuple[ast.AST, str]]:
+    return [(node, "signal.signal(...)") for node in ast.walk(ast.parse(source))
+            if isinstance(node, ast.Call) and isinstance(node.func, ast.Attribute)
+            and node.func.attr == "signal" and getattr(node.func.value, "id", "") == "signal"]
+
+
+def test_only_the_signal_module_installs_signal_handlers():
+    others = [p for p in _modules() if p != ROOT / "envs" / "signals.py"]
+    found = _offenders(_signal_handlers, others)
+    assert not found, "install handlers through ftsmc.envs.signals:\n" + "\n".join(found)
+    terminated = [str(p.relative_to(ROOT)) for p in _modules()
+                  if any(isinstance(n, ast.ClassDef) and n.name == "Terminated"
+                         for n in ast.walk(ast.parse(p.read_text())))]
+    assert terminated == ["ftsmc/errors.py"]
+
+
+def test_the_cli_holds_no_protocol_client():
+    # ftsmc rig talks to the device through the hardware session, like every other host path.
+    from ftsmc.envs.hardware import protocol
+
+    wire = set(protocol.__all__) | {"SerialTransport", "PtyPair", "FrameDecoder"}
+    found = []
+    for path in sorted((ROOT / "ftsmc" / "cli").glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and (node.module or "").startswith(
+                    "ftsmc.envs.hardware"):
+                names = {a.name for a in node.names} & wire
+                if names or node.module.rsplit(".", 1)[-1] in ("protocol", "transport",
+                                                               "codec", "messages"):
+                    found.append(f"{path.relative_to(ROOT)}:{node.lineno} {sorted(names)}")
+    assert not found, found
+
+
+def test_the_hardware_package_reexports_the_protocol_list_instead_of_copying_it():
+    import ftsmc.envs.hardware as hardware
+    from ftsmc.envs.hardware import protocol
+
+    assert set(protocol.__all__) <= set(hardware.__all__)
+    tree = ast.parse((ROOT / "envs" / "hardware" / "__init__.py").read_text())
+    (listed,) = [n.value for n in tree.body if isinstance(n, ast.Assign)
+                 and getattr(n.targets[0], "id", "") == "__all__"]
+    written = {e.value for e in listed.elts if isinstance(e, ast.Constant)}
+    assert not written & set(protocol.__all__), sorted(written & set(protocol.__all__))

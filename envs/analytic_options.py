@@ -23,6 +23,10 @@ from .plant_params import (
     FORCE_LIMIT_N,
     PHYSICS_SUBSTEPS,
     SOFT_RAIL_LIMIT_M,
+    THETA0,
+    THETA_DOT0,
+    X0,
+    X_DOT0,
 )
 
 __all__ = ["ANALYTIC_OPTIONS", "DuffingOptions", "PendulumOptions", "VdpOptions"]
@@ -40,9 +44,6 @@ def _state2(default: tuple[float, float]) -> Any:
 
 def _disturbance(default: str) -> Any:
     return param(default, "matched disturbance (see below)", kind="disturbance")
-
-
-_ANGLE = {"low": -100.0, "high": 100.0}
 
 
 @dataclass(frozen=True)
@@ -80,10 +81,11 @@ class PendulumOptions(Options):
     """:class:`~ftsmc.envs.analytic.ReducedPendulumPlant`: the paper's Example 2 by default,
     an unlimited rail and no force limit."""
 
-    theta0: float = param(0.5, "pole angle from upright", "rad", **_ANGLE)
-    theta_dot0: float = param(-1.0, "pole rate", "rad/s", **_ANGLE)
-    x0: float = param(0.0, "cart position", "m", **_ANGLE)
-    x_dot0: float = param(0.0, "cart velocity", "m/s", **_ANGLE)
+    # The paper's x(0) = [0.5, -1] for the pole, a centred cart at rest.
+    theta0: float = THETA0.field(default=0.5)
+    theta_dot0: float = THETA_DOT0.field(default=-1.0)
+    x0: float = X0.field()
+    x_dot0: float = X_DOT0.field()
     disturbance: Any = _disturbance("paper-pendulum")
     cart_mass_kg: float = _CART_POLE["cart_mass_kg"].field()
     pole_mass_kg: float = _CART_POLE["pole_mass_kg"].field()

@@ -18,7 +18,7 @@ import math
 from ftsmc.params import Param
 
 __all__ = ["CONTROL_TIMESTEP_S", "DURATION_S", "FORCE_LIMIT_N", "NONFINITE", "PHYSICS_SUBSTEPS",
-           "RATE_LIMIT_N_PER_S", "SOFT_RAIL_LIMIT_M"]
+           "RATE_LIMIT_N_PER_S", "SOFT_RAIL_LIMIT_M", "THETA0", "THETA_DOT0", "X0", "X_DOT0"]
 
 #: The control period [s]: 1 kHz, the rig's and the paper's step.
 #: The rigs of one batch step together, so they share the period and the substeps.
@@ -42,3 +42,13 @@ RATE_LIMIT_N_PER_S = Param("force rate limit of the guard", "N/s", low=0.0, low_
                            default=math.inf)
 NONFINITE = Param("what a NaN/inf command does", kind="choice", options=("raise", "stop"),
                   hardware="passed", default="raise")
+
+# The initial state of a cart-pendulum (a rig starts it hanging or upright: ``initial``).
+_POSITION = {"low": -100.0, "high": 100.0, "hardware": "initial", "default": 0.0}
+# The initial rates reach MuJoCo's divergence check (1e10) on purpose in the tests.
+_RATE = {"low": -1e12, "high": 1e12, "hardware": "neutral", "hardware_value": 0.0,
+         "default": 0.0}
+THETA0 = Param("pole angle from upright", "rad", **_POSITION)
+THETA_DOT0 = Param("pole rate", "rad/s", **_RATE)
+X0 = Param("cart position", "m", **_POSITION)
+X_DOT0 = Param("cart velocity", "m/s", **_RATE)

@@ -43,6 +43,10 @@ from .plant_params import (
     PHYSICS_SUBSTEPS,
     RATE_LIMIT_N_PER_S,
     SOFT_RAIL_LIMIT_M,
+    THETA0,
+    THETA_DOT0,
+    X0,
+    X_DOT0,
 )
 
 __all__ = ["GROUPS", "INTEGRATOR_NAMES", "LIMITS", "RAILS", "DisturbanceOptions",
@@ -276,19 +280,14 @@ class DisturbanceOptions(Options):
         return None if value == 0.0 else (lambda t, c=value: c)
 
 
-_ANGLE = {"low": -100.0, "high": 100.0, "hardware": "initial"}
-# The initial rates reach MuJoCo's divergence check (1e10) on purpose in the tests.
-_RATE = {"low": -1e12, "high": 1e12, "hardware": "neutral", "hardware_value": 0.0}
-
-
 @dataclass(frozen=True)
 class EpisodeOptions(Options):
     """Initial state [rad, rad/s, m, m/s] and duration [s] (``None`` = never ends)."""
 
-    theta0: float = param(0.0, "pole angle from upright", "rad", **_ANGLE)
-    theta_dot0: float = param(0.0, "pole rate", "rad/s", **_RATE)
-    x0: float = param(0.0, "cart position", "m", **_ANGLE)
-    x_dot0: float = param(0.0, "cart velocity", "m/s", **_RATE)
+    theta0: float = THETA0.field()
+    theta_dot0: float = THETA_DOT0.field()
+    x0: float = X0.field()
+    x_dot0: float = X_DOT0.field()
     duration_s: float | None = DURATION_S.field()
 
     @property

@@ -354,7 +354,7 @@ class RigPhysics:
         free."""
         p, o = self.params, self.options
         return (p.total_mass_kg + o.cart_armature_kg,
-                p.pole_mass_kg * p.pole_length_m ** 2 / 3.0 + o.pivot_armature_kgm2,
+                p.pole_inertia_pivot_kgm2 + o.pivot_armature_kgm2,
                 p.pole_mass_kg * p.half_length_m)
 
     def set_state(self, theta: float, theta_dot: float, x: float, x_dot: float) -> None:

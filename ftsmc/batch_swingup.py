@@ -70,7 +70,7 @@ class BatchSwingUp:
         self._M = stack_floats(p.total_mass_kg for p in params)
         self._L = stack_floats(p.half_length_m for p in params)
         self._g = stack_floats(p.gravity_m_s2 for p in params)
-        self._J = stack_floats(p.pole_mass_kg * p.pole_length_m**2 / 3.0 for p in params)
+        self._J = stack_floats(p.pole_inertia_pivot_kgm2 for p in params)
         self._mgl = stack_floats(p.pole_mass_kg * p.gravity_m_s2 * p.half_length_m for p in params)
         self._lam = stack_floats(s.upright_rate_s for s in sups)
         self._stop_gain = stack_floats(0.5 / (p.gravity_m_s2 * math.tan(s.gains.center_max_rad))

@@ -95,6 +95,11 @@ class CartPoleParameters:
         """Distance pivot to the rod's centre of mass, l_p / 2 [m]."""
         return 0.5 * self.pole_length_m
 
+    @property
+    def pole_inertia_pivot_kgm2(self) -> float:
+        """The uniform rod's moment of inertia about the pivot, m_p l_p^2 / 3 [kg m^2]."""
+        return self.pole_mass_kg * self.pole_length_m**2 / 3.0
+
     def cart_acceleration(self, theta, theta_dot, theta_ddot, force_n):
         """Cart acceleration [m/s^2] of the full frictionless cart-pole equations.
 

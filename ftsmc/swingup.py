@@ -217,7 +217,7 @@ class SwingUpSupervisor(Controller):
         p = self.params
         self._m, self._M, self._L, self._g = (p.pole_mass_kg, p.total_mass_kg, p.half_length_m,
                                               p.gravity_m_s2)
-        self._J = p.pole_mass_kg * p.pole_length_m**2 / 3.0
+        self._J = p.pole_inertia_pivot_kgm2
         self._mgl = self._m * self._g * self._L
         a1, b0 = upright_linearisation(p)
         self._a1, self._b0 = a1, b0

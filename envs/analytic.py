@@ -31,9 +31,8 @@ from .interface import (
     command_from_action,
     force_action_spec,
     scalar_observation_spec,
-    validate_timing,
 )
-from .plant_params import CONTROL_TIMESTEP_S, PHYSICS_SUBSTEPS
+from .plant_params import CONTROL_TIMESTEP_S, DURATION_S, PHYSICS_SUBSTEPS
 from .safety import SafetyGuard, stop_cause, stopped_error
 
 # The shared declarations' defaults (ftsmc.envs.plant_params), written once there.
@@ -47,12 +46,6 @@ __all__ = [
 ]
 
 
-def _positive_finite(name: str, value) -> float:
-    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
-        raise ConfigError(name, "0 < value < inf", value)
-    return float(value)
-
-
 class _AnalyticPlant(dm_env.Environment):
     """Common timing, reset and time-step logic; subclasses give the RK4 right-hand side."""
 
@@ -60,10 +53,12 @@ class _AnalyticPlant(dm_env.Environment):
 
     def __init__(self, control_timestep_s: float, physics_substeps: int, duration_s,
                  disturbance, force_limit_n: float, guard: SafetyGuard | None):
-        self._dt, self._substeps, self._h = validate_timing(control_timestep_s, physics_substeps)
-        if duration_s is not None:
-            duration_s = _positive_finite("duration_s", duration_s)
-        self._duration = duration_s
+        # The shared declarations' checks: a plant built from its options passes them again
+        # unchanged; a SecondOrderPlant built directly gets the same sentences.
+        self._dt = CONTROL_TIMESTEP_S.check("control_timestep_s", control_timestep_s)
+        self._substeps = PHYSICS_SUBSTEPS.check("physics_substeps", physics_substeps)
+        self._h = self._dt / self._substeps
+        self._duration = DURATION_S.check("duration_s", duration_s)
         if not (isinstance(force_limit_n, (int, float)) and force_limit_n > 0
                 and not math.isnan(force_limit_n)):
             raise ConfigError("force_limit_n", "force_limit_n > 0 (inf allowed)", force_limit_n)

@@ -13,6 +13,8 @@ with the held command.
 
 from __future__ import annotations
 
+import dataclasses
+import inspect
 import math
 from collections import OrderedDict
 
@@ -22,7 +24,6 @@ import numpy as np
 from ftsmc.disturbances import Disturbance, make_disturbance
 from ftsmc.errors import ConfigError
 from ftsmc.models import DuffingModel, ReducedPendulumModel, VanDerPolModel
-from ftsmc.params import keyword_signature
 
 from .analytic_options import DuffingOptions, PendulumOptions, VdpOptions
 from .interface import (
@@ -290,7 +291,15 @@ class ReducedPendulumPlant(_AnalyticPlant):
         self._diag = {"theta_ddot": dy[1], "x_ddot": dy[3], "force_n": u}
 
 
+def _keyword_signature(options: type) -> inspect.Signature:
+    """``__init__(self, *, <field>=<default>, ...)`` of a plant built from ``options``."""
+    params = [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD)]
+    params += [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default)
+               for f in dataclasses.fields(options)]
+    return inspect.Signature(params)
+
+
 # ``ftsmc.envs.plant_options`` lists each plant's keywords: its options' fields.
 for _plant, _options in ((VanDerPolPlant, VdpOptions), (DuffingPlant, DuffingOptions),
                          (ReducedPendulumPlant, PendulumOptions)):
-    _plant.__init__.__signature__ = keyword_signature(_options)
+    _plant.__init__.__signature__ = _keyword_signature(_options)

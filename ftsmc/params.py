@@ -21,7 +21,6 @@ A field declared with ``dataclasses.field`` and no :class:`Param` is the owner's
 from __future__ import annotations
 
 import dataclasses
-import inspect
 import math
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
@@ -29,8 +28,8 @@ from typing import Any
 
 from . import validation as v
 
-__all__ = ["HARDWARE_POLICIES", "Options", "Param", "defaults_of", "keyword_signature",
-           "names_where", "param", "params_of", "validate"]
+__all__ = ["HARDWARE_POLICIES", "Options", "Param", "defaults_of", "names_where", "param",
+           "params_of", "validate"]
 
 #: What the hardware backend does with a rig option a scenario sets: ``passed`` (same name and
 #: meaning on the rig), ``neutral`` (accepted only at :attr:`Param.hardware_value`, the value
@@ -169,15 +168,6 @@ def names_where(owners: tuple, predicate: Callable[[Param], bool]) -> tuple[str,
     ``predicate``, owner by owner in declaration order."""
     return tuple(name for owner in owners for name, spec in params_of(owner).items()
                  if predicate(spec))
-
-
-def keyword_signature(owner: Any) -> inspect.Signature:
-    """``__init__(self, *, <field>=<default>, ...)`` of a class built from the options
-    dataclass ``owner`` (so :func:`ftsmc.envs.plant_options` lists its fields)."""
-    params = [inspect.Parameter("self", inspect.Parameter.POSITIONAL_OR_KEYWORD)]
-    params += [inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=f.default)
-               for f in dataclasses.fields(owner)]
-    return inspect.Signature(params)
 
 
 def validate(options: Any, prefix: str = "") -> None:

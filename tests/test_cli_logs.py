@@ -80,12 +80,14 @@ def test_view_save_converts_headless(tmp_path):
 
 
 def test_safety_events_and_mode_switches_reach_the_log(tmp_path):
-    """A 12 N force limit makes the swing-up clamp: clamping episodes (not every clamped step)
-    and the catch appear on /events, decoded by the ROS 2 reader."""
+    """A 12 N force limit under a controller that believes 20 N makes the swing-up clamp:
+    clamping episodes (not every clamped step) and the catch appear on /events, decoded by the
+    ROS 2 reader. (Without controller.u_limit the controller takes the plant's 12 N.)"""
     from mcap_ros2.decoder import DecoderFactory
 
     assert main(["run", "swingup", "--duration", "4", "--out", str(tmp_path), "--no-progress",
-                 "--set", "plant_options.force_limit_n=12.0"]) == 0
+                 "--set", "plant_options.force_limit_n=12.0",
+                 "--set", "controller.u_limit=20.0"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     with (tmp_path / "run.mcap").open("rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])

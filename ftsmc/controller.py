@@ -13,7 +13,16 @@ import math
 from abc import ABC, abstractmethod
 from typing import Any, Protocol, runtime_checkable
 
-__all__ = ["CartStateController", "Controller", "ModelBasedController", "saturate", "sgn"]
+from .params import Param
+
+__all__ = ["U_LIMIT", "CartStateController", "Controller", "ModelBasedController", "saturate",
+           "sgn"]
+
+#: A controller's command limit, declared once: the library's check and the scenario key
+#: ``controller.u_limit`` (an explicit limit: a controller that believes another actuator than
+#: the plant's; without one, :func:`ftsmc.factory.make_controller` takes the plant's).
+U_LIMIT = Param("command magnitude limit (N for the cart-pole)", low=0.0, low_open=True,
+                high=1e6, allow_inf=True, default=math.inf)
 
 
 def sgn(v: float) -> float:
@@ -46,7 +55,7 @@ class Controller(ABC):
         from .validation import positive
 
         self.dt = positive("controller.dt", dt)  # [s]
-        self.u_limit = positive("controller.u_limit", u_limit, allow_inf=True)
+        self.u_limit = U_LIMIT.check("controller.u_limit", u_limit)
         self.saturated = False
 
     @abstractmethod

@@ -160,3 +160,32 @@ def test_a_new_options_class_is_declared_and_validated_by_its_fields():
     with pytest.raises(ConfigError, match="probe.mode must satisfy one of 'a', 'b', got 'c'"):
         Probe(mode="c")
     assert params_of(Probe)["gain"].unit == "1/s"
+
+
+@pytest.mark.parametrize("bad", [-1.0, 0.0, 2e6, "big", math.nan])
+def test_a_controller_limit_is_refused_alike_by_the_library_and_the_cli(bad):
+    from ftsmc.factory import make_controller
+    from ftsmc.models import ReducedPendulumModel
+
+    rig = ftsmc.envs.make("mujoco")
+    library = _error(lambda: make_controller("remark3", ReducedPendulumModel(), rig,
+                                             u_limit=bad))
+    cli = _error(lambda: build(apply_overrides(load_scenario("balance"),
+                                               [f"controller.u_limit={_toml(bad)}"])))
+    assert library.parameter == "controller.u_limit" and str(cli) == str(library)
+
+
+def test_an_explicit_controller_limit_is_the_one_mismatch_a_user_can_ask_for():
+    # Without u_limit the controller takes the plant's limit; with one, it keeps it (a
+    # controller that believes another actuator, as the robustness sweeps' "keeps 20 N").
+    follows = build(apply_overrides(load_scenario("swingup"),
+                                    ["plant_options.force_limit_n=16.0"]))
+    keeps = build(apply_overrides(load_scenario("swingup"),
+                                  ["plant_options.force_limit_n=16.0", "controller.u_limit=20.0"]))
+    assert follows.controller.u_limit == follows.controller.law.u_limit == 16.0
+    assert keeps.controller.u_limit == keeps.controller.law.u_limit == 20.0
+    assert follows.env.guard.force_limit_n == keeps.env.guard.force_limit_n == 16.0
+    assert follows.controller.dt == follows.env.control_timestep() == 1e-3
+    with pytest.raises(ConfigError, match=r"^controller.u_limit must satisfy a finite force "
+                       r"limit \[N\] for 'supervisor' \(default: the plant's force_limit_n\)"):
+        build(apply_overrides(load_scenario("swingup"), ["plant_options.force_limit_n=inf"]))

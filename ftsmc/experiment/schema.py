@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ftsmc import validation as v
+from ftsmc.controller import U_LIMIT
 from ftsmc.disturbances import DISTURBANCES
 from ftsmc.envs import PLANTS
 from ftsmc.envs.analytic_options import ANALYTIC_OPTIONS
@@ -240,7 +241,7 @@ def _supervisor_fields() -> dict[str, Field]:
 
 CONTROLLER: dict[str, Field] = {
     "law": _choice("controller (ftsmc list)", CONTROLLERS),
-    "u_limit": _pos("command magnitude limit (N for the cart-pole)", "", 1e6, allow_inf=True),
+    "u_limit": Field.of(U_LIMIT),  # the controllers' own declaration
     "inner": _choice("law inside the supervisor: an FTSMC law, or lqr (the LQR baseline)",
                      (*LAWS, "lqr")),
     "sdot_source": _choice("where s' comes from (paper note 10)", SDOT_SOURCES),

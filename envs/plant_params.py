@@ -18,7 +18,8 @@ import math
 from ftsmc.params import Param
 
 __all__ = ["CONTROL_TIMESTEP_S", "DURATION_S", "FORCE_LIMIT_N", "NONFINITE", "PHYSICS_SUBSTEPS",
-           "RATE_LIMIT_N_PER_S", "SOFT_RAIL_LIMIT_M", "THETA0", "THETA_DOT0", "X0", "X_DOT0"]
+           "RATE_LIMIT_N_PER_S", "SOFT_RAIL_LIMIT_M", "THETA0", "THETA_DOT0", "VELOCITY_CUTOFF_HZ",
+           "X0", "X_DOT0"]
 
 #: The control period [s]: 1 kHz, the rig's and the paper's step.
 #: The rigs of one batch step together, so they share the period and the substeps.
@@ -52,3 +53,8 @@ THETA0 = Param("pole angle from upright", "rad", **_POSITION)
 THETA_DOT0 = Param("pole rate", "rad/s", **_RATE)
 X0 = Param("cart position", "m", **_POSITION)
 X_DOT0 = Param("cart velocity", "m/s", **_RATE)
+
+#: The velocity-from-counts filter of the rig's sensors and the hardware adapter's estimator
+#: (``None``: no filter).
+VELOCITY_CUTOFF_HZ = Param("velocity filter cutoff", "Hz", low=0.1, high=1e4, optional=True,
+                           imperfection=True, hardware="passed", default=50.0)

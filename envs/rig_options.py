@@ -45,6 +45,7 @@ from .plant_params import (
     SOFT_RAIL_LIMIT_M,
     THETA0,
     THETA_DOT0,
+    VELOCITY_CUTOFF_HZ,
     X0,
     X_DOT0,
 )
@@ -213,9 +214,7 @@ class SensorOptions(Options):
     velocity_from_counts: bool = param(
         False, "velocities differentiated from the counts", kind="boolean", imperfection=True,
         hardware="neutral", hardware_value=True)
-    velocity_cutoff_hz: float | None = param(
-        50.0, "velocity filter cutoff", "Hz", low=0.1, high=1e4, optional=True,
-        imperfection=True, hardware="passed")
+    velocity_cutoff_hz: float | None = VELOCITY_CUTOFF_HZ.field()
     theta_noise_std_rad: float = _nonneg(0.0, "pole angle noise std", "rad", 1.0,
                                          **_NEUTRAL_ZERO)
     theta_dot_noise_std_rad_s: float = _nonneg(0.0, "pole rate noise std", "rad/s", 10.0,

@@ -1,9 +1,12 @@
 """The hardware adapter's options: one frozen, validated dataclass, :class:`HardwareOptions`.
 
 Every field is a keyword of :class:`~ftsmc.envs.hardware.HardwareCartPendulum` (and so a
-``plant_options`` key of a ``plant = "hardware"`` scenario); :meth:`HardwareOptions.__post_init__`
-checks each one with :mod:`ftsmc.validation` (a :class:`ftsmc.errors.ConfigError` names the
-option, the constraint and the value) before any port is opened.
+``plant_options`` key of a ``plant = "hardware"`` scenario). Fields with fixed bounds are
+declared with :func:`ftsmc.params.param` (those it shares with the MuJoCo rig, the period, the
+horizon, the guard and the velocity filter, are :mod:`ftsmc.envs.plant_params`' declarations)
+and checked by :func:`ftsmc.params.validate`; :meth:`HardwareOptions.__post_init__` then checks
+what depends on the period or the calibration. A :class:`ftsmc.errors.ConfigError` names the
+option, the constraint and the value, before any port is opened.
 
 Default time-outs (``docs/hardware.md``, "Time-outs"): the device watchdog stops the motor when
 commands stop for ``watchdog_timeout_s`` (100 ms). A Franka arm stops after 20 missed 1 ms
@@ -40,9 +43,9 @@ from dataclasses import dataclass, field, fields
 
 from ftsmc import validation as v
 from ftsmc.errors import ConfigError
+from ftsmc.params import param, validate
 
 from .. import plant_params as shared
-from ..interface import validate_timing
 from .calibration import Calibration
 from .protocol import CONTROL_PERIOD_US_MAX, CONTROL_PERIOD_US_MIN, WATCHDOG_TIMEOUT_US_MAX
 from .transport import DEFAULT_BAUDRATE
@@ -81,6 +84,10 @@ def auto_realtime_priority() -> int:
     return value
 
 
+def _positive(default: float, doc: str, unit: str, high: float = math.inf) -> float:
+    return param(default, doc, unit, low=0.0, low_open=True, high=high)
+
+
 @dataclass(frozen=True)
 class HardwareOptions:
     """The options of :class:`~ftsmc.envs.hardware.HardwareCartPendulum` (documented there),
@@ -96,38 +103,48 @@ class HardwareOptions:
     calibration_given: bool = True
     arm: bool = False
     # The options a rig shares with the MuJoCo rig: one declaration (ftsmc.envs.plant_params).
-    force_limit_n: float = shared.FORCE_LIMIT_N.default
-    soft_rail_limit_m: float | None = shared.SOFT_RAIL_LIMIT_M.default
-    rate_limit_n_per_s: float = shared.RATE_LIMIT_N_PER_S.default
-    nonfinite: str = shared.NONFINITE.default
-    control_timestep_s: float = shared.CONTROL_TIMESTEP_S.default
-    duration_s: float | None = shared.DURATION_S.default
-    initial: str = "hanging"
-    velocity_cutoff_hz: float | None = 50.0
-    watchdog_timeout_s: float = DEFAULT_WATCHDOG_TIMEOUT_S
-    link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S
-    late_threshold_s: float | None = None
-    handshake_timeout_s: float = 0.25  # the link time-out: a slower answer is a lost link
-    handshake_retries: int = 5
-    reset_timeout_s: float = 120.0
-    homing_force_limit_n: float = 5.0
-    home_tolerance_m: float = 0.005
-    rest_angle_rad: float = 0.01
-    rest_hold_s: float = 1.5
-    upright_tolerance_rad: float = 0.15
-    hanging_tolerance_rad: float = 0.1
-    max_pole_rate_rad_s: float = 60.0
-    max_cart_speed_m_s: float = 5.0
-    stuck_window_s: float = 0.25
-    stuck_force_n: float = 4.0
-    stuck_balance_s: float = 1.5
-    stuck_cart_speed_change_m_s: float = 0.3
-    baudrate: int = DEFAULT_BAUDRATE
-    handle_signals: bool = True
+    force_limit_n: float = shared.FORCE_LIMIT_N.field()
+    soft_rail_limit_m: float | None = shared.SOFT_RAIL_LIMIT_M.field()
+    rate_limit_n_per_s: float = shared.RATE_LIMIT_N_PER_S.field()
+    nonfinite: str = shared.NONFINITE.field()
+    control_timestep_s: float = shared.CONTROL_TIMESTEP_S.field()
+    duration_s: float | None = shared.DURATION_S.field()
+    initial: str = param("hanging", "what reset() waits for", kind="choice",
+                         options=INITIAL_STATES)
+    velocity_cutoff_hz: float | None = shared.VELOCITY_CUTOFF_HZ.field()
+    watchdog_timeout_s: float = DEFAULT_WATCHDOG_TIMEOUT_S  # bounds depend on the period
+    link_timeout_s: float = _positive(DEFAULT_LINK_TIMEOUT_S, "host-side link time-out", "s",
+                                      high=10.0)
+    late_threshold_s: float | None = None  # at most one period
+    # The link time-out: a slower answer is a lost link.
+    handshake_timeout_s: float = _positive(0.25, "wait for DEVICE_INFO per HELLO", "s",
+                                           high=10.0)
+    handshake_retries: int = param(5, "HELLOs before the handshake fails", kind="integer",
+                                   low=1)
+    reset_timeout_s: float = _positive(120.0, "longest reset()", "s")
+    homing_force_limit_n: float = 5.0  # at most force_limit_n
+    home_tolerance_m: float = _positive(0.005, "centred: cart within this band", "m")
+    rest_angle_rad: float = _positive(0.01, "at rest: pole within this band", "rad")
+    rest_hold_s: float = param(1.5, "at rest this long", "s", low=0.0)
+    upright_tolerance_rad: float = _positive(0.15, "accepted upright start", "rad",
+                                             high=math.pi / 2)
+    hanging_tolerance_rad: float = _positive(0.1, "accepted hanging start", "rad",
+                                             high=math.pi / 2)
+    max_pole_rate_rad_s: float = _positive(60.0, "encoder plausibility: pole rate", "rad/s")
+    max_cart_speed_m_s: float = _positive(5.0, "encoder plausibility: cart speed", "m/s")
+    stuck_window_s: float = _positive(0.25, "stuck-encoder window", "s")
+    stuck_force_n: float = _positive(4.0, "stuck-encoder force", "N")
+    stuck_balance_s: float = _positive(1.5, "stuck cart encoder while balancing", "s")
+    stuck_cart_speed_change_m_s: float = _positive(0.3, "stuck pole encoder: cart speed change",
+                                                   "m/s")
+    baudrate: int = param(DEFAULT_BAUDRATE, "UART rate", "bit/s", kind="integer", low=1)
+    handle_signals: bool = param(True, "SIGTERM guard while connected", kind="boolean")
     realtime_priority: int | str | None = "auto"
-    deadline_missed_max: int | None = None
-    deadline_late_max_fraction: float = 0.10
-    deadline_window_s: float = 1.0
+    deadline_missed_max: int | None = param(None, "missed cycles in a row that end the run",
+                                            kind="integer", low=1, optional=True)
+    deadline_late_max_fraction: float = param(0.10, "late share of a window that ends the run",
+                                              low=0.0, low_open=True, high=1.0)
+    deadline_window_s: float = 1.0  # at least ten periods
     dt: float = field(init=False)
 
     def __post_init__(self):
@@ -141,31 +158,19 @@ class HardwareOptions:
         if self.arm and self.calibration.device_id is None:
             raise ConfigError("calibration.device.id", "given when arm=True (an armed run drives "
                               "only the rig whose DEVICE_INFO device_id it names)", None)
+        validate(self)  # every declared field; then what depends on the period or calibration
         self._check_timing()
         self._check_limits()
-        v.choice("initial", self.initial, INITIAL_STATES)
-        if self.velocity_cutoff_hz is not None:
-            v.positive("velocity_cutoff_hz", self.velocity_cutoff_hz)
         self._check_timeouts()
-        self._check_homing()
-        for name in ("max_pole_rate_rad_s", "max_cart_speed_m_s", "stuck_window_s",
-                     "stuck_force_n", "stuck_cart_speed_change_m_s", "stuck_balance_s"):
-            v.positive(name, getattr(self, name))
-        v.integer("baudrate", self.baudrate, low=1)
-        v.boolean("handle_signals", self.handle_signals)
+        v.positive("homing_force_limit_n", self.homing_force_limit_n, high=self.force_limit_n)
         if not (self.realtime_priority is None or self.realtime_priority == "auto" or
                 (type(self.realtime_priority) is int and 0 <= self.realtime_priority <= 99)):
             raise ConfigError("realtime_priority", "'auto', None or 0 (off), or an integer "
                               "SCHED_FIFO priority 1-99", self.realtime_priority)
-        self._check_deadline()
+        v.real("deadline_window_s", self.deadline_window_s, low=10 * self.dt, high=3600.0)
 
     def _check_timing(self) -> None:
-        # The shared declarations first (the MuJoCo rig's very messages), then the device's.
-        for name in ("control_timestep_s", "duration_s", "force_limit_n", "soft_rail_limit_m",
-                     "rate_limit_n_per_s", "nonfinite"):
-            declared = getattr(shared, name.upper())
-            object.__setattr__(self, name, declared.check(name, getattr(self, name)))
-        dt, _, _ = validate_timing(self.control_timestep_s, 1)
+        dt = self.control_timestep_s
         period_us = round(dt * 1e6)
         if not (CONTROL_PERIOD_US_MIN <= period_us <= CONTROL_PERIOD_US_MAX
                 and abs(period_us - dt * 1e6) < 1e-6):
@@ -173,44 +178,19 @@ class HardwareOptions:
                               f"[{CONTROL_PERIOD_US_MIN}, {CONTROL_PERIOD_US_MAX}] us (the "
                               "device's tick)", self.control_timestep_s)
         object.__setattr__(self, "dt", dt)
-        if self.duration_s is not None:
-            v.positive("duration_s", self.duration_s)
 
     def _check_limits(self) -> None:
         cal = self.calibration
         v.positive("force_limit_n", self.force_limit_n, high=cal.max_force_n)
-        if self.soft_rail_limit_m is not None:
-            v.positive("soft_rail_limit_m", self.soft_rail_limit_m)
         if not self.soft_rail_m < cal.end_stop_m:
             raise ConfigError("soft_rail_limit_m", f"soft_rail_limit_m < calibration limits."
                               f"end_stop_m = {cal.end_stop_m:g} m", self.soft_rail_m)
-        v.positive("rate_limit_n_per_s", self.rate_limit_n_per_s, allow_inf=True)
-        v.choice("nonfinite", self.nonfinite, ("raise", "stop"))
 
     def _check_timeouts(self) -> None:
         v.real("watchdog_timeout_s", self.watchdog_timeout_s, low=2 * self.dt,
                high=WATCHDOG_TIMEOUT_US_MAX * 1e-6)
-        v.positive("link_timeout_s", self.link_timeout_s, high=10.0)
         if self.late_threshold_s is not None:
             v.positive("late_threshold_s", self.late_threshold_s, high=self.dt)
-        v.positive("handshake_timeout_s", self.handshake_timeout_s, high=10.0)
-        v.integer("handshake_retries", self.handshake_retries, low=1)
-        v.positive("reset_timeout_s", self.reset_timeout_s)
-
-    def _check_deadline(self) -> None:
-        if self.deadline_missed_max is not None:
-            v.integer("deadline_missed_max", self.deadline_missed_max, low=1)
-        v.real("deadline_late_max_fraction", self.deadline_late_max_fraction, low=0.0,
-               high=1.0, low_open=True)
-        v.real("deadline_window_s", self.deadline_window_s, low=10 * self.dt, high=3600.0)
-
-    def _check_homing(self) -> None:
-        v.positive("homing_force_limit_n", self.homing_force_limit_n, high=self.force_limit_n)
-        v.positive("home_tolerance_m", self.home_tolerance_m)
-        v.positive("rest_angle_rad", self.rest_angle_rad)
-        v.nonnegative("rest_hold_s", self.rest_hold_s)
-        v.positive("upright_tolerance_rad", self.upright_tolerance_rad, high=math.pi / 2)
-        v.positive("hanging_tolerance_rad", self.hanging_tolerance_rad, high=math.pi / 2)
 
     # -- derived ---------------------------------------------------------------------------------
 

@@ -1,4 +1,4 @@
-"""Declare each parameter once: :class:`Param`, the field helper :func:`param` and the base
+"""Declare each parameter once: :class:`Param`, the field factory :func:`param` and the base
 class :class:`Options` of every frozen options dataclass.
 
 A parameter is a typed field of its owner's frozen dataclass whose ``metadata["param"]`` is a

@@ -226,7 +226,7 @@ def test_the_lock_of_a_killed_run_is_taken_over_and_removed(tmp_path):
     assert LOCK_FILE not in {p.name for p in tmp_path.iterdir()}
     # The folder's lock is the file its path names, whoever removed an earlier one.
     with OutputFolder(tmp_path / "again") as folder:
-        assert os.path.samestat(os.fstat(folder._fd), os.stat(tmp_path / "again" / LOCK_FILE))
+        assert os.path.samestat(os.fstat(folder.lock_fd), os.stat(tmp_path / "again" / LOCK_FILE))
     assert not (tmp_path / "again" / LOCK_FILE).exists()
 
 

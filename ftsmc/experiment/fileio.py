@@ -8,8 +8,9 @@ from pathlib import Path
 from typing import Any
 
 from ftsmc.errors import ConfigError
+from ftsmc.io.output_paths import check_input_file
 
-__all__ = ["from_json_number", "jsonable", "read_toml"]
+__all__ = ["from_json_number", "jsonable", "parse_toml", "read_toml"]
 
 
 def jsonable(obj: Any) -> Any:
@@ -42,8 +43,10 @@ def read_toml(path: str | Path, what: str) -> dict:
     """Parse the TOML file ``path``; a missing or malformed file is a :class:`ConfigError` that
     names ``what`` (e.g. ``"sweep spec"``)."""
     path = Path(path)
+    # A FIFO or a device would block the read forever, a folder cannot be read: refused first.
+    check_input_file(path, what, "TOML file")
     try:
-        return tomllib.loads(path.read_text())
+        return parse_toml(path.read_text())
     except FileNotFoundError:
         raise ConfigError(what, "an existing TOML file", str(path)) from None
     except IsADirectoryError:
@@ -54,3 +57,14 @@ def read_toml(path: str | Path, what: str) -> dict:
         raise ConfigError(what, f"a readable TOML file ({exc.strerror})", str(path)) from None
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"{what} {path}", "valid TOML", str(exc)) from None
+
+
+def parse_toml(text: str) -> dict:
+    """``tomllib.loads(text)``; arrays or inline tables nested deeper than Python's stack
+    allows (tomllib recurses once per level) are a :class:`tomllib.TOMLDecodeError`, not a
+    RecursionError."""
+    try:
+        return tomllib.loads(text)
+    except RecursionError:
+        raise tomllib.TOMLDecodeError("arrays or inline tables nested too deeply for the "
+                                      "parser") from None

@@ -35,7 +35,7 @@ import ftsmc.envs
 from ftsmc.controller import Controller
 from ftsmc.envs.interface import CartPolePlant
 from ftsmc.errors import ConfigError
-from ftsmc.experiment.fileio import read_toml
+from ftsmc.experiment.fileio import parse_toml, read_toml
 from ftsmc.experiment.schema import SCENARIO, check_scenario
 from ftsmc.factory import make_controller
 from ftsmc.gains import FTSMCGains, paper_gains
@@ -203,7 +203,8 @@ def load_scenario(name_or_path: str) -> dict:
     else:
         config = data
     # The file's stem names the run (its output folder) unless the file says otherwise.
-    config.setdefault("name", "".join(c if c.isalnum() or c in "._-" else "_"
+    # ASCII only: the schema's name is one portable path component (caf\u00e9.toml runs as caf_).
+    config.setdefault("name", "".join(c if (c.isascii() and c.isalnum()) or c in "._-" else "_"
                                       for c in path.stem).lstrip(".") or "scenario")
     _check_keys(config, str(path))
     return config
@@ -314,6 +315,6 @@ def _merge(dst: dict, src: dict) -> None:
 
 def _parse_value(raw: str):
     try:
-        return tomllib.loads(f"v = {raw}")["v"]
+        return parse_toml(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         return raw

@@ -13,9 +13,10 @@ computed as they pass (``keep_rows=False``).
 from __future__ import annotations
 
 import contextlib
-import fcntl
 import json
 import os
+import shutil
+import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,14 @@ from ftsmc.errors import ConfigError, stop_error
 from ftsmc.experiment import runner, scenarios
 from ftsmc.experiment.fileio import jsonable
 from ftsmc.experiment.schema import check_scenario
+from ftsmc.io.output_paths import (
+    FolderLock,
+    check_input_file,
+    check_output_file,
+    created_folders,
+    remove_created,
+    write_text_atomic,
+)
 
 __all__ = ["OUTPUT_FILES", "OutputFolder", "RunRequest", "SessionOutcome", "run_session"]
 
@@ -84,6 +93,11 @@ def resolve_config(request: RunRequest) -> dict:
         if not request.port:
             raise ConfigError("--port", "a serial port path with --backend hardware",
                               request.port)
+        if "://" not in request.port and not os.path.exists(request.port):
+            # pyserial's URLs (socket://, rfc2217://) name no file; a path must exist.
+            raise ConfigError("--port", "an existing serial port (no such file)", request.port)
+        if request.calibration:
+            check_input_file(request.calibration, "--calibration", "calibration TOML file")
         from ftsmc.experiment.hardware_backend import hardware_scenario, session_options
 
         session = session_options(request.watchdog_timeout_s, request.link_timeout_s,
@@ -108,60 +122,51 @@ def link_flags(request: RunRequest) -> dict[str, Any]:
 
 
 class OutputFolder:
-    """Exclusive use of a run's output folder.
+    """Exclusive use of a run's output folder, whose old results survive a failed new run.
 
-    The folder is created if needed; a path that exists and is not a folder is refused. An
-    exclusive ``flock`` on :data:`LOCK_FILE` keeps a second run out while this one writes (the
-    second fails at once with a :class:`~ftsmc.errors.ConfigError`). A folder that already holds
-    files is refused unless ``overwrite``; then the files of :data:`OUTPUT_FILES` are removed
-    first, so no stale result sits beside the new one. The lock file is removed, still locked,
-    when the run ends, so a finished folder holds only the run's files; a run that locked a
-    file another run has since removed sees that the path no longer names it and locks afresh
-    (the usual lock-then-check of ``flock`` lock files), so two runs never both hold the
-    folder. Only a killed run leaves the lock file behind (empty; the next run takes it).
+    The folder is created if needed (and removed again, with every parent made for it, when the
+    run is refused: nothing is left by a run that never ran); a path that exists and is not a
+    folder is refused. An exclusive lock (:class:`~ftsmc.io.output_paths.FolderLock` on
+    :data:`LOCK_FILE`) keeps a second run out while this one writes; it is removed when the
+    run ends, so a finished folder holds only the run's files. A folder that already holds
+    files is refused unless ``overwrite``; then the new run writes into a fresh hidden folder
+    beside the old files (:attr:`write_to`), and :meth:`commit` moves its files over the old
+    ones only once they are all written. A run refused on the way (a bad value only the build
+    sees, a full disk) leaves the old ``run.mcap`` and ``summary.json`` as they were.
     """
+
+    #: Prefix of the hidden folder an ``--overwrite`` run writes into until it commits.
+    STAGING_PREFIX = ".ftsmc-new-"
 
     def __init__(self, path: Path, overwrite: bool = False):
         self.path = Path(path)
         self.overwrite = overwrite
-        self._fd: int | None = None
+        self.write_to = self.path
+        self._lock: FolderLock | None = None
+        self._made: list[Path] = []
+
+    @property
+    def lock_fd(self) -> int | None:
+        """The descriptor holding the folder's lock (None once released)."""
+        return None if self._lock is None else self._lock.fd
 
     def __enter__(self) -> OutputFolder:
         path = self.path
         if path.exists() and not path.is_dir():
             raise ConfigError("--out", "a folder (this path is a file)", str(path))
-        self._fd = self._lock(path)
+        self._made = created_folders(path)
         try:
+            path.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise ConfigError("--out", f"a folder this user can write ({exc.strerror})",
+                              str(path)) from None
+        try:
+            self._lock = FolderLock(path, LOCK_FILE).acquire()
             self._claim()
-        except BaseException:
-            self.__exit__(None, None, None)
+        except BaseException as exc:
+            self.__exit__(type(exc), exc, None)
             raise
         return self
-
-    @staticmethod
-    def _lock(path: Path) -> int:
-        """An exclusive lock on ``path / LOCK_FILE``, the file that path names now."""
-        lock = path / LOCK_FILE
-        while True:
-            try:
-                path.mkdir(parents=True, exist_ok=True)
-                fd = os.open(lock, os.O_RDWR | os.O_CREAT, 0o666)  # the user's umask applies
-            except OSError as exc:
-                raise ConfigError("--out", f"a folder this user can write ({exc.strerror})",
-                                  str(path)) from None
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except BlockingIOError:
-                os.close(fd)
-                raise ConfigError("--out", "a folder no other run is writing to (another ftsmc "
-                                  "run holds it)", str(path)) from None
-            try:
-                same = os.path.samestat(os.fstat(fd), os.stat(lock))
-            except FileNotFoundError:  # the run that held it removed it as it ended
-                same = False
-            if same:
-                return fd
-            os.close(fd)
 
     def _claim(self) -> None:
         present = sorted(p.name for p in self.path.iterdir() if p.name != LOCK_FILE)
@@ -169,25 +174,44 @@ class OutputFolder:
             raise ConfigError("--out", f"an empty folder, or --overwrite (it holds "
                               f"{', '.join(present[:3])}{', ...' if len(present) > 3 else ''})",
                               str(self.path))
-        for name in OUTPUT_FILES:
-            with contextlib.suppress(FileNotFoundError):
-                (self.path / name).unlink()
+        if not present:
+            return
+        for name in present:  # what a killed --overwrite run left: never committed
+            if name.startswith(self.STAGING_PREFIX):
+                shutil.rmtree(self.path / name, ignore_errors=True)
+        self.write_to = Path(tempfile.mkdtemp(dir=self.path, prefix=self.STAGING_PREFIX))
 
-    def __exit__(self, *exc) -> None:
-        if self._fd is not None:
-            with contextlib.suppress(FileNotFoundError):
-                (self.path / LOCK_FILE).unlink()  # while still holding it
-            os.close(self._fd)  # releases the lock
-            self._fd = None
+    def commit(self) -> None:
+        """Move the new run's files over the old ones (a file the new run did not write, as
+        ``run.mcap`` of a ``--no-log`` run, is removed: nothing stale stays beside it)."""
+        if self.write_to == self.path:
+            return
+        for name in OUTPUT_FILES:
+            new, old = self.write_to / name, self.path / name
+            if new.exists():
+                os.replace(new, old)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    old.unlink()
+        shutil.rmtree(self.write_to, ignore_errors=True)
+        self.write_to = self.path
+
+    def __exit__(self, exc_type=None, exc=None, tb=None) -> None:
+        if self.write_to != self.path:  # not committed: the old results stay as they were
+            shutil.rmtree(self.write_to, ignore_errors=True)
+            self.write_to = self.path
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
+        if exc_type is not None:
+            remove_created(self._made)  # a refused run leaves no folder behind (only empty ones go)
 
     def write_json(self, name: str, value: Any) -> Path:
-        """Write ``value`` as strict JSON (non-finite numbers as ``null``) to ``name``, through
-        a temporary file and a rename, so a reader never sees half a file."""
-        target = self.path / name
-        tmp = target.with_name(f".{name}.tmp")
-        tmp.write_text(json.dumps(jsonable(value), indent=2, allow_nan=False) + "\n")
-        os.replace(tmp, target)
-        return target
+        """Write ``value`` as strict JSON (non-finite numbers as ``null``) to ``name`` (in
+        :attr:`write_to`), through a temporary file and a rename, so a reader never sees half
+        a file."""
+        text = json.dumps(jsonable(value), indent=2, allow_nan=False) + "\n"
+        return write_text_atomic(self.write_to / name, text, name)
 
 
 def _default_out(name: str) -> Path:
@@ -243,6 +267,7 @@ def run_session(request: RunRequest, *,
     checked = check_scenario(config)
     name = checked.get("name", "scenario")
     out = Path(request.out) if request.out else _default_out(name)
+    _check_viewer_outputs(request, out)
     # The folder first: a busy or non-empty one is refused before a rig is even connected.
     with OutputFolder(out, overwrite=request.overwrite) as folder:
         built = scenarios.build(config, duration_s=request.duration_s, seed=request.seed)
@@ -252,8 +277,8 @@ def run_session(request: RunRequest, *,
             with built.env:
                 if on_built is not None:
                     on_built(built, out)
-                result, log_path = _run_with_sinks(request, built, config, out, run_info,
-                                                   handle_sigterm)
+                result, _ = _run_with_sinks(request, built, config, folder.write_to,
+                                            run_info, handle_sigterm)
         except BaseException as exc:
             # A lost link, a device fault, Ctrl-C, SIGTERM: the runner attached what it
             # scored; the stop gets its summary.json like any other.
@@ -261,12 +286,14 @@ def run_session(request: RunRequest, *,
             if stopped is None:
                 raise
             summary = _judged_summary(built, config, checked, stopped)
-            _write_outputs(folder, summary, config)
+            # A writer that failed (a full disk) left no whole run: the old one stays.
+            _write_outputs(folder, summary, config,
+                           commit=not isinstance(exc, OSError) and "log_error" not in summary)
             exc.outcome = SessionOutcome(built.name, out, summary, config,  # type: ignore
                                          log_path, stopped.events)
             raise
         summary = _judged_summary(built, config, checked, result)
-        _write_outputs(folder, summary, config)
+        _write_outputs(folder, summary, config, commit="log_error" not in summary)
     outcome = SessionOutcome(built.name, out, summary, config, log_path, result.events)
     reason = result.stop_reason
     if reason is None or reason == "duration reached":
@@ -278,9 +305,25 @@ def run_session(request: RunRequest, *,
     return outcome
 
 
-def _write_outputs(folder: OutputFolder, summary: dict, config: dict) -> None:
+def _check_viewer_outputs(request: RunRequest, out: Path) -> None:
+    """A ``--rerun-save`` recording that would land on the run's own files or its scenario
+    file is refused before anything runs (it would have turned the log into a recording)."""
+    if not request.rerun_save:
+        return
+    scenario = Path(request.scenario)
+    others = [(f"the run's {name}", out / name) for name in OUTPUT_FILES]
+    if scenario.suffix == ".toml" or scenario.exists():
+        others.append(("the scenario file", scenario))
+    check_output_file(request.rerun_save, "--rerun-save", others)
+
+
+def _write_outputs(folder: OutputFolder, summary: dict, config: dict, commit: bool) -> None:
+    """The run's record, then (``--overwrite``) the old one replaced by the new one when it is
+    whole (``commit``; else the new files are dropped on exit and the old ones stay)."""
     folder.write_json("summary.json", summary)
     folder.write_json("scenario.json", config)
+    if commit:
+        folder.commit()
 
 
 def _judged_summary(built, config: dict, checked: dict, result) -> dict:

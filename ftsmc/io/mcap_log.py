@@ -517,7 +517,7 @@ class McapSink:
     def _compact(self, target_bytes: int = COMPACT_CHUNK_BYTES) -> None:
         """Rewrite the finished log with its chunks merged into chunks of about
         ``target_bytes`` uncompressed (class docstring, ``compact``)."""
-        from .mcap_recover import atomic_output  # noqa: PLC0415
+        from .output_paths import atomic_output  # noqa: PLC0415
 
         chunks, others = self._chunk_indexes, self._written
         self._written = []

@@ -10,9 +10,7 @@ one file system); IN == OUT is refused before anything is opened for writing.
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +19,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from ftsmc.errors import ConfigError
 
 from .mcap_scan import PROFILE, Damage, Scan, scan
+from .output_paths import atomic_output, check_output_file, same_file
 
 __all__ = ["Recovery", "atomic_output", "recover"]
 
@@ -59,54 +58,6 @@ class Recovery:
         return out
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    if a.resolve() == b.resolve():
-        return True
-    try:
-        return os.path.samefile(a, b)  # hard links, bind mounts
-    except OSError:
-        return False
-
-
-def _umask() -> int:
-    """The process's umask, read without changing it where Linux says it (``/proc``)."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass
-    mask = os.umask(0o022)  # elsewhere: set and restore, as the standard library does
-    os.umask(mask)
-    return mask
-
-
-@contextlib.contextmanager
-def atomic_output(path: str | os.PathLike, name: str = "OUT"):
-    """Open a temporary file next to ``path`` for binary writing; rename it over ``path``
-    when the block ends normally, delete it otherwise (``path`` is then untouched). The file
-    gets the user's umask, as a plain ``open`` would give it (0644 under umask 022)."""
-    out = Path(path)
-    if out.is_dir():
-        raise ConfigError(name, "a file path, not a folder", str(out))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".partial")
-    try:
-        # mkstemp makes the file private (0600); the output gets the mode a plain open()
-        # would give it, from the user's umask (0644 under the usual 022).
-        os.fchmod(fd, 0o666 & ~_umask())
-        with os.fdopen(fd, "wb") as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
-
-
 def recover(in_path: str | os.PathLike, out_path: str | os.PathLike) -> Recovery:
     """Rewrite a truncated, unfinished or damaged MCAP file as a valid, indexed one.
 
@@ -119,9 +70,10 @@ def recover(in_path: str | os.PathLike, out_path: str | os.PathLike) -> Recovery
         or not an MCAP file. OUT is left as it was in every case.
     """
     src, dst = Path(in_path), Path(out_path)
-    if _same_file(src, dst):
+    if same_file(src, dst):
         raise ConfigError("OUT", "a different file than IN (recover never overwrites its "
                           "input)", str(dst))
+    check_output_file(dst, "OUT")  # before the scan: a FIFO or a link is refused at once
     s = scan(src, "IN")
     with atomic_output(dst) as f:
         kept = _write(s, f)

@@ -9,8 +9,10 @@ portraits, force arrow), computed from the log's ``/controller`` messages.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -19,6 +21,7 @@ from mcap.reader import make_reader
 
 from .blueprint import TIMELINE, build_blueprint
 from .cdr import joint_state_layout
+from .output_paths import check_output_file, created_folders, remove_created, user_umask
 from .rerun_api import check_rerun_api
 from .rerun_live import APPLICATION_ID, FORCE_ARROW_M_PER_N, _timestamps, spawn_viewer
 from .topics import (
@@ -174,6 +177,8 @@ def view(
 
     check_rerun_api()
     mcap_path = Path(mcap_path)
+    if save is not None:  # before the log is read: a bad output is refused at once
+        save = check_output_file(save, "--save", [("FILE", mcap_path)])
     checked = info(mcap_path)  # ConfigError unless it is an MCAP log
     if not checked["complete"]:
         raise ConfigError("FILE", "a complete MCAP log (ftsmc log recover FILE FIXED.mcap "
@@ -186,16 +191,34 @@ def view(
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"{mcap_path.stem}")
     rec.set_log_tick_enabled(False)
     rec.set_log_time_enabled(False)
-    if save is not None:
-        save = Path(save)
-        save.parent.mkdir(parents=True, exist_ok=True)
-        rec.save(save, default_blueprint=blueprint)
-    else:
-        spawn_viewer(rec, port=port, blueprint=blueprint)
-    rec.log_file_from_path(mcap_path)
-    if rows.shape[0]:
-        _log_derived(rec, fields, rows, display_rate_hz, cart)
-    rec.flush()
-    rec.disconnect()
+    with contextlib.ExitStack() as stack:
+        if save is not None:
+            rec.save(stack.enter_context(_partial_rrd(save)), default_blueprint=blueprint)
+        else:
+            spawn_viewer(rec, port=port, blueprint=blueprint)
+        rec.log_file_from_path(mcap_path)
+        if rows.shape[0]:
+            _log_derived(rec, fields, rows, display_rate_hz, cart)
+        rec.flush()
+        rec.disconnect()  # closes the file sink: the recording is whole before its rename
     return save
 
+
+@contextlib.contextmanager
+def _partial_rrd(save: Path):
+    """A temporary path beside ``save`` for the recording, renamed over ``save`` when the
+    block ends normally and removed otherwise: a failed conversion leaves no partial ``.rrd``
+    (and no folder made for it)."""
+    made = created_folders(save.parent)
+    save.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=save.parent, prefix=f".{save.name}.", suffix=".partial")
+    os.fchmod(fd, 0o666 & ~user_umask())  # the user's umask, as a plain open() gives
+    os.close(fd)
+    try:
+        yield tmp
+        os.replace(tmp, save)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        remove_created(made)
+        raise

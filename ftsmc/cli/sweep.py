@@ -7,10 +7,12 @@ way; see :mod:`ftsmc.cli.main`.
 
 from __future__ import annotations
 
+import sys
 import time
 from pathlib import Path
 
 from ftsmc.cli.extras import require_extra
+from ftsmc.errors import EXIT_OK, EXIT_RUN_STOPPED
 from ftsmc.experiment.executors import EXECUTORS
 
 __all__ = ["add_executor_arguments", "check_executor_extra", "register"]
@@ -63,4 +65,10 @@ def _sweep_command(args) -> int:
     print(f"summary: {out / 'summary.csv'}")
     for p in result.plots:
         print(f"plot:    {p}")
-    return 0
+    failed = [r for r in result.rows if r.get("error")]
+    if result.rows and len(failed) == len(result.rows):
+        # Nothing was measured: a script must not read this as a finished study.
+        print(f"ftsmc: every run of the sweep failed ({len(failed)} runs); the first: "
+              f"{' '.join(str(failed[0]['error']).split())}", file=sys.stderr)
+        return EXIT_RUN_STOPPED
+    return EXIT_OK

@@ -107,6 +107,7 @@ class ProcessExecutor(Executor):
         self.workers = _workers(workers)
         self._pool = None
         self._reports = None
+        self._children_before: set = set()
 
     def _get_pool(self):
         # multiprocessing and concurrent.futures are imported here: 90 ms of the CLI's start.
@@ -115,11 +116,12 @@ class ProcessExecutor(Executor):
 
         if self._pool is None:
             context = multiprocessing.get_context("spawn")
+            self._children_before = set(multiprocessing.active_children())
             # Each worker gets the queue at its start (a queue cannot travel with a task).
             self._reports = context.Queue()
             self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=context,
                                              initializer=_worker_start,
-                                             initargs=(self._reports,))
+                                             initargs=(self._reports, os.getpid()))
         return self._pool
 
     def imap_unordered(self, fn, tasks, on_progress=None):
@@ -154,6 +156,19 @@ class ProcessExecutor(Executor):
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
+    def __exit__(self, exc_type=None, *exc):
+        if exc_type is not None and self._pool is not None:
+            # Interrupted (Ctrl-C, SIGTERM, a failed write): the workers' running tasks are
+            # not waited for; they are stopped, so no worker outlives the sweep.
+            import multiprocessing
+
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+            for child in set(multiprocessing.active_children()) - self._children_before:
+                child.terminate()
+                child.join(timeout=5.0)
+        self.close()
+
 
 #: ``on_progress(task_index, amount)``: a task's report of work done on its way.
 ProgressCallback = Callable[[int, float], None]
@@ -162,8 +177,23 @@ ProgressCallback = Callable[[int, float], None]
 _worker_reports = None
 
 
-def _worker_start(reports) -> None:
+def _die_with_parent(parent_pid: int) -> None:
+    """Linux: SIGTERM to this worker when the process that started it dies, SIGKILL included
+    (``prctl(PR_SET_PDEATHSIG)``), so a killed sweep leaves no worker running on."""
+    import ctypes
+    import signal
+
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGTERM)  # 1: PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # pragma: no cover - not Linux
+        return
+    if os.getppid() != parent_pid:  # the parent died before the call above
+        os.kill(os.getpid(), signal.SIGTERM)  # what the death signal would have done
+
+
+def _worker_start(reports, parent_pid: int) -> None:
     global _worker_reports
+    _die_with_parent(parent_pid)
     # A worker that ends does not wait for its last reports to be read: they are progress only.
     reports.cancel_join_thread()
     _worker_reports = reports

@@ -384,6 +384,11 @@ def check_scenario(config: Any) -> dict:
     if law == "supervisor" and plant in _OBSERVATIONS:
         raise ConfigError("controller.law", "a controller for a plant without a cart "
                           f"(plant {plant!r} has no cart state)", law)
+    if "nominal" in out and plant in _OBSERVATIONS:
+        # It would switch the controller to a cart-pendulum model of a plant that has none.
+        raise ConfigError("nominal", f"no nominal table for plant {plant!r} (its controller "
+                          "uses the plant's own model; nominal is a cart-pendulum's)",
+                          out["nominal"])
     return out
 
 

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from ftsmc import validation
 from ftsmc.errors import ConfigError
 from ftsmc.experiment import scenarios
 from ftsmc.experiment.fileio import jsonable, read_toml
@@ -43,12 +44,20 @@ from ftsmc.experiment.sweep import (
     Condition,
     _parameter,
     load_spec,
-    parse_condition,
     plan_runs,
     run_task,
     toml_value,
 )
+from ftsmc.experiment.sweep.spec import (
+    MAX_BATCH_SIZE,
+    as_table,
+    check_values,
+    file_name,
+    parse_success,
+    spec_name,
+)
 from ftsmc.gains import FTSMCGains
+from ftsmc.io.output_paths import write_text_atomic
 
 __all__ = ["TuneSpec", "evaluate", "load_tune_spec", "tune", "write_scenario"]
 
@@ -56,6 +65,11 @@ _KNOWN = {"scenario", "name", "description", "seed", "held_out_seed", "duration_
           "train_samples", "held_out_samples", "parameters", "success", "objective", "search",
           "optimizer"}
 _OPTIMIZER = {"maxiter", "popsize", "tol", "atol", "mutation", "recombination", "init"}
+#: Most generations and population multiplier of a search (each member of a generation is
+#: ``train_samples`` runs: 1000 x 100 x 8 runs is already weeks of this machine).
+MAX_ITER, MAX_POPSIZE = 1000, 100
+#: ``init`` values scipy's differential evolution takes by name.
+_INITS = ("latinhypercube", "sobol", "halton", "random")
 
 
 @dataclass(frozen=True)
@@ -87,7 +101,7 @@ def load_tune_spec(path_or_dict: str | Path | dict) -> TuneSpec:
     else:
         path = Path(path_or_dict)
         data = read_toml(path, "tune spec")
-        data.setdefault("name", path.stem)
+        data.setdefault("name", file_name(path.stem))
     unknown = sorted(set(data) - _KNOWN)
     if unknown:
         raise ConfigError(f"tune spec: {unknown[0]}", f"a tune key ({', '.join(sorted(_KNOWN))})",
@@ -95,27 +109,22 @@ def load_tune_spec(path_or_dict: str | Path | dict) -> TuneSpec:
     if "scenario" not in data:
         raise ConfigError("tune spec: scenario", "a built-in scenario or a scenario file", None)
     config = scenarios.load_scenario(data["scenario"])
+    name = spec_name(data.get("name", "tune"))
     seed = data.get("seed", 0)
     held = data.get("held_out_seed", seed + 1 if isinstance(seed, int) else 1)
-    for name, v in (("seed", seed), ("held_out_seed", held)):
+    for key, v in (("seed", seed), ("held_out_seed", held)):
         if isinstance(v, bool) or not isinstance(v, int) or v < 0:
-            raise ConfigError(name, "an integer >= 0", v)
+            raise ConfigError(key, "an integer >= 0", v)
     if held == seed:
         raise ConfigError("held_out_seed", f"a seed other than seed = {seed}", held)
     samples = {}
-    for name, default in (("train_samples", 8), ("held_out_samples", 16)):
-        v = data.get(name, default)
-        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-            raise ConfigError(name, "an integer >= 1", v)
-        samples[name] = v
-    for key, value in dict(data.get("parameters", {})).items():
-        _parameter(key, value)  # validates
-    success_cfg = data.get("success", {})
-    if isinstance(success_cfg, list):
-        success_cfg = {"all": success_cfg}
-    success = tuple(parse_condition(c) for c in success_cfg.get(
-        "all", ("stop_reason == 'duration reached'",)))
-    objective = dict(data.get("objective", {"itae_e1": 1.0, "failure": 100.0}))
+    for key, default in (("train_samples", 8), ("held_out_samples", 16)):
+        samples[key] = validation.integer(key, data.get(key, default), low=1, high=MAX_BATCH_SIZE)
+    params = [_parameter(key, value)  # validates
+              for key, value in as_table("parameters", data.get("parameters", {})).items()]
+    check_values(config, params, ())
+    success = parse_success(data.get("success", {}))
+    objective = as_table("objective", data.get("objective", {"itae_e1": 1.0, "failure": 100.0}))
     failure = objective.pop("failure", 100.0)
     for k, w in (*objective.items(), ("failure", failure)):
         if isinstance(w, bool) or not isinstance(w, (int, float)) or not (
@@ -126,20 +135,50 @@ def load_tune_spec(path_or_dict: str | Path | dict) -> TuneSpec:
     gains_cfg = dict(config.get("gains", {}))
     base = scenarios.gains_from_config(dict(gains_cfg or {}))
     search = _search_box(data.get("search"), base)
-    optimizer = dict(data.get("optimizer", {}))
-    bad = sorted(set(optimizer) - _OPTIMIZER)
-    if bad:
-        raise ConfigError(f"optimizer.{bad[0]}", f"one of {', '.join(sorted(_OPTIMIZER))}",
-                          optimizer[bad[0]])
+    optimizer = _optimizer(as_table("optimizer", data.get("optimizer", {})))
     duration = data.get("duration_s")
     if duration is not None and not (isinstance(duration, (int, float))
                                      and math.isfinite(duration) and duration > 0):
         raise ConfigError("duration_s", "0 < duration_s < inf [s]", duration)
-    return TuneSpec(data["scenario"], str(data.get("name", "tune")), seed, held,
+    return TuneSpec(data["scenario"], name, seed, held,
                     None if duration is None else float(duration), samples["train_samples"],
                     samples["held_out_samples"], dict(data.get("parameters", {})), success,
                     {k: float(v) for k, v in objective.items()}, float(failure), search,
                     optimizer, base, gains_cfg, data)
+
+
+def _optimizer(cfg: dict) -> dict:
+    """``[optimizer]`` checked key by key (what scipy would take, within documented bounds:
+    ``maxiter`` or ``popsize`` of 0 or a ``tol`` that is a word would otherwise run on)."""
+    bad = sorted(set(cfg) - _OPTIMIZER)
+    if bad:
+        raise ConfigError(f"optimizer.{bad[0]}", f"one of {', '.join(sorted(_OPTIMIZER))}",
+                          cfg[bad[0]])
+    out = dict(cfg)
+    if "maxiter" in cfg:
+        out["maxiter"] = validation.integer("optimizer.maxiter", cfg["maxiter"], low=1,
+                                            high=MAX_ITER)
+    if "popsize" in cfg:
+        out["popsize"] = validation.integer("optimizer.popsize", cfg["popsize"], low=1,
+                                            high=MAX_POPSIZE)
+    for key in ("tol", "atol"):
+        if key in cfg:
+            out[key] = validation.nonnegative(f"optimizer.{key}", cfg[key], high=1e6)
+    if "recombination" in cfg:
+        out["recombination"] = validation.real("optimizer.recombination",
+                                               cfg["recombination"], low=0.0, high=1.0)
+    if "mutation" in cfg:
+        m = cfg["mutation"]
+        if isinstance(m, list):
+            lo, hi = validation.vector("optimizer.mutation", m, 2, low=0.0, high=2.0)
+            if lo > hi:
+                raise ConfigError("optimizer.mutation", "[low, high] with low <= high", m)
+            out["mutation"] = [lo, hi]
+        else:
+            out["mutation"] = validation.real("optimizer.mutation", m, low=0.0, high=2.0)
+    if "init" in cfg:
+        out["init"] = validation.choice("optimizer.init", cfg["init"], _INITS)
+    return out
 
 
 def _search_box(cfg, base: FTSMCGains) -> dict[str, tuple[float, float]]:
@@ -228,6 +267,31 @@ def evaluate(spec: TuneSpec, gains: dict[str, float], *, held_out: bool = False,
     return out
 
 
+def check_metric_names(spec: TuneSpec) -> None:
+    """Every objective and success metric is one the runs report, checked on one run of the
+    robustness set's first sample before the search starts (a misspelt metric would make
+    every candidate score the failure weight, and the search run on to its end)."""
+    sweep = _sweep_spec(spec, spec.seed, 1)
+    run = plan_runs(sweep)[0]
+    row = run_task({"scenario": spec.scenario, "duration_s": spec.duration_s,
+                    "engine": "scalar", "runs": [{
+                        "run_id": run.run_id, "sample": run.sample, "controller": run.controller,
+                        "seed": run.seed, "params": list(run.params),
+                        "overrides": list(run.overrides), "command": ""}]})[0]
+    if row["error"]:
+        return  # a run that fails reports no metrics: the search scores it as a failure
+    reported = ", ".join(sorted(k for k, v in row.items() if isinstance(v, (int, float))
+                                and not isinstance(v, bool)))
+    for metric in spec.weights:
+        if metric not in row:
+            raise ConfigError(f"objective.{metric}", f"a metric the runs report ({reported})",
+                              metric)
+    for condition in spec.success:
+        if condition.metric not in row:
+            raise ConfigError("success", f"a condition on a metric the runs report "
+                              f"({reported})", condition.text)
+
+
 class Objective:
     """``x -> objective`` for :func:`scipy.optimize.differential_evolution` (picklable)."""
 
@@ -273,7 +337,7 @@ def write_scenario(path: Path, spec: TuneSpec, gains: dict[str, float], header: 
         lines.append("")
         lines.append(f"[{k}]")
         lines += [f"{kk} = {toml_value(vv)}" for kk, vv in table.items()]
-    path.write_text("\n".join(lines) + "\n")
+    write_text_atomic(path, "\n".join(lines) + "\n", path.name)
     return path
 
 
@@ -368,6 +432,8 @@ def tune(spec: TuneSpec, out: str | Path, *, executor: str = "process",
     from ftsmc.experiment.executors import default_workers, make_executor
 
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", "a folder (this path is a file)", str(out))
     out.mkdir(parents=True, exist_ok=True)
     n_workers = 1 if executor == "serial" else (workers or default_workers())
     objective = Objective(spec, nthread=max(1, default_workers() // n_workers))
@@ -377,6 +443,7 @@ def tune(spec: TuneSpec, out: str | Path, *, executor: str = "process",
     for k in ("mutation",):
         if isinstance(opts.get(k), list):
             opts[k] = tuple(opts[k])
+    check_metric_names(spec)
     t0 = time.perf_counter()
     with make_executor(executor, workers, address) as ex, \
             TuneProgress(spec, len(bounds), opts, enabled=progress) as bar:
@@ -399,12 +466,12 @@ def tune(spec: TuneSpec, out: str | Path, *, executor: str = "process",
     scenario_file = write_scenario(out / "tuned.toml", spec, tuned, header)
     nominal = _nominal(scenario_file)
     report = _report(out, spec, tuned, base_values, train, held, nominal)
-    (out / "tune.json").write_text(json.dumps(jsonable({
+    write_text_atomic(out / "tune.json", json.dumps(jsonable({
         "spec": spec.name, "scenario": spec.scenario, "search": spec.search,
         "weights": spec.weights, "failure": spec.failure, "tuned": tuned, "scenario_gains":
         base_values, "train": train, "held_out": {"tuned": held[0], "scenario": held[1]},
         "nominal": {k: v for k, v in nominal.items() if not isinstance(v, dict)},
-        "scenario_file": str(scenario_file)}), indent=2) + "\n")
+        "scenario_file": str(scenario_file)}), indent=2) + "\n", "tune.json")
     return TuneResult(tuned, base_values, train, {"tuned": held[0], "scenario": held[1]},
                       nominal, scenario_file, report, int(result.nfev),
                       {k: (list(v) if isinstance(v, tuple) else v) for k, v in opts.items()})
@@ -439,5 +506,5 @@ def _report(out: Path, spec: TuneSpec, tuned, base, train, held, nominal) -> Pat
     lines += ["", "Nominal run of `tuned.toml` (`ftsmc run tuned.toml` reproduces it): "
               + ", ".join(f"{m} = {nominal.get(m)!r}" for m in spec.weights), ""]
     path = out / "report.md"
-    path.write_text("\n".join(lines))
+    write_text_atomic(path, "\n".join(lines), path.name)
     return path

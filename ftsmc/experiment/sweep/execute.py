@@ -11,10 +11,9 @@ from typing import Any
 
 import numpy as np
 
-from ftsmc.errors import ConfigError
-from ftsmc.experiment.fileio import jsonable
 from ftsmc.experiment.progress import RunBar
 from ftsmc.experiment.progress import report as report_progress
+from ftsmc.experiment.sweep.folder import SweepFolder, read_log
 from ftsmc.experiment.sweep.plan import RunSpec, command_line, plan_runs
 from ftsmc.experiment.sweep.plots import plot_results
 from ftsmc.experiment.sweep.spec import SweepSpec
@@ -111,27 +110,6 @@ def _json_default(v):
     raise TypeError(type(v).__name__)
 
 
-def read_log(path: Path) -> list[dict]:
-    """Rows of ``results.jsonl``; a last line cut off by an interruption is dropped (and the file
-    truncated to its last complete row)."""
-    if not path.exists():
-        return []
-    rows, good = [], 0
-    with path.open("rb") as fh:
-        for line in fh:
-            if not line.endswith(b"\n"):
-                break
-            try:
-                rows.append(json.loads(line))
-            except json.JSONDecodeError:
-                break
-            good += len(line)
-    if good != path.stat().st_size:
-        with path.open("r+b") as fh:
-            fh.truncate(good)
-    return rows
-
-
 # -- the sweep ------------------------------------------------------------------------------
 
 
@@ -167,47 +145,62 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
     from ftsmc.experiment.executors import default_workers, make_executor
 
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    log = out / "results.jsonl"
-    meta = out / "sweep.json"
-    fingerprint = spec.fingerprint()
-    if fresh and log.exists():
-        log.unlink()
-    if log.exists() and meta.exists():
-        stored = json.loads(meta.read_text()).get("fingerprint")
-        if stored != fingerprint:
-            raise ConfigError(f"{out}", f"a folder of this sweep (fingerprint {fingerprint}); "
-                              "use --fresh or another --out", stored)
-    meta.write_text(json.dumps({"fingerprint": fingerprint, "spec": jsonable(spec.source)},
-                               indent=2, default=str) + "\n")
     runs = plan_runs(spec)
-    done_rows = read_log(log)
-    done = {r["run_id"] for r in done_rows}
-    todo = [r for r in runs if r.run_id not in done]
-    if max_runs is not None:
-        todo = todo[:max_runs]
-    n_workers = 1 if executor == "serial" else (workers or default_workers())
-    # Threads of each batch: the CPUs a worker has to itself (results do not depend on it).
-    nthread = max(1, default_workers() // n_workers)
-    tasks = _tasks(spec, todo, nthread)
-    executed = 0
-    if tasks:
-        planned = {r.run_id for r in runs}
-        with RunBar(len(runs), len(done & planned), spec.name, show=progress,
-                    on_update=on_progress) as bar, \
-                make_executor(executor, workers, address) as ex, log.open("a") as fh:
-            for i, rows in ex.imap_unordered(run_task, tasks, on_progress=bar.partial):
-                for row in rows:
-                    fh.write(json.dumps(row, default=_json_default) + "\n")
-                fh.flush()
-                executed += len(rows)
-                bar.finished(i, len(rows))
+    with SweepFolder(out, spec.fingerprint(), spec.source, fresh=fresh) as folder:
+        log = folder.log
+        done_rows = read_log(log)
+        done = {r["run_id"] for r in done_rows}
+        todo = [r for r in runs if r.run_id not in done]
+        if max_runs is not None:
+            todo = todo[:max_runs]
+        n_workers = 1 if executor == "serial" else (workers or default_workers())
+        # Threads of each batch: the CPUs a worker has to itself (results do not depend on it).
+        nthread = max(1, default_workers() // n_workers)
+        tasks = _tasks(spec, todo, nthread)
+        executed = 0
+        if tasks:
+            planned = {r.run_id for r in runs}
+            with RunBar(len(runs), len(done & planned), spec.name, show=progress,
+                        on_update=on_progress) as bar, \
+                    make_executor(executor, workers, address) as ex, log.open("a") as fh:
+                for i, rows in ex.imap_unordered(run_task, tasks, on_progress=bar.partial):
+                    for row in rows:
+                        fh.write(json.dumps(row, default=_json_default) + "\n")
+                    fh.flush()
+                    executed += len(rows)
+                    bar.finished(i, len(rows))
+        return _write_results(spec, out, runs, todo, executed, plots)
+
+
+def warn_unknown_metrics(spec: SweepSpec, rows: list[dict]) -> list[str]:
+    """Warn (one line each) of a success condition or plot on a metric no run without an error
+    reported: a misspelt name, which would otherwise read as 0 successes. Returns the lines."""
+    import warnings
+
+    ran = [r for r in rows if not r.get("error")]
+    if not ran:
+        return []
+    known = set().union(*ran)
+    lines = [f"success condition {c.text!r} names {c.metric!r}, which no run reported; "
+             "every run fails it" for c in spec.success if c.metric not in known]
+    lines += [f"plot {m!r} names a metric no run reported; it is not drawn"
+              for m in spec.plots if m not in known]
+    for line in lines:
+        warnings.warn(line, stacklevel=2)
+    return lines
+
+
+def _write_results(spec: SweepSpec, out: Path, runs: list[RunSpec], todo: list[RunSpec],
+                   executed: int, plots: bool) -> SweepResult:
+    """The tables, the summary and the plots of the rows in ``out/results.jsonl``."""
+    log = out / "results.jsonl"
     order = {r.run_id: r.index for r in runs}
     by_id = {r["run_id"]: r for r in read_log(log)}
     rows = sorted((r for r in by_id.values() if r["run_id"] in order),
                   key=lambda r: order[r["run_id"]])
     for row in rows:
         row["success"] = evaluate_success(spec, row)
+    warn_unknown_metrics(spec, rows)
     columns = _columns(spec, rows)
     write_table(out / "results.csv", columns, rows)
     if _has_pyarrow():

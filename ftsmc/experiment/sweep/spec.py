@@ -17,9 +17,15 @@ from typing import Any
 import numpy as np
 
 from ftsmc.errors import ConfigError
-from ftsmc.experiment.fileio import read_toml
+from ftsmc.experiment.fileio import parse_toml, read_toml
 
 MODES = ("monte-carlo", "grid")
+#: Most runs one sweep may plan (samples or grid points x repeats x controllers): a sweep is
+#: planned in memory before it starts, and 100,000 runs of 2 s are a day of this project's
+#: largest study anyway.
+MAX_RUNS = 100_000
+#: Most runs of one task (one batch of the batch engine).
+MAX_BATCH_SIZE = 10_000
 ENGINES = ("auto", "scalar")
 #: Disturbance family -> the option its amplitude sets.
 FAMILY_AMPLITUDE = {"square": "amplitude", "triangle": "amplitude", "step": "amplitude",
@@ -147,6 +153,9 @@ class Condition:
 def parse_condition(text: str) -> Condition:
     """A success condition: ``"swingup_time_s < 8"``, ``"stop_reason == 'duration reached'"``,
     ``"finite(swingup_time_s)"``."""
+    if not isinstance(text, str):
+        raise ConfigError("success", "'metric op value' (op one of < <= > >= == !=) or "
+                          "'finite(metric)'", text)
     m = _FINITE.match(text)
     if m:
         return Condition(text, m.group(1), "finite")
@@ -158,7 +167,7 @@ def parse_condition(text: str) -> Condition:
     if raw.startswith("'") and raw.endswith("'"):
         raw = '"' + raw[1:-1] + '"'
     try:
-        value = tomllib.loads(f"v = {raw}")["v"]
+        value = parse_toml(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:
         raise ConfigError("success", "a number, inf, true/false or a quoted string after the "
                           "operator", text) from None
@@ -207,7 +216,7 @@ def load_spec(path_or_dict: str | Path | dict) -> SweepSpec:
         path = Path(path_or_dict)
         data = read_toml(path, "sweep spec")
         where = str(path)
-        data.setdefault("name", path.stem)
+        data.setdefault("name", file_name(path.stem))
     known = {"scenario", "name", "seed", "mode", "samples", "repeats", "duration_s",
              "parameters", "controllers", "success", "batch_size", "engine", "plots",
              "description"}
@@ -220,14 +229,16 @@ def load_spec(path_or_dict: str | Path | dict) -> SweepSpec:
                           None)
     from ftsmc.experiment import scenarios
 
-    scenarios.load_scenario(data["scenario"])  # fails early on a bad name
+    base = scenarios.load_scenario(data["scenario"])  # fails early on a bad name
+    name = spec_name(data.get("name", "sweep"))
     mode = data.get("mode", "monte-carlo")
     if mode not in MODES:
         raise ConfigError("mode", f"one of {MODES}", mode)
-    seed = _int("seed", data.get("seed", 0), 0)
-    samples = _int("samples", data.get("samples", 1 if mode == "grid" else 10), 1)
-    repeats = _int("repeats", data.get("repeats", 1), 1)
-    batch_size = _int("batch_size", data.get("batch_size", 64), 1)
+    seed = _int("seed", data.get("seed", 0), 0, 2**63 - 1)
+    samples = _int("samples", data.get("samples", 1 if mode == "grid" else 10), 1, MAX_RUNS)
+    repeats = _int("repeats", data.get("repeats", 1), 1, MAX_RUNS)
+    batch_size = _int("batch_size", data.get("batch_size", 64), 1, MAX_BATCH_SIZE)
+    _text("description", data.get("description", ""))
     duration = data.get("duration_s")
     if duration is not None and not (isinstance(duration, (int, float))
                                      and math.isfinite(duration) and duration > 0):
@@ -235,7 +246,8 @@ def load_spec(path_or_dict: str | Path | dict) -> SweepSpec:
     engine = data.get("engine", "auto")
     if engine not in ENGINES:
         raise ConfigError("engine", f"one of {ENGINES}", engine)
-    params = tuple(_parameter(k, v) for k, v in dict(data.get("parameters", {})).items())
+    params = tuple(_parameter(k, v) for k, v in as_table("parameters",
+                                                       data.get("parameters", {})).items())
     seen = set()
     for p in params:
         if p.kind == "same_as" and p.args not in seen:
@@ -243,26 +255,133 @@ def load_spec(path_or_dict: str | Path | dict) -> SweepSpec:
                               p.args)
         seen.add(p.key)
         if mode == "grid" and p.kind not in ("same_as", "fixed"):
-            p.grid()  # raises for continuous distributions
+            axis_length(p)  # raises for continuous distributions
     controllers = _controllers(data.get("controllers"))
-    success_cfg = data.get("success", {})
-    if isinstance(success_cfg, list):
-        success_cfg = {"all": success_cfg}
-    if not isinstance(success_cfg, dict) or set(success_cfg) - {"all"}:
-        raise ConfigError("success", "a table with all = [conditions]", success_cfg)
-    success = tuple(parse_condition(c) for c in success_cfg.get("all", DEFAULT_SUCCESS))
-    plots = tuple(data.get("plots", ()))
+    _check_size(mode, samples, repeats, params, controllers)
+    check_values(base, params, controllers)
+    success = parse_success(data.get("success", {}))
+    plots = tuple(_strings("plots", data.get("plots", []), "metric names"))
     source = {k: data.get(k) for k in known}
     source["parameters"] = dict(data.get("parameters", {}))
-    return SweepSpec(data["scenario"], str(data.get("name", "sweep")), seed, mode, samples,
+    return SweepSpec(data["scenario"], name, seed, mode, samples,
                      repeats, None if duration is None else float(duration), params,
                      controllers, success, batch_size, engine, plots, source)
 
 
-def _int(name: str, v, lo: int) -> int:
-    if isinstance(v, bool) or not isinstance(v, int) or v < lo:
-        raise ConfigError(name, f"an integer >= {lo}", v)
+def _int(name: str, v, lo: int, hi: int) -> int:
+    if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        raise ConfigError(name, f"an integer, {lo} <= {name} <= {hi:,}", v)
     return v
+
+
+def file_name(stem: str) -> str:
+    """A spec file's stem as a default name: ASCII letters, digits, ``._-`` (others ``_``),
+    so ``übung.toml`` runs (as ``_bung``)."""
+    name = "".join(c if (c.isascii() and c.isalnum()) or c in "._-" else "_" for c in stem)
+    return name.lstrip(".") or "sweep"
+
+
+def spec_name(value) -> str:
+    """A sweep's or tune's ``name``: one safe path component (the scenario schema's ``name``
+    check), so ``sweeps/<name>`` stays inside ``sweeps/`` (``../../x`` and ``""`` refused)."""
+    from ftsmc.experiment.schema import SCENARIO
+
+    return SCENARIO["name"].check("name", value)
+
+
+def _text(name: str, value) -> str:
+    if not isinstance(value, str):
+        raise ConfigError(name, "a string", value)
+    return value
+
+
+def as_table(name: str, value) -> dict:
+    if not isinstance(value, dict):
+        raise ConfigError(name, "a table", value)
+    return dict(value)
+
+
+def _strings(name: str, value, what: str) -> list[str]:
+    if not isinstance(value, list) or not all(isinstance(x, str) for x in value):
+        raise ConfigError(name, f"a list of {what} (strings)", value)
+    return list(value)
+
+
+def parse_success(cfg) -> tuple[Condition, ...]:
+    """``[success]``: ``all = [conditions]`` (or the list itself) as conditions."""
+    if isinstance(cfg, list):
+        cfg = {"all": cfg}
+    if not isinstance(cfg, dict) or set(cfg) - {"all"}:
+        raise ConfigError("success", "a table with all = [conditions]", cfg)
+    texts = _strings("success.all", cfg.get("all", list(DEFAULT_SUCCESS)), "conditions")
+    return tuple(parse_condition(c) for c in texts)
+
+
+def _extremes(p: Parameter) -> list:
+    """Values of ``p`` that bound what it can draw (both ends of a range, every listed value;
+    a normal's clip or its mean)."""
+    if p.kind in ("uniform", "loguniform", "integers"):
+        return list(p.args)
+    if p.kind == "normal":
+        return list(p.clip) if p.clip is not None else [p.args[0]]
+    if p.kind in ("choice", "values"):
+        return list(p.args)
+    if p.kind == "family":
+        amps = [None] if p.amplitude is None else _extremes(p.amplitude)
+        return [_family_value(f, a) for f in p.args for a in amps]
+    if p.kind == "fixed":
+        return [p.args]
+    return []  # same_as: its parameter's values
+
+
+def check_values(base: dict, params, controllers) -> None:
+    """Every value a sweep can give a scenario key, checked by the scenario schema itself
+    (:func:`ftsmc.experiment.schema.check_scenario`) on the sweep's scenario: the same bad
+    value gets the same line as ``ftsmc run --set`` would print, before any run starts."""
+    from ftsmc.experiment.scenarios import apply_overrides, gains_from_config
+    from ftsmc.experiment.schema import check_scenario
+
+    def check(sets: list[str]) -> None:
+        config = apply_overrides(base, sets)
+        check_scenario(config)
+        if any(s.startswith("gains.") for s in sets):  # the gains' coupled bounds too
+            gains_from_config(dict(config.get("gains", {})))
+
+    for _label, sets in controllers:
+        check(list(sets))
+    for p in params:
+        for value in _extremes(p):
+            check([f"{p.key}={toml_value(value)}"])
+
+
+def axis_length(p: Parameter) -> int:
+    """Values of a grid axis, counted without listing them (``integers = [0, 2e9]``)."""
+    if p.kind == "integers":
+        return p.args[1] - p.args[0] + 1
+    if p.kind == "family":
+        return len(p.args) * (1 if p.amplitude is None else axis_length(p.amplitude))
+    return len(p.grid())
+
+
+def _check_size(mode: str, samples: int, repeats: int, params, controllers) -> None:
+    """At most :data:`MAX_RUNS` runs, counted before any is planned (a grid's count stops
+    growing once it is over the bound: "at least")."""
+    points, at_least = samples, ""
+    if mode == "grid":
+        points = repeats
+        for p in params:
+            if p.kind != "same_as":
+                points *= axis_length(p)
+                if points > MAX_RUNS:
+                    at_least = "at least "
+                    break
+    runs = points * len(controllers)
+    if runs > MAX_RUNS:
+        raise ConfigError("samples" if mode != "grid" else "parameters",
+                          f"a sweep of at most {MAX_RUNS:,} runs (samples or grid points x "
+                          "repeats x controllers)", f"{at_least}{runs:,} runs")
+
+
 
 
 def _pair(key: str, kind: str, a, positive=False) -> tuple[float, float]:
@@ -270,7 +389,7 @@ def _pair(key: str, kind: str, a, positive=False) -> tuple[float, float]:
                                                          and not isinstance(x, bool)
                                                          and math.isfinite(x) for x in a)):
         raise ConfigError(f"parameters.{key}.{kind}", "[low, high], two finite numbers", a)
-    if kind in ("uniform", "loguniform", "integers") and not a[0] <= a[1]:
+    if kind in ("uniform", "loguniform", "integers", "clip") and not a[0] <= a[1]:
         raise ConfigError(f"parameters.{key}.{kind}", "low <= high", a)
     if kind == "normal" and not a[1] >= 0:
         raise ConfigError(f"parameters.{key}.normal", "[mean, std] with std >= 0", a)

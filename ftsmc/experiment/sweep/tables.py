@@ -14,6 +14,7 @@ import numpy as np
 from ftsmc.experiment.fileio import jsonable
 from ftsmc.experiment.sweep.plan import parameter_columns
 from ftsmc.experiment.sweep.spec import SweepSpec, toml_value
+from ftsmc.io.output_paths import write_text_atomic
 
 #: Columns every row starts with, then the parameters, the metrics and these last ones.
 HEAD = ("run_id", "sample", "controller", "seed", "engine", "success", "error")
@@ -52,14 +53,17 @@ def _cell(v) -> str:
 
 
 def write_table(path: Path, columns: Sequence[str], rows: Sequence[dict]) -> None:
-    """CSV, one row per run; floats as ``repr`` (they read back exactly), inf/nan as TOML."""
+    """CSV, one row per run; floats as ``repr`` (they read back exactly), inf/nan as TOML.
+    Written whole through a temporary file (never through a link planted at ``path``)."""
     import csv
+    import io
 
-    with path.open("w", newline="") as fh:
-        writer = csv.writer(fh)
-        writer.writerow(columns)
-        for row in rows:
-            writer.writerow([_cell(row.get(c)) for c in columns])
+    fh = io.StringIO(newline="")
+    writer = csv.writer(fh)
+    writer.writerow(columns)
+    for row in rows:
+        writer.writerow([_cell(row.get(c)) for c in columns])
+    write_text_atomic(path, fh.getvalue(), Path(path).name)
 
 
 def read_table(path: Path) -> list[dict[str, str]]:
@@ -178,15 +182,18 @@ MAIN_METRICS = ("iae_e1", "itae_e1", "isv", "max_abs_u", "chattering_tv_per_s",
 
 def write_summary(out: Path, summary: dict) -> None:
     import csv
+    import io
 
-    (out / "summary.json").write_text(json.dumps(jsonable(summary), indent=2) + "\n")
-    with (out / "summary.csv").open("w", newline="") as fh:
-        w = csv.writer(fh)
-        w.writerow(["controller", "runs", "success_rate", "metric", "median", "p95", "n"])
-        for label, block in summary["controllers"].items():
-            for m, st in block["metrics"].items():
-                w.writerow([label, block["runs"], toml_value(block["success_rate"]), m,
-                            toml_value(st["median"]), toml_value(st["p95"]), st["n"]])
+    write_text_atomic(out / "summary.json", json.dumps(jsonable(summary), indent=2) + "\n",
+                      "summary.json")
+    fh = io.StringIO(newline="")
+    w = csv.writer(fh)
+    w.writerow(["controller", "runs", "success_rate", "metric", "median", "p95", "n"])
+    for label, block in summary["controllers"].items():
+        for m, st in block["metrics"].items():
+            w.writerow([label, block["runs"], toml_value(block["success_rate"]), m,
+                        toml_value(st["median"]), toml_value(st["p95"]), st["n"]])
+    write_text_atomic(out / "summary.csv", fh.getvalue(), "summary.csv")
 
 
 def _has_pyarrow() -> bool:

@@ -131,13 +131,23 @@ def test_bench_json_reports_the_targets():
 
 
 def test_a_run_that_cannot_reach_its_rig_stops_with_one_line_and_exit_code_1(tmp_path):
-    proc = run_cli("run", "swingup", "--backend", "hardware", "--port", str(tmp_path / "none"),
-                   "--arm", "--calibration", str(ROOT / "examples" / "calibration.toml"),
-                   "--out", str(tmp_path / "o"), "--no-progress")
+    args = ("run", "swingup", "--backend", "hardware", "--arm", "--calibration",
+            str(ROOT / "examples" / "calibration.toml"), "--out", str(tmp_path / "o"),
+            "--no-progress")
+    # A port that is there but is no serial device: the run started and could not connect.
+    (tmp_path / "not-a-tty").write_text("")
+    proc = run_cli(*args, "--port", str(tmp_path / "not-a-tty"))
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ftsmc: run stopped: cannot open ")
-    assert str(tmp_path / "none") in lines[0]
+    assert str(tmp_path / "not-a-tty") in lines[0]
+    # No such port: nothing could run (bad input, exit 2), and no output folder is left.
+    proc = run_cli(*args, "--port", str(tmp_path / "none"))
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"ftsmc: error: --port must satisfy an existing serial port (no such file), got "
+        f"'{tmp_path / 'none'}'"]
+    assert not (tmp_path / "o").exists()
 
 
 # -- exit codes, output folders, strict JSON ---------------------------------------------------

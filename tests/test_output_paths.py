@@ -197,3 +197,85 @@ def test_a_scenario_file_named_with_non_ascii_letters_runs(tmp_path):
     assert main(["run", str(scenario), "--duration", "0.2", "--no-progress",
                  "--out", str(out)]) == 0
     assert '"name": "caf_-_bung"' in (out / "scenario.json").read_text()
+
+
+def test_scenario_json_and_the_log_record_the_duration_and_seed_that_ran(tmp_path):
+    import json
+
+    from mcap.reader import make_reader
+
+    out = tmp_path / "out"
+    assert main(["run", "pendulum", "--duration", "0.123456789", "--seed", "7", "--no-progress",
+                 "--out", str(out)]) == 0
+    scenario = json.loads((out / "scenario.json").read_text())
+    assert (scenario["duration_s"], scenario["seed"]) == (0.123456789, 7)
+    with (out / "run.mcap").open("rb") as f:
+        meta = {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+    config = meta["config"]
+    config = json.loads(config["json"]) if "json" in config else config
+    assert (float(config["duration_s"]), int(config["seed"])) == (0.123456789, 7)
+    assert meta["run"]["rerun_command"].endswith("--duration 0.123456789 --seed 7")
+
+
+@pytest.fixture
+def swingup_log(tmp_path) -> Path:
+    out = tmp_path / "swing"
+    assert main(["run", "swingup", "--duration", "0.5", "--set", "task=none", "--no-progress",
+                 "--out", str(out)]) == 0
+    return out / "run.mcap"
+
+
+def test_identify_refuses_broken_and_foreign_logs_in_one_line(swingup_log, finished_run,
+                                                              tmp_path, capsys):
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(swingup_log.read_bytes()[:20000])
+    text = tmp_path / "notes.mcap"
+    text.write_text("not a log\n")
+    fifo = tmp_path / "fifo.mcap"
+    os.mkfifo(fifo)
+    cases = {cut: "LOG must satisfy a complete MCAP log (ftsmc log recover",
+             text: "must satisfy an MCAP file",
+             fifo: "LOG must satisfy a regular MCAP file (this path is a FIFO)",
+             finished_run / "run.mcap": "/joint_states must satisfy"}
+    capsys.readouterr()
+    for log, message in cases.items():
+        assert main(["identify", str(log), "--out", str(tmp_path / "fit"),
+                     "--no-progress"]) == 2, log
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0], (log, err)
+    assert not (tmp_path / "fit").exists()
+
+
+def test_identify_warns_of_a_log_that_is_not_an_excitation(swingup_log):
+    from ftsmc.experiment.identification.logdata import read_log
+
+    with pytest.warns(UserWarning, match="recorded with controller law 'supervisor', not the "
+                      "excitation"):
+        read_log(swingup_log)
+
+
+def test_identify_refuses_a_link_among_its_outputs_before_the_fit(swingup_log, tmp_path,
+                                                                  capsys):
+    victim = tmp_path / "victim.html"
+    victim.write_text("keep me")
+    out = tmp_path / "fit"
+    out.mkdir()
+    (out / "report.html").symlink_to(victim)
+    assert main(["identify", str(swingup_log), "--out", str(out), "--no-progress"]) == 2
+    assert "--out: report.html must satisfy a path that is not a symbolic link" in \
+        _one_error_line(capsys)
+    assert victim.read_text() == "keep me"
+
+
+def test_examples_force_never_writes_through_a_link(tmp_path, capsys):
+    from ftsmc.cli.examples import example_files
+
+    victim = tmp_path / "victim.toml"
+    victim.write_text("keep me")
+    dest = tmp_path / "ex"
+    first = example_files()[0]
+    (dest / first).parent.mkdir(parents=True)
+    (dest / first).symlink_to(victim)
+    assert main(["examples", str(dest), "--force"]) == 2
+    assert "DIR must satisfy a path that is not a symbolic link" in _one_error_line(capsys)
+    assert victim.read_text() == "keep me"

@@ -12,7 +12,7 @@ template of ``docs/hardware.md``. Existing files are never overwritten unless ``
 
 from __future__ import annotations
 
-import shutil
+import os
 from pathlib import Path
 
 from ftsmc.errors import ConfigError
@@ -44,15 +44,19 @@ def copy_examples(dest: str | Path, *, force: bool = False) -> list[Path]:
         raise ConfigError("DIR", "a folder (or a path to create)", str(dest))
     root = examples_root()
     files = example_files()
-    existing = [str(dest / f) for f in files if (dest / f).exists()]
+    existing = [str(dest / f) for f in files if os.path.lexists(dest / f)]
     if existing and not force:
         raise ConfigError("DIR", "a folder without the example files (or --force to "
                           "overwrite them)", f"{dest} holding {', '.join(existing)}")
+    from ftsmc.io.output_paths import atomic_output, check_output_file
+
+    for rel in files:  # even with --force: never through a link, onto a device or the source
+        check_output_file(dest / rel, "DIR", [("the installed example", root / rel)])
     written = []
     for rel in files:
         target = dest / rel
-        target.parent.mkdir(parents=True, exist_ok=True)
-        shutil.copyfile(root / rel, target)
+        with atomic_output(target, "DIR") as f:
+            f.write((root / rel).read_bytes())
         written.append(target)
     return written
 

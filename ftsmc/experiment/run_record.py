@@ -32,7 +32,10 @@ def rerun_command(scenario: str, overrides: list[str], duration_s: float, seed: 
     parts = ["ftsmc", "run", scenario]
     for item in overrides:
         parts += ["--set", item]
-    parts += ["--duration", f"{duration_s:g}", "--seed", str(seed), *backend_args]
+    # The short form where it reads back exactly, else repr (which always does).
+    duration = f"{duration_s:g}" if float(f"{duration_s:g}") == duration_s else repr(
+        float(duration_s))
+    parts += ["--duration", duration, "--seed", str(seed), *backend_args]
     return shlex.join(parts)
 
 

@@ -93,17 +93,18 @@ def resolve_config(request: RunRequest) -> dict:
         if not request.port:
             raise ConfigError("--port", "a serial port path with --backend hardware",
                               request.port)
+        from ftsmc.experiment.hardware_backend import hardware_scenario, session_options
+
+        session = session_options(request.watchdog_timeout_s, request.link_timeout_s,
+                                  request.realtime_priority)
+        moved = hardware_scenario(config, port=request.port, arm=bool(request.arm),
+                                  calibration=request.calibration, session=session)
         if "://" not in request.port and not os.path.exists(request.port):
             # pyserial's URLs (socket://, rfc2217://) name no file; a path must exist.
             raise ConfigError("--port", "an existing serial port (no such file)", request.port)
         if request.calibration:
             check_input_file(request.calibration, "--calibration", "calibration TOML file")
-        from ftsmc.experiment.hardware_backend import hardware_scenario, session_options
-
-        session = session_options(request.watchdog_timeout_s, request.link_timeout_s,
-                                  request.realtime_priority)
-        return hardware_scenario(config, port=request.port, arm=bool(request.arm),
-                                 calibration=request.calibration, session=session)
+        return moved
     if request.backend != "scenario":
         raise ConfigError("--backend", "one of 'scenario', 'hardware'", request.backend)
     if request.port or request.arm or request.calibration or link_flags(request):
@@ -271,6 +272,9 @@ def run_session(request: RunRequest, *,
     # The folder first: a busy or non-empty one is refused before a rig is even connected.
     with OutputFolder(out, overwrite=request.overwrite) as folder:
         built = scenarios.build(config, duration_s=request.duration_s, seed=request.seed)
+        # What ran, not what the file said: --duration and --seed win (scenario.json and the
+        # log's config rerun exactly this run).
+        config = {**config, "duration_s": built.duration_s, "seed": built.seed}
         log_path = out / "run.mcap" if request.log else None
         try:
             # Every way out closes the plant (a rig: zero force, disarm) and finishes the log.

@@ -13,7 +13,7 @@ from ftsmc.errors import ConfigError
 
 from .fit import FitOptions, FitResult, Problem, fit
 from .logdata import RunLog, read_log
-from .outputs import replay_metrics, write_outputs
+from .outputs import check_outputs, replay_metrics, write_outputs
 
 __all__ = ["Identification", "identify"]
 
@@ -42,6 +42,9 @@ def identify(logs: list[str | PathLike], out: str | PathLike, *,
     if not logs:
         raise ConfigError("LOG", "at least one MCAP log", logs)
     options = options or FitOptions()
+    # The outputs first: a link, a device or an input among them is refused before the fit.
+    check_outputs(Path(out), [*logs, *(validate or []),
+                              *([] if calibration is None else [calibration])])
     phase = on_phase or _phase_printer(options.progress)
     phase(f"reading {len(logs)} log{'s' if len(logs) != 1 else ''}")
     runs = [read_log(p) for p in logs]

@@ -73,12 +73,78 @@ class RunLog:
 def read_log(path: str | PathLike) -> RunLog:
     """Read ``/joint_states`` and the run metadata of the MCAP log at ``path``.
 
-    Raises :class:`~ftsmc.errors.ConfigError` naming the log when it is missing, has no
-    cart-pendulum joint states, or is too short to fit.
+    Raises :class:`~ftsmc.errors.ConfigError` naming the log when it is missing, not a
+    complete MCAP log, unreadable, has no cart-pendulum joint states, or is too short to fit;
+    warns (one line) when it is not an excitation run.
     """
     path = Path(path)
-    if not path.is_file():
-        raise ConfigError("LOG", "an existing MCAP file", str(path))
+    _check_complete(path)
+    try:
+        run_meta, config, times, pos, vel, eff = _read_joint_states(path)
+    except ConfigError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - any reader failure is this log's damage
+        raise ConfigError("LOG", "a readable ftsmc run log (ftsmc log info LOG says more)",
+                          f"{path}: {type(exc).__name__}: {exc}") from None
+    if len(times) < MIN_SAMPLES:
+        raise ConfigError(f"{path}: /joint_states", f"at least {MIN_SAMPLES} samples",
+                          len(times))
+    _warn_unless_excitation(path, config)
+    t = np.asarray(times)
+    order = np.argsort(t, kind="stable")
+    t = t[order]
+    pos, vel, eff = np.asarray(pos)[order], np.asarray(vel)[order], np.asarray(eff)[order]
+    dt = _control_period(run_meta, t)
+    grid = np.arange(round((t[-1] - t[0]) / dt) + 1) * dt + t[0]
+    resampled = not (len(grid) == len(t) and np.allclose(grid, t, atol=1e-3 * dt))
+    if resampled:
+        pos = np.column_stack([np.interp(grid, t, pos[:, k]) for k in range(2)])
+        vel = np.column_stack([np.interp(grid, t, vel[:, k]) for k in range(2)])
+        # The command is held between samples: zero-order hold, not interpolation.
+        idx = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(t) - 1)
+        eff = eff[idx]
+    data = np.column_stack([pos, vel, eff])
+    if not np.all(np.isfinite(data)):
+        raise ConfigError(f"{path}: /joint_states", "finite positions, velocities and effort",
+                          "non-finite samples")
+    return RunLog(t_s=grid - grid[0], x_m=data[:, 0], theta_rad=data[:, 1],
+                  x_dot_m_s=data[:, 2], theta_dot_rad_s=data[:, 3], force_n=data[:, 4],
+                  dt_s=dt, path=str(path), scenario=run_meta.get("scenario", ""),
+                  config=config, resampled=bool(resampled))
+
+
+
+def _check_complete(path: Path) -> None:
+    """A regular file that is a complete MCAP log (a cut or damaged one is refused with the
+    command that mends it, as ``ftsmc view`` does)."""
+    from ftsmc.io.mcap_info import info
+    from ftsmc.io.output_paths import check_input_file
+
+    check_input_file(path, "LOG", "MCAP file")
+    checked = info(path)
+    if not checked["complete"]:
+        raise ConfigError("LOG", "a complete MCAP log (ftsmc log recover LOG FIXED.mcap makes "
+                          "one of a cut or damaged log)",
+                          f"{path} ({checked['status']}: {checked['stopped_at']})")
+
+
+def _warn_unless_excitation(path: Path, config: dict) -> None:
+    """One line when the log records a run that was not the excitation: a swing-up or a
+    balance excites too little of the rig for every parameter to be seen (the fit still runs).
+    A log without a recorded scenario says nothing either way."""
+    import warnings
+
+    if not isinstance(config, dict) or not config:
+        return
+    law = (config.get("controller") or {}).get("law", "remark3")
+    if law != "excite":
+        warnings.warn(f"{path} was recorded with controller law {law!r}, not the excitation "
+                      "(ftsmc run excite): parameters it does not excite are poorly fitted",
+                      stacklevel=3)
+
+
+def _read_joint_states(path: Path):
+    """The run metadata, the config and the ``/joint_states`` samples of the log."""
     run_meta: dict[str, str] = {}
     config: dict = {}
     times, pos, vel, eff = [], [], [], []
@@ -103,31 +169,7 @@ def read_log(path: str | PathLike) -> RunLog:
             pos.append((p[i], p[j]))
             vel.append((v[i], v[j]))
             eff.append(e[i])
-    if len(times) < MIN_SAMPLES:
-        raise ConfigError(f"{path}: /joint_states", f"at least {MIN_SAMPLES} samples",
-                          len(times))
-    t = np.asarray(times)
-    order = np.argsort(t, kind="stable")
-    t = t[order]
-    pos, vel, eff = np.asarray(pos)[order], np.asarray(vel)[order], np.asarray(eff)[order]
-    dt = _control_period(run_meta, t)
-    grid = np.arange(round((t[-1] - t[0]) / dt) + 1) * dt + t[0]
-    resampled = not (len(grid) == len(t) and np.allclose(grid, t, atol=1e-3 * dt))
-    if resampled:
-        pos = np.column_stack([np.interp(grid, t, pos[:, k]) for k in range(2)])
-        vel = np.column_stack([np.interp(grid, t, vel[:, k]) for k in range(2)])
-        # The command is held between samples: zero-order hold, not interpolation.
-        idx = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, len(t) - 1)
-        eff = eff[idx]
-    data = np.column_stack([pos, vel, eff])
-    if not np.all(np.isfinite(data)):
-        raise ConfigError(f"{path}: /joint_states", "finite positions, velocities and effort",
-                          "non-finite samples")
-    return RunLog(t_s=grid - grid[0], x_m=data[:, 0], theta_rad=data[:, 1],
-                  x_dot_m_s=data[:, 2], theta_dot_rad_s=data[:, 3], force_n=data[:, 4],
-                  dt_s=dt, path=str(path), scenario=run_meta.get("scenario", ""),
-                  config=config, resampled=bool(resampled))
-
+    return run_meta, config, times, pos, vel, eff
 
 def _joint_state(data: bytes) -> tuple[list[str], tuple, tuple, tuple]:
     """Names, positions, velocities and efforts of a CDR ``sensor_msgs/msg/JointState``."""

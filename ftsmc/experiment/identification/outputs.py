@@ -135,26 +135,52 @@ def _interval_lines(result: FitResult) -> list[str]:
     return out
 
 
+def _write(path: Path, text: str) -> None:
+    """``path.write_text(text)``, but whole (a temporary file renamed) and never through a
+    link."""
+    from ftsmc.io.output_paths import write_text_atomic
+
+    write_text_atomic(path, text, path.name)
+
+
+#: The files of :func:`write_outputs`, by kind.
+OUTPUT_NAMES = {"rig": "rig.xml", "calibration": "calibration.toml", "nominal": "nominal.toml",
+                "twin": "twin.toml", "json": "identified.json", "report": "report.html"}
+
+
+def check_outputs(out: Path, inputs: list) -> dict[str, Path]:
+    """The output paths in ``out``, each checked before the fit starts: not a link, a folder
+    or a device, and not one of the ``inputs`` (the logs, the calibration)."""
+    from ftsmc.io.output_paths import check_output_file
+
+    if out.exists() and not out.is_dir():
+        from ftsmc.errors import ConfigError
+
+        raise ConfigError("--out", "a folder (this path is a file)", str(out))
+    others = [("an input", p) for p in inputs]
+    return {kind: check_output_file(out / name, f"--out: {name}", others)
+            for kind, name in OUTPUT_NAMES.items()}
+
+
 def write_outputs(out: Path, result: FitResult, *, logs: list, calibration,
                   rail_half_travel_m: float | None, validation: dict | None,
                   validation_problem: Problem | None, command: str) -> dict[str, Path]:
-    """Write every output file into ``out``; returns their paths by kind."""
+    """Write every output file into ``out`` (each whole, through a temporary file, never
+    through a link); returns their paths by kind."""
     out.mkdir(parents=True, exist_ok=True)
     v = result.values
-    paths = {k: out / name for k, name in (
-        ("rig", "rig.xml"), ("calibration", "calibration.toml"), ("nominal", "nominal.toml"),
-        ("twin", "twin.toml"), ("json", "identified.json"), ("report", "report.html"))}
+    paths = check_outputs(out, [log.path for log in logs])
     header = [f"Written by `{command}`.", "Identified values (95 % intervals):",
               *_interval_lines(result)]
     comment = "\n".join(["<!--", *[line.replace("--", "- -") for line in header], "-->", ""])
-    paths["rig"].write_text(comment + rig_xml(v, rail_half_travel_m))
+    _write(paths["rig"], comment + rig_xml(v, rail_half_travel_m))
     tables = calibration_tables(calibration, v)
-    paths["calibration"].write_text(_toml(tables, header + [
+    _write(paths["calibration"], _toml(tables, header + [
         f"Motor: force offset {v['force_offset_n']:.4g} N (no calibration key: keep the driver "
         "zeroed)."]))
     nominal = {"nominal": {k: v[k] for k in _NOMINAL_KEYS} | {"gravity_m_s2": 9.8},
                "controller.supervisor": {"cart_friction_n": v["cart_friction_n"]}}
-    paths["nominal"].write_text(_toml(nominal, header + [
+    _write(paths["nominal"], _toml(nominal, header + [
         "The controller's nominal model (Eq. 42, swing-up energy) and the swing-up's friction",
         "compensation from the fit; `base` may be any scenario with the supervisor controller."],
         top={"base": "swingup"}))
@@ -162,7 +188,7 @@ def write_outputs(out: Path, result: FitResult, *, logs: list, calibration,
     twin = nominal | {"plant_options": {
         "model_xml": str(paths["rig"].resolve()),
         "measurement_delay_steps": int(round(v["delay_s"] / dt))}}
-    paths["twin"].write_text(_toml(twin, header + [
+    _write(paths["twin"], _toml(twin, header + [
         "The simulated twin of the identified rig: calibrated MJCF, identified delay, nominal "
         "model from the fit."], top={"base": "swingup"}))
     record = {
@@ -184,7 +210,7 @@ def write_outputs(out: Path, result: FitResult, *, logs: list, calibration,
                 "delay_grid": result.delay_grid},
         "validation": validation,
     }
-    paths["json"].write_text(json.dumps(jsonable(record), indent=2) + "\n")
+    _write(paths["json"], json.dumps(jsonable(record), indent=2) + "\n")
     _report(paths["report"], result, validation_problem)
     return paths
 

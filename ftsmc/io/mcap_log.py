@@ -78,7 +78,7 @@ from .cdr import SCHEMAS, encode_log, encode_string, named_values_schema
 from .chunk_indexes import ChunkIndexes
 from .mcap_info import format_info, info
 from .mcap_recover import recover
-from .mcap_rows import RowEncoder, message_record, record_bytes
+from .mcap_rows import RowEncoder, message_record, prepend_records, record_bytes
 from .mcap_scan import MAGIC, PROFILE
 from .topics import (
     CONTROLLER_STATE_SCHEMA,
@@ -108,6 +108,9 @@ TIME_BASES = ("sim", "wall")
 CHUNK_BYTES = 1 << 20
 #: The earlier name of :data:`CHUNK_BYTES` (the size compaction merges chunks up to).
 COMPACT_CHUNK_BYTES = CHUNK_BYTES
+#: Every this many chunks of rows repeat the schemas and channels (once a second at 0.1 s
+#: chunks): a killed run's log has no summary, and its first chunk is not their only copy.
+DEFINITIONS_EVERY_CHUNKS = 10
 
 _CHUNK_HDR = struct.Struct("<BQQQQI")
 _MSG_INDEX_HDR = struct.Struct("<BQHI")
@@ -258,6 +261,7 @@ class McapSink:
         self._t_max = 0
         self._seq = 0
         self._events_seq = 0
+        self._row_chunks = 0
         self._aborted: str | None = None
         self._wall_start = time.monotonic()
         # Whole microseconds: the origin prints exactly in metadata and in ROS 2 tools.
@@ -397,6 +401,9 @@ class McapSink:
         index = {ch: (t_ns, np.arange(n, dtype=np.int64) * enc.row_size + off)
                  for ch, off in enc.offsets.items()}
         data = self._splice_events(memoryview(recs.view(np.uint8)), t_ns, events, index)
+        self._row_chunks += 1
+        if self._row_chunks % DEFINITIONS_EVERY_CHUNKS == 0:
+            data = prepend_records(b"".join(self._definitions), data, index)
         self._write_chunk(data, index)
         self._file.flush()
 

@@ -38,6 +38,8 @@ class Recovery:
     dropped_bytes: int
     dropped_messages: int | None
     damage: list[Damage] = field(default_factory=list)
+    #: Intact messages dropped because no copy of their channel's definition survived.
+    orphaned: int = 0
 
     def __int__(self) -> int:
         return self.kept
@@ -45,8 +47,11 @@ class Recovery:
     def lines(self) -> list[str]:
         """One line per fact, for the command line."""
         out = [f"recovered {self.kept} messages into {self.output}"]
+        if self.orphaned:
+            out.append(f"dropped {self.orphaned} intact messages: no copy of their channel's "
+                       "definition survived")
         if not self.damage:
-            return out + ["dropped nothing"]
+            return out + ([] if self.orphaned else ["dropped nothing"])
         lost = "an unknown number of" if self.dropped_messages is None else \
             str(self.dropped_messages)
         out.append(f"dropped {self.dropped_bytes} bytes in {len(self.damage)} stretch(es), "
@@ -76,7 +81,7 @@ def recover(in_path: str | os.PathLike, out_path: str | os.PathLike) -> Recovery
     check_output_file(dst, "OUT")  # before the scan: a FIFO or a link is refused at once
     s = scan(src, "IN")
     with atomic_output(dst) as f:
-        kept = _write(s, f)
+        kept, orphaned = _write(s, f)
     known = [d.messages for d in s.damage if d.messages is not None]
     dropped = None
     if s.statistics is not None:
@@ -85,19 +90,24 @@ def recover(in_path: str | os.PathLike, out_path: str | os.PathLike) -> Recovery
         dropped = sum(known)
     elif not s.damage:
         dropped = 0
-    return Recovery(dst, kept, sum(d.length for d in s.damage), dropped, list(s.damage))
+    if dropped is not None:
+        dropped = max(dropped, orphaned)
+    return Recovery(dst, kept, sum(d.length for d in s.damage), dropped, list(s.damage),
+                    orphaned)
 
 
 def _write(s: Scan, f) -> int:
-    """Every intact record of ``s`` into ``f`` with the mcap writer; messages kept."""
+    """Every intact record of ``s`` into ``f`` with the mcap writer: ``(messages kept,
+    intact messages dropped for want of their channel's definition)``. The file carries its
+    data-section CRC, so damage to the recovered file later reads as damage."""
     from mcap.writer import CompressionType, Writer  # noqa: PLC0415
 
-    w = Writer(f, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+    w = Writer(f, compression=CompressionType.ZSTD, chunk_size=1 << 20, enable_data_crcs=True)
     header = s.header
     w.start(header.profile if header else PROFILE, header.library if header else "ftsmc")
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
-    kept = 0
+    kept = orphaned = 0
     for rec in s.definitions():  # schemas before the channels that use them
         if isinstance(rec, Schema) and rec.id not in schema_ids:
             schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
@@ -110,6 +120,8 @@ def _write(s: Scan, f) -> int:
             w.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data,
                           rec.publish_time, rec.sequence)
             kept += 1
+        elif isinstance(rec, Message):
+            orphaned += 1
         elif isinstance(rec, Attachment):
             w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
         elif isinstance(rec, Metadata):
@@ -118,8 +130,9 @@ def _write(s: Scan, f) -> int:
                                                     "end of data without footer")
     w.add_metadata("recovery", {
         "source": s.path, "stopped_at": stopped, "messages_kept": str(kept),
+        "messages_without_channel": str(orphaned),
         "bytes_dropped": str(sum(d.length for d in s.damage)),
         "damage": "; ".join(f"{d.length} bytes at {d.offset}: {d.reason}" for d in s.damage),
     })
     w.finish()
-    return kept
+    return kept, orphaned

@@ -26,7 +26,7 @@ from .cdr import (
 )
 from .topics import CART_POLE_FRAMES, TF_TOPIC, JointStateTopic
 
-__all__ = ["RowEncoder", "message_record", "record_bytes"]
+__all__ = ["RowEncoder", "message_record", "prepend_records", "record_bytes"]
 
 # Message record: opcode, record length, channel id, sequence, log_time, publish_time.
 _MSG_HDR = struct.Struct("<BQHIQQ")
@@ -204,3 +204,12 @@ class RowEncoder:
             out["tf.qy"] = -np.sin(half)
             out["tf.qw"] = np.cos(half)
         return out, t_ns
+
+
+def prepend_records(prefix: bytes, data, index: dict) -> bytes:
+    """A chunk's ``data`` after the records ``prefix`` (a copy of every schema and channel:
+    duplicates the MCAP spec allows, identical records under the same ids), with the message
+    offsets of ``index`` (``{channel: (times, offsets)}``) moved by its length in place."""
+    for _t, offsets in index.values():
+        offsets += len(prefix)
+    return prefix + bytes(data)

@@ -133,10 +133,14 @@ class Scan:
         return [r for r in self.records if isinstance(r, Message)]
 
     def definitions(self) -> list:
-        """Every Schema and Channel: the data section's, then the summary's copies of those
-        it lost (a damaged first chunk costs no channel of a finished file)."""
-        own = [r for r in self.records if isinstance(r, (Schema, Channel))]
-        have = {(type(r), r.id) for r in own}
+        """Every Schema and Channel once: the data section's first copy (a log repeats them
+        in a chunk every second: see :class:`~ftsmc.io.mcap_log.McapSink`), then the
+        summary's copies of those it lost (a damaged first chunk costs no channel)."""
+        own, have = [], set()
+        for r in self.records:
+            if isinstance(r, (Schema, Channel)) and (type(r), r.id) not in have:
+                have.add((type(r), r.id))
+                own.append(r)
         return own + [r for r in self.summary_definitions if (type(r), r.id) not in have]
 
 
@@ -159,15 +163,26 @@ def scan(path: str | os.PathLike, name: str = "FILE") -> Scan:
     with f:
         size = os.fstat(f.fileno()).st_size
         head = f.read(len(MAGIC))
-        if head != MAGIC:
+        if not _magic_or_one_byte_off(head):
             raise ConfigError(name, "an MCAP file (one that starts with the MCAP magic "
                               "bytes)", f"{p} ({size} bytes, starting {head!r})")
         with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
-            result = _Scanner(buf, Scan(str(p), size)).run()
+            result = Scan(str(p), size)
+            if head != MAGIC:  # a flipped bit there costs those 8 bytes, not the file
+                result.damage.append(Damage(0, len(MAGIC), "the opening magic bytes are "
+                                            f"damaged ({head!r})", messages=0))
+            result = _Scanner(buf, result).run()
     if result.header is None and not result.records:
         raise ConfigError(name, "an MCAP log (readable records after the magic bytes)",
                           f"{p} ({size} bytes)")
     return result
+
+
+def _magic_or_one_byte_off(head: bytes) -> bool:
+    """The MCAP magic, or the magic with one byte damaged (a flipped bit): any other start is
+    not an MCAP file."""
+    return len(head) == len(MAGIC) and sum(
+        a != b for a, b in zip(head, MAGIC, strict=True)) <= 1
 
 
 class _Scanner:
@@ -178,6 +193,7 @@ class _Scanner:
         self.in_summary = False
         self.last_damage: Damage | None = None  # a damaged chunk whose indexes follow it
         self.metadata_at: list[tuple[int, int, Metadata]] = []  # (offset, end, record)
+        self.channels_seen: set[int] = set()  # channel ids defined so far in the data section
 
     # ------------------------------------------------------------------ main loop
     def run(self) -> Scan:
@@ -221,6 +237,7 @@ class _Scanner:
             out.chunks += 1
             out.chunks_verified += rec.uncompressed_crc != 0
             out.records.extend(inner)
+            self.channels_seen.update(r.id for r in inner if isinstance(r, Channel))
             self.last_damage = None
         elif opcode == Opcode.MESSAGE_INDEX:
             if self.last_damage is not None and rec.records:  # the index of a lost chunk
@@ -247,6 +264,8 @@ class _Scanner:
         elif not self.in_summary and isinstance(rec, (Schema, Channel, Message, Attachment,
                                                       Metadata)):
             out.records.append(rec)
+            if opcode == Opcode.CHANNEL:
+                self.channels_seen.add(rec.id)
             if opcode == Opcode.METADATA:
                 self.metadata_at.append((pos, end, rec))
 
@@ -289,6 +308,12 @@ class _Scanner:
             # bytes, fields a later MCAP version adds, included): else its length is suspect.
             raise _Bad(f"record of opcode 0x{opcode:02x} not followed by a record")
         inner = _chunk_records(rec) if opcode == Opcode.CHUNK else None
+        if opcode == Opcode.MESSAGE and not self.in_summary and \
+                rec.channel_id not in self.channels_seen:
+            # The spec defines a channel before its messages: a "message" before its channel
+            # is another record's damaged opcode (a flipped header read as a message), not data.
+            raise _Bad(f"message record on channel {rec.channel_id}, which no record before "
+                       "it defines")
         return opcode, end, rec, inner
 
     def _resync(self, start: int) -> int | None:

@@ -15,6 +15,7 @@ import os
 import sys
 
 from ftsmc.cli.extras import require_extra
+from ftsmc.cli.run import add_serve_port_arguments
 
 __all__ = ["register"]
 
@@ -49,10 +50,15 @@ def _recover(args) -> int:
 
 
 def _view(args) -> int:
+    from ftsmc.io.viewer_checks import check_view_target
+
+    # Before the viewer's packages load (seconds): no display, a busy port say so at once.
+    ports = check_view_target(args.save, args.rerun_serve, args.rerun_grpc_port,
+                              args.rerun_web_port)
     require_extra("view", "viewer")
     from ftsmc.io.rerun_view import view
 
-    out = view(args.file, save=args.save)
+    out = view(args.file, save=args.save, serve_ports=ports)
     if args.save:
         _print(f"wrote {args.save}")
     elif out is not None:
@@ -78,4 +84,8 @@ def register(sub) -> None:
     view = sub.add_parser("view", help="open a recorded log in the Rerun viewer")
     view.add_argument("file", help="RUN.mcap")
     view.add_argument("--save", metavar="OUT.rrd", help="convert headless instead of viewing")
+    view.add_argument("--rerun-serve", action="store_true",
+                      help="serve the log to the web viewer on 127.0.0.1 (headless machines; "
+                           "the server keeps running: kill PID stops it)")
+    add_serve_port_arguments(view)
     view.set_defaults(func=_view)

@@ -12,7 +12,7 @@ from ftsmc.errors import EXIT_OK, EXIT_SHADOW, RunStoppedError, Terminated
 if TYPE_CHECKING:  # the library is imported when a run starts, not when the CLI does
     from ftsmc.experiment.session import RunRequest, SessionOutcome
 
-__all__ = ["format_summary", "register"]
+__all__ = ["add_serve_port_arguments", "format_summary", "register"]
 
 
 def format_summary(summary: dict) -> str:
@@ -55,7 +55,8 @@ def _request(args) -> RunRequest:
         calibration=args.calibration, watchdog_timeout_s=args.watchdog_timeout,
         link_timeout_s=args.link_timeout, realtime_priority=args.realtime_priority,
         rerun_spawn=args.rerun, rerun_connect=args.rerun_connect,
-        rerun_serve=args.rerun_serve, rerun_save=args.rerun_save)
+        rerun_serve=args.rerun_serve, rerun_save=args.rerun_save,
+        rerun_grpc_port=args.rerun_grpc_port, rerun_web_port=args.rerun_web_port)
 
 
 def _report(outcome: SessionOutcome, request: RunRequest) -> None:
@@ -71,8 +72,21 @@ def _report(outcome: SessionOutcome, request: RunRequest) -> None:
               "the process id printed above (kill PID)")
 
 
+def add_serve_port_arguments(parser) -> None:
+    """``--rerun-grpc-port`` and ``--rerun-web-port`` of ``--rerun-serve`` (run and view)."""
+    parser.add_argument("--rerun-grpc-port", type=int, metavar="PORT",
+                        help="gRPC port of --rerun-serve (default 9876)")
+    parser.add_argument("--rerun-web-port", type=int, metavar="PORT",
+                        help="web viewer port of --rerun-serve (default 9090)")
+
+
 def _check_viewer_extra(args) -> None:
-    """The Rerun flags need the viewer extra: say so before anything runs."""
+    """The Rerun flags need the viewer extra: say so before anything runs (and, first, that
+    ``--rerun`` needs a display: before Rerun is even imported)."""
+    if args.rerun:
+        from ftsmc.io.viewer_checks import require_display
+
+        require_display("--rerun")
     for flag in ("rerun", "rerun_connect", "rerun_serve", "rerun_save"):
         if getattr(args, flag):
             require_extra(f"run --{flag.replace('_', '-')}", "viewer")
@@ -131,6 +145,7 @@ def register(sub) -> None:
     run.add_argument("--rerun-connect", metavar="URL", help="stream to a running Rerun viewer")
     run.add_argument("--rerun-serve", action="store_true",
                      help="serve gRPC and the web viewer on 127.0.0.1 (headless machines)")
+    add_serve_port_arguments(run)
     run.add_argument("--rerun-save", metavar="FILE.rrd", help="record to a Rerun file")
     run.add_argument("--backend", choices=("scenario", "hardware"), default="scenario",
                      help="run on the scenario's plant (default) or on a real rig")

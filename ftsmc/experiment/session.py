@@ -71,6 +71,8 @@ class RunRequest:
     rerun_connect: str | None = None
     rerun_serve: bool = False
     rerun_save: str | None = None
+    rerun_grpc_port: int | None = None
+    rerun_web_port: int | None = None
 
 
 @dataclass
@@ -232,7 +234,7 @@ def _run_with_sinks(request: RunRequest, built, config: dict, out: Path, run_inf
     sink = make_sink(log_path, rerun_spawn=request.rerun_spawn,
                      rerun_connect=request.rerun_connect, rerun_serve=request.rerun_serve,
                      rerun_save=request.rerun_save, log_rate_hz=request.log_rate_hz,
-                     time_base=request.log_time)
+                     time_base=request.log_time, rerun_ports=serve_ports(request))
     with run_guard(sink, handle_sigterm=handle_sigterm):
         result = runner.run_closed_loop(
             built.env, built.controller, built.reference, state_keys=built.state_keys,
@@ -264,11 +266,12 @@ def run_session(request: RunRequest, *,
     ftsmc.errors.RunStoppedError
         The run stopped before its duration (files written, log finished).
     """
+    _check_viewers(request)  # first: no display or a busy port is said within a second
     config = resolve_config(request)
     checked = check_scenario(config)
     name = checked.get("name", "scenario")
     out = Path(request.out) if request.out else _default_out(name)
-    _check_viewer_outputs(request, out)
+    _check_recording(request, out)
     # The folder first: a busy or non-empty one is refused before a rig is even connected.
     with OutputFolder(out, overwrite=request.overwrite) as folder:
         built = scenarios.build(config, duration_s=request.duration_s, seed=request.seed)
@@ -309,7 +312,34 @@ def run_session(request: RunRequest, *,
     return outcome
 
 
-def _check_viewer_outputs(request: RunRequest, out: Path) -> None:
+def serve_ports(request: RunRequest) -> tuple[int, int]:
+    """``(gRPC, web)`` ports of ``--rerun-serve``."""
+    from ftsmc.io.viewer_checks import DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
+
+    return (DEFAULT_GRPC_PORT if request.rerun_grpc_port is None else request.rerun_grpc_port,
+            DEFAULT_WEB_PORT if request.rerun_web_port is None else request.rerun_web_port)
+
+
+def _check_viewers(request: RunRequest) -> None:
+    """The viewers' needs, before anything runs: a display for ``--rerun``, free ports for
+    ``--rerun-serve``."""
+    from ftsmc.io.viewer_checks import check_free_port, require_display
+
+    if request.rerun_spawn:
+        require_display("--rerun")
+    given = [(f, v) for f, v in (("--rerun-grpc-port", request.rerun_grpc_port),
+                                 ("--rerun-web-port", request.rerun_web_port)) if v is not None]
+    if given and not request.rerun_serve:
+        raise ConfigError(given[0][0], "only with --rerun-serve", given[0][1])
+    if request.rerun_serve:
+        grpc, web = serve_ports(request)
+        check_free_port(grpc, "--rerun-grpc-port")
+        check_free_port(web, "--rerun-web-port")
+        if grpc == web:
+            raise ConfigError("--rerun-web-port", "a port other than --rerun-grpc-port", web)
+
+
+def _check_recording(request: RunRequest, out: Path) -> None:
     """A ``--rerun-save`` recording that would land on the run's own files or its scenario
     file is refused before anything runs (it would have turned the log into a recording)."""
     if not request.rerun_save:

@@ -296,6 +296,7 @@ def make_sink(
     rerun_save: str | Path | None = None,
     log_rate_hz: float | None = None,
     time_base: str = "sim",
+    rerun_ports: tuple[int, int] | None = None,
 ) -> TeeSink:
     """The sinks a CLI run asks for, behind one :class:`TeeSink`.
 
@@ -315,6 +316,8 @@ def make_sink(
         ``--log-rate HZ``: the MCAP log keeps at most this many rows per second of run.
     time_base : {"sim", "wall"}
         ``--log-time``: MCAP message times from ``t = 0`` or on the wall clock.
+    rerun_ports : (int, int), optional
+        ``--rerun-grpc-port``, ``--rerun-web-port`` of ``--rerun-serve`` (default: Rerun's).
     """
     sinks: list[RunSink] = []
     if mcap is not None:
@@ -326,7 +329,9 @@ def make_sink(
     rerun_modes = [
         ("spawn", {}) if rerun_spawn else None,
         ("connect", {"url": rerun_connect}) if rerun_connect else None,
-        ("serve", {}) if rerun_serve else None,
+        ("serve", {} if rerun_ports is None else {"grpc_port": rerun_ports[0],
+                                                  "web_port": rerun_ports[1]})
+        if rerun_serve else None,
         ("save", {"path": rerun_save}) if rerun_save else None,
     ]
     for mode in filter(None, rerun_modes):

@@ -56,7 +56,8 @@ from .topics import (
 )
 from .urdf import COLORS, cart_pole_urdf
 
-__all__ = ["MODES", "RerunSink", "rerun_binary", "spawn_viewer", "wait_for_port"]
+__all__ = ["MODES", "RerunSink", "rerun_binary", "spawn_viewer", "start_web_server",
+           "wait_for_port", "web_viewer_url"]
 
 #: ``mode`` values of :class:`RerunSink` and the CLI flag each stands for.
 MODES = {
@@ -99,10 +100,37 @@ def spawn_viewer(rec: rr.RecordingStream, *, port: int = 9876, blueprint=None) -
     )
 
 
-def wait_for_port(host: str, port: int, timeout_s: float = 15.0) -> None:
+def start_web_server(bind: str, grpc_port: int, web_port: int) -> tuple[subprocess.Popen, str]:
+    """Start ``rerun --serve-web`` on ``bind`` (its own session: it outlives the run and a
+    Ctrl-C of it) and wait until both ports answer; ``(process, gRPC URL)``. A server that
+    exits first (a port taken meanwhile) is a RuntimeError, not a URL that does not answer."""
+    server = subprocess.Popen(
+        [rerun_binary(), "--serve-web", "--bind", bind, "--port", str(grpc_port),
+         "--web-viewer-port", str(web_port)],
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        for port in (grpc_port, web_port):
+            wait_for_port(bind, port, process=server)
+    except BaseException:
+        if server.poll() is None:
+            os.killpg(server.pid, signal.SIGTERM)
+        raise
+    return server, f"rerun+http://{bind}:{grpc_port}/proxy"
+
+
+def web_viewer_url(bind: str, web_port: int, grpc_url: str) -> str:
+    """The address a browser opens to see what the server at ``grpc_url`` holds."""
+    return f"http://{bind}:{web_port}/?url={grpc_url}"
+
+
+def wait_for_port(host: str, port: int, timeout_s: float = 15.0,
+                  process: subprocess.Popen | None = None) -> None:
     """Wait until something accepts TCP connections on ``host:port``."""
     deadline = time.monotonic() + timeout_s
     while True:
+        if process is not None and process.poll() is not None:
+            raise RuntimeError(f"the Rerun server exited (status {process.returncode}) before "
+                               f"{host}:{port} answered")
         try:
             with socket.create_connection((host, port), timeout=0.5):
                 return
@@ -210,21 +238,10 @@ class RerunSink:
         elif self.mode == "connect":
             rec.connect_grpc(self.url, default_blueprint=blueprint)
         else:
-            self.server = subprocess.Popen(
-                [rerun_binary(), "--serve-web", "--bind", self.bind, "--port",
-                 str(self.grpc_port), "--web-viewer-port", str(self.web_port)],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-                start_new_session=True,  # outlives the run, and a Ctrl-C of the run
-            )
-            wait_for_port(self.bind, self.grpc_port)
-            self.url = f"rerun+http://{self.bind}:{self.grpc_port}/proxy"
+            self.server, self.url = start_web_server(self.bind, self.grpc_port, self.web_port)
             rec.connect_grpc(self.url, default_blueprint=blueprint)
-            print(
-                f"Rerun web viewer: http://{self.bind}:{self.web_port}/?url={self.url}"
-                f" (server pid {self.server.pid})",
-                file=sys.stderr,
-            )
+            print(f"Rerun web viewer: {web_viewer_url(self.bind, self.web_port, self.url)}"
+                  f" (server pid {self.server.pid})", file=sys.stderr)
         rec.send_recording_name(f"{run_info.scenario} (seed {run_info.seed})")
         rec.send_property("run", rr.AnyValues(
             scenario=run_info.scenario,

@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -23,7 +24,14 @@ from .blueprint import TIMELINE, build_blueprint
 from .cdr import joint_state_layout
 from .output_paths import check_output_file, created_folders, remove_created, user_umask
 from .rerun_api import check_rerun_api
-from .rerun_live import APPLICATION_ID, FORCE_ARROW_M_PER_N, _timestamps, spawn_viewer
+from .rerun_live import (
+    APPLICATION_ID,
+    FORCE_ARROW_M_PER_N,
+    _timestamps,
+    spawn_viewer,
+    start_web_server,
+    web_viewer_url,
+)
 from .topics import (
     CONTROLLER_TOPIC,
     FORCE_ENTITY,
@@ -145,7 +153,8 @@ def view(
     *,
     display_rate_hz: float = 50.0,
     port: int = 9876,
-) -> Path | None:
+    serve_ports: tuple[int, int] | None = None,
+) -> Path | str | None:
     """Open a recorded MCAP log in the Rerun viewer with the project's blueprint.
 
     Parameters
@@ -160,11 +169,14 @@ def view(
         Rate of the derived phase-portrait points and force arrows [Hz].
     port : int
         Port of the spawned viewer (an already running viewer on that port is reused).
+    serve_ports : (int, int), optional
+        Serve the log to the web viewer on 127.0.0.1 on these (gRPC, web) ports instead of
+        spawning a viewer (headless machines); the server keeps running after the call.
 
     Returns
     -------
-    Path or None
-        The ``.rrd`` written, or None when a viewer was spawned.
+    Path, str or None
+        The ``.rrd`` written, the web viewer's URL, or None when a viewer was spawned.
 
     Raises
     ------
@@ -174,11 +186,14 @@ def view(
     from ftsmc.errors import ConfigError  # noqa: PLC0415
 
     from .mcap_info import info  # noqa: PLC0415
+    from .viewer_checks import require_display  # noqa: PLC0415
 
     check_rerun_api()
     mcap_path = Path(mcap_path)
     if save is not None:  # before the log is read: a bad output is refused at once
         save = check_output_file(save, "--save", [("FILE", mcap_path)])
+    elif serve_ports is None:
+        require_display("view")
     checked = info(mcap_path)  # ConfigError unless it is an MCAP log
     if not checked["complete"]:
         raise ConfigError("FILE", "a complete MCAP log (ftsmc log recover FILE FIXED.mcap "
@@ -191,9 +206,16 @@ def view(
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"{mcap_path.stem}")
     rec.set_log_tick_enabled(False)
     rec.set_log_time_enabled(False)
+    shown: Path | str | None = save
     with contextlib.ExitStack() as stack:
         if save is not None:
             rec.save(stack.enter_context(_partial_rrd(save)), default_blueprint=blueprint)
+        elif serve_ports is not None:
+            server, url = start_web_server("127.0.0.1", *serve_ports)
+            rec.connect_grpc(url, default_blueprint=blueprint)
+            shown = web_viewer_url("127.0.0.1", serve_ports[1], url)
+            print(f"Rerun web viewer: {shown} (server pid {server.pid}; kill {server.pid} "
+                  "stops it)", file=sys.stderr)
         else:
             spawn_viewer(rec, port=port, blueprint=blueprint)
         rec.log_file_from_path(mcap_path)
@@ -201,7 +223,7 @@ def view(
             _log_derived(rec, fields, rows, display_rate_hz, cart)
         rec.flush()
         rec.disconnect()  # closes the file sink: the recording is whole before its rename
-    return save
+    return shown
 
 
 @contextlib.contextmanager

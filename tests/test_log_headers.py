@@ -110,3 +110,17 @@ def test_a_recovered_file_carries_its_data_crc_so_later_damage_shows(tmp_path):
     damaged.write_bytes(data[:at] + b"R" + data[at + 1:])
     d = info(damaged)
     assert not d["complete"] and "the data section does not match its CRC" in d["stopped_at"]
+
+
+def test_the_crc_fast_path_vouches_only_for_a_whole_intact_file(tmp_path):
+    from ftsmc.io.mcap_scan import intact_by_crcs
+
+    whole = tmp_path / "whole.mcap"
+    write_run(whole, synthetic_rows(1.0))
+    assert intact_by_crcs(whole) and info(whole)["complete"]
+    data = whole.read_bytes()
+    for offset in (0, 9, len(data) // 3, len(data) // 2, len(data) - 40, len(data) - 1):
+        assert not intact_by_crcs(_flip(whole, offset)), offset
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[:-1])
+    assert not intact_by_crcs(cut) and not intact_by_crcs(tmp_path / "missing.mcap")

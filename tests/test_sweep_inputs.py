@@ -250,3 +250,15 @@ def test_nominal_keys_on_a_plant_without_a_cart_are_refused_in_run_and_sweep(tmp
     assert main(["sweep", str(spec), "--out", str(tmp_path / "o"), "--executor", "serial"]) == 2
     assert capsys.readouterr().err.strip() == run_line
     assert not (tmp_path / "r").exists() and not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize(("setting", "message"), [
+    ("base='pendulum'", "--set must satisfy a key other than base"),
+    ("state_keys=['x1','x1']", "state_keys must satisfy two different observations"),
+])
+def test_settings_that_would_be_ignored_or_degenerate_are_refused(tmp_path, capsys, setting,
+                                                                  message):
+    assert main(["run", "vdp", "--set", setting, "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and message in err[0]
+    assert not (tmp_path / "r").exists()

@@ -220,6 +220,10 @@ def apply_overrides(config: dict, overrides: list[str]) -> dict:
         key = key.strip()
         if not key or key.split(".")[0] not in _KEYS:
             raise ConfigError("--set", f"a key under one of {', '.join(_KEYS)}", key)
+        if key == "base":  # read once, when a file is loaded: an override would be ignored
+            raise ConfigError("--set", "a key other than base (a scenario file's base is "
+                              "read when the file loads; run the built-in by name instead)",
+                              item)
         _set_path(out, key, _parse_value(raw.strip()))
     return out
 

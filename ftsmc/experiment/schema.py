@@ -380,6 +380,9 @@ def check_scenario(config: Any) -> dict:
         valid = _OBSERVATIONS.get(plant, _CART_POLE_OBS)
         for i, key in enumerate(out["state_keys"]):
             v.choice(f"state_keys[{i}]", key, valid)
+        if len(set(out["state_keys"])) != len(out["state_keys"]):
+            raise ConfigError("state_keys", "two different observations (x1, x2)",
+                              out["state_keys"])
     law = out.get("controller", {}).get("law", "remark3")
     if law == "supervisor" and plant in _OBSERVATIONS:
         raise ConfigError("controller.law", "a controller for a plant without a cart "

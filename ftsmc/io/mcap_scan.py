@@ -50,7 +50,7 @@ from mcap.records import (
 
 from ftsmc.errors import ConfigError
 
-__all__ = ["MAGIC", "PROFILE", "Damage", "Scan", "scan"]
+__all__ = ["MAGIC", "PROFILE", "Damage", "Scan", "intact_by_crcs", "scan"]
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "ros2"
@@ -183,6 +183,36 @@ def _magic_or_one_byte_off(head: bytes) -> bool:
     not an MCAP file."""
     return len(head) == len(MAGIC) and sum(
         a != b for a, b in zip(head, MAGIC, strict=True)) <= 1
+
+
+def intact_by_crcs(path: str | os.PathLike) -> bool:
+    """Whether the file is a finished MCAP file that its own CRCs vouch for byte by byte: both
+    magics, a footer whose summary CRC matches, and a data-end record whose data-section CRC
+    matches every byte before it (zlib's CRC-32 runs at gigabytes per second: milliseconds,
+    where :func:`scan` decodes every record). False says nothing: :func:`scan` then tells."""
+    try:
+        return _intact_by_crcs(path)
+    except (OSError, ValueError):  # missing, unreadable, empty (mmap): the scan says how
+        return False
+
+
+def _intact_by_crcs(path: str | os.PathLike) -> bool:
+    with open(path, "rb") as f:
+        size = os.fstat(f.fileno()).st_size
+        if size < 2 * len(MAGIC) + 29 + 13:
+            return False
+        with mmap.mmap(f.fileno(), 0, access=mmap.ACCESS_READ) as buf:
+            footer = size - len(MAGIC) - 29
+            if buf[:len(MAGIC)] != MAGIC or buf[size - len(MAGIC):] != MAGIC or \
+                    buf[footer] != Opcode.FOOTER:
+                return False
+            summary_start, _, summary_crc = struct.unpack_from("<QQI", buf, footer + 9)
+            data_end = summary_start - 13
+            if not (0 < data_end and summary_crc and buf[data_end] == Opcode.DATA_END):
+                return False
+            (data_crc,) = struct.unpack_from("<I", buf, data_end + 9)
+            return (zlib.crc32(buf[summary_start:footer + 9 + 16]) == summary_crc
+                    and data_crc != 0 and zlib.crc32(buf[:data_end]) == data_crc)
 
 
 class _Scanner:

@@ -186,6 +186,7 @@ def view(
     from ftsmc.errors import ConfigError  # noqa: PLC0415
 
     from .mcap_info import info  # noqa: PLC0415
+    from .mcap_scan import intact_by_crcs  # noqa: PLC0415
     from .viewer_checks import require_display  # noqa: PLC0415
 
     check_rerun_api()
@@ -194,7 +195,8 @@ def view(
         save = check_output_file(save, "--save", [("FILE", mcap_path)])
     elif serve_ports is None:
         require_display("view")
-    checked = info(mcap_path)  # ConfigError unless it is an MCAP log
+    # A finished log its own CRCs vouch for needs no record-by-record scan (seconds).
+    checked = {"complete": True} if intact_by_crcs(mcap_path) else info(mcap_path)
     if not checked["complete"]:
         raise ConfigError("FILE", "a complete MCAP log (ftsmc log recover FILE FIXED.mcap "
                           "makes one of a cut or damaged log)",

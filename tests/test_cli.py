@@ -134,13 +134,12 @@ def test_a_run_that_cannot_reach_its_rig_stops_with_one_line_and_exit_code_1(tmp
     args = ("run", "swingup", "--backend", "hardware", "--arm", "--calibration",
             str(ROOT / "examples" / "calibration.toml"), "--out", str(tmp_path / "o"),
             "--no-progress")
-    # A port that is there but is no serial device: the run started and could not connect.
-    (tmp_path / "not-a-tty").write_text("")
-    proc = run_cli(*args, "--port", str(tmp_path / "not-a-tty"))
+    # A character device that is no terminal: the run started and could not connect.
+    proc = run_cli(*args, "--port", os.devnull)
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ftsmc: run stopped: cannot open ")
-    assert str(tmp_path / "not-a-tty") in lines[0]
+    assert os.devnull in lines[0]
     # No such port: nothing could run (bad input, exit 2), and no output folder is left.
     proc = run_cli(*args, "--port", str(tmp_path / "none"))
     assert proc.returncode == 2
@@ -148,6 +147,10 @@ def test_a_run_that_cannot_reach_its_rig_stops_with_one_line_and_exit_code_1(tmp
         f"ftsmc: error: --port must satisfy an existing serial port (no such file), got "
         f"'{tmp_path / 'none'}'"]
     assert not (tmp_path / "o").exists()
+    # A file that is no device at all: bad input too.
+    (tmp_path / "a-file").write_text("")
+    proc = run_cli(*args, "--port", str(tmp_path / "a-file"))
+    assert proc.returncode == 2 and "a serial port (a character device" in proc.stderr
 
 
 # -- exit codes, output folders, strict JSON ---------------------------------------------------

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 
 from ftsmc.cli import main as cli
@@ -58,6 +59,14 @@ def test_status_shows_a_latched_fault_and_clear_faults_clears_it(tmp_path, capsy
 
 
 def test_a_port_without_a_device_exits_1_with_one_line(tmp_path, capsys):
-    assert cli.main(["rig", "status", "--port", str(tmp_path / "none")]) == 1
+    # A character device with no rig behind it: the command tried, and says why it failed.
+    assert cli.main(["rig", "status", "--port", os.devnull]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("ftsmc rig: cannot open")
+    # No such port, or a file that is no device: bad input, nothing tried (exit 2).
+    (tmp_path / "a-file").write_text("")
+    for port, why in ((tmp_path / "none", "an existing serial port (no such file)"),
+                      (tmp_path / "a-file", "a serial port (a character device")):
+        assert cli.main(["rig", "status", "--port", str(port)]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and f"--port must satisfy {why}" in err[0]

@@ -36,7 +36,9 @@ def register(subparsers) -> None:
 
 def _main(args: argparse.Namespace) -> int:
     from ftsmc.envs.hardware import HardwareError, TransportError
+    from ftsmc.experiment.session import check_port
 
+    check_port(args.port)  # no such port, or a file that is none: bad input (exit 2)
     try:
         with _Link(args.port) as link:
             info = link.hello()

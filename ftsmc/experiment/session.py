@@ -16,6 +16,7 @@ import contextlib
 import json
 import os
 import shutil
+import stat
 import tempfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -101,9 +102,7 @@ def resolve_config(request: RunRequest) -> dict:
                                   request.realtime_priority)
         moved = hardware_scenario(config, port=request.port, arm=bool(request.arm),
                                   calibration=request.calibration, session=session)
-        if "://" not in request.port and not os.path.exists(request.port):
-            # pyserial's URLs (socket://, rfc2217://) name no file; a path must exist.
-            raise ConfigError("--port", "an existing serial port (no such file)", request.port)
+        check_port(request.port)
         if request.calibration:
             check_input_file(request.calibration, "--calibration", "calibration TOML file")
         return moved
@@ -114,6 +113,25 @@ def resolve_config(request: RunRequest) -> dict:
                           "--realtime-priority", "only with --backend hardware",
                           request.backend)
     return config
+
+
+def check_port(port: str, flag: str = "--port") -> str:
+    """``port`` as a serial port to open: a pyserial URL (``socket://``, ``rfc2217://``: no
+    file), or an existing character device (a regular file, a folder or a FIFO is not one;
+    nothing is opened here: opening a USB serial port resets many boards)."""
+    if "://" in port:
+        return port
+    try:
+        mode = os.stat(port).st_mode
+    except FileNotFoundError:
+        raise ConfigError(flag, "an existing serial port (no such file)", port) from None
+    except OSError as exc:
+        raise ConfigError(flag, f"a serial port this user can reach ({exc.strerror})",
+                          port) from None
+    if not stat.S_ISCHR(mode):
+        raise ConfigError(flag, "a serial port (a character device; this path is not one)",
+                          port)
+    return port
 
 
 def link_flags(request: RunRequest) -> dict[str, Any]:

@@ -57,7 +57,7 @@ class Parameter:
         elif k == "family":
             family = a[int(rng.integers(len(a)))]
             amp = None if self.amplitude is None else self.amplitude.draw(rng, drawn)
-            return _family_value(family, amp)
+            return family_value(family, amp)
         else:  # pragma: no cover - validated
             raise ConfigError(self.key, f"one of {DISTRIBUTIONS}", k)
         if self.clip is not None:
@@ -74,12 +74,12 @@ class Parameter:
             return list(range(self.args[0], self.args[1] + 1))
         if self.kind == "family":
             amps = [None] if self.amplitude is None else self.amplitude.grid()
-            return [_family_value(f, a) for f in self.args for a in amps]
+            return [family_value(f, a) for f in self.args for a in amps]
         raise ConfigError(self.key, "a list of values (values = [...]) in a grid sweep",
                           self.kind)
 
 
-def _family_value(family: str, amplitude) -> Any:
+def family_value(family: str, amplitude) -> Any:
     if family == "none" or amplitude is None:
         return family
     return {"kind": family, FAMILY_AMPLITUDE[family]: amplitude}
@@ -90,7 +90,7 @@ def _pair(key: str, kind: str, a, positive=False) -> tuple[float, float]:
                                                          and not isinstance(x, bool)
                                                          and math.isfinite(x) for x in a)):
         raise ConfigError(f"parameters.{key}.{kind}", "[low, high], two finite numbers", a)
-    if kind in ("uniform", "loguniform", "integers") and not a[0] <= a[1]:
+    if kind in ("uniform", "loguniform", "integers", "clip") and not a[0] <= a[1]:
         raise ConfigError(f"parameters.{key}.{kind}", "low <= high", a)
     if kind == "normal" and not a[1] >= 0:
         raise ConfigError(f"parameters.{key}.normal", "[mean, std] with std >= 0", a)

@@ -131,13 +131,26 @@ def test_bench_json_reports_the_targets():
 
 
 def test_a_run_that_cannot_reach_its_rig_stops_with_one_line_and_exit_code_1(tmp_path):
-    proc = run_cli("run", "swingup", "--backend", "hardware", "--port", str(tmp_path / "none"),
-                   "--arm", "--calibration", str(ROOT / "examples" / "calibration.toml"),
-                   "--out", str(tmp_path / "o"), "--no-progress")
+    args = ("run", "swingup", "--backend", "hardware", "--arm", "--calibration",
+            str(ROOT / "examples" / "calibration.toml"), "--out", str(tmp_path / "o"),
+            "--no-progress")
+    # A character device that is no terminal: the run started and could not connect.
+    proc = run_cli(*args, "--port", os.devnull)
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("ftsmc: run stopped: cannot open ")
-    assert str(tmp_path / "none") in lines[0]
+    assert os.devnull in lines[0]
+    # No such port: nothing could run (bad input, exit 2), and no output folder is left.
+    proc = run_cli(*args, "--port", str(tmp_path / "none"))
+    assert proc.returncode == 2
+    assert proc.stderr.strip().splitlines() == [
+        f"ftsmc: error: --port must satisfy an existing serial port (no such file), got "
+        f"'{tmp_path / 'none'}'"]
+    assert not (tmp_path / "o").exists()
+    # A file that is no device at all: bad input too.
+    (tmp_path / "a-file").write_text("")
+    proc = run_cli(*args, "--port", str(tmp_path / "a-file"))
+    assert proc.returncode == 2 and "a serial port (a character device" in proc.stderr
 
 
 # -- exit codes, output folders, strict JSON ---------------------------------------------------
@@ -226,7 +239,7 @@ def test_the_lock_of_a_killed_run_is_taken_over_and_removed(tmp_path):
     assert LOCK_FILE not in {p.name for p in tmp_path.iterdir()}
     # The folder's lock is the file its path names, whoever removed an earlier one.
     with OutputFolder(tmp_path / "again") as folder:
-        assert os.path.samestat(os.fstat(folder._fd), os.stat(tmp_path / "again" / LOCK_FILE))
+        assert os.path.samestat(os.fstat(folder.lock_fd), os.stat(tmp_path / "again" / LOCK_FILE))
     assert not (tmp_path / "again" / LOCK_FILE).exists()
 
 

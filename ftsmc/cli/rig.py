@@ -34,7 +34,9 @@ def _main(args: argparse.Namespace) -> int:
     # The protocol client is the hardware session's (ftsmc.envs.hardware.service).
     from ftsmc.envs.hardware import HardwareError, TransportError
     from ftsmc.envs.hardware.service import ServiceSession
+    from ftsmc.experiment.session import check_port
 
+    check_port(args.port)  # no such port, or a file that is none: bad input (exit 2)
     try:
         with ServiceSession(args.port) as link:
             info = link.hello()

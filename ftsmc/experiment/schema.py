@@ -337,10 +337,18 @@ def check_scenario(config: Any) -> dict:
         valid = _OBSERVATIONS.get(plant, _CART_POLE_OBS)
         for i, key in enumerate(out["state_keys"]):
             v.choice(f"state_keys[{i}]", key, valid)
+        if len(set(out["state_keys"])) != len(out["state_keys"]):
+            raise ConfigError("state_keys", "two different observations (x1, x2)",
+                              out["state_keys"])
     law = out.get("controller", {}).get("law", "remark3")
     if law == "supervisor" and plant in _OBSERVATIONS:
         raise ConfigError("controller.law", "a controller for a plant without a cart "
                           f"(plant {plant!r} has no cart state)", law)
+    if "nominal" in out and plant in _OBSERVATIONS:
+        # It would switch the controller to a cart-pendulum model of a plant that has none.
+        raise ConfigError("nominal", f"no nominal table for plant {plant!r} (its controller "
+                          "uses the plant's own model; nominal is a cart-pendulum's)",
+                          out["nominal"])
     return out
 
 

@@ -10,9 +10,7 @@ one file system); IN == OUT is refused before anything is opened for writing.
 
 from __future__ import annotations
 
-import contextlib
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +19,7 @@ from mcap.records import Attachment, Channel, Message, Metadata, Schema
 from ftsmc.errors import ConfigError
 
 from .mcap_scan import PROFILE, Damage, Scan, scan
+from .output_paths import atomic_output, check_output_file, same_file
 
 __all__ = ["Recovery", "atomic_output", "recover"]
 
@@ -39,6 +38,8 @@ class Recovery:
     dropped_bytes: int
     dropped_messages: int | None
     damage: list[Damage] = field(default_factory=list)
+    #: Intact messages dropped because no copy of their channel's definition survived.
+    orphaned: int = 0
 
     def __int__(self) -> int:
         return self.kept
@@ -46,8 +47,11 @@ class Recovery:
     def lines(self) -> list[str]:
         """One line per fact, for the command line."""
         out = [f"recovered {self.kept} messages into {self.output}"]
+        if self.orphaned:
+            out.append(f"dropped {self.orphaned} intact messages: no copy of their channel's "
+                       "definition survived")
         if not self.damage:
-            return out + ["dropped nothing"]
+            return out + ([] if self.orphaned else ["dropped nothing"])
         lost = "an unknown number of" if self.dropped_messages is None else \
             str(self.dropped_messages)
         out.append(f"dropped {self.dropped_bytes} bytes in {len(self.damage)} stretch(es), "
@@ -57,54 +61,6 @@ class Recovery:
                 f"{d.start_ns * 1e-9:.3f} .. {d.end_ns * 1e-9:.3f} s"
             out.append(f"  {d.length} bytes at byte {d.offset} ({span}): {d.reason}")
         return out
-
-
-def _same_file(a: Path, b: Path) -> bool:
-    if a.resolve() == b.resolve():
-        return True
-    try:
-        return os.path.samefile(a, b)  # hard links, bind mounts
-    except OSError:
-        return False
-
-
-def _umask() -> int:
-    """The process's umask, read without changing it where Linux says it (``/proc``)."""
-    try:
-        with open("/proc/self/status") as f:
-            for line in f:
-                if line.startswith("Umask:"):
-                    return int(line.split()[1], 8)
-    except (OSError, ValueError):
-        pass
-    mask = os.umask(0o022)  # elsewhere: set and restore, as the standard library does
-    os.umask(mask)
-    return mask
-
-
-@contextlib.contextmanager
-def atomic_output(path: str | os.PathLike, name: str = "OUT"):
-    """Open a temporary file next to ``path`` for binary writing; rename it over ``path``
-    when the block ends normally, delete it otherwise (``path`` is then untouched). The file
-    gets the user's umask, as a plain ``open`` would give it (0644 under umask 022)."""
-    out = Path(path)
-    if out.is_dir():
-        raise ConfigError(name, "a file path, not a folder", str(out))
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=out.parent, prefix=f".{out.name}.", suffix=".partial")
-    try:
-        # mkstemp makes the file private (0600); the output gets the mode a plain open()
-        # would give it, from the user's umask (0644 under the usual 022).
-        os.fchmod(fd, 0o666 & ~_umask())
-        with os.fdopen(fd, "wb") as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, out)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            os.unlink(tmp)
-        raise
 
 
 def recover(in_path: str | os.PathLike, out_path: str | os.PathLike) -> Recovery:
@@ -119,12 +75,13 @@ def recover(in_path: str | os.PathLike, out_path: str | os.PathLike) -> Recovery
         or not an MCAP file. OUT is left as it was in every case.
     """
     src, dst = Path(in_path), Path(out_path)
-    if _same_file(src, dst):
+    if same_file(src, dst):
         raise ConfigError("OUT", "a different file than IN (recover never overwrites its "
                           "input)", str(dst))
+    check_output_file(dst, "OUT")  # before the scan: a FIFO or a link is refused at once
     s = scan(src, "IN")
     with atomic_output(dst) as f:
-        kept = _write(s, f)
+        kept, orphaned = _write(s, f)
     known = [d.messages for d in s.damage if d.messages is not None]
     dropped = None
     if s.statistics is not None:
@@ -133,19 +90,24 @@ def recover(in_path: str | os.PathLike, out_path: str | os.PathLike) -> Recovery
         dropped = sum(known)
     elif not s.damage:
         dropped = 0
-    return Recovery(dst, kept, sum(d.length for d in s.damage), dropped, list(s.damage))
+    if dropped is not None:
+        dropped = max(dropped, orphaned)
+    return Recovery(dst, kept, sum(d.length for d in s.damage), dropped, list(s.damage),
+                    orphaned)
 
 
 def _write(s: Scan, f) -> int:
-    """Every intact record of ``s`` into ``f`` with the mcap writer; messages kept."""
+    """Every intact record of ``s`` into ``f`` with the mcap writer: ``(messages kept,
+    intact messages dropped for want of their channel's definition)``. The file carries its
+    data-section CRC, so damage to the recovered file later reads as damage."""
     from mcap.writer import CompressionType, Writer  # noqa: PLC0415
 
-    w = Writer(f, compression=CompressionType.ZSTD, chunk_size=1 << 20)
+    w = Writer(f, compression=CompressionType.ZSTD, chunk_size=1 << 20, enable_data_crcs=True)
     header = s.header
     w.start(header.profile if header else PROFILE, header.library if header else "ftsmc")
     schema_ids: dict[int, int] = {}
     channel_ids: dict[int, int] = {}
-    kept = 0
+    kept = orphaned = 0
     for rec in s.definitions():  # schemas before the channels that use them
         if isinstance(rec, Schema) and rec.id not in schema_ids:
             schema_ids[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
@@ -158,6 +120,8 @@ def _write(s: Scan, f) -> int:
             w.add_message(channel_ids[rec.channel_id], rec.log_time, rec.data,
                           rec.publish_time, rec.sequence)
             kept += 1
+        elif isinstance(rec, Message):
+            orphaned += 1
         elif isinstance(rec, Attachment):
             w.add_attachment(rec.create_time, rec.log_time, rec.name, rec.media_type, rec.data)
         elif isinstance(rec, Metadata):
@@ -166,8 +130,9 @@ def _write(s: Scan, f) -> int:
                                                     "end of data without footer")
     w.add_metadata("recovery", {
         "source": s.path, "stopped_at": stopped, "messages_kept": str(kept),
+        "messages_without_channel": str(orphaned),
         "bytes_dropped": str(sum(d.length for d in s.damage)),
         "damage": "; ".join(f"{d.length} bytes at {d.offset}: {d.reason}" for d in s.damage),
     })
     w.finish()
-    return kept
+    return kept, orphaned

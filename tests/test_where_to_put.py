@@ -127,9 +127,10 @@ def test_every_sink_keyword_reaches_a_run_flag():
     assert {"McapSink", "RerunSink"} <= set(io.__all__)
     assert all(getattr(io, name) is not None for name in io.__all__)  # the lazy ones resolve
     sink_keywords = set(inspect.signature(io.make_sink).parameters) - {"mcap"}
-    renamed = {"log_rate_hz": "log_rate_hz", "time_base": "log_time"}
+    # keyword -> the RunRequest fields it is built from
+    renamed = {"time_base": {"log_time"}, "rerun_ports": {"rerun_grpc_port", "rerun_web_port"}}
     fields = {f.name for f in dataclasses.fields(RunRequest)}
-    wanted = {renamed.get(k, k) for k in sink_keywords}
+    wanted = set().union(*(renamed.get(k, {k}) for k in sink_keywords))
     assert wanted <= fields, sorted(wanted - fields)
     tree = ast.parse(Path(inspect.getsourcefile(run_cli)).read_text())
     passed = {kw.arg for node in ast.walk(tree) if isinstance(node, ast.Call)

@@ -146,7 +146,12 @@ class MujocoCartPendulum(dm_env.Environment):
         :class:`ftsmc.envs.sensors.CountsVelocityEstimator` (as the hardware adapter does) instead
         of reporting the engine's velocities.
     velocity_cutoff_hz : float or None
-        Low-pass cut-off of that estimator [Hz] (default 50); ``None`` = raw backward difference.
+        Low-pass cut-off of that estimator [Hz] (default 50), or the observer's double pole;
+        ``None`` = raw backward difference.
+    velocity_estimator : {"lowpass", "observer"}
+        ``lowpass`` (default): backward difference + first-order low-pass; ``observer``: the
+        critically damped alpha-beta observer (:func:`ftsmc.envs.sensors.velocity_gains`), which
+        keeps a 1024-count encoder's balance out of the low-pass's limit cycle.
     theta_noise_std_rad, theta_dot_noise_std_rad_s, x_noise_std_m, x_dot_noise_std_m_s : float
         Standard deviations of additive Gaussian measurement noise (default 0). Position noise is
         added before quantisation, velocity noise after the velocity estimate.

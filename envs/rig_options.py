@@ -31,6 +31,8 @@ from typing import Any
 from ftsmc import validation as v
 from ftsmc.errors import ConfigError
 
+from .sensors import VELOCITY_ESTIMATORS
+
 __all__ = ["INTEGRATOR_NAMES", "LIMITS", "RAILS", "DisturbanceOptions", "EpisodeOptions",
            "MujocoOptions", "RigOptions", "SensorOptions"]
 
@@ -235,6 +237,7 @@ class SensorOptions(_Validated):
     cart_counts_per_m: float | None = None
     velocity_from_counts: bool = False
     velocity_cutoff_hz: float | None = 50.0
+    velocity_estimator: str = "lowpass"
     theta_noise_std_rad: float = 0.0
     theta_dot_noise_std_rad_s: float = 0.0
     x_noise_std_m: float = 0.0
@@ -258,6 +261,7 @@ class SensorOptions(_Validated):
         if self.velocity_cutoff_hz is not None:
             s("velocity_cutoff_hz", v.positive("velocity_cutoff_hz", self.velocity_cutoff_hz,
                                                high=LIMITS["velocity_cutoff_hz"]))
+        v.choice("velocity_estimator", self.velocity_estimator, VELOCITY_ESTIMATORS)
         for name in self.NOISE_NAMES:
             s(name, v.nonnegative(name, getattr(self, name), high=LIMITS[name]))
         s("measurement_delay_steps", v.integer(

@@ -4,9 +4,11 @@ Small, backend-free pieces (numpy and math only, no simulator, no serial port):
 
 * :class:`EncoderQuantizer` -- encoder counts <-> SI units (and, in simulation, value -> counts).
 * :class:`CountsVelocityEstimator` -- velocity from successive (quantised) positions: a
-  backward difference followed by a first-order low-pass filter. The hardware adapter uses the
-  same class on the counts it reads, so simulated and real velocity estimates share one
-  implementation.
+  backward difference followed by a first-order low-pass filter (``lowpass``), or a
+  critically damped alpha-beta observer (``observer``), both one step of
+  :func:`alpha_beta_step` on floats or arrays. The hardware adapter uses the same class on the
+  counts it reads and :class:`MeasurementChain` the same step over ``N`` rigs, so simulated,
+  batched and real velocity estimates share one implementation.
 * :class:`MeasurementNoise` -- additive Gaussian noise from a seeded ``numpy`` Generator.
 * :class:`DelayLine` -- a delay of exactly ``k`` samples.
 """
@@ -20,8 +22,13 @@ import numpy as np
 
 from ftsmc.errors import ConfigError
 
-__all__ = ["NOISE_BLOCK", "CountsVelocityEstimator", "DelayLine", "EncoderQuantizer",
-           "MeasurementChain", "MeasurementNoise"]
+__all__ = ["NOISE_BLOCK", "VELOCITY_ESTIMATORS", "CountsVelocityEstimator", "DelayLine",
+           "EncoderQuantizer", "MeasurementChain", "MeasurementNoise", "alpha_beta_step",
+           "velocity_gains"]
+
+#: Velocity estimators from counts: ``lowpass`` (backward difference + first-order low-pass,
+#: the default) and ``observer`` (critically damped alpha-beta observer, :func:`velocity_gains`).
+VELOCITY_ESTIMATORS: tuple[str, ...] = ("lowpass", "observer")
 
 
 def _positive_finite(name: str, value: object) -> float:
@@ -81,35 +88,87 @@ class EncoderQuantizer:
         return f"EncoderQuantizer(counts_per_unit={self.counts_per_unit!r})"
 
 
-class CountsVelocityEstimator:
-    """Velocity from sampled positions: backward difference + first-order low-pass.
+def velocity_gains(dt_s: float, cutoff_hz: float | None,
+                   estimator: str = "lowpass") -> tuple[float, float]:
+    """Gains ``(g_p, g_v)`` of :func:`alpha_beta_step` for one estimator.
 
-    ``v_raw[k] = (p[k] - p[k-1]) / dt`` and ``v[k] = v[k-1] + a (v_raw[k] - v[k-1])`` with
-    ``a = 1 - exp(-2 pi f_c dt)`` (the zero-order-hold discretisation of ``1 / (1 + s / (2 pi
-    f_c))``). With ``cutoff_hz=None`` the raw backward difference is returned.
+    * ``lowpass``: ``g_p = 1`` (the position estimate is the measured one) and ``g_v = 1 -
+      exp(-2 pi f_c dt)``: the backward difference through the zero-order-hold discretisation of
+      ``1 / (1 + s / (2 pi f_c))``.
+    * ``observer``: the alpha-beta observer of the constant-velocity model (the steady-state
+      Kalman filter of a white-acceleration model has this form) with both poles of its error
+      dynamics ``z^2 - (2 - g_p - g_v) z + (1 - g_p)`` at ``r = exp(-2 pi f_c dt)``: ``g_p = 1
+      - r^2``, ``g_v = (1 - r)^2``. Continuous-time it is the high-gain observer ``p' = v + 2w
+      (y - p)``, ``v' = w^2 (y - p)`` with ``w = 2 pi f_c``: the velocity estimate is
+      ``w^2 / (s + w)^2`` of the true velocity, so quantisation noise above ``f_c`` is
+      attenuated by 40 dB per decade, where the low-pass of a difference passes it at the
+      constant gain ``2 pi f_c``.
+
+    ``cutoff_hz=None`` gives ``(1, 1)`` for both: the raw backward difference.
+    """
+    dt_s = _positive_finite("dt_s", dt_s)
+    if estimator not in VELOCITY_ESTIMATORS:
+        raise ConfigError("velocity_estimator", "one of " + ", ".join(VELOCITY_ESTIMATORS),
+                          estimator)
+    if cutoff_hz is None:
+        return 1.0, 1.0
+    pole = math.exp(-2.0 * math.pi * _positive_finite("velocity_cutoff_hz", cutoff_hz) * dt_s)
+    if estimator == "lowpass":
+        return 1.0, 1.0 - pole
+    return 1.0 - pole * pole, (1.0 - pole) ** 2
+
+
+def alpha_beta_step(measured, position, velocity, gain_position, gain_velocity, dt_s, inv_dt):
+    """One step of the velocity estimators (floats, or ``(N,)`` arrays rig by rig).
+
+    ``measured`` is this sample's position, ``(position, velocity)`` the estimate after the
+    previous one. With the residual ``r = (measured - position) / dt - velocity`` (the
+    innovation over ``dt``), ``velocity + g_v r`` and ``g_p measured + (1 - g_p) (position +
+    dt velocity)`` are the new estimate. For ``g_p = 1`` that is the low-pass of the backward
+    difference, ``v + a ((y_k - y_{k-1}) / dt - v)``, and the position is the measured one
+    exactly (so the low-pass keeps the numbers it always had, bit for bit). Returns
+    ``(position, velocity)``.
+    """
+    new_velocity = velocity + gain_velocity * ((measured - position) * inv_dt - velocity)
+    if gain_position is None:  # every rig a low-pass: no prediction to blend
+        return measured, new_velocity
+    predicted = position + dt_s * velocity
+    return predicted + gain_position * (measured - predicted), new_velocity
+
+
+class CountsVelocityEstimator:
+    """Velocity from sampled positions: a backward difference + first-order low-pass, or a
+    critically damped alpha-beta observer (:func:`velocity_gains`, :func:`alpha_beta_step`).
+
+    Low-pass: ``v_raw[k] = (p[k] - p[k-1]) / dt`` and ``v[k] = v[k-1] + a (v_raw[k] - v[k-1])``
+    with ``a = 1 - exp(-2 pi f_c dt)`` (the zero-order-hold discretisation of ``1 / (1 + s / (2
+    pi f_c))``). With ``cutoff_hz=None`` the raw backward difference is returned.
 
     Parameters
     ----------
     dt_s : float
         Sample period [s], > 0.
     cutoff_hz : float or None
-        Low-pass cut-off frequency [Hz], > 0, or ``None`` for no filter.
+        Low-pass cut-off frequency, or the observer's double pole [Hz], > 0, or ``None`` for
+        the raw difference.
+    estimator : {"lowpass", "observer"}
+        Which of the two (:data:`VELOCITY_ESTIMATORS`).
 
     Notes
     -----
-    The filter delays the estimate by about ``1 / (2 pi f_c)`` plus half a sample; the raw
-    difference of a quantised position is a multiple of ``step / dt`` (e.g. 1.5 rad/s for 4096
-    counts per revolution at 1 kHz), which is why a filter is needed at all.
+    The low-pass delays the estimate by about ``1 / (2 pi f_c)`` plus half a sample, the
+    observer by ``2 / (2 pi f_c)`` (a ramp's lag); the raw difference of a quantised position is
+    a multiple of ``step / dt`` (e.g. 1.5 rad/s for 4096 counts per revolution at 1 kHz), which
+    is why a filter is needed at all.
     """
 
-    def __init__(self, dt_s: float, cutoff_hz: float | None = None):
+    def __init__(self, dt_s: float, cutoff_hz: float | None = None,
+                 estimator: str = "lowpass"):
         self.dt_s = _positive_finite("dt_s", dt_s)
-        if cutoff_hz is None:
-            self.cutoff_hz = None
-            self.alpha = 1.0
-        else:
-            self.cutoff_hz = _positive_finite("velocity_cutoff_hz", cutoff_hz)
-            self.alpha = 1.0 - math.exp(-2.0 * math.pi * self.cutoff_hz * self.dt_s)
+        self.estimator = estimator
+        self.gain_position, self.alpha = velocity_gains(self.dt_s, cutoff_hz, estimator)
+        self.cutoff_hz = None if cutoff_hz is None else float(cutoff_hz)
+        self._blend = None if self.gain_position == 1.0 else self.gain_position
         self._inv_dt = 1.0 / self.dt_s
         self._position = 0.0
         self._velocity = 0.0
@@ -121,9 +180,9 @@ class CountsVelocityEstimator:
 
     def update(self, position: float) -> float:
         """Feed the next sample ``position``; returns the velocity estimate [per s]."""
-        raw = (position - self._position) * self._inv_dt
-        self._position = position
-        self._velocity += self.alpha * (raw - self._velocity)
+        self._position, self._velocity = alpha_beta_step(
+            position, self._position, self._velocity, self._blend, self.alpha, self.dt_s,
+            self._inv_dt)
         return self._velocity
 
     @property
@@ -236,11 +295,17 @@ class MeasurementChain:
         self._cart = _Quantisation([
             EncoderQuantizer.linear(o.cart_counts_per_m, "cart_counts_per_m")
             if o.cart_counts_per_m is not None else None for o in options], self._scalar)
-        vel = [CountsVelocityEstimator(dt_s, o.velocity_cutoff_hz)
+        vel = [CountsVelocityEstimator(dt_s, o.velocity_cutoff_hz, o.velocity_estimator)
                if o.velocity_from_counts else None for o in options]
         self._vel = _Mask([e is not None for e in vel])
         self._alpha = _values([e.alpha if e else 1.0 for e in vel], self._scalar)
-        self._inv_dt = 1.0 / _positive_finite("dt_s", dt_s)
+        # Rigs whose position estimate is the observer's (g_p < 1); the others keep the
+        # measured position exactly, so a low-pass rig reads the same in any batch.
+        self._observer = _Mask([e is not None and e.gain_position < 1.0 for e in vel])
+        self._gain_position = _values([e.gain_position if e else 1.0 for e in vel],
+                                      self._scalar) if self._observer.any else None
+        self._dt = _positive_finite("dt_s", dt_s)
+        self._inv_dt = 1.0 / self._dt
         self._noise_std = np.array([o.noise_std for o in options], dtype=np.float64)
         self._noisy = _Mask((self._noise_std > 0).any(axis=1).tolist())
         self._rngs = [np.random.default_rng(o.seed) for o in options]
@@ -275,11 +340,14 @@ class MeasurementChain:
         theta, x = self._positions(theta, x, nz)
         if self._vel.any:
             pos_theta, pos_x, vel_theta, vel_x = self._est
-            a, inv_dt = self._alpha, self._inv_dt
-            # CountsVelocityEstimator.update: backward difference, then the low-pass.
-            vel_theta = vel_theta + a * ((theta - pos_theta) * inv_dt - vel_theta)
-            vel_x = vel_x + a * ((x - pos_x) * inv_dt - vel_x)
-            self._est = [theta, x, vel_theta, vel_x]
+            step = (self._gain_position, self._alpha, self._dt, self._inv_dt)
+            # CountsVelocityEstimator.update, rig by rig: the low-pass or the observer.
+            pos_theta, vel_theta = alpha_beta_step(theta, pos_theta, vel_theta, *step)
+            pos_x, vel_x = alpha_beta_step(x, pos_x, vel_x, *step)
+            if self._gain_position is not None and not self._observer.all:
+                pos_theta = self._observer.pick(pos_theta, theta)
+                pos_x = self._observer.pick(pos_x, x)
+            self._est = [pos_theta, pos_x, vel_theta, vel_x]
             if self._vel.all:
                 theta_dot, x_dot = vel_theta, vel_x
             else:

@@ -30,7 +30,7 @@ from ftsmc.errors import ConfigError
 
 def test_every_plant_option_belongs_to_exactly_one_group_and_make_lists_them():
     names = option_names()
-    assert len(names) == len(set(names)) == 41
+    assert len(names) == len(set(names)) == 42
     assert ftsmc.envs.plant_options("mujoco") == names
     groups = (RigOptions, SensorOptions, DisturbanceOptions, EpisodeOptions)
     assert sum(len(dataclasses.fields(g)) for g in groups) == len(names)

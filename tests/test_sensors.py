@@ -76,6 +76,51 @@ def test_raw_difference_of_counts_is_a_multiple_of_step_over_dt():
     np.testing.assert_allclose(v / unit, np.round(v / unit), atol=1e-9)
 
 
+def test_observer_gains_put_both_poles_of_its_error_dynamics_at_the_documented_place():
+    dt, fc = 1e-3, 30.0
+    est = CountsVelocityEstimator(dt, cutoff_hz=fc, estimator="observer")
+    r = math.exp(-2.0 * math.pi * fc * dt)
+    # The alpha-beta error dynamics z^2 - (2 - g_p - g_v) z + (1 - g_p): a double pole at r.
+    poles = np.roots([1.0, -(2.0 - est.gain_position - est.alpha), 1.0 - est.gain_position])
+    np.testing.assert_allclose(poles, [r, r], rtol=0, atol=1e-6)
+    # From a wrong start on a ramp the velocity error decays as (c0 + c1 k) r^k, to zero.
+    est.reset(0.0, 0.0)
+    errors = np.array([3.0 - est.update(3.0 * dt * k) for k in range(1, 400)])
+    k = np.arange(1, 400)
+    c = np.linalg.lstsq(np.stack((r ** k, k * r ** k), axis=1), errors, rcond=None)[0]
+    np.testing.assert_allclose(errors, c[0] * r ** k + c[1] * k * r ** k, rtol=0, atol=1e-9)
+    assert abs(errors[-1]) < 1e-4
+
+
+def test_observer_passes_less_quantisation_noise_than_the_low_pass_of_the_same_cutoff():
+    """At 1024 counts/rev, a slow swing (0.2 rad at 1.5 Hz): the estimate's error against the
+    true rate, measured after the start transient. The ramp's lag is the observer's price
+    (2 / (2 pi f_c) against 1 / (2 pi f_c)), the noise it removes is the gain."""
+    dt, fc = 1e-3, 50.0
+    enc = EncoderQuantizer.rotary(1024)
+    t = np.arange(4000) * dt
+    w = 2.0 * math.pi * 1.5
+    theta, rate = 0.2 * np.sin(w * t), 0.2 * w * np.cos(w * t)
+    spread = {}
+    for kind in ("lowpass", "observer"):
+        est = CountsVelocityEstimator(dt, cutoff_hz=fc, estimator=kind)
+        est.reset(enc.quantize(theta[0]), rate[0])
+        v = np.array([est.update(enc.quantize(p)) for p in theta[1:]])
+        residual = v[500:] - rate[1:][500:]
+        # The noise: what is left after the best fit of a delayed, scaled copy of the rate.
+        basis = np.stack((np.cos(w * t[1:][500:]), np.sin(w * t[1:][500:])), axis=1)
+        fit = basis @ np.linalg.lstsq(basis, residual, rcond=None)[0]
+        spread[kind] = float(np.std(residual - fit))
+    # Measured: 0.53 rad/s (low-pass) and 0.17 rad/s (observer) at these settings.
+    assert spread["observer"] < 0.45 * spread["lowpass"], spread
+
+
+@pytest.mark.parametrize("bad", ["kalman", "", None, 1])
+def test_velocity_estimator_rejects_an_unknown_kind_naming_it(bad):
+    with pytest.raises(ConfigError, match="velocity_estimator.*lowpass, observer"):
+        CountsVelocityEstimator(1e-3, cutoff_hz=50.0, estimator=bad)
+
+
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf])
 def test_velocity_estimator_rejects_bad_cutoff(bad):
     with pytest.raises(ConfigError, match="velocity_cutoff_hz"):
@@ -127,6 +172,10 @@ CHAIN_OPTIONS = [
     dict(pole_counts_per_rev=1000, velocity_from_counts=True, velocity_cutoff_hz=None,
          measurement_delay_steps=3, seed=9, x_noise_std_m=2e-4),
     dict(measurement_delay_steps=1),
+    dict(pole_counts_per_rev=1024, cart_counts_per_m=16000.0, velocity_from_counts=True,
+         velocity_estimator="observer", velocity_cutoff_hz=30.0, seed=5, theta_noise_std_rad=1e-3),
+    dict(pole_counts_per_rev=2048, velocity_from_counts=True, velocity_estimator="observer",
+         measurement_delay_steps=2),
 ]
 
 
@@ -143,7 +192,8 @@ def _by_the_pieces(options, true):
     o = SensorOptions(**options)
     pole = EncoderQuantizer.rotary(o.pole_counts_per_rev) if o.pole_counts_per_rev else None
     cart = EncoderQuantizer.linear(o.cart_counts_per_m) if o.cart_counts_per_m else None
-    est = [CountsVelocityEstimator(1e-3, o.velocity_cutoff_hz) for _ in range(2)] \
+    est = [CountsVelocityEstimator(1e-3, o.velocity_cutoff_hz, o.velocity_estimator)
+           for _ in range(2)] \
         if o.velocity_from_counts else None
     noise = MeasurementNoise(o.noise_std, rng=o.seed)
     delay = DelayLine(o.measurement_delay_steps)
@@ -200,3 +250,36 @@ def test_n_rig_chain_equals_n_one_rig_chains_bit_for_bit():
     for i, options in enumerate(CHAIN_OPTIONS):
         single = _chain_run(MeasurementChain(1e-3, [SensorOptions(**options)]), true[i])
         np.testing.assert_array_equal(got[:, :, i], single, err_msg=str(options))
+
+
+def test_the_hardware_observer_estimates_with_the_same_observer_bit_for_bit():
+    """The host's StateObserver (``velocity_estimator="observer"``) on a 1024-count pole and a
+    1 cm pulley's cart: its rates equal CountsVelocityEstimator's on the same positions."""
+    import dataclasses
+
+    from ftsmc.envs.hardware.calibration import Calibration
+    from ftsmc.envs.hardware.messages import StateReport
+    from ftsmc.envs.hardware.observer import StateObserver, StuckEncoderMonitor
+
+    cal = Calibration(pole_counts_per_rev=1024, cart_counts_per_m=16297.0)
+    host = StateObserver(cal, 1e-3, 30.0, 1e3, 1e3, StuckEncoderMonitor(250_000, 4.0, 0.3),
+                         estimator="observer")
+    field_names = {f.name for f in dataclasses.fields(StateReport)}
+    defaults = {name: 0 for name in field_names}
+
+    def report(k, pole, cart):
+        return StateReport(**{**defaults, "seq": k, "device_time_us": 1000 * k,
+                              "pole_counts": pole, "cart_counts": cart})
+
+    true = _trajectory(300)
+    pole = [round((th - math.pi) * 1024 / (2 * math.pi)) for th in true[0] + math.pi]
+    cart = [round(x * 16297.0) for x in true[2]]
+    host.start(report(0, pole[0], cart[0]))
+    ref = [CountsVelocityEstimator(1e-3, 30.0, "observer") for _ in range(2)]
+    ref[0].reset(host.theta, 0.0)
+    ref[1].reset(host.x, 0.0)
+    for k in range(1, 300):
+        assert host.update(report(k, pole[k], cart[k]), 1, 0.0) is None
+        assert host.theta_dot == ref[0].update(host.theta)
+        assert host.x_dot == ref[1].update(host.x)
+    assert ref[0].gain_position < 1.0  # the observer, not the low-pass

@@ -228,6 +228,56 @@ def test_delay_compensation_removes_the_limit_cycle_of_a_30_ms_delay():
     assert out[0.0][0] > 2 * out[0.01][0] and out[0.0][1] >= FORCE_LIMIT_N - 1e-9
 
 
+class _TrueAngle:
+    """A sink that keeps the rig's true pole angle at every row (the logged one is measured)."""
+
+    def __init__(self, env):
+        self.env, self.theta = env, []
+
+    def start(self, fields, run_info):
+        pass
+
+    def log_row(self, row):
+        self.theta.append(self.env.diagnostics()["theta_true"])
+
+    def log_event(self, t, kind, detail):
+        pass
+
+    def finish(self, metrics):
+        pass
+
+
+#: 1024 counts per revolution on the pole and on the cart's 1 cm pulley [counts/m].
+COARSE_ENCODERS = dict(pole_counts_per_rev=1024, cart_counts_per_m=1024 / (2 * math.pi * 0.01),
+                       velocity_from_counts=True, measurement_delay_steps=0,
+                       actuator_time_constant_s=0.0)
+
+
+@pytest.mark.parametrize("theta0", [math.pi, 2.5])
+def test_observer_keeps_a_1024_count_balance_out_of_the_low_pass_limit_cycle(theta0):
+    """1024 counts/rev, velocities from the counts, no delay, no lag, both estimators at their
+    50 Hz: after the swing-up (6 s on) the true pole angle stays within 0.01 rad with the
+    alpha-beta observer (measured 0.0044 rad, less than one count, 6.1 mrad), while the
+    low-pass of the backward difference limit-cycles at the force limit (measured 0.08-0.26
+    rad, 20 N)."""
+    late_amplitude = {}
+    for estimator in ("observer", "lowpass"):
+        config = scenarios.load_scenario("swingup")
+        built = scenarios.build(config, duration_s=12.0, seed=0, plant_overrides=dict(
+            COARSE_ENCODERS, velocity_estimator=estimator, theta0=theta0))
+        sink = _TrueAngle(built.env)
+        r = runner.run_closed_loop(built.env, built.controller, built.reference,
+                                   state_keys=built.state_keys, duration_s=12.0, sinks=[sink])
+        assert r.stop_reason == "duration reached"
+        late = r["t"] > 6.0
+        theta = np.array([wrap_angle(a) for a in sink.theta])
+        late_amplitude[estimator] = float(np.max(np.abs(theta[late])))
+        if estimator == "observer":
+            assert r.summary["swingup_time_s"] < 6.0
+    assert late_amplitude["observer"] < 0.01, late_amplitude
+    assert late_amplitude["lowpass"] > 0.05, late_amplitude
+
+
 def test_energy_margin_max_must_cover_the_start_target():
     with pytest.raises(ConfigError, match="supervisor.energy_margin_max must satisfy"):
         SupervisorGains(energy_margin=0.2, energy_margin_max=0.1)

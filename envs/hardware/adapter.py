@@ -119,7 +119,11 @@ class HardwareCartPendulum(dm_env.Environment):
         must already be centred; reset waits until ``|theta| < upright_tolerance_rad`` holds for
         ``rest_hold_s`` (an operator holds the pole up; balance runs). ``current``: no waiting.
     velocity_cutoff_hz : float or None
-        Low-pass cut-off of the velocity estimator [Hz] (default 50, as the MuJoCo rig).
+        Low-pass cut-off of the velocity estimator [Hz] (default 50, as the MuJoCo rig), or the
+        observer's double pole.
+    velocity_estimator : {"lowpass", "observer"}
+        The velocity estimator (:class:`ftsmc.envs.sensors.CountsVelocityEstimator`, the MuJoCo
+        rig's option of the same name); default ``lowpass``.
     watchdog_timeout_s : float
         Device watchdog [s] (default 100 ms, :mod:`ftsmc.envs.hardware.options`): motor off when
         commands stop for this long.
@@ -233,7 +237,8 @@ class HardwareCartPendulum(dm_env.Environment):
         self.observer = StateObserver(
             cal, o.dt, o.velocity_cutoff_hz, o.max_pole_rate_rad_s, o.max_cart_speed_m_s,
             StuckEncoderMonitor(round(o.stuck_window_s * 1e6), o.stuck_force_n,
-                                o.stuck_cart_speed_change_m_s, o.period_us))
+                                o.stuck_cart_speed_change_m_s, o.period_us),
+            o.velocity_estimator)
         self._balance = BalanceWatch(round(o.stuck_balance_s * 1e6))
         self.session = DeviceSession(o, self._on_fault)
         self.stats = CycleStatistics()

@@ -99,21 +99,22 @@ class StateObserver:
     ----------
     calibration : Calibration
     dt_s : control period [s]
-    cutoff_hz : velocity estimator low-pass [Hz] or None
+    cutoff_hz : velocity estimator low-pass cut-off (or the observer's pole) [Hz] or None
     max_pole_rate_rad_s, max_cart_speed_m_s : glitch thresholds
     stuck : StuckEncoderMonitor
+    estimator : ``lowpass`` or ``observer`` (:data:`ftsmc.envs.sensors.VELOCITY_ESTIMATORS`)
     """
 
     def __init__(self, calibration: Calibration, dt_s: float, cutoff_hz: float | None,
                  max_pole_rate_rad_s: float, max_cart_speed_m_s: float,
-                 stuck: StuckEncoderMonitor):
+                 stuck: StuckEncoderMonitor, estimator: str = "lowpass"):
         self.calibration = calibration
         self.dt = dt_s
         self.max_pole_rate = max_pole_rate_rad_s
         self.max_cart_speed = max_cart_speed_m_s
         self.stuck = stuck
-        self._pole = CountsVelocityEstimator(dt_s, cutoff_hz)
-        self._cart = CountsVelocityEstimator(dt_s, cutoff_hz)
+        self._pole = CountsVelocityEstimator(dt_s, cutoff_hz, estimator)
+        self._cart = CountsVelocityEstimator(dt_s, cutoff_hz, estimator)
         self.pole_ref_counts = calibration.pole_reference_counts
         self.theta = self.x = self.theta_dot = self.x_dot = 0.0
         self.tick_us = 0

@@ -42,6 +42,7 @@ from ftsmc import validation as v
 from ftsmc.errors import ConfigError
 
 from ..interface import validate_timing
+from ..sensors import VELOCITY_ESTIMATORS
 from .calibration import Calibration
 from .protocol import CONTROL_PERIOD_US_MAX, CONTROL_PERIOD_US_MIN, WATCHDOG_TIMEOUT_US_MAX
 from .transport import DEFAULT_BAUDRATE
@@ -102,6 +103,7 @@ class HardwareOptions:
     duration_s: float | None = None
     initial: str = "hanging"
     velocity_cutoff_hz: float | None = 50.0
+    velocity_estimator: str = "lowpass"
     watchdog_timeout_s: float = DEFAULT_WATCHDOG_TIMEOUT_S
     link_timeout_s: float = DEFAULT_LINK_TIMEOUT_S
     late_threshold_s: float | None = None
@@ -144,6 +146,7 @@ class HardwareOptions:
         v.choice("initial", self.initial, INITIAL_STATES)
         if self.velocity_cutoff_hz is not None:
             v.positive("velocity_cutoff_hz", self.velocity_cutoff_hz)
+        v.choice("velocity_estimator", self.velocity_estimator, VELOCITY_ESTIMATORS)
         self._check_timeouts()
         self._check_homing()
         for name in ("max_pole_rate_rad_s", "max_cart_speed_m_s", "stuck_window_s",

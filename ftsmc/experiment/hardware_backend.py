@@ -26,7 +26,8 @@ __all__ = ["SESSION_OPTIONS", "hardware_plant_options", "hardware_scenario", "se
 SESSION_OPTIONS = ("watchdog_timeout_s", "link_timeout_s", "realtime_priority")
 #: Options passed through unchanged (same name, same meaning on the rig).
 PASSED = ("force_limit_n", "soft_rail_limit_m", "rate_limit_n_per_s", "nonfinite",
-          "control_timestep_s", "velocity_cutoff_hz", "duration_s", *SESSION_OPTIONS)
+          "control_timestep_s", "velocity_cutoff_hz", "velocity_estimator", "duration_s",
+          *SESSION_OPTIONS)
 #: Simulation options accepted only at the value that describes the physical rig.
 NEUTRAL: dict[str, Any] = {
     "rail": "finite", "theta_dot0": 0.0, "x_dot0": 0.0, "velocity_from_counts": True,

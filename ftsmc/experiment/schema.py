@@ -231,6 +231,8 @@ PLANT_OPTIONS: dict[str, dict[str, Field]] = {
         "cart_counts_per_m": _real("cart encoder resolution", "counts/m", 10.0, 1e9),
         "velocity_from_counts": Field("boolean", "velocities differentiated from the counts"),
         "velocity_cutoff_hz": _real("velocity filter cutoff", "Hz", 0.1, 1e4),
+        "velocity_estimator": _choice("velocity from counts: low-pass or alpha-beta observer",
+                                      ("lowpass", "observer")),
         "theta_noise_std_rad": _real("pole angle noise std", "rad", 0.0, 1.0),
         "theta_dot_noise_std_rad_s": _real("pole rate noise std", "rad/s", 0.0, 10.0),
         "x_noise_std_m": _real("cart position noise std", "m", 0.0, 1.0),

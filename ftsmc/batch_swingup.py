@@ -202,7 +202,7 @@ class BatchSwingUp:
         low = np.abs(th) > 0.5 * math.pi
         step = self.energy_margin_step
         candidate = swing & ~low & self._armed & (step != 0.0)
-        over = candidate & (prev_th * th < 0.0)
+        over = candidate & (((prev_th < 0.0) & (th >= 0.0)) | ((th < 0.0) & (prev_th >= 0.0)))
         short = candidate & ~over & (prev_rate * theta_dot < 0.0)
         changed = over | short
         moved = np.minimum(self.energy_margin_max,

@@ -400,7 +400,10 @@ class SwingUpSupervisor(Controller):
             return
         if not self._armed or g.energy_margin_step == 0.0:
             return
-        if prev_th * th < 0.0:  # crossed upright, not caught
+        # Crossed upright, not caught. An encoder's angle can read exactly 0 at the top (a
+        # count boundary), so a crossing is a step from below zero to zero or above, or from
+        # zero or above to below zero: once per crossing, with or without that zero.
+        if prev_th < 0.0 <= th or th < 0.0 <= prev_th:
             step = -g.energy_margin_step
         elif prev_rate * theta_dot < 0.0:  # turned back short of the top
             step = g.energy_margin_step

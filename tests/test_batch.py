@@ -204,6 +204,11 @@ CASES = {
          "plant_options.measurement_delay_steps=2", "plant_options.rate_limit_n_per_s=3000.0"],
         ["plant_options.disturbance_cart_force_n=0.5", "plant_options.x_noise_std_m=0.001",
          "plant_options.disturbance_pole_force_n=0.05"],
+        # A 1024-count pole through the observer: the quantised angle reads exactly 0 at the
+        # top, where the energy target adapts.
+        ["plant_options.pole_counts_per_rev=1024", "plant_options.velocity_from_counts=true",
+         'plant_options.velocity_estimator="observer"', "plant_options.theta0=1.8",
+         "plant_options.cart_friction_n=1.5"],
         ["plant_options.soft_rail_limit_m=0.1"],  # a safety stop during the swing-up
     ],
 }

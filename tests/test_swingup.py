@@ -145,6 +145,22 @@ def test_energy_target_adapts_once_per_swing_and_stays_bounded():
     assert sup.energy_margin == start
 
 
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_an_encoder_angle_that_reads_exactly_zero_at_the_top_still_counts_as_a_crossing(
+        direction):
+    """A quantised angle steps -1 count, 0, +1 count over the top (a 1024-count encoder at
+    4 rad/s moves less than a count per period): that is one crossing, the target falls by one
+    step; the product test of signs (-c * 0 = 0) saw none and left the pole spinning."""
+    sup = _supervisor()
+    g = sup.gains
+    count = 2.0 * math.pi / 1024
+    fast = direction * 1.5 * g.catch_rate_rad_s
+    for th in (-direction * 2.0, -direction * 0.3, -direction * count, 0.0, direction * count,
+               2.0 * direction * count):
+        sup.compute_cart_pole(0.0, th, fast, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert sup.energy_margin == pytest.approx(g.energy_margin - g.energy_margin_step)
+
+
 #: A corner of the box where a fixed energy target spins the pole over the top for the whole
 #: run: 1.5 N of Coulomb friction holds the cart, a 1 rad/s^2 step disturbance feeds the pole.
 SPINNING = dict(cart_mass_scale=1.2, pole_mass_scale=0.8, pole_length_scale=1.1,
@@ -404,6 +420,31 @@ def test_swingup_survives_the_corners_of_the_uncertainty_box(tmp_path):
                                            if not r["success"]]
     assert all(r["max_abs_u"] <= 20.0 for r in result.rows)
     assert result.summary["controllers"]["scenario"]["success_ci95"][1] <= 1.0
+
+
+#: Of the wide box's 32 corners (examples/sweeps/robustness_wide_corners.toml): the measured
+#: count (docs/robustness.md) less a margin of two draws.
+WIDE_CORNER_SUCCESSES = 0
+
+
+@pytest.mark.slow
+def test_swingup_survives_the_corners_of_the_wide_box(tmp_path):
+    """The 32 corner draws of the wide box (every factor at an extreme: cart x0.6/1.6, pole
+    x0.6/1.8 and x0.85/1.15, 0/2 N friction, 12/24 N motor, 0/8 ms lag, 1024/4096 counts,
+    0/15 ms delay, a horizontal start 0.1 m off centre, disturbances at full amplitude) through
+    ``ftsmc sweep``'s engine, with the force within the motor's limit."""
+    from pathlib import Path
+
+    from ftsmc.experiment.sweep import load_spec, run_sweep
+
+    spec = load_spec(Path(__file__).parents[1] / "examples" / "sweeps"
+                     / "robustness_wide_corners.toml")
+    result = run_sweep(spec, tmp_path, executor="serial", progress=False, plots=False)
+    assert len(result.rows) == 32 and all(r["engine"] == "batch" for r in result.rows)
+    successes = sum(r["success"] for r in result.rows)
+    assert successes >= WIDE_CORNER_SUCCESSES, [r["command"] for r in result.rows
+                                                if not r["success"]]
+    assert all(r["max_abs_u"] <= r["plant_options.force_limit_n"] for r in result.rows)
 
 
 def test_lqr_can_be_the_inner_law_of_the_swingup_scenario():

@@ -19,6 +19,7 @@ import subprocess
 from pathlib import Path
 
 import numpy as np
+import robustness_wide as wide  # this folder's wide-box sections
 
 from ftsmc.experiment.sweep import load_spec, plan_runs, run_sweep, wilson_interval
 
@@ -80,6 +81,9 @@ def failure_mode(row: dict) -> str:
         return "never caught (energy limit cycle outside the catch region)"
     if row.get("swingup_time_s", math.inf) >= 10.0:
         return "caught, but not settled within 0.05 rad before 10 s"
+    if row.get("rail_margin_m", math.inf) <= 0.0:
+        return (f"cart {-row['rail_margin_m'] * 1e3:.2f} mm beyond the soft rail limit (the "
+                "measured position, quantised and noisy, stayed inside: no safety stop)")
     return "other: " + reason
 
 
@@ -108,11 +112,11 @@ def _value(v):
     return v.get("amplitude") if isinstance(v, dict) else v
 
 
-def stress_section(studies: dict) -> tuple[str, dict]:
+def stress_section(studies: dict, stress=STRESS) -> tuple[str, dict]:
     lines = ["| factor | value | success | swing-up time p50 (catch time for the constant "
              "disturbance) |", "|---|---|---|---|"]
     limits = {}
-    for name, key, label, unit, nominal in STRESS:
+    for name, key, label, unit, nominal, *_ in stress:
         if name not in studies:
             continue
         rows = studies[name]
@@ -147,15 +151,17 @@ def _contiguous(values, good, nominal):
     return [values[lo], values[hi]]
 
 
-def stress_plot(studies: dict, path: Path) -> None:
+def stress_plot(studies: dict, path: Path, stress=STRESS, title="one-factor stress tests"
+                ) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    names = [s for s in STRESS if s[0] in studies]
-    fig, axes = plt.subplots(2, 3, figsize=(12, 6), squeeze=False)
-    for ax, (name, key, label, unit, _) in zip(axes.flat, names, strict=False):
+    names = [s for s in stress if s[0] in studies]
+    fig, axes = plt.subplots(2, (len(names) + 1) // 2, figsize=(4 * ((len(names) + 1) // 2), 6),
+                             squeeze=False)
+    for ax, (name, key, label, unit, *_) in zip(axes.flat, names, strict=False):
         by = {}
         for r in studies[name]:
             by.setdefault(_value(r[key]), []).append(bool(r["success"]))
@@ -167,7 +173,7 @@ def stress_plot(studies: dict, path: Path) -> None:
         ax.set_ylabel("success rate")
     for ax in list(axes.flat)[len(names):]:
         ax.axis("off")
-    fig.suptitle("one-factor stress tests (dashed: 90 %)", fontsize=10)
+    fig.suptitle(f"{title} (dashed: 90 %)", fontsize=10)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -208,6 +214,7 @@ def main() -> int:
     studies = {name: run_study(SPECS / "stress" / f"{name}.toml", *opts)[1].rows
                for name, *_ in STRESS}
     _, lqr = run_study(SPECS / "robustness_lqr.toml", *opts)
+    wide_text, wide_numbers = wide_part(opts)
     load.append(os.getloadavg()[0])
     FIGURES.mkdir(parents=True, exist_ok=True)
     for png in ("success_map.png", "success.png", "distributions.png"):
@@ -219,13 +226,38 @@ def main() -> int:
     lqr_text, lqr_numbers = lqr_section(box.rows, lqr.rows)
     corner_ok = sum(r["success"] for r in corners.rows)
     numbers = {"box": box_numbers, "corners": [corner_ok, len(corners.rows)],
-               "stress_limits_90": limits, "lqr": lqr_numbers, "load_1min": load,
-               "commit": _commit(), "partial": PARTIAL}
+               "stress_limits_90": limits, "lqr": lqr_numbers, "wide": wide_numbers,
+               "load_1min": load, "commit": _commit(), "partial": PARTIAL}
     (FIGURES / "numbers.json").write_text(json.dumps(numbers, indent=2) + "\n")
     DOC.write_text(render(box_text, corner_ok, len(corners.rows), stress_text, limits,
-                          lqr_text, numbers))
+                          lqr_text, numbers, wide_text))
     print(f"wrote {DOC}")
     return 0
+
+
+def wide_part(opts) -> tuple[str, dict]:
+    """The estimator study, the wide box, its corners and its stress tests: the page's text
+    and the numbers."""
+    estimator = wide.estimator_runs()
+    _, box = run_study(SPECS / "robustness_wide.toml", *opts)
+    _, corners = run_study(SPECS / "robustness_wide_corners.toml", *opts)
+    studies = {name: run_study(SPECS / "stress_wide" / f"{name}.toml", *opts)[1].rows
+               for name, *_ in wide.STRESS_WIDE}
+    FIGURES.mkdir(parents=True, exist_ok=True)
+    for png in ("success_map.png", "success.png"):
+        if (box.out / png).exists():
+            shutil.copy(box.out / png, FIGURES / f"wide_{png}")
+    stress_plot(studies, FIGURES / "stress_wide.png", wide.STRESS_WIDE,
+                "one-factor stress tests, wide box settings")
+    box_text, box_numbers = box_section(box.rows)
+    stress_text, limits = stress_section(studies, wide.STRESS_WIDE)
+    corner_ok = sum(r["success"] for r in corners.rows)
+    text = wide.estimator_section(estimator) + wide.wide_section(
+        box_text, box_numbers, wide.failure_counts(box.rows, failure_mode), corner_ok,
+        len(corners.rows), stress_text, wide.wide_limit_lines(limits),
+        wide.corner_table(corners.rows))
+    return text, {"box": box_numbers, "corners": [corner_ok, len(corners.rows)],
+                  "stress_limits_90": limits, "estimator": estimator}
 
 
 def _partial(partial: list[str]) -> str:
@@ -253,7 +285,8 @@ def _limit_lines(limits: dict) -> str:
     return "\n".join(out) + "\n"
 
 
-def render(box_text, corner_ok, corner_n, stress_text, limits, lqr_text, numbers) -> str:
+def render(box_text, corner_ok, corner_n, stress_text, limits, lqr_text, numbers,
+           wide_text) -> str:
     """The page: fixed prose around the generated tables, one function per section."""
     return "".join((
         _intro_section(numbers),
@@ -261,6 +294,7 @@ def render(box_text, corner_ok, corner_n, stress_text, limits, lqr_text, numbers
         _corners_section(corner_ok, corner_n),
         _stress_section(stress_text, limits),
         _lqr_section(lqr_text),
+        wide_text,
         _supervisor_section(),
     ))
 

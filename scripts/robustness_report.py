@@ -255,7 +255,7 @@ def wide_part(opts) -> tuple[str, dict]:
     text = wide.estimator_section(estimator) + wide.wide_section(
         box_text, box_numbers, wide.failure_counts(box.rows, failure_mode), corner_ok,
         len(corners.rows), stress_text, wide.wide_limit_lines(limits),
-        wide.corner_table(corners.rows))
+        wide.corner_table(corners.rows), wide.static_lean_lines(box.rows))
     return text, {"box": box_numbers, "corners": [corner_ok, len(corners.rows)],
                   "stress_limits_90": limits, "estimator": estimator}
 

@@ -122,6 +122,27 @@ def failure_counts(rows: list[dict], failure_mode) -> dict[str, int]:
     return counts
 
 
+def static_lean_lines(rows: list[dict]) -> str:
+    """For each failing draw with a square or step disturbance of the pole channel: the lean
+    that holds the pole still against it on a cart at rest, ``theta* = 2 l d / (3 g)`` (``l``
+    the true pole length [m], ``d`` [rad/s^2]), against the 0.05 rad band of success."""
+    out = []
+    for r in rows:
+        d = r.get("plant_options.disturbance")
+        if r["success"] or not isinstance(d, dict) or d.get("kind") not in ("square", "step"):
+            continue
+        length = 0.5 * r["plant_options.pole_length_scale"]
+        lean = 2.0 * length * d["amplitude"] / (3.0 * 9.81)
+        out.append(f"| `{r['run_id']}` | {d['kind']} | {d['amplitude']:.2f} | {lean:.3f} rad |")
+    if not out:
+        return ""
+    return ("The failing draws with a square or step disturbance of the pole channel, and the "
+            "lean that\nholds the pole still against it, `2 l d / (3 g)` (a square wave flips "
+            "it: the pole swings\nthrough twice that, and the band of success is 0.05 rad):"
+            "\n\n| draw | disturbance | amplitude [rad/s^2] | static lean |\n|---|---|---|---|\n"
+            + "\n".join(out) + "\n\n")
+
+
 def corner_table(rows: list[dict]) -> str:
     """Successes at each extreme of each factor of the corner draws."""
     lines = ["| factor | low extreme: successes | high extreme: successes |", "|---|---|---|"]
@@ -141,7 +162,8 @@ def corner_table(rows: list[dict]) -> str:
 
 
 def wide_section(box_text: str, numbers: dict, modes: dict[str, int], corner_ok: int,
-                 corner_n: int, stress_text: str, limit_lines: str, corners: str) -> str:
+                 corner_n: int, stress_text: str, limit_lines: str, corners: str,
+                 leans: str) -> str:
     b = numbers
     lo, hi = b["ci95"]
     mode_lines = "\n".join(f"- {n} x {mode}" for mode, n in sorted(modes.items(),
@@ -171,7 +193,7 @@ Failure modes:
 
 {mode_lines or "- none"}
 
-### The corners of the wide box
+{leans}### The corners of the wide box
 
 `examples/sweeps/robustness_wide_corners.toml`: 32 draws, every factor of the wide box at one of
 its two extremes, disturbances at full amplitude. {corner_ok} of {corner_n} succeed. `make test`

@@ -19,6 +19,7 @@ from ftsmc.params import Param
 
 __all__ = ["CONTROL_TIMESTEP_S", "DURATION_S", "FORCE_LIMIT_N", "NONFINITE", "PHYSICS_SUBSTEPS",
            "RATE_LIMIT_N_PER_S", "SOFT_RAIL_LIMIT_M", "THETA0", "THETA_DOT0", "VELOCITY_CUTOFF_HZ",
+           "VELOCITY_ESTIMATOR",
            "X0", "X_DOT0"]
 
 #: The control period [s]: 1 kHz, the rig's and the paper's step.
@@ -58,3 +59,9 @@ X_DOT0 = Param("cart velocity", "m/s", **_RATE)
 #: (``None``: no filter).
 VELOCITY_CUTOFF_HZ = Param("velocity filter cutoff", "Hz", low=0.1, high=1e4, optional=True,
                            imperfection=True, hardware="passed", default=50.0)
+#: How velocities come from encoder counts (:data:`ftsmc.envs.sensors.VELOCITY_ESTIMATORS`):
+#: ``lowpass``, the first-order filter at the cutoff, or ``observer``, the critically damped
+#: alpha-beta observer with both poles at the cutoff (coarse encoders).
+VELOCITY_ESTIMATOR = Param("velocity estimator of the counts", kind="choice",
+                           options=("lowpass", "observer"), imperfection=True,
+                           hardware="passed", default="lowpass")

@@ -46,6 +46,7 @@ from .plant_params import (
     THETA0,
     THETA_DOT0,
     VELOCITY_CUTOFF_HZ,
+    VELOCITY_ESTIMATOR,
     X0,
     X_DOT0,
 )
@@ -215,6 +216,7 @@ class SensorOptions(Options):
         False, "velocities differentiated from the counts", kind="boolean", imperfection=True,
         hardware="neutral", hardware_value=True)
     velocity_cutoff_hz: float | None = VELOCITY_CUTOFF_HZ.field()
+    velocity_estimator: str = VELOCITY_ESTIMATOR.field()
     theta_noise_std_rad: float = _nonneg(0.0, "pole angle noise std", "rad", 1.0,
                                          **_NEUTRAL_ZERO)
     theta_dot_noise_std_rad_s: float = _nonneg(0.0, "pole rate noise std", "rad/s", 10.0,

@@ -145,6 +145,22 @@ def test_energy_target_adapts_once_per_swing_and_stays_bounded():
     assert sup.energy_margin == start
 
 
+@pytest.mark.parametrize("direction", [1.0, -1.0])
+def test_an_encoder_angle_that_reads_exactly_zero_at_the_top_still_counts_as_a_crossing(
+        direction):
+    """A quantised angle steps -1 count, 0, +1 count over the top (a 1024-count encoder at
+    4 rad/s moves less than a count per period): that is one crossing, the target falls by one
+    step; the product test of signs (-c * 0 = 0) saw none and left the pole spinning."""
+    sup = _supervisor()
+    g = sup.gains
+    count = 2.0 * math.pi / 1024
+    fast = direction * 1.5 * g.catch_rate_rad_s
+    for th in (-direction * 2.0, -direction * 0.3, -direction * count, 0.0, direction * count,
+               2.0 * direction * count):
+        sup.compute_cart_pole(0.0, th, fast, 0.0, 0.0, 0.0, 0.0, 0.0)
+    assert sup.energy_margin == pytest.approx(g.energy_margin - g.energy_margin_step)
+
+
 #: A corner of the box where a fixed energy target spins the pole over the top for the whole
 #: run: 1.5 N of Coulomb friction holds the cart, a 1 rad/s^2 step disturbance feeds the pole.
 SPINNING = dict(cart_mass_scale=1.2, pole_mass_scale=0.8, pole_length_scale=1.1,
@@ -226,6 +242,56 @@ def test_delay_compensation_removes_the_limit_cycle_of_a_30_ms_delay():
         out[dc] = (np.max(np.abs(r["theta"][late])), np.max(np.abs(r["force_n"][late])))
     assert out[0.01][0] < 0.02 and out[0.01][1] < 15.0
     assert out[0.0][0] > 2 * out[0.01][0] and out[0.0][1] >= FORCE_LIMIT_N - 1e-9
+
+
+class _TrueAngle:
+    """A sink that keeps the rig's true pole angle at every row (the logged one is measured)."""
+
+    def __init__(self, env):
+        self.env, self.theta = env, []
+
+    def start(self, fields, run_info):
+        pass
+
+    def log_row(self, row):
+        self.theta.append(self.env.diagnostics()["theta_true"])
+
+    def log_event(self, t, kind, detail):
+        pass
+
+    def finish(self, metrics):
+        pass
+
+
+#: 1024 counts per revolution on the pole and on the cart's 1 cm pulley [counts/m].
+COARSE_ENCODERS = dict(pole_counts_per_rev=1024, cart_counts_per_m=1024 / (2 * math.pi * 0.01),
+                       velocity_from_counts=True, measurement_delay_steps=0,
+                       actuator_time_constant_s=0.0)
+
+
+@pytest.mark.parametrize("theta0", [math.pi, 2.5])
+def test_observer_keeps_a_1024_count_balance_out_of_the_low_pass_limit_cycle(theta0):
+    """1024 counts/rev, velocities from the counts, no delay, no lag, both estimators at their
+    50 Hz: after the swing-up (6 s on) the true pole angle stays within 0.01 rad with the
+    alpha-beta observer (measured 0.0044 rad, less than one count, 6.1 mrad), while the
+    low-pass of the backward difference limit-cycles at the force limit (measured 0.08-0.26
+    rad, 20 N)."""
+    late_amplitude = {}
+    for estimator in ("observer", "lowpass"):
+        config = scenarios.load_scenario("swingup")
+        built = scenarios.build(config, duration_s=12.0, seed=0, plant_overrides=dict(
+            COARSE_ENCODERS, velocity_estimator=estimator, theta0=theta0))
+        sink = _TrueAngle(built.env)
+        r = runner.run_closed_loop(built.env, built.controller, built.reference,
+                                   state_keys=built.state_keys, duration_s=12.0, sinks=[sink])
+        assert r.stop_reason == "duration reached"
+        late = r["t"] > 6.0
+        theta = np.array([wrap_angle(a) for a in sink.theta])
+        late_amplitude[estimator] = float(np.max(np.abs(theta[late])))
+        if estimator == "observer":
+            assert r.summary["swingup_time_s"] < 6.0
+    assert late_amplitude["observer"] < 0.01, late_amplitude
+    assert late_amplitude["lowpass"] > 0.05, late_amplitude
 
 
 def test_energy_margin_max_must_cover_the_start_target():
@@ -354,6 +420,31 @@ def test_swingup_survives_the_corners_of_the_uncertainty_box(tmp_path):
                                            if not r["success"]]
     assert all(r["max_abs_u"] <= 20.0 for r in result.rows)
     assert result.summary["controllers"]["scenario"]["success_ci95"][1] <= 1.0
+
+
+#: Of the wide box's 32 corners (examples/sweeps/robustness_wide_corners.toml): the measured
+#: count (docs/robustness.md) less a margin of two draws.
+WIDE_CORNER_SUCCESSES = 16
+
+
+@pytest.mark.slow
+def test_swingup_survives_the_corners_of_the_wide_box(tmp_path):
+    """The 32 corner draws of the wide box (every factor at an extreme: cart x0.6/1.6, pole
+    x0.6/1.8 and x0.85/1.15, 0/2 N friction, 12/24 N motor, 0/8 ms lag, 1024/4096 counts,
+    0/15 ms delay, a horizontal start 0.1 m off centre, disturbances at full amplitude) through
+    ``ftsmc sweep``'s engine, with the force within the motor's limit."""
+    from pathlib import Path
+
+    from ftsmc.experiment.sweep import load_spec, run_sweep
+
+    spec = load_spec(Path(__file__).parents[1] / "examples" / "sweeps"
+                     / "robustness_wide_corners.toml")
+    result = run_sweep(spec, tmp_path, executor="serial", progress=False, plots=False)
+    assert len(result.rows) == 32 and all(r["engine"] == "batch" for r in result.rows)
+    successes = sum(r["success"] for r in result.rows)
+    assert successes >= WIDE_CORNER_SUCCESSES, [r["command"] for r in result.rows
+                                                if not r["success"]]
+    assert all(r["max_abs_u"] <= r["plant_options.force_limit_n"] for r in result.rows)
 
 
 def test_lqr_can_be_the_inner_law_of_the_swingup_scenario():

@@ -112,6 +112,7 @@ class HardwareOptions:
     initial: str = param("hanging", "what reset() waits for", kind="choice",
                          options=INITIAL_STATES)
     velocity_cutoff_hz: float | None = shared.VELOCITY_CUTOFF_HZ.field()
+    velocity_estimator: str = shared.VELOCITY_ESTIMATOR.field()
     watchdog_timeout_s: float = DEFAULT_WATCHDOG_TIMEOUT_S  # bounds depend on the period
     link_timeout_s: float = _positive(DEFAULT_LINK_TIMEOUT_S, "host-side link time-out", "s",
                                       high=10.0)

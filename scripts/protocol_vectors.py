@@ -1,4 +1,4 @@
-"""Write docs/protocol-vectors.json, the protocol 2.0 test vectors, from the host codec.
+"""Write docs/protocol-vectors.json, the protocol 3.0 test vectors, from the host codec.
 
     python scripts/protocol_vectors.py            # write docs/protocol-vectors.json
     python scripts/protocol_vectors.py --text     # print the section 12 block of docs/protocol.md
@@ -14,7 +14,8 @@ emulator and the C firmware core (firmware/build/fw-vectors):
   (``send``: type and fields; seq and session are the driver's), a raw payload (``raw``: framed
   with a valid CRC; for values the host codec refuses) or waits (``wait_ms``, the device ticking
   with the cart at rest), lists the answers expected (type and the fields given) and the
-  ``state`` and ``faults`` the device then reports (read with a HEARTBEAT the driver adds).
+  ``state``, ``faults`` and ``switches`` the device then reports (read with a HEARTBEAT the
+  driver adds; the cart rests between the end-stops, so ``switches`` is 0).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ from cobs import cobs
 
 from ftsmc.envs.hardware.protocol import (
     MESSAGE_CLASSES,
+    PROTOCOL_MAJOR,
+    PROTOCOL_MINOR,
     Ack,
     Arm,
     ClearFault,
@@ -63,11 +66,12 @@ FRAMES = [
     ForceCommand(65535, -32767, session=SESSION),
     Heartbeat(7, session=SESSION),
     ClearFault(8, 0xFFFF, session=SESSION),
-    DeviceInfo(0, 0, 2, 0, 0, 1, 0, 0xE0E0E001, 0x5EED0001, 4096, 2048, SESSION),
+    DeviceInfo(0, 0, PROTOCOL_MAJOR, PROTOCOL_MINOR, 0, 1, 0, 0xE0E0E001, 0x5EED0001, 4096, 2048,
+               SESSION),
     Ack(1, 0x02, 2),
     Nack(3, 5, 9, 12, 0),
     StateReport(258, 1_000_000, -4, 2048, -26214, 1, 1, 0, 3, 0, 2),
-    DeviceHeartbeat(4, 7, 123_456_789, 1, 0x0100),
+    DeviceHeartbeat(4, 7, 123_456_789, 1, 0x0100, 0x02),  # DISARMED on the +x end-stop
 ]
 
 
@@ -106,8 +110,8 @@ def _send(name: str, **fields) -> dict:
     return {"send": [name, fields]}
 
 
-def _step(what: dict, expect: list, state: str, faults: int = 0) -> dict:
-    return {**what, "expect": expect, "state": state, "faults": faults}
+def _step(what: dict, expect: list, state: str, faults: int = 0, switches: int = 0) -> dict:
+    return {**what, "expect": expect, "state": state, "faults": faults, "switches": switches}
 
 
 def _nack(rejected: int, error: int, detail: int) -> list:
@@ -118,21 +122,23 @@ def _ack(acked: int) -> list:
     return [["Ack", {"acked_type": acked}]]
 
 
-HELLO_RAW_MAJOR_3 = struct.pack("<BHBBI", 0x01, 0, 3, 0, SESSION).hex()
-HELLO_RAW_NONCE_0 = struct.pack("<BHBBI", 0x01, 0, 2, 0, 0).hex()
+#: A HELLO of the previous major (a 2.0 host): refused, the detail names the device's version.
+HELLO_RAW_OLD_MAJOR = struct.pack("<BHBBI", 0x01, 0, PROTOCOL_MAJOR - 1, 0, SESSION).hex()
+HELLO_RAW_NONCE_0 = struct.pack("<BHBBI", 0x01, 0, PROTOCOL_MAJOR, 0, 0).hex()
 FORCE_RAW_MIN = struct.pack("<BHhI", 0x05, 0, -32768, SESSION).hex()
 
 
 def transitions() -> list[dict]:
-    hello = _step(_send("Hello"), [["DeviceInfo", {"protocol_major": 2, "session": SESSION}]],
-                  "UNCONFIGURED")
+    hello = _step(_send("Hello"), [["DeviceInfo", {"protocol_major": PROTOCOL_MAJOR,
+                                                   "session": SESSION}]], "UNCONFIGURED")
     configure = _step(_send("Configure", **CONFIGURE), _ack(2), "DISARMED")
     arm = _step(_send("Arm"), _ack(3), "ARMED")
     return [
         {"name": "before a session: everything but HELLO is foreign; HELLO checks", "steps": [
             _step(_send("Configure", **CONFIGURE), _nack(2, 12, 0), "UNCONFIGURED"),
             _step(_send("Arm"), _nack(3, 12, 0), "UNCONFIGURED"),
-            _step({"raw": HELLO_RAW_MAJOR_3}, _nack(1, 4, 2), "UNCONFIGURED"),
+            _step({"raw": HELLO_RAW_OLD_MAJOR},
+                  _nack(1, 4, PROTOCOL_MAJOR + 256 * PROTOCOL_MINOR), "UNCONFIGURED"),
             _step({"raw": HELLO_RAW_NONCE_0}, _nack(1, 12, 0), "UNCONFIGURED"),
             hello]},
         {"name": "UNCONFIGURED and DISARMED refusals", "steps": [
@@ -176,7 +182,7 @@ def transitions() -> list[dict]:
 
 def vectors() -> dict:
     assert {type(m) for m in FRAMES} == set(MESSAGE_CLASSES)
-    return {"protocol": "2.0", "session": SESSION,
+    return {"protocol": f"{PROTOCOL_MAJOR}.{PROTOCOL_MINOR}", "session": SESSION,
             "frames": [frame_vector(m) for m in FRAMES],
             "bad_frames": bad_frames(), "transitions": transitions()}
 

@@ -26,6 +26,8 @@ from test_emulator import LIMITS, SESSION, Host, wire
 
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 from ftsmc.envs.hardware.protocol import (
+    PROTOCOL_MAJOR,
+    PROTOCOL_MINOR,
     Ack,
     Arm,
     ClearFault,
@@ -101,7 +103,7 @@ def test_handshake_and_one_report_per_tick(tmp_path, device):
     try:
         info = host.open_session()
         assert (info.protocol_major, info.protocol_minor, info.device_id, info.session) == \
-            (2, 0, emu.options.device_id, SESSION)
+            (PROTOCOL_MAJOR, PROTOCOL_MINOR, emu.options.device_id, SESSION)
         assert (info.pole_counts_per_rev, info.cart_counts_per_rev) == (4096, 2048)
         while len(host.reports) < 100:
             host.pump(0.05)
@@ -199,15 +201,16 @@ def test_frames_of_another_session_are_dropped_counted_and_nacked(lockstep):
     assert (report.foreign_frames, report.applied_command, report.rx_errors) == (1, 700, 0)
     # HELLO with nonce 0 closes the session; a HELLO of another major is refused
     seq = host.seq.next()
-    host.t.send_frame(wire(struct.pack("<BHBBI", 0x01, seq, 2, 0, 0)))  # the encoder refuses 0
+    host.t.send_frame(wire(struct.pack("<BHBBI", 0x01, seq, PROTOCOL_MAJOR, 0, 0)))  # nonce 0
     assert host.answer(Hello.TYPE, seq).error == NackCode.WRONG_SESSION
     seq = host.seq.next()
     host.t.send(Heartbeat(seq, session=SESSION))  # no session open: any frame is foreign
     assert host.answer(Heartbeat.TYPE, seq).error == NackCode.WRONG_SESSION
     seq = host.seq.next()
-    host.t.send_frame(wire(struct.pack("<BHBBI", 0x01, seq, 3, 0, SESSION)))
-    answer = host.answer(Hello.TYPE, seq)
-    assert (answer.error, answer.detail) == (NackCode.INCOMPATIBLE_VERSION, 2)
+    host.t.send_frame(wire(struct.pack("<BHBBI", 0x01, seq, PROTOCOL_MAJOR - 1, 0, SESSION)))
+    answer = host.answer(Hello.TYPE, seq)  # a 2.0 host: the detail names the device's 3.0
+    assert (answer.error, answer.detail) == \
+        (NackCode.INCOMPATIBLE_VERSION, PROTOCOL_MAJOR + 256 * PROTOCOL_MINOR)
 
 
 def test_a_heartbeat_is_answered_before_configure_with_state_and_faults(lockstep):
@@ -220,7 +223,20 @@ def test_a_heartbeat_is_answered_before_configure_with_state_and_faults(lockstep
     while not beats and time.monotonic() < deadline:
         host.pump(0.02)
         beats = [m for m in host.answers if isinstance(m, DeviceHeartbeat) and m.echo_seq == seq]
-    assert beats and (beats[0].device_state, beats[0].fault_flags) == (DeviceState.UNCONFIGURED, 0)
+    assert beats and (beats[0].device_state, beats[0].fault_flags, beats[0].switches) == \
+        (DeviceState.UNCONFIGURED, 0, 0)
+
+
+def heartbeat(host: Host) -> DeviceHeartbeat:
+    """HEARTBEAT and its DEVICE_HEARTBEAT (waits up to 5 s: a loaded machine's bound)."""
+    seq = host.send(Heartbeat)
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        host.pump(0.02)
+        for m in host.answers:
+            if isinstance(m, DeviceHeartbeat) and m.echo_seq == seq:
+                return m
+    raise AssertionError(f"no DEVICE_HEARTBEAT for HEARTBEAT seq {seq}")
 
 
 def test_disarm_brakes_to_rest_then_disarmed_and_clear_fault_of_an_event(lockstep):
@@ -286,6 +302,16 @@ def test_end_stop_latch_holds_through_later_good_commands(tmp_path, device, end_
         seq = host.send(ClearFault, 0xFFFF)
         answer = host.answer(ClearFault.TYPE, seq)
         assert (answer.error, answer.detail) == (NackCode.FAULT_PERSISTS, FaultFlag.END_STOP_POS)
+        # protocol 3.0: the heartbeat carries the live switches, in DISARMED ...
+        beat = heartbeat(host)
+        assert (beat.device_state, beat.fault_flags, beat.switches) == \
+            (DeviceState.DISARMED, FaultFlag.END_STOP_POS, Switch.END_STOP_POS)
+        # ... and in UNCONFIGURED, where no STATE_REPORT flows: the cart coasted to rest
+        # beyond the switch, which still reads pressed
+        host.send(Hello)
+        beat = heartbeat(host)
+        assert (beat.device_state, beat.fault_flags, beat.switches) == \
+            (DeviceState.UNCONFIGURED, FaultFlag.END_STOP_POS, Switch.END_STOP_POS)
     finally:
         host.close()
         emu.stop()

@@ -177,7 +177,7 @@ def test_handshake_then_one_report_per_tick(emulator):
     emu, host = emulator
     info = host.open_session()
     o = emu.options
-    assert (info.protocol_major, info.device_id, info.session) == (2, o.device_id, SESSION)
+    assert (info.protocol_major, info.device_id, info.session) == (3, o.device_id, SESSION)
     assert (info.pole_counts_per_rev, info.cart_counts_per_rev) == (4096, 2048)
     while len(host.reports) < 200:
         host.pump(0.05)

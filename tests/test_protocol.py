@@ -105,7 +105,8 @@ EXAMPLES = [
         foreign_frames=65535,
     ),
     DeviceHeartbeat(
-        seq=7, echo_seq=4, device_time_us=99, device_state=0, fault_flags=int(FaultFlag.ESTOP)
+        seq=7, echo_seq=4, device_time_us=99, device_state=0, fault_flags=int(FaultFlag.ESTOP),
+        switches=int(Switch.ESTOP | Switch.END_STOP_NEG),
     ),
 ]
 
@@ -184,7 +185,7 @@ MESSAGES = st.one_of(
     st.builds(Nack, u16, u8, u16, u8, u32),
     st.builds(StateReport, u16, u64, i32, i32, command, u16, faults, switches, state, u16,
               u16),
-    st.builds(DeviceHeartbeat, u16, u16, u64, state, faults),
+    st.builds(DeviceHeartbeat, u16, u16, u64, state, faults, switches),
 )
 
 
@@ -649,7 +650,8 @@ def test_configure_outside_documented_ranges_is_refused(field, value, reason):
         StateReport(1, 0, 0, 0, 0, 0, 0, 0, 4, 0, 0),  # unknown device state
         StateReport(1, 0, 0, 0, -32768, 0, 0, 0, 1, 0, 0),  # asymmetric command
         StateReport(1, 0, 0, 0, 0, 0, 0, 0, 1, 0, 65536),  # foreign_frames beyond u16
-        DeviceHeartbeat(1, 0, 0, 7, 0),
+        DeviceHeartbeat(1, 0, 0, 7, 0, 0),  # unknown device state
+        DeviceHeartbeat(1, 0, 0, 1, 0, 0x10),  # reserved switch bit
         Hello(seq=1, protocol_major=256, session=S),
         Hello(seq=1, session=0),  # 0 is never a session
         ForceCommand(seq=1, motor_command=0, session=0),

@@ -21,6 +21,7 @@ from test_emulator import Host
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 from ftsmc.envs.hardware.protocol import (
     MESSAGE_CLASSES,
+    PROTOCOL_MAJOR,
     DeviceHeartbeat,
     DeviceState,
     Heartbeat,
@@ -157,9 +158,16 @@ def check_answers(answers: list, expect: list, what: str) -> None:
         assert {k: getattr(m, k) for k in fields} == fields, (what, m)
 
 
-def beat_state(answers: list) -> tuple[str, int] | None:
+def beat_state(answers: list) -> tuple[str, int, int] | None:
+    """``(state, fault_flags, switches)`` of the newest DEVICE_HEARTBEAT, None if none."""
     beats = [m for m in answers if isinstance(m, DeviceHeartbeat)]
-    return (DeviceState(beats[-1].device_state).name, beats[-1].fault_flags) if beats else None
+    if not beats:
+        return None
+    return DeviceState(beats[-1].device_state).name, beats[-1].fault_flags, beats[-1].switches
+
+
+def expected_beat(step: dict) -> tuple[str, int, int]:
+    return step["state"], step["faults"], step["switches"]
 
 
 def run_on_core(steps: list[dict], core: Core) -> None:
@@ -170,6 +178,8 @@ def run_on_core(steps: list[dict], core: Core) -> None:
         check_answers(answers, step["expect"], f"step {i}")
         assert (DeviceState(state[0]).name, state[1]) == (step["state"], step["faults"]), \
             f"step {i}"
+        if beat_state(answers) is not None:  # else no session: the driver's beat was NACKed
+            assert beat_state(answers) == expected_beat(step), f"step {i}"
 
 
 @pytest.mark.parametrize("transition", VECTORS["transitions"], ids=lambda t: t["name"][:40])
@@ -218,7 +228,7 @@ class PtyDriver:
         raise AssertionError(f"no answer to the heartbeat after {step}")
 
 
-NONCE_ZERO_HELLO = "010000020000000000"  # HELLO seq 0, 2.0, nonce 0
+NONCE_ZERO_HELLO = f"010000{PROTOCOL_MAJOR:02x}0000000000"  # HELLO seq 0, this major, nonce 0
 
 
 def reset(driver: PtyDriver) -> None:
@@ -241,13 +251,13 @@ def test_transitions_and_bad_frames_on_both_devices(tmp_path, device):
                     answers = driver.step(step)
                     deadline = time.monotonic() + 3.0  # the longest brake time-out
                     while "wait_ms" in step and time.monotonic() < deadline and \
-                            beat_state(answers) != (step["state"], step["faults"]):
+                            beat_state(answers) != expected_beat(step):
                         # a loaded machine may run the device's due ticks after the host's
                         # next frame (the firmware's timer is another process): ask again
                         answers = driver.step({})
                     check_answers(answers, step["expect"], f"{t['name']}: step {i}")
                     if beat_state(answers) is not None:  # else no session: beat NACKed
-                        assert beat_state(answers) == (step["state"], step["faults"]), \
+                        assert beat_state(answers) == expected_beat(step), \
                             f"{t['name']}: step {i}"
             finally:
                 driver.host.close()

@@ -362,7 +362,12 @@ class RigEmulator(DeviceStops, DeviceLink):
         if t is ForceCommand:
             self._on_force_command(m, now)
         elif t is Heartbeat:
-            self._send(DeviceHeartbeat(self._seq.next(), m.seq, now, int(self.state), self.faults))
+            # Ticking: the inputs of the newest tick, as in its STATE_REPORT; before CONFIGURE
+            # (no ticks) the switches read at the cart's position now (protocol 3.0).
+            switches = self.switches if self.next_tick_us is not None else \
+                self._end_stop_switches(self.physics.x)
+            self._send(DeviceHeartbeat(self._seq.next(), m.seq, now, int(self.state), self.faults,
+                                       switches))
         elif t is Hello:
             self._on_hello(m, now)
         elif t is Configure:
@@ -529,9 +534,7 @@ class RigEmulator(DeviceStops, DeviceLink):
         if physics.warning is not None and not self.faults & FaultFlag.INTERNAL:
             self._latch(FaultFlag.INTERNAL, tick_us, detail=physics.warning)
         x = physics.x
-        stop = self.options.end_stop_m
-        switches = (Switch.END_STOP_NEG if x <= -stop else 0) | \
-            (Switch.END_STOP_POS if x >= stop else 0)
+        switches = self._end_stop_switches(x)
         for switch in (Switch.END_STOP_NEG, Switch.END_STOP_POS):
             if switch & self.switches and not switch & switches:
                 self._switch_open_since[switch] = tick_us
@@ -557,6 +560,13 @@ class RigEmulator(DeviceStops, DeviceLink):
                              self.last_command_seq, self.faults, self.switches, int(self.state),
                              self.rx_errors, self.foreign_frames)
         self._send_report(encode_frame(report), tick_us)
+
+    def _end_stop_switches(self, x_m: float) -> int:
+        """The end-stop bits of ``switches`` for the cart at ``x_m`` [m] (pressed at
+        ``abs(x_m) >= end_stop_m``)."""
+        stop = self.options.end_stop_m
+        return int((Switch.END_STOP_NEG if x_m <= -stop else 0) |
+                   (Switch.END_STOP_POS if x_m >= stop else 0))
 
     def _encoders(self, tick_us: int, theta: float, x: float) -> tuple[int, int]:
         o = self.options

@@ -66,7 +66,7 @@ from .lifecycle import (
 from .observer import BalanceWatch, StateObserver, StuckEncoderMonitor
 from .options import INITIAL_STATES, HardwareOptions
 from .protocol import DeviceState, StateReport
-from .session import DeviceSession, fault_names
+from .session import DeviceSession, fault_names, switch_names
 from .stats import CycleStatistics
 
 __all__ = ["INITIAL_STATES", "HardwareCartPendulum", "SignalExit"]
@@ -521,6 +521,19 @@ class HardwareCartPendulum(dm_env.Environment):
         self.session.clear_faults()
         if reconnect:
             self.observer.start(self.session.report)
+
+    def read_switches(self) -> list[str]:
+        """The end-stop and e-stop inputs active now (``Switch`` names, ``[]`` when all are
+        free; fail-safe: a broken wire reads as pressed, docs/protocol.md section 8.3).
+
+        Armed, from the newest STATE_REPORT (the control loop sends no extra frame); else from
+        a HEARTBEAT's DEVICE_HEARTBEAT, which carries them in every state (protocol 3.0).
+        """
+        self._require_connected()
+        s = self.session
+        if s.lifecycle.armed:
+            return switch_names(s.report.switches)
+        return switch_names(s.heartbeat().switches)
 
     def close(self) -> None:
         """Zero force and DISARM if armed, then close the port. Idempotent."""

@@ -300,7 +300,9 @@ class DeviceHeartbeat(Message):
     """Device -> host, the answer to :class:`Heartbeat` (works before CONFIGURE too).
 
     ``echo_seq`` is the ``seq`` of the HEARTBEAT answered, ``device_time_us`` the device clock
-    when it was sent [us since boot].
+    when it was sent [us since boot]; ``switches`` the live end-stop and e-stop inputs
+    (:class:`Switch` bits, 1 = pressed or wire broken; protocol 3.0), read in every state, so a
+    host sees them before CONFIGURE.
     """
 
     TYPE: ClassVar[MessageType] = MessageType.DEVICE_HEARTBEAT
@@ -309,6 +311,7 @@ class DeviceHeartbeat(Message):
     device_time_us: int
     device_state: int
     fault_flags: int
+    switches: int
 
 
 # --------------------------------------------------------------------------------------------
@@ -379,6 +382,7 @@ _LAYOUTS: dict[type[Message], tuple[tuple[str, str], ...]] = {
         ("device_time_us", "Q"),
         ("device_state", "B"),
         ("fault_flags", "H"),
+        ("switches", "B"),
     ),
 }
 
@@ -538,6 +542,7 @@ def _check_state_report(m: StateReport) -> None:
 def _check_device_heartbeat(m: DeviceHeartbeat) -> None:
     _check_device_state("DeviceHeartbeat.device_state", m.device_state)
     _check_reserved("DeviceHeartbeat.fault_flags", m.fault_flags, FAULT_RESERVED)
+    _check_reserved("DeviceHeartbeat.switches", m.switches, SWITCH_RESERVED)
 
 
 _ENCODE_CHECKS: dict[type[Message], Callable[[Message], None]] = {

@@ -58,17 +58,20 @@ from .protocol import (
     Arm,
     ClearFault,
     Configure,
+    DeviceHeartbeat,
     DeviceInfo,
     DeviceState,
     Disarm,
     FaultFlag,
     ForceCommand,
+    Heartbeat,
     Hello,
     Nack,
     NackCode,
     SequenceCounter,
     SequenceTracker,
     StateReport,
+    Switch,
     encode_frame,
 )
 from .realtime import RealtimeSettings
@@ -107,6 +110,14 @@ def fault_names(flags: int) -> str:
     if unknown:
         names.append(f"reserved {unknown:#06x}")
     return "|".join(names) or "none"
+
+
+def switch_names(bits: int) -> list[str]:
+    """``["END_STOP_POS"]`` for the ``switches`` bits set (section 8.3: 1 = pressed, or a
+    broken wire); a reserved bit is named by its value."""
+    names = [s.name for s in Switch if bits & s]
+    unknown = bits & ~sum(int(s) for s in Switch)
+    return names + ([f"reserved {unknown:#04x}"] if unknown else [])
 
 
 def device_limits(o: HardwareOptions) -> tuple[int, int, int, int, int, int]:
@@ -413,6 +424,27 @@ class DeviceSession:
             expired = remaining <= 0  # one more read after the deadline, then judge
             self.receive(max(0.0, remaining))
 
+    def heartbeat(self) -> DeviceHeartbeat:
+        """HEARTBEAT and its DEVICE_HEARTBEAT: the device's state, latched faults and live
+        switches (protocol 3.0) in any state, before CONFIGURE too. It does not feed the armed
+        watchdog. No answer within the link time-out loses the link; a NACK refuses."""
+        seq = self.seq.next()
+        self.send(Heartbeat(seq, session=self.nonce))
+        timeout_s = max(ANSWER_TIMEOUT_S, self.options.link_timeout_s)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            for m in list(self._answers):
+                if type(m) is DeviceHeartbeat and m.echo_seq == seq:
+                    self._answers.remove(m)
+                    return m
+                if type(m) is Nack and (m.rejected_type, m.rejected_seq) == (Heartbeat.TYPE, seq):
+                    raise DeviceRefusedError(f"HEARTBEAT refused: {_nack_name(m.error)}",
+                                             m.error, m.detail)
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:  # the reads below ran past the deadline: judge after them
+                self.lose_link(f"no DEVICE_HEARTBEAT within {timeout_s * 1e3:.0f} ms")
+            self.receive(max(0.0, remaining))
+
     # -- state reports --------------------------------------------------------------------------
 
     def next_report(self) -> tuple[StateReport, float, int]:
@@ -468,8 +500,10 @@ class DeviceSession:
         self.send(Arm(seq, session=self.nonce))
         answer = self.await_answer(Arm.TYPE, seq)
         if isinstance(answer, Nack):
+            pressed = (f": {'|'.join(switch_names(answer.detail))} pressed"
+                       if answer.error == NackCode.END_STOP_ACTIVE else "")
             raise DeviceRefusedError(f"ARM refused: {_nack_name(answer.error)} (detail "
-                                     f"{answer.detail:#x})", answer.error, answer.detail)
+                                     f"{answer.detail:#x}){pressed}", answer.error, answer.detail)
         self.lifecycle.to(AdapterState.ARMED, "ARM acknowledged")
         self.realtime.pause_gc()  # no collection pass inside the armed loop
         # Reports sampled before the ARM say DISARMED: start from the first armed one (a device

@@ -1,4 +1,4 @@
-"""Protocol 2.0 constants, enumerations, :class:`ProtocolError` and the CRC-32C
+"""Protocol 3.0 constants, enumerations, :class:`ProtocolError` and the CRC-32C
 (``docs/protocol.md`` sections 3-6); see :mod:`ftsmc.envs.hardware.protocol`."""
 
 from __future__ import annotations
@@ -8,14 +8,14 @@ import enum
 import google_crc32c as _google_crc32c
 
 #: Protocol version implemented here. A device whose major differs is refused at the handshake.
-PROTOCOL_MAJOR = 2
+PROTOCOL_MAJOR = 3
 PROTOCOL_MINOR = 0
 
 #: Header bytes (``type: u8``, ``seq: u16``) at the start of every payload.
 HEADER_LEN = 3
 #: CRC-32C bytes after the payload.
 CRC_LEN = 4
-#: Largest un-stuffed frame (header + body + CRC) any version 2.x may use [bytes].
+#: Largest un-stuffed frame (header + body + CRC) any version 2.x or 3.x may use [bytes].
 MAX_FRAME_LEN = 64
 #: Largest COBS-encoded frame, delimiter excluded [bytes] (COBS adds one byte per 254).
 MAX_ENCODED_LEN = MAX_FRAME_LEN + 1

@@ -1,4 +1,4 @@
-/* Protocol 2.0, device side: receiving, the state machine, faults and stops
+/* Protocol 3.0, device side: receiving, the state machine, faults and stops
  * (docs/protocol.md sections 3.4 and 8). Mirrors envs/emulator/device.py, link.py and
  * stopping.py rule for rule; every branch is reachable from tests/test_firmware*.py. */
 #include "device.h"
@@ -271,11 +271,12 @@ static void on_clear_fault(fw_device_t *d, const uint8_t *f, uint16_t seq, uint6
 }
 
 static void on_heartbeat(fw_device_t *d, uint16_t seq, uint64_t now) {
-    uint8_t p[16] = {MSG_DEVICE_HEARTBEAT};
+    uint8_t p[17] = {MSG_DEVICE_HEARTBEAT};
     put_u16(p + 3, seq);
     put_u64(p + 5, now);
     p[13] = d->state;
     put_u16(p + 14, d->faults);
+    p[16] = d->switches; /* live in every state: the HAL samples them before CONFIGURE too */
     send(d, p, sizeof p, 0);
 }
 

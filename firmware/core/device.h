@@ -1,4 +1,4 @@
-/* The device side of protocol 2.0 (docs/protocol.md section 8): receiving (section 3.4), the
+/* The device side of protocol 3.0 (docs/protocol.md section 8): receiving (section 3.4), the
  * state machine (8.1), faults (8.2), the watchdog, the braking stop, the position limit and
  * the stuck-encoder checks (8.6), sessions (8.7). One static instance, fixed buffers. */
 #ifndef FW_DEVICE_H
@@ -21,7 +21,7 @@ typedef struct {
 } fw_identity_t;
 
 #define FW_VERSION_MAJOR 0u
-#define FW_VERSION_MINOR 2u
+#define FW_VERSION_MINOR 3u
 #define FW_VERSION_PATCH 0u
 
 /* Inputs a sample carries beside the switches (section 8.2 bits 4, 6, 7). */

@@ -1,4 +1,4 @@
-/* Protocol 2.0 wire layer: CRC-32C, COBS, frame lengths (docs/protocol.md sections 3 and 6). */
+/* Protocol 3.0 wire layer: CRC-32C, COBS, frame lengths (docs/protocol.md sections 3 and 6). */
 #include "proto.h"
 
 #include <string.h>
@@ -13,7 +13,7 @@ uint8_t proto_frame_len(uint8_t type) {
     case MSG_ACK: return 10;
     case MSG_NACK: return 15;
     case MSG_STATE_REPORT: return 35;
-    case MSG_DEVICE_HEARTBEAT: return 20;
+    case MSG_DEVICE_HEARTBEAT: return 21;
     default: return 0;
     }
 }

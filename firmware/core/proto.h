@@ -1,4 +1,4 @@
-/* Protocol 2.0 wire layer (docs/protocol.md sections 3-7): constants, CRC-32C, COBS and
+/* Protocol 3.0 wire layer (docs/protocol.md sections 3-7): constants, CRC-32C, COBS and
  * little-endian packing. Portable C11: no allocation, no OS, explicit widths, serialised byte
  * by byte (never by casting a buffer to a struct). */
 #ifndef FW_PROTO_H
@@ -7,12 +7,12 @@
 #include <stddef.h>
 #include <stdint.h>
 
-#define PROTO_MAJOR 2u
+#define PROTO_MAJOR 3u
 #define PROTO_MINOR 0u
 
 #define PROTO_HEADER_LEN 3u      /* type u8, seq u16 */
 #define PROTO_CRC_LEN 4u
-#define PROTO_MAX_FRAME_LEN 64u  /* payload + CRC, any 2.x frame */
+#define PROTO_MAX_FRAME_LEN 64u  /* payload + CRC, any 2.x or 3.x frame */
 #define PROTO_MAX_ENCODED_LEN 65u /* COBS of the largest frame, delimiter excluded */
 #define PROTO_RX_BUFFER_LEN 72u  /* section 3.2: enough for the device */
 

@@ -351,7 +351,9 @@ RANDOM = np.repeat(np.random.default_rng(11).integers(-9000, 9000, 60), 10)  # 1
     ({}, RANDOM, 0),  # free motion under a random command sequence
     ({"stuck_sensor": "cart", "stuck_after_s": 0.2}, [7000] * 600, FaultFlag.CART_ENCODER_STUCK),
     ({"stuck_sensor": "pole", "stuck_after_s": 0.1}, RANDOM, FaultFlag.POLE_ENCODER_STUCK),
-], ids=["free", "stuck-cart", "stuck-pole"])
+    # 256-count jumps: the bridge's full sample record beside its compact one ('S', 'd')
+    ({"encoder_glitch_rate": 0.05, "encoder_glitch_counts": 256}, RANDOM, 0),
+], ids=["free", "stuck-cart", "stuck-pole", "glitch"])
 def test_both_devices_send_the_same_reports_for_the_same_commands(tmp_path, firmware_images,
                                                                   changes, commands, fault):
     python = drive(tmp_path, "python", commands, **changes)
@@ -359,6 +361,8 @@ def test_both_devices_send_the_same_reports_for_the_same_commands(tmp_path, firm
     assert len(python) == len(firmware) > 50
     assert python == firmware
     assert {r[5] for r in python} == {0, fault}
+    if "encoder_glitch_rate" in changes:  # the jumps did come, as full records
+        assert np.max(np.abs(np.diff([r[1] for r in python]))) > 127
     if fault:  # found on device ticks, then a stop: ARMED ends
         assert python[-1][5] == fault and python[-1][7] != DeviceState.ARMED
 

@@ -44,6 +44,8 @@ __all__ = ["CLOCK_RECORD_US", "PhysicsBridge"]
 CLOCK_RECORD_US = 10_000
 _IDENTITY = struct.Struct("<cIIIHB")
 _SAMPLE = struct.Struct("<cIiiB")
+#: The compact sample ('d'): count steps (i8) and the time step (u16 us) from the last sample.
+_STEP = struct.Struct("<cbbHB")
 _RECORD_LEN = {b"M": 3, b"T": 13, b"D": 11}
 _STATUS_COMMAND = 2
 _IN_SELF_CHECK = 4  # firmware/core/device.h IN_SELF_CHECK: MuJoCo warned
@@ -79,6 +81,7 @@ class PhysicsBridge:
         self.period_us = 0
         self._next_clock_us = 0
         self._rx = b""
+        self._last_sample: tuple[int, int, int] | None = None  # (t_us, pole, cart) sent last
         self.counters: Counter[str] = Counter()
         self._record = RecordWriter(options.record) if options.record else None
         o = options
@@ -154,6 +157,13 @@ class PhysicsBridge:
     def _send_sample(self, t_us: int, pole: int, cart: int, tick: bool) -> None:
         inputs = _IN_SELF_CHECK if self.physics.warning is not None else 0
         bits = self._switches() | inputs << 3 | (0x80 if tick else 0)
+        last, self._last_sample = self._last_sample, (t_us, pole, cart)
+        if last is not None:
+            dt, dp, dc = t_us - last[0], pole - last[1], cart - last[2]
+            if 0 <= dt <= 0xFFFF and -128 < dp < 128 and -128 < dc < 128:
+                # most ticks: 6 bytes, not 14 (the QEMU UART moves one byte per emulator loop)
+                self._write(_STEP.pack(b"d", dp, dc, dt, bits))
+                return
         self._write(_SAMPLE.pack(b"S", t_us & 0xFFFF_FFFF, pole, cart, bits))
 
     def _inject(self, t_us: int, pole: int, cart: int) -> tuple[int, int]:

@@ -15,15 +15,29 @@ static uint16_t sent_faults, sent_rx_errors;
 static uint64_t now_us;
 static uint8_t last_state;
 static uint8_t rec[32];
+static int32_t last_pole, last_cart; /* the counts of the last sample record ('S' or 'd') */
 static uint8_t rec_len;
 
 static uint8_t record_len(uint8_t kind) {
     switch (kind) {
     case 'I': return 16;
     case 'S': return 14;
+    case 'd': return 6;
     case 'C': case 'X': return 1;
     default: return 0;
     }
+}
+
+static void sample(uint32_t low, int32_t pole, int32_t cart, uint8_t bits) {
+    /* extend the 32-bit time to 64 bits, as firmware extends a hardware counter */
+    if (low < now_low)
+        now_high++;
+    now_low = low;
+    now_us = ((uint64_t)now_high << 32) | low;
+    last_pole = pole;
+    last_cart = cart;
+    /* bits: switches 0-2, inputs 3-5, tick 7 */
+    fw_sample(&device, now_us, pole, cart, bits & 7u, (bits >> 3) & 7u, (bits & 0x80u) != 0);
 }
 
 static void dispatch(void) {
@@ -38,20 +52,15 @@ static void dispatch(void) {
         identified = true;
         break;
     }
-    case 'S': {
-        if (!identified)
-            break;
-        /* extend the 32-bit time to 64 bits, as firmware extends a hardware counter */
-        uint32_t low = get_u32(r + 1);
-        if (low < now_low)
-            now_high++;
-        now_low = low;
-        now_us = ((uint64_t)now_high << 32) | low;
-        uint8_t bits = r[13]; /* switches 0-2, inputs 3-5, tick 7 */
-        fw_sample(&device, now_us, get_i32(r + 5), get_i32(r + 9), bits & 7u, (bits >> 3) & 7u,
-                  (bits & 0x80u) != 0);
+    case 'S':
+        if (identified)
+            sample(get_u32(r + 1), get_i32(r + 5), get_i32(r + 9), r[13]);
         break;
-    }
+    case 'd': /* the compact sample: steps from the last one */
+        if (identified)
+            sample(now_low + get_u16(r + 3), last_pole + (int8_t)r[1], last_cart + (int8_t)r[2],
+                   r[5]);
+        break;
     case 'C':
         if (identified)
             fw_port_closed(&device);

@@ -8,6 +8,9 @@
  *         accepted command)
  *     'S' u32 t_us (low 32 bits of the clock), i32 pole, i32 cart, u8 bits (0-2 switches,
  *         3-5 inputs, 7 a control tick with both encoders latched, else a clock update)
+ *     'd' i8 pole step, i8 cart step, u16 time step [us], u8 bits: the same sample as an 'S'
+ *         whose counts differ from the last sample's ('S' or 'd') by at most 127 and whose time
+ *         is at most 65535 us later (6 bytes instead of 14: most ticks)
  *     'C' the host closed the port (DTR dropped)          'X' shut down (brake if ARMED)
  *   firmware -> bridge
  *     'M' i16 motor command (at once, when it changes)

@@ -15,7 +15,8 @@ from test_device_conformance import DEVICES, build_firmware
 import ftsmc.envs
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 from ftsmc.envs.hardware import AdapterState, DeviceFaultError
-from ftsmc.envs.hardware.protocol import FaultFlag
+from ftsmc.envs.hardware.protocol import FaultFlag, Switch
+from ftsmc.envs.hardware.session import switch_names
 
 SWITCH_M = 0.05
 
@@ -33,6 +34,7 @@ def pushed_rig(request, tmp_path):
     env = ftsmc.envs.make("hardware", port=emu.link, calibration=calibration, arm=True,
                           initial="current", rest_hold_s=0.05, link_timeout_s=5.0)
     try:
+        assert env.read_switches() == []  # connected, not armed: from a DEVICE_HEARTBEAT
         env.reset()
         assert env.read_switches() == []  # armed, from the newest report: the cart is at 0
         ts = env.step(np.array([5.0]))
@@ -56,3 +58,9 @@ def test_a_switch_pressed_while_armed_is_reported_and_read_back(pushed_rig):
     assert env.read_switches() == ["END_STOP_POS"]
     beat = env.session.heartbeat()
     assert (beat.fault_flags, beat.switches) == (int(FaultFlag.END_STOP_POS), 0b10)
+
+
+def test_switch_names_name_every_bit_and_a_reserved_one():
+    assert switch_names(0) == []
+    assert switch_names(int(Switch.END_STOP_NEG | Switch.ESTOP)) == ["END_STOP_NEG", "ESTOP"]
+    assert switch_names(0x22) == ["END_STOP_POS", "reserved 0x20"]

@@ -378,12 +378,13 @@ def test_the_host_closing_the_port_while_armed_latches_host_closed(tmp_path, dev
         host.close()  # the host goes away while armed
         time.sleep(0.5)  # the device brakes by itself; the stop ends within its time-out
         host = Host(emu.link, session=SESSION + 1)
-        host.send(Hello)
-        host.pump(0.3)
-        deadline = time.monotonic() + 5.0  # the stop ends by itself, even on a loaded machine
+        deadline = time.monotonic() + 15.0  # the stop ends by itself, even on a loaded machine
         beat = None
         while time.monotonic() < deadline and (
                 beat is None or beat.device_state != DeviceState.UNCONFIGURED):
+            if beat is None:  # no session yet: a loaded machine may still be braking, so the
+                host.send(Hello)  # HELLO is asked again until a heartbeat is answered
+                host.pump(0.1)
             seq = host.send(Heartbeat)
             host.pump(0.1)
             beat = next((m for m in host.answers

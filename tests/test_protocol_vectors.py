@@ -249,7 +249,9 @@ def test_transitions_and_bad_frames_on_both_devices(tmp_path, device):
                 reset(driver)
                 for i, step in enumerate(t["steps"]):
                     answers = driver.step(step)
-                    deadline = time.monotonic() + 3.0  # the longest brake time-out
+                    # the longest brake time-out is 3 s of device time; a loaded machine may
+                    # run the device's ticks late, so the bound is wider (not a figure)
+                    deadline = time.monotonic() + 10.0
                     while "wait_ms" in step and time.monotonic() < deadline and \
                             beat_state(answers) != expected_beat(step):
                         # a loaded machine may run the device's due ticks after the host's

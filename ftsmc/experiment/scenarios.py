@@ -38,6 +38,7 @@ from ftsmc.errors import ConfigError
 from ftsmc.experiment.fileio import read_toml
 from ftsmc.experiment.schema import SCENARIO, check_scenario
 from ftsmc.factory import make_controller
+from ftsmc.user_controller import is_user_law, make_user_controller
 from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.models import CartPoleParameters, NominalModel, ReducedPendulumModel
 from ftsmc.references import Reference, make_reference
@@ -253,15 +254,28 @@ def build(config: dict, *, duration_s: float | None = None, seed: int | None = N
     ctrl_cfg = dict(checked.get("controller", {}))
     law = ctrl_cfg.pop("law", "remark3")
     u_limit = ctrl_cfg.pop("u_limit", math.inf)
-    controller = make_controller(law, nominal, dt, gains=gains, u_limit=u_limit, **ctrl_cfg)
+    keys = tuple(checked.get("state_keys", ("theta", "theta_dot")))
+    if is_user_law(law):  # the user's class: the plant's period and force limit go to it
+        controller = make_user_controller(
+            law, dt=dt, force_limit_n=min(u_limit, _force_limit_n(env)),
+            observation_names=tuple(env.observation_spec()), state_keys=keys,
+            params=ctrl_cfg.pop("params", {}))
+    else:
+        controller = make_controller(law, nominal, dt, gains=gains, u_limit=u_limit,
+                                     **ctrl_cfg)
     ref_cfg = dict(checked.get("reference", {"kind": "constant"}))
     reference = make_reference(ref_cfg.pop("kind", "constant"), **ref_cfg)
-    keys = tuple(checked.get("state_keys", ("theta", "theta_dot")))
     return BuiltScenario(checked.get("name", "scenario"), config, env, controller, reference,
                          nominal, keys, duration, run_seed)
 
 
 # -- helpers --------------------------------------------------------------------------------
+def _force_limit_n(env) -> float:
+    """The plant's command magnitude limit (its action spec's bound; inf where unbounded)."""
+    maximum = getattr(env.action_spec(), "maximum", None)
+    return math.inf if maximum is None else float(abs(maximum).max())
+
+
 def gains_from_config(cfg: dict) -> FTSMCGains:
     """The :class:`~ftsmc.gains.FTSMCGains` of a scenario's ``gains`` table: its ``preset``
     (``default``, ``vdp``, ``pendulum``, ``rig``) with the other keys replaced."""

@@ -29,9 +29,13 @@ from ftsmc.factory import CONTROLLERS
 from ftsmc.gains import FTSMCGains
 from ftsmc.laws import LAWS, SDOT_SOURCES
 from ftsmc.swingup import SupervisorGains
+from ftsmc.user_controller import is_user_law
 
 __all__ = ["Field", "SCENARIO", "check_scenario", "markdown"]
 
+#: The ``controller.law`` constraint: a built-in name or a user class (docs/scenarios.md).
+USER_LAW_NOTE = ("a built-in (`ftsmc list`) or your class: `package.module:Class` or "
+                 "`path/to/file.py:Class`")
 _NAME_CHARS = "abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ0123456789._-"
 
 
@@ -80,6 +84,8 @@ class Field:
                 raise ConfigError(name, "a file name not starting with '.'", value)
             return value
         if kind == "choice":
+            if self.note == USER_LAW_NOTE and is_user_law(value):
+                return value  # a user class: ftsmc.user_controller loads and checks it
             return v.choice(name, value, self.options)
         if kind == "vector":
             return list(v.vector(name, value, self.length, low=self.low, high=self.high,
@@ -279,7 +285,10 @@ def _supervisor_fields() -> dict[str, Field]:
 
 
 CONTROLLER: dict[str, Field] = {
-    "law": _choice("controller (ftsmc list)", CONTROLLERS),
+    "law": Field("choice", "controller (ftsmc list) or your own class", options=tuple(CONTROLLERS),
+                 note=USER_LAW_NOTE),
+    "params": Field("passed", "keyword parameters of your controller class (law = "
+                    "\"module:Class\")", note="table"),
     "u_limit": _pos("command magnitude limit (N for the cart-pole)", "", 1e6, allow_inf=True),
     "inner": _choice("law inside the supervisor: an FTSMC law, or lqr (the LQR baseline)",
                      (*LAWS, "lqr")),

@@ -1,6 +1,7 @@
 """Balance with python-control's ``lqr`` (``pip install 'ftsmc[control]'``).
 
-Run it on the MuJoCo rig:  ftsmc run balance --set controller.law=examples/controllers/control_lqr.py:ControlLQR
+Run it on the MuJoCo rig:
+    ftsmc run balance --set controller.law=examples/controllers/control_lqr.py:ControlLQR
 
 ``obs.x, obs.x_dot, obs.theta, obs.theta_dot`` [m, m/s, rad, rad/s], theta = 0 upright,
 counter-clockwise positive; ``step`` returns the cart force [N]. The linear model is the

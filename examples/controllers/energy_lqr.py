@@ -1,8 +1,9 @@
 """Energy swing-up with an LQR catch, written from scratch (numpy and scipy only).
 
-Run it on the MuJoCo rig:  ftsmc run swingup --set controller.law=examples/controllers/energy_lqr.py:EnergyLQR
+Run it on the MuJoCo rig:
+    ftsmc run swingup --set controller.law=examples/controllers/energy_lqr.py:EnergyLQR
 
-The contract (docs/scenarios.md): ``reset()``, ``step(t, obs) -> float`` (cart force [N]);
+The contract (docs/controllers.md): ``reset()``, ``step(t, obs) -> float`` (cart force [N]);
 ``obs.x, obs.x_dot, obs.theta, obs.theta_dot`` in m, m/s, rad, rad/s with theta = 0 upright and
 counter-clockwise positive. The keyword parameters come from ``[controller.params]``; ``dt`` [s]
 and ``force_limit_n`` [N] come from the plant.

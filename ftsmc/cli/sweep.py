@@ -47,10 +47,12 @@ def register(subparsers) -> None:
 
 
 def _sweep_command(args) -> int:
-    from ftsmc.experiment.sweep import format_summary, load_spec, run_sweep
+    from ftsmc.experiment.sweep import batch_form_notes, format_summary, load_spec, run_sweep
 
     check_executor_extra(args)
     spec = load_spec(args.spec)
+    for note in batch_form_notes(spec):
+        print(note)
     out = Path(args.out or f"sweeps/{spec.name}")
     t0 = time.perf_counter()
     result = run_sweep(spec, out, executor=args.executor, workers=args.workers,

@@ -37,11 +37,12 @@ from ftsmc.envs.interface import CartPolePlant
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.fileio import read_toml
 from ftsmc.experiment.schema import SCENARIO, check_scenario
+from ftsmc.experiment.user_law import make_user_controller
 from ftsmc.factory import make_controller
-from ftsmc.user_controller import is_user_law, make_user_controller
 from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.models import CartPoleParameters, NominalModel, ReducedPendulumModel
 from ftsmc.references import Reference, make_reference
+from ftsmc.user_controller import is_user_law
 from ftsmc.validation import choice
 
 __all__ = ["BUILTIN_SCENARIOS", "BuiltScenario", "apply_overrides", "build", "gains_from_config",

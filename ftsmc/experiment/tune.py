@@ -48,7 +48,9 @@ from ftsmc.experiment.sweep import (
     run_task,
     toml_value,
 )
+from ftsmc.experiment.user_law import constructor_defaults, load_controller_class
 from ftsmc.gains import FTSMCGains
+from ftsmc.user_controller import is_user_law
 
 __all__ = ["TuneSpec", "evaluate", "load_tune_spec", "tune", "write_scenario"]
 
@@ -78,6 +80,9 @@ class TuneSpec:
     base_gains: FTSMCGains
     gains_config: dict = field(default_factory=dict)
     source: dict = field(default_factory=dict, compare=False)
+    #: A user controller's scenario: its class's parameters (scenario values over the
+    #: constructor's defaults) are the search space and go to ``[controller.params]``.
+    user_params: dict | None = None
 
 
 def load_tune_spec(path_or_dict: str | Path | dict) -> TuneSpec:
@@ -125,7 +130,10 @@ def load_tune_spec(path_or_dict: str | Path | dict) -> TuneSpec:
         raise ConfigError("objective", "at least one metric = weight", objective)
     gains_cfg = dict(config.get("gains", {}))
     base = scenarios.gains_from_config(dict(gains_cfg or {}))
-    search = _search_box(data.get("search"), base)
+    law = config.get("controller", {}).get("law")
+    user_params = _user_params(law, config) if is_user_law(law) else None
+    search = (_search_box(data.get("search"), base) if user_params is None
+              else _user_search_box(data.get("search"), law, user_params))
     optimizer = dict(data.get("optimizer", {}))
     bad = sorted(set(optimizer) - _OPTIMIZER)
     if bad:
@@ -139,7 +147,32 @@ def load_tune_spec(path_or_dict: str | Path | dict) -> TuneSpec:
                     None if duration is None else float(duration), samples["train_samples"],
                     samples["held_out_samples"], dict(data.get("parameters", {})), success,
                     {k: float(v) for k, v in objective.items()}, float(failure), search,
-                    optimizer, base, gains_cfg, data)
+                    optimizer, base, gains_cfg, data, user_params)
+
+
+def _user_params(law: str, config: dict) -> dict[str, Any]:
+    """The user class's keyword parameters: its constructor's defaults, then the scenario's
+    ``[controller.params]``."""
+    params = dict(constructor_defaults(load_controller_class(law)))
+    params.update(config.get("controller", {}).get("params", {}) or {})
+    return params
+
+
+def _user_search_box(cfg, law: str, params: dict) -> dict[str, tuple[float, float]]:
+    """``[search]`` for a user class: ``param = [low, high]`` over its real parameters."""
+    if not isinstance(cfg, dict) or not cfg:
+        raise ConfigError("search", "a table param = [low, high]", cfg)
+    box = {}
+    for name, bounds in cfg.items():
+        if name not in params:
+            raise ConfigError(f"search.{name}", f"a parameter of {law} "
+                              f"({', '.join(sorted(params)) or 'none with a default'})", bounds)
+        if not (isinstance(bounds, list) and len(bounds) == 2 and all(
+                isinstance(b, (int, float)) and not isinstance(b, bool) and math.isfinite(b)
+                for b in bounds) and bounds[0] < bounds[1]):
+            raise ConfigError(f"search.{name}", "[low, high], finite, low < high", bounds)
+        box[name] = (float(bounds[0]), float(bounds[1]))
+    return box
 
 
 def _search_box(cfg, base: FTSMCGains) -> dict[str, tuple[float, float]]:
@@ -179,9 +212,10 @@ def _sweep_spec(spec: TuneSpec, seed: int, samples: int):
     return load_spec(data)
 
 
-def gain_overrides(gains: dict[str, float]) -> tuple[str, ...]:
-    """``gains.<name>=<value>`` overrides (TOML values that read back exactly)."""
-    return tuple(f"gains.{k}={toml_value(float(v))}" for k, v in gains.items())
+def gain_overrides(gains: dict[str, float], table: str = "gains") -> tuple[str, ...]:
+    """``<table>.<name>=<value>`` overrides (TOML values that read back exactly): ``gains``,
+    or ``controller.params`` for a user class."""
+    return tuple(f"{table}.{k}={toml_value(float(v))}" for k, v in gains.items())
 
 
 def evaluate(spec: TuneSpec, gains: dict[str, float], *, held_out: bool = False,
@@ -192,11 +226,11 @@ def evaluate(spec: TuneSpec, gains: dict[str, float], *, held_out: bool = False,
     sweep = _sweep_spec(spec, spec.held_out_seed if held_out else spec.seed,
                         spec.held_out_samples if held_out else spec.train_samples)
     try:
-        if gains:
+        if gains and spec.user_params is None:
             spec.base_gains.replace(**gains)
     except ConfigError as exc:
         return {"objective": 10.0 * spec.failure, "success_rate": 0.0, "invalid": str(exc)}
-    extra = gain_overrides(gains)
+    extra = gain_overrides(gains, "gains" if spec.user_params is None else "controller.params")
     runs = plan_runs(sweep)
     task = {"scenario": spec.scenario, "duration_s": spec.duration_s, "engine": "auto",
             "nthread": nthread,
@@ -258,10 +292,18 @@ def write_scenario(path: Path, spec: TuneSpec, gains: dict[str, float], header: 
         gains_table = dict(data.pop("gains", {}))
     if spec.duration_s is not None:
         data["duration_s"] = spec.duration_s
+    if spec.user_params is not None:  # a user class: its parameters, not the FTSMC gains
+        controller = data.setdefault("controller", {})
+        controller["params"] = {**controller.get("params", {}),
+                                **{k: float(v) for k, v in gains.items()}}
+        if gains_table:
+            data["gains"] = gains_table
+        gains = {}
     gains_table.update({k: float(v) for k, v in gains.items()})
     if "gamma2" in gains:
         gains_table.pop("gamma1", None)  # derived from gamma2
-    data["gains"] = gains_table
+    if gains or spec.user_params is None:
+        data["gains"] = gains_table
     lines = [f"# {line}" for line in header.splitlines()]
     tables = []
     for k, v in data.items():
@@ -387,11 +429,13 @@ def tune(spec: TuneSpec, out: str | Path, *, executor: str = "process",
         # Held-out comparison, the two gain sets side by side (on the executor too).
         bar.held_out()
         held = bar.mapper(ex)(_held_out, [(spec, tuned), (spec, {})])
-    base_values = {n: getattr(spec.base_gains, n) for n in objective.names}
+    base_values = {n: (getattr(spec.base_gains, n) if spec.user_params is None
+                       else float(spec.user_params[n])) for n in objective.names}
     train = {"objective": float(result.fun), "evaluations": int(result.nfev),
              "generations": int(result.nit), "message": str(result.message),
              "wall_s": time.perf_counter() - t0}
-    header = (f"FTSMC gains tuned by `ftsmc tune` ({spec.name}) for {spec.scenario}:\n"
+    what = "FTSMC gains" if spec.user_params is None else "Controller parameters"
+    header = (f"{what} tuned by `ftsmc tune` ({spec.name}) for {spec.scenario}:\n"
               f"objective {train['objective']:.6g} on {spec.train_samples} robustness runs "
               f"(seed {spec.seed}); held-out ({spec.held_out_samples} runs, seed "
               f"{spec.held_out_seed}): tuned {held[0]['objective']:.6g}, scenario gains "

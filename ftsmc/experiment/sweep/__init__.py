@@ -25,7 +25,13 @@ the runs and their commands), :mod:`.execute` (tasks, the resumable log, :func:`
 :mod:`ftsmc.cli.sweep`.
 """
 
-from ftsmc.experiment.sweep.execute import SweepResult, read_log, run_sweep, run_task
+from ftsmc.experiment.sweep.execute import (
+    SweepResult,
+    batch_form_notes,
+    read_log,
+    run_sweep,
+    run_task,
+)
 from ftsmc.experiment.sweep.plan import (
     RunSpec,
     command_line,
@@ -57,7 +63,7 @@ from ftsmc.experiment.sweep.tables import (
 )
 
 __all__ = ["DEFAULT_SUCCESS", "FAMILY_AMPLITUDE", "Condition", "Parameter", "RunSpec",
-           "SweepResult", "SweepSpec", "column", "command_line",
+           "SweepResult", "SweepSpec", "batch_form_notes", "column", "command_line",
            "evaluate_success", "format_summary", "load_spec", "n_samples", "parameter_columns",
            "parse_condition", "plan_runs", "plot_results", "read_log", "read_table",
            "run_seed", "run_sweep", "run_task", "separating_parameters", "summarise_rows",

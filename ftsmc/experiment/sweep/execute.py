@@ -32,6 +32,28 @@ from ftsmc.experiment.sweep.tables import (
 _NOT_RESULTS = ("wall_s",)
 
 
+def batch_form_notes(spec: SweepSpec) -> list[str]:
+    """One line per controller of ``spec`` that is a user class (``controller.law =
+    "module:Class"``): such runs go one by one to the executor's workers, not to the batch
+    engine. Loading the class here also refuses a bad one before any run starts."""
+    from ftsmc.experiment import scenarios
+    from ftsmc.experiment.user_law import load_controller_class
+    from ftsmc.user_controller import is_user_law
+
+    base = scenarios.load_scenario(spec.scenario)
+    notes = []
+    for label, overrides in spec.controllers:
+        law = scenarios.apply_overrides(base, list(overrides)).get("controller", {}).get("law")
+        if not is_user_law(law):
+            continue
+        cls = load_controller_class(law)
+        why = ("its step_batch is not used yet" if callable(getattr(cls, "step_batch", None))
+               else "it has no batch form (step_batch)")
+        notes.append(f"note: controller {label} ({cls.__name__}) runs one by one on the "
+                     f"executor's workers: {why}")
+    return notes
+
+
 def run_task(task: dict) -> list[dict[str, Any]]:
     """Run one task (picklable: module-level, plain data in and out): build every run of it,
     run them (batched where the batch engine applies) and return one row each."""

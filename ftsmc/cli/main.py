@@ -16,6 +16,7 @@ import sys
 from ftsmc.cli import (
     bench,
     compare,
+    evaluate,
     examples,
     identify,
     logs,
@@ -49,7 +50,7 @@ EXIT_RUN_FAILED = EXIT_RUN_STOPPED
 #: Every subcommand module (``register(subparsers)``), in the order ``ftsmc -h`` lists them.
 #: A new subcommand is one module and one entry here.
 SUBCOMMANDS = (run, list_command, reproduce, compare, bench, logs, rig, rig_emulator, sweep,
-               tune, identify, examples)
+               tune, evaluate, identify, examples)
 
 
 def _version() -> str:

@@ -1,0 +1,88 @@
+"""ftsmc evaluate: the score card's figures are its runs' (a nominal run reproduced by the
+runner, success rates and Wilson intervals recounted from the sweeps' logs), and bad input is
+refused before any run."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from ftsmc.cli import main as cli
+from ftsmc.experiment import run_closed_loop, scenarios
+from ftsmc.experiment.evaluate import FACTORS, SUCCESS
+from ftsmc.experiment.sweep import evaluate_success, load_spec, read_log, wilson_interval
+from ftsmc.reports.scorecard import markdown, scorecard
+
+ROOT = Path(__file__).resolve().parents[1]
+ENERGY_LQR = f"{ROOT}/examples/controllers/energy_lqr.py:EnergyLQR"
+
+
+@pytest.fixture(scope="module")
+def card(tmp_path_factory):
+    out = tmp_path_factory.mktemp("card")
+    return out, scorecard([ENERGY_LQR], out, quick=True, baselines=("lqr",), workers=2)
+
+
+def test_the_card_files_agree_and_rank_every_controller(card):
+    out, data = card
+    assert json.loads((out / "scorecard.json").read_text())["ranking"] == data["ranking"]
+    assert sorted(data["ranking"]) == ["EnergyLQR", "lqr"]
+    assert (out / "scorecard.md").read_text() == markdown(data)
+    page = (out / "scorecard.html").read_text()
+    assert page.count("data:image/png;base64,") == len(FACTORS)
+    # Ranked by box success rate, then nominal IAE e1.
+    keys = [(-data["controllers"][c]["box"]["success_rate"],
+             data["controllers"][c]["nominal"]["iae_e1"]) for c in data["ranking"]]
+    assert keys == sorted(keys)
+
+
+def test_the_nominal_figures_are_a_plain_run_of_the_user_class(card):
+    _, data = card
+    nominal = data["controllers"]["EnergyLQR"]["nominal"]
+    config = scenarios.apply_overrides(scenarios.load_scenario("swingup"),
+                                       [f"controller.law={ENERGY_LQR!r}"])
+    built = scenarios.build(config, duration_s=15.0, seed=0)
+    s = run_closed_loop(built.env, built.controller, built.reference,
+                        state_keys=built.state_keys, duration_s=15.0,
+                        nominal_model=built.nominal_model).summary
+    for key in ("swingup_time_s", "iae_e1", "isv", "max_abs_u"):
+        assert nominal[key] == s[key]
+    assert nominal["success"] and 0.0 < nominal["work_j"] < 15.0 * 20.0 * 5.0
+
+
+def test_curves_thresholds_and_the_box_are_recounted_from_the_logs(card):
+    out, data = card
+    spec = load_spec({"scenario": "swingup", "success": {"all": list(SUCCESS)}})
+    for i, factor in enumerate(FACTORS):
+        rows = read_log(out / "runs" / f"factor{i}" / "results.jsonl")
+        for label, block in data["controllers"].items():
+            curve = block["curves"][factor.name]
+            assert [p["level"] for p in curve] == list(factor.quick_levels)
+            for point in curve:
+                mine = [r for r in rows if r["controller"] == label
+                        and r[factor.key] == point["level"]]
+                assert point["runs"] == len(mine) == 1
+                assert point["success_rate"] == sum(evaluate_success(spec, r) for r in mine)
+            below = [p["level"] for p in curve if p["success_rate"] < 0.9]
+            assert block["first_level_below_90"][factor.name] == (below[0] if below else None)
+    box_rows = read_log(out / "runs" / "box" / "results.jsonl")
+    for label, block in data["controllers"].items():
+        mine = [r for r in box_rows if r["controller"] == label]
+        ok = sum(evaluate_success(spec, r) for r in mine)
+        assert (block["box"]["runs"], block["box"]["successes"]) == (len(mine), ok) == (8, ok)
+        assert block["box"]["success_ci95"] == list(wilson_interval(ok, len(mine)))
+
+
+@pytest.mark.parametrize("controller, message", [
+    ("nosuch", "controller must satisfy one of 'remark3', 'thm4', 'lqr', 'smc', 'ntsm', "
+               "'pd', got 'nosuch'"),
+    ("nowhere.py:X", "controller.law must satisfy an existing Python file"),
+])
+def test_a_bad_controller_is_refused_with_exit_2_before_any_run(tmp_path, capsys, controller,
+                                                               message):
+    code = cli.main(["evaluate", controller, "--quick", "--out", str(tmp_path / "card")])
+    assert code == cli.EXIT_USAGE
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "card" / "runs").exists()

@@ -34,6 +34,11 @@ def write_card(card: dict, out: Path) -> list[Path]:
     return paths
 
 
+def _level(x: float) -> str:
+    """A factor level: integers in full (16777216, not 1.67772e+07)."""
+    return str(int(x)) if float(x).is_integer() else f"{x:g}"
+
+
 def _num(value: Any, fmt: str = ".4g") -> str:
     return "n/a" if value is None else format(value, fmt)
 
@@ -66,12 +71,12 @@ def markdown(card: dict) -> str:
               "| factor | levels | " + " | ".join(card["ranking"]) + " |",
               "|---|---|" + "---|" * len(card["ranking"])]
     for f in card["factors"]:
-        levels = ", ".join(f"{x:g}" for x in f["levels"]) + (f" {f['unit']}" if f["unit"]
+        levels = ", ".join(_level(x) for x in f["levels"]) + (f" {f['unit']}" if f["unit"]
                                                               else "")
         cells = [card["controllers"][c]["first_level_below_90"][f["name"]]
                  for c in card["ranking"]]
         lines.append(f"| {f['name']} (`{f['key']}`) | {levels} | "
-                     + " | ".join("held" if x is None else f"{x:g}" for x in cells) + " |")
+                     + " | ".join("held" if x is None else _level(x) for x in cells) + " |")
     lines += ["", f"Box: {s['mc_samples']} Monte Carlo runs per controller over the "
               "parameters of `examples/sweeps/robustness.toml` (docs/evaluate.md).", ""]
     return "\n".join(lines)
@@ -88,7 +93,7 @@ def _plot_png(card: dict, factor: dict) -> str:
     for label in card["ranking"]:
         curve = card["controllers"][label]["curves"][factor["name"]]
         ax.plot(range(len(curve)), [p["success_rate"] for p in curve], marker="o", label=label)
-    ax.set_xticks(range(len(factor["levels"])), [f"{x:g}" for x in factor["levels"]])
+    ax.set_xticks(range(len(factor["levels"])), [_level(x) for x in factor["levels"]])
     ax.axhline(0.9, color="grey", lw=0.8, ls="--")
     ax.set_ylim(-0.05, 1.05)
     ax.set_xlabel(f"{factor['name']}" + (f" [{factor['unit']}]" if factor["unit"] else ""))

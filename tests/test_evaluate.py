@@ -19,13 +19,16 @@ ROOT = Path(__file__).resolve().parents[1]
 ENERGY_LQR = f"{ROOT}/examples/controllers/energy_lqr.py:EnergyLQR"
 
 
-@pytest.fixture(scope="module")
-def card(tmp_path_factory):
-    out = tmp_path_factory.mktemp("card")
-    return out, scorecard([ENERGY_LQR], out, quick=True, baselines=("lqr",), workers=2)
+def test_a_quick_card_of_a_user_class_is_its_runs(tmp_path):
+    # One card (about a minute of runs), checked three ways.
+    card = tmp_path, scorecard([ENERGY_LQR], tmp_path, quick=True, baselines=("lqr",),
+                               workers=2)
+    check_the_card_files_agree_and_rank_every_controller(card)
+    check_the_nominal_figures_are_a_plain_run_of_the_user_class(card)
+    check_curves_thresholds_and_the_box_are_recounted_from_the_logs(card)
 
 
-def test_the_card_files_agree_and_rank_every_controller(card):
+def check_the_card_files_agree_and_rank_every_controller(card):
     out, data = card
     assert json.loads((out / "scorecard.json").read_text())["ranking"] == data["ranking"]
     assert sorted(data["ranking"]) == ["EnergyLQR", "lqr"]
@@ -38,7 +41,7 @@ def test_the_card_files_agree_and_rank_every_controller(card):
     assert keys == sorted(keys)
 
 
-def test_the_nominal_figures_are_a_plain_run_of_the_user_class(card):
+def check_the_nominal_figures_are_a_plain_run_of_the_user_class(card):
     _, data = card
     nominal = data["controllers"]["EnergyLQR"]["nominal"]
     config = scenarios.apply_overrides(scenarios.load_scenario("swingup"),
@@ -52,7 +55,7 @@ def test_the_nominal_figures_are_a_plain_run_of_the_user_class(card):
     assert nominal["success"] and 0.0 < nominal["work_j"] < 15.0 * 20.0 * 5.0
 
 
-def test_curves_thresholds_and_the_box_are_recounted_from_the_logs(card):
+def check_curves_thresholds_and_the_box_are_recounted_from_the_logs(card):
     out, data = card
     spec = load_spec({"scenario": "swingup", "success": {"all": list(SUCCESS)}})
     for i, factor in enumerate(FACTORS):

@@ -37,10 +37,12 @@ from ftsmc.envs.interface import CartPolePlant
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.fileio import parse_toml, read_toml
 from ftsmc.experiment.schema import SCENARIO, check_scenario
-from ftsmc.factory import make_controller
+from ftsmc.experiment.user_law import make_user_controller
+from ftsmc.factory import make_controller, plant_limits
 from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.models import CartPoleParameters, NominalModel, ReducedPendulumModel
 from ftsmc.references import Reference, make_reference
+from ftsmc.user_controller import is_user_law
 from ftsmc.validation import choice
 
 __all__ = ["BUILTIN_SCENARIOS", "BuiltScenario", "apply_overrides", "build", "gains_from_config",
@@ -261,10 +263,19 @@ def build(config: dict, *, duration_s: float | None = None, seed: int | None = N
     law = ctrl_cfg.pop("law", "remark3")
     # No u_limit: the plant's force limit (the controller asks the plant it drives).
     u_limit = ctrl_cfg.pop("u_limit", None)
-    controller = make_controller(law, nominal, env, gains=gains, u_limit=u_limit, **ctrl_cfg)
+    keys = tuple(checked.get("state_keys", ("theta", "theta_dot")))
+    if is_user_law(law):  # the user's class: the plant's period and force limit go to it
+        period_s, force_limit_n = plant_limits(env)
+        controller = make_user_controller(
+            law, dt=period_s,
+            force_limit_n=force_limit_n if u_limit is None else min(u_limit, force_limit_n),
+            observation_names=tuple(env.observation_spec()), state_keys=keys,
+            params=ctrl_cfg.pop("params", {}))
+    else:
+        controller = make_controller(law, nominal, env, gains=gains, u_limit=u_limit,
+                                     **ctrl_cfg)
     ref_cfg = dict(checked.get("reference", {"kind": "constant"}))
     reference = make_reference(ref_cfg.pop("kind", "constant"), **ref_cfg)
-    keys = tuple(checked.get("state_keys", ("theta", "theta_dot")))
     return BuiltScenario(checked.get("name", "scenario"), config, env, controller, reference,
                          nominal, keys, duration, run_seed)
 

@@ -1,0 +1,114 @@
+"""A user's own controller class, run wherever a built-in law runs.
+
+The contract (docs/controllers.md): a class named as
+``package.module:Class`` or ``path/to/file.py:Class`` with
+
+* ``__init__(**params)``: keyword parameters from the scenario's ``[controller.params]``; if
+  the constructor accepts ``dt`` and/or ``force_limit_n`` (by name or ``**kwargs``) it also
+  gets the plant's control period [s] and force limit [N] (``inf`` = none);
+* ``reset()``: back to the initial state, called before every run;
+* ``step(t, obs) -> float``: the command (the cart force in N on the cart-pole) at time ``t``
+  [s]. ``obs`` is a named tuple: ``x, x_dot, theta, theta_dot`` [m, m/s, rad, rad/s] on the
+  cart-pole plants, the two state names (``x1, x2``) on the analytic ones, followed by the
+  reference sample ``r, r_dot, r_ddot`` on every plant.
+
+Loading the class is :mod:`ftsmc.experiment.user_law`'s job (the core imports no code); the
+adapter below turns such an object into a :class:`~ftsmc.controller.Controller`, so the runner,
+the sweep's process pool and the hardware loop need nothing new. Everything a user class
+returns goes through the same command saturation as a built-in law, then through the plant's
+safety guard. A class that breaks the contract is named in one line: a missing method at load
+(:class:`~ftsmc.errors.ConfigError`, exit 2), a wrong return type or an exception inside
+``step`` during the run (:class:`UserControllerError`, a stopped run: exit 1, and the hardware
+backend disarms as for any other stop).
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from collections import namedtuple
+from typing import Any
+
+from .controller import Controller
+from .errors import RunStoppedError
+
+__all__ = ["CART_POLE_FIELDS", "PLANT_KEYWORDS", "REFERENCE_FIELDS", "CartPoleUserController",
+           "StateUserController", "UserControllerError", "is_user_law"]
+
+#: The named fields of ``obs`` on a cart-pole plant, in order.
+CART_POLE_FIELDS = ("x", "x_dot", "theta", "theta_dot")
+#: The reference sample appended to ``obs`` on every plant.
+REFERENCE_FIELDS = ("r", "r_dot", "r_ddot")
+#: Constructor keywords the plant fills in (its control period [s] and force limit [N]).
+PLANT_KEYWORDS = ("dt", "force_limit_n")
+
+
+class UserControllerError(RunStoppedError):
+    """A user controller broke the contract during a run (wrong return type, an exception in
+    ``step`` or ``reset``): the run stops, exit code 1."""
+
+
+def is_user_law(law: object) -> bool:
+    """True when ``controller.law`` names a user class (``module:Class`` or ``file.py:Class``)
+    rather than a built-in law."""
+    return isinstance(law, str) and ":" in law
+
+
+class StateUserController(Controller):
+    """A user object behind the :class:`~ftsmc.controller.Controller` interface, on a plant
+    whose observation is its two state values (``state_keys``)."""
+
+    def __init__(self, user: Any, dt: float, force_limit_n: float,
+                 state_keys: tuple[str, str] = ("x1", "x2")):
+        super().__init__(dt, force_limit_n)
+        self.user = user
+        self.name = type(user).__name__
+        self.observation_type = namedtuple("Observation", (*state_keys, *REFERENCE_FIELDS))
+
+    def reset(self) -> None:
+        try:
+            self.user.reset()
+        except Exception as exc:
+            raise UserControllerError(f"controller {self.name}: reset() raised "
+                                      f"{type(exc).__name__}: {exc}") from exc
+
+    def compute(self, t: float, x1: float, x2: float, r: float, r_dot: float,
+                r_ddot: float) -> float:
+        return self.checked_step(t, self.observation_type(x1, x2, r, r_dot, r_ddot))
+
+    def checked_step(self, t: float, obs: tuple) -> float:
+        """The user's ``step(t, obs)``, checked to be a finite real number, then saturated."""
+        try:
+            u = self.user.step(t, obs)
+        except Exception as exc:
+            raise UserControllerError(f"controller {self.name}: step() raised "
+                                      f"{type(exc).__name__}: {exc} at t = {t:g} s") from exc
+        if isinstance(u, bool) or not isinstance(u, numbers.Real):
+            raise UserControllerError(f"controller {self.name}: step() must return a real "
+                                      f"number (the force in N), got {type(u).__name__} "
+                                      f"{_short(u)} at t = {t:g} s")
+        u = float(u)
+        if not math.isfinite(u):
+            raise UserControllerError(f"controller {self.name}: step() must return a finite "
+                                      f"number, got {u} at t = {t:g} s")
+        return self._limit(u)
+
+
+class CartPoleUserController(StateUserController):
+    """The cart-pole form: the runner passes the cart state too, and ``obs`` is
+    ``(x, x_dot, theta, theta_dot, r, r_dot, r_ddot)``."""
+
+    def __init__(self, user: Any, dt: float, force_limit_n: float):
+        super().__init__(user, dt, force_limit_n)
+        self.observation_type = namedtuple("Observation", (*CART_POLE_FIELDS,
+                                                           *REFERENCE_FIELDS))
+
+    def compute_cart_pole(self, t: float, theta: float, theta_dot: float, x: float,
+                          x_dot: float, r: float, r_dot: float, r_ddot: float) -> float:
+        return self.checked_step(t, self.observation_type(x, x_dot, theta, theta_dot, r,
+                                                          r_dot, r_ddot))
+
+
+def _short(value: object) -> str:
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."

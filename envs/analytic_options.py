@@ -14,7 +14,7 @@ import math
 from dataclasses import dataclass
 from typing import Any
 
-from ftsmc.models import CartPoleParameters, DuffingModel, VanDerPolModel
+from ftsmc.models import CartPoleParameters, DuffingModel, VanDerPolModel, check_input_gain
 from ftsmc.params import Options, Param, param, params_of
 
 from .plant_params import (
@@ -74,6 +74,9 @@ class DuffingOptions(Options):
     physics_substeps: int = PHYSICS_SUBSTEPS.field()
     duration_s: float | None = DURATION_S.field()
     u_limit: float = U_LIMIT.field()
+
+    def check(self) -> None:
+        check_input_gain("plant_options.input_gain", self.input_gain)
 
 
 @dataclass(frozen=True)

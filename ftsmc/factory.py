@@ -8,10 +8,11 @@ period is the plant's ``control_timestep()`` and its force limit the plant's gua
 from __future__ import annotations
 
 import math
+import warnings
 from typing import Any
 
 from .baselines import BoundaryLayerSMC, LinearStateFeedback, NonsingularTSM
-from .controller import Controller
+from .controller import U_LIMIT, Controller
 from .errors import ConfigError
 from .excitation import ExcitationController, ExcitationSignal
 from .gains import FTSMCGains
@@ -20,7 +21,7 @@ from .models import CartPoleParameters, NominalModel
 from .swingup import SupervisorGains, SwingUpSupervisor
 from .validation import choice
 
-__all__ = ["CONTROLLERS", "make_controller", "plant_limits"]
+__all__ = ["CONTROLLERS", "make_controller", "plant_limits", "plant_rail_m"]
 
 #: Every controller name with a one-line description.
 CONTROLLERS: dict[str, str] = {
@@ -45,6 +46,42 @@ def plant_limits(plant: Any) -> tuple[float, float]:
     return plant.control_timestep(), (math.inf if guard is None else guard.force_limit_n)
 
 
+def plant_rail_m(plant: Any) -> float:
+    """Cart travel either side of the rail centre of ``plant`` [m]: the MuJoCo rig's
+    ``rail_half_travel_m``, the hardware calibration's ``end_stop_m``; ``inf`` for a plant
+    without a rail (the analytic plants)."""
+    rail = getattr(plant, "rail_half_travel_m", None)
+    if rail is None:
+        rail = getattr(getattr(plant, "calibration", None), "end_stop_m", None)
+    return math.inf if rail is None else float(rail)
+
+
+def _warn_above_plant_limit(u_limit: float, force_limit_n: float) -> None:
+    """An explicit ``controller.u_limit`` above the plant's force limit is allowed (a robustness
+    study's controller that believes the nominal actuator) but never silent: the guard clamps
+    every command the controller believes it may send above the plant's limit."""
+    if math.isfinite(force_limit_n) and u_limit > force_limit_n:
+        warnings.warn(f"controller.u_limit = {u_limit:g} N is above the plant's force limit "
+                      f"plant_options.force_limit_n = {force_limit_n:g} N: the guard clamps "
+                      f"every command above {force_limit_n:g} N", stacklevel=3)
+
+
+def _check_rail(controller: Controller, plant: Any) -> Controller:
+    """Refuse a supervisor or excitation rail brake beyond the plant's rail: a brake the cart
+    can never reach never brakes, and the end stop (or the guard) ends the run instead."""
+    rail_m = plant_rail_m(plant)
+    if isinstance(controller, SwingUpSupervisor):
+        name, brake_m = "controller.supervisor.rail_limit_m", controller.gains.rail_limit_m
+    elif isinstance(controller, ExcitationController):
+        name, brake_m = "controller.rail_limit_m", controller.rail_limit_m
+    else:
+        return controller
+    if brake_m > rail_m:
+        raise ConfigError(name, f"rail_limit_m <= the plant's rail half travel {rail_m:g} m",
+                          brake_m)
+    return controller
+
+
 def make_controller(name: str, model: NominalModel, plant: Any,
                     gains: FTSMCGains | None = None, u_limit: float | None = None,
                     **options: Any) -> Controller:
@@ -62,6 +99,15 @@ def make_controller(name: str, model: NominalModel, plant: Any,
     dt, force_limit_n = plant_limits(plant)
     if u_limit is None:
         u_limit = force_limit_n
+    else:
+        u_limit = U_LIMIT.check("controller.u_limit", u_limit)
+        _warn_above_plant_limit(u_limit, force_limit_n)
+    return _check_rail(_build(name, model, dt, gains, u_limit, options), plant)
+
+
+def _build(name: str, model: NominalModel, dt: float, gains: FTSMCGains | None,
+           u_limit: float, options: dict[str, Any]) -> Controller:
+    """Controller ``name`` with the period ``dt`` [s] and the limit ``u_limit`` resolved."""
     try:
         if name in LAWS:
             return LAWS[name](model, gains, dt=dt, u_limit=u_limit, **options)

@@ -16,6 +16,7 @@ from typing import NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
+from .errors import ConfigError
 from .params import param, validate
 
 __all__ = [
@@ -177,6 +178,14 @@ class ReducedPendulumModel:
         return 2.0 * np.cos(x1) / self._den(x1)
 
 
+def check_input_gain(name: str, input_gain: float) -> None:
+    """Refuse a Duffing ``input_gain`` of 0: the input then never reaches the plant (``b = 0``
+    in form (1)) and every law divides by ``b``."""
+    if input_gain == 0.0:
+        raise ConfigError(name, "input_gain != 0 (with 0 the input never reaches the plant)",
+                          input_gain)
+
+
 @dataclass(frozen=True)
 class DuffingModel:
     """Forced Duffing oscillator ``x'' + delta x' + a x + beta x^3 = u / m``.
@@ -191,6 +200,7 @@ class DuffingModel:
 
     def __post_init__(self):
         validate(self, prefix="duffing.")
+        check_input_gain("duffing.input_gain", self.input_gain)
 
     def f_b(self, x1: float, x2: float, t: float) -> tuple[float, float]:
         return (

@@ -13,6 +13,7 @@ from .adapter import INITIAL_STATES, HardwareCartPendulum, SignalExit
 from .calibration import REFERENCE_CALIBRATION, Calibration, load_calibration
 from .lifecycle import (
     AdapterState,
+    CalibrationMismatchError,
     DeviceFaultError,
     DeviceRefusedError,
     FaultLatchedError,
@@ -41,6 +42,7 @@ __all__ = [
     "DEFAULT_WATCHDOG_TIMEOUT_S",
     "AdapterState",
     "Calibration",
+    "CalibrationMismatchError",
     "DeviceFaultError",
     "DeviceRefusedError",
     "FaultLatchedError",

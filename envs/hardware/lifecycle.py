@@ -27,9 +27,10 @@ import enum
 import time
 from collections import deque
 
-from ftsmc.errors import HardwareError
+from ftsmc.errors import ConfigError, HardwareError
 
 __all__ = [
+    "CalibrationMismatchError",
     "TRANSITIONS",
     "AdapterState",
     "DeviceFaultError",
@@ -67,6 +68,22 @@ TRANSITIONS: dict[AdapterState, frozenset[AdapterState]] = {
 
 class HandshakeError(HardwareError):
     """No compatible device answered, or it is not the rig the calibration describes."""
+
+
+class CalibrationMismatchError(HandshakeError, ConfigError):
+    """The device on the port is not the rig the calibration describes (its ``device_id`` or
+    an encoder's counts per revolution differ): a wrong calibration file or port, found at
+    connect before anything was configured or armed, so a :class:`~ftsmc.errors.ConfigError`
+    (exit code 2) as well as a :class:`HandshakeError`. The message is one sentence naming the
+    calibration key, the device's value and the calibration's."""
+
+    def __init__(self, parameter: str, sentence: str, value: object):
+        ConfigError.__init__(self, parameter, sentence, value)
+        self.cause = f"{parameter}: {sentence}"
+        self.args = (self.cause,)
+
+    def __str__(self) -> str:
+        return self.args[0]
 
 
 class DeviceRefusedError(HardwareError):

@@ -44,6 +44,7 @@ from dataclasses import dataclass
 from ..signals import SigtermGuard
 from .lifecycle import (
     AdapterState,
+    CalibrationMismatchError,
     DeviceRefusedError,
     FaultLatchedError,
     HandshakeError,
@@ -303,13 +304,15 @@ class DeviceSession:
             raise HandshakeError(f"DEVICE_INFO names session {info.session:#010x}, not this "
                                  f"host's {self.nonce:#010x}: another host shares the link")
         if cal.device_id is not None and info.device_id != cal.device_id:
-            raise HandshakeError(f"device_id {info.device_id:#010x} is not the calibrated rig "
-                                 f"{cal.device_id:#010x}")
+            raise CalibrationMismatchError(
+                "calibration.device.id", f"device_id {info.device_id:#010x} is not the "
+                f"calibrated rig {cal.device_id:#010x}", info.device_id)
         for name, own, device in (("pole", cal.pole_counts_per_rev, info.pole_counts_per_rev),
                                   ("cart", cal.cart_counts_per_rev, info.cart_counts_per_rev)):
             if own and device and own != device:
-                raise HandshakeError(f"{name} encoder: device has {device} counts/rev, the "
-                                     f"calibration {own}")
+                raise CalibrationMismatchError(
+                    f"calibration.{name}_encoder.counts_per_rev", f"{name} encoder: device has "
+                    f"{device} counts/rev, the calibration {own}", own)
 
     def _configure(self) -> StateReport:
         o, cal = self.options, self.options.calibration

@@ -22,6 +22,7 @@ from mcap.reader import make_reader
 
 from .blueprint import TIMELINE, build_blueprint
 from .cdr import joint_state_layout
+from .mcap_columns import topic_messages
 from .output_paths import check_output_file, created_folders, remove_created, user_umask
 from .rerun_api import check_rerun_api
 from .rerun_live import (
@@ -84,6 +85,17 @@ def _decoded_controller(path: str | os.PathLike) -> tuple[list[str], np.ndarray]
     return names, np.asarray(values, dtype=np.float64)
 
 
+def _reader_messages(path: str | os.PathLike) -> tuple[list[int], list[bytes]]:
+    """``/controller`` through the ``mcap`` reader, for a log without a chunk index."""
+    with open(path, "rb") as f:
+        reader = make_reader(f)
+        payloads, times = [], []
+        for _schema, _channel, message in reader.iter_messages(topics=[CONTROLLER_TOPIC]):
+            payloads.append(message.data)
+            times.append(message.log_time)
+    return times, payloads
+
+
 def read_controller(path: str | os.PathLike) -> tuple[list[str], np.ndarray]:
     """The ``/controller`` signals of an MCAP log: ``(fields, rows)``.
 
@@ -91,14 +103,11 @@ def read_controller(path: str | os.PathLike) -> tuple[list[str], np.ndarray]:
     the message log times, counted from the run's start (metadata ``run.start_time_ns``, for
     logs on the wall-clock time base). Decoded in one numpy pass with the message's fixed
     layout; another writer's JointState is decoded message by message, and a log with no
-    usable ``/controller`` gives ``(["t"], empty)``.
+    usable ``/controller`` gives ``(["t"], empty)``. The messages are read in bulk through the
+    summary's chunk index (:func:`~ftsmc.io.mcap_columns.topic_messages`), by the ``mcap``
+    reader where the log has none.
     """
-    with open(path, "rb") as f:
-        reader = make_reader(f)
-        payloads, times = [], []
-        for _schema, _channel, message in reader.iter_messages(topics=[CONTROLLER_TOPIC]):
-            payloads.append(message.data)
-            times.append(message.log_time)
+    times, payloads = topic_messages(path, CONTROLLER_TOPIC) or _reader_messages(path)
     if not payloads:
         return ["t"], np.empty((0, 1))
     meta = _run_metadata(path)

@@ -1,0 +1,76 @@
+"""Every message of one topic of a finished MCAP log, in bulk: :func:`topic_messages`.
+
+The ``mcap`` package's reader builds a Python object per record and merges the chunks through
+a heap, which is most of the cost of ``ftsmc view`` on a 20 s log (80,000 records for the
+20,000 ``/controller`` messages). A finished log's summary lists each chunk with the channels
+it holds (its message index offsets), so here only those chunks are read and their records
+walked by header alone (opcode, length, channel id, log time): one ``struct`` read per record
+and one slice per message kept.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import struct
+
+import numpy as np
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import Chunk
+
+from .mcap_scan import decompress_chunk
+
+__all__ = ["topic_messages"]
+
+# Record: opcode u8, length u64; Message body: channel id u16, sequence u32, log_time u64,
+# publish_time u64, then the payload (MCAP specification, "Message").
+_RECORD = struct.Struct("<BQ")
+_MESSAGE = struct.Struct("<HIQQ")
+
+
+def topic_messages(path: str | os.PathLike, topic: str) -> tuple[np.ndarray, list[bytes]] | None:
+    """``(log_times [ns] int64, payloads)`` of every message on ``topic``, in log-time order
+    (stable: file order among equal times, as the ``mcap`` reader's ``log_time_order``).
+
+    None when the log has no summary with chunk indexes (a file cut short, another writer's
+    unchunked file): the caller then reads it with the ``mcap`` reader.
+    """
+    with open(path, "rb") as f:
+        summary = make_reader(f).get_summary()
+        if summary is None or not summary.chunk_indexes:
+            return None
+        ids = {cid for cid, c in summary.channels.items() if c.topic == topic}
+        times: list[int] = []
+        payloads: list[bytes] = []
+        for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
+            offsets = index.message_index_offsets  # empty: a writer without message indexes
+            if offsets and ids.isdisjoint(offsets):
+                continue
+            f.seek(index.chunk_start_offset + _RECORD.size)
+            body = f.read(index.chunk_length - _RECORD.size)
+            chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
+            records = decompress_chunk(chunk.compression, chunk.data, chunk.uncompressed_size)
+            _collect(records, ids, times, payloads)
+    log_times = np.asarray(times, dtype=np.int64)
+    if log_times.size > 1 and np.any(np.diff(log_times) < 0):
+        order = np.argsort(log_times, kind="stable")
+        return log_times[order], [payloads[i] for i in order]
+    return log_times, payloads
+
+
+def _collect(records: bytes, ids: set[int], times: list[int], payloads: list[bytes]) -> None:
+    """Append the log time and payload of each Message record on ``ids`` in ``records``."""
+    view = memoryview(records)
+    pos, end = 0, len(records)
+    head = _RECORD.size
+    while pos + head <= end:
+        opcode, length = _RECORD.unpack_from(records, pos)
+        body = pos + head
+        if opcode == Opcode.MESSAGE and length >= _MESSAGE.size:
+            channel, _seq, log_time, _pub = _MESSAGE.unpack_from(records, body)
+            if channel in ids:
+                times.append(log_time)
+                payloads.append(bytes(view[body + _MESSAGE.size: body + length]))
+        pos = body + length

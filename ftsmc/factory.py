@@ -21,7 +21,13 @@ from .models import CartPoleParameters, NominalModel
 from .swingup import SupervisorGains, SwingUpSupervisor
 from .validation import choice
 
-__all__ = ["CONTROLLERS", "make_controller", "plant_limits", "plant_rail_m"]
+__all__ = ["CONTROLLERS", "ForceLimitAboveWarning", "make_controller", "plant_limits",
+           "plant_rail_m"]
+
+
+class ForceLimitAboveWarning(UserWarning):
+    """An explicit ``controller.u_limit`` above the plant's force limit (its own class, so that
+    a sweep, whose table records both limits of every run, can leave it out)."""
 
 #: Every controller name with a one-line description.
 CONTROLLERS: dict[str, str] = {
@@ -63,7 +69,8 @@ def _warn_above_plant_limit(u_limit: float, force_limit_n: float) -> None:
     if math.isfinite(force_limit_n) and u_limit > force_limit_n:
         warnings.warn(f"controller.u_limit = {u_limit:g} N is above the plant's force limit "
                       f"plant_options.force_limit_n = {force_limit_n:g} N: the guard clamps "
-                      f"every command above {force_limit_n:g} N", stacklevel=3)
+                      f"every command above {force_limit_n:g} N", ForceLimitAboveWarning,
+                      stacklevel=3)
 
 
 def _check_rail(controller: Controller, plant: Any) -> Controller:

@@ -17,7 +17,7 @@ from ftsmc.cli import main as cli
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 from ftsmc.envs.hardware import CalibrationMismatchError, HandshakeError
 from ftsmc.errors import ConfigError
-from ftsmc.factory import make_controller, plant_rail_m
+from ftsmc.factory import ForceLimitAboveWarning, make_controller, plant_rail_m
 from ftsmc.gains import paper_gains
 from ftsmc.models import DuffingModel, ReducedPendulumModel
 
@@ -35,7 +35,7 @@ def _model():
 
 def test_a_controller_limit_above_the_plants_warns_in_one_line_naming_both(rig):
     assert rig.guard.force_limit_n == 20.0
-    with pytest.warns(UserWarning) as caught:
+    with pytest.warns(ForceLimitAboveWarning) as caught:
         law = make_controller("remark3", _model(), rig, paper_gains("rig"), u_limit=1e6)
     assert law.u_limit == 1e6
     assert [str(w.message) for w in caught] == [
@@ -54,8 +54,8 @@ def test_the_cli_prints_the_limit_warning_as_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.splitlines()
     assert code == 0
     assert [e for e in err if "u_limit" in e] == [
-        "ftsmc: controller.u_limit = 1e+06 N is above the plant's force limit "
-        "plant_options.force_limit_n = 20 N: the guard clamps every command above 20 N"]
+        "ftsmc: ForceLimitAboveWarning: controller.u_limit = 1e+06 N is above the plant's force "
+        "limit plant_options.force_limit_n = 20 N: the guard clamps every command above 20 N"]
 
 
 @pytest.mark.parametrize(("law", "options", "name"), [
@@ -134,3 +134,17 @@ def test_a_calibration_of_another_device_at_connect_exits_2(tmp_path, capsys):
         emu.stop()
     assert issubclass(CalibrationMismatchError, HandshakeError)
     assert issubclass(CalibrationMismatchError, ConfigError)
+
+
+def test_a_sweep_keeping_its_limit_against_drawn_plant_limits_does_not_warn_per_run(tmp_path,
+                                                                                   capsys):
+    """robustness.toml's controller keeps 20 N while the plant's limit is drawn from 16-24 N:
+    a deliberate mismatch, recorded per run in results.csv, not a line per run."""
+    spec = tmp_path / "limits.toml"
+    spec.write_text('scenario = "swingup"\nseed = 12\nmode = "monte-carlo"\nsamples = 4\n'
+                    'duration_s = 0.05\n[controllers]\nftsmc = { "controller.u_limit" = 20.0 }\n'
+                    '[parameters]\n"plant_options.force_limit_n" = { uniform = [16.0, 17.0] }\n')
+    assert cli.main(["sweep", str(spec), "--out", str(tmp_path / "sweep")]) == 0
+    assert "u_limit" not in capsys.readouterr().err
+    rows = (tmp_path / "sweep" / "results.csv").read_text().splitlines()
+    assert len(rows) == 5 and "plant_options.force_limit_n" in rows[0]

@@ -4,6 +4,7 @@ restarted sweep resumes from, and :func:`run_sweep`, which writes the tables and
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,14 +37,19 @@ def run_task(task: dict) -> list[dict[str, Any]]:
     run them (batched where the batch engine applies) and return one row each."""
     from ftsmc.experiment import scenarios
     from ftsmc.experiment.batch_runner import BatchOutcome, run_many, run_single
+    from ftsmc.factory import ForceLimitAboveWarning
 
     base = scenarios.load_scenario(task["scenario"])
     builts, outcomes, slots = [], {}, []
     for i, run in enumerate(task["runs"]):
         try:
             config = scenarios.apply_overrides(base, list(run["overrides"]))
-            builts.append(scenarios.build(config, duration_s=task["duration_s"],
-                                          seed=run["seed"]))
+            # A sweep's controller keeps its u_limit against drawn plant limits on purpose
+            # (robustness.toml); results.csv records each run's plant limit.
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ForceLimitAboveWarning)
+                builts.append(scenarios.build(config, duration_s=task["duration_s"],
+                                              seed=run["seed"]))
             slots.append(i)
         except Exception as exc:  # noqa: BLE001 - a run that cannot be built is a failed run
             outcomes[i] = (BatchOutcome(error=f"{type(exc).__name__}: {exc}"), "scalar")

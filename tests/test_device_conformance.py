@@ -98,6 +98,7 @@ def test_the_firmware_refuses_the_injections_it_cannot_do():
     assert EmulatorOptions(device="firmware-host", stuck_sensor="cart").stuck_sensor == "cart"
 
 
+@pytest.mark.realtime  # wall-clock device ticks: run alone (serial)
 def test_handshake_and_one_report_per_tick(tmp_path, device):
     emu, host = start(tmp_path, device)
     try:
@@ -281,6 +282,7 @@ def test_disarm_brakes_to_rest_then_disarmed_and_clear_fault_of_an_event(lockste
     assert isinstance(host.answer(ClearFault.TYPE, seq), Ack)
 
 
+@pytest.mark.realtime  # wall-clock device ticks: run alone (serial)
 @pytest.mark.parametrize("end_stop_m", [0.05])
 def test_end_stop_latch_holds_through_later_good_commands(tmp_path, device, end_stop_m):
     emu, host = start(tmp_path, device, lockstep=True, end_stop_m=end_stop_m)
@@ -367,6 +369,7 @@ def test_both_devices_send_the_same_reports_for_the_same_commands(tmp_path, firm
         assert python[-1][5] == fault and python[-1][7] != DeviceState.ARMED
 
 
+@pytest.mark.realtime  # wall-clock device ticks: run alone (serial)
 def test_the_host_closing_the_port_while_armed_latches_host_closed(tmp_path, device):
     emu, host = start(tmp_path, device, lockstep=True)
     try:

@@ -48,6 +48,7 @@ def pushed_rig(request, tmp_path):
         emu.stop()
 
 
+@pytest.mark.realtime  # wall-clock device ticks: run alone (serial)
 def test_a_switch_pressed_while_armed_is_reported_and_read_back(pushed_rig):
     env, ts = pushed_rig
     assert ts.last() and env.stop_reason == "device fault: END_STOP_POS"

@@ -238,6 +238,7 @@ def reset(driver: PtyDriver) -> None:
     driver.step({"raw": NONCE_ZERO_HELLO})
 
 
+@pytest.mark.realtime  # wall-clock device ticks: run alone (serial)
 @pytest.mark.parametrize("device", ["python", "firmware-host"])
 def test_transitions_and_bad_frames_on_both_devices(tmp_path, device):
     if device != "python":

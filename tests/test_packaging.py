@@ -51,7 +51,8 @@ def test_built_wheel_ships_the_models_and_finds_them(tmp_path, built_wheel):
 
 
 CORE_ALLOWED = {"numpy", "scipy", "math", "abc", "dataclasses", "typing", "collections",
-                "__future__", "functools", "itertools", "enum", "numbers"}
+                "__future__", "functools", "itertools", "enum", "numbers",
+                "warnings"}  # the core may warn (a controller limit above the plant's)
 
 
 def _core_modules():

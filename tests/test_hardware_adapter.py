@@ -460,7 +460,10 @@ def test_a_stuck_encoder_is_caught_by_force_against_motion(rig):
         # add up to 4 N held for IMPULSE_US: 0.2 s after the push began, in device time.
         stuck_n = env.options.stuck_force_n
         expected_s = stuck_n * IMPULSE_US * 1e-6 / (5.0 - stuck_n)
-        assert expected_s <= env.time <= expected_s + 0.003, (env.time, expected_s)
+        # In device time (the host's clock may run behind the emulator's on a loaded machine):
+        # from the freeze, which the push starts with (at or one tick before it).
+        assert expected_s * 1e6 - 1_000 <= end_us - frozen <= expected_s * 1e6 + 3_000, \
+            (end_us - frozen, expected_s, env.time)
     else:
         # The host's check: one window of device time after the encoder froze (at the first
         # ARM; the emulator's tick schedule may lag its ARM on a loaded machine, so the record

@@ -27,58 +27,67 @@ import numpy as np
 
 from .controller import Controller
 from .errors import ConfigError
+from .params import Options, Param, param
 
-__all__ = ["ExcitationController", "ExcitationSignal"]
+__all__ = ["CONTROLLER_PARAMS", "ExcitationController", "ExcitationSignal"]
+
+_GAIN = {"low": 0.0, "low_open": True, "high": 1e4}
+_RAIL = {"unit": "m", "low": 0.0, "low_open": True, "high": 100.0}
+#: The keywords of :class:`ExcitationController` beside the signal (the scenario's
+#: ``controller`` keys of ``law = "excite"``), declared once: its defaults and its checks.
+CONTROLLER_PARAMS = {
+    "center_kx_n_m": Param("excite: centring stiffness", "N/m", default=20.0, **_GAIN),
+    "center_kv_ns_m": Param("excite: centring damping", "N s/m", default=6.0, **_GAIN),
+    "rail_limit_m": Param("excite: rail brake position", default=0.4, **_RAIL),
+    "rail_guard_m": Param("excite: rail brake band", default=0.1, **_RAIL),
+}
+
+
+_SEGMENT = {"unit": "s", "low": 0.0, "high": 3600.0}
+_FREQUENCY = {"unit": "Hz", "low": 0.0, "low_open": True, "high": 1e3}
+_LEVEL = {"unit": "N", "low": 0.0, "high": 1e3}
 
 
 @dataclass(frozen=True)
-class ExcitationSignal:
-    """Force schedule [N] of the identification experiment (see the module docstring).
+class ExcitationSignal(Options):
+    """Force schedule [N] of the identification experiment (see the module docstring), one
+    declared field each (:mod:`ftsmc.params`); the segments repeat after :attr:`period_s`.
 
-    chirp_s, prbs_s, free_s : durations of the three segments [s] (each >= 0, sum > 0).
-    amplitude_n : chirp amplitude [N]; chirp_f0_hz, chirp_f1_hz : its start and end [Hz].
-    prbs_amplitude_n : level of the binary sequence [N]; prbs_hold_s : its shortest hold [s];
-    prbs_max_hold : longest hold as a multiple of ``prbs_hold_s``; seed : its generator seed.
+    Two relations are :meth:`check`'s (coupled): ``chirp_s + prbs_s + free_s > 0`` and
+    ``chirp_f0_hz < chirp_f1_hz``.
     """
 
-    chirp_s: float = 8.0
-    prbs_s: float = 6.0
-    free_s: float = 6.0
-    amplitude_n: float = 4.0
-    chirp_f0_hz: float = 0.3
-    chirp_f1_hz: float = 3.0
-    prbs_amplitude_n: float = 3.0
-    prbs_hold_s: float = 0.05
-    prbs_max_hold: int = 6
-    seed: int = 0
+    PARAM_PREFIX = "controller."
 
-    def __post_init__(self):
-        for name in ("chirp_s", "prbs_s", "free_s", "amplitude_n", "prbs_amplitude_n"):
-            v = getattr(self, name)
-            if not (_real(v) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"controller.{name}", f"0 <= {name} < inf", v)
+    chirp_s: float = param(8.0, "excite: chirp segment", **_SEGMENT)
+    prbs_s: float = param(6.0, "excite: PRBS segment", **_SEGMENT)
+    free_s: float = param(6.0, "excite: free-swing segment", **_SEGMENT)
+    amplitude_n: float = param(4.0, "excite: chirp amplitude", **_LEVEL)
+    chirp_f0_hz: float = param(0.3, "excite: chirp start frequency", **_FREQUENCY)
+    chirp_f1_hz: float = param(3.0, "excite: chirp end frequency", **_FREQUENCY)
+    prbs_amplitude_n: float = param(3.0, "excite: PRBS level", **_LEVEL)
+    prbs_hold_s: float = param(0.05, "excite: shortest PRBS hold", "s", low=0.0, low_open=True,
+                               high=60.0)
+    prbs_max_hold: int = param(6, "excite: longest PRBS hold / shortest", kind="integer",
+                               low=1, high=1000)
+    seed: int = param(0, "excite: PRBS seed", kind="integer", low=0, high=2**32 - 1)
+
+    def check(self) -> None:
+        """The coupled checks (after the declarations'), then the PRBS levels drawn once."""
         if not self.period_s > 0:
             raise ConfigError("controller.chirp_s", "chirp_s + prbs_s + free_s > 0 [s]",
                               self.period_s)
-        for name in ("chirp_f0_hz", "chirp_f1_hz", "prbs_hold_s"):
-            v = getattr(self, name)
-            if not (_real(v) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"controller.{name}", f"0 < {name} < inf", v)
         if not self.chirp_f0_hz < self.chirp_f1_hz:
             raise ConfigError("controller.chirp_f1_hz",
                               f"chirp_f1_hz > chirp_f0_hz = {self.chirp_f0_hz}", self.chirp_f1_hz)
-        for name, low in (("prbs_max_hold", 1), ("seed", 0)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, int) or v < low:
-                raise ConfigError(f"controller.{name}", f"an integer >= {low}", v)
         # The PRBS levels over one segment, drawn once: the schedule is a pure function of t.
         rng = np.random.default_rng(self.seed)
         n = max(1, math.ceil(self.prbs_s / self.prbs_hold_s))
         holds = rng.integers(1, self.prbs_max_hold + 1, size=n)
         edges = np.concatenate(([0.0], np.cumsum(holds) * self.prbs_hold_s))
         levels = np.where(np.arange(n) % 2 == 0, 1.0, -1.0) * rng.choice((-1.0, 1.0))
-        object.__setattr__(self, "_prbs_edges", edges)
-        object.__setattr__(self, "_prbs_levels", levels)
+        self._set("_prbs_edges", edges)
+        self._set("_prbs_levels", levels)
 
     @property
     def period_s(self) -> float:
@@ -128,17 +137,20 @@ class ExcitationController(Controller):
     internal_fields = ("excitation_n", "segment")
 
     def __init__(self, signal: ExcitationSignal | None = None, *, dt: float,
-                 u_limit: float = 15.0, center_kx_n_m: float = 20.0,
-                 center_kv_ns_m: float = 6.0, rail_limit_m: float = 0.4,
-                 rail_guard_m: float = 0.1):
+                 u_limit: float = 15.0,
+                 center_kx_n_m: float = CONTROLLER_PARAMS["center_kx_n_m"].default,
+                 center_kv_ns_m: float = CONTROLLER_PARAMS["center_kv_ns_m"].default,
+                 rail_limit_m: float = CONTROLLER_PARAMS["rail_limit_m"].default,
+                 rail_guard_m: float = CONTROLLER_PARAMS["rail_guard_m"].default):
         super().__init__(dt, u_limit)
         if not math.isfinite(self.u_limit):
             raise ConfigError("controller.u_limit", "a finite force limit [N] for 'excite'",
                               u_limit)
-        for name, v in (("center_kx_n_m", center_kx_n_m), ("center_kv_ns_m", center_kv_ns_m),
-                        ("rail_limit_m", rail_limit_m), ("rail_guard_m", rail_guard_m)):
-            if not (_real(v) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"controller.{name}", f"0 < {name} < inf", v)
+        center_kx_n_m, center_kv_ns_m, rail_limit_m, rail_guard_m = (
+            CONTROLLER_PARAMS[name].check(f"controller.{name}", value) for name, value in
+            (("center_kx_n_m", center_kx_n_m), ("center_kv_ns_m", center_kv_ns_m),
+             ("rail_limit_m", rail_limit_m), ("rail_guard_m", rail_guard_m)))
+        # Coupled (the band's bound is the limit): after the declarations' checks.
         if not rail_guard_m < rail_limit_m:
             raise ConfigError("controller.rail_guard_m", f"rail_guard_m < rail_limit_m = "
                               f"{rail_limit_m}", rail_guard_m)
@@ -170,6 +182,3 @@ class ExcitationController(Controller):
     def internals(self):
         return self._last
 
-
-def _real(v) -> bool:
-    return isinstance(v, (int, float)) and not isinstance(v, bool)

@@ -1,8 +1,9 @@
 """Validated, frozen gains of the integral terminal sliding mode controllers.
 
 One :class:`FTSMCGains` object carries every constant of Eqs. (4)-(5), (13), (17)-(18), (25)-(28)
-and (34)-(36) plus the regularisations of paper note 6-11. Construction validates the paper's
-constraints and raises :class:`ftsmc.errors.ConfigError` naming the parameter, the constraint and
+and (34)-(36) plus the regularisations of paper note 6-11, each a declared field
+(:func:`ftsmc.params.param`). Construction validates the declarations and the paper's
+relations and raises :class:`ftsmc.errors.ConfigError` naming the parameter, the constraint and
 the value.
 
 Naming (paper note 3): the paper uses ``gamma`` both for the linear reaching gain
@@ -17,7 +18,7 @@ from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 from .errors import ConfigError
-from .validation import positive, real
+from .params import Options, param
 
 __all__ = ["GAMMA1_TOLERANCE", "FTSMCGains", "paper_gains"]
 
@@ -26,94 +27,85 @@ __all__ = ["GAMMA1_TOLERANCE", "FTSMCGains", "paper_gains"]
 GAMMA1_TOLERANCE = 1e-3
 
 
-@dataclass(frozen=True)
-class FTSMCGains:
-    """Gains of the FTSMC family. All values are dimensionless unless a unit is given.
+# The paper's constraints (no upper bounds: a large gain is a design choice, the force limit
+# and the projection bounds keep the command finite).
+_POSITIVE = {"low": 0.0, "low_open": True}
+_UNIT_INTERVAL = {"low": 0.0, "low_open": True, "high": 1.0, "high_open": True}
+_FINITE: dict = {}
 
-    Surface, Eqs. (4)-(5)
-        c1, c2 : > 0, weights of S1(e1) and S2(e2) in the integral term.
-        gamma1, gamma2 : exponents inside the boundary layer; 0 < gamma2 < 1 and
-            gamma1 = gamma2 / (2 - gamma2) (within :data:`GAMMA1_TOLERANCE`). ``gamma1=None``
-            derives it.
-        rho1, rho2 : >= 1, exponents outside the boundary layer.
-        eps1, eps2 : in (0, 1), boundary-layer half-widths of e1 and e2.
-    Reaching law, Eqs. (13), (17), (25), (34)
-        k_s : > 0, linear reaching gain (the paper's ``gamma s`` term).
-        kappa : > 0, gain of the power reaching term ``kappa sgn(s)|s|^eta``.
-        eta : in (0, 1), its exponent.
-        tanh_steepness : > 0, J of Remark 3 (``tanh(J s)`` and ``tanh(J ds/du)``).
-    Robust term
-        chi : > 0, known disturbance bound of Theorem 2 (chi >= D).
-        psi : > 0, adaptation rate of Eq. (18).
-        alpha, beta : > 0, adaptation rates of Eqs. (27)/(35) and (28)/(36).
-        chi0, phi0 : initial chi_hat and phi_hat, inside their bounds.
-        chi_min, chi_max, phi_min, phi_max : projection bounds (paper note 9), 0 < min < max < inf.
-    Regularisations (paper note 6-8)
-        s_regularisation : > 0, delta in ``sdot s / (s^2 + delta^2)`` replacing sdot / s (Eq. 27).
-        coth_regularisation : > 0, delta in ``tanh(x) / (tanh(x)^2 + delta^2)`` replacing coth(x)
-            (Eq. 28).
-        cosh_argument_limit : > 0, |phi_hat s| is capped here inside cosh^2 (Eq. 27).
-    Integrator
-        integral_limit : > 0, bound of the surface integral state (keeps it finite).
-        b_min : > 0, the input gain is never inverted with |b| below this (paper note 14).
+
+@dataclass(frozen=True)
+class FTSMCGains(Options):
+    """Gains of the FTSMC family, one declared field each (:mod:`ftsmc.params`): its doc and
+    bounds are in the field; all values are dimensionless.
+
+    Relations between gains are :meth:`check`'s (coupled: one bound depends on another gain):
+    ``gamma1 = gamma2 / (2 - gamma2)`` within :data:`GAMMA1_TOLERANCE` (``gamma1=None`` derives
+    it), Eq. (5)'s outer gains ``eps_i**(gamma_i - rho_i)`` finite, and
+    ``0 < chi_min <= chi0 <= chi_max``, ``0 < phi_min <= phi0 <= phi_max`` (paper note 9).
+
+    Naming (paper note 3): ``gamma1``, ``gamma2`` are Eq. (5)'s exponents; ``k_s`` is the
+    paper's linear reaching gain ``gamma s`` of Eq. (13).
     """
 
-    c1: float = 0.5
-    c2: float = 1.2
-    gamma1: float | None = None
-    gamma2: float = 0.5
-    rho1: float = 1.1
-    rho2: float = 1.05
-    eps1: float = 0.05
-    eps2: float = 0.08
-    k_s: float = 0.3
-    kappa: float = 5.0
-    eta: float = 0.3
-    tanh_steepness: float = 50.0
-    chi: float = 1.0
-    psi: float = 0.7
-    alpha: float = 0.01
-    beta: float = 0.01
-    chi0: float = 1.0
-    phi0: float = 20.0
-    chi_min: float = 0.05
-    chi_max: float = 50.0
-    phi_min: float = 1.0
-    phi_max: float = 200.0
-    s_regularisation: float = 1e-3
-    coth_regularisation: float = 0.05
-    cosh_argument_limit: float = 10.0
-    integral_limit: float = 1e6
-    b_min: float = 1e-3
+    PARAM_PREFIX = "gains."
 
-    def __post_init__(self):
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name == "gamma1" and v is None:
-                continue
-            object.__setattr__(self, f.name, real(f"gains.{f.name}", v))
-        g2 = real("gains.gamma2", self.gamma2, low=0.0, high=1.0, low_open=True, high_open=True)
-        expected = g2 / (2.0 - g2)
+    # -- surface, Eqs. (4)-(5)
+    c1: float = param(0.5, "weight of S1(e1) in the integral term (Eq. 4)", **_POSITIVE)
+    c2: float = param(1.2, "weight of S2(e2) in the integral term (Eq. 4)", **_POSITIVE)
+    gamma1: float | None = param(None, "exponent of S1 inside the boundary layer (Eq. 5); "
+                                 "None derives gamma2 / (2 - gamma2)", optional=True, **_FINITE)
+    gamma2: float = param(0.5, "exponent of S2 inside the boundary layer (Eq. 5)",
+                          **_UNIT_INTERVAL)
+    rho1: float = param(1.1, "exponent of S1 outside the boundary layer (Eq. 5)", low=1.0)
+    rho2: float = param(1.05, "exponent of S2 outside the boundary layer (Eq. 5)", low=1.0)
+    eps1: float = param(0.05, "boundary-layer half-width of e1 (Eq. 5)", **_UNIT_INTERVAL)
+    eps2: float = param(0.08, "boundary-layer half-width of e2 (Eq. 5)", **_UNIT_INTERVAL)
+    # -- reaching law, Eqs. (13), (17), (25), (34)
+    k_s: float = param(0.3, "linear reaching gain (the paper's gamma s, Eq. 13)", **_POSITIVE)
+    kappa: float = param(5.0, "gain of the power reaching term kappa sgn(s)|s|^eta",
+                         **_POSITIVE)
+    eta: float = param(0.3, "exponent of the power reaching term", **_UNIT_INTERVAL)
+    tanh_steepness: float = param(50.0, "J of Remark 3: tanh(J s) and tanh(J ds/du)",
+                                  **_POSITIVE)
+    # -- robust term
+    chi: float = param(1.0, "known disturbance bound of Theorem 2 (chi >= D)", **_POSITIVE)
+    psi: float = param(0.7, "adaptation rate of Eq. (18)", **_POSITIVE)
+    alpha: float = param(0.01, "adaptation rate of Eqs. (27)/(35)", **_POSITIVE)
+    beta: float = param(0.01, "adaptation rate of Eqs. (28)/(36)", **_POSITIVE)
+    chi0: float = param(1.0, "initial chi_hat (chi_min <= chi0 <= chi_max)", **_FINITE)
+    phi0: float = param(20.0, "initial phi_hat (phi_min <= phi0 <= phi_max)", **_FINITE)
+    chi_min: float = param(0.05, "lower projection bound of chi_hat (paper note 9)",
+                           **_POSITIVE)
+    chi_max: float = param(50.0, "upper projection bound of chi_hat (> chi_min)", **_FINITE)
+    phi_min: float = param(1.0, "lower projection bound of phi_hat (paper note 9)",
+                           **_POSITIVE)
+    phi_max: float = param(200.0, "upper projection bound of phi_hat (> phi_min)", **_FINITE)
+    # -- regularisations (paper notes 6-8)
+    s_regularisation: float = param(1e-3, "delta in sdot s / (s^2 + delta^2) replacing "
+                                    "sdot / s (Eq. 27)", **_POSITIVE)
+    coth_regularisation: float = param(0.05, "delta in tanh(x) / (tanh(x)^2 + delta^2) "
+                                       "replacing coth(x) (Eq. 28)", **_POSITIVE)
+    cosh_argument_limit: float = param(10.0, "cap of |phi_hat s| inside cosh^2 (Eq. 27)",
+                                       **_POSITIVE)
+    # -- integrator
+    integral_limit: float = param(1e6, "bound of the surface integral state (keeps it finite)",
+                                  **_POSITIVE)
+    b_min: float = param(1e-3, "the input gain is never inverted with |b| below this "
+                         "(paper note 14)", **_POSITIVE)
+
+    def check(self) -> None:
+        """The coupled checks (each bound depends on another gain), after the declarations'."""
+        expected = self.gamma2 / (2.0 - self.gamma2)
         if self.gamma1 is None:
-            object.__setattr__(self, "gamma1", expected)
+            self._set("gamma1", expected)
         elif abs(self.gamma1 - expected) > GAMMA1_TOLERANCE:
             raise ConfigError(
                 "gains.gamma1",
                 f"gamma1 = gamma2/(2 - gamma2) = {expected:.6g} within {GAMMA1_TOLERANCE:g}",
                 self.gamma1,
             )
-        for name in ("rho1", "rho2"):
-            real(f"gains.{name}", getattr(self, name), low=1.0)
-        for name in ("eps1", "eps2", "eta"):
-            real(f"gains.{name}", getattr(self, name), low=0.0, high=1.0, low_open=True,
-                 high_open=True)
         self._check_outer_gains()
-        for name in (
-            "c1", "c2", "k_s", "kappa", "tanh_steepness", "chi", "psi", "alpha", "beta",
-            "chi_min", "phi_min", "s_regularisation", "coth_regularisation",
-            "cosh_argument_limit", "integral_limit", "b_min",
-        ):  # fmt: skip
-            positive(f"gains.{name}", getattr(self, name))
         for lo, hi, init in (("chi_min", "chi_max", "chi0"), ("phi_min", "phi_max", "phi0")):
             if not getattr(self, hi) > getattr(self, lo):
                 raise ConfigError(f"gains.{hi}", f"{hi} > {lo} = {getattr(self, lo)}",

@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
 from . import validation as v
+from .errors import ConfigError
 
 __all__ = ["HARDWARE_POLICIES", "Options", "Param", "defaults_of", "names_where", "param",
            "params_of", "validate"]
@@ -37,7 +39,7 @@ __all__ = ["HARDWARE_POLICIES", "Options", "Param", "defaults_of", "names_where"
 #: hardware_reason` says why), ``initial`` (turned into the rig's ``initial`` option), ``""``
 #: (unknown to the rig).
 HARDWARE_POLICIES = ("passed", "neutral", "refused", "initial", "")
-_KINDS = ("real", "integer", "boolean", "choice", "text", "vector", "disturbance")
+_KINDS = ("real", "integer", "boolean", "choice", "text", "path", "vector", "disturbance")
 _OWN = object()  # Param.field(): the declaration's own default
 
 
@@ -47,7 +49,8 @@ class Param:
     dataclass field's).
 
     ``kind`` is ``real``, ``integer``, ``boolean``, ``choice`` (one of ``options``), ``text`` (a
-    non-empty string), ``vector`` (``length`` reals, returned as a tuple) or ``disturbance`` (a
+    non-empty string), ``path`` (a file path; ``""`` like ``None`` means none), ``vector``
+    (``length`` reals, returned as a tuple) or ``disturbance`` (a
     :func:`ftsmc.disturbances.make_disturbance` spec). Bounds apply to reals, integers and
     vector elements; ``allow_inf`` lets ``+inf`` ("no limit") through;
     ``optional`` lets ``None`` through (the owner resolves it); ``allow_callable`` lets a
@@ -60,6 +63,7 @@ class Param:
     low: float = -math.inf
     high: float = math.inf
     low_open: bool = False
+    high_open: bool = False
     allow_inf: bool = False
     options: tuple = ()
     length: int = 0
@@ -75,6 +79,9 @@ class Param:
     per_rig: bool = True
     #: The default (a field built by :meth:`field` starts there).
     default: Any = None
+    #: The name messages use where it differs from the field's (a calibration file's
+    #: ``section.key`` for a flat field); ``""``: the field's name.
+    key: str = ""
 
     def __post_init__(self):
         if self.kind not in _KINDS:
@@ -93,7 +100,7 @@ class Param:
         kind = self.kind
         if kind == "real":
             return v.real(name, value, low=self.low, high=self.high, low_open=self.low_open,
-                          allow_inf=self.allow_inf)
+                          high_open=self.high_open, allow_inf=self.allow_inf)
         if kind == "integer":
             return v.integer(name, value, low=int(self.low) if self.low > -math.inf else None,
                              high=int(self.high) if self.high < math.inf else None)
@@ -103,9 +110,15 @@ class Param:
             return v.choice(name, value, self.options)
         if kind == "text":
             return v.text(name, value)
+        if kind == "path":  # a file to write; "" (like None) writes none
+            if isinstance(value, os.PathLike):
+                value = os.fspath(value)
+            if not isinstance(value, str):
+                raise ConfigError(name, "a file path", value)
+            return value
         if kind == "vector":
             return v.vector(name, value, self.length, low=self.low, high=self.high,
-                            low_open=self.low_open)
+                            low_open=self.low_open, high_open=self.high_open)
         from .disturbances import make_disturbance
 
         make_disturbance(value)  # raises naming the spec
@@ -126,13 +139,14 @@ class Param:
             fmt = (lambda x: str(int(x))) if kind == "integer" else (lambda x: f"{x:g}")
             op = "<" if self.low_open else "<="
             lo = "" if self.low == -math.inf else f"{fmt(self.low)} {op} "
-            hi = "" if self.high == math.inf else f" <= {fmt(self.high)}"
+            hi = "" if self.high == math.inf else \
+                f" {'<' if self.high_open else '<='} {fmt(self.high)}"
             bounds = f"{lo}x{hi}" if lo or hi else "finite"
             what = f"{self.length} reals" if kind == "vector" else kind
             return f"{what}, {bounds}" + (", inf allowed" if self.allow_inf else "")
         if kind == "choice":
             return "one of " + ", ".join(f"`{o}`" for o in self.options)
-        return {"boolean": "true or false", "text": "string",
+        return {"boolean": "true or false", "text": "string", "path": "file path",
                 "disturbance": "disturbance spec"}[kind]
 
 
@@ -175,15 +189,21 @@ def validate(options: Any, prefix: str = "") -> None:
     order and store its normalised value (``prefix`` is prepended to the names in messages)."""
     for f, spec in _declared(options):
         value = getattr(options, f.name)
-        object.__setattr__(options, f.name, spec.check(prefix + f.name, value))
+        object.__setattr__(options, f.name, spec.check(prefix + (spec.key or f.name), value))
 
 
 class Options:
     """Base of a frozen options dataclass: :func:`validate` at construction, then the owner's
-    own cross-field checks in :meth:`check` (override it; the default has none)."""
+    own cross-field checks in :meth:`check` (override it; the default has none).
+
+    A subclass whose messages name its parameters under a section (``gains.kappa``) sets the
+    class attribute ``PARAM_PREFIX`` (``"gains."``); the plant options have none (the scenario
+    adds ``plant_options.``)."""
+
+    PARAM_PREFIX = ""
 
     def __post_init__(self):
-        validate(self)
+        validate(self, self.PARAM_PREFIX)
         self.check()
 
     def check(self) -> None:

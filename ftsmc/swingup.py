@@ -56,6 +56,7 @@ from dataclasses import dataclass
 from .controller import Controller, saturate, sgn
 from .errors import ConfigError
 from .models import CartPoleParameters
+from .params import Options, param
 
 __all__ = ["MODES", "SupervisorGains", "SwingUpSupervisor", "upright_linearisation",
            "wrap_angle"]
@@ -78,95 +79,96 @@ def upright_linearisation(params: CartPoleParameters) -> tuple[float, float]:
     return 2.0 * params.gravity_m_s2 * M / den, 2.0 / den
 
 
-@dataclass(frozen=True)
-class SupervisorGains:
-    """Constants of the supervisor (SI units).
+#: Every supervisor constant's bound (the scenario schema's: a bench is metres and seconds).
+SUPERVISOR_BOUND = 1e4
+_POS = {"low": 0.0, "low_open": True, "high": SUPERVISOR_BOUND}
+_NONNEG = {"low": 0.0, "high": SUPERVISOR_BOUND}
 
-    energy_gain : k_E, cart acceleration [m/s^2] per unit of missing energy in units of
-        ``m g L``.
-    energy_margin : E0 / (m g L), the energy target above upright rest at the start
-        (dimensionless, >= 0).
+
+@dataclass(frozen=True)
+class SupervisorGains(Options):
+    """Constants of the supervisor (SI units), one declared field each (:mod:`ftsmc.params`).
+
+    Some need more than their one-line doc:
+
     energy_margin_step : the target adapts once per swing by this much (in units of ``m g L``):
         down when the pole went over the top without a catch (too much energy: friction or a
         disturbance the model does not know keeps it spinning), up when it turned back in the
         upper half outside the catch region (too little); ``0`` keeps it fixed.
-    energy_margin_max : bound of the adapted target (units of ``m g L``, >= energy_margin).
-    max_swing_accel_m_s2 : a_max of the swing-up [m/s^2].
-    swing_center_kx, swing_center_kv : cart centering in swing-up [1/s^2], [1/s].
-    catch_angle_rad, catch_rate_rad_s, catch_capture_rad : the catch region (|theta|,
-        |theta'|, |theta + theta'/lambda|) [rad], [rad/s], [rad].
-    catch_cart_m : and the cart where the catch transient has room: the point where the
-        balance's outer loop can stop it (:meth:`SwingUpSupervisor.stopping_point`, with the
-        cart velocity the catch itself adds), within this distance of the centre [m].
+    catch_cart_m : the catch also needs room for its transient: the point where the balance's
+        outer loop can stop the cart (:meth:`SwingUpSupervisor.stopping_point`, with the cart
+        velocity the catch itself adds) must be within this distance of the centre.
     lean_lag_s : the outer loop's lean needs this long to act on the cart (the pole must first
-        lean: non-minimum phase); the stopping point adds ``x' lean_lag_s`` [s].
+        lean: non-minimum phase); the stopping point adds ``x' lean_lag_s``.
     delay_compensation_s : in balance the inner law gets the pole state predicted this far
         ahead of the measurement, on the upright linearisation ``theta'' = a1 theta + b0 u``
         driven by the forces of that last stretch (a measurement delay the plan does not know
-        otherwise eats the phase margin of the fast inner loop); ``0`` turns it off [s].
-    release_angle_rad : back to swing-up beyond this |theta| [rad].
-    center_kx_rad_m, center_kv_rad_s_m, center_ki_rad_s_m : outer-loop gains of the balance
-        reference [rad/m], [rad s/m], [rad/(m s)].
-    center_max_rad : bound of the outer-loop lean [rad].
+        otherwise eats the phase margin of the fast inner loop); ``0`` turns it off.
     center_rail_m : rail-aware term of the outer loop: when the cart's stopping point under
         the largest lean, ``x + x'|x'| / (2 g tan(center_max_rad))``, comes within this distance
-        of ``rail_limit_m`` while the cart heads there, the lean brakes with its bound [m]
-        (``0`` turns it off).
-    reference_filter_rad_s : natural frequency of the reference smoothing filter [rad/s].
+        of ``rail_limit_m`` while the cart heads there, the lean brakes with its bound (``0``
+        turns it off).
     cart_feedforward_rad_s : tracking a theta reference moves the cart: in balance the pole
         follows it only if the cart accelerates by ``a_d = (4/3 L r'' - g sin r) / cos r``.
         The outer loop centres the cart on the trajectory ``a_d / (s + w)^2`` (a doubly
-        integrated ``a_d`` washed out at ``w`` = this value [rad/s], so it cannot drift) instead
-        of on x = 0; ``0`` turns the feed-forward off.
-    rail_brake_m : in swing-up, within this distance of ``rail_limit_m`` the cart is braked.
-    rail_limit_m : the soft rail limit the supervisor keeps away from [m].
-    cart_friction_n, cart_damping_ns_m : the cart's nominal Coulomb friction [N] and viscous
-        damping [N s/m], compensated in swing-up (identified values go here).
-    friction_velocity_m_s : the Coulomb compensation is ``F_c tanh(x' / this)`` [m/s].
+        integrated ``a_d`` washed out at ``w`` = this value, so it cannot drift) instead of on
+        x = 0; ``0`` turns the feed-forward off.
+
+    Two relations are :meth:`check`'s (coupled: one bound depends on another field):
+    ``energy_margin <= energy_margin_max`` and ``catch_angle_rad < release_angle_rad < 75 deg``.
     """
 
-    energy_gain: float = 30.0
-    energy_margin: float = 0.05
-    energy_margin_step: float = 0.08
-    energy_margin_max: float = 0.5
-    max_swing_accel_m_s2: float = 8.0
-    swing_center_kx: float = 12.0
-    swing_center_kv: float = 4.0
-    catch_angle_rad: float = 0.6
-    catch_rate_rad_s: float = 4.0
-    catch_capture_rad: float = 0.15
-    catch_cart_m: float = 0.25
-    release_angle_rad: float = 0.9
-    center_kx_rad_m: float = 0.15
-    center_kv_rad_s_m: float = 0.25
-    center_ki_rad_s_m: float = 0.05
-    center_max_rad: float = 0.3
-    center_rail_m: float = 0.05
-    lean_lag_s: float = 0.25
-    delay_compensation_s: float = 0.01
-    reference_filter_rad_s: float = 8.0
-    cart_feedforward_rad_s: float = 0.2
-    rail_brake_m: float = 0.1
-    rail_limit_m: float = 0.4
-    cart_friction_n: float = 0.1
-    cart_damping_ns_m: float = 0.1
-    friction_velocity_m_s: float = 0.01
+    PARAM_PREFIX = "supervisor."
 
-    def __post_init__(self):
-        for name in ("energy_gain", "max_swing_accel_m_s2", "catch_angle_rad", "catch_rate_rad_s",
-                     "catch_capture_rad", "catch_cart_m", "release_angle_rad", "center_max_rad",
-                     "reference_filter_rad_s", "rail_limit_m", "friction_velocity_m_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(f"supervisor.{name}", f"0 < {name} < inf", v)
-        for name in ("energy_margin", "energy_margin_step", "energy_margin_max",
-                     "center_rail_m", "lean_lag_s", "delay_compensation_s", "swing_center_kx",
-                     "swing_center_kv", "center_kx_rad_m", "center_kv_rad_s_m",
-                     "center_ki_rad_s_m", "rail_brake_m", "cart_feedforward_rad_s",
-                     "cart_friction_n", "cart_damping_ns_m"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ConfigError(f"supervisor.{name}", f"0 <= {name} < inf", v)
+    energy_gain: float = param(30.0, "k_E: cart acceleration per unit of missing energy in "
+                               "units of m g L", "m/s^2", **_POS)
+    energy_margin: float = param(0.05, "E0 / (m g L): the energy target above upright rest at "
+                                 "the start", **_NONNEG)
+    energy_margin_step: float = param(0.08, "adaptation step of the energy target per swing "
+                                      "(units of m g L; 0: fixed)", **_NONNEG)
+    energy_margin_max: float = param(0.5, "bound of the adapted energy target (units of m g L, "
+                                     ">= energy_margin)", **_NONNEG)
+    max_swing_accel_m_s2: float = param(8.0, "a_max of the swing-up", "m/s^2", **_POS)
+    swing_center_kx: float = param(12.0, "cart centering stiffness in swing-up", "1/s^2",
+                                   **_NONNEG)
+    swing_center_kv: float = param(4.0, "cart centering damping in swing-up", "1/s",
+                                   **_NONNEG)
+    catch_angle_rad: float = param(0.6, "catch region: |theta| below this", "rad", **_POS)
+    catch_rate_rad_s: float = param(4.0, "catch region: |theta'| below this", "rad/s", **_POS)
+    catch_capture_rad: float = param(0.15, "catch region: |theta + theta'/lambda| below this",
+                                     "rad", **_POS)
+    catch_cart_m: float = param(0.25, "catch region: the balance's stopping point within this "
+                                "of the centre", "m", **_POS)
+    release_angle_rad: float = param(0.9, "back to swing-up beyond this |theta| (catch_angle_rad"
+                                     " < this < 75 deg)", "rad", **_POS)
+    center_kx_rad_m: float = param(0.15, "outer-loop lean per metre of cart offset", "rad/m",
+                                   **_NONNEG)
+    center_kv_rad_s_m: float = param(0.25, "outer-loop lean per m/s of cart velocity",
+                                     "rad s/m", **_NONNEG)
+    center_ki_rad_s_m: float = param(0.05, "outer-loop integral gain", "rad/(m s)", **_NONNEG)
+    center_max_rad: float = param(0.3, "bound of the outer-loop lean", "rad", **_POS)
+    center_rail_m: float = param(0.05, "rail-aware braking band of the outer loop (0: off)",
+                                 "m", **_NONNEG)
+    lean_lag_s: float = param(0.25, "time the lean needs to act on the cart", "s", **_NONNEG)
+    delay_compensation_s: float = param(0.01, "balance predicts the pole state this far ahead "
+                                        "(0: off)", "s", **_NONNEG)
+    reference_filter_rad_s: float = param(8.0, "natural frequency of the reference smoothing "
+                                          "filter", "rad/s", **_POS)
+    cart_feedforward_rad_s: float = param(0.2, "wash-out of the cart feed-forward of a theta "
+                                          "reference (0: off)", "rad/s", **_NONNEG)
+    rail_brake_m: float = param(0.1, "in swing-up, the cart is braked within this of "
+                                "rail_limit_m", "m", **_NONNEG)
+    rail_limit_m: float = param(0.4, "the soft rail limit the supervisor keeps away from", "m",
+                                **_POS)
+    cart_friction_n: float = param(0.1, "nominal cart Coulomb friction, compensated in "
+                                   "swing-up", "N", **_NONNEG)
+    cart_damping_ns_m: float = param(0.1, "nominal cart viscous damping, compensated in "
+                                     "swing-up", "N s/m", **_NONNEG)
+    friction_velocity_m_s: float = param(0.01, "the Coulomb compensation is F_c tanh(x' / "
+                                         "this)", "m/s", **_POS)
+
+    def check(self) -> None:
+        """The coupled checks (each bound depends on another field), after the declarations'."""
         if not self.energy_margin_max >= self.energy_margin:
             raise ConfigError("supervisor.energy_margin_max",
                               f"energy_margin ({self.energy_margin}) <= energy_margin_max < inf",

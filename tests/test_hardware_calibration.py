@@ -112,8 +112,8 @@ def test_command_limit_refuses_a_force_above_the_rating():
 
 @pytest.mark.parametrize(("changes", "message"), [
     ({"pole_encoder__counts_per_rev": 0},
-     r"calibration.pole_encoder.counts_per_rev must satisfy an integer with 4 <= "
-     r"counts_per_rev <= 2147483647, got 0"),
+     r"calibration.pole_encoder.counts_per_rev must satisfy 4 <= counts_per_rev <= "
+     r"2147483647, an integer, got 0"),
     ({"pole_encoder__counts_per_rev": None},
      r"calibration.pole_encoder.counts_per_rev must satisfy present \(required\), got None"),
     ({"pole_encoder__reference_rad": "sideways"},
@@ -122,8 +122,7 @@ def test_command_limit_refuses_a_force_above_the_rating():
     ({"cart_encoder__counts_per_m": 1000.0},
      r"calibration.cart_encoder.pulley_radius_m must satisfy absent when counts_per_m is given"),
     ({"cart_encoder__pulley_radius_m": -0.01},
-     r"calibration.cart_encoder.pulley_radius_m must satisfy 0 < pulley_radius_m < inf, "
-     r"got -0.01"),
+     r"calibration.cart_encoder.pulley_radius_m must satisfy 0 < pulley_radius_m, got -0.01"),
     ({"motor__max_force_n": 30.0},
      r"calibration.motor.max_force_n must satisfy max_force_n <= newtons_per_full_scale = 25 "
      r"N, got 30.0"),
@@ -133,13 +132,13 @@ def test_command_limit_refuses_a_force_above_the_rating():
      r"calibration.limits.soft_rail_limit_m must satisfy soft_rail_limit_m < end_stop_m = "
      r"0.47 m, got 0.47"),
     ({"motor__newtons_per_full_scale": math.nan},
-     r"calibration.motor.newtons_per_full_scale must satisfy 0 < newtons_per_full_scale < inf, "
-     r"got nan"),
+     r"calibration.motor.newtons_per_full_scale must satisfy 0 < newtons_per_full_scale, "
+     r"finite, got nan"),
     ({"motor__torque": 1.0},
      r"calibration.motor.torque must satisfy a key in \['newtons_per_full_scale', "
      r"'deadband_fraction', 'max_force_n'\], got 1.0"),
     ({"device__id": -1},
-     r"calibration.device.id must satisfy an integer with 0 <= id <= 4294967295, got -1"),
+     r"calibration.device.id must satisfy 0 <= id <= 4294967295, an integer, got -1"),
 ])
 def test_invalid_calibration_names_parameter_constraint_and_value(changes, message):
     with pytest.raises(ConfigError, match=message):

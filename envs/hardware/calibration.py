@@ -38,13 +38,14 @@ from __future__ import annotations
 import math
 import tomllib
 from collections.abc import Mapping
-from dataclasses import dataclass, fields, replace
+from dataclasses import MISSING, dataclass, fields, replace
 from os import PathLike
 from pathlib import Path
 from typing import Any
 
 from ftsmc.errors import ConfigError
 from ftsmc.models import CartPoleParameters
+from ftsmc.params import Options, Param, param
 
 from ..sensors import EncoderQuantizer
 from .protocol import MOTOR_COMMAND_MAX, motor_command_from_fraction
@@ -67,106 +68,82 @@ def _is_number(value: object) -> bool:
     return isinstance(value, (int, float)) and not isinstance(value, bool)
 
 
-def _integer(name: str, value: object, low: int, high: int = 2**31 - 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-        raise ConfigError(name, f"an integer with {low} <= {name.rsplit('.', 1)[-1]} <= {high}",
-                          value)
-    return value
-
-
-def _positive(name: str, value: object) -> float:
-    if not (_is_number(value) and math.isfinite(value) and value > 0):
-        raise ConfigError(name, f"0 < {name.rsplit('.', 1)[-1]} < inf", value)
-    return float(value)
-
-
-def _finite(name: str, value: object) -> float:
-    if not (_is_number(value) and math.isfinite(value)):
-        raise ConfigError(name, "a finite number", value)
-    return float(value)
+_INT32 = {"kind": "integer", "low": -2**31, "high": 2**31 - 1}
+_POSITIVE = {"low": 0.0, "low_open": True}
+#: A rotary cart encoder's pulley (``[cart_encoder] pulley_radius_m``, turned into
+#: :attr:`Calibration.cart_counts_per_m` by :meth:`Calibration.from_dict`).
+PULLEY_RADIUS_M = Param("belt pulley radius", "m", **_POSITIVE)
+#: The counts of a rotary encoder (both encoders' ``counts_per_rev``).
+_ROTARY_COUNTS = {"kind": "integer", "low": 4, "high": 2**31 - 1}
 
 
 @dataclass(frozen=True)
-class Calibration:
-    """One rig's calibration (see the module docstring for the file format).
+class Calibration(Options):
+    """One rig's calibration (see the module docstring for the file format), one declared field
+    per value (:mod:`ftsmc.params`); a message names the file's ``section.key``.
 
-    Attributes
-    ----------
-    pole_counts_per_rev : int
-        Pole encoder counts per revolution after quadrature decoding [counts/rev].
-    cart_counts_per_m : float
-        Cart encoder counts per metre of cart travel [counts/m].
-    cart_counts_per_rev : int
-        Cart encoder counts per revolution [counts/rev] sent in CONFIGURE for the device to
-        check; 0 for a linear scale (not checked).
-    pole_reference_counts, pole_reference_rad : int, float
-        The pole encoder reads ``pole_reference_counts`` at ``theta = pole_reference_rad``.
-    cart_reference_counts, cart_reference_m : int, float
-        The cart encoder reads ``cart_reference_counts`` at ``x = cart_reference_m``.
-    newtons_per_full_scale : float
-        Force on the cart at motor command +32767 [N].
-    deadband_fraction : float
-        Fraction of full scale below which the driver produces no force [1].
-    max_force_n : float
-        Largest force the motor and driver are rated for [N].
-    end_stop_m : float
-        ``|x|`` at which the end-stop switches close [m].
-    soft_rail_limit_m : float
-        Default soft rail limit of the guard [m].
-    device_id : int or None
-        Expected ``device_id``; ``None`` accepts any device.
-    model : ftsmc.models.CartPoleParameters or None
-        The rig's nominal parameters for a controller, if known.
+    ``cart_counts_per_rev`` is sent in CONFIGURE for the device to check (0 for a linear scale:
+    not checked); ``model`` (:class:`ftsmc.models.CartPoleParameters` or ``None``) is the rig's
+    nominal parameters for a controller, if known.
     """
 
-    pole_counts_per_rev: int
-    cart_counts_per_m: float
-    cart_counts_per_rev: int = 0
-    pole_reference_counts: int = 0
-    pole_reference_rad: float = math.pi
-    cart_reference_counts: int = 0
-    cart_reference_m: float = 0.0
-    newtons_per_full_scale: float = 25.0
-    deadband_fraction: float = 0.0
-    max_force_n: float = 20.0
-    end_stop_m: float = 0.47
-    soft_rail_limit_m: float = 0.45
-    device_id: int | None = None
+    PARAM_PREFIX = "calibration."
+
+    pole_counts_per_rev: int = param(MISSING, "pole encoder counts per revolution after "
+                                     "quadrature decoding", "counts/rev",
+                                     key="pole_encoder.counts_per_rev", **_ROTARY_COUNTS)
+    cart_counts_per_m: float = param(MISSING, "cart encoder counts per metre of cart travel",
+                                     "counts/m", key="cart_encoder.counts_per_m", **_POSITIVE)
+    cart_counts_per_rev: int = param(0, "cart encoder counts per revolution (0: a linear "
+                                     "scale)", "counts/rev", key="cart_encoder.counts_per_rev",
+                                     kind="integer", low=0, high=2**31 - 1)
+    pole_reference_counts: int = param(0, "the pole encoder reads this at pole_reference_rad",
+                                       "counts", key="pole_encoder.reference_counts", **_INT32)
+    pole_reference_rad: float = param(math.pi, "the pole angle at pole_reference_counts",
+                                      "rad", key="pole_encoder.reference_rad")
+    cart_reference_counts: int = param(0, "the cart encoder reads this at cart_reference_m",
+                                       "counts", key="cart_encoder.reference_counts", **_INT32)
+    cart_reference_m: float = param(0.0, "the cart position at cart_reference_counts "
+                                    "(|x| < end_stop_m)", "m", key="cart_encoder.reference_m")
+    newtons_per_full_scale: float = param(25.0, "force on the cart at motor command +32767",
+                                          "N", key="motor.newtons_per_full_scale", **_POSITIVE)
+    deadband_fraction: float = param(0.0, "fraction of full scale below which the driver "
+                                     "produces no force", key="motor.deadband_fraction",
+                                     low=0.0, high=0.5, high_open=True)
+    max_force_n: float = param(20.0, "largest force the motor and driver are rated for "
+                               "(<= newtons_per_full_scale)", "N", key="motor.max_force_n",
+                               **_POSITIVE)
+    end_stop_m: float = param(0.47, "|x| at which the end-stop switches close", "m",
+                              key="limits.end_stop_m", **_POSITIVE)
+    soft_rail_limit_m: float = param(0.45, "default soft rail limit of the guard (< "
+                                     "end_stop_m)", "m", key="limits.soft_rail_limit_m",
+                                     **_POSITIVE)
+    device_id: int | None = param(None, "expected device_id (None: any device)",
+                                  key="device.id", kind="integer", low=0, high=2**32 - 1,
+                                  optional=True)
     model: CartPoleParameters | None = None
 
-    def __post_init__(self):
+    def check(self) -> None:
+        """The coupled checks (each bound depends on another field), after the declarations';
+        then the encoders' quantizers."""
         p = "calibration."
-        _integer(p + "pole_encoder.counts_per_rev", self.pole_counts_per_rev, 4)
-        _positive(p + "cart_encoder.counts_per_m", self.cart_counts_per_m)
-        _integer(p + "cart_encoder.counts_per_rev", self.cart_counts_per_rev, 0)
-        _integer(p + "pole_encoder.reference_counts", self.pole_reference_counts, -2**31)
-        _finite(p + "pole_encoder.reference_rad", self.pole_reference_rad)
-        _integer(p + "cart_encoder.reference_counts", self.cart_reference_counts, -2**31)
-        _finite(p + "cart_encoder.reference_m", self.cart_reference_m)
-        fs = _positive(p + "motor.newtons_per_full_scale", self.newtons_per_full_scale)
-        d = self.deadband_fraction
-        if not (_is_number(d) and 0.0 <= d < 0.5):
-            raise ConfigError(p + "motor.deadband_fraction", "0 <= deadband_fraction < 0.5", d)
-        fmax = _positive(p + "motor.max_force_n", self.max_force_n)
+        fs, fmax = self.newtons_per_full_scale, self.max_force_n
         if fmax > fs:
             raise ConfigError(p + "motor.max_force_n",
                               f"max_force_n <= newtons_per_full_scale = {fs:g} N", fmax)
-        stop = _positive(p + "limits.end_stop_m", self.end_stop_m)
-        soft = _positive(p + "limits.soft_rail_limit_m", self.soft_rail_limit_m)
+        stop, soft = self.end_stop_m, self.soft_rail_limit_m
         if not soft < stop:
             raise ConfigError(p + "limits.soft_rail_limit_m",
                               f"soft_rail_limit_m < end_stop_m = {stop:g} m", soft)
         if not abs(self.cart_reference_m) < stop:
             raise ConfigError(p + "cart_encoder.reference_m",
                               f"|reference_m| < end_stop_m = {stop:g} m", self.cart_reference_m)
-        if self.device_id is not None:
-            _integer(p + "device.id", self.device_id, 0, 2**32 - 1)
         if self.model is not None and not isinstance(self.model, CartPoleParameters):
             raise ConfigError(p + "model", "a table of CartPoleParameters fields", self.model)
         # Derived, kept out of the dataclass fields so that equality compares the file's values.
-        object.__setattr__(self, "_pole", EncoderQuantizer.rotary(
+        self._set("_pole", EncoderQuantizer.rotary(
             self.pole_counts_per_rev, name=p + "pole_encoder.counts_per_rev"))
-        object.__setattr__(self, "_cart", EncoderQuantizer.linear(
+        self._set("_cart", EncoderQuantizer.linear(
             self.cart_counts_per_m, name=p + "cart_encoder.counts_per_m"))
 
     # -- construction ---------------------------------------------------------------------------
@@ -207,8 +184,10 @@ class Calibration:
                                   cart["pulley_radius_m"])
             counts_per_m = cart["counts_per_m"]
         elif "pulley_radius_m" in cart:
-            _integer(f"{where}.cart_encoder.counts_per_rev", cpr, 4)
-            radius = _positive(f"{where}.cart_encoder.pulley_radius_m", cart["pulley_radius_m"])
+            # A rotary encoder: its counts are checked here, where they become counts per metre.
+            Param("", **_ROTARY_COUNTS).check(f"{where}.cart_encoder.counts_per_rev", cpr)
+            radius = PULLEY_RADIUS_M.check(f"{where}.cart_encoder.pulley_radius_m",
+                                           cart["pulley_radius_m"])
             counts_per_m = cpr / (2.0 * math.pi * radius)
         else:
             raise ConfigError(f"{where}.cart_encoder",

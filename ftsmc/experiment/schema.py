@@ -7,8 +7,9 @@ and :func:`markdown` writes the key tables of ``docs/scenarios.md`` from the sam
 (a test keeps that file in step).
 
 The bounds are physical, not numerical: a cart-pendulum bench is metres, kilograms and tens of
-newtons; a run is at most a day; a control period is 50 us to 1 s. Semantic relations between
-gains (``0 < gamma2 < 1``, ``chi_min < chi_max``) stay with :class:`ftsmc.gains.FTSMCGains`.
+newtons; a run is at most a day; a control period is 50 us to 1 s. A key whose owner declares it
+(:mod:`ftsmc.params`) is checked by that declaration; relations between keys (``chi_min <
+chi_max``) stay with the owner (:meth:`ftsmc.gains.FTSMCGains.check`).
 
 Plant options of the hardware backend are checked by the adapter itself
 (:class:`ftsmc.envs.hardware.HardwareCartPendulum`), which knows its calibration.
@@ -16,7 +17,6 @@ Plant options of the hardware backend are checked by the adapter itself
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -29,6 +29,8 @@ from ftsmc.envs import PLANTS
 from ftsmc.envs.analytic_options import ANALYTIC_OPTIONS
 from ftsmc.envs.rig_options import GROUPS as MUJOCO_GROUPS
 from ftsmc.errors import ConfigError
+from ftsmc.excitation import CONTROLLER_PARAMS as EXCITE_CONTROLLER
+from ftsmc.excitation import ExcitationSignal
 from ftsmc.factory import CONTROLLERS
 from ftsmc.gains import FTSMCGains
 from ftsmc.laws import LAWS, SDOT_SOURCES
@@ -216,28 +218,12 @@ _OBSERVATIONS = {"vdp": ("x1", "x2"), "duffing": ("x1", "x2")}
 _CART_POLE_OBS = ("theta", "theta_dot", "x", "x_dot")
 
 # -- controller, gains, nominal, reference ----------------------------------------------------
-_GAIN_BOUND = 1e6
 GAINS: dict[str, Field] = {
     "preset": _choice("starting gains", ("default", "vdp", "pendulum", "rig")),
-    # Signs and relations (kappa > 0, 0 < gamma2 < 1, chi_min < chi_max) are FTSMCGains' own.
-    **{name: _real(f"FTSMCGains.{name} (its constraints: ftsmc.gains)", "", -_GAIN_BOUND,
-                   _GAIN_BOUND) for name in FTSMCGains().to_dict()},
+    # Each gain checked by its declaration; relations (gamma1 from gamma2, chi_min < chi_max)
+    # are FTSMCGains.check's.
+    **_declared(FTSMCGains),
 }
-
-
-def _supervisor_fields() -> dict[str, Field]:
-    """One field per :class:`~ftsmc.swingup.SupervisorGains` field, typed by its default."""
-    out: dict[str, Field] = {}
-    for f in dataclasses.fields(SupervisorGains):
-        doc = f"SupervisorGains.{f.name}"
-        if isinstance(f.default, bool):
-            out[f.name] = Field("boolean", doc)
-        elif isinstance(f.default, int):
-            out[f.name] = Field("integer", doc, low=0, high=10**6)
-        else:
-            out[f.name] = _real(doc, "", 0.0, 1e4)
-    return out
-
 
 CONTROLLER: dict[str, Field] = {
     "law": _choice("controller (ftsmc list)", CONTROLLERS),
@@ -247,7 +233,7 @@ CONTROLLER: dict[str, Field] = {
     "sdot_source": _choice("where s' comes from (paper note 10)", SDOT_SOURCES),
     "sdot_filter_s": _real("time constant of the s' filter (0: none)", "s", 0.0, 1.0),
     "power_term": _choice("Remark 3 power term", ("tanh", "sgn")),
-    "supervisor": Field("table", "SwingUpSupervisor gains", fields=_supervisor_fields()),
+    "supervisor": Field("table", "SwingUpSupervisor gains", fields=_declared(SupervisorGains)),
     "lam": _pos("SMC surface slope", "1/s", 1e4),
     "k_s": _real("reaching gain", "", 0.0, 1e6),
     "K": _real("switching gain", "", 0.0, 1e6),
@@ -259,21 +245,10 @@ CONTROLLER: dict[str, Field] = {
     "r_weight": _pos("LQR input weight", "", 1e6),
     "kp": _real("PD proportional gain", "", -1e6, 1e6),
     "kd": _real("PD derivative gain", "", -1e6, 1e6),
-    # law = "excite" (ftsmc.excitation): the signal's segments and the centring loop.
-    "chirp_s": _real("excite: chirp segment", "s", 0.0, 3600.0),
-    "prbs_s": _real("excite: PRBS segment", "s", 0.0, 3600.0),
-    "free_s": _real("excite: free-swing segment", "s", 0.0, 3600.0),
-    "amplitude_n": _real("excite: chirp amplitude", "N", 0.0, 1e3),
-    "chirp_f0_hz": _pos("excite: chirp start frequency", "Hz", 1e3),
-    "chirp_f1_hz": _pos("excite: chirp end frequency", "Hz", 1e3),
-    "prbs_amplitude_n": _real("excite: PRBS level", "N", 0.0, 1e3),
-    "prbs_hold_s": _pos("excite: shortest PRBS hold", "s", 60.0),
-    "prbs_max_hold": Field("integer", "excite: longest PRBS hold / shortest", low=1, high=1000),
-    "seed": Field("integer", "excite: PRBS seed", low=0, high=2**32 - 1),
-    "center_kx_n_m": _pos("excite: centring stiffness", "N/m", 1e4),
-    "center_kv_ns_m": _pos("excite: centring damping", "N s/m", 1e4),
-    "rail_limit_m": _pos("excite: rail brake position", "m", 100.0),
-    "rail_guard_m": _pos("excite: rail brake band", "m", 100.0),
+    # law = "excite" (ftsmc.excitation): the signal's segments and the centring loop, each
+    # checked by its declaration there.
+    **_declared(ExcitationSignal),
+    **{name: Field.of(spec) for name, spec in EXCITE_CONTROLLER.items()},
 }
 CONTROLLER["q"] = Field("passed", "NTSM: odd integer exponent denominator; LQR: two state "
                         "weights", note="NTSM: odd integer in [1, 99]; LQR: 2 positive reals")
@@ -355,7 +330,8 @@ def check_scenario(config: Any) -> dict:
 def _table_markdown(title: str, fields: Mapping[str, Field]) -> list[str]:
     lines = [f"### {title}", "", "| key | type and bounds | unit | meaning |", "|---|---|---|---|"]
     for key, spec in fields.items():
-        lines.append(f"| `{key}` | {spec.constraint()} | {spec.unit} | {spec.doc} |")
+        doc = spec.doc.replace("|", "\\|")  # a |x| inside a cell would end it
+        lines.append(f"| `{key}` | {spec.constraint()} | {spec.unit} | {doc} |")
     return [*lines, ""]
 
 
@@ -364,9 +340,11 @@ DOC_HEADER = """# Scenario keys
 Every key a scenario file (or `ftsmc run --set KEY=VALUE`) may set, with its type, physical
 bounds and unit. A value outside them is refused before anything runs, with one line naming the
 dotted key (`ftsmc: error: plant_options.pole_length_scale must satisfy 0.1 <= pole_length_scale
-<= 10, got 1e+300`, exit code 2). Relations between FTSMC gains (`0 < gamma2 < 1`,
-`chi_min < chi_max`, ...) are checked by `ftsmc.gains.FTSMCGains`; the hardware backend's
-options by the adapter (docs/hardware.md).
+<= 10, got 1e+300`, exit code 2). Each key of `controller`, `gains` and `plant_options` is
+checked by its owner's declaration, the same check (and message) as the library's; relations
+between keys (`gamma1 = gamma2/(2 - gamma2)`, `chi_min < chi_max`, ...) are checked where the
+owner is built (`ftsmc.gains.FTSMCGains`); the hardware backend's options by the adapter
+(docs/hardware.md).
 
 Values of `--set` are parsed as TOML (`3`, `0.5`, `"text"`, `[1, 2]`, `inf`, `{kind = "step"}`).
 JSON files a run writes (`summary.json`, `scenario.json`) are strict JSON: a number that is

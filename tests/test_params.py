@@ -4,6 +4,7 @@ same one-line message and exception type."""
 from __future__ import annotations
 
 import dataclasses
+import inspect
 import math
 import subprocess
 import sys
@@ -11,15 +12,23 @@ import sys
 import pytest
 
 import ftsmc.envs
+from ftsmc.cli.main import main
 from ftsmc.envs import plant_params
 from ftsmc.envs.analytic_options import ANALYTIC_OPTIONS
+from ftsmc.envs.emulator import FLAG_HELP, EmulatorOptions
 from ftsmc.envs.gym_env import IMPERFECTION_OPTIONS, CartPoleEnv
+from ftsmc.envs.hardware.calibration import Calibration, load_calibration
 from ftsmc.envs.rig_options import GROUPS, MujocoOptions
 from ftsmc.errors import ConfigError
-from ftsmc.experiment import hardware_backend
+from ftsmc.excitation import CONTROLLER_PARAMS as EXCITE_CONTROLLER
+from ftsmc.excitation import ExcitationController, ExcitationSignal
+from ftsmc.experiment import hardware_backend, schema
 from ftsmc.experiment.scenarios import apply_overrides, build, load_scenario
 from ftsmc.experiment.schema import PLANT_OPTIONS
+from ftsmc.experiment.sweep import load_spec
+from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.params import Param, param, params_of, validate
+from ftsmc.swingup import SupervisorGains
 
 DECLARED = {name: spec for group in GROUPS for name, spec in params_of(group).items()}
 
@@ -31,12 +40,12 @@ def _bad_value(spec: Param):
             return spec.high * 2 + 1.0
         return spec.low - 1.0
     if spec.kind == "integer":
-        return int(spec.high) + 1
+        return int(spec.high) + 1 if spec.high < math.inf else int(spec.low) - 1
     if spec.kind == "boolean":
         return "yes"
     if spec.kind == "choice":
         return "no-such-choice"
-    if spec.kind == "text":
+    if spec.kind in ("text", "path"):
         return 5
     return "no-such-disturbance"
 
@@ -189,3 +198,92 @@ def test_an_explicit_controller_limit_is_the_one_mismatch_a_user_can_ask_for():
     with pytest.raises(ConfigError, match=r"^controller.u_limit must satisfy a finite force "
                        r"limit \[N\] for 'supervisor' \(default: the plant's force_limit_n\)"):
         build(apply_overrides(load_scenario("swingup"), ["plant_options.force_limit_n=inf"]))
+
+
+# -- the controller's, the gains', the emulator's and the calibration's declarations -----------
+GAINS = params_of(FTSMCGains)
+
+
+@pytest.mark.parametrize("name", sorted(GAINS))
+def test_every_gain_is_refused_alike_by_the_library_the_cli_and_a_sweep(name):
+    bad = _bad_value(GAINS[name])
+    library = _error(lambda: FTSMCGains(**{name: bad}))
+    replaced = _error(lambda: paper_gains("pendulum").replace(**{name: bad}))
+    cli = _error(lambda: build(apply_overrides(load_scenario("pendulum"),
+                                               [f"gains.{name}={_toml(bad)}"])))
+    sweep = _error(lambda: load_spec({"scenario": "vdp", "name": "s", "parameters": {
+        f"gains.{name}": {"values": [bad]}}}))
+    assert library.parameter == f"gains.{name}"
+    assert str(replaced) == str(cli) == str(library) and str(library) in str(sweep)
+
+
+SUPERVISOR = params_of(SupervisorGains)
+
+
+@pytest.mark.parametrize("name", sorted(SUPERVISOR))
+def test_every_supervisor_gain_is_refused_alike_by_the_library_and_the_cli(name):
+    bad = _bad_value(SUPERVISOR[name])
+    library = _error(lambda: SupervisorGains(**{name: bad}))
+    cli = _error(lambda: build(apply_overrides(load_scenario("swingup"),
+                                               [f"controller.supervisor.{name}={_toml(bad)}"])))
+    assert library.parameter == f"supervisor.{name}" and str(cli) == f"controller.{library}"
+
+
+EXCITE = {**params_of(ExcitationSignal), **EXCITE_CONTROLLER}
+
+
+@pytest.mark.parametrize("name", sorted(EXCITE))
+def test_every_excitation_key_is_refused_alike_by_the_library_and_the_cli(name):
+    bad = _bad_value(EXCITE[name])
+    if name in EXCITE_CONTROLLER:
+        library = _error(lambda: ExcitationController(dt=1e-3, **{name: bad}))
+    else:
+        library = _error(lambda: ExcitationSignal(**{name: bad}))
+    cli = _error(lambda: build(apply_overrides(load_scenario("excite"),
+                                               [f"controller.{name}={_toml(bad)}"])))
+    assert library.parameter == f"controller.{name}" and str(cli) == str(library)
+
+
+def test_the_schema_keys_of_gains_supervisor_and_excite_are_their_owners_declarations():
+    assert {k: f.param for k, f in schema.GAINS.items() if k != "preset"} == GAINS
+    assert {k: f.param for k, f in schema.CONTROLLER["supervisor"].fields.items()} == SUPERVISOR
+    assert all(schema.CONTROLLER[k].param is spec for k, spec in EXCITE.items())
+    # The constructor's defaults are the declarations' (one place for each).
+    signature = inspect.signature(ExcitationController).parameters
+    assert all(signature[k].default == spec.default for k, spec in EXCITE_CONTROLLER.items())
+
+
+EMULATOR = params_of(EmulatorOptions)
+
+
+@pytest.mark.parametrize("name", sorted(EMULATOR))
+def test_every_emulator_option_is_refused_alike_by_the_library_and_its_flag(name, tmp_path,
+                                                                             capsys):
+    spec = EMULATOR[name]
+    bad = _bad_value(spec)
+    library = _error(lambda: EmulatorOptions(**{name: bad}))
+    assert library.parameter == f"emulator.{name}" and FLAG_HELP[name] == spec.doc
+    if spec.kind not in ("real", "integer"):
+        return  # argparse itself refuses a bad choice, a non-flag boolean or types a path
+    flag = "--" + name.replace("_", "-")
+    # Refused before the device starts: no link is made.
+    assert main(["rig-emulator", "--link", str(tmp_path / "rig"), f"{flag}={bad}"]) == 2
+    assert capsys.readouterr().err.strip() == f"ftsmc: error: {library}"
+    assert not (tmp_path / "rig").exists()
+
+
+CALIBRATION = params_of(Calibration)
+
+
+@pytest.mark.parametrize("name", sorted(CALIBRATION))
+def test_every_calibration_value_is_refused_alike_by_the_class_and_the_file(name):
+    spec = CALIBRATION[name]
+    bad = _bad_value(spec)
+    tables = EmulatorOptions().calibration_dict()
+    tables["cart_encoder"] = {"counts_per_m": 2048 / (2 * math.pi * 0.01)}  # a linear scale
+    section, key = spec.key.split(".")
+    tables[section][key] = bad
+    flat = {"pole_counts_per_rev": 4096, "cart_counts_per_m": 1e4, name: bad}
+    library = _error(lambda: Calibration(**flat))
+    from_file = _error(lambda: load_calibration(tables))
+    assert library.parameter == f"calibration.{spec.key}" and str(from_file) == str(library)

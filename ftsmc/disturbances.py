@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import ConfigError
-from .validation import integer, nonnegative, positive
+from .params import Options, Param, param
 
 __all__ = [
     "DISTURBANCES",
@@ -41,14 +41,25 @@ __all__ = [
 ]
 
 
-class Disturbance:
-    """Base class: ``__call__(t, x1, x2, u)`` [units of dx2/dt]."""
+class Disturbance(Options):
+    """Base class: ``__call__(t, x1, x2, u)`` [units of dx2/dt]. A disturbance's constructor
+    arguments are declared fields (:mod:`ftsmc.params`), checked at construction and the
+    scenario's disturbance-spec keys."""
+
+    PARAM_PREFIX = "disturbance."
 
     def __call__(self, t: float, x1: float, x2: float, u: float) -> float:
         raise NotImplementedError
 
     def __add__(self, other: Disturbance) -> Sum:
         return Sum((self, other))
+
+
+# Shared declarations (the field default is each class's own). Bounds are a bench's: a day, an
+# amplitude of 1e4 units of x2'.
+_AMPLITUDE = Param("amplitude (units of x2' for the analytic plants)", low=-1e4, high=1e4)
+_PERIOD = Param("period", "s", low=0.0, low_open=True, high=86_400.0)
+_TIME = Param("instant", "s", low=0.0, high=86_400.0)
 
 
 @dataclass(frozen=True)
@@ -85,11 +96,8 @@ class Triangle(Disturbance):
     ``-0.5 (t - 1)`` on ``[0, 2)`` and ``0.5 (t - 3)`` on ``[2, 4)``.
     """
 
-    amplitude: float = 0.5
-    period_s: float = 4.0
-
-    def __post_init__(self):
-        _check_positive("disturbance.period_s", self.period_s)
+    amplitude: float = _AMPLITUDE.field(0.5)
+    period_s: float = _PERIOD.field(4.0)
 
     def __call__(self, t, x1, x2, u):
         q = self.period_s / 4.0
@@ -106,11 +114,8 @@ class Square(Disturbance):
     Defaults ``amplitude = 0.5``, ``period_s = 2`` are the paper's.
     """
 
-    amplitude: float = 0.5
-    period_s: float = 2.0
-
-    def __post_init__(self):
-        _check_positive("disturbance.period_s", self.period_s)
+    amplitude: float = _AMPLITUDE.field(0.5)
+    period_s: float = _PERIOD.field(2.0)
 
     def __call__(self, t, x1, x2, u):
         return self.amplitude if (t % self.period_s) < 0.5 * self.period_s else -self.amplitude
@@ -120,8 +125,8 @@ class Square(Disturbance):
 class Step(Disturbance):
     """``amplitude`` for ``t >= time_s``, else 0."""
 
-    amplitude: float = 1.0
-    time_s: float = 1.0
+    amplitude: float = _AMPLITUDE.field(1.0)
+    time_s: float = _TIME.field(1.0)
 
     def __call__(self, t, x1, x2, u):
         return self.amplitude if t >= self.time_s else 0.0
@@ -134,12 +139,9 @@ class Impulse(Disturbance):
     Its integral is ``amplitude * width_s`` (the velocity kick, in units of x2).
     """
 
-    amplitude: float = 10.0
-    time_s: float = 1.0
-    width_s: float = 0.01
-
-    def __post_init__(self):
-        _check_positive("disturbance.width_s", self.width_s)
+    amplitude: float = _AMPLITUDE.field(10.0)
+    time_s: float = _TIME.field(1.0)
+    width_s: float = param(0.01, "pulse width", "s", low=0.0, low_open=True, high=3600.0)
 
     def __call__(self, t, x1, x2, u):
         return self.amplitude if self.time_s <= t < self.time_s + self.width_s else 0.0
@@ -154,17 +156,14 @@ class WhiteNoise(Disturbance):
     ``(seed, std, hold_s, t)``.
     """
 
-    std: float = 0.1
-    hold_s: float = 0.001
-    seed: int = 0
+    std: float = param(0.1, "standard deviation", low=0.0, high=1e4)
+    hold_s: float = param(0.001, "sample-and-hold period", "s", low=0.0, low_open=True,
+                          high=3600.0)
+    seed: int = param(0, "seed (default: the scenario's)", kind="integer", low=0,
+                      high=2**63 - 1)
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     _BLOCK = 4096
-
-    def __post_init__(self):
-        _check_positive("disturbance.hold_s", self.hold_s)
-        nonnegative("disturbance.std", self.std)
-        integer("disturbance.seed", self.seed, low=0)
 
     def _block(self, b: int) -> np.ndarray:
         block = self._cache.get(b)
@@ -192,10 +191,6 @@ class Sum(Disturbance):
 
     def __call__(self, t, x1, x2, u):
         return sum(d(t, x1, x2, u) for d in self.terms)
-
-
-def _check_positive(name: str, value: float) -> None:
-    positive(name, value)
 
 
 #: name -> class of every disturbance.

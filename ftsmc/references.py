@@ -12,13 +12,21 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError
-from .validation import choice, real
+from .params import Options, param
+from .validation import choice
 
-__all__ = ["Constant", "Reference", "Sinusoid", "make_reference"]
+__all__ = ["REFERENCES", "Constant", "Reference", "Sinusoid", "make_reference"]
+
+# Bounds in units of x1 (rad or m on a bench; a reference beyond 1000 is a typo).
+_X1 = {"low": -1e3, "high": 1e3}
 
 
-class Reference:
-    """Base: ``sample(t)`` returns ``(x1d, x2d, x2d')`` at time ``t`` [s]."""
+class Reference(Options):
+    """Base: ``sample(t)`` returns ``(x1d, x2d, x2d')`` at time ``t`` [s]. A reference's
+    constructor arguments are declared fields (:mod:`ftsmc.params`), checked at construction
+    and the scenario's ``reference`` keys."""
+
+    PARAM_PREFIX = "reference."
 
     def sample(self, t: float) -> tuple[float, float, float]:
         raise NotImplementedError
@@ -33,14 +41,10 @@ class Reference:
 class Sinusoid(Reference):
     """``x1d = offset + amplitude sin(omega t + phase)`` [x1 units, rad/s, rad]."""
 
-    amplitude: float = 1.0
-    omega_rad_s: float = 1.0
-    phase_rad: float = 0.0
-    offset: float = 0.0
-
-    def __post_init__(self):
-        for name in ("amplitude", "omega_rad_s", "phase_rad", "offset"):
-            object.__setattr__(self, name, real(f"reference.{name}", getattr(self, name)))
+    amplitude: float = param(1.0, "sinusoid amplitude (units of x1)", **_X1)
+    omega_rad_s: float = param(1.0, "sinusoid frequency", "rad/s", low=0.0, high=1e4)
+    phase_rad: float = param(0.0, "sinusoid phase", "rad", low=-1e3, high=1e3)
+    offset: float = param(0.0, "sinusoid offset (units of x1)", **_X1)
 
     def sample(self, t):
         a, w = self.amplitude, self.omega_rad_s
@@ -59,10 +63,7 @@ class Sinusoid(Reference):
 class Constant(Reference):
     """``x1d = value``, ``x2d = 0``: regulation (balance)."""
 
-    value: float = 0.0
-
-    def __post_init__(self):
-        object.__setattr__(self, "value", real("reference.value", self.value))
+    value: float = param(0.0, "constant value (units of x1)", **_X1)
 
     def sample(self, t):
         return self.value, 0.0, 0.0
@@ -72,9 +73,13 @@ class Constant(Reference):
         return np.full_like(t, self.value), np.zeros_like(t), np.zeros_like(t)
 
 
+#: name -> class of every reference (the scenario's ``reference.kind``).
+REFERENCES: dict[str, type[Reference]] = {"sinusoid": Sinusoid, "constant": Constant}
+
+
 def make_reference(kind: str, **options) -> Reference:
     """Build a reference by name: ``"sinusoid"`` or ``"constant"``."""
-    kinds = {"sinusoid": Sinusoid, "constant": Constant}
+    kinds = REFERENCES
     choice("reference.kind", kind, kinds)
     try:
         return kinds[kind](**options)

@@ -13,6 +13,7 @@ import pytest
 
 import ftsmc.envs
 from ftsmc.cli.main import main
+from ftsmc.disturbances import DISTURBANCES, make_disturbance
 from ftsmc.envs import plant_params
 from ftsmc.envs.analytic_options import ANALYTIC_OPTIONS
 from ftsmc.envs.emulator import FLAG_HELP, EmulatorOptions
@@ -28,6 +29,7 @@ from ftsmc.experiment.schema import PLANT_OPTIONS
 from ftsmc.experiment.sweep import load_spec
 from ftsmc.gains import FTSMCGains, paper_gains
 from ftsmc.params import Param, param, params_of, validate
+from ftsmc.references import REFERENCES, make_reference
 from ftsmc.swingup import SupervisorGains
 
 DECLARED = {name: spec for group in GROUPS for name, spec in params_of(group).items()}
@@ -287,3 +289,34 @@ def test_every_calibration_value_is_refused_alike_by_the_class_and_the_file(name
     library = _error(lambda: Calibration(**flat))
     from_file = _error(lambda: load_calibration(tables))
     assert library.parameter == f"calibration.{spec.key}" and str(from_file) == str(library)
+
+
+REFERENCE_KEYS = [(kind, name) for kind, cls in REFERENCES.items() for name in params_of(cls)]
+
+
+@pytest.mark.parametrize("kind, name", REFERENCE_KEYS, ids=[f"{k}.{n}" for k, n in REFERENCE_KEYS])
+def test_every_reference_key_is_refused_alike_by_the_library_and_the_cli(kind, name):
+    bad = _bad_value(params_of(REFERENCES[kind])[name])
+    library = _error(lambda: REFERENCES[kind](**{name: bad}))
+    by_name = _error(lambda: make_reference(kind, **{name: bad}))
+    cli = _error(lambda: build(apply_overrides(load_scenario("vdp"), [
+        f'reference={{kind = "{kind}", {name} = {_toml(bad)}}}'])))
+    assert library.parameter == f"reference.{name}" and str(by_name) == str(cli) == str(library)
+    assert schema.REFERENCE[name].param is params_of(REFERENCES[kind])[name]
+
+
+DISTURBANCE_KEYS = [(kind, name) for kind, cls in DISTURBANCES.items() for name in params_of(cls)]
+
+
+@pytest.mark.parametrize("kind, name", DISTURBANCE_KEYS,
+                         ids=[f"{k}.{n}" for k, n in DISTURBANCE_KEYS])
+def test_every_disturbance_key_is_refused_alike_by_the_library_and_the_cli(kind, name):
+    spec = params_of(DISTURBANCES[kind])[name]
+    bad = _bad_value(spec)
+    library = _error(lambda: DISTURBANCES[kind](**{name: bad}))
+    by_spec = _error(lambda: make_disturbance({"kind": kind, name: bad}))
+    cli = _error(lambda: build(apply_overrides(load_scenario("vdp"), [
+        f'plant_options.disturbance={{kind = "{kind}", {name} = {_toml(bad)}}}'])))
+    assert library.parameter == f"disturbance.{name}" and str(by_spec) == str(library)
+    assert str(cli) == f"plant_options.{library}"
+    assert schema.DISTURBANCE_OPTIONS[kind][name].param is spec

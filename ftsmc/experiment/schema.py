@@ -36,6 +36,7 @@ from ftsmc.gains import FTSMCGains
 from ftsmc.laws import LAWS, SDOT_SOURCES
 from ftsmc.models import CartPoleParameters
 from ftsmc.params import Param, params_of
+from ftsmc.references import REFERENCES
 from ftsmc.swingup import SupervisorGains
 
 __all__ = ["Field", "SCENARIO", "check_scenario", "markdown"]
@@ -170,19 +171,10 @@ def check_table(name: str, value: Any, fields: Mapping[str, Field]) -> dict:
 
 
 # -- disturbances ---------------------------------------------------------------------------
-_AMPLITUDE = _real("amplitude (units of x2' for the analytic plants)", "", -1e4, 1e4)
-_TIME = _real("instant", "s", 0.0, 86_400.0)
+# Each disturbance's keys are its class's declarations (ftsmc.disturbances).
 DISTURBANCE_OPTIONS: dict[str, dict[str, Field]] = {
-    "none": {}, "paper-vdp": {}, "paper-pendulum": {},
-    "triangle": {"amplitude": _AMPLITUDE, "period_s": _pos("period", "s", 86_400.0)},
-    "square": {"amplitude": _AMPLITUDE, "period_s": _pos("period", "s", 86_400.0)},
-    "step": {"amplitude": _AMPLITUDE, "time_s": _TIME},
-    "impulse": {"amplitude": _AMPLITUDE, "time_s": _TIME,
-                "width_s": _pos("pulse width", "s", 3600.0)},
-    "noise": {"std": _real("standard deviation", "", 0.0, 1e4),
-              "hold_s": _pos("sample-and-hold period", "s", 3600.0),
-              "seed": Field("integer", "seed (default: the scenario's)", low=0, high=2**63 - 1)},
-}
+    kind: {name: Field.of(spec) for name, spec in params_of(cls).items()}
+    for kind, cls in DISTURBANCES.items()}
 
 
 def check_disturbance(name: str, value: Any) -> Any:
@@ -255,12 +247,10 @@ CONTROLLER["q"] = Field("passed", "NTSM: odd integer exponent denominator; LQR: 
 #: The controller's nominal cart-pole: :class:`~ftsmc.models.CartPoleParameters`' own fields.
 NOMINAL: dict[str, Field] = _declared(CartPoleParameters)
 REFERENCE: dict[str, Field] = {
-    "kind": _choice("reference", ("sinusoid", "constant")),
-    "amplitude": _real("sinusoid amplitude (units of x1)", "", -1e3, 1e3),
-    "omega_rad_s": _real("sinusoid frequency", "rad/s", 0.0, 1e4),
-    "phase_rad": _real("sinusoid phase", "rad", -1e3, 1e3),
-    "offset": _real("sinusoid offset (units of x1)", "", -1e3, 1e3),
-    "value": _real("constant value (units of x1)", "", -1e3, 1e3),
+    "kind": _choice("reference", tuple(REFERENCES)),
+    # Each reference's keys are its class's declarations (ftsmc.references).
+    **{name: Field.of(spec) for cls in REFERENCES.values()
+       for name, spec in params_of(cls).items()},
 }
 
 #: Values of the scenario key ``task`` (judged by :func:`ftsmc.experiment.session.run_session`).

@@ -336,3 +336,73 @@ def test_the_hardware_package_reexports_the_protocol_list_instead_of_copying_it(
                  and getattr(n.targets[0], "id", "") == "__all__"]
     written = {e.value for e in listed.elts if isinstance(e, ast.Constant)}
     assert not written & set(protocol.__all__), sorted(written & set(protocol.__all__))
+
+
+# -- one validation: option classes check their values through their declarations -----------
+
+#: The option classes whose ``__post_init__`` still checks by hand, and why. Everything else
+#: validates with ftsmc.params.validate (Options), its coupled checks in ``check()``.
+HAND_CHECKED = {
+    "Param": "the declaration itself: a bad kind or policy is a programming error (ValueError)",
+    "MujocoOptions": "coupled across its groups: x0 inside the rig's soft rail limit",
+    "HardwareOptions": "coupled with the period and the calibration (the tick, the rated force, "
+                       "the end stops, arming needs a calibration with a device id)",
+    "FitOptions": "the identification fit's names and start values come from its parameter "
+                  "table (ftsmc.experiment.identification.parameters.BY_NAME)",
+}
+_HAND_CHECKS = frozenset({"ConfigError", "constraint_error", "real", "positive", "nonnegative",
+                          "integer", "boolean", "choice", "text", "vector"})
+
+
+def _hand_validation(source: str) -> list[tuple[ast.AST, str]]:
+    """Every ``raise`` and every call of a validation checker (or a ``_check...`` helper) inside
+    a class's ``__post_init__``, for the classes not in :data:`HAND_CHECKED`."""
+    out = []
+    for cls in ast.walk(ast.parse(source)):
+        if not isinstance(cls, ast.ClassDef) or cls.name in HAND_CHECKED:
+            continue
+        for method in cls.body:
+            if not (isinstance(method, ast.FunctionDef) and method.name == "__post_init__"):
+                continue
+            for node in ast.walk(method):
+                called = node.func if isinstance(node, ast.Call) else None
+                name = (called.id if isinstance(called, ast.Name) else
+                        called.attr if isinstance(called, ast.Attribute) else "")
+                if isinstance(node, ast.Raise) or name in _HAND_CHECKS or \
+                        name.startswith("_check"):
+                    out.append((node, f"{cls.name}.__post_init__ checks by hand"))
+    return out
+
+
+def test_no_option_class_validates_by_hand_outside_its_declarations():
+    assert [what for _, what in _hand_validation(
+        "class A:\n    def __post_init__(self):\n        raise ValueError\n"
+        "class B:\n    def __post_init__(self):\n        v.real('x', 1)\n"
+        "class C:\n    def __post_init__(self):\n        validate(self)\n        self._set(1)\n"
+        "class D:\n    def check(self):\n        raise ConfigError('a', 'b', 1)\n")] == \
+        ["A.__post_init__ checks by hand", "B.__post_init__ checks by hand"]
+    found = _offenders(_hand_validation, _modules())
+    assert not found, "declare the fields (ftsmc.params.param) and put coupled checks in " \
+        "check():\n" + "\n".join(found)
+
+
+def test_the_converted_option_classes_declare_every_field():
+    import dataclasses
+
+    from ftsmc.disturbances import DISTURBANCES
+    from ftsmc.envs.emulator import EmulatorOptions
+    from ftsmc.envs.hardware.calibration import Calibration
+    from ftsmc.excitation import ExcitationSignal
+    from ftsmc.gains import FTSMCGains
+    from ftsmc.params import Options, params_of
+    from ftsmc.references import REFERENCES
+    from ftsmc.swingup import SupervisorGains
+
+    # Objects, not values: a nominal model, a derived cache, the terms of a sum.
+    objects = {"Calibration.model", "WhiteNoise._cache", "Sum.terms"}
+    owners = (EmulatorOptions, SupervisorGains, FTSMCGains, ExcitationSignal, Calibration,
+              *REFERENCES.values(), *DISTURBANCES.values())
+    assert all(issubclass(owner, Options) for owner in owners)
+    undeclared = [f"{owner.__name__}.{f.name}" for owner in owners
+                  for f in dataclasses.fields(owner) if f.name not in params_of(owner)]
+    assert sorted(undeclared) == sorted(objects - {"Sum.terms"})  # Sum is no DISTURBANCES kind

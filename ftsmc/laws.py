@@ -60,11 +60,23 @@ from .controller import Controller, sgn
 from .errors import ConfigError
 from .gains import FTSMCGains
 from .models import NominalModel
+from .params import Param
 from .surface import IntegralSlidingSurface
 
-__all__ = ["LAWS", "FTSMCLaw", "Remark3", "Theorem2", "Theorem3", "Theorem4", "literal_eq34"]
+__all__ = ["LAW_PARAMS", "LAWS", "FTSMCLaw", "Remark3", "Theorem2", "Theorem3", "Theorem4",
+           "literal_eq34"]
 
 SDOT_SOURCES = ("model", "difference", "observer")
+#: The FTSMC laws' keywords beside the gains (the scenario's ``controller`` keys), declared
+#: once: the constructors' defaults and checks, and the schema's keys.
+LAW_PARAMS = {
+    "sdot_source": Param("where s' comes from (paper note 10)", kind="choice",
+                         options=SDOT_SOURCES, default="observer"),
+    "sdot_filter_s": Param("time constant of the s' filter (0: none)", "s", low=0.0, high=1.0,
+                           default=0.02),
+    "power_term": Param("Remark 3 power term", kind="choice", options=("tanh", "sgn"),
+                        default="tanh"),
+}
 
 
 class FTSMCLaw(Controller):
@@ -88,16 +100,15 @@ class FTSMCLaw(Controller):
     power_term = "sgn"
 
     def __init__(self, model: NominalModel, gains: FTSMCGains | None = None, *, dt: float,
-                 u_limit: float = math.inf, sdot_source: str = "observer",
-                 sdot_filter_s: float = 0.02):
+                 u_limit: float = math.inf,
+                 sdot_source: str = LAW_PARAMS["sdot_source"].default,
+                 sdot_filter_s: float = LAW_PARAMS["sdot_filter_s"].default):
         super().__init__(dt, u_limit)
         if not isinstance(model, NominalModel):
             raise ConfigError("controller.model", "an object with f_b(x1, x2, t), f and b", model)
-        if sdot_source not in SDOT_SOURCES:
-            raise ConfigError("controller.sdot_source", f"one of {SDOT_SOURCES}", sdot_source)
-        if not (math.isfinite(sdot_filter_s) and sdot_filter_s >= 0):
-            raise ConfigError("controller.sdot_filter_s", "0 <= sdot_filter_s < inf [s]",
-                              sdot_filter_s)
+        sdot_source = LAW_PARAMS["sdot_source"].check("controller.sdot_source", sdot_source)
+        sdot_filter_s = LAW_PARAMS["sdot_filter_s"].check("controller.sdot_filter_s",
+                                                          sdot_filter_s)
         self.model = model
         self.gains = gains if gains is not None else FTSMCGains()
         self.surface = IntegralSlidingSurface(self.gains)
@@ -264,11 +275,11 @@ class Remark3(Theorem4):
     name = "ftsmc-remark3"
     power_term = "tanh"
 
-    def __init__(self, model, gains=None, *, dt, u_limit=math.inf, sdot_source="observer",
-                 sdot_filter_s=0.02, power_term: str = "tanh"):
-        if power_term not in ("tanh", "sgn"):
-            raise ConfigError("controller.power_term", "one of ('tanh', 'sgn')", power_term)
-        self.power_term = power_term
+    def __init__(self, model, gains=None, *, dt, u_limit=math.inf,
+                 sdot_source=LAW_PARAMS["sdot_source"].default,
+                 sdot_filter_s=LAW_PARAMS["sdot_filter_s"].default,
+                 power_term: str = LAW_PARAMS["power_term"].default):
+        self.power_term = LAW_PARAMS["power_term"].check("controller.power_term", power_term)
         super().__init__(model, gains, dt=dt, u_limit=u_limit, sdot_source=sdot_source,
                          sdot_filter_s=sdot_filter_s)
 

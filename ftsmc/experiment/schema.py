@@ -33,7 +33,7 @@ from ftsmc.excitation import CONTROLLER_PARAMS as EXCITE_CONTROLLER
 from ftsmc.excitation import ExcitationSignal
 from ftsmc.factory import CONTROLLERS
 from ftsmc.gains import FTSMCGains
-from ftsmc.laws import LAWS, SDOT_SOURCES
+from ftsmc.laws import LAW_PARAMS, LAWS
 from ftsmc.models import CartPoleParameters
 from ftsmc.params import Param, params_of
 from ftsmc.references import REFERENCES
@@ -222,9 +222,8 @@ CONTROLLER: dict[str, Field] = {
     "u_limit": Field.of(U_LIMIT),  # the controllers' own declaration
     "inner": _choice("law inside the supervisor: an FTSMC law, or lqr (the LQR baseline)",
                      (*LAWS, "lqr")),
-    "sdot_source": _choice("where s' comes from (paper note 10)", SDOT_SOURCES),
-    "sdot_filter_s": _real("time constant of the s' filter (0: none)", "s", 0.0, 1.0),
-    "power_term": _choice("Remark 3 power term", ("tanh", "sgn")),
+    # The FTSMC laws' keywords, checked by their declarations (ftsmc.laws).
+    **{name: Field.of(spec) for name, spec in LAW_PARAMS.items()},
     "supervisor": Field("table", "SwingUpSupervisor gains", fields=_declared(SupervisorGains)),
     "lam": _pos("SMC surface slope", "1/s", 1e4),
     "k_s": _real("reaching gain", "", 0.0, 1e6),

@@ -21,12 +21,39 @@ import numpy as np
 from .controller import Controller, saturate, sgn
 from .errors import ConfigError
 from .models import NominalModel
-from .validation import choice, positive, vector
+from .params import Param
+from .validation import choice, vector
 
 __all__ = ["BoundaryLayerSMC", "LinearStateFeedback", "NonsingularTSM"]
 
 
-_positive = positive
+_POS = {"low": 0.0, "low_open": True}
+#: The baselines' keywords (the scenario's ``controller`` keys of ``smc``, ``ntsm``, ``lqr`` and
+#: ``pd``), declared once: the constructors' defaults and checks, and the schema's keys. ``q``
+#: is not here: it is NTSM's odd exponent and LQR's two state weights.
+BASELINE_PARAMS = {
+    "lam": Param("SMC surface slope", "1/s", high=1e4, default=2.0, **_POS),
+    "k_s": Param("reaching gain", low=0.0, high=1e6, default=0.5),
+    "K": Param("switching gain", high=1e6, default=1.0, **_POS),
+    "Phi": Param("boundary layer", high=1e3, default=0.05, **_POS),
+    "b_min": Param("smallest |b| used", high=1e3, default=1e-3, **_POS),
+    "beta": Param("NTSM surface gain", high=1e4, default=1.0, **_POS),
+    "p": Param("NTSM exponent numerator (odd)", kind="integer", low=1, high=99, default=5),
+    "r_weight": Param("LQR input weight", high=1e6, default=0.01, **_POS),
+    "kp": Param("PD proportional gain", low=-1e6, high=1e6),
+    "kd": Param("PD derivative gain", low=-1e6, high=1e6),
+}
+_NTSM_Q = Param("NTSM exponent denominator (odd)", kind="integer", low=1, high=99, default=3)
+
+
+def _checked(law: str, name: str, value: object) -> object:
+    """``value`` checked by the declaration of ``name`` (messages name ``law.name``)."""
+    spec = _NTSM_Q if (law, name) == ("ntsm", "q") else BASELINE_PARAMS[name]
+    return spec.check(f"{law}.{name}", value)
+
+
+def _default(name: str) -> object:
+    return BASELINE_PARAMS[name].default
 
 
 def _safe_b(b: float, b_min: float) -> float:
@@ -47,17 +74,16 @@ class BoundaryLayerSMC(Controller):
     internal_fields = ("e1", "e2", "s")
 
     def __init__(self, model: NominalModel, dt: float, u_limit: float = math.inf,
-                 lam: float = 2.0, k_s: float = 0.5, K: float = 1.0, Phi: float = 0.05,
-                 b_min: float = 1e-3):
+                 lam: float = _default("lam"), k_s: float = _default("k_s"),
+                 K: float = _default("K"), Phi: float = _default("Phi"),
+                 b_min: float = _default("b_min")):
         super().__init__(dt, u_limit)
         self.model = model
-        self.lam = _positive("smc.lam", lam)
-        self.k_s = float(k_s)
-        if not (math.isfinite(self.k_s) and self.k_s >= 0):
-            raise ConfigError("smc.k_s", "0 <= k_s < inf", k_s)
-        self.K = _positive("smc.K", K)
-        self.Phi = _positive("smc.Phi", Phi)
-        self.b_min = _positive("smc.b_min", b_min)
+        self.lam = _checked("smc", "lam", lam)
+        self.k_s = _checked("smc", "k_s", k_s)
+        self.K = _checked("smc", "K", K)
+        self.Phi = _checked("smc", "Phi", Phi)
+        self.b_min = _checked("smc", "b_min", b_min)
         self.reset()
 
     def reset(self):
@@ -89,22 +115,24 @@ class NonsingularTSM(Controller):
     internal_fields = ("e1", "e2", "s")
 
     def __init__(self, model: NominalModel, dt: float, u_limit: float = math.inf,
-                 beta: float = 1.0, p: int = 5, q: int = 3, K: float = 1.0,
-                 switching: str = "sgn", Phi: float = 0.05, b_min: float = 1e-3):
+                 beta: float = _default("beta"), p: int = _default("p"),
+                 q: int = _NTSM_Q.default, K: float = _default("K"), switching: str = "sgn",
+                 Phi: float = _default("Phi"), b_min: float = _default("b_min")):
         super().__init__(dt, u_limit)
         self.model = model
-        self.beta = _positive("ntsm.beta", beta)
-        for name, v in (("ntsm.p", p), ("ntsm.q", q)):
-            if isinstance(v, bool) or not isinstance(v, int) or v < 1 or v % 2 == 0:
-                raise ConfigError(name, "an odd positive integer", v)  # odd: p/q keeps signs
+        self.beta = _checked("ntsm", "beta", beta)
+        for name, v in (("p", p), ("q", q)):
+            _checked("ntsm", name, v)
+            if v % 2 == 0:  # odd: p/q keeps signs (no bound can say it)
+                raise ConfigError(f"ntsm.{name}", "an odd positive integer", v)
         if not 1.0 < p / q < 2.0:
             raise ConfigError("ntsm.p", f"1 < p/q < 2 (q = {q})", p)
         choice("ntsm.switching", switching, ("sgn", "sat"))
         self.p, self.q = p, q
-        self.K = _positive("ntsm.K", K)
-        self.Phi = _positive("ntsm.Phi", Phi)
+        self.K = _checked("ntsm", "K", K)
+        self.Phi = _checked("ntsm", "Phi", Phi)
         self.switching = switching
-        self.b_min = _positive("ntsm.b_min", b_min)
+        self.b_min = _checked("ntsm", "b_min", b_min)
         if switching == "sat":
             self.name = "ntsm-sat"
         self.reset()
@@ -153,13 +181,13 @@ class LinearStateFeedback(Controller):
 
     @classmethod
     def lqr(cls, model: NominalModel, q: tuple[float, float] = (100.0, 1.0),
-            r_weight: float = 0.01, *, dt: float, u_limit: float = math.inf):
+            r_weight: float = _default("r_weight"), *, dt: float, u_limit: float = math.inf):
         """LQR gains from the continuous Riccati equation with ``Q = diag(q)``, ``R = r``."""
         a1, a2, b0 = linearise(model)
         A = np.array([[0.0, 1.0], [a1, a2]])
         B = np.array([[0.0], [b0]])
         q = vector("lqr.q", q, 2, low=0.0, low_open=True)
-        R = np.array([[_positive("lqr.r_weight", r_weight)]])
+        R = np.array([[_checked("lqr", "r_weight", r_weight)]])
         import scipy.linalg  # here, not at the top: scipy costs ~1 s of every CLI start
 
         P = scipy.linalg.solve_continuous_are(A, B, np.diag(q), R)
@@ -170,6 +198,7 @@ class LinearStateFeedback(Controller):
     def pd(cls, model: NominalModel, kp: float, kd: float, dt: float,
            u_limit: float = math.inf):
         """PD gains ``K = [kp, kd]`` in units of ``u`` per unit of ``e1`` and ``e2``."""
+        kp, kd = _checked("pd", "kp", kp), _checked("pd", "kd", kd)
         return cls(model, (kp, kd), dt, u_limit, name="pd")
 
     def reset(self):

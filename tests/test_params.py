@@ -12,6 +12,7 @@ import sys
 import pytest
 
 import ftsmc.envs
+from ftsmc.baselines import BASELINE_PARAMS
 from ftsmc.cli.main import main
 from ftsmc.disturbances import DISTURBANCES, make_disturbance
 from ftsmc.envs import plant_params
@@ -28,6 +29,7 @@ from ftsmc.experiment.scenarios import apply_overrides, build, load_scenario
 from ftsmc.experiment.schema import PLANT_OPTIONS
 from ftsmc.experiment.sweep import load_spec
 from ftsmc.gains import FTSMCGains, paper_gains
+from ftsmc.laws import LAW_PARAMS
 from ftsmc.params import Param, param, params_of, validate
 from ftsmc.references import REFERENCES, make_reference
 from ftsmc.swingup import SupervisorGains
@@ -320,3 +322,29 @@ def test_every_disturbance_key_is_refused_alike_by_the_library_and_the_cli(kind,
     assert library.parameter == f"disturbance.{name}" and str(by_spec) == str(library)
     assert str(cli) == f"plant_options.{library}"
     assert schema.DISTURBANCE_OPTIONS[kind][name].param is spec
+
+
+# The laws and baselines take their keywords from one declaration each (ftsmc.laws,
+# ftsmc.baselines): the library names the law ("smc.lam"), the scenario the key
+# ("controller.lam"); the constraint and the value are the same sentence.
+CONTROLLER_KEYS = [("remark3", name) for name in LAW_PARAMS] + \
+    [("smc", n) for n in ("lam", "k_s", "K", "Phi", "b_min")] + \
+    [("ntsm", n) for n in ("beta", "p")] + [("lqr", "r_weight"), ("pd", "kp"), ("pd", "kd")]
+
+
+@pytest.mark.parametrize("law, name", CONTROLLER_KEYS, ids=[f"{k}.{n}" for k, n in CONTROLLER_KEYS])
+def test_every_law_keyword_is_refused_alike_by_the_library_and_the_cli(law, name):
+    from ftsmc.factory import make_controller
+    from ftsmc.models import VanDerPolModel
+
+    spec = LAW_PARAMS.get(name) if law == "remark3" else BASELINE_PARAMS[name]
+    bad = _bad_value(spec)
+    others = {"pd": {"kp": 1.0, "kd": 1.0}}.get(law, {})
+    library = _error(lambda: make_controller(law, VanDerPolModel(), ftsmc.envs.make("vdp"),
+                                             **{**others, name: bad}))
+    cli = _error(lambda: build(apply_overrides(load_scenario("vdp"), [
+        f'controller.law="{law}"', *(f"controller.{k}={v}" for k, v in others.items()),
+        f"controller.{name}={_toml(bad)}"])))
+    assert cli.parameter == f"controller.{name}" and schema.CONTROLLER[name].param is spec
+    assert library.parameter.endswith(f".{name}")
+    assert str(cli).split(" ", 1)[1] == str(library).split(" ", 1)[1]

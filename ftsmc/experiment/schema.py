@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from ftsmc import validation as v
+from ftsmc.baselines import BASELINE_PARAMS
 from ftsmc.controller import U_LIMIT
 from ftsmc.disturbances import DISTURBANCES
 from ftsmc.envs import PLANTS
@@ -225,17 +226,12 @@ CONTROLLER: dict[str, Field] = {
     # The FTSMC laws' keywords, checked by their declarations (ftsmc.laws).
     **{name: Field.of(spec) for name, spec in LAW_PARAMS.items()},
     "supervisor": Field("table", "SwingUpSupervisor gains", fields=_declared(SupervisorGains)),
-    "lam": _pos("SMC surface slope", "1/s", 1e4),
-    "k_s": _real("reaching gain", "", 0.0, 1e6),
-    "K": _real("switching gain", "", 0.0, 1e6),
-    "Phi": _pos("boundary layer", "", 1e3),
-    "b_min": _pos("smallest |b| used", "", 1e3),
-    "beta": _pos("NTSM surface gain", "", 1e4),
-    "p": Field("integer", "NTSM exponent numerator (odd)", low=1, high=99),
-    "q": Field("integer", "NTSM exponent denominator (odd)", low=1, high=99),
-    "r_weight": _pos("LQR input weight", "", 1e6),
-    "kp": _real("PD proportional gain", "", -1e6, 1e6),
-    "kd": _real("PD derivative gain", "", -1e6, 1e6),
+    # The baselines' keywords, checked by their declarations (ftsmc.baselines); q is NTSM's
+    # exponent and LQR's weights (below).
+    **{name: Field.of(spec) for name, spec in BASELINE_PARAMS.items()
+       if name in ("lam", "k_s", "K", "Phi", "b_min", "beta", "p")},
+    "q": Field("passed", ""),
+    **{name: Field.of(BASELINE_PARAMS[name]) for name in ("r_weight", "kp", "kd")},
     # law = "excite" (ftsmc.excitation): the signal's segments and the centring loop, each
     # checked by its declaration there.
     **_declared(ExcitationSignal),

@@ -289,7 +289,9 @@ class BatchMujocoCartPendulum:
         ids, envs = [int(i) for i in ids], list(envs)
         if not ids:
             return
-        _check_compatible([self.envs[0], *envs])
+        # A rig restarted as the env it already is was checked when it joined the batch.
+        _check_compatible([self.envs[0], *(e for i, e in zip(ids, envs, strict=True)
+                                           if self.envs[i] is not e)])
         if not self.sensors.plain or self._any_disturbed:
             raise ConfigError("batch.reset_rigs", "a batch of plain-sensor rigs without "
                               "disturbances", "sensor imperfections or disturbances")

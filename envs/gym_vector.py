@@ -43,7 +43,6 @@ from .gym_env import (
     FORCE_WEIGHT,
     X_WEIGHT,
     observation_space,
-    observe,
     plant_options,
     resolve_options,
 )
@@ -134,6 +133,8 @@ class CartPoleVectorEnv(VectorEnv):
         self.batch: BatchMujocoCartPendulum | None = None
         self._autoreset = np.zeros(num_envs, dtype=bool)
         self._needs_reset = True
+        self._limit_of: np.ndarray | None = None  # the guard limits _limit was computed from
+        self._limit = np.ones(num_envs)
 
     def _check_restartable(self, o: dict[str, Any]) -> None:
         plant = MujocoCartPendulum(**self._base)
@@ -181,15 +182,19 @@ class CartPoleVectorEnv(VectorEnv):
         batch = self.batch
         restart = self._autoreset
         stepping = batch.active.copy()
+        everyone = bool(stepping.all())
         rows = batch.step_array(force)
-        self._raise_failures(stepping)
-        ended = batch.last & stepping
-        truncated = ended & np.array([r == "duration reached" for r in batch.stop_reason])
-        terminated = ended & ~truncated
-        limit = np.where(np.isfinite(batch.soft_rail_limit_m), batch.soft_rail_limit_m, 1.0)
-        reward = np.where(stepping, reward_array(rows[0], rows[2], batch.applied_force_n, limit,
-                                                 self._force_limit), 0.0)
-        force_n = np.where(stepping, batch.applied_force_n, 0.0)
+        if batch.changed:  # only a rig that left the batch can have failed
+            self._raise_failures(stepping)
+        terminated, truncated = self._ended(stepping)
+        reward = reward_array(rows[0], rows[2], batch.applied_force_n, self._reward_limit(),
+                              self._force_limit)
+        force_n = batch.applied_force_n
+        if not everyone:  # the sub-envs that reset this step earn nothing and push nothing
+            reward = np.where(stepping, reward, 0.0)
+            force_n = np.where(stepping, force_n, 0.0)
+        else:
+            force_n = force_n.copy()  # the batch's array is rewritten by the next step
         if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP:
             return self._same_step(rows, reward, terminated, truncated, force_n)
         if restart.any():
@@ -220,6 +225,30 @@ class CartPoleVectorEnv(VectorEnv):
 
     # -- internals -----------------------------------------------------------------------
 
+    def _ended(self, stepping: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(terminated, truncated)`` of this step: the rigs whose run ended, by the duration
+        (truncated) or by anything else (terminated); the stop reasons are read only when a
+        run ended (a per-rig loop over 256 strings was a tenth of the step's Python time)."""
+        batch = self.batch
+        if not batch.last_any:
+            none = np.zeros(self.num_envs, dtype=bool)
+            return none, none.copy()
+        ended = batch.last & stepping
+        reasons = batch.stop_reason
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        for i in np.flatnonzero(ended):
+            truncated[i] = reasons[i] == "duration reached"
+        return ended & ~truncated, truncated
+
+    def _reward_limit(self) -> np.ndarray:
+        """The rail half-length each rig's reward divides by (1 m on an unlimited rail), kept
+        until the batch's guards change (an autoreset with new rigs)."""
+        limits = self.batch.soft_rail_limit_m
+        if self._limit_of is not limits:
+            self._limit_of = limits
+            self._limit = np.where(np.isfinite(limits), limits, 1.0)
+        return self._limit
+
     def _plants(self, ids) -> list[MujocoCartPendulum]:
         """The plants of sub-envs ``ids`` for a new episode: the same plain ones, or each built
         from a fresh draw of its own generator (as ``CartPoleEnv.reset`` draws)."""
@@ -246,7 +275,8 @@ class CartPoleVectorEnv(VectorEnv):
 
     def _raise_failures(self, stepping: np.ndarray) -> None:
         """A rig that failed (a refused command, a MuJoCo warning) raises as the single env."""
-        failed = [i for i in np.flatnonzero(stepping) if self.batch.error[i] is not None]
+        left = np.flatnonzero(stepping & ~self.batch.active)
+        failed = [i for i in left if self.batch.error[i] is not None]
         if failed:
             self._needs_reset = True
             message = f"sub-env {failed[0]}: {self.batch.error[failed[0]]}"
@@ -255,7 +285,17 @@ class CartPoleVectorEnv(VectorEnv):
             raise MujocoWarningError(message)
 
     def _observe(self, rows: np.ndarray) -> np.ndarray:
-        return observe(self.observation_mode, rows[0], rows[1], rows[2], rows[3])
+        """The ``(N, size)`` observations of the ``(4, N)`` rows: :func:`ftsmc.envs.gym_env.
+        observe`'s numbers, written into one array (no stack of column copies)."""
+        if self.observation_mode == "sincos":
+            out = np.empty((self.num_envs, 5))
+            out[:, 0], out[:, 1] = np.cos(rows[0]), np.sin(rows[0])
+            out[:, 2:] = rows[1:].T
+            return out
+        out = rows.T.copy()
+        if self.observation_mode == "wrapped":
+            out[:, 0] = np.remainder(rows[0] + math.pi, 2 * math.pi) - math.pi
+        return out
 
     def _info(self, rows: np.ndarray, force_n: np.ndarray) -> dict[str, np.ndarray]:
         every = np.ones(self.num_envs, dtype=bool)

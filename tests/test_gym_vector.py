@@ -85,6 +85,29 @@ def test_next_step_autoreset_equals_sync_vector_env_bit_for_bit(options):
     assert ended["terminated"] > 20 and restarted > 20, ended
 
 
+@pytest.mark.parametrize("observation", ["raw", "wrapped", "sincos"])
+def test_every_observation_layout_at_1khz_equals_sync_vector_env(observation):
+    """The vector env writes the observations itself (no per-step stack of columns) and reads
+    the stop reasons only when a run ended: the same arrays as ``CartPoleEnv``'s, at the 1 kHz
+    rate the throughput benchmark steps, through safety stops and their autoresets."""
+    native, sync = _pair(3, control_hz=1000.0, observation=observation, duration_s=0.3)
+    a, b = native.reset(seed=3), sync.reset(seed=3)
+    assert np.array_equal(a[0], b[0]) and a[0].shape == (3, 5 if observation == "sincos" else 4)
+    rng = np.random.default_rng(4)
+    ended = 0
+    for _ in range(900):
+        action = rng.uniform(-1.0, 1.0, size=(3, 1))
+        x, y = native.step(action), sync.step(action)
+        assert np.array_equal(x[0], y[0])
+        assert np.allclose(x[1], y[1], rtol=0.0, atol=1e-15)
+        assert np.array_equal(x[2], y[2]) and np.array_equal(x[3], y[3])
+        for name in ("theta_rad", "time_s", "force_n"):
+            assert np.array_equal(x[4][name], y[4][name]), name
+        ended += int((x[2] | x[3]).sum())
+    # 0.3 s episodes: every rig ends (and restarts) at least twice in 900 steps.
+    assert ended >= 6, ended
+
+
 def test_same_step_autoreset_equals_sync_vector_env_with_the_final_observations():
     native, sync = _pair(3, AutoresetMode.SAME_STEP, randomize=DYNAMICS)
     assert np.array_equal(native.reset(seed=2)[0], sync.reset(seed=2)[0])

@@ -177,3 +177,14 @@ def test_bad_vector_options_name_the_option(options, name):
     with pytest.raises(ConfigError) as info:
         CartPoleVectorEnv(**{"num_envs": 2, **gym_env.RL_DEFAULTS, **options})
     assert info.value.parameter == name
+
+
+def test_throughput_bench_reports_mujocos_share_and_the_bound_it_sets():
+    """The benchmark's "bound" is the ratio with the native env's time outside MuJoCo at zero:
+    never below the measured ratio, and the share is a fraction of a wall time."""
+    from ftsmc.bench.gym_vector import gym_vector_throughput
+
+    (row,) = gym_vector_throughput([4], [1000.0], rounds=1, min_s=0.05, nthread=1)
+    assert 0.0 < row["physics_share"] <= 1.0
+    assert row["ratio"] == row["native_steps_per_s"] / row["sync_steps_per_s"]
+    assert row["physics_bound_ratio"] >= row["ratio"]

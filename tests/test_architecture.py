@@ -347,8 +347,6 @@ HAND_CHECKED = {
     "MujocoOptions": "coupled across its groups: x0 inside the rig's soft rail limit",
     "HardwareOptions": "coupled with the period and the calibration (the tick, the rated force, "
                        "the end stops, arming needs a calibration with a device id)",
-    "FitOptions": "the identification fit's names and start values come from its parameter "
-                  "table (ftsmc.experiment.identification.parameters.BY_NAME)",
 }
 _HAND_CHECKS = frozenset({"ConfigError", "constraint_error", "real", "positive", "nonnegative",
                           "integer", "boolean", "choice", "text", "vector"})

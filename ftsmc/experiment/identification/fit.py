@@ -31,6 +31,7 @@ from mujoco import sysid
 from scipy.signal import savgol_filter
 
 from ftsmc.errors import ConfigError
+from ftsmc.params import Options, param
 
 from .logdata import RunLog
 from .parameters import BY_NAME, PARAMETERS, actuator_force, apply_physical
@@ -47,7 +48,7 @@ _PHYSICAL = ("cart_mass_kg", "pole_mass_kg", "pole_length_m", "cart_damping_ns_m
 
 
 @dataclass(frozen=True)
-class FitOptions:
+class FitOptions(Options):
     """How to fit.
 
     fit : names of the parameters to fit (the others stay at ``start``);
@@ -61,16 +62,24 @@ class FitOptions:
 
     fit: tuple[str, ...] = DEFAULT_FIT
     start: dict = field(default_factory=dict)
-    known_cart_mass_kg: float | None = None
-    chunk_s: float = 1.0
-    skip_s: float = 0.05
-    max_iters: int = 40
-    time_limit_s: float = 90.0
-    max_delay_s: float = 0.02
-    ftol: float = 0.02
-    progress: bool = True
+    known_cart_mass_kg: float | None = param(
+        None, "weighed cart mass (fixes it, frees the motor gain)", "kg", low=0.2, high=10.0,
+        optional=True, key="--cart-mass-kg")
+    chunk_s: float = param(1.0, "replay length", "s", low=0.0, low_open=True, high=3600.0)
+    skip_s: float = param(0.05, "time skipped at the start of each log", "s", low=0.0,
+                          high=3600.0)
+    max_iters: int = param(40, "iteration cap", kind="integer", low=1, high=100_000)
+    time_limit_s: float = param(90.0, "wall-clock cap of the optimisation", "s", low=0.0,
+                                low_open=True, high=86_400.0)
+    max_delay_s: float = param(0.02, "largest delay tried", "s", low=0.0, low_open=True,
+                               high=1.0)
+    ftol: float = param(0.02, "converged when the objective fell by less than this fraction "
+                        "over the last two iterations", low=0.0, high=1.0, high_open=True)
+    progress: bool = param(True, "show a progress bar", kind="boolean")
 
-    def __post_init__(self):
+    def check(self) -> None:
+        """The names and start values come from the parameter table (:data:`.parameters.
+        BY_NAME`), not from declarations of this class: checked here, after the fields'."""
         unknown = sorted(set(self.fit) - set(BY_NAME))
         if unknown:
             raise ConfigError("--fit", f"names among {', '.join(BY_NAME)}", unknown[0])
@@ -82,17 +91,6 @@ class FitOptions:
             if not (isinstance(value, (int, float)) and p.low <= value <= p.high):
                 raise ConfigError(f"start.{name}", f"{p.low} <= {name} <= {p.high} [{p.unit}]",
                                   value)
-        if not (isinstance(self.ftol, (int, float)) and 0 <= self.ftol < 1):
-            raise ConfigError("ftol", "0 <= ftol < 1", self.ftol)
-        for name in ("chunk_s", "time_limit_s", "max_delay_s"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigError(name, f"0 < {name} < inf [s]", v)
-        if not (isinstance(self.max_iters, int) and self.max_iters >= 1):
-            raise ConfigError("max_iters", "an integer >= 1", self.max_iters)
-        m = self.known_cart_mass_kg
-        if m is not None and not (isinstance(m, (int, float)) and 0.2 <= m <= 10.0):
-            raise ConfigError("--cart-mass-kg", "0.2 <= cart mass <= 10 [kg]", m)
 
     def free(self) -> tuple[str, ...]:
         """The parameters actually fitted, in vector order."""

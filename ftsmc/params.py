@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
@@ -111,8 +110,8 @@ class Param:
         if kind == "text":
             return v.text(name, value)
         if kind == "path":  # a file to write; "" (like None) writes none
-            if isinstance(value, os.PathLike):
-                value = os.fspath(value)
+            if hasattr(value, "__fspath__"):  # a pathlib.Path (no os import in the core)
+                value = value.__fspath__()
             if not isinstance(value, str):
                 raise ConfigError(name, "a file path", value)
             return value

@@ -25,7 +25,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import select
 import struct
 import time
@@ -34,6 +33,7 @@ from typing import Any
 
 from ..hardware.protocol import DeviceState, FaultFlag, Switch
 from ..sensors import DelayLine, EncoderQuantizer
+from .injections import glitch_jump
 from .options import EmulatorOptions
 from .physics import EmulatorPhysics
 from .record import RecordWriter
@@ -70,7 +70,6 @@ class PhysicsBridge:
         self._cart0 = self._cart.counts(options.x0_m)
         self._sensor_delay = DelayLine(options.sensor_delay_ticks)
         self._sensor_delay.reset((options.theta0_rad, options.x0_m))
-        self._rng = random.Random(options.seed)
         self._stuck: tuple[int, int] | None = None
         self._first_arm_us: int | None = None
         self.state = DeviceState.UNCONFIGURED
@@ -179,8 +178,8 @@ class PhysicsBridge:
                 pole = self._stuck[0]
             else:
                 cart = self._stuck[1]
-        if o.encoder_glitch_rate and self._rng.random() < o.encoder_glitch_rate:
-            jump = o.encoder_glitch_counts * self._rng.choice((-1, 1))
+        jump = glitch_jump(o, t_us, self._first_arm_us, self.period_us)
+        if jump:
             pole += jump
             self.counters["inj_glitch"] += 1
             self._event("inject", kind="glitch", counts=jump, tick_us=t_us)

@@ -81,6 +81,7 @@ from ..hardware.protocol import (
     encode_frame,
 )
 from ..sensors import DelayLine, EncoderQuantizer
+from .injections import glitch_jump
 from .link import DeviceLink
 from .options import EmulatorOptions
 from .physics import EmulatorPhysics
@@ -140,6 +141,7 @@ class RigEmulator(DeviceStops, DeviceLink):
         self._cart0 = self._cart.counts(options.x0_m)
         self._sensor_delay = DelayLine(options.sensor_delay_ticks)
         self._sensor_delay.reset((options.theta0_rad, options.x0_m))
+        # The link's injections (dropped, damaged, late reports; DeviceLink) draw from here.
         self._rng = random.Random(options.seed)
         self._seq = SequenceCounter()
 
@@ -583,8 +585,8 @@ class RigEmulator(DeviceStops, DeviceLink):
                 pole = self._stuck[0]
             else:
                 cart = self._stuck[1]
-        if o.encoder_glitch_rate and self._rng.random() < o.encoder_glitch_rate:
-            jump = o.encoder_glitch_counts * self._rng.choice((-1, 1))
+        jump = glitch_jump(o, tick_us, self._first_arm_us, self.period_us)
+        if jump:
             pole += jump
             self.counters["inj_glitch"] += 1
             self._event("inject", kind="glitch", counts=jump, tick_us=tick_us)

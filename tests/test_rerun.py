@@ -183,11 +183,17 @@ def test_view_save_converts_a_log_headless_with_the_blueprint(mcap_log, tmp_path
     assert out == tmp_path / "view.rrd"
     rows = entity_rows(out)
     assert rows["/controller/position"]["Scalars:scalars"] == N  # the whole log imported
-    assert rows["/tf"]["Transform3D:quaternion"] == 2 * N
+    for arr in ("position", "velocity", "effort"):
+        assert rows[f"/joint_states/{arr}"]["Scalars:scalars"] == N
+    # The scene is posed at the display rate, as a live run poses it.
+    assert rows["/tf"]["Transform3D:quaternion"] == 2 * int(DURATION_S * 50)
     assert rows["/phase/e1_e2"]["Points2D:positions"] == int(DURATION_S * 50)
     assert rows["/force"]["Arrows3D:vectors"] == int(DURATION_S * 50)
+    assert rows["/events"]["TextLog:text"] == len(EVENTS)
+    assert rows["/metrics"]["TextDocument:text"] == 1
     entities = stats_entities(out)
     assert "/time_panel" in entities and URDF_VISUALS <= entities
+    assert "/robot_description" in entities
 
 
 def test_figures_cover_every_field():

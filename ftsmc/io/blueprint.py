@@ -4,8 +4,10 @@ One blueprint serves a live run (:class:`ftsmc.io.rerun_live.RerunSink`), its ``
 and a recorded MCAP log opened with :func:`ftsmc.io.rerun_view.view`, because all three have
 the same entities: the MCAP topics as Rerun's importer names them (``/joint_states/position``,
 ``/controller/position``, ``/tf``, ``/cart_pendulum/...``, ``/events``, ``/metrics``) plus the
-few derived ones both viewers add (``/force``, ``/phase/e1_e2``, ``/phase/s_sdot``), all on
-the timeline ``message_log_time`` (simulation time; its epoch is ``t = 0``).
+few derived ones both viewers add (``/force``, ``/phase/e1_e2``, ``/phase/s_sdot``,
+``/display/theta_wrapped``), all on the timeline ``sim_time`` (simulation time, a duration
+from ``t = 0``; :mod:`ftsmc.io.rerun_entities`). Plain ``rerun RUN.mcap`` (Rerun's importer,
+no blueprint) has the same entities on ``message_log_time`` instead.
 
 Every controller signal is a series of ``/controller/position`` (see :mod:`ftsmc.io.topics`);
 each figure below is a time-series view of that entity that shows only its own series
@@ -29,13 +31,14 @@ from .topics import (
     PHASE_S_ENTITY,
     ROBOT_NAME,
     TF_TOPIC,
+    THETA_WRAPPED_ENTITY,
     is_cart_pole,
 )
 
 __all__ = ["FIGURES", "Figure", "TIMELINE", "build_blueprint", "figure_series"]
 
-#: The timeline every entity is logged on (MCAP ``log_time``, simulation time in ns).
-TIMELINE = "message_log_time"
+#: The timeline every entity is logged on: simulation time, a duration from t = 0.
+TIMELINE = "sim_time"
 
 #: Series colours, in the order a figure lists its signals.
 PALETTE: tuple[tuple[str, tuple[int, int, int]], ...] = (
@@ -165,6 +168,10 @@ def build_blueprint(
         left.insert(0, scene)
         shares.insert(0, 3.0)
     views = [_series_view(fig, shown, names) for fig, shown in figure_series(fields)]
+    if "theta" in names:
+        views.insert(1, rrb.TimeSeriesView(
+            origin=THETA_WRAPPED_ENTITY, name="theta wrapped to (-pi, pi] [rad] (display only)",
+            plot_legend=rrb.PlotLegend(visible=False)))
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Vertical(*left, row_shares=shares),

@@ -22,7 +22,7 @@ from mcap.records import Chunk
 
 from .mcap_scan import decompress_chunk
 
-__all__ = ["topic_messages"]
+__all__ = ["topic_messages", "topics_messages"]
 
 # Record: opcode u8, length u64; Message body: channel id u16, sequence u32, log_time u64,
 # publish_time u64, then the payload (MCAP specification, "Message").
@@ -37,22 +37,36 @@ def topic_messages(path: str | os.PathLike, topic: str) -> tuple[np.ndarray, lis
     None when the log has no summary with chunk indexes (a file cut short, another writer's
     unchunked file): the caller then reads it with the ``mcap`` reader.
     """
+    found = topics_messages(path, [topic])
+    return None if found is None else found[topic]
+
+
+def topics_messages(path: str | os.PathLike, topics) -> dict | None:
+    """:func:`topic_messages` of several topics in one pass over the chunks:
+    ``{topic: (log_times, payloads)}``, or None (no chunk index)."""
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
         if summary is None or not summary.chunk_indexes:
             return None
-        ids = {cid for cid, c in summary.channels.items() if c.topic == topic}
-        times: list[int] = []
-        payloads: list[bytes] = []
+        by_id = {cid: c.topic for cid, c in summary.channels.items() if c.topic in topics}
+        found: dict[int, tuple[list[int], list[bytes]]] = {cid: ([], []) for cid in by_id}
         for index in sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset):
             offsets = index.message_index_offsets  # empty: a writer without message indexes
-            if offsets and ids.isdisjoint(offsets):
+            if offsets and found.keys().isdisjoint(offsets):
                 continue
             f.seek(index.chunk_start_offset + _RECORD.size)
             body = f.read(index.chunk_length - _RECORD.size)
             chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
             records = decompress_chunk(chunk.compression, chunk.data, chunk.uncompressed_size)
-            _collect(records, ids, times, payloads)
+            _collect(records, found)
+    merged: dict[str, tuple[list[int], list[bytes]]] = {t: ([], []) for t in topics}
+    for cid, (times, payloads) in found.items():
+        merged[by_id[cid]][0].extend(times)
+        merged[by_id[cid]][1].extend(payloads)
+    return {topic: _in_time_order(*merged[topic]) for topic in topics}
+
+
+def _in_time_order(times: list[int], payloads: list[bytes]) -> tuple[np.ndarray, list[bytes]]:
     log_times = np.asarray(times, dtype=np.int64)
     if log_times.size > 1 and np.any(np.diff(log_times) < 0):
         order = np.argsort(log_times, kind="stable")
@@ -60,8 +74,9 @@ def topic_messages(path: str | os.PathLike, topic: str) -> tuple[np.ndarray, lis
     return log_times, payloads
 
 
-def _collect(records: bytes, ids: set[int], times: list[int], payloads: list[bytes]) -> None:
-    """Append the log time and payload of each Message record on ``ids`` in ``records``."""
+def _collect(records: bytes, found: dict[int, tuple[list[int], list[bytes]]]) -> None:
+    """Append the log time and payload of each Message record on a channel of ``found`` in
+    ``records`` to that channel's lists."""
     view = memoryview(records)
     pos, end = 0, len(records)
     head = _RECORD.size
@@ -70,7 +85,8 @@ def _collect(records: bytes, ids: set[int], times: list[int], payloads: list[byt
         body = pos + head
         if opcode == Opcode.MESSAGE and length >= _MESSAGE.size:
             channel, _seq, log_time, _pub = _MESSAGE.unpack_from(records, body)
-            if channel in ids:
-                times.append(log_time)
-                payloads.append(bytes(view[body + _MESSAGE.size: body + length]))
+            lists = found.get(channel)
+            if lists is not None:
+                lists[0].append(log_time)
+                lists[1].append(bytes(view[body + _MESSAGE.size: body + length]))
         pos = body + length

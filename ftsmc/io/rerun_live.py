@@ -1,9 +1,11 @@
 """Live view of a run in Rerun: :class:`RerunSink`.
 
 The sink logs what Rerun's own MCAP importer makes of an :class:`~ftsmc.io.mcap_log.McapSink`
-log, under the same entity paths and on the same timeline (``message_log_time``, simulation
-time), so the project blueprint (:mod:`ftsmc.io.blueprint`) lays out a live run, its ``.rrd``
-file and a recorded MCAP log alike:
+log, under the same entity paths, so the project blueprint (:mod:`ftsmc.io.blueprint`) lays
+out a live run, its ``.rrd`` file and a recorded MCAP log alike. The entities are written by
+:class:`~ftsmc.io.rerun_entities.EntityWriter`, which ``ftsmc view`` uses too, on the
+timelines ``sim_time`` (a duration from t = 0) and ``wall_time`` (the wall-clock instant each
+row reached the sink):
 
 - ``/controller/position``: every field but ``t`` as one multi-series scalar entity, named;
 - ``/joint_states/{position,velocity,effort}``: slider and hinge (cart-pole runs);
@@ -11,6 +13,7 @@ file and a recorded MCAP log alike:
   world -> cart -> pole; ``/robot_description``: its text;
 - ``/force``: the applied force as an arrow on the cart;
 - ``/phase/e1_e2``, ``/phase/s_sdot``: phase portraits (points, accumulated by the blueprint);
+- ``/display/theta_wrapped``: ``theta`` wrapped to (-pi, pi] for display (raw on ``/controller``);
 - ``/events`` (text log) and ``/metrics`` (text document).
 
 Scalars are sent in columns (``send_columns``) once per ``batch_period_s`` of simulation time,
@@ -20,7 +23,6 @@ at the full control rate; the 3D scene and the phase portraits are decimated to
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import shutil
@@ -37,24 +39,14 @@ import numpy as np
 import rerun as rr
 
 from . import RunInfo
-from .blueprint import TIMELINE, build_blueprint
+from .blueprint import build_blueprint
 from .rerun_api import check_rerun_api
+from .rerun_entities import EntityWriter, metrics_markdown
 from .topics import (
-    CART_POLE_FRAMES,
-    CONTROLLER_TOPIC,
-    EVENTS_TOPIC,
-    FORCE_ENTITY,
-    JOINT_STATES_TOPIC,
-    METRICS_TOPIC,
-    PHASE_E_ENTITY,
-    PHASE_S_ENTITY,
-    ROBOT_DESCRIPTION_TOPIC,
     ROBOT_NAME,
-    TF_TOPIC,
     is_cart_pole,
-    plan_topics,
 )
-from .urdf import COLORS, cart_pole_urdf
+from .urdf import cart_pole_urdf
 
 __all__ = ["MODES", "RerunSink", "rerun_binary", "spawn_viewer", "start_web_server",
            "wait_for_port", "web_viewer_url"]
@@ -66,8 +58,6 @@ MODES = {
     "serve": "--rerun-serve: host a gRPC server and the web viewer on 127.0.0.1",
     "save": "--rerun-save FILE.rrd: write a recording",
 }
-#: Length of the force arrow per newton [m/N].
-FORCE_ARROW_M_PER_N = 0.02
 #: Metadata keys (MCAP ``run`` record) that RerunSink also records as recording properties.
 APPLICATION_ID = "ftsmc"
 
@@ -140,10 +130,6 @@ def wait_for_port(host: str, port: int, timeout_s: float = 15.0,
                     f"nothing listens on {host}:{port} after {timeout_s} s"
                 ) from None
             time.sleep(0.05)
-
-
-def _timestamps(t: np.ndarray) -> np.ndarray:
-    return np.rint(np.asarray(t) * 1e9).astype("datetime64[ns]")
 
 
 class RerunSink:
@@ -250,8 +236,11 @@ class RerunSink:
             git_commit=run_info.git_commit,
             package_version=run_info.package_version,
         ))
-        self._log_static()
+        self._writer = EntityWriter(rec, self.fields, run_info.geometry if self._cart else None)
+        self._writer.log_static(
+            cart_pole_urdf(run_info.geometry, name=ROBOT_NAME) if self._cart else None)
         self._rows: list[tuple] = []
+        self._wall_ns: list[int] = []
         self._next_send_t = -math.inf
         self._next_send_wall = -math.inf
         self._last_frame = -math.inf
@@ -260,6 +249,7 @@ class RerunSink:
     def log_row(self, row: Sequence[float]) -> None:
         """Buffer one control step; send the buffer every ``batch_period_s``."""
         self._rows.append(tuple(row))
+        self._wall_ns.append(time.time_ns())
         t = row[0]
         if t >= self._next_send_t or time.monotonic() >= self._next_send_wall:
             self._next_send_t = t + self.batch_period_s
@@ -271,12 +261,8 @@ class RerunSink:
         self._send()
         level = "ERROR" if kind == "aborted" else "WARN" if kind.startswith(
             ("safety", "limit", "clamp", "stop", "fault")) else "INFO"
-        self.rec.send_columns(
-            EVENTS_TOPIC,
-            [rr.TimeColumn(TIMELINE, timestamp=_timestamps([max(0.0, t_s)]))],
-            # "[kind] detail", as Rerun's importer renders an rcl_interfaces/msg/Log.
-            rr.TextLog.columns(text=[f"[{kind}] {detail}"], level=[level]),
-        )
+        # "[kind] detail", as Rerun's importer renders an rcl_interfaces/msg/Log.
+        self._writer.send_events([t_s], [f"[{kind}] {detail}"], [level], [time.time_ns()])
 
     def finish(self, metrics: Mapping[str, float]) -> None:
         """Send what is buffered and the metrics, then flush and disconnect. Idempotent."""
@@ -284,17 +270,7 @@ class RerunSink:
             return
         self._finished = True
         self._send()
-        clean = {str(k): float(v) for k, v in metrics.items()}
-        table = "\n".join(f"| {k} | {v:.6g} |" for k, v in sorted(clean.items()))
-        self.rec.send_columns(
-            METRICS_TOPIC,
-            [rr.TimeColumn(TIMELINE, timestamp=_timestamps([self.last_t_s]))],
-            rr.TextDocument.columns(
-                text=[f"| metric | value |\n|---|---|\n{table}\n\n```json\n"
-                      f"{json.dumps(clean, sort_keys=True)}\n```"],
-                media_type=["text/markdown"],
-            ),
-        )
+        self._writer.send_metrics(self.last_t_s, metrics_markdown(metrics), time.time_ns())
         self.rec.flush()
         self.rec.disconnect()
 
@@ -312,97 +288,19 @@ class RerunSink:
         self.finish({})
 
     # ------------------------------------------------------------------ logging
-    def _log_static(self) -> None:
-        rec = self.rec
-        rec.log(
-            CONTROLLER_TOPIC + "/position", rr.SeriesLines(names=list(self.fields[1:])),
-            static=True,
-        )
-        self._joint_topic = None
-        if self._cart:
-            self._joint_topic = plan_topics(self.fields)[0]
-            for name in self._joint_topic.arrays():
-                rec.log(f"{JOINT_STATES_TOPIC}/{name}",
-                        rr.SeriesLines(names=list(self._joint_topic.names)), static=True)
-            urdf = cart_pole_urdf(self.run_info.geometry, name=ROBOT_NAME)
-            rec.log_file_from_contents(f"{ROBOT_NAME}.urdf", urdf.encode(), static=True)
-            rec.log(ROBOT_DESCRIPTION_TOPIC, rr.TextDocument(urdf), static=True)
-            rec.log(FORCE_ENTITY, rr.CoordinateFrame("cart"), static=True)
-        for entity, color in ((PHASE_E_ENTITY, COLORS["cart"]), (PHASE_S_ENTITY, COLORS["pole"])):
-            rec.log(entity, rr.Points2D.from_fields(
-                colors=[tuple(int(255 * c) for c in color)], radii=[-1.5]), static=True)
-
-    def _column(self, data: np.ndarray, source) -> np.ndarray:
-        if isinstance(source, str):
-            i = self._col.get(source)
-            return data[:, i] if i is not None else np.full(data.shape[0], np.nan)
-        return np.full(data.shape[0], float(source))
-
     def _send(self) -> None:
         if not self._rows:
             return
         data = np.array(self._rows, dtype=np.float64)
-        self._rows = []
+        wall_ns = np.array(self._wall_ns, dtype=np.int64)
+        self._rows, self._wall_ns = [], []
         t = data[:, 0]
         self.last_t_s = float(t[-1])
-        rec = self.rec
-        times = [rr.TimeColumn(TIMELINE, timestamp=_timestamps(t))]
-        rec.send_columns(
-            CONTROLLER_TOPIC + "/position", times, rr.Scalars.columns(scalars=data[:, 1:])
-        )
-        if self._joint_topic is not None:
-            for name, sources in self._joint_topic.arrays().items():
-                values = np.column_stack([self._column(data, s) for s in sources])
-                rec.send_columns(f"{JOINT_STATES_TOPIC}/{name}", times,
-                                 rr.Scalars.columns(scalars=values))
+        self._writer.send_rows(data, wall_ns)
         # Display-rate decimation: the first row of every new display frame.
         frame = np.floor(t * self.display_rate_hz)
         keep = np.flatnonzero(np.diff(frame, prepend=self._last_frame) > 0)
         if keep.size == 0:
             return
         self._last_frame = frame[keep[-1]]
-        d = data[keep]
-        td = [rr.TimeColumn(TIMELINE, timestamp=_timestamps(d[:, 0]))]
-        for entity, a, b in ((PHASE_E_ENTITY, "e1", "e2"), (PHASE_S_ENTITY, "s", "sdot")):
-            if a in self._col and b in self._col:
-                rec.send_columns(entity, td, rr.Points2D.columns(
-                    positions=np.column_stack([d[:, self._col[a]], d[:, self._col[b]]])))
-        if self._cart:
-            self._send_scene(d)
-
-    def _send_scene(self, d: np.ndarray) -> None:
-        n = d.shape[0]
-        x, theta = d[:, self._col["x"]], d[:, self._col["theta"]]
-        pivot = self.run_info.geometry.pivot_offset_m
-        translation = np.zeros((2 * n, 3))
-        translation[0::2, 0] = x
-        translation[1::2] = pivot
-        quaternion = np.zeros((2 * n, 4))
-        quaternion[0::2, 3] = 1.0
-        quaternion[1::2, 1] = -np.sin(0.5 * theta)
-        quaternion[1::2, 3] = np.cos(0.5 * theta)
-        parents, children = zip(*CART_POLE_FRAMES, strict=True)
-        # Two transforms per instant, as Rerun's importer turns one TFMessage into two rows.
-        self.rec.send_columns(
-            TF_TOPIC,
-            [rr.TimeColumn(TIMELINE, timestamp=_timestamps(np.repeat(d[:, 0], 2)))],
-            rr.Transform3D.columns(
-                translation=translation,
-                quaternion=quaternion,
-                parent_frame=list(parents) * n,
-                child_frame=list(children) * n,
-            ),
-        )
-        force = self._column(d, "force_n")
-        vectors = np.zeros((n, 3))
-        vectors[:, 0] = np.nan_to_num(force) * FORCE_ARROW_M_PER_N
-        self.rec.send_columns(
-            FORCE_ENTITY,
-            [rr.TimeColumn(TIMELINE, timestamp=_timestamps(d[:, 0]))],
-            rr.Arrows3D.columns(
-                origins=np.zeros((n, 3)),
-                vectors=vectors,
-                colors=np.tile(np.array([230, 70, 60, 255], np.uint8), (n, 1)),
-                radii=np.full(n, 0.008),
-            ),
-        )
+        self._writer.send_display(data[keep], wall_ns[keep])

@@ -1,10 +1,15 @@
 """Open a recorded MCAP log in Rerun with the project's blueprint: :func:`view`.
 
 Plain ``rerun RUN.mcap`` already shows the joint plots, all controller signals and the moving
-3D cart-pole (URDF + ``/tf`` + ``/joint_states``), laid out by Rerun's own heuristics.
-:func:`view` adds what only the project knows: the blueprint of :mod:`ftsmc.io.blueprint`
-(the paper's figures as separate views), and the derived entities a live run has too (phase
-portraits, force arrow), computed from the log's ``/controller`` messages.
+3D cart-pole (URDF + ``/tf`` + ``/joint_states``), laid out by Rerun's own heuristics, on its
+timeline ``message_log_time`` (a timestamp: a sim-time log starts on 1970-01-01).
+:func:`view` logs the log itself, with the live sink's code
+(:class:`~ftsmc.io.rerun_entities.EntityWriter`) from the ``/controller`` rows read in bulk,
+so it shows what a live run shows: simulation time as a duration from 0, wall time as a
+second timeline for a ``--log-time wall`` log, ``theta`` wrapped to (-pi, pi] beside the raw
+angle, phase portraits and the force arrow, laid out by the blueprint of
+:mod:`ftsmc.io.blueprint` (the paper's figures as separate views). The 3D scene is posed at
+the display rate; the events and metrics are decoded from ``/events`` and ``/metrics``.
 """
 
 from __future__ import annotations
@@ -20,27 +25,16 @@ import numpy as np
 import rerun as rr
 from mcap.reader import make_reader
 
-from .blueprint import TIMELINE, build_blueprint
+from . import CartPoleGeometry
+from .blueprint import build_blueprint
 from .cdr import joint_state_layout
-from .mcap_columns import topic_messages
+from .mcap_columns import topic_messages, topics_messages
 from .output_paths import check_output_file, created_folders, remove_created, user_umask
 from .rerun_api import check_rerun_api
-from .rerun_live import (
-    APPLICATION_ID,
-    FORCE_ARROW_M_PER_N,
-    _timestamps,
-    spawn_viewer,
-    start_web_server,
-    web_viewer_url,
-)
-from .topics import (
-    CONTROLLER_TOPIC,
-    FORCE_ENTITY,
-    PHASE_E_ENTITY,
-    PHASE_S_ENTITY,
-    is_cart_pole,
-)
-from .urdf import COLORS
+from .rerun_entities import EntityWriter, metrics_markdown
+from .rerun_live import APPLICATION_ID, spawn_viewer, start_web_server, web_viewer_url
+from .topics import CONTROLLER_TOPIC, EVENTS_TOPIC, METRICS_TOPIC, ROBOT_NAME, is_cart_pole
+from .urdf import cart_pole_urdf
 
 __all__ = ["read_controller", "view"]
 
@@ -96,7 +90,7 @@ def _reader_messages(path: str | os.PathLike) -> tuple[list[int], list[bytes]]:
     return times, payloads
 
 
-def read_controller(path: str | os.PathLike) -> tuple[list[str], np.ndarray]:
+def read_controller(path: str | os.PathLike, messages=None) -> tuple[list[str], np.ndarray]:
     """The ``/controller`` signals of an MCAP log: ``(fields, rows)``.
 
     ``fields`` starts with ``"t"``; ``rows`` has shape ``(n, len(fields))``, ``t`` [s] from
@@ -105,9 +99,9 @@ def read_controller(path: str | os.PathLike) -> tuple[list[str], np.ndarray]:
     layout; another writer's JointState is decoded message by message, and a log with no
     usable ``/controller`` gives ``(["t"], empty)``. The messages are read in bulk through the
     summary's chunk index (:func:`~ftsmc.io.mcap_columns.topic_messages`), by the ``mcap``
-    reader where the log has none.
+    reader where the log has none. ``messages``: ``(log_times, payloads)`` already read.
     """
-    times, payloads = topic_messages(path, CONTROLLER_TOPIC) or _reader_messages(path)
+    times, payloads = messages or topic_messages(path, CONTROLLER_TOPIC) or _reader_messages(path)
     if not payloads:
         return ["t"], np.empty((0, 1))
     meta = _run_metadata(path)
@@ -129,31 +123,76 @@ def read_controller(path: str | os.PathLike) -> tuple[list[str], np.ndarray]:
     return ["t", *names], rows
 
 
-def _log_derived(rec: rr.RecordingStream, fields, rows, display_rate_hz: float, cart: bool):
-    col = {f: i for i, f in enumerate(fields)}
-    t = rows[:, 0]
-    frame = np.floor(t * display_rate_hz)
-    keep = np.flatnonzero(np.diff(frame, prepend=-np.inf) > 0)
-    d = rows[keep]
-    times = [rr.TimeColumn(TIMELINE, timestamp=_timestamps(d[:, 0]))]
-    for entity, a, b, color in (
-        (PHASE_E_ENTITY, "e1", "e2", COLORS["cart"]),
-        (PHASE_S_ENTITY, "s", "sdot", COLORS["pole"]),
-    ):
-        if a in col and b in col:
-            rec.log(entity, rr.Points2D.from_fields(
-                colors=[tuple(int(255 * c) for c in color)], radii=[-1.5]), static=True)
-            rec.send_columns(entity, times, rr.Points2D.columns(
-                positions=np.column_stack([d[:, col[a]], d[:, col[b]]])))
-    if cart and "force_n" in col:
-        n = d.shape[0]
-        vectors = np.zeros((n, 3))
-        vectors[:, 0] = np.nan_to_num(d[:, col["force_n"]]) * FORCE_ARROW_M_PER_N
-        rec.log(FORCE_ENTITY, rr.CoordinateFrame("cart"), static=True)
-        rec.send_columns(FORCE_ENTITY, times, rr.Arrows3D.columns(
-            origins=np.zeros((n, 3)), vectors=vectors,
-            colors=np.tile(np.array([230, 70, 60, 255], np.uint8), (n, 1)),
-            radii=np.full(n, 0.008)))
+def _geometry(meta: dict[str, str]) -> CartPoleGeometry | None:
+    """The cart-pole geometry the log's ``run.geometry`` metadata records, or None."""
+    recorded = _json(meta.get("geometry"), None)
+    if not isinstance(recorded, dict):
+        return None
+    try:
+        return CartPoleGeometry(**{k: tuple(v) if isinstance(v, list) else v
+                                   for k, v in recorded.items()})
+    except TypeError:  # another writer's or another version's record
+        return None
+
+
+def _decoded(path: str | os.PathLike, topic: str, messages) -> tuple[np.ndarray, list]:
+    """``(log_times [ns], decoded messages)`` of ``topic``, from the bulk ``messages`` when
+    given, else through the ``mcap`` reader; empty when the messages cannot be decoded."""
+    from mcap_ros2.decoder import DecoderFactory  # noqa: PLC0415
+
+    empty = (np.empty(0, np.int64), [])
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        try:
+            if messages is None:
+                pairs = [(m.log_time, d) for _s, _c, m, d in
+                         reader.iter_decoded_messages(topics=[topic])]
+                return np.asarray([t for t, _ in pairs], np.int64), [d for _, d in pairs]
+            times, payloads = messages
+            channel = next(c for c in reader.get_summary().channels.values() if c.topic == topic)
+            schema = reader.get_summary().schemas[channel.schema_id]
+            decode = DecoderFactory().decoder_for(channel.message_encoding, schema)
+            return times, [decode(p) for p in payloads]
+        except Exception:  # noqa: BLE001 - another writer's message the decoder cannot read
+            return empty
+
+
+def _log_text(writer: EntityWriter, path, bulk: dict | None, t0: int, wall: bool) -> None:
+    """``/events`` and ``/metrics`` of the log, as the live sink logs them."""
+    levels = {10: "DEBUG", 20: "INFO", 30: "WARN", 40: "ERROR", 50: "CRITICAL"}
+    times, logs = _decoded(path, EVENTS_TOPIC, bulk and bulk[EVENTS_TOPIC])
+    if logs:
+        writer.send_events((times - t0) * 1e-9,
+                           [f"[{getattr(m, 'name', '')}] {getattr(m, 'msg', '')}" for m in logs],
+                           [levels.get(getattr(m, "level", 20), "INFO") for m in logs],
+                           times if wall else None)
+    times, texts = _decoded(path, METRICS_TOPIC, bulk and bulk[METRICS_TOPIC])
+    for t_ns, m in zip(times, texts, strict=True):
+        data = str(getattr(m, "data", ""))
+        metrics = _json(data, None)
+        document = metrics_markdown(metrics) if isinstance(metrics, dict) else data
+        writer.send_metrics((int(t_ns) - t0) * 1e-9, document, int(t_ns) if wall else None)
+
+
+def _log_recording(rec: rr.RecordingStream, path, bulk: dict | None, fields, rows,
+                   display_rate_hz: float) -> None:
+    """The log's entities (:class:`~ftsmc.io.rerun_entities.EntityWriter`, as a live run
+    has them): every row, the display-rate scene and phase portraits, events and metrics;
+    ``bulk``: the messages :func:`~ftsmc.io.mcap_columns.topics_messages` read."""
+    meta = _run_metadata(path)
+    geometry = _geometry(meta)
+    writer = EntityWriter(rec, fields, geometry)
+    writer.log_static(cart_pole_urdf(geometry, name=ROBOT_NAME) if writer.cart else None)
+    origin = meta.get("start_time_ns", "")
+    t0 = int(origin) if origin.isdigit() else 0
+    wall = t0 > 0  # a log on the wall-clock time base: log_time is the Unix time of each row
+    if rows.shape[0]:
+        wall_ns = t0 + np.rint(rows[:, 0] * 1e9).astype(np.int64) if wall else None
+        writer.send_rows(rows, wall_ns)
+        frame = np.floor(rows[:, 0] * display_rate_hz)
+        keep = np.flatnonzero(np.diff(frame, prepend=-np.inf) > 0)
+        writer.send_display(rows[keep], None if wall_ns is None else wall_ns[keep])
+    _log_text(writer, path, bulk, t0, wall)
 
 
 def view(
@@ -210,9 +249,9 @@ def view(
         raise ConfigError("FILE", "a complete MCAP log (ftsmc log recover FILE FIXED.mcap "
                           "makes one of a cut or damaged log)",
                           f"{mcap_path} ({checked['status']}: {checked['stopped_at']})")
-    fields, rows = read_controller(mcap_path)
-    meta = _run_metadata(mcap_path)
-    cart = is_cart_pole(fields) and _json(meta.get("geometry"), None) is not None
+    bulk = topics_messages(mcap_path, [CONTROLLER_TOPIC, EVENTS_TOPIC, METRICS_TOPIC])
+    fields, rows = read_controller(mcap_path, bulk and bulk[CONTROLLER_TOPIC])
+    cart = is_cart_pole(fields) and _geometry(_run_metadata(mcap_path)) is not None
     blueprint = build_blueprint(fields, cart_pole=cart)
     rec = rr.RecordingStream(APPLICATION_ID, recording_id=f"{mcap_path.stem}")
     rec.set_log_tick_enabled(False)
@@ -229,9 +268,7 @@ def view(
                   "stops it)", file=sys.stderr)
         else:
             spawn_viewer(rec, port=port, blueprint=blueprint)
-        rec.log_file_from_path(mcap_path)
-        if rows.shape[0]:
-            _log_derived(rec, fields, rows, display_rate_hz, cart)
+        _log_recording(rec, mcap_path, bulk, fields, rows, display_rate_hz)
         rec.flush()
         rec.disconnect()  # closes the file sink: the recording is whole before its rename
     return shown

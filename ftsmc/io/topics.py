@@ -54,6 +54,7 @@ __all__ = [
     "METRICS_TOPIC",
     "PHASE_E_ENTITY",
     "PHASE_S_ENTITY",
+    "THETA_WRAPPED_ENTITY",
     "ROBOT_DESCRIPTION_TOPIC",
     "ROBOT_NAME",
     "TF_TOPIC",
@@ -82,6 +83,8 @@ METRICS_TOPIC = "/metrics"
 FORCE_ENTITY = "/force"
 PHASE_E_ENTITY = "/phase/e1_e2"
 PHASE_S_ENTITY = "/phase/s_sdot"
+#: ``theta`` wrapped to (-pi, pi] for display (Rerun only; the raw angle is on ``/controller``).
+THETA_WRAPPED_ENTITY = "/display/theta_wrapped"
 
 #: A field name, or a constant logged in its place.
 Source = str | float

@@ -6,6 +6,8 @@ call) instead of every Rerun path failing deep inside a user's run.
 
 from __future__ import annotations
 
+import json
+
 import pytest
 import rerun
 from packaging.requirements import Requirement
@@ -49,3 +51,22 @@ def test_a_removed_keyword_or_name_is_reported_with_its_place():
     ]
     with pytest.raises(ConfigError, match=r"rerun-sdk must satisfy rerun-sdk.*play_state"):
         check_rerun_api(gone)
+
+
+def test_the_cached_scan_is_the_scan_and_follows_the_sources(tmp_path, monkeypatch):
+    from ftsmc.io import rerun_api
+
+    cache = rerun_api._scan_cache_path()
+    assert cache is not None and cache.parent.name == "__pycache__"
+    rerun_api._own_mismatches.cache_clear()
+    fresh = tuple(api_mismatches())
+    assert rerun_api._own_mismatches() == fresh  # written or read back
+    assert cache.exists() and tuple(json.loads(cache.read_text())) == fresh
+    # Another source (size, mtime) or another rerun-sdk version: another cache entry.
+    copy = tmp_path / "io"
+    copy.mkdir()
+    for name in RERUN_MODULES:
+        (copy / name).write_text((cache.parent.parent / name).read_text() + "\n")
+    monkeypatch.setattr(rerun_api, "__file__", str(copy / "rerun_api.py"))
+    moved = rerun_api._scan_cache_path()
+    assert moved is not None and moved.name != cache.name

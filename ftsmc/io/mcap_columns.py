@@ -58,7 +58,10 @@ def topics_messages(path: str | os.PathLike, topics) -> dict | None:
             body = f.read(index.chunk_length - _RECORD.size)
             chunk = Chunk.read(ReadDataStream(io.BytesIO(body)))
             records = decompress_chunk(chunk.compression, chunk.data, chunk.uncompressed_size)
-            _collect(records, found)
+            if offsets:
+                _collect_indexed(f, records, offsets, found)
+            else:
+                _collect(records, found)
     merged: dict[str, tuple[list[int], list[bytes]]] = {t: ([], []) for t in topics}
     for cid, (times, payloads) in found.items():
         merged[by_id[cid]][0].extend(times)
@@ -72,6 +75,34 @@ def _in_time_order(times: list[int], payloads: list[bytes]) -> tuple[np.ndarray,
         order = np.argsort(log_times, kind="stable")
         return log_times[order], [payloads[i] for i in order]
     return log_times, payloads
+
+
+def _collect_indexed(f, records: bytes, index_offsets: dict[int, int],
+                     found: dict[int, tuple[list[int], list[bytes]]]) -> None:
+    """Like :func:`_collect`, from the chunk's message indexes (MCAP "Message Index": the log
+    time and record offset of each message of one channel): no walk over the other records,
+    the record lengths read in one numpy gather."""
+    buf = np.frombuffer(records, dtype=np.uint8)
+    for channel, at in index_offsets.items():
+        lists = found.get(channel)
+        if lists is None:
+            continue
+        f.seek(at)
+        opcode, length = _RECORD.unpack(f.read(_RECORD.size))
+        body = f.read(length)
+        if opcode != Opcode.MESSAGE_INDEX or len(body) != length:
+            raise ValueError(f"no message index at byte {at}")
+        pairs = np.frombuffer(body, dtype="<u8", offset=6).reshape(-1, 2)
+        pairs = pairs[np.argsort(pairs[:, 1], kind="stable")]  # file order within the chunk
+        starts = pairs[:, 1].astype(np.int64)
+        if starts.size == 0:
+            continue
+        lengths = buf[starts[:, None] + 1 + np.arange(8)].copy().view("<u8").ravel()
+        payload_starts = starts + _RECORD.size + _MESSAGE.size
+        sizes = lengths.astype(np.int64) - _MESSAGE.size
+        lists[0].extend(pairs[:, 0].astype(np.int64).tolist())
+        lists[1].extend(records[a:a + n] for a, n in zip(payload_starts.tolist(),
+                                                          sizes.tolist(), strict=True))
 
 
 def _collect(records: bytes, found: dict[int, tuple[list[int], list[bytes]]]) -> None:

@@ -11,9 +11,13 @@ deep in a run; ``tests/test_rerun_api.py`` fails by name on the next API break.
 from __future__ import annotations
 
 import ast
+import contextlib
 import functools
+import hashlib
 import importlib
 import inspect
+import json
+import os
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
@@ -23,7 +27,7 @@ from ftsmc.errors import ConfigError
 __all__ = ["RERUN_MODULES", "ApiCall", "api_mismatches", "check_rerun_api", "rerun_calls"]
 
 #: The project's modules that call rerun-sdk (aliases ``rr`` and ``rrb``).
-RERUN_MODULES = ("blueprint.py", "rerun_live.py", "rerun_view.py")
+RERUN_MODULES = ("blueprint.py", "rerun_entities.py", "rerun_live.py", "rerun_view.py")
 #: Import aliases -> module they stand for; method calls on ``rec``/``self.rec`` are checked
 #: against ``rerun.RecordingStream``.
 ALIASES = {"rr": "rerun", "rrb": "rerun.blueprint"}
@@ -145,4 +149,31 @@ def check_rerun_api(calls: list[ApiCall] | None = None) -> None:
 
 @functools.cache
 def _own_mismatches() -> tuple[str, ...]:
-    return tuple(api_mismatches())
+    """The scan of the project's own calls, kept in ``__pycache__`` beside this module under
+    a name made of the rerun-sdk version and the scanned files' sizes and mtimes: parsing the
+    modules is a tenth of ``ftsmc view``'s time, and neither input changes between runs."""
+    cache = _scan_cache_path()
+    if cache is not None:
+        with contextlib.suppress(OSError, ValueError):
+            return tuple(json.loads(cache.read_text()))
+    problems = tuple(api_mismatches())
+    if cache is not None:
+        with contextlib.suppress(OSError):  # a read-only install: scan every time
+            cache.parent.mkdir(exist_ok=True)
+            tmp = cache.with_name(f"{cache.name}.{os.getpid()}.tmp")
+            tmp.write_text(json.dumps(list(problems)))
+            os.replace(tmp, cache)
+    return problems
+
+
+def _scan_cache_path() -> Path | None:
+    folder = Path(__file__).resolve().parent
+    try:
+        stamp = [metadata.version("rerun-sdk")]
+        for name in RERUN_MODULES:
+            st = (folder / name).stat()
+            stamp.append(f"{name}:{st.st_size}:{st.st_mtime_ns}")
+    except (OSError, metadata.PackageNotFoundError):
+        return None
+    digest = hashlib.sha256("\n".join(stamp).encode()).hexdigest()[:16]
+    return folder / "__pycache__" / f"rerun_api_scan.{digest}.json"

@@ -81,3 +81,15 @@ def test_a_file_without_chunk_index_is_left_to_the_mcap_reader(tmp_path):
         w.add_message(c, log_time=1, data=b"{}", publish_time=1)
         w.finish()
     assert topic_messages(path, "/a") is None
+
+
+def test_several_topics_in_one_pass_read_as_the_mcap_reader_reads_each(run_log):
+    from ftsmc.io.mcap_columns import topics_messages
+
+    with open(run_log, "rb") as f:
+        topics = sorted({c.topic for c in make_reader(f).get_summary().channels.values()})
+    found = topics_messages(run_log, [*topics, "/no_such_topic"])
+    for topic in topics:
+        times, payloads = found[topic]
+        assert list(zip(times.tolist(), payloads, strict=True)) == _reference(run_log, topic)
+    assert len(found["/no_such_topic"][1]) == 0

@@ -78,7 +78,8 @@ def assert_angles(rrd: Path, theta: np.ndarray) -> None:
     # Same angle: a whole number of turns apart.
     turns = (theta - wrapped) / (2 * math.pi)
     np.testing.assert_allclose(turns, np.rint(turns), atol=1e-9)
-    assert wrapped[10] == math.pi and wrapped[20] == math.pi and wrapped[30] == pytest.approx(math.pi)
+    assert wrapped[10] == math.pi and wrapped[20] == math.pi  # -pi and pi: both pi
+    assert wrapped[30] == pytest.approx(math.pi)  # 3 pi
 
 
 def test_wrap_angle_is_half_open_and_keeps_the_angle():

@@ -131,3 +131,24 @@ def test_viewed_log_has_sim_duration_from_0_wall_time_where_logged(tmp_path, tim
         log_ns, _ = topic_messages(log, CONTROLLER_TOPIC)
         got = columns(out, CONTROLLER_TOPIC + "/position")[WALL_TIMELINE]
         np.testing.assert_array_equal(got.cast(pa.int64()).to_numpy(), log_ns)
+
+
+def test_run_rerun_save_and_view_of_its_log_have_the_same_timelines(tmp_path):
+    """``ftsmc run --rerun-save`` (live) and ``ftsmc view --save`` of that run's log, through
+    the CLI: both recordings index the same rows on ``sim_time`` from 0, and the wrapped theta
+    of both is the same display series."""
+    from ftsmc.cli.main import main
+
+    out, live = tmp_path / "run", tmp_path / "live.rrd"
+    assert main(["run", "swingup", "--duration", "0.5", "--set", "task=none", "--no-progress",
+                 "--out", str(out),
+                 "--rerun-save", str(live)]) == 0
+    viewed = tmp_path / "viewed.rrd"
+    assert main(["view", str(out / "run.mcap"), "--save", str(viewed)]) == 0
+    _fields, data = read_controller(out / "run.mcap")
+    live_cols = columns(live, THETA_WRAPPED_ENTITY)
+    view_cols = columns(viewed, THETA_WRAPPED_ENTITY)
+    assert_timelines(live_cols, data[:, 0], wall=True)  # a live run knows its wall time
+    assert_timelines(view_cols, data[:, 0], wall=False)  # a sim-time log does not
+    np.testing.assert_array_equal(scalars(live_cols), scalars(view_cols))
+    np.testing.assert_array_equal(scalars(view_cols).ravel(), wrap_angle(data[:, THETA]))

@@ -262,3 +262,17 @@ def test_settings_that_would_be_ignored_or_degenerate_are_refused(tmp_path, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and message in err[0]
     assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize("output", ["results.parquet", "distributions.png"])
+def test_a_sweep_never_writes_its_plots_or_parquet_through_a_planted_link(tmp_path, output):
+    pytest.importorskip("pyarrow")
+    victim = tmp_path / "victim.txt"
+    victim.write_text("keep me")
+    out = tmp_path / "s"
+    out.mkdir()
+    (out / output).symlink_to(victim)
+    with pytest.raises(ConfigError, match="not a symbolic link"):
+        run_sweep(load_spec(TINY), out, executor="serial", progress=False, plots=True)
+    assert victim.read_text() == "keep me"
+    assert (out / output).is_symlink()  # left as it was: refused, not replaced

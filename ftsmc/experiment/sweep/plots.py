@@ -11,6 +11,7 @@ import numpy as np
 
 from ftsmc.experiment.sweep.spec import SweepSpec
 from ftsmc.experiment.sweep.tables import MAIN_METRICS, _num, numeric_metrics
+from ftsmc.io.output_paths import atomic_output
 
 
 def plot_results(out: Path, spec: SweepSpec, rows: Sequence[dict], columns: Sequence[str]
@@ -131,7 +132,8 @@ def _success_map(out: Path, rows, labels, kx: str, ky: str) -> Path:
     fig.suptitle("success map on the parameters that best separate failures", fontsize=10)
     fig.tight_layout()
     path = out / "success_map.png"
-    fig.savefig(path, dpi=110)
+    with atomic_output(path, "plot") as f:  # whole or not at all, never through a link
+        fig.savefig(f, dpi=110, format="png")
     plt.close(fig)
     return path
 
@@ -145,7 +147,8 @@ def _finish_grid(fig, axes, used: int, title: str, path: Path) -> Path:
     axes.flat[0].legend(fontsize=8)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    with atomic_output(path, "plot") as f:  # whole or not at all, never through a link
+        fig.savefig(f, dpi=110, format="png")
     plt.close(fig)
     return path
 

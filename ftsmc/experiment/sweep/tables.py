@@ -14,7 +14,7 @@ import numpy as np
 from ftsmc.experiment.fileio import jsonable
 from ftsmc.experiment.sweep.plan import parameter_columns
 from ftsmc.experiment.sweep.spec import SweepSpec, toml_value
-from ftsmc.io.output_paths import write_text_atomic
+from ftsmc.io.output_paths import atomic_output, write_text_atomic
 
 #: Columns every row starts with, then the parameters, the metrics and these last ones.
 HEAD = ("run_id", "sample", "controller", "seed", "engine", "success", "error")
@@ -220,4 +220,5 @@ def _write_parquet(path: Path, columns: Sequence[str], rows: Sequence[dict]) -> 
                                type=pa.float64())
         else:
             data[c] = pa.array([_cell(v) for v in values], type=pa.string())
-    pq.write_table(pa.table(data), path)
+    with atomic_output(path, "results.parquet") as f:  # whole, never through a link
+        pq.write_table(pa.table(data), f)

@@ -209,6 +209,9 @@ class EmulatorProcess:
 
     def stats(self) -> dict[str, Any]:
         """The final counters (written when the emulator stops)."""
+        if not os.path.exists(self.options.stats):
+            raise RuntimeError(f"the rig emulator wrote no stats to {self.options.stats} (exit "
+                               f"status {self.returncode}: killed before it could?)")
         with open(self.options.stats) as f:
             return json.load(f)
 

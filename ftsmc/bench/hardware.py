@@ -275,6 +275,9 @@ def soak_emulator(duration_s: float = 3600.0, every_s: float = 10.0, session_s: 
                              f"sessions, {int(out['failed_sessions'])} failed")
             wall = time.monotonic() - t_start
             total_cpu = process_cpu_s(emu.pid) - cpu_start
+            # The stats are written as the emulator exits: on a machine loaded by other jobs its
+            # exit can take longer than stop()'s default wait, after which it is killed unwritten.
+            emu.stop(timeout_s=60.0)
         stats = emu.stats()
     out.update(duration_s=wall, idle_cpu_percent=100 * idle_cpu / max(idle_wall, 1e-9),
                total_cpu_percent=100 * total_cpu / wall,

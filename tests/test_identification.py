@@ -259,3 +259,95 @@ def test_hardware_path_recovers_the_emulated_perturbed_rig(tmp_path):
     # its next tick to apply it, at most one control step.
     assert TRUE_DELAY_S - 1e-3 < v["delay_s"] < TRUE_DELAY_S + 1e-3 + response_p99_s, (
         v["delay_s"], response_p99_s)
+
+
+#: A noisy rig with coarse encoders: the study's rig with damping x2, a 1024-count pole encoder,
+#: 16000 counts/m on the cart, velocities from the counts and position noise.
+NOISY_ENCODERS = [
+    "plant_options.pole_mass_scale=1.3", "plant_options.pole_length_scale=0.92",
+    "plant_options.cart_friction_n=0.8", "plant_options.measurement_delay_steps=3",
+    "plant_options.damping_scale=2.0", "plant_options.pole_counts_per_rev=1024",
+    "plant_options.cart_counts_per_m=16000.0", "plant_options.velocity_from_counts=true",
+    "plant_options.velocity_estimator='observer'", "plant_options.theta_noise_std_rad=0.001",
+    "plant_options.x_noise_std_m=0.0002"]
+NOISY_TRUTH = {"cart_damping_ns_m": 0.2, "pivot_damping_nms_rad": 2e-4, "delay_s": 3e-3,
+               "cart_mass_kg": 1.0, "pole_mass_kg": 0.13, "pole_length_m": 0.46,
+               "cart_friction_n": 0.8}
+
+
+@pytest.fixture(scope="module")
+def noisy_encoder_fit(tmp_path_factory):
+    from ftsmc.experiment.identification.fit import fit
+    from ftsmc.experiment.identification.identify import _fit_spec
+
+    log = tmp_path_factory.mktemp("ident_noisy") / "excite.mcap"
+    record(log, NOISY_ENCODERS, 20.0)
+    run = read_log(log)
+    return fit([run], _fit_spec(run.dt_s), FitOptions(progress=False))
+
+
+def test_damping_and_delay_survive_coarse_encoders_and_noise(noisy_encoder_fit):
+    v = noisy_encoder_fit.values
+    # Before the start-velocity drift was projected out: -62 % and -53 %, delay 0.49 ms off.
+    assert abs(v["cart_damping_ns_m"] / NOISY_TRUTH["cart_damping_ns_m"] - 1) < 0.25
+    assert abs(v["pivot_damping_nms_rad"] / NOISY_TRUTH["pivot_damping_nms_rad"] - 1) < 0.25
+    assert abs(v["delay_s"] - NOISY_TRUTH["delay_s"]) < 0.5e-3
+
+
+def test_unsupported_dead_band_is_dropped_by_its_wald_test(noisy_encoder_fit):
+    result = noisy_encoder_fit
+    # The rig has no dead band: its 95 % interval reached 0, so it was fixed at 0 and refitted.
+    assert result.deadband_test.startswith("dropped"), result.deadband_test
+    assert "force_deadband_n" not in result.free
+    assert result.values["force_deadband_n"] == 0.0
+    # ... and the friction the dead band used to absorb is back.
+    assert abs(result.values["cart_friction_n"] / NOISY_TRUTH["cart_friction_n"] - 1) < 0.03
+
+
+def test_stated_intervals_contain_the_hidden_truth(noisy_encoder_fit):
+    result = noisy_encoder_fit
+    outside = {k: (result.values[k] - t, result.intervals[k]) for k, t in NOISY_TRUTH.items()
+               if abs(result.values[k] - t) > result.intervals[k]}
+    assert len(outside) <= 1, outside  # 7 parameters at 95 %: one miss is within chance
+
+
+def test_chunk_sandwich_intervals_cover_a_regression_with_correlated_chunk_errors():
+    """A linear model whose errors share a random level per chunk: the naive Jacobian interval
+    misses most of the time, the sandwich over chunks covers ~95 % (measured, 400 draws)."""
+    from mujoco import sysid
+
+    from ftsmc.experiment.identification.intervals import chunk_sandwich_intervals
+
+    rng = np.random.default_rng(7)
+    chunks, per_chunk, truth = 30, 50, np.array([1.0, -0.5])
+    covered_sandwich = covered_naive = 0
+    draws = 400
+    for _ in range(draws):
+        x = rng.normal(size=(chunks, per_chunk))
+        jac = np.stack([np.ones(chunks * per_chunk), x.ravel()], axis=1)
+        # a per-chunk level and a per-chunk slope error: correlated within a chunk
+        error = (rng.normal(size=(chunks, 1)) + rng.normal(size=(chunks, 1)) * x
+                 + 0.1 * rng.normal(size=(chunks, per_chunk)))
+        y = jac @ truth + error.ravel()
+        estimate, *_ = np.linalg.lstsq(jac, y, rcond=None)
+        r = y - jac @ estimate
+        residuals = list(r.reshape(chunks, per_chunk))
+        wide = chunk_sandwich_intervals(jac, residuals)
+        _, naive = sysid.calculate_intervals(residuals, jac)
+        covered_sandwich += bool(np.all(np.abs(estimate - truth) <= wide))
+        covered_naive += bool(np.all(np.abs(estimate - truth) <= naive))
+    # joint coverage of 2 parameters at 95 % each: 0.90-0.95 when honest
+    assert 0.85 * draws <= covered_sandwich <= 0.98 * draws, covered_sandwich
+    assert covered_naive < 0.5 * draws, covered_naive
+
+
+def test_start_velocity_drift_is_projected_out_of_the_cart_error():
+    from ftsmc.experiment.identification.fit import without_start_velocity_error
+
+    t = np.linspace(0.001, 1.0, 1000)
+    assert np.max(np.abs(without_start_velocity_error(0.03 * t, t))) < 1e-15
+    curved = np.cos(2 * np.pi * 3 * t)
+    out = without_start_velocity_error(curved + 0.03 * t, t)
+    assert abs(float(out @ t)) < 1e-9  # nothing along t is left
+    expected = curved - t * (curved @ t) / (t @ t)
+    np.testing.assert_allclose(out, expected, atol=1e-12)

@@ -7,9 +7,12 @@ on-line velocity estimate) with the logged force passed through the motor map an
 ``delay_s`` (:mod:`.parameters`). The residual is the measured minus the replayed cart
 position and pole angle, each divided by its spread over the logs. ``mujoco.sysid.optimize``
 minimises it (MuJoCo's box-bounded Gauss-Newton / Levenberg-Marquardt with finite-difference
-Jacobians, ``x_scale="jac"``) and ``mujoco.sysid.calculate_intervals`` gives 95 % intervals from
-the Jacobian at the optimum. Short chunks keep the problem smooth (a long open-loop replay of a
-swinging pendulum drifts away on any model error) and start every chunk from measured data.
+Jacobians, ``x_scale="jac"``); the 95 % intervals are a sandwich covariance over chunks from the
+Jacobian at the optimum (:mod:`.intervals`). Each chunk's cart error loses its part along time
+(the drift of a start velocity off by a constant), so the differentiated start velocity of a
+quantised encoder does not bias the damping. Short chunks keep the problem smooth (a long
+open-loop replay of a swinging pendulum drifts away on any model error) and start every chunk
+from measured data.
 
 The fit starts from an equation-error least-squares estimate (:mod:`.start`), which also
 picks the delay among whole control steps; the delay is then fitted with the rest as a
@@ -23,7 +26,7 @@ import io
 import math
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import mujoco
 import numpy as np
@@ -33,6 +36,7 @@ from scipy.signal import savgol_filter
 from ftsmc.errors import ConfigError
 from ftsmc.params import Options, param
 
+from .intervals import chunk_sandwich_intervals
 from .logdata import RunLog
 from .parameters import BY_NAME, PARAMETERS, actuator_force, apply_physical
 from .start import equation_error_start
@@ -170,6 +174,11 @@ class Problem:
             models_sequences=[self.sequences], build_model=self.build_model,
             custom_rollout=self._rollout, modify_residual=self._residual, n_threads=1,
             resample_true=False)
+        # The replay errors as they are (the reports' RMS), start-velocity drift included.
+        self.raw_residual_fn = sysid.build_residual_fn(
+            models_sequences=[self.sequences], build_model=self.build_model,
+            custom_rollout=self._rollout, modify_residual=self._raw_residual, n_threads=1,
+            resample_true=False)
 
     def subset(self, count: int):
         """``(sequences, residual_fn)`` of the first ``count`` chunks (for reports)."""
@@ -216,8 +225,11 @@ class Problem:
         return sysid.sysid_rollout(models, datas, shifted, initial_states,
                                    rollout_signal_mapping, rollout_state_mapping, ctrl_mapping)
 
+    def _raw_residual(self, *args, **kwargs):
+        return self._residual(*args, project=False, **kwargs)
+
     def _residual(self, params, pred_sensordata, measured_sensordata, model, return_pred_all,
-                  state=None, **_):
+                  state=None, project=True, **_):
         measured = measured_sensordata.data[1:]
         predicted = measured.copy()
         # Rollout states carry the time in column 0, then qpos, qvel.
@@ -227,12 +239,15 @@ class Problem:
         predicted[:, self._sensor_cols["x_dot"]] = state[:, 1 + nq + self._qx]
         predicted[:, self._sensor_cols["theta_dot"]] = state[:, 1 + nq + self._qth]
         sx, sth = self.scales
+        times = measured_sensordata.times[1:]
+        x_error = measured[:, self._sensor_cols["x"]] - predicted[:, self._sensor_cols["x"]]
+        if project:
+            x_error = without_start_velocity_error(x_error, times - measured_sensordata.times[0])
         res = np.concatenate([
-            (measured[:, self._sensor_cols["x"]] - predicted[:, self._sensor_cols["x"]]) / sx,
+            x_error / sx,
             (measured[:, self._sensor_cols["theta"]]
              - predicted[:, self._sensor_cols["theta"]]) / sth,
         ])
-        times = measured_sensordata.times[1:]
         mapping = measured_sensordata.signal_mapping
         return (res, sysid.TimeSeries(times, predicted, mapping),
                 sysid.TimeSeries(times, measured, mapping))
@@ -244,8 +259,9 @@ class Problem:
         return 0.5 * float(r @ r)
 
     def rms(self, params: sysid.ParameterDict) -> dict[str, float]:
-        """RMS replay errors of the cart [m] and the pole [rad] over every chunk."""
-        residuals, _, _ = self.residual_fn(params.as_vector(), params)
+        """RMS replay errors of the cart [m] and the pole [rad] over every chunk (as replayed:
+        the cart's start-velocity drift is in them)."""
+        residuals, _, _ = self.raw_residual_fn(params.as_vector(), params)
         x_err, th_err = [], []
         for r in residuals:
             half = len(r) // 2
@@ -263,7 +279,8 @@ class FitResult:
     start : the start values; free : fitted names; cost_start, cost : objective before/after;
     rms_start, rms : replay errors before/after; iterations, elapsed_s, stopped : why it ended
     (``converged``, ``max_iters``, ``time limit``); problem, initial_params, opt_params,
-    opt_result : the ``mujoco.sysid`` objects (for the report).
+    opt_result : the ``mujoco.sysid`` objects (for the report); deadband_test : whether the
+    dead band was kept (see :func:`fit`).
     """
 
     values: dict[str, float]
@@ -282,6 +299,7 @@ class FitResult:
     initial_params: sysid.ParameterDict
     opt_params: sysid.ParameterDict
     opt_result: object
+    deadband_test: str = "not fitted"
 
 
 class _Stop(Exception):
@@ -309,8 +327,41 @@ def parameter_dict(names: Sequence[str], values: dict[str, float]) -> sysid.Para
 
 def fit(logs: Sequence[RunLog], spec: mujoco.MjSpec, options: FitOptions | None = None,
         on_iteration: Callable[[int, float], None] | None = None) -> FitResult:
-    """Fit ``options.free()`` to ``logs`` on the rig ``spec`` (see the module docstring)."""
+    """Fit ``options.free()`` to ``logs`` on the rig ``spec`` (see the module docstring).
+
+    The dead band is kept only when the data support it (a Wald test at 95 %): when its 95 %
+    interval reaches zero it is fixed at 0 and the rest refitted from the first fit's values
+    (``deadband_test`` says which). A free dead band otherwise trades against the Coulomb
+    friction: both take a fixed amount off the force while the cart moves with it.
+    """
     options = options or FitOptions()
+    result = _fit_once(logs, spec, options, on_iteration)
+    name = "force_deadband_n"
+    if name not in result.free:
+        return result
+    value, half_width = result.values[name], result.intervals[name]
+    if value > half_width:
+        result.deadband_test = (f"kept: {value:.4g} N, 95 % interval +-{half_width:.3g} N "
+                                "excludes 0")
+        return result
+    start = {k: result.values[k] for k in result.free if k != name}
+    start[name] = 0.0
+    refit = _fit_once(logs, spec, replace(options, fit=tuple(k for k in options.fit if k != name),
+                                          start={**options.start, **start}), on_iteration)
+    refit.deadband_test = (f"dropped: {value:.4g} N, 95 % interval +-{half_width:.3g} N "
+                           "reaches 0; fixed at 0 and refitted")
+    refit.start = result.start
+    refit.cost_start, refit.rms_start = result.cost_start, result.rms_start
+    # The reports' "start model" is the first fit's start, less the dead band.
+    refit.initial_params = parameter_dict(refit.free, result.start)
+    refit.iterations += result.iterations
+    refit.elapsed_s += result.elapsed_s
+    return refit
+
+
+def _fit_once(logs: Sequence[RunLog], spec: mujoco.MjSpec, options: FitOptions,
+              on_iteration: Callable[[int, float], None] | None) -> FitResult:
+    """One fit of ``options.free()`` (:func:`fit` without the dead-band test)."""
     t0 = time.perf_counter()
     free = options.free()
     start = options.start_values()
@@ -363,7 +414,7 @@ def fit(logs: Sequence[RunLog], spec: mujoco.MjSpec, options: FitOptions | None 
         if bar is not None:
             bar.close()
     jac, residuals = _jacobian(problem, opt_params)
-    _, half_widths = sysid.calculate_intervals(residuals, jac)
+    half_widths = chunk_sandwich_intervals(jac, residuals)
     if opt_result is None:
         from scipy.optimize import OptimizeResult
         opt_result = OptimizeResult(x=opt_params.as_vector(), jac=jac,
@@ -401,11 +452,37 @@ def _stack(problem: Problem, xx: np.ndarray, work: sysid.ParameterDict) -> np.nd
     return np.concatenate(residuals, axis=0)
 
 
+#: Savitzky-Golay windows [s] and orders of the chunks' start velocities. The pole swings
+#: smoothly (<= 3 Hz): 101 ms of a cubic averages a 1024-count encoder's steps (31 ms left the
+#: start rate ~0.1 rad/s off, which the fit took out of the pivot damping: -53 %). The cart's
+#: velocity kinks at every PRBS step, so its window is shorter and of order 5.
+CART_VELOCITY_WINDOW = (0.061, 5)
+POLE_VELOCITY_WINDOW = (0.101, 5)
+
+
 def _smooth_velocities(log: RunLog) -> tuple[np.ndarray, np.ndarray]:
-    """Cart and pole velocities from the positions: Savitzky-Golay derivative over ~31 ms."""
-    window = min(max(5, int(round(0.031 / log.dt_s)) | 1), (len(log.t_s) - 1) | 1)
-    return (savgol_filter(log.x_m, window, 3, deriv=1, delta=log.dt_s),
-            savgol_filter(log.theta_rad, window, 3, deriv=1, delta=log.dt_s))
+    """Cart and pole velocities from the positions (Savitzky-Golay derivatives, non-causal)."""
+    def derivative(values, window_s, order):
+        window = min(max(order + 2, int(round(window_s / log.dt_s)) | 1),
+                     (len(log.t_s) - 1) | 1)
+        return savgol_filter(values, window, min(order, window - 1), deriv=1, delta=log.dt_s)
+
+    return (derivative(log.x_m, *CART_VELOCITY_WINDOW),
+            derivative(log.theta_rad, *POLE_VELOCITY_WINDOW))
+
+
+def without_start_velocity_error(error_m: np.ndarray, elapsed_s: np.ndarray) -> np.ndarray:
+    """The cart replay error less its least-squares part along ``elapsed_s``.
+
+    A start velocity off by ``dv`` makes the replayed cart drift by ``dv t`` (the cart's
+    damping time ``m / c`` is seconds, a chunk one second); any differentiated start velocity of
+    a quantised, noisy position is off, and fitting that drift pulled the cart damping 60-150 %
+    off. Projecting it out is variable projection over each chunk's start velocity, linearised.
+    """
+    norm = float(elapsed_s @ elapsed_s)
+    if norm <= 0.0:
+        return error_m
+    return error_m - elapsed_s * (float(elapsed_s @ error_m) / norm)
 
 
 def _progress(total: int, enabled: bool):

@@ -351,3 +351,22 @@ def test_start_velocity_drift_is_projected_out_of_the_cart_error():
     assert abs(float(out @ t)) < 1e-9  # nothing along t is left
     expected = curved - t * (curved @ t) / (t @ t)
     np.testing.assert_allclose(out, expected, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_coverage_script_runs_two_drawn_truths_with_honest_intervals(tmp_path):
+    """scripts/identification_coverage.py on 2 truths of its 20-truth draw: every fitted value
+    within 4 of its stated half-widths (loose: 2 truths x 8 parameters), the dead band dropped."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "identification_coverage.py"
+    spec = importlib.util.spec_from_file_location("identification_coverage", path)
+    coverage = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(coverage)
+    rng = np.random.default_rng(2727)
+    for index in range(2):
+        plant, truth = coverage.draw(rng)
+        row = coverage.one_truth(tmp_path, index, plant, truth)
+        for name, cell in row["parameters"].items():
+            assert abs(cell["error"]) <= 4 * cell["interval_95"], (index, name, cell)
+        assert row["deadband_test"].startswith("dropped"), row["deadband_test"]

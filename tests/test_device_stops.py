@@ -383,7 +383,12 @@ def test_the_watchdog_counts_the_emulators_own_stall(tmp_path):
     host.arm()
     for _ in range(50):
         host.next_report()
-        host.send(ForceCommand, 0)
+        seq = host.send(ForceCommand, 0)
+    # Stop it only once it has taken the last command: one still unread when SIGSTOP lands is
+    # read first on SIGCONT and counts as fresh, and the stall then trips nothing (1 run in 6)
+    for _ in range(100):
+        if host.next_report().last_command_seq == seq:
+            break
     os.kill(emu.pid, signal.SIGSTOP)
     time.sleep(0.2)
     os.kill(emu.pid, signal.SIGCONT)

@@ -22,21 +22,19 @@ firmware sends what it sends (:meth:`EmulatorOptions.firmware_refusal`).
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import select
 import struct
 import time
 from collections import Counter
-from typing import Any
 
 from ..hardware.protocol import DeviceState, FaultFlag, Switch
 from ..sensors import DelayLine, EncoderQuantizer
 from .injections import glitch_jump
 from .options import EmulatorOptions
 from .physics import EmulatorPhysics
-from .record import RecordWriter
+from .record import RecordedDevice, RecordWriter
 
 __all__ = ["CLOCK_RECORD_US", "PhysicsBridge"]
 
@@ -51,7 +49,7 @@ _STATUS_COMMAND = 2
 _IN_SELF_CHECK = 4  # firmware/core/device.h IN_SELF_CHECK: MuJoCo warned
 
 
-class PhysicsBridge:
+class PhysicsBridge(RecordedDevice):
     """The rig behind the firmware's HAL stream ``fd`` (a socket or a pty, non-blocking)."""
 
     def __init__(self, options: EmulatorOptions, fd: int, clock=time.monotonic):
@@ -280,26 +278,6 @@ class PhysicsBridge:
 
     # -- record and stats ----------------------------------------------------------------------
 
-    def _event(self, event: str, **fields: Any) -> None:
-        if self._record is None:
-            return
-        fields["ev"] = event
-        fields["t_us"] = self.now_us()
-        self._record.write(json.dumps(fields) + "\n")
-
     def close(self) -> None:
         """The record closed, the stats written (``options.stats``). Idempotent."""
-        self._event("shutdown")
-        if self._record is not None:
-            self._record.close()
-            self._record = None
-        if self.options.stats:
-            with open(self.options.stats, "w") as f:
-                json.dump(self.stats(), f, indent=1, sort_keys=True)
-
-    def stats(self) -> dict[str, Any]:
-        out: dict[str, Any] = dict(self.counters)
-        out.update(state=int(self.state), faults=self.faults, rx_errors=self.rx_errors,
-                   device_time_us=self.now_us(), physics_warning=self.physics.warning,
-                   device=self.options.device)
-        return out
+        self._close_record()

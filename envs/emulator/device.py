@@ -48,7 +48,6 @@ from __future__ import annotations
 
 import collections
 import errno
-import json
 import math
 import os
 import random
@@ -85,7 +84,7 @@ from .injections import glitch_jump
 from .link import DeviceLink
 from .options import EmulatorOptions
 from .physics import EmulatorPhysics
-from .record import RecordWriter
+from .record import RecordedDevice, RecordWriter
 from .stopping import DeviceStops
 from .stops import CartVelocity
 
@@ -102,7 +101,7 @@ _END_STOP_FAULTS = ((Switch.END_STOP_NEG, FaultFlag.END_STOP_NEG),
 _IDLE_WAIT_S = 0.05
 
 
-class RigEmulator(DeviceStops, DeviceLink):
+class RigEmulator(DeviceStops, DeviceLink, RecordedDevice):
     """The emulated device on file descriptor ``fd`` (non-blocking; the pty's master end).
 
     Parameters
@@ -300,20 +299,7 @@ class RigEmulator(DeviceStops, DeviceLink):
             self._event("shutdown_brake_failed", error=repr(exc))
         self._motor_off()
         self._end_follow(self.now_us(), still=False)
-        self._event("shutdown")
-        if self._record is not None:
-            self._record.close()
-            self._record = None
-        if self.options.stats:
-            with open(self.options.stats, "w") as f:
-                json.dump(self.stats(), f, indent=1, sort_keys=True)
-
-    def stats(self) -> dict[str, Any]:
-        """Counters plus the device's state, as written to ``options.stats``."""
-        out: dict[str, Any] = dict(self.counters)
-        out.update(state=int(self.state), faults=self.faults, rx_errors=self.rx_errors,
-                   device_time_us=self.now_us(), physics_warning=self.physics.warning)
-        return out
+        self._close_record()
 
     def _read(self) -> None:
         try:

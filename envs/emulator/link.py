@@ -7,10 +7,8 @@ which provides the state it uses (``fd``, ``options``, counters, the record, ``_
 from __future__ import annotations
 
 import errno
-import json
 import os
 import struct
-from typing import Any
 
 from cobs import cobs as _cobs
 
@@ -204,13 +202,5 @@ class DeviceLink:
             if item[3]:
                 self._intact_report_written = True
 
-    # -- record ----------------------------------------------------------------------------------
-
-    def _event(self, event: str, **fields: Any) -> None:
-        if self._record is None:
-            return
-        fields["ev"] = event
-        fields["t_us"] = self.now_us()
-        self._record.write(json.dumps(fields) + "\n")
 
 

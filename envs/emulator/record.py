@@ -2,11 +2,45 @@
 
 from __future__ import annotations
 
+import json
 import queue
 import threading
-from typing import IO
+from typing import IO, Any
 
-__all__ = ["RecordWriter"]
+__all__ = ["RecordWriter", "RecordedDevice"]
+
+
+class RecordedDevice:
+    """The record events and the final stats file of an emulated device, the same for the
+    Python emulator (:class:`~.device.RigEmulator`) and the firmware's simulated board
+    (:class:`~.bridge.PhysicsBridge`). The device provides ``options``, ``counters``,
+    ``state``, ``faults``, ``rx_errors``, ``physics``, ``now_us()`` and ``_record`` (a
+    :class:`RecordWriter`, or None without ``--record``)."""
+
+    def _event(self, event: str, **fields: Any) -> None:
+        if self._record is None:
+            return
+        fields["ev"] = event
+        fields["t_us"] = self.now_us()
+        self._record.write(json.dumps(fields) + "\n")
+
+    def _close_record(self) -> None:
+        """The last event, the record closed, the stats written (``options.stats``)."""
+        self._event("shutdown")
+        if self._record is not None:
+            self._record.close()
+            self._record = None
+        if self.options.stats:
+            with open(self.options.stats, "w") as f:
+                json.dump(self.stats(), f, indent=1, sort_keys=True)
+
+    def stats(self) -> dict[str, Any]:
+        """Counters plus the device's state, as written to ``options.stats``."""
+        out: dict[str, Any] = dict(self.counters)
+        out.update(state=int(self.state), faults=self.faults, rx_errors=self.rx_errors,
+                   device_time_us=self.now_us(), physics_warning=self.physics.warning,
+                   device=self.options.device)
+        return out
 
 
 class RecordWriter:

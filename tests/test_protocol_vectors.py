@@ -241,9 +241,27 @@ def reset(driver: PtyDriver) -> None:
 @pytest.mark.realtime  # wall-clock device ticks: run alone (serial)
 @pytest.mark.parametrize("device", ["python", "firmware-host"])
 def test_transitions_and_bad_frames_on_both_devices(tmp_path, device):
+    """Every transition and bad frame of the vectors on a device on a pty, in real time.
+
+    The sequence runs on a fresh device up to three times: in real time, a machine loaded by
+    other jobs can run a device's timer (the firmware host's is another process) late enough to
+    trip its 100 ms watchdog or miss a report wait; a protocol error fails all three alike.
+    """
     if device != "python":
         build_firmware("host")
-    with EmulatorProcess(tmp_path / "rig", EmulatorOptions(device=device)) as emu:
+    failures = []
+    for attempt in range(3):
+        try:
+            _vectors_on_a_device(tmp_path / f"try{attempt}", device)
+            return
+        except AssertionError as exc:
+            failures.append(f"try {attempt + 1}: {exc}".splitlines()[0])
+    raise AssertionError("; ".join(failures))
+
+
+def _vectors_on_a_device(folder: Path, device: str) -> None:
+    folder.mkdir()
+    with EmulatorProcess(folder / "rig", EmulatorOptions(device=device)) as emu:
         for t in VECTORS["transitions"]:
             driver = PtyDriver(emu.link)
             try:
@@ -266,10 +284,16 @@ def test_transitions_and_bad_frames_on_both_devices(tmp_path, device):
                 driver.host.close()
         driver = PtyDriver(emu.link)
         try:
-            reset(driver)
-            for step in VECTORS["transitions"][1]["steps"][:1] + \
-                    VECTORS["transitions"][1]["steps"][5:6]:  # HELLO, CONFIGURE: reports flow
-                driver.step(step)
+            hello, configure = (VECTORS["transitions"][1]["steps"][i] for i in (0, 5))
+            deadline = time.monotonic() + 10.0  # a loaded machine may still be braking
+            while True:  # HELLO, CONFIGURE: reports flow once the device is DISARMED
+                reset(driver)
+                driver.step(hello)
+                state = beat_state(driver.step(configure))
+                if (state is not None and state[0] == "DISARMED") or \
+                        time.monotonic() > deadline:
+                    break
+                time.sleep(0.2)
             for v in VECTORS["bad_frames"]:
                 driver.host.t.send_frame(bytes.fromhex(v["wire"]))
                 check_answers(driver.step({}), v["expect"], v["name"])

@@ -31,7 +31,7 @@ from collections import Counter
 
 from ..hardware.protocol import DeviceState, FaultFlag, Switch
 from ..sensors import DelayLine, EncoderQuantizer
-from .injections import glitch_jump
+from .injections import EncoderInjections
 from .options import EmulatorOptions
 from .physics import EmulatorPhysics
 from .record import RecordedDevice, RecordWriter
@@ -49,7 +49,7 @@ _STATUS_COMMAND = 2
 _IN_SELF_CHECK = 4  # firmware/core/device.h IN_SELF_CHECK: MuJoCo warned
 
 
-class PhysicsBridge(RecordedDevice):
+class PhysicsBridge(RecordedDevice, EncoderInjections):
     """The rig behind the firmware's HAL stream ``fd`` (a socket or a pty, non-blocking)."""
 
     def __init__(self, options: EmulatorOptions, fd: int, clock=time.monotonic):
@@ -162,26 +162,6 @@ class PhysicsBridge(RecordedDevice):
                 self._write(_STEP.pack(b"d", dp, dc, dt, bits))
                 return
         self._write(_SAMPLE.pack(b"S", t_us & 0xFFFF_FFFF, pole, cart, bits))
-
-    def _inject(self, t_us: int, pole: int, cart: int) -> tuple[int, int]:
-        """The Python emulator's encoder injections, on the same samples."""
-        o = self.options
-        if o.stuck_sensor != "none" and self._first_arm_us is not None and \
-                t_us - self._first_arm_us >= o.stuck_after_s * 1e6:
-            if self._stuck is None:
-                self._stuck = (pole, cart)
-                self.counters["inj_stuck"] += 1
-                self._event("inject", kind="stuck", sensor=o.stuck_sensor, tick_us=t_us)
-            if o.stuck_sensor == "pole":
-                pole = self._stuck[0]
-            else:
-                cart = self._stuck[1]
-        jump = glitch_jump(o, t_us, self._first_arm_us, self.period_us)
-        if jump:
-            pole += jump
-            self.counters["inj_glitch"] += 1
-            self._event("inject", kind="glitch", counts=jump, tick_us=t_us)
-        return pole, cart
 
     # -- the firmware's records ---------------------------------------------------------------
 

@@ -80,7 +80,7 @@ from ..hardware.protocol import (
     encode_frame,
 )
 from ..sensors import DelayLine, EncoderQuantizer
-from .injections import glitch_jump
+from .injections import EncoderInjections
 from .link import DeviceLink
 from .options import EmulatorOptions
 from .physics import EmulatorPhysics
@@ -101,7 +101,7 @@ _END_STOP_FAULTS = ((Switch.END_STOP_NEG, FaultFlag.END_STOP_NEG),
 _IDLE_WAIT_S = 0.05
 
 
-class RigEmulator(DeviceStops, DeviceLink, RecordedDevice):
+class RigEmulator(DeviceStops, DeviceLink, RecordedDevice, EncoderInjections):
     """The emulated device on file descriptor ``fd`` (non-blocking; the pty's master end).
 
     Parameters
@@ -557,24 +557,7 @@ class RigEmulator(DeviceStops, DeviceLink, RecordedDevice):
                    (Switch.END_STOP_POS if x_m >= stop else 0))
 
     def _encoders(self, tick_us: int, theta: float, x: float) -> tuple[int, int]:
-        o = self.options
         pole = self._pole.counts(theta) - self._pole0
         cart = self._cart.counts(x) - self._cart0
-        if o.stuck_sensor != "none" and self._first_arm_us is not None and \
-                tick_us - self._first_arm_us >= o.stuck_after_s * 1e6:
-            if self._stuck is None:
-                self._stuck = (pole, cart)
-                self.counters["inj_stuck"] += 1
-                self._event("inject", kind="stuck", sensor=o.stuck_sensor, tick_us=tick_us,
-                            x_m=self.physics.x, v_m_s=self.physics.x_dot)
-            if o.stuck_sensor == "pole":
-                pole = self._stuck[0]
-            else:
-                cart = self._stuck[1]
-        jump = glitch_jump(o, tick_us, self._first_arm_us, self.period_us)
-        if jump:
-            pole += jump
-            self.counters["inj_glitch"] += 1
-            self._event("inject", kind="glitch", counts=jump, tick_us=tick_us)
-        return pole, cart
+        return self._inject(tick_us, pole, cart, x_m=self.physics.x, v_m_s=self.physics.x_dot)
 

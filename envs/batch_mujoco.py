@@ -74,16 +74,7 @@ class VectorDisturbance:
 
     def __init__(self, disturbances: Sequence[dist.Disturbance]):
         self.n = len(disturbances)
-        distinct: list[dist.Disturbance] = []
-        members: list[list[int]] = []
-        for i, d in enumerate(disturbances):
-            for j, known in enumerate(distinct):
-                if known is d or known == d:
-                    members[j].append(i)
-                    break
-            else:
-                distinct.append(d)
-                members.append([i])
+        distinct, members = _group_equal(disturbances)
         self._groups = [(d, np.asarray(idx), len(idx) == self.n)
                         for d, idx in zip(distinct, members, strict=True)]
         #: True when every instance has the zero disturbance.
@@ -91,10 +82,13 @@ class VectorDisturbance:
         #: Instances whose disturbance is the zero one.
         self.none_mask = np.array([isinstance(d, dist.NoDisturbance) for d in disturbances])
 
-    def __call__(self, t: float, x1: np.ndarray, x2: np.ndarray, u: np.ndarray,
+    def __call__(self, t, x1: np.ndarray, x2: np.ndarray, u: np.ndarray,
                  cos_x1: np.ndarray | None = None) -> np.ndarray:
-        """The disturbances at ``t``; ``cos_x1`` is ``cos(x1)`` where the caller has it (the
-        paper's pendulum disturbance uses it)."""
+        """The disturbances at ``t`` (one time for every instance, or an ``(N,)`` array of
+        each instance's own); ``cos_x1`` is ``cos(x1)`` where the caller has it (the paper's
+        pendulum disturbance uses it)."""
+        if isinstance(t, np.ndarray):
+            return self._at_own_times(t, x1, x2, u, cos_x1)
         if len(self._groups) == 1 and self._groups[0][2] and not self.zero:
             # One disturbance for every instance: its values are the result.
             value = _evaluate(self._groups[0][0], t, x1, x2, u, cos_x1)
@@ -110,6 +104,48 @@ class VectorDisturbance:
                 out[idx] = _evaluate(d, t, x1[idx], x2[idx], u[idx],
                                      None if cos_x1 is None else cos_x1[idx])
         return out
+
+
+    def _at_own_times(self, t: np.ndarray, x1, x2, u, cos_x1) -> np.ndarray:
+        """Each instance at its own time: one scalar-time evaluation per group and distinct
+        time (the instances of a vector env that restarted together share a clock)."""
+        out = np.zeros(self.n)
+        for d, idx, _ in self._groups:
+            if isinstance(d, dist.NoDisturbance):
+                continue
+            times = t[idx]
+            for value in np.unique(times):
+                sub = idx[times == value]
+                out[sub] = _evaluate(d, float(value), x1[sub], x2[sub], u[sub],
+                                     None if cos_x1 is None else cos_x1[sub])
+        return out
+
+
+def _group_equal(items: Sequence) -> tuple[list, list[list[int]]]:
+    """The distinct items (equal ones are one) and the indices of each: by hash where the
+    items are hashable (a sweep's 256 drawn disturbances), else by comparing each with each."""
+    distinct: list = []
+    members: list[list[int]] = []
+    try:
+        where: dict = {}
+        for i, d in enumerate(items):
+            j = where.setdefault(d, len(distinct))
+            if j == len(distinct):
+                distinct.append(d)
+                members.append([])
+            members[j].append(i)
+        return distinct, members
+    except TypeError:  # an unhashable disturbance: compare
+        distinct, members = [], []
+    for i, d in enumerate(items):
+        for j, known in enumerate(distinct):
+            if known is d or known == d:
+                members[j].append(i)
+                break
+        else:
+            distinct.append(d)
+            members.append([i])
+    return distinct, members
 
 
 def _evaluate(d: dist.Disturbance, t: float, x1: np.ndarray, x2: np.ndarray, u: np.ndarray,
@@ -246,6 +282,8 @@ class BatchMujocoCartPendulum:
         self._period = 0
         # The period at which each rig's run began (0 here; reset_rigs restarts single rigs).
         self._start = np.zeros(n, dtype=np.int64)
+        # None while every rig's clock is the batch's (all began at period 0).
+        self._clock: np.ndarray | None = None
         self._next_end = int(self._max_steps.min()) - 1
         self.stop_reason: list[str | None] = [None] * n
         self.error: list[str | None] = [None] * n
@@ -282,9 +320,11 @@ class BatchMujocoCartPendulum:
 
         Each rig's model numbers become its own (per-simulation fields, as at construction),
         its state the initial one, its guard counters zero; its run ends ``envs[k].max_steps``
-        periods from now. Rigs with sensor imperfections or disturbances cannot be restarted
-        alone (their measurement chain and disturbance clock are the batch's, shared), so
-        those, like a rig of another layout, raise :class:`ftsmc.errors.ConfigError`.
+        periods from now. Its sensors start as its own single env's (a rebuilt rig with a
+        new noise generator from its seed, a rig restarted as itself with its noise stream
+        going on), and its disturbances on its own clock, from 0 (``ftsmc.envs.sensors.
+        MeasurementChain.restart``). A rig of another layout raises
+        :class:`ftsmc.errors.ConfigError`.
         """
         ids, envs = [int(i) for i in ids], list(envs)
         if not ids:
@@ -292,24 +332,18 @@ class BatchMujocoCartPendulum:
         # A rig restarted as the env it already is was checked when it joined the batch.
         _check_compatible([self.envs[0], *(e for i, e in zip(ids, envs, strict=True)
                                            if self.envs[i] is not e)])
-        if not self.sensors.plain or self._any_disturbed:
-            raise ConfigError("batch.reset_rigs", "a batch of plain-sensor rigs without "
-                              "disturbances", "sensor imperfections or disturbances")
-        for e in envs:
-            if not e.options.sensors.plain or not isinstance(e.disturbance, dist.NoDisturbance) \
-                    or any(e.options.disturbances.source(name) is not None for name in (
-                        "disturbance_cart_force_n", "disturbance_pole_force_n",
-                        "disturbance_pole_torque_nm")):
-                raise ConfigError("batch.reset_rigs envs", "plain sensors and no disturbance",
-                                  e.options.sensors.as_dict())
         # A rig restarted as the env it already is keeps its model numbers: comparing a model
         # with the base costs 3.5 ms (a profile at N = 256), and a vector env without
         # randomisation restarts the same rigs over and over.
-        replaced = [i for i, e in zip(ids, envs, strict=True) if self.envs[i] is not e]
+        fresh = [self.envs[i] is not e for i, e in zip(ids, envs, strict=True)]
+        replaced = [i for i, new in zip(ids, fresh, strict=True) if new]
+        disturbed_before = self._any_disturbed
         for i, e in zip(ids, envs, strict=True):
             self.envs[i] = e
         if replaced:
             self._own_models(replaced)
+            if disturbed_before or any(_disturbed(self.envs[i]) for i in replaced):
+                self._setup_disturbances(self.envs)
         self._restart_guards(ids)
         b, spec = self._batch, mujoco.mjtState.mjSTATE_INTEGRATION
         obs = np.array(self._obs)
@@ -322,8 +356,14 @@ class BatchMujocoCartPendulum:
             obs[:, i] = self._initial[:, i]
             self.stop_reason[i] = self.error[i] = None
             self._start[i] = self._period
+        if not self._plain or not all(e.options.sensors.plain for e in envs):
+            obs[:, ids] = self.sensors.restart(ids, [e.options.sensors for e in self.envs],
+                                               self._initial, fresh)
+            self._plain = self.sensors.plain
         mask = np.zeros(self.n, dtype=bool)
         mask[ids] = True
+        if self._any_disturbed:
+            self._clock = self._start
         self.steps[mask] = 0
         self.last = self.last & ~mask
         for a in (self.applied_force_n, self.theta_ddot, self.x_ddot):
@@ -517,8 +557,13 @@ class BatchMujocoCartPendulum:
         """One control period with the disturbances re-evaluated at every physics step, as
         ``MujocoCartPendulum`` does."""
         qpos, qvel, qfrc, xfrc = self._qpos, self._qvel, self._qfrc, self._xfrc
-        # Every running rig has run the same number of periods, so they share t.
-        t0, h = self._period * self.dt, self._h
+        # Each rig's time is its own periods times the period, as in its single env: one t
+        # while the rigs began together (a sweep), an (N,) array once a vector env's autoreset
+        # restarted some of them.
+        h = self._h
+        t0 = self._period * self.dt if self._clock is None else \
+            (self._period - self._start) * self.dt
+        own = self._clock is not None
         active = self.active
         for i in range(self._substeps):
             t = t0 + i * h
@@ -526,7 +571,7 @@ class BatchMujocoCartPendulum:
             if self._pole_torque:
                 torque = np.zeros(self.n)
                 for j, fn in self._pole_torque:
-                    torque[j] = fn(t)
+                    torque[j] = fn(float(t[j]) if own else t)
             if not self._theta_dist.zero:
                 theta = qpos[:, self._qth]
                 cos_theta = np.cos(theta)  # the disturbance's cos(theta) and the torque's
@@ -544,9 +589,9 @@ class BatchMujocoCartPendulum:
                 qfrc[:, self._vth] = np.where(self._disturbed & active, torque,
                                               qfrc[:, self._vth])
             for j, fn in self._cart_force:
-                qfrc[j, self._vx] = fn(t)
+                qfrc[j, self._vx] = fn(float(t[j]) if own else t)
             for j, fn in self._pole_force:
-                xfrc[j, self._pole_body, 0] = fn(t)
+                xfrc[j, self._pole_body, 0] = fn(float(t[j]) if own else t)
             self._advance(ids)
             if i == 0:
                 self._record_diagnostics()
@@ -567,6 +612,15 @@ class BatchMujocoCartPendulum:
         active = self.active.copy()
         active[i] = False
         self._set_active(active)
+
+
+def _disturbed(env: MujocoCartPendulum) -> bool:
+    """Whether ``env`` has any disturbance (the theta channel's or a force or torque)."""
+    sources = env.options.disturbances
+    return not isinstance(env.disturbance, dist.NoDisturbance) or any(
+        sources.source(name) is not None for name in (
+            "disturbance_cart_force_n", "disturbance_pole_force_n",
+            "disturbance_pole_torque_nm"))
 
 
 def _read_only(array: np.ndarray) -> np.ndarray:

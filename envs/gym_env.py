@@ -86,7 +86,8 @@ in :data:`OPTION_DEFAULTS`)
     scales, friction, disturbances). ``randomize``: domain randomisation, a dict of sweep-spec
     distributions of rig options or a sweep spec's path (:mod:`ftsmc.envs.gym_randomize`): drawn
     from ``np_random`` at every ``reset()`` (so reproducibly after ``reset(seed=...)``), the plant
-    rebuilt with them and a drawn noise seed, the values in ``info["randomized"]``; a drawn
+    rebuilt with them and a drawn noise seed, the values in ``info["randomized"]`` (a drawn
+    disturbance family as ``{"kind": ...}``, also ``"none"``); a drawn
     ``force_limit_n`` is the plant's (the guard clamps to it) while the action space and the
     reward keep the undrawn one. ``plant_options``: any other option of the backend, applied
     last. ``seed`` in ``reset(seed=...)`` seeds ``np_random`` and the rig's measurement noise
@@ -113,6 +114,7 @@ call reset() before step()", a ``RuntimeError``), as Gymnasium requires, and not
 
 from __future__ import annotations
 
+import copy
 import inspect
 import math
 import os
@@ -568,7 +570,10 @@ class CartPoleEnv(gymnasium.Env):
                 "force_n": float(plant.diagnostics().get("force_n", 0.0)),
                 "guard": dict(plant.guard.counters), "theta_rad": float(obs["theta"])}
         if self._randomization is not None:
-            info["randomized"] = dict(self._drawn)
+            # A drawn disturbance family without an amplitude ("none") as the same kind of
+            # value as the others ({"kind": ...}): a vector env stacks the sub-envs' infos.
+            info["randomized"] = {k: {"kind": v} if k == "disturbance" and isinstance(v, str)
+                                  else copy.deepcopy(v) for k, v in self._drawn.items()}
         return info
 
 

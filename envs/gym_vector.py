@@ -16,18 +16,18 @@ sub-env ``i`` with ``s + i`` (a list gives each its own), an autoreset draws on 
 sub-env's generator, so a run equals ``SyncVectorEnv`` of ``CartPoleEnv`` with the same seeds,
 randomisation included (``tests/test_gym_vector.py`` compares them bit for bit).
 
-The rigs restart one at a time, so their sensors must keep no state of their own and their
-disturbances no clock: ``imperfections`` and ``randomize`` may change the dynamics (masses,
-length, friction, damping, armature, actuator lag, force and rate limits, initial state) but
-not the sensors or the disturbances (a :class:`ftsmc.errors.ConfigError` says so; use
-``vectorization_mode="sync"`` for those). ``info`` holds ``theta_rad``, ``time_s`` and
-``force_n`` (each ``(N,)``, with Gymnasium's ``_name`` masks).
+Every sub-env keeps the single env's imperfections: its sensors (encoders, velocity from
+counts, noise, delay) restart with it as the single env's do, with a new noise generator when
+the episode rebuilt the rig (a seed or a randomised draw) and the stream going on otherwise, and
+its disturbances run on its own clock from 0 (``ftsmc.envs.batch_mujoco.BatchMujocoCartPendulum.
+reset_rigs``). ``imperfections`` and ``randomize`` take every option the single env takes.
+``info`` holds ``theta_rad``, ``time_s`` and ``force_n`` (each ``(N,)``, with Gymnasium's
+``_name`` masks).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 from gymnasium import spaces
@@ -35,7 +35,6 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from ftsmc.disturbances import NoDisturbance
 from ftsmc.errors import ConfigError
 
 from .batch_mujoco import BatchMujocoCartPendulum
@@ -51,14 +50,6 @@ from .mujoco_rig import MujocoCartPendulum, MujocoWarningError
 from .safety import UnsafeCommandError, command_array, stopped_error
 
 __all__ = ["CartPoleVectorEnv", "reward_array"]
-
-#: Rig options that give a rig sensor state or a disturbance clock (not restartable alone).
-_NOT_RESTARTABLE = ("pole_counts_per_rev", "cart_counts_per_m", "velocity_from_counts",
-                    "velocity_cutoff_hz", "theta_noise_std_rad", "theta_dot_noise_std_rad_s",
-                    "x_noise_std_m", "x_dot_noise_std_m_s", "measurement_delay_steps",
-                    "disturbance", "disturbance_cart_force_n", "disturbance_pole_force_n",
-                    "disturbance_pole_torque_nm")
-
 
 def reward_array(theta, x, force_n, x_limit_m, force_limit_n: float) -> np.ndarray:
     """:func:`ftsmc.envs.gym_env.reward` of ``N`` rigs (arrays ``(N,)``)."""
@@ -107,8 +98,9 @@ class CartPoleVectorEnv(VectorEnv):
         self.observation_mode = o["observation"]
         self._randomization = None if o["randomize"] is None else Randomization(o["randomize"])
         self._base = plant_options(o)
-        self._check_restartable(o)
         template = MujocoCartPendulum(**self._base)
+        # A seed given to reset() reseeds a rig's sensor noise, as the single env's reset does.
+        self._reseeds = not template.options.sensors.plain and self._randomization is None
         self._dt = template.control_timestep()
         if max_episode_steps is not None:
             if isinstance(max_episode_steps, bool) or not isinstance(max_episode_steps, int) \
@@ -136,21 +128,6 @@ class CartPoleVectorEnv(VectorEnv):
         self._limit_of: np.ndarray | None = None  # the guard limits _limit was computed from
         self._limit = np.ones(num_envs)
 
-    def _check_restartable(self, o: dict[str, Any]) -> None:
-        plant = MujocoCartPendulum(**self._base)
-        forces = [plant.options.disturbances.source(n) for n in _NOT_RESTARTABLE[-3:]]
-        if not plant.options.sensors.plain or any(f is not None for f in forces) \
-                or not isinstance(plant.disturbance, NoDisturbance):
-            raise ConfigError("imperfections", "dynamics only in the native vector env (no "
-                              "sensor imperfections or disturbances: vectorization_mode="
-                              "'sync' takes them)", o["imperfections"])
-        if self._randomization is not None:
-            for name in self._randomization.names:
-                if name in _NOT_RESTARTABLE:
-                    raise ConfigError(f"randomize.{name}", "a dynamics option in the native "
-                                      "vector env (vectorization_mode='sync' takes sensors "
-                                      "and disturbances)", name)
-
     # -- VectorEnv ------------------------------------------------------------------------
 
     def reset(self, *, seed: int | list[int | None] | None = None,
@@ -166,6 +143,8 @@ class CartPoleVectorEnv(VectorEnv):
         for i, s in enumerate(seeds):
             if s is not None or self._rngs[i] is None:
                 self._rngs[i] = seeding.np_random(s)[0]
+            if s is not None and self._reseeds:
+                self._plain_plants[i] = MujocoCartPendulum(**{**self._base, "seed": int(s)})
         plants = self._plants(range(self.num_envs))
         self.batch = BatchMujocoCartPendulum(plants, nthread=self._nthread)
         obs = self.batch.reset()

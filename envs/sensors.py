@@ -261,6 +261,12 @@ class DelayLine:
         self._index = (self._index + 1) % (self.steps + 1)
         return self._buffer[self._index]
 
+    def samples(self) -> list:
+        """The last ``steps + 1`` values pushed (or given to :meth:`reset`), oldest first (the
+        next :meth:`push` overwrites the first and returns the second)."""
+        i = self._index
+        return self._buffer[i:] + self._buffer[:i]
+
 
 #: Noise samples drawn per refill of a rig's block (the same stream as one draw per step).
 NOISE_BLOCK = 1024
@@ -291,6 +297,18 @@ class MeasurementChain:
         options = list(options)
         self.n = n = len(options)
         self._scalar = n == 1
+        self._dt = _positive_finite("dt_s", dt_s)
+        self._inv_dt = 1.0 / self._dt
+        self._configure(options)
+        self._rngs = [np.random.default_rng(o.seed) for o in options]
+        self._block = np.zeros((n, NOISE_BLOCK, 4))
+        self._index = NOISE_BLOCK
+        self._columns = np.arange(n)
+
+    def _configure(self, options: list) -> None:
+        """The chain's fixed parts (encoders, estimators, noise levels, delays) of ``options``,
+        one per rig; the state (generators, estimates, delay history) is the caller's."""
+        dt_s = self._dt
         self._pole = _Quantisation([
             EncoderQuantizer.rotary(o.pole_counts_per_rev, "pole_counts_per_rev")
             if o.pole_counts_per_rev is not None else None for o in options], self._scalar)
@@ -306,18 +324,12 @@ class MeasurementChain:
         self._observer = _Mask([e is not None and e.gain_position < 1.0 for e in vel])
         self._gain_position = _values([e.gain_position if e else 1.0 for e in vel],
                                       self._scalar) if self._observer.any else None
-        self._dt = _positive_finite("dt_s", dt_s)
-        self._inv_dt = 1.0 / self._dt
         self._noise_std = np.array([o.noise_std for o in options], dtype=np.float64)
         self._noisy = _Mask((self._noise_std > 0).any(axis=1).tolist())
-        self._rngs = [np.random.default_rng(o.seed) for o in options]
-        self._block = np.zeros((n, NOISE_BLOCK, 4))
-        self._index = NOISE_BLOCK
         delays = [o.measurement_delay_steps for o in options]
         self._delay = np.array(delays, dtype=np.int64)
         # Equal delays (always so for one rig): one DelayLine of whole samples.
         self._line = DelayLine(delays[0]) if len(set(delays)) == 1 else None
-        self._columns = np.arange(n)
         #: True when every rig's observation is the true state.
         self.plain = all(o.plain for o in options)
 
@@ -362,6 +374,94 @@ class MeasurementChain:
         self._pushes += 1
         self._history[self._pushes % depth] = sample
         return tuple(self._history[(self._pushes - self._delay) % depth, :, self._columns].T)
+
+    def restart(self, ids: Sequence[int], options: Sequence, state: np.ndarray,
+                fresh: Sequence[bool]) -> np.ndarray:
+        """Start rigs ``ids`` afresh while the others go on, as each rig's own one-rig chain
+        would: what a vector env's autoreset needs.
+
+        ``options`` are the ``N`` rigs' sensor options after the restart (the others' unchanged),
+        ``state`` the ``(4, N)`` true states (theta, theta_dot, x, x_dot; only the columns of
+        ``ids`` are read), ``fresh[k]`` whether rig ``ids[k]`` was rebuilt (a new noise generator
+        from its options' seed, as a new rig's) or is the same rig reset (its noise stream goes
+        on, as :meth:`reset`'s does). The estimators and the delay line of ``ids`` start at their
+        measurement, which is returned as ``(4, len(ids))``.
+        """
+        ids = [int(i) for i in ids]
+        if self._scalar:
+            self._configure(list(options))
+            if fresh[0]:
+                self._rngs, self._index = [np.random.default_rng(options[0].seed)], NOISE_BLOCK
+            return np.array(self.reset(*(float(v) for v in state[:, 0])))[:, None]
+        history = self._history_oldest_first()
+        had_estimates = self._vel.any
+        self._configure(list(options))
+        nz = self._restart_noise(ids, options, fresh)
+        theta, theta_dot, x, x_dot = (np.asarray(v, dtype=np.float64) for v in state)
+        theta, x = self._positions(theta, x, nz)
+        if self._vel.any:
+            fresh_estimates = [theta, x, theta_dot, x_dot]
+            if not had_estimates:
+                self._est = [a.copy() for a in fresh_estimates]
+            else:
+                self._est = [a.copy() for a in self._est]
+                for a, b in zip(self._est, fresh_estimates, strict=True):
+                    a[ids] = b[ids]
+        sample = np.stack(self._velocity_noise(theta, theta_dot, x, x_dot, nz))
+        self._restart_history(history, ids, sample)
+        return sample[:, ids]
+
+    def _restart_noise(self, ids: list[int], options: Sequence, fresh: Sequence[bool]):
+        """The noise of the restarted rigs' first measurement, ``(4, N)`` (``None`` when no rig
+        is noisy); their block rows from the next one on hold the draws after it, so each
+        stream stays the one its own chain draws one row per step."""
+        if not self._noisy.any:
+            return None
+        nz = np.zeros((self.n, 4))
+        k = self._index
+        left = NOISE_BLOCK - k  # rows of the current block the next steps still read
+        for i, new in zip(ids, fresh, strict=True):
+            if new:
+                self._rngs[i] = np.random.default_rng(options[i].seed)
+            if not self._noisy.mask[i]:
+                continue
+            std, rng = self._noise_std[i], self._rngs[i]
+            if new:
+                draws = std * rng.standard_normal((1 + left, 4))
+                nz[i], self._block[i, k:] = draws[0], draws[1:]
+            elif left:
+                nz[i] = self._block[i, k]
+                self._block[i, k:-1] = self._block[i, k + 1:]
+                self._block[i, -1] = std * rng.standard_normal((1, 4))[0]
+            else:
+                nz[i] = std * rng.standard_normal((1, 4))[0]
+        return nz.T
+
+    def _history_oldest_first(self) -> np.ndarray | None:
+        """The delay line's samples, ``(depth, 4, N)`` oldest first (``None`` without delay)."""
+        if self._line is not None:
+            if self._line.steps == 0:
+                return None
+            return np.array([np.stack(v) for v in self._line.samples()])
+        depth = self._history.shape[0]
+        order = (self._pushes + 1 + np.arange(depth)) % depth
+        return self._history[order]
+
+    def _restart_history(self, history: np.ndarray | None, ids: list[int],
+                         sample: np.ndarray) -> None:
+        """The delay history laid out again for the new delays, ``ids`` filled with their
+        first measurement (as :meth:`reset` fills a rig's line)."""
+        depth = int(self._delay.max()) + 1
+        if depth == 1:
+            return  # no rig delays: the line returns what it is given
+        self._line = None
+        new = np.repeat(sample[None], depth, axis=0)
+        if history is not None:
+            old = history[-depth:]
+            new[depth - old.shape[0]:] = old
+            new[:depth - old.shape[0]] = old[0]
+        new[:, :, ids] = sample[None, :, ids]
+        self._history, self._pushes = new, depth - 1
 
     def _draw(self):
         """This step's noise: four floats or four ``(N,)`` arrays; ``None`` when no rig is

@@ -249,7 +249,12 @@ def test_randomisation_draws_the_sweep_tables_reproducibly_per_seed():
     assert np.array_equal(o1, o2) and not np.array_equal(o1, o3)
     # The same draws as the sweep's own parser and generator give for Gymnasium's seed 5.
     expected, noise_seed = Randomization(ROBUSTNESS_BOX).draw(seeding.np_random(5)[0])
-    assert i1["randomized"] == expected and len(expected) == 11
+    # info reports a family without amplitude ("none") as {"kind": "none"}, the form of the
+    # others, so that a vector env can stack the sub-envs' infos.
+    family = expected["disturbance"]
+    reported = {**expected, "disturbance": {"kind": family} if isinstance(family, str)
+                else family}
+    assert i1["randomized"] == reported and len(expected) == 11
     assert 0.8 <= expected["cart_mass_scale"] <= 1.2 and 16 <= expected["force_limit_n"] <= 24
     # They reach the plant: its true parameters and its guard.
     env.reset(seed=5)

@@ -16,10 +16,22 @@ from ftsmc.envs.gym_vector import CartPoleVectorEnv
 from ftsmc.envs.safety import PlantStoppedError, UnsafeCommandError
 from ftsmc.errors import ConfigError
 
-#: Dynamics drawn per sub-env (the native vector env takes no sensor or disturbance draws).
+#: Dynamics drawn per sub-env.
 DYNAMICS = {"cart_mass_scale": {"uniform": [0.8, 1.2]},
             "pole_length_scale": {"uniform": [0.9, 1.1]},
             "force_limit_n": {"uniform": [16.0, 24.0]}, "theta0": {"uniform": [2.8, 3.5]}}
+#: Dynamics, sensors and disturbances drawn per sub-env: each restarted rig's measurement chain
+#: (noise stream, encoders, velocity estimate, delay line of its own depth) and disturbance
+#: clock start afresh while the others go on.
+EVERYTHING = {**DYNAMICS,
+              "theta_noise_std_rad": {"uniform": [0.0, 0.003]},
+              "x_noise_std_m": {"uniform": [0.0, 0.001]},
+              "pole_counts_per_rev": {"choice": [1024, 4096]},
+              "velocity_from_counts": {"choice": [True, False]},
+              "measurement_delay_steps": {"integers": [0, 3]},
+              "disturbance": {"family": ["none", "square", "triangle", "noise", "step"],
+                              "amplitude": {"uniform": [0.0, 1.0]}},
+              "disturbance_cart_force_n": {"choice": [0.0, 0.5]}}
 
 
 def _pair(n, mode=AutoresetMode.NEXT_STEP, **options):
@@ -56,7 +68,10 @@ def test_make_vec_gives_a_conforming_native_vector_env():
     assert {e.max_steps for e in env.batch.envs} == {500}
 
 
-@pytest.mark.parametrize("options", [{}, {"randomize": DYNAMICS}], ids=["plain", "randomized"])
+@pytest.mark.parametrize("options", [
+    {}, {"randomize": DYNAMICS}, {"randomize": EVERYTHING},
+    {"imperfections": "sensors", "plant_options": {"disturbance": "paper-pendulum"}}],
+    ids=["plain", "randomized", "randomized-sensors-disturbances", "imperfect-reseeded"])
 def test_next_step_autoreset_equals_sync_vector_env_bit_for_bit(options):
     native, sync = _pair(4, **options)
     a, b = native.reset(seed=7), sync.reset(seed=7)
@@ -83,6 +98,8 @@ def test_next_step_autoreset_equals_sync_vector_env_bit_for_bit(options):
         ended["truncated"] += int(x[3].sum())
     # Random unit actions push most carts past the rail; a few last the 500 steps.
     assert ended["terminated"] > 20 and restarted > 20, ended
+    if options:  # the restarted rigs' sensors and disturbances were the batch's own
+        assert native.batch.sensors.plain == (options.get("randomize") is DYNAMICS)
 
 
 @pytest.mark.parametrize("observation", ["raw", "wrapped", "sincos"])
@@ -108,8 +125,9 @@ def test_every_observation_layout_at_1khz_equals_sync_vector_env(observation):
     assert ended >= 6, ended
 
 
-def test_same_step_autoreset_equals_sync_vector_env_with_the_final_observations():
-    native, sync = _pair(3, AutoresetMode.SAME_STEP, randomize=DYNAMICS)
+@pytest.mark.parametrize("randomize", [DYNAMICS, EVERYTHING], ids=["dynamics", "everything"])
+def test_same_step_autoreset_equals_sync_vector_env_with_the_final_observations(randomize):
+    native, sync = _pair(3, AutoresetMode.SAME_STEP, randomize=randomize)
     assert np.array_equal(native.reset(seed=2)[0], sync.reset(seed=2)[0])
     rng = np.random.default_rng(0)
     done_events = 0
@@ -165,10 +183,8 @@ def test_the_guard_clamps_and_refuses_for_every_rig():
 @pytest.mark.parametrize("options, name", [
     ({"num_envs": 0}, "num_envs"),
     ({"autoreset_mode": "Disabled"}, "autoreset_mode"),
-    ({"imperfections": "noise"}, "imperfections"),
-    ({"randomize": {"theta_noise_std_rad": {"uniform": [0, 0.01]}}},
-     "randomize.theta_noise_std_rad"),
-    ({"plant_options": {"disturbance": "paper-pendulum"}}, "imperfections"),
+    ({"randomize": {"theta_noise_std_rad": {"uniform": [0, -0.01]}}},
+     "parameters.theta_noise_std_rad.uniform"),
     ({"render_mode": "rgb_array"}, "render_mode"),
     ({"backend": "hardware"}, "backend"),
     ({"max_episode_steps": 0}, "max_episode_steps"),
@@ -188,3 +204,27 @@ def test_throughput_bench_reports_mujocos_share_and_the_bound_it_sets():
     assert 0.0 < row["physics_share"] <= 1.0
     assert row["ratio"] == row["native_steps_per_s"] / row["sync_steps_per_s"]
     assert row["physics_bound_ratio"] >= row["ratio"]
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP],
+                         ids=["next-step", "same-step"])
+def test_restarted_sensors_and_disturbances_at_1khz_equal_sync_vector_env(mode):
+    """Short 1 kHz episodes restart the rigs every few hundred steps, at different times: each
+    restart lays the batch's delay history out again (delays of 0-8 periods, drawn anew), moves
+    a restarted rig's noise stream to its new seed and starts its disturbance clock at 0."""
+    randomize = {**EVERYTHING, "measurement_delay_steps": {"integers": [0, 8]}}
+    native, sync = _pair(5, mode, control_hz=1000.0, duration_s=0.25, randomize=randomize)
+    assert np.array_equal(native.reset(seed=11)[0], sync.reset(seed=11)[0])
+    rng = np.random.default_rng(5)
+    ended = 0
+    for _ in range(1200):
+        action = rng.uniform(-1.0, 1.0, size=(5, 1))
+        x, y = native.step(action), sync.step(action)
+        assert np.array_equal(x[0], y[0])
+        assert np.allclose(x[1], y[1], rtol=0.0, atol=1e-15)
+        assert np.array_equal(x[2], y[2]) and np.array_equal(x[3], y[3])
+        assert np.array_equal(x[4]["time_s"], y[4]["time_s"])
+        ended += int((x[2] | x[3]).sum())
+    assert ended >= 15, ended
+    delays = {e.options.sensors.measurement_delay_steps for e in native.batch.envs}
+    assert len(delays) > 1, delays

@@ -13,7 +13,10 @@ PPO trains on the native vector env (``vectorization_mode="vector_entry_point"``
 autoreset, adapted to SB3's ``VecEnv`` here) with SB3's default hyperparameters but rollouts of
 2048 steps. Writes ``OUT/curve.csv`` (env steps, wall time [s], mean return of the episodes
 finished in each rollout), ``OUT/curve.png`` and ``OUT/evaluation.json``, and prints every
-figure it writes.
+figure it writes. ``--export PATH`` writes the policy network's weights for
+``examples/controllers/ppo_policy.py`` (a numpy class any ``ftsmc`` command can run) and checks
+its actions against SB3's; ``--card DIR`` then scores it with ``ftsmc evaluate`` beside the
+built-ins.
 The evaluation draws ``--draws`` episodes of the robustness box (``examples/sweeps/
 robustness.toml``'s plant options without ``measurement_delay_steps``, whose unit is a control
 period and so differs between 50 Hz and 1 kHz) with seeds 0, 1, ...: the same seed draws the
@@ -45,17 +48,62 @@ BOX = ROOT / "examples" / "sweeps" / "robustness.toml"
 EPISODE_S = 10.0
 
 
-def box_table(dynamics_only: bool = False) -> dict:
-    """The robustness box's plant options, less the measurement delay (see the docstring);
-    ``dynamics_only``: less the sensor noise and the disturbances too (what the native vector
-    env draws per sub-env)."""
+def box_table() -> dict:
+    """The robustness box's plant options, less the measurement delay (see the docstring)."""
     with open(BOX, "rb") as f:
         params = tomllib.load(f)["parameters"]
-    table = {k: v for k, v in params.items()
-             if k.startswith("plant_options.") and not k.endswith("measurement_delay_steps")}
-    if dynamics_only:
-        table = {k: v for k, v in table.items() if "noise" not in k and "disturbance" not in k}
-    return table
+    return {k: v for k, v in params.items()
+            if k.startswith("plant_options.") and not k.endswith("measurement_delay_steps")}
+
+
+def export(model, path: Path, draws: int = 2000) -> float:
+    """Write the actor's weights for ``examples/controllers/ppo_policy.py`` and return the
+    largest difference between its numpy action and SB3's deterministic one over ``draws``
+    observations of random episodes (clipped to the action space, as ``predict`` does)."""
+    import importlib.util
+
+    import torch
+
+    policy = model.policy
+    linears = [m for m in policy.mlp_extractor.policy_net if isinstance(m, torch.nn.Linear)]
+    linears.append(policy.action_net)
+    arrays = {}
+    for k, layer in enumerate(linears):
+        arrays[f"w{k}"] = layer.weight.detach().cpu().numpy().astype(np.float64)
+        arrays[f"b{k}"] = layer.bias.detach().cpu().numpy().astype(np.float64)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **arrays)
+    spec = importlib.util.spec_from_file_location("ppo_policy", ROOT / "examples" /
+                                                  "controllers" / "ppo_policy.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    ours = module.PPOPolicy(dt=0.02, weights=str(path.resolve()))
+    env = gymnasium.make(gym_env.SWINGUP_ID, randomize=box_table())
+    obs, _ = env.reset(seed=12345)
+    worst = 0.0
+    rng = np.random.default_rng(0)
+    for _ in range(draws):
+        theirs, _ = model.predict(obs, deterministic=True)
+        worst = max(worst, abs(ours.action(*obs) - float(theirs[0])))
+        obs, _, terminated, truncated, _ = env.step(rng.uniform(-1.0, 1.0, size=1))
+        if terminated or truncated:
+            obs, _ = env.reset()
+    return worst
+
+
+def score_card(out: Path, weights: Path, quick: bool, python: str) -> int:
+    """``ftsmc evaluate`` of the exported policy beside the built-ins, into ``out``, run by
+    ``python`` (the project's environment: the throwaway one may hold another MuJoCo)."""
+    import subprocess
+
+    law = f"{ROOT / 'examples' / 'controllers' / 'ppo_policy.py'}:PPOPolicy"
+    command = [python, "-m", "ftsmc.cli", "evaluate", law, "--out", str(out)]
+    if weights.resolve() != (ROOT / "examples" / "controllers" / "ppo_swingup.npz").resolve():
+        print(f"note: the card's class reads examples/controllers/ppo_swingup.npz, not {weights}")
+    if quick:
+        command.append("--quick")
+    print("score card:", " ".join(command))
+    return subprocess.call(command)
 
 
 def sb3_vec_env(num_envs: int, **options):
@@ -187,7 +235,7 @@ def episode_policy(model, seed, upright: float, randomize="box") -> bool:
 def episode_supervisor(seed: int, upright: float) -> bool:
     env = gym_env.CartPoleEnv(duration_s=EPISODE_S, randomize=box_table())
     dt = env.plant.control_timestep()
-    ctrl = make_controller("supervisor", ReducedPendulumModel(CartPoleParameters()), dt,
+    ctrl = make_controller("supervisor", ReducedPendulumModel(CartPoleParameters()), env.plant,
                            gains=paper_gains("rig"), u_limit=20.0, inner="remark3")
     ctrl.reset()
     obs, info = env.reset(seed=seed)
@@ -205,16 +253,32 @@ def main() -> int:
     parser.add_argument("--steps", type=int, default=300_000, help="PPO env steps")
     parser.add_argument("--envs", type=int, default=16, help="envs of the native vector env")
     parser.add_argument("--train-on-box", action="store_true",
-                        help="train with the box's dynamics drawn per episode (not its noise "
-                        "or disturbances)")
+                        help="train with the box drawn per episode and sub-env (dynamics, "
+                        "noise, disturbances)")
+    parser.add_argument("--export", type=Path, default=None,
+                        help="write the policy's weights here (examples/controllers/"
+                        "ppo_swingup.npz is the example's)")
+    parser.add_argument("--card", type=Path, default=None,
+                        help="then score the exported policy with ftsmc evaluate into this "
+                        "folder")
+    parser.add_argument("--card-quick", action="store_true", help="ftsmc evaluate --quick")
+    parser.add_argument("--card-python", default=str(ROOT / ".venv" / "bin" / "python"),
+                        help="the Python that runs ftsmc evaluate (default: the project's "
+                        ".venv)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--draws", type=int, default=50, help="robustness-box episodes")
     parser.add_argument("--upright", type=float, default=0.2, help="success band [rad]")
     parser.add_argument("--out", type=Path, default=Path("runs/ppo"))
     args = parser.parse_args()
     args.out.mkdir(parents=True, exist_ok=True)
-    options = {"randomize": box_table(dynamics_only=True)} if args.train_on_box else {}
+    options = {"randomize": box_table()} if args.train_on_box else {}
     model, rows, wall, steps = train(args.steps, args.envs, args.seed, args.out, options)
+    model.save(args.out / "ppo_model.zip")
+    worst = None
+    if args.export is not None:  # first: the evaluation below takes minutes
+        worst = export(model, args.export)
+        print(f"exported {args.export}: numpy against SB3 actions, largest difference "
+              f"{worst:.2e}")
     plot(rows, args.out)
     print(f"PPO: {steps} env steps in {wall:.1f} s ({steps / wall:.0f} env-steps/s, "
           "training included)")
@@ -232,6 +296,11 @@ def main() -> int:
     print(f"nominal rig: PPO {'up' if nominal else 'not up'} at the end")
     print(f"robustness box, {args.draws} draws: PPO {sum(policy)}/{args.draws}, "
           f"FTSMC supervisor {sum(supervisor)}/{args.draws}")
+    if args.export is not None:
+        result["export"] = {"path": str(args.export), "max_abs_action_difference": worst}
+        (args.out / "evaluation.json").write_text(json.dumps(result, indent=2) + "\n")
+        if args.card is not None:
+            return score_card(args.card, args.export, args.card_quick, args.card_python)
     return 0
 
 

@@ -56,9 +56,13 @@ from __future__ import annotations
 
 import math
 
-from .controller import Controller, sgn
+from .controller import Controller
 from .errors import ConfigError
+from . import ftsmc_step as _written_once
+from .ftsmc_step import LawConstants, LawState
 from .gains import FTSMCGains
+from .law_ops import SCALAR
+from .scalar_form import specialise_for_floats
 from .models import NominalModel
 from .params import Param
 from .surface import IntegralSlidingSurface
@@ -77,6 +81,14 @@ LAW_PARAMS = {
     "power_term": Param("Remark 3 power term", kind="choice", options=("tanh", "sgn"),
                         default="tanh"),
 }
+
+
+#: :func:`ftsmc.ftsmc_step.ftsmc_step` compiled for floats (:mod:`ftsmc.scalar_form`).
+_FLOAT_STEP = specialise_for_floats(_written_once, ("ftsmc_step",))["ftsmc_step"]
+
+#: The gains :func:`ftsmc.ftsmc_step.ftsmc_step` reads under their own names.
+_GAIN_CONSTANTS = ("k_s", "kappa", "eta", "tanh_steepness", "chi", "psi", "alpha", "beta",
+                   "chi_min", "chi_max", "phi_min", "phi_max", "cosh_argument_limit", "b_min")
 
 
 class FTSMCLaw(Controller):
@@ -103,6 +115,7 @@ class FTSMCLaw(Controller):
                  u_limit: float = math.inf,
                  sdot_source: str = LAW_PARAMS["sdot_source"].default,
                  sdot_filter_s: float = LAW_PARAMS["sdot_filter_s"].default):
+        self._constants = None
         super().__init__(dt, u_limit)
         if not isinstance(model, NominalModel):
             raise ConfigError("controller.model", "an object with f_b(x1, x2, t), f and b", model)
@@ -115,14 +128,42 @@ class FTSMCLaw(Controller):
         self.sdot_source = sdot_source
         self.sdot_filter_s = float(sdot_filter_s)
         self._sdot_blend = self.dt / (self.sdot_filter_s + self.dt)
-        self._tanh_power = self.power_term == "tanh"
         self.b_guard_count = 0
+        self._constants = self.law_constants()
         self.reset()
+
+    @property
+    def u_limit(self) -> float:
+        """Command magnitude limit (``inf`` = none); setting it (the supervisor lowers its
+        law's to its own) updates the step's constants."""
+        return self._u_limit
+
+    @u_limit.setter
+    def u_limit(self, value: float) -> None:
+        self._u_limit = float(value)
+        if self._constants is not None:
+            self._constants = self.law_constants()
+
+    #: ``R(s)`` of the law: ``"fixed"`` (Theorem 2), ``"adaptive"`` (Theorem 3) or ``"tanh"``.
+    robust_term = "tanh"
+
+    def law_constants(self) -> LawConstants:
+        """The numbers :func:`ftsmc.ftsmc_step.ftsmc_step` reads, as floats: the surface's
+        (its outer gains eps^(gamma - rho) computed there once) and the gains'."""
+        g, sf = self.gains, self.surface
+        numbers = {name: float(getattr(g, name)) for name in _GAIN_CONSTANTS}
+        return LawConstants(
+            robust=self.robust_term, tanh_power=self.power_term == "tanh",
+            remark3=isinstance(self, Remark3), sdot_source=self.sdot_source, dt=self.dt,
+            model=self.model, c1=sf.c1, c2=sf.c2, g1=sf.g1, g2=sf.g2, r1=sf.r1, r2=sf.r2,
+            eps1=sf.eps1, eps2=sf.eps2, k1=sf.k1, k2=sf.k2, integral_limit=sf.limit,
+            s_reg2=g.s_regularisation**2, c_reg2=g.coth_regularisation**2,
+            sdot_blend=self._sdot_blend, u_limit=self._u_limit, **numbers)
 
     def reset(self) -> None:
         g = self.gains
         self.surface.reset()
-        self.chi_hat = g.chi0
+        self.chi_hat = g.chi if self.robust_term == "fixed" else g.chi0
         self.phi_hat = g.phi0
         self.saturated = False
         self.b_guard_count = 0
@@ -138,60 +179,25 @@ class FTSMCLaw(Controller):
         (observer) or on the differenced ``s`` (difference), per period (read-only)."""
         return self._sdot_blend
 
-    # -- law-specific hooks ---------------------------------------------------------------
-    def _robust(self, s: float) -> float:
-        """The robust term R(s)."""
-        raise NotImplementedError
+    def state(self) -> LawState:
+        """The state the next period starts from (floats)."""
+        return LawState(self.surface.z, self.chi_hat, self.phi_hat, self._s_prev,
+                        self._x2_prev, self._accel_prev, self._sdot_f)
 
-    def _adapt(self, s: float, sdot: float, b: float) -> None:
-        """Advance the adaptive gains by one period (nothing for Theorem 2)."""
-
-    def _phi_report(self) -> float:
-        return math.nan
-
-    # -- the law --------------------------------------------------------------------------
+    # -- the law: written once, in ftsmc/ftsmc_step.py ------------------------------------
     def compute(self, t, x1, x2, r, r_dot, r_ddot):
-        g = self.gains
-        surf = self.surface
-        e1 = x1 - r
-        e2 = x2 - r_dot
-        s1, s2 = surf.terms(e1, e2)
-        s = e2 + surf.z
-        f, b = self.model.f_b(x1, x2, t)
-        if abs(b) < g.b_min:  # paper note 14: never invert a vanishing input gain
+        state = (self.surface.z, self.chi_hat, self.phi_hat, self._s_prev, self._x2_prev,
+                 self._accel_prev, self._sdot_f)
+        try:
+            u, self.saturated, floored, state, self._last = _FLOAT_STEP(
+                SCALAR, self._constants, state, t, x1, x2, r, r_dot, r_ddot)
+        except OverflowError:  # a float ** overflowed: as written, where a power gives inf
+            u, self.saturated, floored, state, self._last = _written_once.ftsmc_step(
+                SCALAR, self._constants, state, t, x1, x2, r, r_dot, r_ddot)
+        (self.surface.z, self.chi_hat, self.phi_hat, self._s_prev, self._x2_prev,
+         self._accel_prev, self._sdot_f) = state
+        if floored:
             self.b_guard_count += 1
-            b = g.b_min if b >= 0.0 else -g.b_min
-        equivalent = f - r_ddot + surf.c1 * s1 + surf.c2 * s2
-        direction = math.tanh(g.tanh_steepness * s) if self._tanh_power else sgn(s)
-        reach = g.k_s * s + g.kappa * direction * abs(s) ** g.eta
-        robust = self._robust(s)
-        inv_b = -1.0 / b
-        u = self._limit((equivalent + reach + robust) * inv_b)
-
-        model_sdot = equivalent + b * u
-        if self.sdot_source == "model":
-            sdot = model_sdot
-        elif self.sdot_source == "observer":
-            # d_hat: low-passed residual of the measured x2 increment against the model's
-            # prediction f + b u of the previous period; the model part of sdot has no lag.
-            x2_prev = self._x2_prev
-            if x2_prev == x2_prev:
-                residual = (x2 - x2_prev) / self.dt - self._accel_prev
-                self._sdot_f += self._sdot_blend * (residual - self._sdot_f)
-            sdot = model_sdot + self._sdot_f
-            self._accel_prev = f + b * u
-        else:
-            s_prev = self._s_prev
-            raw = model_sdot if s_prev != s_prev else (s - s_prev) / self.dt
-            self._sdot_f += self._sdot_blend * (raw - self._sdot_f)
-            sdot = self._sdot_f
-        self._s_prev = s
-        self._x2_prev = x2
-        if not self.saturated:
-            surf.integrate(s1, s2, self.dt)
-            self._adapt(s, sdot, b)
-        self._last = (e1, e2, s, sdot, self.chi_hat, self._phi_report(), equivalent * inv_b,
-                      reach * inv_b, robust * inv_b)
         return u
 
     def internals(self) -> tuple[float, ...]:
@@ -202,27 +208,14 @@ class Theorem2(FTSMCLaw):
     """Eq. (13): known disturbance bound, ``R(s) = chi sgn(s)`` with ``chi = gains.chi >= D``."""
 
     name = "ftsmc-thm2"
-
-    def reset(self) -> None:
-        super().reset()
-        self.chi_hat = self.gains.chi
-
-    def _robust(self, s):
-        return self.gains.chi * sgn(s)
+    robust_term = "fixed"
 
 
 class Theorem3(FTSMCLaw):
     """Eqs. (17)-(18): ``R(s) = chi_hat sgn(s)``, ``chi_hat' = psi |s|``, capped at chi_max."""
 
     name = "ftsmc-thm3"
-
-    def _robust(self, s):
-        return self.chi_hat * sgn(s)
-
-    def _adapt(self, s, sdot, b):
-        g = self.gains
-        chi = self.chi_hat + self.dt * g.psi * abs(s)
-        self.chi_hat = g.chi_max if chi > g.chi_max else chi
+    robust_term = "adaptive"
 
 
 class Theorem4(FTSMCLaw):
@@ -233,36 +226,6 @@ class Theorem4(FTSMCLaw):
     """
 
     name = "ftsmc-thm4"
-
-    def _input_gain_factor(self, b: float) -> float:
-        """``b sgn(ds/du)`` of Eqs. (27)-(28)."""
-        return abs(b)
-
-    def _robust(self, s):
-        return self.chi_hat * math.tanh(self.phi_hat * s)
-
-    def _phi_report(self):
-        return self.phi_hat
-
-    def _adapt(self, s, sdot, b):
-        g = self.gains
-        gain = self._input_gain_factor(b)
-        chi, phi = self.chi_hat, self.phi_hat
-        x = phi * s
-        xc = min(abs(x), g.cosh_argument_limit)
-        cosh2 = math.cosh(xc) ** 2  # 0.25 (e^x + e^-x)^2, paper note 6
-        ratio = sdot * s / (s * s + g.s_regularisation**2)  # sdot / s, paper note 7
-        phi_rate = g.alpha * gain * cosh2 * ratio / max(chi, g.chi_min)
-        th = math.tanh(x)
-        coth = th / (th * th + g.coth_regularisation**2)  # coth(x), paper note 7
-        chi_rate = g.beta * gain * coth * sgn(sdot) * abs(sdot) ** g.eta  # paper note 8
-        dt = self.dt
-        phi_new = phi + dt * phi_rate
-        chi_new = chi + dt * chi_rate
-        if phi_new == phi_new and abs(phi_new) != math.inf:  # paper note 9: projection
-            self.phi_hat = min(max(phi_new, g.phi_min), g.phi_max)
-        if chi_new == chi_new and abs(chi_new) != math.inf:
-            self.chi_hat = min(max(chi_new, g.chi_min), g.chi_max)
 
 
 class Remark3(Theorem4):
@@ -282,9 +245,6 @@ class Remark3(Theorem4):
         self.power_term = LAW_PARAMS["power_term"].check("controller.power_term", power_term)
         super().__init__(model, gains, dt=dt, u_limit=u_limit, sdot_source=sdot_source,
                          sdot_filter_s=sdot_filter_s)
-
-    def _input_gain_factor(self, b):
-        return b * math.tanh(self.gains.tanh_steepness * b)
 
 
 def literal_eq34(law: Remark3, t, x1, x2, r, r_dot, r_ddot) -> float:

@@ -1,0 +1,99 @@
+"""A law module written once against an array namespace ``xp`` (:mod:`ftsmc.law_ops`), made
+as fast on Python floats as code written for floats: :func:`specialise_for_floats`.
+
+Called with ``xp = SCALAR`` the module's functions are already right on floats, but each
+``xp.where`` / ``xp.abs`` / ``xp.count`` is a Python call (about 40 ns), and a law step makes
+about fifty of them: twice the step of a law written for floats. So the module's source is
+parsed once at import and its calls of the namespace are rewritten, for the float copy only,
+into what they are on floats: ``xp.where(c, a, b)`` into ``(a if c else b)`` (which evaluates
+one side only, as a float law's ``if`` does), ``xp.count(m)`` and ``xp.all(m)`` into ``m``,
+``xp.abs`` / ``xp.minimum`` / ``xp.maximum`` into the builtins ``abs`` / ``min`` / ``max``,
+``xp.isnan(v)`` into ``v != v``, ``xp.logical_not(v)`` into ``not v``, ``xp.tanh`` /
+``xp.cosh`` / ``xp.isfinite`` into :mod:`math`'s, ``xp.sign(v)`` into ``sgn``'s conditional
+expression, ``xp.tanh_n(a, b, ...)`` into the tuple of ``math.tanh`` s and ``xp.pow3`` /
+``xp.pow2`` into the tuple of ``a ** p`` s. A float ``**`` raises ``OverflowError`` where
+:meth:`ScalarOps.power` gives ``inf``: the caller then reruns the step (a pure function of its
+arguments) with the module's own functions and ``SCALAR``, which gives the ``inf``
+(:meth:`ftsmc.laws.FTSMCLaw.compute`). Every other ``xp.name`` stays a call of :data:`ftsmc.law_ops.SCALAR`. The
+rewritten calls compute exactly what :class:`ftsmc.law_ops.ScalarOps` computes (a test runs
+both on the same inputs and compares the floats bit for bit), so the law exists once, in the
+module's source; compiling the copy costs a few milliseconds per process, no cache.
+
+Controller core: the standard library only.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import math
+from types import ModuleType
+
+from .law_ops import SCALAR
+
+__all__ = ["specialise_for_floats"]
+
+#: ``xp.<name>`` -> the builtin or :mod:`math` function it is on floats.
+_SAME_CALL = {"abs": ("abs",), "minimum": ("min",), "maximum": ("max",),
+              "tanh": ("math", "tanh"), "cosh": ("math", "cosh"),
+              "isfinite": ("math", "isfinite")}
+
+
+def _name(path: tuple[str, ...]) -> ast.expr:
+    node: ast.expr = ast.Name(id=path[0], ctx=ast.Load())
+    for attr in path[1:]:
+        node = ast.Attribute(value=node, attr=attr, ctx=ast.Load())
+    return node
+
+
+def _sgn_expression(v: ast.Name) -> ast.expr:
+    """``1.0 if v > 0.0 else (-1.0 if v < 0.0 else 0.0)`` (``sgn(0) = sgn(nan) = 0``)."""
+    def compare(op: ast.cmpop) -> ast.expr:
+        return ast.Compare(left=v, ops=[op], comparators=[ast.Constant(0.0)])
+    return ast.IfExp(test=compare(ast.Gt()), body=ast.Constant(1.0),
+                     orelse=ast.IfExp(test=compare(ast.Lt()), body=ast.Constant(-1.0),
+                                      orelse=ast.Constant(0.0)))
+
+
+class _Inline(ast.NodeTransformer):
+    """Rewrites the calls ``xp.<op>(...)`` that have a float form of their own."""
+
+    def visit_Call(self, node: ast.Call) -> ast.AST:
+        self.generic_visit(node)
+        func = node.func
+        if not (isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name)
+                and func.value.id == "xp") or node.keywords:
+            return node
+        op, args = func.attr, node.args
+        if op == "where" and len(args) == 3:
+            return ast.IfExp(test=args[0], body=args[1], orelse=args[2])
+        if op in ("count", "all") and len(args) == 1:
+            return args[0]
+        if op == "isnan" and len(args) == 1 and isinstance(args[0], ast.Name):
+            return ast.Compare(left=args[0], ops=[ast.NotEq()], comparators=[args[0]])
+        if op == "logical_not" and len(args) == 1:
+            return ast.UnaryOp(op=ast.Not(), operand=args[0])
+        if op in ("sign", "sign_nan") and len(args) == 1 and isinstance(args[0], ast.Name):
+            return _sgn_expression(args[0])
+        if op in ("pow2", "pow3") and len(args) in (4, 6):
+            return ast.Tuple(elts=[ast.BinOp(left=args[i], op=ast.Pow(), right=args[i + 1])
+                                   for i in range(0, len(args), 2)], ctx=ast.Load())
+        if op == "tanh_n":
+            return ast.Tuple(elts=[ast.Call(func=_name(("math", "tanh")), args=[a],
+                                            keywords=[]) for a in args], ctx=ast.Load())
+        if op in _SAME_CALL:
+            return ast.Call(func=_name(_SAME_CALL[op]), args=args, keywords=[])
+        return node
+
+
+def specialise_for_floats(module: ModuleType, names: tuple[str, ...]) -> dict[str, object]:
+    """The functions ``names`` of ``module``, compiled from its source with the namespace calls
+    inlined for floats (module docstring); they still take ``xp`` (pass
+    :data:`ftsmc.law_ops.SCALAR`), and call one another's float copies."""
+    tree = _Inline().visit(ast.parse(inspect.getsource(module)))
+    ast.fix_missing_locations(tree)
+    namespace = dict(vars(module))
+    namespace.update(math=math, __name__=f"{module.__name__}[floats]")
+    exec(compile(tree, f"{module.__file__} [floats]", "exec"), namespace)  # noqa: S102
+    return {name: namespace[name] for name in names}
+

@@ -1,0 +1,98 @@
+"""Each FTSMC law is written once (ftsmc/ftsmc_step.py): the scalar law runs its float copy
+(ftsmc/scalar_form.py inlines the namespace calls), the batch runs it on arrays. The float copy
+computes exactly what the function as written computes with ftsmc.law_ops.SCALAR, and the
+batch at N = 1 exactly what the scalar law computes."""
+
+import math
+
+import numpy as np
+import pytest
+
+from ftsmc import ftsmc_step as written_once
+from ftsmc.batch import BatchFTSMC
+from ftsmc.gains import paper_gains
+from ftsmc.law_ops import SCALAR, ArrayOps
+from ftsmc.laws import LAWS
+from ftsmc.models import ReducedPendulumModel
+from ftsmc.scalar_form import specialise_for_floats
+
+DT = 1e-3
+FLOAT_STEP = specialise_for_floats(written_once, ("ftsmc_step",))["ftsmc_step"]
+
+
+def _law(name, sdot_source, u_limit, power_term=None):
+    options = {} if power_term is None else {"power_term": power_term}
+    return LAWS[name](ReducedPendulumModel(), paper_gains("pendulum"), dt=DT, u_limit=u_limit,
+                      sdot_source=sdot_source, **options)
+
+
+def _same(a, b):
+    """Bit for bit, nan equal to nan."""
+    return np.array_equal(np.asarray(a, dtype=float), np.asarray(b, dtype=float), equal_nan=True)
+
+
+@pytest.mark.parametrize("u_limit", [math.inf, 4.0])
+@pytest.mark.parametrize("sdot_source", ["model", "difference", "observer"])
+@pytest.mark.parametrize("name,power_term", [("thm2", None), ("thm3", None), ("thm4", None),
+                                             ("remark3", "tanh"), ("remark3", "sgn")])
+def test_the_float_copy_is_the_function_as_written_bit_for_bit(name, power_term, sdot_source,
+                                                               u_limit):
+    law = _law(name, sdot_source, u_limit, power_term)
+    k = law.law_constants()
+    rng = np.random.default_rng(7)
+    state_fast = state_written = (0.0, law.chi_hat, law.phi_hat, math.nan, math.nan, 0.0, 0.0)
+    clamped = 0
+    # Angles across the whole circle (|b| floored near pi/2), large and tiny errors (both
+    # branches of Eq. 5), and exact zeros (sgn(0) = 0).
+    for step, (x1, x2) in enumerate(rng.uniform(-3.2, 3.2, (600, 2)).tolist()):
+        if step % 50 == 0:
+            x1, x2 = 0.1, 0.0
+        t = step * DT
+        fast = FLOAT_STEP(SCALAR, k, state_fast, t, x1, x2, 0.1, 0.0, 0.0)
+        written = written_once.ftsmc_step(SCALAR, k, state_written, t, x1, x2, 0.1, 0.0, 0.0)
+        assert _same(fast[0], written[0]) and fast[1] == written[1] and fast[2] == written[2]
+        assert _same(fast[3], written[3]) and _same(fast[4], written[4])
+        state_fast, state_written = fast[3], written[3]
+        clamped += bool(fast[1])
+    assert (clamped > 0) == math.isfinite(u_limit)
+
+
+def test_an_overflowing_power_gives_inf_as_written_not_an_error():
+    law = _law("remark3", "observer", math.inf)
+    k = law.law_constants()
+    state = (0.0, law.chi_hat, law.phi_hat, math.nan, math.nan, 0.0, 0.0)
+    with pytest.raises(OverflowError):  # the float copy's a ** p
+        FLOAT_STEP(SCALAR, k, state, 0.0, 0.1, 1e300, 0.0, 0.0, 0.0)
+    written = written_once.ftsmc_step(SCALAR, k, state, 0.0, 0.1, 1e300, 0.0, 0.0, 0.0)
+    u = law.compute(0.0, 0.1, 1e300, 0.0, 0.0, 0.0)  # falls back to the function as written
+    assert _same(u, written[0]) and not math.isfinite(u)
+    assert _same(law.internals(), written[4])
+
+
+@pytest.mark.parametrize("exact", [True, False])
+def test_the_array_namespace_takes_the_float_namespace_s_branches(exact):
+    xp = ArrayOps(exact)
+    v = np.array([-2.0, -0.0, 0.0, 3.0, math.nan])
+    assert _same(xp.where(v > 0.0, 1.0, -1.0), [SCALAR.where(x > 0.0, 1.0, -1.0) for x in v])
+    assert _same(xp.sign(v), [SCALAR.sign(x) for x in v])
+    assert _same(xp.clip(v, -1.0, 1.0), [SCALAR.clip(x, -1.0, 1.0) for x in v])
+    assert not xp.all(v == v) and xp.all(v == v + 0.0 * v) == SCALAR.all(math.nan == math.nan)
+    assert xp.count(v > 0.0) == 1 == SCALAR.count(3.0 > 0.0)
+    a, p = np.array([0.5, 2.0, 1e200]), np.array([0.7, 1.5, 2.0])
+    assert _same(xp.pow3(a, p, a, p, a, p)[2], [SCALAR.power(x, y) for x, y in zip(a, p)])
+    if exact:
+        assert _same(xp.tanh_n(v, v)[1], [math.tanh(x) for x in v])
+
+
+@pytest.mark.parametrize("name", list(LAWS))
+def test_the_batch_at_n_1_is_the_scalar_law(name):
+    scalar = _law(name, "observer", 5.0)
+    batch = BatchFTSMC.from_laws([_law(name, "observer", 5.0)])
+    rng = np.random.default_rng(3)
+    for step, (x1, x2) in enumerate(rng.uniform(-1.0, 1.0, (500, 2)).tolist()):
+        t = step * DT
+        u = batch.compute(t, [x1], [x2], 0.1, 0.0, 0.0)
+        assert _same(u, [scalar.compute(t, x1, x2, 0.1, 0.0, 0.0)])
+        assert _same(batch.internals()[:, 0], scalar.internals())
+    assert (batch.chi_hat[0], batch.phi_hat[0], batch.z[0]) == (scalar.chi_hat, scalar.phi_hat,
+                                                                 scalar.surface.z)

@@ -56,15 +56,15 @@ from __future__ import annotations
 
 import math
 
+from . import ftsmc_step as _written_once
 from .controller import Controller
 from .errors import ConfigError
-from . import ftsmc_step as _written_once
 from .ftsmc_step import LawConstants, LawState
 from .gains import FTSMCGains
 from .law_ops import SCALAR
-from .scalar_form import specialise_for_floats
 from .models import NominalModel
 from .params import Param
+from .scalar_form import specialise_for_floats
 from .surface import IntegralSlidingSurface
 
 __all__ = ["LAW_PARAMS", "LAWS", "FTSMCLaw", "Remark3", "Theorem2", "Theorem3", "Theorem4",

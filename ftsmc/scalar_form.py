@@ -14,10 +14,11 @@ expression, ``xp.tanh_n(a, b, ...)`` into the tuple of ``math.tanh`` s and ``xp.
 ``xp.pow2`` into the tuple of ``a ** p`` s. A float ``**`` raises ``OverflowError`` where
 :meth:`ScalarOps.power` gives ``inf``: the caller then reruns the step (a pure function of its
 arguments) with the module's own functions and ``SCALAR``, which gives the ``inf``
-(:meth:`ftsmc.laws.FTSMCLaw.compute`). Every other ``xp.name`` stays a call of :data:`ftsmc.law_ops.SCALAR`. The
-rewritten calls compute exactly what :class:`ftsmc.law_ops.ScalarOps` computes (a test runs
-both on the same inputs and compares the floats bit for bit), so the law exists once, in the
-module's source; compiling the copy costs a few milliseconds per process, no cache.
+(:meth:`ftsmc.laws.FTSMCLaw.compute`). Every other ``xp.name`` stays a call of
+:data:`ftsmc.law_ops.SCALAR`. The rewritten calls compute exactly what
+:class:`ftsmc.law_ops.ScalarOps` computes (``tests/test_law_once.py`` runs both on the same
+inputs and compares the floats bit for bit), so the law exists once, in the module's source;
+compiling the copy takes milliseconds per process, with no cache.
 
 Controller core: the standard library only.
 """
@@ -28,8 +29,6 @@ import ast
 import inspect
 import math
 from types import ModuleType
-
-from .law_ops import SCALAR
 
 __all__ = ["specialise_for_floats"]
 

@@ -79,7 +79,8 @@ def test_the_array_namespace_takes_the_float_namespace_s_branches(exact):
     assert not xp.all(v == v) and xp.all(v == v + 0.0 * v) == SCALAR.all(math.nan == math.nan)
     assert xp.count(v > 0.0) == 1 == SCALAR.count(3.0 > 0.0)
     a, p = np.array([0.5, 2.0, 1e200]), np.array([0.7, 1.5, 2.0])
-    assert _same(xp.pow3(a, p, a, p, a, p)[2], [SCALAR.power(x, y) for x, y in zip(a, p)])
+    expected = [SCALAR.power(x, y) for x, y in zip(a.tolist(), p.tolist(), strict=True)]
+    assert _same(xp.pow3(a, p, a, p, a, p)[2], expected)
     if exact:
         assert _same(xp.tanh_n(v, v)[1], [math.tanh(x) for x in v])
 

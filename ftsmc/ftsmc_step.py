@@ -90,7 +90,18 @@ def ftsmc_step(xp, k: LawConstants, state: tuple, t, x1, x2, r, r_dot, r_ddot) -
     e1 = x1 - r
     e2 = x2 - r_dot
     s = e2 + z
-    cs1, cs2, s_pow = _surface(xp, k, e1, e2, s)
+    # c1 S1(e1), c2 S2(e2) of Eq. (5) and |s|^eta, one power call: |e_i| to the exponent of
+    # its branch (outside eps the outer gain eps^(gamma - rho)); an overflow is inf
+    a1 = xp.abs(e1)
+    a2 = xp.abs(e2)
+    inner1 = a1 <= k.eps1
+    inner2 = a2 <= k.eps2
+    p1, p2, s_pow = xp.pow3(a1, xp.where(inner1, k.g1, k.r1), a2, xp.where(inner2, k.g2, k.r2),
+                            xp.abs(s), k.eta)
+    m1 = xp.where(inner1, p1, k.k1 * p1)
+    m2 = xp.where(inner2, p2, k.k2 * p2)
+    cs1 = k.c1 * xp.where(e1 >= 0.0, m1, -m1)
+    cs2 = k.c2 * xp.where(e2 >= 0.0, m2, -m2)
     f, b = k.model.f_b(x1, x2, t)
     floored = xp.abs(b) < k.b_min
     if xp.count(floored):  # paper note 14: never invert a vanishing input gain
@@ -131,7 +142,13 @@ def ftsmc_step(xp, k: LawConstants, state: tuple, t, x1, x2, r, r_dot, r_ddot) -
     bu = b * u
     sdot, sdot_f, accel_prev = _sdot(xp, k, x2, s, f, bu, equivalent + bu, x2_prev, s_prev,
                                      accel_prev, sdot_f)
-    z = _integrate_surface(xp, k, z, cs1, cs2, saturated)
+    # the surface integral (Eq. 4), forward Euler, clipped; held where it would become nan
+    # (inf - inf from overflowing finite inputs) or while clamped (conditional integration)
+    z_new = z + k.dt * (cs1 + cs2)
+    if xp.count(xp.abs(z_new) > k.integral_limit):  # nan is never beyond: it is held below
+        z_new = xp.clip(z_new, k.minus_integral_limit, k.integral_limit)
+    hold = xp.isnan(z_new) | saturated
+    z = xp.where(hold, z, z_new) if xp.count(hold) else z_new
     if robust_kind == "adaptive":
         chi = _adapt_theorem3(xp, k, chi, s, saturated)
     elif robust_kind == "tanh":
@@ -139,20 +156,6 @@ def ftsmc_step(xp, k: LawConstants, state: tuple, t, x1, x2, r, r_dot, r_ddot) -
     internals = (e1, e2, s, sdot, chi, phi if robust_kind == "tanh" else math.nan,
                  equivalent * inv_b, reach * inv_b, robust * inv_b)
     return u, saturated, floored, (z, chi, phi, s, x2, accel_prev, sdot_f), internals
-
-
-def _surface(xp, k, e1, e2, s):
-    """``c1 S1(e1)``, ``c2 S2(e2)`` of Eqs. (4)-(5) and ``|s|^eta``, with one power call:
-    ``|e_i|`` to the exponent of its branch of Eq. (5); an overflowing power is ``inf``."""
-    a1 = xp.abs(e1)
-    a2 = xp.abs(e2)
-    inner1 = a1 <= k.eps1
-    inner2 = a2 <= k.eps2
-    p1, p2, s_pow = xp.pow3(a1, xp.where(inner1, k.g1, k.r1), a2, xp.where(inner2, k.g2, k.r2),
-                            xp.abs(s), k.eta)
-    m1 = xp.where(inner1, p1, k.k1 * p1)  # eps^(gamma - rho) |e|^rho outside eps
-    m2 = xp.where(inner2, p2, k.k2 * p2)
-    return (k.c1 * xp.where(e1 >= 0.0, m1, -m1), k.c2 * xp.where(e2 >= 0.0, m2, -m2), s_pow)
 
 
 def _sdot(xp, k, x2, s, f, bu, model_sdot, x2_prev, s_prev, accel_prev, sdot_f):
@@ -175,19 +178,6 @@ def _sdot(xp, k, x2, s, f, bu, model_sdot, x2_prev, s_prev, accel_prev, sdot_f):
         raw = xp.where(first, model_sdot, raw)
     d_hat = sdot_f + k.sdot_blend * (raw - sdot_f)
     return d_hat, d_hat, accel_prev
-
-
-def _integrate_surface(xp, k, z, cs1, cs2, saturated):
-    """The surface integral (Eq. 4), forward Euler, clipped to the integral limit; held where
-    it would become nan (only when overflowing finite inputs give inf - inf) or while the
-    command is clamped (conditional integration)."""
-    z_new = z + k.dt * (cs1 + cs2)
-    if xp.count(xp.abs(z_new) > k.integral_limit):  # nan is never beyond: it is held below
-        z_new = xp.clip(z_new, k.minus_integral_limit, k.integral_limit)
-    hold = xp.isnan(z_new) | saturated
-    if xp.count(hold):
-        return xp.where(hold, z, z_new)
-    return z_new
 
 
 def _adapt_theorem3(xp, k, chi, s, saturated):

@@ -234,6 +234,15 @@ class BatchFTSMC:
             self._commit(active, u, saturated, floored, state, internals)
         return u
 
+    def reset_where(self, mask: np.ndarray) -> None:
+        """:meth:`reset` of the instances in ``mask`` (how the supervisor's step resets it)."""
+        self.reset(mask)
+
+    def step_where(self, active: np.ndarray, t, x1, x2, r, r_dot, r_ddot):
+        """:meth:`compute` for the instances in ``active`` and the internals (how the
+        supervisor's step calls its law)."""
+        return self.compute(t, x1, x2, r, r_dot, r_ddot, active=active), self._last
+
     def _commit(self, active, u, saturated, floored, state, internals) -> None:
         """Store this period's state, for the instances in ``active`` (``None``: all)."""
         n = self.n

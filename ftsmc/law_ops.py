@@ -50,6 +50,10 @@ def _tanh_n(*args):
     return tuple(map(math.tanh, args))
 
 
+def _mod(a, b):
+    return a % b
+
+
 def _isnan(v):
     return v != v
 
@@ -86,6 +90,9 @@ class ScalarOps:
     tanh = staticmethod(math.tanh)
     tanh_n = staticmethod(_tanh_n)
     cosh = staticmethod(math.cosh)
+    sin = staticmethod(math.sin)
+    cos = staticmethod(math.cos)
+    mod = staticmethod(_mod)  # Python's float %: the sign of the divisor, as numpy's mod
     isnan = staticmethod(_isnan)
     isfinite = staticmethod(math.isfinite)
     logical_not = staticmethod(_not)
@@ -125,6 +132,10 @@ class ArrayOps:
     sign_nan = staticmethod(np.sign)
     isnan = staticmethod(np.isnan)
     isfinite = staticmethod(np.isfinite)
+    # numpy's sin, cos and mod are the C library's bit for bit (ftsmc/elementary.py)
+    sin = staticmethod(np.sin)
+    cos = staticmethod(np.cos)
+    mod = staticmethod(np.mod)
     logical_not = staticmethod(np.logical_not)
     count = staticmethod(np.count_nonzero)
 

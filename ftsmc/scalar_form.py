@@ -1,21 +1,24 @@
-"""A law module written once against an array namespace ``xp`` (:mod:`ftsmc.law_ops`), made
-as fast on Python floats as code written for floats: :func:`specialise_for_floats`.
+"""A law module written once against an array namespace ``xp`` (:mod:`ftsmc.law_ops`), made as fast
+on Python floats as code written for floats: :func:`specialise_for_floats`.
 
 Called with ``xp = SCALAR`` the module's functions are already right on floats, but each
 ``xp.where`` / ``xp.abs`` / ``xp.count`` is a Python call (about 40 ns), and a law step makes
-about fifty of them: twice the step of a law written for floats. So the module's source is
-parsed once at import and its calls of the namespace are rewritten, for the float copy only,
-into what they are on floats: ``xp.where(c, a, b)`` into ``(a if c else b)`` (which evaluates
-one side only, as a float law's ``if`` does), ``xp.count(m)`` and ``xp.all(m)`` into ``m``,
-``xp.abs`` / ``xp.minimum`` / ``xp.maximum`` into the builtins ``abs`` / ``min`` / ``max``,
-``xp.isnan(v)`` into ``v != v``, ``xp.logical_not(v)`` into ``not v``, ``xp.tanh`` /
-``xp.cosh`` / ``xp.isfinite`` into :mod:`math`'s, ``xp.sign(v)`` into ``sgn``'s conditional
-expression, ``xp.tanh_n(a, b, ...)`` into the tuple of ``math.tanh`` s and ``xp.pow3`` /
-``xp.pow2`` into the tuple of ``a ** p`` s. A float ``**`` raises ``OverflowError`` where
-:meth:`ScalarOps.power` gives ``inf``: the caller then reruns the step (a pure function of its
-arguments) with the module's own functions and ``SCALAR``, which gives the ``inf``
-(:meth:`ftsmc.laws.FTSMCLaw.compute`). Every other ``xp.name`` stays a call of
-:data:`ftsmc.law_ops.SCALAR`. The rewritten calls compute exactly what
+about fifty of them: half as much again as a law written for floats (3.0 against 2.0 us,
+``scripts/law_forms_bench.py``). So the module's source is parsed once at import and its calls
+of the namespace are rewritten, for the float copy only, into what they are on floats:
+``xp.where(c, a, b)`` into ``(a if c else b)`` (which evaluates one side only, as a float law's
+``if`` does), ``xp.count(m)`` and ``xp.all(m)`` into ``m``, ``xp.abs`` / ``xp.minimum`` /
+``xp.maximum`` into the builtins ``abs`` / ``min`` / ``max``, ``xp.isnan(v)`` into ``v != v``,
+``xp.logical_not(v)`` into ``not v``, ``xp.tanh`` / ``xp.cosh`` / ``xp.sin`` / ``xp.cos`` /
+``xp.isfinite`` into :mod:`math`'s, ``xp.mod`` and ``xp.power`` into ``%`` and ``**``,
+``xp.sign(v)`` and ``xp.clip(v, low, high)`` (``v`` a name) into their conditional expressions,
+``xp.tanh_n(a, b, ...)`` into the tuple of ``math.tanh`` s and ``xp.pow3`` / ``xp.pow2`` into
+the tuple of ``a ** p`` s. A float ``**`` raises ``OverflowError`` where :meth:`ScalarOps.power`
+gives ``inf``: the caller then reruns the step (a pure function of its arguments) with the
+module's own functions and ``SCALAR``, which gives the ``inf``
+(:meth:`ftsmc.laws.FTSMCLaw.compute`,
+:meth:`ftsmc.swingup.SwingUpSupervisor.compute_cart_pole`). Every other ``xp.name`` stays a call
+of :data:`ftsmc.law_ops.SCALAR`. The rewritten calls compute exactly what
 :class:`ftsmc.law_ops.ScalarOps` computes (``tests/test_law_once.py`` runs both on the same
 inputs and compares the floats bit for bit), so the law exists once, in the module's source;
 compiling the copy takes milliseconds per process, with no cache.
@@ -34,7 +37,8 @@ __all__ = ["specialise_for_floats"]
 
 #: ``xp.<name>`` -> the builtin or :mod:`math` function it is on floats.
 _SAME_CALL = {"abs": ("abs",), "minimum": ("min",), "maximum": ("max",),
-              "tanh": ("math", "tanh"), "cosh": ("math", "cosh"),
+              "tanh": ("math", "tanh"), "cosh": ("math", "cosh"), "sin": ("math", "sin"),
+              "cos": ("math", "cos"),
               "isfinite": ("math", "isfinite")}
 
 
@@ -52,6 +56,14 @@ def _sgn_expression(v: ast.Name) -> ast.expr:
     return ast.IfExp(test=compare(ast.Gt()), body=ast.Constant(1.0),
                      orelse=ast.IfExp(test=compare(ast.Lt()), body=ast.Constant(-1.0),
                                       orelse=ast.Constant(0.0)))
+
+
+def _clip_expression(v: ast.Name, low: ast.expr, high: ast.expr) -> ast.expr:
+    """``low if v < low else (high if v > high else v)`` (``ScalarOps.clip``)."""
+    return ast.IfExp(test=ast.Compare(left=v, ops=[ast.Lt()], comparators=[low]), body=low,
+                     orelse=ast.IfExp(test=ast.Compare(left=v, ops=[ast.Gt()],
+                                                       comparators=[high]),
+                                      body=high, orelse=v))
 
 
 class _Inline(ast.NodeTransformer):
@@ -77,6 +89,14 @@ class _Inline(ast.NodeTransformer):
         if op in ("pow2", "pow3") and len(args) in (4, 6):
             return ast.Tuple(elts=[ast.BinOp(left=args[i], op=ast.Pow(), right=args[i + 1])
                                    for i in range(0, len(args), 2)], ctx=ast.Load())
+        if op == "clip" and len(args) == 3 and all(isinstance(a, ast.Name | ast.Constant
+                                                                 | ast.Attribute | ast.UnaryOp)
+                                                      for a in args) \
+                and isinstance(args[0], ast.Name):
+            return _clip_expression(*args)
+        if op in ("power", "mod") and len(args) == 2:
+            return ast.BinOp(left=args[0], op=ast.Pow() if op == "power" else ast.Mod(),
+                             right=args[1])
         if op == "tanh_n":
             return ast.Tuple(elts=[ast.Call(func=_name(("math", "tanh")), args=[a],
                                             keywords=[]) for a in args], ctx=ast.Load())

@@ -50,20 +50,26 @@ nominal parameters and :class:`SupervisorGains`, so identified values replace th
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
-from .controller import Controller, saturate, sgn
+from . import swingup_step as _written_once
+from .controller import Controller
 from .errors import ConfigError
+from .law_ops import SCALAR
 from .models import CartPoleParameters
 from .params import Options, param
+from .scalar_form import specialise_for_floats
+from .swingup_step import BALANCE, SWING_UP
 
 __all__ = ["MODES", "SupervisorGains", "SwingUpSupervisor", "upright_linearisation",
            "wrap_angle"]
 
 #: Supervisor modes, as logged (``mode`` column).
-MODES = {0: "swing-up", 1: "balance"}
-SWING_UP, BALANCE = 0, 1
+MODES = {SWING_UP: "swing-up", BALANCE: "balance"}
+#: :func:`ftsmc.swingup_step.supervisor_step` compiled for floats (:mod:`ftsmc.scalar_form`).
+_FLOAT_STEP = specialise_for_floats(_written_once, ("supervisor_step",))["supervisor_step"]
 
 
 def wrap_angle(theta: float) -> float:
@@ -180,6 +186,45 @@ class SupervisorGains(Options):
                 "(keeps |cos theta| >= 0.26 where FTSMC inverts b)", self.release_angle_rad)
 
 
+#: The :class:`SupervisorGains` fields, read by the step under their own names.
+SUPERVISOR_GAIN_NAMES = tuple(f.name for f in dataclasses.fields(SupervisorGains))
+
+
+class SupervisorConstants:
+    """What a supervisor step reads (floats for one supervisor, ``(N,)`` arrays for a batch):
+    every :class:`SupervisorGains` field, the nominal constants (``m, M, L, g, J, mgl``,
+    ``upright_rate_s``, the stopping gain ``stop_gain``, the upright linearisation ``a1, b0``),
+    the force limit ``u_limit``, ``dt`` [s], each instance's prediction periods ``steps`` and
+    their largest ``horizon`` (a Python int; ``uniform_steps`` when every instance predicts
+    over all of it), and ``feedforward`` / ``integral`` (whether the
+    cart feed-forward and the centering integral are on) with the integral's bound."""
+
+    def __init__(self, *, dt: float, horizon: int, uniform_steps: bool, **numbers):
+        self.dt, self.horizon, self.uniform_steps = float(dt), int(horizon), bool(uniform_steps)
+        for name, value in numbers.items():
+            setattr(self, name, value)
+        self.minus_u_limit = -self.u_limit
+        self.minus_int_bound = -self.int_bound
+        self.minus_energy_margin_max = -self.energy_margin_max
+
+
+class _InnerLaw:
+    """The inner law of one supervisor as the step calls it (``step_where`` / ``reset_where``
+    with a mask that is a plain bool here: the step calls them only where it holds)."""
+
+    __slots__ = ("law",)
+
+    def __init__(self, law):
+        self.law = law
+
+    def reset_where(self, mask) -> None:
+        self.law.reset()
+
+    def step_where(self, mask, t, x1, x2, r, r_dot, r_ddot):
+        law = self.law
+        return law.compute(t, x1, x2, r, r_dot, r_ddot), law.internals()
+
+
 class SwingUpSupervisor(Controller):
     """Swing-up, catch and balance with an inner law on the reduced theta dynamics.
 
@@ -241,21 +286,49 @@ class SwingUpSupervisor(Controller):
         delay prediction integrates (read-only)."""
         return self._a1, self._b0
 
+    def supervisor_constants(self) -> SupervisorConstants:
+        """The numbers :func:`ftsmc.swingup_step.supervisor_step` reads, as floats."""
+        g = self.gains
+        numbers = {name: float(getattr(g, name)) for name in SUPERVISOR_GAIN_NAMES}
+        return SupervisorConstants(
+            dt=self.dt, horizon=self.prediction_steps, feedforward=g.cart_feedforward_rad_s > 0.0,
+            integral=g.center_ki_rad_s_m > 0.0, m=self._m, M=self._M, L=self._L, g=self._g,
+            J=self._J, mgl=self._mgl, upright_rate_s=self.upright_rate_s,
+            stop_gain=self._stop_gain, a1=self._a1, b0=self._b0, u_limit=self.u_limit,
+            steps=float(self.prediction_steps), uniform_steps=True,
+            int_bound=(g.center_max_rad / g.center_ki_rad_s_m if g.center_ki_rad_s_m > 0.0
+                       else math.inf), **numbers)
+
     def reset(self) -> None:
         self.law.reset()
-        self.mode = SWING_UP
-        self.switches = 0
         self.saturated = False
-        self._filt = [0.0, 0.0]  # smoothed outer-loop lean and its rate
-        self._cart_ref = [0.0, 0.0]  # cart trajectory the reference demands (x, x_dot)
-        self._x_int = 0.0  # integral of the centering error [m s]
-        self._forces = [0.0] * self.prediction_steps  # last forces, oldest first [N]
-        #: The adapted energy target E0 / (m g L).
-        self.energy_margin = self.gains.energy_margin
-        self._armed = False  # the pole went through the lower half since the last adaptation
-        self._prev = (math.pi, 0.0)  # last wrapped theta and theta' in swing-up
+        self._constants = self.supervisor_constants()
+        self._inner = _InnerLaw(self.law)
+        g = self.gains
+        # mode, switches, the smoothed lean and its rate, the cart trajectory the reference
+        # demands (x, x'), the integral of the centering error [m s], the last forces oldest
+        # first [N], the adapted energy target E0 / (m g L), whether the pole went through the
+        # lower half since the last adaptation, and the last wrapped theta and theta' in
+        # swing-up
+        self._state = (SWING_UP, 0, 0.0, 0.0, 0.0, 0.0, 0.0, (0.0,) * self.prediction_steps,
+                       g.energy_margin, False, math.pi, 0.0)
         self._last = (0.0,) * len(self.internal_fields)
         self._nan_law = (math.nan,) * len(self.law.internal_fields)
+
+    @property
+    def mode(self) -> int:
+        """``0`` swing-up, ``1`` balance (:data:`MODES`)."""
+        return self._state[0]
+
+    @property
+    def switches(self) -> int:
+        """Mode switches since the last reset."""
+        return self._state[1]
+
+    @property
+    def energy_margin(self) -> float:
+        """The adapted energy target E0 / (m g L)."""
+        return self._state[8]
 
     def energy(self, theta: float, theta_dot: float) -> float:
         """Pole energy relative to upright rest [J]."""
@@ -303,124 +376,28 @@ class SwingUpSupervisor(Controller):
 
     def compute_cart_pole(self, t: float, theta: float, theta_dot: float, x: float,
                           x_dot: float, r: float, r_dot: float, r_ddot: float) -> float:
-        """Force [N] for the full state and the pole reference ``(r, r', r'')`` [rad...]."""
-        th = wrap_angle(theta)
-        energy = self.energy(th, theta_dot)
-        if self.mode == SWING_UP and self.in_catch_region(th, theta_dot, x, x_dot):
-            self.mode = BALANCE
-            self.switches += 1
-            self.law.reset()
-            # Bumpless transfer: the smoothed reference starts at the caught state and glides
-            # to upright, so the law starts with no error and no reaching kick on the cart.
-            self._filt = [th - r, theta_dot - r_dot]
-            self._cart_ref = [0.0, 0.0]
-            self._x_int = 0.0
-        elif self.mode == BALANCE and abs(th) > self.gains.release_angle_rad:
-            self.mode = SWING_UP
-            self.switches += 1
-
-        if self.mode == BALANCE:
-            u, ref, ref_dot, law_internals = self._balance(t, th, theta_dot, x, x_dot, r, r_dot,
-                                                           r_ddot)
-        else:
-            u = self._swing(th, theta_dot, x, x_dot, energy)
-            ref = ref_dot = math.nan
-            law_internals = self._nan_law
-        u = self._limit(u)
-        if self.prediction_steps:
-            self._forces = self._forces[1:] + [u]
-        self._last = (float(self.mode), energy, ref, ref_dot, *law_internals)
+        """Force [N] for the full state and the pole reference ``(r, r', r'')`` [rad...]:
+        :func:`ftsmc.swingup_step.supervisor_step`, written once, compiled for floats."""
+        try:
+            u, self.saturated, self._state, signals, law_internals = _FLOAT_STEP(
+                SCALAR, self._constants, self._state, self._inner, t, theta, theta_dot, x,
+                x_dot, r, r_dot, r_ddot)
+        except OverflowError:  # a float ** overflowed: as written, where a power gives inf
+            u, self.saturated, self._state, signals, law_internals = _written_once.supervisor_step(
+                SCALAR, self._constants, self._state, self._inner, t, theta, theta_dot, x,
+                x_dot, r, r_dot, r_ddot)
+        self._last = (float(self._state[0]), *signals,
+                      *(self._nan_law if law_internals is None else law_internals))
         return u
-
-    def _balance(self, t, th, theta_dot, x, x_dot, r, r_dot, r_ddot):
-        """The inner law on the pole reference plus the cart-centering lean."""
-        g = self.gains
-        w = g.cart_feedforward_rad_s
-        if w > 0.0:
-            a_d = (4.0 / 3.0 * self._L * r_ddot - self._g * math.sin(r)) / math.cos(r)
-            xr, vr = self._cart_ref
-            self._cart_ref = [xr + self.dt * vr,
-                              vr + self.dt * (a_d - 2.0 * w * vr - w * w * xr)]
-            cx, cv = x - xr, x_dot - vr
-        else:
-            cx, cv = x, x_dot
-        # Outer loop: lean toward the side the cart must go, through a 2nd-order filter; the
-        # integral is frozen while the lean saturates and bounded so it alone cannot saturate.
-        cmax = g.center_max_rad
-        raw = g.center_kx_rad_m * cx + g.center_kv_rad_s_m * cv + g.center_ki_rad_s_m * self._x_int
-        lean = cmax * saturate(raw / cmax)
-        if g.center_rail_m > 0.0 and x * x_dot > 0.0 and (
-                abs(self.stopping_point(x, x_dot)) > g.rail_limit_m - g.center_rail_m):
-            lean = cmax * sgn(x)  # brake with the largest lean: the rail is near
-        if g.center_ki_rad_s_m > 0.0 and abs(raw) < cmax:
-            bound = cmax / g.center_ki_rad_s_m
-            self._x_int = max(-bound, min(bound, self._x_int + self.dt * cx))
-        wn = g.reference_filter_rad_s
-        pos, vel = self._filt
-        acc = wn * wn * (lean - pos) - 2.0 * wn * vel
-        self._filt = [pos + self.dt * vel, vel + self.dt * acc]
-        ref, ref_dot, ref_ddot = r + pos, r_dot + vel, r_ddot + acc
-        th_p, rate_p = self.predict_pole(th, theta_dot)
-        u = self.law.compute(t, th_p, rate_p, ref, ref_dot, ref_ddot)
-        return u, ref, ref_dot, self.law.internals()
 
     def predict_pole(self, th: float, theta_dot: float) -> tuple[float, float]:
         """``(theta, theta')`` [rad, rad/s] ``prediction_steps`` periods after the measured
         ones, on the upright linearisation driven by the forces of those periods (explicit
-        Euler at ``dt``)."""
+        Euler at ``dt``), as the balance predicts them."""
         a1, b0, dt = self._a1, self._b0, self.dt
-        for u in self._forces:
+        for u in self._state[7]:
             th, theta_dot = th + dt * theta_dot, theta_dot + dt * (a1 * th + b0 * u)
         return th, theta_dot
-
-    def _swing(self, th, theta_dot, x, x_dot, energy):
-        """Energy pumping toward ``E0``, cart centering and the rail brake, as a force [N]."""
-        g = self.gains
-        amax = g.max_swing_accel_m_s2
-        direction = sgn(theta_dot * math.cos(th))
-        if direction == 0.0:
-            direction = 1.0  # at rest hanging: any push starts the pumping
-        self._adapt_energy_target(th, theta_dot)
-        deficit = (self.energy_margin * self._mgl - energy) / self._mgl
-        accel = amax * saturate(g.energy_gain * deficit * direction / amax)
-        accel -= g.swing_center_kx * x + g.swing_center_kv * x_dot
-        # Brake hard when heading for the rail limit.
-        margin = g.rail_limit_m - abs(x)
-        if margin < g.rail_brake_m and x * x_dot > 0:
-            accel = -sgn(x) * amax * 1.5
-        accel = max(-2.0 * amax, min(2.0 * amax, accel))
-        friction = g.cart_friction_n * math.tanh(x_dot / g.friction_velocity_m_s) \
-            + g.cart_damping_ns_m * x_dot
-        return self.force_for_acceleration(th, theta_dot, accel) + friction
-
-    def _adapt_energy_target(self, th: float, theta_dot: float) -> None:
-        """Once per swing, move the energy target toward the one that reaches the catch region.
-
-        Over the top without a catch (theta changes sign near upright) means too much energy;
-        a turning point (theta' changes sign) in the upper half outside the catch region means
-        too little. The pole must pass the lower half between two adaptations, so noise around
-        a turning point adapts once.
-        """
-        g = self.gains
-        prev_th, prev_rate = self._prev
-        self._prev = (th, theta_dot)
-        if abs(th) > 0.5 * math.pi:
-            self._armed = True
-            return
-        if not self._armed or g.energy_margin_step == 0.0:
-            return
-        # Crossed upright, not caught. An encoder's angle can read exactly 0 at the top (a
-        # count boundary), so a crossing is a step from below zero to zero or above, or from
-        # zero or above to below zero: once per crossing, with or without that zero.
-        if prev_th < 0.0 <= th or th < 0.0 <= prev_th:
-            step = -g.energy_margin_step
-        elif prev_rate * theta_dot < 0.0:  # turned back short of the top
-            step = g.energy_margin_step
-        else:
-            return
-        self._armed = False
-        self.energy_margin = min(g.energy_margin_max,
-                                 max(-g.energy_margin_max, self.energy_margin + step))
 
     def internals(self):
         return self._last

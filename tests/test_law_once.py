@@ -97,3 +97,45 @@ def test_the_batch_at_n_1_is_the_scalar_law(name):
         assert _same(batch.internals()[:, 0], scalar.internals())
     assert (batch.chi_hat[0], batch.phi_hat[0], batch.z[0]) == (scalar.chi_hat, scalar.phi_hat,
                                                                  scalar.surface.z)
+
+
+def test_the_supervisor_s_float_copy_is_its_function_as_written_bit_for_bit():
+    """Along a swing-up (swing, catch, balance with delay prediction and the outer loop), the
+    supervisor's float copy and its step as written with SCALAR, each around its own inner
+    law, give the same forces, internals and modes."""
+    from ftsmc import swingup_step
+    from ftsmc.experiment import runner, scenarios
+
+    built = scenarios.build(scenarios.load_scenario("swingup"), duration_s=4.0, seed=0)
+    result = runner.run_closed_loop(built.env, built.controller, built.reference,
+                                    state_keys=built.state_keys, duration_s=4.0,
+                                    nominal_model=built.nominal_model)
+    rows = np.column_stack([result[c] for c in ("t", "theta", "theta_dot", "x", "x_dot",
+                                                "ref", "ref_dot", "ref_ddot")]).tolist()
+    fast = scenarios.build(scenarios.load_scenario("swingup"), duration_s=4.0, seed=0).controller
+    written = scenarios.build(scenarios.load_scenario("swingup"), duration_s=4.0,
+                              seed=0).controller
+    k = written.supervisor_constants()
+    state = (0, 0, 0.0, 0.0, 0.0, 0.0, 0.0, (0.0,) * written.prediction_steps,
+             written.gains.energy_margin, False, math.pi, 0.0)
+
+    class Inner:  # the written step's own inner law, reset and stepped as the supervisor's
+        def reset_where(self, mask):
+            written.law.reset()
+
+        def step_where(self, mask, *args):
+            return written.law.compute(*args), written.law.internals()
+
+    fast.reset()
+    written.reset()
+    modes = set()
+    for row in rows:
+        u = fast.compute_cart_pole(*row)
+        u_w, _, state, signals, law_internals = swingup_step.supervisor_step(
+            SCALAR, k, state, Inner(), *row)
+        assert _same(u, u_w) and fast.mode == state[0]
+        assert _same(fast.internals()[1:4], signals)
+        if law_internals is not None:
+            assert _same(fast.internals()[4:], law_internals)
+        modes.add(state[0])
+    assert modes == {0, 1} and fast.switches == state[1] >= 1

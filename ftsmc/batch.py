@@ -31,10 +31,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .array_ops import ArrayOps
 from .elementary import IGNORE_FP_ERRORS, stack_floats
 from .errors import ConfigError
 from .ftsmc_step import CONSTANT_FIELDS, LawConstants, ftsmc_step
-from .law_ops import ArrayOps
 from .laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
 from .models import NominalModel, ReducedPendulumModel
 

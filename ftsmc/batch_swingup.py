@@ -14,10 +14,10 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from .array_ops import ArrayOps
 from .batch import BatchFTSMC
 from .elementary import IGNORE_FP_ERRORS, stack_floats
 from .errors import ConfigError
-from .law_ops import ArrayOps
 from .swingup import SWING_UP, SupervisorConstants, SwingUpSupervisor
 from .swingup_step import supervisor_step
 

@@ -1,7 +1,7 @@
 """One period of the FTSMC laws (Theorems 2-4, Remark 3), written once for one controller and
 for ``N`` of them: :func:`ftsmc_step` runs on Python floats (``xp`` = :data:`ftsmc.law_ops.SCALAR`,
 what :class:`ftsmc.laws.FTSMCLaw` calls) and on numpy arrays of shape ``(N,)``
-(:class:`ftsmc.law_ops.ArrayOps`, what :class:`ftsmc.batch.BatchFTSMC` calls), with the same
+(:class:`ftsmc.array_ops.ArrayOps`, what :class:`ftsmc.batch.BatchFTSMC` calls), with the same
 floats either way.
 
 The law (module docstring of :mod:`ftsmc.laws` for the equations and paper notes):

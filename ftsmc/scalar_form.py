@@ -29,8 +29,8 @@ Controller core: the standard library only.
 from __future__ import annotations
 
 import ast
-import inspect
 import math
+from pathlib import Path
 from types import ModuleType
 
 __all__ = ["specialise_for_floats"]
@@ -109,7 +109,8 @@ def specialise_for_floats(module: ModuleType, names: tuple[str, ...]) -> dict[st
     """The functions ``names`` of ``module``, compiled from its source with the namespace calls
     inlined for floats (module docstring); they still take ``xp`` (pass
     :data:`ftsmc.law_ops.SCALAR`), and call one another's float copies."""
-    tree = _Inline().visit(ast.parse(inspect.getsource(module)))
+    # (the file itself, not inspect.getsource: importing inspect costs 13 ms per process)
+    tree = _Inline().visit(ast.parse(Path(module.__file__).read_text(encoding="utf-8")))
     ast.fix_missing_locations(tree)
     namespace = dict(vars(module))
     namespace.update(math=math, __name__=f"{module.__name__}[floats]")

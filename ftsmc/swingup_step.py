@@ -2,7 +2,7 @@
 once for one supervisor and for ``N``: :func:`supervisor_step` runs on Python floats (``xp`` =
 :data:`ftsmc.law_ops.SCALAR`; :class:`ftsmc.swingup.SwingUpSupervisor` runs its copy compiled
 for floats by :mod:`ftsmc.scalar_form`) and on numpy arrays of shape ``(N,)``
-(:class:`ftsmc.law_ops.ArrayOps`; :class:`ftsmc.batch_swingup.BatchSwingUp`), with the same
+(:class:`ftsmc.array_ops.ArrayOps`; :class:`ftsmc.batch_swingup.BatchSwingUp`), with the same
 floats either way. Each instance switches on its own; the inner law is stepped through
 ``law.step_where(balance, ...)`` for the instances in balance only and reset through
 ``law.reset_where(catch)`` at a catch, so its integral and adaptive gains evolve as in a

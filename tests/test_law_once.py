@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 from ftsmc import ftsmc_step as written_once
+from ftsmc.array_ops import ArrayOps
 from ftsmc.batch import BatchFTSMC
 from ftsmc.gains import paper_gains
-from ftsmc.law_ops import SCALAR, ArrayOps
+from ftsmc.law_ops import SCALAR
 from ftsmc.laws import LAWS
 from ftsmc.models import ReducedPendulumModel
 from ftsmc.scalar_form import specialise_for_floats

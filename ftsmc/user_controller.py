@@ -32,8 +32,9 @@ from typing import Any
 from .controller import Controller
 from .errors import RunStoppedError
 
-__all__ = ["CART_POLE_FIELDS", "PLANT_KEYWORDS", "REFERENCE_FIELDS", "CartPoleUserController",
-           "StateUserController", "UserControllerError", "is_user_law"]
+__all__ = ["CART_POLE_FIELDS", "PLANT_KEYWORDS", "REFERENCE_FIELDS", "BatchUserController",
+           "CartPoleUserController", "StateUserController", "UserControllerError",
+           "has_batch_form", "is_user_law"]
 
 #: The named fields of ``obs`` on a cart-pole plant, in order.
 CART_POLE_FIELDS = ("x", "x_dot", "theta", "theta_dot")
@@ -54,14 +55,21 @@ def is_user_law(law: object) -> bool:
     return isinstance(law, str) and ":" in law
 
 
+def has_batch_form(user_class: type) -> bool:
+    """Whether a user class has the optional array form ``step_batch(t, obs)``."""
+    return callable(getattr(user_class, "step_batch", None))
+
+
 class StateUserController(Controller):
     """A user object behind the :class:`~ftsmc.controller.Controller` interface, on a plant
-    whose observation is its two state values (``state_keys``)."""
+    whose observation is its two state values (``state_keys``). ``params`` are the keyword
+    parameters it was built with (runs share a batch only with equal ones)."""
 
     def __init__(self, user: Any, dt: float, force_limit_n: float,
-                 state_keys: tuple[str, str] = ("x1", "x2")):
+                 state_keys: tuple[str, str] = ("x1", "x2"), params: dict | None = None):
         super().__init__(dt, force_limit_n)
         self.user = user
+        self.params = dict(params or {})
         self.name = type(user).__name__
         self.observation_type = namedtuple("Observation", (*state_keys, *REFERENCE_FIELDS))
 
@@ -98,8 +106,8 @@ class CartPoleUserController(StateUserController):
     """The cart-pole form: the runner passes the cart state too, and ``obs`` is
     ``(x, x_dot, theta, theta_dot, r, r_dot, r_ddot)``."""
 
-    def __init__(self, user: Any, dt: float, force_limit_n: float):
-        super().__init__(user, dt, force_limit_n)
+    def __init__(self, user: Any, dt: float, force_limit_n: float, params: dict | None = None):
+        super().__init__(user, dt, force_limit_n, params=params)
         self.observation_type = namedtuple("Observation", (*CART_POLE_FIELDS,
                                                            *REFERENCE_FIELDS))
 
@@ -107,6 +115,70 @@ class CartPoleUserController(StateUserController):
                           x_dot: float, r: float, r_dot: float, r_ddot: float) -> float:
         return self.checked_step(t, self.observation_type(x, x_dot, theta, theta_dot, r,
                                                           r_dot, r_ddot))
+
+
+class BatchUserController:
+    """``N`` runs of one user class with equal parameters, stepped together through its
+    optional array form ``step_batch(t, obs) -> (N,) forces``: ``obs`` has the fields of
+    :class:`CartPoleUserController`'s, each an array of shape ``(N,)`` (the references too).
+
+    The first run's object serves the batch (reset once, before the first period): a class
+    whose ``step_batch`` keeps state keeps it as arrays. Each force is checked (a real, finite
+    number per run, one line naming the class otherwise: :class:`UserControllerError`) and
+    clamped to its run's limit, as :meth:`StateUserController.checked_step` does for one run.
+    """
+
+    uses_cart_state = True
+    internal_fields: tuple[str, ...] = ()
+
+    def __init__(self, controllers: list[CartPoleUserController]):
+        import numpy as np
+
+        first = controllers[0]
+        self.user = first.user
+        self.name = first.name
+        self.n = len(controllers)
+        self.u_limit = np.array([c.u_limit for c in controllers], dtype=float)
+        self.observation_type = first.observation_type
+        self._internals = np.empty((0, self.n))
+
+    def reset(self) -> None:
+        try:
+            self.user.reset()
+        except Exception as exc:
+            raise UserControllerError(f"controller {self.name}: reset() raised "
+                                      f"{type(exc).__name__}: {exc}") from exc
+
+    def internals(self):
+        return self._internals
+
+    def compute_cart_pole(self, t, theta, theta_dot, x, x_dot, r, r_dot, r_ddot):
+        """Forces [N] (N,) of ``step_batch``, checked and clamped."""
+        import numpy as np
+
+        n = self.n
+        obs = self.observation_type(x, x_dot, theta, theta_dot,
+                                    *(np.broadcast_to(np.asarray(v, dtype=float), (n,))
+                                      for v in (r, r_dot, r_ddot)))
+        try:
+            raw = self.user.step_batch(t, obs)
+        except Exception as exc:
+            raise UserControllerError(f"controller {self.name}: step_batch() raised "
+                                      f"{type(exc).__name__}: {exc} at t = {t:g} s") from exc
+        try:
+            u = np.asarray(raw, dtype=float)
+        except (TypeError, ValueError):
+            u = None
+        if u is None or u.shape != (n,):
+            raise UserControllerError(f"controller {self.name}: step_batch() must return {n} "
+                                      f"real numbers (the forces in N), got {_short(raw)} at "
+                                      f"t = {t:g} s")
+        if not np.isfinite(u).all():
+            raise UserControllerError(f"controller {self.name}: step_batch() must return "
+                                      f"finite numbers, got {u[~np.isfinite(u)][0]} at "
+                                      f"t = {t:g} s")
+        lim = self.u_limit
+        return np.where(u > lim, lim, np.where(u < -lim, -lim, u))
 
 
 def _short(value: object) -> str:

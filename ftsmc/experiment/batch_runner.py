@@ -33,6 +33,7 @@ from ftsmc.experiment.scenarios import BuiltScenario
 from ftsmc.laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
 from ftsmc.models import ReducedPendulumModel
 from ftsmc.swingup import SwingUpSupervisor
+from ftsmc.user_controller import BatchUserController, CartPoleUserController, has_batch_form
 
 __all__ = ["BatchOutcome", "batch_key", "run_batch", "run_many"]
 
@@ -59,18 +60,32 @@ def _law_of(controller) -> FTSMCLaw | None:
     return law if type(law) in _LAW_CLASSES else None
 
 
+def _user_key(ctrl) -> tuple | None:
+    """The batch key's controller part for a user class with the array form ``step_batch``
+    (its class and its parameters: one object serves the batch), ``None`` otherwise."""
+    if not isinstance(ctrl, CartPoleUserController) or not has_batch_form(type(ctrl.user)):
+        return None
+    cls = type(ctrl.user)
+    return ("user", cls.__module__, cls.__qualname__, repr(sorted(ctrl.params.items())),
+            ctrl.dt)
+
+
 def batch_key(built: BuiltScenario) -> tuple | None:
     """A key shared by the scenarios that can run in one batch, ``None`` if this one cannot
-    (not the MuJoCo rig, not an FTSMC law or supervisor, other state keys)."""
+    (not the MuJoCo rig, not an FTSMC law, a supervisor or a user class with ``step_batch``,
+    other state keys)."""
     from ftsmc.envs.mujoco_rig import MujocoCartPendulum
 
     env, ctrl = built.env, built.controller
     if type(env) is not MujocoCartPendulum or tuple(built.state_keys) != ("theta", "theta_dot"):
         return None
+    m = env.mj_model
+    user = _user_key(ctrl)
+    if user is not None:
+        return (*user, env.control_timestep(), env.physics_substeps, m.nq, m.nv, m.na, m.nu)
     law = _law_of(ctrl)
     if law is None or not (isinstance(ctrl, SwingUpSupervisor) or ctrl is law):
         return None
-    m = env.mj_model
     # The physics step is the model's own timestep (control period / substeps).
     return (type(ctrl).__name__, type(law).__name__, law.sdot_source, law.power_term, law.dt,
             env.control_timestep(), env.physics_substeps, m.nq, m.nv, m.na, m.nu)
@@ -178,8 +193,15 @@ class _BatchLoop:
         self.n = len(builts)
         self.supervised = isinstance(builts[0].controller, SwingUpSupervisor)
         controllers = [b.controller for b in builts]
-        self.ctrl = BatchSwingUp(controllers, exact=exact) if self.supervised \
-            else BatchFTSMC(controllers, exact=exact)
+        if isinstance(controllers[0], CartPoleUserController):
+            self.ctrl = BatchUserController(controllers)
+            self.ctrl.reset()
+        elif self.supervised:
+            self.ctrl = BatchSwingUp(controllers, exact=exact)
+        else:
+            self.ctrl = BatchFTSMC(controllers, exact=exact)
+        #: Whether the controller has a sliding variable to record (a user class has none).
+        self.has_s = "s" in self.ctrl.internal_fields
         self.env = BatchMujocoCartPendulum([b.env for b in builts], nthread=nthread)
         self.dt = self.env.dt
         self.n_steps = np.array([int(round(b.duration_s / self.dt)) for b in builts],
@@ -207,10 +229,11 @@ class _BatchLoop:
         """Step every run to its end; the number of periods each recorded."""
         ctrl, env, rec, dt = self.ctrl, self.env, self.rec, self.dt
         internal = ctrl.internal_fields
-        s_row = internal.index("s")
+        s_row = internal.index("s") if self.has_s else -1
         mode_row = internal.index("mode") if self.supervised else -1
-        compute = ctrl.compute_cart_pole if self.supervised else ctrl.compute
-        n_state = 4 if self.supervised else 2
+        cart_state = getattr(ctrl, "uses_cart_state", False)
+        compute = ctrl.compute_cart_pole if cart_state else ctrl.compute
+        n_state = 4 if cart_state else 2
         references = self._references()
         # Rows each run recorded; runs still going at the end of the loop recorded every step.
         lengths = np.full(self.n, -1, dtype=np.int64)
@@ -225,7 +248,8 @@ class _BatchLoop:
             row[:4] = obs  # theta, theta_dot, x, x_dot
             row[_U_RAW] = u
             internals = ctrl.internals()
-            row[_S] = internals[s_row]
+            if s_row >= 0:
+                row[_S] = internals[s_row]
             if mode_row >= 0:
                 row[_MODE] = internals[mode_row]
             before = env.active
@@ -259,10 +283,11 @@ class _BatchLoop:
         predicted = f + b_gain * data["force_n"]
         engine = data["theta_ddot_engine"]
         mode = ("mode",) if self.supervised else ()
-        fields = ("t", *_OBS, "force_n", "u_raw", "ref", "ref_dot", "ref_ddot", "s", *mode,
+        s = ("s",) if self.has_s else ()
+        fields = ("t", *_OBS, "force_n", "u_raw", "ref", "ref_dot", "ref_ddot", *s, *mode,
                   "theta_ddot_model", "theta_ddot_engine", "lumped_disturbance")
         columns = [t, *(data[c] for c in _OBS), data["force_n"], data["u_raw"],
-                   *self.tables[self.ref_index[i], :, :length], data["s"],
+                   *self.tables[self.ref_index[i], :, :length], *(data[c] for c in s),
                    *(data[c] for c in mode), predicted, engine, engine - predicted]
         result = runner.RunResult(fields, np.column_stack(columns), {}, env.stop_reason[i])
         summary = runner.summarise(result, "force_n", wall_s, int(self.n_steps[i]),

@@ -88,8 +88,8 @@ def make_user_controller(spec: str, *, dt: float, force_limit_n: float,
                           "a constructor taking the keywords of [controller.params]",
                           f"{sorted(params)} ({exc})") from None
     if all(n in observation_names for n in ("x", "x_dot")):
-        return CartPoleUserController(instance, dt, force_limit_n)
-    return StateUserController(instance, dt, force_limit_n, state_keys)
+        return CartPoleUserController(instance, dt, force_limit_n, params=params)
+    return StateUserController(instance, dt, force_limit_n, state_keys, params=params)
 
 
 def constructor_defaults(cls: type) -> dict[str, float]:

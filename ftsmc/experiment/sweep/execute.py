@@ -34,11 +34,12 @@ _NOT_RESULTS = ("wall_s",)
 
 def batch_form_notes(spec: SweepSpec) -> list[str]:
     """One line per controller of ``spec`` that is a user class (``controller.law =
-    "module:Class"``): such runs go one by one to the executor's workers, not to the batch
-    engine. Loading the class here also refuses a bad one before any run starts."""
+    "module:Class"``) without the array form ``step_batch``: such runs go one by one to the
+    executor's workers, not to the batch engine (a class with it runs there, on the MuJoCo
+    rig). Loading the class here also refuses a bad one before any run starts."""
     from ftsmc.experiment import scenarios
     from ftsmc.experiment.user_law import load_controller_class
-    from ftsmc.user_controller import is_user_law
+    from ftsmc.user_controller import has_batch_form, is_user_law
 
     base = scenarios.load_scenario(spec.scenario)
     notes = []
@@ -47,10 +48,10 @@ def batch_form_notes(spec: SweepSpec) -> list[str]:
         if not is_user_law(law):
             continue
         cls = load_controller_class(law)
-        why = ("its step_batch is not used yet" if callable(getattr(cls, "step_batch", None))
-               else "it has no batch form (step_batch)")
+        if has_batch_form(cls):
+            continue
         notes.append(f"note: controller {label} ({cls.__name__}) runs one by one on the "
-                     f"executor's workers: {why}")
+                     "executor's workers: it has no batch form (step_batch)")
     return notes
 
 

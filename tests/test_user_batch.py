@@ -66,12 +66,10 @@ def test_a_batch_of_a_user_class_is_its_single_runs_bit_for_bit(tmp_path):
 def test_a_step_batch_of_the_wrong_shape_fails_its_runs_in_one_line(tmp_path):
     path = tmp_path / "linear.py"
     path.write_text(LINEAR)
-    try:
-        run_batch([_built(path, "WrongShape"), _built(path, "WrongShape")], nthread=1)
-    except Exception as exc:  # noqa: BLE001 - the message is what is measured
-        message = str(exc)
-    assert message.startswith("controller WrongShape: step_batch() must return 2 real numbers "
-                              "(the forces in N), got [0.0] at t = 0 s")
+    outcomes = run_batch([_built(path, "WrongShape"), _built(path, "WrongShape")], nthread=1)
+    assert [o.error for o in outcomes] == [
+        "UserControllerError: controller WrongShape: step_batch() must return 2 real numbers "
+        "(the forces in N), got [0.0] at t = 0 s"] * 2
 
 
 def test_a_sweep_of_a_user_class_with_step_batch_uses_the_batch_engine(tmp_path, capsys):

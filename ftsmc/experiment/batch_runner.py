@@ -33,7 +33,12 @@ from ftsmc.experiment.scenarios import BuiltScenario
 from ftsmc.laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
 from ftsmc.models import ReducedPendulumModel
 from ftsmc.swingup import SwingUpSupervisor
-from ftsmc.user_controller import BatchUserController, CartPoleUserController, has_batch_form
+from ftsmc.user_controller import (
+    BatchUserController,
+    CartPoleUserController,
+    UserControllerError,
+    has_batch_form,
+)
 
 __all__ = ["BatchOutcome", "batch_key", "run_batch", "run_many"]
 
@@ -150,7 +155,10 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
     wall0 = time.perf_counter()
     loop = _BatchLoop(builts, nthread, exact)
     loop0 = time.perf_counter()
-    lengths = loop.run()
+    try:
+        lengths = loop.run()
+    except UserControllerError as exc:  # a user class broke the contract: every run failed
+        return [BatchOutcome(error=f"{type(exc).__name__}: {exc}") for _ in builts]
     loop_end = time.perf_counter()
     wall = loop_end - wall0
     outcomes = [loop.outcome(i, int(lengths[i]), wall / len(builts), keep_results)

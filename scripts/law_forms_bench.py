@@ -5,7 +5,10 @@ once"): the Remark 3 step of ``ftsmc/ftsmc_step.py``
   :mod:`ftsmc.scalar_form`);
 * on floats, the function as written with ``xp = SCALAR`` (each ``xp.where`` a Python call);
 * on numpy arrays at N = 1 (:class:`ftsmc.batch.BatchFTSMC`): numpy over arrays for one run;
-* on numpy arrays at N = 256 (the batch engine's size), per period for all 256.
+* on numpy arrays at N = 256 (the batch engine's size), per period for all 256;
+
+and the swing-up supervisor's step (``ftsmc/swingup_step.py``, float copy) along a 6 s
+``swingup`` run (swing, catch, balance), per call.
 
     python scripts/law_forms_bench.py [--steps 4000] [--rounds 5]
 
@@ -41,6 +44,25 @@ def _median_us(call, arguments) -> float:
     return float(np.median(samples)) / 1e3
 
 
+def _supervisor_form():
+    from ftsmc.experiment import runner, scenarios
+
+    built = scenarios.build(scenarios.load_scenario("swingup"), duration_s=6.0, seed=0)
+    result = runner.run_closed_loop(built.env, built.controller, built.reference,
+                                    state_keys=built.state_keys, duration_s=6.0,
+                                    nominal_model=built.nominal_model)
+    rows = np.column_stack([result[c] for c in ("t", "theta", "theta_dot", "x", "x_dot",
+                                                "ref", "ref_dot", "ref_ddot")]).tolist()
+    supervisor = built.controller
+
+    def step(*row):
+        if row[0] == 0.0:
+            supervisor.reset()
+        supervisor.compute_cart_pole(*row)
+
+    return step, rows
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=4000)
@@ -68,6 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         forms[f"numpy arrays, N = {n} (BatchFTSMC.compute)"] = (
             batch.compute, [(t, np.full(n, x1), np.full(n, x2), r, rd, rdd)
                             for t, x1, x2, r, rd, rdd in scalar_args[:1000]])
+    forms["supervisor on floats, along a swingup run"] = _supervisor_form()
     best = {name: math.inf for name in forms}
     for _ in range(args.rounds):
         for name, (call, arguments) in forms.items():

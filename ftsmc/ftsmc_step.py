@@ -108,7 +108,7 @@ def ftsmc_step(xp, k: LawConstants, state: tuple, t, x1, x2, r, r_dot, r_ddot) -
         b = xp.where(floored, xp.where(b >= 0.0, k.b_min, -k.b_min), b)
     equivalent = f - r_ddot + cs1 + cs2
     # tanh(J s), tanh(phi_hat s) and Remark 3's tanh(J b), as far as the law uses them, in
-    # one call (written here, not in a helper: a call is 4 % of a float step)
+    # one call (here rather than in a helper: one Python call fewer on the float step)
     robust_kind = k.robust
     tanh_js = tanh_phis = tanh_jb = None
     if robust_kind != "tanh":

@@ -163,14 +163,12 @@ class FTSMCLaw(Controller):
     def reset(self) -> None:
         g = self.gains
         self.surface.reset()
-        self.chi_hat = g.chi if self.robust_term == "fixed" else g.chi0
-        self.phi_hat = g.phi0
+        # z, chi_hat, phi_hat, and the previous s, x2, model acceleration and filtered sdot
+        # (LawState's fields): the step's state, kept as the tuple the step takes and returns
+        self._state = (self.surface.z, g.chi if self.robust_term == "fixed" else g.chi0, g.phi0,
+                       math.nan, math.nan, 0.0, 0.0)
         self.saturated = False
         self.b_guard_count = 0
-        self._s_prev = math.nan
-        self._x2_prev = math.nan
-        self._accel_prev = 0.0
-        self._sdot_f = 0.0
         self._last = (0.0,) * len(self.internal_fields)
 
     @property
@@ -181,21 +179,27 @@ class FTSMCLaw(Controller):
 
     def state(self) -> LawState:
         """The state the next period starts from (floats)."""
-        return LawState(self.surface.z, self.chi_hat, self.phi_hat, self._s_prev,
-                        self._x2_prev, self._accel_prev, self._sdot_f)
+        return LawState(*self._state)
+
+    @property
+    def chi_hat(self) -> float:
+        """The robust gain estimate (``chi`` itself for Theorem 2)."""
+        return self._state[1]
+
+    @property
+    def phi_hat(self) -> float:
+        """The tanh steepness estimate (``phi0`` where the law does not adapt it)."""
+        return self._state[2]
 
     # -- the law: written once, in ftsmc/ftsmc_step.py ------------------------------------
     def compute(self, t, x1, x2, r, r_dot, r_ddot):
-        state = (self.surface.z, self.chi_hat, self.phi_hat, self._s_prev, self._x2_prev,
-                 self._accel_prev, self._sdot_f)
         try:
-            u, self.saturated, floored, state, self._last = _FLOAT_STEP(
-                SCALAR, self._constants, state, t, x1, x2, r, r_dot, r_ddot)
+            u, self.saturated, floored, self._state, self._last = _FLOAT_STEP(
+                SCALAR, self._constants, self._state, t, x1, x2, r, r_dot, r_ddot)
         except OverflowError:  # a float ** overflowed: as written, where a power gives inf
-            u, self.saturated, floored, state, self._last = _written_once.ftsmc_step(
-                SCALAR, self._constants, state, t, x1, x2, r, r_dot, r_ddot)
-        (self.surface.z, self.chi_hat, self.phi_hat, self._s_prev, self._x2_prev,
-         self._accel_prev, self._sdot_f) = state
+            u, self.saturated, floored, self._state, self._last = _written_once.ftsmc_step(
+                SCALAR, self._constants, self._state, t, x1, x2, r, r_dot, r_ddot)
+        self.surface.z = self._state[0]  # the surface's integral, for its readers
         if floored:
             self.b_guard_count += 1
         return u

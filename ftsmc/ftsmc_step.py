@@ -82,20 +82,17 @@ class StepResult(NamedTuple):
 
 
 def ftsmc_step(xp, k: LawConstants, state: tuple, t, x1, x2, r, r_dot, r_ddot) -> tuple:
-    """One period of the law ``k`` from ``state`` (the fields of :class:`LawState`) at time
-    ``t`` [s], state ``(x1, x2)`` and reference ``(r, r', r'')``: Eqs. (4)-(5),
-    (13)/(17)/(25)/(34), then the adaptation. Returns the fields of :class:`StepResult` as a
-    plain tuple (a named tuple costs 0.2 us to build, a tenth of a float step)."""
+    """One period from ``state`` (:class:`LawState`) at ``t`` [s], ``(x1, x2)``, ``(r, r',
+    r'')``: Eqs. (4)-(5), (13)/(17)/(25)/(34), the adaptation. Returns :class:`StepResult`'s
+    fields as a plain tuple (a named tuple costs 0.2 us to build, a tenth of a float step)."""
     z, chi, phi, s_prev, x2_prev, accel_prev, sdot_f = state
     e1 = x1 - r
     e2 = x2 - r_dot
     s = e2 + z
     # c1 S1(e1), c2 S2(e2) of Eq. (5) and |s|^eta, one power call: |e_i| to the exponent of
     # its branch (outside eps the outer gain eps^(gamma - rho)); an overflow is inf
-    a1 = xp.abs(e1)
-    a2 = xp.abs(e2)
-    inner1 = a1 <= k.eps1
-    inner2 = a2 <= k.eps2
+    a1, a2 = xp.abs(e1), xp.abs(e2)
+    inner1, inner2 = a1 <= k.eps1, a2 <= k.eps2
     p1, p2, s_pow = xp.pow3(a1, xp.where(inner1, k.g1, k.r1), a2, xp.where(inner2, k.g2, k.r2),
                             xp.abs(s), k.eta)
     m1 = xp.where(inner1, p1, k.k1 * p1)
@@ -107,23 +104,12 @@ def ftsmc_step(xp, k: LawConstants, state: tuple, t, x1, x2, r, r_dot, r_ddot) -
     if xp.count(floored):  # paper note 14: never invert a vanishing input gain
         b = xp.where(floored, xp.where(b >= 0.0, k.b_min, -k.b_min), b)
     equivalent = f - r_ddot + cs1 + cs2
-    # tanh(J s), tanh(phi_hat s) and Remark 3's tanh(J b), as far as the law uses them, in
-    # one call (here rather than in a helper: one Python call fewer on the float step)
     robust_kind = k.robust
-    tanh_js = tanh_phis = tanh_jb = None
-    if robust_kind != "tanh":
-        if k.tanh_power:
-            tanh_js = xp.tanh(k.tanh_steepness * s)
-    elif k.remark3:
-        if k.tanh_power:
-            tanh_js, tanh_phis, tanh_jb = xp.tanh_n(k.tanh_steepness * s, phi * s,
-                                                    k.tanh_steepness * b)
-        else:
-            tanh_phis, tanh_jb = xp.tanh_n(phi * s, k.tanh_steepness * b)
-    elif k.tanh_power:
-        tanh_js, tanh_phis = xp.tanh_n(k.tanh_steepness * s, phi * s)
+    if robust_kind == "tanh":
+        tanh_js, tanh_phis, tanh_jb = _tanhs(xp, k, s, phi, b)
     else:
-        tanh_phis = xp.tanh(phi * s)
+        tanh_phis = tanh_jb = None
+        tanh_js = xp.tanh(k.tanh_steepness * s) if k.tanh_power else None
     direction = tanh_js if k.tanh_power else xp.sign(s)
     reach = k.k_s * s + k.kappa * direction * s_pow
     if robust_kind == "tanh":
@@ -140,8 +126,24 @@ def ftsmc_step(xp, k: LawConstants, state: tuple, t, x1, x2, r, r_dot, r_ddot) -
         if xp.count(saturated):
             u = xp.where(high, k.u_limit, xp.where(low, k.minus_u_limit, u))
     bu = b * u
-    sdot, sdot_f, accel_prev = _sdot(xp, k, x2, s, f, bu, equivalent + bu, x2_prev, s_prev,
-                                     accel_prev, sdot_f)
+    model_sdot = equivalent + bu
+    source = k.sdot_source  # sdot's (paper note 10), here: one Python call fewer on floats
+    if source == "model":
+        sdot = model_sdot
+    elif source == "observer":
+        # d_hat: low-passed residual of the measured x2 increment against the model's
+        # prediction f + b u of the previous period; the model part of sdot has no lag.
+        d_hat = sdot_f + k.sdot_blend * ((x2 - x2_prev) / k.dt - accel_prev - sdot_f)
+        first = xp.isnan(x2_prev)  # no previous x2 (the first step after a reset)
+        sdot_f = xp.where(first, sdot_f, d_hat) if xp.count(first) else d_hat
+        sdot = model_sdot + sdot_f
+        accel_prev = f + bu
+    else:
+        raw = (s - s_prev) / k.dt
+        first = xp.isnan(s_prev)  # no previous s (the first step after a reset)
+        if xp.count(first):
+            raw = xp.where(first, model_sdot, raw)
+        sdot = sdot_f = sdot_f + k.sdot_blend * (raw - sdot_f)
     # the surface integral (Eq. 4), forward Euler, clipped; held where it would become nan
     # (inf - inf from overflowing finite inputs) or while clamped (conditional integration)
     z_new = z + k.dt * (cs1 + cs2)
@@ -149,8 +151,10 @@ def ftsmc_step(xp, k: LawConstants, state: tuple, t, x1, x2, r, r_dot, r_ddot) -
         z_new = xp.clip(z_new, k.minus_integral_limit, k.integral_limit)
     hold = xp.isnan(z_new) | saturated
     z = xp.where(hold, z, z_new) if xp.count(hold) else z_new
-    if robust_kind == "adaptive":
-        chi = _adapt_theorem3(xp, k, chi, s, saturated)
+    if robust_kind == "adaptive":  # Eq. (18): chi_hat' = psi |s|, capped at chi_max
+        chi_new = chi + k.dt * k.psi * xp.abs(s)
+        chi_new = xp.where(chi_new > k.chi_max, k.chi_max, chi_new)
+        chi = xp.where(saturated, chi, chi_new) if xp.count(saturated) else chi_new
     elif robust_kind == "tanh":
         chi, phi = _adapt_tanh(xp, k, chi, phi, s, sdot, b, tanh_phis, tanh_jb, saturated)
     internals = (e1, e2, s, sdot, chi, phi if robust_kind == "tanh" else math.nan,
@@ -158,33 +162,19 @@ def ftsmc_step(xp, k: LawConstants, state: tuple, t, x1, x2, r, r_dot, r_ddot) -
     return u, saturated, floored, (z, chi, phi, s, x2, accel_prev, sdot_f), internals
 
 
-def _sdot(xp, k, x2, s, f, bu, model_sdot, x2_prev, s_prev, accel_prev, sdot_f):
-    """``sdot`` from its source (paper note 10), with the next filtered residual and model
-    acceleration ``f + b u`` (``bu`` is ``b u``)."""
-    source = k.sdot_source
-    if source == "model":
-        return model_sdot, sdot_f, accel_prev
-    if source == "observer":
-        # d_hat: low-passed residual of the measured x2 increment against the model's
-        # prediction f + b u of the previous period; the model part of sdot has no lag.
-        d_hat = sdot_f + k.sdot_blend * ((x2 - x2_prev) / k.dt - accel_prev - sdot_f)
-        first = xp.isnan(x2_prev)  # no previous x2 (the first step after a reset)
-        if xp.count(first):
-            d_hat = xp.where(first, sdot_f, d_hat)
-        return model_sdot + d_hat, d_hat, f + bu
-    raw = (s - s_prev) / k.dt
-    first = xp.isnan(s_prev)  # no previous s (the first step after a reset)
-    if xp.count(first):
-        raw = xp.where(first, model_sdot, raw)
-    d_hat = sdot_f + k.sdot_blend * (raw - sdot_f)
-    return d_hat, d_hat, accel_prev
-
-
-def _adapt_theorem3(xp, k, chi, s, saturated):
-    """Eq. (18): ``chi_hat' = psi |s|``, capped at chi_max; frozen while clamped."""
-    chi_new = chi + k.dt * k.psi * xp.abs(s)
-    chi_new = xp.where(chi_new > k.chi_max, k.chi_max, chi_new)
-    return xp.where(saturated, chi, chi_new) if xp.count(saturated) else chi_new
+def _tanhs(xp, k, s, phi, b):
+    """``tanh(J s)`` (where the power term is ``tanh``), ``tanh(phi_hat s)`` and Remark 3's
+    ``tanh(J b)`` (else ``None``) of the laws with ``R(s) = chi_hat tanh(phi_hat s)``, in one
+    call."""
+    if k.remark3:
+        if k.tanh_power:
+            return xp.tanh_n(k.tanh_steepness * s, phi * s, k.tanh_steepness * b)
+        tanh_phis, tanh_jb = xp.tanh_n(phi * s, k.tanh_steepness * b)
+        return None, tanh_phis, tanh_jb
+    if k.tanh_power:
+        tanh_js, tanh_phis = xp.tanh_n(k.tanh_steepness * s, phi * s)
+        return tanh_js, tanh_phis, None
+    return None, xp.tanh(phi * s), None
 
 
 def _adapt_tanh(xp, k, chi, phi, s, sdot, b, tanh_phis, tanh_jb, saturated):

@@ -8,17 +8,15 @@ built by stacking scalar controllers (:meth:`BatchFTSMC.from_laws`,
 :meth:`BatchSwingUp.from_supervisors`), so every gain is validated exactly as for a single
 run, and each instance may have its own gains, command limit and nominal model parameters.
 
-They compute what the scalar classes compute, operation for operation, with the same sdot
-sources (paper note 10) and regularisations (paper note 6-9: capped ``cosh^2``,
-``sdot s / (s^2 + delta^2)``, the regularised coth, ``max(chi_hat, chi_min)``,
-``sgn(sdot)|sdot|^eta``), the same projection of ``chi_hat`` and ``phi_hat``, the same ``b``
-guard (paper note 14) and the same conditional integration (surface
-integral and adaptive gains frozen while an instance's command is clamped). By default
-(``exact=True``) the elementary functions are the scalar laws' own, so a batch reproduces ``N``
-scalar trajectories bit for bit; ``exact=False`` uses numpy's SIMD ``tanh``, ``cosh`` and ``pow``
-(equal to an ulp or so: ~1e-12 along a trajectory, pinned at 1e-9 by ``tests/test_batch.py``).
-A step works on stacked ``(2, N)`` / ``(3, N)`` arrays where the law treats two or three
-quantities alike (``|e1|, |e2|, |s|`` to their powers, the tanh arguments), because at the batch
+Their step is the single controller's: :func:`ftsmc.ftsmc_step.ftsmc_step` and
+:func:`ftsmc.swingup_step.supervisor_step`, each written once against an array namespace and
+run here with :class:`ftsmc.array_ops.ArrayOps` (docs/architecture.md, "Each law written
+once"), so the sdot sources, regularisations, projection, ``b`` guard and conditional
+integration cannot differ. By default (``exact=True``) the elementary functions are the scalar
+laws' own, so a batch reproduces ``N`` scalar trajectories bit for bit; ``exact=False`` uses
+numpy's SIMD ``tanh``, ``cosh`` and ``pow`` (equal to an ulp or so: ~1e-12 along a trajectory,
+pinned at 1e-9 by ``tests/test_batch.py``). The powers and the tanh arguments of a step go to
+one call each as stacked ``(k, N)`` arrays (``ArrayOps.pow3``, ``tanh_n``), because at the batch
 sizes of a study a numpy call costs more than the arithmetic it does.
 
 Controller core: numpy and math only, no simulator.

@@ -29,6 +29,7 @@ Controller core: the standard library only.
 from __future__ import annotations
 
 import ast
+import copy
 import math
 from pathlib import Path
 from types import ModuleType
@@ -66,11 +67,51 @@ def _clip_expression(v: ast.Name, low: ast.expr, high: ast.expr) -> ast.expr:
                                       body=high, orelse=v))
 
 
+def _expression_functions(tree: ast.Module) -> dict[str, ast.FunctionDef]:
+    """The module's functions whose body is one ``return`` of an expression (a docstring
+    aside): their calls with names or constants as arguments are written in place."""
+    out = {}
+    for node in tree.body:
+        if isinstance(node, ast.FunctionDef) and not node.args.kwonlyargs:
+            body = [b for b in node.body if not (isinstance(b, ast.Expr)
+                                                 and isinstance(b.value, ast.Constant))]
+            if len(body) == 1 and isinstance(body[0], ast.Return) and body[0].value is not None:
+                out[node.name] = node
+    return out
+
+
+class _Substitute(ast.NodeTransformer):
+    """A function's return expression with its parameters replaced by the call's arguments."""
+
+    def __init__(self, arguments: dict[str, ast.expr]):
+        self.arguments = arguments
+
+    def visit_Name(self, node: ast.Name) -> ast.AST:
+        value = self.arguments.get(node.id)
+        return copy.deepcopy(value) if value is not None else node
+
+
 class _Inline(ast.NodeTransformer):
-    """Rewrites the calls ``xp.<op>(...)`` that have a float form of their own."""
+    """Rewrites the calls ``xp.<op>(...)`` that have a float form of their own, and the calls
+    of the module's one-expression functions (:func:`_expression_functions`)."""
+
+    def __init__(self, functions: dict[str, ast.FunctionDef] | None = None):
+        self.functions = functions or {}
+
+    def _written_in_place(self, node: ast.Call) -> ast.expr | None:
+        fn = self.functions.get(node.func.id) if isinstance(node.func, ast.Name) else None
+        if fn is None or node.keywords or len(node.args) != len(fn.args.args) or not all(
+                isinstance(a, ast.Name | ast.Constant) for a in node.args):
+            return None
+        arguments = {p.arg: a for p, a in zip(fn.args.args, node.args, strict=True)}
+        expression = _Substitute(arguments).visit(copy.deepcopy(fn.body[-1].value))
+        return self.visit(expression)
 
     def visit_Call(self, node: ast.Call) -> ast.AST:
         self.generic_visit(node)
+        in_place = self._written_in_place(node)
+        if in_place is not None:
+            return in_place
         func = node.func
         if not (isinstance(func, ast.Attribute) and isinstance(func.value, ast.Name)
                 and func.value.id == "xp") or node.keywords:
@@ -110,7 +151,8 @@ def specialise_for_floats(module: ModuleType, names: tuple[str, ...]) -> dict[st
     inlined for floats (module docstring); they still take ``xp`` (pass
     :data:`ftsmc.law_ops.SCALAR`), and call one another's float copies."""
     # (the file itself, not inspect.getsource: importing inspect costs 13 ms per process)
-    tree = _Inline().visit(ast.parse(Path(module.__file__).read_text(encoding="utf-8")))
+    tree = ast.parse(Path(module.__file__).read_text(encoding="utf-8"))
+    tree = _Inline(_expression_functions(tree)).visit(tree)
     ast.fix_missing_locations(tree)
     namespace = dict(vars(module))
     namespace.update(math=math, __name__=f"{module.__name__}[floats]")

@@ -331,45 +331,31 @@ class SwingUpSupervisor(Controller):
         return self._state[8]
 
     def energy(self, theta: float, theta_dot: float) -> float:
-        """Pole energy relative to upright rest [J]."""
-        return 0.5 * self._J * theta_dot * theta_dot + self._m * self._g * self._L * (
-            math.cos(theta) - 1.0)
+        """Pole energy relative to upright rest [J] (:func:`ftsmc.swingup_step.pole_energy`)."""
+        return _written_once.pole_energy(SCALAR, self._constants, theta, theta_dot)
 
     def in_catch_region(self, theta: float, theta_dot: float, x: float, x_dot: float) -> bool:
-        """Whether the balance controller takes over at this state (theta wrapped)."""
-        g = self.gains
-        v = x_dot + self.catch_velocity_change(theta, theta_dot)
-        return (abs(theta) < g.catch_angle_rad and abs(theta_dot) < g.catch_rate_rad_s
-                and abs(theta + theta_dot / self.upright_rate_s) < g.catch_capture_rad
-                and abs(self.stopping_point(x, v)) < g.catch_cart_m)
+        """Whether the balance controller takes over at this state (theta wrapped;
+        :func:`ftsmc.swingup_step.in_catch_region`)."""
+        return bool(_written_once.in_catch_region(SCALAR, self._constants, theta, theta_dot,
+                                                  x, x_dot))
 
     def stopping_point(self, x: float, x_dot: float) -> float:
-        """Where the balance's outer loop can stop the cart [m]: it runs on for
-        ``lean_lag_s`` while the lean builds up, then brakes at ``g tan(center_max_rad)``."""
-        return x + x_dot * self.gains.lean_lag_s + x_dot * abs(x_dot) * self._stop_gain
+        """Where the balance's outer loop can stop the cart [m]
+        (:func:`ftsmc.swingup_step.stopping_point`)."""
+        return _written_once.stopping_point(SCALAR, self._constants, x, x_dot)
 
     def catch_velocity_change(self, theta: float, theta_dot: float) -> float:
         """Cart velocity change [m/s] that bringing the pole from ``(theta, theta')`` to
-        upright rest costs, when the reference glides there critically damped at
-        ``w = reference_filter_rad_s``.
-
-        Integrating the linearised pole equation ``theta'' = 3/(4L) (g theta + x'')`` over the
-        catch: ``dx' = -4L/3 theta' - g int theta dt`` with ``int theta dt = 2 theta / w +
-        theta' / w^2`` along the glide. The catch needs the cart's stopping point after it
-        inside the rail room, not only before it.
-        """
-        w = self.gains.reference_filter_rad_s
-        return (-4.0 / 3.0 * self._L * theta_dot
-                - self._g * (2.0 * theta / w + theta_dot / (w * w)))
+        upright rest costs (:func:`ftsmc.swingup_step.catch_velocity_change`). The catch needs
+        the cart's stopping point after it inside the rail room, not only before it."""
+        return _written_once.catch_velocity_change(SCALAR, self._constants, theta, theta_dot)
 
     def force_for_acceleration(self, theta: float, theta_dot: float, accel: float) -> float:
-        """Cart force [N] that gives cart acceleration ``accel`` [m/s^2] on the nominal model.
-
-        From the cart equation with ``theta'' = 3/(4L) (g sin(theta) + cos(theta) x'')``.
-        """
-        s, c = math.sin(theta), math.cos(theta)
-        theta_ddot = 0.75 / self._L * (self._g * s + c * accel)
-        return self._M * accel - self._m * self._L * (c * theta_ddot - theta_dot**2 * s)
+        """Cart force [N] that gives cart acceleration ``accel`` [m/s^2] on the nominal model
+        (:func:`ftsmc.swingup_step.force_for_acceleration`)."""
+        return _written_once.force_for_acceleration(SCALAR, self._constants, math.cos(theta),
+                                                    math.sin(theta), theta_dot, accel)
 
     def compute(self, t, x1, x2, r, r_dot, r_ddot):
         raise TypeError("SwingUpSupervisor needs the cart state: call compute_cart_pole()")

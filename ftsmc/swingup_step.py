@@ -15,9 +15,50 @@ from __future__ import annotations
 
 import math
 
-__all__ = ["BALANCE", "SWING_UP", "supervisor_step"]
+__all__ = ["BALANCE", "SWING_UP", "catch_velocity_change", "force_for_acceleration",
+           "in_catch_region", "pole_energy", "stopping_point", "supervisor_step"]
 
 SWING_UP, BALANCE = 0, 1
+
+
+def pole_energy(xp, k, th, theta_dot):
+    """Pole energy relative to upright rest [J], ``1/2 J theta'^2 + m g L (cos(theta) - 1)``."""
+    return 0.5 * k.J * theta_dot * theta_dot + k.m * k.g * k.L * (xp.cos(th) - 1.0)
+
+
+def stopping_point(xp, k, x, x_dot):
+    """Where the balance's outer loop can stop the cart [m]: it runs on for ``lean_lag_s``
+    while the lean builds up, then brakes at ``g tan(center_max_rad)``."""
+    return x + x_dot * k.lean_lag_s + x_dot * xp.abs(x_dot) * k.stop_gain
+
+
+def catch_velocity_change(xp, k, th, theta_dot):
+    """Cart velocity change [m/s] that bringing the pole from ``(theta, theta')`` to upright
+    rest costs, when the reference glides there critically damped at ``w``
+    (``reference_filter_rad_s``): integrating ``theta'' = 3/(4L) (g theta + x'')`` over the
+    catch, ``dx' = -4L/3 theta' - g int theta dt`` with ``int theta dt = 2 theta / w +
+    theta' / w^2`` along the glide."""
+    return (-4.0 / 3.0 * k.L * theta_dot
+            - k.g * (2.0 * th / k.reference_filter_rad_s
+                     + theta_dot / (k.reference_filter_rad_s * k.reference_filter_rad_s)))
+
+
+def in_catch_region(xp, k, th, theta_dot, x, x_dot):
+    """Whether the balance takes over at this state (``th`` wrapped): angle, rate, the
+    unstable mode ``theta + theta'/lambda`` and the balance's stopping point after the catch
+    within their bounds."""
+    return ((xp.abs(th) < k.catch_angle_rad) & (xp.abs(theta_dot) < k.catch_rate_rad_s)
+            & (xp.abs(th + theta_dot / k.upright_rate_s) < k.catch_capture_rad)
+            & (xp.abs(stopping_point(xp, k, x, x_dot + catch_velocity_change(xp, k, th,
+                                                                              theta_dot)))
+               < k.catch_cart_m))
+
+
+def force_for_acceleration(xp, k, cos_th, sin_th, theta_dot, accel):
+    """Cart force [N] that gives cart acceleration ``accel`` [m/s^2] on the nominal model: the
+    cart equation with ``theta'' = 3/(4L) (g sin(theta) + cos(theta) x'')``."""
+    return k.M * accel - k.m * k.L * (cos_th * (0.75 / k.L * (k.g * sin_th + cos_th * accel))
+                                      - xp.power(theta_dot, 2.0) * sin_th)
 
 
 def supervisor_step(xp, k, state: tuple, law, t, theta, theta_dot, x, x_dot, r, r_dot, r_ddot
@@ -31,16 +72,11 @@ def supervisor_step(xp, k, state: tuple, law, t, theta, theta_dot, x, x_dot, r, 
     the instance balances."""
     mode, switches, pos, vel, xr, vr, x_int, forces, margin, armed, prev_th, prev_rate = state
     th = math.pi - xp.mod(math.pi - theta, 2.0 * math.pi)  # wrapped to (-pi, pi]
-    energy = 0.5 * k.J * theta_dot * theta_dot + k.m * k.g * k.L * (xp.cos(th) - 1.0)
+    energy = pole_energy(xp, k, th, theta_dot)
     abs_th = xp.abs(th)
     catch = (mode == SWING_UP) & (abs_th < k.catch_angle_rad)
     if xp.count(catch):  # the rest of the catch region, and the balance's stopping point
-        w = k.reference_filter_rad_s
-        v = x_dot + (-4.0 / 3.0 * k.L * theta_dot
-                     - k.g * (2.0 * th / w + theta_dot / (w * w)))  # catch_velocity_change
-        catch = catch & (xp.abs(theta_dot) < k.catch_rate_rad_s) \
-            & (xp.abs(th + theta_dot / k.upright_rate_s) < k.catch_capture_rad) \
-            & (xp.abs(x + v * k.lean_lag_s + v * xp.abs(v) * k.stop_gain) < k.catch_cart_m)
+        catch = catch & in_catch_region(xp, k, th, theta_dot, x, x_dot)
     release = (mode == BALANCE) & (abs_th > k.release_angle_rad)
     if xp.count(catch):
         law.reset_where(catch)
@@ -102,7 +138,7 @@ def _balance(xp, k, law, t, th, theta_dot, x, x_dot, r, r_dot, r_ddot, balance, 
     lean = cmax * xp.clip(lean, -1.0, 1.0)
     brake = (k.center_rail_m > 0.0) & (x * x_dot > 0.0)
     if xp.count(brake):  # brake with the largest lean where the rail is near
-        brake = brake & (xp.abs(x + x_dot * k.lean_lag_s + x_dot * xp.abs(x_dot) * k.stop_gain)
+        brake = brake & (xp.abs(stopping_point(xp, k, x, x_dot))
                          > k.rail_limit_m - k.center_rail_m)
         lean = xp.where(brake, cmax * xp.sign(x), lean)
     grow = balance & k.integral & (xp.abs(raw) < cmax)
@@ -147,11 +183,8 @@ def _swing(xp, k, th, theta_dot, x, x_dot, energy, margin):
     accel = xp.where(accel > -2.0 * amax, accel, -2.0 * amax)  # max(-2 a_max, ...)
     friction = k.cart_friction_n * xp.tanh(x_dot / k.friction_velocity_m_s) \
         + k.cart_damping_ns_m * x_dot
-    # force_for_acceleration: the cart equation with
-    # theta'' = 3/(4L) (g sin(theta) + cos(theta) x'')
-    theta_ddot = 0.75 / k.L * (k.g * xp.sin(th) + cos_th * accel)
-    return k.M * accel - k.m * k.L * (cos_th * theta_ddot
-                                      - xp.power(theta_dot, 2.0) * xp.sin(th)) + friction
+    sin_th = xp.sin(th)
+    return force_for_acceleration(xp, k, cos_th, sin_th, theta_dot, accel) + friction
 
 
 def _adapt_energy_target(xp, k, th, theta_dot, swing, margin, armed, prev_th, prev_rate):

@@ -52,7 +52,9 @@ def test_built_wheel_ships_the_models_and_finds_them(tmp_path, built_wheel):
 
 CORE_ALLOWED = {"numpy", "scipy", "math", "abc", "dataclasses", "typing", "collections",
                 "__future__", "functools", "itertools", "enum", "numbers",
-                "warnings"}  # the core may warn (a controller limit above the plant's)
+                "warnings",  # the core may warn (a controller limit above the plant's)
+                # ftsmc/scalar_form.py compiles the laws' float copies from their source
+                "ast", "copy", "pathlib", "types"}
 
 
 def _core_modules():

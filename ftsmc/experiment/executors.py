@@ -20,7 +20,9 @@ name           what
 ``serial``     this process, one task after the other (debugging, tiny studies)
 ``process``    :class:`concurrent.futures.ProcessPoolExecutor` with ``workers`` processes
                (``spawn`` start method: no fork of a process that holds threads)
-``ray``        Ray tasks: ``address=None`` starts a local Ray instance with ``workers`` CPUs,
+``ray``        Ray tasks: ``address=None`` always starts a private local Ray instance with
+               ``workers`` CPUs in its own temp dir (never joins a cluster found through
+               ``RAY_ADDRESS`` or a ``ray_current_cluster`` file, stale or not);
                ``address="auto"`` or ``"ray://host:10001"`` joins a running cluster
 =============  ==============================================================================
 """
@@ -216,9 +218,11 @@ def _run_reporting(fn: Callable[[Any], Any], index: int, task: Any) -> Any:
 class RayExecutor(Executor):
     """Ray tasks, on a local instance (``address=None``) or a cluster (``address``).
 
-    A local instance is started with ``num_cpus=workers`` and shut down by :meth:`close`; a
-    cluster that was already running is left running. The package must be importable on the
-    cluster's workers (installed there, or shipped with a Ray ``runtime_env``).
+    A local instance is started with ``num_cpus=workers`` (``address="local"``: Ray's own way
+    to say "start a new one", so a ``ray_current_cluster`` file left by an earlier instance or
+    ``RAY_ADDRESS`` is never read) in a temp dir of its own, and shut down and removed by
+    :meth:`close`; a cluster that was already running is left running. The package must be
+    importable on the cluster's workers (installed there, or shipped with a Ray ``runtime_env``).
     """
 
     name = "ray"
@@ -232,12 +236,18 @@ class RayExecutor(Executor):
         self._ray = ray
         self.address = address
         self._started = False
+        self._temp_dir: str | None = None
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
             if runtime_env:
                 kwargs["runtime_env"] = runtime_env
             if address is None:
-                kwargs["num_cpus"] = _workers(workers)
+                import tempfile
+
+                # Short, under the system temp dir: Ray's socket paths must fit 107 bytes.
+                self._temp_dir = tempfile.mkdtemp(prefix="ftsmc-ray-")
+                kwargs.update(address="local", num_cpus=_workers(workers),
+                              _temp_dir=self._temp_dir)
             else:
                 kwargs["address"] = address
             try:
@@ -248,6 +258,7 @@ class RayExecutor(Executor):
                     f"{str(exc).rstrip('.')}. Start one with `ray start --head` (then "
                     "--address auto), or leave --address out for a local Ray instance") from None
             except Exception as exc:  # Ray raises a bare Exception when its node cannot start
+                self._remove_temp_dir()
                 raise RuntimeError(
                     f"--executor ray could not start a local Ray instance: {exc} On a loaded "
                     "machine use --executor process (the default), which has nothing to start"
@@ -277,6 +288,14 @@ class RayExecutor(Executor):
         if self._started and self._ray.is_initialized():
             self._ray.shutdown()
             self._started = False
+        self._remove_temp_dir()
+
+    def _remove_temp_dir(self) -> None:
+        if self._temp_dir is not None:
+            import shutil
+
+            shutil.rmtree(self._temp_dir, ignore_errors=True)
+            self._temp_dir = None
 
 
 class RayNotInstalledError(MissingExtraError):

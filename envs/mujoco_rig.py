@@ -425,6 +425,37 @@ class MujocoCartPendulum(dm_env.Environment):
             "x_dot_true": float(qvel[self._vx]),
         }
 
+    def diagnostic_reader(self, names: tuple[str, ...]):
+        """A function of no argument that returns, after a step, the :meth:`diagnostics` named
+        ``names`` as a tuple of the same floats, without building the dict (the closed loop
+        calls it at every step); ``None`` when a name is not a diagnostic."""
+        keys = tuple(self.diagnostics_names)
+        if any(name not in keys for name in names):
+            return None
+        qacc, actuator_force, vth = self._qacc, self._actuator_force, self._vth
+        actuator = self._actuator
+        if names == ("force_n", "theta_ddot"):  # the runner's question on the swing-up rig
+            def read():
+                first = self._diag_first
+                if first is None:
+                    return float(actuator_force[actuator]), float(qacc[vth])
+                return first[2], first[0]
+        elif names == ("force_n",):
+            def read():
+                first = self._diag_first
+                return (float(actuator_force[actuator]) if first is None else first[2],)
+        else:
+            diagnostics = self.diagnostics
+
+            def read():
+                diag = diagnostics()
+                return tuple(diag[name] for name in names)
+        return read
+
+    #: The names :meth:`diagnostics` returns, in its order.
+    diagnostics_names = ("theta_ddot", "x_ddot", "force_n", "theta_true", "theta_dot_true",
+                         "x_true", "x_dot_true")
+
     @property
     def physics(self):
         """dm_control's :class:`~dm_control.mujoco.Physics` view of the same model and data

@@ -12,11 +12,13 @@ The row at time ``t_k`` holds the observation at ``t_k`` and the command held ov
 from __future__ import annotations
 
 import math
+import operator
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import dm_env
 import numpy as np
 
 from ftsmc.controller import CartStateController, Controller, ModelBasedController
@@ -30,6 +32,7 @@ __all__ = ["CHUNK_ROWS", "UPRIGHT_RAD", "RunResult", "cart_pole_summary", "run_c
            "stop_cause", "summarise"]
 
 _ACCELERATION_KEYS = {"theta_dot": "theta_ddot", "x2": "x2_dot"}
+_MID = dm_env.StepType.MID
 
 
 @dataclass
@@ -228,58 +231,109 @@ def _step_loop(env: Plant, controller: Controller, reference: Reference, layout:
                events: list[tuple[float, str, str]]) -> str | None:
     """Reset, then step the plant until the duration or its own stop: one row per step to the
     buffer and the sinks, events appended to ``events``. Returns the stop reason (None at the
-    duration)."""
-    obs_names, command, model, accel_key = (layout.obs_names, layout.command, layout.model,
-                                            layout.accel_key)
-    k1, k2 = layout.state_keys
-    cart_state = isinstance(controller, CartStateController)
-    # Bound once: this loop runs at the control rate.
+    duration).
+
+    This loop runs at the control rate, so everything it calls is bound once before it: the
+    observation is read with one ``itemgetter`` call, the diagnostics through the plant's
+    :func:`_diagnostic_reader`, the watcher only on the steps where it has something to look at.
+    """
+    read_obs, i1, i2, ix, ixd = _observation_reader(layout, controller)
+    cart_state = ix is not None
+    compute = controller.compute_cart_pole if cart_state else controller.compute
+    internals, sample, step = controller.internals, reference.sample, env.step
+    f_b = layout.model.f_b if layout.model is not None else None
+    read_diag = _diagnostic_reader(env, layout.command, layout.accel_key)
     append = buffer.rows.append
     next_flush = CHUNK_ROWS
     controller.reset()
     ts = env.reset()
     # After reset: it zeroes the guard's counters. Counters are checked every 10 ms.
-    watcher = _EventWatcher(guard, layout.fields,
-                            every=max(1, int(round(0.01 / layout.control_timestep_s))))
+    every = max(1, int(round(0.01 / layout.control_timestep_s)))
+    watcher = _EventWatcher(guard, layout.fields)
+    watching, mode_index, countdown = watcher.active, watcher.mode_index, every
     for k in range(layout.n_steps):
         # The plant's clock: k * dt in simulation, the device's tick on hardware (where a
         # missed cycle advances it by more than one period).
         t = env.time
-        obs = ts.observation
-        x1 = float(obs[k1])
-        x2 = float(obs[k2])
-        r, r_dot, r_ddot = reference.sample(t)
+        values = read_obs(ts.observation)
+        x1 = float(values[i1])
+        x2 = float(values[i2])
+        r, r_dot, r_ddot = sample(t)
         if cart_state:
-            u = controller.compute_cart_pole(t, x1, x2, float(obs["x"]), float(obs["x_dot"]),
-                                             r, r_dot, r_ddot)
+            u = compute(t, x1, x2, float(values[ix]), float(values[ixd]), r, r_dot, r_ddot)
         else:
-            u = controller.compute(t, x1, x2, r, r_dot, r_ddot)
-        ts = env.step(u)
-        diag = env.diagnostics()
-        applied = diag.get(command, u)
-        row = (t, *[float(obs[n]) for n in obs_names], applied, u, r, r_dot, r_ddot,
-               *controller.internals())
-        if model is not None:
-            f, b = model.f_b(x1, x2, t)
+            u = compute(t, x1, x2, r, r_dot, r_ddot)
+        ts = step(u)
+        applied, engine = read_diag(u)
+        if f_b is not None:
+            f, b = f_b(x1, x2, t)
             predicted = f + b * applied
-            engine = diag.get(accel_key, math.nan)
-            row = (*row, predicted, engine, engine - predicted)
+            row = (t, *map(float, values), applied, u, r, r_dot, r_ddot, *internals(),
+                   predicted, engine, engine - predicted)
+        else:
+            row = (t, *map(float, values), applied, u, r, r_dot, r_ddot, *internals())
         append(row)
         for sink in sinks:
             sink.log_row(row)
-        if watcher.active:
-            for event in watcher.check(t, row):
-                events.append(event)
-                for sink in sinks:
-                    sink.log_event(*event)
+        if watching:
+            countdown -= 1
+            due = countdown == 0
+            if due:
+                countdown = every
+            if due or (mode_index is not None and row[mode_index] != watcher.mode):
+                for event in watcher.check(t, row, counters_due=due):
+                    events.append(event)
+                    for sink in sinks:
+                        sink.log_event(*event)
         if k == next_flush - 1:
             next_flush += CHUNK_ROWS
             buffer.flush()
         if bar is not None and k % 500 == 499:
             bar.update(500)
-        if ts.last():
+        # MID by identity first: ``last()`` compares enums, which costs more than the test.
+        if ts.step_type is not _MID and ts.last():
             return env.stop_reason
     return None
+
+
+def _observation_reader(layout: _RunLayout, controller: Controller):
+    """``(read, i1, i2, ix, ixd)``: ``read(observation)`` gives the values of
+    ``layout.obs_names`` in order (one C call); ``i1``, ``i2`` index the tracked state in
+    them, ``ix``, ``ixd`` the cart's (``None`` unless the controller takes the cart state)."""
+    names = layout.obs_names
+    get = operator.itemgetter(*names)
+    read = get if len(names) > 1 else (lambda obs: (get(obs),))
+    k1, k2 = layout.state_keys
+    ix = ixd = None
+    if isinstance(controller, CartStateController):
+        for name in ("x", "x_dot"):
+            if name not in names:  # what reading it at the first step raised
+                raise KeyError(name)
+        ix, ixd = names.index("x"), names.index("x_dot")
+    return read, names.index(k1), names.index(k2), ix, ixd
+
+
+def _diagnostic_reader(env: Plant, command: str, accel_key: str | None
+                       ) -> Callable[[float], tuple[float, float]]:
+    """``read(u) -> (applied, engine)`` after a step: the applied command (``u`` where the plant
+    does not report it) and the plant's acceleration ``accel_key`` (NaN where it has none), as
+    ``env.diagnostics()`` gives them. A plant with ``diagnostic_reader(names)`` (the MuJoCo
+    rig) reads them without building the dict."""
+    names = (command,) if accel_key is None else (command, accel_key)
+    fast = getattr(env, "diagnostic_reader", None)
+    fast = fast(names) if fast is not None else None
+    if fast is not None:
+        if accel_key is None:
+            return lambda u: (fast()[0], math.nan)
+        return lambda u: fast()
+    diagnostics = env.diagnostics
+
+    def read(u: float) -> tuple[float, float]:
+        diag = diagnostics()
+        return diag.get(command, u), (math.nan if accel_key is None
+                                      else diag.get(accel_key, math.nan))
+
+    return read
 
 
 def _summarise_run(result: RunResult, scorer: RunScorer, env: Plant, guard, n_steps: int,
@@ -328,13 +382,12 @@ class _EventWatcher:
 
     A counter that keeps rising (a saturated command clamped at every step) gives one event when
     it starts and one when it stops, not one per step; mode switches give one each. Counters are
-    looked at every ``every`` steps (10 ms at 1 kHz), which keeps the watcher off the hot path's
-    budget; mode switches are seen at the step they happen.
+    looked at when the loop says so (every 10 ms), which keeps the watcher off the hot path's
+    budget; mode switches are seen at the step they happen (the loop calls :meth:`check` on a
+    step whose mode differs from :attr:`mode`).
     """
 
-    def __init__(self, guard, fields: tuple[str, ...], every: int = 10):
-        self.every = every
-        self._tick = 0
+    def __init__(self, guard, fields: tuple[str, ...]):
         from ftsmc.swingup import MODES
 
         self.guard = guard
@@ -346,14 +399,14 @@ class _EventWatcher:
         self.mode_names = MODES
         self.active = counters is not None or self.mode_index is not None
 
-    def check(self, t: float, row: tuple) -> list[tuple[float, str, str]]:
+    def check(self, t: float, row: tuple, counters_due: bool) -> list[tuple[float, str, str]]:
+        """The events of the step at ``t`` whose row is ``row``; the guard's counters are
+        looked at only when ``counters_due``."""
         out = []
-        self._tick += 1
         counters = None
-        if self._tick >= self.every:
-            self._tick = 0
+        if counters_due and self.guard is not None:
             # A reset() replaces the dict: read it through the guard each time.
-            counters = self.guard.counters if self.guard is not None else None
+            counters = self.guard.counters
         if counters is not None and (counters != self.last or any(self.rising.values())):
             for name, value in counters.items():
                 rose = value != self.last.get(name, 0)

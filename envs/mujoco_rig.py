@@ -76,6 +76,15 @@ __all__ = [
 ]
 
 
+_MID, _LAST = dm_env.StepType.MID, dm_env.StepType.LAST
+
+
+def _time_step(fields: tuple) -> dm_env.TimeStep:
+    """``dm_env.TimeStep(*fields)`` at the cost of a tuple: the namedtuple's own ``__new__`` is
+    a Python function, called at every step."""
+    return tuple.__new__(dm_env.TimeStep, fields)
+
+
 def _observation(theta, theta_dot, x, x_dot) -> OrderedDict[str, np.float64]:
     # The observation is the spec's own type, an OrderedDict (dm_env conformance); filled by
     # item assignment, the cheapest way to build one (~0.35 us more than a dict literal).
@@ -359,10 +368,13 @@ class MujocoCartPendulum(dm_env.Environment):
                 mujoco.mj_step(m, d, self._substeps - 1)
             if self._warnings_rose():
                 self._raise_warnings()
+            # The state after the step, read once (for the check and the observation).
+            qvel = self._qvel
+            theta, theta_dot = qpos[self._qth], qvel[self._vth]
+            x, x_dot = qpos[self._qx], qvel[self._vx]
             # MuJoCo 4.1 lets a non-finite applied force through one step unwarned (it reports
             # mjWARN_BADQPOS a step later): a sum of the state is non-finite iff one entry is.
-            if not math.isfinite(qpos[self._qx] + qpos[self._qth] + self._qvel[self._vx]
-                                 + self._qvel[self._vth]):
+            if not math.isfinite(x + theta + x_dot + theta_dot):
                 self._raise_nonfinite_state()
         except BaseException as exc:
             if isinstance(exc, UnsafeCommandError):
@@ -374,29 +386,22 @@ class MujocoCartPendulum(dm_env.Environment):
         self._stepped = True
         self.time = self._steps * self._dt
         if self._chain is None:
-            qvel = self._qvel
             obs = OrderedDict()
-            obs["theta"], obs["theta_dot"] = qpos[self._qth], qvel[self._vth]
-            obs["x"], obs["x_dot"] = qpos[self._qx], qvel[self._vx]
+            obs["theta"], obs["theta_dot"] = theta, theta_dot
+            obs["x"], obs["x_dot"] = x, x_dot
         else:
-            obs = self._measure()
+            obs = _observation(*self._chain.measure(float(theta), float(theta_dot), float(x),
+                                                    float(x_dot)))
         if stop is not None:
             # A safety stop still held zero force over this period, so the observation is at
             # env.time like every other; the run ends here (termination, as the analytic plant).
             self.stop_reason = stop
-            return dm_env.TimeStep(dm_env.StepType.LAST, 0.0, 0.0, obs)
+            return _time_step((_LAST, 0.0, 0.0, obs))
         if self._steps >= self._max_steps:
             self.stop_reason = "duration reached"
-            return dm_env.TimeStep(dm_env.StepType.LAST, 0.0, 1.0, obs)
+            return _time_step((_LAST, 0.0, 1.0, obs))
         self._reset_next_step = False
-        return dm_env.TimeStep(dm_env.StepType.MID, 0.0, 1.0, obs)
-
-    def _measure(self) -> dict:
-        """The measurement chain on the true state after this period."""
-        qpos, qvel = self._qpos, self._qvel
-        return _observation(*self._chain.measure(
-            float(qpos[self._qth]), float(qvel[self._vth]), float(qpos[self._qx]),
-            float(qvel[self._vx])))
+        return _time_step((_MID, 0.0, 1.0, obs))
 
     def diagnostics(self) -> dict[str, float]:
         """What the engine knows after the last step (empty before the first step).

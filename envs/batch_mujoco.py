@@ -33,6 +33,7 @@ public configuration of the envs it is given (``env.options``, ``env.guard``'s l
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Sequence
 
@@ -50,7 +51,8 @@ from .rig_physics import describe_warnings
 from .safety import GuardArray, UnsafeCommandError, command_array, stopped_error
 from .sensors import MeasurementChain
 
-__all__ = ["SHARED_OPTIONS", "BatchMujocoCartPendulum", "VectorDisturbance",
+__all__ = ["SHARED_OPTIONS", "SIMS_PER_THREAD", "BatchMujocoCartPendulum", "VectorDisturbance",
+           "fastest_nthread",
            "run_each_on_its_model"]
 
 #: The rig options every rig of a batch shares (declared ``per_rig=False``); every other
@@ -128,6 +130,25 @@ def _evaluate(d: dist.Disturbance, t: float, x1: np.ndarray, x2: np.ndarray, u: 
                                                                           strict=True)])
 
 
+#: Simulations per MuJoCo batch thread: fewer and a second thread costs more than it gives.
+#: Measured on the project's 2-core machine (swing-up models, ``Batch.step`` alone, best of
+#: three alternating rounds, docs/performance.md): one thread was the fastest at N = 4 to 1024
+#: (MuJoCo's default of all CPUs was 14x slower at N = 4, 3.8x at N = 16, 1.5x at N = 64) and
+#: equal to two at N = 2048; two were 2 % faster at N = 4096.
+SIMS_PER_THREAD = 2048
+
+
+def fastest_nthread(n_sims: int, cpus: int | None = None) -> int:
+    """Threads of :class:`mujoco.batch.Batch` that step ``n_sims`` simulations fastest: one per
+    :data:`SIMS_PER_THREAD` simulations, at least one, at most ``cpus`` (default: the CPUs
+    this process may use). Results never depend on it (MuJoCo's batch is bit-identical at any
+    thread count)."""
+    if cpus is None:
+        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
+            (os.cpu_count() or 1)
+    return max(1, min(int(cpus), int(n_sims) // SIMS_PER_THREAD))
+
+
 class BatchMujocoCartPendulum:
     """``N`` :class:`~ftsmc.envs.mujoco_rig.MujocoCartPendulum` rigs stepped together.
 
@@ -135,8 +156,9 @@ class BatchMujocoCartPendulum:
     ----------
     envs : sequence of MujocoCartPendulum
         The rigs (validated by their constructor); same layout, control period and substeps.
-    nthread : int
-        Threads of :class:`mujoco.batch.Batch` (0 = one per CPU).
+    nthread : int or None
+        Threads of :class:`mujoco.batch.Batch` (0 = one per CPU); ``None`` (default):
+        :func:`fastest_nthread` of ``N``.
 
     Attributes
     ----------
@@ -160,7 +182,7 @@ class BatchMujocoCartPendulum:
         Wall time spent in MuJoCo's batched step since :meth:`reset` [s].
     """
 
-    def __init__(self, envs: Sequence[MujocoCartPendulum], nthread: int = 0):
+    def __init__(self, envs: Sequence[MujocoCartPendulum], nthread: int | None = None):
         envs = list(envs)
         if not envs or not all(isinstance(e, MujocoCartPendulum) for e in envs):
             raise ConfigError("batch.envs", "MujocoCartPendulum instances",
@@ -175,7 +197,9 @@ class BatchMujocoCartPendulum:
         a = first.rig_physics.addresses
         self._qx, self._qth, self._vx, self._vth = a.q_x, a.q_theta, a.v_x, a.v_theta
         self._act, self._pole_body = a.actuator, a.pole_body
-        self._batch = b = mj_batch.Batch(first.mj_model, n, nthread=nthread)
+        #: The batch's MuJoCo threads.
+        self.nthread = fastest_nthread(n) if nthread is None else nthread
+        self._batch = b = mj_batch.Batch(first.mj_model, n, nthread=self.nthread)
         self._base_model = first.mj_model
         #: The model fields that differ between the rigs, given per simulation (empty: each
         #: simulation runs on its rig's own MjModel, ``Batch.set_models``).
@@ -195,7 +219,8 @@ class BatchMujocoCartPendulum:
         self._refusal: str | None = None  # why the batch stopped, if a step was refused
 
     @classmethod
-    def from_options(cls, options: Sequence, nthread: int = 0) -> BatchMujocoCartPendulum:
+    def from_options(cls, options: Sequence, nthread: int | None = None
+                     ) -> BatchMujocoCartPendulum:
         """The batch of rigs built from :class:`ftsmc.envs.rig_options.MujocoOptions`."""
         return cls([MujocoCartPendulum.from_options(o) for o in options], nthread=nthread)
 

@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+from ftsmc.errors import ConfigError
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -61,3 +63,38 @@ def test_local_ray_ignores_a_stale_cluster_file_and_ray_address(tmp_path):
         outs[executor] = (out / "results.csv").read_text()
     assert (ray_tmp / "ray_current_cluster").read_text() == "127.0.0.1:1\n"  # not touched
     assert outs["ray"] == outs["serial"]
+
+
+def test_the_pool_is_chosen_only_with_idle_cpus_tasks_and_work_enough():
+    from ftsmc.experiment.executors import (
+        POOL_MIN_IDLE_CPUS,
+        POOL_MIN_SECONDS_PER_WORKER,
+        choose_executor,
+    )
+
+    enough = 2 * POOL_MIN_SECONDS_PER_WORKER
+    assert choose_executor(8, enough * 2, workers=2, idle=2.0)[0] == "process"
+    # A loaded machine: fewer idle CPUs than the pool needs.
+    name, why = choose_executor(8, enough * 2, workers=2, idle=POOL_MIN_IDLE_CPUS - 0.1)
+    assert name == "serial" and why.endswith(f"(a pool needs {POOL_MIN_IDLE_CPUS:g})")
+    # One task, or one worker: nothing runs beside it.
+    assert choose_executor(1, 1e6, workers=2, idle=2.0) == ("serial", "1 task(s) for 1 worker(s)")
+    assert choose_executor(8, 1e6, workers=1, idle=2.0)[0] == "serial"
+    # Too little work for a worker's start.
+    name, why = choose_executor(8, POOL_MIN_SECONDS_PER_WORKER, workers=2, idle=2.0)
+    assert name == "serial" and "per worker" in why
+
+
+def test_a_sweep_without_executor_records_its_choice_and_a_named_one_is_kept(tmp_path):
+    from ftsmc.experiment.sweep import load_spec, run_sweep
+
+    spec = load_spec(ROOT / "examples" / "sweeps" / "quick.toml")
+    named = run_sweep(spec, tmp_path / "named", executor="serial", progress=False, plots=False,
+                      max_runs=2)
+    assert (named.executor, named.executor_reason) == ("serial", "given")
+    # quick.toml is 8 runs of 2 s: far below a pool's worth of work, on any machine.
+    chosen = run_sweep(spec, tmp_path / "chosen", progress=False, plots=False, max_runs=2)
+    assert chosen.executor == "serial" and chosen.executor_reason != "given"
+    assert [r["iae_e1"] for r in chosen.rows] == [r["iae_e1"] for r in named.rows]
+    with pytest.raises(ConfigError, match="--address"):
+        run_sweep(spec, tmp_path / "address", address="auto", progress=False, plots=False)

@@ -31,7 +31,7 @@ import time
 
 import mujoco
 
-from ftsmc.envs.batch_mujoco import run_each_on_its_model
+from ftsmc.envs.batch_mujoco import fastest_nthread, run_each_on_its_model
 from ftsmc.experiment import runner, scenarios
 from ftsmc.experiment.batch_runner import run_batch
 
@@ -87,7 +87,7 @@ def _bare_rates(name: str, n: int, steps: int, repeats: int) -> tuple[float, flo
 
     builts = _builts(name, n, 1.0)
     models = [b.env.mj_model for b in builts]
-    batch = mj_batch.Batch(models[0], n)
+    batch = mj_batch.Batch(models[0], n, nthread=fastest_nthread(n))  # as the closed loop
     run_each_on_its_model(batch, models)  # as the closed loop's batch does
     # The same outputs as the closed loop binds (they are copied after every step).
     batch.bind("qacc")

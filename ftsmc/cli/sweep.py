@@ -18,10 +18,13 @@ from ftsmc.experiment.executors import EXECUTORS
 __all__ = ["add_executor_arguments", "check_executor_extra", "register"]
 
 
-def add_executor_arguments(parser) -> None:
-    """``--executor``, ``--workers``, ``--address`` (shared by sweep and tune)."""
-    parser.add_argument("--executor", choices=EXECUTORS, default="process",
-                        help="where runs go (default: a local process pool)")
+def add_executor_arguments(parser, chosen: bool = False) -> None:
+    """``--executor``, ``--workers``, ``--address`` (shared by sweep, evaluate and tune).
+    ``chosen``: without ``--executor`` the sweep picks one for its size (``None``)."""
+    parser.add_argument("--executor", choices=EXECUTORS, default=None if chosen else "process",
+                        help="where runs go (default: the fastest for the sweep's size on this "
+                        "machine, docs/sweeps.md)" if chosen else
+                        "where runs go (default: a local process pool)")
     parser.add_argument("--workers", type=int, help="worker processes / local Ray CPUs "
                         "(default: one per CPU)")
     parser.add_argument("--address", help="Ray cluster address (with --executor ray), e.g. "
@@ -41,7 +44,7 @@ def register(subparsers) -> None:
     p.add_argument("spec", help="sweep spec (TOML), see docs/sweeps.md")
     p.add_argument("--out", help="output folder (default sweeps/<spec name>); a sweep resumes "
                    "there")
-    add_executor_arguments(p)
+    add_executor_arguments(p, chosen=True)
     p.add_argument("--fresh", action="store_true", help="discard finished runs in --out")
     p.add_argument("--no-plots", action="store_true", help="no PNG plots")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -61,6 +64,8 @@ def _sweep_command(args) -> int:
                        address=args.address, progress=not args.no_progress, fresh=args.fresh,
                        plots=not args.no_plots)
     print(format_summary(result.summary))
+    if args.executor is None:
+        print(f"executor: {result.executor} (chosen: {result.executor_reason})")
     print(f"ran {result.executed} runs, skipped {result.skipped} already done, "
           f"{time.perf_counter() - t0:.1f} s")
     print(f"results: {out / 'results.csv'}")

@@ -76,8 +76,8 @@ def batch_key(built: BuiltScenario) -> tuple | None:
             env.control_timestep(), env.physics_substeps, m.nq, m.nv, m.na, m.nu)
 
 
-def run_many(builts: Sequence[BuiltScenario], *, nthread: int = 0, keep_results: bool = False
-             ) -> list[BatchOutcome]:
+def run_many(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
+             keep_results: bool = False) -> list[BatchOutcome]:
     """Run every scenario; those with equal :func:`batch_key` share a batch, the rest run
     through :func:`ftsmc.experiment.runner.run_closed_loop`. Outcomes are in the order given."""
     out: list[BatchOutcome | None] = [None] * len(builts)
@@ -107,7 +107,7 @@ def run_single(built: BuiltScenario, keep_result: bool = False) -> BatchOutcome:
     return BatchOutcome(result.summary, None, result if keep_result else None)
 
 
-def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
+def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
               keep_results: bool = False, timing: dict | None = None, exact: bool = True
               ) -> list[BatchOutcome]:
     """Run scenarios that share one :func:`batch_key` as one batch.
@@ -115,7 +115,8 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int = 0,
     Parameters
     ----------
     builts : built scenarios, all with the same :func:`batch_key` (not ``None``).
-    nthread : threads of the MuJoCo batch (0 = one per CPU).
+    nthread : threads of the MuJoCo batch (0 = one per CPU; ``None``: the fastest for the
+        batch's size, :func:`ftsmc.envs.batch_mujoco.fastest_nthread`).
     keep_results : also return each run's recorded :class:`~ftsmc.experiment.runner.RunResult`
         (the columns the summary needs: t, the observation, force_n, u_raw, the references,
         s, mode for the supervisor, and the acceleration columns).

@@ -37,8 +37,9 @@ from typing import Any
 from ftsmc.errors import ConfigError, MissingExtraError
 from ftsmc.experiment import progress
 
-__all__ = ["EXECUTORS", "Executor", "ProcessExecutor", "RayExecutor", "RayNotInstalledError",
-           "SerialExecutor", "make_executor"]
+__all__ = ["EXECUTORS", "POOL_MIN_IDLE_CPUS", "POOL_MIN_SECONDS_PER_WORKER", "Executor",
+           "ProcessExecutor", "RayExecutor", "RayNotInstalledError", "SerialExecutor",
+           "choose_executor", "idle_cpus", "make_executor"]
 
 EXECUTORS = ("serial", "process", "ray")
 
@@ -49,6 +50,47 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - not Linux
         return max(1, os.cpu_count() or 1)
+
+
+#: The process pool is chosen only where at least this many CPUs are idle (the CPUs this
+#: process may use less the 1-minute load average): with fewer, its workers share one CPU's
+#: worth of time with each other and with the machine's other work, and the pool's start and
+#: pickling are a cost with nothing to set against them (docs/sweeps.md, "Which executor").
+POOL_MIN_IDLE_CPUS = 1.5
+
+#: ... and only for sweeps of at least this much estimated work per worker [s] of one CPU,
+#: some ten times what starting a spawned worker costs (importing numpy, MuJoCo and the
+#: package: 1-3 s here, docs/sweeps.md).
+POOL_MIN_SECONDS_PER_WORKER = 20.0
+
+
+def idle_cpus() -> float:
+    """CPUs this process may use, less the 1-minute load average (``os.getloadavg``)."""
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # pragma: no cover - not Unix
+        load = 0.0
+    return default_workers() - load
+
+
+def choose_executor(n_tasks: int, work_s: float, workers: int | None = None,
+                    idle: float | None = None) -> tuple[str, str]:
+    """The executor for ``n_tasks`` tasks of about ``work_s`` seconds of one CPU in all when
+    none is named, and the reason in a few words: ``"process"`` where a pool of ``workers``
+    (default: one per CPU) has idle CPUs and enough work to pay for its start, else
+    ``"serial"``. ``idle``: idle CPUs (default :func:`idle_cpus`, measured now). Ray is never
+    chosen: it pays only on more than one machine."""
+    n_workers = min(_workers(workers), max(1, n_tasks))
+    idle = idle_cpus() if idle is None else idle
+    if n_tasks < 2 or n_workers < 2:
+        return "serial", f"{n_tasks} task(s) for {n_workers} worker(s)"
+    if idle < POOL_MIN_IDLE_CPUS:
+        return "serial", f"{max(idle, 0.0):.1f} idle CPUs (a pool needs {POOL_MIN_IDLE_CPUS:g})"
+    per_worker = work_s / n_workers
+    if per_worker < POOL_MIN_SECONDS_PER_WORKER:
+        return "serial", (f"about {per_worker:.0f} s of work per worker (a pool needs "
+                          f"{POOL_MIN_SECONDS_PER_WORKER:g})")
+    return "process", f"{n_workers} workers, {idle:.1f} idle CPUs, about {per_worker:.0f} s each"
 
 
 class Executor:

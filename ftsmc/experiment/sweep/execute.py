@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from ftsmc.errors import ConfigError
 from ftsmc.experiment.progress import RunBar
 from ftsmc.experiment.progress import report as report_progress
 from ftsmc.experiment.sweep.folder import SweepFolder, read_log
@@ -111,6 +112,29 @@ def run_task(task: dict) -> list[dict[str, Any]]:
     return rows
 
 
+def sweep_tasks(spec: SweepSpec, nthread: int = 1) -> list[dict]:
+    """Every task of ``spec`` (the runs of :func:`~ftsmc.experiment.sweep.plan.plan_runs`, as
+    :func:`run_sweep` hands them to an executor), each batch on ``nthread`` MuJoCo threads:
+    what :func:`run_task` takes, e.g. to run a sweep's tasks on an executor of one's own."""
+    return _tasks(spec, plan_runs(spec), nthread)
+
+
+#: Env-steps per second of one CPU that a batched swing-up sweep ran serially here
+#: (examples/sweeps/swingup_mc.toml: 41,647; docs/sweeps.md), rounded: the executor rule's
+#: estimate of a sweep's work.
+ENV_STEPS_PER_CPU_S = 50_000.0
+
+
+def _chosen_executor(spec: SweepSpec, todo: Sequence[RunSpec], workers: int | None
+                     ) -> tuple[str, str]:
+    """:func:`~ftsmc.experiment.executors.choose_executor` for the runs to do."""
+    from ftsmc.experiment.executors import choose_executor
+
+    n_tasks = len(_tasks(spec, todo, 1))
+    work_s = len(todo) * spec.duration_s / 1e-3 / ENV_STEPS_PER_CPU_S
+    return choose_executor(n_tasks, work_s, workers)
+
+
 def _tasks(spec: SweepSpec, runs: Sequence[RunSpec], nthread: int) -> list[dict]:
     """Tasks of up to ``batch_size`` runs of one controller (runs of one controller share a
     batch); the partition depends on the spec and the runs to do only."""
@@ -152,9 +176,12 @@ class SweepResult:
     columns: list[str]
     summary: dict
     plots: list[Path]
+    #: The executor the runs went to, and why it was chosen ("given" when it was named).
+    executor: str = "serial"
+    executor_reason: str = "given"
 
 
-def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
+def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str | None = None,
               workers: int | None = None, address: str | None = None, progress: bool = True,
               fresh: bool = False, plots: bool = True, max_runs: int | None = None,
               on_progress: Callable[[float], None] | None = None) -> SweepResult:
@@ -162,7 +189,9 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
 
     Parameters
     ----------
-    executor, workers, address : see :func:`ftsmc.experiment.executors.make_executor`.
+    executor, workers, address : see :func:`ftsmc.experiment.executors.make_executor`;
+        ``executor=None`` (default) picks the fastest for the sweep's size on this machine
+        (:func:`ftsmc.experiment.executors.choose_executor`; docs/sweeps.md).
     progress : a bar over the runs on stderr (a terminal only): it moves per finished run,
         and for the batch engine part of the way through a batch, with runs/s and time left.
     fresh : discard rows a previous sweep left in ``out`` (else they are kept and skipped).
@@ -170,6 +199,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
     max_runs : stop after this many new runs (tasks are still whole; for tests and trials).
     on_progress : called with each step of the count of runs done (:class:`RunBar`).
     """
+    from ftsmc.envs.batch_mujoco import fastest_nthread
     from ftsmc.experiment.executors import default_workers, make_executor
 
     out = Path(out)
@@ -181,9 +211,15 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
         todo = [r for r in runs if r.run_id not in done]
         if max_runs is not None:
             todo = todo[:max_runs]
+        reason = "given"
+        if executor is None:
+            if address is not None:  # as make_executor says it for the pool
+                raise ConfigError("--address", "only with --executor ray", address)
+            executor, reason = _chosen_executor(spec, todo, workers)
         n_workers = 1 if executor == "serial" else (workers or default_workers())
-        # Threads of each batch: the CPUs a worker has to itself (results do not depend on it).
-        nthread = max(1, default_workers() // n_workers)
+        # Threads of each batch: the fastest for its size within the CPUs a worker has to
+        # itself (results do not depend on it).
+        nthread = fastest_nthread(spec.batch_size, cpus=max(1, default_workers() // n_workers))
         tasks = _tasks(spec, todo, nthread)
         executed = 0
         if tasks:
@@ -197,7 +233,9 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str = "process",
                     fh.flush()
                     executed += len(rows)
                     bar.finished(i, len(rows))
-        return _write_results(spec, out, runs, todo, executed, plots)
+        result = _write_results(spec, out, runs, todo, executed, plots)
+        result.executor, result.executor_reason = executor, reason
+        return result
 
 
 def warn_unknown_metrics(spec: SweepSpec, rows: list[dict]) -> list[str]:

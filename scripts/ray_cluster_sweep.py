@@ -83,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
     for nodes in args.nodes:
         out = _on_cluster(tasks, nodes, args.cpus_per_node)
         rows = out.pop("rows")
-        same = reference is None or rows == reference
+        same = reference is None or json.dumps(rows, sort_keys=True) == json.dumps(
+            reference, sort_keys=True)  # as text: NaN equals itself there
         reference = reference or rows
         out.update(runs=n_runs, tasks=len(tasks), runs_per_s=n_runs / out["wall_s"],
                    same_rows_as_first=same)

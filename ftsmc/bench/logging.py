@@ -173,8 +173,8 @@ def benchmark_log_cost(
         stand-in closed loop (a pendulum integrated in Python with ``substeps`` plant
         substeps per step, about as costly as the real loop) without and with an
         :class:`McapSink`, ``finish`` included [us], best of ``repeats``; ``slowdown``:
-        their ratio minus one (the budget: 0.30); ``slowdown_crc``: what the CRCs add to
-        it; ``us_per_row_generic_ros2``: the generic ``mcap_ros2`` writer for the same
+        their ratio minus one (the budget: 0.10, issue #31); ``slowdown_crc``: what the CRCs
+        add to it; ``us_per_row_generic_ros2``: the generic ``mcap_ros2`` writer for the same
         messages [us]; ``bytes_per_row``: file size per row; ``rows``.
     """
     rows = _pendulum_loop(n)

@@ -121,8 +121,9 @@ def benchmark_step_rates(seconds: float = 1.0) -> dict[str, float]:
 TARGETS = {"closed_loop_steps_per_s": 50_000.0, "closed_loop_over_dm_control": 4.0}
 
 
-#: Logging at the full control rate may slow the closed loop by at most this fraction.
-LOGGING_MAX_SLOWDOWN = 0.30
+#: Logging at the full control rate may slow the closed loop by at most this fraction (issue
+#: #31; 0.30 before it).
+LOGGING_MAX_SLOWDOWN = 0.10
 
 
 def _closed_loop_rate(duration_s: float, repeats: int, log_dir: str | None = None) -> float:

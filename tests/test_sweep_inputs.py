@@ -214,8 +214,9 @@ def test_a_killed_sweep_leaves_no_worker_running(tmp_path):
     spec = _write_toml(tmp_path / "s.toml", {**TINY, "samples": 40, "duration_s": 5.0,
                                              "batch_size": 1})
     proc = subprocess.Popen([sys.executable, "-m", "ftsmc.cli.main", "sweep", str(spec),
-                             "--out", str(tmp_path / "o"), "--workers", "2", "--no-progress",
-                             "--no-plots"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                             "--out", str(tmp_path / "o"), "--executor", "process",
+                             "--workers", "2", "--no-progress", "--no-plots"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL)
     try:
         workers: list[int] = []

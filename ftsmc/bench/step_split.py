@@ -17,7 +17,9 @@ supervisor     the controller's ``compute_cart_pole`` and ``internals`` on the r
                observations
 metrics        :class:`~ftsmc.experiment.scoring.RunScorer` on the run's rows, chunk by chunk
 runner         what is left of the closed loop's step: the row, the diagnostics, the
-               model's prediction, the event watcher, the buffer
+               model's prediction, the event watcher, the buffer, and what the parts cost
+               more interleaved in the loop than alone in a tight replay (caches, branch
+               predictors: on a loaded machine this remainder is the noisiest figure)
 =============  ===========================================================================
 
 Each figure is the best of ``repeats`` rounds (closed loop and replays alternate, so load

@@ -108,6 +108,10 @@ class VectorDisturbance:
                 continue
             if everyone:
                 out[:] = _evaluate(d, t, x1, x2, u, cos_x1)
+            elif isinstance(d, _TIME_ONLY):
+                # The scalar call, without slicing the states it does not read (a box of drawn
+                # amplitudes has one group per rig: the slices were most of this loop's cost).
+                out[idx] = d(t, 0.0, 0.0, 0.0)
             else:
                 out[idx] = _evaluate(d, t, x1[idx], x2[idx], u[idx],
                                      None if cos_x1 is None else cos_x1[idx])

@@ -137,7 +137,8 @@ def run_bench(quick: bool = False,
 
 _OPTIONAL = ("MuJoCo rig closed loop and step rates",
              "MuJoCo rig closed loop, per-component split", "MCAP logging at the control rate",
-             "MCAP row and chunk-CRC cost", "batch engine (N = 256)", "hardware wire codec")
+             "MCAP row and chunk-CRC cost", "batch engine (N = 256)",
+             "a batch of the wide robustness box", "hardware wire codec")
 
 
 def _optional_benches(quick: bool, step: Callable[[str], None]) -> dict:
@@ -148,13 +149,15 @@ def _optional_benches(quick: bool, step: Callable[[str], None]) -> dict:
     from ftsmc.bench.logging import log_cost_bench
     from ftsmc.bench.mujoco_loop import logging_bench, mujoco_bench
     from ftsmc.bench.step_split import step_split_bench
+    from ftsmc.bench.sweep_box import sweep_box_bench
 
     out: dict = {}
-    for what, bench in zip(_OPTIONAL[:5], (mujoco_bench, step_split_bench, logging_bench,
-                                           log_cost_bench, batch_bench), strict=True):
+    for what, bench in zip(_OPTIONAL[:6], (mujoco_bench, step_split_bench, logging_bench,
+                                           log_cost_bench, batch_bench, sweep_box_bench),
+                           strict=True):
         step(what)
         out.update(bench(quick))
-    step(_OPTIONAL[5])
+    step(_OPTIONAL[6])
     codec = benchmark_codec(n_pairs=5000 if quick else 50000)
     out["hardware_codec"] = {k: v for k, v in codec.items() if isinstance(v, float)}
     return out

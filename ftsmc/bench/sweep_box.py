@@ -1,0 +1,79 @@
+"""Sweep part of ``ftsmc bench``: one batch of the wide robustness box against bare physics.
+
+The first ``batch_size`` draws of ``examples/sweeps/robustness_wide.toml`` (the swing-up with
+drawn masses, friction, lag, encoders, delay and disturbances), built and run as a sweep's task
+runs them (:func:`ftsmc.experiment.batch_runner.run_batch`, on the thread count of
+:func:`ftsmc.envs.batch_mujoco.fastest_nthread`), against ``mujoco.batch.Batch.step`` alone on
+the same compiled models, alternately, best of a few rounds. ``box_over_bare_physics`` is issue
+#31's sweep figure for one task: env-steps per second of the closed loop over those of the bare
+physics (a whole sweep adds its tasks' set-up and scoring, docs/sweeps.md).
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from pathlib import Path
+
+from ftsmc.envs.batch_mujoco import fastest_nthread, run_each_on_its_model
+from ftsmc.experiment import scenarios
+from ftsmc.experiment.batch_runner import run_batch
+
+__all__ = ["BOX_TARGET", "sweep_box_bench"]
+
+#: Issue #31: a sweep at this fraction of bare batched physics, at least.
+BOX_TARGET = 0.6
+
+#: The installed examples (``ftsmc/examples``; in a checkout a link to ``examples/``).
+_SPEC = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "robustness_wide.toml"
+
+
+def _builts(duration_s: float) -> list:
+    from ftsmc.experiment.sweep import load_spec
+    from ftsmc.experiment.sweep.plan import plan_runs
+
+    spec = load_spec(_SPEC)
+    base = scenarios.load_scenario(spec.scenario)
+    runs = plan_runs(spec)[:spec.batch_size]
+    with warnings.catch_warnings():  # the box's drawn force limits above the controller's
+        warnings.simplefilter("ignore")
+        return [scenarios.build(scenarios.apply_overrides(base, list(r.overrides)),
+                                duration_s=duration_s, seed=r.seed) for r in runs]
+
+
+def _bare_rate(builts: list, steps: int) -> float:
+    from mujoco import batch as mj_batch
+
+    envs = [b.env for b in builts]
+    n = len(envs)
+    batch = mj_batch.Batch(envs[0].mj_model, n, nthread=fastest_nthread(n))
+    run_each_on_its_model(batch, [e.mj_model for e in envs])
+    batch.bind("qacc")  # the outputs the closed loop binds too
+    batch.bind("actuator_force")
+    qpos = batch.bind("qpos")
+    for i, env in enumerate(envs):
+        qpos[i] = env.mj_data.qpos
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        batch.step()
+    return n * steps / (time.perf_counter() - t0)
+
+
+def sweep_box_bench(quick: bool = False) -> dict:
+    """``sweep_box``: env-steps/s of one batch of the wide box, closed loop and bare physics,
+    and their ratio; ``sweep_box_targets``: the issue's target and verdict."""
+    duration = 1.0 if quick else 3.0
+    loop = bare = 0.0
+    n = 0
+    for _ in range(1 if quick else 3):
+        builts = _builts(duration)
+        n = len(builts)
+        timing: dict = {}
+        run_batch(builts, timing=timing)
+        loop = max(loop, timing["env_steps"] / timing["loop_s"])
+        bare = max(bare, _bare_rate(_builts(duration), 300 if quick else 1000))
+    ratio = loop / bare
+    block = {"rigs": n, "box_closed_loop_steps_per_s": loop, "box_bare_physics_steps_per_s": bare,
+             "box_over_bare_physics": ratio}
+    return {"sweep_box": block, "sweep_box_targets": {"box_over_bare_physics": {
+        "target": BOX_TARGET, "measured": ratio, "met": bool(ratio >= BOX_TARGET)}}}

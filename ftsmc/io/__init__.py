@@ -36,6 +36,7 @@ __all__ = [
     "RunSink",
     "TeeSink",
     "collect_versions",
+    "git_commit_of",
     "make_sink",
     "run_guard",
     # lazily imported
@@ -181,24 +182,25 @@ class RunInfo:
         return d
 
 
-def _git_commit(repo: Path) -> str:
+def git_commit_of(repo: str | Path) -> str:
+    """``HEAD``'s hash, with ``+dirty`` when a tracked file changed; ``"unknown"`` outside a
+    repository, before its first commit or without git. One ``git status`` gives both (the
+    ``branch.oid`` header and a line per changed file): a process start costs 5-10 ms here."""
     try:
-        sha = subprocess.run(
-            ["git", "-C", str(repo), "rev-parse", "HEAD"],
+        lines = subprocess.run(
+            ["git", "-C", str(repo), "status", "--porcelain=v2", "--branch",
+             "--untracked-files=no"],
             capture_output=True,
             text=True,
             timeout=5,
             check=True,
-        ).stdout.strip()
-        dirty = subprocess.run(
-            ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
-            capture_output=True,
-            text=True,
-            timeout=5,
-            check=True,
-        ).stdout.strip()
+        ).stdout.splitlines()
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+    sha = next((line.split()[2] for line in lines if line.startswith("# branch.oid ")), None)
+    if sha is None or sha == "(initial)":
+        return "unknown"
+    dirty = any(not line.startswith("#") for line in lines)
     return sha + ("+dirty" if dirty else "")
 
 
@@ -224,7 +226,7 @@ def collect_versions() -> dict[str, Any]:
             continue
     return {
         "package_version": version,
-        "git_commit": _git_commit(Path(__file__).resolve().parents[2]),
+        "git_commit": git_commit_of(Path(__file__).resolve().parents[2]),
         "dependencies": deps,
         "python": sys.version.split()[0],
     }

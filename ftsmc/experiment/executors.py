@@ -20,7 +20,9 @@ name           what
 ``serial``     this process, one task after the other (debugging, tiny studies)
 ``process``    :class:`concurrent.futures.ProcessPoolExecutor` with ``workers`` processes
                (``spawn`` start method: no fork of a process that holds threads)
-``ray``        Ray tasks: ``address=None`` starts a local Ray instance with ``workers`` CPUs,
+``ray``        Ray tasks: ``address=None`` always starts a private local Ray instance with
+               ``workers`` CPUs in its own temp dir (never joins a cluster found through
+               ``RAY_ADDRESS`` or a ``ray_current_cluster`` file, stale or not);
                ``address="auto"`` or ``"ray://host:10001"`` joins a running cluster
 =============  ==============================================================================
 """
@@ -35,8 +37,9 @@ from typing import Any
 from ftsmc.errors import ConfigError, MissingExtraError
 from ftsmc.experiment import progress
 
-__all__ = ["EXECUTORS", "Executor", "ProcessExecutor", "RayExecutor", "RayNotInstalledError",
-           "SerialExecutor", "make_executor"]
+__all__ = ["EXECUTORS", "POOL_MIN_IDLE_CPUS", "POOL_MIN_SECONDS_PER_WORKER", "Executor",
+           "ProcessExecutor", "RayExecutor", "RayNotInstalledError", "SerialExecutor",
+           "choose_executor", "idle_cpus", "make_executor"]
 
 EXECUTORS = ("serial", "process", "ray")
 
@@ -47,6 +50,47 @@ def default_workers() -> int:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - not Linux
         return max(1, os.cpu_count() or 1)
+
+
+#: The process pool is chosen only where at least this many CPUs are idle (the CPUs this
+#: process may use less the 1-minute load average): with fewer, its workers share one CPU's
+#: worth of time with each other and with the machine's other work, and the pool's start and
+#: pickling are a cost with nothing to set against them (docs/sweeps.md, "Which executor").
+POOL_MIN_IDLE_CPUS = 1.5
+
+#: ... and only for sweeps of at least this much estimated work per worker [s] of one CPU,
+#: some ten times what starting a spawned worker costs (importing numpy, MuJoCo and the
+#: package: 1-3 s here, docs/sweeps.md).
+POOL_MIN_SECONDS_PER_WORKER = 20.0
+
+
+def idle_cpus() -> float:
+    """CPUs this process may use, less the 1-minute load average (``os.getloadavg``)."""
+    try:
+        load = os.getloadavg()[0]
+    except (AttributeError, OSError):  # pragma: no cover - not Unix
+        load = 0.0
+    return default_workers() - load
+
+
+def choose_executor(n_tasks: int, work_s: float, workers: int | None = None,
+                    idle: float | None = None) -> tuple[str, str]:
+    """The executor for ``n_tasks`` tasks of about ``work_s`` seconds of one CPU in all when
+    none is named, and the reason in a few words: ``"process"`` where a pool of ``workers``
+    (default: one per CPU) has idle CPUs and enough work to pay for its start, else
+    ``"serial"``. ``idle``: idle CPUs (default :func:`idle_cpus`, measured now). Ray is never
+    chosen: it pays only on more than one machine."""
+    n_workers = min(_workers(workers), max(1, n_tasks))
+    idle = idle_cpus() if idle is None else idle
+    if n_tasks < 2 or n_workers < 2:
+        return "serial", f"{n_tasks} task(s) for {n_workers} worker(s)"
+    if idle < POOL_MIN_IDLE_CPUS:
+        return "serial", f"{max(idle, 0.0):.1f} idle CPUs (a pool needs {POOL_MIN_IDLE_CPUS:g})"
+    per_worker = work_s / n_workers
+    if per_worker < POOL_MIN_SECONDS_PER_WORKER:
+        return "serial", (f"about {per_worker:.0f} s of work per worker (a pool needs "
+                          f"{POOL_MIN_SECONDS_PER_WORKER:g})")
+    return "process", f"{n_workers} workers, {idle:.1f} idle CPUs, about {per_worker:.0f} s each"
 
 
 class Executor:
@@ -216,9 +260,11 @@ def _run_reporting(fn: Callable[[Any], Any], index: int, task: Any) -> Any:
 class RayExecutor(Executor):
     """Ray tasks, on a local instance (``address=None``) or a cluster (``address``).
 
-    A local instance is started with ``num_cpus=workers`` and shut down by :meth:`close`; a
-    cluster that was already running is left running. The package must be importable on the
-    cluster's workers (installed there, or shipped with a Ray ``runtime_env``).
+    A local instance is started with ``num_cpus=workers`` (``address="local"``: Ray's own way
+    to say "start a new one", so a ``ray_current_cluster`` file left by an earlier instance or
+    ``RAY_ADDRESS`` is never read) in a temp dir of its own, and shut down and removed by
+    :meth:`close`; a cluster that was already running is left running. The package must be
+    importable on the cluster's workers (installed there, or shipped with a Ray ``runtime_env``).
     """
 
     name = "ray"
@@ -232,12 +278,18 @@ class RayExecutor(Executor):
         self._ray = ray
         self.address = address
         self._started = False
+        self._temp_dir: str | None = None
         if not ray.is_initialized():
             kwargs: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
             if runtime_env:
                 kwargs["runtime_env"] = runtime_env
             if address is None:
-                kwargs["num_cpus"] = _workers(workers)
+                import tempfile
+
+                # Short, under the system temp dir: Ray's socket paths must fit 107 bytes.
+                self._temp_dir = tempfile.mkdtemp(prefix="ftsmc-ray-")
+                kwargs.update(address="local", num_cpus=_workers(workers),
+                              _temp_dir=self._temp_dir)
             else:
                 kwargs["address"] = address
             try:
@@ -248,6 +300,7 @@ class RayExecutor(Executor):
                     f"{str(exc).rstrip('.')}. Start one with `ray start --head` (then "
                     "--address auto), or leave --address out for a local Ray instance") from None
             except Exception as exc:  # Ray raises a bare Exception when its node cannot start
+                self._remove_temp_dir()
                 raise RuntimeError(
                     f"--executor ray could not start a local Ray instance: {exc} On a loaded "
                     "machine use --executor process (the default), which has nothing to start"
@@ -277,6 +330,14 @@ class RayExecutor(Executor):
         if self._started and self._ray.is_initialized():
             self._ray.shutdown()
             self._started = False
+        self._remove_temp_dir()
+
+    def _remove_temp_dir(self) -> None:
+        if self._temp_dir is not None:
+            import shutil
+
+            shutil.rmtree(self._temp_dir, ignore_errors=True)
+            self._temp_dir = None
 
 
 class RayNotInstalledError(MissingExtraError):

@@ -70,7 +70,24 @@ def check_curves_thresholds_and_the_box_are_recounted_from_the_logs(card):
                 assert point["success_rate"] == sum(evaluate_success(spec, r) for r in mine)
             below = [p["level"] for p in curve if p["success_rate"] < 0.9]
             assert block["first_level_below_90"][factor.name] == (below[0] if below else None)
+        if factor.key == "plant_options.force_limit_n":
+            check_the_force_limit_reaches_the_plant(factor, rows)
     box_rows = read_log(out / "runs" / "box" / "results.jsonl")
+    check_the_box_is_recounted(data, spec, box_rows)
+
+
+def check_the_force_limit_reaches_the_plant(factor, rows):
+    """Every run's largest applied command is at most its level, and every level below the
+    nominal peak binds: the run's max |u| is the level itself."""
+    nominal_peak = max(r["max_abs_u"] for r in rows if r[factor.key] == factor.quick_levels[0])
+    for r in rows:
+        level = r[factor.key]
+        assert r["max_abs_u"] <= level * (1 + 1e-12)
+        if level < nominal_peak:
+            assert r["max_abs_u"] == pytest.approx(level, rel=1e-9)
+
+
+def check_the_box_is_recounted(data, spec, box_rows):
     for label, block in data["controllers"].items():
         mine = [r for r in box_rows if r["controller"] == label]
         ok = sum(evaluate_success(spec, r) for r in mine)

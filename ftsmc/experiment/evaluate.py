@@ -72,8 +72,11 @@ FACTORS: tuple[Factor, ...] = (
            (0, 5, 10, 20, 40, 80), (0, 20, 80)),
     Factor("Coulomb friction (cart)", "plant_options.cart_friction_n", "N",
            (0.0, 1.0, 2.0, 4.0, 8.0), (0.0, 2.0, 8.0)),
+    # The swing-up pumps its energy over more swings under a lower limit: at 4 N every
+    # controller still swings up (the guard and u_limit both clamp at the level, max |u| is
+    # the level), so the levels go on down to 1 N, where none does.
     Factor("force limit", "plant_options.force_limit_n", "N",
-           (20.0, 16.0, 12.0, 9.0, 6.0, 4.0), (20.0, 9.0, 4.0)),
+           (20.0, 12.0, 8.0, 4.0, 2.0, 1.0), (20.0, 4.0, 2.0)),
     Factor("actuator lag (time constant)", "plant_options.actuator_time_constant_s", "s",
            (0.0, 0.005, 0.01, 0.02, 0.05, 0.1), (0.0, 0.02, 0.1)),
     Factor("encoder resolution (pole)", "plant_options.pole_counts_per_rev", "counts/rev",

@@ -31,8 +31,8 @@ from ftsmc.experiment.user_law import load_controller_class
 from ftsmc.user_controller import is_user_law
 from ftsmc.validation import choice
 
-__all__ = ["BUILTINS", "FACTORS", "MC_BOX", "SUCCESS", "Factor", "evaluate_controllers",
-           "controller_overrides"]
+__all__ = ["BUILTINS", "FACTORS", "MC_BOX", "QUICK_BUILTINS", "SUCCESS", "Factor",
+           "controller_overrides", "evaluate_controllers", "labelled_controllers"]
 
 #: The built-ins a card ranks against: label -> scenario overrides. The FTSMC laws and the
 #: LQR run inside the swing-up supervisor; SMC, NTSM and PD have no supervisor form, so they
@@ -110,6 +110,19 @@ def controller_overrides(name: str) -> tuple[str, dict[str, str]]:
     return name, dict(BUILTINS[name])
 
 
+def labelled_controllers(names: list[str], baselines: tuple[str, ...]
+                         ) -> dict[str, dict[str, str]]:
+    """``label -> scenario overrides`` of ``names`` then ``baselines`` (each controller once;
+    a second class of the same name gets its place as a suffix)."""
+    controllers: dict[str, dict[str, str]] = {}
+    for name in [*names, *baselines]:
+        label, overrides = controller_overrides(name)
+        if overrides not in controllers.values():
+            controllers[label if label not in controllers else f"{label}-{len(controllers)}"] = \
+                overrides
+    return controllers
+
+
 def evaluate_controllers(names: list[str], out: str | Path, *, quick: bool = False,
                          scenario: str = "swingup", executor: str = "process",
                          workers: int | None = None, seed: int = 0,
@@ -120,14 +133,9 @@ def evaluate_controllers(names: list[str], out: str | Path, *, quick: bool = Fal
     ``quick``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    controllers: dict[str, dict[str, str]] = {}
     if baselines is None:
         baselines = QUICK_BUILTINS if quick else tuple(BUILTINS)
-    for name in [*names, *baselines]:
-        label, overrides = controller_overrides(name)
-        if overrides not in controllers.values():
-            controllers[label if label not in controllers else f"{label}-{len(controllers)}"] = \
-                overrides
+    controllers = labelled_controllers(names, baselines)
     settings = {"scenario": scenario, "seed": seed, "duration_s": DURATION_S,
                 "repeats": 1 if quick else 4, "mc_samples": 8 if quick else 100,
                 "success": list(SUCCESS), "quick": quick}

@@ -106,3 +106,18 @@ def test_a_bad_controller_is_refused_with_exit_2_before_any_run(tmp_path, capsys
     assert code == cli.EXIT_USAGE
     assert message in capsys.readouterr().err
     assert not (tmp_path / "card" / "runs").exists()
+
+
+def test_the_full_card_in_the_docs_is_the_markdown_of_its_json():
+    """docs/evaluate.md's card is generated: the block is the card's own Markdown (headings two
+    levels down) of the committed JSON, a full card of the user example and every built-in."""
+    from ftsmc.experiment.evaluate import BUILTINS
+    from ftsmc.reports import doc_blocks
+
+    card = json.loads((ROOT / "docs" / "evaluate" / "scorecard.json").read_text())
+    held = doc_blocks.held((ROOT / "docs" / "evaluate.md").read_text(), "evaluate:card")
+    assert held == doc_blocks.demoted(markdown(card), 2).rstrip("\n")
+    assert not card["settings"]["quick"]
+    assert set(card["controllers"]) == {"EnergyLQR", *BUILTINS}
+    assert all(len(b["curves"][f.name]) == len(f.levels)
+               for b in card["controllers"].values() for f in FACTORS)

@@ -16,7 +16,6 @@ The card (:mod:`ftsmc.reports.scorecard`) is ``scorecard.json``, ``scorecard.md`
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,7 +25,7 @@ import numpy as np
 
 from ftsmc.experiment import scenarios
 from ftsmc.experiment.runner import run_closed_loop
-from ftsmc.experiment.sweep import load_spec, run_sweep
+from ftsmc.experiment.sweep import load_spec, run_sweep, toml_value
 from ftsmc.experiment.user_law import load_controller_class
 from ftsmc.user_controller import is_user_law
 from ftsmc.validation import choice
@@ -37,13 +36,15 @@ __all__ = ["BUILTINS", "FACTORS", "MC_BOX", "QUICK_BUILTINS", "SUCCESS", "Factor
 #: The built-ins a card ranks against: label -> scenario overrides. The FTSMC laws and the
 #: LQR run inside the swing-up supervisor; SMC, NTSM and PD have no supervisor form, so they
 #: run as they are (a law that cannot swing up scores what it scores).
-BUILTINS: dict[str, dict[str, str]] = {
+BUILTINS: dict[str, dict[str, Any]] = {
     "remark3": {"controller.law": "supervisor", "controller.inner": "remark3"},
     "thm4": {"controller.law": "supervisor", "controller.inner": "thm4"},
     "lqr": {"controller.law": "supervisor", "controller.inner": "lqr"},
     "smc": {"controller.law": "smc"},
     "ntsm": {"controller.law": "ntsm"},
-    "pd": {"controller.law": "pd"},
+    # PD has no default gains: the LQR's at its default weights (q = (100, 1), r = 0.01) on
+    # the rig's nominal model, rounded (k1 = 111.36 N/rad, k2 = 13.27 N s/rad).
+    "pd": {"controller.law": "pd", "controller.kp": 111.4, "controller.kd": 13.3},
 }
 QUICK_BUILTINS = ("remark3", "lqr")
 
@@ -123,6 +124,18 @@ def labelled_controllers(names: list[str], baselines: tuple[str, ...]
     return controllers
 
 
+def card_scenario(scenario: str, out: Path) -> str:
+    """``out/scenario.toml``: ``scenario`` with its controller table cut to its law. Every
+    controller of the card names its own law (and the supervisor's ``inner``); a scenario's
+    supervisor options would otherwise reach SMC, NTSM and PD, which take none of them."""
+    config = scenarios.load_scenario(scenario)
+    config["controller"] = {"law": config.get("controller", {}).get("law", "remark3")}
+    path = out / "scenario.toml"
+    path.write_text("".join(f"{k} = {toml_value(v)}\n" for k, v in config.items()
+                            if v is not None))
+    return str(path)
+
+
 def evaluate_controllers(names: list[str], out: str | Path, *, quick: bool = False,
                          scenario: str = "swingup", executor: str = "process",
                          workers: int | None = None, seed: int = 0,
@@ -136,14 +149,16 @@ def evaluate_controllers(names: list[str], out: str | Path, *, quick: bool = Fal
     if baselines is None:
         baselines = QUICK_BUILTINS if quick else tuple(BUILTINS)
     controllers = labelled_controllers(names, baselines)
-    settings = {"scenario": scenario, "seed": seed, "duration_s": DURATION_S,
+    scenario_file = card_scenario(scenario, out)
+    settings = {"scenario": scenario, "scenario_file": scenario_file, "seed": seed,
+                "duration_s": DURATION_S,
                 "repeats": 1 if quick else 4, "mc_samples": 8 if quick else 100,
                 "success": list(SUCCESS), "quick": quick}
     sweep = {"executor": executor, "workers": workers}
     card = {"settings": settings, "controllers": {label: {"overrides": o, "user": any(
         is_user_law(v) for v in o.values())} for label, o in controllers.items()}}
     for label, overrides in controllers.items():
-        card["controllers"][label]["nominal"] = _nominal(scenario, overrides, settings)
+        card["controllers"][label]["nominal"] = _nominal(scenario_file, overrides, settings)
     curves = {}
     for i, factor in enumerate(FACTORS):
         curves[factor.name] = _factor_curve(factor, controllers, settings, sweep,
@@ -188,8 +203,8 @@ def _nominal(scenario: str, overrides: dict[str, str], settings: dict) -> dict[s
             "work_j": float(np.sum(np.abs(u * x_dot)) * dt), "stop_reason": s.get("stop_reason")}
 
 
-def _toml(value: str) -> str:
-    return json.dumps(value)
+def _toml(value: Any) -> str:
+    return toml_value(value)
 
 
 def _sweep_rows(spec_data: dict, sweep: dict, folder: Path):
@@ -209,7 +224,7 @@ def _factor_curve(factor: Factor, controllers: dict, settings: dict, sweep: dict
     """Per controller: ``[{level, success_rate, runs}]`` over the factor's levels."""
     levels = list(factor.quick_levels if settings["quick"] else factor.levels)
     _, rows = _sweep_rows({
-        "scenario": settings["scenario"], "name": "factor", "seed": settings["seed"],
+        "scenario": settings["scenario_file"], "name": "factor", "seed": settings["seed"],
         "mode": "grid", "repeats": settings["repeats"], "duration_s": settings["duration_s"],
         "controllers": controllers, "parameters": {factor.key: {"values": levels}},
         "success": {"all": list(SUCCESS)}, "engine": "auto"}, sweep, folder)
@@ -231,7 +246,7 @@ def _first_below(curve: list[dict[str, float]], rate: float = 0.9) -> float | No
 
 def _monte_carlo(controllers: dict, settings: dict, sweep: dict, folder: Path) -> dict:
     result, _ = _sweep_rows({
-        "scenario": settings["scenario"], "name": "box", "seed": settings["seed"] + 12,
+        "scenario": settings["scenario_file"], "name": "box", "seed": settings["seed"] + 12,
         "mode": "monte-carlo", "samples": settings["mc_samples"],
         "duration_s": settings["duration_s"], "controllers": controllers,
         "parameters": MC_BOX, "success": {"all": list(SUCCESS)}}, sweep, folder)

@@ -24,7 +24,7 @@ import numpy as np
 
 from ftsmc.controller import CartStateController
 from ftsmc.experiment import scenarios
-from ftsmc.experiment.sweep import wilson_interval
+from ftsmc.experiment.sweep import toml_value, wilson_interval
 from ftsmc.validation import choice, integer
 
 __all__ = ["GYM_IDS", "HOLD_S", "UPRIGHT_RAD", "action_scale", "box_randomization",
@@ -65,12 +65,11 @@ def action_scale(env) -> float:
 def gym_controller(overrides: dict[str, str], env) -> Any:
     """The ``swingup`` scenario's controller with ``overrides``, built for ``env``'s control
     period (the scenario's plant is given the same period and the env's force limit)."""
-    import json
 
     plant = env.unwrapped.plant
     period = float(plant.control_timestep())
     substeps = int(plant.physics_substeps)
-    sets = [f"{k}={json.dumps(v)}" for k, v in overrides.items()]
+    sets = [f"{k}={toml_value(v)}" for k, v in overrides.items()]
     sets += [f"plant_options.control_timestep_s={period!r}",
              f"plant_options.physics_substeps={substeps}",
              f"plant_options.force_limit_n={float(plant.force_limit_n)!r}"]

@@ -14,7 +14,6 @@ max |u| and the loop's timing (p99 jitter, late cycles) over the runs.
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 from typing import Any
@@ -22,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from ftsmc.errors import ConfigError, RunStoppedError
-from ftsmc.experiment.sweep import evaluate_success, load_spec, wilson_interval
+from ftsmc.experiment.sweep import evaluate_success, load_spec, toml_value, wilson_interval
 from ftsmc.validation import integer
 
 __all__ = ["HARDWARE_METRICS", "hardware_scores", "hardware_success"]
@@ -77,7 +76,7 @@ def _one_run(label: str, overrides: dict[str, str], out: Path, port: str,
     from ftsmc.experiment.session import RunRequest, run_session
 
     request = RunRequest(
-        scenario="swingup", overrides=tuple(f"{k}={json.dumps(v)}" for k, v in overrides.items()),
+        scenario="swingup", overrides=tuple(f"{k}={toml_value(v)}" for k, v in overrides.items()),
         duration_s=duration_s, out=str(out), overwrite=True, backend="hardware", port=port,
         arm=True, calibration=calibration, **session)
     try:

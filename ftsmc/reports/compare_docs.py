@@ -9,13 +9,13 @@ commands), so a test renders the blocks again and checks each document holds the
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 from ftsmc.reports import compare_report as report
+from ftsmc.reports import doc_blocks
 from ftsmc.reports.checks_report import fmt
 
-__all__ = ["DOCUMENTS", "blocks", "slim", "update"]
+__all__ = ["DATA", "DOCUMENTS", "blocks", "held", "slim", "update"]
 
 #: block name -> the document (relative to the repository root) that holds it.
 DOCUMENTS = {"readme": "README.md", "compare": "docs/compare.md",
@@ -70,15 +70,13 @@ def _compare_block(data: dict) -> list[str]:
 def blocks(data: dict) -> dict[str, str]:
     """Every block's markdown, from ``data`` (a ``compare.json``)."""
     claims = report.claims(data)
-    tuned = next(c for c in claims if c.startswith("tuned:"))
     bound = next(c for c in claims if c.startswith("Tuned optima"))
     study = data.get("adaptation")
     adaptation = report.adaptation_claims(study) if study else []
     settings = [c for c in claims if c.split(":")[0] in ("equal K", "equal peak force",
                                                          "equal bandwidth", "tuned")]
     return {
-        "readme": f"`ftsmc compare` (docs/compare.md), gains tuned on one cost and budget for "
-                  f"every law: {tuned[len('tuned: '):]} {bound}",
+        "readme": "\n".join(f"- {c}" for c in [*settings, bound]),
         "compare": "\n".join(_compare_block(data)),
         "reproduction": "\n".join(f"- {c}" for c in claims),
         "adaptation": " ".join(adaptation),
@@ -86,27 +84,12 @@ def blocks(data: dict) -> dict[str, str]:
     }
 
 
-def _pattern(name: str) -> re.Pattern:
-    return re.compile(rf"(<!-- compare:{name} begin -->\n)(.*?)(\n<!-- compare:{name} end -->)",
-                      re.S)
-
-
 def held(text: str, name: str) -> str | None:
-    """The block ``name`` as ``text`` holds it (``None`` if it has none)."""
-    m = _pattern(name).search(text)
-    return None if m is None else m.group(2)
+    """The block ``compare:name`` as ``text`` holds it (``None`` if it has none)."""
+    return doc_blocks.held(text, f"compare:{name}")
 
 
 def update(root: Path, data: dict) -> list[str]:
     """Rewrite every block of every document under ``root``; returns the documents changed."""
-    changed = []
-    for name, text in blocks(data).items():
-        path = root / DOCUMENTS[name]
-        old = path.read_text()
-        if held(old, name) is None:
-            raise ValueError(f"{DOCUMENTS[name]} has no block compare:{name}")
-        new = _pattern(name).sub(lambda m, t=text: m.group(1) + t + m.group(3), old)
-        if new != old:
-            path.write_text(new)
-            changed.append(DOCUMENTS[name])
-    return changed
+    return [DOCUMENTS[name] for name, text in blocks(data).items()
+            if doc_blocks.replace_block(root / DOCUMENTS[name], f"compare:{name}", text)]

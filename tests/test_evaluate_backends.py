@@ -165,3 +165,12 @@ def test_a_hardware_card_without_arm_or_port_is_refused_with_exit_2(tmp_path, ca
     code = cli.main(["evaluate", "remark3", "--backend", "hardware", *argv, "--out",
                      str(tmp_path)])
     assert code == 2 and message in capsys.readouterr().err
+
+
+def test_the_gym_card_in_the_docs_is_the_markdown_of_its_json():
+    from ftsmc.reports import doc_blocks
+
+    card = json.loads((ROOT / "docs" / "evaluate" / "gym_card.json").read_text())
+    held = doc_blocks.held((ROOT / "docs" / "evaluate.md").read_text(), "evaluate:gym")
+    assert held == doc_blocks.demoted(gym_markdown(card), 2).rstrip("\n")
+    assert card["box"] and "EnergyLQR" in card["controllers"]

@@ -33,6 +33,7 @@ from ftsmc.errors import ConfigError
 from ftsmc.reports import compare_matching as matching
 from ftsmc.reports import compare_tuning as tuning
 from ftsmc.reports.cases import Case
+from ftsmc.validation import integer
 
 __all__ = ["CASES", "LAWS", "SETTINGS", "compare", "held_out_conditions"]
 
@@ -86,6 +87,10 @@ def compare(out: str | Path, *, cases: tuple[str, ...] = tuple(CASES), duration_
             adaptation: bool = True, progress: bool = True) -> Path:
     """Run the comparison and write ``compare.json``, ``report.md`` and the figures."""
     _check(cases, laws, duration_s)
+    for name, value, low in (("train_samples", train_samples, 1),
+                             ("held_out_samples", held_out_samples, 1), ("maxiter", maxiter, 1),
+                             ("rounds", rounds, 1), ("population", population, 5)):
+        integer(f"compare.{name}", value, low=low, high=10_000)
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     log = _Log(progress)

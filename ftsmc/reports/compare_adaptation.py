@@ -22,10 +22,11 @@ __all__ = ["FIXED_CHI", "KAPPA", "PSI", "RATES", "STAIRCASE_CASE", "adaptation_s
 KAPPA = 1.0
 STEP_RAD_S2 = 2.0
 STEPS = (2.0, 4.0, 6.0, 8.0)
-RATES = (0.001, 0.01, 0.1, 1.0, 10.0)
+RATES = (0.001, 0.01, 0.1, 1.0, 10.0, 100.0)
 FROZEN = 1e-12
-FIXED_CHI = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0)
-PSI = (0.07, 0.7, 7.0, 70.0)
+#: Up to chi_max = 50, the projection's upper bound (chi_hat(0) <= chi_max).
+FIXED_CHI = (1.0, 2.0, 4.0, 8.0, 16.0, 32.0, 50.0)
+PSI = (0.07, 0.7, 7.0, 70.0, 700.0)
 _STAIRS = ", ".join(f'{{kind = "step", amplitude = {STEP_RAD_S2!r}, time_s = {t!r}}}'
                     for t in STEPS)
 STAIRCASE_CASE = Case(

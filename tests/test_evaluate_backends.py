@@ -174,3 +174,12 @@ def test_the_gym_card_in_the_docs_is_the_markdown_of_its_json():
     held = doc_blocks.held((ROOT / "docs" / "evaluate.md").read_text(), "evaluate:gym")
     assert held == doc_blocks.demoted(gym_markdown(card), 2).rstrip("\n")
     assert card["box"] and "EnergyLQR" in card["controllers"]
+
+
+def test_the_hardware_card_in_the_docs_is_the_markdown_of_its_json():
+    from ftsmc.reports import doc_blocks
+
+    card = json.loads((ROOT / "docs" / "evaluate" / "hardware_card.json").read_text())
+    held = doc_blocks.held((ROOT / "docs" / "evaluate.md").read_text(), "evaluate:hardware")
+    assert held == doc_blocks.demoted(hardware_markdown(card), 2).rstrip("\n")
+    assert all(r["motor_driven"] for b in card["controllers"].values() for r in b["runs"])

@@ -24,11 +24,17 @@ DOCUMENTS = {"readme": "README.md", "compare": "docs/compare.md",
 DATA = "docs/compare/compare.json"
 
 
+#: The row fields the documents quote (the run's compare.json has every score and the rerun
+#: command of each row).
+ROW_FIELDS = ("case", "law", "setting", "switching_gain", "iae_e1", "tv_per_s", "ss_error",
+              "max_abs_u", "rate_per_s", "diverged")
+
+
 def slim(data: dict) -> dict:
-    """``data`` without the rerun commands and the run errors' text (what the documents do not
-    quote), so the copy in docs/ stays small."""
+    """``data`` with only the row fields the documents quote and no rerun commands, so the
+    copy in docs/ stays small."""
     out = dict(data)
-    out["rows"] = [{k: v for k, v in r.items() if k not in ("rerun",)} for r in data["rows"]]
+    out["rows"] = [{k: r[k] for k in ROW_FIELDS} for r in data["rows"]]
     if data.get("adaptation"):
         study = dict(data["adaptation"])
         for key in ("grid", "frozen", "thm3"):

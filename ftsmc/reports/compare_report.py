@@ -229,8 +229,8 @@ def adaptation_claims(study: dict) -> list[str]:
         else "; ".join(f"({a:g}, {b:g})" for a, b in v["helps"]))
     fixed_word = "as well or better" if fixed["iae_e1"] <= 1.05 * best["iae_e1"] else "worse"
     rates = sorted({r["alpha"] for r in study["grid"]} | {r["beta"] for r in study["grid"]})
-    edge = [f"{n} = {best[n]:g}" for n in ("alpha", "beta") if best[n] in (rates[0], rates[-1])]
-    edge_text = f" ({' and '.join(edge)} on the grid's edge)" if edge else ""
+    edge = [n for n in ("alpha", "beta") if best[n] in (rates[0], rates[-1])]
+    edge_text = f"; {' and '.join(edge)} on the grid's edge" if edge else ""
     psi_word = "below" if psi["iae_e1"] < best["iae_e1"] else "above"
     chis = [r["chi0"] for r in study["frozen"]]
     psis = [r["psi"] for r in study["thm3"]]
@@ -241,7 +241,7 @@ def adaptation_claims(study: dict) -> list[str]:
         f"IAE e1 {fmt(v['frozen_iae'], 3)}; at the default alpha = beta = 0.01 it has "
         f"{fmt(v['default_iae'], 3)}. (35)-(36) cut IAE e1 by more than 5 % in "
         f"{len(v['helps'])} of {v['cells']} (alpha, beta) cells: {where}; the best cell "
-        f"(alpha = {best['alpha']:g}, beta = {best['beta']:g}){edge_text} reaches "
+        f"(alpha = {best['alpha']:g}, beta = {best['beta']:g}{edge_text}) reaches "
         f"{fmt(best['iae_e1'], 3)}, {100 * v['best_cut']:.0f} % below the frozen law. At any "
         f"one beta, alpha moves IAE e1 by at most {100 * v['alpha_spread']:.0f} %.",
         f"A fixed gain does {fixed_word}: frozen at chi_hat(0) = {fixed['chi0']:g}{fixed_edge} "

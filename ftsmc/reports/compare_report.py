@@ -200,6 +200,14 @@ def _tuned_claims(data: dict) -> list[str]:
     out = ["Tuned optima on a bound after widening: " + ("; ".join(
         f"{law} " + ", ".join(f"{g} ({s})" for g, s in b.items()) for law, b in bound.items())
         if bound else "none") + "."]
+    peaks = {r["law"]: r["max_abs_u"] for r in data["rows"] if r["setting"] == "tuned"
+             and r["case"] == "pendulum-paper" and not r["diverged"]}
+    if peaks:
+        lo, hi = min(peaks, key=peaks.get), max(peaks, key=peaks.get)
+        out.append(f"The tuned gains are not force-matched: on pendulum-paper max |u| runs from "
+                   f"{fmt(peaks[lo], 3)} ({lo}) to {fmt(peaks[hi], 3)} ({hi})"
+                   + (f"; Remark 3 {fmt(peaks['remark3'], 3)}" if "remark3" in peaks else "")
+                   + ".")
     for cond in next(iter(tuned.values()))["held_out_conditions"]:
         by = {law: t["held_out_conditions"][cond] for law, t in tuned.items()}
         ok = {law: m for law, m in by.items() if m["iae_e1"] is not None}

@@ -97,6 +97,16 @@ def test_a_quick_compare_tunes_every_law_with_one_budget_and_reports_its_json(tm
             assert t["held_out_conditions"][cond]["runs"] == 2
     for law in ("remark3", "smc"):
         assert {"surface", "linear reaching", "switching"} <= set(tuned[law]["kinds"])
+    # The force-limited tuning: the same budget, and every one of its rows within the limit.
+    limit = data["force_limit"]
+    assert limit == next(r["max_abs_u"] for r in data["rows"] if r["law"] == "remark3"
+                         and r["setting"] == "equal K")
+    for law in laws:
+        assert [r["evaluations"] for r in data["tuned_limited"][law]["rounds"]] == \
+            [10] * len(data["tuned_limited"][law]["rounds"])
+    limited = [r for r in data["rows"] if r["setting"] == compare.LIMITED]
+    assert {r["law"] for r in limited} == set(laws)
+    assert all(r["max_abs_u"] <= limit * (1 + 1e-12) for r in limited)
     row = next(r for r in data["rows"] if r["law"] == "smc" and r["setting"] == "tuned")
     assert f"controller.K={tuned['smc']['values']['K']!r}" in row["rerun"]
     report = (tmp_path / "report.md").read_text()

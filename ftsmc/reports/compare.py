@@ -54,7 +54,8 @@ CASES = {
     "rig": Case("rig", "paper-track", description="MuJoCo rig, paper tracking task"),
 }
 LAWS = (*tuning.FTSMC_LAWS, "smc", "ntsm", "ntsm-sat", "lqr")
-SETTINGS = ("equal K", "equal peak force", "equal bandwidth", "tuned")
+LIMITED = "tuned at the force limit"
+SETTINGS = ("equal K", "equal peak force", "equal bandwidth", "tuned", LIMITED)
 #: The held-out conditions of the tuned gains: name -> (angle noise [rad], overrides).
 HELD_OUT_CONDITIONS = {"as tuned": (0.0, ()), "1 mrad angle noise": (1e-3, ()),
                        "5 rad/s^2 step at 5 s": (0.0, (_STEP_OVERRIDE,))}
@@ -104,9 +105,12 @@ def compare(out: str | Path, *, cases: tuple[str, ...] = tuple(CASES), duration_
             tuned[law]["held_out_conditions"] = held_out_conditions(law, tuned[law]["values"],
                                                                     spec, duration_s)
             log(f"tuned {law}: {tuned[law]['values']} on bound {tuned[law]['on_bound']}")
+    limit, limited = _tune_limited(laws, out, duration_s, tune, (
+        tune_duration_s, train_samples, held_out_samples, maxiter, rounds, population), log)
     tune_wall = time.perf_counter() - t0
     matched = _matching(cases, laws, duration_s, log)
-    rows = _rows(cases, laws, duration_s, matched, tuned, log)
+    rows = _rows(cases, laws, duration_s, matched, {"tuned": tuned, "limited": limited,
+                                                     "limit": limit}, log)
     study = None
     if adaptation:
         from ftsmc.reports.compare_adaptation import adaptation_study
@@ -123,6 +127,7 @@ def compare(out: str | Path, *, cases: tuple[str, ...] = tuple(CASES), duration_
               "held_out_seed": tuning.HELD_OUT_SEED}
     data = {"duration_s": duration_s, "cases": {c: CASES[c].description for c in cases},
             "laws": list(laws), "rows": rows, "matching": matched, "tuned": tuned,
+            "force_limit": limit, "tuned_limited": limited,
             "budget": budget if tune else None, "adaptation": study,
             "wall_s": time.perf_counter() - t0}
     (out / "compare.json").write_text(json.dumps(data, indent=2) + "\n")
@@ -156,14 +161,32 @@ def _matching(cases, laws, duration_s: float, log) -> dict:
     return out
 
 
+def _tune_limited(laws, out: Path, duration_s: float, tune: bool, budget: tuple, log):
+    """Every law tuned again with its command saturated at Remark 3's peak force at the printed
+    gains on pendulum-paper (the same budget): ``(limit, {law: search})``."""
+    if not tune:
+        return None, {}
+    tune_duration_s, train, held_out, maxiter, rounds, population = budget
+    limit = matching.measure(CASES["pendulum-paper"], "remark3", (), duration_s)["max_abs_u"]
+    limited = {}
+    for law in laws:
+        spec = tuning.tune_spec(law, out / "tuning-limited", tune_duration_s, train, held_out,
+                                u_limit=limit)
+        limited[law] = tuning.search_law(law, spec, maxiter, rounds, population)
+        log(f"tuned {law} at {limit:.4g}: on bound {limited[law]['on_bound']}")
+    return limit, limited
+
+
 def _settings(case: Case, law: str, matched: dict, tuned: dict) -> list[tuple[str, tuple]]:
     ex = matching.example_of(case)
     sets = [("equal K", matching.equal_k_overrides(law, case))]
     for setting in ("equal peak force", "equal bandwidth"):
         m = matched[ex]["laws"].get(law)
         sets.append((setting, () if m is None else tuple(m[setting]["overrides"])))
-    if tuned and ex == "pendulum":
-        sets.append(("tuned", tuning.tuned_overrides(law, tuned[law]["values"])))
+    if tuned["tuned"] and ex == "pendulum":
+        sets.append(("tuned", tuning.tuned_overrides(law, tuned["tuned"][law]["values"])))
+        sets.append((LIMITED, (*tuning.tuned_overrides(law, tuned["limited"][law]["values"]),
+                               f"controller.u_limit={tuned['limit']!r}")))
     return sets
 
 

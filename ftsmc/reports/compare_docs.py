@@ -14,6 +14,7 @@ from pathlib import Path
 from ftsmc.reports import compare_report as report
 from ftsmc.reports import doc_blocks
 from ftsmc.reports.checks_report import fmt
+from ftsmc.reports.compare import SETTINGS
 
 __all__ = ["DATA", "DOCUMENTS", "blocks", "held", "slim", "update"]
 
@@ -64,7 +65,8 @@ def _compare_block(data: dict) -> list[str]:
              *_pendulum_table(data), ""]
     lines += ["Tuned gains (a value on a bound of its last box is marked):", "",
               *report.tuning_table(data["tuned"]), "",
-              f"The tuned gains on the {budget['held_out_samples']} held-out draws:", "",
+              report.limited_sentence(data), "", *report.tuning_table(data["tuned_limited"]),
+              "", f"The tuned gains on the {budget['held_out_samples']} held-out draws:", "",
               *report.held_out_table(data["tuned"]), "", *report.matching_tables(data),
               *[f"- {c}" for c in report.claims(data)]]
     study = data.get("adaptation")
@@ -79,8 +81,7 @@ def blocks(data: dict) -> dict[str, str]:
     bound = next(c for c in claims if c.startswith("Tuned optima"))
     study = data.get("adaptation")
     adaptation = report.adaptation_claims(study) if study else []
-    settings = [c for c in claims if c.split(":")[0] in ("equal K", "equal peak force",
-                                                         "equal bandwidth", "tuned")]
+    settings = [c for c in claims if c.split(":")[0] in SETTINGS]
     return {
         "readme": "\n".join(f"- {c}" for c in [*settings, bound]),
         "compare": "\n".join(_compare_block(data)),

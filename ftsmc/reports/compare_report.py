@@ -11,7 +11,7 @@ from ftsmc.reports.checks_report import BAND_TEXT, fmt
 from ftsmc.reports.compare_tuning import FTSMC_LAWS
 
 __all__ = ["adaptation_claims", "adaptation_tables", "claims", "held_out_table",
-           "matching_tables", "render", "tuning_table"]
+           "limited_sentence", "matching_tables", "render", "tuning_table"]
 
 _COLUMNS = (("iae_e1", "IAE e1"), ("isv", "ISV"), ("tv_per_s", "TV of u [u/s]"),
             ("settling_time", "settling [s]"), ("ss_error", "ss error"),
@@ -35,6 +35,7 @@ def render(data: dict, figures: list[tuple[str, str]]) -> str:
              "then on; '-' = never. A diverged run is marked and scored up to its last finite "
              "sample.", ""]
     lines += _tuning_section(data)
+    lines += _limited_section(data)
     lines += _held_out_section(data)
     lines += _matching_section(data)
     for case, description in data["cases"].items():
@@ -76,6 +77,20 @@ def _tuning_section(data: dict) -> list[str]:
         f"{budget['rounds']} searches. {budget['tuning_wall_s']:.0f} s for all laws on this "
         "machine.", ""]
     return lines + tuning_table(tuned) + [""]
+
+
+def _limited_section(data: dict) -> list[str]:
+    if not data.get("tuned_limited"):
+        return []
+    return ["## Tuned at the force limit", "", limited_sentence(data), "",
+            *tuning_table(data["tuned_limited"]), ""]
+
+
+def limited_sentence(data: dict) -> str:
+    """What the force-limited tuning is."""
+    return (f"Every law tuned again, same cost, budget and boxes, with its command saturated at "
+            f"{fmt(data['force_limit'])} (`controller.u_limit`), Remark 3's peak at its printed "
+            "gains on pendulum-paper; its rows are the setting 'tuned at the force limit'.")
 
 
 def tuning_table(tuned: dict) -> list[str]:
@@ -197,6 +212,8 @@ def _tuned_claims(data: dict) -> list[str]:
     if not tuned:
         return []
     bound = {law: t["on_bound"] for law, t in tuned.items() if t["on_bound"]}
+    bound.update({f"{law} (at the force limit)": t["on_bound"]
+                  for law, t in (data.get("tuned_limited") or {}).items() if t["on_bound"]})
     out = ["Tuned optima on a bound after widening: " + ("; ".join(
         f"{law} " + ", ".join(f"{g} ({s})" for g, s in b.items()) for law, b in bound.items())
         if bound else "none") + "."]

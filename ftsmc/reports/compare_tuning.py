@@ -73,16 +73,18 @@ def gains_of(law: str) -> tuple[str, ...]:
     return tuple(g for names in KINDS[law].values() for g in names)
 
 
-def tune_spec(law: str, out: Path, duration_s: float, train: int, held_out: int
-              ) -> tuning.TuneSpec:
-    """The shared tuning problem for ``law`` (a scenario file per law under ``out``)."""
+def tune_spec(law: str, out: Path, duration_s: float, train: int, held_out: int,
+              u_limit: float | None = None) -> tuning.TuneSpec:
+    """The shared tuning problem for ``law`` (a scenario file per law under ``out``); with
+    ``u_limit`` [unit of u] every run's command is saturated there (``controller.u_limit``)."""
     out.mkdir(parents=True, exist_ok=True)
     scenario = out / f"pendulum-{law}.toml"
     scenario.write_text(f'base = "pendulum"\n\n[controller]\nlaw = "{law}"\n')
     return tuning.load_tune_spec({
         "scenario": str(scenario), "name": f"compare-{law}", "seed": TRAIN_SEED,
         "held_out_seed": HELD_OUT_SEED, "duration_s": duration_s, "train_samples": train,
-        "held_out_samples": held_out, "parameters": dict(ROBUSTNESS),
+        "held_out_samples": held_out, "parameters": {
+            **ROBUSTNESS, **({} if u_limit is None else {"controller.u_limit": u_limit})},
         "success": {"all": ["stop_reason == 'duration reached'", "iae_e1 < 2.0"]},
         "objective": dict(OBJECTIVE), "search": {"kappa": [1.0, 40.0]},
     })

@@ -65,8 +65,9 @@ def _compare_block(data: dict) -> list[str]:
              *_pendulum_table(data), ""]
     lines += ["Tuned gains (a value on a bound of its last box is marked):", "",
               *report.tuning_table(data["tuned"]), "",
-              report.limited_sentence(data), "", *report.tuning_table(data["tuned_limited"]),
-              "", f"The tuned gains on the {budget['held_out_samples']} held-out draws:", "",
+              *([report.limited_sentence(data), "", *report.tuning_table(
+                  data["tuned_limited"]), ""] if data.get("tuned_limited") else []),
+              f"The tuned gains on the {budget['held_out_samples']} held-out draws:", "",
               *report.held_out_table(data["tuned"]), "", *report.matching_tables(data),
               *[f"- {c}" for c in report.claims(data)]]
     study = data.get("adaptation")

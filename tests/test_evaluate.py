@@ -70,7 +70,24 @@ def check_curves_thresholds_and_the_box_are_recounted_from_the_logs(card):
                 assert point["success_rate"] == sum(evaluate_success(spec, r) for r in mine)
             below = [p["level"] for p in curve if p["success_rate"] < 0.9]
             assert block["first_level_below_90"][factor.name] == (below[0] if below else None)
+        if factor.key == "plant_options.force_limit_n":
+            check_the_force_limit_reaches_the_plant(factor, rows)
     box_rows = read_log(out / "runs" / "box" / "results.jsonl")
+    check_the_box_is_recounted(data, spec, box_rows)
+
+
+def check_the_force_limit_reaches_the_plant(factor, rows):
+    """Every run's largest applied command is at most its level, and every level below the
+    nominal peak binds: the run's max |u| is the level itself."""
+    nominal_peak = max(r["max_abs_u"] for r in rows if r[factor.key] == factor.quick_levels[0])
+    for r in rows:
+        level = r[factor.key]
+        assert r["max_abs_u"] <= level * (1 + 1e-12)
+        if level < nominal_peak:
+            assert r["max_abs_u"] == pytest.approx(level, rel=1e-9)
+
+
+def check_the_box_is_recounted(data, spec, box_rows):
     for label, block in data["controllers"].items():
         mine = [r for r in box_rows if r["controller"] == label]
         ok = sum(evaluate_success(spec, r) for r in mine)
@@ -89,3 +106,18 @@ def test_a_bad_controller_is_refused_with_exit_2_before_any_run(tmp_path, capsys
     assert code == cli.EXIT_USAGE
     assert message in capsys.readouterr().err
     assert not (tmp_path / "card" / "runs").exists()
+
+
+def test_the_full_card_in_the_docs_is_the_markdown_of_its_json():
+    """docs/evaluate.md's card is generated: the block is the card's own Markdown (headings two
+    levels down) of the committed JSON, a full card of the user example and every built-in."""
+    from ftsmc.experiment.evaluate import BUILTINS
+    from ftsmc.reports import doc_blocks
+
+    card = json.loads((ROOT / "docs" / "evaluate" / "scorecard.json").read_text())
+    held = doc_blocks.held((ROOT / "docs" / "evaluate.md").read_text(), "evaluate:card")
+    assert held == doc_blocks.demoted(markdown(card), 2).rstrip("\n")
+    assert not card["settings"]["quick"]
+    assert set(card["controllers"]) == {"EnergyLQR", *BUILTINS}
+    assert all(len(b["curves"][f.name]) == len(f.levels)
+               for b in card["controllers"].values() for f in FACTORS)

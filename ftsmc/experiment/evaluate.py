@@ -16,7 +16,6 @@ The card (:mod:`ftsmc.reports.scorecard`) is ``scorecard.json``, ``scorecard.md`
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,24 +25,26 @@ import numpy as np
 
 from ftsmc.experiment import scenarios
 from ftsmc.experiment.runner import run_closed_loop
-from ftsmc.experiment.sweep import load_spec, run_sweep
+from ftsmc.experiment.sweep import load_spec, run_sweep, toml_value
 from ftsmc.experiment.user_law import load_controller_class
 from ftsmc.user_controller import is_user_law
 from ftsmc.validation import choice
 
-__all__ = ["BUILTINS", "FACTORS", "MC_BOX", "SUCCESS", "Factor", "evaluate_controllers",
-           "controller_overrides"]
+__all__ = ["BUILTINS", "FACTORS", "MC_BOX", "QUICK_BUILTINS", "SUCCESS", "Factor",
+           "controller_overrides", "evaluate_controllers", "labelled_controllers"]
 
 #: The built-ins a card ranks against: label -> scenario overrides. The FTSMC laws and the
 #: LQR run inside the swing-up supervisor; SMC, NTSM and PD have no supervisor form, so they
 #: run as they are (a law that cannot swing up scores what it scores).
-BUILTINS: dict[str, dict[str, str]] = {
+BUILTINS: dict[str, dict[str, Any]] = {
     "remark3": {"controller.law": "supervisor", "controller.inner": "remark3"},
     "thm4": {"controller.law": "supervisor", "controller.inner": "thm4"},
     "lqr": {"controller.law": "supervisor", "controller.inner": "lqr"},
     "smc": {"controller.law": "smc"},
     "ntsm": {"controller.law": "ntsm"},
-    "pd": {"controller.law": "pd"},
+    # PD has no default gains: the LQR's at its default weights (q = (100, 1), r = 0.01) on
+    # the rig's nominal model, rounded (k1 = 111.36 N/rad, k2 = 13.27 N s/rad).
+    "pd": {"controller.law": "pd", "controller.kp": 111.4, "controller.kd": 13.3},
 }
 QUICK_BUILTINS = ("remark3", "lqr")
 
@@ -72,8 +73,11 @@ FACTORS: tuple[Factor, ...] = (
            (0, 5, 10, 20, 40, 80), (0, 20, 80)),
     Factor("Coulomb friction (cart)", "plant_options.cart_friction_n", "N",
            (0.0, 1.0, 2.0, 4.0, 8.0), (0.0, 2.0, 8.0)),
+    # The swing-up pumps its energy over more swings under a lower limit: at 4 N every
+    # controller still swings up (the guard and u_limit both clamp at the level, max |u| is
+    # the level), so the levels go on down to 1 N, where none does.
     Factor("force limit", "plant_options.force_limit_n", "N",
-           (20.0, 16.0, 12.0, 9.0, 6.0, 4.0), (20.0, 9.0, 4.0)),
+           (20.0, 12.0, 8.0, 4.0, 2.0, 1.0), (20.0, 4.0, 2.0)),
     Factor("actuator lag (time constant)", "plant_options.actuator_time_constant_s", "s",
            (0.0, 0.005, 0.01, 0.02, 0.05, 0.1), (0.0, 0.02, 0.1)),
     Factor("encoder resolution (pole)", "plant_options.pole_counts_per_rev", "counts/rev",
@@ -107,6 +111,31 @@ def controller_overrides(name: str) -> tuple[str, dict[str, str]]:
     return name, dict(BUILTINS[name])
 
 
+def labelled_controllers(names: list[str], baselines: tuple[str, ...]
+                         ) -> dict[str, dict[str, str]]:
+    """``label -> scenario overrides`` of ``names`` then ``baselines`` (each controller once;
+    a second class of the same name gets its place as a suffix)."""
+    controllers: dict[str, dict[str, str]] = {}
+    for name in [*names, *baselines]:
+        label, overrides = controller_overrides(name)
+        if overrides not in controllers.values():
+            controllers[label if label not in controllers else f"{label}-{len(controllers)}"] = \
+                overrides
+    return controllers
+
+
+def card_scenario(scenario: str, out: Path) -> str:
+    """``out/scenario.toml``: ``scenario`` with its controller table cut to its law. Every
+    controller of the card names its own law (and the supervisor's ``inner``); a scenario's
+    supervisor options would otherwise reach SMC, NTSM and PD, which take none of them."""
+    config = scenarios.load_scenario(scenario)
+    config["controller"] = {"law": config.get("controller", {}).get("law", "remark3")}
+    path = out / "scenario.toml"
+    path.write_text("".join(f"{k} = {toml_value(v)}\n" for k, v in config.items()
+                            if v is not None))
+    return str(path)
+
+
 def evaluate_controllers(names: list[str], out: str | Path, *, quick: bool = False,
                          scenario: str = "swingup", executor: str = "process",
                          workers: int | None = None, seed: int = 0,
@@ -117,22 +146,19 @@ def evaluate_controllers(names: list[str], out: str | Path, *, quick: bool = Fal
     ``quick``)."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    controllers: dict[str, dict[str, str]] = {}
     if baselines is None:
         baselines = QUICK_BUILTINS if quick else tuple(BUILTINS)
-    for name in [*names, *baselines]:
-        label, overrides = controller_overrides(name)
-        if overrides not in controllers.values():
-            controllers[label if label not in controllers else f"{label}-{len(controllers)}"] = \
-                overrides
-    settings = {"scenario": scenario, "seed": seed, "duration_s": DURATION_S,
+    controllers = labelled_controllers(names, baselines)
+    scenario_file = card_scenario(scenario, out)
+    settings = {"scenario": scenario, "scenario_file": scenario_file, "seed": seed,
+                "duration_s": DURATION_S,
                 "repeats": 1 if quick else 4, "mc_samples": 8 if quick else 100,
                 "success": list(SUCCESS), "quick": quick}
     sweep = {"executor": executor, "workers": workers}
     card = {"settings": settings, "controllers": {label: {"overrides": o, "user": any(
         is_user_law(v) for v in o.values())} for label, o in controllers.items()}}
     for label, overrides in controllers.items():
-        card["controllers"][label]["nominal"] = _nominal(scenario, overrides, settings)
+        card["controllers"][label]["nominal"] = _nominal(scenario_file, overrides, settings)
     curves = {}
     for i, factor in enumerate(FACTORS):
         curves[factor.name] = _factor_curve(factor, controllers, settings, sweep,
@@ -177,8 +203,8 @@ def _nominal(scenario: str, overrides: dict[str, str], settings: dict) -> dict[s
             "work_j": float(np.sum(np.abs(u * x_dot)) * dt), "stop_reason": s.get("stop_reason")}
 
 
-def _toml(value: str) -> str:
-    return json.dumps(value)
+def _toml(value: Any) -> str:
+    return toml_value(value)
 
 
 def _sweep_rows(spec_data: dict, sweep: dict, folder: Path):
@@ -198,7 +224,7 @@ def _factor_curve(factor: Factor, controllers: dict, settings: dict, sweep: dict
     """Per controller: ``[{level, success_rate, runs}]`` over the factor's levels."""
     levels = list(factor.quick_levels if settings["quick"] else factor.levels)
     _, rows = _sweep_rows({
-        "scenario": settings["scenario"], "name": "factor", "seed": settings["seed"],
+        "scenario": settings["scenario_file"], "name": "factor", "seed": settings["seed"],
         "mode": "grid", "repeats": settings["repeats"], "duration_s": settings["duration_s"],
         "controllers": controllers, "parameters": {factor.key: {"values": levels}},
         "success": {"all": list(SUCCESS)}, "engine": "auto"}, sweep, folder)
@@ -220,7 +246,7 @@ def _first_below(curve: list[dict[str, float]], rate: float = 0.9) -> float | No
 
 def _monte_carlo(controllers: dict, settings: dict, sweep: dict, folder: Path) -> dict:
     result, _ = _sweep_rows({
-        "scenario": settings["scenario"], "name": "box", "seed": settings["seed"] + 12,
+        "scenario": settings["scenario_file"], "name": "box", "seed": settings["seed"] + 12,
         "mode": "monte-carlo", "samples": settings["mc_samples"],
         "duration_s": settings["duration_s"], "controllers": controllers,
         "parameters": MC_BOX, "success": {"all": list(SUCCESS)}}, sweep, folder)

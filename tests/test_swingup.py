@@ -423,8 +423,9 @@ def test_swingup_survives_the_corners_of_the_uncertainty_box(tmp_path):
 
 
 #: Of the wide box's 32 corners (examples/sweeps/robustness_wide_corners.toml): the measured
-#: count (docs/robustness.md) less a margin of two draws.
-WIDE_CORNER_SUCCESSES = 16
+#: count (docs/robustness.md: 23 of 32 with the wide box's supervisor gains) less a margin of
+#: two draws.
+WIDE_CORNER_SUCCESSES = 21
 
 
 @pytest.mark.slow

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 from pathlib import Path
 
@@ -86,6 +87,46 @@ def record(path: Path, plant: dict, seed: int) -> None:
                         run_info=RunInfo("excite", control_period_s=built.env.control_timestep()))
 
 
+#: The swing-up on each hidden rig, with the nominal and with the identified model: the wide
+#: box's supervisor gains (its spec's ``[controllers] wide``), these start angles [rad], the
+#: wide box's success (up before 10 s, held to 15 s, no safety stop, rail kept).
+TWIN_STARTS = (2.0, 3.1416, 4.3)
+TWIN_DEADLINE_S = 10.0
+WIDE_SPEC = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "robustness_wide.toml"
+
+
+def swingup_on_truth(plant: dict, values: dict | None, seed: int) -> list[dict]:
+    """The swing-up on the hidden rig ``plant`` from each of :data:`TWIN_STARTS`, with the
+    nominal model (``values`` None) or with the identified masses, length and Coulomb friction
+    (what ``nominal.toml`` of ``ftsmc identify`` sets)."""
+    from ftsmc.experiment.sweep import load_spec
+
+    (_label, gains), = load_spec(WIDE_SPEC).controllers
+    out = []
+    for theta0 in TWIN_STARTS:
+        config = apply_overrides(load_scenario("swingup"), list(gains) + [
+            _override(k, v) for k, v in {**plant, "theta0": theta0}.items()])
+        if values is not None:
+            config["nominal"] = {k: values[k] for k in ("cart_mass_kg", "pole_mass_kg",
+                                                         "pole_length_m")} | {"gravity_m_s2": 9.8}
+            config["controller"]["supervisor"]["cart_friction_n"] = values["cart_friction_n"]
+        built = build(config, duration_s=15.0, seed=seed)
+        s = run_closed_loop(built.env, built.controller, built.reference,
+                            state_keys=built.state_keys, duration_s=15.0,
+                            nominal_model=built.nominal_model, progress=False).summary
+        up = (s.get("swingup_time_s", math.inf) < TWIN_DEADLINE_S
+              and s.get("stop_reason") == "duration reached" and s.get("rail_margin_m", 0) > 0)
+        out.append({"theta0": theta0, "success": bool(up),
+                    "swingup_time_s": s.get("swingup_time_s")})
+    return out
+
+
+def twin_score(runs: list[dict]) -> tuple[int, float]:
+    """(successes, median swing-up time of the successes [s]) of :func:`swingup_on_truth`."""
+    times = [r["swingup_time_s"] for r in runs if r["success"]]
+    return len(times), (statistics.median(times) if times else math.inf)
+
+
 def one_truth(out: Path, index: int, plant: dict, truth: dict) -> dict:
     log = out / f"excite_{index:02d}.mcap"
     record(log, plant, seed=index)
@@ -101,7 +142,11 @@ def one_truth(out: Path, index: int, plant: dict, truth: dict) -> dict:
     print(f"truth {index}: " + ", ".join(
         f"{k} {r['error']:+.3g}{'' if r['covered'] else ' (outside)'}" for k, r in rows.items())
         + f"; dead band {result.deadband_test}", flush=True)
-    return {"index": index, "plant_options": plant, "parameters": rows,
+    twin = {"nominal": swingup_on_truth(plant, None, index),
+            "identified": swingup_on_truth(plant, result.values, index)}
+    print(f"truth {index}: swing-up successes / median time, nominal {twin_score(twin['nominal'])}"
+          f", identified {twin_score(twin['identified'])}", flush=True)
+    return {"index": index, "plant_options": plant, "parameters": rows, "twin": twin,
             "deadband_test": result.deadband_test, "iterations": result.iterations,
             "stopped": result.stopped, "fit_s": result.elapsed_s}
 
@@ -120,9 +165,50 @@ def markdown(report: dict) -> str:
         rel = f"{100 * statistics.median(relative):.1f} %" if relative else "-"
         lines.append(f"| `{name}` | {covered} / {len(fitted)} | {statistics.median(errors):.3g} "
                      f"| {max(errors):.3g} | {rel} |")
+    lines += ["", target_lines(rows), twin_lines(rows)]
     dropped = sum(r["deadband_test"].startswith("dropped") for r in rows)
     lines += ["", f"Dead band (true value 0): dropped by the Wald test on {dropped} of "
               f"{len(rows)} truths, kept on {len(rows) - dropped}."]
+    return "\n".join(lines) + "\n"
+
+
+#: The issue's targets: damping within this relative error, the delay within this [s].
+DAMPING_TOLERANCE, DELAY_TOLERANCE_S = 0.25, 0.0005
+
+
+def target_lines(rows: list[dict]) -> str:
+    """How many truths meet the damping and delay targets, and the worst errors."""
+    out = []
+    for name in ("cart_damping_ns_m", "pivot_damping_nms_rad"):
+        rel = [abs(r["parameters"][name]["error"]) / r["parameters"][name]["truth"]
+               for r in rows]
+        out.append(f"`{name}` within {100 * DAMPING_TOLERANCE:.0f} % on "
+                   f"{sum(e <= DAMPING_TOLERANCE for e in rel)} of {len(rows)} (worst "
+                   f"{100 * max(rel):.0f} %)")
+    delay = [abs(r["parameters"]["delay_s"]["error"]) for r in rows]
+    out.append(f"`delay_s` within {1000 * DELAY_TOLERANCE_S:g} ms on "
+               f"{sum(e <= DELAY_TOLERANCE_S for e in delay)} of {len(rows)} (worst "
+               f"{1000 * max(delay):.2f} ms)")
+    return "Targets: " + "; ".join(out) + ".\n"
+
+
+def twin_lines(rows: list[dict]) -> str:
+    """The swing-up with the nominal against the identified model on each truth."""
+    lines = [f"The swing-up on each hidden rig from {len(TWIN_STARTS)} starts ("
+             + ", ".join(f"{t:g}" for t in TWIN_STARTS) + " rad; the wide box's supervisor "
+             "gains and success), with the nominal model and with the identified one:", "",
+             "| truth | nominal: successes, median swing-up time | identified: successes, median "
+             "swing-up time | identified at least as good |", "|---|---|---|---|"]
+    good = 0
+    for r in rows:
+        (n_ok, n_t), (i_ok, i_t) = twin_score(r["twin"]["nominal"]), twin_score(
+            r["twin"]["identified"])
+        better = i_ok > n_ok or (i_ok == n_ok and i_t <= n_t)
+        good += better
+        lines.append(f"| {r['index']} | {n_ok}/{len(TWIN_STARTS)}, {n_t:.2f} s | "
+                     f"{i_ok}/{len(TWIN_STARTS)}, {i_t:.2f} s | {'yes' if better else 'no'} |")
+    lines += ["", f"The identified model is at least as good (more successes, or as many and a "
+              f"median swing-up no later) on {good} of {len(rows)} truths."]
     return "\n".join(lines) + "\n"
 
 
@@ -131,8 +217,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="runs/identification_coverage", help="output folder")
     parser.add_argument("--truths", type=int, default=20, help="hidden truths drawn")
     parser.add_argument("--seed", type=int, default=2727, help="seed of the draws")
+    parser.add_argument("--render", action="store_true",
+                        help="only rewrite OUT/coverage.md from OUT/coverage.json")
     args = parser.parse_args(argv)
     out = Path(args.out)
+    if args.render:
+        text = markdown(json.loads((out / "coverage.json").read_text()))
+        (out / "coverage.md").write_text(text)
+        print(text)
+        return 0
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(args.seed)
     truths = [draw(rng) for _ in range(args.truths)]

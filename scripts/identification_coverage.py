@@ -207,8 +207,15 @@ def twin_lines(rows: list[dict]) -> str:
         good += better
         lines.append(f"| {r['index']} | {n_ok}/{len(TWIN_STARTS)}, {n_t:.2f} s | "
                      f"{i_ok}/{len(TWIN_STARTS)}, {i_t:.2f} s | {'yes' if better else 'no'} |")
+    totals = [sum(twin_score(r["twin"][k])[0] for r in rows) for k in ("nominal", "identified")]
+    fewer = sum(twin_score(r["twin"]["identified"])[0] < twin_score(r["twin"]["nominal"])[0]
+                for r in rows)
+    runs = len(rows) * len(TWIN_STARTS)
     lines += ["", f"The identified model is at least as good (more successes, or as many and a "
-              f"median swing-up no later) on {good} of {len(rows)} truths."]
+              f"median swing-up no later) on {good} of {len(rows)} truths; it succeeds in "
+              f"{totals[1]} of {runs} swing-ups against {totals[0]} of {runs} with the nominal "
+              f"model, with fewer successes than the nominal one on {fewer} truth"
+              + ("" if fewer == 1 else "s") + "."]
     return "\n".join(lines) + "\n"
 
 

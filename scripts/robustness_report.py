@@ -45,7 +45,11 @@ STRESS = (
 def run_study(spec_path: Path, out: Path, workers: int, max_runs: int | None = None):
     """Run (or resume) one study into ``out/<spec name>``; ``max_runs = 0`` only reads what is
     there (the page then says how many of the planned runs it shows)."""
-    spec = load_spec(spec_path)
+    return run_spec(load_spec(spec_path), out, workers, max_runs)
+
+
+def run_spec(spec, out: Path, workers: int, max_runs: int | None = None):
+    """:func:`run_study` of a loaded spec."""
     result = run_sweep(spec, out / spec.name, workers=workers, progress=False,
                        max_runs=max_runs)
     if not result.summary["complete"]:
@@ -239,10 +243,12 @@ def wide_part(opts) -> tuple[str, dict]:
     """The estimator study, the wide box, its corners and its stress tests: the page's text
     and the numbers."""
     estimator = wide.estimator_runs()
-    _, box = run_study(SPECS / "robustness_wide.toml", *opts)
+    box_spec, box = run_study(SPECS / "robustness_wide.toml", *opts)
     _, corners = run_study(SPECS / "robustness_wide_corners.toml", *opts)
     studies = {name: run_study(SPECS / "stress_wide" / f"{name}.toml", *opts)[1].rows
                for name, *_ in wide.STRESS_WIDE}
+    tuning = [(spec.seed, run_spec(spec, *opts)[1].rows)
+              for spec in wide.tuning_specs(SPECS / "robustness_wide.toml")]
     FIGURES.mkdir(parents=True, exist_ok=True)
     for png in ("success_map.png", "success.png"):
         if (box.out / png).exists():
@@ -255,7 +261,9 @@ def wide_part(opts) -> tuple[str, dict]:
     text = wide.estimator_section(estimator) + wide.wide_section(
         box_text, box_numbers, wide.failure_counts(box.rows, failure_mode), corner_ok,
         len(corners.rows), stress_text, wide.wide_limit_lines(limits),
-        wide.corner_table(corners.rows), wide.static_lean_lines(box.rows))
+        wide.corner_table(corners.rows), wide.static_lean_lines(box.rows),
+        wide.gains_table(box_spec.controllers),
+        wide.tuning_line(tuning))
     return text, {"box": box_numbers, "corners": [corner_ok, len(corners.rows)],
                   "stress_limits_90": limits, "estimator": estimator}
 

@@ -14,6 +14,7 @@ Three measurements, each generated from runs:
 from __future__ import annotations
 
 import math
+import textwrap
 
 import numpy as np
 
@@ -161,9 +162,101 @@ def corner_table(rows: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+#: Why each supervisor gain of the wide box (``[controllers] wide`` of its spec) differs from
+#: the default; the table of values is generated from the spec and from ``SupervisorGains``.
+GAIN_REASONS = {
+    "cart_friction_n": "the middle of the box's 0-2 N of Coulomb friction",
+    "max_swing_accel_m_s2": "a cart 0.6 x nominal gets 1.67 x the acceleration the nominal model "
+                            "plans; at 6 m/s^2 a light cart under a long pole met the rail brake "
+                            "every swing",
+    "swing_center_kx": "a pole 1.15 x as long swings slower, and the stiffer centring spring "
+                       "cancelled the pump near the rail: the pole swung to horizontal and no "
+                       "further, swing after swing",
+    "energy_margin_step": "a long, heavy pole needs more energy than the nominal one",
+    "lean_lag_s": "a light cart with a long pole leans later than the nominal model says",
+    "reference_filter_rad_s": "a square disturbance flips the lean every second; through the "
+                              "slower filter the flip overshot the 0.05 rad band of success",
+    "center_kx_rad_m": "softer centring: against a square disturbance the cart moves a few cm "
+                       "instead of the pole leaning through twice its static lean",
+    "center_kv_rad_s_m": "with the softer centring, keeps the outer loop (x'' = -g lean) at a "
+                         "damping ratio g kv / (2 sqrt(g kx)) of 0.99 (1.01 with the defaults)",
+}
+
+
+def gains_table(controllers: tuple) -> str:
+    """The wide box's supervisor gains against the defaults, from the spec's ``[controllers]``
+    (``((label, ("controller.supervisor.name=value", ...)), ...)``)."""
+    import dataclasses
+
+    from ftsmc.swingup import SupervisorGains
+
+    fields = {f.name: f for f in dataclasses.fields(SupervisorGains)}
+    lines = ["| supervisor gain | default | wide box | why |", "|---|---|---|---|"]
+    for _label, overrides in controllers:
+        for item in overrides:
+            key, value = item.split("=", 1)
+            name = key.removeprefix("controller.supervisor.")
+            meta = fields[name].metadata["param"]
+            unit = f" {meta.unit}" if meta.unit else ""
+            lines.append(f"| `{name}` | {fields[name].default:g}{unit} | {float(value):g}{unit} "
+                         f"| {GAIN_REASONS.get(name, '-')} |")
+    return "\n".join(lines) + "\n"
+
+
+#: Seeds of the two other sets of draws of the wide box its supervisor gains were chosen on
+#: (the spec's own seed took no part in choosing them).
+TUNING_SEEDS = (101, 2741)
+
+
+def tuning_specs(spec_path) -> list:
+    """The wide box's spec on each of :data:`TUNING_SEEDS` (same draws count and gains)."""
+    import tomllib
+
+    from ftsmc.experiment.sweep import load_spec
+
+    with open(spec_path, "rb") as f:
+        data = tomllib.load(f)
+    return [load_spec({**data, "seed": seed, "name": f"robustness_wide_seed{seed}"})
+            for seed in TUNING_SEEDS]
+
+
+def tuning_line(tuning: list[tuple[int, list[dict]]]) -> str:
+    """One sentence: success on each tuning seed's draws."""
+    cells = [f"seed {seed}: {sum(r['success'] for r in rows)}/{len(rows)}"
+             for seed, rows in tuning]
+    return ("They were chosen on two other sets of draws of the same box, where they succeed on "
+            + " and ".join(cells) + "; the spec's own seed, below, took no part in choosing "
+            "them.")
+
+
+def corner_budget() -> str:
+    """Force and travel budget of the wide box's hardest corners (nominal rig: cart 1 kg, pole
+    0.1 kg and 0.5 m, models/cart_pendulum.xml), the reason no corner is excluded."""
+    cart, pole, half, g = 1.6, 0.1 * 1.8, 0.25 * 1.15, 9.81
+    accel = 12.0 / (cart + pole)  # the weakest motor on the heaviest cart and pole [m/s^2]
+    energy = 2.0 * pole * g * half  # hanging to upright [J]
+    d, period = 1.0, 2.0  # the square disturbance at the box's full amplitude [rad/s^2], [s]
+    # Holds theta = 0 against it: theta'' = 3/(4L) (g theta + x'') + d = 0 at theta = 0.
+    cart_accel = 4.0 * half / 3.0 * d
+    travel = cart_accel * period ** 2 / 32.0  # amplitude of the cart's motion doing so [m]
+    lean = 4.0 * half * d / (3.0 * g)
+    return textwrap.fill(
+        f"No corner is excluded: none is physically out of reach. The weakest motor on the "
+        f"heaviest cart and pole (12 N on {cart:g} + {pole:g} kg) accelerates the cart by "
+        f"{accel:.1f} m/s^2, more than the pump's bound; the swing from hanging to upright of "
+        f"the heaviest, longest pole needs {energy:.2f} J. Against the full-amplitude square "
+        f"disturbance ({d:g} rad/s^2, {period:g} s period) of the longest pole, holding it "
+        f"upright takes a cart acceleration of +-{cart_accel:.2f} m/s^2 and +-"
+        f"{1000 * travel:.0f} mm of travel, while leaning against it at rest takes "
+        f"{lean:.3f} rad each way, so that a square wave swings the pole through "
+        f"{2 * lean:.3f} rad, more than the 0.05 rad band: a corner that fails there is "
+        f"the balance's centring, not physics.", width=96,
+        break_on_hyphens=False) + "\n"
+
+
 def wide_section(box_text: str, numbers: dict, modes: dict[str, int], corner_ok: int,
                  corner_n: int, stress_text: str, limit_lines: str, corners: str,
-                 leans: str) -> str:
+                 leans: str, gains: str, tuning: str) -> str:
     b = numbers
     lo, hi = b["ci95"]
     mode_lines = "\n".join(f"- {n} x {mode}" for mode, n in sorted(modes.items(),
@@ -177,13 +270,12 @@ whose rating the controller knows (`controller.u_limit` = the plant's `force_lim
 encoders of 1024-4096 counts per revolution and cart encoders of 16000-65000 counts per metre
 (1024-4096 counts per revolution on a 1 cm pulley) with velocities from the counts through the
 observer, the box's sensor noise and disturbances, a start anywhere below horizontal (theta0
-uniform in pi/2 .. 3 pi/2) and up to 0.1 m off centre. Its supervisor gains (`[controllers]
-wide` of the spec) pump with a 6 m/s^2 acceleration bound instead of 8 (a cart 0.6 x nominal
-gets 1.6 x the acceleration the nominal model plans), compensate 1 N of cart friction (the
-middle of the box), adapt the energy target by 0.15 m g L per swing instead of 0.08 (a long,
-heavy pole needs more than the nominal one) and catch only where the cart can stop with a
-`lean_lag_s` of 0.35 s instead of 0.25 s (a light cart with a long pole leans later than the
-nominal model says). The success criterion is the box's.
+uniform in pi/2 .. 3 pi/2) and up to 0.1 m off centre. The success criterion is the box's. The
+supervisor's gains for it (`[controllers] wide` of the spec; the law and every other gain as
+in the box):
+
+{gains}
+{tuning}
 
 {box_text}
 Success rate {100 * b["success"] / b["runs"]:.1f} % with the 95 % Wilson interval
@@ -203,6 +295,7 @@ count in `WIDE_CORNER_SUCCESSES` there (the measured count less a margin of two 
 Successes at each extreme of each factor:
 
 {corners}
+{corner_budget()}
 ### One-factor stress limits, wide box settings
 
 `examples/sweeps/stress_wide/*.toml`: one factor on a grid, everything else nominal with the

@@ -356,7 +356,8 @@ def test_start_velocity_drift_is_projected_out_of_the_cart_error():
 @pytest.mark.slow
 def test_coverage_script_runs_two_drawn_truths_with_honest_intervals(tmp_path):
     """scripts/identification_coverage.py on 2 truths of its 20-truth draw: every fitted value
-    within 4 of its stated half-widths (loose: 2 truths x 8 parameters), the dead band dropped."""
+    within 4 of its stated half-widths (loose: 2 truths x 8 parameters), the dead band dropped,
+    and the swing-up with the identified model succeeding at least as often as with the nominal."""
     import importlib.util
 
     path = Path(__file__).resolve().parents[1] / "scripts" / "identification_coverage.py"
@@ -370,3 +371,8 @@ def test_coverage_script_runs_two_drawn_truths_with_honest_intervals(tmp_path):
         for name, cell in row["parameters"].items():
             assert abs(cell["error"]) <= 4 * cell["interval_95"], (index, name, cell)
         assert row["deadband_test"].startswith("dropped"), row["deadband_test"]
+        # The twin closes the loop on both: the identified model swings up at least as often
+        # as the nominal one (docs/identification.md 4b: 3/3 and 3/3 on these two truths).
+        nominal, identified = (coverage.twin_score(row["twin"][k])[0]
+                               for k in ("nominal", "identified"))
+        assert identified >= nominal, row["twin"]

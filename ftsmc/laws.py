@@ -57,6 +57,7 @@ from __future__ import annotations
 import math
 
 from . import ftsmc_step as _written_once
+from . import ftsmc_step_floats
 from .controller import Controller
 from .errors import ConfigError
 from .ftsmc_step import LawConstants, LawState
@@ -64,7 +65,6 @@ from .gains import FTSMCGains
 from .law_ops import SCALAR
 from .models import NominalModel
 from .params import Param
-from .scalar_form import specialise_for_floats
 from .surface import IntegralSlidingSurface
 
 __all__ = ["LAW_PARAMS", "LAWS", "FTSMCLaw", "Remark3", "Theorem2", "Theorem3", "Theorem4",
@@ -83,8 +83,9 @@ LAW_PARAMS = {
 }
 
 
-#: :func:`ftsmc.ftsmc_step.ftsmc_step` compiled for floats (:mod:`ftsmc.scalar_form`).
-_FLOAT_STEP = specialise_for_floats(_written_once, ("ftsmc_step",))["ftsmc_step"]
+#: :func:`ftsmc.ftsmc_step.ftsmc_step` compiled for floats (:mod:`ftsmc.scalar_form`), written into
+#: ``ftsmc/ftsmc_step_floats.py`` by ``scripts/write_float_steps.py``.
+_FLOAT_STEP = ftsmc_step_floats.ftsmc_step
 
 #: The gains :func:`ftsmc.ftsmc_step.ftsmc_step` reads under their own names.
 _GAIN_CONSTANTS = ("k_s", "kappa", "eta", "tanh_steepness", "chi", "psi", "alpha", "beta",

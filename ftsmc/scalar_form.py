@@ -146,14 +146,45 @@ class _Inline(ast.NodeTransformer):
         return node
 
 
+def _float_tree(module: ModuleType) -> ast.Module:
+    """The module's source with the namespace calls inlined for floats."""
+    # (the file itself, not inspect.getsource: importing inspect costs 13 ms per process)
+    tree = ast.parse(Path(module.__file__).read_text(encoding="utf-8"))
+    tree = _Inline(_expression_functions(tree)).visit(tree)
+    return ast.fix_missing_locations(tree)
+
+
+def float_module_source(module: ModuleType) -> str:
+    """The source of a module holding the float copy of every function of ``module`` (what
+    :func:`specialise_for_floats` compiles), importing the other names they use from
+    ``module``: written once into a file by ``scripts/write_float_steps.py``, so that no process
+    pays the parse and compile (23 + 41 ms for the law and the supervisor, measured under
+    load); ``tests/test_law_once.py`` checks the file against this function."""
+    tree = _float_tree(module)
+    functions = [n for n in tree.body if isinstance(n, ast.FunctionDef)]
+    defined = {f.name for f in functions}
+    used = {n.id for f in functions for n in ast.walk(f)
+            if isinstance(n, ast.Name) and isinstance(n.ctx, ast.Load)}
+    imported = sorted(n for n in used - defined if n in vars(module) and n != "math")
+    name = module.__name__.rsplit(".", 1)[-1]
+    lines = [f'"""Generated from ``ftsmc/{name}.py`` by ``scripts/write_float_steps.py``: the',
+             "float copy of its functions, the namespace calls inlined (:mod:`ftsmc.scalar_form`). "
+             "Do not edit;",
+             'regenerate (tests/test_law_once.py checks it is current)."""',
+             "# ruff: noqa", "", "import math", ""]
+    if imported:
+        lines.append(f"from .{name} import {', '.join(imported)}")
+    lines.append("")
+    for f in functions:
+        lines += ["", ast.unparse(f), ""]
+    return "\n".join(lines).rstrip() + "\n"
+
+
 def specialise_for_floats(module: ModuleType, names: tuple[str, ...]) -> dict[str, object]:
     """The functions ``names`` of ``module``, compiled from its source with the namespace calls
     inlined for floats (module docstring); they still take ``xp`` (pass
     :data:`ftsmc.law_ops.SCALAR`), and call one another's float copies."""
-    # (the file itself, not inspect.getsource: importing inspect costs 13 ms per process)
-    tree = ast.parse(Path(module.__file__).read_text(encoding="utf-8"))
-    tree = _Inline(_expression_functions(tree)).visit(tree)
-    ast.fix_missing_locations(tree)
+    tree = _float_tree(module)
     namespace = dict(vars(module))
     namespace.update(math=math, __name__=f"{module.__name__}[floats]")
     exec(compile(tree, f"{module.__file__} [floats]", "exec"), namespace)  # noqa: S102

@@ -55,12 +55,12 @@ import math
 from dataclasses import dataclass
 
 from . import swingup_step as _written_once
+from . import swingup_step_floats
 from .controller import Controller
 from .errors import ConfigError
 from .law_ops import SCALAR
 from .models import CartPoleParameters
 from .params import Options, param
-from .scalar_form import specialise_for_floats
 from .swingup_step import BALANCE, SWING_UP
 
 __all__ = ["MODES", "SupervisorGains", "SwingUpSupervisor", "upright_linearisation",
@@ -68,8 +68,9 @@ __all__ = ["MODES", "SupervisorGains", "SwingUpSupervisor", "upright_linearisati
 
 #: Supervisor modes, as logged (``mode`` column).
 MODES = {SWING_UP: "swing-up", BALANCE: "balance"}
-#: :func:`ftsmc.swingup_step.supervisor_step` compiled for floats (:mod:`ftsmc.scalar_form`).
-_FLOAT_STEP = specialise_for_floats(_written_once, ("supervisor_step",))["supervisor_step"]
+#: :func:`ftsmc.swingup_step.supervisor_step` compiled for floats (:mod:`ftsmc.scalar_form`),
+#: written into ``ftsmc/swingup_step_floats.py`` by ``scripts/write_float_steps.py``.
+_FLOAT_STEP = swingup_step_floats.supervisor_step
 
 
 def wrap_angle(theta: float) -> float:

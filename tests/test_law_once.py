@@ -9,16 +9,18 @@ import numpy as np
 import pytest
 
 from ftsmc import ftsmc_step as written_once
+from ftsmc import ftsmc_step_floats, swingup_step
 from ftsmc.array_ops import ArrayOps
 from ftsmc.batch import BatchFTSMC
 from ftsmc.gains import paper_gains
 from ftsmc.law_ops import SCALAR
 from ftsmc.laws import LAWS
 from ftsmc.models import ReducedPendulumModel
-from ftsmc.scalar_form import specialise_for_floats
+from ftsmc.scalar_form import float_module_source, specialise_for_floats
 
 DT = 1e-3
-FLOAT_STEP = specialise_for_floats(written_once, ("ftsmc_step",))["ftsmc_step"]
+#: The float copy the laws run: the committed file, written by scripts/write_float_steps.py.
+FLOAT_STEP = ftsmc_step_floats.ftsmc_step
 
 
 def _law(name, sdot_source, u_limit, power_term=None):
@@ -140,3 +142,21 @@ def test_the_supervisor_s_float_copy_is_its_function_as_written_bit_for_bit():
             assert _same(fast.internals()[4:], law_internals)
         modes.add(state[0])
     assert modes == {0, 1} and fast.switches == state[1] >= 1
+
+
+@pytest.mark.parametrize("module", [written_once, swingup_step], ids=lambda m: m.__name__)
+def test_the_committed_float_copies_are_the_sources_compiled_now(module):
+    """No process parses and compiles the float copies (64 ms a process, measured under load):
+    they are files, written from the steps' sources, and never stale."""
+    path = module.__file__.replace(".py", "_floats.py")
+    with open(path, encoding="utf-8") as f:
+        committed = f.read()
+    assert committed == float_module_source(module), (
+        f"{path} is stale: run python scripts/write_float_steps.py")
+    # The file's functions are the ones the import-time compilation gives, on the same inputs.
+    name = "ftsmc_step" if module is written_once else "supervisor_step"
+    compiled = specialise_for_floats(module, (name,))[name]
+    generated = getattr(ftsmc_step_floats if module is written_once else
+                        __import__("ftsmc.swingup_step_floats", fromlist=["x"]), name)
+    assert compiled.__code__.co_code == generated.__code__.co_code
+

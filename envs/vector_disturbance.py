@@ -1,0 +1,124 @@
+"""The disturbances of ``N`` rigs as one array (the batch engine's): :class:`VectorDisturbance`
+evaluates ``d_i(t_i, x1_i, x2_i, u_i)`` for every rig, each value bit for bit what the rig's
+single env computes, at one time for all rigs or at each rig's own.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from ftsmc import disturbances as dist
+
+__all__ = ["VectorDisturbance"]
+
+#: Disturbances that depend on time only: evaluated once per distinct object and step.
+_TIME_ONLY = (dist.NoDisturbance, dist.PaperVdpDisturbance, dist.Triangle, dist.Square,
+              dist.Step, dist.Impulse, dist.WhiteNoise)
+
+
+class VectorDisturbance:
+    """``N`` disturbances ``d_i(t, x1_i, x2_i, u_i)`` evaluated as one array.
+
+    Instances whose disturbance objects are equal share one evaluation. Time-only disturbances
+    are evaluated once per step (the scalar call); the paper's pendulum disturbance is vectorised
+    term by term in the scalar order; sums are added term by term from 0 as ``sum()`` does;
+    anything else is called instance by instance.
+    """
+
+    def __init__(self, disturbances: Sequence[dist.Disturbance]):
+        self.n = len(disturbances)
+        distinct, members = _group_equal(disturbances)
+        self._groups = [(d, np.asarray(idx), len(idx) == self.n)
+                        for d, idx in zip(distinct, members, strict=True)]
+        #: True when every instance has the zero disturbance.
+        self.zero = all(isinstance(d, dist.NoDisturbance) for d in distinct)
+        #: Instances whose disturbance is the zero one.
+        self.none_mask = np.array([isinstance(d, dist.NoDisturbance) for d in disturbances])
+
+    def __call__(self, t, x1: np.ndarray, x2: np.ndarray, u: np.ndarray,
+                 cos_x1: np.ndarray | None = None) -> np.ndarray:
+        """The disturbances at ``t`` (one time for every instance, or an ``(N,)`` array of
+        each instance's own); ``cos_x1`` is ``cos(x1)`` where the caller has it (the paper's
+        pendulum disturbance uses it)."""
+        if isinstance(t, np.ndarray):
+            return self._at_own_times(t, x1, x2, u, cos_x1)
+        if len(self._groups) == 1 and self._groups[0][2] and not self.zero:
+            # One disturbance for every instance: its values are the result.
+            value = _evaluate(self._groups[0][0], t, x1, x2, u, cos_x1)
+            return value if isinstance(value, np.ndarray) and value.shape == (self.n,) \
+                else np.full(self.n, value)
+        out = np.zeros(self.n)
+        for d, idx, everyone in self._groups:
+            if isinstance(d, dist.NoDisturbance):
+                continue
+            if everyone:
+                out[:] = _evaluate(d, t, x1, x2, u, cos_x1)
+            elif isinstance(d, _TIME_ONLY):
+                # The scalar call, without slicing the states it does not read (a box of drawn
+                # amplitudes has one group per rig: the slices were most of this loop's cost).
+                out[idx] = d(t, 0.0, 0.0, 0.0)
+            else:
+                out[idx] = _evaluate(d, t, x1[idx], x2[idx], u[idx],
+                                     None if cos_x1 is None else cos_x1[idx])
+        return out
+
+
+    def _at_own_times(self, t: np.ndarray, x1, x2, u, cos_x1) -> np.ndarray:
+        """Each instance at its own time: one scalar-time evaluation per group and distinct
+        time (the instances of a vector env that restarted together share a clock)."""
+        out = np.zeros(self.n)
+        for d, idx, _ in self._groups:
+            if isinstance(d, dist.NoDisturbance):
+                continue
+            times = t[idx]
+            for value in np.unique(times):
+                sub = idx[times == value]
+                out[sub] = _evaluate(d, float(value), x1[sub], x2[sub], u[sub],
+                                     None if cos_x1 is None else cos_x1[sub])
+        return out
+
+
+def _group_equal(items: Sequence) -> tuple[list, list[list[int]]]:
+    """The distinct items (equal ones are one) and the indices of each: by hash where the
+    items are hashable (a sweep's 256 drawn disturbances), else by comparing each with each."""
+    distinct: list = []
+    members: list[list[int]] = []
+    try:
+        where: dict = {}
+        for i, d in enumerate(items):
+            j = where.setdefault(d, len(distinct))
+            if j == len(distinct):
+                distinct.append(d)
+                members.append([])
+            members[j].append(i)
+        return distinct, members
+    except TypeError:  # an unhashable disturbance: compare
+        distinct, members = [], []
+    for i, d in enumerate(items):
+        for j, known in enumerate(distinct):
+            if known is d or known == d:
+                members[j].append(i)
+                break
+        else:
+            distinct.append(d)
+            members.append([i])
+    return distinct, members
+
+
+def _evaluate(d: dist.Disturbance, t: float, x1: np.ndarray, x2: np.ndarray, u: np.ndarray,
+              cos_x1: np.ndarray | None = None):
+    if isinstance(d, dist.PaperPendulumDisturbance):
+        cos = np.cos(x1) if cos_x1 is None else cos_x1
+        return 0.3 * cos + 0.2 * math.cos(math.pi * t) + 0.1 * math.sin(1.5 * t) * u
+    if isinstance(d, _TIME_ONLY):
+        return d(t, 0.0, 0.0, 0.0)
+    if isinstance(d, dist.Sum):
+        total = 0.0
+        for term in d.terms:
+            total = total + _evaluate(term, t, x1, x2, u, cos_x1)
+        return total
+    return np.array([d(t, float(a), float(b), float(c)) for a, b, c in zip(x1, x2, u,
+                                                                          strict=True)])

@@ -16,6 +16,7 @@ import time
 from pathlib import Path
 
 import pytest
+from conftest import default_sigint
 
 from ftsmc.envs.emulator import EmulatorOptions, EmulatorProcess
 from ftsmc.errors import EXIT_RUN_STOPPED, EXIT_SHADOW, EXIT_SIGINT, EXIT_SIGTERM
@@ -25,8 +26,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _start_cli(*args: str) -> subprocess.Popen:
+    # Python's Ctrl-C handler in the child, also when the suite runs as a background job
+    # (SIGINT ignored, inherited: the SIGINT case then ran on for its 600 s).
     return subprocess.Popen([sys.executable, "-m", "ftsmc.cli.main", *args], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=default_sigint)
 
 
 def _start_armed_run(tmp_path: Path, emu: EmulatorProcess, out: Path,

@@ -51,7 +51,7 @@ from .safety import GuardArray, UnsafeCommandError, command_array, stopped_error
 from .sensors import MeasurementChain
 from .vector_disturbance import VectorDisturbance
 
-__all__ = ["SHARED_OPTIONS", "SIMS_PER_THREAD", "BatchMujocoCartPendulum", "VectorDisturbance",
+__all__ = ["SHARED_OPTIONS", "BatchMujocoCartPendulum", "VectorDisturbance",
            "fastest_nthread",
            "run_each_on_its_model"]
 
@@ -60,23 +60,25 @@ __all__ = ["SHARED_OPTIONS", "SIMS_PER_THREAD", "BatchMujocoCartPendulum", "Vect
 SHARED_OPTIONS = names_where(GROUPS, lambda p: not p.per_rig)
 
 _OBS = ("theta", "theta_dot", "x", "x_dot")
-#: Simulations per MuJoCo batch thread: fewer and a second thread costs more than it gives.
-#: Measured on the project's 2-core machine (swing-up models, ``Batch.step`` alone, best of
-#: three alternating rounds, docs/performance.md): one thread was the fastest at N = 4 to 1024
-#: (MuJoCo's default of all CPUs was 14x slower at N = 4, 3.8x at N = 16, 1.5x at N = 64) and
-#: equal to two at N = 2048; two were 2 % faster at N = 4096.
-SIMS_PER_THREAD = 2048
+def fastest_nthread(n_sims: int, cpus: int | None = None, load: float | None = None) -> int:
+    """Threads of :class:`mujoco.batch.Batch` that step ``n_sims`` simulations fastest: the CPUs
+    no other process is using, at least one, at most ``cpus`` (default: the CPUs this process
+    may use) and ``n_sims``. ``load``: the runnable processes beside this one (default: the
+    1-minute load average less this process's own 1).
 
-
-def fastest_nthread(n_sims: int, cpus: int | None = None) -> int:
-    """Threads of :class:`mujoco.batch.Batch` that step ``n_sims`` simulations fastest: one per
-    :data:`SIMS_PER_THREAD` simulations, at least one, at most ``cpus`` (default: the CPUs
-    this process may use). Results never depend on it (MuJoCo's batch is bit-identical at any
+    Measured on the project's 2-core machine (the swing-up model, ``Batch.step`` alone, best
+    of five alternating rounds, docs/performance.md): quiet (load average 1.0-1.2) two threads
+    took 0.50-0.65 of one thread's time at every N from 2 to 1024; beside other work (load
+    4-9) MuJoCo's second thread, which spins while it waits, made N = 4 14x and N = 16 3.8x
+    slower than one thread. Results never depend on it (MuJoCo's batch is bit-identical at any
     thread count)."""
     if cpus is None:
         cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
             (os.cpu_count() or 1)
-    return max(1, min(int(cpus), int(n_sims) // SIMS_PER_THREAD))
+    if load is None:
+        load = max(0.0, os.getloadavg()[0] - 1.0) if hasattr(os, "getloadavg") else 0.0
+    idle = int(cpus - load + 0.5)
+    return max(1, min(int(cpus), int(n_sims), idle))
 
 
 class BatchMujocoCartPendulum:

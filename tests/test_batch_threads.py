@@ -4,18 +4,20 @@ import json
 
 import pytest
 
-from ftsmc.envs.batch_mujoco import SIMS_PER_THREAD, BatchMujocoCartPendulum, fastest_nthread
+from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum, fastest_nthread
 from ftsmc.experiment import scenarios
 from ftsmc.experiment.batch_runner import run_batch
 
 
-def test_one_thread_below_the_measured_size_then_one_per_block_within_the_cpus():
-    assert fastest_nthread(1, cpus=16) == 1
-    assert fastest_nthread(2 * SIMS_PER_THREAD - 1, cpus=16) == 1
-    assert fastest_nthread(2 * SIMS_PER_THREAD, cpus=16) == 2
-    assert fastest_nthread(100 * SIMS_PER_THREAD, cpus=4) == 4
-    assert fastest_nthread(100 * SIMS_PER_THREAD, cpus=1) == 1
-    assert fastest_nthread(4) >= 1
+def test_the_threads_are_the_idle_cpus_within_the_cpus_and_the_simulations():
+    assert fastest_nthread(256, cpus=2, load=0.0) == 2  # quiet: both cores
+    assert fastest_nthread(256, cpus=2, load=0.3) == 2
+    assert fastest_nthread(256, cpus=2, load=1.7) == 1  # one busy process beside: one thread
+    assert fastest_nthread(256, cpus=2, load=6.0) == 1  # never fewer than one
+    assert fastest_nthread(1, cpus=16, load=0.0) == 1  # never more than the simulations
+    assert fastest_nthread(3, cpus=16, load=0.0) == 3
+    assert fastest_nthread(4096, cpus=16, load=4.2) == 12
+    assert 1 <= fastest_nthread(4) <= 4
 
 
 def _builts(n: int):
@@ -38,5 +40,5 @@ def test_a_batch_gives_the_same_summaries_on_any_thread_count(nthread):
 
 def test_the_batch_takes_the_fastest_thread_count_unless_told():
     envs = [b.env for b in _builts(2)]
-    assert BatchMujocoCartPendulum(envs).nthread == fastest_nthread(2) == 1
+    assert 1 <= BatchMujocoCartPendulum(envs).nthread <= 2  # fastest_nthread(2) now
     assert BatchMujocoCartPendulum(envs, nthread=2).nthread == 2

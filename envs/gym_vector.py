@@ -67,8 +67,9 @@ class CartPoleVectorEnv(VectorEnv):
         Number of rigs (1 to 4096).
     max_episode_steps : int or None
         Truncate an episode after this many steps (the spec's; at most the duration's).
-    nthread : int
-        Threads of MuJoCo's batch (0 = one per CPU).
+    nthread : int or None
+        Threads of MuJoCo's batch (0 = one per CPU; None, the default, the fastest for
+        ``num_envs`` on this machine: :func:`ftsmc.envs.batch_mujoco.fastest_nthread`).
     **options
         :class:`ftsmc.envs.gym_env.CartPoleEnv`'s options (MuJoCo backend, no render mode).
     """
@@ -76,8 +77,8 @@ class CartPoleVectorEnv(VectorEnv):
     metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP, "render_modes": []}
 
     def __init__(self, num_envs: int = 1, max_episode_steps: int | None = None,
-                 nthread: int = 0, autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 **options):
+                 nthread: int | None = None,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP, **options):
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) \
                 or not 1 <= num_envs <= 4096:
             raise ConfigError("num_envs", "an integer, 1 <= num_envs <= 4096", num_envs)

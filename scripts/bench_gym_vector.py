@@ -20,7 +20,8 @@ parser.add_argument("--n", type=int, nargs="+", default=[64, 256], help="numbers
 parser.add_argument("--hz", type=float, nargs="+", default=[50.0], help="control rates [Hz]")
 parser.add_argument("--rounds", type=int, default=3, help="alternating runs of each")
 parser.add_argument("--seconds", type=float, default=1.0, help="length of one run [s]")
-parser.add_argument("--nthread", type=int, default=0, help="MuJoCo batch threads (0: per CPU)")
+parser.add_argument("--nthread", type=int, default=None,
+                    help="MuJoCo batch threads (0: per CPU; default: the fastest for N)")
 parser.add_argument("--json", help="also write the rows to this file")
 args = parser.parse_args()
 

@@ -43,7 +43,7 @@ def _steps_per_s(env, actions: np.ndarray, min_s: float) -> tuple[float, float]:
 
 def gym_vector_throughput(n_envs: Sequence[int] = (64, 256),
                           control_hz: Sequence[float] = (50.0,), rounds: int = 3,
-                          min_s: float = 1.0, nthread: int = 0) -> list[dict]:
+                          min_s: float = 1.0, nthread: int | None = None) -> list[dict]:
     """One row per ``(N, control_hz)``: the median env-steps/s of the native vector env and of
     ``SyncVectorEnv`` over ``rounds`` alternating runs of ``min_s`` seconds each, their ratio,
     the median share of the native env's wall time inside MuJoCo's batched step, and the ratio

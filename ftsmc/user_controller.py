@@ -74,11 +74,7 @@ class StateUserController(Controller):
         self.observation_type = namedtuple("Observation", (*state_keys, *REFERENCE_FIELDS))
 
     def reset(self) -> None:
-        try:
-            self.user.reset()
-        except Exception as exc:
-            raise UserControllerError(f"controller {self.name}: reset() raised "
-                                      f"{type(exc).__name__}: {exc}") from exc
+        _reset_user(self.user, self.name)
 
     def compute(self, t: float, x1: float, x2: float, r: float, r_dot: float,
                 r_ddot: float) -> float:
@@ -143,11 +139,7 @@ class BatchUserController:
         self._internals = np.empty((0, self.n))
 
     def reset(self) -> None:
-        try:
-            self.user.reset()
-        except Exception as exc:
-            raise UserControllerError(f"controller {self.name}: reset() raised "
-                                      f"{type(exc).__name__}: {exc}") from exc
+        _reset_user(self.user, self.name)
 
     def internals(self):
         return self._internals
@@ -184,3 +176,12 @@ class BatchUserController:
 def _short(value: object) -> str:
     text = repr(value)
     return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _reset_user(user, name: str) -> None:
+    """``user.reset()``; an exception becomes :class:`UserControllerError` naming the class."""
+    try:
+        user.reset()
+    except Exception as exc:
+        raise UserControllerError(f"controller {name}: reset() raised "
+                                  f"{type(exc).__name__}: {exc}") from exc

@@ -43,6 +43,23 @@ def _pair(n, mode=AutoresetMode.NEXT_STEP, **options):
     return native, sync
 
 
+def _steps_equal(native, sync, n: int, steps: int, seed: int, info: tuple[str, ...]) -> int:
+    """``steps`` random unit actions through both envs: observations, flags and the ``info``
+    entries bit for bit, rewards to 1e-15; returns how many episodes ended."""
+    rng = np.random.default_rng(seed)
+    ended = 0
+    for _ in range(steps):
+        action = rng.uniform(-1.0, 1.0, size=(n, 1))
+        x, y = native.step(action), sync.step(action)
+        assert np.array_equal(x[0], y[0])
+        assert np.allclose(x[1], y[1], rtol=0.0, atol=1e-15)
+        assert np.array_equal(x[2], y[2]) and np.array_equal(x[3], y[3])
+        for name in info:
+            assert np.array_equal(x[4][name], y[4][name]), name
+        ended += int((x[2] | x[3]).sum())
+    return ended
+
+
 def test_make_vec_gives_a_conforming_native_vector_env():
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -110,17 +127,7 @@ def test_every_observation_layout_at_1khz_equals_sync_vector_env(observation):
     native, sync = _pair(3, control_hz=1000.0, observation=observation, duration_s=0.3)
     a, b = native.reset(seed=3), sync.reset(seed=3)
     assert np.array_equal(a[0], b[0]) and a[0].shape == (3, 5 if observation == "sincos" else 4)
-    rng = np.random.default_rng(4)
-    ended = 0
-    for _ in range(900):
-        action = rng.uniform(-1.0, 1.0, size=(3, 1))
-        x, y = native.step(action), sync.step(action)
-        assert np.array_equal(x[0], y[0])
-        assert np.allclose(x[1], y[1], rtol=0.0, atol=1e-15)
-        assert np.array_equal(x[2], y[2]) and np.array_equal(x[3], y[3])
-        for name in ("theta_rad", "time_s", "force_n"):
-            assert np.array_equal(x[4][name], y[4][name]), name
-        ended += int((x[2] | x[3]).sum())
+    ended = _steps_equal(native, sync, 3, 900, seed=4, info=("theta_rad", "time_s", "force_n"))
     # 0.3 s episodes: every rig ends (and restarts) at least twice in 900 steps.
     assert ended >= 6, ended
 
@@ -215,16 +222,7 @@ def test_restarted_sensors_and_disturbances_at_1khz_equal_sync_vector_env(mode):
     randomize = {**EVERYTHING, "measurement_delay_steps": {"integers": [0, 8]}}
     native, sync = _pair(5, mode, control_hz=1000.0, duration_s=0.25, randomize=randomize)
     assert np.array_equal(native.reset(seed=11)[0], sync.reset(seed=11)[0])
-    rng = np.random.default_rng(5)
-    ended = 0
-    for _ in range(1200):
-        action = rng.uniform(-1.0, 1.0, size=(5, 1))
-        x, y = native.step(action), sync.step(action)
-        assert np.array_equal(x[0], y[0])
-        assert np.allclose(x[1], y[1], rtol=0.0, atol=1e-15)
-        assert np.array_equal(x[2], y[2]) and np.array_equal(x[3], y[3])
-        assert np.array_equal(x[4]["time_s"], y[4]["time_s"])
-        ended += int((x[2] | x[3]).sum())
+    ended = _steps_equal(native, sync, 5, 1200, seed=5, info=("time_s",))
     assert ended >= 15, ended
     delays = {e.options.sensors.measurement_delay_steps for e in native.batch.envs}
     assert len(delays) > 1, delays

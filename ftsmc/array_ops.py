@@ -16,7 +16,9 @@ __all__ = ["ArrayOps"]
 def _rows(*values, like=None):
     """``values`` (arrays of one shape, or numbers) as the rows of one new array (row writes:
     a quarter of ``np.stack``'s cost at N = 256)."""
-    out = np.empty((len(values), *np.shape(values[0] if like is None else like)))
+    first = values[0] if like is None else like
+    shape = first.shape if first.__class__ is np.ndarray else np.shape(first)
+    out = np.empty((len(values), *shape))
     for row, value in enumerate(values):
         out[row] = value
     return out
@@ -50,7 +52,7 @@ class ArrayOps:
     @staticmethod
     def all(v) -> bool:
         """Whether every element is true (a count: several times cheaper than ``.all()``)."""
-        return np.count_nonzero(v) == np.size(v)
+        return np.count_nonzero(v) == (v.size if v.__class__ is np.ndarray else np.size(v))
 
     def __init__(self, exact: bool = True):
         fn = Exact if exact else Fast
@@ -58,13 +60,27 @@ class ArrayOps:
         self._fn = fn
         self.tanh = fn.tanh
         self.cosh = fn.cosh
+        self._kept_exponents = None
 
     def power(self, a, p):
         return self._fn.power(np.asarray(a, dtype=float), p)
 
     def pow2(self, a1, p1, a2, p2):
-        powers = self._fn.power(_rows(a1, a2), _rows(p1, p2, like=a1))
+        powers = self._fn.power(_rows(a1, a2), self._exponent_rows(p1, p2, like=a1))
         return powers[0], powers[1]
+
+    def _exponent_rows(self, *exponents, like):
+        """:func:`_rows` of ``exponents``, kept while they are the same objects (a law's
+        constant exponents, step after step); the kept ones are held, so no new object can
+        take an old one's identity."""
+        kept = self._kept_exponents
+        if kept is not None and len(kept[0]) == len(exponents) and kept[1] == np.shape(like) \
+                and all(a is b for a, b in zip(kept[0], exponents, strict=True)):
+            return kept[2]
+        rows = _rows(*exponents, like=like)
+        rows.flags.writeable = False
+        self._kept_exponents = (exponents, np.shape(like), rows)
+        return rows
 
     def pow3(self, a1, p1, a2, p2, a3, p3):
         powers = self._fn.power(_rows(a1, a2, a3), _rows(p1, p2, p3, like=a1))

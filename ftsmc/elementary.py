@@ -135,7 +135,11 @@ class Exact:
         """``a ** b`` for ``a >= 0`` (or nan); overflow gives ``inf`` as in numpy."""
         if LIBM_POWER:
             return np.power(a, b)
-        base, exps = a.ravel().tolist(), np.broadcast_to(b, a.shape).ravel().tolist()
+        # (b broadcast only where it is not a's shape already: broadcast_to costs 3.5 us a
+        # call, two calls a batch law step)
+        exps = b if b.__class__ is np.ndarray and b.shape == a.shape else \
+            np.broadcast_to(b, a.shape)
+        base, exps = a.ravel().tolist(), exps.ravel().tolist()
         try:
             out = np.fromiter(map(pow, base, exps), float, count=a.size)
         except OverflowError:  # float ** raises where numpy gives inf

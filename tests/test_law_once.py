@@ -3,6 +3,7 @@
 computes exactly what the function as written computes with ftsmc.law_ops.SCALAR, and the
 batch at N = 1 exactly what the scalar law computes."""
 
+import ast
 import math
 
 import numpy as np
@@ -151,7 +152,8 @@ def test_the_committed_float_copies_are_the_sources_compiled_now(module):
     path = module.__file__.replace(".py", "_floats.py")
     with open(path, encoding="utf-8") as f:
         committed = f.read()
-    assert committed == float_module_source(module), (
+    # As syntax trees: another Python's ast.unparse may lay the same code out otherwise.
+    assert ast.dump(ast.parse(committed)) == ast.dump(ast.parse(float_module_source(module))), (
         f"{path} is stale: run python scripts/write_float_steps.py")
     # The file's functions are the ones the import-time compilation gives, on the same inputs.
     name = "ftsmc_step" if module is written_once else "supervisor_step"

@@ -157,10 +157,7 @@ class BatchUserController:
         except Exception as exc:
             raise UserControllerError(f"controller {self.name}: step_batch() raised "
                                       f"{type(exc).__name__}: {exc} at t = {t:g} s") from exc
-        try:
-            u = np.asarray(raw, dtype=float)
-        except (TypeError, ValueError):
-            u = None
+        u = _real_array(raw)
         if u is None or u.shape != (n,):
             raise UserControllerError(f"controller {self.name}: step_batch() must return {n} "
                                       f"real numbers (the forces in N), got {_short(raw)} at "
@@ -171,6 +168,20 @@ class BatchUserController:
                                       f"t = {t:g} s")
         lim = self.u_limit
         return np.where(u > lim, lim, np.where(u < -lim, -lim, u))
+
+
+def _real_array(value: object):
+    """``value`` as float64 when it is real numbers (a plain int or float array, or a list or
+    tuple of real numbers), else ``None``: checked before any conversion, as a single run's
+    ``step`` is, so text (``"5"``), booleans and complex numbers are refused, not converted."""
+    import numpy as np
+
+    if value.__class__ is np.ndarray:
+        return value.astype(float) if value.dtype.kind in "fiu" else None
+    if value.__class__ in (list, tuple) and all(
+            isinstance(v, numbers.Real) and not isinstance(v, bool) for v in value):
+        return np.array(value, dtype=float)
+    return None
 
 
 def _short(value: object) -> str:

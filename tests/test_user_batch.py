@@ -4,6 +4,8 @@ command line reproduces, bit for bit."""
 
 import json
 
+import pytest
+
 from ftsmc.cli import main as cli
 from ftsmc.experiment import scenarios
 from ftsmc.experiment.batch_runner import batch_key, run_batch
@@ -32,6 +34,23 @@ class Linear:
 class WrongShape(Linear):
     def step_batch(self, t, obs):
         return [0.0]
+
+
+class Text(Linear):
+    def step_batch(self, t, obs):
+        return ["5", "5"]
+
+
+class TextArray(Linear):
+    def step_batch(self, t, obs):
+        import numpy as np
+        return np.array(["5", "5"])
+
+
+class Booleans(Linear):
+    def step_batch(self, t, obs):
+        import numpy as np
+        return np.array([True, False])
 '''
 
 
@@ -70,6 +89,19 @@ def test_a_step_batch_of_the_wrong_shape_fails_its_runs_in_one_line(tmp_path):
     assert [o.error for o in outcomes] == [
         "UserControllerError: controller WrongShape: step_batch() must return 2 real numbers "
         "(the forces in N), got [0.0] at t = 0 s"] * 2
+
+
+@pytest.mark.parametrize("law, shown", [("Text", "['5', '5']"),
+                                        ("TextArray", "array(['5', '5'], dtype='<U1')"),
+                                        ("Booleans", "array([ True, False])")])
+def test_a_step_batch_of_text_or_booleans_is_refused_not_converted(tmp_path, law, shown):
+    """Only real numbers become forces, as for one run's step(): "5" is not 5 N."""
+    path = tmp_path / "linear.py"
+    path.write_text(LINEAR)
+    outcomes = run_batch([_built(path, law), _built(path, law)], nthread=1)
+    assert [o.error for o in outcomes] == [
+        f"UserControllerError: controller {law}: step_batch() must return 2 real numbers "
+        f"(the forces in N), got {shown} at t = 0 s"] * 2
 
 
 def test_a_sweep_of_a_user_class_with_step_batch_uses_the_batch_engine(tmp_path, capsys):

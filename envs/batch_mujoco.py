@@ -203,8 +203,8 @@ class BatchMujocoCartPendulum:
         self._period = 0
         # The period at which each rig's run began (0 here; reset_rigs restarts single rigs).
         self._start = np.zeros(n, dtype=np.int64)
-        # None while every rig's clock is the batch's (all began at period 0).
-        self._clock: np.ndarray | None = None
+        # Whether some rig began after period 0 (then each rig's time is its own).
+        self._own_clocks = False
         self._next_end = int(self._max_steps.min()) - 1
         self.stop_reason: list[str | None] = [None] * n
         self.error: list[str | None] = [None] * n
@@ -283,8 +283,7 @@ class BatchMujocoCartPendulum:
             self._plain = self.sensors.plain
         mask = np.zeros(self.n, dtype=bool)
         mask[ids] = True
-        if self._any_disturbed:
-            self._clock = self._start
+        self._own_clocks = True
         self.steps[mask] = 0
         self.last = self.last & ~mask
         for a in (self.applied_force_n, self.theta_ddot, self.x_ddot):
@@ -482,9 +481,8 @@ class BatchMujocoCartPendulum:
         # while the rigs began together (a sweep), an (N,) array once a vector env's autoreset
         # restarted some of them.
         h = self._h
-        t0 = self._period * self.dt if self._clock is None else \
-            (self._period - self._start) * self.dt
-        own = self._clock is not None
+        own = self._own_clocks
+        t0 = (self._period - self._start) * self.dt if own else self._period * self.dt
         active = self.active
         for i in range(self._substeps):
             t = t0 + i * h

@@ -45,7 +45,7 @@ LIMIT_CYCLE_TEST = ("tests/test_swingup.py::"
 SETTLED_AFTER_S = 6.0
 
 
-class _TrueAngle:
+class TrueAngle:
     """A sink keeping the rig's true pole angle per row (the logged angle is the measured one)."""
 
     def __init__(self, env):
@@ -76,7 +76,7 @@ def estimator_runs() -> list[dict]:
             built = scenarios.build(scenarios.load_scenario("swingup"), duration_s=12.0, seed=0,
                                     plant_overrides={**COARSE, "velocity_estimator": estimator,
                                                      "theta0": theta0})
-            sink = _TrueAngle(built.env)
+            sink = TrueAngle(built.env)
             r = runner.run_closed_loop(built.env, built.controller, built.reference,
                                        state_keys=built.state_keys, duration_s=12.0,
                                        sinks=[sink])

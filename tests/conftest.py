@@ -1,5 +1,6 @@
 """Shared test settings."""
 
+import importlib.util
 import os
 import shutil
 import signal
@@ -83,3 +84,13 @@ def default_sigint() -> None:
     child inherits that, and Python then installs no KeyboardInterrupt handler: a SIGINT test's
     child would run on untouched. Restoring the default before exec gives it Python's handler."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def load_script(name: str):
+    """The module of ``scripts/NAME.py`` (the scripts are no package), loaded by path."""
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+

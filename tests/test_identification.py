@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import load_script
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
@@ -358,12 +359,7 @@ def test_coverage_script_runs_two_drawn_truths_with_honest_intervals(tmp_path):
     """scripts/identification_coverage.py on 2 truths of its 20-truth draw: every fitted value
     within 4 of its stated half-widths (loose: 2 truths x 8 parameters), the dead band dropped,
     and the swing-up with the identified model succeeding at least as often as with the nominal."""
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "identification_coverage.py"
-    spec = importlib.util.spec_from_file_location("identification_coverage", path)
-    coverage = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(coverage)
+    coverage = load_script("identification_coverage")
     rng = np.random.default_rng(2727)
     for index in range(2):
         plant, truth = coverage.draw(rng)

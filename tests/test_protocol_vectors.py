@@ -6,7 +6,6 @@ state-machine transitions of docs/protocol.md section 8.1."""
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import os
 import subprocess
@@ -15,6 +14,7 @@ from pathlib import Path
 
 import pytest
 from cobs import cobs
+from conftest import load_script
 from test_device_conformance import ROOT, build_firmware
 from test_emulator import Host
 
@@ -41,11 +41,7 @@ FW_VECTORS = Path(os.environ.get("FTSMC_FW_VECTORS", ROOT / "firmware" / "build"
 
 
 def _script():
-    spec = importlib.util.spec_from_file_location("protocol_vectors",
-                                                  ROOT / "scripts" / "protocol_vectors.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_script("protocol_vectors")
 
 
 def test_the_vectors_file_is_what_the_script_writes_and_covers_every_type():

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 import pytest
+from conftest import load_script
 
 import ftsmc.envs
 from ftsmc.errors import ConfigError
@@ -12,6 +13,9 @@ from ftsmc.gains import paper_gains
 from ftsmc.laws import Remark3
 from ftsmc.models import CartPoleParameters, ReducedPendulumModel
 from ftsmc.swingup import SupervisorGains, SwingUpSupervisor, wrap_angle
+
+#: The sink keeping the rig's true pole angle per row, the estimator study's own.
+TrueAngle = load_script("robustness_wide").TrueAngle
 
 FORCE_LIMIT_N = 20.0
 SWINGUP_WITHIN_S = 6.0  # measured 3.1 s without noise
@@ -244,25 +248,6 @@ def test_delay_compensation_removes_the_limit_cycle_of_a_30_ms_delay():
     assert out[0.0][0] > 2 * out[0.01][0] and out[0.0][1] >= FORCE_LIMIT_N - 1e-9
 
 
-class _TrueAngle:
-    """A sink that keeps the rig's true pole angle at every row (the logged one is measured)."""
-
-    def __init__(self, env):
-        self.env, self.theta = env, []
-
-    def start(self, fields, run_info):
-        pass
-
-    def log_row(self, row):
-        self.theta.append(self.env.diagnostics()["theta_true"])
-
-    def log_event(self, t, kind, detail):
-        pass
-
-    def finish(self, metrics):
-        pass
-
-
 #: 1024 counts per revolution on the pole and on the cart's 1 cm pulley [counts/m].
 COARSE_ENCODERS = dict(pole_counts_per_rev=1024, cart_counts_per_m=1024 / (2 * math.pi * 0.01),
                        velocity_from_counts=True, measurement_delay_steps=0,
@@ -281,7 +266,7 @@ def test_observer_keeps_a_1024_count_balance_out_of_the_low_pass_limit_cycle(the
         config = scenarios.load_scenario("swingup")
         built = scenarios.build(config, duration_s=12.0, seed=0, plant_overrides=dict(
             COARSE_ENCODERS, velocity_estimator=estimator, theta0=theta0))
-        sink = _TrueAngle(built.env)
+        sink = TrueAngle(built.env)
         r = runner.run_closed_loop(built.env, built.controller, built.reference,
                                    state_keys=built.state_keys, duration_s=12.0, sinks=[sink])
         assert r.stop_reason == "duration reached"

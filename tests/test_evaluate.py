@@ -108,6 +108,37 @@ def test_a_bad_controller_is_refused_with_exit_2_before_any_run(tmp_path, capsys
     assert not (tmp_path / "card" / "runs").exists()
 
 
+@pytest.mark.parametrize("backend", ["scenario", "gym"])
+def test_a_bad_out_is_refused_with_exit_2_before_any_run(tmp_path, capsys, backend):
+    """A file for --out, or a card file that is a link or the scenario file itself, is refused
+    before the runs, which would otherwise be lost at the end (or the input overwritten)."""
+    a_file = tmp_path / "notes.txt"
+    a_file.write_text("mine\n")
+    code = cli.main(["evaluate", "remark3", "--quick", "--backend", backend, "--out",
+                     str(a_file)])
+    assert code == cli.EXIT_USAGE and a_file.read_text() == "mine\n"
+    assert "--out must satisfy a folder (the card's files go into it)" in capsys.readouterr().err
+    card = tmp_path / "card"
+    card.mkdir()
+    name = "scorecard.json" if backend == "scenario" else "gym_card.json"
+    (card / name).symlink_to(a_file)
+    code = cli.main(["evaluate", "remark3", "--quick", "--backend", backend, "--out", str(card)])
+    assert code == cli.EXIT_USAGE and a_file.read_text() == "mine\n"
+    assert f"--out: {name} must satisfy a path that is not a symbolic link" in \
+        capsys.readouterr().err
+    assert not (card / "runs").exists()
+    if backend == "scenario":  # the scenario file where the card's markdown would go
+        other = tmp_path / "other"
+        other.mkdir()
+        scenario = other / "scorecard.md"
+        scenario.write_text('base = "swingup"\n')
+        code = cli.main(["evaluate", "remark3", "--quick", "--scenario", str(scenario),
+                         "--out", str(other)])
+        assert code == cli.EXIT_USAGE and scenario.read_text() == 'base = "swingup"\n'
+        assert ("--out: scorecard.md must satisfy a different file than --scenario"
+                in capsys.readouterr().err)
+
+
 def test_the_full_card_in_the_docs_is_the_markdown_of_its_json():
     """docs/evaluate.md's card is generated: the block is the card's own Markdown (headings two
     levels down) of the committed JSON, a full card of the user example and every built-in."""

@@ -66,8 +66,31 @@ def _controllers(args) -> dict[str, dict[str, str]]:
     return labelled_controllers(args.controllers, baselines)
 
 
+#: The files a card writes into ``--out``, by backend.
+CARD_FILES = {"scenario": ("scorecard.json", "scorecard.md", "scorecard.html"),
+              "gym": ("gym_card.json", "gym_card.md"),
+              "hardware": ("hardware_card.json", "hardware_card.md")}
+
+
+def _check_card_outputs(args, out: Path) -> None:
+    """Before any run: ``--out`` is a folder (or absent) and none of the card's files is a link,
+    a folder, a device or one of the command's inputs (a controller file, the scenario file),
+    so that no finished run is lost to a bad path and no output overwrites an input."""
+    from ftsmc.errors import ConfigError
+    from ftsmc.io.output_paths import check_output_file
+
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", "a folder (the card's files go into it)", str(out))
+    inputs = [(f"CONTROLLER {c}", c.rsplit(":", 1)[0]) for c in args.controllers
+              if c.rsplit(":", 1)[0].endswith(".py")]
+    inputs.append(("--scenario", args.scenario))
+    for name in CARD_FILES[args.backend]:
+        check_output_file(out / name, f"--out: {name}", inputs)
+
+
 def _evaluate_command(args) -> int:
     out = Path(args.out)
+    _check_card_outputs(args, out)
     if args.backend == "gym":
         from ftsmc.experiment.evaluate_gym import gym_scores
         from ftsmc.reports.scorecard_backends import gym_markdown, write_backend_card

@@ -153,3 +153,14 @@ def test_cli_rejects_an_unknown_name_with_exit_code_2(tmp_path, flag, value, nam
 def test_lqr_options_become_its_weights():
     sets = tuning.tuned_overrides("lqr", {"q1": 50.0, "q2": 2.0, "r_weight": 0.1})
     assert sets == ("controller.q=[50.0, 2.0]", "controller.r_weight=0.1")
+
+
+def test_a_file_for_out_is_refused_with_exit_2_and_kept(tmp_path, capsys):
+    from ftsmc.cli import main as cli
+
+    mine = tmp_path / "notes.txt"
+    mine.write_text("mine\n")
+    assert cli.main(["compare", "--out", str(mine)]) == cli.EXIT_USAGE
+    assert "--out must satisfy a folder (the report's files go into it)" in \
+        capsys.readouterr().err
+    assert mine.read_text() == "mine\n"

@@ -93,6 +93,8 @@ def compare(out: str | Path, *, cases: tuple[str, ...] = tuple(CASES), duration_
                              ("rounds", rounds, 1), ("population", population, 5)):
         integer(f"compare.{name}", value, low=low, high=10_000)
     out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError("--out", "a folder (the report's files go into it)", str(out))
     out.mkdir(parents=True, exist_ok=True)
     log = _Log(progress)
     t0 = time.perf_counter()

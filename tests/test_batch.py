@@ -65,14 +65,16 @@ def test_batch_law_equals_the_scalar_law_bit_for_bit_on_the_same_inputs(name, sd
 
 def test_batch_law_is_bit_for_bit_with_pythons_elementary_functions_element_by_element(
         monkeypatch):
-    """Where numpy's cosh and power are SIMD loops (and its expm1 cannot stand in for the C
-    library's tanh) the exact batch calls Python's own, element by element: that path equals the
-    scalar law too."""
+    """Where numpy's cosh and power are SIMD loops and neither its float_power nor its expm1
+    (real or complex) can stand in for the C library's pow and tanh, the exact batch calls
+    Python's own, element by element: that path equals the scalar law too."""
     import ftsmc.elementary
 
     monkeypatch.setattr(ftsmc.elementary, "LIBM_COSH", False)
     monkeypatch.setattr(ftsmc.elementary, "LIBM_POWER", False)
     monkeypatch.setattr(ftsmc.elementary, "LIBM_TANH_BY_EXPM1", False)
+    monkeypatch.setattr(ftsmc.elementary, "LIBM_FLOAT_POWER", False)
+    monkeypatch.setattr(ftsmc.elementary, "LIBM_TANH_BY_COMPLEX_EXPM1", False)
     scalar = _laws("remark3", "observer")
     batch = BatchFTSMC.from_laws(_laws("remark3", "observer"))
     x1, x2 = _random_walks(3, 400, N)
@@ -326,6 +328,59 @@ def test_exact_tanh_is_pythons_bit_for_bit_over_every_branch_and_edge():
     np.testing.assert_array_equal(got, expected)
     np.testing.assert_array_equal(np.signbit(got), np.signbit(expected))  # -0.0 stays -0.0
     assert np.isnan(Exact.tanh(np.array([math.nan]))).all()
+
+
+@pytest.mark.parametrize("path", ["numpy", "complex", "python"])
+def test_exact_tanh_is_pythons_on_each_of_its_paths(monkeypatch, path):
+    """Each of Exact's three ways to tanh (numpy's real expm1, its complex expm1, Python's
+    math.tanh per element) gives math.tanh's bits, where this machine's probe admits it."""
+    import ftsmc.elementary as elementary
+
+    if path == "numpy" and not elementary.LIBM_TANH_BY_EXPM1:
+        pytest.skip("numpy's real expm1 is vector code here")
+    if path == "complex" and not elementary._tanh_by_complex_expm1_is_exact():
+        pytest.skip("numpy's complex expm1 is not the C library's here")
+    monkeypatch.setattr(elementary, "LIBM_TANH_BY_EXPM1", path == "numpy")
+    monkeypatch.setattr(elementary, "LIBM_TANH_BY_COMPLEX_EXPM1", path == "complex")
+    rng = np.random.default_rng(12)
+    magnitudes = np.concatenate([rng.uniform(0.0, 30.0, 50_000),
+                                 10.0 ** rng.uniform(-324.0, 308.0, 50_000),
+                                 [0.0, 5e-324, 2.0**-55, 1.0, np.nextafter(1.0, 0.0), 22.0,
+                                  np.nextafter(22.0, 0.0), 1.7976931348623157e308, math.inf]])
+    x = np.concatenate([magnitudes, -magnitudes])
+    got = elementary.Exact.tanh(x)
+    expected = np.array([math.tanh(v) for v in x.tolist()])
+    np.testing.assert_array_equal(got, expected)
+    np.testing.assert_array_equal(np.signbit(got), np.signbit(expected))
+
+
+def test_exact_power_is_pythons_bit_for_bit_with_overflow_as_inf():
+    """:class:`ftsmc.elementary.Exact`'s power (numpy's float_power where the probe admits it:
+    the C library's pow per element) equals ``float.__pow__`` on the law's arguments (bases
+    >= 0 or nan, positive exponents and 2.0) over 300,000 draws, zero, subnormals, 1, inf and
+    nan; where Python raises on an overflow it gives inf."""
+    from ftsmc.elementary import Exact
+
+    rng = np.random.default_rng(13)
+    bases = np.concatenate([rng.uniform(0.0, 5.0, 100_000), 10.0 ** rng.uniform(-324.0, 308.0,
+                                                                                 100_000),
+                            np.abs(rng.normal(0.0, 1.0, 100_000)),
+                            [0.0, 5e-324, 1.0, 1e300, math.inf, math.nan]])
+    exponents = np.concatenate([rng.uniform(0.01, 3.0, 200_000), np.full(100_000, 2.0),
+                                [0.3, 1.5, 2.0, 2.0, 0.5, 0.7]])
+    with np.errstate(over="ignore"):
+        got = Exact.power(bases, exponents)
+
+    def python_pow(a, b):
+        try:
+            return a**b
+        except OverflowError:
+            return math.inf
+
+    expected = np.array([python_pow(a, b) for a, b in zip(bases.tolist(), exponents.tolist(),
+                                                           strict=True)])
+    np.testing.assert_array_equal(got, expected)
+    assert got[-3] == math.inf  # 1e300 ** 2: Python raises, the law gets inf
 
 
 def test_a_mujoco_warning_ends_only_its_rig_with_the_single_envs_message(tmp_path, monkeypatch):

@@ -31,8 +31,18 @@ class VectorDisturbance:
     def __init__(self, disturbances: Sequence[dist.Disturbance]):
         self.n = len(disturbances)
         distinct, members = _group_equal(disturbances)
-        self._groups = [(d, np.asarray(idx), len(idx) == self.n)
-                        for d, idx in zip(distinct, members, strict=True)]
+        groups = [(d, np.asarray(idx), len(idx) == self.n)
+                  for d, idx in zip(distinct, members, strict=True)]
+        # A box of drawn amplitudes has one group per rig: the time-only ones of each class are
+        # evaluated together, as arrays (a Python call per rig and step was most of the loop).
+        by_class: dict[type, list] = {}
+        for d, idx, everyone in groups:
+            if not everyone and type(d) in _FAMILIES:
+                by_class.setdefault(type(d), []).append((d, idx))
+        self._families = [_FAMILIES[cls](items) for cls, items in by_class.items()
+                          if len(items) > 1]
+        vectorised = {id(d) for family in self._families for d in family.members}
+        self._groups = [g for g in groups if id(g[0]) not in vectorised]
         #: True when every instance has the zero disturbance.
         self.zero = all(isinstance(d, dist.NoDisturbance) for d in distinct)
         #: Instances whose disturbance is the zero one.
@@ -51,6 +61,8 @@ class VectorDisturbance:
             return value if isinstance(value, np.ndarray) and value.shape == (self.n,) \
                 else np.full(self.n, value)
         out = np.zeros(self.n)
+        for family in self._families:
+            out[family.idx] = family(t)
         for d, idx, everyone in self._groups:
             if isinstance(d, dist.NoDisturbance):
                 continue
@@ -70,6 +82,8 @@ class VectorDisturbance:
         """Each instance at its own time: one scalar-time evaluation per group and distinct
         time (the instances of a vector env that restarted together share a clock)."""
         out = np.zeros(self.n)
+        for family in self._families:
+            out[family.idx] = family(t[family.idx])
         for d, idx, _ in self._groups:
             if isinstance(d, dist.NoDisturbance):
                 continue
@@ -79,6 +93,96 @@ class VectorDisturbance:
                 out[sub] = _evaluate(d, float(value), x1[sub], x2[sub], u[sub],
                                      None if cos_x1 is None else cos_x1[sub])
         return out
+
+
+class _Family:
+    """The groups of one time-only class as arrays: ``idx`` the rigs (group after group),
+    ``members`` the disturbance objects; :meth:`__call__` gives each rig's value at ``t`` (one
+    time, or an array of the rigs' own), each operation the scalar ``__call__``'s, in its
+    order, so every value is bit for bit the scalar one."""
+
+    fields: tuple[str, ...] = ()
+
+    def __init__(self, items: list):
+        self.members = [d for d, _ in items]
+        self.idx = np.concatenate([idx for _, idx in items])
+        for name in self.fields:
+            setattr(self, name, np.concatenate([np.full(len(idx), float(getattr(d, name)))
+                                                for d, idx in items]))
+
+
+class _Square(_Family):
+    fields = ("amplitude", "period_s")
+
+    def __init__(self, items):
+        super().__init__(items)
+        self.half, self.minus = 0.5 * self.period_s, -self.amplitude
+
+    def __call__(self, t):
+        return np.where(np.mod(t, self.period_s) < self.half, self.amplitude, self.minus)
+
+
+class _Triangle(_Family):
+    fields = ("amplitude", "period_s")
+
+    def __init__(self, items):
+        super().__init__(items)
+        self.q = self.period_s / 4.0
+        self.two_q, self.three_q, self.minus = 2.0 * self.q, 3.0 * self.q, -self.amplitude
+
+    def __call__(self, t):
+        tau = np.mod(t, self.period_s)
+        return np.where(tau < self.two_q, self.minus * (tau - self.q) / self.q,
+                        self.amplitude * (tau - self.three_q) / self.q)
+
+
+class _Step(_Family):
+    fields = ("amplitude", "time_s")
+
+    def __call__(self, t):
+        return np.where(t >= self.time_s, self.amplitude, 0.0)
+
+
+class _Impulse(_Family):
+    fields = ("amplitude", "time_s", "width_s")
+
+    def __init__(self, items):
+        super().__init__(items)
+        self.end = self.time_s + self.width_s
+
+    def __call__(self, t):
+        return np.where((self.time_s <= t) & (t < self.end), self.amplitude, 0.0)
+
+
+class _WhiteNoise(_Family):
+    """Each rig's held sample, read from the block its own object draws (and caches)."""
+
+    fields = ("hold_s",)
+
+    def __init__(self, items):
+        super().__init__(items)
+        self._objects = [d for d, idx in items for _ in range(len(idx))]
+        self._rows = np.arange(self.idx.size)
+        self._block_of_row = np.full(self.idx.size, -1.0)
+        self._blocks = np.zeros((self.idx.size, dist.WhiteNoise._BLOCK))
+
+    def __call__(self, t):
+        k = np.floor(t / self.hold_s + 1e-9)
+        negative = k < 0.0
+        k = np.where(negative, 0.0, k)
+        block, i = np.divmod(k, float(dist.WhiteNoise._BLOCK))
+        stale = np.flatnonzero(block != self._block_of_row)
+        for row in stale.tolist():  # a new block every 4,096 samples
+            self._blocks[row] = self._objects[row]._block(int(block[row]))
+            self._block_of_row[row] = block[row]
+        values = self._blocks[self._rows, i.astype(np.intp)]
+        return np.where(negative, 0.0, values)
+
+
+#: The time-only classes evaluated as arrays when several rigs have their own of one class.
+_FAMILIES: dict[type, type[_Family]] = {dist.Square: _Square, dist.Triangle: _Triangle,
+                                        dist.Step: _Step, dist.Impulse: _Impulse,
+                                        dist.WhiteNoise: _WhiteNoise}
 
 
 def _group_equal(items: Sequence) -> tuple[list, list[list[int]]]:

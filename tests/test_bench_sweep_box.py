@@ -12,7 +12,7 @@ def test_the_box_figure_is_one_task_of_the_wide_box_against_its_own_physics():
     spec = load_spec(ROOT / "examples" / "sweeps" / "robustness_wide.toml")
     out = sweep_box_bench(quick=True)
     block = out["sweep_box"]
-    assert block["rigs"] == spec.batch_size == 50
+    assert block["rigs"] == spec.batch_size == 200
     assert block["box_over_bare_physics"] == (block["box_closed_loop_steps_per_s"]
                                               / block["box_bare_physics_steps_per_s"])
     target = out["sweep_box_targets"]["box_over_bare_physics"]

@@ -164,16 +164,16 @@ class _WhiteNoise(_Family):
         self._objects = [d for d, idx in items for _ in range(len(idx))]
         self._rows = np.arange(self.idx.size)
         self._block_of_row = np.full(self.idx.size, -1.0)
-        self._blocks = np.zeros((self.idx.size, dist.WhiteNoise._BLOCK))
+        self._blocks = np.zeros((self.idx.size, dist.WhiteNoise.BLOCK_SAMPLES))
 
     def __call__(self, t):
         k = np.floor(t / self.hold_s + 1e-9)
         negative = k < 0.0
         k = np.where(negative, 0.0, k)
-        block, i = np.divmod(k, float(dist.WhiteNoise._BLOCK))
+        block, i = np.divmod(k, float(dist.WhiteNoise.BLOCK_SAMPLES))
         stale = np.flatnonzero(block != self._block_of_row)
         for row in stale.tolist():  # a new block every 4,096 samples
-            self._blocks[row] = self._objects[row]._block(int(block[row]))
+            self._blocks[row] = self._objects[row].samples_block(int(block[row]))
             self._block_of_row[row] = block[row]
         values = self._blocks[self._rows, i.astype(np.intp)]
         return np.where(negative, 0.0, values)

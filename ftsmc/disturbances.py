@@ -163,13 +163,15 @@ class WhiteNoise(Disturbance):
                       high=2**63 - 1)
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
-    _BLOCK = 4096
+    #: Samples drawn at a time: block ``b`` holds samples ``b * BLOCK_SAMPLES`` onwards.
+    BLOCK_SAMPLES = 4096
 
-    def _block(self, b: int) -> np.ndarray:
+    def samples_block(self, b: int) -> np.ndarray:
+        """Block ``b`` of the samples (:data:`BLOCK_SAMPLES` of them), drawn once and kept."""
         block = self._cache.get(b)
         if block is None:
             rng = np.random.default_rng([int(self.seed), b])
-            block = rng.standard_normal(self._BLOCK) * self.std
+            block = rng.standard_normal(self.BLOCK_SAMPLES) * self.std
             if len(self._cache) > 64:
                 self._cache.clear()
             self._cache[b] = block
@@ -179,8 +181,8 @@ class WhiteNoise(Disturbance):
         k = int(math.floor(t / self.hold_s + 1e-9))
         if k < 0:
             return 0.0
-        b, i = divmod(k, self._BLOCK)
-        return float(self._block(b)[i])
+        b, i = divmod(k, self.BLOCK_SAMPLES)
+        return float(self.samples_block(b)[i])
 
 
 @dataclass(frozen=True)

@@ -38,8 +38,9 @@ from ftsmc.experiment.batch_runner import run_batch
 __all__ = ["TARGETS", "batch_bench"]
 
 #: Targets of the batch issues: env-steps per second for N = 256 at 1 kHz with FTSMC, and the
-#: closed loop's rate against bare batched physics on the same models (measured alternately).
-TARGETS = {"batch_closed_loop_steps_per_s": 300_000.0, "batch_over_bare_physics": 0.5}
+#: closed loop's rate against bare batched physics on the same models (measured alternately):
+#: issue #31's 0.8, raised from the first batch issue's 0.5.
+TARGETS = {"batch_closed_loop_steps_per_s": 300_000.0, "batch_over_bare_physics": 0.8}
 N_RIGS = 256
 
 

@@ -22,10 +22,11 @@ from ftsmc.references import Sinusoid
 
 __all__ = ["format_bench", "run_bench", "stderr_progress"]
 
-#: Targets of the issues, for the printed verdicts.
+#: Targets of the issues, for the printed verdicts (the paper run's: issue #31's 0.4 s on a quiet
+#: machine, down from the first release's 0.5 s).
 TARGETS = {
     "remark3_step_median_us": 10.0,
-    "paper_run_20s_wall_s": 0.5,
+    "paper_run_20s_wall_s": 0.4,
 }
 
 

@@ -196,7 +196,7 @@ class Exact:
     def tanh(x: np.ndarray) -> np.ndarray:
         if LIBM_TANH_BY_EXPM1:
             return _tanh_by_expm1(x)
-        if _tanh_by_complex_expm1_is_exact():  # half the time of the Python calls at N = 256
+        if _tanh_by_complex_expm1_is_exact():  # three rows at N = 256: 26 us, against 35 us
             return _tanh_by_expm1(x, _expm1_by_complex)
         return _exact_map(math.tanh, x)
 

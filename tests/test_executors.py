@@ -85,6 +85,38 @@ def test_the_pool_is_chosen_only_with_idle_cpus_tasks_and_work_enough():
     assert name == "serial" and "per worker" in why
 
 
+def test_idle_cpus_are_the_idle_share_of_the_allowed_cpus_ticks():
+    """Two readings of /proc/stat: idle and iowait ticks over all ticks of the CPUs this process
+    may use (the aggregate line and the other CPUs are not counted)."""
+    from ftsmc.experiment.executors import cpu_jiffies
+
+    before = ("cpu  900 0 300 5000 100 0 0 0 0 0\n"
+              "cpu0 100 0 50 1000 10 0 0 0 0 0\n"
+              "cpu1 200 0 50 2000 20 0 0 0 0 0\n"
+              "cpu2 600 0 200 2000 70 0 0 0 0 0\n"
+              "intr 12345 0 0\n")
+    # over the interval: cpu0 100 busy ticks and no idle one, cpu1 20 busy and 80 idle
+    # (10 of them iowait), cpu2 (not ours) all idle
+    after = ("cpu  1020 0 300 5170 110 0 0 0 0 0\n"
+             "cpu0 180 0 70 1000 10 0 0 0 0 0\n"
+             "cpu1 210 0 60 2070 30 0 0 0 0 0\n"
+             "cpu2 600 0 200 2100 70 0 0 0 0 0\n")
+    ours = {0, 1}
+    (idle0, total0), (idle1, total1) = cpu_jiffies(before, ours), cpu_jiffies(after, ours)
+    assert (idle1 - idle0, total1 - total0) == (80, 200)
+    assert len(ours) * (idle1 - idle0) / (total1 - total0) == 0.8
+    assert cpu_jiffies(before, {7}) is None  # a CPU the text does not list
+
+
+def test_idle_cpus_reads_this_machine_within_its_cpus():
+    import os
+
+    from ftsmc.experiment.executors import idle_cpus
+
+    idle = idle_cpus(sample_s=0.05)
+    assert 0.0 <= idle <= len(os.sched_getaffinity(0))
+
+
 def test_a_sweep_without_executor_records_its_choice_and_a_named_one_is_kept(tmp_path):
     from ftsmc.experiment.sweep import load_spec, run_sweep
 

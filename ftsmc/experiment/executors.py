@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import os
 import queue
+import time
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
@@ -39,7 +40,7 @@ from ftsmc.experiment import progress
 
 __all__ = ["EXECUTORS", "POOL_MIN_IDLE_CPUS", "POOL_MIN_SECONDS_PER_WORKER", "Executor",
            "ProcessExecutor", "RayExecutor", "RayNotInstalledError", "SerialExecutor",
-           "choose_executor", "idle_cpus", "make_executor"]
+           "choose_executor", "cpu_jiffies", "idle_cpus", "make_executor"]
 
 EXECUTORS = ("serial", "process", "ray")
 
@@ -52,10 +53,10 @@ def default_workers() -> int:
         return max(1, os.cpu_count() or 1)
 
 
-#: The process pool is chosen only where at least this many CPUs are idle (the CPUs this
-#: process may use less the 1-minute load average): with fewer, its workers share one CPU's
-#: worth of time with each other and with the machine's other work, and the pool's start and
-#: pickling are a cost with nothing to set against them (docs/sweeps.md, "Which executor").
+#: The process pool is chosen only where at least this many CPUs are idle (:func:`idle_cpus`):
+#: with fewer, its workers share one CPU's worth of time with each other and with the machine's
+#: other work, and the pool's start and pickling are a cost with nothing to set against them
+#: (docs/sweeps.md, "Which executor").
 POOL_MIN_IDLE_CPUS = 1.5
 
 #: ... and only for sweeps of at least this much estimated work per worker [s] of one CPU,
@@ -64,13 +65,60 @@ POOL_MIN_IDLE_CPUS = 1.5
 POOL_MIN_SECONDS_PER_WORKER = 20.0
 
 
-def idle_cpus() -> float:
-    """CPUs this process may use, less the 1-minute load average (``os.getloadavg``)."""
+#: How long :func:`idle_cpus` watches the CPUs [s]: 20 clock ticks of each at Linux's 100 Hz.
+IDLE_SAMPLE_S = 0.2
+
+
+def cpu_jiffies(stat_text: str, cpus: set[int]) -> tuple[int, int] | None:
+    """``(idle, total)`` clock ticks summed over ``cpus`` from the text of ``/proc/stat`` (its
+    ``cpuN`` lines: user, nice, system, idle, iowait, irq, softirq, steal; idle counts idle and
+    iowait); ``None`` where none of ``cpus`` is listed."""
+    idle = total = seen = 0
+    for line in stat_text.splitlines():
+        name, _, rest = line.partition(" ")
+        if not (name.startswith("cpu") and name[3:].isdigit()) or int(name[3:]) not in cpus:
+            continue
+        ticks = [int(v) for v in rest.split()[:8]]
+        idle += ticks[3] + (ticks[4] if len(ticks) > 4 else 0)
+        total += sum(ticks)
+        seen += 1
+    return (idle, total) if seen else None
+
+
+def _cpus() -> set[int]:
+    try:
+        return set(os.sched_getaffinity(0))
+    except AttributeError:  # pragma: no cover - not Linux
+        return set(range(os.cpu_count() or 1))
+
+
+def _stat_jiffies(cpus: set[int]) -> tuple[int, int] | None:
+    try:
+        with open("/proc/stat") as f:
+            return cpu_jiffies(f.read(), cpus)
+    except OSError:  # not Linux
+        return None
+
+
+def idle_cpus(sample_s: float = IDLE_SAMPLE_S) -> float:
+    """CPUs this process may use that are idle now: the idle share of their clock ticks over
+    ``sample_s`` (``/proc/stat``, read twice) times their number; where that cannot be read,
+    their number less the 1-minute load average (``os.getloadavg``). The load average lags by
+    a minute: right after a finished job it still counts the job (measured: 0.8 idle CPUs on a
+    quiet machine a few seconds after a sweep, where the pool ran the next sweep 1.4x faster
+    than this process)."""
+    cpus = _cpus()
+    first = _stat_jiffies(cpus)
+    if first is not None:
+        time.sleep(sample_s)
+        second = _stat_jiffies(cpus)
+        if second is not None and second[1] > first[1]:
+            return len(cpus) * (second[0] - first[0]) / (second[1] - first[1])
     try:
         load = os.getloadavg()[0]
     except (AttributeError, OSError):  # pragma: no cover - not Unix
         load = 0.0
-    return default_workers() - load
+    return len(cpus) - load
 
 
 def choose_executor(n_tasks: int, work_s: float, workers: int | None = None,

@@ -113,6 +113,10 @@ def test_outputs_are_accepted_by_the_rig_the_adapter_and_the_scenarios(perturbed
     assert built.env.params.pole_mass_kg == pytest.approx(v["pole_mass_kg"], rel=1e-5)
     record_ = json.loads(paths["json"].read_text())
     assert record_["parameters"]["delay_s"]["value"] == pytest.approx(v["delay_s"])
+    # exact positions: the short cart window, and the noise it read said
+    (windows,) = record_["fit"]["start_velocities"]
+    assert windows["cart_position_noise_m"] < 1e-5
+    assert (windows["cart_window_s"], windows["pole_window_s"]) == (0.061, 0.101)
     nominal = tomllib.loads(paths["nominal"].read_text())
     assert nominal["nominal"]["cart_mass_kg"] == pytest.approx(v["cart_mass_kg"])
     html = paths["report"].read_text()
@@ -289,7 +293,9 @@ def noisy_encoder_fit(tmp_path_factory):
 
 def test_damping_and_delay_survive_coarse_encoders_and_noise(noisy_encoder_fit):
     v = noisy_encoder_fit.values
-    # Before the start-velocity drift was projected out: -62 % and -53 %, delay 0.49 ms off.
+    # Before the start-velocity drift was projected out: -62 % and -53 %, delay 0.49 ms off;
+    # with it and the 61 ms cart window +20 %, -3.6 %, +0.43 ms; with the 151 ms window this
+    # rig's 0.2 mm of noise picks, +10.2 %, -4.9 %, +0.03 ms.
     assert abs(v["cart_damping_ns_m"] / NOISY_TRUTH["cart_damping_ns_m"] - 1) < 0.25
     assert abs(v["pivot_damping_nms_rad"] / NOISY_TRUTH["pivot_damping_nms_rad"] - 1) < 0.25
     assert abs(v["delay_s"] - NOISY_TRUTH["delay_s"]) < 0.5e-3
@@ -340,6 +346,44 @@ def test_chunk_sandwich_intervals_cover_a_regression_with_correlated_chunk_error
     # joint coverage of 2 parameters at 95 % each: 0.90-0.95 when honest
     assert 0.85 * draws <= covered_sandwich <= 0.98 * draws, covered_sandwich
     assert covered_naive < 0.5 * draws, covered_naive
+
+
+@pytest.mark.parametrize("noise_m", [0.2e-3, 1e-3])
+def test_cart_position_noise_is_read_from_the_positions_themselves(noise_m):
+    """The white noise on the cart's logged positions, from their second differences: within
+    5 % of the drawn standard deviation on an excitation-like motion (0.5 and 3 Hz, up to
+    0.7 m/s) quantised to 40,000 counts/m. Exact positions read about 0, and the coarsest
+    encoder of the wide box alone (16,000 counts/m) reads well under the long window's
+    threshold."""
+    from ftsmc.experiment.identification.fit import NOISY_CART_M, cart_position_noise_m
+
+    t = np.arange(20_000) * 1e-3
+    x = 0.1 * np.sin(2.0 * np.pi * 0.5 * t) + 0.02 * np.sin(2.0 * np.pi * 3.0 * t)
+    assert cart_position_noise_m(x) < 5e-6
+    assert cart_position_noise_m(np.round(x * 16_000.0) / 16_000.0) < 0.3 * NOISY_CART_M
+    rng = np.random.default_rng(int(noise_m * 1e6))
+    noisy = np.round((x + rng.normal(0.0, noise_m, x.size)) * 40_000.0) / 40_000.0
+    assert cart_position_noise_m(noisy) == pytest.approx(noise_m, rel=0.05)
+
+
+def test_the_cart_start_velocity_window_follows_the_noise():
+    from types import SimpleNamespace
+
+    from ftsmc.experiment.identification.fit import (
+        CART_VELOCITY_WINDOW,
+        NOISY_CART_M,
+        NOISY_CART_VELOCITY_WINDOW,
+        POLE_VELOCITY_WINDOW,
+        start_velocity_windows,
+    )
+
+    rng = np.random.default_rng(5)
+    smooth = 0.1 * np.sin(np.linspace(0.0, 20.0, 20_000))
+    quiet = SimpleNamespace(x_m=smooth + rng.normal(0.0, 0.5 * NOISY_CART_M, smooth.size))
+    noisy = SimpleNamespace(x_m=smooth + rng.normal(0.0, 2.0 * NOISY_CART_M, smooth.size))
+    assert start_velocity_windows(quiet) == (CART_VELOCITY_WINDOW, POLE_VELOCITY_WINDOW)
+    assert start_velocity_windows(noisy) == (NOISY_CART_VELOCITY_WINDOW, POLE_VELOCITY_WINDOW)
+    assert CART_VELOCITY_WINDOW[0] < NOISY_CART_VELOCITY_WINDOW[0]
 
 
 def test_start_velocity_drift_is_projected_out_of_the_cart_error():

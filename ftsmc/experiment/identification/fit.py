@@ -455,9 +455,41 @@ def _stack(problem: Problem, xx: np.ndarray, work: sysid.ParameterDict) -> np.nd
 #: Savitzky-Golay windows [s] and orders of the chunks' start velocities. The pole swings
 #: smoothly (<= 3 Hz): 101 ms of a cubic averages a 1024-count encoder's steps (31 ms left the
 #: start rate ~0.1 rad/s off, which the fit took out of the pivot damping: -53 %). The cart's
-#: velocity kinks at every PRBS step, so its window is shorter and of order 5.
+#: velocity kinks at every PRBS step, hence order 5, over 61 ms where its positions are exact
+#: or nearly so.
 CART_VELOCITY_WINDOW = (0.061, 5)
 POLE_VELOCITY_WINDOW = (0.101, 5)
+#: The cart's window where its position noise (:func:`cart_position_noise_m`) is at least
+#: :data:`NOISY_CART_M`. On the wide box's rigs (up to 1 mm of noise) a 61 ms window left the
+#: start velocities off enough to drive the cart damping to 0 and the delay 1.5-2 ms off on the
+#: noisiest, which the drift projection does not undo (the friction's sign and the pole's
+#: coupling see the wrong velocity). Over the 20 hidden truths of docs/identification.md,
+#: section 4b, a 61, 151, 201 or 251 ms window for every log put the cart damping within 25 % on
+#: 9, 15, 12 and 14 of them and the delay within 0.5 ms on 9, 17, 14 and 11; 61 ms was the
+#: better below 0.1 mm of noise and 151 ms from 0.25 mm up. On exact positions 151 ms is worse
+#: (the perturbed rig's noise-free log: cart replay RMS 0.20 -> 1.46 mm, delay error +1.3 ->
+#: +5.0 %), hence the choice by the noise.
+NOISY_CART_VELOCITY_WINDOW = (0.151, 5)
+NOISY_CART_M = 0.15e-3
+
+
+def cart_position_noise_m(x_m: np.ndarray) -> float:
+    """The white noise on the logged cart positions [m, standard deviation], from their second
+    differences (``6 sigma^2`` of variance for white noise; the motion adds ``x'' dt^2``, some
+    micrometres at 1 kHz): a median absolute deviation, so that the few large ones of a PRBS
+    step do not count. Exact positions read about 0; an encoder's quantisation alone about 0.6
+    of a count (0.04 mm at 16,000 counts/m, under :data:`NOISY_CART_M`)."""
+    d2 = np.diff(np.asarray(x_m, dtype=float), 2)
+    if d2.size == 0:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(d2 - np.median(d2))) / math.sqrt(6.0))
+
+
+def start_velocity_windows(log: RunLog) -> tuple[tuple[float, int], tuple[float, int]]:
+    """``(cart, pole)`` Savitzky-Golay windows ``(s, order)`` of ``log``'s start velocities:
+    the cart's by its position noise (:data:`NOISY_CART_M`)."""
+    noisy = cart_position_noise_m(log.x_m) >= NOISY_CART_M
+    return (NOISY_CART_VELOCITY_WINDOW if noisy else CART_VELOCITY_WINDOW), POLE_VELOCITY_WINDOW
 
 
 def _smooth_velocities(log: RunLog) -> tuple[np.ndarray, np.ndarray]:
@@ -467,8 +499,8 @@ def _smooth_velocities(log: RunLog) -> tuple[np.ndarray, np.ndarray]:
                      (len(log.t_s) - 1) | 1)
         return savgol_filter(values, window, min(order, window - 1), deriv=1, delta=log.dt_s)
 
-    return (derivative(log.x_m, *CART_VELOCITY_WINDOW),
-            derivative(log.theta_rad, *POLE_VELOCITY_WINDOW))
+    cart, pole = start_velocity_windows(log)
+    return derivative(log.x_m, *cart), derivative(log.theta_rad, *pole)
 
 
 def without_start_velocity_error(error_m: np.ndarray, elapsed_s: np.ndarray) -> np.ndarray:

@@ -449,7 +449,10 @@ def test_an_armed_12_s_swingup_through_the_cli_holds_the_pole_upright(tmp_path, 
             [sys.executable, "-m", "ftsmc.cli.main", "run", "swingup", "--backend", "hardware",
              "--port", emu.link, "--arm", "--calibration",
              emu.options.write_calibration(tmp_path / "rig.toml"), "--duration", "12",
-             "--link-timeout", "5",  # lockstep: only a stall of this loaded machine to outlast
+             # lockstep: only a stall of this loaded machine to outlast, the longest the option
+             # allows (a fresh clone's `make test`, three workers on two cores, once saw the
+             # QEMU image leave CONFIGURE unanswered for 5 s; alone it answers at once)
+             "--link-timeout", "10",
              "--no-progress", "--out", str(out)],
             cwd=ROOT, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -99,9 +99,7 @@ def _expm1_by_complex(t: np.ndarray) -> None:
     """``expm1`` in place by numpy's complex ``expm1`` of ``t + 0j``, whose real part is the C
     library's ``expm1(t) * cos(0) - 2 sin(0)^2``, that is ``expm1(t)`` exactly: numpy's complex
     loops call the C library element by element where its real one is vector code."""
-    z = np.empty(t.shape, dtype=complex)
-    z.real = t
-    z.imag = 0.0
+    z = t.astype(complex)
     np.expm1(z, out=z)
     t[...] = z.real
 

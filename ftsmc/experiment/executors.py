@@ -47,10 +47,15 @@ EXECUTORS = ("serial", "process", "ray")
 
 def default_workers() -> int:
     """One worker per CPU this process may use."""
+    return max(1, len(_cpus()))
+
+
+def _cpus() -> set[int]:
+    """The CPUs this process may use."""
     try:
-        return max(1, len(os.sched_getaffinity(0)))
+        return set(os.sched_getaffinity(0))
     except AttributeError:  # pragma: no cover - not Linux
-        return max(1, os.cpu_count() or 1)
+        return set(range(os.cpu_count() or 1))
 
 
 #: The process pool is chosen only where at least this many CPUs are idle (:func:`idle_cpus`):
@@ -83,13 +88,6 @@ def cpu_jiffies(stat_text: str, cpus: set[int]) -> tuple[int, int] | None:
         total += sum(ticks)
         seen += 1
     return (idle, total) if seen else None
-
-
-def _cpus() -> set[int]:
-    try:
-        return set(os.sched_getaffinity(0))
-    except AttributeError:  # pragma: no cover - not Linux
-        return set(range(os.cpu_count() or 1))
 
 
 def _stat_jiffies(cpus: set[int]) -> tuple[int, int] | None:

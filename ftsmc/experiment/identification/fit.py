@@ -139,11 +139,14 @@ class Problem:
         self._sensor_cols = {model.sensor(i).name: int(model.sensor_adr[i])
                              for i in range(model.nsensor)}
         self.chunks: dict[int, _Chunk] = {}
+        #: Per log, how its chunks' start velocities were differentiated (_smooth_velocities).
+        self.start_velocities: list[dict] = []
         names, states, controls, sensors = [], [], [], []
         for log_index, log in enumerate(logs):
             n = max(2, int(round(chunk_s / log.dt_s)))
             first = int(math.ceil(skip_s / log.dt_s))
-            velocities = _smooth_velocities(log)
+            *velocities, how = _smooth_velocities(log)
+            self.start_velocities.append(how)
             for start in range(first, len(log.t_s) - n, n):
                 stop = start + n + 1
                 t = log.t_s[start:stop]
@@ -488,19 +491,28 @@ def cart_position_noise_m(x_m: np.ndarray) -> float:
 def start_velocity_windows(log: RunLog) -> tuple[tuple[float, int], tuple[float, int]]:
     """``(cart, pole)`` Savitzky-Golay windows ``(s, order)`` of ``log``'s start velocities:
     the cart's by its position noise (:data:`NOISY_CART_M`)."""
-    noisy = cart_position_noise_m(log.x_m) >= NOISY_CART_M
+    return _windows(cart_position_noise_m(log.x_m))
+
+
+def _windows(cart_noise_m: float) -> tuple[tuple[float, int], tuple[float, int]]:
+    noisy = cart_noise_m >= NOISY_CART_M
     return (NOISY_CART_VELOCITY_WINDOW if noisy else CART_VELOCITY_WINDOW), POLE_VELOCITY_WINDOW
 
 
-def _smooth_velocities(log: RunLog) -> tuple[np.ndarray, np.ndarray]:
-    """Cart and pole velocities from the positions (Savitzky-Golay derivatives, non-causal)."""
+def _smooth_velocities(log: RunLog) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Cart and pole velocities from the positions (Savitzky-Golay derivatives, non-causal),
+    and how: the cart's position noise read and the windows it chose (``identified.json``)."""
     def derivative(values, window_s, order):
         window = min(max(order + 2, int(round(window_s / log.dt_s)) | 1),
                      (len(log.t_s) - 1) | 1)
         return savgol_filter(values, window, min(order, window - 1), deriv=1, delta=log.dt_s)
 
-    cart, pole = start_velocity_windows(log)
-    return derivative(log.x_m, *cart), derivative(log.theta_rad, *pole)
+    noise = cart_position_noise_m(log.x_m)
+    (cart_s, cart_order), (pole_s, pole_order) = _windows(noise)
+    how = {"log": str(log.path), "cart_position_noise_m": noise, "cart_window_s": cart_s,
+           "cart_order": cart_order, "pole_window_s": pole_s, "pole_order": pole_order}
+    return derivative(log.x_m, cart_s, cart_order), derivative(log.theta_rad, pole_s,
+                                                               pole_order), how
 
 
 def without_start_velocity_error(error_m: np.ndarray, elapsed_s: np.ndarray) -> np.ndarray:

@@ -29,7 +29,7 @@ from mujoco import sysid
 
 from ftsmc.experiment.fileio import jsonable
 
-from .fit import FitResult, Problem, cart_position_noise_m, start_velocity_windows
+from .fit import FitResult, Problem
 from .parameters import BY_NAME, apply_physical, derived_quantities
 
 __all__ = ["calibration_tables", "motor_map_to_calibration", "replay_metrics", "rig_xml",
@@ -208,21 +208,12 @@ def write_outputs(out: Path, result: FitResult, *, logs: list, calibration,
                 "cost": result.cost, "replay_rms_start": result.rms_start,
                 "replay_rms": result.rms, "chunks": len(result.problem.chunks),
                 "delay_grid": result.delay_grid,
-                "start_velocities": [_start_velocity_record(log) for log in logs]},
+                "start_velocities": result.problem.start_velocities},
         "validation": validation,
     }
     _write(paths["json"], json.dumps(jsonable(record), indent=2) + "\n")
     _report(paths["report"], result, validation_problem)
     return paths
-
-
-def _start_velocity_record(log) -> dict:
-    """How a log's chunk start velocities were differentiated (``fit.start_velocity_windows``):
-    the cart's position noise it read and the Savitzky-Golay windows it chose."""
-    (cart_s, cart_order), (pole_s, pole_order) = start_velocity_windows(log)
-    return {"log": str(log.path), "cart_position_noise_m": cart_position_noise_m(log.x_m),
-            "cart_window_s": cart_s, "cart_order": cart_order, "pole_window_s": pole_s,
-            "pole_order": pole_order}
 
 
 #: Training chunks shown one by one in the report (each is a plot).

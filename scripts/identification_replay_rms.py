@@ -6,12 +6,13 @@ excitation log:
 
 * ``before``: the start velocities from 31 ms cubic Savitzky-Golay windows, the cart's replay
   error fitted as it is (the fit before the coarse-encoder changes);
-* ``windows``: the present windows (cart 61 ms, pole 101 ms, order 5), the drift still fitted;
-* ``now``: the present windows and the cart's start-velocity drift projected out of the
-  objective (``fit.without_start_velocity_error``), the fit ``ftsmc identify`` runs.
+* ``windows``: the present windows (cart 61 ms, pole 101 ms, order 5), the start state as read;
+* ``now``: the present windows and each chunk's start state projected out of the objective
+  (``fit.without_start_state_error``), the fit ``ftsmc identify`` runs.
 
-For each it prints the replay RMS as replayed (drift included, the figure the page quotes) and
-with each chunk's cart drift taken out, and the errors of the identified values.
+For each it prints the replay RMS as replayed (the start state's errors included, the figure the
+page quotes) and with each chunk's part along its start-state sensitivities taken out, and the
+errors of the identified values.
 
     python scripts/identification_replay_rms.py --out runs/identification_rms
 
@@ -34,9 +35,7 @@ from ftsmc.experiment.identification.fit import FitOptions
 from ftsmc.experiment.identification.identify import _fit_spec
 from ftsmc.experiment.identification.logdata import read_log
 
-#: The drift projection itself (a variant may switch the fit's off).
-PROJECT = fit_module.without_start_velocity_error
-#: (label, cart window, pole window, drift projected out)
+#: (label, cart window, pole window, start state projected out)
 VARIANTS = (("before", (0.031, 3), (0.031, 3), False),
             ("windows", fit_module.CART_VELOCITY_WINDOW, fit_module.POLE_VELOCITY_WINDOW, False),
             ("now", fit_module.CART_VELOCITY_WINDOW, fit_module.POLE_VELOCITY_WINDOW, True))
@@ -44,58 +43,54 @@ VARIANTS = (("before", (0.031, 3), (0.031, 3), False),
 
 @contextlib.contextmanager
 def variant(cart_window, pole_window, project: bool):
-    """The fit module with these start-velocity windows, with or without the drift projection
-    (restored on exit)."""
+    """The fit module with these start-velocity windows, with or without the start-state
+    projection (restored on exit)."""
     saved = (fit_module.CART_VELOCITY_WINDOW, fit_module.POLE_VELOCITY_WINDOW,
-             fit_module.without_start_velocity_error)
+             fit_module.without_start_state_error)
     fit_module.CART_VELOCITY_WINDOW, fit_module.POLE_VELOCITY_WINDOW = cart_window, pole_window
     if not project:
-        fit_module.without_start_velocity_error = lambda error_m, elapsed_s: error_m
+        fit_module.without_start_state_error = lambda residual, basis: residual
     try:
         yield
     finally:
         (fit_module.CART_VELOCITY_WINDOW, fit_module.POLE_VELOCITY_WINDOW,
-         fit_module.without_start_velocity_error) = saved
+         fit_module.without_start_state_error) = saved
 
 
 def one_fit(log, cart_window, pole_window, project: bool) -> dict:
-    """Fit ``log`` in one variant; the replay RMS as replayed and with the drift taken out."""
+    """Fit ``log`` in one variant; the replay RMS as replayed and with the start state's part
+    taken out."""
     with variant(cart_window, pole_window, project):
         result = fit_module.fit([log], _fit_spec(log.dt_s), FitOptions(progress=False))
-        drift_free = drift_free_rms(result, log.dt_s)
     errors = {k: 100.0 * (result.values[k] / v - 1.0) for k, v in study.TRUTH.items()}
-    return {"rms": result.rms, "rms_drift_removed": drift_free, "error_pct": errors,
-            "iterations": result.iterations, "stopped": result.stopped}
+    return {"rms": result.rms, "rms_start_state_removed": start_state_free_rms(result),
+            "error_pct": errors, "iterations": result.iterations, "stopped": result.stopped}
 
 
-def drift_free_rms(result, dt_s: float) -> dict:
-    """The fit's replay RMS [m, rad] with each chunk's cart error less its least-squares part
-    along t (``fit.without_start_velocity_error``; the raw replay, then the projection)."""
+def start_state_free_rms(result) -> dict:
+    """The fit's replay RMS [m, rad] with each chunk's part along its start-state
+    sensitivities taken out (``fit.without_start_state_error``, whatever the variant)."""
     params = result.opt_params
-    residuals, _, _ = result.problem.raw_residual_fn(params.as_vector(), params)
+    residuals, _, _ = result.problem.residual_fn(params.as_vector(), params)
     sx, sth = result.problem.scales
-    x_err, th_err = [], []
-    for r in residuals:
-        half = len(r) // 2
-        elapsed = dt_s * np.arange(1, half + 1)
-        x_err.append(PROJECT(r[:half] * sx, elapsed))
-        th_err.append(r[half:] * sth)
-    return {"x_rms_m": float(np.sqrt(np.mean(np.concatenate(x_err) ** 2))),
-            "theta_rms_rad": float(np.sqrt(np.mean(np.concatenate(th_err) ** 2)))}
+    halves = [(r[:len(r) // 2] * sx, r[len(r) // 2:] * sth) for r in residuals]
+    return {"x_rms_m": float(np.sqrt(np.mean(np.concatenate([h[0] for h in halves]) ** 2))),
+            "theta_rms_rad": float(np.sqrt(np.mean(np.concatenate([h[1] for h in halves]) ** 2)))}
 
 
 def markdown(report: dict) -> str:
-    lines = ["| start velocities | cart drift | replay x / theta RMS | the same, drift removed "
+    lines = ["| start velocities | start state | replay x / theta RMS | the same, start state's "
+             "part removed "
              "| pole mass / length / friction / delay error |", "|---|---|---|---|---|"]
     for label, cart, pole, project in VARIANTS:
         r = report[label]
         e = r["error_pct"]
         lines.append(
             f"| cart {1000 * cart[0]:.0f} ms order {cart[1]}, pole {1000 * pole[0]:.0f} ms "
-            f"order {pole[1]} | {'projected out' if project else 'fitted'} | "
+            f"order {pole[1]} | {'projected out' if project else 'as read'} | "
             f"{1000 * r['rms']['x_rms_m']:.3f} mm / {1000 * r['rms']['theta_rms_rad']:.2f} mrad | "
-            f"{1000 * r['rms_drift_removed']['x_rms_m']:.3f} mm / "
-            f"{1000 * r['rms_drift_removed']['theta_rms_rad']:.2f} mrad | "
+            f"{1000 * r['rms_start_state_removed']['x_rms_m']:.3f} mm / "
+            f"{1000 * r['rms_start_state_removed']['theta_rms_rad']:.2f} mrad | "
             f"{e['pole_mass_kg']:+.2f} / {e['pole_length_m']:+.2f} / {e['cart_friction_n']:+.2f} / "
             f"{e['delay_s']:+.2f} % |")
     return "\n".join(lines) + "\n"

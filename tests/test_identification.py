@@ -293,12 +293,13 @@ def noisy_encoder_fit(tmp_path_factory):
 
 def test_damping_and_delay_survive_coarse_encoders_and_noise(noisy_encoder_fit):
     v = noisy_encoder_fit.values
-    # Before the start-velocity drift was projected out: -62 % and -53 %, delay 0.49 ms off;
-    # with it and the 61 ms cart window +20 %, -3.6 %, +0.43 ms; with the 151 ms window this
-    # rig's 0.2 mm of noise picks, +10.2 %, -4.9 %, +0.03 ms.
-    assert abs(v["cart_damping_ns_m"] / NOISY_TRUTH["cart_damping_ns_m"] - 1) < 0.25
-    assert abs(v["pivot_damping_nms_rad"] / NOISY_TRUTH["pivot_damping_nms_rad"] - 1) < 0.25
-    assert abs(v["delay_s"] - NOISY_TRUTH["delay_s"]) < 0.5e-3
+    # With the start states as read: -62 % and -53 %, the delay 0.49 ms off; with the cart's
+    # drift along t projected out and the 151 ms window this rig's 0.2 mm of noise picks,
+    # +10.2 %, -4.9 %, +0.03 ms; with the whole start state projected out, -0.35 %, -0.04 %,
+    # +0.012 ms (the issue asks 25 % and 0.5 ms).
+    assert abs(v["cart_damping_ns_m"] / NOISY_TRUTH["cart_damping_ns_m"] - 1) < 0.05
+    assert abs(v["pivot_damping_nms_rad"] / NOISY_TRUTH["pivot_damping_nms_rad"] - 1) < 0.05
+    assert abs(v["delay_s"] - NOISY_TRUTH["delay_s"]) < 0.1e-3
 
 
 def test_unsupported_dead_band_is_dropped_by_its_wald_test(noisy_encoder_fit):
@@ -318,16 +319,17 @@ def test_stated_intervals_contain_the_hidden_truth(noisy_encoder_fit):
     assert len(outside) <= 1, outside  # 7 parameters at 95 %: one miss is within chance
 
 
-def test_chunk_sandwich_intervals_cover_a_regression_with_correlated_chunk_errors():
+def test_chunk_jackknife_intervals_cover_a_regression_with_correlated_chunk_errors():
     """A linear model whose errors share a random level per chunk: the naive Jacobian interval
-    misses most of the time, the sandwich over chunks covers ~95 % (measured, 400 draws)."""
+    misses most of the time (34 of 400 draws held both parameters, measured), the jackknife
+    over chunks holds both in 359 of 400 (0.90 for two parameters at 95 % each)."""
     from mujoco import sysid
 
-    from ftsmc.experiment.identification.intervals import chunk_sandwich_intervals
+    from ftsmc.experiment.identification.intervals import chunk_jackknife_intervals
 
     rng = np.random.default_rng(7)
     chunks, per_chunk, truth = 30, 50, np.array([1.0, -0.5])
-    covered_sandwich = covered_naive = 0
+    covered_jackknife = covered_naive = 0
     draws = 400
     for _ in range(draws):
         x = rng.normal(size=(chunks, per_chunk))
@@ -339,13 +341,39 @@ def test_chunk_sandwich_intervals_cover_a_regression_with_correlated_chunk_error
         estimate, *_ = np.linalg.lstsq(jac, y, rcond=None)
         r = y - jac @ estimate
         residuals = list(r.reshape(chunks, per_chunk))
-        wide = chunk_sandwich_intervals(jac, residuals)
+        wide = chunk_jackknife_intervals(jac, residuals)
         _, naive = sysid.calculate_intervals(residuals, jac)
-        covered_sandwich += bool(np.all(np.abs(estimate - truth) <= wide))
+        covered_jackknife += bool(np.all(np.abs(estimate - truth) <= wide))
         covered_naive += bool(np.all(np.abs(estimate - truth) <= naive))
     # joint coverage of 2 parameters at 95 % each: 0.90-0.95 when honest
-    assert 0.85 * draws <= covered_sandwich <= 0.98 * draws, covered_sandwich
+    assert 0.87 * draws <= covered_jackknife <= 0.97 * draws, covered_jackknife
     assert covered_naive < 0.5 * draws, covered_naive
+
+
+def test_jackknife_interval_is_exact_leave_one_chunk_out_on_a_linear_model():
+    """On a linear least-squares problem the linearised delete-one-chunk moves are the exact
+    ones: the half-width equals t times the jackknife of refits without each chunk."""
+    from scipy import stats
+
+    from ftsmc.experiment.identification.intervals import chunk_jackknife_intervals
+
+    rng = np.random.default_rng(8)
+    chunks, per_chunk = 12, 40
+    jac = rng.normal(size=(chunks * per_chunk, 3))
+    y = jac @ np.array([0.3, -1.0, 2.0]) + rng.normal(size=chunks * per_chunk)
+    estimate, *_ = np.linalg.lstsq(jac, y, rcond=None)
+    r = y - jac @ estimate
+    refits = []
+    for c in range(chunks):
+        keep = np.ones(chunks * per_chunk, bool)
+        keep[c * per_chunk:(c + 1) * per_chunk] = False
+        refits.append(np.linalg.lstsq(jac[keep], y[keep], rcond=None)[0])
+    refits = np.asarray(refits)
+    spread = refits - refits.mean(axis=0)
+    exact = stats.t.ppf(0.975, chunks - 1) * np.sqrt(
+        np.diag(spread.T @ spread) * (chunks - 1) / chunks)
+    np.testing.assert_allclose(
+        chunk_jackknife_intervals(jac, list(r.reshape(chunks, per_chunk))), exact, rtol=1e-9)
 
 
 @pytest.mark.parametrize("noise_m", [0.2e-3, 1e-3])
@@ -386,16 +414,49 @@ def test_the_cart_start_velocity_window_follows_the_noise():
     assert CART_VELOCITY_WINDOW[0] < NOISY_CART_VELOCITY_WINDOW[0]
 
 
-def test_start_velocity_drift_is_projected_out_of_the_cart_error():
-    from ftsmc.experiment.identification.fit import without_start_velocity_error
+def test_projection_removes_exactly_the_part_along_the_basis():
+    from ftsmc.experiment.identification.fit import without_start_state_error
 
-    t = np.linspace(0.001, 1.0, 1000)
-    assert np.max(np.abs(without_start_velocity_error(0.03 * t, t))) < 1e-15
-    curved = np.cos(2 * np.pi * 3 * t)
-    out = without_start_velocity_error(curved + 0.03 * t, t)
-    assert abs(float(out @ t)) < 1e-9  # nothing along t is left
-    expected = curved - t * (curved @ t) / (t @ t)
-    np.testing.assert_allclose(out, expected, atol=1e-12)
+    rng = np.random.default_rng(3)
+    basis, _ = np.linalg.qr(rng.normal(size=(2000, 4)))
+    along = basis @ rng.normal(size=4)
+    assert np.max(np.abs(without_start_state_error(along, basis))) < 1e-12
+    other = rng.normal(size=2000)
+    out = without_start_state_error(other + along, basis)
+    assert np.max(np.abs(basis.T @ out)) < 1e-12  # nothing along the basis is left
+    np.testing.assert_allclose(out, other - basis @ (basis.T @ other), atol=1e-12)
+
+
+def test_start_state_errors_leave_the_projected_residual_unchanged(noisy_encoder_fit):
+    """At the fitted values, every chunk's start state moved by errors of the size coarse
+    encoders leave (1 mm, 2 mrad, 1 cm/s, 50 mrad/s) multiplies the squared replay error as
+    replayed 4.4 times and the objective the fit minimises by 1.003 (measured): the start state
+    is a nuisance, which the fit does not take out of the parameters."""
+    from ftsmc.experiment.identification.fit import Problem
+
+    result = noisy_encoder_fit
+    old = result.problem
+    logs = list({id(c.log): c.log for c in old.chunks.values()}.values())
+    problem = Problem("rig", old.spec, logs, 1.0, 0.05, old.scales, old.fixed)
+    params = result.opt_params
+
+    def costs():
+        raw, _, _ = problem.raw_residual_fn(params.as_vector(), params)
+        projected, _, _ = problem.residual_fn(params.as_vector(), params)
+        return (float(sum(r @ r for r in raw)), float(sum(r @ r for r in projected)))
+
+    raw_before, projected_before = costs()
+    model = problem._compile(problem.values(params))
+    nq = model.nq
+    columns = (1 + problem._qx, 1 + problem._qth, 1 + nq + problem._qx, 1 + nq + problem._qth)
+    rng = np.random.default_rng(11)
+    for chunk in problem.sequences.measured_rollout:
+        for column, error in zip(columns, (1e-3, 2e-3, 1e-2, 5e-2), strict=True):
+            chunk.initial_state[column] += error * rng.choice((-1.0, 1.0))
+    problem._basis.clear()  # as a fit from these start states would compute it
+    raw_after, projected_after = costs()
+    assert raw_after > 4.0 * raw_before, (raw_before, raw_after)
+    assert projected_after < 1.02 * projected_before, (projected_before, projected_after)
 
 
 @pytest.mark.slow
@@ -412,7 +473,8 @@ def test_coverage_script_runs_two_drawn_truths_with_honest_intervals(tmp_path):
             assert abs(cell["error"]) <= 4 * cell["interval_95"], (index, name, cell)
         assert row["deadband_test"].startswith("dropped"), row["deadband_test"]
         # The twin closes the loop on both: the identified model swings up at least as often
-        # as the nominal one (docs/identification.md 4b: 3/3 and 3/3 on these two truths).
+        # as the nominal one (docs/identification.md 4b: 9/9 against 8/9, and 9/9 against 9/9,
+        # from the 9 starts on these two truths).
         nominal, identified = (coverage.twin_score(row["twin"][k])[0]
                                for k in ("nominal", "identified"))
         assert identified >= nominal, row["twin"]

@@ -7,12 +7,13 @@ on-line velocity estimate) with the logged force passed through the motor map an
 ``delay_s`` (:mod:`.parameters`). The residual is the measured minus the replayed cart
 position and pole angle, each divided by its spread over the logs. ``mujoco.sysid.optimize``
 minimises it (MuJoCo's box-bounded Gauss-Newton / Levenberg-Marquardt with finite-difference
-Jacobians, ``x_scale="jac"``); the 95 % intervals are a sandwich covariance over chunks from the
-Jacobian at the optimum (:mod:`.intervals`). Each chunk's cart error loses its part along time
-(the drift of a start velocity off by a constant), so the differentiated start velocity of a
-quantised encoder does not bias the damping. Short chunks keep the problem smooth (a long
-open-loop replay of a swinging pendulum drifts away on any model error) and start every chunk
-from measured data.
+Jacobians, ``x_scale="jac"``); the 95 % intervals are a jackknife over chunks from the
+Jacobian at the optimum (:mod:`.intervals`). Each chunk's start state (cart and pole positions
+and velocities) is a nuisance of the fit: the residual loses its least-squares part along the
+replay's sensitivities to that state (variable projection, linearised), so the errors of a start
+state read from quantised, noisy positions do not bias the damping or the delay. Short chunks
+keep the problem smooth (a long open-loop replay of a swinging pendulum drifts away on any model
+error) and start every chunk near measured data.
 
 The fit starts from an equation-error least-squares estimate (:mod:`.start`), which also
 picks the delay among whole control steps; the delay is then fitted with the rest as a
@@ -36,7 +37,7 @@ from scipy.signal import savgol_filter
 from ftsmc.errors import ConfigError
 from ftsmc.params import Options, param
 
-from .intervals import chunk_sandwich_intervals
+from .intervals import chunk_jackknife_intervals
 from .logdata import RunLog
 from .parameters import BY_NAME, PARAMETERS, actuator_force, apply_physical
 from .start import equation_error_start
@@ -139,6 +140,10 @@ class Problem:
         self._sensor_cols = {model.sensor(i).name: int(model.sensor_adr[i])
                              for i in range(model.nsensor)}
         self.chunks: dict[int, _Chunk] = {}
+        #: Per chunk (by its control's id): the parameter vector and the orthonormal basis of
+        #: its replay's start-state sensitivities (:meth:`_start_state_basis`).
+        self._basis: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        self._control_of_sensors: dict[int, int] = {}
         #: Per log, how its chunks' start velocities were differentiated (_smooth_velocities).
         self.start_velocities: list[dict] = []
         names, states, controls, sensors = [], [], [], []
@@ -169,6 +174,7 @@ class Problem:
                 controls.append(control)
                 sensors.append(sysid.TimeSeries.from_names(t, data, model))
                 self.chunks[id(control)] = _Chunk(log, start, stop)
+                self._control_of_sensors[id(sensors[-1])] = id(control)
         if not names:
             raise ConfigError("LOG", f"at least one chunk of {chunk_s} s after {skip_s} s",
                               [log.path for log in logs])
@@ -225,8 +231,68 @@ class Problem:
             force = actuator_force(command, v["force_gain"], v["force_offset_n"],
                                    v["force_deadband_n"])
             shifted.append(sysid.TimeSeries(control.times, force[:, None]))
-        return sysid.sysid_rollout(models, datas, shifted, initial_states,
-                                   rollout_signal_mapping, rollout_state_mapping, ctrl_mapping)
+        replays = sysid.sysid_rollout(models, datas, shifted, initial_states,
+                                      rollout_signal_mapping, rollout_state_mapping,
+                                      ctrl_mapping)
+        # A chunk comes once per parameter vector of the call (the columns of a finite-
+        # difference Jacobian); its first column's basis serves them all.
+        first = {}
+        for i, control in enumerate(control_signal):
+            first.setdefault(id(control), i)
+        for i in first.values():
+            self._start_state_basis(control_signal[i], param_dicts[i], models[i],
+                                    datas, shifted[i], initial_states[i],
+                                    replays[i].state.data,
+                                    (rollout_signal_mapping, rollout_state_mapping,
+                                     ctrl_mapping))
+        return replays
+
+    #: Start-state steps [m, rad, m/s, rad/s] of the sensitivities: about the errors of a start
+    #: state read from the wide box's encoders and noise (up to 1 mm and 2 mrad on the
+    #: positions, some mm/s and tens of mrad/s on the velocities), so that the linearisation is a
+    #: secant over the range that matters (the Coulomb friction's sign is not smooth).
+    START_STATE_STEPS = (5e-4, 1e-3, 5e-3, 2e-2)
+    #: A chunk's basis is computed again when a parameter moved by more than this fraction of
+    #: its value plus :data:`BASIS_SPAN_TOLERANCE` of its bounds' span: a finite-difference
+    #: Jacobian's columns (steps of ~1.5e-8) keep their base point's basis (Kaufman's
+    #: approximation of the projection's Jacobian); every trial point of the optimiser gets its
+    #: own. Measured on truth 0 of docs/identification.md 4b: the fit took 6.4 s (6.3 s without
+    #: the projection); with a basis at every call 57 s, with 1e-5 of the value and no span
+    #: term 21 s (the optimiser tries about 13 points an iteration besides its Jacobian).
+    BASIS_TOLERANCE = 1e-3
+    BASIS_SPAN_TOLERANCE = 1e-5
+
+    def _start_state_basis(self, control, params, model, datas, force, initial_state, replay,
+                           mappings) -> None:
+        """Orthonormal basis of the chunk's replayed (cart, pole) positions' sensitivities to
+        its start state (forward differences of :data:`START_STATE_STEPS`), scaled as the
+        residual, cached in ``_basis`` by the chunk (see :data:`BASIS_TOLERANCE`)."""
+        x = params.as_vector()
+        cached = self._basis.get(id(control))
+        if cached is not None:
+            low, high = params.get_bounds()
+            tolerance = self.BASIS_TOLERANCE * np.abs(cached[0]) + self.BASIS_SPAN_TOLERANCE * (
+                high - low)
+            if cached[0].shape == x.shape and np.all(np.abs(x - cached[0]) <= tolerance):
+                return
+        nq = model.nq
+        # Rollout states: the time, then qpos, then qvel.
+        columns = (1 + self._qx, 1 + self._qth, 1 + nq + self._qx, 1 + nq + self._qth)
+        starts = []
+        for column, step in zip(columns, self.START_STATE_STEPS, strict=True):
+            state = np.array(initial_state, dtype=float)
+            state[column] += step
+            starts.append(state)
+        moved = sysid.sysid_rollout([model] * len(starts), datas, [force] * len(starts), starts,
+                                    *mappings)
+        sx, sth = self.scales
+        sensitivities = []
+        for trajectory, step in zip(moved, self.START_STATE_STEPS, strict=True):
+            change = (trajectory.state.data - replay) / step
+            sensitivities.append(np.concatenate([change[:, 1 + self._qx] / sx,
+                                                 change[:, 1 + self._qth] / sth]))
+        basis, _ = np.linalg.qr(np.stack(sensitivities, axis=1))
+        self._basis[id(control)] = (x.copy(), basis)
 
     def _raw_residual(self, *args, **kwargs):
         return self._residual(*args, project=False, **kwargs)
@@ -244,13 +310,14 @@ class Problem:
         sx, sth = self.scales
         times = measured_sensordata.times[1:]
         x_error = measured[:, self._sensor_cols["x"]] - predicted[:, self._sensor_cols["x"]]
-        if project:
-            x_error = without_start_velocity_error(x_error, times - measured_sensordata.times[0])
         res = np.concatenate([
             x_error / sx,
             (measured[:, self._sensor_cols["theta"]]
              - predicted[:, self._sensor_cols["theta"]]) / sth,
         ])
+        if project:
+            res = without_start_state_error(
+                res, self._basis[self._control_of_sensors[id(measured_sensordata)]][1])
         mapping = measured_sensordata.signal_mapping
         return (res, sysid.TimeSeries(times, predicted, mapping),
                 sysid.TimeSeries(times, measured, mapping))
@@ -262,8 +329,8 @@ class Problem:
         return 0.5 * float(r @ r)
 
     def rms(self, params: sysid.ParameterDict) -> dict[str, float]:
-        """RMS replay errors of the cart [m] and the pole [rad] over every chunk (as replayed:
-        the cart's start-velocity drift is in them)."""
+        """RMS replay errors of the cart [m] and the pole [rad] over every chunk (as replayed
+        from the start state read from the log: its errors are in them)."""
         residuals, _, _ = self.raw_residual_fn(params.as_vector(), params)
         x_err, th_err = [], []
         for r in residuals:
@@ -417,7 +484,7 @@ def _fit_once(logs: Sequence[RunLog], spec: mujoco.MjSpec, options: FitOptions,
         if bar is not None:
             bar.close()
     jac, residuals = _jacobian(problem, opt_params)
-    half_widths = chunk_sandwich_intervals(jac, residuals)
+    half_widths = chunk_jackknife_intervals(jac, residuals)
     if opt_result is None:
         from scipy.optimize import OptimizeResult
         opt_result = OptimizeResult(x=opt_params.as_vector(), jac=jac,
@@ -455,23 +522,19 @@ def _stack(problem: Problem, xx: np.ndarray, work: sysid.ParameterDict) -> np.nd
     return np.concatenate(residuals, axis=0)
 
 
-#: Savitzky-Golay windows [s] and orders of the chunks' start velocities. The pole swings
-#: smoothly (<= 3 Hz): 101 ms of a cubic averages a 1024-count encoder's steps (31 ms left the
-#: start rate ~0.1 rad/s off, which the fit took out of the pivot damping: -53 %). The cart's
-#: velocity kinks at every PRBS step, hence order 5, over 61 ms where its positions are exact
-#: or nearly so.
+#: Savitzky-Golay windows [s] and orders of the chunks' start velocities, where the start-state
+#: projection's linearisation starts. The pole swings smoothly (<= 3 Hz): 101 ms of a cubic
+#: averages a 1024-count encoder's steps. The cart's velocity kinks at every PRBS step, hence
+#: order 5, over 61 ms where its positions are exact or nearly so.
 CART_VELOCITY_WINDOW = (0.061, 5)
 POLE_VELOCITY_WINDOW = (0.101, 5)
 #: The cart's window where its position noise (:func:`cart_position_noise_m`) is at least
-#: :data:`NOISY_CART_M`. On the wide box's rigs (up to 1 mm of noise) a 61 ms window left the
-#: start velocities off enough to drive the cart damping to 0 and the delay 1.5-2 ms off on the
-#: noisiest, which the drift projection does not undo (the friction's sign and the pole's
-#: coupling see the wrong velocity). Over the 20 hidden truths of docs/identification.md,
-#: section 4b, a 61, 151, 201 or 251 ms window for every log put the cart damping within 25 % on
-#: 9, 15, 12 and 14 of them and the delay within 0.5 ms on 9, 17, 14 and 11; 61 ms was the
-#: better below 0.1 mm of noise and 151 ms from 0.25 mm up. On exact positions 151 ms is worse
-#: (the perturbed rig's noise-free log: cart replay RMS 0.20 -> 1.46 mm, delay error +1.3 ->
-#: +5.0 %), hence the choice by the noise.
+#: :data:`NOISY_CART_M`. Chosen when only the cart's drift along t was projected out and the
+#: window decided the damping: over the 20 hidden truths of docs/identification.md, section 4b,
+#: a 61, 151, 201 or 251 ms window for every log put the cart damping within 25 % on 9, 15, 12
+#: and 14 of them; 61 ms was the better below 0.1 mm of noise and 151 ms from 0.25 mm up. On
+#: exact positions 151 ms is worse (the perturbed rig's noise-free log: cart replay RMS 0.20 ->
+#: 1.46 mm), hence the choice by the noise.
 NOISY_CART_VELOCITY_WINDOW = (0.151, 5)
 NOISY_CART_M = 0.15e-3
 
@@ -515,18 +578,18 @@ def _smooth_velocities(log: RunLog) -> tuple[np.ndarray, np.ndarray, dict]:
                                                                pole_order), how
 
 
-def without_start_velocity_error(error_m: np.ndarray, elapsed_s: np.ndarray) -> np.ndarray:
-    """The cart replay error less its least-squares part along ``elapsed_s``.
+def without_start_state_error(residual: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """A chunk's residual less its least-squares part along ``basis`` (orthonormal columns:
+    the replay's sensitivities to the chunk's start state).
 
-    A start velocity off by ``dv`` makes the replayed cart drift by ``dv t`` (the cart's
-    damping time ``m / c`` is seconds, a chunk one second); any differentiated start velocity of
-    a quantised, noisy position is off, and fitting that drift pulled the cart damping 60-150 %
-    off. Projecting it out is variable projection over each chunk's start velocity, linearised.
+    Any start state read from quantised, noisy positions is off: a start velocity off by
+    ``dv`` makes the replayed cart drift by about ``dv t``, a start angle off swings the pole
+    with the wrong phase, and both act on the other body and through the Coulomb friction's
+    sign. Fitting those errors with the parameters took the light rigs' damping 100-200 % off
+    and the delay up to 1.65 ms off (docs/identification.md 4b). Projecting them out is variable
+    projection over each chunk's start state, linearised.
     """
-    norm = float(elapsed_s @ elapsed_s)
-    if norm <= 0.0:
-        return error_m
-    return error_m - elapsed_s * (float(elapsed_s @ error_m) / norm)
+    return residual - basis @ (basis.T @ residual)
 
 
 def _progress(total: int, enabled: bool):

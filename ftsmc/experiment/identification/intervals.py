@@ -1,17 +1,24 @@
-"""95 % intervals that allow for correlated replay errors: a sandwich covariance over chunks.
+"""95 % intervals that allow for correlated replay errors: a jackknife over chunks.
 
 The Jacobian interval of ``mujoco.sysid.calculate_intervals`` treats every residual sample as
-independent noise. The replay errors of one chunk are not: a wrong start velocity or an unmodelled
-effect makes a smooth error that lasts the whole chunk, and the quantisation of a 1024-count
-encoder is not white either. Taken as independent, hundreds of correlated samples per chunk made
-the stated intervals 30-60x narrower than the errors measured on hidden truths.
+independent noise. The replay errors of one chunk are not: an unmodelled effect makes a smooth
+error that lasts the whole chunk, and the quantisation of a 1024-count encoder is not white
+either. Taken as independent, hundreds of correlated samples per chunk made the stated intervals
+30-60x narrower than the errors measured on hidden truths.
 
-Here each chunk is one cluster (the chunks start from fresh measured states, so their errors are
-nearly independent of each other): the cluster-robust sandwich ``H^-1 (sum_c g_c g_c^T) H^-1``
-with ``H = J^T J`` and ``g_c = J_c^T r_c`` the gradient of chunk ``c``, scaled by ``C / (C - 1)``,
-and the half-width is Student's ``t`` with ``C - 1`` degrees of freedom for ``C`` chunks. It is
-the large-sample form of a bootstrap over chunks, without refitting. Coverage measured on drawn
-truths: ``scripts/identification_coverage.py`` (docs/identification.md).
+Here each chunk is one cluster (the chunks start from their own measured states, so their errors
+are nearly independent of each other), and the covariance is the delete-one-chunk jackknife of
+the linearised fit: leaving chunk ``c`` out moves the estimate by ``(H - J_c^T J_c)^-1 g_c``,
+with ``H = J^T J``, ``J_c`` the chunk's rows of the Jacobian and ``g_c = J_c^T r_c`` its
+gradient, and the covariance is ``(C - 1) / C`` times the sum of those moves' outer products
+about their mean. The half-width is Student's ``t`` with ``C - 1`` degrees of freedom for ``C``
+chunks. It is a resampling over segments without refitting. The cluster-robust sandwich
+``H^-1 (sum_c g_c g_c^T) H^-1`` it replaced is the same without the chunk's own leverage
+``J_c^T J_c`` in the inverse; a chunk that carries much of a parameter's information (the PRBS's
+for the friction, the free swing's for the pivot damping) then counts too little, and over the
+40 hidden truths of docs/identification.md, section 4b, the sandwich's 95 % intervals held the
+truth in 92.2 % of the cases (the friction's in 32 of 40), the jackknife's in 96.9 % (36 of 40).
+Coverage is measured by ``scripts/identification_coverage.py``.
 """
 
 from __future__ import annotations
@@ -21,11 +28,11 @@ from collections.abc import Sequence
 import numpy as np
 from scipy import stats
 
-__all__ = ["chunk_sandwich_intervals"]
+__all__ = ["chunk_jackknife_intervals"]
 
 
-def chunk_sandwich_intervals(jac: np.ndarray, residuals: Sequence[np.ndarray],
-                             level: float = 0.95) -> np.ndarray:
+def chunk_jackknife_intervals(jac: np.ndarray, residuals: Sequence[np.ndarray],
+                              level: float = 0.95) -> np.ndarray:
     """Half-widths of the ``level`` intervals of each parameter (columns of ``jac``).
 
     ``jac`` stacks the Jacobians of the chunks' residuals ``residuals`` in their order.
@@ -35,13 +42,17 @@ def chunk_sandwich_intervals(jac: np.ndarray, residuals: Sequence[np.ndarray],
     if sum(sizes) != jac.shape[0]:
         raise ValueError(f"jac has {jac.shape[0]} rows for {sum(sizes)} residuals")
     chunks = len(sizes)
-    h_inv = np.linalg.pinv(jac.T @ jac)
-    meat = np.zeros((jac.shape[1], jac.shape[1]))
+    hessian = jac.T @ jac
+    moves = []
     row = 0
     for r, n in zip(residuals, sizes, strict=True):
-        g = jac[row:row + n].T @ np.asarray(r, dtype=float)
-        meat += np.outer(g, g)
+        rows = jac[row:row + n]
+        gradient = rows.T @ np.asarray(r, dtype=float)
+        # lstsq: without one chunk a parameter may lose all of its information.
+        moves.append(np.linalg.lstsq(hessian - rows.T @ rows, gradient, rcond=None)[0])
         row += n
-    cov = h_inv @ meat @ h_inv * (chunks / max(chunks - 1, 1))
+    moves = np.asarray(moves)
+    spread = moves - moves.mean(axis=0)
+    cov = spread.T @ spread * ((chunks - 1) / max(chunks, 1))
     t = stats.t.ppf(0.5 + 0.5 * level, max(chunks - 1, 1))
     return t * np.sqrt(np.clip(np.diag(cov), 0.0, None))

@@ -88,9 +88,11 @@ def record(path: Path, plant: dict, seed: int) -> None:
 
 
 #: The swing-up on each hidden rig, with the nominal and with the identified model: the wide
-#: box's supervisor gains (its spec's ``[controllers] wide``), these start angles [rad], the
-#: wide box's success (up before 10 s, held to 15 s, no safety stop, rail kept).
-TWIN_STARTS = (2.0, 3.1416, 4.3)
+#: box's supervisor gains (its spec's ``[controllers] wide``), these start angles [rad] (9
+#: evenly over the wide box's starts below horizontal, 1.6-4.7 rad: with 3 starts, one swing
+#: more or less in a single run decided the median), the wide box's success (up before 10 s,
+#: held to 15 s, no safety stop, rail kept).
+TWIN_STARTS = tuple(round(1.6 + 3.1 * k / 8, 4) for k in range(9))
 TWIN_DEADLINE_S = 10.0
 WIDE_SPEC = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "robustness_wide.toml"
 
@@ -193,29 +195,30 @@ def target_lines(rows: list[dict]) -> str:
 
 
 def twin_lines(rows: list[dict]) -> str:
-    """The swing-up with the nominal against the identified model on each truth."""
+    """The swing-up with the nominal against the identified model on each truth: at least as
+    good means at least as many successes (the success already asks for up before the
+    deadline); the median swing-up times are compared as well."""
     lines = [f"The swing-up on each hidden rig from {len(TWIN_STARTS)} starts ("
              + ", ".join(f"{t:g}" for t in TWIN_STARTS) + " rad; the wide box's supervisor "
              "gains and success), with the nominal model and with the identified one:", "",
              "| truth | nominal: successes, median swing-up time | identified: successes, median "
-             "swing-up time | identified at least as good |", "|---|---|---|---|"]
-    good = 0
+             "swing-up time | at least as many successes | median no later |",
+             "|---|---|---|---|---|"]
+    as_many = no_later = 0
     for r in rows:
         (n_ok, n_t), (i_ok, i_t) = twin_score(r["twin"]["nominal"]), twin_score(
             r["twin"]["identified"])
-        better = i_ok > n_ok or (i_ok == n_ok and i_t <= n_t)
-        good += better
+        as_many += i_ok >= n_ok
+        no_later += i_t <= n_t
         lines.append(f"| {r['index']} | {n_ok}/{len(TWIN_STARTS)}, {n_t:.2f} s | "
-                     f"{i_ok}/{len(TWIN_STARTS)}, {i_t:.2f} s | {'yes' if better else 'no'} |")
+                     f"{i_ok}/{len(TWIN_STARTS)}, {i_t:.2f} s | "
+                     f"{'yes' if i_ok >= n_ok else 'no'} | {'yes' if i_t <= n_t else 'no'} |")
     totals = [sum(twin_score(r["twin"][k])[0] for r in rows) for k in ("nominal", "identified")]
-    fewer = sum(twin_score(r["twin"]["identified"])[0] < twin_score(r["twin"]["nominal"])[0]
-                for r in rows)
     runs = len(rows) * len(TWIN_STARTS)
-    lines += ["", f"The identified model is at least as good (more successes, or as many and a "
-              f"median swing-up no later) on {good} of {len(rows)} truths; it succeeds in "
-              f"{totals[1]} of {runs} swing-ups against {totals[0]} of {runs} with the nominal "
-              f"model, with fewer successes than the nominal one on {fewer} truth"
-              + ("" if fewer == 1 else "s") + "."]
+    lines += ["", f"The identified model succeeds at least as often as the nominal one on "
+              f"{as_many} of {len(rows)} truths ({totals[1]} of {runs} swing-ups against "
+              f"{totals[0]} of {runs}); its median swing-up time is no later on {no_later} of "
+              f"{len(rows)}."]
     return "\n".join(lines) + "\n"
 
 

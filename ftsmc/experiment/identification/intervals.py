@@ -14,10 +14,10 @@ gradient, and the covariance is ``(C - 1) / C`` times the sum of those moves' ou
 about their mean. The half-width is Student's ``t`` with ``C - 1`` degrees of freedom for ``C``
 chunks. It is a resampling over segments without refitting. The cluster-robust sandwich
 ``H^-1 (sum_c g_c g_c^T) H^-1`` it replaced is the same without the chunk's own leverage
-``J_c^T J_c`` in the inverse; a chunk that carries much of a parameter's information (the PRBS's
-for the friction, the free swing's for the pivot damping) then counts too little, and over the
-40 hidden truths of docs/identification.md, section 4b, the sandwich's 95 % intervals held the
-truth in 92.2 % of the cases (the friction's in 32 of 40), the jackknife's in 96.9 % (36 of 40).
+``J_c^T J_c`` in the inverse, so a chunk that carries much of a parameter's information counts
+too little in it. Over the 40 hidden truths of docs/identification.md, section 4b, the
+sandwich's 95 % intervals held the truth in 92.2 % of the cases (the friction's in 32 of 40),
+the jackknife's in 96.9 % (36 of 40).
 Coverage is measured by ``scripts/identification_coverage.py``.
 """
 

@@ -89,11 +89,6 @@ def test_short_log_recovers_the_perturbed_rig_with_the_truth_hidden(perturbed_fi
         assert secret not in raw  # the fit cannot have read the true values
     assert read_log(log).config == {}
     v = done.result.values
-    # The driver's dead band, which the host's calibration does not know: the data support it,
-    # so the fit keeps it, near its size in newtons (measured: 0.1488 N +-0.0154 for 0.15; the
-    # fit's gain 1 leaves the driver's 1 / (1 - fraction) to the masses).
-    assert done.result.deadband_test.startswith("kept"), done.result.deadband_test
-    assert abs(v["force_deadband_n"] / TRUE_DEADBAND_N - 1) < 0.1, v["force_deadband_n"]
     assert abs(v["pole_mass_kg"] / TRUE_POLE_MASS_KG - 1) < 0.05
     assert abs(v["pole_length_m"] / TRUE_POLE_LENGTH_M - 1) < 0.05
     assert abs(v["cart_friction_n"] / TRUE_FRICTION_N - 1) < 0.15

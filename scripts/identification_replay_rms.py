@@ -27,7 +27,6 @@ import json
 from pathlib import Path
 
 import identification_study as study  # this folder's perturbed-rig study
-import numpy as np
 
 from ftsmc.experiment.fileio import jsonable
 from ftsmc.experiment.identification import fit as fit_module
@@ -63,19 +62,10 @@ def one_fit(log, cart_window, pole_window, project: bool) -> dict:
     with variant(cart_window, pole_window, project):
         result = fit_module.fit([log], _fit_spec(log.dt_s), FitOptions(progress=False))
     errors = {k: 100.0 * (result.values[k] / v - 1.0) for k, v in study.TRUTH.items()}
-    return {"rms": result.rms, "rms_start_state_removed": start_state_free_rms(result),
+    # After the variant: the start state's part is taken out in every variant alike.
+    removed = result.problem.rms(result.opt_params, start_state_removed=True)
+    return {"rms": result.rms, "rms_start_state_removed": removed,
             "error_pct": errors, "iterations": result.iterations, "stopped": result.stopped}
-
-
-def start_state_free_rms(result) -> dict:
-    """The fit's replay RMS [m, rad] with each chunk's part along its start-state
-    sensitivities taken out (``fit.without_start_state_error``, whatever the variant)."""
-    params = result.opt_params
-    residuals, _, _ = result.problem.residual_fn(params.as_vector(), params)
-    sx, sth = result.problem.scales
-    halves = [(r[:len(r) // 2] * sx, r[len(r) // 2:] * sth) for r in residuals]
-    return {"x_rms_m": float(np.sqrt(np.mean(np.concatenate([h[0] for h in halves]) ** 2))),
-            "theta_rms_rad": float(np.sqrt(np.mean(np.concatenate([h[1] for h in halves]) ** 2)))}
 
 
 def markdown(report: dict) -> str:

@@ -328,10 +328,13 @@ class Problem:
         r = np.concatenate(residuals)
         return 0.5 * float(r @ r)
 
-    def rms(self, params: sysid.ParameterDict) -> dict[str, float]:
-        """RMS replay errors of the cart [m] and the pole [rad] over every chunk (as replayed
-        from the start state read from the log: its errors are in them)."""
-        residuals, _, _ = self.raw_residual_fn(params.as_vector(), params)
+    def rms(self, params: sysid.ParameterDict,
+            start_state_removed: bool = False) -> dict[str, float]:
+        """RMS replay errors of the cart [m] and the pole [rad] over every chunk: as replayed
+        from the start state read from the log (its errors are in them), or with each chunk's
+        part along its start-state sensitivities taken out (the objective's residual)."""
+        residual_fn = self.residual_fn if start_state_removed else self.raw_residual_fn
+        residuals, _, _ = residual_fn(params.as_vector(), params)
         x_err, th_err = [], []
         for r in residuals:
             half = len(r) // 2

@@ -98,6 +98,18 @@ def _batch_model(models: Sequence[NominalModel]):
                       sorted({type(m).__name__ for m in models}))
 
 
+#: A kernel not built yet.
+_PENDING = object()
+
+
+def _law_kernel(constants: LawConstants, n: int):
+    """``(kernel, status)``: the compiled step of ``constants``, or None and the reason."""
+    from .compiled import kernel_or_reason
+    from .compiled.law_kernel import LawKernel
+
+    return kernel_or_reason(LawKernel, constants, n)
+
+
 class BatchFTSMC:
     """``N`` FTSMC laws of one kind, evaluated together on arrays of shape ``(N,)``.
 
@@ -153,6 +165,11 @@ class BatchFTSMC:
         self.u_limit = self.constants.u_limit
         self._xp = ArrayOps(exact)
         self.exact = bool(exact)
+        #: The compiled step (:mod:`ftsmc.compiled.law_kernel`, the exact floats) or None, and
+        #: why not; built at the first :meth:`compute` (a supervisor with a compiled step of
+        #: its own never calls it).
+        self._kernel = _PENDING if exact else None
+        self.kernel_status = "not built yet" if exact else "exact=False: numpy's SIMD functions"
         self._start = (stack_floats(law.gains.chi if first.robust == "fixed" else law.gains.chi0
                                     for law in laws),
                        stack_floats(law.gains.phi0 for law in laws))
@@ -202,6 +219,30 @@ class BatchFTSMC:
         self._last = np.where(mask, 0.0, self._last)
 
     @property
+    def kernel(self):
+        """The compiled step (:class:`ftsmc.compiled.law_kernel.LawKernel`), built on first
+        use, or None (:attr:`kernel_status` says why)."""
+        if self._kernel is _PENDING:
+            self._kernel, self.kernel_status = _law_kernel(self.constants, self.n)
+        return self._kernel
+
+    @property
+    def start_estimates(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(chi_hat, phi_hat)`` (N,) each, as a reset sets them (``chi`` for Theorem 2)."""
+        return self._start
+
+    def values(self) -> tuple:
+        """What a step reads and changes: ``(state, saturated, b_guard_count, internals)``
+        (a compiled supervisor's step computes its law's in its own)."""
+        return self._state, self.saturated, self.b_guard_count, self._last
+
+    def set_values(self, state: tuple, saturated: np.ndarray, b_guard_count: np.ndarray,
+                   internals: np.ndarray) -> None:
+        """Take the :meth:`values` of a step computed outside :meth:`compute`."""
+        self._state, self.saturated = state, saturated
+        self.b_guard_count, self._last = b_guard_count, internals
+
+    @property
     def z(self) -> np.ndarray:
         """The surface integrals (N,) (Eq. 4)."""
         return self._state[0]
@@ -225,6 +266,14 @@ class BatchFTSMC:
         """Commands ``u`` (N,) for states ``(x1, x2)`` and references ``(r, r', r'')``:
         :func:`ftsmc.ftsmc_step.ftsmc_step` on arrays, the instances outside ``active`` (a
         mask; ``None``: all) keeping their state."""
+        kernel = self._kernel
+        if kernel is _PENDING:
+            kernel = self.kernel
+        if kernel is not None:
+            u, saturated, floored, state, internals = kernel.step(
+                t, x1, x2, r, r_dot, r_ddot, self._state)
+            self._commit(active, u, saturated, floored, state, internals)
+            return u
         with np.errstate(**IGNORE_FP_ERRORS):
             u, saturated, floored, state, internals = ftsmc_step(
                 self._xp, self.constants, self._state, t, np.asarray(x1, dtype=float),
@@ -248,9 +297,12 @@ class BatchFTSMC:
             saturated = np.zeros(n, dtype=bool)
         if np.count_nonzero(floored):
             self.b_guard_count += floored if active is None else (floored & active)
-        last = np.empty((len(self.internal_fields), n))
-        for row, value in enumerate(internals):
-            last[row] = value
+        if internals.__class__ is np.ndarray:  # the compiled step's, one block already
+            last = internals
+        else:
+            last = np.empty((len(self.internal_fields), n))
+            for row, value in enumerate(internals):
+                last[row] = value
         if active is None:
             self._state = state
             self.saturated = saturated

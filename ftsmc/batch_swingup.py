@@ -24,6 +24,14 @@ from .swingup_step import supervisor_step
 __all__ = ["BatchSwingUp"]
 
 
+def _supervisor_kernel(batch):
+    """``(kernel, status)``: the compiled step of ``batch``, or None and the reason."""
+    from .compiled import kernel_or_reason
+    from .compiled.supervisor_kernel import SupervisorKernel
+
+    return kernel_or_reason(SupervisorKernel, batch)
+
+
 class BatchSwingUp:
     """``N`` :class:`~ftsmc.swingup.SwingUpSupervisor` s evaluated together.
 
@@ -72,6 +80,10 @@ class BatchSwingUp:
             dt=self.dt, horizon=horizon, uniform_steps=all(c.horizon == horizon for c in scalars),
             feedforward=np.array([c.feedforward for c in scalars]),
             integral=np.array([c.integral for c in scalars]), **numbers)
+        #: The compiled step (:mod:`ftsmc.compiled.supervisor_kernel`: this step and the law's,
+        #: the exact floats) or None, and why not.
+        self.kernel, self.kernel_status = _supervisor_kernel(self) if exact else \
+            (None, "exact=False: numpy's SIMD functions")
         self.reset()
 
     @classmethod
@@ -110,6 +122,12 @@ class BatchSwingUp:
     def compute_cart_pole(self, t, theta, theta_dot, x, x_dot, r, r_dot, r_ddot) -> np.ndarray:
         """Forces [N] (N,) for the full states and the pole references, as
         :meth:`SwingUpSupervisor.compute_cart_pole` instance by instance."""
+        if self.kernel is not None:
+            law = self.law
+            u, self.saturated, self._state, law_values, self._last = self.kernel.step(
+                t, theta, theta_dot, x, x_dot, r, r_dot, r_ddot, self._state, law.values())
+            law.set_values(*law_values)
+            return u
         n = self.n
         with np.errstate(**IGNORE_FP_ERRORS):
             u, self.saturated, self._state, signals, law_internals = supervisor_step(

@@ -39,11 +39,28 @@ def _laws(name, sdot_source):
     return out
 
 
+#: The batch's two engines: its law compiled (ftsmc/compiled, where a C compiler is present:
+#: `make test` installs one) and numpy's step.
+ENGINES = {"compiled": "1", "numpy": "0"}
+
+
+def _assert_engine(engine, batch):
+    """``batch`` (a BatchFTSMC or BatchSwingUp built under ``engine``) runs on that engine."""
+    if engine == "compiled":
+        assert batch.kernel is not None, batch.kernel_status
+    else:
+        assert batch.kernel is None
+
+
+@pytest.mark.parametrize("engine", list(ENGINES))
 @pytest.mark.parametrize("sdot_source", ["model", "difference", "observer"])
 @pytest.mark.parametrize("name", list(LAWS))
-def test_batch_law_equals_the_scalar_law_bit_for_bit_on_the_same_inputs(name, sdot_source):
+def test_batch_law_equals_the_scalar_law_bit_for_bit_on_the_same_inputs(name, sdot_source,
+                                                                         engine, monkeypatch):
+    monkeypatch.setenv("FTSMC_KERNEL", ENGINES[engine])
     scalar = _laws(name, sdot_source)
     batch = BatchFTSMC.from_laws(_laws(name, sdot_source))
+    _assert_engine(engine, batch)
     x1, x2 = _random_walks(1, 1500, N)
     saturated = 0
     for k in range(len(x1)):
@@ -75,6 +92,7 @@ def test_batch_law_is_bit_for_bit_with_pythons_elementary_functions_element_by_e
     monkeypatch.setattr(ftsmc.elementary, "LIBM_TANH_BY_EXPM1", False)
     monkeypatch.setattr(ftsmc.elementary, "LIBM_FLOAT_POWER", False)
     monkeypatch.setattr(ftsmc.elementary, "LIBM_TANH_BY_COMPLEX_EXPM1", False)
+    monkeypatch.setenv("FTSMC_KERNEL", "0")  # the numpy step's functions are the subject
     scalar = _laws("remark3", "observer")
     batch = BatchFTSMC.from_laws(_laws("remark3", "observer"))
     x1, x2 = _random_walks(3, 400, N)
@@ -168,10 +186,14 @@ def _supervisors():
     return out
 
 
-def test_batch_supervisor_equals_the_scalar_supervisor_bit_for_bit_on_the_same_inputs():
+@pytest.mark.parametrize("engine", list(ENGINES))
+def test_batch_supervisor_equals_the_scalar_supervisor_bit_for_bit_on_the_same_inputs(
+        engine, monkeypatch):
+    monkeypatch.setenv("FTSMC_KERNEL", ENGINES[engine])
     rec = _recorded_swingup()
     scalar = _supervisors()
     batch = BatchSwingUp.from_supervisors(_supervisors())
+    _assert_engine(engine, batch)
     for k, t in enumerate(rec["t"]):
         state = [rec[c][k] for c in ("theta", "theta_dot", "x", "x_dot")]
         r = (0.0, 0.0, 0.0)
@@ -222,8 +244,10 @@ def _builds(name, duration_s):
                             seed=i) for i, sets in enumerate(CASES[name])]
 
 
+@pytest.mark.parametrize("engine", list(ENGINES))
 @pytest.mark.parametrize("name", list(CASES))
-def test_batch_closed_loop_equals_n_scalar_closed_loops_on_mujoco(name):
+def test_batch_closed_loop_equals_n_scalar_closed_loops_on_mujoco(name, engine, monkeypatch):
+    monkeypatch.setenv("FTSMC_KERNEL", ENGINES[engine])
     duration = 3.0
     batched = run_batch(_builds(name, duration), keep_results=True)
     single = [run_single(b, keep_result=True) for b in _builds(name, duration)]

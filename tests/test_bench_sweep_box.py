@@ -18,3 +18,5 @@ def test_the_box_figure_is_one_task_of_the_wide_box_against_its_own_physics():
     target = out["sweep_box_targets"]["box_over_bare_physics"]
     assert target["target"] == BOX_TARGET == 0.6
     assert target["met"] == (target["measured"] >= BOX_TARGET)
+    # `make test` installs a C compiler: the supervisor the figure times is the compiled one
+    assert block["supervisor_engine"] == "compiled"

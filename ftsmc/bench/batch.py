@@ -19,7 +19,9 @@ unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
   batched step, timed inside the same run: the same comparison as ``batch_over_bare_physics``
   without the minutes between two runs, over which a shared machine's speed drifts;
 * ``swingup_batch_steps_per_s``: the swing-up supervisor batched on the finite rail with Coulomb
-  friction (whose constraint solver makes the physics itself about 3x dearer).
+  friction (whose constraint solver makes the physics itself about 3x dearer);
+* ``law_engine``: ``"compiled"`` where the batch's law runs compiled (:mod:`ftsmc.compiled`, the
+  same floats), else why it runs numpy's step.
 
 Each rate is the best of a few repetitions: on a shared machine the best is the least disturbed.
 The closed loop and the bare physics are measured alternately, repetition by repetition.
@@ -112,6 +114,14 @@ def _bare_rates(name: str, n: int, steps: int, repeats: int) -> tuple[float, flo
     return best_batch, best_single
 
 
+def _law_engine() -> str:
+    """How the batch's law runs here: ``"compiled"`` (:mod:`ftsmc.compiled`) or why not."""
+    from ftsmc.batch import BatchFTSMC
+
+    law = BatchFTSMC([b.controller for b in _builts("paper-track", 2, 0.1)])
+    return "compiled" if law.kernel is not None else law.kernel_status
+
+
 def batch_bench(quick: bool = False) -> dict:
     """Rates [env-steps/s] and ratios; ``batch_targets`` holds the issue's target and verdict."""
     duration = 1.0 if quick else 3.0
@@ -131,6 +141,7 @@ def batch_bench(quick: bool = False) -> dict:
     swing = _batch_rate("swingup", N_RIGS, 0.5 if quick else 2.0, 1)[0]
     block = {
         "rigs": N_RIGS,
+        "law_engine": _law_engine(),
         "batch_closed_loop_steps_per_s": loop,
         "batch_closed_loop_end_to_end_steps_per_s": total,
         "batch_closed_loop_fast_steps_per_s": fast,

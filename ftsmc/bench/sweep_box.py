@@ -6,7 +6,9 @@ runs them (:func:`ftsmc.experiment.batch_runner.run_batch`, on the thread count 
 :func:`ftsmc.envs.batch_mujoco.fastest_nthread`), against ``mujoco.batch.Batch.step`` alone on
 the same compiled models, alternately, best of a few rounds. ``box_over_bare_physics`` is issue
 #31's sweep figure for one task: env-steps per second of the closed loop over those of the bare
-physics (a whole sweep adds its tasks' set-up and scoring, docs/sweeps.md).
+physics (a whole sweep adds its tasks' set-up and scoring, docs/sweeps.md);
+``supervisor_engine`` is ``"compiled"`` where the batch's supervisor runs compiled
+(:mod:`ftsmc.compiled`, the same floats), else why it runs numpy's step.
 """
 
 from __future__ import annotations
@@ -73,7 +75,12 @@ def sweep_box_bench(quick: bool = False) -> dict:
         loop = max(loop, timing["env_steps"] / timing["loop_s"])
         bare = max(bare, _bare_rate(_builts(duration), 300 if quick else 1000))
     ratio = loop / bare
+    from ftsmc.batch_swingup import BatchSwingUp
+
+    supervisors = BatchSwingUp([b.controller for b in builts])
     block = {"rigs": n, "box_closed_loop_steps_per_s": loop, "box_bare_physics_steps_per_s": bare,
-             "box_over_bare_physics": ratio}
+             "box_over_bare_physics": ratio,
+             "supervisor_engine": "compiled" if supervisors.kernel is not None
+             else supervisors.kernel_status}
     return {"sweep_box": block, "sweep_box_targets": {"box_over_bare_physics": {
         "target": BOX_TARGET, "measured": ratio, "met": bool(ratio >= BOX_TARGET)}}}

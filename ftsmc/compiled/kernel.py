@@ -68,7 +68,8 @@ class CompiledStep:
 
     def set_argument(self, j: int, value) -> None:
         """Argument ``j``: a number (stride 0) or an ``(N,)`` array (copied)."""
-        if value.__class__ is float or np.ndim(value) == 0:
+        cls = value.__class__
+        if cls is float or (cls is not np.ndarray and np.ndim(value) == 0):
             self._scalars[j] = value
             if self._kind[j] != 0:
                 self._kind[j] = 0

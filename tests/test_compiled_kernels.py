@@ -247,3 +247,24 @@ def test_an_expensive_side_of_a_where_is_computed_only_where_it_is_kept():
     want = [abs(math.tanh(v * 3.0) + math.cosh(v)) ** 0.7 * math.sin(v) if w > 0.0 else v
             for v, w in zip(a.tolist(), c.tolist(), strict=True)]
     _assert_same_bits(want, got[0], "where")
+
+
+def test_outputs_a_caller_keeps_are_never_written_again_and_free_blocks_are_reused():
+    batch = BatchFTSMC.from_laws(_laws("remark3", "observer"))
+    x1, x2 = _inputs(13, 200)
+    kept, copies = [], []
+    for k in range(len(x1)):
+        u = batch.compute(k * DT, x1[k], x2[k], 0.0, 0.0, 0.0)
+        if k % 50 == 0:  # a caller that keeps some periods' commands and state
+            kept.append((u, batch.z, batch.internals()))
+            copies.append(tuple(a.copy() for a in kept[-1]))
+    for held, copy in zip(kept, copies, strict=True):
+        for a, b in zip(held, copy, strict=True):
+            _assert_same_bits(b, a, "a kept output")
+    # 320 more periods (ten blocks of 32) that nobody keeps: from the third block on, the
+    # block before the last is free at every switch and is taken again
+    compiled = batch.kernel.compiled
+    before = compiled.reused
+    for k in range(320):
+        batch.compute(k * DT, x1[k % len(x1)], x2[k % len(x2)], 0.0, 0.0, 0.0)
+    assert compiled.reused - before >= 8

@@ -14,6 +14,7 @@ Controller core: numpy and the standard library only.
 from __future__ import annotations
 
 import ctypes
+import sys
 
 import numpy as np
 
@@ -63,6 +64,10 @@ class CompiledStep:
         self._strides[self._feedback_in] = 1
         self._period = ARENA_PERIODS
         self._arena_f = self._arena_b = None
+        self._spare_f: list[np.ndarray] = []
+        self._spare_b: list[np.ndarray] = []
+        #: Blocks of outputs taken again after nothing referred to them.
+        self.reused = 0
         self._f_at = self._b_at = 0
         self._last_f_at = None
 
@@ -91,13 +96,34 @@ class CompiledStep:
         """The state arguments read from the previous call's outputs, where it wrote them."""
         self._ptrs[self._feedback_in] = self._last_f_at + self._feedback_offsets
 
+    def _next_arena(self) -> None:
+        """The next block of outputs: a previous one that nothing refers to any more (no view
+        of it is left, so nobody can see it change), else a new one. Reusing spares the
+        allocator's fresh pages (a block of 1 MB is a new mapping, zeroed page by page)."""
+        spare_f, spare_b = self._spare_f, self._spare_b
+        if self._arena_f is not None:
+            spare_f.append(self._arena_f)
+            spare_b.append(self._arena_b)
+        self._arena_f = self._arena_b = None
+        for k in range(len(spare_f)):
+            # two references: the list's and getrefcount's argument; no view is left
+            if sys.getrefcount(spare_f[k]) == 2 and sys.getrefcount(spare_b[k]) == 2:
+                self._arena_f, self._arena_b = spare_f.pop(k), spare_b.pop(k)
+                self.reused += 1
+                break
+        else:
+            self._arena_f = np.empty((ARENA_PERIODS, self.n_float, self.n))
+            self._arena_b = np.empty((ARENA_PERIODS, self.n_bool, self.n), dtype=np.bool_)
+        # the two newest are kept to look at again (the last one holds the state the next call
+        # reads); older ones still in view are their holders' to free
+        del spare_f[:-2], spare_b[:-2]
+        self._f_at, self._b_at = self._arena_f.ctypes.data, self._arena_b.ctypes.data
+
     def call(self) -> tuple[np.ndarray, np.ndarray]:
         """Run the step; ``(float outputs (n_float, N), bool outputs (n_bool, N))``."""
         period = self._period
         if period == ARENA_PERIODS:
-            self._arena_f = np.empty((ARENA_PERIODS, self.n_float, self.n))
-            self._arena_b = np.empty((ARENA_PERIODS, self.n_bool, self.n), dtype=np.bool_)
-            self._f_at, self._b_at = self._arena_f.ctypes.data, self._arena_b.ctypes.data
+            self._next_arena()
             period = 0
         self._period = period + 1
         f_at = self._f_at + period * self.n_float * self.n * 8

@@ -1,0 +1,123 @@
+"""The whole wide box as a sweep, against bare batched physics on its own 400 models, with the
+batch's controller compiled and with numpy's step.
+
+    .venv/bin/python scripts/sweep_box_whole.py [--rounds 1] [--out DIR]
+
+Each round runs ``ftsmc sweep examples/sweeps/robustness_wide.toml --no-plots`` in a fresh
+process twice, with ``FTSMC_KERNEL=1`` and ``FTSMC_KERNEL=0`` (the executor as the sweep
+chooses it), and checks that the two ``results.csv`` are the same byte for byte. Then
+``mujoco.batch.Batch.step`` alone on the box's 400 compiled models, batched as one batch, best
+of three at each thread count from one to the CPUs, the fastest taken. Prints a markdown
+table: wall time, env-steps per second (runs x periods over wall time) and that rate over the
+bare physics'.
+"""
+
+from __future__ import annotations
+
+import argparse
+import filecmp
+import os
+import re
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "examples" / "sweeps" / "robustness_wide.toml"
+
+
+def _sweep(out: Path, kernel: str) -> tuple[float, str]:
+    """Wall time [s] of one sweep in a fresh process, and the executor line it printed."""
+    env = dict(os.environ, FTSMC_KERNEL=kernel)
+    t0 = time.perf_counter()
+    done = subprocess.run([sys.executable, "-m", "ftsmc.cli", "sweep", str(SPEC), "--no-plots",
+                           "--no-progress", "--out", str(out)], env=env, capture_output=True,
+                          text=True, check=True)
+    wall = time.perf_counter() - t0
+    executor = next((line.strip() for line in done.stdout.splitlines()
+                     if line.startswith("executor:")), "?")
+    return wall, executor
+
+
+def _bare_rate(repeats: int = 3, steps: int = 500) -> tuple[float, int]:
+    """Env-steps/s of ``Batch.step`` alone on the box's 400 models, and its thread count."""
+    import warnings
+
+    from mujoco import batch as mj_batch
+
+    from ftsmc.envs.batch_mujoco import run_each_on_its_model
+    from ftsmc.experiment import scenarios
+    from ftsmc.experiment.sweep import load_spec
+    from ftsmc.experiment.sweep.plan import plan_runs
+
+    spec = load_spec(SPEC)
+    base = scenarios.load_scenario(spec.scenario)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        envs = [scenarios.build(scenarios.apply_overrides(base, list(r.overrides)),
+                                duration_s=1.0, seed=r.seed).env for r in plan_runs(spec)]
+    n = len(envs)
+    best, best_nthread = 0.0, 0
+    # every thread count up to the CPUs, not fastest_nthread's guess: right after the sweeps
+    # the load average still counts their work
+    for nthread in range(1, min(len(os.sched_getaffinity(0)), n) + 1):
+        batch = mj_batch.Batch(envs[0].mj_model, n, nthread=nthread)
+        run_each_on_its_model(batch, [e.mj_model for e in envs])
+        batch.bind("qacc")
+        batch.bind("actuator_force")
+        qpos = batch.bind("qpos")
+        for i, env in enumerate(envs):
+            qpos[i] = env.mj_data.qpos
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            for _k in range(steps):
+                batch.step()
+            rate = n * steps / (time.perf_counter() - t0)
+            if rate > best:
+                best, best_nthread = rate, nthread
+    return best, best_nthread
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--rounds", type=int, default=1)
+    parser.add_argument("--out", type=Path, default=None,
+                        help="keep the sweeps' outputs here (default: a temporary directory)")
+    args = parser.parse_args()
+    from ftsmc.experiment.sweep import load_spec
+
+    spec = load_spec(SPEC)
+    env_steps = spec.samples * round(spec.duration_s / 1e-3)
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        base = args.out or Path(tmp)
+        for r in range(args.rounds):
+            outs = {}
+            for kernel, name in (("1", "compiled"), ("0", "numpy")):
+                outs[name] = base / f"round{r}-{name}"
+                wall, executor = _sweep(outs[name], kernel)
+                rows.append((name, r, wall, executor))
+            same = filecmp.cmp(outs["compiled"] / "results.csv", outs["numpy"] / "results.csv",
+                               shallow=False)
+            if not same:
+                print(f"round {r}: results.csv differ between the engines", file=sys.stderr)
+                return 1
+    bare, nthread = _bare_rate()
+    print(f"bare batched physics, 400 models, {nthread} thread(s): {bare:,.0f} env-steps/s")
+    print()
+    print("| controller | round | wall | env-steps/s | over bare physics | executor |")
+    print("|---|---:|---:|---:|---:|---|")
+    for name, r, wall, executor in rows:
+        rate = env_steps / wall
+        executor = re.sub(r"^executor:\s*", "", executor)
+        print(f"| {name} | {r + 1} | {wall:.1f} s | {rate:,.0f} | {rate / bare:.2f} | "
+              f"{executor} |")
+    print()
+    print("results.csv: the same byte for byte with both engines in every round")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -15,7 +15,10 @@ once"), so the sdot sources, regularisations, projection, ``b`` guard and condit
 integration cannot differ. By default (``exact=True``) the elementary functions are the scalar
 laws' own, so a batch reproduces ``N`` scalar trajectories bit for bit; ``exact=False`` uses
 numpy's SIMD ``tanh``, ``cosh`` and ``pow`` (equal to an ulp or so: ~1e-12 along a trajectory,
-pinned at 1e-9 by ``tests/test_batch.py``). The powers and the tanh arguments of a step go to
+pinned at 1e-9 by ``tests/test_batch.py``). With ``exact=True`` and a C compiler, the step
+runs compiled (:mod:`ftsmc.compiled`: the same function traced into one C loop over the
+instances, the same floats bit for bit; ``kernel_status`` says which engine runs and why).
+The powers and the tanh arguments of a step go to
 one call each as stacked ``(k, N)`` arrays (``ArrayOps.pow3``, ``tanh_n``), because at the batch
 sizes of a study a numpy call costs more than the arithmetic it does.
 
@@ -130,6 +133,9 @@ class BatchFTSMC:
         Whether each instance's last command was clamped.
     b_guard_count : ndarray of int (N,)
         How often each instance floored ``|b|`` (paper note 14).
+    kernel_status : str
+        ``"compiled"`` once the compiled step runs (:attr:`kernel`, built at the first
+        :meth:`compute`), else why the numpy step runs.
     """
 
     internal_fields = FTSMCLaw.internal_fields

@@ -2,7 +2,8 @@
 
 Its step is :func:`ftsmc.swingup_step.supervisor_step` on arrays, the very function
 :class:`ftsmc.swingup.SwingUpSupervisor` runs on floats, with its FTSMC law as a
-:class:`ftsmc.batch.BatchFTSMC`.
+:class:`ftsmc.batch.BatchFTSMC`; with a C compiler, that function and the law's traced into one
+compiled C loop (:mod:`ftsmc.compiled.supervisor_kernel`, the same floats).
 
 Controller core: numpy and math only, no simulator.
 """
@@ -45,6 +46,9 @@ class BatchSwingUp:
         0 swing-up, 1 balance (:data:`ftsmc.swingup.MODES`).
     switches : ndarray of int (N,)
         Mode switches of each instance.
+    kernel, kernel_status
+        The compiled step of this supervisor and its law (:mod:`ftsmc.compiled`, the same
+        floats; built with the batch where ``exact``), or None and why the numpy step runs.
     """
 
     uses_cart_state = True

@@ -17,6 +17,7 @@ import time
 import warnings
 from pathlib import Path
 
+from ftsmc.batch_swingup import BatchSwingUp
 from ftsmc.envs.batch_mujoco import fastest_nthread, run_each_on_its_model
 from ftsmc.experiment import scenarios
 from ftsmc.experiment.batch_runner import run_batch
@@ -75,8 +76,6 @@ def sweep_box_bench(quick: bool = False) -> dict:
         loop = max(loop, timing["env_steps"] / timing["loop_s"])
         bare = max(bare, _bare_rate(_builts(duration), 300 if quick else 1000))
     ratio = loop / bare
-    from ftsmc.batch_swingup import BatchSwingUp
-
     supervisors = BatchSwingUp([b.controller for b in builts])
     block = {"rigs": n, "box_closed_loop_steps_per_s": loop, "box_bare_physics_steps_per_s": bare,
              "box_over_bare_physics": ratio,

@@ -24,3 +24,8 @@ def kernel_or_reason(factory, *args):
         return factory(*args), "compiled"
     except (TraceError, KernelUnavailable) as exc:
         return None, f"{type(exc).__name__}: {exc}"
+    except (TypeError, ValueError, ArithmeticError) as exc:
+        # a model or law that numpy's dispatch to the traced values cannot follow (an
+        # np.asarray of a traced value, a function without a traced form); the numpy step
+        # computes it as before
+        return None, f"not traceable: {type(exc).__name__}: {exc}"

@@ -48,7 +48,9 @@ class LawKernel:
 
     def step(self, t, x1, x2, r, r_dot, r_ddot, state: tuple) -> tuple:
         """:func:`ftsmc.ftsmc_step.ftsmc_step`'s ``(u, saturated, floored, state,
-        internals)``, the internals as one ``(n_internals, N)`` array."""
+        internals)``, the state as one ``(7, N)`` array (a row per field of
+        :class:`~ftsmc.ftsmc_step.LawState`, which a tuple of rows would be too) and the
+        internals as one ``(n_internals, N)`` array."""
         c = self.compiled
         argument = c.set_argument
         argument(0, t)
@@ -62,6 +64,6 @@ class LawKernel:
         else:
             c.set_feedback(state)
         out, flags = c.call()
-        new_state = tuple(out[1:1 + N_STATE])
+        new_state = out[1:1 + N_STATE]  # (7, N): its rows are the state's fields, in order
         self._last_state = new_state
         return out[0], flags[0], flags[1], new_state, out[1 + N_STATE:]

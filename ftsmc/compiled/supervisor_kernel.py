@@ -121,7 +121,7 @@ class SupervisorKernel:
         state = (sup[0].astype(np.int64), sup[1].astype(np.int64), *sup[2:7],
                  tuple(sup[7:7 + h]), sup[7 + h], flags[1], sup[9 + h], sup[10 + h])
         at = 1 + self._n_sup
-        law_state = tuple(out[at:at + self._n_law_state])
+        law_state = out[at:at + self._n_law_state]  # a row per field of LawState
         at += self._n_law_state
         law_values = (law_state, flags[2], out[at + 1].astype(np.int64),
                       out[at + 2:at + 2 + self._n_law_last])

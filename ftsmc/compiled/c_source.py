@@ -7,10 +7,13 @@ unsigned char *out_b)``: input ``j`` of element ``i`` is ``ins[j][i * strides[j]
 trace bytes), float output ``m`` goes to ``out_f[m * n + i]`` (a boolean one as 0.0 or 1.0)
 and boolean output ``m`` to ``out_b[m * n + i]``.
 
-Where a value is used only on one side of ``where(c, ...)`` (through any chain of uses) and
-that group of values costs enough (:data:`GUARD_MIN_COST`: a C library call or a few dozen
-operations), it is computed inside ``if (c)``: the swing-up's energy pumping is not computed
-for an instance that balances, nor its law for one that swings. The values kept are the same.
+Where a value is used only on one side of ``where(c, ...)`` (through any chain of uses), it is
+computed inside ``if (c)``: the swing-up's energy pumping is not computed for an instance that
+balances, nor its law for one that swings. The values kept are the same. (Computing cheap
+groups unconditionally instead, to spare the branches, made the supervisor's step 1.3-1.9x
+slower here: an unguarded group makes whatever it reads unguarded too.) A gain that every
+instance shares (an input array whose elements have the same bits) is read once, before the
+loop.
 
 Why the floats are the exact batch's (:class:`ftsmc.array_ops.ArrayOps`, ``exact=True``):
 ``+ - * /`` are IEEE double on both sides (compiled with ``-ffp-contract=off``: no fused
@@ -105,17 +108,25 @@ def c_source(trace: Trace, float_outputs: list, bool_outputs: list,
         ctype = "unsigned char" if boolean and array is not None else "double"
         lines.append(f"    const {ctype} *in{j} = (const {ctype} *)ins[{j}]; "
                      f"const long st{j} = strides[{j}];")
-    lines.append("    for (long i = 0; i < n; ++i) {")
     roots = [o for o, _ in f_ops + b_ops if isinstance(o, int)]
     needed = _needed(trace, roots)
-    guards = _worthwhile_guards(trace, needed, roots)
+    # the loads of uniform arrays (one value for every instance) before the loop
+    hoisted = {vid for vid in needed if trace.ops[vid][0] == "input"
+               and trace.ops[vid][1][0][1] in trace.uniform}
+    for vid in sorted(hoisted):
+        j = trace.ops[vid][1][0][1]
+        ctype = "int" if trace.boolean[vid] else "double"
+        lines.append(f"    const {ctype} v{vid} = in{j}[0];")
+    needed = [vid for vid in needed if vid not in hoisted]
+    lines.append("    for (long i = 0; i < n; ++i) {")
+    guards = _guards(trace, needed, roots)
     guarded = [v for v in needed if guards[v]]
     for ctype in ("double", "int"):
         names = [f"v{v} = 0" for v in guarded if trace.boolean[v] == (ctype == "int")]
         for at in range(0, len(names), 12):
             lines.append(f"        {ctype} {', '.join(names[at:at + 12])};")
     open_guard = ()
-    for vid in _schedule(trace, needed, guards):
+    for vid in _schedule(trace, needed, guards, hoisted):
         guard = guards[vid]
         if guard != open_guard:
             if open_guard:
@@ -166,38 +177,13 @@ def _guards(trace: Trace, needed: list[int], roots: list[int]) -> dict[int, tupl
     return {v: tuple(sorted(guard[v])) for v in needed}
 
 
-#: Relative cost of an operation: a C library call against a few instructions.
-_CALL_COST = {"pow": 20, "tanh": 20, "cosh": 20, "sin": 20, "cos": 20, "mod": 20}
-#: A guard whose values cost less than this is dropped (they are computed unconditionally):
-#: a branch that the data of the instances make unpredictable costs more than a few
-#: instructions saved.
-GUARD_MIN_COST = 40
-
-
-def _worthwhile_guards(trace: Trace, needed: list[int], roots: list[int]) -> dict[int, tuple]:
-    """:func:`_guards`, with the guards of cheap groups of values dropped (the values of each
-    dropped group, and so whatever they read, computed unconditionally)."""
-    roots = list(roots)
-    for _ in range(8):
-        guards = _guards(trace, needed, roots)
-        cost: dict[tuple, int] = {}
-        for vid, guard in guards.items():
-            if guard:
-                cost[guard] = cost.get(guard, 0) + _CALL_COST.get(trace.ops[vid][0], 1)
-        cheap = [vid for vid, guard in guards.items()
-                 if guard and cost[guard] < GUARD_MIN_COST]
-        if not cheap:
-            return guards
-        roots += cheap
-    return {vid: () for vid in needed}
-
-
-def _schedule(trace: Trace, needed: list[int], guards: dict[int, tuple]) -> list[int]:
+def _schedule(trace: Trace, needed: list[int], guards: dict[int, tuple],
+              before: set[int]) -> list[int]:
     """``needed`` in an order where every value follows its operands and the conditions of its
     guard (a condition is often computed after a value it selects: the step computes both
-    sides first)."""
+    sides first); ``before`` are computed before the loop."""
     order: list[int] = []
-    done: set[int] = set()
+    done: set[int] = set(before)
     for root in needed:
         stack = [(root, False)]
         while stack:

@@ -160,6 +160,9 @@ class Trace:
         #: The inputs in order: ``(name, array_or_None, boolean)``; None: an argument.
         self.inputs: list[tuple[str, np.ndarray | None, bool]] = []
         self._array_inputs: dict[int, int] = {}
+        #: The array inputs whose elements are all the same bits (a gain every instance
+        #: shares): read once per call, before the loop over the instances.
+        self.uniform: set[int] = set()
         self._loads: dict[int, int] = {}
 
     def argument(self, name: str, boolean: bool = False) -> Value:
@@ -195,6 +198,8 @@ class Trace:
             if index is None:  # (the input holds v, so its id names no other array)
                 self.inputs.append((f"array{len(self.inputs)}", v, bool(boolean)))
                 index = self._array_inputs[id(v)] = len(self.inputs) - 1
+                if _uniform(v):
+                    self.uniform.add(index)
             load = self._loads.get(index)
             if load is None:
                 load = self._loads[index] = self._new("input", (("in", index),), boolean).vid
@@ -214,6 +219,12 @@ class Trace:
         else:
             boolean = name in BOOLEAN_OPS
         return self._new(name, tuple(operands), boolean)
+
+
+def _uniform(v: np.ndarray) -> bool:
+    """Whether every element of ``v`` has the first one's bits (nan and -0.0 included)."""
+    bits = v.view(np.uint8 if v.dtype == np.bool_ else np.int64)
+    return bool((bits == bits[0]).all())
 
 
 def _where(cond, a, b):

@@ -60,6 +60,8 @@ __all__ = ["SHARED_OPTIONS", "BatchMujocoCartPendulum", "VectorDisturbance",
 SHARED_OPTIONS = names_where(GROUPS, lambda p: not p.per_rig)
 
 _OBS = ("theta", "theta_dot", "x", "x_dot")
+#: Periods whose time-only disturbances are computed ahead in one call per class.
+PREFETCH_PERIODS = 256
 def fastest_nthread(n_sims: int, cpus: int | None = None, load: float | None = None) -> int:
     """Threads of :class:`mujoco.batch.Batch` that step ``n_sims`` simulations fastest: the CPUs
     no other process is using, at least one, at most ``cpus`` (default: the CPUs this process
@@ -158,6 +160,7 @@ class BatchMujocoCartPendulum:
 
     def _setup_disturbances(self, envs: list[MujocoCartPendulum]) -> None:
         self._theta_dist = VectorDisturbance([e.disturbance for e in envs])
+        self._prefetched = (0, 0)  # the periods whose disturbances are computed ahead
         inertia = np.array([e.rig_physics.theta_channel_inertia() for e in envs]).T
         self._mxx, self._jp, self._ml = inertia
         self._mxx_jp = self._mxx * self._jp
@@ -473,6 +476,17 @@ class BatchMujocoCartPendulum:
         self.applied_force_n = np.where(active, self._actuator_force[:, self._act],
                                         self.applied_force_n)
 
+    def _prefetch_disturbances(self) -> None:
+        """The time-only disturbances of the next :data:`PREFETCH_PERIODS` periods in one call
+        per class (a box draws each rig its own amplitude: a class is then one numpy call per
+        physics step otherwise), at the times :meth:`_step_disturbed` computes, each as it
+        computes it (``period * dt + i * h``)."""
+        periods = np.arange(self._period, self._period + PREFETCH_PERIODS)
+        t0 = periods * self.dt
+        times = np.stack([t0 + i * self._h for i in range(self._substeps)], axis=1)
+        self._theta_dist.prefetch(times.ravel())
+        self._prefetched = (self._period, self._period + PREFETCH_PERIODS)
+
     def _step_disturbed(self, force: np.ndarray, ids) -> None:
         """One control period with the disturbances re-evaluated at every physics step, as
         ``MujocoCartPendulum`` does."""
@@ -482,6 +496,9 @@ class BatchMujocoCartPendulum:
         # restarted some of them.
         h = self._h
         own = self._own_clocks
+        if not own and self._theta_dist.prefetches \
+                and not self._prefetched[0] <= self._period < self._prefetched[1]:
+            self._prefetch_disturbances()
         t0 = (self._period - self._start) * self.dt if own else self._period * self.dt
         active = self.active
         for i in range(self._substeps):

@@ -41,6 +41,12 @@ class VectorDisturbance:
                 by_class.setdefault(type(d), []).append((d, idx))
         self._families = [_FAMILIES[cls](items) for cls, items in by_class.items()
                           if len(items) > 1]
+        # The families whose values are elementwise in t, computed ahead for many times at
+        # once (prefetch); white noise reads its blocks per call.
+        self._tabled = [f for f in self._families if f.elementwise]
+        self._untabled = [f for f in self._families if not f.elementwise]
+        self._table: np.ndarray | None = None
+        self._table_rows: dict[float, int] = {}
         vectorised = {id(d) for family in self._families for d in family.members}
         self._groups = [g for g in groups if id(g[0]) not in vectorised]
         #: True when every instance has the zero disturbance.
@@ -60,8 +66,14 @@ class VectorDisturbance:
             value = _evaluate(self._groups[0][0], t, x1, x2, u, cos_x1)
             return value if isinstance(value, np.ndarray) and value.shape == (self.n,) \
                 else np.full(self.n, value)
-        out = np.zeros(self.n)
-        for family in self._families:
+        row = self._table_rows.get(t) if self._table_rows else None
+        if row is not None:  # the elementwise families, computed ahead at exactly this t
+            out = self._table[row].copy()
+            families = self._untabled
+        else:
+            out = np.zeros(self.n)
+            families = self._families
+        for family in families:
             out[family.idx] = family(t)
         for d, idx, everyone in self._groups:
             if isinstance(d, dist.NoDisturbance):
@@ -77,6 +89,25 @@ class VectorDisturbance:
                                      None if cos_x1 is None else cos_x1[idx])
         return out
 
+
+    @property
+    def prefetches(self) -> bool:
+        """Whether :meth:`prefetch` has anything to compute ahead (families of square,
+        triangle, step or impulse disturbances)."""
+        return bool(self._tabled)
+
+    def prefetch(self, times: np.ndarray) -> None:
+        """Compute the elementwise families' values at ``times`` (a 1-D array of the times
+        the next calls will be at, one for every instance) in one numpy call per family;
+        a later call at exactly one of them reads its row. Each value is the family's own
+        operation on that t, so it is bit for bit what the call would compute."""
+        times = np.asarray(times, dtype=float)
+        table = np.zeros((times.size, self.n))
+        column = times[:, None]
+        for family in self._tabled:
+            table[:, family.idx] = family(column)
+        self._table = table
+        self._table_rows = dict(zip(times.tolist(), range(times.size), strict=True))
 
     def _at_own_times(self, t: np.ndarray, x1, x2, u, cos_x1) -> np.ndarray:
         """Each instance at its own time: one scalar-time evaluation per group and distinct
@@ -102,6 +133,9 @@ class _Family:
     order, so every value is bit for bit the scalar one."""
 
     fields: tuple[str, ...] = ()
+    #: Whether the value is an elementwise numpy function of t (any shape of t broadcast
+    #: against the rigs: :meth:`VectorDisturbance.prefetch` computes many times at once).
+    elementwise = True
 
     def __init__(self, items: list):
         self.members = [d for d, _ in items]
@@ -158,6 +192,7 @@ class _WhiteNoise(_Family):
     """Each rig's held sample, read from the block its own object draws (and caches)."""
 
     fields = ("hold_s",)
+    elementwise = False  # its cached blocks are per rig and per call
 
     def __init__(self, items):
         super().__init__(items)

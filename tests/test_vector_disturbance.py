@@ -88,3 +88,27 @@ def test_each_rig_at_its_own_time_equals_the_scalar_calls_bit_for_bit(seed):
         want = _scalar(ds, own, x1, x2, u)
         differing += int(np.count_nonzero(got.view(np.int64) != want.view(np.int64)))
     assert differing == 0
+
+
+def test_values_computed_ahead_are_the_calls_values_bit_for_bit_and_a_miss_computes_them():
+    """:meth:`VectorDisturbance.prefetch`: the square, triangle, step and impulse classes at
+    many times in one call each; a call at one of those times reads its row (white noise and
+    the state-dependent ones are still evaluated per call), a call at another time computes."""
+    rng = np.random.default_rng(7)
+    ds = _drawn(rng)
+    ahead, plain = VectorDisturbance(ds), VectorDisturbance(ds)
+    assert ahead.prefetches
+    dt, h = 0.001, 0.0005
+    periods = np.arange(0, 3000)
+    t0 = periods * dt
+    ahead.prefetch(np.stack([t0 + i * h for i in range(2)], axis=1).ravel())
+    x1, x2, u = rng.normal(size=(3, N_RIGS))
+    for k in list(range(0, 3000, 7)) + [4000]:  # 4000: not computed ahead
+        for i in range(2):
+            t = k * dt + i * h
+            got = ahead(t, x1, x2, u)
+            want = plain(t, x1, x2, u)
+            assert np.array_equal(got.view(np.int64), want.view(np.int64)), (k, i)
+            assert np.array_equal(got, _scalar(ds, t, x1, x2, u))
+    # nothing of a time-only class is computed ahead where there is none
+    assert not VectorDisturbance([dist.PaperPendulumDisturbance()] * 4).prefetches

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from law_cases import varied_laws
 
 import ftsmc.envs
 from ftsmc.batch import BatchFTSMC
@@ -30,13 +31,7 @@ def _random_walks(seed, steps, n):
 
 def _laws(name, sdot_source):
     """N scalar laws with different nominal models, gains and limits (two of them clamp)."""
-    out = []
-    for i in range(N):
-        model = ReducedPendulumModel(CartPoleParameters(cart_mass_kg=1.0 + 0.1 * i))
-        gains = paper_gains("pendulum").replace(kappa=5.0 + 2 * i, gamma2=0.4 + 0.05 * i)
-        u_limit = 6.0 if i % 3 == 0 else math.inf
-        out.append(LAWS[name](model, gains, dt=DT, u_limit=u_limit, sdot_source=sdot_source))
-    return out
+    return varied_laws(name, sdot_source, N, DT)
 
 
 #: The batch's two engines: its law compiled (ftsmc/compiled, where a C compiler is present:

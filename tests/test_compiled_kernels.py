@@ -7,6 +7,7 @@ import math
 
 import numpy as np
 import pytest
+from law_cases import varied_laws
 
 from ftsmc.batch import BatchFTSMC
 from ftsmc.batch_swingup import BatchSwingUp
@@ -37,13 +38,8 @@ def _assert_same_bits(expected, got, what):
 
 
 def _laws(name, sdot_source):
-    out = []
-    for i in range(N):
-        model = ReducedPendulumModel(CartPoleParameters(cart_mass_kg=1.0 + 0.1 * i))
-        gains = paper_gains("pendulum").replace(kappa=5.0 + 2 * i, gamma2=0.4 + 0.05 * i)
-        u_limit = 6.0 if i % 3 == 0 else math.inf
-        out.append(LAWS[name](model, gains, dt=DT, u_limit=u_limit, sdot_source=sdot_source))
-    return out
+    """N scalar laws with different nominal models, gains and limits (two of them clamp)."""
+    return varied_laws(name, sdot_source, N, DT)
 
 
 def _inputs(seed, steps):

@@ -46,13 +46,12 @@ class CompiledStep:
         n_in = len(trace.inputs)
         self.n_float, self.n_bool = len(float_outputs), max(len(bool_outputs), 1)
         self._ptrs = np.zeros(n_in, dtype=np.uintp)
-        self._strides = np.zeros(n_in, dtype=np.int_)  # C long on the platforms numpy has
+        self._strides = np.zeros(n_in, dtype=ctypes.c_long)  # the C function's long
         self._scalars = np.zeros(n_in)
         self._rows = np.empty((n_in, n))
         scalars_at, rows_at = self._scalars.ctypes.data, self._rows.ctypes.data
         self._scalar_ptr = [scalars_at + 8 * j for j in range(n_in)]
         self._row_ptr = np.array([rows_at + 8 * n * j for j in range(n_in)], dtype=np.uintp)
-        self.arguments = [j for j, (_, array, _) in enumerate(trace.inputs) if array is None]
         for j, (_name, array, _boolean) in enumerate(trace.inputs):
             if array is not None:  # a constant array: read in place, for good
                 self._ptrs[j] = array.ctypes.data

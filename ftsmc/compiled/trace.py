@@ -150,8 +150,8 @@ class Trace:
     """The program: ``ops[vid] = (name, operands)``, an operand being a value number, a
     literal ``("lit", float_or_bool)`` or an input ``("in", index)``.
 
-    Inputs are named arguments (:meth:`argument`) or numpy arrays of shape ``(n,)`` met as
-    operands (:attr:`arrays`, held by reference, read where the program runs)."""
+    Inputs (:attr:`inputs`) are named arguments (:meth:`argument`) or numpy arrays of shape
+    ``(n,)`` met as operands (held by reference, read where the program runs)."""
 
     def __init__(self, n: int):
         self.n = int(n)

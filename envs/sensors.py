@@ -299,6 +299,7 @@ class MeasurementChain:
         self._scalar = n == 1
         self._dt = _positive_finite("dt_s", dt_s)
         self._inv_dt = 1.0 / self._dt
+        self._est = None  # the velocity estimates [theta, x, theta', x'] where there are any
         self._configure(options)
         self._rngs = [np.random.default_rng(o.seed) for o in options]
         self._block = np.zeros((n, NOISE_BLOCK, 4))
@@ -328,6 +329,9 @@ class MeasurementChain:
         self._noisy = _Mask((self._noise_std > 0).any(axis=1).tolist())
         delays = [o.measurement_delay_steps for o in options]
         self._delay = np.array(delays, dtype=np.int64)
+        #: The compiled sample (:meth:`_compile`, at the first :meth:`measure` after this).
+        self._compiled = _PENDING
+        self.kernel_status = "not built yet"
         # Equal delays (always so for one rig): one DelayLine of whole samples.
         self._line = DelayLine(delays[0]) if len(set(delays)) == 1 else None
         #: True when every rig's observation is the true state.
@@ -351,9 +355,29 @@ class MeasurementChain:
     def measure(self, theta, theta_dot, x, x_dot) -> tuple:
         """Measurement of the state after one more control period."""
         nz = self._draw()
+        compiled = self._compiled
+        if compiled is _PENDING:
+            compiled = self._compile()
+        if compiled is not None:
+            sample, est = compiled.step(theta, theta_dot, x, x_dot, nz, self._est)
+        else:
+            sample, est = self._sample(theta, theta_dot, x, x_dot, nz, self._est)
+        if est is not None:
+            self._est = est
+        if self._line is not None:
+            return self._line.push(sample)
+        depth = self._history.shape[0]
+        self._pushes += 1
+        self._history[self._pushes % depth] = sample
+        return tuple(self._history[(self._pushes - self._delay) % depth, :, self._columns].T)
+
+    def _sample(self, theta, theta_dot, x, x_dot, nz, est) -> tuple:
+        """This period's sample before the delay, and the velocity estimates after it (None
+        without any): noise, quantisation, velocity, velocity noise. Floats, ``(N,)`` arrays
+        or the traced values of :class:`_CompiledSample`."""
         theta, x = self._positions(theta, x, nz)
         if self._vel.any:
-            pos_theta, pos_x, vel_theta, vel_x = self._est
+            pos_theta, pos_x, vel_theta, vel_x = est
             step = (self._gain_position, self._alpha, self._dt, self._inv_dt)
             # CountsVelocityEstimator.update, rig by rig: the low-pass or the observer.
             pos_theta, vel_theta = alpha_beta_step(theta, pos_theta, vel_theta, *step)
@@ -361,19 +385,27 @@ class MeasurementChain:
             if self._gain_position is not None and not self._observer.all:
                 pos_theta = self._observer.pick(pos_theta, theta)
                 pos_x = self._observer.pick(pos_x, x)
-            self._est = [pos_theta, pos_x, vel_theta, vel_x]
+            est = [pos_theta, pos_x, vel_theta, vel_x]
             if self._vel.all:
                 theta_dot, x_dot = vel_theta, vel_x
             else:
                 theta_dot = self._vel.pick(vel_theta, theta_dot)
                 x_dot = self._vel.pick(vel_x, x_dot)
-        sample = self._velocity_noise(theta, theta_dot, x, x_dot, nz)
-        if self._line is not None:
-            return self._line.push(sample)
-        depth = self._history.shape[0]
-        self._pushes += 1
-        self._history[self._pushes % depth] = sample
-        return tuple(self._history[(self._pushes - self._delay) % depth, :, self._columns].T)
+        else:
+            est = None
+        return self._velocity_noise(theta, theta_dot, x, x_dot, nz), est
+
+    def _compile(self):
+        """The compiled :meth:`_sample` of ``N > 1`` rigs (:class:`_CompiledSample`), or None
+        (one rig: floats; no compiler; ``kernel_status`` says why)."""
+        if self._scalar:
+            self._compiled, self.kernel_status = None, "one rig: Python floats"
+        else:
+            from ftsmc.compiled import kernel_or_reason
+
+            self._compiled, self.kernel_status = kernel_or_reason(
+                _CompiledSample, self.n, self._sample, self._noisy.any, self._vel.any)
+        return self._compiled
 
     def restart(self, ids: Sequence[int], options: Sequence, state: np.ndarray,
                 fresh: Sequence[bool]) -> np.ndarray:
@@ -497,6 +529,55 @@ class MeasurementChain:
                 theta_dot = self._noisy.pick(theta_dot + nz[1], theta_dot)
                 x_dot = self._noisy.pick(x_dot + nz[3], x_dot)
         return theta, theta_dot, x, x_dot
+
+
+#: A compiled sample not built yet.
+_PENDING = object()
+
+
+class _CompiledSample:
+    """:meth:`MeasurementChain._sample` of ``N`` rigs traced once and compiled
+    (:mod:`ftsmc.compiled`): one C loop in place of some thirty numpy calls a period, with the
+    same floats. The noise and the delay line stay numpy's."""
+
+    def __init__(self, n: int, sample_fn, noisy: bool, estimates: bool):
+        """``sample_fn``: the chain's :meth:`MeasurementChain._sample` of ``n`` rigs, ``noisy``
+        whether any rig draws noise, ``estimates`` whether any estimates velocity."""
+        from ftsmc.compiled.kernel import CompiledStep
+        from ftsmc.compiled.trace import Trace
+
+        trace = Trace(n)
+        true = [trace.argument(name) for name in _STATE]
+        nz = [trace.argument(f"noise_{name}") for name in _STATE] if noisy else None
+        est = [trace.argument(f"estimate{i}") for i in range(4)] if estimates else None
+        sample, new_est = sample_fn(*true, nz, est)
+        self.has_noise, self.has_estimates = nz is not None, est is not None
+        outputs = [*sample, *(new_est or ())]
+        first_est = 8 if self.has_noise else 4
+        self.compiled = CompiledStep(trace, outputs, [], feedback=[
+            (first_est + i, 4 + i) for i in range(4)] if self.has_estimates else [])
+        self._last_est = None
+
+    def step(self, theta, theta_dot, x, x_dot, nz, est) -> tuple:
+        c = self.compiled
+        for j, value in enumerate((theta, theta_dot, x, x_dot)):
+            c.set_argument(j, value)
+        if self.has_noise:
+            for j, value in enumerate(nz, start=4):
+                c.set_argument(j, value)
+        if self.has_estimates:
+            if est is self._last_est:  # the last period's, read where it was written
+                c.feedback_from_last()
+            else:
+                c.set_feedback(est)
+        out, _ = c.call()
+        sample = tuple(out[:4])
+        est = list(out[4:8]) if self.has_estimates else None
+        self._last_est = est
+        return sample, est
+
+
+_STATE = ("theta", "theta_dot", "x", "x_dot")
 
 
 def _values(values: list[float], scalar: bool):

@@ -236,9 +236,14 @@ def test_one_rig_chain_equals_the_scalar_pieces_bit_for_bit(index):
     assert chain.plain == (index == 0)
 
 
-def test_n_rig_chain_equals_n_one_rig_chains_bit_for_bit():
+@pytest.mark.parametrize("engine", ["compiled", "numpy"])
+def test_n_rig_chain_equals_n_one_rig_chains_bit_for_bit(engine, monkeypatch):
+    """Both engines of the N-rig chain: its arithmetic compiled (ftsmc/compiled: `make test`
+    installs a C compiler) and numpy's."""
     from ftsmc.envs.rig_options import SensorOptions
     from ftsmc.envs.sensors import NOISE_BLOCK, MeasurementChain
+
+    monkeypatch.setenv("FTSMC_KERNEL", "1" if engine == "compiled" else "0")
 
     steps = NOISE_BLOCK + 50  # crosses a refill of the noise blocks
     true = [_trajectory(steps) * (1 + 0.1 * i) for i in range(len(CHAIN_OPTIONS))]
@@ -250,6 +255,7 @@ def test_n_rig_chain_equals_n_one_rig_chains_bit_for_bit():
     for i, options in enumerate(CHAIN_OPTIONS):
         single = _chain_run(MeasurementChain(1e-3, [SensorOptions(**options)]), true[i])
         np.testing.assert_array_equal(got[:, :, i], single, err_msg=str(options))
+    assert (batch.kernel_status == "compiled") == (engine == "compiled"), batch.kernel_status
 
 
 def test_the_hardware_observer_estimates_with_the_same_observer_bit_for_bit():

@@ -60,7 +60,7 @@ _BINARY = {"add": "({a} + {b})", "sub": "({a} - {b})", "mul": "({a} * {b})",
 _UNARY = {"neg": "(-{a})", "abs": "__builtin_fabs({a})", "square": "({a} * {a})",
           "sgn": "sgn({a})", "sign_nan": "sign_nan({a})", "isnan": "__builtin_isnan({a})",
           "isfinite": "__builtin_isfinite({a})", "sin": "sin({a})", "cos": "cos({a})",
-          "tanh": "tanh({a})", "cosh": "cosh({a})"}
+          "tanh": "tanh({a})", "cosh": "cosh({a})", "floor": "__builtin_floor({a})"}
 
 
 def _literal(value, boolean: bool) -> str:

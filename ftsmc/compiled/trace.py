@@ -44,7 +44,7 @@ _UFUNCS = {np.add: "add", np.subtract: "sub", np.multiply: "mul", np.true_divide
            np.absolute: "abs", np.less: "lt", np.less_equal: "le", np.greater: "gt",
            np.greater_equal: "ge", np.equal: "eq", np.not_equal: "ne",
            np.logical_and: "and", np.logical_or: "or", np.logical_not: "not",
-           np.bitwise_and: "and", np.bitwise_or: "or", np.invert: "not"}
+           np.bitwise_and: "and", np.bitwise_or: "or", np.invert: "not", np.floor: "floor"}
 
 #: Operations whose result is a boolean.
 BOOLEAN_OPS = frozenset({"lt", "le", "gt", "ge", "eq", "ne", "and", "or", "not", "isnan",
@@ -131,6 +131,11 @@ class Value:
         if not self.boolean:
             raise TraceError("~ of a traced float")
         return self.trace.op("not", self)
+
+    def __array_function__(self, func, types, args, kwargs):
+        if func is np.where and len(args) == 3 and not kwargs:
+            return self.trace.op("where", *args)
+        raise TraceError(f"numpy {func.__name__} has no traced form")
 
     def __array_ufunc__(self, ufunc, method, *inputs, out=None, **kwargs):
         name = _UFUNCS.get(ufunc)

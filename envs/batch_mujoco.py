@@ -62,6 +62,8 @@ SHARED_OPTIONS = names_where(GROUPS, lambda p: not p.per_rig)
 _OBS = ("theta", "theta_dot", "x", "x_dot")
 #: Periods whose time-only disturbances are computed ahead in one call per class.
 PREFETCH_PERIODS = 256
+
+
 def fastest_nthread(n_sims: int, cpus: int | None = None, load: float | None = None) -> int:
     """Threads of :class:`mujoco.batch.Batch` that step ``n_sims`` simulations fastest: the CPUs
     no other process is using, at least one, at most ``cpus`` (default: the CPUs this process

@@ -84,13 +84,21 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--rounds", type=int, default=1)
     parser.add_argument("--out", type=Path, default=None,
-                        help="keep the sweeps' outputs here (default: a temporary directory)")
+                        help="keep the sweeps' outputs here, in round<k>-<engine> folders that "
+                             "must not exist yet (default: a temporary directory)")
     args = parser.parse_args()
     from ftsmc.experiment.sweep import load_spec
 
     spec = load_spec(SPEC)
     env_steps = spec.samples * round(spec.duration_s / 1e-3)
     rows = []
+    if args.out is not None:
+        taken = [p for r in range(args.rounds) for name in ("compiled", "numpy")
+                 if (p := args.out / f"round{r}-{name}").exists()]
+        if taken:  # a sweep resumes into its output: its wall time would not be the sweep's
+            print(f"--out: a directory without round outputs, got {args.out} with "
+                  f"{', '.join(p.name for p in taken)}", file=sys.stderr)
+            return 2
     with tempfile.TemporaryDirectory() as tmp:
         base = args.out or Path(tmp)
         for r in range(args.rounds):

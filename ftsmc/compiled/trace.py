@@ -68,64 +68,7 @@ class Value:
     def __float__(self):
         raise TraceError("a traced value converted to a Python float")
 
-    def __add__(self, other):
-        return self.trace.op("add", self, other)
-
-    def __radd__(self, other):
-        return self.trace.op("add", other, self)
-
-    def __sub__(self, other):
-        return self.trace.op("sub", self, other)
-
-    def __rsub__(self, other):
-        return self.trace.op("sub", other, self)
-
-    def __mul__(self, other):
-        return self.trace.op("mul", self, other)
-
-    def __rmul__(self, other):
-        return self.trace.op("mul", other, self)
-
-    def __truediv__(self, other):
-        return self.trace.op("div", self, other)
-
-    def __rtruediv__(self, other):
-        return self.trace.op("div", other, self)
-
-    def __neg__(self):
-        return self.trace.op("neg", self)
-
-    def __lt__(self, other):
-        return self.trace.op("lt", self, other)
-
-    def __le__(self, other):
-        return self.trace.op("le", self, other)
-
-    def __gt__(self, other):
-        return self.trace.op("gt", self, other)
-
-    def __ge__(self, other):
-        return self.trace.op("ge", self, other)
-
-    def __eq__(self, other):
-        return self.trace.op("eq", self, other)
-
-    def __ne__(self, other):
-        return self.trace.op("ne", self, other)
-
-    __hash__ = None
-
-    def __and__(self, other):
-        return self.trace.op("and", self, other)
-
-    def __rand__(self, other):
-        return self.trace.op("and", other, self)
-
-    def __or__(self, other):
-        return self.trace.op("or", self, other)
-
-    def __ror__(self, other):
-        return self.trace.op("or", other, self)
+    __hash__ = None  # == records an operation
 
     def __invert__(self):
         if not self.boolean:
@@ -149,6 +92,34 @@ class Value:
             raise TraceError("numpy out= into an array that is not traced")
         target.vid, target.boolean = result.vid, result.boolean
         return target
+
+
+def _operator(name: str, reflected: bool = False):
+    """``Value.__<op>__`` recording ``name`` (``reflected``: the other operand comes first)."""
+    if reflected:
+        def method(self, other):
+            return self.trace.op(name, other, self)
+    else:
+        def method(self, other):
+            return self.trace.op(name, self, other)
+    method.__name__ = f"{'r' if reflected else ''}{name}"
+    return method
+
+
+# Python's operators on a traced value, each the operation numpy's would be.
+for _dunder, _name in (("add", "add"), ("sub", "sub"), ("mul", "mul"), ("truediv", "div"),
+                       ("and", "and"), ("or", "or")):
+    setattr(Value, f"__{_dunder}__", _operator(_name))
+    setattr(Value, f"__r{_dunder}__", _operator(_name, reflected=True))
+for _dunder in ("lt", "le", "gt", "ge", "eq", "ne"):
+    setattr(Value, f"__{_dunder}__", _operator(_dunder))
+
+
+def _negative(self):
+    return self.trace.op("neg", self)
+
+
+Value.__neg__ = _negative
 
 
 class Trace:

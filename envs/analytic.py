@@ -130,10 +130,18 @@ class _AnalyticPlant(dm_env.Environment):
 
     # -- integration ----------------------------------------------------------------------
     def _advance(self, u: float) -> None:
+        try:
+            self._state = self._integrate(u, self._rhs)
+        except ValueError:
+            # A domain error: the period again, with the stages that overflowed read as nan
+            # (the hot path pays nothing for the check)
+            self._state = self._integrate(u, self._finite_rhs)
+
+    def _integrate(self, u: float, rhs) -> list:
+        """The state after one control period of RK4 substeps from the current one."""
         h = self._h
         y = self._state
         t = self.time
-        rhs = self._rhs
         n = len(y)
         for i in range(self._substeps):
             k1 = rhs(t, y, u)
@@ -144,7 +152,20 @@ class _AnalyticPlant(dm_env.Environment):
             k4 = rhs(t + h, [y[j] + h * k3[j] for j in range(n)], u)
             y = [y[j] + h / 6.0 * (k1[j] + 2.0 * k2[j] + 2.0 * k3[j] + k4[j]) for j in range(n)]
             t += h
-        self._state = y
+        return y
+
+    def _finite_rhs(self, t, y, u):
+        """:meth:`_rhs`, or nan where an RK stage of a diverging run is no longer finite:
+        ``math.sin`` and ``math.cos`` raise on an infinite angle, and the step then ends the
+        run as "non-finite plant state", as it does for a state that overflowed at the end of a
+        period. A domain error at a finite state is the model's own: raised (:meth:`_advance`
+        runs a period with it only after a domain error)."""
+        try:
+            return self._rhs(t, y, u)
+        except ValueError:
+            if all(map(math.isfinite, y)):
+                raise
+            return [math.nan] * len(y)
 
     def _observation(self) -> OrderedDict[str, np.float64]:
         # The spec's own type (an OrderedDict), as dm_env's conformance tests expect.

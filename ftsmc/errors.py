@@ -25,7 +25,15 @@ class ConfigError(ValueError):
         self.parameter = parameter
         self.constraint = constraint
         self.value = value
-        super().__init__(f"{parameter} must satisfy {constraint}, got {_short_repr(value)}")
+        super().__init__(f"{_printable(parameter)} must satisfy {constraint}, got "
+                         f"{_short_repr(value)}")
+
+
+def _printable(name) -> str:
+    """``name`` on one line: a key read from a user's file may hold a newline or a control
+    character, which would split the one-line message; those are escaped as Python does."""
+    text = str(name)
+    return text if text.isprintable() else text.encode("unicode_escape").decode("ascii")
 
 
 def _short_repr(value: object, limit: int = 120) -> str:

@@ -8,7 +8,7 @@ import stat
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from ftsmc.cli.main import main
@@ -64,6 +64,8 @@ def test_any_sweep_spec_is_a_spec_or_one_config_error(data):
 
 
 @given(TUNE)
+# a search key with a newline: the message named it raw and took two lines
+@example({"scenario": "vdp", "search": {"\n": False}})
 def test_any_tune_spec_is_a_spec_or_one_config_error(data):
     _spec_or_one_line(load_tune_spec, data)
 

@@ -7,7 +7,7 @@ import math
 from pathlib import Path
 
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 import ftsmc.envs
@@ -148,6 +148,9 @@ _raw = st.one_of(
 @given(base=st.sampled_from(["vdp", "pendulum", "duffing", "balance"]),
        items=st.lists(st.tuples(st.sampled_from(_KEY_PATHS + ["nonsense", "gains", ""]), _raw),
                       min_size=1, max_size=3))
+# a gain that makes the analytic pendulum overflow within one period's RK stages, where math.sin
+# of an infinite angle raised instead of ending the run as a non-finite state
+@example(base="pendulum", items=[("gains.c1", "1e300")])
 def test_fuzzed_override_strings_run_or_raise_config_error(base, items):
     overrides = [f"{key}={raw}" for key, raw in items] + [f"duration_s={_SHORT}"]
     try:

@@ -627,3 +627,97 @@ def test_wall_clock_time_base_and_log_rate(tmp_path):
     fields, data = read_controller(path)  # back on the run's own time axis
     np.testing.assert_allclose(data[:, 0], np.arange(50) * 0.02, atol=1e-9)
     np.testing.assert_array_equal(data[:, 1:], np.array(rows)[::20, 1:])
+
+
+# --------------------------------------------------------------------------- blocks of rows
+def _messages(path: Path) -> list[tuple[str, int, int, bytes]]:
+    """(topic, log time, sequence, payload) of every message in file order of time."""
+    with open(path, "rb") as f:
+        return [(c.topic, m.log_time, m.sequence, m.data)
+                for _s, c, m in make_reader(f).iter_messages(log_time_order=True)]
+
+
+@pytest.mark.parametrize("block", [1, 37, 100, 2000])
+def test_blocks_of_rows_log_the_messages_of_rows_one_by_one(tmp_path, block):
+    """``log_rows`` in blocks of any size (2000 rows: more than one chunk holds) writes the
+    messages ``log_row`` writes, byte for byte, events spliced at their times, and no chunk
+    over CHUNK_BYTES."""
+    from ftsmc.io.mcap_log import CHUNK_BYTES
+
+    rows = synthetic_rows(3.0)
+    events = [(0.0, "mode", "start"), (0.5004, "safety", "clamp began"),
+              (1.2, "mode", "swing_up -> balance"), (2.9995, "stop", "end")]
+    write_run(tmp_path / "rows.mcap", rows, events, compact=False)
+    sink = McapSink(tmp_path / "blocks.mcap", compact=False)
+    sink.start(FIELDS, run_info())
+    pending = list(events)
+    for start in range(0, len(rows), block):
+        part = rows[start:start + block]
+        sink.log_rows(np.array(part))
+        while pending and pending[0][0] <= part[-1][0]:
+            sink.log_event(*pending.pop(0))
+    assert sink.last_t_s == rows[-1][0]
+    sink.finish({"ise": 1.25, "settling_time_s": 2.0})
+    assert sink.rows_logged == len(rows)
+    assert _messages(tmp_path / "blocks.mcap") == _messages(tmp_path / "rows.mcap")
+    with open(tmp_path / "blocks.mcap", "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert max(c.uncompressed_size for c in chunks) <= CHUNK_BYTES + 4096  # + a few events
+
+
+def test_blocks_keep_the_order_of_rows_logged_before_them_and_their_rate(tmp_path):
+    """Rows of ``log_row`` queued before a block stay before it; with ``log_rate_hz`` a
+    block keeps the rows the rate keeps one by one; a block of the wrong shape is refused
+    with its shape."""
+    rows = synthetic_rows(1.0)
+    write_run(tmp_path / "rows.mcap", rows, log_rate_hz=50.0)
+    sink = McapSink(tmp_path / "mixed.mcap", log_rate_hz=50.0)
+    sink.start(FIELDS, run_info())
+    for r in rows[:5]:
+        sink.log_row(r)
+    sink.log_rows(np.array(rows[5:500]))
+    for r in rows[500:503]:
+        sink.log_row(r)
+    sink.log_rows(np.array(rows[503:]))
+    with pytest.raises(ValueError, match=r"rows has shape \(2, 3\) but 24 fields"):
+        sink.log_rows(np.zeros((2, 3)))
+    sink.finish({"ise": 1.25, "settling_time_s": 2.0})
+    assert _messages(tmp_path / "mixed.mcap") == _messages(tmp_path / "rows.mcap")
+    assert sink.rows_logged == 50
+
+
+def test_tee_takes_blocks_only_if_every_sink_does(tmp_path):
+    """A tee of block sinks takes blocks at the shortest period; one sink that takes rows
+    one by one (a live viewer stamps each as it comes) makes the tee take rows."""
+
+    class RowsOnly:
+        def log_row(self, row):
+            pass
+
+    a = McapSink(tmp_path / "a.mcap", chunk_period_s=0.1)
+    b = McapSink(tmp_path / "b.mcap", chunk_period_s=0.05)
+    assert TeeSink(a, b).block_period_s == 0.05
+    assert TeeSink(a, RowsOnly()).block_period_s is None
+    assert TeeSink().block_period_s is None
+
+
+def test_a_runs_log_in_blocks_keeps_chunks_of_one_period(tmp_path):
+    """Through the closed-loop runner (blocks of 0.1 s) every chunk of rows spans at most
+    ``chunk_period_s`` (a kill loses no more than with rows one by one) and the log holds
+    every row of the run."""
+    from ftsmc.experiment import runner, scenarios
+    from ftsmc.experiment.run_record import run_info as record_info
+
+    built = scenarios.build(scenarios.load_scenario("swingup"), duration_s=2.0)
+    sink = McapSink(tmp_path / "run.mcap")
+    result = runner.run_closed_loop(built.env, built.controller, built.reference,
+                                    state_keys=built.state_keys, duration_s=2.0, sinks=[sink],
+                                    nominal_model=built.nominal_model,
+                                    run_info=record_info(built, built.config))
+    with open(tmp_path / "run.mcap", "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    spans = [(c.message_end_time - c.message_start_time) * 1e-9 for c in chunks]
+    assert max(spans) <= 0.1
+    assert sum(span > 0.09 for span in spans) == 20  # 2 s of rows in 0.1 s chunks
+    joint = [m for m in _messages(tmp_path / "run.mcap") if m[0] == "/joint_states"]
+    assert [m[1] for m in joint] == [int(round(t * 1e9)) for t in result["t"]]

@@ -37,3 +37,57 @@ def test_the_step_split_adds_up_to_the_closed_loops_step():
     target = out["step_split_targets"]["closed_loop_over_mj_step"]
     assert target["target"] == 0.3
     assert target["met"] == (target["measured"] >= 0.3)
+
+
+class _BlockRecorder:
+    """A sink that takes blocks (``log_rows``) and keeps each one."""
+
+    block_period_s = 0.1
+
+    def __init__(self):
+        self.blocks, self.events = [], []
+
+    def start(self, fields, run_info):
+        self.fields = fields
+
+    def log_rows(self, rows):
+        self.blocks.append(rows.copy())
+
+    def log_row(self, row):  # pragma: no cover - a block sink is never given rows
+        raise AssertionError("a block sink got a row")
+
+    def log_event(self, t_s, kind, detail):
+        self.events.append((t_s, kind, detail))
+
+    def finish(self, metrics):
+        self.metrics = metrics
+
+
+@pytest.mark.parametrize("keep_rows", [True, False])
+def test_a_block_sink_gets_every_row_in_blocks_and_the_summary_is_unchanged(keep_rows):
+    """The runner gives a block sink every row, in blocks of at most ``block_period_s`` (0.1 s:
+    100 rows at 1 kHz); the rows it records and the metrics it scores are bit for bit those of
+    the same run without a sink (the scorer sees the same chunks of CHUNK_ROWS rows)."""
+    import numpy as np
+
+    from ftsmc.experiment import runner, scenarios
+
+    duration = 9.0  # more than two chunks of CHUNK_ROWS rows
+    built = scenarios.build(scenarios.load_scenario("swingup"), duration_s=duration)
+    kw = dict(state_keys=built.state_keys, duration_s=duration,
+              nominal_model=built.nominal_model)
+    plain = runner.run_closed_loop(built.env, built.controller, built.reference, **kw)
+    sink = _BlockRecorder()
+    logged = runner.run_closed_loop(built.env, built.controller, built.reference, sinks=[sink],
+                                    keep_rows=keep_rows, **kw)
+    assert max(len(b) for b in sink.blocks) == 100
+    assert np.array_equal(np.concatenate(sink.blocks), plain.data, equal_nan=True)
+    if keep_rows:
+        assert np.array_equal(logged.data, plain.data, equal_nan=True)
+    else:
+        assert logged.data.shape == (0, len(plain.fields))
+    def measured(summary):  # nan as a string: nan != nan
+        return {k: repr(v) for k, v in summary.items() if k != "wall_s"}
+
+    assert measured(logged.summary) == measured(plain.summary)
+    assert [e[:2] for e in sink.events] == [e[:2] for e in logged.events if e[1] != "stop"]

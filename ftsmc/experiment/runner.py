@@ -23,6 +23,7 @@ import numpy as np
 
 from ftsmc.controller import CartStateController, Controller, ModelBasedController
 from ftsmc.envs.interface import GuardedPlant, Plant, RealTimePlant
+from ftsmc.envs.signals import signals_deferred
 from ftsmc.errors import ConfigError
 from ftsmc.experiment.scoring import UPRIGHT_RAD, RunScorer
 from ftsmc.models import NominalModel
@@ -97,7 +98,8 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
                        else None, has_cart=getattr(env, "has_cart", True))
     for sink in sinks:
         sink.start(layout.fields, run_info)
-    buffer = _RowBuffer(len(layout.fields), scorer, keep_rows)
+    buffer = _RowBuffer(len(layout.fields), scorer, keep_rows, sinks,
+                        layout.control_timestep_s)
     bar = _progress_bar(layout.n_steps, progress)
     events: list[tuple[float, str, str]] = []
     wall0 = time.perf_counter()
@@ -202,24 +204,83 @@ def _layout(env: Plant, controller: Controller, state_keys: tuple[str, str],
                       accel_key if predicts else None, model if predicts else None)
 
 
-class _RowBuffer:
-    """The rows since the last chunk: each full chunk is scored (and kept, with ``keep_rows``)
-    as one array, so memory stays bounded and the metrics run at numpy speed."""
+def _block_period_s(sink) -> float | None:
+    """How long [s] a block of rows given to ``sink.log_rows`` may span, or None for a sink
+    that takes its rows one by one (``log_row``)."""
+    period = getattr(sink, "block_period_s", None)
+    return None if period is None or not callable(getattr(sink, "log_rows", None)) \
+        else float(period)
 
-    def __init__(self, n_fields: int, scorer: RunScorer, keep_rows: bool):
+
+class _RowBuffer:
+    """The rows since the last block. A block is one array: it goes to the sinks that take
+    blocks (``log_rows``: one call per block, none per row) and is scored in chunks of
+    :data:`CHUNK_ROWS` rows (kept too, with ``keep_rows``), so memory stays bounded and the
+    metrics run at numpy speed; the scorer sees the same chunks whatever the block size.
+
+    A block holds at most the shortest ``block_period_s`` of the block sinks, in simulation
+    time or in wall time (looked at every 10 ms of simulation time): without block sinks a
+    block is a chunk."""
+
+    def __init__(self, n_fields: int, scorer: RunScorer, keep_rows: bool,
+                 sinks: Sequence[Any] = (), control_timestep_s: float = 1.0):
         self.rows: list[tuple] = []
         self._n_fields = n_fields
         self._scorer = scorer
         self._keep_rows = keep_rows
         self._kept: list[np.ndarray] = []
+        periods = {sink: _block_period_s(sink) for sink in sinks}
+        self.block_sinks = tuple(s for s, p in periods.items() if p is not None)
+        #: The sinks given every row as it comes (``log_row``).
+        self.row_sinks = tuple(s for s, p in periods.items() if p is None)
+        shortest = min((p for p in periods.values() if p is not None), default=math.inf)
+        dt = control_timestep_s
+        self.block_rows = CHUNK_ROWS if shortest == math.inf else \
+            max(1, min(CHUNK_ROWS, int(shortest / dt + 1e-9)))
+        #: The loop asks :meth:`due` every this many rows.
+        self.check_every = min(self.block_rows, max(1, int(round(0.01 / dt))))
+        self._block_wall_s = shortest
+        self._next_wall = time.monotonic() + shortest
+        self._unscored: list[np.ndarray] = []
+        self._n_unscored = 0
 
-    def flush(self) -> None:
-        if self.rows:
-            chunk = np.array(self.rows, dtype=float).reshape(len(self.rows), self._n_fields)
+    def due(self) -> bool:
+        """Whether the rows since the last block make a block (by rows or by wall time)."""
+        return len(self.rows) >= self.block_rows or time.monotonic() >= self._next_wall
+
+    def push(self) -> None:
+        """The rows since the last block as one block: scored (full chunks), then to the
+        block sinks; a signal meanwhile waits for the block to reach them."""
+        self._next_wall = time.monotonic() + self._block_wall_s
+        if not self.rows:
+            return
+        with signals_deferred():
+            block = np.array(self.rows, dtype=float).reshape(len(self.rows), self._n_fields)
+            self.rows.clear()
+            self._unscored.append(block)
+            self._n_unscored += len(block)
+            if self._n_unscored >= CHUNK_ROWS:
+                self._score(full_chunks_only=True)
+            for sink in self.block_sinks:
+                sink.log_rows(block)
+
+    def _score(self, full_chunks_only: bool) -> None:
+        rows = self._unscored[0] if len(self._unscored) == 1 else \
+            np.concatenate(self._unscored)
+        end = len(rows) // CHUNK_ROWS * CHUNK_ROWS if full_chunks_only else len(rows)
+        for start in range(0, end, CHUNK_ROWS):
+            chunk = rows[start:min(start + CHUNK_ROWS, end)]
             self._scorer.add(chunk)
             if self._keep_rows:
                 self._kept.append(chunk)
-            self.rows.clear()
+        self._unscored = [rows[end:]] if end < len(rows) else []
+        self._n_unscored = len(rows) - end
+
+    def flush(self) -> None:
+        """Everything since the last block to the sinks and the scorer (the run's end)."""
+        self.push()
+        if self._n_unscored:
+            self._score(full_chunks_only=False)
 
     def data(self) -> np.ndarray:
         """Every kept row (none without ``keep_rows``), call after the last :meth:`flush`."""
@@ -244,7 +305,9 @@ def _step_loop(env: Plant, controller: Controller, reference: Reference, layout:
     f_b = layout.model.f_b if layout.model is not None else None
     read_diag = _diagnostic_reader(env, layout.command, layout.accel_key)
     append = buffer.rows.append
-    next_flush = CHUNK_ROWS
+    row_sinks = buffer.row_sinks
+    check_every = buffer.check_every
+    next_check = check_every - 1
     controller.reset()
     ts = env.reset()
     # After reset: it zeroes the guard's counters. Counters are checked every 10 ms.
@@ -273,7 +336,7 @@ def _step_loop(env: Plant, controller: Controller, reference: Reference, layout:
         else:
             row = (t, *map(float, values), applied, u, r, r_dot, r_ddot, *internals())
         append(row)
-        for sink in sinks:
+        for sink in row_sinks:
             sink.log_row(row)
         if watching:
             countdown -= 1
@@ -285,9 +348,10 @@ def _step_loop(env: Plant, controller: Controller, reference: Reference, layout:
                     events.append(event)
                     for sink in sinks:
                         sink.log_event(*event)
-        if k == next_flush - 1:
-            next_flush += CHUNK_ROWS
-            buffer.flush()
+        if k == next_check:
+            next_check += check_every
+            if buffer.due():
+                buffer.push()
         if bar is not None and k % 500 == 499:
             bar.update(500)
         # MID by identity first: ``last()`` compares enums, which costs more than the test.

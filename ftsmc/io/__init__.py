@@ -242,7 +242,12 @@ class RunSink(Protocol):
         ...
 
     def log_row(self, row: Sequence[float]) -> None:
-        """One control step, floats aligned with the ``fields`` given to :meth:`start`."""
+        """One control step, floats aligned with the ``fields`` given to :meth:`start`.
+
+        A sink may also take its rows in blocks: with a method ``log_rows(rows)`` (an array
+        ``(n, len(fields))`` of consecutive steps) and an attribute ``block_period_s`` (the
+        longest stretch of time [s] a block may span), the runner gives it a block at least
+        that often, in simulation and in wall time, and never calls ``log_row``."""
         ...
 
     def log_event(self, t_s: float, kind: str, detail: str) -> None:
@@ -268,6 +273,21 @@ class TeeSink:
     def log_row(self, row: Sequence[float]) -> None:
         for s in self.sinks:
             s.log_row(row)
+
+    @property
+    def block_period_s(self) -> float | None:
+        """The shortest ``block_period_s`` of the sinks if each takes blocks, else None (the
+        runner then gives rows one by one: a live viewer stamps each as it comes)."""
+        periods = [getattr(s, "block_period_s", None) for s in self.sinks]
+        if not periods or any(p is None or not hasattr(s, "log_rows")
+                              for s, p in zip(self.sinks, periods, strict=True)):
+            return None
+        return min(periods)
+
+    def log_rows(self, rows) -> None:
+        """A block of rows to every sink (each takes blocks: see :attr:`block_period_s`)."""
+        for s in self.sinks:
+            s.log_rows(rows)
 
     def log_event(self, t_s: float, kind: str, detail: str) -> None:
         for s in self.sinks:

@@ -25,15 +25,17 @@ Metadata records ``run``, ``config``, ``gains``, ``dependencies`` (written at st
 ``metrics``, ``run_end`` (at finish) say what ran and how to run it again
 (``run.rerun_command``); the model XML is attached as ``model.xml``.
 
-Cost and crash safety. ``log_row`` appends the row to a list (a fraction of a microsecond).
-Once ``chunk_period_s`` (0.1 s) of simulation time or of wall time has passed (or the rows fill
-:data:`CHUNK_BYTES`, 1 MiB), the queued rows are encoded in a few vectorised numpy operations
-(:mod:`ftsmc.io.mcap_rows`), compressed and written as one chunk, with its CRC-32 and its
-message indexes, and the file is flushed. A run killed with SIGKILL loses at most the rows of
-the chunk in progress (0.1 s); :func:`~ftsmc.io.mcap_recover.recover` turns such a file into a
-valid one. ``finish`` writes the summary (statistics, chunk, attachment and metadata indexes)
-that makes the file seekable; with ``compact=True`` it then merges the chunks into chunks of at
-most :data:`CHUNK_BYTES`, so one damaged byte of a finished log costs at most one chunk too.
+Cost and crash safety. ``log_row`` appends the row to a list (a fraction of a microsecond);
+``log_rows`` takes a block of rows as one array (the closed-loop runner's way: one call per
+chunk period, no call per row). Once ``chunk_period_s`` (0.1 s) of simulation time or of
+wall time has passed (or the rows fill :data:`CHUNK_BYTES`, 1 MiB), the queued rows are
+encoded in a few vectorised numpy operations (:mod:`ftsmc.io.mcap_rows`), compressed and
+written as one chunk, with its CRC-32 and its message indexes, and the file is flushed. A run
+killed with SIGKILL loses at most the rows of the chunk in progress (0.1 s);
+:func:`~ftsmc.io.mcap_recover.recover` turns such a file into a valid one. ``finish`` writes
+the summary (statistics, chunk, attachment and metadata indexes) that makes the file seekable;
+with ``compact=True`` it then merges the chunks into chunks of at most :data:`CHUNK_BYTES`, so
+one damaged byte of a finished log costs at most one chunk too.
 Reading, checking and repairing logs live in :mod:`ftsmc.io.mcap_scan`,
 :mod:`ftsmc.io.mcap_info` and :mod:`ftsmc.io.mcap_recover`.
 """
@@ -201,7 +203,17 @@ class McapSink:
     def last_t_s(self) -> float:
         """Time of the newest row logged so far [s] (0 before the first)."""
         rows = getattr(self, "_rows", None)
-        return float(rows[-1][0]) if rows else self._last_row_t
+        if rows:
+            return float(rows[-1][0])
+        blocks = getattr(self, "_blocks", None)
+        return float(blocks[-1][-1, 0]) if blocks else self._last_row_t
+
+    @property
+    def block_period_s(self) -> float:
+        """The longest stretch of simulation or wall time [s] a block given to
+        :meth:`log_rows` may span: the chunk period (a block waits for nothing else, so a
+        SIGKILL still loses at most one chunk period of rows)."""
+        return self.chunk_period_s
 
     # ------------------------------------------------------------------ RunSink
     def start(self, fields: Sequence[str], run_info: RunInfo) -> None:
@@ -240,6 +252,10 @@ class McapSink:
             self._attachment("cart_pendulum.urdf", "application/xml", urdf.encode())
         self._file.flush()
         self._rows: list[tuple] = []
+        # Arrays from log_rows, older than the rows in _rows; _room: how many rows log_row may
+        # queue before the chunk is full.
+        self._blocks: list[np.ndarray] = []
+        self._room = self._chunk_rows
         self._events: list[tuple[float, str, str]] = []
         self._n_fields = len(self.fields)
         self._next_chunk_t = -math.inf
@@ -320,7 +336,7 @@ class McapSink:
             self._next_log_t = (math.floor(t * self.log_rate_hz + 1e-9) + 1) / self.log_rate_hz
         self._rows.append(tuple(row))
         if (t >= self._next_chunk_t or time.monotonic() >= self._next_chunk_wall
-                or len(self._rows) >= self._chunk_rows):
+                or len(self._rows) >= self._room):
             # Written on this thread, in one pass: a writer thread would gain nothing in
             # CPython, as its GIL-holding stretches stall the loop and the loop's keeps the
             # writer waiting up to the interpreter's switch interval (5 ms) each time it
@@ -329,6 +345,48 @@ class McapSink:
             self._next_chunk_wall = time.monotonic() + self.chunk_period_s
             with signals_deferred():  # a chunk is written whole, or not begun
                 self._flush()
+
+    def log_rows(self, rows: np.ndarray) -> None:
+        """Log a block of consecutive control steps, an array ``(n, len(fields))`` (what the
+        closed-loop runner gives every :attr:`block_period_s`): the same messages as ``n``
+        calls of :meth:`log_row`, without a Python call per row. The block is copied.
+
+        Its chunk is written once the block's last row is ``chunk_period_s`` of simulation
+        time past the last chunk (or that much wall time has passed, or the queued rows fill
+        :data:`CHUNK_BYTES`; a larger block is written as several chunks).
+        """
+        rows = np.array(rows, dtype=np.float64)
+        if rows.ndim != 2 or rows.shape[1] != self._n_fields:
+            raise ValueError(f"rows has shape {rows.shape} but {self._n_fields} fields were "
+                             "started: expected (n, fields)")
+        if not len(rows):
+            return
+        if self.log_rate_hz is not None:
+            # Which rows a rate keeps depends on the last kept one: row by row.
+            for row in rows.tolist():
+                self.log_row(row)
+            return
+        if self._rows:  # rows of log_row before this block stay before it
+            self._blocks.append(self._queued_rows_array())
+        self._blocks.append(rows)
+        self._room -= len(rows)
+        t = float(rows[-1, 0])
+        # 1 ns (the log's time resolution): a block of exactly one period (k * dt against the
+        # last block's t + period) is due, not held back for a chunk of two periods.
+        if (t + 1e-9 >= self._next_chunk_t or time.monotonic() >= self._next_chunk_wall
+                or self._room <= 0):
+            self._next_chunk_t = t + self.chunk_period_s
+            self._next_chunk_wall = time.monotonic() + self.chunk_period_s
+            with signals_deferred():
+                self._flush()
+
+    def _queued_rows_array(self) -> np.ndarray:
+        """The rows queued by :meth:`log_row` as one array (and the queue emptied)."""
+        items, self._rows = self._rows, []
+        n = len(items)
+        return np.fromiter(
+            itertools.chain.from_iterable(items), np.float64, count=n * self._n_fields
+        ).reshape(n, self._n_fields)
 
     def log_event(self, t_s: float, kind: str, detail: str) -> None:
         """Log an event; written with the next chunk on ``/events``."""
@@ -382,16 +440,31 @@ class McapSink:
 
     # ------------------------------------------------------------------ chunks
     def _flush(self) -> None:
-        """Encode the queued rows and events into one chunk, write it and flush the file
-        (into the OS page cache, which a SIGKILL of this process does not lose)."""
-        items, self._rows = self._rows, []
+        """Encode the queued rows and events into a chunk (more than a chunk's rows: several),
+        write it and flush the file (into the OS page cache, which a SIGKILL of this process
+        does not lose)."""
+        blocks, self._blocks = self._blocks, []
+        if self._rows:
+            blocks.append(self._queued_rows_array())
+        self._room = self._chunk_rows
         events, self._events = self._events, []
-        if not items and not events:
+        if not blocks and not events:
             return
-        n = len(items)
-        rows = np.fromiter(
-            itertools.chain.from_iterable(items), np.float64, count=n * self._n_fields
-        ).reshape(n, self._n_fields)
+        rows = blocks[0] if len(blocks) == 1 else np.concatenate(blocks) if blocks \
+            else np.empty((0, self._n_fields))
+        step = self._chunk_rows
+        for start in range(step, len(rows), step):  # rows beyond one chunk: chunks of it
+            piece = rows[start - step:start]
+            # the events before the next piece's first row go with this one
+            t_next = rows[start, 0]
+            mine = [e for e in events if e[0] < t_next]
+            events = [e for e in events if e[0] >= t_next]
+            self._write_rows(piece, mine)
+        self._write_rows(rows[(max(len(rows) - 1, 0) // step) * step:], events)
+
+    def _write_rows(self, rows: np.ndarray, events: list) -> None:
+        """One chunk: ``rows`` (at most a chunk's) with ``events`` spliced in by time."""
+        n = len(rows)
         if n:
             self._last_row_t = float(rows[-1, 0])
         enc = self._encoder

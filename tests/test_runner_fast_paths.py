@@ -80,7 +80,7 @@ def test_a_block_sink_gets_every_row_in_blocks_and_the_summary_is_unchanged(keep
     sink = _BlockRecorder()
     logged = runner.run_closed_loop(built.env, built.controller, built.reference, sinks=[sink],
                                     keep_rows=keep_rows, **kw)
-    assert max(len(b) for b in sink.blocks) == 100
+    assert [len(b) for b in sink.blocks] == [100] * 90
     assert np.array_equal(np.concatenate(sink.blocks), plain.data, equal_nan=True)
     if keep_rows:
         assert np.array_equal(logged.data, plain.data, equal_nan=True)
@@ -91,3 +91,19 @@ def test_a_block_sink_gets_every_row_in_blocks_and_the_summary_is_unchanged(keep
 
     assert measured(logged.summary) == measured(plain.summary)
     assert [e[:2] for e in sink.events] == [e[:2] for e in logged.events if e[1] != "stop"]
+
+
+@pytest.mark.parametrize(("dt", "period", "rows", "every"), [
+    (1e-3, 0.1, 100, 10), (3e-3, 0.1, 33, 3), (7e-4, 0.1, 142, 2), (1e-3, 1.0, 1000, 10),
+    (1e-3, None, 4096, 4096), (0.05, 0.1, 2, 1)])
+def test_blocks_are_looked_at_on_a_divisor_of_their_length(dt, period, rows, every):
+    """The loop looks at the block every ``check_every`` rows, a divisor of the block's length
+    (at most 10 ms; once a chunk without block sinks), so that a block is exactly its length
+    and the scorer's chunks need no joining."""
+    from ftsmc.experiment.runner import _RowBuffer
+
+    sinks = [] if period is None else [type("S", (), {"block_period_s": period,
+                                                       "log_rows": lambda self, rows: None})()]
+    buffer = _RowBuffer(3, scorer=None, keep_rows=False, sinks=sinks, control_timestep_s=dt)
+    assert (buffer.block_rows, buffer.check_every) == (rows, every)
+    assert buffer.block_rows % buffer.check_every == 0

@@ -29,8 +29,8 @@ from ftsmc.experiment.scoring import UPRIGHT_RAD, RunScorer
 from ftsmc.models import NominalModel
 from ftsmc.references import Reference
 
-__all__ = ["CHUNK_ROWS", "UPRIGHT_RAD", "RunResult", "cart_pole_summary", "run_closed_loop",
-           "stop_cause", "summarise"]
+__all__ = ["CHUNK_ROWS", "UPRIGHT_RAD", "RunResult", "cart_pole_summary", "record_scorer",
+           "run_closed_loop", "stop_cause", "summarise"]
 
 _ACCELERATION_KEYS = {"theta_dot": "theta_ddot", "x2": "x2_dot"}
 _MID = dm_env.StepType.MID
@@ -237,8 +237,12 @@ class _RowBuffer:
         dt = control_timestep_s
         self.block_rows = CHUNK_ROWS if shortest == math.inf else \
             max(1, min(CHUNK_ROWS, int(shortest / dt + 1e-9)))
-        #: The loop asks :meth:`due` every this many rows.
-        self.check_every = min(self.block_rows, max(1, int(round(0.01 / dt))))
+        #: The loop asks :meth:`due` every this many rows: a divisor of ``block_rows`` (so a
+        #: block is ``block_rows`` rows long, not a few more) of at most 10 ms, or once a chunk
+        #: without block sinks (whose wall time nothing waits for).
+        every = self.block_rows if shortest == math.inf else max(1, int(round(0.01 / dt)))
+        self.check_every = next(d for d in range(min(every, self.block_rows), 0, -1)
+                                if self.block_rows % d == 0)
         self._block_wall_s = shortest
         self._next_wall = time.monotonic() + shortest
         self._unscored: list[np.ndarray] = []
@@ -256,13 +260,15 @@ class _RowBuffer:
             return
         with signals_deferred():
             block = np.array(self.rows, dtype=float).reshape(len(self.rows), self._n_fields)
-            self.rows.clear()
-            self._unscored.append(block)
-            self._n_unscored += len(block)
-            if self._n_unscored >= CHUNK_ROWS:
-                self._score(full_chunks_only=True)
-            for sink in self.block_sinks:
-                sink.log_rows(block)
+            try:
+                self._unscored.append(block)
+                self._n_unscored += len(block)
+                if self._n_unscored >= CHUNK_ROWS:
+                    self._score(full_chunks_only=True)
+                for sink in self.block_sinks:
+                    sink.log_rows(block)
+            finally:  # once only, even if a sink failed (the rows are scored)
+                self.rows.clear()
 
     def _score(self, full_chunks_only: bool) -> None:
         rows = self._unscored[0] if len(self._unscored) == 1 else \
@@ -499,12 +505,20 @@ def cart_pole_summary(result: RunResult, env) -> dict[str, Any]:
     holds until the end of the run (``inf`` if it never settles there); ``rail_margin_m`` is the
     soft rail limit minus the largest ``|x|`` (absent on an unlimited rail).
     """
+    return record_scorer(result, env, ("theta", "theta_dot"), "force_n").cart_pole_summary()
+
+
+def record_scorer(result: RunResult, env, state_keys: tuple[str, str], command: str
+                  ) -> RunScorer:
+    """A :class:`RunScorer` of the recorded ``result`` on ``env``'s rail (its guard's soft
+    limit, its ``has_cart``), every row added: its ``summary`` is :func:`summarise`'s and its
+    ``cart_pole_summary`` is :func:`cart_pole_summary`'s, for one pass over the rows."""
     guard = env.guard if isinstance(env, GuardedPlant) else None
-    scorer = RunScorer(result.fields, ("theta", "theta_dot"), "force_n",
+    scorer = RunScorer(result.fields, tuple(state_keys), command,
                        soft_rail_limit_m=guard.soft_rail_limit_m if guard else math.inf,
                        has_cart=getattr(env, "has_cart", True))
     scorer.add(result.data)
-    return scorer.cart_pole_summary()
+    return scorer
 
 
 def _progress_bar(total: int, enabled: bool):

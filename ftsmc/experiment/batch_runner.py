@@ -298,11 +298,17 @@ class _BatchLoop:
         columns = [t, *(data[c] for c in _OBS), data["force_n"], data["u_raw"],
                    *self.tables[self.ref_index[i], :, :length], *(data[c] for c in s),
                    *(data[c] for c in mode), predicted, engine, engine - predicted]
-        result = runner.RunResult(fields, np.column_stack(columns), {}, env.stop_reason[i])
-        summary = runner.summarise(result, "force_n", wall_s, int(self.n_steps[i]),
-                                   state_keys=tuple(built.state_keys))
+        # Column by column (Fortran order): the scorer reads it a column at a time.
+        table = np.empty((len(columns), length))
+        for j, column in enumerate(columns):
+            table[j] = column
+        result = runner.RunResult(fields, table.T, {}, env.stop_reason[i])
+        # One pass over the rows for both: runner.summarise's and runner.cart_pole_summary's.
+        scorer = runner.record_scorer(result, built.env, tuple(built.state_keys), "force_n")
+        summary = scorer.summary(wall_s=wall_s, steps_requested=int(self.n_steps[i]),
+                                 stop_reason=result.stop_reason)
         summary["guard"] = env.guard_counters(i)
-        summary.update(runner.cart_pole_summary(result, built.env))
+        summary.update(scorer.cart_pole_summary())
         result.summary = summary
         return BatchOutcome(summary, None, result if keep_result else None)
 

@@ -127,14 +127,15 @@ class RunScorer:
         if math.isnan(self._swingup) or self._swing_pending:
             self._swingup = float(t[0])
             self._swing_pending = False
-        outside = np.flatnonzero(np.abs(_wrap(chunk[:, self._theta])) >= UPRIGHT_RAD)
+        abs_theta = np.abs(_wrap(chunk[:, self._theta]))
+        outside = np.flatnonzero(abs_theta >= UPRIGHT_RAD)
         if len(outside):
             k = int(outside[-1])
             if k == len(t) - 1:
                 self._swingup, self._swing_pending = math.inf, True
             else:
                 self._swingup = float(t[k + 1])
-        self._track_upright(np.abs(_wrap(chunk[:, self._theta])) < UPRIGHT_RAD, t)
+        self._track_upright(abs_theta < UPRIGHT_RAD, t)
         self._max_abs_x = float(np.maximum(self._max_abs_x, np.max(np.abs(chunk[:, self._x]))))
         if self._mode is not None:
             mode = chunk[:, self._mode]

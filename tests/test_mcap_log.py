@@ -537,7 +537,8 @@ def test_info_and_format_info(tmp_path):
 def test_benchmark_reports_costs(tmp_path):
     r = benchmark_log_cost(n=2000, path=tmp_path / "b.mcap", repeats=1, substeps=2)
     assert set(r) >= {"us_per_log_row", "loop_us_per_step", "loop_us_per_step_logged",
-                      "slowdown", "us_per_row_generic_ros2", "bytes_per_row"}
+                      "slowdown", "us_per_row_generic_ros2", "bytes_per_row",
+                      "us_per_row_in_blocks"}
     assert all(math.isfinite(v) for v in r.values())
     assert info(tmp_path / "b.mcap")["channels"]["/controller"]["messages"] == 2000
 

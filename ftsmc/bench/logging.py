@@ -13,6 +13,8 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
+
 from ftsmc.envs.plant_params import CONTROL_TIMESTEP_S
 from ftsmc.io import RunInfo
 from ftsmc.io.cdr import SCHEMAS
@@ -80,6 +82,21 @@ def _timed_log(rows, out: Path, info_: RunInfo, **sink_options) -> tuple[float, 
     t_log = time.perf_counter() - t0
     sink.finish({})
     return t_log, t_empty
+
+
+def _timed_blocks(rows, out: Path, info_: RunInfo, block: int = 100) -> float:
+    """Seconds for ``log_rows`` over ``rows`` in arrays of ``block`` rows (the closed-loop
+    runner's way: one array per chunk period, made for its scorer anyway, so not timed)."""
+    arrays = [np.array(rows[i:i + block]) for i in range(0, len(rows), block)]
+    sink = McapSink(out)
+    sink.start(TYPICAL_FIELDS, info_)
+    log = sink.log_rows
+    t0 = time.perf_counter()
+    for a in arrays:
+        log(a)
+    seconds = time.perf_counter() - t0
+    sink.finish({})
+    return seconds
 
 
 def _worst_call(rows, out: Path, info_: RunInfo) -> float:
@@ -167,7 +184,9 @@ def benchmark_log_cost(
         ``us_per_log_row``: mean time per ``log_row`` call [us], chunk writing included (a
         loop over precomputed rows with logging minus the same loop without);
         ``us_per_log_row_no_crc``: the same without chunk CRCs; ``us_crc_per_row``: their
-        difference, the chunk CRC-32's cost per row [us];
+        difference, the chunk CRC-32's cost per row [us]; ``us_per_row_in_blocks``: the
+        same rows given to :meth:`McapSink.log_rows` in arrays of 100 (as the closed-loop
+        runner gives them), per row [us];
         ``us_log_row_max``: the longest single call (one that writes a chunk) [us];
         ``loop_us_per_step`` and ``loop_us_per_step_logged``: wall time per step of a
         stand-in closed loop (a pendulum integrated in Python with ``substeps`` plant
@@ -181,12 +200,13 @@ def benchmark_log_cost(
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(path) if path is not None else Path(tmp) / "bench.mcap"
         info_ = RunInfo("benchmark", seed=0)
-        t_crc, t_plain = math.inf, math.inf
+        t_crc, t_plain, t_blocks = math.inf, math.inf, math.inf
         for _ in range(max(1, repeats)):
             t_log, t_empty = _timed_log(rows, out, info_, chunk_crc=False)
             t_plain = min(t_plain, t_log - t_empty)
             t_log, t_empty = _timed_log(rows, out, info_)
             t_crc = min(t_crc, t_log - t_empty)
+            t_blocks = min(t_blocks, _timed_blocks(rows, out, info_))
         size = out.stat().st_size
         worst = _worst_call(rows, out, info_)
         loops = _loops(n, out, info_, substeps, repeats)
@@ -196,6 +216,7 @@ def benchmark_log_cost(
         "us_per_log_row": t_crc / n * 1e6,
         "us_per_log_row_no_crc": t_plain / n * 1e6,
         "us_crc_per_row": (t_crc - t_plain) / n * 1e6,
+        "us_per_row_in_blocks": t_blocks / n * 1e6,
         "us_log_row_max": worst * 1e6,
         "loop_us_per_step": loops["plain"] / n * 1e6,
         "loop_us_per_step_logged": loops["logged"] / n * 1e6,

@@ -44,7 +44,6 @@ from __future__ import annotations
 
 import collections
 import datetime
-import hashlib
 import itertools
 import json
 import math
@@ -75,13 +74,20 @@ from mcap.records import (
 
 from ftsmc.envs.signals import signals_deferred
 
-from . import RunInfo, json_dumps
+from . import RunInfo
 from .cdr import SCHEMAS, encode_log, encode_string, named_values_schema
 from .chunk_indexes import ChunkIndexes
 from .mcap_info import format_info, info
+from .mcap_metadata import compressor, library_name, start_metadata
 from .mcap_recover import recover
-from .mcap_rows import RowEncoder, message_record, prepend_records, record_bytes
-from .mcap_scan import MAGIC, PROFILE
+from .mcap_rows import (
+    RowEncoder,
+    message_record,
+    prepend_records,
+    record_bytes,
+    splice_records,
+)
+from .mcap_scan import MAGIC, PROFILE, read_chunk_with_index
 from .topics import (
     CONTROLLER_STATE_SCHEMA,
     CONTROLLER_STATE_TOPIC,
@@ -89,7 +95,6 @@ from .topics import (
     METRICS_TOPIC,
     ROBOT_DESCRIPTION_TOPIC,
     TF_TOPIC,
-    JointStateTopic,
     is_cart_pole,
     plan_topics,
     qos_profile_yaml,
@@ -244,7 +249,7 @@ class McapSink:
         self._write_messages(first, prefix=b"".join(self._definitions))
         if run_info.model_xml is not None:
             self._attachment("model.xml", "application/xml", run_info.model_xml.encode())
-        metadata = _start_metadata(self.fields, self.topics, run_info)
+        metadata = start_metadata(self.fields, self.topics, run_info)
         metadata["run"].update(self._time_metadata())
         for name, data in metadata.items():
             self._metadata(name, data)
@@ -282,9 +287,9 @@ class McapSink:
         self._wall_start = time.monotonic()
         # Whole microseconds: the origin prints exactly in metadata and in ROS 2 tools.
         self._offset_ns = (time.time_ns() // 1000 * 1000) if self.time_base == "wall" else 0
-        self._compressor = _compressor(self.compression)
+        self._compressor = compressor(self.compression)
         self._write(MAGIC)
-        self._write(record_bytes(Header(PROFILE, _library())))
+        self._write(record_bytes(Header(PROFILE, library_name())))
 
     def _write_channels(self, cart: bool) -> None:
         """Plan every schema and channel; their records wait in ``_definitions``."""
@@ -495,22 +500,7 @@ class McapSink:
             rec = message_record(chan, self._events_seq, t_e, encode_log(t_e, level, kind, detail))
             self._events_seq += 1
             spliced.append((int(np.searchsorted(t_ns, t_e, "right")), t_e, rec))
-        spliced.sort(key=lambda e: e[0])
-        pieces, cursor, extra, ev_offsets = [], 0, 0, []
-        shift = np.zeros(n, dtype=np.int64)
-        for pos, _t, rec in spliced:
-            pieces.append(data[cursor * R : pos * R])
-            ev_offsets.append(pos * R + extra)
-            pieces.append(rec)
-            extra += len(rec)
-            shift[pos:] += len(rec)
-            cursor = pos
-        pieces.append(data[cursor * R :])
-        for _t, off in index.values():
-            off += shift
-        index[chan] = (np.array([e[1] for e in spliced], dtype=np.int64),
-                       np.array(ev_offsets, dtype=np.int64))
-        return b"".join(pieces)
+        return splice_records(data, R, n, spliced, index, chan)
 
     def _write_messages(self, messages: list[tuple[str, int, bytes]], prefix: bytes = b"") -> None:
         """A chunk of a few odd messages (URDF, metrics) after ``prefix`` (records)."""
@@ -608,20 +598,20 @@ class McapSink:
             self._counts = collections.Counter()
             self._t_min, self._t_max = None, 0
             self._write(MAGIC)
-            self._write(record_bytes(Header(PROFILE, _library())))
+            self._write(record_bytes(Header(PROFILE, library_name())))
             # The first chunk (definitions and URDF) stays on its own; the others are merged
             # in order while the merged chunk stays within target_bytes.
             indexes = iter(chunks)  # rebuilt one at a time from their records
             first = next(indexes, None)
             if first is not None:
-                self._write_merged([_read_chunk(src, first)])
+                self._write_merged([read_chunk_with_index(src, first)])
             group: list = []
             size = 0
             for ci in indexes:
                 if group and size + ci.uncompressed_size > target_bytes:
                     self._write_merged(group)
                     group, size = [], 0
-                group.append(_read_chunk(src, ci))
+                group.append(read_chunk_with_index(src, ci))
                 size += ci.uncompressed_size
             if group:
                 self._write_merged(group)
@@ -698,76 +688,3 @@ class McapSink:
         self._write(summary)
         self._write(record_bytes(Footer(summary_start, summary_offset_start, crc)))
         self._write(MAGIC)
-
-
-def _library() -> str:
-    import importlib.metadata as md  # noqa: PLC0415
-
-    try:
-        version = md.version("ftsmc")
-    except md.PackageNotFoundError:
-        version = "unknown"
-    return f"ftsmc {version} (ftsmc.io.mcap_log)"
-
-
-def _read_chunk(src, ci: ChunkIndex) -> tuple[bytes, dict[int, tuple[np.ndarray, np.ndarray]]]:
-    """A chunk this sink wrote: its uncompressed records and ``channel -> (log times,
-    offsets)`` from its message indexes."""
-    from .mcap_scan import decompress_chunk  # noqa: PLC0415
-
-    src.seek(ci.chunk_start_offset + 9)
-    body = src.read(ci.chunk_length - 9)
-    records = body[40 + len(ci.compression) :]
-    data = decompress_chunk(ci.compression, records, ci.uncompressed_size)
-    index = {}
-    for ch, off in ci.message_index_offsets.items():
-        src.seek(off + 9 + 2)
-        (n,) = struct.unpack("<I", src.read(4))
-        pairs = np.frombuffer(src.read(n), dtype="<u8").reshape(-1, 2)
-        index[ch] = (pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64))
-    return data, index
-
-
-def _compressor(name: str):
-    if name == "zstd":
-        import zstandard  # noqa: PLC0415 - optional dependency of mcap
-
-        return zstandard.ZstdCompressor(level=-1, write_checksum=True).compress
-    if name == "lz4":
-        import lz4.frame  # noqa: PLC0415
-
-        return lz4.frame.compress
-    return bytes
-
-
-def _start_metadata(
-    fields: Sequence[str], topics: Sequence[JointStateTopic], info: RunInfo
-) -> dict[str, dict[str, str]]:
-    xml_hash = (
-        hashlib.sha256(info.model_xml.encode()).hexdigest() if info.model_xml is not None else ""
-    )
-    run = {
-        "scenario": info.scenario,
-        "seed": "" if info.seed is None else str(info.seed),
-        "rerun_command": info.rerun_command,
-        "package_version": info.package_version,
-        "git_commit": info.git_commit,
-        "model_xml_sha256": xml_hash,
-        "fields": json.dumps(list(fields)),
-        "topics": json.dumps({t.topic: list(t.names) for t in topics}),
-        "mode_names": json.dumps({str(k): v for k, v in info.mode_names.items()}),
-        "geometry": json_dumps(info.geometry),
-        "control_period_s": "" if info.control_period_s is None else repr(info.control_period_s),
-        "time_base": "log_time and header stamps = simulation time t in ns since t = 0",
-        "created_utc": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-    }
-    gains = {"json": json_dumps(info.gains)}
-    gains.update({str(k): json_dumps(v) for k, v in info.gains.items()})
-    return {
-        "run": run,
-        "config": {"json": json_dumps(info.config)},
-        "gains": gains,
-        "dependencies": {str(k): str(v) for k, v in info.dependencies.items()},
-    }
-
-

@@ -26,7 +26,7 @@ from .cdr import (
 )
 from .topics import CART_POLE_FRAMES, TF_TOPIC, JointStateTopic
 
-__all__ = ["RowEncoder", "message_record", "prepend_records", "record_bytes"]
+__all__ = ["RowEncoder", "message_record", "prepend_records", "record_bytes", "splice_records"]
 
 # Message record: opcode, record length, channel id, sequence, log_time, publish_time.
 _MSG_HDR = struct.Struct("<BQHIQQ")
@@ -213,3 +213,26 @@ def prepend_records(prefix: bytes, data, index: dict) -> bytes:
     for _t, offsets in index.values():
         offsets += len(prefix)
     return prefix + bytes(data)
+
+
+def splice_records(data, row_size: int, n: int, spliced: list, index: dict, chan: int) -> bytes:
+    """``n`` rows of records (``data``, ``row_size`` bytes each) with the records ``spliced``
+    (``(row position, log time, record)``, a record going before the row at its position)
+    inserted; the row offsets of ``index`` (``{channel: (times, offsets)}``) move in place by
+    the bytes inserted before them, and ``index[chan]`` gets the inserted records'."""
+    spliced.sort(key=lambda e: e[0])
+    pieces, cursor, extra, offsets = [], 0, 0, []
+    shift = np.zeros(n, dtype=np.int64)
+    for pos, _t, rec in spliced:
+        pieces.append(data[cursor * row_size : pos * row_size])
+        offsets.append(pos * row_size + extra)
+        pieces.append(rec)
+        extra += len(rec)
+        shift[pos:] += len(rec)
+        cursor = pos
+    pieces.append(data[cursor * row_size :])
+    for _t, off in index.values():
+        off += shift
+    index[chan] = (np.array([e[1] for e in spliced], dtype=np.int64),
+                   np.array(offsets, dtype=np.int64))
+    return b"".join(pieces)

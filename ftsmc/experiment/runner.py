@@ -229,11 +229,12 @@ class _RowBuffer:
         self._scorer = scorer
         self._keep_rows = keep_rows
         self._kept: list[np.ndarray] = []
-        periods = {sink: _block_period_s(sink) for sink in sinks}
-        self.block_sinks = tuple(s for s, p in periods.items() if p is not None)
+        # Pairs, not a dict: a sink need not be hashable (a dataclass with eq is not).
+        periods = [(sink, _block_period_s(sink)) for sink in sinks]
+        self.block_sinks = tuple(s for s, p in periods if p is not None)
         #: The sinks given every row as it comes (``log_row``).
-        self.row_sinks = tuple(s for s, p in periods.items() if p is None)
-        shortest = min((p for p in periods.values() if p is not None), default=math.inf)
+        self.row_sinks = tuple(s for s, p in periods if p is None)
+        shortest = min((p for _, p in periods if p is not None), default=math.inf)
         dt = control_timestep_s
         self.block_rows = CHUNK_ROWS if shortest == math.inf else \
             max(1, min(CHUNK_ROWS, int(shortest / dt + 1e-9)))

@@ -15,12 +15,14 @@ once"), so the sdot sources, regularisations, projection, ``b`` guard and condit
 integration cannot differ. By default (``exact=True``) the elementary functions are the scalar
 laws' own, so a batch reproduces ``N`` scalar trajectories bit for bit; ``exact=False`` uses
 numpy's SIMD ``tanh``, ``cosh`` and ``pow`` (equal to an ulp or so: ~1e-12 along a trajectory,
-pinned at 1e-9 by ``tests/test_batch.py``). With ``exact=True`` and a C compiler, the step
-runs compiled (:mod:`ftsmc.compiled`: the same function traced into one C loop over the
-instances, the same floats bit for bit; ``kernel_status`` says which engine runs and why).
-The powers and the tanh arguments of a step go to
-one call each as stacked ``(k, N)`` arrays (``ArrayOps.pow3``, ``tanh_n``), because at the batch
-sizes of a study a numpy call costs more than the arithmetic it does.
+pinned at 1e-9 by ``tests/test_batch.py``), which pays at large batches only: the Remark 3 law
+took 4.4 / 25.4 / 100.4 / 378.5 us compiled exact and 45.7 / 63.9 / 108.2 / 263.7 us with
+``exact=False`` at N = 16 / 256 / 1024 / 4096 (docs/performance.md, round nine). With
+``exact=True`` and a C compiler, the step runs compiled (:mod:`ftsmc.compiled`: the same
+function traced into one C loop over the instances, the same floats bit for bit;
+``kernel_status`` says which engine runs and why). The powers and the tanh arguments of a
+step go to one call each as stacked ``(k, N)`` arrays (``ArrayOps.pow3``, ``tanh_n``),
+because at the batch sizes of a study a numpy call costs more than the arithmetic it does.
 
 Controller core: numpy and math only, no simulator.
 """
@@ -186,7 +188,8 @@ class BatchFTSMC:
         """Stack scalar laws (same class, ``dt``, ``sdot_source`` and ``power_term``).
 
         ``exact`` evaluates tanh, cosh and powers with Python's scalar functions' bits
-        (:class:`ftsmc.elementary.Exact`); ``False`` uses numpy's (faster, within an ulp).
+        (:class:`ftsmc.elementary.Exact`); ``False`` uses numpy's (within an ulp, faster per
+        element; the compiled exact step is faster below about 1,000 instances).
         """
         return cls(laws, exact=exact)
 

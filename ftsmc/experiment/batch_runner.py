@@ -144,7 +144,9 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
         stepping loop), ``physics_s`` (of which MuJoCo's batched step), ``score_s``
         (summaries) [s] and ``env_steps`` (control periods run, summed over the runs).
     exact : bit-for-bit the scalar controllers (see :class:`ftsmc.batch.BatchFTSMC`);
-        ``False`` uses numpy's faster elementary functions (equal within an ulp).
+        ``False`` uses numpy's SIMD elementary functions (equal within an ulp) and never the
+        compiled step, which is faster below about 1,000 runs (docs/performance.md, round
+        nine).
     """
     builts = list(builts)
     if not builts:

@@ -113,3 +113,44 @@ def test_blocks_are_looked_at_on_a_divisor_of_their_length(dt, period, rows, eve
     buffer = _RowBuffer(3, scorer=None, keep_rows=False, sinks=sinks, control_timestep_s=dt)
     assert (buffer.block_rows, buffer.check_every) == (rows, every)
     assert buffer.block_rows % buffer.check_every == 0
+
+
+def test_a_block_is_due_by_rows_or_by_wall_time(monkeypatch):
+    """A block is due once it holds ``block_rows`` rows or once its period has passed on the
+    wall clock (a plant slower than real time); after a push the wall period starts again.
+    The clock is the test's, not the machine's."""
+    from ftsmc.experiment import runner
+
+    now = [100.0]
+    monkeypatch.setattr(runner.time, "monotonic", lambda: now[0])
+
+    class Sink:
+        block_period_s = 0.1
+
+        def __init__(self):
+            self.blocks = []
+
+        def log_rows(self, rows):
+            self.blocks.append(rows)
+
+    class Scorer:
+        def add(self, chunk):
+            pass
+
+    sink = Sink()
+    buffer = runner._RowBuffer(2, Scorer(), keep_rows=False, sinks=[sink],
+                               control_timestep_s=1e-3)
+    buffer.rows.extend([(0.0, 1.0)] * 99)
+    assert not buffer.due()
+    buffer.rows.append((0.099, 1.0))
+    assert buffer.due()
+    buffer.push()
+    assert [b.shape for b in sink.blocks] == [(100, 2)] and buffer.rows == []
+    buffer.rows.extend([(0.1, 1.0)] * 5)
+    now[0] += 0.099
+    assert not buffer.due()
+    now[0] += 0.002  # 0.101 s of wall time since the push, 5 rows
+    assert buffer.due()
+    buffer.push()
+    assert [len(b) for b in sink.blocks] == [100, 5]
+    assert not buffer.due()

@@ -155,8 +155,8 @@ class McapSink:
         frames until plain ``rerun RUN.mcap`` has the whole log and draws the model
         (``docs/logging.md``, "Compaction"), while chunks of bounded size keep the loss from
         one damaged byte at one chunk. A run killed while compacting keeps its uncompacted,
-        finished log. Costs about 10 us per logged row at finish (a one-off pause after the
-        loop); ``ftsmc run`` turns it on (:func:`ftsmc.io.make_sink`).
+        finished log. Costs about 1.5 us per logged row at finish (a one-off pause after the
+        loop; docs/logging.md); ``ftsmc run`` turns it on (:func:`ftsmc.io.make_sink`).
     controller_state : bool
         Also log ``/controller/state`` (every field as a named field of its own message type,
         for Foxglove, rosbags and ``ros2 bag``).

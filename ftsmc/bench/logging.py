@@ -67,36 +67,34 @@ def _pendulum_loop(
     return rows if log is None else None
 
 
-def _timed_log(rows, out: Path, info_: RunInfo, **sink_options) -> tuple[float, float]:
-    """(seconds for ``log_row`` over ``rows``, seconds for the same empty loop)."""
+def _timed_calls(method: str, items, out: Path, info_: RunInfo, **sink_options) -> float:
+    """Seconds for calling the sink's ``method`` (``log_row``, ``log_rows``) on each item,
+    on a sink started (and finished) outside the timing."""
     sink = McapSink(out, **sink_options)
     sink.start(TYPICAL_FIELDS, info_)
+    log = getattr(sink, method)
+    t0 = time.perf_counter()
+    for item in items:
+        log(item)
+    seconds = time.perf_counter() - t0
+    sink.finish({})
+    return seconds
+
+
+def _timed_log(rows, out: Path, info_: RunInfo, **sink_options) -> tuple[float, float]:
+    """(seconds for ``log_row`` over ``rows``, seconds for the same empty loop)."""
     t0 = time.perf_counter()
     for _r in rows:
         pass
     t_empty = time.perf_counter() - t0
-    log = sink.log_row
-    t0 = time.perf_counter()
-    for r in rows:
-        log(r)
-    t_log = time.perf_counter() - t0
-    sink.finish({})
-    return t_log, t_empty
+    return _timed_calls("log_row", rows, out, info_, **sink_options), t_empty
 
 
 def _timed_blocks(rows, out: Path, info_: RunInfo, block: int = 100) -> float:
     """Seconds for ``log_rows`` over ``rows`` in arrays of ``block`` rows (the closed-loop
     runner's way: one array per chunk period, made for its scorer anyway, so not timed)."""
     arrays = [np.array(rows[i:i + block]) for i in range(0, len(rows), block)]
-    sink = McapSink(out)
-    sink.start(TYPICAL_FIELDS, info_)
-    log = sink.log_rows
-    t0 = time.perf_counter()
-    for a in arrays:
-        log(a)
-    seconds = time.perf_counter() - t0
-    sink.finish({})
-    return seconds
+    return _timed_calls("log_rows", arrays, out, info_)
 
 
 def _worst_call(rows, out: Path, info_: RunInfo) -> float:

@@ -18,11 +18,11 @@ import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Chunk
+from mcap.records import Chunk, ChunkIndex
 
 from .mcap_scan import decompress_chunk
 
-__all__ = ["topic_messages", "topics_messages"]
+__all__ = ["read_chunk_with_index", "topic_messages", "topics_messages"]
 
 # Record: opcode u8, length u64; Message body: channel id u16, sequence u32, log_time u64,
 # publish_time u64, then the payload (MCAP specification, "Message").
@@ -121,3 +121,20 @@ def _collect(records: bytes, found: dict[int, tuple[list[int], list[bytes]]]) ->
                 lists[0].append(log_time)
                 lists[1].append(bytes(view[body + _MESSAGE.size: body + length]))
         pos = body + length
+
+
+def read_chunk_with_index(src, ci: ChunkIndex
+                          ) -> tuple[bytes, dict[int, tuple[np.ndarray, np.ndarray]]]:
+    """A chunk :class:`~ftsmc.io.mcap_log.McapSink` wrote: its uncompressed records and
+    ``channel -> (log times, offsets)`` from its message indexes."""
+    src.seek(ci.chunk_start_offset + 9)
+    body = src.read(ci.chunk_length - 9)
+    records = body[40 + len(ci.compression) :]
+    data = decompress_chunk(ci.compression, records, ci.uncompressed_size)
+    index = {}
+    for ch, off in ci.message_index_offsets.items():
+        src.seek(off + 9 + 2)
+        (n,) = struct.unpack("<I", src.read(4))
+        pairs = np.frombuffer(src.read(n), dtype="<u8").reshape(-1, 2)
+        index[ch] = (pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64))
+    return data, index

@@ -87,7 +87,7 @@ from .mcap_rows import (
     record_bytes,
     splice_records,
 )
-from .mcap_scan import MAGIC, PROFILE, read_chunk_with_index
+from .mcap_scan import MAGIC, PROFILE
 from .topics import (
     CONTROLLER_STATE_SCHEMA,
     CONTROLLER_STATE_TOPIC,
@@ -587,6 +587,8 @@ class McapSink:
     def _compact(self, target_bytes: int = COMPACT_CHUNK_BYTES) -> None:
         """Rewrite the finished log with its chunks merged into chunks of about
         ``target_bytes`` uncompressed (class docstring, ``compact``)."""
+        # Here, not at the top: mcap.reader (through mcap_columns) is 20 ms of every run's start.
+        from .mcap_columns import read_chunk_with_index  # noqa: PLC0415
         from .output_paths import atomic_output  # noqa: PLC0415
 
         chunks, others = self._chunk_indexes, self._written

@@ -16,6 +16,7 @@ __all__ = ["compressor", "library_name", "start_metadata"]
 
 
 def library_name() -> str:
+    """The MCAP header's ``library``: ``ftsmc VERSION (ftsmc.io.mcap_log)``."""
     import importlib.metadata as md  # noqa: PLC0415
 
     try:
@@ -26,6 +27,7 @@ def library_name() -> str:
 
 
 def compressor(name: str):
+    """The chunk compressor of ``name`` (``zstd`` fast mode, ``lz4``, or ``none``: bytes)."""
     if name == "zstd":
         import zstandard  # noqa: PLC0415 - optional dependency of mcap
 
@@ -40,6 +42,8 @@ def compressor(name: str):
 def start_metadata(
     fields: Sequence[str], topics: Sequence[JointStateTopic], info: RunInfo
 ) -> dict[str, dict[str, str]]:
+    """The metadata records written at a log's start, by name: ``run`` (what ran, how to run
+    it again), ``config``, ``gains`` and ``dependencies``."""
     xml_hash = (
         hashlib.sha256(info.model_xml.encode()).hexdigest() if info.model_xml is not None else ""
     )

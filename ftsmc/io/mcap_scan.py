@@ -28,7 +28,6 @@ import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import (
@@ -51,7 +50,7 @@ from mcap.records import (
 
 from ftsmc.errors import ConfigError
 
-__all__ = ["MAGIC", "PROFILE", "Damage", "Scan", "intact_by_crcs", "read_chunk_with_index", "scan"]
+__all__ = ["MAGIC", "PROFILE", "Damage", "Scan", "intact_by_crcs", "scan"]
 
 MAGIC = b"\x89MCAP0\r\n"
 PROFILE = "ros2"
@@ -525,20 +524,3 @@ def _chunk_records(chunk: Chunk) -> list:
                 raise _Bad(f"damaged chunk ({bad})", chunk) from None
         pos = end
     return records
-
-
-def read_chunk_with_index(src, ci: ChunkIndex
-                          ) -> tuple[bytes, dict[int, tuple[np.ndarray, np.ndarray]]]:
-    """A chunk :class:`~ftsmc.io.mcap_log.McapSink` wrote: its uncompressed records and
-    ``channel -> (log times, offsets)`` from its message indexes."""
-    src.seek(ci.chunk_start_offset + 9)
-    body = src.read(ci.chunk_length - 9)
-    records = body[40 + len(ci.compression) :]
-    data = decompress_chunk(ci.compression, records, ci.uncompressed_size)
-    index = {}
-    for ch, off in ci.message_index_offsets.items():
-        src.seek(off + 9 + 2)
-        (n,) = struct.unpack("<I", src.read(4))
-        pairs = np.frombuffer(src.read(n), dtype="<u8").reshape(-1, 2)
-        index[ch] = (pairs[:, 0].astype(np.int64), pairs[:, 1].astype(np.int64))
-    return data, index

@@ -70,10 +70,10 @@ class _BlockRecorder:
 
 @pytest.mark.parametrize("keep_rows", [True, False])
 def test_a_block_sink_gets_every_row_in_blocks_and_the_summary_is_unchanged(keep_rows):
-    # _BlockRecorder defines __eq__ without __hash__: the runner must not need sinks hashable.
-    """The runner gives a block sink every row, in blocks of at most ``block_period_s`` (0.1 s:
-    100 rows at 1 kHz); the rows it records and the metrics it scores are bit for bit those of
-    the same run without a sink (the scorer sees the same chunks of CHUNK_ROWS rows)."""
+    """The runner gives a block sink every row, in blocks of ``block_period_s`` (0.1 s: 100
+    rows at 1 kHz); the rows it records and the metrics it scores are bit for bit those of
+    the same run without a sink (the scorer sees the same chunks of CHUNK_ROWS rows). The sink
+    is unhashable: the runner must not need sinks to be."""
     import numpy as np
 
     from ftsmc.experiment import runner, scenarios

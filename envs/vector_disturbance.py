@@ -89,7 +89,6 @@ class VectorDisturbance:
                                      None if cos_x1 is None else cos_x1[idx])
         return out
 
-
     @property
     def prefetches(self) -> bool:
         """Whether :meth:`prefetch` has anything to compute ahead (families of square,

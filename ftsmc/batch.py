@@ -29,7 +29,6 @@ Controller core: numpy and math only, no simulator.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -37,7 +36,7 @@ import numpy as np
 from .array_ops import ArrayOps
 from .elementary import IGNORE_FP_ERRORS, stack_floats
 from .errors import ConfigError
-from .ftsmc_step import CONSTANT_FIELDS, LawConstants, ftsmc_step
+from .ftsmc_step import CONSTANT_FIELDS, LawConstants, LawState, ftsmc_step
 from .laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
 from .models import NominalModel, ReducedPendulumModel
 
@@ -211,10 +210,9 @@ class BatchFTSMC:
     def reset(self, mask: np.ndarray | None = None) -> None:
         """Reset every instance (or those where ``mask`` is True) as ``FTSMCLaw.reset``."""
         n = self.n
-        start = (np.zeros(n), self._start[0], self._start[1], np.full(n, math.nan),
-                 np.full(n, math.nan), np.zeros(n), np.zeros(n))
+        start = LawState.at_reset(0.0, *self._start)
         if mask is None:
-            self._state = start
+            self._state = tuple(np.full(n, v, dtype=float) for v in start)
             self.saturated = np.zeros(n, dtype=bool)
             self.b_guard_count = np.zeros(n, dtype=np.int64)
             self._last = np.zeros((len(self.internal_fields), n))

@@ -69,6 +69,12 @@ class LawState(NamedTuple):
     accel_prev: object
     sdot_f: object
 
+    @classmethod
+    def at_reset(cls, z, chi_hat, phi_hat) -> LawState:
+        """The state a reset leaves: ``z`` and the start estimates, no previous ``s``, ``x2``
+        (nan: the first period has none) and zero model acceleration and filtered sdot."""
+        return cls(z, chi_hat, phi_hat, math.nan, math.nan, 0.0, 0.0)
+
 
 class StepResult(NamedTuple):
     """One period: the command, whether it was clamped, whether ``|b|`` was floored (paper

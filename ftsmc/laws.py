@@ -166,8 +166,8 @@ class FTSMCLaw(Controller):
         self.surface.reset()
         # z, chi_hat, phi_hat, and the previous s, x2, model acceleration and filtered sdot
         # (LawState's fields): the step's state, kept as the tuple the step takes and returns
-        self._state = (self.surface.z, g.chi if self.robust_term == "fixed" else g.chi0, g.phi0,
-                       math.nan, math.nan, 0.0, 0.0)
+        self._state = tuple(LawState.at_reset(
+            self.surface.z, g.chi if self.robust_term == "fixed" else g.chi0, g.phi0))
         self.saturated = False
         self.b_guard_count = 0
         self._last = (0.0,) * len(self.internal_fields)

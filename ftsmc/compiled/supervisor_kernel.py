@@ -42,7 +42,7 @@ class _TracedLaw:
 
     def reset_where(self, mask) -> None:
         where = TRACE_OPS.where
-        start = (0.0, self.start[0], self.start[1], math.nan, math.nan, 0.0, 0.0)
+        start = LawState.at_reset(0.0, *self.start)
         self.state = tuple(where(mask, a, b) for a, b in zip(start, self.state, strict=True))
         self.saturated = where(mask, False, self.saturated)
         self.guard_count = where(mask, 0.0, self.guard_count)

@@ -43,41 +43,16 @@ def _sweep(out: Path, kernel: str) -> tuple[float, str]:
 
 def _bare_rate(repeats: int = 3, steps: int = 500) -> tuple[float, int]:
     """Env-steps/s of ``Batch.step`` alone on the box's 400 models, and its thread count."""
-    import warnings
+    from ftsmc.bench.sweep_box import _bare_rate as bare_rate
+    from ftsmc.bench.sweep_box import _builts
 
-    from mujoco import batch as mj_batch
-
-    from ftsmc.envs.batch_mujoco import run_each_on_its_model
-    from ftsmc.experiment import scenarios
-    from ftsmc.experiment.sweep import load_spec
-    from ftsmc.experiment.sweep.plan import plan_runs
-
-    spec = load_spec(SPEC)
-    base = scenarios.load_scenario(spec.scenario)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        envs = [scenarios.build(scenarios.apply_overrides(base, list(r.overrides)),
-                                duration_s=1.0, seed=r.seed).env for r in plan_runs(spec)]
-    n = len(envs)
-    best, best_nthread = 0.0, 0
+    builts = _builts(1.0, whole_box=True)
     # every thread count up to the CPUs, not fastest_nthread's guess: right after the sweeps
     # the load average still counts their work
-    for nthread in range(1, min(len(os.sched_getaffinity(0)), n) + 1):
-        batch = mj_batch.Batch(envs[0].mj_model, n, nthread=nthread)
-        run_each_on_its_model(batch, [e.mj_model for e in envs])
-        batch.bind("qacc")
-        batch.bind("actuator_force")
-        qpos = batch.bind("qpos")
-        for i, env in enumerate(envs):
-            qpos[i] = env.mj_data.qpos
-        for _ in range(repeats):
-            t0 = time.perf_counter()
-            for _k in range(steps):
-                batch.step()
-            rate = n * steps / (time.perf_counter() - t0)
-            if rate > best:
-                best, best_nthread = rate, nthread
-    return best, best_nthread
+    rates = {nthread: bare_rate(builts, steps, nthread=nthread, repeats=repeats)
+             for nthread in range(1, min(len(os.sched_getaffinity(0)), len(builts)) + 1)}
+    best = max(rates, key=rates.get)
+    return rates[best], best
 
 
 def main() -> int:

@@ -37,7 +37,7 @@ from ftsmc.envs.batch_mujoco import fastest_nthread, run_each_on_its_model
 from ftsmc.experiment import runner, scenarios
 from ftsmc.experiment.batch_runner import run_batch
 
-__all__ = ["TARGETS", "batch_bench"]
+__all__ = ["TARGETS", "batch_bench", "best_rate"]
 
 #: Targets of the batch issues: env-steps per second for N = 256 at 1 kHz with FTSMC, and the
 #: closed loop's rate against bare batched physics on the same models (measured alternately):
@@ -85,6 +85,18 @@ def _single_rate(name: str, duration_s: float, repeats: int) -> float:
     return best
 
 
+def best_rate(step, calls: int, repeats: int, per_call: int = 1) -> float:
+    """The best over ``repeats`` timings of ``calls`` calls of ``step`` of ``per_call *
+    calls`` over their seconds (env-steps per second where a call steps ``per_call`` rigs)."""
+    best = 0.0
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _k in range(calls):
+            step()
+        best = max(best, per_call * calls / (time.perf_counter() - t0))
+    return best
+
+
 def _bare_rates(name: str, n: int, steps: int, repeats: int) -> tuple[float, float]:
     from mujoco import batch as mj_batch
 
@@ -96,17 +108,12 @@ def _bare_rates(name: str, n: int, steps: int, repeats: int) -> tuple[float, flo
     batch.bind("qacc")
     batch.bind("actuator_force")
     batch.joint("hinge").qpos = 0.5
-    best_batch = 0.0
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        for _k in range(steps):
-            batch.step()
-        best_batch = max(best_batch, n * steps / (time.perf_counter() - t0))
+    best_batch = best_rate(batch.step, steps, repeats, per_call=n)
     model = models[0]
     data = mujoco.MjData(model)
     data.qpos[model.joint("hinge").qposadr[0]] = 0.5
     best_single = 0.0
-    for _ in range(repeats):
+    for _ in range(repeats):  # mj_step called directly: a wrapper would be a tenth of its cost
         t0 = time.perf_counter()
         for _k in range(steps * 10):
             mujoco.mj_step(model, data)

@@ -13,11 +13,11 @@ physics (a whole sweep adds its tasks' set-up and scoring, docs/sweeps.md);
 
 from __future__ import annotations
 
-import time
 import warnings
 from pathlib import Path
 
 from ftsmc.batch_swingup import BatchSwingUp
+from ftsmc.bench.batch import best_rate
 from ftsmc.envs.batch_mujoco import fastest_nthread, run_each_on_its_model
 from ftsmc.experiment import scenarios
 from ftsmc.experiment.batch_runner import run_batch
@@ -31,35 +31,38 @@ BOX_TARGET = 0.6
 _SPEC = Path(__file__).resolve().parents[1] / "examples" / "sweeps" / "robustness_wide.toml"
 
 
-def _builts(duration_s: float) -> list:
+def _builts(duration_s: float, whole_box: bool = False) -> list:
+    """The box's first batch (``batch_size`` draws) built for ``duration_s``; every draw with
+    ``whole_box``."""
     from ftsmc.experiment.sweep import load_spec
     from ftsmc.experiment.sweep.plan import plan_runs
 
     spec = load_spec(_SPEC)
     base = scenarios.load_scenario(spec.scenario)
-    runs = plan_runs(spec)[:spec.batch_size]
+    runs = plan_runs(spec) if whole_box else plan_runs(spec)[:spec.batch_size]
     with warnings.catch_warnings():  # the box's drawn force limits above the controller's
         warnings.simplefilter("ignore")
         return [scenarios.build(scenarios.apply_overrides(base, list(r.overrides)),
                                 duration_s=duration_s, seed=r.seed) for r in runs]
 
 
-def _bare_rate(builts: list, steps: int) -> float:
+def _bare_rate(builts: list, steps: int, nthread: int | None = None, repeats: int = 1
+               ) -> float:
+    """Env-steps/s of ``Batch.step`` alone on the models of ``builts`` (on ``nthread``
+    threads, default :func:`fastest_nthread`), the best of ``repeats`` timings."""
     from mujoco import batch as mj_batch
 
     envs = [b.env for b in builts]
     n = len(envs)
-    batch = mj_batch.Batch(envs[0].mj_model, n, nthread=fastest_nthread(n))
+    batch = mj_batch.Batch(envs[0].mj_model, n,
+                           nthread=fastest_nthread(n) if nthread is None else nthread)
     run_each_on_its_model(batch, [e.mj_model for e in envs])
     batch.bind("qacc")  # the outputs the closed loop binds too
     batch.bind("actuator_force")
     qpos = batch.bind("qpos")
     for i, env in enumerate(envs):
         qpos[i] = env.mj_data.qpos
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        batch.step()
-    return n * steps / (time.perf_counter() - t0)
+    return best_rate(batch.step, steps, repeats, per_call=n)
 
 
 def sweep_box_bench(quick: bool = False) -> dict:

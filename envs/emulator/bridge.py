@@ -103,9 +103,10 @@ class PhysicsBridge(RecordedDevice, EncoderInjections):
         the ``extra_fds`` that are readable (the QEMU build's protocol proxy)."""
         if self._frozen_us is not None:
             if not self._awaiting_command and self.next_tick_us is not None:
+                # awaiting before the tick: its command's status may be read with its answer
                 self._frozen_us = self.next_tick_us
-                self._run_due_ticks()
                 self._awaiting_command = True
+                self._run_due_ticks()
             wait = max_wait_s
         else:
             wake = self.now_us() + int(max_wait_s * 1e6)
@@ -134,6 +135,10 @@ class PhysicsBridge(RecordedDevice, EncoderInjections):
             self._tick(t)
             due += 1
             self._read()  # the firmware's answer to this tick before the next is sampled
+            if self._frozen_us is not None:
+                # the answer armed the firmware in lockstep (late ticks: several were due):
+                # its next tick waits for step(), and each later one for a command
+                break
         if due > 1:
             self.counters["tick_overruns"] += due - 1
 

@@ -7,7 +7,8 @@ Where: ``$FTSMC_KERNEL_CACHE``, else ``$XDG_CACHE_HOME/ftsmc/kernels``, else
 compiled kernels off (every law then runs its numpy step, with the same floats).
 
 A library is written under a temporary name and renamed into place, so processes compiling the
-same source at once never load a half-written file.
+same source at once never load a half-written file; within a process (the lanes of a batch,
+each building its kernel) one thread compiles it and the others wait for it.
 
 Controller core: the standard library only.
 """
@@ -20,6 +21,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+import threading
 from pathlib import Path
 
 __all__ = ["FLAGS", "KernelUnavailable", "cache_dir", "kernels_enabled", "load_library"]
@@ -60,6 +62,7 @@ def _compiler() -> str:
 
 
 _LOADED: dict[str, ctypes.CDLL] = {}
+_LOADING = threading.Lock()
 
 
 def load_library(source: str) -> ctypes.CDLL:
@@ -74,6 +77,12 @@ def load_library(source: str) -> ctypes.CDLL:
     lib = _LOADED.get(key)
     if lib is not None:
         return lib
+    with _LOADING:  # another thread may have loaded it meanwhile
+        lib = _LOADED.get(key)
+        return lib if lib is not None else _load(cc, source, key)
+
+
+def _load(cc: str, source: str, key: str) -> ctypes.CDLL:
     directory = cache_dir()
     path = directory / f"kernel-{key}.so"
     if not path.exists():

@@ -18,6 +18,7 @@ stepped, so a sweep's bar moves while a batch runs.
 
 from __future__ import annotations
 
+import threading
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -40,7 +41,7 @@ from ftsmc.user_controller import (
     has_batch_form,
 )
 
-__all__ = ["BatchOutcome", "batch_key", "run_batch", "run_many"]
+__all__ = ["LANE_MIN_RUNS", "BatchOutcome", "batch_key", "batch_lanes", "run_batch", "run_many"]
 
 _LAW_CLASSES = (Theorem2, Theorem3, Theorem4, Remark3)
 _OBS = ("theta", "theta_dot", "x", "x_dot")
@@ -128,15 +129,19 @@ def run_single(built: BuiltScenario, keep_result: bool = False) -> BatchOutcome:
 
 
 def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
-              keep_results: bool = False, timing: dict | None = None, exact: bool = True
-              ) -> list[BatchOutcome]:
+              keep_results: bool = False, timing: dict | None = None, exact: bool = True,
+              lanes: int | None = None) -> list[BatchOutcome]:
     """Run scenarios that share one :func:`batch_key` as one batch.
 
     Parameters
     ----------
     builts : built scenarios, all with the same :func:`batch_key` (not ``None``).
-    nthread : threads of the MuJoCo batch (0 = one per CPU; ``None``: the fastest for the
+    nthread : threads the batch runs on (0 = one per CPU; ``None``: the fastest for the
         batch's size, :func:`ftsmc.envs.batch_mujoco.fastest_nthread`).
+    lanes : parts of the batch stepped at once, each in its own thread with its own MuJoCo
+        batch on ``nthread // lanes`` threads (``None``: :func:`batch_lanes`). A lane's law,
+        guard and record then run while another lane's physics does; the runs are
+        independent, so every result is the same bit for bit on any number of lanes.
     keep_results : also return each run's recorded :class:`~ftsmc.experiment.runner.RunResult`
         (the columns the summary needs: t, the observation, force_n, u_raw, the references,
         s, mode for the supervisor, and the acceleration columns).
@@ -147,6 +152,8 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
         ``False`` uses numpy's SIMD elementary functions (equal within an ulp) and never the
         compiled step, which is faster below about 1,000 runs (docs/performance.md, round
         nine).
+
+    ``timing`` then also holds ``lanes``, and ``physics_s`` is the lanes' mean.
     """
     builts = list(builts)
     if not builts:
@@ -155,22 +162,127 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
     if None in keys or len(keys) != 1:
         raise ValueError("run_batch needs scenarios with one batch key, got "
                          f"{sorted(map(str, keys))}")
+    threads = _threads(len(builts), nthread)
+    n_lanes = batch_lanes(len(builts), threads, _user_controlled(builts)) if lanes is None \
+        else _given_lanes(lanes, len(builts))
     wall0 = time.perf_counter()
-    loop = _BatchLoop(builts, nthread, exact)
+    loops = [_BatchLoop(list(part), max(1, threads // n_lanes), exact)
+             for part in _parts(builts, n_lanes)]
     loop0 = time.perf_counter()
     try:
-        lengths = loop.run()
+        lengths = _run_lanes(loops)
     except UserControllerError as exc:  # a user class broke the contract: every run failed
         return [BatchOutcome(error=f"{type(exc).__name__}: {exc}") for _ in builts]
     loop_end = time.perf_counter()
-    wall = loop_end - wall0
-    outcomes = [loop.outcome(i, int(lengths[i]), wall / len(builts), keep_results)
-                for i in range(len(builts))]
+    share = (loop_end - wall0) / len(builts)
+    outcomes = [loop.outcome(i, int(n), share, keep_results)
+                for loop, runs in zip(loops, lengths, strict=True) for i, n in enumerate(runs)]
     if timing is not None:
         timing.update(setup_s=loop0 - wall0, loop_s=loop_end - loop0,
-                      score_s=time.perf_counter() - loop_end, env_steps=int(lengths.sum()),
-                      physics_s=loop.env.physics_time_s)
+                      score_s=time.perf_counter() - loop_end,
+                      env_steps=int(sum(int(runs.sum()) for runs in lengths)),
+                      physics_s=sum(loop.env.physics_time_s for loop in loops) / n_lanes,
+                      lanes=n_lanes)
     return outcomes
+
+
+#: The fewest runs a lane of a batch steps. Below it two lanes lose to one: their numpy calls
+#: per period, whose cost does not fall with the lane's size, fill the time the interpreter
+#: would share. Measured on the project's 2-core machine (docs/performance.md, round ten):
+#: two lanes against one batch on both cores took 0.45-0.88 of its rate at N = 8-32, and
+#: 1.02-1.22 from 64 runs a lane up (the tracked law from N = 128, the swing-up from 64).
+LANE_MIN_RUNS = 64
+
+
+def batch_lanes(n_runs: int, threads: int, user_controlled: bool = False) -> int:
+    """How many lanes :func:`run_batch` steps ``n_runs`` runs as on ``threads`` threads: one
+    per thread while each has at least :data:`LANE_MIN_RUNS` runs; one where a user's
+    controller class runs (its code is not known to be safe in two threads at once)."""
+    if user_controlled:
+        return 1
+    return max(1, min(int(threads), int(n_runs) // LANE_MIN_RUNS))
+
+
+def _threads(n_runs: int, nthread: int | None) -> int:
+    """The threads a batch runs on, as the MuJoCo batch counts them (0: one per CPU)."""
+    from ftsmc.envs.batch_mujoco import fastest_nthread
+
+    if nthread is None:
+        return fastest_nthread(n_runs)
+    if nthread == 0:
+        return fastest_nthread(n_runs, load=0.0)  # every CPU, at most one per run
+    return int(nthread)
+
+
+def _given_lanes(lanes, n_runs: int) -> int:
+    if isinstance(lanes, bool) or not isinstance(lanes, int) or not 1 <= lanes <= n_runs:
+        raise ValueError(f"lanes must be an integer from 1 to the number of runs ({n_runs}), "
+                         f"got {lanes!r}")
+    return lanes
+
+
+def _user_controlled(builts: Sequence[BuiltScenario]) -> bool:
+    return isinstance(builts[0].controller, CartPoleUserController)
+
+
+def _parts(items: Sequence, n: int) -> list[Sequence]:
+    """``items`` in ``n`` consecutive parts, their sizes differing by at most one."""
+    bounds = [len(items) * j // n for j in range(n + 1)]
+    return [items[a:b] for a, b in zip(bounds, bounds[1:], strict=False)]
+
+
+class _LaneStopped(Exception):
+    """A lane stopped because another one failed (whose error is the one raised)."""
+
+
+def _run_lanes(loops: list[_BatchLoop], stop: threading.Event | None = None
+               ) -> list[np.ndarray]:
+    """Each loop's :meth:`_BatchLoop.run`, the first in this thread and the others in their
+    own, all at once (MuJoCo's step and the compiled law's call release the interpreter).
+    The first error of any lane sets ``stop`` (a new event unless given), which stops the
+    others, and is raised; so is an interrupt of this thread, once every lane has stopped."""
+    if len(loops) == 1:
+        return [loops[0].run()]
+    stop = threading.Event() if stop is None else stop
+    lengths: list = [None] * len(loops)
+    errors: list[BaseException | None] = [None] * len(loops)
+
+    def lane(j: int) -> None:
+        try:
+            lengths[j] = loops[j].run(stop)
+        except BaseException as exc:  # noqa: BLE001 - raised in the caller's thread below
+            errors[j] = exc
+            stop.set()
+
+    others = [threading.Thread(target=lane, args=(j,), name=f"ftsmc-batch-lane-{j}",
+                               daemon=True) for j in range(1, len(loops))]
+    for thread in others:
+        thread.start()
+    try:
+        lengths[0] = loops[0].run(stop)
+    except _LaneStopped:
+        pass  # another lane failed: its error is raised below
+    except BaseException:
+        stop.set()
+        raise
+    finally:
+        _join(others, stop)
+    for error in errors:
+        if error is not None and not isinstance(error, _LaneStopped):
+            raise error
+    return lengths
+
+
+def _join(threads: list[threading.Thread], stop: threading.Event) -> None:
+    """Wait for ``threads``; an interrupt meanwhile stops them first, then goes on."""
+    try:
+        for thread in threads:
+            thread.join()
+    except BaseException:
+        stop.set()
+        for thread in threads:
+            thread.join()
+        raise
 
 
 def _reference_tables(references: Sequence, dt: float, horizon: int
@@ -236,8 +348,9 @@ class _BatchLoop:
         tables, index = self.tables, self.ref_index
         return lambda k: tables[index, :, k].T
 
-    def run(self) -> np.ndarray:
-        """Step every run to its end; the number of periods each recorded."""
+    def run(self, stop: threading.Event | None = None) -> np.ndarray:
+        """Step every run to its end; the number of periods each recorded. ``stop`` (another
+        lane failed) is looked at with each progress report: :class:`_LaneStopped` if set."""
         ctrl, env, rec, dt = self.ctrl, self.env, self.rec, self.dt
         internal = ctrl.internal_fields
         s_row = internal.index("s") if self.has_s else -1
@@ -278,6 +391,8 @@ class _BatchLoop:
             if not env.any_active:
                 break
             if (k + 1) % stride == 0:
+                if stop is not None and stop.is_set():
+                    raise _LaneStopped
                 # The periods the running rigs stepped since the last report, in runs.
                 report_progress(np.count_nonzero(env.active) * stride / self.horizon)
         lengths[lengths < 0] = k + 1

@@ -15,17 +15,21 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import threading
 from collections.abc import Callable, Iterator
 
 __all__ = ["RunBar", "report", "reporting_to"]
 
 _sink: Callable[[float], None] | None = None
+_reporting = threading.Lock()
 
 
 def report(amount: float) -> None:
-    """Count ``amount`` units of work (runs) as done."""
+    """Count ``amount`` units of work (runs) as done; thread-safe (the lanes of a batch
+    report from their threads, and a sink sees one report at a time)."""
     if _sink is not None and amount:
-        _sink(amount)
+        with _reporting:
+            _sink(amount)
 
 
 @contextlib.contextmanager

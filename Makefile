@@ -16,12 +16,20 @@ $(TOOLS)/bin/uv:
 	$(PYTHON) -m venv $(TOOLS)
 	$(TOOLS)/bin/python -m pip install -q --disable-pip-version-check "uv==$(UV_VERSION)"
 
+# Bytecode is written at install (uv's packages, then the project's own modules), not left to
+# each process: where PYTHONDONTWRITEBYTECODE is set (CI, most container images) every process
+# otherwise compiled every module it imported, 0.2 s of each start (0.54-0.58 s of a sweep
+# worker's imports, 0.34-0.35 s with bytecode). Later syncs only check it.
+COMPILE_SOURCES := $(BIN)/python -m compileall -q -j 0 ftsmc envs >/dev/null
+
 # The base and the extras the README's commands use (ftsmc view, ftsmc identify).
 sync: | $(UV)
-	$(UV) sync --locked --quiet --extra identify --extra viewer
+	$(UV) sync --locked --quiet --compile-bytecode --extra identify --extra viewer
+	$(COMPILE_SOURCES)
 
 sync-dev: | $(UV)
-	$(UV) sync --locked --quiet --extra dev
+	$(UV) sync --locked --quiet --compile-bytecode --extra dev
+	$(COMPILE_SOURCES)
 
 # Debian packages the tests need (Xvfb, Mesa's software Vulkan for the Rerun viewer screenshot).
 system-deps:

@@ -6,7 +6,8 @@ unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
 * ``batch_closed_loop_steps_per_s``: :func:`ftsmc.experiment.batch_runner.run_batch`'s stepping loop
   (batched Remark 3 with the exact elementary functions, guard, disturbance, recording),
   env-steps (control periods summed over the rigs) per second; ``..._end_to_end`` adds the
-  batch's construction, reset and scoring;
+  batch's construction, reset and scoring; ``batch_lanes``: the lanes it ran in (its rule,
+  :func:`ftsmc.experiment.batch_runner.batch_lanes`);
 * ``batch_closed_loop_fast_steps_per_s``: the same with numpy's SIMD ``tanh``/``cosh``/``pow``
   (``exact=False``; equal to an ulp, not bit for bit);
 * ``single_env_closed_loop_steps_per_s``: one run of the same scenario through
@@ -57,10 +58,11 @@ def _builts(name: str, n: int, duration_s: float) -> list:
 
 
 def _batch_rate(name: str, n: int, duration_s: float, repeats: int, exact: bool = True
-                ) -> tuple[float, float, float]:
-    """Best (loop, end-to-end) env-steps per second of ``repeats`` batches, and the physics'
-    share of the best loop's wall time."""
+                ) -> tuple[float, float, float, int]:
+    """Best (loop, end-to-end) env-steps per second of ``repeats`` batches, the physics'
+    share of the best loop's wall time and the lanes that loop ran in."""
     best_loop = best_total = share = 0.0
+    lanes = 0
     for _ in range(repeats):
         builts = _builts(name, n, duration_s)
         timing: dict = {}
@@ -69,8 +71,9 @@ def _batch_rate(name: str, n: int, duration_s: float, repeats: int, exact: bool 
         rate = timing["env_steps"] / timing["loop_s"]
         if rate > best_loop:
             best_loop, share = rate, timing["physics_s"] / timing["loop_s"]
+            lanes = timing["lanes"]
         best_total = max(best_total, timing["env_steps"] / total)
-    return best_loop, best_total, share
+    return best_loop, best_total, share, lanes
 
 
 def _single_rate(name: str, duration_s: float, repeats: int) -> float:
@@ -136,10 +139,11 @@ def batch_bench(quick: bool = False) -> dict:
     # The closed loop and the bare physics alternate, so that the ratio of their best rates
     # compares runs made under the same load of a shared machine.
     loop = total = share = bare_batch = bare_single = 0.0
+    lanes = 0
     for _ in range(repeats):
         rates = _batch_rate("paper-track", N_RIGS, duration, 1)
         if rates[0] > loop:
-            loop, share = rates[0], rates[2]
+            loop, share, lanes = rates[0], rates[2], rates[3]
         total = max(total, rates[1])
         bare = _bare_rates("paper-track", N_RIGS, 300 if quick else 1000, 1)
         bare_batch, bare_single = max(bare_batch, bare[0]), max(bare_single, bare[1])
@@ -148,6 +152,7 @@ def batch_bench(quick: bool = False) -> dict:
     swing = _batch_rate("swingup", N_RIGS, 0.5 if quick else 2.0, 1)[0]
     block = {
         "rigs": N_RIGS,
+        "batch_lanes": lanes,
         "law_engine": _law_engine(),
         "batch_closed_loop_steps_per_s": loop,
         "batch_closed_loop_end_to_end_steps_per_s": total,

@@ -3,7 +3,8 @@
 The first ``batch_size`` draws of ``examples/sweeps/robustness_wide.toml`` (the swing-up with
 drawn masses, friction, lag, encoders, delay and disturbances), built and run as a sweep's task
 runs them (:func:`ftsmc.experiment.batch_runner.run_batch`, on the thread count of
-:func:`ftsmc.envs.batch_mujoco.fastest_nthread`), against ``mujoco.batch.Batch.step`` alone on
+:func:`ftsmc.envs.batch_mujoco.fastest_nthread`, in the lanes of its rule: ``box_lanes``),
+against ``mujoco.batch.Batch.step`` alone on
 the same compiled models, alternately, best of a few rounds. ``box_over_bare_physics`` is issue
 #31's sweep figure for one task: env-steps per second of the closed loop over those of the bare
 physics (a whole sweep adds its tasks' set-up and scoring, docs/sweeps.md);
@@ -70,17 +71,19 @@ def sweep_box_bench(quick: bool = False) -> dict:
     and their ratio; ``sweep_box_targets``: the issue's target and verdict."""
     duration = 1.0 if quick else 3.0
     loop = bare = 0.0
-    n = 0
+    n = lanes = 0
     for _ in range(1 if quick else 3):
         builts = _builts(duration)
         n = len(builts)
         timing: dict = {}
         run_batch(builts, timing=timing)
-        loop = max(loop, timing["env_steps"] / timing["loop_s"])
+        if timing["env_steps"] / timing["loop_s"] > loop:
+            loop, lanes = timing["env_steps"] / timing["loop_s"], timing["lanes"]
         bare = max(bare, _bare_rate(_builts(duration), 300 if quick else 1000))
     ratio = loop / bare
     supervisors = BatchSwingUp([b.controller for b in builts])
-    block = {"rigs": n, "box_closed_loop_steps_per_s": loop, "box_bare_physics_steps_per_s": bare,
+    block = {"rigs": n, "box_lanes": lanes, "box_closed_loop_steps_per_s": loop,
+             "box_bare_physics_steps_per_s": bare,
              "box_over_bare_physics": ratio,
              "supervisor_engine": "compiled" if supervisors.kernel is not None
              else supervisors.kernel_status}

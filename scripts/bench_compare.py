@@ -21,7 +21,7 @@ import math
 from pathlib import Path
 
 #: Leaves that are configuration or verdicts, not measurements.
-_SKIP = ("target", "met", "rigs", "rows", "n_pairs", "trials")
+_SKIP = ("target", "met", "rigs", "rows", "n_pairs", "trials", "batch_lanes", "box_lanes")
 #: Figures of someone else's code, measured as references in the same process.
 _REFERENCES = ("dm_control_cartpole_step_per_s", "mj_step_per_s", "bare_batch_physics_steps_per_s",
                "bare_mj_step_per_s", "plant_only_steps_per_s", "env_step_per_s",

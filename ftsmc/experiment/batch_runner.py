@@ -188,9 +188,10 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
 
 #: The fewest runs a lane of a batch steps. Below it two lanes lose to one: their numpy calls
 #: per period, whose cost does not fall with the lane's size, fill the time the interpreter
-#: would share. Measured on the project's 2-core machine (docs/performance.md, round ten):
-#: two lanes against one batch on both cores took 0.45-0.88 of its rate at N = 8-32, and
-#: 1.02-1.22 from 64 runs a lane up (the tracked law from N = 128, the swing-up from 64).
+#: would share. Measured on the project's 2-core machine (scripts/batch_lanes_bench.py,
+#: docs/performance.md, round ten): from 64 runs a lane, 1.04-1.31 of one batch's rate on
+#: both cores; below, the tracked law's lanes took 0.47-0.95 of it (the swing-up's lose only
+#: below 32 a lane: this bound is the tracked law's).
 LANE_MIN_RUNS = 64
 
 

@@ -275,7 +275,8 @@ def _run_lanes(loops: list[_BatchLoop], stop: threading.Event | None = None
 
 
 def _join(threads: list[threading.Thread], stop: threading.Event) -> None:
-    """Wait for ``threads``; an interrupt meanwhile stops them first, then goes on."""
+    """Wait for ``threads``; an interrupt meanwhile sets ``stop``, waits for them to stop and
+    is raised."""
     try:
         for thread in threads:
             thread.join()

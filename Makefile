@@ -17,9 +17,9 @@ $(TOOLS)/bin/uv:
 	$(TOOLS)/bin/python -m pip install -q --disable-pip-version-check "uv==$(UV_VERSION)"
 
 # Bytecode is written at install (uv's packages, then the project's own modules), not left to
-# each process: where PYTHONDONTWRITEBYTECODE is set (CI, most container images) every process
-# otherwise compiled every module it imported, 0.2 s of each start (0.54-0.58 s of a sweep
-# worker's imports, 0.34-0.35 s with bytecode). Later syncs only check it.
+# each process: where PYTHONDONTWRITEBYTECODE is set (here, and in many container images) every
+# process otherwise compiled every module it imported, 0.2 s of each start (0.54-0.58 s of a
+# sweep worker's imports, 0.34-0.35 s with bytecode). Later syncs only check it.
 COMPILE_SOURCES := $(BIN)/python -m compileall -q -j 0 ftsmc envs >/dev/null
 
 # The base and the extras the README's commands use (ftsmc view, ftsmc identify).

@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterator
 __all__ = ["RunBar", "report", "reporting_to"]
 
 _sink: Callable[[float], None] | None = None
-_reporting = threading.Lock()
+_reporting = threading.RLock()  # reentrant: a sink may report itself
 
 
 def report(amount: float) -> None:

@@ -42,3 +42,23 @@ def test_the_batch_takes_the_fastest_thread_count_unless_told():
     envs = [b.env for b in _builts(2)]
     assert 1 <= BatchMujocoCartPendulum(envs).nthread <= 2  # fastest_nthread(2) now
     assert BatchMujocoCartPendulum(envs, nthread=2).nthread == 2
+
+
+def test_a_batch_takes_the_load_average_s_word_only_where_it_says_the_cpus_are_idle():
+    """The load average lags by a minute; where it says the CPUs are busy, a batch looks at
+    what they do now (``idle_cpus``, here given) before it gives up threads."""
+    from ftsmc.experiment.batch_runner import batch_threads
+    from ftsmc.experiment.executors import default_workers
+
+    cpus = default_workers()
+
+    def never():
+        raise AssertionError("a quiet load average needs no sample")
+
+    assert batch_threads(256, cpus=2, load=0.2, idle_cpus=never) == 2
+    assert batch_threads(256, cpus=1, load=5.0, idle_cpus=never) == 1  # one CPU: nothing to ask
+    # the load average still counts a job that has ended: the CPUs are idle now
+    assert batch_threads(256, cpus=2, load=1.8, idle_cpus=lambda: cpus - 0.1) == 2
+    # a process beside this one keeps a CPU busy now: one thread
+    assert batch_threads(256, cpus=2, load=1.8, idle_cpus=lambda: cpus - 1.1) == 1
+    assert batch_threads(256, cpus=2, load=1.8, idle_cpus=lambda: 0.0) == 1  # never fewer than 1

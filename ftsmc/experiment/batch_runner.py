@@ -41,7 +41,8 @@ from ftsmc.user_controller import (
     has_batch_form,
 )
 
-__all__ = ["LANE_MIN_RUNS", "BatchOutcome", "batch_key", "batch_lanes", "run_batch", "run_many"]
+__all__ = ["LANE_MIN_RUNS", "BatchOutcome", "batch_key", "batch_lanes", "batch_threads",
+           "run_batch", "run_many"]
 
 _LAW_CLASSES = (Theorem2, Theorem3, Theorem4, Remark3)
 _OBS = ("theta", "theta_dot", "x", "x_dot")
@@ -204,12 +205,36 @@ def batch_lanes(n_runs: int, threads: int, user_controlled: bool = False) -> int
     return max(1, min(int(threads), int(n_runs) // LANE_MIN_RUNS))
 
 
+def batch_threads(n_runs: int, cpus: int | None = None, *, load: float | None = None,
+                  idle_cpus=None) -> int:
+    """The threads a batch of ``n_runs`` runs is fastest on within ``cpus`` (default: the CPUs
+    this process may use): :func:`ftsmc.envs.batch_mujoco.fastest_nthread` of the 1-minute load
+    average (``load``: the runnable processes beside this one), and where that says some CPUs
+    are busy, of what they do now instead: ``idle_cpus()`` (default
+    :func:`ftsmc.experiment.executors.idle_cpus`, a 0.2 s sample of ``/proc/stat``).
+
+    The load average lags by a minute. Measured: right after a sweep on the process pool, a
+    serial sweep of the wide box got one thread from it, so one lane, and took 19 s. After a
+    quiet minute it got two, and took 13.1 s. A quiet machine pays no sample."""
+    from ftsmc.envs.batch_mujoco import fastest_nthread
+    from ftsmc.experiment import executors
+
+    threads = fastest_nthread(n_runs, cpus=cpus, load=load)
+    if threads >= fastest_nthread(n_runs, cpus=cpus, load=0.0):
+        return threads
+    idle = (idle_cpus or executors.idle_cpus)()
+    # the CPUs the others keep busy: the idle share was sampled while this process slept
+    busy = max(0.0, executors.default_workers() - idle)
+    return fastest_nthread(n_runs, cpus=cpus, load=busy)
+
+
 def _threads(n_runs: int, nthread: int | None) -> int:
     """The threads a batch runs on, as the MuJoCo batch counts them (0: one per CPU)."""
     from ftsmc.envs.batch_mujoco import fastest_nthread
 
     if nthread is None:
-        return fastest_nthread(n_runs)
+        # a batch that could run in lanes looks at what the CPUs do now (batch_threads)
+        return batch_threads(n_runs) if n_runs >= 2 * LANE_MIN_RUNS else fastest_nthread(n_runs)
     if nthread == 0:
         return fastest_nthread(n_runs, load=0.0)  # every CPU, at most one per run
     return int(nthread)

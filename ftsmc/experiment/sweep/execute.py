@@ -200,7 +200,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str | None = None,
     max_runs : stop after this many new runs (tasks are still whole; for tests and trials).
     on_progress : called with each step of the count of runs done (:class:`RunBar`).
     """
-    from ftsmc.envs.batch_mujoco import fastest_nthread
+    from ftsmc.experiment.batch_runner import batch_threads
     from ftsmc.experiment.executors import default_workers, make_executor
 
     out = Path(out)
@@ -219,8 +219,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str | None = None,
             executor, reason = _chosen_executor(spec, todo, workers)
         n_workers = 1 if executor == "serial" else (workers or default_workers())
         # Threads of each batch: the fastest for its size within the CPUs a worker has to
-        # itself (results do not depend on it).
-        nthread = fastest_nthread(spec.batch_size, cpus=max(1, default_workers() // n_workers))
+        # itself, from what the CPUs do now (results do not depend on it).
+        nthread = batch_threads(spec.batch_size, cpus=max(1, default_workers() // n_workers))
         tasks = _tasks(spec, todo, nthread)
         executed = 0
         if tasks:

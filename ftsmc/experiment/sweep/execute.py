@@ -3,6 +3,7 @@ restarted sweep resumes from, and :func:`run_sweep`, which writes the tables and
 
 from __future__ import annotations
 
+import functools
 import json
 import warnings
 from collections.abc import Callable, Sequence
@@ -126,14 +127,15 @@ def sweep_tasks(spec: SweepSpec, nthread: int = 1) -> list[dict]:
 ENV_STEPS_PER_CPU_S = 50_000.0
 
 
-def _chosen_executor(spec: SweepSpec, todo: Sequence[RunSpec], workers: int | None
-                     ) -> tuple[str, str]:
-    """:func:`~ftsmc.experiment.executors.choose_executor` for the runs to do."""
+def _chosen_executor(spec: SweepSpec, todo: Sequence[RunSpec], workers: int | None,
+                     idle: float) -> tuple[str, str]:
+    """:func:`~ftsmc.experiment.executors.choose_executor` for the runs to do, with ``idle``
+    CPUs."""
     from ftsmc.experiment.executors import choose_executor
 
     n_tasks = len(_tasks(spec, todo, 1))
     work_s = len(todo) * spec.duration_s / 1e-3 / ENV_STEPS_PER_CPU_S
-    return choose_executor(n_tasks, work_s, workers)
+    return choose_executor(n_tasks, work_s, workers, idle=idle)
 
 
 def _tasks(spec: SweepSpec, runs: Sequence[RunSpec], nthread: int) -> list[dict]:
@@ -201,7 +203,7 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str | None = None,
     on_progress : called with each step of the count of runs done (:class:`RunBar`).
     """
     from ftsmc.experiment.batch_runner import batch_threads
-    from ftsmc.experiment.executors import default_workers, make_executor
+    from ftsmc.experiment.executors import default_workers, idle_cpus, make_executor
 
     out = Path(out)
     runs = plan_runs(spec)
@@ -213,14 +215,18 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str | None = None,
         if max_runs is not None:
             todo = todo[:max_runs]
         reason = "given"
+        # One sample of the CPUs (0.2 s) for the executor and the batches' threads, if either
+        # asks for one.
+        idle_now = functools.cache(idle_cpus)
         if executor is None:
             if address is not None:  # as make_executor says it for the pool
                 raise ConfigError("--address", "only with --executor ray", address)
-            executor, reason = _chosen_executor(spec, todo, workers)
+            executor, reason = _chosen_executor(spec, todo, workers, idle_now())
         n_workers = 1 if executor == "serial" else (workers or default_workers())
         # Threads of each batch: the fastest for its size within the CPUs a worker has to
         # itself, from what the CPUs do now (results do not depend on it).
-        nthread = batch_threads(spec.batch_size, cpus=max(1, default_workers() // n_workers))
+        nthread = batch_threads(spec.batch_size, cpus=max(1, default_workers() // n_workers),
+                                idle_cpus=idle_now)
         tasks = _tasks(spec, todo, nthread)
         executed = 0
         if tasks:

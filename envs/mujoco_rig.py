@@ -37,6 +37,7 @@ import inspect
 import math
 import warnings
 from collections import OrderedDict
+from dataclasses import dataclass
 
 import dm_env
 import mujoco
@@ -77,6 +78,31 @@ __all__ = [
 
 
 _MID, _LAST = dm_env.StepType.MID, dm_env.StepType.LAST
+
+
+@dataclass(frozen=True)
+class RigBinding:
+    """A rig's model, data and views of it, as a native loop steps them
+    (:meth:`MujocoCartPendulum.native_binding`): the views are MjData's own memory."""
+
+    model: mujoco.MjModel
+    data: mujoco.MjData
+    qpos: np.ndarray
+    qvel: np.ndarray
+    qacc: np.ndarray
+    ctrl: np.ndarray
+    actuator_force: np.ndarray
+    warnings: object  #: the rig's :class:`~ftsmc.envs.rig_physics.WarningWatch`
+    q_x: int
+    q_theta: int
+    v_x: int
+    v_theta: int
+    actuator: int
+    substeps: int
+    control_timestep_s: float
+    chain: MeasurementChain | None
+    sensors: object  #: the rig's :class:`~ftsmc.envs.rig_options.SensorOptions`
+    steps: int
 
 
 def _time_step(fields: tuple) -> dm_env.TimeStep:
@@ -473,6 +499,38 @@ class MujocoCartPendulum(dm_env.Environment):
 
             self._physics = Physics(wrapper.MjData(self.mj_data))
         return self._physics
+
+    # -- the native loop (ftsmc.experiment.native_loop) -------------------------------------
+
+    @property
+    def disturbed(self) -> bool:
+        """Whether a disturbance acts (it is evaluated at every physics step)."""
+        return self._disturbed
+
+    def native_binding(self) -> RigBinding:
+        """What a loop in C needs to run this rig's periods as :meth:`step` does."""
+        return RigBinding(
+            self.mj_model, self.mj_data, self._qpos, self._qvel, self._qacc, self._ctrl,
+            self._actuator_force, self._warnings, self._qx, self._qth, self._vx, self._vth,
+            self._actuator, self._substeps, self._dt, self._chain, self.options.sensors,
+            self._steps)
+
+    def advance_clock(self, steps: int, first_substep: tuple[float, float, float]) -> None:
+        """The plant after ``steps`` periods that a native loop ran on its data (the clock,
+        and the first substep's diagnostics where there are several)."""
+        if steps == self._steps:
+            return
+        self._steps, self.time, self._stepped = steps, steps * self._dt, True
+        if self._substeps > 1:
+            self._diag_first = first_substep
+
+    def fail_after_physics(self, warning: bool) -> None:
+        """Raise what :meth:`step` raises after a MuJoCo warning (``warning``) or a non-finite
+        state, for a period a native loop stepped; the plant counts as stopped."""
+        self._reset_next_step = True
+        if warning:
+            self._raise_warnings()
+        self._raise_nonfinite_state()
 
     # -- internals --------------------------------------------------------------------------
 

@@ -282,6 +282,11 @@ class WarningWatch:
         """Take the present counts as the baseline (after a reset, or after reporting)."""
         self._base = self.counts.tobytes()
 
+    @property
+    def baseline(self) -> np.ndarray:
+        """The counts at the last :meth:`rebase` (a read-only copy)."""
+        return np.frombuffer(self._base, dtype=self.counts.dtype)
+
     def rose(self) -> bool:
         """True when any warning count rose since the baseline."""
         return self.counts.tobytes() != self._base

@@ -266,6 +266,12 @@ class SafetyGuard:
         self._max_step = self.rate_limit_n_per_s * self.control_timestep_s
         self.reset()
 
+    @property
+    def max_step_n(self) -> float:
+        """The most the force may change in one control period [N] (``inf``: no rate
+        limit)."""
+        return self._max_step
+
     def reset(self) -> None:
         """Zero the counters and the rate limiter's memory (the last command is 0 N)."""
         self.counters = {"nonfinite": 0, "clamped": 0, "rate_limited": 0, "soft_limit_stops": 0}

@@ -395,6 +395,23 @@ class MeasurementChain:
             est = None
         return self._velocity_noise(theta, theta_dot, x, x_dot, nz), est
 
+    @property
+    def estimates(self) -> list | None:
+        """The velocity estimators' state ``[theta, x, theta', x']`` after the last sample
+        (``None`` without estimators)."""
+        return self._est
+
+    @estimates.setter
+    def estimates(self, values) -> None:
+        self._est = list(values)
+
+    def compiled_sample(self):
+        """This chain's sample before the delay, traced and compiled for its ``N`` rigs
+        (``N > 1``: one rig's arithmetic is on floats, which does not trace); its C function
+        runs any number of rigs up to ``N`` with the same floats. Raises as
+        :func:`ftsmc.compiled.kernel_or_reason`'s factories do."""
+        return _CompiledSample(self.n, self._sample, self._noisy.any, self._vel.any)
+
     def _compile(self):
         """The compiled :meth:`_sample` of ``N > 1`` rigs (:class:`_CompiledSample`), or None
         (one rig: floats; no compiler; ``kernel_status`` says why)."""

@@ -182,6 +182,22 @@ class FTSMCLaw(Controller):
         """The state the next period starts from (floats)."""
         return LawState(*self._state)
 
+    def flat_state(self) -> list[float]:
+        """Everything the next period reads or reports, as floats, in the order of the
+        compiled step's state (:class:`ftsmc.compiled.supervisor_kernel.SupervisorKernel`):
+        :class:`LawState`'s fields, ``saturated``, ``b_guard_count``, the last internals."""
+        return [float(v) for v in (*self._state, self.saturated, self.b_guard_count,
+                                   *self._last)]
+
+    def set_flat_state(self, values) -> None:
+        """The inverse of :meth:`flat_state` (the native loop's periods written back)."""
+        n = len(LawState._fields)
+        self._state = tuple(values[:n])
+        self.saturated = bool(values[n])
+        self.b_guard_count = int(values[n + 1])
+        self._last = tuple(values[n + 2:n + 2 + len(self.internal_fields)])
+        self.surface.z = self._state[0]
+
     @property
     def chi_hat(self) -> float:
         """The robust gain estimate (``chi`` itself for Theorem 2)."""

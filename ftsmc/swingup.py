@@ -377,6 +377,24 @@ class SwingUpSupervisor(Controller):
                       *(self._nan_law if law_internals is None else law_internals))
         return u
 
+    def flat_state(self) -> list[float]:
+        """The supervisor's state and its law's (:meth:`FTSMCLaw.flat_state`) as floats, in
+        the order of the compiled step's state
+        (:class:`ftsmc.compiled.supervisor_kernel.SupervisorKernel`)."""
+        s = self._state
+        return [float(v) for v in (*s[:7], *s[7], *s[8:])] + self.law.flat_state()
+
+    def set_flat_state(self, values, saturated: bool, internals) -> None:
+        """The inverse of :meth:`flat_state`, with the last period's ``saturated`` and
+        :meth:`internals` (the native loop's periods written back)."""
+        h = self.prediction_steps
+        s = values[:11 + h]
+        self._state = (int(s[0]), int(s[1]), *s[2:7], tuple(s[7:7 + h]), s[7 + h],
+                       bool(s[8 + h]), s[9 + h], s[10 + h])
+        self.law.set_flat_state(values[11 + h:])
+        self.saturated = bool(saturated)
+        self._last = tuple(internals)
+
     def predict_pole(self, th: float, theta_dot: float) -> tuple[float, float]:
         """``(theta, theta')`` [rad, rad/s] ``prediction_steps`` periods after the measured
         ones, on the upright linearisation driven by the forces of those periods (explicit

@@ -109,7 +109,9 @@ def _long_functions(source: str) -> list[tuple[ast.AST, str]]:
 #: Underscored names that are public API: the namedtuple methods (the underscore only keeps
 #: them apart from field names).
 PUBLIC_DESPITE_UNDERSCORE = frozenset({"_replace", "_asdict", "_fields", "_field_defaults",
-                                       "_make"})
+                                       "_make",
+                                       # MuJoCo's bindings: the struct's address, for C
+                                       "_address"})
 
 
 def _private_reads(source: str) -> list[tuple[ast.AST, str]]:

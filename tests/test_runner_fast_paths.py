@@ -24,16 +24,22 @@ def test_the_rigs_diagnostic_reader_gives_what_diagnostics_gives(names, substeps
 
 
 def test_the_step_split_adds_up_to_the_closed_loops_step():
-    from ftsmc.bench.step_split import PARTS, step_split_bench
+    from ftsmc.bench.step_split import PARTS, PYTHON_PARTS, step_split_bench
 
     out = step_split_bench(quick=True)
     block = out["step_split"]
-    total = block["closed_loop_step_us"]
-    assert sum(block[f"{name}_us"] for name in PARTS) == pytest.approx(total, rel=1e-9)
-    assert sum(block[f"{name}_share"] for name in PARTS) == pytest.approx(1.0, rel=1e-9)
-    for name in ("physics", "supervisor", "sensor", "guard", "metrics"):
-        assert 0 < block[f"{name}_us"] < total
-    assert block["closed_loop_over_mj_step"] == block["physics_us"] / total
+    assert block["loop"] == "native"
+    for parts, split, positive in ((PARTS, block, ("physics", "metrics")),
+                                   (PYTHON_PARTS, block["python_loop"],
+                                    ("physics", "supervisor", "sensor", "guard", "metrics"))):
+        total = split["closed_loop_step_us"]
+        assert sum(split[f"{name}_us"] for name in parts) == pytest.approx(total, rel=1e-9)
+        assert sum(split[f"{name}_share"] for name in parts) == pytest.approx(1.0, rel=1e-9)
+        for name in positive:
+            assert 0 < split[f"{name}_us"] < total
+        assert split["closed_loop_over_mj_step"] == split["physics_us"] / total
+    assert block["native_over_python"] == \
+        block["python_loop"]["closed_loop_step_us"] / block["closed_loop_step_us"]
     target = out["step_split_targets"]["closed_loop_over_mj_step"]
     assert target["target"] == 0.3
     assert target["met"] == (target["measured"] >= 0.3)

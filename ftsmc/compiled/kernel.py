@@ -70,6 +70,14 @@ class CompiledStep:
         self._f_at = self._b_at = 0
         self._last_f_at = None
 
+    def binding(self) -> tuple[int, np.ndarray, np.ndarray, list]:
+        """What a caller in C needs to call the step itself: the function's address, copies
+        of the input pointers and strides (the constant arrays' set; the arguments' for the
+        caller to point), and the trace's inputs ``(name, array or None, boolean)``, in
+        input order. The constant arrays are this object's: keep it alive."""
+        return (ctypes.cast(self._fn, ctypes.c_void_p).value, self._ptrs.copy(),
+                self._strides.copy(), list(self._trace.inputs))
+
     def set_argument(self, j: int, value) -> None:
         """Argument ``j``: a number (stride 0) or an ``(N,)`` array (copied)."""
         cls = value.__class__

@@ -25,6 +25,7 @@ from ftsmc.controller import CartStateController, Controller, ModelBasedControll
 from ftsmc.envs.interface import GuardedPlant, Plant, RealTimePlant
 from ftsmc.envs.signals import signals_deferred
 from ftsmc.errors import ConfigError
+from ftsmc.experiment import native_loop as _native
 from ftsmc.experiment.scoring import UPRIGHT_RAD, RunScorer
 from ftsmc.models import NominalModel
 from ftsmc.references import Reference
@@ -45,6 +46,9 @@ class RunResult:
     summary: dict[str, Any]
     stop_reason: str | None
     events: list[tuple[float, str, str]] = field(default_factory=list)
+    #: Which loop ran the periods: "native" (:mod:`ftsmc.experiment.native_loop`) or
+    #: "python (why not native)".
+    loop: str = "python"
 
     def __getitem__(self, name: str) -> np.ndarray:
         return self.data[:, self.fields.index(name)]
@@ -66,7 +70,7 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
                     nominal_model: NominalModel | None = None, sinks: Sequence[Any] = (),
                     run_info: Any = None, progress: bool = False,
                     summary_extras: Callable[[RunResult, Any], dict] | None = None,
-                    keep_rows: bool = True) -> RunResult:
+                    keep_rows: bool = True, native_loop: bool = True) -> RunResult:
     """Run ``controller`` on ``env`` for ``duration_s`` [s] (or until the plant stops).
 
     Parameters
@@ -87,6 +91,9 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
     keep_rows : return every row in ``RunResult.data``. With ``False`` the run's memory does
         not grow with its duration: the summary is computed as the rows go by (chunks of
         :data:`CHUNK_ROWS`), the rows go only to the sinks, and ``data`` has no rows.
+    native_loop : let the periods run in the native loop where the run allows it
+        (:mod:`ftsmc.experiment.native_loop`: the same rows bit for bit, some 4x faster);
+        ``False`` keeps the Python loop. ``RunResult.loop`` says which ran, and why.
     """
     layout = _layout(env, controller, state_keys, duration_s, nominal_model)
     guard = env.guard if isinstance(env, GuardedPlant) else None
@@ -105,7 +112,7 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
     wall0 = time.perf_counter()
     try:
         stop_reason = _step_loop(env, controller, reference, layout, guard, sinks, buffer,
-                                 bar, events)
+                                 bar, events, native_loop)
     except BaseException as exc:
         # Every stop leaves a record: a lost link, a device fault raised by the plant, Ctrl-C
         # or SIGTERM still get their summary and a finished log, then the exception goes on
@@ -118,7 +125,7 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
             bar.close()
     buffer.flush()
     wall = time.perf_counter() - wall0
-    result = RunResult(layout.fields, buffer.data(), {}, stop_reason, events)
+    result = RunResult(layout.fields, buffer.data(), {}, stop_reason, events, buffer.loop)
     _summarise_run(result, scorer, env, guard, layout.n_steps, wall, summary_extras)
     _close_sinks(result, scorer.last_t_s, sinks)
     return result
@@ -248,19 +255,35 @@ class _RowBuffer:
         self._next_wall = time.monotonic() + shortest
         self._unscored: list[np.ndarray] = []
         self._n_unscored = 0
+        # Blocks of the native loop since the last block (before any row of ``rows``).
+        self._arrays: list[np.ndarray] = []
+        self._n_array_rows = 0
+        #: Which loop ran the periods: "native" (:mod:`ftsmc.experiment.native_loop`) or
+        #: "python (why not native)".
+        self.loop = "python"
+
+    def add_block(self, rows: np.ndarray) -> None:
+        """Rows of the native loop, an array ``(n, fields)`` (kept as it is)."""
+        self._arrays.append(rows)
+        self._n_array_rows += len(rows)
 
     def due(self) -> bool:
         """Whether the rows since the last block make a block (by rows or by wall time)."""
-        return len(self.rows) >= self.block_rows or time.monotonic() >= self._next_wall
+        return (len(self.rows) + self._n_array_rows >= self.block_rows
+                or time.monotonic() >= self._next_wall)
 
     def push(self) -> None:
         """The rows since the last block as one block: scored (full chunks), then to the
         block sinks; a signal meanwhile waits for the block to reach them."""
         self._next_wall = time.monotonic() + self._block_wall_s
-        if not self.rows:
+        if not self.rows and not self._arrays:
             return
         with signals_deferred():
             block = np.array(self.rows, dtype=float).reshape(len(self.rows), self._n_fields)
+            if self._arrays:
+                block = np.concatenate([*self._arrays, block]) if len(block) or \
+                    len(self._arrays) > 1 else self._arrays[0]
+                self._arrays, self._n_array_rows = [], 0
             try:
                 self._unscored.append(block)
                 self._n_unscored += len(block)
@@ -296,10 +319,11 @@ class _RowBuffer:
 
 def _step_loop(env: Plant, controller: Controller, reference: Reference, layout: _RunLayout,
                guard, sinks: Sequence[Any], buffer: _RowBuffer, bar,
-               events: list[tuple[float, str, str]]) -> str | None:
+               events: list[tuple[float, str, str]], use_native: bool = True) -> str | None:
     """Reset, then step the plant until the duration or its own stop: one row per step to the
     buffer and the sinks, events appended to ``events``. Returns the stop reason (None at the
-    duration).
+    duration). With ``use_native``, the periods that :mod:`ftsmc.experiment.native_loop` can do
+    are done there (the same rows), and this loop goes on from the first it cannot.
 
     This loop runs at the control rate, so everything it calls is bound once before it: the
     observation is read with one ``itemgetter`` call, the diagnostics through the plant's
@@ -311,9 +335,7 @@ def _step_loop(env: Plant, controller: Controller, reference: Reference, layout:
     internals, sample, step = controller.internals, reference.sample, env.step
     f_b = layout.model.f_b if layout.model is not None else None
     read_diag = _diagnostic_reader(env, layout.command, layout.accel_key)
-    append = buffer.rows.append
-    row_sinks = buffer.row_sinks
-    check_every = buffer.check_every
+    append, row_sinks, check_every = buffer.rows.append, buffer.row_sinks, buffer.check_every
     next_check = check_every - 1
     controller.reset()
     ts = env.reset()
@@ -321,7 +343,16 @@ def _step_loop(env: Plant, controller: Controller, reference: Reference, layout:
     every = max(1, int(round(0.01 / layout.control_timestep_s)))
     watcher = _EventWatcher(guard, layout.fields)
     watching, mode_index, countdown = watcher.active, watcher.mode_index, every
-    for k in range(layout.n_steps):
+    native, why = _native.native_loop(env, controller, reference, layout, buffer) \
+        if use_native else (None, "native_loop=False")
+    buffer.loop, k0 = "native" if native is not None else f"python ({why})", 0
+    if native is not None:  # its periods; this loop goes on from the first it cannot do
+        k0, countdown = _native_periods(native, ts, layout, buffer, bar, watcher, every,
+                                        countdown, events, sinks)
+        if k0 == layout.n_steps:
+            return None
+        ts, next_check = native.time_step(), (k0 // check_every + 1) * check_every - 1
+    for k in range(k0, layout.n_steps):
         # The plant's clock: k * dt in simulation, the device's tick on hardware (where a
         # missed cycle advances it by more than one period).
         t = env.time
@@ -365,6 +396,81 @@ def _step_loop(env: Plant, controller: Controller, reference: Reference, layout:
         if ts.step_type is not _MID and ts.last():
             return env.stop_reason
     return None
+
+
+def _native_periods(native, ts, layout: _RunLayout, buffer: _RowBuffer, bar,
+                    watcher: _EventWatcher, every: int, countdown: int,
+                    events: list[tuple[float, str, str]], sinks: Sequence[Any]
+                    ) -> tuple[int, int]:
+    """The periods of :mod:`ftsmc.experiment.native_loop`, a block at a time, from the reset's
+    observation ``ts``: their rows to the buffer, their events as :func:`_step_loop` finds
+    them. Returns the first period it did not do (``layout.n_steps`` when it did all) and the
+    watcher's countdown there; raises what the plant raises."""
+    native.start(ts.observation)
+    n_steps, span = layout.n_steps, buffer.block_rows
+    k = 0
+    while k < n_steps:
+        # a signal waits until the block's rows are in the buffer and its state written back
+        with signals_deferred():
+            rows, counts, status = native.run(min(span, n_steps - k))
+            if len(rows):
+                buffer.add_block(rows)
+                if watcher.active:
+                    countdown = _watch_block(watcher, rows, counts, every, countdown, events,
+                                             sinks)
+        if bar is not None:
+            bar.update(500 * ((k + len(rows)) // 500 - k // 500))
+        k += len(rows)
+        if buffer.due():
+            buffer.push()
+        if status == 1:
+            break
+        if status:
+            native.raise_plant_error(status)
+    return k, countdown
+
+
+def _watch_block(watcher: _EventWatcher, rows: np.ndarray, counts: np.ndarray, every: int,
+                 countdown: int, events: list[tuple[float, str, str]],
+                 sinks: Sequence[Any]) -> int:
+    """The watcher on a block of rows as :func:`_step_loop` calls it (counters every ``every``
+    periods, with the guard's counts after that period; a row whose mode changed), its events
+    appended and logged. Returns the countdown after the block."""
+    n = len(rows)
+    due = np.zeros(n, dtype=bool)
+    due[countdown - 1::every] = True
+    if watcher.mode_index is not None:
+        mode = rows[:, watcher.mode_index]
+        changed = np.empty(n, dtype=bool)
+        changed[0] = watcher.mode is None or mode[0] != watcher.mode
+        np.not_equal(mode[1:], mode[:-1], out=changed[1:])
+        due_or_changed = due | changed
+    else:
+        due_or_changed = due
+    counters = watcher.guard.counters if watcher.guard is not None else None
+    final = (counters["clamped"], counters["rate_limited"]) if counters is not None else None
+    for j in np.flatnonzero(due_or_changed).tolist():
+        is_due = bool(due[j])
+        if is_due and counters is not None:
+            clamped, rate_limited = counts[j].tolist()
+            if (clamped == watcher.last["clamped"] and rate_limited
+                    == watcher.last["rate_limited"] and not any(watcher.rising.values())
+                    and not _changed_at(watcher, rows, j)):
+                continue  # nothing to report: the call would find no event
+            counters["clamped"], counters["rate_limited"] = clamped, rate_limited
+        row = tuple(rows[j].tolist())
+        for event in watcher.check(row[0], row, counters_due=is_due):
+            events.append(event)
+            for sink in sinks:
+                sink.log_event(*event)
+    if counters is not None:
+        counters["clamped"], counters["rate_limited"] = final
+    return (countdown - 1 - n) % every + 1
+
+
+def _changed_at(watcher: _EventWatcher, rows: np.ndarray, j: int) -> bool:
+    """Whether row ``j``'s mode differs from the watcher's (a mode event is due there)."""
+    return watcher.mode_index is not None and rows[j, watcher.mode_index] != watcher.mode
 
 
 def _observation_reader(layout: _RunLayout, controller: Controller):

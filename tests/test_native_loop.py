@@ -1,0 +1,149 @@
+"""The native closed loop (ftsmc/experiment/native_loop.py) against the Python loop of the same
+run: the same rows bit for bit, the same events, stop and summary, on every path it takes
+(the blocks, a handover to Python at a stop, an interrupt between blocks)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from ftsmc.experiment import native_loop, runner, scenarios
+
+#: The encoder chain of the bench's loop and of the wide robustness box.
+ENCODERS = {"pole_counts_per_rev": 4096, "cart_counts_per_m": 40000.0,
+            "velocity_from_counts": True, "velocity_estimator": "observer"}
+
+
+def _built(name: str, duration_s: float, **plant_options):
+    config = scenarios.load_scenario(name)
+    config["plant_options"].update(plant_options)
+    return scenarios.build(config, duration_s=duration_s)
+
+
+def _run(built, duration_s: float, native: bool, sinks=()):
+    return runner.run_closed_loop(built.env, built.controller, built.reference,
+                                  state_keys=built.state_keys, duration_s=duration_s,
+                                  nominal_model=built.nominal_model, sinks=sinks,
+                                  native_loop=native)
+
+
+def _summary(result) -> dict:
+    return {k: ("nan" if isinstance(v, float) and math.isnan(v) else v)
+            for k, v in result.summary.items() if k != "wall_s"}
+
+
+def _assert_same(native, python) -> None:
+    assert native.loop == "native"
+    assert python.loop.startswith("python")
+    assert native.fields == python.fields
+    assert native.data.shape == python.data.shape
+    # bits, not values: a NaN internal and -0.0 count too
+    np.testing.assert_array_equal(native.data.view(np.uint64), python.data.view(np.uint64))
+    assert native.events == python.events
+    assert native.stop_reason == python.stop_reason
+    assert _summary(native) == _summary(python)
+
+
+@pytest.mark.parametrize(("scenario", "options"), [
+    ("swingup", ENCODERS),
+    ("swingup", {}),
+    ("swingup", {**ENCODERS, "rate_limit_n_per_s": 300.0}),
+    ("track", ENCODERS),
+    ("balance", {"physics_substeps": 4, "rate_limit_n_per_s": 2000.0}),
+], ids=["swingup-encoders", "swingup-true-state", "swingup-rate-limited", "track-sinusoid",
+        "balance-substeps"])
+def test_the_native_loop_is_the_python_loop_bit_for_bit(scenario, options):
+    duration = 6.0
+    built = _built(scenario, duration, **options)
+    native = _run(built, duration, native=True)
+    python = _run(built, duration, native=False)
+    _assert_same(native, python)
+    assert native.stop_reason == "duration reached"
+    kinds = {kind for _, kind, _ in native.events}
+    if scenario == "swingup":
+        assert "mode" in kinds  # the catch: swing-up -> balance
+    # the guard's rate limit acts: its events come from the native blocks' counts
+    if options.get("rate_limit_n_per_s") == 300.0:
+        assert "safety" in kinds
+        assert built.env.guard.counters["rate_limited"] > 0
+
+
+def test_a_soft_limit_stop_is_handed_to_python_and_ends_as_there():
+    # the swing-up's cart travels farther than 0.1 m: the guard stops the run mid-way, a
+    # period the native loop leaves to Python
+    duration = 6.0
+    built = _built("swingup", duration, soft_rail_limit_m=0.1, **ENCODERS)
+    native = _run(built, duration, native=True)
+    python = _run(built, duration, native=False)
+    _assert_same(native, python)
+    assert native.stop_reason.startswith("safe stop: cart at x = ")
+    assert len(native.data) < round(duration / built.env.control_timestep())
+    assert built.env.guard.counters["soft_limit_stops"] == 1
+
+
+class _InterruptAtBlock:
+    """A block sink that raises KeyboardInterrupt at its ``n``-th block (as Ctrl-C during a
+    log write would)."""
+
+    # 4 s: a block is 4000 rows in both loops unless a block of them takes 4 s of wall time
+    block_period_s = 4.0
+
+    def __init__(self, n: int):
+        self.n, self.blocks, self.rows = n, 0, []
+
+    def start(self, fields, run_info):
+        pass
+
+    def log_rows(self, rows):
+        self.blocks += 1
+        if self.blocks == self.n:
+            raise KeyboardInterrupt
+        self.rows.append(np.array(rows))
+
+    def log_event(self, t, kind, detail):
+        pass
+
+    def finish(self, metrics):
+        self.metrics = metrics
+
+
+def test_an_interrupt_between_blocks_keeps_the_same_record():
+    duration = 10.0
+    results = []
+    for native in (True, False):
+        built = _built("swingup", duration, **ENCODERS)
+        sink = _InterruptAtBlock(2)
+        with pytest.raises(KeyboardInterrupt) as caught:
+            _run(built, duration, native=native, sinks=(sink,))
+        results.append((caught.value.result, sink, built))
+    (native, native_sink, native_built), (python, python_sink, python_built) = results
+    assert native.stop_reason == python.stop_reason == "interrupted (SIGINT)"
+    assert _summary(native) == _summary(python)
+    np.testing.assert_array_equal(np.concatenate(native_sink.rows),
+                                  np.concatenate(python_sink.rows))
+    # the objects read as after the same periods: the plant's clock, the controller's state
+    assert native_built.env.time == python_built.env.time
+    np.testing.assert_array_equal(native_built.controller.flat_state(),
+                                  python_built.controller.flat_state())
+    assert native_built.controller.internals() == python_built.controller.internals() or \
+        np.array_equal(native_built.controller.internals(), python_built.controller.internals(),
+                       equal_nan=True)
+
+
+def test_what_keeps_the_python_loop_is_named():
+    built = _built("swingup", 1.0)
+    assert _run(built, 1.0, native=True).loop == \
+        f"python (a run of fewer than {native_loop.MIN_STEPS} periods)"
+    built = _built("swingup", 3.0, measurement_delay_steps=2)
+    assert _run(built, 3.0, native=True).loop == "python (sensor noise or delay)"
+    built = _built("swingup", 3.0)
+    assert _run(built, 3.0, native=False).loop == "python (native_loop=False)"
+
+
+def test_kernels_off_keep_the_python_loop(monkeypatch):
+    monkeypatch.setenv("FTSMC_KERNEL", "0")
+    built = _built("swingup", 3.0)
+    assert _run(built, 3.0, native=True).loop == \
+        "python (compiled kernels are off (FTSMC_KERNEL=0))"

@@ -58,12 +58,26 @@ class _Context(ctypes.Structure):
 
 @cache
 def _mj_step_address() -> int:
-    """The address of MuJoCo's ``mj_step`` in the library the Python bindings loaded."""
-    import mujoco
+    """The address of MuJoCo's ``mj_step`` in the library the Python bindings loaded (the one
+    mapped into this process: opening it again gives the same handle, so the same code and
+    the same global state as the bindings' calls)."""
+    import mujoco  # noqa: F401 - its bindings load the library
 
-    directory = os.path.dirname(mujoco.__file__)
-    name = next(f for f in sorted(os.listdir(directory)) if f.startswith("libmujoco.so"))
-    return ctypes.cast(ctypes.CDLL(os.path.join(directory, name)).mj_step, _P).value
+    from ftsmc.compiled.build import KernelUnavailable
+
+    try:
+        with open("/proc/self/maps") as maps:
+            paths = {line.split(maxsplit=5)[-1].strip() for line in maps if "libmujoco.so" in line}
+    except OSError as exc:
+        raise KernelUnavailable(f"cannot see which MuJoCo library is loaded: {exc}") from exc
+    paths = {p for p in paths if os.path.isabs(p)}
+    if len(paths) != 1:
+        raise KernelUnavailable(f"not one MuJoCo library loaded: {sorted(paths)}")
+    try:
+        library = ctypes.CDLL(paths.pop())
+    except OSError as exc:
+        raise KernelUnavailable(f"MuJoCo's library does not open: {exc}") from exc
+    return ctypes.cast(library.mj_step, _P).value
 
 
 @cache

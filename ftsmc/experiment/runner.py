@@ -151,7 +151,7 @@ def _record_interrupted_run(exc: BaseException, layout: _RunLayout, scorer: RunS
     """Score and close a run that an exception ended; attach the result to ``exc``. Nothing
     here may hide ``exc``: a failure while recording is itself recorded in the summary."""
     result = RunResult(layout.fields, np.empty((0, len(layout.fields))), {},
-                       stop_cause(exc), events)
+                       stop_cause(exc), events, buffer.loop)
     try:
         buffer.flush()
         _summarise_run(result, scorer, env, guard, layout.n_steps, wall_s, summary_extras)

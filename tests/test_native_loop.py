@@ -8,6 +8,8 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from ftsmc.experiment import native_loop, runner, scenarios
 
@@ -147,3 +149,35 @@ def test_kernels_off_keep_the_python_loop(monkeypatch):
     built = _built("swingup", 3.0)
     assert _run(built, 3.0, native=True).loop == \
         "python (compiled kernels are off (FTSMC_KERNEL=0))"
+
+
+_RIGS = st.fixed_dictionaries({
+    "theta0": st.floats(-math.pi, math.pi),
+    "theta_dot0": st.floats(-3.0, 3.0),
+    "x0": st.floats(-0.2, 0.2),
+    "cart_mass_scale": st.floats(0.7, 1.3),
+    "pole_length_scale": st.floats(0.85, 1.15),
+    "friction_scale": st.floats(0.5, 3.0),
+    "force_limit_n": st.sampled_from([8.0, 14.0, 20.0]),
+    "rate_limit_n_per_s": st.sampled_from([math.inf, 400.0, 3000.0]),
+    "soft_rail_limit_m": st.sampled_from([0.25, 0.45]),
+    "actuator_time_constant_s": st.sampled_from([0.0, 0.004]),
+    "physics_substeps": st.sampled_from([1, 2]),
+    "pole_counts_per_rev": st.sampled_from([None, 1024, 4096]),
+    "cart_counts_per_m": st.sampled_from([None, 5000.0]),
+    "velocity_from_counts": st.booleans(),
+    "velocity_estimator": st.sampled_from(["lowpass", "observer"]),
+})
+
+
+@settings(max_examples=25, deadline=None)
+@given(options=_RIGS, scenario=st.sampled_from(["swingup", "track"]))
+def test_any_rig_runs_the_same_in_both_loops(options, scenario):
+    duration = 1.5
+    built = _built(scenario, duration, **options)
+    # a short run, natively: the threshold is a cost rule, not a limit
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(native_loop, "MIN_STEPS", 1)
+        native = _run(built, duration, native=True)
+    python = _run(built, duration, native=False)
+    _assert_same(native, python)

@@ -261,6 +261,23 @@ class DelayLine:
         self._index = (self._index + 1) % (self.steps + 1)
         return self._buffer[self._index]
 
+    @property
+    def index(self) -> int:
+        """Where the next :meth:`push` writes."""
+        return self._index
+
+    def load(self, buffer: list, index: int) -> None:
+        """The line's state: its ``steps + 1`` slots as stored and the next write's slot (a
+        native loop's periods written back)."""
+        if len(buffer) != self.steps + 1:
+            raise ValueError(f"a delay line of {self.steps} steps has {self.steps + 1} slots, "
+                             f"got {len(buffer)}")
+        self._buffer, self._index = list(buffer), int(index)
+
+    def slots(self) -> list:
+        """The line's slots as stored (not oldest first: :meth:`samples` is)."""
+        return list(self._buffer)
+
     def samples(self) -> list:
         """The last ``steps + 1`` values pushed (or given to :meth:`reset`), oldest first (the
         next :meth:`push` overwrites the first and returns the second)."""
@@ -395,6 +412,43 @@ class MeasurementChain:
             est = None
         return self._velocity_noise(theta, theta_dot, x, x_dot, nz), est
 
+    def refill_noise(self) -> None:
+        """Draw the next :data:`NOISE_BLOCK` steps of noise of every noisy rig (in place: a
+        view of :attr:`noise_rows` sees them); the next step reads the first."""
+        for i in np.flatnonzero(self._noisy.mask):
+            self._block[i] = self._noise_std[i] * self._rngs[i].standard_normal(
+                (NOISE_BLOCK, 4))
+        if self._scalar:
+            # Python floats for the one-rig path: indexing a list costs less than numpy.
+            self._rows = self._block[0].tolist()
+        self._index = 0
+
+    @property
+    def noisy(self) -> bool:
+        """Whether any rig's sensors add noise."""
+        return self._noisy.any
+
+    @property
+    def noise_rows(self) -> np.ndarray:
+        """The first rig's drawn noise ``(NOISE_BLOCK, 4)`` [theta, theta', x, x'], the array
+        itself (:meth:`refill_noise` writes into it)."""
+        return self._block[0]
+
+    @property
+    def noise_index(self) -> int:
+        """The row of :attr:`noise_rows` the next step reads (``NOISE_BLOCK``: a refill is
+        due first)."""
+        return self._index
+
+    @noise_index.setter
+    def noise_index(self, index: int) -> None:
+        self._index = int(index)
+
+    @property
+    def delay_line(self) -> DelayLine | None:
+        """The rigs' delay line where their delays are equal (always so for one rig)."""
+        return self._line
+
     @property
     def estimates(self) -> list | None:
         """The velocity estimators' state ``[theta, x, theta', x']`` after the last sample
@@ -518,13 +572,7 @@ class MeasurementChain:
         if not self._noisy.any:
             return None
         if self._index == NOISE_BLOCK:
-            for i in np.flatnonzero(self._noisy.mask):
-                self._block[i] = self._noise_std[i] * self._rngs[i].standard_normal(
-                    (NOISE_BLOCK, 4))
-            if self._scalar:
-                # Python floats for the one-rig path: indexing a list costs less than numpy.
-                self._rows = self._block[0].tolist()
-            self._index = 0
+            self.refill_noise()
         k = self._index
         self._index += 1
         return self._rows[k] if self._scalar else self._block[:, k].T

@@ -54,13 +54,17 @@ def _assert_same(native, python) -> None:
     ("swingup", {**ENCODERS, "rate_limit_n_per_s": 300.0}),
     ("track", ENCODERS),
     ("balance", {"physics_substeps": 4, "rate_limit_n_per_s": 2000.0}),
+    ("swingup", {**ENCODERS, "theta_noise_std_rad": 0.002, "x_noise_std_m": 0.001,
+                 "measurement_delay_steps": 7}),
+    ("swingup", {"theta_dot_noise_std_rad_s": 0.05, "measurement_delay_steps": 1}),
 ], ids=["swingup-encoders", "swingup-true-state", "swingup-rate-limited", "track-sinusoid",
-        "balance-substeps"])
+        "balance-substeps", "swingup-noise-delay", "swingup-noise-only"])
 def test_the_native_loop_is_the_python_loop_bit_for_bit(scenario, options):
     duration = 6.0
+    # one plant each: the sensor noise's stream goes on across resets
     built = _built(scenario, duration, **options)
     native = _run(built, duration, native=True)
-    python = _run(built, duration, native=False)
+    python = _run(_built(scenario, duration, **options), duration, native=False)
     _assert_same(native, python)
     assert native.stop_reason == "duration reached"
     kinds = {kind for _, kind, _ in native.events}
@@ -78,7 +82,8 @@ def test_a_soft_limit_stop_is_handed_to_python_and_ends_as_there():
     duration = 6.0
     built = _built("swingup", duration, soft_rail_limit_m=0.1, **ENCODERS)
     native = _run(built, duration, native=True)
-    python = _run(built, duration, native=False)
+    python = _run(_built("swingup", duration, soft_rail_limit_m=0.1, **ENCODERS), duration,
+                  native=False)
     _assert_same(native, python)
     assert native.stop_reason.startswith("safe stop: cart at x = ")
     assert len(native.data) < round(duration / built.env.control_timestep())
@@ -138,8 +143,9 @@ def test_what_keeps_the_python_loop_is_named():
     built = _built("swingup", 1.0)
     assert _run(built, 1.0, native=True).loop == \
         f"python (a run of fewer than {native_loop.MIN_STEPS} periods)"
-    built = _built("swingup", 3.0, measurement_delay_steps=2)
-    assert _run(built, 3.0, native=True).loop == "python (sensor noise or delay)"
+    built = _built("swingup", 3.0, disturbance="paper-pendulum")
+    assert _run(built, 3.0, native=True).loop == \
+        "python (a disturbance (evaluated at every physics step in Python))"
     built = _built("swingup", 3.0)
     assert _run(built, 3.0, native=False).loop == "python (native_loop=False)"
 
@@ -167,6 +173,10 @@ _RIGS = st.fixed_dictionaries({
     "cart_counts_per_m": st.sampled_from([None, 5000.0]),
     "velocity_from_counts": st.booleans(),
     "velocity_estimator": st.sampled_from(["lowpass", "observer"]),
+    "theta_noise_std_rad": st.sampled_from([0.0, 0.003]),
+    "x_dot_noise_std_m_s": st.sampled_from([0.0, 0.01]),
+    "measurement_delay_steps": st.sampled_from([0, 1, 5]),
+    "seed": st.integers(0, 3),
 })
 
 
@@ -174,10 +184,9 @@ _RIGS = st.fixed_dictionaries({
 @given(options=_RIGS, scenario=st.sampled_from(["swingup", "track"]))
 def test_any_rig_runs_the_same_in_both_loops(options, scenario):
     duration = 1.5
-    built = _built(scenario, duration, **options)
     # a short run, natively: the threshold is a cost rule, not a limit
     with pytest.MonkeyPatch.context() as patch:
         patch.setattr(native_loop, "MIN_STEPS", 1)
-        native = _run(built, duration, native=True)
-    python = _run(built, duration, native=False)
+        native = _run(_built(scenario, duration, **options), duration, native=True)
+    python = _run(_built(scenario, duration, **options), duration, native=False)
     _assert_same(native, python)

@@ -45,11 +45,12 @@ class _Context(ctypes.Structure):
         "warnings", "warnings_base", "supervisor", "sup_ins", "sup_strides", "sup_args",
         "sup_state", "sup_out", "sup_flags", "sup_kept", "sup_kept_flags", "chain",
         "chain_ins", "chain_strides", "chain_args", "chain_est", "chain_out", "obs",
-        "diag_first")] + [(name, _L) for name in (
+        "diag_first", "noise", "delay_ring")] + [(name, _L) for name in (
             "qx", "qth", "vx", "vth", "actuator", "substeps", "n_warnings", "warning_stride",
             "n_state", "n_out",
             "n_flags", "record_at", "n_record", "has_estimates", "ref_kind", "predicts", "i1",
-            "i2", "steps", "stop_before", "clamped", "rate_limited", "status")] + [
+            "i2", "steps", "stop_before", "clamped", "rate_limited", "status", "noisy",
+            "noise_index", "noise_len", "delay_steps", "delay_index")] + [
         (name, _D) for name in (
             "dt", "force_limit", "max_step", "soft_limit", "last_force", "ref_value",
             "ref_amplitude", "ref_omega", "ref_phase", "ref_offset", "two_g_M", "m_l",
@@ -132,9 +133,6 @@ def _reason(env, controller, reference, layout, buffer) -> str | None:
         return "a nominal model other than the reduced pendulum"
     if buffer.row_sinks:
         return "a sink that takes rows one by one"
-    sensors = env.options.sensors
-    if any(sensors.noise_std) or sensors.measurement_delay_steps:
-        return "sensor noise or delay"
     return None
 
 
@@ -261,12 +259,25 @@ class NativeLoop:
         # floats); the loop calls its kernel for one
         twin = MeasurementChain(rig.control_timestep_s, [rig.sensors, rig.sensors])
         kernel = self._chain_kernel = twin.compiled_sample()
-        self._chain_args = self._array(np.zeros(4))
-        est = rig.chain.estimates if kernel.has_estimates else None
+        chain = rig.chain
+        n_args = 8 if kernel.has_noise else 4  # the true state, then this period's noise
+        self._chain_args = self._array(np.zeros(n_args))
+        est = chain.estimates if kernel.has_estimates else None
         self._chain_est = self._array([float(v) for v in est] if est is not None else [])
         c.chain, ins, strides = self._bound(
             kernel.compiled, self._chain_args,
-            self._chain_est if kernel.has_estimates else None, 4, "the chain")
+            self._chain_est if kernel.has_estimates else None, n_args, "the chain")
+        c.noisy = int(kernel.has_noise)
+        if kernel.has_noise:
+            rows = chain.noise_rows
+            if rows.dtype != np.float64 or not rows.flags.c_contiguous or rows.shape[1:] != (4,):
+                raise TypeError("the chain's noise rows are not a contiguous (n, 4) array")
+            c.noise, c.noise_index, c.noise_len = rows.ctypes.data, chain.noise_index, len(rows)
+        line = chain.delay_line
+        c.delay_steps = line.steps
+        if line.steps:
+            self._delay_ring = self._array([[float(v) for v in slot] for slot in line.slots()])
+            c.delay_ring, c.delay_index = self._delay_ring.ctypes.data, line.index
         self._chain_out = self._array(np.zeros(kernel.compiled.n_float))
         c.chain_ins, c.chain_strides = ins.ctypes.data, strides.ctypes.data
         c.chain_args, c.chain_out = self._chain_args.ctypes.data, self._chain_out.ctypes.data
@@ -321,12 +332,24 @@ class NativeLoop:
         guard = env.guard
         guard.last_force_n = c.last_force
         guard.counters["clamped"], guard.counters["rate_limited"] = c.clamped, c.rate_limited
-        if self._chain_kernel is not None and self._chain_kernel.has_estimates:
-            self._rig.chain.estimates = self._chain_est.tolist()
+        chain = self._rig.chain
+        if chain is not None:
+            if self._chain_kernel.has_estimates:
+                chain.estimates = self._chain_est.tolist()
+            if c.noisy:
+                chain.noise_index = c.noise_index
+            if c.delay_steps:
+                chain.delay_line.load([tuple(slot) for slot in self._delay_ring.tolist()],
+                                      c.delay_index)
         if self._committed:
             kept = self._sup_kept.tolist()
             self.controller.set_flat_state(kept[1:c.record_at], self._sup_kept_flags[0],
                                            kept[c.record_at:])
+
+    def refill_noise(self) -> None:
+        """The chain's next rows of noise (the loop returned with status 4 for them)."""
+        self._rig.chain.refill_noise()
+        self.context.noise_index = self._rig.chain.noise_index
 
     def time_step(self):
         """The plant's ``TimeStep`` before the next period (``MID``, its observation)."""

@@ -14,7 +14,9 @@ multiply-add, the C library's ``sin`` and ``cos``, as Python's :mod:`math` calls
 
 A period the loop does not know how to finish as Python would (a command that is not finite,
 the cart beyond the soft rail limit, the last period of the plant's duration) is not begun:
-the loop returns with ``status`` 1 and nothing of that period done, and Python runs it. A
+the loop returns with ``status`` 1 and nothing of that period done, and Python runs it. Where
+the sensor noise drawn so far runs out, it returns with ``status`` 4 before the period, for
+Python to draw the next rows. A
 MuJoCo warning or a non-finite state after the physics step returns ``status`` 2 or 3 with the
 period's command applied, for Python to raise what the plant's ``step`` raises.
 """
@@ -55,10 +57,13 @@ typedef struct {
     double *chain_out;       /* sample (4), estimates (4) */
     double *obs;             /* the observation the next period reads (4) */
     double *diag_first;      /* qacc[theta], qacc[x], actuator force after the first substep */
+    const double *noise;     /* the chain's drawn noise rows (4 each) */
+    double *delay_ring;      /* the delay line's slots (4 each) */
     long qx, qth, vx, vth, actuator, substeps, n_warnings, warning_stride;
     long n_state, n_out, n_flags, record_at, n_record;
     long has_estimates, ref_kind, predicts, i1, i2;
     long steps, stop_before, clamped, rate_limited, status;
+    long noisy, noise_index, noise_len, delay_steps, delay_index;
     double dt, force_limit, max_step, soft_limit, last_force;
     double ref_value, ref_amplitude, ref_omega, ref_phase, ref_offset;
     double two_g_M, m_l, length, four_thirds_M, pole_mass;
@@ -71,6 +76,9 @@ long run_periods(loop_context *c, long max_rows, long n_fields, double *rows, lo
     c->status = 0;
     for (long k = 0; k < max_rows; ++k) {
         if (c->steps + 1 >= c->stop_before) { c->status = 1; return k; }
+        /* the chain's noise runs out: Python draws the next rows (status 4), as its own
+           measure would before this period's sample */
+        if (c->noisy && c->noise_index >= c->noise_len) { c->status = 4; return k; }
         const double t = c->steps * c->dt;
         const double *obs = c->obs;
         double r, r_dot, r_ddot;
@@ -146,10 +154,19 @@ long run_periods(loop_context *c, long max_rows, long n_fields, double *rows, lo
         if (c->chain != NULL) {
             double *ca = c->chain_args;
             ca[0] = theta; ca[1] = theta_dot; ca[2] = x; ca[3] = x_dot;
+            if (c->noisy) {
+                const double *nz = c->noise + 4 * c->noise_index++;
+                ca[4] = nz[0]; ca[5] = nz[1]; ca[6] = nz[2]; ca[7] = nz[3];
+            }
             c->chain(1, c->chain_ins, c->chain_strides, c->chain_out, NULL);
-            next[0] = c->chain_out[0]; next[1] = c->chain_out[1];
-            next[2] = c->chain_out[2]; next[3] = c->chain_out[3];
+            const double *sample = c->chain_out;
             if (c->has_estimates) memcpy(c->chain_est, c->chain_out + 4, 4 * sizeof(double));
+            if (c->delay_steps > 0) {  /* DelayLine.push: write, step, read the oldest */
+                memcpy(c->delay_ring + 4 * c->delay_index, sample, 4 * sizeof(double));
+                c->delay_index = (c->delay_index + 1) % (c->delay_steps + 1);
+                sample = c->delay_ring + 4 * c->delay_index;
+            }
+            next[0] = sample[0]; next[1] = sample[1]; next[2] = sample[2]; next[3] = sample[3];
         } else {
             next[0] = theta; next[1] = theta_dot; next[2] = x; next[3] = x_dot;
         }

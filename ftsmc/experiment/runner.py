@@ -425,7 +425,9 @@ def _native_periods(native, ts, layout: _RunLayout, buffer: _RowBuffer, bar,
             buffer.push()
         if status == 1:
             break
-        if status:
+        if status == 4:
+            native.refill_noise()
+        elif status:
             native.raise_plant_error(status)
     return k, countdown
 

@@ -4,7 +4,11 @@ run: the same rows bit for bit, the same events, stop and summary, on every path
 
 from __future__ import annotations
 
+import json
 import math
+import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -190,3 +194,34 @@ def test_any_rig_runs_the_same_in_both_loops(options, scenario):
         native = _run(_built(scenario, duration, **options), duration, native=True)
     python = _run(_built(scenario, duration, **options), duration, native=False)
     _assert_same(native, python)
+
+
+def _messages(path) -> list[tuple[str, int, bytes]]:
+    from mcap.reader import make_reader
+
+    with open(path, "rb") as f:
+        return [(channel.topic, message.log_time, message.data)
+                for _schema, channel, message in make_reader(f).iter_messages()]
+
+
+def test_ftsmc_run_writes_the_same_log_in_both_loops(tmp_path):
+    # the product's path: the CLI, the MCAP sink in blocks, the summary; FTSMC_KERNEL=0 is
+    # the Python loop
+    outs = {}
+    for kernel in ("1", "0"):
+        out = tmp_path / f"kernel{kernel}"
+        done = subprocess.run(
+            [sys.executable, "-m", "ftsmc.cli.main", "run", "swingup", "--duration", "4",
+             "--out", str(out), "--no-progress"], capture_output=True, text=True,
+            env={**os.environ, "FTSMC_KERNEL": kernel}, timeout=300, check=False)
+        assert done.returncode == 0, done.stderr
+        outs[kernel] = out
+    native, python = (_messages(outs[k] / "run.mcap") for k in ("1", "0"))
+    assert len(native) == len(python) > 4 * 4000
+    # every message the same bytes but the final metrics, which hold the wall time
+    differ = [a[0] for a, b in zip(native, python, strict=True) if a != b]
+    assert differ == ["/metrics"]
+    summaries = [json.loads((outs[k] / "summary.json").read_text()) for k in ("1", "0")]
+    for summary in summaries:
+        summary.pop("wall_s")
+    assert summaries[0] == summaries[1]

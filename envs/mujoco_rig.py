@@ -103,6 +103,15 @@ class RigBinding:
     chain: MeasurementChain | None
     sensors: object  #: the rig's :class:`~ftsmc.envs.rig_options.SensorOptions`
     steps: int
+    qfrc_applied: np.ndarray
+    xfrc_applied: np.ndarray
+    pole_body: int
+    physics_timestep_s: float
+    #: ``(m_xx, J_p, m l)`` of the theta channel: the hinge torque that adds ``dd`` to
+    #: theta'' with the cart free is ``dd (m_xx J_p - (m l cos theta)^2) / m_xx``
+    theta_channel: tuple[float, float, float]
+    #: the theta-channel disturbance ``d(t, theta, theta', u)`` [rad/s^2], None without one
+    theta_disturbance: object
 
 
 def _time_step(fields: tuple) -> dm_env.TimeStep:
@@ -513,7 +522,8 @@ class MujocoCartPendulum(dm_env.Environment):
             self.mj_model, self.mj_data, self._qpos, self._qvel, self._qacc, self._ctrl,
             self._actuator_force, self._warnings, self._qx, self._qth, self._vx, self._vth,
             self._actuator, self._substeps, self._dt, self._chain, self.options.sensors,
-            self._steps)
+            self._steps, self._qfrc_applied, self._xfrc_applied, self._pole_body, self._h,
+            (self._mxx, self._jp, self._ml), self._theta_disturbance)
 
     def advance_clock(self, steps: int, first_substep: tuple[float, float, float]) -> None:
         """The plant after ``steps`` periods that a native loop ran on its data (the clock,

@@ -61,8 +61,13 @@ def _assert_same(native, python) -> None:
     ("swingup", {**ENCODERS, "theta_noise_std_rad": 0.002, "x_noise_std_m": 0.001,
                  "measurement_delay_steps": 7}),
     ("swingup", {"theta_dot_noise_std_rad_s": 0.05, "measurement_delay_steps": 1}),
+    ("swingup", {**ENCODERS, "disturbance": "square", "physics_substeps": 2}),
+    ("balance", {"disturbance": "paper-pendulum", "disturbance_cart_force_n": 0.3}),
+    ("swingup", {"disturbance": {"kind": "noise", "std": 0.5, "hold_s": 0.01},
+                 "disturbance_pole_torque_nm": -0.01, "disturbance_pole_force_n": 0.05}),
 ], ids=["swingup-encoders", "swingup-true-state", "swingup-rate-limited", "track-sinusoid",
-        "balance-substeps", "swingup-noise-delay", "swingup-noise-only"])
+        "balance-substeps", "swingup-noise-delay", "swingup-noise-only",
+        "swingup-square-substeps", "balance-paper-disturbance", "swingup-noise-forces"])
 def test_the_native_loop_is_the_python_loop_bit_for_bit(scenario, options):
     duration = 6.0
     # one plant each: the sensor noise's stream goes on across resets
@@ -147,9 +152,9 @@ def test_what_keeps_the_python_loop_is_named():
     built = _built("swingup", 1.0)
     assert _run(built, 1.0, native=True).loop == \
         f"python (a run of fewer than {native_loop.MIN_STEPS} periods)"
-    built = _built("swingup", 3.0, disturbance="paper-pendulum")
+    built = _built("swingup", 3.0, disturbance="paper-vdp")
     assert _run(built, 3.0, native=True).loop == \
-        "python (a disturbance (evaluated at every physics step in Python))"
+        "python (a disturbance of the state other than the paper's (PaperVdpDisturbance))"
     built = _built("swingup", 3.0)
     assert _run(built, 3.0, native=False).loop == "python (native_loop=False)"
 

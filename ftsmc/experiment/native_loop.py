@@ -27,6 +27,8 @@ from functools import cache
 
 import numpy as np
 
+from .native_loop_source import FIELDS
+
 __all__ = ["MIN_STEPS", "NativeLoop", "native_loop"]
 
 #: Runs shorter than this many periods keep the Python loop: tracing the supervisor for one
@@ -37,24 +39,15 @@ _OBS = ("theta", "theta_dot", "x", "x_dot")
 _D, _L, _P = ctypes.c_double, ctypes.c_long, ctypes.c_void_p
 
 
-class _Context(ctypes.Structure):
-    """``loop_context`` of :mod:`.native_loop_source`, field for field."""
+def _ctypes_type(ctype: str):
+    return _P if ctype.endswith("*") or ctype.endswith("_fn") else \
+        {"long": _L, "double": _D}[ctype]
 
-    _fields_ = [(name, _P) for name in (
-        "mj_step", "model", "data", "qpos", "qvel", "qacc", "ctrl", "actuator_force",
-        "warnings", "warnings_base", "supervisor", "sup_ins", "sup_strides", "sup_args",
-        "sup_state", "sup_out", "sup_flags", "sup_kept", "sup_kept_flags", "chain",
-        "chain_ins", "chain_strides", "chain_args", "chain_est", "chain_out", "obs",
-        "diag_first", "noise", "delay_ring")] + [(name, _L) for name in (
-            "qx", "qth", "vx", "vth", "actuator", "substeps", "n_warnings", "warning_stride",
-            "n_state", "n_out",
-            "n_flags", "record_at", "n_record", "has_estimates", "ref_kind", "predicts", "i1",
-            "i2", "steps", "stop_before", "clamped", "rate_limited", "status", "noisy",
-            "noise_index", "noise_len", "delay_steps", "delay_index")] + [
-        (name, _D) for name in (
-            "dt", "force_limit", "max_step", "soft_limit", "last_force", "ref_value",
-            "ref_amplitude", "ref_omega", "ref_phase", "ref_offset", "two_g_M", "m_l",
-            "length", "four_thirds_M", "pole_mass")]
+
+class _Context(ctypes.Structure):
+    """``loop_context`` of :mod:`.native_loop_source`, from the same field list."""
+
+    _fields_ = [(name, _ctypes_type(ctype)) for ctype, name, _what in FIELDS]
 
 
 @cache
@@ -113,7 +106,9 @@ def _reason(env, controller, reference, layout, buffer) -> str | None:
     if type(env) is not MujocoCartPendulum:
         return "not the MuJoCo rig"
     if env.disturbed:
-        return "a disturbance (evaluated at every physics step in Python)"
+        reason = _disturbance_reason(env)
+        if reason is not None:
+            return reason
     if type(env.guard) is not SafetyGuard:
         return "not the rig's own guard"
     replaced = [name for obj, names in ((env, ("step", "_guard_filter")), (env.guard, ("filter",)),
@@ -133,6 +128,31 @@ def _reason(env, controller, reference, layout, buffer) -> str | None:
         return "a nominal model other than the reduced pendulum"
     if buffer.row_sinks:
         return "a sink that takes rows one by one"
+    return None
+
+
+def _time_only(disturbance) -> bool:
+    """Whether ``disturbance`` is a function of time alone (one of the built-in waves, the
+    seeded noise, or a sum of them): its values can be taken ahead, at the physics steps'
+    times."""
+    from ftsmc.disturbances import Impulse, Square, Step, Sum, Triangle, WhiteNoise
+
+    if type(disturbance) is Sum:
+        return all(_time_only(term) for term in disturbance.terms)
+    return type(disturbance) in (Triangle, Square, Step, Impulse, WhiteNoise)
+
+
+def _disturbance_reason(env) -> str | None:
+    """Why the rig's disturbances keep the Python loop, or None."""
+    from ftsmc.disturbances import PaperPendulumDisturbance
+
+    options = env.options.disturbances
+    if any(callable(getattr(options, name)) for name in options.FORCE_NAMES):
+        return "a disturbance force given as a function of time"
+    theta = env.native_binding().theta_disturbance
+    if theta is not None and not (_time_only(theta)
+                                  or type(theta) is PaperPendulumDisturbance):
+        return f"a disturbance of the state other than the paper's ({type(theta).__name__})"
     return None
 
 
@@ -202,6 +222,31 @@ class NativeLoop:
         c.steps = rig.steps
         self.obs = self._array(np.zeros(4))
         c.obs = self.obs.ctypes.data
+        self._disturbances(c, env, rig)
+
+    def _disturbances(self, c: _Context, env, rig) -> None:
+        from ftsmc.disturbances import PaperPendulumDisturbance
+
+        c.disturbed = int(env.disturbed)
+        self._time_disturbance = None
+        if not env.disturbed:
+            return
+        for name, view in (("qfrc_applied", rig.qfrc_applied), ("xfrc_applied",
+                                                                  rig.xfrc_applied)):
+            if view.dtype != np.float64 or not view.flags.c_contiguous:
+                raise TypeError(f"mjData.{name} is not a contiguous float64 view")
+            setattr(c, name, view.ctypes.data)
+        options = env.options.disturbances
+        c.cart_force = float(options.disturbance_cart_force_n)
+        c.pole_force = float(options.disturbance_pole_force_n)
+        c.pole_torque = float(options.disturbance_pole_torque_nm)
+        c.pole_body, c.h = rig.pole_body, rig.physics_timestep_s
+        c.m_xx, c.j_p, c.ml_theta = rig.theta_channel
+        theta = rig.theta_disturbance
+        c.dist_kind = 0 if theta is None else 2 if type(theta) is PaperPendulumDisturbance \
+            else 1
+        if c.dist_kind == 1:
+            self._time_disturbance = theta
 
     def _bound(self, compiled, args: np.ndarray, state: np.ndarray | None, n_args: int,
                what: str) -> tuple[int, np.ndarray, np.ndarray]:
@@ -319,11 +364,21 @@ class NativeLoop:
         rows = np.empty((max_rows, self._n_fields))
         counts = np.empty((max_rows, 2), dtype=np.int64)
         c = self.context
+        if self._time_disturbance is not None:
+            c.dd_time = self._disturbance_ahead(c, max_rows).ctypes.data
         done = self._fn(ctypes.byref(c), max_rows, self._n_fields, rows.ctypes.data,
                         counts.ctypes.data)
         self._committed = self._committed or done > 0 or c.status in (2, 3)
         self._write_back(c)
         return rows[:done], counts[:done], c.status
+
+    def _disturbance_ahead(self, c: _Context, periods: int) -> np.ndarray:
+        """The time-only disturbance at every physics step of the next ``periods`` periods,
+        at the times the plant's step computes (``steps dt + i h``)."""
+        d, dt, h, sub = self._time_disturbance, c.dt, c.h, c.substeps
+        times = [(c.steps + k) * dt + i * h for k in range(periods) for i in range(sub)]
+        self._dd = np.array([d(t, 0.0, 0.0, 0.0) for t in times], dtype=np.float64)
+        return self._dd
 
     def _write_back(self, c: _Context) -> None:
         """The block's end state into the plant, the guard, the chain and the controller."""

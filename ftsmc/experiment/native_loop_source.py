@@ -23,51 +23,118 @@ period's command applied, for Python to raise what the plant's ``step`` raises.
 
 from __future__ import annotations
 
-__all__ = ["SOURCE"]
+__all__ = ["FIELDS", "SOURCE"]
 
-SOURCE = r"""
+
+#: The loop's context, field by field: ``(C type, name, what)``. The C struct and the ctypes
+#: structure of :mod:`ftsmc.experiment.native_loop` are both written from it, so their
+#: layouts cannot drift apart.
+FIELDS: tuple[tuple[str, str, str], ...] = (
+    ("mj_step_fn", "mj_step", "MuJoCo's mj_step"),
+    ("const void *", "model", "mjModel"),
+    ("void *", "data", "mjData"),
+    ("double *", "qpos", "mjData's arrays"),
+    ("double *", "qvel", ""),
+    ("double *", "qacc", ""),
+    ("double *", "ctrl", ""),
+    ("double *", "actuator_force", ""),
+    ("const int *", "warnings", "mjData.warning[i].number, every warning_stride ints"),
+    ("const int *", "warnings_base", "the counts at the plant's reset"),
+    ("kernel_fn", "supervisor", "the supervisor's compiled step"),
+    ("void *const *", "sup_ins", "its inputs"),
+    ("const long *", "sup_strides", ""),
+    ("double *", "sup_args", "t, theta, theta', x, x', r, r', r''"),
+    ("double *", "sup_state", "the state the next period reads"),
+    ("double *", "sup_out", "this period's float outputs"),
+    ("unsigned char *", "sup_flags", "and boolean ones"),
+    ("double *", "sup_kept", "the last begun period's float outputs"),
+    ("unsigned char *", "sup_kept_flags", "and boolean ones"),
+    ("kernel_fn", "chain", "the sensor chain's compiled sample; NULL: the true state"),
+    ("void *const *", "chain_ins", ""),
+    ("const long *", "chain_strides", ""),
+    ("double *", "chain_args", "theta, theta', x, x' (true), then the noise"),
+    ("double *", "chain_est", "the estimates the next period reads"),
+    ("double *", "chain_out", "sample (4), estimates (4)"),
+    ("double *", "obs", "the observation the next period reads (4)"),
+    ("double *", "diag_first", "qacc[theta], qacc[x], actuator force after the first substep"),
+    ("double *", "qfrc_applied", "mjData's applied forces"),
+    ("double *", "xfrc_applied", ""),
+    ("const double *", "dd_time", "a time-only disturbance at each physics step of the block"),
+    ("const double *", "noise", "the chain's drawn noise rows (4 each)"),
+    ("double *", "delay_ring", "the delay line's slots (4 each)"),
+    *(("long", name, "") for name in (
+        "qx", "qth", "vx", "vth", "actuator", "substeps", "n_warnings", "warning_stride",
+        "n_state", "n_out", "n_flags", "record_at", "n_record", "has_estimates", "ref_kind",
+        "predicts", "i1", "i2", "steps", "stop_before", "clamped", "rate_limited", "status",
+        "noisy", "noise_index", "noise_len", "delay_steps", "delay_index", "disturbed")),
+    ("long", "dist_kind", "0 none, 1 time only, 2 the paper's"),
+    ("long", "pole_body", ""),
+    *(("double", name, "") for name in (
+        "dt", "force_limit", "max_step", "soft_limit", "last_force", "ref_value",
+        "ref_amplitude", "ref_omega", "ref_phase", "ref_offset", "two_g_M", "m_l", "length",
+        "four_thirds_M", "pole_mass", "h", "m_xx", "j_p", "ml_theta", "pole_torque",
+        "cart_force", "pole_force")),
+)
+
+
+def _struct() -> str:
+    lines = ["typedef struct {"]
+    for ctype, name, what in FIELDS:
+        gap = "" if ctype.endswith("*") else " "
+        comment = f"  /* {what} */" if what else ""
+        lines.append(f"    {ctype}{gap}{name};{comment}")
+    return "\n".join([*lines, "} loop_context;"])
+
+
+_BODY = r"""
 #include <math.h>
 #include <string.h>
 
 typedef void (*kernel_fn)(long, void *const *, const long *, double *, unsigned char *);
 typedef void (*mj_step_fn)(const void *, void *);
 
-/* The field order is ftsmc.experiment.native_loop._Context's. */
-typedef struct {
-    mj_step_fn mj_step;
-    const void *model;
-    void *data;
-    double *qpos, *qvel, *qacc, *ctrl, *actuator_force;
-    const int *warnings;
-    const int *warnings_base;
-    kernel_fn supervisor;
-    void *const *sup_ins;
-    const long *sup_strides;
-    double *sup_args;        /* t, theta, theta', x, x', r, r', r'' */
-    double *sup_state;       /* the state the next period reads */
-    double *sup_out;         /* this period's float outputs */
-    unsigned char *sup_flags;
-    double *sup_kept;        /* the last committed period's float outputs */
-    unsigned char *sup_kept_flags;
-    kernel_fn chain;         /* NULL: the observation is the true state */
-    void *const *chain_ins;
-    const long *chain_strides;
-    double *chain_args;      /* theta, theta', x, x' (true) */
-    double *chain_est;       /* the estimates the next period reads */
-    double *chain_out;       /* sample (4), estimates (4) */
-    double *obs;             /* the observation the next period reads (4) */
-    double *diag_first;      /* qacc[theta], qacc[x], actuator force after the first substep */
-    const double *noise;     /* the chain's drawn noise rows (4 each) */
-    double *delay_ring;      /* the delay line's slots (4 each) */
-    long qx, qth, vx, vth, actuator, substeps, n_warnings, warning_stride;
-    long n_state, n_out, n_flags, record_at, n_record;
-    long has_estimates, ref_kind, predicts, i1, i2;
-    long steps, stop_before, clamped, rate_limited, status;
-    long noisy, noise_index, noise_len, delay_steps, delay_index;
-    double dt, force_limit, max_step, soft_limit, last_force;
-    double ref_value, ref_amplitude, ref_omega, ref_phase, ref_offset;
-    double two_g_M, m_l, length, four_thirds_M, pole_mass;
-} loop_context;
+@STRUCT@
+
+static void first_substep(loop_context *c)
+{
+    c->diag_first[0] = c->qacc[c->vth];
+    c->diag_first[1] = c->qacc[c->vx];
+    c->diag_first[2] = c->actuator_force[c->actuator];
+}
+
+static int warnings_rose(const loop_context *c)
+{
+    for (long i = 0; i < c->n_warnings; ++i)  /* mjData.warning[i].number */
+        if (c->warnings[i * c->warning_stride] != c->warnings_base[i]) return 1;
+    return 0;
+}
+
+/* MujocoCartPendulum._step_disturbed: the disturbances at every physics step; 1 where a
+   MuJoCo warning rose (after that step, as there). */
+static int disturbed_period(loop_context *c, long k, double t0, double force)
+{
+    for (long i = 0; i < c->substeps; ++i) {
+        const double t = t0 + i * c->h;
+        double torque = c->pole_torque;
+        if (c->dist_kind) {
+            const double theta = c->qpos[c->qth];
+            double dd;
+            if (c->dist_kind == 1) dd = c->dd_time[k * c->substeps + i];
+            else  /* PaperPendulumDisturbance */
+                dd = 0.3 * cos(theta) + 0.2 * cos(0x1.921fb54442d18p+1 * t)
+                     + 0.1 * sin(1.5 * t) * force;
+            const double co = c->ml_theta * cos(theta);
+            torque += dd * (c->m_xx * c->j_p - co * co) / c->m_xx;
+        }
+        c->qfrc_applied[c->vth] = torque;
+        c->qfrc_applied[c->vx] = c->cart_force;
+        c->xfrc_applied[6 * c->pole_body] = c->pole_force;
+        c->mj_step(c->model, c->data);
+        if (i == 0 && c->substeps > 1) first_substep(c);
+        if (warnings_rose(c)) return 1;
+    }
+    return 0;
+}
 
 /* Runs at most max_rows periods; writes each period's row (n_fields doubles) to rows and the
    guard's clamped and rate_limited counts after it to counts. Returns the periods done. */
@@ -114,17 +181,16 @@ long run_periods(loop_context *c, long max_rows, long n_fields, double *rows, lo
         memcpy(c->sup_kept_flags, c->sup_flags, (size_t)c->n_flags);
         c->last_force = force; c->clamped = clamped; c->rate_limited = rate_limited;
         c->ctrl[0] = force;
-        c->mj_step(c->model, c->data);
-        if (c->substeps > 1) {
-            c->diag_first[0] = c->qacc[c->vth];
-            c->diag_first[1] = c->qacc[c->vx];
-            c->diag_first[2] = c->actuator_force[c->actuator];
-            for (long i = 1; i < c->substeps; ++i) c->mj_step(c->model, c->data);
-        }
-        for (long i = 0; i < c->n_warnings; ++i)  /* mjData.warning[i].number */
-            if (c->warnings[i * c->warning_stride] != c->warnings_base[i]) {
-                c->status = 2; return k;
+        if (c->disturbed) {
+            if (disturbed_period(c, k, t, force)) { c->status = 2; return k; }
+        } else {
+            c->mj_step(c->model, c->data);
+            if (c->substeps > 1) {
+                first_substep(c);
+                for (long i = 1; i < c->substeps; ++i) c->mj_step(c->model, c->data);
             }
+        }
+        if (warnings_rose(c)) { c->status = 2; return k; }
         const double theta = c->qpos[c->qth], theta_dot = c->qvel[c->vth];
         const double x = c->qpos[c->qx], x_dot = c->qvel[c->vx];
         if (!isfinite(x + theta + x_dot + theta_dot)) { c->status = 3; return k; }
@@ -174,3 +240,5 @@ long run_periods(loop_context *c, long max_rows, long n_fields, double *rows, lo
     return max_rows;
 }
 """
+
+SOURCE = _BODY.replace("@STRUCT@", _struct())

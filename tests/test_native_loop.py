@@ -186,6 +186,10 @@ _RIGS = st.fixed_dictionaries({
     "x_dot_noise_std_m_s": st.sampled_from([0.0, 0.01]),
     "measurement_delay_steps": st.sampled_from([0, 1, 5]),
     "seed": st.integers(0, 3),
+    "disturbance": st.sampled_from(["none", "square", "triangle", "paper-pendulum",
+                                    {"kind": "noise", "std": 0.3, "hold_s": 0.005},
+                                    {"kind": "impulse", "amplitude": 5.0, "time_s": 0.4}]),
+    "disturbance_cart_force_n": st.sampled_from([0.0, 0.4]),
 })
 
 

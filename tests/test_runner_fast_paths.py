@@ -160,3 +160,21 @@ def test_a_block_is_due_by_rows_or_by_wall_time(monkeypatch):
     buffer.push()
     assert [len(b) for b in sink.blocks] == [100, 5]
     assert not buffer.due()
+
+
+def test_the_bench_table_prints_a_block_within_a_block_line_by_line():
+    from ftsmc.bench.suite import format_bench
+
+    results = {
+        "controller_step": {"remark3": {"median_us": 2.0, "p99_us": 3.0}},
+        "analytic": {"paper_run_20s_wall_s": 0.25, "closed_loop_steps_per_s": 80000.0,
+                     "plant_only_steps_per_s": 200000.0, "closed_loop_over_plant_only": 0.4},
+        "step_split": {"loop": "native", "closed_loop_step_us": 3.5,
+                       "python_loop": {"closed_loop_step_us": 17.0, "runner_us": 5.5}},
+        "targets": {},
+    }
+    lines = format_bench(results).splitlines()
+    at = lines.index("  python_loop")
+    assert lines[at + 1].split() == ["closed_loop_step_us", "17"]
+    assert lines[at + 2].split() == ["runner_us", "5.5"]
+    assert "  loop" in lines[at - 2] and lines[at - 2].split() == ["loop", "native"]

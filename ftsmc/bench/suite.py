@@ -188,7 +188,11 @@ def format_bench(results: dict) -> str:
             continue
         lines.append(f"{key}")
         for k, v in block.items():
-            lines.append(f"  {k:<40} {_num(v)}")
+            if isinstance(v, dict):  # a block within the block (step_split's python_loop)
+                lines.append(f"  {k}")
+                lines += [f"    {k2:<38} {_num(v2)}" for k2, v2 in v.items()]
+            else:
+                lines.append(f"  {k:<40} {_num(v)}")
     lines.append("targets")
     targets = dict(results["targets"])
     for key, block in results.items():

@@ -1,22 +1,22 @@
 """The closed loop's periods in one C loop, for the usual single run on the MuJoCo rig: the
-swing-up supervisor with its FTSMC law, the guard, the encoder chain, the physics and the row
-of every period, with the floats of the Python loop (:func:`ftsmc.experiment.runner._step_loop`)
-bit for bit.
+swing-up supervisor with its FTSMC law, the guard, the sensor chain (encoders, velocity
+estimators, noise, delay), the disturbances, the physics and the row of every period, with the
+floats of the Python loop (:func:`ftsmc.experiment.runner._step_loop`) bit for bit.
 
-:func:`native_loop` says whether a run can have it (:data:`REASONS` lists what keeps the Python
-loop) and builds it: the supervisor's step and the sensor chain's sample are the traced
-kernels of :mod:`ftsmc.compiled` for one instance, called from the loop of
-:mod:`.native_loop_source` through their function pointers, and ``mj_step`` is MuJoCo's own on
-the rig's model and data. :meth:`NativeLoop.run` runs a block of periods and then writes what
-the block did back into the Python objects (the plant's clock, the guard's memory and counters,
+:func:`native_loop` says whether a run can have it (and if not, why) and builds it: the
+supervisor's step and the sensor chain's sample are the traced kernels of
+:mod:`ftsmc.compiled` for one instance, called from the loop of :mod:`.native_loop_source`
+through their function pointers, and ``mj_step`` is MuJoCo's own on the rig's model and data.
+:meth:`NativeLoop.run` runs a block of periods and then writes what the block did back into
+the Python objects (the plant's clock, the guard's memory and counters,
 the chain's estimates, the supervisor's and its law's state), so that between two blocks
 everything reads as after the Python loop's periods: an interrupt, the summary, the events and
 a Python period that goes on from there (the loop's last period, a stop, a refused command)
 see the same objects.
 
-Why: a Python period costs some 12 us of interpreter work around a 2 us ``mj_step`` (the
+Why: a Python period costs some 10-15 us of interpreter work around a 2-3 us ``mj_step`` (the
 supervisor's float step, the guard, the chain, the observation, the row); here the period is
-the physics and a few hundred nanoseconds.
+the physics and under a microsecond more (``ftsmc bench``'s ``step_split``).
 """
 
 from __future__ import annotations
@@ -163,7 +163,8 @@ def native_loop(env, controller, reference, layout, buffer):
     reason = _reason(env, controller, reference, layout, buffer)
     if reason is not None:
         return None, reason
-    return kernel_or_reason(NativeLoop, env, controller, reference, layout)
+    loop, status = kernel_or_reason(NativeLoop, env, controller, reference, layout)
+    return (loop, None) if loop is not None else (None, status)
 
 
 class NativeLoop:

@@ -92,7 +92,7 @@ def run_closed_loop(env: Plant, controller: Controller, reference: Reference, *,
         not grow with its duration: the summary is computed as the rows go by (chunks of
         :data:`CHUNK_ROWS`), the rows go only to the sinks, and ``data`` has no rows.
     native_loop : let the periods run in the native loop where the run allows it
-        (:mod:`ftsmc.experiment.native_loop`: the same rows bit for bit, some 4x faster);
+        (:mod:`ftsmc.experiment.native_loop`: the same rows bit for bit, about 5x as fast);
         ``False`` keeps the Python loop. ``RunResult.loop`` says which ran, and why.
     """
     layout = _layout(env, controller, state_keys, duration_s, nominal_model)

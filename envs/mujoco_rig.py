@@ -525,12 +525,15 @@ class MujocoCartPendulum(dm_env.Environment):
             self._steps, self._qfrc_applied, self._xfrc_applied, self._pole_body, self._h,
             (self._mxx, self._jp, self._ml), self._theta_disturbance)
 
-    def advance_clock(self, steps: int, first_substep: tuple[float, float, float]) -> None:
+    def advance_clock(self, steps: int, first_substep: tuple[float, float, float],
+                      physics_ran: bool = False) -> None:
         """The plant after ``steps`` periods that a native loop ran on its data (the clock,
-        and the first substep's diagnostics where there are several)."""
-        if steps == self._steps:
+        and the first substep's diagnostics where there are several). ``physics_ran``: the
+        physics of one more period ran, which then failed (as :meth:`step` leaves it)."""
+        if steps != self._steps:
+            self._steps, self.time, self._stepped = steps, steps * self._dt, True
+        elif not physics_ran:
             return
-        self._steps, self.time, self._stepped = steps, steps * self._dt, True
         if self._substeps > 1:
             self._diag_first = first_substep
 

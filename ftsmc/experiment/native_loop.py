@@ -384,7 +384,8 @@ class NativeLoop:
     def _write_back(self, c: _Context) -> None:
         """The block's end state into the plant, the guard, the chain and the controller."""
         env = self.env
-        env.advance_clock(c.steps, tuple(self._diag_first.tolist()))
+        env.advance_clock(c.steps, tuple(self._diag_first.tolist()),
+                          physics_ran=c.status in (2, 3))
         guard = env.guard
         guard.last_force_n = c.last_force
         guard.counters["clamped"], guard.counters["rate_limited"] = c.clamped, c.rate_limited

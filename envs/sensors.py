@@ -424,11 +424,6 @@ class MeasurementChain:
         self._index = 0
 
     @property
-    def noisy(self) -> bool:
-        """Whether any rig's sensors add noise."""
-        return self._noisy.any
-
-    @property
     def noise_rows(self) -> np.ndarray:
         """The first rig's drawn noise ``(NOISE_BLOCK, 4)`` [theta, theta', x, x'], the array
         itself (:meth:`refill_noise` writes into it)."""

@@ -74,6 +74,13 @@ def _mj_step_address() -> int:
     return ctypes.cast(library.mj_step, _P).value
 
 
+def _data_address(name: str, view: np.ndarray) -> int:
+    """Where an mjData array lies, for the loop to read and write it in place."""
+    if view.dtype != np.float64 or not view.flags.c_contiguous:
+        raise TypeError(f"mjData.{name} is not a contiguous float64 view")
+    return view.ctypes.data
+
+
 @cache
 def _run_periods():
     from ftsmc.compiled.build import load_library
@@ -111,10 +118,11 @@ def _reason(env, controller, reference, layout, buffer) -> str | None:
             return reason
     if type(env.guard) is not SafetyGuard:
         return "not the rig's own guard"
-    replaced = [name for obj, names in ((env, ("step", "_guard_filter")), (env.guard, ("filter",)),
+    replaced = [name for obj, names in ((env, ("step",)), (env.guard, ("filter",)),
                                         (controller, ("compute_cart_pole", "internals")))
-                for name in names if name in vars(obj)
-                and not (name == "_guard_filter" and vars(obj)[name] == env.guard.filter)]
+                for name in names if name in vars(obj)]
+    if vars(env).get("_guard_filter") != env.guard.filter:  # the plant's bound filter
+        replaced.append("_guard_filter")
     if replaced:
         return f"a method replaced on the instance ({', '.join(replaced)})"
     if type(controller) is not SwingUpSupervisor or not isinstance(controller.law, FTSMCLaw):
@@ -144,14 +152,14 @@ def _time_only(disturbance) -> bool:
 
 def _disturbance_reason(env) -> str | None:
     """Why the rig's disturbances keep the Python loop, or None."""
-    from ftsmc.disturbances import PaperPendulumDisturbance
+    from ftsmc.disturbances import NoDisturbance, PaperPendulumDisturbance
 
     options = env.options.disturbances
     if any(callable(getattr(options, name)) for name in options.FORCE_NAMES):
         return "a disturbance force given as a function of time"
-    theta = env.native_binding().theta_disturbance
-    if theta is not None and not (_time_only(theta)
-                                  or type(theta) is PaperPendulumDisturbance):
+    theta = env.disturbance
+    if type(theta) is not NoDisturbance and not (_time_only(theta)
+                                                 or type(theta) is PaperPendulumDisturbance):
         return f"a disturbance of the state other than the paper's ({type(theta).__name__})"
     return None
 
@@ -202,10 +210,7 @@ class NativeLoop:
         rig = self._rig = env.native_binding()
         c.mj_step, c.model, c.data = _mj_step_address(), rig.model._address, rig.data._address
         for name in ("qpos", "qvel", "qacc", "ctrl", "actuator_force"):
-            view = getattr(rig, name)
-            if view.dtype != np.float64 or not view.flags.c_contiguous:
-                raise TypeError(f"mjData.{name} is not a contiguous float64 view")
-            setattr(c, name, view.ctypes.data)
+            setattr(c, name, _data_address(name, getattr(rig, name)))
         counts = rig.warnings.counts
         if counts.dtype != np.int32 or counts.ndim != 1 or counts.strides[0] % 4:
             raise TypeError("mjData.warning.number is not an int32 view")
@@ -232,11 +237,8 @@ class NativeLoop:
         self._time_disturbance = None
         if not env.disturbed:
             return
-        for name, view in (("qfrc_applied", rig.qfrc_applied), ("xfrc_applied",
-                                                                  rig.xfrc_applied)):
-            if view.dtype != np.float64 or not view.flags.c_contiguous:
-                raise TypeError(f"mjData.{name} is not a contiguous float64 view")
-            setattr(c, name, view.ctypes.data)
+        for name in ("qfrc_applied", "xfrc_applied"):
+            setattr(c, name, _data_address(name, getattr(rig, name)))
         options = env.options.disturbances
         c.cart_force = float(options.disturbance_cart_force_n)
         c.pole_force = float(options.disturbance_pole_force_n)

@@ -280,9 +280,9 @@ class _RowBuffer:
             return
         with signals_deferred():
             block = np.array(self.rows, dtype=float).reshape(len(self.rows), self._n_fields)
-            if self._arrays:
-                block = np.concatenate([*self._arrays, block]) if len(block) or \
-                    len(self._arrays) > 1 else self._arrays[0]
+            if self._arrays:  # the native loop's blocks come before any row of rows
+                pieces = [*self._arrays, block] if len(block) else self._arrays
+                block = pieces[0] if len(pieces) == 1 else np.concatenate(pieces)
                 self._arrays, self._n_array_rows = [], 0
             try:
                 self._unscored.append(block)
@@ -441,23 +441,21 @@ def _watch_block(watcher: _EventWatcher, rows: np.ndarray, counts: np.ndarray, e
     n = len(rows)
     due = np.zeros(n, dtype=bool)
     due[countdown - 1::every] = True
+    # the rows whose mode differs from the row before (the first: from the watcher's)
+    changed = np.zeros(n, dtype=bool)
     if watcher.mode_index is not None:
         mode = rows[:, watcher.mode_index]
-        changed = np.empty(n, dtype=bool)
         changed[0] = watcher.mode is None or mode[0] != watcher.mode
         np.not_equal(mode[1:], mode[:-1], out=changed[1:])
-        due_or_changed = due | changed
-    else:
-        due_or_changed = due
     counters = watcher.guard.counters if watcher.guard is not None else None
     final = (counters["clamped"], counters["rate_limited"]) if counters is not None else None
-    for j in np.flatnonzero(due_or_changed).tolist():
+    for j in np.flatnonzero(due | changed).tolist():
         is_due = bool(due[j])
         if is_due and counters is not None:
             clamped, rate_limited = counts[j].tolist()
             if (clamped == watcher.last["clamped"] and rate_limited
                     == watcher.last["rate_limited"] and not any(watcher.rising.values())
-                    and not _changed_at(watcher, rows, j)):
+                    and not changed[j]):
                 continue  # nothing to report: the call would find no event
             counters["clamped"], counters["rate_limited"] = clamped, rate_limited
         row = tuple(rows[j].tolist())
@@ -468,11 +466,6 @@ def _watch_block(watcher: _EventWatcher, rows: np.ndarray, counts: np.ndarray, e
     if counters is not None:
         counters["clamped"], counters["rate_limited"] = final
     return (countdown - 1 - n) % every + 1
-
-
-def _changed_at(watcher: _EventWatcher, rows: np.ndarray, j: int) -> bool:
-    """Whether row ``j``'s mode differs from the watcher's (a mode event is due there)."""
-    return watcher.mode_index is not None and rows[j, watcher.mode_index] != watcher.mode
 
 
 def _observation_reader(layout: _RunLayout, controller: Controller):

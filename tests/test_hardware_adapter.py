@@ -461,8 +461,11 @@ def test_a_stuck_encoder_is_caught_by_force_against_motion(rig):
         stuck_n = env.options.stuck_force_n
         expected_s = stuck_n * IMPULSE_US * 1e-6 / (5.0 - stuck_n)
         # In device time (the host's clock may run behind the emulator's on a loaded machine):
-        # from the freeze, which the push starts with (at or one tick before it).
-        assert expected_s * 1e6 - 1_000 <= end_us - frozen <= expected_s * 1e6 + 3_000, \
+        # from the freeze, which the push starts with (at or one tick before it). In whole
+        # microseconds, as the device counts: 0.2 s computes as 0.19999999999999998 s, and a
+        # stop exactly 3 ticks late (203000 us, seen beside a busy loop) fell outside by that.
+        expected_us = round(expected_s * 1e6)
+        assert expected_us - 1_000 <= end_us - frozen <= expected_us + 3_000, \
             (end_us - frozen, expected_s, env.time)
     else:
         # The host's check: one window of device time after the encoder froze (at the first

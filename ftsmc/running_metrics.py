@@ -28,6 +28,11 @@ from .validation import choice, integer, nonnegative, positive
 __all__ = ["RunningSummary"]
 
 
+
+def _sum_of_squares(values: np.ndarray) -> float:
+    """``sum(values**2)`` in numpy's own loop (single-threaded, the same on every machine)."""
+    return np.einsum("i,i->", values, values)
+
 class _Samples:
     """A growing float64 record in fixed 1 MiB blocks: appending never copies what is stored,
     and the blocks are large enough that the allocator maps them from (and returns them to)
@@ -224,7 +229,11 @@ class RunningSummary:
         import scipy.fft  # here, not at the top: scipy costs ~1 s of every CLI start
 
         c = scipy.fft.dct(u, type=2, overwrite_x=True)
-        total = float(np.dot(c, c))
+        # einsum's own loop, not np.dot: OpenBLAS splits a dot of 10,000 values or more
+        # across its threads, whose partial sums then depend on the machine's core count, and
+        # its idle worker spins on the other core for a while after each such call, which
+        # slowed the next run's loop by a quarter (and the log writer's thread beside it).
+        total = float(_sum_of_squares(c))
         if total == 0.0:
             return 0.0, 0.0
         step = fs / (2 * n)
@@ -234,7 +243,7 @@ class RunningSummary:
         while k0 > 0 and (k0 - 1) * step > self.cutoff_hz:
             k0 -= 1
         high = c[k0:]
-        return float(np.dot(high, high)), total
+        return float(_sum_of_squares(high)), total
 
     def result(self) -> dict[str, float]:
         """The indices of :func:`ftsmc.metrics.summarize` (``n >= 2`` samples needed)."""

@@ -23,6 +23,8 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+from _signal import getsignal as _getsignal
+from _signal import signal as _set_handler
 from collections.abc import Iterator
 from typing import Any
 
@@ -31,6 +33,7 @@ from ftsmc.errors import Terminated  # the one class: SystemExit(143), raised he
 __all__ = ["SigtermGuard", "Terminated", "sigterm_guard", "signals_deferred", "stop_requested"]
 
 
+_SIGINT = int(signal.SIGINT)
 _lock = threading.Lock()
 _depth = 0
 _previous: Any = None
@@ -53,28 +56,41 @@ def _on_sigint_deferred(signum, frame):
     _pending_sigint = True
 
 
-@contextlib.contextmanager
-def signals_deferred() -> Iterator[None]:
+def signals_deferred() -> _DeferredSignals:
     """Inside the block, SIGTERM (with a guard held) and SIGINT (with Python's own handler in
     place) are only noted; at its end the first of them is raised once (:class:`Terminated`,
     ``KeyboardInterrupt``). Nested blocks raise at the outermost end; outside the main thread
-    nothing changes. Costs two ``signal.signal`` calls per outermost block."""
-    global _deferring, _pending_sigterm, _pending_sigint
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    outermost = _deferring == 0
-    previous_int = None
-    if outermost and signal.getsignal(signal.SIGINT) is signal.default_int_handler:
-        previous_int = signal.signal(signal.SIGINT, _on_sigint_deferred)
-    _deferring += 1
-    try:
-        yield
-    finally:
+    nothing changes. Costs two handler swaps per outermost block, about 1 us."""
+    return _DeferredSignals()
+
+
+class _DeferredSignals:
+    """The block of :func:`signals_deferred`. A class, not a generator, and the handlers
+    swapped through ``_signal`` (the C module under ``signal``): ``signal.signal`` and
+    ``signal.getsignal`` convert every handler and number to an enum, which made a block cost
+    17 us, and the native loop opens one every block of rows."""
+
+    __slots__ = ("active", "outermost", "previous_int")
+
+    def __enter__(self) -> None:
+        global _deferring
+        self.active = threading.current_thread() is threading.main_thread()
+        if not self.active:
+            return
+        self.outermost = _deferring == 0
+        self.previous_int = None
+        if self.outermost and _getsignal(_SIGINT) is signal.default_int_handler:
+            self.previous_int = _set_handler(_SIGINT, _on_sigint_deferred)
+        _deferring += 1
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        global _deferring, _pending_sigterm, _pending_sigint
+        if not self.active:
+            return
         _deferring -= 1
-        if outermost:
-            if previous_int is not None:
-                signal.signal(signal.SIGINT, previous_int)
+        if self.outermost:
+            if self.previous_int is not None:
+                _set_handler(_SIGINT, self.previous_int)
             term, interrupted = _pending_sigterm, _pending_sigint
             _pending_sigterm = _pending_sigint = False
             if term:

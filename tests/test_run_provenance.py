@@ -29,3 +29,18 @@ def test_the_commit_is_heads_hash_and_dirty_only_for_a_changed_tracked_file(tmp_
     assert io.git_commit_of(tmp_path) == head
     (tmp_path / "a.txt").write_text("2\n")
     assert io.git_commit_of(tmp_path) == head + "+dirty"
+
+
+def test_the_process_versions_are_looked_up_once_and_handed_out_as_copies(monkeypatch):
+    """collect_versions looks the packages and the commit up once a process (they describe
+    the code it imported; the lookups cost every logged run 20-30 ms); a caller that changes
+    the dict it got changes nobody else's."""
+    first = io.collect_versions()
+    calls = []
+    monkeypatch.setattr(io, "git_commit_of", lambda repo: calls.append(repo) or "changed")
+    first["dependencies"]["numpy"] = "0.0"
+    first["git_commit"] = "edited"
+    again = io.collect_versions()
+    assert calls == []  # not looked up again
+    assert again["git_commit"] != "edited" and again["dependencies"]["numpy"] != "0.0"
+    assert again == io.collect_versions()

@@ -5,6 +5,7 @@ the header, and the chunk compressors (:mod:`ftsmc.io.mcap_log`)."""
 from __future__ import annotations
 
 import datetime
+import functools
 import hashlib
 import json
 from collections.abc import Sequence
@@ -15,8 +16,10 @@ from .topics import JointStateTopic
 __all__ = ["compressor", "library_name", "start_metadata"]
 
 
+@functools.cache
 def library_name() -> str:
-    """The MCAP header's ``library``: ``ftsmc VERSION (ftsmc.io.mcap_log)``."""
+    """The MCAP header's ``library``: ``ftsmc VERSION (ftsmc.io.mcap_log)`` (looked up once a
+    process: the metadata lookup costs a millisecond or more of every log's start)."""
     import importlib.metadata as md  # noqa: PLC0415
 
     try:

@@ -10,6 +10,7 @@ are visuals of the ``world`` link, which needs no transform of its own.
 
 from __future__ import annotations
 
+import functools
 import math
 from xml.sax.saxutils import quoteattr
 
@@ -124,6 +125,7 @@ def cart_pole_urdf(geometry: CartPoleGeometry | None = None, name: str = "cart_p
     )
 
 
+@functools.lru_cache(maxsize=16)  # a run's start compiled its model a second time for it
 def geometry_from_mjcf(xml: str) -> CartPoleGeometry:
     """The :class:`~ftsmc.io.CartPoleGeometry` of an MJCF cart-pendulum, read from the model
     MuJoCo compiles from it (so the URDF and the 3D scene draw what was simulated).

@@ -469,15 +469,15 @@ def test_a_signal_during_a_chunk_write_waits_for_the_chunk(tmp_path, monkeypatch
     # write (here: as the chunk's bytes are about to go out), it used to stop the write half
     # done, and those rows were lost or the file could not be finished (seen once in make test).
     # Now the chunk is written whole, then the exception is raised and the log is finished.
-    write_chunk, sent = McapSink._write_chunk, []
+    write, sent = McapSink._write, []
 
     def signalled_write(self, *args, **kwargs):
         if not sent and self.rows_logged >= 200:  # a chunk in the middle of the run
             sent.append(sig)
             os.kill(os.getpid(), sig)  # handled at the next bytecode: inside this write
-        return write_chunk(self, *args, **kwargs)
+        return write(self, *args, **kwargs)
 
-    monkeypatch.setattr(McapSink, "_write_chunk", signalled_write)
+    monkeypatch.setattr(McapSink, "_write", signalled_write)
     # Ctrl-C as a foreground process sees it: an xdist worker, like a shell's background job,
     # runs with SIGINT ignored.
     previous_sigint = signal.signal(signal.SIGINT, signal.default_int_handler)
@@ -697,15 +697,18 @@ def test_tee_takes_blocks_only_if_every_sink_does(tmp_path):
 
     a = McapSink(tmp_path / "a.mcap", chunk_period_s=0.1)
     b = McapSink(tmp_path / "b.mcap", chunk_period_s=0.05)
-    assert TeeSink(a, b).block_period_s == 0.05
+    # blocks of 1 s of simulation time, at most a chunk period of wall time late
+    assert (a.block_period_s, a.block_wall_s) == (1.0, 0.1)
+    assert (TeeSink(a, b).block_period_s, TeeSink(a, b).block_wall_s) == (1.0, 0.05)
     assert TeeSink(a, RowsOnly()).block_period_s is None
+    assert TeeSink(a, RowsOnly()).block_wall_s is None
     assert TeeSink().block_period_s is None
 
 
 def test_a_runs_log_in_blocks_keeps_chunks_of_one_period(tmp_path):
-    """Through the closed-loop runner (blocks of 0.1 s) every chunk of rows spans at most
-    ``chunk_period_s`` (a kill loses no more than with rows one by one) and the log holds
-    every row of the run."""
+    """Through the closed-loop runner (blocks of 1 s) every chunk of rows spans at most
+    ``chunk_period_s``, one chunk a cell of the period's grid, and the log holds every row of
+    the run."""
     from ftsmc.experiment import runner, scenarios
     from ftsmc.experiment.run_record import run_info as record_info
 

@@ -8,6 +8,7 @@ dm_control's own ``suite.load('cartpole', 'swingup')`` ``env.step``
 
 from __future__ import annotations
 
+import itertools
 import math
 import statistics
 import time
@@ -126,17 +127,23 @@ TARGETS = {"closed_loop_steps_per_s": 50_000.0, "closed_loop_over_dm_control": 4
 LOGGING_MAX_SLOWDOWN = 0.10
 
 
+#: Numbers of the logs the logged runs write (each its own file).
+_LOG_NUMBERS = itertools.count()
+
+
 def _closed_loop_rate(duration_s: float, repeats: int, log_dir: str | None = None) -> float:
     """Best steps/s of the swing-up closed loop; with ``log_dir``, logging to MCAP there."""
     built = scenarios.build(scenarios.load_scenario("swingup"), duration_s=duration_s)
     best = 0.0
-    for i in range(repeats):
+    for _ in range(repeats):
         sinks = []
         if log_dir is not None:
             from ftsmc.experiment.run_record import run_info
             from ftsmc.io.mcap_log import McapSink
 
-            sinks = [McapSink(f"{log_dir}/bench-{i}.mcap")]
+            # a new file each run: replacing a log frees its pages first (4-5 ms for the
+            # 6 MB of a 20 s run here), which is the file system's cost, not the log's
+            sinks = [McapSink(f"{log_dir}/bench-{next(_LOG_NUMBERS)}.mcap")]
         t0 = time.perf_counter()
         result = runner.run_closed_loop(built.env, built.controller, built.reference,
                                         state_keys=built.state_keys, duration_s=duration_s,

@@ -219,15 +219,24 @@ def _block_period_s(sink) -> float | None:
         else float(period)
 
 
+def _block_wall_s(sink, period_s: float) -> float:
+    """How long [s] of wall time a block for ``sink`` may wait: its ``block_wall_s`` (the MCAP
+    log takes blocks of 1 s of simulation time, but at most one chunk period late), else its
+    ``block_period_s``."""
+    wall = getattr(sink, "block_wall_s", None)
+    return period_s if wall is None else float(wall)
+
+
 class _RowBuffer:
     """The rows since the last block. A block is one array: it goes to the sinks that take
     blocks (``log_rows``: one call per block, none per row) and is scored in chunks of
     :data:`CHUNK_ROWS` rows (kept too, with ``keep_rows``), so memory stays bounded and the
     metrics run at numpy speed; the scorer sees the same chunks whatever the block size.
 
-    A block holds at most the shortest ``block_period_s`` of the block sinks, in simulation
-    time or in wall time (looked at every 10 ms of simulation time): without block sinks a
-    block is a chunk."""
+    A block holds at most the shortest ``block_period_s`` of the block sinks in simulation
+    time, and their shortest ``block_wall_s`` (where a sink has none: its ``block_period_s``)
+    in wall time, looked at every 10 ms of simulation time: without block sinks a block is a
+    chunk."""
 
     def __init__(self, n_fields: int, scorer: RunScorer, keep_rows: bool,
                  sinks: Sequence[Any] = (), control_timestep_s: float = 1.0):
@@ -251,8 +260,9 @@ class _RowBuffer:
         every = self.block_rows if shortest == math.inf else max(1, int(round(0.01 / dt)))
         self.check_every = next(d for d in range(min(every, self.block_rows), 0, -1)
                                 if self.block_rows % d == 0)
-        self._block_wall_s = shortest
-        self._next_wall = time.monotonic() + shortest
+        self._block_wall_s = min((_block_wall_s(s, p) for s, p in periods if p is not None),
+                                 default=math.inf)
+        self._next_wall = time.monotonic() + self._block_wall_s
         self._unscored: list[np.ndarray] = []
         self._n_unscored = 0
         # Blocks of the native loop since the last block (before any row of ``rows``).
@@ -411,6 +421,7 @@ def _native_periods(native, ts, layout: _RunLayout, buffer: _RowBuffer, bar,
     k = 0
     while k < n_steps:
         # a signal waits until the block's rows are in the buffer and its state written back
+        # (and, where the block is due, with the sinks: one deferral a block)
         with signals_deferred():
             rows, counts, status = native.run(min(span, n_steps - k))
             if len(rows):
@@ -418,11 +429,11 @@ def _native_periods(native, ts, layout: _RunLayout, buffer: _RowBuffer, bar,
                 if watcher.active:
                     countdown = _watch_block(watcher, rows, counts, every, countdown, events,
                                              sinks)
+            if buffer.due():
+                buffer.push()
         if bar is not None:
             bar.update(500 * ((k + len(rows)) // 500 - k // 500))
         k += len(rows)
-        if buffer.due():
-            buffer.push()
         if status == 1:
             break
         if status == 4:
@@ -448,6 +459,13 @@ def _watch_block(watcher: _EventWatcher, rows: np.ndarray, counts: np.ndarray, e
         changed[0] = watcher.mode is None or mode[0] != watcher.mode
         np.not_equal(mode[1:], mode[:-1], out=changed[1:])
     counters = watcher.guard.counters if watcher.guard is not None else None
+    if counters is not None and not changed.any() and not any(watcher.rising.values()):
+        # The counts only grow: where the last due row's are the watcher's last, so are every
+        # due row's, and the loop below would skip them all (the usual block).
+        due_at = np.flatnonzero(due)
+        if not len(due_at) or counts[due_at[-1]].tolist() == [
+                watcher.last["clamped"], watcher.last["rate_limited"]]:
+            return (countdown - 1 - n) % every + 1
     final = (counters["clamped"], counters["rate_limited"]) if counters is not None else None
     for j in np.flatnonzero(due | changed).tolist():
         is_due = bool(due[j])

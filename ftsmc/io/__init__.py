@@ -19,6 +19,7 @@ Heavy submodules are imported lazily: ``from ftsmc.io import McapSink`` works, b
 from __future__ import annotations
 
 import contextlib
+import functools
 import importlib
 import importlib.metadata
 import json
@@ -207,6 +208,10 @@ def git_commit_of(repo: str | Path) -> str:
 def collect_versions() -> dict[str, Any]:
     """Package version, git commit (best effort) and dependency versions of this process.
 
+    Looked up once a process (a copy each call): they describe the code the process imported,
+    and the lookups (nine package metadata files and a ``git status``) cost 20-30 ms, which
+    every logged run paid before its first period.
+
     Returns
     -------
     dict
@@ -214,6 +219,12 @@ def collect_versions() -> dict[str, Any]:
         "python": str}``; unknown values are ``"unknown"``, a distribution that is not
         installed is left out.
     """
+    versions = _process_versions()
+    return {**versions, "dependencies": dict(versions["dependencies"])}
+
+
+@functools.cache
+def _process_versions() -> dict[str, Any]:
     try:
         version = importlib.metadata.version("ftsmc")
     except importlib.metadata.PackageNotFoundError:
@@ -247,7 +258,9 @@ class RunSink(Protocol):
         A sink may also take its rows in blocks: with a method ``log_rows(rows)`` (an array
         ``(n, len(fields))`` of consecutive steps) and an attribute ``block_period_s`` (the
         longest stretch of time [s] a block may span), the runner gives it a block at least
-        that often, in simulation and in wall time, and never calls ``log_row``."""
+        that often, in simulation and in wall time, and never calls ``log_row``. An optional
+        ``block_wall_s`` bounds the wall time apart (the MCAP log: 1 s of simulation time,
+        at most one 0.1 s chunk period of wall time)."""
         ...
 
     def log_event(self, t_s: float, kind: str, detail: str) -> None:
@@ -283,6 +296,14 @@ class TeeSink:
                               for s, p in zip(self.sinks, periods, strict=True)):
             return None
         return min(periods)
+
+    @property
+    def block_wall_s(self) -> float | None:
+        """The shortest wall time a block may wait for any of the sinks (each one's
+        ``block_wall_s``, else its ``block_period_s``), or None as :attr:`block_period_s`."""
+        if self.block_period_s is None:
+            return None
+        return min(getattr(s, "block_wall_s", None) or s.block_period_s for s in self.sinks)
 
     def log_rows(self, rows) -> None:
         """A block of rows to every sink (each takes blocks: see :attr:`block_period_s`)."""

@@ -34,6 +34,11 @@ class ChunkIndexes:
         self._starts.append(len(self._bytes))
         self._bytes += builder.end()
 
+    def append_record(self, record: bytes) -> None:
+        """Append a ChunkIndex record as its bytes (opcode, length, body)."""
+        self._starts.append(len(self._bytes))
+        self._bytes += record
+
     def __len__(self) -> int:
         return len(self._starts)
 
@@ -43,6 +48,10 @@ class ChunkIndexes:
         for start, end in zip(self._starts, ends, strict=True):
             body = io.BytesIO(self._bytes[start + _RECORD_HEADER_BYTES:end])
             yield ChunkIndex.read(ReadDataStream(body))
+
+    def records(self) -> bytes:
+        """Every index as its record, oldest first: what the summary holds."""
+        return bytes(self._bytes)
 
     @property
     def nbytes(self) -> int:

@@ -25,17 +25,23 @@ Metadata records ``run``, ``config``, ``gains``, ``dependencies`` (written at st
 ``metrics``, ``run_end`` (at finish) say what ran and how to run it again
 (``run.rerun_command``); the model XML is attached as ``model.xml``.
 
-Cost and crash safety. ``log_row`` appends the row to a list (a fraction of a microsecond);
-``log_rows`` takes a block of rows as one array (the closed-loop runner's way: one call per
-chunk period, no call per row). Once ``chunk_period_s`` (0.1 s) of simulation time or of
-wall time has passed (or the rows fill :data:`CHUNK_BYTES`, 1 MiB), the queued rows are
-encoded in a few vectorised numpy operations (:mod:`ftsmc.io.mcap_rows`), compressed and
-written as one chunk, with its CRC-32 and its message indexes, and the file is flushed. A run
-killed with SIGKILL loses at most the rows of the chunk in progress (0.1 s);
-:func:`~ftsmc.io.mcap_recover.recover` turns such a file into a valid one. ``finish`` writes
-the summary (statistics, chunk, attachment and metadata indexes) that makes the file seekable;
-with ``compact=True`` it then merges the chunks into chunks of at most :data:`CHUNK_BYTES`, so
-one damaged byte of a finished log costs at most one chunk too.
+Cost and crash safety. ``log_row`` appends the row to a list (a fraction of a microsecond).
+Once ``chunk_period_s`` (0.1 s) of simulation time or of wall time has passed (or the rows fill
+:data:`CHUNK_BYTES`, 1 MiB), the queued rows are written as one chunk, with its CRC-32 and its
+message indexes, and the file is flushed: a run killed with SIGKILL loses at most the rows of
+the chunk in progress (0.1 s). ``log_rows`` takes a block of rows as one array (the
+closed-loop runner's way: one call per block of up to 1 s of simulation time and at most 0.1 s
+of wall time, no call per row) and writes it at once as one chunk a 0.1 s cell of simulation
+time; a SIGKILL then loses at most the block in progress and the one being written.
+
+The chunks are built in C (:mod:`ftsmc.io.chunk_builder`: about 1.5 us a row of the typical
+cart-pole fields, lz4 and both CRCs included), and a block's on a writer thread
+(:mod:`ftsmc.io.chunk_writer`), so that the native loop goes on meanwhile; without a C compiler
+(or with zstd) in a few vectorised numpy operations (:mod:`ftsmc.io.mcap_rows`), the same
+bytes. :func:`~ftsmc.io.mcap_recover.recover` turns a killed run's file into a valid one.
+``finish`` writes the summary (statistics, chunk, attachment and metadata indexes) that makes
+the file seekable; with ``compact=True`` it then merges the chunks into chunks of at most
+:data:`CHUNK_BYTES`, so one damaged byte of a finished log costs at most one chunk too.
 Reading, checking and repairing logs live in :mod:`ftsmc.io.mcap_scan`,
 :mod:`ftsmc.io.mcap_info` and :mod:`ftsmc.io.mcap_recover`.
 """
@@ -76,7 +82,9 @@ from ftsmc.envs.signals import signals_deferred
 
 from . import RunInfo
 from .cdr import SCHEMAS, encode_log, encode_string, named_values_schema
+from .chunk_builder import chunk_builder
 from .chunk_indexes import ChunkIndexes
+from .chunk_writer import WriterThread
 from .mcap_info import format_info, info
 from .mcap_metadata import compressor, library_name, start_metadata
 from .mcap_recover import recover
@@ -85,6 +93,7 @@ from .mcap_rows import (
     message_record,
     prepend_records,
     record_bytes,
+    row_time_error,
     splice_records,
 )
 from .mcap_scan import MAGIC, PROFILE
@@ -115,6 +124,8 @@ TIME_BASES = ("sim", "wall")
 CHUNK_BYTES = 1 << 20
 #: The earlier name of :data:`CHUNK_BYTES` (the size compaction merges chunks up to).
 COMPACT_CHUNK_BYTES = CHUNK_BYTES
+#: The longest block of rows :meth:`McapSink.log_rows` asks for [s of simulation time].
+BLOCK_PERIOD_S = 1.0
 #: Every this many chunks of rows repeat the schemas and channels (once a second at 0.1 s
 #: chunks): a killed run's log has no summary, and its first chunk is not their only copy.
 DEFINITIONS_EVERY_CHUNKS = 10
@@ -134,8 +145,10 @@ class McapSink:
         The rows are encoded, compressed and written as one chunk once this much simulation
         time or wall time has passed since the last chunk [s], or once they fill
         :data:`CHUNK_BYTES` uncompressed: what a SIGKILL can lose.
-        Each chunk costs a pause of the calling loop of about 2-3 us per row it holds
-        (0.2-0.3 ms for 0.1 s at 1 kHz); longer chunks compress a little better.
+        A chunk of :meth:`log_row`'s rows costs a pause of the calling loop of about 1.5 us
+        per row it holds where the chunks are built in C (``native_chunks``; 2-3 us in
+        numpy), 0.15 ms for 0.1 s at 1 kHz; the blocks of :meth:`log_rows` are built on the
+        writer thread. Longer chunks compress a little better.
     compression : {"lz4", "zstd", "none"}
         Chunk compression: lz4 (default, the fastest: about 0.5 us per row), zstd in its fast
         mode (level -1; about 1 us per row, 30 % smaller files) or none (5 times larger).
@@ -164,6 +177,11 @@ class McapSink:
         Write the CRC-32 of every chunk (the MCAP spec's ``uncompressed_crc``; what lets
         ``ftsmc log info`` and ``recover`` tell an intact chunk from a damaged one). False
         only to measure what it costs (``ftsmc bench``).
+    native_chunks : bool
+        Build the chunks of rows in C (:mod:`ftsmc.io.chunk_builder`; lz4 or no compression,
+        where a C compiler, ``liblz4`` and ``libz`` are there), the blocks of
+        :meth:`log_rows` on a writer thread. False: numpy on the caller's thread, the same
+        bytes (what runs where the C path cannot; :attr:`chunk_builder_reason` says why).
     """
 
     def __init__(
@@ -177,6 +195,7 @@ class McapSink:
         controller_state: bool = True,
         compact: bool = False,
         chunk_crc: bool = True,
+        native_chunks: bool = True,
     ):
         from ftsmc.errors import ConfigError  # noqa: PLC0415
 
@@ -197,6 +216,7 @@ class McapSink:
         self.log_rate_hz = None if log_rate_hz is None else float(log_rate_hz)
         self.time_base = time_base
         self.chunk_crc = bool(chunk_crc)
+        self.native_chunks = bool(native_chunks)
         self.controller_state = bool(controller_state)
         self.compact = bool(compact)
         self._started = False
@@ -215,9 +235,17 @@ class McapSink:
 
     @property
     def block_period_s(self) -> float:
-        """The longest stretch of simulation or wall time [s] a block given to
-        :meth:`log_rows` may span: the chunk period (a block waits for nothing else, so a
-        SIGKILL still loses at most one chunk period of rows)."""
+        """The longest stretch of simulation time [s] a block given to :meth:`log_rows` may
+        span: :data:`BLOCK_PERIOD_S` (1 s), written as chunks of ``chunk_period_s`` each.
+        Why not one chunk a block: each block costs the loop a hand-over (some 50 us), which
+        at 0.1 s blocks was a quarter of the native loop's time (docs/performance.md)."""
+        return max(BLOCK_PERIOD_S, self.chunk_period_s)
+
+    @property
+    def block_wall_s(self) -> float:
+        """The longest stretch of wall time [s] a block may span: the chunk period, so that
+        a SIGKILL of a run slower than real time still loses at most about one chunk period
+        (with the block being written)."""
         return self.chunk_period_s
 
     # ------------------------------------------------------------------ RunSink
@@ -239,6 +267,12 @@ class McapSink:
             run_info.geometry.pivot_offset_m if cart else None,
             state_topic=CONTROLLER_STATE_TOPIC if self._named_state() else None,
         )
+        built = chunk_builder(self._encoder, self.compression, self.chunk_crc) \
+            if self.native_chunks else "native_chunks=False"
+        self._builder = None if isinstance(built, str) else built
+        #: Why the chunks of rows are built in numpy (None: in C, :mod:`.chunk_builder`).
+        self.chunk_builder_reason = built if isinstance(built, str) else None
+        self._writer: WriterThread | None = None
         # Rows that fill a chunk of CHUNK_BYTES (events, a few a run, come on top).
         self._chunk_rows = max(1, CHUNK_BYTES // self._encoder.row_size)
         # Schemas and channels go into the first chunk, under its CRC (records outside chunks
@@ -353,12 +387,15 @@ class McapSink:
 
     def log_rows(self, rows: np.ndarray) -> None:
         """Log a block of consecutive control steps, an array ``(n, len(fields))`` (what the
-        closed-loop runner gives every :attr:`block_period_s`): the same messages as ``n``
-        calls of :meth:`log_row`, without a Python call per row. The block is copied.
+        closed-loop runner gives every :attr:`block_period_s` of simulation time or
+        :attr:`block_wall_s` of wall time): the same messages as ``n`` calls of
+        :meth:`log_row`, without a Python call per row. The block is copied.
 
-        Its chunk is written once the block's last row is ``chunk_period_s`` of simulation
-        time past the last chunk (or that much wall time has passed, or the queued rows fill
-        :data:`CHUNK_BYTES`; a larger block is written as several chunks).
+        The block is written now, with the rows of :meth:`log_row` queued before it, as one
+        chunk for each cell of the chunk period's grid it covers (``k P <= t < (k + 1) P``,
+        ``P = chunk_period_s``; a cell over :data:`CHUNK_BYTES` in several). Where the
+        chunks are built in C, they are built and written on the sink's writer thread
+        (:mod:`.chunk_writer`) while the caller goes on, and the next block waits for them.
         """
         rows = np.array(rows, dtype=np.float64)
         if rows.ndim != 2 or rows.shape[1] != self._n_fields:
@@ -366,6 +403,8 @@ class McapSink:
                              "started: expected (n, fields)")
         if not len(rows):
             return
+        if not (np.rint(rows[:, 0] * 1e9) >= 0).all():  # here: the block may be written later
+            raise row_time_error(rows[:, 0])
         if self.log_rate_hz is not None:
             # Which rows a rate keeps depends on the last kept one: row by row.
             for row in rows.tolist():
@@ -374,16 +413,10 @@ class McapSink:
         if self._rows:  # rows of log_row before this block stay before it
             self._blocks.append(self._queued_rows_array())
         self._blocks.append(rows)
-        self._room -= len(rows)
-        t = float(rows[-1, 0])
-        # 1 ns (the log's time resolution): a block of exactly one period (k * dt against the
-        # last block's t + period) is due, not held back for a chunk of two periods.
-        if (t + 1e-9 >= self._next_chunk_t or time.monotonic() >= self._next_chunk_wall
-                or self._room <= 0):
-            self._next_chunk_t = t + self.chunk_period_s
-            self._next_chunk_wall = time.monotonic() + self.chunk_period_s
-            with signals_deferred():
-                self._flush()
+        self._next_chunk_t = float(rows[-1, 0]) + self.chunk_period_s
+        self._next_chunk_wall = time.monotonic() + self.chunk_period_s
+        with signals_deferred():
+            self._flush(threaded=True)
 
     def _queued_rows_array(self) -> np.ndarray:
         """The rows queued by :meth:`log_row` as one array (and the queue emptied)."""
@@ -412,6 +445,9 @@ class McapSink:
 
     def _finish_file(self, metrics: Mapping[str, float]) -> None:
         try:
+            writer, self._writer = self._writer, None
+            if writer is not None:
+                writer.close()  # its last chunk first (and its error, if it failed)
             self._flush()
             t_end = int(round(self.last_t_s * 1e9)) + self._offset_ns
             clean = {str(k): float(v) for k, v in metrics.items()}
@@ -444,10 +480,18 @@ class McapSink:
         self.finish({})
 
     # ------------------------------------------------------------------ chunks
-    def _flush(self) -> None:
+    def _flush(self, threaded: bool = False) -> None:
         """Encode the queued rows and events into a chunk (more than a chunk's rows: several),
         write it and flush the file (into the OS page cache, which a SIGKILL of this process
-        does not lose)."""
+        does not lose).
+
+        ``threaded`` (the blocks of :meth:`log_rows`): a chunk for each cell of the chunk
+        period's grid, and where the chunks are built in C, on the writer thread
+        (:mod:`.chunk_writer`), which this call hands them to once the ones before are
+        written. The rows of :meth:`log_row` are one chunk, written before it returns.
+        """
+        if self._writer is not None:
+            self._writer.wait()  # the chunks before these go first
         blocks, self._blocks = self._blocks, []
         if self._rows:
             blocks.append(self._queued_rows_array())
@@ -457,33 +501,96 @@ class McapSink:
             return
         rows = blocks[0] if len(blocks) == 1 else np.concatenate(blocks) if blocks \
             else np.empty((0, self._n_fields))
-        step = self._chunk_rows
-        for start in range(step, len(rows), step):  # rows beyond one chunk: chunks of it
-            piece = rows[start - step:start]
+        chunks = self._chunk_rows_of(rows, on_grid=threaded)
+        pieces = []  # (rows, events) of each chunk
+        for piece, after in itertools.pairwise(chunks):
             # the events before the next piece's first row go with this one
-            t_next = rows[start, 0]
-            mine = [e for e in events if e[0] < t_next]
+            t_next = after[0, 0]
+            pieces.append((piece, [e for e in events if e[0] < t_next]))
             events = [e for e in events if e[0] >= t_next]
-            self._write_rows(piece, mine)
-        self._write_rows(rows[(max(len(rows) - 1, 0) // step) * step:], events)
+        pieces.append((chunks[-1], events))
+        if len(rows):
+            self._last_row_t = float(rows[-1, 0])
+            self.rows_logged += len(rows)
+        if threaded and self._builder is not None:
+            if self._writer is None:
+                self._writer = WriterThread(f"mcap writer {self.path.name}")
+            self._writer.submit(lambda: self._write_pieces(pieces))
+        else:
+            self._write_pieces(pieces)
+
+    def _chunk_rows_of(self, rows: np.ndarray, on_grid: bool) -> list[np.ndarray]:
+        """``rows`` cut into chunks: of at most :attr:`_chunk_rows` rows (CHUNK_BYTES), and
+        ``on_grid``, one for each cell of the chunk period's grid (1 ns: the log's time
+        resolution, so a row at exactly ``k P`` is in cell ``k``). At least one chunk, which
+        may be empty (events only)."""
+        bounds = [0]
+        if on_grid and len(rows) > 1:
+            cell = np.floor((rows[:, 0] + 1e-9) / self.chunk_period_s)
+            bounds += (np.flatnonzero(cell[1:] != cell[:-1]) + 1).tolist()
+        bounds.append(len(rows))
+        step = self._chunk_rows
+        return [rows[start:min(start + step, end)] for begin, end in itertools.pairwise(bounds)
+                for start in range(begin, end, step)] or [rows]
+
+    def _write_pieces(self, pieces: list[tuple[np.ndarray, list]]) -> None:
+        """The chunks of ``pieces`` (rows, events), then the file flushed: the runs of
+        chunks without events built in C in one call each (:meth:`_write_built`), the others
+        (and every one without a builder) encoded in numpy (:meth:`_write_rows`)."""
+        built: list[np.ndarray] = []
+        for rows, events in pieces:
+            if self._builder is not None and len(rows) and not events:
+                built.append(rows)
+                continue
+            if built:
+                self._write_built(built)
+                built = []
+            self._write_rows(rows, events)
+        if built:
+            self._write_built(built)
+        self._file.flush()
+
+    def _next_prefix(self) -> bytes:
+        """The records before the next chunk of rows: every schema and channel again on every
+        :data:`DEFINITIONS_EVERY_CHUNKS`-th, else none."""
+        self._row_chunks += 1
+        return b"".join(self._definitions) \
+            if self._row_chunks % DEFINITIONS_EVERY_CHUNKS == 0 else b""
 
     def _write_rows(self, rows: np.ndarray, events: list) -> None:
         """One chunk: ``rows`` (at most a chunk's) with ``events`` spliced in by time."""
         n = len(rows)
-        if n:
-            self._last_row_t = float(rows[-1, 0])
+        prefix = self._next_prefix()
         enc = self._encoder
         recs, t_ns = enc.encode(rows, self._seq, self._offset_ns)
         self._seq += n
-        self.rows_logged += n
         index = {ch: (t_ns, np.arange(n, dtype=np.int64) * enc.row_size + off)
                  for ch, off in enc.offsets.items()}
         data = self._splice_events(memoryview(recs.view(np.uint8)), t_ns, events, index)
-        self._row_chunks += 1
-        if self._row_chunks % DEFINITIONS_EVERY_CHUNKS == 0:
-            data = prepend_records(b"".join(self._definitions), data, index)
+        if prefix:
+            data = prepend_records(prefix, data, index)
         self._write_chunk(data, index)
-        self._file.flush()
+
+    def _write_built(self, chunks: list[np.ndarray]) -> None:
+        """Chunks of rows without events, built in C in one call: the bytes
+        :meth:`_write_rows` writes for them, their indexes and the data section's CRC with
+        them (:mod:`.chunk_builder`)."""
+        prefixes = [self._next_prefix() for _ in chunks]
+        rows = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
+        ends = np.cumsum([len(c) for c in chunks]).tolist()
+        definitions = next((p for p in prefixes if p), b"")
+        out, chunk_indexes, job = self._builder.build(
+            np.ascontiguousarray(rows, dtype=np.float64), ends, [bool(p) for p in prefixes],
+            self._seq, self._offset_ns, definitions, self._pos, self._data_crc)
+        n = len(rows)
+        self._seq += n
+        self._write(out, data_crc=job.data_crc)
+        for record in chunk_indexes:
+            self._chunk_indexes.append_record(record)
+        for ch in self._encoder.offsets:
+            self._counts[ch] += n
+        self._t_min = job.t0 if self._t_min is None else min(self._t_min, job.t0)
+        self._t_max = max(self._t_max, job.t1)
 
     def _splice_events(self, data, t_ns: np.ndarray, events, index: dict) -> bytes | memoryview:
         """Event records spliced in between the rows by time; later offsets in ``index``
@@ -559,12 +666,14 @@ class McapSink:
             self._t_max = max(self._t_max, t1)
 
     # ------------------------------------------------------------------ records
-    def _write(self, data: bytes) -> None:
+    def _write(self, data: bytes, data_crc: int | None = None) -> None:
+        """``data`` to the file; ``data_crc``: the data section's CRC-32 with ``data``, where
+        the caller has it already."""
         self._file.write(data)
         self._pos += len(data)
         # CRC-32 of the data section (magic to DataEnd), the only check MCAP offers for the
         # records outside chunks (header, schemas, channels, metadata); a few bytes per row.
-        self._data_crc = zlib.crc32(data, self._data_crc)
+        self._data_crc = zlib.crc32(data, self._data_crc) if data_crc is None else data_crc
 
     def _channel(self, topic: str, schema_name: str) -> None:
         schema = self._schemas.get(schema_name)
@@ -667,7 +776,7 @@ class McapSink:
             (Opcode.SCHEMA, list(self._schemas.values())),
             (Opcode.CHANNEL, list(self._channels.values())),
             (Opcode.STATISTICS, [statistics]),
-            (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.CHUNK_INDEX, self._chunk_indexes),  # as their records (below)
             (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
             (Opcode.METADATA_INDEX, self._metadata_indexes),
         ]
@@ -675,8 +784,11 @@ class McapSink:
         offsets = []
         for opcode, records in groups:
             start = builder.count
-            for r in records:
-                r.write(builder)
+            if opcode == Opcode.CHUNK_INDEX:
+                builder.write(records.records())  # not rebuilt, one by one
+            else:
+                for r in records:
+                    r.write(builder)
             if records:
                 offsets.append(SummaryOffset(opcode, summary_start + start, builder.count - start))
         summary_offset_start = summary_start + builder.count

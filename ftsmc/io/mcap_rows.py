@@ -26,7 +26,8 @@ from .cdr import (
 )
 from .topics import CART_POLE_FRAMES, TF_TOPIC, JointStateTopic
 
-__all__ = ["RowEncoder", "message_record", "prepend_records", "record_bytes", "splice_records"]
+__all__ = ["RowEncoder", "message_record", "prepend_records", "record_bytes", "row_time_error",
+           "splice_records"]
 
 # Message record: opcode, record length, channel id, sequence, log_time, publish_time.
 _MSG_HDR = struct.Struct("<BQHIQQ")
@@ -180,7 +181,7 @@ class RowEncoder:
         out = self._block[:n]
         t_ns = np.rint(rows[:, 0] * 1e9).astype(np.int64)
         if n and t_ns.min() < 0:
-            raise ValueError(f"row time t must be >= 0 s, got {rows[:, 0].min()!r}")
+            raise row_time_error(rows[:, 0])
         t_ns += offset_ns
         hdr = np.empty(n, _HDR_DTYPE)
         hdr["seq"] = (seq0 + np.arange(n)) & 0xFFFFFFFF
@@ -204,6 +205,14 @@ class RowEncoder:
             out["tf.qy"] = -np.sin(half)
             out["tf.qw"] = np.cos(half)
         return out, t_ns
+
+
+def row_time_error(t_s: np.ndarray) -> ValueError:
+    """The error for row times ``t_s`` [s] of which one is not a log time (below 0 s, or
+    not a number): it names the first."""
+    bad = ~(np.rint(t_s * 1e9) >= 0)
+    first = float(t_s[bad][0]) if bad.any() else float(np.min(t_s))
+    return ValueError(f"row time t must be >= 0 s, got {first!r}")
 
 
 def prepend_records(prefix: bytes, data, index: dict) -> bytes:

@@ -241,3 +241,25 @@ def test_the_writer_runs_jobs_in_order_and_hands_an_error_to_the_caller():
     writer.submit(job(4))
     writer.close()
     assert done == [0, 1, 2, 4]
+
+
+def test_a_block_hands_over_once_the_blocks_before_it_are_on_disk(tmp_path):
+    """What a SIGKILL leaves after ``log_rows`` returns: every block before the last one
+    (the writer holds one block at a time: the next waits for it), here read back from the
+    unfinished file by ``info``."""
+    from ftsmc.io.mcap_log import info
+
+    fields = CART_FIELDS
+    rows = _rows(fields, 3000)
+    path = tmp_path / "open.mcap"
+    sink = McapSink(path)
+    sink.start(fields, RunInfo("synthetic"))
+    _require_c(sink)
+    for start in (0, 1000, 2000):
+        sink.log_rows(rows[start:start + 1000])
+        on_disk = info(path)
+        assert not on_disk["complete"]
+        if start:
+            assert on_disk["end_s"] >= rows[start - 1, 0]
+    sink.finish({})
+    assert info(path)["complete"] and info(path)["end_s"] == rows[-1, 0]

@@ -67,15 +67,19 @@ def _pendulum_loop(
     return rows if log is None else None
 
 
-def _timed_calls(method: str, items, out: Path, info_: RunInfo, **sink_options) -> float:
+def _timed_calls(method: str, items, out: Path, info_: RunInfo, with_finish: bool = False,
+                 **sink_options) -> float:
     """Seconds for calling the sink's ``method`` (``log_row``, ``log_rows``) on each item,
-    on a sink started (and finished) outside the timing."""
+    on a sink started outside the timing and finished inside it ``with_finish``, else
+    outside."""
     sink = McapSink(out, **sink_options)
     sink.start(TYPICAL_FIELDS, info_)
     log = getattr(sink, method)
     t0 = time.perf_counter()
     for item in items:
         log(item)
+    if with_finish:
+        sink.finish({})
     seconds = time.perf_counter() - t0
     sink.finish({})
     return seconds
@@ -90,11 +94,13 @@ def _timed_log(rows, out: Path, info_: RunInfo, **sink_options) -> tuple[float, 
     return _timed_calls("log_row", rows, out, info_, **sink_options), t_empty
 
 
-def _timed_blocks(rows, out: Path, info_: RunInfo, block: int = 100) -> float:
+def _timed_blocks(rows, out: Path, info_: RunInfo, block: int = 1000) -> float:
     """Seconds for ``log_rows`` over ``rows`` in arrays of ``block`` rows (the closed-loop
-    runner's way: one array per chunk period, made for its scorer anyway, so not timed)."""
+    runner's way: one array per second of simulation time, made for its scorer anyway, so
+    not timed), ``finish`` included: back to back, each call waits for the writer thread's
+    block before, so this is what the rows cost the writer, not what a loop pays."""
     arrays = [np.array(rows[i:i + block]) for i in range(0, len(rows), block)]
-    return _timed_calls("log_rows", arrays, out, info_)
+    return _timed_calls("log_rows", arrays, out, info_, with_finish=True)
 
 
 def _worst_call(rows, out: Path, info_: RunInfo) -> float:
@@ -183,8 +189,8 @@ def benchmark_log_cost(
         loop over precomputed rows with logging minus the same loop without);
         ``us_per_log_row_no_crc``: the same without chunk CRCs; ``us_crc_per_row``: their
         difference, the chunk CRC-32's cost per row [us]; ``us_per_row_in_blocks``: the
-        same rows given to :meth:`McapSink.log_rows` in arrays of 100 (as the closed-loop
-        runner gives them), per row [us];
+        same rows given to :meth:`McapSink.log_rows` in arrays of 1000 (as the closed-loop
+        runner gives them), ``finish`` included, per row [us];
         ``us_log_row_max``: the longest single call (one that writes a chunk) [us];
         ``loop_us_per_step`` and ``loop_us_per_step_logged``: wall time per step of a
         stand-in closed loop (a pendulum integrated in Python with ``substeps`` plant

@@ -108,8 +108,8 @@ def chunk_builder(encoder: RowEncoder, compression: str, chunk_crc: bool
 
 
 class ChunkBuilder:
-    """Builds the chunks of one sink's rows (module docstring); one chunk at a time, from one
-    thread at a time (its buffers are reused)."""
+    """Builds the chunks of one sink's rows (module docstring): one block of chunks at a time,
+    from one thread at a time (its buffers are reused)."""
 
     def __init__(self, encoder: RowEncoder, compression: str, chunk_crc: bool, fn,
                  codecs: dict[str, int]):

@@ -34,13 +34,15 @@ closed-loop runner's way: one call per block of up to 1 s of simulation time and
 of wall time, no call per row) and writes it at once as one chunk a 0.1 s cell of simulation
 time; a SIGKILL then loses at most the block in progress and the one being written.
 
-The chunks are built in C (:mod:`ftsmc.io.chunk_builder`: about 1.5 us a row of the typical
-cart-pole fields, lz4 and both CRCs included), and a block's on a writer thread
-(:mod:`ftsmc.io.chunk_writer`), so that the native loop goes on meanwhile; without a C compiler
-(or with zstd) in a few vectorised numpy operations (:mod:`ftsmc.io.mcap_rows`), the same
-bytes. :func:`~ftsmc.io.mcap_recover.recover` turns a killed run's file into a valid one.
-``finish`` writes the summary (statistics, chunk, attachment and metadata indexes) that makes
-the file seekable; with ``compact=True`` it then merges the chunks into chunks of at most
+A block's chunks are built in C (:mod:`ftsmc.io.chunk_builder`: about 1.5 us a row of the
+typical cart-pole fields, lz4 and both CRCs included) on a writer thread
+(:mod:`ftsmc.io.chunk_writer`), so that the native loop goes on meanwhile. The rows of
+``log_row``, and every chunk without a C compiler (or with zstd), are encoded in a few
+vectorised numpy operations (:mod:`ftsmc.io.mcap_rows`) on the caller's thread: the same
+bytes, at about the same cost per row, but holding the interpreter.
+:func:`~ftsmc.io.mcap_recover.recover` turns a killed run's file into a valid one. ``finish``
+writes the summary (statistics, chunk, attachment and metadata indexes) that makes the file
+seekable; with ``compact=True`` it then merges the chunks into chunks of at most
 :data:`CHUNK_BYTES`, so one damaged byte of a finished log costs at most one chunk too.
 Reading, checking and repairing logs live in :mod:`ftsmc.io.mcap_scan`,
 :mod:`ftsmc.io.mcap_info` and :mod:`ftsmc.io.mcap_recover`.
@@ -145,10 +147,10 @@ class McapSink:
         The rows are encoded, compressed and written as one chunk once this much simulation
         time or wall time has passed since the last chunk [s], or once they fill
         :data:`CHUNK_BYTES` uncompressed: what a SIGKILL can lose.
-        A chunk of :meth:`log_row`'s rows costs a pause of the calling loop of about 1.5 us
-        per row it holds where the chunks are built in C (``native_chunks``; 2-3 us in
-        numpy), 0.15 ms for 0.1 s at 1 kHz; the blocks of :meth:`log_rows` are built on the
-        writer thread. Longer chunks compress a little better.
+        A chunk of :meth:`log_row`'s rows costs a pause of the calling loop of about 1.3 us
+        per row it holds (0.13 ms for 0.1 s at 1 kHz); the blocks of :meth:`log_rows` are
+        built on the writer thread (``native_chunks``). Longer chunks compress a little
+        better.
     compression : {"lz4", "zstd", "none"}
         Chunk compression: lz4 (default, the fastest: about 0.5 us per row), zstd in its fast
         mode (level -1; about 1 us per row, 30 % smaller files) or none (5 times larger).
@@ -178,10 +180,10 @@ class McapSink:
         ``ftsmc log info`` and ``recover`` tell an intact chunk from a damaged one). False
         only to measure what it costs (``ftsmc bench``).
     native_chunks : bool
-        Build the chunks of rows in C (:mod:`ftsmc.io.chunk_builder`; lz4 or no compression,
-        where a C compiler, ``liblz4`` and ``libz`` are there), the blocks of
-        :meth:`log_rows` on a writer thread. False: numpy on the caller's thread, the same
-        bytes (what runs where the C path cannot; :attr:`chunk_builder_reason` says why).
+        Build the chunks of :meth:`log_rows`'s blocks in C on a writer thread
+        (:mod:`ftsmc.io.chunk_builder`; lz4 or no compression, where a C compiler, ``liblz4``
+        and ``libz`` are there). False: numpy on the caller's thread, the same bytes (what
+        runs where the C path cannot; :attr:`chunk_builder_reason` says why).
     """
 
     def __init__(
@@ -237,8 +239,9 @@ class McapSink:
     def block_period_s(self) -> float:
         """The longest stretch of simulation time [s] a block given to :meth:`log_rows` may
         span: :data:`BLOCK_PERIOD_S` (1 s), written as chunks of ``chunk_period_s`` each.
-        Why not one chunk a block: each block costs the loop a hand-over (some 50 us), which
-        at 0.1 s blocks was a quarter of the native loop's time (docs/performance.md)."""
+        Why not one chunk a block: each block costs the loop its hand-over and the native
+        loop's write-back, tens of microseconds, which at 0.1 s blocks made the log's cost
+        half again as large (docs/performance.md, round twelve)."""
         return max(BLOCK_PERIOD_S, self.chunk_period_s)
 
     @property
@@ -486,9 +489,10 @@ class McapSink:
         does not lose).
 
         ``threaded`` (the blocks of :meth:`log_rows`): a chunk for each cell of the chunk
-        period's grid, and where the chunks are built in C, on the writer thread
+        period's grid, and where the chunks can be built in C, on the writer thread
         (:mod:`.chunk_writer`), which this call hands them to once the ones before are
-        written. The rows of :meth:`log_row` are one chunk, written before it returns.
+        written. The rows of :meth:`log_row` are one chunk, encoded in numpy and written
+        before it returns.
         """
         if self._writer is not None:
             self._writer.wait()  # the chunks before these go first
@@ -515,9 +519,9 @@ class McapSink:
         if threaded and self._builder is not None:
             if self._writer is None:
                 self._writer = WriterThread(f"mcap writer {self.path.name}")
-            self._writer.submit(lambda: self._write_pieces(pieces))
+            self._writer.submit(lambda: self._write_pieces(pieces, native=True))
         else:
-            self._write_pieces(pieces)
+            self._write_pieces(pieces, native=False)
 
     def _chunk_rows_of(self, rows: np.ndarray, on_grid: bool) -> list[np.ndarray]:
         """``rows`` cut into chunks: of at most :attr:`_chunk_rows` rows (CHUNK_BYTES), and
@@ -533,13 +537,15 @@ class McapSink:
         return [rows[start:min(start + step, end)] for begin, end in itertools.pairwise(bounds)
                 for start in range(begin, end, step)] or [rows]
 
-    def _write_pieces(self, pieces: list[tuple[np.ndarray, list]]) -> None:
-        """The chunks of ``pieces`` (rows, events), then the file flushed: the runs of
-        chunks without events built in C in one call each (:meth:`_write_built`), the others
-        (and every one without a builder) encoded in numpy (:meth:`_write_rows`)."""
+    def _write_pieces(self, pieces: list[tuple[np.ndarray, list]], native: bool) -> None:
+        """The chunks of ``pieces`` (rows, events), then the file flushed. ``native`` (the
+        writer thread): the runs of chunks without events built in C in one call each
+        (:meth:`_write_built`), the others encoded in numpy (:meth:`_write_rows`). On the
+        caller's thread numpy encodes every chunk: it costs about what C does (1.3-1.5 us a
+        row, mostly lz4 and the CRC, the same libraries), and with less Python a chunk."""
         built: list[np.ndarray] = []
         for rows, events in pieces:
-            if self._builder is not None and len(rows) and not events:
+            if native and len(rows) and not events:
                 built.append(rows)
                 continue
             if built:

@@ -29,7 +29,16 @@ def test_the_indexes_read_back_equal_and_write_the_same_summary_bytes(indexes):
         index.write(a)
     for index in held:
         index.write(b)
-    assert a.end() == b.end()
+    summary = a.end()
+    assert b.end() == summary
+    assert held.records() == summary  # what the summary writes, as kept
+    again = ChunkIndexes()
+    for index in indexes:  # each record appended as its bytes reads back the same
+        one = RecordBuilder()
+        index.write(one)
+        record = one.end()
+        again.append_record(record)
+    assert list(again) == indexes and again.records() == summary
 
 
 def test_an_hour_of_chunks_holds_a_few_mib():

@@ -466,18 +466,18 @@ def test_sigterm_and_sigint_finish_the_file(tmp_path):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_during_a_chunk_write_waits_for_the_chunk(tmp_path, monkeypatch, sig):
     # A signal's exception lands wherever the main thread is. Delivered in the middle of a chunk
-    # write (here: as the chunk's bytes are about to go out), it used to stop the write half
+    # write (here: as the chunk is about to be made), it used to stop the write half
     # done, and those rows were lost or the file could not be finished (seen once in make test).
     # Now the chunk is written whole, then the exception is raised and the log is finished.
-    write, sent = McapSink._write, []
+    write, sent = McapSink._write_rows, []
 
     def signalled_write(self, *args, **kwargs):
         if not sent and self.rows_logged >= 200:  # a chunk in the middle of the run
             sent.append(sig)
-            os.kill(os.getpid(), sig)  # handled at the next bytecode: inside this write
+            os.kill(os.getpid(), sig)  # handled at the next bytecode: inside this chunk
         return write(self, *args, **kwargs)
 
-    monkeypatch.setattr(McapSink, "_write", signalled_write)
+    monkeypatch.setattr(McapSink, "_write_rows", signalled_write)
     # Ctrl-C as a foreground process sees it: an xdist worker, like a shell's background job,
     # runs with SIGINT ignored.
     previous_sigint = signal.signal(signal.SIGINT, signal.default_int_handler)

@@ -50,45 +50,27 @@ Reading, checking and repairing logs live in :mod:`ftsmc.io.mcap_scan`,
 
 from __future__ import annotations
 
-import collections
 import datetime
 import itertools
 import json
 import math
 import os
-import struct
 import time
-import zlib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from mcap.data_stream import RecordBuilder
-from mcap.opcode import Opcode
-from mcap.records import (
-    Attachment,
-    AttachmentIndex,
-    Channel,
-    ChunkIndex,
-    DataEnd,
-    Footer,
-    Header,
-    Metadata,
-    MetadataIndex,
-    Schema,
-    Statistics,
-    SummaryOffset,
-)
+from mcap.records import Channel, Schema
 
 from ftsmc.envs.signals import signals_deferred
 
 from . import RunInfo
 from .cdr import SCHEMAS, encode_log, encode_string, named_values_schema
 from .chunk_builder import chunk_builder
-from .chunk_indexes import ChunkIndexes
 from .chunk_writer import WriterThread
+from .mcap_file import McapFile
 from .mcap_info import format_info, info
-from .mcap_metadata import compressor, library_name, start_metadata
+from .mcap_metadata import start_metadata
 from .mcap_recover import recover
 from .mcap_rows import (
     RowEncoder,
@@ -98,7 +80,6 @@ from .mcap_rows import (
     row_time_error,
     splice_records,
 )
-from .mcap_scan import MAGIC, PROFILE
 from .topics import (
     CONTROLLER_STATE_SCHEMA,
     CONTROLLER_STATE_TOPIC,
@@ -132,8 +113,6 @@ BLOCK_PERIOD_S = 1.0
 #: chunks): a killed run's log has no summary, and its first chunk is not their only copy.
 DEFINITIONS_EVERY_CHUNKS = 10
 
-_CHUNK_HDR = struct.Struct("<BQQQQI")
-_MSG_INDEX_HDR = struct.Struct("<BQHI")
 
 
 class McapSink:
@@ -292,7 +271,7 @@ class McapSink:
             self._metadata(name, data)
         if cart:
             self._attachment("cart_pendulum.urdf", "application/xml", urdf.encode())
-        self._file.flush()
+        self._out.file.flush()
         self._rows: list[tuple] = []
         # Arrays from log_rows, older than the rows in _rows; _room: how many rows log_row may
         # queue before the chunk is full.
@@ -307,16 +286,7 @@ class McapSink:
 
     def _open(self) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)
-        self._file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
-        self._pos = 0
-        self._data_crc = 0
         self._written: list[tuple[str, tuple]] = []  # attachments and metadata, in order
-        self._chunk_indexes = ChunkIndexes()  # ~145 bytes a chunk, not ~1 KiB (its module)
-        self._attachment_indexes: list[AttachmentIndex] = []
-        self._metadata_indexes: list[MetadataIndex] = []
-        self._counts: dict[int, int] = collections.Counter()
-        self._t_min: int | None = None
-        self._t_max = 0
         self._seq = 0
         self._events_seq = 0
         self._row_chunks = 0
@@ -324,9 +294,9 @@ class McapSink:
         self._wall_start = time.monotonic()
         # Whole microseconds: the origin prints exactly in metadata and in ROS 2 tools.
         self._offset_ns = (time.time_ns() // 1000 * 1000) if self.time_base == "wall" else 0
-        self._compressor = compressor(self.compression)
-        self._write(MAGIC)
-        self._write(record_bytes(Header(PROFILE, library_name())))
+        file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
+        self._out = McapFile(file, self.compression, self.chunk_crc, self._offset_ns)
+        self._out.write_header()
 
     def _write_channels(self, cart: bool) -> None:
         """Plan every schema and channel; their records wait in ``_definitions``."""
@@ -470,7 +440,7 @@ class McapSink:
             )
             self._write_summary()
         finally:
-            self._file.close()
+            self._out.file.close()
         if self.compact:
             self._compact()
 
@@ -554,7 +524,7 @@ class McapSink:
             self._write_rows(rows, events)
         if built:
             self._write_built(built)
-        self._file.flush()
+        self._out.file.flush()
 
     def _next_prefix(self) -> bytes:
         """The records before the next chunk of rows: every schema and channel again on every
@@ -575,7 +545,7 @@ class McapSink:
         data = self._splice_events(memoryview(recs.view(np.uint8)), t_ns, events, index)
         if prefix:
             data = prepend_records(prefix, data, index)
-        self._write_chunk(data, index)
+        self._out.write_chunk(data, index)
 
     def _write_built(self, chunks: list[np.ndarray]) -> None:
         """Chunks of rows without events, built in C in one call: the bytes
@@ -585,18 +555,13 @@ class McapSink:
         rows = chunks[0] if len(chunks) == 1 else np.concatenate(chunks)
         ends = np.cumsum([len(c) for c in chunks]).tolist()
         definitions = next((p for p in prefixes if p), b"")
+        f = self._out
         out, chunk_indexes, job = self._builder.build(
             np.ascontiguousarray(rows, dtype=np.float64), ends, [bool(p) for p in prefixes],
-            self._seq, self._offset_ns, definitions, self._pos, self._data_crc)
-        n = len(rows)
-        self._seq += n
-        self._write(out, data_crc=job.data_crc)
-        for record in chunk_indexes:
-            self._chunk_indexes.append_record(record)
-        for ch in self._encoder.offsets:
-            self._counts[ch] += n
-        self._t_min = job.t0 if self._t_min is None else min(self._t_min, job.t0)
-        self._t_max = max(self._t_max, job.t1)
+            self._seq, self._offset_ns, definitions, f.pos, f.data_crc)
+        self._seq += len(rows)
+        f.add_built(out, chunk_indexes, job.data_crc, job.t0, job.t1, self._encoder.offsets,
+                    len(rows))
 
     def _splice_events(self, data, t_ns: np.ndarray, events, index: dict) -> bytes | memoryview:
         """Event records spliced in between the rows by time; later offsets in ``index``
@@ -625,62 +590,9 @@ class McapSink:
             index[ch] = (np.array([t_ns]), np.array([offset]))
             pieces.append(rec)
             offset += len(rec)
-        self._write_chunk(b"".join(pieces), index)
-
-    def _write_chunk(
-        self, data: bytes | memoryview, index: dict[int, tuple[np.ndarray, np.ndarray]]
-    ) -> None:
-        """One Chunk record and its MessageIndex records, in a single write."""
-        times = [t for t, _ in index.values() if len(t)]
-        t0 = int(min(t.min() for t in times)) if times else self._offset_ns
-        t1 = int(max(t.max() for t in times)) if times else self._offset_ns
-        compressed = self._compressor(data)
-        comp_name = "" if self.compression == "none" else self.compression
-        body_len = 8 + 8 + 8 + 4 + 4 + len(comp_name) + 8 + len(compressed)
-        crc = zlib.crc32(data) if self.chunk_crc else 0
-        pieces = [
-            _CHUNK_HDR.pack(Opcode.CHUNK, body_len, t0, t1, len(data), crc)
-            + struct.pack("<I", len(comp_name)) + comp_name.encode()
-            + struct.pack("<Q", len(compressed)),
-            compressed,
-        ]
-        chunk_start = self._pos
-        chunk_len = 9 + body_len
-        pos = chunk_start + chunk_len
-        offsets = {}
-        for ch, (t, off) in index.items():
-            if not len(t):
-                continue
-            pairs = np.empty((len(t), 2), dtype="<u8")
-            pairs[:, 0] = t
-            pairs[:, 1] = off
-            offsets[ch] = pos
-            pieces.append(
-                _MSG_INDEX_HDR.pack(Opcode.MESSAGE_INDEX, 6 + pairs.nbytes, ch, pairs.nbytes)
-            )
-            pieces.append(pairs.tobytes())
-            pos += _MSG_INDEX_HDR.size + pairs.nbytes
-            self._counts[ch] += len(t)
-        self._write(b"".join(pieces))
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=t0, message_end_time=t1, chunk_start_offset=chunk_start,
-            chunk_length=chunk_len, message_index_offsets=offsets,
-            message_index_length=pos - chunk_start - chunk_len, compression=comp_name,
-            compressed_size=len(compressed), uncompressed_size=len(data)))
-        if times:
-            self._t_min = t0 if self._t_min is None else min(self._t_min, t0)
-            self._t_max = max(self._t_max, t1)
+        self._out.write_chunk(b"".join(pieces), index)
 
     # ------------------------------------------------------------------ records
-    def _write(self, data: bytes, data_crc: int | None = None) -> None:
-        """``data`` to the file; ``data_crc``: the data section's CRC-32 with ``data``, where
-        the caller has it already."""
-        self._file.write(data)
-        self._pos += len(data)
-        # CRC-32 of the data section (magic to DataEnd), the only check MCAP offers for the
-        # records outside chunks (header, schemas, channels, metadata); a few bytes per row.
-        self._data_crc = zlib.crc32(data, self._data_crc) if data_crc is None else data_crc
-
     def _channel(self, topic: str, schema_name: str) -> None:
         schema = self._schemas.get(schema_name)
         if schema is None:
@@ -706,16 +618,11 @@ class McapSink:
         from .mcap_columns import read_chunk_with_index  # noqa: PLC0415
         from .output_paths import atomic_output  # noqa: PLC0415
 
-        chunks, others = self._chunk_indexes, self._written
+        chunks, others = self._out.chunk_indexes, self._written
         self._written = []
         with open(self.path, "rb") as src, atomic_output(self.path, "path") as out:
-            self._file, self._pos, self._data_crc = out, 0, 0
-            self._chunk_indexes = ChunkIndexes()
-            self._attachment_indexes, self._metadata_indexes = [], []
-            self._counts = collections.Counter()
-            self._t_min, self._t_max = None, 0
-            self._write(MAGIC)
-            self._write(record_bytes(Header(PROFILE, library_name())))
+            self._out = McapFile(out, self.compression, self.chunk_crc, self._offset_ns)
+            self._out.write_header()
             # The first chunk (definitions and URDF) stays on its own; the others are merged
             # in order while the merged chunk stays within target_bytes.
             indexes = iter(chunks)  # rebuilt one at a time from their records
@@ -746,65 +653,17 @@ class McapSink:
                 ts.append(t)
                 offs.append(off + base)
             base += len(data)
-        self._write_chunk(b"".join(d for d, _ in group),
-                          {ch: (np.concatenate(t), np.concatenate(o))
-                           for ch, (t, o) in merged.items()})
+        self._out.write_chunk(b"".join(d for d, _ in group),
+                              {ch: (np.concatenate(t), np.concatenate(o))
+                               for ch, (t, o) in merged.items()})
 
     def _attachment(self, name: str, media_type: str, data: bytes) -> None:
         self._written.append(("attachment", (name, media_type, data)))
-        rec = record_bytes(Attachment(0, 0, name, media_type, data))
-        self._attachment_indexes.append(
-            AttachmentIndex(self._pos, len(rec), 0, 0, len(data), name, media_type)
-        )
-        self._write(rec)
+        self._out.attachment(name, media_type, data)
 
     def _metadata(self, name: str, data: Mapping[str, str]) -> None:
         self._written.append(("metadata", (name, data)))
-        rec = record_bytes(Metadata(name, dict(data)))
-        self._metadata_indexes.append(MetadataIndex(self._pos, len(rec), name))
-        self._write(rec)
+        self._out.metadata(name, data)
 
     def _write_summary(self) -> None:
-        self._write(record_bytes(DataEnd(self._data_crc)))
-        summary_start = self._pos
-        statistics = Statistics(
-            attachment_count=len(self._attachment_indexes),
-            channel_count=len(self._channels),
-            channel_message_counts=dict(self._counts),
-            chunk_count=len(self._chunk_indexes),
-            message_count=sum(self._counts.values()),
-            message_end_time=self._t_max,
-            message_start_time=self._t_min or 0,
-            metadata_count=len(self._metadata_indexes),
-            schema_count=len(self._schemas),
-        )
-        groups: list[tuple[Opcode, list]] = [
-            (Opcode.SCHEMA, list(self._schemas.values())),
-            (Opcode.CHANNEL, list(self._channels.values())),
-            (Opcode.STATISTICS, [statistics]),
-            (Opcode.CHUNK_INDEX, self._chunk_indexes),  # as their records (below)
-            (Opcode.ATTACHMENT_INDEX, self._attachment_indexes),
-            (Opcode.METADATA_INDEX, self._metadata_indexes),
-        ]
-        builder = RecordBuilder()
-        offsets = []
-        for opcode, records in groups:
-            start = builder.count
-            if opcode == Opcode.CHUNK_INDEX:
-                builder.write(records.records())  # not rebuilt, one by one
-            else:
-                for r in records:
-                    r.write(builder)
-            if records:
-                offsets.append(SummaryOffset(opcode, summary_start + start, builder.count - start))
-        summary_offset_start = summary_start + builder.count
-        for o in offsets:
-            o.write(builder)
-        summary = builder.end()
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(
-            struct.pack("<BQQQ", Opcode.FOOTER, 20, summary_start, summary_offset_start), crc
-        )
-        self._write(summary)
-        self._write(record_bytes(Footer(summary_start, summary_offset_start, crc)))
-        self._write(MAGIC)
+        self._out.write_summary(list(self._schemas.values()), list(self._channels.values()))

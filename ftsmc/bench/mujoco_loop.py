@@ -155,18 +155,23 @@ def _closed_loop_rate(duration_s: float, repeats: int, log_dir: str | None = Non
 
 def logging_bench(quick: bool = False) -> dict:
     """Closed-loop rate with and without MCAP logging at the full control rate, interleaved in
-    the same process so machine load affects both alike."""
+    the same process so machine load affects both alike: the best rate of each over five
+    rounds (``slowdown``, the issue's figure) and the median of the rounds' own ratios
+    (``slowdown_median_round``: a round is a plain run and a logged one right after it)."""
     import tempfile
 
     duration = 5.0 if quick else 20.0
-    plain, logged = 0.0, 0.0
+    plain, logged, rounds = 0.0, 0.0, []
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(1 if quick else 3):
-            plain = max(plain, _closed_loop_rate(duration, 1))
-            logged = max(logged, _closed_loop_rate(duration, 1, log_dir=tmp))
+        for _ in range(1 if quick else 5):
+            rate_plain = _closed_loop_rate(duration, 1)
+            rate_logged = _closed_loop_rate(duration, 1, log_dir=tmp)
+            plain, logged = max(plain, rate_plain), max(logged, rate_logged)
+            rounds.append(1.0 - rate_logged / rate_plain)
     slowdown = 1.0 - logged / plain
     return {"logging": {"closed_loop_steps_per_s": plain,
-                        "closed_loop_logged_steps_per_s": logged, "slowdown": slowdown},
+                        "closed_loop_logged_steps_per_s": logged, "slowdown": slowdown,
+                        "slowdown_median_round": statistics.median(rounds)},
             "logging_targets": {"slowdown": {"target": LOGGING_MAX_SLOWDOWN,
                                              "measured": slowdown,
                                              "met": bool(slowdown <= LOGGING_MAX_SLOWDOWN)}}}

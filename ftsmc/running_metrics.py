@@ -28,10 +28,10 @@ from .validation import choice, integer, nonnegative, positive
 __all__ = ["RunningSummary"]
 
 
-
 def _sum_of_squares(values: np.ndarray) -> float:
     """``sum(values**2)`` in numpy's own loop (single-threaded, the same on every machine)."""
     return np.einsum("i,i->", values, values)
+
 
 class _Samples:
     """A growing float64 record in fixed 1 MiB blocks: appending never copies what is stored,

@@ -303,7 +303,9 @@ class TeeSink:
         ``block_wall_s``, else its ``block_period_s``), or None as :attr:`block_period_s`."""
         if self.block_period_s is None:
             return None
-        return min(getattr(s, "block_wall_s", None) or s.block_period_s for s in self.sinks)
+        walls = [getattr(s, "block_wall_s", None) for s in self.sinks]
+        return min(s.block_period_s if w is None else w
+                   for s, w in zip(self.sinks, walls, strict=True))
 
     def log_rows(self, rows) -> None:
         """A block of rows to every sink (each takes blocks: see :attr:`block_period_s`)."""

@@ -234,3 +234,25 @@ def test_ftsmc_run_writes_the_same_log_in_both_loops(tmp_path):
     for summary in summaries:
         summary.pop("wall_s")
     assert summaries[0] == summaries[1]
+
+
+@pytest.mark.parametrize("scenario", ["swingup", "balance"])
+def test_a_mujoco_warning_in_a_native_period_raises_what_the_python_loop_raises(scenario):
+    """A rig whose actuator is a billion times too strong: MuJoCo warns of a huge qacc at the
+    first period (and resets its data). The native loop hands that back to the plant, which
+    raises its MujocoWarningError, the Python loop's, with the same record of the run."""
+    duration = 3.0
+    outcomes = []
+    for native in (True, False):
+        built = _built(scenario, duration)
+        built.env.mj_model.actuator_gear[0, 0] *= 1e9  # the real model, made to blow up
+        with pytest.raises(Exception) as caught:
+            _run(built, duration, native=native)
+        outcomes.append((caught.value, caught.value.result))
+    (exc_n, native), (exc_p, python) = outcomes
+    assert type(exc_n).__name__ == type(exc_p).__name__ == "MujocoWarningError"
+    assert str(exc_n) == str(exc_p) and "mjWARN_BADQACC" in str(exc_n)
+    assert native.loop == "native" and python.loop.startswith("python")
+    assert native.stop_reason == python.stop_reason
+    assert native.events == python.events
+    assert _summary(native) == _summary(python)

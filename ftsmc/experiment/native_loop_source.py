@@ -181,7 +181,7 @@ long run_periods(loop_context *c, long max_rows, long n_fields, double *rows, lo
         memcpy(c->sup_kept_flags, c->sup_flags, (size_t)c->n_flags);
         c->last_force = force; c->clamped = clamped; c->rate_limited = rate_limited;
         c->ctrl[0] = force;
-        if (c->disturbed) {
+        if (c->disturbed) {  /* the warnings looked at after each physics step, as there */
             if (disturbed_period(c, k, t, force)) { c->status = 2; return k; }
         } else {
             c->mj_step(c->model, c->data);
@@ -189,8 +189,8 @@ long run_periods(loop_context *c, long max_rows, long n_fields, double *rows, lo
                 first_substep(c);
                 for (long i = 1; i < c->substeps; ++i) c->mj_step(c->model, c->data);
             }
+            if (warnings_rose(c)) { c->status = 2; return k; }
         }
-        if (warnings_rose(c)) { c->status = 2; return k; }
         const double theta = c->qpos[c->qth], theta_dot = c->qvel[c->vth];
         const double x = c->qpos[c->qx], x_dot = c->qvel[c->vx];
         if (!isfinite(x + theta + x_dot + theta_dot)) { c->status = 3; return k; }

@@ -44,6 +44,8 @@ from ftsmc import disturbances as dist
 from ftsmc.errors import ConfigError
 from ftsmc.params import names_where
 
+from .batch_glue import GlueArrays, batch_glue
+from .batch_models import differing_fields, model_field, run_each_on_its_model
 from .mujoco_rig import MujocoCartPendulum
 from .rig_options import GROUPS
 from .rig_physics import describe_warnings
@@ -95,6 +97,9 @@ class BatchMujocoCartPendulum:
     nthread : int or None
         Threads of :class:`mujoco.batch.Batch` (0 = one per CPU); ``None`` (default):
         :func:`fastest_nthread` of ``N``.
+    native : bool
+        Run each period's work around MuJoCo's step in C where the batch can have it
+        (:mod:`ftsmc.envs.batch_glue`, the same floats); ``False``: always numpy's.
 
     Attributes
     ----------
@@ -116,9 +121,12 @@ class BatchMujocoCartPendulum:
         The rigs' guards; ``guard.counters`` counts their interventions.
     physics_time_s : float
         Wall time spent in MuJoCo's batched step since :meth:`reset` [s].
+    glue_reason : str or None
+        Why the periods run numpy's path (``None``: the C glue, after :meth:`reset`).
     """
 
-    def __init__(self, envs: Sequence[MujocoCartPendulum], nthread: int | None = None):
+    def __init__(self, envs: Sequence[MujocoCartPendulum], nthread: int | None = None,
+                 native: bool = True):
         envs = list(envs)
         if not envs or not all(isinstance(e, MujocoCartPendulum) for e in envs):
             raise ConfigError("batch.envs", "MujocoCartPendulum instances",
@@ -150,6 +158,8 @@ class BatchMujocoCartPendulum:
         self.soft_rail_limit_m = self.guard.soft_rail_limit_m
         self.sensors = MeasurementChain(self.dt, [e.options.sensors for e in envs])
         self._setup_disturbances(envs)
+        self._native, self._glue = bool(native), None
+        self.glue_reason: str | None = "not reset yet" if native else "native=False"
         # Not reset here: the caller's reset() is the one a single-env run makes.
         self._needs_reset = True
         self._refusal: str | None = None  # why the batch stopped, if a step was refused
@@ -175,6 +185,11 @@ class BatchMujocoCartPendulum:
         for pairs in (self._cart_force, self._pole_force, self._pole_torque):
             for i, _ in pairs:
                 self._disturbed[i] = True
+        #: Rigs with a force disturbance given (cart, pole force, pole torque), with any.
+        self.force_disturbed = bool(self._cart_force or self._pole_force or self._pole_torque)
+        self.theta_disturbed = not self._theta_dist.zero
+        self.disturbed_mask = self._disturbed
+        self._glue = None  # its disturbance arrays are these
         self._any_disturbed = bool(self._disturbed.any())
         self._all_disturbed = bool(self._disturbed.all())
         if self._any_disturbed:
@@ -224,7 +239,21 @@ class BatchMujocoCartPendulum:
         self.physics_time_s = 0.0
         self._needs_reset = False
         self._refusal = None
+        self._bind_glue()
         return self.observation()
+
+    def _bind_glue(self) -> None:
+        """The C glue pointed at this reset's arrays (built on the first, or anew)."""
+        if not self._native:
+            return
+        if self._glue is None:
+            self._glue, self.glue_reason = batch_glue(self, GlueArrays(
+                self._qpos, self._qvel, self._ctrl, self._qfrc if self._any_disturbed else None,
+                self._qacc, self._actuator_force, self._batch.warning,
+                (self._qx, self._qth, self._vx, self._vth, self._act),
+                (self._mxx, self._mxx_jp, self._ml), self._disturbed))
+        else:
+            self._glue.bind(self)
 
     def observation(self) -> dict[str, np.ndarray]:
         """The latest observation of every rig, by name (each (N,))."""
@@ -298,12 +327,13 @@ class BatchMujocoCartPendulum:
         self._obs = _read_only(obs)
         self._set_active(self.active | mask)
         self._update_next_end()
+        self._bind_glue()
 
     def _own_models(self, ids: list[int]) -> None:
         """Give rigs ``ids`` their own models' numbers in every per-simulation field."""
         fields = set(self.per_rig_fields)
         for i in ids:
-            fields |= set(_differing_fields([self._base_model, self.envs[i].mj_model]))
+            fields |= set(differing_fields([self._base_model, self.envs[i].mj_model]))
         if not fields <= mj_batch.MODEL_FIELDS:
             raise ConfigError("batch.reset_rigs envs", "models whose differing fields can be "
                               "given per simulation", sorted(fields - mj_batch.MODEL_FIELDS))
@@ -311,11 +341,11 @@ class BatchMujocoCartPendulum:
             for name in sorted(fields - set(self.per_rig_fields)):
                 values = self._batch.expand(name)  # every rig's value, from the base model
                 for i, e in enumerate(self.envs):
-                    values[i] = _model_field(e.mj_model, name)
+                    values[i] = model_field(e.mj_model, name)
             for name in self.per_rig_fields:
                 values = self._batch.expand(name)
                 for i in ids:
-                    values[i] = _model_field(self.envs[i].mj_model, name)
+                    values[i] = model_field(self.envs[i].mj_model, name)
         except (RuntimeError, ValueError) as exc:  # the rigs run on whole models (set_models)
             raise ConfigError("batch.reset_rigs envs", "models whose differing fields can be "
                               "given per simulation", str(exc)) from None
@@ -373,6 +403,10 @@ class BatchMujocoCartPendulum:
         if self.last_any:
             self.last = np.zeros(self.n, dtype=bool)
             self.last_any = False
+        if self._glue is not None and not (self._any_disturbed and self._own_clocks):
+            obs = self._step_glued(force_n)
+            if obs is not None:
+                return obs
         force, stopped = self._guard(np.asarray(force_n, dtype=float))
         ids = None
         if self._everyone:
@@ -401,6 +435,68 @@ class BatchMujocoCartPendulum:
             self._end(stopped)
         self._period += 1
         return self.observation_array()
+
+    def _step_glued(self, u: np.ndarray) -> np.ndarray | None:
+        """The period of :meth:`step_array` with the work around MuJoCo's step in C
+        (:mod:`ftsmc.envs.batch_glue`); ``None``, nothing done, where numpy's guard must run."""
+        glue = self._glue
+        if self._obs is not glue.given_obs:  # numpy ran the last period
+            glue.load(self)
+        if self.guard.last_force_n is not glue.last_force:
+            glue.bind_last_force(self.guard.last_force_n)
+        if not glue.command(u):
+            return None
+        ids = None if self._everyone else np.flatnonzero(self.active)
+        if ids is not None and ids.size == 0:
+            return self._obs
+        warned, observed = True, False
+        try:
+            if self._any_disturbed:
+                t0, h = self._period * self.dt, self._h
+                if not glue.paper and self._theta_dist.prefetches \
+                        and not self._prefetched[0] <= self._period < self._prefetched[1]:
+                    self._prefetch_disturbances()
+                for i in range(self._substeps):
+                    t = t0 + i * h
+                    glue.disturb(t, None if glue.paper else self._theta_dist(
+                        t, self._qpos[:, self._qth], self._qvel[:, self._vth], glue.force))
+                    self._advance(ids)
+                    if i == 0 and self._substeps > 1:
+                        glue.diagnose()
+            else:
+                self._advance(ids)
+                if self._substeps > 1:
+                    glue.diagnose()
+                    self._advance(ids, self._substeps - 1)
+            if self._substeps == 1:
+                warned = glue.after_step()  # the diagnostics; observes where no warning rose
+                observed = not warned
+            else:
+                warned = glue.warnings_changed()
+        except mj_batch.SimulationError as exc:
+            for i in exc.ids:
+                self._fail(int(i), f"MuJoCo error: {self._batch.error(int(i))}")
+            glue.warnings_changed()
+        if warned:  # numpy's check, which fails the rigs whose counters rose
+            warning = self._batch.warning
+            if warning.tobytes() != self._warning_bytes:
+                self._check_warnings(warning[..., 1])
+                self._warning_bytes = warning.tobytes()
+        if not observed:
+            glue.observe()
+        self.theta_ddot, self.x_ddot = glue.theta_ddot, glue.x_ddot
+        self.applied_force_n = glue.applied_force_n
+        # a copy: the glue writes its array again, and the chain may keep what it is given
+        obs = glue.true_state.copy()
+        if not self._plain:
+            obs = np.stack(self.sensors.measure(*obs))
+            if not self._everyone:
+                obs = np.where(self.active, obs, self._obs)
+        self._obs = glue.given_obs = _read_only(obs)
+        if self._period >= self._next_end:
+            self._end(None)
+        self._period += 1
+        return self._obs
 
     def _guard(self, u: np.ndarray):
         """The guard on the true cart positions; refusals fail their rig, stops end theirs."""
@@ -463,6 +559,8 @@ class BatchMujocoCartPendulum:
         self.active = active
         self._everyone = bool(active.all())
         self.any_active = self._everyone or bool(active.any())
+        if self._glue is not None:
+            self._glue.set_active(active)
 
     def _record_diagnostics(self) -> None:
         """Accelerations and motor force of the first physics step of this period."""
@@ -565,53 +663,6 @@ def _read_only(array: np.ndarray) -> np.ndarray:
     """``array`` (a fresh one, which only the batch writes), made read-only for its callers."""
     array.flags.writeable = False
     return array
-
-
-def _model_field(model: mujoco.MjModel, name: str):
-    return np.asarray(getattr(model.opt, name[4:])) if name.startswith("opt.") else \
-        getattr(model, name)
-
-
-def _differing_fields(models: Sequence[mujoco.MjModel]) -> list[str]:
-    """The MjModel arrays and MjOption fields in which any model's bytes differ from the
-    first's (bytes, so that a different nan or a signed zero counts as different too)."""
-    first = models[0]
-    names = [a for a in dir(first) if not a.startswith("_")
-             and isinstance(getattr(first, a), np.ndarray)]
-    names += [f"opt.{a}" for a in dir(first.opt) if not a.startswith("_")
-              and not callable(getattr(first.opt, a))]
-    differing = []
-    for name in names:
-        ref = _model_field(first, name).tobytes()
-        if any(_model_field(m, name).tobytes() != ref for m in models[1:]):
-            differing.append(name)
-    return differing
-
-
-def run_each_on_its_model(batch: mj_batch.Batch, models: Sequence[mujoco.MjModel]
-                          ) -> tuple[str, ...]:
-    """Make simulation ``i`` of ``batch`` (built on ``models[0]``) run on ``models[i]``.
-
-    The fields in which the models differ (a cart-mass sweep: the masses, inertias and the
-    constants MuJoCo derives from them, 7 fields) become per-simulation values of the batch's one
-    model (``Batch.expand``), copied from each compiled model, so every simulation reads exactly
-    its own model's numbers and the states are bit for bit those of ``Batch.set_models``. Why
-    not ``set_models``: 256 whole models are 256 copies of everything else that each step reads
-    in turn, and with the smaller working set the closed loop at N = 256 was faster in 8 of 9
-    alternating pairs (two probes, ``paper-track``; median 216,629 -> 251,874 env-steps/s in
-    the second). If a differing field cannot be given per simulation
-    (meshes, textures), the simulations run on the models themselves. Returns the expanded
-    field names (empty when the models are used as they are)."""
-    models = list(models)
-    differing = _differing_fields(models)
-    if not set(differing) <= mj_batch.MODEL_FIELDS:
-        batch.set_models(models)
-        return ()
-    for name in differing:
-        values = batch.expand(name)
-        for i, model in enumerate(models):
-            values[i] = _model_field(model, name)
-    return tuple(differing)
 
 
 def _layout(env: MujocoCartPendulum) -> tuple[int, ...]:

@@ -377,6 +377,11 @@ class GuardArray:
         self._smallest_soft_limit_m = float(self.soft_rail_limit_m.min())
         self.reset(n)
 
+    @property
+    def rate_limited(self) -> bool:
+        """Whether any rig's rate limit is finite (else no rig's last force is kept)."""
+        return self._rate_limited
+
     def reset(self, n: int | None = None) -> None:
         """Zero the counters and the last forces."""
         n = self.n if n is None else n

@@ -296,7 +296,8 @@ def test_the_rig_modules_read_no_other_objects_private_attributes():
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[1]
-    files = ["envs/batch_mujoco.py", "envs/mujoco_rig.py", "envs/rig_physics.py",
+    files = ["envs/batch_mujoco.py", "envs/batch_glue.py", "envs/batch_models.py",
+             "envs/mujoco_rig.py", "envs/rig_physics.py",
              "envs/rig_options.py", "envs/sensors.py", "envs/safety.py",
              "envs/emulator/physics.py", "ftsmc/bench/batch.py", "ftsmc/bench/mujoco_loop.py",
              "ftsmc/bench/suite.py", "ftsmc/batch.py", "ftsmc/experiment/batch_runner.py"]

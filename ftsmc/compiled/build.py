@@ -62,12 +62,15 @@ def _compiler() -> str:
 
 
 _LOADED: dict[str, ctypes.CDLL] = {}
+_PATHS: dict[str, Path] = {}  # where each loaded library lies
 _LOADING = threading.Lock()
 
 
-def load_library(source: str) -> ctypes.CDLL:
+def load_library(source: str, *, hold_gil: bool = False) -> ctypes.CDLL:
     """The shared library of ``source``, compiled on first use (module docstring); raises
-    :class:`KernelUnavailable` with the reason where there is none."""
+    :class:`KernelUnavailable` with the reason where there is none. ``hold_gil``: its
+    functions are called holding the interpreter (``ctypes.PyDLL``), for calls of a
+    microsecond or two, where letting it go would cost more than the call."""
     if not kernels_enabled():
         raise KernelUnavailable("compiled kernels are off (FTSMC_KERNEL=0)")
     cc = _compiler()
@@ -75,11 +78,11 @@ def load_library(source: str) -> ctypes.CDLL:
     key = hashlib.sha256("\0".join((source, *FLAGS, cc, str(stat.st_size),
                                     str(stat.st_mtime_ns))).encode()).hexdigest()[:32]
     lib = _LOADED.get(key)
-    if lib is not None:
-        return lib
-    with _LOADING:  # another thread may have loaded it meanwhile
-        lib = _LOADED.get(key)
-        return lib if lib is not None else _load(cc, source, key)
+    if lib is None:
+        with _LOADING:  # another thread may have loaded it meanwhile
+            lib = _LOADED.get(key)
+            lib = lib if lib is not None else _load(cc, source, key)
+    return ctypes.PyDLL(str(_PATHS[key])) if hold_gil else lib
 
 
 def _load(cc: str, source: str, key: str) -> ctypes.CDLL:
@@ -91,7 +94,7 @@ def _load(cc: str, source: str, key: str) -> ctypes.CDLL:
         lib = ctypes.CDLL(str(path))
     except OSError as exc:
         raise KernelUnavailable(f"the compiled kernel {path} does not load: {exc}") from exc
-    _LOADED[key] = lib
+    _LOADED[key], _PATHS[key] = lib, path
     return lib
 
 

@@ -14,8 +14,11 @@ unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
   :func:`ftsmc.experiment.runner.run_closed_loop` (the scalar path);
 * ``bare_batch_physics_steps_per_s``: ``mujoco.batch.Batch.step`` on the same 256 models, given to
   the batch as the closed loop gives them (:func:`ftsmc.envs.batch_mujoco.run_each_on_its_model`),
-  with nothing else (the limit the closed loop approaches), and ``bare_mj_step_per_s`` one
-  ``mujoco.mj_step`` loop;
+  with nothing else (the limit the closed loop approaches), over as many periods as the closed
+  loop runs, and ``bare_mj_step_per_s`` one ``mujoco.mj_step`` loop;
+* ``batch_over_bare_physics``: the best closed loop over the best bare physics (issue #31's
+  figure), and ``..._median_round`` the median of each round's closed loop over the bare
+  physics timed right after it;
 * ``batch_loop_physics_share``: the share of the closed loop's wall time spent in MuJoCo's
   batched step, timed inside the same run: the same comparison as ``batch_over_bare_physics``
   without the minutes between two runs, over which a shared machine's speed drifts;
@@ -33,6 +36,7 @@ from __future__ import annotations
 import time
 
 import mujoco
+import numpy as np
 
 from ftsmc.envs.batch_mujoco import fastest_nthread, run_each_on_its_model
 from ftsmc.experiment import runner, scenarios
@@ -140,13 +144,18 @@ def batch_bench(quick: bool = False) -> dict:
     # compares runs made under the same load of a shared machine.
     loop = total = share = bare_batch = bare_single = 0.0
     lanes = 0
+    # The bare physics is timed over as many periods as the closed loop runs, so that both
+    # windows are as long and as likely to meet a disturbed stretch of a shared machine.
+    periods = round(duration / _builts("paper-track", 1, duration)[0].env.control_timestep())
+    rounds = []
     for _ in range(repeats):
         rates = _batch_rate("paper-track", N_RIGS, duration, 1)
         if rates[0] > loop:
             loop, share, lanes = rates[0], rates[2], rates[3]
         total = max(total, rates[1])
-        bare = _bare_rates("paper-track", N_RIGS, 300 if quick else 1000, 1)
+        bare = _bare_rates("paper-track", N_RIGS, periods, 1)
         bare_batch, bare_single = max(bare_batch, bare[0]), max(bare_single, bare[1])
+        rounds.append(rates[0] / bare[0])
     fast = _batch_rate("paper-track", N_RIGS, duration, 1 if quick else 2, exact=False)[0]
     single = _single_rate("paper-track", 2.0 if quick else 5.0, repeats)
     swing = _batch_rate("swingup", N_RIGS, 0.5 if quick else 2.0, 1)[0]
@@ -162,6 +171,7 @@ def batch_bench(quick: bool = False) -> dict:
         "bare_mj_step_per_s": bare_single,
         "batch_over_single_env": loop / single,
         "batch_over_bare_physics": loop / bare_batch,
+        "batch_over_bare_physics_median_round": float(np.median(rounds)),
         "batch_loop_physics_share": share,
         "swingup_batch_steps_per_s": swing,
     }

@@ -5,9 +5,10 @@ drawn masses, friction, lag, encoders, delay and disturbances), built and run as
 runs them (:func:`ftsmc.experiment.batch_runner.run_batch`, on the thread count of
 :func:`ftsmc.envs.batch_mujoco.fastest_nthread`, in the lanes of its rule: ``box_lanes``),
 against ``mujoco.batch.Batch.step`` alone on
-the same compiled models, alternately, best of a few rounds. ``box_over_bare_physics`` is issue
-#31's sweep figure for one task: env-steps per second of the closed loop over those of the bare
-physics (a whole sweep adds its tasks' set-up and scoring, docs/sweeps.md);
+the same compiled models over as many periods, alternately, best of a few rounds.
+``box_over_bare_physics`` is issue #31's sweep figure for one task: env-steps per second of the
+closed loop over those of the bare physics (a whole sweep adds its tasks' set-up and scoring,
+docs/sweeps.md); ``..._median_round`` the median of each round's pair;
 ``supervisor_engine`` is ``"compiled"`` where the batch's supervisor runs compiled
 (:mod:`ftsmc.compiled`, the same floats), else why it runs numpy's step.
 """
@@ -16,6 +17,8 @@ from __future__ import annotations
 
 import warnings
 from pathlib import Path
+
+import numpy as np
 
 from ftsmc.batch_swingup import BatchSwingUp
 from ftsmc.bench.batch import best_rate
@@ -72,19 +75,25 @@ def sweep_box_bench(quick: bool = False) -> dict:
     duration = 1.0 if quick else 3.0
     loop = bare = 0.0
     n = lanes = 0
+    rounds = []
     for _ in range(1 if quick else 3):
         builts = _builts(duration)
         n = len(builts)
         timing: dict = {}
         run_batch(builts, timing=timing)
-        if timing["env_steps"] / timing["loop_s"] > loop:
-            loop, lanes = timing["env_steps"] / timing["loop_s"], timing["lanes"]
-        bare = max(bare, _bare_rate(_builts(duration), 300 if quick else 1000))
+        rate = timing["env_steps"] / timing["loop_s"]
+        if rate > loop:
+            loop, lanes = rate, timing["lanes"]
+        # as many periods as the closed loop's longest run: windows of the same length
+        bare_now = _bare_rate(_builts(duration), round(duration / builts[0].env.control_timestep()))
+        bare = max(bare, bare_now)
+        rounds.append(rate / bare_now)
     ratio = loop / bare
     supervisors = BatchSwingUp([b.controller for b in builts])
     block = {"rigs": n, "box_lanes": lanes, "box_closed_loop_steps_per_s": loop,
              "box_bare_physics_steps_per_s": bare,
              "box_over_bare_physics": ratio,
+             "box_over_bare_physics_median_round": float(np.median(rounds)),
              "supervisor_engine": "compiled" if supervisors.kernel is not None
              else supervisors.kernel_status}
     return {"sweep_box": block, "sweep_box_targets": {"box_over_bare_physics": {

@@ -5,16 +5,18 @@ batch's controller compiled and with numpy's step.
 
 Each round runs ``ftsmc sweep examples/sweeps/robustness_wide.toml --no-plots`` in a fresh
 process twice, with ``FTSMC_KERNEL=1`` and ``FTSMC_KERNEL=0`` (the executor as the sweep
-chooses it), and checks that the two ``results.csv`` are the same byte for byte. Then
-``mujoco.batch.Batch.step`` alone on the box's 400 compiled models, batched as one batch, best
-of three at each thread count from one to the CPUs, the fastest taken. Prints a markdown
-table: wall time, env-steps per second (runs x periods over wall time) and that rate over the
-bare physics'.
+chooses it), and checks that the two ``results.csv`` are the same byte for byte. After each
+round's compiled sweep, ``mujoco.batch.Batch.step`` alone on the box's 400 compiled models,
+batched as one batch, best of three at each thread count from one to the CPUs, the fastest
+taken: each round's sweeps are compared with the bare physics of the same minutes. Prints a
+markdown table: wall time, env-steps per second (the periods the runs ran, the ``steps`` column
+of ``results.csv`` summed, over wall time) and that rate over the round's bare physics'.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import filecmp
 import os
 import re
@@ -41,6 +43,12 @@ def _sweep(out: Path, kernel: str) -> tuple[float, str]:
     return wall, executor
 
 
+def _env_steps(results: Path) -> int:
+    """The control periods the sweep's runs ran (their ``steps``, summed)."""
+    with results.open(newline="") as f:
+        return sum(int(row["steps"]) for row in csv.DictReader(f))
+
+
 def _bare_rate(repeats: int = 3, steps: int = 500) -> tuple[float, int]:
     """Env-steps/s of ``Batch.step`` alone on the box's 400 models, and its thread count."""
     from ftsmc.bench.sweep_box import _bare_rate as bare_rate
@@ -64,8 +72,7 @@ def main() -> int:
     args = parser.parse_args()
     from ftsmc.experiment.sweep import load_spec
 
-    spec = load_spec(SPEC)
-    env_steps = spec.samples * round(spec.duration_s / 1e-3)
+    load_spec(SPEC)  # a spec that does not load fails here, before any sweep
     rows = []
     if args.out is not None:
         taken = [p for r in range(args.rounds) for name in ("compiled", "numpy")
@@ -81,18 +88,21 @@ def main() -> int:
             for kernel, name in (("1", "compiled"), ("0", "numpy")):
                 outs[name] = base / f"round{r}-{name}"
                 wall, executor = _sweep(outs[name], kernel)
-                rows.append((name, r, wall, executor))
+                if name == "compiled":
+                    bare, nthread = _bare_rate()
+                    print(f"round {r + 1}: bare batched physics, 400 models, {nthread} "
+                          f"thread(s): {bare:,.0f} env-steps/s")
+                rows.append((name, r, wall, executor, _env_steps(outs[name] / "results.csv"),
+                             bare))
             same = filecmp.cmp(outs["compiled"] / "results.csv", outs["numpy"] / "results.csv",
                                shallow=False)
             if not same:
                 print(f"round {r}: results.csv differ between the engines", file=sys.stderr)
                 return 1
-    bare, nthread = _bare_rate()
-    print(f"bare batched physics, 400 models, {nthread} thread(s): {bare:,.0f} env-steps/s")
     print()
     print("| controller | round | wall | env-steps/s | over bare physics | executor |")
     print("|---|---:|---:|---:|---:|---|")
-    for name, r, wall, executor in rows:
+    for name, r, wall, executor, env_steps, bare in rows:
         rate = env_steps / wall
         executor = re.sub(r"^executor:\s*", "", executor)
         print(f"| {name} | {r + 1} | {wall:.1f} s | {rate:,.0f} | {rate / bare:.2f} | "

@@ -28,7 +28,8 @@ unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
   same floats), else why it runs numpy's step.
 
 Each rate is the best of a few repetitions: on a shared machine the best is the least disturbed.
-The closed loop and the bare physics are measured alternately, repetition by repetition.
+The closed loop and the bare physics are measured alternately, five rounds of each (two with
+``quick``).
 """
 
 from __future__ import annotations
@@ -140,6 +141,9 @@ def batch_bench(quick: bool = False) -> dict:
     """Rates [env-steps/s] and ratios; ``batch_targets`` holds the issue's target and verdict."""
     duration = 1.0 if quick else 3.0
     repeats = 2 if quick else 3
+    # five alternating rounds of the closed loop and the bare physics: on a shared machine
+    # three left the best of either side to the one undisturbed round it happened to get
+    rounds_n = 2 if quick else 5
     # The closed loop and the bare physics alternate, so that the ratio of their best rates
     # compares runs made under the same load of a shared machine.
     loop = total = share = bare_batch = bare_single = 0.0
@@ -148,7 +152,7 @@ def batch_bench(quick: bool = False) -> dict:
     # windows are as long and as likely to meet a disturbed stretch of a shared machine.
     periods = round(duration / _builts("paper-track", 1, duration)[0].env.control_timestep())
     rounds = []
-    for _ in range(repeats):
+    for _ in range(rounds_n):
         rates = _batch_rate("paper-track", N_RIGS, duration, 1)
         if rates[0] > loop:
             loop, share, lanes = rates[0], rates[2], rates[3]

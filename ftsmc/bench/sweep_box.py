@@ -4,8 +4,8 @@ The first ``batch_size`` draws of ``examples/sweeps/robustness_wide.toml`` (the 
 drawn masses, friction, lag, encoders, delay and disturbances), built and run as a sweep's task
 runs them (:func:`ftsmc.experiment.batch_runner.run_batch`, on the thread count of
 :func:`ftsmc.envs.batch_mujoco.fastest_nthread`, in the lanes of its rule: ``box_lanes``),
-against ``mujoco.batch.Batch.step`` alone on
-the same compiled models over as many periods, alternately, best of a few rounds.
+against ``mujoco.batch.Batch.step`` alone on the same compiled models over as many periods,
+alternately, best of five rounds (one with ``quick``).
 ``box_over_bare_physics`` is issue #31's sweep figure for one task: env-steps per second of the
 closed loop over those of the bare physics (a whole sweep adds its tasks' set-up and scoring,
 docs/sweeps.md); ``..._median_round`` the median of each round's pair;
@@ -76,7 +76,7 @@ def sweep_box_bench(quick: bool = False) -> dict:
     loop = bare = 0.0
     n = lanes = 0
     rounds = []
-    for _ in range(1 if quick else 3):
+    for _ in range(1 if quick else 5):  # alternating rounds, as the batch part's
         builts = _builts(duration)
         n = len(builts)
         timing: dict = {}

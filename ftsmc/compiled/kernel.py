@@ -38,10 +38,10 @@ class CompiledStep:
         self.n = n = trace.n
         self.source = c_source(trace, float_outputs, bool_outputs)
         # Called holding the interpreter. The batch runner's lanes each step their rigs in a
-        # thread of their own, and every call that let the interpreter go had the lane wait to
-        # take it back from the other lane. Measured (docs/performance.md, round thirteen), the
-        # closed loop at N = 256 in two lanes went from 0.75 to 0.83 of bare batched physics
-        # (median of 4 rounds), the wide box from 0.61 to 0.67 (3 rounds).
+        # thread of their own, and a call that lets the interpreter go has its lane wait to
+        # take it back from the other lane. In two lanes it was the faster in two of three
+        # alternating comparisons each for the tracked law at N = 256 and for the wide box
+        # (docs/performance.md, round thirteen).
         fn = load_library(self.source, hold_gil=True).step
         fn.restype = None
         fn.argtypes = [ctypes.c_long, ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p,

@@ -29,9 +29,9 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "project"))
 #: real-time priority (seen: an identified delay 1.6 ms off, the viewer failing to reach its X
 #: server three times). Tests whose emulator runs in lockstep (its clock advances per command)
 #: do not depend on scheduling and run on the workers, wherever their file is.
-SERIAL_FILES = frozenset({"test_emulator.py", "test_identification.py", "test_rerun.py",
-                          "test_rerun_web.py", "test_rig_cli.py", "test_transport.py",
-                          "test_viewer_headless.py"})
+SERIAL_FILES = frozenset({"test_emulator.py", "test_identification.py", "test_realtime.py",
+                          "test_rerun.py", "test_rerun_web.py", "test_rig_cli.py",
+                          "test_transport.py", "test_viewer_headless.py"})
 #: Started first, so that their minutes of mostly sleeping overlap the workers' logic tests.
 FIRST_FILES = ("test_emulator_soak.py",)
 

@@ -257,6 +257,7 @@ def test_one_read_takes_every_report_that_has_arrived(tmp_path):
 # -- no garbage collection while armed: nothing to collect ------------------------------------
 
 
+@pytest.mark.serial  # SCHED_FIFO and the whole process's memory locked: not beside a worker
 def test_the_armed_cycle_creates_no_reference_cycles(tmp_path):
     """With the real-time settings the collector is off while armed (``gc.disable()``): the
     adapter's cycle must leave nothing that only a collection would free. 3000 armed steps

@@ -3,16 +3,18 @@
 :class:`ftsmc.envs.batch_mujoco.BatchMujocoCartPendulum` steps ``N`` rigs a control period at a
 time. Around each ``Batch.step`` its numpy path runs some 25 array operations (the guard, the
 command, the disturbance torque, the diagnostics, the warning check, the observation), each a
-microsecond or so of call overhead whatever ``N``: 15-20 us of a 128-rig period, which a lane
-of the batch runner pays while its rigs' physics waits. The glue does the same rig by rig in
+microsecond or so of call overhead whatever ``N``: 15-35 us of a 128-rig period (11-15 us on
+the glue; docs/performance.md, round thirteen), which a lane of the batch runner pays while its
+rigs' physics waits. The glue does the same rig by rig in
 C (:mod:`.batch_glue_source`) with the numpy path's floats, in two calls a period, reading and
 writing the batch's own arrays in place.
 
-:func:`batch_glue` says whether a batch can have it, and why not: a rig's force, cart or pole
-disturbance given as a function of time, rigs on their own clocks (a vector env's autoreset),
-numpy's ``cos`` not the C library's here, kernels off or no compiler. A period it does not
-finish as numpy would (a command that is not finite, a cart beyond the soft limit) is
-numpy's (:meth:`BatchGlue.command` returns False).
+:func:`batch_glue` says whether a batch can have it, and why not: a force disturbance on a
+rig's cart or pole (constant or a function of time), numpy's ``cos`` not the C library's here
+(with a theta-channel disturbance), kernels off or no compiler. The batch keeps numpy's path
+for the periods of disturbed rigs on their own clocks (after a vector env's autoreset), and a
+period the glue does not finish as numpy would (a command that is not finite, a cart beyond the
+soft limit) is numpy's too (:meth:`BatchGlue.command` returns False).
 """
 
 from __future__ import annotations
@@ -105,13 +107,13 @@ def batch_glue(env, arrays: GlueArrays) -> tuple[BatchGlue | None, str | None]:
                                                              dist.NoDisturbance}
     try:
         return BatchGlue(env, arrays, paper), None
-    except KernelUnavailable as exc:
-        return None, f"KernelUnavailable: {exc}"
+    except (KernelUnavailable, TypeError) as exc:  # no compiler; an array of another layout
+        return None, f"{type(exc).__name__}: {exc}"
 
 
 def _address(array: np.ndarray, dtype, what: str) -> int:
-    if array.dtype != dtype:
-        raise TypeError(f"{what} is not {np.dtype(dtype).name}")
+    if array.dtype != dtype or not array.flags.c_contiguous:
+        raise TypeError(f"{what} is not a contiguous {np.dtype(dtype).name} array")
     return array.ctypes.data
 
 
@@ -201,6 +203,7 @@ class BatchGlue:
 
     def set_active(self, active: np.ndarray) -> None:
         """The rigs still running (a new array each time the set changes)."""
+        active = np.ascontiguousarray(active, dtype=np.bool_)  # the same array where it is
         self._active = active
         self.context.active = _address(active, np.bool_, "the active mask")
         self.context.everyone = int(active.all())

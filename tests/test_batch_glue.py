@@ -30,7 +30,7 @@ def _box_envs(n):
 
 def _limited_envs(n):
     """Rate-limited, clamped rigs on two physics substeps with a square and a triangle wave
-    (the disturbance values given to the glue), one with sensor noise and lag."""
+    (the disturbance values given to the glue), one with position noise."""
     waves = [{"kind": "square", "amplitude": 0.5 + 0.1 * i, "period_s": 0.3} for i in range(n)]
     waves[1] = {"kind": "triangle", "amplitude": 0.7, "period_s": 0.4}
     return [ftsmc.envs.make("mujoco", seed=i, physics_substeps=2, force_limit_n=9.0,

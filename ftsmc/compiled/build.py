@@ -69,8 +69,9 @@ _LOADING = threading.Lock()
 def load_library(source: str, *, hold_gil: bool = False) -> ctypes.CDLL:
     """The shared library of ``source``, compiled on first use (module docstring); raises
     :class:`KernelUnavailable` with the reason where there is none. ``hold_gil``: its
-    functions are called holding the interpreter (``ctypes.PyDLL``), for calls of a
-    microsecond or two, where letting it go would cost more than the call."""
+    functions are called holding the interpreter (``ctypes.PyDLL``), for short calls (the
+    kernels' 2-40 us, the batch glue's 1-3 us) whose thread would otherwise wait to take the
+    interpreter back from another (docs/performance.md, round thirteen)."""
     if not kernels_enabled():
         raise KernelUnavailable("compiled kernels are off (FTSMC_KERNEL=0)")
     cc = _compiler()
@@ -94,7 +95,8 @@ def _load(cc: str, source: str, key: str) -> ctypes.CDLL:
         lib = ctypes.CDLL(str(path))
     except OSError as exc:
         raise KernelUnavailable(f"the compiled kernel {path} does not load: {exc}") from exc
-    _LOADED[key], _PATHS[key] = lib, path
+    _PATHS[key] = path  # first: a thread that finds the library loaded then finds its path
+    _LOADED[key] = lib
     return lib
 
 

@@ -16,6 +16,8 @@ nothing written, and the numpy path runs that period (its refusals, stops and me
 
 from __future__ import annotations
 
+from ftsmc.compiled.c_source import c_struct
+
 __all__ = ["FIELDS", "SOURCE"]
 
 #: The glue's context, field by field: ``(C type, name, what)``; the C struct and the ctypes
@@ -52,15 +54,6 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
         "actuator_stride", "qx", "qth", "vx", "vth", "actuator", "everyone", "is_rate_limited",
         "paper", "plain", "warning_bytes", "periods")),
 )
-
-
-def _struct() -> str:
-    lines = ["typedef struct {"]
-    for ctype, name, what in FIELDS:
-        gap = "" if ctype.endswith("*") else " "
-        comment = f"  /* {what} */" if what else ""
-        lines.append(f"    {ctype}{gap}{name};{comment}")
-    return "\n".join([*lines, "} glue;"])
 
 
 _BODY = r"""
@@ -164,4 +157,4 @@ long after_step(glue *g)
 }
 """
 
-SOURCE = _BODY.replace("@STRUCT@", _struct())
+SOURCE = _BODY.replace("@STRUCT@", c_struct(FIELDS, "glue"))

@@ -30,7 +30,7 @@ import math
 
 from .trace import Trace, literal_value
 
-__all__ = ["c_source"]
+__all__ = ["c_source", "c_struct"]
 
 _PRELUDE = r"""
 #include <math.h>
@@ -61,6 +61,18 @@ _UNARY = {"neg": "(-{a})", "abs": "__builtin_fabs({a})", "square": "({a} * {a})"
           "sgn": "sgn({a})", "sign_nan": "sign_nan({a})", "isnan": "__builtin_isnan({a})",
           "isfinite": "__builtin_isfinite({a})", "sin": "sin({a})", "cos": "cos({a})",
           "tanh": "tanh({a})", "cosh": "cosh({a})", "floor": "__builtin_floor({a})"}
+
+
+def c_struct(fields, name: str) -> str:
+    """A C ``typedef struct`` called ``name`` with a member per ``(C type, name, what)`` of
+    ``fields``, ``what`` as its comment: the C side of a context whose ctypes twin is written
+    from the same list, so that the two layouts cannot drift apart."""
+    lines = ["typedef struct {"]
+    for ctype, member, what in fields:
+        gap = "" if ctype.endswith("*") else " "
+        comment = f"  /* {what} */" if what else ""
+        lines.append(f"    {ctype}{gap}{member};{comment}")
+    return "\n".join([*lines, f"}} {name};"])
 
 
 def _literal(value, boolean: bool) -> str:

@@ -23,6 +23,8 @@ period's command applied, for Python to raise what the plant's ``step`` raises.
 
 from __future__ import annotations
 
+from ftsmc.compiled.c_source import c_struct
+
 __all__ = ["FIELDS", "SOURCE"]
 
 
@@ -75,15 +77,6 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
         "four_thirds_M", "pole_mass", "h", "m_xx", "j_p", "ml_theta", "pole_torque",
         "cart_force", "pole_force")),
 )
-
-
-def _struct() -> str:
-    lines = ["typedef struct {"]
-    for ctype, name, what in FIELDS:
-        gap = "" if ctype.endswith("*") else " "
-        comment = f"  /* {what} */" if what else ""
-        lines.append(f"    {ctype}{gap}{name};{comment}")
-    return "\n".join([*lines, "} loop_context;"])
 
 
 _BODY = r"""
@@ -241,4 +234,4 @@ long run_periods(loop_context *c, long max_rows, long n_fields, double *rows, lo
 }
 """
 
-SOURCE = _BODY.replace("@STRUCT@", _struct())
+SOURCE = _BODY.replace("@STRUCT@", c_struct(FIELDS, "loop_context"))

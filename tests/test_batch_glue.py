@@ -4,7 +4,7 @@ only finite commands within the limits in MuJoCo's ``ctrl``."""
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 import ftsmc.envs
@@ -102,6 +102,7 @@ def test_the_glue_says_why_a_batch_keeps_the_numpy_path(monkeypatch):
 
 
 @settings(max_examples=40, deadline=None)
+@example([0.0, -1.0, 0.0, 0.0, 0.0, -4.0, 0.0, 0.0, 0.0, np.inf, 0.0, 0.0])  # a stop: 0 N at once
 @given(st.lists(st.floats(allow_nan=True, allow_infinity=True, width=64), min_size=12,
                 max_size=12))
 def test_only_finite_guarded_forces_reach_mujoco_on_the_glue(values):
@@ -122,7 +123,9 @@ def test_only_finite_guarded_forces_reach_mujoco_on_the_glue(values):
         ctrl = glued._ctrl[:, 0]
         assert np.isfinite(ctrl).all() and (np.abs(ctrl) <= limits).all()
         moved = np.abs(glued.guard.last_force_n - last)
-        assert (moved <= 3000.0 * glued.dt * (1 + 1e-12)).all()
+        # within the rate limit, but for a rig stopped now: a safe stop sends 0 N at once
+        running = np.array([r is None for r in glued.stop_reason])
+        assert (moved[running] <= 3000.0 * glued.dt * (1 + 1e-12)).all()
         for a, b in zip(_state(glued), _state(numpy_path), strict=True):
             np.testing.assert_array_equal(a, b)
         assert glued.stop_reason == numpy_path.stop_reason

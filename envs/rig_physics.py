@@ -18,7 +18,9 @@ the device emulator (:mod:`ftsmc.envs.emulator.physics`) all build their model h
 
 from __future__ import annotations
 
+import functools
 import math
+import os
 from dataclasses import dataclass
 
 import mujoco
@@ -33,7 +35,7 @@ from .rig_file import RigAddresses, xml_defaults
 from .rig_options import RAILS, RigOptions
 
 __all__ = ["INTEGRATORS", "MujocoWarningError", "RigAddresses", "RigGeometry", "RigPhysics",
-           "WarningWatch", "rig_model", "rig_spec", "xml_defaults"]
+           "WarningWatch", "nominal_parameters", "rig_model", "rig_spec", "xml_defaults"]
 
 #: MuJoCo integrators offered, by their MJCF names.
 INTEGRATORS: dict[str, mujoco.mjtIntegrator] = {
@@ -267,6 +269,26 @@ class RigGeometry:
                                   gravity_m_s2=self.gravity_m_s2)
 
 
+def nominal_parameters(model_xml: str | None = None) -> CartPoleParameters:
+    """The cart-pole parameters written in ``model_xml`` (default: the embedded
+    ``cart_pendulum.xml``), as MuJoCo compiles them. Compiled once per version of the file (its
+    path, size and modification time): every rig built from it asks, and the compilation was
+    about 1 ms of a rig's 5.5 ms build (a sweep builds hundreds)."""
+    path = model_xml or str(models.model_path())
+    try:
+        stat = os.stat(path)
+    except OSError:  # MuJoCo's own error names the file
+        return RigGeometry.of(mujoco.MjModel.from_xml_path(path)).parameters()
+    # keyed by where the file really lies too: a relative path read from another directory
+    return _nominal_parameters(path, os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
+
+
+@functools.lru_cache(maxsize=32)
+def _nominal_parameters(path: str, real_path: str, size: int,
+                        mtime_ns: int) -> CartPoleParameters:
+    return RigGeometry.of(mujoco.MjModel.from_xml_path(path)).parameters()
+
+
 class WarningWatch:
     """Which MuJoCo warnings rose since the last :meth:`rebase`, by name.
 
@@ -332,8 +354,7 @@ class RigPhysics:
 
     def __init__(self, options: RigOptions | None = None):
         self.options = o = RigOptions() if options is None else options
-        self.nominal_params = nominal = RigGeometry.of(
-            mujoco.MjModel.from_xml_path(o.model_xml or str(models.model_path()))).parameters()
+        self.nominal_params = nominal = nominal_parameters(o.model_xml)
         self.params = CartPoleParameters(
             cart_mass_kg=nominal.cart_mass_kg * o.cart_mass_scale,
             pole_mass_kg=nominal.pole_mass_kg * o.pole_mass_scale,

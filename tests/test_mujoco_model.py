@@ -301,3 +301,29 @@ def test_model_xml_replaces_the_rig_and_the_scales_refer_to_its_numbers(tmp_path
     assert env.params.pole_mass_kg == pytest.approx(0.3, rel=1e-15)
     assert env.mj_model.body("pole").mass[0] == pytest.approx(0.3, rel=1e-15)
     assert env.options.rig.model_xml == str(path)
+
+
+def test_a_model_files_nominal_parameters_are_compiled_once_per_version_of_the_file(tmp_path):
+    """``nominal_parameters`` (what every rig built from a file reads) equals the compiled
+    file's, is compiled once for a file as it is, and anew once the file changes."""
+    import os
+
+    from ftsmc.envs.rig_physics import RigGeometry, _nominal_parameters, nominal_parameters
+
+    path = tmp_path / "rig.xml"
+    text = models.model_path().read_text()
+    path.write_text(text)
+    first = nominal_parameters(str(path))
+    assert first == RigGeometry.of(mujoco.MjModel.from_xml_path(str(path))).parameters()
+    assert first == nominal_parameters() == CartPoleParameters()
+    hits = _nominal_parameters.cache_info().hits
+    assert nominal_parameters(str(path)) is first
+    assert _nominal_parameters.cache_info().hits == hits + 1
+    heavier = text.replace('<inertial pos="0 0 0" mass="1"', '<inertial pos="0 0 0" mass="2.5"',
+                           1)  # the cart's
+    assert heavier != text
+    path.write_text(heavier)
+    stat = os.stat(path)
+    os.utime(path, ns=(stat.st_atime_ns, stat.st_mtime_ns + 1_000_000))  # a later version
+    assert nominal_parameters(str(path)).cart_mass_kg == 2.5
+    assert MujocoCartPendulum(model_xml=str(path)).nominal_params.cart_mass_kg == 2.5

@@ -489,7 +489,7 @@ class BatchMujocoCartPendulum:
         # a copy: the glue writes its array again, and the chain may keep what it is given
         obs = glue.true_state.copy()
         if not self._plain:
-            obs = np.stack(self.sensors.measure(*obs))
+            obs = self.sensors.measure_rows(obs)
             if not self._everyone:
                 obs = np.where(self.active, obs, self._obs)
         self._obs = glue.given_obs = _read_only(obs)

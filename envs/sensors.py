@@ -371,27 +371,50 @@ class MeasurementChain:
 
     def measure(self, theta, theta_dot, x, x_dot) -> tuple:
         """Measurement of the state after one more control period."""
+        sample = self._sample_now((theta, theta_dot, x, x_dot), None)
+        if self._line is not None:
+            return self._line.push(sample)
+        return tuple(self._pushed(sample).T)
+
+    def measure_rows(self, state: np.ndarray) -> np.ndarray:
+        """:meth:`measure` of ``N > 1`` rigs' true state given as one ``(4, N)`` array, the
+        measurement returned as one ``(4, N)`` array: the batch's form, which spares a tuple of
+        rows each way (and the kernel's copies of its arguments row by row)."""
+        sample = self._sample_now(None, state)
+        if self._line is not None:
+            value = self._line.push(sample)  # a tuple where it was pushed by reset()
+            return value if isinstance(value, np.ndarray) else np.stack(value)
+        return self._pushed(sample).T
+
+    def _sample_now(self, args: tuple | None, rows: np.ndarray | None):
+        """This period's sample before the delay, of the state as four ``args`` or as the
+        ``(4, N)`` ``rows``; the estimates go on from it."""
         nz = self._draw()
         compiled = self._compiled
         if compiled is _PENDING:
             compiled = self._compile()
-        if compiled is not None:
-            sample, est = compiled.step(theta, theta_dot, x, x_dot, nz, self._est)
+        if compiled is None:
+            sample, est = self._sample(*(args if rows is None else rows), nz, self._est)
+        elif rows is None:
+            sample, est = compiled.step(*args, nz, self._est)
         else:
-            sample, est = self._sample(theta, theta_dot, x, x_dot, nz, self._est)
+            sample, est = compiled.step_rows(rows, nz, self._est)
         if est is not None:
             self._est = est
-        if self._line is not None:
-            return self._line.push(sample)
+        return sample
+
+    def _pushed(self, sample) -> np.ndarray:
+        """The delay history after ``sample`` (per-rig delays): each rig's delayed sample,
+        ``(N, 4)``."""
         depth = self._history.shape[0]
         self._pushes += 1
         self._history[self._pushes % depth] = sample
-        return tuple(self._history[(self._pushes - self._delay) % depth, :, self._columns].T)
+        return self._history[(self._pushes - self._delay) % depth, :, self._columns]
 
     def _sample(self, theta, theta_dot, x, x_dot, nz, est) -> tuple:
         """This period's sample before the delay, and the velocity estimates after it (None
         without any): noise, quantisation, velocity, velocity noise. Floats, ``(N,)`` arrays
-        or the traced values of :class:`_CompiledSample`."""
+        or the traced values of :class:`~ftsmc.envs.sensor_kernel.CompiledSample`."""
         theta, x = self._positions(theta, x, nz)
         if self._vel.any:
             pos_theta, pos_x, vel_theta, vel_x = est
@@ -459,18 +482,23 @@ class MeasurementChain:
         (``N > 1``: one rig's arithmetic is on floats, which does not trace); its C function
         runs any number of rigs up to ``N`` with the same floats. Raises as
         :func:`ftsmc.compiled.kernel_or_reason`'s factories do."""
-        return _CompiledSample(self.n, self._sample, self._noisy.any, self._vel.any)
+        from .sensor_kernel import CompiledSample
+
+        return CompiledSample(self.n, self._sample, self._noisy.any, self._vel.any)
 
     def _compile(self):
-        """The compiled :meth:`_sample` of ``N > 1`` rigs (:class:`_CompiledSample`), or None
-        (one rig: floats; no compiler; ``kernel_status`` says why)."""
+        """The compiled :meth:`_sample` of ``N > 1`` rigs
+        (:class:`~ftsmc.envs.sensor_kernel.CompiledSample`), or None (one rig: floats; no
+        compiler; ``kernel_status`` says why)."""
         if self._scalar:
             self._compiled, self.kernel_status = None, "one rig: Python floats"
         else:
             from ftsmc.compiled import kernel_or_reason
 
+            from .sensor_kernel import CompiledSample
+
             self._compiled, self.kernel_status = kernel_or_reason(
-                _CompiledSample, self.n, self._sample, self._noisy.any, self._vel.any)
+                CompiledSample, self.n, self._sample, self._noisy.any, self._vel.any)
         return self._compiled
 
     def restart(self, ids: Sequence[int], options: Sequence, state: np.ndarray,
@@ -595,49 +623,6 @@ class MeasurementChain:
 _PENDING = object()
 
 
-class _CompiledSample:
-    """:meth:`MeasurementChain._sample` of ``N`` rigs traced once and compiled
-    (:mod:`ftsmc.compiled`): one C loop in place of some thirty numpy calls a period, with the
-    same floats. The noise and the delay line stay numpy's."""
-
-    def __init__(self, n: int, sample_fn, noisy: bool, estimates: bool):
-        """``sample_fn``: the chain's :meth:`MeasurementChain._sample` of ``n`` rigs, ``noisy``
-        whether any rig draws noise, ``estimates`` whether any estimates velocity."""
-        from ftsmc.compiled.kernel import CompiledStep
-        from ftsmc.compiled.trace import Trace
-
-        trace = Trace(n)
-        true = [trace.argument(name) for name in _STATE]
-        nz = [trace.argument(f"noise_{name}") for name in _STATE] if noisy else None
-        est = [trace.argument(f"estimate{i}") for i in range(4)] if estimates else None
-        sample, new_est = sample_fn(*true, nz, est)
-        self.has_noise, self.has_estimates = nz is not None, est is not None
-        outputs = [*sample, *(new_est or ())]
-        first_est = 8 if self.has_noise else 4
-        self.compiled = CompiledStep(trace, outputs, [], feedback=[
-            (first_est + i, 4 + i) for i in range(4)] if self.has_estimates else [])
-        self._last_est = None
-
-    def step(self, theta, theta_dot, x, x_dot, nz, est) -> tuple:
-        c = self.compiled
-        for j, value in enumerate((theta, theta_dot, x, x_dot)):
-            c.set_argument(j, value)
-        if self.has_noise:
-            for j, value in enumerate(nz, start=4):
-                c.set_argument(j, value)
-        if self.has_estimates:
-            if est is self._last_est:  # the last period's, read where it was written
-                c.feedback_from_last()
-            else:
-                c.set_feedback(est)
-        out, _ = c.call()
-        sample = tuple(out[:4])
-        est = list(out[4:8]) if self.has_estimates else None
-        self._last_est = est
-        return sample, est
-
-
-_STATE = ("theta", "theta_dot", "x", "x_dot")
 
 
 def _values(values: list[float], scalar: bool):

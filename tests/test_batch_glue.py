@@ -30,12 +30,13 @@ def _box_envs(n):
 
 def _limited_envs(n):
     """Rate-limited, clamped rigs on two physics substeps with a square and a triangle wave
-    (the disturbance values given to the glue), one with position noise."""
+    (the disturbance values given to the glue), all measured two periods late (one delay
+    line), one with position noise."""
     waves = [{"kind": "square", "amplitude": 0.5 + 0.1 * i, "period_s": 0.3} for i in range(n)]
     waves[1] = {"kind": "triangle", "amplitude": 0.7, "period_s": 0.4}
     return [ftsmc.envs.make("mujoco", seed=i, physics_substeps=2, force_limit_n=9.0,
                             rate_limit_n_per_s=4000.0, soft_rail_limit_m=0.3,
-                            disturbance=waves[i], theta0=0.3 * i,
+                            disturbance=waves[i], theta0=0.3 * i, measurement_delay_steps=2,
                             **({"x_noise_std_m": 1e-3} if i == 2 else {}))
             for i in range(n)]
 

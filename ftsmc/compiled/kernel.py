@@ -97,6 +97,18 @@ class CompiledStep:
                 self._kind[j] = 1
                 self._ptrs[j], self._strides[j] = self._row_ptr[j], 1
 
+    def set_rows(self, first: int, block: np.ndarray) -> None:
+        """Arguments ``first``, ``first + 1``, ... as the rows of ``block`` (``(k, N)``,
+        copied in one go): :meth:`set_argument` of each row, for a caller that has them as
+        one array."""
+        k = len(block)
+        self._rows[first:first + k] = block
+        kind = self._kind
+        for j in range(first, first + k):
+            if kind[j] != 1:
+                kind[j] = 1
+                self._ptrs[j], self._strides[j] = self._row_ptr[j], 1
+
     def set_feedback(self, values) -> None:
         """The state arguments (in ``feedback``'s order) given as arrays: copied."""
         rows = self._rows

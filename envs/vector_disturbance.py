@@ -42,7 +42,7 @@ class VectorDisturbance:
         self._families = [_FAMILIES[cls](items) for cls, items in by_class.items()
                           if len(items) > 1]
         # The families whose values are elementwise in t, computed ahead for many times at
-        # once (prefetch); white noise reads its blocks per call.
+        # once (prefetch): every time-only class.
         self._tabled = [f for f in self._families if f.elementwise]
         self._untabled = [f for f in self._families if not f.elementwise]
         self._table: np.ndarray | None = None
@@ -92,7 +92,7 @@ class VectorDisturbance:
     @property
     def prefetches(self) -> bool:
         """Whether :meth:`prefetch` has anything to compute ahead (families of square,
-        triangle, step or impulse disturbances)."""
+        triangle, step, impulse or white-noise disturbances)."""
         return bool(self._tabled)
 
     def prefetch(self, times: np.ndarray) -> None:
@@ -188,10 +188,11 @@ class _Impulse(_Family):
 
 
 class _WhiteNoise(_Family):
-    """Each rig's held sample, read from the block its own object draws (and caches)."""
+    """Each rig's held sample, read from the block its own object draws (and caches). A
+    column of times (:meth:`VectorDisturbance.prefetch`) reads each rig's blocks from its
+    object, block by block."""
 
     fields = ("hold_s",)
-    elementwise = False  # its cached blocks are per rig and per call
 
     def __init__(self, items):
         super().__init__(items)
@@ -205,12 +206,28 @@ class _WhiteNoise(_Family):
         negative = k < 0.0
         k = np.where(negative, 0.0, k)
         block, i = np.divmod(k, float(dist.WhiteNoise.BLOCK_SAMPLES))
+        if block.ndim == 2:  # times down, rigs across
+            return np.where(negative, 0.0, self._table(block, i.astype(np.intp)))
         stale = np.flatnonzero(block != self._block_of_row)
         for row in stale.tolist():  # a new block every 4,096 samples
             self._blocks[row] = self._objects[row].samples_block(int(block[row]))
             self._block_of_row[row] = block[row]
         values = self._blocks[self._rows, i.astype(np.intp)]
         return np.where(negative, 0.0, values)
+
+    def _table(self, block: np.ndarray, i: np.ndarray) -> np.ndarray:
+        """The samples at ``(block, i)`` ((times, rigs)), from each rig's own blocks."""
+        values = np.empty(block.shape)
+        lowest, highest = block.min(axis=0).tolist(), block.max(axis=0).tolist()
+        for row, obj in enumerate(self._objects):
+            if lowest[row] == highest[row]:  # the usual window: inside one block
+                values[:, row] = obj.samples_block(int(lowest[row]))[i[:, row]]
+                continue
+            column = block[:, row]
+            for b in np.unique(column).tolist():
+                at = column == b
+                values[at, row] = obj.samples_block(int(b))[i[at, row]]
+        return values
 
 
 #: The time-only classes evaluated as arrays when several rigs have their own of one class.

@@ -91,19 +91,21 @@ def test_each_rig_at_its_own_time_equals_the_scalar_calls_bit_for_bit(seed):
 
 
 def test_values_computed_ahead_are_the_calls_values_bit_for_bit_and_a_miss_computes_them():
-    """:meth:`VectorDisturbance.prefetch`: the square, triangle, step and impulse classes at
-    many times in one call each; a call at one of those times reads its row (white noise and
-    the state-dependent ones are still evaluated per call), a call at another time computes."""
+    """:meth:`VectorDisturbance.prefetch`: the square, triangle, step, impulse and white-noise
+    classes at many times in one call each (past a white-noise block of 4,096 samples); a call
+    at one of those times reads its row (the state-dependent ones are still evaluated per
+    call), a call at another time computes."""
     rng = np.random.default_rng(7)
     ds = _drawn(rng)
     ahead, plain = VectorDisturbance(ds), VectorDisturbance(ds)
     assert ahead.prefetches
     dt, h = 0.001, 0.0005
-    periods = np.arange(0, 3000)
+    periods = np.arange(0, 5000)
     t0 = periods * dt
     ahead.prefetch(np.stack([t0 + i * h for i in range(2)], axis=1).ravel())
+    assert not ahead._untabled  # white noise too
     x1, x2, u = rng.normal(size=(3, N_RIGS))
-    for k in list(range(0, 3000, 7)) + [4000]:  # 4000: not computed ahead
+    for k in list(range(0, 5000, 7)) + list(range(4090, 4100)) + [6000]:  # 6000: not ahead
         for i in range(2):
             t = k * dt + i * h
             got = ahead(t, x1, x2, u)

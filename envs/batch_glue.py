@@ -156,6 +156,8 @@ class BatchGlue:
         self.theta_ddot, self.x_ddot, self.applied_force_n = (self._array(np.zeros(n))
                                                               for _ in range(3))
         self.true_state = self._array(np.zeros((4, n)))
+        self._dd = self._array(np.zeros(n))  # a disturbance's values, given to disturb()
+        self._dd_at = self._dd.ctypes.data
         c.u, c.force, c.obs = (x.ctypes.data for x in (self.u, self.force, self.true_state))
         c.theta_ddot, c.x_ddot = self.theta_ddot.ctypes.data, self.x_ddot.ctypes.data
         c.applied_force = self.applied_force_n.ctypes.data
@@ -234,8 +236,8 @@ class BatchGlue:
         if dd is None:
             self._disturb(self.at, t, None)
         else:
-            self._dd = np.ascontiguousarray(dd, dtype=np.float64)
-            self._disturb(self.at, t, self._dd.ctypes.data)
+            self._dd[:] = dd  # copied into the buffer the C code knows: no address per call
+            self._disturb(self.at, t, self._dd_at)
 
     def after_step(self) -> bool:
         """After a period's only physics step: its diagnostics, then True where a warning

@@ -216,6 +216,7 @@ class BatchMujocoCartPendulum:
         self._warning_bytes = b.warning.tobytes()
         self.active = np.ones(n, dtype=bool)
         self._everyone = True
+        self._active_ids = None  # the running rigs' indices while some are not (_set_active)
         self.any_active = True
         self.changed = False
         self.last = np.zeros(n, dtype=bool)
@@ -413,7 +414,7 @@ class BatchMujocoCartPendulum:
             self._ctrl[:, 0] = force
         else:
             active = self.active
-            ids = np.flatnonzero(active)
+            ids = self._active_ids
             if ids.size == 0:
                 return self.observation_array()
             self._ctrl[:, 0] = np.where(active, force, self._ctrl[:, 0])
@@ -446,7 +447,7 @@ class BatchMujocoCartPendulum:
             glue.bind_last_force(self.guard.last_force_n)
         if not glue.command(u):
             return None
-        ids = None if self._everyone else np.flatnonzero(self.active)
+        ids = self._active_ids
         if ids is not None and ids.size == 0:
             return self._obs
         warned, observed = True, False
@@ -558,6 +559,7 @@ class BatchMujocoCartPendulum:
         self.changed = self.changed or bool((active != self.active).any())
         self.active = active
         self._everyone = bool(active.all())
+        self._active_ids = None if self._everyone else np.flatnonzero(active)
         self.any_active = self._everyone or bool(active.any())
         if self._glue is not None:
             self._glue.set_active(active)

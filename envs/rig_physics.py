@@ -278,7 +278,7 @@ def nominal_parameters(model_xml: str | None = None) -> CartPoleParameters:
     try:
         stat = os.stat(path)
     except OSError:  # MuJoCo's own error names the file
-        return RigGeometry.of(mujoco.MjModel.from_xml_path(path)).parameters()
+        return _nominal_parameters.__wrapped__(path, path, 0, 0)
     # keyed by where the file really lies too: a relative path read from another directory
     return _nominal_parameters(path, os.path.realpath(path), stat.st_size, stat.st_mtime_ns)
 
@@ -286,6 +286,7 @@ def nominal_parameters(model_xml: str | None = None) -> CartPoleParameters:
 @functools.lru_cache(maxsize=32)
 def _nominal_parameters(path: str, real_path: str, size: int,
                         mtime_ns: int) -> CartPoleParameters:
+    """The compilation behind :func:`nominal_parameters` (the key is the file's version)."""
     return RigGeometry.of(mujoco.MjModel.from_xml_path(path)).parameters()
 
 

@@ -10,7 +10,17 @@ import mujoco
 import numpy as np
 from mujoco import batch as mj_batch
 
-__all__ = ["differing_fields", "model_field", "run_each_on_its_model"]
+from ftsmc.errors import ConfigError
+from ftsmc.params import names_where
+
+from .rig_options import GROUPS
+
+__all__ = ["SHARED_OPTIONS", "check_compatible", "differing_fields", "model_field",
+           "run_each_on_its_model"]
+
+#: The rig options every rig of a batch shares (declared ``per_rig=False``); every other
+#: option may differ from rig to rig.
+SHARED_OPTIONS = names_where(GROUPS, lambda p: not p.per_rig)
 
 
 def model_field(model: mujoco.MjModel, name: str):
@@ -58,3 +68,24 @@ def run_each_on_its_model(batch: mj_batch.Batch, models: Sequence[mujoco.MjModel
         for i, model in enumerate(models):
             values[i] = model_field(model, name)
     return tuple(differing)
+
+
+def _layout(env) -> tuple[int, ...]:
+    m = env.mj_model
+    return (mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION), m.nq, m.nv, m.na,
+            m.nu)
+
+
+def check_compatible(envs: list) -> None:
+    """Every rig shares the first one's :data:`SHARED_OPTIONS` (control period, substeps),
+    layout and addresses."""
+    first = envs[0]
+    mine = first.options.as_kwargs()
+    for e in envs:
+        theirs = e.options.as_kwargs()
+        for what, a, b in (
+                *((name, theirs[name], mine[name]) for name in SHARED_OPTIONS),
+                ("model layout (state size, nq, nv, na, nu)", _layout(e), _layout(first)),
+                ("joint addresses", e.rig_physics.addresses, first.rig_physics.addresses)):
+            if a != b:
+                raise ConfigError(f"batch.envs {what}", f"the same for every rig ({b})", a)

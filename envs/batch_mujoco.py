@@ -42,12 +42,16 @@ from mujoco import batch as mj_batch
 
 from ftsmc import disturbances as dist
 from ftsmc.errors import ConfigError
-from ftsmc.params import names_where
 
 from .batch_glue import GlueArrays, batch_glue
-from .batch_models import differing_fields, model_field, run_each_on_its_model
+from .batch_models import (
+    SHARED_OPTIONS,
+    check_compatible,
+    differing_fields,
+    model_field,
+    run_each_on_its_model,
+)
 from .mujoco_rig import MujocoCartPendulum
-from .rig_options import GROUPS
 from .rig_physics import describe_warnings
 from .safety import GuardArray, UnsafeCommandError, command_array, stopped_error
 from .sensors import MeasurementChain
@@ -56,10 +60,6 @@ from .vector_disturbance import VectorDisturbance
 __all__ = ["SHARED_OPTIONS", "BatchMujocoCartPendulum", "VectorDisturbance",
            "fastest_nthread",
            "run_each_on_its_model"]
-
-#: The rig options every rig of a batch shares (declared ``per_rig=False``); every other
-#: option may differ from rig to rig.
-SHARED_OPTIONS = names_where(GROUPS, lambda p: not p.per_rig)
 
 _OBS = ("theta", "theta_dot", "x", "x_dot")
 #: Periods whose time-only disturbances are computed ahead in one call per class.
@@ -131,7 +131,7 @@ class BatchMujocoCartPendulum:
         if not envs or not all(isinstance(e, MujocoCartPendulum) for e in envs):
             raise ConfigError("batch.envs", "MujocoCartPendulum instances",
                               sorted({type(e).__name__ for e in envs}))
-        _check_compatible(envs)
+        check_compatible(envs)
         first = envs[0]
         self.envs = envs
         self.n = n = len(envs)
@@ -256,6 +256,11 @@ class BatchMujocoCartPendulum:
         else:
             self._glue.bind(self)
 
+    @property
+    def next_end(self) -> int:
+        """The period at which the next running rig reaches its duration."""
+        return self._next_end
+
     def observation(self) -> dict[str, np.ndarray]:
         """The latest observation of every rig, by name (each (N,))."""
         obs = self._obs
@@ -286,7 +291,7 @@ class BatchMujocoCartPendulum:
         if not ids:
             return
         # A rig restarted as the env it already is was checked when it joined the batch.
-        _check_compatible([self.envs[0], *(e for i, e in zip(ids, envs, strict=True)
+        check_compatible([self.envs[0], *(e for i, e in zip(ids, envs, strict=True)
                                            if self.envs[i] is not e)])
         # A rig restarted as the env it already is keeps its model numbers: comparing a model
         # with the base costs 3.5 ms (a profile at N = 256), and a vector env without
@@ -436,6 +441,23 @@ class BatchMujocoCartPendulum:
             self._end(stopped)
         self._period += 1
         return self.observation_array()
+
+    def took_periods(self, periods: int, obs: np.ndarray, theta_ddot: np.ndarray,
+                     x_ddot: np.ndarray, applied_force_n: np.ndarray,
+                     steps: np.ndarray) -> None:
+        """``periods`` glued periods that a loop in C ran on the rigs' own data, every rig
+        running (:mod:`ftsmc.experiment.lane_loop`): the last observation (4, N), diagnostics
+        and the period counts after them (the caller writes the guards' memory)."""
+        glue = self._glue
+        self.changed = False
+        self.steps[...] = steps
+        glue.theta_ddot[...], glue.x_ddot[...] = theta_ddot, x_ddot
+        glue.applied_force_n[...] = applied_force_n
+        self.theta_ddot, self.x_ddot = glue.theta_ddot, glue.x_ddot
+        self.applied_force_n = glue.applied_force_n
+        self._obs = _read_only(obs.copy())
+        glue.load(self)
+        self._period += periods
 
     def _step_glued(self, u: np.ndarray) -> np.ndarray | None:
         """The period of :meth:`step_array` with the work around MuJoCo's step in C
@@ -665,24 +687,3 @@ def _read_only(array: np.ndarray) -> np.ndarray:
     """``array`` (a fresh one, which only the batch writes), made read-only for its callers."""
     array.flags.writeable = False
     return array
-
-
-def _layout(env: MujocoCartPendulum) -> tuple[int, ...]:
-    m = env.mj_model
-    return (mujoco.mj_stateSize(m, mujoco.mjtState.mjSTATE_INTEGRATION), m.nq, m.nv, m.na,
-            m.nu)
-
-
-def _check_compatible(envs: list[MujocoCartPendulum]) -> None:
-    """Every rig shares the first one's :data:`SHARED_OPTIONS` (control period, substeps),
-    layout and addresses."""
-    first = envs[0]
-    mine = first.options.as_kwargs()
-    for e in envs:
-        theirs = e.options.as_kwargs()
-        for what, a, b in (
-                *((name, theirs[name], mine[name]) for name in SHARED_OPTIONS),
-                ("model layout (state size, nq, nv, na, nu)", _layout(e), _layout(first)),
-                ("joint addresses", e.rig_physics.addresses, first.rig_physics.addresses)):
-            if a != b:
-                raise ConfigError(f"batch.envs {what}", f"the same for every rig ({b})", a)

@@ -7,7 +7,9 @@ unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
   (batched Remark 3 with the exact elementary functions, guard, disturbance, recording),
   env-steps (control periods summed over the rigs) per second; ``..._end_to_end`` adds the
   batch's construction, reset and scoring; ``batch_lanes``: the lanes it ran in (its rule,
-  :func:`ftsmc.experiment.batch_runner.batch_lanes`);
+  :func:`ftsmc.experiment.batch_runner.batch_lanes`), and ``lane_loop`` how their periods ran
+  (``"C"``: each lane's periods in one C loop, :mod:`ftsmc.experiment.lane_loop`, which steps
+  each rig's own model and data with ``mj_step``; else why not);
 * ``batch_closed_loop_fast_steps_per_s``: the same with numpy's SIMD ``tanh``/``cosh``/``pow``
   (``exact=False``; equal to an ulp, not bit for bit);
 * ``single_env_closed_loop_steps_per_s``: one run of the same scenario through
@@ -17,7 +19,8 @@ unlimited rail, the paper's disturbance, cart masses spread over +-10 %):
   with nothing else (the limit the closed loop approaches), over as many periods as the closed
   loop runs, and ``bare_mj_step_per_s`` one ``mujoco.mj_step`` loop;
 * ``batch_over_bare_physics``: the best closed loop over the best bare physics (issue #31's
-  figure), and ``..._median_round`` the median of each round's closed loop over the bare
+  figure; above 1 where the lanes' own ``mj_step`` loops, one a core, outrun MuJoCo's batch on
+  two threads), and ``..._median_round`` the median of each round's closed loop over the bare
   physics timed right after it;
 * ``batch_loop_physics_share``: the share of the closed loop's wall time spent in MuJoCo's
   batched step, timed inside the same run: the same comparison as ``batch_over_bare_physics``
@@ -63,11 +66,12 @@ def _builts(name: str, n: int, duration_s: float) -> list:
 
 
 def _batch_rate(name: str, n: int, duration_s: float, repeats: int, exact: bool = True
-                ) -> tuple[float, float, float, int]:
+                ) -> tuple[float, float, float, int, str]:
     """Best (loop, end-to-end) env-steps per second of ``repeats`` batches, the physics'
-    share of the best loop's wall time and the lanes that loop ran in."""
+    share of the best loop's wall time, the lanes that loop ran in and how their periods ran
+    (``"C"``: :mod:`ftsmc.experiment.lane_loop`, else why not)."""
     best_loop = best_total = share = 0.0
-    lanes = 0
+    lanes, engine = 0, ""
     for _ in range(repeats):
         builts = _builts(name, n, duration_s)
         timing: dict = {}
@@ -76,9 +80,9 @@ def _batch_rate(name: str, n: int, duration_s: float, repeats: int, exact: bool 
         rate = timing["env_steps"] / timing["loop_s"]
         if rate > best_loop:
             best_loop, share = rate, timing["physics_s"] / timing["loop_s"]
-            lanes = timing["lanes"]
+            lanes, engine = timing["lanes"], timing["lane_loop"]
         best_total = max(best_total, timing["env_steps"] / total)
-    return best_loop, best_total, share, lanes
+    return best_loop, best_total, share, lanes, engine
 
 
 def _single_rate(name: str, duration_s: float, repeats: int) -> float:
@@ -147,7 +151,7 @@ def batch_bench(quick: bool = False) -> dict:
     # The closed loop and the bare physics alternate, so that the ratio of their best rates
     # compares runs made under the same load of a shared machine.
     loop = total = share = bare_batch = bare_single = 0.0
-    lanes = 0
+    lanes, engine = 0, ""
     # The bare physics is timed over as many periods as the closed loop runs, so that both
     # windows are as long and as likely to meet a disturbed stretch of a shared machine.
     periods = round(duration / _builts("paper-track", 1, duration)[0].env.control_timestep())
@@ -155,7 +159,7 @@ def batch_bench(quick: bool = False) -> dict:
     for _ in range(rounds_n):
         rates = _batch_rate("paper-track", N_RIGS, duration, 1)
         if rates[0] > loop:
-            loop, share, lanes = rates[0], rates[2], rates[3]
+            loop, share, lanes, engine = rates[0], rates[2], rates[3], rates[4]
         total = max(total, rates[1])
         bare = _bare_rates("paper-track", N_RIGS, periods, 1)
         bare_batch, bare_single = max(bare_batch, bare[0]), max(bare_single, bare[1])
@@ -167,6 +171,7 @@ def batch_bench(quick: bool = False) -> dict:
         "rigs": N_RIGS,
         "batch_lanes": lanes,
         "law_engine": _law_engine(),
+        "lane_loop": engine,
         "batch_closed_loop_steps_per_s": loop,
         "batch_closed_loop_end_to_end_steps_per_s": total,
         "batch_closed_loop_fast_steps_per_s": fast,
@@ -186,4 +191,5 @@ def batch_bench(quick: bool = False) -> dict:
 
 if __name__ == "__main__":  # pragma: no cover - manual benchmark
     for key, value in batch_bench(quick=True)["batch"].items():
-        print(f"{key:44s} {value:16,.1f}")
+        print(f"{key:44s} {value:>16}" if isinstance(value, str) else
+              f"{key:44s} {value:16,.1f}")

@@ -18,6 +18,7 @@ stepped, so a sweep's bar moves while a batch runs.
 
 from __future__ import annotations
 
+import bisect
 import threading
 import time
 from collections.abc import Sequence
@@ -29,6 +30,7 @@ import numpy as np
 from ftsmc.batch import BatchFTSMC
 from ftsmc.batch_swingup import BatchSwingUp
 from ftsmc.experiment import runner
+from ftsmc.experiment.lane_loop import lane_loop, replaced_reason
 from ftsmc.experiment.progress import report as report_progress
 from ftsmc.experiment.scenarios import BuiltScenario
 from ftsmc.laws import FTSMCLaw, Remark3, Theorem2, Theorem3, Theorem4
@@ -131,7 +133,7 @@ def run_single(built: BuiltScenario, keep_result: bool = False) -> BatchOutcome:
 
 def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
               keep_results: bool = False, timing: dict | None = None, exact: bool = True,
-              lanes: int | None = None) -> list[BatchOutcome]:
+              lanes: int | None = None, native: bool = True) -> list[BatchOutcome]:
     """Run scenarios that share one :func:`batch_key` as one batch.
 
     Parameters
@@ -153,8 +155,13 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
         ``False`` uses numpy's SIMD elementary functions (equal within an ulp) and never the
         compiled step, which is faster below about 1,000 runs (docs/performance.md, round
         nine).
+    native : run a lane's periods in one C loop where it can (:mod:`.lane_loop`: a plain
+        FTSMC law, plain sensors, no disturbance or the paper's; the same floats); ``False``:
+        always the Python loop.
 
-    ``timing`` then also holds ``lanes``, and ``physics_s`` is the lanes' mean.
+    ``timing`` then also holds ``lanes``, ``lane_loop`` (``"C"`` where the first lane ran
+    its periods in C, else why not), ``lane_loop_periods`` (the lanes' periods run so) and
+    ``physics_s`` is the lanes' mean.
     """
     builts = list(builts)
     if not builts:
@@ -167,7 +174,7 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
     n_lanes = batch_lanes(len(builts), threads, _user_controlled(builts)) if lanes is None \
         else _given_lanes(lanes, len(builts))
     wall0 = time.perf_counter()
-    loops = [_BatchLoop(list(part), max(1, threads // n_lanes), exact)
+    loops = [_BatchLoop(list(part), max(1, threads // n_lanes), exact, native)
              for part in _parts(builts, n_lanes)]
     loop0 = time.perf_counter()
     try:
@@ -183,7 +190,9 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
                       score_s=time.perf_counter() - loop_end,
                       env_steps=int(sum(int(runs.sum()) for runs in lengths)),
                       physics_s=sum(loop.env.physics_time_s for loop in loops) / n_lanes,
-                      lanes=n_lanes)
+                      lanes=n_lanes, lane_loop=loops[0].lane_reason or "C",
+                      lane_loop_periods=sum(0 if loop.lane is None else loop.lane.periods
+                                            for loop in loops))
     return outcomes
 
 
@@ -336,7 +345,8 @@ class _BatchLoop:
     """The batched closed loop of one :func:`run_batch` call: the batch controller and rigs,
     the reference tables and the record, preallocated as ``(period, column, run)``."""
 
-    def __init__(self, builts: list[BuiltScenario], nthread: int, exact: bool):
+    def __init__(self, builts: list[BuiltScenario], nthread: int, exact: bool,
+                 native: bool = True):
         from ftsmc.envs.batch_mujoco import BatchMujocoCartPendulum
 
         self.builts = builts
@@ -365,6 +375,9 @@ class _BatchLoop:
         # page of the record: 6-14 us of a 256-run period in a line profile, 1.8 us after.
         self.rec = np.full((self.horizon, len(self.cols), self.n), np.nan)
         self.env.reset()
+        #: The lane's periods in C where it can have them (:mod:`.lane_loop`), else None and
+        #: why not.
+        self.lane, self.lane_reason = lane_loop(self) if native else (None, "native=False")
 
     def _references(self):
         """A function of the period ``k`` giving ``(r, r', r'')``: Python floats when every run
@@ -390,9 +403,25 @@ class _BatchLoop:
         lengths = np.full(self.n, -1, dtype=np.int64)
         limits = set(self.n_steps.tolist())
         stride = max(1, self.horizon // PROGRESS_REPORTS)
+        lane = self.lane
+        if lane is not None and replaced_reason(self) is not None:
+            lane, self.lane, self.lane_reason = None, None, replaced_reason(self)
+        ends = sorted(set(limits) | set(range(stride, self.horizon, stride)) | {self.horizon})
         obs = env.observation_array()
-        k = -1
-        for k in range(self.horizon):
+        k = 0  # periods done
+        while k < self.horizon:
+            if lane is not None and lane.can_run(k):
+                # a block up to the next run's end, progress report or the batch's own end
+                # of a run (a period of Python's)
+                end = min(ends[bisect.bisect_right(ends, k)], env.next_end)
+                done = lane.run(k, end) if end > k else 0
+                if done:
+                    k += done
+                    obs = env.observation_array()
+                    if not self._after_period(k, limits, lengths, stride, stop):
+                        break
+                    continue
+                lane.before_python()
             r, r_dot, r_ddot = references(k)
             u = compute(k * dt, *obs[:n_state], r, r_dot, r_ddot)
             row = rec[k]
@@ -407,23 +436,33 @@ class _BatchLoop:
             obs = env.step_array(u)
             row[_FORCE] = env.applied_force_n
             row[_THETA_DDOT] = env.theta_ddot
+            k += 1
             if env.changed:
                 # A run that failed raised in the single env: its last row was never recorded.
-                lengths[env.last] = k + 1
-                lengths[before & ~env.active & ~env.last] = k
-            if k + 1 in limits:
-                done = env.active & (self.n_steps == k + 1)
-                lengths[done] = k + 1
-                env.deactivate(done)
-            if not env.any_active:
+                lengths[env.last] = k
+                lengths[before & ~env.active & ~env.last] = k - 1
+            if not self._after_period(k, limits, lengths, stride, stop):
                 break
-            if (k + 1) % stride == 0:
-                if stop is not None and stop.is_set():
-                    raise _LaneStopped
-                # The periods the running rigs stepped since the last report, in runs.
-                report_progress(np.count_nonzero(env.active) * stride / self.horizon)
-        lengths[lengths < 0] = k + 1
+        lengths[lengths < 0] = k
         return lengths
+
+    def _after_period(self, k: int, limits: set, lengths: np.ndarray, stride: int,
+                      stop: threading.Event | None) -> bool:
+        """After ``k`` periods: the runs of ``k`` periods end, the progress report; False
+        where no run is left."""
+        env = self.env
+        if k in limits:
+            done = env.active & (self.n_steps == k)
+            lengths[done] = k
+            env.deactivate(done)
+        if not env.any_active:
+            return False
+        if k % stride == 0:
+            if stop is not None and stop.is_set():
+                raise _LaneStopped
+            # The periods the running rigs stepped since the last report, in runs.
+            report_progress(np.count_nonzero(env.active) * stride / self.horizon)
+        return True
 
     def outcome(self, i: int, length: int, wall_s: float, keep_result: bool) -> BatchOutcome:
         """Run ``i``'s outcome: its summary as the scalar runner's, from its ``length`` rows."""

@@ -51,10 +51,10 @@ class _Context(ctypes.Structure):
 
 
 @cache
-def _mj_step_address() -> int:
-    """The address of MuJoCo's ``mj_step`` in the library the Python bindings loaded (the one
-    mapped into this process: opening it again gives the same handle, so the same code and
-    the same global state as the bindings' calls)."""
+def _mujoco_library() -> ctypes.CDLL:
+    """MuJoCo's library as the Python bindings loaded it (the one mapped into this process:
+    opening it again gives the same handle, so the same code and the same global state as the
+    bindings' calls)."""
     import mujoco  # noqa: F401 - its bindings load the library
 
     from ftsmc.compiled.build import KernelUnavailable
@@ -68,10 +68,14 @@ def _mj_step_address() -> int:
     if len(paths) != 1:
         raise KernelUnavailable(f"not one MuJoCo library loaded: {sorted(paths)}")
     try:
-        library = ctypes.CDLL(paths.pop())
+        return ctypes.CDLL(paths.pop())
     except OSError as exc:
         raise KernelUnavailable(f"MuJoCo's library does not open: {exc}") from exc
-    return ctypes.cast(library.mj_step, _P).value
+
+
+def _mj_step_address() -> int:
+    """The address of MuJoCo's ``mj_step`` in the library the Python bindings loaded."""
+    return ctypes.cast(_mujoco_library().mj_step, _P).value
 
 
 def _data_address(name: str, view: np.ndarray) -> int:

@@ -1,0 +1,299 @@
+"""A batch lane's periods in one C loop, without the interpreter: :class:`LaneLoop`.
+
+A lane of :func:`ftsmc.experiment.batch_runner.run_batch` steps its rigs a control period at a
+time: the batch law's compiled step, the record, the batch env's glue around MuJoCo's batched
+step. With two lanes on two cores, each lane's Python (some 40 us of a 128-rig period, the
+compiled law's arithmetic half of it) holds the interpreter while the other lane's may wait for
+it. Here a block of periods (up to a progress report, a run's end) runs in one C call that
+lets the interpreter go (:mod:`.lane_loop_source`): the law's kernel through its function
+pointer, the guard, the paper's disturbance, ``mj_step`` on each rig's own model and data (the
+batch docs: MuJoCo's batched step is one ``mj_step`` per simulation, bit for bit), the
+diagnostics, the observation and the record's row, with the Python loop's floats.
+
+Between blocks, what a block did is written back (:meth:`LaneLoop.run`): the law's state,
+flags and internals, the guards' last forces and counters, the period counts, the diagnostics,
+the observation and the batch's period. The rigs' states live in their own data while blocks
+run. Each block begins by copying them into the batch's simulations (``mj_getState`` of the
+integration state, what MuJoCo's batch keeps per simulation; 23 us for 128 rigs here), so
+that the batch holds the state the block began with; a period of Python's copies the latest
+there first, and the next block takes the batch's back (``mj_setState``).
+
+Who has it (:func:`lane_loop`, else the reason): a plain FTSMC law on its compiled step
+(neither it nor the batch env with a method replaced on the instance), the batch glue on, no
+disturbance or the paper's on the theta channel, one physics step a period, plain sensors,
+and rigs that all still run. Python runs every period the C loop does not begin (a refused
+command, a soft rail stop, a run's end) and any block in which a MuJoCo warning rose, again
+from its start, from the state the batch holds.
+"""
+
+from __future__ import annotations
+
+import ctypes
+from functools import cache
+
+import numpy as np
+
+from .lane_loop_source import FIELDS
+
+__all__ = ["LaneLoop", "lane_loop", "replaced_reason"]
+
+_D, _L, _P = ctypes.c_double, ctypes.c_long, ctypes.c_void_p
+
+
+class _Context(ctypes.Structure):
+    """``lane`` of :mod:`.lane_loop_source`, from the same field list."""
+
+    _fields_ = [(name, {"long": _L, "double": _D}.get(ctype, _P)) for ctype, name, _ in FIELDS]
+
+
+@cache
+def _functions():
+    from ftsmc.compiled.build import load_library
+
+    from .lane_loop_source import SOURCE
+
+    lib = load_library(SOURCE)  # lets the interpreter go: the other lane runs meanwhile
+    run_block, sync = lib.run_block, lib.sync_states
+    run_block.restype, sync.restype = _L, None
+    run_block.argtypes = [ctypes.POINTER(_Context), _L, _L]
+    sync.argtypes = [ctypes.POINTER(_Context), _L]
+    return run_block, sync
+
+
+@cache
+def _state_functions() -> tuple[int, int]:
+    """The addresses of ``mj_getState`` and ``mj_setState`` in the library the bindings
+    loaded (as :func:`ftsmc.experiment.native_loop._mj_step_address` finds ``mj_step``)."""
+    from .native_loop import _mujoco_library
+
+    library = _mujoco_library()
+    return (ctypes.cast(library.mj_getState, _P).value,
+            ctypes.cast(library.mj_setState, _P).value)
+
+
+def lane_loop(loop) -> tuple[LaneLoop | None, str | None]:
+    """``(lane, None)`` where the lane ``loop`` (a ``batch_runner._BatchLoop`` just reset) can
+    run its periods in C, else ``(None, reason)``."""
+    from ftsmc.batch import BatchFTSMC
+    from ftsmc.compiled.build import KernelUnavailable
+
+    env, law = loop.env, loop.ctrl
+    if type(law) is not BatchFTSMC:
+        return None, "not a plain FTSMC law"
+    if law.kernel is None:
+        return None, f"the law's step is not compiled ({law.kernel_status})"
+    reason = replaced_reason(loop)
+    if reason is not None:
+        return None, reason
+    if env._glue is None:
+        return None, f"no batch glue ({env.glue_reason})"
+    if env.theta_disturbed and not env._glue.paper:
+        return None, "a theta-channel disturbance other than the paper's"
+    if env._substeps != 1:
+        return None, "more than one physics step a period"
+    if not env.sensors.plain:
+        return None, "sensors other than plain"
+    if len({id(e.mj_data) for e in env.envs}) != env.n:
+        return None, "rigs that share their data"
+    try:
+        return LaneLoop(loop), None
+    except (KernelUnavailable, TypeError) as exc:
+        return None, f"{type(exc).__name__}: {exc}"
+
+
+def replaced_reason(loop) -> str | None:
+    """Why not, where the lane's law or batch env has a method replaced on the instance
+    (whoever replaced it wants it called; looked at again when the lane starts)."""
+    replaced = [name for obj, names in ((loop.ctrl, ("compute", "internals")),
+                                        (loop.env, ("step_array",)))
+                for name in names if name in vars(obj)]
+    return f"a method replaced on the instance ({', '.join(replaced)})" if replaced else None
+
+
+class LaneLoop:
+    """The C periods of one lane (:func:`lane_loop`)."""
+
+    def __init__(self, loop):
+        import mujoco
+
+        from .native_loop import _data_address, _mj_step_address
+
+        self._fn, self._sync = _functions()
+        self.loop, self.env, self.law = loop, loop.env, loop.ctrl
+        env, law = self.env, self.law
+        self.n = n = env.n
+        self._keep: list = []
+        c = self.context = _Context()
+        self._at = ctypes.byref(c)
+        rigs = [e.native_binding() for e in env.envs]
+        c.mj_step = _mj_step_address()
+        c.get_state, c.set_state = _state_functions()
+        sig = int(mujoco.mjtState.mjSTATE_INTEGRATION)
+        rows = env._batch.state
+        if rows.dtype != np.float64 or not rows.flags.c_contiguous \
+                or rows.shape != (n, mujoco.mj_stateSize(rigs[0].model, sig)):
+            raise TypeError("the batch's states are not contiguous rows of the integration "
+                            "state")
+        c.rows, c.state_size, c.state_sig = rows.ctypes.data, rows.shape[1], sig
+        self._rows = rows
+        c.behind = 1
+        c.n = n
+        c.models = self._table([r.model._address for r in rigs])
+        c.datas = self._table([r.data._address for r in rigs])
+        for name, attr in (("qpos", "qpos"), ("qvel", "qvel"), ("ctrl", "ctrl"),
+                           ("qfrc", "qfrc_applied"), ("qacc", "qacc"),
+                           ("actuator_force", "actuator_force")):
+            setattr(c, name, self._table([_data_address(attr, getattr(r, attr))
+                                          for r in rigs]))
+        counts = [r.warnings.counts for r in rigs]
+        if any(a.dtype != np.int32 or a.ndim != 1 or a.strides[0] % 4 for a in counts):
+            raise TypeError("mjData.warning.number is not an int32 view")
+        c.warnings = self._table([a.ctypes.data for a in counts])
+        c.n_warnings, c.warning_stride = len(counts[0]), counts[0].strides[0] // 4
+        c.qx, c.qth, c.vx, c.vth, c.actuator = (env._qx, env._qth, env._vx, env._vth,
+                                                 env._act)
+        c.dt = env.dt
+        self._law_binding(c, law, loop)
+        self._guard_and_plant(c, env)
+        self._record(c, loop)
+        #: Whether the rigs' own data are ahead of the batch's simulations (a block ran
+        #: since); ``context.behind``: whether they are behind (a Python period ran since).
+        self._ahead = False
+        #: Periods run here, and blocks run again in Python (a MuJoCo warning rose).
+        self.periods = 0
+        self.aborted = 0
+        self._python_until = 0  # the end of a block Python runs again
+
+    # -- setting up ------------------------------------------------------------------------
+
+    def _array(self, values, dtype=np.float64) -> np.ndarray:
+        array = np.ascontiguousarray(values, dtype=dtype)
+        self._keep.append(array)
+        return array
+
+    def _table(self, addresses) -> int:
+        return self._array(np.asarray(addresses, dtype=np.uintp), np.uintp).ctypes.data
+
+    def _law_binding(self, c: _Context, law, loop) -> None:
+        from ftsmc.compiled.law_kernel import ARGUMENTS, N_STATE
+
+        kernel = law.kernel
+        compiled = kernel.compiled
+        self._kernel = compiled  # its constant arrays, read in place
+        address, ins, strides, inputs = compiled.binding()
+        names = [name for name, _array, _boolean in inputs[:len(ARGUMENTS)]]
+        if tuple(names) != ARGUMENTS:
+            raise TypeError(f"the law kernel's arguments are {names}")
+        c.law = address
+        n, self._n_state = self.n, N_STATE
+        c.n_state = N_STATE
+        self._scalars = self._array(np.zeros(1))
+        self._obs = self._array(np.zeros((4, n)))
+        self._state_in = self._array(np.zeros((N_STATE, n)))
+        c.scalars, c.obs, c.state_in = (a.ctypes.data for a in
+                                        (self._scalars, self._obs, self._state_in))
+        ins[0], strides[0] = self._scalars.ctypes.data, 0
+        ins[1], ins[2] = self._obs.ctypes.data, self._obs.ctypes.data + 8 * n
+        strides[1] = strides[2] = 1
+        tables = self._array(loop.tables)
+        c.tables, c.horizon, c.n_tables = tables.ctypes.data, loop.horizon, len(tables)
+        c.ref_index = self._array(loop.ref_index, np.int64).ctypes.data
+        self._ref_rows = self._array(np.zeros((3, n)))
+        c.ref_rows = self._ref_rows.ctypes.data
+        for j in range(3):
+            if len(tables) == 1:  # run_block points these into the table, period by period
+                strides[3 + j] = 0
+            else:
+                ins[3 + j], strides[3 + j] = self._ref_rows.ctypes.data + 8 * n * j, 1
+        strides[len(ARGUMENTS):len(ARGUMENTS) + N_STATE] = 1
+        self._ins = self._array(ins, np.uintp)
+        c.law_ins = self._ins.ctypes.data
+        c.law_strides = self._array(strides, ctypes.c_long).ctypes.data
+        n_float, n_bool = compiled.n_float, compiled.n_bool
+        self._out_f = [self._array(np.zeros((n_float, n))) for _ in range(2)]
+        self._out_b = [self._array(np.zeros((n_bool, n), dtype=np.uint8), np.uint8)
+                       for _ in range(2)]
+        c.out_f0, c.out_f1 = (a.ctypes.data for a in self._out_f)
+        c.out_b0, c.out_b1 = (a.ctypes.data for a in self._out_b)
+        self._floored = self._array(np.zeros(n, dtype=np.int64), np.int64)
+        c.floored = self._floored.ctypes.data
+        self._internals_at = 1 + N_STATE
+        c.s_row = 1 + N_STATE + law.internal_fields.index("s")
+
+    def _guard_and_plant(self, c: _Context, env) -> None:
+        n, guard = self.n, env.guard
+        c.force_limit, c.soft_limit, c.max_step = (
+            self._array(a).ctypes.data for a in (guard.force_limit_n, guard.soft_rail_limit_m,
+                                                 guard.max_step_n))
+        c.is_rate_limited = int(guard.rate_limited)
+        self._last_force = self._array(np.zeros(n))
+        self._clamped, self._rate_limited, self._steps = (
+            self._array(np.zeros(n, dtype=np.int64), np.int64) for _ in range(3))
+        c.last_force, c.clamped = self._last_force.ctypes.data, self._clamped.ctypes.data
+        c.rate_limited, c.steps = self._rate_limited.ctypes.data, self._steps.ctypes.data
+        self._force, self._theta_ddot, self._x_ddot, self._applied = (
+            self._array(np.zeros(n)) for _ in range(4))
+        c.force, c.theta_ddot = self._force.ctypes.data, self._theta_ddot.ctypes.data
+        c.x_ddot, c.applied_force = self._x_ddot.ctypes.data, self._applied.ctypes.data
+        c.paper = int(env.theta_disturbed)
+        c.disturbed = self._array(env.disturbed_mask, np.uint8).ctypes.data
+        c.m_xx, c.mxx_jp, c.ml = (self._array(a).ctypes.data
+                                  for a in (env._mxx, env._mxx_jp, env._ml))
+
+    def _record(self, c: _Context, loop) -> None:
+        from .batch_runner import _FORCE, _S, _THETA_DDOT, _U_RAW
+
+        rec = loop.rec
+        if rec.dtype != np.float64 or not rec.flags.c_contiguous:
+            raise TypeError("the lane's record is not a contiguous float64 array")
+        c.rec, c.n_cols = rec.ctypes.data, rec.shape[1]
+        c.col_force, c.col_u, c.col_s, c.col_theta_ddot = _FORCE, _U_RAW, _S, _THETA_DDOT
+
+    # -- running ---------------------------------------------------------------------------
+
+    def can_run(self, k: int) -> bool:
+        """Whether period ``k`` can be this loop's: not in a block Python runs again, every
+        rig still running, the glue's path (the batch's disturbed rigs on one clock)."""
+        env = self.env
+        return k >= self._python_until and env._everyone and not env._needs_reset \
+            and not env._own_clocks and env._glue is not None
+
+    def run(self, k0: int, k_end: int) -> int:
+        """Periods ``k0`` .. ``k_end - 1`` (at most) in C; the periods done, whose work is
+        written back. 0: the next period is Python's (:meth:`before_python` first)."""
+        env, law, guard, c = self.env, self.law, self.env.guard, self.context
+        self._obs[...] = env.observation_array()
+        self._state_in[...] = law.values()[0]
+        self._last_force[...] = guard.last_force_n
+        self._clamped[...] = guard.counters["clamped"]
+        self._rate_limited[...] = guard.counters["rate_limited"]
+        self._steps[...] = env.steps
+        self._floored[...] = 0
+        c.physics_s = 0.0
+        done = int(self._fn(self._at, k0, k_end))
+        env.physics_time_s += c.physics_s
+        if c.status == 2:  # a warning rose: the block is Python's, from its start
+            self._ahead = False
+            self._python_until = k_end
+            self.aborted += 1
+            return 0
+        if done == 0:
+            return 0
+        self._ahead = True
+        self.periods += done
+        out_f, out_b = self._out_f[c.cur], self._out_b[c.cur]
+        law.set_values(out_f[1:1 + self._n_state].copy(), out_b[0].astype(bool),
+                       law.b_guard_count + self._floored, out_f[self._internals_at:].copy())
+        guard.last_force_n[...] = self._last_force
+        guard.counters["clamped"][...] = self._clamped
+        guard.counters["rate_limited"][...] = self._rate_limited
+        env.took_periods(done, self._obs, self._theta_ddot, self._x_ddot, self._applied,
+                         self._steps)
+        return done
+
+    def before_python(self) -> None:
+        """Before a period the Python loop runs: the rigs' states into the batch."""
+        if self._ahead:
+            self._sync(self._at, 1)
+            self._ahead = False
+        self.context.behind = 1

@@ -1,0 +1,216 @@
+"""The C text of a batch lane's native loop (:mod:`ftsmc.experiment.lane_loop`): a block of
+control periods of ``N`` tracked MuJoCo rigs in one C loop, without the interpreter.
+
+Each period is what :meth:`ftsmc.experiment.batch_runner._BatchLoop.run` does in Python, in
+its order: the law's compiled step (:mod:`ftsmc.compiled.law_kernel`, called through its
+function pointer on all ``N`` instances), the record's row, the guard (the batch glue's
+``command``, :mod:`ftsmc.envs.batch_glue_source`, for rigs that all run), the paper's
+pendulum disturbance as the hinge torque (its ``disturb``), MuJoCo's own ``mj_step`` on each
+rig's own model and data, the diagnostics and the observation (its ``after_step``). It is
+compiled with the kernels' flags (:data:`ftsmc.compiled.build.FLAGS`), so every float is the
+Python loop's.
+
+A period that Python must run is not begun: a cart beyond the soft rail limit or a command
+that is not finite (the law's outputs of that period are dropped: its state is read again
+from the previous period's). ``run_block`` then returns the periods it did with ``status``
+1. Where a MuJoCo warning rose in a period's physics, nothing of the block counts
+(``status`` 2): the caller runs the whole block again in Python, from the state the block
+began with, where the batch's own warning check reports it.
+"""
+
+from __future__ import annotations
+
+from ftsmc.compiled.c_source import c_struct
+
+__all__ = ["FIELDS", "SOURCE"]
+
+#: The loop's context, field by field: ``(C type, name, what)``; the C struct and the ctypes
+#: structure of :mod:`ftsmc.experiment.lane_loop` are both written from it.
+FIELDS: tuple[tuple[str, str, str], ...] = (
+    ("mj_step_fn", "mj_step", "MuJoCo's mj_step"),
+    ("get_state_fn", "get_state", "MuJoCo's mj_getState"),
+    ("set_state_fn", "set_state", "and mj_setState"),
+    ("double *", "rows", "the batch's simulations' states, a row of state_size doubles each"),
+    ("void *const *", "models", "each rig's mjModel (N)"),
+    ("void *const *", "datas", "each rig's mjData (N)"),
+    ("double *const *", "qpos", "each rig's mjData arrays (N pointers each)"),
+    ("double *const *", "qvel", ""),
+    ("double *const *", "ctrl", ""),
+    ("double *const *", "qfrc", "qfrc_applied"),
+    ("const double *const *", "qacc", ""),
+    ("const double *const *", "actuator_force", ""),
+    ("int *const *", "warnings", "mjData.warning[w].number, every warning_stride ints"),
+    ("kernel_fn", "law", "the law's compiled step"),
+    ("void **", "law_ins", "its input pointers"),
+    ("const long *", "law_strides", ""),
+    ("double *", "scalars", "t"),
+    ("const double *", "state_in", "the law state the block begins with (n_state, N)"),
+    ("double *", "out_f0", "the law's float outputs, two blocks taken in turn"),
+    ("double *", "out_f1", ""),
+    ("unsigned char *", "out_b0", "and its boolean ones"),
+    ("unsigned char *", "out_b1", ""),
+    ("long *", "floored", "out: periods the law's b guard floored, per rig"),
+    ("const double *", "tables", "the references (n_tables, 3, horizon)"),
+    ("const long *", "ref_index", "each rig's table (N)"),
+    ("double *", "ref_rows", "r, r', r'' of this period where the tables differ (3, N)"),
+    ("const double *", "force_limit", "the guards' limits (N)"),
+    ("const double *", "soft_limit", ""),
+    ("const double *", "max_step", "rate limit times the control period"),
+    ("double *", "last_force", "the guards' last forces (N)"),
+    ("long *", "clamped", "the guards' counters (N)"),
+    ("long *", "rate_limited", ""),
+    ("double *", "force", "out: the guarded forces (N)"),
+    ("const unsigned char *", "disturbed", "the rigs with the paper's disturbance (N)"),
+    ("const double *", "m_xx", "the theta channel's inertia terms (N)"),
+    ("const double *", "mxx_jp", ""),
+    ("const double *", "ml", ""),
+    ("double *", "theta_ddot", "out: the physics step's accelerations (N)"),
+    ("double *", "x_ddot", ""),
+    ("double *", "applied_force", "out: its motor force (N)"),
+    ("double *", "obs", "the observation, (4, N): the last one in, the new one out"),
+    ("long *", "steps", "periods each rig ran (N)"),
+    ("double *", "rec", "the record, (horizon, n_cols, N)"),
+    ("double", "dt", "the control period [s]"),
+    ("double", "physics_s", "out: wall time in mj_step [s]"),
+    *(("long", name, "") for name in (
+        "n", "qx", "qth", "vx", "vth", "actuator", "n_warnings", "warning_stride", "n_state",
+        "n_tables", "horizon", "n_cols", "col_force", "col_u", "col_s", "col_theta_ddot",
+        "s_row", "is_rate_limited", "paper", "cur", "status", "state_size", "state_sig",
+        "behind")),
+)
+
+
+_BODY = r"""
+#include <math.h>
+#include <string.h>
+#include <time.h>
+
+typedef void (*kernel_fn)(long, void *const *, const long *, double *, unsigned char *);
+typedef void (*mj_step_fn)(const void *, void *);
+typedef void (*get_state_fn)(const void *, const void *, double *, int);
+typedef void (*set_state_fn)(const void *, void *, const double *, int);
+
+@STRUCT@
+
+static double seconds(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (double)ts.tv_sec + 1e-9 * (double)ts.tv_nsec;
+}
+
+/* The rigs' own states into the batch's rows (to_rows), or the rows into the rigs. */
+void sync_states(lane *c, long to_rows)
+{
+    for (long i = 0; i < c->n; ++i) {
+        double *row = c->rows + i * c->state_size;
+        if (to_rows) c->get_state(c->models[i], c->datas[i], row, (int)c->state_sig);
+        else c->set_state(c->models[i], c->datas[i], row, (int)c->state_sig);
+    }
+}
+
+/* Periods k0 .. k_end - 1 of rigs that all run; returns the periods done. status 0: all of
+   them; 1: the next period is Python's (not begun); 2: a MuJoCo warning rose, nothing of the
+   block counts. cur: the output block (0, 1) of the last period done, -1 for none. */
+long run_block(lane *c, long k0, long k_end)
+{
+    const long n = c->n, nw = c->n_warnings, ws = c->warning_stride;
+    const double pi = 0x1.921fb54442d18p+1;  /* math.pi */
+    double *outs_f[2] = {c->out_f0, c->out_f1};
+    unsigned char *outs_b[2] = {c->out_b0, c->out_b1};
+    long cur = -1, k;
+    /* the rigs' own warning counts from zero: a warning that resets the data (a bad qacc)
+       leaves its count at 1 however often it rose, so only a count from zero tells */
+    for (long i = 0; i < n; ++i)
+        for (long w = 0; w < nw; ++w) c->warnings[i][w * ws] = 0;
+    for (long m = 0; m < c->n_state; ++m) c->law_ins[6 + m] = (void *)(c->state_in + m * n);
+    /* the batch's rows hold the state the block begins with: where a warning rises, Python
+       runs the block again from them */
+    sync_states(c, !c->behind);
+    c->behind = 0;
+    c->status = 0;
+    for (k = k0; k < k_end; ++k) {
+        /* GuardArray.filter's soft rail stop, on the true cart position */
+        for (long i = 0; i < n; ++i)
+            if (!(fabs(c->qpos[i][c->qx]) <= c->soft_limit[i])) { c->status = 1; goto done; }
+        const double t = k * c->dt;
+        c->scalars[0] = t;
+        if (c->n_tables == 1) {  /* one reference: numbers (stride 0) read in the table */
+            for (long j = 0; j < 3; ++j)
+                c->law_ins[3 + j] = (void *)(c->tables + j * c->horizon + k);
+        } else {
+            for (long i = 0; i < n; ++i) {
+                const double *table = c->tables + c->ref_index[i] * 3 * c->horizon;
+                for (long j = 0; j < 3; ++j) c->ref_rows[j * n + i] = table[j * c->horizon + k];
+            }
+        }
+        const long next = cur < 0 ? 0 : 1 - cur;
+        double *out = outs_f[next];
+        const unsigned char *flags = outs_b[next];
+        c->law(n, c->law_ins, c->law_strides, out, outs_b[next]);
+        for (long i = 0; i < n; ++i)
+            if (!isfinite(out[i])) { c->status = 1; goto done; }
+        /* the period is begun: the record's row (the observation it read, then what it did) */
+        double *row = c->rec + k * c->n_cols * n;
+        memcpy(row, c->obs, (size_t)(4 * n) * sizeof(double));
+        memcpy(row + c->col_u * n, out, (size_t)n * sizeof(double));
+        memcpy(row + c->col_s * n, out + c->s_row * n, (size_t)n * sizeof(double));
+        for (long i = 0; i < n; ++i) c->floored[i] += flags[n + i];
+        /* the glue's command for running rigs: clamp, rate limit, counters */
+        for (long i = 0; i < n; ++i) {
+            double f = out[i];
+            const double lim = c->force_limit[i];
+            if (f > lim) { f = lim; ++c->clamped[i]; }
+            else if (f < -lim) { f = -lim; ++c->clamped[i]; }
+            if (c->is_rate_limited) {
+                const double last = c->last_force[i], step = c->max_step[i];
+                const int up = f - last > step, down = last - f > step;
+                if (up || down) ++c->rate_limited[i];
+                f = up ? last + step : down ? last - step : f;
+                c->last_force[i] = f;
+            }
+            c->force[i] = f;
+            c->ctrl[i][0] = f;
+        }
+        if (c->paper) {  /* the glue's disturb: 0.3 cos(theta) + 0.2 cos(pi t) + 0.1 sin(1.5 t) u */
+            const double c1 = 0.2 * cos(pi * t), c2 = 0.1 * sin(1.5 * t);
+            for (long i = 0; i < n; ++i) {
+                if (!c->disturbed[i]) continue;
+                const double cos_theta = cos(c->qpos[i][c->qth]);
+                const double d = 0.3 * cos_theta + c1 + c2 * c->force[i];
+                const double co = c->ml[i] * cos_theta;
+                c->qfrc[i][c->vth] = d * (c->mxx_jp[i] - co * co) / c->m_xx[i] + 0.0;
+            }
+        }
+        const double t0 = seconds();
+        for (long i = 0; i < n; ++i) c->mj_step(c->models[i], c->datas[i]);
+        c->physics_s += seconds() - t0;
+        for (long i = 0; i < n; ++i)
+            for (long w = 0; w < nw; ++w)
+                if (c->warnings[i][w * ws] != 0) {
+                    c->status = 2; c->cur = -1; c->behind = 1; return 0;
+                }
+        /* the glue's after_step: diagnostics, observation, period counts; then the row */
+        double *o = c->obs;
+        for (long i = 0; i < n; ++i) {
+            const double *qpos = c->qpos[i], *qvel = c->qvel[i];
+            c->theta_ddot[i] = c->qacc[i][c->vth];
+            c->x_ddot[i] = c->qacc[i][c->vx];
+            c->applied_force[i] = c->actuator_force[i][c->actuator];
+            o[i] = qpos[c->qth]; o[n + i] = qvel[c->vth];
+            o[2 * n + i] = qpos[c->qx]; o[3 * n + i] = qvel[c->vx];
+            ++c->steps[i];
+        }
+        memcpy(row + c->col_force * n, c->applied_force, (size_t)n * sizeof(double));
+        memcpy(row + c->col_theta_ddot * n, c->theta_ddot, (size_t)n * sizeof(double));
+        /* the next period's law state is this one's */
+        for (long m = 0; m < c->n_state; ++m) c->law_ins[6 + m] = (void *)(out + (1 + m) * n);
+        cur = next;
+    }
+done:
+    c->cur = cur;
+    return k - k0;
+}
+"""
+
+SOURCE = _BODY.replace("@STRUCT@", c_struct(FIELDS, "lane"))

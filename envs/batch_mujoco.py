@@ -32,7 +32,6 @@ public configuration of the envs it is given (``env.options``, ``env.guard``'s l
 
 from __future__ import annotations
 
-import os
 import time
 from collections.abc import Sequence
 
@@ -51,6 +50,8 @@ from .batch_models import (
     model_field,
     run_each_on_its_model,
 )
+from .batch_native import BatchBinding
+from .batch_threads import fastest_nthread
 from .mujoco_rig import MujocoCartPendulum
 from .rig_physics import describe_warnings
 from .safety import GuardArray, UnsafeCommandError, command_array, stopped_error
@@ -64,27 +65,6 @@ __all__ = ["SHARED_OPTIONS", "BatchMujocoCartPendulum", "VectorDisturbance",
 _OBS = ("theta", "theta_dot", "x", "x_dot")
 #: Periods whose time-only disturbances are computed ahead in one call per class.
 PREFETCH_PERIODS = 256
-
-
-def fastest_nthread(n_sims: int, cpus: int | None = None, load: float | None = None) -> int:
-    """Threads of :class:`mujoco.batch.Batch` that step ``n_sims`` simulations fastest: the CPUs
-    no other process is using, at least one, at most ``cpus`` (default: the CPUs this process
-    may use) and ``n_sims``. ``load``: the runnable processes beside this one (default: the
-    1-minute load average less this process's own 1).
-
-    Measured on the project's 2-core machine (the swing-up model, ``Batch.step`` alone, best
-    of five alternating rounds, docs/performance.md): quiet (load average 1.0-1.2) two threads
-    took 0.50-0.65 of one thread's time at every N from 2 to 1024; beside other work (load
-    4-9) MuJoCo's second thread, which spins while it waits, made N = 4 14x and N = 16 3.8x
-    slower than one thread. Results never depend on it (MuJoCo's batch is bit-identical at any
-    thread count)."""
-    if cpus is None:
-        cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
-            (os.cpu_count() or 1)
-    if load is None:
-        load = max(0.0, os.getloadavg()[0] - 1.0) if hasattr(os, "getloadavg") else 0.0
-    idle = int(cpus - load + 0.5)
-    return max(1, min(int(cpus), int(n_sims), idle))
 
 
 class BatchMujocoCartPendulum:
@@ -442,14 +422,37 @@ class BatchMujocoCartPendulum:
         self._period += 1
         return self.observation_array()
 
+    @property
+    def glued(self) -> bool:
+        """Whether the next period runs on the C glue with one clock for every rig (reset,
+        no vector env's restart since)."""
+        return self._glue is not None and not self._needs_reset and not self._own_clocks
+
+    def native_binding(self) -> BatchBinding:
+        """What a loop in C needs to run this batch's glued periods itself."""
+        return BatchBinding(self._glue, self._batch, (self._qx, self._qth, self._vx, self._vth,
+                                                      self._act), self._h, self._substeps,
+                            (self._mxx, self._mxx_jp, self._ml), self._disturbance_values)
+
+    def _disturbance_values(self, k0: int, out: np.ndarray) -> None:
+        zeros = np.zeros(self.n)  # the time-only disturbances read no state
+        for k in range(k0, k0 + len(out)):
+            if self._theta_dist.prefetches and not self._prefetched[0] <= k < self._prefetched[1]:
+                self._prefetch_disturbances(k)
+            for i in range(self._substeps):
+                out[k - k0, i] = self._theta_dist(k * self.dt + i * self._h, zeros, zeros, zeros)
+
     def took_periods(self, periods: int, obs: np.ndarray, theta_ddot: np.ndarray,
                      x_ddot: np.ndarray, applied_force_n: np.ndarray,
                      steps: np.ndarray) -> None:
-        """``periods`` glued periods that a loop in C ran on the rigs' own data, every rig
-        running (:mod:`ftsmc.experiment.lane_loop`): the last observation (4, N), diagnostics
-        and the period counts after them (the caller writes the guards' memory)."""
+        """``periods`` glued periods that a loop in C ran on the rigs' own data, no rig
+        ending in them (:mod:`ftsmc.experiment.lane_loop`): the last observation (4, N),
+        diagnostics and the period counts after them (the caller writes the guards' memory
+        and the sensors' state)."""
         glue = self._glue
         self.changed = False
+        if self.last_any:
+            self.last, self.last_any = np.zeros(self.n, dtype=bool), False
         self.steps[...] = steps
         glue.theta_ddot[...], glue.x_ddot[...] = theta_ddot, x_ddot
         glue.applied_force_n[...] = applied_force_n
@@ -600,16 +603,17 @@ class BatchMujocoCartPendulum:
         self.applied_force_n = np.where(active, self._actuator_force[:, self._act],
                                         self.applied_force_n)
 
-    def _prefetch_disturbances(self) -> None:
+    def _prefetch_disturbances(self, period: int | None = None) -> None:
         """The time-only disturbances of the next :data:`PREFETCH_PERIODS` periods in one call
         per class (a box draws each rig its own amplitude: a class is then one numpy call per
         physics step otherwise), at the times :meth:`_step_disturbed` computes, each as it
         computes it (``period * dt + i * h``)."""
-        periods = np.arange(self._period, self._period + PREFETCH_PERIODS)
+        first = self._period if period is None else period
+        periods = np.arange(first, first + PREFETCH_PERIODS)
         t0 = periods * self.dt
         times = np.stack([t0 + i * self._h for i in range(self._substeps)], axis=1)
         self._theta_dist.prefetch(times.ravel())
-        self._prefetched = (self._period, self._period + PREFETCH_PERIODS)
+        self._prefetched = (first, first + PREFETCH_PERIODS)
 
     def _step_disturbed(self, force: np.ndarray, ids) -> None:
         """One control period with the disturbances re-evaluated at every physics step, as

@@ -463,6 +463,27 @@ class MeasurementChain:
         self._index = int(index)
 
     @property
+    def noise_block(self) -> np.ndarray:
+        """Every rig's drawn noise ``(N, NOISE_BLOCK, 4)``, the array itself."""
+        return self._block
+
+    def delay_ring(self) -> tuple[np.ndarray, int, np.ndarray] | None:
+        """Where the rigs' delays differ: ``(history, pushes, delays)``, the samples ``(depth,
+        4, N)`` (the array itself; slot ``pushes % depth`` the newest), the samples pushed
+        since the reset and each rig's delay [periods]; ``None`` where they are equal
+        (:attr:`delay_line`)."""
+        return None if self._line is not None else (self._history, self._pushes, self._delay)
+
+    def set_pushes(self, pushes: int) -> None:
+        """The ring's count after pushes written into it by a loop in C."""
+        self._pushes = int(pushes)
+
+    def sample_kernel(self):
+        """The compiled sample this chain measures with (built at the first measurement), or
+        ``None`` (:attr:`kernel_status` says why)."""
+        return self._compile() if self._compiled is _PENDING else self._compiled
+
+    @property
     def delay_line(self) -> DelayLine | None:
         """The rigs' delay line where their delays are equal (always so for one rig)."""
         return self._line

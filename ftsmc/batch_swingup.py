@@ -123,6 +123,17 @@ class BatchSwingUp:
         """``(len(internal_fields), N)`` after the last :meth:`compute_cart_pole`."""
         return self._last
 
+    def values(self) -> tuple:
+        """``(state, law_values)``: the supervisor's state and its law's, as a compiled step
+        reads them (``SupervisorKernel.feedback``)."""
+        return self._state, self.law.values()
+
+    def set_step(self, saturated, state: tuple, law_values: tuple, internals) -> None:
+        """Take a step computed outside :meth:`compute_cart_pole` (a loop in C calling the
+        compiled step): its outputs as the kernel's ``step`` returns them."""
+        self.saturated, self._state, self._last = saturated, state, internals
+        self.law.set_values(*law_values)
+
     def compute_cart_pole(self, t, theta, theta_dot, x, x_dot, r, r_dot, r_ddot) -> np.ndarray:
         """Forces [N] (N,) for the full states and the pole references, as
         :meth:`SwingUpSupervisor.compute_cart_pole` instance by instance."""

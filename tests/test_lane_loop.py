@@ -49,8 +49,9 @@ def _both(builds, **options):
     out = {}
     for native in (True, False):
         timing: dict = {}
+        # one MuJoCo thread a lane, where the C loop runs whatever the machine's load
         out[native] = (run_batch(builds(), keep_results=True, timing=timing, native=native,
-                                 **options), timing)
+                                 nthread=1, **options), timing)
     return out[True], out[False]
 
 
@@ -73,18 +74,64 @@ def test_the_c_loop_gives_the_python_loops_and_the_scalar_runs_floats():
         assert _summary(a) == {k: v for k, v in b.summary.items() if k != "wall_s"}, i
 
 
+#: Swing-ups the C loop takes: encoders with velocities from the counts (low-pass and
+#: observer), noise, per-rig delays, friction, a rate limit, time-only disturbances (waves,
+#: steps, impulses, seeded noise) and a safety stop.
+SWINGUPS = [
+    [],
+    ["plant_options.friction_scale=2.0", "plant_options.cart_mass_scale=1.2"],
+    ["plant_options.pole_counts_per_rev=4096", "plant_options.cart_counts_per_m=20000.0",
+     "plant_options.velocity_from_counts=true"],
+    ["plant_options.force_limit_n=15.0", "controller.u_limit=15.0",
+     "plant_options.measurement_delay_steps=2", "plant_options.rate_limit_n_per_s=3000.0"],
+    ["plant_options.x_noise_std_m=0.001", "plant_options.theta_noise_std_rad=0.002",
+     'plant_options.disturbance={kind = "square", amplitude = 0.4}'],
+    ["plant_options.pole_counts_per_rev=1024", "plant_options.velocity_from_counts=true",
+     'plant_options.velocity_estimator="observer"', "plant_options.theta0=1.8",
+     "plant_options.cart_friction_n=1.5", "plant_options.measurement_delay_steps=15",
+     'plant_options.disturbance={kind = "noise", std = 0.5}'],
+    ['plant_options.disturbance={kind = "triangle", amplitude = 0.3}'],
+    ['plant_options.disturbance={kind = "impulse", amplitude = 0.8}'],
+    ["plant_options.soft_rail_limit_m=0.1"],  # a safety stop during the swing-up
+]
+
+
+def _swingups(duration_s):
+    base = scenarios.load_scenario("swingup")
+    return [scenarios.build(scenarios.apply_overrides(base, sets), duration_s=duration_s, seed=i)
+            for i, sets in enumerate(SWINGUPS)]
+
+
+def test_the_c_loop_runs_swing_ups_with_their_sensors_and_disturbances_as_python_does():
+    """3 s of nine swing-ups (2048 periods of noise drawn, a block of it used up on the way):
+    the records, summaries, stop reasons the Python loop's and the scalar runs'."""
+    (native, timing), (python, _) = _both(lambda: _swingups(3.0))
+    _assert_same(native, python)
+    assert timing["lane_loop"] == "C" and timing["lane_loop_periods"] > 2500
+    stopped = native[-1].summary
+    assert stopped["stop_reason"].startswith("safe stop: cart at x =")
+    assert stopped["steps"] < 3000 and stopped["guard"]["soft_limit_stops"] == 1
+    single = [run_single(b, keep_result=True) for b in _swingups(3.0)]
+    for i, (a, b) in enumerate(zip(native, single, strict=True)):
+        for column in ("theta", "theta_dot", "x", "x_dot", "force_n", "u_raw", "s", "mode"):
+            np.testing.assert_array_equal(a.result[column], b.result[column],
+                                          err_msg=f"{i} {column}")
+        assert _summary(a) == {k: v for k, v in b.summary.items() if k != "wall_s"}, i
+
+
 def test_two_lanes_in_c_give_one_lanes_floats():
     builds = [[f"plant_options.cart_mass_scale={0.9 + 0.02 * i!r}"] for i in range(8)]
-    one = run_batch(_builds(builds, 1.0), keep_results=True, lanes=1)
+    one = run_batch(_builds(builds, 1.0), keep_results=True, lanes=1, nthread=1)
     timing: dict = {}
-    two = run_batch(_builds(builds, 1.0), keep_results=True, lanes=2, timing=timing)
+    two = run_batch(_builds(builds, 1.0), keep_results=True, lanes=2, nthread=2, timing=timing)
     assert timing["lanes"] == 2 and timing["lane_loop_periods"] == 2 * (1000 - 1)
     _assert_same(two, one)
 
 
 def test_a_safety_stop_and_a_shorter_run_hand_the_periods_to_python():
     """Rig 1 stops at its soft rail limit within a block (the C loop returns before that
-    period), rig 2's run is shorter: the rest is Python's, the floats the same."""
+    period, which Python runs), rig 2's run is shorter (its last period is the batch's own):
+    the C loop goes on with the rigs still running, the floats the same."""
     sets = [[], ["plant_options.soft_rail_limit_m=0.2"], [], []]
     durations = [2.0, 2.0, 1.0, 2.0]
     (native, timing), (python, _) = _both(lambda: _builds(sets, 2.0, durations))
@@ -93,8 +140,8 @@ def test_a_safety_stop_and_a_shorter_run_hand_the_periods_to_python():
     assert native[1].summary["guard"]["soft_limit_stops"] == 1
     stop = native[1].summary["steps"]
     assert 0 < stop < 1000 and native[2].summary["steps"] == 1000
-    # C ran the periods before the stop, which is not a block's end
-    assert timing["lane_loop_periods"] == stop - 1 and stop % 40 != 0
+    # Python ran three periods: the stop (not at a block's end), rig 2's last and the others'
+    assert stop % 40 != 0 and timing["lane_loop_periods"] == 2000 - 3
 
 
 def test_a_mujoco_warning_at_the_start_fails_its_rig_as_in_python():
@@ -106,7 +153,9 @@ def test_a_mujoco_warning_at_the_start_fails_its_rig_as_in_python():
     (native, timing), (python, _) = _both(builds)
     _assert_same(native, python)
     assert "mjWARN_BADQACC" in native[2].error
-    assert timing["lane_loop_periods"] == 0  # the block ran again in Python; rig 2 failed
+    # the first block (20 periods) ran again in Python, where rig 2 failed; C ran the others'
+    # periods after it but the last
+    assert timing["lane_loop_periods"] == 1000 - 20 - 1
 
 
 def _blown_up_after(reports: int, native: bool):
@@ -133,33 +182,35 @@ def test_a_mujoco_warning_within_a_run_has_python_run_its_block_again():
     assert native.env.error == python.env.error and "mjWARN_BADQACC" in native.env.error[2]
     np.testing.assert_array_equal(native.rec, python.rec)
     lane = native.lane
-    # three blocks of 20 periods in C, the fourth in Python from its start
-    assert lane.aborted == 1 and lane.periods == 3 * 20
+    # three blocks of 20 periods in C, the fourth in Python from its start, then C again
+    assert lane.aborted == 1 and lane.periods == 1000 - 20 - 1
     assert python_lengths[2] == 3 * 20 + 1
 
 
-@pytest.mark.parametrize(("scenario", "sets", "reason"), [
-    ("swingup", [], "not a plain FTSMC law"),
-    ("paper-track", ["plant_options.theta_noise_std_rad=0.001"], "sensors other than plain"),
-    ("paper-track", ['plant_options.disturbance={kind = "square", amplitude = 0.3}'],
-     "a theta-channel disturbance other than the paper's"),
-    ("paper-track", ["plant_options.physics_substeps=2"],
-     "more than one physics step a period"),
+@pytest.mark.parametrize(("sets", "reason"), [
+    ([["plant_options.measurement_delay_steps=3"]] * 2, "one delay line for every rig"),
+    ([[], ['plant_options.disturbance={kind = "square", amplitude = 0.3}']],
+     "a theta-channel disturbance of the state other than the paper's"),
+    ([["plant_options.disturbance_cart_force_n=0.5"]] * 2,
+     "no batch glue (a cart force, pole force or pole torque disturbance)"),
 ])
-def test_a_lane_says_why_it_keeps_pythons_loop(scenario, sets, reason):
-    base = scenarios.load_scenario(scenario)
-    builds = [scenarios.build(scenarios.apply_overrides(base, sets), duration_s=0.2, seed=i)
-              for i in range(2)]
+def test_a_lane_says_why_it_keeps_pythons_loop(sets, reason):
     timing: dict = {}
-    run_batch(builds, timing=timing)
+    run_batch(_builds(sets, 0.2), timing=timing, nthread=1)
     assert timing["lane_loop"] == reason and timing["lane_loop_periods"] == 0
+
+
+def test_a_lane_on_two_mujoco_threads_keeps_them():
+    timing: dict = {}
+    run_batch(_builds([[]] * 4, 0.2), timing=timing, nthread=2, lanes=1)
+    assert timing["lane_loop"] == "MuJoCo's batch on 2 threads (the C loop is one)"
 
 
 def test_without_kernels_the_lane_says_so(monkeypatch):
     monkeypatch.setenv("FTSMC_KERNEL", "0")
     timing: dict = {}
-    run_batch(_builds([[]] * 2, 0.2), timing=timing)
-    assert timing["lane_loop"].startswith("the law's step is not compiled")
+    run_batch(_builds([[]] * 2, 0.2), timing=timing, nthread=1)
+    assert timing["lane_loop"].startswith("the controller's step is not compiled")
 
 
 def test_a_law_whose_compute_was_replaced_keeps_pythons_loop():

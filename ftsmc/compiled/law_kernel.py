@@ -64,6 +64,13 @@ class LawKernel:
         else:
             c.set_feedback(state)
         out, flags = c.call()
-        new_state = out[1:1 + N_STATE]  # (7, N): its rows are the state's fields, in order
+        u, saturated, floored, new_state, internals = self.unpack(out, flags)
         self._last_state = new_state
-        return out[0], flags[0], flags[1], new_state, out[1 + N_STATE:]
+        return u, saturated, floored, new_state, internals
+
+    @staticmethod
+    def unpack(out, flags) -> tuple:
+        """:meth:`step`'s ``(u, saturated, floored, state, internals)`` of a call's float and
+        boolean outputs (views of them; a caller of the C function itself has those)."""
+        # the state (7, N): its rows are the fields of LawState, in order
+        return out[0], flags[0], flags[1], out[1:1 + N_STATE], out[1 + N_STATE:]

@@ -112,10 +112,23 @@ class SupervisorKernel:
                 a is b for a, b in zip(law_values, last[1], strict=True)):
             c.feedback_from_last()  # the usual period: the state where the last one wrote it
         else:
-            law_state, law_saturated, guard_count, law_last = law_values
-            c.set_feedback([*state[:7], *state[7], *state[8:], *law_state, law_saturated,
-                            guard_count, *law_last])
+            c.set_feedback(self.feedback(state, law_values))
         out, flags = c.call()
+        u, saturated, state, law_values, internals = self.unpack(out, flags)
+        self._last = (state, law_values)
+        return u, saturated, state, law_values, internals
+
+    @staticmethod
+    def feedback(state: tuple, law_values: tuple) -> list:
+        """The state arguments of a step, in input order, from the supervisor's ``state`` and
+        its law's ``law_values`` (:meth:`step`'s)."""
+        law_state, law_saturated, guard_count, law_last = law_values
+        return [*state[:7], *state[7], *state[8:], *law_state, law_saturated, guard_count,
+                *law_last]
+
+    def unpack(self, out, flags) -> tuple:
+        """:meth:`step`'s ``(u, saturated, state, law_values, internals)`` of a call's float
+        and boolean outputs (views of them where the step's are)."""
         h = self._horizon
         sup = out[1:1 + self._n_sup]
         state = (sup[0].astype(np.int64), sup[1].astype(np.int64), *sup[2:7],
@@ -125,5 +138,4 @@ class SupervisorKernel:
         at += self._n_law_state
         law_values = (law_state, flags[2], out[at + 1].astype(np.int64),
                       out[at + 2:at + 2 + self._n_law_last])
-        self._last = (state, law_values)
         return out[0], flags[0], state, law_values, out[at + 2 + self._n_law_last:]

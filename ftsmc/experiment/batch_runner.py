@@ -19,6 +19,7 @@ stepped, so a sweep's bar moves while a batch runs.
 from __future__ import annotations
 
 import bisect
+import mmap
 import threading
 import time
 from collections.abc import Sequence
@@ -373,7 +374,7 @@ class _BatchLoop:
         # (period, column, run): a period's row is one contiguous block. Filled here (nan: a
         # period a run never reached), so that the loop does not pay the first touch of every
         # page of the record: 6-14 us of a 256-run period in a line profile, 1.8 us after.
-        self.rec = np.full((self.horizon, len(self.cols), self.n), np.nan)
+        self.rec = _filled_record((self.horizon, len(self.cols), self.n))
         self.env.reset()
         #: The lane's periods in C where it can have them (:mod:`.lane_loop`), else None and
         #: why not.
@@ -494,6 +495,22 @@ class _BatchLoop:
         summary.update(scorer.cart_pole_summary())
         result.summary = summary
         return BatchOutcome(summary, None, result if keep_result else None)
+
+
+def _filled_record(shape: tuple[int, ...]) -> np.ndarray:
+    """A float64 array of ``shape`` filled with nan, on pages of its own mapping.
+
+    numpy asks for transparent huge pages for large arrays (``madvise``); where the kernel has
+    to compact memory to find them, filling the 216 MB record of a wide-box task of 200 runs
+    took 0.20-0.67 s in a process that had just built the scenarios, against 0.14-0.17 s on
+    an anonymous mapping of ordinary pages (three alternating pairs of fresh processes)."""
+    size = int(np.prod(shape))
+    if size == 0:
+        return np.full(shape, np.nan)
+    mapping = mmap.mmap(-1, 8 * size)
+    record = np.frombuffer(mapping, dtype=np.float64).reshape(shape)
+    record.fill(np.nan)
+    return record
 
 
 def _nominal_f_b(model, theta, theta_dot, t):

@@ -23,3 +23,5 @@ def test_the_box_figure_is_one_task_of_the_wide_box_against_its_own_physics():
     assert block["box_lanes"] in {batch_lanes(200, threads) for threads in (1, 2)} == {1, 2}
     # `make test` installs a C compiler: the supervisor the figure times is the compiled one
     assert block["supervisor_engine"] == "compiled"
+    # a lane of one MuJoCo thread either way: its periods run in C (ftsmc.experiment.lane_loop)
+    assert block["lane_loop"] == "C"

@@ -9,7 +9,8 @@ alternately, best of five rounds (one with ``quick``).
 ``box_over_bare_physics`` is issue #31's sweep figure for one task: env-steps per second of the
 closed loop over those of the bare physics (a whole sweep adds its tasks' set-up and scoring,
 docs/sweeps.md); ``..._median_round`` the median of each round's pair;
-``supervisor_engine`` is ``"compiled"`` where the batch's supervisor runs compiled
+``lane_loop`` how the lanes' periods ran (``"C"``: :mod:`ftsmc.experiment.lane_loop`, else
+why not); ``supervisor_engine`` is ``"compiled"`` where the batch's supervisor runs compiled
 (:mod:`ftsmc.compiled`, the same floats), else why it runs numpy's step.
 """
 
@@ -75,6 +76,7 @@ def sweep_box_bench(quick: bool = False) -> dict:
     duration = 1.0 if quick else 3.0
     loop = bare = 0.0
     n = lanes = 0
+    engine = ""
     rounds = []
     for _ in range(1 if quick else 5):  # alternating rounds, as the batch part's
         builts = _builts(duration)
@@ -83,14 +85,15 @@ def sweep_box_bench(quick: bool = False) -> dict:
         run_batch(builts, timing=timing)
         rate = timing["env_steps"] / timing["loop_s"]
         if rate > loop:
-            loop, lanes = rate, timing["lanes"]
+            loop, lanes, engine = rate, timing["lanes"], timing["lane_loop"]
         # as many periods as the closed loop's longest run: windows of the same length
         bare_now = _bare_rate(_builts(duration), round(duration / builts[0].env.control_timestep()))
         bare = max(bare, bare_now)
         rounds.append(rate / bare_now)
     ratio = loop / bare
     supervisors = BatchSwingUp([b.controller for b in builts])
-    block = {"rigs": n, "box_lanes": lanes, "box_closed_loop_steps_per_s": loop,
+    block = {"rigs": n, "box_lanes": lanes, "lane_loop": engine,
+             "box_closed_loop_steps_per_s": loop,
              "box_bare_physics_steps_per_s": bare,
              "box_over_bare_physics": ratio,
              "box_over_bare_physics_median_round": float(np.median(rounds)),

@@ -18,7 +18,46 @@ from __future__ import annotations
 
 from ftsmc.compiled.c_source import c_struct
 
-__all__ = ["FIELDS", "SOURCE"]
+__all__ = ["FIELDS", "RIG_ARITHMETIC", "SOURCE"]
+
+#: One rig's arithmetic of a period, in C, shared by the glue and the batch lanes' loop
+#: (:mod:`ftsmc.experiment.lane_loop_source`): the guard, the paper's pendulum disturbance and
+#: the hinge torque, each in its Python code's order.
+RIG_ARITHMETIC = r"""
+/* GuardArray.filter's force for one rig whose command is not refused: the clamp, the rate
+   limit, and for a running rig (on) its counters and last force. A command that is not
+   finite is 0 N: a stopped rig's is never sent. */
+static double guarded(double u, int on, double lim, long is_rate_limited, double step,
+                      double *last_force, long *clamped, long *rate_limited)
+{
+    double f = isfinite(u) ? u : 0.0;
+    if (f > lim) { f = lim; if (on) ++*clamped; }
+    else if (f < -lim) { f = -lim; if (on) ++*clamped; }
+    if (is_rate_limited) {
+        const double last = *last_force;
+        const int up = f - last > step, down = last - f > step;
+        if ((up || down) && on) ++*rate_limited;
+        f = up ? last + step : down ? last - step : f;
+        if (on) *last_force = f;
+    }
+    return f;
+}
+
+/* The paper's pendulum disturbance 0.3 cos(theta) + 0.2 cos(pi t) + 0.1 sin(1.5 t) u, given
+   c1 = 0.2 cos(pi t) and c2 = 0.1 sin(1.5 t), in the scalar expression's order. */
+static double paper_pendulum(double cos_theta, double c1, double c2, double force)
+{
+    return 0.3 * cos_theta + c1 + c2 * force;
+}
+
+/* The hinge torque that adds d to theta'' with the cart free, added to 0.0 as the scalar env
+   does (which turns -0.0 into 0.0). */
+static double hinge_torque(double d, double cos_theta, double ml, double mxx_jp, double m_xx)
+{
+    const double c = ml * cos_theta;
+    return d * (mxx_jp - c * c) / m_xx + 0.0;
+}
+"""
 
 #: The glue's context, field by field: ``(C type, name, what)``; the C struct and the ctypes
 #: structure of :mod:`.batch_glue` are both written from it. Strides are in doubles.
@@ -62,6 +101,8 @@ _BODY = r"""
 
 @STRUCT@
 
+@RIG_ARITHMETIC@
+
 /* GuardArray.filter where no active rig is refused or stopped: 1 (nothing written) where one
    would be, else the forces, the counters, the last forces and ctrl of the active rigs. */
 long command(glue *g)
@@ -75,17 +116,9 @@ long command(glue *g)
     }
     for (long i = 0; i < n; ++i) {
         const int on = g->active[i];
-        double f = isfinite(u[i]) ? u[i] : 0.0;  /* a stopped rig's command is never sent */
-        const double lim = g->force_limit[i];
-        if (f > lim) { f = lim; if (on) ++g->clamped[i]; }
-        else if (f < -lim) { f = -lim; if (on) ++g->clamped[i]; }
-        if (g->is_rate_limited) {
-            const double last = g->last_force[i], step = g->max_step[i];
-            const int up = f - last > step, down = last - f > step;
-            if ((up || down) && on) ++g->rate_limited[i];
-            f = up ? last + step : down ? last - step : f;
-            if (on) g->last_force[i] = f;
-        }
+        const double f = guarded(u[i], on, g->force_limit[i], g->is_rate_limited,
+                                 g->max_step[i], &g->last_force[i], &g->clamped[i],
+                                 &g->rate_limited[i]);
         g->force[i] = f;
         if (on) g->ctrl[i * g->ctrl_stride] = f;
     }
@@ -103,9 +136,9 @@ void disturb(glue *g, double t, const double *dd)
     for (long i = 0; i < g->n; ++i) {
         if (!(g->active[i] && g->disturbed[i])) continue;
         const double cos_theta = cos(g->qpos[i * g->qpos_stride + g->qth]);
-        const double d = dd ? dd[i] : 0.3 * cos_theta + c1 + c2 * g->force[i];
-        const double c = g->ml[i] * cos_theta;
-        g->qfrc[i * g->qfrc_stride + g->vth] = d * (g->mxx_jp[i] - c * c) / g->m_xx[i] + 0.0;
+        const double d = dd ? dd[i] : paper_pendulum(cos_theta, c1, c2, g->force[i]);
+        g->qfrc[i * g->qfrc_stride + g->vth] = hinge_torque(d, cos_theta, g->ml[i],
+                                                            g->mxx_jp[i], g->m_xx[i]);
     }
 }
 
@@ -157,4 +190,5 @@ long after_step(glue *g)
 }
 """
 
-SOURCE = _BODY.replace("@STRUCT@", c_struct(FIELDS, "glue"))
+SOURCE = _BODY.replace("@STRUCT@", c_struct(FIELDS, "glue")).replace("@RIG_ARITHMETIC@",
+                                                                    RIG_ARITHMETIC)

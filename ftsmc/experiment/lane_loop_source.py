@@ -25,6 +25,7 @@ began with, where the batch's own warning check reports it.
 from __future__ import annotations
 
 from ftsmc.compiled.c_source import c_struct
+from ftsmc.envs.batch_glue_source import RIG_ARITHMETIC
 
 __all__ = ["FIELDS", "SOURCE"]
 
@@ -112,6 +113,8 @@ typedef void (*set_state_fn)(const void *, void *, const double *, int);
 
 @STRUCT@
 
+@RIG_ARITHMETIC@
+
 static double seconds(void)
 {
     struct timespec ts;
@@ -131,8 +134,7 @@ void sync_states(lane *c, long to_rows)
 }
 
 /* The glue's disturb for substep s of period k (time t): the hinge torque of the running
-   disturbed rigs, the paper's 0.3 cos(theta) + 0.2 cos(pi t) + 0.1 sin(1.5 t) u or the given
-   values, in the scalar expression's order. */
+   disturbed rigs, of the paper's pendulum disturbance or of the given values. */
 static void disturb(lane *c, long k_in_block, long s, double t)
 {
     const long n = c->n;
@@ -143,9 +145,9 @@ static void disturb(lane *c, long k_in_block, long s, double t)
     for (long i = 0; i < n; ++i) {
         if (!(c->active[i] && c->disturbed[i])) continue;
         const double cos_theta = cos(c->qpos[i][c->qth]);
-        const double d = c->dist_kind == 1 ? 0.3 * cos_theta + c1 + c2 * c->force[i] : dd[i];
-        const double co = c->ml[i] * cos_theta;
-        c->qfrc[i][c->vth] = d * (c->mxx_jp[i] - co * co) / c->m_xx[i] + 0.0;
+        const double d = c->dist_kind == 1 ? paper_pendulum(cos_theta, c1, c2, c->force[i])
+                                           : dd[i];
+        c->qfrc[i][c->vth] = hinge_torque(d, cos_theta, c->ml[i], c->mxx_jp[i], c->m_xx[i]);
     }
 }
 
@@ -249,17 +251,9 @@ long run_block(lane *c, long k0, long k_end)
         /* the glue's command: clamp, rate limit, counters of the running rigs */
         for (long i = 0; i < n; ++i) {
             const int on = c->active[i];
-            double f = isfinite(out[i]) ? out[i] : 0.0;
-            const double lim = c->force_limit[i];
-            if (f > lim) { f = lim; if (on) ++c->clamped[i]; }
-            else if (f < -lim) { f = -lim; if (on) ++c->clamped[i]; }
-            if (c->is_rate_limited) {
-                const double last = c->last_force[i], step = c->max_step[i];
-                const int up = f - last > step, down = last - f > step;
-                if ((up || down) && on) ++c->rate_limited[i];
-                f = up ? last + step : down ? last - step : f;
-                if (on) c->last_force[i] = f;
-            }
+            const double f = guarded(out[i], on, c->force_limit[i], c->is_rate_limited,
+                                     c->max_step[i], &c->last_force[i], &c->clamped[i],
+                                     &c->rate_limited[i]);
             c->force[i] = f;
             if (on) c->ctrl[i][0] = f;
         }
@@ -309,4 +303,5 @@ done:
 }
 """
 
-SOURCE = _BODY.replace("@STRUCT@", c_struct(FIELDS, "lane"))
+SOURCE = _BODY.replace("@STRUCT@", c_struct(FIELDS, "lane")).replace("@RIG_ARITHMETIC@",
+                                                                    RIG_ARITHMETIC)

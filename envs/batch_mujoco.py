@@ -272,7 +272,7 @@ class BatchMujocoCartPendulum:
             return
         # A rig restarted as the env it already is was checked when it joined the batch.
         check_compatible([self.envs[0], *(e for i, e in zip(ids, envs, strict=True)
-                                           if self.envs[i] is not e)])
+                                          if self.envs[i] is not e)])
         # A rig restarted as the env it already is keeps its model numbers: comparing a model
         # with the base costs 3.5 ms (a profile at N = 256), and a vector env without
         # randomisation restarts the same rigs over and over.

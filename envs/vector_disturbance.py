@@ -12,10 +12,10 @@ import numpy as np
 
 from ftsmc import disturbances as dist
 
-__all__ = ["VectorDisturbance"]
+__all__ = ["TIME_ONLY", "VectorDisturbance"]
 
 #: Disturbances that depend on time only: evaluated once per distinct object and step.
-_TIME_ONLY = (dist.NoDisturbance, dist.PaperVdpDisturbance, dist.Triangle, dist.Square,
+TIME_ONLY = _TIME_ONLY = (dist.NoDisturbance, dist.PaperVdpDisturbance, dist.Triangle, dist.Square,
               dist.Step, dist.Impulse, dist.WhiteNoise)
 
 

@@ -156,9 +156,8 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
         ``False`` uses numpy's SIMD elementary functions (equal within an ulp) and never the
         compiled step, which is faster below about 1,000 runs (docs/performance.md, round
         nine).
-    native : run a lane's periods in one C loop where it can (:mod:`.lane_loop`: a plain
-        FTSMC law, plain sensors, no disturbance or the paper's; the same floats); ``False``:
-        always the Python loop.
+    native : run a lane's periods in one C loop where it can (:mod:`.lane_loop` says where;
+        the same floats); ``False``: always the Python loop.
 
     ``timing`` then also holds ``lanes``, ``lane_loop`` (``"C"`` where the first lane ran
     its periods in C, else why not), ``lane_loop_periods`` (the lanes' periods run so) and
@@ -411,18 +410,19 @@ class _BatchLoop:
         obs = env.observation_array()
         k = 0  # periods done
         while k < self.horizon:
-            if lane is not None and lane.can_run(k):
-                # a block up to the next run's end, progress report or the batch's own end
-                # of a run (a period of Python's)
-                end = min(ends[bisect.bisect_right(ends, k)], env.next_end)
-                done = lane.run(k, end) if end > k else 0
-                if done:
-                    k += done
-                    obs = env.observation_array()
-                    if not self._after_period(k, limits, lengths, stride, stop):
-                        break
-                    continue
-                lane.before_python()
+            if lane is not None:
+                if lane.can_run(k):
+                    # a block up to the next run's end, progress report or the batch's own
+                    # end of a run (a period of Python's)
+                    end = min(ends[bisect.bisect_right(ends, k)], env.next_end)
+                    done = lane.run(k, end) if end > k else 0
+                    if done:
+                        k += done
+                        obs = env.observation_array()
+                        if not self._after_period(k, limits, lengths, stride, stop):
+                            break
+                        continue
+                lane.before_python()  # this period is Python's
             r, r_dot, r_ddot = references(k)
             u = compute(k * dt, *obs[:n_state], r, r_dot, r_ddot)
             row = rec[k]

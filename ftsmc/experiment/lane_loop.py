@@ -1,14 +1,15 @@
 """A batch lane's periods in one C loop, without the interpreter: :class:`LaneLoop`.
 
 A lane of :func:`ftsmc.experiment.batch_runner.run_batch` steps its rigs a control period at a
-time: the batch law's compiled step, the record, the batch env's glue around MuJoCo's batched
-step. With two lanes on two cores, each lane's Python (some 40 us of a 128-rig period, the
-compiled law's arithmetic half of it) holds the interpreter while the other lane's may wait for
-it. Here a block of periods (up to a progress report, a run's end) runs in one C call that
-lets the interpreter go (:mod:`.lane_loop_source`): the law's kernel through its function
-pointer, the guard, the paper's disturbance, ``mj_step`` on each rig's own model and data (the
-batch docs: MuJoCo's batched step is one ``mj_step`` per simulation, bit for bit), the
-diagnostics, the observation and the record's row, with the Python loop's floats.
+time: the batch controller's compiled step, the record, the batch env's glue around MuJoCo's
+batched step, the sensor chain. With two lanes on two cores, each lane's Python (some 40 us of
+a 128-rig period, the compiled law's arithmetic half of it) holds the interpreter while the
+other lane's may wait for it. Here a block of periods (up to a progress report, a run's end)
+runs in one C call that lets the interpreter go (:mod:`.lane_loop_source`): the controller's
+kernel through its function pointer, the record's row, the guard, the theta disturbance,
+``mj_step`` on each running rig's own model and data (MuJoCo's batched step is one
+``mj_step`` per simulation, bit for bit), the diagnostics, the observation and the sensor
+chain's sample and delays, with the Python loop's floats.
 
 Between blocks, what a block did is written back (:meth:`LaneLoop.run`): the law's state,
 flags and internals, the guards' last forces and counters, the period counts, the diagnostics,
@@ -65,10 +66,10 @@ def _functions():
 @cache
 def _state_functions() -> tuple[int, int]:
     """The addresses of ``mj_getState`` and ``mj_setState`` in the library the bindings
-    loaded (as :func:`ftsmc.experiment.native_loop._mj_step_address` finds ``mj_step``)."""
-    from .native_loop import _mujoco_library
+    loaded (as :func:`ftsmc.experiment.native_loop.mj_step_address` finds ``mj_step``)."""
+    from .native_loop import mujoco_library
 
-    library = _mujoco_library()
+    library = mujoco_library()
     return (ctypes.cast(library.mj_getState, _P).value,
             ctypes.cast(library.mj_setState, _P).value)
 
@@ -79,6 +80,7 @@ def lane_loop(loop) -> tuple[LaneLoop | None, str | None]:
     from ftsmc.batch import BatchFTSMC
     from ftsmc.batch_swingup import BatchSwingUp
     from ftsmc.compiled.build import KernelUnavailable
+    from ftsmc.envs.vector_disturbance import TIME_ONLY
 
     env, ctrl = loop.env, loop.ctrl
     if type(ctrl) not in (BatchFTSMC, BatchSwingUp):
@@ -94,7 +96,7 @@ def lane_loop(loop) -> tuple[LaneLoop | None, str | None]:
     if glue is None:
         return None, f"no batch glue ({env.glue_reason})"
     if env.theta_disturbed and not glue.paper and not all(
-            isinstance(e.disturbance, _time_only()) for e in env.envs):
+            isinstance(e.disturbance, TIME_ONLY) for e in env.envs):
         return None, "a theta-channel disturbance of the state other than the paper's"
     chain = env.sensors
     if not chain.plain:
@@ -109,13 +111,6 @@ def lane_loop(loop) -> tuple[LaneLoop | None, str | None]:
         return LaneLoop(loop), None
     except (KernelUnavailable, TypeError) as exc:
         return None, f"{type(exc).__name__}: {exc}"
-
-
-def _time_only() -> tuple:
-    from ftsmc import disturbances as dist
-
-    return (dist.NoDisturbance, dist.PaperVdpDisturbance, dist.Triangle, dist.Square,
-            dist.Step, dist.Impulse, dist.WhiteNoise)
 
 
 def replaced_reason(loop) -> str | None:
@@ -134,7 +129,7 @@ class LaneLoop:
     def __init__(self, loop):
         import mujoco
 
-        from .native_loop import _data_address, _mj_step_address
+        from .native_loop import data_address, mj_step_address
 
         self._fn, self._sync = _functions()
         self.loop, self.env, self.ctrl = loop, loop.env, loop.ctrl
@@ -145,7 +140,7 @@ class LaneLoop:
         c = self.context = _Context()
         self._at = ctypes.byref(c)
         rigs = [e.native_binding() for e in env.envs]
-        c.mj_step = _mj_step_address()
+        c.mj_step = mj_step_address()
         c.get_state, c.set_state = _state_functions()
         sig = int(mujoco.mjtState.mjSTATE_INTEGRATION)
         rows = binding.batch.state
@@ -161,7 +156,7 @@ class LaneLoop:
         for name, attr in (("qpos", "qpos"), ("qvel", "qvel"), ("ctrl", "ctrl"),
                            ("qfrc", "qfrc_applied"), ("qacc", "qacc"),
                            ("actuator_force", "actuator_force")):
-            setattr(c, name, self._table([_data_address(attr, getattr(r, attr))
+            setattr(c, name, self._table([data_address(attr, getattr(r, attr))
                                           for r in rigs]))
         counts = [r.warnings.counts for r in rigs]
         c.warnings = self._table([a.ctypes.data for a in counts])

@@ -29,7 +29,8 @@ import numpy as np
 
 from .native_loop_source import FIELDS
 
-__all__ = ["MIN_STEPS", "NativeLoop", "native_loop"]
+__all__ = ["MIN_STEPS", "NativeLoop", "data_address", "mj_step_address", "mujoco_library",
+           "native_loop"]
 
 #: Runs shorter than this many periods keep the Python loop: tracing the supervisor for one
 #: instance costs some 10-20 ms a process, what the native loop spares over 1000-2000 periods.
@@ -51,7 +52,7 @@ class _Context(ctypes.Structure):
 
 
 @cache
-def _mujoco_library() -> ctypes.CDLL:
+def mujoco_library() -> ctypes.CDLL:
     """MuJoCo's library as the Python bindings loaded it (the one mapped into this process:
     opening it again gives the same handle, so the same code and the same global state as the
     bindings' calls)."""
@@ -73,12 +74,12 @@ def _mujoco_library() -> ctypes.CDLL:
         raise KernelUnavailable(f"MuJoCo's library does not open: {exc}") from exc
 
 
-def _mj_step_address() -> int:
+def mj_step_address() -> int:
     """The address of MuJoCo's ``mj_step`` in the library the Python bindings loaded."""
-    return ctypes.cast(_mujoco_library().mj_step, _P).value
+    return ctypes.cast(mujoco_library().mj_step, _P).value
 
 
-def _data_address(name: str, view: np.ndarray) -> int:
+def data_address(name: str, view: np.ndarray) -> int:
     """Where an mjData array lies, for the loop to read and write it in place."""
     if view.dtype != np.float64 or not view.flags.c_contiguous:
         raise TypeError(f"mjData.{name} is not a contiguous float64 view")
@@ -212,9 +213,9 @@ class NativeLoop:
 
     def _plant(self, c: _Context, env) -> None:
         rig = self._rig = env.native_binding()
-        c.mj_step, c.model, c.data = _mj_step_address(), rig.model._address, rig.data._address
+        c.mj_step, c.model, c.data = mj_step_address(), rig.model._address, rig.data._address
         for name in ("qpos", "qvel", "qacc", "ctrl", "actuator_force"):
-            setattr(c, name, _data_address(name, getattr(rig, name)))
+            setattr(c, name, data_address(name, getattr(rig, name)))
         counts = rig.warnings.counts
         if counts.dtype != np.int32 or counts.ndim != 1 or counts.strides[0] % 4:
             raise TypeError("mjData.warning.number is not an int32 view")
@@ -242,7 +243,7 @@ class NativeLoop:
         if not env.disturbed:
             return
         for name in ("qfrc_applied", "xfrc_applied"):
-            setattr(c, name, _data_address(name, getattr(rig, name)))
+            setattr(c, name, data_address(name, getattr(rig, name)))
         options = env.options.disturbances
         c.cart_force = float(options.disturbance_cart_force_n)
         c.pole_force = float(options.disturbance_pole_force_n)

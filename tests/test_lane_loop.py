@@ -228,3 +228,29 @@ def test_a_law_whose_compute_was_replaced_keeps_pythons_loop():
     loop.run()
     assert len(calls) == 100 and loop.lane is None
     assert loop.lane_reason == "a method replaced on the instance (compute)"
+
+
+def _refused_at(period: int, native: bool):
+    """Rigs 2 and 3 track a reference that reads nan at ``period`` (their table written so
+    after the build, as a broken reference would give): their law's command is not finite."""
+    sets = [[], [], ["reference.amplitude=0.3"], ["reference.amplitude=0.3"]]
+    loop = _BatchLoop(_builds(sets, 0.5), 1, True, native)
+    assert len(loop.tables) == 2 and list(loop.ref_index) == [0, 0, 1, 1]
+    loop.tables[1, 0, period] = np.nan
+    return loop, loop.run()
+
+
+def test_a_command_that_is_not_finite_is_pythons_guards_in_a_c_lane():
+    """The C loop does not begin the period (nothing of it reaches ctrl); Python's guard
+    refuses the command with the single env's message, and the other rigs go on in C."""
+    native, native_lengths = _refused_at(50, True)
+    python, python_lengths = _refused_at(50, False)
+    np.testing.assert_array_equal(native_lengths, python_lengths)
+    assert native.env.error == python.env.error
+    assert native.env.error[0] is None and "not finite" in native.env.error[2]
+    assert native.env.stop_reason == python.env.stop_reason
+    np.testing.assert_array_equal(native.rec[:, :, :2], python.rec[:, :, :2])
+    np.testing.assert_array_equal(native.rec[:50], python.rec[:50])
+    assert native.env.guard_counters(2) == python.env.guard_counters(2)
+    # period 50 ran in Python, and the last; C ran the rest
+    assert native.lane.periods == 500 - 2

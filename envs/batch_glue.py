@@ -26,6 +26,8 @@ from functools import cache
 
 import numpy as np
 
+from ftsmc.compiled.c_source import ctypes_fields
+
 from .batch_glue_source import FIELDS
 
 __all__ = ["BatchGlue", "GlueArrays", "batch_glue", "numpy_cos_is_libm"]
@@ -36,7 +38,7 @@ _P, _L = ctypes.c_void_p, ctypes.c_long
 class _Context(ctypes.Structure):
     """``glue`` of :mod:`.batch_glue_source`, from the same field list."""
 
-    _fields_ = [(name, _L if ctype == "long" else _P) for ctype, name, _what in FIELDS]
+    _fields_ = ctypes_fields(FIELDS)
 
 
 @cache

@@ -454,12 +454,11 @@ class BatchMujocoCartPendulum:
         if self.last_any:
             self.last, self.last_any = np.zeros(self.n, dtype=bool), False
         self.steps[...] = steps
-        glue.theta_ddot[...], glue.x_ddot[...] = theta_ddot, x_ddot
-        glue.applied_force_n[...] = applied_force_n
+        self.theta_ddot, self.x_ddot, self.applied_force_n = theta_ddot, x_ddot, applied_force_n
+        self._obs = _read_only(obs.copy())
+        glue.load(self)  # the glue's arrays take them, and the observation
         self.theta_ddot, self.x_ddot = glue.theta_ddot, glue.x_ddot
         self.applied_force_n = glue.applied_force_n
-        self._obs = _read_only(obs.copy())
-        glue.load(self)
         self._period += periods
 
     def _step_glued(self, u: np.ndarray) -> np.ndarray | None:

@@ -644,8 +644,6 @@ class MeasurementChain:
 _PENDING = object()
 
 
-
-
 def _values(values: list[float], scalar: bool):
     return values[0] if scalar else np.array(values, dtype=np.float64)
 

@@ -15,8 +15,8 @@ from ftsmc import disturbances as dist
 __all__ = ["TIME_ONLY", "VectorDisturbance"]
 
 #: Disturbances that depend on time only: evaluated once per distinct object and step.
-TIME_ONLY = _TIME_ONLY = (dist.NoDisturbance, dist.PaperVdpDisturbance, dist.Triangle, dist.Square,
-              dist.Step, dist.Impulse, dist.WhiteNoise)
+TIME_ONLY = (dist.NoDisturbance, dist.PaperVdpDisturbance, dist.Triangle, dist.Square,
+             dist.Step, dist.Impulse, dist.WhiteNoise)
 
 
 class VectorDisturbance:
@@ -80,7 +80,7 @@ class VectorDisturbance:
                 continue
             if everyone:
                 out[:] = _evaluate(d, t, x1, x2, u, cos_x1)
-            elif isinstance(d, _TIME_ONLY):
+            elif isinstance(d, TIME_ONLY):
                 # The scalar call, without slicing the states it does not read (a box of drawn
                 # amplitudes has one group per rig: the slices were most of this loop's cost).
                 out[idx] = d(t, 0.0, 0.0, 0.0)
@@ -268,7 +268,7 @@ def _evaluate(d: dist.Disturbance, t: float, x1: np.ndarray, x2: np.ndarray, u: 
     if isinstance(d, dist.PaperPendulumDisturbance):
         cos = np.cos(x1) if cos_x1 is None else cos_x1
         return 0.3 * cos + 0.2 * math.cos(math.pi * t) + 0.1 * math.sin(1.5 * t) * u
-    if isinstance(d, _TIME_ONLY):
+    if isinstance(d, TIME_ONLY):
         return d(t, 0.0, 0.0, 0.0)
     if isinstance(d, dist.Sum):
         total = 0.0

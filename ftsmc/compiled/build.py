@@ -63,6 +63,7 @@ def _compiler() -> str:
 
 _LOADED: dict[str, ctypes.CDLL] = {}
 _PATHS: dict[str, Path] = {}  # where each loaded library lies
+_HOLDING: dict[str, ctypes.PyDLL] = {}  # the loaded libraries as PyDLL (hold_gil)
 _LOADING = threading.Lock()
 
 
@@ -83,7 +84,12 @@ def load_library(source: str, *, hold_gil: bool = False) -> ctypes.CDLL:
         with _LOADING:  # another thread may have loaded it meanwhile
             lib = _LOADED.get(key)
             lib = lib if lib is not None else _load(cc, source, key)
-    return ctypes.PyDLL(str(_PATHS[key])) if hold_gil else lib
+    if not hold_gil:
+        return lib
+    held = _HOLDING.get(key)
+    if held is None:  # the same library opened again, its functions called holding it
+        held = _HOLDING.setdefault(key, ctypes.PyDLL(str(_PATHS[key])))
+    return held
 
 
 def _load(cc: str, source: str, key: str) -> ctypes.CDLL:

@@ -75,6 +75,17 @@ def c_struct(fields, name: str) -> str:
     return "\n".join([*lines, f"}} {name};"])
 
 
+def ctypes_fields(fields) -> list[tuple[str, type]]:
+    """The ``_fields_`` of the ctypes twin of :func:`c_struct`'s struct for the same ``fields``:
+    ``long`` and ``double`` as themselves, every pointer and function pointer (a type ending
+    in ``*`` or ``_fn``) as ``c_void_p``, which the Python side sets to an address."""
+    import ctypes
+
+    scalars = {"long": ctypes.c_long, "double": ctypes.c_double}
+    return [(member, ctypes.c_void_p if ctype.endswith(("*", "_fn")) else scalars[ctype])
+            for ctype, member, _what in fields]
+
+
 def _literal(value, boolean: bool) -> str:
     if boolean:
         return "1" if value else "0"

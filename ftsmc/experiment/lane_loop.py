@@ -36,17 +36,19 @@ from functools import cache
 
 import numpy as np
 
+from ftsmc.compiled.c_source import ctypes_fields
+
 from .lane_loop_source import FIELDS
 
 __all__ = ["LaneLoop", "lane_loop", "replaced_reason"]
 
-_D, _L, _P = ctypes.c_double, ctypes.c_long, ctypes.c_void_p
+_L, _P = ctypes.c_long, ctypes.c_void_p
 
 
 class _Context(ctypes.Structure):
     """``lane`` of :mod:`.lane_loop_source`, from the same field list."""
 
-    _fields_ = [(name, {"long": _L, "double": _D}.get(ctype, _P)) for ctype, name, _ in FIELDS]
+    _fields_ = ctypes_fields(FIELDS)
 
 
 @cache
@@ -392,7 +394,7 @@ class LaneLoop:
         out_f, out_b = self._out_f[cur].copy(), self._out_b[cur].astype(bool)
         ctrl = self.ctrl
         if self._supervised:
-            u, saturated, state, law_values, internals = self._kernel.unpack(out_f, out_b)
+            _u, saturated, state, law_values, internals = self._kernel.unpack(out_f, out_b)
             ctrl.set_step(saturated, state, law_values, internals)
             return
         _u, saturated, _floored, state, internals = self._kernel.unpack(out_f, out_b)

@@ -27,6 +27,8 @@ from functools import cache
 
 import numpy as np
 
+from ftsmc.compiled.c_source import ctypes_fields
+
 from .native_loop_source import FIELDS
 
 __all__ = ["MIN_STEPS", "NativeLoop", "data_address", "mj_step_address", "mujoco_library",
@@ -37,18 +39,13 @@ __all__ = ["MIN_STEPS", "NativeLoop", "data_address", "mj_step_address", "mujoco
 MIN_STEPS = 2000
 
 _OBS = ("theta", "theta_dot", "x", "x_dot")
-_D, _L, _P = ctypes.c_double, ctypes.c_long, ctypes.c_void_p
-
-
-def _ctypes_type(ctype: str):
-    return _P if ctype.endswith("*") or ctype.endswith("_fn") else \
-        {"long": _L, "double": _D}[ctype]
+_L, _P = ctypes.c_long, ctypes.c_void_p
 
 
 class _Context(ctypes.Structure):
     """``loop_context`` of :mod:`.native_loop_source`, from the same field list."""
 
-    _fields_ = [(name, _ctypes_type(ctype)) for ctype, name, _what in FIELDS]
+    _fields_ = ctypes_fields(FIELDS)
 
 
 @cache

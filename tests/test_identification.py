@@ -234,9 +234,10 @@ def test_hardware_path_recovers_the_emulated_perturbed_rig(tmp_path):
     """Sim to real: the excitation through the hardware adapter, over the serial protocol, on
     ``ftsmc rig-emulator`` started with the perturbed rig and a motor driver with a 0.15 N dead
     band the host's calibration does not know; the fit sees quantised encoders, the
-    adapter's clock and its missed cycles. Watchdog and link timeout are lengthened and both
-    loops ask for SCHED_FIFO (a warning where not permitted), so that a host stalled by a loaded
-    test machine does not end the run."""
+    adapter's clock and its missed cycles. Watchdog and link timeout are lengthened, the deadline
+    budget is opened (its own tests are in test_deadline_budget.py) and both loops ask for
+    SCHED_FIFO (a warning where not permitted), so that a host stalled by a loaded test machine
+    does not end the run: a CI run on a busy machine once ended it inside the first second."""
     from ftsmc.envs.emulator.options import EmulatorOptions
     from ftsmc.envs.emulator.process import EmulatorProcess
     from ftsmc.experiment.hardware_backend import hardware_scenario
@@ -249,14 +250,17 @@ def test_hardware_path_recovers_the_emulated_perturbed_rig(tmp_path):
         config = hardware_scenario(apply_overrides(load_scenario("excite"), SHORT), emu.link,
                                    True, str(EXAMPLE_CALIBRATION))
         config["plant_options"].update(watchdog_timeout_s=0.2, link_timeout_s=0.2,
-                                       realtime_priority=10)
+                                       realtime_priority=10, deadline_missed_max=10**6,
+                                       deadline_late_max_fraction=1.0)
         built = build(config, duration_s=8.0)
         sink = make_sink(log)
         with built.env, run_guard(sink):
-            run_closed_loop(built.env, built.controller, built.reference,
-                            state_keys=built.state_keys, duration_s=8.0, sinks=[sink],
-                            progress=False, run_info=RunInfo("excite", control_period_s=1e-3))
+            result = run_closed_loop(built.env, built.controller, built.reference,
+                                     state_keys=built.state_keys, duration_s=8.0, sinks=[sink],
+                                     progress=False,
+                                     run_info=RunInfo("excite", control_period_s=1e-3))
             response_p99_s = built.env.run_statistics()["hw_response_p99_us"] * 1e-6
+    assert result.stop_reason == "duration reached", (result.stop_reason, result.summary)
     done = identify([log], tmp_path / "out", options=FitOptions(progress=False),
                     calibration=str(EXAMPLE_CALIBRATION))
     v = done.result.values

@@ -301,12 +301,65 @@ class ReducedPendulumPlant(_AnalyticPlant):
     def _guard_position(self) -> float:
         return self._state[2]
 
+    def _integrate(self, u: float, rhs) -> list:
+        """One control period of RK4 substeps, as the base class integrates it, unrolled for
+        the four states with Eq. (42) inline: the same floating-point operations in the same
+        order (bit for bit, ``tests/test_analytic_integrator.py``), without the calls and lists
+        per stage, which were about half of the paper's 20 s run. Another ``rhs`` (the domain
+        error's :meth:`_finite_rhs`) or a subclass's own :meth:`_rhs` takes the base class's
+        loop."""
+        if rhs != self._rhs or self._rhs != self._inlined_rhs:
+            return super()._integrate(u, rhs)
+        two_g_M, m_l, l, four_thirds_M, m = self.model.f_b_constants
+        disturbance, mL, inv_M = self.disturbance, self._mL, self._inv_M
+        sin, cos = math.sin, math.cos
+        h = self._h
+        half, sixth = 0.5 * h, h / 6.0
+        th, w, x, v = self._state
+        t = self.time
+        for i in range(self._substeps):
+            # each stage: Eq. (42) at (a, b) as ReducedPendulumModel.f_b, then _rhs
+            s, c = sin(th), cos(th)
+            den = l * (four_thirds_M - m * c * c)
+            a1 = (two_g_M * s - m_l * w * w * s * c) / den + 2.0 * c / den * u \
+                + disturbance(t, th, w, u)
+            xa1 = (u + mL * (c * a1 - w * w * s)) * inv_M
+            if i == 0:
+                self._record((th, w, x, v), (w, a1, v, xa1), u)
+            th2, w2, v2 = th + half * w, w + half * a1, v + half * xa1
+            s, c = sin(th2), cos(th2)
+            den = l * (four_thirds_M - m * c * c)
+            a2 = (two_g_M * s - m_l * w2 * w2 * s * c) / den + 2.0 * c / den * u \
+                + disturbance(t + half, th2, w2, u)
+            xa2 = (u + mL * (c * a2 - w2 * w2 * s)) * inv_M
+            th3, w3, v3 = th + half * w2, w + half * a2, v + half * xa2
+            s, c = sin(th3), cos(th3)
+            den = l * (four_thirds_M - m * c * c)
+            a3 = (two_g_M * s - m_l * w3 * w3 * s * c) / den + 2.0 * c / den * u \
+                + disturbance(t + half, th3, w3, u)
+            xa3 = (u + mL * (c * a3 - w3 * w3 * s)) * inv_M
+            th4, w4, v4 = th + h * w3, w + h * a3, v + h * xa3
+            s, c = sin(th4), cos(th4)
+            den = l * (four_thirds_M - m * c * c)
+            a4 = (two_g_M * s - m_l * w4 * w4 * s * c) / den + 2.0 * c / den * u \
+                + disturbance(t + h, th4, w4, u)
+            xa4 = (u + mL * (c * a4 - w4 * w4 * s)) * inv_M
+            th, w, x, v = (th + sixth * (w + 2.0 * w2 + 2.0 * w3 + w4),
+                           w + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4),
+                           x + sixth * (v + 2.0 * v2 + 2.0 * v3 + v4),
+                           v + sixth * (xa1 + 2.0 * xa2 + 2.0 * xa3 + xa4))
+            t += h
+        return [th, w, x, v]
+
     def _rhs(self, t, y, u):
         th, w, _, v = y
         f, b = self.model.f_b(th, w, t)
         th_dd = f + b * u + self.disturbance(t, th, w, u)
         x_dd = (u + self._mL * (math.cos(th) * th_dd - w * w * math.sin(th))) * self._inv_M
         return (w, th_dd, v, x_dd)
+
+    #: The equations :meth:`_integrate` inlines (a subclass's own ``_rhs`` differs from it).
+    _inlined_rhs = _rhs
 
     def _record(self, y, dy, u):
         self._diag = {"theta_ddot": dy[1], "x_ddot": dy[3], "force_n": u}

@@ -340,6 +340,10 @@ class MujocoCartPendulum(dm_env.Environment):
         """Rail travel, pole length, masses and cart box of the compiled (TRUE) model."""
         return self.rig_physics.geometry
 
+    def model_xml(self) -> str:
+        """The MJCF of the compiled rig (:meth:`RigPhysics.model_xml`: taken once, kept)."""
+        return self.rig_physics.model_xml()
+
     @property
     def rail_half_travel_m(self) -> float:
         """Cart-centre travel either side of the rail centre [m]: the end stops of the finite

@@ -374,6 +374,16 @@ class RigPhysics:
         self.addresses = RigAddresses.of(self.model)
         self.geometry = RigGeometry.of(self.model)
         self.warnings = WarningWatch(self.data.warning.number)
+        self._model_xml: str | None = None
+
+    def model_xml(self) -> str:
+        """The MJCF of :attr:`spec` as it compiled (``MjSpec.to_xml``), what a run's log
+        attaches. Taken on the first call and kept: it costs 0.5 ms here, 7 % of a logged
+        20 s swing-up's cost, and nothing edits the spec once it compiled (a change of options
+        is a new rig)."""
+        if self._model_xml is None:
+            self._model_xml = self.spec.to_xml()
+        return self._model_xml
 
     def theta_channel_inertia(self) -> tuple[float, float, float]:
         """``(M_xx, J_p, m L)`` of Eq. 42's denominator, armature included: the hinge torque

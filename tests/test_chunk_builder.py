@@ -263,3 +263,37 @@ def test_a_block_hands_over_once_the_blocks_before_it_are_on_disk(tmp_path):
             assert on_disk["end_s"] >= rows[start - 1, 0]
     sink.finish({})
     assert info(path)["complete"] and info(path)["end_s"] == rows[-1, 0]
+
+
+def test_a_closed_writers_thread_serves_the_next_writer_and_a_fork_starts_its_own():
+    """A writer closed parks its thread; the next writer's jobs run on it (no thread started
+    per log). A forked child does not take its parent's parked threads: its writer runs."""
+    import multiprocessing
+
+    def ident_of(writer):
+        seen = []
+        writer.submit(lambda: seen.append(threading.get_ident()))
+        writer.wait()
+        return seen[0]
+
+    first = WriterThread("first")
+    a = ident_of(first)
+    first.close()
+    second = WriterThread("second")
+    assert ident_of(second) == a and a != threading.get_ident()
+    both = WriterThread("beside the second")
+    assert ident_of(both) != a  # two open writers, two threads
+    both.close()
+    second.close()
+    context = multiprocessing.get_context("fork")
+    with context.Pool(1) as pool:
+        result = pool.apply_async(_writer_in_child)
+        assert result.get(timeout=60) == ["ran in the child"]
+
+
+def _writer_in_child() -> list[str]:
+    writer = WriterThread("child")
+    out: list[str] = []
+    writer.submit(lambda: out.append("ran in the child"))
+    writer.close()
+    return out

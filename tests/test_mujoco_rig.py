@@ -378,3 +378,20 @@ def test_benchmark_reports_rates_for_all_three_loops():
     assert rates["env_step_median_us"] > 0
     assert rates["env_over_mj_step"] == pytest.approx(
         rates["env_step_per_s"] / rates["mj_step_per_s"])
+
+
+def test_the_model_xml_is_the_compiled_specs_and_kept():
+    """``model_xml()`` is the spec's MJCF as it compiled, taken once (the run log's
+    attachment, :func:`ftsmc.experiment.run_record.run_info`), and it compiles back to the
+    same physics."""
+    from ftsmc.experiment import scenarios
+    from ftsmc.experiment.run_record import run_info
+
+    env = MujocoCartPendulum(pole_mass_scale=1.3, rail="finite")
+    xml = env.model_xml()
+    assert xml == env.spec.to_xml() and env.model_xml() is xml
+    again = mujoco.MjModel.from_xml_string(xml)
+    assert np.array_equal(again.body_mass, env.mj_model.body_mass)
+    assert np.array_equal(again.jnt_range, env.mj_model.jnt_range)
+    built = scenarios.build(scenarios.load_scenario("swingup"), duration_s=0.1)
+    assert run_info(built, built.config).model_xml is built.env.model_xml()

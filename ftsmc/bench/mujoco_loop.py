@@ -153,19 +153,30 @@ def _closed_loop_rate(duration_s: float, repeats: int, log_dir: str | None = Non
     return best
 
 
+#: Rounds of the logging figure: a plain and a logged 20 s run each (0.1 s apiece here).
+LOGGING_ROUNDS = 11
+
+
 def logging_bench(quick: bool = False) -> dict:
     """Closed-loop rate with and without MCAP logging at the full control rate, interleaved in
-    the same process so machine load affects both alike: the best rate of each over five
-    rounds (``slowdown``, the issue's figure) and the median of the rounds' own ratios
-    (``slowdown_median_round``: a round is a plain run and a logged one right after it)."""
+    the same process so machine load affects both alike: the best rate of each over
+    :data:`LOGGING_ROUNDS` rounds (``slowdown``, the issue's figure) and the median of the
+    rounds' own ratios (``slowdown_median_round``). A round is a plain run and a logged one,
+    the logged one first in every other round, so that neither side always runs on the
+    other's wake (its file's pages, its parked writer thread). Eleven rounds, not five: the
+    best of five moved the figure by 0.03-0.05 from process to process on one build here."""
     import tempfile
 
     duration = 5.0 if quick else 20.0
     plain, logged, rounds = 0.0, 0.0, []
     with tempfile.TemporaryDirectory() as tmp:
-        for _ in range(1 if quick else 5):
-            rate_plain = _closed_loop_rate(duration, 1)
-            rate_logged = _closed_loop_rate(duration, 1, log_dir=tmp)
+        for k in range(1 if quick else LOGGING_ROUNDS):
+            if k % 2:
+                rate_logged = _closed_loop_rate(duration, 1, log_dir=tmp)
+                rate_plain = _closed_loop_rate(duration, 1)
+            else:
+                rate_plain = _closed_loop_rate(duration, 1)
+                rate_logged = _closed_loop_rate(duration, 1, log_dir=tmp)
             plain, logged = max(plain, rate_plain), max(logged, rate_logged)
             rounds.append(1.0 - rate_logged / rate_plain)
     slowdown = 1.0 - logged / plain

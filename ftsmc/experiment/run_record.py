@@ -59,14 +59,22 @@ def _geometry(env, params, model_xml: str | None) -> CartPoleGeometry:
                                cart_mass_kg=params.cart_mass_kg, pole_mass_kg=params.pole_mass_kg)
 
 
+def _model_xml(env) -> str | None:
+    """The plant's MJCF: its own kept copy (``model_xml()``), else its spec's, else None."""
+    kept = getattr(env, "model_xml", None)
+    if callable(kept):
+        return kept()
+    spec = getattr(env, "spec", None)
+    return spec.to_xml() if spec is not None and hasattr(spec, "to_xml") else None
+
+
 def run_info(built, config: dict, command: str | None = None) -> RunInfo:
     """The :class:`~ftsmc.io.RunInfo` of a built scenario: config, gains, seed, model, geometry,
     and the command line that reruns it."""
     from ftsmc.swingup import MODES
 
     env = built.env
-    spec = getattr(env, "spec", None)
-    model_xml = spec.to_xml() if spec is not None and hasattr(spec, "to_xml") else None
+    model_xml = _model_xml(env)
     geometry = None
     if "theta" in env.observation_spec():
         params = getattr(env, "params", None) or getattr(built.nominal_model, "params", None)

@@ -14,6 +14,7 @@ which writes the same chunks.
 
 from __future__ import annotations
 
+import copy
 import ctypes
 import ctypes.util
 import itertools
@@ -153,6 +154,17 @@ class ChunkBuilder:
         self._row_size = encoder.row_size
         self._n_msgs = len(seq_at)
         self._index_bytes = 128 + 10 * len(seq_at) + lay.compression_len  # one ChunkIndex
+        self.new_buffers()
+
+    def twin(self) -> ChunkBuilder:
+        """A builder of the same layout with buffers and a job of its own (one sink's, its
+        read-only layout and template shared: :mod:`ftsmc.io.sink_layout`)."""
+        twin = copy.copy(self)
+        twin.new_buffers()
+        return twin
+
+    def new_buffers(self) -> None:
+        """Empty output buffers and a new job (they grow to a block's size on first use)."""
         self._data = self._out = self._index = np.empty(0, np.uint8)
         self._job = _Job()
 

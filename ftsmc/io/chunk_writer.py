@@ -9,10 +9,16 @@ written as well as the rows since).
 
 A job's exception is not lost: the next :meth:`~WriterThread.submit`, :meth:`~WriterThread.wait`
 or :meth:`~WriterThread.close` raises it on the caller's thread.
+
+A closed writer's thread is parked for the next writer (:data:`_PARKED`) instead of ended:
+starting a thread and joining it took 160 us here, a quarter of a logged 20 s swing-up's
+fixed cost. Each open writer still has a thread of its own. A forked child forgets the parked
+threads, which did not come with it.
 """
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 from collections.abc import Callable
@@ -20,23 +26,62 @@ from collections.abc import Callable
 __all__ = ["WriterThread"]
 
 
+class _Worker:
+    """A daemon thread running the jobs of its queue, one at a time."""
+
+    def __init__(self, name: str):
+        self.jobs: queue.SimpleQueue = queue.SimpleQueue()
+        self.thread = threading.Thread(target=self._serve, name=name, daemon=True)
+        self.thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            job = self.jobs.get()
+            if job is None:
+                return
+            job()
+
+
+#: Threads of closed writers, waiting for the next writer (module docstring).
+_PARKED: list[_Worker] = []
+_PARKED_LOCK = threading.Lock()
+#: At most this many threads are kept parked; a writer closed beyond that ends its thread.
+PARKED_MAX = 4
+
+
+def _forget_parked() -> None:
+    """In a forked child: its parent's threads are not there to run anything."""
+    global _PARKED_LOCK
+    _PARKED.clear()
+    _PARKED_LOCK = threading.Lock()
+
+
+os.register_at_fork(after_in_child=_forget_parked)
+
+
 class WriterThread:
     """Runs each submitted job on a daemon thread of its own (module docstring)."""
 
     def __init__(self, name: str):
-        self._jobs: queue.SimpleQueue = queue.SimpleQueue()
         self._idle = threading.Event()
         self._idle.set()
         self._error: BaseException | None = None
-        self._thread = threading.Thread(target=self._serve, name=name, daemon=True)
-        self._thread.start()
+        with _PARKED_LOCK:
+            worker = _PARKED.pop() if _PARKED else None
+        if worker is None or not worker.thread.is_alive():
+            worker = _Worker(name)
+        else:
+            worker.thread.name = name
+        self._worker: _Worker | None = worker
 
     def submit(self, job: Callable[[], None]) -> None:
         """Run ``job`` once the job before it is done (raising that one's exception, if any;
         ``job`` is then not run)."""
         self.wait()
+        if self._worker is None:
+            raise RuntimeError("submit() on a closed WriterThread")
         self._idle.clear()
-        self._jobs.put(job)
+        self._worker.jobs.put(lambda: self._run(job))
 
     def wait(self) -> None:
         """Block until no job runs; raise the exception of the last job, if it raised."""
@@ -46,21 +91,25 @@ class WriterThread:
             raise error
 
     def close(self) -> None:
-        """Wait for the last job, then end the thread (raising that job's exception)."""
+        """Wait for the last job, then give the thread back (raising that job's exception)."""
         try:
             self.wait()
         finally:
-            self._jobs.put(None)
-            self._thread.join()
+            worker, self._worker = self._worker, None
+            if worker is not None:
+                with _PARKED_LOCK:
+                    park = len(_PARKED) < PARKED_MAX
+                    if park:
+                        worker.thread.name = "mcap writer (parked)"
+                        _PARKED.append(worker)
+                if not park:
+                    worker.jobs.put(None)
+                    worker.thread.join()
 
-    def _serve(self) -> None:
-        while True:
-            job = self._jobs.get()
-            if job is None:
-                return
-            try:
-                job()
-            except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
-                self._error = exc
-            finally:
-                self._idle.set()
+    def _run(self, job: Callable[[], None]) -> None:
+        try:
+            job()
+        except BaseException as exc:  # noqa: BLE001 - handed to the caller's thread
+            self._error = exc
+        finally:
+            self._idle.set()

@@ -60,39 +60,29 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import numpy as np
-from mcap.records import Channel, Schema
 
 from ftsmc.envs.signals import signals_deferred
 
 from . import RunInfo
-from .cdr import SCHEMAS, encode_log, encode_string, named_values_schema
-from .chunk_builder import chunk_builder
+from .cdr import encode_log, encode_string
 from .chunk_writer import WriterThread
 from .mcap_file import McapFile
 from .mcap_info import format_info, info
 from .mcap_metadata import start_metadata
 from .mcap_recover import recover
 from .mcap_rows import (
-    RowEncoder,
     message_record,
     prepend_records,
-    record_bytes,
     row_time_error,
     splice_records,
 )
+from .sink_layout import sink_layout, urdf_of
 from .topics import (
-    CONTROLLER_STATE_SCHEMA,
-    CONTROLLER_STATE_TOPIC,
     EVENTS_TOPIC,
     METRICS_TOPIC,
     ROBOT_DESCRIPTION_TOPIC,
-    TF_TOPIC,
     is_cart_pole,
-    plan_topics,
-    qos_profile_yaml,
-    ros_field_names,
 )
-from .urdf import cart_pole_urdf
 
 __all__ = ["McapSink", "format_info", "info", "recover"]
 
@@ -241,16 +231,16 @@ class McapSink:
         self.fields = tuple(fields)
         self.run_info = run_info
         cart = is_cart_pole(self.fields) and run_info.geometry is not None
-        self.topics = plan_topics(self.fields)
+        layout = sink_layout(self.fields, cart, run_info.geometry.pivot_offset_m if cart else None,
+                             self._named_state(), self.compression, self.chunk_crc,
+                             self.native_chunks)
+        self.topics = list(layout.topics)
         self._open()
-        self._write_channels(cart)
-        self._encoder = RowEncoder(
-            self.fields, self.topics, {t: c.id for t, c in self._channels.items()},
-            run_info.geometry.pivot_offset_m if cart else None,
-            state_topic=CONTROLLER_STATE_TOPIC if self._named_state() else None,
-        )
-        built = chunk_builder(self._encoder, self.compression, self.chunk_crc) \
-            if self.native_chunks else "native_chunks=False"
+        # every schema's and channel's record, planned once a field list (.sink_layout)
+        self._schemas, self._channels = layout.schemas, layout.channels
+        self._definitions = layout.definitions
+        self._encoder = layout.sink_encoder()
+        built = layout.sink_builder()
         self._builder = None if isinstance(built, str) else built
         #: Why the chunks of rows are built in numpy (None: in C, :mod:`.chunk_builder`).
         self.chunk_builder_reason = built if isinstance(built, str) else None
@@ -260,9 +250,9 @@ class McapSink:
         # Schemas and channels go into the first chunk, under its CRC (records outside chunks
         # have none), with the URDF; written and flushed now, so a reader of a file cut short
         # knows every channel before the first row.
-        urdf = cart_pole_urdf(run_info.geometry) if cart else None
+        urdf = urdf_of(run_info.geometry) if cart else None
         first = [(ROBOT_DESCRIPTION_TOPIC, 0, encode_string(urdf))] if cart else []
-        self._write_messages(first, prefix=b"".join(self._definitions))
+        self._write_messages(first, prefix=self._definitions)
         if run_info.model_xml is not None:
             self._attachment("model.xml", "application/xml", run_info.model_xml.encode())
         metadata = start_metadata(self.fields, self.topics, run_info)
@@ -297,22 +287,6 @@ class McapSink:
         file = open(self.path, "wb")  # noqa: SIM115 - closed in finish()
         self._out = McapFile(file, self.compression, self.chunk_crc, self._offset_ns)
         self._out.write_header()
-
-    def _write_channels(self, cart: bool) -> None:
-        """Plan every schema and channel; their records wait in ``_definitions``."""
-        self._definitions: list[bytes] = []
-        self._schemas: dict[str, Schema] = {}
-        self._channels: dict[str, Channel] = {}
-        planned = [(t.topic, "sensor_msgs/msg/JointState") for t in self.topics]
-        if cart:
-            planned = [(ROBOT_DESCRIPTION_TOPIC, "std_msgs/msg/String"), *planned[:1],
-                       (TF_TOPIC, "tf2_msgs/msg/TFMessage"), *planned[1:]]
-        if self._named_state():
-            planned.append((CONTROLLER_STATE_TOPIC, CONTROLLER_STATE_SCHEMA))
-        planned += [(EVENTS_TOPIC, "rcl_interfaces/msg/Log"),
-                    (METRICS_TOPIC, "std_msgs/msg/String")]
-        for topic, schema_name in planned:
-            self._channel(topic, schema_name)
 
     def _named_state(self) -> bool:
         return self.controller_state and len(self.fields) > 1
@@ -530,8 +504,7 @@ class McapSink:
         """The records before the next chunk of rows: every schema and channel again on every
         :data:`DEFINITIONS_EVERY_CHUNKS`-th, else none."""
         self._row_chunks += 1
-        return b"".join(self._definitions) \
-            if self._row_chunks % DEFINITIONS_EVERY_CHUNKS == 0 else b""
+        return self._definitions if self._row_chunks % DEFINITIONS_EVERY_CHUNKS == 0 else b""
 
     def _write_rows(self, rows: np.ndarray, events: list) -> None:
         """One chunk: ``rows`` (at most a chunk's) with ``events`` spliced in by time."""
@@ -591,24 +564,6 @@ class McapSink:
             pieces.append(rec)
             offset += len(rec)
         self._out.write_chunk(b"".join(pieces), index)
-
-    # ------------------------------------------------------------------ records
-    def _channel(self, topic: str, schema_name: str) -> None:
-        schema = self._schemas.get(schema_name)
-        if schema is None:
-            if schema_name == CONTROLLER_STATE_SCHEMA:
-                text = named_values_schema(ros_field_names(self.fields[1:]))
-            else:
-                text = SCHEMAS[schema_name]
-            schema = Schema(id=len(self._schemas) + 1, data=text.encode(), encoding="ros2msg",
-                            name=schema_name)
-            self._schemas[schema_name] = schema
-            self._definitions.append(record_bytes(schema))
-        qos = qos_profile_yaml(latched=topic == ROBOT_DESCRIPTION_TOPIC)
-        channel = Channel(len(self._channels) + 1, topic, "cdr", {"offered_qos_profiles": qos},
-                          schema.id)
-        self._channels[topic] = channel
-        self._definitions.append(record_bytes(channel))
 
     # ------------------------------------------------------------------ compaction
     def _compact(self, target_bytes: int = COMPACT_CHUNK_BYTES) -> None:

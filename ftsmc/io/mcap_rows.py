@@ -8,6 +8,7 @@ numpy array of ``n`` rows: a few dozen numpy assignments per block, whatever its
 
 from __future__ import annotations
 
+import copy
 import math
 import struct
 from collections.abc import Mapping, Sequence
@@ -145,6 +146,17 @@ class RowEncoder:
         self.offsets = {ch: layout.fields[p + "seq"][0] - 11 for p, ch in self.messages}
         self._dtype = self._write_dtype(layout)
         self._template = np.frombuffer(layout.template, np.uint8)
+        self.new_buffer()
+
+    def twin(self) -> RowEncoder:
+        """An encoder of the same layout with a block buffer of its own: what a sink encodes
+        with, the layout itself shared (:mod:`ftsmc.io.sink_layout`)."""
+        twin = copy.copy(self)
+        twin.new_buffer()
+        return twin
+
+    def new_buffer(self) -> None:
+        """An empty block buffer (it grows to a block's rows on first use)."""
         self._block = np.empty(0, self._dtype)
 
     def _write_dtype(self, layout: FixedLayout) -> np.dtype:

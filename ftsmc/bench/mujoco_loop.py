@@ -163,8 +163,9 @@ def logging_bench(quick: bool = False) -> dict:
     :data:`LOGGING_ROUNDS` rounds (``slowdown``, the issue's figure) and the median of the
     rounds' own ratios (``slowdown_median_round``). A round is a plain run and a logged one,
     the logged one first in every other round, so that neither side always runs on the
-    other's wake (its file's pages, its parked writer thread). Eleven rounds, not five: the
-    best of five moved the figure by 0.03-0.05 from process to process on one build here."""
+    other's wake (its file's pages, its parked writer thread). Eleven rounds, not five: on one
+    build, 14 fresh processes of five rounds each read 0.053-0.149 here (02:15 UTC, 25
+    December 2026), each side's best of five moving with the host's speed."""
     import tempfile
 
     duration = 5.0 if quick else 20.0

@@ -130,3 +130,32 @@ def test_a_sweep_without_executor_records_its_choice_and_a_named_one_is_kept(tmp
     assert [r["iae_e1"] for r in chosen.rows] == [r["iae_e1"] for r in named.rows]
     with pytest.raises(ConfigError, match="--address"):
         run_sweep(spec, tmp_path / "address", address="auto", progress=False, plots=False)
+
+
+def _square(x: int) -> int:
+    return x * x
+
+
+def test_a_pool_let_go_ends_its_workers_and_close_joins_them():
+    """``let_go`` after the last task: the pool takes no more, its workers end on their own
+    (while a sweep writes its tables), and ``close`` leaves none alive."""
+    import multiprocessing
+
+    from ftsmc.experiment.executors import make_executor
+
+    before = set(multiprocessing.active_children())
+    with make_executor("process", workers=2) as ex:
+        assert sorted(ex.map(_square, range(6))) == [0, 1, 4, 9, 16, 25]
+        workers = set(multiprocessing.active_children()) - before
+        assert len(workers) == 2
+        ex.let_go()
+        with pytest.raises(RuntimeError):
+            ex.map(_square, [1])  # let go of: no pool to run it
+    assert not any(w.is_alive() for w in workers)
+    assert set(multiprocessing.active_children()) - before == set()
+    # closed, it can be used again (scipy calls an executor's map more than once)
+    ex = make_executor("process", workers=2)
+    ex.let_go()
+    ex.close()
+    assert ex.map(_square, [3]) == [9]
+    ex.close()

@@ -165,6 +165,11 @@ class Executor:
     def close(self) -> None:
         """Release the workers."""
 
+    def let_go(self) -> None:
+        """No more tasks will come: the workers may begin to stop while this process does other
+        work (writing a sweep's tables); :meth:`close` then waits for what is left. The
+        base class has nothing to let go."""
+
     def __enter__(self):
         return self
 
@@ -185,6 +190,11 @@ class SerialExecutor(Executor):
             yield i, result
 
 
+#: How long [s] :meth:`ProcessExecutor.close` waits for a worker it let go of before it
+#: terminates it.
+LEAVE_TIMEOUT_S = 30.0
+
+
 class ProcessExecutor(Executor):
     """A local :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers`` processes."""
 
@@ -198,12 +208,17 @@ class ProcessExecutor(Executor):
         self._pool = None
         self._reports = None
         self._children_before: set = set()
+        #: The workers let go of (:meth:`let_go`), joined by :meth:`close`.
+        self._leaving: set = set()
+        self._let_go = False
 
     def _get_pool(self):
         # multiprocessing and concurrent.futures are imported here: 90 ms of the CLI's start.
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
+        if self._leaving or self._let_go:
+            raise RuntimeError("this pool was let go of (let_go): it takes no more tasks")
         if self._pool is None:
             context = multiprocessing.get_context("spawn")
             self._children_before = set(multiprocessing.active_children())
@@ -241,10 +256,28 @@ class ProcessExecutor(Executor):
             if on_progress is not None:
                 on_progress(index, amount)
 
+    def let_go(self) -> None:
+        """Tell the pool no task follows and leave its workers to exit on their own (the
+        end of a 400-run sweep's two workers took 0.27 s here, after their last task);
+        :meth:`close` joins them."""
+        if self._pool is not None:
+            import multiprocessing  # noqa: PLC0415 - imported with the pool
+
+            self._leaving = set(multiprocessing.active_children()) - self._children_before
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
+        self._let_go = True
+
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
+        leaving, self._leaving, self._let_go = self._leaving, set(), False
+        for child in leaving:
+            child.join(timeout=LEAVE_TIMEOUT_S)
+            if child.is_alive():  # pragma: no cover - a worker that hangs in its exit
+                child.terminate()
+                child.join(timeout=5.0)
 
     def __exit__(self, exc_type=None, *exc):
         if exc_type is not None and self._pool is not None:

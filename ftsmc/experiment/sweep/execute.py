@@ -231,16 +231,19 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str | None = None,
         executed = 0
         if tasks:
             planned = {r.run_id for r in runs}
-            with RunBar(len(runs), len(done & planned), spec.name, show=progress,
-                        on_update=on_progress) as bar, \
-                    make_executor(executor, workers, address) as ex, log.open("a") as fh:
-                for i, rows in ex.imap_unordered(run_task, tasks, on_progress=bar.partial):
-                    for row in rows:
-                        fh.write(json.dumps(row, default=_json_default) + "\n")
-                    fh.flush()
-                    executed += len(rows)
-                    bar.finished(i, len(rows))
-        result = _write_results(spec, out, runs, todo, executed, plots)
+            with make_executor(executor, workers, address) as ex:
+                with RunBar(len(runs), len(done & planned), spec.name, show=progress,
+                            on_update=on_progress) as bar, log.open("a") as fh:
+                    for i, rows in ex.imap_unordered(run_task, tasks, on_progress=bar.partial):
+                        for row in rows:
+                            fh.write(json.dumps(row, default=_json_default) + "\n")
+                        fh.flush()
+                        executed += len(rows)
+                        bar.finished(i, len(rows))
+                ex.let_go()  # the workers end while the tables are written
+                result = _write_results(spec, out, runs, todo, executed, plots)
+        else:
+            result = _write_results(spec, out, runs, todo, executed, plots)
         result.executor, result.executor_reason = executor, reason
         return result
 

@@ -305,7 +305,9 @@ class ReducedPendulumPlant(_AnalyticPlant):
         """One control period of RK4 substeps, as the base class integrates it, unrolled for
         the four states with Eq. (42) inline: the same floating-point operations in the same
         order (bit for bit, ``tests/test_analytic_integrator.py``), without the calls and lists
-        per stage, which were about half of the paper's 20 s run. Another ``rhs`` (the domain
+        per stage, which were about half of the paper's 20 s run. The four stages are written
+        out: one local function called per stage made 20,000 steps 25 % slower here (346 ms
+        against 276 ms, best of eight alternating). Another ``rhs`` (the domain
         error's :meth:`_finite_rhs`) or a subclass's own :meth:`_rhs` takes the base class's
         loop."""
         if rhs != self._rhs or self._rhs != self._inlined_rhs:

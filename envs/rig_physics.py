@@ -378,9 +378,9 @@ class RigPhysics:
 
     def model_xml(self) -> str:
         """The MJCF of :attr:`spec` as it compiled (``MjSpec.to_xml``), what a run's log
-        attaches. Taken on the first call and kept: it costs 0.5 ms here, 7 % of a logged
-        20 s swing-up's cost, and nothing edits the spec once it compiled (a change of options
-        is a new rig)."""
+        attaches. Taken on the first call and kept: it costs 0.5 ms here, a tenth of what a log
+        added to a 20 s swing-up (4.6-7 ms), and nothing edits the spec once it compiled (a
+        change of options is a new rig)."""
         if self._model_xml is None:
             self._model_xml = self.spec.to_xml()
         return self._model_xml

@@ -11,8 +11,9 @@ A job's exception is not lost: the next :meth:`~WriterThread.submit`, :meth:`~Wr
 or :meth:`~WriterThread.close` raises it on the caller's thread.
 
 A closed writer's thread is parked for the next writer (:data:`_PARKED`) instead of ended:
-starting a thread and joining it took 160 us here, a quarter of a logged 20 s swing-up's
-fixed cost. Each open writer still has a thread of its own. A forked child forgets the parked
+a writer's life with one job took 220 us here, of which a job's round trip is 57 us, the rest
+starting the thread and joining it, once every logged run. Each open writer still has a
+thread of its own. A forked child forgets the parked
 threads, which did not come with it.
 """
 

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import os
 import queue
+import threading
 import time
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
@@ -190,11 +191,6 @@ class SerialExecutor(Executor):
             yield i, result
 
 
-#: How long [s] :meth:`ProcessExecutor.close` waits for a worker it let go of before it
-#: terminates it.
-LEAVE_TIMEOUT_S = 30.0
-
-
 class ProcessExecutor(Executor):
     """A local :class:`~concurrent.futures.ProcessPoolExecutor` of ``workers`` processes."""
 
@@ -208,8 +204,9 @@ class ProcessExecutor(Executor):
         self._pool = None
         self._reports = None
         self._children_before: set = set()
-        #: The workers let go of (:meth:`let_go`), joined by :meth:`close`.
-        self._leaving: set = set()
+        #: The pool's shutdown after :meth:`let_go`, on a thread of its own; :meth:`close`
+        #: joins it.
+        self._closing: threading.Thread | None = None
         self._let_go = False
 
     def _get_pool(self):
@@ -217,7 +214,7 @@ class ProcessExecutor(Executor):
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
 
-        if self._leaving or self._let_go:
+        if self._let_go:
             raise RuntimeError("this pool was let go of (let_go): it takes no more tasks")
         if self._pool is None:
             context = multiprocessing.get_context("spawn")
@@ -261,23 +258,22 @@ class ProcessExecutor(Executor):
         end of a 400-run sweep's two workers took 0.27 s here, after their last task);
         :meth:`close` joins them."""
         if self._pool is not None:
-            import multiprocessing  # noqa: PLC0415 - imported with the pool
-
-            self._leaving = set(multiprocessing.active_children()) - self._children_before
-            self._pool.shutdown(wait=False, cancel_futures=True)
-            self._pool = None
+            # The pool's own shutdown, waiting, on another thread: it is the one that joins
+            # the workers (joining them here as well raced it for their exit status).
+            pool, self._pool = self._pool, None
+            self._closing = threading.Thread(
+                target=pool.shutdown, kwargs={"wait": True, "cancel_futures": True},
+                name="process pool shutdown", daemon=True)
+            self._closing.start()
         self._let_go = True
 
     def close(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
-        leaving, self._leaving, self._let_go = self._leaving, set(), False
-        for child in leaving:
-            child.join(timeout=LEAVE_TIMEOUT_S)
-            if child.is_alive():  # pragma: no cover - a worker that hangs in its exit
-                child.terminate()
-                child.join(timeout=5.0)
+        closing, self._closing, self._let_go = self._closing, None, False
+        if closing is not None:
+            closing.join()
 
     def __exit__(self, exc_type=None, *exc):
         if exc_type is not None and self._pool is not None:

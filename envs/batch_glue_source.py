@@ -18,7 +18,7 @@ from __future__ import annotations
 
 from ftsmc.compiled.c_source import c_struct
 
-__all__ = ["FIELDS", "RIG_ARITHMETIC", "SOURCE"]
+__all__ = ["FIELDS", "GUARD_FIELDS", "RIG_ARITHMETIC", "SOURCE"]
 
 #: One rig's arithmetic of a period, in C, shared by the glue and the batch lanes' loop
 #: (:mod:`ftsmc.experiment.lane_loop_source`): the guard, the paper's pendulum disturbance and
@@ -59,6 +59,17 @@ static double hinge_torque(double d, double cos_theta, double ml, double mxx_jp,
 }
 """
 
+#: The guards' fields of a context, what :c:func:`guarded` reads and writes for each rig: the
+#: glue's and the batch lanes' loop's (:mod:`ftsmc.experiment.lane_loop_source`).
+GUARD_FIELDS: tuple[tuple[str, str, str], ...] = (
+    ("const double *", "force_limit", "the guards' limits (N)"),
+    ("const double *", "soft_limit", ""),
+    ("const double *", "max_step", "rate limit times the control period"),
+    ("double *", "last_force", "the guards' last forces (N)"),
+    ("long *", "clamped", "the guards' counters (N)"),
+    ("long *", "rate_limited", ""),
+)
+
 #: The glue's context, field by field: ``(C type, name, what)``; the C struct and the ctypes
 #: structure of :mod:`.batch_glue` are both written from it. Strides are in doubles.
 FIELDS: tuple[tuple[str, str, str], ...] = (
@@ -71,12 +82,7 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
     ("const double *", "u", "the commands (N)"),
     ("const unsigned char *", "active", "the rigs still running (N)"),
     ("const unsigned char *", "disturbed", "the rigs with a disturbance (N)"),
-    ("const double *", "force_limit", "the guards' limits (N)"),
-    ("const double *", "soft_limit", ""),
-    ("const double *", "max_step", "rate limit times the control period"),
-    ("double *", "last_force", "the guards' last forces (N)"),
-    ("long *", "clamped", "the guards' counters (N)"),
-    ("long *", "rate_limited", ""),
+    *GUARD_FIELDS,
     ("double *", "force", "out: the guarded forces (N)"),
     ("const double *", "m_xx", "the theta channel's inertia terms (N)"),
     ("const double *", "mxx_jp", ""),

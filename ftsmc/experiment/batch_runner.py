@@ -404,8 +404,9 @@ class _BatchLoop:
         limits = set(self.n_steps.tolist())
         stride = max(1, self.horizon // PROGRESS_REPORTS)
         lane = self.lane
-        if lane is not None and replaced_reason(self) is not None:
-            lane, self.lane, self.lane_reason = None, None, replaced_reason(self)
+        replaced = None if lane is None else replaced_reason(self)
+        if replaced is not None:
+            lane, self.lane, self.lane_reason = None, None, replaced
         ends = sorted(set(limits) | set(range(stride, self.horizon, stride)) | {self.horizon})
         obs = env.observation_array()
         k = 0  # periods done

@@ -94,7 +94,8 @@ def lane_loop(loop) -> tuple[LaneLoop | None, str | None]:
         return None, reason
     if env.nthread != 1:  # its threads would step the rigs faster than one C loop
         return None, f"MuJoCo's batch on {env.nthread} threads (the C loop is one)"
-    glue = env.native_binding().glue
+    binding = env.native_binding()
+    glue = binding.glue
     if glue is None:
         return None, f"no batch glue ({env.glue_reason})"
     if env.theta_disturbed and not glue.paper and not all(
@@ -110,7 +111,7 @@ def lane_loop(loop) -> tuple[LaneLoop | None, str | None]:
     if len({id(e.mj_data) for e in env.envs}) != env.n:
         return None, "rigs that share their data"
     try:
-        return LaneLoop(loop), None
+        return LaneLoop(loop, binding), None
     except (KernelUnavailable, TypeError) as exc:
         return None, f"{type(exc).__name__}: {exc}"
 
@@ -126,9 +127,10 @@ def replaced_reason(loop) -> str | None:
 
 
 class LaneLoop:
-    """The C periods of one lane (:func:`lane_loop`)."""
+    """The C periods of one lane (:func:`lane_loop`), on its batch env's ``binding``
+    (:meth:`~ftsmc.envs.batch_mujoco.BatchMujocoCartPendulum.native_binding`)."""
 
-    def __init__(self, loop):
+    def __init__(self, loop, binding):
         import mujoco
 
         from .native_loop import data_address, mj_step_address
@@ -136,7 +138,7 @@ class LaneLoop:
         self._fn, self._sync = _functions()
         self.loop, self.env, self.ctrl = loop, loop.env, loop.ctrl
         env = self.env
-        self._binding = binding = env.native_binding()
+        self._binding = binding
         self.n = n = env.n
         self._keep: list = []
         c = self.context = _Context()

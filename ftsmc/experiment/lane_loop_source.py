@@ -25,7 +25,7 @@ began with, where the batch's own warning check reports it.
 from __future__ import annotations
 
 from ftsmc.compiled.c_source import c_struct
-from ftsmc.envs.batch_glue_source import RIG_ARITHMETIC
+from ftsmc.envs.batch_glue_source import GUARD_FIELDS, RIG_ARITHMETIC
 
 __all__ = ["FIELDS", "SOURCE"]
 
@@ -59,12 +59,7 @@ FIELDS: tuple[tuple[str, str, str], ...] = (
     ("const double *", "tables", "the references (n_tables, 3, horizon)"),
     ("const long *", "ref_index", "each rig's table (N)"),
     ("double *", "ref_rows", "r, r', r'' of this period where the tables differ (3, N)"),
-    ("const double *", "force_limit", "the guards' limits (N)"),
-    ("const double *", "soft_limit", ""),
-    ("const double *", "max_step", "rate limit times the control period"),
-    ("double *", "last_force", "the guards' last forces (N)"),
-    ("long *", "clamped", "the guards' counters (N)"),
-    ("long *", "rate_limited", ""),
+    *GUARD_FIELDS,
     ("double *", "force", "the guarded forces (N)"),
     ("const unsigned char *", "disturbed", "the rigs with a theta disturbance (N)"),
     ("const double *", "dd", "a time-only disturbance's values (block periods, substeps, N)"),

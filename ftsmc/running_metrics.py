@@ -22,6 +22,7 @@ import math
 import numpy as np
 
 from . import metrics
+from .dct import dct_ii
 from .errors import ConfigError
 from .validation import choice, integer, nonnegative, positive
 
@@ -226,9 +227,7 @@ class RunningSummary:
             u = np.interp(np.linspace(t[0], t[-1], n), t, u)
         u -= u.mean()
         # DCT-II bin k is the even extension's FFT bin k, at k fs / (2 n) Hz, same power.
-        import scipy.fft  # here, not at the top: scipy costs ~1 s of every CLI start
-
-        c = scipy.fft.dct(u, type=2, overwrite_x=True)
+        c = dct_ii(u)  # scipy's pocketfft, without scipy.fft's 0.25 s import (ftsmc.dct)
         # einsum's own loop, not np.dot: OpenBLAS splits a dot of 10,000 values or more
         # across its threads, whose partial sums then depend on the machine's core count, and
         # its idle worker spins on the other core for a while after each such call, which

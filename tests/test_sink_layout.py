@@ -93,3 +93,16 @@ def test_the_urdf_is_kept_per_geometry_and_built_for_one_that_cannot_be_a_key():
     assert urdf_of(geometry) == cart_pole_urdf(geometry) != cart_pole_urdf(CartPoleGeometry())
     listed = CartPoleGeometry(pivot_offset_m=[0.0, -0.05, 0.0])  # unhashable
     assert urdf_of(listed) == cart_pole_urdf(listed)
+
+
+def test_the_urdf_robot_name_is_written_as_given_and_a_name_needing_escapes_is_refused():
+    import xml.etree.ElementTree as ElementTree
+
+    from ftsmc.errors import ConfigError
+    from ftsmc.io.urdf import cart_pole_urdf
+
+    assert ElementTree.fromstring(cart_pole_urdf(name="rig-2.a_b")).get("name") == "rig-2.a_b"
+    for bad in ('a"b', "a<b", "a b", "", 3):
+        with pytest.raises(ConfigError, match=r"name must satisfy a robot name of letters, "
+                                              r"digits, '_', '-' and '.', got"):
+            cart_pole_urdf(name=bad)

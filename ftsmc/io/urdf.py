@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import functools
 import math
-from xml.sax.saxutils import quoteattr
+import re
 
+from ..errors import ConfigError
 from . import CartPoleGeometry
 
 __all__ = ["COLORS", "cart_pole_urdf", "geometry_from_mjcf", "pole_quaternion"]
@@ -62,6 +63,9 @@ def _inertial(mass: float, xyz, ixx: float, iyy: float, izz: float) -> str:
     )
 
 
+_ROBOT_NAME = re.compile(r"[A-Za-z0-9_.-]+")
+
+
 def cart_pole_urdf(geometry: CartPoleGeometry | None = None, name: str = "cart_pendulum") -> str:
     """URDF text of the cart-pendulum.
 
@@ -70,7 +74,10 @@ def cart_pole_urdf(geometry: CartPoleGeometry | None = None, name: str = "cart_p
     geometry : CartPoleGeometry, optional
         Lengths [m] and masses [kg]; defaults to the paper's rig.
     name : str
-        Robot name (Rerun puts the model under entity ``/<name>``).
+        Robot name (Rerun puts the model under entity ``/<name>``): letters, digits, ``_``,
+        ``-`` and ``.``, so that it is an attribute and an entity path as written (checked here
+        instead of escaped: ``xml.sax.saxutils`` imports ``urllib.request``, 20 ms of each
+        logged run's start).
 
     Returns
     -------
@@ -79,6 +86,8 @@ def cart_pole_urdf(geometry: CartPoleGeometry | None = None, name: str = "cart_p
         cylinder of full length ``pole_length_m`` from the pivot), joints ``slider``
         (prismatic, x, limits ``+-rail_half_travel_m``) and ``hinge`` (continuous, axis -y).
     """
+    if not isinstance(name, str) or _ROBOT_NAME.fullmatch(name) is None:
+        raise ConfigError("name", "a robot name of letters, digits, '_', '-' and '.'", name)
     g = geometry if geometry is not None else CartPoleGeometry()
     cx, cy, cz = g.cart_size_m
     half = g.rail_half_travel_m
@@ -95,7 +104,7 @@ def cart_pole_urdf(geometry: CartPoleGeometry | None = None, name: str = "cart_p
     rod_i = m_p * L * L / 12.0
     return (
         '<?xml version="1.0"?>\n'
-        f"<robot name={quoteattr(name)}>\n"
+        f'<robot name="{name}">\n'
         '  <link name="world">\n'
         + _box_visual("rail", (0, 0, rail_zc), (rail_len, rail_y, rail_z), "rail")
         + _box_visual("stop_neg", (-stop_x, 0, stop_zc), stop_size, "stop")

@@ -10,16 +10,16 @@ imports nothing of scipy.
 :func:`dct_ii` calls that module with exactly the arguments ``scipy.fft.dct(x, type=2,
 overwrite_x=True)`` passes it: norm "backward" (0), one worker, no orthogonalisation.
 So it gives the same bytes (``tests/test_dct.py`` compares it with ``scipy.fft.dct``). Where
-scipy keeps no such file (another scipy layout), or ``scipy.fft`` is already imported, it
-calls ``scipy.fft.dct`` itself.
+scipy keeps no such file (another scipy layout), it calls ``scipy.fft.dct`` itself. A
+``scipy.fft`` imported before or after gets the same module: CPython keeps an extension
+module by name and file, and this one is loaded under scipy's own name.
 """
 
 from __future__ import annotations
 
 import importlib.machinery
 import importlib.util
-import os
-import sys
+from pathlib import Path
 
 import numpy as np
 
@@ -43,11 +43,11 @@ def _pocketfft_file() -> str | None:
     spec = importlib.util.find_spec("scipy")
     if spec is None or spec.origin is None:
         return None
-    folder = os.path.join(os.path.dirname(spec.origin), "fft", "_pocketfft")
+    folder = Path(spec.origin).parent / "fft" / "_pocketfft"
     for suffix in importlib.machinery.EXTENSION_SUFFIXES:
-        path = os.path.join(folder, "pypocketfft" + suffix)
-        if os.path.isfile(path):
-            return path
+        path = folder / ("pypocketfft" + suffix)
+        if path.is_file():
+            return str(path)
     return None
 
 
@@ -81,7 +81,7 @@ def dct_ii(values: np.ndarray) -> np.ndarray:
     if values.dtype != np.float64 or not values.flags.c_contiguous:
         values = np.ascontiguousarray(values, dtype=np.float64)
     kernel = _pocketfft()
-    if not kernel or "scipy.fft" in sys.modules:
+    if not kernel:
         return _scipy_dct(values)
     # scipy.fft.dct's call, argument for argument: (x, type, axes, norm, out, workers,
     # orthogonalize) with norm 0 ("backward"), out=x (overwrite_x) and 1 worker.

@@ -21,8 +21,9 @@ A field declared with ``dataclasses.field`` and no :class:`Param` is the owner's
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -159,11 +160,16 @@ def param(default: Any, doc: str, unit: str = "", **declaration: Any) -> Any:
     return Param(doc, unit, default=default, **declaration).field()
 
 
-def _declared(owner: Any) -> Iterator[tuple[dataclasses.Field, Param]]:
-    for f in dataclasses.fields(owner):
-        spec = f.metadata.get("param")
-        if spec is not None:
-            yield f, spec
+def _declared(owner: Any) -> tuple[tuple[dataclasses.Field, Param], ...]:
+    return _declared_in(owner if isinstance(owner, type) else type(owner))
+
+
+@functools.cache
+def _declared_in(cls: type) -> tuple[tuple[dataclasses.Field, Param], ...]:
+    """The (field, declaration) pairs of a class, once per class: an options instance is
+    validated at every construction (ten of them per scenario build, 200 builds a sweep task)."""
+    return tuple((f, f.metadata["param"]) for f in dataclasses.fields(cls)
+                 if f.metadata.get("param") is not None)
 
 
 def params_of(owner: Any) -> dict[str, Param]:

@@ -44,14 +44,17 @@ def real(name: str, value: object, *, low: float = -math.inf, high: float = math
     whatever ``high`` is: the bound applies to finite values."""
     # The constraint's text only where it is raised: formatting it for every value checked
     # made a check 1.32 us instead of 0.47 us here, and a sweep's scenario build makes 145.
-    if isinstance(value, bool) or not isinstance(value, Real):
+    if type(value) is float:  # the common case, without the ABC check below (0.2 us)
+        v = value
+    elif isinstance(value, bool) or not isinstance(value, Real):
         raise ConfigError(name, f"{_constraint(name, low, high, low_open, high_open, allow_inf)}"
                           ", a real number", value)
-    try:
-        v = float(value)
-    except (OverflowError, ValueError) as exc:  # a huge int, an exotic Real
-        raise ConfigError(name, f"{_constraint(name, low, high, low_open, high_open, allow_inf)}"
-                          ", a real number", value) from exc
+    else:
+        try:
+            v = float(value)
+        except (OverflowError, ValueError) as exc:  # a huge int, an exotic Real
+            constraint = _constraint(name, low, high, low_open, high_open, allow_inf)
+            raise ConfigError(name, f"{constraint}, a real number", value) from exc
     if math.isnan(v) or (math.isinf(v) and not allow_inf):
         raise ConfigError(name, f"{_constraint(name, low, high, low_open, high_open, allow_inf)}"
                           ", finite", value)

@@ -50,3 +50,18 @@ def test_a_fresh_process_takes_the_dct_without_importing_scipy_fft():
                          check=True).stdout.split(" ", 2)
     assert out[:2] == ["False", "False"]
     assert out[2].strip() == repr(scipy.fft.dct(np.arange(10.0), type=2).tobytes())
+
+
+def test_scipy_fft_imported_after_the_kernel_gets_the_same_module():
+    code = (
+        "import numpy as np\n"
+        "from ftsmc.dct import dct_ii, _pocketfft\n"
+        "ours = dct_ii(np.arange(9.0))\n"
+        "import scipy.fft\n"
+        "import scipy.fft._pocketfft.pypocketfft as theirs\n"
+        "print(theirs.dct is _pocketfft().dct, "
+        "scipy.fft.dct(np.arange(9.0)).tobytes() == ours.tobytes())\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["True", "True"]

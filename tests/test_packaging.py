@@ -54,7 +54,9 @@ CORE_ALLOWED = {"numpy", "scipy", "math", "abc", "dataclasses", "typing", "colle
                 "__future__", "functools", "itertools", "enum", "numbers",
                 "warnings",  # the core may warn (a controller limit above the plant's)
                 # ftsmc/scalar_form.py compiles the laws' float copies from their source
-                "ast", "copy", "pathlib", "types"}
+                "ast", "copy", "pathlib", "types",
+                # ftsmc/dct.py loads scipy's compiled pocketfft module alone (find_spec, a loader)
+                "importlib"}
 
 
 def _core_modules():

@@ -28,6 +28,7 @@ from ftsmc.cli import (
     tune,
 )
 from ftsmc.cli import list as list_command
+from ftsmc.cli.glfw_library import name_bundled_glfw
 from ftsmc.errors import (
     EXIT_CODES,
     EXIT_OK,
@@ -162,6 +163,7 @@ def _fail(prefix: str, message: str, code: int) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    name_bundled_glfw()  # before anything imports MuJoCo (ftsmc.cli.glfw_library says why)
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

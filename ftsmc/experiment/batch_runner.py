@@ -183,8 +183,8 @@ def run_batch(builts: Sequence[BuiltScenario], *, nthread: int | None = None,
         return [BatchOutcome(error=f"{type(exc).__name__}: {exc}") for _ in builts]
     loop_end = time.perf_counter()
     share = (loop_end - wall0) / len(builts)
-    outcomes = [loop.outcome(i, int(n), share, keep_results)
-                for loop, runs in zip(loops, lengths, strict=True) for i, n in enumerate(runs)]
+    outcomes = [o for loop, runs in zip(loops, lengths, strict=True)
+                for o in loop.outcomes(runs, share, keep_results)]
     if timing is not None:
         timing.update(setup_s=loop0 - wall0, loop_s=loop_end - loop0,
                       score_s=time.perf_counter() - loop_end,
@@ -341,6 +341,13 @@ def _reference_tables(references: Sequence, dt: float, horizon: int
     return tables, index
 
 
+#: Runs whose record :meth:`_BatchLoop.outcomes` copies out at once: 16 runs' floats of one
+#: period and column are 128 contiguous bytes, two cache lines.
+_SCORE_BLOCK_RUNS = 16
+#: Periods per tile of that copy (16 runs x 9 columns x 512 periods: 0.6 MB).
+_SCORE_TILE_PERIODS = 512
+
+
 class _BatchLoop:
     """The batched closed loop of one :func:`run_batch` call: the batch controller and rigs,
     the reference tables and the record, preallocated as ``(period, column, run)``."""
@@ -466,12 +473,39 @@ class _BatchLoop:
             report_progress(np.count_nonzero(env.active) * stride / self.horizon)
         return True
 
-    def outcome(self, i: int, length: int, wall_s: float, keep_result: bool) -> BatchOutcome:
-        """Run ``i``'s outcome: its summary as the scalar runner's, from its ``length`` rows."""
+    def outcomes(self, lengths: np.ndarray, wall_s: float, keep_result: bool
+                 ) -> list[BatchOutcome]:
+        """Every run's :meth:`outcome`, from the record copied out a block of runs at a time.
+
+        The record is (period, column, run): a run's column is one value every
+        ``columns * runs`` floats. Read a run at a time, each value costs a cache line of its
+        own, which the next run needs again after the whole record went through the cache.
+        A block of runs copied at once reads whole lines instead, and gives each run its
+        columns contiguous (the same floats)."""
+        out = []
+        horizon, n_cols, _ = self.rec.shape
+        for start in range(0, self.n, _SCORE_BLOCK_RUNS):
+            stop = min(start + _SCORE_BLOCK_RUNS, self.n)
+            block = np.empty((stop - start, n_cols, horizon))
+            # in tiles of periods whose source stays in the cache while it is transposed
+            # (numpy's copy of the whole transposed block does not tile: 2-3x slower here)
+            for k in range(0, horizon, _SCORE_TILE_PERIODS):
+                k_end = k + _SCORE_TILE_PERIODS
+                block[:, :, k:k_end] = self.rec[k:k_end, :, start:stop].transpose(2, 1, 0)
+            out += [self.outcome(i, int(lengths[i]), wall_s, keep_result, block[i - start])
+                    for i in range(start, stop)]
+        return out
+
+    def outcome(self, i: int, length: int, wall_s: float, keep_result: bool,
+                columns: np.ndarray | None = None) -> BatchOutcome:
+        """Run ``i``'s outcome: its summary as the scalar runner's, from its ``length`` rows
+        (``columns``: run ``i``'s record as (column, period), where the caller copied it)."""
         env, built = self.env, self.builts[i]
         if env.error[i] is not None:
             return BatchOutcome(error=env.error[i])
-        data = dict(zip(self.cols, self.rec[:length, :, i].T, strict=True))
+        if columns is None:
+            columns = self.rec[:, :, i].T
+        data = dict(zip(self.cols, columns[:, :length], strict=True))
         t = np.arange(length) * self.dt
         f, b_gain = _nominal_f_b(built.nominal_model, data["theta"], data["theta_dot"], t)
         predicted = f + b_gain * data["force_n"]

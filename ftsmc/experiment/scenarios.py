@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import copy
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -331,7 +332,18 @@ def _merge(dst: dict, src: dict) -> None:
             dst[k] = v
 
 
+#: A TOML decimal integer or float without underscores (the grammar's own rules: no leading
+#: zero, digits on both sides of the point): the values a sweep writes.
+_TOML_DECIMAL = re.compile(r"[+-]?(?:0|[1-9][0-9]*)(\.[0-9]+)?([eE][+-]?[0-9]+)?")
+
+
 def _parse_value(raw: str):
+    """``raw`` as a TOML value, else the string itself. A plain decimal number is converted
+    the way tomllib converts it (``int``, or ``float`` where it has a point or an exponent)
+    without a parser per value: a sweep task of 200 runs has 5,200 of them."""
+    decimal = _TOML_DECIMAL.fullmatch(raw)
+    if decimal is not None:
+        return float(raw) if decimal.group(1) or decimal.group(2) else int(raw)
     try:
         return parse_toml(f"v = {raw}")["v"]
     except tomllib.TOMLDecodeError:

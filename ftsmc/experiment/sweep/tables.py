@@ -41,6 +41,13 @@ def _columns(spec: SweepSpec, rows: Sequence[dict]) -> list[str]:
 
 
 def _cell(v) -> str:
+    kind = type(v)  # exact types first: a 400-run table has some 30,000 cells
+    if kind is float and math.isfinite(v):
+        return repr(v)  # what toml_value writes for a finite float
+    if kind is str:
+        return v
+    if kind is int:
+        return str(v)
     if v is None:
         return ""
     if isinstance(v, bool):

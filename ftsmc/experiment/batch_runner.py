@@ -344,7 +344,7 @@ def _reference_tables(references: Sequence, dt: float, horizon: int
 #: Runs whose record :meth:`_BatchLoop.outcomes` copies out at once: 16 runs' floats of one
 #: period and column are 128 contiguous bytes, two cache lines.
 _SCORE_BLOCK_RUNS = 16
-#: Periods per tile of that copy (16 runs x 9 columns x 512 periods: 0.6 MB).
+#: Periods per tile of that copy (16 runs x the swing-up's 9 columns x 512 periods: 0.6 MB).
 _SCORE_TILE_PERIODS = 512
 
 
@@ -497,14 +497,12 @@ class _BatchLoop:
         return out
 
     def outcome(self, i: int, length: int, wall_s: float, keep_result: bool,
-                columns: np.ndarray | None = None) -> BatchOutcome:
+                columns: np.ndarray) -> BatchOutcome:
         """Run ``i``'s outcome: its summary as the scalar runner's, from its ``length`` rows
-        (``columns``: run ``i``'s record as (column, period), where the caller copied it)."""
+        (``columns``: run ``i``'s record as (column, period), copied out by :meth:`outcomes`)."""
         env, built = self.env, self.builts[i]
         if env.error[i] is not None:
             return BatchOutcome(error=env.error[i])
-        if columns is None:
-            columns = self.rec[:, :, i].T
         data = dict(zip(self.cols, columns[:, :length], strict=True))
         t = np.arange(length) * self.dt
         f, b_gain = _nominal_f_b(built.nominal_model, data["theta"], data["theta_dot"], t)

@@ -1,6 +1,7 @@
 """ftsmc sweep: spec validation, seeds, resume, reproduction by `ftsmc run`, summary statistics,
 process pool against Ray."""
 
+import functools
 import json
 import math
 import shlex
@@ -246,3 +247,40 @@ def test_success_map_axes_are_the_parameters_that_separate_failures():
     for r in rows:
         r["success"] = True
     assert [k for k, _ in separating_parameters(rows, ["a", "b", "c"])] == ["a", "b", "c"]
+
+
+def test_task_size_splits_for_a_pool_only_where_batches_run_in_c():
+    from ftsmc.experiment.sweep.execute import TASK_MIN_RUNS, TASKS_PER_WORKER, task_size
+
+    spec = load_spec({**RIG, "samples": 400, "batch_size": 200,
+                      "controllers": {"remark3": {}}})
+    runs = plan_runs(spec)
+    assert TASKS_PER_WORKER == 4 and TASK_MIN_RUNS == 50
+    assert task_size(spec, runs, 2, compiled=True) == 50  # 400 / (2 workers x 4)
+    assert task_size(spec, runs, 2, compiled=False) == 200  # numpy: the spec's batches
+    assert task_size(spec, runs, 1, compiled=True) == 200  # serial: nothing to balance
+    assert task_size(spec, runs[:120], 2, compiled=True) == 50  # never below 50 runs
+    assert task_size(spec, runs[:30], 2, compiled=True) == 50
+    small = load_spec({**RIG, "samples": 400, "batch_size": 20,
+                       "controllers": {"remark3": {}}})
+    assert task_size(small, runs, 2, compiled=True) == 20  # never above batch_size
+    # two controllers of 400 runs each: sized by the larger group
+    both = load_spec({**RIG, "samples": 400, "batch_size": 400})
+    assert task_size(both, plan_runs(both), 2, compiled=True) == 50
+
+
+def test_a_sweep_split_into_small_tasks_writes_the_table_of_one_batch(tmp_path, monkeypatch,
+                                                                      capsys):
+    from ftsmc.experiment.sweep import execute
+
+    spec = load_spec({**RIG, "batch_size": 8})
+    serial = run_sweep(spec, tmp_path / "serial", executor="serial", progress=False,
+                       plots=False)
+    assert (serial.tasks, serial.task_runs) == (2, 4)  # a task per controller
+    monkeypatch.setattr(execute, "TASK_MIN_RUNS", 1)
+    monkeypatch.setattr(execute, "task_size",
+                        functools.partial(execute.task_size, compiled=True))
+    split = run_sweep(spec, tmp_path / "split", executor="process", workers=2, progress=False,
+                      plots=False)
+    assert (split.tasks, split.task_runs) == (8, 1)  # 4 runs a controller / (2 x 4 tasks)
+    assert split.executed == 8 and _table(tmp_path / "split") == _table(tmp_path / "serial")

@@ -66,6 +66,9 @@ def _sweep_command(args) -> int:
     print(format_summary(result.summary))
     if args.executor is None:
         print(f"executor: {result.executor} (chosen: {result.executor_reason})")
+    if result.tasks:
+        print(f"tasks: {result.tasks} of at most {result.task_runs} runs (batch_size "
+              f"{spec.batch_size})")
     print(f"ran {result.executed} runs, skipped {result.skipped} already done, "
           f"{time.perf_counter() - t0:.1f} s")
     print(f"results: {out / 'results.csv'}")

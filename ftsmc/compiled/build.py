@@ -44,6 +44,12 @@ def kernels_enabled() -> bool:
     return os.environ.get("FTSMC_KERNEL", "1").strip() not in ("0", "false", "no", "off")
 
 
+def compiler_found() -> bool:
+    """Whether compiled kernels are on and a C compiler is on the PATH (what they need to
+    build; a cached library loads without one, but this asks what a fresh machine can do)."""
+    return kernels_enabled() and shutil.which(os.environ.get("CC") or "cc") is not None
+
+
 def cache_dir() -> Path:
     """The directory of the compiled libraries (module docstring)."""
     explicit = os.environ.get("FTSMC_KERNEL_CACHE")

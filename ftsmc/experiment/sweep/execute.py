@@ -138,14 +138,48 @@ def _chosen_executor(spec: SweepSpec, todo: Sequence[RunSpec], workers: int | No
     return choose_executor(n_tasks, work_s, workers, idle=idle)
 
 
-def _tasks(spec: SweepSpec, runs: Sequence[RunSpec], nthread: int) -> list[dict]:
-    """Tasks of up to ``batch_size`` runs of one controller (runs of one controller share a
-    batch); the partition depends on the spec and the runs to do only."""
+#: Tasks per worker where a batch runs its periods in C (a C compiler, kernels on) and the
+#: executor has more than one worker: a worker that finishes early takes the next task, so a
+#: CPU slower than the other (this machine's two move between speed levels) holds the sweep
+#: up by one small task, not half of it. Measured on the wide box, 400 runs on two workers,
+#: alternating fresh sweeps (docs/sweeps.md, "The batch size"): tasks of 50 took 12.4-16.6 s
+#: (mean 14.7 s, nine sweeps), tasks of 200 took 14.3-18.8 s (mean 15.8 s, nine).
+TASKS_PER_WORKER = 4
+#: The fewest runs a task is split down to: below about 50 a batch's per-period calls,
+#: whose cost does not fall with its size, outweigh what the balance wins.
+TASK_MIN_RUNS = 50
+
+
+def task_size(spec: SweepSpec, runs: Sequence[RunSpec], workers: int,
+              compiled: bool | None = None) -> int:
+    """Runs per task for ``runs`` on ``workers`` workers: ``batch_size``, or fewer (at least
+    :data:`TASK_MIN_RUNS`) so that each worker gets :data:`TASKS_PER_WORKER` tasks where
+    batches run in C (``compiled``; default :func:`ftsmc.compiled.build.compiler_found`).
+    Without C a batch's numpy calls cost about the same at 50 rigs as at 200, so it keeps
+    ``batch_size``. Results do not depend on it (the runs are independent, bit for bit)."""
+    if compiled is None:
+        from ftsmc.compiled.build import compiler_found
+
+        compiled = compiler_found()
+    if workers < 2 or not compiled:
+        return spec.batch_size
+    largest = max((sum(1 for r in runs if r.controller == label) for label, _ in
+                   spec.controllers), default=0)
+    split = -(-largest // (workers * TASKS_PER_WORKER))  # ceil
+    return max(1, min(spec.batch_size, max(TASK_MIN_RUNS, split)))
+
+
+def _tasks(spec: SweepSpec, runs: Sequence[RunSpec], nthread: int,
+           size: int | None = None) -> list[dict]:
+    """Tasks of up to ``size`` runs (default ``batch_size``) of one controller (runs of one
+    controller share a batch); the partition depends on the spec, the runs to do and
+    ``size`` only."""
+    size = spec.batch_size if size is None else size
     tasks = []
     chunks = []
     for label, _ in spec.controllers:
         mine = [r for r in runs if r.controller == label]
-        chunks += [mine[i:i + spec.batch_size] for i in range(0, len(mine), spec.batch_size)]
+        chunks += [mine[i:i + size] for i in range(0, len(mine), size)]
     for chunk in chunks:
         tasks.append({
             "scenario": spec.scenario, "duration_s": spec.duration_s, "engine": spec.engine,
@@ -182,6 +216,9 @@ class SweepResult:
     #: The executor the runs went to, and why it was chosen ("given" when it was named).
     executor: str = "serial"
     executor_reason: str = "given"
+    #: The tasks the runs went in, and their largest number of runs (:func:`task_size`).
+    tasks: int = 0
+    task_runs: int = 0
 
 
 def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str | None = None,
@@ -223,11 +260,12 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str | None = None,
                 raise ConfigError("--address", "only with --executor ray", address)
             executor, reason = _chosen_executor(spec, todo, workers, idle_now())
         n_workers = 1 if executor == "serial" else (workers or default_workers())
+        size = task_size(spec, todo, n_workers)
         # Threads of each batch: the fastest for its size within the CPUs a worker has to
         # itself, from what the CPUs do now (results do not depend on it).
-        nthread = batch_threads(spec.batch_size, cpus=max(1, default_workers() // n_workers),
+        nthread = batch_threads(size, cpus=max(1, default_workers() // n_workers),
                                 idle_cpus=idle_now)
-        tasks = _tasks(spec, todo, nthread)
+        tasks = _tasks(spec, todo, nthread, size)
         executed = 0
         if tasks:
             planned = {r.run_id for r in runs}
@@ -245,6 +283,8 @@ def run_sweep(spec: SweepSpec, out: str | Path, *, executor: str | None = None,
         else:
             result = _write_results(spec, out, runs, todo, executed, plots)
         result.executor, result.executor_reason = executor, reason
+        result.tasks, result.task_runs = len(tasks), max((len(t["runs"]) for t in tasks),
+                                                         default=0)
         return result
 
 

@@ -47,30 +47,27 @@ def real(name: str, value: object, *, low: float = -math.inf, high: float = math
     if type(value) is float:  # the common case, without the ABC check below (0.2 us)
         v = value
     elif isinstance(value, bool) or not isinstance(value, Real):
-        raise ConfigError(name, f"{_constraint(name, low, high, low_open, high_open, allow_inf)}"
-                          ", a real number", value)
+        raise _refusal(name, value, low, high, low_open, high_open, allow_inf, ", a real number")
     else:
         try:
             v = float(value)
         except (OverflowError, ValueError) as exc:  # a huge int, an exotic Real
-            constraint = _constraint(name, low, high, low_open, high_open, allow_inf)
-            raise ConfigError(name, f"{constraint}, a real number", value) from exc
+            raise _refusal(name, value, low, high, low_open, high_open, allow_inf,
+                           ", a real number") from exc
     if math.isnan(v) or (math.isinf(v) and not allow_inf):
-        raise ConfigError(name, f"{_constraint(name, low, high, low_open, high_open, allow_inf)}"
-                          ", finite", value)
+        raise _refusal(name, value, low, high, low_open, high_open, allow_inf, ", finite")
     if allow_inf and v == math.inf:
         return v
     if v < low or v > high or (low_open and v == low) or (high_open and v == high):
-        raise ConfigError(name, _constraint(name, low, high, low_open, high_open, allow_inf),
-                          value)
+        raise _refusal(name, value, low, high, low_open, high_open, allow_inf)
     return v
 
 
-def _constraint(name: str, low: float, high: float, low_open: bool, high_open: bool,
-                allow_inf: bool) -> str:
-    """What :func:`real` says a value must satisfy."""
+def _refusal(name: str, value: object, low: float, high: float, low_open: bool,
+             high_open: bool, allow_inf: bool, what: str = "") -> ConfigError:
+    """The error :func:`real` raises for ``value``: its constraint, then ``what`` more."""
     text = _bounds_text(name, low, high, low_open, high_open)
-    return text + " (inf allowed)" if allow_inf else text
+    return ConfigError(name, text + (" (inf allowed)" if allow_inf else "") + what, value)
 
 
 def positive(name: str, value: object, *, high: float = math.inf,
